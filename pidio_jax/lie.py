@@ -1,0 +1,291 @@
+"""SO(3) and SE(3) maps with accurate, NaN-safe small-angle handling.
+
+Every function takes arrays with any leading batch dimensions and works in float32 and
+float64. The rotation coefficients
+
+.. math::
+
+    A = \\frac{\\sin\\theta}{\\theta}, \\quad
+    B = \\frac{1 - \\cos\\theta}{\\theta^2}, \\quad
+    C = \\frac{\\theta - \\sin\\theta}{\\theta^3}, \\quad
+    D = \\frac{\\theta^2/2 + \\cos\\theta - 1}{\\theta^4}
+
+give :math:`\\mathrm{Exp}(\\Theta) = I + A K + B K^2`, the left Jacobian
+:math:`J_l(\\Theta) = \\Gamma(\\Theta) = I + B K + C K^2` and the second-order corrective term of
+the accurate preintegration :math:`\\Lambda(\\Theta) = \\tfrac12 I + C K + D K^2`, with
+:math:`K = \\Theta^\\wedge` and :math:`\\theta = |\\Theta|`.
+
+Accuracy. The closed forms of C and D cancel catastrophically: their relative rounding error
+grows like :math:`6\\epsilon/\\theta^2` and :math:`24\\epsilon/\\theta^2`, independently of the
+dtype, so a switch at the usual :math:`\\theta \\approx \\sqrt{\\epsilon}` would leave C and D
+wrong in most digits for :math:`\\theta \\sim 10^{-2}`, the size of one 100 Hz IMU sample.
+Below ``SERIES_THRESHOLD`` (:math:`\\theta < 2`, where the closed forms lose at most a few
+ulps) all four coefficients are evaluated from their Taylor series in :math:`\\theta^2`; the
+number of terms is dtype-aware (float32: 8, float64: 14) and reaches the dtype's epsilon at the
+threshold, so values and first derivatives are continuous across it to rounding. Above it the
+closed forms share one evaluation of :math:`\\sin(\\theta/2)` and :math:`\\cos(\\theta/2)`
+(:math:`\\sin\\theta = 2sc`, :math:`1 - \\cos\\theta = 2s^2`, which removes the cancellation in
+B).
+
+NaN safety ("safe where", as in jaxlie): the untaken branch of every ``jnp.where`` is evaluated
+on a harmless argument so reverse-mode gradients stay finite at exactly zero rotation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "SERIES_THRESHOLD",
+    "RotationCoefficients",
+    "hat",
+    "vee",
+    "rotation_coefficients",
+    "so3_exp",
+    "so3_log",
+    "so3_left_jacobian",
+    "so3_left_jacobian_inv",
+    "so3_lambda",
+    "se3_exp",
+    "se3_log",
+    "se3_inverse",
+    "se3_from_rt",
+]
+
+#: Rotation angle (rad) below which the Taylor series of A, B, C, D are used.
+SERIES_THRESHOLD = 2.0
+
+
+def _num_terms(dtype) -> int:
+    """Series terms needed to reach the dtype's epsilon at ``SERIES_THRESHOLD``."""
+    return 8 if jnp.finfo(dtype).bits <= 32 else 14
+
+
+def _series(offset: int, sign_start: float, n: int) -> np.ndarray:
+    """Coefficients c_k of sum_k c_k x^k (x = theta^2) for sum_k (-1)^k theta^2k/(2k+offset)!."""
+    return np.array(
+        [sign_start * (-1.0) ** k / math.factorial(2 * k + offset) for k in range(n)],
+        dtype=np.float64,
+    )
+
+
+def _horner(coeffs: np.ndarray, x: jax.Array) -> jax.Array:
+    """Evaluates sum_k coeffs[k] x^k by Horner's rule in the dtype of ``x``."""
+    acc = jnp.full_like(x, coeffs[-1])
+    for c in coeffs[-2::-1]:
+        acc = acc * x + jnp.asarray(c, x.dtype)
+    return acc
+
+
+class RotationCoefficients(NamedTuple):
+    """The scalar coefficients A, B, C, D of a rotation vector, each of shape (...)."""
+
+    a: jax.Array
+    b: jax.Array
+    c: jax.Array
+    d: jax.Array
+
+
+def rotation_coefficients(phi: jax.typing.ArrayLike) -> RotationCoefficients:
+    """A, B, C, D (see the module docstring) of rotation vectors, accurate to a few ulps.
+
+    Args:
+      phi: (..., 3) rotation vectors (rad).
+
+    Returns:
+      RotationCoefficients of shape (...) each, in the dtype of ``phi``.
+    """
+    phi = jnp.asarray(phi)
+    if not jnp.issubdtype(phi.dtype, jnp.floating):
+        phi = phi.astype(jnp.float32)
+    theta_sq = jnp.sum(phi * phi, axis=-1)
+    n = _num_terms(phi.dtype)
+    use_series = theta_sq < SERIES_THRESHOLD**2
+
+    # Series branch, in x = theta^2: smooth everywhere, exact derivative at 0.
+    a_s = _horner(_series(1, 1.0, n), theta_sq)
+    b_s = _horner(_series(2, 1.0, n), theta_sq)
+    c_s = _horner(_series(3, 1.0, n), theta_sq)
+    d_s = _horner(_series(4, 1.0, n), theta_sq)
+
+    # Closed-form branch on a safe argument (never sqrt(0) or 1/0 in the untaken branch).
+    safe_sq = jnp.where(use_series, jnp.asarray(4.0 * SERIES_THRESHOLD**2, phi.dtype), theta_sq)
+    theta = jnp.sqrt(safe_sq)
+    s = jnp.sin(0.5 * theta)
+    c = jnp.cos(0.5 * theta)
+    sin_t = 2.0 * s * c
+    one_minus_cos = 2.0 * s * s
+    inv_sq = 1.0 / safe_sq
+    a_c = sin_t / theta
+    b_c = one_minus_cos * inv_sq
+    c_c = (theta - sin_t) * inv_sq / theta
+    d_c = (0.5 * safe_sq - one_minus_cos) * inv_sq * inv_sq
+
+    return RotationCoefficients(
+        a=jnp.where(use_series, a_s, a_c),
+        b=jnp.where(use_series, b_s, b_c),
+        c=jnp.where(use_series, c_s, c_c),
+        d=jnp.where(use_series, d_s, d_c),
+    )
+
+
+def hat(v: jax.typing.ArrayLike) -> jax.Array:
+    """Skew-symmetric matrix of (..., 3) vectors: hat(v) @ w == cross(v, w). Returns (..., 3, 3)."""
+    v = jnp.asarray(v)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    zero = jnp.zeros_like(x)
+    return jnp.stack(
+        [
+            jnp.stack([zero, -z, y], axis=-1),
+            jnp.stack([z, zero, -x], axis=-1),
+            jnp.stack([-y, x, zero], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def vee(m: jax.typing.ArrayLike) -> jax.Array:
+    """Inverse of :func:`hat` for (..., 3, 3) matrices (uses the antisymmetric part)."""
+    m = jnp.asarray(m)
+    return 0.5 * jnp.stack(
+        [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]],
+        axis=-1,
+    )
+
+
+def _poly_matrix(k: jax.Array, c0, c1: jax.Array, c2: jax.Array) -> jax.Array:
+    """c0 I + c1 K + c2 K^2 for K (..., 3, 3) and scalars (...)."""
+    eye = jnp.eye(3, dtype=k.dtype)
+    return c0 * eye + c1[..., None, None] * k + c2[..., None, None] * (k @ k)
+
+
+def so3_exp(phi: jax.typing.ArrayLike) -> jax.Array:
+    """Rotation matrices Exp(phi) = I + A K + B K^2 of (..., 3) rotation vectors (rad)."""
+    phi = jnp.asarray(phi)
+    co = rotation_coefficients(phi)
+    return _poly_matrix(hat(phi), 1.0, co.a, co.b)
+
+
+def so3_left_jacobian(phi: jax.typing.ArrayLike) -> jax.Array:
+    """Left Jacobian J_l(phi) = Gamma(phi) = I + B K + C K^2, shape (..., 3, 3)."""
+    phi = jnp.asarray(phi)
+    co = rotation_coefficients(phi)
+    return _poly_matrix(hat(phi), 1.0, co.b, co.c)
+
+
+def so3_lambda(phi: jax.typing.ArrayLike) -> jax.Array:
+    """Lambda(phi) = 1/2 I + C K + D K^2 (the accurate preintegration's position term)."""
+    phi = jnp.asarray(phi)
+    co = rotation_coefficients(phi)
+    return _poly_matrix(hat(phi), 0.5, co.c, co.d)
+
+
+# Coefficients e_n of E(theta) = (1 - (theta/2) cot(theta/2)) / theta^2 = sum_n e_n theta^(2n),
+# from x cot x = sum_n (-1)^n 2^(2n) B_2n x^(2n) / (2n)! with the Bernoulli numbers B_2n.
+_BERNOULLI = [1 / 6, -1 / 30, 1 / 42, -1 / 30, 5 / 66, -691 / 2730, 7 / 6, -3617 / 510]
+_E_SERIES = np.array(
+    [
+        -((-1) ** n) * 2 ** (2 * n) * _BERNOULLI[n - 1] / math.factorial(2 * n) / 4**n
+        for n in range(1, len(_BERNOULLI) + 1)
+    ]
+)
+_E_THRESHOLD = 0.5  # rad; closed form loses ~12/theta^2 ulps, series ratio (0.5/2pi)^2 per term.
+
+
+def so3_left_jacobian_inv(phi: jax.typing.ArrayLike) -> jax.Array:
+    """Inverse left Jacobian I - K/2 + E K^2, E = (1 - (theta/2)cot(theta/2))/theta^2.
+
+    Valid for |phi| < 2 pi. Shape (..., 3) -> (..., 3, 3).
+    """
+    phi = jnp.asarray(phi)
+    theta_sq = jnp.sum(phi * phi, axis=-1)
+    use_series = theta_sq < _E_THRESHOLD**2
+    e_s = _horner(_E_SERIES, theta_sq)
+    safe_sq = jnp.where(use_series, jnp.asarray(1.0, phi.dtype), theta_sq)
+    half = 0.5 * jnp.sqrt(safe_sq)
+    e_c = (1.0 - half * jnp.cos(half) / jnp.sin(half)) / safe_sq
+    e = jnp.where(use_series, e_s, e_c)
+    return _poly_matrix(hat(phi), 1.0, jnp.full_like(e, -0.5), e)
+
+
+def so3_log(r: jax.typing.ArrayLike) -> jax.Array:
+    """Rotation vectors (rad, |phi| <= pi) of (..., 3, 3) rotation matrices.
+
+    Uses theta = atan2(|w|, (tr R - 1)/2) with w = vee(R); small angles use the series of
+    theta / sin(theta) in sin^2, and angles near pi recover the axis from the symmetric part.
+    Gradients are finite at the identity.
+    """
+    r = jnp.asarray(r)
+    w = vee(r)  # = sin(theta) * axis
+    cos_t = 0.5 * (jnp.trace(r, axis1=-2, axis2=-1) - 1.0)
+    cos_t = jnp.clip(cos_t, -1.0, 1.0)
+    sin_sq = jnp.sum(w * w, axis=-1)
+
+    # Regular branch: phi = theta / sin(theta) * w.
+    small = sin_sq < 1e-4
+    near_pi = cos_t < -0.9
+    safe_sin_sq = jnp.where(small, jnp.ones_like(sin_sq), sin_sq)
+    sin_t = jnp.sqrt(safe_sin_sq)
+    theta = jnp.arctan2(sin_t, cos_t)
+    factor_regular = theta / sin_t
+    # theta/sin(theta) = asin(s)/s = 1 + s^2/6 + 3 s^4/40 + 5 s^6/112 for cos > 0.
+    factor_small = 1.0 + sin_sq * (1.0 / 6.0 + sin_sq * (3.0 / 40.0 + sin_sq * (5.0 / 112.0)))
+    factor = jnp.where(small, factor_small, factor_regular)
+    phi_regular = factor[..., None] * w
+
+    # Near pi: R + R^T = 2 cos I + 2 (1 - cos) n n^T; take the best-conditioned column.
+    sym = 0.5 * (r + jnp.swapaxes(r, -1, -2)) - cos_t[..., None, None] * jnp.eye(3, dtype=r.dtype)
+    diag = jnp.diagonal(sym, axis1=-2, axis2=-1)
+    col = jnp.argmax(diag, axis=-1)
+    v = jnp.take_along_axis(sym, col[..., None, None], axis=-1)[..., 0]
+    v_sq = jnp.sum(v * v, axis=-1)
+    safe_v_sq = jnp.where(near_pi, v_sq, jnp.ones_like(v_sq))
+    axis = v / jnp.sqrt(safe_v_sq)[..., None]
+    sign = jnp.where(jnp.sum(axis * w, axis=-1) < 0, -1.0, 1.0).astype(r.dtype)
+    theta_pi = jnp.arctan2(jnp.sqrt(jnp.where(near_pi, sin_sq, 1.0)), cos_t)
+    phi_pi = (sign * theta_pi)[..., None] * axis
+
+    return jnp.where(near_pi[..., None], phi_pi, phi_regular)
+
+
+def se3_from_rt(rot: jax.typing.ArrayLike, trans: jax.typing.ArrayLike) -> jax.Array:
+    """Homogeneous (..., 4, 4) matrices from rotations (..., 3, 3) and translations (..., 3)."""
+    rot = jnp.asarray(rot)
+    trans = jnp.asarray(trans, rot.dtype)
+    top = jnp.concatenate([rot, trans[..., None]], axis=-1)
+    bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0], rot.dtype), top.shape[:-2] + (1, 4))
+    return jnp.concatenate([top, bottom], axis=-2)
+
+
+def se3_exp(xi: jax.typing.ArrayLike) -> jax.Array:
+    """SE(3) exponential of (..., 6) twists xi = [rho, phi]; returns (..., 4, 4).
+
+    .. math:: \\mathrm{Exp}(\\xi) = [[\\mathrm{Exp}(\\phi), J_l(\\phi) \\rho], [0, 1]]
+    """
+    xi = jnp.asarray(xi)
+    rho, phi = xi[..., :3], xi[..., 3:]
+    co = rotation_coefficients(phi)
+    k = hat(phi)
+    rot = _poly_matrix(k, 1.0, co.a, co.b)
+    jac = _poly_matrix(k, 1.0, co.b, co.c)
+    return se3_from_rt(rot, jnp.einsum("...ij,...j->...i", jac, rho))
+
+
+def se3_log(t: jax.typing.ArrayLike) -> jax.Array:
+    """SE(3) logarithm of (..., 4, 4) matrices: xi = [J_l(phi)^-1 t, phi], shape (..., 6)."""
+    t = jnp.asarray(t)
+    phi = so3_log(t[..., :3, :3])
+    rho = jnp.einsum("...ij,...j->...i", so3_left_jacobian_inv(phi), t[..., :3, 3])
+    return jnp.concatenate([rho, phi], axis=-1)
+
+
+def se3_inverse(t: jax.typing.ArrayLike) -> jax.Array:
+    """Inverse of (..., 4, 4) rigid transforms: [[R^T, -R^T t], [0, 1]]."""
+    t = jnp.asarray(t)
+    rot_t = jnp.swapaxes(t[..., :3, :3], -1, -2)
+    return se3_from_rt(rot_t, -jnp.einsum("...ij,...j->...i", rot_t, t[..., :3, 3]))

@@ -1,0 +1,619 @@
+"""IMU preintegration: Forster's on-manifold method and the accurate (switched linear) method.
+
+Notation (pypose/GTSAM vocabulary): ``gyro`` is the measured angular rate (rad/s), ``acc`` the
+measured specific force (m/s^2, gravity included), ``dt`` the interval from sample k to k+1 (s).
+For one sample, with :math:`\\Theta = (\\tilde\\omega - b_g)\\Delta t` and
+:math:`\\tilde a = acc - b_a`, the per-sample *increment* is
+
+.. math::
+
+    \\delta R = \\mathrm{Exp}(\\Theta), \\quad
+    \\delta v = \\Gamma(\\Theta)\\,\\tilde a\\,\\Delta t, \\quad
+    \\delta p = \\Lambda(\\Theta)\\,\\tilde a\\,\\Delta t^2,
+
+with :math:`\\Gamma = I + B K + C K^2` and :math:`\\Lambda = \\tfrac12 I + C K + D K^2` for the
+accurate method of Henawy et al. (rate and specific force constant in the *body* frame between
+samples: the exact solution of the switched linear system), and :math:`\\Gamma = I`,
+:math:`\\Lambda = \\tfrac12 I` for Forster et al. (acceleration constant in the world frame).
+A step of the preintegration is the exact composition of the state with the increment:
+
+.. math::
+
+    \\Delta R \\leftarrow \\Delta R\\,\\delta R, \\quad
+    \\Delta v \\leftarrow \\Delta v + \\Delta R\\,\\delta v, \\quad
+    \\Delta p \\leftarrow \\Delta p + \\Delta v\\,\\Delta t + \\Delta R\\,\\delta p.
+
+Composition is associative (it is the product of the 5x5 matrices
+``[[dR, dv, dp], [0, 1, dt], [0, 0, 1]]``), so the sequential ``jax.lax.scan`` and the parallel
+``jax.lax.associative_scan`` give the same result to rounding.
+
+Implementation: the increments of all samples are independent, so they are computed in one
+vectorised pass (this is where the transcendental functions are); only the cheap composition is
+sequential. Under ``jit`` the value checks (NaN, inf, dt <= 0) cannot run on abstract values and
+are skipped; shape checks always run. Use :func:`checked` to get the value checks under ``jit``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.experimental import checkify
+
+from pidio_jax import lie
+
+__all__ = [
+    "METHODS",
+    "GRAVITY",
+    "Preintegration",
+    "NavState",
+    "BiasJacobians",
+    "identity",
+    "increment",
+    "compose",
+    "step",
+    "preintegrate",
+    "pi_features",
+    "predict",
+    "preintegrate_covariance",
+    "bias_jacobians",
+    "bias_correct",
+    "check_inputs",
+    "checked",
+]
+
+METHODS = ("accurate", "forster")
+#: Standard gravity (m/s^2) in a z-up world frame, as in GTSAM's ``MakeSharedU``.
+GRAVITY = (0.0, 0.0, -9.80665)
+
+
+class Preintegration(NamedTuple):
+    """Preintegrated measurements between two instants i and j.
+
+    Attributes:
+      delta_rot: (..., 3, 3) rotation matrix dR_ij = R_i^T R_j.
+      delta_vel: (..., 3) m/s, dv_ij = R_i^T (v_j - v_i - g dt_ij).
+      delta_pos: (..., 3) m, dp_ij = R_i^T (p_j - p_i - v_i dt_ij - g dt_ij^2 / 2).
+      delta_t: (...) s, dt_ij.
+    """
+
+    delta_rot: jax.Array
+    delta_vel: jax.Array
+    delta_pos: jax.Array
+    delta_t: jax.Array
+
+
+class NavState(NamedTuple):
+    """World-frame navigation state: rot (..., 3, 3) world-from-body, vel (..., 3) m/s, pos (..., 3) m."""
+
+    rot: jax.Array
+    vel: jax.Array
+    pos: jax.Array
+
+
+class BiasJacobians(NamedTuple):
+    """First-order sensitivities of a Preintegration to the biases, each (..., 3, 3).
+
+    ``d_rot_d_gyro_bias`` maps a gyro bias change to the right perturbation of delta_rot:
+    dR(b + db) ~= dR(b) Exp(d_rot_d_gyro_bias @ db_g). The others are plain derivatives.
+    """
+
+    d_rot_d_gyro_bias: jax.Array
+    d_vel_d_gyro_bias: jax.Array
+    d_vel_d_acc_bias: jax.Array
+    d_pos_d_gyro_bias: jax.Array
+    d_pos_d_acc_bias: jax.Array
+
+
+# --------------------------------------------------------------------------------------------
+# Input checks
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _float_dtype(*xs):
+    dtype = jnp.result_type(*[jnp.asarray(x) for x in xs])
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.float32
+    return dtype
+
+
+def _prepare(gyro, acc, dt, method, gyro_bias=None, acc_bias=None):
+    """Validates shapes (always) and values (concrete inputs only); returns broadcast arrays."""
+    if method not in METHODS:
+        raise ValueError(f"unknown preintegration method {method!r}; expected one of {METHODS}")
+    dtype = _float_dtype(gyro, acc, dt)
+    gyro = jnp.asarray(gyro, dtype)
+    acc = jnp.asarray(acc, dtype)
+    dt = jnp.asarray(dt, dtype)
+    for name, x in (("gyro", gyro), ("acc", acc)):
+        if x.ndim < 2 or x.shape[-1] != 3:
+            raise ValueError(
+                f"{name} must have shape (..., N, 3) (rad/s or m/s^2 per axis); got {x.shape}"
+            )
+    if gyro.shape[-2] == 0:
+        raise ValueError("gyro and acc must hold at least one sample (N >= 1)")
+    try:
+        shape = jnp.broadcast_shapes(gyro.shape, acc.shape)
+        dt_shape = shape[:-1] if dt.ndim else ()
+        if dt.ndim:
+            dt_shape = jnp.broadcast_shapes(shape[:-1], dt.shape)
+            if dt_shape != shape[:-1]:
+                raise ValueError
+    except ValueError:
+        raise ValueError(
+            f"shapes do not broadcast: gyro {gyro.shape}, acc {acc.shape}, dt {dt.shape} "
+            "(expected gyro, acc (..., N, 3) and dt a scalar or (..., N))"
+        ) from None
+    gyro = jnp.broadcast_to(gyro, shape)
+    acc = jnp.broadcast_to(acc, shape)
+    dt = jnp.broadcast_to(dt, shape[:-1])
+    biases = []
+    for name, b in (("gyro_bias", gyro_bias), ("acc_bias", acc_bias)):
+        if b is None:
+            biases.append(None)
+            continue
+        b = jnp.asarray(b, dtype)
+        if b.ndim < 1 or b.shape[-1] != 3:
+            raise ValueError(f"{name} must have shape (..., 3); got {b.shape}")
+        try:
+            jnp.broadcast_shapes(b.shape[:-1], shape[:-2])
+        except ValueError:
+            raise ValueError(
+                f"{name} of shape {b.shape} does not broadcast against the batch shape {shape[:-2]}"
+            ) from None
+        biases.append(b[..., None, :])
+    check_inputs(gyro, acc, dt, *[b for b in biases if b is not None])
+    return gyro, acc, dt, biases[0], biases[1]
+
+
+def check_inputs(gyro, acc, dt, *extra) -> None:
+    """Raises ``ValueError`` for NaN/inf in the inputs or dt <= 0 (concrete arrays only).
+
+    Traced values (inside ``jit``) are not inspected; see :func:`checked`.
+    """
+    named = [("gyro", gyro), ("acc", acc), ("dt", dt)] + [("bias", b) for b in extra]
+    for name, x in named:
+        if not _is_concrete(x):
+            continue
+        x = np.asarray(x)
+        bad = ~np.isfinite(x)
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"{name} contains {np.count_nonzero(bad)} non-finite value(s) (NaN or inf), "
+                f"first at index {idx}: {x[idx]}"
+            )
+    if _is_concrete(dt):
+        d = np.asarray(dt)
+        if (d <= 0).any():
+            idx = tuple(int(i) for i in np.argwhere(d <= 0)[0])
+            raise ValueError(
+                f"dt must be > 0 s (interval from sample k to k+1); first bad value {d[idx]} at "
+                f"index {idx}"
+            )
+
+
+def _traced_checks(gyro, acc, dt):
+    checkify.check(jnp.all(jnp.isfinite(gyro)), "gyro contains NaN or inf")
+    checkify.check(jnp.all(jnp.isfinite(acc)), "acc contains NaN or inf")
+    checkify.check(jnp.all(jnp.isfinite(dt)), "dt contains NaN or inf")
+    checkify.check(jnp.all(dt > 0), "dt must be > 0 s")
+
+
+def checked(fn: Callable, **static_kwargs) -> Callable:
+    """Jit-compiled ``fn(gyro, acc, dt, ...)`` whose value checks also run on device.
+
+    Example::
+
+        pi = checked(pidio_jax.pi_features, chunk=10, method="accurate")
+        feats = pi(gyro, acc, dt)   # raises ValueError if gyro has NaN, dt <= 0, ...
+
+    Args:
+      fn: ``preintegrate`` or ``pi_features`` (or any function of gyro, acc, dt, ...).
+      **static_kwargs: keyword arguments bound statically (method, chunk, ...).
+
+    Returns:
+      A function with the same positional arguments that raises ``ValueError`` naming the
+      problem when a check fails.
+    """
+
+    def body(gyro, acc, dt, *args):
+        _traced_checks(jnp.asarray(gyro), jnp.asarray(acc), jnp.asarray(dt))
+        return fn(gyro, acc, dt, *args, **static_kwargs)
+
+    compiled = jax.jit(checkify.checkify(body))
+
+    @functools.wraps(fn)
+    def wrapper(gyro, acc, dt, *args):
+        err, out = compiled(gyro, acc, dt, *args)
+        msg = err.get()
+        if msg is not None:
+            raise ValueError(msg.split(" (check failed at")[0])
+        return out
+
+    return wrapper
+
+
+# --------------------------------------------------------------------------------------------
+# Per-sample transition and composition (pure functions of one unbatched step; they broadcast)
+
+
+def identity(batch_shape=(), dtype=jnp.float32) -> Preintegration:
+    """The empty preintegration (dR = I, dv = dp = 0, dt = 0) with the given batch shape."""
+    return Preintegration(
+        delta_rot=jnp.broadcast_to(jnp.eye(3, dtype=dtype), tuple(batch_shape) + (3, 3)),
+        delta_vel=jnp.zeros(tuple(batch_shape) + (3,), dtype),
+        delta_pos=jnp.zeros(tuple(batch_shape) + (3,), dtype),
+        delta_t=jnp.zeros(tuple(batch_shape), dtype),
+    )
+
+
+def increment(gyro, acc, dt, method: str = "accurate") -> Preintegration:
+    """Preintegration of one sample held constant over ``dt`` (bias already removed).
+
+    Args:
+      gyro: (..., 3) rad/s. acc: (..., 3) m/s^2. dt: (...) s.
+      method: "accurate" (rate and specific force constant in the body frame: exact) or
+        "forster" (acceleration constant in the world frame: Gamma = I, Lambda = I/2).
+
+    Returns:
+      Preintegration with delta_rot = Exp(Theta), delta_vel = Gamma(Theta) a dt,
+      delta_pos = Lambda(Theta) a dt^2, delta_t = dt, Theta = gyro dt.
+    """
+    dt = jnp.asarray(dt, gyro.dtype)
+    theta = gyro * dt[..., None]
+    co = lie.rotation_coefficients(theta)
+    # Exp(Theta) = I + A K + B K^2, with K^2 = Theta Theta^T - theta^2 I.
+    rot = (
+        jnp.eye(3, dtype=gyro.dtype)
+        + co.a[..., None, None] * lie.hat(theta)
+        + co.b[..., None, None] * (theta[..., :, None] * theta[..., None, :]
+                                   - jnp.sum(theta * theta, -1)[..., None, None]
+                                   * jnp.eye(3, dtype=gyro.dtype))
+    )
+    if method == "forster":
+        dv = acc * dt[..., None]
+        dp = 0.5 * acc * (dt * dt)[..., None]
+    elif method == "accurate":
+        k_a = jnp.cross(theta, acc)  # K a
+        k2_a = jnp.cross(theta, k_a)  # K^2 a
+        dv = (acc + co.b[..., None] * k_a + co.c[..., None] * k2_a) * dt[..., None]
+        dp = (0.5 * acc + co.c[..., None] * k_a + co.d[..., None] * k2_a) * (dt * dt)[..., None]
+    else:
+        raise ValueError(f"unknown preintegration method {method!r}; expected one of {METHODS}")
+    return Preintegration(rot, dv, dp, dt)
+
+
+def _matvec(m, v):
+    return jnp.einsum("...ij,...j->...i", m, v)
+
+
+def compose(first: Preintegration, second: Preintegration) -> Preintegration:
+    """Exact composition of preintegrations over consecutive intervals [i, j] then [j, k].
+
+    .. math::
+        \\Delta R_{ik} = \\Delta R_{ij}\\Delta R_{jk},\\;
+        \\Delta v_{ik} = \\Delta v_{ij} + \\Delta R_{ij}\\Delta v_{jk},\\;
+        \\Delta p_{ik} = \\Delta p_{ij} + \\Delta v_{ij}\\Delta t_{jk} + \\Delta R_{ij}\\Delta p_{jk}
+    """
+    r1, v1, p1, t1 = first
+    r2, v2, p2, t2 = second
+    return Preintegration(
+        delta_rot=r1 @ r2,
+        delta_vel=v1 + _matvec(r1, v2),
+        delta_pos=p1 + v1 * t2[..., None] + _matvec(r1, p2),
+        delta_t=t1 + t2,
+    )
+
+
+def step(state: Preintegration, gyro, acc, dt, method: str = "accurate") -> Preintegration:
+    """One preintegration step: ``compose(state, increment(gyro, acc, dt, method))``.
+
+    Args:
+      state: Preintegration so far. gyro: (..., 3) rad/s, bias removed. acc: (..., 3) m/s^2,
+        bias removed. dt: (...) s. method: "accurate" or "forster".
+    """
+    return compose(state, increment(gyro, acc, dt, method))
+
+
+# --------------------------------------------------------------------------------------------
+# Composition over a sequence
+
+
+def _move_axis(tree, src, dst):
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, src, dst), tree)
+
+
+def _increments(gyro, acc, dt, method, gyro_bias, acc_bias) -> Preintegration:
+    if gyro_bias is not None:
+        gyro = gyro - gyro_bias
+    if acc_bias is not None:
+        acc = acc - acc_bias
+    return increment(gyro, acc, dt, method)
+
+
+def _scan(incs: Preintegration, cumulative: bool, unroll: int = 1):
+    """Sequential composition along the sample axis (the last batch axis of ``incs``)."""
+    n_batch = incs.delta_t.ndim - 1
+    xs = _move_axis(incs, n_batch, 0) if n_batch else incs
+    init = identity(xs.delta_t.shape[1:], xs.delta_t.dtype)
+
+    def body(carry, inc):
+        new = compose(carry, inc)
+        return new, (new if cumulative else None)
+
+    final, states = jax.lax.scan(body, init, xs, unroll=unroll)
+    if not cumulative:
+        return final
+    return _move_axis(states, 0, n_batch) if n_batch else states
+
+
+def _associative(incs: Preintegration, cumulative: bool):
+    axis = incs.delta_t.ndim - 1
+    states = jax.lax.associative_scan(compose, incs, axis=axis)
+    if cumulative:
+        return states
+    return jax.tree_util.tree_map(lambda x: jnp.take(x, -1, axis=axis), states)
+
+
+def preintegrate(
+    gyro: jax.typing.ArrayLike,
+    acc: jax.typing.ArrayLike,
+    dt: jax.typing.ArrayLike,
+    *,
+    method: str = "accurate",
+    gyro_bias: jax.typing.ArrayLike | None = None,
+    acc_bias: jax.typing.ArrayLike | None = None,
+    cumulative: bool = False,
+    algorithm: str = "scan",
+) -> Preintegration:
+    """Preintegrates IMU samples.
+
+    Args:
+      gyro: (..., N, 3) measured angular rate (rad/s).
+      acc: (..., N, 3) measured specific force (m/s^2, gravity included).
+      dt: scalar or (..., N) interval from sample k to sample k+1 (s), > 0.
+      method: "accurate" (Henawy et al., exact for body-frame constant inputs) or "forster".
+      gyro_bias: optional (..., 3) gyro bias (rad/s), subtracted from every sample.
+      acc_bias: optional (..., 3) accelerometer bias (m/s^2).
+      cumulative: if True, return every intermediate state, with a sample axis (..., N, ...):
+        entry k is the preintegration over samples 0..k (as pypose's IMUPreintegrator).
+      algorithm: "scan" (``jax.lax.scan``, sequential) or "associative"
+        (``jax.lax.associative_scan``, log-depth, for long sequences and accelerators).
+
+    Returns:
+      A :class:`Preintegration` with delta_rot (..., 3, 3), delta_vel (..., 3), delta_pos
+      (..., 3), delta_t (...) (or with an extra N axis before the last dims if cumulative).
+
+    Raises:
+      ValueError: unknown method or algorithm, bad shapes, and (for concrete inputs) NaN/inf
+        values or dt <= 0.
+    """
+    gyro, acc, dt, bg, ba = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
+    incs = _increments(gyro, acc, dt, method, bg, ba)
+    if algorithm == "scan":
+        return _scan(incs, cumulative)
+    if algorithm == "associative":
+        return _associative(incs, cumulative)
+    raise ValueError(f"unknown algorithm {algorithm!r}; expected 'scan' or 'associative'")
+
+
+def _sample(incs: Preintegration, i: int) -> Preintegration:
+    """Entry i of the sample axis (the last batch axis) of a Preintegration."""
+    r, v, p, t = incs
+    return Preintegration(r[..., i, :, :], v[..., i, :], p[..., i, :], t[..., i])
+
+
+def _fold_chunks(incs: Preintegration) -> Preintegration:
+    """Composes the increments along the last batch axis (the within-chunk sample axis)."""
+    n = incs.delta_t.shape[-1]
+    if n <= 32:  # short chunks: unrolled, so XLA fuses the whole chunk into one kernel
+        total = _sample(incs, 0)
+        for i in range(1, n):
+            total = compose(total, _sample(incs, i))
+        return total
+    return _scan(incs, cumulative=False)
+
+
+def pi_features(
+    gyro: jax.typing.ArrayLike,
+    acc: jax.typing.ArrayLike,
+    dt: jax.typing.ArrayLike,
+    *,
+    chunk: int = 10,
+    method: str = "accurate",
+) -> jax.Array:
+    """Preintegrated (PI) features of the paper: one 9-vector per chunk of samples.
+
+    The raw measurements are preintegrated (no bias, no gravity removal) over consecutive,
+    non-overlapping chunks of ``chunk`` samples.
+
+    Args:
+      gyro: (..., N, 3) rad/s. acc: (..., N, 3) m/s^2. dt: scalar or (..., N) s.
+      chunk: samples per feature; N must be a multiple of it.
+      method: "accurate" or "forster".
+
+    Returns:
+      (..., N // chunk, 9) features [Log(dR) (rad), dv (m/s), dp (m)] per chunk.
+    """
+    if not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise ValueError(f"chunk must be a positive integer; got {chunk!r}")
+    gyro, acc, dt, _, _ = _prepare(gyro, acc, dt, method)
+    n = gyro.shape[-2]
+    if n % chunk:
+        raise ValueError(
+            f"the number of samples N={n} is not divisible by chunk={chunk}; trim or pad the "
+            "sequence to a multiple of the chunk"
+        )
+    batch = gyro.shape[:-2]
+    shape = batch + (n // chunk, chunk)
+    incs = increment(gyro.reshape(shape + (3,)), acc.reshape(shape + (3,)), dt.reshape(shape),
+                     method)
+    pim = _fold_chunks(incs)
+    return jnp.concatenate([lie.so3_log(pim.delta_rot), pim.delta_vel, pim.delta_pos], axis=-1)
+
+
+def predict(state: NavState, pim: Preintegration, gravity=GRAVITY) -> NavState:
+    """Gravity-aware prediction of the state at j from the state at i and dR, dv, dp over [i, j].
+
+    .. math::
+        R_j = R_i \\Delta R,\\; v_j = v_i + g\\Delta t + R_i \\Delta v,\\;
+        p_j = p_i + v_i \\Delta t + \\tfrac12 g \\Delta t^2 + R_i \\Delta p
+
+    Args:
+      state: NavState at i (rot (..., 3, 3), vel (..., 3) m/s, pos (..., 3) m).
+      pim: Preintegration over [i, j].
+      gravity: (3,) world-frame gravity (m/s^2); default z-up standard gravity.
+    """
+    g = jnp.asarray(gravity, pim.delta_vel.dtype)
+    t = pim.delta_t[..., None]
+    return NavState(
+        rot=state.rot @ pim.delta_rot,
+        vel=state.vel + g * t + _matvec(state.rot, pim.delta_vel),
+        pos=state.pos + state.vel * t + 0.5 * g * t * t + _matvec(state.rot, pim.delta_pos),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Noise covariance and bias Jacobians (autodiff of the step function)
+
+
+def _perturb(state: Preintegration, delta) -> Preintegration:
+    """Right perturbation of the rotation, additive on velocity and position; delta (9,)."""
+    return Preintegration(
+        state.delta_rot @ lie.so3_exp(delta[:3]),
+        state.delta_vel + delta[3:6],
+        state.delta_pos + delta[6:9],
+        state.delta_t,
+    )
+
+
+def _error(nominal: Preintegration, other: Preintegration):
+    """First-order error vector [vee(dR^T dR'), dv' - dv, dp' - dp] (exact Jacobian at 0)."""
+    rot_err = lie.vee(jnp.swapaxes(nominal.delta_rot, -1, -2) @ other.delta_rot)
+    return jnp.concatenate(
+        [rot_err, other.delta_vel - nominal.delta_vel, other.delta_pos - nominal.delta_pos]
+    )
+
+
+def _covariance_single(gyro, acc, dt, gyro_noise_density, acc_noise_density, method):
+    dtype = gyro.dtype
+    zero9 = jnp.zeros(9, dtype)
+    zero6 = jnp.zeros(6, dtype)
+
+    def body(carry, sample):
+        state, cov = carry
+        w, a, h = sample
+        nominal = step(state, w, a, h, method)
+
+        def f(delta, eta):
+            return _error(nominal, step(_perturb(state, delta), w - eta[:3], a - eta[3:], h,
+                                        method))
+
+        jac_x, jac_n = jax.jacfwd(f, argnums=(0, 1))(zero9, zero6)
+        q = jnp.concatenate([jnp.broadcast_to(gyro_noise_density, (3,)),
+                             jnp.broadcast_to(acc_noise_density, (3,))]) / h
+        cov = jac_x @ cov @ jac_x.T + (jac_n * q) @ jac_n.T
+        return (nominal, cov), None
+
+    init = (identity((), dtype), jnp.zeros((9, 9), dtype))
+    (final, cov), _ = jax.lax.scan(body, init, (gyro, acc, dt))
+    return final, cov
+
+
+def preintegrate_covariance(
+    gyro, acc, dt, *, gyro_noise_density, acc_noise_density, method: str = "accurate",
+    gyro_bias=None, acc_bias=None,
+) -> tuple[Preintegration, jax.Array]:
+    """Preintegration and the 9x9 covariance of its error [rot, vel, pos].
+
+    The error is the right rotation perturbation dR_true = dR Exp(e_rot) and additive velocity
+    and position errors. Each step is linearised with autodiff Jacobians A (9x9, state) and
+    B (9x6, noise) and Sigma <- A Sigma A^T + B Q B^T, with Q = diag(sigma_g^2, sigma_a^2) / dt:
+    the noise densities are continuous-time variances per Hz, as GTSAM's
+    ``PreintegrationParams.gyroscopeCovariance`` / ``accelerometerCovariance`` (diagonal).
+
+    Args:
+      gyro, acc, dt: as in :func:`preintegrate`.
+      gyro_noise_density: scalar or (3,) sigma_g^2 in (rad/s)^2 / Hz.
+      acc_noise_density: scalar or (3,) sigma_a^2 in (m/s^2)^2 / Hz.
+      method, gyro_bias, acc_bias: as in :func:`preintegrate`.
+
+    Returns:
+      (Preintegration, covariance (..., 9, 9)).
+    """
+    gyro, acc, dt, bg, ba = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
+    if bg is not None:
+        gyro = gyro - bg
+    if ba is not None:
+        acc = acc - ba
+    qg = jnp.asarray(gyro_noise_density, gyro.dtype)
+    qa = jnp.asarray(acc_noise_density, gyro.dtype)
+    fn = functools.partial(_covariance_single, gyro_noise_density=qg, acc_noise_density=qa,
+                           method=method)
+    batch = gyro.shape[:-2]
+    flat = lambda x, k: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
+    pim, cov = jax.vmap(fn)(flat(gyro, 2), flat(acc, 2), flat(dt, 1))
+    unflat = lambda x: x.reshape(batch + x.shape[1:])  # noqa: E731
+    return jax.tree_util.tree_map(unflat, pim), unflat(cov)
+
+
+def bias_jacobians(gyro, acc, dt, *, method: str = "accurate", gyro_bias=None,
+                   acc_bias=None) -> tuple[Preintegration, BiasJacobians]:
+    """Preintegration and its first-order Jacobians with respect to the gyro and acc biases.
+
+    Args:
+      gyro, acc, dt, method: as in :func:`preintegrate`.
+      gyro_bias, acc_bias: (..., 3) linearisation point (default zero).
+
+    Returns:
+      (Preintegration at the given biases, BiasJacobians with (..., 3, 3) entries).
+    """
+    gyro, acc, dt, bg, ba = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
+    batch = gyro.shape[:-2]
+    dtype = gyro.dtype
+    bg = jnp.zeros(batch + (3,), dtype) if bg is None else jnp.broadcast_to(bg[..., 0, :],
+                                                                             batch + (3,))
+    ba = jnp.zeros(batch + (3,), dtype) if ba is None else jnp.broadcast_to(ba[..., 0, :],
+                                                                             batch + (3,))
+
+    def single(w, a, h, b_g, b_a):
+        def run(db):
+            incs = increment(w - (b_g + db[:3]), a - (b_a + db[3:]), h, method)
+            return _scan(incs, cumulative=False)
+
+        nominal = run(jnp.zeros(6, dtype))
+        jac = jax.jacfwd(lambda db: _error(nominal, run(db)))(jnp.zeros(6, dtype))
+        return nominal, BiasJacobians(jac[:3, :3], jac[3:6, :3], jac[3:6, 3:], jac[6:, :3],
+                                      jac[6:, 3:])
+
+    fn = single
+    for _ in batch:
+        fn = jax.vmap(fn)
+    return fn(gyro, acc, dt, bg, ba)
+
+
+def bias_correct(pim: Preintegration, jac: BiasJacobians, delta_gyro_bias,
+                 delta_acc_bias) -> Preintegration:
+    """First-order update of a preintegration for a bias change (Forster et al., eq. 44).
+
+    Args:
+      pim: Preintegration computed at biases b. jac: its BiasJacobians.
+      delta_gyro_bias, delta_acc_bias: (..., 3) change b_new - b.
+    """
+    dbg = jnp.asarray(delta_gyro_bias, pim.delta_vel.dtype)
+    dba = jnp.asarray(delta_acc_bias, pim.delta_vel.dtype)
+    return Preintegration(
+        delta_rot=pim.delta_rot @ lie.so3_exp(_matvec(jac.d_rot_d_gyro_bias, dbg)),
+        delta_vel=pim.delta_vel + _matvec(jac.d_vel_d_gyro_bias, dbg)
+        + _matvec(jac.d_vel_d_acc_bias, dba),
+        delta_pos=pim.delta_pos + _matvec(jac.d_pos_d_gyro_bias, dbg)
+        + _matvec(jac.d_pos_d_acc_bias, dba),
+        delta_t=pim.delta_t,
+    )
