@@ -45,6 +45,16 @@ def _coeffs(theta: np.ndarray):
     t = np.asarray(theta, dtype=np.float64)
     t2 = t * t
     small = t < _SMALL
+    if small.all():  # fast path (e.g. 1 kHz sub-steps): Taylor series only
+        t4 = t2 * t2
+        return (
+            1 - t2 / 6 + t4 / 120,
+            0.5 - t2 / 24 + t4 / 720,
+            1 / 6 - t2 / 120 + t4 / 5040,
+            1 / 24 - t2 / 720 + t4 / 40320,
+            1 / 12 + t2 / 720 + t4 / 30240,
+            t2,
+        )
     ts = np.where(small, 1.0, t)
     ts2 = ts * ts
     a = np.where(small, 1 - t2 / 6 + t2 * t2 / 120, np.sin(ts) / ts)
@@ -94,6 +104,31 @@ def so3_double_integral(phi: np.ndarray) -> np.ndarray:
     _, _, c, d, *_ = _coeffs(np.linalg.norm(phi, axis=-1))
     k = hat(phi)
     return 0.5 * np.eye(3) + c[..., None, None] * k + d[..., None, None] * (k @ k)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of (..., 3) arrays (faster than np.cross for large batches)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
+def apply_series(phi: np.ndarray, x: np.ndarray, kind: str) -> np.ndarray:
+    """Apply ``J_l(phi)``, ``J_l(phi)^-1`` or ``N(phi)`` to vectors x (..., 3) without matrices.
+
+    Uses M x = c0 x + c1 (phi x x) + c2 phi x (phi x x) with the series-safe coefficients.
+
+    Args:
+      phi: (..., 3) rotation vectors.
+      x: (..., 3) vectors.
+      kind: "jl" (left Jacobian), "jl_inv" (its inverse) or "n" (double integral N).
+    """
+    phi = np.asarray(phi, np.float64)
+    _, b, c, d, e, _ = _coeffs(np.linalg.norm(phi, axis=-1))
+    c0, c1, c2 = {"jl": (1.0, b, c), "jl_inv": (1.0, -0.5, e), "n": (0.5, c, d)}[kind]
+    px = cross(phi, x)
+    ppx = cross(phi, px)
+    return c0 * x + np.asarray(c1)[..., None] * px + np.asarray(c2)[..., None] * ppx
 
 
 def so3_log(r: np.ndarray) -> np.ndarray:

@@ -87,7 +87,10 @@ class ImuSequence:
             rot=self.rot[sl],
             pos=self.pos[sl],
             vel=None if self.vel is None else self.vel[sl],
-            meta=dict(self.meta),
+            meta={
+                k: (v[sl] if isinstance(v, np.ndarray) and v.shape[:1] == self.t.shape else v)
+                for k, v in self.meta.items()
+            },
         )
 
 

@@ -1,0 +1,40 @@
+"""IMU data: one sequence type, synthetic driving/handheld domains, KITTI raw and OxIOD readers,
+windowed datasets with relative-pose labels and PI features (see docs/CONTRACTS.md)."""
+
+from pidio_jax.data.config import SOURCES, get_data_config, load_splits
+from pidio_jax.data.readers import (
+    KITTI_NO_EXTRACT,
+    KITTI_ODOMETRY_TO_RAW,
+    OXIOD_HANDHELD_TEST,
+    list_oxiod_sequences,
+    load_kitti_odometry_sequence,
+    load_oxiod,
+    mercator_poses,
+    oxiod_specific_force,
+    read_kitti_raw_drive,
+    read_kitti_timestamps,
+    read_oxiod_sequence,
+)
+from pidio_jax.data.synthetic import (
+    DRIVING_NOISE,
+    HANDHELD_NOISE,
+    InternalTrajectory,
+    SensorNoise,
+    domain_statistics,
+    dynamic_acceleration,
+    generate_domain,
+    integrate_exact,
+    simulate_sequence,
+)
+from pidio_jax.data.types import DataFormatError, ImuSequence, Windows
+from pidio_jax.data.windows import batch_iterator, label_covariance, make_windows, split_validation
+
+__all__ = [
+    "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT", "KITTI_ODOMETRY_TO_RAW",
+    "OXIOD_HANDHELD_TEST", "SOURCES", "DataFormatError", "ImuSequence", "InternalTrajectory",
+    "SensorNoise", "Windows", "batch_iterator", "domain_statistics", "dynamic_acceleration",
+    "generate_domain", "get_data_config", "integrate_exact", "label_covariance",
+    "list_oxiod_sequences", "load_kitti_odometry_sequence", "load_oxiod", "load_splits",
+    "make_windows", "mercator_poses", "oxiod_specific_force", "read_kitti_raw_drive",
+    "read_kitti_timestamps", "read_oxiod_sequence", "simulate_sequence", "split_validation",
+]

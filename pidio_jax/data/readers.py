@@ -1,0 +1,410 @@
+"""Readers for the real datasets: KITTI raw (unsynced 100 Hz OXTS extract) and OxIOD.
+
+Every format problem raises :class:`~pidio_jax.data.types.DataFormatError` naming the file and
+(where one applies) the 1-based line: wrong column count, a non-number, NaN/inf, a truncated
+last line, a missing file or folder, timestamps that go backwards.
+"""
+
+from __future__ import annotations
+
+import datetime
+import glob
+import math
+import os
+import re
+import warnings
+
+import numpy as np
+
+from pidio_jax.data import _se3np as L
+from pidio_jax.data.types import DataFormatError, ImuSequence
+
+GRAVITY = 9.80665
+EARTH_RADIUS = 6378137.0  # m, as the KITTI devkit
+
+
+# --------------------------------------------------------------------------------------------
+# Generic strict text parsing
+# --------------------------------------------------------------------------------------------
+def _read_lines(path: str) -> tuple[list[str], bool]:
+    if not os.path.isfile(path):
+        raise DataFormatError(path, None, "file not found")
+    with open(path, "r", encoding="utf-8", errors="replace") as f:
+        text = f.read()
+    ends_with_newline = text.endswith("\n")
+    lines = text.split("\n")
+    if ends_with_newline:
+        lines = lines[:-1]
+    return lines, ends_with_newline
+
+
+def parse_numeric_table(path: str, ncols: int, sep: str | None) -> np.ndarray:
+    """Parse a headerless numeric text table strictly.
+
+    Args:
+      path: file path.
+      ncols: required number of values per line.
+      sep: separator (None = any whitespace).
+
+    Returns:
+      (rows, ncols) float64 array.
+
+    Raises:
+      DataFormatError: naming the file and line for a wrong column count (a short last line
+        without a final newline is reported as truncated), a non-number, NaN or inf, or an
+        empty file.
+    """
+    lines, ends_nl = _read_lines(path)
+    # strip trailing blank lines only
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise DataFormatError(path, None, "file is empty")
+    rows = np.empty((len(lines), ncols))
+    last = len(lines) - 1
+    for i, line in enumerate(lines):
+        parts = line.strip().split(sep)
+        if sep is not None:
+            parts = [p.strip() for p in parts]
+        if len(parts) != ncols:
+            if i == last and not ends_nl and len(parts) < ncols:
+                raise DataFormatError(
+                    path, i + 1, f"truncated last line: {len(parts)} of {ncols} values"
+                )
+            raise DataFormatError(path, i + 1, f"expected {ncols} values, found {len(parts)}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            bad = next(p for p in parts if not _is_float(p))
+            raise DataFormatError(path, i + 1, f"not a number: {bad!r}") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise DataFormatError(path, i + 1, "NaN or infinite value")
+        rows[i] = vals
+    return rows
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+# --------------------------------------------------------------------------------------------
+# KITTI raw
+# --------------------------------------------------------------------------------------------
+# KITTI odometry sequence -> (date, drive, first frame, last frame) from the odometry devkit
+# readme. Frames are indices of the 10 Hz *synced* raw drive (inclusive range).
+KITTI_ODOMETRY_TO_RAW = {
+    "00": ("2011_10_03", "0027", 0, 4540),
+    "01": ("2011_10_03", "0042", 0, 1100),
+    "02": ("2011_10_03", "0034", 0, 4660),
+    "03": ("2011_09_26", "0067", 0, 800),
+    "04": ("2011_09_30", "0016", 0, 270),
+    "05": ("2011_09_30", "0018", 0, 2760),
+    "06": ("2011_09_30", "0020", 0, 1100),
+    "07": ("2011_09_30", "0027", 0, 1100),
+    "08": ("2011_09_30", "0028", 1100, 5170),
+    "09": ("2011_09_30", "0033", 0, 1590),
+    "10": ("2011_09_30", "0034", 0, 1200),
+}
+KITTI_NO_EXTRACT = ("03",)  # 2011_09_26_drive_0067 was never released as an unsynced extract
+
+_TS_RE = re.compile(r"^(\d{4})-(\d{2})-(\d{2}) (\d{2}):(\d{2}):(\d{2})(?:\.(\d{1,9}))?$")
+
+
+def read_kitti_timestamps(path: str) -> np.ndarray:
+    """Parse a KITTI ``timestamps.txt`` (``YYYY-MM-DD HH:MM:SS.nnnnnnnnn`` per line).
+
+    Returns:
+      (N,) float64 seconds since the Unix epoch (UTC assumed).
+    """
+    lines, ends_nl = _read_lines(path)
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise DataFormatError(path, None, "file is empty")
+    out = np.empty(len(lines))
+    epoch = datetime.datetime(1970, 1, 1)
+    for i, line in enumerate(lines):
+        m = _TS_RE.match(line.strip())
+        if not m:
+            what = "truncated last line" if (i == len(lines) - 1 and not ends_nl) else "malformed timestamp"
+            raise DataFormatError(path, i + 1, f"{what}: {line.strip()!r}")
+        y, mo, d, hh, mm, ss, frac = m.groups()
+        try:
+            dt = datetime.datetime(int(y), int(mo), int(d), int(hh), int(mm), int(ss))
+        except ValueError as e:
+            raise DataFormatError(path, i + 1, f"invalid date/time {line.strip()!r}: {e}") from None
+        frac = (frac or "0").ljust(9, "0")
+        if i == len(lines) - 1 and not ends_nl and m.group(7) is not None and len(m.group(7)) < 9:
+            raise DataFormatError(path, i + 1, f"truncated last line: {line.strip()!r}")
+        out[i] = (dt - epoch).total_seconds() + int(frac) * 1e-9
+    return out
+
+
+def mercator_poses(lat, lon, alt, roll, pitch, yaw, scale: float | None = None):
+    """KITTI devkit pose from OXTS values (degrees for lat/lon, metres, radians for angles).
+
+    ``scale = cos(lat0 * pi / 180)`` from the first latitude unless given;
+    ``x = scale * er * lon * pi / 180``, ``y = scale * er * log(tan((90 + lat) * pi / 360))``,
+    ``z = alt``; ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    Returns:
+      (rot (N, 3, 3), pos (N, 3), scale).
+    """
+    lat, lon, alt = (np.asarray(a, np.float64) for a in (lat, lon, alt))
+    if scale is None:
+        scale = math.cos(lat[0] * math.pi / 180.0)
+    x = scale * EARTH_RADIUS * lon * math.pi / 180.0
+    y = scale * EARTH_RADIUS * np.log(np.tan((90.0 + lat) * math.pi / 360.0))
+    pos = np.stack([x, y, alt], -1)
+    return L.euler_zyx_to_matrix(roll, pitch, yaw), pos, scale
+
+
+def read_kitti_raw_drive(
+    drive_dir: str,
+    *,
+    gap_threshold: float = 0.1,
+    name: str | None = None,
+    time_range: tuple[float, float] | None = None,
+) -> list[ImuSequence]:
+    """Read one unsynced KITTI raw drive (``<date>_drive_<NNNN>_extract``) at 100 Hz.
+
+    Layout: ``<drive_dir>/oxts/timestamps.txt`` and ``<drive_dir>/oxts/data/%010d.txt`` with 30
+    space-separated values (lat lon alt roll pitch yaw vn ve vf vl vu ax ay az af al au wx wy wz
+    wf wl wu pos_accuracy vel_accuracy navstat numsats posmode velmode orimode).
+
+    IMU: gyro = (wx, wy, wz) rad/s, acc = (ax, ay, az) m/s^2 (vehicle body frame x forward,
+    y left, z up; specific force including gravity). Truth: Mercator pose (see
+    :func:`mercator_poses`) with the scale from the drive's first latitude, position relative to
+    the first sample; velocity (ve, vn, vu) in the same east-north-up axes.
+
+    Timestamps: duplicates (dt == 0) are dropped with a warning naming the file and line;
+    a timestamp going backwards raises; a gap larger than ``gap_threshold`` seconds splits the
+    drive into parts (named ``<name>_part<k>``) with a warning naming the file.
+
+    Args:
+      drive_dir: path of the ``*_extract`` folder.
+      gap_threshold: split threshold in seconds.
+      name: base sequence name (default: the folder name).
+      time_range: optional (t_start, t_end) in Unix seconds; only samples inside are kept.
+
+    Returns:
+      List of ImuSequence (one per gap-free part), ``t`` relative to the drive's first
+      timestamp (``meta['t0_unix']``).
+    """
+    oxts = os.path.join(drive_dir, "oxts")
+    data_dir = os.path.join(oxts, "data")
+    ts_path = os.path.join(oxts, "timestamps.txt")
+    if not os.path.isdir(drive_dir):
+        raise DataFormatError(drive_dir, None, "KITTI drive folder not found")
+    if not os.path.isdir(data_dir):
+        raise DataFormatError(data_dir, None, "OXTS data folder not found")
+    t = read_kitti_timestamps(ts_path)
+    n = t.shape[0]
+    vals = np.empty((n, 30))
+    for i in range(n):
+        vals[i] = parse_numeric_table(os.path.join(data_dir, f"{i:010d}.txt"), 30, None)[0]
+    name = name or os.path.basename(os.path.normpath(drive_dir))
+    dt = np.diff(t)
+    back = np.nonzero(dt < 0)[0]
+    if back.size:
+        i = int(back[0]) + 1
+        raise DataFormatError(
+            ts_path, i + 1, f"timestamp goes backwards ({t[i]:.9f} after {t[i - 1]:.9f})"
+        )
+    keep = np.ones(n, bool)
+    dup = np.nonzero(dt == 0)[0] + 1
+    if dup.size:
+        keep[dup] = False
+        warnings.warn(
+            f"{ts_path}: {dup.size} duplicate timestamp(s) dropped (first at line {dup[0] + 1})"
+        )
+    if time_range is not None:
+        keep &= (t >= time_range[0] - 1e-6) & (t <= time_range[1] + 1e-6)
+    idx = np.nonzero(keep)[0]
+    if idx.size < 2:
+        raise DataFormatError(ts_path, None, "fewer than 2 usable samples")
+    t0 = t[0]
+    v = vals[idx]
+    rot, pos, scale = mercator_poses(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 5])
+    pos = pos - pos[0]
+    vel = np.stack([v[:, 7], v[:, 6], v[:, 10]], -1)
+    tt = t[idx] - t0
+    gaps = np.nonzero(np.diff(tt) > gap_threshold)[0]
+    if gaps.size:
+        warnings.warn(
+            f"{ts_path}: {gaps.size} timestamp gap(s) over {gap_threshold} s "
+            f"(first after line {idx[gaps[0]] + 1}); splitting {name} into {gaps.size + 1} parts"
+        )
+    bounds = np.concatenate([[0], gaps + 1, [idx.size]])
+    files = [ts_path, data_dir]
+    seqs = []
+    for k in range(bounds.size - 1):
+        a, b = bounds[k], bounds[k + 1]
+        if b - a < 2:
+            continue
+        seqs.append(
+            ImuSequence(
+                name=name if gaps.size == 0 else f"{name}_part{k}",
+                t=tt[a:b],
+                gyro=v[a:b, 17:20].copy(),
+                acc=v[a:b, 11:14].copy(),
+                rot=rot[a:b],
+                pos=pos[a:b],
+                vel=vel[a:b],
+                meta={
+                    "domain": "driving",
+                    "source": "kitti_raw",
+                    "rate_hz": 100.0,
+                    "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"},
+                    "files": files,
+                    "t0_unix": float(t0),
+                    "mercator_scale": float(scale),
+                    "first_line": int(idx[a] + 1),
+                },
+            )
+        )
+    return seqs
+
+
+def load_kitti_odometry_sequence(root: str, seq: str, *, gap_threshold: float = 0.1) -> list[ImuSequence]:
+    """Read the 100 Hz extract covering a KITTI odometry sequence (00-10, not 03).
+
+    The odometry frame range [first, last] is given in 10 Hz synced frames. It is mapped to the
+    100 Hz extract by timestamp: if ``<root>/<date>/<date>_drive_<NNNN>_sync/oxts/timestamps.txt``
+    exists, the synced timestamps of frames ``first`` and ``last`` bound the extract samples
+    kept; otherwise frame k is taken at ``t0_extract + k / 10`` s (the synced frames are the
+    10 Hz Velodyne sweeps, which start with the extract; error <= one frame) and a warning says
+    so.
+
+    Args:
+      root: KITTI raw root holding the ``<date>`` folders.
+      seq: odometry sequence id "00" ... "10".
+      gap_threshold: see :func:`read_kitti_raw_drive`.
+
+    Raises:
+      ValueError: for an unknown id, or for "03", whose raw drive has no extract release.
+    """
+    seq = f"{int(seq):02d}"
+    if seq not in KITTI_ODOMETRY_TO_RAW:
+        raise ValueError(f"unknown KITTI odometry sequence {seq!r}; expected 00-10")
+    date, drive, first, last = KITTI_ODOMETRY_TO_RAW[seq]
+    if seq in KITTI_NO_EXTRACT:
+        raise ValueError(
+            f"KITTI odometry sequence {seq} ({date}_drive_{drive}) has no unsynced "
+            "'_extract' release with 100 Hz OXTS data; it cannot be used"
+        )
+    extract = os.path.join(root, date, f"{date}_drive_{drive}_extract")
+    sync_ts = os.path.join(root, date, f"{date}_drive_{drive}_sync", "oxts", "timestamps.txt")
+    if os.path.isfile(sync_ts):
+        ts = read_kitti_timestamps(sync_ts)
+        if last >= ts.size:
+            raise DataFormatError(sync_ts, None, f"has {ts.size} frames; sequence {seq} needs frame {last}")
+        t_range = (ts[first], ts[last])
+    else:
+        t0 = read_kitti_timestamps(os.path.join(extract, "oxts", "timestamps.txt"))[0]
+        warnings.warn(
+            f"{sync_ts} not found: mapping odometry frames {first}-{last} of sequence {seq} to "
+            "the extract as t0 + frame / 10 s"
+        )
+        t_range = (t0 + first / 10.0, t0 + last / 10.0)
+    seqs = read_kitti_raw_drive(extract, gap_threshold=gap_threshold, name=f"kitti_{seq}", time_range=t_range)
+    for s in seqs:
+        s.meta.update({"odometry_sequence": seq, "frames": (first, last)})
+    return seqs
+
+
+# --------------------------------------------------------------------------------------------
+# OxIOD
+# --------------------------------------------------------------------------------------------
+OXIOD_HANDHELD_TEST = (("data1", 2), ("data1", 5), ("data1", 6), ("data3", 1), ("data4", 1),
+                       ("data4", 3), ("data5", 1))
+
+
+def oxiod_specific_force(gravity_g: np.ndarray, user_acc_g: np.ndarray) -> np.ndarray:
+    """Specific force (m/s^2) from iOS CoreMotion gravity and userAcceleration (both in g).
+
+    CoreMotion reports gravity pointing down in the device frame (a phone lying flat, screen
+    up: gravity = (0, 0, -1) g) and userAcceleration with the same sign, so the accelerometer's
+    specific force is ``-(gravity + userAcceleration) * 9.80665`` (+9.8 m/s^2 along +z when
+    flat and still).
+    """
+    return -(np.asarray(gravity_g) + np.asarray(user_acc_g)) * GRAVITY
+
+
+def read_oxiod_sequence(imu_path: str, vi_path: str, *, name: str | None = None, domain: str = "handheld") -> ImuSequence:
+    """Read one OxIOD synchronised pair ``syn/imu<j>.csv`` + ``syn/vi<j>.csv``.
+
+    imu (16 columns, no header): time, attitude roll pitch yaw, rotation rate xyz (rad/s),
+    gravity xyz (g), user acceleration xyz (g), magnetic field xyz (uT).
+    vi (9 columns): time, header, translation xyz (m), rotation quaternion x y z w.
+
+    The syn timestamps are unreliable, so ``t = arange(N) / 100``. If the two files differ in
+    length the common prefix is used (warning naming both files).
+
+    Returns:
+      ImuSequence with gyro = rotation rate, acc = :func:`oxiod_specific_force`, rot from the
+      Vicon quaternion (world-from-body), pos = Vicon translation, vel None.
+    """
+    imu = parse_numeric_table(imu_path, 16, ",")
+    vi = parse_numeric_table(vi_path, 9, ",")
+    n = min(imu.shape[0], vi.shape[0])
+    if imu.shape[0] != vi.shape[0]:
+        warnings.warn(f"{imu_path} has {imu.shape[0]} rows but {vi_path} has {vi.shape[0]}; using {n}")
+    imu, vi = imu[:n], vi[:n]
+    return ImuSequence(
+        name=name or os.path.splitext(imu_path)[0],
+        t=np.arange(n) / 100.0,
+        gyro=imu[:, 4:7].copy(),
+        acc=oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]),
+        rot=L.quat_xyzw_to_matrix(vi[:, 5:9]),
+        pos=vi[:, 2:5].copy(),
+        vel=None,
+        meta={
+            "domain": domain,
+            "source": "oxiod",
+            "rate_hz": 100.0,
+            "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m"},
+            "files": [imu_path, vi_path],
+        },
+    )
+
+
+def list_oxiod_sequences(root: str, domain: str = "handheld") -> list[tuple[str, int]]:
+    """(data folder, sequence number) pairs found under ``<root>/<domain>/data*/syn/imu*.csv``."""
+    base = os.path.join(root, domain)
+    if not os.path.isdir(base):
+        raise DataFormatError(base, None, "OxIOD domain folder not found")
+    out = []
+    for path in glob.glob(os.path.join(base, "data*", "syn", "imu*.csv")):
+        m = re.search(r"(data\d+)[/\\]syn[/\\]imu(\d+)\.csv$", path)
+        if m:
+            out.append((m.group(1), int(m.group(2))))
+    if not out:
+        raise DataFormatError(base, None, "no data*/syn/imu*.csv files found")
+    return sorted(out, key=lambda x: (int(x[0][4:]), x[1]))
+
+
+def load_oxiod(root: str, items, domain: str = "handheld") -> list[ImuSequence]:
+    """Read the given (data folder, sequence number) pairs of an OxIOD domain.
+
+    Raises:
+      DataFormatError: naming a missing folder or file.
+    """
+    out = []
+    for folder, j in items:
+        syn = os.path.join(root, domain, folder, "syn")
+        if not os.path.isdir(syn):
+            raise DataFormatError(syn, None, "OxIOD syn folder not found")
+        out.append(
+            read_oxiod_sequence(
+                os.path.join(syn, f"imu{j}.csv"),
+                os.path.join(syn, f"vi{j}.csv"),
+                name=f"{domain}/{folder}/imu{j}",
+                domain=domain,
+            )
+        )
+    return out

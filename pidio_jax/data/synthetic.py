@@ -1,0 +1,651 @@
+"""Deterministic synthetic motion domains with exact continuous-time ground truth.
+
+Two domains mimic the paper's datasets:
+
+* ``driving`` (KITTI-like): a car with speed 0-25 m/s and stops, longitudinal acceleration and
+  braking up to about +-3.4 m/s^2, turns and roundabouts with yaw rates up to about 0.5 rad/s
+  (lateral acceleration softly limited to ~3.2 m/s^2), road grade, road vibration and small
+  pitch/roll from the suspension. Sequences ``drive_00`` ... ``drive_10`` (no 03) have the
+  durations of KITTI odometry 00-10; test = 05, 07, 10 (about 1734 s train, 506 s test).
+* ``handheld`` (OxIOD-like): a pedestrian carrying a phone, walking 0.5-1.8 m/s with
+  step-frequency oscillation (f_step = 1.4 + 0.4 v Hz, about 2 Hz), lateral sway at half the
+  step frequency, turns (including on the spot), pauses and changes of hand orientation.
+  24 sequences named as OxIOD's handheld folders (``handheld/data<k>/imu<j>``); the paper's
+  test split (data1: 2, 5, 6; data3: 1; data4: 1, 3; data5: 1) has 1800 s, the rest 7000 s.
+
+How the truth is made (continuous time):
+  1. A smooth design trajectory (world-from-body rotation R_d and world velocity v_d) is
+     evaluated on a 1 kHz grid t_j = j * 1 ms.
+  2. For each 1 ms sub-step a constant body rate w_j and constant body specific force f_j are
+     chosen so that exact integration reproduces R_d and v_d at the grid points:
+     ``w_j = so3_log(R_j^T R_{j+1}) / h`` and
+     ``f_j = J_l(w_j h)^-1 R_j^T (v_{j+1} - v_j - g h) / h``.
+  3. The truth is the exact solution of the IMU kinematics with these piecewise-constant
+     inputs: ``R_{j+1} = R_j exp(w_j h)``, ``v_{j+1} = v_j + g h + h R_j J_l(w_j h) f_j``,
+     ``p_{j+1} = p_j + v_j h + g h^2 / 2 + h^2 R_j N(w_j h) f_j`` with
+     ``N(phi) = sum_n phi^n / (n+2)!`` (the closed form of the 5x5 matrix exponential of
+     [[w^, f, 0], [0, 0, 1], [0, 0, 0]] h).
+  4. The 100 Hz IMU is point-sampled from the sub-step inputs (sample k = sub-step 10 k), and
+     the truth is sampled at the same instants. Between two 100 Hz samples both the body rate
+     and the specific force vary (in body and in world frame), so neither Forster's
+     (constant world acceleration) nor the accurate (constant body acceleration) assumption
+     holds exactly, as in real data.
+
+"Dynamic acceleration" (used by the statistics, the tests and ``experiments/describe_data``) is
+the norm of the world-frame acceleration of the body excluding gravity, ``|| dv/dt ||`` (m/s^2),
+estimated from the ground-truth velocity at the IMU rate by central differences (or from the
+position by second differences when a sequence has no velocity); see
+:func:`dynamic_acceleration`.
+
+Generation is vectorised numpy (Python loops run only over motion events, a few hundred per
+sequence); the full size of both domains takes a few seconds and is cached on disk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+from typing import Sequence
+
+import numpy as np
+
+from pidio_jax.data import _cache
+from pidio_jax.data import _se3np as L
+from pidio_jax.data.types import ImuSequence
+
+log = logging.getLogger(__name__)
+
+GRAVITY = 9.80665
+G_WORLD = np.array([0.0, 0.0, -GRAVITY])
+IMU_RATE_HZ = 100
+INTERNAL_RATE_HZ = 1000
+SUBSTEPS = INTERNAL_RATE_HZ // IMU_RATE_HZ
+_VERSION = 1  # bump when the generator changes (invalidates caches)
+
+
+# --------------------------------------------------------------------------------------------
+# Sensor model
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class SensorNoise:
+    """IMU error model (continuous-time parameters, SI units).
+
+    The measurement at sample k (interval dt) is
+    ``y_k = x_k + b_k + n_k``, ``n_k ~ N(0, density^2 / dt)``,
+    ``b_k = b_0 + sum_{i<k} u_i``, ``u_i ~ N(0, rw^2 dt)``, ``b_0 ~ N(0, bias_sigma^2)``,
+    independently per axis for gyro and accelerometer.
+
+    Attributes:
+      gyro_noise_density: rad/s/sqrt(Hz) (angular random walk).
+      acc_noise_density: m/s^2/sqrt(Hz) (velocity random walk).
+      gyro_bias_sigma: rad/s, std of the constant turn-on bias.
+      acc_bias_sigma: m/s^2, std of the constant turn-on bias.
+      gyro_bias_rw: rad/s^2/sqrt(Hz), bias random walk.
+      acc_bias_rw: m/s^3/sqrt(Hz), bias random walk.
+    """
+
+    gyro_noise_density: float = 0.0
+    acc_noise_density: float = 0.0
+    gyro_bias_sigma: float = 0.0
+    acc_bias_sigma: float = 0.0
+    gyro_bias_rw: float = 0.0
+    acc_bias_rw: float = 0.0
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# Navigation-grade GNSS/INS (OXTS RT3000 class, the unit of KITTI). OXTS RT3000 v2/v3
+# datasheets list gyro bias instability ~2 deg/h and angular random walk ~0.2 deg/sqrt(h),
+# accelerometer bias stability ~2-5 ug and velocity random walk ~0.005 m/s/sqrt(h) for the
+# bare sensor; the 100 Hz outputs of a car-mounted unit are much noisier than that because of
+# engine and road vibration, so the white-noise terms below are those of a vibrating
+# installation (~0.0006 rad/s and ~0.02 m/s^2 per 100 Hz sample), and the biases are those of
+# the datasheet rounded up.
+#   gyro  ARW 0.2 deg/sqrt(h) = 5.8e-5 rad/s/sqrt(Hz)  (used: 6e-5)
+#   gyro  turn-on bias ~10 deg/h residual             = 5e-5 rad/s
+#   gyro  bias random walk                            = 1e-6 rad/s^2/sqrt(Hz)
+#   acc   noise (vibration)                           = 2e-3 m/s^2/sqrt(Hz)
+#   acc   turn-on bias ~1 mg residual                 = 1e-2 m/s^2
+#   acc   bias random walk                            = 1e-5 m/s^3/sqrt(Hz)
+DRIVING_NOISE = SensorNoise(
+    gyro_noise_density=6e-5,
+    acc_noise_density=2e-3,
+    gyro_bias_sigma=5e-5,
+    acc_bias_sigma=1e-2,
+    gyro_bias_rw=1e-6,
+    acc_bias_rw=1e-5,
+)
+
+# Smartphone MEMS (Bosch BMI160 / TDK ICM-20600 class, as in the iPhones of OxIOD).
+# BMI160 datasheet: gyro output noise 0.007 deg/s/sqrt(Hz) (1.2e-4 rad/s/sqrt(Hz)), zero-rate
+# offset +-3 deg/s before calibration; accelerometer noise density 180 ug/sqrt(Hz)
+# (1.8e-3 m/s^2/sqrt(Hz)), zero-g offset +-40 mg. ICM-20600: 0.004 deg/s/sqrt(Hz) and
+# 100 ug/sqrt(Hz). Phone OS outputs are factory/online calibrated, so the turn-on biases below
+# are residuals after calibration (0.3 deg/s, 5 mg); the bias random walks are typical values
+# for such parts (as in VIO configurations for phone IMUs).
+HANDHELD_NOISE = SensorNoise(
+    gyro_noise_density=1.2e-4,
+    acc_noise_density=1.8e-3,
+    gyro_bias_sigma=5e-3,
+    acc_bias_sigma=5e-2,
+    gyro_bias_rw=2e-5,
+    acc_bias_rw=3e-4,
+)
+
+DEFAULT_NOISE = {"driving": DRIVING_NOISE, "handheld": HANDHELD_NOISE}
+
+
+def apply_sensor_noise(
+    gyro: np.ndarray, acc: np.ndarray, dt: float, noise: SensorNoise, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Add white noise, turn-on bias and bias random walk to noise-free samples.
+
+    Args:
+      gyro: (N, 3) true body rate, rad/s.
+      acc: (N, 3) true specific force, m/s^2.
+      dt: sample interval, s.
+      noise: error model.
+      rng: random generator (consumed in a fixed order, so results are deterministic).
+
+    Returns:
+      (gyro_meas (N, 3), acc_meas (N, 3), {"gyro_bias": (N, 3), "acc_bias": (N, 3)}).
+    """
+    n = gyro.shape[0]
+    out, biases = [], {}
+    for name, x, dens, b0s, rw in (
+        ("gyro", gyro, noise.gyro_noise_density, noise.gyro_bias_sigma, noise.gyro_bias_rw),
+        ("acc", acc, noise.acc_noise_density, noise.acc_bias_sigma, noise.acc_bias_rw),
+    ):
+        b0 = rng.normal(0.0, 1.0, 3) * b0s
+        walk = np.cumsum(rng.normal(0.0, 1.0, (n, 3)) * (rw * np.sqrt(dt)), axis=0)
+        walk = np.concatenate([np.zeros((1, 3)), walk[:-1]], axis=0)
+        bias = b0 + walk
+        white = rng.normal(0.0, 1.0, (n, 3)) * (dens / np.sqrt(dt))
+        out.append(x + bias + white)
+        biases[f"{name}_bias"] = bias
+    return out[0], out[1], biases
+
+
+# --------------------------------------------------------------------------------------------
+# Exact integration of piecewise-constant body rate and specific force
+# --------------------------------------------------------------------------------------------
+def _cumprod_rot(step: np.ndarray) -> np.ndarray:
+    """Prefix products P_j = A_0 A_1 ... A_{j-1} (P_0 = I) by a log-depth parallel scan."""
+    m = step.shape[0]
+    pre = step.copy()
+    shift = 1
+    while shift < m:
+        pre[shift:] = pre[:-shift] @ pre[shift:]
+        shift *= 2
+    return np.concatenate([np.eye(3)[None], pre], axis=0)
+
+
+def integrate_exact(
+    rot0: np.ndarray,
+    vel0: np.ndarray,
+    pos0: np.ndarray,
+    gyro: np.ndarray,
+    acc: np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Integrate IMU kinematics exactly, holding body rate and specific force constant per step.
+
+    Args:
+      rot0: (3, 3) initial world-from-body rotation.
+      vel0: (3,) initial world velocity, m/s.
+      pos0: (3,) initial world position, m.
+      gyro: (M, 3) body rate per step, rad/s.
+      acc: (M, 3) body specific force per step, m/s^2.
+      dt: step length, s.
+
+    Returns:
+      rot (M+1, 3, 3), vel (M+1, 3), pos (M+1, 3) at the step boundaries.
+    """
+    phi = np.asarray(gyro, np.float64) * dt
+    rot = np.einsum("ij,njk->nik", rot0, _cumprod_rot(L.so3_exp(phi)))
+    dv_body = dt * np.einsum("nij,nj->ni", L.so3_left_jacobian(phi), acc)
+    dp_body = dt * dt * np.einsum("nij,nj->ni", L.so3_double_integral(phi), acc)
+    dv = np.einsum("nij,nj->ni", rot[:-1], dv_body) + G_WORLD * dt
+    vel = np.concatenate([vel0[None], vel0 + np.cumsum(dv, axis=0)], axis=0)
+    dp = vel[:-1] * dt + 0.5 * G_WORLD * dt * dt + np.einsum("nij,nj->ni", rot[:-1], dp_body)
+    pos = np.concatenate([pos0[None], pos0 + np.cumsum(dp, axis=0)], axis=0)
+    return rot, vel, pos
+
+
+@dataclasses.dataclass(frozen=True)
+class InternalTrajectory:
+    """The 1 kHz inputs and exact truth a synthetic sequence was sampled from.
+
+    Attributes:
+      dt: sub-step length (0.001 s).
+      gyro: (M, 3) body rate held over each sub-step, rad/s.
+      acc: (M, 3) body specific force held over each sub-step, m/s^2.
+      rot: (M+1, 3, 3), vel (M+1, 3), pos (M+1, 3): truth at the sub-step boundaries.
+    """
+
+    dt: float
+    gyro: np.ndarray
+    acc: np.ndarray
+    rot: np.ndarray
+    vel: np.ndarray
+    pos: np.ndarray
+
+
+def _truth_from_design(rot_d: np.ndarray, vel_d: np.ndarray, h: float) -> InternalTrajectory:
+    """Piecewise-constant inputs reproducing a design (R_d, v_d) on the grid, and exact truth."""
+    rt = np.swapaxes(rot_d[:-1], -1, -2)
+    phi = L.so3_log(rt @ rot_d[1:])
+    gyro = phi / h
+    dv_world = vel_d[1:] - vel_d[:-1] - G_WORLD * h
+    acc = L.apply_series(phi, (rt @ dv_world[..., None])[..., 0], "jl_inv") / h
+    dp_body = h * h * L.apply_series(phi, acc, "n")
+    dp = vel_d[:-1] * h + 0.5 * G_WORLD * h * h + (rot_d[:-1] @ dp_body[..., None])[..., 0]
+    pos = np.concatenate([np.zeros((1, 3)), np.cumsum(dp, axis=0)], axis=0)
+    return InternalTrajectory(h, gyro, acc, rot_d, vel_d, pos)
+
+
+# --------------------------------------------------------------------------------------------
+# Smooth profile helpers
+# --------------------------------------------------------------------------------------------
+def _smootherstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * x * (x * (6 * x - 15) + 10)
+
+
+def _ramp_profile(t: np.ndarray, starts, durations, values) -> np.ndarray:
+    """Hold-and-ramp profile: transition k goes values[k] -> values[k+1] over
+    [starts[k], starts[k] + durations[k]] with a quintic smootherstep (C2), holding between.
+    """
+    starts = np.asarray(starts, np.float64)
+    durations = np.asarray(durations, np.float64)
+    values = np.asarray(values, np.float64)
+    if starts.size == 0:
+        return np.full_like(t, values[0])
+    k = np.searchsorted(starts, t, side="right") - 1
+    kc = np.clip(k, 0, None)
+    frac = np.where(k >= 0, (t - starts[kc]) / durations[kc], 0.0)
+    return values[kc] + (values[kc + 1] - values[kc]) * _smootherstep(frac) * (k >= 0)
+
+
+def _events(rng, total, first_hold, pick):
+    """Build (starts, durations, values) by calling ``pick(value) -> (new, ramp, hold)``."""
+    starts, durs, vals = [], [], [pick.initial]
+    t = first_hold
+    while t < total:
+        new, ramp, hold = pick(vals[-1])
+        starts.append(t)
+        durs.append(max(ramp, 1e-3))
+        vals.append(new)
+        t += ramp + hold
+    return np.array(starts), np.array(durs), np.array(vals)
+
+
+class _Picker:
+    def __init__(self, initial, fn):
+        self.initial = initial
+        self.fn = fn
+
+    def __call__(self, v):
+        return self.fn(v)
+
+
+def _sinusoids(rng, t, n, fmin, fmax, amp_fn):
+    """Sum of n sinusoids with random frequencies/phases; amplitude amp_fn(f) each."""
+    f = rng.uniform(fmin, fmax, n)
+    ph = rng.uniform(0, 2 * np.pi, n)
+    a = amp_fn(f)
+    return np.sum(a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None]), axis=0)
+
+
+# --------------------------------------------------------------------------------------------
+# Domain designs: return (R_d (M+1, 3, 3), v_d (M+1, 3)) on the 1 kHz grid
+# --------------------------------------------------------------------------------------------
+def _design_driving(rng: np.random.Generator, t: np.ndarray):
+    total = t[-1]
+    h = t[1] - t[0]
+
+    def speed_pick(v):
+        if v > 0 and rng.random() < 0.22:
+            target = 0.0
+        else:
+            target = rng.uniform(3.0, 25.0)
+        a_pk = rng.uniform(1.2, 3.1)
+        ramp = max(1.875 * abs(target - v) / a_pk, 0.8)
+        hold = rng.uniform(4.0, 25.0) if target == 0.0 else rng.exponential(10.0) + 0.5
+        return target, ramp, hold
+
+    sp = _events(rng, total, rng.uniform(1.0, 4.0), _Picker(0.0, speed_pick))
+    speed = np.maximum(_ramp_profile(t, *sp), 0.0)
+    a_long = np.gradient(speed, h)
+
+    def kappa_pick(k):
+        if k != 0.0:
+            return 0.0, rng.uniform(1.0, 3.0), rng.exponential(6.0) + 1.0
+        mag = np.exp(rng.uniform(np.log(1 / 200), np.log(1 / 9)))
+        return rng.choice([-1.0, 1.0]) * mag, rng.uniform(1.0, 3.0), rng.uniform(1.0, 8.0)
+
+    kappa = _ramp_profile(t, *_events(rng, total, rng.uniform(2.0, 8.0), _Picker(0.0, kappa_pick)))
+    kappa = kappa + 1e-3 * _sinusoids(rng, t, 3, 0.005, 0.03, lambda f: np.ones_like(f) / 3)
+    a_lat_max = 2.8
+    lat = kappa * speed**2
+    yaw_rate = kappa * speed / (1.0 + (np.abs(lat) / a_lat_max) ** 4) ** 0.25
+    heading = rng.uniform(-np.pi, np.pi) + np.concatenate(
+        [[0.0], np.cumsum(0.5 * (yaw_rate[1:] + yaw_rate[:-1]) * h)]
+    )
+    a_lat = yaw_rate * speed
+
+    def grade_pick(g):
+        return rng.uniform(-0.04, 0.04), rng.uniform(8.0, 25.0), rng.uniform(10.0, 60.0)
+
+    grade = _ramp_profile(t, *_events(rng, total, 5.0, _Picker(rng.uniform(-0.02, 0.02), grade_pick)))
+
+    moving = np.tanh(speed / 4.0)
+    z_vib = moving * _sinusoids(rng, t, 6, 3.0, 18.0, lambda f: 0.12 / (2 * np.pi * f) ** 2)
+    pitch_vib = moving * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
+    roll_vib = moving * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
+    yaw_vib = moving * _sinusoids(rng, t, 3, 2.0, 12.0, lambda f: 0.004 / (2 * np.pi * f))
+
+    pitch = -grade - 0.008 * a_long + pitch_vib
+    roll = 0.01 * a_lat + roll_vib
+    yaw = heading + yaw_vib
+    rot = L.euler_zyx_to_matrix(roll, pitch, yaw)
+    cg = np.cos(grade)
+    vel = np.stack(
+        [speed * cg * np.cos(heading), speed * cg * np.sin(heading), speed * np.sin(grade)], -1
+    )
+    vel[:, 2] += np.gradient(z_vib, h)
+    return rot, vel
+
+
+def _design_handheld(rng: np.random.Generator, t: np.ndarray):
+    total = t[-1]
+    h = t[1] - t[0]
+
+    def speed_pick(v):
+        if v > 0 and rng.random() < 0.18:
+            return 0.0, 1.875 * v / rng.uniform(0.5, 1.0) + 0.3, rng.uniform(1.5, 8.0)
+        target = rng.uniform(0.5, 1.8)
+        return target, max(1.875 * abs(target - v) / rng.uniform(0.4, 1.0), 0.5), rng.uniform(4.0, 25.0)
+
+    speed = np.maximum(_ramp_profile(t, *_events(rng, total, rng.uniform(1.0, 4.0), _Picker(0.0, speed_pick))), 0.0)
+
+    def heading_pick(psi):
+        d = rng.choice([-1.0, 1.0]) * rng.uniform(np.deg2rad(20), np.deg2rad(180))
+        return psi + d, 1.875 * abs(d) / rng.uniform(0.5, 1.2), rng.uniform(3.0, 15.0)
+
+    heading = _ramp_profile(t, *_events(rng, total, rng.uniform(2.0, 8.0), _Picker(rng.uniform(-np.pi, np.pi), heading_pick)))
+    heading = heading + 0.05 * _sinusoids(rng, t, 3, 0.02, 0.2, lambda f: np.ones_like(f) / 3)
+
+    # gait: step frequency grows with speed; amplitude gated by speed (no bobbing when still)
+    user = rng.uniform(0.75, 1.25)
+    f_step = 1.4 + 0.4 * speed
+    phase = 2 * np.pi * np.concatenate([[0.0], np.cumsum(f_step[1:] * h)]) + rng.uniform(0, 2 * np.pi)
+    gait = (1.0 - np.exp(-((speed / 0.4) ** 2))) * user * (speed / 1.3) ** 0.5
+    vert = gait * 0.0059 * np.cos(phase)
+    surge = gait * 0.0038 * np.sin(phase + 0.6)
+    sway = gait * 0.011 * np.sin(0.5 * phase)
+    tremor = 0.00004 * np.stack([_sinusoids(rng, t, 4, 3.0, 9.0, lambda f: np.ones_like(f) / 2) for _ in range(3)], -1)
+
+    def off_pick(lo, hi):
+        return lambda x: (rng.uniform(lo, hi), rng.uniform(0.8, 2.5), rng.uniform(5.0, 45.0))
+
+    yaw_off = _ramp_profile(t, *_events(rng, total, rng.uniform(3, 20), _Picker(rng.uniform(-0.4, 0.4), off_pick(-0.6, 0.6))))
+    pitch_off = _ramp_profile(t, *_events(rng, total, rng.uniform(3, 20), _Picker(rng.uniform(-0.8, 0.1), off_pick(-1.0, 0.2))))
+    roll_off = _ramp_profile(t, *_events(rng, total, rng.uniform(3, 20), _Picker(rng.uniform(-0.3, 0.3), off_pick(-0.5, 0.5))))
+
+    yaw = heading + yaw_off + gait * 0.03 * np.sin(0.5 * phase + 1.0)
+    pitch = pitch_off + gait * 0.04 * np.sin(phase + 0.3)
+    roll = roll_off + gait * 0.04 * np.sin(0.5 * phase)
+    rot = L.euler_zyx_to_matrix(roll, pitch, yaw)
+
+    ch, sh = np.cos(heading), np.sin(heading)
+    offset = np.stack([surge * ch - sway * sh, surge * sh + sway * ch, vert], -1) + tremor
+    vel = np.stack([speed * ch, speed * sh, np.zeros_like(speed)], -1) + np.gradient(offset, h, axis=0)
+    return rot, vel
+
+
+_DESIGNS = {"driving": _design_driving, "handheld": _design_handheld}
+
+
+# --------------------------------------------------------------------------------------------
+# Domains, sizes, generation
+# --------------------------------------------------------------------------------------------
+_KITTI_FRAMES = {"00": 4541, "01": 1101, "02": 4661, "04": 271, "05": 2761, "06": 1101,
+                 "07": 1101, "08": 4071, "09": 1591, "10": 1201}
+_KITTI_TEST = ("05", "07", "10")
+_OXIOD_HANDHELD = {1: 7, 2: 3, 3: 5, 4: 5, 5: 4}  # data folder -> number of sequences
+OXIOD_HANDHELD_TEST = (("data1", 2), ("data1", 5), ("data1", 6), ("data3", 1), ("data4", 1),
+                       ("data4", 3), ("data5", 1))
+SIZE_SCALES = {"full": 1.0, "medium": 0.25, "small": 0.05}
+MIN_SEQUENCE_S = 12.0
+
+
+def domain_layout(domain: str) -> list[tuple[str, float, str]]:
+    """Full-size (name, duration_s, split) list of a synthetic domain ('train' or 'test')."""
+    if domain == "driving":
+        return [(f"drive_{k}", n / 10.0, "test" if k in _KITTI_TEST else "train")
+                for k, n in _KITTI_FRAMES.items()]
+    if domain == "handheld":
+        out = []
+        test = set(OXIOD_HANDHELD_TEST)
+        n_test = len(test)
+        n_train = sum(_OXIOD_HANDHELD.values()) - n_test
+        for k, count in _OXIOD_HANDHELD.items():
+            for j in range(1, count + 1):
+                is_test = (f"data{k}", j) in test
+                dur = 1800.0 / n_test if is_test else 7000.0 / n_train
+                out.append((f"handheld/data{k}/imu{j}", dur, "test" if is_test else "train"))
+        return out
+    raise ValueError(f"unknown synthetic domain {domain!r}; expected 'driving' or 'handheld'")
+
+
+def size_scale(size) -> float:
+    """Duration scale of a size option: 'full' (1), 'medium' (0.25), 'small' (0.05) or a float."""
+    if isinstance(size, str):
+        if size not in SIZE_SCALES:
+            raise ValueError(f"unknown size {size!r}; expected one of {sorted(SIZE_SCALES)} or a float")
+        return SIZE_SCALES[size]
+    scale = float(size)
+    if not scale > 0:
+        raise ValueError(f"size scale must be positive, got {size!r}")
+    return scale
+
+
+def _seq_seed(seed: int, domain: str, index: int, stream: int) -> np.random.Generator:
+    dom = {"driving": 1, "handheld": 2}[domain]
+    return np.random.default_rng(np.random.SeedSequence([int(seed), dom, index, stream]))
+
+
+def simulate_sequence(
+    domain: str,
+    duration_s: float,
+    *,
+    seed: int = 0,
+    index: int = 0,
+    name: str | None = None,
+    noise: SensorNoise | None = None,
+    return_internal: bool = False,
+):
+    """Simulate one sequence of a synthetic domain.
+
+    Args:
+      domain: "driving" or "handheld".
+      duration_s: length in seconds (rounded to whole 100 Hz samples).
+      seed: domain seed; together with ``index`` fully determines the motion and the noise.
+      index: sequence index inside the domain (gives each sequence its own random stream).
+      name: sequence name (default ``f"{domain}_{index}"``).
+      noise: sensor error model; None uses the domain default, ``SensorNoise()`` is noise-free.
+      return_internal: also return the 1 kHz :class:`InternalTrajectory`.
+
+    Returns:
+      ImuSequence at 100 Hz (meta has ``gyro_true``/``acc_true``-free fields only; the noise-free
+      samples are ``meta['gyro_clean']``/``meta['acc_clean']`` (N, 3)), and optionally the
+      internal trajectory.
+    """
+    if noise is None:
+        noise = DEFAULT_NOISE[domain]
+    n = int(round(duration_s * IMU_RATE_HZ))
+    m = n * SUBSTEPS
+    h = 1.0 / INTERNAL_RATE_HZ
+    t_grid = np.arange(m + 1) * h
+    rot_d, vel_d = _DESIGNS[domain](_seq_seed(seed, domain, index, 0), t_grid)
+    traj = _truth_from_design(rot_d, vel_d, h)
+    k = np.arange(n) * SUBSTEPS
+    gyro_clean, acc_clean = traj.gyro[k], traj.acc[k]
+    gyro, acc, biases = apply_sensor_noise(
+        gyro_clean, acc_clean, 1.0 / IMU_RATE_HZ, noise, _seq_seed(seed, domain, index, 1)
+    )
+    seq = ImuSequence(
+        name=name or f"{domain}_{index}",
+        t=np.arange(n) / IMU_RATE_HZ,
+        gyro=gyro,
+        acc=acc,
+        rot=traj.rot[k],
+        pos=traj.pos[k],
+        vel=traj.vel[k],
+        meta={
+            "domain": domain,
+            "source": "synthetic",
+            "rate_hz": float(IMU_RATE_HZ),
+            "internal_rate_hz": float(INTERNAL_RATE_HZ),
+            "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"},
+            "files": [],
+            "seed": int(seed),
+            "index": int(index),
+            "noise": noise.as_dict(),
+            "gyro_clean": gyro_clean,
+            "acc_clean": acc_clean,
+            **biases,
+        },
+    )
+    return (seq, traj) if return_internal else seq
+
+
+_SEQ_ARRAYS = ("t", "gyro", "acc", "rot", "pos", "vel")
+_META_ARRAYS = ("gyro_clean", "acc_clean", "gyro_bias", "acc_bias")
+
+
+def generate_domain(
+    domain: str,
+    *,
+    size="full",
+    seed: int = 0,
+    noise: SensorNoise | dict | None = None,
+    cache_dir: str | None = None,
+) -> list[ImuSequence]:
+    """All sequences of a synthetic domain (each with ``meta['split']`` = 'train' | 'test').
+
+    Args:
+      domain: "driving" or "handheld".
+      size: "full" (paper-like durations), "medium", "small" or a float duration scale;
+        every sequence lasts at least 12 s.
+      seed: generation seed.
+      noise: SensorNoise, a dict of its fields, or None for the domain default.
+      cache_dir: if given, the result is cached in ``<cache_dir>/synthetic_<domain>_<hash>.npz``
+        keyed by a hash of (domain, durations, seed, noise, generator version); an invalid or
+        partial cache file is rebuilt.
+
+    Returns:
+      List of ImuSequence in layout order (see :func:`domain_layout`).
+    """
+    if noise is None:
+        noise = DEFAULT_NOISE[domain]
+    elif isinstance(noise, dict):
+        noise = SensorNoise(**noise)
+    scale = size_scale(size)
+    layout = [(name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)]
+    key = _cache.config_hash(
+        {"v": _VERSION, "domain": domain, "layout": layout, "seed": int(seed), "noise": noise.as_dict()}
+    )
+    path = None
+    if cache_dir:
+        path = os.path.join(cache_dir, f"synthetic_{domain}_{key}.npz")
+        lengths = [int(round(d * IMU_RATE_HZ)) for _, d, _ in layout]
+
+        def check(z):
+            total = sum(lengths)
+            return all(z[a].shape[0] == total for a in _SEQ_ARRAYS + _META_ARRAYS) and list(z["lengths"]) == lengths
+
+        z = _cache.load_npz_checked(path, key, _SEQ_ARRAYS + _META_ARRAYS + ("lengths",), check)
+        if z is not None:
+            return _unpack(domain, layout, z, noise, seed)
+    seqs = [
+        simulate_sequence(domain, d, seed=seed, index=i, name=name, noise=noise)
+        for i, (name, d, _) in enumerate(layout)
+    ]
+    for s, (_, _, split) in zip(seqs, layout):
+        s.meta["split"] = split
+    if path:
+        arrays = {a: np.concatenate([getattr(s, a) for s in seqs]) for a in _SEQ_ARRAYS}
+        arrays.update({a: np.concatenate([s.meta[a] for s in seqs]) for a in _META_ARRAYS})
+        arrays["lengths"] = np.array([len(s) for s in seqs])
+        _cache.save_npz_atomic(path, key, arrays)
+    return seqs
+
+
+def _unpack(domain, layout, z, noise, seed):
+    bounds = np.concatenate([[0], np.cumsum(z["lengths"])])
+    seqs = []
+    for i, (name, _, split) in enumerate(layout):
+        sl = slice(bounds[i], bounds[i + 1])
+        meta = {
+            "domain": domain, "source": "synthetic", "rate_hz": float(IMU_RATE_HZ),
+            "internal_rate_hz": float(INTERNAL_RATE_HZ),
+            "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"},
+            "files": [], "seed": int(seed), "index": i, "noise": noise.as_dict(), "split": split,
+        }
+        meta.update({a: z[a][sl] for a in _META_ARRAYS})
+        seqs.append(ImuSequence(name, *(z[a][sl] for a in _SEQ_ARRAYS), meta=meta))
+    return seqs
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics
+# --------------------------------------------------------------------------------------------
+def dynamic_acceleration(seq: ImuSequence) -> np.ndarray:
+    """Dynamic acceleration (N,) in m/s^2: norm of the world-frame body acceleration excluding
+    gravity, ``|| dv/dt ||``.
+
+    Computed from the ground-truth velocity by central differences at the IMU rate (one-sided at
+    the ends), or from the position by second differences when ``seq.vel`` is None.
+    """
+    t = seq.t
+    if seq.vel is not None:
+        a = np.gradient(seq.vel, t, axis=0)
+    else:
+        a = np.gradient(np.gradient(seq.pos, t, axis=0), t, axis=0)
+    return np.linalg.norm(a, axis=-1)
+
+
+def domain_statistics(seqs: Sequence[ImuSequence]) -> dict:
+    """Summary statistics of a list of sequences.
+
+    Returns a dict with ``num_sequences``, ``duration_s`` (total), and for ``dyn_acc`` (m/s^2,
+    see :func:`dynamic_acceleration`), ``gyro_norm`` (rad/s, measured), ``yaw_rate`` (rad/s,
+    world-z component of the true rate, from the ground-truth rotations), ``speed`` (m/s, when
+    velocity is known) the percentiles p10, p50, p90, p99 and the max.
+    """
+
+    def pct(x):
+        q = np.percentile(x, [10, 50, 90, 99])
+        return {"p10": q[0], "p50": q[1], "p90": q[2], "p99": q[3], "max": float(np.max(x))}
+
+    dyn = np.concatenate([dynamic_acceleration(s) for s in seqs])
+    gyr = np.concatenate([np.linalg.norm(s.gyro, axis=-1) for s in seqs])
+    yaw = []
+    for s in seqs:
+        rel = np.swapaxes(s.rot[:-1], -1, -2) @ s.rot[1:]
+        w_body = L.so3_log(rel) / np.diff(s.t)[:, None]
+        yaw.append(np.abs(np.einsum("nj,nj->n", s.rot[:-1, 2], w_body)))
+    out = {
+        "num_sequences": len(seqs),
+        "duration_s": float(sum(s.duration for s in seqs)),
+        "dyn_acc": pct(dyn),
+        "gyro_norm": pct(gyr),
+        "yaw_rate": pct(np.concatenate(yaw)),
+    }
+    if all(s.vel is not None for s in seqs):
+        out["speed"] = pct(np.concatenate([np.linalg.norm(s.vel, axis=-1) for s in seqs]))
+    return out

@@ -1,0 +1,232 @@
+"""Windowed datasets: raw inputs, PI features, relative-pose labels, covariance, batching."""
+
+from __future__ import annotations
+
+import logging
+import os
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from pidio_jax.data import _cache
+from pidio_jax.data import _se3np as L
+from pidio_jax.data.types import ImuSequence, Windows
+
+log = logging.getLogger(__name__)
+
+_VERSION = 1
+_CACHED = ("pi_forster", "pi_accurate", "label_se3", "label_log", "seq_index", "start")
+_PI_BLOCK = 65536  # chunks per pi_features call (bounds peak memory; results are identical)
+
+
+def window_starts(n: int, window: int, stride: int) -> np.ndarray:
+    """First-sample indices of the windows of a sequence of n samples.
+
+    A window starting at s uses samples s .. s+window-1 as inputs and the poses at
+    s, s+chunk, ..., s+window as label endpoints, so s + window <= n - 1.
+    """
+    if n <= window:
+        return np.zeros(0, np.int64)
+    return np.arange(0, n - window, stride, dtype=np.int64)
+
+
+def _pi_source_digest() -> str:
+    try:
+        from pidio_jax import preintegration
+
+        with open(preintegration.__file__, "rb") as f:
+            return _cache.config_hash(f.read().hex())
+    except (ImportError, OSError):
+        return "none"
+
+
+def _pi_features_blocks(gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray, method: str) -> np.ndarray:
+    """pi_features over (U, chunk, 3) chunks, in blocks; returns (U, 9) float32."""
+    from pidio_jax import pi_features  # lazy: keeps this module importable without JAX code
+
+    out = np.empty((gyro.shape[0], 9), np.float32)
+    for a in range(0, gyro.shape[0], _PI_BLOCK):
+        b = min(a + _PI_BLOCK, gyro.shape[0])
+        f = pi_features(gyro[a:b], acc[a:b], dt[a:b], chunk=gyro.shape[1], method=method)
+        out[a:b] = np.asarray(f)[:, 0, :]
+    return out
+
+
+def make_windows(
+    seqs: Sequence[ImuSequence],
+    *,
+    window: int = 200,
+    chunk: int = 10,
+    stride: int = 10,
+    cache_dir: str | None = None,
+) -> Windows:
+    """Cut windows from sequences and compute labels and PI features.
+
+    Windows of ``window`` samples start every ``stride`` samples in each sequence (see
+    :func:`window_starts`); each holds S = window // chunk odometry steps. Step i of the window
+    starting at s has the label ``T*_{s+i c}^-1 T*_{s+(i+1) c}`` (float64 math, stored float32)
+    and its log ``[rho, phi]`` (same convention as :func:`pidio_jax.lie.se3_log`).
+
+    PI features depend only on the chunk's samples (preintegration restarts at each step), so
+    they are computed once for every distinct chunk start with one vectorised
+    :func:`pidio_jax.pi_features` call per method (in blocks of 65536 chunks) and gathered into
+    the windows; this equals calling ``pi_features`` on each window's raw samples.
+
+    Args:
+      seqs: sequences (ImuSequence).
+      window: samples per window (multiple of ``chunk``).
+      chunk: samples per odometry step.
+      stride: samples between window starts (10 for training, 200 for evaluation).
+      cache_dir: if given, features and labels are cached in
+        ``<cache_dir>/windows_<hash>.npz``, keyed by a digest of the sequences' arrays, the
+        window settings and the preintegration source; an invalid or partial file is rebuilt.
+
+    Returns:
+      :class:`Windows` (see its docstring for shapes and units).
+    """
+    if window % chunk:
+        raise ValueError(f"window={window} must be a multiple of chunk={chunk}")
+    steps = window // chunk
+    names = tuple(s.name for s in seqs)
+    lengths = np.array([len(s) for s in seqs], np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    starts_per = [window_starts(int(n), window, stride) for n in lengths]
+    seq_index = np.concatenate(
+        [np.full(st.size, i, np.int32) for i, st in enumerate(starts_per)] + [np.zeros(0, np.int32)]
+    )
+    start = np.concatenate(starts_per + [np.zeros(0, np.int64)])
+    gstart = offsets[seq_index] + start  # global first-sample index
+    w = start.size
+
+    # global float64 arrays
+    def cat(attr):
+        return np.concatenate([getattr(s, attr) for s in seqs]) if seqs else np.zeros((0, 3))
+
+    gyro, acc = cat("gyro"), cat("acc")
+    tcat = np.concatenate([s.t for s in seqs]) if seqs else np.zeros(0)
+    dtcat = np.zeros_like(tcat)
+    for i in range(len(seqs)):
+        a, b = offsets[i], offsets[i + 1]
+        if b - a > 1:
+            dtcat[a : b - 1] = np.diff(tcat[a:b])
+            dtcat[b - 1] = dtcat[b - 2]
+    imu32 = np.concatenate([gyro, acc], axis=-1).astype(np.float32)
+    idx = gstart[:, None] + np.arange(window)[None]
+    raw = imu32[idx] if w else np.zeros((0, window, 6), np.float32)
+    dt = dtcat.astype(np.float32)[idx] if w else np.zeros((0, window), np.float32)
+
+    key = _cache.config_hash(
+        {
+            "v": _VERSION,
+            "data": _cache.array_digest([x for s in seqs for x in (s.t, s.gyro, s.acc, s.rot, s.pos)]),
+            "names": names,
+            "window": window,
+            "chunk": chunk,
+            "stride": stride,
+            "pi": _pi_source_digest(),
+        }
+    )
+    path = os.path.join(cache_dir, f"windows_{key}.npz") if cache_dir else None
+    if path:
+
+        def check(z):
+            return (
+                z["pi_forster"].shape == (w, steps, 9)
+                and z["pi_accurate"].shape == (w, steps, 9)
+                and z["label_se3"].shape == (w, steps, 4, 4)
+                and z["label_log"].shape == (w, steps, 6)
+                and np.array_equal(z["seq_index"], seq_index)
+                and np.array_equal(z["start"], start)
+                and all(np.isfinite(z[k]).all() for k in ("pi_forster", "pi_accurate", "label_log"))
+            )
+
+        z = _cache.load_npz_checked(path, key, _CACHED, check)
+        if z is not None:
+            return Windows(raw=raw, dt=dt, sequence_names=names, **z)
+
+    chunk_idx = gstart[:, None] + chunk * np.arange(steps)[None]  # (W, S) global chunk starts
+    uniq, inverse = np.unique(chunk_idx, return_inverse=True)
+    inverse = inverse.reshape(w, steps)
+    cidx = uniq[:, None] + np.arange(chunk)[None]
+    rot, pos = cat("rot"), cat("pos")
+    rel = L.relative_pose(rot[uniq], pos[uniq], rot[uniq + chunk], pos[uniq + chunk])
+    rel_log = L.se3_log(rel)
+    g32, a32, d32 = imu32[cidx, :3], imu32[cidx, 3:], dtcat.astype(np.float32)[cidx]
+    if w:
+        pf = _pi_features_blocks(g32, a32, d32, "forster")
+        pa = _pi_features_blocks(g32, a32, d32, "accurate")
+    else:
+        pf = pa = np.zeros((0, 9), np.float32)
+    out = {
+        "pi_forster": pf[inverse],
+        "pi_accurate": pa[inverse],
+        "label_se3": rel.astype(np.float32)[inverse],
+        "label_log": rel_log.astype(np.float32)[inverse],
+        "seq_index": seq_index,
+        "start": start,
+    }
+    if path:
+        _cache.save_npz_atomic(path, key, out)
+    return Windows(raw=raw, dt=dt, sequence_names=names, **out)
+
+
+def label_covariance(label_log: np.ndarray) -> np.ndarray:
+    """Empirical covariance (6, 6) float64 of label log vectors (W, S, 6) over all steps.
+
+    Uses the unbiased estimator (divides by W*S - 1) around the empirical mean.
+    """
+    x = np.asarray(label_log, np.float64).reshape(-1, 6)
+    if x.shape[0] < 2:
+        raise ValueError("label_covariance needs at least 2 steps")
+    return np.cov(x, rowvar=False)
+
+
+def batch_iterator(
+    num: int,
+    batch_size: int,
+    *,
+    seed: int,
+    epoch: int,
+    shuffle: bool = True,
+    drop_remainder: bool = True,
+) -> Iterator[np.ndarray]:
+    """Yield int64 index arrays covering range(num) in batches.
+
+    The permutation is a pure function of (seed, epoch): ``default_rng([seed, epoch])``.
+
+    Args:
+      num: number of examples.
+      batch_size: indices per batch.
+      seed: shuffle seed.
+      epoch: epoch number (a different permutation per epoch).
+      shuffle: if False, indices are in order.
+      drop_remainder: drop the last partial batch.
+    """
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    order = (
+        np.random.default_rng([int(seed), int(epoch)]).permutation(num)
+        if shuffle
+        else np.arange(num, dtype=np.int64)
+    ).astype(np.int64)
+    stop = (num // batch_size) * batch_size if drop_remainder else num
+    for a in range(0, stop, batch_size):
+        yield order[a : a + batch_size]
+
+
+def split_validation(seqs: Sequence[ImuSequence], fraction: float) -> tuple[list, list]:
+    """Split each sequence in time: the first (1 - fraction) for training, the tail for validation.
+
+    The cut is contiguous, so no training window overlaps a validation window. Tails shorter
+    than 200 samples are not made. Validation pieces are named ``<name>/val``.
+    """
+    train, val = [], []
+    for s in seqs:
+        n = len(s)
+        cut = int(round(n * (1.0 - fraction)))
+        if fraction <= 0 or n - cut < 201:
+            train.append(s)
+            continue
+        train.append(s.slice(0, cut))
+        val.append(s.slice(cut, n, name=f"{s.name}/val"))
+    return train, val

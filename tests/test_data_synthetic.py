@@ -1,0 +1,141 @@
+"""Synthetic domains: determinism, statistics bands, consistency with the exact truth."""
+
+import numpy as np
+import pytest
+
+from pidio_jax.data import _se3np as L
+from pidio_jax.data import synthetic as S
+
+
+def test_deterministic_and_seed_dependent():
+    a = S.generate_domain("driving", size=0.02, seed=3)
+    b = S.generate_domain("driving", size=0.02, seed=3)
+    c = S.generate_domain("driving", size=0.02, seed=4)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.acc, y.acc)
+        np.testing.assert_array_equal(x.pos, y.pos)
+    assert not np.allclose(a[0].acc, c[0].acc)
+    assert [s.name for s in a] == [s.name for s in c]
+
+
+def test_layout_sizes_match_paper_splits():
+    for dom, n, train, test in (("driving", 10, 1730, 500), ("handheld", 24, 7000, 1800)):
+        lay = S.domain_layout(dom)
+        assert len(lay) == n
+        tr = sum(d for _, d, s in lay if s == "train")
+        te = sum(d for _, d, s in lay if s == "test")
+        assert abs(tr - train) < 0.01 * train and abs(te - test) < 0.02 * test
+
+
+# Medium size (a quarter of the full durations: 560 s driving, 2200 s handheld, every sequence)
+# takes ~6 s; the bands were also checked on the full size (see the report of describe_data).
+@pytest.fixture(scope="module")
+def medium():
+    return {d: S.generate_domain(d, size="medium", seed=0) for d in ("driving", "handheld")}
+
+
+def test_driving_statistics_in_band(medium):
+    st = S.domain_statistics(medium["driving"])
+    assert 2.0 < st["dyn_acc"]["p90"] < 3.0
+    assert 3.0 < st["dyn_acc"]["max"] < 6.0
+    assert st["speed"]["max"] <= 26.0 and st["speed"]["p10"] < 0.5  # stops
+    assert st["speed"]["p90"] > 15.0
+    assert 0.35 < st["yaw_rate"]["max"] < 0.65
+    for s in medium["driving"]:
+        a_long = np.einsum("ni,ni->n", np.gradient(s.vel, s.t, axis=0), s.rot[:, :, 0])
+        assert np.abs(a_long).max() < 4.0
+
+
+def test_handheld_statistics_in_band(medium):
+    st = S.domain_statistics(medium["handheld"])
+    assert 1.0 < st["dyn_acc"]["p90"] < 1.5
+    assert st["speed"]["p90"] < 2.0 and st["speed"]["p10"] < 0.7
+    # step oscillation near 2 Hz: dominant frequency of vertical acceleration
+    s = medium["handheld"][0]
+    az = np.gradient(s.vel[:, 2], s.t)
+    spec = np.abs(np.fft.rfft(az - az.mean()))
+    f = np.fft.rfftfreq(az.size, 0.01)
+    assert 1.5 < f[np.argmax(spec)] < 2.4
+
+
+def test_internal_rate_integration_reproduces_truth():
+    seq, traj = S.simulate_sequence("driving", 20.0, seed=1, return_internal=True)
+    rot, vel, pos = S.integrate_exact(traj.rot[0], traj.vel[0], traj.pos[0], traj.gyro, traj.acc, traj.dt)
+    assert np.abs(rot - traj.rot).max() < 1e-9
+    assert np.abs(vel - traj.vel).max() < 1e-8
+    assert np.abs(pos - traj.pos).max() < 1e-6
+    np.testing.assert_allclose(seq.pos, traj.pos[::10][: len(seq)], atol=0)
+    # independent check of one sub-step by the 5x5 matrix exponential
+    from scipy.linalg import expm
+
+    j = 12345
+    m = np.zeros((5, 5))
+    m[:3, :3] = L.hat(traj.gyro[j])
+    m[:3, 3] = traj.acc[j]
+    m[3, 4] = 1.0
+    e = expm(m * traj.dt)
+    r0, v0, p0 = traj.rot[j], traj.vel[j], traj.pos[j]
+    g = S.G_WORLD
+    np.testing.assert_allclose(r0 @ e[:3, :3], traj.rot[j + 1], atol=1e-12)
+    np.testing.assert_allclose(v0 + g * traj.dt + r0 @ e[:3, 3], traj.vel[j + 1], atol=1e-10)
+    np.testing.assert_allclose(p0 + v0 * traj.dt + 0.5 * g * traj.dt**2 + r0 @ e[:3, 4], traj.pos[j + 1], atol=1e-10)
+
+
+def _integrate_100hz(gyro, acc, dt, r0, v0, p0, accurate):
+    """Numpy strapdown at 100 Hz, constant body inputs (accurate) or Forster's update."""
+    r, v, p = r0.copy(), v0.copy(), p0.copy()
+    g = S.G_WORLD
+    for w, a in zip(gyro, acc):
+        phi = w * dt
+        if accurate:
+            dv = r @ (L.so3_left_jacobian(phi) @ a) * dt
+            dp = r @ (L.so3_double_integral(phi) @ a) * dt * dt
+        else:
+            dv = r @ a * dt
+            dp = 0.5 * r @ a * dt * dt
+        p = p + v * dt + 0.5 * g * dt * dt + dp
+        v = v + g * dt + dv
+        r = r @ L.so3_exp(phi)
+    return r, v, p
+
+
+def test_noise_free_100hz_accurate_closer_than_forster():
+    seq = S.simulate_sequence("driving", 30.0, seed=2)
+    gc, ac = seq.meta["gyro_clean"], seq.meta["acc_clean"]
+    err_acc, err_for = [], []
+    for s in range(0, len(seq) - 201, 200):
+        e = s + 200
+        ends = [
+            _integrate_100hz(gc[s:e], ac[s:e], 0.01, seq.rot[s], seq.vel[s], seq.pos[s], acc_)
+            for acc_ in (True, False)
+        ]
+        err_acc.append(np.linalg.norm(ends[0][2] - seq.pos[e]))
+        err_for.append(np.linalg.norm(ends[1][2] - seq.pos[e]))
+    assert np.mean(err_acc) < np.mean(err_for)
+    assert np.mean(err_acc) > 0  # neither assumption holds exactly between 100 Hz samples
+
+
+def test_noise_model_statistics():
+    n = 200000
+    noise = S.SensorNoise(gyro_noise_density=1e-3, acc_noise_density=2e-2, gyro_bias_sigma=0.0,
+                          acc_bias_sigma=0.0, gyro_bias_rw=0.0, acc_bias_rw=0.0)
+    g, a, b = S.apply_sensor_noise(np.zeros((n, 3)), np.zeros((n, 3)), 0.01, noise, np.random.default_rng(0))
+    np.testing.assert_allclose(g.std(0), 1e-3 / np.sqrt(0.01), rtol=0.02)
+    np.testing.assert_allclose(a.std(0), 2e-2 / np.sqrt(0.01), rtol=0.02)
+    noise = S.SensorNoise(acc_bias_rw=1e-2)
+    _, a, b = S.apply_sensor_noise(np.zeros((n, 3)), np.zeros((n, 3)), 0.01, noise, np.random.default_rng(1))
+    inc = np.diff(b["acc_bias"], axis=0)
+    np.testing.assert_allclose(inc.std(0), 1e-2 * np.sqrt(0.01), rtol=0.02)
+
+
+def test_generation_cache_roundtrip_and_corruption(tmp_path):
+    a = S.generate_domain("handheld", size=0.01, seed=5, cache_dir=str(tmp_path))
+    files = list(tmp_path.glob("synthetic_handheld_*.npz"))
+    assert len(files) == 1
+    b = S.generate_domain("handheld", size=0.01, seed=5, cache_dir=str(tmp_path))
+    np.testing.assert_array_equal(a[3].rot, b[3].rot)
+    assert b[3].meta["split"] == a[3].meta["split"]
+    files[0].write_bytes(files[0].read_bytes()[:1000])  # partial file
+    c = S.generate_domain("handheld", size=0.01, seed=5, cache_dir=str(tmp_path))
+    np.testing.assert_array_equal(a[3].acc, c[3].acc)
+    assert len(files[0].read_bytes()) > 1000  # rebuilt
