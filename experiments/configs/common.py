@@ -1,0 +1,95 @@
+"""Shared builder of the experiment configs (big_vision style: ``get_config(arg)``).
+
+The four domain configs (``synthetic_driving.py``, ``synthetic_handheld.py``, ``kitti.py``,
+``oxiod.py``) call :func:`build_config` with their data source name. ``arg`` is a
+comma-separated string: the first item is the input mode (``raw`` | ``forster`` | ``accurate``),
+later items are variants:
+
+- ``quick``: a run of about a minute on 2 CPU cores (small synthetic data, few epochs, a random
+  subset of the training windows); for smoke runs, not for results.
+- ``main``: the recommended main job (a few minutes on 2 CPU cores, shows raw vs PI).
+
+Every field can be overridden on the command line, e.g. ``--config.num_epochs=10`` or
+``--config.data.size=medium``.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+MODES = ("raw", "forster", "accurate")
+VARIANTS = ("quick", "main")
+
+
+def parse_arg(arg: str | None) -> tuple[str, set[str]]:
+    """Splits ``"accurate,quick"`` into ("accurate", {"quick"})."""
+    items = [a.strip() for a in (arg or "accurate").split(",") if a.strip()]
+    mode, variants = (items[0] if items else "accurate"), set(items[1:])
+    if mode not in MODES:
+        raise ValueError(f"config arg: first item must be one of {MODES}, got {mode!r}")
+    unknown = variants - set(VARIANTS)
+    if unknown:
+        raise ValueError(f"config arg: unknown variants {sorted(unknown)}; known: {VARIANTS}")
+    return mode, variants
+
+
+def _data_config(source: str) -> ml_collections.ConfigDict:
+    from pidio_jax import data  # the per-domain block is owned by the data package
+
+    return data.get_data_config(source)
+
+
+def build_config(source: str, arg: str | None, *, quick_overrides=None, main_overrides=None):
+    """The config of one domain and one input mode (paper defaults unless a variant says)."""
+    mode, variants = parse_arg(arg)
+    config = ml_collections.ConfigDict()
+    # Input mode: "raw" (IO-Net), "forster" or "accurate" (PI-Net).
+    config.mode = mode
+    # Seed of the parameter init, the shuffling and the dropout.
+    config.seed = 0
+    # Data block of pidio_jax.data.get_data_config: source, root, splits, window (200),
+    # chunk (10), stride_train (10), stride_eval (200), size, seed, noise, cache_dir.
+    config.data = _data_config(source)
+    # Network (paper Sec. IV-A): bi-LSTM with 128 units per direction, dropout 0.25 before the
+    # FC head; fc_features are the hidden FC widths; unroll only changes speed.
+    config.model = dict(hidden=128, dropout=0.25, fc_features=(128,), unroll=1)
+    # Adam 1e-3 (paper); schedule constant|cosine|exponential, clip_norm 0 = no clipping.
+    config.optim = dict(lr=1e-3, schedule="constant", warmup_steps=0, clip_norm=0.0,
+                        b1=0.9, b2=0.999)
+    # Windows per training batch (not given in the paper).
+    config.batch_size = 64
+    # Windows per validation / evaluation batch.
+    config.eval_batch_size = 256
+    # Epochs ("our models converged after 100 epochs").
+    config.num_epochs = 100
+    # Use a deterministic random subset of this many training windows (<= 0: all).
+    config.max_train_windows = -1
+    # Same for validation windows.
+    config.max_val_windows = -1
+    # Console / metrics.jsonl logging period in steps.
+    config.log_every_steps = 50
+    # Stop after this many global steps (<= 0: never); simulates a kill in tests.
+    config.stop_after_steps = -1
+    # Resume a workdir whose saved config differs (the old config is kept as config.<n>.json).
+    config.allow_config_change = False
+    # Evaluation: which checkpoint experiments/evaluate.py loads ("best" or "latest").
+    config.eval_checkpoint = "best"
+
+    if "quick" in variants:
+        _apply(config, dict(
+            num_epochs=3, max_train_windows=1024, max_val_windows=256, log_every_steps=8,
+            batch_size=32,
+        ))
+        _apply(config, quick_overrides or {})
+    if "main" in variants:
+        _apply(config, main_overrides or {})
+    return config
+
+
+def _apply(config, overrides: dict) -> None:
+    for key, value in overrides.items():
+        node = config
+        *path, last = key.split(".")
+        for p in path:
+            node = node[p]
+        node[last] = value
