@@ -1,0 +1,93 @@
+"""Geodesic SE(3) loss of the paper (eq. 6), element-wise core plus a reducer.
+
+For one odometry step with predicted twist :math:`\\xi_i \\in se(3)` and ground-truth relative
+pose :math:`\\Delta T^*_{i,i+1} \\in SE(3)`,
+
+.. math::
+
+    \\Phi_i = \\mathrm{Log}\\big(\\Delta T^{*\\,-1}_{i,i+1}\\, \\mathrm{Exp}(\\xi_i)\\big), \\qquad
+    L = \\frac{1}{B} \\sum_{b=1}^{B} \\sum_{i=1}^{S} \\Phi_{b,i}^\\top \\Sigma^{-1} \\Phi_{b,i},
+
+with the true SE(3) logarithm (translation part :math:`J_l(\\phi)^{-1} t`, the ":math:`V^{-1}`"
+term, not so(3) x R^3) from :mod:`pidio_jax.lie`, and :math:`\\Sigma` the empirical covariance
+of the training labels (``pidio_jax.data.label_covariance``). Twists are ordered
+``[rho (translation part), phi (rotation vector)]`` as everywhere in the library.
+
+As in optax, :func:`se3_geodesic_error` and :func:`mahalanobis` are element-wise (they broadcast
+over leading dimensions and never reduce); :func:`geodesic_loss` is the one reducer.
+
+References:
+  Khorrambakht et al., "Deep Inertial Odometry with Accurate IMU Preintegration", eq. (6).
+  Peretroukhin and Kelly, "DPC-Net: Deep Pose Correction for Visual Localization", 2018.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from pidio_jax.lie import se3_exp, se3_inverse, se3_log
+
+__all__ = ["se3_geodesic_error", "mahalanobis", "geodesic_loss"]
+
+
+def se3_geodesic_error(xi: jax.typing.ArrayLike, target: jax.typing.ArrayLike) -> jax.Array:
+    """Geodesic error twist Phi = Log(target^-1 Exp(xi)), element-wise.
+
+    Args:
+      xi: (..., 6) predicted twists ``[rho (m), phi (rad)]``.
+      target: (..., 4, 4) ground-truth relative poses (rigid transforms, translation in m);
+        leading dimensions broadcast against those of ``xi``.
+
+    Returns:
+      (..., 6) error twists ``[rho (m), phi (rad)]`` in the dtype of the inputs; zero where
+      ``Exp(xi) == target``. Finite in value and reverse-mode gradient at the identity.
+    """
+    xi = jnp.asarray(xi)
+    target = jnp.asarray(target, xi.dtype)
+    return se3_log(se3_inverse(target) @ se3_exp(xi))
+
+
+def mahalanobis(phi: jax.typing.ArrayLike, sigma_inv: jax.typing.ArrayLike) -> jax.Array:
+    """Squared Mahalanobis norm Phi^T Sigma^-1 Phi, element-wise.
+
+    Args:
+      phi: (..., 6) error twists.
+      sigma_inv: (6, 6) symmetric positive-definite inverse covariance (information matrix),
+        in the units of ``phi`` (m^-2 for the rho block, rad^-2 for the phi block).
+
+    Returns:
+      (...) non-negative squared norms, in the dtype of ``phi``.
+    """
+    phi = jnp.asarray(phi)
+    sigma_inv = jnp.asarray(sigma_inv, phi.dtype)
+    return jnp.einsum("...i,ij,...j->...", phi, sigma_inv, phi)
+
+
+def geodesic_loss(
+    xi: jax.typing.ArrayLike, target: jax.typing.ArrayLike, sigma_inv: jax.typing.ArrayLike
+) -> jax.Array:
+    """The paper's training loss: mean over the batch of the sum over steps of Phi^T Sigma^-1 Phi.
+
+    Args:
+      xi: (B, S, 6) predicted twists ``[rho, phi]`` per window and odometry step.
+      target: (B, S, 4, 4) ground-truth relative poses ``T*_i^-1 T*_{i+1}``.
+      sigma_inv: (6, 6) inverse of the label covariance.
+
+    Returns:
+      Scalar loss (sum over the S steps, mean over the B windows).
+
+    Raises:
+      ValueError: if the shapes are not (B, S, 6), (B, S, 4, 4) and (6, 6).
+    """
+    xi = jnp.asarray(xi)
+    target = jnp.asarray(target)
+    sigma_inv = jnp.asarray(sigma_inv)
+    if xi.ndim != 3 or xi.shape[-1] != 6:
+        raise ValueError(f"xi must have shape (B, S, 6), got {xi.shape}")
+    if target.shape != xi.shape[:2] + (4, 4):
+        raise ValueError(f"target must have shape {xi.shape[:2] + (4, 4)}, got {target.shape}")
+    if sigma_inv.shape != (6, 6):
+        raise ValueError(f"sigma_inv must have shape (6, 6), got {sigma_inv.shape}")
+    per_step = mahalanobis(se3_geodesic_error(xi, target), sigma_inv)  # (B, S)
+    return jnp.mean(jnp.sum(per_step, axis=-1))

@@ -1,0 +1,238 @@
+"""Tests for pidio_jax.losses against independent references (scipy expm/logm, finite differences)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+from pidio_jax import losses
+from pidio_jax.lie import se3_exp, se3_log
+
+
+# Compilation dominates the run time of these tests, so every test goes through one jitted
+# function at one batch shape (B, S) = (2, 3): two compilations in all (float32, float64).
+B, S = 2, 3
+
+
+@jax.jit
+def _evaluate(xi, target, sigma_inv):
+    """(Phi (B, S, 6), loss (), d loss / d xi (B, S, 6))."""
+    loss, grad = jax.value_and_grad(losses.geodesic_loss)(xi, target, sigma_inv)
+    return losses.se3_geodesic_error(xi, target), loss, grad
+
+
+def _error(xi, target):
+    return _evaluate(xi, target, np.eye(6, dtype=np.asarray(target).dtype))[0]
+
+
+def _value_and_grad(xi, target, sigma_inv):
+    return _evaluate(xi, target, sigma_inv)[1:]
+
+
+@pytest.fixture
+def x64():
+    """Runs a test with 64-bit JAX types and restores the previous setting afterwards."""
+    with jax.enable_x64(True):
+        yield
+
+
+def _hat6(xi: np.ndarray) -> np.ndarray:
+    """4x4 twist matrix of xi = [rho, phi] (numpy, independent of pidio_jax.lie)."""
+    rho, phi = xi[:3], xi[3:]
+    m = np.zeros((4, 4))
+    m[:3, :3] = [[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]]
+    m[:3, 3] = rho
+    return m
+
+
+def _reference_error(xi: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Phi = vee(logm(inv(target) @ expm(hat6(xi)))) for one (6,), (4, 4) pair, in float64."""
+    m = scipy.linalg.logm(np.linalg.inv(target) @ scipy.linalg.expm(_hat6(xi)))
+    m = np.real(m)
+    return np.array([m[0, 3], m[1, 3], m[2, 3], m[2, 1], m[0, 2], m[1, 0]])
+
+
+def _random_targets(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Random rigid transforms (rotation angle < 1.8 rad) built with scipy expm."""
+    xi = rng.uniform(-1.0, 1.0, shape + (6,))
+    out = np.empty(shape + (4, 4))
+    for idx in np.ndindex(*shape):
+        out[idx] = scipy.linalg.expm(_hat6(xi[idx]))
+    return out
+
+
+def _random_sigma_inv(rng: np.random.Generator) -> np.ndarray:
+    a = rng.normal(size=(6, 6))
+    return a @ a.T + 6.0 * np.eye(6)
+
+
+def _numpy_loss(phi: np.ndarray, sigma_inv: np.ndarray) -> float:
+    """Mean over windows of the sum over steps of phi^T sigma_inv phi, plain numpy loops."""
+    per_window = [sum(p @ sigma_inv @ p for p in window) for window in phi]
+    return float(np.mean(per_window))
+
+
+def _mixed_case(seed: int):
+    """(B, S) targets and twists: window 0 far from the target, window 1 within ~1e-3 of it."""
+    rng = np.random.default_rng(seed)
+    target = _random_targets(rng, (B, S))
+    xi = rng.uniform(-1.0, 1.0, (B, S, 6))
+    xi[1] = _log_reference(target[1]) + rng.uniform(-1e-3, 1e-3, (S, 6))
+    return xi, target, _random_sigma_inv(rng)
+
+
+def _log_reference(t: np.ndarray) -> np.ndarray:
+    """se(3) vectors of (..., 4, 4) transforms via scipy logm."""
+    out = np.empty(t.shape[:-2] + (6,))
+    for idx in np.ndindex(*t.shape[:-2]):
+        out[idx] = _reference_error(np.zeros(6), np.linalg.inv(t[idx]))
+    return out
+
+
+def test_zero_at_log_of_target(x64):
+    rng = np.random.default_rng(0)
+    target = _random_targets(rng, (B, S))
+    xi = np.asarray(se3_log(target))
+    phi = _error(xi, target)
+    assert phi.dtype == jnp.float64
+    np.testing.assert_allclose(phi, 0.0, atol=1e-12)
+    loss, _ = _value_and_grad(xi, target, _random_sigma_inv(rng))
+    assert abs(float(loss)) < 1e-20
+
+
+def test_zero_at_log_of_target_float32():
+    rng = np.random.default_rng(1)
+    target = _random_targets(rng, (B, S)).astype(np.float32)
+    phi = _error(se3_log(target), target)
+    assert phi.dtype == jnp.float32
+    # Exp/Log round trip of O(1) twists: a few float32 ulps per matrix product.
+    np.testing.assert_allclose(phi, 0.0, atol=2e-6)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("scale", [1e-7, 1e-2, 1.0])
+def test_error_matches_scipy_logm(x64, seed, scale):
+    """Phi against vee(logm(inv(target) @ expm(hat6(xi)))), for |Phi| from 1e-7 to ~2."""
+    rng = np.random.default_rng(seed)
+    target = _random_targets(rng, (B, S))
+    xi = rng.uniform(-1.0, 1.0, (B, S, 6)) * scale
+    if scale < 1.0:
+        xi = _log_reference(target) + xi
+    phi = np.asarray(_error(xi, target))
+    for idx in np.ndindex(B, S):
+        np.testing.assert_allclose(phi[idx], _reference_error(xi[idx], target[idx]), atol=1e-10)
+
+
+def test_error_float32_close_to_reference():
+    rng = np.random.default_rng(2)
+    target = _random_targets(rng, (B, S))
+    xi = rng.uniform(-1.0, 1.0, (B, S, 6))
+    phi = np.asarray(_error(xi.astype(np.float32), target.astype(np.float32)))
+    ref = np.stack([_reference_error(xi[i], target[i]) for i in np.ndindex(B, S)])
+    # float32 inputs are rounded (~6e-8 relative) and O(1) twists pass through ~10 products.
+    np.testing.assert_allclose(phi.reshape(-1, 6), ref, atol=5e-5)
+
+
+@pytest.mark.parametrize("batch_shape", [(), (1,), (3, 1, 2, 1)])
+def test_error_broadcasts_over_batch_shapes(batch_shape):
+    out = jax.eval_shape(
+        losses.se3_geodesic_error,
+        jax.ShapeDtypeStruct(batch_shape + (6,), jnp.float32),
+        jax.ShapeDtypeStruct(batch_shape + (4, 4), jnp.float32),
+    )
+    assert out.shape == batch_shape + (6,)
+    # A single target broadcasts against a batch of twists.
+    out = jax.eval_shape(
+        losses.se3_geodesic_error,
+        jax.ShapeDtypeStruct(batch_shape + (6,), jnp.float32),
+        jax.ShapeDtypeStruct((4, 4), jnp.float32),
+    )
+    assert out.shape == batch_shape + (6,)
+    out = jax.eval_shape(
+        losses.mahalanobis,
+        jax.ShapeDtypeStruct(batch_shape + (6,), jnp.float32),
+        jax.ShapeDtypeStruct((6, 6), jnp.float32),
+    )
+    assert out.shape == batch_shape
+
+
+def test_translation_part_uses_true_se3_log(x64):
+    """With rotation, Phi's rho is J_l(phi)^-1 t, not the raw translation (so(3) x R^3)."""
+    xi = np.tile([1.0, 0.0, 0.0, 0.0, 0.0, 1.0], (B, S, 1))  # screw motion about z
+    target = np.broadcast_to(np.eye(4), (B, S, 4, 4))
+    phi = np.asarray(_error(xi, target))
+    np.testing.assert_allclose(phi, xi, atol=1e-12)
+    raw_translation = np.asarray(se3_exp(xi[0, 0]))[:3, 3]
+    assert np.abs(raw_translation - xi[0, 0, :3]).max() > 0.1
+
+
+def test_mahalanobis_matches_numpy():
+    rng = np.random.default_rng(3)
+    phi = rng.normal(size=(4, 7, 6))
+    sigma_inv = _random_sigma_inv(rng)
+    with jax.enable_x64(True):
+        got = np.asarray(losses.mahalanobis(phi, sigma_inv))
+    want = np.array([[p @ sigma_inv @ p for p in row] for row in phi])
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    assert got.shape == (4, 7)
+
+
+def test_loss_is_batch_mean_of_step_sum(x64):
+    xi, target, sigma_inv = _mixed_case(4)
+    loss, _ = _value_and_grad(xi, target, sigma_inv)
+    ref_phi = np.stack([_reference_error(xi[i], target[i]) for i in np.ndindex(B, S)])
+    want = _numpy_loss(ref_phi.reshape(B, S, 6), sigma_inv)
+    np.testing.assert_allclose(float(loss), want, rtol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_gradient_matches_central_differences(x64, seed):
+    """Reverse-mode gradient vs central differences, far from and near the target."""
+    xi, target, sigma_inv = _mixed_case(seed)
+    _, grad = _value_and_grad(xi, target, sigma_inv)
+    grad = np.asarray(grad)
+
+    def step_terms(x):
+        phi = np.asarray(_error(x, target))
+        return np.einsum("bsi,ij,bsj->bs", phi, sigma_inv, phi) / B
+
+    # xi[b, s] enters only the (b, s) term of the loss: difference that term alone, so the
+    # rounding error scales with that term, not with the whole loss.
+    h = 1e-6
+    fd = np.zeros_like(xi)
+    for idx in np.ndindex(*xi.shape):
+        e = np.zeros_like(xi)
+        e[idx] = h
+        step = idx[:2]
+        fd[idx] = (step_terms(xi + e)[step] - step_terms(xi - e)[step]) / (2 * h)
+    # Central differences: truncation O(h^2) ~ 1e-11; rounding ~ eps * term / h, below 1e-9
+    # for the near-target window whose terms are ~1e-5.
+    np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-9)
+    # The near-target window really is near (|grad| ~ |Phi| ~ 1e-3), so its check is not vacuous.
+    assert 1e-5 < np.abs(grad[1]).max() < 1e-1
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_gradient_finite_at_identity(dtype):
+    with jax.enable_x64(dtype == "float64"):
+        xi = jnp.zeros((B, S, 6), dtype)
+        target = jnp.broadcast_to(jnp.eye(4, dtype=dtype), (B, S, 4, 4))
+        sigma_inv = jnp.eye(6, dtype=dtype)
+        loss, grad = _value_and_grad(xi, target, sigma_inv)
+        assert grad.dtype == jnp.dtype(dtype)
+        assert float(loss) == 0.0
+        # A NaN anywhere in the backward pass of Log would survive the multiplication by Phi = 0.
+        assert np.all(np.isfinite(np.asarray(grad)))
+        np.testing.assert_array_equal(grad, 0.0)
+
+
+def test_shape_errors():
+    with pytest.raises(ValueError, match="xi"):
+        losses.geodesic_loss(np.zeros((3, 6)), np.zeros((3, 4, 4)), np.eye(6))
+    with pytest.raises(ValueError, match="target"):
+        losses.geodesic_loss(np.zeros((2, 3, 6)), np.zeros((2, 4, 4, 4)), np.eye(6))
+    with pytest.raises(ValueError, match="sigma_inv"):
+        losses.geodesic_loss(np.zeros((2, 3, 6)), np.zeros((2, 3, 4, 4)), np.eye(3))
