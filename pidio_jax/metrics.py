@@ -1,0 +1,255 @@
+"""Evaluation metrics: KITTI odometry relative errors and the OxIOD displacement error.
+
+Plain numpy in float64 (evaluation is not differentiated and runs once per sequence).
+
+KITTI (``kitti_relative_error``) follows the official odometry devkit, ``evaluate_odometry.cpp``
+(``trajectoryDistances``, ``lastFrameFromSegmentLength``, ``calcSequenceErrors``,
+``rotationError``, ``translationError``), which the paper uses through the DF-VO port:
+
+- ``dist[i]``: ground-truth path length from frame 0 to frame i (``dist[0] = 0``);
+- first frames ``0, step_size, 2 step_size, ...`` (``step_size = 10``, one second at 10 Hz);
+- for each length ``len`` in 100, 200, ..., 800 m the last frame is the first frame ``i >= first``
+  with ``dist[i] > dist[first] + len`` (strictly); segments without one are skipped;
+- ``pose_delta_gt = inv(gt[first]) gt[last]``, ``pose_delta_result = inv(pred[first]) pred[last]``,
+  ``pose_error = inv(pose_delta_result) pose_delta_gt``;
+- ``r_err = acos(clip((trace(R_E) - 1) / 2, -1, 1)) / len``, ``t_err = |t_E| / len``;
+- the sequence errors are the means over all segments of all lengths, reported as
+  ``t_rel = 100 t_err`` (%) and ``r_rel = r_err 180 / pi`` (deg/m).
+
+Differences from the C++ devkit: distances and poses are float64 here (the devkit stores path
+lengths in ``float``, which can move a segment end by one frame on long sequences), and the
+per-length averages are returned for every length with at least one segment (the devkit's
+error-vs-length plots drop lengths with fewer than 3 segments; ``per_length_count`` lets the
+caller apply that rule).
+
+OxIOD (``oxiod_displacement_error``), as the paper describes it: the predicted relative poses of
+each 200-sample window are composed into one end-to-end pose, and the error of its translation
+(the window's displacement) against the ground-truth displacement is divided by the
+ground-truth displacement length.
+
+References:
+  Geiger, Lenz, Urtasun, "Are we ready for autonomous driving? The KITTI vision benchmark
+  suite", CVPR 2012; devkit ``devkit_odometry/cpp/evaluate_odometry.cpp``.
+  Zhan et al., DF-VO, ``tools/evaluation/odometry/kitti_odometry.py``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = [
+    "KITTI_LENGTHS",
+    "KITTI_STEP_SIZE",
+    "OXIOD_MIN_LENGTH",
+    "chain_relative_poses",
+    "kitti_relative_error",
+    "mean_displacement_error",
+    "oxiod_displacement_error",
+    "trajectory_distances",
+    "last_frame_from_segment_length",
+]
+
+#: Segment lengths (m) of the KITTI odometry benchmark.
+KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
+#: Frames between consecutive segment starts in the devkit (one second at 10 Hz).
+KITTI_STEP_SIZE = 10
+#: Windows whose ground-truth displacement is shorter than this (m) get no OxIOD error: the
+#: normalised error of a near-zero displacement (standing still) is dominated by noise.
+OXIOD_MIN_LENGTH = 0.1
+
+
+def _check_poses(poses, name: str) -> np.ndarray:
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"{name} must have shape (N, 4, 4), got {poses.shape}")
+    if not np.all(np.isfinite(poses)):
+        raise ValueError(f"{name} contains non-finite values")
+    return poses
+
+
+def _inverse(t: np.ndarray) -> np.ndarray:
+    """Inverse of (..., 4, 4) rigid transforms."""
+    rot_t = np.swapaxes(t[..., :3, :3], -1, -2)
+    out = np.zeros_like(t)
+    out[..., :3, :3] = rot_t
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", rot_t, t[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def trajectory_distances(poses: np.ndarray) -> np.ndarray:
+    """Cumulative path length (m) of (N, 4, 4) poses: dist[0] = 0, dist[i] = sum of |dt|."""
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=-1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def last_frame_from_segment_length(dist: np.ndarray, first_frame: int, length: float) -> int:
+    """First frame i >= first_frame with dist[i] > dist[first_frame] + length, or -1."""
+    beyond = np.nonzero(dist[first_frame:] > dist[first_frame] + length)[0]
+    return int(first_frame + beyond[0]) if beyond.size else -1
+
+
+def kitti_relative_error(
+    pred_poses: np.ndarray,
+    gt_poses: np.ndarray,
+    *,
+    lengths: Sequence[float] = KITTI_LENGTHS,
+    step_size: int = KITTI_STEP_SIZE,
+) -> dict:
+    """KITTI odometry relative translation and rotation errors, as the official devkit.
+
+    Args:
+      pred_poses: (N, 4, 4) predicted poses (world-from-frame, translation in m).
+      gt_poses: (N, 4, 4) ground-truth poses, frame-aligned with ``pred_poses``.
+      lengths: segment lengths (m).
+      step_size: frames between consecutive segment starts.
+
+    Returns:
+      dict with
+        ``t_rel``: mean over segments of |t_E| / length, in percent;
+        ``r_rel``: mean over segments of angle(R_E) / length, in deg/m;
+        ``n_segments``: number of segments averaged;
+        ``per_length``: {length: (t_rel %, r_rel deg/m)} for each length with a segment;
+        ``per_length_count``: {length: number of segments};
+        ``path_length``: ground-truth path length (m).
+
+    Raises:
+      ValueError: if the poses are not both (N, 4, 4) with the same N, contain non-finite
+        values, or no segment fits (ground-truth path no longer than the shortest length).
+    """
+    pred = _check_poses(pred_poses, "pred_poses")
+    gt = _check_poses(gt_poses, "gt_poses")
+    if pred.shape != gt.shape:
+        raise ValueError(
+            f"pred_poses and gt_poses must have the same shape, got {pred.shape} and {gt.shape}"
+        )
+    if step_size < 1:
+        raise ValueError(f"step_size must be >= 1, got {step_size}")
+    lengths = [float(x) for x in lengths]
+    dist = trajectory_distances(gt)
+
+    t_errs, r_errs, seg_lengths = [], [], []
+    for first in range(0, len(gt), step_size):
+        for length in lengths:
+            last = last_frame_from_segment_length(dist, first, length)
+            if last == -1:
+                continue
+            delta_gt = _inverse(gt[first]) @ gt[last]
+            delta_pred = _inverse(pred[first]) @ pred[last]
+            error = _inverse(delta_pred) @ delta_gt
+            cos_angle = 0.5 * (error[0, 0] + error[1, 1] + error[2, 2] - 1.0)
+            r_errs.append(np.arccos(max(min(cos_angle, 1.0), -1.0)) / length)
+            t_errs.append(np.linalg.norm(error[:3, 3]) / length)
+            seg_lengths.append(length)
+
+    if not seg_lengths:
+        raise ValueError(
+            f"no KITTI segment fits: the ground-truth path is {dist[-1]:.3f} m long over "
+            f"{len(gt)} frames, and the shortest segment needs more than {min(lengths):g} m"
+        )
+    t_errs, r_errs, seg_lengths = map(np.asarray, (t_errs, r_errs, seg_lengths))
+    per_length, per_length_count = {}, {}
+    for length in lengths:
+        mask = seg_lengths == length
+        if mask.any():
+            per_length[length] = (
+                float(100.0 * t_errs[mask].mean()),
+                float(np.degrees(r_errs[mask].mean())),
+            )
+            per_length_count[length] = int(mask.sum())
+    return {
+        "t_rel": float(100.0 * t_errs.mean()),
+        "r_rel": float(np.degrees(r_errs.mean())),
+        "n_segments": int(seg_lengths.size),
+        "per_length": per_length,
+        "per_length_count": per_length_count,
+        "path_length": float(dist[-1]),
+    }
+
+
+def chain_relative_poses(rel: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+    """Chains relative poses into a trajectory: T_0 = initial (or I), T_{k+1} = T_k rel_k.
+
+    Args:
+      rel: (M, 4, 4) relative poses T_k^-1 T_{k+1}.
+      initial: optional (4, 4) first pose; identity if None.
+
+    Returns:
+      (M + 1, 4, 4) float64 poses.
+    """
+    rel = np.asarray(rel, dtype=np.float64)
+    if rel.ndim != 3 or rel.shape[1:] != (4, 4):
+        raise ValueError(f"rel must have shape (M, 4, 4), got {rel.shape}")
+    pose = np.eye(4) if initial is None else np.asarray(initial, dtype=np.float64)
+    if pose.shape != (4, 4):
+        raise ValueError(f"initial must have shape (4, 4), got {pose.shape}")
+    out = np.empty((rel.shape[0] + 1, 4, 4))
+    out[0] = pose
+    for k in range(rel.shape[0]):
+        out[k + 1] = out[k] @ rel[k]
+    return out
+
+
+def _compose_windows(rel: np.ndarray) -> np.ndarray:
+    """(W, S, 4, 4) -> (W, 4, 4): rel[:, 0] @ rel[:, 1] @ ... @ rel[:, S - 1]."""
+    out = np.broadcast_to(np.eye(4), rel.shape[:1] + (4, 4)).copy()
+    for k in range(rel.shape[1]):
+        out = out @ rel[:, k]
+    return out
+
+
+def oxiod_displacement_error(
+    pred_rel: np.ndarray, gt_rel: np.ndarray, *, min_length: float = OXIOD_MIN_LENGTH
+) -> np.ndarray:
+    """Per-window displacement error normalised by the displacement length (%).
+
+    The S relative poses of each window are composed into the window's end-to-end pose
+    (expressed in the window's first frame); its translation is the displacement d, and
+
+    .. math:: e = 100 \\, |d_{pred} - d_{gt}| / |d_{gt}|.
+
+    Args:
+      pred_rel: (W, S, 4, 4) predicted relative poses per window and step.
+      gt_rel: (W, S, 4, 4) ground-truth relative poses.
+      min_length: windows whose ground-truth displacement is shorter than this (m) are
+        excluded and get NaN (the ratio is meaningless when the device barely moves).
+
+    Returns:
+      (W,) float64 errors in percent, NaN for excluded windows.
+
+    Raises:
+      ValueError: if the shapes differ or are not (W, S, 4, 4).
+    """
+    pred = np.asarray(pred_rel, dtype=np.float64)
+    gt = np.asarray(gt_rel, dtype=np.float64)
+    if pred.ndim != 4 or pred.shape[2:] != (4, 4):
+        raise ValueError(f"pred_rel must have shape (W, S, 4, 4), got {pred.shape}")
+    if pred.shape != gt.shape:
+        raise ValueError(
+            f"pred_rel and gt_rel must have the same shape, got {pred.shape} and {gt.shape}"
+        )
+    d_pred = _compose_windows(pred)[:, :3, 3]
+    d_gt = _compose_windows(gt)[:, :3, 3]
+    gt_len = np.linalg.norm(d_gt, axis=-1)
+    keep = gt_len >= min_length
+    err = np.full(gt_len.shape, np.nan)
+    err[keep] = 100.0 * np.linalg.norm(d_pred - d_gt, axis=-1)[keep] / gt_len[keep]
+    return err
+
+
+def mean_displacement_error(
+    pred_rel: np.ndarray, gt_rel: np.ndarray, *, min_length: float = OXIOD_MIN_LENGTH
+) -> float:
+    """Mean of :func:`oxiod_displacement_error` over the windows that are not excluded (%).
+
+    Raises:
+      ValueError: as :func:`oxiod_displacement_error`, or if every window is excluded.
+    """
+    err = oxiod_displacement_error(pred_rel, gt_rel, min_length=min_length)
+    if not np.any(np.isfinite(err)):
+        raise ValueError(
+            f"all {err.size} windows have a ground-truth displacement below {min_length} m"
+        )
+    return float(np.nanmean(err))
