@@ -442,14 +442,18 @@ def domain_layout(domain: str) -> list[tuple[str, float, str]]:
 
 
 def size_scale(size) -> float:
-    """Duration scale of a size option: 'full' (1), 'medium' (0.25), 'small' (0.05) or a float."""
-    if isinstance(size, str):
-        if size not in SIZE_SCALES:
-            raise ValueError(f"unknown size {size!r}; expected one of {sorted(SIZE_SCALES)} or a float")
+    """Duration scale of a size option: 'full' (1), 'medium' (0.25), 'small' (0.05), or a
+    positive float (or its string, e.g. "0.1", for type-safe ConfigDicts)."""
+    if isinstance(size, str) and size in SIZE_SCALES:
         return SIZE_SCALES[size]
-    scale = float(size)
+    try:
+        scale = float(size)
+    except (TypeError, ValueError):
+        scale = float("nan")
     if not scale > 0:
-        raise ValueError(f"size scale must be positive, got {size!r}")
+        raise ValueError(
+            f"unknown size {size!r}; expected one of {sorted(SIZE_SCALES)} or a positive float"
+        )
     return scale
 
 

@@ -1,0 +1,210 @@
+"""KITTI raw and OxIOD readers on fixture folders written in the real on-disk formats."""
+
+import datetime
+import os
+import warnings
+
+import numpy as np
+import pytest
+
+from pidio_jax.data import DataFormatError, readers
+from pidio_jax.data import _se3np as L
+
+
+def _write_kitti_drive(root, date="2011_09_30", drive="0018", n=60, times=None, rng=None):
+    rng = rng or np.random.default_rng(0)
+    d = os.path.join(root, date, f"{date}_drive_{drive}_extract", "oxts")
+    os.makedirs(os.path.join(d, "data"), exist_ok=True)
+    t0 = datetime.datetime(2011, 9, 30, 12, 0, 0)
+    if times is None:
+        times = np.arange(n) * 0.01
+    with open(os.path.join(d, "timestamps.txt"), "w") as f:
+        for t in times:
+            ts = t0 + datetime.timedelta(microseconds=int(round(t * 1e6)))
+            f.write(ts.strftime("%Y-%m-%d %H:%M:%S.%f") + "000\n")
+    vals = []
+    for i in range(len(times)):
+        v = np.zeros(30)
+        v[0], v[1], v[2] = 49.0 + 1e-6 * i, 8.4 + 2e-6 * i, 110.0 + 0.01 * i
+        v[3:6] = [0.01, -0.02, 0.3 + 0.001 * i]
+        v[6:11] = [1.0, 2.0, 2.2, 0.0, 0.1]
+        v[11:14] = [0.2, -0.1, 9.81]
+        v[17:20] = [0.001, -0.002, 0.05]
+        v[23:30] = [0.05, 0.02, 4, 10, 5, 5, 6]
+        vals.append(v)
+        with open(os.path.join(d, "data", f"{i:010d}.txt"), "w") as f:
+            f.write(" ".join(repr(float(x)) for x in v) + "\n")
+    return os.path.dirname(d), np.array(vals)
+
+
+def test_kitti_reads_values_and_mercator(tmp_path):
+    drive, vals = _write_kitti_drive(str(tmp_path))
+    (seq,) = readers.read_kitti_raw_drive(drive)
+    assert len(seq) == 60 and seq.meta["source"] == "kitti_raw"
+    np.testing.assert_allclose(seq.t, np.arange(60) * 0.01, atol=2e-6)
+    np.testing.assert_allclose(seq.gyro, vals[:, 17:20])
+    np.testing.assert_allclose(seq.acc, vals[:, 11:14])
+    s = np.cos(49.0 * np.pi / 180)
+    er = 6378137.0
+    x = s * er * vals[:, 1] * np.pi / 180
+    y = s * er * np.log(np.tan((90 + vals[:, 0]) * np.pi / 360))
+    np.testing.assert_allclose(seq.pos[:, 0], x - x[0], atol=1e-6)
+    np.testing.assert_allclose(seq.pos[:, 1], y - y[0], atol=1e-6)
+    np.testing.assert_allclose(seq.pos[:, 2], vals[:, 2] - vals[0, 2], atol=1e-9)
+    r, p, yw = vals[5, 3:6]
+    rz = np.array([[np.cos(yw), -np.sin(yw), 0], [np.sin(yw), np.cos(yw), 0], [0, 0, 1]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+    np.testing.assert_allclose(seq.rot[5], rz @ ry @ rx, atol=1e-12)
+    np.testing.assert_allclose(seq.vel[0], [2.0, 1.0, 0.1])  # (ve, vn, vu)
+
+
+def test_kitti_gap_split_and_duplicates(tmp_path):
+    times = np.concatenate([np.arange(30) * 0.01, 0.29 + 0.5 + np.arange(30) * 0.01])
+    times = np.insert(times, 10, times[9])  # a duplicate at line 11
+    drive, _ = _write_kitti_drive(str(tmp_path), times=times)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        seqs = readers.read_kitti_raw_drive(drive)
+    msgs = " | ".join(str(x.message) for x in w)
+    assert "timestamps.txt" in msgs and "duplicate" in msgs and "line 11" in msgs and "gap" in msgs
+    assert [len(s) for s in seqs] == [30, 30]
+
+
+def test_kitti_backwards_timestamp(tmp_path):
+    times = np.arange(20) * 0.01
+    times[7] = 0.02
+    drive, _ = _write_kitti_drive(str(tmp_path), times=times)
+    with pytest.raises(DataFormatError, match=r"timestamps\.txt, line 8: timestamp goes backwards"):
+        readers.read_kitti_raw_drive(drive)
+
+
+@pytest.mark.parametrize(
+    "content, msg",
+    [
+        ("1 2 3\n", "line 1: expected 30 values, found 3"),
+        (" ".join(["1.0"] * 29) + " abc\n", "line 1: not a number: 'abc'"),
+        (" ".join(["1.0"] * 29) + " nan\n", "line 1: NaN"),
+        (" ".join(["1.0"] * 12), "line 1: truncated last line"),
+    ],
+)
+def test_kitti_malformed_data_file(tmp_path, content, msg):
+    drive, _ = _write_kitti_drive(str(tmp_path), n=10)
+    bad = os.path.join(drive, "oxts", "data", "0000000004.txt")
+    with open(bad, "w") as f:
+        f.write(content)
+    with pytest.raises(DataFormatError) as e:
+        readers.read_kitti_raw_drive(drive)
+    assert "0000000004.txt" in str(e.value) and msg in str(e.value)
+
+
+def test_kitti_missing_file_and_timestamp_errors(tmp_path):
+    drive, _ = _write_kitti_drive(str(tmp_path), n=10)
+    os.remove(os.path.join(drive, "oxts", "data", "0000000006.txt"))
+    with pytest.raises(DataFormatError, match=r"0000000006\.txt: file not found"):
+        readers.read_kitti_raw_drive(drive)
+    ts = os.path.join(drive, "oxts", "timestamps.txt")
+    lines = open(ts).read().splitlines()
+    with open(ts, "w") as f:
+        f.write("\n".join(lines[:9]) + "\n" + lines[9][:15])
+    with pytest.raises(DataFormatError, match=r"timestamps\.txt, line 10: truncated last line"):
+        readers.read_kitti_raw_drive(drive)
+    with pytest.raises(DataFormatError, match="folder not found"):
+        readers.read_kitti_raw_drive(str(tmp_path / "nope"))
+
+
+def test_kitti_odometry_mapping(tmp_path):
+    assert readers.KITTI_ODOMETRY_TO_RAW["08"] == ("2011_09_30", "0028", 1100, 5170)
+    assert len(readers.KITTI_ODOMETRY_TO_RAW) == 11
+    with pytest.raises(ValueError, match="03.*2011_09_26_drive_0067.*extract"):
+        readers.load_kitti_odometry_sequence(str(tmp_path), "03")
+    # seq 05 = 2011_09_30_drive_0018 frames 0-2760: with a sync timestamps file the range is by time
+    drive, _ = _write_kitti_drive(str(tmp_path), n=80)
+    sync = tmp_path / "2011_09_30" / "2011_09_30_drive_0018_sync" / "oxts"
+    sync.mkdir(parents=True)
+    ext_ts = open(os.path.join(drive, "oxts", "timestamps.txt")).read().splitlines()
+    # fake sync: frame k at extract line 5 + k (only the needed endpoints matter)
+    rows = [ext_ts[min(5 + k, 60)] for k in range(2761)]
+    (sync / "timestamps.txt").write_text("\n".join(rows) + "\n")
+    (seq,) = readers.load_kitti_odometry_sequence(str(tmp_path), "05")
+    assert len(seq) == 56 and seq.name == "kitti_05"
+    np.testing.assert_allclose(seq.t[0], 0.05, atol=2e-6)
+
+
+def _write_oxiod(root, folder="data1", j=1, n=50, flat=True):
+    syn = os.path.join(root, "handheld", folder, "syn")
+    os.makedirs(syn, exist_ok=True)
+    imu = np.zeros((n, 16))
+    imu[:, 0] = 1000.0 + np.arange(n) * 0.0103  # unreliable timestamps
+    imu[:, 4:7] = [0.01, 0.02, -0.03]
+    imu[:, 7:10] = [0.0, 0.0, -1.0] if flat else [0.0, -1.0, 0.0]
+    imu[:, 13:16] = [20.0, -5.0, 40.0]
+    vi = np.zeros((n, 9))
+    vi[:, 0] = imu[:, 0]
+    vi[:, 2:5] = np.arange(n)[:, None] * [0.01, 0.0, 0.0]
+    vi[:, 5:9] = [0.0, 0.0, np.sin(0.25), np.cos(0.25)]
+    np.savetxt(os.path.join(syn, f"imu{j}.csv"), imu, delimiter=",", fmt="%.9f")
+    np.savetxt(os.path.join(syn, f"vi{j}.csv"), vi, delimiter=",", fmt="%.9f")
+    return syn
+
+
+def test_oxiod_flat_still_phone_reads_plus_g_up(tmp_path):
+    syn = _write_oxiod(str(tmp_path))
+    s = readers.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"))
+    np.testing.assert_allclose(s.acc, np.tile([0, 0, 9.80665], (50, 1)), atol=1e-9)
+    np.testing.assert_allclose(s.t, np.arange(50) / 100.0)
+    np.testing.assert_allclose(s.gyro[0], [0.01, 0.02, -0.03])
+    np.testing.assert_allclose(s.rot[0], L.so3_exp(np.array([0, 0, 0.5])), atol=1e-9)
+    np.testing.assert_allclose(s.pos[10], [0.1, 0, 0], atol=1e-9)
+    # user acceleration adds with the same sign as gravity
+    f = readers.oxiod_specific_force(np.array([0, 0, -1.0]), np.array([0.1, 0, 0]))
+    np.testing.assert_allclose(f, [-0.980665, 0, 9.80665])
+
+
+def test_oxiod_discovery_and_split(tmp_path):
+    for folder, j in [("data1", 1), ("data1", 2), ("data3", 1), ("data2", 1)]:
+        _write_oxiod(str(tmp_path), folder, j)
+    found = readers.list_oxiod_sequences(str(tmp_path))
+    assert found == [("data1", 1), ("data1", 2), ("data2", 1), ("data3", 1)]
+    from pidio_jax.data import get_data_config, load_splits
+
+    c = get_data_config("oxiod")
+    c.root = str(tmp_path)
+    c.splits.test = ["data1/imu2", "data3/imu1"]
+    sp = load_splits(c)
+    assert sorted(s.name for s in sp["test"]) == ["handheld/data1/imu2", "handheld/data3/imu1"]
+    assert [s.name for s in sp["train"]] == ["handheld/data1/imu1", "handheld/data2/imu1"]
+    assert get_data_config("oxiod").splits.test == [
+        "data1/imu2", "data1/imu5", "data1/imu6", "data3/imu1", "data4/imu1", "data4/imu3", "data5/imu1"]
+
+
+@pytest.mark.parametrize(
+    "edit, msg",
+    [
+        (lambda L_: L_.__setitem__(7, ",".join(L_[7].split(",")[:15])), "line 8: expected 16 values, found 15"),
+        (lambda L_: L_.__setitem__(3, L_[3].replace("0.010000000", "x1", 1)), "line 4: not a number: 'x1'"),
+        (lambda L_: L_.__setitem__(5, L_[5].replace("0.010000000", "nan", 1)), "line 6: NaN"),
+    ],
+)
+def test_oxiod_malformed_imu(tmp_path, edit, msg):
+    syn = _write_oxiod(str(tmp_path))
+    p = os.path.join(syn, "imu1.csv")
+    lines = open(p).read().splitlines()
+    edit(lines)
+    open(p, "w").write("\n".join(lines) + "\n")
+    with pytest.raises(DataFormatError) as e:
+        readers.read_oxiod_sequence(p, os.path.join(syn, "vi1.csv"))
+    assert "imu1.csv" in str(e.value) and msg in str(e.value)
+
+
+def test_oxiod_truncated_vi_and_missing(tmp_path):
+    syn = _write_oxiod(str(tmp_path))
+    p = os.path.join(syn, "vi1.csv")
+    text = open(p).read()
+    open(p, "w").write(text[: text.rstrip("\n").rfind(",")])
+    with pytest.raises(DataFormatError, match=r"vi1\.csv, line 50: truncated last line"):
+        readers.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), p)
+    with pytest.raises(DataFormatError, match=r"imu9\.csv: file not found"):
+        readers.read_oxiod_sequence(os.path.join(syn, "imu9.csv"), p)
+    with pytest.raises(DataFormatError, match=r"data7.*syn folder not found"):
+        readers.load_oxiod(str(tmp_path), [("data7", 1)])
