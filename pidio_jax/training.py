@@ -357,8 +357,8 @@ def _checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key) -> dict:
         "opt_state": opt_state,
         "norm": _norm_tree(stats, sigma),
         "meta": {
-            "step": np.int64(step),
-            "epoch": np.int64(epoch),
+            "step": np.asarray(step, np.int64),
+            "epoch": np.asarray(epoch, np.int64),
             "rng": np.asarray(jax.random.key_data(key)),
         },
     }

@@ -13,9 +13,9 @@ one-minute smoke run, ``main`` the recommended few-minute job on 2 CPU cores (se
 
 from experiments.configs import common
 
-QUICK = {"data.size": "small"}
+QUICK = {"data.size": "medium"}
 MAIN = {
-    "data.size": "small", "num_epochs": 8, "max_train_windows": 4096, "batch_size": 32,
+    "data.size": "medium", "num_epochs": 8, "max_train_windows": 4096, "batch_size": 32,
     "max_val_windows": 512, "model.hidden": 64, "model.fc_features": (64,),
 }
 
