@@ -1,0 +1,286 @@
+"""Evaluation outputs: KITTI pose files, results.json / results.md, and PNG plots.
+
+- Pose files use the KITTI odometry format that the devkit and evo read: one pose per line,
+  the top 3x4 block of the 4x4 matrix in row-major order, 12 numbers separated by spaces.
+- ``results.json`` has exactly the shape
+  ``{"sequences": {name: {metric: value}}, "average": {metric: value}}``;
+  ``results.md`` is the same numbers as a markdown table (a row per sequence, then the average).
+- Plots are drawn with matplotlib's Agg canvas on ``matplotlib.figure.Figure`` objects, never
+  through ``pyplot``: nothing needs a display, and the global backend of a caller (a notebook, an
+  interactive session) is left alone, which a ``matplotlib.use("Agg")`` call would change.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import os
+from collections.abc import Mapping
+
+import numpy as np
+
+__all__ = [
+    "write_kitti_poses",
+    "read_kitti_poses",
+    "write_results",
+    "format_results_markdown",
+    "plot_trajectory",
+    "plot_segment_errors",
+]
+
+
+def _check_poses(poses, name: str = "poses") -> np.ndarray:
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"{name} must have shape (N, 4, 4), got {poses.shape}")
+    return poses
+
+
+def write_kitti_poses(path: str | os.PathLike, poses) -> None:
+    """Writes (N, 4, 4) poses as a KITTI pose file: 12 '%.9e' numbers per line.
+
+    Args:
+      path: output file; missing parent directories are created.
+      poses: (N, 4, 4) rigid transforms (translation in m); only the top 3x4 block is written.
+
+    Raises:
+      ValueError: if ``poses`` is not (N, 4, 4).
+    """
+    poses = _check_poses(poses)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w", encoding="ascii") as f:
+        for pose in poses:
+            f.write(" ".join(f"{x:.9e}" for x in pose[:3].reshape(12)) + "\n")
+
+
+def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
+    """Reads a KITTI pose file into (N, 4, 4) float64 poses (bottom row [0, 0, 0, 1]).
+
+    Blank lines are skipped. Every other line must hold exactly 12 finite numbers.
+
+    Raises:
+      ValueError: naming the file and the 1-based line number, for a line with the wrong count
+        of numbers or with a field that is not a finite number.
+    """
+    rows = []
+    with open(path, encoding="ascii", errors="replace") as f:
+        for lineno, line in enumerate(f, start=1):
+            fields = line.split()
+            if not fields:
+                continue
+            if len(fields) != 12:
+                raise ValueError(f"{path}:{lineno}: expected 12 numbers, got {len(fields)}")
+            try:
+                values = [float(x) for x in fields]
+            except ValueError:
+                bad = next(x for x in fields if not _is_float(x))
+                raise ValueError(f"{path}:{lineno}: {bad!r} is not a number") from None
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError(f"{path}:{lineno}: non-finite value in {line.strip()!r}")
+            rows.append(values)
+    poses = np.zeros((len(rows), 4, 4))
+    if rows:
+        poses[:, :3, :] = np.asarray(rows).reshape(-1, 3, 4)
+    poses[:, 3, 3] = 1.0
+    return poses
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _to_json_value(value, where: str):
+    """float/int/None for JSON; NaN and infinities become None (null)."""
+    if value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{where}: expected a number, got a bool")
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        return _to_json_value(value.item(), where)
+    raise ValueError(f"{where}: expected a number or None, got {type(value).__name__}")
+
+
+def _normalise_results(results: Mapping) -> dict:
+    if not isinstance(results, Mapping) or "sequences" not in results:
+        raise ValueError('results must be a dict with a "sequences" entry')
+    extra = set(results) - {"sequences", "average"}
+    if extra:
+        raise ValueError(f'results may only hold "sequences" and "average", got also {extra}')
+    sequences = {}
+    for name, metrics in results["sequences"].items():
+        if not isinstance(metrics, Mapping):
+            raise ValueError(f"results['sequences'][{name!r}] must be a dict of metrics")
+        sequences[str(name)] = {
+            str(k): _to_json_value(v, f"sequences/{name}/{k}") for k, v in metrics.items()
+        }
+    if results.get("average") is not None:
+        average = {
+            str(k): _to_json_value(v, f"average/{k}") for k, v in results["average"].items()
+        }
+    else:
+        average = {}
+        for metric in _metric_names(sequences):
+            vals = [s[metric] for s in sequences.values() if s.get(metric) is not None]
+            average[metric] = float(np.mean(vals)) if vals else None
+    return {"sequences": sequences, "average": average}
+
+
+def _metric_names(sequences: Mapping) -> list[str]:
+    """Metric names in order of first appearance over the sequences."""
+    names: dict[str, None] = {}
+    for metrics in sequences.values():
+        names.update(dict.fromkeys(metrics))
+    return list(names)
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.4g}"
+
+
+def format_results_markdown(results: Mapping) -> str:
+    """The markdown table of :func:`write_results`: a row per sequence, then the average."""
+    results = _normalise_results(results)
+    sequences, average = results["sequences"], results["average"]
+    names = _metric_names(sequences)
+    names += [m for m in average if m not in names]
+    lines = [
+        "| sequence | " + " | ".join(names) + " |",
+        "|---|" + "---:|" * len(names),
+    ]
+    for seq, metrics in sequences.items():
+        lines.append(f"| {seq} | " + " | ".join(_fmt(metrics.get(m)) for m in names) + " |")
+    lines.append("| **average** | " + " | ".join(_fmt(average.get(m)) for m in names) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_results(workdir: str | os.PathLike, results: Mapping) -> tuple[str, str]:
+    """Writes ``results.json`` and ``results.md`` into ``workdir``.
+
+    Args:
+      workdir: output directory (created if missing).
+      results: ``{"sequences": {name: {metric: value}}, "average": {metric: value}}``; values
+        are numbers or None. If "average" is missing or None it is the mean over the sequences
+        of each metric's finite values. NaN and infinities are written as JSON ``null`` (strict
+        JSON) and as "n/a" in the table.
+
+    Returns:
+      (path of results.json, path of results.md).
+
+    Raises:
+      ValueError: if ``results`` does not have that shape or a value is not a number or None.
+    """
+    results = _normalise_results(results)
+    os.makedirs(workdir, exist_ok=True)
+    json_path = os.path.join(workdir, "results.json")
+    md_path = os.path.join(workdir, "results.md")
+    with open(json_path, "w", encoding="utf-8") as f:
+        json.dump(results, f, indent=2, allow_nan=False)
+        f.write("\n")
+    with open(md_path, "w", encoding="utf-8") as f:
+        f.write(format_results_markdown(results))
+    return json_path, md_path
+
+
+def _new_figure(figsize):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path_png) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path_png)), exist_ok=True)
+    fig.savefig(path_png, format="png")
+
+
+def plot_trajectory(
+    path_png: str | os.PathLike,
+    pred,
+    gt,
+    title: str = "",
+    *,
+    axes: tuple[int, int] = (0, 1),
+) -> None:
+    """Top-down plot of a predicted and a ground-truth trajectory, equal axis scales.
+
+    Args:
+      path_png: output PNG file.
+      pred: (N, 4, 4) predicted poses (m).
+      gt: (M, 4, 4) ground-truth poses (m).
+      title: plot title.
+      axes: the two translation components plotted, x-y by default (for KITTI poses in the
+        camera frame, where y points down, pass (0, 2) for x-z).
+    """
+    pred = _check_poses(pred, "pred")
+    gt = _check_poses(gt, "gt")
+    i, j = axes
+    labels = "xyz"
+    fig = _new_figure((6, 6))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(gt[:, i, 3], gt[:, j, 3], "k-", lw=1.5, label="ground truth")
+    ax.plot(pred[:, i, 3], pred[:, j, 3], "r-", lw=1.0, label="predicted")
+    ax.plot(gt[:1, i, 3], gt[:1, j, 3], "ko", ms=5, label="start")
+    ax.set_xlabel(f"{labels[i]} (m)")
+    ax.set_ylabel(f"{labels[j]} (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    _save(fig, path_png)
+
+
+def plot_segment_errors(
+    path_png: str | os.PathLike, per_length: Mapping[str, Mapping], title: str = ""
+) -> None:
+    """t_rel (%) and r_rel (deg/m) against segment length, one line per model or sequence.
+
+    Args:
+      path_png: output PNG file.
+      per_length: {label: {length (m, number or numeric string): (t_rel %, r_rel deg/m)}}, e.g.
+        ``{name: kitti_relative_error(...)["per_length"]}``.
+      title: figure title.
+
+    Raises:
+      ValueError: if ``per_length`` is empty.
+    """
+    if not per_length:
+        raise ValueError("per_length is empty: nothing to plot")
+    fig = _new_figure((10, 4))
+    ax_t = fig.add_subplot(1, 2, 1)
+    ax_r = fig.add_subplot(1, 2, 2)
+    for label, table in per_length.items():
+        items = sorted((float(k), v) for k, v in table.items())
+        if not items:
+            continue
+        lengths = [k for k, _ in items]
+        ax_t.plot(lengths, [v[0] for _, v in items], "o-", label=str(label))
+        ax_r.plot(lengths, [v[1] for _, v in items], "o-", label=str(label))
+    ax_t.set_xlabel("segment length (m)")
+    ax_t.set_ylabel("translation error t_rel (%)")
+    ax_r.set_xlabel("segment length (m)")
+    ax_r.set_ylabel("rotation error r_rel (deg/m)")
+    for ax in (ax_t, ax_r):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path_png)
