@@ -151,14 +151,24 @@ def _fmt(value) -> str:
     return f"{value:.4g}"
 
 
-def format_results_markdown(results: Mapping) -> str:
-    """The markdown table of :func:`write_results`: a row per sequence, then the average."""
+def format_results_markdown(
+    results: Mapping, *, title: str = "", labels: Mapping[str, str] | None = None
+) -> str:
+    """The markdown table of :func:`write_results`: a row per sequence, then the average.
+
+    Args:
+      results: as for :func:`write_results`.
+      title: optional heading line (``# title``) above the table.
+      labels: optional column headers per metric name (e.g. ``{"t_rel": "t_rel (%)"}``).
+    """
     results = _normalise_results(results)
     sequences, average = results["sequences"], results["average"]
+    labels = labels or {}
     names = _metric_names(sequences)
     names += [m for m in average if m not in names]
-    lines = [
-        "| sequence | " + " | ".join(names) + " |",
+    lines = [f"# {title}", ""] if title else []
+    lines += [
+        "| sequence | " + " | ".join(labels.get(m, m) for m in names) + " |",
         "|---|" + "---:|" * len(names),
     ]
     for seq, metrics in sequences.items():
@@ -167,7 +177,13 @@ def format_results_markdown(results: Mapping) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_results(workdir: str | os.PathLike, results: Mapping) -> tuple[str, str]:
+def write_results(
+    workdir: str | os.PathLike,
+    results: Mapping,
+    *,
+    title: str = "",
+    labels: Mapping[str, str] | None = None,
+) -> tuple[str, str]:
     """Writes ``results.json`` and ``results.md`` into ``workdir``.
 
     Args:
@@ -175,7 +191,10 @@ def write_results(workdir: str | os.PathLike, results: Mapping) -> tuple[str, st
       results: ``{"sequences": {name: {metric: value}}, "average": {metric: value}}``; values
         are numbers or None. If "average" is missing or None it is the mean over the sequences
         of each metric's finite values. NaN and infinities are written as JSON ``null`` (strict
-        JSON) and as "n/a" in the table.
+        JSON) and as "n/a" in the table. Other top-level keys are refused: put run metadata
+        (checkpoint, mode) in ``title``.
+      title: optional heading of results.md.
+      labels: optional column headers of results.md per metric name.
 
     Returns:
       (path of results.json, path of results.md).
@@ -191,7 +210,7 @@ def write_results(workdir: str | os.PathLike, results: Mapping) -> tuple[str, st
         json.dump(results, f, indent=2, allow_nan=False)
         f.write("\n")
     with open(md_path, "w", encoding="utf-8") as f:
-        f.write(format_results_markdown(results))
+        f.write(format_results_markdown(results, title=title, labels=labels))
     return json_path, md_path
 
 

@@ -98,6 +98,18 @@ def test_results_json_shape_and_markdown(tmp_path):
     assert len(md) == 5
 
 
+def test_results_markdown_title_and_labels(tmp_path):
+    results = {"sequences": {"a": {"t_rel": 1.0}}, "average": {"t_rel": 1.0}}
+    _, md_path = evaluation_io.write_results(
+        tmp_path, results, title="kitti - accurate", labels={"t_rel": "t_rel (%)"}
+    )
+    md = open(md_path).read().splitlines()
+    assert md[0] == "# kitti - accurate"
+    assert md[2] == "| sequence | t_rel (%) |"
+    data = json.load(open(tmp_path / "results.json"))
+    assert data == results
+
+
 def test_results_average_computed_when_missing(tmp_path):
     results = {"sequences": {"a": {"err": 1.0}, "b": {"err": 2.0}, "c": {"err": math.inf}}}
     json_path, _ = evaluation_io.write_results(tmp_path, results)

@@ -1,4 +1,4 @@
-"""Tests for pidio_jax.losses against independent references (scipy expm/logm, finite differences)."""
+"""Tests for pidio_jax.losses against independent references (scipy expm/logm, finite diffs)."""
 
 from __future__ import annotations
 
