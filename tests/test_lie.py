@@ -1,0 +1,147 @@
+"""pidio_jax.lie against mpmath, scipy.linalg.expm/logm and finite differences."""
+
+import jax
+import jax.numpy as jnp
+import mpmath as mp
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pidio_jax import lie
+
+THETAS = np.concatenate([np.logspace(-9, np.log10(np.pi), 300), [1.999999, 2.0, 2.000001]])
+
+
+def _mp_coefficients(theta):
+    mp.mp.dps = 90  # D at theta = 1e-9 cancels ~38 digits; keep ~50 more.
+    t = mp.mpf(theta)
+    s, c = mp.sin(t), mp.cos(t)
+    return [s / t, (1 - c) / t**2, (t - s) / t**3, (t**2 / 2 + c - 1) / t**4]
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_coefficients_match_mpmath_to_few_ulps(dtype, request):
+    if dtype == np.float64:
+        request.getfixturevalue("x64")
+    theta = THETAS.astype(dtype)
+    phi = np.stack([theta, np.zeros_like(theta), np.zeros_like(theta)], -1)
+    got = jax.jit(lie.rotation_coefficients)(jnp.asarray(phi))
+    ref = np.array([[float(v) for v in _mp_coefficients(float(t))] for t in theta])
+    eps = np.finfo(dtype).eps
+    for i, name in enumerate("ABCD"):
+        value = np.asarray(got[i], np.float64)
+        assert value.dtype == np.float64 and got[i].dtype == dtype
+        ulps = np.abs(value - ref[:, i]) / np.abs(ref[:, i]) / eps
+        assert ulps.max() < 4.0, (name, ulps.max(), theta[ulps.argmax()])
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_limits_at_zero_and_finite_gradients(dtype, request):
+    if dtype == np.float64:
+        request.getfixturevalue("x64")
+    zero = jnp.zeros(3, dtype)
+    np.testing.assert_array_equal(lie.so3_left_jacobian(zero), np.eye(3))  # Gamma -> I
+    np.testing.assert_array_equal(lie.so3_lambda(zero), 0.5 * np.eye(3))  # Lambda -> I / 2
+    np.testing.assert_array_equal(lie.so3_exp(zero), np.eye(3))
+    fns = {
+        "exp": lambda p: jnp.sum(lie.so3_exp(p) * jnp.arange(9.0).reshape(3, 3)),
+        "gamma": lambda p: jnp.sum(lie.so3_left_jacobian(p) * jnp.arange(9.0).reshape(3, 3)),
+        "lambda": lambda p: jnp.sum(lie.so3_lambda(p) * jnp.arange(9.0).reshape(3, 3)),
+        "log_exp": lambda p: jnp.sum(lie.so3_log(lie.so3_exp(p))),
+        "jl_inv": lambda p: jnp.sum(lie.so3_left_jacobian_inv(p) * jnp.arange(9.0).reshape(3, 3)),
+    }
+    for name, f in fns.items():
+        g = jax.grad(f)(zero)
+        assert np.all(np.isfinite(np.asarray(g))), name
+    # d Exp(phi)/d phi at 0 is the generator: d/dphi_k sum(W * hat(phi)) with W = arange.
+    w = np.arange(9.0).reshape(3, 3)
+    expected = [np.sum(w * np.asarray(lie.hat(np.eye(3)[k]))) for k in range(3)]
+    np.testing.assert_allclose(jax.grad(fns["exp"])(zero), expected, rtol=1e-6)
+    g = jax.grad(lambda x: jnp.sum(lie.se3_log(lie.se3_exp(x)) ** 2))(jnp.zeros(6, dtype))
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+def _mp_derivatives(theta):
+    """d{A,B,C,D}/d theta by mpmath's numerical differentiation at 60 digits."""
+    mp.mp.dps = 60
+    fs = [
+        lambda t: mp.sin(t) / t,
+        lambda t: (1 - mp.cos(t)) / t**2,
+        lambda t: (t - mp.sin(t)) / t**3,
+        lambda t: (t**2 / 2 + mp.cos(t) - 1) / t**4,
+    ]
+    return [float(mp.diff(f, mp.mpf(theta))) for f in fs]
+
+
+@pytest.mark.parametrize("dtype,rtol", [(np.float32, 3e-5), (np.float64, 1e-12)])
+def test_values_and_gradients_continuous_across_threshold(dtype, rtol, request):
+    if dtype == np.float64:
+        request.getfixturevalue("x64")
+    t0 = lie.SERIES_THRESHOLD
+    thetas = np.array([t0 * (1 - 1e-6), t0 * (1 - 1e-7), t0, t0 * (1 + 1e-7), t0 * (1 + 1e-6),
+                       0.5, 1.5, 2.5, 3.0], dtype)
+
+    def coeff(theta, i):
+        return lie.rotation_coefficients(jnp.stack([theta, 0 * theta, 0 * theta]))[i]
+
+    for i in range(4):
+        grad = jax.jit(jax.vmap(jax.grad(lambda t: coeff(t, i))))(jnp.asarray(thetas))
+        ref = np.array([_mp_derivatives(float(t))[i] for t in thetas])
+        # The closed-form derivatives cancel mildly near the threshold (a factor < 20).
+        np.testing.assert_allclose(np.asarray(grad, np.float64), ref, rtol=rtol, atol=0)
+
+
+def _expm_se3(xi):
+    m = np.zeros((4, 4))
+    m[:3, :3] = np.asarray(lie.hat(xi[3:]))
+    m[:3, 3] = xi[:3]
+    return sla.expm(m)
+
+
+def test_exp_and_log_against_scipy(x64):
+    rng = np.random.default_rng(0)
+    phi = rng.normal(size=(64, 3))
+    phi *= rng.uniform(1e-8, 3.1, size=(64, 1)) / np.linalg.norm(phi, axis=-1, keepdims=True)
+    ref = np.stack([sla.expm(np.asarray(lie.hat(p))) for p in phi])
+    np.testing.assert_allclose(lie.so3_exp(phi), ref, atol=1e-14)
+    np.testing.assert_allclose(lie.so3_log(ref), phi, rtol=1e-9, atol=1e-12)
+    xi = np.concatenate([rng.normal(size=(64, 3)) * 5, phi], -1)
+    t_ref = np.stack([_expm_se3(x) for x in xi])
+    np.testing.assert_allclose(lie.se3_exp(xi), t_ref, atol=1e-12)
+    np.testing.assert_allclose(lie.se3_log(t_ref), xi, rtol=1e-8, atol=1e-10)
+    log_ref = np.stack([np.real(sla.logm(t)) for t in t_ref[:8]])
+    np.testing.assert_allclose(lie.se3_log(t_ref[:8])[:, :3], log_ref[:, :3, 3], atol=1e-8)
+    inv = np.asarray(lie.se3_inverse(t_ref))
+    np.testing.assert_allclose(inv @ t_ref, np.broadcast_to(np.eye(4), inv.shape), atol=1e-12)
+
+
+def test_log_near_pi(x64):
+    rng = np.random.default_rng(1)
+    axis = rng.normal(size=(32, 3))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    for angle in [np.pi - 1e-3, np.pi - 1e-6, np.pi - 1e-9]:
+        phi = axis * angle
+        np.testing.assert_allclose(lie.so3_log(lie.so3_exp(phi)), phi, atol=1e-6)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    shape=st.sampled_from([(), (1,), (3, 1, 2, 1)]),
+    scale=st.sampled_from([1e-7, 1e-3, 0.5, 2.5]),
+    seed=st.integers(0, 2**16),
+)
+def test_batch_shapes_and_round_trip(shape, scale, seed):
+    rng = np.random.default_rng(seed)
+    direction = rng.normal(size=shape + (3,))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    phi = (direction * scale * rng.uniform(0.5, 1.0, size=shape + (1,))).astype(np.float32)
+    r = lie.so3_exp(phi)
+    assert r.shape == shape + (3, 3) and r.dtype == jnp.float32
+    flat = np.asarray(r).reshape(-1, 3, 3)
+    np.testing.assert_allclose(flat @ np.swapaxes(flat, -1, -2),
+                               np.broadcast_to(np.eye(3), flat.shape), atol=2e-6)
+    np.testing.assert_allclose(lie.so3_log(r), phi, atol=5e-6 * max(1.0, scale))
+    xi = np.concatenate([rng.normal(size=shape + (3,)).astype(np.float32), phi], -1)
+    np.testing.assert_allclose(lie.se3_log(lie.se3_exp(xi)), xi, atol=2e-5)

@@ -1,0 +1,329 @@
+"""Preintegration against the exact 5x5 matrix exponential, numpy loops and Monte Carlo."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import pidio_jax as pj
+from pidio_jax import lie
+
+
+def _hat(v):
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def exact_reference(gyro, acc, dt):
+    """Product of expm(A dt_k), A = [[w^, a, 0], [0, 0, 1], [0, 0, 0]]: the exact solution for
+    rate and specific force constant in the body frame over each interval."""
+    x = np.eye(5)
+    for w, a, h in zip(gyro, acc, dt):
+        gen = np.zeros((5, 5))
+        gen[:3, :3] = _hat(w)
+        gen[:3, 3] = a
+        gen[3, 4] = 1.0
+        x = x @ sla.expm(gen * h)
+    return x[:3, :3], x[:3, 3], x[:3, 4], x[3, 4]
+
+
+def forster_numpy(gyro, acc, dt):
+    """Forster's discrete equations as a plain numpy loop (expm for Exp)."""
+    r, v, p, t = np.eye(3), np.zeros(3), np.zeros(3), 0.0
+    for w, a, h in zip(gyro, acc, dt):
+        p = p + v * h + 0.5 * r @ a * h * h
+        v = v + r @ a * h
+        r = r @ sla.expm(_hat(w * h))
+        t += h
+    return r, v, p, t
+
+
+def _window(rng, n, rate_scale, acc_scale=10.0):
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    gyro = direction * rate_scale * rng.uniform(0.5, 1.0, size=(n, 1))
+    acc = rng.normal(size=(n, 3)) * acc_scale + np.array([0, 0, 9.81])
+    dt = rng.uniform(0.005, 0.015, size=n)  # random, variable dt around 100 Hz
+    return gyro, acc, dt
+
+
+def _rel(a, b):
+    return np.max(np.abs(np.asarray(a, np.float64) - b)) / max(np.max(np.abs(b)), 1e-300)
+
+
+@pytest.mark.parametrize("rate", [1e-8, 1e-4, 1e-2, 1.0, 10.0])
+@pytest.mark.parametrize("use_jit", [False, True])
+def test_accurate_is_exact_float64(rate, use_jit, x64):
+    rng = np.random.default_rng(int(rate * 1e8) % 1000)
+    gyro, acc, dt = _window(rng, 200, rate)
+    r, v, p, t = exact_reference(gyro, acc, dt)
+    fn = functools.partial(pj.preintegrate, method="accurate")
+    out = (jax.jit(fn) if use_jit else fn)(gyro, acc, dt)
+    assert out.delta_vel.dtype == jnp.float64
+    for got, ref in [(out.delta_rot, r), (out.delta_vel, v), (out.delta_pos, p)]:
+        assert _rel(got, ref) < 1e-10
+    np.testing.assert_allclose(out.delta_t, t, rtol=1e-14)
+
+
+@pytest.mark.parametrize("rate", [1e-8, 1e-2, 1.0, 10.0])
+def test_accurate_is_exact_float32(rate):
+    rng = np.random.default_rng(7)
+    gyro, acc, dt = _window(rng, 200, rate)
+    r, v, p, _ = exact_reference(gyro, acc, dt)
+    out = jax.jit(pj.preintegrate)(gyro.astype(np.float32), acc.astype(np.float32),
+                                   dt.astype(np.float32))
+    assert out.delta_vel.dtype == jnp.float32
+    # Inputs are rounded to float32 first (relative 6e-8); 200 compositions accumulate ~1e-6.
+    for got, ref in [(out.delta_rot, r), (out.delta_vel, v), (out.delta_pos, p)]:
+        assert _rel(got, ref) < 1e-5
+
+
+def test_forster_error_is_first_order_in_theta(x64):
+    """Forster's error against the exact solution shrinks in proportion to theta = |w| dt."""
+    rng = np.random.default_rng(3)
+    errors = []
+    rates = [10.0, 1.0, 0.1, 0.01]
+    base_dir = rng.normal(size=(200, 3))
+    acc = rng.normal(size=(200, 3)) * 3 + np.array([0, 0, 9.81])
+    dt = np.full(200, 0.01)
+    for rate in rates:
+        gyro = base_dir / np.linalg.norm(base_dir, axis=-1, keepdims=True) * rate
+        r, v, p, _ = exact_reference(gyro, acc, dt)
+        fst = pj.preintegrate(gyro, acc, dt, method="forster")
+        np.testing.assert_allclose(fst.delta_rot, r, atol=1e-12)  # same rotation part
+        errors.append(np.linalg.norm(np.asarray(fst.delta_vel) - v) / np.linalg.norm(v))
+        # the plain numpy loop of Forster's equations agrees with ours to rounding
+        rn, vn, pn, _ = forster_numpy(gyro, acc, dt)
+        assert _rel(fst.delta_vel, vn) < 1e-12 and _rel(fst.delta_pos, pn) < 1e-12
+    slopes = np.diff(np.log10(errors)) / np.diff(np.log10(rates))
+    assert errors[0] > 1e-3  # it does differ at 10 rad/s
+    np.testing.assert_allclose(slopes[1:], 1.0, atol=0.05)  # first order at small theta
+
+
+@pytest.mark.parametrize("method", ["accurate", "forster"])
+def test_scan_associative_and_numpy_loop_agree(method, x64):
+    rng = np.random.default_rng(11)
+    gyro, acc, dt = _window(rng, 333, 2.0)
+    seq = pj.preintegrate(gyro, acc, dt, method=method, algorithm="scan")
+    par = pj.preintegrate(gyro, acc, dt, method=method, algorithm="associative")
+    ref = exact_reference(gyro, acc, dt) if method == "accurate" else forster_numpy(gyro, acc, dt)
+    for a, b, c in zip(seq, par, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a, c, rtol=1e-10, atol=1e-12)
+    cum_s = pj.preintegrate(gyro, acc, dt, method=method, cumulative=True)
+    cum_p = pj.preintegrate(gyro, acc, dt, method=method, cumulative=True, algorithm="associative")
+    assert cum_s.delta_rot.shape == (333, 3, 3) and cum_s.delta_t.shape == (333,)
+    k = 57
+    part = pj.preintegrate(gyro[: k + 1], acc[: k + 1], dt[: k + 1], method=method)
+    for a, b, c in zip(cum_s, cum_p, part):
+        np.testing.assert_allclose(a[k], c, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(b[k], c, rtol=1e-12, atol=1e-13)
+
+
+def test_two_halves_compose_to_whole(x64):
+    rng = np.random.default_rng(5)
+    gyro, acc, dt = _window(rng, 200, 3.0)
+    whole = pj.preintegrate(gyro, acc, dt)
+    first = pj.preintegrate(gyro[:73], acc[:73], dt[:73])
+    second = pj.preintegrate(gyro[73:], acc[73:], dt[73:])
+    for a, b in zip(pj.compose(first, second), whole):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
+
+
+@settings(max_examples=10, deadline=None)
+@given(shape=st.sampled_from([(), (1,), (4,), (3, 1, 2)]), seed=st.integers(0, 1000),
+       method=st.sampled_from(["accurate", "forster"]))
+def test_batching_equals_python_loop(shape, seed, method):
+    rng = np.random.default_rng(seed)
+    gyro = rng.normal(size=shape + (40, 3)).astype(np.float32)
+    acc = (rng.normal(size=shape + (40, 3)) * 3).astype(np.float32)
+    dt = rng.uniform(0.008, 0.012, size=shape + (40,)).astype(np.float32)
+    out = pj.preintegrate(gyro, acc, dt, method=method)
+    feats = pj.pi_features(gyro, acc, dt, chunk=10, method=method)
+    vfeats = pj.pi_features(gyro.reshape(-1, 40, 3), acc.reshape(-1, 40, 3),
+                            dt.reshape(-1, 40), method=method)
+    assert out.delta_rot.shape == shape + (3, 3) and feats.shape == shape + (4, 9)
+    flat_g, flat_a, flat_d = gyro.reshape(-1, 40, 3), acc.reshape(-1, 40, 3), dt.reshape(-1, 40)
+    for i in range(flat_g.shape[0]):
+        single = pj.preintegrate(flat_g[i], flat_a[i], flat_d[i], method=method)
+        for a, b in zip(out, single):
+            np.testing.assert_allclose(np.asarray(a).reshape((-1,) + b.shape)[i], b,
+                                       rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(feats).reshape(-1, 4, 9)[i], vfeats[i],
+                                   rtol=1e-5, atol=1e-6)
+    # vmap over the batch is the same as broadcasting
+    vm = jax.vmap(functools.partial(pj.pi_features, method=method))(flat_g, flat_a, flat_d)
+    np.testing.assert_allclose(vm, vfeats, rtol=1e-5, atol=1e-6)
+
+
+def test_pi_features_definition(x64):
+    """Each feature row is [Log dR, dv, dp] of the chunk's own preintegration."""
+    rng = np.random.default_rng(2)
+    gyro, acc, dt = _window(rng, 60, 1.5)
+    for method in ("accurate", "forster"):
+        feats = np.asarray(pj.pi_features(gyro, acc, dt, chunk=10, method=method))
+        assert feats.shape == (6, 9)
+        for c in range(6):
+            sl = slice(10 * c, 10 * c + 10)
+            ref = exact_reference(gyro[sl], acc[sl], dt[sl]) if method == "accurate" \
+                else forster_numpy(gyro[sl], acc[sl], dt[sl])
+            np.testing.assert_allclose(feats[c, :3], np.real(_vee(sla.logm(ref[0]))), atol=1e-10)
+            np.testing.assert_allclose(feats[c, 3:6], ref[1], rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(feats[c, 6:], ref[2], rtol=1e-10, atol=1e-12)
+    # a scalar dt is the same as a constant array
+    np.testing.assert_allclose(pj.pi_features(gyro, acc, 0.01),
+                               pj.pi_features(gyro, acc, np.full(60, 0.01)), rtol=1e-13)
+
+
+def _vee(m):
+    return np.array([m[2, 1], m[0, 2], m[1, 0]])
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_gradients_finite_at_zero_rotation(dtype, request):
+    if dtype == np.float64:
+        request.getfixturevalue("x64")
+    gyro = jnp.zeros((20, 3), dtype)
+    acc = jnp.ones((20, 3), dtype)
+    dt = jnp.full((20,), 0.01, dtype)
+    for method in ("accurate", "forster"):
+        g = jax.grad(lambda w: jnp.sum(pj.pi_features(w, acc, dt, method=method)))(gyro)
+        assert np.all(np.isfinite(np.asarray(g))), method
+        g2 = jax.grad(lambda w: jnp.sum(pj.preintegrate(w, acc, dt, method=method).delta_pos))(
+            gyro)
+        assert np.all(np.isfinite(np.asarray(g2))), method
+
+
+def test_gradient_matches_finite_differences(x64):
+    rng = np.random.default_rng(9)
+    gyro, acc, dt = _window(rng, 30, 1.0)
+    weights = rng.normal(size=(3, 9))
+
+    def f(w):
+        return jnp.sum(pj.pi_features(w, acc, dt, method="accurate") * weights)
+
+    g = np.asarray(jax.grad(f)(jnp.asarray(gyro)))
+    eps = 1e-6
+    for idx in [(0, 0), (7, 2), (29, 1), (15, 0)]:
+        e = np.zeros_like(gyro)
+        e[idx] = eps
+        fd = (f(gyro + e) - f(gyro - e)) / (2 * eps)
+        np.testing.assert_allclose(g[idx], fd, rtol=1e-6, atol=1e-9)
+
+
+def test_predict_matches_world_frame_integration(x64):
+    """predict(state_i, pim) equals integrating the world-frame trajectory sample by sample."""
+    rng = np.random.default_rng(4)
+    gyro, acc, dt = _window(rng, 50, 1.0)
+    g = np.array(pj.GRAVITY)
+    r, v, p = sla.expm(_hat([0.1, -0.2, 0.3])), np.array([1.0, 2.0, 0.5]), np.array([3., 4., 5.])
+    state = pj.NavState(jnp.asarray(r), jnp.asarray(v), jnp.asarray(p))
+    for w, a, h in zip(gyro, acc, dt):  # exact per-sample transition in the world frame
+        gen = np.zeros((5, 5))
+        gen[:3, :3] = _hat(w)
+        gen[:3, 3] = a
+        gen[3, 4] = 1.0
+        e = sla.expm(gen * h)
+        p = p + v * h + 0.5 * g * h * h + r @ e[:3, 4]
+        v = v + g * h + r @ e[:3, 3]
+        r = r @ e[:3, :3]
+    out = pj.predict(state, pj.preintegrate(gyro, acc, dt))
+    np.testing.assert_allclose(out.rot, r, atol=1e-12)
+    np.testing.assert_allclose(out.vel, v, rtol=1e-11)
+    np.testing.assert_allclose(out.pos, p, rtol=1e-11)
+
+
+@pytest.mark.parametrize("method", ["accurate", "forster"])
+def test_covariance_matches_monte_carlo(method, x64):
+    rng = np.random.default_rng(21)
+    n = 20
+    gyro, acc, dt = _window(rng, n, 2.0)
+    qg, qa = 1e-4, 4e-3  # (rad/s)^2/Hz, (m/s^2)^2/Hz
+    nominal, cov = pj.preintegrate_covariance(gyro, acc, dt, gyro_noise_density=qg,
+                                              acc_noise_density=qa, method=method)
+    runs = 4000
+    noise_g = rng.normal(size=(runs, n, 3)) * np.sqrt(qg / dt)[None, :, None]
+    noise_a = rng.normal(size=(runs, n, 3)) * np.sqrt(qa / dt)[None, :, None]
+    noisy = jax.jit(jax.vmap(functools.partial(pj.preintegrate, method=method)))(
+        gyro + noise_g, acc + noise_a, np.broadcast_to(dt, (runs, n)))
+    err_rot = lie.so3_log(jnp.swapaxes(nominal.delta_rot, -1, -2) @ noisy.delta_rot)
+    errs = np.concatenate([err_rot, noisy.delta_vel - nominal.delta_vel,
+                           noisy.delta_pos - nominal.delta_pos], -1)
+    mc = np.cov(errs.T)
+    # Whitened by the propagated covariance, the Monte Carlo estimate must be the identity up to
+    # sampling error (std of an entry ~ 1/sqrt(runs) = 0.016) and linearisation error.
+    w = np.linalg.inv(np.linalg.cholesky(np.asarray(cov)))
+    np.testing.assert_allclose(w @ mc @ w.T, np.eye(9), atol=0.08)
+    # and it is not trivially so: dropping the acc noise term breaks it
+    _, cov_g = pj.preintegrate_covariance(gyro, acc, dt, gyro_noise_density=qg,
+                                          acc_noise_density=1e-12, method=method)
+    assert np.abs(np.diag(cov_g)[3:] / np.diag(mc)[3:] - 1).max() > 0.5
+
+
+@pytest.mark.parametrize("method", ["accurate", "forster"])
+def test_bias_correction_matches_reintegration(method, x64):
+    rng = np.random.default_rng(8)
+    gyro, acc, dt = _window(rng, 100, 1.0)
+    bg0, ba0 = np.array([0.01, -0.02, 0.005]), np.array([0.1, 0.05, -0.2])
+    pim, jac = pj.bias_jacobians(gyro, acc, dt, method=method, gyro_bias=bg0, acc_bias=ba0)
+    errors = []
+    for scale in (1.0, 0.5):
+        dbg, dba = scale * np.array([2e-3, -1e-3, 3e-3]), scale * np.array([2e-2, -3e-2, 1e-2])
+        truth = pj.preintegrate(gyro, acc, dt, method=method, gyro_bias=bg0 + dbg,
+                                acc_bias=ba0 + dba)
+        corr = pj.bias_correct(pim, jac, dbg, dba)
+        e_corr = max(_rel(corr.delta_vel, np.asarray(truth.delta_vel)),
+                     _rel(corr.delta_pos, np.asarray(truth.delta_pos)),
+                     np.abs(np.asarray(lie.so3_log(jnp.swapaxes(corr.delta_rot, -1, -2)
+                                                   @ truth.delta_rot))).max())
+        e_raw = _rel(pim.delta_vel, np.asarray(truth.delta_vel))
+        assert e_corr < 0.05 * e_raw
+        errors.append(e_corr)
+    assert 3.0 < errors[0] / errors[1] < 5.0  # second-order remainder: halving db quarters it
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(gyro=np.full((20, 3), np.nan)), "gyro contains"),
+        (dict(acc=np.full((20, 3), np.inf)), "acc contains"),
+        (dict(dt=np.zeros(20)), "dt must be > 0"),
+        (dict(dt=-0.01), "dt must be > 0"),
+        (dict(dt=np.full(20, np.nan)), "dt contains"),
+        (dict(gyro=np.zeros((20, 4))), r"gyro must have shape \(\.\.\., N, 3\)"),
+        (dict(acc=np.zeros((19, 3))), "do not broadcast"),
+        (dict(dt=np.ones(7) * 0.01), "do not broadcast"),
+        (dict(method="euler"), "unknown preintegration method"),
+        (dict(chunk=7), "not divisible by chunk"),
+        (dict(chunk=0), "chunk must be a positive integer"),
+    ],
+)
+def test_bad_input_raises_clear_error(kwargs, match):
+    args = dict(gyro=np.zeros((20, 3)), acc=np.zeros((20, 3)), dt=0.01)
+    args.update(kwargs)
+    chunk = args.pop("chunk", 10)
+    method = args.pop("method", "accurate")
+    with pytest.raises(ValueError, match=match):
+        pj.pi_features(args["gyro"], args["acc"], args["dt"], chunk=chunk, method=method)
+    if "chunk" not in kwargs:
+        with pytest.raises(ValueError, match=match):
+            pj.preintegrate(args["gyro"], args["acc"], args["dt"], method=method)
+
+
+def test_checked_variant_raises_under_jit():
+    pi = pj.checked(pj.pi_features, chunk=10, method="accurate")
+    good = pi(np.zeros((20, 3), np.float32), np.ones((20, 3), np.float32), np.float32(0.01))
+    assert good.shape == (2, 9)
+    bad = np.zeros((20, 3), np.float32)
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="gyro contains NaN"):
+        pi(bad, np.ones((20, 3), np.float32), np.float32(0.01))
+    with pytest.raises(ValueError, match="dt must be > 0"):
+        pi(np.zeros((20, 3), np.float32), np.ones((20, 3), np.float32), np.float32(-1.0))
+    # the unchecked function under jit does not raise on NaN (documented): it propagates it
+    out = jax.jit(pj.pi_features)(bad, np.ones((20, 3), np.float32), np.float32(0.01))
+    assert np.isnan(np.asarray(out)).any()
