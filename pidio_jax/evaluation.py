@@ -263,7 +263,11 @@ def _plot_segment_errors(path: str, curves: dict, title: str) -> None:
     a.set_ylabel("t_rel (%)")
     b.set_xlabel("segment length (m)")
     b.set_ylabel("r_rel (deg/m)")
-    a.legend(fontsize=7)
+    if any(curves.values()):
+        a.legend(fontsize=7)
+    else:
+        a.text(0.5, 0.5, "no segment fits\n(sequences < 100 m)", ha="center",
+               transform=a.transAxes)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)

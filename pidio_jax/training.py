@@ -259,7 +259,7 @@ def make_steps(graphdef, sigma_inv, tx):
         loss, grads = jax.value_and_grad(loss_fn)(params, other, x, y, key, False)
         updates, opt_state = tx.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
-        return params, opt_state, loss, optax.global_norm(grads)
+        return params, opt_state, loss, optax.tree.norm(grads)
 
     @jax.jit
     def eval_step(params, other, x, y):
