@@ -1,0 +1,103 @@
+"""Trains and evaluates the three models (IO-Net raw, PI-Net Forster, PI-Net accurate) on one
+domain and writes the paper-style table (Tables I/II) to DIR/results.md.
+
+    python -m experiments.reproduce --domain=synthetic_driving --workdir=/tmp/pidio/repro \
+        [--seeds=3] [--quick | --variant=main] [--override=num_epochs=20 ...]
+
+Each (model, seed) trains in DIR/<mode>_seed<k> (reruns resume / skip finished runs). With
+several seeds the table shows mean ± std over seeds.
+"""
+
+import json
+import os
+import time
+
+import numpy as np
+from absl import app, flags, logging
+
+from experiments.configs import common
+from pidio_jax import evaluation, training
+
+FLAGS = flags.FLAGS
+flags.DEFINE_enum("domain", None, ["synthetic_driving", "synthetic_handheld", "kitti", "oxiod"],
+                  "Domain (config file in experiments/configs).")
+flags.DEFINE_string("workdir", None, "Output folder.")
+flags.DEFINE_integer("seeds", 1, "Number of seeds per model.")
+flags.DEFINE_bool("quick", False, "Use the quick variant of the configs.")
+flags.DEFINE_string("variant", "", "Config variant (e.g. 'main'); --quick sets 'quick'.")
+flags.DEFINE_multi_string("override", [], "config overrides key=value (python literal).")
+flags.mark_flags_as_required(["domain", "workdir"])
+
+MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"))
+
+
+def _config(domain: str, mode: str, variant: str, seed: int, overrides):
+    import importlib
+    import ast
+
+    mod = importlib.import_module(f"experiments.configs.{domain}")
+    cfg = mod.get_config(mode + (f",{variant}" if variant else ""))
+    cfg.seed = seed
+    for item in overrides:
+        key, value = item.split("=", 1)
+        try:
+            value = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            pass
+        common._apply(cfg, {key: value})
+    return cfg
+
+
+def _fmt(values) -> str:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], np.float64)
+    if not len(v):
+        return "n/a"
+    return f"{v.mean():.4g}" if len(v) == 1 else f"{v.mean():.4g} ± {v.std(ddof=1):.2g}"
+
+
+def paper_table(runs: dict, title: str) -> str:
+    """runs: {mode: [results dict per seed]} -> markdown table (rows sequences, groups models)."""
+    first = next(iter(runs.values()))[0]
+    keys = list(first["average"])
+    labels = [evaluation.METRIC_LABELS.get(k, k) for k in keys]
+    head1 = "| test seq. | " + " | ".join(
+        f"{name} {lab}" for mode, name in MODELS if mode in runs for lab in labels) + " |"
+    lines = [f"# {title}", "", head1,
+             "|---|" + "---|" * (len(keys) * len(runs))]
+    for seq in first["sequences"]:
+        cells = [_fmt([r["sequences"][seq][k] for r in runs[m]])
+                 for m, _ in MODELS if m in runs for k in keys]
+        lines.append(f"| {seq} | " + " | ".join(cells) + " |")
+    cells = [_fmt([r["average"][k] for r in runs[m]]) for m, _ in MODELS if m in runs for k in keys]
+    lines.append("| **avg.** | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
+    variant = "quick" if FLAGS.quick else FLAGS.variant
+    os.makedirs(FLAGS.workdir, exist_ok=True)
+    runs, timing = {}, {}
+    for mode, _ in MODELS:
+        for seed in range(FLAGS.seeds):
+            wd = os.path.join(FLAGS.workdir, f"{mode}_seed{seed}")
+            t0 = time.time()
+            training.train_and_evaluate(
+                _config(FLAGS.domain, mode, variant, seed, FLAGS.override), wd)
+            res = evaluation.evaluate(wd)
+            timing[f"{mode}_seed{seed}"] = time.time() - t0
+            logging.info("%s seed %d: %s (%.0fs)", mode, seed, res["average"], timing[f"{mode}_seed{seed}"])
+            runs.setdefault(mode, []).append(res)
+    title = (f"{FLAGS.domain}: {FLAGS.seeds} seed(s), variant {variant or 'paper'}"
+             + (f", overrides {FLAGS.override}" if FLAGS.override else ""))
+    table = paper_table(runs, title)
+    with open(os.path.join(FLAGS.workdir, "results.md"), "w") as f:
+        f.write(table)
+    with open(os.path.join(FLAGS.workdir, "results.json"), "w") as f:
+        json.dump(evaluation._json_safe({"runs": runs, "seconds": timing}), f, indent=2)
+    print(table)
+
+
+if __name__ == "__main__":
+    app.run(main)
