@@ -46,6 +46,8 @@ __all__ = [
     "hat",
     "vee",
     "rotation_coefficients",
+    "coefficients_from_sq",
+    "so3_log_components",
     "so3_exp",
     "so3_log",
     "so3_left_jacobian",
@@ -103,35 +105,41 @@ def rotation_coefficients(phi: jax.typing.ArrayLike) -> RotationCoefficients:
     phi = jnp.asarray(phi)
     if not jnp.issubdtype(phi.dtype, jnp.floating):
         phi = phi.astype(jnp.float32)
-    theta_sq = jnp.sum(phi * phi, axis=-1)
-    n = _num_terms(phi.dtype)
+    return coefficients_from_sq(jnp.sum(phi * phi, axis=-1))
+
+
+def coefficients_from_sq(theta_sq: jax.Array) -> RotationCoefficients:
+    """A, B, C, D as functions of theta^2 (shape (...)), the form the fast kernels use.
+
+    The closed-form branch (with its sin and cos) is skipped by a ``lax.cond`` when every angle
+    is below the threshold, as for IMU samples; otherwise both branches are selected per element.
+    """
+    n = _num_terms(theta_sq.dtype)
     use_series = theta_sq < SERIES_THRESHOLD**2
 
     # Series branch, in x = theta^2: smooth everywhere, exact derivative at 0.
-    a_s = _horner(_series(1, 1.0, n), theta_sq)
-    b_s = _horner(_series(2, 1.0, n), theta_sq)
-    c_s = _horner(_series(3, 1.0, n), theta_sq)
-    d_s = _horner(_series(4, 1.0, n), theta_sq)
+    series = RotationCoefficients(*(_horner(_series(k, 1.0, n), theta_sq) for k in (1, 2, 3, 4)))
 
-    # Closed-form branch on a safe argument (never sqrt(0) or 1/0 in the untaken branch).
-    safe_sq = jnp.where(use_series, jnp.asarray(4.0 * SERIES_THRESHOLD**2, phi.dtype), theta_sq)
-    theta = jnp.sqrt(safe_sq)
-    s = jnp.sin(0.5 * theta)
-    c = jnp.cos(0.5 * theta)
-    sin_t = 2.0 * s * c
-    one_minus_cos = 2.0 * s * s
-    inv_sq = 1.0 / safe_sq
-    a_c = sin_t / theta
-    b_c = one_minus_cos * inv_sq
-    c_c = (theta - sin_t) * inv_sq / theta
-    d_c = (0.5 * safe_sq - one_minus_cos) * inv_sq * inv_sq
+    def with_closed_form(x):
+        # Closed form on a safe argument (never sqrt(0) or 1/0 in the untaken branch).
+        safe_sq = jnp.where(use_series, jnp.asarray(4.0 * SERIES_THRESHOLD**2, x.dtype), x)
+        theta = jnp.sqrt(safe_sq)
+        s = jnp.sin(0.5 * theta)
+        c = jnp.cos(0.5 * theta)
+        sin_t = 2.0 * s * c
+        one_minus_cos = 2.0 * s * s
+        inv_sq = 1.0 / safe_sq
+        closed = (
+            sin_t / theta,
+            one_minus_cos * inv_sq,
+            (theta - sin_t) * inv_sq / theta,
+            (0.5 * safe_sq - one_minus_cos) * inv_sq * inv_sq,
+        )
+        return RotationCoefficients(*(jnp.where(use_series, a, b) for a, b in zip(series, closed)))
 
-    return RotationCoefficients(
-        a=jnp.where(use_series, a_s, a_c),
-        b=jnp.where(use_series, b_s, b_c),
-        c=jnp.where(use_series, c_s, c_c),
-        d=jnp.where(use_series, d_s, d_c),
-    )
+    if theta_sq.ndim == 0:
+        return with_closed_form(theta_sq)
+    return jax.lax.cond(jnp.all(use_series), lambda x: series, with_closed_form, theta_sq)
 
 
 def hat(v: jax.typing.ArrayLike) -> jax.Array:
@@ -221,36 +229,42 @@ def so3_log(r: jax.typing.ArrayLike) -> jax.Array:
     Gradients are finite at the identity.
     """
     r = jnp.asarray(r)
-    w = vee(r)  # = sin(theta) * axis
-    cos_t = 0.5 * (jnp.trace(r, axis1=-2, axis2=-1) - 1.0)
-    cos_t = jnp.clip(cos_t, -1.0, 1.0)
-    sin_sq = jnp.sum(w * w, axis=-1)
+    comps = [[r[..., i, j] for j in range(3)] for i in range(3)]
+    return jnp.stack(so3_log_components(comps), axis=-1)
+
+
+def so3_log_components(r) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """:func:`so3_log` on a rotation given as nested lists ``r[i][j]`` of same-shape arrays.
+
+    This component ("structure of arrays") form lets XLA vectorise over the batch instead of
+    over 3x3 minor dimensions; :func:`so3_log` is a thin wrapper around it.
+    """
+    w = (0.5 * (r[2][1] - r[1][2]), 0.5 * (r[0][2] - r[2][0]), 0.5 * (r[1][0] - r[0][1]))
+    cos_t = jnp.clip(0.5 * (r[0][0] + r[1][1] + r[2][2] - 1.0), -1.0, 1.0)
+    sin_sq = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
 
     # Regular branch: phi = theta / sin(theta) * w.
     small = sin_sq < 1e-4
     near_pi = cos_t < -0.9
     safe_sin_sq = jnp.where(small, jnp.ones_like(sin_sq), sin_sq)
     sin_t = jnp.sqrt(safe_sin_sq)
-    theta = jnp.arctan2(sin_t, cos_t)
-    factor_regular = theta / sin_t
+    factor_regular = jnp.arctan2(sin_t, cos_t) / sin_t
     # theta/sin(theta) = asin(s)/s = 1 + s^2/6 + 3 s^4/40 + 5 s^6/112 for cos > 0.
     factor_small = 1.0 + sin_sq * (1.0 / 6.0 + sin_sq * (3.0 / 40.0 + sin_sq * (5.0 / 112.0)))
     factor = jnp.where(small, factor_small, factor_regular)
-    phi_regular = factor[..., None] * w
 
-    # Near pi: R + R^T = 2 cos I + 2 (1 - cos) n n^T; take the best-conditioned column.
-    sym = 0.5 * (r + jnp.swapaxes(r, -1, -2)) - cos_t[..., None, None] * jnp.eye(3, dtype=r.dtype)
-    diag = jnp.diagonal(sym, axis1=-2, axis2=-1)
-    col = jnp.argmax(diag, axis=-1)
-    v = jnp.take_along_axis(sym, col[..., None, None], axis=-1)[..., 0]
-    v_sq = jnp.sum(v * v, axis=-1)
-    safe_v_sq = jnp.where(near_pi, v_sq, jnp.ones_like(v_sq))
-    axis = v / jnp.sqrt(safe_v_sq)[..., None]
-    sign = jnp.where(jnp.sum(axis * w, axis=-1) < 0, -1.0, 1.0).astype(r.dtype)
+    # Near pi: (R + R^T)/2 - cos I = (1 - cos) n n^T; take the column of the largest diagonal.
+    sym = [[0.5 * (r[i][j] + r[j][i]) - (cos_t if i == j else 0.0) for j in range(3)]
+           for i in range(3)]
+    best0 = (sym[0][0] >= sym[1][1]) & (sym[0][0] >= sym[2][2])
+    best1 = ~best0 & (sym[1][1] >= sym[2][2])
+    v = [jnp.where(best0, sym[i][0], jnp.where(best1, sym[i][1], sym[i][2])) for i in range(3)]
+    v_sq = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    inv_norm = jax.lax.rsqrt(jnp.where(near_pi, v_sq, jnp.ones_like(v_sq)))
+    sign = jnp.where(v[0] * w[0] + v[1] * w[1] + v[2] * w[2] < 0, -1.0, 1.0).astype(cos_t.dtype)
     theta_pi = jnp.arctan2(jnp.sqrt(jnp.where(near_pi, sin_sq, 1.0)), cos_t)
-    phi_pi = (sign * theta_pi)[..., None] * axis
-
-    return jnp.where(near_pi[..., None], phi_pi, phi_regular)
+    scale_pi = sign * theta_pi * inv_norm
+    return tuple(jnp.where(near_pi, scale_pi * v[i], factor * w[i]) for i in range(3))
 
 
 def se3_from_rt(rot: jax.typing.ArrayLike, trans: jax.typing.ArrayLike) -> jax.Array:

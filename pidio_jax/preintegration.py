@@ -254,6 +254,67 @@ def identity(batch_shape=(), dtype=jnp.float32) -> Preintegration:
     )
 
 
+# Internally a Preintegration is held as components ("structure of arrays"): rot a 3x3 nested
+# tuple, vel and pos 3-tuples, t, each an array of the batch shape. XLA then vectorises every
+# operation over the batch instead of over minor dimensions of size 3, which is 5-10x faster on
+# CPU. The public functions convert at the boundary; the equations are written once, here.
+
+
+class _Components(NamedTuple):
+    rot: tuple
+    vel: tuple
+    pos: tuple
+    t: jax.Array
+
+
+def _to_components(pim: Preintegration) -> _Components:
+    r, v, p, t = pim
+    return _Components(tuple(tuple(r[..., i, j] for j in range(3)) for i in range(3)),
+                       tuple(v[..., i] for i in range(3)), tuple(p[..., i] for i in range(3)), t)
+
+
+def _from_components(c: _Components) -> Preintegration:
+    rot = jnp.stack([jnp.stack(row, axis=-1) for row in c.rot], axis=-2)
+    return Preintegration(rot, jnp.stack(c.vel, -1), jnp.stack(c.pos, -1), c.t)
+
+
+def _increment_components(w, a, h, method: str) -> _Components:
+    """Per-sample increment from gyro w and acc a (3-tuples of arrays) and dt h (bias removed)."""
+    if method not in METHODS:
+        raise ValueError(f"unknown preintegration method {method!r}; expected one of {METHODS}")
+    tx, ty, tz = w[0] * h, w[1] * h, w[2] * h
+    th2 = tx * tx + ty * ty + tz * tz
+    co = lie.coefficients_from_sq(th2)
+    # Exp(Theta) = I + A K + B K^2 with K^2 = Theta Theta^T - theta^2 I.
+    bxy, bxz, byz = co.b * tx * ty, co.b * tx * tz, co.b * ty * tz
+    rot = (
+        (1.0 + co.b * (tx * tx - th2), bxy - co.a * tz, bxz + co.a * ty),
+        (bxy + co.a * tz, 1.0 + co.b * (ty * ty - th2), byz - co.a * tx),
+        (bxz - co.a * ty, byz + co.a * tx, 1.0 + co.b * (tz * tz - th2)),
+    )
+    h2 = h * h
+    if method == "forster":
+        vel = tuple(a[i] * h for i in range(3))
+        pos = tuple(0.5 * a[i] * h2 for i in range(3))
+    else:
+        ka = (ty * a[2] - tz * a[1], tz * a[0] - tx * a[2], tx * a[1] - ty * a[0])  # K a
+        kka = (ty * ka[2] - tz * ka[1], tz * ka[0] - tx * ka[2], tx * ka[1] - ty * ka[0])  # K^2 a
+        vel = tuple((a[i] + co.b * ka[i] + co.c * kka[i]) * h for i in range(3))
+        pos = tuple((0.5 * a[i] + co.c * ka[i] + co.d * kka[i]) * h2 for i in range(3))
+    return _Components(rot, vel, pos, h)
+
+
+def _compose_components(x: _Components, y: _Components) -> _Components:
+    r1, r2 = x.rot, y.rot
+    rot = tuple(tuple(r1[i][0] * r2[0][j] + r1[i][1] * r2[1][j] + r1[i][2] * r2[2][j]
+                      for j in range(3)) for i in range(3))
+    vel = tuple(x.vel[i] + r1[i][0] * y.vel[0] + r1[i][1] * y.vel[1] + r1[i][2] * y.vel[2]
+                for i in range(3))
+    pos = tuple(x.pos[i] + x.vel[i] * y.t + r1[i][0] * y.pos[0] + r1[i][1] * y.pos[1]
+                + r1[i][2] * y.pos[2] for i in range(3))
+    return _Components(rot, vel, pos, x.t + y.t)
+
+
 def increment(gyro, acc, dt, method: str = "accurate") -> Preintegration:
     """Preintegration of one sample held constant over ``dt`` (bias already removed).
 
@@ -266,28 +327,13 @@ def increment(gyro, acc, dt, method: str = "accurate") -> Preintegration:
       Preintegration with delta_rot = Exp(Theta), delta_vel = Gamma(Theta) a dt,
       delta_pos = Lambda(Theta) a dt^2, delta_t = dt, Theta = gyro dt.
     """
-    dt = jnp.asarray(dt, gyro.dtype)
-    theta = gyro * dt[..., None]
-    co = lie.rotation_coefficients(theta)
-    # Exp(Theta) = I + A K + B K^2, with K^2 = Theta Theta^T - theta^2 I.
-    rot = (
-        jnp.eye(3, dtype=gyro.dtype)
-        + co.a[..., None, None] * lie.hat(theta)
-        + co.b[..., None, None] * (theta[..., :, None] * theta[..., None, :]
-                                   - jnp.sum(theta * theta, -1)[..., None, None]
-                                   * jnp.eye(3, dtype=gyro.dtype))
-    )
-    if method == "forster":
-        dv = acc * dt[..., None]
-        dp = 0.5 * acc * (dt * dt)[..., None]
-    elif method == "accurate":
-        k_a = jnp.cross(theta, acc)  # K a
-        k2_a = jnp.cross(theta, k_a)  # K^2 a
-        dv = (acc + co.b[..., None] * k_a + co.c[..., None] * k2_a) * dt[..., None]
-        dp = (0.5 * acc + co.c[..., None] * k_a + co.d[..., None] * k2_a) * (dt * dt)[..., None]
-    else:
-        raise ValueError(f"unknown preintegration method {method!r}; expected one of {METHODS}")
-    return Preintegration(rot, dv, dp, dt)
+    gyro = jnp.asarray(gyro)
+    acc = jnp.asarray(acc, gyro.dtype)
+    dt = jnp.broadcast_to(jnp.asarray(dt, gyro.dtype), jnp.broadcast_shapes(gyro.shape[:-1],
+                                                                            acc.shape[:-1]))
+    comps = _increment_components(tuple(gyro[..., i] for i in range(3)),
+                                  tuple(acc[..., i] for i in range(3)), dt, method)
+    return _from_components(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, dt.shape), comps))
 
 
 def _matvec(m, v):
@@ -300,16 +346,10 @@ def compose(first: Preintegration, second: Preintegration) -> Preintegration:
     .. math::
         \\Delta R_{ik} = \\Delta R_{ij}\\Delta R_{jk},\\;
         \\Delta v_{ik} = \\Delta v_{ij} + \\Delta R_{ij}\\Delta v_{jk},\\;
-        \\Delta p_{ik} = \\Delta p_{ij} + \\Delta v_{ij}\\Delta t_{jk} + \\Delta R_{ij}\\Delta p_{jk}
+        \\Delta p_{ik} = \\Delta p_{ij} + \\Delta v_{ij}\\Delta t_{jk}
+        + \\Delta R_{ij}\\Delta p_{jk}
     """
-    r1, v1, p1, t1 = first
-    r2, v2, p2, t2 = second
-    return Preintegration(
-        delta_rot=r1 @ r2,
-        delta_vel=v1 + _matvec(r1, v2),
-        delta_pos=p1 + v1 * t2[..., None] + _matvec(r1, p2),
-        delta_t=t1 + t2,
-    )
+    return _from_components(_compose_components(_to_components(first), _to_components(second)))
 
 
 def step(state: Preintegration, gyro, acc, dt, method: str = "accurate") -> Preintegration:
@@ -326,40 +366,94 @@ def step(state: Preintegration, gyro, acc, dt, method: str = "accurate") -> Prei
 # Composition over a sequence
 
 
-def _move_axis(tree, src, dst):
-    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, src, dst), tree)
+def _packed_samples(gyro, acc, dt, steps: int):
+    """Splits (..., N, 3) inputs into 7 rows of shape (steps, M), M = batch * N / steps.
+
+    Row arrays are [gyro x, y, z, acc x, y, z, dt]; entry (k, m) is sample k of the m-th group
+    of ``steps`` consecutive samples. Each scan step then reads contiguous vectors of length M.
+    """
+    m = int(np.prod(gyro.shape[:-1])) // steps
+    rows = [jnp.transpose(x.reshape(m, steps, 3)[:, :, i]) for x in (gyro, acc) for i in range(3)]
+    return tuple(rows) + (jnp.transpose(dt.reshape(m, steps)),)
 
 
-def _increments(gyro, acc, dt, method, gyro_bias, acc_bias) -> Preintegration:
-    if gyro_bias is not None:
-        gyro = gyro - gyro_bias
-    if acc_bias is not None:
-        acc = acc - acc_bias
-    return increment(gyro, acc, dt, method)
+def _unpack(x):
+    return x[:3], x[3:6], x[6]
 
 
-def _scan(incs: Preintegration, cumulative: bool, unroll: int = 1):
-    """Sequential composition along the sample axis (the last batch axis of ``incs``)."""
-    n_batch = incs.delta_t.ndim - 1
-    xs = _move_axis(incs, n_batch, 0) if n_batch else incs
-    init = identity(xs.delta_t.shape[1:], xs.delta_t.dtype)
+def _identity_components(shape, dtype) -> _Components:
+    one, zero = jnp.ones(shape, dtype), jnp.zeros(shape, dtype)
+    rot = tuple(tuple(one if i == j else zero for j in range(3)) for i in range(3))
+    return _Components(rot, (zero,) * 3, (zero,) * 3, zero)
 
-    def body(carry, inc):
-        new = compose(carry, inc)
+
+def _scan_packed(packed, method: str, cumulative: bool) -> _Components:
+    """Sequential preintegration over axis 0 of packed rows (see :func:`_packed_samples`).
+
+    Each scan step computes the sample's increment and composes it into the carry, so the work
+    of a step stays in cache; the carry is 16 arrays of shape (M,).
+    """
+    steps = packed[0].shape[0]
+    init = _identity_components(packed[0].shape[1:], packed[0].dtype)
+
+    def body(carry, x):
+        new = _compose_components(carry, _increment_components(*_unpack(x), method))
         return new, (new if cumulative else None)
 
-    final, states = jax.lax.scan(body, init, xs, unroll=unroll)
+    # Unrolling short scans (a 10-sample chunk) lets XLA fuse across steps: ~1.3x on CPU.
+    final, states = jax.lax.scan(body, init, packed, unroll=True if steps <= 16 else 4)
+    return states if cumulative else final
+
+
+def _blocked_scan(gyro, acc, dt, method: str, cumulative: bool, block: int = 10) -> _Components:
+    """Exact two-level scan: ``block``-sample blocks in parallel, then a scan over the blocks.
+
+    Composition is associative, so this equals the plain sequential scan to rounding while
+    running N/block + block sequential steps instead of N (each on many more elements). N is
+    padded to a multiple of ``block`` with dt = 0 samples, whose increment is exactly the
+    identity. Inputs (M, N, 3), (M, N, 3), (M, N); returns components of shape (M,) or (M, N).
+    """
+    m, n = dt.shape
+    nb = -(-n // block)
+    pad = nb * block - n
+    if pad:
+        gyro = jnp.pad(gyro, ((0, 0), (0, pad), (0, 0)))
+        acc = jnp.pad(acc, ((0, 0), (0, pad), (0, 0)))
+        dt = jnp.pad(dt, ((0, 0), (0, pad)))
+    inner = _scan_packed(_packed_samples(gyro, acc, dt, steps=block), method, cumulative)
+    # block totals, as (nb, m): group index is (window, block) in row-major order
+    totals = jax.tree_util.tree_map(lambda x: x[-1] if cumulative else x, inner)
+    totals = jax.tree_util.tree_map(lambda x: x.reshape(m, nb).T, totals)
+
+    def body(carry, total):
+        return _compose_components(carry, total), carry  # emit the exclusive prefix
+
+    final, prefix = jax.lax.scan(body, _identity_components((m,), dt.dtype), totals)
     if not cumulative:
         return final
-    return _move_axis(states, 0, n_batch) if n_batch else states
+    # state at sample k of block j = prefix_j o (cumulative within block j up to k)
+    prefix = jax.tree_util.tree_map(lambda x: x.T[None], prefix)  # (1, m, nb)
+    inner = jax.tree_util.tree_map(lambda x: x.reshape(block, m, nb), inner)
+    states = _compose_components(prefix, inner)  # (block, m, nb)
+    return jax.tree_util.tree_map(
+        lambda x: jnp.transpose(x, (1, 2, 0)).reshape(m, nb * block)[:, :n], states)
 
 
-def _associative(incs: Preintegration, cumulative: bool):
-    axis = incs.delta_t.ndim - 1
-    states = jax.lax.associative_scan(compose, incs, axis=axis)
+def _compose_matrices(first: Preintegration, second: Preintegration) -> Preintegration:
+    """:func:`compose` on (..., 3, 3) arrays with matmul: 4 leaves, for ``associative_scan``."""
+    r1, v1, p1, t1 = first
+    r2, v2, p2, t2 = second
+    return Preintegration(r1 @ r2, v1 + _matvec(r1, v2), p1 + v1 * t2[..., None]
+                          + _matvec(r1, p2), t1 + t2)
+
+
+def _associative(gyro, acc, dt, method: str, cumulative: bool) -> Preintegration:
+    """Parallel form: all increments at once, then ``associative_scan`` of the composition."""
+    incs = increment(gyro, acc, dt, method)
+    states = jax.lax.associative_scan(_compose_matrices, incs, axis=dt.ndim - 1)
     if cumulative:
         return states
-    return jax.tree_util.tree_map(lambda x: jnp.take(x, -1, axis=axis), states)
+    return jax.tree_util.tree_map(lambda x: jnp.take(x, -1, axis=dt.ndim - 1), states)
 
 
 def preintegrate(
@@ -395,30 +489,24 @@ def preintegrate(
       ValueError: unknown method or algorithm, bad shapes, and (for concrete inputs) NaN/inf
         values or dt <= 0.
     """
+    if algorithm not in ("scan", "associative"):
+        raise ValueError(f"unknown algorithm {algorithm!r}; expected 'scan' or 'associative'")
     gyro, acc, dt, bg, ba = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
-    incs = _increments(gyro, acc, dt, method, bg, ba)
-    if algorithm == "scan":
-        return _scan(incs, cumulative)
+    if bg is not None or ba is not None:  # biases may carry their own batch shape
+        gyro = gyro if bg is None else gyro - bg
+        acc = acc if ba is None else acc - ba
+        shape = jnp.broadcast_shapes(gyro.shape, acc.shape)
+        gyro, acc = jnp.broadcast_to(gyro, shape), jnp.broadcast_to(acc, shape)
+        dt = jnp.broadcast_to(dt, shape[:-1])
     if algorithm == "associative":
-        return _associative(incs, cumulative)
-    raise ValueError(f"unknown algorithm {algorithm!r}; expected 'scan' or 'associative'")
-
-
-def _sample(incs: Preintegration, i: int) -> Preintegration:
-    """Entry i of the sample axis (the last batch axis) of a Preintegration."""
-    r, v, p, t = incs
-    return Preintegration(r[..., i, :, :], v[..., i, :], p[..., i, :], t[..., i])
-
-
-def _fold_chunks(incs: Preintegration) -> Preintegration:
-    """Composes the increments along the last batch axis (the within-chunk sample axis)."""
-    n = incs.delta_t.shape[-1]
-    if n <= 32:  # short chunks: unrolled, so XLA fuses the whole chunk into one kernel
-        total = _sample(incs, 0)
-        for i in range(1, n):
-            total = compose(total, _sample(incs, i))
-        return total
-    return _scan(incs, cumulative=False)
+        return _associative(gyro, acc, dt, method, cumulative)
+    batch, n = gyro.shape[:-2], gyro.shape[-2]
+    flat = _blocked_scan(gyro.reshape(-1, n, 3), acc.reshape(-1, n, 3), dt.reshape(-1, n),
+                         method, cumulative)
+    lead = 2 if cumulative else 1  # (M, N, ...) or (M, ...)
+    out_batch = batch + (n,) if cumulative else batch
+    return jax.tree_util.tree_map(lambda x: x.reshape(out_batch + x.shape[lead:]),
+                                  _from_components(flat))
 
 
 def pi_features(
@@ -451,12 +539,10 @@ def pi_features(
             f"the number of samples N={n} is not divisible by chunk={chunk}; trim or pad the "
             "sequence to a multiple of the chunk"
         )
-    batch = gyro.shape[:-2]
-    shape = batch + (n // chunk, chunk)
-    incs = increment(gyro.reshape(shape + (3,)), acc.reshape(shape + (3,)), dt.reshape(shape),
-                     method)
-    pim = _fold_chunks(incs)
-    return jnp.concatenate([lie.so3_log(pim.delta_rot), pim.delta_vel, pim.delta_pos], axis=-1)
+    # One scan of `chunk` steps over all chunks of all windows at once (M = batch * N / chunk).
+    pim = _scan_packed(_packed_samples(gyro, acc, dt, steps=chunk), method, False)
+    feats = jnp.stack(lie.so3_log_components(pim.rot) + pim.vel + pim.pos, axis=-1)
+    return feats.reshape(gyro.shape[:-2] + (n // chunk, 9))
 
 
 def predict(state: NavState, pim: Preintegration, gravity=GRAVITY) -> NavState:
@@ -585,8 +671,9 @@ def bias_jacobians(gyro, acc, dt, *, method: str = "accurate", gyro_bias=None,
 
     def single(w, a, h, b_g, b_a):
         def run(db):
-            incs = increment(w - (b_g + db[:3]), a - (b_a + db[3:]), h, method)
-            return _scan(incs, cumulative=False)
+            flat = _blocked_scan((w - (b_g + db[:3]))[None], (a - (b_a + db[3:]))[None],
+                                 h[None], method, cumulative=False)
+            return jax.tree_util.tree_map(lambda x: x[0], _from_components(flat))
 
         nominal = run(jnp.zeros(6, dtype))
         jac = jax.jacfwd(lambda db: _error(nominal, run(db)))(jnp.zeros(6, dtype))

@@ -53,7 +53,7 @@ def test_limits_at_zero_and_finite_gradients(dtype, request):
         "jl_inv": lambda p: jnp.sum(lie.so3_left_jacobian_inv(p) * jnp.arange(9.0).reshape(3, 3)),
     }
     for name, f in fns.items():
-        g = jax.grad(f)(zero)
+        g = jax.jit(jax.grad(f))(zero)
         assert np.all(np.isfinite(np.asarray(g))), name
     # d Exp(phi)/d phi at 0 is the generator: d/dphi_k sum(W * hat(phi)) with W = arange.
     w = np.arange(9.0).reshape(3, 3)

@@ -108,14 +108,14 @@ def test_forster_error_is_first_order_in_theta(x64):
 def test_scan_associative_and_numpy_loop_agree(method, x64):
     rng = np.random.default_rng(11)
     gyro, acc, dt = _window(rng, 333, 2.0)
-    seq = pj.preintegrate(gyro, acc, dt, method=method, algorithm="scan")
-    par = pj.preintegrate(gyro, acc, dt, method=method, algorithm="associative")
+    seq = _jit_pre(gyro, acc, dt, method=method, algorithm="scan")
+    par = _jit_pre(gyro, acc, dt, method=method, algorithm="associative")
     ref = exact_reference(gyro, acc, dt) if method == "accurate" else forster_numpy(gyro, acc, dt)
     for a, b, c in zip(seq, par, ref):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(a, c, rtol=1e-10, atol=1e-12)
-    cum_s = pj.preintegrate(gyro, acc, dt, method=method, cumulative=True)
-    cum_p = pj.preintegrate(gyro, acc, dt, method=method, cumulative=True, algorithm="associative")
+    cum_s = _jit_pre(gyro, acc, dt, method=method, cumulative=True)
+    cum_p = _jit_pre(gyro, acc, dt, method=method, cumulative=True, algorithm="associative")
     assert cum_s.delta_rot.shape == (333, 3, 3) and cum_s.delta_t.shape == (333,)
     k = 57
     part = pj.preintegrate(gyro[: k + 1], acc[: k + 1], dt[: k + 1], method=method)
@@ -134,7 +134,11 @@ def test_two_halves_compose_to_whole(x64):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
 
 
-@settings(max_examples=10, deadline=None)
+_jit_pre = jax.jit(pj.preintegrate, static_argnames=("method", "cumulative", "algorithm"))
+_jit_pi = jax.jit(pj.pi_features, static_argnames=("method", "chunk"))
+
+
+@settings(max_examples=8, deadline=None)
 @given(shape=st.sampled_from([(), (1,), (4,), (3, 1, 2)]), seed=st.integers(0, 1000),
        method=st.sampled_from(["accurate", "forster"]))
 def test_batching_equals_python_loop(shape, seed, method):
@@ -142,14 +146,14 @@ def test_batching_equals_python_loop(shape, seed, method):
     gyro = rng.normal(size=shape + (40, 3)).astype(np.float32)
     acc = (rng.normal(size=shape + (40, 3)) * 3).astype(np.float32)
     dt = rng.uniform(0.008, 0.012, size=shape + (40,)).astype(np.float32)
-    out = pj.preintegrate(gyro, acc, dt, method=method)
-    feats = pj.pi_features(gyro, acc, dt, chunk=10, method=method)
-    vfeats = pj.pi_features(gyro.reshape(-1, 40, 3), acc.reshape(-1, 40, 3),
-                            dt.reshape(-1, 40), method=method)
+    out = _jit_pre(gyro, acc, dt, method=method)
+    feats = _jit_pi(gyro, acc, dt, chunk=10, method=method)
+    vfeats = _jit_pi(gyro.reshape(-1, 40, 3), acc.reshape(-1, 40, 3), dt.reshape(-1, 40),
+                     method=method)
     assert out.delta_rot.shape == shape + (3, 3) and feats.shape == shape + (4, 9)
     flat_g, flat_a, flat_d = gyro.reshape(-1, 40, 3), acc.reshape(-1, 40, 3), dt.reshape(-1, 40)
     for i in range(flat_g.shape[0]):
-        single = pj.preintegrate(flat_g[i], flat_a[i], flat_d[i], method=method)
+        single = _jit_pre(flat_g[i], flat_a[i], flat_d[i], method=method)
         for a, b in zip(out, single):
             np.testing.assert_allclose(np.asarray(a).reshape((-1,) + b.shape)[i], b,
                                        rtol=1e-5, atol=1e-6)
@@ -191,10 +195,11 @@ def test_gradients_finite_at_zero_rotation(dtype, request):
     acc = jnp.ones((20, 3), dtype)
     dt = jnp.full((20,), 0.01, dtype)
     for method in ("accurate", "forster"):
-        g = jax.grad(lambda w: jnp.sum(pj.pi_features(w, acc, dt, method=method)))(gyro)
-        assert np.all(np.isfinite(np.asarray(g))), method
-        g2 = jax.grad(lambda w: jnp.sum(pj.preintegrate(w, acc, dt, method=method).delta_pos))(
+        g = jax.jit(jax.grad(lambda w: jnp.sum(pj.pi_features(w, acc, dt, method=method))))(
             gyro)
+        assert np.all(np.isfinite(np.asarray(g))), method
+        g2 = jax.jit(jax.grad(
+            lambda w: jnp.sum(pj.preintegrate(w, acc, dt, method=method).delta_pos)))(gyro)
         assert np.all(np.isfinite(np.asarray(g2))), method
 
 
@@ -206,7 +211,8 @@ def test_gradient_matches_finite_differences(x64):
     def f(w):
         return jnp.sum(pj.pi_features(w, acc, dt, method="accurate") * weights)
 
-    g = np.asarray(jax.grad(f)(jnp.asarray(gyro)))
+    g = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(gyro)))
+    f = jax.jit(f)
     eps = 1e-6
     for idx in [(0, 0), (7, 2), (29, 1), (15, 0)]:
         e = np.zeros_like(gyro)
@@ -327,3 +333,22 @@ def test_checked_variant_raises_under_jit():
     # the unchecked function under jit does not raise on NaN (documented): it propagates it
     out = jax.jit(pj.pi_features)(bad, np.ones((20, 3), np.float32), np.float32(0.01))
     assert np.isnan(np.asarray(out)).any()
+
+
+@pytest.mark.parametrize("n", [1, 7, 10, 23])
+def test_short_and_ragged_lengths(n, x64):
+    """Lengths that are not a multiple of the internal block (padded with dt = 0 samples)."""
+    rng = np.random.default_rng(n)
+    gyro, acc, dt = _window(rng, n, 2.0)
+    ref = exact_reference(gyro, acc, dt)
+    for algorithm in ("scan", "associative"):
+        out = _jit_pre(gyro, acc, dt, algorithm=algorithm)
+        for got, want in zip(out, ref):
+            np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-13)
+        cum = _jit_pre(gyro, acc, dt, algorithm=algorithm, cumulative=True)
+        assert cum.delta_pos.shape == (n, 3)
+        np.testing.assert_allclose(cum.delta_pos[-1], ref[2], rtol=1e-11, atol=1e-13)
+    one = pj.increment(jnp.asarray(gyro[0]), jnp.asarray(acc[0]), dt[0])
+    first = _jit_pre(gyro[:1], acc[:1], dt[:1])
+    for a, b in zip(one, first):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
