@@ -137,6 +137,34 @@ def load_config(workdir: str) -> ml_collections.ConfigDict:
 # ------------------------------------------------------------------------------------- writers
 
 
+def _import_summary_writer():
+    """tensorboardX.SummaryWriter, also where an installed but broken torch (a missing shared
+    library raises OSError, which tensorboardX's optional ``import torch`` does not catch) would
+    make the import fail: then torch is hidden while tensorboardX is imported (scalars need no
+    torch) and the module table is restored afterwards."""
+    import sys
+
+    try:
+        from tensorboardX import SummaryWriter
+
+        return SummaryWriter
+    except OSError as err:
+        logging.warning("tensorboardX import failed (%s); retrying without torch", err)
+    for name in [m for m in sys.modules if m == "tensorboardX" or m.startswith("tensorboardX.")]:
+        del sys.modules[name]
+    had = "torch" in sys.modules
+    saved = sys.modules.get("torch")
+    sys.modules["torch"] = None  # makes ``import torch`` raise ImportError
+    try:
+        from tensorboardX import SummaryWriter
+    finally:
+        if had:
+            sys.modules["torch"] = saved
+        else:
+            del sys.modules["torch"]
+    return SummaryWriter
+
+
 class MetricWriter:
     """Scalars to metrics.jsonl and TensorBoard (tensorboardX)."""
 
@@ -153,8 +181,7 @@ class MetricWriter:
                 os.replace(self.path + ".tmp", self.path)
         self._file = open(self.path, "a")
         try:
-            from tensorboardX import SummaryWriter
-
+            SummaryWriter = _import_summary_writer()
             self._tb = SummaryWriter(os.path.join(workdir, "tensorboard"))
         except ImportError:  # pragma: no cover - tensorboardX is a dependency
             logging.warning("tensorboardX not installed; no TensorBoard events")
@@ -214,6 +241,29 @@ def normalization_stats(inputs: np.ndarray, label_log: np.ndarray) -> dict:
         "output_mean": y.mean(0),
         "output_std": np.maximum(y.std(0), 1e-6),
     }
+
+
+def regularized_covariance(sigma: np.ndarray, floor: float) -> np.ndarray:
+    """Σ of the loss: the empirical label covariance with a per-block variance floor.
+
+    The empirical covariance of synthetic (and KITTI) labels is close to singular: lateral and
+    vertical translation and pitch/roll per 0.1 s step vary by 1e-4 m / 1e-4 rad while forward
+    translation varies by ~0.5 m and yaw by ~1e-2 rad (condition number ~1e7). With Σ⁻¹ as is,
+    the loss is dominated by components whose label variance is below what the IMU can resolve,
+    and the forward distance and heading, which decide the trajectory error, get almost no
+    weight. We add ``floor * tr(Σ_block) / 3`` to the diagonal of the translation block and of
+    the rotation block (each block in its own unit), i.e. no component gets a variance below a
+    fraction ``floor`` of its block's mean variance. ``floor = 0`` keeps Σ (plus a 1e-9 guard
+    against exact singularity).
+    """
+    sigma = np.asarray(sigma, np.float64)
+    reg = 1e-9 * np.trace(sigma) / 6 * np.eye(6)
+    if floor > 0:
+        d = np.zeros(6)
+        d[:3] = floor * np.trace(sigma[:3, :3]) / 3
+        d[3:] = floor * np.trace(sigma[3:, 3:]) / 3
+        reg = reg + np.diag(d)
+    return sigma + reg
 
 
 # ------------------------------------------------------------------------------- optimisation
@@ -420,8 +470,12 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict:
     )
 
     stats = normalization_stats(x_train, label_log)
-    sigma = np.asarray(data.label_covariance(label_log), np.float64)
-    sigma = sigma + 1e-9 * np.trace(sigma) / 6 * np.eye(6)  # guard against a singular Σ
+    sigma_emp = np.asarray(data.label_covariance(label_log), np.float64)
+    sigma = regularized_covariance(sigma_emp, float(config.get("sigma_floor", 0.0) or 0.0))
+    logging.info("label covariance eigenvalues %s; regularised (sigma_floor=%g) %s",
+                 np.array2string(np.linalg.eigvalsh(sigma_emp), precision=3),
+                 float(config.get("sigma_floor", 0.0) or 0.0),
+                 np.array2string(np.linalg.eigvalsh(sigma), precision=3))
     sigma_inv = jnp.asarray(np.linalg.inv(sigma), jnp.float32)
     _write_json(
         os.path.join(workdir, NORM_FILE),

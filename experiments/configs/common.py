@@ -66,6 +66,12 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     config.max_train_windows = -1
     # Same for validation windows.
     config.max_val_windows = -1
+    # Loss Σ regularisation (pidio_jax.training.regularized_covariance): each component's
+    # variance is floored at this fraction of its block's (translation / rotation) mean
+    # variance; 0 = the plain empirical covariance of the paper. Default 0.1: the empirical Σ
+    # of driving labels has a condition number ~1e7 and its inverse makes the loss ignore the
+    # forward distance and the heading (see the docstring of regularized_covariance).
+    config.sigma_floor = 0.1
     # Console / metrics.jsonl logging period in steps.
     config.log_every_steps = 50
     # Stop after this many global steps (<= 0: never); simulates a kill in tests.
