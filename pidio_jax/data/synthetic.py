@@ -61,7 +61,7 @@ G_WORLD = np.array([0.0, 0.0, -GRAVITY])
 IMU_RATE_HZ = 100
 INTERNAL_RATE_HZ = 1000
 SUBSTEPS = INTERNAL_RATE_HZ // IMU_RATE_HZ
-_VERSION = 1  # bump when the generator changes (invalidates caches)
+_VERSION = 2  # bump when the generator changes (invalidates caches)
 
 
 # --------------------------------------------------------------------------------------------
@@ -341,11 +341,34 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
 
     grade = _ramp_profile(t, *_events(rng, total, 5.0, _Picker(rng.uniform(-0.02, 0.02), grade_pick)))
 
-    moving = np.tanh(speed / 4.0)
-    z_vib = moving * _sinusoids(rng, t, 6, 3.0, 18.0, lambda f: 0.12 / (2 * np.pi * f) ** 2)
-    pitch_vib = moving * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
-    roll_vib = moving * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
-    yaw_vib = moving * _sinusoids(rng, t, 3, 2.0, 12.0, lambda f: 0.004 / (2 * np.pi * f))
+    # Road and wheel vibration, speed dependent as in a real car (so that the speed leaves a
+    # trace in the IMU, as it does on KITTI):
+    # - broadband road vibration (body heave, pitch, roll, yaw jitter): amplitude grows like
+    #   sqrt(v / 12 m/s) (a random road profile with displacement PSD ~ n^-2 seen through the
+    #   suspension gives body-acceleration RMS roughly proportional to sqrt(v)), gated to zero
+    #   when stopped;
+    # - a wheel-rotation line at f_w = v / (2 pi r_wheel), r_wheel = 0.3 m (0-13 Hz for
+    #   0-25 m/s) and its second harmonic, from wheel/tyre imbalance and non-uniformity, whose
+    #   force grows with the square of the wheel speed (vertical acceleration amplitude
+    #   0.25 (v / 20 m/s)^2 m/s^2, capped at 0.4);
+    # - the phase of the wheel line is the integral of f_w, so the line follows the speed.
+    r_wheel = 0.3
+    gate = np.tanh(speed / 1.0)
+    road = gate * np.sqrt(np.maximum(speed, 0.0) / 12.0)
+    z_vib = road * _sinusoids(rng, t, 6, 3.0, 18.0, lambda f: 0.10 / (2 * np.pi * f) ** 2)
+    pitch_vib = road * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
+    roll_vib = road * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
+    yaw_vib = road * _sinusoids(rng, t, 3, 2.0, 12.0, lambda f: 0.004 / (2 * np.pi * f))
+    f_wheel = speed / (2 * np.pi * r_wheel)
+    wheel_phase = 2 * np.pi * np.concatenate([[0.0], np.cumsum(0.5 * (f_wheel[1:] + f_wheel[:-1]) * h)])
+    wheel_phase = wheel_phase + rng.uniform(0, 2 * np.pi)
+    a_wheel = np.minimum(0.25 * (speed / 20.0) ** 2, 0.4)
+    # displacement amplitude a / (2 pi f)^2 of the line (and 0.4 a of its harmonic); the
+    # vertical acceleration is then a sin(phase) + 0.4 a sin(2 phase) up to the slow change of
+    # a and f (f_w > 0.5 Hz whenever a is not negligible)
+    w2 = (2 * np.pi * np.maximum(f_wheel, 0.5)) ** 2
+    z_vib = z_vib - a_wheel / w2 * (np.sin(wheel_phase) + 0.1 * np.sin(2 * wheel_phase))
+    pitch_vib = pitch_vib + 0.1 * a_wheel / np.sqrt(w2) * np.sin(wheel_phase + 0.7)
 
     pitch = -grade - 0.008 * a_long + pitch_vib
     roll = 0.01 * a_lat + roll_vib
