@@ -516,6 +516,7 @@ def pi_features(
     *,
     chunk: int = 10,
     method: str = "accurate",
+    algorithm: str = "scan",
 ) -> jax.Array:
     """Preintegrated (PI) features of the paper: one 9-vector per chunk of samples.
 
@@ -526,6 +527,8 @@ def pi_features(
       gyro: (..., N, 3) rad/s. acc: (..., N, 3) m/s^2. dt: scalar or (..., N) s.
       chunk: samples per feature; N must be a multiple of it.
       method: "accurate" or "forster".
+      algorithm: "scan" (one short scan over the chunk, all chunks in parallel; the fast path
+        on CPU) or "associative" (``associative_scan`` within each chunk).
 
     Returns:
       (..., N // chunk, 9) features [Log(dR) (rad), dv (m/s), dp (m)] per chunk.
@@ -539,6 +542,13 @@ def pi_features(
             f"the number of samples N={n} is not divisible by chunk={chunk}; trim or pad the "
             "sequence to a multiple of the chunk"
         )
+    if algorithm == "associative":
+        shape = gyro.shape[:-2] + (n // chunk, chunk)
+        pim = _associative(gyro.reshape(shape + (3,)), acc.reshape(shape + (3,)),
+                           dt.reshape(shape), method, cumulative=False)
+        return jnp.concatenate([lie.so3_log(pim.delta_rot), pim.delta_vel, pim.delta_pos], -1)
+    if algorithm != "scan":
+        raise ValueError(f"unknown algorithm {algorithm!r}; expected 'scan' or 'associative'")
     # One scan of `chunk` steps over all chunks of all windows at once (M = batch * N / chunk).
     pim = _scan_packed(_packed_samples(gyro, acc, dt, steps=chunk), method, False)
     feats = jnp.stack(lie.so3_log_components(pim.rot) + pim.vel + pim.pos, axis=-1)

@@ -135,7 +135,7 @@ def test_two_halves_compose_to_whole(x64):
 
 
 _jit_pre = jax.jit(pj.preintegrate, static_argnames=("method", "cumulative", "algorithm"))
-_jit_pi = jax.jit(pj.pi_features, static_argnames=("method", "chunk"))
+_jit_pi = jax.jit(pj.pi_features, static_argnames=("method", "chunk", "algorithm"))
 
 
 @settings(max_examples=8, deadline=None)
@@ -162,6 +162,8 @@ def test_batching_equals_python_loop(shape, seed, method):
     # vmap over the batch is the same as broadcasting
     vm = jax.vmap(functools.partial(pj.pi_features, method=method))(flat_g, flat_a, flat_d)
     np.testing.assert_allclose(vm, vfeats, rtol=1e-5, atol=1e-6)
+    par = _jit_pi(gyro, acc, dt, chunk=10, method=method, algorithm="associative")
+    np.testing.assert_allclose(par, feats, rtol=1e-5, atol=1e-6)
 
 
 def test_pi_features_definition(x64):
