@@ -73,12 +73,28 @@ def paper_table(runs: dict, title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _machine() -> str:
+    import platform
+
+    import jax
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores visible, jax {jax.__version__} "
+            f"({jax.default_backend()})")
+
+
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     variant = "quick" if FLAGS.quick else FLAGS.variant
     os.makedirs(FLAGS.workdir, exist_ok=True)
     runs, timing = {}, {}
+    t_start = time.time()
     for mode, _ in MODELS:
         for seed in range(FLAGS.seeds):
             wd = os.path.join(FLAGS.workdir, f"{mode}_seed{seed}")
@@ -92,10 +108,19 @@ def main(argv):
     title = (f"{FLAGS.domain}: {FLAGS.seeds} seed(s), variant {variant or 'paper'}"
              + (f", overrides {FLAGS.override}" if FLAGS.override else ""))
     table = paper_table(runs, title)
+    total = time.time() - t_start
+    table += (f"\nSeeds {list(range(FLAGS.seeds))} (parameter init, shuffling, dropout; data seed "
+              f"{_config(FLAGS.domain, 'raw', variant, 0, FLAGS.override).data.seed}); "
+              f"wall time {total:.0f} s in all ("
+              + ", ".join(f"{k} {v:.0f} s" for k, v in timing.items())
+              + f"); machine: {_machine()}.\n")
     with open(os.path.join(FLAGS.workdir, "results.md"), "w") as f:
         f.write(table)
     with open(os.path.join(FLAGS.workdir, "results.json"), "w") as f:
-        json.dump(evaluation._json_safe({"runs": runs, "seconds": timing}), f, indent=2)
+        json.dump(evaluation._json_safe({"runs": runs, "seconds": timing,
+                                         "total_seconds": total, "machine": _machine(),
+                                         "seeds": FLAGS.seeds, "variant": variant,
+                                         "overrides": FLAGS.override}), f, indent=2)
     print(table)
 
 

@@ -14,7 +14,9 @@ Files written into ``workdir`` (``<seq>`` is the sequence name with ``/`` replac
 ``trajectories/<seq>_pred.txt`` and ``trajectories/<seq>_gt.txt`` (KITTI pose format, 12
 numbers a line), ``results.json`` (``{"sequences": {name: {metric: value}}, "average": {...}}``),
 ``results.md``, ``plots/trajectory_<seq>.png`` (top-down, predicted vs ground truth) and, for
-driving domains, ``plots/segment_errors.png`` (error against segment length).
+driving domains, ``plots/segment_errors.png`` (error against segment length), all through
+:mod:`pidio_jax.evaluation_io`; the run metadata (domain, mode, source, checkpoint, step), which
+``results.json`` may not hold, goes to ``evaluation_meta.json`` and the title of ``results.md``.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import numpy as np
 
 from absl import logging
 
+from pidio_jax import evaluation_io
 from pidio_jax import lie
 from pidio_jax import metrics
 from pidio_jax import training
@@ -97,7 +100,6 @@ def evaluate(workdir: str, *, which: str | None = None) -> dict:
     plot_dir = os.path.join(workdir, "plots")
     os.makedirs(traj_dir, exist_ok=True)
     os.makedirs(plot_dir, exist_ok=True)
-    io = _io()
     per_seq, files, seg_curves = {}, [], {}
     for seq in tests:
         w = data.make_windows([seq], window=d.window, chunk=d.chunk, stride=d.window,
@@ -112,7 +114,7 @@ def evaluate(workdir: str, *, which: str | None = None) -> dict:
         safe = seq.name.replace("/", "_")
         for kind, poses in (("pred", pred), ("gt", gt)):
             path = os.path.join(traj_dir, f"{safe}_{kind}.txt")
-            io["write_kitti_poses"](path, poses)
+            evaluation_io.write_kitti_poses(path, poses)
             files.append(path)
         if domain == "driving":
             res, curve = _kitti(pred, gt)
@@ -121,22 +123,45 @@ def evaluate(workdir: str, *, which: str | None = None) -> dict:
             res = _oxiod(rel_pred, rel_gt)
         per_seq[seq.name] = res
         path = os.path.join(plot_dir, f"trajectory_{safe}.png")
-        io["plot_trajectory"](path, pred, gt, f"{seq.name} ({mode})")
+        evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})")
         files.append(path)
     if domain == "driving" and seg_curves:
         path = os.path.join(plot_dir, "segment_errors.png")
-        io["plot_segment_errors"](path, seg_curves, f"{d.source} ({mode})")
+        title = f"{d.source} ({mode})"
+        if not any(seg_curves.values()):
+            title += ": no segment fits (sequences < 100 m)"
+        evaluation_io.plot_segment_errors(path, seg_curves, title)
         files.append(path)
 
     keys = DRIVING_METRICS if domain == "driving" else HANDHELD_METRICS
     average = {k: _nanmean([r[k] for r in per_seq.values()]) for k in keys}
-    results = {"sequences": per_seq, "average": average, "domain": domain, "mode": mode,
-               "source": d.source, "step": info["step"], "checkpoint": which}
-    json_path = os.path.join(workdir, "results.json")
-    md_path = os.path.join(workdir, "results.md")
-    results["files"] = files + [json_path, md_path]
-    io["write_results"](json_path, md_path, results)
-    return results
+    meta = {"domain": domain, "mode": mode, "source": d.source, "step": info["step"],
+            "checkpoint": which}
+    json_path, md_path = evaluation_io.write_results(
+        workdir, {"sequences": per_seq, "average": average}, title=results_title(meta),
+        labels=METRIC_LABELS)
+    meta_path = os.path.join(workdir, META_FILE)
+    with open(meta_path, "w") as f:
+        json.dump(_json_safe(meta), f, indent=2)
+        f.write("\n")
+    return {"sequences": per_seq, "average": average, **meta,
+            "files": files + [json_path, md_path, meta_path]}
+
+
+META_FILE = "evaluation_meta.json"
+
+
+def results_title(meta: dict) -> str:
+    """Heading of results.md: source, mode, checkpoint and step."""
+    return (f"{meta.get('source', '')} - {meta.get('mode', '')} "
+            f"(checkpoint {meta.get('checkpoint', '')}, step {meta.get('step', '')})")
+
+
+def results_markdown(results: dict) -> str:
+    """The results.md table of an :func:`evaluate` result (a row per sequence, the average)."""
+    return evaluation_io.format_results_markdown(
+        {"sequences": results["sequences"], "average": results["average"]},
+        title=results_title(results), labels=METRIC_LABELS)
 
 
 # --------------------------------------------------------------------------------- metrics
@@ -167,43 +192,7 @@ def _oxiod(rel_pred: np.ndarray, rel_gt: np.ndarray) -> dict:
     return {"disp_err": float(err[ok].mean()) if ok.any() else float("nan")}
 
 
-# ------------------------------------------------------------------------------- file output
-
-
-def _io() -> dict:
-    """Writers from pidio_jax.evaluation_io when available, else the local fallbacks."""
-    table = {
-        "write_kitti_poses": _write_kitti_poses,
-        "write_results": _write_results,
-        "plot_trajectory": _plot_trajectory,
-        "plot_segment_errors": _plot_segment_errors,
-    }
-    try:
-        from pidio_jax import evaluation_io  # noqa: F401
-    except ImportError:
-        return table
-    # Only the pose writer has a signature fixed by the KITTI format; the rest stay local until
-    # the evaluation_io API is settled (see the report in the commit history).
-    if hasattr(evaluation_io, "write_kitti_poses"):
-        table["write_kitti_poses"] = evaluation_io.write_kitti_poses
-    return table
-
-
-def _write_kitti_poses(path: str, poses: np.ndarray) -> None:
-    np.savetxt(path, np.asarray(poses)[:, :3, :4].reshape(-1, 12), fmt="%.9e")
-
-
-def results_markdown(results: dict) -> str:
-    """A one-model table: a row per test sequence and an average row."""
-    keys = list(results["average"])
-    head = "| sequence | " + " | ".join(METRIC_LABELS.get(k, k) for k in keys) + " |"
-    lines = [f"# {results.get('source', '')} - {results.get('mode', '')} "
-             f"(checkpoint {results.get('checkpoint', '')}, step {results.get('step', '')})", "",
-             head, "|" + "---|" * (len(keys) + 1)]
-    for name, r in results["sequences"].items():
-        lines.append(f"| {name} | " + " | ".join(f"{r[k]:.4g}" for k in keys) + " |")
-    lines.append("| **average** | " + " | ".join(f"{results['average'][k]:.4g}" for k in keys) + " |")
-    return "\n".join(lines) + "\n"
+# ------------------------------------------------------------------------------------ helpers
 
 
 def _json_safe(obj):
@@ -217,58 +206,3 @@ def _json_safe(obj):
     if isinstance(obj, np.integer):
         return int(obj)
     return obj
-
-
-def _write_results(json_path: str, md_path: str, results: dict) -> None:
-    with open(json_path, "w") as f:
-        json.dump(_json_safe(results), f, indent=2)
-        f.write("\n")
-    with open(md_path, "w") as f:
-        f.write(results_markdown(results))
-
-
-def _plot_trajectory(path: str, pred: np.ndarray, gt: np.ndarray, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 5))
-    ax.plot(gt[:, 0, 3], gt[:, 1, 3], "k-", label="ground truth")
-    ax.plot(pred[:, 0, 3], pred[:, 1, 3], "r-", label="predicted")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def _plot_segment_errors(path: str, curves: dict, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.5))
-    for name, curve in curves.items():
-        if not curve:
-            continue
-        lengths = sorted(curve, key=float)
-        a.plot([float(L) for L in lengths], [curve[L][0] for L in lengths], "o-", label=name)
-        b.plot([float(L) for L in lengths], [curve[L][1] for L in lengths], "o-", label=name)
-    a.set_xlabel("segment length (m)")
-    a.set_ylabel("t_rel (%)")
-    b.set_xlabel("segment length (m)")
-    b.set_ylabel("r_rel (deg/m)")
-    if any(curves.values()):
-        a.legend(fontsize=7)
-    else:
-        a.text(0.5, 0.5, "no segment fits\n(sequences < 100 m)", ha="center",
-               transform=a.transAxes)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
