@@ -100,3 +100,19 @@ def test_rerun_finished_is_noop_and_changed_config_refused(uninterrupted, cache_
     cfg.model.hidden = 32
     with pytest.raises(training.ConfigMismatchError, match="model.hidden"):
         training.train_and_evaluate(cfg, workdir)
+
+
+def test_regularized_covariance_floors_each_block():
+    rng = np.random.default_rng(0)
+    # near-singular label covariance like the driving domain's (std 0.6 m forward, 1e-4 m lateral)
+    std = np.array([0.6, 1e-4, 7e-3, 9e-4, 6e-4, 1.2e-2])
+    x = rng.normal(size=(5000, 6)) * std
+    sigma = np.cov(x, rowvar=False)
+    same = training.regularized_covariance(sigma, 0.0)
+    np.testing.assert_allclose(same, sigma, rtol=1e-6, atol=1e-12)
+    reg = training.regularized_covariance(sigma, 0.1)
+    assert np.allclose(reg, reg.T)
+    d = np.diag(reg)
+    assert np.all(d[:3] >= 0.1 * np.trace(sigma[:3, :3]) / 3)
+    assert np.all(d[3:] >= 0.1 * np.trace(sigma[3:, 3:]) / 3)
+    assert np.linalg.cond(reg) < 1e-3 * np.linalg.cond(sigma)
