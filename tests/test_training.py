@@ -109,7 +109,8 @@ def test_regularized_covariance_floors_each_block():
     x = rng.normal(size=(5000, 6)) * std
     sigma = np.cov(x, rowvar=False)
     same = training.regularized_covariance(sigma, 0.0)
-    np.testing.assert_allclose(same, sigma, rtol=1e-6, atol=1e-12)
+    guard = 1e-9 * np.trace(sigma) / 6 * np.eye(6)  # the singularity guard only
+    np.testing.assert_allclose(same, sigma + guard, rtol=1e-12, atol=0)
     reg = training.regularized_covariance(sigma, 0.1)
     assert np.allclose(reg, reg.T)
     d = np.diag(reg)
