@@ -116,4 +116,7 @@ def test_regularized_covariance_floors_each_block():
     d = np.diag(reg)
     assert np.all(d[:3] >= 0.1 * np.trace(sigma[:3, :3]) / 3)
     assert np.all(d[3:] >= 0.1 * np.trace(sigma[3:, 3:]) / 3)
-    assert np.linalg.cond(reg) < 1e-3 * np.linalg.cond(sigma)
+    # within each block (one unit) the condition number is at most 1 + 3 / floor
+    for blk in (slice(0, 3), slice(3, 6)):
+        assert np.linalg.cond(reg[blk, blk]) <= 1 + 3 / 0.1
+        assert np.linalg.cond(sigma[blk, blk]) > 300
