@@ -139,12 +139,10 @@ def _prepare(gyro, acc, dt, method, gyro_bias=None, acc_bias=None):
     if gyro.shape[-2] == 0:
         raise ValueError("gyro and acc must hold at least one sample (N >= 1)")
     try:
-        shape = jnp.broadcast_shapes(gyro.shape, acc.shape)
-        dt_shape = shape[:-1] if dt.ndim else ()
-        if dt.ndim:
-            dt_shape = jnp.broadcast_shapes(shape[:-1], dt.shape)
-            if dt_shape != shape[:-1]:
-                raise ValueError
+        samples = jnp.broadcast_shapes(gyro.shape[:-1], acc.shape[:-1], dt.shape)
+        if samples[-1:] != gyro.shape[-2:-1] or samples[-1:] != acc.shape[-2:-1]:
+            raise ValueError  # dt may not broadcast the sample axis N itself
+        shape = samples + (3,)
     except ValueError:
         raise ValueError(
             f"shapes do not broadcast: gyro {gyro.shape}, acc {acc.shape}, dt {dt.shape} "
@@ -654,8 +652,8 @@ def preintegrate_covariance(
     fn = functools.partial(_covariance_single, gyro_noise_density=qg, acc_noise_density=qa,
                            method=method)
     batch = gyro.shape[:-2]
-    flat = lambda x, k: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
-    pim, cov = jax.vmap(fn)(flat(gyro, 2), flat(acc, 2), flat(dt, 1))
+    flat = lambda x: x.reshape((-1,) + x.shape[len(batch):])  # noqa: E731
+    pim, cov = jax.vmap(fn)(flat(gyro), flat(acc), flat(dt))
     unflat = lambda x: x.reshape(batch + x.shape[1:])  # noqa: E731
     return jax.tree_util.tree_map(unflat, pim), unflat(cov)
 
