@@ -30,6 +30,8 @@ flags.DEFINE_integer("chunk", 10, "Samples per PI feature.")
 flags.DEFINE_integer("repeats", 7, "Timed calls per configuration (median reported).")
 flags.DEFINE_list("methods", list(pidio_jax.METHODS), "Preintegration methods.")
 flags.DEFINE_bool("pypose", True, "Also time pypose.module.IMUPreintegrator if importable.")
+flags.DEFINE_bool("unroll", False,
+                  "Fully unroll the inner 10-sample scan (faster steps, slower compile).")
 
 
 def _inputs(batch, n, seed=0):
@@ -81,7 +83,8 @@ def main(argv):
     del argv
     print(f"jax {jax.__version__} on {jax.devices()[0].platform} "
           f"({platform.processor() or platform.machine()}, {jax.device_count()} device(s)); "
-          f"float32, windows of {FLAGS.window} samples, chunk {FLAGS.chunk}")
+          f"float32, windows of {FLAGS.window} samples, chunk {FLAGS.chunk}, "
+          f"unroll={FLAGS.unroll}")
     pypose = _pypose_timer(FLAGS.repeats) if FLAGS.pypose else None
     if FLAGS.pypose and pypose is None:
         print("pypose not installed: pip install torch==2.13.0 pypose  (the `bench` extra)")
@@ -96,12 +99,13 @@ def main(argv):
             for algorithm in ("scan", "associative"):
                 for batch in map(int, FLAGS.batches):
                     gyro, acc, dt = _inputs(batch, FLAGS.window)
+                    unroll = True if FLAGS.unroll else 1
                     if fn_name == "pi_features":
                         fn = jax.jit(lambda g, a, d, m=method, al=algorithm: pidio_jax.pi_features(
-                            g, a, d, chunk=FLAGS.chunk, method=m, algorithm=al))
+                            g, a, d, chunk=FLAGS.chunk, method=m, algorithm=al, unroll=unroll))
                     else:
                         fn = jax.jit(lambda g, a, d, m=method, al=algorithm: pidio_jax.preintegrate(
-                            g, a, d, method=m, algorithm=al))
+                            g, a, d, method=m, algorithm=al, unroll=unroll))
                     args = tuple(jnp.asarray(x) for x in (gyro, acc, dt))
                     compile_s, steady = _time(fn, args, FLAGS.repeats)
                     samples = batch * FLAGS.window

@@ -385,25 +385,24 @@ def _identity_components(shape, dtype) -> _Components:
     return _Components(rot, (zero,) * 3, (zero,) * 3, zero)
 
 
-def _scan_packed(packed, method: str, cumulative: bool) -> _Components:
+def _scan_packed(packed, method: str, cumulative: bool, unroll: int | bool = 1) -> _Components:
     """Sequential preintegration over axis 0 of packed rows (see :func:`_packed_samples`).
 
     Each scan step computes the sample's increment and composes it into the carry, so the work
     of a step stays in cache; the carry is 16 arrays of shape (M,).
     """
-    steps = packed[0].shape[0]
     init = _identity_components(packed[0].shape[1:], packed[0].dtype)
 
     def body(carry, x):
         new = _compose_components(carry, _increment_components(*_unpack(x), method))
         return new, (new if cumulative else None)
 
-    # Unrolling short scans (a 10-sample chunk) lets XLA fuse across steps: ~1.3x on CPU.
-    final, states = jax.lax.scan(body, init, packed, unroll=True if steps <= 16 else 4)
+    final, states = jax.lax.scan(body, init, packed, unroll=unroll)
     return states if cumulative else final
 
 
-def _blocked_scan(gyro, acc, dt, method: str, cumulative: bool, block: int = 10) -> _Components:
+def _blocked_scan(gyro, acc, dt, method: str, cumulative: bool, block: int = 10,
+                  unroll: int | bool = 1) -> _Components:
     """Exact two-level scan: ``block``-sample blocks in parallel, then a scan over the blocks.
 
     Composition is associative, so this equals the plain sequential scan to rounding while
@@ -418,7 +417,7 @@ def _blocked_scan(gyro, acc, dt, method: str, cumulative: bool, block: int = 10)
         gyro = jnp.pad(gyro, ((0, 0), (0, pad), (0, 0)))
         acc = jnp.pad(acc, ((0, 0), (0, pad), (0, 0)))
         dt = jnp.pad(dt, ((0, 0), (0, pad)))
-    inner = _scan_packed(_packed_samples(gyro, acc, dt, steps=block), method, cumulative)
+    inner = _scan_packed(_packed_samples(gyro, acc, dt, steps=block), method, cumulative, unroll)
     # block totals, as (nb, m): group index is (window, block) in row-major order
     totals = jax.tree_util.tree_map(lambda x: x[-1] if cumulative else x, inner)
     totals = jax.tree_util.tree_map(lambda x: x.reshape(m, nb).T, totals)
@@ -464,6 +463,7 @@ def preintegrate(
     acc_bias: jax.typing.ArrayLike | None = None,
     cumulative: bool = False,
     algorithm: str = "scan",
+    unroll: int | bool = 1,
 ) -> Preintegration:
     """Preintegrates IMU samples.
 
@@ -478,6 +478,8 @@ def preintegrate(
         entry k is the preintegration over samples 0..k (as pypose's IMUPreintegrator).
       algorithm: "scan" (``jax.lax.scan``, sequential) or "associative"
         (``jax.lax.associative_scan``, log-depth, for long sequences and accelerators).
+      unroll: ``jax.lax.scan`` unroll of the inner 10-sample scan. ``True`` is ~1.3x faster
+        on CPU but compiles ~4x slower (~7x under ``grad``); the default 1 compiles fastest.
 
     Returns:
       A :class:`Preintegration` with delta_rot (..., 3, 3), delta_vel (..., 3), delta_pos
@@ -500,7 +502,7 @@ def preintegrate(
         return _associative(gyro, acc, dt, method, cumulative)
     batch, n = gyro.shape[:-2], gyro.shape[-2]
     flat = _blocked_scan(gyro.reshape(-1, n, 3), acc.reshape(-1, n, 3), dt.reshape(-1, n),
-                         method, cumulative)
+                         method, cumulative, unroll=unroll)
     lead = 2 if cumulative else 1  # (M, N, ...) or (M, ...)
     out_batch = batch + (n,) if cumulative else batch
     return jax.tree_util.tree_map(lambda x: x.reshape(out_batch + x.shape[lead:]),
@@ -515,6 +517,7 @@ def pi_features(
     chunk: int = 10,
     method: str = "accurate",
     algorithm: str = "scan",
+    unroll: int | bool = 1,
 ) -> jax.Array:
     """Preintegrated (PI) features of the paper: one 9-vector per chunk of samples.
 
@@ -527,6 +530,7 @@ def pi_features(
       method: "accurate" or "forster".
       algorithm: "scan" (one short scan over the chunk, all chunks in parallel; the fast path
         on CPU) or "associative" (``associative_scan`` within each chunk).
+      unroll: unroll of the chunk scan; see :func:`preintegrate`.
 
     Returns:
       (..., N // chunk, 9) features [Log(dR) (rad), dv (m/s), dp (m)] per chunk.
@@ -548,7 +552,7 @@ def pi_features(
     if algorithm != "scan":
         raise ValueError(f"unknown algorithm {algorithm!r}; expected 'scan' or 'associative'")
     # One scan of `chunk` steps over all chunks of all windows at once (M = batch * N / chunk).
-    pim = _scan_packed(_packed_samples(gyro, acc, dt, steps=chunk), method, False)
+    pim = _scan_packed(_packed_samples(gyro, acc, dt, steps=chunk), method, False, unroll)
     feats = jnp.stack(lie.so3_log_components(pim.rot) + pim.vel + pim.pos, axis=-1)
     return feats.reshape(gyro.shape[:-2] + (n // chunk, 9))
 
