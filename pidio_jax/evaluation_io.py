@@ -298,7 +298,11 @@ def plot_segment_errors(
     ax_r.set_ylabel("rotation error r_rel (deg/m)")
     for ax in (ax_t, ax_r):
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best")
+        if ax.get_lines():
+            ax.legend(loc="best")
+        else:  # no segment fitted any sequence (all shorter than the shortest length)
+            ax.text(0.5, 0.5, "no segment fits", ha="center", va="center",
+                    transform=ax.transAxes)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
