@@ -27,9 +27,13 @@ Composition is associative (it is the product of the 5x5 matrices
 ``[[dR, dv, dp], [0, 1, dt], [0, 0, 1]]``), so the sequential ``jax.lax.scan`` and the parallel
 ``jax.lax.associative_scan`` give the same result to rounding.
 
-Implementation: the increments of all samples are independent, so they are computed in one
-vectorised pass (this is where the transcendental functions are); only the cheap composition is
-sequential. Under ``jit`` the value checks (NaN, inf, dt <= 0) cannot run on abstract values and
+Implementation: states are held as components ("structure of arrays") so XLA vectorises over
+windows. ``pi_features`` runs one ``chunk``-step scan over all chunks at once; ``preintegrate``
+re-associates the sequence into 10-sample blocks scanned in parallel, then a scan over the block
+totals; each scan step computes its sample's increment and composes it into the carry. The
+associative form computes all increments at once and composes them with
+``jax.lax.associative_scan`` on (..., 3, 3) arrays (fewer leaves, which is faster there). Under
+``jit`` the value checks (NaN, inf, dt <= 0) cannot run on abstract values and
 are skipped; shape checks always run. Use :func:`checked` to get the value checks under ``jit``.
 """
 

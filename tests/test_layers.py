@@ -1,6 +1,5 @@
 """The PIFeatures layer: identity at init, gradients reach the calibration, bias recovery."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
