@@ -29,11 +29,20 @@ B).
 
 NaN safety ("safe where", as in jaxlie): the untaken branch of every ``jnp.where`` is evaluated
 on a harmless argument so reverse-mode gradients stay finite at exactly zero rotation.
+
+Conventions (see docs/CONTRACTS.md): rotation matrices are world-from-body, se(3) vectors are
+ordered ``xi = [rho, phi]``, relative poses are ``T_a^-1 T_b``.
+
+Float64 numpy callers (data generation, labels, readers, metrics) use these same functions
+through :func:`numpy64`, which evaluates them jitted with x64 enabled on fixed-size blocks, so
+there is one implementation for the float32 model code and the float64 data code.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -57,6 +66,10 @@ __all__ = [
     "se3_log",
     "se3_inverse",
     "se3_from_rt",
+    "relative_pose",
+    "euler_zyx_to_matrix",
+    "quat_xyzw_to_matrix",
+    "numpy64",
 ]
 
 #: Rotation angle (rad) below which the Taylor series of A, B, C, D are used.
@@ -135,7 +148,8 @@ def coefficients_from_sq(theta_sq: jax.Array) -> RotationCoefficients:
             (theta - sin_t) * inv_sq / theta,
             (0.5 * safe_sq - one_minus_cos) * inv_sq * inv_sq,
         )
-        return RotationCoefficients(*(jnp.where(use_series, a, b) for a, b in zip(series, closed)))
+        picked = (jnp.where(use_series, a, b) for a, b in zip(series, closed, strict=True))
+        return RotationCoefficients(*picked)
 
     if theta_sq.ndim == 0:
         return with_closed_form(theta_sq)
@@ -303,3 +317,122 @@ def se3_inverse(t: jax.typing.ArrayLike) -> jax.Array:
     t = jnp.asarray(t)
     rot_t = jnp.swapaxes(t[..., :3, :3], -1, -2)
     return se3_from_rt(rot_t, -jnp.einsum("...ij,...j->...i", rot_t, t[..., :3, 3]))
+
+
+def relative_pose(
+    rot_a: jax.typing.ArrayLike,
+    pos_a: jax.typing.ArrayLike,
+    rot_b: jax.typing.ArrayLike,
+    pos_b: jax.typing.ArrayLike,
+) -> jax.Array:
+    """T_a^-1 T_b as (..., 4, 4) from world-from-body rotations (..., 3, 3) and positions (..., 3).
+
+    Computed as ``[[R_a^T R_b, R_a^T (p_b - p_a)], [0, 1]]``: the position difference is taken
+    before rotating, so kilometre-scale positions do not cost digits.
+    """
+    rot_a = jnp.asarray(rot_a)
+    rat = jnp.swapaxes(rot_a, -1, -2)
+    dp = jnp.asarray(pos_b, rot_a.dtype) - jnp.asarray(pos_a, rot_a.dtype)
+    rot = rat @ jnp.asarray(rot_b, rot_a.dtype)
+    return se3_from_rt(rot, jnp.einsum("...ij,...j->...i", rat, dp))
+
+
+def euler_zyx_to_matrix(roll, pitch, yaw) -> jax.Array:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for same-shape angle arrays (rad): (...) -> (..., 3, 3)."""
+    roll, pitch, yaw = (jnp.asarray(a) for a in (roll, pitch, yaw))
+    cr, sr = jnp.cos(roll), jnp.sin(roll)
+    cp, sp = jnp.cos(pitch), jnp.sin(pitch)
+    cy, sy = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack(
+        [
+            jnp.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            jnp.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            jnp.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
+
+
+def quat_xyzw_to_matrix(q: jax.typing.ArrayLike) -> jax.Array:
+    """Quaternions (..., 4) ordered (x, y, z, w) -> rotation matrices (..., 3, 3).
+
+    The quaternion is normalised first.
+    """
+    q = jnp.asarray(q)
+    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            jnp.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            jnp.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+#: Batch elements per jitted call of a :func:`numpy64` function (smaller batches use the next
+#: power of two >= ``_NUMPY64_MIN_BLOCK``), so each function compiles for a handful of shapes.
+_NUMPY64_BLOCK = 65536
+_NUMPY64_MIN_BLOCK = 1024
+
+
+def numpy64(*core_ndims: int) -> Callable[[Callable], Callable]:
+    """Decorator: a float64 numpy entry point of a ``jax.numpy`` function (of this module).
+
+    ``numpy64(1)(so3_exp)(phi)`` equals ``so3_exp(phi)`` evaluated in float64 (to rounding) and
+    returns a float64 ``np.ndarray`` (a tuple of them when the function returns a tuple).
+
+    The arguments are cast to float64 and their leading (batch) dimensions broadcast and
+    flattened; the function, jitted once, runs with x64 enabled locally on blocks of
+    ``_NUMPY64_BLOCK`` batch elements (the last one padded by repeating its final element;
+    small batches use the next power of two >= ``_NUMPY64_MIN_BLOCK``). A process thus compiles
+    each function for at most a few block sizes, whatever the input lengths, and the per-call
+    overhead is paid once per block, not per element: call it on whole arrays, not per sample.
+
+    Args:
+      *core_ndims: the number of trailing (per-element) dimensions of each positional
+        argument, e.g. ``numpy64(2)`` for (..., 3, 3) rotations, ``numpy64(1, 1)`` for two
+        (..., 3) vectors, ``numpy64(0, 0, 0)`` for three (...) angle arrays. The function must
+        map each batch element independently (no reduction over the batch).
+    """
+
+    def decorate(fn: Callable) -> Callable:
+        jitted = jax.jit(fn)
+
+        @functools.wraps(fn)
+        def run(*args):
+            if len(args) != len(core_ndims):
+                raise TypeError(f"{fn.__name__} takes {len(core_ndims)} arguments, got {len(args)}")
+            args = [np.asarray(a, np.float64) for a in args]
+            split = [a.ndim - c for a, c in zip(args, core_ndims, strict=True)]
+            batch = np.broadcast_shapes(*(a.shape[:k] for a, k in zip(args, split, strict=True)))
+            n = math.prod(batch)
+            flat = [
+                np.broadcast_to(a, batch + a.shape[k:]).reshape((n,) + a.shape[k:])
+                for a, k in zip(args, split, strict=True)
+            ]
+            size = _NUMPY64_BLOCK
+            if n < _NUMPY64_BLOCK:
+                size = max(_NUMPY64_MIN_BLOCK, 1 << max(n - 1, 0).bit_length())
+            blocks = []
+            with jax.enable_x64(True):
+                for lo in range(0, max(n, 1), size):
+                    hi = min(lo + size, n)
+                    part = []
+                    for x in flat:
+                        x = x[lo:hi] if n else np.zeros((1,) + x.shape[1:])
+                        if x.shape[0] < size:
+                            x = np.concatenate([x, np.repeat(x[-1:], size - x.shape[0], 0)])
+                        part.append(jnp.asarray(x))
+                    keep = hi - lo
+                    blocks.append(
+                        jax.tree_util.tree_map(lambda y, k=keep: np.asarray(y)[:k], jitted(*part))
+                    )
+            return jax.tree_util.tree_map(
+                lambda *ys: np.concatenate(ys).reshape(batch + ys[0].shape[1:]), *blocks
+            )
+
+        return run
+
+    return decorate
