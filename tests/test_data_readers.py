@@ -100,7 +100,9 @@ def test_kitti_malformed_data_file(tmp_path, content, msg):
 
 def test_kitti_missing_file_and_timestamp_errors(tmp_path):
     drive, _ = _write_kitti_drive(str(tmp_path), n=10)
-    os.remove(os.path.join(drive, "oxts", "data", "0000000006.txt"))
+    data = os.path.join(drive, "oxts", "data")
+    # as many data files as timestamps, but 6 missing (10 is extra)
+    os.rename(os.path.join(data, "0000000006.txt"), os.path.join(data, "0000000010.txt"))
     with pytest.raises(DataFormatError, match=r"0000000006\.txt: file not found"):
         readers.read_kitti_raw_drive(drive)
     ts = os.path.join(drive, "oxts", "timestamps.txt")
@@ -175,14 +177,17 @@ def test_oxiod_discovery_and_split(tmp_path):
     assert sorted(s.name for s in sp["test"]) == ["handheld/data1/imu2", "handheld/data3/imu1"]
     assert [s.name for s in sp["train"]] == ["handheld/data1/imu1", "handheld/data2/imu1"]
     assert get_data_config("oxiod").splits.test == [
-        "data1/imu2", "data1/imu5", "data1/imu6", "data3/imu1", "data4/imu1", "data4/imu3", "data5/imu1"]
+        "data1/imu2", "data1/imu5", "data1/imu6", "data3/imu1", "data4/imu1", "data4/imu3",
+        "data5/imu1"]
 
 
 @pytest.mark.parametrize(
     "edit, msg",
     [
-        (lambda L_: L_.__setitem__(7, ",".join(L_[7].split(",")[:15])), "line 8: expected 16 values, found 15"),
-        (lambda L_: L_.__setitem__(3, L_[3].replace("0.010000000", "x1", 1)), "line 4: not a number: 'x1'"),
+        (lambda L_: L_.__setitem__(7, ",".join(L_[7].split(",")[:15])),
+         "line 8: expected 16 values, found 15"),
+        (lambda L_: L_.__setitem__(3, L_[3].replace("0.010000000", "x1", 1)),
+         "line 4: not a number: 'x1'"),
         (lambda L_: L_.__setitem__(5, L_[5].replace("0.010000000", "nan", 1)), "line 6: NaN"),
     ],
 )
@@ -208,3 +213,167 @@ def test_oxiod_truncated_vi_and_missing(tmp_path):
         readers.read_oxiod_sequence(os.path.join(syn, "imu9.csv"), p)
     with pytest.raises(DataFormatError, match=r"data7.*syn folder not found"):
         readers.load_oxiod(str(tmp_path), [("data7", 1)])
+
+
+# --------------------------------------------------------------------------------------------
+# Ground truth is validated like the IMU data
+
+
+@pytest.mark.parametrize(
+    "col, value, msg",
+    [
+        (0, 91.0, "latitude (lat) 91.0 deg is outside (-90, 90)"),
+        (0, -90.5, "latitude (lat) -90.5 deg is outside (-90, 90)"),
+        (0, 90.0, "latitude (lat) 90.0 deg is outside (-90, 90)"),  # Mercator y is infinite
+        (1, 180.5, "longitude (lon) 180.5 deg is outside [-180, 180]"),
+        (1, -200.0, "longitude (lon) -200.0 deg is outside [-180, 180]"),
+        (2, "nan", "NaN or infinite value nan in column 3 (alt)"),
+        (3, "nan", "NaN or infinite value nan in column 4 (roll)"),
+        (4, "-inf", "NaN or infinite value -inf in column 5 (pitch)"),
+        (5, "inf", "NaN or infinite value inf in column 6 (yaw)"),
+    ],
+)
+def test_kitti_rejects_bad_truth(tmp_path, col, value, msg):
+    drive, vals = _write_kitti_drive(str(tmp_path), n=10)
+    row = [repr(float(x)) for x in vals[4]]
+    row[col] = str(value)
+    with open(os.path.join(drive, "oxts", "data", "0000000004.txt"), "w") as f:
+        f.write(" ".join(row) + "\n")
+    with pytest.raises(DataFormatError) as e:
+        readers.read_kitti_raw_drive(drive)
+    assert "0000000004.txt, line 1: " in str(e.value) and msg in str(e.value)
+    assert e.value.line == 1 and e.value.path.endswith("0000000004.txt")
+
+
+def _drop_last_timestamp(drive):
+    ts = os.path.join(drive, "oxts", "timestamps.txt")
+    with open(ts) as f:
+        lines = f.read().splitlines()
+    with open(ts, "w") as f:
+        f.write("\n".join(lines[:-1]) + "\n")
+
+
+def _add_data_file(drive):
+    data = os.path.join(drive, "oxts", "data")
+    with open(os.path.join(data, "0000000009.txt")) as f:
+        text = f.read()
+    with open(os.path.join(data, "0000000010.txt"), "w") as f:
+        f.write(text)
+
+
+@pytest.mark.parametrize(
+    "edit, msg",
+    [
+        (_add_data_file, "10 timestamps (lines) but 11 OXTS data files in "),
+        (_drop_last_timestamp, "9 timestamps (lines) but 10 OXTS data files in "),
+        (lambda d: os.remove(os.path.join(d, "oxts", "data", "0000000009.txt")),
+         "10 timestamps (lines) but 9 OXTS data files in "),
+    ],
+)
+def test_kitti_timestamp_and_data_file_counts_must_match(tmp_path, edit, msg):
+    drive, _ = _write_kitti_drive(str(tmp_path), n=10)
+    edit(drive)
+    with pytest.raises(DataFormatError) as e:
+        readers.read_kitti_raw_drive(drive)
+    text = str(e.value)
+    ts, data = os.path.join(drive, "oxts", "timestamps.txt"), os.path.join(drive, "oxts", "data")
+    assert text.startswith(ts + ": ") and msg + data in text
+    if "9 OXTS" in msg:
+        assert "first missing: 0000000009.txt" in text
+
+
+@pytest.mark.parametrize(
+    "quat, line, msg",
+    [
+        ("0,0,0,0", 13, "(0.0, 0.0, 0.0, 0.0) has norm 0 and cannot be normalised"),
+        ("1e-5,0,0,1e-5", 2, "has norm 1.41e-05 and cannot be normalised"),
+        ("1e200,1e200,0,0", 50, "has norm inf and cannot be normalised"),
+        ("0,0,0,nan", 7, "NaN or infinite value nan in column 9 (qw)"),
+    ],
+)
+def test_oxiod_rejects_unnormalisable_quaternion(tmp_path, quat, line, msg):
+    syn = _write_oxiod(str(tmp_path))
+    p = os.path.join(syn, "vi1.csv")
+    with open(p) as f:
+        lines = f.read().splitlines()
+    lines[line - 1] = ",".join(lines[line - 1].split(",")[:5] + quat.split(","))
+    with open(p, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    with pytest.raises(DataFormatError) as e:
+        readers.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), p)
+    assert f"vi1.csv, line {line}: " in str(e.value) and msg in str(e.value)
+
+
+# --------------------------------------------------------------------------------------------
+# KITTI odometry sequences -> raw drives
+
+# The table of the KITTI odometry devkit readme (devkit_odometry.zip, readme.txt), as printed
+# there: sequence, raw drive, first and last frame of the synced raw drive.
+KITTI_DEVKIT_TABLE = """
+Nr.     Sequence name     Start   End
+---------------------------------------
+00: 2011_10_03_drive_0027 000000 004540
+01: 2011_10_03_drive_0042 000000 001100
+02: 2011_10_03_drive_0034 000000 004660
+03: 2011_09_26_drive_0067 000000 000800
+04: 2011_09_30_drive_0016 000000 000270
+05: 2011_09_30_drive_0018 000000 002760
+06: 2011_09_30_drive_0020 000000 001100
+07: 2011_09_30_drive_0027 000000 001100
+08: 2011_09_30_drive_0028 001100 005170
+09: 2011_09_30_drive_0033 000000 001590
+10: 2011_09_30_drive_0034 000000 001200
+"""
+
+
+def test_kitti_odometry_table_matches_devkit():
+    rows = {}
+    for line in KITTI_DEVKIT_TABLE.strip().splitlines()[2:]:
+        seq, name, start, end = line.replace(":", " ").split()
+        date, drive = name.split("_drive_")
+        rows[seq] = (date, drive, int(start), int(end))
+    assert len(rows) == 11
+    assert readers.KITTI_ODOMETRY_TO_RAW == rows
+
+
+def test_kitti_odometry_no_sync_fallback_maps_frames_at_10hz(tmp_path):
+    """Sequence 08 is frames 1100-5170 of 2011_09_30_drive_0028: without the synced drive's
+    timestamps, frame k is taken at t0 + k / 10 s, so the samples kept span [110 s, 517 s]."""
+    assert readers.KITTI_ODOMETRY_TO_RAW["08"][2:] == (1100, 5170)
+    # sparse extract around t0, frame 1100 (110 s) and frame 5170 (517 s), 10 ms steps
+    times = np.concatenate([np.arange(5) * 0.01, 109.95 + np.arange(10) * 0.01,
+                            516.96 + np.arange(8) * 0.01])
+    drive, _ = _write_kitti_drive(str(tmp_path), drive="0028", times=times)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        seqs = readers.load_kitti_odometry_sequence(str(tmp_path), "08")
+    msgs = " | ".join(str(x.message) for x in w)
+    assert "2011_09_30_drive_0028_sync" in msgs and "t0 + frame / 10 s" in msgs
+    # the 407 s jump between the two kept stretches splits the sequence (gap > 0.1 s)
+    assert [s.name for s in seqs] == ["kitti_08_part0", "kitti_08_part1"]
+    np.testing.assert_allclose(seqs[0].t, 110.0 + np.arange(5) * 0.01, atol=2e-6)
+    np.testing.assert_allclose(seqs[1].t, 516.96 + np.arange(5) * 0.01, atol=2e-6)
+    assert seqs[0].meta["first_line"] == 11  # line of t0 + 110.00 s in timestamps.txt
+    assert seqs[0].meta["frames"] == (1100, 5170)
+
+
+# --------------------------------------------------------------------------------------------
+# Missing data roots
+
+
+@pytest.mark.parametrize("source, env", [("kitti", "KITTI_RAW_ROOT"), ("oxiod", "OXIOD_ROOT")])
+@pytest.mark.parametrize("given", [False, True])
+def test_missing_data_root_raises_data_root_error(tmp_path, source, env, given):
+    from pidio_jax.data import get_data_config, load_splits
+    from pidio_jax.errors import DataRootError
+
+    c = get_data_config(source)
+    c.root = str(tmp_path / "no_such_root") if given else ""
+    with pytest.raises(DataRootError) as e:
+        load_splits(c)
+    text = str(e.value)
+    assert env in text and "--config.data.root=/path" in text
+    if given:
+        assert str(tmp_path / "no_such_root") in text and "does not exist" in text
+    else:
+        assert "is not set" in text

@@ -6,11 +6,16 @@ import os
 
 import ml_collections
 
-from pidio_jax.data import readers, synthetic
+from pidio_jax.data import readers, splits, synthetic
 from pidio_jax.data.types import ImuSequence
 from pidio_jax.data.windows import split_validation
+from pidio_jax.errors import DataRootError
 
 SOURCES = ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod")
+#: Environment variable read for the default root of each real source.
+ROOT_ENV = {"kitti": "KITTI_RAW_ROOT", "oxiod": "OXIOD_ROOT"}
+_ROOT_WHAT = {"kitti": "KITTI raw root (the folder holding the <date> folders)",
+              "oxiod": "OxIOD root (the folder holding the <domain>/data*/syn folders)"}
 
 
 def _noise_cfg(noise: synthetic.SensorNoise) -> ml_collections.ConfigDict:
@@ -46,38 +51,59 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     c.size = "full"
     c.seed = 0
     c.val_fraction = 0.1
-    c.cache_dir = os.environ.get("PIDIO_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "pidio_jax"))
+    c.cache_dir = os.environ.get(
+        "PIDIO_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "pidio_jax")
+    )
     c.gap_threshold = 0.1
     c.splits = ml_collections.ConfigDict()
     c.splits.val = []
     if name in ("synthetic_driving", "kitti"):
         c.domain = "driving"
         c.noise = _noise_cfg(synthetic.DRIVING_NOISE)
-        ids = ["00", "01", "02", "04", "05", "06", "07", "08", "09", "10"]
-        test = ["05", "07", "10"]
+        # every odometry sequence with a 100 Hz extract (not 03), the paper's test split
+        ids = [i for i in splits.KITTI_ODOMETRY_IDS if i not in readers.KITTI_NO_EXTRACT]
+        test = list(splits.KITTI_TEST)
         prefix = "drive_" if name == "synthetic_driving" else ""
         c.splits.train = [prefix + i for i in ids if i not in test]
         c.splits.test = [prefix + i for i in test]
         if name == "kitti":
-            c.root = os.environ.get("KITTI_RAW_ROOT", "")
+            c.root = os.environ.get(ROOT_ENV["kitti"], "")
     else:
         c.domain = "handheld"
         c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)
-        test = [f"{d}/imu{j}" for d, j in readers.OXIOD_HANDHELD_TEST]
+        test = [f"{d}/imu{j}" for d, j in splits.OXIOD_HANDHELD_TEST]
         c.splits.test = test
         if name == "synthetic_handheld":
-            c.splits.train = [
-                n.split("/", 1)[1] for n, _, s in synthetic.domain_layout("handheld") if s == "train"
-            ]
+            layout = synthetic.domain_layout("handheld")
+            c.splits.train = [n.split("/", 1)[1] for n, _, s in layout if s == "train"]
         else:
             c.splits.train = []  # empty: every sequence found on disk that is not a test one
-            c.root = os.environ.get("OXIOD_ROOT", "")
+            c.root = os.environ.get(ROOT_ENV["oxiod"], "")
     return c
 
 
 def _parse_oxiod_id(s: str) -> tuple[str, int]:
     folder, imu = s.split("/")
     return folder, int(imu.replace("imu", ""))
+
+
+def check_root(source: str, root: str) -> str:
+    """The dataset root of a real ``source`` ("kitti" | "oxiod"), checked to be a folder.
+
+    Raises:
+      DataRootError: when ``root`` is empty or is not an existing folder; the message names the
+        path tried and both ways to set it (the environment variable and
+        ``--config.data.root=/path``).
+    """
+    how = (f"set the environment variable {ROOT_ENV[source]}=/path or pass "
+           "--config.data.root=/path")
+    if not root:
+        raise DataRootError(f"{source}: the {_ROOT_WHAT[source]} is not set; {how}")
+    if not os.path.isdir(root):
+        raise DataRootError(
+            f"{source}: the {_ROOT_WHAT[source]} {root!r} does not exist or is not a folder; {how}"
+        )
+    return root
 
 
 def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequence]]:
@@ -89,6 +115,10 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
 
     Returns:
       {"train": [...], "val": [...], "test": [...]} lists of ImuSequence.
+
+    Raises:
+      DataRootError: a real source's root is not set or does not exist (see
+        :func:`check_root`).
     """
     src = data_cfg.source
     cache = data_cfg.get("cache_dir") or None
@@ -96,7 +126,8 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
     if src.startswith("synthetic_"):
         domain = src.split("_", 1)[1]
         seqs = synthetic.generate_domain(
-            domain, size=data_cfg.size, seed=data_cfg.seed, noise=dict(data_cfg.noise), cache_dir=cache
+            domain, size=data_cfg.size, seed=data_cfg.seed, noise=dict(data_cfg.noise),
+            cache_dir=cache,
         )
         prefix = "handheld/" if domain == "handheld" else ""
         by_name = {s.name: s for s in seqs}
@@ -109,19 +140,19 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
 
         train, test, val = pick(data_cfg.splits.train), pick(data_cfg.splits.test), pick(val_ids)
     elif src == "kitti":
-        if not data_cfg.root:
-            raise ValueError("kitti: data_cfg.root (KITTI raw root) is not set")
+        check_root(src, data_cfg.root)
 
         def pick(ids):
             out = []
             for i in ids:
-                out += readers.load_kitti_odometry_sequence(data_cfg.root, i, gap_threshold=data_cfg.gap_threshold)
+                out += readers.load_kitti_odometry_sequence(
+                    data_cfg.root, i, gap_threshold=data_cfg.gap_threshold
+                )
             return out
 
         train, test, val = pick(data_cfg.splits.train), pick(data_cfg.splits.test), pick(val_ids)
     elif src == "oxiod":
-        if not data_cfg.root:
-            raise ValueError("oxiod: data_cfg.root (OxIOD root) is not set")
+        check_root(src, data_cfg.root)
         test_ids = [_parse_oxiod_id(s) for s in data_cfg.splits.test]
         val_items = [_parse_oxiod_id(s) for s in val_ids]
         if data_cfg.splits.train:

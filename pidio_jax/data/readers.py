@@ -16,10 +16,11 @@ import warnings
 
 import numpy as np
 
+from pidio_jax.constants import STANDARD_GRAVITY, UNITS
 from pidio_jax.data import _se3np as L
+from pidio_jax.data.splits import OXIOD_HANDHELD_TEST  # noqa: F401  (re-exported)
 from pidio_jax.data.types import DataFormatError, ImuSequence
 
-GRAVITY = 9.80665
 EARTH_RADIUS = 6378137.0  # m, as the KITTI devkit
 
 
@@ -29,7 +30,7 @@ EARTH_RADIUS = 6378137.0  # m, as the KITTI devkit
 def _read_lines(path: str) -> tuple[list[str], bool]:
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "file not found")
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
+    with open(path, encoding="utf-8", errors="replace") as f:
         text = f.read()
     ends_with_newline = text.endswith("\n")
     lines = text.split("\n")
@@ -38,13 +39,16 @@ def _read_lines(path: str) -> tuple[list[str], bool]:
     return lines, ends_with_newline
 
 
-def parse_numeric_table(path: str, ncols: int, sep: str | None) -> np.ndarray:
+def parse_numeric_table(
+    path: str, ncols: int, sep: str | None, names: tuple[str, ...] | None = None
+) -> np.ndarray:
     """Parse a headerless numeric text table strictly.
 
     Args:
       path: file path.
       ncols: required number of values per line.
       sep: separator (None = any whitespace).
+      names: optional column names, used in the message for a NaN or infinite value.
 
     Returns:
       (rows, ncols) float64 array.
@@ -78,7 +82,9 @@ def parse_numeric_table(path: str, ncols: int, sep: str | None) -> np.ndarray:
             bad = next(p for p in parts if not _is_float(p))
             raise DataFormatError(path, i + 1, f"not a number: {bad!r}") from None
         if not all(math.isfinite(v) for v in vals):
-            raise DataFormatError(path, i + 1, "NaN or infinite value")
+            j = next(j for j, v in enumerate(vals) if not math.isfinite(v))
+            what = f"column {j + 1}" + (f" ({names[j]})" if names else "")
+            raise DataFormatError(path, i + 1, f"NaN or infinite value {vals[j]!r} in {what}")
         rows[i] = vals
     return rows
 
@@ -111,6 +117,12 @@ KITTI_ODOMETRY_TO_RAW = {
 }
 KITTI_NO_EXTRACT = ("03",)  # 2011_09_26_drive_0067 was never released as an unsynced extract
 
+#: The 30 values of a KITTI OXTS data file, in order (KITTI raw devkit dataformat.txt).
+OXTS_FIELDS = ("lat", "lon", "alt", "roll", "pitch", "yaw", "vn", "ve", "vf", "vl", "vu", "ax",
+               "ay", "az", "af", "al", "au", "wx", "wy", "wz", "wf", "wl", "wu", "pos_accuracy",
+               "vel_accuracy", "navstat", "numsats", "posmode", "velmode", "orimode")
+_OXTS_FILE_RE = re.compile(r"^\d{10}\.txt$")
+
 _TS_RE = re.compile(r"^(\d{4})-(\d{2})-(\d{2}) (\d{2}):(\d{2}):(\d{2})(?:\.(\d{1,9}))?$")
 
 
@@ -130,7 +142,8 @@ def read_kitti_timestamps(path: str) -> np.ndarray:
     for i, line in enumerate(lines):
         m = _TS_RE.match(line.strip())
         if not m:
-            what = "truncated last line" if (i == len(lines) - 1 and not ends_nl) else "malformed timestamp"
+            last_line = i == len(lines) - 1 and not ends_nl
+            what = "truncated last line" if last_line else "malformed timestamp"
             raise DataFormatError(path, i + 1, f"{what}: {line.strip()!r}")
         y, mo, d, hh, mm, ss, frac = m.groups()
         try:
@@ -142,6 +155,20 @@ def read_kitti_timestamps(path: str) -> np.ndarray:
             raise DataFormatError(path, i + 1, f"truncated last line: {line.strip()!r}")
         out[i] = (dt - epoch).total_seconds() + int(frac) * 1e-9
     return out
+
+
+def _check_oxts_truth(path: str, row: np.ndarray) -> None:
+    """Raise DataFormatError (line 1 of ``path``) for an OXTS truth the Mercator pose cannot use.
+
+    Latitude must lie in (-90, 90) degrees (the Mercator y is infinite at the poles), longitude
+    in [-180, 180] degrees; NaN/inf values (alt, roll, pitch, yaw included) are already rejected
+    by :func:`parse_numeric_table`.
+    """
+    lat, lon = float(row[0]), float(row[1])
+    if not -90.0 < lat < 90.0:
+        raise DataFormatError(path, 1, f"latitude (lat) {lat!r} deg is outside (-90, 90)")
+    if not -180.0 <= lon <= 180.0:
+        raise DataFormatError(path, 1, f"longitude (lon) {lon!r} deg is outside [-180, 180]")
 
 
 def mercator_poses(lat, lon, alt, roll, pitch, yaw, scale: float | None = None):
@@ -181,6 +208,11 @@ def read_kitti_raw_drive(
     :func:`mercator_poses`) with the scale from the drive's first latitude, position relative to
     the first sample; velocity (ve, vn, vu) in the same east-north-up axes.
 
+    Truth is validated: a latitude outside (-90, 90) deg, a longitude outside [-180, 180] deg or
+    any NaN/inf value raises :class:`DataFormatError` naming the data file and line; so does a
+    number of data files (``%010d.txt``) different from the number of lines of
+    ``timestamps.txt`` (the message gives both counts and both paths).
+
     Timestamps: duplicates (dt == 0) are dropped with a warning naming the file and line;
     a timestamp going backwards raises; a gap larger than ``gap_threshold`` seconds splits the
     drive into parts (named ``<name>_part<k>``) with a warning naming the file.
@@ -204,9 +236,20 @@ def read_kitti_raw_drive(
         raise DataFormatError(data_dir, None, "OXTS data folder not found")
     t = read_kitti_timestamps(ts_path)
     n = t.shape[0]
+    data_files = {f for f in os.listdir(data_dir) if _OXTS_FILE_RE.match(f)}
+    if len(data_files) != n:
+        missing = next((f"{i:010d}.txt" for i in range(n) if f"{i:010d}.txt" not in data_files),
+                       None)
+        raise DataFormatError(
+            ts_path, None,
+            f"{n} timestamps (lines) but {len(data_files)} OXTS data files in {data_dir}"
+            + (f" (first missing: {missing})" if missing else ""),
+        )
     vals = np.empty((n, 30))
     for i in range(n):
-        vals[i] = parse_numeric_table(os.path.join(data_dir, f"{i:010d}.txt"), 30, None)[0]
+        path = os.path.join(data_dir, f"{i:010d}.txt")
+        vals[i] = parse_numeric_table(path, 30, None, OXTS_FIELDS)[0]
+        _check_oxts_truth(path, vals[i])
     name = name or os.path.basename(os.path.normpath(drive_dir))
     dt = np.diff(t)
     back = np.nonzero(dt < 0)[0]
@@ -220,7 +263,8 @@ def read_kitti_raw_drive(
     if dup.size:
         keep[dup] = False
         warnings.warn(
-            f"{ts_path}: {dup.size} duplicate timestamp(s) dropped (first at line {dup[0] + 1})"
+            f"{ts_path}: {dup.size} duplicate timestamp(s) dropped (first at line {dup[0] + 1})",
+            stacklevel=2,
         )
     if time_range is not None:
         keep &= (t >= time_range[0] - 1e-6) & (t <= time_range[1] + 1e-6)
@@ -237,7 +281,8 @@ def read_kitti_raw_drive(
     if gaps.size:
         warnings.warn(
             f"{ts_path}: {gaps.size} timestamp gap(s) over {gap_threshold} s "
-            f"(first after line {idx[gaps[0]] + 1}); splitting {name} into {gaps.size + 1} parts"
+            f"(first after line {idx[gaps[0]] + 1}); splitting {name} into {gaps.size + 1} parts",
+            stacklevel=2,
         )
     bounds = np.concatenate([[0], gaps + 1, [idx.size]])
     files = [ts_path, data_dir]
@@ -259,7 +304,7 @@ def read_kitti_raw_drive(
                     "domain": "driving",
                     "source": "kitti_raw",
                     "rate_hz": 100.0,
-                    "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"},
+                    "units": dict(UNITS),
                     "files": files,
                     "t0_unix": float(t0),
                     "mercator_scale": float(scale),
@@ -270,7 +315,9 @@ def read_kitti_raw_drive(
     return seqs
 
 
-def load_kitti_odometry_sequence(root: str, seq: str, *, gap_threshold: float = 0.1) -> list[ImuSequence]:
+def load_kitti_odometry_sequence(
+    root: str, seq: str, *, gap_threshold: float = 0.1
+) -> list[ImuSequence]:
     """Read the 100 Hz extract covering a KITTI odometry sequence (00-10, not 03).
 
     The odometry frame range [first, last] is given in 10 Hz synced frames. It is mapped to the
@@ -302,16 +349,21 @@ def load_kitti_odometry_sequence(root: str, seq: str, *, gap_threshold: float = 
     if os.path.isfile(sync_ts):
         ts = read_kitti_timestamps(sync_ts)
         if last >= ts.size:
-            raise DataFormatError(sync_ts, None, f"has {ts.size} frames; sequence {seq} needs frame {last}")
+            raise DataFormatError(
+                sync_ts, None, f"has {ts.size} frames; sequence {seq} needs frame {last}"
+            )
         t_range = (ts[first], ts[last])
     else:
         t0 = read_kitti_timestamps(os.path.join(extract, "oxts", "timestamps.txt"))[0]
         warnings.warn(
             f"{sync_ts} not found: mapping odometry frames {first}-{last} of sequence {seq} to "
-            "the extract as t0 + frame / 10 s"
+            "the extract as t0 + frame / 10 s",
+            stacklevel=2,
         )
         t_range = (t0 + first / 10.0, t0 + last / 10.0)
-    seqs = read_kitti_raw_drive(extract, gap_threshold=gap_threshold, name=f"kitti_{seq}", time_range=t_range)
+    seqs = read_kitti_raw_drive(
+        extract, gap_threshold=gap_threshold, name=f"kitti_{seq}", time_range=t_range
+    )
     for s in seqs:
         s.meta.update({"odometry_sequence": seq, "frames": (first, last)})
     return seqs
@@ -320,8 +372,10 @@ def load_kitti_odometry_sequence(root: str, seq: str, *, gap_threshold: float = 
 # --------------------------------------------------------------------------------------------
 # OxIOD
 # --------------------------------------------------------------------------------------------
-OXIOD_HANDHELD_TEST = (("data1", 2), ("data1", 5), ("data1", 6), ("data3", 1), ("data4", 1),
-                       ("data4", 3), ("data5", 1))
+_OXIOD_IMU_FIELDS = ("time", "roll", "pitch", "yaw", "wx", "wy", "wz", "gx", "gy", "gz", "ux",
+                     "uy", "uz", "mx", "my", "mz")
+_OXIOD_VI_FIELDS = ("time", "header", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
+_MIN_QUAT_NORM = 1e-3  # Vicon quaternions are unit to the printed precision; ~0 is a dropout
 
 
 def oxiod_specific_force(gravity_g: np.ndarray, user_acc_g: np.ndarray) -> np.ndarray:
@@ -329,13 +383,15 @@ def oxiod_specific_force(gravity_g: np.ndarray, user_acc_g: np.ndarray) -> np.nd
 
     CoreMotion reports gravity pointing down in the device frame (a phone lying flat, screen
     up: gravity = (0, 0, -1) g) and userAcceleration with the same sign, so the accelerometer's
-    specific force is ``-(gravity + userAcceleration) * 9.80665`` (+9.8 m/s^2 along +z when
-    flat and still).
+    specific force is ``-(gravity + userAcceleration) * STANDARD_GRAVITY`` (9.80665 m/s^2;
+    +9.8 m/s^2 along +z when flat and still).
     """
-    return -(np.asarray(gravity_g) + np.asarray(user_acc_g)) * GRAVITY
+    return -(np.asarray(gravity_g) + np.asarray(user_acc_g)) * STANDARD_GRAVITY
 
 
-def read_oxiod_sequence(imu_path: str, vi_path: str, *, name: str | None = None, domain: str = "handheld") -> ImuSequence:
+def read_oxiod_sequence(
+    imu_path: str, vi_path: str, *, name: str | None = None, domain: str = "handheld"
+) -> ImuSequence:
     """Read one OxIOD synchronised pair ``syn/imu<j>.csv`` + ``syn/vi<j>.csv``.
 
     imu (16 columns, no header): time, attitude roll pitch yaw, rotation rate xyz (rad/s),
@@ -345,15 +401,32 @@ def read_oxiod_sequence(imu_path: str, vi_path: str, *, name: str | None = None,
     The syn timestamps are unreliable, so ``t = arange(N) / 100``. If the two files differ in
     length the common prefix is used (warning naming both files).
 
+    Truth is validated: a quaternion whose norm is below ``1e-3`` (e.g. an all-zero Vicon
+    dropout) or not finite cannot be normalised and raises :class:`DataFormatError` naming the
+    vi file and line, as does any NaN/inf value in either file.
+
     Returns:
       ImuSequence with gyro = rotation rate, acc = :func:`oxiod_specific_force`, rot from the
       Vicon quaternion (world-from-body), pos = Vicon translation, vel None.
     """
-    imu = parse_numeric_table(imu_path, 16, ",")
-    vi = parse_numeric_table(vi_path, 9, ",")
+    imu = parse_numeric_table(imu_path, 16, ",", _OXIOD_IMU_FIELDS)
+    vi = parse_numeric_table(vi_path, 9, ",", _OXIOD_VI_FIELDS)
+    with np.errstate(over="ignore"):  # a huge quaternion has norm inf: rejected below
+        qnorm = np.linalg.norm(vi[:, 5:9], axis=-1)
+    bad = np.nonzero(~(np.isfinite(qnorm) & (qnorm >= _MIN_QUAT_NORM)))[0]
+    if bad.size:
+        i = int(bad[0])
+        raise DataFormatError(
+            vi_path, i + 1,
+            f"rotation quaternion (x y z w) {tuple(vi[i, 5:9].tolist())} has norm {qnorm[i]:.3g} "
+            f"and cannot be normalised ({bad.size} such line(s))",
+        )
     n = min(imu.shape[0], vi.shape[0])
     if imu.shape[0] != vi.shape[0]:
-        warnings.warn(f"{imu_path} has {imu.shape[0]} rows but {vi_path} has {vi.shape[0]}; using {n}")
+        warnings.warn(
+            f"{imu_path} has {imu.shape[0]} rows but {vi_path} has {vi.shape[0]}; using {n}",
+            stacklevel=2,
+        )
     imu, vi = imu[:n], vi[:n]
     return ImuSequence(
         name=name or os.path.splitext(imu_path)[0],
@@ -367,7 +440,7 @@ def read_oxiod_sequence(imu_path: str, vi_path: str, *, name: str | None = None,
             "domain": domain,
             "source": "oxiod",
             "rate_hz": 100.0,
-            "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m"},
+            "units": {k: u for k, u in UNITS.items() if k != "vel"},  # vel is None
             "files": [imu_path, vi_path],
         },
     )
