@@ -1,50 +1,48 @@
 """Trains and evaluates the three models (IO-Net raw, PI-Net Forster, PI-Net accurate) on one
 domain and writes the paper-style table (Tables I/II) to DIR/results.md.
 
-    python -m experiments.reproduce --domain=synthetic_driving --workdir=/tmp/pidio/repro \
-        [--seeds=3] [--quick | --variant=main] [--override=num_epochs=20 ...]
+    python -m experiments.reproduce --domain=synthetic_driving --workdir=runs/repro \
+        [--seeds=3] [--quick | --variant=main] [--config.num_epochs=20 ...]
 
-Each (model, seed) trains in DIR/<mode>_seed<k> (reruns resume / skip finished runs). With
-several seeds the table shows mean ± std over seeds.
+Each (model, seed) trains in DIR/<mode>_seed<k> (reruns resume interrupted runs and leave
+finished ones as they are). ``--config.<field>=value`` overrides a field of every model's
+config, as in ``experiments.train``. With several seeds the table shows mean ± std over seeds.
 """
 
-import json
+import importlib
 import os
 import time
 
 import numpy as np
 from absl import app, flags, logging
+from ml_collections import config_flags
 
+from experiments import cli
 from experiments.configs import common
 from pidio_jax import evaluation, training
+from pidio_jax import workdir as wd
 
 FLAGS = flags.FLAGS
-flags.DEFINE_enum("domain", None, ["synthetic_driving", "synthetic_handheld", "kitti", "oxiod"],
-                  "Domain (config file in experiments/configs).")
+flags.DEFINE_enum("domain", None, list(common.DOMAINS),
+                  "Domain (config file experiments/configs/<domain>.py).")
 flags.DEFINE_string("workdir", None, "Output folder.")
 flags.DEFINE_integer("seeds", 1, "Number of seeds per model.")
 flags.DEFINE_bool("quick", False, "Use the quick variant of the configs.")
-flags.DEFINE_string("variant", "", "Config variant (e.g. 'main'); --quick sets 'quick'.")
-flags.DEFINE_multi_string("override", [], "config overrides key=value (python literal).")
+flags.DEFINE_enum("variant", "", ["", *common.VARIANTS],
+                  "Config variant; --quick sets 'quick'; empty: the paper's protocol.")
+# The fields every domain's config has, so that --config.<field>=value parses as in train.
+config_flags.DEFINE_config_dict("config", common.build_config("synthetic_driving", "raw"),
+                                "Field overrides for every model: --config.<field>=value.")
 flags.mark_flags_as_required(["domain", "workdir"])
 
 MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"))
 
 
-def _config(domain: str, mode: str, variant: str, seed: int, overrides):
-    import importlib
-    import ast
-
+def _config(domain: str, mode: str, variant: str, seed: int, overrides: dict):
     mod = importlib.import_module(f"experiments.configs.{domain}")
     cfg = mod.get_config(mode + (f",{variant}" if variant else ""))
+    common.override(cfg, overrides)
     cfg.seed = seed
-    for item in overrides:
-        key, value = item.split("=", 1)
-        try:
-            value = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            pass
-        common._apply(cfg, {key: value})
     return cfg
 
 
@@ -92,37 +90,38 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     variant = "quick" if FLAGS.quick else FLAGS.variant
+    overrides = cli.present_overrides()
     os.makedirs(FLAGS.workdir, exist_ok=True)
     runs, timing = {}, {}
     t_start = time.time()
     for mode, _ in MODELS:
         for seed in range(FLAGS.seeds):
-            wd = os.path.join(FLAGS.workdir, f"{mode}_seed{seed}")
+            run_dir = os.path.join(FLAGS.workdir, f"{mode}_seed{seed}")
             t0 = time.time()
             training.train_and_evaluate(
-                _config(FLAGS.domain, mode, variant, seed, FLAGS.override), wd)
-            res = evaluation.evaluate(wd)
+                _config(FLAGS.domain, mode, variant, seed, overrides), run_dir)
+            res = evaluation.evaluate(run_dir)
             timing[f"{mode}_seed{seed}"] = time.time() - t0
-            logging.info("%s seed %d: %s (%.0fs)", mode, seed, res["average"], timing[f"{mode}_seed{seed}"])
+            logging.info("%s seed %d: %s (%.0fs)", mode, seed, res["average"],
+                         timing[f"{mode}_seed{seed}"])
             runs.setdefault(mode, []).append(res)
     title = (f"{FLAGS.domain}: {FLAGS.seeds} seed(s), variant {variant or 'paper'}"
-             + (f", overrides {FLAGS.override}" if FLAGS.override else ""))
+             + (f", overrides {overrides}" if overrides else ""))
     table = paper_table(runs, title)
     total = time.time() - t_start
     table += (f"\nSeeds {list(range(FLAGS.seeds))} (parameter init, shuffling, dropout; data seed "
-              f"{_config(FLAGS.domain, 'raw', variant, 0, FLAGS.override).data.seed}); "
+              f"{_config(FLAGS.domain, 'raw', variant, 0, overrides).data.seed}); "
               f"wall time {total:.0f} s in all ("
               + ", ".join(f"{k} {v:.0f} s" for k, v in timing.items())
               + f"); machine: {_machine()}.\n")
     with open(os.path.join(FLAGS.workdir, "results.md"), "w") as f:
         f.write(table)
-    with open(os.path.join(FLAGS.workdir, "results.json"), "w") as f:
-        json.dump(evaluation._json_safe({"runs": runs, "seconds": timing,
-                                         "total_seconds": total, "machine": _machine(),
-                                         "seeds": FLAGS.seeds, "variant": variant,
-                                         "overrides": FLAGS.override}), f, indent=2)
+    wd.write_json(os.path.join(FLAGS.workdir, "results.json"),
+                  {"runs": runs, "seconds": timing, "total_seconds": total,
+                   "machine": _machine(), "seeds": FLAGS.seeds, "variant": variant,
+                   "overrides": overrides})
     print(table)
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -1,19 +1,24 @@
 """Trains IO-Net / PI-Net.
 
     python -m experiments.train --config=experiments/configs/synthetic_driving.py:accurate,quick \
-        --workdir=/tmp/pidio/quick
+        --workdir=runs/quick
 
-Rerunning the same command on the same workdir resumes from the latest checkpoint. Override
-any config field with ``--config.<field>=value`` (e.g. ``--config.num_epochs=20``).
+Rerunning the same command on the same workdir resumes from the newest checkpoint that restores
+(a damaged one is skipped with a warning); a finished run is left as it is. One run at a time
+holds a workdir (a second exits at once, naming the running process). Override any config field
+with ``--config.<field>=value`` (e.g. ``--config.num_epochs=20``, ``--config.optim.lr=3e-4``).
+Mistakes (an unknown field, a missing dataset root, a workdir holding another config) end with
+one ``error: ...`` line and exit status 2; a diverging run stops with exit status 1.
 """
 
 from absl import app, flags
 from ml_collections import config_flags
 
+from experiments import cli
 from pidio_jax import training
 
 FLAGS = flags.FLAGS
-config_flags.DEFINE_config_file("config", None, "Training config file (path[:arg]).",
+config_flags.DEFINE_config_file("config", None, "Training config file (path[:mode,variant]).",
                                 lock_config=True)
 flags.DEFINE_string("workdir", None, "Directory for checkpoints, metrics and the config.")
 flags.mark_flags_as_required(["config", "workdir"])
@@ -22,8 +27,9 @@ flags.mark_flags_as_required(["config", "workdir"])
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
-    training.train_and_evaluate(FLAGS.config, FLAGS.workdir)
+    out = training.train_and_evaluate(FLAGS.config, FLAGS.workdir)
+    print(f"trained {FLAGS.workdir}: step {out['step']}, best checkpoint {out['best_step']}")
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main)

@@ -21,31 +21,21 @@ driving domains, ``plots/segment_errors.png`` (error against segment length), al
 
 from __future__ import annotations
 
-import json
 import os
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from absl import logging
 
-from pidio_jax import evaluation_io
-from pidio_jax import lie
-from pidio_jax import metrics
-from pidio_jax import training
+from pidio_jax import evaluation_io, lie, metrics
+from pidio_jax import workdir as wd
+from pidio_jax.errors import ConfigError
 
 DRIVING_METRICS = ("t_rel", "r_rel")
 HANDHELD_METRICS = ("disp_err",)
 METRIC_LABELS = {"t_rel": "t_rel (%)", "r_rel": "r_rel (deg/m)", "disp_err": "disp. err. (%)"}
-
-
-def _domain(config) -> str:
-    d = config.data
-    if "domain" in d:
-        return d.domain
-    return "driving" if d.source in ("synthetic_driving", "kitti") else "handheld"
 
 
 def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.ndarray]:
@@ -67,65 +57,82 @@ def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.n
     return predict
 
 
-def _chain(rel: np.ndarray) -> np.ndarray:
-    """(N, 4, 4) relative poses -> (N + 1, 4, 4) absolute poses starting at the identity."""
-    return np.asarray(metrics.chain_relative_poses(rel), np.float64)
-
-
 def evaluate(workdir: str, *, which: str | None = None) -> dict:
     """Evaluates the best (or ``which``) checkpoint of ``workdir`` on its test split.
 
     Args:
       workdir: a workdir written by :func:`pidio_jax.training.train_and_evaluate`.
       which: "best", "latest" or a step; default the config's ``eval_checkpoint`` ("best").
+        A damaged best/latest checkpoint falls back to the newest one that restores (with a
+        warning); an explicit step is used as is.
 
     Returns:
       ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,
       "mode": ..., "step": ..., "files": [...]}``; also written to ``workdir/results.json``.
     """
+    config = wd.load_config(workdir)
+    which = str(which or config.eval_checkpoint)
+    model, info = wd.load_model(workdir, which=which)
+    predict = make_predict_fn(model, int(config.eval_batch_size))
+    mode = config.mode
+    return evaluate_predictor(lambda w: predict(np.asarray(w.inputs(mode))), config, workdir,
+                              checkpoint=which, step=info["step"])
+
+
+def evaluate_predictor(
+    predict: Callable, config, out_dir: str, *, checkpoint: str = "", step: int = -1
+) -> dict:
+    """Runs ``predict`` on the test split of ``config`` and writes the evaluation files.
+
+    Args:
+      predict: ``predict(windows) -> (W, S, 4, 4)`` relative poses of the windows (a
+        :class:`pidio_jax.data.Windows` of one test sequence, in time order).
+      config: a training config (its ``data`` block and ``mode``).
+      out_dir: where trajectories/, plots/, results.json/.md and evaluation_meta.json go.
+      checkpoint, step: recorded in the metadata.
+
+    Returns:
+      as :func:`evaluate`.
+    """
     from pidio_jax import data
 
-    config = training.load_config(workdir)
-    which = which or config.get("eval_checkpoint", "best")
-    model, info = training.load_model(workdir, which=which)
-    predict = make_predict_fn(model, int(config.get("eval_batch_size", 256)))
-    domain = _domain(config)
     mode = config.mode
     d = config.data
+    driving = d.domain == "driving"
     tests = data.load_splits(d)["test"]
     if not tests:
-        raise ValueError(f"data source {d.source!r} has an empty test split")
+        raise ConfigError(f"data source {d.source!r} has an empty test split")
 
-    traj_dir = os.path.join(workdir, "trajectories")
-    plot_dir = os.path.join(workdir, "plots")
+    traj_dir = os.path.join(out_dir, "trajectories")
+    plot_dir = os.path.join(out_dir, "plots")
     os.makedirs(traj_dir, exist_ok=True)
     os.makedirs(plot_dir, exist_ok=True)
     per_seq, files, seg_curves = {}, [], {}
     for seq in tests:
         w = data.make_windows([seq], window=d.window, chunk=d.chunk, stride=d.window,
-                              cache_dir=d.get("cache_dir", None) or None)
+                              cache_dir=d.cache_dir or None)
         if len(w) == 0:
             continue
-        order = np.argsort(w.start)
-        rel_pred = predict(np.asarray(w.inputs(mode))[order])  # (W, S, 4, 4)
-        rel_gt = np.asarray(w.label_se3, np.float64)[order]
-        pred = _chain(rel_pred.reshape(-1, 4, 4))
-        gt = _chain(rel_gt.reshape(-1, 4, 4))
+        # make_windows keeps a sequence's windows in time order (starts every d.window samples)
+        rel_pred = np.asarray(predict(w), np.float64)  # (W, S, 4, 4)
+        rel_gt = np.asarray(w.label_se3, np.float64)
+        pred = np.asarray(metrics.chain_relative_poses(rel_pred.reshape(-1, 4, 4)), np.float64)
+        gt = np.asarray(metrics.chain_relative_poses(rel_gt.reshape(-1, 4, 4)), np.float64)
         safe = seq.name.replace("/", "_")
         for kind, poses in (("pred", pred), ("gt", gt)):
             path = os.path.join(traj_dir, f"{safe}_{kind}.txt")
             evaluation_io.write_kitti_poses(path, poses)
             files.append(path)
-        if domain == "driving":
+        if driving:
             res, curve = _kitti(pred, gt)
             seg_curves[seq.name] = curve
         else:
-            res = _oxiod(rel_pred, rel_gt)
+            res = {"disp_err": _disp_err(rel_pred, rel_gt)}
         per_seq[seq.name] = res
         path = os.path.join(plot_dir, f"trajectory_{safe}.png")
         evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})")
         files.append(path)
-    if domain == "driving" and seg_curves:
+    if driving and seg_curves:
         path = os.path.join(plot_dir, "segment_errors.png")
         title = f"{d.source} ({mode})"
         if not any(seg_curves.values()):
@@ -133,17 +140,14 @@ def evaluate(workdir: str, *, which: str | None = None) -> dict:
         evaluation_io.plot_segment_errors(path, seg_curves, title)
         files.append(path)
 
-    keys = DRIVING_METRICS if domain == "driving" else HANDHELD_METRICS
+    keys = DRIVING_METRICS if driving else HANDHELD_METRICS
     average = {k: _nanmean([r[k] for r in per_seq.values()]) for k in keys}
-    meta = {"domain": domain, "mode": mode, "source": d.source, "step": info["step"],
-            "checkpoint": which}
+    meta = {"domain": d.source, "mode": mode, "step": step, "checkpoint": checkpoint}
     json_path, md_path = evaluation_io.write_results(
-        workdir, {"sequences": per_seq, "average": average}, title=results_title(meta),
+        out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
         labels=METRIC_LABELS)
-    meta_path = os.path.join(workdir, META_FILE)
-    with open(meta_path, "w") as f:
-        json.dump(_json_safe(meta), f, indent=2)
-        f.write("\n")
+    meta_path = os.path.join(out_dir, META_FILE)
+    wd.write_json(meta_path, meta)
     return {"sequences": per_seq, "average": average, **meta,
             "files": files + [json_path, md_path, meta_path]}
 
@@ -153,7 +157,7 @@ META_FILE = "evaluation_meta.json"
 
 def results_title(meta: dict) -> str:
     """Heading of results.md: source, mode, checkpoint and step."""
-    return (f"{meta.get('source', '')} - {meta.get('mode', '')} "
+    return (f"{meta.get('domain', '')} - {meta.get('mode', '')} "
             f"(checkpoint {meta.get('checkpoint', '')}, step {meta.get('step', '')})")
 
 
@@ -185,24 +189,11 @@ def _kitti(pred: np.ndarray, gt: np.ndarray) -> tuple[dict, dict]:
     return {"t_rel": float(out["t_rel"]), "r_rel": float(out["r_rel"])}, curve
 
 
-def _oxiod(rel_pred: np.ndarray, rel_gt: np.ndarray) -> dict:
-    """Mean over the sequence's windows of the normalised displacement error (%)."""
-    err = np.asarray(metrics.oxiod_displacement_error(rel_pred, rel_gt), np.float64)
-    ok = np.isfinite(err)
-    return {"disp_err": float(err[ok].mean()) if ok.any() else float("nan")}
-
-
-# ------------------------------------------------------------------------------------ helpers
-
-
-def _json_safe(obj):
-    """NaN/inf -> None (strict JSON), numpy scalars -> Python."""
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
+def _disp_err(rel_pred: np.ndarray, rel_gt: np.ndarray) -> float:
+    """Mean normalised displacement error of a sequence's windows (%); NaN when every window
+    is too short to count (see :func:`pidio_jax.metrics.mean_displacement_error`)."""
+    try:
+        return metrics.mean_displacement_error(rel_pred, rel_gt)
+    except ValueError as e:
+        logging.warning("%s", e)
+        return float("nan")

@@ -25,10 +25,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pidio_jax.lie import se3_exp, se3_inverse, se3_log
 
-__all__ = ["se3_geodesic_error", "mahalanobis", "geodesic_loss"]
+__all__ = ["se3_geodesic_error", "mahalanobis", "geodesic_loss", "regularized_covariance"]
 
 
 def se3_geodesic_error(xi: jax.typing.ArrayLike, target: jax.typing.ArrayLike) -> jax.Array:
@@ -91,3 +92,33 @@ def geodesic_loss(
         raise ValueError(f"sigma_inv must have shape (6, 6), got {sigma_inv.shape}")
     per_step = mahalanobis(se3_geodesic_error(xi, target), sigma_inv)  # (B, S)
     return jnp.mean(jnp.sum(per_step, axis=-1))
+
+
+def regularized_covariance(sigma: np.ndarray, floor: float) -> np.ndarray:
+    """Σ of the loss: the empirical label covariance (6, 6) with a per-block variance floor.
+
+    The empirical covariance of synthetic (and KITTI) labels is close to singular: lateral and
+    vertical translation and pitch/roll per 0.1 s step vary by 1e-4 m / 1e-4 rad while forward
+    translation varies by ~0.5 m and yaw by ~1e-2 rad (condition number ~1e7). With Σ⁻¹ as is,
+    the loss is dominated by components whose label variance is below what the IMU can resolve,
+    and the forward distance and heading, which decide the trajectory error, get almost no
+    weight. We add ``floor * tr(Σ_block) / 3`` to the diagonal of the translation block and of
+    the rotation block (each block in its own unit), i.e. no component gets a variance below a
+    fraction ``floor`` of its block's mean variance. ``floor = 0`` keeps Σ (plus a 1e-9 guard
+    against exact singularity).
+
+    Args:
+      sigma: (6, 6) covariance of the label logs [rho (m), phi (rad)].
+      floor: the config's ``sigma_floor`` (>= 0).
+
+    Returns:
+      (6, 6) float64 Σ.
+    """
+    sigma = np.asarray(sigma, np.float64)
+    reg = 1e-9 * np.trace(sigma) / 6 * np.eye(6)
+    if floor > 0:
+        d = np.zeros(6)
+        d[:3] = floor * np.trace(sigma[:3, :3]) / 3
+        d[3:] = floor * np.trace(sigma[3:, 3:]) / 3
+        reg = reg + np.diag(d)
+    return sigma + reg

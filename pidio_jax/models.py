@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 MODES = ("raw", "forster", "accurate")
@@ -134,7 +135,8 @@ class IONet(nnx.Module):
         )
 
     def set_normalization(self, input_mean, input_std, output_mean, output_std) -> None:
-        """Store the training-set statistics (numpy or jax arrays, shapes (C,), (C,), (6,), (6,))."""
+        """Store the training-set statistics (numpy or jax arrays, shapes (C,), (C,), (6,),
+        (6,))."""
         for var, value in (
             (self.input_mean, input_mean),
             (self.input_std, input_std),
@@ -179,15 +181,40 @@ class IONet(nnx.Module):
 
 
 def create_model(mode: str, model_cfg, *, window: int, chunk: int, seed: int) -> IONet:
-    """Builds an :class:`IONet` from a config block (fields hidden, dropout, fc_features, unroll)."""
-    get = model_cfg.get if hasattr(model_cfg, "get") else (lambda k, d=None: getattr(model_cfg, k, d))
+    """Builds an :class:`IONet` from a config's ``model`` block (fields hidden, dropout,
+    fc_features, unroll; their defaults live in ``experiments/configs/common.py``)."""
     return IONet(
         mode,
         window=window,
         chunk=chunk,
-        hidden=int(get("hidden", 128)),
-        dropout=float(get("dropout", 0.25)),
-        fc_features=tuple(int(f) for f in get("fc_features", (128,))),
-        unroll=int(get("unroll", 1)),
+        hidden=int(model_cfg["hidden"]),
+        dropout=float(model_cfg["dropout"]),
+        fc_features=tuple(int(f) for f in model_cfg["fc_features"]),
+        unroll=int(model_cfg["unroll"]),
         rngs=nnx.Rngs(params=seed),
     )
+
+
+#: Keys of :func:`normalization_stats`, in the order of :meth:`IONet.set_normalization`.
+NORM_KEYS = ("input_mean", "input_std", "output_mean", "output_std")
+
+
+def normalization_stats(inputs: np.ndarray, label_log: np.ndarray) -> dict:
+    """Per-channel mean/std of the inputs and per-component mean/std of the se(3) labels.
+
+    Args:
+      inputs: (W, T, C) training inputs.
+      label_log: (W, S, 6) se(3) logs of the training labels.
+
+    Returns:
+      dict of float64 arrays ``input_mean``/``input_std`` (C,) and ``output_mean``/
+      ``output_std`` (6,); stds are floored at 1e-6.
+    """
+    x = inputs.reshape(-1, inputs.shape[-1]).astype(np.float64)
+    y = label_log.reshape(-1, 6).astype(np.float64)
+    return {
+        "input_mean": x.mean(0),
+        "input_std": np.maximum(x.std(0), 1e-6),
+        "output_mean": y.mean(0),
+        "output_std": np.maximum(y.std(0), 1e-6),
+    }

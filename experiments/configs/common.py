@@ -17,8 +17,13 @@ from __future__ import annotations
 
 import ml_collections
 
-MODES = ("raw", "forster", "accurate")
+from pidio_jax.data import SOURCES
+from pidio_jax.errors import ConfigError
+from pidio_jax.models import MODES
+
 VARIANTS = ("quick", "main")
+#: The data sources (experiments/configs/<domain>.py), named the same in every flag and file.
+DOMAINS = SOURCES
 
 
 def parse_arg(arg: str | None) -> tuple[str, set[str]]:
@@ -26,10 +31,10 @@ def parse_arg(arg: str | None) -> tuple[str, set[str]]:
     items = [a.strip() for a in (arg or "accurate").split(",") if a.strip()]
     mode, variants = (items[0] if items else "accurate"), set(items[1:])
     if mode not in MODES:
-        raise ValueError(f"config arg: first item must be one of {MODES}, got {mode!r}")
+        raise ConfigError(f"config arg: first item must be one of {MODES}, got {mode!r}")
     unknown = variants - set(VARIANTS)
     if unknown:
-        raise ValueError(f"config arg: unknown variants {sorted(unknown)}; known: {VARIANTS}")
+        raise ConfigError(f"config arg: unknown variants {sorted(unknown)}; known: {VARIANTS}")
     return mode, variants
 
 
@@ -53,9 +58,10 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # Network (paper Sec. IV-A): bi-LSTM with 128 units per direction, dropout 0.25 before the
     # FC head; fc_features are the hidden FC widths; unroll only changes speed.
     config.model = dict(hidden=128, dropout=0.25, fc_features=(128,), unroll=1)
-    # Adam 1e-3 (paper); schedule constant|cosine|exponential, clip_norm 0 = no clipping.
+    # Adam 1e-3 (paper); schedule constant|cosine|exponential (decay: the exponential
+    # schedule's factor over the run), clip_norm 0 = no clipping.
     config.optim = dict(lr=1e-3, schedule="constant", warmup_steps=0, clip_norm=0.0,
-                        b1=0.9, b2=0.999)
+                        b1=0.9, b2=0.999, decay=0.1)
     # Windows per training batch (not given in the paper).
     config.batch_size = 64
     # Windows per validation / evaluation batch.
@@ -82,20 +88,26 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     config.eval_checkpoint = "best"
 
     if "quick" in variants:
-        _apply(config, dict(
+        override(config, dict(
             num_epochs=3, max_train_windows=1024, max_val_windows=256, log_every_steps=8,
             batch_size=32,
         ))
-        _apply(config, quick_overrides or {})
+        override(config, quick_overrides or {})
     if "main" in variants:
-        _apply(config, main_overrides or {})
+        override(config, main_overrides or {})
     return config
 
 
-def _apply(config, overrides: dict) -> None:
+def override(config: ml_collections.ConfigDict, overrides: dict) -> ml_collections.ConfigDict:
+    """Sets ``{"a.b": value}`` fields of ``config`` in place (the one override path: variants
+    here, ``--config.a.b=value`` flags in the mains). An unknown field is a ConfigError."""
     for key, value in overrides.items():
         node = config
         *path, last = key.split(".")
-        for p in path:
-            node = node[p]
+        for i, p in enumerate(path + [last]):
+            if not hasattr(node, "keys") or p not in node:
+                raise ConfigError(f"the config has no field {'.'.join(path[:i] + [p])!r}")
+            if i < len(path):
+                node = node[p]
         node[last] = value
+    return config

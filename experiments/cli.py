@@ -1,0 +1,220 @@
+"""What the experiments' mains share: flag parsing with clear errors, quiet logs, exit codes.
+
+``cli.run(main)`` replaces ``absl.app.run(main)``:
+
+- ``--help`` (``-h``, ``--helpshort``, ``--helpfull``) prints the module doc, the config modes,
+  variants and domains, and the flags, and exits 0;
+- a user error (unknown config field, a config file that does not load, a bad flag value,
+  :class:`pidio_jax.errors.UserError`, :class:`pidio_jax.data.DataFormatError`) prints one line
+  ``error: ...`` and exits 2; a diverging run (:class:`pidio_jax.errors.DivergenceError`) or a
+  full disk prints one line and exits 1; anything else is a bug and keeps its traceback;
+- log records of other libraries below WARNING (Orbax, JAX's backend probing) and their known
+  harmless warnings are hidden, so a normal run prints only our own progress lines.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.util
+import logging as std_logging
+import os
+import sys
+
+from absl import app, flags
+from absl import logging as absl_logging
+
+from experiments.configs import common
+from pidio_jax.data import DataFormatError
+from pidio_jax.errors import DivergenceError, UserError
+from pidio_jax.workdir import is_disk_full
+
+FLAGS = flags.FLAGS
+HELP_FLAGS = ("--help", "-h", "-help", "--helpshort", "--helpfull", "-?")
+
+#: Names users type for config fields, and the field they mean.
+SYNONYMS = {
+    "learning_rate": "optim.lr", "lr": "optim.lr", "epochs": "num_epochs",
+    "hidden_size": "model.hidden", "hidden": "model.hidden", "dropout": "model.dropout",
+    "batch": "batch_size", "root": "data.root", "data_root": "data.root",
+    "window": "data.window", "chunk": "data.chunk", "method": "mode",
+}
+
+_OWN = (os.path.dirname(os.path.dirname(os.path.abspath(__file__))),)
+_NOISE = ("Unable to initialize backend", "Given directory is read only",
+          "An NVIDIA GPU may be present", "Platform 'tpu'")
+
+
+class _QuietFilter(std_logging.Filter):
+    """Keeps our own records, and other libraries' warnings that are not known noise."""
+
+    def filter(self, record: std_logging.LogRecord) -> bool:
+        path = os.path.abspath(record.pathname or "")
+        if path.startswith(_OWN) and "site-packages" not in path:
+            return True
+        if record.levelno < std_logging.WARNING:
+            return False
+        msg = record.getMessage()
+        return not any(n in msg for n in _NOISE)
+
+
+def quiet_logs() -> None:
+    """Installs :class:`_QuietFilter` on the absl handler and the root logger's handlers."""
+    handlers = [absl_logging.get_absl_handler(), *std_logging.getLogger().handlers]
+    for h in handlers:
+        if not any(isinstance(f, _QuietFilter) for f in h.filters):
+            h.addFilter(_QuietFilter())
+    absl_logging.set_verbosity(absl_logging.INFO)
+
+
+def fail(message: str, code: int = 2) -> None:
+    """Prints ``error: message`` as one line to stderr and exits with ``code``."""
+    text = " ".join(str(message).split())
+    print(f"error: {text}", file=sys.stderr)
+    sys.exit(code)
+
+
+def help_text() -> str:
+    """The module doc of the running main, the config choices and its flags."""
+    main = sys.modules.get("__main__")
+    doc = (getattr(main, "__doc__", None) or "").strip()
+    choices = (
+        f"Config arg `<mode>[,<variant>]`: modes {' | '.join(common.MODES)}; variants "
+        f"{', '.join(common.VARIANTS)} (none: the paper's protocol). Domains: "
+        f"{', '.join(common.DOMAINS)} (experiments/configs/<domain>.py). Any config field can "
+        "be set with --config.<field>=<value>, e.g. --config.optim.lr=3e-4."
+    )
+    return f"{doc}\n\n{choices}\n\nFlags:\n{FLAGS.main_module_help()}\n"
+
+
+def _config_paths(config) -> list[str]:
+    out = []
+    for k, v in config.items():
+        if hasattr(v, "items"):
+            out += [f"{k}.{p}" for p in _config_paths(v)]
+        else:
+            out.append(k)
+    return out
+
+
+def suggest(name: str, paths: list[str]) -> list[str]:
+    """Fields of ``paths`` a user may have meant by ``name``."""
+    out = [SYNONYMS[name]] if SYNONYMS.get(name) in paths else []
+    leaf = name.rsplit(".", 1)[-1]
+    out += [p for p in paths if p.rsplit(".", 1)[-1] == leaf]
+    out += difflib.get_close_matches(name, paths, n=3, cutoff=0.6)
+    leaves = {p.rsplit(".", 1)[-1]: p for p in paths}
+    out += [leaves[m] for m in difflib.get_close_matches(leaf, list(leaves), n=3, cutoff=0.6)]
+    return list(dict.fromkeys(p for p in out if p != name))[:3]
+
+
+def _load_config_file(spec: str):
+    path, _, arg = spec.partition(":")
+    module_spec = importlib.util.spec_from_file_location("_pidio_config", path)
+    module = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(module)
+    return module.get_config(arg or None)
+
+
+def _unknown_fields(argv, config_flag: str):
+    """The ``--config.<path>`` arguments whose path is not a field, with suggestions."""
+    spec = next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{config_flag}=")), None)
+    try:
+        config = FLAGS[config_flag].value
+        if spec is not None:
+            config = _load_config_file(spec)
+        paths = _config_paths(config)
+    except Exception:  # the config itself does not load: reported by the caller
+        return None
+    prefix = f"--{config_flag}."
+    bad = []
+    for a in argv:
+        if a.startswith(prefix):
+            name = a[len(prefix):].split("=", 1)[0]
+            if name not in paths and not any(p.startswith(name + ".") for p in paths):
+                bad.append((name, suggest(name, paths)))
+    return bad
+
+
+def _config_load_error(value) -> str | None:
+    """The reason a config file flag failed to load, or None when it loaded."""
+    if value is None or hasattr(value, "items"):
+        return None
+    try:
+        value.mode  # noqa: B018 - ml_collections' error object raises its load error here
+    except Exception as e:
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        return lines[-1] if lines else str(e)
+    return None
+
+
+def _illegal_value_message(e: Exception) -> str:
+    text = str(e)
+    if "Error whilst parsing config file" in text:
+        head = text.split(":", 1)[0]
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        return f"{head}: {lines[-1]}"
+    return text
+
+
+def make_parser(config_flag: str | None = "config"):
+    """An absl ``flags_parser`` reporting config and flag mistakes through :func:`fail`."""
+
+    def parse(argv):
+        if any(a.split("=", 1)[0] in HELP_FLAGS for a in argv[1:]):
+            try:
+                FLAGS([argv[0]])
+            except flags.Error:
+                pass
+            print(help_text())
+            sys.exit(0)
+        try:
+            rest = FLAGS(argv)
+        except flags.IllegalFlagValueError as e:
+            fail(_illegal_value_message(e))
+        except flags.Error as e:
+            fail(f"{e} (see --help)")
+        except (AttributeError, KeyError):
+            bad = _unknown_fields(argv, config_flag) if config_flag else None
+            if not bad:
+                raise
+            parts = []
+            for name, near in bad:
+                hint = f"; did you mean {' or '.join(near)}?" if near else ""
+                parts.append(f"the config has no field {name!r}{hint}")
+            fail("; ".join(parts) + " (--help lists the config fields' syntax)")
+        if config_flag:
+            spec = next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{config_flag}=")),
+                        "")
+            reason = _config_load_error(FLAGS[config_flag].value)
+            if reason:
+                fail(f"cannot load the config file {spec.split(':')[0]!r}: {reason}")
+        return rest
+
+    return parse
+
+
+def run(main, *, config_flag: str | None = "config") -> None:
+    """``absl.app.run(main)`` with the error handling and quiet logs of this module."""
+
+    def wrapped(argv):
+        quiet_logs()
+        try:
+            main(argv)
+        except (UserError, DataFormatError) as e:
+            fail(str(e), 2)
+        except DivergenceError as e:
+            fail(str(e), 1)
+        except Exception as e:
+            if is_disk_full(e):
+                where = getattr(e, "filename", None)
+                fail("no space left on device" + (f" (writing {where})" if where else ""), 1)
+            raise
+
+    app.run(wrapped, flags_parser=make_parser(config_flag))
+
+
+def present_overrides(config_flag: str = "config") -> dict:
+    """{field path: value} of the ``--config.<field>=value`` flags given on the command line."""
+    prefix = f"{config_flag}."
+    return {name[len(prefix):]: FLAGS[name].value for name in FLAGS
+            if name.startswith(prefix) and FLAGS[name].present}

@@ -1,0 +1,593 @@
+"""The training workdir: its files, its lock, its checkpoints (one owner for all workdir I/O).
+
+Layout of a workdir (written by :func:`pidio_jax.training.train_and_evaluate`):
+
+- ``config.json``: the resolved config, written atomically, and only after a fresh start or a
+  successful restore; a run that fails before training leaves the workdir as it found it.
+  A rerun whose config differs outside :data:`RUN_CONTROL_FIELDS` is refused
+  (:class:`ConfigMismatchError`) unless ``config.allow_config_change=True``; then the old
+  config is kept as ``config.<n>.json``.
+- ``checkpoints/<step>/``: Orbax checkpoints, one per epoch. Kept: the latest, the one before
+  it (a fallback when the newest is damaged) and the best by (finite) validation loss.
+- ``normalization.json``: input/output statistics and the loss Σ in readable form.
+- ``metrics.jsonl`` (one JSON object a line) and ``tensorboard/`` (tensorboardX events).
+- ``.lock``: held by the run in progress (see :class:`WorkdirLock`).
+
+Damaged files give a :class:`pidio_jax.errors.WorkdirError` that names the file (and line), and
+damaged checkpoints are skipped with a warning in favour of the newest one that restores.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import math
+import os
+import socket
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from typing import Any
+
+import ml_collections
+import numpy as np
+import orbax.checkpoint as ocp
+from absl import logging
+
+from pidio_jax.errors import WorkdirError
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.jsonl"
+NORM_FILE = "normalization.json"
+CHECKPOINT_DIR = "checkpoints"
+LOCK_FILE = ".lock"
+
+#: Config fields that may change between a run and its resumption without an error.
+RUN_CONTROL_FIELDS = ("num_epochs", "stop_after_steps", "log_every_steps", "allow_config_change")
+
+
+class ConfigMismatchError(WorkdirError):
+    """The workdir holds a run with a different config."""
+
+
+# ------------------------------------------------------------------------------------- JSON
+
+
+def jsonable(obj: Any) -> Any:
+    """Plain-JSON form of ``obj``: ConfigDicts, numpy scalars and arrays become Python values,
+    tuples become lists, NaN and infinities become None (strict JSON); other objects raise
+    ``TypeError`` (no silent ``str()``)."""
+    if isinstance(obj, ml_collections.ConfigDict):
+        obj = obj.to_dict()
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, str):
+        return obj
+    raise TypeError(f"cannot write a {type(obj).__name__} to JSON: {obj!r}")
+
+
+def write_json(path: str, obj: Any) -> None:
+    """Writes ``jsonable(obj)`` to ``path`` atomically (a temp file in the same folder, then
+    ``os.replace``): a crash leaves either the old file or the new one, never half of one."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".json", dir=folder)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(jsonable(obj), f, indent=2, sort_keys=True, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+
+
+def read_json(path: str) -> Any:
+    """``json.load`` of ``path``; a damaged file raises WorkdirError naming file and line."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except UnicodeDecodeError as e:
+        raise WorkdirError(f"{path}: not a text file ({e})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise WorkdirError(f"{path}, line {e.lineno}: damaged JSON ({e.msg})") from None
+
+
+# ----------------------------------------------------------------------------------- config
+
+
+def config_to_dict(config) -> dict:
+    """Plain JSON-able dict of a ConfigDict (tuples become lists)."""
+    return jsonable(config)
+
+
+def _strip_run_control(d: dict) -> dict:
+    return {k: v for k, v in d.items() if k not in RUN_CONTROL_FIELDS}
+
+
+def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _diff(a.get(k, "<missing>"), b.get(k, "<missing>"), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [f"{prefix[:-1]}: {a!r} -> {b!r}"]
+
+
+def has_checkpoints(workdir: str) -> bool:
+    folder = os.path.join(workdir, CHECKPOINT_DIR)
+    return os.path.isdir(folder) and any(n.isdigit() for n in os.listdir(folder))
+
+
+def load_config_dict(workdir: str) -> dict | None:
+    """The saved config of ``workdir`` as a dict; None for a workdir without one and without
+    checkpoints. A missing config beside checkpoints, or a damaged one, is a WorkdirError."""
+    path = os.path.join(workdir, CONFIG_FILE)
+    if not os.path.exists(path):
+        if has_checkpoints(workdir):
+            raise WorkdirError(
+                f"{path} is missing but {os.path.join(workdir, CHECKPOINT_DIR)} holds "
+                "checkpoints: the config of that run is unknown. Restore config.json (from a "
+                "backup, or write the config you trained with), or use a new --workdir."
+            )
+        return None
+    d = read_json(path)
+    if not isinstance(d, dict) or "mode" not in d or "data" not in d:
+        raise WorkdirError(f"{path}: not a pidio_jax config (expected an object with 'mode', "
+                           f"'data', ...; got {type(d).__name__})")
+    return d
+
+
+def load_config(workdir: str) -> ml_collections.ConfigDict:
+    """The resolved config saved in ``workdir`` (WorkdirError if there is none)."""
+    d = load_config_dict(workdir)
+    if d is None:
+        raise WorkdirError(f"{workdir} is not a training workdir (no {CONFIG_FILE}); train into "
+                           "it first with python -m experiments.train")
+    return ml_collections.ConfigDict(d)
+
+
+class ConfigPlan:
+    """What saving the config will do, decided before anything is written.
+
+    ``plan = plan_config(config, workdir)`` checks the new config against the saved one and
+    raises :class:`ConfigMismatchError` if they differ without ``allow_config_change``;
+    ``plan.commit()`` (after a successful restore or a fresh start) writes it.
+    """
+
+    def __init__(self, workdir: str, new: dict, old: dict | None, diffs: list[str]):
+        self.workdir, self.new, self.old, self.diffs = workdir, new, old, diffs
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.diffs)
+
+    def commit(self) -> None:
+        path = os.path.join(self.workdir, CONFIG_FILE)
+        if self.old == self.new:
+            return
+        if self.diffs:
+            n = 1
+            while os.path.exists(os.path.join(self.workdir, f"config.{n}.json")):
+                n += 1
+            write_json(os.path.join(self.workdir, f"config.{n}.json"), self.old)
+            logging.warning("config changed (%s); old config kept as config.%d.json",
+                            "; ".join(self.diffs), n)
+        write_json(path, self.new)
+
+
+def plan_config(
+    config,
+    workdir: str,
+    *,
+    allow_fresh: bool = False,
+    flag_hint: str = "--config.allow_config_change=True",
+) -> ConfigPlan:
+    """Checks ``config`` against ``workdir``'s saved config (see :class:`ConfigPlan`).
+
+    Args:
+      config: the new config.
+      workdir: the workdir (may lack a config).
+      allow_fresh: a differing config is accepted (with a warning) because there is nothing to
+        resume, e.g. a workdir whose run failed before its first checkpoint.
+      flag_hint: how the user allows a config change (named in the error).
+    """
+    new = config_to_dict(config)
+    old = load_config_dict(workdir)
+    if old is None:
+        return ConfigPlan(workdir, new, None, [])
+    diffs = _diff(_strip_run_control(old), _strip_run_control(new))
+    if diffs and allow_fresh:
+        logging.warning("%s has no checkpoint; starting afresh with the new config (%s)",
+                        workdir, "; ".join(diffs[:5]))
+    elif diffs and not new.get("allow_config_change", False):
+        raise ConfigMismatchError(
+            f"{os.path.join(workdir, CONFIG_FILE)} holds a different config; refusing to resume "
+            f"or overwrite. Differences (old -> new): {'; '.join(diffs[:20])}. Use a new "
+            f"--workdir, or pass {flag_hint} to resume from the existing checkpoints with the "
+            "new config (the old config is kept as config.<n>.json)."
+        )
+    return ConfigPlan(workdir, new, old, diffs)
+
+
+# ------------------------------------------------------------------------------------- lock
+
+
+class WorkdirLock:
+    """Exclusive lock of a workdir for one run (``with WorkdirLock(workdir): ...``).
+
+    The lock is an ``fcntl.flock`` on ``workdir/.lock``, which holds the owner's pid, host and
+    command line. The kernel drops the lock when its process dies (kill -9 included), so a
+    ``.lock`` left behind by a killed run is stale: the next run takes it over with a warning.
+    A second run while the first is alive raises :class:`WorkdirError` naming the workdir and
+    the running process. The file is removed on release.
+    """
+
+    def __init__(self, workdir: str):
+        self.workdir = workdir
+        self.path = os.path.join(workdir, LOCK_FILE)
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                owner = _read_fd(fd).strip() or "unknown process"
+                os.close(fd)
+                raise WorkdirError(
+                    f"{self.workdir} is in use by another run ({owner}); wait for it to finish, "
+                    "stop it, or use another --workdir"
+                ) from None
+            # The file may have been removed by its previous owner between open and flock.
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        stale = _read_fd(fd).strip()
+        if stale:
+            logging.warning("taking over the stale lock %s of a run that is gone (%s)",
+                            self.path, stale)
+        os.ftruncate(fd, 0)
+        info = (f"pid {os.getpid()} on {socket.gethostname()} since "
+                f"{time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(sys.argv)}")
+        os.pwrite(fd, info.encode(), 0)
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        with contextlib.suppress(OSError):
+            os.remove(self.path)
+        os.close(self._fd)  # closing drops the flock
+        self._fd = None
+
+    def __enter__(self) -> WorkdirLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _read_fd(fd: int) -> str:
+    try:
+        return os.pread(fd, 4096, 0).decode(errors="replace")
+    except OSError:
+        return ""
+
+
+# ------------------------------------------------------------------------------ checkpoints
+
+
+def _val_loss(metrics: dict) -> float:
+    """Best-checkpoint key: a non-finite validation loss never wins."""
+    v = float((metrics or {}).get("val_loss", math.inf))
+    return v if math.isfinite(v) else math.inf
+
+
+def checkpoint_manager(workdir: str, *, read_only: bool = False) -> ocp.CheckpointManager:
+    """Orbax manager of workdir/checkpoints: keeps the latest two and the best (lowest finite
+    val_loss). Saves are synchronous (each is waited for anyway, and errors surface at once)."""
+    pp = ocp.checkpoint_managers
+    options = ocp.CheckpointManagerOptions(
+        best_fn=_val_loss,
+        best_mode="min",
+        preservation_policy=pp.AnyPreservationPolicy(
+            [pp.LatestN(n=2), pp.BestN(get_metric_fn=_val_loss, reverse=True, n=1)]
+        ),
+        create=not read_only,
+        enable_async_checkpointing=False,
+    )
+    path = os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR))
+    if read_only and not os.path.isdir(path):
+        raise WorkdirError(f"no checkpoints in {path}: train into this workdir first")
+    return ocp.CheckpointManager(path, options=options)
+
+
+def restore_checkpoint(
+    mngr: ocp.CheckpointManager,
+    target,
+    *,
+    step: int | None = None,
+    prefer: int | None = None,
+    validate: Callable[[Any], None] | None = None,
+) -> tuple[int, Any] | tuple[None, None]:
+    """Restores ``step``, or the newest checkpoint that restores and validates.
+
+    Args:
+      mngr: from :func:`checkpoint_manager`.
+      target: abstract pytree (shapes and dtypes) of the saved tree.
+      step: a step to restore (no fallback: a damaged one raises WorkdirError).
+      prefer: a step to try first (e.g. the best one) before the newest-first fallback.
+      validate: optional check of a restored tree; raising rejects it.
+
+    Without ``step`` the steps are tried newest first (``prefer`` first of all), with a warning
+    naming each step that fails and why.
+
+    Returns:
+      (step, restored tree), or (None, None) when there are no checkpoints at all.
+    """
+    steps = sorted(mngr.all_steps(), reverse=True)
+    if step is not None:
+        if step not in steps:
+            raise WorkdirError(f"no checkpoint of step {step} in {mngr.directory} "
+                               f"(steps: {sorted(steps)})")
+        steps = [step]
+    elif prefer is not None and prefer in steps:
+        steps = [prefer] + [s for s in steps if s != prefer]
+    if not steps:
+        return None, None
+    errors = []
+    for s in steps:
+        try:
+            restored = mngr.restore(s, args=ocp.args.StandardRestore(target))
+            if validate is not None:
+                validate(restored)
+            if errors:
+                logging.warning("using checkpoint step %d instead", s)
+            return s, restored
+        except Exception as e:  # any failure to read is a damaged checkpoint
+            reason = _one_line(e)
+            if is_disk_full(e):
+                raise
+            errors.append(f"step {s}: {reason}")
+            logging.warning("checkpoint step %d in %s cannot be restored (%s)", s,
+                            mngr.directory, reason)
+    raise WorkdirError(f"no checkpoint in {mngr.directory} restores: " + "; ".join(errors))
+
+
+def _one_line(e: BaseException) -> str:
+    text = f"{type(e).__name__}: {e}".strip().splitlines()
+    first = text[0] if text else type(e).__name__
+    return first[:300]
+
+
+def is_disk_full(e: BaseException | None) -> bool:
+    """True when ``e`` or an exception it was raised from/with is a 'no space left' error."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno == errno.ENOSPC:
+            return True
+        if "No space left on device" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+# ---------------------------------------------------------------------------------- metrics
+
+
+def _import_summary_writer():
+    """tensorboardX.SummaryWriter, also where an installed but broken torch (a missing shared
+    library raises OSError, which tensorboardX's optional ``import torch`` does not catch) would
+    make the import fail: then torch is hidden while tensorboardX is imported (scalars need no
+    torch) and the module table is restored afterwards."""
+    try:
+        from tensorboardX import SummaryWriter
+
+        return SummaryWriter
+    except OSError as err:
+        logging.warning("tensorboardX import failed (%s); retrying without torch", err)
+    for name in [m for m in sys.modules if m == "tensorboardX" or m.startswith("tensorboardX.")]:
+        del sys.modules[name]
+    had = "torch" in sys.modules
+    saved = sys.modules.get("torch")
+    sys.modules["torch"] = None  # makes ``import torch`` raise ImportError
+    try:
+        from tensorboardX import SummaryWriter
+    finally:
+        if had:
+            sys.modules["torch"] = saved
+        else:
+            del sys.modules["torch"]
+    return SummaryWriter
+
+
+def read_metrics(path: str, *, repair: bool = False) -> list[dict]:
+    """The records of a ``metrics.jsonl``.
+
+    A torn last line (a kill during a write) is dropped with a warning (and, with ``repair``,
+    removed from the file); a damaged line elsewhere raises WorkdirError naming file and line.
+    """
+    if not os.path.exists(path):
+        return []
+    with open(path, "rb") as f:
+        lines = f.read().decode(errors="replace").split("\n")
+    while lines and not lines[-1].strip():
+        lines.pop()
+    records = []
+    for i, ln in enumerate(lines, start=1):
+        if not ln.strip():
+            continue
+        try:
+            rec = json.loads(ln)
+            if not isinstance(rec, dict):
+                raise ValueError("not an object")
+            records.append(rec)
+        except ValueError as e:
+            if i == len(lines):
+                logging.warning("%s, line %d: dropping a torn last line (%s)", path, i, e)
+                if repair:
+                    _rewrite_lines(path, records)
+                break
+            raise WorkdirError(f"{path}, line {i}: damaged record ({e})") from None
+    return records
+
+
+def _rewrite_lines(path: str, records: list[dict]) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
+
+
+class MetricWriter:
+    """Scalars to metrics.jsonl and TensorBoard (tensorboardX).
+
+    Opening it for a run resumed at ``resume_step`` drops the records written after that step
+    (they are recomputed) and a torn last line. ``extra`` fields go into every record.
+    """
+
+    def __init__(self, workdir: str, resume_step: int, **extra):
+        self.path = os.path.join(workdir, METRICS_FILE)
+        self.extra = extra
+        records = read_metrics(self.path)
+        keep = [r for r in records if r.get("step", 0) <= resume_step]
+        if os.path.exists(self.path) and len(keep) != _count_lines(self.path):
+            _rewrite_lines(self.path, keep)
+        self._file = open(self.path, "a")
+        try:
+            SummaryWriter = _import_summary_writer()
+            self._tb = SummaryWriter(os.path.join(workdir, "tensorboard"))
+        except ImportError:  # pragma: no cover - tensorboardX is a dependency
+            logging.warning("tensorboardX not installed; no TensorBoard events")
+            self._tb = None
+
+    def write(self, step: int, split: str, values: dict, **extra) -> None:
+        record = {"step": int(step), "split": split, **self.extra, **extra}
+        record.update({k: float(v) for k, v in values.items()})
+        self._file.write(json.dumps(record) + "\n")
+        self._file.flush()
+        if self._tb is not None:
+            for k, v in values.items():
+                self._tb.add_scalar(f"{split}/{k}", float(v), int(step))
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self._file.close()
+        if self._tb is not None:
+            with contextlib.suppress(Exception):
+                self._tb.close()
+
+
+def _count_lines(path: str) -> int:
+    with open(path, "rb") as f:
+        return sum(1 for ln in f if ln.strip())
+
+
+# ------------------------------------------------------------------------------- the model
+
+
+def load_model(workdir: str, *, which: str | int = "best"):
+    """Model with parameters and normalisation from a checkpoint in ``workdir``.
+
+    Args:
+      workdir: a training workdir.
+      which: "best" (lowest validation loss; falls back to the newest checkpoint that restores
+        when the best one is damaged), "latest" (the newest that restores), or a step number
+        (that step only).
+
+    Returns:
+      (model, info) with info = {"step", "epoch", "sigma" (6, 6), "config"}.
+
+    Raises:
+      WorkdirError: no config, no checkpoint, the asked step is missing or damaged, or no
+        checkpoint restores.
+    """
+    from flax import nnx
+
+    from pidio_jax import models
+
+    config = load_config(workdir)
+    d = config.data
+    model = models.create_model(config.mode, config.model, window=d.window, chunk=d.chunk,
+                                seed=config.seed)
+    params = nnx.state(model, nnx.Param)
+    expected = _tree_shapes(nnx.to_pure_dict(params))
+
+    def validate(tree):
+        got = _tree_shapes(_unwrap_values(tree["params"]))
+        if got != expected:
+            raise ValueError("parameter shapes differ from the model of config.json")
+        for leaf in _leaves(tree):
+            if np.issubdtype(leaf.dtype, np.floating) and not np.isfinite(leaf).all():
+                raise ValueError("non-finite values")
+
+    mngr = checkpoint_manager(workdir, read_only=True)
+    try:
+        if which in ("best", "latest"):
+            prefer = mngr.best_step() if which == "best" else None
+            step, restored = restore_checkpoint(mngr, None, prefer=prefer, validate=validate)
+        else:
+            step, restored = restore_checkpoint(mngr, None, step=int(which), validate=validate)
+    finally:
+        mngr.close()
+    if restored is None:
+        raise WorkdirError(f"no checkpoint in {os.path.join(workdir, CHECKPOINT_DIR)}: train "
+                           "into this workdir first")
+    nnx.replace_by_pure_dict(params, _unwrap_values(restored["params"]))
+    nnx.update(model, params)
+    norm = restored["norm"]
+    model.set_normalization(*(np.asarray(norm[k]) for k in models.NORM_KEYS))
+    return model, {
+        "step": int(step),
+        "epoch": int(np.asarray(restored["meta"]["epoch"])),
+        "sigma": np.asarray(norm["sigma"]),
+        "config": config,
+    }
+
+
+def _unwrap_values(tree):
+    """A saved ``nnx.State`` as a pure dict: ``{"kernel": {"value": x}}`` -> ``{"kernel": x}``."""
+    if isinstance(tree, dict):
+        if set(tree) == {"value"}:
+            return tree["value"]
+        return {k: _unwrap_values(v) for k, v in tree.items()}
+    return tree
+
+
+def _leaves(tree) -> list[np.ndarray]:
+    if isinstance(tree, dict):
+        return [x for v in tree.values() for x in _leaves(v)]
+    return [np.asarray(tree)]
+
+
+def _tree_shapes(tree) -> dict:
+    """{path: shape} of a nested dict of arrays (keys as strings)."""
+    if isinstance(tree, dict):
+        return {f"{k}/{p}": s for k, v in tree.items() for p, s in _tree_shapes(v).items()}
+    return {"": tuple(np.shape(tree))}
