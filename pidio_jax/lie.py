@@ -70,6 +70,17 @@ __all__ = [
     "euler_zyx_to_matrix",
     "quat_xyzw_to_matrix",
     "numpy64",
+    "hat_f64",
+    "so3_exp_f64",
+    "so3_log_f64",
+    "so3_left_jacobian_f64",
+    "so3_lambda_f64",
+    "se3_exp_f64",
+    "se3_log_f64",
+    "se3_inverse_f64",
+    "relative_pose_f64",
+    "euler_zyx_to_matrix_f64",
+    "quat_xyzw_to_matrix_f64",
 ]
 
 #: Rotation angle (rad) below which the Taylor series of A, B, C, D are used.
@@ -371,10 +382,10 @@ def quat_xyzw_to_matrix(q: jax.typing.ArrayLike) -> jax.Array:
     )
 
 
-#: Batch elements per jitted call of a :func:`numpy64` function (smaller batches use the next
-#: power of two >= ``_NUMPY64_MIN_BLOCK``), so each function compiles for a handful of shapes.
-_NUMPY64_BLOCK = 65536
-_NUMPY64_MIN_BLOCK = 1024
+#: Batch elements per jitted call of a :func:`numpy64` function; smaller batches are padded to
+#: the smallest of ``_NUMPY64_SIZES`` that holds them, so each function compiles for at most
+#: three shapes (an XLA compile of a function of this module costs ~0.1-1 s).
+_NUMPY64_SIZES = (1024, 8192, 65536)
 
 
 def numpy64(*core_ndims: int) -> Callable[[Callable], Callable]:
@@ -384,11 +395,11 @@ def numpy64(*core_ndims: int) -> Callable[[Callable], Callable]:
     returns a float64 ``np.ndarray`` (a tuple of them when the function returns a tuple).
 
     The arguments are cast to float64 and their leading (batch) dimensions broadcast and
-    flattened; the function, jitted once, runs with x64 enabled locally on blocks of
-    ``_NUMPY64_BLOCK`` batch elements (the last one padded by repeating its final element;
-    small batches use the next power of two >= ``_NUMPY64_MIN_BLOCK``). A process thus compiles
-    each function for at most a few block sizes, whatever the input lengths, and the per-call
-    overhead is paid once per block, not per element: call it on whole arrays, not per sample.
+    flattened; the function, jitted once, runs with x64 enabled locally on blocks of 65536 batch
+    elements (the last one padded by repeating its final element; smaller batches are padded
+    to 1024 or 8192). A process thus compiles each function for at most three block sizes,
+    whatever the input lengths, and the per-call overhead (~0.1 ms) is paid per block, not per
+    element: call it on whole arrays, never per sample in a Python loop.
 
     Args:
       *core_ndims: the number of trailing (per-element) dimensions of each positional
@@ -412,9 +423,7 @@ def numpy64(*core_ndims: int) -> Callable[[Callable], Callable]:
                 np.broadcast_to(a, batch + a.shape[k:]).reshape((n,) + a.shape[k:])
                 for a, k in zip(args, split, strict=True)
             ]
-            size = _NUMPY64_BLOCK
-            if n < _NUMPY64_BLOCK:
-                size = max(_NUMPY64_MIN_BLOCK, 1 << max(n - 1, 0).bit_length())
+            size = next((k for k in _NUMPY64_SIZES if n <= k), _NUMPY64_SIZES[-1])
             blocks = []
             with jax.enable_x64(True):
                 for lo in range(0, max(n, 1), size):
@@ -436,3 +445,18 @@ def numpy64(*core_ndims: int) -> Callable[[Callable], Callable]:
         return run
 
     return decorate
+
+
+# Float64 numpy entry points (numpy arrays in, float64 numpy arrays out) of the maps above, for
+# the data pipeline, the readers and the metrics; each compiles on first use.
+hat_f64 = numpy64(1)(hat)
+so3_exp_f64 = numpy64(1)(so3_exp)
+so3_log_f64 = numpy64(2)(so3_log)
+so3_left_jacobian_f64 = numpy64(1)(so3_left_jacobian)
+so3_lambda_f64 = numpy64(1)(so3_lambda)
+se3_exp_f64 = numpy64(1)(se3_exp)
+se3_log_f64 = numpy64(2)(se3_log)
+se3_inverse_f64 = numpy64(2)(se3_inverse)
+relative_pose_f64 = numpy64(2, 1, 2, 1)(relative_pose)
+euler_zyx_to_matrix_f64 = numpy64(0, 0, 0)(euler_zyx_to_matrix)
+quat_xyzw_to_matrix_f64 = numpy64(1)(quat_xyzw_to_matrix)

@@ -7,8 +7,8 @@ import warnings
 import numpy as np
 import pytest
 
+from pidio_jax import lie
 from pidio_jax.data import DataFormatError, readers
-from pidio_jax.data import _se3np as L
 
 
 def _write_kitti_drive(root, date="2011_09_30", drive="0018", n=60, times=None, rng=None):
@@ -156,7 +156,7 @@ def test_oxiod_flat_still_phone_reads_plus_g_up(tmp_path):
     np.testing.assert_allclose(s.acc, np.tile([0, 0, 9.80665], (50, 1)), atol=1e-9)
     np.testing.assert_allclose(s.t, np.arange(50) / 100.0)
     np.testing.assert_allclose(s.gyro[0], [0.01, 0.02, -0.03])
-    np.testing.assert_allclose(s.rot[0], L.so3_exp(np.array([0, 0, 0.5])), atol=1e-9)
+    np.testing.assert_allclose(s.rot[0], lie.so3_exp_f64(np.array([0, 0, 0.5])), atol=1e-9)
     np.testing.assert_allclose(s.pos[10], [0.1, 0, 0], atol=1e-9)
     # user acceleration adds with the same sign as gravity
     f = readers.oxiod_specific_force(np.array([0, 0, -1.0]), np.array([0.1, 0, 0]))

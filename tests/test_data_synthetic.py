@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pidio_jax.data import _se3np as L
+from pidio_jax import lie
 from pidio_jax.data import synthetic as S
 
 
@@ -11,7 +11,7 @@ def test_deterministic_and_seed_dependent():
     a = S.generate_domain("driving", size=0.02, seed=3)
     b = S.generate_domain("driving", size=0.02, seed=3)
     c = S.generate_domain("driving", size=0.02, seed=4)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x.acc, y.acc)
         np.testing.assert_array_equal(x.pos, y.pos)
     assert not np.allclose(a[0].acc, c[0].acc)
@@ -60,7 +60,9 @@ def test_handheld_statistics_in_band(medium):
 
 def test_internal_rate_integration_reproduces_truth():
     seq, traj = S.simulate_sequence("driving", 20.0, seed=1, return_internal=True)
-    rot, vel, pos = S.integrate_exact(traj.rot[0], traj.vel[0], traj.pos[0], traj.gyro, traj.acc, traj.dt)
+    rot, vel, pos = S.integrate_exact(
+        traj.rot[0], traj.vel[0], traj.pos[0], traj.gyro, traj.acc, traj.dt
+    )
     assert np.abs(rot - traj.rot).max() < 1e-9
     assert np.abs(vel - traj.vel).max() < 1e-8
     assert np.abs(pos - traj.pos).max() < 1e-6
@@ -69,8 +71,9 @@ def test_internal_rate_integration_reproduces_truth():
     from scipy.linalg import expm
 
     j = 12345
+    wx, wy, wz = traj.gyro[j]
     m = np.zeros((5, 5))
-    m[:3, :3] = L.hat(traj.gyro[j])
+    m[:3, :3] = [[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]]
     m[:3, 3] = traj.acc[j]
     m[3, 4] = 1.0
     e = expm(m * traj.dt)
@@ -78,24 +81,26 @@ def test_internal_rate_integration_reproduces_truth():
     g = S.G_WORLD
     np.testing.assert_allclose(r0 @ e[:3, :3], traj.rot[j + 1], atol=1e-12)
     np.testing.assert_allclose(v0 + g * traj.dt + r0 @ e[:3, 3], traj.vel[j + 1], atol=1e-10)
-    np.testing.assert_allclose(p0 + v0 * traj.dt + 0.5 * g * traj.dt**2 + r0 @ e[:3, 4], traj.pos[j + 1], atol=1e-10)
+    p1 = p0 + v0 * traj.dt + 0.5 * g * traj.dt**2 + r0 @ e[:3, 4]
+    np.testing.assert_allclose(p1, traj.pos[j + 1], atol=1e-10)
 
 
 def _integrate_100hz(gyro, acc, dt, r0, v0, p0, accurate):
     """Numpy strapdown at 100 Hz, constant body inputs (accurate) or Forster's update."""
     r, v, p = r0.copy(), v0.copy(), p0.copy()
     g = S.G_WORLD
-    for w, a in zip(gyro, acc):
-        phi = w * dt
+    phi = np.asarray(gyro) * dt  # the Lie maps in one batched call each, not per sample
+    exp, jac, lam = lie.so3_exp_f64(phi), lie.so3_left_jacobian_f64(phi), lie.so3_lambda_f64(phi)
+    for k, a in enumerate(acc):
         if accurate:
-            dv = r @ (L.so3_left_jacobian(phi) @ a) * dt
-            dp = r @ (L.so3_double_integral(phi) @ a) * dt * dt
+            dv = r @ (jac[k] @ a) * dt
+            dp = r @ (lam[k] @ a) * dt * dt
         else:
             dv = r @ a * dt
             dp = 0.5 * r @ a * dt * dt
         p = p + v * dt + 0.5 * g * dt * dt + dp
         v = v + g * dt + dv
-        r = r @ L.so3_exp(phi)
+        r = r @ exp[k]
     return r, v, p
 
 
@@ -119,11 +124,12 @@ def test_noise_model_statistics():
     n = 200000
     noise = S.SensorNoise(gyro_noise_density=1e-3, acc_noise_density=2e-2, gyro_bias_sigma=0.0,
                           acc_bias_sigma=0.0, gyro_bias_rw=0.0, acc_bias_rw=0.0)
-    g, a, b = S.apply_sensor_noise(np.zeros((n, 3)), np.zeros((n, 3)), 0.01, noise, np.random.default_rng(0))
+    zeros = np.zeros((n, 3))
+    g, a, b = S.apply_sensor_noise(zeros, zeros, 0.01, noise, np.random.default_rng(0))
     np.testing.assert_allclose(g.std(0), 1e-3 / np.sqrt(0.01), rtol=0.02)
     np.testing.assert_allclose(a.std(0), 2e-2 / np.sqrt(0.01), rtol=0.02)
     noise = S.SensorNoise(acc_bias_rw=1e-2)
-    _, a, b = S.apply_sensor_noise(np.zeros((n, 3)), np.zeros((n, 3)), 0.01, noise, np.random.default_rng(1))
+    _, a, b = S.apply_sensor_noise(zeros, zeros, 0.01, noise, np.random.default_rng(1))
     inc = np.diff(b["acc_bias"], axis=0)
     np.testing.assert_allclose(inc.std(0), 1e-2 * np.sqrt(0.01), rtol=0.02)
 

@@ -1,11 +1,20 @@
 """Windowing: labels, PI features, caching, covariance, batching, configs."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import pidio_jax
+from pidio_jax import lie
 from pidio_jax.data import (
-    batch_iterator, get_data_config, label_covariance, load_splits, make_windows, simulate_sequence)
-from pidio_jax.data import _se3np as L
+    SensorNoise,
+    batch_iterator,
+    get_data_config,
+    label_covariance,
+    load_splits,
+    make_windows,
+    simulate_sequence,
+)
 
 
 @pytest.fixture(scope="module")
@@ -32,21 +41,99 @@ def test_shapes_and_starts(seqs, win):
     assert win.inputs("raw") is win.raw and win.inputs("forster") is win.pi_forster
 
 
+def _poses(seq, idx):
+    """World-from-body 4x4 poses of a sequence at sample indices idx (any shape), plain numpy."""
+    t = np.zeros(np.shape(idx) + (4, 4))
+    t[..., :3, :3] = seq.rot[idx]
+    t[..., :3, 3] = seq.pos[idx]
+    t[..., 3, 3] = 1.0
+    return t
+
+
 def test_labels_compose_to_window_relative_pose(seqs, win):
     for k in (0, 5, len(win) - 1):
         s, sq = win.start[k], seqs[win.seq_index[k]]
         t = np.eye(4)
-        for step in L.se3_exp(win.label_log[k].astype(np.float64)):
+        for step in lie.se3_exp_f64(win.label_log[k]):
             t = t @ step
-        want = L.relative_pose(sq.rot[s], sq.pos[s], sq.rot[s + 200], sq.pos[s + 200])
+        want = np.linalg.inv(_poses(sq, s)) @ _poses(sq, s + 200)
         np.testing.assert_allclose(t[:3, :3], want[:3, :3], atol=2e-5)
-        np.testing.assert_allclose(t[:3, 3], want[:3, 3], atol=2e-4 * max(1, np.abs(want[:3, 3]).max()))
+        tol = 2e-4 * max(1, np.abs(want[:3, 3]).max())
+        np.testing.assert_allclose(t[:3, 3], want[:3, 3], atol=tol)
+
+
+# Noise-free sequences (SensorNoise() has zero noise and zero biases: raw == the true inputs)
+# with the 1 kHz inputs they were sampled from, in both domains (driving: long translations;
+# handheld: rotation about every axis).
+@pytest.fixture(scope="module", params=["driving", "handheld"])
+def clean(request):
+    seq, traj = simulate_sequence(
+        request.param, 14.0, seed=0, noise=SensorNoise(), return_internal=True
+    )
+    np.testing.assert_array_equal(seq.gyro, seq.meta["gyro_clean"])
+    win = make_windows([seq], window=200, chunk=10, stride=30)
+    steps = win.start[:, None] + 10 * np.arange(20)[None]  # (W, S) first sample of each step
+    return seq, traj, win, steps
+
+
+def test_labels_are_body_frame_relative_poses_of_the_truth(clean):
+    """label_se3[w, i] = T_s^-1 T_{s+10}, T the true world-from-body pose, s = start + 10 i."""
+    seq, _, win, s = clean
+    want = np.linalg.inv(_poses(seq, s)) @ _poses(seq, s + 10)
+    np.testing.assert_allclose(win.label_se3, want, rtol=0, atol=1e-6)  # float32 storage
+    assert np.abs(want[..., :3, 3]).max() > 0.05  # the labels move (not the identity)
+    w, i = np.unravel_index(np.argmax(np.abs(want[..., :3, 3]).max(-1)), s.shape)
+    world_frame = _poses(seq, s[w, i]) @ np.linalg.inv(_poses(seq, s[w, i] + 10))
+    assert np.abs(world_frame - want[w, i]).max() > 1e-2  # T_a T_b^-1 is another convention
+
+
+def _holding_error_bounds(traj, s):
+    """Bounds on |error| of integrating 10 samples each held for 10 ms, chunks s (W, S).
+
+    The truth holds its 1 kHz inputs w_j, f_j for 1 ms; the 100 Hz sample k holds w_10k, f_10k
+    for 10 ms. The geodesic distance of the two rotations grows at most at |w_j - w_10k|, so
+    after sub-step j it is <= theta_j = sum h |w_j - w_10k|; the world accelerations R f differ
+    by at most |f_j - f_10k| + |f_10k| theta_j (gravity is the same), which bounds the velocity
+    error, and its integral bounds the position error. Returns (rot (rad), vel (m/s), pos (m)).
+    """
+    h = traj.dt
+    j = 10 * s[..., None] + np.arange(100)  # the chunk's 1 kHz sub-steps
+    held = 10 * (j // 10)
+    theta = np.cumsum(h * np.linalg.norm(traj.gyro[j] - traj.gyro[held], axis=-1), axis=-1)
+    df = np.linalg.norm(traj.acc[j] - traj.acc[held], axis=-1)
+    vel = np.cumsum(h * (df + np.linalg.norm(traj.acc[held], axis=-1) * theta), axis=-1)
+    pos = np.cumsum(h * vel, axis=-1)
+    return theta[..., -1], vel[..., -1], pos[..., -1]
+
+
+def test_preintegrated_raw_predicts_the_truth(clean, x64):
+    """predict(truth at s, preintegrate(raw[s : s + 10])) is the truth at s + 10.
+
+    Between samples the true inputs vary, so the prediction is exact only up to the first-order
+    holding error, bounded per step by :func:`_holding_error_bounds` (at most ~2e-3 rad, 1e-2
+    m/s, 5e-4 m here); on top of that only the float32 rounding of raw and dt (slack below).
+    """
+    seq, traj, win, s = clean
+    w, n = s.shape
+    raw = win.raw.reshape(w, n, 10, 6).astype(np.float64)
+    dt = win.dt.reshape(w, n, 10).astype(np.float64)
+    pim = pidio_jax.preintegrate(raw[..., :3], raw[..., 3:], dt, method="accurate")
+    state = pidio_jax.NavState(*(jnp.asarray(getattr(seq, a)[s]) for a in ("rot", "vel", "pos")))
+    rot, vel, pos = (np.asarray(x) for x in pidio_jax.predict(state, pim))
+    e = s + 10
+    cos = 0.5 * (np.einsum("...ji,...ji->...", seq.rot[e], rot) - 1.0)
+    err_rot = np.arccos(np.clip(cos, -1.0, 1.0))
+    err_vel = np.linalg.norm(vel - seq.vel[e], axis=-1)
+    err_pos = np.linalg.norm(pos - seq.pos[e], axis=-1)
+    b_rot, b_vel, b_pos = _holding_error_bounds(traj, s)
+    assert b_rot.max() < 3e-3 and b_vel.max() < 2e-2 and b_pos.max() < 1e-3
+    assert np.all(err_rot <= b_rot + 1e-8)
+    assert np.all(err_vel <= b_vel + 1e-7)
+    assert np.all(err_pos <= b_pos + 1e-8)
+    assert np.abs(seq.pos[e] - seq.pos[s]).max() > 0.05  # steps that move
 
 
 def test_label_log_matches_lie_convention(win):
-    import jax.numpy as jnp
-    from pidio_jax import lie
-
     got = np.asarray(lie.se3_log(jnp.asarray(win.label_se3[:40])))
     np.testing.assert_allclose(got, win.label_log[:40], atol=2e-5)
     assert np.abs(win.label_log[..., 0]).max() > 0.05  # forward motion in rho x
@@ -56,7 +143,8 @@ def test_pi_features_equal_pi_features_of_raw(win):
     from pidio_jax import pi_features
 
     for method, arr in (("accurate", win.pi_accurate), ("forster", win.pi_forster)):
-        f = np.asarray(pi_features(win.raw[:16, :, :3], win.raw[:16, :, 3:], win.dt[:16], chunk=10, method=method))
+        g, a, dt = win.raw[:16, :, :3], win.raw[:16, :, 3:], win.dt[:16]
+        f = np.asarray(pi_features(g, a, dt, chunk=10, method=method))
         np.testing.assert_allclose(f, arr[:16], rtol=1e-6, atol=1e-6)
     assert not np.allclose(win.pi_accurate, win.pi_forster)
 
@@ -75,11 +163,36 @@ def test_cache_hit_and_corrupt_rebuild(seqs, win, tmp_path):
     assert len(list(tmp_path.glob("windows_*.npz"))) == 2 and len(d) != len(a)
 
 
-def test_label_covariance(win):
-    cov = label_covariance(win.label_log)
-    x = win.label_log.reshape(-1, 6).astype(np.float64)
-    np.testing.assert_allclose(cov, np.cov(x.T), rtol=1e-12)
-    assert cov.shape == (6, 6) and np.all(np.linalg.eigvalsh(cov) > -1e-15)
+def test_label_covariance_of_a_hand_built_set():
+    """Four steps over two windows: component 0 = 1, 2, 3, 4 (mean 2.5, squared deviations
+    2.25 + 0.25 + 0.25 + 2.25 = 5), component 3 = -2 x component 0, the others constant; the
+    unbiased estimator divides by 4 - 1 = 3."""
+    x = np.zeros((2, 2, 6), np.float32)
+    x[..., 0] = [[1.0, 2.0], [3.0, 4.0]]
+    x[..., 3] = -2.0 * x[..., 0]
+    x[..., 5] = 7.0
+    want = np.zeros((6, 6))
+    want[0, 0], want[3, 3], want[0, 3] = 5.0 / 3.0, 20.0 / 3.0, -10.0 / 3.0
+    want[3, 0] = want[0, 3]
+    cov = label_covariance(x)
+    assert cov.dtype == np.float64
+    np.testing.assert_allclose(cov, want, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="at least 2"):
+        label_covariance(x[:1, :1])
+
+
+def test_label_covariance_recovers_a_known_gaussian():
+    """Labels drawn from N(mu, sigma) with a known sigma: the estimate is within 5 standard
+    errors of sigma, se_ij = sqrt((s_ii s_jj + s_ij^2) / (n - 1)) for Gaussian data."""
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(6, 6)) * np.array([0.3, 0.3, 0.1, 0.01, 0.01, 0.03])[:, None]
+    sigma = a @ a.T + np.diag([1e-2, 1e-2, 1e-3, 1e-5, 1e-5, 1e-4])
+    mu = np.array([1.5, 0.0, 0.02, 0.0, 0.001, 0.05])
+    n = 2000 * 20
+    x = rng.multivariate_normal(mu, sigma, size=n).reshape(2000, 20, 6)
+    cov = label_covariance(x)
+    se = np.sqrt((np.outer(np.diag(sigma), np.diag(sigma)) + sigma**2) / (n - 1))
+    assert np.all(np.abs(cov - sigma) < 5 * se)
 
 
 def test_batch_iterator():
@@ -87,11 +200,12 @@ def test_batch_iterator():
     b = list(batch_iterator(103, 10, seed=1, epoch=0))
     c = list(batch_iterator(103, 10, seed=1, epoch=1))
     assert len(a) == 10 and all(len(x) == 10 for x in a)
-    assert all(np.array_equal(x, y) for x, y in zip(a, b))
-    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c, strict=True))
     full = np.concatenate(list(batch_iterator(103, 10, seed=1, epoch=0, drop_remainder=False)))
     assert sorted(full) == list(range(103))
-    assert np.array_equal(np.concatenate(list(batch_iterator(5, 2, seed=0, epoch=0, shuffle=False))), [0, 1, 2, 3])
+    ordered = np.concatenate(list(batch_iterator(5, 2, seed=0, epoch=0, shuffle=False)))
+    assert np.array_equal(ordered, [0, 1, 2, 3])
 
 
 def test_configs_and_synthetic_splits(tmp_path):

@@ -16,8 +16,8 @@ import warnings
 
 import numpy as np
 
+from pidio_jax import lie
 from pidio_jax.constants import STANDARD_GRAVITY, UNITS
-from pidio_jax.data import _se3np as L
 from pidio_jax.data.splits import OXIOD_HANDHELD_TEST  # noqa: F401  (re-exported)
 from pidio_jax.data.types import DataFormatError, ImuSequence
 
@@ -187,7 +187,7 @@ def mercator_poses(lat, lon, alt, roll, pitch, yaw, scale: float | None = None):
     x = scale * EARTH_RADIUS * lon * math.pi / 180.0
     y = scale * EARTH_RADIUS * np.log(np.tan((90.0 + lat) * math.pi / 360.0))
     pos = np.stack([x, y, alt], -1)
-    return L.euler_zyx_to_matrix(roll, pitch, yaw), pos, scale
+    return lie.euler_zyx_to_matrix_f64(roll, pitch, yaw), pos, scale
 
 
 def read_kitti_raw_drive(
@@ -433,7 +433,7 @@ def read_oxiod_sequence(
         t=np.arange(n) / 100.0,
         gyro=imu[:, 4:7].copy(),
         acc=oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]),
-        rot=L.quat_xyzw_to_matrix(vi[:, 5:9]),
+        rot=lie.quat_xyzw_to_matrix_f64(vi[:, 5:9]),
         pos=vi[:, 2:5].copy(),
         vel=None,
         meta={

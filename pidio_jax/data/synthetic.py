@@ -38,7 +38,9 @@ position by second differences when a sequence has no velocity); see
 :func:`dynamic_acceleration`.
 
 Generation is vectorised numpy (Python loops run only over motion events, a few hundred per
-sequence); the full size of both domains takes a few seconds and is cached on disk.
+sequence); the Lie-group maps are those of :mod:`pidio_jax.lie`, evaluated in float64 on whole
+arrays through :func:`pidio_jax.lie.numpy64`. The full size of both domains takes a few seconds
+and is cached on disk.
 """
 
 from __future__ import annotations
@@ -46,12 +48,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-from typing import Sequence
+from collections.abc import Sequence
 
+import jax.numpy as jnp
 import numpy as np
 
+from pidio_jax import lie
 from pidio_jax.data import _cache
-from pidio_jax.data import _se3np as L
 from pidio_jax.data.types import ImuSequence
 
 log = logging.getLogger(__name__)
@@ -171,6 +174,28 @@ def apply_sensor_noise(
 # --------------------------------------------------------------------------------------------
 # Exact integration of piecewise-constant body rate and specific force
 # --------------------------------------------------------------------------------------------
+def _apply(m, x):
+    return jnp.einsum("...ij,...j->...i", m, x)
+
+
+@lie.numpy64(1, 1)
+def _exact_step(phi, acc):
+    """Exp(phi), J_l(phi) acc and N(phi) acc (N = lie.so3_lambda) of (..., 3) phi and acc."""
+    jac, lam = lie.so3_left_jacobian(phi), lie.so3_lambda(phi)
+    return lie.so3_exp(phi), _apply(jac, acc), _apply(lam, acc)
+
+
+@lie.numpy64(2, 2, 1, 0)
+def _substep_inputs(rot_a, rot_b, dv_world, h):
+    """(phi, f, h^2 N(phi) f) of the sub-steps R_a -> R_b with world velocity change dv_world:
+    phi = so3_log(R_a^T R_b), f = J_l(phi)^-1 R_a^T dv_world / h."""
+    rt = jnp.swapaxes(rot_a, -1, -2)
+    phi = lie.so3_log(rt @ rot_b)
+    h = h[..., None]
+    acc = _apply(lie.so3_left_jacobian_inv(phi), _apply(rt, dv_world)) / h
+    return phi, acc, h * h * _apply(lie.so3_lambda(phi), acc)
+
+
 def _cumprod_rot(step: np.ndarray) -> np.ndarray:
     """Prefix products P_j = A_0 A_1 ... A_{j-1} (P_0 = I) by a log-depth parallel scan."""
     m = step.shape[0]
@@ -204,9 +229,10 @@ def integrate_exact(
       rot (M+1, 3, 3), vel (M+1, 3), pos (M+1, 3) at the step boundaries.
     """
     phi = np.asarray(gyro, np.float64) * dt
-    rot = np.einsum("ij,njk->nik", rot0, _cumprod_rot(L.so3_exp(phi)))
-    dv_body = dt * np.einsum("nij,nj->ni", L.so3_left_jacobian(phi), acc)
-    dp_body = dt * dt * np.einsum("nij,nj->ni", L.so3_double_integral(phi), acc)
+    step_rot, jl_acc, n_acc = _exact_step(phi, acc)
+    rot = np.einsum("ij,njk->nik", rot0, _cumprod_rot(step_rot))
+    dv_body = dt * jl_acc
+    dp_body = dt * dt * n_acc
     dv = np.einsum("nij,nj->ni", rot[:-1], dv_body) + G_WORLD * dt
     vel = np.concatenate([vel0[None], vel0 + np.cumsum(dv, axis=0)], axis=0)
     dp = vel[:-1] * dt + 0.5 * G_WORLD * dt * dt + np.einsum("nij,nj->ni", rot[:-1], dp_body)
@@ -235,12 +261,9 @@ class InternalTrajectory:
 
 def _truth_from_design(rot_d: np.ndarray, vel_d: np.ndarray, h: float) -> InternalTrajectory:
     """Piecewise-constant inputs reproducing a design (R_d, v_d) on the grid, and exact truth."""
-    rt = np.swapaxes(rot_d[:-1], -1, -2)
-    phi = L.so3_log(rt @ rot_d[1:])
-    gyro = phi / h
     dv_world = vel_d[1:] - vel_d[:-1] - G_WORLD * h
-    acc = L.apply_series(phi, (rt @ dv_world[..., None])[..., 0], "jl_inv") / h
-    dp_body = h * h * L.apply_series(phi, acc, "n")
+    phi, acc, dp_body = _substep_inputs(rot_d[:-1], rot_d[1:], dv_world, h)
+    gyro = phi / h
     dp = vel_d[:-1] * h + 0.5 * G_WORLD * h * h + (rot_d[:-1] @ dp_body[..., None])[..., 0]
     pos = np.concatenate([np.zeros((1, 3)), np.cumsum(dp, axis=0)], axis=0)
     return InternalTrajectory(h, gyro, acc, rot_d, vel_d, pos)
@@ -269,7 +292,7 @@ def _ramp_profile(t: np.ndarray, starts, durations, values) -> np.ndarray:
     return values[kc] + (values[kc + 1] - values[kc]) * _smootherstep(frac) * (k >= 0)
 
 
-def _events(rng, total, first_hold, pick):
+def _events(total, first_hold, pick):
     """Build (starts, durations, values) by calling ``pick(value) -> (new, ramp, hold)``."""
     starts, durs, vals = [], [], [pick.initial]
     t = first_hold
@@ -316,7 +339,7 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
         hold = rng.uniform(4.0, 25.0) if target == 0.0 else rng.exponential(10.0) + 0.5
         return target, ramp, hold
 
-    sp = _events(rng, total, rng.uniform(1.0, 4.0), _Picker(0.0, speed_pick))
+    sp = _events(total, rng.uniform(1.0, 4.0), _Picker(0.0, speed_pick))
     speed = np.maximum(_ramp_profile(t, *sp), 0.0)
     a_long = np.gradient(speed, h)
 
@@ -326,7 +349,7 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
         mag = np.exp(rng.uniform(np.log(1 / 200), np.log(1 / 9)))
         return rng.choice([-1.0, 1.0]) * mag, rng.uniform(1.0, 3.0), rng.uniform(1.0, 8.0)
 
-    kappa = _ramp_profile(t, *_events(rng, total, rng.uniform(2.0, 8.0), _Picker(0.0, kappa_pick)))
+    kappa = _ramp_profile(t, *_events(total, rng.uniform(2.0, 8.0), _Picker(0.0, kappa_pick)))
     kappa = kappa + 1e-3 * _sinusoids(rng, t, 3, 0.005, 0.03, lambda f: np.ones_like(f) / 3)
     a_lat_max = 2.8
     lat = kappa * speed**2
@@ -339,7 +362,7 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
     def grade_pick(g):
         return rng.uniform(-0.04, 0.04), rng.uniform(8.0, 25.0), rng.uniform(10.0, 60.0)
 
-    grade = _ramp_profile(t, *_events(rng, total, 5.0, _Picker(rng.uniform(-0.02, 0.02), grade_pick)))
+    grade = _ramp_profile(t, *_events(total, 5.0, _Picker(rng.uniform(-0.02, 0.02), grade_pick)))
 
     # Road and wheel vibration, speed dependent as in a real car (so that the speed leaves a
     # trace in the IMU, as it does on KITTI):
@@ -360,7 +383,9 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
     roll_vib = road * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
     yaw_vib = road * _sinusoids(rng, t, 3, 2.0, 12.0, lambda f: 0.004 / (2 * np.pi * f))
     f_wheel = speed / (2 * np.pi * r_wheel)
-    wheel_phase = 2 * np.pi * np.concatenate([[0.0], np.cumsum(0.5 * (f_wheel[1:] + f_wheel[:-1]) * h)])
+    wheel_phase = 2 * np.pi * np.concatenate(
+        [[0.0], np.cumsum(0.5 * (f_wheel[1:] + f_wheel[:-1]) * h)]
+    )
     wheel_phase = wheel_phase + rng.uniform(0, 2 * np.pi)
     a_wheel = np.minimum(0.25 * (speed / 20.0) ** 2, 0.4)
     # displacement amplitude a / (2 pi f)^2 of the line (and 0.4 a of its harmonic); the
@@ -373,7 +398,7 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
     pitch = -grade - 0.008 * a_long + pitch_vib
     roll = 0.01 * a_lat + roll_vib
     yaw = heading + yaw_vib
-    rot = L.euler_zyx_to_matrix(roll, pitch, yaw)
+    rot = lie.euler_zyx_to_matrix_f64(roll, pitch, yaw)
     cg = np.cos(grade)
     vel = np.stack(
         [speed * cg * np.cos(heading), speed * cg * np.sin(heading), speed * np.sin(grade)], -1
@@ -390,42 +415,68 @@ def _design_handheld(rng: np.random.Generator, t: np.ndarray):
         if v > 0 and rng.random() < 0.18:
             return 0.0, 1.875 * v / rng.uniform(0.5, 1.0) + 0.3, rng.uniform(1.5, 8.0)
         target = rng.uniform(0.5, 1.8)
-        return target, max(1.875 * abs(target - v) / rng.uniform(0.4, 1.0), 0.5), rng.uniform(4.0, 25.0)
+        ramp = max(1.875 * abs(target - v) / rng.uniform(0.4, 1.0), 0.5)
+        return target, ramp, rng.uniform(4.0, 25.0)
 
-    speed = np.maximum(_ramp_profile(t, *_events(rng, total, rng.uniform(1.0, 4.0), _Picker(0.0, speed_pick))), 0.0)
+    speed = np.maximum(
+        _ramp_profile(t, *_events(total, rng.uniform(1.0, 4.0), _Picker(0.0, speed_pick))), 0.0
+    )
 
     def heading_pick(psi):
         d = rng.choice([-1.0, 1.0]) * rng.uniform(np.deg2rad(20), np.deg2rad(180))
         return psi + d, 1.875 * abs(d) / rng.uniform(0.5, 1.2), rng.uniform(3.0, 15.0)
 
-    heading = _ramp_profile(t, *_events(rng, total, rng.uniform(2.0, 8.0), _Picker(rng.uniform(-np.pi, np.pi), heading_pick)))
+    heading = _ramp_profile(
+        t,
+        *_events(total, rng.uniform(2.0, 8.0), _Picker(rng.uniform(-np.pi, np.pi), heading_pick)),
+    )
     heading = heading + 0.05 * _sinusoids(rng, t, 3, 0.02, 0.2, lambda f: np.ones_like(f) / 3)
 
     # gait: step frequency grows with speed; amplitude gated by speed (no bobbing when still)
     user = rng.uniform(0.75, 1.25)
     f_step = 1.4 + 0.4 * speed
-    phase = 2 * np.pi * np.concatenate([[0.0], np.cumsum(f_step[1:] * h)]) + rng.uniform(0, 2 * np.pi)
+    phase = (
+        2 * np.pi * np.concatenate([[0.0], np.cumsum(f_step[1:] * h)]) + rng.uniform(0, 2 * np.pi)
+    )
     gait = (1.0 - np.exp(-((speed / 0.4) ** 2))) * user * (speed / 1.3) ** 0.5
     vert = gait * 0.0059 * np.cos(phase)
     surge = gait * 0.0038 * np.sin(phase + 0.6)
     sway = gait * 0.011 * np.sin(0.5 * phase)
-    tremor = 0.00004 * np.stack([_sinusoids(rng, t, 4, 3.0, 9.0, lambda f: np.ones_like(f) / 2) for _ in range(3)], -1)
+    tremor = 0.00004 * np.stack(
+        [_sinusoids(rng, t, 4, 3.0, 9.0, lambda f: np.ones_like(f) / 2) for _ in range(3)], -1
+    )
 
     def off_pick(lo, hi):
         return lambda x: (rng.uniform(lo, hi), rng.uniform(0.8, 2.5), rng.uniform(5.0, 45.0))
 
-    yaw_off = _ramp_profile(t, *_events(rng, total, rng.uniform(3, 20), _Picker(rng.uniform(-0.4, 0.4), off_pick(-0.6, 0.6))))
-    pitch_off = _ramp_profile(t, *_events(rng, total, rng.uniform(3, 20), _Picker(rng.uniform(-0.8, 0.1), off_pick(-1.0, 0.2))))
-    roll_off = _ramp_profile(t, *_events(rng, total, rng.uniform(3, 20), _Picker(rng.uniform(-0.3, 0.3), off_pick(-0.5, 0.5))))
+    yaw_off = _ramp_profile(
+        t,
+        *_events(
+            total, rng.uniform(3, 20), _Picker(rng.uniform(-0.4, 0.4), off_pick(-0.6, 0.6))
+        ),
+    )
+    pitch_off = _ramp_profile(
+        t,
+        *_events(
+            total, rng.uniform(3, 20), _Picker(rng.uniform(-0.8, 0.1), off_pick(-1.0, 0.2))
+        ),
+    )
+    roll_off = _ramp_profile(
+        t,
+        *_events(
+            total, rng.uniform(3, 20), _Picker(rng.uniform(-0.3, 0.3), off_pick(-0.5, 0.5))
+        ),
+    )
 
     yaw = heading + yaw_off + gait * 0.03 * np.sin(0.5 * phase + 1.0)
     pitch = pitch_off + gait * 0.04 * np.sin(phase + 0.3)
     roll = roll_off + gait * 0.04 * np.sin(0.5 * phase)
-    rot = L.euler_zyx_to_matrix(roll, pitch, yaw)
+    rot = lie.euler_zyx_to_matrix_f64(roll, pitch, yaw)
 
     ch, sh = np.cos(heading), np.sin(heading)
     offset = np.stack([surge * ch - sway * sh, surge * sh + sway * ch, vert], -1) + tremor
-    vel = np.stack([speed * ch, speed * sh, np.zeros_like(speed)], -1) + np.gradient(offset, h, axis=0)
+    vel = np.stack([speed * ch, speed * sh, np.zeros_like(speed)], -1)
+    vel = vel + np.gradient(offset, h, axis=0)
     return rot, vel
 
 
@@ -582,9 +633,17 @@ def generate_domain(
     elif isinstance(noise, dict):
         noise = SensorNoise(**noise)
     scale = size_scale(size)
-    layout = [(name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)]
+    layout = [
+        (name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)
+    ]
     key = _cache.config_hash(
-        {"v": _VERSION, "domain": domain, "layout": layout, "seed": int(seed), "noise": noise.as_dict()}
+        {
+            "v": _VERSION,
+            "domain": domain,
+            "layout": layout,
+            "seed": int(seed),
+            "noise": noise.as_dict(),
+        }
     )
     path = None
     if cache_dir:
@@ -593,7 +652,8 @@ def generate_domain(
 
         def check(z):
             total = sum(lengths)
-            return all(z[a].shape[0] == total for a in _SEQ_ARRAYS + _META_ARRAYS) and list(z["lengths"]) == lengths
+            sizes_ok = all(z[a].shape[0] == total for a in _SEQ_ARRAYS + _META_ARRAYS)
+            return sizes_ok and list(z["lengths"]) == lengths
 
         z = _cache.load_npz_checked(path, key, _SEQ_ARRAYS + _META_ARRAYS + ("lengths",), check)
         if z is not None:
@@ -602,7 +662,7 @@ def generate_domain(
         simulate_sequence(domain, d, seed=seed, index=i, name=name, noise=noise)
         for i, (name, d, _) in enumerate(layout)
     ]
-    for s, (_, _, split) in zip(seqs, layout):
+    for s, (_, _, split) in zip(seqs, layout, strict=True):
         s.meta["split"] = split
     if path:
         arrays = {a: np.concatenate([getattr(s, a) for s in seqs]) for a in _SEQ_ARRAYS}
@@ -664,7 +724,7 @@ def domain_statistics(seqs: Sequence[ImuSequence]) -> dict:
     yaw = []
     for s in seqs:
         rel = np.swapaxes(s.rot[:-1], -1, -2) @ s.rot[1:]
-        w_body = L.so3_log(rel) / np.diff(s.t)[:, None]
+        w_body = lie.so3_log_f64(rel) / np.diff(s.t)[:, None]
         yaw.append(np.abs(np.einsum("nj,nj->n", s.rot[:-1, 2], w_body)))
     out = {
         "num_sequences": len(seqs),

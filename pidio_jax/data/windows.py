@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import logging
 import os
-from typing import Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
+from pidio_jax import lie
 from pidio_jax.data import _cache
-from pidio_jax.data import _se3np as L
 from pidio_jax.data.types import ImuSequence, Windows
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,16 @@ def _pi_source_digest() -> str:
         return "none"
 
 
-def _pi_features_blocks(gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray, method: str) -> np.ndarray:
+@lie.numpy64(2, 1, 2, 1)
+def _relative_pose_and_log(rot_a, pos_a, rot_b, pos_b):
+    """(T_a^-1 T_b, its se3_log) of world-from-body poses, float64 (see lie.relative_pose)."""
+    rel = lie.relative_pose(rot_a, pos_a, rot_b, pos_b)
+    return rel, lie.se3_log(rel)
+
+
+def _pi_features_blocks(
+    gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray, method: str
+) -> np.ndarray:
     """pi_features over (U, chunk, 3) chunks, in blocks; returns (U, 9) float32."""
     from pidio_jax import pi_features  # lazy: keeps this module importable without JAX code
 
@@ -118,7 +127,9 @@ def make_windows(
     key = _cache.config_hash(
         {
             "v": _VERSION,
-            "data": _cache.array_digest([x for s in seqs for x in (s.t, s.gyro, s.acc, s.rot, s.pos)]),
+            "data": _cache.array_digest(
+                [x for s in seqs for x in (s.t, s.gyro, s.acc, s.rot, s.pos)]
+            ),
             "names": names,
             "window": window,
             "chunk": chunk,
@@ -149,8 +160,8 @@ def make_windows(
     inverse = inverse.reshape(w, steps)
     cidx = uniq[:, None] + np.arange(chunk)[None]
     rot, pos = cat("rot"), cat("pos")
-    rel = L.relative_pose(rot[uniq], pos[uniq], rot[uniq + chunk], pos[uniq + chunk])
-    rel_log = L.se3_log(rel)
+    ends = uniq + chunk
+    rel, rel_log = _relative_pose_and_log(rot[uniq], pos[uniq], rot[ends], pos[ends])
     g32, a32, d32 = imu32[cidx, :3], imu32[cidx, 3:], dtcat.astype(np.float32)[cidx]
     if w:
         pf = _pi_features_blocks(g32, a32, d32, "forster")
