@@ -76,7 +76,7 @@ class ImuSequence:
         """Duration in seconds (last minus first timestamp)."""
         return float(self.t[-1] - self.t[0]) if len(self) else 0.0
 
-    def slice(self, start: int, stop: int, name: str | None = None) -> "ImuSequence":
+    def slice(self, start: int, stop: int, name: str | None = None) -> ImuSequence:
         """Sub-sequence of samples [start, stop) (times are kept, not re-based)."""
         sl = slice(start, stop)
         return ImuSequence(
@@ -132,17 +132,3 @@ class Windows:
         if mode not in table:
             raise ValueError(f"unknown input mode {mode!r}; expected one of {sorted(table)}")
         return table[mode]
-
-    def subset(self, index: np.ndarray) -> "Windows":
-        """Windows selected by an integer or boolean index array."""
-        return Windows(
-            raw=self.raw[index],
-            dt=self.dt[index],
-            pi_forster=self.pi_forster[index],
-            pi_accurate=self.pi_accurate[index],
-            label_se3=self.label_se3[index],
-            label_log=self.label_log[index],
-            seq_index=self.seq_index[index],
-            start=self.start[index],
-            sequence_names=self.sequence_names,
-        )
