@@ -20,6 +20,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from pidio_jax.metrics import check_poses
+
 __all__ = [
     "write_kitti_poses",
     "read_kitti_poses",
@@ -28,13 +30,6 @@ __all__ = [
     "plot_trajectory",
     "plot_segment_errors",
 ]
-
-
-def _check_poses(poses, name: str = "poses") -> np.ndarray:
-    poses = np.asarray(poses, dtype=np.float64)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-        raise ValueError(f"{name} must have shape (N, 4, 4), got {poses.shape}")
-    return poses
 
 
 def write_kitti_poses(path: str | os.PathLike, poses) -> None:
@@ -47,7 +42,7 @@ def write_kitti_poses(path: str | os.PathLike, poses) -> None:
     Raises:
       ValueError: if ``poses`` is not (N, 4, 4).
     """
-    poses = _check_poses(poses)
+    poses = check_poses(poses, finite=False)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w", encoding="ascii") as f:
         for pose in poses:
@@ -246,8 +241,8 @@ def plot_trajectory(
       axes: the two translation components plotted, x-y by default (for KITTI poses in the
         camera frame, where y points down, pass (0, 2) for x-z).
     """
-    pred = _check_poses(pred, "pred")
-    gt = _check_poses(gt, "gt")
+    pred = check_poses(pred, "pred", finite=False)
+    gt = check_poses(gt, "gt", finite=False)
     i, j = axes
     labels = "xyz"
     fig = _new_figure((6, 6))

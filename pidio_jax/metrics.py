@@ -1,6 +1,7 @@
 """Evaluation metrics: KITTI odometry relative errors and the OxIOD displacement error.
 
-Plain numpy in float64 (evaluation is not differentiated and runs once per sequence).
+Float64 numpy (evaluation is not differentiated and runs once per sequence); rigid-transform
+inverses are :func:`pidio_jax.lie.se3_inverse`, evaluated in float64 on all segments at once.
 
 KITTI (``kitti_relative_error``) follows the official odometry devkit, ``evaluate_odometry.cpp``
 (``trajectoryDistances``, ``lastFrameFromSegmentLength``, ``calcSequenceErrors``,
@@ -39,11 +40,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from pidio_jax import lie
+
 __all__ = [
     "KITTI_LENGTHS",
     "KITTI_STEP_SIZE",
     "OXIOD_MIN_LENGTH",
     "chain_relative_poses",
+    "check_poses",
     "kitti_relative_error",
     "mean_displacement_error",
     "oxiod_displacement_error",
@@ -60,23 +64,23 @@ KITTI_STEP_SIZE = 10
 OXIOD_MIN_LENGTH = 0.1
 
 
-def _check_poses(poses, name: str) -> np.ndarray:
+def check_poses(poses, name: str = "poses", *, finite: bool = True) -> np.ndarray:
+    """``poses`` as a float64 (N, 4, 4) array.
+
+    Args:
+      poses: array-like of N 4x4 poses.
+      name: the argument's name in the error messages.
+      finite: also reject NaN and inf entries.
+
+    Raises:
+      ValueError: if the shape is not (N, 4, 4), or (with ``finite``) an entry is not finite.
+    """
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4):
         raise ValueError(f"{name} must have shape (N, 4, 4), got {poses.shape}")
-    if not np.all(np.isfinite(poses)):
+    if finite and not np.all(np.isfinite(poses)):
         raise ValueError(f"{name} contains non-finite values")
     return poses
-
-
-def _inverse(t: np.ndarray) -> np.ndarray:
-    """Inverse of (..., 4, 4) rigid transforms."""
-    rot_t = np.swapaxes(t[..., :3, :3], -1, -2)
-    out = np.zeros_like(t)
-    out[..., :3, :3] = rot_t
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", rot_t, t[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
 
 
 def trajectory_distances(poses: np.ndarray) -> np.ndarray:
@@ -119,8 +123,8 @@ def kitti_relative_error(
       ValueError: if the poses are not both (N, 4, 4) with the same N, contain non-finite
         values, or no segment fits (ground-truth path no longer than the shortest length).
     """
-    pred = _check_poses(pred_poses, "pred_poses")
-    gt = _check_poses(gt_poses, "gt_poses")
+    pred = check_poses(pred_poses, "pred_poses")
+    gt = check_poses(gt_poses, "gt_poses")
     if pred.shape != gt.shape:
         raise ValueError(
             f"pred_poses and gt_poses must have the same shape, got {pred.shape} and {gt.shape}"
@@ -130,18 +134,14 @@ def kitti_relative_error(
     lengths = [float(x) for x in lengths]
     dist = trajectory_distances(gt)
 
-    t_errs, r_errs, seg_lengths = [], [], []
+    firsts, lasts, seg_lengths = [], [], []
     for first in range(0, len(gt), step_size):
         for length in lengths:
             last = last_frame_from_segment_length(dist, first, length)
             if last == -1:
                 continue
-            delta_gt = _inverse(gt[first]) @ gt[last]
-            delta_pred = _inverse(pred[first]) @ pred[last]
-            error = _inverse(delta_pred) @ delta_gt
-            cos_angle = 0.5 * (error[0, 0] + error[1, 1] + error[2, 2] - 1.0)
-            r_errs.append(np.arccos(max(min(cos_angle, 1.0), -1.0)) / length)
-            t_errs.append(np.linalg.norm(error[:3, 3]) / length)
+            firsts.append(first)
+            lasts.append(last)
             seg_lengths.append(length)
 
     if not seg_lengths:
@@ -149,7 +149,14 @@ def kitti_relative_error(
             f"no KITTI segment fits: the ground-truth path is {dist[-1]:.3f} m long over "
             f"{len(gt)} frames, and the shortest segment needs more than {min(lengths):g} m"
         )
-    t_errs, r_errs, seg_lengths = map(np.asarray, (t_errs, r_errs, seg_lengths))
+    firsts, lasts, seg_lengths = map(np.asarray, (firsts, lasts, seg_lengths))
+    # All segments at once: the devkit's per-segment formulas on (n_segments, 4, 4) stacks.
+    delta_gt = lie.se3_inverse_f64(gt[firsts]) @ gt[lasts]
+    delta_pred = lie.se3_inverse_f64(pred[firsts]) @ pred[lasts]
+    error = lie.se3_inverse_f64(delta_pred) @ delta_gt
+    cos_angle = 0.5 * (error[:, 0, 0] + error[:, 1, 1] + error[:, 2, 2] - 1.0)
+    r_errs = np.arccos(np.clip(cos_angle, -1.0, 1.0)) / seg_lengths
+    t_errs = np.linalg.norm(error[:, :3, 3], axis=-1) / seg_lengths
     per_length, per_length_count = {}, {}
     for length in lengths:
         mask = seg_lengths == length

@@ -219,6 +219,20 @@ def test_shape_errors(pred_shape, gt_shape, match):
         metrics.kitti_relative_error(np.zeros(pred_shape), np.zeros(gt_shape))
 
 
+def test_check_poses_shape_and_finiteness():
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    got = metrics.check_poses(poses.astype(np.float32), "p")
+    assert got.dtype == np.float64 and got.shape == (3, 4, 4)
+    with pytest.raises(ValueError, match=r"p must have shape \(N, 4, 4\), got \(4, 4\)"):
+        metrics.check_poses(np.eye(4), "p")
+    poses[1, 0, 3] = np.nan
+    with pytest.raises(ValueError, match="p contains non-finite values"):
+        metrics.check_poses(poses, "p")
+    with pytest.raises(ValueError, match="pred_poses contains non-finite"):
+        metrics.kitti_relative_error(poses, np.tile(np.eye(4), (3, 1, 1)))
+    assert np.isnan(metrics.check_poses(poses, finite=False)[1, 0, 3])  # pose files may hold NaN
+
+
 def test_chain_relative_poses_square():
     rel = _poses(_rot_z(np.full(4, np.pi / 2)), np.tile([1.0, 0.0, 0.0], (4, 1)))
     traj = metrics.chain_relative_poses(rel)
