@@ -105,19 +105,34 @@ def _integrate_100hz(gyro, acc, dt, r0, v0, p0, accurate):
 
 
 def test_noise_free_100hz_accurate_closer_than_forster():
-    seq = S.simulate_sequence("driving", 30.0, seed=2)
+    seq, traj = S.simulate_sequence("driving", 30.0, seed=2, return_internal=True)
     gc, ac = seq.meta["gyro_clean"], seq.meta["acc_clean"]
-    err_acc, err_for = [], []
+    h, sub = 0.01, int(round(0.01 / traj.dt))  # 100 Hz samples = every 10th 1 ms sub-step
+    err_acc, err_for, first_order = [], [], []
     for s in range(0, len(seq) - 201, 200):
         e = s + 200
         ends = [
-            _integrate_100hz(gc[s:e], ac[s:e], 0.01, seq.rot[s], seq.vel[s], seq.pos[s], acc_)
+            _integrate_100hz(gc[s:e], ac[s:e], h, seq.rot[s], seq.vel[s], seq.pos[s], acc_)
             for acc_ in (True, False)
         ]
         err_acc.append(np.linalg.norm(ends[0][2] - seq.pos[e]))
         err_for.append(np.linalg.norm(ends[1][2] - seq.pos[e]))
+        # Leading error of holding the left sample over each interval (the 100 Hz IMU is point
+        # sampled): dp ~ h/2 * integral of (a_w(t) - a_w(t_s)) dt = h/2 |v_e - v_s - a_w(t_s) T|
+        a_w0 = seq.rot[s] @ ac[s] + S.G_WORLD
+        first_order.append(0.5 * h * np.linalg.norm(seq.vel[e] - seq.vel[s] - a_w0 * 200 * h))
     assert np.mean(err_acc) < np.mean(err_for)
-    assert np.mean(err_acc) > 0  # neither assumption holds exactly between 100 Hz samples
+    # Neither assumption holds exactly between 100 Hz samples: the accurate method's error is the
+    # sampling error of the inputs, not an integration error. Fed the 1 ms inputs the truth was
+    # generated with (constant in the body frame over each sub-step), the same integrator is
+    # exact to rounding; at 100 Hz its error matches the first-order sampling estimate.
+    for s in (600, 2000):
+        a, b = s * sub, (s + 200) * sub
+        end = _integrate_100hz(traj.gyro[a:b], traj.acc[a:b], traj.dt, traj.rot[a], traj.vel[a],
+                               traj.pos[a], True)
+        assert np.linalg.norm(end[2] - seq.pos[s + 200]) < 1e-9
+        assert err_acc[s // 200] > 1e-3  # these windows move: the 100 Hz error is 1e6 x larger
+    assert 0.5 < np.mean(err_acc) / np.mean(first_order) < 2.0
 
 
 def test_noise_model_statistics():
