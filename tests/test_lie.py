@@ -8,6 +8,7 @@ import pytest
 import scipy.linalg as sla
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
 from pidio_jax import lie
 
@@ -87,7 +88,7 @@ def test_values_and_gradients_continuous_across_threshold(dtype, rtol, request):
         return lie.rotation_coefficients(jnp.stack([theta, 0 * theta, 0 * theta]))[i]
 
     for i in range(4):
-        grad = jax.jit(jax.vmap(jax.grad(lambda t: coeff(t, i))))(jnp.asarray(thetas))
+        grad = jax.jit(jax.vmap(jax.grad(lambda t, i=i: coeff(t, i))))(jnp.asarray(thetas))
         ref = np.array([_mp_derivatives(float(t))[i] for t in thetas])
         # The closed-form derivatives cancel mildly near the threshold (a factor < 20).
         np.testing.assert_allclose(np.asarray(grad, np.float64), ref, rtol=rtol, atol=0)
@@ -145,3 +146,57 @@ def test_batch_shapes_and_round_trip(shape, scale, seed):
     np.testing.assert_allclose(lie.so3_log(r), phi, atol=5e-6 * max(1.0, scale))
     xi = np.concatenate([rng.normal(size=shape + (3,)).astype(np.float32), phi], -1)
     np.testing.assert_allclose(lie.se3_log(lie.se3_exp(xi)), xi, atol=2e-5)
+
+
+def _random_poses(rng, n, pos_scale=1.0):
+    t = np.zeros((n, 4, 4))
+    t[:, :3, :3] = Rotation.random(n, random_state=rng).as_matrix()
+    t[:, :3, 3] = rng.normal(size=(n, 3)) * pos_scale
+    t[:, 3, 3] = 1.0
+    return t
+
+
+def test_relative_pose_is_body_frame_delta():
+    """relative_pose(T_a, T_b) = T_a^-1 T_b (np.linalg.inv), also for km-scale positions."""
+    rng = np.random.default_rng(2)
+    ta, tb = _random_poses(rng, 50, 1e3), _random_poses(rng, 50, 1e3)
+    tb[:, :3, 3] = ta[:, :3, 3] + rng.normal(size=(50, 3))  # nearby: the cancelling case
+    want = np.linalg.inv(ta) @ tb
+    got = lie.relative_pose_f64(ta[:, :3, :3], ta[:, :3, 3], tb[:, :3, :3], tb[:, :3, 3])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_euler_and_quaternion_match_scipy():
+    rng = np.random.default_rng(3)
+    roll, pitch, yaw = rng.uniform(-np.pi, np.pi, (3, 40)) * np.array([[1.0], [0.5], [1.0]])
+    # R = Rz(yaw) Ry(pitch) Rx(roll): scipy's intrinsic "ZYX" sequence.
+    want = Rotation.from_euler("ZYX", np.stack([yaw, pitch, roll], -1)).as_matrix()
+    np.testing.assert_allclose(lie.euler_zyx_to_matrix_f64(roll, pitch, yaw), want, atol=1e-14)
+    q = rng.normal(size=(40, 4)) * 3.0  # not normalised; (x, y, z, w) as scipy's from_quat
+    want = Rotation.from_quat(q).as_matrix()
+    np.testing.assert_allclose(lie.quat_xyzw_to_matrix_f64(q), want, atol=1e-14)
+
+
+def test_numpy64_blocks_shapes_and_dtypes():
+    """numpy64 entry points equal an independent float64 numpy reference over several blocks
+    (65536 elements each, the last one padded), keep batch shapes, and return float64."""
+    rng = np.random.default_rng(4)
+    t = _random_poses(rng, 65536 + 1000, 10.0)
+    got = lie.se3_inverse_f64(t)
+    assert got.dtype == np.float64 and got.shape == t.shape
+    np.testing.assert_allclose(got, np.linalg.inv(t), rtol=0, atol=1e-13)
+    # batch shapes, broadcasting between arguments, an empty batch, and a tuple output
+    phi = rng.normal(size=(2, 5, 3))
+    ref = np.stack([sla.expm(m) for m in np.asarray(lie.hat_f64(phi)).reshape(-1, 3, 3)])
+    np.testing.assert_allclose(lie.so3_exp_f64(phi), ref.reshape(2, 5, 3, 3), atol=1e-14)
+    assert lie.so3_exp_f64(phi[0, 0]).shape == (3, 3)
+    assert lie.so3_exp_f64(np.zeros((0, 3))).shape == (0, 3, 3)
+    rot = lie.so3_exp_f64(phi)
+    rel = lie.relative_pose_f64(rot[:, :1], np.zeros(3), rot, phi)  # (2,1,..) with (2,5,..)
+    np.testing.assert_allclose(rel[:, :, :3, :3], np.swapaxes(rot[:, :1], -1, -2) @ rot,
+                               atol=1e-15)
+    both = lie.numpy64(1)(lambda p: (lie.so3_exp(p), lie.so3_log(lie.so3_exp(p))))(phi[0])
+    assert isinstance(both, tuple) and both[1].dtype == np.float64
+    np.testing.assert_allclose(both[1], phi[0], atol=1e-12)
+    # x64 was enabled only inside the call
+    assert jnp.asarray(1.0).dtype == jnp.float32
