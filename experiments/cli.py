@@ -41,7 +41,8 @@ SYNONYMS = {
 
 _OWN = (os.path.dirname(os.path.dirname(os.path.abspath(__file__))),)
 _NOISE = ("Unable to initialize backend", "Given directory is read only",
-          "An NVIDIA GPU may be present", "Platform 'tpu'")
+          "An NVIDIA GPU may be present", "Platform 'tpu'",
+          "Failed to read Metadata file")
 
 
 class _QuietFilter(std_logging.Filter):
@@ -137,7 +138,7 @@ def _unknown_fields(argv, config_flag: str):
 
 def _config_load_error(value) -> str | None:
     """The reason a config file flag failed to load, or None when it loaded."""
-    if value is None or hasattr(value, "items"):
+    if value is None or hasattr(type(value), "items"):
         return None
     try:
         value.mode  # noqa: B018 - ml_collections' error object raises its load error here

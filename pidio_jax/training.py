@@ -366,17 +366,19 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     train_step, eval_step = make_steps(graphdef, sigma_inv, tx)
 
     # ---- resume (before anything is written)
-    mngr = wd.checkpoint_manager(workdir)
     step, start_epoch = 0, 0
     template = checkpoint_tree(params, opt_state, stats, sigma, 0, 0, base_key)
     try:
-        restored_step, restored = wd.restore_checkpoint(
-            mngr, _abstract(template), validate=_check_finite_tree)
+        restored_step, restored, damaged = wd.find_checkpoint(
+            workdir, _abstract(template), validate=_check_finite_tree)
     except WorkdirError as e:
         if plan.changed:
             raise WorkdirError(f"{e}. With the changed config ({'; '.join(plan.diffs[:5])}) the "
                                "saved checkpoints do not fit; config.json is unchanged") from None
-        raise
+        raise WorkdirError(f"{e}. Nothing was changed in {workdir}; inspect the checkpoints or "
+                           "use a new --workdir") from None
+    wd.quarantine(workdir, {**wd.damaged_metrics(workdir), **damaged})
+    mngr = wd.checkpoint_manager(workdir)
     if restored is not None:
         params, opt_state = restored["params"], restored["opt_state"]
         step = int(restored["meta"]["step"])

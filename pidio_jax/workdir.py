@@ -12,6 +12,8 @@ Layout of a workdir (written by :func:`pidio_jax.training.train_and_evaluate`):
 - ``normalization.json``: input/output statistics and the loss Σ in readable form.
 - ``metrics.jsonl`` (one JSON object a line) and ``tensorboard/`` (tensorboardX events).
 - ``.lock``: held by the run in progress (see :class:`WorkdirLock`).
+- ``damaged_checkpoints/<step>``: checkpoints that failed to restore when a run resumed,
+  moved out of Orbax's way (kept for inspection, never deleted).
 
 Damaged files give a :class:`pidio_jax.errors.WorkdirError` that names the file (and line), and
 damaged checkpoints are skipped with a warning in favour of the newest one that restores.
@@ -22,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import gc
 import json
 import math
 import os
@@ -44,6 +47,7 @@ METRICS_FILE = "metrics.jsonl"
 NORM_FILE = "normalization.json"
 CHECKPOINT_DIR = "checkpoints"
 LOCK_FILE = ".lock"
+DAMAGED_DIR = "damaged_checkpoints"
 
 #: Config fields that may change between a run and its resumption without an error.
 RUN_CONTROL_FIELDS = ("num_epochs", "stop_after_steps", "log_every_steps", "allow_config_change")
@@ -307,7 +311,7 @@ def _val_loss(metrics: dict) -> float:
     return v if math.isfinite(v) else math.inf
 
 
-def checkpoint_manager(workdir: str, *, read_only: bool = False) -> ocp.CheckpointManager:
+def checkpoint_manager(workdir: str) -> ocp.CheckpointManager:
     """Orbax manager of workdir/checkpoints: keeps the latest two and the best (lowest finite
     val_loss). Saves are synchronous (each is waited for anyway, and errors surface at once)."""
     pp = ocp.checkpoint_managers
@@ -317,65 +321,175 @@ def checkpoint_manager(workdir: str, *, read_only: bool = False) -> ocp.Checkpoi
         preservation_policy=pp.AnyPreservationPolicy(
             [pp.LatestN(n=2), pp.BestN(get_metric_fn=_val_loss, reverse=True, n=1)]
         ),
-        create=not read_only,
+        create=True,
         enable_async_checkpointing=False,
     )
-    path = os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR))
-    if read_only and not os.path.isdir(path):
-        raise WorkdirError(f"no checkpoints in {path}: train into this workdir first")
-    return ocp.CheckpointManager(path, options=options)
+    return ocp.CheckpointManager(os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR)),
+                                 options=options)
 
 
-def restore_checkpoint(
-    mngr: ocp.CheckpointManager,
-    target,
+def checkpoint_steps(workdir: str) -> list[int]:
+    """Steps of the checkpoints in ``workdir/checkpoints``, ascending."""
+    folder = os.path.join(workdir, CHECKPOINT_DIR)
+    if not os.path.isdir(folder):
+        return []
+    return sorted(int(n) for n in os.listdir(folder)
+                  if n.isdigit() and os.path.isdir(os.path.join(folder, n)))
+
+
+def step_metrics(workdir: str, step: int) -> dict:
+    """The metrics saved with checkpoint ``step`` (``{"val_loss": ...}``); ValueError if damaged."""
+    path = os.path.join(workdir, CHECKPOINT_DIR, str(step), "metrics", "metrics")
+    try:
+        with open(path, "rb") as f:
+            d = json.loads(f.read().decode())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"metrics file {path}: {_one_line(e)}") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"metrics file {path}: not an object")
+    return d
+
+
+def best_step(workdir: str) -> int | None:
+    """Step of the lowest finite validation loss among the readable checkpoints."""
+    scored = []
+    for s in checkpoint_steps(workdir):
+        try:
+            v = _val_loss(step_metrics(workdir, s))
+        except ValueError:
+            continue
+        if math.isfinite(v):
+            scored.append((v, s))
+    return min(scored)[1] if scored else None
+
+
+def restore_step(workdir: str, step: int, target=None):
+    """The tree saved at ``step`` (as numpy arrays; shaped like ``target`` when given)."""
+    path = os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR, str(step), "default"))
+    ckptr = ocp.StandardCheckpointer()
+    with _quiet_stderr_on_error(ckptr):
+        out = ckptr.restore(path, target) if target is not None else ckptr.restore(path)
+    ckptr.close()
+    return out
+
+
+def find_checkpoint(
+    workdir: str,
+    target=None,
     *,
     step: int | None = None,
     prefer: int | None = None,
     validate: Callable[[Any], None] | None = None,
-) -> tuple[int, Any] | tuple[None, None]:
+) -> tuple[int | None, Any, dict[int, str]]:
     """Restores ``step``, or the newest checkpoint that restores and validates.
 
     Args:
-      mngr: from :func:`checkpoint_manager`.
-      target: abstract pytree (shapes and dtypes) of the saved tree.
+      workdir: a training workdir.
+      target: abstract pytree (shapes and dtypes) of the saved tree, or None (as saved).
       step: a step to restore (no fallback: a damaged one raises WorkdirError).
       prefer: a step to try first (e.g. the best one) before the newest-first fallback.
       validate: optional check of a restored tree; raising rejects it.
 
     Without ``step`` the steps are tried newest first (``prefer`` first of all), with a warning
-    naming each step that fails and why.
+    naming each step that fails and why; one whose metrics file is damaged fails too.
 
     Returns:
-      (step, restored tree), or (None, None) when there are no checkpoints at all.
+      (step, restored tree, {damaged step: reason}); (None, None, {...}) when there is no
+      checkpoint at all.
+
+    Raises:
+      WorkdirError: ``step`` is missing or damaged, or checkpoints exist and none restores.
     """
-    steps = sorted(mngr.all_steps(), reverse=True)
+    steps = sorted(checkpoint_steps(workdir), reverse=True)
+    folder = os.path.join(workdir, CHECKPOINT_DIR)
     if step is not None:
         if step not in steps:
-            raise WorkdirError(f"no checkpoint of step {step} in {mngr.directory} "
+            raise WorkdirError(f"no checkpoint of step {step} in {folder} "
                                f"(steps: {sorted(steps)})")
         steps = [step]
     elif prefer is not None and prefer in steps:
         steps = [prefer] + [s for s in steps if s != prefer]
-    if not steps:
-        return None, None
-    errors = []
+    bad: dict[int, str] = {}
     for s in steps:
         try:
-            restored = mngr.restore(s, args=ocp.args.StandardRestore(target))
+            step_metrics(workdir, s)
+            restored = restore_step(workdir, s, target)
             if validate is not None:
                 validate(restored)
-            if errors:
-                logging.warning("using checkpoint step %d instead", s)
-            return s, restored
         except Exception as e:  # any failure to read is a damaged checkpoint
-            reason = _one_line(e)
             if is_disk_full(e):
                 raise
-            errors.append(f"step {s}: {reason}")
-            logging.warning("checkpoint step %d in %s cannot be restored (%s)", s,
-                            mngr.directory, reason)
-    raise WorkdirError(f"no checkpoint in {mngr.directory} restores: " + "; ".join(errors))
+            bad[s] = _one_line(e)
+            logging.warning("checkpoint step %d in %s cannot be restored (%s)", s, folder, bad[s])
+            continue
+        if bad:
+            logging.warning("using checkpoint step %d instead", s)
+        return s, restored, bad
+    if not steps:
+        return None, None, bad
+    raise WorkdirError(f"no checkpoint in {folder} restores: "
+                       + "; ".join(f"step {s}: {r}" for s, r in bad.items()))
+
+
+@contextlib.contextmanager
+def _quiet_stderr_on_error(ckptr, settle_s: float = 0.5):
+    """Holds back what is written to stderr (fd 2) inside the block; on success it is passed
+    on; on an exception ``ckptr`` is closed and, after ``settle_s`` and a garbage collection,
+    the held text is dropped: a failed Orbax read makes tensorstore's threads and asyncio print
+    hundreds of "Event loop is closed" / "Task exception was never retrieved" tracebacks as its
+    pending futures complete, none of which says more than the exception itself."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as buf:
+        os.dup2(buf.fileno(), 2)
+        failed = False
+        try:
+            yield
+        except BaseException:
+            failed = True
+            with contextlib.suppress(Exception):
+                ckptr.close()
+            time.sleep(settle_s)
+            gc.collect()
+            raise
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            if not failed:
+                buf.seek(0)
+                held = buf.read()
+                if held:
+                    os.write(2, held)
+
+
+def damaged_metrics(workdir: str) -> dict[int, str]:
+    """{step: reason} of the checkpoints whose metrics file cannot be read."""
+    out = {}
+    for s in checkpoint_steps(workdir):
+        try:
+            step_metrics(workdir, s)
+        except ValueError as e:
+            out[s] = str(e)
+    return out
+
+
+def quarantine(workdir: str, damaged: dict[int, str]) -> None:
+    """Moves damaged checkpoints to ``workdir/damaged_checkpoints/<step>`` (kept, not deleted),
+    so that Orbax never reads them and a new save of that step does not collide."""
+    for s, reason in sorted(damaged.items()):
+        src = os.path.join(workdir, CHECKPOINT_DIR, str(s))
+        if not os.path.isdir(src):
+            continue
+        dst_dir = os.path.join(workdir, DAMAGED_DIR)
+        os.makedirs(dst_dir, exist_ok=True)
+        dst = os.path.join(dst_dir, str(s))
+        n = 1
+        while os.path.exists(dst):
+            dst = os.path.join(dst_dir, f"{s}.{n}")
+            n += 1
+        os.replace(src, dst)
+        logging.warning("moved the damaged checkpoint step %d to %s (%s)", s, dst, reason)
 
 
 def _one_line(e: BaseException) -> str:
@@ -547,15 +661,13 @@ def load_model(workdir: str, *, which: str | int = "best"):
             if np.issubdtype(leaf.dtype, np.floating) and not np.isfinite(leaf).all():
                 raise ValueError("non-finite values")
 
-    mngr = checkpoint_manager(workdir, read_only=True)
-    try:
-        if which in ("best", "latest"):
-            prefer = mngr.best_step() if which == "best" else None
-            step, restored = restore_checkpoint(mngr, None, prefer=prefer, validate=validate)
-        else:
-            step, restored = restore_checkpoint(mngr, None, step=int(which), validate=validate)
-    finally:
-        mngr.close()
+    if which in ("best", "latest"):
+        prefer = best_step(workdir) if which == "best" else None
+        step, restored, _ = find_checkpoint(workdir, prefer=prefer, validate=validate)
+    elif str(which).isdigit():
+        step, restored, _ = find_checkpoint(workdir, step=int(which), validate=validate)
+    else:
+        raise WorkdirError(f"checkpoint {which!r}: expected 'best', 'latest' or a step number")
     if restored is None:
         raise WorkdirError(f"no checkpoint in {os.path.join(workdir, CHECKPOINT_DIR)}: train "
                            "into this workdir first")
