@@ -5,9 +5,10 @@
 - ``--help`` (``-h``, ``--helpshort``, ``--helpfull``) prints the module doc, the config modes,
   variants and domains, and the flags, and exits 0;
 - a user error (unknown config field, a config file that does not load, a bad flag value,
-  :class:`pidio_jax.errors.UserError`, :class:`pidio_jax.data.DataFormatError`) prints one line
-  ``error: ...`` and exits 2; a diverging run (:class:`pidio_jax.errors.DivergenceError`) or a
-  full disk prints one line and exits 1; anything else is a bug and keeps its traceback;
+  :class:`pidio_jax.errors.UserError`, :class:`pidio_jax.data.DataFormatError`, a full disk)
+  prints one line ``error: ...`` and exits 2; a diverging run
+  (:class:`pidio_jax.errors.DivergenceError`) prints one line and exits 1; anything else is a
+  bug and keeps its traceback;
 - log records of other libraries below WARNING (Orbax, JAX's backend probing) and their known
   harmless warnings are hidden, so a normal run prints only our own progress lines.
 """
@@ -42,7 +43,7 @@ SYNONYMS = {
 _OWN = (os.path.dirname(os.path.dirname(os.path.abspath(__file__))),)
 _NOISE = ("Unable to initialize backend", "Given directory is read only",
           "An NVIDIA GPU may be present", "Platform 'tpu'",
-          "Failed to read Metadata file")
+          "Failed to read Metadata file", "No space left on device")
 
 
 class _QuietFilter(std_logging.Filter):
@@ -70,7 +71,11 @@ def quiet_logs() -> None:
 def fail(message: str, code: int = 2) -> None:
     """Prints ``error: message`` as one line to stderr and exits with ``code``."""
     text = " ".join(str(message).split())
-    print(f"error: {text}", file=sys.stderr)
+    print(f"error: {text}", file=sys.stderr, flush=True)
+    # Background threads of a failed library call (tensorstore) may still print as the
+    # interpreter exits; the line above is the report.
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 2)
     sys.exit(code)
 
 
@@ -208,7 +213,7 @@ def run(main, *, config_flag: str | None = "config") -> None:
         except Exception as e:
             if is_disk_full(e):
                 where = getattr(e, "filename", None)
-                fail("no space left on device" + (f" (writing {where})" if where else ""), 1)
+                fail("no space left on device" + (f" (writing {where})" if where else ""), 2)
             raise
 
     app.run(wrapped, flags_parser=make_parser(config_flag))

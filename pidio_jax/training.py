@@ -461,8 +461,10 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
             history.append({"epoch": epoch, "step": step, "train_loss": train_loss,
                             "val_loss": val_loss})
             ckpt = checkpoint_tree(params, opt_state, stats, sigma, step, epoch, base_key)
-            mngr.save(step, args=_save_args(ckpt), metrics={"val_loss": val_loss}, force=True)
-            mngr.wait_until_finished()
+            with wd.quiet_stderr_on_error(mngr.close):
+                mngr.save(step, args=_save_args(ckpt), metrics={"val_loss": val_loss},
+                          force=True)
+                mngr.wait_until_finished()
             last_good = step
     finally:
         writer.close()

@@ -367,7 +367,7 @@ def restore_step(workdir: str, step: int, target=None):
     """The tree saved at ``step`` (as numpy arrays; shaped like ``target`` when given)."""
     path = os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR, str(step), "default"))
     ckptr = ocp.StandardCheckpointer()
-    with _quiet_stderr_on_error(ckptr):
+    with quiet_stderr_on_error(ckptr.close):
         out = ckptr.restore(path, target) if target is not None else ckptr.restore(path)
     ckptr.close()
     return out
@@ -432,12 +432,13 @@ def find_checkpoint(
 
 
 @contextlib.contextmanager
-def _quiet_stderr_on_error(ckptr, settle_s: float = 0.5):
+def quiet_stderr_on_error(close: Callable[[], Any] | None = None, settle_s: float = 0.5):
     """Holds back what is written to stderr (fd 2) inside the block; on success it is passed
-    on; on an exception ``ckptr`` is closed and, after ``settle_s`` and a garbage collection,
-    the held text is dropped: a failed Orbax read makes tensorstore's threads and asyncio print
-    hundreds of "Event loop is closed" / "Task exception was never retrieved" tracebacks as its
-    pending futures complete, none of which says more than the exception itself."""
+    on; on an exception ``close`` is called and, after ``settle_s`` and a garbage collection,
+    the held text is dropped: a failed Orbax read or write makes tensorstore's threads and
+    asyncio print hundreds of "Event loop is closed" / "Task exception was never retrieved"
+    tracebacks as its pending futures complete, none of which says more than the exception
+    itself (which propagates)."""
     sys.stderr.flush()
     saved = os.dup(2)
     with tempfile.TemporaryFile() as buf:
@@ -447,8 +448,9 @@ def _quiet_stderr_on_error(ckptr, settle_s: float = 0.5):
             yield
         except BaseException:
             failed = True
-            with contextlib.suppress(Exception):
-                ckptr.close()
+            if close is not None:
+                with contextlib.suppress(Exception):
+                    close()
             time.sleep(settle_s)
             gc.collect()
             raise
