@@ -35,19 +35,28 @@ associative form computes all increments at once and composes them with
 ``jax.lax.associative_scan`` on (..., 3, 3) arrays (fewer leaves, which is faster there). Under
 ``jit`` the value checks (NaN, inf, dt <= 0) cannot run on abstract values and
 are skipped; shape checks always run. Use :func:`checked` to get the value checks under ``jit``.
+
+Precision: :func:`preintegrate` and :func:`pi_features` compute in the inputs' dtype (the result
+type of gyro, acc and dt: float32 or, with x64 enabled, float64), except that half-precision
+floating inputs (float16, bfloat16; any float narrower than 32 bits), biases included, are
+upcast to float32, integrated in float32 and the results cast back to the input dtype. Composing
+hundreds of increments in half precision would lose several tenths of a degree per 200-sample
+window; the upcast leaves only the rounding of the outputs (about 0.05 deg for a bfloat16
+rotation matrix, 0.005 deg for float16). Gradients flow through the casts.
 """
 
 from __future__ import annotations
 
 import functools
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.experimental import checkify
 
-from pidio_jax import lie
+from pidio_jax import constants, lie
 
 __all__ = [
     "METHODS",
@@ -71,7 +80,7 @@ __all__ = [
 
 METHODS = ("accurate", "forster")
 #: Standard gravity (m/s^2) in a z-up world frame, as in GTSAM's ``MakeSharedU``.
-GRAVITY = (0.0, 0.0, -9.80665)
+GRAVITY = (0.0, 0.0, -constants.STANDARD_GRAVITY)
 
 
 class Preintegration(NamedTuple):
@@ -91,7 +100,10 @@ class Preintegration(NamedTuple):
 
 
 class NavState(NamedTuple):
-    """World-frame navigation state: rot (..., 3, 3) world-from-body, vel (..., 3) m/s, pos (..., 3) m."""
+    """World-frame navigation state.
+
+    rot (..., 3, 3) world-from-body rotation, vel (..., 3) m/s, pos (..., 3) m.
+    """
 
     rot: jax.Array
     vel: jax.Array
@@ -127,11 +139,22 @@ def _float_dtype(*xs):
     return dtype
 
 
-def _prepare(gyro, acc, dt, method, gyro_bias=None, acc_bias=None):
-    """Validates shapes (always) and values (concrete inputs only); returns broadcast arrays."""
+def _compute_dtype(dtype):
+    """float32 for a floating dtype narrower than 32 bits (float16, bfloat16), else ``dtype``."""
+    return jnp.dtype(jnp.float32) if jnp.finfo(dtype).bits < 32 else jnp.dtype(dtype)
+
+
+def _prepare(gyro, acc, dt, method, gyro_bias=None, acc_bias=None, *, upcast_half=False):
+    """Validates shapes (always) and values (concrete inputs only); returns broadcast arrays.
+
+    Returns (gyro, acc, dt, gyro_bias, acc_bias, input dtype): the arrays (biases None or
+    (..., 1, 3)) are in the input dtype (the result type of gyro, acc, dt; float32 for integer
+    inputs), or in float32 when ``upcast_half`` and the input dtype is narrower than 32 bits.
+    """
     if method not in METHODS:
         raise ValueError(f"unknown preintegration method {method!r}; expected one of {METHODS}")
-    dtype = _float_dtype(gyro, acc, dt)
+    in_dtype = _float_dtype(gyro, acc, dt)
+    dtype = _compute_dtype(in_dtype) if upcast_half else in_dtype
     gyro = jnp.asarray(gyro, dtype)
     acc = jnp.asarray(acc, dtype)
     dt = jnp.asarray(dt, dtype)
@@ -171,7 +194,12 @@ def _prepare(gyro, acc, dt, method, gyro_bias=None, acc_bias=None):
             ) from None
         biases.append(b[..., None, :])
     check_inputs(gyro, acc, dt, *[b for b in biases if b is not None])
-    return gyro, acc, dt, biases[0], biases[1]
+    return gyro, acc, dt, biases[0], biases[1], in_dtype
+
+
+def _cast_tree(tree, dtype):
+    """Casts every array leaf of ``tree`` to ``dtype`` (no-op for leaves already in it)."""
+    return jax.tree_util.tree_map(lambda x: x if x.dtype == dtype else x.astype(dtype), tree)
 
 
 def check_inputs(gyro, acc, dt, *extra) -> None:
@@ -487,7 +515,10 @@ def preintegrate(
 
     Returns:
       A :class:`Preintegration` with delta_rot (..., 3, 3), delta_vel (..., 3), delta_pos
-      (..., 3), delta_t (...) (or with an extra N axis before the last dims if cumulative).
+      (..., 3), delta_t (...) (or with an extra N axis before the last dims if cumulative),
+      in the input dtype (result type of gyro, acc, dt). Half-precision inputs (float16,
+      bfloat16) and biases are upcast to float32 and integrated in float32; only the results
+      are rounded back to the input dtype.
 
     Raises:
       ValueError: unknown method or algorithm, bad shapes, and (for concrete inputs) NaN/inf
@@ -495,7 +526,8 @@ def preintegrate(
     """
     if algorithm not in ("scan", "associative"):
         raise ValueError(f"unknown algorithm {algorithm!r}; expected 'scan' or 'associative'")
-    gyro, acc, dt, bg, ba = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
+    gyro, acc, dt, bg, ba, in_dtype = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias,
+                                               upcast_half=True)
     if bg is not None or ba is not None:  # biases may carry their own batch shape
         gyro = gyro if bg is None else gyro - bg
         acc = acc if ba is None else acc - ba
@@ -503,14 +535,14 @@ def preintegrate(
         gyro, acc = jnp.broadcast_to(gyro, shape), jnp.broadcast_to(acc, shape)
         dt = jnp.broadcast_to(dt, shape[:-1])
     if algorithm == "associative":
-        return _associative(gyro, acc, dt, method, cumulative)
+        return _cast_tree(_associative(gyro, acc, dt, method, cumulative), in_dtype)
     batch, n = gyro.shape[:-2], gyro.shape[-2]
     flat = _blocked_scan(gyro.reshape(-1, n, 3), acc.reshape(-1, n, 3), dt.reshape(-1, n),
                          method, cumulative, unroll=unroll)
     lead = 2 if cumulative else 1  # (M, N, ...) or (M, ...)
     out_batch = batch + (n,) if cumulative else batch
-    return jax.tree_util.tree_map(lambda x: x.reshape(out_batch + x.shape[lead:]),
-                                  _from_components(flat))
+    return _cast_tree(jax.tree_util.tree_map(lambda x: x.reshape(out_batch + x.shape[lead:]),
+                                             _from_components(flat)), in_dtype)
 
 
 def pi_features(
@@ -537,11 +569,13 @@ def pi_features(
       unroll: unroll of the chunk scan; see :func:`preintegrate`.
 
     Returns:
-      (..., N // chunk, 9) features [Log(dR) (rad), dv (m/s), dp (m)] per chunk.
+      (..., N // chunk, 9) features [Log(dR) (rad), dv (m/s), dp (m)] per chunk, in the input
+      dtype; half-precision inputs (float16, bfloat16) are computed in float32 and only the
+      features are rounded back (see :func:`preintegrate`).
     """
     if not isinstance(chunk, (int, np.integer)) or chunk < 1:
         raise ValueError(f"chunk must be a positive integer; got {chunk!r}")
-    gyro, acc, dt, _, _ = _prepare(gyro, acc, dt, method)
+    gyro, acc, dt, _, _, in_dtype = _prepare(gyro, acc, dt, method, upcast_half=True)
     n = gyro.shape[-2]
     if n % chunk:
         raise ValueError(
@@ -552,13 +586,14 @@ def pi_features(
         shape = gyro.shape[:-2] + (n // chunk, chunk)
         pim = _associative(gyro.reshape(shape + (3,)), acc.reshape(shape + (3,)),
                            dt.reshape(shape), method, cumulative=False)
-        return jnp.concatenate([lie.so3_log(pim.delta_rot), pim.delta_vel, pim.delta_pos], -1)
+        feats = jnp.concatenate([lie.so3_log(pim.delta_rot), pim.delta_vel, pim.delta_pos], -1)
+        return _cast_tree(feats, in_dtype)
     if algorithm != "scan":
         raise ValueError(f"unknown algorithm {algorithm!r}; expected 'scan' or 'associative'")
     # One scan of `chunk` steps over all chunks of all windows at once (M = batch * N / chunk).
     pim = _scan_packed(_packed_samples(gyro, acc, dt, steps=chunk), method, False, unroll)
     feats = jnp.stack(lie.so3_log_components(pim.rot) + pim.vel + pim.pos, axis=-1)
-    return feats.reshape(gyro.shape[:-2] + (n // chunk, 9))
+    return _cast_tree(feats.reshape(gyro.shape[:-2] + (n // chunk, 9)), in_dtype)
 
 
 def predict(state: NavState, pim: Preintegration, gravity=GRAVITY) -> NavState:
@@ -650,7 +685,7 @@ def preintegrate_covariance(
     Returns:
       (Preintegration, covariance (..., 9, 9)).
     """
-    gyro, acc, dt, bg, ba = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
+    gyro, acc, dt, bg, ba, _ = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
     if bg is not None:
         gyro = gyro - bg
     if ba is not None:
@@ -677,7 +712,7 @@ def bias_jacobians(gyro, acc, dt, *, method: str = "accurate", gyro_bias=None,
     Returns:
       (Preintegration at the given biases, BiasJacobians with (..., 3, 3) entries).
     """
-    gyro, acc, dt, bg, ba = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
+    gyro, acc, dt, bg, ba, _ = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
     batch = gyro.shape[:-2]
     dtype = gyro.dtype
     bg = jnp.zeros(batch + (3,), dtype) if bg is None else jnp.broadcast_to(bg[..., 0, :],

@@ -22,7 +22,7 @@ def exact_reference(gyro, acc, dt):
     """Product of expm(A dt_k), A = [[w^, a, 0], [0, 0, 1], [0, 0, 0]]: the exact solution for
     rate and specific force constant in the body frame over each interval."""
     x = np.eye(5)
-    for w, a, h in zip(gyro, acc, dt):
+    for w, a, h in zip(gyro, acc, dt, strict=True):
         gen = np.zeros((5, 5))
         gen[:3, :3] = _hat(w)
         gen[:3, 3] = a
@@ -34,7 +34,7 @@ def exact_reference(gyro, acc, dt):
 def forster_numpy(gyro, acc, dt):
     """Forster's discrete equations as a plain numpy loop (expm for Exp)."""
     r, v, p, t = np.eye(3), np.zeros(3), np.zeros(3), 0.0
-    for w, a, h in zip(gyro, acc, dt):
+    for w, a, h in zip(gyro, acc, dt, strict=True):
         p = p + v * h + 0.5 * r @ a * h * h
         v = v + r @ a * h
         r = r @ sla.expm(_hat(w * h))
@@ -111,7 +111,7 @@ def test_scan_associative_and_numpy_loop_agree(method, x64):
     seq = _jit_pre(gyro, acc, dt, method=method, algorithm="scan")
     par = _jit_pre(gyro, acc, dt, method=method, algorithm="associative")
     ref = exact_reference(gyro, acc, dt) if method == "accurate" else forster_numpy(gyro, acc, dt)
-    for a, b, c in zip(seq, par, ref):
+    for a, b, c in zip(seq, par, ref, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(a, c, rtol=1e-10, atol=1e-12)
     cum_s = _jit_pre(gyro, acc, dt, method=method, cumulative=True)
@@ -119,7 +119,7 @@ def test_scan_associative_and_numpy_loop_agree(method, x64):
     assert cum_s.delta_rot.shape == (123, 3, 3) and cum_s.delta_t.shape == (123,)
     k = 57
     part = pj.preintegrate(gyro[: k + 1], acc[: k + 1], dt[: k + 1], method=method)
-    for a, b, c in zip(cum_s, cum_p, part):
+    for a, b, c in zip(cum_s, cum_p, part, strict=True):
         np.testing.assert_allclose(a[k], c, rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(b[k], c, rtol=1e-12, atol=1e-13)
 
@@ -130,7 +130,7 @@ def test_two_halves_compose_to_whole(x64):
     whole = pj.preintegrate(gyro, acc, dt)
     first = pj.preintegrate(gyro[:73], acc[:73], dt[:73])
     second = pj.preintegrate(gyro[73:], acc[73:], dt[73:])
-    for a, b in zip(pj.compose(first, second), whole):
+    for a, b in zip(pj.compose(first, second), whole, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
 
 
@@ -154,7 +154,7 @@ def test_batching_equals_python_loop(shape, seed, method):
     flat_g, flat_a, flat_d = gyro.reshape(-1, 40, 3), acc.reshape(-1, 40, 3), dt.reshape(-1, 40)
     for i in range(flat_g.shape[0]):
         single = _jit_pre(flat_g[i], flat_a[i], flat_d[i], method=method)
-        for a, b in zip(out, single):
+        for a, b in zip(out, single, strict=True):
             np.testing.assert_allclose(np.asarray(a).reshape((-1,) + b.shape)[i], b,
                                        rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(np.asarray(feats).reshape(-1, 4, 9)[i], vfeats[i],
@@ -230,7 +230,8 @@ def test_predict_matches_world_frame_integration(x64):
     g = np.array(pj.GRAVITY)
     r, v, p = sla.expm(_hat([0.1, -0.2, 0.3])), np.array([1.0, 2.0, 0.5]), np.array([3., 4., 5.])
     state = pj.NavState(jnp.asarray(r), jnp.asarray(v), jnp.asarray(p))
-    for w, a, h in zip(gyro, acc, dt):  # exact per-sample transition in the world frame
+    # exact per-sample transition in the world frame
+    for w, a, h in zip(gyro, acc, dt, strict=True):
         gen = np.zeros((5, 5))
         gen[:3, :3] = _hat(w)
         gen[:3, 3] = a
@@ -345,12 +346,159 @@ def test_short_and_ragged_lengths(n, x64):
     ref = exact_reference(gyro, acc, dt)
     for algorithm in ("scan", "associative"):
         out = _jit_pre(gyro, acc, dt, algorithm=algorithm)
-        for got, want in zip(out, ref):
+        for got, want in zip(out, ref, strict=True):
             np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-13)
         cum = _jit_pre(gyro, acc, dt, algorithm=algorithm, cumulative=True)
         assert cum.delta_pos.shape == (n, 3)
         np.testing.assert_allclose(cum.delta_pos[-1], ref[2], rtol=1e-11, atol=1e-13)
     one = pj.increment(jnp.asarray(gyro[0]), jnp.asarray(acc[0]), dt[0])
     first = _jit_pre(gyro[:1], acc[:1], dt[:1])
-    for a, b in zip(one, first):
+    for a, b in zip(one, first, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+
+
+# --------------------------------------------------------------------------------------------
+# Half precision: computed in float32, returned in the input dtype
+
+
+def _rot_error_deg(a, b):
+    """Angle (deg) of the rotation between a and the SO(3) projection of b (float64, SVD)."""
+    u, _, vt = np.linalg.svd(np.asarray(b, np.float64))
+    m = np.asarray(a, np.float64).T @ (u @ vt)
+    return np.degrees(np.arccos(np.clip((np.trace(m) - 1) / 2, -1.0, 1.0)))
+
+
+@pytest.mark.parametrize("dtype", [jnp.bfloat16, jnp.float16])
+def test_half_precision_inputs_are_integrated_in_float32(dtype):
+    """float16/bfloat16 inputs give the float32 result on the same (upcast) inputs, rounded to
+    the input dtype: the rotation error is the output rounding only, far below the 0.1-0.5 deg
+    that composing 200 increments in half precision loses (driving-like yaw at ~1 rad/s)."""
+    rng = np.random.default_rng(12)
+    axis = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
+    gyro = axis * rng.uniform(0.8, 1.2, size=(200, 1))
+    acc = rng.normal(size=(200, 3)) * 3 + np.array([0, 0, 9.81])
+    dt = rng.uniform(0.008, 0.012, size=200)
+    bias = np.array([0.01, -0.02, 0.03])
+    g, a, h, b = (jnp.asarray(x, dtype) for x in (gyro, acc, dt, bias))
+    up = [x.astype(jnp.float32) for x in (g, a, h, b)]
+    eps = float(jnp.finfo(dtype).eps)  # one ulp at 1: the output rounding is half of it
+    out = _jit_pre(g, a, h, gyro_bias=b)  # under jit
+    ref = pj.preintegrate(up[0], up[1], up[2], gyro_bias=up[3])
+    for got, want in zip(out, ref, strict=True):
+        assert got.dtype == dtype and want.dtype == jnp.float32
+        np.testing.assert_allclose(np.asarray(got, np.float32), want, rtol=eps, atol=1e-3 * eps)
+    err = _rot_error_deg(ref.delta_rot, out.delta_rot)
+    rounding = _rot_error_deg(ref.delta_rot, ref.delta_rot.astype(dtype))
+    assert err <= 1.01 * rounding + 1e-5
+    assert err < (0.02 if dtype == jnp.float16 else 0.05)  # in half precision: 0.1, 0.5 deg
+    feats = _jit_pi(g, a, h, method="accurate", algorithm="scan")
+    assert feats.dtype == dtype
+    np.testing.assert_allclose(np.asarray(feats, np.float32), pj.pi_features(*up[:3]), rtol=eps,
+                               atol=1e-3 * eps)
+
+    # gradients: flow through the casts, in the input dtype, equal to the rounded float32 ones
+    w = jnp.asarray(rng.normal(size=(20, 9)), jnp.float32)
+
+    def loss(gy, acc_, dt_):
+        return jnp.sum(pj.pi_features(gy, acc_, dt_).astype(jnp.float32) * w)
+
+    grad = jax.jit(jax.grad(loss))(g, a, h)
+    grad32 = jax.grad(loss)(*up[:3])
+    assert grad.dtype == dtype
+    np.testing.assert_allclose(np.asarray(grad, np.float32), grad32, rtol=eps,
+                               atol=eps * float(np.abs(grad32).max()))
+
+
+# --------------------------------------------------------------------------------------------
+# Covariance against an independent float64 reference
+
+
+def _expm_series(m, terms=30):
+    """exp(m) by its Taylor series (|m| << 1 here): a polynomial, so complex steps are exact."""
+    out = term = np.eye(m.shape[0], dtype=m.dtype)
+    for k in range(1, terms):
+        term = term @ m / k
+        out = out + term
+    return out
+
+
+def _np_step(r, v, p, w, a, h, method):
+    """One preintegration step in plain numpy (complex-safe): Forster's equations, or the exact
+    5x5 exponential of [[w^, a, 0], [0, 0, 1], [0, 0, 0]] h for the accurate method."""
+    if method == "forster":
+        return r @ _expm_series(_hat(w * h)), v + r @ a * h, p + v * h + 0.5 * r @ a * h * h
+    gen = np.zeros((5, 5), dtype=np.result_type(w, a, complex))
+    gen[:3, :3], gen[:3, 3], gen[3, 4] = _hat(w), a, 1.0
+    e = _expm_series(gen * h)
+    return r @ e[:3, :3], v + r @ e[:3, 3], p + v * h + r @ e[:3, 4]
+
+
+def _np_step_jacobians(r, v, p, w, a, h, method):
+    """A (9x9) and B (9x6) of one step by complex-step differentiation (exact to rounding) of
+    the error [vee(R'^T R'~) (first order of Log), v'~ - v', p'~ - p'] with respect to the state
+    perturbation (R Exp(d_rot), v + d_vel, p + d_pos) and the noise (w - n_g, a - n_a)."""
+    step = 1e-30
+    jac = np.zeros((9, 15))
+    for j in range(15):
+        z = np.zeros(15, complex)
+        z[j] = 1j * step
+        rp, vp, pp = _np_step(r @ _expm_series(_hat(z[:3])), v + z[3:6], p + z[6:9],
+                              w - z[9:12], a - z[12:15], h, method)
+        rn = _np_step(r, v, p, w, a, h, method)[0]
+        m = rn.T @ rp
+        err = np.concatenate([[m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]],
+                              vp, pp])  # the real parts drop out: only Im is used
+        jac[:, j] = err.imag / step / np.r_[2, 2, 2, np.ones(6)]
+    return jac[:, :9], jac[:, 9:]
+
+
+def _forster_jacobians_by_hand(r, w, a, h):
+    """A, B of Forster et al. (TRO 2017, eqs. 59-63) for the (rot, vel, pos) error, with the
+    noise entering as w - n_g, a - n_a (the sign of B does not change B Q B^T)."""
+    th = w * h
+    t = np.linalg.norm(th)
+    k = _hat(th)
+    jr = np.eye(3) - (1 - np.cos(t)) / t**2 * k + (t - np.sin(t)) / t**3 * k @ k
+    ax = _hat(a)
+    z, i3 = np.zeros((3, 3)), np.eye(3)
+    a_mat = np.block([[sla.expm(k).T, z, z], [-r @ ax * h, i3, z],
+                      [-0.5 * r @ ax * h * h, i3 * h, i3]])
+    b_mat = -np.block([[jr * h, z], [z, r * h], [z, 0.5 * r * h * h]])
+    return a_mat, b_mat
+
+
+def _np_covariance(gyro, acc, dt, qg, qa, method):
+    """Sigma_{k+1} = A_k Sigma_k A_k^T + B_k diag(qg, qa) / dt_k B_k^T, Sigma_0 = 0 (float64)."""
+    r, v, p = np.eye(3), np.zeros(3), np.zeros(3)
+    cov = np.zeros((9, 9))
+    q = np.concatenate([np.broadcast_to(qg, 3), np.broadcast_to(qa, 3)])
+    for w, a, h in zip(gyro, acc, dt, strict=True):
+        a_mat, b_mat = _np_step_jacobians(r, v, p, w, a, h, method)
+        if method == "forster":  # the hand-written matrices agree with the differentiated ones
+            a_hand, b_hand = _forster_jacobians_by_hand(r, w, a, h)
+            np.testing.assert_allclose(a_mat, a_hand, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(b_mat, b_hand, rtol=1e-12, atol=1e-14)
+        cov = a_mat @ cov @ a_mat.T + (b_mat * (q / h)) @ b_mat.T
+        r, v, p = (x.real for x in _np_step(r, v, p, w, a, h, method))
+    return cov
+
+
+def _cov_rel(cov, ref):
+    """Largest entry error in units of sqrt(ref_ii ref_jj) (scale-free for every block)."""
+    s = np.sqrt(np.diag(ref))
+    return np.abs((np.asarray(cov) - ref) / np.outer(s, s)).max()
+
+
+@pytest.mark.parametrize("method", ["forster", "accurate"])
+def test_covariance_matches_float64_reference(method, x64):
+    rng = np.random.default_rng(31)
+    gyro, acc, dt = _window(rng, 20, 2.0)
+    qg, qa = np.array([1e-4, 2e-4, 0.5e-4]), np.array([4e-3, 1e-3, 2e-3])  # per axis, per Hz
+    _, cov = pj.preintegrate_covariance(gyro, acc, dt, gyro_noise_density=qg,
+                                        acc_noise_density=qa, method=method)
+    assert cov.dtype == jnp.float64
+    ref = _np_covariance(gyro, acc, dt, qg, qa, method)
+    assert _cov_rel(cov, ref) < 1e-9
+    # the comparison resolves an 8% error of the noise densities by far
+    assert _cov_rel(cov, _np_covariance(gyro, acc, dt, 1.08 * qg, 1.08 * qa, method)) > 0.05
+    assert _cov_rel(cov, _np_covariance(gyro, acc, dt, qg, 1.08 * qa, method)) > 0.01
