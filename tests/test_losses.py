@@ -236,3 +236,23 @@ def test_shape_errors():
         losses.geodesic_loss(np.zeros((2, 3, 6)), np.zeros((2, 4, 4, 4)), np.eye(6))
     with pytest.raises(ValueError, match="sigma_inv"):
         losses.geodesic_loss(np.zeros((2, 3, 6)), np.zeros((2, 3, 4, 4)), np.eye(3))
+
+
+def test_regularized_covariance_floors_each_block():
+    rng = np.random.default_rng(0)
+    # near-singular label covariance like the driving domain's (std 0.6 m forward, 1e-4 m lateral)
+    std = np.array([0.6, 1e-4, 7e-3, 9e-4, 6e-4, 1.2e-2])
+    x = rng.normal(size=(5000, 6)) * std
+    sigma = np.cov(x, rowvar=False)
+    same = losses.regularized_covariance(sigma, 0.0)
+    guard = 1e-9 * np.trace(sigma) / 6 * np.eye(6)  # the singularity guard only
+    np.testing.assert_allclose(same, sigma + guard, rtol=1e-12, atol=0)
+    reg = losses.regularized_covariance(sigma, 0.1)
+    assert np.allclose(reg, reg.T)
+    d = np.diag(reg)
+    assert np.all(d[:3] >= 0.1 * np.trace(sigma[:3, :3]) / 3)
+    assert np.all(d[3:] >= 0.1 * np.trace(sigma[3:, 3:]) / 3)
+    # within each block (one unit) the condition number is at most 1 + 3 / floor
+    for blk in (slice(0, 3), slice(3, 6)):
+        assert np.linalg.cond(reg[blk, blk]) <= 1 + 3 / 0.1
+        assert np.linalg.cond(sigma[blk, blk]) > 300

@@ -1,14 +1,20 @@
-"""End-to-end tests of pidio_jax.training on a tiny synthetic config (seconds on 2 cores)."""
+"""End-to-end tests of pidio_jax.training on a tiny synthetic config (seconds on 2 cores):
+the loop, bitwise resume, divergence, damaged checkpoints and text files, the lock, and a
+workdir left as it was found by a run that fails before training."""
 
+import glob
 import json
 import os
+import shutil
 
 import jax
 import numpy as np
 import pytest
 
-from experiments.configs import synthetic_driving
+from experiments.configs import kitti, synthetic_driving
 from pidio_jax import training
+from pidio_jax import workdir as wd
+from pidio_jax.errors import ConfigError, DataRootError, DivergenceError, WorkdirError
 
 
 def tiny_config(mode="accurate", cache_dir=""):
@@ -38,8 +44,36 @@ def uninterrupted(tmp_path_factory, cache_dir):
     return workdir, out
 
 
+@pytest.fixture
+def copy_of(tmp_path):
+    """A fresh copy of a workdir, to damage without touching the shared one."""
+
+    def make(src):
+        dst = str(tmp_path / "copy")
+        shutil.copytree(src, dst)
+        return dst
+
+    return make
+
+
 def _leaves(params):
     return [np.asarray(x) for x in jax.tree.leaves(params)]
+
+
+def _model_leaves(model):
+    from flax import nnx
+
+    return _leaves(nnx.state(model, nnx.Param))
+
+
+def _records(workdir):
+    with open(os.path.join(workdir, "metrics.jsonl")) as f:
+        return [json.loads(line) for line in f]
+
+
+def _garbage(path):
+    with open(path, "wb") as f:
+        f.write(b"\x00not a checkpoint\xff" * 8)
 
 
 def test_runs_end_to_end_and_loss_falls(uninterrupted):
@@ -51,27 +85,36 @@ def test_runs_end_to_end_and_loss_falls(uninterrupted):
     assert all(np.isfinite(h["val_loss"]) for h in hist)
     for name in ("config.json", "metrics.jsonl", "normalization.json"):
         assert os.path.exists(os.path.join(workdir, name)), name
+    assert not os.path.exists(os.path.join(workdir, wd.LOCK_FILE))  # released
     assert any(f.startswith("events") for f in os.listdir(os.path.join(workdir, "tensorboard")))
-    with open(os.path.join(workdir, "metrics.jsonl")) as f:
-        records = [json.loads(line) for line in f]
-    assert {r["split"] for r in records} == {"train", "epoch"}
+    assert {r["split"] for r in _records(workdir)} == {"train", "epoch"}
     norm = json.load(open(os.path.join(workdir, "normalization.json")))
     assert np.asarray(norm["sigma"]).shape == (6, 6)
 
 
 def test_checkpoints_latest_and_best(uninterrupted):
     workdir, out = uninterrupted
-    mngr = training.checkpoint_manager(workdir, read_only=True)
-    steps = mngr.all_steps()
-    assert mngr.latest_step() == 8 and mngr.best_step() in steps and len(steps) <= 2
-    model, info = training.load_model(workdir, which="latest")
+    assert wd.checkpoint_steps(workdir) == [4, 8]
+    val = {r["step"]: r["val_loss"] for r in _records(workdir) if r["split"] == "epoch"}
+    assert wd.best_step(workdir) == min(val, key=val.get) == out["best_step"]
+    model, info = wd.load_model(workdir, which="latest")
     assert info["step"] == 8 and info["sigma"].shape == (6, 6)
-    from flax import nnx
+    for a, b in zip(_model_leaves(model), _leaves(out["params"]), strict=True):
+        np.testing.assert_array_equal(a, b)
 
-    np.testing.assert_array_equal(
-        np.concatenate([a.ravel() for a in _leaves(nnx.state(model, nnx.Param))]),
-        np.concatenate([a.ravel() for a in _leaves(out["params"])]),
-    )
+
+def test_preservation_keeps_two_latest_and_the_finite_best(tmp_path):
+    """Orbax policy of the workdir: latest two + lowest *finite* validation loss."""
+    mngr = wd.checkpoint_manager(str(tmp_path))
+    for step, v in [(1, 3.0), (2, 1.0), (3, 2.5), (4, float("nan")), (5, 2.0)]:
+        import orbax.checkpoint as ocp
+
+        mngr.save(step, args=ocp.args.StandardSave({"x": np.full(2, step, np.float32)}),
+                  metrics={"val_loss": v}, force=True)
+    mngr.wait_until_finished()
+    mngr.close()
+    assert wd.checkpoint_steps(str(tmp_path)) == [2, 4, 5]
+    assert wd.best_step(str(tmp_path)) == 2
 
 
 def test_interrupted_and_resumed_is_bitwise_identical(uninterrupted, tmp_path, cache_dir):
@@ -81,42 +124,167 @@ def test_interrupted_and_resumed_is_bitwise_identical(uninterrupted, tmp_path, c
     cfg.stop_after_steps = 6  # "killed" in epoch 2, after the epoch-1 checkpoint (step 4)
     first = training.train_and_evaluate(cfg, workdir)
     assert first["stopped_early"] and first["step"] == 6
+    # a kill during a write leaves a torn last line in metrics.jsonl: resume drops it
+    with open(os.path.join(workdir, "metrics.jsonl"), "a") as f:
+        f.write('{"step": 7, "split": "tra')
     cfg.stop_after_steps = -1  # rerun the same command (run-control fields may differ)
     second = training.train_and_evaluate(cfg, workdir)
     assert second["step"] == 8 and [h["epoch"] for h in second["history"]] == [1]
     for a, b in zip(_leaves(ref["params"]), _leaves(second["params"]), strict=True):
         np.testing.assert_array_equal(a, b)
     # metrics.jsonl holds each step once (lines after the resumed checkpoint were dropped)
-    with open(os.path.join(workdir, "metrics.jsonl")) as f:
-        keys = [(r["split"], r["step"]) for r in map(json.loads, f)]
+    keys = [(r["split"], r["step"]) for r in _records(workdir)]
     assert len(keys) == len(set(keys))
 
 
-def test_rerun_finished_is_noop_and_changed_config_refused(uninterrupted, cache_dir):
-    workdir, ref = uninterrupted
+def test_rerun_finished_is_noop_and_changed_config_refused(uninterrupted, cache_dir, copy_of):
+    workdir = copy_of(uninterrupted[0])
     again = training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
     assert again["step"] == 8 and again["history"] == []
+    saved = open(os.path.join(workdir, "config.json"), "rb").read()
     cfg = tiny_config(cache_dir=cache_dir)
     cfg.model.hidden = 32
-    with pytest.raises(training.ConfigMismatchError, match="model.hidden"):
+    with pytest.raises(wd.ConfigMismatchError, match="model.hidden"):
         training.train_and_evaluate(cfg, workdir)
+    # allowed change, but the checkpoints cannot hold the new model: config.json untouched
+    cfg.allow_config_change = True
+    with pytest.raises(WorkdirError, match="config.json is unchanged"):
+        training.train_and_evaluate(cfg, workdir)
+    assert open(os.path.join(workdir, "config.json"), "rb").read() == saved
+    assert not glob.glob(os.path.join(workdir, "config.*.json"))
+    assert wd.checkpoint_steps(workdir) == [4, 8]
 
 
-def test_regularized_covariance_floors_each_block():
-    rng = np.random.default_rng(0)
-    # near-singular label covariance like the driving domain's (std 0.6 m forward, 1e-4 m lateral)
-    std = np.array([0.6, 1e-4, 7e-3, 9e-4, 6e-4, 1.2e-2])
-    x = rng.normal(size=(5000, 6)) * std
-    sigma = np.cov(x, rowvar=False)
-    same = training.regularized_covariance(sigma, 0.0)
-    guard = 1e-9 * np.trace(sigma) / 6 * np.eye(6)  # the singularity guard only
-    np.testing.assert_allclose(same, sigma + guard, rtol=1e-12, atol=0)
-    reg = training.regularized_covariance(sigma, 0.1)
-    assert np.allclose(reg, reg.T)
-    d = np.diag(reg)
-    assert np.all(d[:3] >= 0.1 * np.trace(sigma[:3, :3]) / 3)
-    assert np.all(d[3:] >= 0.1 * np.trace(sigma[3:, 3:]) / 3)
-    # within each block (one unit) the condition number is at most 1 + 3 / floor
-    for blk in (slice(0, 3), slice(3, 6)):
-        assert np.linalg.cond(reg[blk, blk]) <= 1 + 3 / 0.1
-        assert np.linalg.cond(sigma[blk, blk]) > 300
+def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir, copy_of):
+    workdir = copy_of(uninterrupted[0])
+    best_before = wd.best_step(workdir)
+    cfg = tiny_config(cache_dir=cache_dir)
+    cfg.num_epochs = 6
+    cfg.optim.lr = 1e3
+    cfg.allow_config_change = True
+    with pytest.raises(DivergenceError, match=r"step \d+ \(epoch \d/6\).*(loss|validation)"):
+        training.train_and_evaluate(cfg, workdir)
+    assert wd.checkpoint_steps(workdir) == [4, 8]  # nothing written after the divergence
+    assert wd.best_step(workdir) == best_before
+    for step in wd.checkpoint_steps(workdir):
+        model, _ = wd.load_model(workdir, which=str(step))
+        assert all(np.isfinite(x).all() for x in _model_leaves(model))
+
+
+def test_divergent_fresh_run_exits_with_no_checkpoint(tmp_path, cache_dir):
+    cfg = tiny_config(cache_dir=cache_dir)
+    cfg.optim.lr = 1e6
+    with pytest.raises(DivergenceError, match="step"):
+        training.train_and_evaluate(cfg, str(tmp_path / "w"))
+    assert wd.checkpoint_steps(str(tmp_path / "w")) == []
+
+
+@pytest.mark.parametrize("damage", ["data", "metadata", "metrics", "no_default"])
+def test_damaged_newest_checkpoint_falls_back(uninterrupted, cache_dir, copy_of, damage):
+    workdir, ref = uninterrupted
+    workdir = copy_of(workdir)
+    newest = os.path.join(workdir, "checkpoints", "8")
+    if damage == "data":
+        for p in glob.glob(os.path.join(newest, "default", "**", "d", "*"), recursive=True):
+            _garbage(p)
+    elif damage == "metadata":
+        _garbage(os.path.join(newest, "default", "_METADATA"))
+        _garbage(os.path.join(newest, "_CHECKPOINT_METADATA"))
+    elif damage == "metrics":
+        _garbage(os.path.join(newest, "metrics", "metrics"))
+    else:
+        shutil.rmtree(os.path.join(newest, "default"))
+    # evaluation-side loading: best/latest fall back, an explicit intact step works
+    _, info = wd.load_model(workdir, which="latest")
+    assert info["step"] == 4
+    assert wd.load_model(workdir, which="4")[1]["step"] == 4
+    with pytest.raises(WorkdirError, match="step 8"):
+        wd.load_model(workdir, which="8")
+    if damage != "data":
+        return  # the training-side fallback is the same code for every kind of damage
+    # training resumes from step 4, recomputes epoch 2 bitwise, keeps the damaged one aside
+    out = training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
+    assert out["step"] == 8 and [h["epoch"] for h in out["history"]] == [1]
+    for a, b in zip(_leaves(ref["params"]), _leaves(out["params"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert os.listdir(os.path.join(workdir, wd.DAMAGED_DIR)) == ["8"]
+    assert wd.checkpoint_steps(workdir) == [4, 8]
+
+
+def test_second_run_on_a_held_workdir_is_refused(uninterrupted, cache_dir, copy_of):
+    workdir = copy_of(uninterrupted[0])
+    with wd.WorkdirLock(workdir):
+        with pytest.raises(WorkdirError, match=rf"in use by another run \(pid {os.getpid()}"):
+            training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
+    # a lock file left by a killed run (no process holds it) is taken over
+    with open(os.path.join(workdir, wd.LOCK_FILE), "w") as f:
+        f.write("pid 999999 on elsewhere since 2026-01-01: killed run")
+    out = training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
+    assert out["step"] == 8
+    assert not os.path.exists(os.path.join(workdir, wd.LOCK_FILE))
+
+
+def test_failures_before_training_leave_the_workdir_as_found(tmp_path, monkeypatch):
+    monkeypatch.delenv("KITTI_RAW_ROOT", raising=False)
+    fresh = str(tmp_path / "fresh")
+    with pytest.raises(DataRootError, match="KITTI_RAW_ROOT"):
+        training.train_and_evaluate(kitti.get_config("accurate"), fresh)
+    assert not os.path.exists(fresh)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    cfg = kitti.get_config("accurate")
+    cfg.data.root = str(tmp_path / "nowhere")
+    with pytest.raises(DataRootError, match="nowhere"):
+        training.train_and_evaluate(cfg, str(empty))
+    assert os.listdir(empty) == []
+    for field, value in [("optim.lr", -1.0), ("mode", "imu"), ("data.chunk", 7),
+                         ("optim.schedule", "step")]:
+        cfg = tiny_config()
+        node, _, leaf = field.rpartition(".")
+        (cfg[node] if node else cfg)[leaf] = value
+        with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+            training.train_and_evaluate(cfg, fresh)
+        assert not os.path.exists(fresh)
+
+
+def test_damaged_text_files_are_named(uninterrupted, cache_dir, copy_of):
+    workdir = copy_of(uninterrupted[0])
+    cfg_path = os.path.join(workdir, "config.json")
+    text = open(cfg_path).read()
+    with open(cfg_path, "w") as f:
+        f.write(text[: len(text) // 2])  # truncated
+    with pytest.raises(WorkdirError, match=r"config\.json, line \d+"):
+        training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
+    with pytest.raises(WorkdirError, match=r"config\.json, line \d+"):
+        wd.load_model(workdir)
+    os.remove(cfg_path)  # missing beside checkpoints: said, not silently recreated
+    with pytest.raises(WorkdirError, match="missing but .* holds checkpoints"):
+        training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
+    assert not os.path.exists(cfg_path)
+    with open(cfg_path, "w") as f:
+        f.write(text)
+    m_path = os.path.join(workdir, "metrics.jsonl")
+    lines = open(m_path).read().splitlines()
+    lines[1] = lines[1][:5]  # damage in the middle is not a torn write: refuse
+    with open(m_path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    with pytest.raises(WorkdirError, match=r"metrics\.jsonl, line 2"):
+        wd.read_metrics(m_path)
+
+
+def test_disk_full_is_one_clear_error(uninterrupted, cache_dir, copy_of, monkeypatch):
+    import errno
+
+    workdir = copy_of(uninterrupted[0])
+
+    def full(*args, **kwargs):
+        try:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        except OSError as e:  # orbax wraps the OS error the same way
+            raise ValueError("RESOURCE_EXHAUSTED: Error writing ...") from e
+
+    monkeypatch.setattr(wd.MetricWriter, "write", full)
+    cfg = tiny_config(cache_dir=cache_dir)
+    cfg.num_epochs = 3
+    with pytest.raises(WorkdirError, match=f"no space left on device while writing to .*{workdir}"):
+        training.train_and_evaluate(cfg, workdir)
