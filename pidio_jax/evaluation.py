@@ -114,8 +114,8 @@ def evaluate_predictor(
         if len(w) == 0:
             continue
         # make_windows keeps a sequence's windows in time order (starts every d.window samples)
-        rel_pred = np.asarray(predict(w), np.float64)  # (W, S, 4, 4)
-        rel_gt = np.asarray(w.label_se3, np.float64)
+        rel_pred = _on_se3(predict(w))  # (W, S, 4, 4)
+        rel_gt = _on_se3(w.label_se3)
         pred = np.asarray(metrics.chain_relative_poses(rel_pred.reshape(-1, 4, 4)), np.float64)
         gt = np.asarray(metrics.chain_relative_poses(rel_gt.reshape(-1, 4, 4)), np.float64)
         safe = seq.name.replace("/", "_")
@@ -169,6 +169,18 @@ def results_markdown(results: dict) -> str:
 
 
 # --------------------------------------------------------------------------------- metrics
+
+
+def _on_se3(rel) -> np.ndarray:
+    """(..., 4, 4) poses in float64 with rotations projected onto SO(3) (SVD).
+
+    Float32 rotations are orthonormal only to ~1e-7; chained over a drive of thousands of steps
+    the product drifts off SO(3), and the devkit's ``arccos((tr E - 1) / 2)`` turns that drift
+    into a rotation error floor of ~6e-4 deg/m even for a perfect predictor."""
+    rel = np.array(rel, np.float64)
+    u, _, vt = np.linalg.svd(rel[..., :3, :3])
+    rel[..., :3, :3] = u @ vt
+    return rel
 
 
 def _nanmean(values) -> float:

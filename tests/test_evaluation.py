@@ -1,9 +1,14 @@
-"""experiments.evaluate / pidio_jax.evaluation writes every promised file."""
+"""experiments.evaluate / pidio_jax.evaluation: the files it writes, and metric values checked
+against predictors with known errors on sequences long enough for every KITTI segment."""
 
 import json
 import os
 
-from pidio_jax import evaluation, training
+import numpy as np
+import pytest
+
+from experiments.configs import synthetic_driving, synthetic_handheld
+from pidio_jax import evaluation, evaluation_io, metrics, training
 from tests.test_training import tiny_config
 
 
@@ -25,7 +30,86 @@ def test_evaluate_writes_all_files(tmp_path):
     loaded = json.load(open(os.path.join(workdir, "results.json")))
     assert set(loaded) >= {"sequences", "average"}
     assert set(loaded["average"]) == {"t_rel", "r_rel"}
+    meta = json.load(open(os.path.join(workdir, evaluation.META_FILE)))
+    assert meta["domain"] == "synthetic_driving" and meta["checkpoint"] == "best"
     md = open(os.path.join(workdir, "results.md")).read()
     assert "average" in md and "drive_07" in md
     for f in results["files"]:
         assert os.path.exists(f), f
+    # the written prediction is the model's: recompute drive_07's from the checkpoint
+    from pidio_jax import data, lie, workdir
+
+    workdir_path = str(tmp_path / "run")
+    model, _ = workdir.load_model(workdir_path)
+    seq = next(s for s in data.load_splits(cfg.data)["test"] if s.name == "drive_07")
+    w = data.make_windows([seq], window=200, chunk=10, stride=200, cache_dir=None)
+    rel = np.asarray(lie.se3_exp(model(w.inputs("raw"), deterministic=True)), np.float64)
+    mine = metrics.chain_relative_poses(rel.reshape(-1, 4, 4))
+    written = evaluation_io.read_kitti_poses(
+        os.path.join(workdir_path, "trajectories", "drive_07_pred.txt"))
+    gt = evaluation_io.read_kitti_poses(
+        os.path.join(workdir_path, "trajectories", "drive_07_gt.txt"))
+    np.testing.assert_allclose(written[:, :3, 3], mine[:, :3, 3], atol=1e-4)
+    assert np.abs(written[:, :3, 3] - gt[:, :3, 3]).max() > 0.1  # not the ground truth
+
+
+def _scaled(scale):
+    """A predictor returning the true relative poses with translations scaled by ``scale``:
+    the chained trajectory is the true one scaled about its start, so every KITTI segment's
+    translation error is (scale - 1) x its straight-line displacement <= its path length."""
+
+    def predict(w):
+        rel = np.array(w.label_se3, np.float64)
+        rel[..., :3, 3] *= scale
+        return rel
+
+    return predict
+
+
+@pytest.fixture(scope="module")
+def driving_config(tmp_path_factory):
+    c = synthetic_driving.get_config("accurate")
+    c.data.size = "full"  # KITTI-length test drives: every 100-800 m segment length fits
+    c.data.cache_dir = str(tmp_path_factory.mktemp("cache"))
+    return c
+
+
+@pytest.mark.parametrize("scale", [1.0, 1.01])
+def test_driving_metrics_of_known_predictors(driving_config, tmp_path, scale):
+    out = str(tmp_path)
+    res = evaluation.evaluate_predictor(_scaled(scale), driving_config, out)
+    assert sorted(res["sequences"]) == ["drive_05", "drive_07", "drive_10"]
+    lengths = []
+    for name, values in res["sequences"].items():
+        assert np.isfinite(values["t_rel"]) and np.isfinite(values["r_rel"]), name
+        pred = evaluation_io.read_kitti_poses(os.path.join(out, "trajectories", f"{name}_pred.txt"))
+        gt = evaluation_io.read_kitti_poses(os.path.join(out, "trajectories", f"{name}_gt.txt"))
+        ref = metrics.kitti_relative_error(pred, gt)
+        lengths.append(len(ref["per_length"]))
+        # the files hold 10 significant digits; arccos near 1 makes r_rel sensitive to them
+        np.testing.assert_allclose(values["t_rel"], ref["t_rel"], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(values["r_rel"], ref["r_rel"], rtol=1e-4, atol=1e-5)
+        if scale == 1.0:
+            assert values["t_rel"] < 1e-4 and values["r_rel"] < 1e-6
+        else:  # 1 % of the displacement, which is at most (and on roads nearly) the path length
+            assert 0.6 < values["t_rel"] <= 1.0 + 1e-6 and values["r_rel"] < 1e-6
+    assert max(lengths) == 8  # a drive with all of 100, 200, ..., 800 m
+    saved = json.load(open(os.path.join(out, "results.json")))
+    np.testing.assert_allclose(saved["average"]["t_rel"], res["average"]["t_rel"], rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def handheld_config(tmp_path_factory):
+    c = synthetic_handheld.get_config("accurate")
+    c.data.size = "small"
+    c.data.cache_dir = str(tmp_path_factory.mktemp("cache"))
+    return c
+
+
+@pytest.mark.parametrize("scale", [1.0, 1.01])
+def test_handheld_metrics_of_known_predictors(handheld_config, tmp_path, scale):
+    res = evaluation.evaluate_predictor(_scaled(scale), handheld_config, str(tmp_path))
+    assert len(res["sequences"]) == 7
+    err = np.array([v["disp_err"] for v in res["sequences"].values()])
+    # each window's displacement is scaled by exactly `scale`: error (scale - 1) x 100 %
+    np.testing.assert_allclose(err, 100 * (scale - 1), atol=1e-4)
