@@ -89,6 +89,8 @@ class Proc:
     def _reap(self, deadline: float) -> tuple[int, float]:
         """(exit code, CPU seconds) of the process, waited for until ``deadline``."""
         while True:
+            if self.popen.returncode is not None:  # already reaped by Popen.poll()
+                return self.popen.returncode, float("nan")
             pid, status, usage = os.wait4(self.pid, os.WNOHANG)
             if pid:
                 self.popen.returncode = os.waitstatus_to_exitcode(status)
