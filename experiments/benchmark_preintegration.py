@@ -16,10 +16,10 @@ from __future__ import annotations
 import platform
 import time
 
-from absl import app, flags
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import app, flags
 
 import pidio_jax
 
@@ -101,11 +101,13 @@ def main(argv):
                     gyro, acc, dt = _inputs(batch, FLAGS.window)
                     unroll = True if FLAGS.unroll else 1
                     if fn_name == "pi_features":
-                        fn = jax.jit(lambda g, a, d, m=method, al=algorithm: pidio_jax.pi_features(
-                            g, a, d, chunk=FLAGS.chunk, method=m, algorithm=al, unroll=unroll))
+                        fn = jax.jit(lambda g, a, d, m=method, al=algorithm, u=unroll:
+                                     pidio_jax.pi_features(g, a, d, chunk=FLAGS.chunk, method=m,
+                                                           algorithm=al, unroll=u))
                     else:
-                        fn = jax.jit(lambda g, a, d, m=method, al=algorithm: pidio_jax.preintegrate(
-                            g, a, d, method=m, algorithm=al, unroll=unroll))
+                        fn = jax.jit(lambda g, a, d, m=method, al=algorithm, u=unroll:
+                                     pidio_jax.preintegrate(g, a, d, method=m, algorithm=al,
+                                                            unroll=u))
                     args = tuple(jnp.asarray(x) for x in (gyro, acc, dt))
                     compile_s, steady = _time(fn, args, FLAGS.repeats)
                     samples = batch * FLAGS.window

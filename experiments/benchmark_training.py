@@ -76,7 +76,8 @@ def bench(mode: str, batch: int, repeats: int, min_time: float, hidden: int) -> 
                else pidio_jax.pi_features(gyro, acc, dt, chunk=10, method=mode))
         return m(inp)
 
-    t_train, c_train = _time(train_step, (params, opt_state, x, jax.random.key(0)), repeats, min_time)
+    t_train, c_train = _time(train_step, (params, opt_state, x, jax.random.key(0)), repeats,
+                             min_time)
     t_inf, c_inf = _time(infer, (params, gyro, acc, dt), repeats, min_time)
     return {"train_wps": batch / t_train, "infer_wps": batch / t_inf, "train_ms": t_train * 1e3,
             "infer_ms": t_inf * 1e3, "compile_train_s": c_train, "compile_infer_s": c_inf}

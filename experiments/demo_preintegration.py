@@ -3,8 +3,8 @@
     python -m experiments.demo_preintegration
 """
 
-from absl import app, flags
 import numpy as np
+from absl import app, flags
 
 import pidio_jax
 

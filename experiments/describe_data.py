@@ -1,7 +1,10 @@
 """Print the statistics of the synthetic motion domains and plot their dynamic-acceleration CDF.
 
 Usage:
-  python -m experiments.describe_data --domain=both --out=/tmp/dyn_acc_cdf.png [--size=full]
+  python -m experiments.describe_data --domain=both --out=runs/dyn_acc_cdf.png [--size=full]
+
+Domains: synthetic_driving, synthetic_handheld, or both. The generated domains are cached in
+``--cache_dir`` (default: the data configs' cache, ``$PIDIO_CACHE`` or ``~/.cache/pidio_jax``).
 
 "Dynamic acceleration" is the norm of the world-frame acceleration excluding gravity,
 || dv/dt || from the ground truth (see pidio_jax.data.dynamic_acceleration), as in the paper's
@@ -12,32 +15,42 @@ from __future__ import annotations
 
 import time
 
-from absl import app, flags
 import numpy as np
+from absl import flags
 
-flags.DEFINE_enum("domain", "both", ["driving", "handheld", "both"], "Domain(s) to describe.")
+from experiments import cli
+
+SYNTHETIC = ("synthetic_driving", "synthetic_handheld")
+flags.DEFINE_enum("domain", "both", [*SYNTHETIC, "both"], "Domain(s) to describe.")
 flags.DEFINE_string("out", "", "PNG path for the CDF plot (empty: no plot).")
 flags.DEFINE_string("size", "full", "Size: full | medium | small | a float scale.")
 flags.DEFINE_integer("seed", 0, "Generation seed.")
-flags.DEFINE_string("cache_dir", "", "Optional cache folder for the generated domains.")
+flags.DEFINE_string("cache_dir", None, "Cache folder for the generated domains ('' : none).")
 FLAGS = flags.FLAGS
+STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("speed", "m/s"))
 
 
 def main(argv):
     del argv
     from pidio_jax import data
 
-    domains = ["driving", "handheld"] if FLAGS.domain == "both" else [FLAGS.domain]
+    domains = SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain]
     curves = {}
     for dom in domains:
         t0 = time.perf_counter()
-        seqs = data.generate_domain(dom, size=FLAGS.size, seed=FLAGS.seed, cache_dir=FLAGS.cache_dir or None)
+        cache = FLAGS.cache_dir
+        if cache is None:
+            cache = data.get_data_config(dom).cache_dir
+        seqs = data.generate_domain(dom.split("_", 1)[1], size=FLAGS.size, seed=FLAGS.seed,
+                                    cache_dir=cache or None)
         gen = time.perf_counter() - t0
         st = data.domain_statistics(seqs)
-        splits = {s: sum(q.duration for q in seqs if q.meta.get("split") == s) for s in ("train", "test")}
+        splits = {s: sum(q.duration for q in seqs if q.meta.get("split") == s)
+                  for s in ("train", "test")}
         print(f"== {dom}: {st['num_sequences']} sequences, {st['duration_s']:.0f} s "
-              f"(train {splits['train']:.0f} s, test {splits['test']:.0f} s), generated in {gen:.1f} s")
-        for key, unit in (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("speed", "m/s")):
+              f"(train {splits['train']:.0f} s, test {splits['test']:.0f} s), "
+              f"generated in {gen:.1f} s")
+        for key, unit in STATS:
             if key in st:
                 q = st[key]
                 print(f"  {key:10s} [{unit:6s}] p10 {q['p10']:.3f}  p50 {q['p50']:.3f}  "
@@ -51,7 +64,7 @@ def main(argv):
 
         fig, ax = plt.subplots(figsize=(5, 3.5))
         for dom, x in curves.items():
-            ax.plot(x, np.arange(1, x.size + 1) / x.size, label=f"synthetic {dom}")
+            ax.plot(x, np.arange(1, x.size + 1) / x.size, label=dom)
         ax.axhline(0.9, color="gray", lw=0.6, ls="--")
         ax.set_xlabel("dynamic acceleration ||a - g|| [m/s$^2$]")
         ax.set_ylabel("cumulative fraction")
@@ -63,4 +76,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run(main, config_flag=None)

@@ -11,7 +11,6 @@ import scipy.linalg
 from pidio_jax import losses
 from pidio_jax.lie import se3_exp, se3_log
 
-
 # Compilation dominates the run time of these tests, so every test goes through one jitted
 # function at one batch shape (B, S) = (2, 3): two compilations in all (float32, float64).
 B, S = 2, 3

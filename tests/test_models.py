@@ -105,6 +105,9 @@ def test_raw_readout_uses_chunk_boundaries():
 def test_pi_readout_is_per_step():
     graphdef, state = nnx.split(_model("accurate"))
     x = jax.random.normal(jax.random.key(5), SHAPES["accurate"])
-    g = jax.grad(lambda x, st: jnp.sum(nnx.merge(graphdef, st).features(x)[:, 4, :8]), argnums=(0, 1))(x, state)[0]
+    def head(x, st):
+        return jnp.sum(nnx.merge(graphdef, st).features(x)[:, 4, :8])
+
+    g = jax.grad(head, argnums=(0, 1))(x, state)[0]
     g = np.abs(np.asarray(g)).sum(axis=(0, 2))
     assert np.all(g[5:] == 0) and g[4] > 0

@@ -72,7 +72,7 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     config.max_train_windows = -1
     # Same for validation windows.
     config.max_val_windows = -1
-    # Loss Σ regularisation (pidio_jax.training.regularized_covariance): each component's
+    # Loss Σ regularisation (pidio_jax.losses.regularized_covariance): each component's
     # variance is floored at this fraction of its block's (translation / rotation) mean
     # variance; 0 = the plain empirical covariance of the paper. Default 0.1: the empirical Σ
     # of driving labels has a condition number ~1e7 and its inverse makes the loss ignore the

@@ -15,7 +15,7 @@ import logging
 import os
 import tempfile
 import zipfile
-from typing import Callable, Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
