@@ -121,11 +121,12 @@ def _load_config_file(spec: str):
     return module.get_config(arg or None)
 
 
-def _unknown_fields(argv, config_flag: str):
+def _unknown_fields(argv, config_flag: str, config=None):
     """The ``--config.<path>`` arguments whose path is not a field, with suggestions."""
     spec = next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{config_flag}=")), None)
     try:
-        config = FLAGS[config_flag].value
+        if config is None:
+            config = FLAGS[config_flag].value
         if spec is not None:
             config = _load_config_file(spec)
         paths = _config_paths(config)
@@ -162,6 +163,28 @@ def _illegal_value_message(e: Exception) -> str:
     return text
 
 
+def _fail_unknown(bad) -> None:
+    parts = []
+    for name, near in bad:
+        hint = f"; did you mean {' or '.join(near)}?" if near else ""
+        parts.append(f"the config has no field {name!r}{hint}")
+    fail("; ".join(parts) + " (--help lists the config fields' syntax)")
+
+
+def define_config_dict(name: str, config, help_string: str) -> None:
+    """``config_flags.DEFINE_config_dict`` for a main: it parses ``--name.<field>`` overrides of
+    ``sys.argv`` when called, so an unknown field is reported here, as one line."""
+    from ml_collections import config_flags
+
+    try:
+        config_flags.DEFINE_config_dict(name, config, help_string)
+    except (AttributeError, KeyError):
+        bad = _unknown_fields(sys.argv, name, config)
+        if not bad:
+            raise
+        _fail_unknown(bad)
+
+
 def make_parser(config_flag: str | None = "config"):
     """An absl ``flags_parser`` reporting config and flag mistakes through :func:`fail`."""
 
@@ -183,11 +206,7 @@ def make_parser(config_flag: str | None = "config"):
             bad = _unknown_fields(argv, config_flag) if config_flag else None
             if not bad:
                 raise
-            parts = []
-            for name, near in bad:
-                hint = f"; did you mean {' or '.join(near)}?" if near else ""
-                parts.append(f"the config has no field {name!r}{hint}")
-            fail("; ".join(parts) + " (--help lists the config fields' syntax)")
+            _fail_unknown(bad)
         if config_flag:
             spec = next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{config_flag}=")),
                         "")

@@ -15,7 +15,6 @@ import time
 
 import numpy as np
 from absl import app, flags, logging
-from ml_collections import config_flags
 
 from experiments import cli
 from experiments.configs import common
@@ -30,9 +29,6 @@ flags.DEFINE_integer("seeds", 1, "Number of seeds per model.")
 flags.DEFINE_bool("quick", False, "Use the quick variant of the configs.")
 flags.DEFINE_enum("variant", "", ["", *common.VARIANTS],
                   "Config variant; --quick sets 'quick'; empty: the paper's protocol.")
-# The fields every domain's config has, so that --config.<field>=value parses as in train.
-config_flags.DEFINE_config_dict("config", common.build_config("synthetic_driving", "raw"),
-                                "Field overrides for every model: --config.<field>=value.")
 flags.mark_flags_as_required(["domain", "workdir"])
 
 MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"))
@@ -124,4 +120,7 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    # The fields every domain's config has, so that --config.<field>=value parses as in train.
+    cli.define_config_dict("config", common.build_config("synthetic_driving", "raw"),
+                           "Field overrides for every model: --config.<field>=value.")
     cli.run(main)

@@ -50,8 +50,15 @@ def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.n
         return lie.se3_exp(m(x, deterministic=True))
 
     def predict(x: np.ndarray) -> np.ndarray:
-        out = [np.asarray(fwd(state, jnp.asarray(x[s : s + batch_size])), np.float64)
-               for s in range(0, x.shape[0], batch_size)]
+        # every call has the shape of a full batch (the last one zero-padded): one compilation
+        # for all sequences, whatever their number of windows
+        n, out = x.shape[0], []
+        for s in range(0, n, batch_size):
+            xb = np.asarray(x[s : s + batch_size])
+            pad = batch_size - xb.shape[0]
+            if pad:
+                xb = np.concatenate([xb, np.zeros((pad, *xb.shape[1:]), xb.dtype)])
+            out.append(np.asarray(fwd(state, jnp.asarray(xb)), np.float64)[: batch_size - pad])
         return np.concatenate(out, 0)
 
     return predict

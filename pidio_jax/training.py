@@ -15,9 +15,10 @@ Order of a run, so that a failure before training leaves the workdir as it found
 5. only then is ``config.json`` written (atomically), and training starts.
 
 Divergence. A non-finite loss or gradient stops the run with
-:class:`pidio_jax.errors.DivergenceError` (step, epoch and what was non-finite); the step that
-produced it changes no parameter, and no checkpoint is written after it. A non-finite
-validation loss stops the run the same way, so "best" is always chosen among finite losses.
+:class:`pidio_jax.errors.DivergenceError` (step, epoch and what was non-finite), checked at
+every logging step and at the end of each epoch, before its checkpoint: no checkpoint is written
+after it. A non-finite validation loss stops the run the same way, so "best" is always chosen
+among finite losses.
 
 Reproducibility. The shuffling of epoch e is :func:`pidio_jax.data.batch_iterator` of (seed, e),
 a pure function; the dropout key of global step s is ``fold_in(key(seed), s)``. A run killed at
@@ -29,6 +30,7 @@ kill would (it is a run-control field, used by the tests).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -178,29 +180,40 @@ def make_optimizer(
     return optax.chain(*parts), sched
 
 
-def make_steps(graphdef, sigma_inv, tx):
-    """Jit-compiled ``train_step(params, other, opt_state, x, y, key)`` and ``eval_step``.
+def make_mesh(devices=None) -> jax.sharding.Mesh:
+    """A 1-D mesh with axis ``"data"`` over ``devices`` (default: all devices, all processes)."""
+    return jax.sharding.Mesh(np.asarray(devices if devices is not None else jax.devices()),
+                             ("data",))
 
-    ``train_step`` returns ``(params, opt_state, loss, grad_norm)``; when the loss or the
-    gradient norm is not finite it returns the parameters and optimizer state unchanged (the
-    loop then stops the run), so a diverging step never corrupts what is saved.
+
+def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None):
+    """Jit-compiled ``train_step`` and ``eval_step`` (data-parallel over ``mesh``'s "data").
+
+    ``train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step)`` gathers
+    batch ``b`` of the epoch's (steps, B) index array ``epoch_idx`` from the training arrays that
+    live on the device(s) (no host transfer per step), with dropout key
+    ``fold_in(base_key, step)``, and returns ``(params, opt_state, loss, grad_norm)``. The batch
+    is sharded over the mesh's devices, parameters and optimizer state are replicated; one
+    device is the same code path. The loop checks loss and gradient norm for finiteness.
     """
+    mesh = mesh if mesh is not None else make_mesh()
+    batch = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("data"))
+    repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
     def loss_fn(params, other, x, y, key, deterministic):
         model = nnx.merge(graphdef, params, other)
         xi = model(x, deterministic=deterministic, rngs=key)
         return losses.geodesic_loss(xi, y, sigma_inv)
 
-    @jax.jit
-    def train_step(params, other, opt_state, x, y, key):
+    @functools.partial(jax.jit, out_shardings=repl)
+    def train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step):
+        idx = jax.lax.dynamic_index_in_dim(epoch_idx, b, keepdims=False)
+        x = jax.lax.with_sharding_constraint(jnp.take(x_all, idx, axis=0), batch)
+        y = jax.lax.with_sharding_constraint(jnp.take(y_all, idx, axis=0), batch)
+        key = jax.random.fold_in(base_key, step)
         loss, grads = jax.value_and_grad(loss_fn)(params, other, x, y, key, False)
-        gnorm = optax.tree.norm(grads)
-        updates, new_opt = tx.update(grads, opt_state, params)
-        new_params = optax.apply_updates(params, updates)
-        ok = jnp.isfinite(loss) & jnp.isfinite(gnorm)
-        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
-        return (jax.tree.map(keep, new_params, params), jax.tree.map(keep, new_opt, opt_state),
-                loss, gnorm)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss, optax.tree.norm(grads)
 
     @jax.jit
     def eval_step(params, other, x, y):
@@ -356,14 +369,23 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     model = build_model(config)
     model.set_normalization(*(stats[k] for k in models.NORM_KEYS))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    mesh = make_mesh()
+    n_dev = mesh.devices.size
     batch_size = min(int(config.batch_size), n_train)
+    if batch_size % n_dev:
+        raise ConfigError(f"batch_size={batch_size} is not a multiple of the {n_dev} devices "
+                          "it is sharded over")
     steps_per_epoch = n_train // batch_size
     num_epochs = int(config.num_epochs)
     total_steps = steps_per_epoch * num_epochs
     tx, schedule = make_optimizer(config.optim, total_steps)
     opt_state = tx.init(params)
     base_key = jax.random.key(seed)
-    train_step, eval_step = make_steps(graphdef, sigma_inv, tx)
+    train_step, eval_step = make_steps(graphdef, sigma_inv, tx, mesh)
+    repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    idx_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "data"))
+    # the windows live on the device(s) for the whole run; steps gather their batch by index
+    x_all, y_all, x_val, y_val = jax.device_put((x_train, y_train, x_val, y_val), repl)
 
     # ---- resume (before anything is written)
     step, start_epoch = 0, 0
@@ -381,6 +403,7 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     mngr = wd.checkpoint_manager(workdir)
     if restored is not None:
         params, opt_state = restored["params"], restored["opt_state"]
+        params, opt_state = jax.device_put((params, opt_state), repl)
         step = int(restored["meta"]["step"])
         start_epoch = int(restored["meta"]["epoch"]) + 1
         base_key = jax.random.wrap_key_data(jnp.asarray(restored["meta"]["rng"]))
@@ -390,7 +413,10 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     plan.commit()
     wd.write_json(os.path.join(workdir, wd.NORM_FILE),
                   {**stats, "sigma": sigma, "mode": mode})
-    writer = wd.MetricWriter(workdir, step)
+    writer = wd.MetricWriter(workdir, step, num_devices=n_dev,
+                             num_processes=jax.process_count())
+    params, other, opt_state, base_key = jax.device_put((params, other, opt_state, base_key),
+                                                        repl)
 
     stop_after = int(config.stop_after_steps)
     log_every = int(config.log_every_steps)
@@ -402,14 +428,16 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     try:
         for epoch in range(start_epoch, num_epochs):
             ep_t0, ep_losses, pending = time.time(), [], []
-            for b, batch_idx in enumerate(_batches(n_train, batch_size, seed, epoch)):
+            epoch_idx = jax.device_put(
+                np.stack(list(_batches(n_train, batch_size, seed, epoch))).astype(np.int32),
+                idx_sharding)
+            for b in range(steps_per_epoch):
                 if stop_after > 0 and step >= stop_after:
                     stopped = True
                     break
-                key = jax.random.fold_in(base_key, step)
                 params, opt_state, loss, gnorm = train_step(
-                    params, other, opt_state, x_train[batch_idx], y_train[batch_idx], key
-                )
+                    params, other, opt_state, x_all, y_all, epoch_idx, np.int32(b), base_key,
+                    np.uint32(step))
                 step += 1
                 run_steps += 1
                 win_steps += 1

@@ -181,10 +181,10 @@ def base(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def runs(base):
+def runs(base, data_cache, jax_cache):
     env = {k: v for k, v in os.environ.items() if k not in ("KITTI_RAW_ROOT", "OXIOD_ROOT")}
-    env.update(PIDIO_CACHE=str(base / "data_cache"),
-               JAX_COMPILATION_CACHE_DIR=str(base / "jax_cache"),
+    env.update(PIDIO_CACHE=data_cache,
+               JAX_COMPILATION_CACHE_DIR=jax_cache,
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
     r = Runs(base, env)
     yield r

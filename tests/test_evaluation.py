@@ -12,9 +12,9 @@ from pidio_jax import evaluation, evaluation_io, metrics, training
 from tests.test_training import tiny_config
 
 
-def test_evaluate_writes_all_files(tmp_path):
+def test_evaluate_writes_all_files(tmp_path, data_cache):
     workdir = str(tmp_path / "run")
-    cfg = tiny_config("raw", cache_dir=str(tmp_path / "cache"))
+    cfg = tiny_config("raw", cache_dir=data_cache)
     cfg.num_epochs = 1
     training.train_and_evaluate(cfg, workdir)
     results = evaluation.evaluate(workdir)
@@ -67,10 +67,10 @@ def _scaled(scale):
 
 
 @pytest.fixture(scope="module")
-def driving_config(tmp_path_factory):
+def driving_config(data_cache):
     c = synthetic_driving.get_config("accurate")
     c.data.size = "full"  # KITTI-length test drives: every 100-800 m segment length fits
-    c.data.cache_dir = str(tmp_path_factory.mktemp("cache"))
+    c.data.cache_dir = data_cache
     return c
 
 
@@ -99,10 +99,10 @@ def test_driving_metrics_of_known_predictors(driving_config, tmp_path, scale):
 
 
 @pytest.fixture(scope="module")
-def handheld_config(tmp_path_factory):
+def handheld_config(data_cache):
     c = synthetic_handheld.get_config("accurate")
     c.data.size = "small"
-    c.data.cache_dir = str(tmp_path_factory.mktemp("cache"))
+    c.data.cache_dir = data_cache
     return c
 
 

@@ -33,8 +33,8 @@ def tiny_config(mode="accurate", cache_dir=""):
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory):
-    return str(tmp_path_factory.mktemp("data_cache"))
+def cache_dir(data_cache):
+    return data_cache
 
 
 @pytest.fixture(scope="module")

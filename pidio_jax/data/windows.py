@@ -31,11 +31,13 @@ def window_starts(n: int, window: int, stride: int) -> np.ndarray:
 
 
 def _pi_source_digest() -> str:
+    """Hash of the code that computes cached features and labels (preintegration and lie), so
+    that a change to either rebuilds the windows cache."""
     try:
         from pidio_jax import preintegration
 
-        with open(preintegration.__file__, "rb") as f:
-            return _cache.config_hash(f.read().hex())
+        text = b"".join(open(m.__file__, "rb").read() for m in (preintegration, lie))
+        return _cache.config_hash(text.hex())
     except (ImportError, OSError):
         return "none"
 
