@@ -18,7 +18,7 @@ from absl import app, flags, logging
 
 from experiments import cli
 from experiments.configs import common
-from pidio_jax import evaluation, training
+from pidio_jax import evaluation, evaluation_io, training
 from pidio_jax import workdir as wd
 
 FLAGS = flags.FLAGS
@@ -54,17 +54,14 @@ def paper_table(runs: dict, title: str) -> str:
     first = next(iter(runs.values()))[0]
     keys = list(first["average"])
     labels = [evaluation.METRIC_LABELS.get(k, k) for k in keys]
-    head1 = "| test seq. | " + " | ".join(
-        f"{name} {lab}" for mode, name in MODELS if mode in runs for lab in labels) + " |"
-    lines = [f"# {title}", "", head1,
-             "|---|" + "---|" * (len(keys) * len(runs))]
-    for seq in first["sequences"]:
-        cells = [_fmt([r["sequences"][seq][k] for r in runs[m]])
-                 for m, _ in MODELS if m in runs for k in keys]
-        lines.append(f"| {seq} | " + " | ".join(cells) + " |")
-    cells = [_fmt([r["average"][k] for r in runs[m]]) for m, _ in MODELS if m in runs for k in keys]
-    lines.append("| **avg.** | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    modes = [m for m, _ in MODELS if m in runs]
+    header = ["test seq."] + [f"{name} {lab}" for m, name in MODELS if m in runs
+                              for lab in labels]
+    rows = [[seq] + [_fmt([r["sequences"][seq][k] for r in runs[m]]) for m in modes
+                     for k in keys] for seq in first["sequences"]]
+    rows.append(["**avg.**"] + [_fmt([r["average"][k] for r in runs[m]]) for m in modes
+                                for k in keys])
+    return evaluation_io.markdown_table(header, rows, title=title)
 
 
 def _machine() -> str:

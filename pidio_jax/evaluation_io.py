@@ -27,6 +27,7 @@ __all__ = [
     "read_kitti_poses",
     "write_results",
     "format_results_markdown",
+    "markdown_table",
     "plot_trajectory",
     "plot_segment_errors",
 ]
@@ -146,6 +147,15 @@ def _fmt(value) -> str:
     return f"{value:.4g}"
 
 
+def markdown_table(header: list[str], rows: list[list[str]], *, title: str = "") -> str:
+    """A markdown table (first column left-aligned, the others right-aligned), with an optional
+    ``# title`` line above; the one table writer of the project."""
+    lines = [f"# {title}", ""] if title else []
+    lines += ["| " + " | ".join(header) + " |", "|---|" + "---:|" * (len(header) - 1)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
 def format_results_markdown(
     results: Mapping, *, title: str = "", labels: Mapping[str, str] | None = None
 ) -> str:
@@ -161,15 +171,9 @@ def format_results_markdown(
     labels = labels or {}
     names = _metric_names(sequences)
     names += [m for m in average if m not in names]
-    lines = [f"# {title}", ""] if title else []
-    lines += [
-        "| sequence | " + " | ".join(labels.get(m, m) for m in names) + " |",
-        "|---|" + "---:|" * len(names),
-    ]
-    for seq, metrics in sequences.items():
-        lines.append(f"| {seq} | " + " | ".join(_fmt(metrics.get(m)) for m in names) + " |")
-    lines.append("| **average** | " + " | ".join(_fmt(average.get(m)) for m in names) + " |")
-    return "\n".join(lines) + "\n"
+    rows = [[seq] + [_fmt(metrics.get(m)) for m in names] for seq, metrics in sequences.items()]
+    rows.append(["**average**"] + [_fmt(average.get(m)) for m in names])
+    return markdown_table(["sequence"] + [labels.get(m, m) for m in names], rows, title=title)
 
 
 def write_results(
