@@ -1,11 +1,20 @@
 """Train-step and inference throughput of IO-Net (raw) vs PI-Net (PI features).
 
     python -m experiments.benchmark_training [--batch_sizes=1,32,256] [--repeats=5] [--hidden=128]
+        [--torch] [--impl=fused|nnx]
 
 Steady state after compilation: each measurement is the median over ``repeats`` timed runs of
 ``iters`` calls (``block_until_ready``); compile time (first call) is reported apart. Inference
 for PI inputs includes the preintegration: the timed function maps raw gyro/acc (B, 200, 3)
 through ``pidio_jax.pi_features`` (accurate) and the model. Prints a table with raw/PI ratios.
+
+``--torch`` adds a side-by-side table of train steps against the same architecture in PyTorch
+(:class:`TorchIONet`: ``torch.nn.LSTM(bidirectional=True)``, learned h0/c0, dropout 0.25, FC
+128 -> ReLU -> 6, the same read-outs, Adam lr 1e-3, ``torch.set_num_threads(2)``). Both sides
+use the MSE of the 6-vectors as the loss there (the geodesic loss is not written in torch), and
+are timed interleaved in the same process (warm-up 5 steps, then alternating repeats, median).
+``--impl=nnx`` times the flax-cell reference path (:meth:`IONet.features_nnx`) instead of the
+fused kernel, for comparison.
 """
 
 import time
@@ -25,6 +34,17 @@ flags.DEFINE_list("batch_sizes", ["1", "32", "256"], "Batch sizes.")
 flags.DEFINE_integer("repeats", 5, "Timed repeats (median reported).")
 flags.DEFINE_float("min_time", 0.3, "Minimum seconds per repeat (sets the iterations).")
 flags.DEFINE_integer("hidden", 128, "LSTM hidden size.")
+flags.DEFINE_bool("torch", False, "Also time the PyTorch model side by side (MSE loss).")
+flags.DEFINE_bool("geodesic", True, "Print the pidio_jax table (geodesic loss, inference).")
+flags.DEFINE_enum("impl", "fused", ["fused", "nnx"], "LSTM path of pidio_jax.")
+flags.DEFINE_integer("torch_threads", 2, "torch.set_num_threads.")
+
+
+def _forward(m, x, **kw):
+    """The model's output through the LSTM path chosen by ``--impl``."""
+    if FLAGS.impl == "nnx":
+        return m.head(m.features_nnx(x), **kw)
+    return m(x, **kw)
 
 
 def _time(fn, args, repeats, min_time):
@@ -63,7 +83,8 @@ def bench(mode: str, batch: int, repeats: int, min_time: float, hidden: int) -> 
     def train_step(params, opt_state, x, key):
         def loss_fn(p):
             m = nnx.merge(graphdef, p, other)
-            return losses.geodesic_loss(m(x, deterministic=False, rngs=key), target, sigma_inv)
+            out = _forward(m, x, deterministic=False, rngs=key)
+            return losses.geodesic_loss(out, target, sigma_inv)
 
         loss, g = jax.value_and_grad(loss_fn)(params)
         up, opt_state = tx.update(g, opt_state, params)
@@ -74,7 +95,7 @@ def bench(mode: str, batch: int, repeats: int, min_time: float, hidden: int) -> 
         m = nnx.merge(graphdef, params, other)
         inp = (jnp.concatenate([gyro, acc], -1) if mode == "raw"
                else pidio_jax.pi_features(gyro, acc, dt, chunk=10, method=mode))
-        return m(inp)
+        return _forward(m, inp)
 
     t_train, c_train = _time(train_step, (params, opt_state, x, jax.random.key(0)), repeats,
                              min_time)
@@ -83,8 +104,178 @@ def bench(mode: str, batch: int, repeats: int, min_time: float, hidden: int) -> 
             "infer_ms": t_inf * 1e3, "compile_train_s": c_train, "compile_infer_s": c_inf}
 
 
+def _inputs(mode: str, batch: int, seed: int = 0):
+    """(x, y): model inputs (B, 200, 6) raw or (B, 20, 9) accurate PI features, targets
+    (B, 20, 6), as numpy float32."""
+    rng = np.random.default_rng(seed)
+    gyro = rng.normal(0, 0.3, (batch, 200, 3)).astype(np.float32)
+    acc = (rng.normal(0, 1.0, (batch, 200, 3)) + [0, 0, 9.81]).astype(np.float32)
+    if mode == "raw":
+        x = np.concatenate([gyro, acc], -1)
+    else:
+        dt = np.full((batch, 200), 0.01, np.float32)
+        x = np.asarray(pidio_jax.pi_features(gyro, acc, dt, chunk=10, method=mode))
+    y = rng.normal(0, 0.1, (batch, 20, 6)).astype(np.float32)
+    return x, y
+
+
+def jax_mse_step(mode: str, batch: int, hidden: int):
+    """A zero-argument callable doing one Adam train step (MSE loss) of :class:`IONet`."""
+    model = models.IONet(mode, hidden=hidden, rngs=nnx.Rngs(0))
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    tx = optax.adam(1e-3)
+    x, y = (jnp.asarray(a) for a in _inputs(mode, batch))
+
+    @jax.jit
+    def step(params, opt_state, key):
+        def loss_fn(p):
+            out = _forward(nnx.merge(graphdef, p, other), x, deterministic=False, rngs=key)
+            return jnp.mean((out - y) ** 2)
+
+        loss, g = jax.value_and_grad(loss_fn)(params)
+        up, opt_state = tx.update(g, opt_state, params)
+        return optax.apply_updates(params, up), opt_state, loss
+
+    state = [params, tx.init(params), 0]
+
+    def run():
+        state[2] += 1
+        state[0], state[1], loss = step(state[0], state[1], jax.random.key(state[2]))
+        return loss
+
+    return run
+
+
+def torch_mse_step(mode: str, batch: int, hidden: int):
+    """A zero-argument callable doing one Adam train step (MSE loss) of :class:`TorchIONet`."""
+    import torch
+
+    torch.manual_seed(0)
+    model = TorchIONet(mode, hidden=hidden)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x, y = (torch.from_numpy(a) for a in _inputs(mode, batch))
+
+    def run():
+        opt.zero_grad(set_to_none=True)
+        loss = torch.nn.functional.mse_loss(model(x), y)
+        loss.backward()
+        opt.step()
+        return loss
+
+    return run
+
+
+def _torch_module():
+    import torch
+
+    class _TorchIONet(torch.nn.Module):
+        """IO-Net / PI-Net in PyTorch, the architecture of :class:`pidio_jax.models.IONet`.
+
+        Input (B, 200, 6) raw or (B, 20, 9) PI; output (B, 20, 6). Raw read-out: forward
+        state after sample 10i+9, backward state after sample 10i (the module docstring of
+        :mod:`pidio_jax.models`); PI read-out: both at step i.
+        """
+
+        def __init__(self, mode, hidden=128, chunk=10, dropout=0.25, fc=128):
+            super().__init__()
+            nin = models.in_features(mode)
+            self.raw, self.chunk, self.hidden = mode == "raw", chunk, hidden
+            self.register_buffer("mean", torch.zeros(nin))
+            self.register_buffer("std", torch.ones(nin))
+            self.lstm = torch.nn.LSTM(nin, hidden, batch_first=True, bidirectional=True)
+            self.h0 = torch.nn.Parameter(0.1 * torch.randn(2, 1, hidden))
+            self.c0 = torch.nn.Parameter(0.1 * torch.randn(2, 1, hidden))
+            self.drop = torch.nn.Dropout(dropout)
+            self.fc = torch.nn.Linear(2 * hidden, fc)
+            self.out = torch.nn.Linear(fc, 6)
+
+        def forward(self, x):
+            b, hid = x.shape[0], self.hidden
+            x = (x - self.mean) / self.std
+            h0 = self.h0.expand(2, b, hid).contiguous()
+            c0 = self.c0.expand(2, b, hid).contiguous()
+            out, _ = self.lstm(x, (h0, c0))
+            f, bw = out[..., :hid], out[..., hid:]
+            if self.raw:
+                f, bw = f[:, self.chunk - 1 :: self.chunk], bw[:, :: self.chunk]
+            h = self.drop(torch.cat([f, bw], -1))
+            return self.out(torch.relu(self.fc(h)))
+
+    return _TorchIONet
+
+
+def TorchIONet(mode: str, hidden: int = 128):  # noqa: N802 (a class factory)
+    """The PyTorch model (torch is imported lazily, only with ``--torch``)."""
+    return _torch_module()(mode, hidden=hidden)
+
+
+def side_by_side(mode: str, batch: int, repeats: int, min_time: float, hidden: int) -> dict:
+    """Train throughput (windows/s) of pidio_jax and torch: medians of alternating repeats."""
+    fns = {"jax": jax_mse_step(mode, batch, hidden), "torch": torch_mse_step(mode, batch, hidden)}
+    sync = {"jax": jax.block_until_ready, "torch": lambda v: v.item()}
+    iters, compile_s = {}, 0.0
+    for name, fn in fns.items():
+        t0 = time.perf_counter()
+        sync[name](fn())
+        if name == "jax":
+            compile_s = time.perf_counter() - t0
+        for _ in range(5):  # warm-up
+            sync[name](fn())
+        t0 = time.perf_counter()
+        sync[name](fn())
+        iters[name] = max(1, int(min_time / max(time.perf_counter() - t0, 1e-6)))
+    times = {"jax": [], "torch": []}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(iters[name]):
+                out = fn()
+            sync[name](out)
+            times[name].append((time.perf_counter() - t0) / iters[name])
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    return {"jax_wps": batch / med["jax"], "torch_wps": batch / med["torch"],
+            "compile_s": compile_s}
+
+
+def print_side_by_side(batch_sizes, repeats, min_time, hidden) -> None:
+    import torch
+
+    torch.set_num_threads(FLAGS.torch_threads)
+    print(f"\nside by side, train step (MSE loss, Adam), torch {torch.__version__} with "
+          f"{torch.get_num_threads()} threads, pidio_jax impl={FLAGS.impl}")
+    hdr = (f"{'batch':>5} | {'mode':>8} | {'pidio_jax win/s':>15} | {'torch win/s':>11} | "
+           f"{'jax/torch':>9} | {'jax compile s':>13}")
+    print(hdr)
+    print("-" * len(hdr))
+    pi_raw = []
+    for b in batch_sizes:
+        res = {}
+        for mode in ("raw", "accurate"):
+            r = res[mode] = side_by_side(mode, b, repeats, min_time, hidden)
+            print(f"{b:>5} | {mode:>8} | {r['jax_wps']:>15.1f} | {r['torch_wps']:>11.1f} | "
+                  f"{r['jax_wps'] / r['torch_wps']:>9.2f} | {r['compile_s']:>13.2f}")
+        pi_raw.append((b, res["accurate"]["jax_wps"] / res["raw"]["jax_wps"],
+                       res["accurate"]["torch_wps"] / res["raw"]["torch_wps"]))
+    print("\nPI/raw train speed-up (throughput ratio):")
+    for b, rj, rt in pi_raw:
+        print(f"  batch {b:>3}: pidio_jax x{rj:.1f}, torch x{rt:.1f}")
+
+
 def main(argv):
     del argv
+    batch_sizes = [int(b) for b in FLAGS.batch_sizes]
+    if FLAGS.geodesic:
+        print_geodesic(batch_sizes)
+    if FLAGS.torch:
+        try:
+            import torch  # noqa: F401
+        except ImportError:
+            print("\ntorch is not importable: pip install torch==2.13.0 (the bench extra)")
+            return
+        print_side_by_side(batch_sizes, FLAGS.repeats, FLAGS.min_time, FLAGS.hidden)
+
+
+def print_geodesic(batch_sizes) -> None:
     print(f"device: {jax.devices()[0].device_kind}, hidden {FLAGS.hidden}, "
           f"median of {FLAGS.repeats}, windows of 200 samples")
     hdr = (f"{'batch':>5} | {'mode':>8} | {'train win/s':>11} | {'train ms':>9} | "
@@ -92,7 +283,7 @@ def main(argv):
     print(hdr)
     print("-" * len(hdr))
     ratios = []
-    for b in map(int, FLAGS.batch_sizes):
+    for b in batch_sizes:
         res = {}
         for mode in ("raw", "accurate"):
             r = res[mode] = bench(mode, b, FLAGS.repeats, FLAGS.min_time, FLAGS.hidden)

@@ -34,6 +34,8 @@ References:
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -67,6 +69,147 @@ class LearnedCarry(nnx.Module):
         c = jnp.broadcast_to(self.c0[...], (batch,) + self.c0.shape)
         h = jnp.broadcast_to(self.h0[...], (batch,) + self.h0.shape)
         return c, h
+
+
+# ------------------------------------------------------------------- the fused bi-LSTM kernel
+#
+# Both directions run in one scan with their states stacked on a leading direction axis (size
+# 2): one batched (2, B, C + H) x (2, C + H, 4H) matmul per step on [x_t, h_{t-1}]. The
+# backward pass is hand-written (``jax.custom_vjp``). On CPU the train step is bound by memory
+# traffic as much as by FLOPs, so the forward pass keeps only c_t and h_t of every step (2H
+# floats) and the backward scan recomputes the gates from them (one extra matmul per step),
+# and accumulates the kernel gradient in its carry instead of storing dz of every step.
+
+
+def _cell(z: jax.Array, c: jax.Array):
+    """LSTM update from pre-activations z (..., 4H), gate order [i, f, g, o], and cell c (..., H).
+
+    Returns (c', h', (i, f, g, o)) with the activated gates, each (..., H)."""
+    n = c.shape[-1]
+    i = jax.nn.sigmoid(z[..., :n])
+    f = jax.nn.sigmoid(z[..., n : 2 * n])
+    g = jnp.tanh(z[..., 2 * n : 3 * n])
+    o = jax.nn.sigmoid(z[..., 3 * n :])
+    c = f * c + i * g
+    h = o * jnp.tanh(c)
+    return c, h, (i, f, g, o)
+
+
+def _barrier(x):
+    """``lax.optimization_barrier``: keeps XLA from fusing (and so recomputing) the elementwise
+    chains of consecutive unrolled steps into each other."""
+    return jax.lax.optimization_barrier(x)
+
+
+def _preact(x_t, h, w, b):
+    """z = [x_t, h] W + b: (2, B, C), (2, B, H), (2, C + H, 4H), (2, 4H) -> (2, B, 4H)."""
+    u = jnp.concatenate([x_t, h], axis=-1)
+    return jnp.einsum("dbk,dkg->dbg", u, w) + b[:, None, :], u
+
+
+def _scan_forward(xs, w, b, c0, h0, unroll: int):
+    """The recurrence over all T steps (shapes in :func:`_recurrence`). Returns the cell and
+    hidden states (T, 2, B, H) of every step."""
+
+    def step(carry, x_t):
+        c, h = carry
+        c, h, _ = _cell(_preact(x_t, h, w, b)[0], c)
+        return (c, h), (c, h)
+
+    _, (cells, hids) = jax.lax.scan(step, (c0, h0), xs, unroll=unroll)
+    return cells, hids
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6))
+def _recurrence(xs, w, b, c0, h0, every, unroll):
+    """Bidirectional LSTM recurrence read out after every ``every``-th step.
+
+    Args:
+      xs: (T, 2, B, C) inputs of both directions, each in its own time order (direction 1
+        runs over the reversed sequence).
+      w: (2, C + H, 4H) input and recurrent kernels stacked ([x_t, h_{t-1}] W), b: (2, 4H).
+      c0, h0: (2, B, H) initial cell and hidden states.
+      every: read-out period; unroll: ``lax.scan`` unroll factor.
+
+    Returns:
+      hs: (T // every, 2, B, H), the hidden state after steps every - 1, 2 every - 1, ...
+    """
+    hids = _scan_forward(xs, w, b, c0, h0, unroll)[1]
+    return hids[every - 1 :: every]
+
+
+def _recurrence_fwd(xs, w, b, c0, h0, every, unroll):
+    cells, hids = _scan_forward(xs, w, b, c0, h0, unroll)
+    return hids[every - 1 :: every], (xs, w, b, c0, h0, cells, hids)
+
+
+def _recurrence_bwd(every, unroll, res, dhs):
+    xs, w, b, c0, h0, cells, hids = res
+    t = xs.shape[0]
+    nin = xs.shape[-1]
+    c_prev = jnp.concatenate([c0[None], cells[:-1]])
+    h_prev = jnp.concatenate([h0[None], hids[:-1]])
+    idx = jnp.arange(t)
+
+    def step(carry, inp):
+        dh, dc, dw, db = carry
+        x_t, cp, hp, s = inp
+        out = jax.lax.dynamic_index_in_dim(dhs, s // every, keepdims=False)
+        dh = dh + jnp.where(s % every == every - 1, out, 0.0)
+        z, u = _preact(x_t, hp, w, b)
+        c, _, (i, f, g, o) = _cell(z, cp)
+        tc = jnp.tanh(c)
+        dc = dc + dh * o * (1.0 - tc * tc)
+        dz = jnp.concatenate(
+            [
+                dc * g * i * (1.0 - i),
+                dc * cp * f * (1.0 - f),
+                dc * i * (1.0 - g * g),
+                dh * tc * o * (1.0 - o),
+            ],
+            axis=-1,
+        )
+        dc = dc * f
+        dw = dw + jnp.einsum("dbk,dbg->dkg", u, dz)
+        db = db + jnp.sum(dz, axis=1)
+        du = jnp.einsum("dbg,dkg->dbk", dz, w)
+        return (du[..., nin:], dc, dw, db), du[..., :nin]
+
+    zero = jnp.zeros_like(c0)
+    init = (zero, zero, jnp.zeros_like(w), jnp.zeros_like(b))
+    (dh0, dc0, dw, db), dxs = jax.lax.scan(
+        step, init, (xs, c_prev, h_prev, idx), reverse=True, unroll=unroll
+    )
+    return dxs, dw, db, dc0, dh0
+
+
+_recurrence.defvjp(_recurrence_fwd, _recurrence_bwd)
+
+
+def bilstm_readout(x, w_i, w_h, b, c0, h0, *, every: int = 1, unroll: int = 1):
+    """Bidirectional LSTM states at the read-out points of the module docstring.
+
+    Args:
+      x: (B, T, C) normalised inputs, T a multiple of ``every``.
+      w_i: (2, C, 4H) input kernels, w_h: (2, H, 4H) recurrent kernels, b: (2, 4H) biases,
+        c0, h0: (2, H) learned initial states; index 0 forward, 1 backward, gates [i, f, g, o].
+      every: samples per output step (``chunk`` in raw mode, 1 in PI mode).
+      unroll: scan unroll factor over the T / every output steps.
+
+    Returns:
+      (fwd, bwd), each (B, T // every, H): step s reads the forward state after sample
+      ``every * s + every - 1`` and the backward state after sample ``every * s`` (having
+      consumed samples T-1 .. every * s).
+    """
+    bsz, t, nin = x.shape
+    hid = w_h.shape[1]
+    xt = jnp.stack([x, x[:, ::-1]])  # (2, B, T, C), direction 1 in reversed time
+    xs = jnp.transpose(xt, (2, 0, 1, 3))  # (T, 2, B, C)
+    w = jnp.concatenate([w_i, w_h], axis=1)
+    c = jnp.broadcast_to(c0[:, None, :], (2, bsz, hid))
+    h = jnp.broadcast_to(h0[:, None, :], (2, bsz, hid))
+    hs = _recurrence(xs, w, b, c, h, every, unroll)  # (T // every, 2, B, H)
+    return jnp.transpose(hs[:, 0], (1, 0, 2)), jnp.transpose(hs[::-1, 1], (1, 0, 2))
 
 
 class IONet(nnx.Module):
@@ -109,6 +252,7 @@ class IONet(nnx.Module):
         self.hidden = hidden
         nin = in_features(mode)
         self.seq_len = window if mode == "raw" else self.steps
+        self.unroll = unroll
 
         self.input_mean = Normalization(jnp.zeros((nin,), jnp.float32))
         self.input_std = Normalization(jnp.ones((nin,), jnp.float32))
@@ -148,14 +292,44 @@ class IONet(nnx.Module):
                 raise ValueError(f"normalisation shape {value.shape}, want {var.shape}")
             var[...] = value
 
+    def lstm_weights(self) -> dict:
+        """The bi-LSTM weights stacked per direction (index 0 forward, 1 backward).
+
+        Returns dict of ``w_i`` (2, C, 4H), ``w_h`` (2, H, 4H), ``b`` (2, 4H), ``c0``/``h0``
+        (2, H); gate order [i, f, g, o] along 4H, as ``nnx.OptimizedLSTMCell``.
+        """
+        cells = (self.lstm.forward_rnn.cell, self.lstm.backward_rnn.cell)
+        carries = (self.carry_fwd, self.carry_bwd)
+        return {
+            "w_i": jnp.stack([c.dense_i.kernel[...] for c in cells]),
+            "w_h": jnp.stack([c.dense_h.kernel[...] for c in cells]),
+            "b": jnp.stack([c.dense_h.bias[...] for c in cells]),
+            "c0": jnp.stack([k.c0[...] for k in carries]),
+            "h0": jnp.stack([k.h0[...] for k in carries]),
+        }
+
     def features(self, x: jax.Array) -> jax.Array:
-        """LSTM features per odometry step: (B, steps, 2 * hidden)."""
+        """LSTM features per odometry step: (B, steps, 2 * hidden), [forward, backward].
+
+        Computed by :func:`bilstm_readout` (fused directions, custom VJP); equal to running
+        ``self.lstm`` (the ``nnx.Bidirectional`` that holds the weights) and reading it out as
+        in the module docstring, to float32 rounding.
+        """
         expected = (self.seq_len, in_features(self.mode))
         if x.ndim != 3 or tuple(x.shape[1:]) != expected:
             raise ValueError(
                 f"mode {self.mode!r} expects input (B, {expected[0]}, {expected[1]}); "
                 f"got {tuple(x.shape)}"
             )
+        x = (x - self.input_mean[...]) / self.input_std[...]
+        every = self.chunk if self.mode == "raw" else 1
+        w = self.lstm_weights()
+        hf, hb = bilstm_readout(x, **w, every=every, unroll=self.unroll)
+        return jnp.concatenate([hf, hb], axis=-1)
+
+    def features_nnx(self, x: jax.Array) -> jax.Array:
+        """:meth:`features` computed with the flax cells (``nnx.RNN`` scans): the reference
+        implementation of the paper's read-out, slower; (B, steps, 2 * hidden)."""
         x = (x - self.input_mean[...]) / self.input_std[...]
         b = x.shape[0]
         fwd, bwd = self.lstm(x, initial_carry=(self.carry_fwd(b), self.carry_bwd(b)))
@@ -172,7 +346,17 @@ class IONet(nnx.Module):
         deterministic: bool = True,
         rngs: nnx.Rngs | jax.Array | None = None,
     ) -> jax.Array:
-        h = self.features(x)
+        return self.head(self.features(x), deterministic=deterministic, rngs=rngs)
+
+    def head(
+        self,
+        h: jax.Array,
+        *,
+        deterministic: bool = True,
+        rngs: nnx.Rngs | jax.Array | None = None,
+    ) -> jax.Array:
+        """Dropout, FC head and output de-standardisation: features (B, steps, 2 * hidden) ->
+        ξ (B, steps, 6) [rho (m), phi (rad)]."""
         h = self.dropout(h, deterministic=deterministic, rngs=rngs)
         for layer in self.fc:
             h = nnx.relu(layer(h))

@@ -111,3 +111,100 @@ def test_pi_readout_is_per_step():
     g = jax.grad(head, argnums=(0, 1))(x, state)[0]
     g = np.abs(np.asarray(g)).sum(axis=(0, 2))
     assert np.all(g[5:] == 0) and g[4] > 0
+
+
+# ------------------------------------------------- the fused bi-LSTM against independent references
+
+# Parameter paths and shapes of the checkpoint layout (the nnx.Bidirectional / nnx.RNN /
+# nnx.OptimizedLSTMCell tree of the first IONet), hidden 8, fc (8,), raw inputs (6 channels).
+OLD_LAYOUT = {
+    "carry_bwd/c0": (8,), "carry_bwd/h0": (8,), "carry_fwd/c0": (8,), "carry_fwd/h0": (8,),
+    "fc/0/bias": (8,), "fc/0/kernel": (16, 8),
+    "lstm/backward_rnn/cell/dense_h/bias": (32,),
+    "lstm/backward_rnn/cell/dense_h/kernel": (8, 32),
+    "lstm/backward_rnn/cell/dense_i/kernel": (6, 32),
+    "lstm/forward_rnn/cell/dense_h/bias": (32,),
+    "lstm/forward_rnn/cell/dense_h/kernel": (8, 32),
+    "lstm/forward_rnn/cell/dense_i/kernel": (6, 32),
+    "out/bias": (6,), "out/kernel": (8, 6),
+}
+
+
+def _np_lstm(x, w_i, w_h, b, c0, h0, reverse):
+    """Plain float64 LSTM loop (gates [i, f, g, o]); returns h after every step, (B, T, H) in
+    the original time order."""
+    sig = lambda v: 1.0 / (1.0 + np.exp(-v))  # noqa: E731
+    bsz, t, _ = x.shape
+    c = np.broadcast_to(c0, (bsz, c0.size)).copy()
+    h = np.broadcast_to(h0, (bsz, h0.size)).copy()
+    n = c0.size
+    out = np.zeros((bsz, t, n))
+    for s in reversed(range(t)) if reverse else range(t):
+        z = x[:, s] @ w_i + h @ w_h + b
+        i, f, g, o = sig(z[:, :n]), sig(z[:, n : 2 * n]), np.tanh(z[:, 2 * n : 3 * n]), sig(
+            z[:, 3 * n :])
+        c = f * c + i * g
+        h = o * np.tanh(c)
+        out[:, s] = h
+    return out
+
+
+def _np_features(m, x):
+    """IONet.features in float64 numpy, from the model's parameter tree."""
+    p = lambda v: np.asarray(v[...], np.float64)  # noqa: E731
+    x = (np.asarray(x, np.float64) - p(m.input_mean)) / p(m.input_std)
+    outs = []
+    for cell, carry, reverse in ((m.lstm.forward_rnn.cell, m.carry_fwd, False),
+                                 (m.lstm.backward_rnn.cell, m.carry_bwd, True)):
+        outs.append(_np_lstm(x, p(cell.dense_i.kernel), p(cell.dense_h.kernel),
+                             p(cell.dense_h.bias), p(carry.c0), p(carry.h0), reverse))
+    fwd, bwd = outs
+    if m.mode == "raw":
+        fwd, bwd = fwd[:, 9::10], bwd[:, ::10]
+    return np.concatenate([fwd, bwd], -1)
+
+
+@pytest.mark.parametrize("mode", ["raw", "accurate"])
+def test_fused_lstm_matches_float64_numpy_loop(mode):
+    m = _model(mode, hidden=16)
+    m.set_normalization(np.full(m.input_mean.shape, 0.3), np.full(m.input_std.shape, 1.7),
+                        np.zeros(6), np.ones(6))
+    x = 2.0 * jax.random.normal(jax.random.key(7), SHAPES[mode])
+    got = np.asarray(m.features(x))
+    ref = _np_features(m, x)
+    assert got.shape == (3, 20, 32)
+    np.testing.assert_allclose(got, ref, atol=2e-6, rtol=0)
+    # the whole model: fused features vs the flax-cell path through the same head
+    np.testing.assert_allclose(m(x), m.head(m.features_nnx(x)), atol=2e-6, rtol=0)
+
+
+@pytest.mark.parametrize("mode", ["raw", "accurate"])
+def test_fused_lstm_gradients_match_autodiff_of_flax_cells(mode):
+    """The hand-written VJP against jax autodiff of the nnx.OptimizedLSTMCell scans."""
+    graphdef, state = nnx.split(_model(mode, hidden=16))
+    x = jax.random.normal(jax.random.key(8), SHAPES[mode])
+    r = jax.random.normal(jax.random.key(9), (3, 20, 32))
+
+    def loss(state, x, method):
+        feats = getattr(nnx.merge(graphdef, state), method)(x)
+        return jnp.sum(jnp.sin(3.0 * feats) * r)
+
+    got = jax.grad(loss, argnums=(0, 1))(state, x, "features")
+    ref = jax.grad(loss, argnums=(0, 1))(state, x, "features_nnx")
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_leaves_with_path(ref)]
+    for path, g, g_ref in zip(paths, jax.tree.leaves(got), jax.tree.leaves(ref), strict=True):
+        g, g_ref = np.asarray(g), np.asarray(g_ref)
+        scale = max(np.abs(g_ref).max(), 1e-30)
+        assert np.abs(g - g_ref).max() <= 1e-5 * scale, path
+    for direction in ("forward_rnn", "backward_rnn"):
+        kernel = got[0]["lstm"][direction]["cell"]["dense_h"]["kernel"][...]
+        assert np.abs(np.asarray(kernel)).max() > 0
+
+
+def test_parameter_tree_keeps_the_checkpoint_layout():
+    """Checkpoints of the flax-cell layout restore unchanged: same paths, shapes, dtypes."""
+    params = nnx.state(_model("raw"), nnx.Param)
+    flat = jax.tree_util.tree_leaves_with_path(nnx.to_pure_dict(params))
+    got = {"/".join(str(k.key) for k in path): v.shape for path, v in flat}
+    assert got == OLD_LAYOUT
+    assert all(v.dtype == jnp.float32 for _, v in flat)
