@@ -502,3 +502,79 @@ def test_covariance_matches_float64_reference(method, x64):
     # the comparison resolves an 8% error of the noise densities by far
     assert _cov_rel(cov, _np_covariance(gyro, acc, dt, 1.08 * qg, 1.08 * qa, method)) > 0.05
     assert _cov_rel(cov, _np_covariance(gyro, acc, dt, qg, 1.08 * qa, method)) > 0.01
+
+
+# --------------------------------------------------------------------------------------------
+# Closed-form covariance Jacobians against the autodiff linearisation
+
+
+def _cov_window(rng, batch, n, rate):
+    gyro = rng.normal(size=batch + (n, 3)) * rate
+    acc = rng.normal(size=batch + (n, 3)) * 5.0 + np.array([0, 0, 9.81])
+    dt = rng.uniform(0.005, 0.015, size=batch + (n,))
+    return gyro, acc, dt
+
+
+@pytest.mark.parametrize("method", ["forster", "accurate"])
+@pytest.mark.parametrize("rate", [0.0, 1e-2, 3.0])
+def test_covariance_closed_form_equals_autodiff(method, rate, x64):
+    from pidio_jax.preintegration import _preintegrate_covariance_autodiff
+
+    rng = np.random.default_rng(41)
+    gyro, acc, dt = _cov_window(rng, (2, 3), 25, rate)
+    kw = dict(gyro_noise_density=np.array([1e-4, 2e-4, 3e-4]), acc_noise_density=2e-3,
+              method=method, gyro_bias=np.array([0.01, -0.02, 0.03]) * (rate > 0),
+              acc_bias=rng.normal(size=(3, 3)) * 0.1)  # per-window acc biases, broadcast
+    pim, cov = pj.preintegrate_covariance(gyro, acc, dt, **kw)
+    pim_ref, cov_ref = _preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
+    assert cov.shape == (2, 3, 9, 9) and cov.dtype == jnp.float64
+    s = np.sqrt(np.diagonal(cov_ref, axis1=-2, axis2=-1))
+    assert np.abs((cov - cov_ref) / (s[..., :, None] * s[..., None, :])).max() < 1e-12
+    np.testing.assert_allclose(cov, cov_ref, rtol=1e-12, atol=1e-12 * np.abs(cov_ref).max())
+    np.testing.assert_array_equal(cov, np.swapaxes(cov, -1, -2))
+    for x, y in zip(pim, pim_ref, strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-13)
+
+
+def test_covariance_closed_form_large_rotations(x64):
+    """Per-sample angles up to ~6 rad (beyond the series threshold of 2 rad)."""
+    from pidio_jax.preintegration import _preintegrate_covariance_autodiff
+
+    rng = np.random.default_rng(43)
+    gyro, acc, dt = _cov_window(rng, (4,), 15, 300.0)
+    for method in ("forster", "accurate"):
+        kw = dict(gyro_noise_density=1e-4, acc_noise_density=1e-3, method=method)
+        _, cov = pj.preintegrate_covariance(gyro, acc, dt, **kw)
+        _, cov_ref = _preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
+        s = np.sqrt(np.diagonal(cov_ref, axis1=-2, axis2=-1))
+        assert np.abs((cov - cov_ref) / (s[..., :, None] * s[..., None, :])).max() < 1e-12
+
+
+@pytest.mark.parametrize("method", ["forster", "accurate"])
+def test_covariance_float32_jit_vmap_grad(method):
+    rng = np.random.default_rng(47)
+    gyro, acc, dt = (x.astype(np.float32) for x in _cov_window(rng, (3,), 20, 1.0))
+    fn = functools.partial(pj.preintegrate_covariance, gyro_noise_density=1e-4,
+                           acc_noise_density=1e-3, method=method)
+    pim, cov = fn(gyro, acc, dt)
+    assert cov.dtype == jnp.float32 and pim.delta_rot.dtype == jnp.float32
+    _, cov_jit = jax.jit(fn)(gyro, acc, dt)
+    _, cov_vmap = jax.vmap(fn)(gyro, acc, dt)
+    _, cov_one = fn(gyro[1], acc[1], dt[1])
+    np.testing.assert_allclose(cov_jit, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
+    np.testing.assert_allclose(cov_vmap, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
+    np.testing.assert_allclose(cov_one, cov[1], rtol=1e-5, atol=1e-6 * np.abs(cov).max())
+    with jax.enable_x64(True):  # float64 gradient: directional derivative vs central differences
+        def loss(g):
+            _, c = pj.preintegrate_covariance(g, acc.astype(np.float64), dt.astype(np.float64),
+                                              gyro_noise_density=1e-4, acc_noise_density=1e-3,
+                                              method=method)
+            return jnp.sum(jnp.log(jnp.diagonal(c, axis1=-2, axis2=-1)))
+
+        g64 = gyro.astype(np.float64)
+        grad = jax.jit(jax.grad(loss))(g64)
+        assert np.all(np.isfinite(grad))
+        d = rng.normal(size=g64.shape)
+        eps = 1e-6
+        fd = (loss(g64 + eps * d) - loss(g64 - eps * d)) / (2 * eps)
+        np.testing.assert_allclose(np.sum(grad * d), fd, rtol=1e-4)
