@@ -14,7 +14,7 @@ from tests.test_training import tiny_config
 
 def test_evaluate_writes_all_files(tmp_path, data_cache):
     workdir = str(tmp_path / "run")
-    cfg = tiny_config("raw", cache_dir=data_cache)
+    cfg = tiny_config("forster", cache_dir=data_cache)
     cfg.num_epochs = 1
     training.train_and_evaluate(cfg, workdir)
     results = evaluation.evaluate(workdir)
@@ -43,7 +43,7 @@ def test_evaluate_writes_all_files(tmp_path, data_cache):
     model, _ = workdir.load_model(workdir_path)
     seq = next(s for s in data.load_splits(cfg.data)["test"] if s.name == "drive_07")
     w = data.make_windows([seq], window=200, chunk=10, stride=200, cache_dir=None)
-    rel = np.asarray(lie.se3_exp(model(w.inputs("raw"), deterministic=True)), np.float64)
+    rel = np.asarray(lie.se3_exp(model(w.inputs("forster"), deterministic=True)), np.float64)
     mine = metrics.chain_relative_poses(rel.reshape(-1, 4, 4))
     written = evaluation_io.read_kitti_poses(
         os.path.join(workdir_path, "trajectories", "drive_07_pred.txt"))
