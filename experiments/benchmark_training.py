@@ -114,7 +114,7 @@ def _inputs(mode: str, batch: int, seed: int = 0):
         x = np.concatenate([gyro, acc], -1)
     else:
         dt = np.full((batch, 200), 0.01, np.float32)
-        x = np.asarray(pidio_jax.pi_features(gyro, acc, dt, chunk=10, method=mode))
+        x = np.array(pidio_jax.pi_features(gyro, acc, dt, chunk=10, method=mode))
     y = rng.normal(0, 0.1, (batch, 20, 6)).astype(np.float32)
     return x, y
 

@@ -28,6 +28,12 @@ part of the model state, so they are saved in every checkpoint. The head predict
 standardised ξ and the model returns ``output_mean + output_std * head``, which puts the
 initial predictions on the scale of the labels (metres and radians per 0.1 s).
 
+Implementation. :meth:`IONet.features` runs :func:`bilstm_readout`, a fused kernel (both
+directions in one ``lax.scan``, hand-written VJP; see the comment above it) on the weights held
+by ``self.lstm``, an ``nnx.Bidirectional`` of ``nnx.RNN(nnx.OptimizedLSTMCell)`` kept as the
+parameter container: the parameter tree, its initialisation and so checkpoints are those of the
+flax-cell model, which :meth:`IONet.features_nnx` still runs (the reference in the tests).
+
 References:
   Chen et al., "IONet: Learning to cure the curse of drift in inertial odometry", AAAI 2018.
 """
@@ -96,8 +102,8 @@ def _cell(z: jax.Array, c: jax.Array):
 
 
 def _barrier(x):
-    """``lax.optimization_barrier``: keeps XLA from fusing (and so recomputing) the elementwise
-    chains of consecutive unrolled steps into each other."""
+    """``lax.optimization_barrier`` on a step's carry: with ``unroll`` > 1 it keeps XLA from
+    fusing (and so recomputing) the elementwise chains of consecutive steps into each other."""
     return jax.lax.optimization_barrier(x)
 
 
@@ -114,6 +120,7 @@ def _scan_forward(xs, w, b, c0, h0, unroll: int):
     def step(carry, x_t):
         c, h = carry
         c, h, _ = _cell(_preact(x_t, h, w, b)[0], c)
+        c, h = _barrier((c, h))
         return (c, h), (c, h)
 
     _, (cells, hids) = jax.lax.scan(step, (c0, h0), xs, unroll=unroll)
@@ -173,7 +180,8 @@ def _recurrence_bwd(every, unroll, res, dhs):
         dw = dw + jnp.einsum("dbk,dbg->dkg", u, dz)
         db = db + jnp.sum(dz, axis=1)
         du = jnp.einsum("dbg,dkg->dbk", dz, w)
-        return (du[..., nin:], dc, dw, db), du[..., :nin]
+        dh, dc = _barrier((du[..., nin:], dc))
+        return (dh, dc, dw, db), du[..., :nin]
 
     zero = jnp.zeros_like(c0)
     init = (zero, zero, jnp.zeros_like(w), jnp.zeros_like(b))
@@ -222,7 +230,7 @@ class IONet(nnx.Module):
       hidden: LSTM hidden size per direction (128).
       dropout: dropout rate between the LSTM outputs and the FC head (0.25).
       fc_features: widths of the hidden FC layers of the head (the last layer outputs 6).
-      unroll: ``jax.lax.scan`` unroll factor of the LSTM (speed only).
+      unroll: ``jax.lax.scan`` unroll factor of the fused LSTM (speed only).
       rngs: ``nnx.Rngs`` with a ``params`` stream.
 
     Call: ``model(x, *, deterministic=True, rngs=None)`` with x (B, window, 6) in raw mode or
