@@ -8,7 +8,9 @@ second (median of ``--repeats`` timed calls on ready inputs, ``block_until_ready
 Inputs are float32 windows of ``--window`` samples at 100 Hz. With the ``bench`` extra
 (``pip install torch==2.13.0 pypose``), pypose's ``IMUPreintegrator`` is timed on the same
 inputs: for ``preintegrate`` whole windows, for ``pi_features`` the same samples reshaped into
-windows of ``chunk`` samples (the equivalent work), and the ratio is printed.
+windows of ``chunk`` samples (the equivalent work), and the ratio is printed. The
+``covariance`` rows time ``preintegrate_covariance`` (both methods) beside pypose's
+``IMUPreintegrator(prop_cov=True)``.
 """
 
 from __future__ import annotations
@@ -62,11 +64,11 @@ def _pypose_timer(repeats):
         return None
     torch.set_num_threads(2)
 
-    def run(gyro, acc, dt, windows_of):
+    def run(gyro, acc, dt, windows_of, prop_cov=False):
         g = torch.from_numpy(gyro.reshape(-1, windows_of, 3))
         a = torch.from_numpy(acc.reshape(-1, windows_of, 3))
         d = torch.from_numpy(dt.reshape(-1, windows_of, 1))
-        integrator = pp.module.IMUPreintegrator(reset=True, prop_cov=False)
+        integrator = pp.module.IMUPreintegrator(reset=True, prop_cov=prop_cov)
         with torch.no_grad():
             integrator(d, g, a)  # warm-up
             times = []
@@ -119,6 +121,22 @@ def main(argv):
                         t_pp = pypose(gyro, acc, dt, per)
                         row += f" {samples / t_pp / 1e6:>11.2f} {t_pp / steady:>6.1f}x"
                     print(row, flush=True)
+    # Covariance propagation (closed-form Jacobians; one sequential scan, no algorithm choice).
+    # pypose's IMUPreintegrator(prop_cov=True) propagates Forster's covariance likewise.
+    for method in FLAGS.methods:
+        for batch in map(int, FLAGS.batches):
+            gyro, acc, dt = _inputs(batch, FLAGS.window)
+            fn = jax.jit(lambda g, a, d, m=method: pidio_jax.preintegrate_covariance(
+                g, a, d, gyro_noise_density=1e-4, acc_noise_density=1e-3, method=m))
+            args = tuple(jnp.asarray(x) for x in (gyro, acc, dt))
+            compile_s, steady = _time(fn, args, FLAGS.repeats)
+            samples = batch * FLAGS.window
+            row = (f"{'covariance':<13} {method:<9} {'scan':<12} {batch:>6} "
+                   f"{compile_s:>10.2f} {samples / steady / 1e6:>12.2f}")
+            if pypose and method == "forster":
+                t_pp = pypose(gyro, acc, dt, FLAGS.window, prop_cov=True)
+                row += f" {samples / t_pp / 1e6:>11.2f} {t_pp / steady:>6.1f}x"
+            print(row, flush=True)
 
 
 if __name__ == "__main__":
