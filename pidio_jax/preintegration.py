@@ -532,12 +532,7 @@ def preintegrate(
         raise ValueError(f"unknown algorithm {algorithm!r}; expected 'scan' or 'associative'")
     gyro, acc, dt, bg, ba, in_dtype = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias,
                                                upcast_half=True)
-    if bg is not None or ba is not None:  # biases may carry their own batch shape
-        gyro = gyro if bg is None else gyro - bg
-        acc = acc if ba is None else acc - ba
-        shape = jnp.broadcast_shapes(gyro.shape, acc.shape)
-        gyro, acc = jnp.broadcast_to(gyro, shape), jnp.broadcast_to(acc, shape)
-        dt = jnp.broadcast_to(dt, shape[:-1])
+    gyro, acc, dt = _subtract_biases(gyro, acc, dt, bg, ba)
     if algorithm == "associative":
         return _cast_tree(_associative(gyro, acc, dt, method, cumulative), in_dtype)
     batch, n = gyro.shape[:-2], gyro.shape[-2]
@@ -934,15 +929,22 @@ def _covariance_single_autodiff(gyro, acc, dt, gyro_noise_density, acc_noise_den
     return final, cov
 
 
+def _subtract_biases(gyro, acc, dt, bg, ba):
+    """``gyro - bg``, ``acc - ba`` (either bias may be None), broadcast with ``dt`` against the
+    biases' own batch shape."""
+    if bg is None and ba is None:
+        return gyro, acc, dt
+    gyro = gyro if bg is None else gyro - bg
+    acc = acc if ba is None else acc - ba
+    shape = jnp.broadcast_shapes(gyro.shape, acc.shape)
+    return jnp.broadcast_to(gyro, shape), jnp.broadcast_to(acc, shape), jnp.broadcast_to(
+        dt, shape[:-1])
+
+
 def _prepare_covariance(gyro, acc, dt, method, gyro_bias, acc_bias, gyro_noise_density,
                         acc_noise_density):
     gyro, acc, dt, bg, ba, _ = _prepare(gyro, acc, dt, method, gyro_bias, acc_bias)
-    if bg is not None or ba is not None:  # biases may carry their own batch shape
-        gyro = gyro if bg is None else gyro - bg
-        acc = acc if ba is None else acc - ba
-        shape = jnp.broadcast_shapes(gyro.shape, acc.shape)
-        gyro, acc = jnp.broadcast_to(gyro, shape), jnp.broadcast_to(acc, shape)
-        dt = jnp.broadcast_to(dt, shape[:-1])
+    gyro, acc, dt = _subtract_biases(gyro, acc, dt, bg, ba)
     qg = jnp.asarray(gyro_noise_density, gyro.dtype)
     qa = jnp.asarray(acc_noise_density, gyro.dtype)
     for name, q in (("gyro_noise_density", qg), ("acc_noise_density", qa)):
