@@ -257,13 +257,6 @@ def checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key) -> dict:
     }
 
 
-def _check_finite_tree(tree) -> None:
-    bad = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_leaves_with_path(tree)
-           if np.issubdtype(np.asarray(x).dtype, np.floating) and not np.isfinite(x).all()]
-    if bad:
-        raise ValueError(f"non-finite values in {', '.join(bad[:3])}")
-
-
 def _abstract(tree):
     import orbax.checkpoint as ocp
 
@@ -392,7 +385,7 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     template = checkpoint_tree(params, opt_state, stats, sigma, 0, 0, base_key)
     try:
         restored_step, restored, damaged = wd.find_checkpoint(
-            workdir, _abstract(template), validate=_check_finite_tree)
+            workdir, _abstract(template), validate=wd.check_finite)
     except WorkdirError as e:
         if plan.changed:
             raise WorkdirError(f"{e}. With the changed config ({'; '.join(plan.diffs[:5])}) the "

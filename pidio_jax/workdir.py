@@ -659,9 +659,7 @@ def load_model(workdir: str, *, which: str | int = "best"):
         got = _tree_shapes(_unwrap_values(tree["params"]))
         if got != expected:
             raise ValueError("parameter shapes differ from the model of config.json")
-        for leaf in _leaves(tree):
-            if np.issubdtype(leaf.dtype, np.floating) and not np.isfinite(leaf).all():
-                raise ValueError("non-finite values")
+        check_finite(tree)
 
     if which in ("best", "latest"):
         prefer = best_step(workdir) if which == "best" else None
@@ -694,10 +692,15 @@ def _unwrap_values(tree):
     return tree
 
 
-def _leaves(tree) -> list[np.ndarray]:
-    if isinstance(tree, dict):
-        return [x for v in tree.values() for x in _leaves(v)]
-    return [np.asarray(tree)]
+def check_finite(tree) -> None:
+    """Raises ValueError naming up to three floating leaves of ``tree`` with NaN or inf (a
+    restored checkpoint that holds them is rejected like a damaged one)."""
+    import jax
+
+    bad = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_leaves_with_path(tree)
+           if np.issubdtype(np.asarray(x).dtype, np.floating) and not np.isfinite(x).all()]
+    if bad:
+        raise ValueError(f"non-finite values in {', '.join(bad[:3])}")
 
 
 def _tree_shapes(tree) -> dict:
