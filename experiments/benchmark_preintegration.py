@@ -10,7 +10,8 @@ Inputs are float32 windows of ``--window`` samples at 100 Hz. With the ``bench``
 inputs: for ``preintegrate`` whole windows, for ``pi_features`` the same samples reshaped into
 windows of ``chunk`` samples (the equivalent work), and the ratio is printed. The
 ``covariance`` rows time ``preintegrate_covariance`` (both methods) beside pypose's
-``IMUPreintegrator(prop_cov=True)``.
+``IMUPreintegrator(prop_cov=True)``; ``--covariance_autodiff`` adds the rows of the autodiff
+linearisation it replaced (the tests' reference), for the speed-up.
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ flags.DEFINE_list("methods", list(pidio_jax.METHODS), "Preintegration methods.")
 flags.DEFINE_bool("pypose", True, "Also time pypose.module.IMUPreintegrator if importable.")
 flags.DEFINE_bool("unroll", False,
                   "Fully unroll the inner 10-sample scan (faster steps, slower compile).")
+flags.DEFINE_bool("covariance_autodiff", False,
+                  "Also time the autodiff covariance propagation (the tests' reference).")
 
 
 def _inputs(batch, n, seed=0):
@@ -123,17 +126,22 @@ def main(argv):
                     print(row, flush=True)
     # Covariance propagation (closed-form Jacobians; one sequential scan, no algorithm choice).
     # pypose's IMUPreintegrator(prop_cov=True) propagates Forster's covariance likewise.
-    for method in FLAGS.methods:
+    from pidio_jax import preintegration
+
+    kinds = [("covariance", preintegration.preintegrate_covariance)]
+    if FLAGS.covariance_autodiff:
+        kinds.append(("cov-autodiff", preintegration._preintegrate_covariance_autodiff))
+    for (name, cov_fn), method in ((k, m) for k in kinds for m in FLAGS.methods):
         for batch in map(int, FLAGS.batches):
             gyro, acc, dt = _inputs(batch, FLAGS.window)
-            fn = jax.jit(lambda g, a, d, m=method: pidio_jax.preintegrate_covariance(
+            fn = jax.jit(lambda g, a, d, m=method, f=cov_fn: f(
                 g, a, d, gyro_noise_density=1e-4, acc_noise_density=1e-3, method=m))
             args = tuple(jnp.asarray(x) for x in (gyro, acc, dt))
             compile_s, steady = _time(fn, args, FLAGS.repeats)
             samples = batch * FLAGS.window
-            row = (f"{'covariance':<13} {method:<9} {'scan':<12} {batch:>6} "
+            row = (f"{name:<13} {method:<9} {'scan':<12} {batch:>6} "
                    f"{compile_s:>10.2f} {samples / steady / 1e6:>12.2f}")
-            if pypose and method == "forster":
+            if pypose and method == "forster" and name == "covariance":
                 t_pp = pypose(gyro, acc, dt, FLAGS.window, prop_cov=True)
                 row += f" {samples / t_pp / 1e6:>11.2f} {t_pp / steady:>6.1f}x"
             print(row, flush=True)
