@@ -71,12 +71,16 @@ def test_kitti_gap_split_and_duplicates(tmp_path):
     assert [len(s) for s in seqs] == [30, 30]
 
 
-def test_kitti_backwards_timestamp(tmp_path):
+def test_kitti_backwards_timestamp_is_dropped(tmp_path):
     times = np.arange(20) * 0.01
     times[7] = 0.02
-    drive, _ = _write_kitti_drive(str(tmp_path), times=times)
-    with pytest.raises(DataFormatError, match=r"timestamps\.txt, line 8: timestamp goes backwards"):
-        readers.read_kitti_raw_drive(drive)
+    drive, vals = _write_kitti_drive(str(tmp_path), times=times)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        (seq,) = readers.read_kitti_raw_drive(drive)
+    assert any("timestamps.txt, line 8: 1 sample(s) dropped" in str(x.message) for x in w)
+    assert len(seq) == 19
+    np.testing.assert_allclose(seq.gyro, np.delete(vals, 7, axis=0)[:, 17:20])
 
 
 @pytest.mark.parametrize(

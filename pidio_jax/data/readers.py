@@ -2,7 +2,10 @@
 
 Every format problem raises :class:`~pidio_jax.data.types.DataFormatError` naming the file and
 (where one applies) the 1-based line: wrong column count, a non-number, NaN/inf, a truncated
-last line, a missing file or folder, timestamps that go backwards.
+last line, a missing file or folder. Defects real files have are repaired with a warning
+naming the file and line: KITTI timestamps that go backwards or repeat (samples dropped) and
+gaps (the drive is split); OxIOD Vicon dropouts (the recording is split) and the Vicon-to-IMU
+frame rotation and time offset (estimated and removed).
 """
 
 from __future__ import annotations
@@ -157,6 +160,21 @@ def read_kitti_timestamps(path: str) -> np.ndarray:
     return out
 
 
+def monotonic_keep(t: np.ndarray) -> np.ndarray:
+    """(N,) bool: True for the samples whose timestamp is later than every earlier one.
+
+    This keeps a sample exactly when its timestamp is later than the latest *kept* timestamp (a
+    dropped sample is never later than it), so after a backward step every sample up to the
+    first one past the latest kept time is dropped; duplicates (equal timestamps) are dropped
+    too. ``t``: (N,) seconds (any monotone unit).
+    """
+    t = np.asarray(t)
+    if t.size == 0:
+        return np.zeros(0, bool)
+    prev_max = np.concatenate([[-np.inf], np.maximum.accumulate(t)[:-1]])
+    return t > prev_max
+
+
 def _check_oxts_truth(path: str, row: np.ndarray) -> None:
     """Raise DataFormatError (line 1 of ``path``) for an OXTS truth the Mercator pose cannot use.
 
@@ -190,6 +208,24 @@ def mercator_poses(lat, lon, alt, roll, pitch, yaw, scale: float | None = None):
     return lie.euler_zyx_to_matrix_f64(roll, pitch, yaw), pos, scale
 
 
+def _is_sync_name(drive_dir: str) -> bool:
+    return os.path.basename(os.path.normpath(drive_dir)).endswith("_sync")
+
+
+def _extract_for(drive_dir: str) -> str:
+    base = os.path.normpath(drive_dir)
+    return re.sub(r"_sync$", "_extract", base) if base.endswith("_sync") else base
+
+
+def _sync_message(drive_dir: str, step: float) -> str:
+    rate = f" (median timestamp step {step:.3f} s)" if step > 0 else ""
+    return (
+        f"this is a 10 Hz synced KITTI drive{rate}; PI features need the 100 Hz OXTS of the "
+        f"unsynced extract release: expected the folder {_extract_for(drive_dir)} (download "
+        "'<date>_drive_<NNNN>_extract.zip' from the KITTI raw data page)"
+    )
+
+
 def read_kitti_raw_drive(
     drive_dir: str,
     *,
@@ -208,14 +244,22 @@ def read_kitti_raw_drive(
     :func:`mercator_poses`) with the scale from the drive's first latitude, position relative to
     the first sample; velocity (ve, vn, vu) in the same east-north-up axes.
 
+    A 10 Hz synced drive (a folder named ``*_sync``, or a median timestamp step over 0.05 s)
+    raises :class:`DataFormatError` saying that PI features need the 100 Hz extract and naming
+    the ``*_extract`` folder expected.
+
     Truth is validated: a latitude outside (-90, 90) deg, a longitude outside [-180, 180] deg or
     any NaN/inf value raises :class:`DataFormatError` naming the data file and line; so does a
     number of data files (``%010d.txt``) different from the number of lines of
     ``timestamps.txt`` (the message gives both counts and both paths).
 
-    Timestamps: duplicates (dt == 0) are dropped with a warning naming the file and line;
-    a timestamp going backwards raises; a gap larger than ``gap_threshold`` seconds splits the
-    drive into parts (named ``<name>_part<k>``) with a warning naming the file.
+    Timestamps (real extracts have both defects, e.g. 2011_10_03_drive_0027 has 5 backward
+    steps of about -50 ms): every sample whose timestamp is not later than the latest kept one
+    (a duplicate, or a sample after a backward step until the clock passes the latest kept
+    time again) is dropped, with one warning naming ``timestamps.txt``, the first dropped
+    1-based line and the count (see :func:`monotonic_keep`); then a gap larger than
+    ``gap_threshold`` seconds between kept samples splits the drive into parts (named
+    ``<name>_part<k>``) with a warning naming the file.
 
     Args:
       drive_dir: path of the ``*_extract`` folder.
@@ -236,6 +280,9 @@ def read_kitti_raw_drive(
         raise DataFormatError(data_dir, None, "OXTS data folder not found")
     t = read_kitti_timestamps(ts_path)
     n = t.shape[0]
+    step = float(np.median(np.diff(t))) if n > 1 else 0.0
+    if _is_sync_name(drive_dir) or step > 0.05:
+        raise DataFormatError(drive_dir, None, _sync_message(drive_dir, step))
     data_files = {f for f in os.listdir(data_dir) if _OXTS_FILE_RE.match(f)}
     if len(data_files) != n:
         missing = next((f"{i:010d}.txt" for i in range(n) if f"{i:010d}.txt" not in data_files),
@@ -251,19 +298,14 @@ def read_kitti_raw_drive(
         vals[i] = parse_numeric_table(path, 30, None, OXTS_FIELDS)[0]
         _check_oxts_truth(path, vals[i])
     name = name or os.path.basename(os.path.normpath(drive_dir))
-    dt = np.diff(t)
-    back = np.nonzero(dt < 0)[0]
-    if back.size:
-        i = int(back[0]) + 1
-        raise DataFormatError(
-            ts_path, i + 1, f"timestamp goes backwards ({t[i]:.9f} after {t[i - 1]:.9f})"
-        )
-    keep = np.ones(n, bool)
-    dup = np.nonzero(dt == 0)[0] + 1
-    if dup.size:
-        keep[dup] = False
+    keep = monotonic_keep(t)
+    dropped = np.nonzero(~keep)[0]
+    if dropped.size:
+        back = int(np.count_nonzero(np.diff(t) < 0))
         warnings.warn(
-            f"{ts_path}: {dup.size} duplicate timestamp(s) dropped (first at line {dup[0] + 1})",
+            f"{ts_path}, line {dropped[0] + 1}: {dropped.size} sample(s) dropped whose timestamp "
+            f"is not later than the latest kept one ({back} backward step(s), "
+            f"{int(np.count_nonzero(np.diff(t) == 0))} duplicate timestamp(s))",
             stacklevel=2,
         )
     if time_range is not None:
@@ -334,6 +376,9 @@ def load_kitti_odometry_sequence(
 
     Raises:
       ValueError: for an unknown id, or for "03", whose raw drive has no extract release.
+      DataFormatError: naming the extract folder looked for when it is missing; when only the
+        10 Hz ``*_sync`` drive is there, the message says that PI features need the 100 Hz
+        extract.
     """
     seq = f"{int(seq):02d}"
     if seq not in KITTI_ODOMETRY_TO_RAW:
@@ -345,7 +390,22 @@ def load_kitti_odometry_sequence(
             "'_extract' release with 100 Hz OXTS data; it cannot be used"
         )
     extract = os.path.join(root, date, f"{date}_drive_{drive}_extract")
-    sync_ts = os.path.join(root, date, f"{date}_drive_{drive}_sync", "oxts", "timestamps.txt")
+    sync_dir = os.path.join(root, date, f"{date}_drive_{drive}_sync")
+    sync_ts = os.path.join(sync_dir, "oxts", "timestamps.txt")
+    if not os.path.isdir(extract):
+        if os.path.isdir(sync_dir):
+            raise DataFormatError(
+                extract, None,
+                f"folder not found; only the 10 Hz synced drive {sync_dir} is there, but PI "
+                "features need the 100 Hz OXTS of the unsynced extract release (download "
+                f"'{date}_drive_{drive}_extract.zip' from the KITTI raw data page and unpack it "
+                f"under {os.path.join(root, date)})",
+            )
+        raise DataFormatError(
+            extract, None,
+            f"KITTI drive folder not found (odometry sequence {seq} needs the 100 Hz extract "
+            f"{date}_drive_{drive}_extract)",
+        )
     if os.path.isfile(sync_ts):
         ts = read_kitti_timestamps(sync_ts)
         if last >= ts.size:

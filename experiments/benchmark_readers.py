@@ -1,0 +1,157 @@
+"""Reading speed of the KITTI raw reader on a generated drive of the size of odometry sequence 00.
+
+    python -m experiments.benchmark_readers [--samples=45700] [--repeats=5] [--workdir=/tmp/x]
+
+Writes a 100 Hz extract ``2011_10_03/2011_10_03_drive_0027_extract`` (``--samples`` OXTS data
+files and ``timestamps.txt``, with the timestamp defects measured on the real drive: 5 backward
+steps of -50 ms and 9 gaps over 0.1 s, the longest 1.92 s), reads it once to bring the files into
+the OS cache, then times ``--repeats`` reads of :func:`pidio_jax.data.readers.read_kitti_raw_drive`
+and of ``load_kitti_odometry_sequence(root, "00")`` and prints a markdown table (median, min and
+max seconds). The issue's bound: a drive of 45,700 files reads in under 10 s.
+
+The writer (:func:`write_kitti_extract`) and the defect pattern (:func:`kitti_defect_times`) are
+also the fixtures of ``tests/test_data_real_defects.py``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import shutil
+import statistics
+import tempfile
+import time
+import warnings
+
+import numpy as np
+from absl import app, flags
+
+FLAGS = flags.FLAGS
+flags.DEFINE_integer("samples", 45700, "OXTS samples (data files) of the generated drive.")
+flags.DEFINE_integer("repeats", 5, "Timed reads (after one untimed read that warms the cache).")
+flags.DEFINE_string("workdir", "", "Where to write the drive (default: a temporary folder).")
+
+#: Start of the generated drives' clock (the date of 2011_10_03_drive_0027).
+T0 = datetime.datetime(2011, 10, 3, 12, 55, 34)
+#: Gaps (s) of the drive-0027 pattern: 9 gaps over 0.1 s, the longest 1.92 s.
+GAPS_0027 = (0.15, 0.32, 1.92, 0.12, 0.51, 0.2, 0.87, 0.11, 0.43)
+
+
+def kitti_defect_times(
+    n: int, backward: int, gaps: tuple[float, ...] = (), step: float = -0.05
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Timestamps (s, from 0) of a 100 Hz drive of ``n`` samples with planted defects.
+
+    ``backward`` backward steps (the clock jumps by ``step`` s and runs on at 100 Hz) and one gap
+    per entry of ``gaps`` (the clock jumps forward by that many seconds), spread evenly over the
+    drive and never at the same sample.
+
+    Returns:
+      (times (n,), backward_at (backward,) indices of the samples after each backward step,
+      gaps_at (len(gaps),) indices of the samples after each gap).
+    """
+    events = backward + len(gaps)
+    at = np.linspace(0, n, events + 2)[1:-1].astype(int)
+    kinds = ["b"] * backward + ["g"] * len(gaps)
+    order = np.random.default_rng(0).permutation(events)
+    kinds = [kinds[i] for i in order]
+    dt = np.full(n, 0.01)
+    dt[0] = 0.0
+    gap_list = list(gaps)
+    for i, k in zip(at, kinds, strict=True):
+        dt[i] = step if k == "b" else gap_list.pop(0)
+    b_at = np.array([i for i, k in zip(at, kinds, strict=True) if k == "b"], np.int64)
+    g_at = np.array([i for i, k in zip(at, kinds, strict=True) if k == "g"], np.int64)
+    return np.cumsum(dt), b_at, g_at
+
+
+def oxts_row(i: int) -> np.ndarray:
+    """The 30 OXTS values of sample i of a generated drive (a slow straight drive north-east)."""
+    v = np.zeros(30)
+    v[0], v[1], v[2] = 49.0 + 1e-7 * i, 8.4 + 2e-7 * i, 110.0 + 0.001 * i
+    v[3:6] = [0.01, -0.02, 0.3 + 1e-4 * i]
+    v[6:11] = [1.0, 2.0, 2.2, 0.0, 0.1]
+    v[11:14] = [0.2, -0.1, 9.81]
+    v[17:20] = [0.001, -0.002, 0.05]
+    v[23:30] = [0.05, 0.02, 4, 10, 5, 5, 6]
+    return v
+
+
+def write_kitti_extract(root: str, date: str, drive: str, times: np.ndarray) -> str:
+    """Write ``<root>/<date>/<date>_drive_<drive>_extract/oxts/{timestamps.txt,data/*.txt}``.
+
+    Args:
+      times: (N,) seconds after :data:`T0`, one per sample (written as KITTI's
+        ``YYYY-MM-DD HH:MM:SS.nnnnnnnnn``, microsecond resolution).
+
+    Returns:
+      the drive folder.
+    """
+    drive_dir = os.path.join(root, date, f"{date}_drive_{drive}_extract")
+    data = os.path.join(drive_dir, "oxts", "data")
+    os.makedirs(data, exist_ok=True)
+    with open(os.path.join(drive_dir, "oxts", "timestamps.txt"), "w") as f:
+        for t in times:
+            ts = T0 + datetime.timedelta(microseconds=int(round(float(t) * 1e6)))
+            f.write(ts.strftime("%Y-%m-%d %H:%M:%S.%f") + "000\n")
+    for i in range(len(times)):
+        v = oxts_row(i)
+        with open(os.path.join(data, f"{i:010d}.txt"), "w") as f:
+            f.write(" ".join(repr(float(x)) for x in v) + "\n")
+    return drive_dir
+
+
+def _time(fn, repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
+    from pidio_jax.data import readers
+
+    root = FLAGS.workdir or tempfile.mkdtemp(prefix="pidio_bench_readers_")
+    made = not FLAGS.workdir
+    try:
+        times, _, _ = kitti_defect_times(FLAGS.samples, 5, GAPS_0027)
+        t0 = time.perf_counter()
+        drive = write_kitti_extract(root, "2011_10_03", "0027", times)
+        t_write = time.perf_counter() - t0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            parts = readers.read_kitti_raw_drive(drive)  # warms the OS cache (and XLA)
+            rows = []
+            for label, fn in [
+                ("read_kitti_raw_drive(<drive>)", lambda: readers.read_kitti_raw_drive(drive)),
+                ('load_kitti_odometry_sequence(root, "00")',
+                 lambda: readers.load_kitti_odometry_sequence(root, "00")),
+            ]:
+                s = _time(fn, FLAGS.repeats)
+                rows.append((label, statistics.median(s), min(s), max(s)))
+        cpu = platform.processor() or platform.machine()
+        try:
+            with open("/proc/cpuinfo") as f:
+                cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
+        except (OSError, StopIteration):
+            pass
+        print(f"KITTI extract of {FLAGS.samples} OXTS files ({len(parts)} parts after the "
+              f"defect repairs, {sum(len(p) for p in parts)} samples kept), files in the OS "
+              f"cache, {FLAGS.repeats} repeats; written in {t_write:.1f} s; machine: {cpu}, "
+              f"{os.cpu_count()} cores visible\n")
+        print("| call | median s | min s | max s |")
+        print("|---|---|---|---|")
+        for label, med, lo, hi in rows:
+            print(f"| `{label}` | {med:.2f} | {lo:.2f} | {hi:.2f} |")
+    finally:
+        if made:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    app.run(main)
