@@ -5,8 +5,10 @@ import warnings
 
 import numpy as np
 import pytest
+import real_data_fixtures as F
 
 from experiments.benchmark_readers import GAPS_0027, kitti_defect_times, write_kitti_extract
+from pidio_jax import lie
 from pidio_jax.data import DataFormatError, readers
 
 
@@ -115,3 +117,149 @@ def test_kitti_missing_extract_names_the_folder(tmp_path):
         readers.load_kitti_odometry_sequence(str(tmp_path), "00")
     assert str(e.value).startswith(
         os.path.join(str(tmp_path), "2011_10_03", "2011_10_03_drive_0027_extract") + ": ")
+
+
+# --------------------------------------------------------------------------------------------
+# OxIOD: the IMU frame is not the Vicon object frame (rotation + time offset)
+
+
+@pytest.fixture(scope="module")
+def handheld():
+    """1 kHz exact truth of a 30 s synthetic handheld recording (3000 OxIOD rows)."""
+    traj, _ = F.handheld_truth(30.2)
+    return traj
+
+
+def _rot_angle_deg(a, b):
+    rel = np.einsum("...ji,...jk->...ik", a, b)
+    return np.degrees(np.linalg.norm(lie.so3_log_f64(rel), axis=-1))
+
+
+@pytest.mark.parametrize(
+    "angle, offset_ms, seed", [(150.0, 23, 1), (175.0, -40, 2), (162.0, 37, 3), (168.0, -8, 4)]
+)
+def test_oxiod_alignment_recovers_planted_rotation_and_offset(
+    tmp_path, handheld, angle, offset_ms, seed
+):
+    r_vi = F.planted_rotation(angle, seed)
+    syn = str(tmp_path / "handheld" / "data1" / "syn")
+    planted = F.write_oxiod_pair(syn, 1, handheld, 3000, rot_vicon_imu=r_vi,
+                                 offset_ms=offset_ms, seed=seed)
+    imu, vi = os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv")
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        (s,) = readers.read_oxiod_recording(imu, vi)
+    assert not _messages(w)
+    a = s.meta["vicon_alignment"]
+    assert a["aligned"] and _rot_angle_deg(np.asarray(a["rot_vicon_imu"]), r_vi) < 0.5
+    assert abs(a["angle_deg"] - angle) < 0.5
+    assert abs(a["lag_samples"] - offset_ms / 10.0) <= 1.0  # within one sample
+    assert a["time_offset_s"] == pytest.approx(a["lag_samples"] / 100.0)
+    assert a["rate_residual_rad_s"] < 0.15 < a["rate_residual_unaligned_rad_s"]
+    # the truth is now the IMU's, on the IMU's time base (planted rows k = 100 t)
+    k = np.round(s.t * 100).astype(int)
+    assert np.median(_rot_angle_deg(s.rot, planted["rot_imu"][k])) < 0.5
+    np.testing.assert_allclose(s.acc, planted["acc"][k], atol=1e-6)
+    # gravity: the specific force rotated into the world averages +9.8 m/s^2 along +z
+    f_world = np.einsum("nij,nj->ni", s.rot, s.acc).mean(0)
+    np.testing.assert_allclose(f_world, [0.0, 0.0, 9.80665], atol=0.1)
+    np.testing.assert_allclose(a["mean_world_specific_force"], f_world, atol=1e-9)
+    # turned off: the Vicon frame is kept and gravity is not along +z
+    (s0,) = readers.read_oxiod_recording(imu, vi, align=False)
+    f0 = np.einsum("nij,nj->ni", s0.rot, s0.acc).mean(0)
+    assert f0[2] < 8.0 and not s0.meta["vicon_alignment"]["aligned"]
+
+
+def test_oxiod_alignment_warns_when_the_residual_is_large(tmp_path, handheld):
+    """A Vicon file of another recording: no rotation explains the gyro, so it warns."""
+    syn = str(tmp_path / "syn")
+    F.write_oxiod_pair(syn, 1, handheld, 3000, rot_vicon_imu=np.eye(3), offset_ms=0)
+    other, _ = F.handheld_truth(30.2, seed=7)
+    F.write_oxiod_pair(str(tmp_path / "other"), 1, other, 3000, rot_vicon_imu=np.eye(3),
+                       offset_ms=0)
+    os.replace(str(tmp_path / "other" / "vi1.csv"), os.path.join(syn, "vi1.csv"))
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        readers.read_oxiod_recording(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"))
+    msgs = [m for m in _messages(w) if "rate residual" in m]
+    assert len(msgs) == 1 and "vi1.csv" in msgs[0] and "imu1.csv" in msgs[0]
+
+
+def test_oxiod_config_field_turns_alignment_off(tmp_path, handheld):
+    from pidio_jax.data import get_data_config, load_splits
+
+    r_vi = F.planted_rotation(160.0, 5)
+    for folder, j in [("data1", 1), ("data1", 2)]:
+        F.write_oxiod_pair(str(tmp_path / "handheld" / folder / "syn"), j, handheld, 3000,
+                           rot_vicon_imu=r_vi, offset_ms=20)
+    c = get_data_config("oxiod")
+    assert c.align_vicon is True
+    c.root, c.splits.test, c.val_fraction = str(tmp_path), ["data1/imu2"], 0.0
+    on = load_splits(c)["test"][0]
+    c.align_vicon = False
+    off = load_splits(c)["test"][0]
+    assert on.meta["vicon_alignment"]["aligned"] and not off.meta["vicon_alignment"]["aligned"]
+    assert np.einsum("nij,nj->ni", off.rot, off.acc).mean(0)[2] < 8.0
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", on.rot, on.acc).mean(0)[2], 9.8, atol=0.1)
+
+
+# --------------------------------------------------------------------------------------------
+# OxIOD: Vicon dropouts (zero or repeated poses)
+
+
+def _edit_vi(path, edit):
+    with open(path) as f:
+        lines = f.read().splitlines()
+    edit(lines)
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def test_oxiod_vicon_dropouts_split_the_recording(tmp_path, handheld):
+    syn = str(tmp_path / "syn")
+    planted = F.write_oxiod_pair(syn, 1, handheld, 1200, rot_vicon_imu=np.eye(3), offset_ms=0)
+    imu, vi = os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv")
+
+    def edit(lines):
+        for i in range(300, 305):  # lines 301-305: Vicon writes zeros
+            lines[i] = ",".join(lines[i].split(",")[:2] + ["0"] * 7)
+        for i in range(600, 603):  # lines 601-603 repeat line 600's pose
+            lines[i] = ",".join(lines[i].split(",")[:2] + lines[599].split(",")[2:])
+        lines[899] = ",".join(lines[899].split(",")[:5] + ["0", "0", "0", "0"])  # line 900
+
+    _edit_vi(vi, edit)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        parts = readers.read_oxiod_recording(imu, vi, name="seq", align=False)
+    msgs = [m for m in _messages(w) if "dropout" in m]
+    assert len(msgs) == 1 and msgs[0].startswith(f"{vi}, lines 301-305, 601-603, 900: ")
+    assert "9 line(s) removed" in msgs[0]
+    assert [p.name for p in parts] == ["seq_part0", "seq_part1", "seq_part2", "seq_part3"]
+    expect = [(0, 300), (305, 600), (603, 899), (900, 1200)]
+    assert [(int(round(p.t[0] * 100)), int(round(p.t[-1] * 100)) + 1) for p in parts] == expect
+    assert [p.meta["vi_lines"] for p in parts] == [(a + 1, b) for a, b in expect]
+    for p in parts:
+        k = np.round(p.t * 100).astype(int)
+        assert np.isfinite(p.rot).all() and np.isfinite(p.pos).all()
+        np.testing.assert_allclose(p.pos, planted["pos"][k], atol=1e-6)
+    # read_oxiod_sequence refuses to glue the parts
+    with pytest.raises(DataFormatError, match=r"vi1\.csv, line 301: .*4 parts"):
+        readers.read_oxiod_sequence(imu, vi, align=False)
+    # with the alignment on, the parts are still dropout-free and gravity is +z
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        aligned = readers.read_oxiod_recording(imu, vi, name="seq")
+    assert len(aligned) == 4
+    for p in aligned:
+        k = np.round(p.t * 100).astype(int)
+        assert np.median(_rot_angle_deg(p.rot, planted["rot_imu"][k])) < 0.5
+
+
+def test_oxiod_zero_translation_is_a_dropout_only_away_from_the_origin():
+    vi = np.zeros((5, 9))
+    vi[:, 8] = 1.0
+    vi[:, 2] = [0.0, 0.001, 0.002, 0.003, 0.004]  # a recording starting at the origin
+    assert not readers.vicon_dropouts(vi).any()
+    vi[:, 2:5] += [[1.0, 2.0, 0.5]]  # 2.3 m from the origin, then a row of zeros
+    vi[2, 2:5] = 0.0
+    assert readers.vicon_dropouts(vi).tolist() == [False, False, True, False, False]

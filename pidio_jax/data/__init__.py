@@ -6,6 +6,7 @@ from pidio_jax.data.readers import (
     KITTI_NO_EXTRACT,
     KITTI_ODOMETRY_TO_RAW,
     OXIOD_HANDHELD_TEST,
+    estimate_vicon_alignment,
     list_oxiod_sequences,
     load_kitti_odometry_sequence,
     load_oxiod,
@@ -13,7 +14,9 @@ from pidio_jax.data.readers import (
     oxiod_specific_force,
     read_kitti_raw_drive,
     read_kitti_timestamps,
+    read_oxiod_recording,
     read_oxiod_sequence,
+    vicon_dropouts,
 )
 from pidio_jax.data.synthetic import (
     DRIVING_NOISE,
@@ -36,5 +39,6 @@ __all__ = [
     "generate_domain", "get_data_config", "integrate_exact", "label_covariance",
     "list_oxiod_sequences", "load_kitti_odometry_sequence", "load_oxiod", "load_splits",
     "make_windows", "mercator_poses", "oxiod_specific_force", "read_kitti_raw_drive",
-    "read_kitti_timestamps", "read_oxiod_sequence", "simulate_sequence", "split_validation",
+    "read_kitti_timestamps", "read_oxiod_recording", "read_oxiod_sequence", "simulate_sequence",
+    "split_validation", "estimate_vicon_alignment", "vicon_dropouts",
 ]

@@ -38,6 +38,8 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
         ``~/.cache/pidio_jax``.
       gap_threshold: KITTI gap split threshold, s.
       domain: "driving" | "handheld".
+      align_vicon (oxiod only): estimate and remove the Vicon-to-IMU rotation and time offset
+        (default True; see :func:`pidio_jax.data.readers.read_oxiod_recording`).
     """
     if name not in SOURCES:
         raise ValueError(f"unknown data config {name!r}; expected one of {SOURCES}")
@@ -79,6 +81,9 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
         else:
             c.splits.train = []  # empty: every sequence found on disk that is not a test one
             c.root = os.environ.get(ROOT_ENV["oxiod"], "")
+            # estimate and remove the Vicon-to-IMU rotation and time offset per recording
+            # (readers.read_oxiod_recording); False keeps the Vicon object frame as it is
+            c.align_vicon = True
     return c
 
 
@@ -160,9 +165,10 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
         else:
             found = readers.list_oxiod_sequences(data_cfg.root, data_cfg.domain)
             train_items = [x for x in found if x not in test_ids and x not in val_items]
-        train = readers.load_oxiod(data_cfg.root, train_items, data_cfg.domain)
-        test = readers.load_oxiod(data_cfg.root, test_ids, data_cfg.domain)
-        val = readers.load_oxiod(data_cfg.root, val_items, data_cfg.domain)
+        align = bool(data_cfg.get("align_vicon", True))
+        train = readers.load_oxiod(data_cfg.root, train_items, data_cfg.domain, align=align)
+        test = readers.load_oxiod(data_cfg.root, test_ids, data_cfg.domain, align=align)
+        val = readers.load_oxiod(data_cfg.root, val_items, data_cfg.domain, align=align)
     else:
         raise ValueError(f"unknown data source {src!r}; expected one of {SOURCES}")
     if not val_ids:

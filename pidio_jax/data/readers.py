@@ -449,31 +449,182 @@ def oxiod_specific_force(gravity_g: np.ndarray, user_acc_g: np.ndarray) -> np.nd
     return -(np.asarray(gravity_g) + np.asarray(user_acc_g)) * STANDARD_GRAVITY
 
 
-def read_oxiod_sequence(
-    imu_path: str, vi_path: str, *, name: str | None = None, domain: str = "handheld"
-) -> ImuSequence:
-    """Read one OxIOD synchronised pair ``syn/imu<j>.csv`` + ``syn/vi<j>.csv``.
+#: Median gyro-vs-Vicon rate residual (rad/s) above which the alignment warns (real handheld
+#: recordings: 0.5-0.6 rad/s unaligned, 0.06-0.1 rad/s aligned).
+OXIOD_RESIDUAL_WARN = 0.2
+#: Lags searched by :func:`estimate_vicon_alignment`, in samples either side (100 ms at 100 Hz;
+#: the offsets measured on real files are up to about 40 ms).
+OXIOD_MAX_LAG = 10
+_MIN_SPREAD = 0.05  # rad/s: rms Vicon rate along its 2nd principal axis needed for a fit
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index ranges of the True runs of a (N,) bool array."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.nonzero(d == 1)[0].tolist(), np.nonzero(d == -1)[0].tolist(), strict=True))
+
+
+def _line_ranges(runs: list[tuple[int, int]], limit: int = 5) -> str:
+    """'lines 13-15, 40' (1-based) for 0-based [start, stop) row ranges."""
+    parts = [f"{a + 1}" if b - a == 1 else f"{a + 1}-{b}" for a, b in runs[:limit]]
+    more = f" and {len(runs) - limit} more" if len(runs) > limit else ""
+    return ("line " if len(runs) == 1 and runs[0][1] - runs[0][0] == 1 else "lines ") + (
+        ", ".join(parts) + more)
+
+
+def vicon_dropouts(vi: np.ndarray) -> np.ndarray:
+    """(N,) bool: the rows of an OxIOD vi table (N, 9) that are Vicon tracking losses.
+
+    A dropout row has a quaternion of norm below 1e-3 (Vicon writes zeros), an all-zero
+    translation with the rows around it more than 1 cm from the origin, or a pose (translation
+    and quaternion, 7 values) exactly equal to the previous row's (Vicon repeats its last pose
+    while it has lost the object; a tracked object's pose changes in the printed digits every
+    frame).
+    """
+    pose, trans = vi[:, 2:9], vi[:, 2:5]
+    bad = np.linalg.norm(vi[:, 5:9], axis=-1) < _MIN_QUAT_NORM
+    bad[1:] |= np.all(pose[1:] == pose[:-1], axis=-1)
+    for a, b in _runs(np.all(trans == 0.0, axis=-1)):
+        # a run of exact zeros is a dropout when the pose jumps there: the rows around it are
+        # more than 1 cm from the origin (a recording may start at the origin)
+        around = [trans[i] for i in (a - 1, b) if 0 <= i < len(trans)]
+        if around and all(np.linalg.norm(x) > 0.01 for x in around):
+            bad[a:b] = True
+    return bad
+
+
+def _wahba(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation R (3, 3) minimising sum |a_k - R b_k|^2 for (K, 3) vectors (Kabsch, SVD)."""
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(u @ vt)) or 1.0
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def estimate_vicon_alignment(
+    gyro: np.ndarray,
+    rot_vicon: np.ndarray,
+    good: np.ndarray | None = None,
+    *,
+    rate_hz: float = 100.0,
+    max_lag: int = OXIOD_MAX_LAG,
+) -> dict:
+    """Constant IMU-to-Vicon-object rotation and time offset, from the angular rates.
+
+    Model: the Vicon pose of IMU sample k is row ``k + lag`` and the IMU frame is rotated from
+    the Vicon object frame by a constant ``R_vi``: ``R_wi(k) = R_wv(k + lag) R_vi``, so the gyro
+    reads ``gyro_k = R_vi^T w_v(k + lag)`` with ``w_v(j) = so3_log(R_wv(j-1)^T R_wv(j+1)) *
+    rate_hz / 2`` the object-frame rate implied by the Vicon orientations (central difference).
+    For every lag in ``[-max_lag, max_lag]`` the least-squares rotation (Wahba's problem, solved
+    by SVD) is fitted to the rate pairs; the lag with the smallest mean squared residual wins.
+
+    Args:
+      gyro: (N, 3) rad/s.
+      rot_vicon: (M, 3, 3) world-from-object Vicon rotations, one per IMU period.
+      good: optional (M,) bool, False for Vicon dropout rows (excluded from the fit).
+      rate_hz: sample rate of both streams, Hz.
+      max_lag: lags searched either side, samples.
+
+    Returns:
+      dict with ``rot_vicon_imu`` (3, 3) ndarray R_vi, ``angle_deg`` (its rotation angle),
+      ``lag_samples`` (int), ``time_offset_s`` (lag / rate_hz: the Vicon rows are late by this),
+      ``rate_residual_rad_s`` (median |gyro - R_vi^T w_v| at the chosen lag, rad/s),
+      ``rate_residual_unaligned_rad_s`` (same with R_vi = I and lag 0), ``pairs`` (rate pairs
+      used) and ``aligned`` (False when the Vicon rates do not span two axes, in which case
+      R_vi = I, lag 0 and ``reason`` says why).
+    """
+    gyro = np.asarray(gyro, np.float64)
+    m = rot_vicon.shape[0]
+    good = np.ones(m, bool) if good is None else np.asarray(good, bool)
+    w_v = np.zeros((m, 3))
+    ok = np.zeros(m, bool)
+    if m >= 3:
+        rel = np.einsum("nji,njk->nik", rot_vicon[:-2], rot_vicon[2:])
+        w_v[1:-1] = lie.so3_log_f64(rel) * (rate_hz / 2.0)
+        ok[1:-1] = good[:-2] & good[1:-1] & good[2:]
+    n = gyro.shape[0]
+
+    def pairs(lag):
+        k = np.arange(max(0, -lag), min(n, m - lag))
+        k = k[ok[k + lag]]
+        return gyro[k], w_v[k + lag]
+
+    g0, v0 = pairs(0)
+    unaligned = float(np.median(np.linalg.norm(g0 - v0, axis=-1))) if len(g0) else float("nan")
+    out = {"rot_vicon_imu": np.eye(3), "angle_deg": 0.0, "lag_samples": 0, "time_offset_s": 0.0,
+           "rate_residual_rad_s": unaligned, "rate_residual_unaligned_rad_s": unaligned,
+           "pairs": int(len(g0)), "aligned": False}
+    spread = np.sqrt(np.linalg.eigvalsh(v0.T @ v0 / max(len(v0), 1))) if len(v0) else np.zeros(3)
+    if len(v0) < 10 or spread[1] < _MIN_SPREAD:
+        out["reason"] = (f"the Vicon rotation rates do not span two axes (rms {spread[1]:.3g} "
+                         f"rad/s along the second; {_MIN_SPREAD} needed) over {len(v0)} pairs")
+        return out
+    best = None
+    for lag in range(-max_lag, max_lag + 1):
+        g, v = pairs(lag)
+        if len(g) < 10:
+            continue
+        r_iv = _wahba(g, v)
+        res = np.linalg.norm(g - v @ r_iv.T, axis=-1)
+        mse = float(np.mean(res**2))
+        if best is None or mse < best[0]:
+            best = (mse, lag, r_iv, float(np.median(res)), len(g))
+    _, lag, r_iv, med, count = best
+    r_vi = r_iv.T
+    angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(r_vi) - 1.0) / 2.0))))
+    out.update(rot_vicon_imu=r_vi, angle_deg=angle, lag_samples=int(lag),
+               time_offset_s=lag / rate_hz, rate_residual_rad_s=med, pairs=int(count),
+               aligned=True)
+    return out
+
+
+def read_oxiod_recording(
+    imu_path: str,
+    vi_path: str,
+    *,
+    name: str | None = None,
+    domain: str = "handheld",
+    align: bool = True,
+) -> list[ImuSequence]:
+    """Read one OxIOD synchronised pair ``syn/imu<j>.csv`` + ``syn/vi<j>.csv``, repaired.
 
     imu (16 columns, no header): time, attitude roll pitch yaw, rotation rate xyz (rad/s),
     gravity xyz (g), user acceleration xyz (g), magnetic field xyz (uT).
     vi (9 columns): time, header, translation xyz (m), rotation quaternion x y z w.
 
-    The syn timestamps are unreliable, so ``t = arange(N) / 100``. If the two files differ in
-    length the common prefix is used (warning naming both files).
+    The syn timestamps are unreliable, so the IMU time base is ``t = k / 100`` s for row k. If
+    the two files differ in length the common prefix is used (warning naming both files).
 
-    Truth is validated: a quaternion whose norm is below ``1e-3`` (e.g. an all-zero Vicon
-    dropout) or not finite cannot be normalised and raises :class:`DataFormatError` naming the
-    vi file and line, as does any NaN/inf value in either file.
+    Repairs (each with a warning naming the file and lines):
+
+    * Vicon dropouts (see :func:`vicon_dropouts`: zero quaternion or translation, or a pose
+      repeated exactly) are removed and the recording is split there into parts named
+      ``<name>_part<k>`` (parts of fewer than 2 samples are dropped); no pose is invented.
+    * ``align=True`` (default): the constant rotation between the phone's IMU frame and the
+      Vicon object frame and the time offset between the streams are estimated from the angular
+      rates (:func:`estimate_vicon_alignment`), and the truth is expressed in the IMU frame on
+      the IMU's time base: for IMU row k, ``rot = R_wv(k + lag) R_vi`` and ``pos = p(k + lag)``
+      (the Vicon object origin; the lever arm to the IMU is not estimated). IMU rows whose
+      Vicon row is outside the file or a dropout are dropped. The estimate, the residual and
+      the mean world-frame specific force (about (0, 0, 9.8) m/s^2 when aligned) are stored in
+      ``meta["vicon_alignment"]``; a median rate residual over ``OXIOD_RESIDUAL_WARN`` rad/s,
+      or too little rotation to fit, warns. ``align=False`` keeps the Vicon frame and rows as
+      they are (``rot = R_wv(k)``).
+
+    Raises:
+      DataFormatError: naming the file and line for a malformed value (NaN/inf included), an
+        infinite-norm quaternion, or when no usable sample is left.
 
     Returns:
-      ImuSequence with gyro = rotation rate, acc = :func:`oxiod_specific_force`, rot from the
-      Vicon quaternion (world-from-body), pos = Vicon translation, vel None.
+      list of ImuSequence (one per dropout-free part) with gyro = rotation rate,
+      acc = :func:`oxiod_specific_force`, rot world-from-IMU (world z up), pos (m), vel None;
+      ``meta["vi_lines"]`` holds the first and last 1-based vi line of each part.
     """
     imu = parse_numeric_table(imu_path, 16, ",", _OXIOD_IMU_FIELDS)
     vi = parse_numeric_table(vi_path, 9, ",", _OXIOD_VI_FIELDS)
     with np.errstate(over="ignore"):  # a huge quaternion has norm inf: rejected below
         qnorm = np.linalg.norm(vi[:, 5:9], axis=-1)
-    bad = np.nonzero(~(np.isfinite(qnorm) & (qnorm >= _MIN_QUAT_NORM)))[0]
+    bad = np.nonzero(~np.isfinite(qnorm))[0]
     if bad.size:
         i = int(bad[0])
         raise DataFormatError(
@@ -488,22 +639,96 @@ def read_oxiod_sequence(
             stacklevel=2,
         )
     imu, vi = imu[:n], vi[:n]
-    return ImuSequence(
-        name=name or os.path.splitext(imu_path)[0],
-        t=np.arange(n) / 100.0,
-        gyro=imu[:, 4:7].copy(),
-        acc=oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]),
-        rot=lie.quat_xyzw_to_matrix_f64(vi[:, 5:9]),
-        pos=vi[:, 2:5].copy(),
-        vel=None,
-        meta={
-            "domain": domain,
-            "source": "oxiod",
-            "rate_hz": 100.0,
-            "units": {k: u for k, u in UNITS.items() if k != "vel"},  # vel is None
-            "files": [imu_path, vi_path],
-        },
-    )
+    name = name or os.path.splitext(imu_path)[0]
+    drop = vicon_dropouts(vi)
+    good = ~drop
+    if drop.any():
+        warnings.warn(
+            f"{vi_path}, {_line_ranges(_runs(drop))}: Vicon dropout (zero or repeated pose), "
+            f"{int(drop.sum())} line(s) removed; {name} is split there",
+            stacklevel=2,
+        )
+    quat = vi[:, 5:9].copy()
+    quat[drop] = [0.0, 0.0, 0.0, 1.0]  # never used: placeholders keep the arrays dense
+    rot_v = lie.quat_xyzw_to_matrix_f64(quat)
+    gyro = imu[:, 4:7].copy()
+    acc = oxiod_specific_force(imu[:, 7:10], imu[:, 10:13])
+    if align:
+        est = estimate_vicon_alignment(gyro, rot_v, good)
+        if not est["aligned"]:
+            warnings.warn(f"{vi_path}: Vicon-to-IMU alignment skipped: {est['reason']}",
+                          stacklevel=2)
+    else:
+        est = {"aligned": False, "reason": "turned off (align=False)"}
+    lag = int(est.get("lag_samples", 0))
+    r_vi = np.asarray(est.get("rot_vicon_imu", np.eye(3)))
+    k = np.arange(n)
+    j = k + lag
+    valid = (j >= 0) & (j < n)
+    valid[valid] &= good[j[valid]]
+    jj = np.clip(j, 0, n - 1)
+    rot = rot_v[jj] @ r_vi
+    pos = vi[jj, 2:5]
+    meta_align = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in est.items()}
+    if valid.any():
+        f_world = np.einsum("nij,nj->ni", rot[valid], acc[valid]).mean(0)
+        meta_align["mean_world_specific_force"] = f_world.tolist()
+    if est["aligned"] and est["rate_residual_rad_s"] > OXIOD_RESIDUAL_WARN:
+        warnings.warn(
+            f"{imu_path} / {vi_path}: after the Vicon-to-IMU alignment (rotation "
+            f"{est['angle_deg']:.1f} deg, offset {est['time_offset_s'] * 1e3:.0f} ms) the median "
+            f"gyro-vs-Vicon rate residual is {est['rate_residual_rad_s']:.3f} rad/s (over "
+            f"{OXIOD_RESIDUAL_WARN}); the truth may not match the IMU",
+            stacklevel=2,
+        )
+    runs = [(a, b) for a, b in _runs(valid) if b - a >= 2]
+    if not runs:
+        raise DataFormatError(vi_path, None, "no usable sample left (Vicon dropouts)")
+    out = []
+    for p, (a, b) in enumerate(runs):
+        out.append(ImuSequence(
+            name=name if len(runs) == 1 else f"{name}_part{p}",
+            t=k[a:b] / 100.0,
+            gyro=gyro[a:b],
+            acc=acc[a:b],
+            rot=rot[a:b],
+            pos=pos[a:b].copy(),
+            vel=None,
+            meta={
+                "domain": domain,
+                "source": "oxiod",
+                "rate_hz": 100.0,
+                "units": {u: v for u, v in UNITS.items() if u != "vel"},  # vel is None
+                "files": [imu_path, vi_path],
+                "vicon_alignment": meta_align,
+                "vi_lines": (int(j[a]) + 1, int(j[b - 1]) + 1),
+            },
+        ))
+    return out
+
+
+def read_oxiod_sequence(
+    imu_path: str,
+    vi_path: str,
+    *,
+    name: str | None = None,
+    domain: str = "handheld",
+    align: bool = True,
+) -> ImuSequence:
+    """:func:`read_oxiod_recording` for a recording that stays in one piece.
+
+    Raises:
+      DataFormatError: naming the vi file when Vicon dropouts split the recording into several
+        parts (use :func:`read_oxiod_recording` or :func:`load_oxiod` to get the parts).
+    """
+    parts = read_oxiod_recording(imu_path, vi_path, name=name, domain=domain, align=align)
+    if len(parts) > 1:
+        raise DataFormatError(
+            vi_path, parts[0].meta["vi_lines"][1] + 1,
+            f"Vicon dropouts split this recording into {len(parts)} parts; read it with "
+            "read_oxiod_recording",
+        )
+    return parts[0]
 
 
 def list_oxiod_sequences(root: str, domain: str = "handheld") -> list[tuple[str, int]]:
@@ -521,8 +746,13 @@ def list_oxiod_sequences(root: str, domain: str = "handheld") -> list[tuple[str,
     return sorted(out, key=lambda x: (int(x[0][4:]), x[1]))
 
 
-def load_oxiod(root: str, items, domain: str = "handheld") -> list[ImuSequence]:
+def load_oxiod(
+    root: str, items, domain: str = "handheld", *, align: bool = True
+) -> list[ImuSequence]:
     """Read the given (data folder, sequence number) pairs of an OxIOD domain.
+
+    Each recording is read by :func:`read_oxiod_recording` (Vicon dropouts split it into
+    parts; ``align`` turns the Vicon-to-IMU alignment on or off).
 
     Raises:
       DataFormatError: naming a missing folder or file.
@@ -532,12 +762,11 @@ def load_oxiod(root: str, items, domain: str = "handheld") -> list[ImuSequence]:
         syn = os.path.join(root, domain, folder, "syn")
         if not os.path.isdir(syn):
             raise DataFormatError(syn, None, "OxIOD syn folder not found")
-        out.append(
-            read_oxiod_sequence(
-                os.path.join(syn, f"imu{j}.csv"),
-                os.path.join(syn, f"vi{j}.csv"),
-                name=f"{domain}/{folder}/imu{j}",
-                domain=domain,
-            )
+        out += read_oxiod_recording(
+            os.path.join(syn, f"imu{j}.csv"),
+            os.path.join(syn, f"vi{j}.csv"),
+            name=f"{domain}/{folder}/imu{j}",
+            domain=domain,
+            align=align,
         )
     return out
