@@ -1,5 +1,5 @@
-"""IMU data: one sequence type, synthetic driving/handheld domains, KITTI raw and OxIOD readers,
-windowed datasets with relative-pose labels and PI features (see docs/CONTRACTS.md)."""
+"""IMU data: one sequence type, synthetic driving/handheld domains, KITTI raw, OxIOD and EuRoC
+readers, windowed datasets with relative-pose labels and PI features (see docs/CONTRACTS.md)."""
 
 from pidio_jax.data.config import SOURCES, get_data_config, load_splits
 from pidio_jax.data.readers import (
@@ -7,11 +7,14 @@ from pidio_jax.data.readers import (
     KITTI_ODOMETRY_TO_RAW,
     OXIOD_HANDHELD_TEST,
     estimate_vicon_alignment,
+    find_euroc_sequence,
     list_oxiod_sequences,
+    load_euroc,
     load_kitti_odometry_sequence,
     load_oxiod,
     mercator_poses,
     oxiod_specific_force,
+    read_euroc_sequence,
     read_kitti_raw_drive,
     read_kitti_timestamps,
     read_oxiod_recording,
@@ -40,5 +43,6 @@ __all__ = [
     "list_oxiod_sequences", "load_kitti_odometry_sequence", "load_oxiod", "load_splits",
     "make_windows", "mercator_poses", "oxiod_specific_force", "read_kitti_raw_drive",
     "read_kitti_timestamps", "read_oxiod_recording", "read_oxiod_sequence", "simulate_sequence",
-    "split_validation", "estimate_vicon_alignment", "vicon_dropouts",
+    "split_validation", "estimate_vicon_alignment", "vicon_dropouts", "find_euroc_sequence",
+    "load_euroc", "read_euroc_sequence",
 ]

@@ -11,11 +11,12 @@ from pidio_jax.data.types import ImuSequence
 from pidio_jax.data.windows import split_validation
 from pidio_jax.errors import DataRootError
 
-SOURCES = ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod")
+SOURCES = ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod", "euroc")
 #: Environment variable read for the default root of each real source.
-ROOT_ENV = {"kitti": "KITTI_RAW_ROOT", "oxiod": "OXIOD_ROOT"}
+ROOT_ENV = {"kitti": "KITTI_RAW_ROOT", "oxiod": "OXIOD_ROOT", "euroc": "EUROC_ROOT"}
 _ROOT_WHAT = {"kitti": "KITTI raw root (the folder holding the <date> folders)",
-              "oxiod": "OxIOD root (the folder holding the <domain>/data*/syn folders)"}
+              "oxiod": "OxIOD root (the folder holding the <domain>/data*/syn folders)",
+              "euroc": "EuRoC root (the folder holding the MH_01.../V2_03... sequence folders)"}
 
 
 def _noise_cfg(noise: synthetic.SensorNoise) -> ml_collections.ConfigDict:
@@ -23,21 +24,24 @@ def _noise_cfg(noise: synthetic.SensorNoise) -> ml_collections.ConfigDict:
 
 
 def get_data_config(name: str) -> ml_collections.ConfigDict:
-    """The data block for ``name`` in {"synthetic_driving", "synthetic_handheld", "kitti", "oxiod"}.
+    """The data block for ``name`` in :data:`SOURCES` (synthetic_driving, synthetic_handheld,
+    kitti, oxiod, euroc).
 
     Fields:
       source: same as ``name``.
       root: dataset root for the real sources ("" for synthetic).
       splits: ``train``/``val``/``test`` lists of sequence ids (val empty: use val_fraction).
       val_fraction: tail fraction of each training sequence held out for validation.
-      window (200), chunk (10), stride_train (10), stride_eval (200).
+      window (200), chunk (10), stride_train (10), stride_eval (200); euroc (200 Hz): window
+        400, chunk 20, stride_train 20, stride_eval 400, so one odometry step is 0.1 s and a
+        window 2 s, as at 100 Hz.
       size: synthetic size ("full" | "medium" | "small" | float scale).
       seed: synthetic generation seed.
       noise: synthetic sensor model (see :class:`pidio_jax.data.synthetic.SensorNoise`).
       cache_dir: cache folder ("" disables caching); default ``$PIDIO_CACHE`` or
         ``~/.cache/pidio_jax``.
       gap_threshold: KITTI gap split threshold, s.
-      domain: "driving" | "handheld".
+      domain: "driving" | "handheld" | "mav" (euroc).
       align_vicon (oxiod only): estimate and remove the Vicon-to-IMU rotation and time offset
         (default True; see :func:`pidio_jax.data.readers.read_oxiod_recording`).
     """
@@ -70,6 +74,13 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
         c.splits.test = [prefix + i for i in test]
         if name == "kitti":
             c.root = os.environ.get(ROOT_ENV["kitti"], "")
+    elif name == "euroc":
+        c.domain = "mav"
+        c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)  # unused by the real sources
+        c.window, c.chunk, c.stride_train, c.stride_eval = 400, 20, 20, 400
+        c.splits.train = [i for i in splits.EUROC_SEQUENCES if i not in splits.EUROC_TEST]
+        c.splits.test = list(splits.EUROC_TEST)
+        c.root = os.environ.get(ROOT_ENV["euroc"], "")
     else:
         c.domain = "handheld"
         c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)
@@ -93,7 +104,8 @@ def _parse_oxiod_id(s: str) -> tuple[str, int]:
 
 
 def check_root(source: str, root: str) -> str:
-    """The dataset root of a real ``source`` ("kitti" | "oxiod"), checked to be a folder.
+    """The dataset root of a real ``source`` ("kitti" | "oxiod" | "euroc"), checked to be a
+    folder.
 
     Raises:
       DataRootError: when ``root`` is empty or is not an existing folder; the message names the
@@ -169,6 +181,10 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
         train = readers.load_oxiod(data_cfg.root, train_items, data_cfg.domain, align=align)
         test = readers.load_oxiod(data_cfg.root, test_ids, data_cfg.domain, align=align)
         val = readers.load_oxiod(data_cfg.root, val_items, data_cfg.domain, align=align)
+    elif src == "euroc":
+        check_root(src, data_cfg.root)
+        train, test, val = (readers.load_euroc(data_cfg.root, list(ids)) for ids in
+                            (data_cfg.splits.train, data_cfg.splits.test, val_ids))
     else:
         raise ValueError(f"unknown data source {src!r}; expected one of {SOURCES}")
     if not val_ids:
