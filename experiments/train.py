@@ -7,28 +7,45 @@ Rerunning the same command on the same workdir resumes from the newest checkpoin
 (a damaged one is skipped with a warning); a finished run is left as it is. One run at a time
 holds a workdir (a second exits at once, naming the running process). Override any config field
 with ``--config.<field>=value`` (e.g. ``--config.num_epochs=20``, ``--config.optim.lr=3e-4``).
-Mistakes (an unknown field, a missing dataset root, a workdir holding another config) end with
-one ``error: ...`` line and exit status 2; a diverging run stops with exit status 1.
+``--evaluate`` also evaluates the result (as ``experiments.evaluate``). Several processes (hosts)
+train one model with ``--coordinator_address=HOST:PORT --num_processes=N --process_id=I``
+(see :mod:`pidio_jax.distributed`). Mistakes (an unknown field, a missing dataset root, a
+workdir holding another config) end with one ``error: ...`` line and exit status 2; a diverging
+run stops with exit status 1.
 """
 
 from absl import app, flags
 from ml_collections import config_flags
 
 from experiments import cli
-from pidio_jax import training
+from pidio_jax import distributed, evaluation, training
 
 FLAGS = flags.FLAGS
 config_flags.DEFINE_config_file("config", None, "Training config file (path[:mode,variant]).",
                                 lock_config=True)
 flags.DEFINE_string("workdir", None, "Directory for checkpoints, metrics and the config.")
+flags.DEFINE_bool("evaluate", False, "Evaluate the trained model on the test split afterwards "
+                  "(results.json, results.md, trajectories/, plots/), as experiments.evaluate.")
+flags.DEFINE_string("coordinator_address", None, "Multi-process runs: HOST:PORT of process 0 "
+                    "(default $JAX_COORDINATOR_ADDRESS).")
+flags.DEFINE_integer("num_processes", None, "Multi-process runs: the number of processes "
+                     "(default $JAX_NUM_PROCESSES, else 1; -1: detect the cluster).")
+flags.DEFINE_integer("process_id", None, "Multi-process runs: this process, 0..N-1 (default "
+                     "$JAX_PROCESS_ID).")
 flags.mark_flags_as_required(["config", "workdir"])
 
 
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
+    distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)
     out = training.train_and_evaluate(FLAGS.config, FLAGS.workdir)
-    print(f"trained {FLAGS.workdir}: step {out['step']}, best checkpoint {out['best_step']}")
+    if FLAGS.evaluate:
+        results = evaluation.evaluate(FLAGS.workdir)
+    if distributed.is_primary():
+        print(f"trained {FLAGS.workdir}: step {out['step']}, best checkpoint {out['best_step']}")
+        if FLAGS.evaluate:
+            print(evaluation.results_markdown(results))
 
 
 if __name__ == "__main__":

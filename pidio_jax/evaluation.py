@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
-from pidio_jax import evaluation_io, lie, metrics
+from pidio_jax import distributed, evaluation_io, lie, metrics
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
 
@@ -64,7 +64,7 @@ def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.n
     return predict
 
 
-def evaluate(workdir: str, *, which: str | None = None) -> dict:
+def evaluate(workdir: str, *, which: str | None = None, write: bool | None = None) -> dict:
     """Evaluates the best (or ``which``) checkpoint of ``workdir`` on its test split.
 
     Args:
@@ -72,6 +72,8 @@ def evaluate(workdir: str, *, which: str | None = None) -> dict:
       which: "best", "latest" or a step; default the config's ``eval_checkpoint`` ("best").
         A damaged best/latest checkpoint falls back to the newest one that restores (with a
         warning); an explicit step is used as is.
+      write: write the evaluation files; default only in the primary process of a
+        multi-process run (every process must call this: the checkpoint restore is collective).
 
     Returns:
       ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,
@@ -83,11 +85,12 @@ def evaluate(workdir: str, *, which: str | None = None) -> dict:
     predict = make_predict_fn(model, int(config.eval_batch_size))
     mode = config.mode
     return evaluate_predictor(lambda w: predict(np.asarray(w.inputs(mode))), config, workdir,
-                              checkpoint=which, step=info["step"])
+                              checkpoint=which, step=info["step"], write=write)
 
 
 def evaluate_predictor(
-    predict: Callable, config, out_dir: str, *, checkpoint: str = "", step: int = -1
+    predict: Callable, config, out_dir: str, *, checkpoint: str = "", step: int = -1,
+    write: bool | None = None,
 ) -> dict:
     """Runs ``predict`` on the test split of ``config`` and writes the evaluation files.
 
@@ -97,6 +100,8 @@ def evaluate_predictor(
       config: a training config (its ``data`` block and ``mode``).
       out_dir: where trajectories/, plots/, results.json/.md and evaluation_meta.json go.
       checkpoint, step: recorded in the metadata.
+      write: write the files (default: in the primary process only); otherwise only compute
+        the metrics (``files`` is then empty).
 
     Returns:
       as :func:`evaluate`.
@@ -110,10 +115,12 @@ def evaluate_predictor(
     if not tests:
         raise ConfigError(f"data source {d.source!r} has an empty test split")
 
+    write = distributed.is_primary() if write is None else bool(write)
     traj_dir = os.path.join(out_dir, "trajectories")
     plot_dir = os.path.join(out_dir, "plots")
-    os.makedirs(traj_dir, exist_ok=True)
-    os.makedirs(plot_dir, exist_ok=True)
+    if write:
+        os.makedirs(traj_dir, exist_ok=True)
+        os.makedirs(plot_dir, exist_ok=True)
     per_seq, files, seg_curves = {}, [], {}
     for seq in tests:
         w = data.make_windows([seq], window=d.window, chunk=d.chunk, stride=d.window,
@@ -126,7 +133,7 @@ def evaluate_predictor(
         pred = np.asarray(metrics.chain_relative_poses(rel_pred.reshape(-1, 4, 4)), np.float64)
         gt = np.asarray(metrics.chain_relative_poses(rel_gt.reshape(-1, 4, 4)), np.float64)
         safe = seq.name.replace("/", "_")
-        for kind, poses in (("pred", pred), ("gt", gt)):
+        for kind, poses in (("pred", pred), ("gt", gt)) if write else ():
             path = os.path.join(traj_dir, f"{safe}_{kind}.txt")
             evaluation_io.write_kitti_poses(path, poses)
             files.append(path)
@@ -136,10 +143,11 @@ def evaluate_predictor(
         else:
             res = {"disp_err": _disp_err(rel_pred, rel_gt)}
         per_seq[seq.name] = res
-        path = os.path.join(plot_dir, f"trajectory_{safe}.png")
-        evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})")
-        files.append(path)
-    if driving and seg_curves:
+        if write:
+            path = os.path.join(plot_dir, f"trajectory_{safe}.png")
+            evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})")
+            files.append(path)
+    if driving and seg_curves and write:
         path = os.path.join(plot_dir, "segment_errors.png")
         title = f"{d.source} ({mode})"
         if not any(seg_curves.values()):
@@ -150,13 +158,14 @@ def evaluate_predictor(
     keys = DRIVING_METRICS if driving else HANDHELD_METRICS
     average = {k: _nanmean([r[k] for r in per_seq.values()]) for k in keys}
     meta = {"domain": d.source, "mode": mode, "step": step, "checkpoint": checkpoint}
-    json_path, md_path = evaluation_io.write_results(
-        out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
-        labels=METRIC_LABELS)
-    meta_path = os.path.join(out_dir, META_FILE)
-    wd.write_json(meta_path, meta)
-    return {"sequences": per_seq, "average": average, **meta,
-            "files": files + [json_path, md_path, meta_path]}
+    if write:
+        json_path, md_path = evaluation_io.write_results(
+            out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
+            labels=METRIC_LABELS)
+        meta_path = os.path.join(out_dir, META_FILE)
+        wd.write_json(meta_path, meta)
+        files += [json_path, md_path, meta_path]
+    return {"sequences": per_seq, "average": average, **meta, "files": files}
 
 
 META_FILE = "evaluation_meta.json"

@@ -44,7 +44,7 @@ import optax
 from absl import logging
 from flax import nnx
 
-from pidio_jax import losses, models
+from pidio_jax import distributed, losses, models
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
 
@@ -316,9 +316,11 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict:
       DivergenceError: a non-finite loss, gradient or validation loss.
     """
     validate_config(config)
+    primary = distributed.is_primary()
+    distributed.barrier("pidio_jax:start")  # every process sees the workdir as it was
     existed = os.path.isdir(workdir)
     lock = wd.WorkdirLock(workdir)
-    if existed:
+    if existed and primary:
         lock.acquire()
     try:
         if existed:
@@ -330,9 +332,10 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict:
         logging.info("data %s: %d train windows, %d val windows, inputs %s (%.1fs)",
                      config.data.source, arrays["x_train"].shape[0], arrays["x_val"].shape[0],
                      arrays["x_train"].shape[1:], time.time() - t0)
-        if not existed:
+        if not existed and primary:
             os.makedirs(workdir, exist_ok=True)
             lock.acquire()
+        distributed.barrier("pidio_jax:workdir")
         try:
             return _train(config, workdir, plan, arrays)
         except Exception as e:
@@ -341,7 +344,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict:
                                    f"{os.path.abspath(workdir)}") from None
             raise
     finally:
-        lock.release()
+        if primary:
+            lock.release()
 
 
 def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
@@ -377,10 +381,13 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     train_step, eval_step = make_steps(graphdef, sigma_inv, tx, mesh)
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     idx_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "data"))
-    # the windows live on the device(s) for the whole run; steps gather their batch by index
+    # the windows live on the device(s) for the whole run (every process holds them); steps
+    # gather their batch by index, each device only its shard of it
     x_all, y_all, x_val, y_val = jax.device_put((x_train, y_train, x_val, y_val), repl)
+    params, other, opt_state = jax.device_put((params, other, opt_state), repl)
+    primary = distributed.is_primary()
 
-    # ---- resume (before anything is written)
+    # ---- resume (before anything is written); restored arrays come back replicated
     step, start_epoch = 0, 0
     template = checkpoint_tree(params, opt_state, stats, sigma, 0, 0, base_key)
     try:
@@ -392,7 +399,9 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
                                "saved checkpoints do not fit; config.json is unchanged") from None
         raise WorkdirError(f"{e}. Nothing was changed in {workdir}; inspect the checkpoints or "
                            "use a new --workdir") from None
-    wd.quarantine(workdir, {**wd.damaged_metrics(workdir), **damaged})
+    if primary:
+        wd.quarantine(workdir, {**wd.damaged_metrics(workdir), **damaged})
+    distributed.barrier("pidio_jax:restored")
     mngr = wd.checkpoint_manager(workdir)
     if restored is not None:
         params, opt_state = restored["params"], restored["opt_state"]
@@ -403,13 +412,16 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
         logging.info("resumed from checkpoint step %d (epoch %d done)", restored_step,
                      start_epoch)
     last_good = restored_step
-    plan.commit()
-    wd.write_json(os.path.join(workdir, wd.NORM_FILE),
-                  {**stats, "sigma": sigma, "mode": mode})
-    writer = wd.MetricWriter(workdir, step, num_devices=n_dev,
-                             num_processes=jax.process_count())
-    params, other, opt_state, base_key = jax.device_put((params, other, opt_state, base_key),
-                                                        repl)
+    if primary:  # only process 0 writes the workdir's own files
+        plan.commit()
+        wd.write_json(os.path.join(workdir, wd.NORM_FILE),
+                      {**stats, "sigma": sigma, "mode": mode})
+        writer = wd.MetricWriter(workdir, step, num_devices=n_dev,
+                                 num_processes=jax.process_count())
+    else:
+        writer = wd.NullWriter()
+    if jax.process_count() == 1:  # a key array cannot be put on other processes' devices
+        base_key = jax.device_put(base_key, repl)
 
     stop_after = int(config.stop_after_steps)
     log_every = int(config.log_every_steps)

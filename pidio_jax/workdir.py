@@ -620,6 +620,16 @@ class MetricWriter:
                 self._tb.close()
 
 
+class NullWriter:
+    """The :class:`MetricWriter` of processes other than the primary one: writes nothing."""
+
+    def write(self, step: int, split: str, values: dict, **extra) -> None:
+        del step, split, values, extra
+
+    def close(self) -> None:
+        pass
+
+
 def _count_lines(path: str) -> int:
     with open(path, "rb") as f:
         return sum(1 for ln in f if ln.strip())

@@ -1,14 +1,18 @@
-"""Data parallelism: the same tiny run on 1 device (this process) and on 4 CPU devices (a
-subprocess with ``--xla_force_host_platform_device_count=4``) gives the same loss curve to
-float32 rounding and the same evaluation metrics."""
+"""Data parallelism: the same tiny run on 1 device (this process), on 4 CPU devices (a
+subprocess with ``--xla_force_host_platform_device_count=4``) and on 2 processes of one CPU
+device each (``experiments.train --num_processes=2``, gloo collectives over localhost,
+interrupted and resumed) gives the same loss curve to float32 rounding and the same
+evaluation metrics."""
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import textwrap
 
 import numpy as np
+import pytest
 
 from pidio_jax import evaluation, training
 from tests.test_training import tiny_config
@@ -44,11 +48,36 @@ def _curve(workdir):
     return records, np.array([r["loss"] for r in records if r["split"] == "train"])
 
 
-def test_one_and_four_devices_agree(tmp_path, data_cache):
+# the flags that make experiments.train run handheld_config
+CLI_FLAGS = [
+    "--config=experiments/configs/synthetic_handheld.py:accurate,quick",
+    "--config.data.size=small", "--config.model.hidden=16", "--config.model.fc_features=(16,)",
+    "--config.batch_size=16", "--config.max_train_windows=64", "--config.max_val_windows=16",
+    "--config.num_epochs=2", "--config.log_every_steps=2",
+]
+
+
+@pytest.fixture(scope="module")
+def one_device(tmp_path_factory, data_cache):
+    """The reference: handheld_config trained and evaluated on one device, in this process."""
+    one = str(tmp_path_factory.mktemp("one"))
+    training.train_and_evaluate(handheld_config(data_cache), one)
+    return one, evaluation.evaluate(one)
+
+
+def _assert_same_results(res_one, workdir):
+    res = json.load(open(os.path.join(workdir, "results.json")))
+    assert set(res["sequences"]) == set(res_one["sequences"])
+    for name, values in res_one["sequences"].items():
+        for k, v in values.items():
+            assert np.isfinite(v), (name, k)
+            np.testing.assert_allclose(res["sequences"][name][k], v, rtol=1e-3)
+
+
+def test_one_and_four_devices_agree(tmp_path, data_cache, one_device):
     cache = data_cache
-    one, four = str(tmp_path / "one"), str(tmp_path / "four")
-    training.train_and_evaluate(handheld_config(cache), one)
-    res_one = evaluation.evaluate(one)
+    one, res_one = one_device
+    four = str(tmp_path / "four")
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
            "JAX_PLATFORMS": "cpu"}
     proc = subprocess.run([sys.executable, "-c", SCRIPT, four, cache], cwd=ROOT, env=env,
@@ -62,8 +91,49 @@ def test_one_and_four_devices_agree(tmp_path, data_cache):
     assert len(loss_one) == len(loss_four) > 0
     # the batch mean is reduced in another order over 4 shards: float32 rounding only
     np.testing.assert_allclose(loss_four, loss_one, rtol=1e-4)
-    res_four = json.load(open(os.path.join(four, "results.json")))
-    for name, values in res_one["sequences"].items():
-        for k, v in values.items():
-            assert np.isfinite(v), (name, k)
-            np.testing.assert_allclose(res_four["sequences"][name][k], v, rtol=1e-3)
+    _assert_same_results(res_one, four)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def _launch(workdir, cache, jax_cache, extra=()):
+    """experiments.train on 2 local processes (one CPU device each); their (rc, out, err)."""
+    port = _free_port()
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax_cache}
+    env.pop("XLA_FLAGS", None)
+    cmd = [sys.executable, "-m", "experiments.train", *CLI_FLAGS,
+           f"--config.data.cache_dir={cache}", f"--workdir={workdir}",
+           f"--coordinator_address=localhost:{port}", "--num_processes=2", *extra]
+    procs = [subprocess.Popen([*cmd, f"--process_id={i}"], cwd=ROOT, env=env, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE) for i in (0, 1)]
+    try:
+        outs = [p.communicate(timeout=600) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    return [(p.returncode, *o) for p, o in zip(procs, outs, strict=True)]
+
+
+def test_two_processes_agree_with_one_and_resume(tmp_path, data_cache, jax_cache, one_device):
+    one, res_one = one_device
+    two = str(tmp_path / "two")
+    # interrupted after 6 of 8 steps (the checkpoint of epoch 1 is at step 4), then resumed
+    for extra in (["--config.stop_after_steps=6"], ["--evaluate"]):
+        runs = _launch(two, data_cache, jax_cache, extra)
+        for i, (rc, _, err) in enumerate(runs):
+            assert rc == 0, f"process {i}:\n{err[-3000:]}"
+    (_, out0, _), (_, out1, _) = runs
+    assert "average" in out0 and "average" not in out1  # process 0 reports, process 1 not
+    rec_one, loss_one = _curve(one)
+    rec_two, loss_two = _curve(two)
+    # one writer: each record once (two writers would duplicate them), the resume dropped the
+    # records after the checkpoint it restored
+    assert [(r["step"], r["split"]) for r in rec_two] == [(r["step"], r["split"]) for r in rec_one]
+    assert {r["num_devices"] for r in rec_two} == {2}
+    assert {r["num_processes"] for r in rec_two} == {2}
+    np.testing.assert_allclose(loss_two, loss_one, rtol=1e-4)
+    _assert_same_results(res_one, two)
