@@ -4,6 +4,12 @@ domain and writes the paper-style table (Tables I/II) to DIR/results.md.
     python -m experiments.reproduce --domain=synthetic_driving --workdir=runs/repro \
         [--seeds=3] [--quick | --variant=main] [--config.num_epochs=20 ...]
 
+Domains: synthetic_driving, synthetic_handheld (no downloads), kitti, oxiod (the paper's real
+datasets) and euroc (EuRoC MAV, beyond the paper; 200 Hz, chunk 20 / window 400); the real ones
+read their root from KITTI_RAW_ROOT / OXIOD_ROOT / EUROC_ROOT or ``--config.data.root=/path``:
+
+    EUROC_ROOT=/data/euroc python -m experiments.reproduce --domain=euroc --workdir=runs/euroc
+
 Each (model, seed) trains in DIR/<mode>_seed<k> (reruns resume interrupted runs and leave
 finished ones as they are). ``--config.<field>=value`` overrides a field of every model's
 config, as in ``experiments.train``. With several seeds the table shows mean ± std over seeds.
