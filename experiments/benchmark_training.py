@@ -15,6 +15,12 @@ use the MSE of the 6-vectors as the loss there (the geodesic loss is not written
 are timed interleaved in the same process (warm-up 5 steps, then alternating repeats, median).
 ``--impl=nnx`` times the flax-cell reference path (:meth:`IONet.features_nnx`) instead of the
 fused kernel, for comparison.
+
+``--epoch`` times the real trainer (:func:`pidio_jax.training.train_and_evaluate`, synthetic
+driving, ``--epoch_steps`` steps of the largest batch size per epoch, 2 epochs): the second
+epoch's measured time of its steps (``train_time_s`` in metrics.jsonl) against steps x the pure
+step time (median of repeats of the trainer's own jitted ``train_step`` on device-resident data).
+Their ratio shows what the loop adds per step (host work, index upload, logging).
 """
 
 import time
@@ -38,6 +44,8 @@ flags.DEFINE_bool("torch", False, "Also time the PyTorch model side by side (MSE
 flags.DEFINE_bool("geodesic", True, "Print the pidio_jax table (geodesic loss, inference).")
 flags.DEFINE_enum("impl", "fused", ["fused", "nnx"], "LSTM path of pidio_jax.")
 flags.DEFINE_integer("torch_threads", 2, "torch.set_num_threads.")
+flags.DEFINE_bool("epoch", False, "Also time trainer epochs against steps x pure step time.")
+flags.DEFINE_integer("epoch_steps", 10, "Steps per epoch of the --epoch measurement.")
 
 
 def _forward(m, x, **kw):
@@ -261,11 +269,74 @@ def print_side_by_side(batch_sizes, repeats, min_time, hidden) -> None:
         print(f"  batch {b:>3}: pidio_jax x{rj:.1f}, torch x{rt:.1f}")
 
 
+def _epoch_config(mode: str, batch: int, steps: int, hidden: int, cache_dir: str):
+    from experiments.configs import synthetic_driving
+
+    c = synthetic_driving.get_config(f"{mode},quick")
+    c.data.size, c.data.cache_dir = "medium", cache_dir
+    c.model.hidden, c.model.fc_features = hidden, (128,)
+    c.batch_size, c.max_train_windows, c.max_val_windows = batch, batch * steps, batch
+    c.num_epochs, c.log_every_steps = 2, 50
+    return c
+
+
+def pure_step_time(config, repeats: int, min_time: float) -> float:
+    """Median seconds of the trainer's jitted train step (same set-up as ``training._train``)."""
+    from pidio_jax import data, training
+
+    arrays = training.training_arrays(config)
+    stats = models.normalization_stats(arrays["x_train"], arrays["label_log"])
+    sigma = losses.regularized_covariance(
+        np.asarray(data.label_covariance(arrays["label_log"]), np.float64),
+        float(config.sigma_floor))
+    model = training.build_model(config)
+    model.set_normalization(*(stats[k] for k in models.NORM_KEYS))
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    tx, _ = training.make_optimizer(config.optim, 1000)
+    train_step, _ = training.make_steps(graphdef, jnp.asarray(np.linalg.inv(sigma), jnp.float32),
+                                        tx, training.make_mesh())
+    n, b = arrays["x_train"].shape[0], int(config.batch_size)
+    idx = jnp.asarray(np.arange(n // b * b, dtype=np.int32).reshape(-1, b))
+    args = (params, other, tx.init(params), jnp.asarray(arrays["x_train"]),
+            jnp.asarray(arrays["y_train"]), idx, np.int32(0), jax.random.key(0), np.uint32(0))
+    return _time(train_step, args, repeats, min_time)[0]
+
+
+def print_epoch(batch: int, steps: int, repeats: int, min_time: float, hidden: int) -> None:
+    import json
+    import os
+    import tempfile
+
+    from pidio_jax import training
+
+    print(f"\ntrainer epoch vs steps x pure step time (batch {batch}, {steps} steps per epoch, "
+          f"second epoch; hidden {hidden})")
+    hdr = (f"{'mode':>8} | {'pure step ms':>12} | {'steps x step s':>14} | "
+           f"{'epoch steps s':>13} | {'epoch / (steps x step)':>22}")
+    print(hdr)
+    print("-" * len(hdr))
+    with tempfile.TemporaryDirectory() as tmp:
+        for mode in ("raw", "accurate"):
+            config = _epoch_config(mode, batch, steps, hidden, os.path.join(tmp, "cache"))
+            step_s = pure_step_time(config, repeats, min_time)
+            workdir = os.path.join(tmp, mode)
+            training.train_and_evaluate(config, workdir)
+            with open(os.path.join(workdir, "metrics.jsonl")) as f:
+                epochs = [r for r in map(json.loads, f) if r["split"] == "epoch"]
+            ep = epochs[-1]
+            ideal = ep["steps"] * step_s
+            print(f"{mode:>8} | {step_s * 1e3:>12.1f} | {ideal:>14.2f} | "
+                  f"{ep['train_time_s']:>13.2f} | {ep['train_time_s'] / ideal:>22.3f}")
+
+
 def main(argv):
     del argv
     batch_sizes = [int(b) for b in FLAGS.batch_sizes]
     if FLAGS.geodesic:
         print_geodesic(batch_sizes)
+    if FLAGS.epoch:
+        print_epoch(max(batch_sizes), FLAGS.epoch_steps, FLAGS.repeats, FLAGS.min_time,
+                    FLAGS.hidden)
     if FLAGS.torch:
         try:
             import torch  # noqa: F401

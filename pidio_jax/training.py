@@ -472,6 +472,7 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
             if bad is not None:
                 what = f"loss {bad[2]:g}, gradient norm {bad[3]:g}"
                 raise _divergence(bad[0], bad[1], num_epochs, what, last_good, config)
+            train_time = time.time() - ep_t0  # the steps (all finished: their losses are read)
             if stopped:
                 logging.info("stop_after_steps=%d reached at step %d; stopping", stop_after,
                              step)
@@ -490,7 +491,8 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
                 steps_per_epoch * batch_size / max(ep_time, 1e-9),
             )
             writer.write(step, "epoch", {"train_loss": train_loss, "val_loss": val_loss,
-                                         "epoch_time_s": ep_time}, epoch=epoch)
+                                         "epoch_time_s": ep_time, "train_time_s": train_time,
+                                         "steps": steps_per_epoch}, epoch=epoch)
             history.append({"epoch": epoch, "step": step, "train_loss": train_loss,
                             "val_loss": val_loss})
             ckpt = checkpoint_tree(params, opt_state, stats, sigma, step, epoch, base_key)
