@@ -159,6 +159,9 @@ def test_oxiod_alignment_recovers_planted_rotation_and_offset(
     # the truth is now the IMU's, on the IMU's time base (planted rows k = 100 t)
     k = np.round(s.t * 100).astype(int)
     assert np.median(_rot_angle_deg(s.rot, planted["rot_imu"][k])) < 0.5
+    # positions on the IMU's time base: within the 0.5-sample lag rounding (~5 mm at walking
+    # speed), where the unshifted Vicon rows are off by the offset (2-4 cm)
+    assert np.median(np.linalg.norm(s.pos - planted["pos"][k], axis=-1)) < 0.01
     np.testing.assert_allclose(s.acc, planted["acc"][k], atol=1e-6)
     # gravity: the specific force rotated into the world averages +9.8 m/s^2 along +z
     f_world = np.einsum("nij,nj->ni", s.rot, s.acc).mean(0)
