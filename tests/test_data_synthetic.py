@@ -36,7 +36,7 @@ def medium():
 
 def test_driving_statistics_in_band(medium):
     st = S.domain_statistics(medium["driving"])
-    assert 2.0 < st["dyn_acc"]["p90"] < 3.0
+    assert 2.25 < st["dyn_acc"]["p90"] < 2.75  # paper's Fig. 2: ~2.5 m/s^2 (KITTI)
     assert 3.0 < st["dyn_acc"]["max"] < 6.0
     assert st["speed"]["max"] <= 26.0 and st["speed"]["p10"] < 0.5  # stops
     assert st["speed"]["p90"] > 15.0
@@ -48,14 +48,72 @@ def test_driving_statistics_in_band(medium):
 
 def test_handheld_statistics_in_band(medium):
     st = S.domain_statistics(medium["handheld"])
-    assert 1.0 < st["dyn_acc"]["p90"] < 1.5
+    assert 1.125 < st["dyn_acc"]["p90"] < 1.375  # paper's Fig. 2: ~1.25 m/s^2 (OxIOD)
     assert st["speed"]["p90"] < 2.0 and st["speed"]["p10"] < 0.7
-    # step oscillation near 2 Hz: dominant frequency of vertical acceleration
+    # step oscillation at OxIOD's 1.37-1.46 Hz: dominant frequency of the true vertical
+    # acceleration (plain periodogram, independent of pidio_jax.data.spectra)
     s = medium["handheld"][0]
     az = np.gradient(s.vel[:, 2], s.t)
     spec = np.abs(np.fft.rfft(az - az.mean()))
     f = np.fft.rfftfreq(az.size, 0.01)
-    assert 1.5 < f[np.argmax(spec)] < 2.4
+    assert 1.25 < f[np.argmax(spec)] < 1.6
+
+
+# Issue 10's measurements on real 100 Hz data (Welch, 1024-sample segments, mean removed,
+# summed over axes), restated here so that the tests do not depend on spectra.REAL_RANGES.
+ISSUE10_KITTI = {"acc_rms_10_inf": (0.13, 0.15), "gyro_rms_10_inf": (0.004, 0.004)}
+ISSUE10_OXIOD = {
+    "acc_rms_0.5_5": (1.2, 1.4), "acc_rms_5_15": (0.40, 0.43), "acc_rms_15_inf": (0.06, 0.09),
+    "gyro_rms_0.5_5": (0.36, 0.48), "gyro_rms_5_15": (0.21, 0.21),
+    "gyro_rms_15_inf": (0.017, 0.017),
+}
+
+
+@pytest.fixture(scope="module")
+def test_split_stats():
+    """Spectral statistics of each full-size test sequence of both domains (~8 s)."""
+    from pidio_jax.data import spectra
+
+    out = {}
+    for dom in ("driving", "handheld"):
+        seqs = [S.simulate_sequence(dom, d, seed=0, index=i, name=n)
+                for i, (n, d, split) in enumerate(S.domain_layout(dom)) if split == "test"]
+        out[dom] = [spectra.imu_spectral_statistics(s) for s in seqs]
+    return out
+
+
+def _within_30_percent(stats, ranges):
+    return {(k, round(st[k], 4)) for st in stats for k, (lo, hi) in ranges.items()
+            if not 0.7 * lo <= st[k] <= 1.3 * hi}
+
+
+def test_driving_spectrum_matches_kitti(test_split_stats):
+    from pidio_jax.data import spectra
+
+    stats = test_split_stats["driving"]
+    assert len(stats) == 3
+    assert _within_30_percent(stats, ISSUE10_KITTI) == set()
+    # broadband above 5 Hz (KITTI: highest bin 4-18x the median; target <= 30), no narrow
+    # line such as a wheel-rotation line would make
+    for st in stats:
+        assert st["acc_peak_to_median_5"] <= 30 and st["gyro_peak_to_median_5"] <= 30
+    assert spectra.REAL_RANGES["driving"]["acc_rms_10_inf"] == ISSUE10_KITTI["acc_rms_10_inf"]
+
+
+def test_handheld_spectrum_matches_oxiod(test_split_stats):
+    from pidio_jax.data import spectra
+
+    stats = test_split_stats["handheld"]
+    assert len(stats) == 7
+    assert _within_30_percent(stats, ISSUE10_OXIOD) == set()
+    for st in stats:
+        # gait peaks within 0.15 Hz of OxIOD's: steps in the accelerometer, strides in the gyro
+        assert 1.37 - 0.15 <= st["acc_peak_hz"] <= 1.46 + 0.15
+        assert 0.68 - 0.15 <= st["gyro_peak_hz"] <= 0.78 + 0.15
+        assert 0.75 <= st["speed_median"] <= 0.90
+    typical = np.median([st["speed_median"] for st in stats])
+    assert 0.78 <= typical <= 0.87  # the middle test sequence walks at OxIOD's median speeds
+    assert spectra.REAL_RANGES["handheld"]["acc_rms_5_15"] == ISSUE10_OXIOD["acc_rms_5_15"]
 
 
 def test_internal_rate_integration_reproduces_truth():

@@ -3,15 +3,44 @@
 Two domains mimic the paper's datasets:
 
 * ``driving`` (KITTI-like): a car with speed 0-25 m/s and stops, longitudinal acceleration and
-  braking up to about +-3.4 m/s^2, turns and roundabouts with yaw rates up to about 0.5 rad/s
-  (lateral acceleration softly limited to ~3.2 m/s^2), road grade, road vibration and small
-  pitch/roll from the suspension. Sequences ``drive_00`` ... ``drive_10`` (no 03) have the
-  durations of KITTI odometry 00-10; test = 05, 07, 10 (about 1734 s train, 506 s test).
-* ``handheld`` (OxIOD-like): a pedestrian carrying a phone, walking 0.5-1.8 m/s with
-  step-frequency oscillation (f_step = 1.4 + 0.4 v Hz, about 2 Hz), lateral sway at half the
-  step frequency, turns (including on the spot), pauses and changes of hand orientation.
+  braking up to about +-3.4 m/s^2, turns and roundabouts with yaw rates up to about 0.45 rad/s
+  (lateral acceleration softly limited to ~2.4 m/s^2), road grade, small pitch/roll from the
+  suspension, and broadband road and engine vibration of the body. Sequences ``drive_00`` ...
+  ``drive_10`` (no 03) have the durations of KITTI odometry 00-10; test = 05, 07, 10 (about
+  1734 s train, 506 s test).
+* ``handheld`` (OxIOD-like): a pedestrian carrying a phone, walking at ~0.84 m/s (targets
+  N(0.84, 0.08) m/s, 0.45-1.5) with pauses, a step-frequency oscillation (f_step = c (1.0 +
+  0.5 v) Hz, about 1.42 Hz, c a per-walker cadence within +-3 %) of the body and the phone,
+  sway and phone roll/yaw at the stride frequency (f_step / 2), broadband hand jitter and
+  heel-strike shocks, turns (including on the spot) and changes of hand orientation.
   24 sequences named as OxIOD's handheld folders (``handheld/data<k>/imu<j>``); the paper's
   test split (data1: 2, 5, 6; data3: 1; data4: 1, 3; data5: 1) has 1800 s, the rest 7000 s.
+
+Calibration to real sensors (issue 10; the measured ranges are
+:data:`pidio_jax.data.spectra.REAL_RANGES`, the method
+:func:`pidio_jax.data.spectra.imu_spectral_statistics`: Welch PSD of the 100 Hz IMU,
+1024-sample segments, mean removed, summed over axes; ``python -m experiments.describe_data``
+prints both):
+
+* driving, against KITTI's OXTS unit: accelerometer rms above 10 Hz 0.13-0.15 m/s^2, gyro
+  ~0.004 rad/s, and a broadband spectrum above 5 Hz (highest PSD bin 4-18x the median). The
+  vibration is a stationary Gaussian process (PSD: a broad resonance at 5 Hz on a plateau to
+  ~30 Hz, :func:`_driving_acc_vib`, :func:`_driving_gyro_vib`) of the body's velocity (3 axes)
+  and attitude (roll, pitch, yaw), with amplitude 0.25 + sqrt(v / 12 m/s): the speed changes
+  its level, not its frequency. (Until generator version 2 a wheel-rotation line at
+  v / (2 pi 0.3 m) and sums of a few sinusoids made narrow lines 900-11000x the median.)
+* handheld, against OxIOD: accelerometer rms in 0.5-5 / 5-15 / >15 Hz 1.2-1.4 / 0.40-0.43 /
+  0.06-0.09 m/s^2, gyro 0.36-0.48 / 0.21 / 0.017 rad/s, accelerometer PSD peak at the step
+  frequency 1.37-1.46 Hz, gyro peak at the stride frequency 0.68-0.78 Hz, median speed
+  0.78-0.87 m/s (parameters :data:`_GAIT`; jitter :func:`_handheld_acc_jitter`,
+  :func:`_handheld_gyro_jitter`). The accelerometer's 0.5-5 Hz band is the one statistic
+  left low (~0.95-1.15 m/s^2, within the -30 % tolerance): it is linear acceleration plus
+  gravity tilted by the phone's rotation, and with the gyro held at 0.36-0.48 rad/s (which
+  bounds the tilt) more linear acceleration would push the dynamic-acceleration p90 of
+  Fig. 2 (~1.25 m/s^2) to ~1.5.
+
+Vibration and jitter are true motion (they are in the design, hence in the exact truth), not
+sensor noise; the sensor model (:class:`SensorNoise`) adds white noise and biases only.
 
 How the truth is made (continuous time):
   1. A smooth design trajectory (world-from-body rotation R_d and world velocity v_d) is
@@ -64,7 +93,7 @@ G_WORLD = np.array([0.0, 0.0, -GRAVITY])
 IMU_RATE_HZ = 100
 INTERNAL_RATE_HZ = 1000
 SUBSTEPS = INTERNAL_RATE_HZ // IMU_RATE_HZ
-_VERSION = 2  # bump when the generator changes (invalidates caches)
+_VERSION = 3  # bump when the generator changes (invalidates caches); 3: calibrated spectra
 
 
 # --------------------------------------------------------------------------------------------
@@ -102,10 +131,12 @@ class SensorNoise:
 # Navigation-grade GNSS/INS (OXTS RT3000 class, the unit of KITTI). OXTS RT3000 v2/v3
 # datasheets list gyro bias instability ~2 deg/h and angular random walk ~0.2 deg/sqrt(h),
 # accelerometer bias stability ~2-5 ug and velocity random walk ~0.005 m/s/sqrt(h) for the
-# bare sensor; the 100 Hz outputs of a car-mounted unit are much noisier than that because of
-# engine and road vibration, so the white-noise terms below are those of a vibrating
-# installation (~0.0006 rad/s and ~0.02 m/s^2 per 100 Hz sample), and the biases are those of
-# the datasheet rounded up.
+# bare sensor; the 100 Hz outputs of a car-mounted unit are noisier than that, so the
+# white-noise terms below are those of an installed unit (~0.0006 rad/s and ~0.02 m/s^2 per
+# 100 Hz sample, 0.001 rad/s and 0.03 m/s^2 rms above 10 Hz summed over axes), and the biases
+# are those of the datasheet rounded up. The engine and road vibration itself is motion of the
+# car body, modelled in the design (_design_driving), not here: together they give KITTI's
+# 0.13-0.15 m/s^2 and ~0.004 rad/s rms above 10 Hz.
 #   gyro  ARW 0.2 deg/sqrt(h) = 5.8e-5 rad/s/sqrt(Hz)  (used: 6e-5)
 #   gyro  turn-on bias ~10 deg/h residual             = 5e-5 rad/s
 #   gyro  bias random walk                            = 1e-6 rad/s^2/sqrt(Hz)
@@ -322,6 +353,44 @@ def _sinusoids(rng, t, n, fmin, fmax, amp_fn):
     return np.sum(a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None]), axis=0)
 
 
+def _broadband(rng, n, h, psd_fn, channels):
+    """Integral of a stationary Gaussian process with a given one-sided PSD, by FFT shaping.
+
+    White noise of length n (step h) is shaped in the frequency domain so that its derivative
+    has the one-sided PSD ``psd_fn(f)`` (unit^2/Hz, per channel), then divided by i 2 pi f (the
+    time integral, with no DC term). ``psd_fn`` must vanish at f -> 0 (a high-pass) and should
+    vanish above ~40 Hz (the 100 Hz IMU is point sampled, so what lies above 50 Hz aliases).
+
+    Returns:
+      (n, channels) zero-mean process (e.g. velocity, m/s, for an acceleration PSD in
+      (m/s^2)^2/Hz; angle, rad, for an angular-rate PSD in (rad/s)^2/Hz).
+    """
+    nfft = 1 << max(n - 1, 1).bit_length()  # a power of two >= n (fast FFT); the tail is cut
+    f = np.fft.rfftfreq(nfft, h)
+    gain = np.zeros_like(f)
+    gain[1:] = np.sqrt(psd_fn(f[1:]) / (2.0 * h)) / (2 * np.pi * f[1:])
+    spec = np.fft.rfft(rng.normal(0.0, 1.0, (channels, nfft)), axis=1)
+    return np.fft.irfft(spec * (gain / 1j), nfft, axis=1)[:, :n].T
+
+
+def _vibration_shape(f, f0, width, floor, f_hp, f_lp):
+    """Unit-peak PSD shape: a Lorentzian resonance at f0 (Hz) of half-width ``width`` on a
+    ``floor`` plateau, high-passed (4th order) at f_hp and low-passed (8th order) at f_lp."""
+    hp = (f / f_hp) ** 4 / (1.0 + (f / f_hp) ** 4)
+    lp = 1.0 / (1.0 + (f / f_lp) ** 8)
+    return (1.0 / (1.0 + ((f - f0) / width) ** 2) + floor) * hp * lp
+
+
+def _driving_acc_vib(f):
+    """Per-axis PSD of the car's linear vibration acceleration at envelope 1, (m/s^2)^2/Hz."""
+    return 1.2e-3 * _vibration_shape(f, 5.0, 3.0, 0.15, 1.5, 30.0)
+
+
+def _driving_gyro_vib(f):
+    """Per-axis PSD of the car's angular vibration rate at envelope 1, (rad/s)^2/Hz."""
+    return 1.0e-6 * _vibration_shape(f, 5.0, 3.0, 0.15, 1.5, 30.0)
+
+
 # --------------------------------------------------------------------------------------------
 # Domain designs: return (R_d (M+1, 3, 3), v_d (M+1, 3)) on the 1 kHz grid
 # --------------------------------------------------------------------------------------------
@@ -351,7 +420,7 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
 
     kappa = _ramp_profile(t, *_events(total, rng.uniform(2.0, 8.0), _Picker(0.0, kappa_pick)))
     kappa = kappa + 1e-3 * _sinusoids(rng, t, 3, 0.005, 0.03, lambda f: np.ones_like(f) / 3)
-    a_lat_max = 2.8
+    a_lat_max = 2.4
     lat = kappa * speed**2
     yaw_rate = kappa * speed / (1.0 + (np.abs(lat) / a_lat_max) ** 4) ** 0.25
     heading = rng.uniform(-np.pi, np.pi) + np.concatenate(
@@ -364,36 +433,21 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
 
     grade = _ramp_profile(t, *_events(total, 5.0, _Picker(rng.uniform(-0.02, 0.02), grade_pick)))
 
-    # Road and wheel vibration, speed dependent as in a real car (so that the speed leaves a
-    # trace in the IMU, as it does on KITTI):
-    # - broadband road vibration (body heave, pitch, roll, yaw jitter): amplitude grows like
-    #   sqrt(v / 12 m/s) (a random road profile with displacement PSD ~ n^-2 seen through the
-    #   suspension gives body-acceleration RMS roughly proportional to sqrt(v)), gated to zero
-    #   when stopped;
-    # - a wheel-rotation line at f_w = v / (2 pi r_wheel), r_wheel = 0.3 m (0-13 Hz for
-    #   0-25 m/s) and its second harmonic, from wheel/tyre imbalance and non-uniformity, whose
-    #   force grows with the square of the wheel speed (vertical acceleration amplitude
-    #   0.25 (v / 20 m/s)^2 m/s^2, capped at 0.4);
-    # - the phase of the wheel line is the integral of f_w, so the line follows the speed.
-    r_wheel = 0.3
-    gate = np.tanh(speed / 1.0)
-    road = gate * np.sqrt(np.maximum(speed, 0.0) / 12.0)
-    z_vib = road * _sinusoids(rng, t, 6, 3.0, 18.0, lambda f: 0.10 / (2 * np.pi * f) ** 2)
-    pitch_vib = road * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
-    roll_vib = road * _sinusoids(rng, t, 4, 2.0, 15.0, lambda f: 0.008 / (2 * np.pi * f))
-    yaw_vib = road * _sinusoids(rng, t, 3, 2.0, 12.0, lambda f: 0.004 / (2 * np.pi * f))
-    f_wheel = speed / (2 * np.pi * r_wheel)
-    wheel_phase = 2 * np.pi * np.concatenate(
-        [[0.0], np.cumsum(0.5 * (f_wheel[1:] + f_wheel[:-1]) * h)]
-    )
-    wheel_phase = wheel_phase + rng.uniform(0, 2 * np.pi)
-    a_wheel = np.minimum(0.25 * (speed / 20.0) ** 2, 0.4)
-    # displacement amplitude a / (2 pi f)^2 of the line (and 0.4 a of its harmonic); the
-    # vertical acceleration is then a sin(phase) + 0.4 a sin(2 phase) up to the slow change of
-    # a and f (f_w > 0.5 Hz whenever a is not negligible)
-    w2 = (2 * np.pi * np.maximum(f_wheel, 0.5)) ** 2
-    z_vib = z_vib - a_wheel / w2 * (np.sin(wheel_phase) + 0.1 * np.sin(2 * wheel_phase))
-    pitch_vib = pitch_vib + 0.1 * a_wheel / np.sqrt(w2) * np.sin(wheel_phase + 0.7)
+    # Road and engine vibration: true motion of the car body (so it is in the exact truth),
+    # a broadband random process as on KITTI's OXTS unit, whose spectrum above 5 Hz has no
+    # narrow line (highest bin 4-18x the median level, maximum near 5 Hz; issue 10):
+    # - linear (3 axes, world frame) and angular (roll, pitch, yaw) vibration with the
+    #   one-sided PSD shapes _driving_acc_vib / _driving_gyro_vib of the acceleration and
+    #   the angular rate (a broad body/seat resonance near 5 Hz on a plateau out to ~30 Hz),
+    #   integrated in the frequency domain to the velocity and the angles;
+    # - amplitude envelope 0.25 + sqrt(v / 12 m/s) (engine vibration when stopped, road
+    #   roughness growing with speed: a random road profile with displacement PSD ~ n^-2 seen
+    #   through the suspension gives body-acceleration rms roughly proportional to sqrt(v)).
+    # The speed thus sets the vibration level only, not a frequency (no wheel-rotation line).
+    env = 0.25 + np.sqrt(np.maximum(speed, 0.0) / 12.0)
+    vel_vib = env[:, None] * _broadband(rng, t.size, h, _driving_acc_vib, 3)
+    ang_vib = env[:, None] * _broadband(rng, t.size, h, _driving_gyro_vib, 3)
+    roll_vib, pitch_vib, yaw_vib = ang_vib.T
 
     pitch = -grade - 0.008 * a_long + pitch_vib
     roll = 0.01 * a_lat + roll_vib
@@ -403,18 +457,52 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
     vel = np.stack(
         [speed * cg * np.cos(heading), speed * cg * np.sin(heading), speed * np.sin(grade)], -1
     )
-    vel[:, 2] += np.gradient(z_vib, h)
+    vel += vel_vib
     return rot, vel
+
+
+#: Handheld gait and jitter parameters (see _design_handheld), calibrated on the OxIOD
+#: statistics of :data:`pidio_jax.data.spectra.REAL_RANGES`:
+#:   p_pause: probability that a speed change is a stop; speed_mean/std (m/s): walking speed
+#:     targets N(mean, std) clipped to 0.45-1.5 (median speed ~0.83 m/s);
+#:   f0 + f1 v (Hz): step frequency at speed v (1.42 Hz at 0.84 m/s), times a per-walker
+#:     cadence in 1 +- cadence_spread; level_spread: per-walker gait level 1 +- spread;
+#:   a_vert / a_vert2 / a_surge / a_sway (m/s^2): vertical acceleration at the step frequency
+#:     and its 2nd harmonic, forward (surge, phase surge_phase rad) at the step frequency,
+#:     lateral sway at the stride frequency;
+#:   pitch_step / roll_stride / yaw_stride (rad): phone rotation amplitudes at the step
+#:     (pitch) and stride (roll, yaw) frequencies; the roll and pitch tilt gravity into the
+#:     accelerometer, the stride ones make the gyro's peak, the step ones the accelerometer's;
+#:   jitter_still: level of the broadband hand jitter when standing (1 + ... when walking).
+_GAIT = {
+    "p_pause": 0.12, "speed_mean": 0.84, "speed_std": 0.08,
+    "f0": 1.0, "f1": 0.5, "cadence_spread": 0.03, "level_spread": 0.1,
+    "a_vert": 0.9, "a_vert2": 0.35, "a_surge": 0.4, "surge_phase": 0.6, "a_sway": 0.2,
+    "pitch_step": -0.04, "roll_stride": 0.085, "yaw_stride": 0.05,
+    "jitter_still": 0.2,
+}
+
+
+def _handheld_acc_jitter(f):
+    """Per-axis PSD of the phone's linear jitter acceleration at gait level 1, (m/s^2)^2/Hz."""
+    return 5.0e-3 * _vibration_shape(f, 8.0, 4.0, 0.0, 4.0, 14.0)
+
+
+def _handheld_gyro_jitter(f):
+    """Per-axis PSD of the phone's angular jitter rate at gait level 1, (rad/s)^2/Hz."""
+    return 2.3e-3 * _vibration_shape(f, 8.0, 4.0, 0.0, 4.0, 11.0)
 
 
 def _design_handheld(rng: np.random.Generator, t: np.ndarray):
     total = t[-1]
     h = t[1] - t[0]
 
+    gp = _GAIT
+
     def speed_pick(v):
-        if v > 0 and rng.random() < 0.18:
-            return 0.0, 1.875 * v / rng.uniform(0.5, 1.0) + 0.3, rng.uniform(1.5, 8.0)
-        target = rng.uniform(0.5, 1.8)
+        if v > 0 and rng.random() < gp["p_pause"]:
+            return 0.0, 1.875 * v / rng.uniform(0.5, 1.0) + 0.3, rng.uniform(1.5, 6.0)
+        target = np.clip(rng.normal(gp["speed_mean"], gp["speed_std"]), 0.45, 1.5)
         ramp = max(1.875 * abs(target - v) / rng.uniform(0.4, 1.0), 0.5)
         return target, ramp, rng.uniform(4.0, 25.0)
 
@@ -432,19 +520,28 @@ def _design_handheld(rng: np.random.Generator, t: np.ndarray):
     )
     heading = heading + 0.05 * _sinusoids(rng, t, 3, 0.02, 0.2, lambda f: np.ones_like(f) / 3)
 
-    # gait: step frequency grows with speed; amplitude gated by speed (no bobbing when still)
-    user = rng.uniform(0.75, 1.25)
-    f_step = 1.4 + 0.4 * speed
+    # Gait (calibrated on OxIOD, see _GAIT): the step frequency grows with speed,
+    # f_step = c (f0 + f1 v) with a per-walker cadence c, 1.42 Hz at 0.84 m/s; the stride is
+    # half of it. The amplitudes are accelerations (m/s^2) and angles (rad) at gait level 1,
+    # the level gated by speed (no bobbing when still) and growing like sqrt(v).
+    cadence = rng.uniform(1.0 - gp["cadence_spread"], 1.0 + gp["cadence_spread"])
+    f_step = cadence * (gp["f0"] + gp["f1"] * speed)
     phase = (
         2 * np.pi * np.concatenate([[0.0], np.cumsum(f_step[1:] * h)]) + rng.uniform(0, 2 * np.pi)
     )
-    gait = (1.0 - np.exp(-((speed / 0.4) ** 2))) * user * (speed / 1.3) ** 0.5
-    vert = gait * 0.0059 * np.cos(phase)
-    surge = gait * 0.0038 * np.sin(phase + 0.6)
-    sway = gait * 0.011 * np.sin(0.5 * phase)
-    tremor = 0.00004 * np.stack(
-        [_sinusoids(rng, t, 4, 3.0, 9.0, lambda f: np.ones_like(f) / 2) for _ in range(3)], -1
-    )
+    level = rng.uniform(1.0 - gp["level_spread"], 1.0 + gp["level_spread"])
+    gait = (1.0 - np.exp(-((speed / 0.4) ** 2))) * level * np.sqrt(speed / gp["speed_mean"])
+    w2 = (2 * np.pi * f_step) ** 2  # displacement = -acceleration / w^2 at the step frequency
+    vert = -gait * (gp["a_vert"] * np.cos(phase) + gp["a_vert2"] / 4 * np.cos(2 * phase + 0.8)) / w2
+    surge = -gait * gp["a_surge"] * np.sin(phase + gp["surge_phase"]) / w2
+    sway = -gait * gp["a_sway"] * 4 * np.sin(0.5 * phase) / w2
+    # Heel-strike shocks and hand jitter: broadband linear and angular vibration of the phone
+    # (a resonance near 8 Hz, most power in 4-14 Hz, little above 15 Hz), level 0.2 when
+    # standing and 0.2 + gait when walking; true motion, so it is in the exact truth
+    # (velocity (M, 3) m/s, angles (M, 3) rad).
+    jitter = (gp["jitter_still"] + gait)[:, None]
+    vel_jit = jitter * _broadband(rng, t.size, h, _handheld_acc_jitter, 3)
+    ang_jit = jitter * _broadband(rng, t.size, h, _handheld_gyro_jitter, 3)
 
     def off_pick(lo, hi):
         return lambda x: (rng.uniform(lo, hi), rng.uniform(0.8, 2.5), rng.uniform(5.0, 45.0))
@@ -468,15 +565,15 @@ def _design_handheld(rng: np.random.Generator, t: np.ndarray):
         ),
     )
 
-    yaw = heading + yaw_off + gait * 0.03 * np.sin(0.5 * phase + 1.0)
-    pitch = pitch_off + gait * 0.04 * np.sin(phase + 0.3)
-    roll = roll_off + gait * 0.04 * np.sin(0.5 * phase)
+    yaw = heading + yaw_off + gait * gp["yaw_stride"] * np.sin(0.5 * phase + 1.0) + ang_jit[:, 2]
+    pitch = pitch_off + gait * gp["pitch_step"] * np.sin(phase + 0.3) + ang_jit[:, 1]
+    roll = roll_off + gait * gp["roll_stride"] * np.sin(0.5 * phase) + ang_jit[:, 0]
     rot = lie.euler_zyx_to_matrix_f64(roll, pitch, yaw)
 
     ch, sh = np.cos(heading), np.sin(heading)
-    offset = np.stack([surge * ch - sway * sh, surge * sh + sway * ch, vert], -1) + tremor
+    offset = np.stack([surge * ch - sway * sh, surge * sh + sway * ch, vert], -1)
     vel = np.stack([speed * ch, speed * sh, np.zeros_like(speed)], -1)
-    vel = vel + np.gradient(offset, h, axis=0)
+    vel = vel + np.gradient(offset, h, axis=0) + vel_jit
     return rot, vel
 
 
