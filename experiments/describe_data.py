@@ -1,7 +1,15 @@
-"""Print the statistics of the synthetic motion domains and plot their dynamic-acceleration CDF.
+"""Print the statistics of the synthetic motion domains, plot their dynamic-acceleration CDF and
+their IMU spectra.
 
 Usage:
-  python -m experiments.describe_data --domain=both --out=runs/dyn_acc_cdf.png [--size=full]
+  python -m experiments.describe_data --domain=both --out=runs/dyn_acc_cdf.png \
+      --psd_out=runs/imu_psd.png [--size=full]
+
+Besides the motion statistics, each domain's spectral statistics (pidio_jax.data.spectra:
+Welch PSD, 1024-sample segments, mean removed, summed over axes) are printed as min-max over
+its test sequences next to the ranges measured on real data (KITTI's OXTS unit for driving,
+OxIOD handheld; issue 10) and the calibration target (band rms +-30 %, peak-to-median above
+5 Hz <= 30, gait peaks +-0.15 Hz).
 
 Domains: synthetic_driving, synthetic_handheld, or both. The generated domains are cached in
 ``--cache_dir`` (default: the data configs' cache, ``$PIDIO_CACHE`` or ``~/.cache/pidio_jax``).
@@ -23,6 +31,7 @@ from experiments import cli
 SYNTHETIC = ("synthetic_driving", "synthetic_handheld")
 flags.DEFINE_enum("domain", "both", [*SYNTHETIC, "both"], "Domain(s) to describe.")
 flags.DEFINE_string("out", "", "PNG path for the CDF plot (empty: no plot).")
+flags.DEFINE_string("psd_out", "", "PNG path for the IMU PSD plot (empty: no plot).")
 flags.DEFINE_string("size", "full", "Size: full | medium | small | a float scale.")
 flags.DEFINE_integer("seed", 0, "Generation seed.")
 flags.DEFINE_string("cache_dir", None, "Cache folder for the generated domains ('' : none).")
@@ -33,9 +42,10 @@ STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("
 def main(argv):
     del argv
     from pidio_jax import data
+    from pidio_jax.data import spectra
 
     domains = SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain]
-    curves = {}
+    curves, psds = {}, {}
     for dom in domains:
         t0 = time.perf_counter()
         cache = FLAGS.cache_dir
@@ -56,6 +66,9 @@ def main(argv):
                 print(f"  {key:10s} [{unit:6s}] p10 {q['p10']:.3f}  p50 {q['p50']:.3f}  "
                       f"p90 {q['p90']:.3f}  p99 {q['p99']:.3f}  max {q['max']:.3f}")
         curves[dom] = np.sort(np.concatenate([data.dynamic_acceleration(s) for s in seqs]))
+        test = [s for s in seqs if s.meta.get("split") == "test"]
+        psds[dom] = [(s.name, *spectra.imu_psd(s)) for s in test]
+        _print_spectra(dom.split("_", 1)[1], test, spectra)
     if FLAGS.out:
         import matplotlib
 
@@ -73,6 +86,49 @@ def main(argv):
         fig.tight_layout()
         fig.savefig(FLAGS.out, dpi=120)
         print(f"wrote {FLAGS.out}")
+    if FLAGS.psd_out:
+        _plot_psds(psds, FLAGS.psd_out)
+
+
+def _print_spectra(domain, test, spectra):
+    """Spectral statistics of the test sequences (min-max) next to the real ranges."""
+    summ = spectra.summarize([spectra.imu_spectral_statistics(s) for s in test])
+    print(f"  spectra of the {len(test)} test sequences (min - max) vs real "
+          f"({'KITTI OXTS' if domain == 'driving' else 'OxIOD handheld'}, issue 10):")
+    for key, (real_lo, real_hi) in spectra.REAL_RANGES[domain].items():
+        lo, hi = summ[key]
+        t_lo, t_hi = spectra.target_range(domain, key)
+        ok = "ok" if t_lo <= lo and hi <= t_hi else "OUT"
+        real = f"{real_lo:.4g}" if real_lo == real_hi else f"{real_lo:.4g}-{real_hi:.4g}"
+        target = f"<= {t_hi:.4g}" if t_lo == 0 else f"{t_lo:.4g}-{t_hi:.4g}"
+        print(f"    {key:22s} {lo:9.4g} - {hi:<9.4g} real {real:13s} target {target:15s} {ok}")
+
+
+def _plot_psds(psds, path):
+    """Accelerometer and gyro PSDs (summed over axes) of each test sequence, one row a domain."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(psds), 2, figsize=(10, 3.2 * len(psds)), squeeze=False)
+    for row, (dom, items) in zip(axes, psds.items(), strict=True):
+        for name, f, pa, pg in items:
+            row[0].loglog(f[1:], pa[1:], lw=0.7, label=name.split("/", 1)[-1])
+            row[1].loglog(f[1:], pg[1:], lw=0.7)
+        row[0].set_ylabel(f"{dom}\nacc PSD [(m/s$^2$)$^2$/Hz]")
+        row[1].set_ylabel("gyro PSD [(rad/s)$^2$/Hz]")
+        for ax in row:
+            ax.grid(alpha=0.3, which="both")
+            for edge in (0.5, 5.0, 10.0, 15.0):
+                ax.axvline(edge, color="gray", lw=0.5, ls=":")
+        row[0].legend(fontsize=6, ncol=2)
+    for ax in axes[-1]:
+        ax.set_xlabel("frequency [Hz]")
+    fig.suptitle("Welch PSD of the test sequences (1024-sample segments, summed over axes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
