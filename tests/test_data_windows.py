@@ -110,8 +110,8 @@ def test_preintegrated_raw_predicts_the_truth(clean, x64):
     """predict(truth at s, preintegrate(raw[s : s + 10])) is the truth at s + 10.
 
     Between samples the true inputs vary, so the prediction is exact only up to the first-order
-    holding error, bounded per step by :func:`_holding_error_bounds` (at most ~2e-3 rad, 1e-2
-    m/s, 5e-4 m here); on top of that only the float32 rounding of raw and dt (slack below).
+    holding error, bounded per step by :func:`_holding_error_bounds` (at most ~9e-3 rad, 2e-2
+    m/s, 8e-4 m here: the hand jitter of the handheld domain); on top of that only the float32 rounding of raw and dt (slack below).
     """
     seq, traj, win, s = clean
     w, n = s.shape
@@ -126,7 +126,7 @@ def test_preintegrated_raw_predicts_the_truth(clean, x64):
     err_vel = np.linalg.norm(vel - seq.vel[e], axis=-1)
     err_pos = np.linalg.norm(pos - seq.pos[e], axis=-1)
     b_rot, b_vel, b_pos = _holding_error_bounds(traj, s)
-    assert b_rot.max() < 3e-3 and b_vel.max() < 2e-2 and b_pos.max() < 1e-3
+    assert b_rot.max() < 1e-2 and b_vel.max() < 2e-2 and b_pos.max() < 1e-3
     assert np.all(err_rot <= b_rot + 1e-8)
     assert np.all(err_vel <= b_vel + 1e-7)
     assert np.all(err_pos <= b_pos + 1e-8)
