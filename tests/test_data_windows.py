@@ -111,7 +111,8 @@ def test_preintegrated_raw_predicts_the_truth(clean, x64):
 
     Between samples the true inputs vary, so the prediction is exact only up to the first-order
     holding error, bounded per step by :func:`_holding_error_bounds` (at most ~9e-3 rad, 2e-2
-    m/s, 8e-4 m here: the hand jitter of the handheld domain); on top of that only the float32 rounding of raw and dt (slack below).
+    m/s, 8e-4 m here: the hand jitter of the handheld domain); on top of that only the float32
+    rounding of raw and dt (slack below).
     """
     seq, traj, win, s = clean
     w, n = s.shape

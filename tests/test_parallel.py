@@ -126,8 +126,10 @@ def test_two_processes_agree_with_one_and_resume(tmp_path, data_cache, jax_cache
         runs = _launch(two, data_cache, jax_cache, extra)
         for i, (rc, _, err) in enumerate(runs):
             assert rc == 0, f"process {i}:\n{err[-3000:]}"
-    (_, out0, _), (_, out1, _) = runs
+    (_, out0, err0), (_, out1, err1) = runs
     assert "average" in out0 and "average" not in out1  # process 0 reports, process 1 not
+    for err in (err0, err1):  # both restored the checkpoint of epoch 1 (not a fresh start)
+        assert "resumed from checkpoint step 4" in err, err[-2000:]
     rec_one, loss_one = _curve(one)
     rec_two, loss_two = _curve(two)
     # one writer: each record once (two writers would duplicate them), the resume dropped the

@@ -559,8 +559,8 @@ def test_covariance_float32_jit_vmap_grad(method):
     pim, cov = fn(gyro, acc, dt)
     assert cov.dtype == jnp.float32 and pim.delta_rot.dtype == jnp.float32
     _, cov_jit = jax.jit(fn)(gyro, acc, dt)
-    _, cov_vmap = jax.vmap(fn)(gyro, acc, dt)
-    _, cov_one = fn(gyro[1], acc[1], dt[1])
+    _, cov_vmap = jax.jit(jax.vmap(fn))(gyro, acc, dt)
+    _, cov_one = jax.jit(fn)(gyro[1], acc[1], dt[1])
     np.testing.assert_allclose(cov_jit, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
     np.testing.assert_allclose(cov_vmap, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
     np.testing.assert_allclose(cov_one, cov[1], rtol=1e-5, atol=1e-6 * np.abs(cov).max())
@@ -572,9 +572,10 @@ def test_covariance_float32_jit_vmap_grad(method):
             return jnp.sum(jnp.log(jnp.diagonal(c, axis1=-2, axis2=-1)))
 
         g64 = gyro.astype(np.float64)
-        grad = jax.jit(jax.grad(loss))(g64)
+        loss_and_grad = jax.jit(jax.value_and_grad(loss))
+        grad = loss_and_grad(g64)[1]
         assert np.all(np.isfinite(grad))
         d = rng.normal(size=g64.shape)
         eps = 1e-6
-        fd = (loss(g64 + eps * d) - loss(g64 - eps * d)) / (2 * eps)
+        fd = (loss_and_grad(g64 + eps * d)[0] - loss_and_grad(g64 - eps * d)[0]) / (2 * eps)
         np.testing.assert_allclose(np.sum(grad * d), fd, rtol=1e-4)
