@@ -14,7 +14,8 @@ relative gain of the accurate method, ``(Forster - accurate) / Forster``.
     python -m experiments.preintegration_study --domain=euroc --config.data.root=/data/euroc
 
 Writes ``results.md``, ``results.json`` and ``errors_vs_rate.png`` (error vs rate per horizon,
-both methods) to ``--out`` (default ``runs/preintegration_study/<domain>``). The default run
+both methods) to ``--out`` (default ``runs/preintegration_study/<domain>``, with
+``_average`` appended for ``--sampling=average``). The default run
 (medium synthetic size, at most 2000 start points) takes about a minute on 2 CPU cores, most of
 it compiling one ``preintegrate`` per window shape.
 
@@ -37,6 +38,13 @@ Subsampling to a rate r (``--sampling``; factor f = native rate / r, an integer)
   the 1 kHz signal (sample k = sub-step 10 k).
 * ``average``: sample k is the time-weighted mean of the native samples f k .. f k + f - 1
   (the increment of an integrating sensor, divided by the interval).
+
+Which matters: with point samples, the inputs' change within an interval (vibration, hand
+jitter: jerks of ~15-20 m/s^3 here) makes an input error of first order in dt that both methods
+share; with averaged samples that error is of second order, and Forster's neglect of the
+rotation of the specific force within a sample (~ theta |f| dt / 2 per sample,
+theta = |omega| dt) is the leading error, which the accurate method removes. Both methods use
+the same rotation update Exp(omega dt), so their rotation errors are identical.
 
 Start points lie on a common grid (every ``--spacing`` s, default 0.1 s, a sample instant at
 every rate), each leaving room for the longest horizon, thinned evenly to ``--max_starts``
@@ -472,7 +480,8 @@ def _define_flags():
     from pidio_jax.data import get_data_config
 
     flags.DEFINE_enum("domain", "synthetic_driving", list(DOMAINS), "Domain with truth.")
-    flags.DEFINE_string("out", None, "Output folder (default runs/preintegration_study/<domain>).")
+    flags.DEFINE_string("out", None, "Output folder (default runs/preintegration_study/<domain>, "
+                        "<domain>_average with --sampling=average).")
     flags.DEFINE_string("size", "medium", "Synthetic size: full | medium | small | a float scale.")
     flags.DEFINE_string("rates", "200,100,50,20,10", "IMU rates, Hz (comma-separated).")
     flags.DEFINE_string("horizons", "0.1,1,2", "Horizons, s (comma-separated).")
@@ -512,7 +521,8 @@ def main(argv):
         size = str(data_cfg.size)
     rates = _floats(FLAGS.rates, "rates")
     horizons = _floats(FLAGS.horizons, "horizons")
-    out = FLAGS.out or os.path.join("runs", "preintegration_study", domain)
+    default = domain if FLAGS.sampling == "point" else f"{domain}_{FLAGS.sampling}"
+    out = FLAGS.out or os.path.join("runs", "preintegration_study", default)
     t0 = time.perf_counter()
     tracks, what = load_tracks(domain, data_cfg, size)
     print(f"{what}: {len(tracks)} test sequences, "
@@ -525,7 +535,8 @@ def main(argv):
     result["source"] = what
     result["wall_s"] = time.perf_counter() - t0
     result["command"] = " ".join(["python -m experiments.preintegration_study", *sys.argv[1:]])
-    title = f"Forster vs accurate preintegration, {what}: median prediction error"
+    title = (f"Forster vs accurate preintegration, {what}, {FLAGS.sampling}-sampled: "
+             "median prediction error")
     paths = write_report(result, out, title)
     print()
     print(format_table(result))
