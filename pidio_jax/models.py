@@ -220,6 +220,28 @@ def bilstm_readout(x, w_i, w_h, b, c0, h0, *, every: int = 1, unroll: int = 1):
     return jnp.transpose(hs[:, 0], (1, 0, 2)), jnp.transpose(hs[::-1, 1], (1, 0, 2))
 
 
+def dropout(x: jax.Array, rate: float, key: jax.Array) -> jax.Array:
+    """Inverted dropout: each element kept with probability ``1 - rate`` and scaled by its
+    inverse, else zeroed; x any shape, ``key`` a PRNG key.
+
+    The keep decisions come from the two 16-bit halves of 32-bit threefry words: half the
+    random bits of ``jax.random.bernoulli``, which on CPU costs ~7 ns an element (as much as
+    an eighth of a PI-Net train step). ``rate`` is therefore quantised to 1/65536 (the paper's
+    0.25 is exact); the scale is the inverse of the quantised keep probability, so the mean is
+    preserved exactly.
+    """
+    if rate <= 0.0:
+        return x
+    if rate >= 1.0:
+        return jnp.zeros_like(x)
+    threshold = round((1.0 - rate) * 65536)
+    n = x.size
+    words = jax.random.bits(key, ((n + 1) // 2,), jnp.uint32)
+    halves = jnp.concatenate([words & 0xFFFF, words >> 16])[:n].reshape(x.shape)
+    keep = halves < threshold
+    return jnp.where(keep, x * (65536.0 / threshold), jnp.zeros((), x.dtype))
+
+
 class IONet(nnx.Module):
     """Bidirectional LSTM regressing se(3) odometry steps from an IMU window.
 
@@ -275,7 +297,7 @@ class IONet(nnx.Module):
         self.lstm = nnx.Bidirectional(rnn(), rnn(), merge_fn=lambda f, b: (f, b), rngs=False)
         self.carry_fwd = LearnedCarry(hidden, rngs=rngs)
         self.carry_bwd = LearnedCarry(hidden, rngs=rngs)
-        self.dropout = nnx.Dropout(dropout)
+        self.dropout = nnx.Dropout(dropout)  # holds the rate; masks come from dropout() below
         layers = []
         width = 2 * hidden
         for f in fc_features:
@@ -365,7 +387,12 @@ class IONet(nnx.Module):
     ) -> jax.Array:
         """Dropout, FC head and output de-standardisation: features (B, steps, 2 * hidden) ->
         ξ (B, steps, 6) [rho (m), phi (rad)]."""
-        h = self.dropout(h, deterministic=deterministic, rngs=rngs)
+        if not deterministic and self.dropout.rate > 0.0:
+            if rngs is None:
+                raise ValueError("deterministic=False needs rngs (a PRNG key or nnx.Rngs with "
+                                 "a dropout stream)")
+            key = rngs.dropout() if isinstance(rngs, nnx.Rngs) else rngs
+            h = dropout(h, self.dropout.rate, key)
         for layer in self.fc:
             h = nnx.relu(layer(h))
         z = self.out(h)

@@ -208,3 +208,38 @@ def test_parameter_tree_keeps_the_checkpoint_layout():
     got = {"/".join(str(k.key) for k in path): v.shape for path, v in flat}
     assert got == OLD_LAYOUT
     assert all(v.dtype == jnp.float32 for _, v in flat)
+
+
+def test_dropout_keeps_each_element_independently_with_probability_one_minus_rate():
+    """models.dropout against the definition: kept elements are x / (1 - rate), the others 0;
+    the kept fraction is 1 - rate (binomial, 5 sigma), pairs of elements drawn from the two
+    halves of one random word are independent, and the mask is a function of the key."""
+    x = jnp.asarray(np.random.default_rng(0).uniform(1.0, 2.0, (64, 20, 256)), jnp.float32)
+    n = x.size
+    y = np.asarray(models.dropout(x, 0.25, jax.random.key(3)))
+    keep = y != 0
+    np.testing.assert_allclose(y[keep], np.asarray(x)[keep] / 0.75, rtol=1e-6)
+    sigma = np.sqrt(0.75 * 0.25 / n)
+    assert abs(keep.mean() - 0.75) < 5 * sigma
+    # element i and element i + n/2 come from the low and high half of the same 32-bit word
+    flat = keep.reshape(-1)
+    both = np.mean(flat[: n // 2] & flat[n // 2 :])
+    assert abs(both - 0.75**2) < 5 * np.sqrt(0.5625 * 0.4375 / (n // 2))
+    # neighbouring elements too (different words)
+    assert abs(np.mean(flat[:-1] & flat[1:]) - 0.75**2) < 5 * np.sqrt(0.5625 * 0.4375 / n)
+    # rate 0.1: another threshold
+    keep_01 = np.asarray(models.dropout(x, 0.1, jax.random.key(4))) != 0
+    assert abs(keep_01.mean() - 0.9) < 5 * np.sqrt(0.09 / n)
+    np.testing.assert_array_equal(models.dropout(x, 0.25, jax.random.key(3)), y)
+    assert not np.array_equal(np.asarray(models.dropout(x, 0.25, jax.random.key(5))) != 0, keep)
+    np.testing.assert_array_equal(models.dropout(x, 0.0, jax.random.key(3)), x)
+    np.testing.assert_array_equal(models.dropout(x, 1.0, jax.random.key(3)), np.zeros_like(x))
+    # odd sizes
+    odd = models.dropout(jnp.ones((3, 7)), 0.5, jax.random.key(0))
+    assert odd.shape == (3, 7) and set(np.unique(np.asarray(odd))) <= {0.0, 2.0}
+
+
+def test_training_mode_without_rngs_is_a_clear_error():
+    m = _model("accurate")
+    with pytest.raises(ValueError, match="needs rngs"):
+        m(jnp.zeros((2, 20, 9)), deterministic=False)
