@@ -16,6 +16,12 @@ are timed interleaved in the same process (warm-up 5 steps, then alternating rep
 ``--impl=nnx`` times the flax-cell reference path (:meth:`IONet.features_nnx`) instead of the
 fused kernel, for comparison.
 
+``--breakdown`` times the parts of the batch-256 train step in both modes: the bi-LSTM forward +
+backward alone (per recurrent step), the head (dropout, FC layers) forward + backward on fixed
+features, the dropout mask alone, and the rest (loss, optimizer; the whole step minus the two),
+with torch's LSTM forward + backward beside it. The LSTM part scales with the number of
+recurrent steps (200 raw, 20 PI); the head and the rest do not, which bounds PI/raw below 10.
+
 ``--epoch`` times the real trainer (:func:`pidio_jax.training.train_and_evaluate`, synthetic
 driving, ``--epoch_steps`` steps of the largest batch size per epoch, 2 epochs): the second
 epoch's measured time of its steps (``train_time_s`` in metrics.jsonl) against steps x the pure
@@ -45,6 +51,8 @@ flags.DEFINE_bool("geodesic", True, "Print the pidio_jax table (geodesic loss, i
 flags.DEFINE_enum("impl", "fused", ["fused", "nnx"], "LSTM path of pidio_jax.")
 flags.DEFINE_integer("torch_threads", 2, "torch.set_num_threads.")
 flags.DEFINE_bool("epoch", False, "Also time trainer epochs against steps x pure step time.")
+flags.DEFINE_bool("breakdown", False, "Also time the parts of a train step (LSTM, head, rest) "
+                  "for both modes and both frameworks: what bounds the step and PI/raw.")
 flags.DEFINE_integer("epoch_steps", 10, "Steps per epoch of the --epoch measurement.")
 
 
@@ -329,9 +337,103 @@ def print_epoch(batch: int, steps: int, repeats: int, min_time: float, hidden: i
                   f"{ep['train_time_s']:>13.2f} | {ep['train_time_s'] / ideal:>22.3f}")
 
 
+def _median_ms(fn, repeats: int, min_time: float, sync=jax.block_until_ready) -> float:
+    sync(fn())
+    for _ in range(3):
+        sync(fn())
+    t0 = time.perf_counter()
+    sync(fn())
+    iters = max(1, int(min_time / max(time.perf_counter() - t0, 1e-6)))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(iters):
+            out = fn()
+        sync(out)
+        times.append((time.perf_counter() - t0) / iters)
+    return float(np.median(times)) * 1e3
+
+
+def breakdown(mode: str, batch: int, repeats: int, min_time: float, hidden: int) -> dict:
+    """Milliseconds of the parts of one train step (see the module docstring)."""
+    model = models.IONet(mode, hidden=hidden, rngs=nnx.Rngs(0))
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    x, _ = (jnp.asarray(a) for a in _inputs(mode, batch))
+    key = jax.random.key(0)
+    full = bench(mode, batch, repeats, min_time, hidden)["train_ms"]
+    w = model.lstm_weights()
+    every = model.chunk if mode == "raw" else 1
+    t_steps = x.shape[1]
+
+    @jax.jit
+    def lstm(w, x):
+        def f(w, x):
+            hf, hb = models.bilstm_readout(x, **w, every=every)
+            return jnp.sum(hf) + jnp.sum(hb)
+        return jax.grad(f, argnums=(0, 1))(w, x)
+
+    feats = jnp.asarray(np.random.default_rng(1).normal(size=(batch, model.steps, 2 * hidden)),
+                        jnp.float32)
+
+    @jax.jit
+    def head(p, feats, key):
+        def f(p):
+            return jnp.sum(nnx.merge(graphdef, p, other).head(feats, deterministic=False,
+                                                              rngs=key))
+        return jax.grad(f)(p)
+
+    mask = jax.jit(lambda k: models.dropout(feats, model.dropout.rate, k))
+    out = {"full": full, "lstm": _median_ms(lambda: lstm(w, x), repeats, min_time),
+           "head": _median_ms(lambda: head(params, feats, key), repeats, min_time),
+           "mask": _median_ms(lambda: mask(key), repeats, min_time), "steps": t_steps}
+    out["rest"] = full - out["lstm"] - out["head"]
+    if FLAGS.torch:
+        import torch
+
+        lstm_t = torch.nn.LSTM(models.in_features(mode), hidden, batch_first=True,
+                               bidirectional=True)
+        xt = torch.from_numpy(np.array(x)).requires_grad_(True)
+
+        def run_t():
+            lstm_t.zero_grad(set_to_none=True)
+            y, _ = lstm_t(xt)
+            y.sum().backward()
+            return y
+
+        out["torch_lstm"] = _median_ms(run_t, repeats, min_time, sync=lambda v: None)
+    return out
+
+
+def print_breakdown(batch: int, repeats: int, min_time: float, hidden: int) -> None:
+    if FLAGS.torch:
+        import torch
+
+        torch.set_num_threads(FLAGS.torch_threads)
+    print(f"\ntrain step breakdown, batch {batch}, hidden {hidden} (ms; geodesic loss, Adam)")
+    hdr = (f"{'mode':>8} | {'steps':>5} | {'whole step':>10} | {'bi-LSTM f+b':>11} | "
+           f"{'per step':>8} | {'head f+b':>8} | {'(mask)':>6} | {'rest':>5} | "
+           f"{'torch LSTM f+b':>14}")
+    print(hdr)
+    print("-" * len(hdr))
+    res = {}
+    for mode in ("raw", "accurate"):
+        r = res[mode] = breakdown(mode, batch, repeats, min_time, hidden)
+        torch_s = f"{r['torch_lstm']:>14.1f}" if "torch_lstm" in r else f"{'':>14}"
+        print(f"{mode:>8} | {r['steps']:>5} | {r['full']:>10.1f} | {r['lstm']:>11.1f} | "
+              f"{r['lstm'] / r['steps']:>8.2f} | {r['head']:>8.1f} | {r['mask']:>6.1f} | "
+              f"{r['rest']:>5.1f} | {torch_s}")
+    fixed = res["accurate"]["full"] - res["accurate"]["lstm"]
+    per = res["raw"]["lstm"] / res["raw"]["steps"]
+    print(f"PI/raw = {res['raw']['full'] / res['accurate']['full']:.1f}x; with s = {per:.2f} ms "
+          f"per recurrent step and F = {fixed:.1f} ms outside the LSTM (PI), the bound is "
+          f"(200 s + F) / (20 s + F) = {(200 * per + fixed) / (20 * per + fixed):.1f}x")
+
+
 def main(argv):
     del argv
     batch_sizes = [int(b) for b in FLAGS.batch_sizes]
+    if FLAGS.breakdown:
+        print_breakdown(max(batch_sizes), FLAGS.repeats, FLAGS.min_time, FLAGS.hidden)
     if FLAGS.geodesic:
         print_geodesic(batch_sizes)
     if FLAGS.epoch:
