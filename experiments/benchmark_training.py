@@ -354,23 +354,69 @@ def _median_ms(fn, repeats: int, min_time: float, sync=jax.block_until_ready) ->
     return float(np.median(times)) * 1e3
 
 
+def _interleaved_ms(fns: dict, repeats: int, min_time: float) -> dict:
+    """Median milliseconds of each zero-argument jax callable, timed in alternation."""
+    iters = {}
+    for name, fn in fns.items():
+        for _ in range(3):
+            jax.block_until_ready(fn())
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        iters[name] = max(1, int(min_time / max(time.perf_counter() - t0, 1e-6)))
+    times = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(iters[name]):
+                out = fn()
+            jax.block_until_ready(out)
+            times[name].append((time.perf_counter() - t0) / iters[name])
+    return {name: float(np.median(t)) * 1e3 for name, t in times.items()}
+
+
+def jax_geodesic_step(mode: str, batch: int, hidden: int):
+    """A zero-argument callable doing one Adam train step (geodesic loss) of :class:`IONet`."""
+    model = models.IONet(mode, hidden=hidden, rngs=nnx.Rngs(0))
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    tx = optax.adam(1e-3)
+    x, _ = (jnp.asarray(a) for a in _inputs(mode, batch))
+    target = jnp.broadcast_to(jnp.eye(4), (batch, model.steps, 4, 4))
+
+    @jax.jit
+    def step(params, opt_state, key):
+        def loss_fn(p):
+            out = nnx.merge(graphdef, p, other)(x, deterministic=False, rngs=key)
+            return losses.geodesic_loss(out, target, jnp.eye(6))
+
+        loss, g = jax.value_and_grad(loss_fn)(params)
+        up, opt_state = tx.update(g, opt_state, params)
+        return optax.apply_updates(params, up), opt_state, loss
+
+    state = [params, tx.init(params), jax.random.key(0)]
+
+    def run():
+        state[0], state[1], loss = step(state[0], state[1], state[2])
+        return loss
+
+    return run
+
+
 def breakdown(mode: str, batch: int, repeats: int, min_time: float, hidden: int) -> dict:
     """Milliseconds of the parts of one train step (see the module docstring)."""
     model = models.IONet(mode, hidden=hidden, rngs=nnx.Rngs(0))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
     x, _ = (jnp.asarray(a) for a in _inputs(mode, batch))
     key = jax.random.key(0)
-    full = bench(mode, batch, repeats, min_time, hidden)["train_ms"]
     w = model.lstm_weights()
     every = model.chunk if mode == "raw" else 1
     t_steps = x.shape[1]
 
     @jax.jit
-    def lstm(w, x):
-        def f(w, x):
+    def lstm(w, x):  # the weights' gradient only, as in training
+        def f(w):
             hf, hb = models.bilstm_readout(x, **w, every=every)
             return jnp.sum(hf) + jnp.sum(hb)
-        return jax.grad(f, argnums=(0, 1))(w, x)
+        return jax.grad(f)(w)
 
     feats = jnp.asarray(np.random.default_rng(1).normal(size=(batch, model.steps, 2 * hidden)),
                         jnp.float32)
@@ -383,10 +429,13 @@ def breakdown(mode: str, batch: int, repeats: int, min_time: float, hidden: int)
         return jax.grad(f)(p)
 
     mask = jax.jit(lambda k: models.dropout(feats, model.dropout.rate, k))
-    out = {"full": full, "lstm": _median_ms(lambda: lstm(w, x), repeats, min_time),
-           "head": _median_ms(lambda: head(params, feats, key), repeats, min_time),
-           "mask": _median_ms(lambda: mask(key), repeats, min_time), "steps": t_steps}
-    out["rest"] = full - out["lstm"] - out["head"]
+    step = jax_geodesic_step(mode, batch, hidden)
+    # interleaved repeats: the parts are timed under the same machine state as the whole
+    out = _interleaved_ms({"full": step, "lstm": lambda: lstm(w, x),
+                           "head": lambda: head(params, feats, key), "mask": lambda: mask(key)},
+                          repeats, min_time)
+    out["steps"] = t_steps
+    out["rest"] = out["full"] - out["lstm"] - out["head"]
     if FLAGS.torch:
         import torch
 
