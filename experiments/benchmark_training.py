@@ -317,9 +317,9 @@ def print_epoch(batch: int, steps: int, repeats: int, min_time: float, hidden: i
 
     from pidio_jax import training
 
-    print(f"\ntrainer epoch vs steps x pure step time (batch {batch}, {steps} steps per epoch, "
-          f"second epoch; hidden {hidden})")
-    hdr = (f"{'mode':>8} | {'pure step ms':>12} | {'steps x step s':>14} | "
+    print(f"\ntrainer epoch vs steps x pure step time (batch {batch}, up to {steps} steps per "
+          f"epoch (the medium driving domain's windows), second epoch; hidden {hidden})")
+    hdr = (f"{'mode':>8} | {'steps':>5} | {'pure step ms':>12} | {'steps x step s':>14} | "
            f"{'epoch steps s':>13} | {'epoch / (steps x step)':>22}")
     print(hdr)
     print("-" * len(hdr))
@@ -333,7 +333,7 @@ def print_epoch(batch: int, steps: int, repeats: int, min_time: float, hidden: i
                 epochs = [r for r in map(json.loads, f) if r["split"] == "epoch"]
             ep = epochs[-1]
             ideal = ep["steps"] * step_s
-            print(f"{mode:>8} | {step_s * 1e3:>12.1f} | {ideal:>14.2f} | "
+            print(f"{mode:>8} | {ep['steps']:>5} | {step_s * 1e3:>12.1f} | {ideal:>14.2f} | "
                   f"{ep['train_time_s']:>13.2f} | {ep['train_time_s'] / ideal:>22.3f}")
 
 
