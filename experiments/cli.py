@@ -85,7 +85,7 @@ def help_text() -> str:
     doc = (getattr(main, "__doc__", None) or "").strip()
     choices = (
         f"Config arg `<mode>[,<variant>]`: modes {' | '.join(common.MODES)}; variants "
-        f"{', '.join(common.VARIANTS)} (none: the paper's protocol). Domains: "
+        f"{', '.join(common.VARIANTS)} (none: the config defaults, 100 epochs). Domains: "
         f"{', '.join(common.DOMAINS)} (experiments/configs/<domain>.py). Any config field can "
         "be set with --config.<field>=<value>, e.g. --config.optim.lr=3e-4."
     )

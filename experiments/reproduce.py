@@ -34,7 +34,8 @@ flags.DEFINE_string("workdir", None, "Output folder.")
 flags.DEFINE_integer("seeds", 1, "Number of seeds per model.")
 flags.DEFINE_bool("quick", False, "Use the quick variant of the configs.")
 flags.DEFINE_enum("variant", "", ["", *common.VARIANTS],
-                  "Config variant; --quick sets 'quick'; empty: the paper's protocol.")
+                  "Config variant; --quick sets 'quick'; 'paper': the paper's protocol with "
+                  "early stopping; empty: the config defaults (100 epochs, no early stopping).")
 flags.mark_flags_as_required(["domain", "workdir"])
 
 MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"))
@@ -104,7 +105,7 @@ def main(argv):
             logging.info("%s seed %d: %s (%.0fs)", mode, seed, res["average"],
                          timing[f"{mode}_seed{seed}"])
             runs.setdefault(mode, []).append(res)
-    title = (f"{FLAGS.domain}: {FLAGS.seeds} seed(s), variant {variant or 'paper'}"
+    title = (f"{FLAGS.domain}: {FLAGS.seeds} seed(s), variant {variant or 'default'}"
              + (f", overrides {overrides}" if overrides else ""))
     table = paper_table(runs, title)
     total = time.time() - t_start

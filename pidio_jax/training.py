@@ -26,6 +26,12 @@ any point restarts from its latest checkpoint (an epoch boundary) and recomputes
 it identically, so it ends with bitwise the same parameters as an uninterrupted run on the same
 machine. ``config.stop_after_steps`` (> 0) stops a run early after that many global steps, as a
 kill would (it is a run-control field, used by the tests).
+
+Early stopping. With ``config.early_stopping_patience`` = P > 0 the run ends after P epochs in a
+row without a strictly lower validation loss. Its state is derived from the epoch records of
+``metrics.jsonl`` up to the restored checkpoint (:func:`early_stopping_state`), so an interrupted
+run stops at the same epoch as an uninterrupted one, and rerunning a run that stopped early does
+nothing.
 """
 
 from __future__ import annotations
@@ -97,6 +103,8 @@ def validate_config(config) -> None:
     need("data.window", lambda v: int(v) >= 1, "an integer >= 1")
     need("data.chunk", lambda v: int(v) >= 1 and int(get("data.window")) % int(v) == 0,
          f"a divisor of data.window={get('data.window')}")
+    need("early_stopping_patience", lambda v: int(v) == v and int(v) >= 0,
+         "an integer >= 0 (0: no early stopping)")
     for f in ("max_train_windows", "max_val_windows", "stop_after_steps"):
         need(f, lambda v: int(v) == v, "an integer (<= 0: no limit)")
     need("eval_checkpoint", lambda v: v in ("best", "latest") or str(v).isdigit(),
@@ -286,6 +294,22 @@ def _first_nonfinite(pending: list) -> tuple | None:
     return pending[i][0], pending[i][1], float(vals[i, 0]), float(vals[i, 1])
 
 
+def early_stopping_state(records: list[dict], step: int) -> tuple[float, int, int]:
+    """(best validation loss, its epoch, epochs since it) of the epoch records up to ``step``.
+
+    ``records`` are the rows of ``metrics.jsonl``; an epoch improves on the best when its
+    validation loss is strictly lower. With no epoch yet: (inf, -1, 0).
+    """
+    best, best_epoch, since = math.inf, -1, 0
+    for r in records:
+        if r.get("split") == "epoch" and r.get("step", 0) <= step and "val_loss" in r:
+            if r["val_loss"] < best:
+                best, best_epoch, since = r["val_loss"], int(r.get("epoch", -1)), 0
+            else:
+                since += 1
+    return best, best_epoch, since
+
+
 def _divergence(step, epoch, num_epochs, what, last_good, config) -> DivergenceError:
     saved = (f"the last checkpoint (step {last_good}) is intact" if last_good is not None
              else "no checkpoint was written")
@@ -308,7 +332,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict:
       dict with ``params`` (the final ``nnx.State`` of parameters), ``step``, ``epoch`` (the
       last finished epoch, -1 if none), ``history`` (per-epoch train/val losses of this
       invocation), ``best_step`` (lowest finite validation loss), ``sigma`` (the loss Σ) and
-      ``stopped_early``.
+      ``stopped_early`` (``stop_after_steps`` reached) and ``early_stopped`` (early stopping,
+      now or in an earlier invocation).
 
     Raises:
       ConfigError, DataRootError, DataFormatError, WorkdirError (incl. ConfigMismatchError):
@@ -401,6 +426,10 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
                            "use a new --workdir") from None
     if primary:
         wd.quarantine(workdir, {**wd.damaged_metrics(workdir), **damaged})
+    patience = int(config.get("early_stopping_patience", 0))
+    best_val, best_epoch, since_best = early_stopping_state(
+        wd.read_metrics(os.path.join(workdir, wd.METRICS_FILE)) if restored is not None else [],
+        int(restored["meta"]["step"]) if restored is not None else 0)
     distributed.barrier("pidio_jax:restored")
     mngr = wd.checkpoint_manager(workdir)
     if restored is not None:
@@ -426,12 +455,15 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     stop_after = int(config.stop_after_steps)
     log_every = int(config.log_every_steps)
     eval_bs = int(config.eval_batch_size)
-    history, stopped = [], False
+    history, stopped, early = [], False, patience > 0 and since_best >= patience
+    if early:
+        logging.info("stopped early before (no lower validation loss for %d epochs after epoch "
+                     "%d); nothing to do", since_best, best_epoch + 1)
     run_t0, run_steps = time.time(), 0
     win_t0, win_steps = time.time(), 0
     epoch = start_epoch - 1
     try:
-        for epoch in range(start_epoch, num_epochs):
+        for epoch in range(start_epoch, num_epochs if not early else start_epoch):
             ep_t0, ep_losses, pending = time.time(), [], []
             epoch_idx = jax.device_put(
                 np.stack(list(_batches(n_train, batch_size, seed, epoch))).astype(np.int32),
@@ -501,6 +533,16 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
                           force=True)
                 mngr.wait_until_finished()
             last_good = step
+            if val_loss < best_val:
+                best_val, best_epoch, since_best = val_loss, epoch, 0
+            else:
+                since_best += 1
+            if patience > 0 and since_best >= patience:
+                logging.info("early stopping after epoch %d/%d: no lower validation loss for %d "
+                             "epochs (best %.4f at epoch %d)", epoch + 1, num_epochs, patience,
+                             best_val, best_epoch + 1)
+                early = True
+                break
     finally:
         writer.close()
     best = mngr.best_step()
@@ -512,6 +554,7 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
         "history": history,
         "best_step": best,
         "stopped_early": stopped,
+        "early_stopped": early,
         "sigma": sigma,
     }
 

@@ -126,6 +126,15 @@ def _strip_run_control(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in RUN_CONTROL_FIELDS}
 
 
+#: Config fields added after workdirs were first written, with the value that reproduces the
+#: behaviour before them: a saved config without the field compares equal to it (and resumes).
+ADDED_FIELDS = {"early_stopping_patience": 0}
+
+
+def _with_added_fields(d: dict) -> dict:
+    return {**ADDED_FIELDS, **d}
+
+
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
@@ -217,7 +226,7 @@ def plan_config(
     old = load_config_dict(workdir)
     if old is None:
         return ConfigPlan(workdir, new, None, [])
-    diffs = _diff(_strip_run_control(old), _strip_run_control(new))
+    diffs = _diff(_strip_run_control(_with_added_fields(old)), _strip_run_control(new))
     if diffs and allow_fresh:
         logging.warning("%s has no checkpoint; starting afresh with the new config (%s)",
                         workdir, "; ".join(diffs[:5]))

@@ -33,8 +33,8 @@ EPOCHS = 12  # of the reference / lock test runs: 4 steps each, so 48 steps in a
 STEPS_PER_EPOCH = 4
 
 MODES = ("raw", "forster", "accurate")
-VARIANTS = ("quick", "main")
-DOMAINS = ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod")
+VARIANTS = ("quick", "main", "paper")
+DOMAINS = ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod", "euroc")
 
 TINY = (
     "--config=experiments/configs/synthetic_driving.py:accurate,quick",

@@ -288,3 +288,82 @@ def test_disk_full_is_one_clear_error(uninterrupted, cache_dir, copy_of, monkeyp
     cfg.num_epochs = 3
     with pytest.raises(WorkdirError, match=f"no space left on device while writing to .*{workdir}"):
         training.train_and_evaluate(cfg, workdir)
+
+
+def test_early_stopping_state_counts_epochs_since_the_best():
+    recs = [{"split": "train", "step": 2, "loss": 9.0}]
+    recs += [{"split": "epoch", "step": 4 * (e + 1), "epoch": e, "val_loss": v}
+             for e, v in enumerate([5.0, 4.0, 4.5, 4.0, 3.0, 3.5])]
+    assert training.early_stopping_state([], 0) == (float("inf"), -1, 0)
+    assert training.early_stopping_state(recs, 8) == (4.0, 1, 0)
+    assert training.early_stopping_state(recs, 16) == (4.0, 1, 2)  # equal is no improvement
+    assert training.early_stopping_state(recs, 24) == (3.0, 4, 1)
+
+
+def test_early_stopping_stops_resumes_and_is_idempotent(tmp_path, cache_dir, monkeypatch):
+    """Scripted validation losses (no improvement after epoch 2, patience 2): the run stops after
+    epoch 4, an interrupted run stops at the same step, and a rerun of a stopped run is a no-op
+    (no new checkpoint, no new metrics)."""
+    scripted = [5.0, 4.0, 4.5, 4.2, 3.0, 2.0]
+    calls = []
+
+    def fake_val_loss(eval_step, params, other, inputs, labels, batch_size):
+        calls.append(1)
+        return scripted[len(calls) - 1]
+
+    cfg = tiny_config(cache_dir=cache_dir)
+    cfg.num_epochs, cfg.early_stopping_patience = 6, 2
+    monkeypatch.setattr(training, "evaluate_loss", fake_val_loss)
+    full = str(tmp_path / "full")
+    out = training.train_and_evaluate(cfg, full)
+    assert out["early_stopped"] and out["epoch"] == 3 and out["step"] == 16
+    assert out["best_step"] == 8 and len(calls) == 4
+
+    before = sorted(os.listdir(os.path.join(full, "checkpoints")))
+    n_lines = len(open(os.path.join(full, "metrics.jsonl")).readlines())
+    again = training.train_and_evaluate(cfg, full)  # stopped before: nothing to do
+    assert again["early_stopped"] and again["step"] == 16 and len(calls) == 4
+    assert sorted(os.listdir(os.path.join(full, "checkpoints"))) == before
+    assert len(open(os.path.join(full, "metrics.jsonl")).readlines()) == n_lines
+
+    # killed in epoch 3 (after its checkpoint at step 8 + 2 steps), then resumed
+    calls.clear()
+    part = str(tmp_path / "part")
+    cfg.stop_after_steps = 10
+    training.train_and_evaluate(cfg, part)
+    assert len(calls) == 2
+    cfg.stop_after_steps = -1
+    resumed = training.train_and_evaluate(cfg, part)
+    assert resumed["early_stopped"] and resumed["step"] == 16 and len(calls) == 4
+
+
+def test_workdir_saved_before_early_stopping_existed_resumes(uninterrupted):
+    """A config.json written before the early_stopping_patience field existed compares equal
+    to patience 0 (the old behaviour): the finished run is left as it is, not refused."""
+    workdir, _ = uninterrupted
+    path = os.path.join(workdir, "config.json")
+    original = open(path).read()
+    saved = json.loads(original)
+    saved.pop("early_stopping_patience")
+    try:
+        with open(path, "w") as f:
+            json.dump(saved, f)
+        cfg = tiny_config(cache_dir=saved["data"]["cache_dir"])
+        assert wd.plan_config(cfg, workdir).diffs == []
+        cfg.early_stopping_patience = 3
+        with pytest.raises(wd.ConfigMismatchError, match="early_stopping_patience"):
+            wd.plan_config(cfg, workdir)
+    finally:
+        with open(path, "w") as f:
+            f.write(original)
+
+
+def test_paper_variant_is_the_papers_protocol():
+    from experiments.configs import common, synthetic_handheld
+
+    c = synthetic_handheld.get_config("accurate,paper")
+    assert (c.model.hidden, c.model.dropout, c.optim.lr, c.optim.schedule) == (
+        128, 0.25, 1e-3, "constant")
+    assert (c.num_epochs, c.max_train_windows, c.data.stride_train) == (100, -1, 10)
+    assert c.early_stopping_patience == common.PAPER_PATIENCE > 0
+    training.validate_config(c)

@@ -8,6 +8,9 @@ later items are variants:
 - ``quick``: a run of about a minute on 2 CPU cores (small synthetic data, few epochs, a random
   subset of the training windows); for smoke runs, not for results.
 - ``main``: the recommended main job (a few minutes on 2 CPU cores, shows raw vs PI).
+- ``paper``: the paper's protocol with validation-based early stopping: hidden 128, every
+  training window (stride 10), Adam 1e-3, dropout 0.25, up to 100 epochs, stopping after
+  ``PAPER_PATIENCE`` epochs without a lower validation loss (the best checkpoint is evaluated).
 
 Every field can be overridden on the command line, e.g. ``--config.num_epochs=10`` or
 ``--config.data.size=medium``.
@@ -21,7 +24,10 @@ from pidio_jax.data import SOURCES
 from pidio_jax.errors import ConfigError
 from pidio_jax.models import MODES
 
-VARIANTS = ("quick", "main")
+VARIANTS = ("quick", "main", "paper")
+#: Early-stopping patience (epochs) of the ``paper`` variant. The paper trains 100 epochs and
+#: does not say how it picked the model; 5 epochs keeps a 3-seed table near the CPU budget.
+PAPER_PATIENCE = 5
 #: The data sources (experiments/configs/<domain>.py), named the same in every flag and file.
 DOMAINS = SOURCES
 
@@ -68,6 +74,8 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     config.eval_batch_size = 256
     # Epochs ("our models converged after 100 epochs").
     config.num_epochs = 100
+    # Stop after this many epochs without a lower validation loss (0: never; run all epochs).
+    config.early_stopping_patience = 0
     # Use a deterministic random subset of this many training windows (<= 0: all).
     config.max_train_windows = -1
     # Same for validation windows.
@@ -95,6 +103,11 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
         override(config, quick_overrides or {})
     if "main" in variants:
         override(config, main_overrides or {})
+    if "paper" in variants:
+        override(config, dict(num_epochs=100, max_train_windows=-1, max_val_windows=-1,
+                              early_stopping_patience=PAPER_PATIENCE))
+        override(config, {"model.hidden": 128, "model.dropout": 0.25, "optim.lr": 1e-3,
+                          "optim.schedule": "constant", "data.stride_train": 10})
     return config
 
 
