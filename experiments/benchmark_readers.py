@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import datetime
 import os
-import platform
 import shutil
 import statistics
 import tempfile
@@ -26,6 +25,8 @@ import warnings
 
 import numpy as np
 from absl import app, flags
+
+from experiments import cli
 
 FLAGS = flags.FLAGS
 flags.DEFINE_integer("samples", 45700, "OXTS samples (data files) of the generated drive.")
@@ -134,12 +135,7 @@ def main(argv):
             ]:
                 s = _time(fn, FLAGS.repeats)
                 rows.append((label, statistics.median(s), min(s), max(s)))
-        cpu = platform.processor() or platform.machine()
-        try:
-            with open("/proc/cpuinfo") as f:
-                cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
-        except (OSError, StopIteration):
-            pass
+        cpu = cli.cpu_name()
         print(f"KITTI extract of {FLAGS.samples} OXTS files ({len(parts)} parts after the "
               f"defect repairs, {sum(len(p) for p in parts)} samples kept), files in the OS "
               f"cache, {FLAGS.repeats} repeats; written in {t_write:.1f} s; machine: {cpu}, "

@@ -218,6 +218,17 @@ def make_parser(config_flag: str | None = "config"):
     return parse
 
 
+def cpu_name() -> str:
+    """The processor's model name (``/proc/cpuinfo``; ``platform`` elsewhere), for tables."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
 def run(main, *, config_flag: str | None = "config") -> None:
     """``absl.app.run(main)`` with the error handling and quiet logs of this module."""
 

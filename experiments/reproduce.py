@@ -72,17 +72,9 @@ def paper_table(runs: dict, title: str) -> str:
 
 
 def _machine() -> str:
-    import platform
-
     import jax
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return (f"{cpu}, {os.cpu_count()} cores visible, jax {jax.__version__} "
+    return (f"{cli.cpu_name()}, {os.cpu_count()} cores visible, jax {jax.__version__} "
             f"({jax.default_backend()})")
 
 
