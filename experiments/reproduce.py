@@ -86,6 +86,7 @@ def main(argv):
     os.makedirs(FLAGS.workdir, exist_ok=True)
     runs, timing = {}, {}
     t_start = time.time()
+    train_s, n_epochs = {}, {}  # summed over the invocations that trained each model
     for mode, _ in MODELS:
         for seed in range(FLAGS.seeds):
             run_dir = os.path.join(FLAGS.workdir, f"{mode}_seed{seed}")
@@ -93,7 +94,9 @@ def main(argv):
             training.train_and_evaluate(
                 _config(FLAGS.domain, mode, variant, seed, overrides), run_dir)
             res = evaluation.evaluate(run_dir)
-            timing[f"{mode}_seed{seed}"] = time.time() - t0
+            name = f"{mode}_seed{seed}"
+            timing[name] = time.time() - t0
+            train_s[name], n_epochs[name] = wd.training_time(run_dir)
             logging.info("%s seed %d: %s (%.0fs)", mode, seed, res["average"],
                          timing[f"{mode}_seed{seed}"])
             runs.setdefault(mode, []).append(res)
@@ -105,11 +108,14 @@ def main(argv):
               f"{_config(FLAGS.domain, 'raw', variant, 0, overrides).data.seed}); "
               f"wall time {total:.0f} s in all ("
               + ", ".join(f"{k} {v:.0f} s" for k, v in timing.items())
-              + f"); machine: {_machine()}.\n")
+              + "); training time summed over all invocations (epochs): "
+              + ", ".join(f"{k} {v:.0f} s ({n_epochs[k]})" for k, v in train_s.items())
+              + f"; machine: {_machine()}.\n")
     with open(os.path.join(FLAGS.workdir, "results.md"), "w") as f:
         f.write(table)
     wd.write_json(os.path.join(FLAGS.workdir, "results.json"),
                   {"runs": runs, "seconds": timing, "total_seconds": total,
+                   "train_seconds": train_s, "epochs": n_epochs,
                    "machine": _machine(), "seeds": FLAGS.seeds, "variant": variant,
                    "overrides": overrides})
     print(table)

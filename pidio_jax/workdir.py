@@ -629,6 +629,14 @@ class MetricWriter:
                 self._tb.close()
 
 
+def training_time(workdir: str) -> tuple[float, int]:
+    """(seconds, epochs) of a workdir's training, summed over every invocation that trained it
+    (the ``epoch_time_s`` of the epoch records of its metrics.jsonl)."""
+    epochs = [r for r in read_metrics(os.path.join(workdir, METRICS_FILE))
+              if r.get("split") == "epoch"]
+    return float(sum(r.get("epoch_time_s", 0.0) for r in epochs)), len(epochs)
+
+
 class NullWriter:
     """The :class:`MetricWriter` of processes other than the primary one: writes nothing."""
 

@@ -367,3 +367,13 @@ def test_paper_variant_is_the_papers_protocol():
     assert (c.num_epochs, c.max_train_windows, c.data.stride_train) == (100, -1, 10)
     assert c.early_stopping_patience == common.PAPER_PATIENCE > 0
     training.validate_config(c)
+
+
+def test_training_time_sums_the_epochs_of_every_invocation(tmp_path):
+    lines = [{"step": 2, "split": "train", "loss": 1.0},
+             {"step": 4, "split": "epoch", "epoch": 0, "val_loss": 2.0, "epoch_time_s": 1.5},
+             {"step": 8, "split": "epoch", "epoch": 1, "val_loss": 1.0, "epoch_time_s": 2.25}]
+    with open(tmp_path / "metrics.jsonl", "w") as f:
+        f.write("".join(json.dumps(r) + "\n" for r in lines))
+    assert wd.training_time(str(tmp_path)) == (3.75, 2)
+    assert wd.training_time(str(tmp_path / "none")) == (0.0, 0)
