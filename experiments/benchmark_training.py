@@ -228,27 +228,9 @@ def TorchIONet(mode: str, hidden: int = 128):  # noqa: N802 (a class factory)
 def side_by_side(mode: str, batch: int, repeats: int, min_time: float, hidden: int) -> dict:
     """Train throughput (windows/s) of pidio_jax and torch: medians of alternating repeats."""
     fns = {"jax": jax_mse_step(mode, batch, hidden), "torch": torch_mse_step(mode, batch, hidden)}
-    sync = {"jax": jax.block_until_ready, "torch": lambda v: v.item()}
-    iters, compile_s = {}, 0.0
-    for name, fn in fns.items():
-        t0 = time.perf_counter()
-        sync[name](fn())
-        if name == "jax":
-            compile_s = time.perf_counter() - t0
-        for _ in range(5):  # warm-up
-            sync[name](fn())
-        t0 = time.perf_counter()
-        sync[name](fn())
-        iters[name] = max(1, int(min_time / max(time.perf_counter() - t0, 1e-6)))
-    times = {"jax": [], "torch": []}
-    for _ in range(repeats):
-        for name, fn in fns.items():
-            t0 = time.perf_counter()
-            for _ in range(iters[name]):
-                out = fn()
-            sync[name](out)
-            times[name].append((time.perf_counter() - t0) / iters[name])
-    med = {k: float(np.median(v)) for k, v in times.items()}
+    ms = _interleaved_ms(fns, repeats, min_time, sync={"torch": lambda v: v.item()}, warmup=5)
+    med = {k: ms[k] / 1e3 for k in fns}
+    compile_s = ms["jax_first_ms"] / 1e3
     return {"jax_wps": batch / med["jax"], "torch_wps": batch / med["torch"],
             "compile_s": compile_s}
 
@@ -337,31 +319,21 @@ def print_epoch(batch: int, steps: int, repeats: int, min_time: float, hidden: i
                   f"{ep['train_time_s']:>13.2f} | {ep['train_time_s'] / ideal:>22.3f}")
 
 
-def _median_ms(fn, repeats: int, min_time: float, sync=jax.block_until_ready) -> float:
-    sync(fn())
-    for _ in range(3):
-        sync(fn())
-    t0 = time.perf_counter()
-    sync(fn())
-    iters = max(1, int(min_time / max(time.perf_counter() - t0, 1e-6)))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(iters):
-            out = fn()
-        sync(out)
-        times.append((time.perf_counter() - t0) / iters)
-    return float(np.median(times)) * 1e3
-
-
-def _interleaved_ms(fns: dict, repeats: int, min_time: float) -> dict:
-    """Median milliseconds of each zero-argument jax callable, timed in alternation."""
-    iters = {}
+def _interleaved_ms(fns: dict, repeats: int, min_time: float, sync: dict | None = None,
+                    warmup: int = 3) -> dict:
+    """Median milliseconds of each zero-argument callable, timed in alternation (so that all
+    see the same machine state); ``sync[name]`` waits for a result (default: jax's). Also
+    returns ``"<name>_first_ms"``, the first call (compilation for jax)."""
+    sync = {name: (sync or {}).get(name, jax.block_until_ready) for name in fns}
+    iters, first = {}, {}
     for name, fn in fns.items():
-        for _ in range(3):
-            jax.block_until_ready(fn())
         t0 = time.perf_counter()
-        jax.block_until_ready(fn())
+        sync[name](fn())
+        first[f"{name}_first_ms"] = (time.perf_counter() - t0) * 1e3
+        for _ in range(warmup):
+            sync[name](fn())
+        t0 = time.perf_counter()
+        sync[name](fn())
         iters[name] = max(1, int(min_time / max(time.perf_counter() - t0, 1e-6)))
     times = {name: [] for name in fns}
     for _ in range(repeats):
@@ -369,9 +341,9 @@ def _interleaved_ms(fns: dict, repeats: int, min_time: float) -> dict:
             t0 = time.perf_counter()
             for _ in range(iters[name]):
                 out = fn()
-            jax.block_until_ready(out)
+            sync[name](out)
             times[name].append((time.perf_counter() - t0) / iters[name])
-    return {name: float(np.median(t)) * 1e3 for name, t in times.items()}
+    return {**{name: float(np.median(t)) * 1e3 for name, t in times.items()}, **first}
 
 
 def jax_geodesic_step(mode: str, batch: int, hidden: int):
@@ -449,7 +421,8 @@ def breakdown(mode: str, batch: int, repeats: int, min_time: float, hidden: int)
             y.sum().backward()
             return y
 
-        out["torch_lstm"] = _median_ms(run_t, repeats, min_time, sync=lambda v: None)
+        out["torch_lstm"] = _interleaved_ms({"t": run_t}, repeats, min_time,
+                                            sync={"t": lambda v: None})["t"]
     return out
 
 
