@@ -5,3 +5,11 @@ STANDARD_GRAVITY = 9.80665
 
 #: Units of the fields of :class:`pidio_jax.data.ImuSequence` (``meta["units"]``).
 UNITS = {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"}
+
+#: Default learning rate of a learned IMU calibration (``pidio_jax.layers``; config field
+#: ``optim.calib_lr``): constant, a tenth of the paper's Adam 1e-3, since the calibration is a
+#: handful of parameters that every window's gradient agrees on.
+CALIB_LR = 1e-4
+#: Default decoupled decay of a learned calibration towards the identity (``optim.
+#: calib_weight_decay``; 0: none).
+CALIB_WEIGHT_DECAY = 0.0

@@ -40,6 +40,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
 
+from pidio_jax import constants
 from pidio_jax.errors import WorkdirError
 
 CONFIG_FILE = "config.json"
@@ -128,11 +129,33 @@ def _strip_run_control(d: dict) -> dict:
 
 #: Config fields added after workdirs were first written, with the value that reproduces the
 #: behaviour before them: a saved config without the field compares equal to it (and resumes).
-ADDED_FIELDS = {"early_stopping_patience": 0}
+#: Keys are dotted paths into the nested config ("data.intrinsics" is ``d["data"]["intrinsics"]``).
+ADDED_FIELDS = {
+    "early_stopping_patience": 0,
+    "data.intrinsics": "none",
+    "model.pi_layer": False,
+    "optim.calib_lr": constants.CALIB_LR,
+    "optim.calib_weight_decay": constants.CALIB_WEIGHT_DECAY,
+}
 
 
 def _with_added_fields(d: dict) -> dict:
-    return {**ADDED_FIELDS, **d}
+    """A copy of the config dict ``d`` with each missing :data:`ADDED_FIELDS` path set to its
+    default (applied to both sides of the comparison). The dicts along a path are copied, never
+    modified; a path whose enclosing dict is absent (or not a dict) is left out."""
+    out = dict(d)
+    for path, default in ADDED_FIELDS.items():
+        *parents, last = path.split(".")
+        node = out
+        for p in parents:
+            if not isinstance(node.get(p), dict):
+                node = None
+                break
+            node[p] = dict(node[p])
+            node = node[p]
+        if node is not None and last not in node:
+            node[last] = default
+    return out
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
@@ -169,12 +192,13 @@ def load_config_dict(workdir: str) -> dict | None:
 
 
 def load_config(workdir: str) -> ml_collections.ConfigDict:
-    """The resolved config saved in ``workdir`` (WorkdirError if there is none)."""
+    """The resolved config saved in ``workdir`` (WorkdirError if there is none), with the
+    :data:`ADDED_FIELDS` a config saved before them lacks set to their defaults."""
     d = load_config_dict(workdir)
     if d is None:
         raise WorkdirError(f"{workdir} is not a training workdir (no {CONFIG_FILE}); train into "
                            "it first with python -m experiments.train")
-    return ml_collections.ConfigDict(d)
+    return ml_collections.ConfigDict(_with_added_fields(d))
 
 
 class ConfigPlan:
@@ -226,7 +250,8 @@ def plan_config(
     old = load_config_dict(workdir)
     if old is None:
         return ConfigPlan(workdir, new, None, [])
-    diffs = _diff(_strip_run_control(_with_added_fields(old)), _strip_run_control(new))
+    diffs = _diff(_strip_run_control(_with_added_fields(old)),
+                  _strip_run_control(_with_added_fields(new)))
     if diffs and allow_fresh:
         logging.warning("%s has no checkpoint; starting afresh with the new config (%s)",
                         workdir, "; ".join(diffs[:5]))

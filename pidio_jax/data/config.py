@@ -9,7 +9,7 @@ import ml_collections
 from pidio_jax.data import readers, splits, synthetic
 from pidio_jax.data.types import ImuSequence
 from pidio_jax.data.windows import split_validation
-from pidio_jax.errors import DataRootError
+from pidio_jax.errors import ConfigError, DataRootError
 
 SOURCES = ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod", "euroc")
 #: Environment variable read for the default root of each real source.
@@ -38,6 +38,10 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
       size: synthetic size ("full" | "medium" | "small" | float scale).
       seed: synthetic generation seed.
       noise: synthetic sensor model (see :class:`pidio_jax.data.synthetic.SensorNoise`).
+      intrinsics: synthetic device errors, "none" (default) | "device": "device" applies the
+        domain's fixed scale-factor, misalignment and bias errors
+        (:data:`pidio_jax.data.synthetic.DEVICE_INTRINSICS`), the same for every sequence;
+        the real sources accept only "none" (their recordings carry their device's own errors).
       cache_dir: cache folder ("" disables caching); default ``$PIDIO_CACHE`` or
         ``~/.cache/pidio_jax``.
       gap_threshold: KITTI gap split threshold, s.
@@ -56,6 +60,10 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     c.stride_eval = 200
     c.size = "full"
     c.seed = 0
+    # Synthetic device errors (scale factor, misalignment, constant bias, the same for every
+    # sequence of the domain; synthetic.DEVICE_INTRINSICS): "none" (none, the data as before
+    # issue 11) | "device". Real sources: "none" only.
+    c.intrinsics = "none"
     c.val_fraction = 0.1
     c.cache_dir = os.environ.get(
         "PIDIO_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "pidio_jax")
@@ -123,6 +131,29 @@ def check_root(source: str, root: str) -> str:
     return root
 
 
+def check_intrinsics(data_cfg: ml_collections.ConfigDict) -> str:
+    """The checked ``data.intrinsics`` of a data config ("none" when the field is absent, as in
+    configs saved before it existed).
+
+    Raises:
+      ConfigError: the value is not one of :data:`pidio_jax.data.synthetic.INTRINSICS_OPTIONS`,
+        or it is "device" for a real source (device errors are simulated only).
+    """
+    value = data_cfg.get("intrinsics", "none")
+    if not isinstance(value, str) or value not in synthetic.INTRINSICS_OPTIONS:
+        raise ConfigError(
+            f"config field data.intrinsics={value!r}: must be one of "
+            f"{synthetic.INTRINSICS_OPTIONS}"
+        )
+    src = data_cfg.get("source", "")
+    if value != "none" and not str(src).startswith("synthetic_"):
+        raise ConfigError(
+            f"config field data.intrinsics={value!r}: only the synthetic sources simulate device "
+            f"errors; data source {src!r} is a real recording, use data.intrinsics='none'"
+        )
+    return value
+
+
 def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequence]]:
     """Load the train/val/test sequences described by a data config.
 
@@ -134,17 +165,19 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
       {"train": [...], "val": [...], "test": [...]} lists of ImuSequence.
 
     Raises:
+      ConfigError: a bad ``data.intrinsics`` (see :func:`check_intrinsics`).
       DataRootError: a real source's root is not set or does not exist (see
         :func:`check_root`).
     """
     src = data_cfg.source
+    intrinsics = check_intrinsics(data_cfg)
     cache = data_cfg.get("cache_dir") or None
     val_ids = list(data_cfg.splits.get("val", []) or [])
     if src.startswith("synthetic_"):
         domain = src.split("_", 1)[1]
         seqs = synthetic.generate_domain(
             domain, size=data_cfg.size, seed=data_cfg.seed, noise=dict(data_cfg.noise),
-            cache_dir=cache,
+            intrinsics=intrinsics, cache_dir=cache,
         )
         prefix = "handheld/" if domain == "handheld" else ""
         by_name = {s.name: s for s in seqs}

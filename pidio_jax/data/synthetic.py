@@ -40,7 +40,9 @@ prints both):
   Fig. 2 (~1.25 m/s^2) to ~1.5.
 
 Vibration and jitter are true motion (they are in the design, hence in the exact truth), not
-sensor noise; the sensor model (:class:`SensorNoise`) adds white noise and biases only.
+sensor noise; the sensor model (:class:`SensorNoise`) adds white noise and biases only, and,
+with ``intrinsics="device"`` (issue 11), the fixed scale-factor, misalignment and bias errors of
+the domain's device (:class:`DeviceIntrinsics`, :data:`DEVICE_INTRINSICS`).
 
 How the truth is made (continuous time):
   1. A smooth design trajectory (world-from-body rotation R_d and world velocity v_d) is
@@ -94,6 +96,12 @@ IMU_RATE_HZ = 100
 INTERNAL_RATE_HZ = 1000
 SUBSTEPS = INTERNAL_RATE_HZ // IMU_RATE_HZ
 _VERSION = 3  # bump when the generator changes (invalidates caches); 3: calibrated spectra
+# Version of the device-intrinsics model, part of the cache key of ``intrinsics="device"`` data
+# only (so the keys of "none" data stay those of _VERSION 3); bump when DeviceIntrinsics, its
+# application or DEVICE_INTRINSICS change.
+_INTRINSICS_VERSION = 1
+#: Values of the ``intrinsics`` option (``data.intrinsics`` in the data config).
+INTRINSICS_OPTIONS = ("none", "device")
 
 
 # --------------------------------------------------------------------------------------------
@@ -171,10 +179,162 @@ HANDHELD_NOISE = SensorNoise(
 DEFAULT_NOISE = {"driving": DRIVING_NOISE, "handheld": HANDHELD_NOISE}
 
 
+def _as_vector(name: str, x) -> tuple[float, float, float]:
+    a = np.asarray(x, np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"DeviceIntrinsics.{name}: expected 3 finite numbers, got {x!r}")
+    return tuple(float(v) for v in a)
+
+
+def _as_misalignment(name: str, x) -> tuple[tuple[float, ...], ...]:
+    a = np.asarray(x, np.float64)
+    if a.shape != (3, 3) or not np.all(np.isfinite(a)):
+        raise ValueError(f"DeviceIntrinsics.{name}: expected a finite 3x3 matrix, got {x!r}")
+    if np.any(np.diag(a) != 0.0):
+        raise ValueError(f"DeviceIntrinsics.{name}: the diagonal must be zero (scale errors are "
+                         f"the *_scale fields), got {x!r}")
+    return tuple(tuple(float(v) for v in row) for row in a)
+
+
+@dataclasses.dataclass(frozen=True)
+class DeviceIntrinsics:
+    """Deterministic per-device IMU errors: scale factors, axis misalignment, constant bias.
+
+    They are properties of one physical unit, hence the same for every recording made with it
+    (unlike the per-sequence turn-on bias and random walk of :class:`SensorNoise`). With the
+    true body rate ``w`` (rad/s) and specific force ``f`` (m/s^2) of a sample, the measurement
+    is
+
+    ``gyro_meas = T_g w + b_g + (SensorNoise biases and white noise)``,
+    ``acc_meas  = T_a f + b_a + (SensorNoise biases and white noise)``,
+
+    ``T = diag(1 + scale) (I + misalignment)`` (see :meth:`matrices`), where ``scale[i]`` is the
+    fractional scale-factor error of sensing axis i and ``misalignment[i, j]`` (i != j, rad) the
+    small angle by which sensing axis i leans towards body axis j (axis non-orthogonality plus
+    the mounting error of the sensor triad, to first order; the diagonal is zero). The learnable
+    calibration of :class:`pidio_jax.layers.PIFeatures`, ``w = M_g (gyro_meas - b_g)``,
+    ``f = M_a (acc_meas - b_a)``, inverts it exactly with ``M = T^-1`` and the same ``b`` (see
+    :meth:`calibration`); the per-sequence biases and the white noise remain (multiplied by
+    ``M``).
+
+    Attributes (stored as tuples of floats; arrays are accepted):
+      gyro_scale: (3,) fractional gyro scale-factor errors (0.01 = 1 %).
+      gyro_misalignment: (3, 3) gyro axis misalignment, rad, zero diagonal.
+      gyro_bias: (3,) constant gyro bias, rad/s.
+      acc_scale: (3,) fractional accelerometer scale-factor errors.
+      acc_misalignment: (3, 3) accelerometer axis misalignment, rad, zero diagonal.
+      acc_bias: (3,) constant accelerometer bias, m/s^2.
+    """
+
+    gyro_scale: tuple = (0.0, 0.0, 0.0)
+    gyro_misalignment: tuple = ((0.0, 0.0, 0.0),) * 3
+    gyro_bias: tuple = (0.0, 0.0, 0.0)
+    acc_scale: tuple = (0.0, 0.0, 0.0)
+    acc_misalignment: tuple = ((0.0, 0.0, 0.0),) * 3
+    acc_bias: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            conv = _as_misalignment if f.name.endswith("misalignment") else _as_vector
+            object.__setattr__(self, f.name, conv(f.name, getattr(self, f.name)))
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T_g, T_a): the (3, 3) float64 matrices ``diag(1 + scale) (I + misalignment)``."""
+        def t(scale, mis):
+            return np.diag(1.0 + np.asarray(scale)) @ (np.eye(3) + np.asarray(mis))
+
+        return t(self.gyro_scale, self.gyro_misalignment), t(self.acc_scale, self.acc_misalignment)
+
+    def biases(self) -> tuple[np.ndarray, np.ndarray]:
+        """(b_g (3,) rad/s, b_a (3,) m/s^2) float64."""
+        return np.asarray(self.gyro_bias), np.asarray(self.acc_bias)
+
+    def calibration(self) -> dict[str, np.ndarray]:
+        """The exact inverse in the parametrisation of :class:`pidio_jax.layers.PIFeatures`:
+        ``{"gyro_matrix": T_g^-1, "gyro_bias": b_g, "acc_matrix": T_a^-1, "acc_bias": b_a}``
+        (float64; (3, 3) matrices, (3,) biases)."""
+        tg, ta = self.matrices()
+        bg, ba = self.biases()
+        return {"gyro_matrix": np.linalg.inv(tg), "gyro_bias": bg,
+                "acc_matrix": np.linalg.inv(ta), "acc_bias": ba}
+
+    def apply(self, gyro: np.ndarray, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T_g w + b_g, T_a f + b_a) of (N, 3) true samples (float64; consumes no random
+        numbers)."""
+        tg, ta = self.matrices()
+        bg, ba = self.biases()
+        return gyro @ tg.T + bg, acc @ ta.T + ba
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _mis_deg(rows) -> tuple:
+    """A misalignment matrix given in degrees, in rad."""
+    return tuple(tuple(float(np.deg2rad(v)) for v in row) for row in rows)
+
+
+_MG = 9.80665e-3  # 1 mg in m/s^2
+
+# The fixed device of each domain (data.intrinsics="device"): specific, deliberately
+# non-symmetric values per axis, within the ranges of the sensor class. They are typical
+# datasheet-level magnitudes for that class, NOT checked against the datasheet PDFs here.
+#
+# driving: navigation-grade GNSS/INS, OXTS RT3003 class (the unit of KITTI): scale-factor errors
+# ~0.1-0.2 %, axis misalignment ~0.05-0.1 deg, gyro bias a few 1e-5 rad/s (~5-9 deg/h),
+# accelerometer bias ~1 mg.
+DRIVING_INTRINSICS = DeviceIntrinsics(
+    gyro_scale=(1.4e-3, -1.1e-3, 1.8e-3),
+    gyro_misalignment=_mis_deg(((0.0, 0.06, -0.08), (0.09, 0.0, 0.05), (-0.07, 0.10, 0.0))),
+    gyro_bias=(3.1e-5, -2.4e-5, 4.2e-5),
+    acc_scale=(-1.6e-3, 1.2e-3, 1.0e-3),
+    acc_misalignment=_mis_deg(((0.0, -0.05, 0.07), (0.08, 0.0, -0.06), (0.10, -0.09, 0.0))),
+    acc_bias=(0.8 * _MG, -1.1 * _MG, 1.3 * _MG),
+)
+
+# handheld: consumer-grade smartphone MEMS, Bosch BMI160 / InvenSense MPU-6500 class (as in the
+# phones of OxIOD): scale-factor errors ~0.5-1 %, axis misalignment ~0.3-0.8 deg, gyro bias
+# ~3-5e-3 rad/s (0.17-0.29 deg/s), accelerometer bias tens of mg.
+HANDHELD_INTRINSICS = DeviceIntrinsics(
+    gyro_scale=(6.0e-3, -8.5e-3, 7.0e-3),
+    gyro_misalignment=_mis_deg(((0.0, 0.45, -0.30), (0.60, 0.0, 0.35), (-0.75, 0.50, 0.0))),
+    gyro_bias=(3.6e-3, -4.7e-3, 3.2e-3),
+    acc_scale=(-7.5e-3, 5.5e-3, 9.0e-3),
+    acc_misalignment=_mis_deg(((0.0, -0.40, 0.55), (0.70, 0.0, -0.32), (0.38, -0.65, 0.0))),
+    acc_bias=(25.0 * _MG, -38.0 * _MG, 18.0 * _MG),
+)
+
+DEVICE_INTRINSICS = {"driving": DRIVING_INTRINSICS, "handheld": HANDHELD_INTRINSICS}
+
+
+def resolve_intrinsics(domain: str, intrinsics) -> DeviceIntrinsics | None:
+    """The DeviceIntrinsics of an ``intrinsics`` option: None or "none" -> None (no device
+    errors), "device" -> the domain's :data:`DEVICE_INTRINSICS`, a DeviceIntrinsics (or a dict of
+    its fields) as given. Raises ValueError for anything else."""
+    if intrinsics is None or (isinstance(intrinsics, str) and intrinsics == "none"):
+        return None
+    if isinstance(intrinsics, str) and intrinsics == "device":
+        return DEVICE_INTRINSICS[domain]
+    if isinstance(intrinsics, DeviceIntrinsics):
+        return intrinsics
+    if isinstance(intrinsics, dict):
+        return DeviceIntrinsics(**intrinsics)
+    raise ValueError(
+        f"unknown intrinsics {intrinsics!r}; expected one of {INTRINSICS_OPTIONS}, a "
+        "DeviceIntrinsics or None"
+    )
+
+
 def apply_sensor_noise(
-    gyro: np.ndarray, acc: np.ndarray, dt: float, noise: SensorNoise, rng: np.random.Generator
+    gyro: np.ndarray,
+    acc: np.ndarray,
+    dt: float,
+    noise: SensorNoise,
+    rng: np.random.Generator,
+    *,
+    intrinsics: DeviceIntrinsics | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Add white noise, turn-on bias and bias random walk to noise-free samples.
+    """Add device errors, white noise, turn-on bias and bias random walk to noise-free samples.
 
     Args:
       gyro: (N, 3) true body rate, rad/s.
@@ -182,10 +342,17 @@ def apply_sensor_noise(
       dt: sample interval, s.
       noise: error model.
       rng: random generator (consumed in a fixed order, so results are deterministic).
+      intrinsics: device errors applied first, ``T x + b`` (:class:`DeviceIntrinsics`); they
+        consume no random numbers, so the noise is the same with and without them. None (the
+        default) leaves ``x`` as it is.
 
     Returns:
-      (gyro_meas (N, 3), acc_meas (N, 3), {"gyro_bias": (N, 3), "acc_bias": (N, 3)}).
+      (gyro_meas (N, 3), acc_meas (N, 3), {"gyro_bias": (N, 3), "acc_bias": (N, 3)}); the biases
+      are the per-sequence ones of ``noise`` (the device bias is ``intrinsics.gyro_bias`` /
+      ``intrinsics.acc_bias``).
     """
+    if intrinsics is not None:
+        gyro, acc = intrinsics.apply(np.asarray(gyro, np.float64), np.asarray(acc, np.float64))
     n = gyro.shape[0]
     out, biases = [], {}
     for name, x, dens, b0s, rw in (
@@ -641,6 +808,7 @@ def simulate_sequence(
     index: int = 0,
     name: str | None = None,
     noise: SensorNoise | None = None,
+    intrinsics: DeviceIntrinsics | str | None = None,
     return_internal: bool = False,
 ):
     """Simulate one sequence of a synthetic domain.
@@ -652,15 +820,20 @@ def simulate_sequence(
       index: sequence index inside the domain (gives each sequence its own random stream).
       name: sequence name (default ``f"{domain}_{index}"``).
       noise: sensor error model; None uses the domain default, ``SensorNoise()`` is noise-free.
+      intrinsics: device errors (see :func:`resolve_intrinsics`): None or "none" (default) for
+        none, "device" for the domain's :data:`DEVICE_INTRINSICS`, or a DeviceIntrinsics.
+        They consume no random numbers: the motion and the noise do not depend on them.
       return_internal: also return the 1 kHz :class:`InternalTrajectory`.
 
     Returns:
       ImuSequence at 100 Hz (meta has ``gyro_true``/``acc_true``-free fields only; the noise-free
-      samples are ``meta['gyro_clean']``/``meta['acc_clean']`` (N, 3)), and optionally the
+      samples are ``meta['gyro_clean']``/``meta['acc_clean']`` (N, 3); with device errors
+      ``meta['intrinsics']`` holds their :meth:`DeviceIntrinsics.as_dict`), and optionally the
       internal trajectory.
     """
     if noise is None:
         noise = DEFAULT_NOISE[domain]
+    intrinsics = resolve_intrinsics(domain, intrinsics)
     n = int(round(duration_s * IMU_RATE_HZ))
     m = n * SUBSTEPS
     h = 1.0 / INTERNAL_RATE_HZ
@@ -670,7 +843,8 @@ def simulate_sequence(
     k = np.arange(n) * SUBSTEPS
     gyro_clean, acc_clean = traj.gyro[k], traj.acc[k]
     gyro, acc, biases = apply_sensor_noise(
-        gyro_clean, acc_clean, 1.0 / IMU_RATE_HZ, noise, _seq_seed(seed, domain, index, 1)
+        gyro_clean, acc_clean, 1.0 / IMU_RATE_HZ, noise, _seq_seed(seed, domain, index, 1),
+        intrinsics=intrinsics,
     )
     seq = ImuSequence(
         name=name or f"{domain}_{index}",
@@ -695,6 +869,8 @@ def simulate_sequence(
             **biases,
         },
     )
+    if intrinsics is not None:  # absent for "none", whose meta is as before issue 11
+        seq.meta["intrinsics"] = intrinsics.as_dict()
     return (seq, traj) if return_internal else seq
 
 
@@ -708,6 +884,7 @@ def generate_domain(
     size="full",
     seed: int = 0,
     noise: SensorNoise | dict | None = None,
+    intrinsics: DeviceIntrinsics | dict | str | None = "none",
     cache_dir: str | None = None,
 ) -> list[ImuSequence]:
     """All sequences of a synthetic domain (each with ``meta['split']`` = 'train' | 'test').
@@ -718,9 +895,13 @@ def generate_domain(
         every sequence lasts at least 12 s.
       seed: generation seed.
       noise: SensorNoise, a dict of its fields, or None for the domain default.
+      intrinsics: device errors, the same for every sequence (see :func:`resolve_intrinsics`):
+        "none" (default) or None, "device" (the domain's :data:`DEVICE_INTRINSICS`), or a
+        DeviceIntrinsics or a dict of its fields.
       cache_dir: if given, the result is cached in ``<cache_dir>/synthetic_<domain>_<hash>.npz``
-        keyed by a hash of (domain, durations, seed, noise, generator version); an invalid or
-        partial cache file is rebuilt.
+        keyed by a hash of (domain, durations, seed, noise, generator version) and, with device
+        errors only, of the intrinsics and their model version (so the keys of "none" data are
+        those from before the intrinsics existed); an invalid or partial cache file is rebuilt.
 
     Returns:
       List of ImuSequence in layout order (see :func:`domain_layout`).
@@ -729,19 +910,21 @@ def generate_domain(
         noise = DEFAULT_NOISE[domain]
     elif isinstance(noise, dict):
         noise = SensorNoise(**noise)
+    intrinsics = resolve_intrinsics(domain, intrinsics)
     scale = size_scale(size)
     layout = [
         (name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)
     ]
-    key = _cache.config_hash(
-        {
-            "v": _VERSION,
-            "domain": domain,
-            "layout": layout,
-            "seed": int(seed),
-            "noise": noise.as_dict(),
-        }
-    )
+    key_fields = {
+        "v": _VERSION,
+        "domain": domain,
+        "layout": layout,
+        "seed": int(seed),
+        "noise": noise.as_dict(),
+    }
+    if intrinsics is not None:  # "none" keeps the key (and cache file) it had before
+        key_fields["intrinsics"] = {"v": _INTRINSICS_VERSION, **intrinsics.as_dict()}
+    key = _cache.config_hash(key_fields)
     path = None
     if cache_dir:
         path = os.path.join(cache_dir, f"synthetic_{domain}_{key}.npz")
@@ -754,9 +937,11 @@ def generate_domain(
 
         z = _cache.load_npz_checked(path, key, _SEQ_ARRAYS + _META_ARRAYS + ("lengths",), check)
         if z is not None:
-            return _unpack(domain, layout, z, noise, seed)
+            return _unpack(domain, layout, z, noise, seed, intrinsics)
     seqs = [
-        simulate_sequence(domain, d, seed=seed, index=i, name=name, noise=noise)
+        simulate_sequence(
+            domain, d, seed=seed, index=i, name=name, noise=noise, intrinsics=intrinsics
+        )
         for i, (name, d, _) in enumerate(layout)
     ]
     for s, (_, _, split) in zip(seqs, layout, strict=True):
@@ -769,7 +954,7 @@ def generate_domain(
     return seqs
 
 
-def _unpack(domain, layout, z, noise, seed):
+def _unpack(domain, layout, z, noise, seed, intrinsics=None):
     bounds = np.concatenate([[0], np.cumsum(z["lengths"])])
     seqs = []
     for i, (name, _, split) in enumerate(layout):
@@ -781,6 +966,8 @@ def _unpack(domain, layout, z, noise, seed):
             "files": [], "seed": int(seed), "index": i, "noise": noise.as_dict(), "split": split,
         }
         meta.update({a: z[a][sl] for a in _META_ARRAYS})
+        if intrinsics is not None:
+            meta["intrinsics"] = intrinsics.as_dict()
         seqs.append(ImuSequence(name, *(z[a][sl] for a in _SEQ_ARRAYS), meta=meta))
     return seqs
 
