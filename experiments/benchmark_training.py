@@ -22,6 +22,10 @@ features, the dropout mask alone, and the rest (loss, optimizer; the whole step 
 with torch's LSTM forward + backward beside it. The LSTM part scales with the number of
 recurrent steps (200 raw, 20 PI); the head and the rest do not, which bounds PI/raw below 10.
 
+``--e2e`` times the end-to-end PI-Net's train step (``model.pi_layer``: raw windows in, the PI
+features and the learned calibration computed inside the jitted step) against the
+fixed-feature PI-Net's, both the trainer's own step (:func:`trainer_step`), interleaved.
+
 ``--epoch`` times the real trainer (:func:`pidio_jax.training.train_and_evaluate`, synthetic
 driving, ``--epoch_steps`` steps of the largest batch size per epoch, 2 epochs): the second
 epoch's measured time of its steps (``train_time_s`` in metrics.jsonl) against steps x the pure
@@ -54,6 +58,8 @@ flags.DEFINE_bool("epoch", False, "Also time trainer epochs against steps x pure
 flags.DEFINE_bool("breakdown", False, "Also time the parts of a train step (LSTM, head, rest) "
                   "for both modes and both frameworks: what bounds the step and PI/raw.")
 flags.DEFINE_integer("epoch_steps", 10, "Steps per epoch of the --epoch measurement.")
+flags.DEFINE_bool("e2e", False, "Also time the end-to-end PI-Net's train step (model.pi_layer: "
+                  "PI features and calibration inside the step) against the fixed-feature one.")
 
 
 def _forward(m, x, **kw):
@@ -263,33 +269,71 @@ def _epoch_config(mode: str, batch: int, steps: int, hidden: int, cache_dir: str
     from experiments.configs import synthetic_driving
 
     c = synthetic_driving.get_config(f"{mode},quick")
-    c.data.size, c.data.cache_dir = "medium", cache_dir
+    c.data.size = "medium"
+    if cache_dir is not None:
+        c.data.cache_dir = cache_dir
     c.model.hidden, c.model.fc_features = hidden, (128,)
     c.batch_size, c.max_train_windows, c.max_val_windows = batch, batch * steps, batch
     c.num_epochs, c.log_every_steps = 2, 50
     return c
 
 
-def pure_step_time(config, repeats: int, min_time: float) -> float:
-    """Median seconds of the trainer's jitted train step (same set-up as ``training._train``)."""
+def trainer_step(config) -> tuple:
+    """(train_step, args): the trainer's jitted train step and its arguments for the first batch,
+    set up as ``training._train`` does (normalisation, loss Σ, optimizer: with
+    ``model.pi_layer`` the calibration's own Adam), data resident on the device."""
     from pidio_jax import data, training
 
     arrays = training.training_arrays(config)
-    stats = models.normalization_stats(arrays["x_train"], arrays["label_log"])
+    stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
     sigma = losses.regularized_covariance(
         np.asarray(data.label_covariance(arrays["label_log"]), np.float64),
         float(config.sigma_floor))
     model = training.build_model(config)
     model.set_normalization(*(stats[k] for k in models.NORM_KEYS))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
-    tx, _ = training.make_optimizer(config.optim, 1000)
+    tx, _ = training.make_optimizer(config.optim, 1000, calibration=bool(config.model.pi_layer))
     train_step, _ = training.make_steps(graphdef, jnp.asarray(np.linalg.inv(sigma), jnp.float32),
                                         tx, training.make_mesh())
     n, b = arrays["x_train"].shape[0], int(config.batch_size)
     idx = jnp.asarray(np.arange(n // b * b, dtype=np.int32).reshape(-1, b))
     args = (params, other, tx.init(params), jnp.asarray(arrays["x_train"]),
             jnp.asarray(arrays["y_train"]), idx, np.int32(0), jax.random.key(0), np.uint32(0))
-    return _time(train_step, args, repeats, min_time)[0]
+    return train_step, args
+
+
+def pure_step_time(config, repeats: int, min_time: float) -> float:
+    """Median seconds of the trainer's jitted train step (:func:`trainer_step`)."""
+    return _time(*trainer_step(config), repeats, min_time)[0]
+
+
+def print_e2e(batch: int, repeats: int, min_time: float, hidden: int) -> None:
+    """The end-to-end PI-Net's train step (raw windows in, PI features and the learned
+    calibration inside the step) against the fixed-feature PI-Net's, both the trainer's own
+    step on the medium driving domain's windows, timed interleaved."""
+    print(f"\nend-to-end vs fixed-feature PI-Net train step (the trainer's step, geodesic loss, "
+          f"batch {batch}, hidden {hidden}; ms, median of {repeats}, interleaved)")
+    hdr = (f"{'method':>8} | {'fixed features':>14} | {'end-to-end':>10} | "
+           f"{'e2e / fixed':>11} | {'compile s (fixed / e2e)':>23}")
+    print(hdr)
+    print("-" * len(hdr))
+    for mode in ("forster", "accurate"):
+        fns = {}
+        for name, pi_layer in (("fixed", False), ("e2e", True)):
+            config = _epoch_config(mode, batch, 4, hidden, None)
+            config.model.pi_layer = pi_layer
+            step, args = trainer_step(config)
+            state = list(args)
+
+            def run(step=step, state=state):
+                state[0], state[2], loss, _ = step(*state)  # carry params and optimizer state
+                return loss
+
+            fns[name] = run
+        r = _interleaved_ms(fns, repeats, min_time)
+        print(f"{mode:>8} | {r['fixed']:>14.1f} | {r['e2e']:>10.1f} | "
+              f"{r['e2e'] / r['fixed']:>11.2f} | {r['fixed_first_ms'] / 1e3:>11.2f} / "
+              f"{r['e2e_first_ms'] / 1e3:<9.2f}")
 
 
 def print_epoch(batch: int, steps: int, repeats: int, min_time: float, hidden: int) -> None:
@@ -458,6 +502,8 @@ def main(argv):
         print_breakdown(max(batch_sizes), FLAGS.repeats, FLAGS.min_time, FLAGS.hidden)
     if FLAGS.geodesic:
         print_geodesic(batch_sizes)
+    if FLAGS.e2e:
+        print_e2e(max(batch_sizes), FLAGS.repeats, FLAGS.min_time, FLAGS.hidden)
     if FLAGS.epoch:
         print_epoch(max(batch_sizes), FLAGS.epoch_steps, FLAGS.repeats, FLAGS.min_time,
                     FLAGS.hidden)

@@ -11,17 +11,36 @@ learns the usual IMU intrinsics, applied before the preintegration:
 with biases :math:`b_g` (rad/s), :math:`b_a` (m/s^2) initialised to zero and 3x3
 scale/misalignment matrices :math:`M_g, M_a` initialised to the identity, so an untrained
 layer is exactly ``pi_features``.
+
+Training the calibration. Its parameters want their own (smaller) learning rate and, optionally,
+a pull towards the identity calibration: :func:`calibration_optimizer` routes them to their own
+Adam with decoupled decay towards ``M = I``, ``b = 0`` (:func:`decay_to_identity`) and every
+other parameter to the model's optimizer, by the parameter names of
+:data:`CALIBRATION_PARAMS` (:func:`calibration_labels`). Any model that holds a
+``PIFeatures(calibrate=True)`` can use them::
+
+    tx = calibration_optimizer(optax.adam(1e-3), lr=1e-4, weight_decay=0.0)
+    opt = nnx.Optimizer(model, tx, wrt=nnx.Param)
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import optax
 from flax import nnx
 
 from pidio_jax import preintegration
+from pidio_jax.constants import CALIB_LR, CALIB_WEIGHT_DECAY
 
-__all__ = ["PIFeatures"]
+__all__ = [
+    "CALIBRATION_PARAMS", "CALIB_LR", "CALIB_WEIGHT_DECAY", "PIFeatures", "calibration_labels",
+    "calibration_optimizer", "decay_to_identity",
+]
+
+#: Names of the calibration parameters of :class:`PIFeatures` (``calibrate=True``): biases (3,)
+#: in rad/s and m/s^2, scale-misalignment matrices (3, 3).
+CALIBRATION_PARAMS = ("gyro_bias", "acc_bias", "gyro_matrix", "acc_matrix")
 
 
 class PIFeatures(nnx.Module):
@@ -73,3 +92,68 @@ class PIFeatures(nnx.Module):
         """
         gyro, acc = self.corrected(jnp.asarray(gyro), jnp.asarray(acc))
         return preintegration.pi_features(gyro, acc, dt, chunk=self.chunk, method=self.method)
+
+
+def _leaf_name(path) -> str | None:
+    """Name of the parameter a pytree path leads to (the last dict key or attribute that is not
+    a Variable's ``value``)."""
+    for k in reversed(path):
+        name = getattr(k, "key", getattr(k, "name", None))
+        if isinstance(name, str) and name != "value":
+            return name
+    return None
+
+
+def calibration_labels(params):
+    """Label tree of ``params``: "calibration" for the :data:`CALIBRATION_PARAMS` leaves,
+    "model" for every other leaf (the ``labels`` of :func:`optax.multi_transform`)."""
+    return jax.tree_util.tree_map_with_path(
+        lambda path, _: "calibration" if _leaf_name(path) in CALIBRATION_PARAMS else "model",
+        params)
+
+
+def _identity_like(p: jax.Array) -> jax.Array:
+    """The identity calibration value of a parameter: I for a (3, 3) matrix, 0 for a bias."""
+    if p.shape[-2:] == (3, 3):
+        return jnp.broadcast_to(jnp.eye(3, dtype=p.dtype), p.shape)
+    return jnp.zeros_like(p)
+
+
+def decay_to_identity(weight_decay: float) -> optax.GradientTransformation:
+    """Adds ``weight_decay * (p - identity)`` to the updates (as :func:`optax.add_decayed_weights`
+    does with ``p``): placed before the learning-rate scaling it is AdamW's decoupled decay,
+    towards ``M = I`` for (3, 3) matrices and ``b = 0`` for biases."""
+
+    def init(params):
+        del params
+        return optax.EmptyState()
+
+    def update(updates, state, params=None):
+        if params is None:
+            raise ValueError("decay_to_identity needs the parameters (tx.update(g, s, params))")
+        if weight_decay == 0.0:
+            return updates, state
+        return jax.tree.map(lambda u, p: u + weight_decay * (p - _identity_like(p)),
+                            updates, params), state
+
+    return optax.GradientTransformation(init, update)
+
+
+def calibration_optimizer(
+    model_tx: optax.GradientTransformation, *, lr: float = CALIB_LR,
+    weight_decay: float = CALIB_WEIGHT_DECAY, b1: float = 0.9, b2: float = 0.999,
+) -> optax.GradientTransformation:
+    """``model_tx`` for the model's parameters, Adam(``lr``, ``b1``, ``b2``) with decoupled decay
+    towards the identity (:func:`decay_to_identity`) for the calibration's.
+
+    Args:
+      model_tx: the optimizer of every parameter that is not a calibration parameter.
+      lr: constant learning rate of the calibration.
+      weight_decay: decay rate towards the identity calibration (per unit learning rate, as in
+        AdamW: each step moves ``p`` by ``-lr * weight_decay * (p - identity)`` besides Adam's).
+      b1, b2: Adam's moment decay rates for the calibration.
+    """
+    calib_tx = optax.chain(optax.scale_by_adam(b1=b1, b2=b2), decay_to_identity(weight_decay),
+                           optax.scale(-lr))
+    return optax.multi_transform({"model": model_tx, "calibration": calib_tx},
+                                 calibration_labels)

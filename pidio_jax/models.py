@@ -21,6 +21,13 @@ read-out is exactly the PI one with chunk = 1 samples: in PI mode step i reads t
 state after feature i and the backward state after feature i, both of which have consumed
 the step's own measurements.
 
+End-to-end PI-Net (``pi_layer=True``, modes ``"forster"`` / ``"accurate"``): the model holds a
+:class:`pidio_jax.layers.PIFeatures` layer with a learnable IMU calibration and takes raw
+windows with their sample intervals, (B, window, 7) [gyro rad/s, acc m/s^2, dt s]; the PI
+features are computed inside the model (so inside the jitted train step) and the calibration
+trains with the LSTM. Untrained, the layer is the identity calibration and the model equals the
+fixed-feature PI-Net of the same seed.
+
 Normalisation. ``input_mean``/``input_std`` (per channel) and ``output_mean``/``output_std``
 (per se(3) component) are computed from the training set by the trainer and stored in the model
 as :class:`Normalization` variables: not ``nnx.Param``, so the optimizer never touches them, but
@@ -47,8 +54,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from pidio_jax.layers import PIFeatures
+
 MODES = ("raw", "forster", "accurate")
 _IN_FEATURES = {"raw": 6, "forster": 9, "accurate": 9}
+#: Channels of the end-to-end PI-Net's input (``pi_layer=True``): [gyro xyz, acc xyz, dt].
+RAW_DT_FEATURES = 7
 
 
 class Normalization(nnx.Variable):
@@ -253,12 +264,15 @@ class IONet(nnx.Module):
       dropout: dropout rate between the LSTM outputs and the FC head (0.25).
       fc_features: widths of the hidden FC layers of the head (the last layer outputs 6).
       unroll: ``jax.lax.scan`` unroll factor of the fused LSTM (speed only).
+      pi_layer: PI modes only: compute the PI features inside the model with a learnable
+        calibration (``self.pi``, a :class:`pidio_jax.layers.PIFeatures`); the input is then
+        (B, window, 7) raw samples and intervals (module docstring).
       rngs: ``nnx.Rngs`` with a ``params`` stream.
 
-    Call: ``model(x, *, deterministic=True, rngs=None)`` with x (B, window, 6) in raw mode or
-    (B, window // chunk, 9) in PI mode; ``rngs`` (a PRNG key or ``nnx.Rngs`` with a dropout
-    stream) is needed when ``deterministic=False``. Returns ξ (B, window // chunk, 6) ordered
-    [rho (m), phi (rad)].
+    Call: ``model(x, *, deterministic=True, rngs=None)`` with x (B, window, 6) in raw mode,
+    (B, window // chunk, 9) in PI mode or (B, window, 7) with ``pi_layer``; ``rngs`` (a PRNG
+    key or ``nnx.Rngs`` with a dropout stream) is needed when ``deterministic=False``. Returns
+    ξ (B, window // chunk, 6) ordered [rho (m), phi (rad)].
     """
 
     def __init__(
@@ -271,10 +285,14 @@ class IONet(nnx.Module):
         dropout: float = 0.25,
         fc_features: tuple[int, ...] = (128,),
         unroll: int = 1,
+        pi_layer: bool = False,
         rngs: nnx.Rngs,
     ):
         if window % chunk:
             raise ValueError(f"window={window} is not a multiple of chunk={chunk}")
+        if pi_layer and mode == "raw":
+            raise ValueError("pi_layer=True needs a PI mode ('forster' or 'accurate'); IO-Net "
+                             "(mode 'raw') has no preintegration")
         self.mode = mode
         self.window = window
         self.chunk = chunk
@@ -283,6 +301,9 @@ class IONet(nnx.Module):
         nin = in_features(mode)
         self.seq_len = window if mode == "raw" else self.steps
         self.unroll = unroll
+        self.pi_layer = bool(pi_layer)
+        self.pi = (PIFeatures(chunk=chunk, method=mode, calibrate=True) if pi_layer
+                   else None)
 
         self.input_mean = Normalization(jnp.zeros((nin,), jnp.float32))
         self.input_std = Normalization(jnp.ones((nin,), jnp.float32))
@@ -369,6 +390,23 @@ class IONet(nnx.Module):
             bwd = bwd[:, :: self.chunk]
         return jnp.concatenate([fwd, bwd], axis=-1)
 
+    def input_shape(self) -> tuple[int, int]:
+        """(time steps, channels) of one window of the model's input."""
+        if self.pi_layer:
+            return self.window, RAW_DT_FEATURES
+        return self.seq_len, in_features(self.mode)
+
+    def pi_features(self, x: jax.Array) -> jax.Array:
+        """The model's PI features of raw windows (B, window, 7) [gyro, acc, dt]: (B, steps, 9)
+        through the learned calibration (``pi_layer=True`` only)."""
+        if self.pi is None:
+            raise ValueError("pi_features needs a model built with pi_layer=True")
+        expected = (self.window, RAW_DT_FEATURES)
+        if x.ndim != 3 or tuple(x.shape[1:]) != expected:
+            raise ValueError(f"the end-to-end PI-Net expects input (B, {expected[0]}, "
+                             f"{expected[1]}) [gyro, acc, dt]; got {tuple(x.shape)}")
+        return self.pi(x[..., 0:3], x[..., 3:6], x[..., 6])
+
     def __call__(
         self,
         x: jax.Array,
@@ -376,6 +414,8 @@ class IONet(nnx.Module):
         deterministic: bool = True,
         rngs: nnx.Rngs | jax.Array | None = None,
     ) -> jax.Array:
+        if self.pi is not None:
+            x = self.pi_features(x)
         return self.head(self.features(x), deterministic=deterministic, rngs=rngs)
 
     def head(
@@ -401,7 +441,7 @@ class IONet(nnx.Module):
 
 def create_model(mode: str, model_cfg, *, window: int, chunk: int, seed: int) -> IONet:
     """Builds an :class:`IONet` from a config's ``model`` block (fields hidden, dropout,
-    fc_features, unroll; their defaults live in ``experiments/configs/common.py``)."""
+    fc_features, unroll, pi_layer; their defaults live in ``experiments/configs/common.py``)."""
     return IONet(
         mode,
         window=window,
@@ -410,6 +450,7 @@ def create_model(mode: str, model_cfg, *, window: int, chunk: int, seed: int) ->
         dropout=float(model_cfg["dropout"]),
         fc_features=tuple(int(f) for f in model_cfg["fc_features"]),
         unroll=int(model_cfg["unroll"]),
+        pi_layer=bool(model_cfg["pi_layer"]),
         rngs=nnx.Rngs(params=seed),
     )
 

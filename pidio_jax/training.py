@@ -50,7 +50,7 @@ import optax
 from absl import logging
 from flax import nnx
 
-from pidio_jax import distributed, losses, models
+from pidio_jax import distributed, layers, losses, models
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
 
@@ -100,6 +100,12 @@ def validate_config(config) -> None:
     need("model.dropout", lambda v: 0 <= float(v) < 1, "in [0, 1)")
     need("model.fc_features", lambda v: all(int(f) >= 1 for f in v), "a tuple of widths >= 1")
     need("model.unroll", lambda v: int(v) >= 1, "an integer >= 1")
+    need("model.pi_layer", lambda v: isinstance(v, bool) and (not v or get("mode") != "raw"),
+         "True or False, and False in mode 'raw' (the end-to-end PI-Net needs mode 'forster' "
+         "or 'accurate')")
+    need("optim.calib_lr", pos, "a finite number > 0")
+    need("optim.calib_weight_decay", lambda v: math.isfinite(float(v)) and float(v) >= 0,
+         "a finite number >= 0 (0: no decay towards the identity calibration)")
     need("data.window", lambda v: int(v) >= 1, "an integer >= 1")
     need("data.chunk", lambda v: int(v) >= 1 and int(get("data.window")) % int(v) == 0,
          f"a divisor of data.window={get('data.window')}")
@@ -141,18 +147,28 @@ def _subset(n: int, limit: int, seed: int) -> np.ndarray:
 
 
 def training_arrays(config) -> dict:
-    """Model inputs and labels of the (subset) train and val windows, float32 numpy."""
+    """Model inputs and labels of the (subset) train and val windows, float32 numpy.
+
+    ``x_stats`` are the inputs the normalisation statistics come from: the training inputs,
+    except for the end-to-end PI-Net (``model.pi_layer``), whose inputs are raw windows and
+    whose LSTM sees PI features: there they are the training windows' fixed PI features (the
+    features of the identity calibration, which the untrained layer computes).
+    """
     windows = load_windows(config)
     seed, mode = int(config.seed), config.mode
+    pi_layer = bool(config.model.pi_layer)
     out = {}
     for split, limit, s in (("train", config.max_train_windows, seed),
                             ("val", config.max_val_windows, seed + 1)):
         w = windows[split]
         idx = _subset(w.raw.shape[0], int(limit), s)
-        out[f"x_{split}"] = np.ascontiguousarray(w.inputs(mode)[idx], np.float32)
+        out[f"x_{split}"] = np.ascontiguousarray(w.inputs(mode, pi_layer=pi_layer)[idx],
+                                                 np.float32)
         out[f"y_{split}"] = np.ascontiguousarray(w.label_se3[idx], np.float32)
         if split == "train":
             out["label_log"] = np.asarray(w.label_log[idx])
+            out["x_stats"] = (np.asarray(w.inputs(mode)[idx], np.float32) if pi_layer
+                              else out["x_train"])
     return out
 
 
@@ -160,9 +176,14 @@ def training_arrays(config) -> dict:
 
 
 def make_optimizer(
-    optim_cfg, total_steps: int
+    optim_cfg, total_steps: int, *, calibration: bool = False
 ) -> tuple[optax.GradientTransformation, optax.Schedule]:
     """Adam with a schedule ("constant" | "cosine" | "exponential"), warm-up and clipping.
+
+    With ``calibration`` (a model holding a learnable ``PIFeatures`` calibration), its
+    parameters get their own constant-rate Adam (``optim.calib_lr``) with decoupled decay
+    towards the identity (``optim.calib_weight_decay``), :func:`pidio_jax.layers.
+    calibration_optimizer`; clipping and the schedule apply to the other parameters.
 
     Returns:
       (the optax transformation, its learning-rate schedule of the step).
@@ -185,7 +206,12 @@ def make_optimizer(
     if float(optim_cfg.clip_norm) > 0:
         parts.append(optax.clip_by_global_norm(float(optim_cfg.clip_norm)))
     parts.append(optax.adam(sched, b1=float(optim_cfg.b1), b2=float(optim_cfg.b2)))
-    return optax.chain(*parts), sched
+    tx = optax.chain(*parts)
+    if calibration:
+        tx = layers.calibration_optimizer(
+            tx, lr=float(optim_cfg.calib_lr), weight_decay=float(optim_cfg.calib_weight_decay),
+            b1=float(optim_cfg.b1), b2=float(optim_cfg.b2))
+    return tx, sched
 
 
 def make_mesh(devices=None) -> jax.sharding.Mesh:
@@ -379,7 +405,7 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     seed, mode = int(config.seed), config.mode
     x_train, y_train, x_val, y_val = (arrays[k] for k in ("x_train", "y_train", "x_val", "y_val"))
     n_train = x_train.shape[0]
-    stats = models.normalization_stats(x_train, arrays["label_log"])
+    stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
     sigma_emp = np.asarray(data.label_covariance(arrays["label_log"]), np.float64)
     floor = float(config.sigma_floor)
     sigma = losses.regularized_covariance(sigma_emp, floor)
@@ -400,7 +426,8 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     steps_per_epoch = n_train // batch_size
     num_epochs = int(config.num_epochs)
     total_steps = steps_per_epoch * num_epochs
-    tx, schedule = make_optimizer(config.optim, total_steps)
+    tx, schedule = make_optimizer(config.optim, total_steps,
+                                  calibration=bool(config.model.pi_layer))
     opt_state = tx.init(params)
     base_key = jax.random.key(seed)
     train_step, eval_step = make_steps(graphdef, sigma_inv, tx, mesh)

@@ -11,6 +11,9 @@ later items are variants:
 - ``paper``: the paper's protocol with validation-based early stopping: hidden 128, every
   training window (stride 10), Adam 1e-3, dropout 0.25, up to 100 epochs, stopping after
   ``PAPER_PATIENCE`` epochs without a lower validation loss (the best checkpoint is evaluated).
+- ``e2e`` (PI modes): the end-to-end PI-Net (``model.pi_layer=True``): raw windows in, PI
+  features and a learned IMU calibration inside the model; combines with the others
+  (``accurate,paper,e2e``).
 
 Every field can be overridden on the command line, e.g. ``--config.num_epochs=10`` or
 ``--config.data.size=medium``.
@@ -20,11 +23,12 @@ from __future__ import annotations
 
 import ml_collections
 
+from pidio_jax import constants
 from pidio_jax.data import SOURCES
 from pidio_jax.errors import ConfigError
 from pidio_jax.models import MODES
 
-VARIANTS = ("quick", "main", "paper")
+VARIANTS = ("quick", "main", "paper", "e2e")
 #: Early-stopping patience (epochs) of the ``paper`` variant. The paper trains 100 epochs and
 #: does not say how it picked the model; 5 epochs keeps a 3-seed table near the CPU budget.
 PAPER_PATIENCE = 5
@@ -38,6 +42,9 @@ def parse_arg(arg: str | None) -> tuple[str, set[str]]:
     mode, variants = (items[0] if items else "accurate"), set(items[1:])
     if mode not in MODES:
         raise ConfigError(f"config arg: first item must be one of {MODES}, got {mode!r}")
+    if "e2e" in variants and mode == "raw":
+        raise ConfigError("config arg: variant 'e2e' (the end-to-end PI-Net) needs mode "
+                          "'forster' or 'accurate', not 'raw'")
     unknown = variants - set(VARIANTS)
     if unknown:
         raise ConfigError(f"config arg: unknown variants {sorted(unknown)}; known: {VARIANTS}")
@@ -62,12 +69,17 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # chunk (10), stride_train (10), stride_eval (200), size, seed, noise, cache_dir.
     config.data = _data_config(source)
     # Network (paper Sec. IV-A): bi-LSTM with 128 units per direction, dropout 0.25 before the
-    # FC head; fc_features are the hidden FC widths; unroll only changes speed.
-    config.model = dict(hidden=128, dropout=0.25, fc_features=(128,), unroll=1)
+    # FC head; fc_features are the hidden FC widths; unroll only changes speed. pi_layer (PI
+    # modes): the end-to-end PI-Net, which computes its PI features from raw windows inside the
+    # model through a learned IMU calibration (pidio_jax.layers.PIFeatures, calibrate=True).
+    config.model = dict(hidden=128, dropout=0.25, fc_features=(128,), unroll=1, pi_layer=False)
     # Adam 1e-3 (paper); schedule constant|cosine|exponential (decay: the exponential
-    # schedule's factor over the run), clip_norm 0 = no clipping.
+    # schedule's factor over the run), clip_norm 0 = no clipping. calib_lr / calib_weight_decay:
+    # the learned calibration's own constant-rate Adam and its decoupled decay towards the
+    # identity (model.pi_layer only; pidio_jax.layers.calibration_optimizer).
     config.optim = dict(lr=1e-3, schedule="constant", warmup_steps=0, clip_norm=0.0,
-                        b1=0.9, b2=0.999, decay=0.1)
+                        b1=0.9, b2=0.999, decay=0.1, calib_lr=constants.CALIB_LR,
+                        calib_weight_decay=constants.CALIB_WEIGHT_DECAY)
     # Windows per training batch (not given in the paper).
     config.batch_size = 64
     # Windows per validation / evaluation batch.
@@ -108,6 +120,8 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
                               early_stopping_patience=PAPER_PATIENCE))
         override(config, {"model.hidden": 128, "model.dropout": 0.25, "optim.lr": 1e-3,
                           "optim.schedule": "constant", "data.stride_train": 10})
+    if "e2e" in variants:
+        override(config, {"model.pi_layer": True})
     return config
 
 

@@ -1,0 +1,149 @@
+"""The end-to-end PI-Net (``model.pi_layer``): the PIFeatures layer inside IO-Net, its learned
+calibration's own optimizer, and a run that trains, resumes bitwise and evaluates."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from flax import nnx
+from test_training import tiny_config
+
+import pidio_jax as pj
+from experiments.configs import common, synthetic_driving
+from pidio_jax import layers, losses, models, training
+from pidio_jax import workdir as wd
+from pidio_jax.errors import ConfigError
+
+
+def _windows(batch=4, seed=0, still=False):
+    """Raw windows (B, 200, 7) [gyro, acc, dt] and the same as (gyro, acc, dt)."""
+    rng = np.random.default_rng(seed)
+    if still:  # exactly zero rotation, gravity only
+        gyro = np.zeros((batch, 200, 3), np.float32)
+        acc = np.broadcast_to(np.float32([0.0, 0.0, 9.81]), (batch, 200, 3)).copy()
+    else:
+        gyro = rng.normal(0, 0.3, (batch, 200, 3)).astype(np.float32)
+        acc = (rng.normal(0, 1.0, (batch, 200, 3)) + [0, 0, 9.81]).astype(np.float32)
+    dt = np.full((batch, 200), 0.01, np.float32)
+    return np.concatenate([gyro, acc, dt[..., None]], -1), (gyro, acc, dt)
+
+
+@pytest.mark.parametrize("mode", ["forster", "accurate"])
+def test_untrained_end_to_end_model_is_the_fixed_feature_pi_net(mode):
+    x, (gyro, acc, dt) = _windows()
+    feats = pj.pi_features(gyro, acc, dt, method=mode)
+    layer = layers.PIFeatures(method=mode, calibrate=True)
+    np.testing.assert_array_equal(layer(gyro, acc, dt), feats)  # identity calibration, exactly
+    e2e = models.IONet(mode, hidden=8, fc_features=(8,), pi_layer=True, rngs=nnx.Rngs(params=3))
+    fixed = models.IONet(mode, hidden=8, fc_features=(8,), rngs=nnx.Rngs(params=3))
+    np.testing.assert_array_equal(e2e(jnp.asarray(x)), fixed(feats))
+    assert e2e.input_shape() == (200, 7) and fixed.input_shape() == (20, 9)
+    with pytest.raises(ValueError, match=r"expects input \(B, 200, 7\)"):
+        e2e(feats)
+
+
+def test_pi_layer_needs_a_pi_mode():
+    with pytest.raises(ValueError, match="needs a PI mode"):
+        models.IONet("raw", pi_layer=True, rngs=nnx.Rngs(params=0))
+    with pytest.raises(ConfigError, match="'e2e'.*needs mode"):
+        synthetic_driving.get_config("raw,e2e")
+    c = synthetic_driving.get_config("raw")
+    c.model.pi_layer = True
+    with pytest.raises(ConfigError, match="model.pi_layer=True"):
+        training.validate_config(c)
+    c = synthetic_driving.get_config("accurate,e2e")
+    assert c.model.pi_layer and c.optim.calib_lr == pj.constants.CALIB_LR
+    training.validate_config(c)
+    c.optim.calib_lr = 0.0
+    with pytest.raises(ConfigError, match="optim.calib_lr"):
+        training.validate_config(c)
+    assert "e2e" in common.VARIANTS
+
+
+def test_gradients_reach_the_calibration_at_exactly_zero_rotation():
+    """jit(grad) of the geodesic loss through both methods, on windows with zero gyro: finite,
+    and non-zero for the biases and the accelerometer matrix (the gyro matrix multiplies
+    gyro - b_g = 0 there, so its gradient is exactly zero)."""
+    x, _ = _windows(batch=2, still=True)
+    target = jnp.broadcast_to(jnp.eye(4), (2, 20, 4, 4))
+    results = {}
+    for mode in ("forster", "accurate"):
+        model = models.IONet(mode, hidden=8, fc_features=(8,), pi_layer=True,
+                             rngs=nnx.Rngs(params=0))
+        graphdef, params, other = nnx.split(model, nnx.Param, ...)
+
+        def loss(p, graphdef=graphdef, other=other):
+            xi = nnx.merge(graphdef, p, other)(jnp.asarray(x))
+            return losses.geodesic_loss(xi, target, jnp.eye(6))
+
+        results[mode] = jax.jit(jax.grad(loss))(params)["pi"]
+    for mode, g in results.items():
+        for name in layers.CALIBRATION_PARAMS:
+            v = np.asarray(g[name][...])
+            assert np.all(np.isfinite(v)), (mode, name)
+            assert (np.abs(v).max() > 0) == (name != "gyro_matrix"), (mode, name)
+
+
+def test_calibration_has_its_own_learning_rate_and_decay_to_identity():
+    """One step of the trainer's optimizer against Adam's first step written out: each entry
+    moves by -lr * sign(g) (bias-corrected m / sqrt(v) = g / |g|), plus the decoupled decay
+    -calib_lr * wd * (p - identity) for the calibration."""
+    c = synthetic_driving.get_config("accurate,e2e")
+    c.optim.lr, c.optim.calib_lr, c.optim.calib_weight_decay = 1e-3, 1e-4, 0.5
+    tx, _ = training.make_optimizer(c.optim, 100, calibration=True)
+    model = models.IONet("accurate", hidden=8, fc_features=(8,), pi_layer=True,
+                         rngs=nnx.Rngs(params=0))
+    rng = np.random.default_rng(0)
+    off = {"gyro_matrix": np.eye(3) + 0.01 * rng.normal(size=(3, 3)),
+           "acc_matrix": np.eye(3) + 0.01 * rng.normal(size=(3, 3)),
+           "gyro_bias": 0.01 * rng.normal(size=3), "acc_bias": 0.01 * rng.normal(size=3)}
+    for name, v in off.items():
+        getattr(model.pi, name)[...] = jnp.asarray(v, jnp.float32)
+    params = nnx.state(model, nnx.Param)
+    grads = jax.tree.map(lambda p: jnp.asarray(rng.normal(size=p.shape), p.dtype), params)
+    updates, _ = tx.update(grads, tx.init(params), params)
+    new = optax.apply_updates(params, updates)
+    for name, p0 in off.items():
+        g = np.asarray(grads["pi"][name][...], np.float64)
+        identity = np.eye(3) if p0.ndim == 2 else np.zeros(3)
+        want = p0 - 1e-4 * (g / (np.abs(g) + 1e-8) + 0.5 * (p0 - identity))
+        np.testing.assert_allclose(new["pi"][name][...], want, rtol=0, atol=2e-7)
+    k0 = np.asarray(params["out"]["kernel"][...], np.float64)
+    gk = np.asarray(grads["out"]["kernel"][...], np.float64)
+    np.testing.assert_allclose(new["out"]["kernel"][...], k0 - 1e-3 * gk / (np.abs(gk) + 1e-8),
+                               rtol=0, atol=2e-7)
+
+
+def _leaves(params):
+    return [np.asarray(x) for x in jax.tree.leaves(params)]
+
+
+@pytest.fixture(scope="module")
+def e2e_config(data_cache):
+    c = tiny_config(cache_dir=data_cache)
+    c.model.pi_layer = True
+    c.optim.calib_lr = 1e-3  # a visible move of the calibration in 8 steps
+    return c
+
+
+def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_path):
+    ref = training.train_and_evaluate(e2e_config, str(tmp_path / "a"))
+    assert ref["history"][-1]["train_loss"] < ref["history"][0]["train_loss"]
+    gb = np.asarray(ref["params"]["pi"]["gyro_bias"][...])
+    assert 0 < np.abs(gb).max() <= 8 * 1e-3 * 1.01  # Adam moves each entry <= lr a step
+    workdir = str(tmp_path / "b")
+    cfg = e2e_config.copy_and_resolve_references()
+    cfg.stop_after_steps = 6
+    training.train_and_evaluate(cfg, workdir)
+    cfg.stop_after_steps = -1
+    second = training.train_and_evaluate(cfg, workdir)
+    assert second["step"] == 8
+    for a, b in zip(_leaves(ref["params"]), _leaves(second["params"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    model, _ = wd.load_model(workdir, which="latest")  # the calibration is in the checkpoint
+    np.testing.assert_array_equal(model.pi.gyro_bias[...], gb)
+    from pidio_jax import evaluation
+
+    res = evaluation.evaluate(workdir)
+    assert res["mode"] == "accurate" and len(res["sequences"]) > 0
