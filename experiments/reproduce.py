@@ -12,19 +12,26 @@ read their root from KITTI_RAW_ROOT / OXIOD_ROOT / EUROC_ROOT or ``--config.data
 
 Each (model, seed) trains in DIR/<mode>_seed<k> (reruns resume interrupted runs and leave
 finished ones as they are). ``--config.<field>=value`` overrides a field of every model's
-config, as in ``experiments.train``. With several seeds the table shows mean ± std over seeds.
+config, as in ``experiments.train``. With several seeds the tables show mean ± std over seeds.
+
+DIR/results.md holds the paper table, then a second table of the trajectory errors (ATE, RTE,
+in m); DIR/figures/ one PNG per test sequence with every model's trajectories over the ground
+truth and a bar chart of the main average metric per model (``experiments.reporting``).
+``--figures_only`` rebuilds DIR/results.md and DIR/figures/ from the run dirs' results.json
+and trajectory files, without training or evaluating (the same --domain, --seeds, --variant).
 """
 
 import importlib
+import json
 import os
 import time
 
-import numpy as np
 from absl import app, flags, logging
 
-from experiments import cli
+from experiments import cli, reporting
 from experiments.configs import common
-from pidio_jax import evaluation, evaluation_io, training
+from experiments.reporting import MODELS
+from pidio_jax import evaluation, training
 from pidio_jax import workdir as wd
 
 FLAGS = flags.FLAGS
@@ -36,9 +43,10 @@ flags.DEFINE_bool("quick", False, "Use the quick variant of the configs.")
 flags.DEFINE_enum("variant", "", ["", *common.VARIANTS],
                   "Config variant; --quick sets 'quick'; 'paper': the paper's protocol with "
                   "early stopping; empty: the config defaults (100 epochs, no early stopping).")
+flags.DEFINE_bool("figures_only", False,
+                  "Only rebuild DIR/results.md and DIR/figures/ from the existing run dirs' "
+                  "results.json and trajectories (no training, no evaluation).")
 flags.mark_flags_as_required(["domain", "workdir"])
-
-MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"))
 
 
 def _config(domain: str, mode: str, variant: str, seed: int, overrides: dict):
@@ -49,28 +57,6 @@ def _config(domain: str, mode: str, variant: str, seed: int, overrides: dict):
     return cfg
 
 
-def _fmt(values) -> str:
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], np.float64)
-    if not len(v):
-        return "n/a"
-    return f"{v.mean():.4g}" if len(v) == 1 else f"{v.mean():.4g} ± {v.std(ddof=1):.2g}"
-
-
-def paper_table(runs: dict, title: str) -> str:
-    """runs: {mode: [results dict per seed]} -> markdown table (rows sequences, groups models)."""
-    first = next(iter(runs.values()))[0]
-    keys = list(first["average"])
-    labels = [evaluation.METRIC_LABELS.get(k, k) for k in keys]
-    modes = [m for m, _ in MODELS if m in runs]
-    header = ["test seq."] + [f"{name} {lab}" for m, name in MODELS if m in runs
-                              for lab in labels]
-    rows = [[seq] + [_fmt([r["sequences"][seq][k] for r in runs[m]]) for m in modes
-                     for k in keys] for seq in first["sequences"]]
-    rows.append(["**avg.**"] + [_fmt([r["average"][k] for r in runs[m]]) for m in modes
-                                for k in keys])
-    return evaluation_io.markdown_table(header, rows, title=title)
-
-
 def _machine() -> str:
     import jax
 
@@ -78,18 +64,56 @@ def _machine() -> str:
             f"({jax.default_backend()})")
 
 
+def _report(runs: dict, run_dirs: dict, title: str, footer: str, variant: str) -> str:
+    """Writes DIR/results.md (paper table, footer, ATE/RTE table) and DIR/figures/; returns the
+    markdown."""
+    text = reporting.paper_table(runs, title) + footer
+    traj = reporting.trajectory_table(runs, f"{title}: trajectory errors")
+    if traj:
+        text += "\n" + traj
+    with open(os.path.join(FLAGS.workdir, "results.md"), "w") as f:
+        f.write(text)
+    files = reporting.write_figures(os.path.join(FLAGS.workdir, "figures"), runs, run_dirs,
+                                    title=f"{FLAGS.domain} ({variant or 'default'})")
+    logging.info("wrote %s", ", ".join(files))
+    return text
+
+
+def _figures_only(title: str, variant: str) -> None:
+    modes = [m for m, _ in MODELS]
+    runs, run_dirs = reporting.load_runs(FLAGS.workdir, modes, FLAGS.seeds)
+    footer = ""
+    summary = os.path.join(FLAGS.workdir, "results.json")
+    if os.path.isfile(summary):  # the timings of the run that trained them, if it finished
+        try:
+            with open(summary, encoding="utf-8") as f:
+                old = json.load(f)
+        except (OSError, json.JSONDecodeError):
+            old = {}
+        if isinstance(old, dict) and old.get("seconds"):
+            footer = ("\nWall time of the training run " + ", ".join(
+                f"{k} {v:.0f} s" for k, v in old["seconds"].items()) + "; ")
+    footer = (footer or "\n") + "tables and figures rebuilt by --figures_only.\n"
+    print(_report(runs, run_dirs, title, footer, variant))
+
+
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     variant = "quick" if FLAGS.quick else FLAGS.variant
     overrides = cli.present_overrides()
+    title = (f"{FLAGS.domain}: {FLAGS.seeds} seed(s), variant {variant or 'default'}"
+             + (f", overrides {overrides}" if overrides else ""))
+    if FLAGS.figures_only:
+        _figures_only(title, variant)
+        return
     os.makedirs(FLAGS.workdir, exist_ok=True)
-    runs, timing = {}, {}
+    runs, run_dirs, timing = {}, {}, {}
     t_start = time.time()
     train_s, n_epochs = {}, {}  # summed over the invocations that trained each model
     for mode, _ in MODELS:
         for seed in range(FLAGS.seeds):
-            run_dir = os.path.join(FLAGS.workdir, f"{mode}_seed{seed}")
+            run_dir = os.path.join(FLAGS.workdir, reporting.run_dir_name(mode, seed))
             t0 = time.time()
             training.train_and_evaluate(
                 _config(FLAGS.domain, mode, variant, seed, overrides), run_dir)
@@ -100,25 +124,21 @@ def main(argv):
             logging.info("%s seed %d: %s (%.0fs)", mode, seed, res["average"],
                          timing[f"{mode}_seed{seed}"])
             runs.setdefault(mode, []).append(res)
-    title = (f"{FLAGS.domain}: {FLAGS.seeds} seed(s), variant {variant or 'default'}"
-             + (f", overrides {overrides}" if overrides else ""))
-    table = paper_table(runs, title)
+            run_dirs.setdefault(mode, []).append(run_dir)
     total = time.time() - t_start
-    table += (f"\nSeeds {list(range(FLAGS.seeds))} (parameter init, shuffling, dropout; data seed "
-              f"{_config(FLAGS.domain, 'raw', variant, 0, overrides).data.seed}); "
+    footer = (f"\nSeeds {list(range(FLAGS.seeds))} (parameter init, shuffling, dropout; data "
+              f"seed {_config(FLAGS.domain, 'raw', variant, 0, overrides).data.seed}); "
               f"wall time {total:.0f} s in all ("
               + ", ".join(f"{k} {v:.0f} s" for k, v in timing.items())
               + "); training time summed over all invocations (epochs): "
               + ", ".join(f"{k} {v:.0f} s ({n_epochs[k]})" for k, v in train_s.items())
               + f"; machine: {_machine()}.\n")
-    with open(os.path.join(FLAGS.workdir, "results.md"), "w") as f:
-        f.write(table)
     wd.write_json(os.path.join(FLAGS.workdir, "results.json"),
                   {"runs": runs, "seconds": timing, "total_seconds": total,
                    "train_seconds": train_s, "epochs": n_epochs,
                    "machine": _machine(), "seeds": FLAGS.seeds, "variant": variant,
                    "overrides": overrides})
-    print(table)
+    print(_report(runs, run_dirs, title, footer, variant))
 
 
 if __name__ == "__main__":

@@ -8,11 +8,27 @@ windows (that is ``T*_0^-1 T*_k``). Metrics:
 - driving domains (synthetic_driving, kitti): :func:`pidio_jax.metrics.kitti_relative_error`
   (KITTI devkit t_rel in %, r_rel in deg/m);
 - handheld domains (synthetic_handheld, oxiod): :func:`pidio_jax.metrics.oxiod_displacement_error`
-  (per 200-sample window, |displacement error| / |true displacement|, averaged, in %).
+  (per 200-sample window, |displacement error| / |true displacement|, averaged, in %);
+- both: the trajectory errors :func:`pidio_jax.metrics.ate` (``ate``, m, after rigid
+  alignment) and :func:`pidio_jax.metrics.rte_time` (``rte_60s``, m, RoNIN's RTE over 60 s),
+  and for driving :func:`pidio_jax.metrics.rte_distance` (``rte_100m``, m over 100 m driven).
+  Handheld domains have the same chained 10 Hz trajectories as driving (their paper metric
+  uses only the per-window displacements), so ATE and RTE are computed on those. A sequence
+  shorter than a horizon has NaN there (``null`` in results.json, "n/a" in results.md) and is
+  left out of that average.
+
+Each trajectory pose k is at the time of its sample, ``seq.t[start + k * chunk]`` (s). The
+KITTI files start at the identity (the devkit's convention); the TUM files hold the same
+trajectories moved rigidly onto the true pose of the first sample, ``T*_0 T_k``, i.e. in the
+sequence's world frame (z up), so their x-y plane is horizontal for every domain (a phone's
+first body frame is not level) and their timestamps are the sequence's. ATE and RTE are
+invariant to that common rigid motion.
 
 Files written into ``workdir`` (``<seq>`` is the sequence name with ``/`` replaced by ``_``):
 ``trajectories/<seq>_pred.txt`` and ``trajectories/<seq>_gt.txt`` (KITTI pose format, 12
-numbers a line), ``results.json`` (``{"sequences": {name: {metric: value}}, "average": {...}}``),
+numbers a line), ``trajectories/<seq>_pred.tum`` and ``<seq>_gt.tum`` (TUM format with the
+timestamps, ``timestamp tx ty tz qx qy qz qw``, for ``evo_ape tum``), ``results.json``
+(``{"sequences": {name: {metric: value}}, "average": {...}}``),
 ``results.md``, ``plots/trajectory_<seq>.png`` (top-down, predicted vs ground truth) and, for
 driving domains, ``plots/segment_errors.png`` (error against segment length), all through
 :mod:`pidio_jax.evaluation_io`; the run metadata (domain, mode, source, checkpoint, step), which
@@ -32,10 +48,14 @@ from absl import logging
 from pidio_jax import distributed, evaluation_io, lie, metrics
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
+from pidio_jax.layers import CALIBRATION_PARAMS
 
-DRIVING_METRICS = ("t_rel", "r_rel")
-HANDHELD_METRICS = ("disp_err",)
-METRIC_LABELS = {"t_rel": "t_rel (%)", "r_rel": "r_rel (deg/m)", "disp_err": "disp. err. (%)"}
+#: Trajectory errors of every domain (metres); ``rte_100m`` is for driving only.
+TRAJECTORY_METRICS = ("ate", "rte_60s", "rte_100m")
+DRIVING_METRICS = ("t_rel", "r_rel", "ate", "rte_60s", "rte_100m")
+HANDHELD_METRICS = ("disp_err", "ate", "rte_60s")
+METRIC_LABELS = {"t_rel": "t_rel (%)", "r_rel": "r_rel (deg/m)", "disp_err": "disp. err. (%)",
+                 "ate": "ATE (m)", "rte_60s": "RTE 60 s (m)", "rte_100m": "RTE 100 m (m)"}
 
 
 def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.ndarray]:
@@ -77,20 +97,24 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
 
     Returns:
       ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,
-      "mode": ..., "step": ..., "files": [...]}``; also written to ``workdir/results.json``.
+      "mode": ..., "step": ..., "files": [...]}`` and, for an end-to-end PI-Net, the learned
+      ``"calibration"`` (:func:`calibration_report`); also written to
+      ``workdir/results.json``.
     """
     config = wd.load_config(workdir)
     which = str(which or config.eval_checkpoint)
     model, info = wd.load_model(workdir, which=which)
     predict = make_predict_fn(model, int(config.eval_batch_size))
     mode = config.mode
-    return evaluate_predictor(lambda w: predict(np.asarray(w.inputs(mode))), config, workdir,
-                              checkpoint=which, step=info["step"], write=write)
+    calibration = calibration_report(model.pi, config) if model.pi_layer else None
+    return evaluate_predictor(
+        lambda w: predict(np.asarray(w.inputs(mode, pi_layer=model.pi_layer))), config, workdir,
+        checkpoint=which, step=info["step"], write=write, calibration=calibration)
 
 
 def evaluate_predictor(
     predict: Callable, config, out_dir: str, *, checkpoint: str = "", step: int = -1,
-    write: bool | None = None,
+    write: bool | None = None, calibration: dict | None = None,
 ) -> dict:
     """Runs ``predict`` on the test split of ``config`` and writes the evaluation files.
 
@@ -102,6 +126,8 @@ def evaluate_predictor(
       checkpoint, step: recorded in the metadata.
       write: write the files (default: in the primary process only); otherwise only compute
         the metrics (``files`` is then empty).
+      calibration: a :func:`calibration_report` (end-to-end PI-Net), reported as
+        ``"calibration"`` in the results and results.json and as a section of results.md.
 
     Returns:
       as :func:`evaluate`.
@@ -132,16 +158,21 @@ def evaluate_predictor(
         rel_gt = _on_se3(w.label_se3)
         pred = np.asarray(metrics.chain_relative_poses(rel_pred.reshape(-1, 4, 4)), np.float64)
         gt = np.asarray(metrics.chain_relative_poses(rel_gt.reshape(-1, 4, 4)), np.float64)
+        times = trajectory_times(seq, w.start, d.window, d.chunk)
+        start = _start_pose(seq, int(w.start[0]))
         safe = seq.name.replace("/", "_")
         for kind, poses in (("pred", pred), ("gt", gt)) if write else ():
             path = os.path.join(traj_dir, f"{safe}_{kind}.txt")
             evaluation_io.write_kitti_poses(path, poses)
-            files.append(path)
+            tum = os.path.join(traj_dir, f"{safe}_{kind}.tum")
+            evaluation_io.write_tum(tum, times, start @ poses)
+            files += [path, tum]
         if driving:
             res, curve = _kitti(pred, gt)
             seg_curves[seq.name] = curve
         else:
             res = {"disp_err": _disp_err(rel_pred, rel_gt)}
+        res.update(trajectory_errors(pred, gt, times, driving=driving))
         per_seq[seq.name] = res
         if write:
             path = os.path.join(plot_dir, f"trajectory_{safe}.png")
@@ -159,13 +190,18 @@ def evaluate_predictor(
     average = {k: _nanmean([r[k] for r in per_seq.values()]) for k in keys}
     meta = {"domain": d.source, "mode": mode, "step": step, "checkpoint": checkpoint}
     if write:
+        extra = {} if calibration is None else {"calibration": calibration}
         json_path, md_path = evaluation_io.write_results(
             out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
-            labels=METRIC_LABELS)
+            labels=METRIC_LABELS, extra=extra,
+            extra_markdown="" if calibration is None else calibration_markdown(calibration))
         meta_path = os.path.join(out_dir, META_FILE)
         wd.write_json(meta_path, meta)
         files += [json_path, md_path, meta_path]
-    return {"sequences": per_seq, "average": average, **meta, "files": files}
+    out = {"sequences": per_seq, "average": average, **meta, "files": files}
+    if calibration is not None:
+        out["calibration"] = calibration
+    return out
 
 
 META_FILE = "evaluation_meta.json"
@@ -185,6 +221,38 @@ def results_markdown(results: dict) -> str:
 
 
 # --------------------------------------------------------------------------------- metrics
+
+
+def trajectory_times(seq, starts, window: int, chunk: int) -> np.ndarray:
+    """Times (s) of the chained trajectory's poses: ``seq.t`` at the first sample of every step
+    of the windows starting at ``starts`` (consecutive, ``window`` samples apart), then at the
+    last window's end sample; (len(starts) * window // chunk + 1,) float64."""
+    starts = np.asarray(starts, np.int64)
+    idx = (starts[:, None] + np.arange(0, window, chunk)[None]).reshape(-1)
+    idx = np.concatenate([idx, starts[-1:] + window])
+    return np.asarray(seq.t, np.float64)[idx]
+
+
+def _start_pose(seq, index: int) -> np.ndarray:
+    """(4, 4) true world-from-body pose of sample ``index`` of ``seq`` (rotation on SO(3))."""
+    pose = np.eye(4)
+    pose[:3, :3] = np.asarray(seq.rot[index], np.float64)
+    pose[:3, 3] = np.asarray(seq.pos[index], np.float64)
+    return _on_se3(pose)
+
+
+def trajectory_errors(pred: np.ndarray, gt: np.ndarray, times: np.ndarray, *,
+                      driving: bool) -> dict:
+    """``{"ate", "rte_60s"[, "rte_100m"]}`` (m) of a chained trajectory: NaN past a horizon, and
+    all NaN (with a warning) for a prediction that is not finite."""
+    if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(gt))):
+        logging.warning("non-finite predicted trajectory: ATE and RTE are NaN")
+        keys = TRAJECTORY_METRICS if driving else TRAJECTORY_METRICS[:2]
+        return dict.fromkeys(keys, float("nan"))
+    out = {"ate": metrics.ate(pred, gt), "rte_60s": metrics.rte_time(pred, gt, times)}
+    if driving:
+        out["rte_100m"] = metrics.rte_distance(pred, gt)
+    return out
 
 
 def _on_se3(rel) -> np.ndarray:
@@ -225,3 +293,81 @@ def _disp_err(rel_pred: np.ndarray, rel_gt: np.ndarray) -> float:
     except ValueError as e:
         logging.warning("%s", e)
         return float("nan")
+
+
+# -------------------------------------------------------------------- the learned calibration
+
+
+def calibration_report(layer, config) -> dict:
+    """The learned IMU calibration of an end-to-end PI-Net and, for synthetic data with planted
+    device intrinsics (``data.intrinsics="device"``), how well it undoes them.
+
+    Args:
+      layer: the model's :class:`pidio_jax.layers.PIFeatures` (``calibrate=True``).
+      config: the run's config (its ``data`` block says which device was planted).
+
+    Returns:
+      ``{"learned": {gyro_bias (3,) rad/s, acc_bias (3,) m/s^2, gyro_matrix, acc_matrix
+      (3, 3)}, "distance": {"gyro_matrix_minus_I_fro", "acc_matrix_minus_I_fro",
+      "gyro_bias_norm", "acc_bias_norm"}, "planted": None or {"calibration": the calibration
+      that undoes the device exactly (M = T^-1, its b), "residual": {"gyro"/"acc"
+      _matrix_fro: ||M_learned T - I||_F, "gyro"/"acc"_bias_err: ||b_learned - b||}}}``, as
+      lists of floats.
+    """
+    from pidio_jax.data import synthetic
+
+    learned = {k: np.asarray(getattr(layer, k)[...], np.float64) for k in CALIBRATION_PARAMS}
+    eye = np.eye(3)
+    distance = {
+        "gyro_matrix_minus_I_fro": float(np.linalg.norm(learned["gyro_matrix"] - eye)),
+        "acc_matrix_minus_I_fro": float(np.linalg.norm(learned["acc_matrix"] - eye)),
+        "gyro_bias_norm": float(np.linalg.norm(learned["gyro_bias"])),
+        "acc_bias_norm": float(np.linalg.norm(learned["acc_bias"])),
+    }
+    planted = None
+    device = (synthetic.resolve_intrinsics(config.data.domain, config.data.intrinsics)
+              if config.data.source.startswith("synthetic") else None)
+    if device is not None:
+        exact = device.calibration()
+        t_g, t_a = device.matrices()
+        planted = {
+            "calibration": {k: np.asarray(v).tolist() for k, v in exact.items()},
+            "residual": {
+                "gyro_matrix_fro": float(np.linalg.norm(learned["gyro_matrix"] @ t_g - eye)),
+                "acc_matrix_fro": float(np.linalg.norm(learned["acc_matrix"] @ t_a - eye)),
+                "gyro_bias_err": float(np.linalg.norm(learned["gyro_bias"] - exact["gyro_bias"])),
+                "acc_bias_err": float(np.linalg.norm(learned["acc_bias"] - exact["acc_bias"])),
+            },
+            "device_matrix_minus_I_fro": {"gyro": float(np.linalg.norm(t_g - eye)),
+                                          "acc": float(np.linalg.norm(t_a - eye))},
+        }
+    return {"learned": {k: v.tolist() for k, v in learned.items()}, "distance": distance,
+            "planted": planted}
+
+
+def calibration_markdown(report: dict) -> str:
+    """The results.md section of :func:`calibration_report`."""
+    d = report["distance"]
+    lines = ["", "### Learned IMU calibration", "",
+             "| | gyro | acc |", "|---|---|---|",
+             f"| bias | {_vec(report['learned']['gyro_bias'])} rad/s | "
+             f"{_vec(report['learned']['acc_bias'])} m/s^2 |",
+             f"| ‖b‖ | {d['gyro_bias_norm']:.3g} | {d['acc_bias_norm']:.3g} |",
+             f"| ‖M − I‖_F | {d['gyro_matrix_minus_I_fro']:.3g} | "
+             f"{d['acc_matrix_minus_I_fro']:.3g} |"]
+    p = report["planted"]
+    if p is not None:
+        r = p["residual"]
+        lines += [f"| planted device: ‖T − I‖_F | {p['device_matrix_minus_I_fro']['gyro']:.3g} | "
+                  f"{p['device_matrix_minus_I_fro']['acc']:.3g} |",
+                  f"| planted bias | {_vec(p['calibration']['gyro_bias'])} | "
+                  f"{_vec(p['calibration']['acc_bias'])} |",
+                  f"| residual ‖M T − I‖_F | {r['gyro_matrix_fro']:.3g} | "
+                  f"{r['acc_matrix_fro']:.3g} |",
+                  f"| residual ‖b − b_planted‖ | {r['gyro_bias_err']:.3g} | "
+                  f"{r['acc_bias_err']:.3g} |"]
+    return "\n".join(lines) + "\n"
+
+
+def _vec(v) -> str:
+    return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"

@@ -2,6 +2,8 @@
 
 - Pose files use the KITTI odometry format that the devkit and evo read: one pose per line,
   the top 3x4 block of the 4x4 matrix in row-major order, 12 numbers separated by spaces.
+- TUM trajectory files (evo's ``tum`` format, the one with timestamps): one pose per line,
+  ``timestamp tx ty tz qx qy qz qw`` (seconds, metres, a unit Hamilton quaternion with w last).
 - ``results.json`` has exactly the shape
   ``{"sequences": {name: {metric: value}}, "average": {metric: value}}``;
   ``results.md`` is the same numbers as a markdown table (a row per sequence, then the average).
@@ -20,16 +22,22 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from pidio_jax import lie
+from pidio_jax.data.types import DataFormatError
 from pidio_jax.metrics import check_poses
 
 __all__ = [
     "write_kitti_poses",
     "read_kitti_poses",
+    "write_tum",
+    "read_tum",
     "write_results",
     "format_results_markdown",
     "markdown_table",
     "plot_trajectory",
     "plot_segment_errors",
+    "new_figure",
+    "save_figure",
 ]
 
 
@@ -80,6 +88,75 @@ def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
         poses[:, :3, :] = np.asarray(rows).reshape(-1, 3, 4)
     poses[:, 3, 3] = 1.0
     return poses
+
+
+def write_tum(path: str | os.PathLike, timestamps, poses) -> None:
+    """Writes a TUM trajectory file: ``timestamp tx ty tz qx qy qz qw`` a line.
+
+    The format of the TUM RGB-D benchmark and evo (``evo_ape tum gt.tum pred.tum``): timestamp in
+    seconds ('%.9f'), translation in m and the rotation as a unit Hamilton quaternion (x, y, z, w),
+    w last and >= 0 ('%.9e').
+
+    Args:
+      path: output file; missing parent directories are created.
+      timestamps: (N,) seconds, one per pose.
+      poses: (N, 4, 4) rigid transforms (world-from-body, translation in m).
+
+    Raises:
+      ValueError: if ``poses`` is not (N, 4, 4) or ``timestamps`` is not (N,).
+    """
+    poses = check_poses(poses, finite=False)
+    t = np.asarray(timestamps, np.float64)
+    if t.shape != poses.shape[:1]:
+        raise ValueError(f"timestamps must have shape ({poses.shape[0]},), got {t.shape}")
+    quat = lie.matrix_to_quat_xyzw_f64(poses[:, :3, :3]) if len(poses) else np.zeros((0, 4))
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w", encoding="ascii") as f:
+        for ti, pose, q in zip(t, poses, quat, strict=True):
+            f.write(f"{ti:.9f} " + " ".join(f"{x:.9e}" for x in (*pose[:3, 3], *q)) + "\n")
+
+
+def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Reads a TUM trajectory file (see :func:`write_tum`).
+
+    Blank lines and lines starting with ``#`` are skipped; every other line must hold exactly 8
+    finite numbers, ``timestamp tx ty tz qx qy qz qw``, with a quaternion of norm within 1e-3
+    of one (it is normalised).
+
+    Returns:
+      (timestamps (N,) float64 seconds, poses (N, 4, 4) float64).
+
+    Raises:
+      DataFormatError: naming the file and the 1-based line, for a line with the wrong count of
+        numbers, a field that is not a finite number, or a quaternion that is not unit.
+    """
+    rows = []
+    with open(path, encoding="ascii", errors="replace") as f:
+        for lineno, line in enumerate(f, start=1):
+            fields = line.split()
+            if not fields or fields[0].startswith("#"):
+                continue
+            if len(fields) != 8:
+                raise DataFormatError(path, lineno, f"expected 8 numbers (timestamp tx ty tz qx "
+                                      f"qy qz qw), got {len(fields)}")
+            try:
+                values = [float(x) for x in fields]
+            except ValueError:
+                bad = next(x for x in fields if not _is_float(x))
+                raise DataFormatError(path, lineno, f"{bad!r} is not a number") from None
+            if not all(math.isfinite(v) for v in values):
+                raise DataFormatError(path, lineno, f"non-finite value in {line.strip()!r}")
+            norm = math.sqrt(sum(v * v for v in values[4:]))
+            if abs(norm - 1.0) > 1e-3:
+                raise DataFormatError(path, lineno, f"quaternion (qx qy qz qw) has norm {norm:.6g}"
+                                      ", not 1")
+            rows.append(values)
+    mat = np.asarray(rows, np.float64).reshape(-1, 8)
+    poses = np.broadcast_to(np.eye(4), (len(rows), 4, 4)).copy()
+    if rows:
+        poses[:, :3, :3] = lie.quat_xyzw_to_matrix_f64(mat[:, 4:])
+        poses[:, :3, 3] = mat[:, 1:4]
+    return mat[:, 0].copy(), poses
 
 
 def _is_float(text: str) -> bool:
@@ -182,6 +259,8 @@ def write_results(
     *,
     title: str = "",
     labels: Mapping[str, str] | None = None,
+    extra: Mapping | None = None,
+    extra_markdown: str = "",
 ) -> tuple[str, str]:
     """Writes ``results.json`` and ``results.md`` into ``workdir``.
 
@@ -194,6 +273,9 @@ def write_results(
         (checkpoint, mode) in ``title``.
       title: optional heading of results.md.
       labels: optional column headers of results.md per metric name.
+      extra: further top-level entries of results.json that are not metrics (e.g. the
+        learned calibration of an end-to-end PI-Net), JSON-serialisable.
+      extra_markdown: appended to results.md after the table.
 
     Returns:
       (path of results.json, path of results.md).
@@ -205,15 +287,19 @@ def write_results(
     os.makedirs(workdir, exist_ok=True)
     json_path = os.path.join(workdir, "results.json")
     md_path = os.path.join(workdir, "results.md")
+    clash = set(extra or {}) & set(results)
+    if clash:
+        raise ValueError(f"extra entries {sorted(clash)} clash with the metrics' keys")
     with open(json_path, "w", encoding="utf-8") as f:
-        json.dump(results, f, indent=2, allow_nan=False)
+        json.dump({**results, **(extra or {})}, f, indent=2, allow_nan=False)
         f.write("\n")
     with open(md_path, "w", encoding="utf-8") as f:
-        f.write(format_results_markdown(results, title=title, labels=labels))
+        f.write(format_results_markdown(results, title=title, labels=labels) + extra_markdown)
     return json_path, md_path
 
 
-def _new_figure(figsize):
+def new_figure(figsize):
+    """A ``matplotlib.figure.Figure`` (dpi 100) on its own Agg canvas; no pyplot state."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -222,7 +308,8 @@ def _new_figure(figsize):
     return fig
 
 
-def _save(fig, path_png) -> None:
+def save_figure(fig, path_png) -> None:
+    """Saves ``fig`` as a PNG, creating missing parent directories."""
     os.makedirs(os.path.dirname(os.path.abspath(path_png)), exist_ok=True)
     fig.savefig(path_png, format="png")
 
@@ -249,7 +336,7 @@ def plot_trajectory(
     gt = check_poses(gt, "gt", finite=False)
     i, j = axes
     labels = "xyz"
-    fig = _new_figure((6, 6))
+    fig = new_figure((6, 6))
     ax = fig.add_subplot(1, 1, 1)
     ax.plot(gt[:, i, 3], gt[:, j, 3], "k-", lw=1.5, label="ground truth")
     ax.plot(pred[:, i, 3], pred[:, j, 3], "r-", lw=1.0, label="predicted")
@@ -262,7 +349,7 @@ def plot_trajectory(
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    _save(fig, path_png)
+    save_figure(fig, path_png)
 
 
 def plot_segment_errors(
@@ -281,7 +368,7 @@ def plot_segment_errors(
     """
     if not per_length:
         raise ValueError("per_length is empty: nothing to plot")
-    fig = _new_figure((10, 4))
+    fig = new_figure((10, 4))
     ax_t = fig.add_subplot(1, 2, 1)
     ax_r = fig.add_subplot(1, 2, 2)
     for label, table in per_length.items():
@@ -305,4 +392,4 @@ def plot_segment_errors(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    _save(fig, path_png)
+    save_figure(fig, path_png)

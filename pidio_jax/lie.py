@@ -69,6 +69,7 @@ __all__ = [
     "relative_pose",
     "euler_zyx_to_matrix",
     "quat_xyzw_to_matrix",
+    "matrix_to_quat_xyzw",
     "numpy64",
     "hat_f64",
     "so3_exp_f64",
@@ -81,6 +82,7 @@ __all__ = [
     "relative_pose_f64",
     "euler_zyx_to_matrix_f64",
     "quat_xyzw_to_matrix_f64",
+    "matrix_to_quat_xyzw_f64",
 ]
 
 #: Rotation angle (rad) below which the Taylor series of A, B, C, D are used.
@@ -382,6 +384,38 @@ def quat_xyzw_to_matrix(q: jax.typing.ArrayLike) -> jax.Array:
     )
 
 
+def matrix_to_quat_xyzw(rot: jax.typing.ArrayLike) -> jax.Array:
+    """Rotation matrices (..., 3, 3) -> unit quaternions (..., 4) ordered (x, y, z, w).
+
+    Hamilton convention, the inverse of :func:`quat_xyzw_to_matrix`; the sign is chosen so
+    that w >= 0. Shepperd's method: of the four ways to recover the quaternion from the
+    trace and the diagonal, the one dividing by the largest component is used, so the result is
+    accurate to rounding for every rotation (also near 180 degrees, where w -> 0).
+    """
+    r = jnp.asarray(rot)
+    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    d21, s21 = r[..., 2, 1] - r[..., 1, 2], r[..., 2, 1] + r[..., 1, 2]
+    d02, s02 = r[..., 0, 2] - r[..., 2, 0], r[..., 0, 2] + r[..., 2, 0]
+    d10, s10 = r[..., 1, 0] - r[..., 0, 1], r[..., 1, 0] + r[..., 0, 1]
+    # 4 q_k^2 for k = w, x, y, z; each candidate is (x, y, z, w) scaled by 4 q_k
+    sq = jnp.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22,
+                    1 - m00 - m11 + m22], -1)
+    k = jnp.argmax(sq, axis=-1)
+    big = 2.0 * jnp.sqrt(jnp.maximum(jnp.max(sq, axis=-1), 1e-30))  # 4 |q_k| >= 2
+    cands = jnp.stack(
+        [
+            jnp.stack([d21, d02, d10, big * big / 4], -1),
+            jnp.stack([big * big / 4, s10, s02, d21], -1),
+            jnp.stack([s10, big * big / 4, s21, d02], -1),
+            jnp.stack([s02, s21, big * big / 4, d10], -1),
+        ],
+        -2,
+    )
+    q = jnp.take_along_axis(cands, k[..., None, None], axis=-2)[..., 0, :] / big[..., None]
+    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    return jnp.where(q[..., 3:] < 0, -q, q)
+
+
 #: Batch elements per jitted call of a :func:`numpy64` function; smaller batches are padded to
 #: the smallest of ``_NUMPY64_SIZES`` that holds them, so each function compiles for at most
 #: three shapes (an XLA compile of a function of this module costs ~0.1-1 s).
@@ -460,3 +494,4 @@ se3_inverse_f64 = numpy64(2)(se3_inverse)
 relative_pose_f64 = numpy64(2, 1, 2, 1)(relative_pose)
 euler_zyx_to_matrix_f64 = numpy64(0, 0, 0)(euler_zyx_to_matrix)
 quat_xyzw_to_matrix_f64 = numpy64(1)(quat_xyzw_to_matrix)
+matrix_to_quat_xyzw_f64 = numpy64(2)(matrix_to_quat_xyzw)

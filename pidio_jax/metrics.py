@@ -1,4 +1,5 @@
-"""Evaluation metrics: KITTI odometry relative errors and the OxIOD displacement error.
+"""Evaluation metrics: KITTI odometry relative errors, the OxIOD displacement error, and the
+trajectory errors ATE / RTE (TUM RGB-D, RoNIN).
 
 Float64 numpy (evaluation is not differentiated and runs once per sequence); rigid-transform
 inverses are :func:`pidio_jax.lie.se3_inverse`, evaluated in float64 on all segments at once.
@@ -28,10 +29,27 @@ each 200-sample window are composed into one end-to-end pose, and the error of i
 (the window's displacement) against the ground-truth displacement is divided by the
 ground-truth displacement length.
 
+ATE and RTE (``ate``, ``rte_time``, ``rte_distance``) compare whole trajectories, in metres:
+
+- ``ate``: absolute trajectory error, the RMSE of the positions after the rigid (SE(3), no scale)
+  least-squares alignment of the predicted positions to the ground truth (Horn / Umeyama), as
+  ``evo_ape tum gt.tum pred.tum -a`` (evo's APE, translation part, aligned without scale);
+- ``rte_time``: RoNIN's relative trajectory error, the RMSE over all start times of the
+  position drift over a fixed time (60 s) after aligning the starting pose;
+- ``rte_distance``: the same over a fixed ground-truth path length (100 m), for driving.
+
 References:
   Geiger, Lenz, Urtasun, "Are we ready for autonomous driving? The KITTI vision benchmark
   suite", CVPR 2012; devkit ``devkit_odometry/cpp/evaluate_odometry.cpp``.
   Zhan et al., DF-VO, ``tools/evaluation/odometry/kitti_odometry.py``.
+  Sturm, Engelhard, Endres, Burgard, Cremers, "A benchmark for the evaluation of RGB-D SLAM
+  systems", IROS 2012 (ATE, RPE).
+  Umeyama, "Least-squares estimation of transformation parameters between two point
+  patterns", IEEE PAMI 1991; Horn, "Closed-form solution of absolute orientation using unit
+  quaternions", JOSA A 1987.
+  Herath, Yan, Furukawa, "RoNIN: Robust neural inertial navigation in the wild", ICRA 2020
+  (RTE; ``source/metric.py``).
+  Grupp, evo, https://github.com/MichaelGrupp/evo (``evo_ape``).
 """
 
 from __future__ import annotations
@@ -46,6 +64,12 @@ __all__ = [
     "KITTI_LENGTHS",
     "KITTI_STEP_SIZE",
     "OXIOD_MIN_LENGTH",
+    "RTE_DELTA_S",
+    "RTE_DELTA_M",
+    "ate",
+    "rte_time",
+    "rte_distance",
+    "umeyama_alignment",
     "chain_relative_poses",
     "check_poses",
     "kitti_relative_error",
@@ -62,6 +86,10 @@ KITTI_STEP_SIZE = 10
 #: Windows whose ground-truth displacement is shorter than this (m) get no OxIOD error: the
 #: normalised error of a near-zero displacement (standing still) is dominated by noise.
 OXIOD_MIN_LENGTH = 0.1
+#: RoNIN's RTE horizon (s).
+RTE_DELTA_S = 60.0
+#: Path length (m) of the distance-based RTE (the shortest KITTI segment).
+RTE_DELTA_M = 100.0
 
 
 def check_poses(poses, name: str = "poses", *, finite: bool = True) -> np.ndarray:
@@ -260,3 +288,161 @@ def mean_displacement_error(
             f"all {err.size} windows have a ground-truth displacement below {min_length} m"
         )
     return float(np.nanmean(err))
+
+
+# ------------------------------------------------------------------------- ATE and RTE
+
+
+def _check_pair(pred_poses, gt_poses) -> tuple[np.ndarray, np.ndarray]:
+    pred = check_poses(pred_poses, "pred_poses")
+    gt = check_poses(gt_poses, "gt_poses")
+    if pred.shape != gt.shape:
+        raise ValueError(
+            f"pred_poses and gt_poses must have the same shape, got {pred.shape} and {gt.shape}"
+        )
+    return pred, gt
+
+
+def umeyama_alignment(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid transform (R, t), no scale, minimising sum_i |R src_i + t - dst_i|^2.
+
+    Umeyama (1991), eqs. 34-43 with c = 1 (Horn's absolute orientation): with the centred
+    points, Sigma = (1/N) sum (dst_i - mu_dst)(src_i - mu_src)^T = U D V^T, R = U S V^T with
+    S = diag(1, 1, det(U) det(V)) (a rotation, never a reflection), t = mu_dst - R mu_src.
+
+    Args:
+      src: (N, 3) points (m), e.g. the predicted positions.
+      dst: (N, 3) corresponding points (m), e.g. the ground-truth positions.
+
+    Returns:
+      (R (3, 3), t (3,)) float64. For degenerate point sets (N < 3, collinear points) the
+      rotation about the degenerate axis is arbitrary but the residual is still the minimum.
+    """
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape:
+        raise ValueError(f"src and dst must both be (N, 3), got {src.shape} and {dst.shape}")
+    mu_src, mu_dst = src.mean(0), dst.mean(0)
+    sigma = (dst - mu_dst).T @ (src - mu_src) / max(len(src), 1)
+    u, _, vt = np.linalg.svd(sigma)
+    s = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0.0:
+        s[2, 2] = -1.0
+    rot = u @ s @ vt
+    return rot, mu_dst - rot @ mu_src
+
+
+def ate(pred_poses, gt_poses) -> float:
+    """Absolute trajectory error (m): RMSE of the positions after rigid alignment.
+
+    .. math:: \\mathrm{ATE} = \\sqrt{\\tfrac1N \\sum_i |R p_i + t - g_i|^2},
+
+    with (R, t) = :func:`umeyama_alignment` of the predicted positions p_i to the ground-truth
+    positions g_i (SE(3): rotation and translation, no scale). Equal to evo's
+    ``evo_ape tum gt.tum pred.tum -a`` (APE of the translation part, ``align(correct_scale=
+    False)``), and to the TUM RGB-D benchmark's ATE (Sturm et al. 2012). Orientations are not
+    used.
+
+    Args:
+      pred_poses: (N, 4, 4) predicted poses (world-from-body, translation in m).
+      gt_poses: (N, 4, 4) ground-truth poses at the same times.
+
+    Returns:
+      ATE in metres (float).
+
+    Raises:
+      ValueError: if the poses are not both (N, 4, 4) with the same N >= 1, or not finite.
+    """
+    pred, gt = _check_pair(pred_poses, gt_poses)
+    if len(pred) == 0:
+        raise ValueError("ate needs at least one pose")
+    p, g = pred[:, :3, 3], gt[:, :3, 3]
+    rot, t = umeyama_alignment(p, g)
+    return float(np.sqrt(np.mean(np.sum((p @ rot.T + t - g) ** 2, axis=-1))))
+
+
+def _start_aligned_drift(pred: np.ndarray, gt: np.ndarray, first: np.ndarray,
+                         last: np.ndarray) -> float:
+    """RMSE over the pairs (i, j) of |R_pi^T (p_pj - p_pi) - R_gi^T (g_j - g_i)|, the position
+    error at j after moving the prediction so that its pose at i is the ground truth's (the
+    translation of TUM's RPE error inv(inv(G_i) G_j) inv(P_i) P_j, up to a rotation)."""
+    d_pred = np.einsum("nji,nj->ni", pred[first, :3, :3],
+                       pred[last, :3, 3] - pred[first, :3, 3])
+    d_gt = np.einsum("nji,nj->ni", gt[first, :3, :3], gt[last, :3, 3] - gt[first, :3, 3])
+    return float(np.sqrt(np.mean(np.sum((d_pred - d_gt) ** 2, axis=-1))))
+
+
+def rte_time(pred_poses, gt_poses, timestamps, delta_s: float = RTE_DELTA_S) -> float:
+    """Relative trajectory error over a fixed time (m), RoNIN's RTE.
+
+    For every start index i whose horizon fits, the end index j is the first with
+    ``t_j >= t_i + delta_s`` (to 1e-6 s); the prediction is moved rigidly so that its pose at i is
+    the ground truth's, and the drift is the Euclidean distance between the two positions at j:
+
+    .. math:: e_i = |R_{p,i}^T (p_j - p_i) - R_{g,i}^T (g_j - g_i)|, \\quad
+              \\mathrm{RTE} = \\sqrt{\\mathrm{mean}_i\\, e_i^2}.
+
+    Differences from RoNIN (Herath et al. 2020, ``source/metric.py``): RoNIN reports the
+    drift of 2-D (horizontal) positions and aligns only the starting position (its trajectories
+    share the device's world heading); here the drift is the 3-D norm and the whole starting
+    pose is aligned (our predicted trajectories have their own heading). RoNIN scales the error
+    of a sequence shorter than ``delta_s`` up to the horizon; here such a sequence gets NaN.
+
+    Args:
+      pred_poses: (N, 4, 4) predicted poses (world-from-body, translation in m).
+      gt_poses: (N, 4, 4) ground-truth poses at the same times.
+      timestamps: (N,) increasing times (s).
+      delta_s: horizon (s), 60 by default.
+
+    Returns:
+      RTE in metres, or NaN when no start index has a pose ``delta_s`` later (a sequence
+      shorter than the horizon).
+
+    Raises:
+      ValueError: for mismatched or non-(N, 4, 4) poses, non-finite values, timestamps not of
+        shape (N,) or not increasing, or ``delta_s <= 0``.
+    """
+    pred, gt = _check_pair(pred_poses, gt_poses)
+    t = np.asarray(timestamps, np.float64)
+    if t.shape != pred.shape[:1]:
+        raise ValueError(f"timestamps must have shape ({pred.shape[0]},), got {t.shape}")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ValueError("timestamps must be finite and strictly increasing")
+    if not delta_s > 0:
+        raise ValueError(f"delta_s must be > 0, got {delta_s}")
+    last = np.searchsorted(t, t + delta_s - 1e-6, side="left")
+    first = np.nonzero(last < len(t))[0]
+    if first.size == 0:
+        return float("nan")
+    return _start_aligned_drift(pred, gt, first, last[first])
+
+
+def rte_distance(pred_poses, gt_poses, delta_m: float = RTE_DELTA_M) -> float:
+    """Relative trajectory error over a fixed ground-truth path length (m), for driving.
+
+    As :func:`rte_time` with the horizon measured along the ground-truth path: from every start
+    frame i, the end frame j is the first with ``dist[j] > dist[i] + delta_m`` (the KITTI
+    devkit's rule, :func:`last_frame_from_segment_length`, but every frame is a start), and
+    the RMSE of the start-aligned drifts e_i is returned. Unlike ``t_rel`` the drift is not
+    divided by the length: it is in metres per ``delta_m`` metres driven.
+
+    Args:
+      pred_poses: (N, 4, 4) predicted poses (translation in m).
+      gt_poses: (N, 4, 4) ground-truth poses, frame-aligned with ``pred_poses``.
+      delta_m: path length (m), 100 by default.
+
+    Returns:
+      RTE in metres, or NaN when the ground-truth path is not longer than ``delta_m``.
+
+    Raises:
+      ValueError: for mismatched or non-(N, 4, 4) poses, non-finite values or ``delta_m <= 0``.
+    """
+    pred, gt = _check_pair(pred_poses, gt_poses)
+    if not delta_m > 0:
+        raise ValueError(f"delta_m must be > 0, got {delta_m}")
+    dist = trajectory_distances(gt)
+    last = np.searchsorted(dist, dist + delta_m, side="right")
+    first = np.nonzero(last < len(dist))[0]
+    if first.size == 0:
+        return float("nan")
+    return _start_aligned_drift(pred, gt, first, last[first])

@@ -25,11 +25,13 @@ def test_evaluate_writes_all_files(tmp_path, data_cache):
             path = os.path.join(workdir, "trajectories", f"{n}_{kind}.txt")
             rows = [line.split() for line in open(path)]
             assert rows and all(len(r) == 12 for r in rows)
+            tum = [line.split() for line in open(path[:-len(".txt")] + ".tum")]
+            assert len(tum) == len(rows) and all(len(r) == 8 for r in tum)
         assert os.path.getsize(os.path.join(workdir, "plots", f"trajectory_{n}.png")) > 0
     assert os.path.getsize(os.path.join(workdir, "plots", "segment_errors.png")) > 0
     loaded = json.load(open(os.path.join(workdir, "results.json")))
     assert set(loaded) >= {"sequences", "average"}
-    assert set(loaded["average"]) == {"t_rel", "r_rel"}
+    assert set(loaded["average"]) == {"t_rel", "r_rel", "ate", "rte_60s", "rte_100m"}
     meta = json.load(open(os.path.join(workdir, evaluation.META_FILE)))
     assert meta["domain"] == "synthetic_driving" and meta["checkpoint"] == "best"
     md = open(os.path.join(workdir, "results.md")).read()
@@ -89,8 +91,15 @@ def test_driving_metrics_of_known_predictors(driving_config, tmp_path, scale):
         # the files hold 10 significant digits; arccos near 1 makes r_rel sensitive to them
         np.testing.assert_allclose(values["t_rel"], ref["t_rel"], rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(values["r_rel"], ref["r_rel"], rtol=1e-4, atol=1e-5)
+        # ATE / RTE of the (world-frame) TUM files equal those of the KITTI files
+        t, pred_w = evaluation_io.read_tum(os.path.join(out, "trajectories", f"{name}_pred.tum"))
+        _, gt_w = evaluation_io.read_tum(os.path.join(out, "trajectories", f"{name}_gt.tum"))
+        np.testing.assert_allclose(values["ate"], metrics.ate(pred_w, gt_w), atol=1e-5)
+        np.testing.assert_allclose(values["rte_60s"], metrics.rte_time(pred_w, gt_w, t),
+                                   atol=1e-5)
         if scale == 1.0:
             assert values["t_rel"] < 1e-4 and values["r_rel"] < 1e-6
+            assert values["ate"] < 1e-4 and values["rte_100m"] < 1e-4
         else:  # 1 % of the displacement, which is at most (and on roads nearly) the path length
             assert 0.6 < values["t_rel"] <= 1.0 + 1e-6 and values["r_rel"] < 1e-6
     assert max(lengths) == 8  # a drive with all of 100, 200, ..., 800 m

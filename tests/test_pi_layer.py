@@ -1,6 +1,8 @@
 """The end-to-end PI-Net (``model.pi_layer``): the PIFeatures layer inside IO-Net, its learned
 calibration's own optimizer, and a run that trains, resumes bitwise and evaluates."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,7 +13,7 @@ from test_training import tiny_config
 
 import pidio_jax as pj
 from experiments.configs import common, synthetic_driving
-from pidio_jax import layers, losses, models, training
+from pidio_jax import evaluation, layers, losses, models, training
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
 
@@ -123,7 +125,7 @@ def _leaves(params):
 def e2e_config(data_cache):
     c = tiny_config(cache_dir=data_cache)
     c.model.pi_layer = True
-    c.optim.calib_lr = 1e-3  # a visible move of the calibration in 8 steps
+    c.optim.calib_lr = 1e-5  # a hundredth of the model's: the bound below tells them apart
     return c
 
 
@@ -131,7 +133,8 @@ def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_pat
     ref = training.train_and_evaluate(e2e_config, str(tmp_path / "a"))
     assert ref["history"][-1]["train_loss"] < ref["history"][0]["train_loss"]
     gb = np.asarray(ref["params"]["pi"]["gyro_bias"][...])
-    assert 0 < np.abs(gb).max() <= 8 * 1e-3 * 1.01  # Adam moves each entry <= lr a step
+    # Adam moves each entry by at most ~lr a step: the calibration's own rate, not the model's
+    assert 0 < np.abs(gb).max() <= 8 * 1e-5 * 1.01
     workdir = str(tmp_path / "b")
     cfg = e2e_config.copy_and_resolve_references()
     cfg.stop_after_steps = 6
@@ -143,7 +146,32 @@ def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_pat
         np.testing.assert_array_equal(a, b)
     model, _ = wd.load_model(workdir, which="latest")  # the calibration is in the checkpoint
     np.testing.assert_array_equal(model.pi.gyro_bias[...], gb)
-    from pidio_jax import evaluation
-
     res = evaluation.evaluate(workdir)
     assert res["mode"] == "accurate" and len(res["sequences"]) > 0
+    saved = wd.read_json(os.path.join(workdir, "results.json"))["calibration"]
+    np.testing.assert_allclose(saved["learned"]["gyro_bias"], gb, rtol=1e-6)
+    np.testing.assert_allclose(saved["distance"]["gyro_bias_norm"], np.linalg.norm(gb),
+                               rtol=1e-5)
+    assert saved["planted"] is None  # data.intrinsics="none"
+    md = open(os.path.join(workdir, "results.md")).read()
+    assert "Learned IMU calibration" in md and "‖M − I‖_F" in md
+
+
+def test_calibration_report_against_a_planted_device():
+    """The report of a layer holding exactly the planted device's inverse has zero residual;
+    the identity layer's residual is the device's own error."""
+    from pidio_jax.data import synthetic
+
+    c = synthetic_driving.get_config("accurate,e2e")
+    c.data.intrinsics = "device"
+    dev = synthetic.DEVICE_INTRINSICS["driving"]
+    layer = layers.PIFeatures(calibrate=True)
+    ident = evaluation.calibration_report(layer, c)["planted"]["residual"]
+    t_g, t_a = dev.matrices()
+    np.testing.assert_allclose(ident["gyro_matrix_fro"], np.linalg.norm(t_g - np.eye(3)),
+                               rtol=1e-6)
+    np.testing.assert_allclose(ident["acc_bias_err"], np.linalg.norm(dev.acc_bias), rtol=1e-6)
+    for name, v in dev.calibration().items():
+        getattr(layer, name)[...] = jnp.asarray(v, jnp.float32)
+    exact = evaluation.calibration_report(layer, c)["planted"]["residual"]
+    assert max(exact.values()) < 1e-6, exact

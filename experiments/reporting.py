@@ -1,0 +1,266 @@
+"""Tables and figures of a multi-model, multi-seed comparison (what ``experiments.reproduce``
+writes into its DIR), built only from the run dirs' ``results.json`` and trajectory files.
+
+- :func:`paper_table`: the paper-style table (Tables I/II): a row per test sequence, a column
+  group per model, each cell mean ± std over seeds of the paper's metrics (t_rel / r_rel for
+  driving, the displacement error for handheld);
+- :func:`trajectory_table`: the same layout for the trajectory errors ATE and RTE (m);
+- :func:`plot_sequence_trajectories`: one PNG per test sequence overlaying every model's
+  predicted trajectory (seed 0 solid, other seeds faint) on the ground truth, top view of the
+  world x-y plane;
+- :func:`plot_average_bars`: a bar per model of the table's main average metric, ±1 std over
+  seeds as error bars and each seed's value as a dot.
+
+No absl flags are defined here (tests import several experiment modules into one process, and
+a flag defined twice is an error); plots go through :mod:`pidio_jax.evaluation_io`'s Agg
+figures, never pyplot.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from pidio_jax import evaluation, evaluation_io
+from pidio_jax.errors import UserError
+
+#: (mode, display name) of the three models, in table order.
+MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"))
+#: Colours of the models in the figures.
+COLORS = {"raw": "tab:red", "forster": "tab:blue", "accurate": "tab:green"}
+#: Trajectory-error keys of results.json (the second table); the other keys are the paper's.
+TRAJECTORY_METRICS = evaluation.TRAJECTORY_METRICS
+
+
+def run_dir_name(mode: str, seed: int) -> str:
+    """The folder of one (model, seed) run inside a reproduce DIR."""
+    return f"{mode}_seed{seed}"
+
+
+def _fmt(values) -> str:
+    """Mean ± sample std (ddof 1) of the finite values, or the value alone for one, or "n/a"."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], np.float64)
+    if not len(v):
+        return "n/a"
+    return f"{v.mean():.4g}" if len(v) == 1 else f"{v.mean():.4g} ± {v.std(ddof=1):.2g}"
+
+
+def _modes(runs: Mapping) -> list[str]:
+    known = [m for m, _ in MODELS if m in runs]
+    return known + [m for m in runs if m not in known]
+
+
+def _name(mode: str) -> str:
+    return dict(MODELS).get(mode, mode)
+
+
+def paper_metrics(runs: Mapping) -> list[str]:
+    """The paper's metric keys of ``runs`` (those of the first run's average, in order, that
+    are not trajectory errors), e.g. ["t_rel", "r_rel"] or ["disp_err"]."""
+    first = next(iter(runs.values()))[0]
+    return [k for k in first["average"] if k not in TRAJECTORY_METRICS]
+
+
+def trajectory_metrics(runs: Mapping) -> list[str]:
+    """The trajectory-error keys present in the first run's average (results.json written
+    before ATE/RTE existed have none)."""
+    first = next(iter(runs.values()))[0]
+    return [k for k in TRAJECTORY_METRICS if k in first["average"]]
+
+
+def _table(runs: Mapping, keys: Sequence[str], title: str) -> str:
+    labels = [evaluation.METRIC_LABELS.get(k, k) for k in keys]
+    modes = _modes(runs)
+    first = next(iter(runs.values()))[0]
+    header = ["test seq."] + [f"{_name(m)} {lab}" for m in modes for lab in labels]
+    rows = [[seq] + [_fmt([r["sequences"].get(seq, {}).get(k) for r in runs[m]])
+                     for m in modes for k in keys] for seq in first["sequences"]]
+    rows.append(["**avg.**"] + [_fmt([r["average"].get(k) for r in runs[m]]) for m in modes
+                                for k in keys])
+    return evaluation_io.markdown_table(header, rows, title=title)
+
+
+def paper_table(runs: Mapping, title: str) -> str:
+    """runs: {mode: [results dict per seed]} -> markdown table of the paper's metrics.
+
+    A row per test sequence (those of the first run), then the average; a column per model and
+    metric; each cell the mean ± std (ddof 1) over seeds of the finite values ("n/a" if none).
+    """
+    return _table(runs, paper_metrics(runs), title)
+
+
+def trajectory_table(runs: Mapping, title: str) -> str:
+    """As :func:`paper_table` for the trajectory errors: ATE, RTE over 60 s and (driving) RTE
+    over 100 m, in metres (see :mod:`pidio_jax.metrics`); "" when the results have none."""
+    keys = trajectory_metrics(runs)
+    return _table(runs, keys, title) if keys else ""
+
+
+# ------------------------------------------------------------------------- reading runs
+
+
+def load_runs(workdir: str, modes: Sequence[str], seeds: int) -> tuple[dict, dict]:
+    """Reads ``results.json`` of every ``<workdir>/<mode>_seed<k>``.
+
+    Returns:
+      (runs {mode: [results per seed]}, run_dirs {mode: [run dir per seed]}).
+
+    Raises:
+      UserError: naming the first run dir (or its results.json) that is missing.
+    """
+    runs, run_dirs = {}, {}
+    for mode in modes:
+        for seed in range(seeds):
+            run_dir = os.path.join(workdir, run_dir_name(mode, seed))
+            path = os.path.join(run_dir, "results.json")
+            if not os.path.isdir(run_dir):
+                raise UserError(f"run dir {run_dir} is missing (model {mode}, seed {seed}); "
+                                "train it first (without --figures_only)")
+            if not os.path.isfile(path):
+                raise UserError(f"{path} is missing: run dir {run_dir} was not evaluated "
+                                f"(python -m experiments.evaluate --workdir={run_dir})")
+            try:
+                with open(path, encoding="utf-8") as f:
+                    res = json.load(f)
+            except json.JSONDecodeError as e:
+                raise UserError(f"{path}: not valid JSON ({e})") from None
+            if "sequences" not in res or "average" not in res:
+                raise UserError(f'{path}: expected "sequences" and "average" entries')
+            runs.setdefault(mode, []).append(res)
+            run_dirs.setdefault(mode, []).append(run_dir)
+    return runs, run_dirs
+
+
+def load_trajectory(run_dir: str, seq: str, kind: str) -> np.ndarray | None:
+    """(N, 4, 4) poses of ``<run_dir>/trajectories/<seq>_<kind>`` (kind "pred" or "gt"): the TUM
+    file (world frame) if there is one, else the KITTI file (first frame at the identity, from
+    evaluations before TUM files existed), else None."""
+    base = os.path.join(run_dir, "trajectories", f"{seq.replace('/', '_')}_{kind}")
+    if os.path.isfile(base + ".tum"):
+        return evaluation_io.read_tum(base + ".tum")[1]
+    if os.path.isfile(base + ".txt"):
+        return evaluation_io.read_kitti_poses(base + ".txt")
+    return None
+
+
+# ------------------------------------------------------------------------------ figures
+
+
+def plot_sequence_trajectories(
+    path_png: str, seq: str, preds: Mapping[str, Sequence[np.ndarray | None]], gt: np.ndarray,
+    *, title: str = "", axes: tuple[int, int] = (0, 1),
+):
+    """One sequence: every model's predicted trajectories over the ground truth, top view.
+
+    Args:
+      path_png: output PNG.
+      seq: sequence name (the default title).
+      preds: {mode: [(N, 4, 4) poses per seed, or None for a missing file]}; seed 0 is drawn
+        solid, the other seeds faint.
+      gt: (M, 4, 4) ground-truth poses (m).
+      title: figure title (default ``seq``).
+      axes: the two translation components drawn, the world x-y (horizontal) plane by default.
+
+    Returns:
+      the ``matplotlib.figure.Figure`` (already saved).
+    """
+    i, j = axes
+    fig = evaluation_io.new_figure((7, 6))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(gt[:, i, 3], gt[:, j, 3], "k-", lw=2.0, label="ground truth", zorder=3)
+    ax.plot(gt[:1, i, 3], gt[:1, j, 3], "ko", ms=5, zorder=4)
+    for mode in _modes(preds):
+        color = COLORS.get(mode)
+        for seed, poses in enumerate(preds[mode]):
+            if poses is None:
+                continue
+            ax.plot(poses[:, i, 3], poses[:, j, 3], "-", color=color,
+                    lw=1.3 if seed == 0 else 0.8, alpha=1.0 if seed == 0 else 0.3,
+                    label=_name(mode) if seed == 0 else None)
+    ax.set_xlabel(f"{'xyz'[i]} (m)")
+    ax.set_ylabel(f"{'xyz'[j]} (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    n_seeds = max((len(v) for v in preds.values()), default=0)
+    ax.set_title((title or seq) + (f" (seed 0 solid, seeds 1-{n_seeds - 1} faint)"
+                                   if n_seeds > 1 else ""), fontsize=9)
+    fig.tight_layout()
+    evaluation_io.save_figure(fig, path_png)
+    return fig
+
+
+def plot_average_bars(path_png: str, runs: Mapping, metric: str, *, title: str = ""):
+    """A bar per model: the mean over seeds of ``average[metric]``, ±1 std (ddof 1) error bars
+    (none with one seed), and each seed's value as a dot; a model without a finite value gets
+    "n/a" instead of a bar.
+
+    Args:
+      path_png: output PNG.
+      runs: {mode: [results dict per seed]}.
+      metric: a key of the results' "average" (e.g. "t_rel").
+      title: figure title.
+
+    Returns:
+      the ``matplotlib.figure.Figure`` (already saved).
+    """
+    modes = _modes(runs)
+    fig = evaluation_io.new_figure((6, 4))
+    ax = fig.add_subplot(1, 1, 1)
+    for x, mode in enumerate(modes):
+        vals = np.asarray([r["average"].get(metric) for r in runs[mode]], dtype=float)
+        vals = vals[np.isfinite(vals)]
+        if not len(vals):
+            ax.text(x, 0, "n/a", ha="center", va="bottom")
+            continue
+        std = vals.std(ddof=1) if len(vals) > 1 else 0.0
+        ax.bar(x, vals.mean(), width=0.6, color=COLORS.get(mode, "tab:gray"), alpha=0.6,
+               yerr=std if len(vals) > 1 else None, capsize=6, edgecolor="k")
+        jitter = np.linspace(-0.12, 0.12, len(vals)) if len(vals) > 1 else np.zeros(1)
+        ax.plot(x + jitter, vals, "ko", ms=4, zorder=3)  # each seed, spread to stay visible
+    ax.set_xticks(range(len(modes)), [_name(m) for m in modes])
+    ax.set_ylabel(evaluation.METRIC_LABELS.get(metric, metric))
+    ax.grid(True, axis="y", alpha=0.3)
+    n = max((len(v) for v in runs.values()), default=0)
+    ax.set_title((title + ": " if title else "")
+                 + f"average over test sequences, {n} seed(s), ±1 std", fontsize=9)
+    fig.tight_layout()
+    evaluation_io.save_figure(fig, path_png)
+    return fig
+
+
+def write_figures(out_dir: str, runs: Mapping, run_dirs: Mapping, *, title: str = "") -> list:
+    """Writes ``<out_dir>/trajectories_<seq>.png`` per test sequence and
+    ``<out_dir>/average_<metric>.png`` (the main metric, the first of :func:`paper_metrics`).
+
+    Args:
+      out_dir: output folder (created).
+      runs: {mode: [results per seed]} (the sequences are those of the first run).
+      run_dirs: {mode: [run dir per seed]}, where the trajectory files are read.
+      title: prefix of the figure titles (domain, variant).
+
+    Returns:
+      the paths written. A sequence whose ground truth no run holds is skipped.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    files = []
+    first = next(iter(runs.values()))[0]
+    for seq in first["sequences"]:
+        preds = {m: [load_trajectory(d, seq, "pred") for d in run_dirs[m]] for m in _modes(runs)}
+        gt = next((g for m in _modes(runs) for d in run_dirs[m]
+                   if (g := load_trajectory(d, seq, "gt")) is not None), None)
+        if gt is None:
+            continue
+        path = os.path.join(out_dir, f"trajectories_{seq.replace('/', '_')}.png")
+        plot_sequence_trajectories(path, seq, preds, gt,
+                                   title=f"{title}: {seq}" if title else seq)
+        files.append(path)
+    keys = paper_metrics(runs)
+    if keys:
+        path = os.path.join(out_dir, f"average_{keys[0]}.png")
+        plot_average_bars(path, runs, keys[0], title=title)
+        files.append(path)
+    return files
