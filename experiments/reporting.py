@@ -28,9 +28,24 @@ from pidio_jax import evaluation, evaluation_io
 from pidio_jax.errors import UserError
 
 #: (mode, display name) of the three models, in table order.
-MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"))
+MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"),
+          ("forster_e2e", "PI-Net (Forster, end-to-end)"),
+          ("accurate_e2e", "PI-Net (Accurate PI, end-to-end)"))
+#: The paper's three models (reproduce's default --models).
+PAPER_MODELS = ("raw", "forster", "accurate")
 #: Colours of the models in the figures.
-COLORS = {"raw": "tab:red", "forster": "tab:blue", "accurate": "tab:green"}
+COLORS = {"raw": "tab:red", "forster": "tab:blue", "accurate": "tab:green",
+          "forster_e2e": "tab:purple", "accurate_e2e": "tab:olive"}
+
+
+def model_config(model: str) -> tuple[str, dict]:
+    """(input mode, config overrides) of a model name of :data:`MODELS`: "<mode>_e2e" is the
+    end-to-end PI-Net of that mode (``model.pi_layer=True``)."""
+    if model not in dict(MODELS):
+        raise ValueError(f"unknown model {model!r}; expected one of {[m for m, _ in MODELS]}")
+    if model.endswith("_e2e"):
+        return model[: -len("_e2e")], {"model.pi_layer": True}
+    return model, {}
 #: Trajectory-error keys of results.json (the second table); the other keys are the paper's.
 TRAJECTORY_METRICS = evaluation.TRAJECTORY_METRICS
 

@@ -10,7 +10,10 @@ read their root from KITTI_RAW_ROOT / OXIOD_ROOT / EUROC_ROOT or ``--config.data
 
     EUROC_ROOT=/data/euroc python -m experiments.reproduce --domain=euroc --workdir=runs/euroc
 
-Each (model, seed) trains in DIR/<mode>_seed<k> (reruns resume interrupted runs and leave
+``--models`` picks the models (default the paper's three, ``raw,forster,accurate``; also
+``forster_e2e`` and ``accurate_e2e``, the end-to-end PI-Nets with the PI features and a learned
+IMU calibration inside the model, ``model.pi_layer``). Each (model, seed) trains in
+DIR/<model>_seed<k> (reruns resume interrupted runs and leave
 finished ones as they are). ``--config.<field>=value`` overrides a field of every model's
 config, as in ``experiments.train``. With several seeds the tables show mean ± std over seeds.
 
@@ -43,16 +46,19 @@ flags.DEFINE_bool("quick", False, "Use the quick variant of the configs.")
 flags.DEFINE_enum("variant", "", ["", *common.VARIANTS],
                   "Config variant; --quick sets 'quick'; 'paper': the paper's protocol with "
                   "early stopping; empty: the config defaults (100 epochs, no early stopping).")
+flags.DEFINE_list("models", list(reporting.PAPER_MODELS),
+                  "Models to train: " + ", ".join(f"{m} ({n})" for m, n in MODELS) + ".")
 flags.DEFINE_bool("figures_only", False,
                   "Only rebuild DIR/results.md and DIR/figures/ from the existing run dirs' "
                   "results.json and trajectories (no training, no evaluation).")
 flags.mark_flags_as_required(["domain", "workdir"])
 
 
-def _config(domain: str, mode: str, variant: str, seed: int, overrides: dict):
+def _config(domain: str, model: str, variant: str, seed: int, overrides: dict):
+    mode, own = reporting.model_config(model)
     mod = importlib.import_module(f"experiments.configs.{domain}")
     cfg = mod.get_config(mode + (f",{variant}" if variant else ""))
-    common.override(cfg, overrides)
+    common.override(cfg, {**own, **overrides})
     cfg.seed = seed
     return cfg
 
@@ -80,8 +86,7 @@ def _report(runs: dict, run_dirs: dict, title: str, footer: str, variant: str) -
 
 
 def _figures_only(title: str, variant: str) -> None:
-    modes = [m for m, _ in MODELS]
-    runs, run_dirs = reporting.load_runs(FLAGS.workdir, modes, FLAGS.seeds)
+    runs, run_dirs = reporting.load_runs(FLAGS.workdir, FLAGS.models, FLAGS.seeds)
     footer = ""
     summary = os.path.join(FLAGS.workdir, "results.json")
     if os.path.isfile(summary):  # the timings of the run that trained them, if it finished
@@ -101,6 +106,9 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     variant = "quick" if FLAGS.quick else FLAGS.variant
+    unknown = [m for m in FLAGS.models if m not in dict(MODELS)]
+    if unknown:
+        raise app.UsageError(f"--models: unknown {unknown}; known: {[m for m, _ in MODELS]}")
     overrides = cli.present_overrides()
     title = (f"{FLAGS.domain}: {FLAGS.seeds} seed(s), variant {variant or 'default'}"
              + (f", overrides {overrides}" if overrides else ""))
@@ -111,7 +119,7 @@ def main(argv):
     runs, run_dirs, timing = {}, {}, {}
     t_start = time.time()
     train_s, n_epochs = {}, {}  # summed over the invocations that trained each model
-    for mode, _ in MODELS:
+    for mode in FLAGS.models:
         for seed in range(FLAGS.seeds):
             run_dir = os.path.join(FLAGS.workdir, reporting.run_dir_name(mode, seed))
             t0 = time.time()

@@ -175,3 +175,16 @@ def test_calibration_report_against_a_planted_device():
         getattr(layer, name)[...] = jnp.asarray(v, jnp.float32)
     exact = evaluation.calibration_report(layer, c)["planted"]["residual"]
     assert max(exact.values()) < 1e-6, exact
+
+
+def test_reproduce_models_include_the_end_to_end_pi_nets():
+    from experiments import reporting, reproduce
+
+    assert reporting.model_config("accurate_e2e") == ("accurate", {"model.pi_layer": True})
+    assert reporting.model_config("forster") == ("forster", {})
+    with pytest.raises(ValueError, match="unknown model"):
+        reporting.model_config("raw_e2e")
+    cfg = reproduce._config("synthetic_handheld", "forster_e2e", "paper", 2, {})
+    assert (cfg.mode, cfg.model.pi_layer, cfg.seed, cfg.early_stopping_patience) == (
+        "forster", True, 2, common.PAPER_PATIENCE)
+    assert not reproduce._config("synthetic_handheld", "forster", "paper", 0, {}).model.pi_layer
