@@ -10,6 +10,7 @@ relative gain of the accurate method, ``(Forster - accurate) / Forster``.
     python -m experiments.preintegration_study --domain=synthetic_driving \
         --out=runs/preintegration_study/synthetic_driving [--size=medium --sampling=point]
     python -m experiments.preintegration_study --domain=synthetic_handheld
+    python -m experiments.preintegration_study --domain=synthetic_aggressive
     EUROC_ROOT=/data/euroc python -m experiments.preintegration_study --domain=euroc
     python -m experiments.preintegration_study --domain=euroc --config.data.root=/data/euroc
 
@@ -66,7 +67,7 @@ import numpy as np
 
 from pidio_jax.errors import UserError
 
-DOMAINS = ("synthetic_driving", "synthetic_handheld", "euroc")
+DOMAINS = ("synthetic_driving", "synthetic_handheld", "synthetic_aggressive", "euroc")
 METHODS = ("forster", "accurate")
 QUANTITIES = (("rot", "deg"), ("vel", "m/s"), ("pos", "m"))
 GRAVITY = np.array([0.0, 0.0, -9.80665])

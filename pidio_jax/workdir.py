@@ -127,15 +127,23 @@ def _strip_run_control(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in RUN_CONTROL_FIELDS}
 
 
+def _rate_before_option(d: dict) -> int:
+    """The IMU rate of a config dict saved before ``data.rate_hz`` existed: euroc's 200 Hz,
+    100 Hz for every other source."""
+    return 200 if d.get("data", {}).get("source") == "euroc" else 100
+
+
 #: Config fields added after workdirs were first written, with the value that reproduces the
 #: behaviour before them: a saved config without the field compares equal to it (and resumes).
-#: Keys are dotted paths into the nested config ("data.intrinsics" is ``d["data"]["intrinsics"]``).
+#: Keys are dotted paths into the nested config ("data.intrinsics" is ``d["data"]["intrinsics"]``);
+#: a callable value is called with the whole config dict and returns the value.
 ADDED_FIELDS = {
     "early_stopping_patience": 0,
     "data.intrinsics": "none",
     "model.pi_layer": False,
     "optim.calib_lr": constants.CALIB_LR,
     "optim.calib_weight_decay": constants.CALIB_WEIGHT_DECAY,
+    "data.rate_hz": _rate_before_option,
 }
 
 
@@ -154,7 +162,7 @@ def _with_added_fields(d: dict) -> dict:
             node[p] = dict(node[p])
             node = node[p]
         if node is not None and last not in node:
-            node[last] = default
+            node[last] = default(d) if callable(default) else default
     return out
 
 

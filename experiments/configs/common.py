@@ -1,7 +1,8 @@
 """Shared builder of the experiment configs (big_vision style: ``get_config(arg)``).
 
-The four domain configs (``synthetic_driving.py``, ``synthetic_handheld.py``, ``kitti.py``,
-``oxiod.py``) call :func:`build_config` with their data source name. ``arg`` is a
+The domain configs (``synthetic_driving.py``, ``synthetic_handheld.py``,
+``synthetic_aggressive.py``, ``kitti.py``, ``oxiod.py``, ``euroc.py``) call :func:`build_config`
+with their data source name. ``arg`` is a
 comma-separated string: the first item is the input mode (``raw`` | ``forster`` | ``accurate``),
 later items are variants:
 
@@ -16,7 +17,12 @@ later items are variants:
   (``accurate,paper,e2e``).
 
 Every field can be overridden on the command line, e.g. ``--config.num_epochs=10`` or
-``--config.data.size=medium``.
+``--config.data.size=medium``. ``--config.data.rate_hz=20`` (synthetic sources: 10, 20, 50, 100,
+200, 250, 500 or 1000 Hz) changes the IMU rate, and with it ``data.window`` (2 s),
+``data.chunk`` and ``data.stride_train`` (0.1 s) and ``data.stride_eval`` (2 s), which are
+references to the rate (see :func:`pidio_jax.data.get_data_config`); a field set explicitly
+keeps its value. The ``paper`` variant's every-window training stride is one 0.1 s step at the
+rate too.
 """
 
 from __future__ import annotations
@@ -65,8 +71,9 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     config.mode = mode
     # Seed of the parameter init, the shuffling and the dropout.
     config.seed = 0
-    # Data block of pidio_jax.data.get_data_config: source, root, splits, window (200),
-    # chunk (10), stride_train (10), stride_eval (200), size, seed, noise, cache_dir.
+    # Data block of pidio_jax.data.get_data_config: source, root, splits, rate_hz (100),
+    # window (200), chunk (10), stride_train (10), stride_eval (200) (the last four follow
+    # rate_hz: 2 s / 0.1 s / 0.1 s / 2 s), size, seed, noise, intrinsics, cache_dir.
     config.data = _data_config(source)
     # Network (paper Sec. IV-A): bi-LSTM with 128 units per direction, dropout 0.25 before the
     # FC head; fc_features are the hidden FC widths; unroll only changes speed. pi_layer (PI
@@ -118,8 +125,10 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     if "paper" in variants:
         override(config, dict(num_epochs=100, max_train_windows=-1, max_val_windows=-1,
                               early_stopping_patience=PAPER_PATIENCE))
+        # every training window: stride one 0.1 s step at the data rate (10 samples at 100 Hz)
+        step = config.data.get_ref("rate_hz") // 10
         override(config, {"model.hidden": 128, "model.dropout": 0.25, "optim.lr": 1e-3,
-                          "optim.schedule": "constant", "data.stride_train": 10})
+                          "optim.schedule": "constant", "data.stride_train": step})
     if "e2e" in variants:
         override(config, {"model.pi_layer": True})
     return config

@@ -1,5 +1,6 @@
-"""IMU data: one sequence type, synthetic driving/handheld domains, KITTI raw, OxIOD and EuRoC
-readers, windowed datasets with relative-pose labels and PI features (see docs/CONTRACTS.md)."""
+"""IMU data: one sequence type, synthetic driving/handheld/aggressive domains (at any of
+RATE_OPTIONS Hz), KITTI raw, OxIOD and EuRoC readers, windowed datasets with relative-pose labels
+and PI features (see docs/CONTRACTS.md)."""
 
 from pidio_jax.data.config import SOURCES, get_data_config, load_splits
 from pidio_jax.data.readers import (
@@ -22,8 +23,10 @@ from pidio_jax.data.readers import (
     vicon_dropouts,
 )
 from pidio_jax.data.synthetic import (
+    AGGRESSIVE_NOISE,
     DRIVING_NOISE,
     HANDHELD_NOISE,
+    RATE_OPTIONS,
     InternalTrajectory,
     SensorNoise,
     domain_statistics,
@@ -36,8 +39,9 @@ from pidio_jax.data.types import DataFormatError, ImuSequence, Windows
 from pidio_jax.data.windows import batch_iterator, label_covariance, make_windows, split_validation
 
 __all__ = [
-    "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT", "KITTI_ODOMETRY_TO_RAW",
-    "OXIOD_HANDHELD_TEST", "SOURCES", "DataFormatError", "ImuSequence", "InternalTrajectory",
+    "AGGRESSIVE_NOISE", "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT",
+    "KITTI_ODOMETRY_TO_RAW", "OXIOD_HANDHELD_TEST", "RATE_OPTIONS", "SOURCES", "DataFormatError",
+    "ImuSequence", "InternalTrajectory",
     "SensorNoise", "Windows", "batch_iterator", "domain_statistics", "dynamic_acceleration",
     "generate_domain", "get_data_config", "integrate_exact", "label_covariance",
     "list_oxiod_sequences", "load_kitti_odometry_sequence", "load_oxiod", "load_splits",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 
 import ml_collections
@@ -11,7 +12,18 @@ from pidio_jax.data.types import ImuSequence
 from pidio_jax.data.windows import split_validation
 from pidio_jax.errors import ConfigError, DataRootError
 
-SOURCES = ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod", "euroc")
+log = logging.getLogger(__name__)
+
+SOURCES = ("synthetic_driving", "synthetic_handheld", "synthetic_aggressive", "kitti", "oxiod",
+           "euroc")
+#: IMU rate (Hz) of each real source's recordings; they are not resampled, so their
+#: ``data.rate_hz`` must be this (the synthetic sources take any of
+#: :data:`pidio_jax.data.synthetic.RATE_OPTIONS`, default 100).
+NATIVE_RATE_HZ = {"kitti": 100, "oxiod": 100, "euroc": 200}
+#: Window length and odometry step (one PI chunk, one LSTM step) in seconds: with the default
+#: fields of :func:`get_data_config`, window = 2 s and chunk = stride_train = 0.1 s and
+#: stride_eval = 2 s at the rate ``data.rate_hz`` (200 / 10 / 10 / 200 samples at 100 Hz).
+WINDOW_S, STEP_S = 2.0, 0.1
 #: Environment variable read for the default root of each real source.
 ROOT_ENV = {"kitti": "KITTI_RAW_ROOT", "oxiod": "OXIOD_ROOT", "euroc": "EUROC_ROOT"}
 _ROOT_WHAT = {"kitti": "KITTI raw root (the folder holding the <date> folders)",
@@ -25,16 +37,24 @@ def _noise_cfg(noise: synthetic.SensorNoise) -> ml_collections.ConfigDict:
 
 def get_data_config(name: str) -> ml_collections.ConfigDict:
     """The data block for ``name`` in :data:`SOURCES` (synthetic_driving, synthetic_handheld,
-    kitti, oxiod, euroc).
+    synthetic_aggressive, kitti, oxiod, euroc).
 
     Fields:
       source: same as ``name``.
       root: dataset root for the real sources ("" for synthetic).
       splits: ``train``/``val``/``test`` lists of sequence ids (val empty: use val_fraction).
       val_fraction: tail fraction of each training sequence held out for validation.
-      window (200), chunk (10), stride_train (10), stride_eval (200); euroc (200 Hz): window
-        400, chunk 20, stride_train 20, stride_eval 400, so one odometry step is 0.1 s and a
-        window 2 s, as at 100 Hz.
+      rate_hz: IMU rate, Hz (default 100; euroc 200). Synthetic sources: any of
+        :data:`pidio_jax.data.synthetic.RATE_OPTIONS` (10, 20, 50, 100, 200, 250, 500, 1000),
+        point samples of the 1 kHz truth (see :func:`pidio_jax.data.synthetic.simulate_sequence`);
+        real sources: their recordings' rate (:data:`NATIVE_RATE_HZ`) only.
+      window (200), chunk (10), stride_train (10), stride_eval (200) at 100 Hz: by default
+        they follow ``rate_hz`` (ml_collections references: window = stride_eval = 2 s =
+        2 rate_hz samples, chunk = stride_train = 0.1 s = rate_hz / 10 samples), so
+        ``--config.data.rate_hz=20`` alone gives window 40, chunk 2, stride_train 2,
+        stride_eval 40, and euroc (200 Hz) window 400, chunk 20, stride_train 20, stride_eval
+        400. A field set explicitly (``--config.data.window=40``) keeps its value whatever the
+        rate.
       size: synthetic size ("full" | "medium" | "small" | float scale).
       seed: synthetic generation seed.
       noise: synthetic sensor model (see :class:`pidio_jax.data.synthetic.SensorNoise`).
@@ -45,7 +65,7 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
       cache_dir: cache folder ("" disables caching); default ``$PIDIO_CACHE`` or
         ``~/.cache/pidio_jax``.
       gap_threshold: KITTI gap split threshold, s.
-      domain: "driving" | "handheld" | "mav" (euroc).
+      domain: "driving" | "handheld" | "aggressive" | "mav" (euroc).
       align_vicon (oxiod only): estimate and remove the Vicon-to-IMU rotation and time offset
         (default True; see :func:`pidio_jax.data.readers.read_oxiod_recording`).
     """
@@ -54,10 +74,14 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.source = name
     c.root = ""
-    c.window = 200
-    c.chunk = 10
-    c.stride_train = 10
-    c.stride_eval = 200
+    # IMU rate (Hz); the window, chunk and strides below follow it (2 s / 0.1 s) unless set.
+    c.rate_hz = 100
+    rate = c.get_ref("rate_hz")
+    steps = int(round(1.0 / STEP_S))  # odometry steps per second (10)
+    c.window = rate * int(round(WINDOW_S))
+    c.chunk = rate // steps
+    c.stride_train = rate // steps
+    c.stride_eval = rate * int(round(WINDOW_S))
     c.size = "full"
     c.seed = 0
     # Synthetic device errors (scale factor, misalignment, constant bias, the same for every
@@ -85,10 +109,16 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     elif name == "euroc":
         c.domain = "mav"
         c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)  # unused by the real sources
-        c.window, c.chunk, c.stride_train, c.stride_eval = 400, 20, 20, 400
+        c.rate_hz = NATIVE_RATE_HZ["euroc"]  # window 400, chunk 20, strides 20 / 400
         c.splits.train = [i for i in splits.EUROC_SEQUENCES if i not in splits.EUROC_TEST]
         c.splits.test = list(splits.EUROC_TEST)
         c.root = os.environ.get(ROOT_ENV["euroc"], "")
+    elif name == "synthetic_aggressive":
+        c.domain = "aggressive"
+        c.noise = _noise_cfg(synthetic.AGGRESSIVE_NOISE)
+        layout = synthetic.domain_layout("aggressive")
+        c.splits.train = [n for n, _, s in layout if s == "train"]
+        c.splits.test = [n for n, _, s in layout if s == "test"]
     else:
         c.domain = "handheld"
         c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)
@@ -154,30 +184,74 @@ def check_intrinsics(data_cfg: ml_collections.ConfigDict) -> str:
     return value
 
 
+def check_rate(data_cfg: ml_collections.ConfigDict) -> int:
+    """The checked ``data.rate_hz`` of a data config (when the field is absent, as in configs
+    saved before it existed: the source's rate before the option, 100 Hz or euroc's 200 Hz).
+
+    Logs a warning when ``data.chunk`` is not one 0.1 s step at the rate (e.g. a chunk of 10
+    at 20 Hz, set explicitly or from a config built without the rate references).
+
+    Raises:
+      ConfigError: a synthetic source's rate is not one of
+        :data:`pidio_jax.data.synthetic.RATE_OPTIONS`, or a real source's is not its
+        recordings' rate (:data:`NATIVE_RATE_HZ`; real data are not resampled).
+    """
+    src = str(data_cfg.get("source", ""))
+    native = NATIVE_RATE_HZ.get(src, synthetic.IMU_RATE_HZ)
+    value = data_cfg.get("rate_hz", native)
+    if src.startswith("synthetic_"):
+        try:
+            rate = synthetic.check_rate(value)
+        except ValueError:
+            raise ConfigError(
+                f"config field data.rate_hz={value!r}: must be one of {synthetic.RATE_OPTIONS} "
+                f"(Hz; divisors of the {synthetic.INTERNAL_RATE_HZ} Hz truth grid with a whole "
+                "number of samples per 0.1 s step)"
+            ) from None
+    elif isinstance(value, bool) or value != native:
+        raise ConfigError(
+            f"config field data.rate_hz={value!r}: data source {src!r} is a real recording at "
+            f"{native} Hz and is not resampled; use data.rate_hz={native} (other rates: the "
+            "synthetic sources)"
+        )
+    else:
+        rate = int(native)
+    chunk = data_cfg.get("chunk", None)
+    if chunk is not None and abs(int(chunk) - rate * STEP_S) > 1e-9:
+        log.warning("data.chunk=%s is %.3g s at data.rate_hz=%s (the default is one 0.1 s step, "
+                    "chunk=%g); window=%s is %.3g s", chunk, int(chunk) / rate, rate,
+                    rate * STEP_S, data_cfg.get("window", None),
+                    int(data_cfg.get("window", 0)) / rate)
+    return rate
+
+
 def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequence]]:
     """Load the train/val/test sequences described by a data config.
 
     Validation: the sequences named in ``splits.val`` when non-empty, otherwise the last
     ``val_fraction`` of every training sequence (a contiguous tail, see
-    :func:`pidio_jax.data.windows.split_validation`).
+    :func:`pidio_jax.data.windows.split_validation`; only tails of at least 2 s + 1 sample at
+    ``data.rate_hz``, 201 samples at 100 Hz).
 
     Returns:
       {"train": [...], "val": [...], "test": [...]} lists of ImuSequence.
 
     Raises:
-      ConfigError: a bad ``data.intrinsics`` (see :func:`check_intrinsics`).
+      ConfigError: a bad ``data.intrinsics`` (see :func:`check_intrinsics`) or
+        ``data.rate_hz`` (see :func:`check_rate`).
       DataRootError: a real source's root is not set or does not exist (see
         :func:`check_root`).
     """
     src = data_cfg.source
     intrinsics = check_intrinsics(data_cfg)
+    rate = check_rate(data_cfg)
     cache = data_cfg.get("cache_dir") or None
     val_ids = list(data_cfg.splits.get("val", []) or [])
     if src.startswith("synthetic_"):
         domain = src.split("_", 1)[1]
         seqs = synthetic.generate_domain(
             domain, size=data_cfg.size, seed=data_cfg.seed, noise=dict(data_cfg.noise),
-            intrinsics=intrinsics, cache_dir=cache,
+            intrinsics=intrinsics, rate_hz=rate, cache_dir=cache,
         )
         prefix = "handheld/" if domain == "handheld" else ""
         by_name = {s.name: s for s in seqs}
@@ -220,6 +294,7 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
                             (data_cfg.splits.train, data_cfg.splits.test, val_ids))
     else:
         raise ValueError(f"unknown data source {src!r}; expected one of {SOURCES}")
-    if not val_ids:
-        train, val = split_validation(train, float(data_cfg.val_fraction))
+    if not val_ids:  # tails of at least one 2 s window at the rate (201 samples at 100 Hz)
+        min_tail = int(round(WINDOW_S * rate)) + 1
+        train, val = split_validation(train, float(data_cfg.val_fraction), min_samples=min_tail)
     return {"train": train, "val": val, "test": test}

@@ -1,6 +1,6 @@
 """Deterministic synthetic motion domains with exact continuous-time ground truth.
 
-Two domains mimic the paper's datasets:
+Two domains mimic the paper's datasets, a third is more aggressive than either:
 
 * ``driving`` (KITTI-like): a car with speed 0-25 m/s and stops, longitudinal acceleration and
   braking up to about +-3.4 m/s^2, turns and roundabouts with yaw rates up to about 0.45 rad/s
@@ -15,6 +15,14 @@ Two domains mimic the paper's datasets:
   heel-strike shocks, turns (including on the spot) and changes of hand orientation.
   24 sequences named as OxIOD's handheld folders (``handheld/data<k>/imu<j>``); the paper's
   test split (data1: 2, 5, 6; data3: 1; data4: 1, 3; data5: 1) has 1800 s, the rest 7000 s.
+* ``aggressive`` (beyond the paper): a multirotor flown aggressively (drone-racing-like indoor
+  flight, :func:`_design_aggressive`): band-limited manoeuvres with tilts up to ~60 deg (p90
+  ~30), fast yaw turns, body rates of several rad/s (full size: rotation per 100 Hz sample
+  median / p90 1.13 / 2.21 deg, |omega| ~2 / ~3.9 rad/s, against the handheld domain's
+  0.26 / 0.47 deg: 4.3x / 4.7x), dynamic acceleration p90 5.9 m/s^2 (median 2.9), median
+  speed 3 m/s (p90 5.5), rotor vibration of the frame; an ADIS16448-class IMU
+  (:data:`AGGRESSIVE_NOISE`, EuRoC's). 14 sequences ``flight_00`` ... ``flight_13``; test =
+  03, 07, 10, 13 (1220 s train, 400 s test at full size).
 
 Calibration to real sensors (issue 10; the measured ranges are
 :data:`pidio_jax.data.spectra.REAL_RANGES`, the method
@@ -60,7 +68,11 @@ How the truth is made (continuous time):
      the truth is sampled at the same instants. Between two 100 Hz samples both the body rate
      and the specific force vary (in body and in world frame), so neither Forster's
      (constant world acceleration) nor the accurate (constant body acceleration) assumption
-     holds exactly, as in real data.
+     holds exactly, as in real data. Other IMU rates (``rate_hz``, :data:`RATE_OPTIONS`, e.g.
+     20 Hz: sample k = sub-step 50 k) are point-sampled the same way from the same 1 kHz
+     signal, with the white noise of the rate (std ``density * sqrt(rate_hz)``); nothing is
+     low-pass filtered, so at 20 Hz the vibration above 10 Hz aliases, as it would for an
+     unfiltered point-sampling sensor.
 
 "Dynamic acceleration" (used by the statistics, the tests and ``experiments/describe_data``) is
 the norm of the world-frame acceleration of the body excluding gravity, ``|| dv/dt ||`` (m/s^2),
@@ -92,9 +104,12 @@ log = logging.getLogger(__name__)
 
 GRAVITY = 9.80665
 G_WORLD = np.array([0.0, 0.0, -GRAVITY])
-IMU_RATE_HZ = 100
+IMU_RATE_HZ = 100  # the default IMU rate (``rate_hz``); the design grid is whole 100 Hz samples
 INTERNAL_RATE_HZ = 1000
 SUBSTEPS = INTERNAL_RATE_HZ // IMU_RATE_HZ
+#: IMU rates of the ``rate_hz`` option (``data.rate_hz``), Hz: the divisors of the 1 kHz truth
+#: grid whose 0.1 s odometry step is a whole number of samples (chunk = rate / 10).
+RATE_OPTIONS = (10, 20, 50, 100, 200, 250, 500, 1000)
 _VERSION = 3  # bump when the generator changes (invalidates caches); 3: calibrated spectra
 # Version of the device-intrinsics model, part of the cache key of ``intrinsics="device"`` data
 # only (so the keys of "none" data stay those of _VERSION 3); bump when DeviceIntrinsics, its
@@ -176,7 +191,28 @@ HANDHELD_NOISE = SensorNoise(
     acc_bias_rw=3e-4,
 )
 
-DEFAULT_NOISE = {"driving": DRIVING_NOISE, "handheld": HANDHELD_NOISE}
+# Industrial MEMS IMU of a multirotor (Analog Devices ADIS16448 class, the IMU of EuRoC MAV).
+# Typical values, recalled from the ADIS16448 datasheet and EuRoC's sensor.yaml and NOT checked
+# against the datasheet PDF: gyro rate noise density ~0.0135 deg/s/sqrt(Hz) (2.4e-4
+# rad/s/sqrt(Hz); angular random walk ~0.66 deg/sqrt(h) = 1.9e-4), in-run bias stability
+# ~14.5 deg/h; accelerometer noise density ~0.23 mg/sqrt(Hz) (2.3e-3 m/s^2/sqrt(Hz)), in-run
+# bias stability ~0.25 mg. EuRoC's sensor.yaml (used by VIO systems for this unit): gyro
+# 1.6968e-4 rad/s/sqrt(Hz), gyro random walk 1.9393e-5 rad/s^2/sqrt(Hz), accelerometer
+# 2.0e-3 m/s^2/sqrt(Hz), accelerometer random walk 3.0e-3 m/s^3/sqrt(Hz) (inflated over the
+# datasheet for estimator robustness); those are used here. Turn-on biases: residuals of the
+# factory calibration, of the order of the biases VIO estimates on EuRoC (0.01 rad/s, 5 mg
+# per axis std). The frame vibration of the rotors is motion (_design_aggressive), not noise.
+AGGRESSIVE_NOISE = SensorNoise(
+    gyro_noise_density=1.7e-4,
+    acc_noise_density=2.0e-3,
+    gyro_bias_sigma=1e-2,
+    acc_bias_sigma=5e-2,
+    gyro_bias_rw=2e-5,
+    acc_bias_rw=3e-3,
+)
+
+DEFAULT_NOISE = {"driving": DRIVING_NOISE, "handheld": HANDHELD_NOISE,
+                 "aggressive": AGGRESSIVE_NOISE}
 
 
 def _as_vector(name: str, x) -> tuple[float, float, float]:
@@ -304,7 +340,20 @@ HANDHELD_INTRINSICS = DeviceIntrinsics(
     acc_bias=(25.0 * _MG, -38.0 * _MG, 18.0 * _MG),
 )
 
-DEVICE_INTRINSICS = {"driving": DRIVING_INTRINSICS, "handheld": HANDHELD_INTRINSICS}
+# aggressive: factory-calibrated industrial MEMS, ADIS16448 class: scale-factor errors
+# ~0.2-0.4 %, axis misalignment ~0.1-0.2 deg, gyro bias ~1e-3 rad/s, accelerometer bias a
+# few mg (typical magnitudes, not checked against the datasheet).
+AGGRESSIVE_INTRINSICS = DeviceIntrinsics(
+    gyro_scale=(2.5e-3, -3.5e-3, 3.0e-3),
+    gyro_misalignment=_mis_deg(((0.0, 0.12, -0.18), (0.15, 0.0, 0.10), (-0.20, 0.14, 0.0))),
+    gyro_bias=(1.2e-3, -0.8e-3, 1.5e-3),
+    acc_scale=(-3.0e-3, 2.0e-3, 4.0e-3),
+    acc_misalignment=_mis_deg(((0.0, -0.10, 0.16), (0.18, 0.0, -0.12), (0.11, -0.17, 0.0))),
+    acc_bias=(4.0 * _MG, -6.0 * _MG, 3.0 * _MG),
+)
+
+DEVICE_INTRINSICS = {"driving": DRIVING_INTRINSICS, "handheld": HANDHELD_INTRINSICS,
+                     "aggressive": AGGRESSIVE_INTRINSICS}
 
 
 def resolve_intrinsics(domain: str, intrinsics) -> DeviceIntrinsics | None:
@@ -744,7 +793,100 @@ def _design_handheld(rng: np.random.Generator, t: np.ndarray):
     return rot, vel
 
 
-_DESIGNS = {"driving": _design_driving, "handheld": _design_handheld}
+#: Aggressive multirotor flight parameters (see _design_aggressive):
+#:   a_man (m/s^2): rms per horizontal axis of the manoeuvre acceleration at level 1, in
+#:     f_man (Hz, 4th-order high-pass, 8th-order low-pass); a_vert_ratio: vertical / horizontal;
+#:   a_cruise (m/s^2), f_cruise (Hz): the slow cruise component (speeds of a few m/s);
+#:   level (lo, hi): the manoeuvre level, changed every hold (s) over a ramp (s);
+#:   yaw_rate (lo, hi) rad/s: peak yaw rate of the turns; yaw_turn (lo, hi) rad: their size;
+#:   vib_acc / vib_gyro: per-axis rms of the rotor-induced frame vibration (m/s^2, rad/s),
+#:     a resonance at vib_f0 Hz (8-35 Hz band), level 0.5 + 0.5 manoeuvre level (throttle).
+_FLIGHT = {
+    "a_man": 3.0, "f_man": (0.15, 1.6), "a_vert_ratio": 0.45,
+    "a_cruise": 0.35, "f_cruise": (0.01, 0.06),
+    "level": (0.35, 1.25), "level_hold": (4.0, 20.0), "level_ramp": (1.0, 4.0),
+    "yaw_rate": (0.8, 3.5), "yaw_turn": (np.deg2rad(30), np.deg2rad(300)),
+    "vib_acc": 0.3, "vib_gyro": 0.03, "vib_f0": 18.0,
+}
+
+
+def _band(f, f_hp, f_lp):
+    """Unit band-pass PSD shape: flat between f_hp and f_lp (4th-order high-pass, 8th-order
+    low-pass)."""
+    return (f / f_hp) ** 4 / (1.0 + (f / f_hp) ** 4) / (1.0 + (f / f_lp) ** 8)
+
+
+def _band_psd(rms, f_hp, f_lp):
+    """A band-pass PSD (unit^2/Hz) of per-channel rms ``rms`` (normalised numerically)."""
+    f = np.linspace(1e-4, 20.0 * f_lp, 200001)
+    norm = np.trapezoid(_band(f, f_hp, f_lp), f)
+    return lambda x: rms**2 / norm * _band(x, f_hp, f_lp)
+
+
+def _frame_vibration(rms):
+    """Per-axis PSD of the rotor-induced frame vibration, unit-level rms ``rms``."""
+    fp = _FLIGHT
+
+    def shape(f):
+        return _vibration_shape(f, fp["vib_f0"], 6.0, 0.1, 8.0, 35.0)
+
+    f = np.linspace(1e-3, 100.0, 200001)
+    norm = np.trapezoid(shape(f), f)
+    return lambda x: rms**2 / norm * shape(x)
+
+
+def _design_aggressive(rng: np.random.Generator, t: np.ndarray):
+    """A multirotor flown aggressively (drone-racing-like indoor flight).
+
+    The world velocity is a cruise component plus band-limited manoeuvres (0.15-1.6 Hz,
+    :data:`_FLIGHT`) at a level that changes every few seconds; the attitude follows from the
+    thrust as for a quadrotor (differential flatness: body z along ``a + g e_z``, the heading
+    given by fast yaw turns), plus the frame's rotor vibration (true motion, as the other
+    domains' vibration). Tilts up to ~60 deg, body rates of several rad/s, dynamic
+    accelerations of a few m/s^2; rotor drag is neglected (the specific force is along the
+    thrust, up to the vibration).
+    """
+    fp = _FLIGHT
+    total = t[-1]
+    h = t[1] - t[0]
+
+    def level_pick(_):
+        return (rng.uniform(*fp["level"]), rng.uniform(*fp["level_ramp"]),
+                rng.uniform(*fp["level_hold"]))
+
+    level = _ramp_profile(
+        t, *_events(total, rng.uniform(2.0, 6.0), _Picker(rng.uniform(*fp["level"]), level_pick))
+    )
+    axes = np.array([1.0, 1.0, fp["a_vert_ratio"]])
+    vel_man = _broadband(rng, t.size, h, _band_psd(fp["a_man"], *fp["f_man"]), 3) * axes
+    vel_cruise = _broadband(rng, t.size, h, _band_psd(fp["a_cruise"], *fp["f_cruise"]), 3)
+    vel = level[:, None] * vel_man + vel_cruise * np.array([1.0, 1.0, 0.2])
+    acc = np.gradient(vel, h, axis=0)
+
+    def yaw_pick(psi):
+        d = rng.choice([-1.0, 1.0]) * rng.uniform(*fp["yaw_turn"])
+        return psi + d, 1.875 * abs(d) / rng.uniform(*fp["yaw_rate"]), rng.exponential(2.0) + 0.3
+
+    yaw = _ramp_profile(t, *_events(total, rng.uniform(0.5, 3.0),
+                                    _Picker(rng.uniform(-np.pi, np.pi), yaw_pick)))
+
+    thrust = acc - G_WORLD  # along body z (a quadrotor's thrust), never near zero here
+    z_b = thrust / np.linalg.norm(thrust, axis=-1, keepdims=True)
+    x_c = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], -1)
+    y_b = np.cross(z_b, x_c)
+    y_b /= np.linalg.norm(y_b, axis=-1, keepdims=True)
+    x_b = np.cross(y_b, z_b)
+    rot = np.stack([x_b, y_b, z_b], axis=-1)  # columns: body axes in the world frame
+
+    vib = (0.5 + 0.5 * level)[:, None]
+    vel_vib = vib * _broadband(rng, t.size, h, _frame_vibration(fp["vib_acc"]), 3)
+    ang_vib = vib * _broadband(rng, t.size, h, _frame_vibration(fp["vib_gyro"]), 3)
+    rot = rot @ lie.euler_zyx_to_matrix_f64(ang_vib[:, 0], ang_vib[:, 1], ang_vib[:, 2])
+    return rot, vel + vel_vib
+
+
+_DESIGNS = {"driving": _design_driving, "handheld": _design_handheld,
+            "aggressive": _design_aggressive}
 
 
 # --------------------------------------------------------------------------------------------
@@ -756,6 +898,14 @@ _KITTI_TEST = ("05", "07", "10")
 _OXIOD_HANDHELD = {1: 7, 2: 3, 3: 5, 4: 5, 5: 4}  # data folder -> number of sequences
 OXIOD_HANDHELD_TEST = (("data1", 2), ("data1", 5), ("data1", 6), ("data3", 1), ("data4", 1),
                        ("data4", 3), ("data5", 1))
+#: Aggressive-flight sequences (name suffix -> full-size duration, s) and the test ones:
+#: 1220 s train, 400 s test at full size (the handheld domain's medium size has 1750 s train);
+#: each at least 80 s, so that at medium size (>= 20 s) the 10 % validation tail holds a 2 s
+#: window (at small size every flight lasts the 12 s minimum: use val_fraction >= 0.17).
+_FLIGHTS = {"00": 140.0, "01": 95.0, "02": 160.0, "03": 100.0, "04": 120.0, "05": 85.0,
+            "06": 150.0, "07": 110.0, "08": 130.0, "09": 80.0, "10": 90.0, "11": 115.0,
+            "12": 145.0, "13": 100.0}
+AGGRESSIVE_TEST = ("03", "07", "10", "13")
 SIZE_SCALES = {"full": 1.0, "medium": 0.25, "small": 0.05}
 MIN_SEQUENCE_S = 12.0
 
@@ -776,7 +926,10 @@ def domain_layout(domain: str) -> list[tuple[str, float, str]]:
                 dur = 1800.0 / n_test if is_test else 7000.0 / n_train
                 out.append((f"handheld/data{k}/imu{j}", dur, "test" if is_test else "train"))
         return out
-    raise ValueError(f"unknown synthetic domain {domain!r}; expected 'driving' or 'handheld'")
+    if domain == "aggressive":
+        return [(f"flight_{k}", d, "test" if k in AGGRESSIVE_TEST else "train")
+                for k, d in _FLIGHTS.items()]
+    raise ValueError(f"unknown synthetic domain {domain!r}; expected one of {tuple(_DESIGNS)}")
 
 
 def size_scale(size) -> float:
@@ -795,8 +948,41 @@ def size_scale(size) -> float:
     return scale
 
 
+def check_rate(rate_hz) -> int:
+    """The IMU rate ``rate_hz`` as an int, checked to be one of :data:`RATE_OPTIONS` (Hz).
+
+    Raises:
+      ValueError: any other value (a float with an integer value, e.g. 20.0, is accepted).
+    """
+    try:
+        ok = float(rate_hz) == int(rate_hz) and int(rate_hz) in RATE_OPTIONS
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok or isinstance(rate_hz, (bool, str)):
+        raise ValueError(
+            f"unknown IMU rate {rate_hz!r} Hz; expected one of {RATE_OPTIONS} (divisors of the "
+            f"{INTERNAL_RATE_HZ} Hz truth grid with a whole number of samples per 0.1 s)"
+        )
+    return int(rate_hz)
+
+
+def sample_counts(duration_s: float, rate_hz: int = IMU_RATE_HZ) -> tuple[int, int, int]:
+    """(n, m, substeps): the sequence of ``duration_s`` at ``rate_hz`` has n IMU samples, sample k
+    being sub-step ``k * substeps`` of the m-step 1 kHz truth grid.
+
+    The grid is the same at every rate: ``m = 10 round(100 duration_s)`` (whole 100 Hz
+    samples, as before the rate option), so one (seed, index) gives the same motion at every
+    rate; ``n = m // substeps`` with ``substeps = 1000 / rate_hz`` (at 100 Hz n =
+    ``round(100 duration_s)``; at 20 Hz up to 40 ms of the grid's tail are not sampled).
+    """
+    rate_hz = check_rate(rate_hz)
+    m = int(round(duration_s * IMU_RATE_HZ)) * SUBSTEPS
+    sub = INTERNAL_RATE_HZ // rate_hz
+    return m // sub, m, sub
+
+
 def _seq_seed(seed: int, domain: str, index: int, stream: int) -> np.random.Generator:
-    dom = {"driving": 1, "handheld": 2}[domain]
+    dom = {"driving": 1, "handheld": 2, "aggressive": 3}[domain]
     return np.random.default_rng(np.random.SeedSequence([int(seed), dom, index, stream]))
 
 
@@ -809,13 +995,15 @@ def simulate_sequence(
     name: str | None = None,
     noise: SensorNoise | None = None,
     intrinsics: DeviceIntrinsics | str | None = None,
+    rate_hz: int = IMU_RATE_HZ,
     return_internal: bool = False,
 ):
     """Simulate one sequence of a synthetic domain.
 
     Args:
-      domain: "driving" or "handheld".
-      duration_s: length in seconds (rounded to whole 100 Hz samples).
+      domain: "driving", "handheld" or "aggressive".
+      duration_s: length in seconds (the 1 kHz grid is rounded to whole 100 Hz samples at
+        every rate; see :func:`sample_counts`).
       seed: domain seed; together with ``index`` fully determines the motion and the noise.
       index: sequence index inside the domain (gives each sequence its own random stream).
       name: sequence name (default ``f"{domain}_{index}"``).
@@ -823,32 +1011,38 @@ def simulate_sequence(
       intrinsics: device errors (see :func:`resolve_intrinsics`): None or "none" (default) for
         none, "device" for the domain's :data:`DEVICE_INTRINSICS`, or a DeviceIntrinsics.
         They consume no random numbers: the motion and the noise do not depend on them.
+      rate_hz: IMU rate, one of :data:`RATE_OPTIONS` (default 100). Sample k is the sub-step
+        input ``1000 / rate_hz * k`` of the 1 kHz signal (a point sample, as at 100 Hz), the
+        truth is taken at the same instants, and the sensor noise is that of
+        :func:`apply_sensor_noise` with ``dt = 1 / rate_hz`` (white-noise std
+        ``density * sqrt(rate_hz)``, bias random-walk step ``rw * sqrt(dt)``). The motion is
+        the same at every rate; the noise draws differ (their number is the sample count).
       return_internal: also return the 1 kHz :class:`InternalTrajectory`.
 
     Returns:
-      ImuSequence at 100 Hz (meta has ``gyro_true``/``acc_true``-free fields only; the noise-free
-      samples are ``meta['gyro_clean']``/``meta['acc_clean']`` (N, 3); with device errors
+      ImuSequence at ``rate_hz`` (meta has ``gyro_true``/``acc_true``-free fields only; the
+      noise-free samples are ``meta['gyro_clean']``/``meta['acc_clean']`` (N, 3); with device errors
       ``meta['intrinsics']`` holds their :meth:`DeviceIntrinsics.as_dict`), and optionally the
       internal trajectory.
     """
     if noise is None:
         noise = DEFAULT_NOISE[domain]
     intrinsics = resolve_intrinsics(domain, intrinsics)
-    n = int(round(duration_s * IMU_RATE_HZ))
-    m = n * SUBSTEPS
+    rate_hz = check_rate(rate_hz)
+    n, m, sub = sample_counts(duration_s, rate_hz)
     h = 1.0 / INTERNAL_RATE_HZ
     t_grid = np.arange(m + 1) * h
     rot_d, vel_d = _DESIGNS[domain](_seq_seed(seed, domain, index, 0), t_grid)
     traj = _truth_from_design(rot_d, vel_d, h)
-    k = np.arange(n) * SUBSTEPS
+    k = np.arange(n) * sub
     gyro_clean, acc_clean = traj.gyro[k], traj.acc[k]
     gyro, acc, biases = apply_sensor_noise(
-        gyro_clean, acc_clean, 1.0 / IMU_RATE_HZ, noise, _seq_seed(seed, domain, index, 1),
+        gyro_clean, acc_clean, 1.0 / rate_hz, noise, _seq_seed(seed, domain, index, 1),
         intrinsics=intrinsics,
     )
     seq = ImuSequence(
         name=name or f"{domain}_{index}",
-        t=np.arange(n) / IMU_RATE_HZ,
+        t=np.arange(n) / rate_hz,
         gyro=gyro,
         acc=acc,
         rot=traj.rot[k],
@@ -857,7 +1051,7 @@ def simulate_sequence(
         meta={
             "domain": domain,
             "source": "synthetic",
-            "rate_hz": float(IMU_RATE_HZ),
+            "rate_hz": float(rate_hz),
             "internal_rate_hz": float(INTERNAL_RATE_HZ),
             "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"},
             "files": [],
@@ -885,12 +1079,13 @@ def generate_domain(
     seed: int = 0,
     noise: SensorNoise | dict | None = None,
     intrinsics: DeviceIntrinsics | dict | str | None = "none",
+    rate_hz: int = IMU_RATE_HZ,
     cache_dir: str | None = None,
 ) -> list[ImuSequence]:
     """All sequences of a synthetic domain (each with ``meta['split']`` = 'train' | 'test').
 
     Args:
-      domain: "driving" or "handheld".
+      domain: "driving", "handheld" or "aggressive".
       size: "full" (paper-like durations), "medium", "small" or a float duration scale;
         every sequence lasts at least 12 s.
       seed: generation seed.
@@ -898,10 +1093,14 @@ def generate_domain(
       intrinsics: device errors, the same for every sequence (see :func:`resolve_intrinsics`):
         "none" (default) or None, "device" (the domain's :data:`DEVICE_INTRINSICS`), or a
         DeviceIntrinsics or a dict of its fields.
+      rate_hz: IMU rate, one of :data:`RATE_OPTIONS` (default 100; see
+        :func:`simulate_sequence`).
       cache_dir: if given, the result is cached in ``<cache_dir>/synthetic_<domain>_<hash>.npz``
         keyed by a hash of (domain, durations, seed, noise, generator version) and, with device
-        errors only, of the intrinsics and their model version (so the keys of "none" data are
-        those from before the intrinsics existed); an invalid or partial cache file is rebuilt.
+        errors only, of the intrinsics and their model version, and, at rates other than
+        100 Hz only, of the rate (so the keys of "none" data at 100 Hz are those from before
+        the intrinsics and the rate option existed); an invalid or partial cache file is
+        rebuilt.
 
     Returns:
       List of ImuSequence in layout order (see :func:`domain_layout`).
@@ -911,6 +1110,7 @@ def generate_domain(
     elif isinstance(noise, dict):
         noise = SensorNoise(**noise)
     intrinsics = resolve_intrinsics(domain, intrinsics)
+    rate_hz = check_rate(rate_hz)
     scale = size_scale(size)
     layout = [
         (name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)
@@ -924,11 +1124,13 @@ def generate_domain(
     }
     if intrinsics is not None:  # "none" keeps the key (and cache file) it had before
         key_fields["intrinsics"] = {"v": _INTRINSICS_VERSION, **intrinsics.as_dict()}
+    if rate_hz != IMU_RATE_HZ:  # 100 Hz keeps the key (and cache file) it had before
+        key_fields["rate_hz"] = rate_hz
     key = _cache.config_hash(key_fields)
     path = None
     if cache_dir:
         path = os.path.join(cache_dir, f"synthetic_{domain}_{key}.npz")
-        lengths = [int(round(d * IMU_RATE_HZ)) for _, d, _ in layout]
+        lengths = [sample_counts(d, rate_hz)[0] for _, d, _ in layout]
 
         def check(z):
             total = sum(lengths)
@@ -937,10 +1139,11 @@ def generate_domain(
 
         z = _cache.load_npz_checked(path, key, _SEQ_ARRAYS + _META_ARRAYS + ("lengths",), check)
         if z is not None:
-            return _unpack(domain, layout, z, noise, seed, intrinsics)
+            return _unpack(domain, layout, z, noise, seed, intrinsics, rate_hz)
     seqs = [
         simulate_sequence(
-            domain, d, seed=seed, index=i, name=name, noise=noise, intrinsics=intrinsics
+            domain, d, seed=seed, index=i, name=name, noise=noise, intrinsics=intrinsics,
+            rate_hz=rate_hz,
         )
         for i, (name, d, _) in enumerate(layout)
     ]
@@ -954,13 +1157,13 @@ def generate_domain(
     return seqs
 
 
-def _unpack(domain, layout, z, noise, seed, intrinsics=None):
+def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ):
     bounds = np.concatenate([[0], np.cumsum(z["lengths"])])
     seqs = []
     for i, (name, _, split) in enumerate(layout):
         sl = slice(bounds[i], bounds[i + 1])
         meta = {
-            "domain": domain, "source": "synthetic", "rate_hz": float(IMU_RATE_HZ),
+            "domain": domain, "source": "synthetic", "rate_hz": float(rate_hz),
             "internal_rate_hz": float(INTERNAL_RATE_HZ),
             "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"},
             "files": [], "seed": int(seed), "index": i, "noise": noise.as_dict(), "split": split,

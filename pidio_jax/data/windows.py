@@ -227,17 +227,21 @@ def batch_iterator(
         yield order[a : a + batch_size]
 
 
-def split_validation(seqs: Sequence[ImuSequence], fraction: float) -> tuple[list, list]:
+def split_validation(
+    seqs: Sequence[ImuSequence], fraction: float, *, min_samples: int = 201
+) -> tuple[list, list]:
     """Split each sequence in time: the first (1 - fraction) for training, the tail for validation.
 
     The cut is contiguous, so no training window overlaps a validation window. Tails shorter
-    than 200 samples are not made. Validation pieces are named ``<name>/val``.
+    than ``min_samples`` (default 201: one 2 s window and its end pose at 100 Hz;
+    :func:`pidio_jax.data.load_splits` passes 2 s at the data rate, plus one) are not made.
+    Validation pieces are named ``<name>/val``.
     """
     train, val = [], []
     for s in seqs:
         n = len(s)
         cut = int(round(n * (1.0 - fraction)))
-        if fraction <= 0 or n - cut < 201:
+        if fraction <= 0 or n - cut < min_samples:
             train.append(s)
             continue
         train.append(s.slice(0, cut))
