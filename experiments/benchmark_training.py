@@ -314,7 +314,7 @@ def print_e2e(batch: int, repeats: int, min_time: float, hidden: int) -> None:
     print(f"\nend-to-end vs fixed-feature PI-Net train step (the trainer's step, geodesic loss, "
           f"batch {batch}, hidden {hidden}; ms, median of {repeats}, interleaved)")
     hdr = (f"{'method':>8} | {'fixed features':>14} | {'end-to-end':>10} | "
-           f"{'e2e / fixed':>11} | {'compile s (fixed / e2e)':>23}")
+           f"{'e2e / fixed':>11} | {'PI layer f+b alone':>18} | {'compile s (fixed / e2e)':>23}")
     print(hdr)
     print("-" * len(hdr))
     for mode in ("forster", "accurate"):
@@ -330,10 +330,28 @@ def print_e2e(batch: int, repeats: int, min_time: float, hidden: int) -> None:
                 return loss
 
             fns[name] = run
+        fns["pi"] = _pi_layer_grad(mode, args[3][:batch])
         r = _interleaved_ms(fns, repeats, min_time)
         print(f"{mode:>8} | {r['fixed']:>14.1f} | {r['e2e']:>10.1f} | "
-              f"{r['e2e'] / r['fixed']:>11.2f} | {r['fixed_first_ms'] / 1e3:>11.2f} / "
-              f"{r['e2e_first_ms'] / 1e3:<9.2f}")
+              f"{r['e2e'] / r['fixed']:>11.2f} | {r['pi']:>18.1f} | "
+              f"{r['fixed_first_ms'] / 1e3:>11.2f} / {r['e2e_first_ms'] / 1e3:<9.2f}")
+
+
+def _pi_layer_grad(method: str, x):
+    """A zero-argument callable: the calibration's gradient through ``PIFeatures`` alone
+    (forward + backward of the preintegration) for raw windows x (B, 200, 7)."""
+    from pidio_jax.layers import PIFeatures
+
+    graphdef, params = nnx.split(PIFeatures(method=method, calibrate=True), nnx.Param)
+    w = jnp.asarray(np.random.default_rng(0).normal(size=(x.shape[0], 20, 9)), jnp.float32)
+
+    @jax.jit
+    def grad(params, x):
+        def f(p):
+            return jnp.sum(nnx.merge(graphdef, p)(x[..., :3], x[..., 3:6], x[..., 6]) * w)
+        return jax.grad(f)(params)
+
+    return lambda: grad(params, x)
 
 
 def print_epoch(batch: int, steps: int, repeats: int, min_time: float, hidden: int) -> None:
