@@ -38,6 +38,22 @@ COLORS = {"raw": "tab:red", "forster": "tab:blue", "accurate": "tab:green",
           "forster_e2e": "tab:purple", "accurate_e2e": "tab:olive"}
 
 
+def config_for(domain: str, model: str, variant: str, seed: int, overrides: dict):
+    """The training config of one (model, seed) of a reproduce run: the domain's config file
+    (experiments/configs/<domain>.py) for the model's mode and ``variant``, the model's own
+    overrides (:func:`model_config`), then ``overrides`` (the --config.<field> flags)."""
+    import importlib
+
+    from experiments.configs import common
+
+    mode, own = model_config(model)
+    mod = importlib.import_module(f"experiments.configs.{domain}")
+    cfg = mod.get_config(mode + (f",{variant}" if variant else ""))
+    common.override(cfg, {**own, **overrides})
+    cfg.seed = seed
+    return cfg
+
+
 def model_config(model: str) -> tuple[str, dict]:
     """(input mode, config overrides) of a model name of :data:`MODELS`: "<mode>_e2e" is the
     end-to-end PI-Net of that mode (``model.pi_layer=True``)."""

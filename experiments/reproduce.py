@@ -24,7 +24,6 @@ truth and a bar chart of the main average metric per model (``experiments.report
 and trajectory files, without training or evaluating (the same --domain, --seeds, --variant).
 """
 
-import importlib
 import json
 import os
 import time
@@ -52,15 +51,6 @@ flags.DEFINE_bool("figures_only", False,
                   "Only rebuild DIR/results.md and DIR/figures/ from the existing run dirs' "
                   "results.json and trajectories (no training, no evaluation).")
 flags.mark_flags_as_required(["domain", "workdir"])
-
-
-def _config(domain: str, model: str, variant: str, seed: int, overrides: dict):
-    mode, own = reporting.model_config(model)
-    mod = importlib.import_module(f"experiments.configs.{domain}")
-    cfg = mod.get_config(mode + (f",{variant}" if variant else ""))
-    common.override(cfg, {**own, **overrides})
-    cfg.seed = seed
-    return cfg
 
 
 def _machine() -> str:
@@ -124,7 +114,7 @@ def main(argv):
             run_dir = os.path.join(FLAGS.workdir, reporting.run_dir_name(mode, seed))
             t0 = time.time()
             training.train_and_evaluate(
-                _config(FLAGS.domain, mode, variant, seed, overrides), run_dir)
+                reporting.config_for(FLAGS.domain, mode, variant, seed, overrides), run_dir)
             res = evaluation.evaluate(run_dir)
             name = f"{mode}_seed{seed}"
             timing[name] = time.time() - t0
@@ -134,8 +124,10 @@ def main(argv):
             runs.setdefault(mode, []).append(res)
             run_dirs.setdefault(mode, []).append(run_dir)
     total = time.time() - t_start
+    data_seed = reporting.config_for(FLAGS.domain, FLAGS.models[0], variant, 0,
+                                     overrides).data.seed
     footer = (f"\nSeeds {list(range(FLAGS.seeds))} (parameter init, shuffling, dropout; data "
-              f"seed {_config(FLAGS.domain, 'raw', variant, 0, overrides).data.seed}); "
+              f"seed {data_seed}); "
               f"wall time {total:.0f} s in all ("
               + ", ".join(f"{k} {v:.0f} s" for k, v in timing.items())
               + "); training time summed over all invocations (epochs): "

@@ -69,8 +69,11 @@ def _assert_same_results(res_one, workdir):
     res = json.load(open(os.path.join(workdir, "results.json")))
     assert set(res["sequences"]) == set(res_one["sequences"])
     for name, values in res_one["sequences"].items():
+        assert np.isfinite(values["disp_err"]), name
         for k, v in values.items():
-            assert np.isfinite(v), (name, k)
+            if not np.isfinite(v):  # RTE over 60 s of a sequence shorter than 60 s
+                assert res["sequences"][name][k] is None, (name, k)
+                continue
             np.testing.assert_allclose(res["sequences"][name][k], v, rtol=1e-3)
 
 

@@ -178,13 +178,14 @@ def test_calibration_report_against_a_planted_device():
 
 
 def test_reproduce_models_include_the_end_to_end_pi_nets():
-    from experiments import reporting, reproduce
+    from experiments import reporting  # reproduce itself defines flags: not imported here
 
     assert reporting.model_config("accurate_e2e") == ("accurate", {"model.pi_layer": True})
     assert reporting.model_config("forster") == ("forster", {})
     with pytest.raises(ValueError, match="unknown model"):
         reporting.model_config("raw_e2e")
-    cfg = reproduce._config("synthetic_handheld", "forster_e2e", "paper", 2, {})
+    cfg = reporting.config_for("synthetic_handheld", "forster_e2e", "paper", 2, {})
     assert (cfg.mode, cfg.model.pi_layer, cfg.seed, cfg.early_stopping_patience) == (
         "forster", True, 2, common.PAPER_PATIENCE)
-    assert not reproduce._config("synthetic_handheld", "forster", "paper", 0, {}).model.pi_layer
+    assert not reporting.config_for("synthetic_handheld", "forster", "paper", 0,
+                                    {}).model.pi_layer
