@@ -13,7 +13,7 @@ from test_training import tiny_config
 
 import pidio_jax as pj
 from experiments.configs import common, synthetic_driving
-from pidio_jax import evaluation, layers, losses, models, training
+from pidio_jax import evaluation, layers, models, training
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
 
@@ -64,23 +64,19 @@ def test_pi_layer_needs_a_pi_mode():
 
 
 def test_gradients_reach_the_calibration_at_exactly_zero_rotation():
-    """jit(grad) of the geodesic loss through both methods, on windows with zero gyro: finite,
-    and non-zero for the biases and the accelerometer matrix (the gyro matrix multiplies
-    gyro - b_g = 0 there, so its gradient is exactly zero)."""
-    x, _ = _windows(batch=2, still=True)
-    target = jnp.broadcast_to(jnp.eye(4), (2, 20, 4, 4))
-    results = {}
+    """jit(grad) through the layer of both methods, on windows with zero gyro: finite, and
+    non-zero for the biases and the accelerometer matrix (the gyro matrix multiplies
+    gyro - b_g = 0 there, so its gradient is exactly zero). The whole model's gradient path
+    is the end-to-end run's below."""
+    _, (gyro, acc, dt) = _windows(batch=2, still=True)
+    weights = jnp.asarray(np.random.default_rng(1).normal(size=(2, 20, 9)), jnp.float32)
     for mode in ("forster", "accurate"):
-        model = models.IONet(mode, hidden=8, fc_features=(8,), pi_layer=True,
-                             rngs=nnx.Rngs(params=0))
-        graphdef, params, other = nnx.split(model, nnx.Param, ...)
+        graphdef, params = nnx.split(layers.PIFeatures(method=mode, calibrate=True), nnx.Param)
 
-        def loss(p, graphdef=graphdef, other=other):
-            xi = nnx.merge(graphdef, p, other)(jnp.asarray(x))
-            return losses.geodesic_loss(xi, target, jnp.eye(6))
+        def loss(p, graphdef=graphdef):
+            return jnp.sum(nnx.merge(graphdef, p)(gyro, acc, dt) * weights)
 
-        results[mode] = jax.jit(jax.grad(loss))(params)["pi"]
-    for mode, g in results.items():
+        g = jax.jit(jax.grad(loss))(params)
         for name in layers.CALIBRATION_PARAMS:
             v = np.asarray(g[name][...])
             assert np.all(np.isfinite(v)), (mode, name)
