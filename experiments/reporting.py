@@ -23,8 +23,10 @@ import os
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from absl import logging
 
 from pidio_jax import evaluation, evaluation_io
+from pidio_jax.data.types import DataFormatError
 from pidio_jax.errors import UserError
 
 #: (mode, display name) of the three models, in table order.
@@ -168,10 +170,15 @@ def load_runs(workdir: str, modes: Sequence[str], seeds: int) -> tuple[dict, dic
 def load_trajectory(run_dir: str, seq: str, kind: str) -> np.ndarray | None:
     """(N, 4, 4) poses of ``<run_dir>/trajectories/<seq>_<kind>`` (kind "pred" or "gt"): the TUM
     file (world frame) if there is one, else the KITTI file (first frame at the identity, from
-    evaluations before TUM files existed), else None."""
+    evaluations before TUM files existed), else None (also for a file of non-finite poses, which
+    a diverged prediction writes)."""
     base = os.path.join(run_dir, "trajectories", f"{seq.replace('/', '_')}_{kind}")
     if os.path.isfile(base + ".tum"):
-        return evaluation_io.read_tum(base + ".tum")[1]
+        try:
+            return evaluation_io.read_tum(base + ".tum")[1]
+        except DataFormatError as e:  # a diverged prediction's NaN poses: not drawn
+            logging.warning("%s: %s; not drawn", base + ".tum", e)
+            return None
     if os.path.isfile(base + ".txt"):
         return evaluation_io.read_kitti_poses(base + ".txt")
     return None

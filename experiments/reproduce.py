@@ -21,7 +21,8 @@ DIR/results.md holds the paper table, then a second table of the trajectory erro
 in m); DIR/figures/ one PNG per test sequence with every model's trajectories over the ground
 truth and a bar chart of the main average metric per model (``experiments.reporting``).
 ``--figures_only`` rebuilds DIR/results.md and DIR/figures/ from the run dirs' results.json
-and trajectory files, without training or evaluating (the same --domain, --seeds, --variant).
+and trajectory files, without training or evaluating (the same --domain, --seeds, --variant,
+--models).
 """
 
 import json
@@ -105,6 +106,10 @@ def main(argv):
     if FLAGS.figures_only:
         _figures_only(title, variant)
         return
+    configs = {(m, seed): reporting.config_for(FLAGS.domain, m, variant, seed, overrides)
+               for m in FLAGS.models for seed in range(FLAGS.seeds)}
+    for cfg in configs.values():  # every model's config, before the first one trains
+        training.validate_config(cfg)
     os.makedirs(FLAGS.workdir, exist_ok=True)
     runs, run_dirs, timing = {}, {}, {}
     t_start = time.time()
@@ -113,8 +118,7 @@ def main(argv):
         for seed in range(FLAGS.seeds):
             run_dir = os.path.join(FLAGS.workdir, reporting.run_dir_name(mode, seed))
             t0 = time.time()
-            training.train_and_evaluate(
-                reporting.config_for(FLAGS.domain, mode, variant, seed, overrides), run_dir)
+            training.train_and_evaluate(configs[mode, seed], run_dir)
             res = evaluation.evaluate(run_dir)
             name = f"{mode}_seed{seed}"
             timing[name] = time.time() - t0

@@ -106,7 +106,13 @@ def validate_config(config) -> None:
     need("optim.calib_lr", pos, "a finite number > 0")
     need("optim.calib_weight_decay", lambda v: math.isfinite(float(v)) and float(v) >= 0,
          "a finite number >= 0 (0: no decay towards the identity calibration)")
+    from pidio_jax.data import config as data_config
+
+    data_config.check_rate(config.data)  # ConfigErrors naming data.rate_hz / data.intrinsics
+    data_config.check_intrinsics(config.data)
     need("data.window", lambda v: int(v) >= 1, "an integer >= 1")
+    for f in ("data.stride_train", "data.stride_eval"):
+        need(f, lambda v: int(v) == v and int(v) >= 1, "an integer >= 1")
     need("data.chunk", lambda v: int(v) >= 1 and int(get("data.window")) % int(v) == 0,
          f"a divisor of data.window={get('data.window')}")
     need("early_stopping_patience", lambda v: int(v) == v and int(v) >= 0,
@@ -162,12 +168,12 @@ def training_arrays(config) -> dict:
                             ("val", config.max_val_windows, seed + 1)):
         w = windows[split]
         idx = _subset(w.raw.shape[0], int(limit), s)
-        out[f"x_{split}"] = np.ascontiguousarray(w.inputs(mode, pi_layer=pi_layer)[idx],
+        out[f"x_{split}"] = np.ascontiguousarray(w.inputs(mode, pi_layer=pi_layer, index=idx),
                                                  np.float32)
         out[f"y_{split}"] = np.ascontiguousarray(w.label_se3[idx], np.float32)
         if split == "train":
             out["label_log"] = np.asarray(w.label_log[idx])
-            out["x_stats"] = (np.asarray(w.inputs(mode)[idx], np.float32) if pi_layer
+            out["x_stats"] = (np.asarray(w.inputs(mode, index=idx), np.float32) if pi_layer
                               else out["x_train"])
     return out
 

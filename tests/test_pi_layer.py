@@ -45,6 +45,18 @@ def test_untrained_end_to_end_model_is_the_fixed_feature_pi_net(mode):
         e2e(feats)
 
 
+def test_untrained_layer_on_the_trainers_inputs_is_the_trainers_features(data_cache):
+    """What the end-to-end PI-Net's layer computes from its training inputs (raw + dt windows)
+    is exactly the fixed-feature PI-Net's training inputs (the cached windows' features)."""
+    w = training.load_windows(tiny_config(cache_dir=data_cache))["train"]
+    idx = np.arange(0, len(w), max(len(w) // 16, 1))[:16]
+    for mode in ("forster", "accurate"):
+        x = w.inputs(mode, pi_layer=True, index=idx)
+        layer = layers.PIFeatures(method=mode, calibrate=True)
+        np.testing.assert_array_equal(layer(x[..., :3], x[..., 3:6], x[..., 6]),
+                                      w.inputs(mode, index=idx))
+
+
 def test_pi_layer_needs_a_pi_mode():
     with pytest.raises(ValueError, match="needs a PI mode"):
         models.IONet("raw", pi_layer=True, rngs=nnx.Rngs(params=0))
@@ -171,6 +183,12 @@ def test_calibration_report_against_a_planted_device():
         getattr(layer, name)[...] = jnp.asarray(v, jnp.float32)
     exact = evaluation.calibration_report(layer, c)["planted"]["residual"]
     assert max(exact.values()) < 1e-6, exact
+    # a matrix that does not commute with T: the residual is M T - I, not T M - I
+    m = np.asarray(dev.calibration()["gyro_matrix"]) @ (np.eye(3) + 0.01 * np.triu(np.ones((3, 3))))
+    layer.gyro_matrix[...] = jnp.asarray(m, jnp.float32)
+    got = evaluation.calibration_report(layer, c)["planted"]["residual"]["gyro_matrix_fro"]
+    np.testing.assert_allclose(got, np.linalg.norm(m @ t_g - np.eye(3)), rtol=1e-4)
+    assert abs(np.linalg.norm(t_g @ m - np.eye(3)) - got) > 1e-4 * got
 
 
 def test_reproduce_models_include_the_end_to_end_pi_nets():

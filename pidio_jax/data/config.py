@@ -294,7 +294,7 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
                             (data_cfg.splits.train, data_cfg.splits.test, val_ids))
     else:
         raise ValueError(f"unknown data source {src!r}; expected one of {SOURCES}")
-    if not val_ids:  # tails of at least one 2 s window at the rate (201 samples at 100 Hz)
-        min_tail = int(round(WINDOW_S * rate)) + 1
+    if not val_ids:  # tails that hold at least one window (201 samples at 100 Hz)
+        min_tail = int(data_cfg.window) + 1
         train, val = split_validation(train, float(data_cfg.val_fraction), min_samples=min_tail)
     return {"train": train, "val": val, "test": test}

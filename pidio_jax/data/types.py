@@ -126,15 +126,18 @@ class Windows:
     def __len__(self) -> int:
         return int(self.raw.shape[0])
 
-    def inputs(self, mode: str, *, pi_layer: bool = False) -> np.ndarray:
+    def inputs(self, mode: str, *, pi_layer: bool = False, index=None) -> np.ndarray:
         """Model inputs for ``mode`` in {"raw", "forster", "accurate"}: (W, window, 6) raw,
         (W, S, 9) PI features, or with ``pi_layer`` (end-to-end PI-Net, which computes its
-        features itself) (W, window, 7) raw samples and intervals [gyro, acc, dt]."""
+        features itself) (W, window, 7) raw samples and intervals [gyro, acc, dt]. ``index``
+        (an index array) selects windows before anything is copied."""
+        sel = slice(None) if index is None else index
         if pi_layer:
             if mode == "raw":
                 raise ValueError("pi_layer needs a PI mode ('forster' or 'accurate')")
-            return np.concatenate([self.raw, self.dt[..., None].astype(self.raw.dtype)], -1)
+            return np.concatenate([self.raw[sel], self.dt[sel][..., None].astype(self.raw.dtype)],
+                                  -1)
         table = {"raw": self.raw, "forster": self.pi_forster, "accurate": self.pi_accurate}
         if mode not in table:
             raise ValueError(f"unknown input mode {mode!r}; expected one of {sorted(table)}")
-        return table[mode]
+        return table[mode][sel]
