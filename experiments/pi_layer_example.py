@@ -27,7 +27,7 @@ import numpy as np
 import optax
 from flax import nnx
 
-from pidio_jax.layers import CALIBRATION_PARAMS, PIFeatures, calibration_optimizer
+from pidio_jax.layers import CALIB_LR, CALIBRATION_PARAMS, PIFeatures, calibration_optimizer
 
 # ---------------------------------------------------------------- data (not part of the core)
 
@@ -98,7 +98,7 @@ def train_step(model, opt, raw, dt, target):
     return loss
 
 
-def train(model, raw, dt, target, *, steps, batch_size=32, lr=1e-3, calib_lr=1e-4, seed=0):
+def train(model, raw, dt, target, *, steps, batch_size=32, lr=1e-3, calib_lr=CALIB_LR, seed=0):
     tx = calibration_optimizer(optax.adam(lr), lr=calib_lr)  # calibration: its own Adam
     opt = nnx.Optimizer(model, tx, wrt=nnx.Param)
     for i in np.random.default_rng(seed).integers(len(raw), size=(steps, batch_size)):
@@ -123,7 +123,7 @@ def distance_from_identity(calib: dict[str, np.ndarray]) -> dict[str, float]:
 
 
 def run(steps: int = 300, *, method: str = "accurate", domain: str = "handheld",
-        seed: int = 0, batch_size: int = 32, lr: float = 1e-3, calib_lr: float = 1e-4,
+        seed: int = 0, batch_size: int = 32, lr: float = 1e-3, calib_lr: float = CALIB_LR,
         stride: int = 10, max_windows: int | None = None, eval_windows: int = 256,
         cache_dir: str | None = None, verbose: bool = False) -> dict:
     """Train :class:`PIConvNet` on a synthetic domain (size "small").
@@ -182,5 +182,5 @@ if __name__ == "__main__":
     flags.DEFINE_integer("seed", 0, "Data, initialisation and batch seed.")
     flags.DEFINE_integer("batch_size", 32, "Windows per step.")
     flags.DEFINE_float("lr", 1e-3, "The model's Adam learning rate.")
-    flags.DEFINE_float("calib_lr", 1e-4, "The calibration's Adam learning rate.")
+    flags.DEFINE_float("calib_lr", CALIB_LR, "The calibration's Adam learning rate.")
     app.run(main)

@@ -29,7 +29,7 @@ from pidio_jax import evaluation, evaluation_io
 from pidio_jax.data.types import DataFormatError
 from pidio_jax.errors import UserError
 
-#: (mode, display name) of the three models, in table order.
+#: (model, display name) of the models reproduce can train, in table order.
 MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"),
           ("forster_e2e", "PI-Net (Forster, end-to-end)"),
           ("accurate_e2e", "PI-Net (Accurate PI, end-to-end)"))

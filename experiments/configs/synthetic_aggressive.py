@@ -15,7 +15,7 @@ Launch (from the repo root):
         --workdir=/tmp/pidio/aggressive_accurate
     python -m experiments.evaluate --workdir=/tmp/pidio/aggressive_accurate
 
-The arg is ``<mode>[,quick|,main|,paper]`` with mode raw | forster | accurate (see
+The arg is ``<mode>[,quick|,main|,paper|,e2e]`` with mode raw | forster | accurate (see
 ``experiments/configs/common.py``). Override any field with ``--config.<field>=value``, e.g.
 ``--config.data.rate_hz=20`` (window 40, chunk 2).
 """
