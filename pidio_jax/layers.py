@@ -106,7 +106,10 @@ def _leaf_name(path) -> str | None:
 
 def calibration_labels(params):
     """Label tree of ``params``: "calibration" for the :data:`CALIBRATION_PARAMS` leaves,
-    "model" for every other leaf (the ``labels`` of :func:`optax.multi_transform`)."""
+    "model" for every other leaf (the ``labels`` of :func:`optax.multi_transform`). Leaves are
+    matched by their name alone, so a parameter of another module named like one of
+    :data:`CALIBRATION_PARAMS` would be trained as calibration: keep those names for
+    :class:`PIFeatures`."""
     return jax.tree_util.tree_map_with_path(
         lambda path, _: "calibration" if _leaf_name(path) in CALIBRATION_PARAMS else "model",
         params)
