@@ -131,13 +131,13 @@ class Windows:
         (W, S, 9) PI features, or with ``pi_layer`` (end-to-end PI-Net, which computes its
         features itself) (W, window, 7) raw samples and intervals [gyro, acc, dt]. ``index``
         (an index array) selects windows before anything is copied."""
-        sel = slice(None) if index is None else index
         if pi_layer:
             if mode == "raw":
                 raise ValueError("pi_layer needs a PI mode ('forster' or 'accurate')")
+            sel = slice(None) if index is None else index
             return np.concatenate([self.raw[sel], self.dt[sel][..., None].astype(self.raw.dtype)],
                                   -1)
         table = {"raw": self.raw, "forster": self.pi_forster, "accurate": self.pi_accurate}
         if mode not in table:
             raise ValueError(f"unknown input mode {mode!r}; expected one of {sorted(table)}")
-        return table[mode][sel]
+        return table[mode] if index is None else table[mode][index]
