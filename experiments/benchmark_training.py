@@ -24,7 +24,13 @@ recurrent steps (200 raw, 20 PI); the head and the rest do not, which bounds PI/
 
 ``--e2e`` times the end-to-end PI-Net's train step (``model.pi_layer``: raw windows in, the PI
 features and the learned calibration computed inside the jitted step) against the
-fixed-feature PI-Net's, both the trainer's own step (:func:`trainer_step`), interleaved.
+fixed-feature PI-Net's, both the trainer's own step (:func:`trainer_step`), interleaved, with
+the minor page faults per step of each (``resource.getrusage``) beside the times.
+
+``--tune_malloc`` (default on, as in the trainer's entry points) applies
+:func:`pidio_jax.hostmem.tune_malloc` before anything is timed; ``--tune_malloc=false`` times
+with glibc's default allocator settings, under which a step with more than ~32 MB of temporary
+buffers pays a page fault per 4 KiB of them on every step (see :mod:`pidio_jax.hostmem`).
 
 ``--epoch`` times the real trainer (:func:`pidio_jax.training.train_and_evaluate`, synthetic
 driving, ``--epoch_steps`` steps of the largest batch size per epoch, 2 epochs): the second
@@ -33,6 +39,7 @@ step time (median of repeats of the trainer's own jitted ``train_step`` on devic
 Their ratio shows what the loop adds per step (host work, index upload, logging).
 """
 
+import resource
 import time
 
 import jax
@@ -43,7 +50,7 @@ from absl import app, flags
 from flax import nnx
 
 import pidio_jax
-from pidio_jax import losses, models
+from pidio_jax import hostmem, losses, models
 
 FLAGS = flags.FLAGS
 flags.DEFINE_list("batch_sizes", ["1", "32", "256"], "Batch sizes.")
@@ -60,6 +67,8 @@ flags.DEFINE_bool("breakdown", False, "Also time the parts of a train step (LSTM
 flags.DEFINE_integer("epoch_steps", 10, "Steps per epoch of the --epoch measurement.")
 flags.DEFINE_bool("e2e", False, "Also time the end-to-end PI-Net's train step (model.pi_layer: "
                   "PI features and calibration inside the step) against the fixed-feature one.")
+flags.DEFINE_bool("tune_malloc", True, "Apply pidio_jax.hostmem.tune_malloc (the trainer's "
+                  "allocator settings) before timing; false: glibc's defaults.")
 
 
 def _forward(m, x, **kw):
@@ -314,7 +323,8 @@ def print_e2e(batch: int, repeats: int, min_time: float, hidden: int) -> None:
     print(f"\nend-to-end vs fixed-feature PI-Net train step (the trainer's step, geodesic loss, "
           f"batch {batch}, hidden {hidden}; ms, median of {repeats}, interleaved)")
     hdr = (f"{'method':>8} | {'fixed features':>14} | {'end-to-end':>10} | "
-           f"{'e2e / fixed':>11} | {'PI layer f+b alone':>18} | {'compile s (fixed / e2e)':>23}")
+           f"{'e2e / fixed':>11} | {'PI layer f+b alone':>18} | "
+           f"{'faults/step (fixed / e2e)':>25} | {'compile s (fixed / e2e)':>23}")
     print(hdr)
     print("-" * len(hdr))
     for mode in ("forster", "accurate"):
@@ -332,9 +342,21 @@ def print_e2e(batch: int, repeats: int, min_time: float, hidden: int) -> None:
             fns[name] = run
         fns["pi"] = _pi_layer_grad(mode, args[3][:batch])
         r = _interleaved_ms(fns, repeats, min_time)
+        faults = {name: page_faults_per_call(fns[name]) for name in ("fixed", "e2e")}
         print(f"{mode:>8} | {r['fixed']:>14.1f} | {r['e2e']:>10.1f} | "
               f"{r['e2e'] / r['fixed']:>11.2f} | {r['pi']:>18.1f} | "
+              f"{faults['fixed']:>11.0f} / {faults['e2e']:<11.0f} | "
               f"{r['fixed_first_ms'] / 1e3:>11.2f} / {r['e2e_first_ms'] / 1e3:<9.2f}")
+
+
+def page_faults_per_call(fn, calls: int = 10) -> float:
+    """Mean minor page faults of the process per call of ``fn`` (warm: call it first), waiting
+    for each result; on CPU the faults of a jitted step are its fresh host pages."""
+    jax.block_until_ready(fn())
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(calls):
+        jax.block_until_ready(fn())
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / calls
 
 
 def _pi_layer_grad(method: str, x):
@@ -515,6 +537,8 @@ def print_breakdown(batch: int, repeats: int, min_time: float, hidden: int) -> N
 
 def main(argv):
     del argv
+    tuned = hostmem.tune_malloc(force=True) if FLAGS.tune_malloc else False
+    print(f"allocator: {'pidio_jax.hostmem.tune_malloc' if tuned else 'glibc defaults'}")
     batch_sizes = [int(b) for b in FLAGS.batch_sizes]
     if FLAGS.breakdown:
         print_breakdown(max(batch_sizes), FLAGS.repeats, FLAGS.min_time, FLAGS.hidden)

@@ -9,6 +9,9 @@
   prints one line ``error: ...`` and exits 2; a diverging run
   (:class:`pidio_jax.errors.DivergenceError`) prints one line and exits 1; anything else is a
   bug and keeps its traceback;
+- glibc's allocator keeps freed memory for reuse (:func:`pidio_jax.hostmem.tune_malloc`; off
+  with ``PIDIO_JAX_TUNE_MALLOC=0``), so a CPU train step does not page-fault its buffers anew
+  on every step;
 - log records of other libraries below WARNING (Orbax, JAX's backend probing) and their known
   harmless warnings are hidden, so a normal run prints only our own progress lines.
 """
@@ -25,6 +28,7 @@ from absl import app, flags
 from absl import logging as absl_logging
 
 from experiments.configs import common
+from pidio_jax import hostmem
 from pidio_jax.data import DataFormatError
 from pidio_jax.errors import DivergenceError, UserError
 from pidio_jax.workdir import is_disk_full
@@ -234,6 +238,7 @@ def run(main, *, config_flag: str | None = "config") -> None:
 
     def wrapped(argv):
         quiet_logs()
+        hostmem.tune_malloc()  # the CPU train step's buffers stay with the process
         try:
             main(argv)
         except (UserError, DataFormatError) as e:

@@ -205,22 +205,43 @@ def test_gradients_finite_at_zero_rotation(dtype, request):
         assert np.all(np.isfinite(np.asarray(g))), method
 
 
-def test_gradient_matches_finite_differences(x64):
+@pytest.mark.parametrize("method", ["accurate", "forster"])
+def test_gradient_matches_finite_differences(x64, method):
+    """Reverse mode through the (rematerialised) chunk scan against central differences, for
+    every input: gyro, acc and per-sample dt."""
     rng = np.random.default_rng(9)
     gyro, acc, dt = _window(rng, 30, 1.0)
+    dt = np.full(gyro.shape[:-1], dt) * (1.0 + 0.1 * rng.random(gyro.shape[:-1]))
     weights = rng.normal(size=(3, 9))
 
-    def f(w):
-        return jnp.sum(pj.pi_features(w, acc, dt, method="accurate") * weights)
+    def f(w, a, h):
+        return jnp.sum(pj.pi_features(w, a, h, method=method) * weights)
 
-    g = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(gyro)))
+    inputs = [jnp.asarray(v) for v in (gyro, acc, dt)]
+    grads = [np.asarray(g) for g in jax.jit(jax.grad(f, argnums=(0, 1, 2)))(*inputs)]
     f = jax.jit(f)
     eps = 1e-6
-    for idx in [(0, 0), (7, 2), (29, 1), (15, 0)]:
-        e = np.zeros_like(gyro)
-        e[idx] = eps
-        fd = (f(gyro + e) - f(gyro - e)) / (2 * eps)
-        np.testing.assert_allclose(g[idx], fd, rtol=1e-6, atol=1e-9)
+    for arg, idxs in ((0, [(0, 0), (7, 2), (29, 1), (15, 0)]), (1, [(0, 2), (11, 0), (29, 1)]),
+                      (2, [(0,), (13,), (29,)])):
+        for idx in idxs:
+            plus, minus = list(inputs), list(inputs)
+            e = np.zeros(inputs[arg].shape)
+            e[idx] = eps
+            plus[arg], minus[arg] = inputs[arg] + e, inputs[arg] - e
+            fd = (f(*plus) - f(*minus)) / (2 * eps)
+            np.testing.assert_allclose(grads[arg][idx], fd, rtol=1e-6, atol=1e-9,
+                                       err_msg=f"{method} input {arg} at {idx}")
+
+
+def test_gradient_keeps_only_the_scan_carry():
+    """Reverse mode through pi_features stores the 16-array carry per sample, not every
+    intermediate of the increment (the chunk scan's body is rematerialised): ~100 bytes of
+    temporaries per sample in float32, against ~400 without the remat."""
+    b = 64
+    x, w = jnp.zeros((b, 200, 3)), jnp.zeros((b, 20, 9))
+    grad = jax.jit(jax.grad(lambda g, a: jnp.sum(pj.pi_features(g, a, 0.01) * w), (0, 1)))
+    temp = grad.lower(x, x).compile().memory_analysis().temp_size_in_bytes
+    assert temp / (b * 200) < 160, f"{temp / (b * 200):.0f} bytes of temporaries per sample"
 
 
 def test_predict_matches_world_frame_integration(x64):
