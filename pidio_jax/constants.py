@@ -13,3 +13,6 @@ CALIB_LR = 1e-4
 #: Default decoupled decay of a learned calibration towards the identity (``optim.
 #: calib_weight_decay``; 0: none).
 CALIB_WEIGHT_DECAY = 0.0
+#: Default weight of the calibration's rotation-consistency term (``optim.
+#: calib_rotation_weight``; :func:`pidio_jax.losses.rotation_consistency`; 0: none).
+CALIB_ROTATION_WEIGHT = 0.0

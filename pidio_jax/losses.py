@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pidio_jax.lie import se3_exp, se3_inverse, se3_log
+from pidio_jax.lie import se3_exp, se3_inverse, se3_log, so3_exp, so3_log
 
 __all__ = ["se3_geodesic_error", "mahalanobis", "geodesic_loss", "regularized_covariance"]
 
@@ -91,6 +91,38 @@ def geodesic_loss(
     if sigma_inv.shape != (6, 6):
         raise ValueError(f"sigma_inv must have shape (6, 6), got {sigma_inv.shape}")
     per_step = mahalanobis(se3_geodesic_error(xi, target), sigma_inv)  # (B, S)
+    return jnp.mean(jnp.sum(per_step, axis=-1))
+
+
+def rotation_consistency(
+    phi: jax.typing.ArrayLike, target: jax.typing.ArrayLike, sigma_inv: jax.typing.ArrayLike
+) -> jax.Array:
+    """Mahalanobis distance of preintegrated rotations from the labels' rotations.
+
+    ``r = Log(Exp(phi)^T R*)`` per odometry step, with ``R*`` the rotation block of the label
+    ``T*_i^-1 T*_{i+1}`` over the same interval, weighted by the rotation block of the loss
+    metric, ``r^T (Sigma^-1)_{phi phi} r`` (the geodesic loss of a residual with no translation
+    part): summed over steps, averaged over windows, as :func:`geodesic_loss`.
+
+    The rotation of a chunk follows from the gyroscope alone (no gravity, no initial velocity),
+    so this term identifies a learned gyro calibration, which the odometry loss alone does not:
+    a network behind the layer absorbs a bias or scale of its input features.
+
+    Args:
+      phi: (B, S, 3) rotation part ``Log dR`` of the PI features (rad).
+      target: (B, S, 4, 4) ground-truth relative poses.
+      sigma_inv: (6, 6) inverse label covariance (rotation in rows and columns 3:6).
+
+    Returns:
+      Scalar.
+    """
+    phi, target, sigma_inv = (jnp.asarray(a) for a in (phi, target, sigma_inv))
+    if phi.ndim != 3 or phi.shape[-1] != 3 or target.shape != phi.shape[:2] + (4, 4):
+        raise ValueError(f"phi must be (B, S, 3) and target (B, S, 4, 4); got {phi.shape} and "
+                         f"{target.shape}")
+    rot = jnp.swapaxes(so3_exp(phi), -1, -2) @ target[..., :3, :3]
+    r = so3_log(rot)
+    per_step = mahalanobis(r, sigma_inv[3:, 3:])
     return jnp.mean(jnp.sum(per_step, axis=-1))
 
 

@@ -106,6 +106,11 @@ def validate_config(config) -> None:
     need("optim.calib_lr", pos, "a finite number > 0")
     need("optim.calib_weight_decay", lambda v: math.isfinite(float(v)) and float(v) >= 0,
          "a finite number >= 0 (0: no decay towards the identity calibration)")
+    need("optim.calib_rotation_weight",
+         lambda v: math.isfinite(float(v)) and float(v) >= 0
+         and (float(v) == 0 or get("model.pi_layer") is True),
+         "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
+         "preintegrated rotation to the label's)")
     from pidio_jax.data import config as data_config
 
     data_config.check_rate(config.data)  # ConfigErrors naming data.rate_hz / data.intrinsics
@@ -226,8 +231,13 @@ def make_mesh(devices=None) -> jax.sharding.Mesh:
                              ("data",))
 
 
-def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None):
+def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *,
+               rotation_weight: float = 0.0):
     """Jit-compiled ``train_step`` and ``eval_step`` (data-parallel over ``mesh``'s "data").
+
+    ``rotation_weight`` > 0 (end-to-end PI-Net only) adds ``rotation_weight`` times
+    :func:`pidio_jax.losses.rotation_consistency` of the layer's rotation features to the train
+    loss; the eval step's loss is the geodesic loss alone, comparable across models.
 
     ``train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step)`` gathers
     batch ``b`` of the epoch's (steps, B) index array ``epoch_idx`` from the training arrays that
@@ -242,8 +252,13 @@ def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None):
 
     def loss_fn(params, other, x, y, key, deterministic):
         model = nnx.merge(graphdef, params, other)
-        xi = model(x, deterministic=deterministic, rngs=key)
-        return losses.geodesic_loss(xi, y, sigma_inv)
+        if not rotation_weight or deterministic:
+            xi = model(x, deterministic=deterministic, rngs=key)
+            return losses.geodesic_loss(xi, y, sigma_inv)
+        feats = model.pi_features(x)
+        xi = model.head(model.features(feats), deterministic=False, rngs=key)
+        return (losses.geodesic_loss(xi, y, sigma_inv) + rotation_weight
+                * losses.rotation_consistency(feats[..., :3], y, sigma_inv))
 
     @functools.partial(jax.jit, out_shardings=repl)
     def train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step):
@@ -436,7 +451,9 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
                                   calibration=bool(config.model.pi_layer))
     opt_state = tx.init(params)
     base_key = jax.random.key(seed)
-    train_step, eval_step = make_steps(graphdef, sigma_inv, tx, mesh)
+    train_step, eval_step = make_steps(
+        graphdef, sigma_inv, tx, mesh,
+        rotation_weight=float(config.optim.calib_rotation_weight) if config.model.pi_layer else 0.0)
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     idx_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "data"))
     # the windows live on the device(s) for the whole run (every process holds them); steps

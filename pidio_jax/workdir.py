@@ -143,6 +143,7 @@ ADDED_FIELDS = {
     "model.pi_layer": False,
     "optim.calib_lr": constants.CALIB_LR,
     "optim.calib_weight_decay": constants.CALIB_WEIGHT_DECAY,
+    "optim.calib_rotation_weight": constants.CALIB_ROTATION_WEIGHT,
     "data.rate_hz": _rate_before_option,
 }
 

@@ -255,3 +255,26 @@ def test_regularized_covariance_floors_each_block():
     for blk in (slice(0, 3), slice(3, 6)):
         assert np.linalg.cond(reg[blk, blk]) <= 1 + 3 / 0.1
         assert np.linalg.cond(sigma[blk, blk]) > 300
+
+
+def test_rotation_consistency_is_the_rotation_block_mahalanobis_of_the_residual(x64):
+    """Hand-built: label rotations R* = Exp(phi) Exp(delta) with known delta, so the residual
+    Log(Exp(phi)^T R*) is delta; the value is sum_s delta^T S delta averaged over windows with
+    S the rotation block of sigma_inv, and a label's translation does not enter."""
+    from pidio_jax.lie import so3_exp
+
+    rng = np.random.default_rng(3)
+    phi = rng.normal(0, 0.3, (2, 4, 3))
+    delta = rng.normal(0, 0.01, (2, 4, 3))
+    target = np.zeros((2, 4, 4, 4))
+    target[..., :3, :3] = np.asarray(so3_exp(phi)) @ np.asarray(so3_exp(delta))
+    target[..., :3, 3] = rng.normal(0, 5.0, (2, 4, 3))
+    target[..., 3, 3] = 1.0
+    a = rng.normal(size=(6, 6))
+    sigma_inv = a @ a.T + np.eye(6)
+    s = sigma_inv[3:, 3:]
+    expected = np.mean(np.einsum("bsi,ij,bsj->bs", delta, s, delta).sum(-1))
+    got = losses.rotation_consistency(phi, target, sigma_inv)
+    np.testing.assert_allclose(float(got), expected, rtol=1e-9)
+    with pytest.raises(ValueError, match="phi must be"):
+        losses.rotation_consistency(phi[..., :2], target, sigma_inv)

@@ -203,3 +203,52 @@ def test_reproduce_models_include_the_end_to_end_pi_nets():
         "forster", True, 2, common.PAPER_PATIENCE)
     assert not reporting.config_for("synthetic_handheld", "forster", "paper", 0,
                                     {}).model.pi_layer
+
+
+def test_rotation_weight_needs_the_pi_layer():
+    c = synthetic_driving.get_config("accurate")
+    c.optim.calib_rotation_weight = 1.0
+    with pytest.raises(ConfigError, match="calib_rotation_weight"):
+        training.validate_config(c)
+    c.model.pi_layer = True
+    training.validate_config(c)
+    c.optim.calib_rotation_weight = -1.0
+    with pytest.raises(ConfigError, match="calib_rotation_weight"):
+        training.validate_config(c)
+
+
+def _handheld_calibration_residual(data_cache, tmp_path, weight: float) -> dict:
+    """The planted-device residual of the calibration learned by an end-to-end PI-Net on the
+    small handheld domain with the phone's intrinsics (3 epochs of 64 steps)."""
+    from experiments.configs import synthetic_handheld
+
+    c = synthetic_handheld.get_config("accurate,e2e")
+    c.data.update(intrinsics="device", size="small", cache_dir=data_cache)
+    c.model.update(hidden=32, fc_features=(32,))
+    c.update(max_train_windows=2048, max_val_windows=64, num_epochs=3, batch_size=32,
+             log_every_steps=1000)
+    c.optim.update(calib_lr=1e-3, calib_rotation_weight=weight)
+    out = training.train_and_evaluate(c, str(tmp_path / f"w{weight}"))
+    layer = layers.PIFeatures(calibrate=True)
+    for name in layers.CALIBRATION_PARAMS:
+        getattr(layer, name)[...] = out["params"]["pi"][name][...]
+    return evaluation.calibration_report(layer, c)["planted"]
+
+
+def test_rotation_consistency_identifies_the_gyro_calibration(data_cache, tmp_path):
+    """Inside IO-Net the odometry loss alone lets the calibration drift (the LSTM absorbs an
+    input bias or scale): ||M_g T_g - I|| ends above the planted device's own ||T_g - I||. With
+    the rotation-consistency term (optim.calib_rotation_weight) the learned gyro calibration
+    moves towards the device's inverse. Reached here in 192 steps: residual ~0.45 of the
+    device's error, bias error ~0.35 of the planted bias (the per-sequence turn-on biases,
+    5e-3 rad/s each, bound it); not the issue's 0.1 % / 0.05 deg, see README."""
+    from pidio_jax.data import synthetic
+
+    dev = synthetic.DEVICE_INTRINSICS["handheld"]
+    device_error = np.linalg.norm(dev.matrices()[0] - np.eye(3))
+    bias_norm = np.linalg.norm(dev.calibration()["gyro_bias"])
+    free = _handheld_calibration_residual(data_cache, tmp_path, 0.0)["residual"]
+    tied = _handheld_calibration_residual(data_cache, tmp_path, 10.0)["residual"]
+    assert free["gyro_matrix_fro"] > device_error, free
+    assert tied["gyro_matrix_fro"] < 0.6 * device_error, tied
+    assert tied["gyro_bias_err"] < 0.5 * bias_norm < free["gyro_bias_err"], (tied, free)

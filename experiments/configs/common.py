@@ -84,9 +84,12 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # schedule's factor over the run), clip_norm 0 = no clipping. calib_lr / calib_weight_decay:
     # the learned calibration's own constant-rate Adam and its decoupled decay towards the
     # identity (model.pi_layer only; pidio_jax.layers.calibration_optimizer).
+    # calib_rotation_weight: weight of the rotation-consistency term that ties the layer's
+    # preintegrated rotation to the label's (pidio_jax.losses.rotation_consistency; 0: off).
     config.optim = dict(lr=1e-3, schedule="constant", warmup_steps=0, clip_norm=0.0,
                         b1=0.9, b2=0.999, decay=0.1, calib_lr=constants.CALIB_LR,
-                        calib_weight_decay=constants.CALIB_WEIGHT_DECAY)
+                        calib_weight_decay=constants.CALIB_WEIGHT_DECAY,
+                        calib_rotation_weight=constants.CALIB_ROTATION_WEIGHT)
     # Windows per training batch (not given in the paper).
     config.batch_size = 64
     # Windows per validation / evaluation batch.
