@@ -115,6 +115,7 @@ def validate_config(config) -> None:
 
     data_config.check_rate(config.data)  # ConfigErrors naming data.rate_hz / data.intrinsics
     data_config.check_intrinsics(config.data)
+    data_config.check_sampling(config.data)
     need("data.window", lambda v: int(v) >= 1, "an integer >= 1")
     for f in ("data.stride_train", "data.stride_eval"):
         need(f, lambda v: int(v) == v and int(v) >= 1, "an integer >= 1")

@@ -140,6 +140,7 @@ def _rate_before_option(d: dict) -> int:
 ADDED_FIELDS = {
     "early_stopping_patience": 0,
     "data.intrinsics": "none",
+    "data.sampling": "point",
     "model.pi_layer": False,
     "optim.calib_lr": constants.CALIB_LR,
     "optim.calib_weight_decay": constants.CALIB_WEIGHT_DECAY,

@@ -217,38 +217,46 @@ def test_rotation_weight_needs_the_pi_layer():
         training.validate_config(c)
 
 
-def _handheld_calibration_residual(data_cache, tmp_path, weight: float) -> dict:
+def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: int) -> dict:
     """The planted-device residual of the calibration learned by an end-to-end PI-Net on the
-    small handheld domain with the phone's intrinsics (3 epochs of 64 steps)."""
+    small handheld domain with the phone's intrinsics and averaged IMU samples (64 steps an
+    epoch), and its learned gyro matrix."""
     from experiments.configs import synthetic_handheld
 
     c = synthetic_handheld.get_config("accurate,e2e")
-    c.data.update(intrinsics="device", size="small", cache_dir=data_cache)
+    c.data.update(intrinsics="device", sampling="average", size="small", cache_dir=data_cache)
     c.model.update(hidden=32, fc_features=(32,))
-    c.update(max_train_windows=2048, max_val_windows=64, num_epochs=3, batch_size=32,
+    c.update(max_train_windows=2048, max_val_windows=64, num_epochs=epochs, batch_size=32,
              log_every_steps=1000)
-    c.optim.update(calib_lr=1e-3, calib_rotation_weight=weight)
+    c.optim.update(calib_lr=3e-4, calib_rotation_weight=weight)
     out = training.train_and_evaluate(c, str(tmp_path / f"w{weight}"))
     layer = layers.PIFeatures(calibrate=True)
     for name in layers.CALIBRATION_PARAMS:
         getattr(layer, name)[...] = out["params"]["pi"][name][...]
-    return evaluation.calibration_report(layer, c)["planted"]
+    return evaluation.calibration_report(layer, c)["planted"], np.asarray(layer.gyro_matrix[...])
 
 
 def test_rotation_consistency_identifies_the_gyro_calibration(data_cache, tmp_path):
     """Inside IO-Net the odometry loss alone lets the calibration drift (the LSTM absorbs an
     input bias or scale): ||M_g T_g - I|| ends above the planted device's own ||T_g - I||. With
     the rotation-consistency term (optim.calib_rotation_weight) the learned gyro calibration
-    moves towards the device's inverse. Reached here in 192 steps: residual ~0.45 of the
-    device's error, bias error ~0.35 of the planted bias (the per-sequence turn-on biases,
-    5e-3 rad/s each, bound it); not the issue's 0.1 % / 0.05 deg, see README."""
+    converges to the device's inverse. Reached here in 384 steps on averaged samples: residual
+    0.15 of the device's error, scale within 0.32 %, misalignment within 0.07 deg (issue: 0.1 %,
+    0.05 deg), bias error 0.32 of the planted bias: the per-sequence turn-on biases (5e-3 rad/s
+    each, larger than the phone's shared 4e-3) leave only their mean over the training sequences
+    to estimate. On point samples the hand jitter's sampling error (1.7 mrad per chunk) stops
+    the matrix at ~0.45 of the device's error (README)."""
     from pidio_jax.data import synthetic
 
     dev = synthetic.DEVICE_INTRINSICS["handheld"]
-    device_error = np.linalg.norm(dev.matrices()[0] - np.eye(3))
+    t_g = dev.matrices()[0]
+    device_error = np.linalg.norm(t_g - np.eye(3))
     bias_norm = np.linalg.norm(dev.calibration()["gyro_bias"])
-    free = _handheld_calibration_residual(data_cache, tmp_path, 0.0)["residual"]
-    tied = _handheld_calibration_residual(data_cache, tmp_path, 10.0)["residual"]
-    assert free["gyro_matrix_fro"] > device_error, free
-    assert tied["gyro_matrix_fro"] < 0.6 * device_error, tied
-    assert tied["gyro_bias_err"] < 0.5 * bias_norm < free["gyro_bias_err"], (tied, free)
+    free, _ = _handheld_calibration_residual(data_cache, tmp_path, 0.0, epochs=3)
+    tied, m_g = _handheld_calibration_residual(data_cache, tmp_path, 10.0, epochs=6)
+    assert free["residual"]["gyro_matrix_fro"] > device_error, free
+    assert tied["residual"]["gyro_matrix_fro"] < 0.25 * device_error, tied
+    err = m_g.astype(np.float64) @ t_g - np.eye(3)
+    assert np.abs(np.diag(err)).max() < 5e-3  # scale within 0.5 %
+    assert np.degrees(np.abs(err - np.diag(np.diag(err))).max()) < 0.15  # misalignment, deg
+    assert tied["residual"]["gyro_bias_err"] < 0.5 * bias_norm < free["residual"]["gyro_bias_err"]

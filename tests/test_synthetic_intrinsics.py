@@ -266,11 +266,13 @@ def test_added_fields_dotted_paths_fill_both_sides(tmp_path, monkeypatch):
     out = workdir._with_added_fields(d)
     # a missing enclosing dict is not made up; the input is not modified
     assert out == {"mode": "raw", "early_stopping_patience": 0,
-                   "data": {"source": "s", "intrinsics": "none", "rate_hz": 100}}
+                   "data": {"source": "s", "intrinsics": "none", "sampling": "point",
+                            "rate_hz": 100}}
     assert d == {"mode": "raw", "data": {"source": "s"}}
     d = {"data": {"x": {}, "intrinsics": "device"}, "optim": {"lr2": 0.1}}
     out = workdir._with_added_fields(d)
-    assert out["data"] == {"x": {"y": 1}, "intrinsics": "device", "rate_hz": 100}
+    assert out["data"] == {"x": {"y": 1}, "intrinsics": "device", "sampling": "point",
+                           "rate_hz": 100}
     assert out["optim"]["lr2"] == 0.1
     assert d["data"]["x"] == {}
     # the new side is filled too: a new config without the field matches a saved default

@@ -62,6 +62,9 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
         domain's fixed scale-factor, misalignment and bias errors
         (:data:`pidio_jax.data.synthetic.DEVICE_INTRINSICS`), the same for every sequence;
         the real sources accept only "none" (their recordings carry their device's own errors).
+      sampling: synthetic IMU samples, "point" (default) | "average" (see
+        :func:`pidio_jax.data.synthetic.simulate_sequence`); the real sources accept only
+        "point" (this option does not resample recordings).
       cache_dir: cache folder ("" disables caching); default ``$PIDIO_CACHE`` or
         ``~/.cache/pidio_jax``.
       gap_threshold: KITTI gap split threshold, s.
@@ -88,6 +91,9 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     # sequence of the domain; synthetic.DEVICE_INTRINSICS): "none" (none, the data as before
     # issue 11) | "device". Real sources: "none" only.
     c.intrinsics = "none"
+    # Synthetic IMU samples: "point" (instantaneous, held over the interval; the data as before
+    # the option) | "average" (interval means, an integrating sensor). Real sources: "point".
+    c.sampling = "point"
     c.val_fraction = 0.1
     c.cache_dir = os.environ.get(
         "PIDIO_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "pidio_jax")
@@ -184,6 +190,28 @@ def check_intrinsics(data_cfg: ml_collections.ConfigDict) -> str:
     return value
 
 
+def check_sampling(data_cfg: ml_collections.ConfigDict) -> str:
+    """The checked ``data.sampling`` of a data config ("point" when the field is absent, as in
+    configs saved before it existed).
+
+    Raises:
+      ConfigError: the value is not one of :data:`pidio_jax.data.synthetic.SAMPLING_OPTIONS`,
+        or it is "average" for a real source.
+    """
+    value = data_cfg.get("sampling", "point")
+    try:
+        synthetic.check_sampling(value)
+    except ValueError:
+        raise ConfigError(f"config field data.sampling={value!r}: must be one of "
+                          f"{synthetic.SAMPLING_OPTIONS}") from None
+    src = data_cfg.get("source", "")
+    if value != "point" and not str(src).startswith("synthetic_"):
+        raise ConfigError(
+            f"config field data.sampling={value!r}: only the synthetic sources simulate the "
+            f"sampling; data source {src!r} is a real recording, use data.sampling='point'")
+    return value
+
+
 def check_rate(data_cfg: ml_collections.ConfigDict) -> int:
     """The checked ``data.rate_hz`` of a data config (when the field is absent, as in configs
     saved before it existed: the source's rate before the option, 100 Hz or euroc's 200 Hz).
@@ -244,6 +272,7 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
     """
     src = data_cfg.source
     intrinsics = check_intrinsics(data_cfg)
+    sampling = check_sampling(data_cfg)
     rate = check_rate(data_cfg)
     cache = data_cfg.get("cache_dir") or None
     val_ids = list(data_cfg.splits.get("val", []) or [])
@@ -251,7 +280,7 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
         domain = src.split("_", 1)[1]
         seqs = synthetic.generate_domain(
             domain, size=data_cfg.size, seed=data_cfg.seed, noise=dict(data_cfg.noise),
-            intrinsics=intrinsics, rate_hz=rate, cache_dir=cache,
+            intrinsics=intrinsics, rate_hz=rate, sampling=sampling, cache_dir=cache,
         )
         prefix = "handheld/" if domain == "handheld" else ""
         by_name = {s.name: s for s in seqs}

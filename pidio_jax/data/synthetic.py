@@ -117,6 +117,18 @@ _VERSION = 3  # bump when the generator changes (invalidates caches); 3: calibra
 _INTRINSICS_VERSION = 1
 #: Values of the ``intrinsics`` option (``data.intrinsics`` in the data config).
 INTRINSICS_OPTIONS = ("none", "device")
+#: How an IMU sample is made from the 1 kHz signal (``sampling`` of :func:`simulate_sequence`):
+#: "point" (the instantaneous value at the sample instant, held over the interval; the data as
+#: before the option) or "average" (the mean over the sample's interval, as an integrating
+#: sensor or one with an anti-aliasing filter reports).
+SAMPLING_OPTIONS = ("point", "average")
+
+
+def check_sampling(sampling) -> str:
+    """``sampling`` if it is one of :data:`SAMPLING_OPTIONS`, else ValueError."""
+    if not isinstance(sampling, str) or sampling not in SAMPLING_OPTIONS:
+        raise ValueError(f"unknown sampling {sampling!r}; expected one of {SAMPLING_OPTIONS}")
+    return sampling
 
 
 # --------------------------------------------------------------------------------------------
@@ -996,6 +1008,7 @@ def simulate_sequence(
     noise: SensorNoise | None = None,
     intrinsics: DeviceIntrinsics | str | None = None,
     rate_hz: int = IMU_RATE_HZ,
+    sampling: str = "point",
     return_internal: bool = False,
 ):
     """Simulate one sequence of a synthetic domain.
@@ -1017,6 +1030,12 @@ def simulate_sequence(
         :func:`apply_sensor_noise` with ``dt = 1 / rate_hz`` (white-noise std
         ``density * sqrt(rate_hz)``, bias random-walk step ``rw * sqrt(dt)``). The motion is
         the same at every rate; the noise draws differ (their number is the sample count).
+      sampling: "point" (default: sample k is the sub-step input at its instant) or "average"
+        (sample k is the mean of the sub-step inputs over its interval ``[t_k, t_k + 1 /
+        rate_hz)``, an integrating sensor; the truth is still taken at the sample instants).
+        Point samples of the handheld domain's 4-14 Hz hand jitter leave 1.7 mrad (rms) of
+        rotation error per 0.1 s between the integrated noise-free gyro and the truth; averaged
+        samples 0.002 mrad. The noise draws are the same for both.
       return_internal: also return the 1 kHz :class:`InternalTrajectory`.
 
     Returns:
@@ -1029,13 +1048,18 @@ def simulate_sequence(
         noise = DEFAULT_NOISE[domain]
     intrinsics = resolve_intrinsics(domain, intrinsics)
     rate_hz = check_rate(rate_hz)
+    sampling = check_sampling(sampling)
     n, m, sub = sample_counts(duration_s, rate_hz)
     h = 1.0 / INTERNAL_RATE_HZ
     t_grid = np.arange(m + 1) * h
     rot_d, vel_d = _DESIGNS[domain](_seq_seed(seed, domain, index, 0), t_grid)
     traj = _truth_from_design(rot_d, vel_d, h)
     k = np.arange(n) * sub
-    gyro_clean, acc_clean = traj.gyro[k], traj.acc[k]
+    if sampling == "point":
+        gyro_clean, acc_clean = traj.gyro[k], traj.acc[k]
+    else:  # equal sub-steps: the time average is the plain mean of the n * sub inputs
+        gyro_clean, acc_clean = (x[: n * sub].reshape(n, sub, 3).mean(axis=1)
+                                 for x in (traj.gyro, traj.acc))
     gyro, acc, biases = apply_sensor_noise(
         gyro_clean, acc_clean, 1.0 / rate_hz, noise, _seq_seed(seed, domain, index, 1),
         intrinsics=intrinsics,
@@ -1065,6 +1089,8 @@ def simulate_sequence(
     )
     if intrinsics is not None:  # absent for "none", whose meta is as before issue 11
         seq.meta["intrinsics"] = intrinsics.as_dict()
+    if sampling != "point":  # absent for "point", whose meta is as before the option
+        seq.meta["sampling"] = sampling
     return (seq, traj) if return_internal else seq
 
 
@@ -1080,6 +1106,7 @@ def generate_domain(
     noise: SensorNoise | dict | None = None,
     intrinsics: DeviceIntrinsics | dict | str | None = "none",
     rate_hz: int = IMU_RATE_HZ,
+    sampling: str = "point",
     cache_dir: str | None = None,
 ) -> list[ImuSequence]:
     """All sequences of a synthetic domain (each with ``meta['split']`` = 'train' | 'test').
@@ -1095,12 +1122,13 @@ def generate_domain(
         DeviceIntrinsics or a dict of its fields.
       rate_hz: IMU rate, one of :data:`RATE_OPTIONS` (default 100; see
         :func:`simulate_sequence`).
+      sampling: "point" (default) or "average" (see :func:`simulate_sequence`).
       cache_dir: if given, the result is cached in ``<cache_dir>/synthetic_<domain>_<hash>.npz``
         keyed by a hash of (domain, durations, seed, noise, generator version) and, with device
         errors only, of the intrinsics and their model version, and, at rates other than
-        100 Hz only, of the rate (so the keys of "none" data at 100 Hz are those from before
-        the intrinsics and the rate option existed); an invalid or partial cache file is
-        rebuilt.
+        100 Hz only, of the rate, and, with averaged samples only, of the sampling (so the
+        keys of "none" point-sampled data at 100 Hz are those from before these options
+        existed); an invalid or partial cache file is rebuilt.
 
     Returns:
       List of ImuSequence in layout order (see :func:`domain_layout`).
@@ -1126,6 +1154,8 @@ def generate_domain(
         key_fields["intrinsics"] = {"v": _INTRINSICS_VERSION, **intrinsics.as_dict()}
     if rate_hz != IMU_RATE_HZ:  # 100 Hz keeps the key (and cache file) it had before
         key_fields["rate_hz"] = rate_hz
+    if check_sampling(sampling) != "point":  # "point" keeps the key it had before
+        key_fields["sampling"] = sampling
     key = _cache.config_hash(key_fields)
     path = None
     if cache_dir:
@@ -1139,11 +1169,11 @@ def generate_domain(
 
         z = _cache.load_npz_checked(path, key, _SEQ_ARRAYS + _META_ARRAYS + ("lengths",), check)
         if z is not None:
-            return _unpack(domain, layout, z, noise, seed, intrinsics, rate_hz)
+            return _unpack(domain, layout, z, noise, seed, intrinsics, rate_hz, sampling)
     seqs = [
         simulate_sequence(
             domain, d, seed=seed, index=i, name=name, noise=noise, intrinsics=intrinsics,
-            rate_hz=rate_hz,
+            rate_hz=rate_hz, sampling=sampling,
         )
         for i, (name, d, _) in enumerate(layout)
     ]
@@ -1157,7 +1187,8 @@ def generate_domain(
     return seqs
 
 
-def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ):
+def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ,
+            sampling="point"):
     bounds = np.concatenate([[0], np.cumsum(z["lengths"])])
     seqs = []
     for i, (name, _, split) in enumerate(layout):
@@ -1171,6 +1202,8 @@ def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ
         meta.update({a: z[a][sl] for a in _META_ARRAYS})
         if intrinsics is not None:
             meta["intrinsics"] = intrinsics.as_dict()
+        if sampling != "point":
+            meta["sampling"] = sampling
         seqs.append(ImuSequence(name, *(z[a][sl] for a in _SEQ_ARRAYS), meta=meta))
     return seqs
 
