@@ -106,7 +106,14 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     model, info = wd.load_model(workdir, which=which)
     predict = make_predict_fn(model, int(config.eval_batch_size))
     mode = config.mode
-    calibration = calibration_report(model.pi, config) if model.pi_layer else None
+    calibration = None
+    if model.pi_layer:
+        from pidio_jax.data import config as data_config
+
+        planted = (config.data.source.startswith("synthetic")
+                   and data_config.check_intrinsics(config.data) != "none")
+        train = data_config.load_splits(config.data)["train"] if planted else None
+        calibration = calibration_report(model.pi, config, train=train)
     return evaluate_predictor(
         lambda w: predict(np.asarray(w.inputs(mode, pi_layer=model.pi_layer))), config, workdir,
         checkpoint=which, step=info["step"], write=write, calibration=calibration)
@@ -298,13 +305,19 @@ def _disp_err(rel_pred: np.ndarray, rel_gt: np.ndarray) -> float:
 # -------------------------------------------------------------------- the learned calibration
 
 
-def calibration_report(layer, config) -> dict:
+def calibration_report(layer, config, *, train=None) -> dict:
     """The learned IMU calibration of an end-to-end PI-Net and, for synthetic data with planted
     device intrinsics (``data.intrinsics="device"``), how well it undoes them.
 
     Args:
       layer: the model's :class:`pidio_jax.layers.PIFeatures` (``calibrate=True``).
       config: the run's config (its ``data`` block says which device was planted).
+      train: optionally the training sequences (synthetic, planted device): then the report
+        also holds the shared bias the data determine, ``"data_bias"``: the device's bias plus
+        the mean over the training samples of the per-sequence turn-on bias and random walk
+        (``meta["gyro_bias"]``, ``meta["acc_bias"]``), which a calibration shared by every
+        sequence cannot tell apart from the device's, and the learned biases' distance from it
+        (``residual["gyro_bias_err_data"]``, ``["acc_bias_err_data"]``).
 
     Returns:
       ``{"learned": {gyro_bias (3,) rad/s, acc_bias (3,) m/s^2, gyro_matrix, acc_matrix
@@ -341,6 +354,13 @@ def calibration_report(layer, config) -> dict:
             "device_matrix_minus_I_fro": {"gyro": float(np.linalg.norm(t_g - eye)),
                                           "acc": float(np.linalg.norm(t_a - eye))},
         }
+        if train:
+            shared = {f"{s}_bias": np.asarray(exact[f"{s}_bias"], np.float64) + np.concatenate(
+                [q.meta[f"{s}_bias"] for q in train]).mean(axis=0) for s in ("gyro", "acc")}
+            planted["data_bias"] = {k: v.tolist() for k, v in shared.items()}
+            for s in ("gyro", "acc"):
+                planted["residual"][f"{s}_bias_err_data"] = float(
+                    np.linalg.norm(learned[f"{s}_bias"] - shared[f"{s}_bias"]))
     return {"learned": {k: v.tolist() for k, v in learned.items()}, "distance": distance,
             "planted": planted}
 
@@ -366,6 +386,11 @@ def calibration_markdown(report: dict) -> str:
                   f"{r['acc_matrix_fro']:.3g} |",
                   f"| residual ‖b − b_planted‖ | {r['gyro_bias_err']:.3g} | "
                   f"{r['acc_bias_err']:.3g} |"]
+        if "data_bias" in p:
+            lines += [f"| shared bias of the data (device + mean turn-on) | "
+                      f"{_vec(p['data_bias']['gyro_bias'])} | {_vec(p['data_bias']['acc_bias'])} |",
+                      f"| residual ‖b − b_data‖ | {r['gyro_bias_err_data']:.3g} | "
+                      f"{r['acc_bias_err_data']:.3g} |"]
     return "\n".join(lines) + "\n"
 
 

@@ -266,5 +266,9 @@ def test_rotation_consistency_identifies_the_gyro_calibration(data_cache, tmp_pa
     b_data = b_dev + np.concatenate([s.meta["gyro_bias"] for s in train]).mean(axis=0)
     b = np.asarray(layer.gyro_bias[...], np.float64)
     assert np.linalg.norm(b - b_data) < 0.2 * np.linalg.norm(b_dev), (b, b_data)
+    report = evaluation.calibration_report(layer, c, train=train)["planted"]  # as evaluate's
+    np.testing.assert_allclose(report["data_bias"]["gyro_bias"], b_data, rtol=1e-12)
+    np.testing.assert_allclose(report["residual"]["gyro_bias_err_data"],
+                               np.linalg.norm(b - b_data), rtol=1e-6)
     assert tied["residual"]["gyro_bias_err"] < 0.5 * np.linalg.norm(b_dev)
     assert free["residual"]["gyro_bias_err"] > 0.5 * np.linalg.norm(b_dev)
