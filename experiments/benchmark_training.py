@@ -25,7 +25,8 @@ recurrent steps (200 raw, 20 PI); the head and the rest do not, which bounds PI/
 ``--e2e`` times the end-to-end PI-Net's train step (``model.pi_layer``: raw windows in, the PI
 features and the learned calibration computed inside the jitted step) against the
 fixed-feature PI-Net's, both the trainer's own step (:func:`trainer_step`), interleaved, with
-the minor page faults per step of each (``resource.getrusage``) beside the times.
+the minor page faults per step of each (``resource.getrusage``) and its temporary buffers
+(XLA's memory analysis of the compiled step) beside the times.
 
 ``--tune_malloc`` (default on, as in the trainer's entry points) applies
 :func:`pidio_jax.hostmem.tune_malloc` before anything is timed; ``--tune_malloc=false`` times
@@ -324,15 +325,17 @@ def print_e2e(batch: int, repeats: int, min_time: float, hidden: int) -> None:
           f"batch {batch}, hidden {hidden}; ms, median of {repeats}, interleaved)")
     hdr = (f"{'method':>8} | {'fixed features':>14} | {'end-to-end':>10} | "
            f"{'e2e / fixed':>11} | {'PI layer f+b alone':>18} | "
-           f"{'faults/step (fixed / e2e)':>25} | {'compile s (fixed / e2e)':>23}")
+           f"{'faults/step (fixed / e2e)':>25} | {'temp MB (fixed / e2e)':>21} | "
+           f"{'compile s (fixed / e2e)':>23}")
     print(hdr)
     print("-" * len(hdr))
     for mode in ("forster", "accurate"):
-        fns = {}
+        fns, steps = {}, {}
         for name, pi_layer in (("fixed", False), ("e2e", True)):
             config = _epoch_config(mode, batch, 4, hidden, None)
             config.model.pi_layer = pi_layer
             step, args = trainer_step(config)
+            steps[name] = step, args
             state = list(args)
 
             def run(step=step, state=state):
@@ -343,10 +346,18 @@ def print_e2e(batch: int, repeats: int, min_time: float, hidden: int) -> None:
         fns["pi"] = _pi_layer_grad(mode, args[3][:batch])
         r = _interleaved_ms(fns, repeats, min_time)
         faults = {name: page_faults_per_call(fns[name]) for name in ("fixed", "e2e")}
+        temp_mb = {name: _temp_mb(*steps[name]) for name in steps}  # after the timed compile
         print(f"{mode:>8} | {r['fixed']:>14.1f} | {r['e2e']:>10.1f} | "
               f"{r['e2e'] / r['fixed']:>11.2f} | {r['pi']:>18.1f} | "
               f"{faults['fixed']:>11.0f} / {faults['e2e']:<11.0f} | "
+              f"{temp_mb['fixed']:>9.1f} / {temp_mb['e2e']:<9.1f} | "
               f"{r['fixed_first_ms'] / 1e3:>11.2f} / {r['e2e_first_ms'] / 1e3:<9.2f}")
+
+
+def _temp_mb(step, args) -> float:
+    """MB of temporary buffers of the jitted ``step`` at ``args`` (XLA's memory analysis)."""
+    mem = step.lower(*args).compile().memory_analysis()
+    return mem.temp_size_in_bytes / 2**20 if mem is not None else float("nan")
 
 
 def page_faults_per_call(fn, calls: int = 10) -> float:

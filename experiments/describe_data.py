@@ -5,6 +5,10 @@ Usage:
   python -m experiments.describe_data --domain=both --out=runs/dyn_acc_cdf.png \
       --psd_out=runs/imu_psd.png [--size=full]
 
+``--sampling=average`` describes the domains with averaged IMU samples (``data.sampling``); the
+gyro sampling error (:func:`pidio_jax.data.synthetic.gyro_sampling_error`) shows what the
+sampling alone leaves in a 0.1 s PI feature's rotation.
+
 Besides the motion statistics, each domain's spectral statistics (pidio_jax.data.spectra:
 Welch PSD, 1024-sample segments, mean removed, summed over axes) are printed as min-max over
 its test sequences next to the ranges measured on real data (KITTI's OXTS unit for driving,
@@ -35,6 +39,8 @@ flags.DEFINE_string("psd_out", "", "PNG path for the IMU PSD plot (empty: no plo
 flags.DEFINE_string("size", "full", "Size: full | medium | small | a float scale.")
 flags.DEFINE_integer("seed", 0, "Generation seed.")
 flags.DEFINE_string("cache_dir", None, "Cache folder for the generated domains ('' : none).")
+flags.DEFINE_enum("sampling", "point", ["point", "average"],
+                  "Synthetic IMU samples (data.sampling): point or interval averages.")
 FLAGS = flags.FLAGS
 STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("speed", "m/s"))
 
@@ -42,7 +48,7 @@ STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("
 def main(argv):
     del argv
     from pidio_jax import data
-    from pidio_jax.data import spectra
+    from pidio_jax.data import spectra, synthetic
 
     domains = SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain]
     curves, psds = {}, {}
@@ -52,7 +58,7 @@ def main(argv):
         if cache is None:
             cache = data.get_data_config(dom).cache_dir
         seqs = data.generate_domain(dom.split("_", 1)[1], size=FLAGS.size, seed=FLAGS.seed,
-                                    cache_dir=cache or None)
+                                    sampling=FLAGS.sampling, cache_dir=cache or None)
         gen = time.perf_counter() - t0
         st = data.domain_statistics(seqs)
         splits = {s: sum(q.duration for q in seqs if q.meta.get("split") == s)
@@ -67,6 +73,10 @@ def main(argv):
                       f"p90 {q['p90']:.3f}  p99 {q['p99']:.3f}  max {q['max']:.3f}")
         curves[dom] = np.sort(np.concatenate([data.dynamic_acceleration(s) for s in seqs]))
         test = [s for s in seqs if s.meta.get("split") == "test"]
+        err = [synthetic.gyro_sampling_error(s) for s in test]
+        print(f"  gyro sampling error ({FLAGS.sampling} samples; noise-free gyro integrated over "
+              f"0.1 s vs the truth, rms) {1e3 * min(err):.4g} - {1e3 * max(err):.4g} mrad over "
+              f"the {len(test)} test sequences")
         psds[dom] = [(s.name, *spectra.imu_psd(s)) for s in test]
         _print_spectra(dom.split("_", 1)[1], test, spectra)
     if FLAGS.out:

@@ -106,22 +106,21 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     model, info = wd.load_model(workdir, which=which)
     predict = make_predict_fn(model, int(config.eval_batch_size))
     mode = config.mode
-    calibration = None
+    calibration = splits = None
     if model.pi_layer:
-        from pidio_jax.data import config as data_config
+        from pidio_jax import data
 
-        planted = (config.data.source.startswith("synthetic")
-                   and data_config.check_intrinsics(config.data) != "none")
-        train = data_config.load_splits(config.data)["train"] if planted else None
-        calibration = calibration_report(model.pi, config, train=train)
+        splits = data.load_splits(config.data)  # the train split holds the planted device
+        calibration = calibration_report(model.pi, config, train=splits["train"])
     return evaluate_predictor(
         lambda w: predict(np.asarray(w.inputs(mode, pi_layer=model.pi_layer))), config, workdir,
-        checkpoint=which, step=info["step"], write=write, calibration=calibration)
+        checkpoint=which, step=info["step"], write=write, calibration=calibration,
+        splits=splits)
 
 
 def evaluate_predictor(
     predict: Callable, config, out_dir: str, *, checkpoint: str = "", step: int = -1,
-    write: bool | None = None, calibration: dict | None = None,
+    write: bool | None = None, calibration: dict | None = None, splits: dict | None = None,
 ) -> dict:
     """Runs ``predict`` on the test split of ``config`` and writes the evaluation files.
 
@@ -135,6 +134,7 @@ def evaluate_predictor(
         the metrics (``files`` is then empty).
       calibration: a :func:`calibration_report` (end-to-end PI-Net), reported as
         ``"calibration"`` in the results and results.json and as a section of results.md.
+      splits: the :func:`pidio_jax.data.load_splits` of ``config.data`` if already loaded.
 
     Returns:
       as :func:`evaluate`.
@@ -144,7 +144,7 @@ def evaluate_predictor(
     mode = config.mode
     d = config.data
     driving = d.domain == "driving"
-    tests = data.load_splits(d)["test"]
+    tests = (splits if splits is not None else data.load_splits(d))["test"]
     if not tests:
         raise ConfigError(f"data source {d.source!r} has an empty test split")
 

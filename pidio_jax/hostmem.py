@@ -11,8 +11,8 @@ Measured on the 2-core AMD EPYC VM (jax 0.10.2, batch 256, medium driving domain
 experiments.benchmark_training --e2e --tune_malloc=false`` prints the faults per step): the
 end-to-end PI-Net's train step (38 MB of temporaries) took about 9,800 minor faults per step
 and ran 1.3x slower than the fixed-feature step; with :func:`tune_malloc` it takes none. The
-fixed-feature step (32 MB) sits at the edge and faults on some steps and not on others,
-which made its timings depend on what the process had allocated before.
+fixed-feature step (32 MB) sits right at glibc's largest mmap threshold, so whether it faults
+depends on what the process allocated before.
 
 :func:`tune_malloc` fixes the mmap threshold at 32 MiB (glibc's largest; a set value also stops
 the dynamic adjustment), raises the trim threshold to 1 GiB and pads heap growth by 64 MiB, so

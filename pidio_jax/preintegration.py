@@ -430,10 +430,9 @@ def _scan_packed(packed, method: str, cumulative: bool, unroll: int | bool = 1) 
     The body is rematerialised under differentiation (``jax.checkpoint``): reverse mode keeps
     only the carry of each step and recomputes the increment in the backward scan, instead of
     storing every intermediate of the trigonometric series (about 100 arrays of shape (M,) per
-    step). In a train step that differentiates through the features (the end-to-end PI-Net at
-    batch 256) this cuts the step's temporary memory by 15 MB (53 to 38 MB) and the layer's own
-    forward + backward time by 15-25 % on a 2-core CPU (``python -m experiments.benchmark_training
-    --e2e`` prints the layer's own time); the forward pass is unchanged.
+    step): under 160 bytes of temporaries per sample in float32 (tested), which keeps the
+    end-to-end PI-Net's train step small (``python -m experiments.benchmark_training --e2e``
+    prints its temporaries); the forward pass is unchanged.
     """
     init = _identity_components(packed[0].shape[1:], packed[0].dtype)
 

@@ -2,26 +2,11 @@
 the option) and interval averages (an integrating sensor), against the 1 kHz signal and truth
 the generator integrates exactly."""
 
-import jax
 import numpy as np
 import pytest
 
-from pidio_jax import lie
-from pidio_jax import preintegration as pre
 from pidio_jax.data import _cache, config, synthetic
 from pidio_jax.errors import ConfigError
-
-
-def _chunk_rotation_residual(seq, gyro):
-    """rms over 0.1 s chunks of |Log(dR(gyro)^T R_i^T R_j)|, float64, rad."""
-    n = (len(seq.t) - 1) // 10 * 10
-    with jax.enable_x64(True):
-        feats = np.asarray(pre.pi_features(gyro[None, :n], np.zeros((1, n, 3)),
-                                           np.full((1, n), 0.01)))[0]
-        rel = np.einsum("kji,kjl->kil", seq.rot[0:n:10], seq.rot[10 : n + 1 : 10])
-        r = np.asarray(lie.so3_log(np.swapaxes(np.asarray(lie.so3_exp(feats[:, :3])), -1, -2)
-                                   @ rel))
-    return float(np.sqrt(np.mean(np.sum(r**2, axis=-1))))
 
 
 @pytest.fixture(scope="module")
@@ -59,14 +44,16 @@ def test_noise_draws_do_not_depend_on_the_sampling(handheld):
 
 
 def test_averaged_gyro_integrates_to_the_truth(handheld):
-    """The hand jitter's point-sampling error: ~1.7 mrad per 0.1 s chunk between the integrated
-    noise-free gyro and the truth; averaged samples leave only the second-order coning term."""
-    point = _chunk_rotation_residual(handheld["point", False][0],
-                                     handheld["point", False][0].gyro)
-    avg = _chunk_rotation_residual(handheld["average", False][0],
-                                   handheld["average", False][0].gyro)
+    """The hand jitter's point-sampling error (synthetic.gyro_sampling_error: the noise-free
+    gyro integrated over each 0.1 s chunk against the truth): ~1.7 mrad per chunk; averaged
+    samples leave only the second-order coning term. A wrong interval or frame in the
+    statistic would make both large."""
+    point = synthetic.gyro_sampling_error(handheld["point", True][0])
+    avg = synthetic.gyro_sampling_error(handheld["average", True][0])
     assert point > 5e-4, point
     assert avg < 2e-5, avg
+    # the statistic reads the noise-free samples: the same for the noise-free sequence
+    assert synthetic.gyro_sampling_error(handheld["average", False][0]) == avg
 
 
 def test_cache_key_point_unchanged_average_differs(tmp_path):

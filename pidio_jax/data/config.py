@@ -167,49 +167,41 @@ def check_root(source: str, root: str) -> str:
     return root
 
 
+def _synthetic_option(data_cfg, field: str, options: tuple, what: str) -> str:
+    """The checked ``data.<field>`` of a synthetic-data option: one of ``options`` (the first,
+    its default, when the field is absent, as in configs saved before it existed), and the
+    default for a real source, whose recordings are what they are (``what`` they simulate)."""
+    default = options[0]
+    value = data_cfg.get(field, default)
+    if not isinstance(value, str) or value not in options:
+        raise ConfigError(f"config field data.{field}={value!r}: must be one of {options}")
+    src = data_cfg.get("source", "")
+    if value != default and not str(src).startswith("synthetic_"):
+        raise ConfigError(
+            f"config field data.{field}={value!r}: only the synthetic sources simulate {what}; "
+            f"data source {src!r} is a real recording, use data.{field}={default!r}")
+    return value
+
+
 def check_intrinsics(data_cfg: ml_collections.ConfigDict) -> str:
-    """The checked ``data.intrinsics`` of a data config ("none" when the field is absent, as in
-    configs saved before it existed).
+    """The checked ``data.intrinsics`` of a data config ("none" when the field is absent).
 
     Raises:
       ConfigError: the value is not one of :data:`pidio_jax.data.synthetic.INTRINSICS_OPTIONS`,
         or it is "device" for a real source (device errors are simulated only).
     """
-    value = data_cfg.get("intrinsics", "none")
-    if not isinstance(value, str) or value not in synthetic.INTRINSICS_OPTIONS:
-        raise ConfigError(
-            f"config field data.intrinsics={value!r}: must be one of "
-            f"{synthetic.INTRINSICS_OPTIONS}"
-        )
-    src = data_cfg.get("source", "")
-    if value != "none" and not str(src).startswith("synthetic_"):
-        raise ConfigError(
-            f"config field data.intrinsics={value!r}: only the synthetic sources simulate device "
-            f"errors; data source {src!r} is a real recording, use data.intrinsics='none'"
-        )
-    return value
+    return _synthetic_option(data_cfg, "intrinsics", synthetic.INTRINSICS_OPTIONS,
+                             "device errors")
 
 
 def check_sampling(data_cfg: ml_collections.ConfigDict) -> str:
-    """The checked ``data.sampling`` of a data config ("point" when the field is absent, as in
-    configs saved before it existed).
+    """The checked ``data.sampling`` of a data config ("point" when the field is absent).
 
     Raises:
       ConfigError: the value is not one of :data:`pidio_jax.data.synthetic.SAMPLING_OPTIONS`,
         or it is "average" for a real source.
     """
-    value = data_cfg.get("sampling", "point")
-    try:
-        synthetic.check_sampling(value)
-    except ValueError:
-        raise ConfigError(f"config field data.sampling={value!r}: must be one of "
-                          f"{synthetic.SAMPLING_OPTIONS}") from None
-    src = data_cfg.get("source", "")
-    if value != "point" and not str(src).startswith("synthetic_"):
-        raise ConfigError(
-            f"config field data.sampling={value!r}: only the synthetic sources simulate the "
-            f"sampling; data source {src!r} is a real recording, use data.sampling='point'")
-    return value
+    return _synthetic_option(data_cfg, "sampling", synthetic.SAMPLING_OPTIONS, "the sampling")
 
 
 def check_rate(data_cfg: ml_collections.ConfigDict) -> int:

@@ -1033,9 +1033,10 @@ def simulate_sequence(
       sampling: "point" (default: sample k is the sub-step input at its instant) or "average"
         (sample k is the mean of the sub-step inputs over its interval ``[t_k, t_k + 1 /
         rate_hz)``, an integrating sensor; the truth is still taken at the sample instants).
-        Point samples of the handheld domain's 4-14 Hz hand jitter leave 1.7 mrad (rms) of
+        Point samples of the handheld domain's 4-14 Hz hand jitter leave 1.6-1.9 mrad (rms) of
         rotation error per 0.1 s between the integrated noise-free gyro and the truth; averaged
-        samples 0.002 mrad. The noise draws are the same for both.
+        samples 0.002 mrad (:func:`gyro_sampling_error`). The noise draws are the same for
+        both.
       return_internal: also return the 1 kHz :class:`InternalTrajectory`.
 
     Returns:
@@ -1211,6 +1212,27 @@ def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ
 # --------------------------------------------------------------------------------------------
 # Statistics
 # --------------------------------------------------------------------------------------------
+def gyro_sampling_error(seq: ImuSequence, chunk: int = 10) -> float:
+    """rms (rad) over the sequence's ``chunk``-sample intervals of the rotation between the
+    noise-free gyro samples (``meta["gyro_clean"]``), integrated at constant rate per sample,
+    and the truth ``R_i^T R_j``: the error the sampling alone leaves in a PI feature's rotation
+    (1.6-1.9 mrad per 0.1 s on the medium handheld test sequences' point samples, 0.002 mrad
+    averaged; ``experiments.describe_data`` prints it). Float64."""
+    import jax
+
+    from pidio_jax import preintegration
+
+    n = (len(seq.t) - 1) // chunk * chunk
+    with jax.enable_x64(True):
+        feats = np.asarray(preintegration.pi_features(
+            seq.meta["gyro_clean"][None, :n], np.zeros((1, n, 3)), np.diff(seq.t)[None, :n],
+            chunk=chunk))[0]
+        rel = np.einsum("kji,kjl->kil", seq.rot[0:n:chunk], seq.rot[chunk : n + 1 : chunk])
+        r = np.asarray(lie.so3_log(np.swapaxes(np.asarray(lie.so3_exp(feats[:, :3])), -1, -2)
+                                   @ rel))
+    return float(np.sqrt(np.mean(np.sum(r**2, axis=-1))))
+
+
 def dynamic_acceleration(seq: ImuSequence) -> np.ndarray:
     """Dynamic acceleration (N,) in m/s^2: norm of the world-frame body acceleration excluding
     gravity, ``|| dv/dt ||``.
