@@ -16,3 +16,6 @@ CALIB_WEIGHT_DECAY = 0.0
 #: Default weight of the calibration's rotation-consistency term (``optim.
 #: calib_rotation_weight``; :func:`pidio_jax.losses.rotation_consistency`; 0: none).
 CALIB_ROTATION_WEIGHT = 0.0
+#: Default weight of the calibration's velocity-consistency term (``optim.
+#: calib_velocity_weight``; :func:`pidio_jax.losses.velocity_consistency`; 0: none).
+CALIB_VELOCITY_WEIGHT = 0.0

@@ -29,7 +29,8 @@ import numpy as np
 
 from pidio_jax.lie import se3_exp, se3_inverse, se3_log, so3_exp, so3_log
 
-__all__ = ["se3_geodesic_error", "mahalanobis", "geodesic_loss", "regularized_covariance"]
+__all__ = ["se3_geodesic_error", "mahalanobis", "geodesic_loss", "rotation_consistency",
+           "velocity_consistency", "regularized_covariance"]
 
 
 def se3_geodesic_error(xi: jax.typing.ArrayLike, target: jax.typing.ArrayLike) -> jax.Array:
@@ -123,6 +124,39 @@ def rotation_consistency(
     rot = jnp.swapaxes(so3_exp(phi), -1, -2) @ target[..., :3, :3]
     r = so3_log(rot)
     per_step = mahalanobis(r, sigma_inv[3:, 3:])
+    return jnp.mean(jnp.sum(per_step, axis=-1))
+
+
+def velocity_consistency(
+    dvdp: jax.typing.ArrayLike, target: jax.typing.ArrayLike, metric: jax.typing.ArrayLike
+) -> jax.Array:
+    """Mahalanobis distance of preintegrated velocity and position changes from their targets.
+
+    ``r = [dv, dp] - [dv*, dp*]`` per odometry step, with the targets of
+    :func:`pidio_jax.data.windows.preintegration_targets` (the truth's velocity change and
+    displacement in the step's first body frame, initial velocity and gravity removed), weighted
+    ``r^T M r``: summed over steps, averaged over windows, as :func:`geodesic_loss`.
+
+    ``dv`` and ``dp`` depend on the gyro and the accelerometer, but the pose labels fix neither
+    alone (they also need the initial velocity and gravity in the body frame); with the targets,
+    this term identifies a learned accelerometer calibration as :func:`rotation_consistency` does
+    the gyro's.
+
+    Args:
+      dvdp: (B, S, 6) velocity and position parts ``[dv (m/s), dp (m)]`` of the PI features.
+      target: (B, S, 6) targets ``[dv*, dp*]``.
+      metric: (6, 6) symmetric positive definite weight ``M`` (the training loop uses the
+        inverse of the targets' regularised covariance, :func:`regularized_covariance`).
+
+    Returns:
+      Scalar.
+    """
+    dvdp, target, metric = (jnp.asarray(a) for a in (dvdp, target, metric))
+    if dvdp.ndim != 3 or dvdp.shape[-1] != 6 or target.shape != dvdp.shape or metric.shape != (
+            6, 6):
+        raise ValueError(f"dvdp and target must be (B, S, 6) and metric (6, 6); got {dvdp.shape},"
+                         f" {target.shape} and {metric.shape}")
+    per_step = mahalanobis(dvdp - target, metric)
     return jnp.mean(jnp.sum(per_step, axis=-1))
 
 

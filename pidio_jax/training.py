@@ -111,6 +111,11 @@ def validate_config(config) -> None:
          and (float(v) == 0 or get("model.pi_layer") is True),
          "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
          "preintegrated rotation to the label's)")
+    need("optim.calib_velocity_weight",
+         lambda v: math.isfinite(float(v)) and float(v) >= 0
+         and (float(v) == 0 or get("model.pi_layer") is True),
+         "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
+         "preintegrated velocity and position changes to the truth's)")
     from pidio_jax.data import config as data_config
 
     data_config.check_rate(config.data)  # ConfigErrors naming data.rate_hz / data.intrinsics
@@ -164,7 +169,9 @@ def training_arrays(config) -> dict:
     ``x_stats`` are the inputs the normalisation statistics come from: the training inputs,
     except for the end-to-end PI-Net (``model.pi_layer``), whose inputs are raw windows and
     whose LSTM sees PI features: there they are the training windows' fixed PI features (the
-    features of the identity calibration, which the untrained layer computes).
+    features of the identity calibration, which the untrained layer computes). With
+    ``optim.calib_velocity_weight`` > 0, ``pi_train`` holds the training windows' preintegration
+    targets (``Windows.label_pi``, (W, S, 6)).
     """
     windows = load_windows(config)
     seed, mode = int(config.seed), config.mode
@@ -181,6 +188,8 @@ def training_arrays(config) -> dict:
             out["label_log"] = np.asarray(w.label_log[idx])
             out["x_stats"] = (np.asarray(w.inputs(mode, index=idx), np.float32) if pi_layer
                               else out["x_train"])
+            if pi_layer and float(config.optim.get("calib_velocity_weight", 0.0)) > 0:
+                out["pi_train"] = np.ascontiguousarray(w.label_pi[idx], np.float32)
     return out
 
 
@@ -233,12 +242,17 @@ def make_mesh(devices=None) -> jax.sharding.Mesh:
 
 
 def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *,
-               rotation_weight: float = 0.0):
+               rotation_weight: float = 0.0, velocity_weight: float = 0.0,
+               velocity_metric=None):
     """Jit-compiled ``train_step`` and ``eval_step`` (data-parallel over ``mesh``'s "data").
 
     ``rotation_weight`` > 0 (end-to-end PI-Net only) adds ``rotation_weight`` times
     :func:`pidio_jax.losses.rotation_consistency` of the layer's rotation features to the train
-    loss; the eval step's loss is the geodesic loss alone, comparable across models.
+    loss; ``velocity_weight`` > 0 adds ``velocity_weight`` times
+    :func:`pidio_jax.losses.velocity_consistency` of its velocity and position features against
+    the windows' preintegration targets under ``velocity_metric`` (6, 6): then the training
+    labels ``y_all`` are the pair ``(label_se3 (W, S, 4, 4), label_pi (W, S, 6))``. The eval
+    step's loss is the geodesic loss alone, comparable across models.
 
     ``train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step)`` gathers
     batch ``b`` of the epoch's (steps, B) index array ``epoch_idx`` from the training arrays that
@@ -251,21 +265,33 @@ def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *
     batch = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("data"))
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
+    if velocity_weight and velocity_metric is None:
+        raise ValueError("velocity_weight > 0 needs velocity_metric (6, 6)")
+    metric = None if velocity_metric is None else jnp.asarray(velocity_metric, jnp.float32)
+
     def loss_fn(params, other, x, y, key, deterministic):
         model = nnx.merge(graphdef, params, other)
-        if not rotation_weight or deterministic:
+        if not (rotation_weight or velocity_weight) or deterministic:
             xi = model(x, deterministic=deterministic, rngs=key)
             return losses.geodesic_loss(xi, y, sigma_inv)
+        y, y_pi = y if velocity_weight else (y, None)
         feats = model.pi_features(x)
         xi = model.head(model.features(feats), deterministic=False, rngs=key)
-        return (losses.geodesic_loss(xi, y, sigma_inv) + rotation_weight
-                * losses.rotation_consistency(feats[..., :3], y, sigma_inv))
+        loss = losses.geodesic_loss(xi, y, sigma_inv)
+        if rotation_weight:
+            loss = loss + rotation_weight * losses.rotation_consistency(feats[..., :3], y,
+                                                                        sigma_inv)
+        if velocity_weight:
+            loss = loss + velocity_weight * losses.velocity_consistency(feats[..., 3:], y_pi,
+                                                                        metric)
+        return loss
 
     @functools.partial(jax.jit, out_shardings=repl)
     def train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step):
         idx = jax.lax.dynamic_index_in_dim(epoch_idx, b, keepdims=False)
         x = jax.lax.with_sharding_constraint(jnp.take(x_all, idx, axis=0), batch)
-        y = jax.lax.with_sharding_constraint(jnp.take(y_all, idx, axis=0), batch)
+        y = jax.tree.map(lambda a: jax.lax.with_sharding_constraint(jnp.take(a, idx, axis=0),
+                                                                    batch), y_all)
         key = jax.random.fold_in(base_key, step)
         loss, grads = jax.value_and_grad(loss_fn)(params, other, x, y, key, False)
         updates, opt_state = tx.update(grads, opt_state, params)
@@ -452,9 +478,18 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
                                   calibration=bool(config.model.pi_layer))
     opt_state = tx.init(params)
     base_key = jax.random.key(seed)
+    pi_layer = bool(config.model.pi_layer)
+    velocity_weight = float(config.optim.calib_velocity_weight) if pi_layer else 0.0
+    velocity_metric = None
+    if velocity_weight:
+        # the targets' covariance, regularised as the loss's (a floor per block: dv, dp)
+        pi_cov = np.cov(arrays["pi_train"].reshape(-1, 6).astype(np.float64), rowvar=False)
+        velocity_metric = np.linalg.inv(losses.regularized_covariance(pi_cov, floor))
+        y_train = (y_train, arrays["pi_train"])
     train_step, eval_step = make_steps(
         graphdef, sigma_inv, tx, mesh,
-        rotation_weight=float(config.optim.calib_rotation_weight) if config.model.pi_layer else 0.0)
+        rotation_weight=float(config.optim.calib_rotation_weight) if pi_layer else 0.0,
+        velocity_weight=velocity_weight, velocity_metric=velocity_metric)
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     idx_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "data"))
     # the windows live on the device(s) for the whole run (every process holds them); steps

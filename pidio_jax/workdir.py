@@ -145,6 +145,7 @@ ADDED_FIELDS = {
     "optim.calib_lr": constants.CALIB_LR,
     "optim.calib_weight_decay": constants.CALIB_WEIGHT_DECAY,
     "optim.calib_rotation_weight": constants.CALIB_ROTATION_WEIGHT,
+    "optim.calib_velocity_weight": constants.CALIB_VELOCITY_WEIGHT,
     "data.rate_hz": _rate_before_option,
 }
 

@@ -7,6 +7,7 @@ import pytest
 import pidio_jax
 from pidio_jax import lie
 from pidio_jax.data import (
+    ImuSequence,
     SensorNoise,
     batch_iterator,
     get_data_config,
@@ -132,6 +133,53 @@ def test_preintegrated_raw_predicts_the_truth(clean, x64):
     assert np.all(err_vel <= b_vel + 1e-7)
     assert np.all(err_pos <= b_pos + 1e-8)
     assert np.abs(seq.pos[e] - seq.pos[s]).max() > 0.05  # steps that move
+
+
+def test_label_pi_bounded_by_the_holding_error_of_clean_samples(clean):
+    """On noise-free samples the accurate PI features' dv, dp equal the truth's preintegration
+    targets (label_pi) up to the holding error of :func:`_holding_error_bounds`: with
+    v_pred = v_i + g dt + R_i dv, |v_pred - v_j| = |dv - dv*| (and the same for p), the bound
+    test_preintegrated_raw_predicts_the_truth checks through ``predict``; float32 slack."""
+    seq, traj, win, s = clean
+    _, b_vel, b_pos = _holding_error_bounds(traj, s)
+    err_v = np.linalg.norm(win.pi_accurate[..., 3:6] - win.label_pi[..., :3], axis=-1)
+    err_p = np.linalg.norm(win.pi_accurate[..., 6:9] - win.label_pi[..., 3:], axis=-1)
+    assert np.all(err_v <= b_vel + 2e-6) and np.all(err_p <= b_pos + 2e-7)
+    # gravity is in the targets: a level body at rest preintegrates ~ +9.81 m/s^2 x 0.1 s up
+    assert np.abs(np.linalg.norm(win.label_pi[..., :3], axis=-1) - 0.981).min() < 0.05
+
+
+def _hand_built_sequence(with_vel: bool) -> ImuSequence:
+    """A body yawing at 0.5 rad/s about world z, tilted 0.3 rad about x, whose position is
+    quadratic in time (world acceleration a, initial velocity v0), sampled at 100 Hz."""
+    t = np.arange(60) * 0.01
+    a, v0, p0 = np.array([0.4, -0.2, 0.1]), np.array([3.0, 1.0, -0.5]), np.array([5.0, 6.0, 7.0])
+    rot = np.asarray(lie.so3_exp(np.stack([np.zeros_like(t), np.zeros_like(t), 0.5 * t], -1)))
+    rot = rot @ np.asarray(lie.so3_exp(np.array([0.3, 0.0, 0.0])))
+    pos = p0 + v0 * t[:, None] + 0.5 * a * t[:, None] ** 2
+    vel = v0 + a * t[:, None]
+    z = np.zeros((t.size, 3))
+    return ImuSequence("hand", t, z, z, rot, pos, vel if with_vel else None, {})
+
+
+@pytest.mark.parametrize("with_vel", [True, False])
+def test_label_pi_of_a_hand_built_trajectory(with_vel):
+    """dv* = R_i^T (a - g) dt and dp* = R_i^T (a - g) dt^2 / 2 for a trajectory of constant
+    world acceleration a (g = (0, 0, -9.80665)), R_i the rotation at the step's start; without a
+    velocity the central differences of the (quadratic) positions give the same targets."""
+    seq = _hand_built_sequence(with_vel)
+    win = make_windows([seq], window=20, chunk=10, stride=10)
+    a, g = np.array([0.4, -0.2, 0.1]), np.array([0.0, 0.0, -9.80665])
+    s = win.start[:, None] + 10 * np.arange(2)[None]
+    dt = seq.t[s + 10] - seq.t[s]
+    rt = np.swapaxes(seq.rot[s], -1, -2)
+    want_v = np.einsum("...ij,j->...i", rt, a - g) * dt[..., None]
+    want_p = 0.5 * np.einsum("...ij,j->...i", rt, a - g) * dt[..., None] ** 2
+    np.testing.assert_allclose(win.label_pi[..., :3], want_v, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(win.label_pi[..., 3:], want_p, rtol=0, atol=2e-7)
+    # the step's end rotation would give other targets (the body yaws 0.05 rad a step)
+    assert np.abs(np.einsum("...ij,j->...i", np.swapaxes(seq.rot[s + 10], -1, -2), a - g)
+                  * dt[..., None] - want_v).max() > 1e-3
 
 
 def test_label_log_matches_lie_convention(win):

@@ -278,3 +278,21 @@ def test_rotation_consistency_is_the_rotation_block_mahalanobis_of_the_residual(
     np.testing.assert_allclose(float(got), expected, rtol=1e-9)
     with pytest.raises(ValueError, match="phi must be"):
         losses.rotation_consistency(phi[..., :2], target, sigma_inv)
+
+
+def test_velocity_consistency_is_the_mahalanobis_of_the_residual(x64):
+    """Hand-built: targets = features - delta with known delta, so the value is
+    sum_s delta^T M delta averaged over windows, and 0 for targets equal to the features."""
+    rng = np.random.default_rng(4)
+    feats = rng.normal(0, 1.0, (3, 5, 6))
+    delta = rng.normal(0, 0.01, (3, 5, 6))
+    a = rng.normal(size=(6, 6))
+    metric = a @ a.T + np.eye(6)
+    expected = np.mean(np.einsum("bsi,ij,bsj->bs", delta, metric, delta).sum(-1))
+    got = losses.velocity_consistency(feats, feats - delta, metric)
+    np.testing.assert_allclose(float(got), expected, rtol=1e-9)
+    assert float(losses.velocity_consistency(feats, feats, metric)) == 0.0
+    with pytest.raises(ValueError, match="dvdp and target must be"):
+        losses.velocity_consistency(feats[..., :3], feats[..., :3], metric)
+    with pytest.raises(ValueError, match="metric"):
+        losses.velocity_consistency(feats, feats, metric[:3, :3])

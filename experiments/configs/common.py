@@ -86,10 +86,13 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # identity (model.pi_layer only; pidio_jax.layers.calibration_optimizer).
     # calib_rotation_weight: weight of the rotation-consistency term that ties the layer's
     # preintegrated rotation to the label's (pidio_jax.losses.rotation_consistency; 0: off).
+    # calib_velocity_weight: the same for the velocity and position changes against the truth's
+    # (windows' label_pi; pidio_jax.losses.velocity_consistency; 0: off).
     config.optim = dict(lr=1e-3, schedule="constant", warmup_steps=0, clip_norm=0.0,
                         b1=0.9, b2=0.999, decay=0.1, calib_lr=constants.CALIB_LR,
                         calib_weight_decay=constants.CALIB_WEIGHT_DECAY,
-                        calib_rotation_weight=constants.CALIB_ROTATION_WEIGHT)
+                        calib_rotation_weight=constants.CALIB_ROTATION_WEIGHT,
+                        calib_velocity_weight=constants.CALIB_VELOCITY_WEIGHT)
     # Windows per training batch (not given in the paper).
     config.batch_size = 64
     # Windows per validation / evaluation batch.

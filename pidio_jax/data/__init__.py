@@ -36,7 +36,14 @@ from pidio_jax.data.synthetic import (
     simulate_sequence,
 )
 from pidio_jax.data.types import DataFormatError, ImuSequence, Windows
-from pidio_jax.data.windows import batch_iterator, label_covariance, make_windows, split_validation
+from pidio_jax.data.windows import (
+    batch_iterator,
+    label_covariance,
+    make_windows,
+    preintegration_targets,
+    sequence_velocity,
+    split_validation,
+)
 
 __all__ = [
     "AGGRESSIVE_NOISE", "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT",
@@ -45,7 +52,8 @@ __all__ = [
     "SensorNoise", "Windows", "batch_iterator", "domain_statistics", "dynamic_acceleration",
     "generate_domain", "get_data_config", "integrate_exact", "label_covariance",
     "list_oxiod_sequences", "load_kitti_odometry_sequence", "load_oxiod", "load_splits",
-    "make_windows", "mercator_poses", "oxiod_specific_force", "read_kitti_raw_drive",
+    "make_windows", "mercator_poses", "preintegration_targets", "sequence_velocity",
+    "oxiod_specific_force", "read_kitti_raw_drive",
     "read_kitti_timestamps", "read_oxiod_recording", "read_oxiod_sequence", "simulate_sequence",
     "split_validation", "estimate_vicon_alignment", "vicon_dropouts", "find_euroc_sequence",
     "load_euroc", "read_euroc_sequence",

@@ -108,6 +108,9 @@ class Windows:
       label_se3: (W, S, 4, 4) float32 relative poses T*_i^-1 T*_{i+1}, T*_i the ground-truth
         pose at sample start + i * chunk.
       label_log: (W, S, 6) float32 se3_log(label_se3), ordered [rho (m), phi (rad)].
+      label_pi: (W, S, 6) float32 preintegration targets [dv* (m/s), dp* (m)] of each step:
+        what noise-free, calibrated samples preintegrate to, from the true rotation, velocity
+        and position at the step's ends (:func:`pidio_jax.data.windows.preintegration_targets`).
       seq_index: (W,) int32 index into ``sequence_names``.
       start: (W,) int64 index of the window's first sample in its sequence.
       sequence_names: names of the sequences the windows were cut from.
@@ -119,6 +122,7 @@ class Windows:
     pi_accurate: np.ndarray
     label_se3: np.ndarray
     label_log: np.ndarray
+    label_pi: np.ndarray
     seq_index: np.ndarray
     start: np.ndarray
     sequence_names: tuple

@@ -14,8 +14,9 @@ from pidio_jax.data.types import ImuSequence, Windows
 
 log = logging.getLogger(__name__)
 
-_VERSION = 1
-_CACHED = ("pi_forster", "pi_accurate", "label_se3", "label_log", "seq_index", "start")
+_VERSION = 2  # 2: label_pi (the truth's preintegrated velocity and position change)
+_CACHED = ("pi_forster", "pi_accurate", "label_se3", "label_log", "label_pi", "seq_index",
+           "start")
 _PI_BLOCK = 65536  # chunks per pi_features call (bounds peak memory; results are identical)
 
 
@@ -47,6 +48,49 @@ def _relative_pose_and_log(rot_a, pos_a, rot_b, pos_b):
     """(T_a^-1 T_b, its se3_log) of world-from-body poses, float64 (see lie.relative_pose)."""
     rel = lie.relative_pose(rot_a, pos_a, rot_b, pos_b)
     return rel, lie.se3_log(rel)
+
+
+def sequence_velocity(seq: ImuSequence) -> np.ndarray:
+    """(N, 3) float64 world-frame velocity (m/s) of a sequence: its own ``vel`` where the source
+    has one (synthetic truth, KITTI oxts, EuRoC), else central differences of the positions at
+    the sequence's own timestamps (``np.gradient``: exact for positions quadratic in time,
+    one-sided at the ends), e.g. for OxIOD's Vicon poses."""
+    if seq.vel is not None:
+        return np.asarray(seq.vel, np.float64)
+    if len(seq) < 2:
+        return np.zeros((len(seq), 3))
+    return np.gradient(np.asarray(seq.pos, np.float64), np.asarray(seq.t, np.float64), axis=0,
+                       edge_order=2 if len(seq) > 2 else 1)
+
+
+def preintegration_targets(
+    rot_i: np.ndarray, pos_i: np.ndarray, vel_i: np.ndarray, pos_j: np.ndarray,
+    vel_j: np.ndarray, dt_ij: np.ndarray, gravity=None,
+) -> np.ndarray:
+    """What noise-free, calibrated IMU samples preintegrate to between two true states.
+
+    Forster et al. (2017), eqs. (33): ``dv* = R_i^T (v_j - v_i - g dt_ij)`` and ``dp* = R_i^T
+    (p_j - p_i - v_i dt_ij - g dt_ij^2 / 2)``, with world-from-body ``R_i``, world position ``p``
+    (m), world velocity ``v`` (m/s), world gravity ``g`` (default ``(0, 0, -9.80665)``) and the
+    interval ``dt_ij`` (s). These are the velocity and position parts of the PI features of
+    the interval, in the body frame at ``i``, with the initial velocity and gravity removed.
+
+    Args:
+      rot_i: (..., 3, 3); pos_i, vel_i, pos_j, vel_j: (..., 3); dt_ij: (...).
+
+    Returns:
+      (..., 6) float64 ``[dv*, dp*]``.
+    """
+    from pidio_jax import constants
+
+    g = np.array((0.0, 0.0, -constants.STANDARD_GRAVITY) if gravity is None else gravity,
+                 np.float64)
+    dt = np.asarray(dt_ij, np.float64)[..., None]
+    dv_w = vel_j - vel_i - g * dt
+    dp_w = pos_j - pos_i - vel_i * dt - 0.5 * g * dt * dt
+    rt = np.swapaxes(np.asarray(rot_i, np.float64), -1, -2)
+    return np.concatenate([np.einsum("...ij,...j->...i", rt, dv_w),
+                           np.einsum("...ij,...j->...i", rt, dp_w)], -1)
 
 
 def _pi_features_blocks(
@@ -130,8 +174,10 @@ def make_windows(
         {
             "v": _VERSION,
             "data": _cache.array_digest(
-                [x for s in seqs for x in (s.t, s.gyro, s.acc, s.rot, s.pos)]
+                [x for s in seqs for x in (s.t, s.gyro, s.acc, s.rot, s.pos)
+                 + ((s.vel,) if s.vel is not None else ())]
             ),
+            "vel": [s.vel is not None for s in seqs],
             "names": names,
             "window": window,
             "chunk": chunk,
@@ -148,9 +194,11 @@ def make_windows(
                 and z["pi_accurate"].shape == (w, steps, 9)
                 and z["label_se3"].shape == (w, steps, 4, 4)
                 and z["label_log"].shape == (w, steps, 6)
+                and z["label_pi"].shape == (w, steps, 6)
                 and np.array_equal(z["seq_index"], seq_index)
                 and np.array_equal(z["start"], start)
-                and all(np.isfinite(z[k]).all() for k in ("pi_forster", "pi_accurate", "label_log"))
+                and all(np.isfinite(z[k]).all() for k in ("pi_forster", "pi_accurate", "label_log",
+                                                    "label_pi"))
             )
 
         z = _cache.load_npz_checked(path, key, _CACHED, check)
@@ -164,6 +212,9 @@ def make_windows(
     rot, pos = cat("rot"), cat("pos")
     ends = uniq + chunk
     rel, rel_log = _relative_pose_and_log(rot[uniq], pos[uniq], rot[ends], pos[ends])
+    vel = (np.concatenate([sequence_velocity(s) for s in seqs]) if seqs else np.zeros((0, 3)))
+    target = preintegration_targets(rot[uniq], pos[uniq], vel[uniq], pos[ends], vel[ends],
+                                    tcat[ends] - tcat[uniq])
     g32, a32, d32 = imu32[cidx, :3], imu32[cidx, 3:], dtcat.astype(np.float32)[cidx]
     if w:
         pf = _pi_features_blocks(g32, a32, d32, "forster")
@@ -175,6 +226,7 @@ def make_windows(
         "pi_accurate": pa[inverse],
         "label_se3": rel.astype(np.float32)[inverse],
         "label_log": rel_log.astype(np.float32)[inverse],
+        "label_pi": target.astype(np.float32)[inverse],
         "seq_index": seq_index,
         "start": start,
     }
