@@ -19,3 +19,10 @@ CALIB_ROTATION_WEIGHT = 0.0
 #: Default weight of the calibration's velocity-consistency term (``optim.
 #: calib_velocity_weight``; :func:`pidio_jax.losses.velocity_consistency`; 0: none).
 CALIB_VELOCITY_WEIGHT = 0.0
+#: Default of ``optim.calib_sequence_biases``: learn no per-recording bias offsets.
+CALIB_SEQUENCE_BIASES = False
+#: Default optimizer of a learned calibration (``optim.calib_optimizer``).
+CALIB_OPTIMIZER = "adam"
+#: Default damping of the calibration's Gauss-Newton matrix (``optim.calib_gn_damping``),
+#: times its mean eigenvalue: bounds the step along directions the data do not excite.
+CALIB_GN_DAMPING = 1e-4

@@ -34,13 +34,16 @@ from pidio_jax import preintegration
 from pidio_jax.constants import CALIB_LR, CALIB_WEIGHT_DECAY
 
 __all__ = [
-    "CALIBRATION_PARAMS", "CALIB_LR", "CALIB_WEIGHT_DECAY", "PIFeatures", "calibration_labels",
-    "calibration_optimizer", "decay_to_identity",
+    "CALIBRATION_PARAMS", "SEQUENCE_BIAS_PARAMS", "CALIB_LR", "CALIB_WEIGHT_DECAY", "PIFeatures",
+    "calibration_labels", "calibration_optimizer", "decay_to_identity", "precondition",
 ]
 
 #: Names of the calibration parameters of :class:`PIFeatures` (``calibrate=True``): biases (3,)
 #: in rad/s and m/s^2, scale-misalignment matrices (3, 3).
 CALIBRATION_PARAMS = ("gyro_bias", "acc_bias", "gyro_matrix", "acc_matrix")
+#: Names of the per-recording bias offsets (K, 3) an end-to-end training may learn beside the
+#: shared calibration (``optim.calib_sequence_biases``); optimised as calibration.
+SEQUENCE_BIAS_PARAMS = ("gyro_sequence_bias", "acc_sequence_bias")
 
 
 class PIFeatures(nnx.Module):
@@ -105,13 +108,14 @@ def _leaf_name(path) -> str | None:
 
 
 def calibration_labels(params):
-    """Label tree of ``params``: "calibration" for the :data:`CALIBRATION_PARAMS` leaves,
-    "model" for every other leaf (the ``labels`` of :func:`optax.multi_transform`). Leaves are
-    matched by their name alone, so a parameter of another module named like one of
-    :data:`CALIBRATION_PARAMS` would be trained as calibration: keep those names for
-    :class:`PIFeatures`."""
+    """Label tree of ``params``: "calibration" for the :data:`CALIBRATION_PARAMS` and
+    :data:`SEQUENCE_BIAS_PARAMS` leaves, "model" for every other leaf (the ``labels`` of
+    :func:`optax.multi_transform`). Leaves are matched by their name alone, so a parameter of
+    another module named like one of these would be trained as calibration: keep those names
+    for :class:`PIFeatures` and the offsets."""
     return jax.tree_util.tree_map_with_path(
-        lambda path, _: "calibration" if _leaf_name(path) in CALIBRATION_PARAMS else "model",
+        lambda path, _: ("calibration" if _leaf_name(path) in CALIBRATION_PARAMS
+                         + SEQUENCE_BIAS_PARAMS else "model"),
         params)
 
 
@@ -142,12 +146,42 @@ def decay_to_identity(weight_decay: float) -> optax.GradientTransformation:
     return optax.GradientTransformation(init, update)
 
 
+def precondition(matrix) -> optax.GradientTransformation:
+    """``u -> P u`` on the updates flattened in ``jax.flatten_util.ravel_pytree`` order (inside
+    :func:`optax.multi_transform`: the order of the partition's leaves in the parameter tree).
+
+    Args:
+      matrix: (P, P) preconditioner, P the number of scalars in the updates (e.g. the inverse of
+        :func:`pidio_jax.training.calibration_curvature`, which flattens in the same order).
+    """
+    from jax.flatten_util import ravel_pytree
+
+    p = jnp.asarray(matrix, jnp.float32)
+
+    def init(params):
+        del params
+        return optax.EmptyState()
+
+    def update(updates, state, params=None):
+        del params
+        flat, unravel = ravel_pytree(updates)
+        if flat.shape[0] != p.shape[0]:
+            raise ValueError(f"preconditioner is {p.shape} for {flat.shape[0]} update scalars")
+        return unravel(p @ flat), state
+
+    return optax.GradientTransformation(init, update)
+
+
 def calibration_optimizer(
     model_tx: optax.GradientTransformation, *, lr: float = CALIB_LR,
     weight_decay: float = CALIB_WEIGHT_DECAY, b1: float = 0.9, b2: float = 0.999,
+    preconditioner=None,
 ) -> optax.GradientTransformation:
     """``model_tx`` for the model's parameters, Adam(``lr``, ``b1``, ``b2``) with decoupled decay
-    towards the identity (:func:`decay_to_identity`) for the calibration's.
+    towards the identity (:func:`decay_to_identity`) for the calibration's; with a
+    ``preconditioner`` (P, P) instead of Adam the preconditioned gradient step ``-lr P g``
+    (:func:`precondition`; with ``P`` the inverse Gauss-Newton matrix of a least-squares term,
+    ``lr`` is the fraction of its Gauss-Newton step taken per update).
 
     Args:
       model_tx: the optimizer of every parameter that is not a calibration parameter.
@@ -156,7 +190,8 @@ def calibration_optimizer(
         AdamW: each step moves ``p`` by ``-lr * weight_decay * (p - identity)`` besides Adam's).
       b1, b2: Adam's moment decay rates for the calibration.
     """
-    calib_tx = optax.chain(optax.scale_by_adam(b1=b1, b2=b2), decay_to_identity(weight_decay),
-                           optax.scale(-lr))
+    first = (optax.scale_by_adam(b1=b1, b2=b2) if preconditioner is None
+             else precondition(preconditioner))
+    calib_tx = optax.chain(first, decay_to_identity(weight_decay), optax.scale(-lr))
     return optax.multi_transform({"model": model_tx, "calibration": calib_tx},
                                  calibration_labels)

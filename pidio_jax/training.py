@@ -57,6 +57,9 @@ from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
 # --------------------------------------------------------------------------------- the config
 
 SCHEDULES = ("constant", "cosine", "exponential")
+#: Optimizers of a learned calibration (``optim.calib_optimizer``): Adam, or the gradient step
+#: preconditioned by the inverse Gauss-Newton matrix of the consistency terms.
+CALIB_OPTIMIZERS = ("adam", "gauss_newton")
 
 
 def validate_config(config) -> None:
@@ -116,6 +119,22 @@ def validate_config(config) -> None:
          and (float(v) == 0 or get("model.pi_layer") is True),
          "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
          "preintegrated velocity and position changes to the truth's)")
+    need("optim.calib_optimizer", lambda v: v in CALIB_OPTIMIZERS and (
+             v == "adam" or (get("model.pi_layer") is True and float(
+                 get("optim.calib_rotation_weight")) + float(
+                 get("optim.calib_velocity_weight")) > 0 and float(get("optim.calib_lr")) <= 1)),
+         f"one of {CALIB_OPTIMIZERS}; 'gauss_newton' needs model.pi_layer=True, a consistency "
+         "term (optim.calib_rotation_weight or optim.calib_velocity_weight > 0) and "
+         "optim.calib_lr <= 1 (the fraction of the Gauss-Newton step per update)")
+    need("optim.calib_gn_damping", pos, "a finite number > 0 (times the mean eigenvalue)")
+    need("optim.calib_sequence_biases",
+         lambda v: isinstance(v, bool) and (not v or (
+             get("model.pi_layer") is True
+             and float(get("optim.calib_rotation_weight")) + float(
+                 get("optim.calib_velocity_weight")) > 0)),
+         "True or False, and False unless model.pi_layer=True and a consistency term is on "
+         "(optim.calib_rotation_weight or optim.calib_velocity_weight > 0): the offsets enter "
+         "those terms only")
     from pidio_jax.data import config as data_config
 
     data_config.check_rate(config.data)  # ConfigErrors naming data.rate_hz / data.intrinsics
@@ -171,7 +190,9 @@ def training_arrays(config) -> dict:
     whose LSTM sees PI features: there they are the training windows' fixed PI features (the
     features of the identity calibration, which the untrained layer computes). With
     ``optim.calib_velocity_weight`` > 0, ``pi_train`` holds the training windows' preintegration
-    targets (``Windows.label_pi``, (W, S, 6)).
+    targets (``Windows.label_pi``, (W, S, 6)); with ``optim.calib_sequence_biases``,
+    ``seq_train`` (W,) int32 the training windows' recording and ``num_sequences`` the number
+    of training recordings.
     """
     windows = load_windows(config)
     seed, mode = int(config.seed), config.mode
@@ -190,21 +211,32 @@ def training_arrays(config) -> dict:
                               else out["x_train"])
             if pi_layer and float(config.optim.get("calib_velocity_weight", 0.0)) > 0:
                 out["pi_train"] = np.ascontiguousarray(w.label_pi[idx], np.float32)
+            if pi_layer and bool(config.optim.get("calib_sequence_biases", False)):
+                out["seq_train"] = np.asarray(w.seq_index[idx], np.int32)
+                out["num_sequences"] = len(w.sequence_names)
     return out
 
 
 # ------------------------------------------------------------------------------- optimisation
 
 
+#: Training windows the calibration's Gauss-Newton matrix is computed over (a fixed subset).
+GN_WINDOWS = 2048
+
+
 def make_optimizer(
-    optim_cfg, total_steps: int, *, calibration: bool = False
+    optim_cfg, total_steps: int, *, calibration: bool = False, preconditioner=None
 ) -> tuple[optax.GradientTransformation, optax.Schedule]:
     """Adam with a schedule ("constant" | "cosine" | "exponential"), warm-up and clipping.
 
     With ``calibration`` (a model holding a learnable ``PIFeatures`` calibration), its
     parameters get their own constant-rate Adam (``optim.calib_lr``) with decoupled decay
     towards the identity (``optim.calib_weight_decay``), :func:`pidio_jax.layers.
-    calibration_optimizer`; clipping and the schedule apply to the other parameters.
+    calibration_optimizer`; clipping and the schedule apply to the other parameters. A
+    ``preconditioner`` (``optim.calib_optimizer="gauss_newton"``: the inverse of
+    :func:`calibration_curvature`) replaces the calibration's Adam by the preconditioned
+    gradient step (and the training then fits the calibration by the consistency terms alone,
+    :func:`make_steps`' ``odometry_calibrates``).
 
     Returns:
       (the optax transformation, its learning-rate schedule of the step).
@@ -231,8 +263,85 @@ def make_optimizer(
     if calibration:
         tx = layers.calibration_optimizer(
             tx, lr=float(optim_cfg.calib_lr), weight_decay=float(optim_cfg.calib_weight_decay),
-            b1=float(optim_cfg.b1), b2=float(optim_cfg.b2))
+            b1=float(optim_cfg.b1), b2=float(optim_cfg.b2), preconditioner=preconditioner)
     return tx, sched
+
+
+def _offset_samples(x, offsets, seq, seq_w):
+    """Raw window samples (B, N, 7) minus their recording's centred bias offsets (gyro, acc)."""
+    b = jnp.concatenate([offsets["gyro_sequence_bias"], offsets["acc_sequence_bias"]], -1)
+    b = b - seq_w @ b  # (K, 6): the shared bias stays the layer's own
+    return x.at[..., :6].add(-b[seq][:, None, :])
+
+
+def calibration_curvature(
+    graphdef, params, other, x, *, sigma_inv, rotation_weight: float = 0.0,
+    velocity_weight: float = 0.0, velocity_metric=None, seq=None, sequence_weights=None,
+    batch: int = 256,
+) -> np.ndarray:
+    """Gauss-Newton matrix of the calibration's consistency terms, at ``params``.
+
+    The train loss's consistency terms are ``mean_w sum_s r^T W r`` with ``r`` the rotation
+    residual (:func:`pidio_jax.losses.rotation_consistency`, weight ``rotation_weight`` times the
+    rotation block of ``sigma_inv``) and the velocity/position residual (:func:`pidio_jax.
+    losses.velocity_consistency`, ``velocity_weight`` times ``velocity_metric``). Their
+    Gauss-Newton matrix ``H = 2 mean_w sum_s J^T W J`` over the windows ``x`` (``J`` the
+    Jacobian of the residual by the calibration; for the rotation that of ``Log dR``, exact at
+    zero residual) is the curvature the calibration's least-squares problem has; its inverse
+    makes the calibration's gradient step a Gauss-Newton step (``optim.calib_optimizer=
+    "gauss_newton"``). Adam instead moves every parameter at about its learning rate: along
+    the valley where a bias trades against a scale-misalignment (gravity seen at a similar
+    attitude in most windows), it needs thousands of steps.
+
+    Args:
+      graphdef, params, other: the split end-to-end model; ``params`` as the train step's
+        (with per-recording offsets, the pair (model params, offsets)).
+      x: (W, window, 7) raw training windows.
+      seq, sequence_weights: the windows' recording (W,) and the recordings' weights (K,), with
+        per-recording offsets.
+      batch: windows per Jacobian evaluation.
+
+    Returns:
+      (P, P) float64, P the calibration's scalars in ``ravel_pytree`` order of the
+      calibration leaves (:func:`pidio_jax.layers.calibration_labels`) of ``params``.
+    """
+    from jax.flatten_util import ravel_pytree
+
+    leaves, treedef = jax.tree.flatten(params)
+    labels = treedef.flatten_up_to(layers.calibration_labels(params))
+    idx = [i for i, lab in enumerate(labels) if lab == "calibration"]
+    flat0, unravel = ravel_pytree([leaves[i] for i in idx])
+    whiten = []
+    if rotation_weight:
+        whiten.append((slice(0, 3), np.linalg.cholesky(
+            rotation_weight * np.asarray(sigma_inv, np.float64)[3:, 3:])))
+    if velocity_weight:
+        whiten.append((slice(3, 9), np.linalg.cholesky(
+            velocity_weight * np.asarray(velocity_metric, np.float64))))
+    if not whiten:
+        raise ValueError("calibration_curvature needs a consistency term (a weight > 0)")
+    seq_w = None if sequence_weights is None else jnp.asarray(sequence_weights, jnp.float32)
+
+    def residual(flat, xb, sb):
+        out = list(leaves)
+        for i, v in zip(idx, unravel(flat), strict=True):
+            out[i] = v
+        p = treedef.unflatten(out)
+        if seq_w is not None:
+            p, offsets = p
+            xb = _offset_samples(xb, offsets, sb, seq_w)
+        f = nnx.merge(graphdef, p, other).pi_features(xb)
+        return jnp.concatenate([f[..., s] @ jnp.asarray(w, f.dtype) for s, w in whiten],
+                               -1).reshape(-1)
+
+    jac = jax.jit(jax.jacfwd(residual))
+    h = np.zeros((flat0.size, flat0.size))
+    n = x.shape[0]
+    for a in range(0, n, batch):
+        sb = None if seq is None else jnp.asarray(seq[a : a + batch])
+        j = np.asarray(jac(flat0, jnp.asarray(x[a : a + batch]), sb), np.float64)
+        h += j.T @ j
+    return 2.0 * h / max(n, 1)
 
 
 def make_mesh(devices=None) -> jax.sharding.Mesh:
@@ -243,7 +352,7 @@ def make_mesh(devices=None) -> jax.sharding.Mesh:
 
 def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *,
                rotation_weight: float = 0.0, velocity_weight: float = 0.0,
-               velocity_metric=None):
+               velocity_metric=None, sequence_weights=None, odometry_calibrates: bool = True):
     """Jit-compiled ``train_step`` and ``eval_step`` (data-parallel over ``mesh``'s "data").
 
     ``rotation_weight`` > 0 (end-to-end PI-Net only) adds ``rotation_weight`` times
@@ -253,6 +362,21 @@ def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *
     the windows' preintegration targets under ``velocity_metric`` (6, 6): then the training
     labels ``y_all`` are the pair ``(label_se3 (W, S, 4, 4), label_pi (W, S, 6))``. The eval
     step's loss is the geodesic loss alone, comparable across models.
+
+    ``sequence_weights`` (K,) (each training recording's share of the training windows) turns
+    on per-recording bias offsets: the step's ``params`` are then the pair ``(model params,
+    {"gyro_sequence_bias": (K, 3), "acc_sequence_bias": (K, 3)})`` and the labels end with the
+    windows' recording index (W,) int32. The offsets, centred (their ``sequence_weights``-
+    weighted mean is removed, so that the layer's own biases stay the shared ones), are
+    subtracted from the raw samples of the features the consistency terms see; the LSTM sees
+    the features of the shared calibration, as at test time. A recording's turn-on bias then
+    no longer pulls the shared calibration (with gravity seen at a different attitude in each
+    recording, an unmodelled per-recording bias is absorbed by the shared scale-misalignment).
+
+    ``odometry_calibrates=False`` stops the odometry loss's gradient at the layer's features:
+    the calibration is then fit by the consistency terms alone (as the Gauss-Newton
+    preconditioner of ``optim.calib_optimizer="gauss_newton"``, their curvature, assumes), the
+    LSTM learns on the features of the current calibration.
 
     ``train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step)`` gathers
     batch ``b`` of the epoch's (steps, B) index array ``epoch_idx`` from the training arrays that
@@ -268,16 +392,26 @@ def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *
     if velocity_weight and velocity_metric is None:
         raise ValueError("velocity_weight > 0 needs velocity_metric (6, 6)")
     metric = None if velocity_metric is None else jnp.asarray(velocity_metric, jnp.float32)
+    seq_w = None if sequence_weights is None else jnp.asarray(sequence_weights, jnp.float32)
+    if seq_w is not None and not (rotation_weight or velocity_weight):
+        raise ValueError("sequence_weights (per-recording bias offsets) need a consistency term")
 
     def loss_fn(params, other, x, y, key, deterministic):
+        if seq_w is not None:
+            params, offsets = params
         model = nnx.merge(graphdef, params, other)
         if not (rotation_weight or velocity_weight) or deterministic:
             xi = model(x, deterministic=deterministic, rngs=key)
             return losses.geodesic_loss(xi, y, sigma_inv)
-        y, y_pi = y if velocity_weight else (y, None)
+        y, *rest = y if isinstance(y, tuple) else (y,)
+        y_pi = rest.pop(0) if velocity_weight else None
         feats = model.pi_features(x)
-        xi = model.head(model.features(feats), deterministic=False, rngs=key)
+        xi = model.head(model.features(feats if odometry_calibrates
+                                       else jax.lax.stop_gradient(feats)),
+                        deterministic=False, rngs=key)
         loss = losses.geodesic_loss(xi, y, sigma_inv)
+        if seq_w is not None:
+            feats = model.pi_features(_offset_samples(x, offsets, rest.pop(0), seq_w))
         if rotation_weight:
             loss = loss + rotation_weight * losses.rotation_consistency(feats[..., :3], y,
                                                                         sigma_inv)
@@ -324,10 +458,16 @@ def build_model(config) -> models.IONet:
 
 
 def checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key) -> dict:
-    """The pytree saved in every checkpoint."""
+    """The pytree saved in every checkpoint. ``params`` is the model's, or the pair (model's,
+    per-recording bias offsets) of a training with ``optim.calib_sequence_biases``, whose
+    offsets are saved as ``"sequence_biases"``."""
     norm = {k: np.asarray(v, np.float32) for k, v in stats.items()}
     norm["sigma"] = np.asarray(sigma, np.float64)
+    extra = {}
+    if isinstance(params, tuple):
+        params, extra = params[0], {"sequence_biases": params[1]}
     return {
+        **extra,
         "params": params,
         "opt_state": opt_state,
         "norm": norm,
@@ -474,10 +614,6 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     steps_per_epoch = n_train // batch_size
     num_epochs = int(config.num_epochs)
     total_steps = steps_per_epoch * num_epochs
-    tx, schedule = make_optimizer(config.optim, total_steps,
-                                  calibration=bool(config.model.pi_layer))
-    opt_state = tx.init(params)
-    base_key = jax.random.key(seed)
     pi_layer = bool(config.model.pi_layer)
     velocity_weight = float(config.optim.calib_velocity_weight) if pi_layer else 0.0
     velocity_metric = None
@@ -486,10 +622,38 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
         pi_cov = np.cov(arrays["pi_train"].reshape(-1, 6).astype(np.float64), rowvar=False)
         velocity_metric = np.linalg.inv(losses.regularized_covariance(pi_cov, floor))
         y_train = (y_train, arrays["pi_train"])
+    seq_weights = None
+    if pi_layer and bool(config.optim.calib_sequence_biases):
+        k = int(arrays["num_sequences"])
+        seq_weights = np.bincount(arrays["seq_train"], minlength=k) / len(arrays["seq_train"])
+        params = (params, {name: jnp.zeros((k, 3), jnp.float32)
+                           for name in layers.SEQUENCE_BIAS_PARAMS})
+        y_train = (*(y_train if isinstance(y_train, tuple) else (y_train,)), arrays["seq_train"])
+    rotation_weight = float(config.optim.calib_rotation_weight) if pi_layer else 0.0
+    preconditioner = None
+    if pi_layer and config.optim.calib_optimizer == "gauss_newton":
+        t0 = time.time()
+        sel = _subset(n_train, GN_WINDOWS, seed + 2)
+        h = calibration_curvature(
+            graphdef, params, other, x_train[sel], sigma_inv=np.linalg.inv(sigma),
+            rotation_weight=rotation_weight, velocity_weight=velocity_weight,
+            velocity_metric=velocity_metric, sequence_weights=seq_weights,
+            seq=None if seq_weights is None else arrays["seq_train"][sel])
+        damping = float(config.optim.calib_gn_damping) * np.trace(h) / h.shape[0]
+        preconditioner = np.linalg.inv(h + damping * np.eye(h.shape[0]))
+        ev = np.linalg.eigvalsh(h)
+        logging.info("calibration Gauss-Newton matrix over %d windows: %d parameters, eigenvalues "
+                     "%.3g .. %.3g, damping %.3g (%.1fs)", sel.size, h.shape[0], ev[0], ev[-1],
+                     damping, time.time() - t0)
+    tx, schedule = make_optimizer(config.optim, total_steps, calibration=pi_layer,
+                                  preconditioner=preconditioner)
+    opt_state = tx.init(params)
+    base_key = jax.random.key(seed)
     train_step, eval_step = make_steps(
         graphdef, sigma_inv, tx, mesh,
-        rotation_weight=float(config.optim.calib_rotation_weight) if pi_layer else 0.0,
-        velocity_weight=velocity_weight, velocity_metric=velocity_metric)
+        rotation_weight=rotation_weight, velocity_weight=velocity_weight,
+        velocity_metric=velocity_metric,
+        sequence_weights=seq_weights, odometry_calibrates=preconditioner is None)
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     idx_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "data"))
     # the windows live on the device(s) for the whole run (every process holds them); steps
@@ -520,6 +684,8 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     mngr = wd.checkpoint_manager(workdir)
     if restored is not None:
         params, opt_state = restored["params"], restored["opt_state"]
+        if seq_weights is not None:
+            params = (params, restored["sequence_biases"])
         params, opt_state = jax.device_put((params, opt_state), repl)
         step = int(restored["meta"]["step"])
         start_epoch = int(restored["meta"]["epoch"]) + 1
@@ -634,7 +800,8 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     best = mngr.best_step()
     mngr.close()
     return {
-        "params": params,
+        "params": params[0] if seq_weights is not None else params,
+        "sequence_biases": params[1] if seq_weights is not None else None,
         "step": step,
         "epoch": epoch,
         "history": history,

@@ -146,6 +146,9 @@ ADDED_FIELDS = {
     "optim.calib_weight_decay": constants.CALIB_WEIGHT_DECAY,
     "optim.calib_rotation_weight": constants.CALIB_ROTATION_WEIGHT,
     "optim.calib_velocity_weight": constants.CALIB_VELOCITY_WEIGHT,
+    "optim.calib_sequence_biases": constants.CALIB_SEQUENCE_BIASES,
+    "optim.calib_optimizer": constants.CALIB_OPTIMIZER,
+    "optim.calib_gn_damping": constants.CALIB_GN_DAMPING,
     "data.rate_hz": _rate_before_option,
 }
 

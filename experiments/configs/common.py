@@ -88,11 +88,21 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # preintegrated rotation to the label's (pidio_jax.losses.rotation_consistency; 0: off).
     # calib_velocity_weight: the same for the velocity and position changes against the truth's
     # (windows' label_pi; pidio_jax.losses.velocity_consistency; 0: off).
+    # calib_sequence_biases: also learn one gyro and one accelerometer bias offset per training
+    # recording (its turn-on bias), used by those two terms only, so that the shared
+    # calibration is not pulled by the recordings' own biases (pidio_jax.training.make_steps).
+    # calib_optimizer: "adam", or "gauss_newton": the calibration's gradient preconditioned by
+    # the inverse Gauss-Newton matrix of those terms (calib_lr is then the fraction of the
+    # Gauss-Newton step per update, e.g. 0.1), damped by calib_gn_damping x its mean eigenvalue
+    # (pidio_jax.training.calibration_curvature).
     config.optim = dict(lr=1e-3, schedule="constant", warmup_steps=0, clip_norm=0.0,
                         b1=0.9, b2=0.999, decay=0.1, calib_lr=constants.CALIB_LR,
                         calib_weight_decay=constants.CALIB_WEIGHT_DECAY,
                         calib_rotation_weight=constants.CALIB_ROTATION_WEIGHT,
-                        calib_velocity_weight=constants.CALIB_VELOCITY_WEIGHT)
+                        calib_velocity_weight=constants.CALIB_VELOCITY_WEIGHT,
+                        calib_sequence_biases=constants.CALIB_SEQUENCE_BIASES,
+                        calib_optimizer=constants.CALIB_OPTIMIZER,
+                        calib_gn_damping=constants.CALIB_GN_DAMPING)
     # Windows per training batch (not given in the paper).
     config.batch_size = 64
     # Windows per validation / evaluation batch.
