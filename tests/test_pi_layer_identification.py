@@ -1,5 +1,6 @@
-"""The end-to-end PI-Net's learned gyro calibration against a planted device: the
-rotation-consistency term (``optim.calib_rotation_weight``) identifies it, the odometry loss
+"""The end-to-end PI-Net's learned calibration against a planted device: the consistency terms
+(``optim.calib_rotation_weight``, ``optim.calib_velocity_weight``) with per-recording bias
+offsets and the Gauss-Newton step identify the gyro and the accelerometer; the odometry loss
 alone does not. Its own module, so that the two trainings run beside test_pi_layer.py's under
 ``pytest -n 2 --dist loadscope``."""
 
@@ -8,10 +9,12 @@ import numpy as np
 from pidio_jax import evaluation, layers, training
 
 
-def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: int) -> dict:
+def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: int,
+                                   **solver) -> dict:
     """The planted-device residual of the calibration learned by an end-to-end PI-Net on the
     small handheld domain with the phone's intrinsics and averaged IMU samples (64 steps an
-    epoch), and its learned gyro matrix."""
+    epoch), its learned layer, the config and the run's output; ``weight`` is that of both
+    consistency terms, ``solver`` other ``optim`` fields."""
     from experiments.configs import synthetic_handheld
 
     c = synthetic_handheld.get_config("accurate,e2e")
@@ -19,47 +22,66 @@ def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: 
     c.model.update(hidden=32, fc_features=(32,))
     c.update(max_train_windows=2048, max_val_windows=64, num_epochs=epochs, batch_size=32,
              log_every_steps=1000)
-    c.optim.update(calib_lr=3e-4, calib_rotation_weight=weight)
+    c.optim.update({"calib_lr": 3e-4, "calib_rotation_weight": weight,
+                    "calib_velocity_weight": weight, **solver})
     out = training.train_and_evaluate(c, str(tmp_path / f"w{weight}"))
     layer = layers.PIFeatures(calibrate=True)
     for name in layers.CALIBRATION_PARAMS:
         getattr(layer, name)[...] = out["params"]["pi"][name][...]
-    return evaluation.calibration_report(layer, c)["planted"], layer, c
+    return evaluation.calibration_report(layer, c)["planted"], layer, c, out
 
 
-def test_rotation_consistency_identifies_the_gyro_calibration(data_cache, tmp_path):
+def _errors(m, t) -> tuple[float, float]:
+    """(largest scale error, largest misalignment in degrees) of the calibrated device M T."""
+    err = np.asarray(m, np.float64) @ t - np.eye(3)
+    return float(np.abs(np.diag(err)).max()), float(
+        np.degrees(np.abs(err - np.diag(np.diag(err))).max()))
+
+
+def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_cache, tmp_path):
     """Inside IO-Net the odometry loss alone lets the calibration drift (the LSTM absorbs an
-    input bias or scale): ||M_g T_g - I|| ends above the planted device's own ||T_g - I||. With
-    the rotation-consistency term (optim.calib_rotation_weight) the learned gyro calibration
-    converges to what the data determine. Reached here in 384 steps on averaged samples:
-    residual ~0.15 of the device's error, scale within ~0.3 %, misalignment within ~0.07 deg
-    (the 16-epoch study reaches 0.13 % and 0.034 deg), and the bias within ~6 % of the shared
-    bias the data determine: the device's plus the mean turn-on bias of the training sequences
-    (5e-3 rad/s each, larger than the phone's 4e-3, so the device's own bias is off by their
-    mean, ~30 %). On point samples the hand jitter's sampling error (1.7 mrad per chunk) stops
-    the matrix at ~0.45 of the device's error (README)."""
+    input bias or scale): ||M_g T_g - I|| ends above the planted device's own ||T_g - I||.
+    With both consistency terms, per-recording bias offsets and the Gauss-Newton step
+    (``calib_lr`` 0.1) the calibration converges to what the data determine, in 384 steps:
+    reached here gyro scale 0.002 %, misalignment 0.004 deg; accelerometer scale 0.035-0.04 %,
+    misalignment 0.01 deg (the issue's tolerances: 0.1 %, 0.05 deg), the accelerometer bias
+    within 1 % of the shared bias the data determine (the device's plus the training
+    recordings' mean turn-on bias) and 4.5 % of the device's own (issue: 20 %). The learned
+    offsets follow the recordings' own turn-on biases. Without the offsets the recordings'
+    turn-on biases (0.05 m/s^2 each, gravity at another attitude in each) pull the shared
+    scale-misalignment; with Adam instead of the Gauss-Newton step the accelerometer moves
+    ~1e-4 a step along a valley where its bias trades against its scale (README)."""
     from pidio_jax.data import config as data_config
     from pidio_jax.data import synthetic
 
     dev = synthetic.DEVICE_INTRINSICS["handheld"]
-    t_g = dev.matrices()[0]
-    device_error = np.linalg.norm(t_g - np.eye(3))
-    b_dev = np.asarray(dev.calibration()["gyro_bias"])
-    free, _, _ = _handheld_calibration_residual(data_cache, tmp_path, 0.0, epochs=3)
-    tied, layer, c = _handheld_calibration_residual(data_cache, tmp_path, 10.0, epochs=6)
-    assert free["residual"]["gyro_matrix_fro"] > device_error, free
-    assert tied["residual"]["gyro_matrix_fro"] < 0.25 * device_error, tied
-    err = np.asarray(layer.gyro_matrix[...], np.float64) @ t_g - np.eye(3)
-    assert np.abs(np.diag(err)).max() < 5e-3  # scale within 0.5 %
-    assert np.degrees(np.abs(err - np.diag(np.diag(err))).max()) < 0.15  # misalignment, deg
-    # the shared bias the data determine: the device's + the training sequences' mean turn-on
+    t_g, t_a = dev.matrices()
+    b_dev = {k: np.asarray(dev.calibration()[k]) for k in ("gyro_bias", "acc_bias")}
+    free, _, _, _ = _handheld_calibration_residual(data_cache, tmp_path, 0.0, epochs=3)
+    tied, layer, c, out = _handheld_calibration_residual(
+        data_cache, tmp_path, 10.0, epochs=6, calib_lr=0.1, calib_optimizer="gauss_newton",
+        calib_sequence_biases=True)
+    assert free["residual"]["gyro_matrix_fro"] > np.linalg.norm(t_g - np.eye(3)), free
+    for name, t, scale, mis in (("gyro", t_g, 2e-4, 0.02), ("acc", t_a, 1e-3, 0.05)):
+        assert tied["residual"][f"{name}_matrix_fro"] < 0.06 * np.linalg.norm(t - np.eye(3))
+        got_scale, got_mis = _errors(getattr(layer, f"{name}_matrix")[...], t)
+        assert got_scale < scale and got_mis < mis, (name, got_scale, got_mis)
+    # the biases: against the shared bias the data determine and the device's own
     train = data_config.load_splits(c.data)["train"]
-    b_data = b_dev + np.concatenate([s.meta["gyro_bias"] for s in train]).mean(axis=0)
-    b = np.asarray(layer.gyro_bias[...], np.float64)
-    assert np.linalg.norm(b - b_data) < 0.2 * np.linalg.norm(b_dev), (b, b_data)
     report = evaluation.calibration_report(layer, c, train=train)["planted"]  # as evaluate's
-    np.testing.assert_allclose(report["data_bias"]["gyro_bias"], b_data, rtol=1e-12)
-    np.testing.assert_allclose(report["residual"]["gyro_bias_err_data"],
-                               np.linalg.norm(b - b_data), rtol=1e-6)
-    assert tied["residual"]["gyro_bias_err"] < 0.5 * np.linalg.norm(b_dev)
-    assert free["residual"]["gyro_bias_err"] > 0.5 * np.linalg.norm(b_dev)
+    for name in ("gyro", "acc"):
+        b_data = b_dev[f"{name}_bias"] + np.concatenate(
+            [s.meta[f"{name}_bias"] for s in train]).mean(axis=0)
+        b = np.asarray(getattr(layer, f"{name}_bias")[...], np.float64)
+        np.testing.assert_allclose(report["data_bias"][f"{name}_bias"], b_data, rtol=1e-12)
+        assert np.linalg.norm(b - b_data) < 0.03 * np.linalg.norm(b_dev[f"{name}_bias"])
+    # the phone's accelerometer bias (0.48 m/s^2) is 10x its recordings' turn-on biases, so
+    # the data's shared bias is near the device's; its gyro's (4e-3 rad/s) is not (5e-3 each)
+    b = np.asarray(layer.acc_bias[...], np.float64)
+    assert np.linalg.norm(b - b_dev["acc_bias"]) < 0.1 * np.linalg.norm(b_dev["acc_bias"])
+    # the learned offsets (centred) against the recordings' mean turn-on biases (centred)
+    true = np.stack([s.meta["acc_bias"].mean(axis=0) for s in train])
+    learned = np.asarray(out["sequence_biases"]["acc_sequence_bias"], np.float64)
+    d_true, d_learned = true - true.mean(0), learned - learned.mean(0)
+    assert np.linalg.norm(d_learned - d_true) < 0.2 * np.linalg.norm(d_true)
+    assert free["residual"]["acc_matrix_fro"] > 0.5 * np.linalg.norm(t_a - np.eye(3))
