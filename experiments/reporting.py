@@ -132,6 +132,54 @@ def trajectory_table(runs: Mapping, title: str) -> str:
     return _table(runs, keys, title) if keys else ""
 
 
+def best_val_loss(run_dir: str) -> float | None:
+    """The lowest validation loss in ``run_dir``'s metrics.jsonl (None without epochs)."""
+    from pidio_jax import workdir as wd
+
+    vals = [r["val_loss"] for r in wd.read_metrics(os.path.join(run_dir, wd.METRICS_FILE))
+            if r.get("split") == "epoch" and "val_loss" in r]
+    return min(vals) if vals else None
+
+
+def calibration_table(runs: Mapping, run_dirs: Mapping, title: str) -> str:
+    """The learned calibrations of the end-to-end runs against the planted device, a row per
+    (model, seed): for gyro and accelerometer ``||M T - I||_F`` (the device's own ``||T - I||``
+    in the header), the largest scale error and misalignment
+    (:func:`pidio_jax.evaluation.calibration_errors`), the bias error relative to the device's
+    bias against the data's shared bias (``b_data``, device + mean turn-on bias) and against
+    the device's; then the run's best validation loss. "" when no run holds a planted device.
+    Computed from results.json (``calibration``) and metrics.jsonl."""
+    rows, dev_err = [], None
+    for m in _modes(runs):
+        for seed, (res, run_dir) in enumerate(zip(runs[m], run_dirs[m], strict=True)):
+            cal = res.get("calibration") or {}
+            p = cal.get("planted")
+            if not p:
+                continue
+            row = [_name(m), str(seed)]
+            dev_err = p["device_matrix_minus_I_fro"]
+            for s in ("gyro", "acc"):
+                t = np.linalg.inv(np.asarray(p["calibration"][f"{s}_matrix"], np.float64))
+                e = evaluation.calibration_errors(cal["learned"][f"{s}_matrix"], t)
+                b = np.asarray(cal["learned"][f"{s}_bias"], np.float64)
+                b_dev = np.asarray(p["calibration"][f"{s}_bias"], np.float64)
+                size = max(float(np.linalg.norm(b_dev)), 1e-300)
+                data = p.get("data_bias", {}).get(f"{s}_bias")
+                row += [f"{e['fro']:.2g}", f"{100 * e['scale']:.2g}",
+                        f"{e['misalignment_deg']:.2g}",
+                        "n/a" if data is None else f"{np.linalg.norm(b - data) / size:.2g}",
+                        f"{np.linalg.norm(b - b_dev) / size:.2g}"]
+            best = best_val_loss(run_dir)
+            rows.append(row + ["n/a" if best is None else f"{best:.4g}"])
+    if not rows:
+        return ""
+    header = ["model", "seed"]
+    for s in ("gyro", "acc"):
+        header += [f"{s} ‖MT−I‖ (device {dev_err[s]:.2g})", f"{s} scale (%)",
+                   f"{s} misalign. (°)", f"{s} ‖b−b_data‖/‖b‖", f"{s} ‖b−b_dev‖/‖b‖"]
+    return evaluation_io.markdown_table(header + ["best val loss"], rows, title=title)
+
+
 # ------------------------------------------------------------------------- reading runs
 
 

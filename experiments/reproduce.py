@@ -68,6 +68,9 @@ def _report(runs: dict, run_dirs: dict, title: str, footer: str, variant: str) -
     traj = reporting.trajectory_table(runs, f"{title}: trajectory errors")
     if traj:
         text += "\n" + traj
+    cal = reporting.calibration_table(runs, run_dirs, f"{title}: learned calibration")
+    if cal:
+        text += "\n" + cal
     with open(os.path.join(FLAGS.workdir, "results.md"), "w") as f:
         f.write(text)
     files = reporting.write_figures(os.path.join(FLAGS.workdir, "figures"), runs, run_dirs,

@@ -305,6 +305,17 @@ def _disp_err(rel_pred: np.ndarray, rel_gt: np.ndarray) -> float:
 # -------------------------------------------------------------------- the learned calibration
 
 
+def calibration_errors(matrix, device) -> dict:
+    """How far a learned (3, 3) calibration matrix ``M`` is from undoing a device's ``T``:
+    ``{"fro": ||M T - I||_F, "scale": max |diag(M T - I)| (fraction), "misalignment_deg":
+    max |off-diagonal of M T - I| in degrees}`` (to first order the residual scale-factor
+    error and axis misalignment)."""
+    err = np.asarray(matrix, np.float64) @ np.asarray(device, np.float64) - np.eye(3)
+    off = err - np.diag(np.diag(err))
+    return {"fro": float(np.linalg.norm(err)), "scale": float(np.abs(np.diag(err)).max()),
+            "misalignment_deg": float(np.degrees(np.abs(off).max()))}
+
+
 def calibration_report(layer, config, *, train=None) -> dict:
     """The learned IMU calibration of an end-to-end PI-Net and, for synthetic data with planted
     device intrinsics (``data.intrinsics="device"``), how well it undoes them.
@@ -324,8 +335,9 @@ def calibration_report(layer, config, *, train=None) -> dict:
       (3, 3)}, "distance": {"gyro_matrix_minus_I_fro", "acc_matrix_minus_I_fro",
       "gyro_bias_norm", "acc_bias_norm"}, "planted": None or {"calibration": the calibration
       that undoes the device exactly (M = T^-1, its b), "residual": {"gyro"/"acc"
-      _matrix_fro: ||M_learned T - I||_F, "gyro"/"acc"_bias_err: ||b_learned - b||}}}``, as
-      lists of floats.
+      _matrix_fro: ||M_learned T - I||_F, "gyro"/"acc"_scale_err and _misalignment_deg (the
+      largest diagonal and off-diagonal entry of M T - I, :func:`calibration_errors`),
+      "gyro"/"acc"_bias_err: ||b_learned - b||}}}``, as lists of floats.
     """
     from pidio_jax.data import synthetic
 
@@ -354,6 +366,10 @@ def calibration_report(layer, config, *, train=None) -> dict:
             "device_matrix_minus_I_fro": {"gyro": float(np.linalg.norm(t_g - eye)),
                                           "acc": float(np.linalg.norm(t_a - eye))},
         }
+        for s, t in (("gyro", t_g), ("acc", t_a)):
+            e = calibration_errors(learned[f"{s}_matrix"], t)
+            planted["residual"][f"{s}_scale_err"] = e["scale"]
+            planted["residual"][f"{s}_misalignment_deg"] = e["misalignment_deg"]
         if train:
             shared = {f"{s}_bias": np.asarray(exact[f"{s}_bias"], np.float64) + np.concatenate(
                 [q.meta[f"{s}_bias"] for q in train]).mean(axis=0) for s in ("gyro", "acc")}
@@ -386,6 +402,11 @@ def calibration_markdown(report: dict) -> str:
                   f"{r['acc_matrix_fro']:.3g} |",
                   f"| residual ‖b − b_planted‖ | {r['gyro_bias_err']:.3g} | "
                   f"{r['acc_bias_err']:.3g} |"]
+        if "gyro_scale_err" in r:
+            lines += [f"| residual scale error (max, %) | {100 * r['gyro_scale_err']:.3g} | "
+                      f"{100 * r['acc_scale_err']:.3g} |",
+                      f"| residual misalignment (max, deg) | {r['gyro_misalignment_deg']:.3g} | "
+                      f"{r['acc_misalignment_deg']:.3g} |"]
         if "data_bias" in p:
             lines += [f"| shared bias of the data (device + mean turn-on) | "
                       f"{_vec(p['data_bias']['gyro_bias'])} | {_vec(p['data_bias']['acc_bias'])} |",

@@ -382,3 +382,43 @@ def test_reproduce_figures_only(tmp_path):
     assert procs[1].returncode == 2, bad_err[-3000:]
     assert f"error: run dir {missing} is missing" in bad_err
     assert not (bad / "results.md").exists() and not (bad / "figures").exists()
+
+
+def test_calibration_errors_and_table_of_a_hand_built_calibration(tmp_path):
+    """A device T = diag(1.01, 1, 1) with a 0.002 rad x-y misalignment, and a learned M that
+    undoes its scale but not its misalignment: M T - I has diagonal 0 and one off-diagonal
+    entry 0.002 (0.1146 deg). The table states it, the bias errors relative to the device's
+    bias (against the data's shared bias and the device's) and the best validation loss of
+    metrics.jsonl."""
+    mis = np.zeros((3, 3))
+    mis[0, 1] = 0.002
+    t = np.diag([1.01, 1.0, 1.0]) @ (np.eye(3) + mis)
+    m = np.diag([1 / 1.01, 1.0, 1.0])
+    e = evaluation.calibration_errors(m, t)
+    np.testing.assert_allclose(e["scale"], 0.0, atol=1e-15)
+    np.testing.assert_allclose(e["misalignment_deg"], np.degrees(0.002), rtol=1e-12)
+    np.testing.assert_allclose(e["fro"], 0.002, rtol=1e-12)
+    b_dev = [0.3, 0.0, 0.4]  # |b| = 0.5
+    cal = {"learned": {"gyro_matrix": m.tolist(), "acc_matrix": np.eye(3).tolist(),
+                       "gyro_bias": [0.0, 0.0, 0.0], "acc_bias": [0.3, 0.05, 0.4]},
+           "planted": {"calibration": {"gyro_matrix": np.linalg.inv(t).tolist(),
+                                       "acc_matrix": np.linalg.inv(t).tolist(),
+                                       "gyro_bias": b_dev, "acc_bias": b_dev},
+                       "device_matrix_minus_I_fro": {"gyro": 0.01, "acc": 0.01},
+                       "data_bias": {"gyro_bias": [0.0, 0.0, 0.0], "acc_bias": b_dev}}}
+    run = tmp_path / "accurate_e2e_seed0"
+    run.mkdir()
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in (
+        {"step": 4, "split": "epoch", "val_loss": 3.5}, {"step": 4, "split": "train", "loss": 1.0},
+        {"step": 8, "split": "epoch", "val_loss": 2.25}, {"step": 12, "split": "epoch",
+                                                          "val_loss": 2.5})))
+    text = reporting.calibration_table({"accurate_e2e": [{"calibration": cal}]},
+                                       {"accurate_e2e": [str(run)]}, "t")
+    row = [c.strip() for c in text.strip().splitlines()[-1].strip("|").split("|")]
+    # gyro: fro 0.002, scale 0, misalignment 0.11 deg, bias 0 vs data, |0 - b|/|b| = 1 vs device
+    assert row[2:7] == ["0.002", "0", "0.11", "0", "1"], row
+    # acc: M = I leaves T - I: scale 1 %, misalignment 1.01 x 0.002 rad (0.116 deg); bias off
+    # by 0.05 (0.1 of 0.5)
+    assert row[8:12] == ["1", "0.12", "0.1", "0.1"] and row[12] == "2.25", row
+    assert reporting.calibration_table({"accurate": [{"sequences": {}}]},
+                                       {"accurate": [str(run)]}, "t") == ""
