@@ -7,7 +7,9 @@ Usage:
 
 ``--sampling=average`` describes the domains with averaged IMU samples (``data.sampling``); the
 gyro sampling error (:func:`pidio_jax.data.synthetic.gyro_sampling_error`) shows what the
-sampling alone leaves in a 0.1 s PI feature's rotation.
+sampling alone leaves in a 0.1 s PI feature's rotation, the velocity sampling error
+(:func:`pidio_jax.data.synthetic.velocity_sampling_error`) what sampling and each method's
+discretisation leave in its velocity change.
 
 Besides the motion statistics, each domain's spectral statistics (pidio_jax.data.spectra:
 Welch PSD, 1024-sample segments, mean removed, summed over axes) are printed as min-max over
@@ -77,6 +79,10 @@ def main(argv):
         print(f"  gyro sampling error ({FLAGS.sampling} samples; noise-free gyro integrated over "
               f"0.1 s vs the truth, rms) {1e3 * min(err):.4g} - {1e3 * max(err):.4g} mrad over "
               f"the {len(test)} test sequences")
+        for method in ("forster", "accurate"):
+            err = [synthetic.velocity_sampling_error(s, method=method) for s in test]
+            print(f"  velocity sampling error ({method}; noise-free samples' dv over 0.1 s vs "
+                  f"the truth's, rms) {1e3 * min(err):.4g} - {1e3 * max(err):.4g} mm/s")
         psds[dom] = [(s.name, *spectra.imu_psd(s)) for s in test]
         _print_spectra(dom.split("_", 1)[1], test, spectra)
     if FLAGS.out:

@@ -56,6 +56,21 @@ def test_averaged_gyro_integrates_to_the_truth(handheld):
     assert synthetic.gyro_sampling_error(handheld["average", False][0]) == avg
 
 
+def test_averaged_samples_preintegrate_to_the_truths_velocity_change_by_the_accurate_method(
+        handheld):
+    """Interval-averaged samples are what a sensor integrating a constant body-frame rate and
+    specific force over each interval reads, the accurate preintegration's model: the noise-free
+    samples' dv over 0.1 s matches the truth's preintegration target to ~3e-5 m/s, while
+    Forster's constant world-frame acceleration leaves ~2e-3 m/s (the hand's rotation within an
+    interval), the floor of an accelerometer calibration fit with it. A wrong gravity, frame or
+    interval in the targets would make both ~1 m/s."""
+    seq = handheld["average", True][0]
+    acc = synthetic.velocity_sampling_error(seq, method="accurate")
+    forster = synthetic.velocity_sampling_error(seq, method="forster")
+    assert acc < 1e-4 and forster > 20 * acc, (acc, forster)
+    assert synthetic.velocity_sampling_error(handheld["point", True][0]) > 1e-3  # the jitter
+
+
 def test_cache_key_point_unchanged_average_differs(tmp_path):
     layout = [(n, max(d * 0.001, synthetic.MIN_SEQUENCE_S), s)
               for n, d, s in synthetic.domain_layout("driving")]

@@ -1233,6 +1233,31 @@ def gyro_sampling_error(seq: ImuSequence, chunk: int = 10) -> float:
     return float(np.sqrt(np.mean(np.sum(r**2, axis=-1))))
 
 
+def velocity_sampling_error(seq: ImuSequence, chunk: int = 10, method: str = "accurate"
+                            ) -> float:
+    """rms (m/s) over the sequence's ``chunk``-sample intervals of the velocity change that the
+    noise-free samples (``meta["gyro_clean"]``, ``meta["acc_clean"]``) preintegrate to by
+    ``method``, against the truth's (:func:`pidio_jax.data.windows.preintegration_targets`):
+    what the sampling and the method's discretisation alone leave in a PI feature's dv, i.e.
+    the floor of an accelerometer calibration fit to those targets
+    (``experiments.describe_data`` prints it for both methods). Float64."""
+    import jax
+
+    from pidio_jax import preintegration
+    from pidio_jax.data import windows
+
+    n = (len(seq.t) - 1) // chunk * chunk
+    u = np.arange(0, n, chunk)
+    vel = windows.sequence_velocity(seq)
+    with jax.enable_x64(True):
+        feats = np.asarray(preintegration.pi_features(
+            seq.meta["gyro_clean"][None, :n], seq.meta["acc_clean"][None, :n],
+            np.diff(seq.t)[None, :n], chunk=chunk, method=method))[0]
+    target = windows.preintegration_targets(seq.rot[u], seq.pos[u], vel[u], seq.pos[u + chunk],
+                                            vel[u + chunk], seq.t[u + chunk] - seq.t[u])
+    return float(np.sqrt(np.mean(np.sum((feats[:, 3:6] - target[:, :3]) ** 2, axis=-1))))
+
+
 def dynamic_acceleration(seq: ImuSequence) -> np.ndarray:
     """Dynamic acceleration (N,) in m/s^2: norm of the world-frame body acceleration excluding
     gravity, ``|| dv/dt ||``.
