@@ -49,8 +49,7 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
     recordings' mean turn-on bias) and 4.5 % of the device's own (issue: 20 %). The learned
     offsets follow the recordings' own turn-on biases. Without the offsets the recordings'
     turn-on biases (0.05 m/s^2 each, gravity at another attitude in each) pull the shared
-    scale-misalignment; with Adam instead of the Gauss-Newton step the accelerometer moves
-    ~1e-4 a step along a valley where its bias trades against its scale (README)."""
+    scale-misalignment (checked: the test fails without them, or without the velocity term)."""
     from pidio_jax.data import config as data_config
     from pidio_jax.data import synthetic
 
