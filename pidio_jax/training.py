@@ -277,7 +277,7 @@ def _offset_samples(x, offsets, seq, seq_w):
 def calibration_curvature(
     graphdef, params, other, x, *, sigma_inv, rotation_weight: float = 0.0,
     velocity_weight: float = 0.0, velocity_metric=None, seq=None, sequence_weights=None,
-    batch: int = 256,
+    batch: int | None = None,
 ) -> np.ndarray:
     """Gauss-Newton matrix of the calibration's consistency terms, at ``params``.
 
@@ -299,7 +299,8 @@ def calibration_curvature(
       x: (W, window, 7) raw training windows.
       seq, sequence_weights: the windows' recording (W,) and the recordings' weights (K,), with
         per-recording offsets.
-      batch: windows per Jacobian evaluation.
+      batch: windows per Jacobian evaluation (default: 32768 // P, at least 8, at most 256,
+        so that the P forward passes of ``jax.jacfwd`` fit in memory with many recordings).
 
     Returns:
       (P, P) float64, P the calibration's scalars in ``ravel_pytree`` order of the
@@ -334,6 +335,8 @@ def calibration_curvature(
         return jnp.concatenate([f[..., s] @ jnp.asarray(w, f.dtype) for s, w in whiten],
                                -1).reshape(-1)
 
+    if batch is None:
+        batch = int(np.clip(32768 // flat0.size, 8, 256))
     jac = jax.jit(jax.jacfwd(residual))
     h = np.zeros((flat0.size, flat0.size))
     n = x.shape[0]

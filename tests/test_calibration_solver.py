@@ -80,7 +80,7 @@ def test_a_gauss_newton_step_recovers_a_planted_device(planted):
 
     h = training.calibration_curvature(graphdef, params, other, np.asarray(x),
                                        sigma_inv=sigma_inv, rotation_weight=3.0,
-                                       velocity_weight=2.0, velocity_metric=metric, batch=64)
+                                       velocity_weight=2.0, velocity_metric=metric)
     assert h.shape == (24, 24) and np.allclose(h, h.T)
     ev = np.linalg.eigvalsh(h)
     assert ev[0] > 0 and ev[-1] / ev[0] > 1e4
