@@ -1,8 +1,8 @@
 """The end-to-end PI-Net's learned calibration against a planted device: the consistency terms
 (``optim.calib_rotation_weight``, ``optim.calib_velocity_weight``) with per-recording bias
-offsets and the Gauss-Newton step identify the gyro and the accelerometer; the odometry loss
-alone does not. Its own module, so that the two trainings run beside test_pi_layer.py's under
-``pytest -n 2 --dist loadscope``."""
+offsets and the Gauss-Newton step identify the gyro and the accelerometer (the odometry loss
+alone does not: the README's study rows). Its own module, so that the training runs beside
+test_pi_layer.py's under ``pytest -n 2 --dist loadscope``."""
 
 import numpy as np
 
@@ -44,12 +44,12 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
     input bias or scale; README: the residual ends above the device's own error). With both
     consistency terms, per-recording bias offsets and the Gauss-Newton step (``calib_lr`` 0.1,
     its curvature over 512 windows here) the calibration converges to what the data determine,
-    in 192 steps:
-    reached here gyro scale 0.002 %, misalignment 0.004 deg; accelerometer scale 0.035-0.04 %,
-    misalignment 0.01 deg (the issue's tolerances: 0.1 %, 0.05 deg), the accelerometer bias
-    within 1 % of the shared bias the data determine (the device's plus the training
-    recordings' mean turn-on bias) and 4.5 % of the device's own (issue: 20 %). The learned
-    offsets follow the recordings' own turn-on biases. Without the offsets the recordings'
+    in 192 steps: asserted, gyro scale within 0.02 % and misalignment within 0.02 deg,
+    accelerometer within 0.1 % and 0.05 deg (the issue's tolerances; the 3-seed study on the
+    medium domain reaches 0.026 % and 0.008 deg), both biases within 3 % of the shared bias
+    the data determine (the device's plus the training recordings' mean turn-on bias), the
+    accelerometer's within 10 % of the device's own (issue: 20 %), and the learned offsets
+    within 20 % of the recordings' own turn-on biases. Without the offsets the recordings'
     turn-on biases (0.05 m/s^2 each, gravity at another attitude in each) pull the shared
     scale-misalignment (checked: the test fails without them, or without the velocity term)."""
     from pidio_jax.data import config as data_config
