@@ -28,3 +28,21 @@ def jax_cache(tmp_path_factory):
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
     yield path
+
+
+#: The modules that take longest (seconds of training, compilation or subprocesses), longest
+#: first. Under ``pytest -n 2 --dist loadscope`` a worker takes whole modules in collection
+#: order as it frees up; collected alphabetically, a long module can start last and run alone
+#: at the end. Running the long ones first (longest-processing-time-first) leaves the short
+#: ones to fill in.
+LONG_MODULES = (
+    "test_preintegration.py", "test_parallel.py", "test_training.py",
+    "test_preintegration_covariance.py", "test_cli.py", "test_pi_layer.py", "test_lie.py",
+    "test_calibration_solver.py", "test_evaluation.py", "test_pi_layer_identification.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Runs :data:`LONG_MODULES` first, in that order; the order inside a module is kept."""
+    rank = {name: i for i, name in enumerate(LONG_MODULES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_MODULES)))
