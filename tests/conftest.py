@@ -39,6 +39,8 @@ LONG_MODULES = (
     "test_preintegration.py", "test_parallel.py", "test_training.py",
     "test_preintegration_covariance.py", "test_cli.py", "test_pi_layer.py", "test_lie.py",
     "test_calibration_solver.py", "test_evaluation.py", "test_pi_layer_identification.py",
+    "test_layers.py", "test_pi_layer_example.py", "test_data_rates.py", "test_reporting.py",
+    "test_preintegration_study.py",
 )
 
 
