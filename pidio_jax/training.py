@@ -289,9 +289,9 @@ def calibration_curvature(
     Jacobian of the residual by the calibration; for the rotation that of ``Log dR``, exact at
     zero residual) is the curvature the calibration's least-squares problem has; its inverse
     makes the calibration's gradient step a Gauss-Newton step (``optim.calib_optimizer=
-    "gauss_newton"``). Adam instead moves every parameter at about its learning rate: along
-    the valley where a bias trades against a scale-misalignment (gravity seen at a similar
-    attitude in most windows), it needs thousands of steps.
+    "gauss_newton"``). Adam instead moves every parameter at about its learning rate, which
+    is slow along the valley where a bias trades against a scale-misalignment (gravity seen at
+    a similar attitude in most windows).
 
     Args:
       graphdef, params, other: the split end-to-end model; ``params`` as the train step's

@@ -10,7 +10,7 @@ import numpy as np
 import optax
 import pytest
 from flax import nnx
-from test_training import tiny_config
+from test_training import stopped_and_resumed, tiny_config
 
 from pidio_jax import layers, losses, models, training
 from pidio_jax import workdir as wd
@@ -131,11 +131,7 @@ def test_run_with_offsets_and_gauss_newton_resumes_bitwise(solver_config, tmp_pa
     assert set(offsets) == set(layers.SEQUENCE_BIAS_PARAMS)
     assert all(np.abs(v).max() > 0 for v in offsets.values())
     workdir = str(tmp_path / "b")
-    cfg = solver_config.copy_and_resolve_references()
-    cfg.stop_after_steps = 6
-    training.train_and_evaluate(cfg, workdir)
-    cfg.stop_after_steps = -1
-    second = training.train_and_evaluate(cfg, workdir)
+    second = stopped_and_resumed(solver_config, workdir)
     assert second["step"] == ref["step"]
     for a, b in zip(jax.tree.leaves(ref["params"]), jax.tree.leaves(second["params"]),
                     strict=True):

@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 from flax import nnx
-from test_training import tiny_config
+from test_training import stopped_and_resumed, tiny_config
 
 import pidio_jax as pj
 from experiments.configs import common, synthetic_driving
@@ -144,11 +144,7 @@ def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_pat
     # Adam moves each entry by at most ~lr a step: the calibration's own rate, not the model's
     assert 0 < np.abs(gb).max() <= 8 * 1e-5 * 1.01
     workdir = str(tmp_path / "b")
-    cfg = e2e_config.copy_and_resolve_references()
-    cfg.stop_after_steps = 6
-    training.train_and_evaluate(cfg, workdir)
-    cfg.stop_after_steps = -1
-    second = training.train_and_evaluate(cfg, workdir)
+    second = stopped_and_resumed(e2e_config, workdir)
     assert second["step"] == 8
     for a, b in zip(_leaves(ref["params"]), _leaves(second["params"]), strict=True):
         np.testing.assert_array_equal(a, b)

@@ -31,13 +31,6 @@ def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: 
     return evaluation.calibration_report(layer, c)["planted"], layer, c, out
 
 
-def _errors(m, t) -> tuple[float, float]:
-    """(largest scale error, largest misalignment in degrees) of the calibrated device M T."""
-    err = np.asarray(m, np.float64) @ t - np.eye(3)
-    return float(np.abs(np.diag(err)).max()), float(
-        np.degrees(np.abs(err - np.diag(np.diag(err))).max()))
-
-
 def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_cache, tmp_path,
                                                                           monkeypatch):
     """Inside IO-Net the odometry loss alone lets the calibration drift (the LSTM absorbs an
@@ -64,7 +57,8 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
         calib_sequence_biases=True)
     for name, t, scale, mis in (("gyro", t_g, 2e-4, 0.02), ("acc", t_a, 1e-3, 0.05)):
         assert tied["residual"][f"{name}_matrix_fro"] < 0.06 * np.linalg.norm(t - np.eye(3))
-        got_scale, got_mis = _errors(getattr(layer, f"{name}_matrix")[...], t)
+        e = evaluation.calibration_errors(getattr(layer, f"{name}_matrix")[...], t)
+        got_scale, got_mis = e["scale"], e["misalignment_deg"]
         assert got_scale < scale and got_mis < mis, (name, got_scale, got_mis)
     # the biases: against the shared bias the data determine and the device's own
     train = data_config.load_splits(c.data)["train"]

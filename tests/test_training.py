@@ -32,6 +32,16 @@ def tiny_config(mode="accurate", cache_dir=""):
     return c
 
 
+def stopped_and_resumed(config, workdir: str, stop_after: int = 6) -> dict:
+    """Trains ``config`` into ``workdir`` up to ``stop_after`` steps ("killed"), then reruns the
+    same command to the end; returns the resumed run's output."""
+    cfg = config.copy_and_resolve_references()
+    cfg.stop_after_steps = stop_after
+    training.train_and_evaluate(cfg, workdir)
+    cfg.stop_after_steps = -1
+    return training.train_and_evaluate(cfg, workdir)
+
+
 @pytest.fixture(scope="module")
 def cache_dir(data_cache):
     return data_cache
