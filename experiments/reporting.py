@@ -6,10 +6,11 @@ writes into its DIR), built only from the run dirs' ``results.json`` and traject
   driving, the displacement error for handheld);
 - :func:`trajectory_table`: the same layout for the trajectory errors ATE and RTE (m);
 - :func:`plot_sequence_trajectories`: one PNG per test sequence overlaying every model's
-  predicted trajectory (seed 0 solid, other seeds faint) on the ground truth, top view of the
+  predicted trajectory (seed 0 bold, other seeds faint; Forster's PI-Net dashed) on the ground truth, top view of the
   world x-y plane;
 - :func:`plot_average_bars`: a bar per model of the table's main average metric, ±1 std over
-  seeds as error bars and each seed's value as a dot.
+  seeds as error bars (none, and "1 seed" in the title, for one seed) and each seed's value as
+  a dot.
 
 No absl flags are defined here (tests import several experiment modules into one process, and
 a flag defined twice is an error); plots go through :mod:`pidio_jax.evaluation_io`'s Agg
@@ -38,6 +39,11 @@ PAPER_MODELS = ("raw", "forster", "accurate")
 #: Colours of the models in the figures.
 COLORS = {"raw": "tab:red", "forster": "tab:blue", "accurate": "tab:green",
           "forster_e2e": "tab:purple", "accurate_e2e": "tab:olive"}
+#: Line styles of the models in the trajectory figures: the Forster and accurate PI-Nets often
+#: predict nearly the same path, so Forster's is dashed and drawn above the accurate one.
+LINESTYLES = {"forster": (0, (5, 3)), "forster_e2e": (0, (5, 3)), "raw": "-", "accurate": "-",
+              "accurate_e2e": "-"}
+ZORDER = {"forster": 2.5, "forster_e2e": 2.5}
 
 
 def config_for(domain: str, model: str, variant: str, seed: int, overrides: dict):
@@ -73,12 +79,55 @@ def run_dir_name(mode: str, seed: int) -> str:
     return f"{mode}_seed{seed}"
 
 
-def _fmt(values) -> str:
-    """Mean ± sample std (ddof 1) of the finite values, or the value alone for one, or "n/a"."""
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], np.float64)
-    if not len(v):
-        return "n/a"
-    return f"{v.mean():.4g}" if len(v) == 1 else f"{v.mean():.4g} ± {v.std(ddof=1):.2g}"
+_fmt = evaluation_io.format_stat
+
+#: The paper's values (real KITTI, Table I; real OxIOD, Table II): {metric: {sequence or
+#: "average": {model: value}}}; "average" is the mean over exactly the sequences listed.
+PAPER = {
+    "t_rel": {"drive_05": {"raw": 18.6, "forster": 8.8, "accurate": 8.77},
+              "drive_07": {"raw": 20.91, "forster": 8.52, "accurate": 5.82},
+              "drive_10": {"raw": 11.37, "forster": 10.23, "accurate": 10.6},
+              "average": {"raw": 16.96, "forster": 9.18, "accurate": 8.3}},
+    "r_rel": {"drive_05": {"raw": 0.035, "forster": 0.021, "accurate": 0.019},
+              "drive_07": {"raw": 0.016, "forster": 0.013, "accurate": 0.014},
+              "drive_10": {"raw": 0.018, "forster": 0.015, "accurate": 0.019},
+              "average": {"raw": 0.023, "forster": 0.0163, "accurate": 0.017}},
+    "disp_err": {"handheld/data1/imu2": {"raw": 6.5, "forster": 4.94, "accurate": 5.0},
+                 "handheld/data1/imu5": {"raw": 3.33, "forster": 2.91, "accurate": 2.67},
+                 "handheld/data1/imu6": {"raw": 3.12, "forster": 2.82, "accurate": 2.91},
+                 "handheld/data3/imu1": {"raw": 4.48, "forster": 3.42, "accurate": 3.6},
+                 "handheld/data4/imu1": {"raw": 4.32, "forster": 4.28, "accurate": 3.92},
+                 "handheld/data4/imu3": {"raw": 4.6, "forster": 4.05, "accurate": 4.14},
+                 "handheld/data5/imu1": {"raw": 3.64, "forster": 3.53, "accurate": 3.42},
+                 "average": {"raw": 4.35, "forster": 3.71, "accurate": 3.66}},
+}
+#: Where the paper's values come from, per metric.
+PAPER_SOURCE = {"t_rel": "Table I, real KITTI", "r_rel": "Table I, real KITTI",
+                "disp_err": "Table II, real OxIOD"}
+
+
+def paper_value(metric: str, seq: str, mode: str, sequences: Sequence[str] = ()) -> float | None:
+    """The paper's value of ``metric`` for test sequence ``seq`` (or "average") and model
+    ``mode``, or None where the paper has none. The paper's average applies only when
+    ``sequences`` (the run's test sequences) are exactly the paper's."""
+    table = PAPER.get(metric, {})
+    if seq == "average" and set(sequences) != set(table) - {"average"}:
+        return None
+    return table.get(seq, {}).get(mode)
+
+
+def paper_text(value: float) -> str:
+    """A paper value as the paper prints it (``5.0``, ``0.0163``)."""
+    return f"{value:.1f}" if float(value).is_integer() else f"{value:g}"
+
+
+def _best(cells: Sequence[list]) -> set[int]:
+    """Indices of the lowest mean among ``cells`` (each a list of per-seed values)."""
+    means = [np.mean(v) if len(v := [x for x in c if x is not None and np.isfinite(x)]) else
+             np.inf for c in cells]
+    low = min(means, default=np.inf)
+    return {i for i, m in enumerate(means) if m == low and np.isfinite(m)} if len(means) > 1 \
+        else set()
 
 
 def _modes(runs: Mapping) -> list[str]:
@@ -108,12 +157,34 @@ def _table(runs: Mapping, keys: Sequence[str], title: str) -> str:
     labels = [evaluation.METRIC_LABELS.get(k, k) for k in keys]
     modes = _modes(runs)
     first = next(iter(runs.values()))[0]
+    seqs = list(first["sequences"])
     header = ["test seq."] + [f"{_name(m)} {lab}" for m in modes for lab in labels]
-    rows = [[seq] + [_fmt([r["sequences"].get(seq, {}).get(k) for r in runs[m]])
-                     for m in modes for k in keys] for seq in first["sequences"]]
-    rows.append(["**avg.**"] + [_fmt([r["average"].get(k) for r in runs[m]]) for m in modes
-                                for k in keys])
-    return evaluation_io.markdown_table(header, rows, title=title)
+    rows = []
+    for seq in [*seqs, "average"]:
+        cells = {}
+        for k in keys:
+            vals = {m: [(r["average"] if seq == "average" else r["sequences"].get(seq, {})).get(k)
+                        for r in runs[m]] for m in modes}
+            best = _best([vals[m] for m in modes])
+            for i, m in enumerate(modes):
+                text = _fmt(vals[m])
+                if i in best:
+                    text = f"**{text}**"
+                ref = paper_value(k, seq, m, seqs)
+                cells[m, k] = text + (f" [{paper_text(ref)}]" if ref is not None else "")
+        rows.append(["**avg.**" if seq == "average" else seq]
+                    + [cells[m, k] for m in modes for k in keys])
+    notes = ["Lower is better for every column; **bold**: the best model of the row."]
+    sources = sorted({PAPER_SOURCE[k] for k in keys if k in PAPER_SOURCE
+                      and any(paper_value(k, s, m, seqs) is not None
+                              for s in [*seqs, "average"] for m in modes)})
+    if sources:
+        notes.append(f"[brackets]: the paper's value ({'; '.join(sources)}).")
+    n = max(len(v) for v in runs.values())
+    notes.append("One seed per model." if n == 1 else
+                 f"Mean ± sample std over {n} seeds (parameter init, shuffling, dropout).")
+    return evaluation_io.markdown_table(header, rows, title=title) + "\n" + " ".join(notes) \
+        + "\n"
 
 
 def paper_table(runs: Mapping, title: str) -> str:
@@ -245,7 +316,8 @@ def plot_sequence_trajectories(
       path_png: output PNG.
       seq: sequence name (the default title).
       preds: {mode: [(N, 4, 4) poses per seed, or None for a missing file]}; seed 0 is drawn
-        solid, the other seeds faint.
+        bold, the other seeds faint; each model in its colour and line style
+        (:data:`COLORS`, :data:`LINESTYLES`).
       gt: (M, 4, 4) ground-truth poses (m).
       title: figure title (default ``seq``).
       axes: the two translation components drawn, the world x-y (horizontal) plane by default.
@@ -263,8 +335,9 @@ def plot_sequence_trajectories(
         for seed, poses in enumerate(preds[mode]):
             if poses is None:
                 continue
-            ax.plot(poses[:, i, 3], poses[:, j, 3], "-", color=color,
-                    lw=1.3 if seed == 0 else 0.8, alpha=1.0 if seed == 0 else 0.3,
+            ax.plot(poses[:, i, 3], poses[:, j, 3], color=color,
+                    linestyle=LINESTYLES.get(mode, "-"), zorder=ZORDER.get(mode, 2.0),
+                    lw=1.6 if seed == 0 else 0.8, alpha=1.0 if seed == 0 else 0.3,
                     label=_name(mode) if seed == 0 else None)
     ax.set_xlabel(f"{'xyz'[i]} (m)")
     ax.set_ylabel(f"{'xyz'[j]} (m)")
@@ -272,7 +345,7 @@ def plot_sequence_trajectories(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     n_seeds = max((len(v) for v in preds.values()), default=0)
-    ax.set_title((title or seq) + (f" (seed 0 solid, seeds 1-{n_seeds - 1} faint)"
+    ax.set_title((title or seq) + (f" (seed 0 bold, seeds 1-{n_seeds - 1} faint)"
                                    if n_seeds > 1 else ""), fontsize=9)
     fig.tight_layout()
     evaluation_io.save_figure(fig, path_png)
@@ -311,8 +384,9 @@ def plot_average_bars(path_png: str, runs: Mapping, metric: str, *, title: str =
     ax.set_ylabel(evaluation.METRIC_LABELS.get(metric, metric))
     ax.grid(True, axis="y", alpha=0.3)
     n = max((len(v) for v in runs.values()), default=0)
+    spread = "1 seed" if n == 1 else f"{n} seeds, bars ±1 std"
     ax.set_title((title + ": " if title else "")
-                 + f"average over test sequences, {n} seed(s), ±1 std", fontsize=9)
+                 + f"average over test sequences, {spread} (lower is better)", fontsize=9)
     fig.tight_layout()
     evaluation_io.save_figure(fig, path_png)
     return fig

@@ -34,6 +34,7 @@ __all__ = [
     "write_results",
     "format_results_markdown",
     "markdown_table",
+    "format_stat",
     "plot_trajectory",
     "plot_segment_errors",
     "new_figure",
@@ -216,12 +217,46 @@ def _metric_names(sequences: Mapping) -> list[str]:
     return list(names)
 
 
-def _fmt(value) -> str:
-    if value is None:
+#: Metric names of results.json that are errors (lower is better): the paper's relative errors
+#: and the trajectory errors.
+ERROR_METRICS = frozenset({"t_rel", "r_rel", "disp_err", "ate", "rte_60s", "rte_100m"})
+
+
+def format_stat(values, *, digits: int = 4, std_digits: int = 2, zeros: bool = False) -> str:
+    """The one number format of the project's tables: a value, or the mean ± sample std
+    (ddof 1) of several.
+
+    Args:
+      values: a number, None, or a sequence of them; None and non-finite values are dropped.
+      digits: significant digits of the value or mean.
+      std_digits: significant digits of the std.
+      zeros: keep trailing zeros (``8.60``, not ``8.6``).
+
+    Returns:
+      "n/a" when no finite value is left; an integer alone as is; one value as
+      ``f"{x:.{digits}g}"``; several as ``"mean ± std"``.
+    """
+    if values is None or isinstance(values, numbers.Number):
+        if isinstance(values, numbers.Integral) and not isinstance(values, bool):
+            return str(values)
+        values = [values]
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], np.float64)
+    if not len(v):
         return "n/a"
-    if isinstance(value, int):
-        return str(value)
-    return f"{value:.4g}"
+    alt = "#" if zeros else ""
+    mean = _strip_point(f"{v.mean():{alt}.{digits}g}")
+    if len(v) == 1:
+        return mean
+    return f"{mean} ± {_strip_point(f'{v.std(ddof=1):{alt}.{std_digits}g}')}"
+
+
+def _strip_point(text: str) -> str:
+    """'28.' -> '28' (the '#' format keeps a bare trailing point)."""
+    return text[:-1] if text.endswith(".") else text
+
+
+def _fmt(value) -> str:
+    return format_stat(value)
 
 
 def markdown_table(header: list[str], rows: list[list[str]], *, title: str = "") -> str:
@@ -250,7 +285,10 @@ def format_results_markdown(
     names += [m for m in average if m not in names]
     rows = [[seq] + [_fmt(metrics.get(m)) for m in names] for seq, metrics in sequences.items()]
     rows.append(["**average**"] + [_fmt(average.get(m)) for m in names])
-    return markdown_table(["sequence"] + [labels.get(m, m) for m in names], rows, title=title)
+    text = markdown_table(["sequence"] + [labels.get(m, m) for m in names], rows, title=title)
+    if names and all(m in ERROR_METRICS for m in names):
+        text += "\nEvery column is an error: lower is better.\n"
+    return text
 
 
 def write_results(

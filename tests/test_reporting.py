@@ -280,13 +280,16 @@ def test_tables_over_one_and_three_seeds(tmp_path):
         for label in ("ATE (m)", "RTE 60 s (m)", "RTE 100 m (m)"):
             assert label in traj
         assert "t_rel" not in traj
-        rows = traj.splitlines()
+        rows = [r for r in traj.splitlines() if r.startswith("|")]
         assert rows[-1].startswith("| **avg.** |") and "drive_07" in traj
+        assert "lower is better" in traj.lower()
         assert ("±" in traj) == (n > 1) and ("±" in paper) == (n > 1)
     # the 3-seed average ATE cell: mean ± sample std of the three seeds' values
     ate = [r["average"]["ate"] for r in runs3["raw"]]
-    cells = reporting.trajectory_table(runs3, "").splitlines()[-1].split(" | ")
-    assert cells[1] == f"{np.mean(ate):.4g} ± {np.std(ate, ddof=1):.2g}"
+    avg = [r for r in reporting.trajectory_table(runs3, "").splitlines() if "avg." in r][0]
+    cells = avg.split(" | ")
+    # IO-Net's fake errors are the lowest: its cell is the row's best, in bold
+    assert cells[1] == f"**{np.mean(ate):.4g} ± {np.std(ate, ddof=1):.2g}**"
     # the 30 s fake sequences are shorter than both RTE horizons: null in results.json, n/a
     assert runs1["raw"][0]["average"]["rte_60s"] is None
     assert cells[2] == "n/a" and cells[3] == "n/a"
