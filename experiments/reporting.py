@@ -34,6 +34,8 @@ from pidio_jax.errors import UserError
 MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"),
           ("forster_e2e", "PI-Net (Forster, end-to-end)"),
           ("accurate_e2e", "PI-Net (Accurate PI, end-to-end)"))
+#: Column names of the README's headline tables.
+HEADLINE_NAMES = {"raw": "IO-Net", "forster": "PI-Net (Forster)", "accurate": "PI-Net (Accurate)"}
 #: The paper's three models (reproduce's default --models).
 PAPER_MODELS = ("raw", "forster", "accurate")
 #: Colours of the models in the figures.

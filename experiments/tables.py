@@ -1,0 +1,471 @@
+"""The results tables of README.md and docs/*.md, generated from the committed summaries.
+
+    python -m experiments.tables            # rewrite the generated regions
+    python -m experiments.tables --check    # exit 1 with a diff where a region is stale
+    python -m experiments.tables --figures  # also write results/paired_feature_vs_model.png
+
+A generated region is the text between the marker lines ``<!-- generated:NAME -->`` and
+``<!-- /generated:NAME -->``; everything outside the markers is left as it is. The regions are
+built only from files under ``results/`` (each reproduce DIR's ``<model>_seed<k>/results.json``
+and the physics study's ``results/preintegration_study/<domain>/results.json``):
+
+- ``headline_driving``: per test sequence, IO-Net / PI-Net Forster / PI-Net accurate, t_rel (%)
+  / r_rel (deg/m), mean ± std over seeds, the paper's Table I value in brackets
+  (``results/paper_driving``);
+- ``headline_handheld``: the displacement error (%), Table II in brackets
+  (``results/paper_handheld``);
+- ``learning_comparison``: per domain, rate and sampling mode, the two PI-Nets' main metric and
+  the command of the run;
+- ``paired_analysis``: the same pairs seed by seed (see :func:`paired_stats`);
+- ``feature_vs_model_figure``: the figure of the features' error against the models';
+- ``physics_study``: the physics study's velocity errors at the features' 0.1 s horizon.
+
+A region named in the files but not built here, or built but missing from every file, is a
+warning; under ``--check`` a missing region is an error too. Every table goes through
+:func:`pidio_jax.evaluation_io.markdown_table` and every number through
+:func:`pidio_jax.evaluation_io.format_stat`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import glob
+import json
+import os
+import re
+import sys
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from experiments import reporting
+from pidio_jax import evaluation_io
+from pidio_jax.errors import UserError
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = "results"
+FIGURE = "paired_feature_vs_model.png"
+
+#: The Forster / accurate pairs: (domain, rate Hz, sampling, results dir, command).
+PAIRS = (
+    ("driving", 100, "point", "paper_driving",
+     "python -m experiments.reproduce --domain=synthetic_driving --variant=paper --seeds=3 "
+     "--workdir=results/paper_driving"),
+    ("driving", 20, "point", "paper_driving_20hz",
+     "python -m experiments.reproduce --domain=synthetic_driving --variant=paper --seeds=3 "
+     "--models=forster,accurate --config.data.rate_hz=20 --workdir=results/paper_driving_20hz"),
+    ("handheld", 100, "point", "paper_handheld",
+     "python -m experiments.reproduce --domain=synthetic_handheld --variant=paper --seeds=3 "
+     "--config.max_train_windows=8192 --config.num_epochs=16 --workdir=results/paper_handheld"),
+    ("driving", 100, "average", "avg_driving",
+     "python -m experiments.reproduce --domain=synthetic_driving --variant=paper --seeds=3 "
+     "--models=forster,accurate --config.data.sampling=average --config.data.intrinsics=none "
+     "--workdir=results/avg_driving"),
+    ("driving", 20, "average", "avg_driving_20hz",
+     "python -m experiments.reproduce --domain=synthetic_driving --variant=paper --seeds=3 "
+     "--models=forster,accurate --config.data.sampling=average --config.data.intrinsics=none "
+     "--config.data.rate_hz=20 --workdir=results/avg_driving_20hz"),
+    ("handheld", 100, "average", "avg_handheld",
+     "python -m experiments.reproduce --domain=synthetic_handheld --variant=paper --seeds=3 "
+     "--models=forster,accurate --config.data.sampling=average --config.data.intrinsics=none "
+     "--config.max_train_windows=8192 --config.num_epochs=16 --workdir=results/avg_handheld"),
+    ("handheld", 20, "average", "avg_handheld_20hz",
+     "python -m experiments.reproduce --domain=synthetic_handheld --variant=paper --seeds=3 "
+     "--models=forster,accurate --config.data.sampling=average --config.data.intrinsics=none "
+     "--config.max_train_windows=8192 --config.num_epochs=16 --config.data.rate_hz=20 "
+     "--workdir=results/avg_handheld_20hz"),
+)
+#: The main metric of each domain (lower is better).
+MAIN_METRIC = {"driving": "t_rel", "handheld": "disp_err"}
+#: The features' horizon of the figure (s): a PI-Net chunk of 10 samples at 100 Hz.
+FEATURE_HORIZON_S = 0.1
+
+_MARKER = re.compile(r"^<!-- generated:(?P<name>[\w.-]+) -->\n(?P<body>.*?)"
+                     r"^<!-- /generated:(?P=name) -->$", re.S | re.M)
+
+
+# ------------------------------------------------------------------------- reading
+
+
+def _load_json(path: str):
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"{path}: cannot read ({e})") from None
+
+
+def load_seeds(results_dir: str, mode: str) -> list[dict]:
+    """The results.json of ``<results_dir>/<mode>_seed<k>`` for k = 0, 1, ... while present."""
+    out = []
+    while os.path.isfile(p := os.path.join(results_dir, reporting.run_dir_name(mode, len(out)),
+                                           "results.json")):
+        out.append(_load_json(p))
+    return out
+
+
+def _values(seeds: Sequence[Mapping], metric: str, seq: str = "average") -> list:
+    return [(r["average"] if seq == "average" else r["sequences"].get(seq, {})).get(metric)
+            for r in seeds]
+
+
+# ------------------------------------------------------------------------- headline
+
+
+def _mean(values) -> float:
+    v = [x for x in values if x is not None and np.isfinite(x)]
+    return float(np.mean(v)) if v else np.inf
+
+
+def _headline_cell(text: str, bold: bool) -> str:
+    return f"**{text}**" if bold else text
+
+
+def headline_table(results_dir: str, metrics: Sequence[str],
+                   short: Callable[[str], str]) -> str:
+    """The README's headline table of a reproduce DIR: a row per test sequence and the
+    average, a column per paper model; each cell the metrics' mean ± std over seeds (3 / 2
+    significant digits, "/" between metrics), the row's lowest mean of each metric in bold,
+    then the paper's values in brackets."""
+    runs = {m: load_seeds(results_dir, m) for m in reporting.PAPER_MODELS}
+    runs = {m: v for m, v in runs.items() if v}
+    if not runs:
+        return f"not run (no {results_dir}/<model>_seed<k>/results.json)\n"
+    seqs = list(next(iter(runs.values()))[0]["sequences"])
+    rows = []
+    for seq in [*seqs, "average"]:
+        parts = {m: [] for m in runs}
+        for k in metrics:
+            texts = {m: evaluation_io.format_stat(_values(runs[m], k, seq), digits=3,
+                                                  zeros=True) for m in runs}
+            low = min(_mean(_values(runs[m], k, seq)) for m in runs)
+            # ties as printed share the bold
+            best = {m for m in runs if texts[m].split(" ")[0] == evaluation_io.format_stat(
+                [low], digits=3, zeros=True)}
+            for m in runs:
+                parts[m].append(_headline_cell(texts[m], m in best))
+        cells = []
+        for m in runs:
+            refs = [reporting.paper_value(k, seq, m, seqs) for k in metrics]
+            ref = (" [" + " / ".join(reporting.paper_text(r) for r in refs) + "]"
+                   if all(r is not None for r in refs) else "")
+            cells.append(" / ".join(parts[m]) + ref)
+        rows.append(["**avg.**" if seq == "average" else short(seq)] + cells)
+    header = ["test seq."] + [reporting.HEADLINE_NAMES.get(m, m) for m in runs]
+    return evaluation_io.markdown_table(header, rows)
+
+
+def headline_driving(root: str) -> str:
+    return headline_table(os.path.join(root, RESULTS, "paper_driving"), ("t_rel", "r_rel"),
+                          lambda s: s.removeprefix("drive_"))
+
+
+def headline_handheld(root: str) -> str:
+    return headline_table(os.path.join(root, RESULTS, "paper_handheld"), ("disp_err",),
+                          lambda s: s.removeprefix("handheld/"))
+
+
+# ------------------------------------------------------------------------- paired analysis
+
+
+def paired_stats(forster: Sequence, accurate: Sequence) -> dict:
+    """Seed-paired comparison of the two PI-Nets (seed k of both shares initialisation,
+    shuffling and dropout).
+
+    Args:
+      forster, accurate: the metric per seed (index = seed); None or non-finite entries drop
+        that seed from the pair statistics.
+
+    Returns:
+      {"n": pairs, "forster": per-seed values of the pairs, "accurate": likewise,
+      "diff": accurate − Forster per pair, "favour_accurate": pairs where accurate is lower}.
+    """
+    pairs = [(f, a) for f, a in zip(forster, accurate, strict=False)
+             if f is not None and a is not None and np.isfinite(f) and np.isfinite(a)]
+    f = np.asarray([p[0] for p in pairs], np.float64)
+    a = np.asarray([p[1] for p in pairs], np.float64)
+    return {"n": len(pairs), "forster": f, "accurate": a, "diff": a - f,
+            "favour_accurate": int(np.sum(a < f))}
+
+
+def _signed(values) -> str:
+    text = evaluation_io.format_stat(values, digits=2, std_digits=2)
+    return text if text.startswith(("-", "n/a")) else "+" + text
+
+
+def paired_table(root: str) -> str:
+    """A row per (domain, rate, sampling) pair of :data:`PAIRS`: each PI-Net's main metric
+    (mean ± std over seeds), the mean paired difference accurate − Forster ± its std, and how
+    many seeds favour accurate; "not run" where the results dir is missing."""
+    rows = []
+    for domain, rate, sampling, name, _ in PAIRS:
+        d = os.path.join(root, RESULTS, name)
+        metrics = (MAIN_METRIC[domain],) + (("r_rel",) if domain == "driving" else ())
+        fo, ac = load_seeds(d, "forster"), load_seeds(d, "accurate")
+        for k in metrics:
+            label = [domain, f"{rate}", sampling, reporting.evaluation.METRIC_LABELS[k]]
+            if not fo or not ac:
+                rows.append(label + ["not run"] * 4)
+                continue
+            s = paired_stats(_values(fo, k), _values(ac, k))
+            rows.append(label + [evaluation_io.format_stat(s["forster"]),
+                                 evaluation_io.format_stat(s["accurate"]), _signed(s["diff"]),
+                                 f"{s['favour_accurate']} of {s['n']}"])
+    header = ["domain", "rate (Hz)", "sampling", "metric", "PI-Net Forster",
+              "PI-Net accurate", "accurate − Forster (paired)", "seeds favouring accurate"]
+    return (evaluation_io.markdown_table(header, rows)
+            + "\nLower is better; mean ± sample std over seeds; the difference is taken seed by "
+              "seed (the same initialisation, shuffling and dropout), negative where accurate "
+              "preintegration helps.\n")
+
+
+def recorded_command(results_dir: str, domain: str) -> str | None:
+    """The reproduce command recorded by ``<results_dir>/results.json`` (variant, seeds,
+    models, overrides), or None without one."""
+    p = os.path.join(results_dir, "results.json")
+    if not os.path.isfile(p):
+        return None
+    r = _load_json(p)
+    models = [m for m, _ in reporting.MODELS if m in r.get("runs", {})]
+    parts = ["python -m experiments.reproduce", f"--domain=synthetic_{domain}"]
+    if r.get("variant"):
+        parts.append(f"--variant={r['variant']}")
+    parts.append(f"--seeds={r.get('seeds', 1)}")
+    if models and tuple(models) != reporting.PAPER_MODELS:
+        parts.append("--models=" + ",".join(models))
+    parts += [f"--config.{k}={v}" for k, v in (r.get("overrides") or {}).items()]
+    root = os.path.dirname(os.path.dirname(os.path.abspath(results_dir)))
+    parts.append(f"--workdir={os.path.relpath(results_dir, root)}")
+    return " ".join(parts)
+
+
+def learning_table(root: str) -> str:
+    """Per pair of :data:`PAIRS`: the two PI-Nets' main metric (average over the test
+    sequences, mean ± std over seeds) and the command that produced it."""
+    rows = []
+    for domain, rate, sampling, name, command in PAIRS:
+        d = os.path.join(root, RESULTS, name)
+        k = MAIN_METRIC[domain]
+        fo, ac = load_seeds(d, "forster"), load_seeds(d, "accurate")
+        cells = ([evaluation_io.format_stat(_values(fo, k)),
+                  evaluation_io.format_stat(_values(ac, k))] if fo and ac
+                 else ["not run", "not run"])
+        rows.append([domain, f"{rate}", sampling, reporting.evaluation.METRIC_LABELS[k], *cells,
+                     f"`{recorded_command(d, domain) or command}`"])
+    header = ["domain", "rate (Hz)", "sampling", "metric", "PI-Net Forster", "PI-Net accurate",
+              "command"]
+    return evaluation_io.markdown_table(header, rows) + "\nLower is better.\n"
+
+
+# ------------------------------------------------------------------------- physics study
+
+
+def load_studies(root: str) -> dict:
+    """{(domain, sampling): results.json} of the physics studies under
+    ``results/preintegration_study/*/``; the domain without its ``synthetic_`` prefix."""
+    out = {}
+    for p in sorted(glob.glob(os.path.join(root, RESULTS, "preintegration_study", "*",
+                                           "results.json"))):
+        res = _load_json(p)
+        out[res["domain"].removeprefix("synthetic_"), res.get("sampling", "point")] = res
+    return out
+
+
+def feature_error(study: Mapping, rate: float, method: str,
+                  horizon: float = FEATURE_HORIZON_S) -> float | None:
+    """Median velocity error (m/s) of ``method`` at ``rate`` and ``horizon`` in a physics
+    study's results, or None when the study has no such row."""
+    for r in study.get("rows", []):
+        if r["rate_hz"] == rate and abs(r["horizon_s"] - horizon) < 1e-9:
+            return r["median"][method]["vel"]
+    return None
+
+
+def physics_table(root: str) -> str:
+    """Per physics study (domain, sampling) and rate: the median velocity error of each
+    method at the 0.1 s horizon and the accurate method's gain."""
+    rows = []
+    for (domain, sampling), res in load_studies(root).items():
+        for r in res["rows"]:
+            if abs(r["horizon_s"] - FEATURE_HORIZON_S) > 1e-9:
+                continue
+            rows.append([domain, sampling, f"{r['rate_hz']:g}",
+                         evaluation_io.format_stat(r["median"]["forster"]["vel"], digits=3),
+                         evaluation_io.format_stat(r["median"]["accurate"]["vel"], digits=3),
+                         evaluation_io.format_stat(r["gain_pct"]["vel"], digits=3)])
+    if not rows:
+        return "not run (no results/preintegration_study/<domain>/results.json)\n"
+    header = ["domain", "sampling", "rate (Hz)", "Forster dv error (m/s)",
+              "accurate dv error (m/s)", "accurate's gain (%)"]
+    return (evaluation_io.markdown_table(header, rows)
+            + f"\nMedian velocity-increment error over {FEATURE_HORIZON_S:g} s against the "
+              "noise-free truth (`python -m experiments.preintegration_study`); lower is "
+              "better.\n")
+
+
+# ------------------------------------------------------------------------- figure
+
+
+def figure_points(root: str) -> list[dict]:
+    """One entry per pair of :data:`PAIRS` that has both its runs and its physics study:
+    {domain, rate, sampling, metric, "forster": (feature error, model error), "accurate": ...};
+    the model error is the mean over seeds of the main metric's average."""
+    studies = load_studies(root)
+    out = []
+    for domain, rate, sampling, name, _ in PAIRS:
+        d = os.path.join(root, RESULTS, name)
+        study = studies.get((domain, sampling))
+        fo, ac = load_seeds(d, "forster"), load_seeds(d, "accurate")
+        if not (fo and ac and study):
+            continue
+        k = MAIN_METRIC[domain]
+        pt = {"domain": domain, "rate": rate, "sampling": sampling, "metric": k}
+        for method, seeds in (("forster", fo), ("accurate", ac)):
+            pt[method] = (feature_error(study, rate, method), _mean(_values(seeds, k)))
+        if all(pt[m][0] is not None for m in ("forster", "accurate")):
+            out.append(pt)
+    return out
+
+
+def write_figure(root: str, path: str | None = None) -> str:
+    """``results/paired_feature_vs_model.png``: per domain a panel, the features' velocity
+    error at 0.1 s (x, log) against the learned model's main metric (y), Forster (circle) and
+    accurate (square) of one (rate, sampling) joined by a line. Returns the path."""
+    path = path or os.path.join(root, RESULTS, FIGURE)
+    pts = figure_points(root)
+    fig = evaluation_io.new_figure((10, 4.2))
+    for i, domain in enumerate(MAIN_METRIC):
+        ax = fig.add_subplot(1, 2, i + 1)
+        mine = [p for p in pts if p["domain"] == domain]
+        for p in mine:
+            style = "-" if p["sampling"] == "average" else ":"
+            (fx, fy), (axx, ay) = p["forster"], p["accurate"]
+            line, = ax.plot([fx, axx], [fy, ay], style, lw=1.2,
+                            label=f"{p['rate']} Hz, {p['sampling']} samples")
+            ax.plot([fx], [fy], "o", color=line.get_color(), mfc="white", ms=7)
+            ax.plot([axx], [ay], "s", color=line.get_color(), ms=6)
+        ax.set_xscale("log")
+        ax.set_xlabel(f"feature error: median dv error over {FEATURE_HORIZON_S:g} s (m/s)")
+        ax.set_ylabel(reporting.evaluation.METRIC_LABELS[MAIN_METRIC[domain]]
+                      + " of the PI-Net (lower is better)")
+        ax.set_title(f"{domain}: ○ Forster, ■ accurate" if mine else f"{domain}: not run",
+                     fontsize=9)
+        ax.grid(True, alpha=0.3)
+        if mine:
+            ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    evaluation_io.save_figure(fig, path)
+    return path
+
+
+def figure_region(root: str) -> str:
+    pts = figure_points(root)
+    have = ", ".join(f"{p['domain']} {p['rate']} Hz {p['sampling']}" for p in pts) or "none yet"
+    return (f"![feature error against the learned model's error]({RESULTS}/{FIGURE})\n\n"
+            f"Pairs with both runs and a physics study: {have} "
+            "(`python -m experiments.tables --figures`).\n")
+
+
+#: The generated regions: name -> builder(repository root) -> markdown.
+REGIONS: dict[str, Callable[[str], str]] = {
+    "headline_driving": headline_driving,
+    "headline_handheld": headline_handheld,
+    "learning_comparison": learning_table,
+    "paired_analysis": paired_table,
+    "feature_vs_model_figure": figure_region,
+    "physics_study": physics_table,
+}
+
+
+# ------------------------------------------------------------------------- regions
+
+
+def regions_in(text: str) -> dict[str, str]:
+    """{name: body} of the generated regions of a markdown text."""
+    return {m["name"]: m["body"] for m in _MARKER.finditer(text)}
+
+
+def fill(text: str, bodies: Mapping[str, str]) -> str:
+    """``text`` with the body of each generated region named in ``bodies`` replaced; the
+    others (and everything outside the markers) unchanged."""
+    def repl(m):
+        name = m["name"]
+        if name not in bodies:
+            return m[0]
+        body = bodies[name] if bodies[name].endswith("\n") else bodies[name] + "\n"
+        return f"<!-- generated:{name} -->\n{body}<!-- /generated:{name} -->"
+
+    return _MARKER.sub(repl, text)
+
+
+def markdown_files(root: str) -> list[str]:
+    """README.md and docs/*.md (those present) of the repository at ``root``."""
+    files = [os.path.join(root, "README.md")] + sorted(
+        glob.glob(os.path.join(root, "docs", "**", "*.md"), recursive=True))
+    return [f for f in files if os.path.isfile(f)]
+
+
+def update(files: Sequence[str], bodies: Mapping[str, str], *, check: bool,
+           out=sys.stdout) -> int:
+    """Rewrites (or under ``check`` compares) the generated regions of ``files``.
+
+    Returns:
+      0 when every region is up to date (or was rewritten); under ``check`` 1 when a region
+      differs from ``bodies`` (its diff printed) or a region of ``bodies`` is in no file.
+    """
+    status, seen = 0, set()
+    for path in files:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+        present = regions_in(text)
+        for name in present:
+            if name not in bodies:
+                print(f"warning: {path}: region {name!r} is not one this command builds "
+                      f"({', '.join(bodies)})", file=out)
+        seen |= set(present)
+        new = fill(text, bodies)
+        if new == text:
+            continue
+        if check:
+            status = 1
+            out.writelines(difflib.unified_diff(text.splitlines(True), new.splitlines(True),
+                                                path, path + " (from the summaries)"))
+        else:
+            with open(path, "w", encoding="utf-8") as f:
+                f.write(new)
+            print(f"updated {path}", file=out)
+    for name in bodies:
+        if name not in seen:
+            print(f"{'error' if check else 'warning'}: no file has the region {name!r} "
+                  f"(<!-- generated:{name} --> ... <!-- /generated:{name} -->)", file=out)
+            status = 1 if check else status
+    return status
+
+
+def build(root: str = ROOT) -> dict[str, str]:
+    """{region name: markdown} built from ``<root>/results``."""
+    return {name: fn(root) for name, fn in REGIONS.items()}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m experiments.tables",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("--check", action="store_true",
+                   help="compare instead of writing; exit 1 with a diff when a region differs")
+    p.add_argument("--figures", action="store_true", help=f"also write {RESULTS}/{FIGURE}")
+    p.add_argument("--root", default=ROOT, help="repository root (default: this checkout)")
+    args = p.parse_args(argv)
+    try:
+        bodies = build(args.root)
+        if args.figures and not args.check:
+            print(f"wrote {write_figure(args.root)}")
+        return update(markdown_files(args.root), bodies, check=args.check)
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

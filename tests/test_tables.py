@@ -1,0 +1,137 @@
+"""experiments.tables: the generated regions of README.md / docs, the paired statistics, and
+the headline cells against values computed by hand from the committed results."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+
+import numpy as np
+import pytest
+
+from experiments import tables
+
+ROOT = tables.ROOT
+
+
+def test_committed_regions_match_the_summaries():
+    """Every generated region present in README.md / docs/*.md is what the summaries give."""
+    bodies = tables.build(ROOT)
+    stale = []
+    for path in tables.markdown_files(ROOT):
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+        for name, body in tables.regions_in(text).items():
+            if name in bodies and body != bodies[name]:
+                stale.append(f"{path}: {name}")
+    assert not stale, "stale generated regions (run python -m experiments.tables): " + \
+        ", ".join(stale)
+
+
+def _cell_mean_std(results_dir, mode, seq, metric, seeds=3):
+    vals = []
+    for k in range(seeds):
+        with open(os.path.join(ROOT, "results", results_dir, f"{mode}_seed{k}",
+                               "results.json")) as f:
+            r = json.load(f)
+        vals.append(r["average"][metric] if seq == "average" else r["sequences"][seq][metric])
+    return np.mean(vals), np.std(vals, ddof=1)
+
+
+def test_headline_cells_by_hand():
+    drv = tables.headline_driving(ROOT).splitlines()
+    # 05, IO-Net, t_rel: 3 significant digits for the mean, 2 for the std (as the README)
+    m, s = _cell_mean_std("paper_driving", "raw", "drive_05", "t_rel")
+    row05 = next(r for r in drv if r.startswith("| 05 |")).split(" | ")
+    assert row05[1].startswith(f"**{m:.3g} ± {s:.2g}** / ")
+    assert row05[1].endswith("[18.6 / 0.035]")
+    # the average row of PI-Net (Accurate): its r_rel is not the lowest, so not bold
+    m, s = _cell_mean_std("paper_driving", "accurate", "average", "r_rel")
+    avg = next(r for r in drv if r.startswith("| **avg.** |")).split(" | ")
+    assert avg[3].rstrip(" |") == f"7.26 ± 1.5 / {m:.3g} ± {s:.2g} [8.3 / 0.017]"
+    hh = tables.headline_handheld(ROOT).splitlines()
+    m, s = _cell_mean_std("paper_handheld", "forster", "handheld/data4/imu3", "disp_err")
+    row = next(r for r in hh if r.startswith("| data4/imu3 |")).split(" | ")
+    assert row[2] == f"**{m:.3g} ± {s:.2g}** [4.05]"
+    assert row[3] == "8.60 ± 0.34 [4.14] |"  # the trailing zero kept, as the README prints it
+
+
+def test_paired_stats_against_numpy():
+    fo = [7.0, 8.5, None, 6.0]
+    ac = [6.5, 8.75, 3.0, 6.25]
+    s = tables.paired_stats(fo, ac)
+    f = np.array([7.0, 8.5, 6.0])
+    a = np.array([6.5, 8.75, 6.25])
+    assert s["n"] == 3 and s["favour_accurate"] == 1
+    np.testing.assert_allclose(s["diff"], a - f)
+    np.testing.assert_allclose(s["diff"].mean(), np.mean([-0.5, 0.25, 0.25]))
+    np.testing.assert_allclose(s["diff"].std(ddof=1), np.std([-0.5, 0.25, 0.25], ddof=1))
+
+
+def _fake_pair(root, name, forster, accurate, metric="t_rel"):
+    for mode, vals in (("forster", forster), ("accurate", accurate)):
+        for k, v in enumerate(vals):
+            d = root / "results" / name / f"{mode}_seed{k}"
+            d.mkdir(parents=True)
+            (d / "results.json").write_text(json.dumps(
+                {"sequences": {"s": {metric: v, "r_rel": 0.01}},
+                 "average": {metric: v, "r_rel": 0.01}}))
+
+
+def test_paired_table_rows_and_not_run(tmp_path):
+    _fake_pair(tmp_path, "paper_driving", [7.0, 8.0, 9.0], [6.0, 8.5, 8.0])
+    text = tables.paired_table(str(tmp_path))
+    row = next(r for r in text.splitlines() if r.startswith("| driving | 100 | point | t_rel"))
+    d = np.array([-1.0, 0.5, -1.0])
+    assert f"{d.mean():.2g} ± {d.std(ddof=1):.2g}" in row and "2 of 3" in row
+    assert "| handheld | 100 | point | disp. err. (%) | not run |" in text
+
+
+def test_fill_check_and_missing_region(tmp_path):
+    md = tmp_path / "README.md"
+    md.write_text("intro\n<!-- generated:a -->\nold\n<!-- /generated:a -->\nrest\n")
+    bodies = {"a": "new table\n", "b": "other\n"}
+    out = io.StringIO()
+    # --check: a stale region and a missing one are errors, the file is left alone
+    assert tables.update([str(md)], bodies, check=True, out=out) == 1
+    assert "-old" in out.getvalue() and "+new table" in out.getvalue()
+    assert "error: no file has the region 'b'" in out.getvalue()
+    assert "old" in md.read_text()
+    # normal mode: rewritten, the missing region only warned about
+    out = io.StringIO()
+    assert tables.update([str(md)], bodies, check=False, out=out) == 0
+    assert "warning: no file has the region 'b'" in out.getvalue()
+    assert md.read_text() == ("intro\n<!-- generated:a -->\nnew table\n"
+                              "<!-- /generated:a -->\nrest\n")
+    # up to date but a region missing: still an error under --check
+    assert tables.update([str(md)], bodies, check=True, out=io.StringIO()) == 1
+    # up to date: --check passes for the region present
+    assert tables.update([str(md)], {"a": "new table\n"}, check=True, out=io.StringIO()) == 0
+
+
+def test_main_check_exit_codes(tmp_path):
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "results.md").write_text(
+        "<!-- generated:paired_analysis -->\nstale\n<!-- /generated:paired_analysis -->\n")
+    assert tables.main(["--check", f"--root={tmp_path}"]) == 1
+    assert tables.main([f"--root={tmp_path}"]) == 0
+    text = (tmp_path / "docs" / "results.md").read_text()
+    assert "| driving | 100 | point | t_rel (%) | not run |" in text
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")  # matplotlib: glyphs of the fonts
+def test_figure_written(tmp_path):
+    _fake_pair(tmp_path, "paper_driving", [7.0, 8.0], [6.0, 8.5])
+    study = tmp_path / "results" / "preintegration_study" / "synthetic_driving"
+    study.mkdir(parents=True)
+    row = {"rate_hz": 100.0, "horizon_s": 0.1,
+           "median": {"forster": {"vel": 0.02}, "accurate": {"vel": 0.01}},
+           "gain_pct": {"vel": 50.0}}
+    (study / "results.json").write_text(json.dumps(
+        {"domain": "synthetic_driving", "sampling": "point", "rows": [row]}))
+    pts = tables.figure_points(str(tmp_path))
+    assert pts == [{"domain": "driving", "rate": 100, "sampling": "point", "metric": "t_rel",
+                    "forster": (0.02, 7.5), "accurate": (0.01, 7.25)}]
+    path = tables.write_figure(str(tmp_path))
+    assert os.path.getsize(path) > 1000
