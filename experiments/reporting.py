@@ -6,8 +6,8 @@ writes into its DIR), built only from the run dirs' ``results.json`` and traject
   driving, the displacement error for handheld);
 - :func:`trajectory_table`: the same layout for the trajectory errors ATE and RTE (m);
 - :func:`plot_sequence_trajectories`: one PNG per test sequence overlaying every model's
-  predicted trajectory (seed 0 bold, other seeds faint; Forster's PI-Net dashed) on the ground truth, top view of the
-  world x-y plane;
+  predicted trajectory (seed 0 bold, other seeds faint; Forster's PI-Net dashed) on the
+  ground truth, top view of the world x-y plane;
 - :func:`plot_average_bars`: a bar per model of the table's main average metric, ±1 std over
   seeds as error bars (none, and "1 seed" in the title, for one seed) and each seed's value as
   a dot.
@@ -34,6 +34,8 @@ from pidio_jax.errors import UserError
 MODELS = (("raw", "IO-Net"), ("forster", "PI-Net (Forster)"), ("accurate", "PI-Net (Accurate PI)"),
           ("forster_e2e", "PI-Net (Forster, end-to-end)"),
           ("accurate_e2e", "PI-Net (Accurate PI, end-to-end)"))
+#: Display names of the models.
+MODEL_NAMES = dict(MODELS)
 #: Column names of the README's headline tables.
 HEADLINE_NAMES = {"raw": "IO-Net", "forster": "PI-Net (Forster)", "accurate": "PI-Net (Accurate)"}
 #: The paper's three models (reproduce's default --models).
@@ -281,11 +283,45 @@ def load_runs(workdir: str, modes: Sequence[str], seeds: int) -> tuple[dict, dic
                     res = json.load(f)
             except json.JSONDecodeError as e:
                 raise UserError(f"{path}: not valid JSON ({e})") from None
-            if "sequences" not in res or "average" not in res:
-                raise UserError(f'{path}: expected "sequences" and "average" entries')
+            except UnicodeDecodeError as e:
+                raise UserError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") \
+                    from None
+            res = validate_results(res, path)
             runs.setdefault(mode, []).append(res)
             run_dirs.setdefault(mode, []).append(run_dir)
     return runs, run_dirs
+
+
+def validate_results(res, path: str) -> dict:
+    """Checks a run's results.json (``{"sequences": {seq: {metric: number or null}},
+    "average": {...}}``) and returns it with the average recomputed from the per-sequence rows
+    (the mean of each metric's finite values), so a table's average row cannot contradict its
+    rows.
+
+    Raises:
+      UserError: ``<path>: <field>: ...`` for the first malformed entry.
+    """
+    if not isinstance(res, dict):
+        raise UserError(f"{path}: expected a JSON object, got {type(res).__name__}")
+    for key in ("sequences", "average"):
+        if not isinstance(res.get(key), dict):
+            raise UserError(f"{path}: {key}: expected an object of metrics, got "
+                            f"{type(res.get(key)).__name__ if key in res else 'nothing'}")
+    for seq, metrics in res["sequences"].items():
+        if not isinstance(metrics, dict):
+            raise UserError(f"{path}: sequences/{seq}: expected an object of metrics, got "
+                            f"{type(metrics).__name__}")
+        for k, v in metrics.items():
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise UserError(f"{path}: sequences/{seq}/{k}: expected a number or null, got "
+                                f"{v!r}")
+    names = list(dict.fromkeys(k for m in res["sequences"].values() for k in m))
+    average = {}
+    for k in names:
+        vals = [m[k] for m in res["sequences"].values()
+                if m.get(k) is not None and np.isfinite(m[k])]
+        average[k] = float(np.mean(vals)) if vals else None
+    return {**res, "average": average}
 
 
 def load_trajectory(run_dir: str, seq: str, kind: str) -> np.ndarray | None:
@@ -301,7 +337,10 @@ def load_trajectory(run_dir: str, seq: str, kind: str) -> np.ndarray | None:
             logging.warning("%s: %s; not drawn", base + ".tum", e)
             return None
     if os.path.isfile(base + ".txt"):
-        return evaluation_io.read_kitti_poses(base + ".txt")
+        try:
+            return evaluation_io.read_kitti_poses(base + ".txt")
+        except ValueError as e:  # a torn or edited file: named, not drawn
+            raise UserError(str(e)) from None
     return None
 
 

@@ -34,8 +34,9 @@ from absl import app, flags, logging
 from experiments import cli, reporting
 from experiments.configs import common
 from experiments.reporting import MODELS
-from pidio_jax import evaluation, training
+from pidio_jax import evaluation, evaluation_io, training
 from pidio_jax import workdir as wd
+from pidio_jax.errors import UserError
 
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("domain", None, list(common.DOMAINS),
@@ -79,21 +80,73 @@ def _report(runs: dict, run_dirs: dict, title: str, footer: str, variant: str) -
     return text
 
 
+def _check_run_configs(run_dirs: dict, variant: str) -> None:
+    """Refuses a --domain / --variant that disagrees with the run dirs' config.json."""
+    for dirs in run_dirs.values():
+        for d in dirs:
+            path = os.path.join(d, "config.json")
+            if not os.path.isfile(path):
+                continue
+            try:
+                with open(path, encoding="utf-8") as f:
+                    cfg = json.load(f)
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise UserError(f"{path}: cannot read ({e})") from None
+            data = cfg.get("data") if isinstance(cfg, dict) else None
+            domain = data.get("source") if isinstance(data, dict) else None
+            if isinstance(domain, str) and domain.startswith("synthetic_") \
+                    and FLAGS.domain.startswith("synthetic_") and domain != FLAGS.domain:
+                raise UserError(f"{path}: domain {domain!r} disagrees with "
+                                f"--domain={FLAGS.domain}")
+            recorded = cfg.get("variant") if isinstance(cfg, dict) else None
+            if isinstance(recorded, str) and variant and recorded != variant:
+                raise UserError(f"{path}: variant {recorded!r} disagrees with "
+                                f"--variant={variant}")
+
+
+def _old_footer(summary: str) -> str:
+    """The footer (seeds, wall and training times, machine) of the run that trained the
+    models, rebuilt from DIR/results.json; "" when it is absent or malformed."""
+    if not os.path.isfile(summary):
+        return ""
+    try:
+        with open(summary, encoding="utf-8") as f:
+            old = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"{summary}: cannot read ({e})") from None
+    if not isinstance(old, dict):
+        raise UserError(f"{summary}: expected a JSON object")
+    for key in ("seconds", "train_seconds", "epochs"):
+        val = old.get(key, {})
+        if not isinstance(val, dict) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in val.values()):
+            raise UserError(f"{summary}: {key}: expected an object of numbers")
+    parts = []
+    if isinstance(old.get("seeds"), int):
+        parts.append(f"Seeds {list(range(old['seeds']))} (parameter init, shuffling, dropout)")
+    if old.get("seconds"):
+        parts.append("wall time of the training run " + ", ".join(
+            f"{k} {v:.0f} s" for k, v in old["seconds"].items()))
+    if old.get("train_seconds"):
+        ep = old.get("epochs", {})
+        parts.append("training time summed over all invocations (epochs): " + ", ".join(
+            f"{k} {v:.0f} s ({ep.get(k, '?')})" for k, v in old["train_seconds"].items()))
+    if isinstance(old.get("machine"), str):
+        parts.append(f"machine: {old['machine']}")
+    return "\n" + "; ".join(parts) + ".\n" if parts else ""
+
+
 def _figures_only(title: str, variant: str) -> None:
     runs, run_dirs = reporting.load_runs(FLAGS.workdir, FLAGS.models, FLAGS.seeds)
-    footer = ""
-    summary = os.path.join(FLAGS.workdir, "results.json")
-    if os.path.isfile(summary):  # the timings of the run that trained them, if it finished
-        try:
-            with open(summary, encoding="utf-8") as f:
-                old = json.load(f)
-        except (OSError, json.JSONDecodeError):
-            old = {}
-        if isinstance(old, dict) and old.get("seconds"):
-            footer = ("\nWall time of the training run " + ", ".join(
-                f"{k} {v:.0f} s" for k, v in old["seconds"].items()) + "; ")
-    footer = (footer or "\n") + "tables and figures rebuilt by --figures_only.\n"
+    _check_run_configs(run_dirs, variant)
+    footer = _old_footer(os.path.join(FLAGS.workdir, "results.json"))
+    footer = (footer or "\n") + "Tables and figures rebuilt by --figures_only.\n"
     print(_report(runs, run_dirs, title, footer, variant))
+
+
+def _result_line(res: dict) -> str:
+    return ", ".join(f"{evaluation.METRIC_LABELS.get(k, k)} {evaluation_io.format_stat(v)}"
+                     for k, v in res["average"].items())
 
 
 def main(argv):
@@ -121,13 +174,17 @@ def main(argv):
         for seed in range(FLAGS.seeds):
             run_dir = os.path.join(FLAGS.workdir, reporting.run_dir_name(mode, seed))
             t0 = time.time()
-            training.train_and_evaluate(configs[mode, seed], run_dir)
+            cfg = configs[mode, seed]
+            logging.info("%s seed %d: training (up to %d epochs) in %s",
+                         reporting.MODEL_NAMES[mode], seed, cfg.num_epochs, run_dir)
+            training.train_and_evaluate(cfg, run_dir)
             res = evaluation.evaluate(run_dir)
             name = f"{mode}_seed{seed}"
             timing[name] = time.time() - t0
             train_s[name], n_epochs[name] = wd.training_time(run_dir)
-            logging.info("%s seed %d: %s (%.0fs)", mode, seed, res["average"],
-                         timing[f"{mode}_seed{seed}"])
+            logging.info("%s seed %d: done, %d epochs, %.0f s: %s",
+                         reporting.MODEL_NAMES[mode], seed, n_epochs[name], timing[name],
+                         _result_line(res))
             runs.setdefault(mode, []).append(res)
             run_dirs.setdefault(mode, []).append(run_dir)
     total = time.time() - t_start

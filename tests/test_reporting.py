@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from experiments import reporting
 from pidio_jax import evaluation, evaluation_io, metrics
 from pidio_jax.data.types import DataFormatError
+from pidio_jax.errors import UserError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -364,6 +365,9 @@ def test_reproduce_figures_only(tmp_path):
     for p in sorted(missing.rglob("*"), reverse=True):
         p.unlink() if p.is_file() else p.rmdir()
     missing.rmdir()
+    (good / "results.json").write_text(json.dumps(
+        {"seconds": {"raw_seed0": 12.4}, "train_seconds": {"raw_seed0": 300.0},
+         "epochs": {"raw_seed0": 7}, "seeds": 2, "machine": "test box"}))
     before = sorted(str(p.relative_to(good)) for p in good.rglob("*"))
     procs = [_reproduce("--domain=synthetic_driving", f"--workdir={d}", "--seeds=2",
                         "--figures_only") for d in (good, bad)]
@@ -373,6 +377,8 @@ def test_reproduce_figures_only(tmp_path):
     assert "| **avg.** |" in md and "t_rel (%)" in md and "ATE (m)" in md
     assert md.index("t_rel (%)") < md.index("trajectory errors") < md.index("ATE (m)")
     assert "±" in md and "--figures_only" in md
+    # the footer of the run that trained them is kept
+    assert "raw_seed0 12 s" in md and "raw_seed0 300 s (7)" in md and "machine: test box" in md
     figures = sorted(p.name for p in (good / "figures").iterdir())
     assert figures == ["average_t_rel.png", "trajectories_drive_05.png",
                        "trajectories_drive_07.png"]
@@ -425,3 +431,35 @@ def test_calibration_errors_and_table_of_a_hand_built_calibration(tmp_path):
     assert row[8:12] == ["1", "0.12", "0.1", "0.1"] and row[12] == "2.25", row
     assert reporting.calibration_table({"accurate": [{"sequences": {}}]},
                                        {"accurate": [str(run)]}, "t") == ""
+
+
+@pytest.mark.parametrize("content, match", [
+    (b'{"sequences": {"s": {"t_rel": "6.3"}}, "average": {}}', r"sequences/s/t_rel: expected a"),
+    (b'{"sequences": [1, 2], "average": {}}', r"sequences: expected an object"),
+    (b'{"sequences": {"s": [1]}, "average": {}}', r"sequences/s: expected an object"),
+    (b'\xff\xfe{"sequences"', r"not UTF-8"),
+])
+def test_load_runs_names_the_malformed_field(tmp_path, content, match):
+    run = tmp_path / "forster_seed0"
+    run.mkdir()
+    (run / "results.json").write_bytes(content)
+    with pytest.raises(UserError, match=str(run / "results.json") + ": " + match):
+        reporting.load_runs(str(tmp_path), ["forster"], 1)
+
+
+def test_load_runs_recomputes_the_average_from_the_rows(tmp_path):
+    run = tmp_path / "forster_seed0"
+    run.mkdir()
+    (run / "results.json").write_text(json.dumps(
+        {"sequences": {"a": {"t_rel": 2.0}, "b": {"t_rel": 4.0, "r_rel": None}},
+         "average": {"t_rel": 99.0}}))
+    runs, _ = reporting.load_runs(str(tmp_path), ["forster"], 1)
+    assert runs["forster"][0]["average"] == {"t_rel": 3.0, "r_rel": None}
+
+
+def test_torn_kitti_trajectory_is_one_error(tmp_path):
+    traj = tmp_path / "trajectories"
+    traj.mkdir()
+    (traj / "drive_05_pred.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1\n")
+    with pytest.raises(UserError, match=r"drive_05_pred.txt:2: expected 12 numbers, got 6"):
+        reporting.load_trajectory(str(tmp_path), "drive_05", "pred")
