@@ -30,7 +30,7 @@ B).
 NaN safety ("safe where", as in jaxlie): the untaken branch of every ``jnp.where`` is evaluated
 on a harmless argument so reverse-mode gradients stay finite at exactly zero rotation.
 
-Conventions (see docs/CONTRACTS.md): rotation matrices are world-from-body, se(3) vectors are
+Conventions (see docs/maths.md): rotation matrices are world-from-body, se(3) vectors are
 ordered ``xi = [rho, phi]``, relative poses are ``T_a^-1 T_b``.
 
 Float64 numpy callers (data generation, labels, readers, metrics) use these same functions

@@ -1,6 +1,6 @@
 """IMU data: one sequence type, synthetic driving/handheld/aggressive domains (at any of
 RATE_OPTIONS Hz), KITTI raw, OxIOD and EuRoC readers, windowed datasets with relative-pose labels
-and PI features (see docs/CONTRACTS.md)."""
+and PI features (see docs/api.md)."""
 
 from pidio_jax.data.config import SOURCES, get_data_config, load_splits
 from pidio_jax.data.readers import (
