@@ -31,3 +31,20 @@ autodoc_typehints = "description"
 autodoc_default_options = {"members": True, "show-inheritance": False}
 
 html_theme = "alabaster"
+
+napoleon_use_ivar = True  # NamedTuple fields: autodoc documents them as members already
+napoleon_custom_sections = [("Fields", "params_style")]
+
+
+def _escape_bars(app, what, name, obj, options, lines):
+    """Docstrings write norms as plain text, ``|x|`` and ``||v||``; outside inline literals a
+    ``|`` would start an RST substitution reference, so it is escaped."""
+    for i, line in enumerate(lines):
+        if "|" not in line or line.lstrip().startswith(("|", "+")):
+            continue
+        parts = line.split("``")
+        lines[i] = "``".join(p if k % 2 else p.replace("|", "\\|") for k, p in enumerate(parts))
+
+
+def setup(app):
+    app.connect("autodoc-process-docstring", _escape_bars)
