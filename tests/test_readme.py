@@ -81,6 +81,7 @@ def test_readme_has_runnable_blocks():
     assert any("PIFeatures" in c and "nnx.Optimizer" in c for c in codes)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", _pages(), ids=lambda p: p.relative_to(ROOT).as_posix())
 def test_snippets_run_as_pasted(path):
     """Each page's python blocks run in order without an error."""
