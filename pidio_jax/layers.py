@@ -31,7 +31,7 @@ import optax
 from flax import nnx
 
 from pidio_jax import preintegration
-from pidio_jax.constants import CALIB_LR, CALIB_WEIGHT_DECAY
+from pidio_jax.schema import CALIB_LR, CALIB_WEIGHT_DECAY
 
 __all__ = [
     "CALIBRATION_PARAMS", "SEQUENCE_BIAS_PARAMS", "CALIB_LR", "CALIB_WEIGHT_DECAY", "PIFeatures",

@@ -63,94 +63,11 @@ CALIB_OPTIMIZERS = ("adam", "gauss_newton")
 
 
 def validate_config(config) -> None:
-    """Raises :class:`ConfigError` naming the first field that is missing or out of range."""
-    if not isinstance(config, ml_collections.ConfigDict):
-        raise ConfigError(f"expected an ml_collections.ConfigDict, got {type(config).__name__}")
+    """Raises :class:`ConfigError` naming the first field that is missing or out of range
+    (:func:`pidio_jax.schema.validate`)."""
+    from pidio_jax import schema
 
-    def get(path):
-        node = config
-        for p in path.split("."):
-            if p not in node:
-                raise ConfigError(f"config field {path!r} is missing")
-            node = node[p]
-        return node
-
-    def need(path, ok, what):
-        value = get(path)
-        try:
-            good = ok(value)
-        except (TypeError, ValueError):
-            good = False
-        if not good:
-            raise ConfigError(f"config field {path}={value!r}: must be {what}")
-
-    def pos(v):
-        return math.isfinite(float(v)) and float(v) > 0
-
-    need("mode", lambda v: v in models.MODES, f"one of {models.MODES}")
-    need("seed", lambda v: int(v) == v, "an integer")
-    need("batch_size", lambda v: int(v) >= 1, "an integer >= 1")
-    need("eval_batch_size", lambda v: int(v) >= 1, "an integer >= 1")
-    need("num_epochs", lambda v: int(v) >= 0, "an integer >= 0")
-    need("log_every_steps", lambda v: int(v) >= 1, "an integer >= 1")
-    need("sigma_floor", lambda v: float(v) >= 0, "a number >= 0")
-    need("optim.lr", pos, "a finite number > 0")
-    need("optim.schedule", lambda v: v in SCHEDULES, f"one of {SCHEDULES}")
-    need("optim.warmup_steps", lambda v: int(v) >= 0, "an integer >= 0")
-    need("optim.clip_norm", lambda v: float(v) >= 0, "a number >= 0 (0: no clipping)")
-    need("optim.decay", pos, "a finite number > 0")
-    need("model.hidden", lambda v: int(v) >= 1, "an integer >= 1")
-    need("model.dropout", lambda v: 0 <= float(v) < 1, "in [0, 1)")
-    need("model.fc_features", lambda v: all(int(f) >= 1 for f in v), "a tuple of widths >= 1")
-    need("model.unroll", lambda v: int(v) >= 1, "an integer >= 1")
-    need("model.pi_layer", lambda v: isinstance(v, bool) and (not v or get("mode") != "raw"),
-         "True or False, and False in mode 'raw' (the end-to-end PI-Net needs mode 'forster' "
-         "or 'accurate')")
-    need("optim.calib_lr", pos, "a finite number > 0")
-    need("optim.calib_weight_decay", lambda v: math.isfinite(float(v)) and float(v) >= 0,
-         "a finite number >= 0 (0: no decay towards the identity calibration)")
-    need("optim.calib_rotation_weight",
-         lambda v: math.isfinite(float(v)) and float(v) >= 0
-         and (float(v) == 0 or get("model.pi_layer") is True),
-         "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
-         "preintegrated rotation to the label's)")
-    need("optim.calib_velocity_weight",
-         lambda v: math.isfinite(float(v)) and float(v) >= 0
-         and (float(v) == 0 or get("model.pi_layer") is True),
-         "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
-         "preintegrated velocity and position changes to the truth's)")
-    need("optim.calib_optimizer", lambda v: v in CALIB_OPTIMIZERS and (
-             v == "adam" or (get("model.pi_layer") is True and float(
-                 get("optim.calib_rotation_weight")) + float(
-                 get("optim.calib_velocity_weight")) > 0 and float(get("optim.calib_lr")) <= 1)),
-         f"one of {CALIB_OPTIMIZERS}; 'gauss_newton' needs model.pi_layer=True, a consistency "
-         "term (optim.calib_rotation_weight or optim.calib_velocity_weight > 0) and "
-         "optim.calib_lr <= 1 (the fraction of the Gauss-Newton step per update)")
-    need("optim.calib_gn_damping", pos, "a finite number > 0 (times the mean eigenvalue)")
-    need("optim.calib_sequence_biases",
-         lambda v: isinstance(v, bool) and (not v or (
-             get("model.pi_layer") is True
-             and float(get("optim.calib_rotation_weight")) + float(
-                 get("optim.calib_velocity_weight")) > 0)),
-         "True or False, and False unless model.pi_layer=True and a consistency term is on "
-         "(optim.calib_rotation_weight or optim.calib_velocity_weight > 0): the offsets enter "
-         "those terms only")
-    from pidio_jax.data import config as data_config
-
-    data_config.check_rate(config.data)  # ConfigErrors naming data.rate_hz / data.intrinsics
-    data_config.check_intrinsics(config.data)
-    data_config.check_sampling(config.data)
-    need("data.window", lambda v: int(v) >= 1, "an integer >= 1")
-    for f in ("data.stride_train", "data.stride_eval"):
-        need(f, lambda v: int(v) == v and int(v) >= 1, "an integer >= 1")
-    need("data.chunk", lambda v: int(v) >= 1 and int(get("data.window")) % int(v) == 0,
-         f"a divisor of data.window={get('data.window')}")
-    need("early_stopping_patience", lambda v: int(v) == v and int(v) >= 0,
-         "an integer >= 0 (0: no early stopping)")
-    for f in ("max_train_windows", "max_val_windows", "stop_after_steps"):
-        need(f, lambda v: int(v) == v, "an integer (<= 0: no limit)")
-    need("eval_checkpoint", lambda v: v in ("best", "latest") or str(v).isdigit(),
-         "'best', 'latest' or a step number")
+    schema.validate(config)
 
 
 # ----------------------------------------------------------------------------------- the data

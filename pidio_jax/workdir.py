@@ -40,7 +40,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
 
-from pidio_jax import constants
+from pidio_jax import schema
 from pidio_jax.errors import WorkdirError
 
 CONFIG_FILE = "config.json"
@@ -127,49 +127,16 @@ def _strip_run_control(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in RUN_CONTROL_FIELDS}
 
 
-def _rate_before_option(d: dict) -> int:
-    """The IMU rate of a config dict saved before ``data.rate_hz`` existed: euroc's 200 Hz,
-    100 Hz for every other source."""
-    return 200 if d.get("data", {}).get("source") == "euroc" else 100
-
-
 #: Config fields added after workdirs were first written, with the value that reproduces the
-#: behaviour before them: a saved config without the field compares equal to it (and resumes).
-#: Keys are dotted paths into the nested config ("data.intrinsics" is ``d["data"]["intrinsics"]``);
-#: a callable value is called with the whole config dict and returns the value.
-ADDED_FIELDS = {
-    "early_stopping_patience": 0,
-    "data.intrinsics": "none",
-    "data.sampling": "point",
-    "model.pi_layer": False,
-    "optim.calib_lr": constants.CALIB_LR,
-    "optim.calib_weight_decay": constants.CALIB_WEIGHT_DECAY,
-    "optim.calib_rotation_weight": constants.CALIB_ROTATION_WEIGHT,
-    "optim.calib_velocity_weight": constants.CALIB_VELOCITY_WEIGHT,
-    "optim.calib_sequence_biases": constants.CALIB_SEQUENCE_BIASES,
-    "optim.calib_optimizer": constants.CALIB_OPTIMIZER,
-    "optim.calib_gn_damping": constants.CALIB_GN_DAMPING,
-    "data.rate_hz": _rate_before_option,
-}
+#: behaviour before them (:data:`pidio_jax.schema.ADDED_FIELDS`): a saved config without the
+#: field compares equal to it (and resumes).
+ADDED_FIELDS = schema.ADDED_FIELDS
 
 
 def _with_added_fields(d: dict) -> dict:
-    """A copy of the config dict ``d`` with each missing :data:`ADDED_FIELDS` path set to its
-    default (applied to both sides of the comparison). The dicts along a path are copied, never
-    modified; a path whose enclosing dict is absent (or not a dict) is left out."""
-    out = dict(d)
-    for path, default in ADDED_FIELDS.items():
-        *parents, last = path.split(".")
-        node = out
-        for p in parents:
-            if not isinstance(node.get(p), dict):
-                node = None
-                break
-            node[p] = dict(node[p])
-            node = node[p]
-        if node is not None and last not in node:
-            node[last] = default(d) if callable(default) else default
-    return out
+    """A copy of the config dict ``d`` read as the current schema (:func:`pidio_jax.schema.
+    upgrade`; applied to both sides of the comparison)."""
+    return schema.upgrade(d)
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:

@@ -29,12 +29,25 @@ from __future__ import annotations
 
 import ml_collections
 
-from pidio_jax import constants
+from pidio_jax import schema
 from pidio_jax.data import SOURCES
 from pidio_jax.errors import ConfigError
 from pidio_jax.models import MODES
 
 VARIANTS = ("quick", "main", "paper", "e2e")
+#: The ``quick`` variant of the synthetic domains: the medium size.
+SYNTHETIC_QUICK = {"data.size": "medium"}
+
+
+def main_job(size: str) -> dict:
+    """The ``main`` variant's overrides of the synthetic domains (the same settings for every
+    domain and model): data size ``size``, a random 4096-window subset of the training
+    windows, 10 epochs with a cosine learning rate, hidden 64."""
+    return {
+        "data.size": size, "num_epochs": 10, "max_train_windows": 4096, "batch_size": 32,
+        "max_val_windows": 512, "model.hidden": 64, "model.fc_features": (64,),
+        "optim.schedule": "cosine",
+    }
 #: Early-stopping patience (epochs) of the ``paper`` variant. The paper trains 100 epochs and
 #: does not say how it picked the model; 5 epochs keeps a 3-seed table near the CPU budget.
 PAPER_PATIENCE = 5
@@ -70,7 +83,7 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # Input mode: "raw" (IO-Net), "forster" or "accurate" (PI-Net).
     config.mode = mode
     # Seed of the parameter init, the shuffling and the dropout.
-    config.seed = 0
+    config.seed = schema.BY_PATH["seed"].default
     # Data block of pidio_jax.data.get_data_config: source, root, splits, rate_hz (100),
     # window (200), chunk (10), stride_train (10), stride_eval (200) (the last four follow
     # rate_hz: 2 s / 0.1 s / 0.1 s / 2 s), size, seed, noise, intrinsics, cache_dir.
@@ -79,56 +92,23 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # FC head; fc_features are the hidden FC widths; unroll only changes speed. pi_layer (PI
     # modes): the end-to-end PI-Net, which computes its PI features from raw windows inside the
     # model through a learned IMU calibration (pidio_jax.layers.PIFeatures, calibrate=True).
-    config.model = dict(hidden=128, dropout=0.25, fc_features=(128,), unroll=1, pi_layer=False)
+    config.model = schema.defaults("model")
     # Adam 1e-3 (paper); schedule constant|cosine|exponential (decay: the exponential
-    # schedule's factor over the run), clip_norm 0 = no clipping. calib_lr / calib_weight_decay:
-    # the learned calibration's own constant-rate Adam and its decoupled decay towards the
-    # identity (model.pi_layer only; pidio_jax.layers.calibration_optimizer).
-    # calib_rotation_weight: weight of the rotation-consistency term that ties the layer's
-    # preintegrated rotation to the label's (pidio_jax.losses.rotation_consistency; 0: off).
-    # calib_velocity_weight: the same for the velocity and position changes against the truth's
-    # (windows' label_pi; pidio_jax.losses.velocity_consistency; 0: off).
-    # calib_sequence_biases: also learn one gyro and one accelerometer bias offset per training
-    # recording (its turn-on bias), used by those two terms only, so that the shared
-    # calibration is not pulled by the recordings' own biases (pidio_jax.training.make_steps).
-    # calib_optimizer: "adam", or "gauss_newton": the calibration's gradient preconditioned by
-    # the inverse Gauss-Newton matrix of those terms (calib_lr is then the fraction of the
-    # Gauss-Newton step per update, e.g. 0.1), damped by calib_gn_damping x its mean eigenvalue
-    # (pidio_jax.training.calibration_curvature).
-    config.optim = dict(lr=1e-3, schedule="constant", warmup_steps=0, clip_norm=0.0,
-                        b1=0.9, b2=0.999, decay=0.1, calib_lr=constants.CALIB_LR,
-                        calib_weight_decay=constants.CALIB_WEIGHT_DECAY,
-                        calib_rotation_weight=constants.CALIB_ROTATION_WEIGHT,
-                        calib_velocity_weight=constants.CALIB_VELOCITY_WEIGHT,
-                        calib_sequence_biases=constants.CALIB_SEQUENCE_BIASES,
-                        calib_optimizer=constants.CALIB_OPTIMIZER,
-                        calib_gn_damping=constants.CALIB_GN_DAMPING)
-    # Windows per training batch (not given in the paper).
-    config.batch_size = 64
-    # Windows per validation / evaluation batch.
-    config.eval_batch_size = 256
-    # Epochs ("our models converged after 100 epochs").
-    config.num_epochs = 100
-    # Stop after this many epochs without a lower validation loss (0: never; run all epochs).
-    config.early_stopping_patience = 0
-    # Use a deterministic random subset of this many training windows (<= 0: all).
-    config.max_train_windows = -1
-    # Same for validation windows.
-    config.max_val_windows = -1
-    # Loss Σ regularisation (pidio_jax.losses.regularized_covariance): each component's
-    # variance is floored at this fraction of its block's (translation / rotation) mean
-    # variance; 0 = the plain empirical covariance of the paper. Default 0.1: the empirical Σ
-    # of driving labels has a condition number ~1e7 and its inverse makes the loss ignore the
-    # forward distance and the heading (see the docstring of regularized_covariance).
-    config.sigma_floor = 0.1
-    # Console / metrics.jsonl logging period in steps.
-    config.log_every_steps = 50
-    # Stop after this many global steps (<= 0: never); simulates a kill in tests.
-    config.stop_after_steps = -1
-    # Resume a workdir whose saved config differs (the old config is kept as config.<n>.json).
-    config.allow_config_change = False
-    # Evaluation: which checkpoint experiments/evaluate.py loads ("best" or "latest").
-    config.eval_checkpoint = "best"
+    # schedule's factor over the run), clip_norm 0 = no clipping. calib_*: the learned
+    # calibration of model.pi_layer (its own Adam rate and decay towards the identity, the
+    # weights of the rotation / velocity consistency terms, per-recording bias offsets, and
+    # "adam" or "gauss_newton"; pidio_jax.layers, pidio_jax.losses, pidio_jax.training).
+    config.optim = schema.defaults("optim")
+    # The run: batch_size 64 windows (not given in the paper), eval_batch_size 256, 100 epochs
+    # ("our models converged after 100 epochs"), no early stopping, every window, the loss Σ
+    # floor sigma_floor 0.1 (pidio_jax.losses.regularized_covariance: the empirical Σ of
+    # driving labels has a condition number ~1e7), log every 50 steps, no step limit,
+    # allow_config_change False, eval_checkpoint "best", init_from "" (from scratch; a workdir
+    # [:best|:latest|:N] initialises the network from its checkpoint) and
+    # init_from_normalization "source". Each field's rule and doc: pidio_jax.schema.FIELDS.
+    for key, value in schema.defaults("").items():
+        if key != "seed":
+            config[key] = value
 
     if "quick" in variants:
         override(config, dict(

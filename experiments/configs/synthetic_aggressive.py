@@ -22,15 +22,11 @@ The arg is ``<mode>[,quick|,main|,paper|,e2e]`` with mode raw | forster | accura
 
 from experiments.configs import common
 
-QUICK = {"data.size": "medium"}
+QUICK = common.SYNTHETIC_QUICK
 # Main job: the full size (1220 s of training flights, less than the handheld main job's medium
 # size, 1750 s), a random 4096-window subset of the training windows, 10 epochs with a cosine
 # learning rate, hidden 64; the same settings as the other domains' main jobs.
-MAIN = {
-    "data.size": "full", "num_epochs": 10, "max_train_windows": 4096, "batch_size": 32,
-    "max_val_windows": 512, "model.hidden": 64, "model.fc_features": (64,),
-    "optim.schedule": "cosine",
-}
+MAIN = common.main_job("full")
 
 
 def get_config(arg: str | None = None):

@@ -12,16 +12,12 @@ The arg is ``<mode>[,quick|,main]`` with mode raw | forster | accurate (see
 
 from experiments.configs import common
 
-QUICK = {"data.size": "medium"}
+QUICK = common.SYNTHETIC_QUICK
 # Main job (~7 min for the three models on 2 CPU cores with a warm data cache): the full-size
 # test sequences (medium size, a quarter of the durations), a
 # random 4096-window subset of the training windows, 10 epochs with a cosine learning rate,
 # hidden 64. Same settings for all three models (equal epochs and windows).
-MAIN = {
-    "data.size": "medium", "num_epochs": 10, "max_train_windows": 4096, "batch_size": 32,
-    "max_val_windows": 512, "model.hidden": 64, "model.fc_features": (64,),
-    "optim.schedule": "cosine",
-}
+MAIN = common.main_job("medium")
 
 
 def get_config(arg: str | None = None):

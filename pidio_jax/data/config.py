@@ -7,6 +7,7 @@ import os
 
 import ml_collections
 
+from pidio_jax import schema
 from pidio_jax.data import readers, splits, synthetic
 from pidio_jax.data.types import ImuSequence
 from pidio_jax.data.windows import split_validation
@@ -42,7 +43,8 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     Fields:
       source: same as ``name``.
       root: dataset root for the real sources ("" for synthetic).
-      splits: ``train``/``val``/``test`` lists of sequence ids (val empty: use val_fraction).
+      splits: ``train``/``val``/``test`` tuples of sequence ids (val empty: use val_fraction);
+        ``--config.data.splits.test="('drive_05',)"`` sets one from the command line.
       val_fraction: tail fraction of each training sequence held out for validation.
       rate_hz: IMU rate, Hz (default 100; euroc 200). Synthetic sources: any of
         :data:`pidio_jax.data.synthetic.RATE_OPTIONS` (10, 20, 50, 100, 200, 250, 500, 1000),
@@ -68,12 +70,16 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
       cache_dir: cache folder ("" disables caching); default ``$PIDIO_CACHE`` or
         ``~/.cache/pidio_jax``.
       gap_threshold: KITTI gap split threshold, s.
+      max_bridge_s: OxIOD Vicon dropouts up to this long (s) are bridged by interpolation.
       domain: "driving" | "handheld" | "aggressive" | "mav" (euroc).
       align_vicon (oxiod only): estimate and remove the Vicon-to-IMU rotation and time offset
         (default True; see :func:`pidio_jax.data.readers.read_oxiod_recording`).
+
+    The defaults that are the same for every source are :mod:`pidio_jax.schema`'s.
     """
     if name not in SOURCES:
         raise ValueError(f"unknown data config {name!r}; expected one of {SOURCES}")
+    common = schema.defaults("data")  # size, seed, intrinsics, ..., max_bridge_s
     c = ml_collections.ConfigDict()
     c.source = name
     c.root = ""
@@ -85,61 +91,69 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     c.chunk = rate // steps
     c.stride_train = rate // steps
     c.stride_eval = rate * int(round(WINDOW_S))
-    c.size = "full"
-    c.seed = 0
-    # Synthetic device errors (scale factor, misalignment, constant bias, the same for every
-    # sequence of the domain; synthetic.DEVICE_INTRINSICS): "none" (none, the data as before
-    # issue 11) | "device". Real sources: "none" only.
-    c.intrinsics = "none"
-    # Synthetic IMU samples: "point" (instantaneous, held over the interval; the data as before
-    # the option) | "average" (interval means, an integrating sensor). Real sources: "point".
-    c.sampling = "point"
-    c.val_fraction = 0.1
+    for field in ("size", "seed", "intrinsics", "sampling", "val_fraction"):
+        c[field] = common[field]
     c.cache_dir = os.environ.get(
         "PIDIO_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "pidio_jax")
     )
-    c.gap_threshold = 0.1
+    c.gap_threshold = common["gap_threshold"]
+    c.max_bridge_s = common["max_bridge_s"]
     c.splits = ml_collections.ConfigDict()
-    c.splits.val = []
-    if name in ("synthetic_driving", "kitti"):
-        c.domain = "driving"
-        c.noise = _noise_cfg(synthetic.DRIVING_NOISE)
-        # every odometry sequence with a 100 Hz extract (not 03), the paper's test split
-        ids = [i for i in splits.KITTI_ODOMETRY_IDS if i not in readers.KITTI_NO_EXTRACT]
-        test = list(splits.KITTI_TEST)
-        prefix = "drive_" if name == "synthetic_driving" else ""
-        c.splits.train = [prefix + i for i in ids if i not in test]
-        c.splits.test = [prefix + i for i in test]
-        if name == "kitti":
-            c.root = os.environ.get(ROOT_ENV["kitti"], "")
-    elif name == "euroc":
-        c.domain = "mav"
-        c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)  # unused by the real sources
-        c.rate_hz = NATIVE_RATE_HZ["euroc"]  # window 400, chunk 20, strides 20 / 400
-        c.splits.train = [i for i in splits.EUROC_SEQUENCES if i not in splits.EUROC_TEST]
-        c.splits.test = list(splits.EUROC_TEST)
-        c.root = os.environ.get(ROOT_ENV["euroc"], "")
-    elif name == "synthetic_aggressive":
-        c.domain = "aggressive"
-        c.noise = _noise_cfg(synthetic.AGGRESSIVE_NOISE)
-        layout = synthetic.domain_layout("aggressive")
-        c.splits.train = [n for n, _, s in layout if s == "train"]
-        c.splits.test = [n for n, _, s in layout if s == "test"]
-    else:
-        c.domain = "handheld"
-        c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)
-        test = [f"{d}/imu{j}" for d, j in splits.OXIOD_HANDHELD_TEST]
-        c.splits.test = test
-        if name == "synthetic_handheld":
-            layout = synthetic.domain_layout("handheld")
-            c.splits.train = [n.split("/", 1)[1] for n, _, s in layout if s == "train"]
-        else:
-            c.splits.train = []  # empty: every sequence found on disk that is not a test one
-            c.root = os.environ.get(ROOT_ENV["oxiod"], "")
-            # estimate and remove the Vicon-to-IMU rotation and time offset per recording
-            # (readers.read_oxiod_recording); False keeps the Vicon object frame as it is
-            c.align_vicon = True
+    c.splits.val = tuple(schema.BY_PATH["data.splits.val"].default)
+    _SOURCE_BLOCKS[name](c)
     return c
+
+
+def _driving_block(c: ml_collections.ConfigDict) -> None:
+    """synthetic_driving and kitti: every odometry sequence with a 100 Hz extract (not 03),
+    the paper's test split."""
+    c.domain = "driving"
+    c.noise = _noise_cfg(synthetic.DRIVING_NOISE)
+    ids = [i for i in splits.KITTI_ODOMETRY_IDS if i not in readers.KITTI_NO_EXTRACT]
+    test = list(splits.KITTI_TEST)
+    prefix = "drive_" if c.source == "synthetic_driving" else ""
+    c.splits.train = tuple(prefix + i for i in ids if i not in test)
+    c.splits.test = tuple(prefix + i for i in test)
+    if c.source == "kitti":
+        c.root = os.environ.get(ROOT_ENV["kitti"], "")
+
+
+def _euroc_block(c: ml_collections.ConfigDict) -> None:
+    c.domain = "mav"
+    c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)  # unused by the real sources
+    c.rate_hz = NATIVE_RATE_HZ["euroc"]  # window 400, chunk 20, strides 20 / 400
+    c.splits.train = tuple(i for i in splits.EUROC_SEQUENCES if i not in splits.EUROC_TEST)
+    c.splits.test = tuple(splits.EUROC_TEST)
+    c.root = os.environ.get(ROOT_ENV["euroc"], "")
+
+
+def _aggressive_block(c: ml_collections.ConfigDict) -> None:
+    c.domain = "aggressive"
+    c.noise = _noise_cfg(synthetic.AGGRESSIVE_NOISE)
+    layout = synthetic.domain_layout("aggressive")
+    c.splits.train = tuple(n for n, _, s in layout if s == "train")
+    c.splits.test = tuple(n for n, _, s in layout if s == "test")
+
+
+def _handheld_block(c: ml_collections.ConfigDict) -> None:
+    """synthetic_handheld and oxiod: the paper's OxIOD handheld test recordings."""
+    c.domain = "handheld"
+    c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)
+    c.splits.test = tuple(f"{d}/imu{j}" for d, j in splits.OXIOD_HANDHELD_TEST)
+    if c.source == "synthetic_handheld":
+        layout = synthetic.domain_layout("handheld")
+        c.splits.train = tuple(n.split("/", 1)[1] for n, _, s in layout if s == "train")
+    else:
+        c.splits.train = ()  # empty: every sequence found on disk that is not a test one
+        c.root = os.environ.get(ROOT_ENV["oxiod"], "")
+        # estimate and remove the Vicon-to-IMU rotation and time offset per recording
+        # (readers.read_oxiod_recording); False keeps the Vicon object frame as it is
+        c.align_vicon = True
+
+
+_SOURCE_BLOCKS = {"synthetic_driving": _driving_block, "kitti": _driving_block,
+                  "euroc": _euroc_block, "synthetic_aggressive": _aggressive_block,
+                  "synthetic_handheld": _handheld_block, "oxiod": _handheld_block}
 
 
 def _parse_oxiod_id(s: str) -> tuple[str, int]:
@@ -263,9 +277,10 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
         :func:`check_root`).
     """
     src = data_cfg.source
-    intrinsics = check_intrinsics(data_cfg)
-    sampling = check_sampling(data_cfg)
-    rate = check_rate(data_cfg)
+    schema.check_data(data_cfg)  # once per run: training's validation ran it already
+    intrinsics = data_cfg.get("intrinsics", "none")
+    sampling = data_cfg.get("sampling", "point")
+    rate = int(data_cfg.get("rate_hz", NATIVE_RATE_HZ.get(src, synthetic.IMU_RATE_HZ)))
     cache = data_cfg.get("cache_dir") or None
     val_ids = list(data_cfg.splits.get("val", []) or [])
     if src.startswith("synthetic_"):
@@ -318,4 +333,9 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
     if not val_ids:  # tails that hold at least one window (201 samples at 100 Hz)
         min_tail = int(data_cfg.window) + 1
         train, val = split_validation(train, float(data_cfg.val_fraction), min_samples=min_tail)
+        if not val and train:
+            raise ConfigError(
+                f"config field data.val_fraction={data_cfg.val_fraction!r}: must leave at least "
+                f"one validation window ({min_tail} samples at the end of a training sequence); "
+                "no training sequence has a tail that long")
     return {"train": train, "val": val, "test": test}

@@ -1,0 +1,511 @@
+"""The config schema: every field's default, rule, doc and value for old workdirs, in one table.
+
+:data:`FIELDS` declares each leaf of a training config (``experiments/configs/<domain>.py``) as
+a :class:`Field`: its dotted path, its default, the rule its value must satisfy, a one-line
+doc, and ``since``: the value a workdir saved before the field existed is read with (the value
+that reproduces what such a run did), or :data:`ALWAYS` for fields every saved config has.
+
+- :func:`defaults` gives the defaults of a block (``experiments/configs/common.py`` and
+  :func:`pidio_jax.data.get_data_config` build the configs from it). Fields marked
+  :data:`PER_SOURCE` take their default from the data source
+  (:func:`pidio_jax.data.get_data_config`).
+- :func:`validate` checks a config once per run and raises one
+  :class:`~pidio_jax.errors.ConfigError` ``config field X=V: must be ...``.
+- :func:`upgrade` reads a config dict saved by an older version (a workdir's ``config.json``)
+  as the current schema: each missing field is set to its ``since`` value.
+- :func:`markdown_table` renders the table (``docs/configuration.md``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+from pidio_jax.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+class _Marker:
+    def __init__(self, name: str):
+        self.name = name
+
+    def __repr__(self) -> str:
+        return self.name
+
+
+#: ``Field.since`` of a field that every saved config has.
+ALWAYS = _Marker("ALWAYS")
+#: ``Field.default`` of a field whose default depends on the data source.
+PER_SOURCE = _Marker("PER_SOURCE")
+#: ``Field.default`` of a field set from the config arg (``mode``).
+FROM_ARG = _Marker("FROM_ARG")
+
+SCHEDULES = ("constant", "cosine", "exponential")
+CALIB_OPTIMIZERS = ("adam", "gauss_newton")
+INIT_NORMALIZATIONS = ("source", "data")
+DATA_DOMAINS = ("driving", "handheld", "aggressive", "mav")
+SIZE_NAMES = ("full", "medium", "small")
+
+#: Default learning rate of a learned IMU calibration (``optim.calib_lr``;
+#: :mod:`pidio_jax.layers`): constant, a tenth of the paper's Adam 1e-3, since the calibration
+#: is a handful of parameters that every window's gradient agrees on.
+CALIB_LR = 1e-4
+#: Default decoupled decay of a learned calibration towards the identity (0: none).
+CALIB_WEIGHT_DECAY = 0.0
+#: Default weight of the calibration's rotation-consistency term (0: none).
+CALIB_ROTATION_WEIGHT = 0.0
+#: Default weight of the calibration's velocity-consistency term (0: none).
+CALIB_VELOCITY_WEIGHT = 0.0
+#: Default of ``optim.calib_sequence_biases``: learn no per-recording bias offsets.
+CALIB_SEQUENCE_BIASES = False
+#: Default optimizer of a learned calibration.
+CALIB_OPTIMIZER = "adam"
+#: Default damping of the calibration's Gauss-Newton matrix, times its mean eigenvalue: bounds
+#: the step along directions the data do not excite.
+CALIB_GN_DAMPING = 1e-4
+
+
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """One config field.
+
+    Attributes:
+      path: dotted path into the nested config (``"data.val_fraction"``).
+      default: the default (:data:`PER_SOURCE`, :data:`FROM_ARG` where it is not one value).
+      rule: what a valid value is, as the error message says it ("an integer >= 1").
+      check: ``check(value, get) -> bool``; ``get(path)`` reads another field of the config.
+        ``None``: any value.
+      doc: one line for users.
+      since: the value of a config saved before the field existed (a callable gets the whole
+        saved dict), or :data:`ALWAYS`.
+      optional: the field may be absent (e.g. a field of one data source only).
+    """
+
+    path: str
+    default: Any
+    rule: str
+    check: Callable[[Any, Callable[[str], Any]], bool] | None
+    doc: str
+    since: Any = ALWAYS
+    optional: bool = False
+
+
+# ----------------------------------------------------------------------------------- rules
+
+
+def _int_ge(lo):
+    return lambda v, get: not isinstance(v, bool) and int(v) == v and int(v) >= lo
+
+
+def _num_ge(lo):
+    return lambda v, get: not isinstance(v, bool) and math.isfinite(float(v)) and float(v) >= lo
+
+
+def _num_gt(lo):
+    return lambda v, get: not isinstance(v, bool) and math.isfinite(float(v)) and float(v) > lo
+
+
+def _in_01(closed_low: bool):
+    def ok(v, get):
+        f = float(v)
+        return not isinstance(v, bool) and (0 <= f if closed_low else 0 < f) and f < 1
+    return ok
+
+
+def _one_of(options):
+    return lambda v, get: isinstance(v, str) and v in options
+
+
+def _is_bool(v, get):
+    return isinstance(v, bool)
+
+
+def _is_str(v, get):
+    return isinstance(v, str)
+
+
+def _pi_off_or(v, get):
+    return float(v) == 0 or get("model.pi_layer") is True
+
+
+def _terms(get):
+    return float(get("optim.calib_rotation_weight")) + float(get("optim.calib_velocity_weight"))
+
+
+def _check_mode(v, get):
+    from pidio_jax.models import MODES
+
+    return v in MODES
+
+
+def _check_source(v, get):
+    from pidio_jax.data.config import SOURCES
+
+    return v in SOURCES
+
+
+def _check_size(v, get):
+    from pidio_jax.data.synthetic import size_scale
+
+    if isinstance(v, bool):
+        return False
+    size_scale(v)  # ValueError: not a size
+    return True
+
+
+def _check_data(which):
+    def ok(v, get):
+        check_data(get("data"))  # raises its own ConfigError naming data.<which>
+        return True
+    return ok
+
+
+def _check_splits(v, get):
+    return isinstance(v, (list, tuple)) and all(isinstance(s, str) for s in v)
+
+
+def _check_noise(v, get):
+    return hasattr(v, "items") and all(
+        not isinstance(x, bool) and math.isfinite(float(x)) and float(x) >= 0
+        for x in v.values())
+
+
+def _check_init_from(v, get):
+    return isinstance(v, str)
+
+
+def _bridge_before(d: dict) -> float:
+    """``data.max_bridge_s`` of a config saved before it: 0 (no bridging) for OxIOD, whose
+    windows it changes; the default elsewhere, where it has no effect."""
+    return 0.0 if d.get("data", {}).get("source") == "oxiod" else 0.2
+
+
+def _rate_before(d: dict) -> int:
+    """``data.rate_hz`` of a config saved before it: euroc's 200 Hz, 100 Hz elsewhere."""
+    return 200 if d.get("data", {}).get("source") == "euroc" else 100
+
+
+FIELDS: tuple[Field, ...] = (
+    Field("mode", FROM_ARG, "one of ('raw', 'forster', 'accurate')", _check_mode,
+          "Input mode: raw (IO-Net) | forster | accurate (PI-Net)."),
+    Field("seed", 0, "an integer", lambda v, get: int(v) == v,
+          "Seed of the parameter init, the shuffling and the dropout."),
+    # ---- data (pidio_jax.data.get_data_config)
+    Field("data.source", PER_SOURCE,
+          "one of ('synthetic_driving', 'synthetic_handheld', 'synthetic_aggressive', "
+          "'kitti', 'oxiod', 'euroc')", _check_source, "Data source (the config file's)."),
+    Field("data.root", PER_SOURCE, "a string", _is_str,
+          "Dataset root of a real source (default $KITTI_RAW_ROOT / $OXIOD_ROOT / $EUROC_ROOT)."),
+    Field("data.rate_hz", PER_SOURCE, "see pidio_jax.data.config.check_rate",
+          _check_data("rate"), "IMU rate, Hz (100; euroc 200; synthetic: 10 ... 1000).",
+          since=_rate_before),
+    Field("data.window", PER_SOURCE, "an integer >= 1", _int_ge(1),
+          "Window length in samples (2 s at data.rate_hz unless set)."),
+    Field("data.chunk", PER_SOURCE, "a divisor of data.window",
+          lambda v, get: int(v) >= 1 and int(get("data.window")) % int(v) == 0,
+          "Samples per PI chunk / LSTM step (0.1 s at data.rate_hz unless set)."),
+    Field("data.stride_train", PER_SOURCE, "an integer >= 1", _int_ge(1),
+          "Stride of the training windows, samples (0.1 s unless set)."),
+    Field("data.stride_eval", PER_SOURCE, "an integer >= 1", _int_ge(1),
+          "Stride of the validation / evaluation windows, samples (2 s unless set)."),
+    Field("data.size", "full", "one of ('full', 'medium', 'small') or a number > 0",
+          _check_size, "Synthetic durations: full | medium (1/4) | small (1/20) | a scale."),
+    Field("data.seed", 0, "an integer >= 0", _int_ge(0), "Synthetic generation seed."),
+    Field("data.intrinsics", "none", "see pidio_jax.data.config.check_intrinsics",
+          _check_data("intrinsics"),
+          "Synthetic device errors: none | device (real sources: none).", since="none"),
+    Field("data.sampling", "point", "see pidio_jax.data.config.check_sampling",
+          _check_data("sampling"),
+          "Synthetic IMU samples: point | average (real sources: point).", since="point"),
+    Field("data.val_fraction", 0.1, "a number in (0, 1)", _in_01(False),
+          "Tail fraction of each training sequence held out for validation."),
+    Field("data.cache_dir", PER_SOURCE, "a string", _is_str,
+          "Cache folder ('' disables); default $PIDIO_CACHE or ~/.cache/pidio_jax."),
+    Field("data.gap_threshold", 0.1, "a finite number > 0", _num_gt(0),
+          "KITTI: a recording is split at time gaps longer than this, s."),
+    Field("data.max_bridge_s", 0.2, "a finite number >= 0", _num_ge(0),
+          "OxIOD: Vicon dropouts up to this long (s) are bridged by interpolation; 0: split "
+          "at each.", since=_bridge_before),
+    Field("data.splits.val", (), "a list or tuple of sequence ids", _check_splits,
+          "Validation sequence ids (empty: the val_fraction tails)."),
+    Field("data.splits.train", PER_SOURCE, "a list or tuple of sequence ids", _check_splits,
+          "Training sequence ids (oxiod empty: every recording that is not a test one)."),
+    Field("data.splits.test", PER_SOURCE, "a list or tuple of sequence ids", _check_splits,
+          "Test sequence ids (the paper's split)."),
+    Field("data.domain", PER_SOURCE, f"one of {DATA_DOMAINS}", _one_of(DATA_DOMAINS),
+          "Motion domain of the source: driving | handheld | aggressive | mav."),
+    Field("data.noise", PER_SOURCE, "a mapping of finite numbers >= 0", _check_noise,
+          "Synthetic sensor model (pidio_jax.data.synthetic.SensorNoise fields)."),
+    Field("data.align_vicon", PER_SOURCE, "True or False", _is_bool,
+          "OxIOD: estimate and remove the Vicon-to-IMU rotation and time offset.",
+          optional=True),
+    # ---- model
+    Field("model.hidden", 128, "an integer >= 1", lambda v, get: int(v) >= 1,
+          "bi-LSTM units per direction."),
+    Field("model.dropout", 0.25, "in [0, 1)", lambda v, get: 0 <= float(v) < 1,
+          "Dropout before the FC head."),
+    Field("model.fc_features", (128,), "a tuple of widths >= 1",
+          lambda v, get: all(int(f) >= 1 for f in v), "Hidden widths of the FC head."),
+    Field("model.unroll", 1, "an integer >= 1", lambda v, get: int(v) >= 1,
+          "LSTM scan unroll (speed only)."),
+    Field("model.pi_layer", False,
+          "True or False, and False in mode 'raw' (the end-to-end PI-Net needs mode "
+          "'forster' or 'accurate')",
+          lambda v, get: isinstance(v, bool) and (not v or get("mode") != "raw"),
+          "End-to-end PI-Net: PI features and a learned IMU calibration inside the model.",
+          since=False),
+    # ---- optim
+    Field("optim.lr", 1e-3, "a finite number > 0", _num_gt(0), "Adam learning rate."),
+    Field("optim.schedule", "constant", f"one of {SCHEDULES}", _one_of(SCHEDULES),
+          "Learning-rate schedule."),
+    Field("optim.warmup_steps", 0, "an integer >= 0", lambda v, get: int(v) >= 0,
+          "Linear warm-up steps."),
+    Field("optim.clip_norm", 0.0, "a number >= 0 (0: no clipping)",
+          lambda v, get: float(v) >= 0, "Global gradient-norm clipping (0: none)."),
+    Field("optim.b1", 0.9, "a number in [0, 1)", _in_01(True), "Adam beta1."),
+    Field("optim.b2", 0.999, "a number in [0, 1)", _in_01(True), "Adam beta2."),
+    Field("optim.decay", 0.1, "a finite number > 0", _num_gt(0),
+          "Exponential schedule: the factor over the run."),
+    Field("optim.calib_lr", CALIB_LR, "a finite number > 0", _num_gt(0),
+          "Learned calibration's constant Adam rate (model.pi_layer).", since=CALIB_LR),
+    Field("optim.calib_weight_decay", CALIB_WEIGHT_DECAY,
+          "a finite number >= 0 (0: no decay towards the identity calibration)", _num_ge(0),
+          "Learned calibration's decoupled decay towards the identity.",
+          since=CALIB_WEIGHT_DECAY),
+    Field("optim.calib_rotation_weight", CALIB_ROTATION_WEIGHT,
+          "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
+          "preintegrated rotation to the label's)",
+          lambda v, get: _num_ge(0)(v, get) and _pi_off_or(v, get),
+          "Weight of the rotation-consistency term (0: off).", since=CALIB_ROTATION_WEIGHT),
+    Field("optim.calib_velocity_weight", CALIB_VELOCITY_WEIGHT,
+          "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
+          "preintegrated velocity and position changes to the truth's)",
+          lambda v, get: _num_ge(0)(v, get) and _pi_off_or(v, get),
+          "Weight of the velocity-consistency term (0: off).", since=CALIB_VELOCITY_WEIGHT),
+    Field("optim.calib_sequence_biases", CALIB_SEQUENCE_BIASES,
+          "True or False, and False unless model.pi_layer=True and a consistency term is on "
+          "(optim.calib_rotation_weight or optim.calib_velocity_weight > 0): the offsets enter "
+          "those terms only",
+          lambda v, get: isinstance(v, bool) and (
+              not v or (get("model.pi_layer") is True and _terms(get) > 0)),
+          "Learn one gyro and accelerometer bias offset per training recording.",
+          since=CALIB_SEQUENCE_BIASES),
+    Field("optim.calib_optimizer", CALIB_OPTIMIZER,
+          f"one of {CALIB_OPTIMIZERS}; 'gauss_newton' needs model.pi_layer=True, a consistency "
+          "term (optim.calib_rotation_weight or optim.calib_velocity_weight > 0) and "
+          "optim.calib_lr <= 1 (the fraction of the Gauss-Newton step per update)",
+          lambda v, get: v in CALIB_OPTIMIZERS and (v == "adam" or (
+              get("model.pi_layer") is True and _terms(get) > 0
+              and float(get("optim.calib_lr")) <= 1)),
+          "Learned calibration's optimizer: adam | gauss_newton.", since=CALIB_OPTIMIZER),
+    Field("optim.calib_gn_damping", CALIB_GN_DAMPING,
+          "a finite number > 0 (times the mean eigenvalue)", _num_gt(0),
+          "Damping of the Gauss-Newton matrix, times its mean eigenvalue.",
+          since=CALIB_GN_DAMPING),
+    # ---- run
+    Field("batch_size", 64, "an integer >= 1", lambda v, get: int(v) >= 1,
+          "Windows per training batch."),
+    Field("eval_batch_size", 256, "an integer >= 1", lambda v, get: int(v) >= 1,
+          "Windows per validation / evaluation batch."),
+    Field("num_epochs", 100, "an integer >= 0", lambda v, get: int(v) >= 0, "Epochs."),
+    Field("early_stopping_patience", 0, "an integer >= 0 (0: no early stopping)", _int_ge(0),
+          "Stop after this many epochs without a lower validation loss (0: never).", since=0),
+    Field("max_train_windows", -1, "an integer (<= 0: no limit)", lambda v, get: int(v) == v,
+          "A deterministic random subset of this many training windows (<= 0: all)."),
+    Field("max_val_windows", -1, "an integer (<= 0: no limit)", lambda v, get: int(v) == v,
+          "The same for the validation windows."),
+    Field("sigma_floor", 0.1, "a number >= 0", lambda v, get: float(v) >= 0,
+          "Loss covariance floor, a fraction of each block's mean variance (0: plain)."),
+    Field("log_every_steps", 50, "an integer >= 1", lambda v, get: int(v) >= 1,
+          "Console / metrics.jsonl logging period, steps."),
+    Field("stop_after_steps", -1, "an integer (<= 0: no limit)", lambda v, get: int(v) == v,
+          "Stop after this many global steps (<= 0: never)."),
+    Field("allow_config_change", False, "True or False", _is_bool,
+          "Resume a workdir whose saved config differs (the old one kept as config.<n>.json)."),
+    Field("eval_checkpoint", "best", "'best', 'latest' or a step number",
+          lambda v, get: v in ("best", "latest") or str(v).isdigit(),
+          "The checkpoint experiments.evaluate loads."),
+    Field("init_from", "", "a string (a workdir, optionally suffixed :best, :latest or :N)",
+          _check_init_from,
+          "Initialise the network from another workdir's checkpoint ('': from scratch).",
+          since=""),
+    Field("init_from_normalization", "source", f"one of {INIT_NORMALIZATIONS}",
+          _one_of(INIT_NORMALIZATIONS),
+          "With init_from: the input/output normalisation of the source, or of this data.",
+          since="source"),
+)
+
+BY_PATH = {f.path: f for f in FIELDS}
+#: {path: value for configs saved before the field} (callables get the whole saved dict).
+ADDED_FIELDS = {f.path: f.since for f in FIELDS if f.since is not ALWAYS}
+
+
+def defaults(prefix: str = "") -> dict:
+    """The declared defaults of the fields directly under ``prefix`` ("" top level, "data",
+    "model", "optim"), in declaration order; :data:`PER_SOURCE` / :data:`FROM_ARG` fields and
+    nested blocks are left out."""
+    out = {}
+    head = prefix + "." if prefix else ""
+    for f in FIELDS:
+        if not f.path.startswith(head):
+            continue
+        rest = f.path[len(head):]
+        if "." in rest or f.default in (PER_SOURCE, FROM_ARG):
+            continue
+        out[rest] = f.default
+    return out
+
+
+def _getter(config) -> Callable[[str], Any]:
+    def get(path):
+        node = config
+        for p in path.split("."):
+            if not hasattr(node, "keys") or p not in node:
+                raise ConfigError(f"config field {path!r} is missing")
+            node = node[p]
+        return node
+    return get
+
+
+def _present(config, path) -> bool:
+    try:
+        _getter(config)(path)
+    except ConfigError:
+        return False
+    return True
+
+
+def validate(config) -> None:
+    """Checks every field of a training config against :data:`FIELDS`.
+
+    Args:
+      config: an ``ml_collections.ConfigDict`` of ``experiments/configs/<domain>.py``.
+
+    Raises:
+      ConfigError: ``config field X=V: must be <rule>`` for the first field that breaks its
+        rule, or ``config field 'X' is missing`` for a required field that is absent.
+    """
+    import ml_collections
+
+    if not isinstance(config, ml_collections.ConfigDict):
+        raise ConfigError(f"expected an ml_collections.ConfigDict, got {type(config).__name__}")
+    get = _getter(config)
+    for f in FIELDS:
+        if not _present(config, f.path):
+            if f.optional or f.since is not ALWAYS:
+                continue
+            get(f.path)  # raises "missing"
+        value = get(f.path)
+        if f.check is None:
+            continue
+        try:
+            good = f.check(value, get)
+        except (TypeError, ValueError):
+            good = False
+        if not good:
+            raise ConfigError(f"config field {f.path}={value!r}: must be {f.rule}")
+
+
+def check_window_counts(config, n_train: int, n_val: int) -> None:
+    """Checks a config against the number of windows its data gave (after the subsets of
+    ``max_train_windows`` / ``max_val_windows``).
+
+    Raises:
+      ConfigError: no validation window (naming ``data.val_fraction``), or no training window.
+
+    Logs one warning when ``batch_size`` exceeds the training windows (the batch is then all
+    of them).
+    """
+    if n_val < 1:
+        raise ConfigError(
+            f"config field data.val_fraction={config.data.val_fraction!r}: must leave at least "
+            f"one validation window of data.window={config.data.window} samples (got none)")
+    if n_train < 1:
+        raise ConfigError("the training split holds no window of data.window="
+                          f"{config.data.window} samples")
+    if int(config.batch_size) > n_train:
+        log.warning("config field batch_size=%s is larger than the %d training windows; each "
+                    "batch holds all of them", config.batch_size, n_train)
+
+
+def upgrade(config_dict: dict, added: dict | None = None) -> dict:
+    """A saved config dict read as the current schema.
+
+    Args:
+      config_dict: a config as saved in a workdir's ``config.json`` (nested dicts).
+      added: {dotted path: value or callable(config_dict)} (default :data:`ADDED_FIELDS`).
+
+    Returns:
+      A copy with each missing added field set to its value for configs saved before it. The
+      dicts along a path are copied, never modified; a path whose enclosing dict is absent (or
+      not a dict) is left out.
+    """
+    out = dict(config_dict)
+    for path, value in (ADDED_FIELDS if added is None else added).items():
+        *parents, last = path.split(".")
+        node = out
+        for p in parents:
+            if not isinstance(node.get(p), dict):
+                node = None
+                break
+            node[p] = dict(node[p])
+            node = node[p]
+        if node is not None and last not in node:
+            node[last] = value(config_dict) if callable(value) else value
+    return out
+
+
+def check_data(data_cfg) -> None:
+    """The source-dependent checks of a data block (:func:`pidio_jax.data.config.check_rate`,
+    ``check_intrinsics``, ``check_sampling``), run once per distinct block: :func:`validate`
+    and :func:`pidio_jax.data.load_splits` both call it, and its warnings are logged once.
+
+    Raises:
+      ConfigError: naming ``data.rate_hz``, ``data.intrinsics`` or ``data.sampling``.
+    """
+    text = json.dumps(data_cfg.to_dict() if hasattr(data_cfg, "to_dict") else dict(data_cfg),
+                      sort_keys=True, default=repr)
+    _check_data_json(text)
+
+
+@functools.lru_cache(maxsize=64)
+def _check_data_json(text: str) -> None:
+    """Runs the data block's source-dependent checks once per distinct block (their warnings
+    are logged once per run)."""
+    import ml_collections
+
+    from pidio_jax.data import config as data_config
+
+    d = ml_collections.ConfigDict(json.loads(text))
+    data_config.check_rate(d)
+    data_config.check_intrinsics(d)
+    data_config.check_sampling(d)
+
+
+def _fmt(value) -> str:
+    if value is PER_SOURCE:
+        return "per source"
+    if value is FROM_ARG:
+        return "config arg"
+    if value is ALWAYS:
+        return ""
+    if callable(value):
+        return (value.__doc__ or "").split(":", 1)[-1].strip().split(";")[0].rstrip(".") \
+            if value.__doc__ else "computed"
+    return f"`{value!r}`"
+
+
+def markdown_table() -> str:
+    """The fields table in markdown (path, default, rule, value for older workdirs, doc)."""
+    rows = ["| field | default | must be | older workdirs | meaning |",
+            "|---|---|---|---|---|"]
+    for f in FIELDS:
+        since = _fmt(f.since) if f.since is not ALWAYS else ""
+        rows.append(f"| `{f.path}` | {_fmt(f.default)} | {f.rule} | {since} | {f.doc} |")
+    return "\n".join(rows) + "\n"
