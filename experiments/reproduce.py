@@ -148,8 +148,26 @@ def main(argv):
     print(_report(runs, run_dirs, title, footer, variant))
 
 
+def _domain_of(argv: list[str]) -> str:
+    """The ``--domain`` of a command line (``--domain=X`` or ``--domain X``), or
+    synthetic_driving when it names none of :data:`common.DOMAINS` (the flag parser then
+    reports it)."""
+    for i, a in enumerate(argv):
+        if a.startswith("--domain="):
+            value = a.split("=", 1)[1]
+        elif a == "--domain" and i + 1 < len(argv):
+            value = argv[i + 1]
+        else:
+            continue
+        return value if value in common.DOMAINS else "synthetic_driving"
+    return "synthetic_driving"
+
+
 if __name__ == "__main__":
-    # The fields every domain's config has, so that --config.<field>=value parses as in train.
-    cli.define_config_dict("config", common.build_config("synthetic_driving", "raw"),
+    import sys
+
+    # The fields of the chosen domain's config, so that --config.<field>=value parses as in
+    # train (e.g. --config.data.align_vicon for oxiod, --config.data.splits.test="('01',)").
+    cli.define_config_dict("config", common.build_config(_domain_of(sys.argv[1:]), "raw"),
                            "Field overrides for every model: --config.<field>=value.")
     cli.run(main)

@@ -496,8 +496,8 @@ def _fmt(value) -> str:
     if value is ALWAYS:
         return ""
     if callable(value):
-        return (value.__doc__ or "").split(":", 1)[-1].strip().split(";")[0].rstrip(".") \
-            if value.__doc__ else "computed"
+        text = " ".join((value.__doc__ or "computed").split())
+        return text.split(":", 1)[-1].split(";")[0].strip().rstrip(".")
     return f"`{value!r}`"
 
 
@@ -507,5 +507,6 @@ def markdown_table() -> str:
             "|---|---|---|---|---|"]
     for f in FIELDS:
         since = _fmt(f.since) if f.since is not ALWAYS else ""
-        rows.append(f"| `{f.path}` | {_fmt(f.default)} | {f.rule} | {since} | {f.doc} |")
+        cells = (_fmt(f.default), f.rule, since, f.doc)
+        rows.append(f"| `{f.path}` | " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     return "\n".join(rows) + "\n"

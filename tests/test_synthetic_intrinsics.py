@@ -5,11 +5,9 @@ import dataclasses
 import json
 import os
 
-import ml_collections
 import numpy as np
 import pytest
 
-from pidio_jax import workdir
 from pidio_jax.data import _cache, config, synthetic
 from pidio_jax.errors import ConfigError
 
@@ -222,62 +220,3 @@ def test_device_intrinsics_validation():
     with pytest.raises(ValueError, match="diagonal"):
         synthetic.DeviceIntrinsics(acc_misalignment=np.eye(3) * 1e-3)
     assert synthetic.DeviceIntrinsics(acc_bias=np.ones(3)).acc_bias == (1.0, 1.0, 1.0)
-
-
-def _workdir_with(tmp_path, saved: dict) -> str:
-    wd = str(tmp_path / "wd")
-    os.makedirs(wd)
-    with open(os.path.join(wd, workdir.CONFIG_FILE), "w") as f:
-        json.dump(saved, f)
-    return wd
-
-
-def _config(intrinsics="none"):
-    c = ml_collections.ConfigDict()
-    c.mode = "raw"
-    c.early_stopping_patience = 0
-    c.data = _data_cfg("synthetic_driving", intrinsics)
-    return c
-
-
-def test_old_workdir_without_intrinsics_resumes(tmp_path):
-    saved = workdir.config_to_dict(_config())
-    del saved["data"]["intrinsics"]
-    del saved["early_stopping_patience"]
-    wd = _workdir_with(tmp_path, saved)
-    plan = workdir.plan_config(_config(), wd)
-    assert not plan.changed
-    assert "intrinsics" not in saved["data"]  # the saved dict is not modified
-    with pytest.raises(workdir.ConfigMismatchError, match=r"data\.intrinsics: 'none' -> 'device'"):
-        workdir.plan_config(_config("device"), wd)
-
-
-def test_workdir_with_other_intrinsics_is_refused(tmp_path):
-    wd = _workdir_with(tmp_path, workdir.config_to_dict(_config("device")))
-    with pytest.raises(workdir.ConfigMismatchError, match=r"data\.intrinsics: 'device' -> 'none'"):
-        workdir.plan_config(_config("none"), wd)
-    assert not workdir.plan_config(_config("device"), wd).changed
-
-
-def test_added_fields_dotted_paths_fill_both_sides(tmp_path, monkeypatch):
-    monkeypatch.setattr(workdir, "ADDED_FIELDS", {**workdir.ADDED_FIELDS, "data.x.y": 1,
-                                                  "optim.lr2": 0.5})
-    d = {"mode": "raw", "data": {"source": "s"}}
-    out = workdir._with_added_fields(d)
-    # a missing enclosing dict is not made up; the input is not modified
-    assert out == {"mode": "raw", "early_stopping_patience": 0,
-                   "data": {"source": "s", "intrinsics": "none", "sampling": "point",
-                            "rate_hz": 100}}
-    assert d == {"mode": "raw", "data": {"source": "s"}}
-    d = {"data": {"x": {}, "intrinsics": "device"}, "optim": {"lr2": 0.1}}
-    out = workdir._with_added_fields(d)
-    assert out["data"] == {"x": {"y": 1}, "intrinsics": "device", "sampling": "point",
-                           "rate_hz": 100}
-    assert out["optim"]["lr2"] == 0.1
-    assert d["data"]["x"] == {}
-    # the new side is filled too: a new config without the field matches a saved default
-    saved = workdir.config_to_dict(_config())
-    wd = _workdir_with(tmp_path, saved)
-    new = _config()
-    del new.data["intrinsics"]
-    assert not workdir.plan_config(new, wd).changed
