@@ -214,6 +214,16 @@ def quick(runs, base):
                f"--workdir={base / 'kitti'}")
     runs.start("reproduce_bogus", "experiments.reproduce", "--domain=synthetic_driving",
                f"--workdir={base / 'reproduce_bogus'}", "--quick", "--config.bogus=1")
+    for name, flag in BAD_FIELDS:
+        runs.start(f"bad_{name}", train, *TINY, flag, f"--workdir={base / ('bad_' + name)}")
+    # parses the split tuple, then stops at the (deliberately) bad data.seed before any data
+    runs.start("reproduce_splits", "experiments.reproduce", "--domain=synthetic_driving",
+               f"--workdir={base / 'reproduce_splits'}", "--quick",
+               "--config.data.splits.test=('drive_05',)", "--config.data.seed=-1")
+    # an OxIOD-only field parses; the missing root is then the error
+    runs.start("reproduce_oxiod", "experiments.reproduce", "--domain=oxiod",
+               f"--workdir={base / 'reproduce_oxiod'}", "--quick",
+               "--config.data.align_vicon=False")
     return runs
 
 
@@ -289,6 +299,49 @@ def test_reproduce_unknown_field_is_one_line(quick, base):
     assert res.rc == 2, res
     assert "bogus" in one_error_line(res), res
     assert not (base / "reproduce_bogus").exists()
+
+
+#: (name, flag) of config values the schema refuses before any data is loaded.
+BAD_FIELDS = (
+    ("source", "--config.data.source=nope"),
+    ("size", "--config.data.size=huge"),
+    ("seed", "--config.data.seed=-1"),
+    ("val_fraction", "--config.data.val_fraction=1.5"),
+    ("b1", "--config.optim.b1=5"),
+)
+
+
+@pytest.mark.parametrize("name,flag", BAD_FIELDS, ids=[n for n, _ in BAD_FIELDS])
+def test_bad_field_value_is_one_line_naming_it(quick, name, flag):
+    res = quick.wait(f"bad_{name}")
+    assert res.rc == 2, res
+    field, value = flag[len("--config."):].split("=")
+    line = one_error_line(res)
+    assert line.startswith(f"error: config field {field}="), res
+    assert value in line and ": must be " in line, res
+
+
+def test_reproduce_takes_split_tuples(quick):
+    res = quick.wait("reproduce_splits")
+    assert res.rc == 2, res
+    assert "config field data.seed=-1: must be an integer >= 0" in one_error_line(res), res
+
+
+def test_reproduce_takes_the_chosen_domains_fields(quick):
+    res = quick.wait("reproduce_oxiod")
+    assert res.rc == 2, res
+    line = one_error_line(res)
+    assert "OXIOD_ROOT" in line and "align_vicon" not in line, res
+
+
+def test_train_takes_a_split_tuple(reference, runs, base):
+    # after the reference run, whose data (the same) it then finds in the cache
+    res = runs.start("train_splits", "experiments.train", *TINY,
+                     "--config.data.splits.test=('drive_05',)", "--config.stop_after_steps=2",
+                     f"--workdir={base / 'train_splits'}").wait()
+    assert res.rc == 0, res
+    with open(base / "train_splits" / "config.json") as f:
+        assert json.load(f)["data"]["splits"]["test"] == ["drive_05"]
 
 
 # ------------------------------------------------------------------------------ quiet logs
