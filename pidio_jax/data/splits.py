@@ -15,3 +15,6 @@ EUROC_SEQUENCES = ("MH_01", "MH_02", "MH_03", "MH_04", "MH_05", "V1_01", "V1_02"
 #: of each environment and the second difficult machine-hall one, as is common in learned
 #: inertial odometry on EuRoC; the other 7 train (validation: the tail of each).
 EUROC_TEST = ("MH_04", "MH_05", "V1_03", "V2_03")
+#: Test flights of the synthetic aggressive domain (no published dataset: four of its 14
+#: flights, ``flight_<id>``).
+AGGRESSIVE_TEST = ("03", "07", "10", "13")

@@ -97,12 +97,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from pidio_jax import lie
+from pidio_jax.constants import STANDARD_GRAVITY
 from pidio_jax.data import _cache
+from pidio_jax.data.splits import AGGRESSIVE_TEST, KITTI_TEST, OXIOD_HANDHELD_TEST
 from pidio_jax.data.types import ImuSequence
 
 log = logging.getLogger(__name__)
 
-GRAVITY = 9.80665
+GRAVITY = STANDARD_GRAVITY  # m/s^2
 G_WORLD = np.array([0.0, 0.0, -GRAVITY])
 IMU_RATE_HZ = 100  # the default IMU rate (``rate_hz``); the design grid is whole 100 Hz samples
 INTERNAL_RATE_HZ = 1000
@@ -906,18 +908,15 @@ _DESIGNS = {"driving": _design_driving, "handheld": _design_handheld,
 # --------------------------------------------------------------------------------------------
 _KITTI_FRAMES = {"00": 4541, "01": 1101, "02": 4661, "04": 271, "05": 2761, "06": 1101,
                  "07": 1101, "08": 4071, "09": 1591, "10": 1201}
-_KITTI_TEST = ("05", "07", "10")
 _OXIOD_HANDHELD = {1: 7, 2: 3, 3: 5, 4: 5, 5: 4}  # data folder -> number of sequences
-OXIOD_HANDHELD_TEST = (("data1", 2), ("data1", 5), ("data1", 6), ("data3", 1), ("data4", 1),
-                       ("data4", 3), ("data5", 1))
-#: Aggressive-flight sequences (name suffix -> full-size duration, s) and the test ones:
+#: Aggressive-flight sequences (name suffix -> full-size duration, s; the test ones are
+#: :data:`pidio_jax.data.splits.AGGRESSIVE_TEST`):
 #: 1220 s train, 400 s test at full size (the handheld domain's medium size has 1750 s train);
 #: each at least 80 s, so that at medium size (>= 20 s) the 10 % validation tail holds a 2 s
 #: window (at small size every flight lasts the 12 s minimum: use val_fraction >= 0.17).
 _FLIGHTS = {"00": 140.0, "01": 95.0, "02": 160.0, "03": 100.0, "04": 120.0, "05": 85.0,
             "06": 150.0, "07": 110.0, "08": 130.0, "09": 80.0, "10": 90.0, "11": 115.0,
             "12": 145.0, "13": 100.0}
-AGGRESSIVE_TEST = ("03", "07", "10", "13")
 SIZE_SCALES = {"full": 1.0, "medium": 0.25, "small": 0.05}
 MIN_SEQUENCE_S = 12.0
 
@@ -925,7 +924,7 @@ MIN_SEQUENCE_S = 12.0
 def domain_layout(domain: str) -> list[tuple[str, float, str]]:
     """Full-size (name, duration_s, split) list of a synthetic domain ('train' or 'test')."""
     if domain == "driving":
-        return [(f"drive_{k}", n / 10.0, "test" if k in _KITTI_TEST else "train")
+        return [(f"drive_{k}", n / 10.0, "test" if k in KITTI_TEST else "train")
                 for k, n in _KITTI_FRAMES.items()]
     if domain == "handheld":
         out = []
