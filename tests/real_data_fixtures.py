@@ -162,3 +162,41 @@ def write_euroc_sequence(
                     + ",".join(repr(float(x)) for x in vals) + "\n")
     return {"t_ns": t_ns, "rot": traj.rot[si], "pos": traj.pos[si], "vel": traj.vel[si],
             "gyro_bias": bg, "acc_bias": ba}
+
+
+#: Runs of repeated Vicon poses (frames per run) measured in the real OxIOD
+#: ``handheld/data1/syn`` files: vi4 126 frames in 120 runs of 1-6, vi2 28 in 6 runs of up to
+#: 12, vi3 15 in 5 runs of up to 7, vi7 a single frame.
+VICON_REPEAT_RUNS = {
+    "vi4": (6, 2) + (1,) * 118,
+    "vi2": (12, 6, 4, 3, 2, 1),
+    "vi3": (7, 3, 2, 2, 1),
+    "vi7": (1,),
+}
+
+
+def spread_runs(lengths, n: int, seed: int = 0) -> list[tuple[int, int]]:
+    """[start, stop) row ranges of runs of the given lengths, in shuffled order, spread evenly
+    over rows 50 ... n - 50 of an n-row file with tracked rows between them."""
+    order = np.random.default_rng(seed).permutation(len(lengths))
+    slot = (n - 100) // len(lengths)
+    assert slot > max(lengths) + 1, "file too short for these runs"
+    starts = 50 + slot * np.arange(len(lengths)) + slot // 3
+    return [(int(a), int(a) + int(lengths[k])) for a, k in zip(starts, order, strict=True)]
+
+
+def plant_vicon_repeats(vi_path: str, runs) -> np.ndarray:
+    """Rewrite an OxIOD vi file as Vicon writes a dropped frame: rows ``[a, b)`` of each run
+    repeat row a-1 exactly (frame counter, translation and quaternion; the timestamp goes on),
+    so the frame counter (column 2, set to 48000 + row) skips ``b - a + 1`` at row b.
+
+    Returns:
+      (N, 9) the file's rows before the edit (the tracked poses the repeats hid).
+    """
+    rows = np.loadtxt(vi_path, delimiter=",", ndmin=2)
+    rows[:, 1] = 48000 + np.arange(rows.shape[0])
+    before = rows.copy()
+    for a, b in runs:
+        rows[a:b, 1:9] = rows[a - 1, 1:9]
+    np.savetxt(vi_path, rows, delimiter=",", fmt="%.9f")
+    return before

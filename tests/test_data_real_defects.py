@@ -226,7 +226,7 @@ def test_oxiod_vicon_dropouts_split_the_recording(tmp_path, handheld):
     def edit(lines):
         for i in range(300, 305):  # lines 301-305: Vicon writes zeros
             lines[i] = ",".join(lines[i].split(",")[:2] + ["0"] * 7)
-        for i in range(600, 603):  # lines 601-603 repeat line 600's pose
+        for i in range(600, 625):  # lines 601-625 repeat line 600's pose: 0.25 s, not bridged
             lines[i] = ",".join(lines[i].split(",")[:2] + lines[599].split(",")[2:])
         lines[899] = ",".join(lines[899].split(",")[:5] + ["0", "0", "0", "0"])  # line 900
 
@@ -235,10 +235,10 @@ def test_oxiod_vicon_dropouts_split_the_recording(tmp_path, handheld):
         warnings.simplefilter("always")
         parts = readers.read_oxiod_recording(imu, vi, name="seq", align=False)
     msgs = [m for m in _messages(w) if "dropout" in m]
-    assert len(msgs) == 1 and msgs[0].startswith(f"{vi}, lines 301-305, 601-603, 900: ")
-    assert "9 line(s) removed" in msgs[0]
+    assert len(msgs) == 1 and msgs[0].startswith(f"{vi}, lines 301-305, 601-625, 900: ")
+    assert "31 line(s) removed" in msgs[0]
     assert [p.name for p in parts] == ["seq_part0", "seq_part1", "seq_part2", "seq_part3"]
-    expect = [(0, 300), (305, 600), (603, 899), (900, 1200)]
+    expect = [(0, 300), (305, 600), (625, 899), (900, 1200)]
     assert [(int(round(p.t[0] * 100)), int(round(p.t[-1] * 100)) + 1) for p in parts] == expect
     assert [p.meta["vi_lines"] for p in parts] == [(a + 1, b) for a, b in expect]
     for p in parts:
@@ -266,3 +266,97 @@ def test_oxiod_zero_translation_is_a_dropout_only_away_from_the_origin():
     vi[:, 2:5] += [[1.0, 2.0, 0.5]]  # 2.3 m from the origin, then a row of zeros
     vi[2, 2:5] = 0.0
     assert readers.vicon_dropouts(vi).tolist() == [False, False, True, False, False]
+
+
+# --------------------------------------------------------------------------------------------
+# OxIOD: Vicon frames dropped and the last pose repeated (the run lengths of the real files)
+
+
+def _bridge_messages(w):
+    return [m for m in _messages(w) if "bridged" in m], [m for m in _messages(w) if "split" in m]
+
+
+def _planted_repeats(tmp_path, handheld, runs, j=4, n=3000):
+    syn = str(tmp_path / "handheld" / "data1" / "syn")
+    F.write_oxiod_pair(syn, j, handheld, n, rot_vicon_imu=np.eye(3), offset_ms=0)
+    imu, vi = os.path.join(syn, f"imu{j}.csv"), os.path.join(syn, f"vi{j}.csv")
+    hidden = F.plant_vicon_repeats(vi, runs)
+    return imu, vi, hidden
+
+
+@pytest.mark.parametrize("file", ["vi4", "vi2", "vi3", "vi7"])
+def test_oxiod_repeated_vicon_frames_are_bridged(tmp_path, handheld, file):
+    from scipy.spatial.transform import Rotation, Slerp
+
+    lengths = F.VICON_REPEAT_RUNS[file]
+    runs = F.spread_runs(lengths, 3000, seed=len(lengths))
+    imu, vi, hidden = _planted_repeats(tmp_path, handheld, runs)
+    edited = np.loadtxt(vi, delimiter=",")
+    for a, b in runs:  # as in the real files: the pose and frame counter repeat, then skip
+        assert (edited[a:b, 1:9] == edited[a - 1, 1:9]).all()
+        assert edited[b, 1] - edited[b - 1, 1] == b - a + 1
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        parts = readers.read_oxiod_recording(imu, vi, name="seq", align=False)
+    bridged, split = _bridge_messages(w)
+    assert not split and len(bridged) == 1 and bridged[0].startswith(f"{vi}, line")
+    assert f"{sum(lengths)} repeated Vicon pose(s) in {len(lengths)} dropout(s)" in bridged[0]
+    assert f"longest {max(lengths) / 100:.2f} s" in bridged[0]
+    (p,) = parts
+    assert p.name == "seq" and len(p) == 3000 and p.meta["vicon_bridged"] == sum(lengths)
+    # independent reference: scipy's slerp and numpy's linear interpolation between the
+    # tracked rows around each run
+    rows = np.arange(3000)
+    gap = np.zeros(3000, bool)
+    for a, b in runs:
+        gap[a:b] = True
+    key, fill = rows[~gap], rows[gap]
+    ref_rot = Slerp(key, Rotation.from_quat(edited[key, 5:9]))(fill).as_matrix()
+    np.testing.assert_allclose(p.rot[fill], ref_rot, atol=1e-9)
+    ref_pos = np.stack([np.interp(fill, key, edited[key, 2 + c]) for c in range(3)], -1)
+    np.testing.assert_allclose(p.pos[fill], ref_pos, atol=1e-12)
+    np.testing.assert_allclose(p.rot[key], Rotation.from_quat(edited[key, 5:9]).as_matrix(),
+                               atol=1e-12)
+    np.testing.assert_array_equal(p.pos[key], edited[key, 2:5])
+    # the bridge is a fair guess of the hidden poses (walking: mm over a few frames)
+    assert np.abs(p.pos[fill] - hidden[fill, 2:5]).max() < 0.02
+
+
+def test_oxiod_paper_test_recording_stays_one_trajectory(tmp_path, handheld):
+    """data1/imu2 (a paper test recording) with vi2's dropouts, read through the data config."""
+    from pidio_jax.data import get_data_config, load_splits
+
+    r_vi = F.planted_rotation(160.0, 5)
+    syn = str(tmp_path / "handheld" / "data1" / "syn")
+    for j in (1, 2):
+        F.write_oxiod_pair(syn, j, handheld, 3000, rot_vicon_imu=r_vi, offset_ms=20, seed=j)
+    F.plant_vicon_repeats(os.path.join(syn, "vi2.csv"),
+                          F.spread_runs(F.VICON_REPEAT_RUNS["vi2"], 3000))
+    c = get_data_config("oxiod")
+    c.root, c.splits.test, c.val_fraction = str(tmp_path), ["data1/imu2"], 0.0
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        test = load_splits(c)["test"]
+    assert [s.name for s in test] == ["handheld/data1/imu2"]
+    assert len(test[0]) >= 3000 - 3  # only the rows the 20 ms offset moves outside the file
+    assert sum("bridged" in m for m in _messages(w)) == 1
+    assert test[0].meta["vicon_alignment"]["aligned"]
+
+
+def test_oxiod_dropout_longer_than_max_bridge_still_splits(tmp_path, handheld):
+    imu, vi, _ = _planted_repeats(tmp_path, handheld, [(1000, 1012), (2000, 2021)])
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        parts = readers.read_oxiod_recording(imu, vi, name="seq", align=False)
+    bridged, split = _bridge_messages(w)
+    # 12 frames (0.12 s) bridged; 21 frames (0.21 s) over the default 0.2 s: removed, split
+    assert len(bridged) == 1
+    assert "lines 1001-1012: 12 repeated" in bridged[0]
+    assert len(split) == 1 and split[0].startswith(f"{vi}, lines 2001-2021: ")
+    assert [(p.meta["vi_lines"]) for p in parts] == [(1, 2000), (2022, 3000)]
+    # the bound is in seconds, inclusive; 0 turns bridging off
+    for bound, count in [(0.12, 2), (0.11, 3), (0.21, 1), (0.0, 3)]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            got = readers.read_oxiod_recording(imu, vi, align=False, max_bridge_s=bound)
+        assert len(got) == count, bound

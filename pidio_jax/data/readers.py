@@ -100,6 +100,63 @@ def _is_float(s: str) -> bool:
         return False
 
 
+#: Physical bounds of the values the readers accept (larger magnitudes are format errors):
+#: acceleration (m/s^2, per axis), angular rate (rad/s, per axis), position norm (m; the Earth's
+#: radius is 6.4e6 m).
+MAX_ACC = 1000.0
+MAX_GYRO = 100.0
+MAX_POSITION = 1e7
+
+
+def check_bounds(
+    path: str,
+    values: np.ndarray,
+    columns,
+    limit: float,
+    names: tuple[str, ...],
+    *,
+    unit: str,
+    norm: bool = False,
+    column_offset: int = 0,
+    first_line: int = 1,
+) -> None:
+    """Raise :class:`DataFormatError` for the first row of a table outside a physical bound.
+
+    Args:
+      path: the file the table was read from.
+      values: (N, C) table; row i is line ``first_line + i`` of the file.
+      columns: indices of the checked columns of ``values``.
+      limit: bound on each value's magnitude (or, with ``norm``, on the columns' norm), in
+        ``unit``.
+      names: names of the file's columns (file column ``c + column_offset + 1`` is
+        ``names[c + column_offset]``).
+      unit: unit of the bound, for the message.
+      norm: bound the Euclidean norm of the columns together (positions) instead of each value.
+      column_offset: file columns before ``values``' first column.
+      first_line: 1-based file line of row 0.
+    """
+    cols = list(columns)
+    x = np.abs(values[:, cols])
+    if norm:
+        with np.errstate(over="ignore"):
+            x = np.linalg.norm(x, axis=-1)[:, None]
+    over = np.nonzero((x > limit).any(-1))[0]
+    if not over.size:
+        return
+    i = int(over[0])
+    if norm:
+        c0, c1 = cols[0] + column_offset, cols[-1] + column_offset
+        raise DataFormatError(
+            path, first_line + i,
+            f"position ({' '.join(names[c0:c1 + 1])}, columns {c0 + 1}-{c1 + 1}) has norm "
+            f"{float(x[i, 0]):.6g} {unit}, over the physical bound {limit:g} {unit}")
+    c = cols[int(np.argmax(x[i] > limit))] + column_offset
+    raise DataFormatError(
+        path, first_line + i,
+        f"{names[c]} (column {c + 1}) = {values[i, c - column_offset]!r} {unit} is outside the "
+        f"physical bound |{names[c]}| <= {limit:g} {unit}")
+
+
 # --------------------------------------------------------------------------------------------
 # KITTI raw
 # --------------------------------------------------------------------------------------------
@@ -473,6 +530,28 @@ def _line_ranges(runs: list[tuple[int, int]], limit: int = 5) -> str:
         ", ".join(parts) + more)
 
 
+def _vicon_zero_rows(vi: np.ndarray) -> np.ndarray:
+    """(N,) bool: vi rows with a zero quaternion, or an all-zero translation away from the
+    origin (see :func:`vicon_dropouts`)."""
+    trans = vi[:, 2:5]
+    bad = np.linalg.norm(vi[:, 5:9], axis=-1) < _MIN_QUAT_NORM
+    for a, b in _runs(np.all(trans == 0.0, axis=-1)):
+        # a run of exact zeros is a dropout when the pose jumps there: the rows around it are
+        # more than 1 cm from the origin (a recording may start at the origin)
+        around = [trans[i] for i in (a - 1, b) if 0 <= i < len(trans)]
+        if around and all(np.linalg.norm(x) > 0.01 for x in around):
+            bad[a:b] = True
+    return bad
+
+
+def _vicon_repeated_rows(vi: np.ndarray) -> np.ndarray:
+    """(N,) bool: vi rows whose pose (translation and quaternion) equals the previous row's."""
+    pose = vi[:, 2:9]
+    rep = np.zeros(len(vi), bool)
+    rep[1:] = np.all(pose[1:] == pose[:-1], axis=-1)
+    return rep
+
+
 def vicon_dropouts(vi: np.ndarray) -> np.ndarray:
     """(N,) bool: the rows of an OxIOD vi table (N, 9) that are Vicon tracking losses.
 
@@ -482,16 +561,50 @@ def vicon_dropouts(vi: np.ndarray) -> np.ndarray:
     while it has lost the object; a tracked object's pose changes in the printed digits every
     frame).
     """
-    pose, trans = vi[:, 2:9], vi[:, 2:5]
-    bad = np.linalg.norm(vi[:, 5:9], axis=-1) < _MIN_QUAT_NORM
-    bad[1:] |= np.all(pose[1:] == pose[:-1], axis=-1)
-    for a, b in _runs(np.all(trans == 0.0, axis=-1)):
-        # a run of exact zeros is a dropout when the pose jumps there: the rows around it are
-        # more than 1 cm from the origin (a recording may start at the origin)
-        around = [trans[i] for i in (a - 1, b) if 0 <= i < len(trans)]
-        if around and all(np.linalg.norm(x) > 0.01 for x in around):
-            bad[a:b] = True
-    return bad
+    return _vicon_zero_rows(vi) | _vicon_repeated_rows(vi)
+
+
+def bridgeable_dropouts(
+    vi: np.ndarray, *, max_bridge_s: float = 0.2, rate_hz: float = 100.0
+) -> list[tuple[int, int]]:
+    """The Vicon dropouts of an OxIOD vi table (N, 9) that can be bridged by interpolation.
+
+    A dropout (a run of rows flagged by :func:`vicon_dropouts`) is bridged when all its rows
+    repeat the last tracked pose (no zero pose among them), it lasts at most ``max_bridge_s``
+    seconds (``rows / rate_hz``) and a tracked row follows it (the row before it is the last
+    tracked pose).
+
+    Returns:
+      [start, stop) 0-based row ranges.
+    """
+    zero, drop = _vicon_zero_rows(vi), vicon_dropouts(vi)
+    most = int(math.floor(max_bridge_s * rate_hz + 1e-9))
+    return [(a, b) for a, b in _runs(drop)
+            if a > 0 and b < len(vi) and b - a <= most and not zero[a:b].any()]
+
+
+def bridge_poses(
+    rot: np.ndarray, pos: np.ndarray, runs: list[tuple[int, int]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolate poses over the rows ``[a, b)`` of each run from the tracked rows a-1 and b.
+
+    Row ``r`` gets ``u = (r - a + 1) / (b - a + 1)``, the rotation ``R_{a-1} Exp(u Log(R_{a-1}^T
+    R_b))`` (slerp) and the position ``p_{a-1} + u (p_b - p_{a-1})``.
+
+    Args:
+      rot: (N, 3, 3) world-from-object rotations; pos: (N, 3) m.
+      runs: [start, stop) row ranges with ``start >= 1`` and ``stop < N``.
+
+    Returns:
+      (rot, pos) copies with the runs' rows replaced.
+    """
+    rot, pos = np.array(rot, np.float64), np.array(pos, np.float64)
+    for a, b in runs:
+        u = (np.arange(a, b) - (a - 1)) / (b - (a - 1))
+        rel = lie.so3_log_f64(rot[a - 1].T @ rot[b])
+        rot[a:b] = rot[a - 1] @ lie.so3_exp_f64(u[:, None] * rel[None])
+        pos[a:b] = pos[a - 1] + u[:, None] * (pos[b] - pos[a - 1])
+    return rot, pos
 
 
 def _wahba(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -578,50 +691,14 @@ def estimate_vicon_alignment(
     return out
 
 
-def read_oxiod_recording(
-    imu_path: str,
-    vi_path: str,
-    *,
-    name: str | None = None,
-    domain: str = "handheld",
-    align: bool = True,
-) -> list[ImuSequence]:
-    """Read one OxIOD synchronised pair ``syn/imu<j>.csv`` + ``syn/vi<j>.csv``, repaired.
-
-    imu (16 columns, no header): time, attitude roll pitch yaw, rotation rate xyz (rad/s),
-    gravity xyz (g), user acceleration xyz (g), magnetic field xyz (uT).
-    vi (9 columns): time, header, translation xyz (m), rotation quaternion x y z w.
-
-    The syn timestamps are unreliable, so the IMU time base is ``t = k / 100`` s for row k. If
-    the two files differ in length the common prefix is used (warning naming both files).
-
-    Repairs (each with a warning naming the file and lines):
-
-    * Vicon dropouts (see :func:`vicon_dropouts`: zero quaternion or translation, or a pose
-      repeated exactly) are removed and the recording is split there into parts named
-      ``<name>_part<k>`` (parts of fewer than 2 samples are dropped); no pose is invented.
-    * ``align=True`` (default): the constant rotation between the phone's IMU frame and the
-      Vicon object frame and the time offset between the streams are estimated from the angular
-      rates (:func:`estimate_vicon_alignment`), and the truth is expressed in the IMU frame on
-      the IMU's time base: for IMU row k, ``rot = R_wv(k + lag) R_vi`` and ``pos = p(k + lag)``
-      (the Vicon object origin; the lever arm to the IMU is not estimated). IMU rows whose
-      Vicon row is outside the file or a dropout are dropped. The estimate, the residual and
-      the mean world-frame specific force (about (0, 0, 9.8) m/s^2 when aligned) are stored in
-      ``meta["vicon_alignment"]``; a median rate residual over ``OXIOD_RESIDUAL_WARN`` rad/s,
-      or too little rotation to fit, warns. ``align=False`` keeps the Vicon frame and rows as
-      they are (``rot = R_wv(k)``).
-
-    Raises:
-      DataFormatError: naming the file and line for a malformed value (NaN/inf included), an
-        infinite-norm quaternion, or when no usable sample is left.
-
-    Returns:
-      list of ImuSequence (one per dropout-free part) with gyro = rotation rate,
-      acc = :func:`oxiod_specific_force`, rot world-from-IMU (world z up), pos (m), vel None;
-      ``meta["vi_lines"]`` holds the first and last 1-based vi line of each part.
-    """
+def _read_oxiod_tables(imu_path: str, vi_path: str) -> tuple[np.ndarray, np.ndarray]:
+    """The parsed, bounds-checked imu (N, 16) and vi (N, 9) tables, cut to a common length."""
     imu = parse_numeric_table(imu_path, 16, ",", _OXIOD_IMU_FIELDS)
     vi = parse_numeric_table(vi_path, 9, ",", _OXIOD_VI_FIELDS)
+    check_bounds(imu_path, imu, range(4, 7), MAX_GYRO, _OXIOD_IMU_FIELDS, unit="rad/s")
+    check_bounds(imu_path, imu, range(7, 13), MAX_ACC / STANDARD_GRAVITY, _OXIOD_IMU_FIELDS,
+                 unit="g")
+    check_bounds(vi_path, vi, range(2, 5), MAX_POSITION, _OXIOD_VI_FIELDS, unit="m", norm=True)
     with np.errstate(over="ignore"):  # a huge quaternion has norm inf: rejected below
         qnorm = np.linalg.norm(vi[:, 5:9], axis=-1)
     bad = np.nonzero(~np.isfinite(qnorm))[0]
@@ -636,30 +713,130 @@ def read_oxiod_recording(
     if imu.shape[0] != vi.shape[0]:
         warnings.warn(
             f"{imu_path} has {imu.shape[0]} rows but {vi_path} has {vi.shape[0]}; using {n}",
-            stacklevel=2,
+            stacklevel=3,
         )
-    imu, vi = imu[:n], vi[:n]
-    name = name or os.path.splitext(imu_path)[0]
+    return imu[:n], vi[:n]
+
+
+def _vicon_truth(
+    vi_path: str, vi: np.ndarray, name: str, max_bridge_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Vicon rotations (N, 3, 3) and positions (N, 3), dropouts bridged where they can be.
+
+    Returns:
+      (rot_v, pos_v, good, tracked): ``good`` (N,) marks the rows usable as truth (tracked or
+      bridged), ``tracked`` the rows Vicon tracked (not a dropout).
+    """
     drop = vicon_dropouts(vi)
-    good = ~drop
-    if drop.any():
-        warnings.warn(
-            f"{vi_path}, {_line_ranges(_runs(drop))}: Vicon dropout (zero or repeated pose), "
-            f"{int(drop.sum())} line(s) removed; {name} is split there",
-            stacklevel=2,
-        )
+    runs = bridgeable_dropouts(vi, max_bridge_s=max_bridge_s) if max_bridge_s > 0 else []
     quat = vi[:, 5:9].copy()
-    quat[drop] = [0.0, 0.0, 0.0, 1.0]  # never used: placeholders keep the arrays dense
-    rot_v = lie.quat_xyzw_to_matrix_f64(quat)
+    quat[drop] = [0.0, 0.0, 0.0, 1.0]  # placeholders keep the arrays dense (bridged or unused)
+    rot_v, pos_v = bridge_poses(lie.quat_xyzw_to_matrix_f64(quat), vi[:, 2:5], runs)
+    good = ~drop
+    for a, b in runs:
+        good[a:b] = True
+    if runs:
+        frames = sum(b - a for a, b in runs)
+        longest = max(b - a for a, b in runs)
+        warnings.warn(
+            f"{vi_path}, {_line_ranges(runs)}: {frames} repeated Vicon pose(s) in {len(runs)} "
+            f"dropout(s) of at most {max_bridge_s:g} s bridged by interpolating the pose "
+            f"(slerp rotation, linear position); longest {longest / 100.0:.2f} s",
+            stacklevel=3,
+        )
+    if not good.all():
+        warnings.warn(
+            f"{vi_path}, {_line_ranges(_runs(~good))}: Vicon dropout (zero pose, or repeated "
+            f"pose over {max_bridge_s:g} s), {int((~good).sum())} line(s) removed; {name} is "
+            "split there",
+            stacklevel=3,
+        )
+    return rot_v, pos_v, good, ~drop
+
+
+def _oxiod_alignment(imu_path, vi_path, gyro, rot_v, tracked, align) -> dict:
+    """The Vicon-to-IMU alignment estimate (see :func:`estimate_vicon_alignment`), fitted on the
+    tracked rows only, with the warning when it cannot be fitted."""
+    if not align:
+        return {"aligned": False, "reason": "turned off (align=False)"}
+    est = estimate_vicon_alignment(gyro, rot_v, tracked)
+    if not est["aligned"]:
+        warnings.warn(f"{vi_path}: Vicon-to-IMU alignment skipped: {est['reason']}",
+                      stacklevel=3)
+    elif est["rate_residual_rad_s"] > OXIOD_RESIDUAL_WARN:
+        warnings.warn(
+            f"{imu_path} / {vi_path}: after the Vicon-to-IMU alignment (rotation "
+            f"{est['angle_deg']:.1f} deg, offset {est['time_offset_s'] * 1e3:.0f} ms) the median "
+            f"gyro-vs-Vicon rate residual is {est['rate_residual_rad_s']:.3f} rad/s (over "
+            f"{OXIOD_RESIDUAL_WARN}); the truth may not match the IMU",
+            stacklevel=3,
+        )
+    return est
+
+
+def read_oxiod_recording(
+    imu_path: str,
+    vi_path: str,
+    *,
+    name: str | None = None,
+    domain: str = "handheld",
+    align: bool = True,
+    max_bridge_s: float = 0.2,
+) -> list[ImuSequence]:
+    """Read one OxIOD synchronised pair ``syn/imu<j>.csv`` + ``syn/vi<j>.csv``, repaired.
+
+    imu (16 columns, no header): time, attitude roll pitch yaw, rotation rate xyz (rad/s),
+    gravity xyz (g), user acceleration xyz (g), magnetic field xyz (uT).
+    vi (9 columns): time, header (Vicon frame counter), translation xyz (m), rotation
+    quaternion x y z w.
+
+    The syn timestamps are unreliable, so the IMU time base is ``t = k / 100`` s for row k. If
+    the two files differ in length the common prefix is used (warning naming both files).
+
+    Repairs (each with one warning naming the file and lines):
+
+    * Vicon dropouts (see :func:`vicon_dropouts`). Vicon drops single frames and repeats its
+      last pose meanwhile (real handheld recordings hold up to about 120 such runs of 1-12
+      frames); a run of repeated poses of at most ``max_bridge_s`` seconds between two tracked
+      rows is bridged by interpolating the pose over it (:func:`bridge_poses`: slerp for the
+      rotation, linear for the position). Zero poses and longer dropouts are removed and the
+      recording is split there into parts named ``<name>_part<k>`` (parts of fewer than 2
+      samples are dropped).
+    * ``align=True`` (default): the constant rotation between the phone's IMU frame and the
+      Vicon object frame and the time offset between the streams are estimated from the angular
+      rates of the tracked rows (:func:`estimate_vicon_alignment`), and the truth is expressed
+      in the IMU frame on the IMU's time base: for IMU row k, ``rot = R_wv(k + lag) R_vi`` and
+      ``pos = p(k + lag)`` (the Vicon object origin; the lever arm to the IMU is not
+      estimated). IMU rows whose Vicon row is outside the file or a removed dropout are
+      dropped. The estimate, the residual and the mean world-frame specific force (about
+      (0, 0, 9.8) m/s^2 when aligned) are stored in ``meta["vicon_alignment"]``; a median rate
+      residual over ``OXIOD_RESIDUAL_WARN`` rad/s, or too little rotation to fit, warns.
+      ``align=False`` keeps the Vicon frame and rows as they are (``rot = R_wv(k)``).
+
+    Args:
+      imu_path, vi_path: the two files.
+      name: sequence name (default: ``imu_path`` without its extension).
+      domain: the OxIOD domain (``meta["domain"]``).
+      align: estimate and remove the Vicon-to-IMU rotation and time offset.
+      max_bridge_s: longest Vicon dropout bridged, seconds (0 bridges none).
+
+    Raises:
+      DataFormatError: naming the file and line for a malformed value (NaN/inf included), a
+        value outside the physical bounds (:func:`check_bounds`), an infinite-norm quaternion,
+        or when no usable sample is left.
+
+    Returns:
+      list of ImuSequence (one per part) with gyro = rotation rate,
+      acc = :func:`oxiod_specific_force`, rot world-from-IMU (world z up), pos (m), vel None;
+      ``meta["vi_lines"]`` holds the first and last 1-based vi line of each part.
+    """
+    imu, vi = _read_oxiod_tables(imu_path, vi_path)
+    n = imu.shape[0]
+    name = name or os.path.splitext(imu_path)[0]
+    rot_v, pos_v, good, tracked = _vicon_truth(vi_path, vi, name, max_bridge_s)
     gyro = imu[:, 4:7].copy()
     acc = oxiod_specific_force(imu[:, 7:10], imu[:, 10:13])
-    if align:
-        est = estimate_vicon_alignment(gyro, rot_v, good)
-        if not est["aligned"]:
-            warnings.warn(f"{vi_path}: Vicon-to-IMU alignment skipped: {est['reason']}",
-                          stacklevel=2)
-    else:
-        est = {"aligned": False, "reason": "turned off (align=False)"}
+    est = _oxiod_alignment(imu_path, vi_path, gyro, rot_v, tracked, align)
     lag = int(est.get("lag_samples", 0))
     r_vi = np.asarray(est.get("rot_vicon_imu", np.eye(3)))
     k = np.arange(n)
@@ -668,43 +845,28 @@ def read_oxiod_recording(
     valid[valid] &= good[j[valid]]
     jj = np.clip(j, 0, n - 1)
     rot = rot_v[jj] @ r_vi
-    pos = vi[jj, 2:5]
+    pos = pos_v[jj]
     meta_align = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in est.items()}
     if valid.any():
         f_world = np.einsum("nij,nj->ni", rot[valid], acc[valid]).mean(0)
         meta_align["mean_world_specific_force"] = f_world.tolist()
-    if est["aligned"] and est["rate_residual_rad_s"] > OXIOD_RESIDUAL_WARN:
-        warnings.warn(
-            f"{imu_path} / {vi_path}: after the Vicon-to-IMU alignment (rotation "
-            f"{est['angle_deg']:.1f} deg, offset {est['time_offset_s'] * 1e3:.0f} ms) the median "
-            f"gyro-vs-Vicon rate residual is {est['rate_residual_rad_s']:.3f} rad/s (over "
-            f"{OXIOD_RESIDUAL_WARN}); the truth may not match the IMU",
-            stacklevel=2,
-        )
     runs = [(a, b) for a, b in _runs(valid) if b - a >= 2]
     if not runs:
         raise DataFormatError(vi_path, None, "no usable sample left (Vicon dropouts)")
-    out = []
-    for p, (a, b) in enumerate(runs):
-        out.append(ImuSequence(
+    meta = {"domain": domain, "source": "oxiod", "rate_hz": 100.0,
+            "units": {u: v for u, v in UNITS.items() if u != "vel"},  # vel is None
+            "files": [imu_path, vi_path], "vicon_alignment": meta_align}
+    return [
+        ImuSequence(
             name=name if len(runs) == 1 else f"{name}_part{p}",
-            t=k[a:b] / 100.0,
-            gyro=gyro[a:b],
-            acc=acc[a:b],
-            rot=rot[a:b],
-            pos=pos[a:b].copy(),
-            vel=None,
-            meta={
-                "domain": domain,
-                "source": "oxiod",
-                "rate_hz": 100.0,
-                "units": {u: v for u, v in UNITS.items() if u != "vel"},  # vel is None
-                "files": [imu_path, vi_path],
-                "vicon_alignment": meta_align,
-                "vi_lines": (int(j[a]) + 1, int(j[b - 1]) + 1),
-            },
-        ))
-    return out
+            t=k[a:b] / 100.0, gyro=gyro[a:b], acc=acc[a:b], rot=rot[a:b],
+            pos=pos[a:b].copy(), vel=None,
+            meta={**meta, "units": dict(meta["units"]),
+                  "vi_lines": (int(j[a]) + 1, int(j[b - 1]) + 1),
+                  "vicon_bridged": int(np.count_nonzero(~tracked[jj[a:b]]))},
+        )
+        for p, (a, b) in enumerate(runs)
+    ]
 
 
 def read_oxiod_sequence(
@@ -714,6 +876,7 @@ def read_oxiod_sequence(
     name: str | None = None,
     domain: str = "handheld",
     align: bool = True,
+    max_bridge_s: float = 0.2,
 ) -> ImuSequence:
     """:func:`read_oxiod_recording` for a recording that stays in one piece.
 
@@ -721,7 +884,8 @@ def read_oxiod_sequence(
       DataFormatError: naming the vi file when Vicon dropouts split the recording into several
         parts (use :func:`read_oxiod_recording` or :func:`load_oxiod` to get the parts).
     """
-    parts = read_oxiod_recording(imu_path, vi_path, name=name, domain=domain, align=align)
+    parts = read_oxiod_recording(imu_path, vi_path, name=name, domain=domain, align=align,
+                                 max_bridge_s=max_bridge_s)
     if len(parts) > 1:
         raise DataFormatError(
             vi_path, parts[0].meta["vi_lines"][1] + 1,
@@ -747,12 +911,14 @@ def list_oxiod_sequences(root: str, domain: str = "handheld") -> list[tuple[str,
 
 
 def load_oxiod(
-    root: str, items, domain: str = "handheld", *, align: bool = True
+    root: str, items, domain: str = "handheld", *, align: bool = True,
+    max_bridge_s: float = 0.2,
 ) -> list[ImuSequence]:
     """Read the given (data folder, sequence number) pairs of an OxIOD domain.
 
-    Each recording is read by :func:`read_oxiod_recording` (Vicon dropouts split it into
-    parts; ``align`` turns the Vicon-to-IMU alignment on or off).
+    Each recording is read by :func:`read_oxiod_recording` (Vicon dropouts up to
+    ``max_bridge_s`` seconds are bridged, longer ones split it into parts; ``align`` turns the
+    Vicon-to-IMU alignment on or off).
 
     Raises:
       DataFormatError: naming a missing folder or file.
@@ -768,6 +934,7 @@ def load_oxiod(
             name=f"{domain}/{folder}/imu{j}",
             domain=domain,
             align=align,
+            max_bridge_s=max_bridge_s,
         )
     return out
 
