@@ -380,3 +380,114 @@ def test_missing_data_root_raises_data_root_error(tmp_path, source, env, given):
         assert str(tmp_path / "no_such_root") in text and "does not exist" in text
     else:
         assert "is not set" in text
+
+
+# --------------------------------------------------------------------------------------------
+# Physical bounds: values no IMU or position on the planet can have are format errors
+
+
+@pytest.mark.parametrize(
+    "col, value, msg",
+    [
+        (11, "1e300", "ax (column 12) = 1e+300 m/s^2 is outside the physical bound |ax| <= 1000"),
+        (16, "-1000.5", "au (column 17) = -1000.5 m/s^2 is outside"),
+        (19, "-150.0", "wz (column 20) = -150.0 rad/s is outside the physical bound |wz| <= 100"),
+        (2, "2e7", "alt (column 3) = 20000000.0 m is outside the physical bound |alt| <= 1e+07"),
+    ],
+)
+def test_kitti_rejects_values_outside_physical_bounds(tmp_path, col, value, msg):
+    drive, vals = _write_kitti_drive(str(tmp_path), n=10)
+    row = [repr(float(x)) for x in vals[6]]
+    row[col] = value
+    path = os.path.join(drive, "oxts", "data", "0000000006.txt")
+    with open(path, "w") as f:
+        f.write(" ".join(row) + "\n")
+    with pytest.raises(DataFormatError) as e:
+        readers.read_kitti_raw_drive(drive)
+    assert str(e.value).startswith(f"{path}, line 1: ") and msg in str(e.value)
+    # at the bound itself the value is accepted
+    row[col] = {11: "1000.0", 16: "-1000.0", 19: "-100.0", 2: "1e7"}[col]
+    with open(path, "w") as f:
+        f.write(" ".join(row) + "\n")
+    assert len(readers.read_kitti_raw_drive(drive)[0]) == 10
+
+
+def test_kitti_oxts_file_with_a_second_line_is_an_error(tmp_path):
+    drive, vals = _write_kitti_drive(str(tmp_path), n=10)
+    path = os.path.join(drive, "oxts", "data", "0000000003.txt")
+    with open(path, "a") as f:
+        f.write(" ".join(repr(float(x)) for x in vals[4]) + "\n")
+    with pytest.raises(DataFormatError) as e:
+        readers.read_kitti_raw_drive(drive)
+    assert str(e.value) == (f"{path}, line 2: an OXTS data file holds one line of 30 values; "
+                            "found 2 lines")
+
+
+@pytest.mark.parametrize(
+    "file, line, col, value, msg",
+    [
+        ("imu1.csv", 9, 4, "1e300", "wx (column 5) = 1e+300 rad/s is outside the physical bound"),
+        ("imu1.csv", 12, 6, "-100.5", "wz (column 7) = -100.5 rad/s is outside"),
+        ("imu1.csv", 20, 10, "103.0", "ux (column 11) = 103.0 g is outside the physical bound "
+         "|ux| <= 101.972 g"),
+        ("vi1.csv", 30, 3, "-2e7", "position (tx ty tz, columns 3-5) has norm 2e+07 m, over the "
+         "physical bound 1e+07 m"),
+    ],
+)
+def test_oxiod_rejects_values_outside_physical_bounds(tmp_path, file, line, col, value, msg):
+    syn = _write_oxiod(str(tmp_path))
+    p = os.path.join(syn, file)
+    with open(p) as f:
+        lines = f.read().splitlines()
+    parts = lines[line - 1].split(",")
+    parts[col] = value
+    lines[line - 1] = ",".join(parts)
+    with open(p, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    with pytest.raises(DataFormatError) as e:
+        readers.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"))
+    assert str(e.value).startswith(f"{p}, line {line}: ") and msg in str(e.value)
+
+
+def _write_euroc_rows(seq_dir, n=40):
+    """A still EuRoC sequence (ASL format) with n IMU and truth rows at 200 Hz."""
+    imu_dir = os.path.join(seq_dir, "mav0", "imu0")
+    gt_dir = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0")
+    os.makedirs(imu_dir)
+    os.makedirs(gt_dir)
+    t = 1403636579758555392 + 5_000_000 * np.arange(n)
+    with open(os.path.join(imu_dir, "data.csv"), "w") as f:
+        f.write("#timestamp [ns],w_RS_S_x,w_RS_S_y,w_RS_S_z,a_RS_S_x,a_RS_S_y,a_RS_S_z\n")
+        f.writelines(f"{k},0.01,-0.02,0.03,0.1,0.2,9.81\n" for k in t)
+    with open(os.path.join(gt_dir, "data.csv"), "w") as f:
+        f.write("#timestamp,p_RS_R_x,p_RS_R_y,p_RS_R_z,q_RS_w,q_RS_x,q_RS_y,q_RS_z,v_RS_R_x,"
+                "v_RS_R_y,v_RS_R_z,b_w_x,b_w_y,b_w_z,b_a_x,b_a_y,b_a_z\n")
+        f.writelines(f"{k},4.6,-1.8,0.8,1,0,0,0,0,0,0,0,0,0,0,0,0\n" for k in t)
+    return imu_dir, gt_dir
+
+
+@pytest.mark.parametrize(
+    "which, line, col, value, msg",
+    [
+        ("imu", 5, 2, "250.0", "w_RS_S_y (column 3) = 250.0 rad/s is outside the physical "
+         "bound |w_RS_S_y| <= 100 rad/s"),
+        ("imu", 11, 4, "1e300", "a_RS_S_x (column 5) = 1e+300 m/s^2 is outside"),
+        ("gt", 7, 3, "1.5e7", "position (p_RS_R_x p_RS_R_y p_RS_R_z, columns 2-4) has norm "
+         "1.5e+07 m, over the physical bound 1e+07 m"),
+    ],
+)
+def test_euroc_rejects_values_outside_physical_bounds(tmp_path, which, line, col, value, msg):
+    seq = str(tmp_path / "MH_01")
+    imu_dir, gt_dir = _write_euroc_rows(seq)
+    assert len(readers.read_euroc_sequence(seq)) == 40
+    p = os.path.join(imu_dir if which == "imu" else gt_dir, "data.csv")
+    with open(p) as f:
+        lines = f.read().splitlines()
+    parts = lines[line - 1].split(",")
+    parts[col] = value
+    lines[line - 1] = ",".join(parts)
+    with open(p, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    with pytest.raises(DataFormatError) as e:
+        readers.read_euroc_sequence(seq)
+    assert str(e.value).startswith(f"{p}, line {line}: ") and msg in str(e.value)

@@ -1,11 +1,14 @@
-"""Readers for the real datasets: KITTI raw (unsynced 100 Hz OXTS extract) and OxIOD.
+"""Readers for the real datasets: KITTI raw (unsynced 100 Hz OXTS extract), OxIOD and EuRoC.
 
 Every format problem raises :class:`~pidio_jax.data.types.DataFormatError` naming the file and
-(where one applies) the 1-based line: wrong column count, a non-number, NaN/inf, a truncated
-last line, a missing file or folder. Defects real files have are repaired with a warning
-naming the file and line: KITTI timestamps that go backwards or repeat (samples dropped) and
-gaps (the drive is split); OxIOD Vicon dropouts (the recording is split) and the Vicon-to-IMU
-frame rotation and time offset (estimated and removed).
+(where one applies) the 1-based line: wrong column count, a non-number, NaN/inf, a value outside
+the physical bounds (:data:`MAX_ACC`, :data:`MAX_GYRO`, :data:`MAX_POSITION`, latitude and
+longitude), a truncated last line, a missing file or folder. Defects real files have are
+repaired with a warning naming the file and line: KITTI timestamps that go backwards or repeat
+(samples dropped) and gaps (the drive is split); OxIOD Vicon dropouts (short runs of repeated
+poses bridged by interpolation, zero poses and longer dropouts split the recording) and the
+Vicon-to-IMU frame rotation and time offset (estimated and removed). See
+``docs/datasets_defects.md``.
 """
 
 from __future__ import annotations
@@ -150,11 +153,12 @@ def check_bounds(
             path, first_line + i,
             f"position ({' '.join(names[c0:c1 + 1])}, columns {c0 + 1}-{c1 + 1}) has norm "
             f"{float(x[i, 0]):.6g} {unit}, over the physical bound {limit:g} {unit}")
-    c = cols[int(np.argmax(x[i] > limit))] + column_offset
+    c = cols[int(np.argmax(x[i] > limit))]
+    name = names[c + column_offset]
     raise DataFormatError(
         path, first_line + i,
-        f"{names[c]} (column {c + 1}) = {values[i, c - column_offset]!r} {unit} is outside the "
-        f"physical bound |{names[c]}| <= {limit:g} {unit}")
+        f"{name} (column {c + column_offset + 1}) = {float(values[i, c])!r} {unit} is outside "
+        f"the physical bound |{name}| <= {limit:g} {unit}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -305,10 +309,12 @@ def read_kitti_raw_drive(
     raises :class:`DataFormatError` saying that PI features need the 100 Hz extract and naming
     the ``*_extract`` folder expected.
 
-    Truth is validated: a latitude outside (-90, 90) deg, a longitude outside [-180, 180] deg or
-    any NaN/inf value raises :class:`DataFormatError` naming the data file and line; so does a
-    number of data files (``%010d.txt``) different from the number of lines of
-    ``timestamps.txt`` (the message gives both counts and both paths).
+    Values are validated (:func:`read_oxts_file`): a data file of more than one line, a
+    latitude outside (-90, 90) deg, a longitude outside [-180, 180] deg, an altitude over
+    ``MAX_POSITION`` m, an acceleration over ``MAX_ACC`` m/s^2, an angular rate over
+    ``MAX_GYRO`` rad/s or any NaN/inf value raises :class:`DataFormatError` naming the data
+    file, line and column; so does a number of data files (``%010d.txt``) different from the
+    number of lines of ``timestamps.txt`` (the message gives both counts and both paths).
 
     Timestamps (real extracts have both defects, e.g. 2011_10_03_drive_0027 has 5 backward
     steps of about -50 ms): every sample whose timestamp is not later than the latest kept one
@@ -327,6 +333,54 @@ def read_kitti_raw_drive(
     Returns:
       List of ImuSequence (one per gap-free part), ``t`` relative to the drive's first
       timestamp (``meta['t0_unix']``).
+    """
+    t, vals, ts_path, data_dir = _read_kitti_oxts(drive_dir)
+    name = name or os.path.basename(os.path.normpath(drive_dir))
+    keep = _kitti_keep(t, ts_path)
+    if time_range is not None:
+        keep &= (t >= time_range[0] - 1e-6) & (t <= time_range[1] + 1e-6)
+    idx = np.nonzero(keep)[0]
+    if idx.size < 2:
+        raise DataFormatError(ts_path, None, "fewer than 2 usable samples")
+    return _kitti_parts(t, vals, idx, name, gap_threshold, ts_path, data_dir)
+
+
+def _kitti_parts(t, vals, idx, name, gap_threshold, ts_path, data_dir) -> list[ImuSequence]:
+    """The gap-free parts of the kept samples ``idx`` of a drive (see
+    :func:`read_kitti_raw_drive`), with the Mercator truth."""
+    t0 = t[0]
+    v = vals[idx]
+    rot, pos, scale = mercator_poses(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 5])
+    pos = pos - pos[0]
+    vel = np.stack([v[:, 7], v[:, 6], v[:, 10]], -1)
+    tt = t[idx] - t0
+    gaps = np.nonzero(np.diff(tt) > gap_threshold)[0]
+    if gaps.size:
+        warnings.warn(
+            f"{ts_path}: {gaps.size} timestamp gap(s) over {gap_threshold} s "
+            f"(first after line {idx[gaps[0]] + 1}); splitting {name} into {gaps.size + 1} parts",
+            stacklevel=3,
+        )
+    bounds = np.concatenate([[0], gaps + 1, [idx.size]])
+    meta = {"domain": "driving", "source": "kitti_raw", "rate_hz": 100.0,
+            "files": [ts_path, data_dir], "t0_unix": float(t0), "mercator_scale": float(scale)}
+    return [
+        ImuSequence(
+            name=name if gaps.size == 0 else f"{name}_part{k}",
+            t=tt[a:b], gyro=v[a:b, 17:20].copy(), acc=v[a:b, 11:14].copy(),
+            rot=rot[a:b], pos=pos[a:b], vel=vel[a:b],
+            meta={**meta, "units": dict(UNITS), "first_line": int(idx[a] + 1)},
+        )
+        for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))
+        if b - a >= 2
+    ]
+
+
+def _read_kitti_oxts(drive_dir: str) -> tuple[np.ndarray, np.ndarray, str, str]:
+    """The timestamps (N,) s and OXTS values (N, 30) of an extract drive, checked.
+
+    Returns:
+      (t, vals, timestamps.txt path, data folder path).
     """
     oxts = os.path.join(drive_dir, "oxts")
     data_dir = os.path.join(oxts, "data")
@@ -351,10 +405,32 @@ def read_kitti_raw_drive(
         )
     vals = np.empty((n, 30))
     for i in range(n):
-        path = os.path.join(data_dir, f"{i:010d}.txt")
-        vals[i] = parse_numeric_table(path, 30, None, OXTS_FIELDS)[0]
-        _check_oxts_truth(path, vals[i])
-    name = name or os.path.basename(os.path.normpath(drive_dir))
+        vals[i] = read_oxts_file(os.path.join(data_dir, f"{i:010d}.txt"))
+    return t, vals, ts_path, data_dir
+
+
+def read_oxts_file(path: str) -> np.ndarray:
+    """The 30 values (30,) of one KITTI OXTS data file (one line; see :data:`OXTS_FIELDS`).
+
+    Raises:
+      DataFormatError: naming the file and line for a malformed value, a second line, a
+        latitude or longitude off the planet, an altitude over ``MAX_POSITION`` m, an
+        acceleration over ``MAX_ACC`` m/s^2 or an angular rate over ``MAX_GYRO`` rad/s.
+    """
+    rows = parse_numeric_table(path, 30, None, OXTS_FIELDS)
+    if rows.shape[0] != 1:
+        raise DataFormatError(path, 2, f"an OXTS data file holds one line of 30 values; found "
+                              f"{rows.shape[0]} lines")
+    _check_oxts_truth(path, rows[0])
+    check_bounds(path, rows, [2], MAX_POSITION, OXTS_FIELDS, unit="m")
+    check_bounds(path, rows, range(11, 17), MAX_ACC, OXTS_FIELDS, unit="m/s^2")
+    check_bounds(path, rows, range(17, 23), MAX_GYRO, OXTS_FIELDS, unit="rad/s")
+    return rows[0]
+
+
+def _kitti_keep(t: np.ndarray, ts_path: str) -> np.ndarray:
+    """:func:`monotonic_keep` of the timestamps, with one warning naming the first dropped line
+    and the counts."""
     keep = monotonic_keep(t)
     dropped = np.nonzero(~keep)[0]
     if dropped.size:
@@ -363,55 +439,9 @@ def read_kitti_raw_drive(
             f"{ts_path}, line {dropped[0] + 1}: {dropped.size} sample(s) dropped whose timestamp "
             f"is not later than the latest kept one ({back} backward step(s), "
             f"{int(np.count_nonzero(np.diff(t) == 0))} duplicate timestamp(s))",
-            stacklevel=2,
+            stacklevel=3,
         )
-    if time_range is not None:
-        keep &= (t >= time_range[0] - 1e-6) & (t <= time_range[1] + 1e-6)
-    idx = np.nonzero(keep)[0]
-    if idx.size < 2:
-        raise DataFormatError(ts_path, None, "fewer than 2 usable samples")
-    t0 = t[0]
-    v = vals[idx]
-    rot, pos, scale = mercator_poses(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 5])
-    pos = pos - pos[0]
-    vel = np.stack([v[:, 7], v[:, 6], v[:, 10]], -1)
-    tt = t[idx] - t0
-    gaps = np.nonzero(np.diff(tt) > gap_threshold)[0]
-    if gaps.size:
-        warnings.warn(
-            f"{ts_path}: {gaps.size} timestamp gap(s) over {gap_threshold} s "
-            f"(first after line {idx[gaps[0]] + 1}); splitting {name} into {gaps.size + 1} parts",
-            stacklevel=2,
-        )
-    bounds = np.concatenate([[0], gaps + 1, [idx.size]])
-    files = [ts_path, data_dir]
-    seqs = []
-    for k in range(bounds.size - 1):
-        a, b = bounds[k], bounds[k + 1]
-        if b - a < 2:
-            continue
-        seqs.append(
-            ImuSequence(
-                name=name if gaps.size == 0 else f"{name}_part{k}",
-                t=tt[a:b],
-                gyro=v[a:b, 17:20].copy(),
-                acc=v[a:b, 11:14].copy(),
-                rot=rot[a:b],
-                pos=pos[a:b],
-                vel=vel[a:b],
-                meta={
-                    "domain": "driving",
-                    "source": "kitti_raw",
-                    "rate_hz": 100.0,
-                    "units": dict(UNITS),
-                    "files": files,
-                    "t0_unix": float(t0),
-                    "mercator_scale": float(scale),
-                    "first_line": int(idx[a] + 1),
-                },
-            )
-        )
-    return seqs
+    return keep
 
 
 def load_kitti_odometry_sequence(
@@ -774,6 +804,24 @@ def _oxiod_alignment(imu_path, vi_path, gyro, rot_v, tracked, align) -> dict:
     return est
 
 
+def _imu_frame_truth(est, rot_v, pos_v, good):
+    """The Vicon truth on the IMU's rows and in its frame: for IMU row k, ``rot = R_wv(k + lag)
+    R_vi`` and ``pos = p(k + lag)``.
+
+    Returns:
+      (rot (N, 3, 3), pos (N, 3), valid (N,) bool: the Vicon row is inside the file and usable,
+      j (N,) the Vicon row used, clipped to the file).
+    """
+    n = rot_v.shape[0]
+    lag = int(est.get("lag_samples", 0))
+    r_vi = np.asarray(est.get("rot_vicon_imu", np.eye(3)))
+    j = np.arange(n) + lag
+    valid = (j >= 0) & (j < n)
+    valid[valid] &= good[j[valid]]
+    j = np.clip(j, 0, n - 1)
+    return rot_v[j] @ r_vi, pos_v[j], valid, j
+
+
 def read_oxiod_recording(
     imu_path: str,
     vi_path: str,
@@ -831,21 +879,13 @@ def read_oxiod_recording(
       ``meta["vi_lines"]`` holds the first and last 1-based vi line of each part.
     """
     imu, vi = _read_oxiod_tables(imu_path, vi_path)
-    n = imu.shape[0]
+    k = np.arange(imu.shape[0])
     name = name or os.path.splitext(imu_path)[0]
     rot_v, pos_v, good, tracked = _vicon_truth(vi_path, vi, name, max_bridge_s)
     gyro = imu[:, 4:7].copy()
     acc = oxiod_specific_force(imu[:, 7:10], imu[:, 10:13])
     est = _oxiod_alignment(imu_path, vi_path, gyro, rot_v, tracked, align)
-    lag = int(est.get("lag_samples", 0))
-    r_vi = np.asarray(est.get("rot_vicon_imu", np.eye(3)))
-    k = np.arange(n)
-    j = k + lag
-    valid = (j >= 0) & (j < n)
-    valid[valid] &= good[j[valid]]
-    jj = np.clip(j, 0, n - 1)
-    rot = rot_v[jj] @ r_vi
-    pos = pos_v[jj]
+    rot, pos, valid, j = _imu_frame_truth(est, rot_v, pos_v, good)
     meta_align = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in est.items()}
     if valid.any():
         f_world = np.einsum("nij,nj->ni", rot[valid], acc[valid]).mean(0)
@@ -863,7 +903,7 @@ def read_oxiod_recording(
             pos=pos[a:b].copy(), vel=None,
             meta={**meta, "units": dict(meta["units"]),
                   "vi_lines": (int(j[a]) + 1, int(j[b - 1]) + 1),
-                  "vicon_bridged": int(np.count_nonzero(~tracked[jj[a:b]]))},
+                  "vicon_bridged": int(np.count_nonzero(~tracked[j[a:b]]))},
         )
         for p, (a, b) in enumerate(runs)
     ]
@@ -1007,6 +1047,18 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
     return ts, vals, head
 
 
+def _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
+    """Physical bounds (:func:`check_bounds`) of the EuRoC IMU rates and accelerations and the
+    ground-truth positions."""
+    kw = {"column_offset": 1}
+    check_bounds(imu_path, imu, range(0, 3), MAX_GYRO, _EUROC_IMU_FIELDS, unit="rad/s",
+                 first_line=head + 1, **kw)
+    check_bounds(imu_path, imu, range(3, 6), MAX_ACC, _EUROC_IMU_FIELDS, unit="m/s^2",
+                 first_line=head + 1, **kw)
+    check_bounds(gt_path, gt, range(0, 3), MAX_POSITION, _EUROC_GT_FIELDS, unit="m", norm=True,
+                 first_line=ghead + 1, **kw)
+
+
 def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence:
     """Read one EuRoC MAV sequence in the ASL format, truth interpolated to the IMU instants.
 
@@ -1030,9 +1082,11 @@ def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence
 
     Raises:
       DataFormatError: naming the file and line for a malformed row (see
-        :func:`parse_asl_csv`), a missing folder or file, ground-truth timestamps that do not
-        increase, a ground-truth gap over ``EUROC_MAX_TRUTH_GAP`` s (interpolating across it
-        would invent poses), an unnormalisable quaternion, or no IMU sample inside the truth.
+        :func:`parse_asl_csv`), a value outside the physical bounds (:func:`check_bounds`:
+        rates, accelerations, positions), a missing folder or file, ground-truth timestamps
+        that do not increase, a ground-truth gap over ``EUROC_MAX_TRUTH_GAP`` s (interpolating
+        across it would invent poses), an unnormalisable quaternion, or no IMU sample inside
+        the truth.
     """
     if not os.path.isdir(seq_dir):
         raise DataFormatError(seq_dir, None, "EuRoC sequence folder not found")
@@ -1040,6 +1094,7 @@ def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence
     gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
     ts, imu, head = parse_asl_csv(imu_path, _EUROC_IMU_FIELDS)
     tg, gt, ghead = parse_asl_csv(gt_path, _EUROC_GT_FIELDS)
+    _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
     keep = monotonic_keep(ts)
     if not keep.all():
         first = int(np.nonzero(~keep)[0][0])
