@@ -112,7 +112,10 @@ SUBSTEPS = INTERNAL_RATE_HZ // IMU_RATE_HZ
 #: IMU rates of the ``rate_hz`` option (``data.rate_hz``), Hz: the divisors of the 1 kHz truth
 #: grid whose 0.1 s odometry step is a whole number of samples (chunk = rate / 10).
 RATE_OPTIONS = (10, 20, 50, 100, 200, 250, 500, 1000)
-_VERSION = 3  # bump when the generator changes (invalidates caches); 3: calibrated spectra
+_VERSION = 3  # bump when the generator changes (renames the cache files); 3: calibrated spectra
+#: The modules whose code computes the cached sequences (with what they import; see
+#: :func:`pidio_jax.data._cache.code_digest`).
+CODE_MODULES = ("pidio_jax.data.synthetic",)
 # Version of the device-intrinsics model, part of the cache key of ``intrinsics="device"`` data
 # only (so the keys of "none" data stay those of _VERSION 3); bump when DeviceIntrinsics, its
 # application or DEVICE_INTRINSICS change.
@@ -1124,11 +1127,13 @@ def generate_domain(
         :func:`simulate_sequence`).
       sampling: "point" (default) or "average" (see :func:`simulate_sequence`).
       cache_dir: if given, the result is cached in ``<cache_dir>/synthetic_<domain>_<hash>.npz``
-        keyed by a hash of (domain, durations, seed, noise, generator version) and, with device
+        named by a hash of (domain, durations, seed, noise, generator version) and, with device
         errors only, of the intrinsics and their model version, and, at rates other than
         100 Hz only, of the rate, and, with averaged samples only, of the sampling (so the
-        keys of "none" point-sampled data at 100 Hz are those from before these options
-        existed); an invalid or partial cache file is rebuilt.
+        names of "none" point-sampled data at 100 Hz are those from before these options
+        existed); the key stored inside also covers the package version and the code of
+        :data:`CODE_MODULES` (:func:`pidio_jax.data._cache.stamped_key`), so a file written by
+        other code, or an invalid or partial file, is rebuilt.
 
     Returns:
       List of ImuSequence in layout order (see :func:`domain_layout`).
@@ -1156,10 +1161,11 @@ def generate_domain(
         key_fields["rate_hz"] = rate_hz
     if check_sampling(sampling) != "point":  # "point" keeps the key it had before
         key_fields["sampling"] = sampling
-    key = _cache.config_hash(key_fields)
+    name_key = _cache.config_hash(key_fields)
+    key = _cache.stamped_key(name_key, CODE_MODULES)
     path = None
     if cache_dir:
-        path = os.path.join(cache_dir, f"synthetic_{domain}_{key}.npz")
+        path = os.path.join(cache_dir, f"synthetic_{domain}_{name_key}.npz")
         lengths = [sample_counts(d, rate_hz)[0] for _, d, _ in layout]
 
         def check(z):

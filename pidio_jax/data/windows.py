@@ -18,6 +18,10 @@ _VERSION = 2  # 2: label_pi (the truth's preintegrated velocity and position cha
 _CACHED = ("pi_forster", "pi_accurate", "label_se3", "label_log", "label_pi", "seq_index",
            "start")
 _PI_BLOCK = 65536  # chunks per pi_features call (bounds peak memory; results are identical)
+#: The modules whose code computes the cached arrays (with what they import: lie, constants,
+#: types; see :func:`pidio_jax.data._cache.code_digest`). The readers and the synthetic
+#: generator shape the sequences, whose arrays the key hashes.
+CODE_MODULES = ("pidio_jax.data.windows", "pidio_jax.preintegration")
 
 
 def window_starts(n: int, window: int, stride: int) -> np.ndarray:
@@ -29,18 +33,6 @@ def window_starts(n: int, window: int, stride: int) -> np.ndarray:
     if n <= window:
         return np.zeros(0, np.int64)
     return np.arange(0, n - window, stride, dtype=np.int64)
-
-
-def _pi_source_digest() -> str:
-    """Hash of the code that computes cached features and labels (preintegration and lie), so
-    that a change to either rebuilds the windows cache."""
-    try:
-        from pidio_jax import preintegration
-
-        text = b"".join(open(m.__file__, "rb").read() for m in (preintegration, lie))
-        return _cache.config_hash(text.hex())
-    except (ImportError, OSError):
-        return "none"
 
 
 @lie.numpy64(2, 1, 2, 1)
@@ -133,8 +125,10 @@ def make_windows(
       chunk: samples per odometry step.
       stride: samples between window starts (10 for training, 200 for evaluation).
       cache_dir: if given, features and labels are cached in
-        ``<cache_dir>/windows_<hash>.npz``, keyed by a digest of the sequences' arrays, the
-        window settings and the preintegration source; an invalid or partial file is rebuilt.
+        ``<cache_dir>/windows_<hash>.npz``, named by a digest of the sequences' arrays and the
+        window settings; the key stored inside also covers the package version and the code
+        of :data:`CODE_MODULES` and what they import (:func:`pidio_jax.data._cache.stamped_key`),
+        so a file written by other code, or an invalid or partial file, is rebuilt.
 
     Returns:
       :class:`Windows` (see its docstring for shapes and units).
@@ -143,6 +137,32 @@ def make_windows(
         raise ValueError(f"window={window} must be a multiple of chunk={chunk}")
     steps = window // chunk
     names = tuple(s.name for s in seqs)
+    offsets, seq_index, start = _window_layout(seqs, window, stride)
+    gstart = offsets[seq_index] + start  # global first-sample index
+    w = start.size
+    imu32, tcat, dtcat = _concat_inputs(seqs, offsets)
+    idx = gstart[:, None] + np.arange(window)[None]
+    raw = imu32[idx] if w else np.zeros((0, window, 6), np.float32)
+    dt = dtcat.astype(np.float32)[idx] if w else np.zeros((0, window), np.float32)
+
+    path = key = None
+    if cache_dir:
+        name_key = _windows_key(seqs, names, window, chunk, stride)
+        path = os.path.join(cache_dir, f"windows_{name_key}.npz")
+        key = _cache.stamped_key(name_key, CODE_MODULES)
+        z = _cache.load_npz_checked(path, key, _CACHED, _cache_check(w, steps, seq_index, start))
+        if z is not None:
+            return Windows(raw=raw, dt=dt, sequence_names=names, **z)
+    out = _features_and_labels(seqs, gstart, steps, chunk, imu32, tcat, dtcat)
+    out.update(seq_index=seq_index, start=start)
+    if path:
+        _cache.save_npz_atomic(path, key, out)
+    return Windows(raw=raw, dt=dt, sequence_names=names, **out)
+
+
+def _window_layout(seqs, window: int, stride: int):
+    """(offsets (len(seqs) + 1,) first global sample of each sequence, seq_index (W,) int32,
+    start (W,) int64 first sample of each window in its sequence)."""
     lengths = np.array([len(s) for s in seqs], np.int64)
     offsets = np.concatenate([[0], np.cumsum(lengths)])
     starts_per = [window_starts(int(n), window, stride) for n in lengths]
@@ -150,14 +170,17 @@ def make_windows(
         [np.full(st.size, i, np.int32) for i, st in enumerate(starts_per)] + [np.zeros(0, np.int32)]
     )
     start = np.concatenate(starts_per + [np.zeros(0, np.int64)])
-    gstart = offsets[seq_index] + start  # global first-sample index
-    w = start.size
+    return offsets, seq_index, start
 
-    # global float64 arrays
-    def cat(attr):
-        return np.concatenate([getattr(s, attr) for s in seqs]) if seqs else np.zeros((0, 3))
 
-    gyro, acc = cat("gyro"), cat("acc")
+def _concat(seqs, attr):
+    return np.concatenate([getattr(s, attr) for s in seqs]) if seqs else np.zeros((0, 3))
+
+
+def _concat_inputs(seqs, offsets):
+    """The sequences' samples end to end: imu32 (T, 6) float32 [gyro, acc], t (T,) float64 s and
+    dt (T,) float64 s (each sample's step to the next; a sequence's last repeats its previous)."""
+    gyro, acc = _concat(seqs, "gyro"), _concat(seqs, "acc")
     tcat = np.concatenate([s.t for s in seqs]) if seqs else np.zeros(0)
     dtcat = np.zeros_like(tcat)
     for i in range(len(seqs)):
@@ -165,12 +188,12 @@ def make_windows(
         if b - a > 1:
             dtcat[a : b - 1] = np.diff(tcat[a:b])
             dtcat[b - 1] = dtcat[b - 2]
-    imu32 = np.concatenate([gyro, acc], axis=-1).astype(np.float32)
-    idx = gstart[:, None] + np.arange(window)[None]
-    raw = imu32[idx] if w else np.zeros((0, window, 6), np.float32)
-    dt = dtcat.astype(np.float32)[idx] if w else np.zeros((0, window), np.float32)
+    return np.concatenate([gyro, acc], axis=-1).astype(np.float32), tcat, dtcat
 
-    key = _cache.config_hash(
+
+def _windows_key(seqs, names, window: int, chunk: int, stride: int) -> str:
+    """The hash in a windows cache file's name: the sequences' arrays and the window settings."""
+    return _cache.config_hash(
         {
             "v": _VERSION,
             "data": _cache.array_digest(
@@ -182,34 +205,38 @@ def make_windows(
             "window": window,
             "chunk": chunk,
             "stride": stride,
-            "pi": _pi_source_digest(),
         }
     )
-    path = os.path.join(cache_dir, f"windows_{key}.npz") if cache_dir else None
-    if path:
 
-        def check(z):
-            return (
-                z["pi_forster"].shape == (w, steps, 9)
-                and z["pi_accurate"].shape == (w, steps, 9)
-                and z["label_se3"].shape == (w, steps, 4, 4)
-                and z["label_log"].shape == (w, steps, 6)
-                and z["label_pi"].shape == (w, steps, 6)
-                and np.array_equal(z["seq_index"], seq_index)
-                and np.array_equal(z["start"], start)
-                and all(np.isfinite(z[k]).all() for k in ("pi_forster", "pi_accurate", "label_log",
+
+def _cache_check(w: int, steps: int, seq_index: np.ndarray, start: np.ndarray):
+    """The content check of a loaded windows cache file (shapes, layout, finite values)."""
+
+    def check(z):
+        return (
+            z["pi_forster"].shape == (w, steps, 9)
+            and z["pi_accurate"].shape == (w, steps, 9)
+            and z["label_se3"].shape == (w, steps, 4, 4)
+            and z["label_log"].shape == (w, steps, 6)
+            and z["label_pi"].shape == (w, steps, 6)
+            and np.array_equal(z["seq_index"], seq_index)
+            and np.array_equal(z["start"], start)
+            and all(np.isfinite(z[k]).all() for k in ("pi_forster", "pi_accurate", "label_log",
                                                     "label_pi"))
-            )
+        )
 
-        z = _cache.load_npz_checked(path, key, _CACHED, check)
-        if z is not None:
-            return Windows(raw=raw, dt=dt, sequence_names=names, **z)
+    return check
 
+
+def _features_and_labels(seqs, gstart, steps: int, chunk: int, imu32, tcat, dtcat) -> dict:
+    """PI features (both methods) and labels of every window step, computed once per distinct
+    chunk start and gathered: arrays of shape (W, steps, ...) (see :class:`Windows`)."""
+    w = gstart.size
     chunk_idx = gstart[:, None] + chunk * np.arange(steps)[None]  # (W, S) global chunk starts
     uniq, inverse = np.unique(chunk_idx, return_inverse=True)
     inverse = inverse.reshape(w, steps)
     cidx = uniq[:, None] + np.arange(chunk)[None]
-    rot, pos = cat("rot"), cat("pos")
+    rot, pos = _concat(seqs, "rot"), _concat(seqs, "pos")
     ends = uniq + chunk
     rel, rel_log = _relative_pose_and_log(rot[uniq], pos[uniq], rot[ends], pos[ends])
     vel = (np.concatenate([sequence_velocity(s) for s in seqs]) if seqs else np.zeros((0, 3)))
@@ -221,18 +248,13 @@ def make_windows(
         pa = _pi_features_blocks(g32, a32, d32, "accurate")
     else:
         pf = pa = np.zeros((0, 9), np.float32)
-    out = {
+    return {
         "pi_forster": pf[inverse],
         "pi_accurate": pa[inverse],
         "label_se3": rel.astype(np.float32)[inverse],
         "label_log": rel_log.astype(np.float32)[inverse],
         "label_pi": target.astype(np.float32)[inverse],
-        "seq_index": seq_index,
-        "start": start,
     }
-    if path:
-        _cache.save_npz_atomic(path, key, out)
-    return Windows(raw=raw, dt=dt, sequence_names=names, **out)
 
 
 def label_covariance(label_log: np.ndarray) -> np.ndarray:
