@@ -843,22 +843,18 @@ def read_oxiod_recording(
 
     Repairs (each with one warning naming the file and lines):
 
-    * Vicon dropouts (see :func:`vicon_dropouts`). Vicon drops single frames and repeats its
-      last pose meanwhile (real handheld recordings hold up to about 120 such runs of 1-12
-      frames); a run of repeated poses of at most ``max_bridge_s`` seconds between two tracked
-      rows is bridged by interpolating the pose over it (:func:`bridge_poses`: slerp for the
-      rotation, linear for the position). Zero poses and longer dropouts are removed and the
-      recording is split there into parts named ``<name>_part<k>`` (parts of fewer than 2
-      samples are dropped).
+    * Vicon dropouts (:func:`vicon_dropouts`): a run of repeated poses of at most
+      ``max_bridge_s`` seconds (:func:`bridgeable_dropouts`) is bridged by slerp and linear
+      interpolation (:func:`bridge_poses`); zero poses and longer dropouts are removed and split
+      the recording into parts ``<name>_part<k>`` (parts under 2 samples are dropped).
     * ``align=True`` (default): the constant rotation between the phone's IMU frame and the
       Vicon object frame and the time offset between the streams are estimated from the angular
       rates of the tracked rows (:func:`estimate_vicon_alignment`), and the truth is expressed
       in the IMU frame on the IMU's time base: for IMU row k, ``rot = R_wv(k + lag) R_vi`` and
-      ``pos = p(k + lag)`` (the Vicon object origin; the lever arm to the IMU is not
-      estimated). IMU rows whose Vicon row is outside the file or a removed dropout are
-      dropped. The estimate, the residual and the mean world-frame specific force (about
-      (0, 0, 9.8) m/s^2 when aligned) are stored in ``meta["vicon_alignment"]``; a median rate
-      residual over ``OXIOD_RESIDUAL_WARN`` rad/s, or too little rotation to fit, warns.
+      ``pos = p(k + lag)`` (the Vicon object origin; no lever arm). IMU rows whose Vicon row is
+      outside the file or removed are dropped. The estimate, the residual and the mean
+      world-frame specific force are in ``meta["vicon_alignment"]``; a median rate residual
+      over ``OXIOD_RESIDUAL_WARN`` rad/s, or too little rotation to fit, warns.
       ``align=False`` keeps the Vicon frame and rows as they are (``rot = R_wv(k)``).
 
     Args:
