@@ -1,11 +1,14 @@
-"""Readers for the real datasets: KITTI raw (unsynced 100 Hz OXTS extract) and OxIOD.
+"""Readers for the real datasets: KITTI raw (unsynced 100 Hz OXTS extract), OxIOD and EuRoC.
 
 Every format problem raises :class:`~pidio_jax.data.types.DataFormatError` naming the file and
-(where one applies) the 1-based line: wrong column count, a non-number, NaN/inf, a truncated
-last line, a missing file or folder. Defects real files have are repaired with a warning
-naming the file and line: KITTI timestamps that go backwards or repeat (samples dropped) and
-gaps (the drive is split); OxIOD Vicon dropouts (the recording is split) and the Vicon-to-IMU
-frame rotation and time offset (estimated and removed).
+(where one applies) the 1-based line: wrong column count, a non-number, NaN/inf, a value outside
+the physical bounds (:data:`MAX_ACC`, :data:`MAX_GYRO`, :data:`MAX_POSITION`, latitude and
+longitude), a truncated last line, a missing file or folder. Defects real files have are
+repaired with a warning naming the file and line: KITTI timestamps that go backwards or repeat
+(samples dropped) and gaps (the drive is split); OxIOD Vicon dropouts (short runs of repeated
+poses bridged by interpolation, zero poses and longer dropouts split the recording) and the
+Vicon-to-IMU frame rotation and time offset (estimated and removed). See
+``docs/datasets_defects.md``.
 """
 
 from __future__ import annotations
@@ -98,6 +101,64 @@ def _is_float(s: str) -> bool:
         return True
     except ValueError:
         return False
+
+
+#: Physical bounds of the values the readers accept (larger magnitudes are format errors):
+#: acceleration (m/s^2, per axis), angular rate (rad/s, per axis), position norm (m; the Earth's
+#: radius is 6.4e6 m).
+MAX_ACC = 1000.0
+MAX_GYRO = 100.0
+MAX_POSITION = 1e7
+
+
+def check_bounds(
+    path: str,
+    values: np.ndarray,
+    columns,
+    limit: float,
+    names: tuple[str, ...],
+    *,
+    unit: str,
+    norm: bool = False,
+    column_offset: int = 0,
+    first_line: int = 1,
+) -> None:
+    """Raise :class:`DataFormatError` for the first row of a table outside a physical bound.
+
+    Args:
+      path: the file the table was read from.
+      values: (N, C) table; row i is line ``first_line + i`` of the file.
+      columns: indices of the checked columns of ``values``.
+      limit: bound on each value's magnitude (or, with ``norm``, on the columns' norm), in
+        ``unit``.
+      names: names of the file's columns (file column ``c + column_offset + 1`` is
+        ``names[c + column_offset]``).
+      unit: unit of the bound, for the message.
+      norm: bound the Euclidean norm of the columns together (positions) instead of each value.
+      column_offset: file columns before ``values``' first column.
+      first_line: 1-based file line of row 0.
+    """
+    cols = list(columns)
+    x = np.abs(values[:, cols])
+    if norm:
+        with np.errstate(over="ignore"):
+            x = np.linalg.norm(x, axis=-1)[:, None]
+    over = np.nonzero((x > limit).any(-1))[0]
+    if not over.size:
+        return
+    i = int(over[0])
+    if norm:
+        c0, c1 = cols[0] + column_offset, cols[-1] + column_offset
+        raise DataFormatError(
+            path, first_line + i,
+            f"position ({' '.join(names[c0:c1 + 1])}, columns {c0 + 1}-{c1 + 1}) has norm "
+            f"{float(x[i, 0]):.6g} {unit}, over the physical bound {limit:g} {unit}")
+    c = cols[int(np.argmax(x[i] > limit))]
+    name = names[c + column_offset]
+    raise DataFormatError(
+        path, first_line + i,
+        f"{name} (column {c + column_offset + 1}) = {float(values[i, c])!r} {unit} is outside "
+        f"the physical bound |{name}| <= {limit:g} {unit}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -248,10 +309,12 @@ def read_kitti_raw_drive(
     raises :class:`DataFormatError` saying that PI features need the 100 Hz extract and naming
     the ``*_extract`` folder expected.
 
-    Truth is validated: a latitude outside (-90, 90) deg, a longitude outside [-180, 180] deg or
-    any NaN/inf value raises :class:`DataFormatError` naming the data file and line; so does a
-    number of data files (``%010d.txt``) different from the number of lines of
-    ``timestamps.txt`` (the message gives both counts and both paths).
+    Values are validated (:func:`read_oxts_file`): a data file of more than one line, a
+    latitude outside (-90, 90) deg, a longitude outside [-180, 180] deg, an altitude over
+    ``MAX_POSITION`` m, an acceleration over ``MAX_ACC`` m/s^2, an angular rate over
+    ``MAX_GYRO`` rad/s or any NaN/inf value raises :class:`DataFormatError` naming the data
+    file, line and column; so does a number of data files (``%010d.txt``) different from the
+    number of lines of ``timestamps.txt`` (the message gives both counts and both paths).
 
     Timestamps (real extracts have both defects, e.g. 2011_10_03_drive_0027 has 5 backward
     steps of about -50 ms): every sample whose timestamp is not later than the latest kept one
@@ -270,6 +333,54 @@ def read_kitti_raw_drive(
     Returns:
       List of ImuSequence (one per gap-free part), ``t`` relative to the drive's first
       timestamp (``meta['t0_unix']``).
+    """
+    t, vals, ts_path, data_dir = _read_kitti_oxts(drive_dir)
+    name = name or os.path.basename(os.path.normpath(drive_dir))
+    keep = _kitti_keep(t, ts_path)
+    if time_range is not None:
+        keep &= (t >= time_range[0] - 1e-6) & (t <= time_range[1] + 1e-6)
+    idx = np.nonzero(keep)[0]
+    if idx.size < 2:
+        raise DataFormatError(ts_path, None, "fewer than 2 usable samples")
+    return _kitti_parts(t, vals, idx, name, gap_threshold, ts_path, data_dir)
+
+
+def _kitti_parts(t, vals, idx, name, gap_threshold, ts_path, data_dir) -> list[ImuSequence]:
+    """The gap-free parts of the kept samples ``idx`` of a drive (see
+    :func:`read_kitti_raw_drive`), with the Mercator truth."""
+    t0 = t[0]
+    v = vals[idx]
+    rot, pos, scale = mercator_poses(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 5])
+    pos = pos - pos[0]
+    vel = np.stack([v[:, 7], v[:, 6], v[:, 10]], -1)
+    tt = t[idx] - t0
+    gaps = np.nonzero(np.diff(tt) > gap_threshold)[0]
+    if gaps.size:
+        warnings.warn(
+            f"{ts_path}: {gaps.size} timestamp gap(s) over {gap_threshold} s "
+            f"(first after line {idx[gaps[0]] + 1}); splitting {name} into {gaps.size + 1} parts",
+            stacklevel=3,
+        )
+    bounds = np.concatenate([[0], gaps + 1, [idx.size]])
+    meta = {"domain": "driving", "source": "kitti_raw", "rate_hz": 100.0,
+            "files": [ts_path, data_dir], "t0_unix": float(t0), "mercator_scale": float(scale)}
+    return [
+        ImuSequence(
+            name=name if gaps.size == 0 else f"{name}_part{k}",
+            t=tt[a:b], gyro=v[a:b, 17:20].copy(), acc=v[a:b, 11:14].copy(),
+            rot=rot[a:b], pos=pos[a:b], vel=vel[a:b],
+            meta={**meta, "units": dict(UNITS), "first_line": int(idx[a] + 1)},
+        )
+        for k, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True))
+        if b - a >= 2
+    ]
+
+
+def _read_kitti_oxts(drive_dir: str) -> tuple[np.ndarray, np.ndarray, str, str]:
+    """The timestamps (N,) s and OXTS values (N, 30) of an extract drive, checked.
+
+    Returns:
+      (t, vals, timestamps.txt path, data folder path).
     """
     oxts = os.path.join(drive_dir, "oxts")
     data_dir = os.path.join(oxts, "data")
@@ -294,10 +405,32 @@ def read_kitti_raw_drive(
         )
     vals = np.empty((n, 30))
     for i in range(n):
-        path = os.path.join(data_dir, f"{i:010d}.txt")
-        vals[i] = parse_numeric_table(path, 30, None, OXTS_FIELDS)[0]
-        _check_oxts_truth(path, vals[i])
-    name = name or os.path.basename(os.path.normpath(drive_dir))
+        vals[i] = read_oxts_file(os.path.join(data_dir, f"{i:010d}.txt"))
+    return t, vals, ts_path, data_dir
+
+
+def read_oxts_file(path: str) -> np.ndarray:
+    """The 30 values (30,) of one KITTI OXTS data file (one line; see :data:`OXTS_FIELDS`).
+
+    Raises:
+      DataFormatError: naming the file and line for a malformed value, a second line, a
+        latitude or longitude off the planet, an altitude over ``MAX_POSITION`` m, an
+        acceleration over ``MAX_ACC`` m/s^2 or an angular rate over ``MAX_GYRO`` rad/s.
+    """
+    rows = parse_numeric_table(path, 30, None, OXTS_FIELDS)
+    if rows.shape[0] != 1:
+        raise DataFormatError(path, 2, f"an OXTS data file holds one line of 30 values; found "
+                              f"{rows.shape[0]} lines")
+    _check_oxts_truth(path, rows[0])
+    check_bounds(path, rows, [2], MAX_POSITION, OXTS_FIELDS, unit="m")
+    check_bounds(path, rows, range(11, 17), MAX_ACC, OXTS_FIELDS, unit="m/s^2")
+    check_bounds(path, rows, range(17, 23), MAX_GYRO, OXTS_FIELDS, unit="rad/s")
+    return rows[0]
+
+
+def _kitti_keep(t: np.ndarray, ts_path: str) -> np.ndarray:
+    """:func:`monotonic_keep` of the timestamps, with one warning naming the first dropped line
+    and the counts."""
     keep = monotonic_keep(t)
     dropped = np.nonzero(~keep)[0]
     if dropped.size:
@@ -306,55 +439,9 @@ def read_kitti_raw_drive(
             f"{ts_path}, line {dropped[0] + 1}: {dropped.size} sample(s) dropped whose timestamp "
             f"is not later than the latest kept one ({back} backward step(s), "
             f"{int(np.count_nonzero(np.diff(t) == 0))} duplicate timestamp(s))",
-            stacklevel=2,
+            stacklevel=3,
         )
-    if time_range is not None:
-        keep &= (t >= time_range[0] - 1e-6) & (t <= time_range[1] + 1e-6)
-    idx = np.nonzero(keep)[0]
-    if idx.size < 2:
-        raise DataFormatError(ts_path, None, "fewer than 2 usable samples")
-    t0 = t[0]
-    v = vals[idx]
-    rot, pos, scale = mercator_poses(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 5])
-    pos = pos - pos[0]
-    vel = np.stack([v[:, 7], v[:, 6], v[:, 10]], -1)
-    tt = t[idx] - t0
-    gaps = np.nonzero(np.diff(tt) > gap_threshold)[0]
-    if gaps.size:
-        warnings.warn(
-            f"{ts_path}: {gaps.size} timestamp gap(s) over {gap_threshold} s "
-            f"(first after line {idx[gaps[0]] + 1}); splitting {name} into {gaps.size + 1} parts",
-            stacklevel=2,
-        )
-    bounds = np.concatenate([[0], gaps + 1, [idx.size]])
-    files = [ts_path, data_dir]
-    seqs = []
-    for k in range(bounds.size - 1):
-        a, b = bounds[k], bounds[k + 1]
-        if b - a < 2:
-            continue
-        seqs.append(
-            ImuSequence(
-                name=name if gaps.size == 0 else f"{name}_part{k}",
-                t=tt[a:b],
-                gyro=v[a:b, 17:20].copy(),
-                acc=v[a:b, 11:14].copy(),
-                rot=rot[a:b],
-                pos=pos[a:b],
-                vel=vel[a:b],
-                meta={
-                    "domain": "driving",
-                    "source": "kitti_raw",
-                    "rate_hz": 100.0,
-                    "units": dict(UNITS),
-                    "files": files,
-                    "t0_unix": float(t0),
-                    "mercator_scale": float(scale),
-                    "first_line": int(idx[a] + 1),
-                },
-            )
-        )
-    return seqs
+    return keep
 
 
 def load_kitti_odometry_sequence(
@@ -473,6 +560,28 @@ def _line_ranges(runs: list[tuple[int, int]], limit: int = 5) -> str:
         ", ".join(parts) + more)
 
 
+def _vicon_zero_rows(vi: np.ndarray) -> np.ndarray:
+    """(N,) bool: vi rows with a zero quaternion, or an all-zero translation away from the
+    origin (see :func:`vicon_dropouts`)."""
+    trans = vi[:, 2:5]
+    bad = np.linalg.norm(vi[:, 5:9], axis=-1) < _MIN_QUAT_NORM
+    for a, b in _runs(np.all(trans == 0.0, axis=-1)):
+        # a run of exact zeros is a dropout when the pose jumps there: the rows around it are
+        # more than 1 cm from the origin (a recording may start at the origin)
+        around = [trans[i] for i in (a - 1, b) if 0 <= i < len(trans)]
+        if around and all(np.linalg.norm(x) > 0.01 for x in around):
+            bad[a:b] = True
+    return bad
+
+
+def _vicon_repeated_rows(vi: np.ndarray) -> np.ndarray:
+    """(N,) bool: vi rows whose pose (translation and quaternion) equals the previous row's."""
+    pose = vi[:, 2:9]
+    rep = np.zeros(len(vi), bool)
+    rep[1:] = np.all(pose[1:] == pose[:-1], axis=-1)
+    return rep
+
+
 def vicon_dropouts(vi: np.ndarray) -> np.ndarray:
     """(N,) bool: the rows of an OxIOD vi table (N, 9) that are Vicon tracking losses.
 
@@ -482,16 +591,50 @@ def vicon_dropouts(vi: np.ndarray) -> np.ndarray:
     while it has lost the object; a tracked object's pose changes in the printed digits every
     frame).
     """
-    pose, trans = vi[:, 2:9], vi[:, 2:5]
-    bad = np.linalg.norm(vi[:, 5:9], axis=-1) < _MIN_QUAT_NORM
-    bad[1:] |= np.all(pose[1:] == pose[:-1], axis=-1)
-    for a, b in _runs(np.all(trans == 0.0, axis=-1)):
-        # a run of exact zeros is a dropout when the pose jumps there: the rows around it are
-        # more than 1 cm from the origin (a recording may start at the origin)
-        around = [trans[i] for i in (a - 1, b) if 0 <= i < len(trans)]
-        if around and all(np.linalg.norm(x) > 0.01 for x in around):
-            bad[a:b] = True
-    return bad
+    return _vicon_zero_rows(vi) | _vicon_repeated_rows(vi)
+
+
+def bridgeable_dropouts(
+    vi: np.ndarray, *, max_bridge_s: float = 0.2, rate_hz: float = 100.0
+) -> list[tuple[int, int]]:
+    """The Vicon dropouts of an OxIOD vi table (N, 9) that can be bridged by interpolation.
+
+    A dropout (a run of rows flagged by :func:`vicon_dropouts`) is bridged when all its rows
+    repeat the last tracked pose (no zero pose among them), it lasts at most ``max_bridge_s``
+    seconds (``rows / rate_hz``) and a tracked row follows it (the row before it is the last
+    tracked pose).
+
+    Returns:
+      [start, stop) 0-based row ranges.
+    """
+    zero, drop = _vicon_zero_rows(vi), vicon_dropouts(vi)
+    most = int(math.floor(max_bridge_s * rate_hz + 1e-9))
+    return [(a, b) for a, b in _runs(drop)
+            if a > 0 and b < len(vi) and b - a <= most and not zero[a:b].any()]
+
+
+def bridge_poses(
+    rot: np.ndarray, pos: np.ndarray, runs: list[tuple[int, int]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolate poses over the rows ``[a, b)`` of each run from the tracked rows a-1 and b.
+
+    Row ``r`` gets ``u = (r - a + 1) / (b - a + 1)``, the rotation ``R_{a-1} Exp(u Log(R_{a-1}^T
+    R_b))`` (slerp) and the position ``p_{a-1} + u (p_b - p_{a-1})``.
+
+    Args:
+      rot: (N, 3, 3) world-from-object rotations; pos: (N, 3) m.
+      runs: [start, stop) row ranges with ``start >= 1`` and ``stop < N``.
+
+    Returns:
+      (rot, pos) copies with the runs' rows replaced.
+    """
+    rot, pos = np.array(rot, np.float64), np.array(pos, np.float64)
+    for a, b in runs:
+        u = (np.arange(a, b) - (a - 1)) / (b - (a - 1))
+        rel = lie.so3_log_f64(rot[a - 1].T @ rot[b])
+        rot[a:b] = rot[a - 1] @ lie.so3_exp_f64(u[:, None] * rel[None])
+        pos[a:b] = pos[a - 1] + u[:, None] * (pos[b] - pos[a - 1])
+    return rot, pos
 
 
 def _wahba(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -578,50 +721,14 @@ def estimate_vicon_alignment(
     return out
 
 
-def read_oxiod_recording(
-    imu_path: str,
-    vi_path: str,
-    *,
-    name: str | None = None,
-    domain: str = "handheld",
-    align: bool = True,
-) -> list[ImuSequence]:
-    """Read one OxIOD synchronised pair ``syn/imu<j>.csv`` + ``syn/vi<j>.csv``, repaired.
-
-    imu (16 columns, no header): time, attitude roll pitch yaw, rotation rate xyz (rad/s),
-    gravity xyz (g), user acceleration xyz (g), magnetic field xyz (uT).
-    vi (9 columns): time, header, translation xyz (m), rotation quaternion x y z w.
-
-    The syn timestamps are unreliable, so the IMU time base is ``t = k / 100`` s for row k. If
-    the two files differ in length the common prefix is used (warning naming both files).
-
-    Repairs (each with a warning naming the file and lines):
-
-    * Vicon dropouts (see :func:`vicon_dropouts`: zero quaternion or translation, or a pose
-      repeated exactly) are removed and the recording is split there into parts named
-      ``<name>_part<k>`` (parts of fewer than 2 samples are dropped); no pose is invented.
-    * ``align=True`` (default): the constant rotation between the phone's IMU frame and the
-      Vicon object frame and the time offset between the streams are estimated from the angular
-      rates (:func:`estimate_vicon_alignment`), and the truth is expressed in the IMU frame on
-      the IMU's time base: for IMU row k, ``rot = R_wv(k + lag) R_vi`` and ``pos = p(k + lag)``
-      (the Vicon object origin; the lever arm to the IMU is not estimated). IMU rows whose
-      Vicon row is outside the file or a dropout are dropped. The estimate, the residual and
-      the mean world-frame specific force (about (0, 0, 9.8) m/s^2 when aligned) are stored in
-      ``meta["vicon_alignment"]``; a median rate residual over ``OXIOD_RESIDUAL_WARN`` rad/s,
-      or too little rotation to fit, warns. ``align=False`` keeps the Vicon frame and rows as
-      they are (``rot = R_wv(k)``).
-
-    Raises:
-      DataFormatError: naming the file and line for a malformed value (NaN/inf included), an
-        infinite-norm quaternion, or when no usable sample is left.
-
-    Returns:
-      list of ImuSequence (one per dropout-free part) with gyro = rotation rate,
-      acc = :func:`oxiod_specific_force`, rot world-from-IMU (world z up), pos (m), vel None;
-      ``meta["vi_lines"]`` holds the first and last 1-based vi line of each part.
-    """
+def _read_oxiod_tables(imu_path: str, vi_path: str) -> tuple[np.ndarray, np.ndarray]:
+    """The parsed, bounds-checked imu (N, 16) and vi (N, 9) tables, cut to a common length."""
     imu = parse_numeric_table(imu_path, 16, ",", _OXIOD_IMU_FIELDS)
     vi = parse_numeric_table(vi_path, 9, ",", _OXIOD_VI_FIELDS)
+    check_bounds(imu_path, imu, range(4, 7), MAX_GYRO, _OXIOD_IMU_FIELDS, unit="rad/s")
+    check_bounds(imu_path, imu, range(7, 13), MAX_ACC / STANDARD_GRAVITY, _OXIOD_IMU_FIELDS,
+                 unit="g")
+    check_bounds(vi_path, vi, range(2, 5), MAX_POSITION, _OXIOD_VI_FIELDS, unit="m", norm=True)
     with np.errstate(over="ignore"):  # a huge quaternion has norm inf: rejected below
         qnorm = np.linalg.norm(vi[:, 5:9], axis=-1)
     bad = np.nonzero(~np.isfinite(qnorm))[0]
@@ -636,75 +743,166 @@ def read_oxiod_recording(
     if imu.shape[0] != vi.shape[0]:
         warnings.warn(
             f"{imu_path} has {imu.shape[0]} rows but {vi_path} has {vi.shape[0]}; using {n}",
-            stacklevel=2,
+            stacklevel=3,
         )
-    imu, vi = imu[:n], vi[:n]
-    name = name or os.path.splitext(imu_path)[0]
+    return imu[:n], vi[:n]
+
+
+def _vicon_truth(
+    vi_path: str, vi: np.ndarray, name: str, max_bridge_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Vicon rotations (N, 3, 3) and positions (N, 3), dropouts bridged where they can be.
+
+    Returns:
+      (rot_v, pos_v, good, tracked): ``good`` (N,) marks the rows usable as truth (tracked or
+      bridged), ``tracked`` the rows Vicon tracked (not a dropout).
+    """
     drop = vicon_dropouts(vi)
-    good = ~drop
-    if drop.any():
-        warnings.warn(
-            f"{vi_path}, {_line_ranges(_runs(drop))}: Vicon dropout (zero or repeated pose), "
-            f"{int(drop.sum())} line(s) removed; {name} is split there",
-            stacklevel=2,
-        )
+    runs = bridgeable_dropouts(vi, max_bridge_s=max_bridge_s) if max_bridge_s > 0 else []
     quat = vi[:, 5:9].copy()
-    quat[drop] = [0.0, 0.0, 0.0, 1.0]  # never used: placeholders keep the arrays dense
-    rot_v = lie.quat_xyzw_to_matrix_f64(quat)
-    gyro = imu[:, 4:7].copy()
-    acc = oxiod_specific_force(imu[:, 7:10], imu[:, 10:13])
-    if align:
-        est = estimate_vicon_alignment(gyro, rot_v, good)
-        if not est["aligned"]:
-            warnings.warn(f"{vi_path}: Vicon-to-IMU alignment skipped: {est['reason']}",
-                          stacklevel=2)
-    else:
-        est = {"aligned": False, "reason": "turned off (align=False)"}
-    lag = int(est.get("lag_samples", 0))
-    r_vi = np.asarray(est.get("rot_vicon_imu", np.eye(3)))
-    k = np.arange(n)
-    j = k + lag
-    valid = (j >= 0) & (j < n)
-    valid[valid] &= good[j[valid]]
-    jj = np.clip(j, 0, n - 1)
-    rot = rot_v[jj] @ r_vi
-    pos = vi[jj, 2:5]
-    meta_align = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in est.items()}
-    if valid.any():
-        f_world = np.einsum("nij,nj->ni", rot[valid], acc[valid]).mean(0)
-        meta_align["mean_world_specific_force"] = f_world.tolist()
-    if est["aligned"] and est["rate_residual_rad_s"] > OXIOD_RESIDUAL_WARN:
+    quat[drop] = [0.0, 0.0, 0.0, 1.0]  # placeholders keep the arrays dense (bridged or unused)
+    rot_v, pos_v = bridge_poses(lie.quat_xyzw_to_matrix_f64(quat), vi[:, 2:5], runs)
+    good = ~drop
+    for a, b in runs:
+        good[a:b] = True
+    if runs:
+        frames = sum(b - a for a, b in runs)
+        longest = max(b - a for a, b in runs)
+        warnings.warn(
+            f"{vi_path}, {_line_ranges(runs)}: {frames} repeated Vicon pose(s) in {len(runs)} "
+            f"dropout(s) of at most {max_bridge_s:g} s bridged by interpolating the pose "
+            f"(slerp rotation, linear position); longest {longest / 100.0:.2f} s",
+            stacklevel=3,
+        )
+    if not good.all():
+        warnings.warn(
+            f"{vi_path}, {_line_ranges(_runs(~good))}: Vicon dropout (zero pose, or repeated "
+            f"pose over {max_bridge_s:g} s), {int((~good).sum())} line(s) removed; {name} is "
+            "split there",
+            stacklevel=3,
+        )
+    return rot_v, pos_v, good, ~drop
+
+
+def _oxiod_alignment(imu_path, vi_path, gyro, rot_v, tracked, align) -> dict:
+    """The Vicon-to-IMU alignment estimate (see :func:`estimate_vicon_alignment`), fitted on the
+    tracked rows only, with the warning when it cannot be fitted."""
+    if not align:
+        return {"aligned": False, "reason": "turned off (align=False)"}
+    est = estimate_vicon_alignment(gyro, rot_v, tracked)
+    if not est["aligned"]:
+        warnings.warn(f"{vi_path}: Vicon-to-IMU alignment skipped: {est['reason']}",
+                      stacklevel=3)
+    elif est["rate_residual_rad_s"] > OXIOD_RESIDUAL_WARN:
         warnings.warn(
             f"{imu_path} / {vi_path}: after the Vicon-to-IMU alignment (rotation "
             f"{est['angle_deg']:.1f} deg, offset {est['time_offset_s'] * 1e3:.0f} ms) the median "
             f"gyro-vs-Vicon rate residual is {est['rate_residual_rad_s']:.3f} rad/s (over "
             f"{OXIOD_RESIDUAL_WARN}); the truth may not match the IMU",
-            stacklevel=2,
+            stacklevel=3,
         )
+    return est
+
+
+def _imu_frame_truth(est, rot_v, pos_v, good):
+    """The Vicon truth on the IMU's rows and in its frame: for IMU row k, ``rot = R_wv(k + lag)
+    R_vi`` and ``pos = p(k + lag)``.
+
+    Returns:
+      (rot (N, 3, 3), pos (N, 3), valid (N,) bool: the Vicon row is inside the file and usable,
+      j (N,) the Vicon row used, clipped to the file).
+    """
+    n = rot_v.shape[0]
+    lag = int(est.get("lag_samples", 0))
+    r_vi = np.asarray(est.get("rot_vicon_imu", np.eye(3)))
+    j = np.arange(n) + lag
+    valid = (j >= 0) & (j < n)
+    valid[valid] &= good[j[valid]]
+    j = np.clip(j, 0, n - 1)
+    return rot_v[j] @ r_vi, pos_v[j], valid, j
+
+
+def read_oxiod_recording(
+    imu_path: str,
+    vi_path: str,
+    *,
+    name: str | None = None,
+    domain: str = "handheld",
+    align: bool = True,
+    max_bridge_s: float = 0.2,
+) -> list[ImuSequence]:
+    """Read one OxIOD synchronised pair ``syn/imu<j>.csv`` + ``syn/vi<j>.csv``, repaired.
+
+    imu (16 columns, no header): time, attitude roll pitch yaw, rotation rate xyz (rad/s),
+    gravity xyz (g), user acceleration xyz (g), magnetic field xyz (uT).
+    vi (9 columns): time, header (Vicon frame counter), translation xyz (m), rotation
+    quaternion x y z w.
+
+    The syn timestamps are unreliable, so the IMU time base is ``t = k / 100`` s for row k. If
+    the two files differ in length the common prefix is used (warning naming both files).
+
+    Repairs (each with one warning naming the file and lines):
+
+    * Vicon dropouts (:func:`vicon_dropouts`): a run of repeated poses of at most
+      ``max_bridge_s`` seconds (:func:`bridgeable_dropouts`) is bridged by slerp and linear
+      interpolation (:func:`bridge_poses`); zero poses and longer dropouts are removed and split
+      the recording into parts ``<name>_part<k>`` (parts under 2 samples are dropped).
+    * ``align=True`` (default): the constant rotation between the phone's IMU frame and the
+      Vicon object frame and the time offset between the streams are estimated from the angular
+      rates of the tracked rows (:func:`estimate_vicon_alignment`), and the truth is expressed
+      in the IMU frame on the IMU's time base: for IMU row k, ``rot = R_wv(k + lag) R_vi`` and
+      ``pos = p(k + lag)`` (the Vicon object origin; no lever arm). IMU rows whose Vicon row is
+      outside the file or removed are dropped. The estimate, the residual and the mean
+      world-frame specific force are in ``meta["vicon_alignment"]``; a median rate residual
+      over ``OXIOD_RESIDUAL_WARN`` rad/s, or too little rotation to fit, warns.
+      ``align=False`` keeps the Vicon frame and rows as they are (``rot = R_wv(k)``).
+
+    Args:
+      imu_path, vi_path: the two files.
+      name: sequence name (default: ``imu_path`` without its extension).
+      domain: the OxIOD domain (``meta["domain"]``).
+      align: estimate and remove the Vicon-to-IMU rotation and time offset.
+      max_bridge_s: longest Vicon dropout bridged, seconds (0 bridges none).
+
+    Raises:
+      DataFormatError: naming the file and line for a malformed value (NaN/inf included), a
+        value outside the physical bounds (:func:`check_bounds`), an infinite-norm quaternion,
+        or when no usable sample is left.
+
+    Returns:
+      list of ImuSequence (one per part) with gyro = rotation rate,
+      acc = :func:`oxiod_specific_force`, rot world-from-IMU (world z up), pos (m), vel None;
+      ``meta["vi_lines"]`` holds the first and last 1-based vi line of each part.
+    """
+    imu, vi = _read_oxiod_tables(imu_path, vi_path)
+    k = np.arange(imu.shape[0])
+    name = name or os.path.splitext(imu_path)[0]
+    rot_v, pos_v, good, tracked = _vicon_truth(vi_path, vi, name, max_bridge_s)
+    gyro = imu[:, 4:7].copy()
+    acc = oxiod_specific_force(imu[:, 7:10], imu[:, 10:13])
+    est = _oxiod_alignment(imu_path, vi_path, gyro, rot_v, tracked, align)
+    rot, pos, valid, j = _imu_frame_truth(est, rot_v, pos_v, good)
+    meta_align = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in est.items()}
+    if valid.any():
+        f_world = np.einsum("nij,nj->ni", rot[valid], acc[valid]).mean(0)
+        meta_align["mean_world_specific_force"] = f_world.tolist()
     runs = [(a, b) for a, b in _runs(valid) if b - a >= 2]
     if not runs:
         raise DataFormatError(vi_path, None, "no usable sample left (Vicon dropouts)")
-    out = []
-    for p, (a, b) in enumerate(runs):
-        out.append(ImuSequence(
+    meta = {"domain": domain, "source": "oxiod", "rate_hz": 100.0,
+            "units": {u: v for u, v in UNITS.items() if u != "vel"},  # vel is None
+            "files": [imu_path, vi_path], "vicon_alignment": meta_align}
+    return [
+        ImuSequence(
             name=name if len(runs) == 1 else f"{name}_part{p}",
-            t=k[a:b] / 100.0,
-            gyro=gyro[a:b],
-            acc=acc[a:b],
-            rot=rot[a:b],
-            pos=pos[a:b].copy(),
-            vel=None,
-            meta={
-                "domain": domain,
-                "source": "oxiod",
-                "rate_hz": 100.0,
-                "units": {u: v for u, v in UNITS.items() if u != "vel"},  # vel is None
-                "files": [imu_path, vi_path],
-                "vicon_alignment": meta_align,
-                "vi_lines": (int(j[a]) + 1, int(j[b - 1]) + 1),
-            },
-        ))
-    return out
+            t=k[a:b] / 100.0, gyro=gyro[a:b], acc=acc[a:b], rot=rot[a:b],
+            pos=pos[a:b].copy(), vel=None,
+            meta={**meta, "units": dict(meta["units"]),
+                  "vi_lines": (int(j[a]) + 1, int(j[b - 1]) + 1),
+                  "vicon_bridged": int(np.count_nonzero(~tracked[j[a:b]]))},
+        )
+        for p, (a, b) in enumerate(runs)
+    ]
 
 
 def read_oxiod_sequence(
@@ -714,6 +912,7 @@ def read_oxiod_sequence(
     name: str | None = None,
     domain: str = "handheld",
     align: bool = True,
+    max_bridge_s: float = 0.2,
 ) -> ImuSequence:
     """:func:`read_oxiod_recording` for a recording that stays in one piece.
 
@@ -721,7 +920,8 @@ def read_oxiod_sequence(
       DataFormatError: naming the vi file when Vicon dropouts split the recording into several
         parts (use :func:`read_oxiod_recording` or :func:`load_oxiod` to get the parts).
     """
-    parts = read_oxiod_recording(imu_path, vi_path, name=name, domain=domain, align=align)
+    parts = read_oxiod_recording(imu_path, vi_path, name=name, domain=domain, align=align,
+                                 max_bridge_s=max_bridge_s)
     if len(parts) > 1:
         raise DataFormatError(
             vi_path, parts[0].meta["vi_lines"][1] + 1,
@@ -747,12 +947,14 @@ def list_oxiod_sequences(root: str, domain: str = "handheld") -> list[tuple[str,
 
 
 def load_oxiod(
-    root: str, items, domain: str = "handheld", *, align: bool = True
+    root: str, items, domain: str = "handheld", *, align: bool = True,
+    max_bridge_s: float = 0.2,
 ) -> list[ImuSequence]:
     """Read the given (data folder, sequence number) pairs of an OxIOD domain.
 
-    Each recording is read by :func:`read_oxiod_recording` (Vicon dropouts split it into
-    parts; ``align`` turns the Vicon-to-IMU alignment on or off).
+    Each recording is read by :func:`read_oxiod_recording` (Vicon dropouts up to
+    ``max_bridge_s`` seconds are bridged, longer ones split it into parts; ``align`` turns the
+    Vicon-to-IMU alignment on or off).
 
     Raises:
       DataFormatError: naming a missing folder or file.
@@ -768,6 +970,7 @@ def load_oxiod(
             name=f"{domain}/{folder}/imu{j}",
             domain=domain,
             align=align,
+            max_bridge_s=max_bridge_s,
         )
     return out
 
@@ -840,6 +1043,18 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
     return ts, vals, head
 
 
+def _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
+    """Physical bounds (:func:`check_bounds`) of the EuRoC IMU rates and accelerations and the
+    ground-truth positions."""
+    kw = {"column_offset": 1}
+    check_bounds(imu_path, imu, range(0, 3), MAX_GYRO, _EUROC_IMU_FIELDS, unit="rad/s",
+                 first_line=head + 1, **kw)
+    check_bounds(imu_path, imu, range(3, 6), MAX_ACC, _EUROC_IMU_FIELDS, unit="m/s^2",
+                 first_line=head + 1, **kw)
+    check_bounds(gt_path, gt, range(0, 3), MAX_POSITION, _EUROC_GT_FIELDS, unit="m", norm=True,
+                 first_line=ghead + 1, **kw)
+
+
 def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence:
     """Read one EuRoC MAV sequence in the ASL format, truth interpolated to the IMU instants.
 
@@ -863,9 +1078,11 @@ def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence
 
     Raises:
       DataFormatError: naming the file and line for a malformed row (see
-        :func:`parse_asl_csv`), a missing folder or file, ground-truth timestamps that do not
-        increase, a ground-truth gap over ``EUROC_MAX_TRUTH_GAP`` s (interpolating across it
-        would invent poses), an unnormalisable quaternion, or no IMU sample inside the truth.
+        :func:`parse_asl_csv`), a value outside the physical bounds (:func:`check_bounds`:
+        rates, accelerations, positions), a missing folder or file, ground-truth timestamps
+        that do not increase, a ground-truth gap over ``EUROC_MAX_TRUTH_GAP`` s (interpolating
+        across it would invent poses), an unnormalisable quaternion, or no IMU sample inside
+        the truth.
     """
     if not os.path.isdir(seq_dir):
         raise DataFormatError(seq_dir, None, "EuRoC sequence folder not found")
@@ -873,6 +1090,7 @@ def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence
     gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
     ts, imu, head = parse_asl_csv(imu_path, _EUROC_IMU_FIELDS)
     tg, gt, ghead = parse_asl_csv(gt_path, _EUROC_GT_FIELDS)
+    _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
     keep = monotonic_keep(ts)
     if not keep.all():
         first = int(np.nonzero(~keep)[0][0])

@@ -97,12 +97,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from pidio_jax import lie
+from pidio_jax.constants import STANDARD_GRAVITY
 from pidio_jax.data import _cache
+from pidio_jax.data.splits import AGGRESSIVE_TEST, KITTI_TEST, OXIOD_HANDHELD_TEST
 from pidio_jax.data.types import ImuSequence
 
 log = logging.getLogger(__name__)
 
-GRAVITY = 9.80665
+GRAVITY = STANDARD_GRAVITY  # m/s^2
 G_WORLD = np.array([0.0, 0.0, -GRAVITY])
 IMU_RATE_HZ = 100  # the default IMU rate (``rate_hz``); the design grid is whole 100 Hz samples
 INTERNAL_RATE_HZ = 1000
@@ -110,7 +112,10 @@ SUBSTEPS = INTERNAL_RATE_HZ // IMU_RATE_HZ
 #: IMU rates of the ``rate_hz`` option (``data.rate_hz``), Hz: the divisors of the 1 kHz truth
 #: grid whose 0.1 s odometry step is a whole number of samples (chunk = rate / 10).
 RATE_OPTIONS = (10, 20, 50, 100, 200, 250, 500, 1000)
-_VERSION = 3  # bump when the generator changes (invalidates caches); 3: calibrated spectra
+_VERSION = 3  # bump when the generator changes (renames the cache files); 3: calibrated spectra
+#: The modules whose code computes the cached sequences (with what they import; see
+#: :func:`pidio_jax.data._cache.code_digest`).
+CODE_MODULES = ("pidio_jax.data.synthetic",)
 # Version of the device-intrinsics model, part of the cache key of ``intrinsics="device"`` data
 # only (so the keys of "none" data stay those of _VERSION 3); bump when DeviceIntrinsics, its
 # application or DEVICE_INTRINSICS change.
@@ -906,18 +911,15 @@ _DESIGNS = {"driving": _design_driving, "handheld": _design_handheld,
 # --------------------------------------------------------------------------------------------
 _KITTI_FRAMES = {"00": 4541, "01": 1101, "02": 4661, "04": 271, "05": 2761, "06": 1101,
                  "07": 1101, "08": 4071, "09": 1591, "10": 1201}
-_KITTI_TEST = ("05", "07", "10")
 _OXIOD_HANDHELD = {1: 7, 2: 3, 3: 5, 4: 5, 5: 4}  # data folder -> number of sequences
-OXIOD_HANDHELD_TEST = (("data1", 2), ("data1", 5), ("data1", 6), ("data3", 1), ("data4", 1),
-                       ("data4", 3), ("data5", 1))
-#: Aggressive-flight sequences (name suffix -> full-size duration, s) and the test ones:
+#: Aggressive-flight sequences (name suffix -> full-size duration, s; the test ones are
+#: :data:`pidio_jax.data.splits.AGGRESSIVE_TEST`):
 #: 1220 s train, 400 s test at full size (the handheld domain's medium size has 1750 s train);
 #: each at least 80 s, so that at medium size (>= 20 s) the 10 % validation tail holds a 2 s
 #: window (at small size every flight lasts the 12 s minimum: use val_fraction >= 0.17).
 _FLIGHTS = {"00": 140.0, "01": 95.0, "02": 160.0, "03": 100.0, "04": 120.0, "05": 85.0,
             "06": 150.0, "07": 110.0, "08": 130.0, "09": 80.0, "10": 90.0, "11": 115.0,
             "12": 145.0, "13": 100.0}
-AGGRESSIVE_TEST = ("03", "07", "10", "13")
 SIZE_SCALES = {"full": 1.0, "medium": 0.25, "small": 0.05}
 MIN_SEQUENCE_S = 12.0
 
@@ -925,7 +927,7 @@ MIN_SEQUENCE_S = 12.0
 def domain_layout(domain: str) -> list[tuple[str, float, str]]:
     """Full-size (name, duration_s, split) list of a synthetic domain ('train' or 'test')."""
     if domain == "driving":
-        return [(f"drive_{k}", n / 10.0, "test" if k in _KITTI_TEST else "train")
+        return [(f"drive_{k}", n / 10.0, "test" if k in KITTI_TEST else "train")
                 for k, n in _KITTI_FRAMES.items()]
     if domain == "handheld":
         out = []
@@ -1125,11 +1127,13 @@ def generate_domain(
         :func:`simulate_sequence`).
       sampling: "point" (default) or "average" (see :func:`simulate_sequence`).
       cache_dir: if given, the result is cached in ``<cache_dir>/synthetic_<domain>_<hash>.npz``
-        keyed by a hash of (domain, durations, seed, noise, generator version) and, with device
+        named by a hash of (domain, durations, seed, noise, generator version) and, with device
         errors only, of the intrinsics and their model version, and, at rates other than
         100 Hz only, of the rate, and, with averaged samples only, of the sampling (so the
-        keys of "none" point-sampled data at 100 Hz are those from before these options
-        existed); an invalid or partial cache file is rebuilt.
+        names of "none" point-sampled data at 100 Hz are those from before these options
+        existed); the key stored inside also covers the package version and the code of
+        :data:`CODE_MODULES` (:func:`pidio_jax.data._cache.stamped_key`), so a file written by
+        other code, or an invalid or partial file, is rebuilt.
 
     Returns:
       List of ImuSequence in layout order (see :func:`domain_layout`).
@@ -1157,10 +1161,11 @@ def generate_domain(
         key_fields["rate_hz"] = rate_hz
     if check_sampling(sampling) != "point":  # "point" keeps the key it had before
         key_fields["sampling"] = sampling
-    key = _cache.config_hash(key_fields)
+    name_key = _cache.config_hash(key_fields)
+    key = _cache.stamped_key(name_key, CODE_MODULES)
     path = None
     if cache_dir:
-        path = os.path.join(cache_dir, f"synthetic_{domain}_{key}.npz")
+        path = os.path.join(cache_dir, f"synthetic_{domain}_{name_key}.npz")
         lengths = [sample_counts(d, rate_hz)[0] for _, d, _ in layout]
 
         def check(z):
