@@ -197,7 +197,7 @@ def test_oxiod_config_field_turns_alignment_off(tmp_path, handheld):
                            rot_vicon_imu=r_vi, offset_ms=20)
     c = get_data_config("oxiod")
     assert c.align_vicon is True
-    c.root, c.splits.test, c.val_fraction = str(tmp_path), ["data1/imu2"], 0.0
+    c.root, c.splits.test, c.val_fraction = str(tmp_path), ("data1/imu2",), 0.1
     on = load_splits(c)["test"][0]
     c.align_vicon = False
     off = load_splits(c)["test"][0]
@@ -333,7 +333,7 @@ def test_oxiod_paper_test_recording_stays_one_trajectory(tmp_path, handheld):
     F.plant_vicon_repeats(os.path.join(syn, "vi2.csv"),
                           F.spread_runs(F.VICON_REPEAT_RUNS["vi2"], 3000))
     c = get_data_config("oxiod")
-    c.root, c.splits.test, c.val_fraction = str(tmp_path), ["data1/imu2"], 0.0
+    c.root, c.splits.test, c.val_fraction = str(tmp_path), ("data1/imu2",), 0.1
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         test = load_splits(c)["test"]
@@ -341,6 +341,11 @@ def test_oxiod_paper_test_recording_stays_one_trajectory(tmp_path, handheld):
     assert len(test[0]) >= 3000 - 3  # only the rows the 20 ms offset moves outside the file
     assert sum("bridged" in m for m in _messages(w)) == 1
     assert test[0].meta["vicon_alignment"]["aligned"]
+    # the config field reaches the reader: without bridging the recording shatters again
+    c.max_bridge_s = 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert len(load_splits(c)["test"]) > 1
 
 
 def test_oxiod_dropout_longer_than_max_bridge_still_splits(tmp_path, handheld):

@@ -321,9 +321,13 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
             found = readers.list_oxiod_sequences(data_cfg.root, data_cfg.domain)
             train_items = [x for x in found if x not in test_ids and x not in val_items]
         align = bool(data_cfg.get("align_vicon", True))
-        train = readers.load_oxiod(data_cfg.root, train_items, data_cfg.domain, align=align)
-        test = readers.load_oxiod(data_cfg.root, test_ids, data_cfg.domain, align=align)
-        val = readers.load_oxiod(data_cfg.root, val_items, data_cfg.domain, align=align)
+        bridge = float(data_cfg.get("max_bridge_s", 0.2))
+        train = readers.load_oxiod(data_cfg.root, train_items, data_cfg.domain, align=align,
+                                   max_bridge_s=bridge)
+        test = readers.load_oxiod(data_cfg.root, test_ids, data_cfg.domain, align=align,
+                                   max_bridge_s=bridge)
+        val = readers.load_oxiod(data_cfg.root, val_items, data_cfg.domain, align=align,
+                                   max_bridge_s=bridge)
     elif src == "euroc":
         check_root(src, data_cfg.root)
         train, test, val = (readers.load_euroc(data_cfg.root, list(ids)) for ids in
