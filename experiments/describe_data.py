@@ -27,12 +27,14 @@ Fig. 2.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 from absl import flags
 
 from experiments import cli
+from pidio_jax import fileio
 
 SYNTHETIC = ("synthetic_driving", "synthetic_handheld")
 flags.DEFINE_enum("domain", "both", [*SYNTHETIC, "both"], "Domain(s) to describe.")
@@ -100,7 +102,7 @@ def main(argv):
         ax.legend()
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        fig.savefig(FLAGS.out, dpi=120)
+        _save(fig, FLAGS.out)
         print(f"wrote {FLAGS.out}")
     if FLAGS.psd_out:
         _plot_psds(psds, FLAGS.psd_out)
@@ -143,8 +145,16 @@ def _plot_psds(psds, path):
         ax.set_xlabel("frequency [Hz]")
     fig.suptitle("Welch PSD of the test sequences (1024-sample segments, summed over axes)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save(fig, path)
     print(f"wrote {path}")
+
+
+def _save(fig, path):
+    """``fig.savefig(path, dpi=120)`` written atomically (never through a symbolic link at
+    ``path``); the format follows the file's extension (png without one)."""
+    fmt = os.path.splitext(path)[1][1:].lower() or "png"
+    with fileio.atomic_open(path, "wb") as f:
+        fig.savefig(f, dpi=120, format=fmt)
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
-from pidio_jax import distributed, evaluation_io, lie, metrics
+from pidio_jax import distributed, evaluation_io, fileio, lie, metrics
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
 from pidio_jax.layers import CALIBRATION_PARAMS
@@ -95,6 +95,9 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
       write: write the evaluation files; default only in the primary process of a
         multi-process run (every process must call this: the checkpoint restore is collective).
 
+    The data are cached in the current environment's cache folder
+    (:func:`pidio_jax.fileio.environment_cache_dir`), whatever ``config.json`` records.
+
     Returns:
       ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,
       "mode": ..., "step": ..., "files": [...]}`` and, for an end-to-end PI-Net, the learned
@@ -102,6 +105,8 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
       ``workdir/results.json``.
     """
     config = wd.load_config(workdir)
+    # where data is cached is the current environment's choice, not the saved config's
+    config.data.cache_dir = fileio.environment_cache_dir()
     which = str(which or config.eval_checkpoint)
     model, info = wd.load_model(workdir, which=which)
     predict = make_predict_fn(model, int(config.eval_batch_size))
@@ -152,8 +157,8 @@ def evaluate_predictor(
     traj_dir = os.path.join(out_dir, "trajectories")
     plot_dir = os.path.join(out_dir, "plots")
     if write:
-        os.makedirs(traj_dir, exist_ok=True)
-        os.makedirs(plot_dir, exist_ok=True)
+        fileio.ensure_dir(traj_dir)
+        fileio.ensure_dir(plot_dir)
     per_seq, files, seg_curves = {}, [], {}
     for seq in tests:
         w = data.make_windows([seq], window=d.window, chunk=d.chunk, stride=d.window,

@@ -10,6 +10,9 @@
 - Plots are drawn with matplotlib's Agg canvas on ``matplotlib.figure.Figure`` objects, never
   through ``pyplot``: nothing needs a display, and the global backend of a caller (a notebook, an
   interactive session) is left alone, which a ``matplotlib.use("Agg")`` call would change.
+- Every file is written atomically (:mod:`pidio_jax.fileio`: a temporary file in the same
+  folder renamed over the target), so a crash or a full disk leaves no torn file and a
+  symbolic link at the target is replaced, never written through.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from pidio_jax import lie
+from pidio_jax import fileio, lie
 from pidio_jax.data.types import DataFormatError
 from pidio_jax.metrics import check_poses
 
@@ -53,7 +56,7 @@ def write_kitti_poses(path: str | os.PathLike, poses) -> None:
     """
     poses = check_poses(poses, finite=False)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w", encoding="ascii") as f:
+    with fileio.atomic_open(path, "w", encoding="ascii") as f:
         for pose in poses:
             f.write(" ".join(f"{x:.9e}" for x in pose[:3].reshape(12)) + "\n")
 
@@ -111,7 +114,7 @@ def write_tum(path: str | os.PathLike, timestamps, poses) -> None:
         raise ValueError(f"timestamps must have shape ({poses.shape[0]},), got {t.shape}")
     quat = lie.matrix_to_quat_xyzw_f64(poses[:, :3, :3]) if len(poses) else np.zeros((0, 4))
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w", encoding="ascii") as f:
+    with fileio.atomic_open(path, "w", encoding="ascii") as f:
         for ti, pose, q in zip(t, poses, quat, strict=True):
             f.write(f"{ti:.9f} " + " ".join(f"{x:.9e}" for x in (*pose[:3, 3], *q)) + "\n")
 
@@ -290,11 +293,11 @@ def write_results(
     clash = set(extra or {}) & set(results)
     if clash:
         raise ValueError(f"extra entries {sorted(clash)} clash with the metrics' keys")
-    with open(json_path, "w", encoding="utf-8") as f:
+    with fileio.atomic_open(json_path, "w", encoding="utf-8") as f:
         json.dump({**results, **(extra or {})}, f, indent=2, allow_nan=False)
         f.write("\n")
-    with open(md_path, "w", encoding="utf-8") as f:
-        f.write(format_results_markdown(results, title=title, labels=labels) + extra_markdown)
+    fileio.atomic_write_text(
+        md_path, format_results_markdown(results, title=title, labels=labels) + extra_markdown)
     return json_path, md_path
 
 
@@ -309,9 +312,11 @@ def new_figure(figsize):
 
 
 def save_figure(fig, path_png) -> None:
-    """Saves ``fig`` as a PNG, creating missing parent directories."""
+    """Saves ``fig`` as a PNG atomically (:func:`pidio_jax.fileio.atomic_open`), creating
+    missing parent directories."""
     os.makedirs(os.path.dirname(os.path.abspath(path_png)), exist_ok=True)
-    fig.savefig(path_png, format="png")
+    with fileio.atomic_open(path_png, "wb") as f:
+        fig.savefig(f, format="png")
 
 
 def plot_trajectory(

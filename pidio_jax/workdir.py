@@ -28,7 +28,9 @@ import gc
 import json
 import math
 import os
+import re
 import socket
+import stat
 import sys
 import tempfile
 import time
@@ -40,7 +42,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
 
-from pidio_jax import constants
+from pidio_jax import constants, fileio
 from pidio_jax.errors import WorkdirError
 
 CONFIG_FILE = "config.json"
@@ -52,6 +54,10 @@ DAMAGED_DIR = "damaged_checkpoints"
 
 #: Config fields that may change between a run and its resumption without an error.
 RUN_CONTROL_FIELDS = ("num_epochs", "stop_after_steps", "log_every_steps", "allow_config_change")
+
+#: Config fields that name paths of the current environment (the data cache): what a saved
+#: config records is not compared with the new one (a workdir moved to another machine resumes).
+ENVIRONMENT_FIELDS = ("data.cache_dir",)
 
 
 class ConfigMismatchError(WorkdirError):
@@ -85,21 +91,11 @@ def jsonable(obj: Any) -> Any:
 
 
 def write_json(path: str, obj: Any) -> None:
-    """Writes ``jsonable(obj)`` to ``path`` atomically (a temp file in the same folder, then
-    ``os.replace``): a crash leaves either the old file or the new one, never half of one."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp_", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(jsonable(obj), f, indent=2, sort_keys=True, allow_nan=False)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise
+    """Writes ``jsonable(obj)`` to ``path`` atomically (:func:`pidio_jax.fileio.atomic_open`: a
+    temp file in the same folder, then ``os.replace``): a crash leaves either the old file or
+    the new one, never half of one, and a symbolic link at ``path`` is replaced, not followed."""
+    text = json.dumps(jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    fileio.atomic_write_text(path, text)
 
 
 def read_json(path: str) -> Any:
@@ -266,6 +262,7 @@ def plan_config(
         return ConfigPlan(workdir, new, None, [])
     diffs = _diff(_strip_run_control(_with_added_fields(old)),
                   _strip_run_control(_with_added_fields(new)))
+    diffs = [d for d in diffs if d.split(":", 1)[0] not in ENVIRONMENT_FIELDS]
     if diffs and allow_fresh:
         logging.warning("%s has no checkpoint; starting afresh with the new config (%s)",
                         workdir, "; ".join(diffs[:5]))
@@ -286,10 +283,16 @@ class WorkdirLock:
     """Exclusive lock of a workdir for one run (``with WorkdirLock(workdir): ...``).
 
     The lock is an ``fcntl.flock`` on ``workdir/.lock``, which holds the owner's pid, host and
-    command line. The kernel drops the lock when its process dies (kill -9 included), so a
-    ``.lock`` left behind by a killed run is stale: the next run takes it over with a warning.
-    A second run while the first is alive raises :class:`WorkdirError` naming the workdir and
-    the running process. The file is removed on release.
+    command line (:data:`LOCK_INFO`). The kernel drops the lock when its process dies (kill -9
+    included), so a ``.lock`` left behind by a killed run is stale: the next run takes it over
+    with a warning naming the recorded owner. A second run while the first is alive raises
+    :class:`WorkdirError` naming the workdir and the running process. The file is removed on
+    release.
+
+    ``.lock`` is opened with ``O_NOFOLLOW``: a symbolic link there, a hard link (a file with
+    more than one name) or anything but a regular file is refused with a WorkdirError, so the
+    lock never truncates or writes another file. Only the fields of :data:`LOCK_INFO` are ever
+    shown from a lock file, never its raw bytes.
     """
 
     def __init__(self, workdir: str):
@@ -297,13 +300,35 @@ class WorkdirLock:
         self.path = os.path.join(workdir, LOCK_FILE)
         self._fd: int | None = None
 
+    def _open(self) -> int:
+        flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK
+        flags |= getattr(os, "O_CLOEXEC", 0)
+        try:
+            fd = os.open(self.path, flags, 0o644)
+        except OSError as e:
+            if e.errno == errno.ELOOP or os.path.islink(self.path):
+                raise WorkdirError(
+                    f"{self.path} is a symbolic link; refusing to use it as the lock of "
+                    f"{self.workdir} (remove it, or use another --workdir)") from None
+            raise WorkdirError(f"cannot lock {self.workdir}: cannot open {self.path} "
+                               f"({e.strerror or e})") from None
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            os.close(fd)
+            what = "not a regular file" if not stat.S_ISREG(st.st_mode) else (
+                f"a file with {st.st_nlink} names (a hard link)")
+            raise WorkdirError(f"{self.path} is {what}; refusing to use it as the lock of "
+                               f"{self.workdir} (remove it, or use another --workdir)")
+        os.set_blocking(fd, True)
+        return fd
+
     def acquire(self) -> None:
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = self._open()
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                owner = _read_fd(fd).strip() or "unknown process"
+                owner = lock_owner(_read_fd(fd)) or "unknown process"
                 os.close(fd)
                 raise WorkdirError(
                     f"{self.workdir} is in use by another run ({owner}); wait for it to finish, "
@@ -311,27 +336,33 @@ class WorkdirLock:
                 ) from None
             # The file may have been removed by its previous owner between open and flock.
             try:
-                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+                same = os.path.samestat(os.fstat(fd), os.lstat(self.path))
             except FileNotFoundError:
                 same = False
             if same:
                 break
             os.close(fd)
-        stale = _read_fd(fd).strip()
-        if stale:
+        stale = _read_fd(fd)
+        if stale.strip():
             logging.warning("taking over the stale lock %s of a run that is gone (%s)",
-                            self.path, stale)
-        os.ftruncate(fd, 0)
+                            self.path, lock_owner(stale) or "owner not recorded")
         info = (f"pid {os.getpid()} on {socket.gethostname()} since "
                 f"{time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(sys.argv)}")
-        os.pwrite(fd, info.encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, info.encode(), 0)
+        except OSError as e:
+            os.close(fd)
+            raise WorkdirError(f"cannot lock {self.workdir}: cannot write {self.path} "
+                               f"({e.strerror or e})") from None
         self._fd = fd
 
     def release(self) -> None:
         if self._fd is None:
             return
         with contextlib.suppress(OSError):
-            os.remove(self.path)
+            if os.path.samestat(os.fstat(self._fd), os.lstat(self.path)):
+                os.remove(self.path)
         os.close(self._fd)  # closing drops the flock
         self._fd = None
 
@@ -341,6 +372,24 @@ class WorkdirLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+#: What a lock file holds: ``pid <pid> on <host> since <YYYY-mm-dd HH:MM:SS>: <command line>``.
+LOCK_INFO = re.compile(
+    r"pid (?P<pid>\d{1,10}) on (?P<host>[A-Za-z0-9._-]{1,255}) since "
+    r"(?P<since>\d{4}-\d\d-\d\d \d\d:\d\d:\d\d): (?P<command>[^\x00-\x1f\x7f]{0,4000})\Z"
+)
+
+
+def lock_owner(text: str) -> str | None:
+    """``"pid N on HOST since DATE: COMMAND"`` parsed from a lock file's text (re-formatted
+    from its fields, the command cut to 300 characters), or None when the text is not what
+    :class:`WorkdirLock` writes."""
+    m = LOCK_INFO.match(text.strip("\n"))
+    if m is None:
+        return None
+    command = m["command"] if len(m["command"]) <= 300 else m["command"][:297] + "..."
+    return f"pid {m['pid']} on {m['host']} since {m['since']}: {command}"
 
 
 def _read_fd(fd: int) -> str:
@@ -622,28 +671,30 @@ def read_metrics(path: str, *, repair: bool = False) -> list[dict]:
 
 
 def _rewrite_lines(path: str, records: list[dict]) -> None:
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
+    """Replaces ``path`` atomically with ``records``, one JSON object a line."""
+    with fileio.atomic_open(path, "w") as f:
         for r in records:
             f.write(json.dumps(r) + "\n")
-    os.replace(tmp, path)
 
 
 class MetricWriter:
     """Scalars to metrics.jsonl and TensorBoard (tensorboardX).
 
     Opening it for a run resumed at ``resume_step`` drops the records written after that step
-    (they are recomputed) and a torn last line. ``extra`` fields go into every record.
+    (they are recomputed) and a torn last line. ``extra`` fields go into every record. A
+    ``metrics.jsonl`` that is a symbolic link is refused (WorkdirError naming it); records are
+    appended with ``O_NOFOLLOW | O_APPEND`` (:func:`pidio_jax.fileio.open_append`).
     """
 
     def __init__(self, workdir: str, resume_step: int, **extra):
         self.path = os.path.join(workdir, METRICS_FILE)
         self.extra = extra
+        fileio.refuse_symlink(self.path)
         records = read_metrics(self.path)
         keep = [r for r in records if r.get("step", 0) <= resume_step]
         if os.path.exists(self.path) and len(keep) != _count_lines(self.path):
             _rewrite_lines(self.path, keep)
-        self._file = open(self.path, "a")
+        self._file = fileio.open_append(self.path)
         try:
             SummaryWriter = _import_summary_writer()
             self._tb = SummaryWriter(os.path.join(workdir, "tensorboard"))

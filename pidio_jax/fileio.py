@@ -1,0 +1,202 @@
+"""Writing files into a workdir without following links someone else planted there.
+
+Every file the project writes into a workdir goes through these helpers:
+
+- :func:`atomic_write_bytes`, :func:`atomic_write_text` and :func:`atomic_open` (for writers
+  that stream: ``fig.savefig(f)``, ``np.savetxt(f, ...)``) write a temporary file in the target's
+  folder, ``fsync`` it and ``os.replace`` it over the target. A crash or a full disk leaves the
+  old file or the new one, never part of one; a symbolic link planted at the target is replaced
+  by the new file, never written through. The new file gets the mode a plain ``open(path, "w")``
+  would create, ``0o666 & ~umask`` (``mkstemp``'s 0600 is not kept).
+- :func:`open_append` (``metrics.jsonl``) opens with ``O_NOFOLLOW | O_APPEND`` and refuses a
+  symbolic link or anything but a regular file with a :class:`pidio_jax.errors.WorkdirError`.
+- :func:`ensure_dir` creates a folder the project owns inside a workdir (``trajectories/``,
+  ``plots/``) and refuses one that is a symbolic link.
+
+An ``OSError`` raised while writing (a full disk, a read-only file system, a denied permission)
+names the target path in its ``filename``, not the temporary file's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import stat
+import tempfile
+from collections.abc import Iterator
+from typing import IO
+
+from pidio_jax.errors import WorkdirError
+
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_open",
+    "open_append",
+    "ensure_dir",
+    "refuse_symlink",
+    "default_mode",
+    "environment_cache_dir",
+]
+
+TMP_PREFIX = ".tmp_"
+
+
+def _umask() -> int:
+    """The process's umask (read from /proc where it can be, without changing it)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def default_mode() -> int:
+    """The permission bits of a file created by ``open(path, "w")``: ``0o666 & ~umask``."""
+    return 0o666 & ~_umask()
+
+
+def _named(e: OSError, path: str | os.PathLike) -> OSError:
+    """``e`` as the same OSError subclass with ``filename`` the target ``path``."""
+    if e.errno is None:
+        return e
+    out = OSError(e.errno, e.strerror or os.strerror(e.errno), os.fspath(path))
+    out.__cause__ = e
+    return out
+
+
+def refuse_symlink(path: str | os.PathLike) -> None:
+    """Raises WorkdirError if ``path`` is a symbolic link (a missing path is fine)."""
+    if os.path.islink(path):
+        raise WorkdirError(
+            f"{os.fspath(path)} is a symbolic link (to {os.readlink(path)!r}); refusing to "
+            "write through it: remove it, or use another --workdir"
+        )
+
+
+def ensure_dir(path: str | os.PathLike) -> str:
+    """Creates the folder ``path`` (and missing parents) and returns it.
+
+    Raises:
+      WorkdirError: ``path`` is a symbolic link (files written into it would land elsewhere) or
+        exists and is not a folder.
+    """
+    refuse_symlink(path)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise WorkdirError(f"{os.fspath(path)} exists and is not a folder")
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as e:
+        raise _named(e, path) from e
+    return os.fspath(path)
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike, mode: str = "w", *,
+                encoding: str | None = "utf-8") -> Iterator[IO]:
+    """A file object whose contents replace ``path`` when the block ends without an exception.
+
+    Args:
+      path: the target file; its folder must exist. A symbolic link at ``path`` is replaced
+        (the link's target is not touched).
+      mode: "w" (text) or "wb" (bytes).
+      encoding: of text mode.
+
+    Yields:
+      the open temporary file (in the target's folder, named ``.tmp_*``). On an exception in the
+      block it is removed and ``path`` is left as it was.
+
+    Raises:
+      OSError: creating, writing or renaming failed; ``filename`` is ``path``.
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    name = os.path.basename(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{name}.", dir=folder)
+    except OSError as e:
+        raise _named(e, path) from e
+    try:
+        f = os.fdopen(fd, mode, **({"encoding": encoding} if mode == "w" else {}))
+    except BaseException:
+        os.close(fd)
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+    try:
+        with f:
+            yield f
+            try:
+                f.flush()
+                os.fchmod(f.fileno(), default_mode())
+                os.fsync(f.fileno())
+            except OSError as e:
+                raise _named(e, path) from e
+        try:
+            os.replace(tmp, path)
+        except OSError as e:
+            raise _named(e, path) from e
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        if isinstance(e, OSError) and e.filename in (None, tmp):
+            raise _named(e, path) from e
+        raise
+    with contextlib.suppress(OSError):  # the rename itself durable where the platform allows
+        dfd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Replaces ``path`` with ``data`` atomically (see :func:`atomic_open`)."""
+    with atomic_open(path, "wb") as f:
+        f.write(data)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str, *, encoding: str = "utf-8") -> None:
+    """Replaces ``path`` with ``text`` atomically (see :func:`atomic_open`)."""
+    with atomic_open(path, "w", encoding=encoding) as f:
+        f.write(text)
+
+
+def open_append(path: str | os.PathLike, *, encoding: str = "utf-8") -> IO:
+    """``open(path, "a")`` that never follows a symbolic link.
+
+    Returns:
+      a text file open for appending (created with :func:`default_mode`).
+
+    Raises:
+      WorkdirError: ``path`` is a symbolic link or not a regular file.
+      OSError: the file cannot be opened; ``filename`` is ``path``.
+    """
+    flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK
+    flags |= getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags, 0o666)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            refuse_symlink(path)
+        raise _named(e, path) from e
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise WorkdirError(f"{os.fspath(path)} is not a regular file; refusing to append to it")
+    os.set_blocking(fd, True)
+    return os.fdopen(fd, "a", encoding=encoding)
+
+
+def environment_cache_dir() -> str:
+    """The data cache folder of the current environment: ``$PIDIO_CACHE`` (empty: no cache),
+    default ``~/.cache/pidio_jax``. What a saved config records is never used in its place."""
+    return os.environ.get(
+        "PIDIO_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "pidio_jax"))
