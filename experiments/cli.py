@@ -5,10 +5,13 @@
 - ``--help`` (``-h``, ``--helpshort``, ``--helpfull``) prints the module doc, the config modes,
   variants and domains, and the flags, and exits 0;
 - a user error (unknown config field, a config file that does not load, a bad flag value,
-  :class:`pidio_jax.errors.UserError`, :class:`pidio_jax.data.DataFormatError`, a full disk)
-  prints one line ``error: ...`` and exits 2; a diverging run
-  (:class:`pidio_jax.errors.DivergenceError`) prints one line and exits 1; anything else is a
-  bug and keeps its traceback;
+  :class:`pidio_jax.errors.UserError`, :class:`pidio_jax.data.DataFormatError`, a full disk, a
+  denied permission or a read-only file system, out of device memory) prints one line
+  ``error: ...`` and exits 2; Ctrl-C prints ``error: interrupted; rerun the same command to
+  resume: <command>`` and exits 130; a diverging run
+  (:class:`pidio_jax.errors.DivergenceError`) prints one line and exits 1; a ``--workdir`` the
+  failed command created and left without a checkpoint is removed; anything else is a bug and
+  keeps its traceback (see docs/errors.md);
 - glibc's allocator keeps freed memory for reuse (:func:`pidio_jax.hostmem.tune_malloc`; off
   with ``PIDIO_JAX_TUNE_MALLOC=0``), so a CPU train step does not page-fault its buffers anew
   on every step;
@@ -18,10 +21,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import errno
+import fcntl
 import importlib.util
 import logging as std_logging
 import os
+import shlex
+import shutil
 import sys
 
 from absl import app, flags
@@ -233,23 +241,148 @@ def cpu_name() -> str:
         return platform.processor() or platform.machine()
 
 
+#: errnos of an ``OSError`` the user causes and can fix (permissions, a read-only file system,
+#: a quota): reported as one line naming the file.
+USER_ERRNOS = (errno.EACCES, errno.EPERM, errno.EROFS, errno.EDQUOT)
+
+#: Files :func:`run` may remove from a workdir that the failed command created itself and that
+#: holds no checkpoint (nothing there to resume).
+_FRESH_WORKDIR_FILES = ("config.json", "metrics.jsonl", "normalization.json", ".lock",
+                        "evaluation_meta.json")
+_FRESH_WORKDIR_DIRS = ("tensorboard", "checkpoints")
+
+
+def _chain(e: BaseException):
+    """``e`` and the exceptions it was raised from or during, outermost first."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        yield e
+        e = e.__cause__ or e.__context__
+
+
+def resume_command() -> str:
+    """The command line of this process as a user typed it (``python -m <module> <args>``)."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    head = ["python", "-m", spec.name] if spec is not None and spec.name else [sys.argv[0]]
+    return shlex.join([*head, *sys.argv[1:]])
+
+
+def _batch_size(config_flag: str | None):
+    try:
+        return int(FLAGS[config_flag].value.batch_size) if config_flag else None
+    except Exception:  # no config flag, or no batch_size in it
+        return None
+
+
+def failure(e: BaseException, config_flag: str | None = "config") -> tuple[int, str] | None:
+    """(exit status, one-line message) of an exception a user caused, or None for a bug.
+
+    Args:
+      e: the exception that ended the main.
+      config_flag: the name of the main's config flag (for the batch size of an out-of-memory
+        error), or None.
+    """
+    if isinstance(e, KeyboardInterrupt):
+        return 130, f"interrupted; rerun the same command to resume: {resume_command()}"
+    if isinstance(e, (UserError, DataFormatError)):
+        return 2, str(e)
+    if isinstance(e, DivergenceError):
+        return 1, str(e)
+    if not isinstance(e, Exception):
+        return None
+    if is_disk_full(e):
+        where = next((x.filename for x in _chain(e)
+                      if isinstance(x, OSError) and x.filename), None)
+        return 2, "no space left on device" + (f" (writing {where})" if where else "")
+    for x in _chain(e):
+        if isinstance(x, OSError) and x.errno in USER_ERRNOS:
+            where = x.filename or "a file"
+            return 2, (f"{os.strerror(x.errno).lower()}: {where} (check its permissions and "
+                       "its file system, or choose another --workdir or $PIDIO_CACHE)")
+    text = str(e)
+    if "RESOURCE_EXHAUSTED" in text:
+        first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")[:200]
+        bs = _batch_size(config_flag)
+        hint = (f"with batch_size={bs}; lower it, e.g. --config.batch_size={max(1, bs // 2)}"
+                if bs else "; lower the batch size")
+        return 2, f"out of device memory {hint} ({first})"
+    return None
+
+
+def _workdir_flag() -> str | None:
+    try:
+        value = FLAGS["workdir"].value
+    except KeyError:
+        return None
+    return os.path.abspath(value) if value else None
+
+
+def remove_fresh_workdir(workdir: str) -> bool:
+    """Removes ``workdir`` if it holds only what a run writes before its first checkpoint
+    (a config, empty metrics, a lock, TensorBoard events); True if it was removed. Anything
+    else in it (a checkpoint, a file of the user's) keeps it."""
+    if os.path.islink(workdir) or not os.path.isdir(workdir):
+        return False
+    names = set(os.listdir(workdir))
+    if names - set(_FRESH_WORKDIR_FILES) - set(_FRESH_WORKDIR_DIRS):
+        return False
+    ckpt = os.path.join(workdir, "checkpoints")
+    if os.path.isdir(ckpt) and os.listdir(ckpt):
+        return False
+    lock = os.path.join(workdir, ".lock")
+    if os.path.lexists(lock):  # another run may have started in it meanwhile
+        try:
+            fd = os.open(lock, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return False
+        finally:
+            os.close(fd)
+    for name in names:
+        path = os.path.join(workdir, name)
+        if name in _FRESH_WORKDIR_DIRS and not os.path.islink(path) and os.path.isdir(path):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                os.remove(path)
+    try:
+        os.rmdir(workdir)
+    except OSError:
+        return False
+    return True
+
+
 def run(main, *, config_flag: str | None = "config") -> None:
-    """``absl.app.run(main)`` with the error handling and quiet logs of this module."""
+    """``absl.app.run(main)`` with the error handling and quiet logs of this module.
+
+    A user error (see :func:`failure`: a :class:`pidio_jax.errors.UserError`, a bad data file,
+    a full disk, a denied permission or read-only file system, out of device memory) ends with
+    one line ``error: ...`` and exit status 2; Ctrl-C with ``error: interrupted; rerun the same
+    command to resume: <command>`` and status 130; a diverging run with one line and status 1.
+    A ``--workdir`` that did not exist before the command and holds no checkpoint after such a
+    failure is removed (:func:`remove_fresh_workdir`). Anything else is a bug and keeps its
+    traceback.
+    """
 
     def wrapped(argv):
         quiet_logs()
         hostmem.tune_malloc()  # the CPU train step's buffers stay with the process
+        workdir = _workdir_flag()
+        fresh = workdir is not None and not os.path.lexists(workdir)
         try:
             main(argv)
-        except (UserError, DataFormatError) as e:
-            fail(str(e), 2)
-        except DivergenceError as e:
-            fail(str(e), 1)
-        except Exception as e:
-            if is_disk_full(e):
-                where = getattr(e, "filename", None)
-                fail("no space left on device" + (f" (writing {where})" if where else ""), 2)
-            raise
+        except BaseException as e:  # noqa: BLE001 - sorted into user errors and bugs below
+            outcome = failure(e, config_flag)
+            if outcome is None:
+                raise
+            if fresh:
+                with contextlib.suppress(OSError):
+                    remove_fresh_workdir(workdir)
+            fail(outcome[1], outcome[0])
 
     app.run(wrapped, flags_parser=make_parser(config_flag))
 
