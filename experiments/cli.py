@@ -304,9 +304,9 @@ def failure(e: BaseException, config_flag: str | None = "config") -> tuple[int, 
     if "RESOURCE_EXHAUSTED" in text:
         first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")[:200]
         bs = _batch_size(config_flag)
-        hint = (f"with batch_size={bs}; lower it, e.g. --config.batch_size={max(1, bs // 2)}"
+        hint = (f" with batch_size={bs}; lower it, e.g. --config.batch_size={max(1, bs // 2)}"
                 if bs else "; lower the batch size")
-        return 2, f"out of device memory {hint} ({first})"
+        return 2, f"out of device memory{hint} ({first})"
     return None
 
 
