@@ -376,7 +376,7 @@ class WorkdirLock:
 
 #: What a lock file holds: ``pid <pid> on <host> since <YYYY-mm-dd HH:MM:SS>: <command line>``.
 LOCK_INFO = re.compile(
-    r"pid (?P<pid>\d{1,10}) on (?P<host>[A-Za-z0-9._-]{1,255}) since "
+    r"pid (?P<pid>\d{1,10}) on (?P<host>[^\s\x00-\x1f\x7f]{1,255}) since "
     r"(?P<since>\d{4}-\d\d-\d\d \d\d:\d\d:\d\d): (?P<command>[^\x00-\x1f\x7f]{0,4000})\Z"
 )
 
