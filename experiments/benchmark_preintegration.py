@@ -11,7 +11,8 @@ inputs: for ``preintegrate`` whole windows, for ``pi_features`` the same samples
 windows of ``chunk`` samples (the equivalent work), and the ratio is printed. The
 ``covariance`` rows time ``preintegrate_covariance`` (both methods) beside pypose's
 ``IMUPreintegrator(prop_cov=True)``; ``--covariance_autodiff`` adds the rows of the autodiff
-linearisation it replaced (the tests' reference), for the speed-up.
+linearisation (the tests' reference, ``tests/reference``: run from a source checkout), for the
+speed-up.
 """
 
 from __future__ import annotations
@@ -84,6 +85,16 @@ def _pypose_timer(repeats):
     return run
 
 
+def _autodiff_reference():
+    """The tests' autodiff covariance reference (needs the source checkout's ``tests/``)."""
+    try:
+        from tests.reference import preintegrate_covariance_autodiff
+    except ImportError as e:
+        raise SystemExit("--covariance_autodiff times tests/reference/covariance_autodiff.py: "
+                         f"run from the root of a source checkout ({e})") from None
+    return preintegrate_covariance_autodiff
+
+
 def main(argv):
     del argv
     print(f"jax {jax.__version__} on {jax.devices()[0].platform} "
@@ -130,7 +141,7 @@ def main(argv):
 
     kinds = [("covariance", preintegration.preintegrate_covariance)]
     if FLAGS.covariance_autodiff:
-        kinds.append(("cov-autodiff", preintegration._preintegrate_covariance_autodiff))
+        kinds.append(("cov-autodiff", _autodiff_reference()))
     for (name, cov_fn), method in ((k, m) for k in kinds for m in FLAGS.methods):
         for batch in map(int, FLAGS.batches):
             gyro, acc, dt = _inputs(batch, FLAGS.window)

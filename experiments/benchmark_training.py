@@ -13,8 +13,8 @@ through ``pidio_jax.pi_features`` (accurate) and the model. Prints a table with 
 128 -> ReLU -> 6, the same read-outs, Adam lr 1e-3, ``torch.set_num_threads(2)``). Both sides
 use the MSE of the 6-vectors as the loss there (the geodesic loss is not written in torch), and
 are timed interleaved in the same process (warm-up 5 steps, then alternating repeats, median).
-``--impl=nnx`` times the flax-cell reference path (:meth:`IONet.features_nnx`) instead of the
-fused kernel, for comparison.
+``--impl=nnx`` times the flax-cell reference path (``tests/reference/flax_cells.py``, from a
+source checkout) instead of the fused kernel, for comparison.
 
 ``--breakdown`` times the parts of the batch-256 train step in both modes: the bi-LSTM forward +
 backward alone (per recurrent step), the head (dropout, FC layers) forward + backward on fixed
@@ -75,7 +75,9 @@ flags.DEFINE_bool("tune_malloc", True, "Apply pidio_jax.hostmem.tune_malloc (the
 def _forward(m, x, **kw):
     """The model's output through the LSTM path chosen by ``--impl``."""
     if FLAGS.impl == "nnx":
-        return m.head(m.features_nnx(x), **kw)
+        from tests.reference import features_nnx  # the tests' reference (a source checkout)
+
+        return m.head(features_nnx(m, x), **kw)
     return m(x, **kw)
 
 

@@ -39,7 +39,7 @@ Implementation. :meth:`IONet.features` runs :func:`bilstm_readout`, a fused kern
 directions in one ``lax.scan``, hand-written VJP; see the comment above it) on the weights held
 by ``self.lstm``, an ``nnx.Bidirectional`` of ``nnx.RNN(nnx.OptimizedLSTMCell)`` kept as the
 parameter container: the parameter tree, its initialisation and so checkpoints are those of the
-flax-cell model, which :meth:`IONet.features_nnx` still runs (the reference in the tests).
+flax-cell model (the tests compare the kernel with the flax cells run on them).
 
 References:
   Chen et al., "IONet: Learning to cure the curse of drift in inertial odometry", AAAI 2018.
@@ -377,18 +377,6 @@ class IONet(nnx.Module):
         w = self.lstm_weights()
         hf, hb = bilstm_readout(x, **w, every=every, unroll=self.unroll)
         return jnp.concatenate([hf, hb], axis=-1)
-
-    def features_nnx(self, x: jax.Array) -> jax.Array:
-        """:meth:`features` computed with the flax cells (``nnx.RNN`` scans): the reference
-        implementation of the paper's read-out, slower; (B, steps, 2 * hidden)."""
-        x = (x - self.input_mean[...]) / self.input_std[...]
-        b = x.shape[0]
-        fwd, bwd = self.lstm(x, initial_carry=(self.carry_fwd(b), self.carry_bwd(b)))
-        if self.mode == "raw":
-            # forward after the chunk's last sample, backward after its first (module doc).
-            fwd = fwd[:, self.chunk - 1 :: self.chunk]
-            bwd = bwd[:, :: self.chunk]
-        return jnp.concatenate([fwd, bwd], axis=-1)
 
     def input_shape(self) -> tuple[int, int]:
         """(time steps, channels) of one window of the model's input."""

@@ -7,6 +7,7 @@ import pytest
 from flax import nnx
 
 from pidio_jax import models
+from tests.reference import features_nnx
 
 SHAPES = {"raw": (3, 200, 6), "forster": (3, 20, 9), "accurate": (3, 20, 9)}
 
@@ -175,7 +176,7 @@ def test_fused_lstm_matches_float64_numpy_loop(mode):
     assert got.shape == (3, 20, 32)
     np.testing.assert_allclose(got, ref, atol=2e-6, rtol=0)
     # the whole model: fused features vs the flax-cell path through the same head
-    np.testing.assert_allclose(m(x), m.head(m.features_nnx(x)), atol=2e-6, rtol=0)
+    np.testing.assert_allclose(m(x), m.head(features_nnx(m, x)), atol=2e-6, rtol=0)
 
 
 @pytest.mark.parametrize("mode", ["raw", "accurate"])
@@ -185,12 +186,12 @@ def test_fused_lstm_gradients_match_autodiff_of_flax_cells(mode):
     x = jax.random.normal(jax.random.key(8), SHAPES[mode])
     r = jax.random.normal(jax.random.key(9), (3, 20, 32))
 
-    def loss(state, x, method):
-        feats = getattr(nnx.merge(graphdef, state), method)(x)
+    def loss(state, x, features):
+        feats = features(nnx.merge(graphdef, state), x)
         return jnp.sum(jnp.sin(3.0 * feats) * r)
 
-    got = jax.grad(loss, argnums=(0, 1))(state, x, "features")
-    ref = jax.grad(loss, argnums=(0, 1))(state, x, "features_nnx")
+    got = jax.grad(loss, argnums=(0, 1))(state, x, models.IONet.features)
+    ref = jax.grad(loss, argnums=(0, 1))(state, x, features_nnx)
     paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_leaves_with_path(ref)]
     for path, g, g_ref in zip(paths, jax.tree.leaves(got), jax.tree.leaves(ref), strict=True):
         g, g_ref = np.asarray(g), np.asarray(g_ref)

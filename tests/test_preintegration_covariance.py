@@ -13,6 +13,7 @@ import scipy.linalg as sla
 from test_preintegration import _hat, _window
 
 import pidio_jax as pj
+from tests.reference import preintegrate_covariance_autodiff
 
 # --------------------------------------------------------------------------------------------
 # Covariance against an independent float64 reference
@@ -123,15 +124,13 @@ def _cov_window(rng, batch, n, rate):
 @pytest.mark.parametrize("method", ["forster", "accurate"])
 @pytest.mark.parametrize("rate", [0.0, 1e-2, 3.0])
 def test_covariance_closed_form_equals_autodiff(method, rate, x64):
-    from pidio_jax.preintegration import _preintegrate_covariance_autodiff
-
     rng = np.random.default_rng(41)
     gyro, acc, dt = _cov_window(rng, (2, 3), 25, rate)
     kw = dict(gyro_noise_density=np.array([1e-4, 2e-4, 3e-4]), acc_noise_density=2e-3,
               method=method, gyro_bias=np.array([0.01, -0.02, 0.03]) * (rate > 0),
               acc_bias=rng.normal(size=(3, 3)) * 0.1)  # per-window acc biases, broadcast
     pim, cov = pj.preintegrate_covariance(gyro, acc, dt, **kw)
-    pim_ref, cov_ref = _preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
+    pim_ref, cov_ref = preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
     assert cov.shape == (2, 3, 9, 9) and cov.dtype == jnp.float64
     s = np.sqrt(np.diagonal(cov_ref, axis1=-2, axis2=-1))
     assert np.abs((cov - cov_ref) / (s[..., :, None] * s[..., None, :])).max() < 1e-12
@@ -143,14 +142,12 @@ def test_covariance_closed_form_equals_autodiff(method, rate, x64):
 
 def test_covariance_closed_form_large_rotations(x64):
     """Per-sample angles up to ~6 rad (beyond the series threshold of 2 rad)."""
-    from pidio_jax.preintegration import _preintegrate_covariance_autodiff
-
     rng = np.random.default_rng(43)
     gyro, acc, dt = _cov_window(rng, (4,), 15, 300.0)
     for method in ("forster", "accurate"):
         kw = dict(gyro_noise_density=1e-4, acc_noise_density=1e-3, method=method)
         _, cov = pj.preintegrate_covariance(gyro, acc, dt, **kw)
-        _, cov_ref = _preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
+        _, cov_ref = preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
         s = np.sqrt(np.diagonal(cov_ref, axis1=-2, axis2=-1))
         assert np.abs((cov - cov_ref) / (s[..., :, None] * s[..., None, :])).max() < 1e-12
 
