@@ -65,12 +65,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from pidio_jax import constants
 from pidio_jax.errors import UserError
 
 DOMAINS = ("synthetic_driving", "synthetic_handheld", "synthetic_aggressive", "euroc")
 METHODS = ("forster", "accurate")
 QUANTITIES = (("rot", "deg"), ("vel", "m/s"), ("pos", "m"))
-GRAVITY = np.array([0.0, 0.0, -9.80665])
+GRAVITY = np.array([0.0, 0.0, -constants.STANDARD_GRAVITY])
 
 
 # --------------------------------------------------------------------------------------------
