@@ -290,3 +290,34 @@ def test_oxiod_errors():
     still = np.broadcast_to(np.eye(4), (2, 5, 4, 4))
     with pytest.raises(ValueError, match="below"):
         metrics.mean_displacement_error(still, still)
+
+
+def _straight_poses(pos: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) identity rotations at the positions (N, 3)."""
+    poses = np.tile(np.eye(4), (len(pos), 1, 1))
+    poses[:, :3, 3] = pos
+    return poses
+
+
+def test_rte_time_horizon_is_in_seconds_at_25_hz():
+    """At 25 Hz, a drift of 0.01 m/s along x gives 0.6 m after 60 s at every start: the horizon
+    is 1500 samples, not 60 (samples) nor 600 (10 Hz)."""
+    t = np.arange(0, 120.0, 0.04)
+    gt = _straight_poses(np.stack([2.0 * t, np.sin(t), 0 * t], axis=-1))
+    pred = gt.copy()
+    pred[:, 0, 3] += 0.01 * t
+    np.testing.assert_allclose(metrics.rte_time(pred, gt, t), 0.6, rtol=1e-9)
+
+
+def test_rte_time_with_uneven_timestamps_is_closed_form():
+    """10 Hz for 50 s, then 20 Hz: the 60 s horizon lands on a sample from every start, after
+    600 or 1200 samples. With a drift of c t^2 the error from t_i is c ((t_i + 60)^2 - t_i^2)
+    = c (120 t_i + 3600), so RTE^2 = mean over the starts of that, squared."""
+    t = np.concatenate([np.arange(0, 500) * 0.1, 50.0 + np.arange(0, 1400) * 0.05])
+    gt = _straight_poses(np.stack([t, 0 * t, 0 * t], axis=-1))
+    pred = gt.copy()
+    c = 1e-4
+    pred[:, 1, 3] += c * t**2
+    starts = t[t <= t[-1] - 60.0 + 1e-9]
+    want = np.sqrt(np.mean((c * (120.0 * starts + 3600.0)) ** 2))
+    np.testing.assert_allclose(metrics.rte_time(pred, gt, t), want, rtol=1e-9)
