@@ -186,3 +186,36 @@ def test_euroc_imu_duplicate_timestamp_dropped(tmp_path, euroc):
         s = readers.read_euroc_sequence(d)
     assert any(str(x.message).startswith(f"{path}, line 501: 1 sample(s) dropped") for x in w)
     assert np.all(np.diff(s.t) > 0)
+
+
+def test_euroc_truth_rotation_is_slerped_across_sign_flips_and_large_steps(tmp_path):
+    """Truth rows 5 ms apart whose quaternions alternate in sign (q and -q are one rotation) and
+    turn by up to ~2.5 rad per row; IMU rows every 1 ms in between. The rotations read must be
+    scipy's slerp of the truth (a lerp of the quaternion components is not: it passes near zero
+    across a sign flip and lags on a large step)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rng = np.random.default_rng(5)
+    t0, n_gt = 1_403_636_579_000_000_000, 7
+    tg = t0 + np.arange(n_gt, dtype=np.int64) * 5_000_000
+    steps = Rotation.from_rotvec(rng.normal(size=(n_gt, 3)) * 1.2)
+    rots = [Rotation.identity()]
+    for k in range(1, n_gt):
+        rots.append(rots[-1] * steps[k])
+    quat = np.stack([r.as_quat() for r in rots]) * np.where(np.arange(n_gt) % 2, -1.0, 1.0)[:, None]
+    ti = t0 + np.arange(31, dtype=np.int64) * 1_000_000
+    seq_dir = tmp_path / "MH_01_easy"
+    (seq_dir / "mav0" / "imu0").mkdir(parents=True)
+    (seq_dir / "mav0" / "state_groundtruth_estimate0").mkdir(parents=True)
+    with open(seq_dir / "mav0" / "imu0" / "data.csv", "w") as f:
+        f.write("#timestamp,wx,wy,wz,ax,ay,az\n")
+        f.writelines(f"{t},0,0,0,0,0,9.81\n" for t in ti)
+    with open(seq_dir / "mav0" / "state_groundtruth_estimate0" / "data.csv", "w") as f:
+        f.write("#timestamp,px,py,pz,qw,qx,qy,qz,vx,vy,vz,bwx,bwy,bwz,bax,bay,baz\n")
+        for t, (x, y, z, w) in zip(tg, quat, strict=True):
+            f.write(f"{t},0,0,0," + ",".join(repr(float(v)) for v in (w, x, y, z))
+                    + ",0,0,0,0,0,0,0,0,0\n")
+    s = readers.read_euroc_sequence(str(seq_dir))
+    assert len(s) == ti.size
+    want = Slerp((tg - t0) * 1e-9, Rotation.from_quat(quat))((ti - t0) * 1e-9).as_matrix()
+    np.testing.assert_allclose(s.rot, want, atol=1e-9)
