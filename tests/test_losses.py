@@ -296,3 +296,42 @@ def test_velocity_consistency_is_the_mahalanobis_of_the_residual(x64):
         losses.velocity_consistency(feats[..., :3], feats[..., :3], metric)
     with pytest.raises(ValueError, match="metric"):
         losses.velocity_consistency(feats, feats, metric[:3, :3])
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.slow
+def test_trainer_weights_the_loss_by_the_inverse_label_covariance(monkeypatch, data_cache,
+                                                                  tmp_path):
+    """The weighting matrix the trainer hands to its steps is Σ⁻¹ of the regularised label
+    covariance Σ it computes (not Σ): their product is the identity. The run stops at the
+    steps' construction, before any training."""
+    from experiments.configs import synthetic_driving
+    from pidio_jax import training
+
+    seen = {}
+    real_reg = losses.regularized_covariance
+
+    def regularized(sigma, floor):
+        seen["sigma"] = real_reg(sigma, floor)
+        return seen["sigma"]
+
+    def make_steps(graphdef, sigma_inv, *args, **kwargs):
+        seen["sigma_inv"] = np.asarray(sigma_inv, np.float64)
+        raise _Stop
+
+    monkeypatch.setattr(losses, "regularized_covariance", regularized)
+    monkeypatch.setattr(training, "make_steps", make_steps)
+    c = synthetic_driving.get_config("accurate,quick")
+    c.data.size, c.data.cache_dir = "small", data_cache
+    c.model.hidden, c.model.fc_features = 16, (16,)
+    c.batch_size, c.max_train_windows, c.max_val_windows = 16, 64, 16
+    with pytest.raises(_Stop):
+        training.train_and_evaluate(c, str(tmp_path / "wd"))
+    sigma, sigma_inv = seen["sigma"], seen["sigma_inv"]
+    assert sigma.shape == sigma_inv.shape == (6, 6)
+    # float32 Σ⁻¹ of a Σ with condition number up to ~1e3-1e7: relative to its scale
+    np.testing.assert_allclose(sigma_inv, np.linalg.inv(sigma), rtol=1e-5,
+                               atol=1e-6 * np.abs(np.linalg.inv(sigma)).max())
