@@ -36,9 +36,9 @@ from absl import app, flags
 from absl import logging as absl_logging
 
 from experiments.configs import common
-from pidio_jax import hostmem
+from pidio_jax import fileio, hostmem
 from pidio_jax.data import DataFormatError
-from pidio_jax.errors import DivergenceError, UserError
+from pidio_jax.errors import DivergenceError, UserError, WorkdirError
 from pidio_jax.workdir import is_disk_full
 
 FLAGS = flags.FLAGS
@@ -71,13 +71,117 @@ class _QuietFilter(std_logging.Filter):
         return not any(n in msg for n in _NOISE)
 
 
+flags.DEFINE_bool("verbose", False, "Also print diagnostics (DEBUG records) on the console; the "
+                  "workdir's log.txt always holds them.")
+
+#: The workdir's log file: every record of the command, with absl's prefix (level, time,
+#: thread, file:line), including the diagnostics (DEBUG records) that the console leaves out.
+LOG_FILE = "log.txt"
+
+
+class _ConsoleFormatter(std_logging.Formatter):
+    """The message alone for information, ``warning: message`` / ``error: message`` above it;
+    the workdir's log file keeps absl's full prefix."""
+
+    def format(self, record: std_logging.LogRecord) -> str:
+        msg = record.getMessage()
+        if record.levelno >= std_logging.WARNING:
+            msg = f"{std_logging.getLevelName(record.levelno).lower()}: {msg}"
+        if record.exc_info:
+            msg += "\n" + self.formatException(record.exc_info)
+        return msg
+
+
+class _LevelFilter(std_logging.Filter):
+    """Drops records below INFO (diagnostics) unless ``--verbose``."""
+
+    def filter(self, record: std_logging.LogRecord) -> bool:
+        verbose = FLAGS.is_parsed() and "verbose" in FLAGS and FLAGS.verbose
+        return verbose or record.levelno >= std_logging.INFO
+
+
+class WorkdirLog(std_logging.Handler):
+    """Appends every record, absl-formatted, to ``<workdir>/log.txt``.
+
+    Records are held in memory until the workdir exists (a run creates it after its checks),
+    so a command that fails before that writes nothing. The file is opened with
+    :func:`pidio_jax.fileio.open_append` (a planted symbolic link is refused); a log file that
+    cannot be written is given up with one warning, never failing the run.
+    """
+
+    MAX_PENDING = 10_000
+
+    def __init__(self, workdir: str):
+        super().__init__(level=std_logging.DEBUG)
+        self.path = os.path.join(workdir, LOG_FILE)
+        self._pending: list[str] = []
+        self._file = None
+        self._dead = False
+        self.setFormatter(absl_logging.PythonFormatter())
+
+    def emit(self, record: std_logging.LogRecord) -> None:
+        if self._dead:
+            return
+        try:
+            text = self.format(record) + "\n"
+        except Exception:  # noqa: BLE001 - a record that cannot be formatted is dropped
+            return
+        if self._file is None:
+            if not os.path.isdir(os.path.dirname(self.path) or "."):
+                if len(self._pending) < self.MAX_PENDING:
+                    self._pending.append(text)
+                return
+            try:
+                self._file = fileio.open_append(self.path)
+            except (OSError, WorkdirError) as e:
+                self._dead = True
+                print(f"warning: not writing the log file {self.path}: {e}", file=sys.stderr)
+                return
+            self._file.write("".join(self._pending))
+            self._pending = []
+        try:
+            self._file.write(text)
+            self._file.flush()
+        except OSError:
+            self._dead = True
+
+    def close(self) -> None:
+        if self._file is not None:
+            with contextlib.suppress(OSError):
+                self._file.close()
+            self._file = None
+        super().close()
+
+
 def quiet_logs() -> None:
-    """Installs :class:`_QuietFilter` on the absl handler and the root logger's handlers."""
-    handlers = [absl_logging.get_absl_handler(), *std_logging.getLogger().handlers]
+    """Console logs for people: :class:`_QuietFilter` and :class:`_LevelFilter` on the absl
+    handler and the root logger's handlers, messages without absl's prefix
+    (:class:`_ConsoleFormatter`); absl's verbosity at DEBUG so that the workdir's log file
+    (:class:`WorkdirLog`) receives the diagnostics too."""
+    absl = absl_logging.get_absl_handler()
+    handlers = [absl, *std_logging.getLogger().handlers]
     for h in handlers:
+        if isinstance(h, WorkdirLog):
+            continue
         if not any(isinstance(f, _QuietFilter) for f in h.filters):
             h.addFilter(_QuietFilter())
-    absl_logging.set_verbosity(absl_logging.INFO)
+        if not any(isinstance(f, _LevelFilter) for f in h.filters):
+            h.addFilter(_LevelFilter())
+    absl.setFormatter(_ConsoleFormatter())
+    absl_logging.set_verbosity(absl_logging.DEBUG)
+
+
+def log_to_workdir(workdir: str) -> WorkdirLog:
+    """Adds a :class:`WorkdirLog` for ``workdir`` to absl's logger (once per workdir)."""
+    logger = absl_logging.get_absl_logger()
+    path = os.path.join(workdir, LOG_FILE)
+    for h in logger.handlers:
+        if isinstance(h, WorkdirLog) and h.path == path:
+            return h
+    handler = WorkdirLog(workdir)
+    handler.addFilter(_QuietFilter())
+    logger.addHandler(handler)
+    return handler
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -247,7 +351,7 @@ USER_ERRNOS = (errno.EACCES, errno.EPERM, errno.EROFS, errno.EDQUOT)
 
 #: Files :func:`run` may remove from a workdir that the failed command created itself and that
 #: holds no checkpoint (nothing there to resume).
-_FRESH_WORKDIR_FILES = ("config.json", "metrics.jsonl", "normalization.json", ".lock",
+_FRESH_WORKDIR_FILES = ("config.json", "metrics.jsonl", "normalization.json", ".lock", LOG_FILE,
                         "evaluation_meta.json")
 _FRESH_WORKDIR_DIRS = ("tensorboard", "checkpoints")
 
@@ -372,6 +476,8 @@ def run(main, *, config_flag: str | None = "config") -> None:
         quiet_logs()
         hostmem.tune_malloc()  # the CPU train step's buffers stay with the process
         workdir = _workdir_flag()
+        if workdir:
+            log_to_workdir(workdir)
         fresh = workdir is not None and not os.path.lexists(workdir)
         try:
             main(argv)
