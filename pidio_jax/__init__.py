@@ -27,11 +27,21 @@ from pidio_jax.preintegration import (
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name):
+    # load_predictor / Predictor import the model and evaluation code, on first use only
+    if name in ("load_predictor", "Predictor"):
+        from pidio_jax import predictor
+
+        return getattr(predictor, name)
+    raise AttributeError(f"module 'pidio_jax' has no attribute {name!r}")
+
 __all__ = [
     "GRAVITY",
     "METHODS",
     "BiasJacobians",
     "NavState",
+    "Predictor",
     "Preintegration",
     "bias_correct",
     "bias_jacobians",
@@ -41,6 +51,7 @@ __all__ = [
     "identity",
     "increment",
     "lie",
+    "load_predictor",
     "pi_features",
     "predict",
     "preintegrate",

@@ -161,10 +161,8 @@ def evaluate_predictor(
         if len(w) == 0:
             continue
         # make_windows keeps a sequence's windows in time order (starts every d.window samples)
-        rel_pred = _on_se3(predict(w))  # (W, S, 4, 4)
-        rel_gt = _on_se3(w.label_se3)
-        pred = np.asarray(metrics.chain_relative_poses(rel_pred.reshape(-1, 4, 4)), np.float64)
-        gt = np.asarray(metrics.chain_relative_poses(rel_gt.reshape(-1, 4, 4)), np.float64)
+        rel_pred, pred = chain_windows(predict(w))  # (W, S, 4, 4), (W * S + 1, 4, 4)
+        rel_gt, gt = chain_windows(w.label_se3)
         times = trajectory_times(seq, w.start, d.window, d.chunk)
         start = _start_pose(seq, int(w.start[0]))
         safe = seq.name.replace("/", "_")
@@ -238,6 +236,27 @@ def trajectory_times(seq, starts, window: int, chunk: int) -> np.ndarray:
     idx = (starts[:, None] + np.arange(0, window, chunk)[None]).reshape(-1)
     idx = np.concatenate([idx, starts[-1:] + window])
     return np.asarray(seq.t, np.float64)[idx]
+
+
+def chain_windows(rel) -> tuple[np.ndarray, np.ndarray]:
+    """The trajectory of consecutive windows' relative poses, as :func:`evaluate` chains them.
+
+    Args:
+      rel: (W, S, 4, 4) relative poses of the S steps of W consecutive windows, in time order.
+
+    Returns:
+      ``(rel, poses)``: the steps in float64 with rotations projected onto SO(3), (W, S, 4, 4),
+      and their chain from the identity, (W * S + 1, 4, 4) float64 (pose k at the start of step
+      k, the last at the end of the last window).
+    """
+    rel = _on_se3(rel)
+    return rel, np.asarray(metrics.chain_relative_poses(rel.reshape(-1, 4, 4)), np.float64)
+
+
+def start_pose(seq, index: int) -> np.ndarray:
+    """(4, 4) true world-from-body pose of sample ``index`` of ``seq`` (rotation on SO(3)): the
+    pose :func:`evaluate` moves a predicted trajectory onto for its TUM files."""
+    return _start_pose(seq, index)
 
 
 def _start_pose(seq, index: int) -> np.ndarray:

@@ -1,0 +1,335 @@
+"""A trained model as a predictor: window increments, whole-recording trajectories, streaming.
+
+    predictor = pidio_jax.load_predictor("runs/quick")          # best checkpoint
+    times, poses = predictor.trajectory(t, gyro, acc)           # (K,), (K, 4, 4)
+    stream = predictor.stream()
+    for t_blk, g_blk, a_blk in blocks:                          # any block sizes
+        new_times, new_poses = stream.push(t_blk, g_blk, a_blk)
+
+A recording of M samples at the model's rate (t s (M,), gyro rad/s (M, 3), acc m/s^2 (M, 3))
+is cut as :func:`pidio_jax.evaluation.evaluate` cuts a test sequence: consecutive,
+non-overlapping windows of N samples (``predictor.window``, 2 s) starting at samples 0, N, 2N,
+..., each needing the sample after it (its end time), so a recording holds ``(M - 1) // N``
+windows when it is longer than N samples; samples after the last whole window are not used.
+Each window gives K = N / chunk se(3) steps of 0.1 s (``predictor.increments``), chained in time
+order into a trajectory of ``W * K + 1`` poses at the times of the steps' first samples (the
+last at the end of the last window), exactly as ``evaluate`` chains them
+(:func:`pidio_jax.evaluation.chain_windows`), starting at ``initial_pose`` (default identity).
+
+The model's inputs are made inside one jitted function: sample intervals ``dt[k] = t[k+1] -
+t[k]`` (s), then the raw samples (IO-Net), the PI features of each chunk (PI-Net, computed as
+:func:`pidio_jax.pi_features`), or the raw samples and intervals through the learned
+calibration (end-to-end PI-Net); the input and output normalisation live in the model.
+
+Imports of the workdir code are in :func:`_load_model` only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pidio_jax import evaluation, lie, metrics
+from pidio_jax.errors import UserError
+
+#: Windows per jitted call of :meth:`Predictor.trajectory`; a stream pads a push's windows to
+#: this batch too, so both run the same compiled function and give the same bits.
+BATCH = 32
+#: Relative tolerance on the recording's sample interval against the model's rate.
+RATE_TOLERANCE = 0.01
+
+
+class RecordingError(UserError, ValueError):
+    """A recording cannot be used by a predictor (shapes, finiteness, clock, rate)."""
+
+
+def _load_model(workdir: str, which: str | int):
+    """``(model, info)`` of a workdir's checkpoint, and its config (the workdir interface)."""
+    from pidio_jax import workdir as wd
+
+    model, info = wd.load_model(workdir, which=which)
+    return model, info, wd.load_config(workdir)
+
+
+def _model_rate(config) -> float:
+    from pidio_jax.data import config as data_config
+
+    return float(data_config.check_rate(config.data))
+
+
+def make_increments_fn(model):
+    """Pure ``f(params, gyro (B, N, 3), acc (B, N, 3), dt (B, N)) -> xi (B, N // chunk, 6)``
+    float32 of ``model`` (deterministic) and its ``params`` (the model state)."""
+    from flax import nnx
+
+    graphdef, state = nnx.split(model)
+    mode, chunk, pi_layer = model.mode, model.chunk, model.pi_layer
+
+    def f(params, gyro, acc, dt):
+        gyro = jnp.asarray(gyro, jnp.float32)
+        acc = jnp.asarray(acc, jnp.float32)
+        dt = jnp.asarray(dt, jnp.float32)
+        m = nnx.merge(graphdef, params)
+        if pi_layer:
+            x = jnp.concatenate([gyro, acc, dt[..., None]], -1)
+        elif mode == "raw":
+            x = jnp.concatenate([gyro, acc], -1)
+        else:
+            from pidio_jax.preintegration import pi_features
+
+            x = pi_features(gyro, acc, dt, chunk=chunk, method=mode)
+        return m(x, deterministic=True)
+
+    return f, state
+
+
+@dataclasses.dataclass
+class Predictor:
+    """A trained model applied to IMU windows and recordings (see the module docstring).
+
+    Attributes:
+      model: the restored :class:`pidio_jax.models.IONet`.
+      info: the checkpoint's ``{"step", "epoch", "sigma", "config"}``.
+      rate_hz: the model's IMU rate (Hz).
+    """
+
+    model: object
+    info: dict
+    rate_hz: float
+
+    def __post_init__(self):
+        f, self._params = make_increments_fn(self.model)
+        self._fn = f
+        self._xi = jax.jit(f)
+        self._xi_rel = jax.jit(lambda p, g, a, d: (lambda xi: (xi, lie.se3_exp(xi)))(f(p, g, a, d)))
+
+    @property
+    def window(self) -> int:
+        """Samples per window, N."""
+        return int(self.model.window)
+
+    @property
+    def chunk(self) -> int:
+        """Samples per se(3) step."""
+        return int(self.model.chunk)
+
+    @property
+    def steps(self) -> int:
+        """se(3) steps per window, K = N / chunk."""
+        return self.window // self.chunk
+
+    def increments(self, gyro, acc, dt) -> np.ndarray:
+        """se(3) steps of windows.
+
+        Args:
+          gyro: (B, N, 3) rad/s; acc: (B, N, 3) m/s^2; dt: (B, N) s, ``dt[:, k]`` the interval
+            from sample k to the next (float32 is what the model computes in).
+
+        Returns:
+          (B, K, 6) float32 twists ``[rho (m), phi (rad)]``, one per 0.1 s step; step k's pose
+          change is ``lie.se3_exp(xi[:, k])``.
+        """
+        gyro, acc, dt = (np.asarray(x, np.float32) for x in (gyro, acc, dt))
+        n = self.window
+        if gyro.ndim != 3 or gyro.shape[1:] != (n, 3) or acc.shape != gyro.shape \
+                or dt.shape != gyro.shape[:2]:
+            raise RecordingError(
+                f"increments expects gyro, acc (B, {n}, 3) and dt (B, {n}); got gyro "
+                f"{gyro.shape}, acc {acc.shape}, dt {dt.shape}")
+        return np.asarray(self._xi(self._params, gyro, acc, dt))
+
+    def function(self):
+        """``f(gyro, acc, dt) -> xi`` with the model state bound (what export serialises)."""
+        params, fn = self._params, self._fn
+        return lambda gyro, acc, dt: fn(params, gyro, acc, dt)
+
+    def _rel(self, gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        """(W, K, 4, 4) float64 step poses of W windows, in batches of :data:`BATCH`."""
+        out = []
+        for s in range(0, gyro.shape[0], BATCH):
+            g, a, d = gyro[s : s + BATCH], acc[s : s + BATCH], dt[s : s + BATCH]
+            pad = BATCH - g.shape[0]
+            if pad:
+                g, a, d = (np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
+                           for x in (g, a, d))
+            rel = self._xi_rel(self._params, g, a, d)[1]
+            out.append(np.asarray(rel, np.float64)[: BATCH - pad])
+        return np.concatenate(out, 0) if out else np.zeros((0, self.steps, 4, 4))
+
+    def _windows(self, t, gyro, acc, first: int = 0):
+        """float32 windows starting at ``first``, ``first + N``, ... of arrays whose sample
+        ``first + W * N`` exists: gyro, acc (W, N, 3), dt (W, N) and the start indices."""
+        n = self.window
+        count = max(0, (len(t) - 1 - first) // n)
+        starts = first + n * np.arange(count, dtype=np.int64)
+        dtfull = np.diff(t).astype(np.float32)
+        idx = starts[:, None] + np.arange(n)[None]
+        g32 = np.asarray(gyro, np.float32)
+        a32 = np.asarray(acc, np.float32)
+        return g32[idx], a32[idx], dtfull[idx], starts
+
+    def check_recording(self, t, gyro, acc) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Checked float64 copies of a recording's ``t (M,), gyro (M, 3), acc (M, 3)``.
+
+        Raises:
+          RecordingError: wrong shapes, non-finite values, times not increasing, or a median
+            sample interval more than 1 % off the model's rate (naming both rates).
+        """
+        t = np.asarray(t, np.float64)
+        gyro = np.asarray(gyro, np.float64)
+        acc = np.asarray(acc, np.float64)
+        m = t.shape[0] if t.ndim == 1 else -1
+        if t.ndim != 1 or gyro.shape != (m, 3) or acc.shape != (m, 3):
+            raise RecordingError(f"a recording is t (M,), gyro (M, 3), acc (M, 3); got t "
+                                 f"{t.shape}, gyro {gyro.shape}, acc {acc.shape}")
+        for name, x in (("t", t), ("gyro", gyro), ("acc", acc)):
+            bad = np.flatnonzero(~np.isfinite(x.reshape(m, -1)).all(-1))
+            if bad.size:
+                raise RecordingError(f"{name} is not finite at sample {int(bad[0])}")
+        d = np.diff(t)
+        if d.size and not (d > 0).all():
+            k = int(np.flatnonzero(d <= 0)[0])
+            raise RecordingError(f"timestamps do not increase at sample {k + 1} "
+                                 f"({t[k]!r} s then {t[k + 1]!r} s)")
+        if d.size:
+            check_rate(1.0 / float(np.median(d)), self.rate_hz)
+        return t, gyro, acc
+
+    def trajectory(self, t, gyro, acc, initial_pose=None) -> tuple[np.ndarray, np.ndarray]:
+        """The model's trajectory over a whole recording (module docstring).
+
+        Args:
+          t: (M,) s, increasing, at the model's rate; gyro: (M, 3) rad/s; acc: (M, 3) m/s^2.
+          initial_pose: (4, 4) world-from-body pose at ``t[0]``; default the identity.
+
+        Returns:
+          ``(times (P,), poses (P, 4, 4))`` float64 with ``P = W * K + 1`` for W whole windows
+          (P = 0 when the recording is not longer than one window): ``times`` on the
+          recording's clock, one pose per 0.1 s step, ``poses`` world-from-body.
+        """
+        t, gyro, acc = self.check_recording(t, gyro, acc)
+        g, a, d, starts = self._windows(t, gyro, acc)
+        if not starts.size:
+            return np.zeros(0), np.zeros((0, 4, 4))
+        _, poses = evaluation.chain_windows(self._rel(g, a, d))
+        times = evaluation.trajectory_times(types.SimpleNamespace(t=t), starts, self.window,
+                                            self.chunk)
+        return times, _moved(poses, initial_pose)
+
+    def stream(self, initial_pose=None) -> Stream:
+        """A :class:`Stream` that predicts while samples arrive."""
+        return Stream(self, initial_pose)
+
+
+def check_rate(rate_hz: float, model_rate_hz: float) -> None:
+    """Raises :class:`RecordingError` naming both rates when a recording's rate is more than
+    :data:`RATE_TOLERANCE` off the model's (recordings are not resampled)."""
+    if abs(rate_hz - model_rate_hz) > RATE_TOLERANCE * model_rate_hz:
+        raise RecordingError(
+            f"the recording is sampled at {rate_hz:.4g} Hz but the model was trained at "
+            f"{model_rate_hz:.4g} Hz (recordings are not resampled)")
+
+
+def _moved(poses: np.ndarray, initial_pose) -> np.ndarray:
+    if initial_pose is None:
+        return poses
+    start = np.asarray(initial_pose, np.float64)
+    if start.shape != (4, 4):
+        raise RecordingError(f"initial_pose must be (4, 4), got {start.shape}")
+    return start @ poses
+
+
+class Stream:
+    """Streaming prediction: :meth:`push` blocks of samples of any size, get poses as windows
+    complete.
+
+    The poses equal :meth:`Predictor.trajectory` on all the samples pushed so far (same windows,
+    same compiled function, same chaining; the test suite checks this bit for bit). A window of
+    N samples is complete once the sample after it has arrived (its end time and last
+    interval); the push that completes it runs the network on it (padded to a batch of
+    :data:`BATCH` windows, the compiled shape of ``trajectory``). Measured with
+    ``python -m experiments.benchmark_predict`` (docs/using_a_model.md): a few milliseconds
+    per window-completing push for the quick models on a 2-core CPU VM after compilation; the
+    first push that completes a window also compiles (seconds).
+
+    Attributes:
+      times, poses: everything completed so far, as ``trajectory`` returns it.
+    """
+
+    def __init__(self, predictor: Predictor, initial_pose=None):
+        self._p = predictor
+        self._initial = None if initial_pose is None else np.asarray(initial_pose, np.float64)
+        _moved(np.eye(4)[None], self._initial)  # checks its shape
+        self._t = np.zeros(0)
+        self._g = np.zeros((0, 3))
+        self._a = np.zeros((0, 3))
+        self._last = None  # chained pose (from the identity) at the last window's end
+        self._times, self._poses = [], []
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.concatenate(self._times) if self._times else np.zeros(0)
+
+    @property
+    def poses(self) -> np.ndarray:
+        return np.concatenate(self._poses) if self._poses else np.zeros((0, 4, 4))
+
+    def push(self, t, gyro, acc) -> tuple[np.ndarray, np.ndarray]:
+        """Adds samples ``t (m,) s, gyro (m, 3) rad/s, acc (m, 3) m/s^2`` (m >= 0).
+
+        Returns:
+          ``(times, poses)`` completed by this push (empty when no window completed); the first
+          window's also holds the initial pose at the recording's first time. All pushes'
+          outputs together are :attr:`times`, :attr:`poses`.
+        """
+        t = np.atleast_1d(np.asarray(t, np.float64))
+        gyro = np.asarray(gyro, np.float64).reshape(-1, 3)
+        acc = np.asarray(acc, np.float64).reshape(-1, 3)
+        if t.ndim != 1 or gyro.shape != (t.size, 3) or acc.shape != (t.size, 3):
+            raise RecordingError(f"push expects t (m,), gyro (m, 3), acc (m, 3); got t "
+                                 f"{t.shape}, gyro {gyro.shape}, acc {acc.shape}")
+        # the checks see the last kept sample too, so the clock is checked across pushes
+        keep = min(1, self._t.size)
+        t_all = np.concatenate([self._t[self._t.size - keep :], t])
+        if t.size:
+            self._p.check_recording(t_all, np.concatenate([self._g[self._g.shape[0] - keep :],
+                                                           gyro]),
+                                    np.concatenate([self._a[self._a.shape[0] - keep :], acc]))
+        self._t = np.concatenate([self._t, t])
+        self._g = np.concatenate([self._g, gyro])
+        self._a = np.concatenate([self._a, acc])
+        g, a, d, starts = self._p._windows(self._t, self._g, self._a)
+        if not starts.size:
+            return np.zeros(0), np.zeros((0, 4, 4))
+        rel = evaluation.chain_windows(self._p._rel(g, a, d))[0].reshape(-1, 4, 4)
+        first = self._last is None
+        chain = metrics.chain_relative_poses(rel, None if first else self._last)
+        times = evaluation.trajectory_times(types.SimpleNamespace(t=self._t), starts,
+                                            self._p.window, self._p.chunk)
+        if not first:  # the previous push's last pose starts this one's chain
+            chain, times = chain[1:], times[1:]
+        self._last = chain[-1]
+        out = (times, _moved(chain, self._initial))
+        self._times.append(out[0])
+        self._poses.append(out[1])
+        cut = int(starts[-1]) + self._p.window  # the next window starts at this end sample
+        self._t, self._g, self._a = self._t[cut:], self._g[cut:], self._a[cut:]
+        return out
+
+
+def load_predictor(workdir: str, which: str | int = "best") -> Predictor:
+    """The :class:`Predictor` of a workdir's checkpoint.
+
+    Args:
+      workdir: a workdir written by ``python -m experiments.train``.
+      which: "best", "latest" or a step number (as :func:`pidio_jax.workdir.load_model`).
+
+    Raises:
+      WorkdirError: no config, no checkpoint, or the asked one does not restore.
+    """
+    model, info, config = _load_model(workdir, which)
+    return Predictor(model=model, info=info, rate_hz=_model_rate(config))
