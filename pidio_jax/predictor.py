@@ -172,12 +172,13 @@ class Predictor:
         a32 = np.asarray(acc, np.float32)
         return g32[idx], a32[idx], dtfull[idx], starts
 
-    def check_recording(self, t, gyro, acc) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def check_recording(self, t, gyro, acc, *, rate: bool = True
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Checked float64 copies of a recording's ``t (M,), gyro (M, 3), acc (M, 3)``.
 
         Raises:
-          RecordingError: wrong shapes, non-finite values, times not increasing, or a median
-            sample interval more than 1 % off the model's rate (naming both rates).
+          RecordingError: wrong shapes, non-finite values, times not increasing, or (``rate``)
+            a median sample interval more than 1 % off the model's rate (naming both rates).
         """
         t = np.asarray(t, np.float64)
         gyro = np.asarray(gyro, np.float64)
@@ -195,7 +196,7 @@ class Predictor:
             k = int(np.flatnonzero(d <= 0)[0])
             raise RecordingError(f"timestamps do not increase at sample {k + 1} "
                                  f"({t[k]!r} s then {t[k + 1]!r} s)")
-        if d.size:
+        if rate and d.size:
             check_rate(1.0 / float(np.median(d)), self.rate_hz)
         return t, gyro, acc
 
@@ -247,7 +248,9 @@ class Stream:
     """Streaming prediction: :meth:`push` blocks of samples of any size, get poses as windows
     complete.
 
-    The poses equal :meth:`Predictor.trajectory` on all the samples pushed so far (same windows,
+    Each push checks its samples (shapes, finite, increasing times, also across pushes) and
+    each completed window its rate (median interval, :func:`check_rate`). The poses equal
+    :meth:`Predictor.trajectory` on all the samples pushed so far (same windows,
     same compiled function, same chaining; the test suite checks this bit for bit). A window of
     N samples is complete once the sample after it has arrived (its end time and last
     interval); the push that completes it runs the network on it (padded to a batch of
@@ -298,13 +301,16 @@ class Stream:
         if t.size:
             self._p.check_recording(t_all, np.concatenate([self._g[self._g.shape[0] - keep :],
                                                            gyro]),
-                                    np.concatenate([self._a[self._a.shape[0] - keep :], acc]))
+                                    np.concatenate([self._a[self._a.shape[0] - keep :], acc]),
+                                    rate=False)
         self._t = np.concatenate([self._t, t])
         self._g = np.concatenate([self._g, gyro])
         self._a = np.concatenate([self._a, acc])
         g, a, d, starts = self._p._windows(self._t, self._g, self._a)
         if not starts.size:
             return np.zeros(0), np.zeros((0, 4, 4))
+        for k in range(d.shape[0]):  # the rate of each completed window
+            check_rate(1.0 / float(np.median(np.asarray(d[k], np.float64))), self._p.rate_hz)
         rel = evaluation.chain_windows(self._p._rel(g, a, d))[0].reshape(-1, 4, 4)
         first = self._last is None
         chain = metrics.chain_relative_poses(rel, None if first else self._last)

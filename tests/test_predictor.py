@@ -1,0 +1,163 @@
+"""pidio_jax.predictor on small untrained models of the three kinds (IO-Net, PI-Net, end-to-end
+PI-Net): the trajectory equals evaluate's windows, predictions and chaining, and a numpy chain
+of the increments; a stream fed in random blocks equals the trajectory bit for bit."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import nnx
+
+from pidio_jax import data, evaluation, lie, models
+from pidio_jax.predictor import BATCH, Predictor, RecordingError
+
+WINDOW, CHUNK = 40, 4  # small windows: many of them in a short recording
+pytestmark = pytest.mark.slow  # compiles three models (about a minute on 2 busy cores)
+
+
+def tiny_predictor(mode, pi_layer=False, seed=0):
+    model = models.IONet(mode, window=WINDOW, chunk=CHUNK, hidden=8, fc_features=(8,),
+                         pi_layer=pi_layer, rngs=nnx.Rngs(params=seed))
+    rng = np.random.default_rng(seed)
+    c = models.in_features(mode)
+    model.set_normalization(rng.normal(0, 0.1, c), rng.uniform(0.5, 2, c),
+                            rng.normal(0, 0.01, 6), rng.uniform(0.01, 0.1, 6))
+    if pi_layer:  # a calibration away from the identity, so that it matters
+        model.pi.gyro_bias[...] = jnp.asarray(rng.normal(0, 0.01, 3), jnp.float32)
+        model.pi.acc_matrix[...] = jnp.asarray(np.eye(3) + rng.normal(0, 0.02, (3, 3)),
+                                               jnp.float32)
+    return Predictor(model=model, info={}, rate_hz=100.0)
+
+
+KINDS = {"raw": ("raw", False), "accurate": ("accurate", False), "e2e": ("forster", True)}
+
+
+@pytest.fixture(scope="module", params=sorted(KINDS))
+def predictor(request):
+    return request.param, tiny_predictor(*KINDS[request.param])
+
+
+def recording(m=1234, seed=1, jitter=True):
+    rng = np.random.default_rng(seed)
+    t = 5.0 + 0.01 * np.arange(m)
+    if jitter:
+        t += rng.uniform(-2e-4, 2e-4, m)
+    gyro = rng.normal(0, 0.3, (m, 3))
+    acc = rng.normal(0, 1.0, (m, 3)) + [0, 0, 9.81]
+    return t, gyro, acc
+
+
+def sequence(t, gyro, acc):
+    m = t.size
+    return data.ImuSequence(name="rec", t=t, gyro=gyro, acc=acc, rot=np.tile(np.eye(3), (m, 1, 1)),
+                            pos=np.zeros((m, 3)), vel=None, meta={"domain": "driving"})
+
+
+def test_trajectory_is_evaluates_chain_of_its_windows(predictor):
+    name, p = predictor
+    t, gyro, acc = recording()
+    times, poses = p.trajectory(t, gyro, acc)
+    w_count = (t.size - 1) // WINDOW
+    assert poses.shape == (w_count * WINDOW // CHUNK + 1, 4, 4) and times.shape == poses.shape[:1]
+    # evaluate's path: make_windows (stride = window), make_predict_fn, chain_windows
+    seq = sequence(t, gyro, acc)
+    w = data.make_windows([seq], window=WINDOW, chunk=CHUNK, stride=WINDOW)
+    assert len(w) == w_count
+    predict = evaluation.make_predict_fn(p.model, 256)
+    _, ref = evaluation.chain_windows(predict(np.asarray(w.inputs(p.model.mode,
+                                                                  pi_layer=p.model.pi_layer))))
+    np.testing.assert_allclose(poses, ref, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(times, t[np.arange(poses.shape[0]) * CHUNK])
+    # a numpy chain of the increments, window by window
+    g, a, d = (np.stack([x[s : s + WINDOW] for s in range(0, w_count * WINDOW, WINDOW)])
+               for x in (gyro, acc, np.diff(t)))
+    xi = p.increments(g, a, d)
+    assert xi.shape == (w_count, WINDOW // CHUNK, 6) and xi.dtype == np.float32
+    pose, ref2 = np.eye(4), [np.eye(4)]
+    for step in np.asarray(lie.se3_exp(xi.reshape(-1, 6)), np.float64):
+        pose = pose @ step
+        ref2.append(pose)
+    np.testing.assert_allclose(poses, np.stack(ref2), atol=1e-5)
+
+
+def test_stream_in_random_blocks_equals_trajectory(predictor):
+    _, p = predictor
+    t, gyro, acc = recording(m=1000 + 7, seed=2)
+    start = np.eye(4)
+    start[:3, :3] = np.asarray(lie.so3_exp(np.array([0.1, -0.2, 0.3])), np.float64)
+    start[:3, 3] = [1.0, 2.0, 3.0]
+    times, poses = p.trajectory(t, gyro, acc, initial_pose=start)
+    rng = np.random.default_rng(3)
+    stream = p.stream(initial_pose=start)
+    got_t, got_p, i, sizes = [], [], 0, []
+    while i < t.size:
+        b = int(rng.choice([0, 1, 1, 2, 7, WINDOW - 1, WINDOW, WINDOW + 1, 3 * WINDOW + 5]))
+        nt, npose = stream.push(t[i : i + b], gyro[i : i + b], acc[i : i + b])
+        assert nt.shape[0] == npose.shape[0]
+        got_t.append(nt)
+        got_p.append(npose)
+        sizes.append(b)
+        i += b
+    assert 1 in sizes and 3 * WINDOW + 5 in sizes
+    np.testing.assert_array_equal(np.concatenate(got_t), times)
+    np.testing.assert_array_equal(np.concatenate(got_p), poses)
+    np.testing.assert_array_equal(stream.poses, poses)
+    np.testing.assert_array_equal(stream.times, times)
+
+
+def test_stream_one_sample_at_a_time_over_more_than_a_batch():
+    p = tiny_predictor("accurate", seed=4)
+    t, gyro, acc = recording(m=(BATCH + 3) * WINDOW + 2, seed=5, jitter=False)
+    times, poses = p.trajectory(t, gyro, acc)
+    stream = p.stream()
+    completed = [stream.push(t[i], gyro[i], acc[i])[1].shape[0] for i in range(t.size)]
+    # a window completes on the sample after its end: window k at sample (k + 1) * WINDOW
+    done = np.flatnonzero(completed)
+    np.testing.assert_array_equal(done, WINDOW * np.arange(1, BATCH + 4))
+    np.testing.assert_array_equal(stream.poses, poses)
+
+
+def test_short_recording_has_no_pose():
+    p = tiny_predictor("raw")
+    t, gyro, acc = recording(m=WINDOW)  # the window needs the sample after it
+    times, poses = p.trajectory(t, gyro, acc)
+    assert times.shape == (0,) and poses.shape == (0, 4, 4)
+    assert p.trajectory(*recording(m=WINDOW + 1))[1].shape == (WINDOW // CHUNK + 1, 4, 4)
+
+
+def test_recording_errors_are_clear():
+    p = tiny_predictor("raw")
+    t, gyro, acc = recording(m=200)
+    slow = 5.0 + 0.02 * np.arange(200)
+    msg = r"sampled at 50 Hz but the model was trained at 100 Hz"
+    with pytest.raises(RecordingError, match=msg):
+        p.trajectory(slow, gyro, acc)
+    with pytest.raises(RecordingError, match=msg):
+        p.stream().push(slow, gyro, acc)
+    bad = t.copy()
+    bad[17] = bad[16]
+    with pytest.raises(RecordingError, match="do not increase at sample 17"):
+        p.trajectory(bad, gyro, acc)
+    nan = acc.copy()
+    nan[33, 1] = np.nan
+    with pytest.raises(RecordingError, match="acc is not finite at sample 33"):
+        p.trajectory(t, gyro, nan)
+    with pytest.raises(RecordingError, match=r"gyro \(M, 3\)"):
+        p.trajectory(t, gyro[:, :2], acc)
+    with pytest.raises(RecordingError, match=r"increments expects gyro, acc \(B, 40, 3\)"):
+        p.increments(gyro[None, :30], acc[None, :30], np.diff(t)[None, :30])
+    stream = p.stream()
+    stream.push(t[:10], gyro[:10], acc[:10])
+    with pytest.raises(RecordingError, match="do not increase at sample 1"):
+        stream.push(t[5:8], gyro[5:8], acc[5:8])  # goes back in time across pushes
+
+
+def test_increments_are_batch_independent():
+    p = tiny_predictor("accurate", seed=6)
+    rng = np.random.default_rng(7)
+    g = rng.normal(0, 0.3, (5, WINDOW, 3))
+    a = rng.normal(0, 1, (5, WINDOW, 3))
+    d = np.full((5, WINDOW), 0.01)
+    whole = p.increments(g, a, d)
+    one = np.concatenate([p.increments(g[k : k + 1], a[k : k + 1], d[k : k + 1])
+                          for k in range(5)])
+    np.testing.assert_allclose(whole, one, atol=1e-6)
