@@ -1,0 +1,70 @@
+"""Serialises a trained model's window predictor with ``jax.export``.
+
+    python -m experiments.export --workdir=runs/quick --out=model.jaxexport \\
+        [--checkpoint=best|latest|<step>]
+
+What is serialised is :meth:`pidio_jax.predictor.Predictor.increments` with the checkpoint's
+weights bound in: the input normalisation, the PI features (PI-Net) or the raw samples
+(IO-Net), the learned calibration (end-to-end PI-Net), the bi-LSTM, the head and the output
+de-normalisation. The batch dimension is symbolic (``b``), so one file serves any batch.
+Calling it needs only jax and numpy (not pidio_jax, flax, optax or orbax)::
+
+    import jax, numpy as np
+    exported = jax.export.deserialize(open("model.jaxexport", "rb").read())
+    xi = exported.call(gyro, acc, dt)   # float32 (B, N, 3) rad/s, (B, N, 3) m/s^2, (B, N) s
+    # xi: (B, N // chunk, 6) float32 se(3) steps [rho (m), phi (rad)], one per 0.1 s
+
+N (the window, samples) is ``exported.in_avals[0].shape[1]``; ``dt[:, k]`` is the interval from
+sample k to the next. Chain ``Exp(xi)`` over consecutive windows for a trajectory (see
+:mod:`pidio_jax.predictor`). The file is for the platform it was exported on (``cpu`` here;
+``exported.platforms``).
+"""
+
+from __future__ import annotations
+
+import os
+
+from absl import app, flags
+
+from experiments import cli
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("workdir", None, "A workdir written by experiments.train.")
+flags.DEFINE_string("out", None, "Output file (the serialised jax.export.Exported).")
+flags.DEFINE_string("checkpoint", "best", "best | latest | <step>.")
+flags.mark_flags_as_required(["workdir", "out"])
+
+
+def export_predictor(predictor):
+    """The ``jax.export.Exported`` of ``predictor``'s increments, batch dimension symbolic."""
+    import jax
+    import jax.numpy as jnp
+
+    (b,) = jax.export.symbolic_shape("b")
+    n = predictor.window
+    args = (jax.ShapeDtypeStruct((b, n, 3), jnp.float32),
+            jax.ShapeDtypeStruct((b, n, 3), jnp.float32),
+            jax.ShapeDtypeStruct((b, n), jnp.float32))
+    return jax.export.export(jax.jit(predictor.function()))(*args)
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
+    from pidio_jax.predictor import load_predictor
+
+    predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
+    exported = export_predictor(predictor)
+    blob = exported.serialize()
+    os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
+    tmp = FLAGS.out + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(blob)
+    os.replace(tmp, FLAGS.out)
+    print(f"{FLAGS.out}: {len(blob)} bytes; call(gyro (b, {predictor.window}, 3), acc (b, "
+          f"{predictor.window}, 3), dt (b, {predictor.window})) float32 -> (b, "
+          f"{predictor.steps}, 6); platforms {', '.join(exported.platforms)}")
+
+
+if __name__ == "__main__":
+    cli.run(main, config_flag=None)

@@ -1,0 +1,194 @@
+"""Runs a trained model over a whole recording and writes its trajectory.
+
+    python -m experiments.predict --workdir=runs/quick --input=PATH --out=FILE \\
+        [--format=auto|euroc|oxiod|kitti|csv] [--checkpoint=best|latest|<step>]
+
+Inputs (``--format=auto`` tells them apart by their layout):
+
+- ``euroc``: an EuRoC/ASL folder holding ``mav0/imu0/data.csv`` (truth from
+  ``mav0/state_groundtruth_estimate0/data.csv`` when present);
+- ``oxiod``: an OxIOD ``imuN.csv`` (truth from the ``viN.csv`` beside it when present);
+- ``kitti``: a KITTI raw extract drive folder (``oxts/``, truth from the OXTS poses);
+- ``csv``: a plain CSV ``t,wx,wy,wz,ax,ay,az`` (s, rad/s, m/s^2; header optional; no truth).
+
+The trajectory is :meth:`pidio_jax.predictor.Predictor.trajectory`: consecutive 2 s windows,
+one pose per 0.1 s step, as ``evaluate`` chains a test sequence. ``FILE`` ending in ``.tum`` is
+written in TUM format (``timestamp tx ty tz qx qy qz qw``, timestamps on the recording's clock:
+EuRoC's in seconds since its epoch, the others' as read) and starts at the recording's first
+true pose when it has truth, otherwise at the identity; ``.txt`` is the KITTI pose format and
+starts at the identity (the devkit's convention, as ``evaluate`` writes it). With truth, the
+ATE and RTE against it are printed (:func:`pidio_jax.evaluation.trajectory_errors`).
+
+The readers split a recording where its data break (KITTI timestamp gaps, OxIOD Vicon
+dropouts, an EuRoC truth gap is an error): each part gets its own trajectory, written to
+``<stem>_part<k><ext>`` (k from 1) when there are several parts; a recording in one piece goes
+to ``FILE``. A recording sampled at a rate other than the model's is an error naming both
+(exit 2): recordings are not resampled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import types
+
+import numpy as np
+from absl import app, flags
+
+from experiments import cli
+from pidio_jax import evaluation, evaluation_io
+from pidio_jax.errors import UserError
+
+FLAGS = flags.FLAGS
+flags.DEFINE_string("workdir", None, "A workdir written by experiments.train.")
+flags.DEFINE_string("input", None, "The recording: a folder or a file (see --format).")
+flags.DEFINE_string("out", None, "Output trajectory: .tum (TUM) or .txt (KITTI poses).")
+flags.DEFINE_enum("format", "auto", ["auto", "euroc", "oxiod", "kitti", "csv"],
+                  "Input format; auto tells them apart by their layout.")
+flags.DEFINE_string("checkpoint", "best", "best | latest | <step>.")
+flags.mark_flags_as_required(["workdir", "input", "out"])
+
+OUT_FORMATS = (".tum", ".txt")
+
+
+@dataclasses.dataclass
+class Part:
+    """One contiguous piece of a recording: t (M,) s, gyro, acc (M, 3); rot (M, 3, 3) and pos
+    (M, 3) world-from-body truth or None; ``t0`` (s) added to ``t`` for the written clock."""
+
+    t: np.ndarray
+    gyro: np.ndarray
+    acc: np.ndarray
+    rot: np.ndarray | None = None
+    pos: np.ndarray | None = None
+    t0: float = 0.0
+    driving: bool = False
+
+
+def detect_format(path: str) -> str:
+    """The input format of ``path`` from its layout (see the module docstring)."""
+    if os.path.isdir(path):
+        if os.path.isfile(os.path.join(path, "mav0", "imu0", "data.csv")):
+            return "euroc"
+        if os.path.isdir(os.path.join(path, "oxts")):
+            return "kitti"
+        raise UserError(f"--input={path}: a folder that is neither EuRoC/ASL (mav0/imu0/data.csv)"
+                        " nor a KITTI extract drive (oxts/); set --format")
+    if not os.path.isfile(path):
+        raise UserError(f"--input={path}: no such file or folder")
+    base = os.path.basename(path)
+    if base.startswith("imu") and base.endswith(".csv") and base[3:-4].isdigit():
+        return "oxiod"
+    return "csv"
+
+
+# The readers this command uses (one place, public functions only).
+def _readers():
+    from pidio_jax.data import plain_csv, readers
+
+    return readers, plain_csv
+
+
+def _seq_part(seq, *, t0=0.0, driving=False) -> Part:
+    return Part(np.asarray(seq.t), np.asarray(seq.gyro), np.asarray(seq.acc),
+                np.asarray(seq.rot), np.asarray(seq.pos), t0=t0, driving=driving)
+
+
+def read_input(path: str, fmt: str) -> list[Part]:
+    """The parts of a recording (module docstring)."""
+    readers, plain_csv = _readers()
+    if fmt == "auto":
+        fmt = detect_format(path)
+    if fmt == "csv":
+        t, gyro, acc = plain_csv.read_plain_csv(path)
+        return [Part(t, gyro, acc)]
+    if fmt == "kitti":
+        return [_seq_part(s, driving=True) for s in readers.read_kitti_raw_drive(path)]
+    if fmt == "oxiod":
+        vi = os.path.join(os.path.dirname(path), "vi" + os.path.basename(path)[3:])
+        if os.path.isfile(vi):
+            return [_seq_part(s) for s in readers.read_oxiod_recording(path, vi)]
+        imu = readers.parse_numeric_table(path, 16, ",")
+        t = np.arange(imu.shape[0]) / 100.0  # OxIOD's time base (the reader's): k / 100 s
+        return [Part(t, imu[:, 4:7], readers.oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]))]
+    if fmt == "euroc":
+        if os.path.isfile(os.path.join(path, "mav0", "state_groundtruth_estimate0", "data.csv")):
+            seq = readers.read_euroc_sequence(path)
+            return [_seq_part(seq, t0=float(seq.meta["t0_ns"]) * 1e-9)]
+        imu_path = os.path.join(path, "mav0", "imu0", "data.csv")
+        names = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
+                 "a_RS_S_z")
+        ts, imu, _ = readers.parse_asl_csv(imu_path, names)
+        keep = readers.monotonic_keep(ts)
+        ts, imu = ts[keep], imu[keep]
+        return [Part((ts - ts[0]).astype(np.float64) * 1e-9, imu[:, :3], imu[:, 3:],
+                     t0=float(ts[0]) * 1e-9)]
+    raise UserError(f"--format={fmt}: unknown")
+
+
+def part_paths(out: str, count: int) -> list[str]:
+    """``[out]`` for one part, else ``<stem>_part<k><ext>``, k = 1 .. count."""
+    if count == 1:
+        return [out]
+    stem, ext = os.path.splitext(out)
+    return [f"{stem}_part{k}{ext}" for k in range(1, count + 1)]
+
+
+def true_poses(part: Part, index: np.ndarray) -> np.ndarray:
+    """(len(index), 4, 4) world-from-body truth at the samples ``index``."""
+    poses = np.tile(np.eye(4), (len(index), 1, 1))
+    poses[:, :3, :3] = part.rot[index]
+    poses[:, :3, 3] = part.pos[index]
+    return poses
+
+
+def predict_part(predictor, part: Part, out: str) -> str:
+    """Predicts one part, writes ``out``; returns its summary line."""
+    ext = os.path.splitext(out)[1]
+    truth = part.rot is not None
+    start = evaluation.start_pose(types.SimpleNamespace(rot=part.rot, pos=part.pos), 0) \
+        if truth else None
+    times, chain = predictor.trajectory(part.t, part.gyro, part.acc)
+    n = part.t.size
+    head = f"{n} samples, {part.t[-1] - part.t[0]:.1f} s"
+    if not times.size:
+        return f"{head}: shorter than one {predictor.window}-sample window, nothing written"
+    poses = chain if start is None else start @ chain
+    if ext == ".tum":
+        evaluation_io.write_tum(out, times + part.t0, poses)
+    else:
+        evaluation_io.write_kitti_poses(out, chain)
+    length = float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=-1).sum())
+    line = f"{head}, {poses.shape[0]} poses, path length {length:.1f} m -> {out}"
+    if truth:
+        gt = true_poses(part, np.arange(poses.shape[0]) * predictor.chunk)
+        err = evaluation.trajectory_errors(poses, gt, times, driving=part.driving)
+        line += "; " + ", ".join(f"{evaluation.METRIC_LABELS[k]} {_fmt(v)}"
+                                 for k, v in err.items())
+    return line
+
+
+def _fmt(v: float) -> str:
+    return "n/a" if not np.isfinite(v) else f"{v:.3f}"
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
+    ext = os.path.splitext(FLAGS.out)[1]
+    if ext not in OUT_FORMATS:
+        raise UserError(f"--out={FLAGS.out}: want a .tum (TUM) or .txt (KITTI poses) file")
+    from pidio_jax.predictor import load_predictor
+
+    parts = read_input(FLAGS.input, FLAGS.format)
+    predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
+    os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
+    paths = part_paths(FLAGS.out, len(parts))
+    if len(parts) > 1:
+        print(f"{FLAGS.input}: {len(parts)} parts (the reader split it where its data break)")
+    for part, path in zip(parts, paths, strict=True):
+        print(predict_part(predictor, part, path), flush=True)
+
+
+if __name__ == "__main__":
+    cli.run(main, config_flag=None)
