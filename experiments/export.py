@@ -45,7 +45,11 @@ def export_predictor(predictor):
     args = (jax.ShapeDtypeStruct((b, n, 3), jnp.float32),
             jax.ShapeDtypeStruct((b, n, 3), jnp.float32),
             jax.ShapeDtypeStruct((b, n), jnp.float32))
-    return jax.export.export(jax.jit(predictor.function()))(*args)
+    f = predictor.function()
+    # vmapped over single windows: the preintegration code sizes its packed arrays from
+    # concrete shapes, which a symbolic batch dimension does not have
+    per_window = jax.vmap(lambda g, a, d: f(g[None], a[None], d[None])[0])
+    return jax.export.export(jax.jit(per_window))(*args)
 
 
 def main(argv):
