@@ -2,33 +2,14 @@
 PI-Net): the trajectory equals evaluate's windows, predictions and chaining, and a numpy chain
 of the increments; a stream fed in random blocks equals the trajectory bit for bit."""
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import nnx
+from helpers import CHUNK, KINDS, WINDOW, tiny_predictor
 
-from pidio_jax import data, evaluation, lie, models
-from pidio_jax.predictor import BATCH, Predictor, RecordingError
+from pidio_jax import data, evaluation, lie
+from pidio_jax.predictor import BATCH, RecordingError
 
-WINDOW, CHUNK = 40, 4  # small windows: many of them in a short recording
 pytestmark = pytest.mark.slow  # compiles three models (about a minute on 2 busy cores)
-
-
-def tiny_predictor(mode, pi_layer=False, seed=0):
-    model = models.IONet(mode, window=WINDOW, chunk=CHUNK, hidden=8, fc_features=(8,),
-                         pi_layer=pi_layer, rngs=nnx.Rngs(params=seed))
-    rng = np.random.default_rng(seed)
-    c = models.in_features(mode)
-    model.set_normalization(rng.normal(0, 0.1, c), rng.uniform(0.5, 2, c),
-                            rng.normal(0, 0.01, 6), rng.uniform(0.01, 0.1, 6))
-    if pi_layer:  # a calibration away from the identity, so that it matters
-        model.pi.gyro_bias[...] = jnp.asarray(rng.normal(0, 0.01, 3), jnp.float32)
-        model.pi.acc_matrix[...] = jnp.asarray(np.eye(3) + rng.normal(0, 0.02, (3, 3)),
-                                               jnp.float32)
-    return Predictor(model=model, info={}, rate_hz=100.0)
-
-
-KINDS = {"raw": ("raw", False), "accurate": ("accurate", False), "e2e": ("forster", True)}
 
 
 @pytest.fixture(scope="module", params=sorted(KINDS))

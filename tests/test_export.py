@@ -1,0 +1,58 @@
+"""experiments.export: a predictor serialised with jax.export, called in a fresh process that
+imports only jax and numpy, gives the predictor's increments to 1e-5 for any batch size."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from helpers import KINDS, WINDOW, tiny_predictor
+
+from experiments.export import export_predictor
+
+pytestmark = pytest.mark.slow  # three exports and a subprocess that compiles them
+
+CALLER = textwrap.dedent("""
+    import sys
+    import jax
+    import numpy as np
+    for path in sys.argv[1:]:
+        exported = jax.export.deserialize(open(path, "rb").read())
+        z = np.load(path + ".in.npz")
+        xi = exported.call(z["gyro"], z["acc"], z["dt"])
+        np.save(path + ".out.npy", np.asarray(xi))
+    banned = [m for m in ("pidio_jax", "flax", "optax", "orbax", "experiments")
+              if any(k == m or k.startswith(m + ".") for k in sys.modules)]
+    assert not banned, banned
+    print("ok")
+""")
+
+
+def test_exported_increments_match_in_a_jax_only_process(tmp_path):
+    rng = np.random.default_rng(0)
+    paths, expected = [], {}
+    for name, (mode, pi_layer) in sorted(KINDS.items()):
+        p = tiny_predictor(mode, pi_layer, seed=3)
+        path = str(tmp_path / f"{name}.jaxexport")
+        with open(path, "wb") as f:
+            f.write(export_predictor(p).serialize())
+        b = {"raw": 1, "accurate": 3, "e2e": 5}[name]  # one file serves any batch
+        gyro = rng.normal(0, 0.3, (b, WINDOW, 3)).astype(np.float32)
+        acc = (rng.normal(0, 1, (b, WINDOW, 3)) + [0, 0, 9.81]).astype(np.float32)
+        dt = rng.uniform(0.0099, 0.0101, (b, WINDOW)).astype(np.float32)
+        np.savez(path + ".in.npz", gyro=gyro, acc=acc, dt=dt)
+        expected[path] = p.increments(gyro, acc, dt)
+        paths.append(path)
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("PYTHONPATH", None)
+    res = subprocess.run([sys.executable, "-c", CALLER, *paths], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.strip().endswith("ok")
+    for path, want in expected.items():
+        got = np.load(path + ".out.npy")
+        assert got.shape == want.shape and got.dtype == np.float32
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-5, err_msg=path)
+        assert np.abs(want).max() > 1e-3  # not a trivially small output

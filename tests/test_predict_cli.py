@@ -1,0 +1,143 @@
+"""python -m experiments.predict / experiments.export as a user runs them (subprocesses), on a
+tiny model trained once for the module: plain CSVs (with and without header), an OxIOD pair
+with truth (ATE / RTE printed, the TUM file starts at the first true pose), the files against
+Predictor.trajectory, a rate mismatch (EuRoC's 200 Hz against a 100 Hz model) and bad input."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import real_data_fixtures as F
+from helpers import tiny_train_config
+
+from pidio_jax import data, evaluation_io, training
+from pidio_jax.data.plain_csv import write_plain_csv
+from pidio_jax.predictor import load_predictor
+
+pytestmark = pytest.mark.slow  # trains a model and runs several subprocesses
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, data_cache):
+    workdir = str(tmp_path_factory.mktemp("predict_run"))
+    config = tiny_train_config(cache_dir=data_cache)
+    training.train_and_evaluate(config, workdir)
+    seq = data.load_splits(config.data)["test"][0]
+    return workdir, seq
+
+
+@pytest.fixture(scope="module")
+def results(trained, tmp_path_factory):
+    """Every predict/export subprocess of the module, started together."""
+    workdir, seq = trained
+    base = tmp_path_factory.mktemp("predict_out")
+    write_plain_csv(base / "synthetic.csv", seq.t, seq.gyro, seq.acc)
+    rng = np.random.default_rng(0)
+    m = 650
+    t = 100.0 + 0.01 * np.arange(m)
+    write_plain_csv(base / "random.csv", t, rng.normal(0, 0.2, (m, 3)),
+                    rng.normal(0, 1, (m, 3)) + [0, 0, 9.8], header=False)
+    write_plain_csv(base / "slow.csv", 0.02 * np.arange(m), np.zeros((m, 3)), np.zeros((m, 3)))
+    (base / "bad.csv").write_text("t,wx,wy,wz,ax,ay,az\n0,0,0,0,0,0,9.8\n0.01,0,0,x,0,0,9.8\n")
+    traj, _ = F.handheld_truth(35.0, seed=1)
+    syn = base / "oxiod"
+    F.write_oxiod_pair(str(syn), 1, traj, 3000, rot_vicon_imu=np.eye(3), offset_ms=0)
+    F.write_euroc_sequence(str(base / "euroc"), traj, 1500)
+    jobs = {
+        "tum": ("--input", base / "synthetic.csv", "--out", base / "synthetic.tum"),
+        "kitti": ("--input", base / "synthetic.csv", "--out", base / "synthetic.txt",
+                  "--format=csv", "--checkpoint=latest"),
+        "random": ("--input", base / "random.csv", "--out", base / "random.tum"),
+        "oxiod": ("--input", syn / "imu1.csv", "--out", base / "oxiod.tum"),
+        "slow": ("--input", base / "slow.csv", "--out", base / "slow.tum"),
+        "euroc": ("--input", base / "euroc", "--out", base / "euroc.tum"),
+        "bad": ("--input", base / "bad.csv", "--out", base / "bad.tum"),
+    }
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    procs = {k: subprocess.Popen([sys.executable, "-m", "experiments.predict",
+                                  f"--workdir={workdir}", *[str(a) for a in v]], cwd=REPO,
+                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 text=True) for k, v in jobs.items()}
+    procs["export"] = subprocess.Popen(
+        [sys.executable, "-m", "experiments.export", f"--workdir={workdir}",
+         f"--out={base / 'model.jaxexport'}"], cwd=REPO, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    out = {}
+    for k, p in procs.items():
+        so, se = p.communicate(timeout=900)
+        out[k] = (p.returncode, so, se)
+    return base, out
+
+
+def _ok(res):
+    rc, so, se = res
+    assert rc == 0, se[-3000:]
+    return so
+
+
+def test_csv_to_tum_and_kitti_equal_the_predictor(trained, results):
+    workdir, seq = trained
+    base, out = results
+    line = _ok(out["tum"]).strip().splitlines()[-1]
+    times, poses = load_predictor(workdir).trajectory(seq.t, seq.gyro, seq.acc)
+    assert line.startswith(f"{len(seq)} samples, {seq.duration:.1f} s, {poses.shape[0]} poses")
+    length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=-1).sum()
+    assert f"path length {length:.1f} m" in line
+    t_file, p_file = evaluation_io.read_tum(base / "synthetic.tum")
+    np.testing.assert_allclose(t_file, times, atol=1e-9)
+    np.testing.assert_allclose(p_file, poses, atol=1e-6)
+    _ok(out["kitti"])
+    latest = load_predictor(workdir, "latest").trajectory(seq.t, seq.gyro, seq.acc)[1]
+    np.testing.assert_allclose(evaluation_io.read_kitti_poses(base / "synthetic.txt"), latest,
+                               rtol=1e-8, atol=1e-8)
+
+
+def test_headerless_csv_keeps_its_clock(results):
+    base, out = results
+    _ok(out["random"])
+    t_file, _ = evaluation_io.read_tum(base / "random.tum")
+    # 650 samples: 3 whole 200-sample windows, a pose each 0.1 s from t[0] = 100 s
+    np.testing.assert_allclose(t_file, 100.0 + 0.1 * np.arange(61), atol=1e-9)
+
+
+def test_oxiod_with_truth_starts_at_the_true_pose_and_prints_errors(results):
+    base, out = results
+    line = _ok(out["oxiod"]).strip().splitlines()[-1]
+    assert "ATE (m)" in line and "RTE 60 s (m) n/a" in line  # 30 s: shorter than 60 s
+    part = data.read_oxiod_recording(str(base / "oxiod" / "imu1.csv"),
+                                     str(base / "oxiod" / "vi1.csv"))[0]
+    _, p_file = evaluation_io.read_tum(base / "oxiod.tum")
+    np.testing.assert_allclose(p_file[0, :3, :3], part.rot[0], atol=1e-6)
+    np.testing.assert_allclose(p_file[0, :3, 3], part.pos[0], atol=1e-9)
+
+
+@pytest.mark.parametrize("name, message", [
+    ("slow", "sampled at 50 Hz but the model was trained at 100 Hz"),
+    ("euroc", "sampled at 200 Hz but the model was trained at 100 Hz"),
+    ("bad", "bad.csv, line 3: not a number"),
+])
+def test_user_errors_are_one_line(results, name, message):
+    _, out = results
+    rc, _, se = out[name]
+    assert rc == 2, se[-3000:]
+    assert message in se and "Traceback" not in se
+    assert [ln for ln in se.splitlines() if ln.startswith("error:")] == [
+        se.strip().splitlines()[-1]]
+    assert not os.path.exists(results[0] / f"{name}.tum")
+
+
+def test_export_cli_file_matches_the_predictor(trained, results):
+    import jax
+
+    workdir, seq = trained
+    base, out = results
+    assert "call(gyro (b, 200, 3)" in _ok(out["export"])
+    exported = jax.export.deserialize((base / "model.jaxexport").read_bytes())
+    p = load_predictor(workdir)
+    g, a, d, _ = p._windows(seq.t, seq.gyro, seq.acc)
+    np.testing.assert_allclose(np.asarray(exported.call(g[:2], a[:2], d[:2])),
+                               p.increments(g[:2], a[:2], d[:2]), atol=1e-5)
