@@ -62,14 +62,15 @@ def time_predictor(p, minutes: float, repeats: int) -> dict:
     windows = 10 * repeats + 1
     t, g, a = recording(windows * n + 1, p.rate_hz, seed=2)
     stream = p.stream()
-    stream.push(t[:n], g[:n], a[:n])
+    pushed = 0
     for k in range(1, windows + 1):
         end = k * n  # pushing sample k * n completes window k - 1
-        stream.push(t[end - n + 1 : end], g[end - n + 1 : end], a[end - n + 1 : end])
+        stream.push(t[pushed:end], g[pushed:end], a[pushed:end])
         t0 = time.perf_counter()
         stream.push(t[end : end + 1], g[end : end + 1], a[end : end + 1])
         if k > 1:
             lat.append(time.perf_counter() - t0)
+        pushed = end + 1
     return {"compile_s": compile_s, "samples_per_s": rate, "push_ms": 1e3 * np.median(lat)}
 
 

@@ -195,7 +195,7 @@ class Predictor:
         if d.size and not (d > 0).all():
             k = int(np.flatnonzero(d <= 0)[0])
             raise RecordingError(f"timestamps do not increase at sample {k + 1} "
-                                 f"({t[k]!r} s then {t[k + 1]!r} s)")
+                                 f"({float(t[k])!r} s then {float(t[k + 1])!r} s)")
         if rate and d.size:
             check_rate(1.0 / float(np.median(d)), self.rate_hz)
         return t, gyro, acc
