@@ -36,8 +36,9 @@ import numpy as np
 from pidio_jax import evaluation, lie, metrics
 from pidio_jax.errors import UserError
 
-#: Windows per jitted call of :meth:`Predictor.trajectory`; a stream pads a push's windows to
-#: this batch too, so both run the same compiled function and give the same bits.
+#: Most windows per jitted call (fewer are padded to a power of two). On CPU a window's result
+#: does not depend on the batch it is in, bit for bit (tests/test_predictor.py checks it), so a
+#: stream and a whole-recording trajectory agree exactly.
 BATCH = 32
 #: Relative tolerance on the recording's sample interval against the model's rate.
 RATE_TOLERANCE = 0.01
@@ -148,16 +149,19 @@ class Predictor:
         return lambda gyro, acc, dt: fn(params, gyro, acc, dt)
 
     def _rel(self, gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray) -> np.ndarray:
-        """(W, K, 4, 4) float64 step poses of W windows, in batches of :data:`BATCH`."""
+        """(W, K, 4, 4) float64 step poses of W windows: in batches of :data:`BATCH`, the
+        last zero-padded to the next power of two (a stream's push of one window runs a batch
+        of one; at most log2(BATCH) + 1 compilations)."""
         out = []
         for s in range(0, gyro.shape[0], BATCH):
             g, a, d = gyro[s : s + BATCH], acc[s : s + BATCH], dt[s : s + BATCH]
-            pad = BATCH - g.shape[0]
+            size = 1 << (g.shape[0] - 1).bit_length()
+            pad = size - g.shape[0]
             if pad:
                 g, a, d = (np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
                            for x in (g, a, d))
             rel = self._xi_rel(self._params, g, a, d)[1]
-            out.append(np.asarray(rel, np.float64)[: BATCH - pad])
+            out.append(np.asarray(rel, np.float64)[: size - pad])
         return np.concatenate(out, 0) if out else np.zeros((0, self.steps, 4, 4))
 
     def _windows(self, t, gyro, acc, first: int = 0):
@@ -250,14 +254,13 @@ class Stream:
 
     Each push checks its samples (shapes, finite, increasing times, also across pushes) and
     each completed window its rate (median interval, :func:`check_rate`). The poses equal
-    :meth:`Predictor.trajectory` on all the samples pushed so far (same windows,
-    same compiled function, same chaining; the test suite checks this bit for bit). A window of
-    N samples is complete once the sample after it has arrived (its end time and last
-    interval); the push that completes it runs the network on it (padded to a batch of
-    :data:`BATCH` windows, the compiled shape of ``trajectory``). Measured with
-    ``python -m experiments.benchmark_predict`` (docs/using_a_model.md): a few milliseconds
-    per window-completing push for the quick models on a 2-core CPU VM after compilation; the
-    first push that completes a window also compiles (seconds).
+    :meth:`Predictor.trajectory` on all the samples pushed so far (same windows, same
+    function, same chaining; the test suite checks this bit for bit). A window of N samples is
+    complete once the sample after it has arrived (its end time and last interval); the push
+    that completes it runs the network on that window alone (a batch of one). Its latency,
+    measured with ``python -m experiments.benchmark_predict`` for paper-sized models on a
+    2-core AMD EPYC VM, is in docs/using_a_model.md (LATENCY_NOTE); the first push that
+    completes a window also compiles (seconds).
 
     Attributes:
       times, poses: everything completed so far, as ``trajectory`` returns it.

@@ -141,4 +141,4 @@ def test_increments_are_batch_independent():
     whole = p.increments(g, a, d)
     one = np.concatenate([p.increments(g[k : k + 1], a[k : k + 1], d[k : k + 1])
                           for k in range(5)])
-    np.testing.assert_allclose(whole, one, atol=1e-6)
+    np.testing.assert_array_equal(whole, one)  # a stream relies on it (Predictor._rel)
