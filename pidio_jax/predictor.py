@@ -36,10 +36,8 @@ import numpy as np
 from pidio_jax import evaluation, lie, metrics
 from pidio_jax.errors import UserError
 
-#: Most windows per jitted call (fewer are padded to a power of two). On CPU a window's result
-#: does not depend on the batch it is in, bit for bit (tests/test_predictor.py checks it), so a
-#: stream and a whole-recording trajectory agree exactly.
-BATCH = 32
+#: Default windows per jitted call (:attr:`Predictor.batch`).
+BATCH = 8
 #: Relative tolerance on the recording's sample interval against the model's rate.
 RATE_TOLERANCE = 0.01
 
@@ -96,11 +94,16 @@ class Predictor:
       model: the restored :class:`pidio_jax.models.IONet`.
       info: the checkpoint's ``{"step", "epoch", "sigma", "config"}``.
       rate_hz: the model's IMU rate (Hz).
+      batch: windows per call of the network (fewer are zero-padded). A stream and a
+        trajectory run this same compiled batch, so they agree bit for bit (XLA's float
+        rounding may depend on the batch shape); smaller is a lower streaming latency (a
+        window-completing push computes one batch), larger a higher throughput.
     """
 
     model: object
     info: dict
     rate_hz: float
+    batch: int = BATCH
 
     def __post_init__(self):
         f, self._params = make_increments_fn(self.model)
@@ -149,19 +152,17 @@ class Predictor:
         return lambda gyro, acc, dt: fn(params, gyro, acc, dt)
 
     def _rel(self, gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray) -> np.ndarray:
-        """(W, K, 4, 4) float64 step poses of W windows: in batches of :data:`BATCH`, the
-        last zero-padded to the next power of two (a stream's push of one window runs a batch
-        of one; at most log2(BATCH) + 1 compilations)."""
-        out = []
-        for s in range(0, gyro.shape[0], BATCH):
-            g, a, d = gyro[s : s + BATCH], acc[s : s + BATCH], dt[s : s + BATCH]
-            size = 1 << (g.shape[0] - 1).bit_length()
-            pad = size - g.shape[0]
+        """(W, K, 4, 4) float64 step poses of W windows, in calls of :attr:`batch` windows (the
+        last zero-padded): one compiled shape for trajectories and streams alike."""
+        out, b = [], self.batch
+        for s in range(0, gyro.shape[0], b):
+            g, a, d = gyro[s : s + b], acc[s : s + b], dt[s : s + b]
+            pad = b - g.shape[0]
             if pad:
                 g, a, d = (np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
                            for x in (g, a, d))
             rel = self._xi_rel(self._params, g, a, d)[1]
-            out.append(np.asarray(rel, np.float64)[: size - pad])
+            out.append(np.asarray(rel, np.float64)[: b - pad])
         return np.concatenate(out, 0) if out else np.zeros((0, self.steps, 4, 4))
 
     def _windows(self, t, gyro, acc, first: int = 0):
@@ -257,7 +258,7 @@ class Stream:
     :meth:`Predictor.trajectory` on all the samples pushed so far (same windows, same
     function, same chaining; the test suite checks this bit for bit). A window of N samples is
     complete once the sample after it has arrived (its end time and last interval); the push
-    that completes it runs the network on that window alone (a batch of one). Its latency,
+    that completes it runs the network on one :attr:`Predictor.batch`. Its latency,
     measured with ``python -m experiments.benchmark_predict`` for paper-sized models on a
     2-core AMD EPYC VM, is in docs/using_a_model.md (LATENCY_NOTE); the first push that
     completes a window also compiles (seconds).
@@ -330,15 +331,16 @@ class Stream:
         return out
 
 
-def load_predictor(workdir: str, which: str | int = "best") -> Predictor:
+def load_predictor(workdir: str, which: str | int = "best", *, batch: int = BATCH) -> Predictor:
     """The :class:`Predictor` of a workdir's checkpoint.
 
     Args:
       workdir: a workdir written by ``python -m experiments.train``.
       which: "best", "latest" or a step number (as :func:`pidio_jax.workdir.load_model`).
+      batch: :attr:`Predictor.batch`.
 
     Raises:
       WorkdirError: no config, no checkpoint, or the asked one does not restore.
     """
     model, info, config = _load_model(workdir, which)
-    return Predictor(model=model, info=info, rate_hz=_model_rate(config))
+    return Predictor(model=model, info=info, rate_hz=_model_rate(config), batch=int(batch))
