@@ -13,8 +13,9 @@ non-overlapping windows of N samples (``predictor.window``, 2 s) starting at sam
 windows when it is longer than N samples; samples after the last whole window are not used.
 Each window gives K = N / chunk se(3) steps of 0.1 s (``predictor.increments``), chained in time
 order into a trajectory of ``W * K + 1`` poses at the times of the steps' first samples (the
-last at the end of the last window), exactly as ``evaluate`` chains them
-(:func:`pidio_jax.evaluation.chain_windows`), starting at ``initial_pose`` (default identity).
+last at the end of the last window), chained as ``evaluate`` chains them
+(:func:`pidio_jax.evaluation.chain_windows`), starting at ``initial_pose`` (default identity);
+the poses equal ``evaluate``'s to float32 rounding (it runs other batch shapes).
 
 The model's inputs are made inside one jitted function: sample intervals ``dt[k] = t[k+1] -
 t[k]`` (s), then the raw samples (IO-Net), the PI features of each chunk (PI-Net, computed as
@@ -260,8 +261,8 @@ class Stream:
     complete once the sample after it has arrived (its end time and last interval); the push
     that completes it runs the network on one :attr:`Predictor.batch`. Its latency,
     measured with ``python -m experiments.benchmark_predict`` for paper-sized models on a
-    2-core AMD EPYC VM, is in docs/using_a_model.md (LATENCY_NOTE); the first push that
-    completes a window also compiles (seconds).
+    2-core AMD EPYC VM: 10-21 ms with the default batch (docs/using_a_model.md, measured on a
+    shared box); the first push that completes a window also compiles (seconds).
 
     Attributes:
       times, poses: everything completed so far, as ``trajectory`` returns it.

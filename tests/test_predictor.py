@@ -46,7 +46,8 @@ def test_trajectory_is_evaluates_chain_of_its_windows(predictor):
     predict = evaluation.make_predict_fn(p.model, 256)
     _, ref = evaluation.chain_windows(predict(np.asarray(w.inputs(p.model.mode,
                                                                   pi_layer=p.model.pi_layer))))
-    np.testing.assert_allclose(poses, ref, rtol=0, atol=1e-9)
+    # evaluate runs batches of 256 windows of precomputed features: equal to float32 rounding
+    np.testing.assert_allclose(poses, ref, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(times, t[np.arange(poses.shape[0]) * CHUNK])
     # a numpy chain of the increments, window by window
     g, a, d = (np.stack([x[s : s + WINDOW] for s in range(0, w_count * WINDOW, WINDOW)])
