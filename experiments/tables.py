@@ -303,6 +303,249 @@ def physics_table(root: str) -> str:
               "better.\n")
 
 
+# ------------------------------------------------------------------------- e2e study
+
+#: Row names of the end-to-end study's models.
+E2E_NAMES = {"forster": "PI-Net Forster", "accurate": "PI-Net accurate",
+             "forster_e2e": "e2e Forster", "accurate_e2e": "e2e accurate"}
+#: (domain, results dir) of the fixed-feature against end-to-end comparison.
+E2E_STUDY = (("driving", "e2e_driving"), ("handheld", "e2e_handheld"))
+#: The gyro study's rows: (data, model label, results dir, mode).
+E2E_GYRO_ROWS = (
+    ("handheld, point", "fixed features", "e2e_handheld", "accurate"),
+    ("handheld, point", "e2e", "e2e_handheld", "accurate_e2e"),
+    ("handheld, point", "e2e + rotation term", "e2e_rot_handheld", "accurate_e2e"),
+    ("handheld, averaged", "fixed features", "e2e_avg_handheld", "accurate"),
+    ("handheld, averaged", "e2e + rotation term", "e2e_rot_avg_handheld", "accurate_e2e"),
+    ("driving, point", "fixed features", "e2e_driving", "accurate"),
+    ("driving, point", "e2e", "e2e_driving", "accurate_e2e"),
+    ("driving, point", "e2e + rotation term", "e2e_rot_driving", "accurate_e2e"),
+    ("driving, averaged", "fixed features", "e2e_avg_driving", "accurate"),
+    ("driving, averaged", "e2e + rotation term", "e2e_rot_avg_driving", "accurate_e2e"),
+)
+#: The whole-calibration study's rows: (domain, model label, results dir, mode).
+E2E_FULL_ROWS = (
+    ("handheld", "fixed features", "e2e_avg_handheld", "accurate"),
+    ("handheld", "e2e Forster", "e2e_gn_avg_handheld", "forster_e2e"),
+    ("handheld", "e2e accurate", "e2e_gn_avg_handheld", "accurate_e2e"),
+    ("driving", "fixed features", "e2e_avg_driving", "accurate"),
+    ("driving", "e2e Forster", "e2e_gn_avg_driving", "forster_e2e"),
+    ("driving", "e2e accurate", "e2e_gn_avg_driving", "accurate_e2e"),
+)
+
+
+def seed_dirs(results_dir: str, mode: str) -> list[str]:
+    """The run dirs ``<results_dir>/<mode>_seed<k>`` with a results.json, k = 0, 1, ..."""
+    out = []
+    while os.path.isfile(os.path.join(
+            p := os.path.join(results_dir, reporting.run_dir_name(mode, len(out))),
+            "results.json")):
+        out.append(p)
+    return out
+
+
+def _val_losses(dirs: Sequence[str]) -> str:
+    """The best validation loss of each run dir, 3 decimals (losses above 0.1)."""
+    def text(v):
+        if v is None:
+            return "n/a"
+        return evaluation_io.format_stat(v, digits=max(1, 4 + int(np.floor(np.log10(abs(v))))),
+                                         zeros=True)
+    return ", ".join(text(reporting.best_val_loss(d)) for d in dirs)
+
+
+def _per_seed(values: Sequence[float]) -> str:
+    """Values of the seeds, 2 significant digits, 3 where two seeds would print alike."""
+    texts = [evaluation_io.format_stat(v, digits=2) for v in values]
+    if len(set(texts)) < len(texts):
+        texts = [evaluation_io.format_stat(v, digits=3) for v in values]
+    return ", ".join(texts)
+
+
+def _range(values: Sequence[float], unit: str = "") -> str:
+    """``lo–hi`` of the seeds' values (2 significant digits, trailing zeros kept; one value
+    where both print alike; a shared power of ten below 1e-3), then ``unit``."""
+    lo, hi = float(np.min(values)), float(np.max(values))
+    scale = ""
+    if 0 < hi < 1e-3:
+        e = int(np.floor(np.log10(hi)))
+        lo, hi, scale = lo / 10.0**e, hi / 10.0**e, f"e{e}"
+    a, b = (evaluation_io.format_stat(v, digits=2, zeros=True) for v in (lo, hi))
+    return (a if a == b else f"{a}–{b}") + scale + unit
+
+
+def _relative(values: Sequence[float]) -> str:
+    """Relative errors (fractions) as a percent range below 1, else as times."""
+    v = np.asarray(values, np.float64)
+    if v.max() < 1:
+        return _range(100 * v, " %")
+    return _range(v, "x")
+
+
+def _calibrations(dirs: Sequence[str]) -> list[dict]:
+    return [_load_json(os.path.join(d, "results.json")).get("calibration") or {} for d in dirs]
+
+
+def _calib_errors(cal: Mapping, sensor: str) -> dict:
+    """:func:`pidio_jax.evaluation.calibration_errors` of a learned calibration against its
+    planted device, and the bias errors relative to the device's bias size: ``"bias_dev"``
+    (against the device's bias) and ``"bias_data"`` (the data's shared bias; None without)."""
+    p = cal["planted"]
+    t = np.linalg.inv(np.asarray(p["calibration"][f"{sensor}_matrix"], np.float64))
+    e = reporting.evaluation.calibration_errors(cal["learned"][f"{sensor}_matrix"], t)
+    b = np.asarray(cal["learned"][f"{sensor}_bias"], np.float64)
+    b_dev = np.asarray(p["calibration"][f"{sensor}_bias"], np.float64)
+    size = max(float(np.linalg.norm(b_dev)), 1e-300)
+    data = p.get("data_bias", {}).get(f"{sensor}_bias")
+    e["bias_dev"] = float(np.linalg.norm(b - b_dev)) / size
+    e["bias_data"] = None if data is None else float(np.linalg.norm(b - data)) / size
+    return e
+
+
+def _test_error(seeds: Sequence[Mapping], domain: str) -> str:
+    if domain == "driving":
+        return "t_rel " + evaluation_io.format_stat(_values(seeds, "t_rel"), digits=3,
+                                                    zeros=True) + " %"
+    return evaluation_io.format_stat(_values(seeds, "disp_err"), zeros=True) + " %"
+
+
+def _device_error(root: str, name: str, sensor: str) -> str:
+    """The planted device's ``||T - I||_F`` as the end-to-end runs of results dir ``name``
+    (or of its end-to-end sibling) record it, in brackets."""
+    for n in (name, name.replace("e2e_", "e2e_rot_", 1), name.replace("e2e_", "e2e_gn_", 1)):
+        for mode in ("accurate_e2e", "forster_e2e"):
+            for cal in _calibrations(seed_dirs(os.path.join(root, RESULTS, n), mode)):
+                if cal.get("planted"):
+                    v = cal["planted"]["device_matrix_minus_I_fro"][sensor]
+                    return f"({evaluation_io.format_stat(v, digits=2, zeros=True)})"
+    return "n/a"
+
+
+def e2e_comparison(root: str) -> str:
+    """Fixed-feature against end-to-end PI-Nets (``results/e2e_driving``,
+    ``results/e2e_handheld``): per domain and model the paper's metrics and the ATE (average
+    over the test sequences, mean ± std over seeds) and each seed's best validation loss."""
+    rows = []
+    for domain, name in E2E_STUDY:
+        d = os.path.join(root, RESULTS, name)
+        for mode, label in E2E_NAMES.items():
+            dirs = seed_dirs(d, mode)
+            if not dirs:
+                rows.append([domain, label] + ["not run"] * 3)
+                continue
+            seeds = [_load_json(os.path.join(p, "results.json")) for p in dirs]
+            if domain == "driving":
+                err = (evaluation_io.format_stat(_values(seeds, "t_rel"), digits=3, zeros=True)
+                       + " / " + evaluation_io.format_stat(_values(seeds, "r_rel"), digits=3,
+                                                           std_digits=1, zeros=True))
+            else:
+                err = evaluation_io.format_stat(_values(seeds, "disp_err"), zeros=True)
+            rows.append([domain, label, err,
+                         evaluation_io.format_stat(_values(seeds, "ate"), digits=3, zeros=True),
+                         _val_losses(dirs)])
+    header = ["domain", "model", "t_rel (%) / r_rel (deg/m), or disp. err. (%)", "ATE (m)",
+              "best val loss per seed"]
+    return evaluation_io.markdown_table(header, rows)
+
+
+def e2e_calibration(root: str) -> str:
+    """The learned calibration of seed 0 of the end-to-end models of :func:`e2e_comparison`
+    against the planted device (results.json → ``calibration``)."""
+    rows = []
+    for domain, name in E2E_STUDY:
+        for mode in ("forster_e2e", "accurate_e2e"):
+            label = E2E_NAMES[mode].removeprefix("e2e ") + " e2e"
+            cal = _calibrations(seed_dirs(os.path.join(root, RESULTS, name), mode)[:1])
+            if not cal or not cal[0].get("planted"):
+                rows.append([domain, label] + ["not run"] * 5)
+                continue
+            cal = cal[0]
+            p, dist = cal["planted"], cal["distance"]
+
+            def two(v):
+                return evaluation_io.format_stat(v, digits=2, zeros=True)
+            rows.append([
+                domain, label,
+                f"{two(dist['gyro_matrix_minus_I_fro'])} / "
+                f"{two(p['device_matrix_minus_I_fro']['gyro'])}",
+                f"{two(dist['acc_matrix_minus_I_fro'])} / "
+                f"{two(p['device_matrix_minus_I_fro']['acc'])}",
+                f"{two(dist['gyro_bias_norm'])} / "
+                f"{two(np.linalg.norm(p['calibration']['gyro_bias']))}",
+                f"{two(dist['acc_bias_norm'])} / "
+                f"{two(np.linalg.norm(p['calibration']['acc_bias']))}",
+                f"{two(p['residual']['gyro_matrix_fro'])}, "
+                f"{two(p['residual']['acc_matrix_fro'])}"])
+    header = ["domain", "model", "‖M_g − I‖ learned / device ‖T_g − I‖",
+              "‖M_a − I‖ learned / device", "‖b_g‖ learned / planted (rad/s)",
+              "‖b_a‖ learned / planted (m/s²)", "residual ‖M_g T_g − I‖, ‖M_a T_a − I‖"]
+    return evaluation_io.markdown_table(header, rows)
+
+
+def e2e_gyro(root: str) -> str:
+    """The gyro calibration with and without the rotation-consistency term, per data and
+    model (:data:`E2E_GYRO_ROWS`): per seed the residual ``||M_g T_g − I||_F``, over seeds the
+    range of the largest scale error and misalignment and of the bias error relative to the
+    device's bias; the test error and each seed's best validation loss."""
+    rows = []
+    for data, label, name, mode in E2E_GYRO_ROWS:
+        domain = data.split(",")[0]
+        dirs = seed_dirs(os.path.join(root, RESULTS, name), mode)
+        if not dirs:
+            rows.append([data, label] + ["not run"] * 6)
+            continue
+        seeds = [_load_json(os.path.join(p, "results.json")) for p in dirs]
+        tail = [_test_error(seeds, domain), _val_losses(dirs)]
+        if mode.endswith("_e2e"):
+            errs = [_calib_errors(c, "gyro") for c in _calibrations(dirs)]
+            rows.append([data, label, _per_seed([e["fro"] for e in errs]),
+                         _range([100 * e["scale"] for e in errs], " %"),
+                         _range([e["misalignment_deg"] for e in errs], "°"),
+                         _range([e["bias_dev"] for e in errs]), *tail])
+        else:
+            rows.append([data, label, _device_error(root, name, "gyro"), "", "", "", *tail])
+    header = ["data", "model", "gyro residual", "scale err. (max)", "misalignment (max)",
+              "‖b_g − b‖ / ‖b‖", "test error", "best val loss per seed"]
+    return evaluation_io.markdown_table(header, rows)
+
+
+def e2e_full_calibration(root: str) -> str:
+    """The whole calibration (both consistency terms, per-recording biases, Gauss-Newton),
+    per domain and model (:data:`E2E_FULL_ROWS`): ranges over seeds of each sensor's
+    ``||M T − I||_F``, scale error / misalignment and bias errors relative to the device's
+    bias; the test error and each seed's best validation loss."""
+    rows = []
+    for domain, label, name, mode in E2E_FULL_ROWS:
+        dirs = seed_dirs(os.path.join(root, RESULTS, name), mode)
+        if not dirs:
+            rows.append([domain, label] + ["not run"] * 8)
+            continue
+        seeds = [_load_json(os.path.join(p, "results.json")) for p in dirs]
+        tail = [_test_error(seeds, domain), _val_losses(dirs)]
+        if not mode.endswith("_e2e"):
+            rows.append([domain, label, _device_error(root, name, "gyro"), "", "",
+                         _device_error(root, name, "acc"), "", "", *tail])
+            continue
+        cells = []
+        cals = _calibrations(dirs)
+        for sensor in ("gyro", "acc"):
+            errs = [_calib_errors(c, sensor) for c in cals]
+            cells += [_range([e["fro"] for e in errs]),
+                      _range([100 * e["scale"] for e in errs], " %") + " / "
+                      + _range([e["misalignment_deg"] for e in errs], "°")]
+            data = ([e["bias_data"] for e in errs] if all(e["bias_data"] is not None
+                                                          for e in errs) else None)
+            bias = "n/a" if data is None else _relative(data)
+            if sensor == "acc":
+                bias += ", " + _relative([e["bias_dev"] for e in errs])
+            cells.append(bias)
+        rows.append([domain, label, *cells, *tail])
+    header = ["domain", "model", "gyro ‖M T − I‖ (device)", "gyro scale / misalign.",
+              "gyro ‖b − b_data‖", "acc ‖M T − I‖ (device)", "acc scale / misalign.",
+              "acc ‖b − b_data‖, ‖b − b_dev‖", "test error", "best val loss per seed"]
+    return evaluation_io.markdown_table(header, rows)
+
+
 # ------------------------------------------------------------------------- figure
 
 
@@ -374,6 +617,10 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "paired_analysis": paired_table,
     "feature_vs_model_figure": figure_region,
     "physics_study": physics_table,
+    "e2e_study_1": e2e_comparison,
+    "e2e_study_2": e2e_calibration,
+    "e2e_study_3": e2e_gyro,
+    "e2e_study_4": e2e_full_calibration,
 }
 
 
