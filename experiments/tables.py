@@ -7,7 +7,7 @@
 A generated region is the text between the marker lines ``<!-- generated:NAME -->`` and
 ``<!-- /generated:NAME -->``; everything outside the markers is left as it is. The regions are
 built only from files under ``results/`` (each reproduce DIR's ``<model>_seed<k>/results.json``
-and the physics study's ``results/preintegration_study/<domain>/results.json``):
+and the physics studies' ``results/preintegration_study/*/results.json``):
 
 - ``headline_driving``: per test sequence, IO-Net / PI-Net Forster / PI-Net accurate, t_rel (%)
   / r_rel (deg/m), mean ± std over seeds, the paper's Table I value in brackets
@@ -18,7 +18,11 @@ and the physics study's ``results/preintegration_study/<domain>/results.json``):
   the command of the run;
 - ``paired_analysis``: the same pairs seed by seed (see :func:`paired_stats`);
 - ``feature_vs_model_figure``: the figure of the features' error against the models';
-- ``physics_study``: the physics study's velocity errors at the features' 0.1 s horizon.
+- ``physics_study``: the physics study's median velocity / position errors, Forster against
+  accurate, per rate and horizon (``results/preintegration_study/<domain>_<sampling>``);
+- ``e2e_study_1`` ... ``e2e_study_4``: the end-to-end PI-Net and its learned calibration
+  (``results/e2e_*``; see :func:`e2e_comparison`, :func:`e2e_calibration`, :func:`e2e_gyro`,
+  :func:`e2e_full_calibration`).
 
 A region named in the files but not built here, or built but missing from every file, is a
 warning; under ``--check`` a missing region is an error too. Every table goes through
@@ -261,46 +265,126 @@ def learning_table(root: str) -> str:
 
 
 def load_studies(root: str) -> dict:
-    """{(domain, sampling): results.json} of the physics studies under
-    ``results/preintegration_study/*/``; the domain without its ``synthetic_`` prefix."""
-    out = {}
+    """{(domain, sampling): results.json} of the physics studies
+    ``results/preintegration_study/*/results.json``, keyed on each file's ``domain`` (without
+    its ``synthetic_`` prefix) and ``sampling`` fields (``point`` when absent).
+
+    Raises:
+      UserError: naming a file without a ``domain`` or ``rows`` field, or two files of one
+        (domain, sampling).
+    """
+    out, where = {}, {}
     for p in sorted(glob.glob(os.path.join(root, RESULTS, "preintegration_study", "*",
                                            "results.json"))):
         res = _load_json(p)
-        out[res["domain"].removeprefix("synthetic_"), res.get("sampling", "point")] = res
+        if not isinstance(res, dict) or not isinstance(res.get("domain"), str) \
+                or not isinstance(res.get("rows"), list):
+            raise UserError(f"{p}: not a physics study's results (needs the fields 'domain' "
+                            "and 'rows'; python -m experiments.preintegration_study writes it)")
+        key = res["domain"].removeprefix("synthetic_"), res.get("sampling", "point")
+        if key in out:
+            raise UserError(f"{p}: a second study of domain {key[0]!r}, sampling {key[1]!r} "
+                            f"(the first: {where[key]})")
+        out[key], where[key] = res, p
     return out
+
+
+def _study_row(study: Mapping | None, rate: float, horizon: float) -> dict | None:
+    for r in (study or {}).get("rows", []):
+        if r["rate_hz"] == rate and abs(r["horizon_s"] - horizon) < 1e-9:
+            return r
+    return None
 
 
 def feature_error(study: Mapping, rate: float, method: str,
                   horizon: float = FEATURE_HORIZON_S) -> float | None:
     """Median velocity error (m/s) of ``method`` at ``rate`` and ``horizon`` in a physics
     study's results, or None when the study has no such row."""
-    for r in study.get("rows", []):
-        if r["rate_hz"] == rate and abs(r["horizon_s"] - horizon) < 1e-9:
-            return r["median"][method]["vel"]
-    return None
+    r = _study_row(study, rate, horizon)
+    return None if r is None else r["median"][method]["vel"]
+
+
+#: The domains side by side in the physics study's main table; other domains get a table each.
+PHYSICS_DOMAINS = ("driving", "handheld")
+_NOT_RUN = "not run"
+
+
+def _gain(row: Mapping | None, quantity: str) -> str:
+    """The accurate method's gain over Forster (%) as a signed integer."""
+    if row is None:
+        return _NOT_RUN
+    g = int(round(row["gain_pct"][quantity]))
+    return ("+" if g >= 0 else "") + evaluation_io.format_stat(g) + "%"
+
+
+def _theta(row: Mapping | None) -> str:
+    return _NOT_RUN if row is None else evaluation_io.format_stat(row["theta_deg"], digits=3)
+
+
+def _vel(row: Mapping | None) -> str:
+    """``Forster → accurate, gain`` of the median velocity error."""
+    if row is None:
+        return _NOT_RUN
+    f, a = (evaluation_io.format_stat(row["median"][m]["vel"], digits=3)
+            for m in ("forster", "accurate"))
+    return f"{f} → {a}, {_gain(row, 'vel')}"
+
+
+def _grid(studies: Sequence[Mapping]) -> list[tuple[float, float]]:
+    """The (rate Hz, horizon s) of the studies' rows, in the order the files list them."""
+    out = []
+    for s in studies:
+        for r in s["rows"]:
+            if (key := (r["rate_hz"], r["horizon_s"])) not in out:
+                out.append(key)
+    return out
 
 
 def physics_table(root: str) -> str:
-    """Per physics study (domain, sampling) and rate: the median velocity error of each
-    method at the 0.1 s horizon and the accurate method's gain."""
+    """The physics study (``results/preintegration_study/*/results.json``): a row per IMU rate
+    and horizon; per domain of :data:`PHYSICS_DOMAINS` the rotation per sample, the median
+    velocity error of Forster's and the accurate preintegration on point samples with the
+    accurate method's gain, its position gain, and the velocity gain on averaged samples;
+    "not run" where a domain or sampling has no file. Then a table per other study (e.g. the
+    aggressive flight). Values 3 significant digits, gains integer percent."""
+    studies = load_studies(root)
+    if not studies:
+        return "not run (no results/preintegration_study/<domain>_<sampling>/results.json)\n"
+    d, h = PHYSICS_DOMAINS
+    main = {k: v for k, v in studies.items() if k[0] in PHYSICS_DOMAINS}
     rows = []
-    for (domain, sampling), res in load_studies(root).items():
-        for r in res["rows"]:
-            if abs(r["horizon_s"] - FEATURE_HORIZON_S) > 1e-9:
-                continue
-            rows.append([domain, sampling, f"{r['rate_hz']:g}",
-                         evaluation_io.format_stat(r["median"]["forster"]["vel"], digits=3),
-                         evaluation_io.format_stat(r["median"]["accurate"]["vel"], digits=3),
-                         evaluation_io.format_stat(r["gain_pct"]["vel"], digits=3)])
-    if not rows:
-        return "not run (no results/preintegration_study/<domain>/results.json)\n"
-    header = ["domain", "sampling", "rate (Hz)", "Forster dv error (m/s)",
-              "accurate dv error (m/s)", "accurate's gain (%)"]
-    return (evaluation_io.markdown_table(header, rows)
-            + f"\nMedian velocity-increment error over {FEATURE_HORIZON_S:g} s against the "
-              "noise-free truth (`python -m experiments.preintegration_study`); lower is "
-              "better.\n")
+    for rate, horizon in _grid(list(main.values())):
+        row = {(dom, smp): _study_row(studies.get((dom, smp)), rate, horizon)
+               for dom in PHYSICS_DOMAINS for smp in ("point", "average")}
+        theta = {dom: _theta(row[dom, "point"] or row[dom, "average"]) for dom in PHYSICS_DOMAINS}
+        rows.append([evaluation_io.format_stat(rate, digits=3),
+                     evaluation_io.format_stat(horizon, digits=3),
+                     f"{theta[d]} / {theta[h]}",
+                     _vel(row[d, "point"]), _gain(row[d, "point"], "pos"),
+                     _vel(row[h, "point"]), _gain(row[h, "point"], "pos"),
+                     f"{_gain(row[d, 'average'], 'vel')} / {_gain(row[h, 'average'], 'vel')}"])
+    parts = []
+    if rows:
+        header = ["rate (Hz)", "horizon (s)", f"θ/sample {d} / {h} (deg)",
+                  f"{d} vel: Forster → accurate (m/s), gain", f"{d} pos gain",
+                  f"{h} vel: Forster → accurate (m/s), gain", f"{h} pos gain",
+                  f"averaged samples: vel gain {d} / {h}"]
+        parts.append(evaluation_io.markdown_table(header, rows))
+    for (domain, sampling), res in studies.items():
+        if domain in PHYSICS_DOMAINS:
+            continue
+        other = [[evaluation_io.format_stat(r["rate_hz"], digits=3),
+                  evaluation_io.format_stat(r["horizon_s"], digits=3), _theta(r), _vel(r),
+                  _gain(r, "pos")] for r in res["rows"]]
+        parts.append(f"The {domain} domain (`{res['domain']}`), {sampling} samples:\n\n"
+                     + evaluation_io.markdown_table(
+                         ["rate (Hz)", "horizon (s)", "θ/sample (deg)",
+                          "vel: Forster → accurate (m/s), gain", "pos gain"], other))
+    return ("\n".join(parts)
+            + "\nMedian errors against the noise-free truth (lower is better); gain = (Forster "
+              "− accurate) / Forster; point-sampled data unless the column says averaged. "
+              "\"not run\": no results/preintegration_study/<domain>_<sampling>/results.json "
+              "of that domain and sampling.\n")
 
 
 # ------------------------------------------------------------------------- e2e study
