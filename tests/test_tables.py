@@ -135,3 +135,116 @@ def test_figure_written(tmp_path):
                     "forster": (0.02, 7.5), "accurate": (0.01, 7.25)}]
     path = tables.write_figure(str(tmp_path))
     assert os.path.getsize(path) > 1000
+
+
+def _results(results_dir, mode, seed):
+    with open(os.path.join(ROOT, "results", results_dir, f"{mode}_seed{seed}",
+                           "results.json")) as f:
+        return json.load(f)
+
+
+def _best_val_loss(results_dir, mode, seed):
+    with open(os.path.join(ROOT, "results", results_dir, f"{mode}_seed{seed}",
+                           "metrics.jsonl")) as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    return min(r["val_loss"] for r in rows if r.get("split") == "epoch" and "val_loss" in r)
+
+
+def _row(text, *prefix):
+    start = "| " + " | ".join(prefix) + " |"
+    return next(r for r in text.splitlines() if r.startswith(start)).split(" | ")
+
+
+def test_e2e_comparison_cells_by_hand():
+    text = tables.e2e_comparison(ROOT)
+    # driving, e2e accurate: t_rel 3 significant digits / r_rel 3 digits, std 1 digit
+    t = [_results("e2e_driving", "accurate_e2e", k)["average"]["t_rel"] for k in range(3)]
+    r = [_results("e2e_driving", "accurate_e2e", k)["average"]["r_rel"] for k in range(3)]
+    row = _row(text, "driving", "e2e accurate")
+    assert row[2] == (f"{np.mean(t):#.3g} ± {np.std(t, ddof=1):#.2g} / "
+                      f"{np.mean(r):.3g} ± {np.std(r, ddof=1):.1g}")
+    assert row[2] == "8.48 ± 1.8 / 0.0157 ± 0.0007"
+    # handheld, PI-Net Forster: the best validation loss of each seed from metrics.jsonl
+    row = _row(text, "handheld", "PI-Net Forster")
+    assert row[4] == ", ".join(f"{_best_val_loss('e2e_handheld', 'forster', k):.3f}"
+                               for k in range(3)) + " |"
+
+
+def test_e2e_calibration_cells_by_hand():
+    # the residual ||M_g T_g - I||_F of seed 0, T_g the inverse of the planted calibration
+    cal = _results("e2e_handheld", "forster_e2e", 0)["calibration"]
+    t_g = np.linalg.inv(np.array(cal["planted"]["calibration"]["gyro_matrix"]))
+    res = np.linalg.norm(np.array(cal["learned"]["gyro_matrix"]) @ t_g - np.eye(3))
+    row = _row(tables.e2e_calibration(ROOT), "handheld", "Forster e2e")
+    assert row[-1].startswith(f"{res:.2g}, ")
+    # the gyro study: the largest misalignment over the seeds, in degrees
+    mis = []
+    for k in range(3):
+        cal = _results("e2e_rot_avg_handheld", "accurate_e2e", k)["calibration"]
+        t_g = np.linalg.inv(np.array(cal["planted"]["calibration"]["gyro_matrix"]))
+        err = np.array(cal["learned"]["gyro_matrix"]) @ t_g - np.eye(3)
+        mis.append(np.degrees(np.abs(err - np.diag(np.diag(err))).max()))
+    row = _row(tables.e2e_gyro(ROOT), "handheld, averaged", "e2e + rotation term")
+    assert row[4] == f"{min(mis):#.2g}–{max(mis):#.2g}°" == "0.022–0.034°"
+    # the whole calibration: the accelerometer bias against the device's, relative to its size
+    rel = []
+    for k in range(3):
+        cal = _results("e2e_gn_avg_driving", "forster_e2e", k)["calibration"]
+        b_dev = np.array(cal["planted"]["calibration"]["acc_bias"])
+        rel.append(np.linalg.norm(np.array(cal["learned"]["acc_bias"]) - b_dev)
+                   / np.linalg.norm(b_dev))
+    row = _row(tables.e2e_full_calibration(ROOT), "driving", "e2e Forster")
+    assert row[7].endswith(f", {min(rel):#.2g}–{max(rel):#.2g}x")
+
+
+def test_ranges_and_per_seed_texts():
+    assert tables._range([3.1e-4, 3.2e-4]) == "3.1–3.2e-4"
+    assert tables._range([0.0014, 0.0016], " %") == "0.0014–0.0016 %"
+    assert tables._range([1.5, 1.52], "°") == "1.5°"
+    assert tables._relative([0.15, 0.16]) == "15–16 %"
+    assert tables._relative([3.5, 3.7]) == "3.5–3.7x"
+    # 3 digits only where 2 would print two seeds alike
+    assert tables._per_seed([0.051, 0.059, 0.067]) == "0.051, 0.059, 0.067"
+    assert tables._per_seed([0.0267, 0.02671, 0.0266]) == "0.0267, 0.0267, 0.0266"
+
+
+def _study_row(rate, horizon, forster, accurate, theta=0.01, gain_pos=0.0):
+    return {"rate_hz": rate, "horizon_s": horizon, "theta_deg": theta,
+            "median": {"forster": {"vel": forster}, "accurate": {"vel": accurate}},
+            "gain_pct": {"vel": 100 * (forster - accurate) / forster, "pos": gain_pos}}
+
+
+def _write_study(root, dirname, domain, sampling, rows):
+    d = root / "results" / "preintegration_study" / dirname
+    d.mkdir(parents=True)
+    (d / "results.json").write_text(json.dumps(
+        {"domain": domain, "sampling": sampling, "rows": rows}))
+
+
+def test_physics_table_against_the_committed_study_and_not_run():
+    text = tables.physics_table(ROOT)
+    with open(os.path.join(ROOT, "results", "preintegration_study", "synthetic_driving_point",
+                           "results.json")) as f:
+        study = json.load(f)
+    r = next(r for r in study["rows"] if r["rate_hz"] == 100 and r["horizon_s"] == 2)
+    f_, a_ = r["median"]["forster"]["vel"], r["median"]["accurate"]["vel"]
+    gain = 100 * (f_ - a_) / f_
+    row = _row(text, "100", "2")
+    assert row[3] == f"{f_:.3g} → {a_:.3g}, +{gain:.0f}%" == "0.0044 → 0.00331, +25%"
+    assert row[2] == f"{r['theta_deg']:.3g} / not run"
+    assert row[5] == "not run" and row[7] == "not run / not run |"
+    assert "The aggressive domain (`synthetic_aggressive`), point samples:" in text
+
+
+def test_physics_table_keys_on_the_files_fields(tmp_path):
+    # directory names do not matter: the domain and sampling fields inside each file do
+    _write_study(tmp_path, "a", "synthetic_handheld", "average",
+                 [_study_row(100.0, 0.1, 0.02, 0.0002)])
+    _write_study(tmp_path, "b", "synthetic_driving", "point",
+                 [_study_row(100.0, 0.1, 0.00136, 0.00132, theta=0.0107, gain_pos=-1.4)])
+    row = _row(tables.physics_table(str(tmp_path)), "100", "0.1")
+    assert row[2:] == ["0.0107 / 0.01", "0.00136 → 0.00132, +3%", "-1%", "not run", "not run",
+                       "not run / +99% |"]
+    _write_study(tmp_path, "c", "synthetic_driving", "point", [])
+    with pytest.raises(tables.UserError, match="a second study of domain 'driving'"):
+        tables.load_studies(str(tmp_path))
