@@ -7,7 +7,7 @@
 A generated region is the text between the marker lines ``<!-- generated:NAME -->`` and
 ``<!-- /generated:NAME -->``; everything outside the markers is left as it is. The regions are
 built only from files under ``results/`` (each reproduce DIR's ``<model>_seed<k>/results.json``
-and the physics study's ``results/preintegration_study/<domain>/results.json``):
+and the physics studies' ``results/preintegration_study/*/results.json``):
 
 - ``headline_driving``: per test sequence, IO-Net / PI-Net Forster / PI-Net accurate, t_rel (%)
   / r_rel (deg/m), mean ± std over seeds, the paper's Table I value in brackets
@@ -18,7 +18,11 @@ and the physics study's ``results/preintegration_study/<domain>/results.json``):
   the command of the run;
 - ``paired_analysis``: the same pairs seed by seed (see :func:`paired_stats`);
 - ``feature_vs_model_figure``: the figure of the features' error against the models';
-- ``physics_study``: the physics study's velocity errors at the features' 0.1 s horizon.
+- ``physics_study``: the physics study's median velocity / position errors, Forster against
+  accurate, per rate and horizon (``results/preintegration_study/<domain>_<sampling>``);
+- ``e2e_study_1`` ... ``e2e_study_4``: the end-to-end PI-Net and its learned calibration
+  (``results/e2e_*``; see :func:`e2e_comparison`, :func:`e2e_calibration`, :func:`e2e_gyro`,
+  :func:`e2e_full_calibration`).
 
 A region named in the files but not built here, or built but missing from every file, is a
 warning; under ``--check`` a missing region is an error too. Every table goes through
@@ -261,46 +265,369 @@ def learning_table(root: str) -> str:
 
 
 def load_studies(root: str) -> dict:
-    """{(domain, sampling): results.json} of the physics studies under
-    ``results/preintegration_study/*/``; the domain without its ``synthetic_`` prefix."""
-    out = {}
+    """{(domain, sampling): results.json} of the physics studies
+    ``results/preintegration_study/*/results.json``, keyed on each file's ``domain`` (without
+    its ``synthetic_`` prefix) and ``sampling`` fields (``point`` when absent).
+
+    Raises:
+      UserError: naming a file without a ``domain`` or ``rows`` field, or two files of one
+        (domain, sampling).
+    """
+    out, where = {}, {}
     for p in sorted(glob.glob(os.path.join(root, RESULTS, "preintegration_study", "*",
                                            "results.json"))):
         res = _load_json(p)
-        out[res["domain"].removeprefix("synthetic_"), res.get("sampling", "point")] = res
+        if not isinstance(res, dict) or not isinstance(res.get("domain"), str) \
+                or not isinstance(res.get("rows"), list):
+            raise UserError(f"{p}: not a physics study's results (needs the fields 'domain' "
+                            "and 'rows'; python -m experiments.preintegration_study writes it)")
+        key = res["domain"].removeprefix("synthetic_"), res.get("sampling", "point")
+        if key in out:
+            raise UserError(f"{p}: a second study of domain {key[0]!r}, sampling {key[1]!r} "
+                            f"(the first: {where[key]})")
+        out[key], where[key] = res, p
     return out
+
+
+def _study_row(study: Mapping | None, rate: float, horizon: float) -> dict | None:
+    for r in (study or {}).get("rows", []):
+        if r["rate_hz"] == rate and abs(r["horizon_s"] - horizon) < 1e-9:
+            return r
+    return None
 
 
 def feature_error(study: Mapping, rate: float, method: str,
                   horizon: float = FEATURE_HORIZON_S) -> float | None:
     """Median velocity error (m/s) of ``method`` at ``rate`` and ``horizon`` in a physics
     study's results, or None when the study has no such row."""
-    for r in study.get("rows", []):
-        if r["rate_hz"] == rate and abs(r["horizon_s"] - horizon) < 1e-9:
-            return r["median"][method]["vel"]
-    return None
+    r = _study_row(study, rate, horizon)
+    return None if r is None else r["median"][method]["vel"]
+
+
+#: The domains side by side in the physics study's main table; other domains get a table each.
+PHYSICS_DOMAINS = ("driving", "handheld")
+_NOT_RUN = "not run"
+
+
+def _gain(row: Mapping | None, quantity: str) -> str:
+    """The accurate method's gain over Forster (%) as a signed integer."""
+    if row is None:
+        return _NOT_RUN
+    g = int(round(row["gain_pct"][quantity]))
+    return ("+" if g >= 0 else "") + evaluation_io.format_stat(g) + "%"
+
+
+def _theta(row: Mapping | None) -> str:
+    return _NOT_RUN if row is None else evaluation_io.format_stat(row["theta_deg"], digits=3)
+
+
+def _vel(row: Mapping | None) -> str:
+    """``Forster → accurate, gain`` of the median velocity error."""
+    if row is None:
+        return _NOT_RUN
+    f, a = (evaluation_io.format_stat(row["median"][m]["vel"], digits=3)
+            for m in ("forster", "accurate"))
+    return f"{f} → {a}, {_gain(row, 'vel')}"
+
+
+def _grid(studies: Sequence[Mapping]) -> list[tuple[float, float]]:
+    """The (rate Hz, horizon s) of the studies' rows, in the order the files list them."""
+    out = []
+    for s in studies:
+        for r in s["rows"]:
+            if (key := (r["rate_hz"], r["horizon_s"])) not in out:
+                out.append(key)
+    return out
 
 
 def physics_table(root: str) -> str:
-    """Per physics study (domain, sampling) and rate: the median velocity error of each
-    method at the 0.1 s horizon and the accurate method's gain."""
+    """The physics study (``results/preintegration_study/*/results.json``): a row per IMU rate
+    and horizon; per domain of :data:`PHYSICS_DOMAINS` the rotation per sample, the median
+    velocity error of Forster's and the accurate preintegration on point samples with the
+    accurate method's gain, its position gain, and the velocity gain on averaged samples;
+    "not run" where a domain or sampling has no file. Then a table per other study (e.g. the
+    aggressive flight). Values 3 significant digits, gains integer percent."""
+    studies = load_studies(root)
+    if not studies:
+        return "not run (no results/preintegration_study/<domain>_<sampling>/results.json)\n"
+    d, h = PHYSICS_DOMAINS
+    main = {k: v for k, v in studies.items() if k[0] in PHYSICS_DOMAINS}
     rows = []
-    for (domain, sampling), res in load_studies(root).items():
-        for r in res["rows"]:
-            if abs(r["horizon_s"] - FEATURE_HORIZON_S) > 1e-9:
+    for rate, horizon in _grid(list(main.values())):
+        row = {(dom, smp): _study_row(studies.get((dom, smp)), rate, horizon)
+               for dom in PHYSICS_DOMAINS for smp in ("point", "average")}
+        theta = {dom: _theta(row[dom, "point"] or row[dom, "average"]) for dom in PHYSICS_DOMAINS}
+        rows.append([evaluation_io.format_stat(rate, digits=3),
+                     evaluation_io.format_stat(horizon, digits=3),
+                     f"{theta[d]} / {theta[h]}",
+                     _vel(row[d, "point"]), _gain(row[d, "point"], "pos"),
+                     _vel(row[h, "point"]), _gain(row[h, "point"], "pos"),
+                     f"{_gain(row[d, 'average'], 'vel')} / {_gain(row[h, 'average'], 'vel')}"])
+    parts = []
+    if rows:
+        header = ["rate (Hz)", "horizon (s)", f"θ/sample {d} / {h} (deg)",
+                  f"{d} vel: Forster → accurate (m/s), gain", f"{d} pos gain",
+                  f"{h} vel: Forster → accurate (m/s), gain", f"{h} pos gain",
+                  f"averaged samples: vel gain {d} / {h}"]
+        parts.append(evaluation_io.markdown_table(header, rows))
+    for (domain, sampling), res in studies.items():
+        if domain in PHYSICS_DOMAINS:
+            continue
+        other = [[evaluation_io.format_stat(r["rate_hz"], digits=3),
+                  evaluation_io.format_stat(r["horizon_s"], digits=3), _theta(r), _vel(r),
+                  _gain(r, "pos")] for r in res["rows"]]
+        parts.append(f"The {domain} domain (`{res['domain']}`), {sampling} samples:\n\n"
+                     + evaluation_io.markdown_table(
+                         ["rate (Hz)", "horizon (s)", "θ/sample (deg)",
+                          "vel: Forster → accurate (m/s), gain", "pos gain"], other))
+    return ("\n".join(parts)
+            + "\nMedian errors against the noise-free truth (lower is better); gain = (Forster "
+              "− accurate) / Forster; point-sampled data unless the column says averaged. "
+              "\"not run\": no results/preintegration_study/<domain>_<sampling>/results.json "
+              "of that domain and sampling.\n")
+
+
+# ------------------------------------------------------------------------- e2e study
+
+#: Row names of the end-to-end study's models.
+E2E_NAMES = {"forster": "PI-Net Forster", "accurate": "PI-Net accurate",
+             "forster_e2e": "e2e Forster", "accurate_e2e": "e2e accurate"}
+#: (domain, results dir) of the fixed-feature against end-to-end comparison.
+E2E_STUDY = (("driving", "e2e_driving"), ("handheld", "e2e_handheld"))
+#: The gyro study's rows: (data, model label, results dir, mode).
+E2E_GYRO_ROWS = (
+    ("handheld, point", "fixed features", "e2e_handheld", "accurate"),
+    ("handheld, point", "e2e", "e2e_handheld", "accurate_e2e"),
+    ("handheld, point", "e2e + rotation term", "e2e_rot_handheld", "accurate_e2e"),
+    ("handheld, averaged", "fixed features", "e2e_avg_handheld", "accurate"),
+    ("handheld, averaged", "e2e + rotation term", "e2e_rot_avg_handheld", "accurate_e2e"),
+    ("driving, point", "fixed features", "e2e_driving", "accurate"),
+    ("driving, point", "e2e", "e2e_driving", "accurate_e2e"),
+    ("driving, point", "e2e + rotation term", "e2e_rot_driving", "accurate_e2e"),
+    ("driving, averaged", "fixed features", "e2e_avg_driving", "accurate"),
+    ("driving, averaged", "e2e + rotation term", "e2e_rot_avg_driving", "accurate_e2e"),
+)
+#: The whole-calibration study's rows: (domain, model label, results dir, mode).
+E2E_FULL_ROWS = (
+    ("handheld", "fixed features", "e2e_avg_handheld", "accurate"),
+    ("handheld", "e2e Forster", "e2e_gn_avg_handheld", "forster_e2e"),
+    ("handheld", "e2e accurate", "e2e_gn_avg_handheld", "accurate_e2e"),
+    ("driving", "fixed features", "e2e_avg_driving", "accurate"),
+    ("driving", "e2e Forster", "e2e_gn_avg_driving", "forster_e2e"),
+    ("driving", "e2e accurate", "e2e_gn_avg_driving", "accurate_e2e"),
+)
+
+
+def seed_dirs(results_dir: str, mode: str) -> list[str]:
+    """The run dirs ``<results_dir>/<mode>_seed<k>`` with a results.json, k = 0, 1, ..."""
+    out = []
+    while os.path.isfile(os.path.join(
+            p := os.path.join(results_dir, reporting.run_dir_name(mode, len(out))),
+            "results.json")):
+        out.append(p)
+    return out
+
+
+def _val_losses(dirs: Sequence[str]) -> str:
+    """The best validation loss of each run dir, 3 decimals (losses above 0.1)."""
+    def text(v):
+        if v is None:
+            return "n/a"
+        return evaluation_io.format_stat(v, digits=max(1, 4 + int(np.floor(np.log10(abs(v))))),
+                                         zeros=True)
+    return ", ".join(text(reporting.best_val_loss(d)) for d in dirs)
+
+
+def _per_seed(values: Sequence[float]) -> str:
+    """Values of the seeds, 2 significant digits, 3 where two seeds would print alike."""
+    texts = [evaluation_io.format_stat(v, digits=2) for v in values]
+    if len(set(texts)) < len(texts):
+        texts = [evaluation_io.format_stat(v, digits=3) for v in values]
+    return ", ".join(texts)
+
+
+def _range(values: Sequence[float], unit: str = "") -> str:
+    """``lo–hi`` of the seeds' values (2 significant digits, trailing zeros kept; one value
+    where both print alike; a shared power of ten below 1e-3), then ``unit``."""
+    lo, hi = float(np.min(values)), float(np.max(values))
+    scale = ""
+    if 0 < hi < 1e-3:
+        e = int(np.floor(np.log10(hi)))
+        lo, hi, scale = lo / 10.0**e, hi / 10.0**e, f"e{e}"
+    a, b = (evaluation_io.format_stat(v, digits=2, zeros=True) for v in (lo, hi))
+    return (a if a == b else f"{a}–{b}") + scale + unit
+
+
+def _relative(values: Sequence[float]) -> str:
+    """Relative errors (fractions) as a percent range below 1, else as times."""
+    v = np.asarray(values, np.float64)
+    if v.max() < 1:
+        return _range(100 * v, " %")
+    return _range(v, "x")
+
+
+def _calibrations(dirs: Sequence[str]) -> list[dict]:
+    return [_load_json(os.path.join(d, "results.json")).get("calibration") or {} for d in dirs]
+
+
+def _calib_errors(cal: Mapping, sensor: str) -> dict:
+    """:func:`pidio_jax.evaluation.calibration_errors` of a learned calibration against its
+    planted device, and the bias errors relative to the device's bias size: ``"bias_dev"``
+    (against the device's bias) and ``"bias_data"`` (the data's shared bias; None without)."""
+    p = cal["planted"]
+    t = np.linalg.inv(np.asarray(p["calibration"][f"{sensor}_matrix"], np.float64))
+    e = reporting.evaluation.calibration_errors(cal["learned"][f"{sensor}_matrix"], t)
+    b = np.asarray(cal["learned"][f"{sensor}_bias"], np.float64)
+    b_dev = np.asarray(p["calibration"][f"{sensor}_bias"], np.float64)
+    size = max(float(np.linalg.norm(b_dev)), 1e-300)
+    data = p.get("data_bias", {}).get(f"{sensor}_bias")
+    e["bias_dev"] = float(np.linalg.norm(b - b_dev)) / size
+    e["bias_data"] = None if data is None else float(np.linalg.norm(b - data)) / size
+    return e
+
+
+def _test_error(seeds: Sequence[Mapping], domain: str) -> str:
+    if domain == "driving":
+        return "t_rel " + evaluation_io.format_stat(_values(seeds, "t_rel"), digits=3,
+                                                    zeros=True) + " %"
+    return evaluation_io.format_stat(_values(seeds, "disp_err"), zeros=True) + " %"
+
+
+def _device_error(root: str, name: str, sensor: str) -> str:
+    """The planted device's ``||T - I||_F`` as the end-to-end runs of results dir ``name``
+    (or of its end-to-end sibling) record it, in brackets."""
+    for n in (name, name.replace("e2e_", "e2e_rot_", 1), name.replace("e2e_", "e2e_gn_", 1)):
+        for mode in ("accurate_e2e", "forster_e2e"):
+            for cal in _calibrations(seed_dirs(os.path.join(root, RESULTS, n), mode)):
+                if cal.get("planted"):
+                    v = cal["planted"]["device_matrix_minus_I_fro"][sensor]
+                    return f"({evaluation_io.format_stat(v, digits=2, zeros=True)})"
+    return "n/a"
+
+
+def e2e_comparison(root: str) -> str:
+    """Fixed-feature against end-to-end PI-Nets (``results/e2e_driving``,
+    ``results/e2e_handheld``): per domain and model the paper's metrics and the ATE (average
+    over the test sequences, mean ± std over seeds) and each seed's best validation loss."""
+    rows = []
+    for domain, name in E2E_STUDY:
+        d = os.path.join(root, RESULTS, name)
+        for mode, label in E2E_NAMES.items():
+            dirs = seed_dirs(d, mode)
+            if not dirs:
+                rows.append([domain, label] + ["not run"] * 3)
                 continue
-            rows.append([domain, sampling, f"{r['rate_hz']:g}",
-                         evaluation_io.format_stat(r["median"]["forster"]["vel"], digits=3),
-                         evaluation_io.format_stat(r["median"]["accurate"]["vel"], digits=3),
-                         evaluation_io.format_stat(r["gain_pct"]["vel"], digits=3)])
-    if not rows:
-        return "not run (no results/preintegration_study/<domain>/results.json)\n"
-    header = ["domain", "sampling", "rate (Hz)", "Forster dv error (m/s)",
-              "accurate dv error (m/s)", "accurate's gain (%)"]
-    return (evaluation_io.markdown_table(header, rows)
-            + f"\nMedian velocity-increment error over {FEATURE_HORIZON_S:g} s against the "
-              "noise-free truth (`python -m experiments.preintegration_study`); lower is "
-              "better.\n")
+            seeds = [_load_json(os.path.join(p, "results.json")) for p in dirs]
+            if domain == "driving":
+                err = (evaluation_io.format_stat(_values(seeds, "t_rel"), digits=3, zeros=True)
+                       + " / " + evaluation_io.format_stat(_values(seeds, "r_rel"), digits=3,
+                                                           std_digits=1, zeros=True))
+            else:
+                err = evaluation_io.format_stat(_values(seeds, "disp_err"), zeros=True)
+            rows.append([domain, label, err,
+                         evaluation_io.format_stat(_values(seeds, "ate"), digits=3, zeros=True),
+                         _val_losses(dirs)])
+    header = ["domain", "model", "t_rel (%) / r_rel (deg/m), or disp. err. (%)", "ATE (m)",
+              "best val loss per seed"]
+    return evaluation_io.markdown_table(header, rows)
+
+
+def e2e_calibration(root: str) -> str:
+    """The learned calibration of seed 0 of the end-to-end models of :func:`e2e_comparison`
+    against the planted device (results.json → ``calibration``)."""
+    rows = []
+    for domain, name in E2E_STUDY:
+        for mode in ("forster_e2e", "accurate_e2e"):
+            label = E2E_NAMES[mode].removeprefix("e2e ") + " e2e"
+            cal = _calibrations(seed_dirs(os.path.join(root, RESULTS, name), mode)[:1])
+            if not cal or not cal[0].get("planted"):
+                rows.append([domain, label] + ["not run"] * 5)
+                continue
+            cal = cal[0]
+            p, dist = cal["planted"], cal["distance"]
+
+            def two(v):
+                return evaluation_io.format_stat(v, digits=2, zeros=True)
+            rows.append([
+                domain, label,
+                f"{two(dist['gyro_matrix_minus_I_fro'])} / "
+                f"{two(p['device_matrix_minus_I_fro']['gyro'])}",
+                f"{two(dist['acc_matrix_minus_I_fro'])} / "
+                f"{two(p['device_matrix_minus_I_fro']['acc'])}",
+                f"{two(dist['gyro_bias_norm'])} / "
+                f"{two(np.linalg.norm(p['calibration']['gyro_bias']))}",
+                f"{two(dist['acc_bias_norm'])} / "
+                f"{two(np.linalg.norm(p['calibration']['acc_bias']))}",
+                f"{two(p['residual']['gyro_matrix_fro'])}, "
+                f"{two(p['residual']['acc_matrix_fro'])}"])
+    header = ["domain", "model", "‖M_g − I‖ learned / device ‖T_g − I‖",
+              "‖M_a − I‖ learned / device", "‖b_g‖ learned / planted (rad/s)",
+              "‖b_a‖ learned / planted (m/s²)", "residual ‖M_g T_g − I‖, ‖M_a T_a − I‖"]
+    return evaluation_io.markdown_table(header, rows)
+
+
+def e2e_gyro(root: str) -> str:
+    """The gyro calibration with and without the rotation-consistency term, per data and
+    model (:data:`E2E_GYRO_ROWS`): per seed the residual ``||M_g T_g − I||_F``, over seeds the
+    range of the largest scale error and misalignment and of the bias error relative to the
+    device's bias; the test error and each seed's best validation loss."""
+    rows = []
+    for data, label, name, mode in E2E_GYRO_ROWS:
+        domain = data.split(",")[0]
+        dirs = seed_dirs(os.path.join(root, RESULTS, name), mode)
+        if not dirs:
+            rows.append([data, label] + ["not run"] * 6)
+            continue
+        seeds = [_load_json(os.path.join(p, "results.json")) for p in dirs]
+        tail = [_test_error(seeds, domain), _val_losses(dirs)]
+        if mode.endswith("_e2e"):
+            errs = [_calib_errors(c, "gyro") for c in _calibrations(dirs)]
+            rows.append([data, label, _per_seed([e["fro"] for e in errs]),
+                         _range([100 * e["scale"] for e in errs], " %"),
+                         _range([e["misalignment_deg"] for e in errs], "°"),
+                         _range([e["bias_dev"] for e in errs]), *tail])
+        else:
+            rows.append([data, label, _device_error(root, name, "gyro"), "", "", "", *tail])
+    header = ["data", "model", "gyro residual", "scale err. (max)", "misalignment (max)",
+              "‖b_g − b‖ / ‖b‖", "test error", "best val loss per seed"]
+    return evaluation_io.markdown_table(header, rows)
+
+
+def e2e_full_calibration(root: str) -> str:
+    """The whole calibration (both consistency terms, per-recording biases, Gauss-Newton),
+    per domain and model (:data:`E2E_FULL_ROWS`): ranges over seeds of each sensor's
+    ``||M T − I||_F``, scale error / misalignment and bias errors relative to the device's
+    bias; the test error and each seed's best validation loss."""
+    rows = []
+    for domain, label, name, mode in E2E_FULL_ROWS:
+        dirs = seed_dirs(os.path.join(root, RESULTS, name), mode)
+        if not dirs:
+            rows.append([domain, label] + ["not run"] * 8)
+            continue
+        seeds = [_load_json(os.path.join(p, "results.json")) for p in dirs]
+        tail = [_test_error(seeds, domain), _val_losses(dirs)]
+        if not mode.endswith("_e2e"):
+            rows.append([domain, label, _device_error(root, name, "gyro"), "", "",
+                         _device_error(root, name, "acc"), "", "", *tail])
+            continue
+        cells = []
+        cals = _calibrations(dirs)
+        for sensor in ("gyro", "acc"):
+            errs = [_calib_errors(c, sensor) for c in cals]
+            cells += [_range([e["fro"] for e in errs]),
+                      _range([100 * e["scale"] for e in errs], " %") + " / "
+                      + _range([e["misalignment_deg"] for e in errs], "°")]
+            data = ([e["bias_data"] for e in errs] if all(e["bias_data"] is not None
+                                                          for e in errs) else None)
+            bias = "n/a" if data is None else _relative(data)
+            if sensor == "acc":
+                bias += ", " + _relative([e["bias_dev"] for e in errs])
+            cells.append(bias)
+        rows.append([domain, label, *cells, *tail])
+    header = ["domain", "model", "gyro ‖M T − I‖ (device)", "gyro scale / misalign.",
+              "gyro ‖b − b_data‖", "acc ‖M T − I‖ (device)", "acc scale / misalign.",
+              "acc ‖b − b_data‖, ‖b − b_dev‖", "test error", "best val loss per seed"]
+    return evaluation_io.markdown_table(header, rows)
 
 
 # ------------------------------------------------------------------------- figure
@@ -374,6 +701,10 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "paired_analysis": paired_table,
     "feature_vs_model_figure": figure_region,
     "physics_study": physics_table,
+    "e2e_study_1": e2e_comparison,
+    "e2e_study_2": e2e_calibration,
+    "e2e_study_3": e2e_gyro,
+    "e2e_study_4": e2e_full_calibration,
 }
 
 
