@@ -2,7 +2,7 @@
 
     python -m experiments.tables            # rewrite the generated regions
     python -m experiments.tables --check    # exit 1 with a diff where a region is stale
-    python -m experiments.tables --figures  # also write results/paired_feature_vs_model.png
+    python -m experiments.tables --figures  # also write docs/figures/paired_feature_vs_model.png
 
 A generated region is the text between the marker lines ``<!-- generated:NAME -->`` and
 ``<!-- /generated:NAME -->``; everything outside the markers is left as it is. The regions are
@@ -49,6 +49,8 @@ from pidio_jax.errors import UserError
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = "results"
 FIGURE = "paired_feature_vs_model.png"
+#: Where the figure goes: beside the docs page that shows it (docs/study_preintegration.md).
+FIGURE_DIR = os.path.join("docs", "figures")
 
 #: The Forster / accurate pairs: (domain, rate Hz, sampling, results dir, command).
 PAIRS = (
@@ -655,10 +657,10 @@ def figure_points(root: str) -> list[dict]:
 
 
 def write_figure(root: str, path: str | None = None) -> str:
-    """``results/paired_feature_vs_model.png``: per domain a panel, the features' velocity
+    """``docs/figures/paired_feature_vs_model.png``: per domain a panel, the features' velocity
     error at 0.1 s (x, log) against the learned model's main metric (y), Forster (circle) and
     accurate (square) of one (rate, sampling) joined by a line. Returns the path."""
-    path = path or os.path.join(root, RESULTS, FIGURE)
+    path = path or os.path.join(root, FIGURE_DIR, FIGURE)
     pts = figure_points(root)
     fig = evaluation_io.new_figure((10, 4.2))
     for i, domain in enumerate(MAIN_METRIC):
@@ -688,7 +690,7 @@ def write_figure(root: str, path: str | None = None) -> str:
 def figure_region(root: str) -> str:
     pts = figure_points(root)
     have = ", ".join(f"{p['domain']} {p['rate']} Hz {p['sampling']}" for p in pts) or "none yet"
-    return (f"![feature error against the learned model's error]({RESULTS}/{FIGURE})\n\n"
+    return (f"![feature error against the learned model's error](figures/{FIGURE})\n\n"
             f"Pairs with both runs and a physics study: {have} "
             "(`python -m experiments.tables --figures`).\n")
 
@@ -785,7 +787,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 description=__doc__.split("\n")[0])
     p.add_argument("--check", action="store_true",
                    help="compare instead of writing; exit 1 with a diff when a region differs")
-    p.add_argument("--figures", action="store_true", help=f"also write {RESULTS}/{FIGURE}")
+    p.add_argument("--figures", action="store_true", help=f"also write {FIGURE_DIR}/{FIGURE}")
     p.add_argument("--root", default=ROOT, help="repository root (default: this checkout)")
     args = p.parse_args(argv)
     try:

@@ -99,8 +99,8 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     (:func:`pidio_jax.fileio.environment_cache_dir`), whatever ``config.json`` records.
 
     Returns:
-      ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,
-      "mode": ..., "step": ..., "files": [...]}`` and, for an end-to-end PI-Net, the learned
+      ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,``
+      ``"mode": ..., "step": ..., "files": [...]}`` and, for an end-to-end PI-Net, the learned
       ``"calibration"`` (:func:`calibration_report`); also written to
       ``workdir/results.json``.
     """
@@ -355,13 +355,14 @@ def calibration_report(layer, config, *, train=None) -> dict:
         (``residual["gyro_bias_err_data"]``, ``["acc_bias_err_data"]``).
 
     Returns:
-      ``{"learned": {gyro_bias (3,) rad/s, acc_bias (3,) m/s^2, gyro_matrix, acc_matrix
-      (3, 3)}, "distance": {"gyro_matrix_minus_I_fro", "acc_matrix_minus_I_fro",
-      "gyro_bias_norm", "acc_bias_norm"}, "planted": None or {"calibration": the calibration
-      that undoes the device exactly (M = T^-1, its b), "residual": {"gyro"/"acc"
-      _matrix_fro: ||M_learned T - I||_F, "gyro"/"acc"_scale_err and _misalignment_deg (the
-      largest diagonal and off-diagonal entry of M T - I, :func:`calibration_errors`),
-      "gyro"/"acc"_bias_err: ||b_learned - b||}}}``, as lists of floats.
+      a dict, as lists of floats: ``"learned"``: ``gyro_bias`` (3,) rad/s, ``acc_bias`` (3,)
+      m/s^2, ``gyro_matrix``, ``acc_matrix`` (3, 3); ``"distance"``:
+      ``gyro_matrix_minus_I_fro``, ``acc_matrix_minus_I_fro``, ``gyro_bias_norm``,
+      ``acc_bias_norm``; ``"planted"``: None or ``"calibration"`` (the calibration that undoes
+      the device exactly, M = T^-1, and its b) and ``"residual"``: ``gyro_matrix_fro`` /
+      ``acc_matrix_fro`` (||M_learned T - I||_F), ``*_scale_err`` and ``*_misalignment_deg``
+      (the largest diagonal and off-diagonal entry of M T - I, :func:`calibration_errors`),
+      ``*_bias_err`` (||b_learned - b||).
     """
     from pidio_jax.data import synthetic
 

@@ -1,4 +1,4 @@
-"""A trained model as a predictor: window increments, whole-recording trajectories, streaming.
+"""A trained model as a predictor: window increments, whole-recording trajectories, streaming::
 
     predictor = pidio_jax.load_predictor("runs/quick")          # best checkpoint
     times, poses = predictor.trajectory(t, gyro, acc)           # (K,), (K, 4, 4)

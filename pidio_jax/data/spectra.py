@@ -156,11 +156,13 @@ def imu_spectral_statistics(seq, nperseg: int = NPERSEG) -> dict[str, float]:
     """The calibration statistics of one sequence (keys as in :data:`REAL_RANGES`).
 
     Returns a dict with, for ``s`` in (acc, gyro) (PSDs summed over axes, :func:`imu_psd`):
-      ``s_rms_<lo>_<hi>``: band rms (m/s^2 or rad/s) for the bands 0.5-5, 5-15, 15-inf and
-        10-inf Hz;
-      ``s_peak_hz``: frequency of the highest PSD bin in 0.5-5 Hz (the step frequency in the
-        accelerometer of a walker, the stride frequency in the gyro);
-      ``s_peak_to_median_5``: highest over median PSD bin above 5 Hz;
+
+    - ``s_rms_<lo>_<hi>``: band rms (m/s^2 or rad/s) for the bands 0.5-5, 5-15, 15-inf and
+      10-inf Hz;
+    - ``s_peak_hz``: frequency of the highest PSD bin in 0.5-5 Hz (the step frequency in the
+      accelerometer of a walker, the stride frequency in the gyro);
+    - ``s_peak_to_median_5``: highest over median PSD bin above 5 Hz;
+
     and ``speed_median`` (m/s): median of the ground-truth speed ||v|| (from the positions by
     central differences when the sequence has no velocity).
     """
