@@ -221,7 +221,7 @@ def _write_study(root, dirname, domain, sampling, rows):
         {"domain": domain, "sampling": sampling, "rows": rows}))
 
 
-def test_physics_table_against_the_committed_study_and_not_run():
+def test_physics_table_against_the_committed_studies():
     text = tables.physics_table(ROOT)
     with open(os.path.join(ROOT, "results", "preintegration_study", "synthetic_driving_point",
                            "results.json")) as f:
@@ -231,8 +231,12 @@ def test_physics_table_against_the_committed_study_and_not_run():
     gain = 100 * (f_ - a_) / f_
     row = _row(text, "100", "2")
     assert row[3] == f"{f_:.3g} → {a_:.3g}, +{gain:.0f}%" == "0.0044 → 0.00331, +25%"
-    assert row[2] == f"{r['theta_deg']:.3g} / not run"
-    assert row[5] == "not run" and row[7] == "not run / not run |"
+    with open(os.path.join(ROOT, "results", "preintegration_study", "synthetic_handheld_point",
+                           "results.json")) as f:
+        hh = next(r for r in json.load(f)["rows"] if r["rate_hz"] == 100 and r["horizon_s"] == 2)
+    assert row[2] == f"{r['theta_deg']:.3g} / {hh['theta_deg']:.3g}" == "0.0141 / 0.267"
+    hf, ha = hh["median"]["forster"]["vel"], hh["median"]["accurate"]["vel"]
+    assert row[5] == f"{hf:.3g} → {ha:.3g}, +{100 * (hf - ha) / hf:.0f}%"
     assert "The aggressive domain (`synthetic_aggressive`), point samples:" in text
 
 
