@@ -40,6 +40,7 @@ import re
 import sys
 from collections.abc import Callable, Mapping, Sequence
 
+import matplotlib.ticker
 import numpy as np
 
 from experiments import reporting
@@ -49,6 +50,9 @@ from pidio_jax.errors import UserError
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = "results"
 FIGURE = "paired_feature_vs_model.png"
+#: One colour per IMU rate in the figure (line style: the sampling mode).
+RATE_COLORS = {100: "tab:blue", 20: "tab:orange", 200: "tab:green", 50: "tab:red",
+               10: "tab:purple"}
 #: Where the figure goes: beside the docs page that shows it (docs/study_preintegration.md).
 FIGURE_DIR = os.path.join("docs", "figures")
 
@@ -650,7 +654,9 @@ def figure_points(root: str) -> list[dict]:
         k = MAIN_METRIC[domain]
         pt = {"domain": domain, "rate": rate, "sampling": sampling, "metric": k}
         for method, seeds in (("forster", fo), ("accurate", ac)):
-            pt[method] = (feature_error(study, rate, method), _mean(_values(seeds, k)))
+            vals = _values(seeds, k)
+            pt[method] = (feature_error(study, rate, method), _mean(vals))
+            pt[method + "_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
         if all(pt[m][0] is not None for m in ("forster", "accurate")):
             out.append(pt)
     return out
@@ -668,16 +674,25 @@ def write_figure(root: str, path: str | None = None) -> str:
         mine = [p for p in pts if p["domain"] == domain]
         for p in mine:
             style = "-" if p["sampling"] == "average" else ":"
+            color = RATE_COLORS.get(p["rate"], "tab:gray")
             (fx, fy), (axx, ay) = p["forster"], p["accurate"]
-            line, = ax.plot([fx, axx], [fy, ay], style, lw=1.2,
-                            label=f"{p['rate']} Hz, {p['sampling']} samples")
-            ax.plot([fx], [fy], "o", color=line.get_color(), mfc="white", ms=7)
-            ax.plot([axx], [ay], "s", color=line.get_color(), ms=6)
+            ax.plot([fx, axx], [fy, ay], style, lw=1.2, color=color,
+                    label=f"{p['rate']} Hz, {p['sampling']} samples")
+            # error bars: the sample std over seeds of the model's error
+            ax.errorbar([fx], [fy], yerr=[p["forster_std"]], fmt="o", color=color, mfc="white",
+                        ms=7, capsize=3, lw=0.8)
+            ax.errorbar([axx], [ay], yerr=[p["accurate_std"]], fmt="s", color=color, ms=6,
+                        capsize=3, lw=0.8)
         ax.set_xscale("log")
+        ax.xaxis.set_major_locator(matplotlib.ticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_major_formatter(matplotlib.ticker.LogFormatterSciNotation(
+            labelOnlyBase=False))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel(f"feature error: median dv error over {FEATURE_HORIZON_S:g} s (m/s)")
         ax.set_ylabel(reporting.evaluation.METRIC_LABELS[MAIN_METRIC[domain]]
                       + " of the PI-Net (lower is better)")
-        ax.set_title(f"{domain}: ○ Forster, ■ accurate" if mine else f"{domain}: not run",
+        ax.set_title(f"{domain}: ○ Forster, ■ accurate (bars: ±1 std over seeds)" if mine
+                     else f"{domain}: not run",
                      fontsize=9)
         ax.grid(True, alpha=0.3)
         if mine:
