@@ -132,7 +132,9 @@ def test_figure_written(tmp_path):
         {"domain": "synthetic_driving", "sampling": "point", "rows": [row]}))
     pts = tables.figure_points(str(tmp_path))
     assert pts == [{"domain": "driving", "rate": 100, "sampling": "point", "metric": "t_rel",
-                    "forster": (0.02, 7.5), "accurate": (0.01, 7.25)}]
+                    "forster": (0.02, 7.5), "accurate": (0.01, 7.25),
+                    "forster_std": float(np.std([7.0, 8.0], ddof=1)),
+                    "accurate_std": float(np.std([6.0, 8.5], ddof=1))}]
     path = tables.write_figure(str(tmp_path))
     assert os.path.getsize(path) > 1000
 
