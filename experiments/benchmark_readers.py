@@ -7,7 +7,7 @@ files and ``timestamps.txt``, with the timestamp defects measured on the real dr
 steps of -50 ms and 9 gaps over 0.1 s, the longest 1.92 s), reads it once to bring the files into
 the OS cache, then times ``--repeats`` reads of :func:`pidio_jax.data.readers.read_kitti_raw_drive`
 and of ``load_kitti_odometry_sequence(root, "00")`` and prints a markdown table (median, min and
-max seconds). The issue's bound: a drive of 45,700 files reads in under 10 s.
+max seconds). Target: a drive of 45,700 files reads in under 10 s.
 
 The writer (:func:`write_kitti_extract`) and the defect pattern (:func:`kitti_defect_times`) are
 also the fixtures of ``tests/test_data_real_defects.py``.

@@ -14,7 +14,7 @@ discretisation leave in its velocity change.
 Besides the motion statistics, each domain's spectral statistics (pidio_jax.data.spectra:
 Welch PSD, 1024-sample segments, mean removed, summed over axes) are printed as min-max over
 its test sequences next to the ranges measured on real data (KITTI's OXTS unit for driving,
-OxIOD handheld; issue 10) and the calibration target (band rms +-30 %, peak-to-median above
+OxIOD handheld) and the calibration target (band rms +-30 %, peak-to-median above
 5 Hz <= 30, gait peaks +-0.15 Hz).
 
 Domains: synthetic_driving, synthetic_handheld, or both. The generated domains are cached in
@@ -112,7 +112,7 @@ def _print_spectra(domain, test, spectra):
     """Spectral statistics of the test sequences (min-max) next to the real ranges."""
     summ = spectra.summarize([spectra.imu_spectral_statistics(s) for s in test])
     print(f"  spectra of the {len(test)} test sequences (min - max) vs real "
-          f"({'KITTI OXTS' if domain == 'driving' else 'OxIOD handheld'}, issue 10):")
+          f"({'KITTI OXTS' if domain == 'driving' else 'OxIOD handheld'}):")
     for key, (real_lo, real_hi) in spectra.REAL_RANGES[domain].items():
         lo, hi = summ[key]
         t_lo, t_hi = spectra.target_range(domain, key)

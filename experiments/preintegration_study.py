@@ -1,4 +1,4 @@
-"""Where accurate preintegration matters: physics, no learning (issue 10, part 3).
+"""Where accurate preintegration matters: physics, no learning.
 
 For each IMU rate (default 200 / 100 / 50 / 20 / 10 Hz) and horizon (default 0.1 / 1 / 2 s), the
 state at the end of the horizon is predicted from the *true* initial state by Forster's and by

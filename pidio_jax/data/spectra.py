@@ -1,8 +1,8 @@
 """Spectral statistics of IMU sequences (Welch PSD, band rms, gait peaks), numpy only.
 
 The synthetic domains (:mod:`pidio_jax.data.synthetic`) are calibrated against the statistics
-of real 100 Hz data listed in :data:`REAL_RANGES`, measured as in issue 10 ("Calibrate the
-synthetic domains to real sensor statistics"): Welch power spectral density with 1024-sample
+of real 100 Hz data listed in :data:`REAL_RANGES`, measured with this module:
+Welch power spectral density with 1024-sample
 segments (10.24 s at 100 Hz, 0.098 Hz resolution), a Hann window, 50 % overlap, each segment's
 mean removed, one-sided density, summed over the three axes; a band rms is the square root of
 the PSD integrated over the band.
@@ -21,7 +21,7 @@ import numpy as np
 
 #: Bands (Hz) of the handheld band rms, as measured on OxIOD.
 HANDHELD_BANDS = ((0.5, 5.0), (5.0, 15.0), (15.0, np.inf))
-#: Segment length of :func:`imu_spectral_statistics` (the issue used 512 or 1024).
+#: Segment length of :func:`imu_spectral_statistics` (10.24 s at 100 Hz).
 NPERSEG = 1024
 #: Band (Hz) searched for the gait peaks (step in the accelerometer, stride in the gyro).
 GAIT_BAND = (0.5, 5.0)
@@ -29,7 +29,7 @@ GAIT_BAND = (0.5, 5.0)
 BROADBAND_FROM_HZ = 5.0
 
 # Real-sensor statistics, (low, high) over the measured sequences (equal bounds: one value
-# stated). Measured in issue 10, part 1, on real 100 Hz data with the method of this module:
+# stated). Measured on real 100 Hz data with the method of this module:
 #   KITTI OXTS IMU (two drives) and OxIOD handheld (four sequences).
 # Keys are those of :func:`imu_spectral_statistics`; units m/s^2, rad/s, Hz, m/s.
 REAL_RANGES: dict[str, dict[str, tuple[float, float]]] = {
@@ -52,7 +52,7 @@ REAL_RANGES: dict[str, dict[str, tuple[float, float]]] = {
     },
 }
 
-#: The calibration targets of issue 10: band rms within +-30 % of the real range, driving
+#: The calibration targets: band rms within +-30 % of the real range, driving
 #: peak-to-median above 5 Hz at most 30, gait peaks within 0.15 Hz, speed median in range.
 RMS_TOLERANCE = 0.30
 PEAK_TO_MEDIAN_MAX = 30.0

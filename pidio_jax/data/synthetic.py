@@ -24,7 +24,7 @@ Two domains mimic the paper's datasets, a third is more aggressive than either:
   (:data:`AGGRESSIVE_NOISE`, EuRoC's). 14 sequences ``flight_00`` ... ``flight_13``; test =
   03, 07, 10, 13 (1220 s train, 400 s test at full size).
 
-Calibration to real sensors (issue 10; the measured ranges are
+Calibration to real sensors (the measured ranges are
 :data:`pidio_jax.data.spectra.REAL_RANGES`, the method
 :func:`pidio_jax.data.spectra.imu_spectral_statistics`: Welch PSD of the 100 Hz IMU,
 1024-sample segments, mean removed, summed over axes; ``python -m experiments.describe_data``
@@ -49,7 +49,7 @@ prints both):
 
 Vibration and jitter are true motion (they are in the design, hence in the exact truth), not
 sensor noise; the sensor model (:class:`SensorNoise`) adds white noise and biases only, and,
-with ``intrinsics="device"`` (issue 11), the fixed scale-factor, misalignment and bias errors of
+with ``intrinsics="device"``, the fixed scale-factor, misalignment and bias errors of
 the domain's device (:class:`DeviceIntrinsics`, :data:`DEVICE_INTRINSICS`).
 
 How the truth is made (continuous time):
@@ -668,7 +668,7 @@ def _design_driving(rng: np.random.Generator, t: np.ndarray):
 
     # Road and engine vibration: true motion of the car body (so it is in the exact truth),
     # a broadband random process as on KITTI's OXTS unit, whose spectrum above 5 Hz has no
-    # narrow line (highest bin 4-18x the median level, maximum near 5 Hz; issue 10):
+    # narrow line (highest bin 4-18x the median level, maximum near 5 Hz, as measured):
     # - linear (3 axes, world frame) and angular (roll, pitch, yaw) vibration with the
     #   one-sided PSD shapes _driving_acc_vib / _driving_gyro_vib of the acceleration and
     #   the angular rate (a broad body/seat resonance near 5 Hz on a plateau out to ~30 Hz),
@@ -1090,9 +1090,9 @@ def simulate_sequence(
             **biases,
         },
     )
-    if intrinsics is not None:  # absent for "none", whose meta is as before issue 11
+    if intrinsics is not None:  # absent for "none" (its meta, hence its cache files, carry no intrinsics)
         seq.meta["intrinsics"] = intrinsics.as_dict()
-    if sampling != "point":  # absent for "point", whose meta is as before the option
+    if sampling != "point":  # absent for "point" (its meta carries no sampling key)
         seq.meta["sampling"] = sampling
     return (seq, traj) if return_internal else seq
 
