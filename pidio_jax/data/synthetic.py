@@ -1090,7 +1090,7 @@ def simulate_sequence(
             **biases,
         },
     )
-    if intrinsics is not None:  # absent for "none" (its meta, hence its cache files, carry no intrinsics)
+    if intrinsics is not None:  # absent for "none": its meta carries no intrinsics
         seq.meta["intrinsics"] = intrinsics.as_dict()
     if sampling != "point":  # absent for "point" (its meta carries no sampling key)
         seq.meta["sampling"] = sampling
