@@ -34,7 +34,11 @@ from absl import app, flags, logging
 from experiments import cli, reporting
 from experiments.configs import common
 from experiments.reporting import MODELS
-from pidio_jax import evaluation, training
+from pidio_jax import (
+    calibration,  # noqa: F401  (registers the end-to-end PI-Net's training)
+    evaluation,
+    training,
+)
 from pidio_jax import workdir as wd
 
 FLAGS = flags.FLAGS

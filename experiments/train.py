@@ -18,7 +18,12 @@ from absl import app, flags
 from ml_collections import config_flags
 
 from experiments import cli
-from pidio_jax import distributed, evaluation, training
+from pidio_jax import (
+    calibration,  # noqa: F401  (registers the end-to-end PI-Net's training)
+    distributed,
+    evaluation,
+    training,
+)
 
 FLAGS = flags.FLAGS
 config_flags.DEFINE_config_file("config", None, "Training config file (path[:mode,variant]).",

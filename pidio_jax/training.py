@@ -1,18 +1,24 @@
 """Training loop: ``train_and_evaluate(config, workdir)`` (flax-examples style).
 
-The workdir's files, lock and checkpoints belong to :mod:`pidio_jax.workdir`; the modelling
-choices to :mod:`pidio_jax.models` (input/output normalisation) and :mod:`pidio_jax.losses`
-(the loss Σ). This module validates the config, prepares the data, and runs the loop.
+The workdir's files and lock belong to :mod:`pidio_jax.workdir`, the checkpoint format to
+:mod:`pidio_jax.checkpoint`; the modelling choices to :mod:`pidio_jax.models` (input/output
+normalisation) and :mod:`pidio_jax.losses` (the loss Σ). This module validates the config,
+prepares the data, and runs the loop: setup (:func:`_setup`), restore (:func:`_restore`), the
+epochs (:func:`_train_epoch`), their evaluation (:func:`_evaluate_epoch`) and checkpoint
+(:func:`_save`). Research additions to the training (extra loss terms, extra trained state, an
+optimizer of their own) plug in through :class:`TrainingExtension`.
 
 Order of a run, so that a failure before training leaves the workdir as it found it:
 
 1. the config is validated (:func:`validate_config`);
-2. an existing workdir is locked (:class:`pidio_jax.workdir.WorkdirLock`) and its saved config is
-   compared with the new one (nothing written);
-3. the data is loaded (nothing written);
-4. the workdir is created if needed and locked, the newest checkpoint that restores is
-   restored (damaged ones are skipped with a warning);
+2. the workdir is locked (:class:`pidio_jax.workdir.WorkdirLock`; a busy workdir is refused
+   before any data loads) and an existing workdir's saved config is compared with the new one
+   (nothing written);
+3. the data is loaded and the batch checked against the devices (nothing written);
+4. the newest checkpoint that restores is restored (damaged ones are skipped with a warning);
 5. only then is ``config.json`` written (atomically), and training starts.
+
+A workdir this run created is removed again when the run fails before writing ``config.json``.
 
 Divergence. A non-finite loss or gradient stops the run with
 :class:`pidio_jax.errors.DivergenceError` (step, epoch and what was non-finite), checked at
@@ -36,11 +42,13 @@ nothing.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
+import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import jax
 import jax.numpy as jnp
@@ -50,7 +58,8 @@ import optax
 from absl import logging
 from flax import nnx
 
-from pidio_jax import distributed, layers, losses, models
+from pidio_jax import checkpoint as ckpt
+from pidio_jax import distributed, losses, models
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
 
@@ -182,18 +191,17 @@ def _subset(n: int, limit: int, seed: int) -> np.ndarray:
     return np.sort(rng.choice(n, size=limit, replace=False))
 
 
-def training_arrays(config) -> dict:
+def training_arrays(config, extension: TrainingExtension | None = None) -> dict:
     """Model inputs and labels of the (subset) train and val windows, float32 numpy.
 
     ``x_stats`` are the inputs the normalisation statistics come from: the training inputs,
     except for the end-to-end PI-Net (``model.pi_layer``), whose inputs are raw windows and
     whose LSTM sees PI features: there they are the training windows' fixed PI features (the
-    features of the identity calibration, which the untrained layer computes). With
-    ``optim.calib_velocity_weight`` > 0, ``pi_train`` holds the training windows' preintegration
-    targets (``Windows.label_pi``, (W, S, 6)); with ``optim.calib_sequence_biases``,
-    ``seq_train`` (W,) int32 the training windows' recording and ``num_sequences`` the number
-    of training recordings.
+    features of the identity calibration, which the untrained layer computes). ``extras``
+    holds the ``extension``'s per-window training arrays (:meth:`TrainingExtension.
+    train_arrays`), each (W, ...) in the order of ``x_train``.
     """
+    extension = extension if extension is not None else TrainingExtension()
     windows = load_windows(config)
     seed, mode = int(config.seed), config.mode
     pi_layer = bool(config.model.pi_layer)
@@ -209,34 +217,130 @@ def training_arrays(config) -> dict:
             out["label_log"] = np.asarray(w.label_log[idx])
             out["x_stats"] = (np.asarray(w.inputs(mode, index=idx), np.float32) if pi_layer
                               else out["x_train"])
-            if pi_layer and float(config.optim.get("calib_velocity_weight", 0.0)) > 0:
-                out["pi_train"] = np.ascontiguousarray(w.label_pi[idx], np.float32)
-            if pi_layer and bool(config.optim.get("calib_sequence_biases", False)):
-                out["seq_train"] = np.asarray(w.seq_index[idx], np.int32)
-                out["num_sequences"] = len(w.sequence_names)
+            out["extras"] = dict(extension.train_arrays(config, w, idx))
     return out
+
+
+# ------------------------------------------------------------------------ the extension point
+
+
+@dataclasses.dataclass
+class SetupContext:
+    """What a :class:`TrainingExtension` sees when a run is set up (before the optimizer).
+
+    Attributes:
+      config: the run's config.
+      graphdef, params, other: the split model (``nnx.split(model, nnx.Param, ...)``), its
+        normalisation set.
+      arrays: :func:`training_arrays` (``x_train`` (W, ...), ``extras`` the extension's own).
+      sigma: (6, 6) float64 the loss Σ; ``sigma_inv`` its inverse.
+    """
+
+    config: ml_collections.ConfigDict
+    graphdef: object
+    params: object
+    other: object
+    arrays: dict
+    sigma: np.ndarray
+    sigma_inv: np.ndarray
+
+
+class TrainingExtension:
+    """Extension point of the training loop; this base class changes nothing.
+
+    The loop trains one tree, ``trainable``, with one optimizer, on batches of the training
+    windows ``x``, their labels ``y`` and the extension's per-window ``extras``. An extension
+    (for example :mod:`pidio_jax.calibration`) overrides some of these hooks:
+
+    - :meth:`train_arrays`: extra per-window training arrays, gathered with each batch;
+    - :meth:`setup`: sees the model, the data and the loss Σ once, before the optimizer;
+    - :meth:`trainable` / :meth:`model_params`: extra trained state beside the model's
+      parameters (and the way back to the model's);
+    - :meth:`optimizer`: a transformation of the loop's optax optimizer;
+    - :meth:`train_forward`: the model output of a training batch and extra loss terms, added
+      to the geodesic loss in their order (the validation loss stays the geodesic loss alone);
+    - :meth:`checkpoint_state` / :meth:`restore`: the extra state saved in each checkpoint;
+    - :meth:`results`: extra entries of :func:`train_and_evaluate`'s result.
+    """
+
+    def train_arrays(self, config, windows, index: np.ndarray) -> dict[str, np.ndarray]:
+        """Extra per-window arrays of the training ``windows`` (``pidio_jax.data.Windows``)
+        at ``index`` (W,): {name: (W, ...)}."""
+        del config, windows, index
+        return {}
+
+    def setup(self, context: SetupContext) -> None:
+        """Called once per run, after the model and the data, before the optimizer."""
+        del context
+
+    def trainable(self, params):
+        """The tree the loop trains, from the model's parameters."""
+        return params
+
+    def model_params(self, trainable):
+        """The model's parameters inside ``trainable``."""
+        return trainable
+
+    def optimizer(self, tx: optax.GradientTransformation) -> optax.GradientTransformation:
+        """The optimizer of ``trainable``, from the loop's (:func:`make_optimizer`)."""
+        return tx
+
+    def train_forward(self, model, trainable, x, y, extras: dict, key):
+        """(ξ (B, steps, 6), extra loss terms) of a training batch (dropout on, ``key``)."""
+        del trainable, y, extras
+        return model(x, deterministic=False, rngs=key), ()
+
+    def checkpoint_state(self, trainable) -> dict:
+        """Extra entries {name: pytree} of each checkpoint (beside ``params``)."""
+        del trainable
+        return {}
+
+    def restore(self, params, restored: dict):
+        """``trainable`` from restored model parameters and the restored checkpoint tree."""
+        del restored
+        return params
+
+    def results(self, trainable) -> dict:
+        """Extra entries of the result of :func:`train_and_evaluate`."""
+        del trainable
+        return {}
+
+
+#: Factories ``config -> TrainingExtension | None`` (see :func:`register_extension`).
+_EXTENSION_FACTORIES: list[Callable] = []
+
+
+def register_extension(factory: Callable) -> Callable:
+    """Registers ``factory(config) -> TrainingExtension | None``: :func:`extension_for` uses
+    the first registered factory that returns an extension for a config."""
+    if factory not in _EXTENSION_FACTORIES:
+        _EXTENSION_FACTORIES.append(factory)
+    return factory
+
+
+def extension_for(config) -> TrainingExtension:
+    """The registered extension of ``config``, or the no-op :class:`TrainingExtension`.
+
+    Raises:
+      ConfigError: ``model.pi_layer=True`` (a model with a learnable layer that the loop alone
+        does not train as its flags say) and no registered factory takes the config.
+    """
+    for factory in _EXTENSION_FACTORIES:
+        ext = factory(config)
+        if ext is not None:
+            return ext
+    if bool(config.model.get("pi_layer", False)):
+        raise ConfigError("model.pi_layer=True needs the training extension of the end-to-end "
+                          "PI-Net: import its module (it registers itself) or pass extension=")
+    return TrainingExtension()
 
 
 # ------------------------------------------------------------------------------- optimisation
 
 
-#: Training windows the calibration's Gauss-Newton matrix is computed over (a fixed subset).
-GN_WINDOWS = 2048
-
-
-def make_optimizer(
-    optim_cfg, total_steps: int, *, calibration: bool = False, preconditioner=None
-) -> tuple[optax.GradientTransformation, optax.Schedule]:
+def make_optimizer(optim_cfg, total_steps: int) -> tuple[optax.GradientTransformation,
+                                                         optax.Schedule]:
     """Adam with a schedule ("constant" | "cosine" | "exponential"), warm-up and clipping.
-
-    With ``calibration`` (a model holding a learnable ``PIFeatures`` calibration), its
-    parameters get their own constant-rate Adam (``optim.calib_lr``) with decoupled decay
-    towards the identity (``optim.calib_weight_decay``), :func:`pidio_jax.layers.
-    calibration_optimizer`; clipping and the schedule apply to the other parameters. A
-    ``preconditioner`` (``optim.calib_optimizer="gauss_newton"``: the inverse of
-    :func:`calibration_curvature`) replaces the calibration's Adam by the preconditioned
-    gradient step (and the training then fits the calibration by the consistency terms alone,
-    :func:`make_steps`' ``odometry_calibrates``).
 
     Returns:
       (the optax transformation, its learning-rate schedule of the step).
@@ -259,92 +363,7 @@ def make_optimizer(
     if float(optim_cfg.clip_norm) > 0:
         parts.append(optax.clip_by_global_norm(float(optim_cfg.clip_norm)))
     parts.append(optax.adam(sched, b1=float(optim_cfg.b1), b2=float(optim_cfg.b2)))
-    tx = optax.chain(*parts)
-    if calibration:
-        tx = layers.calibration_optimizer(
-            tx, lr=float(optim_cfg.calib_lr), weight_decay=float(optim_cfg.calib_weight_decay),
-            b1=float(optim_cfg.b1), b2=float(optim_cfg.b2), preconditioner=preconditioner)
-    return tx, sched
-
-
-def _offset_samples(x, offsets, seq, seq_w):
-    """Raw window samples (B, N, 7) minus their recording's centred bias offsets (gyro, acc)."""
-    b = jnp.concatenate([offsets["gyro_sequence_bias"], offsets["acc_sequence_bias"]], -1)
-    b = b - seq_w @ b  # (K, 6): the shared bias stays the layer's own
-    return x.at[..., :6].add(-b[seq][:, None, :])
-
-
-def calibration_curvature(
-    graphdef, params, other, x, *, sigma_inv, rotation_weight: float = 0.0,
-    velocity_weight: float = 0.0, velocity_metric=None, seq=None, sequence_weights=None,
-    batch: int | None = None,
-) -> np.ndarray:
-    """Gauss-Newton matrix of the calibration's consistency terms, at ``params``.
-
-    The train loss's consistency terms are ``mean_w sum_s r^T W r`` with ``r`` the rotation
-    residual (:func:`pidio_jax.losses.rotation_consistency`, weight ``rotation_weight`` times the
-    rotation block of ``sigma_inv``) and the velocity/position residual (:func:`pidio_jax.
-    losses.velocity_consistency`, ``velocity_weight`` times ``velocity_metric``). Their
-    Gauss-Newton matrix ``H = 2 mean_w sum_s J^T W J`` over the windows ``x`` (``J`` the
-    Jacobian of the residual by the calibration; for the rotation that of ``Log dR``, exact at
-    zero residual) is the curvature the calibration's least-squares problem has; its inverse
-    makes the calibration's gradient step a Gauss-Newton step (``optim.calib_optimizer=
-    "gauss_newton"``). Adam instead moves every parameter at about its learning rate, which
-    is slow along the valley where a bias trades against a scale-misalignment (gravity seen at
-    a similar attitude in most windows).
-
-    Args:
-      graphdef, params, other: the split end-to-end model; ``params`` as the train step's
-        (with per-recording offsets, the pair (model params, offsets)).
-      x: (W, window, 7) raw training windows.
-      seq, sequence_weights: the windows' recording (W,) and the recordings' weights (K,), with
-        per-recording offsets.
-      batch: windows per Jacobian evaluation (default: 32768 // P, at least 8, at most 256,
-        so that the P forward passes of ``jax.jacfwd`` fit in memory with many recordings).
-
-    Returns:
-      (P, P) float64, P the calibration's scalars in ``ravel_pytree`` order of the
-      calibration leaves (:func:`pidio_jax.layers.calibration_labels`) of ``params``.
-    """
-    from jax.flatten_util import ravel_pytree
-
-    leaves, treedef = jax.tree.flatten(params)
-    labels = treedef.flatten_up_to(layers.calibration_labels(params))
-    idx = [i for i, lab in enumerate(labels) if lab == "calibration"]
-    flat0, unravel = ravel_pytree([leaves[i] for i in idx])
-    whiten = []
-    if rotation_weight:
-        whiten.append((slice(0, 3), np.linalg.cholesky(
-            rotation_weight * np.asarray(sigma_inv, np.float64)[3:, 3:])))
-    if velocity_weight:
-        whiten.append((slice(3, 9), np.linalg.cholesky(
-            velocity_weight * np.asarray(velocity_metric, np.float64))))
-    if not whiten:
-        raise ValueError("calibration_curvature needs a consistency term (a weight > 0)")
-    seq_w = None if sequence_weights is None else jnp.asarray(sequence_weights, jnp.float32)
-
-    def residual(flat, xb, sb):
-        out = list(leaves)
-        for i, v in zip(idx, unravel(flat), strict=True):
-            out[i] = v
-        p = treedef.unflatten(out)
-        if seq_w is not None:
-            p, offsets = p
-            xb = _offset_samples(xb, offsets, sb, seq_w)
-        f = nnx.merge(graphdef, p, other).pi_features(xb)
-        return jnp.concatenate([f[..., s] @ jnp.asarray(w, f.dtype) for s, w in whiten],
-                               -1).reshape(-1)
-
-    if batch is None:
-        batch = int(np.clip(32768 // flat0.size, 8, 256))
-    jac = jax.jit(jax.jacfwd(residual))
-    h = np.zeros((flat0.size, flat0.size))
-    n = x.shape[0]
-    for a in range(0, n, batch):
-        sb = None if seq is None else jnp.asarray(seq[a : a + batch])
-        j = np.asarray(jac(flat0, jnp.asarray(x[a : a + batch]), sb), np.float64)
-        h += j.T @ j
-    return 2.0 * h / max(n, 1)
+    return optax.chain(*parts), sched
 
 
 def make_mesh(devices=None) -> jax.sharding.Mesh:
@@ -354,89 +373,48 @@ def make_mesh(devices=None) -> jax.sharding.Mesh:
 
 
 def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *,
-               rotation_weight: float = 0.0, velocity_weight: float = 0.0,
-               velocity_metric=None, sequence_weights=None, odometry_calibrates: bool = True):
+               extension: TrainingExtension | None = None):
     """Jit-compiled ``train_step`` and ``eval_step`` (data-parallel over ``mesh``'s "data").
 
-    ``rotation_weight`` > 0 (end-to-end PI-Net only) adds ``rotation_weight`` times
-    :func:`pidio_jax.losses.rotation_consistency` of the layer's rotation features to the train
-    loss; ``velocity_weight`` > 0 adds ``velocity_weight`` times
-    :func:`pidio_jax.losses.velocity_consistency` of its velocity and position features against
-    the windows' preintegration targets under ``velocity_metric`` (6, 6): then the training
-    labels ``y_all`` are the pair ``(label_se3 (W, S, 4, 4), label_pi (W, S, 6))``. The eval
-    step's loss is the geodesic loss alone, comparable across models.
-
-    ``sequence_weights`` (K,) (each training recording's share of the training windows) turns
-    on per-recording bias offsets: the step's ``params`` are then the pair ``(model params,
-    {"gyro_sequence_bias": (K, 3), "acc_sequence_bias": (K, 3)})`` and the labels end with the
-    windows' recording index (W,) int32. The offsets, centred (their ``sequence_weights``-
-    weighted mean is removed, so that the layer's own biases stay the shared ones), are
-    subtracted from the raw samples of the features the consistency terms see; the LSTM sees
-    the features of the shared calibration, as at test time. A recording's turn-on bias then
-    no longer pulls the shared calibration (with gravity seen at a different attitude in each
-    recording, an unmodelled per-recording bias is absorbed by the shared scale-misalignment).
-
-    ``odometry_calibrates=False`` stops the odometry loss's gradient at the layer's features:
-    the calibration is then fit by the consistency terms alone (as the Gauss-Newton
-    preconditioner of ``optim.calib_optimizer="gauss_newton"``, their curvature, assumes), the
-    LSTM learns on the features of the current calibration.
-
-    ``train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step)`` gathers
-    batch ``b`` of the epoch's (steps, B) index array ``epoch_idx`` from the training arrays that
-    live on the device(s) (no host transfer per step), with dropout key
-    ``fold_in(base_key, step)``, and returns ``(params, opt_state, loss, grad_norm)``. The batch
-    is sharded over the mesh's devices, parameters and optimizer state are replicated; one
-    device is the same code path. The loop checks loss and gradient norm for finiteness.
+    ``train_step(trainable, other, opt_state, x_all, y_all, extras_all, epoch_idx, b,
+    base_key, step)`` gathers batch ``b`` of the epoch's (steps, B) index array ``epoch_idx``
+    from the training arrays that live on the device(s) (no host transfer per step), with
+    dropout key ``fold_in(base_key, step)``, and returns ``(trainable, opt_state, loss,
+    grad_norm)``. The loss is :func:`pidio_jax.losses.geodesic_loss` of the ``extension``'s
+    :meth:`TrainingExtension.train_forward` plus its extra terms. The batch is sharded over
+    the mesh's devices, parameters and optimizer state are replicated; one device is the same
+    code path. ``eval_step(trainable, other, x, y)`` is the geodesic loss alone (dropout off),
+    comparable across models.
     """
+    ext = extension if extension is not None else TrainingExtension()
     mesh = mesh if mesh is not None else make_mesh()
     batch = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("data"))
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
-    if velocity_weight and velocity_metric is None:
-        raise ValueError("velocity_weight > 0 needs velocity_metric (6, 6)")
-    metric = None if velocity_metric is None else jnp.asarray(velocity_metric, jnp.float32)
-    seq_w = None if sequence_weights is None else jnp.asarray(sequence_weights, jnp.float32)
-    if seq_w is not None and not (rotation_weight or velocity_weight):
-        raise ValueError("sequence_weights (per-recording bias offsets) need a consistency term")
-
-    def loss_fn(params, other, x, y, key, deterministic):
-        if seq_w is not None:
-            params, offsets = params
-        model = nnx.merge(graphdef, params, other)
-        if not (rotation_weight or velocity_weight) or deterministic:
-            xi = model(x, deterministic=deterministic, rngs=key)
-            return losses.geodesic_loss(xi, y, sigma_inv)
-        y, *rest = y if isinstance(y, tuple) else (y,)
-        y_pi = rest.pop(0) if velocity_weight else None
-        feats = model.pi_features(x)
-        xi = model.head(model.features(feats if odometry_calibrates
-                                       else jax.lax.stop_gradient(feats)),
-                        deterministic=False, rngs=key)
+    def train_loss(trainable, other, x, y, extras, key):
+        model = nnx.merge(graphdef, ext.model_params(trainable), other)
+        xi, terms = ext.train_forward(model, trainable, x, y, extras, key)
         loss = losses.geodesic_loss(xi, y, sigma_inv)
-        if seq_w is not None:
-            feats = model.pi_features(_offset_samples(x, offsets, rest.pop(0), seq_w))
-        if rotation_weight:
-            loss = loss + rotation_weight * losses.rotation_consistency(feats[..., :3], y,
-                                                                        sigma_inv)
-        if velocity_weight:
-            loss = loss + velocity_weight * losses.velocity_consistency(feats[..., 3:], y_pi,
-                                                                        metric)
+        for term in terms:
+            loss = loss + term
         return loss
 
     @functools.partial(jax.jit, out_shardings=repl)
-    def train_step(params, other, opt_state, x_all, y_all, epoch_idx, b, base_key, step):
+    def train_step(trainable, other, opt_state, x_all, y_all, extras_all, epoch_idx, b,
+                   base_key, step):
         idx = jax.lax.dynamic_index_in_dim(epoch_idx, b, keepdims=False)
-        x = jax.lax.with_sharding_constraint(jnp.take(x_all, idx, axis=0), batch)
-        y = jax.tree.map(lambda a: jax.lax.with_sharding_constraint(jnp.take(a, idx, axis=0),
-                                                                    batch), y_all)
+        x, y, extras = jax.tree.map(
+            lambda a: jax.lax.with_sharding_constraint(jnp.take(a, idx, axis=0), batch),
+            (x_all, y_all, extras_all))
         key = jax.random.fold_in(base_key, step)
-        loss, grads = jax.value_and_grad(loss_fn)(params, other, x, y, key, False)
-        updates, opt_state = tx.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss, optax.tree.norm(grads)
+        loss, grads = jax.value_and_grad(train_loss)(trainable, other, x, y, extras, key)
+        updates, opt_state = tx.update(grads, opt_state, trainable)
+        return optax.apply_updates(trainable, updates), opt_state, loss, optax.tree.norm(grads)
 
     @jax.jit
-    def eval_step(params, other, x, y):
-        return loss_fn(params, other, x, y, None, True)
+    def eval_step(trainable, other, x, y):
+        model = nnx.merge(graphdef, ext.model_params(trainable), other)
+        return losses.geodesic_loss(model(x, deterministic=True), y, sigma_inv)
 
     return train_step, eval_step
 
@@ -450,45 +428,14 @@ def evaluate_loss(eval_step, params, other, inputs, labels, batch_size: int) -> 
     return total / max(n, 1)
 
 
-# ------------------------------------------------------------------------------------ the model
-
-
 def build_model(config) -> models.IONet:
-    """The untrained model of ``config`` (parameters initialised from ``config.seed``)."""
-    d = config.data
-    return models.create_model(config.mode, config.model, window=d.window, chunk=d.chunk,
-                               seed=config.seed)
+    """The untrained model of ``config`` (:func:`pidio_jax.checkpoint.build_model`)."""
+    return ckpt.build_model(config)
 
 
-def checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key) -> dict:
-    """The pytree saved in every checkpoint. ``params`` is the model's, or the pair (model's,
-    per-recording bias offsets) of a training with ``optim.calib_sequence_biases``, whose
-    offsets are saved as ``"sequence_biases"``."""
-    norm = {k: np.asarray(v, np.float32) for k, v in stats.items()}
-    norm["sigma"] = np.asarray(sigma, np.float64)
-    extra = {}
-    if isinstance(params, tuple):
-        params, extra = params[0], {"sequence_biases": params[1]}
-    return {
-        **extra,
-        "params": params,
-        "opt_state": opt_state,
-        "norm": norm,
-        "meta": {
-            "step": np.asarray(step, np.int64),
-            "epoch": np.asarray(epoch, np.int64),
-            "rng": np.asarray(jax.random.key_data(key)),
-        },
-    }
-
-
-def _abstract(tree):
-    import orbax.checkpoint as ocp
-
-    return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
-
-
-# -------------------------------------------------------------------------------- the loop
+def checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key, extra=None) -> dict:
+    """The pytree saved in every checkpoint (:func:`pidio_jax.checkpoint.checkpoint_tree`)."""
+    return ckpt.checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key, extra)
 
 
 def _batches(num: int, batch_size: int, seed: int, epoch: int) -> Iterator[np.ndarray]:
@@ -537,20 +484,27 @@ def _divergence(step, epoch, num_epochs, what, last_good, config) -> DivergenceE
     )
 
 
-def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict:
+# -------------------------------------------------------------------------------- the loop
+
+
+def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
+                       extension: TrainingExtension | None = None) -> dict:
     """Trains the model of ``config`` in ``workdir`` (resuming from its newest good checkpoint).
 
     Args:
       config: experiment config (see ``experiments/configs/common.py``), checked by
         :func:`validate_config`.
-      workdir: output folder (created once the config and the data have loaded).
+      workdir: output folder (created and locked before the data loads; removed again when
+        this run created it and fails before writing ``config.json``).
+      extension: a :class:`TrainingExtension`; default :func:`extension_for` of ``config``.
 
     Returns:
       dict with ``params`` (the final ``nnx.State`` of parameters), ``step``, ``epoch`` (the
       last finished epoch, -1 if none), ``history`` (per-epoch train/val losses of this
-      invocation), ``best_step`` (lowest finite validation loss), ``sigma`` (the loss Σ) and
-      ``stopped_early`` (``stop_after_steps`` reached) and ``early_stopped`` (early stopping,
-      now or in an earlier invocation).
+      invocation), ``best_step`` (lowest finite validation loss), ``sigma`` (the loss Σ),
+      ``stopped_by`` (``"stop_after_steps"``, ``"early_stopping"`` (now or in an earlier
+      invocation) or None), with the same as booleans ``stopped_early`` and ``early_stopped``,
+      and the extension's :meth:`TrainingExtension.results`.
 
     Raises:
       ConfigError, DataRootError, DataFormatError, WorkdirError (incl. ConfigMismatchError):
@@ -558,44 +512,91 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict:
       DivergenceError: a non-finite loss, gradient or validation loss.
     """
     validate_config(config)
+    ext = extension if extension is not None else extension_for(config)
     primary = distributed.is_primary()
     distributed.barrier("pidio_jax:start")  # every process sees the workdir as it was
     existed = os.path.isdir(workdir)
     lock = wd.WorkdirLock(workdir)
-    if existed and primary:
-        lock.acquire()
+    if primary:  # a busy workdir is refused before any data loads
+        if not existed:
+            os.makedirs(workdir, exist_ok=True)
+        try:
+            lock.acquire()
+        except BaseException:
+            _remove_if_created(workdir, existed)
+            raise
     try:
         if existed:
             plan = wd.plan_config(config, workdir, allow_fresh=not wd.has_checkpoints(workdir))
         else:
             plan = wd.ConfigPlan(workdir, wd.config_to_dict(config), None, [])
         t0 = time.time()
-        arrays = training_arrays(config)
+        arrays = training_arrays(config, ext)
         logging.info("data %s: %d train windows, %d val windows, inputs %s (%.1fs)",
                      config.data.source, arrays["x_train"].shape[0], arrays["x_val"].shape[0],
                      arrays["x_train"].shape[1:], time.time() - t0)
-        if not existed and primary:
-            os.makedirs(workdir, exist_ok=True)
-            lock.acquire()
         distributed.barrier("pidio_jax:workdir")
-        try:
-            return _train(config, workdir, plan, arrays)
-        except Exception as e:
-            if wd.is_disk_full(e):
-                raise WorkdirError(f"no space left on device while writing to "
-                                   f"{os.path.abspath(workdir)}") from None
-            raise
+        return _train(config, workdir, plan, arrays, ext)
+    except Exception as e:
+        if wd.is_disk_full(e):
+            raise WorkdirError(f"no space left on device while writing to "
+                               f"{os.path.abspath(workdir)}") from None
+        raise
     finally:
         if primary:
             lock.release()
+            _remove_if_created(workdir, existed)
 
 
-def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
+def _remove_if_created(workdir: str, existed: bool) -> None:
+    """Removes ``workdir`` when this run created it and wrote no ``config.json`` into it."""
+    if not existed and not os.path.exists(os.path.join(workdir, wd.CONFIG_FILE)):
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _batch_size(config, n_train: int, n_dev: int) -> int:
+    """The training batch (at most the windows), a multiple of the devices."""
+    batch_size = min(int(config.batch_size), n_train)
+    if batch_size % n_dev:
+        raise ConfigError(f"batch_size={batch_size} is not a multiple of the {n_dev} devices "
+                          "it is sharded over")
+    return batch_size
+
+
+@dataclasses.dataclass
+class _Run:
+    """The state of one training invocation (set up by :func:`_setup`)."""
+
+    config: ml_collections.ConfigDict
+    ext: TrainingExtension
+    graphdef: object
+    other: object
+    trainable: object
+    opt_state: object
+    stats: dict
+    sigma: np.ndarray
+    mesh: jax.sharding.Mesh
+    tx: optax.GradientTransformation
+    schedule: optax.Schedule
+    train_step: Callable
+    eval_step: Callable
+    data: tuple  # (x_all, y_all, extras_all, x_val, y_val) on the device(s)
+    n_train: int
+    batch_size: int
+    steps_per_epoch: int
+    base_key: jax.Array
+    step: int = 0
+    start_epoch: int = 0
+    last_good: int | None = None
+
+
+def _setup(config, arrays: dict, ext: TrainingExtension) -> _Run:
+    """Model, loss Σ, optimizer, steps and device arrays of a run (nothing written)."""
     from pidio_jax import data
 
-    seed, mode = int(config.seed), config.mode
-    x_train, y_train, x_val, y_val = (arrays[k] for k in ("x_train", "y_train", "x_val", "y_val"))
-    n_train = x_train.shape[0]
+    n_train = arrays["x_train"].shape[0]
+    mesh = make_mesh()
+    batch_size = _batch_size(config, n_train, mesh.devices.size)
     stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
     sigma_emp = np.asarray(data.label_covariance(arrays["label_log"]), np.float64)
     floor = float(config.sigma_floor)
@@ -608,217 +609,240 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict) -> dict:
     model = build_model(config)
     model.set_normalization(*(stats[k] for k in models.NORM_KEYS))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
-    mesh = make_mesh()
-    n_dev = mesh.devices.size
-    batch_size = min(int(config.batch_size), n_train)
-    if batch_size % n_dev:
-        raise ConfigError(f"batch_size={batch_size} is not a multiple of the {n_dev} devices "
-                          "it is sharded over")
+    ext.setup(SetupContext(config, graphdef, params, other, arrays, sigma, np.linalg.inv(sigma)))
+    trainable = ext.trainable(params)
     steps_per_epoch = n_train // batch_size
-    num_epochs = int(config.num_epochs)
-    total_steps = steps_per_epoch * num_epochs
-    pi_layer = bool(config.model.pi_layer)
-    velocity_weight = float(config.optim.calib_velocity_weight) if pi_layer else 0.0
-    velocity_metric = None
-    if velocity_weight:
-        # the targets' covariance, regularised as the loss's (a floor per block: dv, dp)
-        pi_cov = np.cov(arrays["pi_train"].reshape(-1, 6).astype(np.float64), rowvar=False)
-        velocity_metric = np.linalg.inv(losses.regularized_covariance(pi_cov, floor))
-        y_train = (y_train, arrays["pi_train"])
-    seq_weights = None
-    if pi_layer and bool(config.optim.calib_sequence_biases):
-        k = int(arrays["num_sequences"])
-        seq_weights = np.bincount(arrays["seq_train"], minlength=k) / len(arrays["seq_train"])
-        params = (params, {name: jnp.zeros((k, 3), jnp.float32)
-                           for name in layers.SEQUENCE_BIAS_PARAMS})
-        y_train = (*(y_train if isinstance(y_train, tuple) else (y_train,)), arrays["seq_train"])
-    rotation_weight = float(config.optim.calib_rotation_weight) if pi_layer else 0.0
-    preconditioner = None
-    if pi_layer and config.optim.calib_optimizer == "gauss_newton":
-        t0 = time.time()
-        sel = _subset(n_train, GN_WINDOWS, seed + 2)
-        h = calibration_curvature(
-            graphdef, params, other, x_train[sel], sigma_inv=np.linalg.inv(sigma),
-            rotation_weight=rotation_weight, velocity_weight=velocity_weight,
-            velocity_metric=velocity_metric, sequence_weights=seq_weights,
-            seq=None if seq_weights is None else arrays["seq_train"][sel])
-        damping = float(config.optim.calib_gn_damping) * np.trace(h) / h.shape[0]
-        preconditioner = np.linalg.inv(h + damping * np.eye(h.shape[0]))
-        ev = np.linalg.eigvalsh(h)
-        logging.info("calibration Gauss-Newton matrix over %d windows: %d parameters, eigenvalues "
-                     "%.3g .. %.3g, damping %.3g (%.1fs)", sel.size, h.shape[0], ev[0], ev[-1],
-                     damping, time.time() - t0)
-    tx, schedule = make_optimizer(config.optim, total_steps, calibration=pi_layer,
-                                  preconditioner=preconditioner)
-    opt_state = tx.init(params)
-    base_key = jax.random.key(seed)
-    train_step, eval_step = make_steps(
-        graphdef, sigma_inv, tx, mesh,
-        rotation_weight=rotation_weight, velocity_weight=velocity_weight,
-        velocity_metric=velocity_metric,
-        sequence_weights=seq_weights, odometry_calibrates=preconditioner is None)
+    tx, schedule = make_optimizer(config.optim, steps_per_epoch * int(config.num_epochs))
+    tx = ext.optimizer(tx)
+    opt_state = tx.init(trainable)
+    train_step, eval_step = make_steps(graphdef, sigma_inv, tx, mesh, extension=ext)
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    idx_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "data"))
     # the windows live on the device(s) for the whole run (every process holds them); steps
     # gather their batch by index, each device only its shard of it
-    x_all, y_all, x_val, y_val = jax.device_put((x_train, y_train, x_val, y_val), repl)
-    params, other, opt_state = jax.device_put((params, other, opt_state), repl)
-    primary = distributed.is_primary()
+    device_data = jax.device_put((arrays["x_train"], arrays["y_train"], arrays["extras"],
+                                  arrays["x_val"], arrays["y_val"]), repl)
+    trainable, other, opt_state = jax.device_put((trainable, other, opt_state), repl)
+    return _Run(config, ext, graphdef, other, trainable, opt_state, stats, sigma, mesh, tx,
+                schedule, train_step, eval_step, device_data, n_train, batch_size,
+                steps_per_epoch, jax.random.key(int(config.seed)))
 
-    # ---- resume (before anything is written); restored arrays come back replicated
-    step, start_epoch = 0, 0
-    template = checkpoint_tree(params, opt_state, stats, sigma, 0, 0, base_key)
+
+def _template(run: _Run) -> dict:
+    params = run.ext.model_params(run.trainable)
+    return ckpt.checkpoint_tree(params, run.opt_state, run.stats, run.sigma, 0, 0, run.base_key,
+                                run.ext.checkpoint_state(run.trainable))
+
+
+def _restore(run: _Run, workdir: str, plan: wd.ConfigPlan) -> tuple[float, int, int]:
+    """Restores the newest good checkpoint into ``run`` (damaged ones quarantined).
+
+    Returns:
+      the early-stopping state (best validation loss, its epoch, epochs since it).
+    """
+    repl = jax.sharding.NamedSharding(run.mesh, jax.sharding.PartitionSpec())
     try:
-        restored_step, restored, damaged = wd.find_checkpoint(
-            workdir, _abstract(template), validate=wd.check_finite)
+        restored_step, restored, damaged = ckpt.find_checkpoint(
+            workdir, ckpt.abstract_tree(_template(run), repl), validate=ckpt.check_finite)
     except WorkdirError as e:
         if plan.changed:
             raise WorkdirError(f"{e}. With the changed config ({'; '.join(plan.diffs[:5])}) the "
                                "saved checkpoints do not fit; config.json is unchanged") from None
         raise WorkdirError(f"{e}. Nothing was changed in {workdir}; inspect the checkpoints or "
                            "use a new --workdir") from None
-    if primary:
-        wd.quarantine(workdir, {**wd.damaged_metrics(workdir), **damaged})
-    patience = int(config.get("early_stopping_patience", 0))
-    best_val, best_epoch, since_best = early_stopping_state(
+    if distributed.is_primary():
+        ckpt.quarantine(workdir, {**ckpt.damaged_metrics(workdir), **damaged})
+    state = early_stopping_state(
         wd.read_metrics(os.path.join(workdir, wd.METRICS_FILE)) if restored is not None else [],
         int(restored["meta"]["step"]) if restored is not None else 0)
-    distributed.barrier("pidio_jax:restored")
-    mngr = wd.checkpoint_manager(workdir)
+    run.last_good = restored_step
     if restored is not None:
-        params, opt_state = restored["params"], restored["opt_state"]
-        if seq_weights is not None:
-            params = (params, restored["sequence_biases"])
-        params, opt_state = jax.device_put((params, opt_state), repl)
-        step = int(restored["meta"]["step"])
-        start_epoch = int(restored["meta"]["epoch"]) + 1
-        base_key = jax.random.wrap_key_data(jnp.asarray(restored["meta"]["rng"]))
+        trainable = run.ext.restore(restored["params"], restored)
+        run.trainable, run.opt_state = jax.device_put((trainable, restored["opt_state"]), repl)
+        run.step = int(restored["meta"]["step"])
+        run.start_epoch = int(restored["meta"]["epoch"]) + 1
+        run.base_key = jax.random.wrap_key_data(jnp.asarray(restored["meta"]["rng"]))
         logging.info("resumed from checkpoint step %d (epoch %d done)", restored_step,
-                     start_epoch)
-    last_good = restored_step
-    if primary:  # only process 0 writes the workdir's own files
+                     run.start_epoch)
+    return state
+
+
+def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict,
+           ext: TrainingExtension) -> dict:
+    run = _setup(config, arrays, ext)
+    best_val, best_epoch, since_best = _restore(run, workdir, plan)
+    distributed.barrier("pidio_jax:restored")
+    mngr = ckpt.checkpoint_manager(workdir)
+    n_dev = run.mesh.devices.size
+    if distributed.is_primary():  # only process 0 writes the workdir's own files
         plan.commit()
         wd.write_json(os.path.join(workdir, wd.NORM_FILE),
-                      {**stats, "sigma": sigma, "mode": mode})
-        writer = wd.MetricWriter(workdir, step, num_devices=n_dev,
+                      {**run.stats, "sigma": run.sigma, "mode": config.mode})
+        writer = wd.MetricWriter(workdir, run.step, num_devices=n_dev,
                                  num_processes=jax.process_count())
     else:
         writer = wd.NullWriter()
     if jax.process_count() == 1:  # a key array cannot be put on other processes' devices
-        base_key = jax.device_put(base_key, repl)
-
-    stop_after = int(config.stop_after_steps)
-    log_every = int(config.log_every_steps)
-    eval_bs = int(config.eval_batch_size)
-    history, stopped, early = [], False, patience > 0 and since_best >= patience
-    if early:
+        run.base_key = jax.device_put(
+            run.base_key, jax.sharding.NamedSharding(run.mesh, jax.sharding.PartitionSpec()))
+    patience = int(config.get("early_stopping_patience", 0))
+    num_epochs = int(config.num_epochs)
+    history, stopped_by = [], None
+    if patience > 0 and since_best >= patience:
+        stopped_by = "early_stopping"
         logging.info("stopped early before (no lower validation loss for %d epochs after epoch "
                      "%d); nothing to do", since_best, best_epoch + 1)
-    run_t0, run_steps = time.time(), 0
-    win_t0, win_steps = time.time(), 0
-    epoch = start_epoch - 1
+    clock = _Clock()
+    epoch = run.start_epoch - 1
     try:
-        for epoch in range(start_epoch, num_epochs if not early else start_epoch):
-            ep_t0, ep_losses, pending = time.time(), [], []
-            epoch_idx = jax.device_put(
-                np.stack(list(_batches(n_train, batch_size, seed, epoch))).astype(np.int32),
-                idx_sharding)
-            for b in range(steps_per_epoch):
-                if stop_after > 0 and step >= stop_after:
-                    stopped = True
-                    break
-                params, opt_state, loss, gnorm = train_step(
-                    params, other, opt_state, x_all, y_all, epoch_idx, np.int32(b), base_key,
-                    np.uint32(step))
-                step += 1
-                run_steps += 1
-                win_steps += 1
-                pending.append((step, epoch, loss, gnorm))
-                ep_losses.append(loss)
-                if step % log_every == 0 or b == steps_per_epoch - 1:
-                    bad = _first_nonfinite(pending)  # blocks: the timings are of finished steps
-                    pending = []
-                    if bad is not None:
-                        what = f"loss {bad[2]:g}, gradient norm {bad[3]:g}"
-                        raise _divergence(bad[0], bad[1], num_epochs, what, last_good, config)
-                    now = time.time()
-                    rate = win_steps * batch_size / max(now - win_t0, 1e-9)
-                    mean_rate = run_steps * batch_size / max(now - run_t0, 1e-9)
-                    left = (total_steps - step) * batch_size / max(mean_rate, 1e-9)
-                    win_t0, win_steps = now, 0
-                    loss_f, gnorm_f = float(loss), float(gnorm)
-                    logging.info(
-                        "epoch %d/%d step %d/%d loss %.4f |g| %.3g %.0f windows/s ETA %s",
-                        epoch + 1, num_epochs, step, total_steps, loss_f, gnorm_f, rate,
-                        _fmt_time(left),
-                    )
-                    writer.write(step, "train", {"loss": loss_f, "grad_norm": gnorm_f,
-                                                 "lr": float(schedule(step)),
-                                                 "windows_per_s": rate}, epoch=epoch)
-            bad = _first_nonfinite(pending)
-            if bad is not None:
-                what = f"loss {bad[2]:g}, gradient norm {bad[3]:g}"
-                raise _divergence(bad[0], bad[1], num_epochs, what, last_good, config)
-            train_time = time.time() - ep_t0  # the steps (all finished: their losses are read)
-            if stopped:
-                logging.info("stop_after_steps=%d reached at step %d; stopping", stop_after,
-                             step)
-                epoch -= 1
+        for ep in range(run.start_epoch, num_epochs if stopped_by is None else run.start_epoch):
+            ep_t0 = time.time()
+            ep_losses = _train_epoch(run, ep, writer, clock)
+            train_time = time.time() - ep_t0
+            if ep_losses is None:
+                logging.info("stop_after_steps=%d reached at step %d; stopping",
+                             int(config.stop_after_steps), run.step)
+                stopped_by = "stop_after_steps"
                 break
-            losses_ep = np.asarray(jax.device_get(ep_losses), np.float64)
-            train_loss = float(losses_ep.mean()) if len(losses_ep) else float("nan")
-            val_loss = evaluate_loss(eval_step, params, other, x_val, y_val, eval_bs)
-            if not math.isfinite(val_loss):
-                raise _divergence(step, epoch, num_epochs, f"validation loss {val_loss:g}",
-                                  last_good, config)
-            ep_time = time.time() - ep_t0
-            logging.info(
-                "epoch %d/%d done: train_loss %.4f val_loss %.4f (%.1fs, %.0f windows/s)",
-                epoch + 1, num_epochs, train_loss, val_loss, ep_time,
-                steps_per_epoch * batch_size / max(ep_time, 1e-9),
-            )
-            writer.write(step, "epoch", {"train_loss": train_loss, "val_loss": val_loss,
-                                         "epoch_time_s": ep_time, "train_time_s": train_time,
-                                         "steps": steps_per_epoch}, epoch=epoch)
-            history.append({"epoch": epoch, "step": step, "train_loss": train_loss,
-                            "val_loss": val_loss})
-            ckpt = checkpoint_tree(params, opt_state, stats, sigma, step, epoch, base_key)
-            with wd.quiet_stderr_on_error(mngr.close):
-                mngr.save(step, args=_save_args(ckpt), metrics={"val_loss": val_loss},
-                          force=True)
-                mngr.wait_until_finished()
-            last_good = step
-            if val_loss < best_val:
-                best_val, best_epoch, since_best = val_loss, epoch, 0
+            epoch = ep
+            record = _evaluate_epoch(run, ep, ep_losses, ep_t0, train_time)
+            writer.write(run.step, "epoch", {k: record[k] for k in (
+                "train_loss", "val_loss", "epoch_time_s", "train_time_s", "steps")}, epoch=ep)
+            history.append({k: record[k] for k in ("epoch", "step", "train_loss", "val_loss")})
+            _save(run, mngr, ep, record["val_loss"])
+            if record["val_loss"] < best_val:
+                best_val, best_epoch, since_best = record["val_loss"], ep, 0
             else:
                 since_best += 1
             if patience > 0 and since_best >= patience:
                 logging.info("early stopping after epoch %d/%d: no lower validation loss for %d "
-                             "epochs (best %.4f at epoch %d)", epoch + 1, num_epochs, patience,
+                             "epochs (best %.4f at epoch %d)", ep + 1, num_epochs, patience,
                              best_val, best_epoch + 1)
-                early = True
+                stopped_by = "early_stopping"
                 break
     finally:
         writer.close()
     best = mngr.best_step()
     mngr.close()
     return {
-        "params": params[0] if seq_weights is not None else params,
-        "sequence_biases": params[1] if seq_weights is not None else None,
-        "step": step,
+        "params": ext.model_params(run.trainable),
+        **ext.results(run.trainable),
+        "step": run.step,
         "epoch": epoch,
         "history": history,
         "best_step": best,
-        "stopped_early": stopped,
-        "early_stopped": early,
-        "sigma": sigma,
+        "stopped_by": stopped_by,
+        "stopped_early": stopped_by == "stop_after_steps",
+        "early_stopped": stopped_by == "early_stopping",
+        "sigma": run.sigma,
     }
 
 
-def _save_args(tree):
+class _Clock:
+    """Throughput bookkeeping of the logged training rates."""
+
+    def __init__(self):
+        self.run_t0 = self.win_t0 = time.time()
+        self.run_steps = self.win_steps = 0
+
+    def tick(self) -> None:
+        self.run_steps += 1
+        self.win_steps += 1
+
+    def rates(self, batch_size: int) -> tuple[float, float]:
+        """(windows/s since the last call, windows/s since the start); restarts the window."""
+        now = time.time()
+        rate = self.win_steps * batch_size / max(now - self.win_t0, 1e-9)
+        mean_rate = self.run_steps * batch_size / max(now - self.run_t0, 1e-9)
+        self.win_t0, self.win_steps = now, 0
+        return rate, mean_rate
+
+
+def _train_epoch(run: _Run, epoch: int, writer, clock: _Clock) -> list | None:
+    """The training steps of ``epoch``; their losses, or None when ``stop_after_steps`` cut it.
+
+    Raises:
+      DivergenceError: a non-finite loss or gradient (checked at each logging step).
+    """
+    config = run.config
+    num_epochs, total_steps = int(config.num_epochs), run.steps_per_epoch * int(config.num_epochs)
+    stop_after, log_every = int(config.stop_after_steps), int(config.log_every_steps)
+    idx_sharding = jax.sharding.NamedSharding(run.mesh, jax.sharding.PartitionSpec(None, "data"))
+    epoch_idx = jax.device_put(
+        np.stack(list(_batches(run.n_train, run.batch_size, int(config.seed), epoch))).astype(
+            np.int32), idx_sharding)
+    x_all, y_all, extras_all = run.data[:3]
+    ep_losses, pending, stopped = [], [], False
+    for b in range(run.steps_per_epoch):
+        if stop_after > 0 and run.step >= stop_after:
+            stopped = True
+            break
+        run.trainable, run.opt_state, loss, gnorm = run.train_step(
+            run.trainable, run.other, run.opt_state, x_all, y_all, extras_all, epoch_idx,
+            np.int32(b), run.base_key, np.uint32(run.step))
+        run.step += 1
+        clock.tick()
+        pending.append((run.step, epoch, loss, gnorm))
+        ep_losses.append(loss)
+        if run.step % log_every == 0 or b == run.steps_per_epoch - 1:
+            _check_finite_steps(run, pending)  # blocks: the timings are of finished steps
+            pending = []
+            rate, mean_rate = clock.rates(run.batch_size)
+            left = (total_steps - run.step) * run.batch_size / max(mean_rate, 1e-9)
+            loss_f, gnorm_f = float(loss), float(gnorm)
+            logging.info("epoch %d/%d step %d/%d loss %.4f |g| %.3g %.0f windows/s ETA %s",
+                         epoch + 1, num_epochs, run.step, total_steps, loss_f, gnorm_f, rate,
+                         _fmt_time(left))
+            writer.write(run.step, "train", {"loss": loss_f, "grad_norm": gnorm_f,
+                                             "lr": float(run.schedule(run.step)),
+                                             "windows_per_s": rate}, epoch=epoch)
+    _check_finite_steps(run, pending)
+    return None if stopped else ep_losses
+
+
+def _check_finite_steps(run: _Run, pending: list) -> None:
+    bad = _first_nonfinite(pending)
+    if bad is not None:
+        what = f"loss {bad[2]:g}, gradient norm {bad[3]:g}"
+        raise _divergence(bad[0], bad[1], int(run.config.num_epochs), what, run.last_good,
+                          run.config)
+
+
+def _evaluate_epoch(run: _Run, epoch: int, ep_losses: list, ep_t0: float,
+                    train_time: float) -> dict:
+    """The epoch's record: mean train loss, validation loss and times (logged).
+
+    Raises:
+      DivergenceError: a non-finite validation loss.
+    """
+    num_epochs = int(run.config.num_epochs)
+    losses_ep = np.asarray(jax.device_get(ep_losses), np.float64)
+    train_loss = float(losses_ep.mean()) if len(losses_ep) else float("nan")
+    x_val, y_val = run.data[3:]
+    val_loss = evaluate_loss(run.eval_step, run.trainable, run.other, x_val, y_val,
+                             int(run.config.eval_batch_size))
+    if not math.isfinite(val_loss):
+        raise _divergence(run.step, epoch, num_epochs, f"validation loss {val_loss:g}",
+                          run.last_good, run.config)
+    ep_time = time.time() - ep_t0
+    logging.info("epoch %d/%d done: train_loss %.4f val_loss %.4f (%.1fs, %.0f windows/s)",
+                 epoch + 1, num_epochs, train_loss, val_loss, ep_time,
+                 run.steps_per_epoch * run.batch_size / max(ep_time, 1e-9))
+    return {"epoch": epoch, "step": run.step, "train_loss": train_loss, "val_loss": val_loss,
+            "epoch_time_s": ep_time, "train_time_s": train_time, "steps": run.steps_per_epoch}
+
+
+def _save(run: _Run, mngr, epoch: int, val_loss: float) -> None:
+    """Writes the epoch's checkpoint (synchronously)."""
     import orbax.checkpoint as ocp
 
-    return ocp.args.StandardSave(tree)
+    tree = ckpt.checkpoint_tree(run.ext.model_params(run.trainable), run.opt_state, run.stats,
+                                run.sigma, run.step, epoch, run.base_key,
+                                run.ext.checkpoint_state(run.trainable))
+    with wd.quiet_stderr_on_error(mngr.close):
+        mngr.save(run.step, args=ocp.args.StandardSave(tree), metrics={"val_loss": val_loss},
+                  force=True)
+        mngr.wait_until_finished()
+    run.last_good = run.step
 
 
 def _fmt_time(s: float) -> str:
@@ -826,3 +850,15 @@ def _fmt_time(s: float) -> str:
         return "?"
     s = int(s)
     return f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+#: Names of the learned calibration's training, at home in the calibration extension's module.
+_CALIBRATION_NAMES = ("calibration_curvature", "GN_WINDOWS")
+
+
+def __getattr__(name: str):
+    if name in _CALIBRATION_NAMES:  # deprecated aliases
+        import importlib
+
+        return getattr(importlib.import_module("pidio_jax.calibration"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,4 +1,4 @@
-"""The training workdir: its files, its lock, its checkpoints (one owner for all workdir I/O).
+"""The training workdir: its files, its lock, its config and metrics (checkpoints: :mod:`pidio_jax.checkpoint`).
 
 Layout of a workdir (written by :func:`pidio_jax.training.train_and_evaluate`):
 
@@ -37,7 +37,6 @@ from typing import Any
 
 import ml_collections
 import numpy as np
-import orbax.checkpoint as ocp
 from absl import logging
 
 from pidio_jax import constants
@@ -350,133 +349,7 @@ def _read_fd(fd: int) -> str:
         return ""
 
 
-# ------------------------------------------------------------------------------ checkpoints
-
-
-def _val_loss(metrics: dict) -> float:
-    """Best-checkpoint key: a non-finite validation loss never wins."""
-    v = float((metrics or {}).get("val_loss", math.inf))
-    return v if math.isfinite(v) else math.inf
-
-
-def checkpoint_manager(workdir: str) -> ocp.CheckpointManager:
-    """Orbax manager of workdir/checkpoints: keeps the latest two and the best (lowest finite
-    val_loss). Saves are synchronous (each is waited for anyway, and errors surface at once)."""
-    pp = ocp.checkpoint_managers
-    options = ocp.CheckpointManagerOptions(
-        best_fn=_val_loss,
-        best_mode="min",
-        preservation_policy=pp.AnyPreservationPolicy(
-            [pp.LatestN(n=2), pp.BestN(get_metric_fn=_val_loss, reverse=True, n=1)]
-        ),
-        create=True,
-        enable_async_checkpointing=False,
-    )
-    return ocp.CheckpointManager(os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR)),
-                                 options=options)
-
-
-def checkpoint_steps(workdir: str) -> list[int]:
-    """Steps of the checkpoints in ``workdir/checkpoints``, ascending."""
-    folder = os.path.join(workdir, CHECKPOINT_DIR)
-    if not os.path.isdir(folder):
-        return []
-    return sorted(int(n) for n in os.listdir(folder)
-                  if n.isdigit() and os.path.isdir(os.path.join(folder, n)))
-
-
-def step_metrics(workdir: str, step: int) -> dict:
-    """The metrics saved with checkpoint ``step`` (``{"val_loss": ...}``); ValueError if damaged."""
-    path = os.path.join(workdir, CHECKPOINT_DIR, str(step), "metrics", "metrics")
-    try:
-        with open(path, "rb") as f:
-            d = json.loads(f.read().decode())
-    except (OSError, ValueError) as e:
-        raise ValueError(f"metrics file {path}: {_one_line(e)}") from None
-    if not isinstance(d, dict):
-        raise ValueError(f"metrics file {path}: not an object")
-    return d
-
-
-def best_step(workdir: str) -> int | None:
-    """Step of the lowest finite validation loss among the readable checkpoints."""
-    scored = []
-    for s in checkpoint_steps(workdir):
-        try:
-            v = _val_loss(step_metrics(workdir, s))
-        except ValueError:
-            continue
-        if math.isfinite(v):
-            scored.append((v, s))
-    return min(scored)[1] if scored else None
-
-
-def restore_step(workdir: str, step: int, target=None):
-    """The tree saved at ``step`` (as numpy arrays; shaped like ``target`` when given)."""
-    path = os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR, str(step), "default"))
-    ckptr = ocp.StandardCheckpointer()
-    with quiet_stderr_on_error(ckptr.close):
-        out = ckptr.restore(path, target) if target is not None else ckptr.restore(path)
-    ckptr.close()
-    return out
-
-
-def find_checkpoint(
-    workdir: str,
-    target=None,
-    *,
-    step: int | None = None,
-    prefer: int | None = None,
-    validate: Callable[[Any], None] | None = None,
-) -> tuple[int | None, Any, dict[int, str]]:
-    """Restores ``step``, or the newest checkpoint that restores and validates.
-
-    Args:
-      workdir: a training workdir.
-      target: abstract pytree (shapes and dtypes) of the saved tree, or None (as saved).
-      step: a step to restore (no fallback: a damaged one raises WorkdirError).
-      prefer: a step to try first (e.g. the best one) before the newest-first fallback.
-      validate: optional check of a restored tree; raising rejects it.
-
-    Without ``step`` the steps are tried newest first (``prefer`` first of all), with a warning
-    naming each step that fails and why; one whose metrics file is damaged fails too.
-
-    Returns:
-      (step, restored tree, {damaged step: reason}); (None, None, {...}) when there is no
-      checkpoint at all.
-
-    Raises:
-      WorkdirError: ``step`` is missing or damaged, or checkpoints exist and none restores.
-    """
-    steps = sorted(checkpoint_steps(workdir), reverse=True)
-    folder = os.path.join(workdir, CHECKPOINT_DIR)
-    if step is not None:
-        if step not in steps:
-            raise WorkdirError(f"no checkpoint of step {step} in {folder} "
-                               f"(steps: {sorted(steps)})")
-        steps = [step]
-    elif prefer is not None and prefer in steps:
-        steps = [prefer] + [s for s in steps if s != prefer]
-    bad: dict[int, str] = {}
-    for s in steps:
-        try:
-            step_metrics(workdir, s)
-            restored = restore_step(workdir, s, target)
-            if validate is not None:
-                validate(restored)
-        except Exception as e:  # any failure to read is a damaged checkpoint
-            if is_disk_full(e):
-                raise
-            bad[s] = _one_line(e)
-            logging.warning("checkpoint step %d in %s cannot be restored (%s)", s, folder, bad[s])
-            continue
-        if bad:
-            logging.warning("using checkpoint step %d instead", s)
-        return s, restored, bad
-    if not steps:
-        return None, None, bad
-    raise WorkdirError(f"no checkpoint in {folder} restores: "
-                       + "; ".join(f"step {s}: {r}" for s, r in bad.items()))
+# ------------------------------------------------------------------------ errors and stderr
 
 
 @contextlib.contextmanager
@@ -511,35 +384,6 @@ def quiet_stderr_on_error(close: Callable[[], Any] | None = None, settle_s: floa
                 held = buf.read()
                 if held:
                     os.write(2, held)
-
-
-def damaged_metrics(workdir: str) -> dict[int, str]:
-    """{step: reason} of the checkpoints whose metrics file cannot be read."""
-    out = {}
-    for s in checkpoint_steps(workdir):
-        try:
-            step_metrics(workdir, s)
-        except ValueError as e:
-            out[s] = str(e)
-    return out
-
-
-def quarantine(workdir: str, damaged: dict[int, str]) -> None:
-    """Moves damaged checkpoints to ``workdir/damaged_checkpoints/<step>`` (kept, not deleted),
-    so that Orbax never reads them and a new save of that step does not collide."""
-    for s, reason in sorted(damaged.items()):
-        src = os.path.join(workdir, CHECKPOINT_DIR, str(s))
-        if not os.path.isdir(src):
-            continue
-        dst_dir = os.path.join(workdir, DAMAGED_DIR)
-        os.makedirs(dst_dir, exist_ok=True)
-        dst = os.path.join(dst_dir, str(s))
-        n = 1
-        while os.path.exists(dst):
-            dst = os.path.join(dst_dir, f"{s}.{n}")
-            n += 1
-        os.replace(src, dst)
-        logging.warning("moved the damaged checkpoint step %d to %s (%s)", s, dst, reason)
 
 
 def _one_line(e: BaseException) -> str:
@@ -691,86 +535,18 @@ def _count_lines(path: str) -> int:
         return sum(1 for ln in f if ln.strip())
 
 
-# ------------------------------------------------------------------------------- the model
+# ------------------------------------------------------------------ checkpoints (moved names)
+
+#: Names whose home is :mod:`pidio_jax.checkpoint` (the owner of the checkpoint format); kept
+#: here as aliases so that ``workdir.<name>`` keeps working.
+_CHECKPOINT_NAMES = ("checkpoint_manager", "checkpoint_steps", "step_metrics", "best_step",
+                     "restore_step", "find_checkpoint", "damaged_metrics", "quarantine",
+                     "load_model", "check_finite")
 
 
-def load_model(workdir: str, *, which: str | int = "best"):
-    """Model with parameters and normalisation from a checkpoint in ``workdir``.
+def __getattr__(name: str):
+    if name in _CHECKPOINT_NAMES:
+        from pidio_jax import checkpoint
 
-    Args:
-      workdir: a training workdir.
-      which: "best" (lowest validation loss; falls back to the newest checkpoint that restores
-        when the best one is damaged), "latest" (the newest that restores), or a step number
-        (that step only).
-
-    Returns:
-      (model, info) with info = {"step", "epoch", "sigma" (6, 6), "config"}.
-
-    Raises:
-      WorkdirError: no config, no checkpoint, the asked step is missing or damaged, or no
-        checkpoint restores.
-    """
-    from flax import nnx
-
-    from pidio_jax import models
-
-    config = load_config(workdir)
-    d = config.data
-    model = models.create_model(config.mode, config.model, window=d.window, chunk=d.chunk,
-                                seed=config.seed)
-    params = nnx.state(model, nnx.Param)
-    expected = _tree_shapes(nnx.to_pure_dict(params))
-
-    def validate(tree):
-        got = _tree_shapes(_unwrap_values(tree["params"]))
-        if got != expected:
-            raise ValueError("parameter shapes differ from the model of config.json")
-        check_finite(tree)
-
-    if which in ("best", "latest"):
-        prefer = best_step(workdir) if which == "best" else None
-        step, restored, _ = find_checkpoint(workdir, prefer=prefer, validate=validate)
-    elif str(which).isdigit():
-        step, restored, _ = find_checkpoint(workdir, step=int(which), validate=validate)
-    else:
-        raise WorkdirError(f"checkpoint {which!r}: expected 'best', 'latest' or a step number")
-    if restored is None:
-        raise WorkdirError(f"no checkpoint in {os.path.join(workdir, CHECKPOINT_DIR)}: train "
-                           "into this workdir first")
-    nnx.replace_by_pure_dict(params, _unwrap_values(restored["params"]))
-    nnx.update(model, params)
-    norm = restored["norm"]
-    model.set_normalization(*(np.asarray(norm[k]) for k in models.NORM_KEYS))
-    return model, {
-        "step": int(step),
-        "epoch": int(np.asarray(restored["meta"]["epoch"])),
-        "sigma": np.asarray(norm["sigma"]),
-        "config": config,
-    }
-
-
-def _unwrap_values(tree):
-    """A saved ``nnx.State`` as a pure dict: ``{"kernel": {"value": x}}`` -> ``{"kernel": x}``."""
-    if isinstance(tree, dict):
-        if set(tree) == {"value"}:
-            return tree["value"]
-        return {k: _unwrap_values(v) for k, v in tree.items()}
-    return tree
-
-
-def check_finite(tree) -> None:
-    """Raises ValueError naming up to three floating leaves of ``tree`` with NaN or inf (a
-    restored checkpoint that holds them is rejected like a damaged one)."""
-    import jax
-
-    bad = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_leaves_with_path(tree)
-           if np.issubdtype(np.asarray(x).dtype, np.floating) and not np.isfinite(x).all()]
-    if bad:
-        raise ValueError(f"non-finite values in {', '.join(bad[:3])}")
-
-
-def _tree_shapes(tree) -> dict:
-    """{path: shape} of a nested dict of arrays (keys as strings)."""
-    if isinstance(tree, dict):
-        return {f"{k}/{p}": s for k, v in tree.items() for p, s in _tree_shapes(v).items()}
-    return {"": tuple(np.shape(tree))}
+        return getattr(checkpoint, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

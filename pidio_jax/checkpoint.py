@@ -1,0 +1,395 @@
+"""The checkpoint format: what a checkpoint holds, writing, reading, and the model it rebuilds.
+
+A training workdir's ``checkpoints/<step>/`` are Orbax checkpoints, one per finished epoch,
+of the tree :func:`checkpoint_tree` builds:
+
+- ``params``: the model's parameters (an ``nnx.State`` of ``nnx.Param``);
+- ``opt_state``: the optax state of the trained tree;
+- ``norm``: the input/output normalisation (``models.NORM_KEYS``) and the loss Σ ``sigma``;
+- ``meta``: ``step``, ``epoch`` (the finished epoch) and ``rng`` (the key data of the run's
+  base key);
+- the extra state a training extension checkpoints (for example the per-recording bias
+  offsets of the learned calibration, ``sequence_biases``).
+
+Checkpoints are portable across device and process counts: arrays are always restored with a
+target tree whose shardings are those of the current devices (replicated over them), never
+with the shardings recorded when they were written. A checkpoint that cannot be restored for
+another reason is damaged: it is skipped with a warning and, when a run resumes, moved to
+``damaged_checkpoints/`` (:func:`quarantine`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+from absl import logging
+
+from pidio_jax.errors import WorkdirError
+from pidio_jax.workdir import (
+    CHECKPOINT_DIR,
+    DAMAGED_DIR,
+    _one_line,
+    is_disk_full,
+    load_config,
+    quiet_stderr_on_error,
+)
+
+# ------------------------------------------------------------------------------ the format
+
+
+def build_model(config):
+    """The untrained model of ``config`` (parameters initialised from ``config.seed``)."""
+    from pidio_jax import models
+
+    d = config.data
+    return models.create_model(config.mode, config.model, window=d.window, chunk=d.chunk,
+                               seed=config.seed)
+
+
+def checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key, extra=None) -> dict:
+    """The pytree saved in every checkpoint (see the module docstring).
+
+    Args:
+      params: the model's parameters.
+      opt_state: the optimizer state.
+      stats: normalisation statistics {name: array} (``models.NORM_KEYS``).
+      sigma: (6, 6) the loss Σ.
+      step, epoch: the global step and the finished epoch.
+      key: the run's base PRNG key.
+      extra: further entries {name: pytree} (a training extension's state).
+    """
+    norm = {k: np.asarray(v, np.float32) for k, v in stats.items()}
+    norm["sigma"] = np.asarray(sigma, np.float64)
+    return {
+        **(extra or {}),
+        "params": params,
+        "opt_state": opt_state,
+        "norm": norm,
+        "meta": {
+            "step": np.asarray(step, np.int64),
+            "epoch": np.asarray(epoch, np.int64),
+            "rng": np.asarray(jax.random.key_data(key)),
+        },
+    }
+
+
+def replicated_sharding(devices=None) -> jax.sharding.NamedSharding:
+    """Sharding that replicates an array over ``devices`` (default: all devices, all
+    processes): how every restored array is placed."""
+    mesh = jax.sharding.Mesh(np.asarray(devices if devices is not None else jax.devices()),
+                             ("data",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+
+
+def abstract_tree(tree, sharding: jax.sharding.Sharding | None = None):
+    """The restore target of ``tree``: ``jax.ShapeDtypeStruct`` leaves; jax arrays get
+    ``sharding`` (default :func:`replicated_sharding`), numpy leaves stay host arrays."""
+    sharding = sharding if sharding is not None else replicated_sharding()
+
+    def leaf(x):
+        if isinstance(x, jax.Array):
+            return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding)
+        return ocp.utils.to_shape_dtype_struct(x)
+
+    return jax.tree.map(leaf, tree)
+
+
+def _saved_target(path: str, sharding: jax.sharding.Sharding | None):
+    """Restore target of the checkpoint at ``path`` from its own metadata: its jax arrays
+    placed by ``sharding`` on the current devices (whatever devices wrote them)."""
+    sharding = sharding if sharding is not None else replicated_sharding()
+    ckptr = ocp.StandardCheckpointer()
+    with quiet_stderr_on_error(ckptr.close):
+        meta = ckptr.metadata(path)
+    ckptr.close()
+    meta = getattr(meta, "item_metadata", meta)
+    meta = getattr(meta, "tree", meta)
+
+    def leaf(m):
+        shape, dtype = getattr(m, "shape", None), getattr(m, "dtype", None)
+        if shape is None or dtype is None:
+            return m
+        if getattr(m, "sharding", None) is not None or "Array" in type(m).__name__:
+            return jax.ShapeDtypeStruct(tuple(shape), dtype, sharding=sharding)
+        return np.zeros(shape, dtype)
+
+    return jax.tree.map(leaf, meta, is_leaf=lambda m: hasattr(m, "shape"))
+
+
+def is_topology_mismatch(e: BaseException) -> bool:
+    """Whether ``e`` says a checkpoint was written on other devices (not that it is damaged)."""
+    text = str(e).lower()
+    return "topology mismatch" in text or ("sharding" in text and "device" in text)
+
+
+# ---------------------------------------------------------------------------- writing, reading
+
+
+def _val_loss(metrics: dict) -> float:
+    """Best-checkpoint key: a non-finite validation loss never wins."""
+    v = float((metrics or {}).get("val_loss", math.inf))
+    return v if math.isfinite(v) else math.inf
+
+
+
+def checkpoint_manager(workdir: str) -> ocp.CheckpointManager:
+    """Orbax manager of workdir/checkpoints: keeps the latest two and the best (lowest finite
+    val_loss). Saves are synchronous (each is waited for anyway, and errors surface at once)."""
+    pp = ocp.checkpoint_managers
+    options = ocp.CheckpointManagerOptions(
+        best_fn=_val_loss,
+        best_mode="min",
+        preservation_policy=pp.AnyPreservationPolicy(
+            [pp.LatestN(n=2), pp.BestN(get_metric_fn=_val_loss, reverse=True, n=1)]
+        ),
+        create=True,
+        enable_async_checkpointing=False,
+    )
+    return ocp.CheckpointManager(os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR)),
+                                 options=options)
+
+
+
+def checkpoint_steps(workdir: str) -> list[int]:
+    """Steps of the checkpoints in ``workdir/checkpoints``, ascending."""
+    folder = os.path.join(workdir, CHECKPOINT_DIR)
+    if not os.path.isdir(folder):
+        return []
+    return sorted(int(n) for n in os.listdir(folder)
+                  if n.isdigit() and os.path.isdir(os.path.join(folder, n)))
+
+
+
+def step_metrics(workdir: str, step: int) -> dict:
+    """The metrics saved with checkpoint ``step`` (``{"val_loss": ...}``); ValueError if damaged."""
+    path = os.path.join(workdir, CHECKPOINT_DIR, str(step), "metrics", "metrics")
+    try:
+        with open(path, "rb") as f:
+            d = json.loads(f.read().decode())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"metrics file {path}: {_one_line(e)}") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"metrics file {path}: not an object")
+    return d
+
+
+
+def best_step(workdir: str) -> int | None:
+    """Step of the lowest finite validation loss among the readable checkpoints."""
+    scored = []
+    for s in checkpoint_steps(workdir):
+        try:
+            v = _val_loss(step_metrics(workdir, s))
+        except ValueError:
+            continue
+        if math.isfinite(v):
+            scored.append((v, s))
+    return min(scored)[1] if scored else None
+
+
+
+def restore_step(workdir: str, step: int, target=None, *, sharding=None):
+    """The tree saved at ``step``, its arrays on the current devices.
+
+    Args:
+      workdir: a training workdir.
+      step: the checkpoint's step.
+      target: abstract tree (:func:`abstract_tree`) to restore into; default: the saved tree's
+        own structure, its jax arrays placed by ``sharding``.
+      sharding: placement of the arrays without a ``target`` (default: replicated over all
+        devices, :func:`replicated_sharding`).
+    """
+    path = os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR, str(step), "default"))
+    if target is None:
+        target = _saved_target(path, sharding)
+    ckptr = ocp.StandardCheckpointer()
+    with quiet_stderr_on_error(ckptr.close):
+        out = ckptr.restore(path, target)
+    ckptr.close()
+    return out
+
+
+
+def find_checkpoint(
+    workdir: str,
+    target=None,
+    *,
+    step: int | None = None,
+    prefer: int | None = None,
+    validate: Callable[[Any], None] | None = None,
+) -> tuple[int | None, Any, dict[int, str]]:
+    """Restores ``step``, or the newest checkpoint that restores and validates.
+
+    Args:
+      workdir: a training workdir.
+      target: abstract pytree (shapes and dtypes) of the saved tree, or None (as saved).
+      step: a step to restore (no fallback: a damaged one raises WorkdirError).
+      prefer: a step to try first (e.g. the best one) before the newest-first fallback.
+      validate: optional check of a restored tree; raising rejects it.
+
+    Without ``step`` the steps are tried newest first (``prefer`` first of all), with a warning
+    naming each step that fails and why; one whose metrics file is damaged fails too.
+
+    Returns:
+      (step, restored tree, {damaged step: reason}); (None, None, {...}) when there is no
+      checkpoint at all.
+
+    Raises:
+      WorkdirError: ``step`` is missing or damaged, or checkpoints exist and none restores.
+    """
+    steps = sorted(checkpoint_steps(workdir), reverse=True)
+    folder = os.path.join(workdir, CHECKPOINT_DIR)
+    if step is not None:
+        if step not in steps:
+            raise WorkdirError(f"no checkpoint of step {step} in {folder} "
+                               f"(steps: {sorted(steps)})")
+        steps = [step]
+    elif prefer is not None and prefer in steps:
+        steps = [prefer] + [s for s in steps if s != prefer]
+    bad: dict[int, str] = {}
+    for s in steps:
+        try:
+            step_metrics(workdir, s)
+            restored = restore_step(workdir, s, target)
+            if validate is not None:
+                validate(restored)
+        except Exception as e:  # any other failure to read is a damaged checkpoint
+            if is_disk_full(e):
+                raise
+            if is_topology_mismatch(e):
+                raise WorkdirError(f"checkpoint step {s} in {folder} does not fit the "
+                                   f"{jax.device_count()} devices of this run "
+                                   f"({_one_line(e)}); it is not damaged") from None
+            bad[s] = _one_line(e)
+            logging.warning("checkpoint step %d in %s cannot be restored (%s)", s, folder, bad[s])
+            continue
+        if bad:
+            logging.warning("using checkpoint step %d instead", s)
+        return s, restored, bad
+    if not steps:
+        return None, None, bad
+    raise WorkdirError(f"no checkpoint in {folder} restores: "
+                       + "; ".join(f"step {s}: {r}" for s, r in bad.items()))
+
+
+
+def damaged_metrics(workdir: str) -> dict[int, str]:
+    """{step: reason} of the checkpoints whose metrics file cannot be read."""
+    out = {}
+    for s in checkpoint_steps(workdir):
+        try:
+            step_metrics(workdir, s)
+        except ValueError as e:
+            out[s] = str(e)
+    return out
+
+
+
+def quarantine(workdir: str, damaged: dict[int, str]) -> None:
+    """Moves damaged checkpoints to ``workdir/damaged_checkpoints/<step>`` (kept, not deleted),
+    so that Orbax never reads them and a new save of that step does not collide."""
+    for s, reason in sorted(damaged.items()):
+        src = os.path.join(workdir, CHECKPOINT_DIR, str(s))
+        if not os.path.isdir(src):
+            continue
+        dst_dir = os.path.join(workdir, DAMAGED_DIR)
+        os.makedirs(dst_dir, exist_ok=True)
+        dst = os.path.join(dst_dir, str(s))
+        n = 1
+        while os.path.exists(dst):
+            dst = os.path.join(dst_dir, f"{s}.{n}")
+            n += 1
+        os.replace(src, dst)
+        logging.warning("moved the damaged checkpoint step %d to %s (%s)", s, dst, reason)
+
+
+
+# ---------------------------------------------------------------------------------- the model
+
+
+def load_model(workdir: str, *, which: str | int = "best"):
+    """Model with parameters and normalisation from a checkpoint in ``workdir``.
+
+    Args:
+      workdir: a training workdir.
+      which: "best" (lowest validation loss; falls back to the newest checkpoint that restores
+        when the best one is damaged), "latest" (the newest that restores), or a step number
+        (that step only).
+
+    Returns:
+      (model, info) with info = {"step", "epoch", "sigma" (6, 6), "config"}.
+
+    Raises:
+      WorkdirError: no config, no checkpoint, the asked step is missing or damaged, or no
+        checkpoint restores.
+    """
+    from flax import nnx
+
+    from pidio_jax import models
+
+    config = load_config(workdir)
+    model = build_model(config)
+    params = nnx.state(model, nnx.Param)
+    expected = _tree_shapes(nnx.to_pure_dict(params))
+
+    def validate(tree):
+        got = _tree_shapes(_unwrap_values(tree["params"]))
+        if got != expected:
+            raise ValueError("parameter shapes differ from the model of config.json")
+        check_finite(tree)
+
+    if which in ("best", "latest"):
+        prefer = best_step(workdir) if which == "best" else None
+        step, restored, _ = find_checkpoint(workdir, prefer=prefer, validate=validate)
+    elif str(which).isdigit():
+        step, restored, _ = find_checkpoint(workdir, step=int(which), validate=validate)
+    else:
+        raise WorkdirError(f"checkpoint {which!r}: expected 'best', 'latest' or a step number")
+    if restored is None:
+        raise WorkdirError(f"no checkpoint in {os.path.join(workdir, CHECKPOINT_DIR)}: train "
+                           "into this workdir first")
+    nnx.replace_by_pure_dict(params, jax.tree.map(np.asarray, _unwrap_values(restored["params"])))
+    nnx.update(model, params)
+    norm = restored["norm"]
+    model.set_normalization(*(np.asarray(norm[k]) for k in models.NORM_KEYS))
+    return model, {
+        "step": int(step),
+        "epoch": int(np.asarray(restored["meta"]["epoch"])),
+        "sigma": np.asarray(norm["sigma"]),
+        "config": config,
+    }
+
+
+
+def _unwrap_values(tree):
+    """A saved ``nnx.State`` as a pure dict: ``{"kernel": {"value": x}}`` -> ``{"kernel": x}``."""
+    if isinstance(tree, dict):
+        if set(tree) == {"value"}:
+            return tree["value"]
+        return {k: _unwrap_values(v) for k, v in tree.items()}
+    return tree
+
+
+
+def check_finite(tree) -> None:
+    """Raises ValueError naming up to three floating leaves of ``tree`` with NaN or inf (a
+    restored checkpoint that holds them is rejected like a damaged one)."""
+    bad = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_leaves_with_path(tree)
+           if np.issubdtype(np.asarray(x).dtype, np.floating) and not np.isfinite(x).all()]
+    if bad:
+        raise ValueError(f"non-finite values in {', '.join(bad[:3])}")
+
+
+
+def _tree_shapes(tree) -> dict:
+    """{path: shape} of a nested dict of arrays (keys as strings)."""
+    if isinstance(tree, dict):
+        return {f"{k}/{p}": s for k, v in tree.items() for p, s in _tree_shapes(v).items()}
+    return {"": tuple(np.shape(tree))}
