@@ -1,4 +1,6 @@
-"""The training workdir: its files, its lock, its config and metrics (checkpoints: :mod:`pidio_jax.checkpoint`).
+"""The training workdir: its files, its lock, its config and metrics.
+
+Checkpoints (their format, writing and reading) belong to :mod:`pidio_jax.checkpoint`.
 
 Layout of a workdir (written by :func:`pidio_jax.training.train_and_evaluate`):
 

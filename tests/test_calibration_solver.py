@@ -1,5 +1,5 @@
 """The calibration's Gauss-Newton step (``optim.calib_optimizer="gauss_newton"``,
-``training.calibration_curvature``, ``layers.precondition``), the per-recording bias offsets
+``calibration.calibration_curvature``, ``layers.precondition``), the per-recording bias offsets
 (``optim.calib_sequence_biases``) and the velocity-consistency term inside a run: the config
 checks, one Gauss-Newton step against a planted device on noise-free data, and a run with all
 of them that resumes bitwise."""
@@ -10,9 +10,9 @@ import numpy as np
 import optax
 import pytest
 from flax import nnx
-from test_training import stopped_and_resumed, tiny_config
+from helpers import stopped_and_resumed, tiny_config
 
-from pidio_jax import layers, losses, models, training
+from pidio_jax import calibration, layers, losses, models, training
 from pidio_jax import workdir as wd
 from pidio_jax.data import SensorNoise, make_windows, simulate_sequence, synthetic
 from pidio_jax.errors import ConfigError
@@ -78,7 +78,7 @@ def test_a_gauss_newton_step_recovers_a_planted_device(planted):
         return (3.0 * losses.rotation_consistency(f[..., :3], y, sigma_inv)
                 + 2.0 * losses.velocity_consistency(f[..., 3:], y_pi, metric))
 
-    h = training.calibration_curvature(graphdef, params, other, np.asarray(x),
+    h = calibration.calibration_curvature(graphdef, params, other, np.asarray(x),
                                        sigma_inv=sigma_inv, rotation_weight=3.0,
                                        velocity_weight=2.0, velocity_metric=metric)
     assert h.shape == (24, 24) and np.allclose(h, h.T)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from pidio_jax import evaluation, training
-from tests.test_training import tiny_config
+from tests.helpers import tiny_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -9,11 +9,11 @@ import numpy as np
 import optax
 import pytest
 from flax import nnx
-from test_training import stopped_and_resumed, tiny_config
+from helpers import stopped_and_resumed, tiny_config
 
 import pidio_jax as pj
 from experiments.configs import common, synthetic_driving
-from pidio_jax import evaluation, layers, models, training
+from pidio_jax import calibration, evaluation, layers, models, training
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
 
@@ -101,7 +101,7 @@ def test_calibration_has_its_own_learning_rate_and_decay_to_identity():
     -calib_lr * wd * (p - identity) for the calibration."""
     c = synthetic_driving.get_config("accurate,e2e")
     c.optim.lr, c.optim.calib_lr, c.optim.calib_weight_decay = 1e-3, 1e-4, 0.5
-    tx, _ = training.make_optimizer(c.optim, 100, calibration=True)
+    tx, _ = calibration.make_optimizer(c.optim, 100, calibration=True)
     model = models.IONet("accurate", hidden=8, fc_features=(8,), pi_layer=True,
                          rngs=nnx.Rngs(params=0))
     rng = np.random.default_rng(0)

@@ -6,7 +6,12 @@ test_pi_layer.py's under ``pytest -n 2 --dist loadscope``."""
 
 import numpy as np
 
-from pidio_jax import evaluation, layers, training
+from pidio_jax import (
+    calibration,  # noqa: F401  (registers the end-to-end training)
+    evaluation,
+    layers,
+    training,
+)
 
 
 def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: int,

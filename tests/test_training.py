@@ -10,36 +10,12 @@ import shutil
 import jax
 import numpy as np
 import pytest
+from helpers import stopped_and_resumed, tiny_config  # noqa: F401  (tiny_config: also used elsewhere)
 
-from experiments.configs import kitti, synthetic_driving
+from experiments.configs import kitti
 from pidio_jax import training
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DataRootError, DivergenceError, WorkdirError
-
-
-def tiny_config(mode="accurate", cache_dir=""):
-    """Smaller than ``quick``: 64 windows, hidden 16, 2 epochs of 4 steps."""
-    c = synthetic_driving.get_config(f"{mode},quick")
-    c.data.size = "small"
-    c.data.cache_dir = cache_dir
-    c.model.hidden = 16
-    c.model.fc_features = (16,)
-    c.batch_size = 16
-    c.max_train_windows = 64
-    c.max_val_windows = 16
-    c.num_epochs = 2
-    c.log_every_steps = 2
-    return c
-
-
-def stopped_and_resumed(config, workdir: str, stop_after: int = 6) -> dict:
-    """Trains ``config`` into ``workdir`` up to ``stop_after`` steps ("killed"), then reruns the
-    same command to the end; returns the resumed run's output."""
-    cfg = config.copy_and_resolve_references()
-    cfg.stop_after_steps = stop_after
-    training.train_and_evaluate(cfg, workdir)
-    cfg.stop_after_steps = -1
-    return training.train_and_evaluate(cfg, workdir)
 
 
 @pytest.fixture(scope="module")
@@ -387,3 +363,54 @@ def test_training_time_sums_the_epochs_of_every_invocation(tmp_path):
         f.write("".join(json.dumps(r) + "\n" for r in lines))
     assert wd.training_time(str(tmp_path)) == (3.75, 2)
     assert wd.training_time(str(tmp_path / "none")) == (0.0, 0)
+
+
+def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+
+    workdir = tmp_path / "busy"
+    workdir.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], "
+         "os.O_RDWR | os.O_CREAT); fcntl.flock(fd, fcntl.LOCK_EX); os.write(fd, b'pid child'); "
+         "print('held', flush=True); time.sleep(60)", str(workdir / wd.LOCK_FILE)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+
+        def no_data(*a, **k):
+            raise AssertionError("the data was loaded before the lock was taken")
+
+        monkeypatch.setattr(training, "load_windows", no_data)
+        with pytest.raises(WorkdirError, match="in use by another run"):
+            training.train_and_evaluate(tiny_config(), str(workdir))
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_failure_after_the_workdir_is_made_leaves_no_new_workdir(tmp_path, monkeypatch):
+    fresh = tmp_path / "fresh"
+    seen = []
+
+    def failing_arrays(config, extension=None):
+        seen.append(os.path.exists(fresh / wd.LOCK_FILE))  # made and locked before the data
+        raise ConfigError("batch_size=30 is not a multiple of the 4 devices")
+
+    monkeypatch.setattr(training, "training_arrays", failing_arrays)
+    with pytest.raises(ConfigError, match="batch_size=30"):
+        training.train_and_evaluate(tiny_config(), str(fresh))
+    assert seen == [True] and not os.path.exists(fresh)
+
+
+def test_batch_not_divisible_over_the_devices_is_refused_before_writing(tmp_path):
+    with pytest.raises(ConfigError, match="batch_size=3 is not a multiple of the 2 devices"):
+        training._batch_size(_with(tiny_config(), batch_size=3), 64, 2)
+    assert training._batch_size(_with(tiny_config(), batch_size=100), 64, 2) == 64
+
+
+def _with(config, **fields):
+    for k, v in fields.items():
+        config[k] = v
+    return config
