@@ -21,6 +21,20 @@ def tiny_config(mode="accurate", cache_dir=""):
     return c
 
 
+def handheld_config(cache_dir=""):
+    """:func:`tiny_config` on the small handheld domain (finite metrics on every test
+    sequence)."""
+    from experiments.configs import synthetic_handheld
+
+    cfg = synthetic_handheld.get_config("accurate,quick")
+    ref = tiny_config(cache_dir=cache_dir)
+    for k in ("model", "batch_size", "max_train_windows", "max_val_windows", "num_epochs",
+              "log_every_steps"):
+        cfg[k] = ref[k]
+    cfg.data.size, cfg.data.cache_dir = "small", cache_dir
+    return cfg
+
+
 def stopped_and_resumed(config, workdir: str, stop_after: int = 6) -> dict:
     """Trains ``config`` into ``workdir`` up to ``stop_after`` steps ("killed"), then reruns the
     same command to the end; returns the resumed run's output."""

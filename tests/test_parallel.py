@@ -15,31 +15,18 @@ import numpy as np
 import pytest
 
 from pidio_jax import evaluation, training
-from tests.helpers import tiny_config
+from tests.helpers import handheld_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 SCRIPT = textwrap.dedent("""
     import sys, jax
     from pidio_jax import evaluation, training
-    from tests.test_parallel import handheld_config
+    from tests.helpers import handheld_config
     assert jax.device_count() == 4, jax.devices()
     training.train_and_evaluate(handheld_config(sys.argv[2]), sys.argv[1])
     evaluation.evaluate(sys.argv[1])
 """)
-
-
-def handheld_config(cache_dir):
-    """The tiny config of test_training on the small handheld domain (finite metrics)."""
-    from experiments.configs import synthetic_handheld
-
-    cfg = synthetic_handheld.get_config("accurate,quick")
-    ref = tiny_config(cache_dir=cache_dir)
-    for k in ("model", "batch_size", "max_train_windows", "max_val_windows", "num_epochs",
-              "log_every_steps"):
-        cfg[k] = ref[k]
-    cfg.data.size, cfg.data.cache_dir = "small", cache_dir
-    return cfg
 
 
 def _curve(workdir):
@@ -142,3 +129,8 @@ def test_two_processes_agree_with_one_and_resume(tmp_path, data_cache, jax_cache
     assert {r["num_processes"] for r in rec_two} == {2}
     np.testing.assert_allclose(loss_two, loss_one, rtol=1e-4)
     _assert_same_results(res_one, two)
+    # the 2-process workdir evaluated by one process on one device (this one): same results,
+    # nothing taken for damage
+    evaluation.evaluate(two)
+    _assert_same_results(res_one, two)
+    assert not os.path.exists(os.path.join(two, "damaged_checkpoints"))
