@@ -60,8 +60,8 @@ def test_topology_mismatch_raises_and_is_not_counted_as_damage(tmp_path, monkeyp
         raise ValueError(ORBAX_TOPOLOGY_ERROR)
 
     monkeypatch.setattr(ckpt, "restore_step", restore)
-    with pytest.raises(WorkdirError, match=r"checkpoint step 8 .* does not fit the 1 devices "
-                                           r"of this run \(ValueError: Topology mismatch.*it is not damaged"):
+    with pytest.raises(WorkdirError, match=r"checkpoint step 8 .* does not fit the 1 devices of "
+                   r"this run \(ValueError: Topology mismatch.*it is not damaged"):
         ckpt.find_checkpoint(workdir)
     assert tried == [8]  # no fallback to an older step: they were written on the same devices
     assert os.path.isdir(os.path.join(workdir, ckpt.CHECKPOINT_DIR, "8"))

@@ -391,23 +391,44 @@ def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):
 
 
 def test_failure_after_the_workdir_is_made_leaves_no_new_workdir(tmp_path, monkeypatch):
+    monkeypatch.delenv("KITTI_RAW_ROOT", raising=False)
     fresh = tmp_path / "fresh"
-    seen = []
+    seen, load_windows = [], training.load_windows
 
-    def failing_arrays(config, extension=None):
+    def spy(config):
         seen.append(os.path.exists(fresh / wd.LOCK_FILE))  # made and locked before the data
-        raise ConfigError("batch_size=30 is not a multiple of the 4 devices")
+        return load_windows(config)
 
-    monkeypatch.setattr(training, "training_arrays", failing_arrays)
-    with pytest.raises(ConfigError, match="batch_size=30"):
-        training.train_and_evaluate(tiny_config(), str(fresh))
+    monkeypatch.setattr(training, "load_windows", spy)
+    cfg = kitti.get_config("accurate")
+    cfg.data.root = str(tmp_path / "nowhere")
+    with pytest.raises(DataRootError, match="nowhere"):
+        training.train_and_evaluate(cfg, str(fresh))
     assert seen == [True] and not os.path.exists(fresh)
 
 
-def test_batch_not_divisible_over_the_devices_is_refused_before_writing(tmp_path):
+class _FourDevices:
+    """Stands in for a mesh of 4 devices where only its size is read."""
+
+    devices = np.empty(4, object)
+
+
+def test_batch_not_divisible_over_the_devices_is_refused_before_writing(tmp_path, cache_dir,
+                                                                        monkeypatch):
     with pytest.raises(ConfigError, match="batch_size=3 is not a multiple of the 2 devices"):
         training._batch_size(_with(tiny_config(), batch_size=3), 64, 2)
     assert training._batch_size(_with(tiny_config(), batch_size=100), 64, 2) == 64
+    assert training._batch_size(_with(tiny_config(), batch_size=8), 64, 2) == 8
+    # in a run: refused after the data loads (the windows bound the batch), before anything
+    # is written: a new workdir is removed, an existing one is left as it was
+    monkeypatch.setattr(training, "make_mesh", lambda devices=None: _FourDevices())
+    cfg = _with(tiny_config(cache_dir=cache_dir), batch_size=30)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for workdir in (tmp_path / "fresh", empty):
+        with pytest.raises(ConfigError, match="batch_size=30 is not a multiple of the 4 devices"):
+            training.train_and_evaluate(cfg, str(workdir))
+    assert not os.path.exists(tmp_path / "fresh") and os.listdir(empty) == []
 
 
 def _with(config, **fields):
