@@ -324,7 +324,8 @@ def load_model(workdir: str, *, which: str | int = "best"):
         (that step only).
 
     Returns:
-      (model, info) with info = {"step", "epoch", "sigma" (6, 6), "config"}.
+      (model, info) with info = {"step", "epoch", "sigma" (6, 6), "norm" (the normalisation
+      statistics {name: array}, ``models.NORM_KEYS``), "config"}.
 
     Raises:
       WorkdirError: no config, no checkpoint, the asked step is missing or damaged, or no
@@ -363,8 +364,80 @@ def load_model(workdir: str, *, which: str | int = "best"):
         "step": int(step),
         "epoch": int(np.asarray(restored["meta"]["epoch"])),
         "sigma": np.asarray(norm["sigma"]),
+        "norm": {k: np.asarray(norm[k]) for k in models.NORM_KEYS},
         "config": config,
     }
+
+
+# ------------------------------------------------------------------- starting from a checkpoint
+
+#: Where a run started from another workdir (``config.init_from_normalization``) takes its
+#: input/output normalisation: the source checkpoint's, or this run's training data's.
+INIT_NORMALIZATIONS = ("source", "data")
+
+
+def parse_init_from(spec: str) -> tuple[str, str]:
+    """``"W"`` or ``"W:best|latest|N"`` (``config.init_from``) -> (workdir, which)."""
+    path, sep, which = spec.rpartition(":")
+    if sep and path and (which in ("best", "latest") or which.isdigit()):
+        return path, which
+    return spec, "best"
+
+
+def init_from(spec: str, config, params) -> dict:
+    """The parameters and normalisation of another workdir's checkpoint, for a new run.
+
+    Args:
+      spec: ``config.init_from``: a workdir ``W``, optionally ``W:best``, ``W:latest`` or
+        ``W:<step>`` (default best).
+      config: the new run's config (its ``model`` fields name a shape mismatch's cause).
+      params: the new model's parameters (``nnx.State``); only their shapes are read.
+
+    Returns:
+      ``{"params": pure dict of the source's parameters (numpy, the new model's structure),
+      "norm": {name: array} (``models.NORM_KEYS``), "workdir", "step"}``.
+
+    Raises:
+      WorkdirError: the source is not a training workdir, or its checkpoint does not restore.
+      ConfigError: a parameter is missing or has another shape in the source (the first one
+        is named, with the model fields that differ).
+    """
+    from flax import nnx
+
+    from pidio_jax.errors import ConfigError
+
+    source, which = parse_init_from(spec)
+    try:
+        model, info = load_model(source, which=which)
+    except WorkdirError as e:
+        raise WorkdirError(f"config.init_from={spec!r}: {e}") from None
+    got = _path_shapes(nnx.to_pure_dict(nnx.state(model, nnx.Param)))
+    want = _path_shapes(nnx.to_pure_dict(params))
+    for path, shape in want.items():
+        if got.get(path) != shape:
+            src = "missing" if path not in got else f"shape {got[path]}"
+            fields = _model_diffs(info["config"].model.to_dict(), config.model.to_dict())
+            raise ConfigError(
+                f"config.init_from={spec!r}: parameter {path} is {src} in the source (step "
+                f"{info['step']}) but has shape {shape} in this model"
+                + (f" (model fields differ: {'; '.join(fields)})" if fields else ""))
+    extra = sorted(set(got) - set(want))
+    if extra:
+        raise ConfigError(f"config.init_from={spec!r}: parameter {extra[0]} of the source (step "
+                          f"{info['step']}) is not in this model")
+    return {"params": jax.tree.map(np.asarray, nnx.to_pure_dict(nnx.state(model, nnx.Param))),
+            "norm": info["norm"], "workdir": source, "step": info["step"]}
+
+
+def _path_shapes(tree) -> dict[str, tuple]:
+    """{"a/b/c": shape} of the leaves of a nested dict, in its order."""
+    return {"/".join(str(getattr(k, "key", k)) for k in path): tuple(np.shape(x))
+            for path, x in jax.tree_util.tree_leaves_with_path(tree)}
+
+
+def _model_diffs(a: dict, b: dict) -> list[str]:
+    return [f"model.{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k)]
 
 
 

@@ -160,6 +160,14 @@ def validate_config(config) -> None:
         need(f, lambda v: int(v) == v, "an integer (<= 0: no limit)")
     need("eval_checkpoint", lambda v: v in ("best", "latest") or str(v).isdigit(),
          "'best', 'latest' or a step number")
+    # read with defaults: configs written before these fields lack them
+    if not isinstance(config.get("init_from", ""), str):
+        raise ConfigError(f"config field init_from={config.init_from!r}: must be a workdir "
+                          "path, optionally with ':best', ':latest' or ':<step>' ('': none)")
+    init_norm = config.get("init_from_normalization", "source")
+    if init_norm not in ckpt.INIT_NORMALIZATIONS:
+        raise ConfigError(f"config field init_from_normalization={init_norm!r}: must be one "
+                          f"of {ckpt.INIT_NORMALIZATIONS}")
 
 
 # ----------------------------------------------------------------------------------- the data
@@ -530,13 +538,14 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
             plan = wd.plan_config(config, workdir, allow_fresh=not wd.has_checkpoints(workdir))
         else:
             plan = wd.ConfigPlan(workdir, wd.config_to_dict(config), None, [])
+        init = _init_from(config, workdir)
         t0 = time.time()
         arrays = training_arrays(config, ext)
         logging.info("data %s: %d train windows, %d val windows, inputs %s (%.1fs)",
                      config.data.source, arrays["x_train"].shape[0], arrays["x_val"].shape[0],
                      arrays["x_train"].shape[1:], time.time() - t0)
         distributed.barrier("pidio_jax:workdir")
-        return _train(config, workdir, plan, arrays, ext)
+        return _train(config, workdir, plan, arrays, ext, init)
     except Exception as e:
         if wd.is_disk_full(e):
             raise WorkdirError(f"no space left on device while writing to "
@@ -546,6 +555,19 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         if primary:
             lock.release()
             _remove_if_created(workdir, existed)
+
+
+def _init_from(config, workdir: str) -> dict | None:
+    """The checkpoint ``config.init_from`` names (:func:`pidio_jax.checkpoint.init_from`),
+    loaded and checked against the model of ``config``; None without ``init_from`` or when
+    ``workdir`` holds checkpoints (a resumed run continues from its own)."""
+    spec = config.get("init_from", "")
+    if not spec:
+        return None
+    if wd.has_checkpoints(workdir):
+        logging.info("init_from=%s ignored: resuming from this workdir's own checkpoints", spec)
+        return None
+    return ckpt.init_from(spec, config, nnx.state(build_model(config), nnx.Param))
 
 
 def _remove_if_created(workdir: str, existed: bool) -> None:
@@ -590,14 +612,21 @@ class _Run:
     last_good: int | None = None
 
 
-def _setup(config, arrays: dict, ext: TrainingExtension) -> _Run:
-    """Model, loss Σ, optimizer, steps and device arrays of a run (nothing written)."""
+def _setup(config, arrays: dict, ext: TrainingExtension, init: dict | None = None) -> _Run:
+    """Model, loss Σ, optimizer, steps and device arrays of a run (nothing written).
+
+    ``init`` (:func:`pidio_jax.checkpoint.init_from`) holds the parameters the model starts
+    from (and, with ``config.init_from_normalization="source"``, its normalisation); the
+    optimizer state is fresh either way.
+    """
     from pidio_jax import data
 
     n_train = arrays["x_train"].shape[0]
     mesh = make_mesh()
     batch_size = _batch_size(config, n_train, mesh.devices.size)
     stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
+    if init is not None and config.get("init_from_normalization", "source") == "source":
+        stats = {k: np.asarray(init["norm"][k], np.float32) for k in models.NORM_KEYS}
     sigma_emp = np.asarray(data.label_covariance(arrays["label_log"]), np.float64)
     floor = float(config.sigma_floor)
     sigma = losses.regularized_covariance(sigma_emp, floor)
@@ -609,6 +638,11 @@ def _setup(config, arrays: dict, ext: TrainingExtension) -> _Run:
     model = build_model(config)
     model.set_normalization(*(stats[k] for k in models.NORM_KEYS))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    if init is not None:
+        nnx.replace_by_pure_dict(params, init["params"])
+        logging.info("initialised from %s step %d (normalisation: %s); optimizer state fresh, "
+                     "step 0", init["workdir"], init["step"],
+                     config.get("init_from_normalization", "source"))
     ext.setup(SetupContext(config, graphdef, params, other, arrays, sigma, np.linalg.inv(sigma)))
     trainable = ext.trainable(params)
     steps_per_epoch = n_train // batch_size
@@ -667,8 +701,8 @@ def _restore(run: _Run, workdir: str, plan: wd.ConfigPlan) -> tuple[float, int, 
 
 
 def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict,
-           ext: TrainingExtension) -> dict:
-    run = _setup(config, arrays, ext)
+           ext: TrainingExtension, init: dict | None = None) -> dict:
+    run = _setup(config, arrays, ext, init)
     best_val, best_epoch, since_best = _restore(run, workdir, plan)
     distributed.barrier("pidio_jax:restored")
     mngr = ckpt.checkpoint_manager(workdir)

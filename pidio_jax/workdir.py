@@ -151,6 +151,8 @@ ADDED_FIELDS = {
     "optim.calib_optimizer": constants.CALIB_OPTIMIZER,
     "optim.calib_gn_damping": constants.CALIB_GN_DAMPING,
     "data.rate_hz": _rate_before_option,
+    "init_from": "",
+    "init_from_normalization": "source",
 }
 
 

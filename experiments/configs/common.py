@@ -129,6 +129,14 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     config.allow_config_change = False
     # Evaluation: which checkpoint experiments/evaluate.py loads ("best" or "latest").
     config.eval_checkpoint = "best"
+    # Start the network (and an end-to-end model's calibration) from another workdir's
+    # checkpoint: "W", "W:best", "W:latest" or "W:<step>" ("": from the seed's initialisation).
+    # Shapes must match; the optimizer state is fresh and the step 0. A workdir that holds
+    # checkpoints resumes from its own and ignores this.
+    config.init_from = ""
+    # Normalisation of a run started from init_from: "source" (the source checkpoint's) or
+    # "data" (this run's training windows').
+    config.init_from_normalization = "source"
 
     if "quick" in variants:
         override(config, dict(

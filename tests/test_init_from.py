@@ -1,0 +1,108 @@
+"""``config.init_from``: a run that starts from another workdir's checkpoint (fresh optimizer,
+step 0), its normalisation from the source or from its own data, and the one-line error of a
+model whose parameter shapes differ from the source's."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+from helpers import handheld_config, tiny_config
+
+from pidio_jax import checkpoint as ckpt
+from pidio_jax import models, training
+from pidio_jax import workdir as wd
+from pidio_jax.errors import ConfigError, WorkdirError
+
+
+def _train_losses(workdir):
+    with open(os.path.join(workdir, wd.METRICS_FILE)) as f:
+        records = [json.loads(line) for line in f]
+    return [(r["step"], r["loss"]) for r in records if r["split"] == "train"]
+
+
+def _norm(workdir):
+    with open(os.path.join(workdir, wd.NORM_FILE)) as f:
+        d = json.load(f)
+    return {k: np.asarray(d[k]) for k in models.NORM_KEYS}
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory, data_cache):
+    """A tiny driving run trained for 24 steps at a high rate (its loss falls well below the
+    first steps'), logged every step."""
+    workdir = str(tmp_path_factory.mktemp("source"))
+    cfg = tiny_config(cache_dir=data_cache)
+    cfg.num_epochs, cfg.log_every_steps, cfg.optim.lr = 6, 1, 1e-2
+    training.train_and_evaluate(cfg, workdir)
+    return workdir, cfg
+
+
+def test_parse_init_from():
+    assert ckpt.parse_init_from("runs/a") == ("runs/a", "best")
+    assert ckpt.parse_init_from("runs/a:latest") == ("runs/a", "latest")
+    assert ckpt.parse_init_from("runs/a:96") == ("runs/a", "96")
+    assert ckpt.parse_init_from("C:/runs/a") == ("C:/runs/a", "best")
+
+
+def test_fine_tuned_run_starts_at_the_sources_loss(tmp_path, source):
+    src, src_cfg = source
+    losses = _train_losses(src)
+    scratch_first, src_last = losses[0][1], np.mean([v for _, v in losses[-4:]])
+    assert src_last < 0.7 * scratch_first, losses  # the source learned something
+    cfg = src_cfg.copy_and_resolve_references()
+    cfg.init_from, cfg.stop_after_steps = src, 1
+    out = training.train_and_evaluate(cfg, str(tmp_path / "ft"))
+    assert out["step"] == 1  # step 0 -> 1: the source's step count is not continued
+    (step, first), = _train_losses(str(tmp_path / "ft"))
+    assert step == 1
+    # the loss of step 1 is that of the source's parameters on the first batch
+    assert abs(first - src_last) < 0.5 * abs(first - scratch_first), (first, src_last,
+                                                                       scratch_first)
+    saved = wd.load_config(str(tmp_path / "ft"))
+    assert saved.init_from == src and saved.init_from_normalization == "source"
+    np.testing.assert_array_equal(_norm(str(tmp_path / "ft"))["input_std"],
+                                  _norm(src)["input_std"])
+
+
+def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_cache):
+    src, _ = source
+    target = handheld_config(data_cache)  # pretrained on driving, fine-tuned on handheld
+    target.init_from, target.stop_after_steps = f"{src}:latest", 1
+    training.train_and_evaluate(target, str(tmp_path / "source_norm"))
+    for k, v in _norm(src).items():
+        np.testing.assert_array_equal(_norm(str(tmp_path / "source_norm"))[k], v, err_msg=k)
+
+    target.init_from_normalization = "data"
+    training.train_and_evaluate(target, str(tmp_path / "data_norm"))
+    arrays = training.training_arrays(target)
+    want = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
+    got = _norm(str(tmp_path / "data_norm"))
+    for k in models.NORM_KEYS:
+        np.testing.assert_allclose(got[k], want[k], rtol=1e-6, err_msg=k)
+    assert not np.allclose(got["input_std"], _norm(src)["input_std"], rtol=1e-3)
+
+
+def test_shape_mismatch_is_one_line_naming_the_parameter(tmp_path, source):
+    src, src_cfg = source
+    cfg = src_cfg.copy_and_resolve_references()
+    cfg.init_from, cfg.model.hidden = src, 8
+    fresh = tmp_path / "ft"
+    with pytest.raises(ConfigError) as e:
+        training.train_and_evaluate(cfg, str(fresh))
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"config.init_from={src!r}: parameter ")
+    assert "has shape" in msg and "model.hidden: 16 -> 8" in msg
+    assert not os.path.exists(fresh)
+
+
+def test_bad_init_from_fields_are_named(tmp_path):
+    cfg = tiny_config()
+    cfg.init_from_normalization = "both"
+    with pytest.raises(ConfigError, match="init_from_normalization='both'"):
+        training.train_and_evaluate(cfg, str(tmp_path / "a"))
+    cfg = tiny_config()
+    cfg.init_from = str(tmp_path / "nowhere")
+    with pytest.raises(WorkdirError, match=r"config.init_from=.*nowhere.*not a training workdir"):
+        training.train_and_evaluate(cfg, str(tmp_path / "b"))
+    assert not os.path.exists(tmp_path / "a") and not os.path.exists(tmp_path / "b")
