@@ -6,10 +6,10 @@ import os
 
 import numpy as np
 import pytest
+from helpers import tiny_config
 
 from experiments.configs import synthetic_driving, synthetic_handheld
 from pidio_jax import evaluation, evaluation_io, metrics, training
-from tests.test_training import tiny_config
 
 
 def test_evaluate_writes_all_files(tmp_path, data_cache):

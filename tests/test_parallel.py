@@ -2,7 +2,7 @@
 subprocess with ``--xla_force_host_platform_device_count=4``) and on 2 processes of one CPU
 device each (``experiments.train --num_processes=2``, gloo collectives over localhost,
 interrupted and resumed) gives the same loss curve to float32 rounding and the same
-evaluation metrics."""
+evaluation metrics; the 2-process workdir evaluates on one device with the same metrics."""
 
 import json
 import os
@@ -13,9 +13,9 @@ import textwrap
 
 import numpy as np
 import pytest
+from helpers import handheld_config
 
 from pidio_jax import evaluation, training
-from tests.helpers import handheld_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

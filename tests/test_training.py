@@ -10,7 +10,7 @@ import shutil
 import jax
 import numpy as np
 import pytest
-from helpers import stopped_and_resumed, tiny_config  # noqa: F401  (tiny_config: also used elsewhere)
+from helpers import tiny_config
 
 from experiments.configs import kitti
 from pidio_jax import training
