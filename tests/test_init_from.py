@@ -61,8 +61,9 @@ def test_fine_tuned_run_starts_at_the_sources_loss(tmp_path, source):
                                                                        scratch_first)
     saved = wd.load_config(str(tmp_path / "ft"))
     assert saved.init_from == src and saved.init_from_normalization == "source"
+    # the checkpoint's normalisation: the float32 values the source's model used
     np.testing.assert_array_equal(_norm(str(tmp_path / "ft"))["input_std"],
-                                  _norm(src)["input_std"])
+                                  _norm(src)["input_std"].astype(np.float32))
 
 
 def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_cache):
@@ -71,7 +72,8 @@ def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_ca
     target.init_from, target.stop_after_steps = f"{src}:latest", 1
     training.train_and_evaluate(target, str(tmp_path / "source_norm"))
     for k, v in _norm(src).items():
-        np.testing.assert_array_equal(_norm(str(tmp_path / "source_norm"))[k], v, err_msg=k)
+        np.testing.assert_array_equal(_norm(str(tmp_path / "source_norm"))[k],
+                                      v.astype(np.float32), err_msg=k)
 
     target.init_from_normalization = "data"
     training.train_and_evaluate(target, str(tmp_path / "data_norm"))
