@@ -108,3 +108,18 @@ def test_bad_init_from_fields_are_named(tmp_path):
     with pytest.raises(WorkdirError, match=r"config.init_from=.*nowhere.*not a training workdir"):
         training.train_and_evaluate(cfg, str(tmp_path / "b"))
     assert not os.path.exists(tmp_path / "a") and not os.path.exists(tmp_path / "b")
+
+
+def test_workdir_saved_without_the_fields_resumes(tmp_path):
+    cfg = tiny_config()
+    saved = wd.config_to_dict(cfg)
+    del saved["init_from"], saved["init_from_normalization"]
+    os.makedirs(tmp_path / "old")
+    with open(tmp_path / "old" / wd.CONFIG_FILE, "w") as f:
+        json.dump(saved, f)
+    assert not wd.plan_config(cfg, str(tmp_path / "old")).changed
+    loaded = wd.load_config(str(tmp_path / "old"))
+    assert (loaded.init_from, loaded.init_from_normalization) == ("", "source")
+    cfg.init_from = "elsewhere"
+    with pytest.raises(wd.ConfigMismatchError, match=r"init_from: '' -> 'elsewhere'"):
+        wd.plan_config(cfg, str(tmp_path / "old"))
