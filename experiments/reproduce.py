@@ -34,7 +34,12 @@ from absl import app, flags, logging
 from experiments import cli, reporting
 from experiments.configs import common
 from experiments.reporting import MODELS
-from pidio_jax import evaluation, evaluation_io, training
+from pidio_jax import (
+    calibration,  # noqa: F401  (registers the end-to-end PI-Net's training)
+    evaluation,
+    evaluation_io,
+    training,
+)
 from pidio_jax import workdir as wd
 from pidio_jax.errors import UserError
 

@@ -97,7 +97,7 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # schedule's factor over the run), clip_norm 0 = no clipping. calib_*: the learned
     # calibration of model.pi_layer (its own Adam rate and decay towards the identity, the
     # weights of the rotation / velocity consistency terms, per-recording bias offsets, and
-    # "adam" or "gauss_newton"; pidio_jax.layers, pidio_jax.losses, pidio_jax.training).
+    # "adam" or "gauss_newton"; pidio_jax.calibration).
     config.optim = schema.defaults("optim")
     # The run: batch_size 64 windows (not given in the paper), eval_batch_size 256, 100 epochs
     # ("our models converged after 100 epochs"), no early stopping, every window, the loss Σ
