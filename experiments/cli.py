@@ -55,7 +55,7 @@ SYNONYMS = {
 _OWN = (os.path.dirname(os.path.dirname(os.path.abspath(__file__))),)
 _NOISE = ("Unable to initialize backend", "Given directory is read only",
           "An NVIDIA GPU may be present", "Platform 'tpu'",
-          "Failed to read Metadata file", "No space left on device")
+          "Failed to read Metadata file", "Metadata file does not exist", "No space left on device")
 
 
 class _QuietFilter(std_logging.Filter):

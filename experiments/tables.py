@@ -229,6 +229,60 @@ def paired_table(root: str) -> str:
               "preintegration helps.\n")
 
 
+#: Where ``experiments.feature_swap`` summaries are committed (one JSON per study dir).
+FEATURE_SWAP = "feature_swap"
+
+
+def swap_stats(summary: Mapping, metric: str) -> dict:
+    """Per-seed statistics of a feature-swap summary (``experiments.feature_swap``):
+    ``own`` (each network on its own features, both methods pooled), ``swap`` (the change when
+    fed the other method's features: other − own, both networks pooled), ``spread`` (the seed
+    std of each method on its own features, averaged over the two methods)."""
+    own, swap, per_method = [], [], {m: [] for m in ("forster", "accurate")}
+    for per in summary["seeds"].values():
+        for trained, other in (("forster", "accurate"), ("accurate", "forster")):
+            mine = float(per[trained][trained][metric])
+            own.append(mine)
+            per_method[trained].append(mine)
+            swap.append(float(per[trained][other][metric]) - mine)
+    spread = [float(np.std(v, ddof=1)) for v in per_method.values() if len(v) > 1]
+    return {"own": own, "swap": swap, "spread": float(np.mean(spread)) if spread else None,
+            "n": len(summary["seeds"])}
+
+
+def feature_swap_table(root: str) -> str:
+    """A row per committed feature-swap summary: the main metric of each PI-Net on its own
+    and on the other method's features, the swap's effect, and the seed spread beside it."""
+    files = sorted(glob.glob(os.path.join(root, RESULTS, FEATURE_SWAP, "*.json")))
+    rows = []
+    for f in files:
+        summ = _load_json(f)
+        domain = summ["domain"]
+        k = MAIN_METRIC[domain]
+        st = swap_stats(summ, k)
+        cells = []
+        for trained, other in (("forster", "accurate"), ("accurate", "forster")):
+            a = [float(p[trained][trained][k]) for p in summ["seeds"].values()]
+            b = [float(p[trained][other][k]) for p in summ["seeds"].values()]
+            cells.append(f"{evaluation_io.format_stat(a)} → {evaluation_io.format_stat(b)}")
+        rows.append([domain, f"{summ['rate_hz']}", summ["sampling"],
+                     reporting.evaluation.METRIC_LABELS[k], *cells, _signed(st["swap"]),
+                     f"{st['spread']:.2g}" if st["spread"] is not None else "n/a",
+                     f"`python -m experiments.feature_swap --study=runs/{summ['study']} "
+                     f"--out={RESULTS}/{FEATURE_SWAP}/{os.path.basename(f)}`"])
+    if not rows:
+        return "No feature-swap summary committed yet.\n"
+    header = ["domain", "rate (Hz)", "sampling", "metric",
+              "Forster-trained: own → accurate features", "accurate-trained: own → Forster "
+              "features", "swap effect (other − own)", "seed spread (std)", "command"]
+    return (evaluation_io.markdown_table(header, rows)
+            + "\nThe same checkpoints (best by validation loss) evaluated on the test split with "
+              "their own and with the other method's PI features; mean ± sample std over seeds "
+              "(the swap effect pooled over both networks). A swap effect far inside the seed "
+              "spread means the networks do not resolve the difference between the two feature "
+              "sets.\n")
+
+
 def recorded_command(results_dir: str, domain: str) -> str | None:
     """The reproduce command recorded by ``<results_dir>/results.json`` (variant, seeds,
     models, overrides), or None without one."""
@@ -716,6 +770,7 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "headline_handheld": headline_handheld,
     "learning_comparison": learning_table,
     "paired_analysis": paired_table,
+    "feature_swap": feature_swap_table,
     "feature_vs_model_figure": figure_region,
     "physics_study": physics_table,
     "e2e_study_1": e2e_comparison,

@@ -254,3 +254,26 @@ def test_physics_table_keys_on_the_files_fields(tmp_path):
     _write_study(tmp_path, "c", "synthetic_driving", "point", [])
     with pytest.raises(tables.UserError, match="a second study of domain 'driving'"):
         tables.load_studies(str(tmp_path))
+
+
+def test_feature_swap_stats_by_hand(tmp_path):
+    # two seeds; each network on its own and on the other method's features
+    seeds = {"0": {"forster": {"forster": {"disp_err": 10.0}, "accurate": {"disp_err": 10.5}},
+                   "accurate": {"accurate": {"disp_err": 9.0}, "forster": {"disp_err": 8.0}}},
+             "1": {"forster": {"forster": {"disp_err": 12.0}, "accurate": {"disp_err": 12.1}},
+                   "accurate": {"accurate": {"disp_err": 11.0}, "forster": {"disp_err": 11.4}}}}
+    summary = {"study": "s", "domain": "handheld", "rate_hz": 100, "sampling": "average",
+               "seeds": seeds}
+    st = tables.swap_stats(summary, "disp_err")
+    np.testing.assert_allclose(sorted(st["swap"]), sorted([0.5, -1.0, 0.1, 0.4]))
+    # seed spread: std over seeds of each method on its own features, averaged over methods
+    np.testing.assert_allclose(st["spread"], np.mean([np.std([10, 12], ddof=1),
+                                                      np.std([9, 11], ddof=1)]))
+    d = tmp_path / "results" / "feature_swap"
+    d.mkdir(parents=True)
+    (d / "s.json").write_text(json.dumps(summary))
+    row = next(r for r in tables.feature_swap_table(str(tmp_path)).splitlines()
+               if r.startswith("| handheld"))
+    swap = np.array([0.5, -1.0, 0.1, 0.4])
+    assert f"{swap.mean():.2g} ± {swap.std(ddof=1):.2g}" in row
+    assert "11 ± 1.4 → 11.3 ± 1.1" in row  # Forster-trained: own (10, 12) → accurate (10.5, 12.1)
