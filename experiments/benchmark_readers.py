@@ -29,9 +29,15 @@ from absl import app, flags
 from experiments import cli
 
 FLAGS = flags.FLAGS
-flags.DEFINE_integer("samples", 45700, "OXTS samples (data files) of the generated drive.")
-flags.DEFINE_integer("repeats", 5, "Timed reads (after one untimed read that warms the cache).")
-flags.DEFINE_string("workdir", "", "Where to write the drive (default: a temporary folder).")
+
+
+def _define_flags() -> None:
+    """The command line's flags, defined when the module runs as the main only: its fixture
+    builders are imported by other code, beside mains that define ``--workdir`` too."""
+    flags.DEFINE_integer("samples", 45700, "OXTS samples (data files) of the generated drive.")
+    flags.DEFINE_integer("repeats", 5, "Timed reads (after one untimed read that warms the "
+                         "cache).")
+    flags.DEFINE_string("workdir", "", "Where to write the drive (default: a temporary folder).")
 
 #: Start of the generated drives' clock (the date of 2011_10_03_drive_0027).
 T0 = datetime.datetime(2011, 10, 3, 12, 55, 34)
@@ -150,4 +156,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    _define_flags()
     app.run(main)

@@ -8,6 +8,26 @@ from flax import nnx
 from experiments.configs import synthetic_driving
 from pidio_jax import training
 
+# preintegration helpers
+
+
+def hat(v):
+    """The 3x3 skew-symmetric matrix of ``v`` (shape (3,)): ``hat(v) @ u == cross(v, u)``."""
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def random_window(rng, n, rate_scale, acc_scale=10.0):
+    """``n`` random IMU samples: gyro (n, 3) of magnitude 0.5-1 x ``rate_scale`` rad/s in random
+    directions, specific force (n, 3) m/s^2 of scale ``acc_scale`` about gravity, and a random,
+    variable dt (n,) s around 100 Hz."""
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    gyro = direction * rate_scale * rng.uniform(0.5, 1.0, size=(n, 1))
+    acc = rng.normal(size=(n, 3)) * acc_scale + np.array([0, 0, 9.81])
+    dt = rng.uniform(0.005, 0.015, size=n)
+    return gyro, acc, dt
+
+
 # training helpers
 
 

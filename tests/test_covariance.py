@@ -1,7 +1,6 @@
 """Covariance propagation of the preintegration against an independent float64 reference (a
 numpy loop with hand-built Jacobians, complex-step derivatives), autodiff, and under jit, vmap
-and grad. Its own module (split from test_preintegration.py) so that ``pytest -n 2 --dist
-loadscope`` can run it beside the rest."""
+and grad."""
 
 import functools
 
@@ -10,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg as sla
-from test_preintegration import _hat, _window
+from helpers import hat, random_window
 
 import pidio_jax as pj
 from tests.reference import preintegrate_covariance_autodiff
@@ -32,9 +31,9 @@ def _np_step(r, v, p, w, a, h, method):
     """One preintegration step in plain numpy (complex-safe): Forster's equations, or the exact
     5x5 exponential of [[w^, a, 0], [0, 0, 1], [0, 0, 0]] h for the accurate method."""
     if method == "forster":
-        return r @ _expm_series(_hat(w * h)), v + r @ a * h, p + v * h + 0.5 * r @ a * h * h
+        return r @ _expm_series(hat(w * h)), v + r @ a * h, p + v * h + 0.5 * r @ a * h * h
     gen = np.zeros((5, 5), dtype=np.result_type(w, a, complex))
-    gen[:3, :3], gen[:3, 3], gen[3, 4] = _hat(w), a, 1.0
+    gen[:3, :3], gen[:3, 3], gen[3, 4] = hat(w), a, 1.0
     e = _expm_series(gen * h)
     return r @ e[:3, :3], v + r @ e[:3, 3], p + v * h + r @ e[:3, 4]
 
@@ -48,7 +47,7 @@ def _np_step_jacobians(r, v, p, w, a, h, method):
     for j in range(15):
         z = np.zeros(15, complex)
         z[j] = 1j * step
-        rp, vp, pp = _np_step(r @ _expm_series(_hat(z[:3])), v + z[3:6], p + z[6:9],
+        rp, vp, pp = _np_step(r @ _expm_series(hat(z[:3])), v + z[3:6], p + z[6:9],
                               w - z[9:12], a - z[12:15], h, method)
         rn = _np_step(r, v, p, w, a, h, method)[0]
         m = rn.T @ rp
@@ -63,9 +62,9 @@ def _forster_jacobians_by_hand(r, w, a, h):
     noise entering as w - n_g, a - n_a (the sign of B does not change B Q B^T)."""
     th = w * h
     t = np.linalg.norm(th)
-    k = _hat(th)
+    k = hat(th)
     jr = np.eye(3) - (1 - np.cos(t)) / t**2 * k + (t - np.sin(t)) / t**3 * k @ k
-    ax = _hat(a)
+    ax = hat(a)
     z, i3 = np.zeros((3, 3)), np.eye(3)
     a_mat = np.block([[sla.expm(k).T, z, z], [-r @ ax * h, i3, z],
                       [-0.5 * r @ ax * h * h, i3 * h, i3]])
@@ -98,7 +97,7 @@ def _cov_rel(cov, ref):
 @pytest.mark.parametrize("method", ["forster", "accurate"])
 def test_covariance_matches_float64_reference(method, x64):
     rng = np.random.default_rng(31)
-    gyro, acc, dt = _window(rng, 20, 2.0)
+    gyro, acc, dt = random_window(rng, 20, 2.0)
     qg, qa = np.array([1e-4, 2e-4, 0.5e-4]), np.array([4e-3, 1e-3, 2e-3])  # per axis, per Hz
     _, cov = pj.preintegrate_covariance(gyro, acc, dt, gyro_noise_density=qg,
                                         acc_noise_density=qa, method=method)

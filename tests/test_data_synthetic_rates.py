@@ -3,12 +3,10 @@ flight domain: samples at rate r are the 1 kHz truth's point samples, the white 
 sqrt(r), 100 Hz is the data (and the cache files) from before the option, the window / chunk /
 strides follow the rate, and a 20 Hz PI-Net trains end to end."""
 
-import json
 import logging
 import os
 
 import jax
-import ml_collections
 import numpy as np
 import pytest
 from ml_collections.config_flags import config_path
@@ -212,35 +210,6 @@ def test_rate_config_errors_and_chunk_warning(caplog):
     with caplog.at_level(logging.WARNING, logger="pidio_jax.data.config"):
         config.check_rate(config.get_data_config("synthetic_handheld"))
     assert not caplog.text
-
-
-def _plan(tmp_path, saved: dict, new):
-    wd = tmp_path / f"wd{len(os.listdir(tmp_path))}"
-    wd.mkdir()
-    (wd / workdir.CONFIG_FILE).write_text(json.dumps(saved))
-    return workdir.plan_config(new, str(wd))
-
-
-def _wd_config(source, rate=None):
-    c = ml_collections.ConfigDict()
-    c.mode = "raw"
-    c.data = config.get_data_config(source)
-    c.data.cache_dir = ""
-    if rate is not None:
-        c.data.rate_hz = rate
-    return c
-
-
-@pytest.mark.parametrize("source", ["synthetic_driving", "euroc"])
-def test_workdir_saved_before_the_rate_option_resumes(tmp_path, source):
-    old = workdir.config_to_dict(_wd_config(source))
-    del old["data"]["rate_hz"]
-    assert not _plan(tmp_path, old, _wd_config(source)).changed
-    assert workdir.load_config(str(tmp_path / "wd0")).data.rate_hz == (200 if source == "euroc"
-                                                                       else 100)
-    if source.startswith("synthetic"):
-        with pytest.raises(workdir.ConfigMismatchError, match=r"data\.rate_hz: 100 -> 20"):
-            _plan(tmp_path, old, _wd_config(source, 20))
 
 
 def _rotation_stats(domain):

@@ -137,3 +137,23 @@ def test_the_parser_counts_relative_and_function_level_imports(tmp_path):
     assert _matches("pidio_jax.evaluation_io", "pidio_jax.evaluation*")
     assert _matches("pidio_jax.data.readers", "pidio_jax.data")
     assert not _matches("pidio_jax.database", "pidio_jax.data")
+
+
+def test_no_test_module_imports_another():
+    """Each ``tests/test_*.py`` imports no other ``test_*`` module (by ``import test_x``,
+    ``from test_x import``, or ``tests.test_x``): shared helpers live in ``tests/helpers.py``,
+    ``tests/conftest.py``, ``tests/reference/`` and ``tests/real_data_fixtures.py``."""
+    bad = []
+    for path in sorted((ROOT / "tests").glob("test_*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""] + [f"{node.module}.{a.name}" for a in node.names
+                                               if node.module in ("tests", None)]
+            else:
+                continue
+            for name in names:
+                if any(part.startswith("test_") for part in name.split(".")):
+                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: imports {name}")
+    assert not bad, "test modules import other test modules:\n" + "\n".join(bad)

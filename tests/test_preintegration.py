@@ -7,15 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg as sla
+from helpers import hat, random_window
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pidio_jax as pj
 from pidio_jax import lie
-
-
-def _hat(v):
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
 def exact_reference(gyro, acc, dt):
@@ -24,7 +21,7 @@ def exact_reference(gyro, acc, dt):
     x = np.eye(5)
     for w, a, h in zip(gyro, acc, dt, strict=True):
         gen = np.zeros((5, 5))
-        gen[:3, :3] = _hat(w)
+        gen[:3, :3] = hat(w)
         gen[:3, 3] = a
         gen[3, 4] = 1.0
         x = x @ sla.expm(gen * h)
@@ -37,18 +34,9 @@ def forster_numpy(gyro, acc, dt):
     for w, a, h in zip(gyro, acc, dt, strict=True):
         p = p + v * h + 0.5 * r @ a * h * h
         v = v + r @ a * h
-        r = r @ sla.expm(_hat(w * h))
+        r = r @ sla.expm(hat(w * h))
         t += h
     return r, v, p, t
-
-
-def _window(rng, n, rate_scale, acc_scale=10.0):
-    direction = rng.normal(size=(n, 3))
-    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
-    gyro = direction * rate_scale * rng.uniform(0.5, 1.0, size=(n, 1))
-    acc = rng.normal(size=(n, 3)) * acc_scale + np.array([0, 0, 9.81])
-    dt = rng.uniform(0.005, 0.015, size=n)  # random, variable dt around 100 Hz
-    return gyro, acc, dt
 
 
 def _rel(a, b):
@@ -59,7 +47,7 @@ def _rel(a, b):
 @pytest.mark.parametrize("use_jit", [False, True])
 def test_accurate_is_exact_float64(rate, use_jit, x64):
     rng = np.random.default_rng(int(rate * 1e8) % 1000)
-    gyro, acc, dt = _window(rng, 200, rate)
+    gyro, acc, dt = random_window(rng, 200, rate)
     r, v, p, t = exact_reference(gyro, acc, dt)
     fn = functools.partial(pj.preintegrate, method="accurate")
     out = (jax.jit(fn) if use_jit else fn)(gyro, acc, dt)
@@ -72,7 +60,7 @@ def test_accurate_is_exact_float64(rate, use_jit, x64):
 @pytest.mark.parametrize("rate", [1e-8, 1e-2, 1.0, 10.0])
 def test_accurate_is_exact_float32(rate):
     rng = np.random.default_rng(7)
-    gyro, acc, dt = _window(rng, 200, rate)
+    gyro, acc, dt = random_window(rng, 200, rate)
     r, v, p, _ = exact_reference(gyro, acc, dt)
     out = jax.jit(pj.preintegrate)(gyro.astype(np.float32), acc.astype(np.float32),
                                    dt.astype(np.float32))
@@ -107,7 +95,7 @@ def test_forster_error_is_first_order_in_theta(x64):
 @pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_scan_associative_and_numpy_loop_agree(method, x64):
     rng = np.random.default_rng(11)
-    gyro, acc, dt = _window(rng, 123, 2.0)
+    gyro, acc, dt = random_window(rng, 123, 2.0)
     seq = _jit_pre(gyro, acc, dt, method=method, algorithm="scan")
     par = _jit_pre(gyro, acc, dt, method=method, algorithm="associative")
     ref = exact_reference(gyro, acc, dt) if method == "accurate" else forster_numpy(gyro, acc, dt)
@@ -126,7 +114,7 @@ def test_scan_associative_and_numpy_loop_agree(method, x64):
 
 def test_two_halves_compose_to_whole(x64):
     rng = np.random.default_rng(5)
-    gyro, acc, dt = _window(rng, 200, 3.0)
+    gyro, acc, dt = random_window(rng, 200, 3.0)
     whole = pj.preintegrate(gyro, acc, dt)
     first = pj.preintegrate(gyro[:73], acc[:73], dt[:73])
     second = pj.preintegrate(gyro[73:], acc[73:], dt[73:])
@@ -169,7 +157,7 @@ def test_batching_equals_python_loop(shape, seed, method):
 def test_pi_features_definition(x64):
     """Each feature row is [Log dR, dv, dp] of the chunk's own preintegration."""
     rng = np.random.default_rng(2)
-    gyro, acc, dt = _window(rng, 60, 1.5)
+    gyro, acc, dt = random_window(rng, 60, 1.5)
     for method in ("accurate", "forster"):
         feats = np.asarray(pj.pi_features(gyro, acc, dt, chunk=10, method=method))
         assert feats.shape == (6, 9)
@@ -210,7 +198,7 @@ def test_gradient_matches_finite_differences(x64, method):
     """Reverse mode through the (rematerialised) chunk scan against central differences, for
     every input: gyro, acc and per-sample dt."""
     rng = np.random.default_rng(9)
-    gyro, acc, dt = _window(rng, 30, 1.0)
+    gyro, acc, dt = random_window(rng, 30, 1.0)
     dt = np.full(gyro.shape[:-1], dt) * (1.0 + 0.1 * rng.random(gyro.shape[:-1]))
     weights = rng.normal(size=(3, 9))
 
@@ -247,14 +235,14 @@ def test_gradient_keeps_only_the_scan_carry():
 def test_predict_matches_world_frame_integration(x64):
     """predict(state_i, pim) equals integrating the world-frame trajectory sample by sample."""
     rng = np.random.default_rng(4)
-    gyro, acc, dt = _window(rng, 50, 1.0)
+    gyro, acc, dt = random_window(rng, 50, 1.0)
     g = np.array(pj.GRAVITY)
-    r, v, p = sla.expm(_hat([0.1, -0.2, 0.3])), np.array([1.0, 2.0, 0.5]), np.array([3., 4., 5.])
+    r, v, p = sla.expm(hat([0.1, -0.2, 0.3])), np.array([1.0, 2.0, 0.5]), np.array([3., 4., 5.])
     state = pj.NavState(jnp.asarray(r), jnp.asarray(v), jnp.asarray(p))
     # exact per-sample transition in the world frame
     for w, a, h in zip(gyro, acc, dt, strict=True):
         gen = np.zeros((5, 5))
-        gen[:3, :3] = _hat(w)
+        gen[:3, :3] = hat(w)
         gen[:3, 3] = a
         gen[3, 4] = 1.0
         e = sla.expm(gen * h)
@@ -271,7 +259,7 @@ def test_predict_matches_world_frame_integration(x64):
 def test_covariance_matches_monte_carlo(method, x64):
     rng = np.random.default_rng(21)
     n = 20
-    gyro, acc, dt = _window(rng, n, 2.0)
+    gyro, acc, dt = random_window(rng, n, 2.0)
     qg, qa = 1e-4, 4e-3  # (rad/s)^2/Hz, (m/s^2)^2/Hz
     nominal, cov = pj.preintegrate_covariance(gyro, acc, dt, gyro_noise_density=qg,
                                               acc_noise_density=qa, method=method)
@@ -297,7 +285,7 @@ def test_covariance_matches_monte_carlo(method, x64):
 @pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_bias_correction_matches_reintegration(method, x64):
     rng = np.random.default_rng(8)
-    gyro, acc, dt = _window(rng, 100, 1.0)
+    gyro, acc, dt = random_window(rng, 100, 1.0)
     bg0, ba0 = np.array([0.01, -0.02, 0.005]), np.array([0.1, 0.05, -0.2])
     pim, jac = pj.bias_jacobians(gyro, acc, dt, method=method, gyro_bias=bg0, acc_bias=ba0)
     errors = []
@@ -363,7 +351,7 @@ def test_checked_variant_raises_under_jit():
 def test_short_and_ragged_lengths(n, x64):
     """Lengths that are not a multiple of the internal block (padded with dt = 0 samples)."""
     rng = np.random.default_rng(n)
-    gyro, acc, dt = _window(rng, n, 2.0)
+    gyro, acc, dt = random_window(rng, n, 2.0)
     ref = exact_reference(gyro, acc, dt)
     for algorithm in ("scan", "associative"):
         out = _jit_pre(gyro, acc, dt, algorithm=algorithm)

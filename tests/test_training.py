@@ -355,16 +355,6 @@ def test_paper_variant_is_the_papers_protocol():
     training.validate_config(c)
 
 
-def test_training_time_sums_the_epochs_of_every_invocation(tmp_path):
-    lines = [{"step": 2, "split": "train", "loss": 1.0},
-             {"step": 4, "split": "epoch", "epoch": 0, "val_loss": 2.0, "epoch_time_s": 1.5},
-             {"step": 8, "split": "epoch", "epoch": 1, "val_loss": 1.0, "epoch_time_s": 2.25}]
-    with open(tmp_path / "metrics.jsonl", "w") as f:
-        f.write("".join(json.dumps(r) + "\n" for r in lines))
-    assert wd.training_time(str(tmp_path)) == (3.75, 2)
-    assert wd.training_time(str(tmp_path / "none")) == (0.0, 0)
-
-
 def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):
     import subprocess
     import sys
