@@ -43,10 +43,10 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
     consistency terms, per-recording bias offsets and the Gauss-Newton step (``calib_lr`` 0.1,
     its curvature over 512 windows here) the calibration converges to what the data determine,
     in 192 steps: asserted, gyro scale within 0.02 % and misalignment within 0.02 deg,
-    accelerometer within 0.1 % and 0.05 deg (the issue's tolerances; the 3-seed study on the
+    accelerometer within 0.1 % and 0.05 deg (the 3-seed study on the
     medium domain reaches 0.026 % and 0.008 deg), both biases within 3 % of the shared bias
     the data determine (the device's plus the training recordings' mean turn-on bias), the
-    accelerometer's within 10 % of the device's own (issue: 20 %), and the learned offsets
+    accelerometer's within 10 % of the device's own, and the learned offsets
     within 20 % of the recordings' own turn-on biases. Without the offsets the recordings'
     turn-on biases (0.05 m/s^2 each, gravity at another attitude in each) pull the shared
     scale-misalignment (checked: the test fails without them, or without the velocity term)."""

@@ -59,10 +59,10 @@ def test_handheld_statistics_in_band(medium):
     assert 1.25 < f[np.argmax(spec)] < 1.6
 
 
-# Issue 10's measurements on real 100 Hz data (Welch, 1024-sample segments, mean removed,
+# Measured on the real 100 Hz data (KITTI raw, OxIOD) (Welch, 1024-sample segments, mean removed,
 # summed over axes), restated here so that the tests do not depend on spectra.REAL_RANGES.
-ISSUE10_KITTI = {"acc_rms_10_inf": (0.13, 0.15), "gyro_rms_10_inf": (0.004, 0.004)}
-ISSUE10_OXIOD = {
+REAL_KITTI = {"acc_rms_10_inf": (0.13, 0.15), "gyro_rms_10_inf": (0.004, 0.004)}
+REAL_OXIOD = {
     "acc_rms_0.5_5": (1.2, 1.4), "acc_rms_5_15": (0.40, 0.43), "acc_rms_15_inf": (0.06, 0.09),
     "gyro_rms_0.5_5": (0.36, 0.48), "gyro_rms_5_15": (0.21, 0.21),
     "gyro_rms_15_inf": (0.017, 0.017),
@@ -92,12 +92,12 @@ def test_driving_spectrum_matches_kitti(test_split_stats):
 
     stats = test_split_stats["driving"]
     assert len(stats) == 3
-    assert _within_30_percent(stats, ISSUE10_KITTI) == set()
+    assert _within_30_percent(stats, REAL_KITTI) == set()
     # broadband above 5 Hz (KITTI: highest bin 4-18x the median; target <= 30), no narrow
     # line such as a wheel-rotation line would make
     for st in stats:
         assert st["acc_peak_to_median_5"] <= 30 and st["gyro_peak_to_median_5"] <= 30
-    assert spectra.REAL_RANGES["driving"]["acc_rms_10_inf"] == ISSUE10_KITTI["acc_rms_10_inf"]
+    assert spectra.REAL_RANGES["driving"]["acc_rms_10_inf"] == REAL_KITTI["acc_rms_10_inf"]
 
 
 def test_handheld_spectrum_matches_oxiod(test_split_stats):
@@ -105,7 +105,7 @@ def test_handheld_spectrum_matches_oxiod(test_split_stats):
 
     stats = test_split_stats["handheld"]
     assert len(stats) == 7
-    assert _within_30_percent(stats, ISSUE10_OXIOD) == set()
+    assert _within_30_percent(stats, REAL_OXIOD) == set()
     for st in stats:
         # gait peaks within 0.15 Hz of OxIOD's: steps in the accelerometer, strides in the gyro
         assert 1.37 - 0.15 <= st["acc_peak_hz"] <= 1.46 + 0.15
@@ -113,7 +113,7 @@ def test_handheld_spectrum_matches_oxiod(test_split_stats):
         assert 0.75 <= st["speed_median"] <= 0.90
     typical = np.median([st["speed_median"] for st in stats])
     assert 0.78 <= typical <= 0.87  # the middle test sequence walks at OxIOD's median speeds
-    assert spectra.REAL_RANGES["handheld"]["acc_rms_5_15"] == ISSUE10_OXIOD["acc_rms_5_15"]
+    assert spectra.REAL_RANGES["handheld"]["acc_rms_5_15"] == REAL_OXIOD["acc_rms_5_15"]
 
 
 def test_internal_rate_integration_reproduces_truth():

@@ -1,5 +1,6 @@
-"""Device intrinsics of the synthetic sensor model (issue 11): scale factor, misalignment and
-constant bias, the same for every sequence of a domain; "none" is the data from before them."""
+"""Device intrinsics of the synthetic sensor model (``data.intrinsics``): scale factor,
+misalignment and constant bias, the same for every sequence of a domain; "none" is the sensor
+model without them."""
 
 import dataclasses
 import json
@@ -83,7 +84,7 @@ def test_intrinsics_are_the_same_for_every_sequence(pairs, domain):
 
 
 @pytest.mark.parametrize("domain", DOMAINS)
-def test_none_is_the_previous_sensor_model(pairs, domain):
+def test_none_is_the_sensor_model_without_intrinsics(pairs, domain):
     """"none" (and the default) is bit-identical to the sensor model without intrinsics,
     re-implemented here from the old formula with the same random stream."""
     none, _ = pairs[domain]
@@ -146,7 +147,7 @@ def _cache_file(monkeypatch, domain, **kw):
 
 
 def test_cache_key_none_unchanged_device_differs(monkeypatch):
-    # The cache files of the full domains (seed 0, default noise) from before issue 11; existing
+    # The cache files of the full domains (seed 0, default noise, intrinsics none); existing
     # caches and runs depend on them. (Update only when _VERSION or the default noise change on
     # purpose.)
     assert synthetic._VERSION == 3

@@ -1,6 +1,6 @@
-"""IMU rates of the synthetic sources (``data.rate_hz``, issue 10 part 3) and the aggressive
+"""IMU rates of the synthetic sources (``data.rate_hz``) and the aggressive
 flight domain: samples at rate r are the 1 kHz truth's point samples, the white noise scales with
-sqrt(r), 100 Hz is the data (and the cache files) from before the option, the window / chunk /
+sqrt(r), 100 Hz is the default data (and its cache file names), the window / chunk /
 strides follow the rate, and a 20 Hz PI-Net trains end to end."""
 
 import logging
@@ -75,10 +75,10 @@ def test_noise_scales_with_sqrt_rate():
 
 
 @pytest.mark.parametrize("domain", ["driving", "handheld"])
-def test_rate_100_is_the_data_from_before(domain):
-    """rate_hz=100 (explicit) is the default path, and both are the sampling and sensor model
-    from before the option, re-implemented here (n = round(100 d), sample k = sub-step 10 k,
-    dt = 0.01 s) with the same random streams."""
+def test_rate_100_is_the_default_data(domain):
+    """rate_hz=100 (explicit) is the default path, and both are the 100 Hz sampling and sensor
+    model, re-implemented here (n = round(100 d), sample k = sub-step 10 k, dt = 0.01 s) with the
+    same random streams."""
     default = synthetic.generate_domain(domain, size=0.001, seed=4, cache_dir="")
     explicit = synthetic.generate_domain(domain, size=0.001, seed=4, rate_hz=100, cache_dir="")
     noise = synthetic.DEFAULT_NOISE[domain]
@@ -117,7 +117,8 @@ def _cache_name(monkeypatch, domain, **kw):
     return seen[0]
 
 
-#: The cache files from before the rate option (seed 0, default noise; size, intrinsics).
+#: The cache file names of the 100 Hz data (seed 0, default noise; size, intrinsics), which
+#: existing caches and runs depend on.
 GOLDEN = {
     ("driving", "full", "none"): "synthetic_driving_ad7b6cc4bd28aa8c.npz",
     ("driving", "medium", "none"): "synthetic_driving_6d47068b427c5a08.npz",

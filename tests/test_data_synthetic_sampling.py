@@ -1,6 +1,6 @@
-"""Synthetic IMU sampling (``data.sampling``): point samples (the default, the data as before
-the option) and interval averages (an integrating sensor), against the 1 kHz signal and truth
-the generator integrates exactly."""
+"""Synthetic IMU sampling (``data.sampling``): point samples (the default: the sensor reads the
+signal at each sample time) and interval averages (an integrating sensor), against the 1 kHz
+signal and truth the generator integrates exactly."""
 
 import numpy as np
 import pytest

@@ -74,8 +74,8 @@ def test_fit_recovers_a_planted_gyro_bias():
 def test_fit_recovers_a_planted_device():
     """Fitting the layer's features to those of the true motion recovers the phone's planted
     intrinsics (scale, misalignment, bias of both sensors): measured M T - I and b - b_planted
-    (issue tolerances: scale 0.1 %, misalignment 0.05 deg, bias 20 % of its size; reached
-    here: ~0.001 %, <= 0.025 deg, <= 1.2 %). The slowest to converge is the accelerometer's
+    (asserted: scale within 0.1 %, misalignment within 0.05 deg, bias within 20 % of its size;
+    reached here: ~0.001 %, <= 0.025 deg, <= 1.2 %). The slowest to converge is the accelerometer's
     misalignment towards z against its bias (gravity makes acc_z nearly constant): with other
     motions (seed 4) it is still 0.09 deg after 2500 steps."""
     from pidio_jax.data import synthetic
