@@ -1,6 +1,8 @@
 """Shared fixtures. float64 is enabled per test through the ``x64`` fixture only, so every other
 test runs with JAX's float32 default, as users do."""
 
+import os
+
 import jax
 import pytest
 
@@ -23,11 +25,18 @@ def data_cache(tmp_path_factory):
 def jax_cache(tmp_path_factory):
     """JAX's persistent compilation cache for the session: the many short trainings of the
     end-to-end tests compile the same steps (each ``make_steps`` call makes new closures), and
-    the subprocess tests share it through ``JAX_COMPILATION_CACHE_DIR``."""
+    the subprocess tests share it through ``JAX_COMPILATION_CACHE_DIR``, set here in the
+    environment that every subprocess inherits."""
     path = str(tmp_path_factory.mktemp("jax_cache"))
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    before = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
     yield path
+    if before is None:
+        os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+    else:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = before
 
 
 #: The modules that take longest (seconds of training, compilation or subprocesses), longest

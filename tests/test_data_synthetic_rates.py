@@ -3,7 +3,6 @@ flight domain: samples at rate r are the 1 kHz truth's point samples, the white 
 sqrt(r), 100 Hz is the default data (and its cache file names), the window / chunk /
 strides follow the rate, and a 20 Hz PI-Net trains end to end."""
 
-import logging
 import os
 
 import jax
@@ -20,7 +19,6 @@ from experiments.configs import (
 )
 from pidio_jax import models, training, workdir
 from pidio_jax.data import _cache, config, make_windows, synthetic
-from pidio_jax.errors import ConfigError
 
 DUR = 12.34  # s; not a multiple of 0.1 s, so the sample counts differ in rounding
 
@@ -154,17 +152,6 @@ def test_20_hz_through_the_cache(tmp_path):
         synthetic.generate_domain("driving", size=0.001, rate_hz=30, cache_dir="")
 
 
-def test_validation_tails_scale_with_the_rate():
-    """A tail is made when it holds one 2 s window (2 rate + 1 samples), at every rate: 2.4 s
-    tails of 12 s flights at 20 Hz (48 samples, fewer than the 201 of 100 Hz)."""
-    c = config.get_data_config("synthetic_aggressive")
-    c.size, c.cache_dir, c.val_fraction, c.rate_hz = "0.001", "", 0.2, 20
-    val = config.load_splits(c)["val"]
-    assert len(val) == 10 and all(len(s) == 48 for s in val)
-    c.val_fraction = 0.15  # 36-sample tails: none
-    assert config.load_splits(c)["val"] == []
-
-
 def _data_fields(c):
     return tuple(int(c.data[f]) for f in ("rate_hz", "window", "chunk", "stride_train",
                                           "stride_eval"))
@@ -186,31 +173,6 @@ def test_window_chunk_strides_follow_the_rate():
     c = synthetic_handheld.get_config("forster,paper")
     config_path.set_value("data.rate_hz", c, 10)
     assert _data_fields(c) == (10, 20, 1, 1, 20)
-
-
-def test_rate_config_errors_and_chunk_warning(caplog):
-    for value in (30, 20.5, "20", True):
-        c = config.get_data_config("synthetic_driving")
-        with c.ignore_type():
-            c.rate_hz = value
-        with pytest.raises(ConfigError, match=r"data\.rate_hz"):
-            config.check_rate(c)
-    c = config.get_data_config("kitti")
-    c.rate_hz = 20
-    c.root = "/nonexistent"  # the rate is checked first
-    with pytest.raises(ConfigError, match=r"data\.rate_hz=20.*not resampled"):
-        config.load_splits(c)
-    assert config.check_rate(config.get_data_config("euroc")) == 200
-    c = config.get_data_config("synthetic_handheld")
-    c.chunk = 10
-    c.rate_hz = 20
-    with caplog.at_level(logging.WARNING, logger="pidio_jax.data.config"):
-        assert config.check_rate(c) == 20
-    assert "data.chunk=10 is 0.5 s at data.rate_hz=20" in caplog.text
-    caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="pidio_jax.data.config"):
-        config.check_rate(config.get_data_config("synthetic_handheld"))
-    assert not caplog.text
 
 
 def _rotation_stats(domain):

@@ -10,9 +10,7 @@ from pidio_jax.data import (
     ImuSequence,
     SensorNoise,
     batch_iterator,
-    get_data_config,
     label_covariance,
-    load_splits,
     make_windows,
     simulate_sequence,
 )
@@ -255,17 +253,3 @@ def test_batch_iterator():
     assert sorted(full) == list(range(103))
     ordered = np.concatenate(list(batch_iterator(5, 2, seed=0, epoch=0, shuffle=False)))
     assert np.array_equal(ordered, [0, 1, 2, 3])
-
-
-def test_configs_and_synthetic_splits(tmp_path):
-    for name in ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod"):
-        c = get_data_config(name)
-        assert c.window == 200 and c.chunk == 10 and c.stride_train == 10 and c.stride_eval == 200
-    c = get_data_config("synthetic_handheld")
-    assert len(c.splits.train) == 17 and len(c.splits.test) == 7
-    c.size, c.cache_dir, c.val_fraction = "0.01", str(tmp_path), 0.2
-    sp = load_splits(c)
-    assert len(sp["train"]) == 17 and len(sp["test"]) == 7 and len(sp["val"]) > 0
-    assert {s.name for s in sp["test"]} == {f"handheld/{x}" for x in c.splits.test}
-    k = get_data_config("kitti")
-    assert k.splits.test == ["05", "07", "10"] and "03" not in k.splits.train

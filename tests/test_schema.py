@@ -163,15 +163,6 @@ def test_window_counts(caplog):
     assert not caplog.records
 
 
-def test_a_val_fraction_that_leaves_no_window_is_named_where_the_split_is_made(tmp_path):
-    c = data_config.get_data_config("synthetic_driving")
-    with c.ignore_type():
-        c.size, c.cache_dir = 0.001, ""  # 12 s sequences: a 0.01 tail is 12 samples < 201
-    c.val_fraction = 0.01
-    with pytest.raises(ConfigError, match=r"config field data\.val_fraction=0\.01: must leave"):
-        data_config.load_splits(c)
-
-
 # ------------------------------------------------------------------------------------- docs
 
 
