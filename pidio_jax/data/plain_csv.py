@@ -62,8 +62,9 @@ def read_plain_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
     if bad.size:
         k = int(bad[0])
-        raise DataFormatError(path, linenos[k + 1], f"timestamp {data[k + 1, 0]!r} s does not "
-                              f"increase (previous {data[k, 0]!r} s)")
+        now, before = float(data[k + 1, 0]), float(data[k, 0])
+        raise DataFormatError(path, linenos[k + 1], f"timestamp {now!r} s does not increase "
+                              f"(previous {before!r} s)")
     return data[:, 0], data[:, 1:4], data[:, 4:7]
 
 
