@@ -10,7 +10,7 @@ and of ``load_kitti_odometry_sequence(root, "00")`` and prints a markdown table 
 max seconds). Target: a drive of 45,700 files reads in under 10 s.
 
 The writer (:func:`write_kitti_extract`) and the defect pattern (:func:`kitti_defect_times`) are
-also the fixtures of ``tests/test_data_real_defects.py``.
+also the fixtures of ``tests/test_data_readers_defects.py``.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """pidio_jax.distributed.initialize: the settings it refuses, each with the setting named, and
-the single-process default (the 2-process run itself is in test_parallel)."""
+the single-process default (the 2-process run itself is in test_cli_parallel.py)."""
 
 import pytest
 
