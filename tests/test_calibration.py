@@ -58,6 +58,7 @@ def planted():
     return w, graphdef, params, other, sigma_inv, metric
 
 
+@pytest.mark.slow
 def test_a_gauss_newton_step_recovers_a_planted_device(planted):
     """On noise-free data the consistency terms' least-squares optimum is the planted device's
     inverse (up to the averaged samples' ~1e-5 m/s integration error), and the problem is
@@ -121,6 +122,7 @@ def solver_config(data_cache):
     return c
 
 
+@pytest.mark.slow
 def test_run_with_offsets_and_gauss_newton_resumes_bitwise(solver_config, tmp_path):
     """A run with the velocity term, per-recording offsets and the Gauss-Newton step trains
     its offsets (saved in the checkpoint beside the model), and stopping and resuming it gives

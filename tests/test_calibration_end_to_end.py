@@ -137,6 +137,7 @@ def e2e_config(data_cache):
     return c
 
 
+@pytest.mark.slow
 def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_path):
     ref = training.train_and_evaluate(e2e_config, str(tmp_path / "a"))
     assert ref["history"][-1]["train_loss"] < ref["history"][0]["train_loss"]

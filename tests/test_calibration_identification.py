@@ -5,6 +5,7 @@ alone does not: the README's study rows). Its own module, so that the training r
 test_calibration_end_to_end.py's under ``pytest -n 2 --dist loadscope``."""
 
 import numpy as np
+import pytest
 
 from pidio_jax import (
     calibration,  # noqa: F401  (registers the end-to-end training)
@@ -12,6 +13,8 @@ from pidio_jax import (
     layers,
     training,
 )
+
+pytestmark = pytest.mark.slow  # trains 192 steps on the handheld domain
 
 
 def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: int,

@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # every test runs the mains in subprocesses
+
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 300  # seconds per subprocess (runs take ~5-20 s on 2 idle cores)
 EPOCHS = 12  # of the reference / lock test runs: 4 steps each, so 48 steps in all

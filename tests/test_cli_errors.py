@@ -168,6 +168,7 @@ def _last_error_line(stderr: str) -> str:
     return lines[-1]
 
 
+@pytest.mark.slow
 def test_ctrl_c_is_one_line_with_the_resume_command_and_no_empty_workdir(
         tmp_path, data_cache, jax_cache):
     workdir = tmp_path / "interrupted"
@@ -198,6 +199,7 @@ def test_ctrl_c_is_one_line_with_the_resume_command_and_no_empty_workdir(
                                                            for n in os.listdir(ckpts)))
 
 
+@pytest.mark.slow
 def test_evaluate_caches_where_the_environment_says_and_a_moved_workdir_resumes(
         tmp_path, data_cache, jax_cache):
     workdir = tmp_path / "wd"

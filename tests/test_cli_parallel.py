@@ -17,6 +17,8 @@ from helpers import handheld_config
 
 from pidio_jax import evaluation, training
 
+pytestmark = pytest.mark.slow  # 4-device and 2-process trainings in subprocesses
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 SCRIPT = textwrap.dedent("""

@@ -17,6 +17,8 @@ import pytest
 
 from experiments import pi_layer_example as ex
 
+pytestmark = pytest.mark.slow  # trains the example for the module and runs its script
+
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 40
 CALIB_LR = 1e-4  # the example's default; the model's Adam rate is 1e-3

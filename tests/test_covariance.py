@@ -120,6 +120,7 @@ def _cov_window(rng, batch, n, rate):
     return gyro, acc, dt
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["forster", "accurate"])
 @pytest.mark.parametrize("rate", [0.0, 1e-2, 3.0])
 def test_covariance_closed_form_equals_autodiff(method, rate, x64):
@@ -139,6 +140,7 @@ def test_covariance_closed_form_equals_autodiff(method, rate, x64):
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_covariance_closed_form_large_rotations(x64):
     """Per-sample angles up to ~6 rad (beyond the series threshold of 2 rad)."""
     rng = np.random.default_rng(43)
@@ -151,6 +153,7 @@ def test_covariance_closed_form_large_rotations(x64):
         assert np.abs((cov - cov_ref) / (s[..., :, None] * s[..., None, :])).max() < 1e-12
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["forster", "accurate"])
 def test_covariance_float32_jit_vmap_grad(method):
     rng = np.random.default_rng(47)

@@ -220,6 +220,7 @@ def test_20_hz_windows_and_models():
         assert jax.eval_shape(net, x).shape == (3, 20, 6)
 
 
+@pytest.mark.slow
 def test_tiny_training_at_20_hz(tmp_path):
     """train_and_evaluate of the accurate PI-Net on the small aggressive domain at 20 Hz."""
     c = synthetic_aggressive.get_config("accurate,quick")

@@ -76,6 +76,7 @@ def driving_config(data_cache):
     return c
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [1.0, 1.01])
 def test_driving_metrics_of_known_predictors(driving_config, tmp_path, scale):
     out = str(tmp_path)

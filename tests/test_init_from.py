@@ -14,6 +14,8 @@ from pidio_jax import models, training
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, WorkdirError
 
+pytestmark = pytest.mark.slow  # trains a source model for the module, then fine-tunes it
+
 
 def _train_losses(workdir):
     with open(os.path.join(workdir, wd.METRICS_FILE)) as f:

@@ -38,6 +38,7 @@ def test_coefficients_match_mpmath_to_few_ulps(dtype, request):
         assert ulps.max() < 4.0, (name, ulps.max(), theta[ulps.argmax()])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_limits_at_zero_and_finite_gradients(dtype, request):
     if dtype == np.float64:

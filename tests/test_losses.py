@@ -91,6 +91,7 @@ def _log_reference(t: np.ndarray) -> np.ndarray:
     return out
 
 
+@pytest.mark.slow
 def test_zero_at_log_of_target(x64):
     rng = np.random.default_rng(0)
     target = _random_targets(rng, (B, S))
@@ -102,6 +103,7 @@ def test_zero_at_log_of_target(x64):
     assert abs(float(loss)) < 1e-20
 
 
+@pytest.mark.slow
 def test_zero_at_log_of_target_float32():
     rng = np.random.default_rng(1)
     target = _random_targets(rng, (B, S)).astype(np.float32)

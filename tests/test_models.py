@@ -18,6 +18,7 @@ def _model(mode, **kw):
     return models.IONet(mode, rngs=nnx.Rngs(0), **kw)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", models.MODES)
 def test_output_shapes(mode):
     m = _model(mode)

@@ -92,6 +92,7 @@ def test_forster_error_is_first_order_in_theta(x64):
     np.testing.assert_allclose(slopes[1:], 1.0, atol=0.05)  # first order at small theta
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_scan_associative_and_numpy_loop_agree(method, x64):
     rng = np.random.default_rng(11)
@@ -126,6 +127,7 @@ _jit_pre = jax.jit(pj.preintegrate, static_argnames=("method", "cumulative", "al
 _jit_pi = jax.jit(pj.pi_features, static_argnames=("method", "chunk", "algorithm"))
 
 
+@pytest.mark.slow
 @settings(max_examples=5, deadline=None)
 @given(shape=st.sampled_from([(), (1,), (3, 1, 2)]), seed=st.integers(0, 1000),
        method=st.sampled_from(["accurate", "forster"]))
@@ -177,6 +179,7 @@ def _vee(m):
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_gradients_finite_at_zero_rotation(dtype, request):
     if dtype == np.float64:
@@ -193,6 +196,7 @@ def test_gradients_finite_at_zero_rotation(dtype, request):
         assert np.all(np.isfinite(np.asarray(g))), method
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_gradient_matches_finite_differences(x64, method):
     """Reverse mode through the (rematerialised) chunk scan against central differences, for
@@ -255,6 +259,7 @@ def test_predict_matches_world_frame_integration(x64):
     np.testing.assert_allclose(out.pos, p, rtol=1e-11)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_covariance_matches_monte_carlo(method, x64):
     rng = np.random.default_rng(21)
@@ -282,6 +287,7 @@ def test_covariance_matches_monte_carlo(method, x64):
     assert np.abs(np.diag(cov_g)[3:] / np.diag(mc)[3:] - 1).max() > 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_bias_correction_matches_reintegration(method, x64):
     rng = np.random.default_rng(8)
@@ -347,6 +353,7 @@ def test_checked_variant_raises_under_jit():
     assert np.isnan(np.asarray(out)).any()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [1, 23])
 def test_short_and_ragged_lengths(n, x64):
     """Lengths that are not a multiple of the internal block (padded with dt = 0 samples)."""
@@ -377,6 +384,7 @@ def _rot_error_deg(a, b):
     return np.degrees(np.arccos(np.clip((np.trace(m) - 1) / 2, -1.0, 1.0)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", [jnp.bfloat16, jnp.float16])
 def test_half_precision_inputs_are_integrated_in_float32(dtype):
     """float16/bfloat16 inputs give the float32 result on the same (upcast) inputs, rounded to

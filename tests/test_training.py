@@ -141,6 +141,7 @@ def test_rerun_finished_is_noop_and_changed_config_refused(uninterrupted, cache_
     assert wd.checkpoint_steps(workdir) == [4, 8]
 
 
+@pytest.mark.slow
 def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir, copy_of):
     workdir = copy_of(uninterrupted[0])
     best_before = wd.best_step(workdir)
@@ -157,6 +158,7 @@ def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir,
         assert all(np.isfinite(x).all() for x in _model_leaves(model))
 
 
+@pytest.mark.slow
 def test_divergent_fresh_run_exits_with_no_checkpoint(tmp_path, cache_dir):
     cfg = tiny_config(cache_dir=cache_dir)
     cfg.optim.lr = 1e6
