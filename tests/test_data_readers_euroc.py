@@ -88,8 +88,8 @@ def test_euroc_windows_chunk20_window400_labels(euroc):
     root, seq_dir, _ = euroc
     c = get_data_config("euroc")
     assert (c.window, c.chunk, c.stride_train, c.stride_eval) == (400, 20, 20, 400)
-    assert c.splits.test == ["MH_04", "MH_05", "V1_03", "V2_03"]
-    assert c.splits.train == ["MH_01", "MH_02", "MH_03", "V1_01", "V1_02", "V2_01", "V2_02"]
+    assert c.splits.test == ("MH_04", "MH_05", "V1_03", "V2_03")
+    assert c.splits.train == ("MH_01", "MH_02", "MH_03", "V1_01", "V1_02", "V2_01", "V2_02")
     c.root, c.splits.train, c.splits.test, c.cache_dir = root, [], ["MH_04"], ""
     (s,) = load_splits(c)["test"]
     assert s.name == "MH_04"
