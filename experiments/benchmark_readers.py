@@ -10,7 +10,7 @@ and of ``load_kitti_odometry_sequence(root, "00")`` and prints a markdown table 
 max seconds). Target: a drive of 45,700 files reads in under 10 s.
 
 The writer (:func:`write_kitti_extract`) and the defect pattern (:func:`kitti_defect_times`) are
-also the fixtures of ``tests/test_data_real_defects.py``.
+also the fixtures of ``tests/test_data_readers_defects.py``.
 """
 
 from __future__ import annotations
@@ -29,9 +29,15 @@ from absl import app, flags
 from experiments import cli
 
 FLAGS = flags.FLAGS
-flags.DEFINE_integer("samples", 45700, "OXTS samples (data files) of the generated drive.")
-flags.DEFINE_integer("repeats", 5, "Timed reads (after one untimed read that warms the cache).")
-flags.DEFINE_string("workdir", "", "Where to write the drive (default: a temporary folder).")
+
+
+def _define_flags() -> None:
+    """The command line's flags, defined when the module runs as the main only: its fixture
+    builders are imported by other code, beside mains that define ``--workdir`` too."""
+    flags.DEFINE_integer("samples", 45700, "OXTS samples (data files) of the generated drive.")
+    flags.DEFINE_integer("repeats", 5, "Timed reads (after one untimed read that warms the "
+                         "cache).")
+    flags.DEFINE_string("workdir", "", "Where to write the drive (default: a temporary folder).")
 
 #: Start of the generated drives' clock (the date of 2011_10_03_drive_0027).
 T0 = datetime.datetime(2011, 10, 3, 12, 55, 34)
@@ -150,4 +156,5 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    _define_flags()
     app.run(main)

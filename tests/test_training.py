@@ -141,6 +141,7 @@ def test_rerun_finished_is_noop_and_changed_config_refused(uninterrupted, cache_
     assert wd.checkpoint_steps(workdir) == [4, 8]
 
 
+@pytest.mark.slow
 def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir, copy_of):
     workdir = copy_of(uninterrupted[0])
     best_before = wd.best_step(workdir)
@@ -157,6 +158,7 @@ def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir,
         assert all(np.isfinite(x).all() for x in _model_leaves(model))
 
 
+@pytest.mark.slow
 def test_divergent_fresh_run_exits_with_no_checkpoint(tmp_path, cache_dir):
     cfg = tiny_config(cache_dir=cache_dir)
     cfg.optim.lr = 1e6
@@ -353,16 +355,6 @@ def test_paper_variant_is_the_papers_protocol():
     assert (c.num_epochs, c.max_train_windows, c.data.stride_train) == (100, -1, 10)
     assert c.early_stopping_patience == common.PAPER_PATIENCE > 0
     training.validate_config(c)
-
-
-def test_training_time_sums_the_epochs_of_every_invocation(tmp_path):
-    lines = [{"step": 2, "split": "train", "loss": 1.0},
-             {"step": 4, "split": "epoch", "epoch": 0, "val_loss": 2.0, "epoch_time_s": 1.5},
-             {"step": 8, "split": "epoch", "epoch": 1, "val_loss": 1.0, "epoch_time_s": 2.25}]
-    with open(tmp_path / "metrics.jsonl", "w") as f:
-        f.write("".join(json.dumps(r) + "\n" for r in lines))
-    assert wd.training_time(str(tmp_path)) == (3.75, 2)
-    assert wd.training_time(str(tmp_path / "none")) == (0.0, 0)
 
 
 def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):

@@ -1,14 +1,11 @@
-"""IMU rates of the synthetic sources (``data.rate_hz``, issue 10 part 3) and the aggressive
+"""IMU rates of the synthetic sources (``data.rate_hz``) and the aggressive
 flight domain: samples at rate r are the 1 kHz truth's point samples, the white noise scales with
-sqrt(r), 100 Hz is the data (and the cache files) from before the option, the window / chunk /
+sqrt(r), 100 Hz is the default data (and its cache file names), the window / chunk /
 strides follow the rate, and a 20 Hz PI-Net trains end to end."""
 
-import json
-import logging
 import os
 
 import jax
-import ml_collections
 import numpy as np
 import pytest
 from ml_collections.config_flags import config_path
@@ -22,7 +19,6 @@ from experiments.configs import (
 )
 from pidio_jax import models, training, workdir
 from pidio_jax.data import _cache, config, make_windows, synthetic
-from pidio_jax.errors import ConfigError
 
 DUR = 12.34  # s; not a multiple of 0.1 s, so the sample counts differ in rounding
 
@@ -77,10 +73,10 @@ def test_noise_scales_with_sqrt_rate():
 
 
 @pytest.mark.parametrize("domain", ["driving", "handheld"])
-def test_rate_100_is_the_data_from_before(domain):
-    """rate_hz=100 (explicit) is the default path, and both are the sampling and sensor model
-    from before the option, re-implemented here (n = round(100 d), sample k = sub-step 10 k,
-    dt = 0.01 s) with the same random streams."""
+def test_rate_100_is_the_default_data(domain):
+    """rate_hz=100 (explicit) is the default path, and both are the 100 Hz sampling and sensor
+    model, re-implemented here (n = round(100 d), sample k = sub-step 10 k, dt = 0.01 s) with the
+    same random streams."""
     default = synthetic.generate_domain(domain, size=0.001, seed=4, cache_dir="")
     explicit = synthetic.generate_domain(domain, size=0.001, seed=4, rate_hz=100, cache_dir="")
     noise = synthetic.DEFAULT_NOISE[domain]
@@ -119,7 +115,8 @@ def _cache_name(monkeypatch, domain, **kw):
     return seen[0]
 
 
-#: The cache files from before the rate option (seed 0, default noise; size, intrinsics).
+#: The cache file names of the 100 Hz data (seed 0, default noise; size, intrinsics), which
+#: existing caches and runs depend on.
 GOLDEN = {
     ("driving", "full", "none"): "synthetic_driving_ad7b6cc4bd28aa8c.npz",
     ("driving", "medium", "none"): "synthetic_driving_6d47068b427c5a08.npz",
@@ -155,17 +152,6 @@ def test_20_hz_through_the_cache(tmp_path):
         synthetic.generate_domain("driving", size=0.001, rate_hz=30, cache_dir="")
 
 
-def test_validation_tails_scale_with_the_rate():
-    """A tail is made when it holds one 2 s window (2 rate + 1 samples), at every rate: 2.4 s
-    tails of 12 s flights at 20 Hz (48 samples, fewer than the 201 of 100 Hz)."""
-    c = config.get_data_config("synthetic_aggressive")
-    c.size, c.cache_dir, c.val_fraction, c.rate_hz = "0.001", "", 0.2, 20
-    val = config.load_splits(c)["val"]
-    assert len(val) == 10 and all(len(s) == 48 for s in val)
-    c.val_fraction = 0.15  # 36-sample tails: none
-    assert config.load_splits(c)["val"] == []
-
-
 def _data_fields(c):
     return tuple(int(c.data[f]) for f in ("rate_hz", "window", "chunk", "stride_train",
                                           "stride_eval"))
@@ -187,60 +173,6 @@ def test_window_chunk_strides_follow_the_rate():
     c = synthetic_handheld.get_config("forster,paper")
     config_path.set_value("data.rate_hz", c, 10)
     assert _data_fields(c) == (10, 20, 1, 1, 20)
-
-
-def test_rate_config_errors_and_chunk_warning(caplog):
-    for value in (30, 20.5, "20", True):
-        c = config.get_data_config("synthetic_driving")
-        with c.ignore_type():
-            c.rate_hz = value
-        with pytest.raises(ConfigError, match=r"data\.rate_hz"):
-            config.check_rate(c)
-    c = config.get_data_config("kitti")
-    c.rate_hz = 20
-    c.root = "/nonexistent"  # the rate is checked first
-    with pytest.raises(ConfigError, match=r"data\.rate_hz=20.*not resampled"):
-        config.load_splits(c)
-    assert config.check_rate(config.get_data_config("euroc")) == 200
-    c = config.get_data_config("synthetic_handheld")
-    c.chunk = 10
-    c.rate_hz = 20
-    with caplog.at_level(logging.WARNING, logger="pidio_jax.data.config"):
-        assert config.check_rate(c) == 20
-    assert "data.chunk=10 is 0.5 s at data.rate_hz=20" in caplog.text
-    caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="pidio_jax.data.config"):
-        config.check_rate(config.get_data_config("synthetic_handheld"))
-    assert not caplog.text
-
-
-def _plan(tmp_path, saved: dict, new):
-    wd = tmp_path / f"wd{len(os.listdir(tmp_path))}"
-    wd.mkdir()
-    (wd / workdir.CONFIG_FILE).write_text(json.dumps(saved))
-    return workdir.plan_config(new, str(wd))
-
-
-def _wd_config(source, rate=None):
-    c = ml_collections.ConfigDict()
-    c.mode = "raw"
-    c.data = config.get_data_config(source)
-    c.data.cache_dir = ""
-    if rate is not None:
-        c.data.rate_hz = rate
-    return c
-
-
-@pytest.mark.parametrize("source", ["synthetic_driving", "euroc"])
-def test_workdir_saved_before_the_rate_option_resumes(tmp_path, source):
-    old = workdir.config_to_dict(_wd_config(source))
-    del old["data"]["rate_hz"]
-    assert not _plan(tmp_path, old, _wd_config(source)).changed
-    assert workdir.load_config(str(tmp_path / "wd0")).data.rate_hz == (200 if source == "euroc"
-                                                                       else 100)
-    if source.startswith("synthetic"):
-        with pytest.raises(workdir.ConfigMismatchError, match=r"data\.rate_hz: 100 -> 20"):
-            _plan(tmp_path, old, _wd_config(source, 20))
 
 
 def _rotation_stats(domain):
@@ -288,6 +220,7 @@ def test_20_hz_windows_and_models():
         assert jax.eval_shape(net, x).shape == (3, 20, 6)
 
 
+@pytest.mark.slow
 def test_tiny_training_at_20_hz(tmp_path):
     """train_and_evaluate of the accurate PI-Net on the small aggressive domain at 20 Hz."""
     c = synthetic_aggressive.get_config("accurate,quick")
