@@ -177,13 +177,15 @@ def test_oxiod_discovery_and_split(tmp_path):
 
     c = get_data_config("oxiod")
     c.root = str(tmp_path)
-    c.splits.test = ["data1/imu2", "data3/imu1"]
+    c.splits.test = ("data1/imu2", "data3/imu1")
+    # 50-sample recordings: short windows, so that a validation tail holds one
+    c.window, c.chunk, c.val_fraction = 20, 10, 0.5
     sp = load_splits(c)
     assert sorted(s.name for s in sp["test"]) == ["handheld/data1/imu2", "handheld/data3/imu1"]
     assert [s.name for s in sp["train"]] == ["handheld/data1/imu1", "handheld/data2/imu1"]
-    assert get_data_config("oxiod").splits.test == [
+    assert get_data_config("oxiod").splits.test == (
         "data1/imu2", "data1/imu5", "data1/imu6", "data3/imu1", "data4/imu1", "data4/imu3",
-        "data5/imu1"]
+        "data5/imu1")
 
 
 @pytest.mark.parametrize(

@@ -142,7 +142,10 @@ def _cache_file(monkeypatch, domain, **kw):
     with pytest.raises(_Stop):
         synthetic.generate_domain(domain, cache_dir="/nonexistent", **kw)
     (name, key), = seen
-    assert name == f"synthetic_{domain}_{key}.npz"
+    # the name holds the settings' hash; the stored key adds the version and the code's digest
+    prefix = f"synthetic_{domain}_"
+    assert name.startswith(prefix) and name.endswith(".npz")
+    assert key == _cache.stamped_key(name[len(prefix):-len(".npz")], synthetic.CODE_MODULES)
     return name
 
 
