@@ -332,7 +332,7 @@ def test_reproduce_takes_split_tuples(quick):
 def test_reproduce_takes_the_chosen_domains_fields(quick):
     res = quick.wait("reproduce_oxiod")
     assert res.rc == 2, res
-    line = one_error_line(res)
+    line = one_error_line(res, only_line=False)  # after the line that starts the first model
     assert "OXIOD_ROOT" in line and "align_vicon" not in line, res
 
 

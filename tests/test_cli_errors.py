@@ -174,9 +174,12 @@ def test_ctrl_c_is_one_line_with_the_resume_command_and_no_empty_workdir(
     workdir = tmp_path / "interrupted"
     argv = ("experiments.train", *TINY, "--config.num_epochs=500", f"--workdir={workdir}")
     with open(tmp_path / "int.err", "w") as err:
+        # a child of a background job inherits an ignored SIGINT, and Python then installs no
+        # KeyboardInterrupt handler: give the child the default disposition, as a terminal does
         proc = subprocess.Popen([sys.executable, "-m", *argv], cwd=REPO,
                                 env=_env(Path(data_cache), jax_cache), stderr=err,
-                                stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+                                stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + TIMEOUT
         while not workdir.exists() and proc.poll() is None and time.monotonic() < deadline:
