@@ -30,6 +30,18 @@ def random_window(rng, n, rate_scale, acc_scale=10.0):
 
 # training helpers
 
+#: The command-line flags of a tiny synthetic-driving run (seconds on 2 cores).
+TINY_FLAGS = (
+    "--config=experiments/configs/synthetic_driving.py:accurate,quick",
+    "--config.data.size=small",
+    "--config.data.window=40",
+    "--config.model.hidden=16",
+    "--config.model.fc_features=(16,)",
+    "--config.max_train_windows=64",
+    "--config.max_val_windows=16",
+    "--config.batch_size=16",
+)
+
 
 
 def tiny_config(mode="accurate", cache_dir=""):
@@ -99,18 +111,7 @@ def tiny_predictor(mode, pi_layer=False, seed=0):
 
 
 def tiny_train_config(mode="accurate", cache_dir="", pi_layer=False):
-    """A synthetic_driving quick config trained in seconds: 64 windows, hidden 16, 2 epochs."""
-    from experiments.configs import synthetic_driving
-
-    c = synthetic_driving.get_config(f"{mode},quick")
-    c.data.size = "small"
-    c.data.cache_dir = cache_dir
-    c.model.hidden = 16
-    c.model.fc_features = (16,)
+    """:func:`tiny_config`, optionally an end-to-end PI-Net (``model.pi_layer``)."""
+    c = tiny_config(mode, cache_dir)
     c.model.pi_layer = pi_layer
-    c.batch_size = 16
-    c.max_train_windows = 64
-    c.max_val_windows = 16
-    c.num_epochs = 2
-    c.log_every_steps = 2
     return c

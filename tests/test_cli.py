@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TINY_FLAGS
 
 pytestmark = pytest.mark.slow  # every test runs the mains in subprocesses
 
@@ -38,17 +39,7 @@ MODES = ("raw", "forster", "accurate")
 VARIANTS = ("quick", "main", "paper")
 DOMAINS = ("synthetic_driving", "synthetic_handheld", "kitti", "oxiod", "euroc")
 
-TINY = (
-    "--config=experiments/configs/synthetic_driving.py:accurate,quick",
-    "--config.data.size=small",
-    "--config.data.window=40",
-    "--config.model.hidden=16",
-    "--config.model.fc_features=(16,)",
-    "--config.max_train_windows=64",
-    "--config.max_val_windows=16",
-    "--config.batch_size=16",
-    "--config.log_every_steps=2",
-)
+TINY = (*TINY_FLAGS, "--config.log_every_steps=2")
 #: A learning rate that makes the tiny run diverge in its 2nd epoch (after one checkpoint).
 DIVERGING = ("--config.num_epochs=10", "--config.optim.lr=1e3", "--config.optim.warmup_steps=40")
 #: The absl log line prefix, e.g. ``I1214 22:14:23.108635 1399 training.py:324] ...``.

@@ -27,21 +27,13 @@ from pathlib import Path
 
 import jax
 import pytest
+from helpers import TINY_FLAGS
 
 from experiments import cli
 
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 300
-TINY = (
-    "--config=experiments/configs/synthetic_driving.py:accurate,quick",
-    "--config.data.size=small",
-    "--config.data.window=40",
-    "--config.model.hidden=16",
-    "--config.model.fc_features=(16,)",
-    "--config.max_train_windows=64",
-    "--config.max_val_windows=16",
-    "--config.batch_size=16",
-)
+TINY = TINY_FLAGS
 
 
 # ------------------------------------------------------------------------------ in-process
