@@ -394,8 +394,9 @@ def init_from(spec: str, config, params) -> dict:
       params: the new model's parameters (``nnx.State``); only their shapes are read.
 
     Returns:
-      ``{"params": pure dict of the source's parameters (numpy, the new model's structure),
-      "norm": {name: array} (``models.NORM_KEYS``), "workdir", "step"}``.
+      a dict: ``"params"`` (a pure dict of the source's parameters, numpy, in the new
+      model's structure), ``"norm"`` (``{name: array}``, :data:`pidio_jax.models.NORM_KEYS`),
+      ``"workdir"`` and ``"step"``.
 
     Raises:
       WorkdirError: the source is not a training workdir, or its checkpoint does not restore.
