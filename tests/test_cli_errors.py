@@ -160,30 +160,53 @@ def _last_error_line(stderr: str) -> str:
     return lines[-1]
 
 
+def _sigint_as_in_a_terminal():
+    """In the child before exec: SIGINT delivered and handled by default. A child inherits an
+    ignored SIGINT from a background job (Python then installs no KeyboardInterrupt handler)
+    and a blocked one from a thread that masks it (pytest-xdist's workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 @pytest.mark.slow
 def test_ctrl_c_is_one_line_with_the_resume_command_and_no_empty_workdir(
         tmp_path, data_cache, jax_cache):
     workdir = tmp_path / "interrupted"
     argv = ("experiments.train", *TINY, "--config.num_epochs=500", f"--workdir={workdir}")
     with open(tmp_path / "int.err", "w") as err:
-        # a child of a background job inherits an ignored SIGINT, and Python then installs no
-        # KeyboardInterrupt handler: give the child the default disposition, as a terminal does
         proc = subprocess.Popen([sys.executable, "-m", *argv], cwd=REPO,
                                 env=_env(Path(data_cache), jax_cache), stderr=err,
                                 stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                                preexec_fn=_sigint_as_in_a_terminal)
     try:
         deadline = time.monotonic() + TIMEOUT
         while not workdir.exists() and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.01)
         assert proc.poll() is None, (tmp_path / "int.err").read_text()
-        proc.send_signal(signal.SIGINT)  # our own child, by its pid
-        rc = proc.wait(timeout=TIMEOUT)
+        # Ctrl-C, pressed again while the run goes on: a KeyboardInterrupt raised while a
+        # garbage-collection callback runs (JAX registers one) is dropped by Python
+        # ("Exception ignored in ..."), as a user would see, so one press can be lost
+        rc = None
+        for _ in range(int(TIMEOUT / 2)):
+            if "error: interrupted" not in (tmp_path / "int.err").read_text(errors="replace"):
+                proc.send_signal(signal.SIGINT)  # our own child, by its pid
+            try:
+                rc = proc.wait(timeout=2)
+                break
+            except subprocess.TimeoutExpired:
+                continue
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    line = _last_error_line((tmp_path / "int.err").read_text(errors="replace"))
+    err_text = (tmp_path / "int.err").read_text(errors="replace")
+    # Python's own report of a press dropped inside JAX's garbage-collection callback (a known
+    # limitation: that press is lost, the next one stops the run), not a traceback of ours
+    err_text = re.sub(r"Exception ignored in: <function _xla_gc_callback[^\n]*\n"
+                      r"Traceback \(most recent call last\):\n(?:  [^\n]*\n)*"
+                      r"KeyboardInterrupt: ?\n",
+                      "", err_text)
+    line = _last_error_line(err_text)
     assert rc == 130
     assert line == ("error: interrupted; rerun the same command to resume: python -m "
                     f"experiments.train {' '.join(TINY[:4])} '{TINY[4]}' {' '.join(TINY[5:])} "
