@@ -140,17 +140,26 @@ def test_euroc_malformed_rows_name_file_and_line(tmp_path, euroc, which, line, t
     assert str(e.value).startswith(path + ", ") and msg in str(e.value)
 
 
-def test_euroc_truth_gap_and_missing_files(tmp_path, euroc):
+def _edited_copy(tmp_path, euroc, name, relpath, edit):
+    """A copy of the fixture sequence as ``tmp_path/name`` whose ``mav0/<relpath>`` lines are
+    replaced by ``edit(lines)``; returns the copy's folder."""
     import shutil
 
     _, seq_dir, _ = euroc
-    d = str(tmp_path / "V2_03")
+    d = str(tmp_path / name)
     shutil.copytree(seq_dir, d)
-    gt = os.path.join(d, "mav0", "state_groundtruth_estimate0", "data.csv")
-    with open(gt) as f:
+    path = os.path.join(d, "mav0", *relpath)
+    with open(path) as f:
         lines = f.read().splitlines()
-    with open(gt, "w") as f:
-        f.write("\n".join(lines[:100] + lines[120:]) + "\n")  # 20 rows (0.1 s) missing
+    with open(path, "w") as f:
+        f.write("\n".join(edit(lines)) + "\n")
+    return d
+
+
+def test_euroc_truth_gap_and_missing_files(tmp_path, euroc):
+    # 20 rows (0.1 s) missing
+    d = _edited_copy(tmp_path, euroc, "V2_03", ("state_groundtruth_estimate0", "data.csv"),
+                     lambda lines: lines[:100] + lines[120:])
     with pytest.raises(DataFormatError, match=r"data\.csv, line 101: ground-truth gap of 0\.105"):
         readers.read_euroc_sequence(d)
     os.remove(os.path.join(d, "mav0", "imu0", "data.csv"))
@@ -170,17 +179,10 @@ def test_euroc_missing_root_names_env(tmp_path):
 
 
 def test_euroc_imu_duplicate_timestamp_dropped(tmp_path, euroc):
-    import shutil
-
-    _, seq_dir, _ = euroc
-    d = str(tmp_path / "MH_01")
-    shutil.copytree(seq_dir, d)
+    # line 501 repeats line 500
+    d = _edited_copy(tmp_path, euroc, "MH_01", ("imu0", "data.csv"),
+                     lambda lines: lines[:500] + [lines[499]] + lines[500:])
     path = os.path.join(d, "mav0", "imu0", "data.csv")
-    with open(path) as f:
-        lines = f.read().splitlines()
-    lines.insert(500, lines[499])  # line 501 repeats line 500
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + "\n")
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         s = readers.read_euroc_sequence(d)

@@ -97,8 +97,8 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("path,value,rule", BAD, ids=[f"{p}={v}" for p, v, _ in BAD])
-def test_bad_value_is_one_config_error_naming_field_and_rule(path, value, rule):
+def _with_value(path, value):
+    """The default config with the field at dotted ``path`` set to ``value`` (types ignored)."""
     c = _get_config()
     *parents, last = path.split(".")
     node = c
@@ -106,6 +106,12 @@ def test_bad_value_is_one_config_error_naming_field_and_rule(path, value, rule):
         node = node[p]
     with c.ignore_type():
         node[last] = value
+    return c
+
+
+@pytest.mark.parametrize("path,value,rule", BAD, ids=[f"{p}={v}" for p, v, _ in BAD])
+def test_bad_value_is_one_config_error_naming_field_and_rule(path, value, rule):
+    c = _with_value(path, value)
     with pytest.raises(ConfigError) as e:
         training.validate_config(c)  # the training entry point delegates to the schema
     msg = str(e.value)
@@ -117,13 +123,7 @@ def test_bad_value_is_one_config_error_naming_field_and_rule(path, value, rule):
                                         ("data.val_fraction", 0.5), ("data.size", 0.3),
                                         ("data.max_bridge_s", 0.0), ("init_from", "/w:best")])
 def test_edge_values_are_accepted(path, value):
-    c = _get_config()
-    *parents, last = path.split(".")
-    node = c
-    for p in parents:
-        node = node[p]
-    with c.ignore_type():
-        node[last] = value
+    c = _with_value(path, value)
     schema.validate(c)
 
 
