@@ -152,7 +152,7 @@ def precondition(matrix) -> optax.GradientTransformation:
 
     Args:
       matrix: (P, P) preconditioner, P the number of scalars in the updates (e.g. the inverse of
-        :func:`pidio_jax.training.calibration_curvature`, which flattens in the same order).
+        :func:`pidio_jax.calibration.calibration_curvature`, which flattens in the same order).
     """
     from jax.flatten_util import ravel_pytree
 

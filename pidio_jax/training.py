@@ -798,8 +798,11 @@ _CALIBRATION_NAMES = ("calibration_curvature", "GN_WINDOWS")
 
 
 def __getattr__(name: str):
-    if name in _CALIBRATION_NAMES:  # deprecated aliases
+    if name in _CALIBRATION_NAMES:  # deprecated aliases, for one release
         import importlib
+        import warnings
 
+        warnings.warn(f"pidio_jax.training.{name} moved to pidio_jax.calibration.{name}",
+                      DeprecationWarning, stacklevel=2)
         return getattr(importlib.import_module("pidio_jax.calibration"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
