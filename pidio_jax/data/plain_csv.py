@@ -4,11 +4,23 @@ Columns: time (s), body angular rate (rad/s) and body specific force (m/s^2, gra
 included, as every reader of :mod:`pidio_jax.data` gives it). Separators: commas (spaces
 around them are allowed). The first line may be a header (a line whose fields are not all
 numbers); blank lines and lines starting with ``#`` are skipped. There is no ground truth.
+
+The file is read one line at a time (:func:`pidio_jax.data.readers.iter_lines`: lines up to
+:data:`~pidio_jax.data.readers.MAX_LINE_CHARS` characters, files up to
+:data:`~pidio_jax.data.readers.MAX_FILE_BYTES` bytes), and the values are held in the
+physical bounds of every reader: ``|w| <= MAX_GYRO`` rad/s and ``|a| <= MAX_ACC`` m/s^2 per
+axis (:data:`pidio_jax.data.readers.MAX_GYRO`, :data:`~pidio_jax.data.readers.MAX_ACC`).
+
+:func:`read_plain_csv_parts` splits a recording at its time gaps, as the other readers split
+theirs: an interval between two samples longer than ``max_gap_s`` (``data.max_bridge_s`` of the
+model that reads it) and than twice the median interval starts a new part, with one warning
+naming the file, the gaps' count and the first gap's line and length.
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 
@@ -18,7 +30,8 @@ COLUMNS = ("t", "wx", "wy", "wz", "ax", "ay", "az")
 
 
 def read_plain_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reads a plain IMU CSV.
+    """Reads a plain IMU CSV as one recording (its gaps are kept; see
+    :func:`read_plain_csv_parts`).
 
     Args:
       path: the file.
@@ -27,45 +40,96 @@ def read_plain_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.
       ``(t (M,) s, gyro (M, 3) rad/s, acc (M, 3) m/s^2)`` float64.
 
     Raises:
-      DataFormatError: the file is missing or empty, a line does not have 7 numbers, a value
-        is not finite, or a timestamp does not increase (naming the file and the line).
+      DataFormatError: the file is missing, empty or too large, a line is too long or does not
+        have 7 numbers, a value is not finite or is outside its physical bound (naming the
+        column), or a timestamp does not increase (naming the file and the line).
+    """
+    t, gyro, acc, _ = _read(str(path))
+    return t, gyro, acc
+
+
+def read_plain_csv_parts(path: str | os.PathLike, max_gap_s: float
+                         ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Reads a plain IMU CSV split at its time gaps (module docstring).
+
+    Args:
+      path: the file.
+      max_gap_s: the longest interval (s) between two samples kept inside one part (the model's
+        ``data.max_bridge_s``); intervals up to twice the median one are never gaps.
+
+    Returns:
+      ``[(t (M_k,) s, gyro (M_k, 3) rad/s, acc (M_k, 3) m/s^2), ...]`` float64, in time order.
+
+    Raises:
+      DataFormatError: as :func:`read_plain_csv`.
     """
     path = str(path)
+    t, gyro, acc, linenos = _read(path)
+    if t.size < 2:
+        return [(t, gyro, acc)]
+    dt = np.diff(t)
+    limit = max(float(max_gap_s), 2.0 * float(np.median(dt)))
+    gaps = np.flatnonzero(dt > limit)
+    if not gaps.size:
+        return [(t, gyro, acc)]
+    k = int(gaps[0])
+    warnings.warn(
+        f"{path}, line {linenos[k + 1]}: {gaps.size} time gap(s) over {limit:g} s (the first "
+        f"{float(dt[k]):.6g} s, after t={float(t[k])!r} s); the recording is split there into "
+        f"{gaps.size + 1} parts", stacklevel=2)
+    cuts = [0, *(int(g) + 1 for g in gaps), t.size]
+    return [(t[a:b], gyro[a:b], acc[a:b]) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+
+
+def _read(path: str):
+    """``(t, gyro, acc, line numbers (M,))`` of a plain CSV (see :func:`read_plain_csv`)."""
+    from pidio_jax.data import readers
+
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
-    rows, lines = [], []
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for lineno, text in enumerate(f, 1):
-            text = text.strip()
-            if not text or text.startswith("#"):
+    data = readers.RowBuffer(len(COLUMNS))
+    linenos, header = [], False
+    for lineno, text, _ in readers.iter_lines(path):
+        text = text.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = [x.strip() for x in text.split(",")]
+        try:
+            values = [float(x) for x in fields]
+        except ValueError:
+            if not data.n and not header:  # a header
+                header = True
                 continue
-            fields = [x.strip() for x in text.split(",")]
-            try:
-                values = [float(x) for x in fields]
-            except ValueError:
-                if not rows and not lines:  # a header
-                    lines.append(None)
-                    continue
-                raise DataFormatError(path, lineno, f"not a number in {text[:80]!r} (want "
-                                      f"{','.join(COLUMNS)})") from None
-            if len(values) != len(COLUMNS):
-                raise DataFormatError(path, lineno, f"{len(values)} fields, want "
-                                      f"{len(COLUMNS)} ({','.join(COLUMNS)})")
-            if not all(np.isfinite(values)):
-                raise DataFormatError(path, lineno, f"value is not finite: {text[:80]!r}")
-            rows.append(values)
-            lines.append(lineno)
-    if not rows:
+            raise DataFormatError(path, lineno, f"not a number in {text[:80]!r} (want "
+                                  f"{','.join(COLUMNS)})") from None
+        if len(values) != len(COLUMNS):
+            raise DataFormatError(path, lineno, f"{len(values)} fields, want "
+                                  f"{len(COLUMNS)} ({','.join(COLUMNS)})")
+        if not all(np.isfinite(values)):
+            raise DataFormatError(path, lineno, f"value is not finite: {text[:80]!r}")
+        data.append(values)
+        linenos.append(lineno)
+    if not data.n:
         raise DataFormatError(path, None, f"no samples (want lines {','.join(COLUMNS)})")
-    data = np.asarray(rows, np.float64)
-    linenos = [n for n in lines if n is not None]
+    data = data.array()
+    linenos = np.asarray(linenos, np.int64)
+    for cols, limit, unit in ((range(1, 4), readers.MAX_GYRO, "rad/s"),
+                              (range(4, 7), readers.MAX_ACC, "m/s^2")):
+        over = np.flatnonzero((np.abs(data[:, cols]) > limit).any(-1))
+        if over.size:
+            i = int(over[0])
+            c = next(c for c in cols if abs(data[i, c]) > limit)
+            raise DataFormatError(
+                path, int(linenos[i]),
+                f"{COLUMNS[c]} (column {c + 1}) = {float(data[i, c])!r} {unit} is outside the "
+                f"physical bound |{COLUMNS[c]}| <= {limit:g} {unit}")
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
     if bad.size:
         k = int(bad[0])
         now, before = float(data[k + 1, 0]), float(data[k, 0])
-        raise DataFormatError(path, linenos[k + 1], f"timestamp {now!r} s does not increase "
-                              f"(previous {before!r} s)")
-    return data[:, 0], data[:, 1:4], data[:, 4:7]
+        raise DataFormatError(path, int(linenos[k + 1]), f"timestamp {now!r} s does not "
+                              f"increase (previous {before!r} s)")
+    return data[:, 0], data[:, 1:4], data[:, 4:7], linenos
 
 
 def write_plain_csv(path: str | os.PathLike, t, gyro, acc, *, header: bool = True) -> None:

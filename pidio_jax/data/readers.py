@@ -33,22 +33,85 @@ EARTH_RADIUS = 6378137.0  # m, as the KITTI devkit
 # --------------------------------------------------------------------------------------------
 # Generic strict text parsing
 # --------------------------------------------------------------------------------------------
-def _read_lines(path: str) -> tuple[list[str], bool]:
+#: Longest line (characters, its newline excluded) a reader accepts: a text line of any of
+#: the formats holds at most a few hundred; a longer one (a binary file, a file without line
+#: breaks) is a format error, found before more of it is read.
+MAX_LINE_CHARS = 64 * 1024
+#: Largest file (bytes) a reader accepts: 1 GiB, about 17 h of a 100 Hz plain CSV written with
+#: full float64 precision; no recording of the supported formats comes near it.
+MAX_FILE_BYTES = 1 << 30
+
+
+def iter_lines(path: str):
+    """The lines of a text file, read one at a time with bounded memory.
+
+    Args:
+      path: the file (UTF-8; undecodable bytes are replaced; universal newlines).
+
+    Yields:
+      ``(lineno, text, ends_with_newline)``: the 1-based line number, the line without its
+      newline, and whether a newline ended it (only the file's last line may lack one).
+
+    Raises:
+      DataFormatError: the file is missing, larger than :data:`MAX_FILE_BYTES`, or holds a
+        line longer than :data:`MAX_LINE_CHARS` (naming the file and the line).
+    """
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "file not found")
     with open(path, encoding="utf-8", errors="replace") as f:
-        text = f.read()
-    ends_with_newline = text.endswith("\n")
-    lines = text.split("\n")
-    if ends_with_newline:
-        lines = lines[:-1]
+        size = os.fstat(f.fileno()).st_size
+        if size > MAX_FILE_BYTES:
+            raise DataFormatError(path, None, f"file is {size} bytes, larger than any recording "
+                                  f"({MAX_FILE_BYTES} bytes at most)")
+        lineno = 0
+        while True:
+            text = f.readline(MAX_LINE_CHARS + 2)
+            if not text:
+                return
+            lineno += 1
+            newline = text.endswith("\n")
+            if newline:
+                text = text[:-1]
+            if len(text) > MAX_LINE_CHARS:
+                raise DataFormatError(path, lineno, f"line longer than {MAX_LINE_CHARS} "
+                                      "characters (not a text table of this format)")
+            yield lineno, text, newline
+
+
+def _read_lines(path: str) -> tuple[list[str], bool]:
+    """All lines of a small file (:func:`iter_lines`) and whether the last one ended with a
+    newline."""
+    lines, ends_with_newline = [], False
+    for _, text, newline in iter_lines(path):
+        lines.append(text)
+        ends_with_newline = newline
     return lines, ends_with_newline
+
+
+class RowBuffer:
+    """A growing (n, ncols) float64 table (doubling buffer)."""
+
+    def __init__(self, ncols: int):
+        self.buf = np.empty((256, ncols))
+        self.n = 0
+
+    def append(self, values) -> None:
+        if self.n == self.buf.shape[0]:
+            grown = np.empty((2 * self.n, self.buf.shape[1]))
+            grown[: self.n] = self.buf
+            self.buf = grown
+        self.buf[self.n] = values
+        self.n += 1
+
+    def array(self) -> np.ndarray:
+        return self.buf[: self.n].copy()
 
 
 def parse_numeric_table(
     path: str, ncols: int, sep: str | None, names: tuple[str, ...] | None = None
 ) -> np.ndarray:
-    """Parse a headerless numeric text table strictly.
+    """Parse a headerless numeric text table strictly, one line at a time
+    (:func:`iter_lines`: bounded line length and file size).
 
     Args:
       path: file path.
@@ -61,38 +124,40 @@ def parse_numeric_table(
 
     Raises:
       DataFormatError: naming the file and line for a wrong column count (a short last line
-        without a final newline is reported as truncated), a non-number, NaN or inf, or an
-        empty file.
+        without a final newline is reported as truncated), a non-number, NaN or inf, a line
+        over :data:`MAX_LINE_CHARS`, a file over :data:`MAX_FILE_BYTES`, or an empty file.
     """
-    lines, ends_nl = _read_lines(path)
-    # strip trailing blank lines only
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not lines:
-        raise DataFormatError(path, None, "file is empty")
-    rows = np.empty((len(lines), ncols))
-    last = len(lines) - 1
-    for i, line in enumerate(lines):
+    rows = RowBuffer(ncols)
+    blank = None  # first of the blank lines since the last row (fine only at the end)
+    for lineno, line, newline in iter_lines(path):
+        if not line.strip():
+            blank = lineno if blank is None else blank
+            continue
+        if blank is not None:
+            raise DataFormatError(path, blank, f"expected {ncols} values, found "
+                                  f"{0 if sep is None else 1}")
         parts = line.strip().split(sep)
         if sep is not None:
             parts = [p.strip() for p in parts]
         if len(parts) != ncols:
-            if i == last and not ends_nl and len(parts) < ncols:
+            if not newline and len(parts) < ncols:
                 raise DataFormatError(
-                    path, i + 1, f"truncated last line: {len(parts)} of {ncols} values"
+                    path, lineno, f"truncated last line: {len(parts)} of {ncols} values"
                 )
-            raise DataFormatError(path, i + 1, f"expected {ncols} values, found {len(parts)}")
+            raise DataFormatError(path, lineno, f"expected {ncols} values, found {len(parts)}")
         try:
             vals = [float(p) for p in parts]
         except ValueError:
             bad = next(p for p in parts if not _is_float(p))
-            raise DataFormatError(path, i + 1, f"not a number: {bad!r}") from None
+            raise DataFormatError(path, lineno, f"not a number: {bad!r}") from None
         if not all(math.isfinite(v) for v in vals):
             j = next(j for j, v in enumerate(vals) if not math.isfinite(v))
             what = f"column {j + 1}" + (f" ({names[j]})" if names else "")
-            raise DataFormatError(path, i + 1, f"NaN or infinite value {vals[j]!r} in {what}")
-        rows[i] = vals
-    return rows
+            raise DataFormatError(path, lineno, f"NaN or infinite value {vals[j]!r} in {what}")
+        rows.append(vals)
+    if not rows.n:
+        raise DataFormatError(path, None, "file is empty")
+    return rows.array()
 
 
 def _is_float(s: str) -> bool:
@@ -462,14 +527,21 @@ def load_kitti_odometry_sequence(
       gap_threshold: see :func:`read_kitti_raw_drive`.
 
     Raises:
-      ValueError: for an unknown id, or for "03", whose raw drive has no extract release.
+      ConfigError: for an unknown id (a ``ValueError`` naming ``data.splits``).
+      ValueError: for "03", whose raw drive has no extract release.
       DataFormatError: naming the extract folder looked for when it is missing; when only the
         10 Hz ``*_sync`` drive is there, the message says that PI features need the 100 Hz
         extract.
     """
-    seq = f"{int(seq):02d}"
+    from pidio_jax.errors import ConfigError
+
+    try:
+        seq = f"{int(seq):02d}"
+    except (TypeError, ValueError):
+        seq = None if seq is None else str(seq)
     if seq not in KITTI_ODOMETRY_TO_RAW:
-        raise ValueError(f"unknown KITTI odometry sequence {seq!r}; expected 00-10")
+        raise ConfigError(f"config field data.splits: {seq!r} is not a KITTI odometry sequence "
+                          "(expected 00-10)")
     date, drive, first, last = KITTI_ODOMETRY_TO_RAW[seq]
     if seq in KITTI_NO_EXTRACT:
         raise ValueError(
@@ -521,6 +593,8 @@ def load_kitti_odometry_sequence(
 # --------------------------------------------------------------------------------------------
 _OXIOD_IMU_FIELDS = ("time", "roll", "pitch", "yaw", "wx", "wy", "wz", "gx", "gy", "gz", "ux",
                      "uy", "uz", "mx", "my", "mz")
+#: The columns of an OxIOD ``imuN.csv``.
+OXIOD_IMU_FIELDS = _OXIOD_IMU_FIELDS
 _OXIOD_VI_FIELDS = ("time", "header", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
 _MIN_QUAT_NORM = 1e-3  # Vicon quaternions are unit to the printed precision; ~0 is a dropout
 
@@ -989,7 +1063,8 @@ EUROC_MAX_TRUTH_GAP = 0.05
 
 def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, int]:
     """Parse an ASL ``data.csv``: ``#``-comment header line(s), then comma-separated rows whose
-    first value is an integer nanosecond timestamp.
+    first value is an integer nanosecond timestamp; read one line at a time
+    (:func:`iter_lines`: bounded line length and file size).
 
     Args:
       path: file path.
@@ -1002,34 +1077,35 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
     Raises:
       DataFormatError: naming the file and 1-based line for a wrong column count (a short
         last line without a final newline is reported as truncated), a timestamp that is not an
-        integer, a non-number, NaN or inf; or an empty file.
+        integer, a non-number, NaN or inf, a line over :data:`MAX_LINE_CHARS`, a file over
+        :data:`MAX_FILE_BYTES`; or an empty file.
     """
-    lines, ends_nl = _read_lines(path)
-    while lines and not lines[-1].strip():
-        lines.pop()
-    head = 0
-    while head < len(lines) and (lines[head].lstrip().startswith("#") or not lines[head].strip()):
-        head += 1
-    rows = lines[head:]
-    if not rows:
-        raise DataFormatError(path, None, "no data rows")
     ncols = len(names)
-    ts = np.empty(len(rows), np.int64)
-    vals = np.empty((len(rows), ncols - 1))
-    last = len(rows) - 1
-    for i, line in enumerate(rows):
-        ln = i + head + 1
+    ts, vals = [], RowBuffer(ncols - 1)
+    head = 0
+    blank = None  # first of the blank lines since the last data row (fine only at the end)
+    for ln, line, newline in iter_lines(path):
+        if not vals.n and (line.lstrip().startswith("#") or not line.strip()):
+            head += 1
+            continue
+        if not line.strip():
+            blank = ln if blank is None else blank
+            continue
+        if blank is not None:
+            raise DataFormatError(path, blank, f"expected {ncols} values, found 1")
         parts = [p.strip() for p in line.strip().split(",")]
         if len(parts) != ncols:
-            if i == last and not ends_nl and len(parts) < ncols:
+            if not newline and len(parts) < ncols:
                 raise DataFormatError(path, ln, f"truncated last line: {len(parts)} of {ncols} "
                                       "values")
             raise DataFormatError(path, ln, f"expected {ncols} values, found {len(parts)}")
         try:
-            ts[i] = int(parts[0])
+            stamp = int(parts[0])
         except ValueError:
             raise DataFormatError(
                 path, ln, f"timestamp {parts[0]!r} is not an integer (nanoseconds)") from None
+        if not -(2**63) <= stamp < 2**63:
+            raise DataFormatError(path, ln, f"timestamp {parts[0]!r} does not fit 64 bits")
         try:
             v = [float(p) for p in parts[1:]]
         except ValueError:
@@ -1039,8 +1115,11 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
             j = next(j for j, x in enumerate(v) if not math.isfinite(x))
             raise DataFormatError(path, ln, f"NaN or infinite value {v[j]!r} in column {j + 2} "
                                   f"({names[j + 1]})")
-        vals[i] = v
-    return ts, vals, head
+        ts.append(stamp)
+        vals.append(v)
+    if not vals.n:
+        raise DataFormatError(path, None, "no data rows")
+    return np.asarray(ts, np.int64), vals.array(), head
 
 
 def _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
