@@ -16,6 +16,11 @@ target tree whose shardings are those of the current devices (replicated over th
 with the shardings recorded when they were written. A checkpoint that cannot be restored for
 another reason is damaged: it is skipped with a warning and, when a run resumes, moved to
 ``damaged_checkpoints/`` (:func:`quarantine`).
+
+``checkpoints/``, its step folders and ``damaged_checkpoints/`` are never followed as symbolic
+links: a planted link there is refused with a :class:`pidio_jax.errors.WorkdirError` naming it
+(:func:`checkpoint_dir`), so no step is written into, restored from or deleted in another
+folder.
 """
 
 from __future__ import annotations
@@ -31,13 +36,14 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
 
+from pidio_jax import fileio
 from pidio_jax.errors import WorkdirError
 from pidio_jax.workdir import (
     CHECKPOINT_DIR,
     DAMAGED_DIR,
     _one_line,
     is_disk_full,
-    load_config,
+    load_valid_config,
     quiet_stderr_on_error,
 )
 
@@ -139,6 +145,21 @@ def _val_loss(metrics: dict) -> float:
 
 
 
+def checkpoint_dir(workdir: str) -> str:
+    """``workdir/checkpoints``, checked not to be a symbolic link, nor any step folder in it.
+
+    Raises:
+      WorkdirError: naming the link.
+    """
+    folder = os.path.join(workdir, CHECKPOINT_DIR)
+    fileio.refuse_symlink(folder)
+    if os.path.isdir(folder):
+        for name in os.listdir(folder):
+            if name.isdigit():
+                fileio.refuse_symlink(os.path.join(folder, name))
+    return folder
+
+
 def checkpoint_manager(workdir: str) -> ocp.CheckpointManager:
     """Orbax manager of workdir/checkpoints: keeps the latest two and the best (lowest finite
     val_loss). Saves are synchronous (each is waited for anyway, and errors surface at once)."""
@@ -152,14 +173,14 @@ def checkpoint_manager(workdir: str) -> ocp.CheckpointManager:
         create=True,
         enable_async_checkpointing=False,
     )
-    return ocp.CheckpointManager(os.path.abspath(os.path.join(workdir, CHECKPOINT_DIR)),
-                                 options=options)
+    return ocp.CheckpointManager(os.path.abspath(checkpoint_dir(workdir)), options=options)
 
 
 
 def checkpoint_steps(workdir: str) -> list[int]:
-    """Steps of the checkpoints in ``workdir/checkpoints``, ascending."""
-    folder = os.path.join(workdir, CHECKPOINT_DIR)
+    """Steps of the checkpoints in ``workdir/checkpoints``, ascending (WorkdirError for a
+    symbolic link there, :func:`checkpoint_dir`)."""
+    folder = checkpoint_dir(workdir)
     if not os.path.isdir(folder):
         return []
     return sorted(int(n) for n in os.listdir(folder)
@@ -224,6 +245,7 @@ def find_checkpoint(
     step: int | None = None,
     prefer: int | None = None,
     validate: Callable[[Any], None] | None = None,
+    skip: dict[int, str] | None = None,
 ) -> tuple[int | None, Any, dict[int, str]]:
     """Restores ``step``, or the newest checkpoint that restores and validates.
 
@@ -233,6 +255,8 @@ def find_checkpoint(
       step: a step to restore (no fallback: a damaged one raises WorkdirError).
       prefer: a step to try first (e.g. the best one) before the newest-first fallback.
       validate: optional check of a restored tree; raising rejects it.
+      skip: {step: reason} of checkpoints already known to be damaged (without ``step``): each
+        is warned about as a failed one and not tried.
 
     Without ``step`` the steps are tried newest first (``prefer`` first of all), with a warning
     naming each step that fails and why; one whose metrics file is damaged fails too.
@@ -254,6 +278,13 @@ def find_checkpoint(
     elif prefer is not None and prefer in steps:
         steps = [prefer] + [s for s in steps if s != prefer]
     bad: dict[int, str] = {}
+    if step is None:
+        for s, reason in sorted((skip or {}).items(), reverse=True):
+            if s in steps:
+                steps.remove(s)
+                bad[s] = reason
+                logging.warning("checkpoint step %d in %s cannot be restored (%s)", s, folder,
+                                reason)
     for s in steps:
         try:
             step_metrics(workdir, s)
@@ -273,7 +304,7 @@ def find_checkpoint(
         if bad:
             logging.warning("using checkpoint step %d instead", s)
         return s, restored, bad
-    if not steps:
+    if not steps and not bad:
         return None, None, bad
     raise WorkdirError(f"no checkpoint in {folder} restores: "
                        + "; ".join(f"step {s}: {r}" for s, r in bad.items()))
@@ -294,16 +325,19 @@ def damaged_metrics(workdir: str) -> dict[int, str]:
 
 def quarantine(workdir: str, damaged: dict[int, str]) -> None:
     """Moves damaged checkpoints to ``workdir/damaged_checkpoints/<step>`` (kept, not deleted),
-    so that Orbax never reads them and a new save of that step does not collide."""
+    so that Orbax never reads them and a new save of that step does not collide.
+
+    Raises:
+      WorkdirError: ``damaged_checkpoints`` is a symbolic link or not a folder.
+    """
     for s, reason in sorted(damaged.items()):
         src = os.path.join(workdir, CHECKPOINT_DIR, str(s))
         if not os.path.isdir(src):
             continue
-        dst_dir = os.path.join(workdir, DAMAGED_DIR)
-        os.makedirs(dst_dir, exist_ok=True)
+        dst_dir = fileio.ensure_dir(os.path.join(workdir, DAMAGED_DIR))
         dst = os.path.join(dst_dir, str(s))
         n = 1
-        while os.path.exists(dst):
+        while os.path.lexists(dst):
             dst = os.path.join(dst_dir, f"{s}.{n}")
             n += 1
         os.replace(src, dst)
@@ -320,8 +354,9 @@ def load_model(workdir: str, *, which: str | int = "best"):
     Args:
       workdir: a training workdir.
       which: "best" (lowest validation loss; falls back to the newest checkpoint that restores
-        when the best one is damaged), "latest" (the newest that restores), or a step number
-        (that step only).
+        when the best one is damaged, or when a checkpoint's metrics are damaged so that it may
+        have been the best, with a warning naming it and the step used), "latest" (the newest
+        that restores), or a step number (that step only).
 
     Returns:
       (model, info) with info = {"step", "epoch", "sigma" (6, 6), "norm" (the normalisation
@@ -330,12 +365,14 @@ def load_model(workdir: str, *, which: str | int = "best"):
     Raises:
       WorkdirError: no config, no checkpoint, the asked step is missing or damaged, or no
         checkpoint restores.
+      ConfigError: ``config.json`` breaks the schema (:func:`pidio_jax.workdir.
+        load_valid_config`), naming the file and the field.
     """
     from flax import nnx
 
     from pidio_jax import models
 
-    config = load_config(workdir)
+    config = load_valid_config(workdir)
     model = build_model(config)
     params = nnx.state(model, nnx.Param)
     expected = _tree_shapes(nnx.to_pure_dict(params))
@@ -346,9 +383,13 @@ def load_model(workdir: str, *, which: str | int = "best"):
             raise ValueError("parameter shapes differ from the model of config.json")
         check_finite(tree)
 
-    if which in ("best", "latest"):
-        prefer = best_step(workdir) if which == "best" else None
-        step, restored, _ = find_checkpoint(workdir, prefer=prefer, validate=validate)
+    if which == "best":
+        # a checkpoint whose metrics are damaged may have been the best: it is named, as a
+        # failed restore is, and the step used instead is said
+        step, restored, _ = find_checkpoint(workdir, prefer=best_step(workdir),
+                                            validate=validate, skip=damaged_metrics(workdir))
+    elif which == "latest":
+        step, restored, _ = find_checkpoint(workdir, validate=validate)
     elif str(which).isdigit():
         step, restored, _ = find_checkpoint(workdir, step=int(which), validate=validate)
     else:

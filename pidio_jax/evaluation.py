@@ -104,11 +104,13 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
       ``"calibration"`` (:func:`calibration_report`); also written to
       ``workdir/results.json``.
     """
-    config = wd.load_config(workdir)
+    from pidio_jax import checkpoint
+
+    config = wd.load_valid_config(workdir)
     # where data is cached is the current environment's choice, not the saved config's
     config.data.cache_dir = fileio.environment_cache_dir()
     which = str(which or config.eval_checkpoint)
-    model, info = wd.load_model(workdir, which=which)
+    model, info = checkpoint.load_model(workdir, which=which)
     predict = make_predict_fn(model, int(config.eval_batch_size))
     mode = config.mode
     calibration = splits = None

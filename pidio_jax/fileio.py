@@ -11,7 +11,13 @@ Every file the project writes into a workdir goes through these helpers:
 - :func:`open_append` (``metrics.jsonl``) opens with ``O_NOFOLLOW | O_APPEND`` and refuses a
   symbolic link or anything but a regular file with a :class:`pidio_jax.errors.WorkdirError`.
 - :func:`ensure_dir` creates a folder the project owns inside a workdir (``trajectories/``,
-  ``plots/``) and refuses one that is a symbolic link.
+  ``plots/``, ``tensorboard/``, ``checkpoints/``) and refuses one that is a symbolic link;
+  :func:`refuse_symlink` refuses a link at a path the project reads or writes.
+- :func:`open_read` opens a file a workdir holds (``config.json``, ``metrics.jsonl``) for
+  reading with ``O_NOFOLLOW``: a symbolic link there is refused before anything is read.
+- :func:`output_file` checks a file path the user names for an output (``--out``): an existing
+  folder, or a path under a file, is refused with a :class:`pidio_jax.errors.UserError` naming
+  the flag; missing parent folders are created.
 
 An ``OSError`` raised while writing (a full disk, a read-only file system, a denied permission)
 names the target path in its ``filename``, not the temporary file's.
@@ -27,7 +33,7 @@ import tempfile
 from collections.abc import Iterator
 from typing import IO
 
-from pidio_jax.errors import WorkdirError
+from pidio_jax.errors import UserError, WorkdirError
 
 __all__ = [
     "atomic_write_bytes",
@@ -36,6 +42,9 @@ __all__ = [
     "open_append",
     "ensure_dir",
     "refuse_symlink",
+    "open_read",
+    "output_file",
+    "named_error",
     "default_mode",
     "environment_cache_dir",
 ]
@@ -69,6 +78,12 @@ def _named(e: OSError, path: str | os.PathLike) -> OSError:
     out = OSError(e.errno, e.strerror or os.strerror(e.errno), os.fspath(path))
     out.__cause__ = e
     return out
+
+
+def named_error(e: OSError, path: str | os.PathLike) -> OSError:
+    """``e`` as an OSError of the same errno whose ``filename`` is ``path`` (the file being
+    written, not a temporary file or a file descriptor)."""
+    return _named(e, path)
 
 
 def refuse_symlink(path: str | os.PathLike) -> None:
@@ -193,6 +208,71 @@ def open_append(path: str | os.PathLike, *, encoding: str = "utf-8") -> IO:
         raise WorkdirError(f"{os.fspath(path)} is not a regular file; refusing to append to it")
     os.set_blocking(fd, True)
     return os.fdopen(fd, "a", encoding=encoding)
+
+
+def open_read(path: str | os.PathLike, mode: str = "rb", *, encoding: str = "utf-8") -> IO:
+    """``open(path, mode)`` for reading that never follows a symbolic link.
+
+    Args:
+      path: a file a workdir holds.
+      mode: "rb" or "r" (text, ``encoding``).
+
+    Raises:
+      WorkdirError: ``path`` is a symbolic link or not a regular file (naming it).
+      OSError: the file cannot be opened (``FileNotFoundError`` for a missing one).
+    """
+    if mode not in ("r", "rb"):
+        raise ValueError(f"mode must be 'r' or 'rb', got {mode!r}")
+    flags = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as e:
+        if e.errno == errno.ELOOP and os.path.islink(path):
+            raise WorkdirError(
+                f"{os.fspath(path)} is a symbolic link (to {os.readlink(path)!r}); refusing to "
+                "read through it: remove it, or use another --workdir") from None
+        raise
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise WorkdirError(f"{os.fspath(path)} is not a regular file; refusing to read it")
+    os.set_blocking(fd, True)
+    return os.fdopen(fd, mode, **({"encoding": encoding} if mode == "r" else {}))
+
+
+def output_file(path: str | os.PathLike, flag: str = "--out") -> str:
+    """Checks an output file path the user gave and creates its missing parent folders.
+
+    A symbolic link at ``path`` is fine: the atomic writers replace it, never write through it.
+
+    Args:
+      path: the file to be written.
+      flag: how the user gave it (named in the error).
+
+    Returns:
+      ``path`` as a string.
+
+    Raises:
+      UserError: ``path`` is empty, an existing folder, or under something that is not a
+        folder (a file); or a parent folder cannot be created.
+    """
+    path = os.fspath(path)
+    if not path:
+        raise UserError(f"{flag} is empty; give a file name")
+    if os.path.isdir(path) and not os.path.islink(path):
+        raise UserError(f"{flag}={path}: is a folder; give a file name")
+    parent = os.path.dirname(os.path.abspath(path))
+    up = parent
+    while not os.path.exists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise UserError(f"{flag}={path}: {up} is not a folder, so nothing can be written under "
+                        "it")
+    try:
+        os.makedirs(parent, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"{flag}={path}: cannot create the folder {parent} "
+                        f"({e.strerror or e})") from None
+    return path
 
 
 def environment_cache_dir() -> str:

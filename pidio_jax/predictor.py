@@ -49,10 +49,10 @@ class RecordingError(UserError, ValueError):
 
 def _load_model(workdir: str, which: str | int):
     """``(model, info)`` of a workdir's checkpoint, and its config (the workdir interface)."""
-    from pidio_jax import workdir as wd
+    from pidio_jax import checkpoint
 
-    model, info = wd.load_model(workdir, which=which)
-    return model, info, wd.load_config(workdir)
+    model, info = checkpoint.load_model(workdir, which=which)
+    return model, info, info["config"]
 
 
 def _model_rate(config) -> float:

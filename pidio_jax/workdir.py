@@ -17,6 +17,10 @@ Layout of a workdir (written by :func:`pidio_jax.training.train_and_evaluate`):
 - ``damaged_checkpoints/<step>``: checkpoints that failed to restore when a run resumed,
   moved out of Orbax's way (kept for inspection, never deleted).
 
+No file or folder of a workdir is followed as a symbolic link: a link planted at one of the
+names above is refused with a :class:`pidio_jax.errors.WorkdirError` naming it (reading or
+writing a folder, appending, locking) or replaced by the new file (atomic writes).
+
 Damaged files give a :class:`pidio_jax.errors.WorkdirError` that names the file (and line), and
 damaged checkpoints are skipped with a warning in favour of the newest one that restores.
 """
@@ -52,6 +56,7 @@ NORM_FILE = "normalization.json"
 CHECKPOINT_DIR = "checkpoints"
 LOCK_FILE = ".lock"
 DAMAGED_DIR = "damaged_checkpoints"
+TENSORBOARD_DIR = "tensorboard"
 
 #: Config fields that may change between a run and its resumption without an error.
 RUN_CONTROL_FIELDS = ("num_epochs", "stop_after_steps", "log_every_steps", "allow_config_change")
@@ -100,9 +105,10 @@ def write_json(path: str, obj: Any) -> None:
 
 
 def read_json(path: str) -> Any:
-    """``json.load`` of ``path``; a damaged file raises WorkdirError naming file and line."""
+    """``json.load`` of ``path``; a damaged file raises WorkdirError naming file and line, and
+    so does a symbolic link there (:func:`pidio_jax.fileio.open_read`: never followed)."""
     try:
-        with open(path) as f:
+        with fileio.open_read(path, "r") as f:
             text = f.read()
     except UnicodeDecodeError as e:
         raise WorkdirError(f"{path}: not a text file ({e})") from None
@@ -177,6 +183,26 @@ def load_config(workdir: str) -> ml_collections.ConfigDict:
         raise WorkdirError(f"{workdir} is not a training workdir (no {CONFIG_FILE}); train into "
                            "it first with python -m experiments.train")
     return ml_collections.ConfigDict(_with_added_fields(d))
+
+
+def load_valid_config(workdir: str) -> ml_collections.ConfigDict:
+    """:func:`load_config`, validated with the schema a training run is
+    (:func:`pidio_jax.schema.validate`): what evaluating, predicting, exporting and
+    ``init_from`` read.
+
+    Raises:
+      WorkdirError: no config, or a damaged one.
+      ConfigError: ``<workdir>/config.json: config field X=V: must be <rule>`` for the first
+        field that breaks its rule (an edited config.json).
+    """
+    from pidio_jax.errors import ConfigError
+
+    config = load_config(workdir)
+    try:
+        schema.validate(config)
+    except ConfigError as e:
+        raise ConfigError(f"{os.path.join(workdir, CONFIG_FILE)}: {e}") from None
+    return config
 
 
 class ConfigPlan:
@@ -457,10 +483,11 @@ def read_metrics(path: str, *, repair: bool = False) -> list[dict]:
 
     A torn last line (a kill during a write) is dropped with a warning (and, with ``repair``,
     removed from the file); a damaged line elsewhere raises WorkdirError naming file and line.
+    A symbolic link at ``path`` is refused (WorkdirError) before anything is read.
     """
-    if not os.path.exists(path):
+    if not os.path.lexists(path):
         return []
-    with open(path, "rb") as f:
+    with fileio.open_read(path) as f:
         lines = f.read().decode(errors="replace").split("\n")
     while lines and not lines[-1].strip():
         lines.pop()
@@ -495,8 +522,9 @@ class MetricWriter:
 
     Opening it for a run resumed at ``resume_step`` drops the records written after that step
     (they are recomputed) and a torn last line. ``extra`` fields go into every record. A
-    ``metrics.jsonl`` that is a symbolic link is refused (WorkdirError naming it); records are
-    appended with ``O_NOFOLLOW | O_APPEND`` (:func:`pidio_jax.fileio.open_append`).
+    ``metrics.jsonl`` or ``tensorboard/`` that is a symbolic link is refused (WorkdirError
+    naming it) before anything is read or written; records are appended with
+    ``O_NOFOLLOW | O_APPEND`` (:func:`pidio_jax.fileio.open_append`).
     """
 
     def __init__(self, workdir: str, resume_step: int, **extra):
@@ -507,10 +535,11 @@ class MetricWriter:
         keep = [r for r in records if r.get("step", 0) <= resume_step]
         if os.path.exists(self.path) and len(keep) != _count_lines(self.path):
             _rewrite_lines(self.path, keep)
+        tb_dir = fileio.ensure_dir(os.path.join(workdir, TENSORBOARD_DIR))
         self._file = fileio.open_append(self.path)
         try:
             SummaryWriter = _import_summary_writer()
-            self._tb = SummaryWriter(os.path.join(workdir, "tensorboard"))
+            self._tb = SummaryWriter(tb_dir)
         except ImportError:  # pragma: no cover - tensorboardX is a dependency
             logging.warning("tensorboardX not installed; no TensorBoard events")
             self._tb = None
@@ -551,7 +580,7 @@ class NullWriter:
 
 
 def _count_lines(path: str) -> int:
-    with open(path, "rb") as f:
+    with fileio.open_read(path) as f:
         return sum(1 for ln in f if ln.strip())
 
 

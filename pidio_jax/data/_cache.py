@@ -167,18 +167,41 @@ def remove_orphans(folder: str, max_age_s: float = ORPHAN_AGE_S) -> list[str]:
 
 
 def save_npz_atomic(path: str, key: str, arrays: Mapping[str, np.ndarray]) -> None:
-    """Write ``arrays`` plus key and completeness marker to ``path`` atomically."""
+    """Write ``arrays`` plus key and completeness marker to ``path`` atomically.
+
+    Raises:
+      UserError: the cache folder cannot be created because a file is in its way (naming the
+        folder, ``$PIDIO_CACHE`` and ``data.cache_dir``).
+      OSError: writing failed (a full disk, a denied folder); its ``filename`` is ``path``,
+        and no temporary file is left.
+    """
+    from pidio_jax import fileio
+    from pidio_jax.errors import UserError
+
     folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as e:
+        raise UserError(
+            f"the data cache folder {folder} cannot be created ({e.strerror}: a file is in its "
+            "way); set $PIDIO_CACHE (or data.cache_dir) to a folder, or to '' for no cache"
+        ) from None
+    except OSError as e:
+        raise fileio.named_error(e, folder) from e
     remove_orphans(folder)
-    fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, suffix=".npz", dir=folder)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX, suffix=".npz", dir=folder)
+    except OSError as e:
+        raise fileio.named_error(e, path) from e
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays, **{_KEY: np.array(key), _MARK: np.array(True)})
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.remove(tmp)
+        if isinstance(e, OSError):
+            raise fileio.named_error(e, path) from e
         raise
 
 
