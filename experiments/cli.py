@@ -4,6 +4,9 @@
 
 - ``--help`` (``-h``, ``--helpshort``, ``--helpfull``) prints the module doc, the config modes,
   variants and domains, and the flags, and exits 0;
+- a config field given twice (``--config.x=a --config.x=b``) takes the last value, whatever
+  its type (:func:`last_overrides`); a ``--workdir`` that is empty, a file or under a file is
+  one line ``error: ...`` (exit 2) before anything runs;
 - a user error (unknown config field, a config file that does not load, a bad flag value,
   :class:`pidio_jax.errors.UserError`, :class:`pidio_jax.data.DataFormatError`, a full disk, a
   denied permission or a read-only file system, out of device memory) prints one line
@@ -301,10 +304,58 @@ def define_config_dict(name: str, config, help_string: str) -> None:
         _fail_unknown(bad)
 
 
+def last_overrides(argv: list[str], config_flag: str, flag_values=FLAGS) -> list[str]:
+    """``argv`` with only the last of the ``--<config_flag>.<field>`` overrides of each field.
+
+    absl accumulates a flag given twice when it is a multi-value flag (the tuple fields of
+    ``ml_collections`` config flags), so ``--config.model.fc_features=(16,)
+    --config.model.fc_features=(8,)`` would set ``(16, 8)``; with the earlier ones dropped,
+    the last value wins for every type, as it does for scalars. Both ``--f=v`` and ``--f v``
+    (for a non-boolean field) are understood, and ``--no<config_flag>.<field>`` counts as the
+    boolean field.
+
+    Args:
+      argv: the command line (``argv[0]`` the program).
+      config_flag: the config flag's name.
+      flag_values: the ``absl.flags.FlagValues`` the config flag is defined in.
+    """
+    prefix = f"{config_flag}."
+    tokens: list[tuple[str | None, list[str]]] = []  # (field or None, its tokens)
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        name = None
+        if i > 0 and arg.startswith("-") and arg != "--":
+            bare = arg.lstrip("-").split("=", 1)[0]
+            field = bare[2:] if bare.startswith("no" + prefix) else bare
+            if field.startswith(prefix):
+                name = field
+        if arg == "--":
+            tokens += [(None, [a]) for a in argv[i:]]
+            break
+        if name is None:
+            tokens.append((None, [arg]))
+            i += 1
+            continue
+        group = [arg]
+        takes_value = ("=" not in arg and name in flag_values and not flag_values[name].boolean
+                       and i + 1 < len(argv))
+        if takes_value:
+            group.append(argv[i + 1])
+        tokens.append((name, group))
+        i += len(group)
+    last = {name: k for k, (name, _) in enumerate(tokens) if name is not None}
+    return [t for k, (name, group) in enumerate(tokens) if name is None or last[name] == k
+            for t in group]
+
+
 def make_parser(config_flag: str | None = "config"):
-    """An absl ``flags_parser`` reporting config and flag mistakes through :func:`fail`."""
+    """An absl ``flags_parser`` reporting config and flag mistakes through :func:`fail`; a
+    config field given more than once takes its last value (:func:`last_overrides`)."""
 
     def parse(argv):
+        if config_flag:
+            argv = last_overrides(argv, config_flag)
         if any(a.split("=", 1)[0] in HELP_FLAGS for a in argv[1:]):
             try:
                 FLAGS([argv[0]])
@@ -414,6 +465,28 @@ def failure(e: BaseException, config_flag: str | None = "config") -> tuple[int, 
     return None
 
 
+def workdir_flag_error() -> str | None:
+    """Why the ``--workdir`` flag (when the main has one and it is given) cannot be a workdir:
+    empty, an existing file (anything but a folder), or under a file; None when it can."""
+    try:
+        value = FLAGS["workdir"].value
+    except KeyError:
+        return None
+    if value is None:
+        return None
+    if not value.strip():
+        return "--workdir is empty; give a folder"
+    path = os.path.abspath(value)
+    if os.path.lexists(path) and not os.path.isdir(path):
+        return f"--workdir={value}: exists and is not a folder"
+    up = os.path.dirname(path)
+    while not os.path.lexists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        return f"--workdir={value}: {up} is not a folder, so no workdir can be made under it"
+    return None
+
+
 def _workdir_flag() -> str | None:
     try:
         value = FLAGS["workdir"].value
@@ -475,6 +548,9 @@ def run(main, *, config_flag: str | None = "config") -> None:
     def wrapped(argv):
         quiet_logs()
         hostmem.tune_malloc()  # the CPU train step's buffers stay with the process
+        bad_workdir = workdir_flag_error()
+        if bad_workdir:
+            fail(bad_workdir)
         workdir = _workdir_flag()
         if workdir:
             log_to_workdir(workdir)

@@ -7,10 +7,26 @@ What is serialised is :meth:`pidio_jax.predictor.Predictor.increments` with the 
 weights bound in: the input normalisation, the PI features (PI-Net) or the raw samples
 (IO-Net), the learned calibration (end-to-end PI-Net), the bi-LSTM, the head and the output
 de-normalisation. The batch dimension is symbolic (``b``), so one file serves any batch.
-Calling it needs only jax and numpy (not pidio_jax, flax, optax or orbax)::
 
-    import jax, numpy as np
-    exported = jax.export.deserialize(open("model.jaxexport", "rb").read())
+The file is one header line, ``pidio-jaxexport 1 <payload bytes> <sha256 of the payload, hex>``,
+then the payload, ``jax.export.Exported.serialize()``. :func:`load_exported` checks the size
+and the digest before deserialising, so a changed byte or a truncated file is a clear error
+(``ValueError`` naming the file), never a model that returns NaN. It needs only jax, numpy and
+hashlib (not pidio_jax, flax, optax or orbax); copy it, or import it from here::
+
+    import hashlib, jax, numpy as np
+
+    def load_exported(path):
+        with open(path, "rb") as f:
+            head, payload = f.readline(200).split(), f.read()
+        if len(head) != 4 or head[:2] != [b"pidio-jaxexport", b"1"]:
+            raise ValueError(f"{path}: not a file written by experiments.export")
+        if head[2] != str(len(payload)).encode() or \\
+                head[3] != hashlib.sha256(payload).hexdigest().encode():
+            raise ValueError(f"{path}: damaged (size or sha256 digest differs from its header)")
+        return jax.export.deserialize(payload)
+
+    exported = load_exported("model.jaxexport")
     xi = exported.call(gyro, acc, dt)   # float32 (B, N, 3) rad/s, (B, N, 3) m/s^2, (B, N) s
     # xi: (B, N // chunk, 6) float32 se(3) steps [rho (m), phi (rad)], one per 0.1 s
 
@@ -18,11 +34,15 @@ N (the window, samples) is ``exported.in_avals[0].shape[1]``; ``dt[:, k]`` is th
 sample k to the next. Chain ``Exp(xi)`` over consecutive windows for a trajectory (see
 :mod:`pidio_jax.predictor`). The file is for the platform it was exported on (``cpu`` here;
 ``exported.platforms``).
+
+``--out`` is written to a temporary file beside it and renamed (a full disk leaves no torn
+file and names ``--out``; a symbolic link there is replaced, not followed); a folder, or a path
+under a file, is refused (exit 2).
 """
 
 from __future__ import annotations
 
-import os
+import hashlib
 
 from absl import app, flags
 
@@ -52,19 +72,46 @@ def export_predictor(predictor):
     return jax.export.export(jax.jit(per_window))(*args)
 
 
+#: The first word of an exported file's header line, and the format's version.
+MAGIC, VERSION = b"pidio-jaxexport", b"1"
+
+
+def pack(payload: bytes) -> bytes:
+    """The file of a serialised ``Exported``: the header line (size, sha256) and ``payload``."""
+    digest = hashlib.sha256(payload).hexdigest().encode()
+    return b" ".join([MAGIC, VERSION, str(len(payload)).encode(), digest]) + b"\n" + payload
+
+
+def load_exported(path):
+    """The ``jax.export.Exported`` of a file :func:`main` wrote, its size and digest checked.
+
+    Raises:
+      ValueError: the file is not one this module writes, or it is damaged (naming it).
+    """
+    import jax
+
+    with open(path, "rb") as f:
+        head, payload = f.readline(200).split(), f.read()
+    if len(head) != 4 or head[:2] != [MAGIC, VERSION]:
+        raise ValueError(f"{path}: not a file written by experiments.export")
+    if head[2] != str(len(payload)).encode() or \
+            head[3] != hashlib.sha256(payload).hexdigest().encode():
+        raise ValueError(f"{path}: damaged (size or sha256 digest differs from its header)")
+    return jax.export.deserialize(payload)
+
+
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
+    from pidio_jax import fileio
     from pidio_jax.predictor import load_predictor
 
+    fileio.output_file(FLAGS.out)
     predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
     exported = export_predictor(predictor)
-    blob = exported.serialize()
-    os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
-    tmp = FLAGS.out + ".tmp"
-    with open(tmp, "wb") as f:
+    blob = pack(exported.serialize())
+    with fileio.atomic_open(FLAGS.out, "wb") as f:
         f.write(blob)
-    os.replace(tmp, FLAGS.out)
     print(f"{FLAGS.out}: {len(blob)} bytes; call(gyro (b, {predictor.window}, 3), acc (b, "
           f"{predictor.window}, 3), dt (b, {predictor.window})) float32 -> (b, "
           f"{predictor.steps}, 6); platforms {', '.join(exported.platforms)}")

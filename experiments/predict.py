@@ -20,10 +20,17 @@ starts at the identity (the devkit's convention, as ``evaluate`` writes it). Wit
 ATE and RTE against it are printed (:func:`pidio_jax.evaluation.trajectory_errors`).
 
 The readers split a recording where its data break (KITTI timestamp gaps, OxIOD Vicon
-dropouts, an EuRoC truth gap is an error): each part gets its own trajectory, written to
-``<stem>_part<k><ext>`` (k from 1) when there are several parts; a recording in one piece goes
-to ``FILE``. A recording sampled at a rate other than the model's is an error naming both
-(exit 2): recordings are not resampled.
+dropouts, plain-CSV time gaps longer than the model's ``data.max_bridge_s`` and twice the
+median sample interval, with one warning; an EuRoC truth gap is an error): each part gets its
+own trajectory, written to ``<stem>_part<k><ext>`` (k from 1) when there are several parts; a
+recording in one piece goes to ``FILE``. A recording sampled at a rate other than the model's
+is an error naming both (exit 2): recordings are not resampled.
+
+Outputs replace only trajectories: an output path (``FILE`` or a part's) that exists must be a
+file predict could have written, empty or with a first line of 8 numbers (``.tum``) or 12
+(``.txt``); the ``--input`` itself, a recording or any other file is refused (exit 2) before
+anything is written. A folder, or a path under a file, is refused too. Each file is written
+to a temporary file beside it and renamed (a symbolic link there is replaced, not followed).
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from absl import app, flags
 
 from experiments import cli
 from pidio_jax import evaluation, evaluation_io
+from pidio_jax.constants import STANDARD_GRAVITY
 from pidio_jax.errors import UserError
 
 FLAGS = flags.FLAGS
@@ -94,21 +102,26 @@ def _seq_part(seq, *, t0=0.0, driving=False) -> Part:
                 np.asarray(seq.rot), np.asarray(seq.pos), t0=t0, driving=driving)
 
 
-def read_input(path: str, fmt: str) -> list[Part]:
-    """The parts of a recording (module docstring)."""
+def read_input(path: str, fmt: str, max_gap_s: float = 0.2) -> list[Part]:
+    """The parts of a recording (module docstring); ``max_gap_s`` (s) is the longest sample
+    interval kept inside a part of a plain CSV (the model's ``data.max_bridge_s``)."""
     readers, plain_csv = _readers()
     if fmt == "auto":
         fmt = detect_format(path)
     if fmt == "csv":
-        t, gyro, acc = plain_csv.read_plain_csv(path)
-        return [Part(t, gyro, acc)]
+        return [Part(t, gyro, acc) for t, gyro, acc in plain_csv.read_plain_csv_parts(
+            path, max_gap_s)]
     if fmt == "kitti":
         return [_seq_part(s, driving=True) for s in readers.read_kitti_raw_drive(path)]
     if fmt == "oxiod":
         vi = os.path.join(os.path.dirname(path), "vi" + os.path.basename(path)[3:])
         if os.path.isfile(vi):
             return [_seq_part(s) for s in readers.read_oxiod_recording(path, vi)]
-        imu = readers.parse_numeric_table(path, 16, ",")
+        names = readers.OXIOD_IMU_FIELDS
+        imu = readers.parse_numeric_table(path, 16, ",", names)
+        readers.check_bounds(path, imu, range(4, 7), readers.MAX_GYRO, names, unit="rad/s")
+        readers.check_bounds(path, imu, range(7, 13), readers.MAX_ACC / STANDARD_GRAVITY, names,
+                             unit="g")
         t = np.arange(imu.shape[0]) / 100.0  # OxIOD's time base (the reader's): k / 100 s
         return [Part(t, imu[:, 4:7], readers.oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]))]
     if fmt == "euroc":
@@ -118,7 +131,11 @@ def read_input(path: str, fmt: str) -> list[Part]:
         imu_path = os.path.join(path, "mav0", "imu0", "data.csv")
         names = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
                  "a_RS_S_z")
-        ts, imu, _ = readers.parse_asl_csv(imu_path, names)
+        ts, imu, head = readers.parse_asl_csv(imu_path, names)
+        for cols, limit, unit in ((range(0, 3), readers.MAX_GYRO, "rad/s"),
+                                  (range(3, 6), readers.MAX_ACC, "m/s^2")):
+            readers.check_bounds(imu_path, imu, cols, limit, names, unit=unit, column_offset=1,
+                                 first_line=head + 1)
         keep = readers.monotonic_keep(ts)
         ts, imu = ts[keep], imu[keep]
         return [Part((ts - ts[0]).astype(np.float64) * 1e-9, imu[:, :3], imu[:, 3:],
@@ -132,6 +149,46 @@ def part_paths(out: str, count: int) -> list[str]:
         return [out]
     stem, ext = os.path.splitext(out)
     return [f"{stem}_part{k}{ext}" for k in range(1, count + 1)]
+
+
+#: Numbers on the first line of a trajectory file predict writes, by extension.
+TRAJECTORY_NUMBERS = {".tum": 8, ".txt": 12}
+
+
+def check_output(path: str, input_path: str) -> None:
+    """Refuses to replace anything but an earlier output (module docstring).
+
+    Raises:
+      UserError: ``path`` is a folder, under a file, the ``--input`` (or a file of it), or an
+        existing file whose first non-blank line is not ``TRAJECTORY_NUMBERS[ext]`` numbers.
+    """
+    from pidio_jax import fileio
+
+    fileio.output_file(path)
+    if os.path.islink(path) or not os.path.lexists(path):
+        return  # nothing there, or a link that the writer replaces
+    if os.path.exists(input_path) and os.path.samefile(path, input_path):
+        raise UserError(f"--out={path} is the --input; refusing to replace the recording "
+                        "with its trajectory: choose another --out")
+    if not os.path.isfile(path):
+        raise UserError(f"--out={path} exists and is not a regular file; refusing to replace it")
+    want = TRAJECTORY_NUMBERS[os.path.splitext(path)[1]]
+    with open(path, encoding="utf-8", errors="replace") as f:
+        first = ""
+        while not first:
+            line = f.readline(4096)
+            if not line:
+                return  # an empty file
+            first = line.strip()
+    fields = first.split()
+    try:
+        ok = len(fields) == want and all(np.isfinite([float(x) for x in fields]))
+    except ValueError:
+        ok = False
+    if not ok:
+        raise UserError(
+            f"--out={path} exists and is not a trajectory predict writes (its first line is not "
+            f"{want} numbers); refusing to replace it: remove it or choose another --out")
 
 
 def true_poses(part: Part, index: np.ndarray) -> np.ndarray:
@@ -180,10 +237,13 @@ def main(argv):
         raise UserError(f"--out={FLAGS.out}: want a .tum (TUM) or .txt (KITTI poses) file")
     from pidio_jax.predictor import load_predictor
 
-    parts = read_input(FLAGS.input, FLAGS.format)
+    check_output(FLAGS.out, FLAGS.input)
     predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
-    os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
+    parts = read_input(FLAGS.input, FLAGS.format,
+                       float(predictor.info["config"].data.max_bridge_s))
     paths = part_paths(FLAGS.out, len(parts))
+    for path in paths:
+        check_output(path, FLAGS.input)
     if len(parts) > 1:
         print(f"{FLAGS.input}: {len(parts)} parts (the reader split it where its data break)")
     for part, path in zip(parts, paths, strict=True):

@@ -12,6 +12,7 @@ import pytest
 import real_data_fixtures as F
 from helpers import tiny_train_config
 
+from experiments.export import load_exported
 from pidio_jax import data, evaluation_io, training
 from pidio_jax.data.plain_csv import write_plain_csv
 from pidio_jax.predictor import load_predictor
@@ -131,12 +132,10 @@ def test_user_errors_are_one_line(results, name, message):
 
 
 def test_export_cli_file_matches_the_predictor(trained, results):
-    import jax
-
     workdir, seq = trained
     base, out = results
     assert "call(gyro (b, 200, 3)" in _ok(out["export"])
-    exported = jax.export.deserialize((base / "model.jaxexport").read_bytes())
+    exported = load_exported(base / "model.jaxexport")
     p = load_predictor(workdir)
     g, a, d, _ = p._windows(seq.t, seq.gyro, seq.acc)
     np.testing.assert_allclose(np.asarray(exported.call(g[:2], a[:2], d[:2])),
