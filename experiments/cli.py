@@ -465,13 +465,9 @@ def failure(e: BaseException, config_flag: str | None = "config") -> tuple[int, 
     return None
 
 
-def workdir_flag_error() -> str | None:
-    """Why the ``--workdir`` flag (when the main has one and it is given) cannot be a workdir:
-    empty, an existing file (anything but a folder), or under a file; None when it can."""
-    try:
-        value = FLAGS["workdir"].value
-    except KeyError:
-        return None
+def workdir_error(value: str | None) -> str | None:
+    """Why a ``--workdir`` value cannot be a workdir: empty, an existing file (anything but a
+    folder), or under a file; None when it can (or when the flag is not given)."""
     if value is None:
         return None
     if not value.strip():
@@ -548,7 +544,7 @@ def run(main, *, config_flag: str | None = "config") -> None:
     def wrapped(argv):
         quiet_logs()
         hostmem.tune_malloc()  # the CPU train step's buffers stay with the process
-        bad_workdir = workdir_flag_error()
+        bad_workdir = workdir_error(FLAGS["workdir"].value if "workdir" in FLAGS else None)
         if bad_workdir:
             fail(bad_workdir)
         workdir = _workdir_flag()

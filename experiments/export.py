@@ -9,10 +9,12 @@ weights bound in: the input normalisation, the PI features (PI-Net) or the raw s
 de-normalisation. The batch dimension is symbolic (``b``), so one file serves any batch.
 
 The file is one header line, ``pidio-jaxexport 1 <payload bytes> <sha256 of the payload, hex>``,
-then the payload, ``jax.export.Exported.serialize()``. :func:`load_exported` checks the size
-and the digest before deserialising, so a changed byte or a truncated file is a clear error
+then the payload, ``jax.export.Exported.serialize()``.
+:func:`pidio_jax.predictor.load_exported` checks the size and the digest before deserialising,
+so a changed byte or a truncated file is a clear error
 (``ValueError`` naming the file), never a model that returns NaN. It needs only jax, numpy and
-hashlib (not pidio_jax, flax, optax or orbax); copy it, or import it from here::
+hashlib (not pidio_jax, flax, optax or orbax); copy it, or import it from
+:mod:`pidio_jax.predictor`::
 
     import hashlib, jax, numpy as np
 
@@ -42,8 +44,6 @@ under a file, is refused (exit 2).
 
 from __future__ import annotations
 
-import hashlib
-
 from absl import app, flags
 
 from experiments import cli
@@ -72,44 +72,16 @@ def export_predictor(predictor):
     return jax.export.export(jax.jit(per_window))(*args)
 
 
-#: The first word of an exported file's header line, and the format's version.
-MAGIC, VERSION = b"pidio-jaxexport", b"1"
-
-
-def pack(payload: bytes) -> bytes:
-    """The file of a serialised ``Exported``: the header line (size, sha256) and ``payload``."""
-    digest = hashlib.sha256(payload).hexdigest().encode()
-    return b" ".join([MAGIC, VERSION, str(len(payload)).encode(), digest]) + b"\n" + payload
-
-
-def load_exported(path):
-    """The ``jax.export.Exported`` of a file :func:`main` wrote, its size and digest checked.
-
-    Raises:
-      ValueError: the file is not one this module writes, or it is damaged (naming it).
-    """
-    import jax
-
-    with open(path, "rb") as f:
-        head, payload = f.readline(200).split(), f.read()
-    if len(head) != 4 or head[:2] != [MAGIC, VERSION]:
-        raise ValueError(f"{path}: not a file written by experiments.export")
-    if head[2] != str(len(payload)).encode() or \
-            head[3] != hashlib.sha256(payload).hexdigest().encode():
-        raise ValueError(f"{path}: damaged (size or sha256 digest differs from its header)")
-    return jax.export.deserialize(payload)
-
-
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     from pidio_jax import fileio
-    from pidio_jax.predictor import load_predictor
+    from pidio_jax.predictor import load_predictor, pack_exported
 
     fileio.output_file(FLAGS.out)
     predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
     exported = export_predictor(predictor)
-    blob = pack(exported.serialize())
+    blob = pack_exported(exported.serialize())
     with fileio.atomic_open(FLAGS.out, "wb") as f:
         f.write(blob)
     print(f"{FLAGS.out}: {len(blob)} bytes; call(gyro (b, {predictor.window}, 3), acc (b, "

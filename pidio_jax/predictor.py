@@ -28,6 +28,7 @@ Imports of the workdir code are in :func:`_load_model` only.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import types
 
 import jax
@@ -330,6 +331,37 @@ class Stream:
         cut = int(starts[-1]) + self._p.window  # the next window starts at this end sample
         self._t, self._g, self._a = self._t[cut:], self._g[cut:], self._a[cut:]
         return out
+
+
+#: The first word of an exported file's header line (``experiments.export``) and its version.
+EXPORT_MAGIC, EXPORT_VERSION = b"pidio-jaxexport", b"1"
+
+
+def pack_exported(payload: bytes) -> bytes:
+    """The file ``experiments.export`` writes for a serialised ``jax.export.Exported``: a header
+    line ``pidio-jaxexport 1 <payload bytes> <sha256 of the payload, hex>``, then ``payload``."""
+    digest = hashlib.sha256(payload).hexdigest().encode()
+    return b" ".join([EXPORT_MAGIC, EXPORT_VERSION, str(len(payload)).encode(), digest]) \
+        + b"\n" + payload
+
+
+def load_exported(path):
+    """The ``jax.export.Exported`` of a file ``experiments.export`` wrote, its size and sha256
+    digest checked against its header before it is deserialised (the loader of
+    docs/using_a_model.md; it needs only hashlib and jax).
+
+    Raises:
+      ValueError: the file is not one ``experiments.export`` writes, or it is damaged (a
+        changed byte, a truncation), naming it.
+    """
+    with open(path, "rb") as f:
+        head, payload = f.readline(200).split(), f.read()
+    if len(head) != 4 or head[:2] != [EXPORT_MAGIC, EXPORT_VERSION]:
+        raise ValueError(f"{path}: not a file written by experiments.export")
+    if head[2] != str(len(payload)).encode() or \
+            head[3] != hashlib.sha256(payload).hexdigest().encode():
+        raise ValueError(f"{path}: damaged (size or sha256 digest differs from its header)")
+    return jax.export.deserialize(payload)
 
 
 def load_predictor(workdir: str, which: str | int = "best", *, batch: int = BATCH) -> Predictor:

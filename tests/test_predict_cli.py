@@ -12,10 +12,9 @@ import pytest
 import real_data_fixtures as F
 from helpers import tiny_train_config
 
-from experiments.export import load_exported
 from pidio_jax import data, evaluation_io, training
 from pidio_jax.data.plain_csv import write_plain_csv
-from pidio_jax.predictor import load_predictor
+from pidio_jax.predictor import load_exported, load_predictor
 
 pytestmark = pytest.mark.slow  # trains a model and runs several subprocesses
 

@@ -1,0 +1,276 @@
+"""predict and export never destroy what they did not write: predict replaces only an earlier
+trajectory (never its --input or a recording), a folder or a path under a file is one line
+``error: ...`` (exit 2) for both, export writes atomically (a full disk names --out and leaves
+no temporary file) and its file carries a digest that the loader checks.
+
+The mains define their absl flags when imported (predict's and export's clash), so what needs
+them runs in a subprocess of its own; the checks run before any model is loaded, so no
+workdir is trained."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments import cli
+from pidio_jax.predictor import load_exported, pack_exported
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RECORDING = "t,wx,wy,wz,ax,ay,az\n" + "".join(
+    f"{0.01 * k!r},0,0,0,0,0,9.8\n" for k in range(50))
+
+
+def _run(script, *args, timeout=300):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=REPO)
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(script), *map(str, args)],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+CHECKS = """
+    import json, sys, warnings
+    from experiments import predict
+    base, cases, out = sys.argv[1], json.loads(sys.argv[2]), {}
+    for name, (path, inp) in cases.items():
+        try:
+            predict.check_output(path, inp)
+            out[name] = "ok"
+        except Exception as e:
+            out[name] = f"{type(e).__name__}: {e}"
+    for name, (path, fmt) in {"oxiod": (base + "/imu1.csv", "oxiod"),
+                              "euroc": (base + "/euroc", "euroc")}.items():
+        try:
+            predict.read_input(path, fmt)
+            out[name] = "ok"
+        except Exception as e:
+            out[name] = f"{type(e).__name__}: {e}"
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        parts = predict.read_input(base + "/gap.csv", "csv", 0.2)
+    out["gap"] = [[int(p.t.size), float(p.t[0])] for p in parts], len(w)
+    out["part_paths"] = predict.part_paths(base + "/o.tum", 2)
+    print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def checked(tmp_path_factory):
+    base = tmp_path_factory.mktemp("predict_outputs")
+    (base / "rec.txt").write_text(RECORDING)
+    (base / "other.txt").write_text(RECORDING)
+    (base / "old.txt").write_text(" ".join(["0"] * 12) + "\n")
+    (base / "old.tum").write_text("0.0 " + " ".join(["0"] * 6) + " 1\n")
+    (base / "empty.tum").write_text("")
+    (base / "d.tum").mkdir()
+    os.symlink(base / "rec.txt", base / "link.txt")
+    row = ["0"] * 16
+    bad = list(row)
+    bad[5] = "500"  # wy, rad/s
+    (base / "imu1.csv").write_text(",".join(row) + "\n" + ",".join(bad) + "\n")
+    (base / "euroc" / "mav0" / "imu0").mkdir(parents=True)
+    (base / "euroc" / "mav0" / "imu0" / "data.csv").write_text(
+        "#timestamp,w_RS_S_x,w_RS_S_y,w_RS_S_z,a_RS_S_x,a_RS_S_y,a_RS_S_z\n"
+        "0,0,0,0,0,0,9.8\n5000000,0,0,0,0,0,1e300\n")
+    t = np.concatenate([0.01 * np.arange(300), 8.0 + 0.01 * np.arange(200)])
+    (base / "gap.csv").write_text("".join(f"{float(x)!r},0,0,0,0,0,9.8\n" for x in t))
+    rec = str(base / "rec.txt")
+    cases = {
+        "input": (rec, rec),
+        "recording": (str(base / "other.txt"), rec),
+        "earlier_kitti": (str(base / "old.txt"), rec),
+        "earlier_tum": (str(base / "old.tum"), rec),
+        "kitti_as_tum": (str(base / "old.txt").replace(".txt", ".tum") + "x.tum", rec),
+        "empty": (str(base / "empty.tum"), rec),
+        "folder": (str(base / "d.tum"), rec),
+        "under_file": (rec + "/x.tum", rec),
+        "link": (str(base / "link.txt"), rec),
+        "new_folder": (str(base / "new" / "sub" / "o.tum"), rec),
+    }
+    res = _run(CHECKS, base, json.dumps(cases))
+    assert res.returncode == 0, res.stderr[-3000:]
+    return base, json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_predict_refuses_its_input_and_any_file_it_did_not_write(checked):
+    base, out = checked
+    assert out["input"] == (f"UserError: --out={base}/rec.txt is the --input; refusing to "
+                            "replace the recording with its trajectory: choose another --out")
+    assert out["recording"].startswith(
+        f"UserError: --out={base}/other.txt exists and is not a trajectory predict writes "
+        "(its first line is not 12 numbers); refusing to replace it")
+    assert (base / "rec.txt").read_text() == RECORDING
+    assert (base / "other.txt").read_text() == RECORDING
+
+
+def test_predict_replaces_its_earlier_outputs_and_links(checked):
+    base, out = checked
+    for name in ("earlier_kitti", "earlier_tum", "empty", "link", "new_folder"):
+        assert out[name] == "ok", name
+    assert (base / "new" / "sub").is_dir()
+    assert out["kitti_as_tum"] == "ok"  # a name that does not exist
+
+
+def test_predict_out_a_folder_or_under_a_file_is_one_line(checked):
+    base, out = checked
+    assert out["folder"] == f"UserError: --out={base}/d.tum: is a folder; give a file name"
+    assert out["under_file"] == (f"UserError: --out={base}/rec.txt/x.tum: {base}/rec.txt is not "
+                                 "a folder, so nothing can be written under it")
+
+
+def test_predict_checks_the_physical_bounds_of_imu_only_recordings(checked):
+    base, out = checked
+    assert out["oxiod"].startswith(f"DataFormatError: {base}/imu1.csv, line 2: wy (column 6) = "
+                                   "500.0 rad/s is outside the physical bound")
+    assert out["euroc"].startswith(f"DataFormatError: {base}/euroc/mav0/imu0/data.csv, line 3: "
+                                   "a_RS_S_z (column 7) = 1e+300 m/s^2 is outside")
+
+
+def test_predict_splits_a_plain_csv_at_a_gap_with_one_warning(checked):
+    base, out = checked
+    parts, warnings = out["gap"]
+    assert parts == [[300, 0.0], [200, 8.0]] and warnings == 1
+    assert out["part_paths"] == [f"{base}/o_part1.tum", f"{base}/o_part2.tum"]
+
+
+# ------------------------------------------------------------------------- the commands
+
+
+@pytest.mark.slow  # three subprocesses that import jax
+def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
+    rec = tmp_path / "rec.txt"
+    rec.write_text(RECORDING)
+    (tmp_path / "d.jaxexport").mkdir()
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    jobs = {
+        "predict_input": ["experiments.predict", f"--workdir={tmp_path}/none", f"--input={rec}",
+                          f"--out={rec}"],
+        "export_folder": ["experiments.export", f"--workdir={tmp_path}/none",
+                          f"--out={tmp_path}/d.jaxexport"],
+        "export_under_file": ["experiments.export", f"--workdir={tmp_path}/none",
+                              f"--out={rec}/m.jaxexport"],
+    }
+    procs = {k: subprocess.Popen([sys.executable, "-m", *v], cwd=REPO, env=env, text=True,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for k, v in jobs.items()}
+    got = {k: (p.wait(300), p.stderr.read().strip()) for k, p in procs.items()}
+    assert got["predict_input"] == (2, f"error: --out={rec} is the --input; refusing to replace "
+                                       "the recording with its trajectory: choose another --out")
+    assert got["export_folder"] == (2, f"error: --out={tmp_path}/d.jaxexport: is a folder; give "
+                                       "a file name")
+    assert got["export_under_file"] == (2, f"error: --out={rec}/m.jaxexport: {rec} is not a "
+                                           "folder, so nothing can be written under it")
+    assert rec.read_text() == RECORDING
+    assert sorted(os.listdir(tmp_path)) == ["d.jaxexport", "rec.txt"]
+    assert os.listdir(tmp_path / "d.jaxexport") == []
+
+
+DISK_FULL = """
+    import errno, os, sys
+    sys.argv = ["export", "--workdir=unused", "--out=" + sys.argv[1]]
+    sys.path.insert(0, "tests")
+    from helpers import tiny_predictor
+    from experiments import cli, export
+    from pidio_jax import fileio, predictor
+    predictor.load_predictor = lambda *a, **k: tiny_predictor("accurate")
+    def fsync(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    fileio.os.fsync = fsync
+    cli.run(export.main, config_flag=None)
+"""
+
+
+@pytest.mark.slow  # exports a tiny model in a subprocess (about 15 s on 2 loaded cores)
+def test_export_on_a_full_disk_names_the_file_and_leaves_nothing(tmp_path):
+    out = tmp_path / "m.jaxexport"
+    res = _run(DISK_FULL, out)
+    assert res.returncode == 2, res.stderr[-3000:]
+    assert res.stderr.strip() == f"error: no space left on device (writing {out})"
+    assert os.listdir(tmp_path) == []
+
+
+# ------------------------------------------------------------------- the export's digest
+
+
+@pytest.fixture
+def exported_file(tmp_path):
+    exp = jax.export.export(jax.jit(lambda x: jnp.sin(x) * 2.0))(
+        jax.ShapeDtypeStruct((4,), jnp.float32))
+    path = tmp_path / "m.jaxexport"
+    path.write_bytes(pack_exported(exp.serialize()))
+    return path
+
+
+def test_an_exported_file_loads_and_computes(exported_file):
+    x = np.linspace(0, 1, 4, dtype=np.float32)
+    np.testing.assert_allclose(np.asarray(load_exported(exported_file).call(x)),
+                               2 * np.sin(x), rtol=1e-6)
+    head = exported_file.read_bytes().split(b"\n", 1)[0].split()
+    assert head[:2] == [b"pidio-jaxexport", b"1"] and len(head[3]) == 64
+
+
+@pytest.mark.parametrize("damage", ["four bytes", "truncated", "one byte"])
+def test_a_changed_or_truncated_export_is_a_clear_error(exported_file, damage):
+    blob = bytearray(exported_file.read_bytes())
+    mid = len(blob) // 2
+    if damage == "four bytes":
+        blob[mid:mid + 4] = bytes(b ^ 0xFF for b in blob[mid:mid + 4])
+    elif damage == "one byte":
+        blob[-1] ^= 0x01
+    else:
+        blob = blob[:mid]
+    exported_file.write_bytes(bytes(blob))
+    with pytest.raises(ValueError, match=r"m\.jaxexport: damaged \(size or sha256 digest differs "
+                       r"from its header\)"):
+        load_exported(exported_file)
+
+
+def test_a_file_without_the_header_is_not_an_export(tmp_path):
+    path = tmp_path / "raw.jaxexport"
+    path.write_bytes(b"\x00" * 300)
+    with pytest.raises(ValueError, match=r"raw\.jaxexport: not a file written by "
+                       "experiments.export"):
+        load_exported(path)
+
+
+# ------------------------------------------------------------------- --workdir and --config
+
+
+@pytest.mark.parametrize("make, value, message", [
+    (None, "", "--workdir is empty; give a folder"),
+    ("file", "{f}", "--workdir={f}: exists and is not a folder"),
+    ("file", "{f}/sub/wd", "--workdir={f}/sub/wd: {f} is not a folder, so no workdir can be "
+     "made under it"),
+    (None, "{d}/new/wd", None),
+])
+def test_a_workdir_that_cannot_be_one_is_named(tmp_path, make, value, message):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    value = value.format(f=f, d=tmp_path)
+    message = message.format(f=f) if message else None
+    assert cli.workdir_error(value) == message
+    assert f.read_text() == "x"
+
+
+def test_a_config_field_given_twice_takes_the_last_value_for_every_type(monkeypatch):
+    from absl import flags
+    from ml_collections import config_flags
+
+    argv = ["train", "--config=experiments/configs/synthetic_driving.py:accurate,quick",
+            "--config.model.fc_features=(16,)", "--config.model.fc_features", "(8,)",
+            "--config.model.hidden=3", "--config.model.hidden=5",
+            "--config.data.root=a", "--config.data.root=b",
+            "--config.optim.lr=0.1", "--config.optim.lr=0.002",
+            "--config.allow_config_change", "--noconfig.allow_config_change"]
+    monkeypatch.setattr(sys, "argv", argv)
+    fv = flags.FlagValues()
+    config_flags.DEFINE_config_file("config", flag_values=fv)
+    fv(cli.last_overrides(argv, "config", fv))
+    c = fv.config
+    assert tuple(c.model.fc_features) == (8,)
+    assert (c.model.hidden, c.data.root, c.optim.lr) == (5, "b", 0.002)
+    assert c.allow_config_change is False
