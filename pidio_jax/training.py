@@ -455,8 +455,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         return _train(config, workdir, plan, arrays, ext, init)
     except Exception as e:
         if wd.is_disk_full(e):
-            raise WorkdirError(f"no space left on device while writing to "
-                               f"{os.path.abspath(workdir)}") from None
+            raise WorkdirError(wd.disk_full_message(e, workdir)) from None
         raise
     finally:
         if primary:

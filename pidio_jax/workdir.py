@@ -449,6 +449,21 @@ def is_disk_full(e: BaseException | None) -> bool:
     return False
 
 
+def disk_full_message(e: BaseException, workdir: str) -> str:
+    """The one-line report of a full disk (``e`` satisfies :func:`is_disk_full`) met while a run
+    used ``workdir``: ``no space left on device (writing <file>)`` naming the file being written
+    where an ``OSError`` of ``e``'s chain names one (the data cache, a checkpoint), otherwise
+    ``no space left on device while writing to <workdir>``."""
+    seen = set()
+    x = e
+    while x is not None and id(x) not in seen:
+        seen.add(id(x))
+        if isinstance(x, OSError) and x.filename:
+            return f"no space left on device (writing {x.filename})"
+        x = x.__cause__ or x.__context__
+    return f"no space left on device while writing to {os.path.abspath(workdir)}"
+
+
 # ---------------------------------------------------------------------------------- metrics
 
 

@@ -243,3 +243,22 @@ def test_a_full_disk_under_the_cache_names_the_cache_file_and_leaves_no_temp(tmp
     assert e.value.filename == path
     assert cli.failure(e.value) == (2, f"no space left on device (writing {path})")
     assert os.listdir(folder) == []
+
+
+def test_a_run_whose_cache_disk_is_full_names_the_cache_not_the_workdir(tmp_path, monkeypatch):
+    from pidio_jax import training
+
+    cache = tmp_path / "cache"
+
+    def full(f, **arrays):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(_cache.np, "savez", full)
+    workdir = tmp_path / "wd"
+    with pytest.raises(WorkdirError) as e:
+        training.train_and_evaluate(tiny_config(cache_dir=str(cache)), str(workdir))
+    line = str(e.value)
+    assert line.startswith(f"no space left on device (writing {cache}/")
+    assert line.endswith(".npz)") and str(workdir) not in line
+    assert not workdir.exists()
+    assert [n for n in os.listdir(cache) if n.startswith(".tmp_")] == []
