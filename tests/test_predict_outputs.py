@@ -140,7 +140,7 @@ def test_predict_splits_a_plain_csv_at_a_gap_with_one_warning(checked):
 # ------------------------------------------------------------------------- the commands
 
 
-@pytest.mark.slow  # three subprocesses that import jax
+@pytest.mark.slow  # five subprocesses that import jax
 def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
     rec = tmp_path / "rec.txt"
     rec.write_text(RECORDING)
@@ -153,6 +153,9 @@ def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
                           f"--out={tmp_path}/d.jaxexport"],
         "export_under_file": ["experiments.export", f"--workdir={tmp_path}/none",
                               f"--out={rec}/m.jaxexport"],
+        "evaluate_file": ["experiments.evaluate", f"--workdir={rec}"],
+        "predict_empty": ["experiments.predict", "--workdir=", f"--input={rec}",
+                          f"--out={tmp_path}/o.tum"],
     }
     procs = {k: subprocess.Popen([sys.executable, "-m", *v], cwd=REPO, env=env, text=True,
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -164,19 +167,41 @@ def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
                                        "a file name")
     assert got["export_under_file"] == (2, f"error: --out={rec}/m.jaxexport: {rec} is not a "
                                            "folder, so nothing can be written under it")
+    assert got["evaluate_file"] == (2, f"error: --workdir={rec}: exists and is not a folder")
+    assert got["predict_empty"] == (2, "error: --workdir is empty; give a folder")
     assert rec.read_text() == RECORDING
     assert sorted(os.listdir(tmp_path)) == ["d.jaxexport", "rec.txt"]
     assert os.listdir(tmp_path / "d.jaxexport") == []
 
 
-DISK_FULL = """
+EXPORT = """
     import errno, os, sys
-    sys.argv = ["export", "--workdir=unused", "--out=" + sys.argv[1]]
+    import numpy as np
+    out = sys.argv[1]
+    sys.argv = ["export", "--workdir=unused", "--out=" + out]
     sys.path.insert(0, "tests")
-    from helpers import tiny_predictor
+    from helpers import WINDOW, tiny_predictor
     from experiments import cli, export
     from pidio_jax import fileio, predictor
-    predictor.load_predictor = lambda *a, **k: tiny_predictor("accurate")
+    p = tiny_predictor("accurate")
+    predictor.load_predictor = lambda *a, **k: p
+    # a link planted where a fixed temporary name would be: never written through
+    os.symlink(out + ".precious", out + ".tmp")
+    open(out + ".precious", "wb").write(b"precious")
+    export.FLAGS(sys.argv)
+    export.main(["export"])
+    assert open(out + ".precious", "rb").read() == b"precious"
+    assert os.path.isfile(out) and not os.path.islink(out)
+    rng = np.random.default_rng(0)
+    g = rng.normal(0, 0.3, (2, WINDOW, 3)).astype(np.float32)
+    a = (rng.normal(0, 1, (2, WINDOW, 3)) + [0, 0, 9.81]).astype(np.float32)
+    d = np.full((2, WINDOW), 0.01, np.float32)
+    xi = np.asarray(predictor.load_exported(out).call(g, a, d))
+    assert np.abs(xi - p.increments(g, a, d)).max() < 1e-5
+    os.remove(out)
+    os.remove(out + ".tmp")
+    os.remove(out + ".precious")
+    print("exported", flush=True)
     def fsync(fd):
         raise OSError(errno.ENOSPC, "No space left on device")
     fileio.os.fsync = fsync
@@ -185,9 +210,10 @@ DISK_FULL = """
 
 
 @pytest.mark.slow  # exports a tiny model in a subprocess (about 15 s on 2 loaded cores)
-def test_export_on_a_full_disk_names_the_file_and_leaves_nothing(tmp_path):
+def test_export_writes_atomically_and_a_full_disk_names_the_file(tmp_path):
     out = tmp_path / "m.jaxexport"
-    res = _run(DISK_FULL, out)
+    res = _run(EXPORT, out)
+    assert res.stdout.strip().splitlines()[-1] == "exported", res.stderr[-3000:]
     assert res.returncode == 2, res.stderr[-3000:]
     assert res.stderr.strip() == f"error: no space left on device (writing {out})"
     assert os.listdir(tmp_path) == []
