@@ -137,9 +137,9 @@ def main(argv):
                     print(row, flush=True)
     # Covariance propagation (closed-form Jacobians; one sequential scan, no algorithm choice).
     # pypose's IMUPreintegrator(prop_cov=True) propagates Forster's covariance likewise.
-    from pidio_jax import preintegration
+    from pidio_jax import covariance
 
-    kinds = [("covariance", preintegration.preintegrate_covariance)]
+    kinds = [("covariance", covariance.preintegrate_covariance)]
     if FLAGS.covariance_autodiff:
         kinds.append(("cov-autodiff", _autodiff_reference()))
     for (name, cov_fn), method in ((k, m) for k in kinds for m in FLAGS.methods):

@@ -292,27 +292,28 @@ def _epoch_config(mode: str, batch: int, steps: int, hidden: int, cache_dir: str
 
 def trainer_step(config) -> tuple:
     """(train_step, args): the trainer's jitted train step and its arguments for the first batch,
-    set up as ``training._train`` does (normalisation, loss Σ, optimizer: with
+    set up as the training loop does (normalisation, loss Σ, optimizer: with
     ``model.pi_layer`` the calibration's own Adam), data resident on the device."""
-    from pidio_jax import calibration, data, training
+    from pidio_jax import calibration, checkpoint, data, steps, training
 
     arrays = training.training_arrays(config)
     stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
     sigma = losses.regularized_covariance(
         np.asarray(data.label_covariance(arrays["label_log"]), np.float64),
         float(config.sigma_floor))
-    model = training.build_model(config)
+    model = checkpoint.build_model(config)
     model.set_normalization(*(stats[k] for k in models.NORM_KEYS))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
     tx, _ = calibration.make_optimizer(config.optim, 1000,
                                        calibration=bool(config.model.pi_layer))
-    train_step, _ = training.make_steps(graphdef, jnp.asarray(np.linalg.inv(sigma), jnp.float32),
-                                        tx, training.make_mesh())
+    fns = steps.make_steps(graphdef, jnp.asarray(np.linalg.inv(sigma), jnp.float32), tx,
+                           steps.make_mesh())
     n, b = arrays["x_train"].shape[0], int(config.batch_size)
     idx = jnp.asarray(np.arange(n // b * b, dtype=np.int32).reshape(-1, b))
-    args = (params, other, tx.init(params), jnp.asarray(arrays["x_train"]),
-            jnp.asarray(arrays["y_train"]), {}, idx, np.int32(0), jax.random.key(0), np.uint32(0))
-    return train_step, args
+    trained = {"model": params}
+    state = steps.TrainState(np.uint32(0), trained, tx.init(trained), jax.random.key(0), other)
+    windows = steps.Batch(jnp.asarray(arrays["x_train"]), jnp.asarray(arrays["y_train"]), {})
+    return fns.train_step_at, (state, windows, idx, np.int32(0))
 
 
 def pure_step_time(config, repeats: int, min_time: float) -> float:

@@ -23,6 +23,7 @@ import numpy as np
 from absl import flags
 
 from experiments import cli
+from pidio_jax import checkpoint as ckpt
 from pidio_jax import evaluation, fileio
 from pidio_jax import workdir as wd
 from pidio_jax.errors import UserError
@@ -46,7 +47,7 @@ def swap_metrics(workdir: str, which: str = "best") -> dict:
     if config.mode not in METHODS or config.model.get("pi_layer", False):
         raise UserError(f"{workdir}: a fixed-feature PI-Net is needed (mode forster or "
                             f"accurate, model.pi_layer False), got mode {config.mode!r}")
-    model, info = wd.load_model(workdir, which=which)
+    model, info = ckpt.load_model(workdir, which=which)
     predict = evaluation.make_predict_fn(model, int(config.eval_batch_size))
     out = {}
     for fed in METHODS:

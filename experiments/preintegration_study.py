@@ -65,7 +65,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from pidio_jax import constants
+from pidio_jax import constants, schema
 from pidio_jax.errors import UserError
 
 DOMAINS = ("synthetic_driving", "synthetic_handheld", "synthetic_aggressive", "euroc")
@@ -130,7 +130,7 @@ def synthetic_tracks(domain: str, size="medium", seed: int = 0) -> list[Track]:
     """
     from pidio_jax.data import synthetic
 
-    scale = synthetic.size_scale(size)
+    scale = schema.size_scale(size)
     out = []
     for i, (name, dur, split) in enumerate(synthetic.domain_layout(domain)):
         if split != "test":

@@ -26,7 +26,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from absl import logging
 
-from pidio_jax import evaluation, evaluation_io
+from pidio_jax import calibration, evaluation, evaluation_io
 from pidio_jax.data.types import DataFormatError
 from pidio_jax.errors import UserError
 
@@ -220,7 +220,7 @@ def calibration_table(runs: Mapping, run_dirs: Mapping, title: str) -> str:
     """The learned calibrations of the end-to-end runs against the planted device, a row per
     (model, seed): for gyro and accelerometer ``||M T - I||_F`` (the device's own ``||T - I||``
     in the header), the largest scale error and misalignment
-    (:func:`pidio_jax.evaluation.calibration_errors`), the bias error relative to the device's
+    (:func:`pidio_jax.calibration.calibration_errors`), the bias error relative to the device's
     bias against the data's shared bias (``b_data``, device + mean turn-on bias) and against
     the device's; then the run's best validation loss. "" when no run holds a planted device.
     Computed from results.json (``calibration``) and metrics.jsonl."""
@@ -235,7 +235,7 @@ def calibration_table(runs: Mapping, run_dirs: Mapping, title: str) -> str:
             dev_err = p["device_matrix_minus_I_fro"]
             for s in ("gyro", "acc"):
                 t = np.linalg.inv(np.asarray(p["calibration"][f"{s}_matrix"], np.float64))
-                e = evaluation.calibration_errors(cal["learned"][f"{s}_matrix"], t)
+                e = calibration.calibration_errors(cal["learned"][f"{s}_matrix"], t)
                 b = np.asarray(cal["learned"][f"{s}_bias"], np.float64)
                 b_dev = np.asarray(p["calibration"][f"{s}_bias"], np.float64)
                 size = max(float(np.linalg.norm(b_dev)), 1e-300)

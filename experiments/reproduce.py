@@ -35,9 +35,10 @@ from experiments import cli, reporting
 from experiments.configs import common
 from experiments.reporting import MODELS
 from pidio_jax import (
-    calibration,  # noqa: F401  (registers the end-to-end PI-Net's training)
+    calibration,
     evaluation,
     evaluation_io,
+    schema,
     training,
 )
 from pidio_jax import workdir as wd
@@ -170,7 +171,7 @@ def main(argv):
     configs = {(m, seed): reporting.config_for(FLAGS.domain, m, variant, seed, overrides)
                for m in FLAGS.models for seed in range(FLAGS.seeds)}
     for cfg in configs.values():  # every model's config, before the first one trains
-        training.validate_config(cfg)
+        schema.validate(cfg)
     os.makedirs(FLAGS.workdir, exist_ok=True)
     runs, run_dirs, timing = {}, {}, {}
     t_start = time.time()
@@ -182,7 +183,7 @@ def main(argv):
             cfg = configs[mode, seed]
             logging.info("%s seed %d: training (up to %d epochs) in %s",
                          reporting.MODEL_NAMES[mode], seed, cfg.num_epochs, run_dir)
-            training.train_and_evaluate(cfg, run_dir)
+            training.train_and_evaluate(cfg, run_dir, extension=calibration.extension_for(cfg))
             res = evaluation.evaluate(run_dir)
             name = f"{mode}_seed{seed}"
             timing[name] = time.time() - t0

@@ -44,7 +44,7 @@ import matplotlib.ticker
 import numpy as np
 
 from experiments import reporting
-from pidio_jax import evaluation_io
+from pidio_jax import calibration, evaluation_io
 from pidio_jax.errors import UserError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -531,12 +531,12 @@ def _calibrations(dirs: Sequence[str]) -> list[dict]:
 
 
 def _calib_errors(cal: Mapping, sensor: str) -> dict:
-    """:func:`pidio_jax.evaluation.calibration_errors` of a learned calibration against its
+    """:func:`pidio_jax.calibration.calibration_errors` of a learned calibration against its
     planted device, and the bias errors relative to the device's bias size: ``"bias_dev"``
     (against the device's bias) and ``"bias_data"`` (the data's shared bias; None without)."""
     p = cal["planted"]
     t = np.linalg.inv(np.asarray(p["calibration"][f"{sensor}_matrix"], np.float64))
-    e = reporting.evaluation.calibration_errors(cal["learned"][f"{sensor}_matrix"], t)
+    e = calibration.calibration_errors(cal["learned"][f"{sensor}_matrix"], t)
     b = np.asarray(cal["learned"][f"{sensor}_bias"], np.float64)
     b_dev = np.asarray(p["calibration"][f"{sensor}_bias"], np.float64)
     size = max(float(np.linalg.norm(b_dev)), 1e-300)

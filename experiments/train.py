@@ -19,7 +19,7 @@ from ml_collections import config_flags
 
 from experiments import cli
 from pidio_jax import (
-    calibration,  # noqa: F401  (registers the end-to-end PI-Net's training)
+    calibration,
     distributed,
     evaluation,
     training,
@@ -44,7 +44,8 @@ def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)
-    out = training.train_and_evaluate(FLAGS.config, FLAGS.workdir)
+    out = training.train_and_evaluate(FLAGS.config, FLAGS.workdir,
+                                      extension=calibration.extension_for(FLAGS.config))
     if FLAGS.evaluate:
         results = evaluation.evaluate(FLAGS.workdir)
     if distributed.is_primary():

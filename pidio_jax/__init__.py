@@ -5,14 +5,17 @@ Flax modules; ``data`` holds the synthetic domains and the KITTI / OxIOD readers
 """
 
 from pidio_jax import lie
+from pidio_jax.covariance import (
+    BiasJacobians,
+    bias_correct,
+    bias_jacobians,
+    preintegrate_covariance,
+)
 from pidio_jax.preintegration import (
     GRAVITY,
     METHODS,
-    BiasJacobians,
     NavState,
     Preintegration,
-    bias_correct,
-    bias_jacobians,
     check_inputs,
     checked,
     compose,
@@ -21,11 +24,9 @@ from pidio_jax.preintegration import (
     pi_features,
     predict,
     preintegrate,
-    preintegrate_covariance,
     step,
 )
-
-__version__ = "0.1.0"
+from pidio_jax.version import __version__
 
 
 def __getattr__(name):
@@ -37,6 +38,7 @@ def __getattr__(name):
     raise AttributeError(f"module 'pidio_jax' has no attribute {name!r}")
 
 __all__ = [
+    "__version__",
     "GRAVITY",
     "METHODS",
     "BiasJacobians",

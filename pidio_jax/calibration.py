@@ -2,8 +2,8 @@
 
 With ``model.pi_layer=True`` the model computes its PI features from raw windows through a
 learnable calibration (:class:`pidio_jax.layers.PIFeatures`). This module trains it inside the
-ordinary loop (:func:`pidio_jax.training.train_and_evaluate`) through the loop's extension
-point, :class:`pidio_jax.training.TrainingExtension`:
+ordinary loop as an extension (:class:`pidio_jax.steps.Extension`), passed explicitly:
+``training.train_and_evaluate(config, workdir, extension=calibration.extension_for(config))``.
 
 - its parameters get their own optimizer (``optim.calib_lr``, ``optim.calib_weight_decay``:
   :func:`pidio_jax.layers.calibration_optimizer`), or with ``optim.calib_optimizer=
@@ -16,9 +16,8 @@ point, :class:`pidio_jax.training.TrainingExtension`:
 - ``optim.calib_sequence_biases`` learns one gyro and one accelerometer bias offset per
   training recording, used by those terms only, checkpointed as ``sequence_biases``.
 
-Importing this module registers :func:`extension_for` with the loop
-(:func:`pidio_jax.training.register_extension`), so a config with ``model.pi_layer=True``
-trains with it.
+:func:`calibration_report` is what the evaluation reports of a trained calibration (against
+the device errors planted in synthetic data).
 """
 
 from __future__ import annotations
@@ -32,7 +31,8 @@ import optax
 from absl import logging
 from flax import nnx
 
-from pidio_jax import layers, losses, training
+from pidio_jax import data, layers, losses, steps
+from pidio_jax.layers import CALIBRATION_PARAMS
 
 #: Training windows the calibration's Gauss-Newton matrix is computed over (a fixed subset).
 GN_WINDOWS = 2048
@@ -40,7 +40,7 @@ GN_WINDOWS = 2048
 
 def make_optimizer(optim_cfg, total_steps: int, *, calibration: bool = False,
                    preconditioner=None) -> tuple[optax.GradientTransformation, optax.Schedule]:
-    """:func:`pidio_jax.training.make_optimizer`, with a learned calibration's own optimizer.
+    """:func:`pidio_jax.steps.make_optimizer`, with a learned calibration's own optimizer.
 
     With ``calibration`` (a model holding a learnable ``PIFeatures`` calibration), its
     parameters get their own constant-rate Adam (``optim.calib_lr``) with decoupled decay
@@ -52,7 +52,7 @@ def make_optimizer(optim_cfg, total_steps: int, *, calibration: bool = False,
     Returns:
       (the optax transformation, its learning-rate schedule of the step).
     """
-    tx, sched = training.make_optimizer(optim_cfg, total_steps)
+    tx, sched = steps.make_optimizer(optim_cfg, total_steps)
     if calibration:
         tx = _calibration_tx(tx, optim_cfg, preconditioner)
     return tx, sched
@@ -91,8 +91,8 @@ def calibration_curvature(
     a similar attitude in most windows).
 
     Args:
-      graphdef, params, other: the split end-to-end model; ``params`` as the train step's
-        (with per-recording offsets, the pair (model params, offsets)).
+      graphdef, params, other: the split end-to-end model; ``params`` as the train state's,
+        ``{"model": model params}``, with per-recording offsets also ``"sequence_biases"``.
       x: (W, window, 7) raw training windows.
       seq, sequence_weights: the windows' recording (W,) and the recordings' weights (K,), with
         per-recording offsets.
@@ -126,8 +126,8 @@ def calibration_curvature(
             out[i] = v
         p = treedef.unflatten(out)
         if seq_w is not None:
-            p, offsets = p
-            xb = _offset_samples(xb, offsets, sb, seq_w)
+            xb = _offset_samples(xb, p["sequence_biases"], sb, seq_w)
+        p = p["model"]
         f = nnx.merge(graphdef, p, other).pi_features(xb)
         return jnp.concatenate([f[..., s] @ jnp.asarray(w, f.dtype) for s, w in whiten],
                                -1).reshape(-1)
@@ -144,12 +144,13 @@ def calibration_curvature(
     return 2.0 * h / max(n, 1)
 
 
-class CalibrationExtension(training.TrainingExtension):
-    """Trains the learned calibration of an end-to-end PI-Net (see the module docstring).
+class CalibrationExtension:
+    """Trains the learned calibration of an end-to-end PI-Net (see the module docstring), an
+    :class:`pidio_jax.steps.Extension`.
 
     Per-window training arrays: ``label_pi`` (W, S, 6) with a velocity term, ``seq`` (W,)
-    int32 (the window's recording) with per-recording offsets. With offsets the trained tree
-    is the pair (model params, {"gyro_sequence_bias": (K, 3), "acc_sequence_bias": (K, 3)}).
+    int32 (the window's recording) with per-recording offsets. With offsets its own trained
+    state is ``{"sequence_biases": {"gyro_sequence_bias": (K, 3), "acc_sequence_bias": (K, 3)}}``.
     """
 
     def __init__(self, config):
@@ -159,7 +160,6 @@ class CalibrationExtension(training.TrainingExtension):
         self.sequence_biases = bool(optim.calib_sequence_biases)
         self.gauss_newton = optim.calib_optimizer == "gauss_newton"
         self.optim = optim
-        self.num_sequences = 0
         self.sequence_weights = None
         self.velocity_metric = None
         self.preconditioner = None
@@ -168,36 +168,32 @@ class CalibrationExtension(training.TrainingExtension):
     def consistency(self) -> bool:
         return bool(self.rotation_weight or self.velocity_weight)
 
-    def train_arrays(self, config, windows, index):
-        out = {}
-        if self.velocity_weight > 0:
-            out["label_pi"] = np.ascontiguousarray(windows.label_pi[index], np.float32)
-        if self.sequence_biases:
-            out["seq"] = np.asarray(windows.seq_index[index], np.int32)
-            self.num_sequences = len(windows.sequence_names)
-        return out
-
     def setup(self, context):
-        extras, floor = context.arrays["extras"], float(context.config.sigma_floor)
+        w, index = context.arrays["train_windows"], context.arrays["train_index"]
+        extras, own, floor = {}, {}, float(context.config.sigma_floor)
         self.sigma_inv = jnp.asarray(context.sigma_inv, jnp.float32)
         if self.velocity_weight:
+            extras["label_pi"] = np.ascontiguousarray(w.label_pi[index], np.float32)
             # the targets' covariance, regularised as the loss's (a floor per block: dv, dp)
             pi_cov = np.cov(extras["label_pi"].reshape(-1, 6).astype(np.float64), rowvar=False)
             self.velocity_metric = np.linalg.inv(losses.regularized_covariance(pi_cov, floor))
         if self.sequence_biases:
-            seq = extras["seq"]
-            self.sequence_weights = (np.bincount(seq, minlength=self.num_sequences)
-                                     / len(seq))
+            seq = extras["seq"] = np.asarray(w.seq_index[index], np.int32)
+            k = len(w.sequence_names)
+            self.sequence_weights = np.bincount(seq, minlength=k) / len(seq)
+            own["sequence_biases"] = {name: jnp.zeros((k, 3), jnp.float32)
+                                      for name in layers.SEQUENCE_BIAS_PARAMS}
         if self.gauss_newton:
-            self.preconditioner = self._preconditioner(context)
+            self.preconditioner = self._preconditioner(context, {"model": context.params, **own},
+                                                       extras.get("seq"))
+        return own, extras
 
-    def _preconditioner(self, context) -> np.ndarray:
+    def _preconditioner(self, context, params, seq) -> np.ndarray:
         t0 = time.time()
         x_train = context.arrays["x_train"]
-        sel = training._subset(x_train.shape[0], GN_WINDOWS, int(context.config.seed) + 2)
-        seq = context.arrays["extras"].get("seq")
+        sel = data.subset(x_train.shape[0], GN_WINDOWS, int(context.config.seed) + 2)
         h = calibration_curvature(
-            context.graphdef, self.trainable(context.params), context.other, x_train[sel],
+            context.graphdef, params, context.other, x_train[sel],
             sigma_inv=context.sigma_inv, rotation_weight=self.rotation_weight,
             velocity_weight=self.velocity_weight, velocity_metric=self.velocity_metric,
             sequence_weights=self.sequence_weights, seq=None if seq is None else seq[sel])
@@ -208,20 +204,11 @@ class CalibrationExtension(training.TrainingExtension):
                      damping, time.time() - t0)
         return np.linalg.inv(h + damping * np.eye(h.shape[0]))
 
-    def trainable(self, params):
-        if not self.sequence_biases:
-            return params
-        k = self.num_sequences
-        return (params, {name: jnp.zeros((k, 3), jnp.float32)
-                         for name in layers.SEQUENCE_BIAS_PARAMS})
-
-    def model_params(self, trainable):
-        return trainable[0] if self.sequence_biases else trainable
-
     def optimizer(self, tx):
         return _calibration_tx(tx, self.optim, self.preconditioner)
 
-    def train_forward(self, model, trainable, x, y, extras, key):
+    def forward(self, model, params, batch, key):
+        x, y, extras = batch
         if not self.consistency:
             return model(x, deterministic=False, rngs=key), ()
         feats = model.pi_features(x)
@@ -231,7 +218,8 @@ class CalibrationExtension(training.TrainingExtension):
         xi = model.head(model.features(odometry_feats), deterministic=False, rngs=key)
         if self.sequence_biases:
             seq_w = jnp.asarray(self.sequence_weights, jnp.float32)
-            feats = model.pi_features(_offset_samples(x, trainable[1], extras["seq"], seq_w))
+            feats = model.pi_features(_offset_samples(x, params["sequence_biases"],
+                                                      extras["seq"], seq_w))
         terms = []
         if self.rotation_weight:
             terms.append(self.rotation_weight * losses.rotation_consistency(
@@ -242,20 +230,129 @@ class CalibrationExtension(training.TrainingExtension):
                 jnp.asarray(self.velocity_metric, jnp.float32)))
         return xi, terms
 
-    def checkpoint_state(self, trainable):
-        return {"sequence_biases": trainable[1]} if self.sequence_biases else {}
-
-    def restore(self, params, restored):
-        return (params, restored["sequence_biases"]) if self.sequence_biases else params
-
-    def results(self, trainable):
-        return {"sequence_biases": trainable[1] if self.sequence_biases else None}
+    def results(self, params):
+        return {"sequence_biases": params.get("sequence_biases")}
 
 
 def extension_for(config) -> CalibrationExtension | None:
     """The calibration extension of an end-to-end PI-Net config (``model.pi_layer=True``),
-    else None."""
+    else None (the loop needs no extension)."""
     return CalibrationExtension(config) if bool(config.model.get("pi_layer", False)) else None
 
 
-training.register_extension(extension_for)
+# ------------------------------------------------------------------------------ the report
+
+
+def calibration_errors(matrix, device) -> dict:
+    """How far a learned (3, 3) calibration matrix ``M`` is from undoing a device's ``T``:
+    ``{"fro": ||M T - I||_F, "scale": max |diag(M T - I)| (fraction), "misalignment_deg":
+    max |off-diagonal of M T - I| in degrees}`` (to first order the residual scale-factor
+    error and axis misalignment)."""
+    err = np.asarray(matrix, np.float64) @ np.asarray(device, np.float64) - np.eye(3)
+    off = err - np.diag(np.diag(err))
+    return {"fro": float(np.linalg.norm(err)), "scale": float(np.abs(np.diag(err)).max()),
+            "misalignment_deg": float(np.degrees(np.abs(off).max()))}
+
+
+def calibration_report(layer, config, *, train=None) -> dict:
+    """The learned IMU calibration of an end-to-end PI-Net and, for synthetic data with planted
+    device intrinsics (``data.intrinsics="device"``), how well it undoes them.
+
+    Args:
+      layer: the model's :class:`pidio_jax.layers.PIFeatures` (``calibrate=True``).
+      config: the run's config (its ``data`` block says which device was planted).
+      train: optionally the training sequences (synthetic, planted device): then the report
+        also holds the shared bias the data determine, ``"data_bias"``: the device's bias plus
+        the mean over the training samples of the per-sequence turn-on bias and random walk
+        (``meta["gyro_bias"]``, ``meta["acc_bias"]``), which a calibration shared by every
+        sequence cannot tell apart from the device's, and the learned biases' distance from it
+        (``residual["gyro_bias_err_data"]``, ``["acc_bias_err_data"]``).
+
+    Returns:
+      a dict, as lists of floats: ``"learned"``: ``gyro_bias`` (3,) rad/s, ``acc_bias`` (3,)
+      m/s^2, ``gyro_matrix``, ``acc_matrix`` (3, 3); ``"distance"``:
+      ``gyro_matrix_minus_I_fro``, ``acc_matrix_minus_I_fro``, ``gyro_bias_norm``,
+      ``acc_bias_norm``; ``"planted"``: None or ``"calibration"`` (the calibration that undoes
+      the device exactly, M = T^-1, and its b) and ``"residual"``: ``gyro_matrix_fro`` /
+      ``acc_matrix_fro`` (||M_learned T - I||_F), ``*_scale_err`` and ``*_misalignment_deg``
+      (the largest diagonal and off-diagonal entry of M T - I, :func:`calibration_errors`),
+      ``*_bias_err`` (||b_learned - b||).
+    """
+    from pidio_jax.data import synthetic
+
+    learned = {k: np.asarray(getattr(layer, k)[...], np.float64) for k in CALIBRATION_PARAMS}
+    eye = np.eye(3)
+    distance = {
+        "gyro_matrix_minus_I_fro": float(np.linalg.norm(learned["gyro_matrix"] - eye)),
+        "acc_matrix_minus_I_fro": float(np.linalg.norm(learned["acc_matrix"] - eye)),
+        "gyro_bias_norm": float(np.linalg.norm(learned["gyro_bias"])),
+        "acc_bias_norm": float(np.linalg.norm(learned["acc_bias"])),
+    }
+    planted = None
+    device = (synthetic.resolve_intrinsics(config.data.domain, config.data.intrinsics)
+              if config.data.source.startswith("synthetic") else None)
+    if device is not None:
+        exact = device.calibration()
+        t_g, t_a = device.matrices()
+        planted = {
+            "calibration": {k: np.asarray(v).tolist() for k, v in exact.items()},
+            "residual": {
+                "gyro_matrix_fro": float(np.linalg.norm(learned["gyro_matrix"] @ t_g - eye)),
+                "acc_matrix_fro": float(np.linalg.norm(learned["acc_matrix"] @ t_a - eye)),
+                "gyro_bias_err": float(np.linalg.norm(learned["gyro_bias"] - exact["gyro_bias"])),
+                "acc_bias_err": float(np.linalg.norm(learned["acc_bias"] - exact["acc_bias"])),
+            },
+            "device_matrix_minus_I_fro": {"gyro": float(np.linalg.norm(t_g - eye)),
+                                          "acc": float(np.linalg.norm(t_a - eye))},
+        }
+        for s, t in (("gyro", t_g), ("acc", t_a)):
+            e = calibration_errors(learned[f"{s}_matrix"], t)
+            planted["residual"][f"{s}_scale_err"] = e["scale"]
+            planted["residual"][f"{s}_misalignment_deg"] = e["misalignment_deg"]
+        if train:
+            shared = {f"{s}_bias": np.asarray(exact[f"{s}_bias"], np.float64) + np.concatenate(
+                [q.meta[f"{s}_bias"] for q in train]).mean(axis=0) for s in ("gyro", "acc")}
+            planted["data_bias"] = {k: v.tolist() for k, v in shared.items()}
+            for s in ("gyro", "acc"):
+                planted["residual"][f"{s}_bias_err_data"] = float(
+                    np.linalg.norm(learned[f"{s}_bias"] - shared[f"{s}_bias"]))
+    return {"learned": {k: v.tolist() for k, v in learned.items()}, "distance": distance,
+            "planted": planted}
+
+
+def calibration_markdown(report: dict) -> str:
+    """The results.md section of :func:`calibration_report`."""
+    d = report["distance"]
+    lines = ["", "### Learned IMU calibration", "",
+             "| | gyro | acc |", "|---|---|---|",
+             f"| bias | {_vec(report['learned']['gyro_bias'])} rad/s | "
+             f"{_vec(report['learned']['acc_bias'])} m/s^2 |",
+             f"| ‖b‖ | {d['gyro_bias_norm']:.3g} | {d['acc_bias_norm']:.3g} |",
+             f"| ‖M − I‖_F | {d['gyro_matrix_minus_I_fro']:.3g} | "
+             f"{d['acc_matrix_minus_I_fro']:.3g} |"]
+    p = report["planted"]
+    if p is not None:
+        r = p["residual"]
+        lines += [f"| planted device: ‖T − I‖_F | {p['device_matrix_minus_I_fro']['gyro']:.3g} | "
+                  f"{p['device_matrix_minus_I_fro']['acc']:.3g} |",
+                  f"| planted bias | {_vec(p['calibration']['gyro_bias'])} | "
+                  f"{_vec(p['calibration']['acc_bias'])} |",
+                  f"| residual ‖M T − I‖_F | {r['gyro_matrix_fro']:.3g} | "
+                  f"{r['acc_matrix_fro']:.3g} |",
+                  f"| residual ‖b − b_planted‖ | {r['gyro_bias_err']:.3g} | "
+                  f"{r['acc_bias_err']:.3g} |"]
+        if "gyro_scale_err" in r:
+            lines += [f"| residual scale error (max, %) | {100 * r['gyro_scale_err']:.3g} | "
+                      f"{100 * r['acc_scale_err']:.3g} |",
+                      f"| residual misalignment (max, deg) | {r['gyro_misalignment_deg']:.3g} | "
+                      f"{r['acc_misalignment_deg']:.3g} |"]
+        if "data_bias" in p:
+            lines += [f"| shared bias of the data (device + mean turn-on) | "
+                      f"{_vec(p['data_bias']['gyro_bias'])} | {_vec(p['data_bias']['acc_bias'])} |",
+                      f"| residual ‖b − b_data‖ | {r['gyro_bias_err_data']:.3g} | "
+                      f"{r['acc_bias_err_data']:.3g} |"]
+    return "\n".join(lines) + "\n"
+
+
+def _vec(v) -> str:
+    return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"

@@ -371,11 +371,6 @@ def load_model(workdir: str, *, which: str | int = "best"):
 
 # ------------------------------------------------------------------- starting from a checkpoint
 
-#: Where a run started from another workdir (``config.init_from_normalization``) takes its
-#: input/output normalisation: the source checkpoint's, or this run's training data's.
-INIT_NORMALIZATIONS = ("source", "data")
-
-
 def parse_init_from(spec: str) -> tuple[str, str]:
     """``"W"`` or ``"W:best|latest|N"`` (``config.init_from``) -> (workdir, which)."""
     path, sep, which = spec.rpartition(":")

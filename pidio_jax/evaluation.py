@@ -45,10 +45,11 @@ import jax.numpy as jnp
 import numpy as np
 from absl import logging
 
+from pidio_jax import calibration as calib
+from pidio_jax import checkpoint as ckpt
 from pidio_jax import distributed, evaluation_io, fileio, lie, metrics
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
-from pidio_jax.layers import CALIBRATION_PARAMS
 
 #: Trajectory errors of every domain (metres); ``rte_100m`` is for driving only.
 TRAJECTORY_METRICS = ("ate", "rte_60s", "rte_100m")
@@ -101,14 +102,14 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     Returns:
       ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,``
       ``"mode": ..., "step": ..., "files": [...]}`` and, for an end-to-end PI-Net, the learned
-      ``"calibration"`` (:func:`calibration_report`); also written to
+      ``"calibration"`` (:func:`pidio_jax.calibration.calibration_report`); also written to
       ``workdir/results.json``.
     """
     config = wd.load_config(workdir)
     # where data is cached is the current environment's choice, not the saved config's
     config.data.cache_dir = fileio.environment_cache_dir()
     which = str(which or config.eval_checkpoint)
-    model, info = wd.load_model(workdir, which=which)
+    model, info = ckpt.load_model(workdir, which=which)
     predict = make_predict_fn(model, int(config.eval_batch_size))
     mode = config.mode
     calibration = splits = None
@@ -116,7 +117,7 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
         from pidio_jax import data
 
         splits = data.load_splits(config.data)  # the train split holds the planted device
-        calibration = calibration_report(model.pi, config, train=splits["train"])
+        calibration = calib.calibration_report(model.pi, config, train=splits["train"])
     return evaluate_predictor(
         lambda w: predict(np.asarray(w.inputs(mode, pi_layer=model.pi_layer))), config, workdir,
         checkpoint=which, step=info["step"], write=write, calibration=calibration,
@@ -137,8 +138,9 @@ def evaluate_predictor(
       checkpoint, step: recorded in the metadata.
       write: write the files (default: in the primary process only); otherwise only compute
         the metrics (``files`` is then empty).
-      calibration: a :func:`calibration_report` (end-to-end PI-Net), reported as
-        ``"calibration"`` in the results and results.json and as a section of results.md.
+      calibration: a :func:`pidio_jax.calibration.calibration_report` (end-to-end PI-Net),
+        reported as ``"calibration"`` in the results and results.json and as a section of
+        results.md.
       splits: the :func:`pidio_jax.data.load_splits` of ``config.data`` if already loaded.
 
     Returns:
@@ -204,7 +206,7 @@ def evaluate_predictor(
         json_path, md_path = evaluation_io.write_results(
             out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
             labels=METRIC_LABELS, extra=extra,
-            extra_markdown="" if calibration is None else calibration_markdown(calibration))
+            extra_markdown="" if calibration is None else calib.calibration_markdown(calibration))
         meta_path = os.path.join(out_dir, META_FILE)
         wd.write_json(meta_path, meta)
         files += [json_path, md_path, meta_path]
@@ -324,121 +326,3 @@ def _disp_err(rel_pred: np.ndarray, rel_gt: np.ndarray) -> float:
     except ValueError as e:
         logging.warning("%s", e)
         return float("nan")
-
-
-# -------------------------------------------------------------------- the learned calibration
-
-
-def calibration_errors(matrix, device) -> dict:
-    """How far a learned (3, 3) calibration matrix ``M`` is from undoing a device's ``T``:
-    ``{"fro": ||M T - I||_F, "scale": max |diag(M T - I)| (fraction), "misalignment_deg":
-    max |off-diagonal of M T - I| in degrees}`` (to first order the residual scale-factor
-    error and axis misalignment)."""
-    err = np.asarray(matrix, np.float64) @ np.asarray(device, np.float64) - np.eye(3)
-    off = err - np.diag(np.diag(err))
-    return {"fro": float(np.linalg.norm(err)), "scale": float(np.abs(np.diag(err)).max()),
-            "misalignment_deg": float(np.degrees(np.abs(off).max()))}
-
-
-def calibration_report(layer, config, *, train=None) -> dict:
-    """The learned IMU calibration of an end-to-end PI-Net and, for synthetic data with planted
-    device intrinsics (``data.intrinsics="device"``), how well it undoes them.
-
-    Args:
-      layer: the model's :class:`pidio_jax.layers.PIFeatures` (``calibrate=True``).
-      config: the run's config (its ``data`` block says which device was planted).
-      train: optionally the training sequences (synthetic, planted device): then the report
-        also holds the shared bias the data determine, ``"data_bias"``: the device's bias plus
-        the mean over the training samples of the per-sequence turn-on bias and random walk
-        (``meta["gyro_bias"]``, ``meta["acc_bias"]``), which a calibration shared by every
-        sequence cannot tell apart from the device's, and the learned biases' distance from it
-        (``residual["gyro_bias_err_data"]``, ``["acc_bias_err_data"]``).
-
-    Returns:
-      a dict, as lists of floats: ``"learned"``: ``gyro_bias`` (3,) rad/s, ``acc_bias`` (3,)
-      m/s^2, ``gyro_matrix``, ``acc_matrix`` (3, 3); ``"distance"``:
-      ``gyro_matrix_minus_I_fro``, ``acc_matrix_minus_I_fro``, ``gyro_bias_norm``,
-      ``acc_bias_norm``; ``"planted"``: None or ``"calibration"`` (the calibration that undoes
-      the device exactly, M = T^-1, and its b) and ``"residual"``: ``gyro_matrix_fro`` /
-      ``acc_matrix_fro`` (||M_learned T - I||_F), ``*_scale_err`` and ``*_misalignment_deg``
-      (the largest diagonal and off-diagonal entry of M T - I, :func:`calibration_errors`),
-      ``*_bias_err`` (||b_learned - b||).
-    """
-    from pidio_jax.data import synthetic
-
-    learned = {k: np.asarray(getattr(layer, k)[...], np.float64) for k in CALIBRATION_PARAMS}
-    eye = np.eye(3)
-    distance = {
-        "gyro_matrix_minus_I_fro": float(np.linalg.norm(learned["gyro_matrix"] - eye)),
-        "acc_matrix_minus_I_fro": float(np.linalg.norm(learned["acc_matrix"] - eye)),
-        "gyro_bias_norm": float(np.linalg.norm(learned["gyro_bias"])),
-        "acc_bias_norm": float(np.linalg.norm(learned["acc_bias"])),
-    }
-    planted = None
-    device = (synthetic.resolve_intrinsics(config.data.domain, config.data.intrinsics)
-              if config.data.source.startswith("synthetic") else None)
-    if device is not None:
-        exact = device.calibration()
-        t_g, t_a = device.matrices()
-        planted = {
-            "calibration": {k: np.asarray(v).tolist() for k, v in exact.items()},
-            "residual": {
-                "gyro_matrix_fro": float(np.linalg.norm(learned["gyro_matrix"] @ t_g - eye)),
-                "acc_matrix_fro": float(np.linalg.norm(learned["acc_matrix"] @ t_a - eye)),
-                "gyro_bias_err": float(np.linalg.norm(learned["gyro_bias"] - exact["gyro_bias"])),
-                "acc_bias_err": float(np.linalg.norm(learned["acc_bias"] - exact["acc_bias"])),
-            },
-            "device_matrix_minus_I_fro": {"gyro": float(np.linalg.norm(t_g - eye)),
-                                          "acc": float(np.linalg.norm(t_a - eye))},
-        }
-        for s, t in (("gyro", t_g), ("acc", t_a)):
-            e = calibration_errors(learned[f"{s}_matrix"], t)
-            planted["residual"][f"{s}_scale_err"] = e["scale"]
-            planted["residual"][f"{s}_misalignment_deg"] = e["misalignment_deg"]
-        if train:
-            shared = {f"{s}_bias": np.asarray(exact[f"{s}_bias"], np.float64) + np.concatenate(
-                [q.meta[f"{s}_bias"] for q in train]).mean(axis=0) for s in ("gyro", "acc")}
-            planted["data_bias"] = {k: v.tolist() for k, v in shared.items()}
-            for s in ("gyro", "acc"):
-                planted["residual"][f"{s}_bias_err_data"] = float(
-                    np.linalg.norm(learned[f"{s}_bias"] - shared[f"{s}_bias"]))
-    return {"learned": {k: v.tolist() for k, v in learned.items()}, "distance": distance,
-            "planted": planted}
-
-
-def calibration_markdown(report: dict) -> str:
-    """The results.md section of :func:`calibration_report`."""
-    d = report["distance"]
-    lines = ["", "### Learned IMU calibration", "",
-             "| | gyro | acc |", "|---|---|---|",
-             f"| bias | {_vec(report['learned']['gyro_bias'])} rad/s | "
-             f"{_vec(report['learned']['acc_bias'])} m/s^2 |",
-             f"| ‖b‖ | {d['gyro_bias_norm']:.3g} | {d['acc_bias_norm']:.3g} |",
-             f"| ‖M − I‖_F | {d['gyro_matrix_minus_I_fro']:.3g} | "
-             f"{d['acc_matrix_minus_I_fro']:.3g} |"]
-    p = report["planted"]
-    if p is not None:
-        r = p["residual"]
-        lines += [f"| planted device: ‖T − I‖_F | {p['device_matrix_minus_I_fro']['gyro']:.3g} | "
-                  f"{p['device_matrix_minus_I_fro']['acc']:.3g} |",
-                  f"| planted bias | {_vec(p['calibration']['gyro_bias'])} | "
-                  f"{_vec(p['calibration']['acc_bias'])} |",
-                  f"| residual ‖M T − I‖_F | {r['gyro_matrix_fro']:.3g} | "
-                  f"{r['acc_matrix_fro']:.3g} |",
-                  f"| residual ‖b − b_planted‖ | {r['gyro_bias_err']:.3g} | "
-                  f"{r['acc_bias_err']:.3g} |"]
-        if "gyro_scale_err" in r:
-            lines += [f"| residual scale error (max, %) | {100 * r['gyro_scale_err']:.3g} | "
-                      f"{100 * r['acc_scale_err']:.3g} |",
-                      f"| residual misalignment (max, deg) | {r['gyro_misalignment_deg']:.3g} | "
-                      f"{r['acc_misalignment_deg']:.3g} |"]
-        if "data_bias" in p:
-            lines += [f"| shared bias of the data (device + mean turn-on) | "
-                      f"{_vec(p['data_bias']['gyro_bias'])} | {_vec(p['data_bias']['acc_bias'])} |",
-                      f"| residual ‖b − b_data‖ | {r['gyro_bias_err_data']:.3g} | "
-                      f"{r['acc_bias_err_data']:.3g} |"]
-    return "\n".join(lines) + "\n"
-
-
-def _vec(v) -> str:
-    return "[" + ", ".join(f"{x:.3g}" for x in v) + "]"

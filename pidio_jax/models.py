@@ -55,8 +55,8 @@ import numpy as np
 from flax import nnx
 
 from pidio_jax.layers import PIFeatures
+from pidio_jax.schema import MODES
 
-MODES = ("raw", "forster", "accurate")
 _IN_FEATURES = {"raw": 6, "forster": 9, "accurate": 9}
 #: Channels of the end-to-end PI-Net's input (``pi_layer=True``): [gyro xyz, acc xyz, dt].
 RAW_DT_FEATURES = 7

@@ -34,7 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pidio_jax import evaluation, lie, metrics
+from pidio_jax import checkpoint as ckpt
+from pidio_jax import evaluation, lie, metrics, schema
 from pidio_jax.errors import UserError
 
 #: Default windows per jitted call (:attr:`Predictor.batch`).
@@ -51,14 +52,13 @@ def _load_model(workdir: str, which: str | int):
     """``(model, info)`` of a workdir's checkpoint, and its config (the workdir interface)."""
     from pidio_jax import workdir as wd
 
-    model, info = wd.load_model(workdir, which=which)
+    model, info = ckpt.load_model(workdir, which=which)
     return model, info, wd.load_config(workdir)
 
 
 def _model_rate(config) -> float:
-    from pidio_jax.data import config as data_config
 
-    return float(data_config.check_rate(config.data))
+    return float(schema.check_rate(config.data))
 
 
 def make_increments_fn(model):
@@ -337,7 +337,7 @@ def load_predictor(workdir: str, which: str | int = "best", *, batch: int = BATC
 
     Args:
       workdir: a workdir written by ``python -m experiments.train``.
-      which: "best", "latest" or a step number (as :func:`pidio_jax.workdir.load_model`).
+      which: "best", "latest" or a step number (as :func:`pidio_jax.checkpoint.load_model`).
       batch: :attr:`Predictor.batch`.
 
     Raises:

@@ -45,7 +45,7 @@ window; the upcast leaves only the rounding of the outputs (about 0.05 deg for a
 rotation matrix, 0.005 deg for float16). Gradients flow through the casts.
 
 The noise covariance and the bias Jacobians (:func:`preintegrate_covariance`,
-:func:`bias_jacobians`, :func:`bias_correct`) are in :mod:`pidio_jax.covariance`, re-exported here.
+:func:`bias_jacobians`, :func:`bias_correct`) are in :mod:`pidio_jax.covariance`.
 """
 
 from __future__ import annotations
@@ -66,7 +66,6 @@ __all__ = [
     "GRAVITY",
     "Preintegration",
     "NavState",
-    "BiasJacobians",
     "identity",
     "increment",
     "compose",
@@ -74,9 +73,6 @@ __all__ = [
     "preintegrate",
     "pi_features",
     "predict",
-    "preintegrate_covariance",
-    "bias_jacobians",
-    "bias_correct",
     "check_inputs",
     "checked",
 ]
@@ -623,14 +619,3 @@ def predict(state: NavState, pim: Preintegration, gravity=GRAVITY) -> NavState:
         vel=state.vel + g * t + _matvec(state.rot, pim.delta_vel),
         pos=state.pos + state.vel * t + 0.5 * g * t * t + _matvec(state.rot, pim.delta_pos),
     )
-
-
-# The covariance and bias-Jacobian part lives in pidio_jax.covariance, which builds on the
-# kernels above; its public names are re-exported here. The import comes last because
-# pidio_jax.covariance imports the kernels from this module.
-from pidio_jax.covariance import (  # noqa: E402
-    BiasJacobians,
-    bias_correct,
-    bias_jacobians,
-    preintegrate_covariance,
-)

@@ -48,9 +48,38 @@ FROM_ARG = _Marker("FROM_ARG")
 
 SCHEDULES = ("constant", "cosine", "exponential")
 CALIB_OPTIMIZERS = ("adam", "gauss_newton")
+#: Where a run started from another workdir (``init_from_normalization``) takes its
+#: input/output normalisation: the source checkpoint's, or this run's training data's.
 INIT_NORMALIZATIONS = ("source", "data")
 DATA_DOMAINS = ("driving", "handheld", "aggressive", "mav")
-SIZE_NAMES = ("full", "medium", "small")
+#: Input modes: raw IMU windows (IO-Net) or the PI features of one method (PI-Net).
+MODES = ("raw", "forster", "accurate")
+#: The data sources a config can name (``data.source``).
+SOURCES = ("synthetic_driving", "synthetic_handheld", "synthetic_aggressive", "kitti", "oxiod",
+           "euroc")
+#: Duration scale of each named synthetic size (``data.size``; a positive number is a scale).
+SIZE_SCALES = {"full": 1.0, "medium": 0.25, "small": 0.05}
+#: Default IMU rate, Hz (``data.rate_hz``; the synthetic design grid is whole 100 Hz samples).
+IMU_RATE_HZ = 100
+#: Rate of the synthetic truth grid, Hz.
+INTERNAL_RATE_HZ = 1000
+#: IMU rates of the synthetic sources (``data.rate_hz``), Hz: the divisors of the 1 kHz truth
+#: grid whose 0.1 s odometry step is a whole number of samples (chunk = rate / 10).
+RATE_OPTIONS = (10, 20, 50, 100, 200, 250, 500, 1000)
+#: IMU rate (Hz) of each real source's recordings; they are not resampled, so their
+#: ``data.rate_hz`` must be this (the synthetic sources take any of :data:`RATE_OPTIONS`).
+NATIVE_RATE_HZ = {"kitti": 100, "oxiod": 100, "euroc": 200}
+#: Window length and odometry step (one PI chunk, one LSTM step) in seconds: with the default
+#: data fields, window = 2 s and chunk = stride_train = 0.1 s and stride_eval = 2 s at the rate
+#: ``data.rate_hz`` (200 / 10 / 10 / 200 samples at 100 Hz).
+WINDOW_S, STEP_S = 2.0, 0.1
+#: Values of the synthetic ``data.intrinsics`` option (device errors simulated or not).
+INTRINSICS_OPTIONS = ("none", "device")
+#: How a synthetic IMU sample is made from the 1 kHz signal (``data.sampling``): "point" (the
+#: instantaneous value at the sample instant, held over the interval) or "average" (the mean
+#: over the sample's interval, as an integrating sensor or one with an anti-aliasing filter
+#: reports).
+SAMPLING_OPTIONS = ("point", "average")
 
 #: Default learning rate of a learned IMU calibration (``optim.calib_lr``;
 #: :mod:`pidio_jax.layers`): constant, a tenth of the paper's Adam 1e-3, since the calibration
@@ -139,24 +168,57 @@ def _terms(get):
 
 
 def _check_mode(v, get):
-    from pidio_jax.models import MODES
-
     return v in MODES
 
 
 def _check_source(v, get):
-    from pidio_jax.data.config import SOURCES
-
     return v in SOURCES
 
 
 def _check_size(v, get):
-    from pidio_jax.data.synthetic import size_scale
-
     if isinstance(v, bool):
         return False
     size_scale(v)  # ValueError: not a size
     return True
+
+
+def size_scale(size) -> float:
+    """Duration scale of a synthetic size option: 'full' (1), 'medium' (0.25), 'small' (0.05),
+    or a positive float (or its string, e.g. "0.1", for type-safe ConfigDicts).
+
+    Raises:
+      ValueError: any other value.
+    """
+    if isinstance(size, str) and size in SIZE_SCALES:
+        return SIZE_SCALES[size]
+    try:
+        scale = float(size)
+    except (TypeError, ValueError):
+        scale = float("nan")
+    if not scale > 0:
+        raise ValueError(
+            f"unknown size {size!r}; expected one of {sorted(SIZE_SCALES)} or a positive float"
+        )
+    return scale
+
+
+def synthetic_rate(rate_hz) -> int:
+    """The IMU rate ``rate_hz`` of a synthetic source as an int, checked to be one of
+    :data:`RATE_OPTIONS` (Hz).
+
+    Raises:
+      ValueError: any other value (a float with an integer value, e.g. 20.0, is accepted).
+    """
+    try:
+        ok = float(rate_hz) == int(rate_hz) and int(rate_hz) in RATE_OPTIONS
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok or isinstance(rate_hz, (bool, str)):
+        raise ValueError(
+            f"unknown IMU rate {rate_hz!r} Hz; expected one of {RATE_OPTIONS} (divisors of the "
+            f"{INTERNAL_RATE_HZ} Hz truth grid with a whole number of samples per 0.1 s)"
+        )
+    return int(rate_hz)
 
 
 def _check_data(which):
@@ -192,17 +254,16 @@ def _rate_before(d: dict) -> int:
 
 
 FIELDS: tuple[Field, ...] = (
-    Field("mode", FROM_ARG, "one of ('raw', 'forster', 'accurate')", _check_mode,
+    Field("mode", FROM_ARG, f"one of {MODES}", _check_mode,
           "Input mode: raw (IO-Net) | forster | accurate (PI-Net)."),
     Field("seed", 0, "an integer", lambda v, get: int(v) == v,
           "Seed of the parameter init, the shuffling and the dropout."),
     # ---- data (pidio_jax.data.get_data_config)
     Field("data.source", PER_SOURCE,
-          "one of ('synthetic_driving', 'synthetic_handheld', 'synthetic_aggressive', "
-          "'kitti', 'oxiod', 'euroc')", _check_source, "Data source (the config file's)."),
+          f"one of {SOURCES}", _check_source, "Data source (the config file's)."),
     Field("data.root", PER_SOURCE, "a string", _is_str,
           "Dataset root of a real source (default $KITTI_RAW_ROOT / $OXIOD_ROOT / $EUROC_ROOT)."),
-    Field("data.rate_hz", PER_SOURCE, "see pidio_jax.data.config.check_rate",
+    Field("data.rate_hz", PER_SOURCE, "see pidio_jax.schema.check_rate",
           _check_data("rate"), "IMU rate, Hz (100; euroc 200; synthetic: 10 ... 1000).",
           since=_rate_before),
     Field("data.window", PER_SOURCE, "an integer >= 1", _int_ge(1),
@@ -217,10 +278,10 @@ FIELDS: tuple[Field, ...] = (
     Field("data.size", "full", "one of ('full', 'medium', 'small') or a number > 0",
           _check_size, "Synthetic durations: full | medium (1/4) | small (1/20) | a scale."),
     Field("data.seed", 0, "an integer >= 0", _int_ge(0), "Synthetic generation seed."),
-    Field("data.intrinsics", "none", "see pidio_jax.data.config.check_intrinsics",
+    Field("data.intrinsics", "none", "see pidio_jax.schema.check_intrinsics",
           _check_data("intrinsics"),
           "Synthetic device errors: none | device (real sources: none).", since="none"),
-    Field("data.sampling", "point", "see pidio_jax.data.config.check_sampling",
+    Field("data.sampling", "point", "see pidio_jax.schema.check_sampling",
           _check_data("sampling"),
           "Synthetic IMU samples: point | average (real sources: point).", since="point"),
     Field("data.val_fraction", 0.1, "a number in (0, 1)", _in_01(False),
@@ -412,28 +473,6 @@ def validate(config) -> None:
             raise ConfigError(f"config field {f.path}={value!r}: must be {f.rule}")
 
 
-def check_window_counts(config, n_train: int, n_val: int) -> None:
-    """Checks a config against the number of windows its data gave (after the subsets of
-    ``max_train_windows`` / ``max_val_windows``).
-
-    Raises:
-      ConfigError: no validation window (naming ``data.val_fraction``), or no training window.
-
-    Logs one warning when ``batch_size`` exceeds the training windows (the batch is then all
-    of them).
-    """
-    if n_val < 1:
-        raise ConfigError(
-            f"config field data.val_fraction={config.data.val_fraction!r}: must leave at least "
-            f"one validation window of data.window={config.data.window} samples (got none)")
-    if n_train < 1:
-        raise ConfigError("the training split holds no window of data.window="
-                          f"{config.data.window} samples")
-    if int(config.batch_size) > n_train:
-        log.warning("config field batch_size=%s is larger than the %d training windows; each "
-                    "batch holds all of them", config.batch_size, n_train)
-
-
 def upgrade(config_dict: dict, added: dict | None = None) -> dict:
     """A saved config dict read as the current schema.
 
@@ -462,8 +501,8 @@ def upgrade(config_dict: dict, added: dict | None = None) -> dict:
 
 
 def check_data(data_cfg) -> None:
-    """The source-dependent checks of a data block (:func:`pidio_jax.data.config.check_rate`,
-    ``check_intrinsics``, ``check_sampling``), run once per distinct block: :func:`validate`
+    """The source-dependent checks of a data block (:func:`check_rate`,
+    :func:`check_intrinsics`, :func:`check_sampling`), run once per distinct block: :func:`validate`
     and :func:`pidio_jax.data.load_splits` both call it, and its warnings are logged once.
 
     Raises:
@@ -480,12 +519,91 @@ def _check_data_json(text: str) -> None:
     are logged once per run)."""
     import ml_collections
 
-    from pidio_jax.data import config as data_config
-
     d = ml_collections.ConfigDict(json.loads(text))
-    data_config.check_rate(d)
-    data_config.check_intrinsics(d)
-    data_config.check_sampling(d)
+    check_rate(d)
+    check_intrinsics(d)
+    check_sampling(d)
+
+
+# ------------------------------------------------------------------- the data block
+
+
+def _synthetic_option(data_cfg, field: str, options: tuple, what: str) -> str:
+    """The checked ``data.<field>`` of a synthetic-data option: one of ``options`` (the first,
+    its default, when the field is absent, as in configs saved before it existed), and the
+    default for a real source, whose recordings are what they are (``what`` they simulate)."""
+    default = options[0]
+    value = data_cfg.get(field, default)
+    if not isinstance(value, str) or value not in options:
+        raise ConfigError(f"config field data.{field}={value!r}: must be one of {options}")
+    src = data_cfg.get("source", "")
+    if value != default and not str(src).startswith("synthetic_"):
+        raise ConfigError(
+            f"config field data.{field}={value!r}: only the synthetic sources simulate {what}; "
+            f"data source {src!r} is a real recording, use data.{field}={default!r}")
+    return value
+
+
+def check_intrinsics(data_cfg: Any) -> str:
+    """The checked ``data.intrinsics`` of a data config ("none" when the field is absent).
+
+    Raises:
+      ConfigError: the value is not one of :data:`pidio_jax.data.INTRINSICS_OPTIONS`,
+        or it is "device" for a real source (device errors are simulated only).
+    """
+    return _synthetic_option(data_cfg, "intrinsics", INTRINSICS_OPTIONS,
+                             "device errors")
+
+
+def check_sampling(data_cfg: Any) -> str:
+    """The checked ``data.sampling`` of a data config ("point" when the field is absent).
+
+    Raises:
+      ConfigError: the value is not one of :data:`pidio_jax.data.SAMPLING_OPTIONS`,
+        or it is "average" for a real source.
+    """
+    return _synthetic_option(data_cfg, "sampling", SAMPLING_OPTIONS, "the sampling")
+
+
+def check_rate(data_cfg: Any) -> int:
+    """The checked ``data.rate_hz`` of a data config (when the field is absent, as in configs
+    saved before it existed: the source's rate before the option, 100 Hz or euroc's 200 Hz).
+
+    Logs a warning when ``data.chunk`` is not one 0.1 s step at the rate (e.g. a chunk of 10
+    at 20 Hz, set explicitly or from a config built without the rate references).
+
+    Raises:
+      ConfigError: a synthetic source's rate is not one of
+        :data:`RATE_OPTIONS`, or a real source's is not its
+        recordings' rate (:data:`NATIVE_RATE_HZ`; real data are not resampled).
+    """
+    src = str(data_cfg.get("source", ""))
+    native = NATIVE_RATE_HZ.get(src, IMU_RATE_HZ)
+    value = data_cfg.get("rate_hz", native)
+    if src.startswith("synthetic_"):
+        try:
+            rate = synthetic_rate(value)
+        except ValueError:
+            raise ConfigError(
+                f"config field data.rate_hz={value!r}: must be one of {RATE_OPTIONS} "
+                f"(Hz; divisors of the {INTERNAL_RATE_HZ} Hz truth grid with a whole "
+                "number of samples per 0.1 s step)"
+            ) from None
+    elif isinstance(value, bool) or value != native:
+        raise ConfigError(
+            f"config field data.rate_hz={value!r}: data source {src!r} is a real recording at "
+            f"{native} Hz and is not resampled; use data.rate_hz={native} (other rates: the "
+            "synthetic sources)"
+        )
+    else:
+        rate = int(native)
+    chunk = data_cfg.get("chunk", None)
+    if chunk is not None and abs(int(chunk) - rate * STEP_S) > 1e-9:
+        log.warning("data.chunk=%s is %.3g s at data.rate_hz=%s (the default is one 0.1 s step, "
+                    "chunk=%g); window=%s is %.3g s", chunk, int(chunk) / rate, rate,
+                    rate * STEP_S, data_cfg.get("window", None),
+                    int(data_cfg.get("window", 0)) / rate)
+    return rate
 
 
 def _fmt(value) -> str:

@@ -5,12 +5,13 @@ The workdir's files and lock belong to :mod:`pidio_jax.workdir`, the checkpoint 
 normalisation) and :mod:`pidio_jax.losses` (the loss Σ). This module validates the config,
 prepares the data, and runs the loop: setup (:func:`_setup`), restore (:func:`_restore`), the
 epochs (:func:`_train_epoch`), their evaluation (:func:`_evaluate_epoch`) and checkpoint
-(:func:`_save`). Research additions to the training (extra loss terms, extra trained state, an
-optimizer of their own) plug in through :class:`TrainingExtension`.
+(:func:`_save`). The loop trains one :class:`TrainState` with ``train_step(state, batch)``.
+Research additions to the training (extra loss terms, extra trained state, an optimizer of
+their own) are an :class:`Extension` passed to :func:`train_and_evaluate`.
 
 Order of a run, so that a failure before training leaves the workdir as it found it:
 
-1. the config is validated (:func:`validate_config`);
+1. the config is validated (:func:`pidio_jax.schema.validate`);
 2. the workdir is locked (:class:`pidio_jax.workdir.WorkdirLock`; a busy workdir is refused
    before any data loads) and an existing workdir's saved config is compared with the new one
    (nothing written);
@@ -43,12 +44,11 @@ nothing.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import os
 import shutil
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import jax
 import jax.numpy as jnp
@@ -59,303 +59,51 @@ from absl import logging
 from flax import nnx
 
 from pidio_jax import checkpoint as ckpt
-from pidio_jax import distributed, losses, models, schema
+from pidio_jax import data, distributed, losses, models, schema, steps
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
-
-# --------------------------------------------------------------------------------- the config
-
-#: Learning-rate schedules and calibration optimizers, as the config schema declares them.
-SCHEDULES = schema.SCHEDULES
-CALIB_OPTIMIZERS = schema.CALIB_OPTIMIZERS
-
-
-def validate_config(config) -> None:
-    """Raises :class:`ConfigError` naming the first field that is missing or out of range
-    (:func:`pidio_jax.schema.validate`)."""
-    schema.validate(config)
-
+from pidio_jax.steps import (
+    Batch,
+    Extension,
+    SetupContext,
+    Steps,
+    TrainState,
+    make_mesh,
+    make_optimizer,
+    make_steps,
+)
 
 # ----------------------------------------------------------------------------------- the data
 
 
-def load_windows(config) -> dict:
-    """Windows of the train / val splits and the sequences of all splits (``pidio_jax.data``)."""
-    from pidio_jax import data
-
-    d = config.data
-    splits = data.load_splits(d)
-    cache = d.cache_dir or None
-    out = {}
-    for split, stride in (("train", d.stride_train), ("val", d.stride_eval)):
-        if not splits[split]:
-            raise ConfigError(f"the {split!r} split of data source {d.source!r} is empty")
-        out[split] = data.make_windows(
-            splits[split], window=d.window, chunk=d.chunk, stride=stride, cache_dir=cache
-        )
-    out["sequences"] = splits
-    return out
-
-
-def _subset(n: int, limit: int, seed: int) -> np.ndarray:
-    """Deterministic subset of ``limit`` indices of range(n) (all when limit <= 0)."""
-    if limit <= 0 or limit >= n:
-        return np.arange(n)
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7919]))
-    return np.sort(rng.choice(n, size=limit, replace=False))
-
-
-def training_arrays(config, extension: TrainingExtension | None = None) -> dict:
+def training_arrays(config) -> dict:
     """Model inputs and labels of the (subset) train and val windows, float32 numpy.
 
-    ``x_stats`` are the inputs the normalisation statistics come from: the training inputs,
-    except for the end-to-end PI-Net (``model.pi_layer``), whose inputs are raw windows and
-    whose LSTM sees PI features: there they are the training windows' fixed PI features (the
-    features of the identity calibration, which the untrained layer computes). ``extras``
-    holds the ``extension``'s per-window training arrays (:meth:`TrainingExtension.
-    train_arrays`), each (W, ...) in the order of ``x_train``.
+    Returns:
+      dict with ``x_train`` (W, ...), ``y_train`` (W, S, 6), ``label_log`` (W, S, 6),
+      ``x_stats`` (the inputs the normalisation statistics come from,
+      :meth:`pidio_jax.data.Windows.training_inputs`), ``x_val``, ``y_val``, and
+      ``train_windows`` / ``train_index``: the training :class:`pidio_jax.data.Windows` and the
+      subset's indices into them (what an :class:`Extension` takes its per-window arrays from).
     """
-    extension = extension if extension is not None else TrainingExtension()
-    windows = load_windows(config)
-    seed, mode = int(config.seed), config.mode
-    pi_layer = bool(config.model.pi_layer)
+    windows = data.load_windows(config)
+    seed, mode, pi_layer = int(config.seed), config.mode, bool(config.model.pi_layer)
     out = {}
     for split, limit, s in (("train", config.max_train_windows, seed),
                             ("val", config.max_val_windows, seed + 1)):
         w = windows[split]
-        idx = _subset(w.raw.shape[0], int(limit), s)
-        out[f"x_{split}"] = np.ascontiguousarray(w.inputs(mode, pi_layer=pi_layer, index=idx),
-                                                 np.float32)
+        idx = data.subset(w.raw.shape[0], int(limit), s)
+        x, x_stats = w.training_inputs(mode, pi_layer=pi_layer, index=idx)
+        out[f"x_{split}"] = x
         out[f"y_{split}"] = np.ascontiguousarray(w.label_se3[idx], np.float32)
         if split == "train":
-            out["label_log"] = np.asarray(w.label_log[idx])
-            out["x_stats"] = (np.asarray(w.inputs(mode, index=idx), np.float32) if pi_layer
-                              else out["x_train"])
-            out["extras"] = dict(extension.train_arrays(config, w, idx))
-    schema.check_window_counts(config, out["x_train"].shape[0], out["x_val"].shape[0])
+            out.update(label_log=np.asarray(w.label_log[idx]), x_stats=x_stats,
+                       train_windows=w, train_index=idx)
+    data.check_window_counts(config, out["x_train"].shape[0], out["x_val"].shape[0])
     return out
 
 
-# ------------------------------------------------------------------------ the extension point
-
-
-@dataclasses.dataclass
-class SetupContext:
-    """What a :class:`TrainingExtension` sees when a run is set up (before the optimizer).
-
-    Attributes:
-      config: the run's config.
-      graphdef, params, other: the split model (``nnx.split(model, nnx.Param, ...)``), its
-        normalisation set.
-      arrays: :func:`training_arrays` (``x_train`` (W, ...), ``extras`` the extension's own).
-      sigma: (6, 6) float64 the loss Σ; ``sigma_inv`` its inverse.
-    """
-
-    config: ml_collections.ConfigDict
-    graphdef: object
-    params: object
-    other: object
-    arrays: dict
-    sigma: np.ndarray
-    sigma_inv: np.ndarray
-
-
-class TrainingExtension:
-    """Extension point of the training loop; this base class changes nothing.
-
-    The loop trains one tree, ``trainable``, with one optimizer, on batches of the training
-    windows ``x``, their labels ``y`` and the extension's per-window ``extras``. An extension
-    (for example :mod:`pidio_jax.calibration`) overrides some of these hooks:
-
-    - :meth:`train_arrays`: extra per-window training arrays, gathered with each batch;
-    - :meth:`setup`: sees the model, the data and the loss Σ once, before the optimizer;
-    - :meth:`trainable` / :meth:`model_params`: extra trained state beside the model's
-      parameters (and the way back to the model's);
-    - :meth:`optimizer`: a transformation of the loop's optax optimizer;
-    - :meth:`train_forward`: the model output of a training batch and extra loss terms, added
-      to the geodesic loss in their order (the validation loss stays the geodesic loss alone);
-    - :meth:`checkpoint_state` / :meth:`restore`: the extra state saved in each checkpoint;
-    - :meth:`results`: extra entries of :func:`train_and_evaluate`'s result.
-    """
-
-    def train_arrays(self, config, windows, index: np.ndarray) -> dict[str, np.ndarray]:
-        """Extra per-window arrays of the training ``windows`` (``pidio_jax.data.Windows``)
-        at ``index`` (W,): {name: (W, ...)}."""
-        del config, windows, index
-        return {}
-
-    def setup(self, context: SetupContext) -> None:
-        """Called once per run, after the model and the data, before the optimizer."""
-        del context
-
-    def trainable(self, params):
-        """The tree the loop trains, from the model's parameters."""
-        return params
-
-    def model_params(self, trainable):
-        """The model's parameters inside ``trainable``."""
-        return trainable
-
-    def optimizer(self, tx: optax.GradientTransformation) -> optax.GradientTransformation:
-        """The optimizer of ``trainable``, from the loop's (:func:`make_optimizer`)."""
-        return tx
-
-    def train_forward(self, model, trainable, x, y, extras: dict, key):
-        """(ξ (B, steps, 6), extra loss terms) of a training batch (dropout on, ``key``)."""
-        del trainable, y, extras
-        return model(x, deterministic=False, rngs=key), ()
-
-    def checkpoint_state(self, trainable) -> dict:
-        """Extra entries {name: pytree} of each checkpoint (beside ``params``)."""
-        del trainable
-        return {}
-
-    def restore(self, params, restored: dict):
-        """``trainable`` from restored model parameters and the restored checkpoint tree."""
-        del restored
-        return params
-
-    def results(self, trainable) -> dict:
-        """Extra entries of the result of :func:`train_and_evaluate`."""
-        del trainable
-        return {}
-
-
-#: Factories ``config -> TrainingExtension | None`` (see :func:`register_extension`).
-_EXTENSION_FACTORIES: list[Callable] = []
-
-
-def register_extension(factory: Callable) -> Callable:
-    """Registers ``factory(config) -> TrainingExtension | None``: :func:`extension_for` uses
-    the first registered factory that returns an extension for a config."""
-    if factory not in _EXTENSION_FACTORIES:
-        _EXTENSION_FACTORIES.append(factory)
-    return factory
-
-
-def extension_for(config) -> TrainingExtension:
-    """The registered extension of ``config``, or the no-op :class:`TrainingExtension`.
-
-    Raises:
-      ConfigError: ``model.pi_layer=True`` (a model with a learnable layer that the loop alone
-        does not train as its flags say) and no registered factory takes the config.
-    """
-    for factory in _EXTENSION_FACTORIES:
-        ext = factory(config)
-        if ext is not None:
-            return ext
-    if bool(config.model.get("pi_layer", False)):
-        raise ConfigError("model.pi_layer=True needs the training extension of the end-to-end "
-                          "PI-Net: import its module (it registers itself) or pass extension=")
-    return TrainingExtension()
-
-
-# ------------------------------------------------------------------------------- optimisation
-
-
-def make_optimizer(optim_cfg, total_steps: int) -> tuple[optax.GradientTransformation,
-                                                         optax.Schedule]:
-    """Adam with a schedule ("constant" | "cosine" | "exponential"), warm-up and clipping.
-
-    Returns:
-      (the optax transformation, its learning-rate schedule of the step).
-    """
-    lr = float(optim_cfg.lr)
-    warmup = int(optim_cfg.warmup_steps)
-    decay_steps = max(total_steps - warmup, 1)
-    if optim_cfg.schedule == "constant":
-        sched = optax.constant_schedule(lr)
-    elif optim_cfg.schedule == "cosine":
-        sched = optax.cosine_decay_schedule(lr, decay_steps, alpha=0.01)
-    elif optim_cfg.schedule == "exponential":
-        sched = optax.exponential_decay(lr, transition_steps=decay_steps,
-                                        decay_rate=float(optim_cfg.decay))
-    else:
-        raise ConfigError(f"optim.schedule={optim_cfg.schedule!r}: must be one of {SCHEDULES}")
-    if warmup > 0:
-        sched = optax.join_schedules([optax.linear_schedule(0.0, lr, warmup), sched], [warmup])
-    parts = []
-    if float(optim_cfg.clip_norm) > 0:
-        parts.append(optax.clip_by_global_norm(float(optim_cfg.clip_norm)))
-    parts.append(optax.adam(sched, b1=float(optim_cfg.b1), b2=float(optim_cfg.b2)))
-    return optax.chain(*parts), sched
-
-
-def make_mesh(devices=None) -> jax.sharding.Mesh:
-    """A 1-D mesh with axis ``"data"`` over ``devices`` (default: all devices, all processes)."""
-    return jax.sharding.Mesh(np.asarray(devices if devices is not None else jax.devices()),
-                             ("data",))
-
-
-def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *,
-               extension: TrainingExtension | None = None):
-    """Jit-compiled ``train_step`` and ``eval_step`` (data-parallel over ``mesh``'s "data").
-
-    ``train_step(trainable, other, opt_state, x_all, y_all, extras_all, epoch_idx, b,
-    base_key, step)`` gathers batch ``b`` of the epoch's (steps, B) index array ``epoch_idx``
-    from the training arrays that live on the device(s) (no host transfer per step), with
-    dropout key ``fold_in(base_key, step)``, and returns ``(trainable, opt_state, loss,
-    grad_norm)``. The loss is :func:`pidio_jax.losses.geodesic_loss` of the ``extension``'s
-    :meth:`TrainingExtension.train_forward` plus its extra terms. The batch is sharded over
-    the mesh's devices, parameters and optimizer state are replicated; one device is the same
-    code path. ``eval_step(trainable, other, x, y)`` is the geodesic loss alone (dropout off),
-    comparable across models.
-    """
-    ext = extension if extension is not None else TrainingExtension()
-    mesh = mesh if mesh is not None else make_mesh()
-    batch = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("data"))
-    repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-
-    def train_loss(trainable, other, x, y, extras, key):
-        model = nnx.merge(graphdef, ext.model_params(trainable), other)
-        xi, terms = ext.train_forward(model, trainable, x, y, extras, key)
-        loss = losses.geodesic_loss(xi, y, sigma_inv)
-        for term in terms:
-            loss = loss + term
-        return loss
-
-    @functools.partial(jax.jit, out_shardings=repl)
-    def train_step(trainable, other, opt_state, x_all, y_all, extras_all, epoch_idx, b,
-                   base_key, step):
-        idx = jax.lax.dynamic_index_in_dim(epoch_idx, b, keepdims=False)
-        x, y, extras = jax.tree.map(
-            lambda a: jax.lax.with_sharding_constraint(jnp.take(a, idx, axis=0), batch),
-            (x_all, y_all, extras_all))
-        key = jax.random.fold_in(base_key, step)
-        loss, grads = jax.value_and_grad(train_loss)(trainable, other, x, y, extras, key)
-        updates, opt_state = tx.update(grads, opt_state, trainable)
-        return optax.apply_updates(trainable, updates), opt_state, loss, optax.tree.norm(grads)
-
-    @jax.jit
-    def eval_step(trainable, other, x, y):
-        model = nnx.merge(graphdef, ext.model_params(trainable), other)
-        return losses.geodesic_loss(model(x, deterministic=True), y, sigma_inv)
-
-    return train_step, eval_step
-
-
-def evaluate_loss(eval_step, params, other, inputs, labels, batch_size: int) -> float:
-    """Mean geodesic loss over a whole split (last batch smaller)."""
-    total, n = 0.0, inputs.shape[0]
-    for s in range(0, n, batch_size):
-        x, y = inputs[s : s + batch_size], labels[s : s + batch_size]
-        total += float(eval_step(params, other, x, y)) * x.shape[0]
-    return total / max(n, 1)
-
-
-def build_model(config) -> models.IONet:
-    """The untrained model of ``config`` (:func:`pidio_jax.checkpoint.build_model`)."""
-    return ckpt.build_model(config)
-
-
-def checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key, extra=None) -> dict:
-    """The pytree saved in every checkpoint (:func:`pidio_jax.checkpoint.checkpoint_tree`)."""
-    return ckpt.checkpoint_tree(params, opt_state, stats, sigma, step, epoch, key, extra)
-
-
 def _batches(num: int, batch_size: int, seed: int, epoch: int) -> Iterator[np.ndarray]:
-    from pidio_jax import data
-
     return data.batch_iterator(
         num, batch_size, seed=seed, epoch=epoch, shuffle=True, drop_remainder=True
     )
@@ -403,31 +151,34 @@ def _divergence(step, epoch, num_epochs, what, last_good, config) -> DivergenceE
 
 
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
-                       extension: TrainingExtension | None = None) -> dict:
+                       extension: Extension | None = None) -> dict:
     """Trains the model of ``config`` in ``workdir`` (resuming from its newest good checkpoint).
 
     Args:
       config: experiment config (see ``experiments/configs/common.py``), checked by
-        :func:`validate_config`.
+        :func:`pidio_jax.schema.validate`.
       workdir: output folder (created and locked before the data loads; removed again when
         this run created it and fails before writing ``config.json``).
-      extension: a :class:`TrainingExtension`; default :func:`extension_for` of ``config``.
+      extension: an :class:`Extension`, or None; the end-to-end PI-Net (``model.pi_layer``)
+        needs ``pidio_jax.calibration.extension_for(config)``.
 
     Returns:
-      dict with ``params`` (the final ``nnx.State`` of parameters), ``step``, ``epoch`` (the
-      last finished epoch, -1 if none), ``history`` (per-epoch train/val losses of this
-      invocation), ``best_step`` (lowest finite validation loss), ``sigma`` (the loss Σ),
-      ``stopped_by`` (``"stop_after_steps"``, ``"early_stopping"`` (now or in an earlier
-      invocation) or None), with the same as booleans ``stopped_early`` and ``early_stopped``,
-      and the extension's :meth:`TrainingExtension.results`.
+      dict with ``params`` (the final ``nnx.State`` of the model's parameters), ``step``,
+      ``epoch`` (the last finished epoch, -1 if none), ``history`` (per-epoch train/val losses
+      of this invocation), ``best_step`` (lowest finite validation loss), ``sigma`` (the loss
+      Σ), ``stopped_by`` (``"stop_after_steps"``, ``"early_stopping"`` (now or in an earlier
+      invocation) or None), and the extension's :meth:`Extension.results`.
 
     Raises:
       ConfigError, DataRootError, DataFormatError, WorkdirError (incl. ConfigMismatchError):
         user errors, raised before anything is written to the workdir.
       DivergenceError: a non-finite loss, gradient or validation loss.
     """
-    validate_config(config)
-    ext = extension if extension is not None else extension_for(config)
+    schema.validate(config)
+    if bool(config.model.pi_layer) and extension is None:
+        raise ConfigError("model.pi_layer=True (the end-to-end PI-Net) trains its calibration "
+                          "through an extension: pass extension=pidio_jax.calibration."
+                          "extension_for(config)")
     primary = distributed.is_primary()
     distributed.barrier("pidio_jax:start")  # every process sees the workdir as it was
     existed = os.path.isdir(workdir)
@@ -447,12 +198,12 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
             plan = wd.ConfigPlan(workdir, wd.config_to_dict(config), None, [])
         init = _init_from(config, workdir)
         t0 = time.time()
-        arrays = training_arrays(config, ext)
+        arrays = training_arrays(config)
         logging.info("data %s: %d train windows, %d val windows, inputs %s (%.1fs)",
                      config.data.source, arrays["x_train"].shape[0], arrays["x_val"].shape[0],
                      arrays["x_train"].shape[1:], time.time() - t0)
         distributed.barrier("pidio_jax:workdir")
-        return _train(config, workdir, plan, arrays, ext, init)
+        return _train(config, workdir, plan, arrays, extension, init)
     except Exception as e:
         if wd.is_disk_full(e):
             raise WorkdirError(f"no space left on device while writing to "
@@ -474,7 +225,7 @@ def _init_from(config, workdir: str) -> dict | None:
     if wd.has_checkpoints(workdir):
         logging.info("init_from=%s ignored: resuming from this workdir's own checkpoints", spec)
         return None
-    return ckpt.init_from(spec, config, nnx.state(build_model(config), nnx.Param))
+    return ckpt.init_from(spec, config, nnx.state(ckpt.build_model(config), nnx.Param))
 
 
 def _remove_if_created(workdir: str, existed: bool) -> None:
@@ -494,40 +245,35 @@ def _batch_size(config, n_train: int, n_dev: int) -> int:
 
 @dataclasses.dataclass
 class _Run:
-    """The state of one training invocation (set up by :func:`_setup`)."""
+    """One training invocation (set up by :func:`_setup`)."""
 
     config: ml_collections.ConfigDict
-    ext: TrainingExtension
-    graphdef: object
-    other: object
-    trainable: object
-    opt_state: object
+    state: TrainState
     stats: dict
     sigma: np.ndarray
     mesh: jax.sharding.Mesh
-    tx: optax.GradientTransformation
     schedule: optax.Schedule
-    train_step: Callable
-    eval_step: Callable
-    data: tuple  # (x_all, y_all, extras_all, x_val, y_val) on the device(s)
-    n_train: int
+    steps: Steps
+    train: Batch  # every training window, on the device(s)
+    val: tuple  # (x_val, y_val) on the device(s)
     batch_size: int
     steps_per_epoch: int
-    base_key: jax.Array
     step: int = 0
     start_epoch: int = 0
     last_good: int | None = None
 
+    @property
+    def n_train(self) -> int:
+        return self.train.x.shape[0]
 
-def _setup(config, arrays: dict, ext: TrainingExtension, init: dict | None = None) -> _Run:
-    """Model, loss Σ, optimizer, steps and device arrays of a run (nothing written).
+
+def _setup(config, arrays: dict, ext: Extension | None, init: dict | None = None) -> _Run:
+    """Model, loss Σ, optimizer, steps, state and device arrays of a run (nothing written).
 
     ``init`` (:func:`pidio_jax.checkpoint.init_from`) holds the parameters the model starts
     from (and, with ``config.init_from_normalization="source"``, its normalisation); the
     optimizer state is fresh either way.
     """
-    from pidio_jax import data
-
     n_train = arrays["x_train"].shape[0]
     mesh = make_mesh()
     batch_size = _batch_size(config, n_train, mesh.devices.size)
@@ -542,7 +288,7 @@ def _setup(config, arrays: dict, ext: TrainingExtension, init: dict | None = Non
                  np.array2string(np.linalg.eigvalsh(sigma), precision=3))
     sigma_inv = jnp.asarray(np.linalg.inv(sigma), jnp.float32)
 
-    model = build_model(config)
+    model = ckpt.build_model(config)
     model.set_normalization(*(stats[k] for k in models.NORM_KEYS))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
     if init is not None:
@@ -550,28 +296,36 @@ def _setup(config, arrays: dict, ext: TrainingExtension, init: dict | None = Non
         logging.info("initialised from %s step %d (normalisation: %s); optimizer state fresh, "
                      "step 0", init["workdir"], init["step"],
                      config.get("init_from_normalization", "source"))
-    ext.setup(SetupContext(config, graphdef, params, other, arrays, sigma, np.linalg.inv(sigma)))
-    trainable = ext.trainable(params)
+    own, extras = {}, {}
+    if ext is not None:
+        own, extras = ext.setup(SetupContext(config, graphdef, params, other, arrays, sigma,
+                                             np.linalg.inv(sigma)))
+    trained = {"model": params, **own}
     steps_per_epoch = n_train // batch_size
     tx, schedule = make_optimizer(config.optim, steps_per_epoch * int(config.num_epochs))
-    tx = ext.optimizer(tx)
-    opt_state = tx.init(trainable)
-    train_step, eval_step = make_steps(graphdef, sigma_inv, tx, mesh, extension=ext)
+    if ext is not None:
+        tx = ext.optimizer(tx)
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    state = TrainState(np.uint32(0), trained, tx.init(trained), jax.random.key(int(config.seed)),
+                       other)
     # the windows live on the device(s) for the whole run (every process holds them); steps
     # gather their batch by index, each device only its shard of it
-    device_data = jax.device_put((arrays["x_train"], arrays["y_train"], arrays["extras"],
-                                  arrays["x_val"], arrays["y_val"]), repl)
-    trainable, other, opt_state = jax.device_put((trainable, other, opt_state), repl)
-    return _Run(config, ext, graphdef, other, trainable, opt_state, stats, sigma, mesh, tx,
-                schedule, train_step, eval_step, device_data, n_train, batch_size,
-                steps_per_epoch, jax.random.key(int(config.seed)))
+    train, val = jax.device_put((Batch(arrays["x_train"], arrays["y_train"], dict(extras)),
+                                 (arrays["x_val"], arrays["y_val"])), repl)
+    state = state._replace(**dict(zip(("params", "opt_state", "model_state"), jax.device_put(
+        (state.params, state.opt_state, state.model_state), repl), strict=True)))
+    return _Run(config, state, stats, sigma, mesh, schedule,
+                make_steps(graphdef, sigma_inv, tx, mesh, extension=ext), train, val,
+                batch_size, steps_per_epoch)
 
 
-def _template(run: _Run) -> dict:
-    params = run.ext.model_params(run.trainable)
-    return ckpt.checkpoint_tree(params, run.opt_state, run.stats, run.sigma, 0, 0, run.base_key,
-                                run.ext.checkpoint_state(run.trainable))
+def _checkpoint(run: _Run, epoch: int) -> dict:
+    """The checkpoint tree of the run's state (:func:`pidio_jax.checkpoint.checkpoint_tree`):
+    the model's parameters as ``params``, the extension's state under its own names."""
+    s = run.state
+    own = {k: v for k, v in s.params.items() if k != "model"}
+    return ckpt.checkpoint_tree(s.params["model"], s.opt_state, run.stats, run.sigma, run.step,
+                                epoch, s.rng, own)
 
 
 def _restore(run: _Run, workdir: str, plan: wd.ConfigPlan) -> tuple[float, int, int]:
@@ -583,7 +337,7 @@ def _restore(run: _Run, workdir: str, plan: wd.ConfigPlan) -> tuple[float, int, 
     repl = jax.sharding.NamedSharding(run.mesh, jax.sharding.PartitionSpec())
     try:
         restored_step, restored, damaged = ckpt.find_checkpoint(
-            workdir, ckpt.abstract_tree(_template(run), repl), validate=ckpt.check_finite)
+            workdir, ckpt.abstract_tree(_checkpoint(run, 0), repl), validate=ckpt.check_finite)
     except WorkdirError as e:
         if plan.changed:
             raise WorkdirError(f"{e}. With the changed config ({'; '.join(plan.diffs[:5])}) the "
@@ -597,34 +351,36 @@ def _restore(run: _Run, workdir: str, plan: wd.ConfigPlan) -> tuple[float, int, 
         int(restored["meta"]["step"]) if restored is not None else 0)
     run.last_good = restored_step
     if restored is not None:
-        trainable = run.ext.restore(restored["params"], restored)
-        run.trainable, run.opt_state = jax.device_put((trainable, restored["opt_state"]), repl)
+        params = {k: restored["params"] if k == "model" else restored[k]
+                  for k in run.state.params}
+        params, opt_state = jax.device_put((params, restored["opt_state"]), repl)
         run.step = int(restored["meta"]["step"])
         run.start_epoch = int(restored["meta"]["epoch"]) + 1
-        run.base_key = jax.random.wrap_key_data(jnp.asarray(restored["meta"]["rng"]))
+        run.state = run.state._replace(
+            step=np.uint32(run.step), params=params, opt_state=opt_state,
+            rng=jax.random.wrap_key_data(jnp.asarray(restored["meta"]["rng"])))
         logging.info("resumed from checkpoint step %d (epoch %d done)", restored_step,
                      run.start_epoch)
     return state
 
 
-def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict,
-           ext: TrainingExtension, init: dict | None = None) -> dict:
+def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict, ext: Extension | None,
+           init: dict | None = None) -> dict:
     run = _setup(config, arrays, ext, init)
     best_val, best_epoch, since_best = _restore(run, workdir, plan)
     distributed.barrier("pidio_jax:restored")
     mngr = ckpt.checkpoint_manager(workdir)
-    n_dev = run.mesh.devices.size
     if distributed.is_primary():  # only process 0 writes the workdir's own files
         plan.commit()
         wd.write_json(os.path.join(workdir, wd.NORM_FILE),
                       {**run.stats, "sigma": run.sigma, "mode": config.mode})
-        writer = wd.MetricWriter(workdir, run.step, num_devices=n_dev,
+        writer = wd.MetricWriter(workdir, run.step, num_devices=run.mesh.devices.size,
                                  num_processes=jax.process_count())
     else:
         writer = wd.NullWriter()
     if jax.process_count() == 1:  # a key array cannot be put on other processes' devices
-        run.base_key = jax.device_put(
-            run.base_key, jax.sharding.NamedSharding(run.mesh, jax.sharding.PartitionSpec()))
+        run.state = run.state._replace(rng=jax.device_put(
+            run.state.rng, jax.sharding.NamedSharding(run.mesh, jax.sharding.PartitionSpec())))
     patience = int(config.get("early_stopping_patience", 0))
     num_epochs = int(config.num_epochs)
     history, stopped_by = [], None
@@ -665,15 +421,13 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict,
     best = mngr.best_step()
     mngr.close()
     return {
-        "params": ext.model_params(run.trainable),
-        **ext.results(run.trainable),
+        "params": run.state.params["model"],
+        **(ext.results(run.state.params) if ext is not None else {}),
         "step": run.step,
         "epoch": epoch,
         "history": history,
         "best_step": best,
         "stopped_by": stopped_by,
-        "stopped_early": stopped_by == "stop_after_steps",
-        "early_stopped": stopped_by == "early_stopping",
         "sigma": run.sigma,
     }
 
@@ -711,15 +465,13 @@ def _train_epoch(run: _Run, epoch: int, writer, clock: _Clock) -> list | None:
     epoch_idx = jax.device_put(
         np.stack(list(_batches(run.n_train, run.batch_size, int(config.seed), epoch))).astype(
             np.int32), idx_sharding)
-    x_all, y_all, extras_all = run.data[:3]
     ep_losses, pending, stopped = [], [], False
     for b in range(run.steps_per_epoch):
         if stop_after > 0 and run.step >= stop_after:
             stopped = True
             break
-        run.trainable, run.opt_state, loss, gnorm = run.train_step(
-            run.trainable, run.other, run.opt_state, x_all, y_all, extras_all, epoch_idx,
-            np.int32(b), run.base_key, np.uint32(run.step))
+        run.state, loss, gnorm = run.steps.train_step_at(run.state, run.train, epoch_idx,
+                                                         np.int32(b))
         run.step += 1
         clock.tick()
         pending.append((run.step, epoch, loss, gnorm))
@@ -758,8 +510,7 @@ def _evaluate_epoch(run: _Run, epoch: int, ep_losses: list, ep_t0: float,
     num_epochs = int(run.config.num_epochs)
     losses_ep = np.asarray(jax.device_get(ep_losses), np.float64)
     train_loss = float(losses_ep.mean()) if len(losses_ep) else float("nan")
-    x_val, y_val = run.data[3:]
-    val_loss = evaluate_loss(run.eval_step, run.trainable, run.other, x_val, y_val,
+    val_loss = steps.evaluate_loss(run.steps.eval_step, run.state, *run.val,
                              int(run.config.eval_batch_size))
     if not math.isfinite(val_loss):
         raise _divergence(run.step, epoch, num_epochs, f"validation loss {val_loss:g}",
@@ -776,12 +527,9 @@ def _save(run: _Run, mngr, epoch: int, val_loss: float) -> None:
     """Writes the epoch's checkpoint (synchronously)."""
     import orbax.checkpoint as ocp
 
-    tree = ckpt.checkpoint_tree(run.ext.model_params(run.trainable), run.opt_state, run.stats,
-                                run.sigma, run.step, epoch, run.base_key,
-                                run.ext.checkpoint_state(run.trainable))
     with wd.quiet_stderr_on_error(mngr.close):
-        mngr.save(run.step, args=ocp.args.StandardSave(tree), metrics={"val_loss": val_loss},
-                  force=True)
+        mngr.save(run.step, args=ocp.args.StandardSave(_checkpoint(run, epoch)),
+                  metrics={"val_loss": val_loss}, force=True)
         mngr.wait_until_finished()
     run.last_good = run.step
 
@@ -791,18 +539,3 @@ def _fmt_time(s: float) -> str:
         return "?"
     s = int(s)
     return f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}"
-
-
-#: Names of the learned calibration's training, at home in the calibration extension's module.
-_CALIBRATION_NAMES = ("calibration_curvature", "GN_WINDOWS")
-
-
-def __getattr__(name: str):
-    if name in _CALIBRATION_NAMES:  # deprecated aliases, for one release
-        import importlib
-        import warnings
-
-        warnings.warn(f"pidio_jax.training.{name} moved to pidio_jax.calibration.{name}",
-                      DeprecationWarning, stacklevel=2)
-        return getattr(importlib.import_module("pidio_jax.calibration"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

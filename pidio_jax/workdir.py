@@ -553,20 +553,3 @@ class NullWriter:
 def _count_lines(path: str) -> int:
     with open(path, "rb") as f:
         return sum(1 for ln in f if ln.strip())
-
-
-# ------------------------------------------------------------------ checkpoints (moved names)
-
-#: Names whose home is :mod:`pidio_jax.checkpoint` (the owner of the checkpoint format); kept
-#: here as aliases so that ``workdir.<name>`` keeps working.
-_CHECKPOINT_NAMES = ("checkpoint_manager", "checkpoint_steps", "step_metrics", "best_step",
-                     "restore_step", "find_checkpoint", "damaged_metrics", "quarantine",
-                     "load_model", "check_finite")
-
-
-def __getattr__(name: str):
-    if name in _CHECKPOINT_NAMES:
-        from pidio_jax import checkpoint
-
-        return getattr(checkpoint, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -6,7 +6,7 @@ import numpy as np
 from flax import nnx
 
 from experiments.configs import synthetic_driving
-from pidio_jax import training
+from pidio_jax import calibration, training
 
 # preintegration helpers
 
@@ -78,9 +78,9 @@ def stopped_and_resumed(config, workdir: str, stop_after: int = 6) -> dict:
     same command to the end; returns the resumed run's output."""
     cfg = config.copy_and_resolve_references()
     cfg.stop_after_steps = stop_after
-    training.train_and_evaluate(cfg, workdir)
+    training.train_and_evaluate(cfg, workdir, extension=calibration.extension_for(cfg))
     cfg.stop_after_steps = -1
-    return training.train_and_evaluate(cfg, workdir)
+    return training.train_and_evaluate(cfg, workdir, extension=calibration.extension_for(cfg))
 
 
 # predict helpers

@@ -12,8 +12,8 @@ import pytest
 from flax import nnx
 from helpers import stopped_and_resumed, tiny_config
 
-from pidio_jax import calibration, layers, losses, models, training
-from pidio_jax import workdir as wd
+from pidio_jax import calibration, layers, losses, models, schema, training
+from pidio_jax import checkpoint as ckpt
 from pidio_jax.data import SensorNoise, make_windows, simulate_sequence, synthetic
 from pidio_jax.errors import ConfigError
 
@@ -38,7 +38,7 @@ def test_config_checks_of_the_calibration_solver(fields, match):
         node, key = path.split(".")
         c[node][key] = v
     with pytest.raises(ConfigError, match=match):
-        training.validate_config(c)
+        schema.validate(c)
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +128,8 @@ def test_run_with_offsets_and_gauss_newton_resumes_bitwise(solver_config, tmp_pa
     its offsets (saved in the checkpoint beside the model), and stopping and resuming it gives
     the uninterrupted run's parameters and offsets bit for bit (the preconditioner is rebuilt
     from the initial calibration, the same every time)."""
-    ref = training.train_and_evaluate(solver_config, str(tmp_path / "a"))
+    ref = training.train_and_evaluate(solver_config, str(tmp_path / "a"),
+                                      extension=calibration.extension_for(solver_config))
     offsets = {k: np.asarray(v) for k, v in ref["sequence_biases"].items()}
     assert set(offsets) == set(layers.SEQUENCE_BIAS_PARAMS)
     assert all(np.abs(v).max() > 0 for v in offsets.values())
@@ -140,5 +141,5 @@ def test_run_with_offsets_and_gauss_newton_resumes_bitwise(solver_config, tmp_pa
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for k, v in offsets.items():
         np.testing.assert_array_equal(np.asarray(second["sequence_biases"][k]), v)
-    model, _ = wd.load_model(workdir, which="latest")  # the model restores without the offsets
+    model, _ = ckpt.load_model(workdir, which="latest")  # the model restores without the offsets
     np.testing.assert_array_equal(model.pi.acc_bias[...], ref["params"]["pi"]["acc_bias"][...])

@@ -13,7 +13,8 @@ from helpers import stopped_and_resumed, tiny_config
 
 import pidio_jax as pj
 from experiments.configs import common, synthetic_driving
-from pidio_jax import calibration, evaluation, layers, models, training
+from pidio_jax import calibration, data, evaluation, layers, models, schema, training
+from pidio_jax import checkpoint as ckpt
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
 
@@ -48,7 +49,7 @@ def test_untrained_end_to_end_model_is_the_fixed_feature_pi_net(mode):
 def test_untrained_layer_on_the_trainers_inputs_is_the_trainers_features(data_cache):
     """What the end-to-end PI-Net's layer computes from its training inputs (raw + dt windows)
     is exactly the fixed-feature PI-Net's training inputs (the cached windows' features)."""
-    w = training.load_windows(tiny_config(cache_dir=data_cache))["train"]
+    w = data.load_windows(tiny_config(cache_dir=data_cache))["train"]
     idx = np.arange(0, len(w), max(len(w) // 16, 1))[:16]
     for mode in ("forster", "accurate"):
         x = w.inputs(mode, pi_layer=True, index=idx)
@@ -65,13 +66,13 @@ def test_pi_layer_needs_a_pi_mode():
     c = synthetic_driving.get_config("raw")
     c.model.pi_layer = True
     with pytest.raises(ConfigError, match="model.pi_layer=True"):
-        training.validate_config(c)
+        schema.validate(c)
     c = synthetic_driving.get_config("accurate,e2e")
-    assert c.model.pi_layer and c.optim.calib_lr == pj.constants.CALIB_LR
-    training.validate_config(c)
+    assert c.model.pi_layer and c.optim.calib_lr == schema.CALIB_LR
+    schema.validate(c)
     c.optim.calib_lr = 0.0
     with pytest.raises(ConfigError, match="optim.calib_lr"):
-        training.validate_config(c)
+        schema.validate(c)
     assert "e2e" in common.VARIANTS
 
 
@@ -139,7 +140,8 @@ def e2e_config(data_cache):
 
 @pytest.mark.slow
 def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_path):
-    ref = training.train_and_evaluate(e2e_config, str(tmp_path / "a"))
+    ref = training.train_and_evaluate(e2e_config, str(tmp_path / "a"),
+                                      extension=calibration.extension_for(e2e_config))
     assert ref["history"][-1]["train_loss"] < ref["history"][0]["train_loss"]
     gb = np.asarray(ref["params"]["pi"]["gyro_bias"][...])
     # Adam moves each entry by at most ~lr a step: the calibration's own rate, not the model's
@@ -149,7 +151,7 @@ def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_pat
     assert second["step"] == 8
     for a, b in zip(_leaves(ref["params"]), _leaves(second["params"]), strict=True):
         np.testing.assert_array_equal(a, b)
-    model, _ = wd.load_model(workdir, which="latest")  # the calibration is in the checkpoint
+    model, _ = ckpt.load_model(workdir, which="latest")  # the calibration is in the checkpoint
     np.testing.assert_array_equal(model.pi.gyro_bias[...], gb)
     res = evaluation.evaluate(workdir)
     assert res["mode"] == "accurate" and len(res["sequences"]) > 0
@@ -171,19 +173,19 @@ def test_calibration_report_against_a_planted_device():
     c.data.intrinsics = "device"
     dev = synthetic.DEVICE_INTRINSICS["driving"]
     layer = layers.PIFeatures(calibrate=True)
-    ident = evaluation.calibration_report(layer, c)["planted"]["residual"]
+    ident = calibration.calibration_report(layer, c)["planted"]["residual"]
     t_g, t_a = dev.matrices()
     np.testing.assert_allclose(ident["gyro_matrix_fro"], np.linalg.norm(t_g - np.eye(3)),
                                rtol=1e-6)
     np.testing.assert_allclose(ident["acc_bias_err"], np.linalg.norm(dev.acc_bias), rtol=1e-6)
     for name, v in dev.calibration().items():
         getattr(layer, name)[...] = jnp.asarray(v, jnp.float32)
-    exact = evaluation.calibration_report(layer, c)["planted"]["residual"]
+    exact = calibration.calibration_report(layer, c)["planted"]["residual"]
     assert max(exact.values()) < 1e-6, exact
     # a matrix that does not commute with T: the residual is M T - I, not T M - I
     m = np.asarray(dev.calibration()["gyro_matrix"]) @ (np.eye(3) + 0.01 * np.triu(np.ones((3, 3))))
     layer.gyro_matrix[...] = jnp.asarray(m, jnp.float32)
-    got = evaluation.calibration_report(layer, c)["planted"]["residual"]["gyro_matrix_fro"]
+    got = calibration.calibration_report(layer, c)["planted"]["residual"]["gyro_matrix_fro"]
     np.testing.assert_allclose(got, np.linalg.norm(m @ t_g - np.eye(3)), rtol=1e-4)
     assert abs(np.linalg.norm(t_g @ m - np.eye(3)) - got) > 1e-4 * got
 
@@ -206,9 +208,9 @@ def test_rotation_weight_needs_the_pi_layer():
     c = synthetic_driving.get_config("accurate")
     c.optim.calib_rotation_weight = 1.0
     with pytest.raises(ConfigError, match="calib_rotation_weight"):
-        training.validate_config(c)
+        schema.validate(c)
     c.model.pi_layer = True
-    training.validate_config(c)
+    schema.validate(c)
     c.optim.calib_rotation_weight = -1.0
     with pytest.raises(ConfigError, match="calib_rotation_weight"):
-        training.validate_config(c)
+        schema.validate(c)

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from pidio_jax import (
-    calibration,  # noqa: F401  (registers the end-to-end training)
-    evaluation,
+    calibration,
     layers,
     training,
 )
@@ -32,11 +31,12 @@ def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: 
              log_every_steps=1000)
     c.optim.update({"calib_lr": 3e-4, "calib_rotation_weight": weight,
                     "calib_velocity_weight": weight, **solver})
-    out = training.train_and_evaluate(c, str(tmp_path / f"w{weight}"))
+    out = training.train_and_evaluate(c, str(tmp_path / f"w{weight}"),
+                                      extension=calibration.extension_for(c))
     layer = layers.PIFeatures(calibrate=True)
     for name in layers.CALIBRATION_PARAMS:
         getattr(layer, name)[...] = out["params"]["pi"][name][...]
-    return evaluation.calibration_report(layer, c)["planted"], layer, c, out
+    return calibration.calibration_report(layer, c)["planted"], layer, c, out
 
 
 def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_cache, tmp_path,
@@ -65,12 +65,12 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
         calib_sequence_biases=True)
     for name, t, scale, mis in (("gyro", t_g, 2e-4, 0.02), ("acc", t_a, 1e-3, 0.05)):
         assert tied["residual"][f"{name}_matrix_fro"] < 0.06 * np.linalg.norm(t - np.eye(3))
-        e = evaluation.calibration_errors(getattr(layer, f"{name}_matrix")[...], t)
+        e = calibration.calibration_errors(getattr(layer, f"{name}_matrix")[...], t)
         got_scale, got_mis = e["scale"], e["misalignment_deg"]
         assert got_scale < scale and got_mis < mis, (name, got_scale, got_mis)
     # the biases: against the shared bias the data determine and the device's own
     train = data_config.load_splits(c.data)["train"]
-    report = evaluation.calibration_report(layer, c, train=train)["planted"]  # as evaluate's
+    report = calibration.calibration_report(layer, c, train=train)["planted"]  # as evaluate's
     for name in ("gyro", "acc"):
         b_data = b_dev[f"{name}_bias"] + np.concatenate(
             [s.meta[f"{name}_bias"] for s in train]).mean(axis=0)

@@ -28,6 +28,8 @@ import numpy as np
 import pytest
 from helpers import TINY_FLAGS
 
+from pidio_jax import checkpoint as ckpt
+
 pytestmark = pytest.mark.slow  # every test runs the mains in subprocesses
 
 REPO = Path(__file__).resolve().parents[1]
@@ -395,10 +397,9 @@ def test_second_run_is_refused_and_a_killed_run_resumes_bitwise(runs, reference,
     assert re.search(r"resumed from checkpoint step \d+", c.stderr), c
     assert not lock.exists()
 
-    from pidio_jax import workdir as wd
 
-    model_c, info_c = wd.load_model(str(workdir), which="latest")
-    model_r, info_r = wd.load_model(str(ref_dir), which="latest")
+    model_c, info_c = ckpt.load_model(str(workdir), which="latest")
+    model_r, info_r = ckpt.load_model(str(ref_dir), which="latest")
     assert info_c["step"] == info_r["step"] == EPOCHS * STEPS_PER_EPOCH
     for x, y in zip(param_leaves(model_c), param_leaves(model_r), strict=True):
         np.testing.assert_array_equal(x, y)
@@ -417,10 +418,9 @@ def test_divergence_is_one_line_and_no_checkpoint_is_non_finite(runs):
     assert re.search(r"\bstep \d+", line) and re.search(r"\bepoch \d+", line), line
     assert re.search(r"\b(nan|-?inf)\b", line), line
     workdir = runs.base / "diverging"
-    from pidio_jax import workdir as wd
 
     for s in checkpoint_steps(workdir):  # one, of epoch 1, with this config on this machine
-        model, info = wd.load_model(str(workdir), which=s)
+        model, info = ckpt.load_model(str(workdir), which=s)
         assert info["step"] == s
         assert all(np.isfinite(x).all() for x in param_leaves(model)), f"step {s} is not finite"
 

@@ -145,10 +145,10 @@ def test_load_removes_orphans_too(tmp_path):
 
 @pytest.mark.parametrize("name", ["windows", "synthetic"])
 def test_stamped_key_depends_on_version_and_code(monkeypatch, name):
-    import pidio_jax
+    from pidio_jax import version
 
     mods = {"windows": windows.CODE_MODULES, "synthetic": synthetic.CODE_MODULES}[name]
     k = _cache.stamped_key("abc", mods)
     assert k == _cache.stamped_key("abc", mods) and k != _cache.stamped_key("abd", mods)
-    monkeypatch.setattr(pidio_jax, "__version__", "9.9.9")
+    monkeypatch.setattr(version, "__version__", "9.9.9")
     assert _cache.stamped_key("abc", mods) != k

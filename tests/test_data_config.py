@@ -5,6 +5,7 @@ import logging
 
 import pytest
 
+from pidio_jax import schema
 from pidio_jax.data import config, get_data_config, load_splits
 from pidio_jax.errors import ConfigError
 
@@ -52,20 +53,36 @@ def test_rate_config_errors_and_chunk_warning(caplog):
         with c.ignore_type():
             c.rate_hz = value
         with pytest.raises(ConfigError, match=r"data\.rate_hz"):
-            config.check_rate(c)
+            schema.check_rate(c)
     c = config.get_data_config("kitti")
     c.rate_hz = 20
     c.root = "/nonexistent"  # the rate is checked first
     with pytest.raises(ConfigError, match=r"data\.rate_hz=20.*not resampled"):
         config.load_splits(c)
-    assert config.check_rate(config.get_data_config("euroc")) == 200
+    assert schema.check_rate(config.get_data_config("euroc")) == 200
     c = config.get_data_config("synthetic_handheld")
     c.chunk = 10
     c.rate_hz = 20
     with caplog.at_level(logging.WARNING, logger="pidio_jax.data.config"):
-        assert config.check_rate(c) == 20
+        assert schema.check_rate(c) == 20
     assert "data.chunk=10 is 0.5 s at data.rate_hz=20" in caplog.text
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="pidio_jax.data.config"):
-        config.check_rate(config.get_data_config("synthetic_handheld"))
+        schema.check_rate(config.get_data_config("synthetic_handheld"))
     assert not caplog.text
+
+
+def test_window_counts(caplog):
+    from experiments.configs import synthetic_driving
+
+    c = synthetic_driving.get_config("accurate")
+    with pytest.raises(ConfigError, match=r"config field data\.val_fraction=0\.1: must leave"):
+        config.check_window_counts(c, 100, 0)
+    with caplog.at_level(logging.WARNING, logger="pidio_jax.data.config"):
+        config.check_window_counts(c, 10, 5)
+    assert [r.getMessage() for r in caplog.records] == [
+        "config field batch_size=64 is larger than the 10 training windows; each batch holds "
+        "all of them"]
+    caplog.clear()
+    config.check_window_counts(c, 64, 1)
+    assert not caplog.records

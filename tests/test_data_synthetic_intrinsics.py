@@ -9,6 +9,7 @@ import os
 import numpy as np
 import pytest
 
+from pidio_jax import schema
 from pidio_jax.data import _cache, config, synthetic
 from pidio_jax.errors import ConfigError
 
@@ -90,7 +91,7 @@ def test_none_is_the_sensor_model_without_intrinsics(pairs, domain):
     none, _ = pairs[domain]
     default = synthetic.generate_domain(domain, size=SIZE, seed=4, intrinsics=None, cache_dir="")
     noise = synthetic.DEFAULT_NOISE[domain]
-    dt = 1.0 / synthetic.IMU_RATE_HZ
+    dt = 1.0 / schema.IMU_RATE_HZ
     for i, (s, s_def) in enumerate(zip(none, default, strict=True)):
         np.testing.assert_array_equal(s.gyro, s_def.gyro)
         np.testing.assert_array_equal(s.acc, s_def.acc)
@@ -215,7 +216,7 @@ def test_real_sources_refuse_device(source):
     c.root = "/nonexistent"  # the intrinsics are checked first
     with pytest.raises(ConfigError, match=r"data\.intrinsics.*only the synthetic"):
         config.load_splits(c)
-    assert config.check_intrinsics(_data_cfg(source, "none")) == "none"
+    assert schema.check_intrinsics(_data_cfg(source, "none")) == "none"
 
 
 def test_device_intrinsics_validation():

@@ -17,7 +17,7 @@ from experiments.configs import (
     synthetic_driving,
     synthetic_handheld,
 )
-from pidio_jax import models, training, workdir
+from pidio_jax import models, schema, training, workdir
 from pidio_jax.data import _cache, config, make_windows, synthetic
 
 DUR = 12.34  # s; not a multiple of 0.1 s, so the sample counts differ in rounding
@@ -133,9 +133,9 @@ def test_cache_names_unchanged_at_100_hz_other_rates_differ(monkeypatch):
     for (domain, size, intr), name in GOLDEN.items():
         for kw in ({}, {"rate_hz": 100}):
             assert _cache_name(monkeypatch, domain, size=size, intrinsics=intr, **kw) == name
-    names = {r: _cache_name(monkeypatch, "driving", rate_hz=r) for r in synthetic.RATE_OPTIONS}
+    names = {r: _cache_name(monkeypatch, "driving", rate_hz=r) for r in schema.RATE_OPTIONS}
     assert names[100] == GOLDEN[("driving", "full", "none")]
-    assert len(set(names.values())) == len(synthetic.RATE_OPTIONS)
+    assert len(set(names.values())) == len(schema.RATE_OPTIONS)
 
 
 def test_20_hz_through_the_cache(tmp_path):
@@ -202,7 +202,7 @@ def test_aggressive_domain_rotates_several_times_faster_than_handheld():
     c = config.get_data_config("synthetic_aggressive")
     assert sorted(names) == sorted(c.splits.train + c.splits.test)
     assert all(names[n] == "test" for n in c.splits.test) and len(c.splits.test) == 4
-    assert c.domain == "aggressive" and "synthetic_aggressive" in config.SOURCES
+    assert c.domain == "aggressive" and "synthetic_aggressive" in schema.SOURCES
 
 
 def test_20_hz_windows_and_models():

@@ -5,6 +5,7 @@ signal and truth the generator integrates exactly."""
 import numpy as np
 import pytest
 
+from pidio_jax import schema
 from pidio_jax.data import _cache, config, synthetic
 from pidio_jax.errors import ConfigError
 
@@ -14,7 +15,7 @@ def handheld():
     """Noise-free and default-noise handheld sequences (20 s), point and averaged, and the
     1 kHz internal trajectory."""
     out = {}
-    for sampling in synthetic.SAMPLING_OPTIONS:
+    for sampling in schema.SAMPLING_OPTIONS:
         for noisy in (False, True):
             out[sampling, noisy] = synthetic.simulate_sequence(
                 "handheld", 20.0, seed=2, index=1, sampling=sampling, return_internal=True,
@@ -105,6 +106,6 @@ def test_bad_sampling_is_a_config_error(value):
     assert c.sampling == "point"
     c.sampling = value
     with pytest.raises(ConfigError, match=r"data\.sampling"):
-        config.check_sampling(c)
+        schema.check_sampling(c)
     with pytest.raises(ValueError, match="sampling"):
         synthetic.simulate_sequence("handheld", 12.0, sampling=value)

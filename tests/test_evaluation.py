@@ -9,6 +9,7 @@ import pytest
 from helpers import tiny_config
 
 from experiments.configs import synthetic_driving, synthetic_handheld
+from pidio_jax import checkpoint as ckpt
 from pidio_jax import evaluation, evaluation_io, metrics, training
 
 
@@ -42,7 +43,7 @@ def test_evaluate_writes_all_files(tmp_path, data_cache):
     from pidio_jax import data, lie, workdir
 
     workdir_path = str(tmp_path / "run")
-    model, _ = workdir.load_model(workdir_path)
+    model, _ = ckpt.load_model(workdir_path)
     seq = next(s for s in data.load_splits(cfg.data)["test"] if s.name == "drive_07")
     w = data.make_windows([seq], window=200, chunk=10, stride=200, cache_dir=None)
     rel = np.asarray(lie.se3_exp(model(w.inputs("forster"), deterministic=True)), np.float64)

@@ -17,7 +17,7 @@ from matplotlib.container import BarContainer
 from scipy.spatial.transform import Rotation
 
 from experiments import reporting
-from pidio_jax import evaluation, evaluation_io, metrics
+from pidio_jax import calibration, evaluation, evaluation_io, metrics
 from pidio_jax.data.types import DataFormatError
 from pidio_jax.errors import UserError
 
@@ -404,7 +404,7 @@ def test_calibration_errors_and_table_of_a_hand_built_calibration(tmp_path):
     mis[0, 1] = 0.002
     t = np.diag([1.01, 1.0, 1.0]) @ (np.eye(3) + mis)
     m = np.diag([1 / 1.01, 1.0, 1.0])
-    e = evaluation.calibration_errors(m, t)
+    e = calibration.calibration_errors(m, t)
     np.testing.assert_allclose(e["scale"], 0.0, atol=1e-15)
     np.testing.assert_allclose(e["misalignment_deg"], np.degrees(0.002), rtol=1e-12)
     np.testing.assert_allclose(e["fro"], 0.002, rtol=1e-12)

@@ -1,15 +1,13 @@
 """The config schema (pidio_jax.schema): defaults, validation, the docs page's table."""
 
 import importlib
-import logging
 import os
 import re
 
 import pytest
 
 from experiments.configs import common
-from pidio_jax import constants, schema, training
-from pidio_jax.data import config as data_config
+from pidio_jax import schema
 from pidio_jax.errors import ConfigError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -40,31 +38,39 @@ def test_every_config_leaf_is_declared_and_every_field_exists(domain):
     assert required - set(leaves) == set()
 
 
-def test_declared_defaults_are_the_config_defaults():
-    leaves = _leaves(_get_config("synthetic_handheld").to_dict())
-    for f in schema.FIELDS:
-        if f.default not in (schema.PER_SOURCE, schema.FROM_ARG):
-            assert leaves[f.path] == f.default, f.path
-    # hand-written: the paper's protocol (Sec. IV-A) and the project's documented defaults
-    expected = {"model.hidden": 128, "model.dropout": 0.25, "model.fc_features": (128,),
-                "optim.lr": 1e-3, "optim.b1": 0.9, "optim.b2": 0.999, "batch_size": 64,
-                "num_epochs": 100, "sigma_floor": 0.1, "data.val_fraction": 0.1,
-                "optim.calib_lr": 1e-4, "data.max_bridge_s": 0.2, "init_from": "",
-                "init_from_normalization": "source", "data.splits.val": ()}
-    assert {k: leaves[k] for k in expected} == expected
+#: Every field with one default, written out by hand from the paper's protocol (Sec. IV-A) and
+#: the project's documented defaults (docs/configuration.md), not read from the schema.
+EXPECTED_DEFAULTS = {
+    "seed": 0, "data.size": "full", "data.seed": 0, "data.intrinsics": "none",
+    "data.sampling": "point", "data.val_fraction": 0.1, "data.gap_threshold": 0.1,
+    "data.max_bridge_s": 0.2, "data.splits.val": (),
+    "model.hidden": 128, "model.dropout": 0.25, "model.fc_features": (128,), "model.unroll": 1,
+    "model.pi_layer": False,
+    "optim.lr": 1e-3, "optim.schedule": "constant", "optim.warmup_steps": 0,
+    "optim.clip_norm": 0.0, "optim.b1": 0.9, "optim.b2": 0.999, "optim.decay": 0.1,
+    "optim.calib_lr": 1e-4, "optim.calib_weight_decay": 0.0, "optim.calib_rotation_weight": 0.0,
+    "optim.calib_velocity_weight": 0.0, "optim.calib_sequence_biases": False,
+    "optim.calib_optimizer": "adam", "optim.calib_gn_damping": 1e-4,
+    "batch_size": 64, "eval_batch_size": 256, "num_epochs": 100, "early_stopping_patience": 0,
+    "max_train_windows": -1, "max_val_windows": -1, "sigma_floor": 0.1, "log_every_steps": 50,
+    "stop_after_steps": -1, "allow_config_change": False, "eval_checkpoint": "best",
+    "init_from": "", "init_from_normalization": "source",
+}
+
+
+@pytest.mark.parametrize("domain", common.DOMAINS)
+def test_the_configs_hold_the_documented_defaults(domain):
+    leaves = _leaves(_get_config(domain).to_dict())
+    fixed = {f.path for f in schema.FIELDS
+             if f.default not in (schema.PER_SOURCE, schema.FROM_ARG)}
+    assert fixed == set(EXPECTED_DEFAULTS)  # a new field is added here by hand
+    assert {k: leaves[k] for k in EXPECTED_DEFAULTS} == EXPECTED_DEFAULTS
 
 
 def test_splits_are_tuples():
     for domain in common.DOMAINS:
         s = _get_config(domain).data.splits
         assert all(isinstance(s[k], tuple) for k in ("train", "val", "test")), domain
-
-
-def test_calib_constants_are_deprecated_aliases():
-    with pytest.warns(DeprecationWarning, match="pidio_jax.schema.CALIB_LR"):
-        assert constants.CALIB_LR == schema.CALIB_LR == 1e-4
-    with pytest.raises(AttributeError):
-        constants.NOT_A_CONSTANT  # noqa: B018
 
 
 # -------------------------------------------------------------------------------- validation
@@ -113,7 +119,7 @@ def _with_value(path, value):
 def test_bad_value_is_one_config_error_naming_field_and_rule(path, value, rule):
     c = _with_value(path, value)
     with pytest.raises(ConfigError) as e:
-        training.validate_config(c)  # the training entry point delegates to the schema
+        schema.validate(c)
     msg = str(e.value)
     assert msg.startswith(f"config field {path}={value!r}: must be "), msg
     assert rule in msg, msg
@@ -139,28 +145,14 @@ def test_missing_field_is_named():
 
 def test_the_data_checks_run_once_per_block(monkeypatch):
     calls = []
-    real = data_config.check_rate
-    monkeypatch.setattr(data_config, "check_rate", lambda d: calls.append(1) or real(d))
+    real = schema.check_rate
+    monkeypatch.setattr(schema, "check_rate", lambda d: calls.append(1) or real(d))
     c = _get_config()
     c.data.rate_hz = 50  # a block no other test validated
     c.data.seed = 12345
     schema.validate(c)
     schema.check_data(c.data)  # as load_splits does
     assert calls == [1]
-
-
-def test_window_counts(caplog):
-    c = _get_config()
-    with pytest.raises(ConfigError, match=r"config field data\.val_fraction=0\.1: must leave"):
-        schema.check_window_counts(c, 100, 0)
-    with caplog.at_level(logging.WARNING, logger="pidio_jax.schema"):
-        schema.check_window_counts(c, 10, 5)
-    assert [r.getMessage() for r in caplog.records] == [
-        "config field batch_size=64 is larger than the 10 training windows; each batch holds "
-        "all of them"]
-    caplog.clear()
-    schema.check_window_counts(c, 64, 1)
-    assert not caplog.records
 
 
 # ------------------------------------------------------------------------------------- docs

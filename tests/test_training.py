@@ -13,7 +13,8 @@ import pytest
 from helpers import tiny_config
 
 from experiments.configs import kitti
-from pidio_jax import training
+from pidio_jax import checkpoint as ckpt
+from pidio_jax import data, schema, steps, training
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DataRootError, DivergenceError, WorkdirError
 
@@ -64,7 +65,7 @@ def _garbage(path):
 
 def test_runs_end_to_end_and_loss_falls(uninterrupted):
     workdir, out = uninterrupted
-    assert out["step"] == 8 and not out["stopped_early"]
+    assert out["step"] == 8 and out["stopped_by"] is None
     hist = out["history"]
     assert [h["epoch"] for h in hist] == [0, 1]
     assert hist[-1]["train_loss"] < hist[0]["train_loss"]
@@ -80,10 +81,10 @@ def test_runs_end_to_end_and_loss_falls(uninterrupted):
 
 def test_checkpoints_latest_and_best(uninterrupted):
     workdir, out = uninterrupted
-    assert wd.checkpoint_steps(workdir) == [4, 8]
+    assert ckpt.checkpoint_steps(workdir) == [4, 8]
     val = {r["step"]: r["val_loss"] for r in _records(workdir) if r["split"] == "epoch"}
-    assert wd.best_step(workdir) == min(val, key=val.get) == out["best_step"]
-    model, info = wd.load_model(workdir, which="latest")
+    assert ckpt.best_step(workdir) == min(val, key=val.get) == out["best_step"]
+    model, info = ckpt.load_model(workdir, which="latest")
     assert info["step"] == 8 and info["sigma"].shape == (6, 6)
     for a, b in zip(_model_leaves(model), _leaves(out["params"]), strict=True):
         np.testing.assert_array_equal(a, b)
@@ -91,7 +92,7 @@ def test_checkpoints_latest_and_best(uninterrupted):
 
 def test_preservation_keeps_two_latest_and_the_finite_best(tmp_path):
     """Orbax policy of the workdir: latest two + lowest *finite* validation loss."""
-    mngr = wd.checkpoint_manager(str(tmp_path))
+    mngr = ckpt.checkpoint_manager(str(tmp_path))
     for step, v in [(1, 3.0), (2, 1.0), (3, 2.5), (4, float("nan")), (5, 2.0)]:
         import orbax.checkpoint as ocp
 
@@ -99,8 +100,8 @@ def test_preservation_keeps_two_latest_and_the_finite_best(tmp_path):
                   metrics={"val_loss": v}, force=True)
     mngr.wait_until_finished()
     mngr.close()
-    assert wd.checkpoint_steps(str(tmp_path)) == [2, 4, 5]
-    assert wd.best_step(str(tmp_path)) == 2
+    assert ckpt.checkpoint_steps(str(tmp_path)) == [2, 4, 5]
+    assert ckpt.best_step(str(tmp_path)) == 2
 
 
 def test_interrupted_and_resumed_is_bitwise_identical(uninterrupted, tmp_path, cache_dir):
@@ -109,7 +110,7 @@ def test_interrupted_and_resumed_is_bitwise_identical(uninterrupted, tmp_path, c
     cfg = tiny_config(cache_dir=cache_dir)
     cfg.stop_after_steps = 6  # "killed" in epoch 2, after the epoch-1 checkpoint (step 4)
     first = training.train_and_evaluate(cfg, workdir)
-    assert first["stopped_early"] and first["step"] == 6
+    assert first["stopped_by"] == "stop_after_steps" and first["step"] == 6
     # a kill during a write leaves a torn last line in metrics.jsonl: resume drops it
     with open(os.path.join(workdir, "metrics.jsonl"), "a") as f:
         f.write('{"step": 7, "split": "tra')
@@ -138,23 +139,23 @@ def test_rerun_finished_is_noop_and_changed_config_refused(uninterrupted, cache_
         training.train_and_evaluate(cfg, workdir)
     assert open(os.path.join(workdir, "config.json"), "rb").read() == saved
     assert not glob.glob(os.path.join(workdir, "config.*.json"))
-    assert wd.checkpoint_steps(workdir) == [4, 8]
+    assert ckpt.checkpoint_steps(workdir) == [4, 8]
 
 
 @pytest.mark.slow
 def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir, copy_of):
     workdir = copy_of(uninterrupted[0])
-    best_before = wd.best_step(workdir)
+    best_before = ckpt.best_step(workdir)
     cfg = tiny_config(cache_dir=cache_dir)
     cfg.num_epochs = 6
     cfg.optim.lr = 1e3
     cfg.allow_config_change = True
     with pytest.raises(DivergenceError, match=r"step \d+ \(epoch \d/6\).*(loss|validation)"):
         training.train_and_evaluate(cfg, workdir)
-    assert wd.checkpoint_steps(workdir) == [4, 8]  # nothing written after the divergence
-    assert wd.best_step(workdir) == best_before
-    for step in wd.checkpoint_steps(workdir):
-        model, _ = wd.load_model(workdir, which=str(step))
+    assert ckpt.checkpoint_steps(workdir) == [4, 8]  # nothing written after the divergence
+    assert ckpt.best_step(workdir) == best_before
+    for step in ckpt.checkpoint_steps(workdir):
+        model, _ = ckpt.load_model(workdir, which=str(step))
         assert all(np.isfinite(x).all() for x in _model_leaves(model))
 
 
@@ -164,7 +165,7 @@ def test_divergent_fresh_run_exits_with_no_checkpoint(tmp_path, cache_dir):
     cfg.optim.lr = 1e6
     with pytest.raises(DivergenceError, match="step"):
         training.train_and_evaluate(cfg, str(tmp_path / "w"))
-    assert wd.checkpoint_steps(str(tmp_path / "w")) == []
+    assert ckpt.checkpoint_steps(str(tmp_path / "w")) == []
 
 
 @pytest.mark.parametrize("damage", ["data", "metadata", "metrics", "no_default"])
@@ -183,11 +184,11 @@ def test_damaged_newest_checkpoint_falls_back(uninterrupted, cache_dir, copy_of,
     else:
         shutil.rmtree(os.path.join(newest, "default"))
     # evaluation-side loading: best/latest fall back, an explicit intact step works
-    _, info = wd.load_model(workdir, which="latest")
+    _, info = ckpt.load_model(workdir, which="latest")
     assert info["step"] == 4
-    assert wd.load_model(workdir, which="4")[1]["step"] == 4
+    assert ckpt.load_model(workdir, which="4")[1]["step"] == 4
     with pytest.raises(WorkdirError, match="step 8"):
-        wd.load_model(workdir, which="8")
+        ckpt.load_model(workdir, which="8")
     if damage != "data":
         return  # the training-side fallback is the same code for every kind of damage
     # training resumes from step 4, recomputes epoch 2 bitwise, keeps the damaged one aside
@@ -196,7 +197,7 @@ def test_damaged_newest_checkpoint_falls_back(uninterrupted, cache_dir, copy_of,
     for a, b in zip(_leaves(ref["params"]), _leaves(out["params"]), strict=True):
         np.testing.assert_array_equal(a, b)
     assert os.listdir(os.path.join(workdir, wd.DAMAGED_DIR)) == ["8"]
-    assert wd.checkpoint_steps(workdir) == [4, 8]
+    assert ckpt.checkpoint_steps(workdir) == [4, 8]
 
 
 def test_second_run_on_a_held_workdir_is_refused(uninterrupted, cache_dir, copy_of):
@@ -244,7 +245,7 @@ def test_damaged_text_files_are_named(uninterrupted, cache_dir, copy_of):
     with pytest.raises(WorkdirError, match=r"config\.json, line \d+"):
         training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
     with pytest.raises(WorkdirError, match=r"config\.json, line \d+"):
-        wd.load_model(workdir)
+        ckpt.load_model(workdir)
     os.remove(cfg_path)  # missing beside checkpoints: said, not silently recreated
     with pytest.raises(WorkdirError, match="missing but .* holds checkpoints"):
         training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
@@ -295,22 +296,22 @@ def test_early_stopping_stops_resumes_and_is_idempotent(tmp_path, cache_dir, mon
     scripted = [5.0, 4.0, 4.5, 4.2, 3.0, 2.0]
     calls = []
 
-    def fake_val_loss(eval_step, params, other, inputs, labels, batch_size):
+    def fake_val_loss(eval_step, state, inputs, labels, batch_size):
         calls.append(1)
         return scripted[len(calls) - 1]
 
     cfg = tiny_config(cache_dir=cache_dir)
     cfg.num_epochs, cfg.early_stopping_patience = 6, 2
-    monkeypatch.setattr(training, "evaluate_loss", fake_val_loss)
+    monkeypatch.setattr(steps, "evaluate_loss", fake_val_loss)
     full = str(tmp_path / "full")
     out = training.train_and_evaluate(cfg, full)
-    assert out["early_stopped"] and out["epoch"] == 3 and out["step"] == 16
+    assert out["stopped_by"] == "early_stopping" and out["epoch"] == 3 and out["step"] == 16
     assert out["best_step"] == 8 and len(calls) == 4
 
     before = sorted(os.listdir(os.path.join(full, "checkpoints")))
     n_lines = len(open(os.path.join(full, "metrics.jsonl")).readlines())
     again = training.train_and_evaluate(cfg, full)  # stopped before: nothing to do
-    assert again["early_stopped"] and again["step"] == 16 and len(calls) == 4
+    assert again["stopped_by"] == "early_stopping" and again["step"] == 16 and len(calls) == 4
     assert sorted(os.listdir(os.path.join(full, "checkpoints"))) == before
     assert len(open(os.path.join(full, "metrics.jsonl")).readlines()) == n_lines
 
@@ -322,7 +323,7 @@ def test_early_stopping_stops_resumes_and_is_idempotent(tmp_path, cache_dir, mon
     assert len(calls) == 2
     cfg.stop_after_steps = -1
     resumed = training.train_and_evaluate(cfg, part)
-    assert resumed["early_stopped"] and resumed["step"] == 16 and len(calls) == 4
+    assert resumed["stopped_by"] == "early_stopping" and resumed["step"] == 16 and len(calls) == 4
 
 
 def test_workdir_saved_before_early_stopping_existed_resumes(uninterrupted):
@@ -354,7 +355,7 @@ def test_paper_variant_is_the_papers_protocol():
         128, 0.25, 1e-3, "constant")
     assert (c.num_epochs, c.max_train_windows, c.data.stride_train) == (100, -1, 10)
     assert c.early_stopping_patience == common.PAPER_PATIENCE > 0
-    training.validate_config(c)
+    schema.validate(c)
 
 
 def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):
@@ -374,7 +375,7 @@ def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):
         def no_data(*a, **k):
             raise AssertionError("the data was loaded before the lock was taken")
 
-        monkeypatch.setattr(training, "load_windows", no_data)
+        monkeypatch.setattr(data, "load_windows", no_data)
         with pytest.raises(WorkdirError, match="in use by another run"):
             training.train_and_evaluate(tiny_config(), str(workdir))
     finally:
@@ -385,13 +386,13 @@ def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):
 def test_failure_after_the_workdir_is_made_leaves_no_new_workdir(tmp_path, monkeypatch):
     monkeypatch.delenv("KITTI_RAW_ROOT", raising=False)
     fresh = tmp_path / "fresh"
-    seen, load_windows = [], training.load_windows
+    seen, load_windows = [], data.load_windows
 
     def spy(config):
         seen.append(os.path.exists(fresh / wd.LOCK_FILE))  # made and locked before the data
         return load_windows(config)
 
-    monkeypatch.setattr(training, "load_windows", spy)
+    monkeypatch.setattr(data, "load_windows", spy)
     cfg = kitti.get_config("accurate")
     cfg.data.root = str(tmp_path / "nowhere")
     with pytest.raises(DataRootError, match="nowhere"):

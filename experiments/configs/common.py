@@ -30,9 +30,8 @@ from __future__ import annotations
 import ml_collections
 
 from pidio_jax import schema
-from pidio_jax.data import SOURCES
 from pidio_jax.errors import ConfigError
-from pidio_jax.models import MODES
+from pidio_jax.schema import MODES, SOURCES
 
 VARIANTS = ("quick", "main", "paper", "e2e")
 #: The ``quick`` variant of the synthetic domains: the medium size.

@@ -2,7 +2,13 @@
 RATE_OPTIONS Hz), KITTI raw, OxIOD and EuRoC readers, windowed datasets with relative-pose labels
 and PI features (see docs/api.md)."""
 
-from pidio_jax.data.config import SOURCES, get_data_config, load_splits
+from pidio_jax.data.config import (
+    check_window_counts,
+    get_data_config,
+    load_splits,
+    load_windows,
+    subset,
+)
 from pidio_jax.data.readers import (
     KITTI_NO_EXTRACT,
     KITTI_ODOMETRY_TO_RAW,
@@ -26,7 +32,6 @@ from pidio_jax.data.synthetic import (
     AGGRESSIVE_NOISE,
     DRIVING_NOISE,
     HANDHELD_NOISE,
-    RATE_OPTIONS,
     InternalTrajectory,
     SensorNoise,
     domain_statistics,
@@ -44,11 +49,12 @@ from pidio_jax.data.windows import (
     sequence_velocity,
     split_validation,
 )
+from pidio_jax.schema import RATE_OPTIONS, SOURCES
 
 __all__ = [
     "AGGRESSIVE_NOISE", "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT",
     "KITTI_ODOMETRY_TO_RAW", "OXIOD_HANDHELD_TEST", "RATE_OPTIONS", "SOURCES", "DataFormatError",
-    "ImuSequence", "InternalTrajectory",
+    "ImuSequence", "InternalTrajectory", "check_window_counts", "load_windows", "subset",
     "SensorNoise", "Windows", "batch_iterator", "domain_statistics", "dynamic_acceleration",
     "generate_domain", "get_data_config", "integrate_exact", "label_covariance",
     "list_oxiod_sequences", "load_kitti_odometry_sequence", "load_oxiod", "load_splits",

@@ -26,6 +26,8 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from pidio_jax import version
+
 log = logging.getLogger(__name__)
 
 _MARK = "__complete__"
@@ -131,9 +133,7 @@ def code_digest(modules, *, root: str = _PACKAGE_DIR) -> str:
 def stamped_key(key: str, modules) -> str:
     """The key stored in a cache file: ``key`` (the hash in its name), the package version and
     the :func:`code_digest` of ``modules``."""
-    from pidio_jax import __version__
-
-    return config_hash({"key": key, "version": __version__, "code": code_digest(modules)})
+    return config_hash({"key": key, "version": version.__version__, "code": code_digest(modules)})
 
 
 def remove_orphans(folder: str, max_age_s: float = ORPHAN_AGE_S) -> list[str]:

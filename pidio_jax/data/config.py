@@ -6,25 +6,17 @@ import logging
 import os
 
 import ml_collections
+import numpy as np
 
 from pidio_jax import schema
 from pidio_jax.data import readers, splits, synthetic
 from pidio_jax.data.types import ImuSequence
 from pidio_jax.data.windows import split_validation
 from pidio_jax.errors import ConfigError, DataRootError
+from pidio_jax.schema import IMU_RATE_HZ, NATIVE_RATE_HZ, SOURCES, STEP_S, WINDOW_S
 
 log = logging.getLogger(__name__)
 
-SOURCES = ("synthetic_driving", "synthetic_handheld", "synthetic_aggressive", "kitti", "oxiod",
-           "euroc")
-#: IMU rate (Hz) of each real source's recordings; they are not resampled, so their
-#: ``data.rate_hz`` must be this (the synthetic sources take any of
-#: :data:`pidio_jax.data.synthetic.RATE_OPTIONS`, default 100).
-NATIVE_RATE_HZ = {"kitti": 100, "oxiod": 100, "euroc": 200}
-#: Window length and odometry step (one PI chunk, one LSTM step) in seconds: with the default
-#: fields of :func:`get_data_config`, window = 2 s and chunk = stride_train = 0.1 s and
-#: stride_eval = 2 s at the rate ``data.rate_hz`` (200 / 10 / 10 / 200 samples at 100 Hz).
-WINDOW_S, STEP_S = 2.0, 0.1
 #: Environment variable read for the default root of each real source.
 ROOT_ENV = {"kitti": "KITTI_RAW_ROOT", "oxiod": "OXIOD_ROOT", "euroc": "EUROC_ROOT"}
 _ROOT_WHAT = {"kitti": "KITTI raw root (the folder holding the <date> folders)",
@@ -47,7 +39,7 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
         ``--config.data.splits.test="('drive_05',)"`` sets one from the command line.
       val_fraction: tail fraction of each training sequence held out for validation.
       rate_hz: IMU rate, Hz (default 100; euroc 200). Synthetic sources: any of
-        :data:`pidio_jax.data.synthetic.RATE_OPTIONS` (10, 20, 50, 100, 200, 250, 500, 1000),
+        :data:`pidio_jax.schema.RATE_OPTIONS` (10, 20, 50, 100, 200, 250, 500, 1000),
         point samples of the 1 kHz truth (see :func:`pidio_jax.data.synthetic.simulate_sequence`);
         real sources: their recordings' rate (:data:`NATIVE_RATE_HZ`) only.
       window (200), chunk (10), stride_train (10), stride_eval (200) at 100 Hz: by default
@@ -181,84 +173,6 @@ def check_root(source: str, root: str) -> str:
     return root
 
 
-def _synthetic_option(data_cfg, field: str, options: tuple, what: str) -> str:
-    """The checked ``data.<field>`` of a synthetic-data option: one of ``options`` (the first,
-    its default, when the field is absent, as in configs saved before it existed), and the
-    default for a real source, whose recordings are what they are (``what`` they simulate)."""
-    default = options[0]
-    value = data_cfg.get(field, default)
-    if not isinstance(value, str) or value not in options:
-        raise ConfigError(f"config field data.{field}={value!r}: must be one of {options}")
-    src = data_cfg.get("source", "")
-    if value != default and not str(src).startswith("synthetic_"):
-        raise ConfigError(
-            f"config field data.{field}={value!r}: only the synthetic sources simulate {what}; "
-            f"data source {src!r} is a real recording, use data.{field}={default!r}")
-    return value
-
-
-def check_intrinsics(data_cfg: ml_collections.ConfigDict) -> str:
-    """The checked ``data.intrinsics`` of a data config ("none" when the field is absent).
-
-    Raises:
-      ConfigError: the value is not one of :data:`pidio_jax.data.synthetic.INTRINSICS_OPTIONS`,
-        or it is "device" for a real source (device errors are simulated only).
-    """
-    return _synthetic_option(data_cfg, "intrinsics", synthetic.INTRINSICS_OPTIONS,
-                             "device errors")
-
-
-def check_sampling(data_cfg: ml_collections.ConfigDict) -> str:
-    """The checked ``data.sampling`` of a data config ("point" when the field is absent).
-
-    Raises:
-      ConfigError: the value is not one of :data:`pidio_jax.data.synthetic.SAMPLING_OPTIONS`,
-        or it is "average" for a real source.
-    """
-    return _synthetic_option(data_cfg, "sampling", synthetic.SAMPLING_OPTIONS, "the sampling")
-
-
-def check_rate(data_cfg: ml_collections.ConfigDict) -> int:
-    """The checked ``data.rate_hz`` of a data config (when the field is absent, as in configs
-    saved before it existed: the source's rate before the option, 100 Hz or euroc's 200 Hz).
-
-    Logs a warning when ``data.chunk`` is not one 0.1 s step at the rate (e.g. a chunk of 10
-    at 20 Hz, set explicitly or from a config built without the rate references).
-
-    Raises:
-      ConfigError: a synthetic source's rate is not one of
-        :data:`pidio_jax.data.synthetic.RATE_OPTIONS`, or a real source's is not its
-        recordings' rate (:data:`NATIVE_RATE_HZ`; real data are not resampled).
-    """
-    src = str(data_cfg.get("source", ""))
-    native = NATIVE_RATE_HZ.get(src, synthetic.IMU_RATE_HZ)
-    value = data_cfg.get("rate_hz", native)
-    if src.startswith("synthetic_"):
-        try:
-            rate = synthetic.check_rate(value)
-        except ValueError:
-            raise ConfigError(
-                f"config field data.rate_hz={value!r}: must be one of {synthetic.RATE_OPTIONS} "
-                f"(Hz; divisors of the {synthetic.INTERNAL_RATE_HZ} Hz truth grid with a whole "
-                "number of samples per 0.1 s step)"
-            ) from None
-    elif isinstance(value, bool) or value != native:
-        raise ConfigError(
-            f"config field data.rate_hz={value!r}: data source {src!r} is a real recording at "
-            f"{native} Hz and is not resampled; use data.rate_hz={native} (other rates: the "
-            "synthetic sources)"
-        )
-    else:
-        rate = int(native)
-    chunk = data_cfg.get("chunk", None)
-    if chunk is not None and abs(int(chunk) - rate * STEP_S) > 1e-9:
-        log.warning("data.chunk=%s is %.3g s at data.rate_hz=%s (the default is one 0.1 s step, "
-                    "chunk=%g); window=%s is %.3g s", chunk, int(chunk) / rate, rate,
-                    rate * STEP_S, data_cfg.get("window", None),
-                    int(data_cfg.get("window", 0)) / rate)
-    return rate
-
-
 def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequence]]:
     """Load the train/val/test sequences described by a data config.
 
@@ -280,7 +194,7 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
     schema.check_data(data_cfg)  # once per run: training's validation ran it already
     intrinsics = data_cfg.get("intrinsics", "none")
     sampling = data_cfg.get("sampling", "point")
-    rate = int(data_cfg.get("rate_hz", NATIVE_RATE_HZ.get(src, synthetic.IMU_RATE_HZ)))
+    rate = int(data_cfg.get("rate_hz", NATIVE_RATE_HZ.get(src, IMU_RATE_HZ)))
     cache = data_cfg.get("cache_dir") or None
     val_ids = list(data_cfg.splits.get("val", []) or [])
     if src.startswith("synthetic_"):
@@ -343,3 +257,52 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
                 f"one validation window ({min_tail} samples at the end of a training sequence); "
                 "no training sequence has a tail that long")
     return {"train": train, "val": val, "test": test}
+
+
+def check_window_counts(config, n_train: int, n_val: int) -> None:
+    """Checks a config against the number of windows its data gave (after the subsets of
+    ``max_train_windows`` / ``max_val_windows``).
+
+    Raises:
+      ConfigError: no validation window (naming ``data.val_fraction``), or no training window.
+
+    Logs one warning when ``batch_size`` exceeds the training windows (the batch is then all
+    of them).
+    """
+    if n_val < 1:
+        raise ConfigError(
+            f"config field data.val_fraction={config.data.val_fraction!r}: must leave at least "
+            f"one validation window of data.window={config.data.window} samples (got none)")
+    if n_train < 1:
+        raise ConfigError("the training split holds no window of data.window="
+                          f"{config.data.window} samples")
+    if int(config.batch_size) > n_train:
+        log.warning("config field batch_size=%s is larger than the %d training windows; each "
+                    "batch holds all of them", config.batch_size, n_train)
+
+
+def load_windows(config) -> dict:
+    """Windows of the train / val splits of a training config and the sequences of all splits:
+    {"train": Windows, "val": Windows, "sequences": :func:`load_splits`}."""
+    from pidio_jax.data.windows import make_windows
+
+    d = config.data
+    splits = load_splits(d)
+    cache = d.cache_dir or None
+    out = {}
+    for split, stride in (("train", d.stride_train), ("val", d.stride_eval)):
+        if not splits[split]:
+            raise ConfigError(f"the {split!r} split of data source {d.source!r} is empty")
+        out[split] = make_windows(
+            splits[split], window=d.window, chunk=d.chunk, stride=stride, cache_dir=cache
+        )
+    out["sequences"] = splits
+    return out
+
+
+def subset(n: int, limit: int, seed: int) -> np.ndarray:
+    """Deterministic subset of ``limit`` indices of range(n) (all when limit <= 0)."""
+    if limit <= 0 or limit >= n:
+        return np.arange(n)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7919]))
+    return np.sort(rng.choice(n, size=limit, replace=False))

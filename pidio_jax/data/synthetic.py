@@ -101,17 +101,20 @@ from pidio_jax.constants import STANDARD_GRAVITY
 from pidio_jax.data import _cache
 from pidio_jax.data.splits import AGGRESSIVE_TEST, KITTI_TEST, OXIOD_HANDHELD_TEST
 from pidio_jax.data.types import ImuSequence
+from pidio_jax.schema import (
+    IMU_RATE_HZ,
+    INTERNAL_RATE_HZ,
+    INTRINSICS_OPTIONS,
+    SAMPLING_OPTIONS,
+    size_scale,
+    synthetic_rate,
+)
 
 log = logging.getLogger(__name__)
 
 GRAVITY = STANDARD_GRAVITY  # m/s^2
 G_WORLD = np.array([0.0, 0.0, -GRAVITY])
-IMU_RATE_HZ = 100  # the default IMU rate (``rate_hz``); the design grid is whole 100 Hz samples
-INTERNAL_RATE_HZ = 1000
 SUBSTEPS = INTERNAL_RATE_HZ // IMU_RATE_HZ
-#: IMU rates of the ``rate_hz`` option (``data.rate_hz``), Hz: the divisors of the 1 kHz truth
-#: grid whose 0.1 s odometry step is a whole number of samples (chunk = rate / 10).
-RATE_OPTIONS = (10, 20, 50, 100, 200, 250, 500, 1000)
 _VERSION = 3  # bump when the generator changes (renames the cache files); 3: calibrated spectra
 #: The modules whose code computes the cached sequences (with what they import; see
 #: :func:`pidio_jax.data._cache.code_digest`).
@@ -120,13 +123,6 @@ CODE_MODULES = ("pidio_jax.data.synthetic",)
 # only (so the keys of "none" data stay those of _VERSION 3); bump when DeviceIntrinsics, its
 # application or DEVICE_INTRINSICS change.
 _INTRINSICS_VERSION = 1
-#: Values of the ``intrinsics`` option (``data.intrinsics`` in the data config).
-INTRINSICS_OPTIONS = ("none", "device")
-#: How an IMU sample is made from the 1 kHz signal (``sampling`` of :func:`simulate_sequence`):
-#: "point" (the instantaneous value at the sample instant, held over the interval; the data as
-#: before the option) or "average" (the mean over the sample's interval, as an integrating
-#: sensor or one with an anti-aliasing filter reports).
-SAMPLING_OPTIONS = ("point", "average")
 
 
 def check_sampling(sampling) -> str:
@@ -920,7 +916,6 @@ _OXIOD_HANDHELD = {1: 7, 2: 3, 3: 5, 4: 5, 5: 4}  # data folder -> number of seq
 _FLIGHTS = {"00": 140.0, "01": 95.0, "02": 160.0, "03": 100.0, "04": 120.0, "05": 85.0,
             "06": 150.0, "07": 110.0, "08": 130.0, "09": 80.0, "10": 90.0, "11": 115.0,
             "12": 145.0, "13": 100.0}
-SIZE_SCALES = {"full": 1.0, "medium": 0.25, "small": 0.05}
 MIN_SEQUENCE_S = 12.0
 
 
@@ -946,40 +941,6 @@ def domain_layout(domain: str) -> list[tuple[str, float, str]]:
     raise ValueError(f"unknown synthetic domain {domain!r}; expected one of {tuple(_DESIGNS)}")
 
 
-def size_scale(size) -> float:
-    """Duration scale of a size option: 'full' (1), 'medium' (0.25), 'small' (0.05), or a
-    positive float (or its string, e.g. "0.1", for type-safe ConfigDicts)."""
-    if isinstance(size, str) and size in SIZE_SCALES:
-        return SIZE_SCALES[size]
-    try:
-        scale = float(size)
-    except (TypeError, ValueError):
-        scale = float("nan")
-    if not scale > 0:
-        raise ValueError(
-            f"unknown size {size!r}; expected one of {sorted(SIZE_SCALES)} or a positive float"
-        )
-    return scale
-
-
-def check_rate(rate_hz) -> int:
-    """The IMU rate ``rate_hz`` as an int, checked to be one of :data:`RATE_OPTIONS` (Hz).
-
-    Raises:
-      ValueError: any other value (a float with an integer value, e.g. 20.0, is accepted).
-    """
-    try:
-        ok = float(rate_hz) == int(rate_hz) and int(rate_hz) in RATE_OPTIONS
-    except (TypeError, ValueError, OverflowError):
-        ok = False
-    if not ok or isinstance(rate_hz, (bool, str)):
-        raise ValueError(
-            f"unknown IMU rate {rate_hz!r} Hz; expected one of {RATE_OPTIONS} (divisors of the "
-            f"{INTERNAL_RATE_HZ} Hz truth grid with a whole number of samples per 0.1 s)"
-        )
-    return int(rate_hz)
-
-
 def sample_counts(duration_s: float, rate_hz: int = IMU_RATE_HZ) -> tuple[int, int, int]:
     """(n, m, substeps): the sequence of ``duration_s`` at ``rate_hz`` has n IMU samples, sample k
     being sub-step ``k * substeps`` of the m-step 1 kHz truth grid.
@@ -989,7 +950,7 @@ def sample_counts(duration_s: float, rate_hz: int = IMU_RATE_HZ) -> tuple[int, i
     rate; ``n = m // substeps`` with ``substeps = 1000 / rate_hz`` (at 100 Hz n =
     ``round(100 duration_s)``; at 20 Hz up to 40 ms of the grid's tail are not sampled).
     """
-    rate_hz = check_rate(rate_hz)
+    rate_hz = synthetic_rate(rate_hz)
     m = int(round(duration_s * IMU_RATE_HZ)) * SUBSTEPS
     sub = INTERNAL_RATE_HZ // rate_hz
     return m // sub, m, sub
@@ -1050,7 +1011,7 @@ def simulate_sequence(
     if noise is None:
         noise = DEFAULT_NOISE[domain]
     intrinsics = resolve_intrinsics(domain, intrinsics)
-    rate_hz = check_rate(rate_hz)
+    rate_hz = synthetic_rate(rate_hz)
     sampling = check_sampling(sampling)
     n, m, sub = sample_counts(duration_s, rate_hz)
     h = 1.0 / INTERNAL_RATE_HZ
@@ -1143,7 +1104,7 @@ def generate_domain(
     elif isinstance(noise, dict):
         noise = SensorNoise(**noise)
     intrinsics = resolve_intrinsics(domain, intrinsics)
-    rate_hz = check_rate(rate_hz)
+    rate_hz = synthetic_rate(rate_hz)
     scale = size_scale(size)
     layout = [
         (name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)

@@ -145,3 +145,16 @@ class Windows:
         if mode not in table:
             raise ValueError(f"unknown input mode {mode!r}; expected one of {sorted(table)}")
         return table[mode] if index is None else table[mode][index]
+
+    def training_inputs(self, mode: str, *, pi_layer: bool = False,
+                        index=None) -> tuple[np.ndarray, np.ndarray]:
+        """(model inputs, the inputs the normalisation statistics come from), float32.
+
+        The two are the same array (:meth:`inputs`) except for the end-to-end PI-Net
+        (``pi_layer``), whose inputs are raw windows (W, window, 7) and whose LSTM sees PI
+        features: its statistics come from the windows' fixed PI features (W, S, 9), the
+        features of the identity calibration, which its untrained layer computes.
+        """
+        x = np.ascontiguousarray(self.inputs(mode, pi_layer=pi_layer, index=index), np.float32)
+        stats = np.asarray(self.inputs(mode, index=index), np.float32) if pi_layer else x
+        return x, stats

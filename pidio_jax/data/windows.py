@@ -89,7 +89,7 @@ def _pi_features_blocks(
     gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray, method: str
 ) -> np.ndarray:
     """pi_features over (U, chunk, 3) chunks, in blocks; returns (U, 9) float32."""
-    from pidio_jax import pi_features  # lazy: preintegration is imported only when needed
+    from pidio_jax.preintegration import pi_features  # lazy: jax is imported only when needed
 
     out = np.empty((gyro.shape[0], 9), np.float32)
     for a in range(0, gyro.shape[0], _PI_BLOCK):

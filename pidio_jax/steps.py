@@ -1,0 +1,207 @@
+"""The train state, the batch, the extension protocol, the optimizer and the jitted steps.
+
+:func:`pidio_jax.training.train_and_evaluate` runs the loop; this module holds what one step
+is: a :class:`TrainState` updated by ``train_step(state, batch)`` on a :class:`Batch`, with the
+optimizer of :func:`make_optimizer` and the loss of :mod:`pidio_jax.losses`, data-parallel over
+a 1-D device mesh (:func:`make_mesh`). An :class:`Extension` adds its own trained state, loss
+terms and optimizer transformation (:mod:`pidio_jax.calibration`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple, Protocol
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+from flax import nnx
+
+from pidio_jax import losses, schema
+from pidio_jax.errors import ConfigError
+
+# ---------------------------------------------------------------------- the state, the batch
+
+
+class TrainState(NamedTuple):
+    """Everything a training step reads and updates (a pytree).
+
+    Attributes:
+      step: () uint32 global step (the dropout key of the step is ``fold_in(rng, step)``).
+      params: the trained tree, ``{"model": nnx.State of the model's parameters, <name>: the
+        extension's own trained state}``.
+      opt_state: the optax state of ``params``.
+      rng: the run's base PRNG key.
+      model_state: the model's state that is not trained (its normalisation).
+    """
+
+    step: Any
+    params: dict
+    opt_state: Any
+    rng: Any
+    model_state: Any
+
+
+class Batch(NamedTuple):
+    """One training batch: ``x`` (B, ...) model inputs, ``y`` (B, S, 6) se(3) labels, ``extras``
+    the extension's per-window arrays {name: (B, ...)}."""
+
+    x: Any
+    y: Any
+    extras: dict
+
+
+@dataclasses.dataclass
+class SetupContext:
+    """What an :class:`Extension` sees when a run is set up (before the optimizer).
+
+    Attributes:
+      config: the run's config.
+      graphdef, params, other: the split model (``nnx.split(model, nnx.Param, ...)``), its
+        normalisation set.
+      arrays: :func:`training_arrays`.
+      sigma: (6, 6) float64 the loss Σ; ``sigma_inv`` its inverse.
+    """
+
+    config: ml_collections.ConfigDict
+    graphdef: object
+    params: object
+    other: object
+    arrays: dict
+    sigma: np.ndarray
+    sigma_inv: np.ndarray
+
+
+class Extension(Protocol):
+    """What the loop asks of a training extension (for example
+    :class:`pidio_jax.calibration.CalibrationExtension`): four hooks.
+
+    The loop trains ``state.params = {"model": ..., **own}`` with one optimizer; ``own``
+    entries are checkpointed beside the model's parameters under their names.
+    """
+
+    def setup(self, context: SetupContext) -> tuple[dict, dict]:
+        """Once per run, after the model and the data: ``(own, arrays)``, its own trained
+        state {name: pytree} and its per-window training arrays {name: (W, ...)} in the order
+        of ``context.arrays["x_train"]``, gathered into each :class:`Batch`'s ``extras``."""
+
+    def forward(self, model, params: dict, batch: Batch, key) -> tuple[jax.Array, tuple]:
+        """(ξ (B, S, 6), extra loss terms) of a training batch (dropout on, ``key``); the terms
+        are added to the geodesic loss (the validation loss stays the geodesic loss alone)."""
+
+    def optimizer(self, tx: optax.GradientTransformation) -> optax.GradientTransformation:
+        """The optimizer of ``params``, from the loop's (:func:`make_optimizer`)."""
+
+    def results(self, params: dict) -> dict:
+        """Extra entries of :func:`train_and_evaluate`'s result."""
+
+
+# ------------------------------------------------------------------------------- optimisation
+
+
+def make_optimizer(optim_cfg, total_steps: int) -> tuple[optax.GradientTransformation,
+                                                         optax.Schedule]:
+    """Adam with a schedule ("constant" | "cosine" | "exponential"), warm-up and clipping.
+
+    Returns:
+      (the optax transformation, its learning-rate schedule of the step).
+    """
+    lr = float(optim_cfg.lr)
+    warmup = int(optim_cfg.warmup_steps)
+    decay_steps = max(total_steps - warmup, 1)
+    if optim_cfg.schedule == "constant":
+        sched = optax.constant_schedule(lr)
+    elif optim_cfg.schedule == "cosine":
+        sched = optax.cosine_decay_schedule(lr, decay_steps, alpha=0.01)
+    elif optim_cfg.schedule == "exponential":
+        sched = optax.exponential_decay(lr, transition_steps=decay_steps,
+                                        decay_rate=float(optim_cfg.decay))
+    else:
+        raise ConfigError(f"optim.schedule={optim_cfg.schedule!r}: must be one of "
+                          f"{schema.SCHEDULES}")
+    if warmup > 0:
+        sched = optax.join_schedules([optax.linear_schedule(0.0, lr, warmup), sched], [warmup])
+    parts = []
+    if float(optim_cfg.clip_norm) > 0:
+        parts.append(optax.clip_by_global_norm(float(optim_cfg.clip_norm)))
+    parts.append(optax.adam(sched, b1=float(optim_cfg.b1), b2=float(optim_cfg.b2)))
+    return optax.chain(*parts), sched
+
+
+def make_mesh(devices=None) -> jax.sharding.Mesh:
+    """A 1-D mesh with axis ``"data"`` over ``devices`` (default: all devices, all processes)."""
+    return jax.sharding.Mesh(np.asarray(devices if devices is not None else jax.devices()),
+                             ("data",))
+
+
+class Steps(NamedTuple):
+    """The jit-compiled steps of :func:`make_steps`."""
+
+    train_step: Callable  # (state, batch) -> (state, loss, grad_norm)
+    train_step_at: Callable  # (state, Batch of all windows, epoch_idx, b) -> the same
+    eval_step: Callable  # (state, x, y) -> geodesic loss
+
+
+def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *,
+               extension: Extension | None = None) -> Steps:
+    """Jit-compiled training and evaluation steps (data-parallel over ``mesh``'s "data").
+
+    ``train_step(state, batch)`` is one optimizer step of :class:`TrainState` ``state`` on a
+    :class:`Batch`, with dropout key ``fold_in(state.rng, state.step)``; it returns ``(state,
+    loss, grad_norm)``. The loss is :func:`pidio_jax.losses.geodesic_loss` of the model's
+    output (the ``extension``'s :meth:`Extension.forward`) plus its extra terms.
+    ``train_step_at(state, windows, epoch_idx, b)`` is the same step on batch ``b`` of the
+    epoch's (steps, B) index array ``epoch_idx``, gathered on the device(s) from ``windows``
+    (a :class:`Batch` of every training window, resident for the run: no host transfer per
+    step). The batch is sharded over the mesh's devices, the state replicated; one device is
+    the same code path. ``eval_step(state, x, y)`` is the geodesic loss alone (dropout off),
+    comparable across models.
+    """
+    mesh = mesh if mesh is not None else make_mesh()
+    sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("data"))
+    repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+
+    def train_loss(params, model_state, batch, key):
+        model = nnx.merge(graphdef, params["model"], model_state)
+        if extension is None:
+            xi, terms = model(batch.x, deterministic=False, rngs=key), ()
+        else:
+            xi, terms = extension.forward(model, params, batch, key)
+        loss = losses.geodesic_loss(xi, batch.y, sigma_inv)
+        for term in terms:
+            loss = loss + term
+        return loss
+
+    def step(state: TrainState, batch: Batch):
+        batch = jax.tree.map(lambda a: jax.lax.with_sharding_constraint(a, sharded), batch)
+        key = jax.random.fold_in(state.rng, state.step)
+        loss, grads = jax.value_and_grad(train_loss)(state.params, state.model_state, batch,
+                                                     key)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        new = state._replace(step=state.step + 1, opt_state=opt_state,
+                             params=optax.apply_updates(state.params, updates))
+        return new, loss, optax.tree.norm(grads)
+
+    def step_at(state: TrainState, windows: Batch, epoch_idx, b):
+        idx = jax.lax.dynamic_index_in_dim(epoch_idx, b, keepdims=False)
+        return step(state, jax.tree.map(lambda a: jnp.take(a, idx, axis=0), windows))
+
+    @jax.jit
+    def eval_step(state: TrainState, x, y):
+        model = nnx.merge(graphdef, state.params["model"], state.model_state)
+        return losses.geodesic_loss(model(x, deterministic=True), y, sigma_inv)
+
+    return Steps(jax.jit(step, out_shardings=repl), jax.jit(step_at, out_shardings=repl),
+                 eval_step)
+
+
+def evaluate_loss(eval_step, state: TrainState, inputs, labels, batch_size: int) -> float:
+    """Mean geodesic loss over a whole split (last batch smaller)."""
+    total, n = 0.0, inputs.shape[0]
+    for s in range(0, n, batch_size):
+        x, y = inputs[s : s + batch_size], labels[s : s + batch_size]
+        total += float(eval_step(state, x, y)) * x.shape[0]
+    return total / max(n, 1)
