@@ -294,9 +294,9 @@ def trainer_step(config) -> tuple:
     """(train_step, args): the trainer's jitted train step and its arguments for the first batch,
     set up as the training loop does (normalisation, loss Σ, optimizer: with
     ``model.pi_layer`` the calibration's own Adam), data resident on the device."""
-    from pidio_jax import calibration, checkpoint, data, steps, training
+    from pidio_jax import calibration, checkpoint, data, steps
 
-    arrays = training.training_arrays(config)
+    arrays = data.training_arrays(config)
     stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
     sigma = losses.regularized_covariance(
         np.asarray(data.label_covariance(arrays["label_log"]), np.float64),

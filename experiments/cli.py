@@ -24,12 +24,10 @@ from __future__ import annotations
 import contextlib
 import difflib
 import errno
-import fcntl
 import importlib.util
 import logging as std_logging
 import os
 import shlex
-import shutil
 import sys
 
 from absl import app, flags
@@ -37,6 +35,7 @@ from absl import logging as absl_logging
 
 from experiments.configs import common
 from pidio_jax import fileio, hostmem
+from pidio_jax import workdir as wd
 from pidio_jax.data import DataFormatError
 from pidio_jax.errors import DivergenceError, UserError, WorkdirError
 from pidio_jax.workdir import is_disk_full
@@ -76,7 +75,7 @@ flags.DEFINE_bool("verbose", False, "Also print diagnostics (DEBUG records) on t
 
 #: The workdir's log file: every record of the command, with absl's prefix (level, time,
 #: thread, file:line), including the diagnostics (DEBUG records) that the console leaves out.
-LOG_FILE = "log.txt"
+LOG_FILE = wd.LOG_FILE
 
 
 class _ConsoleFormatter(std_logging.Formatter):
@@ -349,13 +348,6 @@ def cpu_name() -> str:
 #: a quota): reported as one line naming the file.
 USER_ERRNOS = (errno.EACCES, errno.EPERM, errno.EROFS, errno.EDQUOT)
 
-#: Files :func:`run` may remove from a workdir that the failed command created itself and that
-#: holds no checkpoint (nothing there to resume).
-_FRESH_WORKDIR_FILES = ("config.json", "metrics.jsonl", "normalization.json", ".lock", LOG_FILE,
-                        "evaluation_meta.json")
-_FRESH_WORKDIR_DIRS = ("tensorboard", "checkpoints")
-
-
 def _chain(e: BaseException):
     """``e`` and the exceptions it was raised from or during, outermost first."""
     seen = set()
@@ -422,42 +414,6 @@ def _workdir_flag() -> str | None:
     return os.path.abspath(value) if value else None
 
 
-def remove_fresh_workdir(workdir: str) -> bool:
-    """Removes ``workdir`` if it holds only what a run writes before its first checkpoint
-    (a config, empty metrics, a lock, TensorBoard events); True if it was removed. Anything
-    else in it (a checkpoint, a file of the user's) keeps it."""
-    if os.path.islink(workdir) or not os.path.isdir(workdir):
-        return False
-    names = set(os.listdir(workdir))
-    if names - set(_FRESH_WORKDIR_FILES) - set(_FRESH_WORKDIR_DIRS):
-        return False
-    ckpt = os.path.join(workdir, "checkpoints")
-    if os.path.isdir(ckpt) and os.listdir(ckpt):
-        return False
-    lock = os.path.join(workdir, ".lock")
-    if os.path.lexists(lock):  # another run may have started in it meanwhile
-        try:
-            fd = os.open(lock, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
-        except OSError:
-            return False
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            return False
-        finally:
-            os.close(fd)
-    for name in names:
-        path = os.path.join(workdir, name)
-        if name in _FRESH_WORKDIR_DIRS and not os.path.islink(path) and os.path.isdir(path):
-            shutil.rmtree(path, ignore_errors=True)
-        else:
-            with contextlib.suppress(OSError):
-                os.remove(path)
-    try:
-        os.rmdir(workdir)
-    except OSError:
-        return False
-    return True
 
 
 def run(main, *, config_flag: str | None = "config") -> None:
@@ -468,8 +424,8 @@ def run(main, *, config_flag: str | None = "config") -> None:
     one line ``error: ...`` and exit status 2; Ctrl-C with ``error: interrupted; rerun the same
     command to resume: <command>`` and status 130; a diverging run with one line and status 1.
     A ``--workdir`` that did not exist before the command and holds no checkpoint after such a
-    failure is removed (:func:`remove_fresh_workdir`). Anything else is a bug and keeps its
-    traceback.
+    failure is removed (:func:`pidio_jax.workdir.remove_fresh_workdir`). Anything else is a bug
+    and keeps its traceback.
     """
 
     def wrapped(argv):
@@ -487,7 +443,7 @@ def run(main, *, config_flag: str | None = "config") -> None:
                 raise
             if fresh:
                 with contextlib.suppress(OSError):
-                    remove_fresh_workdir(workdir)
+                    wd.remove_fresh_workdir(workdir)
             fail(outcome[1], outcome[0])
 
     app.run(wrapped, flags_parser=make_parser(config_flag))

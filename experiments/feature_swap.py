@@ -95,7 +95,7 @@ def main(argv):
                 f"on {fed} {per[trained][fed][key]:.4g}" for fed in METHODS), flush=True)
         summary["seeds"][str(k)] = per
     os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
-    wd.write_json(FLAGS.out, summary)
+    fileio.write_json(FLAGS.out, summary)
     print(f"wrote {FLAGS.out}")
 
 

@@ -38,6 +38,7 @@ from pidio_jax import (
     calibration,
     evaluation,
     evaluation_io,
+    fileio,
     schema,
     training,
 )
@@ -203,7 +204,7 @@ def main(argv):
               + "); training time summed over all invocations (epochs): "
               + ", ".join(f"{k} {v:.0f} s ({n_epochs[k]})" for k, v in train_s.items())
               + f"; machine: {_machine()}.\n")
-    wd.write_json(os.path.join(FLAGS.workdir, "results.json"),
+    fileio.write_json(os.path.join(FLAGS.workdir, "results.json"),
                   {"runs": runs, "seconds": timing, "total_seconds": total,
                    "train_seconds": train_s, "epochs": n_epochs,
                    "machine": _machine(), "seeds": FLAGS.seeds, "variant": variant,

@@ -171,7 +171,7 @@ def evaluate_predictor(
         rel_pred, pred = chain_windows(predict(w))  # (W, S, 4, 4), (W * S + 1, 4, 4)
         rel_gt, gt = chain_windows(w.label_se3)
         times = trajectory_times(seq, w.start, d.window, d.chunk)
-        start = _start_pose(seq, int(w.start[0]))
+        start = start_pose(seq, int(w.start[0]))
         safe = seq.name.replace("/", "_")
         for kind, poses in (("pred", pred), ("gt", gt)) if write else ():
             path = os.path.join(traj_dir, f"{safe}_{kind}.txt")
@@ -208,7 +208,7 @@ def evaluate_predictor(
             labels=METRIC_LABELS, extra=extra,
             extra_markdown="" if calibration is None else calib.calibration_markdown(calibration))
         meta_path = os.path.join(out_dir, META_FILE)
-        wd.write_json(meta_path, meta)
+        fileio.write_json(meta_path, meta)
         files += [json_path, md_path, meta_path]
     out = {"sequences": per_seq, "average": average, **meta, "files": files}
     if calibration is not None:
@@ -263,11 +263,6 @@ def chain_windows(rel) -> tuple[np.ndarray, np.ndarray]:
 def start_pose(seq, index: int) -> np.ndarray:
     """(4, 4) true world-from-body pose of sample ``index`` of ``seq`` (rotation on SO(3)): the
     pose :func:`evaluate` moves a predicted trajectory onto for its TUM files."""
-    return _start_pose(seq, index)
-
-
-def _start_pose(seq, index: int) -> np.ndarray:
-    """(4, 4) true world-from-body pose of sample ``index`` of ``seq`` (rotation on SO(3))."""
     pose = np.eye(4)
     pose[:3, :3] = np.asarray(seq.rot[index], np.float64)
     pose[:3, 3] = np.asarray(seq.pos[index], np.float64)

@@ -12,6 +12,8 @@ Every file the project writes into a workdir goes through these helpers:
   symbolic link or anything but a regular file with a :class:`pidio_jax.errors.WorkdirError`.
 - :func:`ensure_dir` creates a folder the project owns inside a workdir (``trajectories/``,
   ``plots/``) and refuses one that is a symbolic link.
+- :func:`write_json` / :func:`read_json` write a strict-JSON file atomically and read one back
+  with a one-line error naming the file and line.
 
 An ``OSError`` raised while writing (a full disk, a read-only file system, a denied permission)
 names the target path in its ``filename``, not the temporary file's.
@@ -21,11 +23,15 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
+import math
 import os
 import stat
 import tempfile
 from collections.abc import Iterator
-from typing import IO
+from typing import IO, Any
+
+import numpy as np
 
 from pidio_jax.errors import WorkdirError
 
@@ -200,3 +206,50 @@ def environment_cache_dir() -> str:
     default ``~/.cache/pidio_jax``. What a saved config records is never used in its place."""
     return os.environ.get(
         "PIDIO_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "pidio_jax"))
+
+
+# ------------------------------------------------------------------------------------- JSON
+
+
+def jsonable(obj: Any) -> Any:
+    """Plain-JSON form of ``obj``: ConfigDicts, numpy scalars and arrays become Python values,
+    tuples become lists, NaN and infinities become None (strict JSON); other objects raise
+    ``TypeError`` (no silent ``str()``)."""
+    if hasattr(obj, "to_dict") and callable(obj.to_dict):  # an ml_collections.ConfigDict
+        obj = obj.to_dict()
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, str):
+        return obj
+    raise TypeError(f"cannot write a {type(obj).__name__} to JSON: {obj!r}")
+
+
+def write_json(path: str, obj: Any) -> None:
+    """Writes ``jsonable(obj)`` to ``path`` atomically (:func:`atomic_open`: a
+    temp file in the same folder, then ``os.replace``): a crash leaves either the old file or
+    the new one, never half of one, and a symbolic link at ``path`` is replaced, not followed."""
+    text = json.dumps(jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n"
+    atomic_write_text(path, text)
+
+
+def read_json(path: str) -> Any:
+    """``json.load`` of ``path``; a damaged file raises WorkdirError naming file and line."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except UnicodeDecodeError as e:
+        raise WorkdirError(f"{path}: not a text file ({e})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise WorkdirError(f"{path}, line {e.lineno}: damaged JSON ({e.msg})") from None

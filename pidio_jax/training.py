@@ -1,25 +1,20 @@
 """Training loop: ``train_and_evaluate(config, workdir)`` (flax-examples style).
 
 The workdir's files and lock belong to :mod:`pidio_jax.workdir`, the checkpoint format to
-:mod:`pidio_jax.checkpoint`; the modelling choices to :mod:`pidio_jax.models` (input/output
-normalisation) and :mod:`pidio_jax.losses` (the loss Σ). This module validates the config,
-prepares the data, and runs the loop: setup (:func:`_setup`), restore (:func:`_restore`), the
-epochs (:func:`_train_epoch`), their evaluation (:func:`_evaluate_epoch`) and checkpoint
-(:func:`_save`). The loop trains one :class:`TrainState` with ``train_step(state, batch)``.
-Research additions to the training (extra loss terms, extra trained state, an optimizer of
-their own) are an :class:`Extension` passed to :func:`train_and_evaluate`.
+:mod:`pidio_jax.checkpoint`, one step (:class:`pidio_jax.steps.TrainState`, ``train_step(state,
+batch)``, the optimizer) to :mod:`pidio_jax.steps`, the arrays to :func:`pidio_jax.data.
+training_arrays`. This module runs the loop: setup (:func:`_setup`), restore (:func:`_restore`),
+the epochs (:func:`_train_epoch`), their evaluation (:func:`_evaluate_epoch`) and checkpoint
+(:func:`_save`). An :class:`pidio_jax.steps.Extension` passed to :func:`train_and_evaluate` adds
+its own trained state, loss terms and optimizer (the end-to-end PI-Net's calibration).
 
-Order of a run, so that a failure before training leaves the workdir as it found it:
-
-1. the config is validated (:func:`pidio_jax.schema.validate`);
-2. the workdir is locked (:class:`pidio_jax.workdir.WorkdirLock`; a busy workdir is refused
-   before any data loads) and an existing workdir's saved config is compared with the new one
-   (nothing written);
-3. the data is loaded and the batch checked against the devices (nothing written);
-4. the newest checkpoint that restores is restored (damaged ones are skipped with a warning);
-5. only then is ``config.json`` written (atomically), and training starts.
-
-A workdir this run created is removed again when the run fails before writing ``config.json``.
+Order of a run, so that a failure before training leaves the workdir as it found it: the config
+is validated; the workdir is locked (:class:`pidio_jax.workdir.WorkdirLock`: a busy workdir is
+refused before any data loads) and an existing workdir's saved config is compared with the new
+one; the data is loaded and the batch checked against the devices; the newest checkpoint that
+restores is restored (damaged ones are skipped with a warning); only then is ``config.json``
+written (atomically), and training starts. A workdir this run created is removed again when the
+run fails before writing ``config.json``.
 
 Divergence. A non-finite loss or gradient stops the run with
 :class:`pidio_jax.errors.DivergenceError` (step, epoch and what was non-finite), checked at
@@ -31,14 +26,13 @@ Reproducibility. The shuffling of epoch e is :func:`pidio_jax.data.batch_iterato
 a pure function; the dropout key of global step s is ``fold_in(key(seed), s)``. A run killed at
 any point restarts from its latest checkpoint (an epoch boundary) and recomputes the epochs after
 it identically, so it ends with bitwise the same parameters as an uninterrupted run on the same
-machine. ``config.stop_after_steps`` (> 0) stops a run early after that many global steps, as a
-kill would (it is a run-control field, used by the tests).
+machine. ``config.stop_after_steps`` (> 0) stops a run after that many global steps, as a kill
+would.
 
 Early stopping. With ``config.early_stopping_patience`` = P > 0 the run ends after P epochs in a
-row without a strictly lower validation loss. Its state is derived from the epoch records of
+row without a strictly lower validation loss; its state comes from the epoch records of
 ``metrics.jsonl`` up to the restored checkpoint (:func:`early_stopping_state`), so an interrupted
-run stops at the same epoch as an uninterrupted one, and rerunning a run that stopped early does
-nothing.
+run stops at the same epoch as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -59,48 +53,9 @@ from absl import logging
 from flax import nnx
 
 from pidio_jax import checkpoint as ckpt
-from pidio_jax import data, distributed, losses, models, schema, steps
+from pidio_jax import data, distributed, fileio, losses, models, schema, steps
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
-from pidio_jax.steps import (
-    Batch,
-    Extension,
-    SetupContext,
-    Steps,
-    TrainState,
-    make_mesh,
-    make_optimizer,
-    make_steps,
-)
-
-# ----------------------------------------------------------------------------------- the data
-
-
-def training_arrays(config) -> dict:
-    """Model inputs and labels of the (subset) train and val windows, float32 numpy.
-
-    Returns:
-      dict with ``x_train`` (W, ...), ``y_train`` (W, S, 6), ``label_log`` (W, S, 6),
-      ``x_stats`` (the inputs the normalisation statistics come from,
-      :meth:`pidio_jax.data.Windows.training_inputs`), ``x_val``, ``y_val``, and
-      ``train_windows`` / ``train_index``: the training :class:`pidio_jax.data.Windows` and the
-      subset's indices into them (what an :class:`Extension` takes its per-window arrays from).
-    """
-    windows = data.load_windows(config)
-    seed, mode, pi_layer = int(config.seed), config.mode, bool(config.model.pi_layer)
-    out = {}
-    for split, limit, s in (("train", config.max_train_windows, seed),
-                            ("val", config.max_val_windows, seed + 1)):
-        w = windows[split]
-        idx = data.subset(w.raw.shape[0], int(limit), s)
-        x, x_stats = w.training_inputs(mode, pi_layer=pi_layer, index=idx)
-        out[f"x_{split}"] = x
-        out[f"y_{split}"] = np.ascontiguousarray(w.label_se3[idx], np.float32)
-        if split == "train":
-            out.update(label_log=np.asarray(w.label_log[idx]), x_stats=x_stats,
-                       train_windows=w, train_index=idx)
-    data.check_window_counts(config, out["x_train"].shape[0], out["x_val"].shape[0])
-    return out
 
 
 def _batches(num: int, batch_size: int, seed: int, epoch: int) -> Iterator[np.ndarray]:
@@ -151,7 +106,7 @@ def _divergence(step, epoch, num_epochs, what, last_good, config) -> DivergenceE
 
 
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
-                       extension: Extension | None = None) -> dict:
+                       extension: steps.Extension | None = None) -> dict:
     """Trains the model of ``config`` in ``workdir`` (resuming from its newest good checkpoint).
 
     Args:
@@ -159,15 +114,15 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         :func:`pidio_jax.schema.validate`.
       workdir: output folder (created and locked before the data loads; removed again when
         this run created it and fails before writing ``config.json``).
-      extension: an :class:`Extension`, or None; the end-to-end PI-Net (``model.pi_layer``)
-        needs ``pidio_jax.calibration.extension_for(config)``.
+      extension: a :class:`pidio_jax.steps.Extension`, or None; the end-to-end PI-Net
+        (``model.pi_layer``) needs ``pidio_jax.calibration.extension_for(config)``.
 
     Returns:
       dict with ``params`` (the final ``nnx.State`` of the model's parameters), ``step``,
       ``epoch`` (the last finished epoch, -1 if none), ``history`` (per-epoch train/val losses
       of this invocation), ``best_step`` (lowest finite validation loss), ``sigma`` (the loss
       Σ), ``stopped_by`` (``"stop_after_steps"``, ``"early_stopping"`` (now or in an earlier
-      invocation) or None), and the extension's :meth:`Extension.results`.
+      invocation) or None), and the extension's :meth:`pidio_jax.steps.Extension.results`.
 
     Raises:
       ConfigError, DataRootError, DataFormatError, WorkdirError (incl. ConfigMismatchError):
@@ -198,7 +153,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
             plan = wd.ConfigPlan(workdir, wd.config_to_dict(config), None, [])
         init = _init_from(config, workdir)
         t0 = time.time()
-        arrays = training_arrays(config)
+        arrays = data.training_arrays(config)
         logging.info("data %s: %d train windows, %d val windows, inputs %s (%.1fs)",
                      config.data.source, arrays["x_train"].shape[0], arrays["x_val"].shape[0],
                      arrays["x_train"].shape[1:], time.time() - t0)
@@ -248,13 +203,13 @@ class _Run:
     """One training invocation (set up by :func:`_setup`)."""
 
     config: ml_collections.ConfigDict
-    state: TrainState
+    state: steps.TrainState
     stats: dict
     sigma: np.ndarray
     mesh: jax.sharding.Mesh
     schedule: optax.Schedule
-    steps: Steps
-    train: Batch  # every training window, on the device(s)
+    steps: steps.Steps
+    train: steps.Batch  # every training window, on the device(s)
     val: tuple  # (x_val, y_val) on the device(s)
     batch_size: int
     steps_per_epoch: int
@@ -267,7 +222,7 @@ class _Run:
         return self.train.x.shape[0]
 
 
-def _setup(config, arrays: dict, ext: Extension | None, init: dict | None = None) -> _Run:
+def _setup(config, arrays: dict, ext: steps.Extension | None, init: dict | None = None) -> _Run:
     """Model, loss Σ, optimizer, steps, state and device arrays of a run (nothing written).
 
     ``init`` (:func:`pidio_jax.checkpoint.init_from`) holds the parameters the model starts
@@ -275,7 +230,7 @@ def _setup(config, arrays: dict, ext: Extension | None, init: dict | None = None
     optimizer state is fresh either way.
     """
     n_train = arrays["x_train"].shape[0]
-    mesh = make_mesh()
+    mesh = steps.make_mesh()
     batch_size = _batch_size(config, n_train, mesh.devices.size)
     stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
     if init is not None and config.get("init_from_normalization", "source") == "source":
@@ -298,24 +253,24 @@ def _setup(config, arrays: dict, ext: Extension | None, init: dict | None = None
                      config.get("init_from_normalization", "source"))
     own, extras = {}, {}
     if ext is not None:
-        own, extras = ext.setup(SetupContext(config, graphdef, params, other, arrays, sigma,
+        own, extras = ext.setup(steps.SetupContext(config, graphdef, params, other, arrays, sigma,
                                              np.linalg.inv(sigma)))
     trained = {"model": params, **own}
     steps_per_epoch = n_train // batch_size
-    tx, schedule = make_optimizer(config.optim, steps_per_epoch * int(config.num_epochs))
+    tx, schedule = steps.make_optimizer(config.optim, steps_per_epoch * int(config.num_epochs))
     if ext is not None:
         tx = ext.optimizer(tx)
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    state = TrainState(np.uint32(0), trained, tx.init(trained), jax.random.key(int(config.seed)),
-                       other)
+    state = steps.TrainState(np.uint32(0), trained, tx.init(trained),
+                             jax.random.key(int(config.seed)), other)
     # the windows live on the device(s) for the whole run (every process holds them); steps
     # gather their batch by index, each device only its shard of it
-    train, val = jax.device_put((Batch(arrays["x_train"], arrays["y_train"], dict(extras)),
+    train, val = jax.device_put((steps.Batch(arrays["x_train"], arrays["y_train"], dict(extras)),
                                  (arrays["x_val"], arrays["y_val"])), repl)
     state = state._replace(**dict(zip(("params", "opt_state", "model_state"), jax.device_put(
         (state.params, state.opt_state, state.model_state), repl), strict=True)))
     return _Run(config, state, stats, sigma, mesh, schedule,
-                make_steps(graphdef, sigma_inv, tx, mesh, extension=ext), train, val,
+                steps.make_steps(graphdef, sigma_inv, tx, mesh, extension=ext), train, val,
                 batch_size, steps_per_epoch)
 
 
@@ -364,7 +319,7 @@ def _restore(run: _Run, workdir: str, plan: wd.ConfigPlan) -> tuple[float, int, 
     return state
 
 
-def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict, ext: Extension | None,
+def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict, ext: steps.Extension | None,
            init: dict | None = None) -> dict:
     run = _setup(config, arrays, ext, init)
     best_val, best_epoch, since_best = _restore(run, workdir, plan)
@@ -372,7 +327,7 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict, ext: Extensi
     mngr = ckpt.checkpoint_manager(workdir)
     if distributed.is_primary():  # only process 0 writes the workdir's own files
         plan.commit()
-        wd.write_json(os.path.join(workdir, wd.NORM_FILE),
+        fileio.write_json(os.path.join(workdir, wd.NORM_FILE),
                       {**run.stats, "sigma": run.sigma, "mode": config.mode})
         writer = wd.MetricWriter(workdir, run.step, num_devices=run.mesh.devices.size,
                                  num_processes=jax.process_count())

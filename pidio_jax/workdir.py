@@ -28,9 +28,9 @@ import errno
 import fcntl
 import gc
 import json
-import math
 import os
 import re
+import shutil
 import socket
 import stat
 import sys
@@ -40,7 +40,6 @@ from collections.abc import Callable
 from typing import Any
 
 import ml_collections
-import numpy as np
 from absl import logging
 
 from pidio_jax import fileio, schema
@@ -52,6 +51,14 @@ NORM_FILE = "normalization.json"
 CHECKPOINT_DIR = "checkpoints"
 LOCK_FILE = ".lock"
 DAMAGED_DIR = "damaged_checkpoints"
+TENSORBOARD_DIR = "tensorboard"
+#: The log of the command-line runs (``experiments.cli``), every record with its prefix.
+LOG_FILE = "log.txt"
+#: Files :func:`remove_fresh_workdir` may remove from a workdir that a failed command created
+#: itself and that holds no checkpoint (nothing there to resume).
+_FRESH_WORKDIR_FILES = (CONFIG_FILE, METRICS_FILE, NORM_FILE, LOCK_FILE, LOG_FILE,
+                        "evaluation_meta.json")
+_FRESH_WORKDIR_DIRS = (TENSORBOARD_DIR, CHECKPOINT_DIR)
 
 #: Config fields that may change between a run and its resumption without an error.
 RUN_CONTROL_FIELDS = ("num_epochs", "stop_after_steps", "log_every_steps", "allow_config_change")
@@ -65,69 +72,18 @@ class ConfigMismatchError(WorkdirError):
     """The workdir holds a run with a different config."""
 
 
-# ------------------------------------------------------------------------------------- JSON
-
-
-def jsonable(obj: Any) -> Any:
-    """Plain-JSON form of ``obj``: ConfigDicts, numpy scalars and arrays become Python values,
-    tuples become lists, NaN and infinities become None (strict JSON); other objects raise
-    ``TypeError`` (no silent ``str()``)."""
-    if isinstance(obj, ml_collections.ConfigDict):
-        obj = obj.to_dict()
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if obj is None or isinstance(obj, str):
-        return obj
-    raise TypeError(f"cannot write a {type(obj).__name__} to JSON: {obj!r}")
-
-
-def write_json(path: str, obj: Any) -> None:
-    """Writes ``jsonable(obj)`` to ``path`` atomically (:func:`pidio_jax.fileio.atomic_open`: a
-    temp file in the same folder, then ``os.replace``): a crash leaves either the old file or
-    the new one, never half of one, and a symbolic link at ``path`` is replaced, not followed."""
-    text = json.dumps(jsonable(obj), indent=2, sort_keys=True, allow_nan=False) + "\n"
-    fileio.atomic_write_text(path, text)
-
-
-def read_json(path: str) -> Any:
-    """``json.load`` of ``path``; a damaged file raises WorkdirError naming file and line."""
-    try:
-        with open(path) as f:
-            text = f.read()
-    except UnicodeDecodeError as e:
-        raise WorkdirError(f"{path}: not a text file ({e})") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise WorkdirError(f"{path}, line {e.lineno}: damaged JSON ({e.msg})") from None
-
-
 # ----------------------------------------------------------------------------------- config
 
 
 def config_to_dict(config) -> dict:
     """Plain JSON-able dict of a ConfigDict (tuples become lists)."""
-    return jsonable(config)
+    return fileio.jsonable(config)
 
 
 def _strip_run_control(d: dict) -> dict:
     return {k: v for k, v in d.items() if k not in RUN_CONTROL_FIELDS}
 
 
-#: Config fields added after workdirs were first written, with the value that reproduces the
-#: behaviour before them (:data:`pidio_jax.schema.ADDED_FIELDS`): a saved config without the
-#: field compares equal to it (and resumes).
-ADDED_FIELDS = schema.ADDED_FIELDS
 
 
 def _with_added_fields(d: dict) -> dict:
@@ -162,7 +118,7 @@ def load_config_dict(workdir: str) -> dict | None:
                 "backup, or write the config you trained with), or use a new --workdir."
             )
         return None
-    d = read_json(path)
+    d = fileio.read_json(path)
     if not isinstance(d, dict) or "mode" not in d or "data" not in d:
         raise WorkdirError(f"{path}: not a pidio_jax config (expected an object with 'mode', "
                            f"'data', ...; got {type(d).__name__})")
@@ -171,7 +127,7 @@ def load_config_dict(workdir: str) -> dict | None:
 
 def load_config(workdir: str) -> ml_collections.ConfigDict:
     """The resolved config saved in ``workdir`` (WorkdirError if there is none), with the
-    :data:`ADDED_FIELDS` a config saved before them lacks set to their defaults."""
+    :data:`pidio_jax.schema.ADDED_FIELDS` a config saved before them lacks set to their defaults."""
     d = load_config_dict(workdir)
     if d is None:
         raise WorkdirError(f"{workdir} is not a training workdir (no {CONFIG_FILE}); train into "
@@ -202,10 +158,10 @@ class ConfigPlan:
             n = 1
             while os.path.exists(os.path.join(self.workdir, f"config.{n}.json")):
                 n += 1
-            write_json(os.path.join(self.workdir, f"config.{n}.json"), self.old)
+            fileio.write_json(os.path.join(self.workdir, f"config.{n}.json"), self.old)
             logging.warning("config changed (%s); old config kept as config.%d.json",
                             "; ".join(self.diffs), n)
-        write_json(path, self.new)
+        fileio.write_json(path, self.new)
 
 
 def plan_config(
@@ -553,3 +509,41 @@ class NullWriter:
 def _count_lines(path: str) -> int:
     with open(path, "rb") as f:
         return sum(1 for ln in f if ln.strip())
+
+
+def remove_fresh_workdir(workdir: str) -> bool:
+    """Removes ``workdir`` if it holds only what a run writes before its first checkpoint
+    (a config, empty metrics, a lock, TensorBoard events); True if it was removed. Anything
+    else in it (a checkpoint, a file of the user's) keeps it."""
+    if os.path.islink(workdir) or not os.path.isdir(workdir):
+        return False
+    names = set(os.listdir(workdir))
+    if names - set(_FRESH_WORKDIR_FILES) - set(_FRESH_WORKDIR_DIRS):
+        return False
+    ckpts = os.path.join(workdir, CHECKPOINT_DIR)
+    if os.path.isdir(ckpts) and os.listdir(ckpts):
+        return False
+    lock = os.path.join(workdir, LOCK_FILE)
+    if os.path.lexists(lock):  # another run may have started in it meanwhile
+        try:
+            fd = os.open(lock, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return False
+        finally:
+            os.close(fd)
+    for name in names:
+        path = os.path.join(workdir, name)
+        if name in _FRESH_WORKDIR_DIRS and not os.path.islink(path) and os.path.isdir(path):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                os.remove(path)
+    try:
+        os.rmdir(workdir)
+    except OSError:
+        return False
+    return True

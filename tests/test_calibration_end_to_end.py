@@ -13,9 +13,8 @@ from helpers import stopped_and_resumed, tiny_config
 
 import pidio_jax as pj
 from experiments.configs import common, synthetic_driving
-from pidio_jax import calibration, data, evaluation, layers, models, schema, training
+from pidio_jax import calibration, data, evaluation, fileio, layers, models, schema, training
 from pidio_jax import checkpoint as ckpt
-from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
 
 
@@ -155,7 +154,7 @@ def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_pat
     np.testing.assert_array_equal(model.pi.gyro_bias[...], gb)
     res = evaluation.evaluate(workdir)
     assert res["mode"] == "accurate" and len(res["sequences"]) > 0
-    saved = wd.read_json(os.path.join(workdir, "results.json"))["calibration"]
+    saved = fileio.read_json(os.path.join(workdir, "results.json"))["calibration"]
     np.testing.assert_allclose(saved["learned"]["gyro_bias"], gb, rtol=1e-6)
     np.testing.assert_allclose(saved["distance"]["gyro_bias_norm"], np.linalg.norm(gb),
                                rtol=1e-5)

@@ -3,8 +3,9 @@
 In-process: :func:`experiments.cli.failure` sorts exceptions into user errors (with their exit
 status and message) and bugs; simulated ``OSError``s stand in for a read-only or denied workdir
 or cache (the tests run as root, which ignores file permissions), and a ``JaxRuntimeError``
-with XLA's ``RESOURCE_EXHAUSTED`` text for out of device memory. :func:`remove_fresh_workdir`
-keeps anything that holds a checkpoint, a user's file or a held lock.
+with XLA's ``RESOURCE_EXHAUSTED`` text for out of device memory.
+:func:`pidio_jax.workdir.remove_fresh_workdir` keeps anything that holds a checkpoint, a user's
+file or a held lock.
 
 In subprocesses (``python -m experiments.X``, a tiny config): Ctrl-C during a training exits 130
 with the resume command and leaves no empty workdir; ``evaluate`` caches data where
@@ -30,6 +31,7 @@ import pytest
 from helpers import TINY_FLAGS
 
 from experiments import cli
+from pidio_jax.workdir import remove_fresh_workdir
 
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 300
@@ -115,13 +117,13 @@ def _fresh(tmp_path, *names):
 def test_a_fresh_workdir_without_checkpoints_is_removed(tmp_path):
     wd = _fresh(tmp_path, "config.json", "metrics.jsonl", "tensorboard/events.out")
     (wd / "checkpoints").mkdir()
-    assert cli.remove_fresh_workdir(str(wd)) and not wd.exists()
+    assert remove_fresh_workdir(str(wd)) and not wd.exists()
 
 
 @pytest.mark.parametrize("names", [("config.json", "checkpoints/4/x"), ("config.json", "notes")])
 def test_a_workdir_with_a_checkpoint_or_a_users_file_is_kept(tmp_path, names):
     wd = _fresh(tmp_path, *names)
-    assert not cli.remove_fresh_workdir(str(wd))
+    assert not remove_fresh_workdir(str(wd))
     assert sorted(p.relative_to(wd).as_posix() for p in wd.rglob("*") if p.is_file()) == \
         sorted(names)
 
@@ -130,7 +132,7 @@ def test_a_workdir_whose_lock_is_held_is_kept(tmp_path):
     wd = _fresh(tmp_path, "config.json", ".lock")
     with open(wd / ".lock") as f:
         fcntl.flock(f.fileno(), fcntl.LOCK_EX)  # another run holds it (flock: per open file)
-        assert not cli.remove_fresh_workdir(str(wd))
+        assert not remove_fresh_workdir(str(wd))
     assert (wd / "config.json").exists()
 
 

@@ -135,7 +135,7 @@ def test_a_denied_folder_names_the_target(workdir, monkeypatch):
 
     monkeypatch.setattr(fileio.tempfile, "mkstemp", denied)
     with pytest.raises(PermissionError) as info:
-        wd.write_json(str(workdir / "config.json"), {"a": 1})
+        fileio.write_json(str(workdir / "config.json"), {"a": 1})
     assert info.value.filename == str(workdir / "config.json")
 
 
@@ -178,7 +178,7 @@ def test_results_and_json_writers_replace_a_planted_symlink(workdir, precious):
     for name in ("results.json", "results.md", "evaluation_meta.json"):
         _plant(workdir / name, precious)
     evaluation_io.write_results(str(workdir), {"sequences": {"a": {"ate": 2.0}}, "average": None})
-    wd.write_json(str(workdir / "evaluation_meta.json"), {"step": 3})
+    fileio.write_json(str(workdir / "evaluation_meta.json"), {"step": 3})
     _untouched(precious)
     assert json.loads((workdir / "results.json").read_text())["average"] == {"ate": 2.0}
     assert json.loads((workdir / "evaluation_meta.json").read_text()) == {"step": 3}

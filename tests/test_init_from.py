@@ -10,7 +10,7 @@ import pytest
 from helpers import handheld_config, tiny_config
 
 from pidio_jax import checkpoint as ckpt
-from pidio_jax import models, training
+from pidio_jax import data, models, training
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, WorkdirError
 
@@ -79,7 +79,7 @@ def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_ca
 
     target.init_from_normalization = "data"
     training.train_and_evaluate(target, str(tmp_path / "data_norm"))
-    arrays = training.training_arrays(target)
+    arrays = data.training_arrays(target)
     want = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
     got = _norm(str(tmp_path / "data_norm"))
     for k in models.NORM_KEYS:

@@ -8,11 +8,11 @@ from pidio_jax.data.config import (
     load_splits,
     load_windows,
     subset,
+    training_arrays,
 )
 from pidio_jax.data.readers import (
     KITTI_NO_EXTRACT,
     KITTI_ODOMETRY_TO_RAW,
-    OXIOD_HANDHELD_TEST,
     estimate_vicon_alignment,
     find_euroc_sequence,
     list_oxiod_sequences,
@@ -28,6 +28,7 @@ from pidio_jax.data.readers import (
     read_oxiod_sequence,
     vicon_dropouts,
 )
+from pidio_jax.data.splits import OXIOD_HANDHELD_TEST
 from pidio_jax.data.synthetic import (
     AGGRESSIVE_NOISE,
     DRIVING_NOISE,
@@ -55,6 +56,7 @@ __all__ = [
     "AGGRESSIVE_NOISE", "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT",
     "KITTI_ODOMETRY_TO_RAW", "OXIOD_HANDHELD_TEST", "RATE_OPTIONS", "SOURCES", "DataFormatError",
     "ImuSequence", "InternalTrajectory", "check_window_counts", "load_windows", "subset",
+    "training_arrays",
     "SensorNoise", "Windows", "batch_iterator", "domain_statistics", "dynamic_acceleration",
     "generate_domain", "get_data_config", "integrate_exact", "label_covariance",
     "list_oxiod_sequences", "load_kitti_odometry_sequence", "load_oxiod", "load_splits",

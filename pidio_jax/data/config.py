@@ -306,3 +306,31 @@ def subset(n: int, limit: int, seed: int) -> np.ndarray:
         return np.arange(n)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7919]))
     return np.sort(rng.choice(n, size=limit, replace=False))
+
+
+def training_arrays(config) -> dict:
+    """Model inputs and labels of the (subset) train and val windows, float32 numpy.
+
+    Returns:
+      dict with ``x_train`` (W, ...), ``y_train`` (W, S, 6), ``label_log`` (W, S, 6),
+      ``x_stats`` (the inputs the normalisation statistics come from,
+      :meth:`pidio_jax.data.Windows.training_inputs`), ``x_val``, ``y_val``, and
+      ``train_windows`` / ``train_index``: the training :class:`pidio_jax.data.Windows` and the
+      subset's indices into them (what a :class:`pidio_jax.steps.Extension` takes its
+      per-window arrays from).
+    """
+    windows = load_windows(config)
+    seed, mode, pi_layer = int(config.seed), config.mode, bool(config.model.pi_layer)
+    out = {}
+    for split, limit, s in (("train", config.max_train_windows, seed),
+                            ("val", config.max_val_windows, seed + 1)):
+        w = windows[split]
+        idx = subset(w.raw.shape[0], int(limit), s)
+        x, x_stats = w.training_inputs(mode, pi_layer=pi_layer, index=idx)
+        out[f"x_{split}"] = x
+        out[f"y_{split}"] = np.ascontiguousarray(w.label_se3[idx], np.float32)
+        if split == "train":
+            out.update(label_log=np.asarray(w.label_log[idx]), x_stats=x_stats,
+                       train_windows=w, train_index=idx)
+    check_window_counts(config, out["x_train"].shape[0], out["x_val"].shape[0])
+    return out

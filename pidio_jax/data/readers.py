@@ -24,7 +24,6 @@ import numpy as np
 
 from pidio_jax import lie
 from pidio_jax.constants import STANDARD_GRAVITY, UNITS
-from pidio_jax.data.splits import OXIOD_HANDHELD_TEST  # noqa: F401  (re-exported)
 from pidio_jax.data.types import DataFormatError, ImuSequence
 
 EARTH_RADIUS = 6378137.0  # m, as the KITTI devkit
