@@ -476,6 +476,12 @@ def validate(config) -> None:
 def upgrade(config_dict: dict, added: dict | None = None) -> dict:
     """A saved config dict read as the current schema.
 
+    It stays although every committed ``results/*/config.json`` holds every field (they were
+    rewritten once by ``python -m experiments.migrate_results``): a workdir a user trained keeps
+    resuming, evaluating and serving ``init_from`` after a field is added, without a migration
+    step, and the value that reproduces an older run is declared once, as the field's
+    ``since``, beside its default and rule.
+
     Args:
       config_dict: a config as saved in a workdir's ``config.json`` (nested dicts).
       added: {dotted path: value or callable(config_dict)} (default :data:`ADDED_FIELDS`).

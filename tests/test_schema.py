@@ -165,3 +165,10 @@ def test_docs_page_holds_the_current_table():
     with open(os.path.join(REPO, "docs", "configuration.md")) as fh:
         page = fh.read()
     assert table in page, "docs/configuration.md: paste the output of schema.markdown_table()"
+
+
+def test_the_committed_results_configs_hold_every_field():
+    from experiments import migrate_results
+
+    assert migrate_results.stale(os.path.join(REPO, "results")) == []
+
