@@ -6,7 +6,8 @@ the accurate increment of Henawy et al.; the derivation is in the comment above
 ``_cov_transition``). :func:`bias_jacobians` gives the first-order sensitivities of a
 preintegration to the gyro and accelerometer biases and :func:`bias_correct` applies them
 (Forster et al., eq. 44). The kernels they build on (increments, composition, scans) are those
-of :mod:`pidio_jax.preintegration`, which re-exports the public names here.
+of :mod:`pidio_jax.preintegration`; the package re-exports the public names of both
+(``pidio_jax.preintegrate_covariance``).
 """
 
 from __future__ import annotations
