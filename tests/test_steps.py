@@ -1,0 +1,128 @@
+"""One training step (pidio_jax.steps): ``train_step(state, batch)`` on a named batch, the
+gathered step of the loop, and an extension's state, loss terms and results."""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from flax import nnx
+
+from experiments.configs import synthetic_driving
+from pidio_jax import lie, losses, models, steps, training
+from pidio_jax.errors import ConfigError
+
+W, S = 8, 4
+
+
+def _problem(seed=0):
+    """A tiny PI-Net without dropout, 8 windows of S = 4 steps, labels exp of random twists."""
+    model = models.IONet("accurate", hidden=8, fc_features=(8,), dropout=0.0, window=40,
+                         chunk=10, rngs=nnx.Rngs(params=seed))
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(W, S, 9)).astype(np.float32)
+    y = np.asarray(lie.se3_exp(jnp.asarray(rng.normal(scale=0.1, size=(W, S, 6)), jnp.float32)))
+    return graphdef, params, other, x, y, np.eye(6, dtype=np.float32)
+
+
+def _state(params, other, tx, own=None):
+    trained = {"model": params, **(own or {})}
+    return steps.TrainState(np.uint32(0), trained, tx.init(trained), jax.random.key(0), other)
+
+
+def test_train_step_is_one_sgd_step_on_the_geodesic_loss_of_the_named_batch():
+    graphdef, params, other, x, y, sigma_inv = _problem()
+    lr = 0.05
+    fns = steps.make_steps(graphdef, sigma_inv, optax.sgd(lr))
+    rows = np.array([3, 1, 6, 0])
+    state = _state(params, other, optax.sgd(lr))
+    new, loss, gnorm = fns.train_step(state, steps.Batch(x[rows], y[rows], {}))
+
+    def reference(p):  # written out here: the model's output, the loss of the paper
+        out = nnx.merge(graphdef, p, other)(jnp.asarray(x[rows]), deterministic=True)
+        return losses.geodesic_loss(out, y[rows], sigma_inv)
+
+    want_loss, grads = jax.value_and_grad(reference)(params)
+    np.testing.assert_allclose(loss, want_loss, rtol=1e-6)
+    flat_g = jnp.concatenate([g.ravel() for g in jax.tree.leaves(grads)])
+    np.testing.assert_allclose(gnorm, jnp.linalg.norm(flat_g), rtol=1e-5)
+    for got, p, g in zip(jax.tree.leaves(new.params["model"]), jax.tree.leaves(params),
+                         jax.tree.leaves(grads), strict=True):
+        np.testing.assert_allclose(got, p - lr * g, rtol=1e-5, atol=1e-7)
+    assert int(new.step) == 1 and int(state.step) == 0
+
+
+def test_the_gathered_step_is_the_step_on_the_indexed_windows():
+    graphdef, params, other, x, y, sigma_inv = _problem(1)
+    tx = optax.adam(1e-2)
+    fns = steps.make_steps(graphdef, sigma_inv, tx)
+    epoch_idx = np.array([[5, 2, 7, 0], [1, 3, 4, 6]], np.int32)
+    state = _state(params, other, tx)
+    all_windows = steps.Batch(x, y, {"w": np.arange(W, dtype=np.float32)})
+    for b in range(2):
+        got = fns.train_step_at(state, all_windows, epoch_idx, np.int32(b))
+        rows = epoch_idx[b]
+        want = fns.train_step(state, steps.Batch(x[rows], y[rows], {"w": rows.astype(np.float32)}))
+        np.testing.assert_array_equal(got[1], want[1])
+        for a, c in zip(jax.tree.leaves(got[0]), jax.tree.leaves(want[0]), strict=True):
+            np.testing.assert_array_equal(jax.random.key_data(a) if jnp.issubdtype(
+                a.dtype, jax.dtypes.prng_key) else a, jax.random.key_data(c) if jnp.issubdtype(
+                c.dtype, jax.dtypes.prng_key) else c)
+    # a batch of other windows is another step
+    other_rows = np.array([0, 1, 2, 3])
+    moved = fns.train_step(state, steps.Batch(x[other_rows], y[other_rows], {}))
+    assert float(moved[1]) != float(fns.train_step_at(state, all_windows, epoch_idx,
+                                                      np.int32(0))[1])
+
+
+class _Toy:
+    """An extension with one trained scalar, a loss term (scale - 3)^2 and a result."""
+
+    def __init__(self):
+        self.seen_extras = None
+
+    def setup(self, context):
+        del context
+        return {"toy": {"scale": jnp.ones((), jnp.float32)}}, {"w": np.arange(W)}
+
+    def forward(self, model, params, batch, key):
+        self.seen_extras = batch.extras["w"].shape
+        xi = model(batch.x, deterministic=False, rngs=key)
+        return xi, ((params["toy"]["scale"] - 3.0) ** 2,)
+
+    def optimizer(self, tx):
+        return tx
+
+    def results(self, params):
+        return {"toy_scale": float(params["toy"]["scale"])}
+
+
+def test_an_extension_trains_its_own_state_with_its_loss_terms():
+    graphdef, params, other, x, y, sigma_inv = _problem(2)
+    lr = 0.1
+    toy = _Toy()
+    own, extras = toy.setup(None)
+    fns = steps.make_steps(graphdef, sigma_inv, optax.sgd(lr), extension=toy)
+    state = _state(params, other, optax.sgd(lr), own)
+    rows = np.arange(4)
+    new, loss, _ = fns.train_step(state, steps.Batch(x[rows], y[rows],
+                                                     {"w": extras["w"][rows]}))
+    plain = steps.make_steps(graphdef, sigma_inv, optax.sgd(lr))
+    _, geodesic, _ = plain.train_step(_state(params, other, optax.sgd(lr)),
+                                      steps.Batch(x[rows], y[rows], {}))
+    np.testing.assert_allclose(loss, geodesic + 4.0, rtol=1e-6)  # (1 - 3)^2 on top
+    # d/ds (s - 3)^2 = -4 at s = 1: one sgd step moves it to 1 + 4 lr
+    np.testing.assert_allclose(new.params["toy"]["scale"], 1.0 + 4 * lr, rtol=1e-6)
+    assert toy.seen_extras == (4,) and toy.results(new.params) == {"toy_scale": pytest.approx(1.4)}
+
+
+def test_an_end_to_end_config_without_its_extension_is_one_line_naming_it(tmp_path):
+    c = synthetic_driving.get_config("accurate,e2e,quick")
+    with pytest.raises(ConfigError) as e:
+        training.train_and_evaluate(c, str(tmp_path / "w"))
+    msg = str(e.value)
+    assert "\n" not in msg and "extension=pidio_jax.calibration.extension_for(config)" in msg
+    assert not os.path.exists(tmp_path / "w")  # refused before the workdir is made
