@@ -263,6 +263,12 @@ def find_checkpoint(
         except Exception as e:  # any other failure to read is a damaged checkpoint
             if is_disk_full(e):
                 raise
+            if "tree structures do not match" in str(e):
+                raise WorkdirError(
+                    f"checkpoint step {s} in {folder} holds another tree than this run saves "
+                    "(a checkpoint of an older layout, or of another model); it is not damaged. "
+                    "evaluate, predict and init_from read it; to train on from it, use a new "
+                    f"--workdir with --config.init_from={workdir}:{s}") from None
             if is_topology_mismatch(e):
                 raise WorkdirError(f"checkpoint step {s} in {folder} does not fit the "
                                    f"{jax.device_count()} devices of this run "
