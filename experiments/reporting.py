@@ -216,34 +216,45 @@ def best_val_loss(run_dir: str) -> float | None:
     return min(vals) if vals else None
 
 
+def planted_errors(cal: Mapping, sensor: str) -> dict:
+    """:func:`pidio_jax.calibration.calibration_errors` of a learned calibration (a
+    results.json's ``calibration``, with a ``planted`` device) of ``sensor`` ("gyro" or "acc")
+    against the planted device, and the bias errors relative to the device's bias size:
+    ``"bias_dev"`` (against the device's bias) and ``"bias_data"`` (against the data's shared
+    bias, device + mean turn-on bias; None where results.json has none)."""
+    p = cal["planted"]
+    t = np.linalg.inv(np.asarray(p["calibration"][f"{sensor}_matrix"], np.float64))
+    e = calibration.calibration_errors(cal["learned"][f"{sensor}_matrix"], t)
+    b = np.asarray(cal["learned"][f"{sensor}_bias"], np.float64)
+    b_dev = np.asarray(p["calibration"][f"{sensor}_bias"], np.float64)
+    size = max(float(np.linalg.norm(b_dev)), 1e-300)
+    data = p.get("data_bias", {}).get(f"{sensor}_bias")
+    e["bias_dev"] = float(np.linalg.norm(b - b_dev)) / size
+    e["bias_data"] = None if data is None else float(np.linalg.norm(b - data)) / size
+    return e
+
+
 def calibration_table(runs: Mapping, run_dirs: Mapping, title: str) -> str:
     """The learned calibrations of the end-to-end runs against the planted device, a row per
     (model, seed): for gyro and accelerometer ``||M T - I||_F`` (the device's own ``||T - I||``
-    in the header), the largest scale error and misalignment
-    (:func:`pidio_jax.calibration.calibration_errors`), the bias error relative to the device's
-    bias against the data's shared bias (``b_data``, device + mean turn-on bias) and against
-    the device's; then the run's best validation loss. "" when no run holds a planted device.
-    Computed from results.json (``calibration``) and metrics.jsonl."""
+    in the header), the largest scale error and misalignment, the bias error relative to the
+    device's bias against the data's shared bias and against the device's
+    (:func:`planted_errors`); then the run's best validation loss. "" when no run holds a
+    planted device. Computed from results.json (``calibration``) and metrics.jsonl."""
     rows, dev_err = [], None
     for m in _modes(runs):
         for seed, (res, run_dir) in enumerate(zip(runs[m], run_dirs[m], strict=True)):
             cal = res.get("calibration") or {}
-            p = cal.get("planted")
-            if not p:
+            if not cal.get("planted"):
                 continue
             row = [_name(m), str(seed)]
-            dev_err = p["device_matrix_minus_I_fro"]
+            dev_err = cal["planted"]["device_matrix_minus_I_fro"]
             for s in ("gyro", "acc"):
-                t = np.linalg.inv(np.asarray(p["calibration"][f"{s}_matrix"], np.float64))
-                e = calibration.calibration_errors(cal["learned"][f"{s}_matrix"], t)
-                b = np.asarray(cal["learned"][f"{s}_bias"], np.float64)
-                b_dev = np.asarray(p["calibration"][f"{s}_bias"], np.float64)
-                size = max(float(np.linalg.norm(b_dev)), 1e-300)
-                data = p.get("data_bias", {}).get(f"{s}_bias")
+                e = planted_errors(cal, s)
                 row += [f"{e['fro']:.2g}", f"{100 * e['scale']:.2g}",
                         f"{e['misalignment_deg']:.2g}",
-                        "n/a" if data is None else f"{np.linalg.norm(b - data) / size:.2g}",
-                        f"{np.linalg.norm(b - b_dev) / size:.2g}"]
+                        "n/a" if e["bias_data"] is None else f"{e['bias_data']:.2g}",
+                        f"{e['bias_dev']:.2g}"]
             best = best_val_loss(run_dir)
             rows.append(row + ["n/a" if best is None else f"{best:.4g}"])
     if not rows:

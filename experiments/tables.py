@@ -44,7 +44,7 @@ import matplotlib.ticker
 import numpy as np
 
 from experiments import reporting
-from pidio_jax import calibration, evaluation_io
+from pidio_jax import evaluation_io
 from pidio_jax.errors import UserError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -530,22 +530,6 @@ def _calibrations(dirs: Sequence[str]) -> list[dict]:
     return [_load_json(os.path.join(d, "results.json")).get("calibration") or {} for d in dirs]
 
 
-def _calib_errors(cal: Mapping, sensor: str) -> dict:
-    """:func:`pidio_jax.calibration.calibration_errors` of a learned calibration against its
-    planted device, and the bias errors relative to the device's bias size: ``"bias_dev"``
-    (against the device's bias) and ``"bias_data"`` (the data's shared bias; None without)."""
-    p = cal["planted"]
-    t = np.linalg.inv(np.asarray(p["calibration"][f"{sensor}_matrix"], np.float64))
-    e = calibration.calibration_errors(cal["learned"][f"{sensor}_matrix"], t)
-    b = np.asarray(cal["learned"][f"{sensor}_bias"], np.float64)
-    b_dev = np.asarray(p["calibration"][f"{sensor}_bias"], np.float64)
-    size = max(float(np.linalg.norm(b_dev)), 1e-300)
-    data = p.get("data_bias", {}).get(f"{sensor}_bias")
-    e["bias_dev"] = float(np.linalg.norm(b - b_dev)) / size
-    e["bias_data"] = None if data is None else float(np.linalg.norm(b - data)) / size
-    return e
-
-
 def _test_error(seeds: Sequence[Mapping], domain: str) -> str:
     if domain == "driving":
         return "t_rel " + evaluation_io.format_stat(_values(seeds, "t_rel"), digits=3,
@@ -641,7 +625,7 @@ def e2e_gyro(root: str) -> str:
         seeds = [_load_json(os.path.join(p, "results.json")) for p in dirs]
         tail = [_test_error(seeds, domain), _val_losses(dirs)]
         if mode.endswith("_e2e"):
-            errs = [_calib_errors(c, "gyro") for c in _calibrations(dirs)]
+            errs = [reporting.planted_errors(c, "gyro") for c in _calibrations(dirs)]
             rows.append([data, label, _per_seed([e["fro"] for e in errs]),
                          _range([100 * e["scale"] for e in errs], " %"),
                          _range([e["misalignment_deg"] for e in errs], "°"),
@@ -673,7 +657,7 @@ def e2e_full_calibration(root: str) -> str:
         cells = []
         cals = _calibrations(dirs)
         for sensor in ("gyro", "acc"):
-            errs = [_calib_errors(c, sensor) for c in cals]
+            errs = [reporting.planted_errors(c, sensor) for c in cals]
             cells += [_range([e["fro"] for e in errs]),
                       _range([100 * e["scale"] for e in errs], " %") + " / "
                       + _range([e["misalignment_deg"] for e in errs], "°")]
