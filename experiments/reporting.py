@@ -5,6 +5,9 @@ writes into its DIR), built only from the run dirs' ``results.json`` and traject
   group per model, each cell mean ± std over seeds of the paper's metrics (t_rel / r_rel for
   driving, the displacement error for handheld);
 - :func:`trajectory_table`: the same layout for the trajectory errors ATE and RTE (m);
+- :func:`row_cells` / :func:`best_cells`: the cells of such a table, shared with the README's
+  headline tables (``experiments.tables``): the one number format (:func:`stat_text`) and the
+  one bold rule (the row's lowest mean, ties as printed sharing the bold);
 - :func:`plot_sequence_trajectories`: one PNG per test sequence overlaying every model's
   predicted trajectory (seed 0 bold, other seeds faint; Forster's PI-Net dashed) on the
   ground truth, top view of the world x-y plane;
@@ -83,8 +86,6 @@ def run_dir_name(mode: str, seed: int) -> str:
     return f"{mode}_seed{seed}"
 
 
-_fmt = evaluation_io.format_stat
-
 #: The paper's values (real KITTI, Table I; real OxIOD, Table II): {metric: {sequence or
 #: "average": {model: value}}}; "average" is the mean over exactly the sequences listed.
 PAPER = {
@@ -125,13 +126,60 @@ def paper_text(value: float) -> str:
     return f"{value:.1f}" if float(value).is_integer() else f"{value:g}"
 
 
-def _best(cells: Sequence[list]) -> set[int]:
-    """Indices of the lowest mean among ``cells`` (each a list of per-seed values)."""
-    means = [np.mean(v) if len(v := [x for x in c if x is not None and np.isfinite(x)]) else
-             np.inf for c in cells]
-    low = min(means, default=np.inf)
-    return {i for i, m in enumerate(means) if m == low and np.isfinite(m)} if len(means) > 1 \
-        else set()
+# ------------------------------------------------------------------------ table cells
+
+
+def seed_values(seeds: Sequence[Mapping], metric: str, seq: str = "average") -> list:
+    """``metric`` of test sequence ``seq`` (or "average") in each seed's results, None where a
+    seed has none."""
+    return [(r["average"] if seq == "average" else r["sequences"].get(seq, {})).get(metric)
+            for r in seeds]
+
+
+def finite_mean(values: Sequence) -> float:
+    """The mean of the finite values (None and non-finite dropped); inf when none is left."""
+    v = [x for x in values if x is not None and np.isfinite(x)]
+    return float(np.mean(v)) if v else np.inf
+
+
+def stat_text(values) -> str:
+    """The number format of a comparison cell: the mean ± sample std over seeds
+    (:func:`pidio_jax.evaluation_io.format_stat`), 3 significant digits for the mean (the
+    paper's precision), 2 for the std, trailing zeros kept ("8.60 ± 0.34"); "n/a" without a
+    finite value."""
+    return evaluation_io.format_stat(values, digits=3, zeros=True)
+
+
+def best_cells(values: Mapping[str, Sequence]) -> dict[str, str]:
+    """The bold rule: {model: :func:`stat_text` of its per-seed values} of one metric in one
+    row, in bold where the model's mean prints as the row's lowest mean does (ties as printed
+    share the bold). Nothing is bold in a row of one model or without a finite value."""
+    texts = {m: stat_text(v) for m, v in values.items()}
+    low = min((finite_mean(v) for v in values.values()), default=np.inf)
+    if len(values) < 2 or not np.isfinite(low):
+        return texts
+    low_text = stat_text(low)
+    return {m: f"**{t}**" if stat_text(finite_mean(values[m])) == low_text else t
+            for m, t in texts.items()}
+
+
+def row_cells(runs: Mapping, keys: Sequence[str]) -> list[tuple[str, dict]]:
+    """The rows of a comparison table: a (test sequence, {(model, metric): cell}) per test
+    sequence of the first run, then ("average", ...); each cell one :func:`best_cells` text.
+
+    Args:
+      runs: {model: [results dict per seed]}.
+      keys: the metrics.
+    """
+    seqs = list(next(iter(runs.values()))[0]["sequences"])
+    rows = []
+    for seq in [*seqs, "average"]:
+        cells = {}
+        for k in keys:
+            texts = best_cells({m: seed_values(v, k, seq) for m, v in runs.items()})
+            cells.update({(m, k): t for m, t in texts.items()})
+        rows.append((seq, cells))
+    return rows
 
 
 def _modes(runs: Mapping) -> list[str]:
@@ -160,25 +208,18 @@ def trajectory_metrics(runs: Mapping) -> list[str]:
 def _table(runs: Mapping, keys: Sequence[str], title: str) -> str:
     labels = [evaluation.METRIC_LABELS.get(k, k) for k in keys]
     modes = _modes(runs)
-    first = next(iter(runs.values()))[0]
-    seqs = list(first["sequences"])
+    seqs = list(next(iter(runs.values()))[0]["sequences"])
     header = ["test seq."] + [f"{_name(m)} {lab}" for m in modes for lab in labels]
     rows = []
-    for seq in [*seqs, "average"]:
-        cells = {}
-        for k in keys:
-            vals = {m: [(r["average"] if seq == "average" else r["sequences"].get(seq, {})).get(k)
-                        for r in runs[m]] for m in modes}
-            best = _best([vals[m] for m in modes])
-            for i, m in enumerate(modes):
-                text = _fmt(vals[m])
-                if i in best:
-                    text = f"**{text}**"
+    for seq, cells in row_cells({m: runs[m] for m in modes}, keys):
+        row = ["**avg.**" if seq == "average" else seq]
+        for m in modes:
+            for k in keys:
                 ref = paper_value(k, seq, m, seqs)
-                cells[m, k] = text + (f" [{paper_text(ref)}]" if ref is not None else "")
-        rows.append(["**avg.**" if seq == "average" else seq]
-                    + [cells[m, k] for m in modes for k in keys])
-    notes = ["Lower is better for every column; **bold**: the best model of the row."]
+                row.append(cells[m, k] + (f" [{paper_text(ref)}]" if ref is not None else ""))
+        rows.append(row)
+    notes = ["Lower is better for every column; **bold**: the best of the row (ties as printed "
+             "all bold)."]
     sources = sorted({PAPER_SOURCE[k] for k in keys if k in PAPER_SOURCE
                       and any(paper_value(k, s, m, seqs) is not None
                               for s in [*seqs, "average"] for m in modes)})
@@ -195,7 +236,9 @@ def paper_table(runs: Mapping, title: str) -> str:
     """runs: {mode: [results dict per seed]} -> markdown table of the paper's metrics.
 
     A row per test sequence (those of the first run), then the average; a column per model and
-    metric; each cell the mean ± std (ddof 1) over seeds of the finite values ("n/a" if none).
+    metric; each cell the mean ± std (ddof 1) over seeds of the finite values ("n/a" if none,
+    :func:`stat_text`), the row's best in bold (:func:`best_cells`), the paper's value in
+    brackets where it has one.
     """
     return _table(runs, paper_metrics(runs), title)
 

@@ -27,7 +27,9 @@ and the physics studies' ``results/preintegration_study/*/results.json``):
 A region named in the files but not built here, or built but missing from every file, is a
 warning; under ``--check`` a missing region is an error too. Every table goes through
 :func:`pidio_jax.evaluation_io.markdown_table` and every number through
-:func:`pidio_jax.evaluation_io.format_stat`.
+:func:`pidio_jax.evaluation_io.format_stat`; the headline tables' cells are those of
+``experiments.reproduce``'s tables (:func:`experiments.reporting.row_cells`: one number format,
+one bold rule).
 """
 
 from __future__ import annotations
@@ -105,61 +107,43 @@ def _load_json(path: str):
         raise UserError(f"{path}: cannot read ({e})") from None
 
 
-def load_seeds(results_dir: str, mode: str) -> list[dict]:
-    """The results.json of ``<results_dir>/<mode>_seed<k>`` for k = 0, 1, ... while present."""
+def seed_dirs(results_dir: str, mode: str) -> list[str]:
+    """The run dirs ``<results_dir>/<mode>_seed<k>`` with a results.json, k = 0, 1, ..."""
     out = []
-    while os.path.isfile(p := os.path.join(results_dir, reporting.run_dir_name(mode, len(out)),
-                                           "results.json")):
-        out.append(_load_json(p))
+    while os.path.isfile(os.path.join(
+            p := os.path.join(results_dir, reporting.run_dir_name(mode, len(out))),
+            "results.json")):
+        out.append(p)
     return out
 
 
-def _values(seeds: Sequence[Mapping], metric: str, seq: str = "average") -> list:
-    return [(r["average"] if seq == "average" else r["sequences"].get(seq, {})).get(metric)
-            for r in seeds]
+def load_seeds(results_dir: str, mode: str) -> list[dict]:
+    """The results.json of each run dir of :func:`seed_dirs`."""
+    return [_load_json(os.path.join(p, "results.json")) for p in seed_dirs(results_dir, mode)]
 
 
 # ------------------------------------------------------------------------- headline
 
 
-def _mean(values) -> float:
-    v = [x for x in values if x is not None and np.isfinite(x)]
-    return float(np.mean(v)) if v else np.inf
-
-
-def _headline_cell(text: str, bold: bool) -> str:
-    return f"**{text}**" if bold else text
-
-
 def headline_table(results_dir: str, metrics: Sequence[str],
                    short: Callable[[str], str]) -> str:
     """The README's headline table of a reproduce DIR: a row per test sequence and the
-    average, a column per paper model; each cell the metrics' mean ± std over seeds (3 / 2
-    significant digits, "/" between metrics), the row's lowest mean of each metric in bold,
-    then the paper's values in brackets."""
+    average, a column per paper model; each cell the metrics' cells of
+    :func:`experiments.reporting.row_cells` (mean ± std over seeds, the row's best of each
+    metric in bold) joined by "/", then the paper's values in brackets."""
     runs = {m: load_seeds(results_dir, m) for m in reporting.PAPER_MODELS}
     runs = {m: v for m, v in runs.items() if v}
     if not runs:
         return f"not run (no {results_dir}/<model>_seed<k>/results.json)\n"
     seqs = list(next(iter(runs.values()))[0]["sequences"])
     rows = []
-    for seq in [*seqs, "average"]:
-        parts = {m: [] for m in runs}
-        for k in metrics:
-            texts = {m: evaluation_io.format_stat(_values(runs[m], k, seq), digits=3,
-                                                  zeros=True) for m in runs}
-            low = min(_mean(_values(runs[m], k, seq)) for m in runs)
-            # ties as printed share the bold
-            best = {m for m in runs if texts[m].split(" ")[0] == evaluation_io.format_stat(
-                [low], digits=3, zeros=True)}
-            for m in runs:
-                parts[m].append(_headline_cell(texts[m], m in best))
+    for seq, texts in reporting.row_cells(runs, metrics):
         cells = []
         for m in runs:
             refs = [reporting.paper_value(k, seq, m, seqs) for k in metrics]
             ref = (" [" + " / ".join(reporting.paper_text(r) for r in refs) + "]"
                    if all(r is not None for r in refs) else "")
-            cells.append(" / ".join(parts[m]) + ref)
+            cells.append(" / ".join(texts[m, k] for k in metrics) + ref)
         rows.append(["**avg.**" if seq == "average" else short(seq)] + cells)
     header = ["test seq."] + [reporting.HEADLINE_NAMES.get(m, m) for m in runs]
     return evaluation_io.markdown_table(header, rows)
@@ -217,7 +201,7 @@ def paired_table(root: str) -> str:
             if not fo or not ac:
                 rows.append(label + ["not run"] * 4)
                 continue
-            s = paired_stats(_values(fo, k), _values(ac, k))
+            s = paired_stats(reporting.seed_values(fo, k), reporting.seed_values(ac, k))
             rows.append(label + [evaluation_io.format_stat(s["forster"]),
                                  evaluation_io.format_stat(s["accurate"]), _signed(s["diff"]),
                                  f"{s['favour_accurate']} of {s['n']}"])
@@ -311,8 +295,8 @@ def learning_table(root: str) -> str:
         d = os.path.join(root, RESULTS, name)
         k = MAIN_METRIC[domain]
         fo, ac = load_seeds(d, "forster"), load_seeds(d, "accurate")
-        cells = ([evaluation_io.format_stat(_values(fo, k)),
-                  evaluation_io.format_stat(_values(ac, k))] if fo and ac
+        cells = ([evaluation_io.format_stat(reporting.seed_values(fo, k)),
+                  evaluation_io.format_stat(reporting.seed_values(ac, k))] if fo and ac
                  else ["not run", "not run"])
         rows.append([domain, f"{rate}", sampling, reporting.evaluation.METRIC_LABELS[k], *cells,
                      f"`{recorded_command(d, domain) or command}`"])
@@ -478,16 +462,6 @@ E2E_FULL_ROWS = (
 )
 
 
-def seed_dirs(results_dir: str, mode: str) -> list[str]:
-    """The run dirs ``<results_dir>/<mode>_seed<k>`` with a results.json, k = 0, 1, ..."""
-    out = []
-    while os.path.isfile(os.path.join(
-            p := os.path.join(results_dir, reporting.run_dir_name(mode, len(out))),
-            "results.json")):
-        out.append(p)
-    return out
-
-
 def _val_losses(dirs: Sequence[str]) -> str:
     """The best validation loss of each run dir, 3 decimals (losses above 0.1)."""
     def text(v):
@@ -532,9 +506,9 @@ def _calibrations(dirs: Sequence[str]) -> list[dict]:
 
 def _test_error(seeds: Sequence[Mapping], domain: str) -> str:
     if domain == "driving":
-        return "t_rel " + evaluation_io.format_stat(_values(seeds, "t_rel"), digits=3,
-                                                    zeros=True) + " %"
-    return evaluation_io.format_stat(_values(seeds, "disp_err"), zeros=True) + " %"
+        return "t_rel " + evaluation_io.format_stat(reporting.seed_values(seeds, "t_rel"),
+                                                    digits=3, zeros=True) + " %"
+    return evaluation_io.format_stat(reporting.seed_values(seeds, "disp_err"), zeros=True) + " %"
 
 
 def _device_error(root: str, name: str, sensor: str) -> str:
@@ -562,14 +536,16 @@ def e2e_comparison(root: str) -> str:
                 rows.append([domain, label] + ["not run"] * 3)
                 continue
             seeds = [_load_json(os.path.join(p, "results.json")) for p in dirs]
+            val = {k: reporting.seed_values(seeds, k)
+                   for k in ("t_rel", "r_rel", "disp_err", "ate")}
             if domain == "driving":
-                err = (evaluation_io.format_stat(_values(seeds, "t_rel"), digits=3, zeros=True)
-                       + " / " + evaluation_io.format_stat(_values(seeds, "r_rel"), digits=3,
-                                                           std_digits=1, zeros=True))
+                err = (evaluation_io.format_stat(val["t_rel"], digits=3, zeros=True) + " / "
+                       + evaluation_io.format_stat(val["r_rel"], digits=3, std_digits=1,
+                                                   zeros=True))
             else:
-                err = evaluation_io.format_stat(_values(seeds, "disp_err"), zeros=True)
+                err = evaluation_io.format_stat(val["disp_err"], zeros=True)
             rows.append([domain, label, err,
-                         evaluation_io.format_stat(_values(seeds, "ate"), digits=3, zeros=True),
+                         evaluation_io.format_stat(val["ate"], digits=3, zeros=True),
                          _val_losses(dirs)])
     header = ["domain", "model", "t_rel (%) / r_rel (deg/m), or disp. err. (%)", "ATE (m)",
               "best val loss per seed"]
@@ -692,8 +668,8 @@ def figure_points(root: str) -> list[dict]:
         k = MAIN_METRIC[domain]
         pt = {"domain": domain, "rate": rate, "sampling": sampling, "metric": k}
         for method, seeds in (("forster", fo), ("accurate", ac)):
-            vals = _values(seeds, k)
-            pt[method] = (feature_error(study, rate, method), _mean(vals))
+            vals = reporting.seed_values(seeds, k)
+            pt[method] = (feature_error(study, rate, method), reporting.finite_mean(vals))
             pt[method + "_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
         if all(pt[m][0] is not None for m in ("forster", "accurate")):
             out.append(pt)

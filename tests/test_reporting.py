@@ -271,6 +271,32 @@ def _fake_reproduce_dir(base: Path, seeds: int, *, driving: bool = True) -> tupl
     return runs, run_dirs
 
 
+def test_bold_rule_and_number_format_of_a_hand_built_row():
+    nan = float("nan")
+    row = reporting.best_cells({
+        "a": [2.0, 2.2],           # the lowest mean, 2.1
+        "b": [2.1004, None, nan],  # one finite seed, 2.1004: prints as 2.10, a tie with a
+        "c": [2.2, nan, 2.4],      # 2.3
+        "e": [2.106],              # 2.106 prints as 2.11: not a tie
+        "d": [nan, None],          # no finite value
+    })
+    assert row == {"a": "**2.10 ± 0.14**", "b": "**2.10**", "c": "2.30 ± 0.14", "e": "2.11",
+                   "d": "n/a"}
+    # a seed's NaN is dropped, not the row's lowest value; one model or no finite value: no bold
+    assert reporting.best_cells({"a": [nan, 3.0], "b": [2.0, 5.0]}) == {
+        "a": "**3.00**", "b": "3.50 ± 2.1"}
+    assert reporting.best_cells({"a": [1.0, 1.0]}) == {"a": "1.00 ± 0.0"}
+    assert reporting.best_cells({"a": [nan], "b": [None]}) == {"a": "n/a", "b": "n/a"}
+    # the rows of a table: per test sequence, then the average
+    runs = {"raw": [{"sequences": {"s1": {"x": 1.0}, "s2": {"x": 5.0}}, "average": {"x": 3.0}}],
+            "forster": [{"sequences": {"s1": {"x": 2.0}, "s2": {"x": 4.0}},
+                         "average": {"x": 3.0}}]}
+    assert reporting.row_cells(runs, ["x"]) == [
+        ("s1", {("raw", "x"): "**1.00**", ("forster", "x"): "2.00"}),
+        ("s2", {("raw", "x"): "5.00", ("forster", "x"): "**4.00**"}),
+        ("average", {("raw", "x"): "**3.00**", ("forster", "x"): "**3.00**"})]
+
+
 def test_tables_over_one_and_three_seeds(tmp_path):
     runs1, _ = _fake_reproduce_dir(tmp_path / "one", 1)
     runs3, _ = _fake_reproduce_dir(tmp_path / "three", 3)
@@ -289,8 +315,9 @@ def test_tables_over_one_and_three_seeds(tmp_path):
     ate = [r["average"]["ate"] for r in runs3["raw"]]
     avg = [r for r in reporting.trajectory_table(runs3, "").splitlines() if "avg." in r][0]
     cells = avg.split(" | ")
-    # IO-Net's fake errors are the lowest: its cell is the row's best, in bold
-    assert cells[1] == f"**{np.mean(ate):.4g} ± {np.std(ate, ddof=1):.2g}**"
+    # IO-Net's fake errors are the lowest: its cell is the row's best, in bold, 3 / 2
+    # significant digits
+    assert cells[1] == f"**{np.mean(ate):.3g} ± {np.std(ate, ddof=1):.2g}**"
     # the 30 s fake sequences are shorter than both RTE horizons: null in results.json, n/a
     assert runs1["raw"][0]["average"]["rte_60s"] is None
     assert cells[2] == "n/a" and cells[3] == "n/a"
