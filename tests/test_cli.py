@@ -430,13 +430,19 @@ def test_divergence_is_one_line_and_no_checkpoint_is_non_finite(runs):
 
 def test_reproduce_accepts_config_overrides(runs):
     res = start_reproduce(runs).wait()
-    assert "Traceback" not in res.stderr, res
-    # 0 epochs: no checkpoint to evaluate, a user error; the overrides were applied all the same
-    assert res.rc in (0, 2), res
-    if res.rc == 2:
-        line = one_error_line(res, only_line=False)
-        assert "flag" not in line and "no field" not in line, line
-    with open(runs.base / "reproduce" / "raw_seed0" / "config.json") as f:
+    out = runs.base / "reproduce"
+    run_dir = out / "raw_seed0"
+    # 0 epochs: the first model trains no step, so its evaluation finds no checkpoint, a user
+    # error that stops the run before the other models and the tables
+    assert res.rc == 2, res
+    assert one_error_line(res, only_line=False) == (
+        f"error: no checkpoint in {run_dir / 'checkpoints'}: train into this workdir first"), res
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["raw_seed0"], res
+    assert not (out / "results.json").exists() and not (out / "results.md").exists()
+    assert checkpoint_steps(run_dir) == []
+    assert not (run_dir / "results.json").exists() and not (run_dir / ".lock").exists()
+    # the overrides were applied all the same
+    with open(run_dir / "config.json") as f:
         cfg = json.load(f)
     assert cfg["num_epochs"] == 0 and cfg["data"]["window"] == 40, cfg
     assert cfg["model"]["hidden"] == 16 and cfg["model"]["fc_features"] == [16], cfg
