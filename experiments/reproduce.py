@@ -35,9 +35,11 @@ from experiments import cli, reporting
 from experiments.configs import common
 from experiments.reporting import MODELS
 from pidio_jax import (
-    calibration,  # noqa: F401  (registers the end-to-end PI-Net's training)
+    calibration,
     evaluation,
     evaluation_io,
+    fileio,
+    schema,
     training,
 )
 from pidio_jax import workdir as wd
@@ -170,7 +172,7 @@ def main(argv):
     configs = {(m, seed): reporting.config_for(FLAGS.domain, m, variant, seed, overrides)
                for m in FLAGS.models for seed in range(FLAGS.seeds)}
     for cfg in configs.values():  # every model's config, before the first one trains
-        training.validate_config(cfg)
+        schema.validate(cfg)
     os.makedirs(FLAGS.workdir, exist_ok=True)
     runs, run_dirs, timing = {}, {}, {}
     t_start = time.time()
@@ -182,7 +184,7 @@ def main(argv):
             cfg = configs[mode, seed]
             logging.info("%s seed %d: training (up to %d epochs) in %s",
                          reporting.MODEL_NAMES[mode], seed, cfg.num_epochs, run_dir)
-            training.train_and_evaluate(cfg, run_dir)
+            training.train_and_evaluate(cfg, run_dir, extension=calibration.extension_for(cfg))
             res = evaluation.evaluate(run_dir)
             name = f"{mode}_seed{seed}"
             timing[name] = time.time() - t0
@@ -202,7 +204,7 @@ def main(argv):
               + "); training time summed over all invocations (epochs): "
               + ", ".join(f"{k} {v:.0f} s ({n_epochs[k]})" for k, v in train_s.items())
               + f"; machine: {_machine()}.\n")
-    wd.write_json(os.path.join(FLAGS.workdir, "results.json"),
+    fileio.write_json(os.path.join(FLAGS.workdir, "results.json"),
                   {"runs": runs, "seconds": timing, "total_seconds": total,
                    "train_seconds": train_s, "epochs": n_epochs,
                    "machine": _machine(), "seeds": FLAGS.seeds, "variant": variant,

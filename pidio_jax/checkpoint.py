@@ -294,6 +294,12 @@ def find_checkpoint(
         except Exception as e:  # any other failure to read is a damaged checkpoint
             if is_disk_full(e):
                 raise
+            if "tree structures do not match" in str(e):
+                raise WorkdirError(
+                    f"checkpoint step {s} in {folder} holds another tree than this run saves "
+                    "(a checkpoint of an older layout, or of another model); it is not damaged. "
+                    "evaluate, predict and init_from read it; to train on from it, use a new "
+                    f"--workdir with --config.init_from={workdir}:{s}") from None
             if is_topology_mismatch(e):
                 raise WorkdirError(f"checkpoint step {s} in {folder} does not fit the "
                                    f"{jax.device_count()} devices of this run "
@@ -411,11 +417,6 @@ def load_model(workdir: str, *, which: str | int = "best"):
 
 
 # ------------------------------------------------------------------- starting from a checkpoint
-
-#: Where a run started from another workdir (``config.init_from_normalization``) takes its
-#: input/output normalisation: the source checkpoint's, or this run's training data's.
-INIT_NORMALIZATIONS = ("source", "data")
-
 
 def parse_init_from(spec: str) -> tuple[str, str]:
     """``"W"`` or ``"W:best|latest|N"`` (``config.init_from``) -> (workdir, which)."""

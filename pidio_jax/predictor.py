@@ -35,7 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pidio_jax import evaluation, lie, metrics
+from pidio_jax import checkpoint as ckpt
+from pidio_jax import evaluation, lie, metrics, schema
 from pidio_jax.errors import UserError
 
 #: Default windows per jitted call (:attr:`Predictor.batch`).
@@ -50,16 +51,13 @@ class RecordingError(UserError, ValueError):
 
 def _load_model(workdir: str, which: str | int):
     """``(model, info)`` of a workdir's checkpoint, and its config (the workdir interface)."""
-    from pidio_jax import checkpoint
-
-    model, info = checkpoint.load_model(workdir, which=which)
+    model, info = ckpt.load_model(workdir, which=which)
     return model, info, info["config"]
 
 
 def _model_rate(config) -> float:
-    from pidio_jax.data import config as data_config
 
-    return float(data_config.check_rate(config.data))
+    return float(schema.check_rate(config.data))
 
 
 def make_increments_fn(model):
@@ -369,7 +367,7 @@ def load_predictor(workdir: str, which: str | int = "best", *, batch: int = BATC
 
     Args:
       workdir: a workdir written by ``python -m experiments.train``.
-      which: "best", "latest" or a step number (as :func:`pidio_jax.workdir.load_model`).
+      which: "best", "latest" or a step number (as :func:`pidio_jax.checkpoint.load_model`).
       batch: :attr:`Predictor.batch`.
 
     Raises:
