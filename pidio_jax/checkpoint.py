@@ -189,12 +189,13 @@ def checkpoint_steps(workdir: str) -> list[int]:
 
 
 def step_metrics(workdir: str, step: int) -> dict:
-    """The metrics saved with checkpoint ``step`` (``{"val_loss": ...}``); ValueError if damaged."""
+    """The metrics saved with checkpoint ``step`` (``{"val_loss": ...}``); ValueError if damaged
+    (a symbolic link there included: it is not followed)."""
     path = os.path.join(workdir, CHECKPOINT_DIR, str(step), "metrics", "metrics")
     try:
-        with open(path, "rb") as f:
+        with fileio.open_read(path) as f:
             d = json.loads(f.read().decode())
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, WorkdirError) as e:
         raise ValueError(f"metrics file {path}: {_one_line(e)}") from None
     if not isinstance(d, dict):
         raise ValueError(f"metrics file {path}: not an object")

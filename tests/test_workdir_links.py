@@ -262,3 +262,15 @@ def test_a_run_whose_cache_disk_is_full_names_the_cache_not_the_workdir(tmp_path
     assert line.endswith(".npz)") and str(workdir) not in line
     assert not workdir.exists()
     assert [n for n in os.listdir(cache) if n.startswith(".tmp_")] == []
+
+
+def test_a_symlinked_step_metrics_file_is_damage_not_read(tmp_path):
+    target = tmp_path / "metrics_elsewhere"
+    target.write_text('{"val_loss": 0.5}')
+    folder = tmp_path / "wd" / wd.CHECKPOINT_DIR / "4" / "metrics"
+    folder.mkdir(parents=True)
+    os.symlink(target, folder / "metrics")
+    with pytest.raises(ValueError, match=r"metrics file .*/4/metrics/metrics: WorkdirError: .* "
+                       "is a symbolic link"):
+        ckpt.step_metrics(str(tmp_path / "wd"), 4)
+    assert ckpt.best_step(str(tmp_path / "wd")) is None
