@@ -44,6 +44,8 @@ under a file, is refused (exit 2).
 
 from __future__ import annotations
 
+import os
+
 from absl import app, flags
 
 from experiments import cli
@@ -82,6 +84,7 @@ def main(argv):
     predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
     exported = export_predictor(predictor)
     blob = pack_exported(exported.serialize())
+    os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
     with fileio.atomic_open(FLAGS.out, "wb") as f:
         f.write(blob)
     print(f"{FLAGS.out}: {len(blob)} bytes; call(gyro (b, {predictor.window}, 3), acc (b, "

@@ -17,7 +17,7 @@ Every file the project writes into a workdir goes through these helpers:
   reading with ``O_NOFOLLOW``: a symbolic link there is refused before anything is read.
 - :func:`output_file` checks a file path the user names for an output (``--out``): an existing
   folder, or a path under a file, is refused with a :class:`pidio_jax.errors.UserError` naming
-  the flag; missing parent folders are created.
+  the flag.
 - :func:`write_json` / :func:`read_json` write a strict-JSON file atomically and read one back
   with a one-line error naming the file and line.
 
@@ -246,9 +246,11 @@ def open_read(path: str | os.PathLike, mode: str = "rb", *, encoding: str = "utf
 
 
 def output_file(path: str | os.PathLike, flag: str = "--out") -> str:
-    """Checks an output file path the user gave and creates its missing parent folders.
+    """Checks an output file path the user gave, before anything is computed or written.
 
     A symbolic link at ``path`` is fine: the atomic writers replace it, never write through it.
+    Missing parent folders are fine too (the writer creates them when it writes); nothing is
+    created here, so a command that fails later leaves no new folder.
 
     Args:
       path: the file to be written.
@@ -259,25 +261,19 @@ def output_file(path: str | os.PathLike, flag: str = "--out") -> str:
 
     Raises:
       UserError: ``path`` is empty, an existing folder, or under something that is not a
-        folder (a file); or a parent folder cannot be created.
+        folder (a file).
     """
     path = os.fspath(path)
     if not path:
         raise UserError(f"{flag} is empty; give a file name")
     if os.path.isdir(path) and not os.path.islink(path):
         raise UserError(f"{flag}={path}: is a folder; give a file name")
-    parent = os.path.dirname(os.path.abspath(path))
-    up = parent
+    up = os.path.dirname(os.path.abspath(path))
     while not os.path.exists(up):
         up = os.path.dirname(up)
     if not os.path.isdir(up):
         raise UserError(f"{flag}={path}: {up} is not a folder, so nothing can be written under "
                         "it")
-    try:
-        os.makedirs(parent, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"{flag}={path}: cannot create the folder {parent} "
-                        f"({e.strerror or e})") from None
     return path
 
 

@@ -111,7 +111,7 @@ def test_predict_replaces_its_earlier_outputs_and_links(checked):
     base, out = checked
     for name in ("earlier_kitti", "earlier_tum", "empty", "link", "new_folder"):
         assert out[name] == "ok", name
-    assert (base / "new" / "sub").is_dir()
+    assert not (base / "new").exists()  # created by the writer, not by the check
     assert out["kitti_as_tum"] == "ok"  # a name that does not exist
 
 
