@@ -27,10 +27,11 @@ recording in one piece goes to ``FILE``. A recording sampled at a rate other tha
 is an error naming both (exit 2): recordings are not resampled.
 
 Outputs replace only trajectories: an output path (``FILE`` or a part's) that exists must be a
-file predict could have written, empty or with a first line of 8 numbers (``.tum``) or 12
-(``.txt``); the ``--input`` itself, a recording or any other file is refused (exit 2) before
-anything is written. A folder, or a path under a file, is refused too. Each file is written
-to a temporary file beside it and renamed (a symbolic link there is replaced, not followed).
+file predict could have written, empty or with a first line (after ``#`` comments) of 8
+numbers (``.tum``) or 12 (``.txt``); the ``--input`` itself, a recording or any other file is
+refused (exit 2) before anything is written. A folder, or a path under a file, is refused too.
+Each file is written to a temporary file beside it and renamed (a symbolic link there is
+replaced, not followed).
 """
 
 from __future__ import annotations
@@ -159,8 +160,9 @@ def check_output(path: str, input_path: str) -> None:
     """Refuses to replace anything but an earlier output (module docstring).
 
     Raises:
-      UserError: ``path`` is a folder, under a file, the ``--input`` (or a file of it), or an
-        existing file whose first non-blank line is not ``TRAJECTORY_NUMBERS[ext]`` numbers.
+      UserError: ``path`` is a folder, under a file, the ``--input``, or an existing file whose
+        first line that is not blank or a ``#`` comment is not ``TRAJECTORY_NUMBERS[ext]``
+        numbers (a recording, any other file).
     """
     from pidio_jax import fileio
 
@@ -175,11 +177,13 @@ def check_output(path: str, input_path: str) -> None:
     want = TRAJECTORY_NUMBERS[os.path.splitext(path)[1]]
     with open(path, encoding="utf-8", errors="replace") as f:
         first = ""
-        while not first:
+        for _ in range(1000):  # a trajectory's header comments are a few lines at most
             line = f.readline(4096)
             if not line:
-                return  # an empty file
+                return  # empty, or comments only
             first = line.strip()
+            if first and not first.startswith("#"):
+                break
     fields = first.split()
     try:
         ok = len(fields) == want and all(np.isfinite([float(x) for x in fields]))

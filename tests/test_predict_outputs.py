@@ -64,7 +64,9 @@ def checked(tmp_path_factory):
     (base / "rec.txt").write_text(RECORDING)
     (base / "other.txt").write_text(RECORDING)
     (base / "old.txt").write_text(" ".join(["0"] * 12) + "\n")
-    (base / "old.tum").write_text("0.0 " + " ".join(["0"] * 6) + " 1\n")
+    (base / "old.tum").write_text("# timestamp tx ty tz qx qy qz qw\n0.0 " + " ".join(["0"] * 6)
+                                  + " 1\n")  # with the header comment evo writes
+    (base / "euroc_like.tum").write_text("#timestamp,w_RS_S_x\n1403636579758555392,-0.09\n")
     (base / "empty.tum").write_text("")
     (base / "d.tum").mkdir()
     os.symlink(base / "rec.txt", base / "link.txt")
@@ -86,6 +88,7 @@ def checked(tmp_path_factory):
         "earlier_tum": (str(base / "old.tum"), rec),
         "kitti_as_tum": (str(base / "old.txt").replace(".txt", ".tum") + "x.tum", rec),
         "empty": (str(base / "empty.tum"), rec),
+        "commented_recording": (str(base / "euroc_like.tum"), rec),
         "folder": (str(base / "d.tum"), rec),
         "under_file": (rec + "/x.tum", rec),
         "link": (str(base / "link.txt"), rec),
@@ -103,6 +106,9 @@ def test_predict_refuses_its_input_and_any_file_it_did_not_write(checked):
     assert out["recording"].startswith(
         f"UserError: --out={base}/other.txt exists and is not a trajectory predict writes "
         "(its first line is not 12 numbers); refusing to replace it")
+    assert out["commented_recording"].startswith(
+        f"UserError: --out={base}/euroc_like.tum exists and is not a trajectory predict writes "
+        "(its first line is not 8 numbers)")
     assert (base / "rec.txt").read_text() == RECORDING
     assert (base / "other.txt").read_text() == RECORDING
 
