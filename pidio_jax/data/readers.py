@@ -3,7 +3,9 @@
 Every format problem raises :class:`~pidio_jax.data.types.DataFormatError` naming the file and
 (where one applies) the 1-based line: wrong column count, a non-number, NaN/inf, a value outside
 the physical bounds (:data:`MAX_ACC`, :data:`MAX_GYRO`, :data:`MAX_POSITION`, latitude and
-longitude), a truncated last line, a missing file or folder. Defects real files have are
+longitude), a truncated last line, a missing file or folder, a line longer than
+:data:`MAX_LINE_CHARS` or a file larger than :data:`MAX_FILE_BYTES` (files are read one line at
+a time, :func:`iter_lines`, so neither is ever held whole). Defects real files have are
 repaired with a warning naming the file and line: KITTI timestamps that go backwards or repeat
 (samples dropped) and gaps (the drive is split); OxIOD Vicon dropouts (short runs of repeated
 poses bridged by interpolation, zero poses and longer dropouts split the recording) and the
