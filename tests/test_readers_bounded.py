@@ -112,6 +112,10 @@ def test_streamed_tables_keep_the_strict_errors(tmp_path):
     asl.write_text("#timestamp,a\n# more\n10,1.5\n20,2.5\n")
     ts, vals, head = readers.parse_asl_csv(str(asl), ("timestamp", "a"))
     assert ts.tolist() == [10, 20] and vals.tolist() == [[1.5], [2.5]] and head == 2
+    asl.write_text("#timestamp,a\n1403636579758555392,1\n1403636579763555584,2\n")
+    ts, _, _ = readers.parse_asl_csv(str(asl), ("timestamp", "a"))
+    assert ts.dtype == np.int64  # nanoseconds kept exactly (float64 would round them)
+    assert ts.tolist() == [1403636579758555392, 1403636579763555584]
     asl.write_text("#timestamp,a\n99999999999999999999,1\n")
     with pytest.raises(DataFormatError, match=r"line 2: timestamp '99999999999999999999' does "
                        "not fit 64 bits"):

@@ -88,7 +88,7 @@ def _read(path: str):
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
     data = readers.RowBuffer(len(COLUMNS))
-    linenos, header = [], False
+    linenos, header = readers.RowBuffer(1, np.int64), False
     for lineno, text, _ in readers.iter_lines(path):
         text = text.strip()
         if not text or text.startswith("#"):
@@ -112,7 +112,7 @@ def _read(path: str):
     if not data.n:
         raise DataFormatError(path, None, f"no samples (want lines {','.join(COLUMNS)})")
     data = data.array()
-    linenos = np.asarray(linenos, np.int64)
+    linenos = linenos.array()[:, 0]
     for cols, limit, unit in ((range(1, 4), readers.MAX_GYRO, "rad/s"),
                               (range(4, 7), readers.MAX_ACC, "m/s^2")):
         over = np.flatnonzero((np.abs(data[:, cols]) > limit).any(-1))

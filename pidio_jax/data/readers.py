@@ -90,15 +90,16 @@ def _read_lines(path: str) -> tuple[list[str], bool]:
 
 
 class RowBuffer:
-    """A growing (n, ncols) float64 table (doubling buffer)."""
+    """A growing (n, ncols) table of ``dtype`` (a doubling buffer: rows are held as packed
+    numbers, never as Python objects)."""
 
-    def __init__(self, ncols: int):
-        self.buf = np.empty((256, ncols))
+    def __init__(self, ncols: int, dtype=np.float64):
+        self.buf = np.empty((256, ncols), dtype)
         self.n = 0
 
     def append(self, values) -> None:
         if self.n == self.buf.shape[0]:
-            grown = np.empty((2 * self.n, self.buf.shape[1]))
+            grown = np.empty((2 * self.n, self.buf.shape[1]), self.buf.dtype)
             grown[: self.n] = self.buf
             self.buf = grown
         self.buf[self.n] = values
@@ -1082,7 +1083,7 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
         :data:`MAX_FILE_BYTES`; or an empty file.
     """
     ncols = len(names)
-    ts, vals = [], RowBuffer(ncols - 1)
+    ts, vals = RowBuffer(1, np.int64), RowBuffer(ncols - 1)
     head = 0
     blank = None  # first of the blank lines since the last data row (fine only at the end)
     for ln, line, newline in iter_lines(path):
@@ -1120,7 +1121,7 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
         vals.append(v)
     if not vals.n:
         raise DataFormatError(path, None, "no data rows")
-    return np.asarray(ts, np.int64), vals.array(), head
+    return ts.array()[:, 0], vals.array(), head
 
 
 def _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
