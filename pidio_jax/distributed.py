@@ -1,7 +1,7 @@
 """Multi-process (multi-host) runs: start-up, the primary process, barriers.
 
 One training run may span several processes (one per host, each with its local devices); they
-form one global device mesh (see :func:`pidio_jax.training.make_mesh`) and run the same program.
+form one global device mesh (see :func:`pidio_jax.steps.make_mesh`) and run the same program.
 Every process loads the same (small) window arrays, and each process's devices gather and
 compute only their shard of every batch; gradients are reduced over all devices by XLA.
 Only the primary process (index 0) writes the workdir's own files (config.json, metrics.jsonl,

@@ -311,7 +311,7 @@ def test_trainer_weights_the_loss_by_the_inverse_label_covariance(monkeypatch, d
     covariance Σ it computes (not Σ): their product is the identity. The run stops at the
     steps' construction, before any training."""
     from experiments.configs import synthetic_driving
-    from pidio_jax import training
+    from pidio_jax import steps, training
 
     seen = {}
     real_reg = losses.regularized_covariance
@@ -325,7 +325,7 @@ def test_trainer_weights_the_loss_by_the_inverse_label_covariance(monkeypatch, d
         raise _Stop
 
     monkeypatch.setattr(losses, "regularized_covariance", regularized)
-    monkeypatch.setattr(training, "make_steps", make_steps)
+    monkeypatch.setattr(steps, "make_steps", make_steps)
     c = synthetic_driving.get_config("accurate,quick")
     c.data.size, c.data.cache_dir = "small", data_cache
     c.model.hidden, c.model.fc_features = 16, (16,)

@@ -414,7 +414,7 @@ def test_batch_not_divisible_over_the_devices_is_refused_before_writing(tmp_path
     assert training._batch_size(_with(tiny_config(), batch_size=8), 64, 2) == 8
     # in a run: refused after the data loads (the windows bound the batch), before anything
     # is written: a new workdir is removed, an existing one is left as it was
-    monkeypatch.setattr(training, "make_mesh", lambda devices=None: _FourDevices())
+    monkeypatch.setattr(steps, "make_mesh", lambda devices=None: _FourDevices())
     cfg = _with(tiny_config(cache_dir=cache_dir), batch_size=30)
     empty = tmp_path / "empty"
     empty.mkdir()
