@@ -23,8 +23,13 @@ from pidio_jax import fileio, schema
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("root", os.path.join(ROOT, "results"), "Folder searched for config.json.")
-flags.DEFINE_bool("check", False, "Only list the files that lack a field; exit 1 if any.")
+
+
+def _define_flags() -> None:
+    """The command's flags (defined when it runs, so that importing this module defines none)."""
+    flags.DEFINE_string("root", os.path.join(ROOT, "results"), "Folder searched for config.json.")
+    flags.DEFINE_bool("check", False, "Only list the files that lack a field; exit 1 if any.")
+
 
 
 def stale(root: str) -> list[str]:
@@ -51,4 +56,5 @@ def main(argv) -> None:
 
 
 if __name__ == "__main__":
+    _define_flags()
     app.run(main)

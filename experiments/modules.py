@@ -268,7 +268,11 @@ def problems(text: str, g: dict[str, dict[str, int]], mods: dict) -> list[str]:
 
 
 FLAGS = flags.FLAGS
-flags.DEFINE_bool("check", False, "Exit 1 naming each problem instead of rewriting the page.")
+
+
+def _define_flags() -> None:
+    """The command's flags (defined when it runs, so that importing this module defines none)."""
+    flags.DEFINE_bool("check", False, "Exit 1 naming each problem instead of rewriting the page.")
 
 
 def main(argv) -> None:
@@ -292,4 +296,5 @@ def main(argv) -> None:
 
 
 if __name__ == "__main__":
+    _define_flags()
     app.run(main)

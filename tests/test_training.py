@@ -375,7 +375,7 @@ def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):
         def no_data(*a, **k):
             raise AssertionError("the data was loaded before the lock was taken")
 
-        monkeypatch.setattr(data, "load_windows", no_data)
+        monkeypatch.setattr(data, "training_arrays", no_data)
         with pytest.raises(WorkdirError, match="in use by another run"):
             training.train_and_evaluate(tiny_config(), str(workdir))
     finally:
@@ -386,13 +386,13 @@ def test_busy_workdir_is_refused_before_the_data_loads(tmp_path, monkeypatch):
 def test_failure_after_the_workdir_is_made_leaves_no_new_workdir(tmp_path, monkeypatch):
     monkeypatch.delenv("KITTI_RAW_ROOT", raising=False)
     fresh = tmp_path / "fresh"
-    seen, load_windows = [], data.load_windows
+    seen, training_arrays = [], data.training_arrays
 
     def spy(config):
         seen.append(os.path.exists(fresh / wd.LOCK_FILE))  # made and locked before the data
-        return load_windows(config)
+        return training_arrays(config)
 
-    monkeypatch.setattr(data, "load_windows", spy)
+    monkeypatch.setattr(data, "training_arrays", spy)
     cfg = kitti.get_config("accurate")
     cfg.data.root = str(tmp_path / "nowhere")
     with pytest.raises(DataRootError, match="nowhere"):

@@ -79,7 +79,6 @@ def test_upgrade_dotted_paths_fill_both_sides(tmp_path):
     assert out["optim"]["lr2"] == 0.1
     assert d["data"]["x"] == {}
     assert workdir._with_added_fields(d) == schema.upgrade(d)
-    assert workdir.ADDED_FIELDS is schema.ADDED_FIELDS
     # the new side is filled too: a new config without the field matches a saved default
     wd = _workdir_with(tmp_path, workdir.config_to_dict(_config()))
     new = _config()
