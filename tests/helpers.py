@@ -115,3 +115,63 @@ def tiny_train_config(mode="accurate", cache_dir="", pi_layer=False):
     c = tiny_config(mode, cache_dir)
     c.model.pi_layer = pi_layer
     return c
+
+
+# workdir helpers
+
+
+def tiny_model_config(mode="raw", pi_layer=False):
+    """A config of a very small model (window 40, chunk 10, hidden 8) on the synthetic driving
+    domain, for workdirs written without training (:func:`write_workdir`)."""
+    c = tiny_config("accurate" if mode == "raw" else mode)
+    c.mode = mode
+    c.data.window, c.data.chunk = WINDOW, 10
+    c.model.hidden, c.model.fc_features = 8, (8,)
+    c.model.pi_layer = pi_layer
+    return c
+
+
+def write_workdir(workdir, config, val_losses, norm=None):
+    """A workdir as training leaves it, written without training: ``config.json``,
+    ``normalization.json`` and one checkpoint per ``(step, val_loss)`` of ``val_losses``,
+    written with the project's checkpoint writer (:func:`pidio_jax.checkpoint.
+    checkpoint_manager`, :func:`pidio_jax.checkpoint.checkpoint_tree`).
+
+    Each step's parameters are the untrained model of ``config`` with seed ``config.seed +
+    step`` (so every step's weights differ); ``norm`` is the normalisation ``{name: array}``
+    (:data:`pidio_jax.models.NORM_KEYS`; default zero means and unit spreads).
+
+    Returns:
+      {step: the step's parameters as a pure dict of numpy arrays}.
+    """
+    import os
+
+    import jax
+    import orbax.checkpoint as ocp
+
+    from pidio_jax import checkpoint as ckpt
+    from pidio_jax import models
+    from pidio_jax import workdir as wd
+
+    c = models.in_features(config.mode)
+    norm = norm if norm is not None else {"input_mean": np.zeros(c), "input_std": np.ones(c),
+                                          "output_mean": np.zeros(6), "output_std": np.ones(6)}
+    os.makedirs(workdir, exist_ok=True)
+    wd.write_json(os.path.join(workdir, wd.CONFIG_FILE), wd.config_to_dict(config))
+    wd.write_json(os.path.join(workdir, wd.NORM_FILE),
+                  {**norm, "sigma": np.eye(6), "mode": config.mode})
+    mngr = ckpt.checkpoint_manager(workdir)
+    out = {}
+    for epoch, (step, val_loss) in enumerate(val_losses):
+        cfg = config.copy_and_resolve_references()
+        cfg.seed = int(config.seed) + int(step)
+        params = nnx.state(ckpt.build_model(cfg), nnx.Param)
+        opt_state = training.make_optimizer(cfg.optim, 10)[0].init(params)
+        tree = ckpt.checkpoint_tree(params, opt_state, norm, np.eye(6), step, epoch,
+                                    jax.random.key(0))
+        mngr.save(step, args=ocp.args.StandardSave(tree), metrics={"val_loss": val_loss},
+                  force=True)
+        mngr.wait_until_finished()
+        out[step] = jax.tree.map(np.asarray, nnx.to_pure_dict(params))
+    mngr.close()
+    return out
