@@ -30,6 +30,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
+from etils import epath
 
 from pidio_jax.errors import WorkdirError
 from pidio_jax.workdir import (
@@ -105,11 +106,13 @@ def _saved_target(path: str, sharding: jax.sharding.Sharding | None):
     """Restore target of the checkpoint at ``path`` from its own metadata: its jax arrays
     placed by ``sharding`` on the current devices (whatever devices wrote them)."""
     sharding = sharding if sharding is not None else replicated_sharding()
-    ckptr = ocp.StandardCheckpointer()
-    with quiet_stderr_on_error(ckptr.close):
-        meta = ckptr.metadata(path)
-    ckptr.close()
-    meta = getattr(meta, "item_metadata", meta)
+    # the item's own tree metadata (``<step>/default/_METADATA``), read by its handler: a
+    # Checkpointer's ``metadata`` would also look for step metadata inside the item folder
+    # (it is one level up, ``<step>/_CHECKPOINT_METADATA``) and warn that it does not exist
+    handler = ocp.StandardCheckpointHandler()
+    with quiet_stderr_on_error(handler.close):
+        meta = handler.metadata(epath.Path(path))
+    handler.close()
     meta = getattr(meta, "tree", meta)
 
     def leaf(m):
