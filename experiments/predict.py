@@ -23,7 +23,14 @@ The readers split a recording where its data break (KITTI timestamp gaps, OxIOD 
 dropouts, an EuRoC truth gap is an error): each part gets its own trajectory, written to
 ``<stem>_part<k><ext>`` (k from 1) when there are several parts; a recording in one piece goes
 to ``FILE``. A recording sampled at a rate other than the model's is an error naming both
-(exit 2): recordings are not resampled.
+(exit 2): recordings are not resampled. A recording whose inputs are unlike the model's
+training data (a channel's mean more than 4 training spreads from the training mean, or its
+spread more than 4 times or under a quarter of the training spread:
+:meth:`pidio_jax.predictor.Predictor.input_mismatch`) is predicted with one warning naming the
+channels, e.g. a handheld recording given a driving model.
+
+``--workdir`` an ``experiments.reproduce`` output folder (which holds one model workdir per
+model and seed) is an error naming the model workdirs inside it.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ import os
 import types
 
 import numpy as np
-from absl import app, flags
+from absl import app, flags, logging
 
 from experiments import cli
 from pidio_jax import evaluation, evaluation_io
@@ -142,13 +149,15 @@ def true_poses(part: Part, index: np.ndarray) -> np.ndarray:
     return poses
 
 
-def predict_part(predictor, part: Part, out: str) -> str:
-    """Predicts one part, writes ``out``; returns its summary line."""
+def predict_part(predictor, part: Part, out: str, *, check_inputs: bool = True) -> str:
+    """Predicts one part, writes ``out``; returns its summary line. ``check_inputs``: warn
+    when the part is unlike the training data (:meth:`pidio_jax.predictor.Predictor.
+    input_mismatch`)."""
     ext = os.path.splitext(out)[1]
     truth = part.rot is not None
     start = evaluation.start_pose(types.SimpleNamespace(rot=part.rot, pos=part.pos), 0) \
         if truth else None
-    times, chain = predictor.trajectory(part.t, part.gyro, part.acc)
+    times, chain = predictor.trajectory(part.t, part.gyro, part.acc, check_inputs=check_inputs)
     n = part.t.size
     head = f"{n} samples, {part.t[-1] - part.t[0]:.1f} s"
     if not times.size:
@@ -186,8 +195,21 @@ def main(argv):
     paths = part_paths(FLAGS.out, len(parts))
     if len(parts) > 1:
         print(f"{FLAGS.input}: {len(parts)} parts (the reader split it where its data break)")
+    warn_unlike_training(predictor, parts, FLAGS.input)
     for part, path in zip(parts, paths, strict=True):
-        print(predict_part(predictor, part, path), flush=True)
+        print(predict_part(predictor, part, path, check_inputs=False), flush=True)
+
+
+def warn_unlike_training(predictor, parts: list[Part], name: str) -> str | None:
+    """Logs one warning, naming the recording ``name``, when its parts together are unlike
+    the model's training data (:meth:`pidio_jax.predictor.Predictor.input_mismatch`); returns
+    the reason or None. A rate off the model's is an error first (``check_recording``)."""
+    for part in parts:
+        predictor.check_recording(part.t, part.gyro, part.acc)
+    reason = predictor.input_mismatch(*((p.t, p.gyro, p.acc) for p in parts))
+    if reason:
+        logging.warning("%s: %s", name, reason)
+    return reason
 
 
 if __name__ == "__main__":

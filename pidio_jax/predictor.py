@@ -22,13 +22,31 @@ t[k]`` (s), then the raw samples (IO-Net), the PI features of each chunk (PI-Net
 :func:`pidio_jax.pi_features`), or the raw samples and intervals through the learned
 calibration (end-to-end PI-Net); the input and output normalisation live in the model.
 
+Inputs unlike the training data. The input normalisation in the checkpoint is the training
+windows' per-channel mean and spread of the model's inputs (the raw samples for IO-Net, the PI
+features of the identity calibration for PI-Net and the end-to-end PI-Net). Standardised by it,
+the training inputs have mean 0 and spread 1 in every channel; :meth:`Predictor.input_mismatch`
+standardises a recording's inputs the same way and names the channels whose mean is more than
+:data:`INPUT_MEAN_LIMIT` (4) training spreads from the training mean, or whose spread is more
+than :data:`INPUT_SPREAD_LIMIT` (4) times or less than a quarter of the training spread.
+Whatever the training distribution, at most 1/16 of its samples lie 4 spreads from its mean
+(Chebyshev), so a recording whose average lies there is not what the model learned from. On
+the small synthetic domains (IO-Net and PI-Net inputs of 40-sample windows), the driving test
+recordings against the driving training data stay within 1.5 spreads (mean) and 0.38-1.09
+times (spread) in every channel; each handheld test recording has a channel 5.8-31 spreads off
+and one spreading 29-53 times as much. The rate is not part of this check: a rate off the
+model's is an error (:func:`check_rate`).
+:meth:`Predictor.trajectory` warns (:class:`InputMismatchWarning`) when a recording fails it.
+
 Imports of the workdir code are in :func:`_load_model` only.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import types
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -41,17 +59,61 @@ from pidio_jax.errors import UserError
 BATCH = 8
 #: Relative tolerance on the recording's sample interval against the model's rate.
 RATE_TOLERANCE = 0.01
+#: :meth:`Predictor.input_mismatch`: the largest distance of a recording's channel mean from
+#: the training mean, in training spreads (standard deviations).
+INPUT_MEAN_LIMIT = 4.0
+#: :meth:`Predictor.input_mismatch`: the largest factor between a recording's channel spread
+#: and the training spread, either way.
+INPUT_SPREAD_LIMIT = 4.0
 
 
 class RecordingError(UserError, ValueError):
     """A recording cannot be used by a predictor (shapes, finiteness, clock, rate)."""
 
 
-def _load_model(workdir: str, which: str | int):
-    """``(model, info)`` of a workdir's checkpoint, and its config (the workdir interface)."""
+class InputMismatchWarning(UserWarning):
+    """A recording's model inputs are far from the training data's
+    (:meth:`Predictor.input_mismatch`)."""
+
+
+def input_channels(mode: str) -> tuple[str, ...]:
+    """Names (with units) of the model input channels of ``mode``, in the normalisation's
+    order: gyro and acc for ``"raw"``, the PI features [Log(dR), dv, dp] otherwise."""
+    axes = ("x", "y", "z")
+    if mode == "raw":
+        return (*(f"gyro {a} (rad/s)" for a in axes), *(f"acc {a} (m/s^2)" for a in axes))
+    return (*(f"PI Log(dR) {a} (rad)" for a in axes), *(f"PI dv {a} (m/s)" for a in axes),
+            *(f"PI dp {a} (m)" for a in axes))
+
+
+def model_workdirs_inside(folder: str) -> list[str]:
+    """Sorted names of the sub-folders of ``folder`` that hold a ``config.json`` (the model
+    workdirs of an ``experiments.reproduce`` output folder)."""
     from pidio_jax import workdir as wd
 
-    model, info = wd.load_model(workdir, which=which)
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return []
+    return sorted(n for n in names if os.path.isfile(os.path.join(folder, n, wd.CONFIG_FILE)))
+
+
+def _load_model(workdir: str, which: str | int):
+    """``(model, info)`` of a workdir's checkpoint, and its config (the workdir interface).
+
+    A folder without a config that holds model workdirs (an ``experiments.reproduce`` output
+    folder) is a WorkdirError naming them."""
+    from pidio_jax import checkpoint as ckpt
+    from pidio_jax import workdir as wd
+    from pidio_jax.errors import WorkdirError
+
+    if os.path.isdir(workdir) and not os.path.lexists(os.path.join(workdir, wd.CONFIG_FILE)):
+        inside = model_workdirs_inside(workdir)
+        if inside:
+            raise WorkdirError(
+                f"{workdir} is not a model workdir but holds {len(inside)} of them: "
+                f"{', '.join(inside)}; give one of them, e.g. {os.path.join(workdir, inside[0])}")
+    model, info = ckpt.load_model(workdir, which=which)
     return model, info, wd.load_config(workdir)
 
 
@@ -206,12 +268,100 @@ class Predictor:
             check_rate(1.0 / float(np.median(d)), self.rate_hz)
         return t, gyro, acc
 
-    def trajectory(self, t, gyro, acc, initial_pose=None) -> tuple[np.ndarray, np.ndarray]:
+    def input_statistics(self, t, gyro, acc) -> tuple[int, np.ndarray, np.ndarray]:
+        """Per-channel statistics of the model inputs of a recording's windows, standardised by
+        the model's input normalisation (module docstring, "Inputs unlike the training data").
+
+        Args:
+          t: (M,) s; gyro: (M, 3) rad/s; acc: (M, 3) m/s^2 (checked as :meth:`trajectory`
+            checks them; the rate is not checked).
+
+        Returns:
+          ``(count, sums (C,), squares (C,))`` float64 over the ``count`` input rows of the
+          windows :meth:`trajectory` uses (W * N samples in IO-Net, W * K chunks otherwise):
+          the sums of the standardised inputs and of their squares, so that the statistics of
+          several recordings add up. Channels as :func:`input_channels`.
+        """
+        t, gyro, acc = self.check_recording(t, gyro, acc, rate=False)
+        g, a, d, starts = self._windows(t, gyro, acc)
+        x = self._inputs(g, a, d).astype(np.float64)
+        mean = np.asarray(self.model.input_mean[...], np.float64)
+        std = np.asarray(self.model.input_std[...], np.float64)
+        u = ((x - mean) / std).reshape(-1, mean.size)
+        return u.shape[0], u.sum(0), np.square(u).sum(0)
+
+    def _inputs(self, g: np.ndarray, a: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The inputs the normalisation applies to, of W windows: (W, N, 6) [gyro, acc] in
+        IO-Net, else (W, K, 9) PI features of the identity calibration."""
+        if self.model.mode == "raw":
+            return np.concatenate([g, a], -1)
+        if not hasattr(self, "_pi_fn"):
+            from pidio_jax.preintegration import pi_features
+
+            chunk, method = self.chunk, self.model.mode
+            self._pi_fn = jax.jit(lambda g, a, d: pi_features(g, a, d, chunk=chunk,
+                                                              method=method))
+        out, b = [], self.batch
+        for s in range(0, g.shape[0], b):  # one compiled shape, as :meth:`_rel`
+            parts = [x[s : s + b] for x in (g, a, d)]
+            pad = b - parts[0].shape[0]
+            if pad:
+                parts = [np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
+                         for x in parts]
+            out.append(np.asarray(self._pi_fn(*parts))[: b - pad])
+        return np.concatenate(out, 0) if out else np.zeros((0, self.steps, 9), np.float32)
+
+    def input_mismatch(self, *recordings) -> str | None:
+        """Why recordings are unlike the model's training data, or None when they are not.
+
+        The standardised inputs of all the recordings' windows (:meth:`input_statistics`,
+        pooled) are compared channel by channel with the training data's, which have mean 0
+        and spread 1: a channel fails when its mean is more than :data:`INPUT_MEAN_LIMIT`
+        from 0, or its spread (standard deviation) more than :data:`INPUT_SPREAD_LIMIT` times
+        or less than 1 / :data:`INPUT_SPREAD_LIMIT` of 1 (module docstring).
+
+        Args:
+          *recordings: ``(t (M,) s, gyro (M, 3) rad/s, acc (M, 3) m/s^2)`` each, for example
+            the parts of one recording.
+
+        Returns:
+          One sentence naming the failing channels (the worst three, with their mean in
+          training spreads from the training mean and their spread as a multiple of the
+          training spread), or None (also when there is no whole window).
+        """
+        count, sums, squares = 0, 0.0, 0.0
+        for rec in recordings:
+            n, s1, s2 = self.input_statistics(*rec)
+            count, sums, squares = count + n, sums + s1, squares + s2
+        if not count:
+            return None
+        mean = sums / count
+        spread = np.sqrt(np.maximum(squares / count - mean**2, 0.0))
+        excess = np.maximum(np.abs(mean) / INPUT_MEAN_LIMIT,
+                            np.maximum(spread, 1.0 / np.maximum(spread, 1e-300))
+                            / INPUT_SPREAD_LIMIT)
+        bad = [int(c) for c in np.argsort(-excess, kind="stable") if excess[c] > 1.0]
+        if not bad:
+            return None
+        names = input_channels(self.model.mode)
+        what = "; ".join(f"{names[c]} mean {mean[c]:+.1f} training spreads from the training "
+                         f"mean, spread {spread[c]:.2g} x the training spread" for c in bad[:3])
+        more = (f" (and {len(bad) - 3} more channel{'s' if len(bad) > 4 else ''})"
+                if len(bad) > 3 else "")
+        return (f"the recording is unlike the data the model was trained on: {what}{more} "
+                f"(limits: a mean within {INPUT_MEAN_LIMIT:g} training spreads, a spread within "
+                f"1/{INPUT_SPREAD_LIMIT:g} to {INPUT_SPREAD_LIMIT:g} x); its predictions may be "
+                "far off (for example a driving model given a handheld recording)")
+
+    def trajectory(self, t, gyro, acc, initial_pose=None, *, check_inputs: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray]:
         """The model's trajectory over a whole recording (module docstring).
 
         Args:
           t: (M,) s, increasing, at the model's rate; gyro: (M, 3) rad/s; acc: (M, 3) m/s^2.
           initial_pose: (4, 4) world-from-body pose at ``t[0]``; default the identity.
+          check_inputs: warn once (:class:`InputMismatchWarning`) when the recording's inputs
+            are unlike the training data's (:meth:`input_mismatch`).
 
         Returns:
           ``(times (P,), poses (P, 4, 4))`` float64 with ``P = W * K + 1`` for W whole windows
@@ -222,6 +372,10 @@ class Predictor:
         g, a, d, starts = self._windows(t, gyro, acc)
         if not starts.size:
             return np.zeros(0), np.zeros((0, 4, 4))
+        if check_inputs:
+            reason = self.input_mismatch((t, gyro, acc))
+            if reason:
+                warnings.warn(reason, InputMismatchWarning, stacklevel=2)
         _, poses = evaluation.chain_windows(self._rel(g, a, d))
         times = evaluation.trajectory_times(types.SimpleNamespace(t=t), starts, self.window,
                                             self.chunk)
@@ -337,7 +491,7 @@ def load_predictor(workdir: str, which: str | int = "best", *, batch: int = BATC
 
     Args:
       workdir: a workdir written by ``python -m experiments.train``.
-      which: "best", "latest" or a step number (as :func:`pidio_jax.workdir.load_model`).
+      which: "best", "latest" or a step number (as :func:`pidio_jax.checkpoint.load_model`).
       batch: :attr:`Predictor.batch`.
 
     Raises:
