@@ -16,7 +16,8 @@
   with ``PIDIO_JAX_TUNE_MALLOC=0``), so a CPU train step does not page-fault its buffers anew
   on every step;
 - log records of other libraries below WARNING (Orbax, JAX's backend probing) and their known
-  harmless warnings are hidden, so a normal run prints only our own progress lines.
+  harmless warnings are hidden, so a normal run prints only our own progress lines; Python
+  warnings (the readers' repairs) print as ``warning: <message>``, without their source line.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import os
 import shlex
 import shutil
 import sys
+import warnings
 
 from absl import app, flags
 from absl import logging as absl_logging
@@ -153,11 +155,25 @@ class WorkdirLog(std_logging.Handler):
         super().close()
 
 
+def show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` of the mains: a warning (a reader's repair of a data file, a
+    recording unlike the training data) becomes an absl WARNING record of its message alone,
+    printed ``warning: <message>`` and kept in the workdir's log file, without Python's
+    ``file:line: Category`` prefix and source line (the message names the data file and line
+    itself). Categories other than ``UserWarning`` and its subclasses keep their name."""
+    text = str(message)
+    if not issubclass(category, UserWarning):
+        text = f"{category.__name__}: {text}"
+    absl_logging.warning("%s", text)
+
+
 def quiet_logs() -> None:
     """Console logs for people: :class:`_QuietFilter` and :class:`_LevelFilter` on the absl
     handler and the root logger's handlers, messages without absl's prefix
     (:class:`_ConsoleFormatter`); absl's verbosity at DEBUG so that the workdir's log file
-    (:class:`WorkdirLog`) receives the diagnostics too."""
+    (:class:`WorkdirLog`) receives the diagnostics too; Python warnings through
+    :func:`show_warning`."""
+    warnings.showwarning = show_warning
     absl = absl_logging.get_absl_handler()
     handlers = [absl, *std_logging.getLogger().handlers]
     for h in handlers:

@@ -74,3 +74,32 @@ def test_a_planted_symlink_log_is_not_written_through(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert precious.read_text() == "keep me\n"
     assert "not writing the log file" in proc.stderr
+
+
+def test_warnings_print_their_message_without_the_source_line(tmp_path):
+    """A Python warning (how the readers report a repair) is one ``warning: <message>`` line on
+    the console, without Python's ``file:line: UserWarning:`` prefix and the source line of
+    the ``warnings.warn`` call, and is kept in the workdir's log file."""
+    script = textwrap.dedent("""
+        import os
+        import warnings
+        from absl import flags
+        from experiments import cli
+        flags.DEFINE_string("workdir", None, "")
+        FLAGS = flags.FLAGS
+
+        def main(argv):
+            os.makedirs(FLAGS.workdir)
+            warnings.warn("imu1.csv, line 7: a repaired value")  # SOURCE-LINE-MARK
+
+        cli.run(main, config_flag=None)
+    """)
+    wd = tmp_path / "wd"
+    proc = subprocess.run([sys.executable, "-c", script, f"--workdir={wd}"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines() == ["warning: imu1.csv, line 7: a repaired value"]
+    log = (wd / "log.txt").read_text()
+    assert re.search(ABSL_PREFIX.pattern + re.escape("imu1.csv, line 7: a repaired value"), log,
+                     re.M)
+    assert "SOURCE-LINE-MARK" not in log
