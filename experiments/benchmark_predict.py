@@ -8,7 +8,8 @@ PI-Net ``forster+pi_layer``): the weights' values do not change the speed. It pr
 
 - ``compile s``: the first ``trajectory`` call on one window (jit compilation);
 - ``predict samples/s``: ``Predictor.trajectory`` on a random ``--minutes`` long 100 Hz
-  recording, compiled, median of ``--repeats``;
+  recording, compiled, median of ``--repeats``, without the input check against the training
+  data (``check_inputs=False``: the untrained models' normalisation is not a training set's);
 - ``push ms``: steady-state latency of a :class:`pidio_jax.predictor.Stream` push of one
   sample that completes a window (median over ``--repeats`` x 10 windows, after the first).
 """
@@ -48,14 +49,14 @@ def time_predictor(p, minutes: float, repeats: int) -> dict:
     n = p.window
     t, g, a = recording(n + 1, p.rate_hz)
     t0 = time.perf_counter()
-    p.trajectory(t, g, a)
+    p.trajectory(t, g, a, check_inputs=False)
     compile_s = time.perf_counter() - t0
     m = int(minutes * 60 * p.rate_hz) + 1
     t, g, a = recording(m, p.rate_hz, seed=1)
     runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        p.trajectory(t, g, a)
+        p.trajectory(t, g, a, check_inputs=False)
         runs.append(time.perf_counter() - t0)
     rate = m / float(np.median(runs))
     lat = []
