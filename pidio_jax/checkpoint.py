@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pathlib
 from collections.abc import Callable
 from typing import Any
 
@@ -30,7 +31,6 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
-from etils import epath
 
 from pidio_jax.errors import WorkdirError
 from pidio_jax.workdir import (
@@ -111,7 +111,7 @@ def _saved_target(path: str, sharding: jax.sharding.Sharding | None):
     # (it is one level up, ``<step>/_CHECKPOINT_METADATA``) and warn that it does not exist
     handler = ocp.StandardCheckpointHandler()
     with quiet_stderr_on_error(handler.close):
-        meta = handler.metadata(epath.Path(path))
+        meta = handler.metadata(pathlib.Path(path))
     handler.close()
     meta = getattr(meta, "tree", meta)
 
