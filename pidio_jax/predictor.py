@@ -38,7 +38,8 @@ and one spreading 29-53 times as much. The rate is not part of this check: a rat
 model's is an error (:func:`check_rate`).
 :meth:`Predictor.trajectory` warns (:class:`InputMismatchWarning`) when a recording fails it.
 
-Imports of the workdir code are in :func:`_load_model` only.
+Imports of the workdir code are in :func:`_load_model` and :func:`model_workdirs_inside`
+only.
 """
 
 from __future__ import annotations
