@@ -29,8 +29,8 @@ the training inputs have mean 0 and spread 1 in every channel; :meth:`Predictor.
 standardises a recording's inputs the same way and names the channels whose mean is more than
 :data:`INPUT_MEAN_LIMIT` (4) training spreads from the training mean, or whose spread is more
 than :data:`INPUT_SPREAD_LIMIT` (4) times or less than a quarter of the training spread.
-Whatever the training distribution, at most 1/16 of its samples lie 4 spreads from its mean
-(Chebyshev), so a recording whose average lies there is not what the model learned from. On
+Whatever the training distribution, at most 1/16 of its samples lie 4 or more spreads from its
+mean (Chebyshev), so a recording whose average lies there is not what the model learned from. On
 the small synthetic domains (IO-Net and PI-Net inputs of 40-sample windows), the driving test
 recordings against the driving training data stay within 1.5 spreads (mean) and 0.38-1.09
 times (spread) in every channel; each handheld test recording has a channel 5.8-31 spreads off
