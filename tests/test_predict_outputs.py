@@ -180,6 +180,43 @@ def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
     assert os.listdir(tmp_path / "d.jaxexport") == []
 
 
+@pytest.mark.slow  # two predict subprocesses on a workdir written without training
+def test_predict_splits_at_gaps_over_the_models_max_bridge_s(tmp_path):
+    from helpers import tiny_model_config, write_workdir
+
+    from pidio_jax.data.plain_csv import write_plain_csv
+
+    workdirs = {}
+    for bridge in (0.2, 6.0):
+        config = tiny_model_config("raw")
+        config.data.max_bridge_s = bridge
+        workdirs[bridge] = str(tmp_path / f"model_{bridge}")
+        write_workdir(workdirs[bridge], config, [(4, 1.0)])
+    t = np.concatenate([0.01 * np.arange(300), 8.0 + 0.01 * np.arange(300)])  # a 5.01 s gap
+    rng = np.random.default_rng(0)
+    write_plain_csv(tmp_path / "rec.csv", t, rng.normal(0, 0.1, (600, 3)),
+                    rng.normal(0, 0.1, (600, 3)) + [0, 0, 9.81])
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    procs = {b: subprocess.Popen(
+        [sys.executable, "-m", "experiments.predict", f"--workdir={w}",
+         f"--input={tmp_path / 'rec.csv'}", f"--out={tmp_path / f'o_{b}.tum'}"], cwd=REPO,
+        env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        for b, w in workdirs.items()}
+    got = {b: (p.wait(300), p.stdout.read(), p.stderr.read()) for b, p in procs.items()}
+    rc, out, err = got[0.2]
+    assert rc == 0, err[-3000:]
+    assert err.count("time gap(s) over 0.2 s") == 1
+    assert "rec.csv: 2 parts" in out
+    assert (tmp_path / "o_0.2_part1.tum").is_file() and (tmp_path / "o_0.2_part2.tum").is_file()
+    times = [float(ln.split()[0]) for ln in (tmp_path / "o_0.2_part2.tum").read_text().split("\n")
+             if ln.strip()]
+    assert times[0] == 8.0  # the second part starts after the gap: no pose chained across it
+    rc, out, err = got[6.0]  # the model bridges 6 s: one part, no warning
+    assert rc == 0, err[-3000:]
+    assert "time gap" not in err and (tmp_path / "o_6.0.tum").is_file()
+    assert not (tmp_path / "o_6.0_part1.tum").exists()
+
+
 EXPORT = """
     import errno, os, sys
     import numpy as np

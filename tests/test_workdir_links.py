@@ -9,14 +9,12 @@ import json
 import os
 
 import numpy as np
-import orbax.checkpoint as ocp
 import pytest
-from flax import nnx
-from helpers import tiny_config
+from helpers import tiny_config, tiny_model_config, write_workdir
 
 from experiments import cli
 from pidio_jax import checkpoint as ckpt
-from pidio_jax import evaluation, models
+from pidio_jax import evaluation
 from pidio_jax import workdir as wd
 from pidio_jax.data import _cache, readers
 from pidio_jax.errors import ConfigError, WorkdirError
@@ -162,34 +160,10 @@ def test_an_unknown_kitti_sequence_names_data_splits():
 # --------------------------------------------------------- a damaged best checkpoint warns
 
 
-def _checkpointed_workdir(path, losses: dict) -> str:
-    """A workdir of :func:`tiny_config` with one checkpoint per step of ``losses`` ({step:
-    val_loss}), the parameters of the untrained model: no training needed."""
-    cfg = tiny_config()
-    workdir = str(path)
-    os.makedirs(workdir)
-    with open(os.path.join(workdir, wd.CONFIG_FILE), "w") as f:
-        json.dump(wd.config_to_dict(cfg), f)
-    model = ckpt.build_model(cfg)
-    params = nnx.to_pure_dict(nnx.state(model, nnx.Param))
-    c = models.in_features(cfg.mode)
-    stats = {"input_mean": np.zeros(c), "input_std": np.ones(c), "output_mean": np.zeros(6),
-             "output_std": np.ones(6)}
-    import jax
-
-    mngr = ckpt.checkpoint_manager(workdir)
-    for step, loss in losses.items():
-        tree = ckpt.checkpoint_tree(params, {}, stats, np.eye(6), step, step // 4,
-                                    jax.random.key(0))
-        mngr.save(step, args=ocp.args.StandardSave(tree), metrics={"val_loss": loss}, force=True)
-        mngr.wait_until_finished()
-    mngr.close()
-    return workdir
-
-
 def test_a_best_checkpoint_with_every_file_truncated_is_named_with_the_step_used(tmp_path,
                                                                                  monkeypatch):
-    workdir = _checkpointed_workdir(tmp_path / "wd", {4: 1.0, 8: 2.0})  # 4 is the best
+    workdir = str(tmp_path / "wd")
+    write_workdir(workdir, tiny_model_config("raw"), [(4, 1.0), (8, 2.0)])  # 4 is the best
     assert ckpt.best_step(workdir) == 4
     for d, _, files in os.walk(os.path.join(workdir, wd.CHECKPOINT_DIR, "4")):
         for name in files:
