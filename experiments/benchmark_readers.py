@@ -5,7 +5,7 @@
 Writes a 100 Hz extract ``2011_10_03/2011_10_03_drive_0027_extract`` (``--samples`` OXTS data
 files and ``timestamps.txt``, with the timestamp defects measured on the real drive: 5 backward
 steps of -50 ms and 9 gaps over 0.1 s, the longest 1.92 s), reads it once to bring the files into
-the OS cache, then times ``--repeats`` reads of :func:`pidio_jax.data.readers.read_kitti_raw_drive`
+the OS cache, then times ``--repeats`` reads of :func:`pidio_jax.data.kitti.read_kitti_raw_drive`
 and of ``load_kitti_odometry_sequence(root, "00")`` and prints a markdown table (median, min and
 max seconds). Target: a drive of 45,700 files reads in under 10 s.
 
@@ -121,7 +121,7 @@ def _time(fn, repeats: int) -> list[float]:
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
-    from pidio_jax.data import readers
+    from pidio_jax.data import kitti
 
     root = FLAGS.workdir or tempfile.mkdtemp(prefix="pidio_bench_readers_")
     made = not FLAGS.workdir
@@ -132,12 +132,12 @@ def main(argv):
         t_write = time.perf_counter() - t0
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            parts = readers.read_kitti_raw_drive(drive)  # warms the OS cache (and XLA)
+            parts = kitti.read_kitti_raw_drive(drive)  # warms the OS cache (and XLA)
             rows = []
             for label, fn in [
-                ("read_kitti_raw_drive(<drive>)", lambda: readers.read_kitti_raw_drive(drive)),
+                ("read_kitti_raw_drive(<drive>)", lambda: kitti.read_kitti_raw_drive(drive)),
                 ('load_kitti_odometry_sequence(root, "00")',
-                 lambda: readers.load_kitti_odometry_sequence(root, "00")),
+                 lambda: kitti.load_kitti_odometry_sequence(root, "00")),
             ]:
                 s = _time(fn, FLAGS.repeats)
                 rows.append((label, statistics.median(s), min(s), max(s)))

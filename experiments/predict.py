@@ -91,9 +91,9 @@ def detect_format(path: str) -> str:
 
 # The readers this command uses (one place, public functions only).
 def _readers():
-    from pidio_jax.data import plain_csv, readers
+    from pidio_jax.data import euroc, kitti, oxiod, parsing, plain_csv
 
-    return readers, plain_csv
+    return kitti, oxiod, euroc, parsing, plain_csv
 
 
 def _seq_part(seq, *, t0=0.0, driving=False) -> Part:
@@ -103,30 +103,30 @@ def _seq_part(seq, *, t0=0.0, driving=False) -> Part:
 
 def read_input(path: str, fmt: str) -> list[Part]:
     """The parts of a recording (module docstring)."""
-    readers, plain_csv = _readers()
+    kitti, oxiod, euroc, parsing, plain_csv = _readers()
     if fmt == "auto":
         fmt = detect_format(path)
     if fmt == "csv":
         t, gyro, acc = plain_csv.read_plain_csv(path)
         return [Part(t, gyro, acc)]
     if fmt == "kitti":
-        return [_seq_part(s, driving=True) for s in readers.read_kitti_raw_drive(path)]
+        return [_seq_part(s, driving=True) for s in kitti.read_kitti_raw_drive(path)]
     if fmt == "oxiod":
         vi = os.path.join(os.path.dirname(path), "vi" + os.path.basename(path)[3:])
         if os.path.isfile(vi):
-            return [_seq_part(s) for s in readers.read_oxiod_recording(path, vi)]
-        imu = readers.parse_numeric_table(path, 16, ",")
+            return [_seq_part(s) for s in oxiod.read_oxiod_recording(path, vi)]
+        imu = parsing.parse_numeric_table(path, 16, ",")
         t = np.arange(imu.shape[0]) / 100.0  # OxIOD's time base (the reader's): k / 100 s
-        return [Part(t, imu[:, 4:7], readers.oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]))]
+        return [Part(t, imu[:, 4:7], oxiod.oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]))]
     if fmt == "euroc":
         if os.path.isfile(os.path.join(path, "mav0", "state_groundtruth_estimate0", "data.csv")):
-            seq = readers.read_euroc_sequence(path)
+            seq = euroc.read_euroc_sequence(path)
             return [_seq_part(seq, t0=float(seq.meta["t0_ns"]) * 1e-9)]
         imu_path = os.path.join(path, "mav0", "imu0", "data.csv")
         names = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
                  "a_RS_S_z")
-        ts, imu, _ = readers.parse_asl_csv(imu_path, names)
-        keep = readers.monotonic_keep(ts)
+        ts, imu, _ = euroc.parse_asl_csv(imu_path, names)
+        keep = parsing.monotonic_keep(ts)
         ts, imu = ts[keep], imu[keep]
         return [Part((ts - ts[0]).astype(np.float64) * 1e-9, imu[:, :3], imu[:, 3:],
                      t0=float(ts[0]) * 1e-9)]

@@ -466,11 +466,10 @@ def load_tracks(domain: str, data_cfg, size: str) -> tuple[list[Track], str]:
         dom = domain.split("_", 1)[1]
         tracks = synthetic_tracks(dom, size, int(data_cfg.seed))
         return tracks, f"{domain} (size {size}, seed {data_cfg.seed}), 1 kHz noise-free truth"
-    from pidio_jax.data import config as data_config
-    from pidio_jax.data import readers
+    from pidio_jax.data import euroc, sources
 
-    data_config.check_root("euroc", data_cfg.root)
-    seqs = readers.load_euroc(data_cfg.root, list(data_cfg.splits.test))
+    sources.check_root("euroc", data_cfg.root)
+    seqs = euroc.load_euroc(data_cfg.root, list(data_cfg.splits.test))
     return ([sequence_track(s, 200.0) for s in seqs],
             "euroc, 200 Hz ADIS16448 with the ground-truth biases subtracted")
 

@@ -1,7 +1,8 @@
 """pidio_jax: deep inertial odometry with accurate IMU preintegration, in JAX.
 
 Physics (``lie``, ``preintegration``) is pure ``jax.numpy``; ``layers`` and ``models`` hold the
-Flax modules; ``data`` holds the synthetic domains and the KITTI / OxIOD readers.
+Flax modules; ``data`` holds the synthetic domains, the KITTI / OxIOD / EuRoC readers and the
+registry of data sources.
 """
 
 from pidio_jax import lie

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pidio_jax import lie
-from pidio_jax.data import DataFormatError, readers
+from pidio_jax.data import DataFormatError, euroc, kitti, oxiod
 
 
 def _write_kitti_drive(root, date="2011_09_30", drive="0018", n=60, times=None, rng=None):
@@ -39,7 +39,7 @@ def _write_kitti_drive(root, date="2011_09_30", drive="0018", n=60, times=None, 
 
 def test_kitti_reads_values_and_mercator(tmp_path):
     drive, vals = _write_kitti_drive(str(tmp_path))
-    (seq,) = readers.read_kitti_raw_drive(drive)
+    (seq,) = kitti.read_kitti_raw_drive(drive)
     assert len(seq) == 60 and seq.meta["source"] == "kitti_raw"
     np.testing.assert_allclose(seq.t, np.arange(60) * 0.01, atol=2e-6)
     np.testing.assert_allclose(seq.gyro, vals[:, 17:20])
@@ -65,7 +65,7 @@ def test_kitti_gap_split_and_duplicates(tmp_path):
     drive, _ = _write_kitti_drive(str(tmp_path), times=times)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        seqs = readers.read_kitti_raw_drive(drive)
+        seqs = kitti.read_kitti_raw_drive(drive)
     msgs = " | ".join(str(x.message) for x in w)
     assert "timestamps.txt" in msgs and "duplicate" in msgs and "line 11" in msgs and "gap" in msgs
     assert [len(s) for s in seqs] == [30, 30]
@@ -77,7 +77,7 @@ def test_kitti_backwards_timestamp_is_dropped(tmp_path):
     drive, vals = _write_kitti_drive(str(tmp_path), times=times)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        (seq,) = readers.read_kitti_raw_drive(drive)
+        (seq,) = kitti.read_kitti_raw_drive(drive)
     assert any("timestamps.txt, line 8: 1 sample(s) dropped" in str(x.message) for x in w)
     assert len(seq) == 19
     np.testing.assert_allclose(seq.gyro, np.delete(vals, 7, axis=0)[:, 17:20])
@@ -98,7 +98,7 @@ def test_kitti_malformed_data_file(tmp_path, content, msg):
     with open(bad, "w") as f:
         f.write(content)
     with pytest.raises(DataFormatError) as e:
-        readers.read_kitti_raw_drive(drive)
+        kitti.read_kitti_raw_drive(drive)
     assert "0000000004.txt" in str(e.value) and msg in str(e.value)
 
 
@@ -108,22 +108,22 @@ def test_kitti_missing_file_and_timestamp_errors(tmp_path):
     # as many data files as timestamps, but 6 missing (10 is extra)
     os.rename(os.path.join(data, "0000000006.txt"), os.path.join(data, "0000000010.txt"))
     with pytest.raises(DataFormatError, match=r"0000000006\.txt: file not found"):
-        readers.read_kitti_raw_drive(drive)
+        kitti.read_kitti_raw_drive(drive)
     ts = os.path.join(drive, "oxts", "timestamps.txt")
     lines = open(ts).read().splitlines()
     with open(ts, "w") as f:
         f.write("\n".join(lines[:9]) + "\n" + lines[9][:15])
     with pytest.raises(DataFormatError, match=r"timestamps\.txt, line 10: truncated last line"):
-        readers.read_kitti_raw_drive(drive)
+        kitti.read_kitti_raw_drive(drive)
     with pytest.raises(DataFormatError, match="folder not found"):
-        readers.read_kitti_raw_drive(str(tmp_path / "nope"))
+        kitti.read_kitti_raw_drive(str(tmp_path / "nope"))
 
 
 def test_kitti_odometry_mapping(tmp_path):
-    assert readers.KITTI_ODOMETRY_TO_RAW["08"] == ("2011_09_30", "0028", 1100, 5170)
-    assert len(readers.KITTI_ODOMETRY_TO_RAW) == 11
+    assert kitti.KITTI_ODOMETRY_TO_RAW["08"] == ("2011_09_30", "0028", 1100, 5170)
+    assert len(kitti.KITTI_ODOMETRY_TO_RAW) == 11
     with pytest.raises(ValueError, match="03.*2011_09_26_drive_0067.*extract"):
-        readers.load_kitti_odometry_sequence(str(tmp_path), "03")
+        kitti.load_kitti_odometry_sequence(str(tmp_path), "03")
     # seq 05 = 2011_09_30_drive_0018 frames 0-2760: with a sync timestamps file the range is by time
     drive, _ = _write_kitti_drive(str(tmp_path), n=80)
     sync = tmp_path / "2011_09_30" / "2011_09_30_drive_0018_sync" / "oxts"
@@ -132,7 +132,7 @@ def test_kitti_odometry_mapping(tmp_path):
     # fake sync: frame k at extract line 5 + k (only the needed endpoints matter)
     rows = [ext_ts[min(5 + k, 60)] for k in range(2761)]
     (sync / "timestamps.txt").write_text("\n".join(rows) + "\n")
-    (seq,) = readers.load_kitti_odometry_sequence(str(tmp_path), "05")
+    (seq,) = kitti.load_kitti_odometry_sequence(str(tmp_path), "05")
     assert len(seq) == 56 and seq.name == "kitti_05"
     np.testing.assert_allclose(seq.t[0], 0.05, atol=2e-6)
 
@@ -156,7 +156,7 @@ def _write_oxiod(root, folder="data1", j=1, n=50, flat=True):
 
 def test_oxiod_flat_still_phone_reads_plus_g_up(tmp_path):
     syn = _write_oxiod(str(tmp_path))
-    s = readers.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"),
+    s = oxiod.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"),
                                     align=False)
     np.testing.assert_allclose(s.acc, np.tile([0, 0, 9.80665], (50, 1)), atol=1e-9)
     np.testing.assert_allclose(s.t, np.arange(50) / 100.0)
@@ -164,14 +164,14 @@ def test_oxiod_flat_still_phone_reads_plus_g_up(tmp_path):
     np.testing.assert_allclose(s.rot[0], lie.so3_exp_f64(np.array([0, 0, 0.5])), atol=1e-9)
     np.testing.assert_allclose(s.pos[10], [0.1, 0, 0], atol=1e-9)
     # user acceleration adds with the same sign as gravity
-    f = readers.oxiod_specific_force(np.array([0, 0, -1.0]), np.array([0.1, 0, 0]))
+    f = oxiod.oxiod_specific_force(np.array([0, 0, -1.0]), np.array([0.1, 0, 0]))
     np.testing.assert_allclose(f, [-0.980665, 0, 9.80665])
 
 
 def test_oxiod_discovery_and_split(tmp_path):
     for folder, j in [("data1", 1), ("data1", 2), ("data3", 1), ("data2", 1)]:
         _write_oxiod(str(tmp_path), folder, j)
-    found = readers.list_oxiod_sequences(str(tmp_path))
+    found = oxiod.list_oxiod_sequences(str(tmp_path))
     assert found == [("data1", 1), ("data1", 2), ("data2", 1), ("data3", 1)]
     from pidio_jax.data import get_data_config, load_splits
 
@@ -205,7 +205,7 @@ def test_oxiod_malformed_imu(tmp_path, edit, msg):
     edit(lines)
     open(p, "w").write("\n".join(lines) + "\n")
     with pytest.raises(DataFormatError) as e:
-        readers.read_oxiod_sequence(p, os.path.join(syn, "vi1.csv"))
+        oxiod.read_oxiod_sequence(p, os.path.join(syn, "vi1.csv"))
     assert "imu1.csv" in str(e.value) and msg in str(e.value)
 
 
@@ -215,11 +215,11 @@ def test_oxiod_truncated_vi_and_missing(tmp_path):
     text = open(p).read()
     open(p, "w").write(text[: text.rstrip("\n").rfind(",")])
     with pytest.raises(DataFormatError, match=r"vi1\.csv, line 50: truncated last line"):
-        readers.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), p)
+        oxiod.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), p)
     with pytest.raises(DataFormatError, match=r"imu9\.csv: file not found"):
-        readers.read_oxiod_sequence(os.path.join(syn, "imu9.csv"), p)
+        oxiod.read_oxiod_sequence(os.path.join(syn, "imu9.csv"), p)
     with pytest.raises(DataFormatError, match=r"data7.*syn folder not found"):
-        readers.load_oxiod(str(tmp_path), [("data7", 1)])
+        oxiod.load_oxiod(str(tmp_path), [("data7", 1)])
 
 
 # --------------------------------------------------------------------------------------------
@@ -247,7 +247,7 @@ def test_kitti_rejects_bad_truth(tmp_path, col, value, msg):
     with open(os.path.join(drive, "oxts", "data", "0000000004.txt"), "w") as f:
         f.write(" ".join(row) + "\n")
     with pytest.raises(DataFormatError) as e:
-        readers.read_kitti_raw_drive(drive)
+        kitti.read_kitti_raw_drive(drive)
     assert "0000000004.txt, line 1: " in str(e.value) and msg in str(e.value)
     assert e.value.line == 1 and e.value.path.endswith("0000000004.txt")
 
@@ -281,7 +281,7 @@ def test_kitti_timestamp_and_data_file_counts_must_match(tmp_path, edit, msg):
     drive, _ = _write_kitti_drive(str(tmp_path), n=10)
     edit(drive)
     with pytest.raises(DataFormatError) as e:
-        readers.read_kitti_raw_drive(drive)
+        kitti.read_kitti_raw_drive(drive)
     text = str(e.value)
     ts, data = os.path.join(drive, "oxts", "timestamps.txt"), os.path.join(drive, "oxts", "data")
     assert text.startswith(ts + ": ") and msg + data in text
@@ -305,7 +305,7 @@ def test_oxiod_rejects_infinite_quaternion(tmp_path, quat, line, msg):
     with open(p, "w") as f:
         f.write("\n".join(lines) + "\n")
     with pytest.raises(DataFormatError) as e:
-        readers.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), p)
+        oxiod.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), p)
     assert f"vi1.csv, line {line}: " in str(e.value) and msg in str(e.value)
 
 
@@ -338,20 +338,20 @@ def test_kitti_odometry_table_matches_devkit():
         date, drive = name.split("_drive_")
         rows[seq] = (date, drive, int(start), int(end))
     assert len(rows) == 11
-    assert readers.KITTI_ODOMETRY_TO_RAW == rows
+    assert kitti.KITTI_ODOMETRY_TO_RAW == rows
 
 
 def test_kitti_odometry_no_sync_fallback_maps_frames_at_10hz(tmp_path):
     """Sequence 08 is frames 1100-5170 of 2011_09_30_drive_0028: without the synced drive's
     timestamps, frame k is taken at t0 + k / 10 s, so the samples kept span [110 s, 517 s]."""
-    assert readers.KITTI_ODOMETRY_TO_RAW["08"][2:] == (1100, 5170)
+    assert kitti.KITTI_ODOMETRY_TO_RAW["08"][2:] == (1100, 5170)
     # sparse extract around t0, frame 1100 (110 s) and frame 5170 (517 s), 10 ms steps
     times = np.concatenate([np.arange(5) * 0.01, 109.95 + np.arange(10) * 0.01,
                             516.96 + np.arange(8) * 0.01])
     drive, _ = _write_kitti_drive(str(tmp_path), drive="0028", times=times)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        seqs = readers.load_kitti_odometry_sequence(str(tmp_path), "08")
+        seqs = kitti.load_kitti_odometry_sequence(str(tmp_path), "08")
     msgs = " | ".join(str(x.message) for x in w)
     assert "2011_09_30_drive_0028_sync" in msgs and "t0 + frame / 10 s" in msgs
     # the 407 s jump between the two kept stretches splits the sequence (gap > 0.1 s)
@@ -405,13 +405,13 @@ def test_kitti_rejects_values_outside_physical_bounds(tmp_path, col, value, msg)
     with open(path, "w") as f:
         f.write(" ".join(row) + "\n")
     with pytest.raises(DataFormatError) as e:
-        readers.read_kitti_raw_drive(drive)
+        kitti.read_kitti_raw_drive(drive)
     assert str(e.value).startswith(f"{path}, line 1: ") and msg in str(e.value)
     # at the bound itself the value is accepted
     row[col] = {11: "1000.0", 16: "-1000.0", 19: "-100.0", 2: "1e7"}[col]
     with open(path, "w") as f:
         f.write(" ".join(row) + "\n")
-    assert len(readers.read_kitti_raw_drive(drive)[0]) == 10
+    assert len(kitti.read_kitti_raw_drive(drive)[0]) == 10
 
 
 def test_kitti_oxts_file_with_a_second_line_is_an_error(tmp_path):
@@ -420,7 +420,7 @@ def test_kitti_oxts_file_with_a_second_line_is_an_error(tmp_path):
     with open(path, "a") as f:
         f.write(" ".join(repr(float(x)) for x in vals[4]) + "\n")
     with pytest.raises(DataFormatError) as e:
-        readers.read_kitti_raw_drive(drive)
+        kitti.read_kitti_raw_drive(drive)
     assert str(e.value) == (f"{path}, line 2: an OXTS data file holds one line of 30 values; "
                             "found 2 lines")
 
@@ -447,7 +447,7 @@ def test_oxiod_rejects_values_outside_physical_bounds(tmp_path, file, line, col,
     with open(p, "w") as f:
         f.write("\n".join(lines) + "\n")
     with pytest.raises(DataFormatError) as e:
-        readers.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"))
+        oxiod.read_oxiod_sequence(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"))
     assert str(e.value).startswith(f"{p}, line {line}: ") and msg in str(e.value)
 
 
@@ -481,7 +481,7 @@ def _write_euroc_rows(seq_dir, n=40):
 def test_euroc_rejects_values_outside_physical_bounds(tmp_path, which, line, col, value, msg):
     seq = str(tmp_path / "MH_01")
     imu_dir, gt_dir = _write_euroc_rows(seq)
-    assert len(readers.read_euroc_sequence(seq)) == 40
+    assert len(euroc.read_euroc_sequence(seq)) == 40
     p = os.path.join(imu_dir if which == "imu" else gt_dir, "data.csv")
     with open(p) as f:
         lines = f.read().splitlines()
@@ -491,5 +491,5 @@ def test_euroc_rejects_values_outside_physical_bounds(tmp_path, which, line, col
     with open(p, "w") as f:
         f.write("\n".join(lines) + "\n")
     with pytest.raises(DataFormatError) as e:
-        readers.read_euroc_sequence(seq)
+        euroc.read_euroc_sequence(seq)
     assert str(e.value).startswith(f"{p}, line {line}: ") and msg in str(e.value)

@@ -9,7 +9,7 @@ import real_data_fixtures as F
 
 from experiments.benchmark_readers import GAPS_0027, kitti_defect_times, write_kitti_extract
 from pidio_jax import lie
-from pidio_jax.data import DataFormatError, readers
+from pidio_jax.data import DataFormatError, kitti, oxiod
 
 
 def _messages(w):
@@ -50,7 +50,7 @@ def test_kitti_backward_timestamps_dropped_then_split(tmp_path, seq, drive, n, b
     write_kitti_extract(str(tmp_path), "2011_10_03", drive, times)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        seqs = readers.load_kitti_odometry_sequence(str(tmp_path), seq)
+        seqs = kitti.load_kitti_odometry_sequence(str(tmp_path), seq)
     kept, parts = _reference_parts(times)
     dropped = n - len(kept)
     assert dropped == 6 * backward  # -50 ms: the sample 50 ms back up to the latest kept time
@@ -75,7 +75,7 @@ def test_kitti_duplicate_is_dropped_with_line(tmp_path):
     drive = write_kitti_extract(str(tmp_path), "2011_09_30", "0018", times)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        (s,) = readers.read_kitti_raw_drive(drive)
+        (s,) = kitti.read_kitti_raw_drive(drive)
     assert len(s) == 30
     assert any("line 11: 1 sample(s) dropped" in m and "1 duplicate" in m for m in _messages(w))
 
@@ -95,13 +95,13 @@ def _make_sync_drive(root, date, drive, n=30):
 def test_kitti_sync_only_says_pi_needs_the_extract(tmp_path):
     sync, ext = _make_sync_drive(str(tmp_path), "2011_09_30", "0018")
     with pytest.raises(DataFormatError) as e:
-        readers.load_kitti_odometry_sequence(str(tmp_path), "05")
+        kitti.load_kitti_odometry_sequence(str(tmp_path), "05")
     text = str(e.value)
     assert text.startswith(ext + ": ") and "PI features need the 100 Hz" in text
     assert sync in text and "2011_09_30_drive_0018_extract.zip" in text
     # reading the sync folder directly says the same, naming the folder expected
     with pytest.raises(DataFormatError) as e:
-        readers.read_kitti_raw_drive(sync)
+        kitti.read_kitti_raw_drive(sync)
     assert "10 Hz synced" in str(e.value) and "PI features need the 100 Hz" in str(e.value)
     assert f"expected the folder {ext}" in str(e.value)
     # a 10 Hz drive under an extract name is caught by its timestamps
@@ -109,12 +109,12 @@ def test_kitti_sync_only_says_pi_needs_the_extract(tmp_path):
     os.makedirs(os.path.dirname(renamed))
     os.rename(sync, renamed)
     with pytest.raises(DataFormatError, match=r"median timestamp step 0\.100 s.*100 Hz"):
-        readers.read_kitti_raw_drive(renamed)
+        kitti.read_kitti_raw_drive(renamed)
 
 
 def test_kitti_missing_extract_names_the_folder(tmp_path):
     with pytest.raises(DataFormatError) as e:
-        readers.load_kitti_odometry_sequence(str(tmp_path), "00")
+        kitti.load_kitti_odometry_sequence(str(tmp_path), "00")
     assert str(e.value).startswith(
         os.path.join(str(tmp_path), "2011_10_03", "2011_10_03_drive_0027_extract") + ": ")
 
@@ -148,7 +148,7 @@ def test_oxiod_alignment_recovers_planted_rotation_and_offset(
     imu, vi = os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv")
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        (s,) = readers.read_oxiod_recording(imu, vi)
+        (s,) = oxiod.read_oxiod_recording(imu, vi)
     assert not _messages(w)
     a = s.meta["vicon_alignment"]
     assert a["aligned"] and _rot_angle_deg(np.asarray(a["rot_vicon_imu"]), r_vi) < 0.5
@@ -168,7 +168,7 @@ def test_oxiod_alignment_recovers_planted_rotation_and_offset(
     np.testing.assert_allclose(f_world, [0.0, 0.0, 9.80665], atol=0.1)
     np.testing.assert_allclose(a["mean_world_specific_force"], f_world, atol=1e-9)
     # turned off: the Vicon frame is kept and gravity is not along +z
-    (s0,) = readers.read_oxiod_recording(imu, vi, align=False)
+    (s0,) = oxiod.read_oxiod_recording(imu, vi, align=False)
     f0 = np.einsum("nij,nj->ni", s0.rot, s0.acc).mean(0)
     assert f0[2] < 8.0 and not s0.meta["vicon_alignment"]["aligned"]
 
@@ -183,7 +183,7 @@ def test_oxiod_alignment_warns_when_the_residual_is_large(tmp_path, handheld):
     os.replace(str(tmp_path / "other" / "vi1.csv"), os.path.join(syn, "vi1.csv"))
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        readers.read_oxiod_recording(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"))
+        oxiod.read_oxiod_recording(os.path.join(syn, "imu1.csv"), os.path.join(syn, "vi1.csv"))
     msgs = [m for m in _messages(w) if "rate residual" in m]
     assert len(msgs) == 1 and "vi1.csv" in msgs[0] and "imu1.csv" in msgs[0]
 
@@ -233,7 +233,7 @@ def test_oxiod_vicon_dropouts_split_the_recording(tmp_path, handheld):
     _edit_vi(vi, edit)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        parts = readers.read_oxiod_recording(imu, vi, name="seq", align=False)
+        parts = oxiod.read_oxiod_recording(imu, vi, name="seq", align=False)
     msgs = [m for m in _messages(w) if "dropout" in m]
     assert len(msgs) == 1 and msgs[0].startswith(f"{vi}, lines 301-305, 601-625, 900: ")
     assert "31 line(s) removed" in msgs[0]
@@ -247,11 +247,11 @@ def test_oxiod_vicon_dropouts_split_the_recording(tmp_path, handheld):
         np.testing.assert_allclose(p.pos, planted["pos"][k], atol=1e-6)
     # read_oxiod_sequence refuses to glue the parts
     with pytest.raises(DataFormatError, match=r"vi1\.csv, line 301: .*4 parts"):
-        readers.read_oxiod_sequence(imu, vi, align=False)
+        oxiod.read_oxiod_sequence(imu, vi, align=False)
     # with the alignment on, the parts are still dropout-free and gravity is +z
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        aligned = readers.read_oxiod_recording(imu, vi, name="seq")
+        aligned = oxiod.read_oxiod_recording(imu, vi, name="seq")
     assert len(aligned) == 4
     for p in aligned:
         k = np.round(p.t * 100).astype(int)
@@ -262,10 +262,10 @@ def test_oxiod_zero_translation_is_a_dropout_only_away_from_the_origin():
     vi = np.zeros((5, 9))
     vi[:, 8] = 1.0
     vi[:, 2] = [0.0, 0.001, 0.002, 0.003, 0.004]  # a recording starting at the origin
-    assert not readers.vicon_dropouts(vi).any()
+    assert not oxiod.vicon_dropouts(vi).any()
     vi[:, 2:5] += [[1.0, 2.0, 0.5]]  # 2.3 m from the origin, then a row of zeros
     vi[2, 2:5] = 0.0
-    assert readers.vicon_dropouts(vi).tolist() == [False, False, True, False, False]
+    assert oxiod.vicon_dropouts(vi).tolist() == [False, False, True, False, False]
 
 
 # --------------------------------------------------------------------------------------------
@@ -297,7 +297,7 @@ def test_oxiod_repeated_vicon_frames_are_bridged(tmp_path, handheld, file):
         assert edited[b, 1] - edited[b - 1, 1] == b - a + 1
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        parts = readers.read_oxiod_recording(imu, vi, name="seq", align=False)
+        parts = oxiod.read_oxiod_recording(imu, vi, name="seq", align=False)
     bridged, split = _bridge_messages(w)
     assert not split and len(bridged) == 1 and bridged[0].startswith(f"{vi}, line")
     assert f"{sum(lengths)} repeated Vicon pose(s) in {len(lengths)} dropout(s)" in bridged[0]
@@ -352,7 +352,7 @@ def test_oxiod_dropout_longer_than_max_bridge_still_splits(tmp_path, handheld):
     imu, vi, _ = _planted_repeats(tmp_path, handheld, [(1000, 1012), (2000, 2021)])
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        parts = readers.read_oxiod_recording(imu, vi, name="seq", align=False)
+        parts = oxiod.read_oxiod_recording(imu, vi, name="seq", align=False)
     bridged, split = _bridge_messages(w)
     # 12 frames (0.12 s) bridged; 21 frames (0.21 s) over the default 0.2 s: removed, split
     assert len(bridged) == 1
@@ -363,5 +363,5 @@ def test_oxiod_dropout_longer_than_max_bridge_still_splits(tmp_path, handheld):
     for bound, count in [(0.12, 2), (0.11, 3), (0.21, 1), (0.0, 3)]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            got = readers.read_oxiod_recording(imu, vi, align=False, max_bridge_s=bound)
+            got = oxiod.read_oxiod_recording(imu, vi, align=False, max_bridge_s=bound)
         assert len(got) == count, bound

@@ -14,9 +14,9 @@ from pidio_jax.data import (
     get_data_config,
     load_splits,
     make_windows,
-    readers,
     synthetic,
 )
+from pidio_jax.data.euroc import find_euroc_sequence, read_euroc_sequence
 
 N = 2400  # IMU rows at 200 Hz (12 s)
 
@@ -40,7 +40,7 @@ def _gt_times(seq_dir):
 
 def test_euroc_reads_truth_interpolated_to_imu_time(euroc):
     _, seq_dir, planted = euroc
-    s = readers.read_euroc_sequence(seq_dir)
+    s = read_euroc_sequence(seq_dir)
     tg = _gt_times(seq_dir)
     inside = np.nonzero((planted["t_ns"] >= tg[0]) & (planted["t_ns"] <= tg[-1]))[0]
     assert len(s) == inside.size < N  # samples outside the truth span dropped
@@ -63,7 +63,7 @@ def test_euroc_one_second_prediction_by_preintegration(euroc):
     """From the true state, preintegrating 1 s (200 samples) with the true biases predicts the
     state 1 s ahead to a few centimetres (median), as on real EuRoC data."""
     _, seq_dir, _ = euroc
-    s = readers.read_euroc_sequence(seq_dir)
+    s = read_euroc_sequence(seq_dir)
     starts = np.arange(0, len(s) - 201, 50)
     idx = starts[:, None] + np.arange(200)[None]
     dt = np.diff(s.t)[idx]
@@ -136,7 +136,7 @@ def test_euroc_malformed_rows_name_file_and_line(tmp_path, euroc, which, line, t
     path = os.path.join(d, "mav0", which, "data.csv")
     _edit(path, line, text)
     with pytest.raises(DataFormatError) as e:
-        readers.read_euroc_sequence(d)
+        read_euroc_sequence(d)
     assert str(e.value).startswith(path + ", ") and msg in str(e.value)
 
 
@@ -161,12 +161,12 @@ def test_euroc_truth_gap_and_missing_files(tmp_path, euroc):
     d = _edited_copy(tmp_path, euroc, "V2_03", ("state_groundtruth_estimate0", "data.csv"),
                      lambda lines: lines[:100] + lines[120:])
     with pytest.raises(DataFormatError, match=r"data\.csv, line 101: ground-truth gap of 0\.105"):
-        readers.read_euroc_sequence(d)
+        read_euroc_sequence(d)
     os.remove(os.path.join(d, "mav0", "imu0", "data.csv"))
     with pytest.raises(DataFormatError, match=r"imu0.data\.csv: file not found"):
-        readers.read_euroc_sequence(d)
+        read_euroc_sequence(d)
     with pytest.raises(DataFormatError, match=r"MH_05.*EuRoC sequence folder not found"):
-        readers.find_euroc_sequence(str(tmp_path), "MH_05")
+        find_euroc_sequence(str(tmp_path), "MH_05")
 
 
 def test_euroc_missing_root_names_env(tmp_path):
@@ -185,7 +185,7 @@ def test_euroc_imu_duplicate_timestamp_dropped(tmp_path, euroc):
     path = os.path.join(d, "mav0", "imu0", "data.csv")
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        s = readers.read_euroc_sequence(d)
+        s = read_euroc_sequence(d)
     assert any(str(x.message).startswith(f"{path}, line 501: 1 sample(s) dropped") for x in w)
     assert np.all(np.diff(s.t) > 0)
 
@@ -217,7 +217,7 @@ def test_euroc_truth_rotation_is_slerped_across_sign_flips_and_large_steps(tmp_p
         for t, (x, y, z, w) in zip(tg, quat, strict=True):
             f.write(f"{t},0,0,0," + ",".join(repr(float(v)) for v in (w, x, y, z))
                     + ",0,0,0,0,0,0,0,0,0\n")
-    s = readers.read_euroc_sequence(str(seq_dir))
+    s = read_euroc_sequence(str(seq_dir))
     assert len(s) == ti.size
     want = Slerp((tg - t0) * 1e-9, Rotation.from_quat(quat))((ti - t0) * 1e-9).as_matrix()
     np.testing.assert_allclose(s.rot, want, atol=1e-9)

@@ -22,7 +22,7 @@ PHYSICS = ("pidio_jax.lie", "pidio_jax.preintegration", "pidio_jax.covariance",
 
 #: (name, importing modules, forbidden modules): the rules the layers alone do not say. A
 #: pattern names a module and everything under it (``pidio_jax.data`` covers
-#: ``pidio_jax.data.readers``); ``*`` is a shell wildcard.
+#: ``pidio_jax.data.kitti``); ``*`` is a shell wildcard.
 CONTRACTS = (
     ("physics imports no Flax, data, model, training, evaluation, workdir or layer code",
      PHYSICS, ("flax", "pidio_jax.data", "pidio_jax.models", "pidio_jax.training",
@@ -149,21 +149,21 @@ def test_the_parser_counts_relative_and_function_level_imports(tmp_path):
     (pkg / "data").mkdir(parents=True)
     (pkg / "__init__.py").write_text("")
     (pkg / "models.py").write_text("")
-    (pkg / "data" / "__init__.py").write_text("from .readers import x\n")
-    (pkg / "data" / "readers.py").write_text(
+    (pkg / "data" / "__init__.py").write_text("from .kitti import x\n")
+    (pkg / "data" / "kitti.py").write_text(
         "import numpy\nfrom .. import models\n\n\ndef f():\n    from ..training import g\n")
     (pkg / "training.py").write_text("from pidio_jax import calibration\nfrom numpy import pi\n")
     known = {"pidio_jax", "pidio_jax.__init__", "pidio_jax.models", "pidio_jax.training",
-             "pidio_jax.data", "pidio_jax.data.__init__", "pidio_jax.data.readers"}
-    got = mg.imports_of(pkg / "data" / "readers.py", "pidio_jax.data.readers", known)
+             "pidio_jax.data", "pidio_jax.data.__init__", "pidio_jax.data.kitti"}
+    got = mg.imports_of(pkg / "data" / "kitti.py", "pidio_jax.data.kitti", known)
     assert got == [("numpy", 1), ("pidio_jax.models", 2), ("pidio_jax.training", 6)]
     # a module of a package that does not exist (yet) still counts; outside packages, the base
     got = mg.imports_of(pkg / "training.py", "pidio_jax.training", known)
     assert got == [("pidio_jax.calibration", 1), ("numpy", 2)]
     got = mg.imports_of(pkg / "data" / "__init__.py", "pidio_jax.data", known)
-    assert got == [("pidio_jax.data.readers", 1)]
+    assert got == [("pidio_jax.data.kitti", 1)]
     assert _matches("pidio_jax.evaluation_io", "pidio_jax.evaluation*")
-    assert _matches("pidio_jax.data.readers", "pidio_jax.data")
+    assert _matches("pidio_jax.data.kitti", "pidio_jax.data")
     assert not _matches("pidio_jax.database", "pidio_jax.data")
 
 

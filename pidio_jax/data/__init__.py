@@ -1,6 +1,6 @@
 """IMU data: one sequence type, synthetic driving/handheld/aggressive domains (at any of
-RATE_OPTIONS Hz), KITTI raw, OxIOD and EuRoC readers, windowed datasets with relative-pose labels
-and PI features (see docs/api.md)."""
+RATE_OPTIONS Hz), KITTI raw, OxIOD and EuRoC readers, the registry of data sources
+(``REGISTRY``), windowed datasets with relative-pose labels and PI features (see docs/api.md)."""
 
 from pidio_jax.data.config import (
     check_window_counts,
@@ -10,24 +10,25 @@ from pidio_jax.data.config import (
     subset,
     training_arrays,
 )
-from pidio_jax.data.readers import (
+from pidio_jax.data.euroc import find_euroc_sequence, load_euroc, read_euroc_sequence
+from pidio_jax.data.kitti import (
     KITTI_NO_EXTRACT,
     KITTI_ODOMETRY_TO_RAW,
-    estimate_vicon_alignment,
-    find_euroc_sequence,
-    list_oxiod_sequences,
-    load_euroc,
     load_kitti_odometry_sequence,
-    load_oxiod,
     mercator_poses,
-    oxiod_specific_force,
-    read_euroc_sequence,
     read_kitti_raw_drive,
     read_kitti_timestamps,
+)
+from pidio_jax.data.oxiod import (
+    estimate_vicon_alignment,
+    list_oxiod_sequences,
+    load_oxiod,
+    oxiod_specific_force,
     read_oxiod_recording,
     read_oxiod_sequence,
     vicon_dropouts,
 )
+from pidio_jax.data.sources import REGISTRY, Source
 from pidio_jax.data.splits import OXIOD_HANDHELD_TEST
 from pidio_jax.data.synthetic import (
     AGGRESSIVE_NOISE,
@@ -54,7 +55,8 @@ from pidio_jax.schema import RATE_OPTIONS, SOURCES
 
 __all__ = [
     "AGGRESSIVE_NOISE", "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT",
-    "KITTI_ODOMETRY_TO_RAW", "OXIOD_HANDHELD_TEST", "RATE_OPTIONS", "SOURCES", "DataFormatError",
+    "KITTI_ODOMETRY_TO_RAW", "OXIOD_HANDHELD_TEST", "RATE_OPTIONS", "REGISTRY", "SOURCES",
+    "DataFormatError", "Source",
     "ImuSequence", "InternalTrajectory", "check_window_counts", "load_windows", "subset",
     "training_arrays",
     "SensorNoise", "Windows", "batch_iterator", "domain_statistics", "dynamic_acceleration",

@@ -9,32 +9,29 @@ import ml_collections
 import numpy as np
 
 from pidio_jax import schema
-from pidio_jax.data import readers, splits, synthetic
+from pidio_jax.data import sources
 from pidio_jax.data.types import ImuSequence
 from pidio_jax.data.windows import split_validation
-from pidio_jax.errors import ConfigError, DataRootError
-from pidio_jax.schema import IMU_RATE_HZ, NATIVE_RATE_HZ, SOURCES, STEP_S, WINDOW_S
+from pidio_jax.errors import ConfigError
+from pidio_jax.schema import STEP_S, WINDOW_S
 
 log = logging.getLogger(__name__)
 
-#: Environment variable read for the default root of each real source.
-ROOT_ENV = {"kitti": "KITTI_RAW_ROOT", "oxiod": "OXIOD_ROOT", "euroc": "EUROC_ROOT"}
-_ROOT_WHAT = {"kitti": "KITTI raw root (the folder holding the <date> folders)",
-              "oxiod": "OxIOD root (the folder holding the <domain>/data*/syn folders)",
-              "euroc": "EuRoC root (the folder holding the MH_01.../V2_03... sequence folders)"}
 
-
-def _noise_cfg(noise: synthetic.SensorNoise) -> ml_collections.ConfigDict:
+def _noise_cfg(noise) -> ml_collections.ConfigDict:
     return ml_collections.ConfigDict(noise.as_dict())
 
 
 def get_data_config(name: str) -> ml_collections.ConfigDict:
-    """The data block for ``name`` in :data:`SOURCES` (synthetic_driving, synthetic_handheld,
-    synthetic_aggressive, kitti, oxiod, euroc).
+    """The data block of the source ``name`` (one of :func:`pidio_jax.data.sources.names`:
+    synthetic_driving, synthetic_handheld, synthetic_aggressive, kitti, oxiod, euroc): the
+    fields every source shares, then the source's own
+    (:attr:`pidio_jax.data.sources.Source.data_block`).
 
     Fields:
       source: same as ``name``.
-      root: dataset root for the real sources ("" for synthetic).
+      root: dataset root for the real sources (default: the source's environment variable,
+        :attr:`pidio_jax.data.sources.Source.root_env`; "" for synthetic).
       splits: ``train``/``val``/``test`` tuples of sequence ids (val empty: use val_fraction);
         ``--config.data.splits.test="('drive_05',)"`` sets one from the command line.
       val_fraction: tail fraction of each training sequence held out for validation.
@@ -65,12 +62,11 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
       max_bridge_s: OxIOD Vicon dropouts up to this long (s) are bridged by interpolation.
       domain: "driving" | "handheld" | "aggressive" | "mav" (euroc).
       align_vicon (oxiod only): estimate and remove the Vicon-to-IMU rotation and time offset
-        (default True; see :func:`pidio_jax.data.readers.read_oxiod_recording`).
+        (default True; see :func:`pidio_jax.data.oxiod.read_oxiod_recording`).
 
     The defaults that are the same for every source are :mod:`pidio_jax.schema`'s.
     """
-    if name not in SOURCES:
-        raise ValueError(f"unknown data config {name!r}; expected one of {SOURCES}")
+    source = sources.get(name)
     common = schema.defaults("data")  # size, seed, intrinsics, ..., max_bridge_s
     c = ml_collections.ConfigDict()
     c.source = name
@@ -92,89 +88,18 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     c.max_bridge_s = common["max_bridge_s"]
     c.splits = ml_collections.ConfigDict()
     c.splits.val = tuple(schema.BY_PATH["data.splits.val"].default)
-    _SOURCE_BLOCKS[name](c)
+    c.domain = source.domain
+    c.noise = _noise_cfg(source.noise)  # unused by the real sources
+    source.data_block(c)
+    c.root = sources.default_root(source)
     return c
-
-
-def _driving_block(c: ml_collections.ConfigDict) -> None:
-    """synthetic_driving and kitti: every odometry sequence with a 100 Hz extract (not 03),
-    the paper's test split."""
-    c.domain = "driving"
-    c.noise = _noise_cfg(synthetic.DRIVING_NOISE)
-    ids = [i for i in splits.KITTI_ODOMETRY_IDS if i not in readers.KITTI_NO_EXTRACT]
-    test = list(splits.KITTI_TEST)
-    prefix = "drive_" if c.source == "synthetic_driving" else ""
-    c.splits.train = tuple(prefix + i for i in ids if i not in test)
-    c.splits.test = tuple(prefix + i for i in test)
-    if c.source == "kitti":
-        c.root = os.environ.get(ROOT_ENV["kitti"], "")
-
-
-def _euroc_block(c: ml_collections.ConfigDict) -> None:
-    c.domain = "mav"
-    c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)  # unused by the real sources
-    c.rate_hz = NATIVE_RATE_HZ["euroc"]  # window 400, chunk 20, strides 20 / 400
-    c.splits.train = tuple(i for i in splits.EUROC_SEQUENCES if i not in splits.EUROC_TEST)
-    c.splits.test = tuple(splits.EUROC_TEST)
-    c.root = os.environ.get(ROOT_ENV["euroc"], "")
-
-
-def _aggressive_block(c: ml_collections.ConfigDict) -> None:
-    c.domain = "aggressive"
-    c.noise = _noise_cfg(synthetic.AGGRESSIVE_NOISE)
-    layout = synthetic.domain_layout("aggressive")
-    c.splits.train = tuple(n for n, _, s in layout if s == "train")
-    c.splits.test = tuple(n for n, _, s in layout if s == "test")
-
-
-def _handheld_block(c: ml_collections.ConfigDict) -> None:
-    """synthetic_handheld and oxiod: the paper's OxIOD handheld test recordings."""
-    c.domain = "handheld"
-    c.noise = _noise_cfg(synthetic.HANDHELD_NOISE)
-    c.splits.test = tuple(f"{d}/imu{j}" for d, j in splits.OXIOD_HANDHELD_TEST)
-    if c.source == "synthetic_handheld":
-        layout = synthetic.domain_layout("handheld")
-        c.splits.train = tuple(n.split("/", 1)[1] for n, _, s in layout if s == "train")
-    else:
-        c.splits.train = ()  # empty: every sequence found on disk that is not a test one
-        c.root = os.environ.get(ROOT_ENV["oxiod"], "")
-        # estimate and remove the Vicon-to-IMU rotation and time offset per recording
-        # (readers.read_oxiod_recording); False keeps the Vicon object frame as it is
-        c.align_vicon = True
-
-
-_SOURCE_BLOCKS = {"synthetic_driving": _driving_block, "kitti": _driving_block,
-                  "euroc": _euroc_block, "synthetic_aggressive": _aggressive_block,
-                  "synthetic_handheld": _handheld_block, "oxiod": _handheld_block}
-
-
-def _parse_oxiod_id(s: str) -> tuple[str, int]:
-    folder, imu = s.split("/")
-    return folder, int(imu.replace("imu", ""))
-
-
-def check_root(source: str, root: str) -> str:
-    """The dataset root of a real ``source`` ("kitti" | "oxiod" | "euroc"), checked to be a
-    folder.
-
-    Raises:
-      DataRootError: when ``root`` is empty or is not an existing folder; the message names the
-        path tried and both ways to set it (the environment variable and
-        ``--config.data.root=/path``).
-    """
-    how = (f"set the environment variable {ROOT_ENV[source]}=/path or pass "
-           "--config.data.root=/path")
-    if not root:
-        raise DataRootError(f"{source}: the {_ROOT_WHAT[source]} is not set; {how}")
-    if not os.path.isdir(root):
-        raise DataRootError(
-            f"{source}: the {_ROOT_WHAT[source]} {root!r} does not exist or is not a folder; {how}"
-        )
-    return root
 
 
 def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequence]]:
     """Load the train/val/test sequences described by a data config.
+
+    The source's :attr:`~pidio_jax.data.sources.Source.load` reads (or generates) the sequences
+    of the ids in ``splits.train``, ``splits.test`` and ``splits.val``.
 
     Validation: the sequences named in ``splits.val`` when non-empty, otherwise the last
     ``val_fraction`` of every training sequence (a contiguous tail, see
@@ -188,66 +113,18 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
       ConfigError: a bad ``data.intrinsics`` (see :func:`check_intrinsics`) or
         ``data.rate_hz`` (see :func:`check_rate`).
       DataRootError: a real source's root is not set or does not exist (see
-        :func:`check_root`).
+        :func:`pidio_jax.data.sources.check_root`).
+      ValueError: an unknown source, or a sequence id the source does not have.
     """
-    src = data_cfg.source
     schema.check_data(data_cfg)  # once per run: training's validation ran it already
-    intrinsics = data_cfg.get("intrinsics", "none")
-    sampling = data_cfg.get("sampling", "point")
-    rate = int(data_cfg.get("rate_hz", NATIVE_RATE_HZ.get(src, IMU_RATE_HZ)))
-    cache = data_cfg.get("cache_dir") or None
-    val_ids = list(data_cfg.splits.get("val", []) or [])
-    if src.startswith("synthetic_"):
-        domain = src.split("_", 1)[1]
-        seqs = synthetic.generate_domain(
-            domain, size=data_cfg.size, seed=data_cfg.seed, noise=dict(data_cfg.noise),
-            intrinsics=intrinsics, rate_hz=rate, sampling=sampling, cache_dir=cache,
-        )
-        prefix = "handheld/" if domain == "handheld" else ""
-        by_name = {s.name: s for s in seqs}
-
-        def pick(ids):
-            missing = [i for i in ids if prefix + i not in by_name]
-            if missing:
-                raise ValueError(f"{src}: unknown sequence ids {missing}")
-            return [by_name[prefix + i] for i in ids]
-
-        train, test, val = pick(data_cfg.splits.train), pick(data_cfg.splits.test), pick(val_ids)
-    elif src == "kitti":
-        check_root(src, data_cfg.root)
-
-        def pick(ids):
-            out = []
-            for i in ids:
-                out += readers.load_kitti_odometry_sequence(
-                    data_cfg.root, i, gap_threshold=data_cfg.gap_threshold
-                )
-            return out
-
-        train, test, val = pick(data_cfg.splits.train), pick(data_cfg.splits.test), pick(val_ids)
-    elif src == "oxiod":
-        check_root(src, data_cfg.root)
-        test_ids = [_parse_oxiod_id(s) for s in data_cfg.splits.test]
-        val_items = [_parse_oxiod_id(s) for s in val_ids]
-        if data_cfg.splits.train:
-            train_items = [_parse_oxiod_id(s) for s in data_cfg.splits.train]
-        else:
-            found = readers.list_oxiod_sequences(data_cfg.root, data_cfg.domain)
-            train_items = [x for x in found if x not in test_ids and x not in val_items]
-        align = bool(data_cfg.get("align_vicon", True))
-        bridge = float(data_cfg.get("max_bridge_s", 0.2))
-        train = readers.load_oxiod(data_cfg.root, train_items, data_cfg.domain, align=align,
-                                   max_bridge_s=bridge)
-        test = readers.load_oxiod(data_cfg.root, test_ids, data_cfg.domain, align=align,
-                                   max_bridge_s=bridge)
-        val = readers.load_oxiod(data_cfg.root, val_items, data_cfg.domain, align=align,
-                                   max_bridge_s=bridge)
-    elif src == "euroc":
-        check_root(src, data_cfg.root)
-        train, test, val = (readers.load_euroc(data_cfg.root, list(ids)) for ids in
-                            (data_cfg.splits.train, data_cfg.splits.test, val_ids))
-    else:
-        raise ValueError(f"unknown data source {src!r}; expected one of {SOURCES}")
+    source = sources.get(data_cfg.source)
+    if source.root_env:
+        sources.check_root(source.name, data_cfg.root)
+    val_ids = tuple(data_cfg.splits.get("val", []) or [])
+    ids = {"train": tuple(data_cfg.splits.train), "test": tuple(data_cfg.splits.test),
+           "val": val_ids}
+    seqs = source.load(data_cfg, ids)
+    train, test, val = seqs["train"], seqs["test"], seqs["val"]
     if not val_ids:  # tails that hold at least one window (201 samples at 100 Hz)
         min_tail = int(data_cfg.window) + 1
         train, val = split_validation(train, float(data_cfg.val_fraction), min_samples=min_tail)

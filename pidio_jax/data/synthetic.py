@@ -1176,6 +1176,50 @@ def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ
 
 
 # --------------------------------------------------------------------------------------------
+# The synthetic data sources (pidio_jax.data.sources)
+# --------------------------------------------------------------------------------------------
+#: Prefix of a domain's sequence names that its split ids leave out ("handheld/data1/imu2" is
+#: the id "data1/imu2", as OxIOD's).
+_ID_PREFIX = {"handheld": "handheld/"}
+
+
+def data_block(c) -> None:
+    """The splits of the synthetic domain ``c.domain`` in a data config ``c``: the layout's
+    (:func:`domain_layout`), which mirror the paper's splits of KITTI and OxIOD and
+    :data:`pidio_jax.data.splits.AGGRESSIVE_TEST`."""
+    prefix = _ID_PREFIX.get(c.domain, "")
+    layout = domain_layout(c.domain)
+    c.splits.train = tuple(n[len(prefix):] for n, _, s in layout if s == "train")
+    c.splits.test = tuple(n[len(prefix):] for n, _, s in layout if s == "test")
+
+
+def load(domain: str, data_cfg, ids) -> dict[str, list[ImuSequence]]:
+    """The sequences ``ids[split]`` of each split of the synthetic ``domain``, generated (or read
+    from the cache ``data_cfg.cache_dir``) by :func:`generate_domain` with the config's size,
+    seed, noise, intrinsics, rate and sampling, as {"train": [...], "test": [...], "val": [...]}.
+
+    Raises:
+      ValueError: an id that is not a sequence of the domain.
+    """
+    seqs = generate_domain(
+        domain, size=data_cfg.size, seed=data_cfg.seed, noise=dict(data_cfg.noise),
+        intrinsics=data_cfg.get("intrinsics", "none"),
+        rate_hz=int(data_cfg.get("rate_hz", IMU_RATE_HZ)),
+        sampling=data_cfg.get("sampling", "point"), cache_dir=data_cfg.get("cache_dir") or None,
+    )
+    prefix = _ID_PREFIX.get(domain, "")
+    by_name = {s.name: s for s in seqs}
+
+    def pick(names):
+        missing = [i for i in names if prefix + i not in by_name]
+        if missing:
+            raise ValueError(f"{data_cfg.source}: unknown sequence ids {missing}")
+        return [by_name[prefix + i] for i in names]
+
+    return {split: pick(ids[split]) for split in ("train", "test", "val")}
+
+
+# --------------------------------------------------------------------------------------------
 # Statistics
 # --------------------------------------------------------------------------------------------
 def gyro_sampling_error(seq: ImuSequence, chunk: int = 10) -> float:

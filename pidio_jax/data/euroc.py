@@ -1,0 +1,252 @@
+"""Reader of EuRoC MAV and other datasets in the ASL layout (``<seq>/mav0/imu0/data.csv`` and
+``<seq>/mav0/state_groundtruth_estimate0/data.csv``), the truth interpolated to the IMU instants.
+
+Every format problem raises :class:`~pidio_jax.data.types.DataFormatError` naming the file and
+(where one applies) the 1-based line (:func:`parse_asl_csv`, the physical bounds of
+:mod:`pidio_jax.data.parsing`, ground-truth timestamps that do not increase or leave a gap, an
+unnormalisable quaternion); IMU timestamps that go backwards or repeat are dropped with a
+warning. See ``docs/datasets_defects.md``.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+import os
+import warnings
+
+import numpy as np
+
+from pidio_jax import lie
+from pidio_jax.constants import UNITS
+from pidio_jax.data.parsing import (
+    MAX_ACC,
+    MAX_GYRO,
+    MAX_POSITION,
+    MIN_QUAT_NORM,
+    check_bounds,
+    is_float,
+    monotonic_keep,
+    read_lines,
+)
+from pidio_jax.data.splits import EUROC_SEQUENCES, EUROC_TEST
+from pidio_jax.data.types import DataFormatError, ImuSequence
+from pidio_jax.schema import NATIVE_RATE_HZ
+
+_EUROC_IMU_FIELDS = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
+                     "a_RS_S_z")
+_EUROC_GT_FIELDS = ("timestamp", "p_RS_R_x", "p_RS_R_y", "p_RS_R_z", "q_RS_w", "q_RS_x",
+                    "q_RS_y", "q_RS_z", "v_RS_R_x", "v_RS_R_y", "v_RS_R_z", "b_w_RS_S_x",
+                    "b_w_RS_S_y", "b_w_RS_S_z", "b_a_RS_S_x", "b_a_RS_S_y", "b_a_RS_S_z")
+#: Largest ground-truth step (s) the EuRoC reader interpolates across (the truth is 200 Hz).
+EUROC_MAX_TRUTH_GAP = 0.05
+
+
+def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, int]:
+    """Parse an ASL ``data.csv``: ``#``-comment header line(s), then comma-separated rows whose
+    first value is an integer nanosecond timestamp.
+
+    Args:
+      path: file path.
+      names: the column names (their number is the required column count; used in messages).
+
+    Returns:
+      (timestamps (N,) int64 ns, values (N, len(names) - 1) float64, header line count); data
+      row i is line ``i + header + 1`` of the file.
+
+    Raises:
+      DataFormatError: naming the file and 1-based line for a wrong column count (a short
+        last line without a final newline is reported as truncated), a timestamp that is not an
+        integer, a non-number, NaN or inf; or an empty file.
+    """
+    lines, ends_nl = read_lines(path)
+    while lines and not lines[-1].strip():
+        lines.pop()
+    head = 0
+    while head < len(lines) and (lines[head].lstrip().startswith("#") or not lines[head].strip()):
+        head += 1
+    rows = lines[head:]
+    if not rows:
+        raise DataFormatError(path, None, "no data rows")
+    ncols = len(names)
+    ts = np.empty(len(rows), np.int64)
+    vals = np.empty((len(rows), ncols - 1))
+    last = len(rows) - 1
+    for i, line in enumerate(rows):
+        ln = i + head + 1
+        parts = [p.strip() for p in line.strip().split(",")]
+        if len(parts) != ncols:
+            if i == last and not ends_nl and len(parts) < ncols:
+                raise DataFormatError(path, ln, f"truncated last line: {len(parts)} of {ncols} "
+                                      "values")
+            raise DataFormatError(path, ln, f"expected {ncols} values, found {len(parts)}")
+        try:
+            ts[i] = int(parts[0])
+        except ValueError:
+            raise DataFormatError(
+                path, ln, f"timestamp {parts[0]!r} is not an integer (nanoseconds)") from None
+        try:
+            v = [float(p) for p in parts[1:]]
+        except ValueError:
+            bad = next(p for p in parts[1:] if not is_float(p))
+            raise DataFormatError(path, ln, f"not a number: {bad!r}") from None
+        if not all(math.isfinite(x) for x in v):
+            j = next(j for j, x in enumerate(v) if not math.isfinite(x))
+            raise DataFormatError(path, ln, f"NaN or infinite value {v[j]!r} in column {j + 2} "
+                                  f"({names[j + 1]})")
+        vals[i] = v
+    return ts, vals, head
+
+
+def _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
+    """Physical bounds (:func:`check_bounds`) of the EuRoC IMU rates and accelerations and the
+    ground-truth positions."""
+    kw = {"column_offset": 1}
+    check_bounds(imu_path, imu, range(0, 3), MAX_GYRO, _EUROC_IMU_FIELDS, unit="rad/s",
+                 first_line=head + 1, **kw)
+    check_bounds(imu_path, imu, range(3, 6), MAX_ACC, _EUROC_IMU_FIELDS, unit="m/s^2",
+                 first_line=head + 1, **kw)
+    check_bounds(gt_path, gt, range(0, 3), MAX_POSITION, _EUROC_GT_FIELDS, unit="m", norm=True,
+                 first_line=ghead + 1, **kw)
+
+
+def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence:
+    """Read one EuRoC MAV sequence in the ASL format, truth interpolated to the IMU instants.
+
+    Layout: ``<seq_dir>/mav0/imu0/data.csv`` (header line, then ``timestamp [ns], w_RS_S_x
+    w_RS_S_y w_RS_S_z [rad/s], a_RS_S_x a_RS_S_y a_RS_S_z [m/s^2]`` at 200 Hz) and
+    ``<seq_dir>/mav0/state_groundtruth_estimate0/data.csv`` (``timestamp [ns], p_RS_R xyz [m],
+    q_RS w x y z, v_RS_R xyz [m/s], b_w_RS_S xyz [rad/s], b_a_RS_S xyz [m/s^2]``); S is the IMU
+    (body) frame, R the gravity-aligned world frame (z up).
+
+    IMU timestamps that are not later than the latest kept one are dropped (warning naming the
+    file, first line and count). IMU samples outside the ground-truth time span are dropped
+    (``meta["dropped_outside_truth"]`` = (before, after)); inside it the truth is interpolated
+    to each IMU timestamp: linearly for position, velocity and biases, by slerp
+    (``R_j Exp(u Log(R_j^T R_{j+1}))``) for the rotation.
+
+    Returns:
+      ImuSequence with t (N,) s from the first kept IMU sample (``meta["t0_ns"]`` its
+      timestamp), gyro (N, 3) rad/s, acc (N, 3) m/s^2, rot (N, 3, 3) world-from-IMU, pos (N, 3)
+      m, vel (N, 3) m/s, ``meta["gyro_bias"]`` (N, 3) rad/s and ``meta["acc_bias"]`` (N, 3)
+      m/s^2 (the ground-truth biases at the IMU instants), ``meta["domain"] == "mav"``.
+
+    Raises:
+      DataFormatError: naming the file and line for a malformed row (see
+        :func:`parse_asl_csv`), a value outside the physical bounds (:func:`check_bounds`:
+        rates, accelerations, positions), a missing folder or file, ground-truth timestamps
+        that do not increase, a ground-truth gap over ``EUROC_MAX_TRUTH_GAP`` s (interpolating
+        across it would invent poses), an unnormalisable quaternion, or no IMU sample inside
+        the truth.
+    """
+    if not os.path.isdir(seq_dir):
+        raise DataFormatError(seq_dir, None, "EuRoC sequence folder not found")
+    imu_path = os.path.join(seq_dir, "mav0", "imu0", "data.csv")
+    gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
+    ts, imu, head = parse_asl_csv(imu_path, _EUROC_IMU_FIELDS)
+    tg, gt, ghead = parse_asl_csv(gt_path, _EUROC_GT_FIELDS)
+    _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
+    keep = monotonic_keep(ts)
+    if not keep.all():
+        first = int(np.nonzero(~keep)[0][0])
+        warnings.warn(
+            f"{imu_path}, line {first + head + 1}: {int((~keep).sum())} sample(s) dropped whose "
+            "timestamp is not later than the latest kept one",
+            stacklevel=2,
+        )
+    dg = np.diff(tg)
+    if (dg <= 0).any():
+        i = int(np.nonzero(dg <= 0)[0][0]) + 1
+        raise DataFormatError(gt_path, i + ghead + 1,
+                              f"timestamp {tg[i]} is not later than the previous {tg[i - 1]}")
+    if (dg > EUROC_MAX_TRUTH_GAP * 1e9).any():
+        i = int(np.nonzero(dg > EUROC_MAX_TRUTH_GAP * 1e9)[0][0])
+        raise DataFormatError(
+            gt_path, i + ghead + 2,
+            f"ground-truth gap of {dg[i] * 1e-9:.3f} s before this line (over "
+            f"{EUROC_MAX_TRUTH_GAP} s); interpolating across it would invent poses")
+    qn = np.linalg.norm(gt[:, 3:7], axis=-1)
+    if (qn < MIN_QUAT_NORM).any():
+        i = int(np.nonzero(qn < MIN_QUAT_NORM)[0][0])
+        raise DataFormatError(gt_path, i + ghead + 1,
+                              f"quaternion q_RS (w x y z) {tuple(gt[i, 3:7].tolist())} has norm "
+                              f"{qn[i]:.3g} and cannot be normalised")
+    inside = keep & (ts >= tg[0]) & (ts <= tg[-1])
+    idx = np.nonzero(inside)[0]
+    if idx.size < 2:
+        raise DataFormatError(imu_path, None, f"fewer than 2 IMU samples inside the ground-truth "
+                              f"time span of {gt_path}")
+    before = int(np.count_nonzero(keep[: idx[0]]))
+    after = int(np.count_nonzero(keep[idx[-1] + 1:]))
+    t_ns = ts[idx]
+    j = np.clip(np.searchsorted(tg, t_ns, side="right") - 1, 0, tg.size - 2)
+    u = ((t_ns - tg[j]).astype(np.float64) / (tg[j + 1] - tg[j]).astype(np.float64))[:, None]
+    lin = gt[j] + u * (gt[j + 1] - gt[j])
+    quat_xyzw = gt[:, [4, 5, 6, 3]]
+    rot_g = lie.quat_xyzw_to_matrix_f64(quat_xyzw)
+    rel = np.einsum("nji,njk->nik", rot_g[j], rot_g[j + 1])
+    rot = rot_g[j] @ lie.so3_exp_f64(u * lie.so3_log_f64(rel))
+    v = imu[idx]
+    return ImuSequence(
+        name=name or os.path.basename(os.path.normpath(seq_dir)),
+        t=(t_ns - t_ns[0]).astype(np.float64) * 1e-9,
+        gyro=v[:, 0:3].copy(),
+        acc=v[:, 3:6].copy(),
+        rot=rot,
+        pos=lin[:, 0:3].copy(),
+        vel=lin[:, 7:10].copy(),
+        meta={
+            "domain": "mav",
+            "source": "euroc",
+            "rate_hz": 200.0,
+            "units": dict(UNITS),
+            "files": [imu_path, gt_path],
+            "t0_ns": int(t_ns[0]),
+            "gyro_bias": lin[:, 10:13].copy(),
+            "acc_bias": lin[:, 13:16].copy(),
+            "dropped_outside_truth": (before, after),
+            "first_line": int(idx[0] + head + 1),
+        },
+    )
+
+
+def find_euroc_sequence(root: str, seq: str) -> str:
+    """The folder of EuRoC sequence ``seq`` (e.g. "MH_01") under ``root``.
+
+    Accepted: ``<root>/<seq>``, ``<root>/<seq>_<difficulty>`` (e.g. ``MH_01_easy``, as the
+    ASL zips unpack) and the same one level deeper (``<root>/machine_hall/MH_01_easy``).
+
+    Raises:
+      DataFormatError: naming the paths looked for when none (or more than one) is there.
+    """
+    pats = [os.path.join(root, seq), os.path.join(root, f"{seq}_*"),
+            os.path.join(root, "*", seq), os.path.join(root, "*", f"{seq}_*")]
+    found = sorted({p for pat in pats for p in glob.glob(pat) if os.path.isdir(p)})
+    if len(found) != 1:
+        what = "not found" if not found else f"is ambiguous ({', '.join(found)})"
+        raise DataFormatError(os.path.join(root, seq), None,
+                              f"EuRoC sequence folder {what}; looked for {', '.join(pats)}")
+    return found[0]
+
+
+def load_euroc(root: str, ids) -> list[ImuSequence]:
+    """Read the EuRoC sequences ``ids`` (e.g. ["MH_04", "V1_03"]) under ``root``, named by id."""
+    return [read_euroc_sequence(find_euroc_sequence(root, i), name=i) for i in ids]
+
+
+# --------------------------------------------------------------------------------------------
+# The euroc data source (pidio_jax.data.sources)
+# --------------------------------------------------------------------------------------------
+def data_block(c) -> None:
+    """The euroc fields of a data config ``c``: 200 Hz (window 400, chunk 20, strides 20 / 400),
+    the test split :data:`pidio_jax.data.splits.EUROC_TEST`, the 7 other sequences train."""
+    c.rate_hz = NATIVE_RATE_HZ["euroc"]  # window 400, chunk 20, strides 20 / 400
+    c.splits.train = tuple(i for i in EUROC_SEQUENCES if i not in EUROC_TEST)
+    c.splits.test = tuple(EUROC_TEST)
+
+
+def load(data_cfg, ids) -> dict[str, list[ImuSequence]]:
+    """The sequences ``ids[split]`` ("MH_01" ... "V2_03") of each split under ``data_cfg.root``
+    (:func:`load_euroc`), as {"train": [...], "test": [...], "val": [...]}."""
+    return {split: load_euroc(data_cfg.root, list(ids[split]))
+            for split in ("train", "test", "val")}
