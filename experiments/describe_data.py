@@ -35,8 +35,12 @@ from absl import flags
 
 from experiments import cli
 from pidio_jax import fileio
+from pidio_jax.data import sources, spectra
 
-SYNTHETIC = ("synthetic_driving", "synthetic_handheld")
+#: The synthetic sources of the registry whose domain is calibrated to a real dataset's
+#: spectra (:data:`pidio_jax.data.spectra.REAL_RANGES`): synthetic_driving, synthetic_handheld.
+SYNTHETIC = tuple(name for name, s in sources.REGISTRY.items()
+                  if s.synthetic and s.domain in spectra.REAL_RANGES)
 flags.DEFINE_enum("domain", "both", [*SYNTHETIC, "both"], "Domain(s) to describe.")
 flags.DEFINE_string("out", "", "PNG path for the CDF plot (empty: no plot).")
 flags.DEFINE_string("psd_out", "", "PNG path for the IMU PSD plot (empty: no plot).")
@@ -52,7 +56,7 @@ STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("
 def main(argv):
     del argv
     from pidio_jax import data
-    from pidio_jax.data import spectra, synthetic
+    from pidio_jax.data import synthetic
 
     domains = SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain]
     curves, psds = {}, {}
@@ -61,7 +65,7 @@ def main(argv):
         cache = FLAGS.cache_dir
         if cache is None:
             cache = data.get_data_config(dom).cache_dir
-        seqs = data.generate_domain(dom.split("_", 1)[1], size=FLAGS.size, seed=FLAGS.seed,
+        seqs = data.generate_domain(sources.get(dom).domain, size=FLAGS.size, seed=FLAGS.seed,
                                     sampling=FLAGS.sampling, cache_dir=cache or None)
         gen = time.perf_counter() - t0
         st = data.domain_statistics(seqs)
@@ -86,7 +90,7 @@ def main(argv):
             print(f"  velocity sampling error ({method}; noise-free samples' dv over 0.1 s vs "
                   f"the truth's, rms) {1e3 * min(err):.4g} - {1e3 * max(err):.4g} mm/s")
         psds[dom] = [(s.name, *spectra.imu_psd(s)) for s in test]
-        _print_spectra(dom.split("_", 1)[1], test, spectra)
+        _print_spectra(sources.get(dom).domain, test, spectra)
     if FLAGS.out:
         import matplotlib
 

@@ -30,8 +30,9 @@ from __future__ import annotations
 import ml_collections
 
 from pidio_jax import schema
+from pidio_jax.data import sources
 from pidio_jax.errors import ConfigError
-from pidio_jax.schema import MODES, SOURCES
+from pidio_jax.schema import MODES
 
 VARIANTS = ("quick", "main", "paper", "e2e")
 #: The ``quick`` variant of the synthetic domains: the medium size.
@@ -50,8 +51,9 @@ def main_job(size: str) -> dict:
 #: Early-stopping patience (epochs) of the ``paper`` variant. The paper trains 100 epochs and
 #: does not say how it picked the model; 5 epochs keeps a 3-seed table near the CPU budget.
 PAPER_PATIENCE = 5
-#: The data sources (experiments/configs/<domain>.py), named the same in every flag and file.
-DOMAINS = SOURCES
+#: The data sources (experiments/configs/<domain>.py), named the same in every flag and file:
+#: the registry's (:data:`pidio_jax.data.sources.REGISTRY`).
+DOMAINS = sources.names()
 
 
 def parse_arg(arg: str | None) -> tuple[str, set[str]]:
@@ -70,7 +72,7 @@ def parse_arg(arg: str | None) -> tuple[str, set[str]]:
 
 
 def _data_config(source: str) -> ml_collections.ConfigDict:
-    from pidio_jax import data  # the per-domain block is owned by the data package
+    from pidio_jax import data  # the source's block is its registry entry's (data.sources)
 
     return data.get_data_config(source)
 
