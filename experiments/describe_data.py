@@ -6,9 +6,9 @@ Usage:
       --psd_out=runs/imu_psd.png [--size=full]
 
 ``--sampling=average`` describes the domains with averaged IMU samples (``data.sampling``); the
-gyro sampling error (:func:`pidio_jax.data.synthetic.gyro_sampling_error`) shows what the
+gyro sampling error (:func:`pidio_jax.data.diagnostics.gyro_sampling_error`) shows what the
 sampling alone leaves in a 0.1 s PI feature's rotation, the velocity sampling error
-(:func:`pidio_jax.data.synthetic.velocity_sampling_error`) what sampling and each method's
+(:func:`pidio_jax.data.diagnostics.velocity_sampling_error`) what sampling and each method's
 discretisation leave in its velocity change.
 
 Besides the motion statistics, each domain's spectral statistics (pidio_jax.data.spectra:
@@ -56,7 +56,7 @@ STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("
 def main(argv):
     del argv
     from pidio_jax import data
-    from pidio_jax.data import synthetic
+    from pidio_jax.data import diagnostics
 
     domains = SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain]
     curves, psds = {}, {}
@@ -81,12 +81,12 @@ def main(argv):
                       f"p90 {q['p90']:.3f}  p99 {q['p99']:.3f}  max {q['max']:.3f}")
         curves[dom] = np.sort(np.concatenate([data.dynamic_acceleration(s) for s in seqs]))
         test = [s for s in seqs if s.meta.get("split") == "test"]
-        err = [synthetic.gyro_sampling_error(s) for s in test]
+        err = [diagnostics.gyro_sampling_error(s) for s in test]
         print(f"  gyro sampling error ({FLAGS.sampling} samples; noise-free gyro integrated over "
               f"0.1 s vs the truth, rms) {1e3 * min(err):.4g} - {1e3 * max(err):.4g} mrad over "
               f"the {len(test)} test sequences")
         for method in ("forster", "accurate"):
-            err = [synthetic.velocity_sampling_error(s, method=method) for s in test]
+            err = [diagnostics.velocity_sampling_error(s, method=method) for s in test]
             print(f"  velocity sampling error ({method}; noise-free samples' dv over 0.1 s vs "
                   f"the truth's, rms) {1e3 * min(err):.4g} - {1e3 * max(err):.4g} mm/s")
         psds[dom] = [(s.name, *spectra.imu_psd(s)) for s in test]

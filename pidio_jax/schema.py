@@ -302,7 +302,7 @@ FIELDS: tuple[Field, ...] = (
     Field("data.domain", PER_SOURCE, f"one of {DATA_DOMAINS}", _one_of(DATA_DOMAINS),
           "Motion domain of the source: driving | handheld | aggressive | mav."),
     Field("data.noise", PER_SOURCE, "a mapping of finite numbers >= 0", _check_noise,
-          "Synthetic sensor model (pidio_jax.data.synthetic.SensorNoise fields)."),
+          "Synthetic sensor model (pidio_jax.data.sensors.SensorNoise fields)."),
     Field("data.align_vicon", PER_SOURCE, "True or False", _is_bool,
           "OxIOD: estimate and remove the Vicon-to-IMU rotation and time offset.",
           optional=True),

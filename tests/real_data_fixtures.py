@@ -9,7 +9,7 @@ import os
 import numpy as np
 
 from pidio_jax import lie
-from pidio_jax.data import synthetic
+from pidio_jax.data import sensors, synthetic
 
 G0 = 9.80665
 
@@ -53,7 +53,7 @@ def planted_rotation(angle_deg: float, seed: int) -> np.ndarray:
 def handheld_truth(duration_s: float, seed: int = 0):
     """(InternalTrajectory, 100 Hz sequence) of a noise-free synthetic handheld recording."""
     seq, traj = synthetic.simulate_sequence(
-        "handheld", duration_s, seed=seed, index=3, noise=synthetic.SensorNoise(),
+        "handheld", duration_s, seed=seed, index=3, noise=sensors.SensorNoise(),
         return_internal=True)
     return traj, seq
 

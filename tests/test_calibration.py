@@ -14,7 +14,7 @@ from helpers import stopped_and_resumed, tiny_config
 
 from pidio_jax import calibration, layers, losses, models, schema, training
 from pidio_jax import checkpoint as ckpt
-from pidio_jax.data import SensorNoise, make_windows, simulate_sequence, synthetic
+from pidio_jax.data import SensorNoise, make_windows, sensors, simulate_sequence
 from pidio_jax.errors import ConfigError
 
 
@@ -85,7 +85,7 @@ def test_a_gauss_newton_step_recovers_a_planted_device(planted):
     assert h.shape == (24, 24) and np.allclose(h, h.T)
     ev = np.linalg.eigvalsh(h)
     assert ev[0] > 0 and ev[-1] / ev[0] > 1e4
-    dev = synthetic.DEVICE_INTRINSICS["handheld"]
+    dev = sensors.DEVICE_INTRINSICS["handheld"]
     want = dev.calibration()
 
     def step(preconditioner):

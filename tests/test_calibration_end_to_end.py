@@ -166,11 +166,11 @@ def test_end_to_end_run_trains_resumes_bitwise_and_evaluates(e2e_config, tmp_pat
 def test_calibration_report_against_a_planted_device():
     """The report of a layer holding exactly the planted device's inverse has zero residual;
     the identity layer's residual is the device's own error."""
-    from pidio_jax.data import synthetic
+    from pidio_jax.data import sensors
 
     c = synthetic_driving.get_config("accurate,e2e")
     c.data.intrinsics = "device"
-    dev = synthetic.DEVICE_INTRINSICS["driving"]
+    dev = sensors.DEVICE_INTRINSICS["driving"]
     layer = layers.PIFeatures(calibrate=True)
     ident = calibration.calibration_report(layer, c)["planted"]["residual"]
     t_g, t_a = dev.matrices()

@@ -54,9 +54,9 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
     turn-on biases (0.05 m/s^2 each, gravity at another attitude in each) pull the shared
     scale-misalignment (checked: the test fails without them, or without the velocity term)."""
     from pidio_jax.data import config as data_config
-    from pidio_jax.data import synthetic
+    from pidio_jax.data import sensors
 
-    dev = synthetic.DEVICE_INTRINSICS["handheld"]
+    dev = sensors.DEVICE_INTRINSICS["handheld"]
     t_g, t_a = dev.matrices()
     b_dev = {k: np.asarray(dev.calibration()[k]) for k in ("gyro_bias", "acc_bias")}
     monkeypatch.setattr(training, "GN_WINDOWS", 512)

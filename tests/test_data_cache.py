@@ -44,10 +44,18 @@ def test_code_digest_follows_the_code_not_its_documentation(tmp_path):
         changed = _cache.code_digest(mods, root=root)
         assert changed != base
         base = changed
-    # synthetic's digest covers synthetic.py and what it imports (windows, lie, splits)
-    s0 = _cache.code_digest(synthetic.CODE_MODULES, root=root)
-    _edit(os.path.join(root, "data", "splits.py"), '"05", "07", "10"', '"05", "07"')
-    assert _cache.code_digest(synthetic.CODE_MODULES, root=root) != s0
+    # synthetic's digest covers the generator, the motion designs, the sensor models and what
+    # they import (lie, splits)
+    assert set(synthetic.CODE_MODULES) == {"pidio_jax.data.synthetic", "pidio_jax.data.motion",
+                                           "pidio_jax.data.sensors"}
+    for path, old, new in [
+        (os.path.join(root, "data", "splits.py"), '"05", "07", "10"', '"05", "07"'),
+        (os.path.join(root, "data", "motion.py"), "a_lat_max = 2.4", "a_lat_max = 2.5"),
+        (os.path.join(root, "data", "sensors.py"), "acc_bias_rw=3e-3", "acc_bias_rw=3e-4"),
+    ]:
+        s0 = _cache.code_digest(synthetic.CODE_MODULES, root=root)
+        _edit(path, old, new)
+        assert _cache.code_digest(synthetic.CODE_MODULES, root=root) != s0, path
 
 
 def _sequences(n=450, count=2):

@@ -14,6 +14,7 @@ from pidio_jax.data import (
     get_data_config,
     load_splits,
     make_windows,
+    sensors,
     synthetic,
 )
 from pidio_jax.data.euroc import find_euroc_sequence, read_euroc_sequence
@@ -25,7 +26,7 @@ N = 2400  # IMU rows at 200 Hz (12 s)
 def euroc(tmp_path_factory):
     """(root, seq dir, planted values) of one sequence ``MH_04_difficult``."""
     _, traj = synthetic.simulate_sequence("handheld", 12.1, seed=2, index=1,
-                                          noise=synthetic.SensorNoise(), return_internal=True)
+                                          noise=sensors.SensorNoise(), return_internal=True)
     root = str(tmp_path_factory.mktemp("euroc"))
     seq_dir = os.path.join(root, "MH_04_difficult")
     planted = F.write_euroc_sequence(seq_dir, traj, N)

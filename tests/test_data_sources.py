@@ -6,7 +6,7 @@ import pytest
 
 from pidio_jax import schema
 from pidio_jax.data import get_data_config, load_splits, sources
-from pidio_jax.data.synthetic import HANDHELD_NOISE
+from pidio_jax.data.sensors import HANDHELD_NOISE
 from pidio_jax.data.types import ImuSequence
 from pidio_jax.errors import DataRootError
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from pidio_jax import lie
+from pidio_jax.data import diagnostics, motion, sensors
 from pidio_jax.data import synthetic as S
 
 
@@ -35,7 +36,7 @@ def medium():
 
 
 def test_driving_statistics_in_band(medium):
-    st = S.domain_statistics(medium["driving"])
+    st = diagnostics.domain_statistics(medium["driving"])
     assert 2.25 < st["dyn_acc"]["p90"] < 2.75  # paper's Fig. 2: ~2.5 m/s^2 (KITTI)
     assert 3.0 < st["dyn_acc"]["max"] < 6.0
     assert st["speed"]["max"] <= 26.0 and st["speed"]["p10"] < 0.5  # stops
@@ -47,7 +48,7 @@ def test_driving_statistics_in_band(medium):
 
 
 def test_handheld_statistics_in_band(medium):
-    st = S.domain_statistics(medium["handheld"])
+    st = diagnostics.domain_statistics(medium["handheld"])
     assert 1.125 < st["dyn_acc"]["p90"] < 1.375  # paper's Fig. 2: ~1.25 m/s^2 (OxIOD)
     assert st["speed"]["p90"] < 2.0 and st["speed"]["p10"] < 0.7
     # step oscillation at OxIOD's 1.37-1.46 Hz: dominant frequency of the true vertical
@@ -136,7 +137,7 @@ def test_internal_rate_integration_reproduces_truth():
     m[3, 4] = 1.0
     e = expm(m * traj.dt)
     r0, v0, p0 = traj.rot[j], traj.vel[j], traj.pos[j]
-    g = S.G_WORLD
+    g = motion.G_WORLD
     np.testing.assert_allclose(r0 @ e[:3, :3], traj.rot[j + 1], atol=1e-12)
     np.testing.assert_allclose(v0 + g * traj.dt + r0 @ e[:3, 3], traj.vel[j + 1], atol=1e-10)
     p1 = p0 + v0 * traj.dt + 0.5 * g * traj.dt**2 + r0 @ e[:3, 4]
@@ -146,7 +147,7 @@ def test_internal_rate_integration_reproduces_truth():
 def _integrate_100hz(gyro, acc, dt, r0, v0, p0, accurate):
     """Numpy strapdown at 100 Hz, constant body inputs (accurate) or Forster's update."""
     r, v, p = r0.copy(), v0.copy(), p0.copy()
-    g = S.G_WORLD
+    g = motion.G_WORLD
     phi = np.asarray(gyro) * dt  # the Lie maps in one batched call each, not per sample
     exp, jac, lam = lie.so3_exp_f64(phi), lie.so3_left_jacobian_f64(phi), lie.so3_lambda_f64(phi)
     for k, a in enumerate(acc):
@@ -177,7 +178,7 @@ def test_noise_free_100hz_accurate_closer_than_forster():
         err_for.append(np.linalg.norm(ends[1][2] - seq.pos[e]))
         # Leading error of holding the left sample over each interval (the 100 Hz IMU is point
         # sampled): dp ~ h/2 * integral of (a_w(t) - a_w(t_s)) dt = h/2 |v_e - v_s - a_w(t_s) T|
-        a_w0 = seq.rot[s] @ ac[s] + S.G_WORLD
+        a_w0 = seq.rot[s] @ ac[s] + motion.G_WORLD
         first_order.append(0.5 * h * np.linalg.norm(seq.vel[e] - seq.vel[s] - a_w0 * 200 * h))
     assert np.mean(err_acc) < np.mean(err_for)
     # Neither assumption holds exactly between 100 Hz samples: the accurate method's error is the
@@ -195,14 +196,15 @@ def test_noise_free_100hz_accurate_closer_than_forster():
 
 def test_noise_model_statistics():
     n = 200000
-    noise = S.SensorNoise(gyro_noise_density=1e-3, acc_noise_density=2e-2, gyro_bias_sigma=0.0,
-                          acc_bias_sigma=0.0, gyro_bias_rw=0.0, acc_bias_rw=0.0)
+    noise = sensors.SensorNoise(gyro_noise_density=1e-3, acc_noise_density=2e-2,
+                                gyro_bias_sigma=0.0, acc_bias_sigma=0.0, gyro_bias_rw=0.0,
+                                acc_bias_rw=0.0)
     zeros = np.zeros((n, 3))
-    g, a, b = S.apply_sensor_noise(zeros, zeros, 0.01, noise, np.random.default_rng(0))
+    g, a, b = sensors.apply_sensor_noise(zeros, zeros, 0.01, noise, np.random.default_rng(0))
     np.testing.assert_allclose(g.std(0), 1e-3 / np.sqrt(0.01), rtol=0.02)
     np.testing.assert_allclose(a.std(0), 2e-2 / np.sqrt(0.01), rtol=0.02)
-    noise = S.SensorNoise(acc_bias_rw=1e-2)
-    _, a, b = S.apply_sensor_noise(zeros, zeros, 0.01, noise, np.random.default_rng(1))
+    noise = sensors.SensorNoise(acc_bias_rw=1e-2)
+    _, a, b = sensors.apply_sensor_noise(zeros, zeros, 0.01, noise, np.random.default_rng(1))
     inc = np.diff(b["acc_bias"], axis=0)
     np.testing.assert_allclose(inc.std(0), 1e-2 * np.sqrt(0.01), rtol=0.02)
 

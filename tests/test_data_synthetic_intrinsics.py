@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pidio_jax import schema
-from pidio_jax.data import _cache, config, synthetic
+from pidio_jax.data import _cache, config, sensors, synthetic
 from pidio_jax.errors import ConfigError
 
 SIZE = 0.001  # every sequence at the 12 s minimum
@@ -42,7 +42,7 @@ def _reference_matrix(scale, mis):
 @pytest.mark.parametrize("domain", DOMAINS)
 def test_device_minus_none_is_the_affine_device_error(pairs, domain):
     none, dev = pairs[domain]
-    intr = synthetic.DEVICE_INTRINSICS[domain]
+    intr = sensors.DEVICE_INTRINSICS[domain]
     tg = _reference_matrix(intr.gyro_scale, intr.gyro_misalignment)
     ta = _reference_matrix(intr.acc_scale, intr.acc_misalignment)
     bg, ba = np.array(intr.gyro_bias), np.array(intr.acc_bias)
@@ -90,13 +90,13 @@ def test_none_is_the_sensor_model_without_intrinsics(pairs, domain):
     re-implemented here from the old formula with the same random stream."""
     none, _ = pairs[domain]
     default = synthetic.generate_domain(domain, size=SIZE, seed=4, intrinsics=None, cache_dir="")
-    noise = synthetic.DEFAULT_NOISE[domain]
+    noise = sensors.DEFAULT_NOISE[domain]
     dt = 1.0 / schema.IMU_RATE_HZ
     for i, (s, s_def) in enumerate(zip(none, default, strict=True)):
         np.testing.assert_array_equal(s.gyro, s_def.gyro)
         np.testing.assert_array_equal(s.acc, s_def.acc)
         rng = synthetic._seq_seed(4, domain, i, 1)
-        g, a, _ = synthetic.apply_sensor_noise(
+        g, a, _ = sensors.apply_sensor_noise(
             s.meta["gyro_clean"], s.meta["acc_clean"], dt, noise, rng
         )
         np.testing.assert_array_equal(s.gyro, g)
@@ -119,7 +119,7 @@ def test_none_is_the_sensor_model_without_intrinsics(pairs, domain):
 def test_calibration_inverts_the_device_model():
     """PIFeatures' M (meas - b) with M = T^-1 recovers the truth from T x + b."""
     x = np.random.default_rng(0).normal(size=(50, 3))
-    for intr in synthetic.DEVICE_INTRINSICS.values():
+    for intr in sensors.DEVICE_INTRINSICS.values():
         cal = intr.calibration()
         g, a = intr.apply(x, 2 * x)
         np.testing.assert_allclose((g - cal["gyro_bias"]) @ cal["gyro_matrix"].T, x, atol=1e-12)
@@ -162,7 +162,7 @@ def test_cache_key_none_unchanged_device_differs(monkeypatch):
                   for n, d, s in synthetic.domain_layout(domain)]
         old_key = _cache.config_hash({
             "v": synthetic._VERSION, "domain": domain, "layout": layout, "seed": 4,
-            "noise": synthetic.DEFAULT_NOISE[domain].as_dict(),
+            "noise": sensors.DEFAULT_NOISE[domain].as_dict(),
         })
         none = {_cache_file(monkeypatch, domain, size=SIZE, seed=4, intrinsics=v)
                 for v in ("none", None)}
@@ -170,9 +170,9 @@ def test_cache_key_none_unchanged_device_differs(monkeypatch):
         device = _cache_file(monkeypatch, domain, size=SIZE, seed=4, intrinsics="device")
         assert device not in none
         # the key holds the intrinsics and their model version
-        other = dataclasses.replace(synthetic.DEVICE_INTRINSICS[domain], gyro_bias=(0, 0, 1e-3))
+        other = dataclasses.replace(sensors.DEVICE_INTRINSICS[domain], gyro_bias=(0, 0, 1e-3))
         assert _cache_file(monkeypatch, domain, size=SIZE, seed=4, intrinsics=other) != device
-        monkeypatch.setattr(synthetic, "_INTRINSICS_VERSION", synthetic._INTRINSICS_VERSION + 1)
+        monkeypatch.setattr(synthetic, "INTRINSICS_VERSION", sensors.INTRINSICS_VERSION + 1)
         assert _cache_file(monkeypatch, domain, size=SIZE, seed=4, intrinsics="device") != device
         assert _cache_file(monkeypatch, domain, size=SIZE, seed=4) in none
         monkeypatch.undo()
@@ -221,7 +221,7 @@ def test_real_sources_refuse_device(source):
 
 def test_device_intrinsics_validation():
     with pytest.raises(ValueError, match="gyro_scale"):
-        synthetic.DeviceIntrinsics(gyro_scale=(0.0, 0.0))
+        sensors.DeviceIntrinsics(gyro_scale=(0.0, 0.0))
     with pytest.raises(ValueError, match="diagonal"):
-        synthetic.DeviceIntrinsics(acc_misalignment=np.eye(3) * 1e-3)
-    assert synthetic.DeviceIntrinsics(acc_bias=np.ones(3)).acc_bias == (1.0, 1.0, 1.0)
+        sensors.DeviceIntrinsics(acc_misalignment=np.eye(3) * 1e-3)
+    assert sensors.DeviceIntrinsics(acc_bias=np.ones(3)).acc_bias == (1.0, 1.0, 1.0)

@@ -18,7 +18,7 @@ from experiments.configs import (
     synthetic_handheld,
 )
 from pidio_jax import models, schema, training, workdir
-from pidio_jax.data import _cache, config, make_windows, synthetic
+from pidio_jax.data import _cache, config, diagnostics, make_windows, sensors, synthetic
 
 DUR = 12.34  # s; not a multiple of 0.1 s, so the sample counts differ in rounding
 
@@ -33,8 +33,8 @@ def _seq(domain, rate, noise=None, duration=DUR, index=1):
 def test_samples_are_the_1khz_truth_subsampled(domain, rate):
     """Sample k at r Hz is the 1 kHz sub-step input and truth at sub-step (1000 / r) k, the
     same 1 kHz signal as at 100 Hz (the motion does not depend on the rate)."""
-    seq, traj = _seq(domain, rate, noise=synthetic.SensorNoise())
-    ref, traj100 = _seq(domain, 100, noise=synthetic.SensorNoise())
+    seq, traj = _seq(domain, rate, noise=sensors.SensorNoise())
+    ref, traj100 = _seq(domain, 100, noise=sensors.SensorNoise())
     for a in ("gyro", "acc", "rot", "vel", "pos"):
         np.testing.assert_array_equal(getattr(traj, a), getattr(traj100, a))
     f = 1000 // rate
@@ -58,7 +58,7 @@ def test_samples_are_the_1khz_truth_subsampled(domain, rate):
 
 def test_noise_scales_with_sqrt_rate():
     """White-noise std density * sqrt(r), bias random-walk step rw / sqrt(r), per axis."""
-    noise = synthetic.SensorNoise(gyro_noise_density=1e-3, acc_noise_density=2e-2,
+    noise = sensors.SensorNoise(gyro_noise_density=1e-3, acc_noise_density=2e-2,
                                   gyro_bias_rw=1e-2, acc_bias_rw=5e-2)
     for rate in (10, 20, 100, 200):
         seq, _ = _seq("driving", rate, noise=noise, duration=60.0, index=0)
@@ -79,7 +79,7 @@ def test_rate_100_is_the_default_data(domain):
     same random streams."""
     default = synthetic.generate_domain(domain, size=0.001, seed=4, cache_dir="")
     explicit = synthetic.generate_domain(domain, size=0.001, seed=4, rate_hz=100, cache_dir="")
-    noise = synthetic.DEFAULT_NOISE[domain]
+    noise = sensors.DEFAULT_NOISE[domain]
     for i, (a, b) in enumerate(zip(default, explicit, strict=True)):
         for f in ("t", "gyro", "acc", "rot", "pos", "vel"):
             assert getattr(a, f).tobytes() == getattr(b, f).tobytes()
@@ -88,7 +88,7 @@ def test_rate_100_is_the_default_data(domain):
     seq, traj = _seq(domain, 100)
     n = round(DUR * 100)
     k = np.arange(n) * 10
-    g, acc, _ = synthetic.apply_sensor_noise(traj.gyro[k], traj.acc[k], 1.0 / 100, noise,
+    g, acc, _ = sensors.apply_sensor_noise(traj.gyro[k], traj.acc[k], 1.0 / 100, noise,
                                              synthetic._seq_seed(3, domain, 1, 1))
     np.testing.assert_array_equal(seq.t, np.arange(n) / 100)
     np.testing.assert_array_equal(seq.gyro, g)
@@ -190,7 +190,7 @@ def test_aggressive_domain_rotates_several_times_faster_than_handheld():
     _, med_h, p90_h = _rotation_stats("handheld")
     assert 0.2 < med_h < 0.35 and 0.6 < med_a < 1.6
     assert med_a > 3.0 * med_h and p90_a > 3.0 * p90_h
-    st = synthetic.domain_statistics(agg)
+    st = diagnostics.domain_statistics(agg)
     assert 3.0 < st["dyn_acc"]["p90"] < 9.0 and st["gyro_norm"]["max"] < 15.0
     assert st["speed"]["p50"] < 5.0
     tilt = np.degrees(np.arccos(np.concatenate([s.rot[:, 2, 2] for s in agg])))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pidio_jax import schema
-from pidio_jax.data import _cache, config, synthetic
+from pidio_jax.data import _cache, config, diagnostics, sensors, synthetic
 from pidio_jax.errors import ConfigError
 
 
@@ -19,7 +19,7 @@ def handheld():
         for noisy in (False, True):
             out[sampling, noisy] = synthetic.simulate_sequence(
                 "handheld", 20.0, seed=2, index=1, sampling=sampling, return_internal=True,
-                noise=None if noisy else synthetic.SensorNoise())
+                noise=None if noisy else sensors.SensorNoise())
     return out
 
 
@@ -45,16 +45,16 @@ def test_noise_draws_do_not_depend_on_the_sampling(handheld):
 
 
 def test_averaged_gyro_integrates_to_the_truth(handheld):
-    """The hand jitter's point-sampling error (synthetic.gyro_sampling_error: the noise-free
+    """The hand jitter's point-sampling error (diagnostics.gyro_sampling_error: the noise-free
     gyro integrated over each 0.1 s chunk against the truth): ~1.7 mrad per chunk; averaged
     samples leave only the second-order coning term. A wrong interval or frame in the
     statistic would make both large."""
-    point = synthetic.gyro_sampling_error(handheld["point", True][0])
-    avg = synthetic.gyro_sampling_error(handheld["average", True][0])
+    point = diagnostics.gyro_sampling_error(handheld["point", True][0])
+    avg = diagnostics.gyro_sampling_error(handheld["average", True][0])
     assert point > 5e-4, point
     assert avg < 2e-5, avg
     # the statistic reads the noise-free samples: the same for the noise-free sequence
-    assert synthetic.gyro_sampling_error(handheld["average", False][0]) == avg
+    assert diagnostics.gyro_sampling_error(handheld["average", False][0]) == avg
 
 
 def test_averaged_samples_preintegrate_to_the_truths_velocity_change_by_the_accurate_method(
@@ -66,10 +66,10 @@ def test_averaged_samples_preintegrate_to_the_truths_velocity_change_by_the_accu
     interval), the floor of an accelerometer calibration fit with it. A wrong gravity, frame or
     interval in the targets would make both ~1 m/s."""
     seq = handheld["average", True][0]
-    acc = synthetic.velocity_sampling_error(seq, method="accurate")
-    forster = synthetic.velocity_sampling_error(seq, method="forster")
+    acc = diagnostics.velocity_sampling_error(seq, method="accurate")
+    forster = diagnostics.velocity_sampling_error(seq, method="forster")
     assert acc < 1e-4 and forster > 20 * acc, (acc, forster)
-    assert synthetic.velocity_sampling_error(handheld["point", True][0]) > 1e-3  # the jitter
+    assert diagnostics.velocity_sampling_error(handheld["point", True][0]) > 1e-3  # the jitter
 
 
 def test_cache_key_point_unchanged_average_differs(tmp_path):
@@ -77,7 +77,7 @@ def test_cache_key_point_unchanged_average_differs(tmp_path):
               for n, d, s in synthetic.domain_layout("driving")]
     old_key = _cache.config_hash({
         "v": synthetic._VERSION, "domain": "driving", "layout": layout, "seed": 4,
-        "noise": synthetic.DEFAULT_NOISE["driving"].as_dict(),
+        "noise": sensors.DEFAULT_NOISE["driving"].as_dict(),
     })
     point = synthetic.generate_domain("driving", size=0.001, seed=4, cache_dir=str(tmp_path))
     assert sorted(p.name for p in tmp_path.iterdir()) == [f"synthetic_driving_{old_key}.npz"]

@@ -78,10 +78,10 @@ def test_fit_recovers_a_planted_device():
     reached here: ~0.001 %, <= 0.025 deg, <= 1.2 %). The slowest to converge is the accelerometer's
     misalignment towards z against its bias (gravity makes acc_z nearly constant): with other
     motions (seed 4) it is still 0.09 deg after 2500 steps."""
-    from pidio_jax.data import synthetic
+    from pidio_jax.data import sensors
 
     gyro, acc, dt = _motion(0, batch=32)
-    dev = synthetic.DEVICE_INTRINSICS["handheld"]
+    dev = sensors.DEVICE_INTRINSICS["handheld"]
     meas_g, meas_a = (np.asarray(x, np.float32).reshape(gyro.shape)
                       for x in dev.apply(gyro.reshape(-1, 3), acc.reshape(-1, 3)))
     target = pj.pi_features(gyro, acc, dt)

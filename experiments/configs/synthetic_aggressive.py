@@ -4,8 +4,8 @@ downloads; beyond the paper).
 Body rates of several rad/s (median / p90 rotation per 100 Hz sample 1.13 / 2.21 deg, 4.3x /
 4.7x the handheld domain's), tilts up to ~60 deg, dynamic acceleration p90 5.9 m/s^2, an
 ADIS16448-class IMU
-(see :func:`pidio_jax.data.synthetic._design_aggressive` and
-:data:`pidio_jax.data.synthetic.AGGRESSIVE_NOISE`); 14 flights, test = flight_03, 07, 10, 13
+(see :func:`pidio_jax.data.motion.design_aggressive` and
+:data:`pidio_jax.data.sensors.AGGRESSIVE_NOISE`); 14 flights, test = flight_03, 07, 10, 13
 (1220 s train, 400 s test at full size). Evaluated like the handheld domain (displacement error
 per window, ATE, RTE over 60 s).
 

@@ -10,6 +10,7 @@ from pidio_jax.data.config import (
     subset,
     training_arrays,
 )
+from pidio_jax.data.diagnostics import domain_statistics, dynamic_acceleration
 from pidio_jax.data.euroc import find_euroc_sequence, load_euroc, read_euroc_sequence
 from pidio_jax.data.kitti import (
     KITTI_NO_EXTRACT,
@@ -28,16 +29,11 @@ from pidio_jax.data.oxiod import (
     read_oxiod_sequence,
     vicon_dropouts,
 )
+from pidio_jax.data.sensors import AGGRESSIVE_NOISE, DRIVING_NOISE, HANDHELD_NOISE, SensorNoise
 from pidio_jax.data.sources import REGISTRY, Source
 from pidio_jax.data.splits import OXIOD_HANDHELD_TEST
 from pidio_jax.data.synthetic import (
-    AGGRESSIVE_NOISE,
-    DRIVING_NOISE,
-    HANDHELD_NOISE,
     InternalTrajectory,
-    SensorNoise,
-    domain_statistics,
-    dynamic_acceleration,
     generate_domain,
     integrate_exact,
     simulate_sequence,

@@ -48,10 +48,10 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
         rate.
       size: synthetic size ("full" | "medium" | "small" | float scale).
       seed: synthetic generation seed.
-      noise: synthetic sensor model (see :class:`pidio_jax.data.synthetic.SensorNoise`).
+      noise: synthetic sensor model (see :class:`pidio_jax.data.sensors.SensorNoise`).
       intrinsics: synthetic device errors, "none" (default) | "device": "device" applies the
         domain's fixed scale-factor, misalignment and bias errors
-        (:data:`pidio_jax.data.synthetic.DEVICE_INTRINSICS`), the same for every sequence;
+        (:data:`pidio_jax.data.sensors.DEVICE_INTRINSICS`), the same for every sequence;
         the real sources accept only "none" (their recordings carry their device's own errors).
       sampling: synthetic IMU samples, "point" (default) | "average" (see
         :func:`pidio_jax.data.synthetic.simulate_sequence`); the real sources accept only

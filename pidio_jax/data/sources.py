@@ -16,7 +16,7 @@ import os
 from collections.abc import Callable, Mapping, Sequence
 
 from pidio_jax.data import euroc, kitti, oxiod, synthetic
-from pidio_jax.data.synthetic import AGGRESSIVE_NOISE, DRIVING_NOISE, HANDHELD_NOISE, SensorNoise
+from pidio_jax.data.sensors import AGGRESSIVE_NOISE, DRIVING_NOISE, HANDHELD_NOISE, SensorNoise
 from pidio_jax.data.types import ImuSequence
 from pidio_jax.errors import DataRootError
 
