@@ -101,9 +101,9 @@ def detect_format(path: str) -> str:
 
 # The readers this command uses (one place, public functions only).
 def _readers():
-    from pidio_jax.data import plain_csv, readers
+    from pidio_jax.data import euroc, kitti, oxiod, parsing, plain_csv
 
-    return readers, plain_csv
+    return kitti, oxiod, euroc, parsing, plain_csv
 
 
 def _seq_part(seq, *, t0=0.0, driving=False) -> Part:
@@ -114,38 +114,38 @@ def _seq_part(seq, *, t0=0.0, driving=False) -> Part:
 def read_input(path: str, fmt: str, max_gap_s: float = 0.2) -> list[Part]:
     """The parts of a recording (module docstring); ``max_gap_s`` (s) is the longest sample
     interval kept inside a part of a plain CSV (the model's ``data.max_bridge_s``)."""
-    readers, plain_csv = _readers()
+    kitti, oxiod, euroc, parsing, plain_csv = _readers()
     if fmt == "auto":
         fmt = detect_format(path)
     if fmt == "csv":
         return [Part(t, gyro, acc) for t, gyro, acc in plain_csv.read_plain_csv_parts(
             path, max_gap_s)]
     if fmt == "kitti":
-        return [_seq_part(s, driving=True) for s in readers.read_kitti_raw_drive(path)]
+        return [_seq_part(s, driving=True) for s in kitti.read_kitti_raw_drive(path)]
     if fmt == "oxiod":
         vi = os.path.join(os.path.dirname(path), "vi" + os.path.basename(path)[3:])
         if os.path.isfile(vi):
-            return [_seq_part(s) for s in readers.read_oxiod_recording(path, vi)]
-        names = readers.OXIOD_IMU_FIELDS
-        imu = readers.parse_numeric_table(path, 16, ",", names)
-        readers.check_bounds(path, imu, range(4, 7), readers.MAX_GYRO, names, unit="rad/s")
-        readers.check_bounds(path, imu, range(7, 13), readers.MAX_ACC / STANDARD_GRAVITY, names,
+            return [_seq_part(s) for s in oxiod.read_oxiod_recording(path, vi)]
+        names = oxiod.OXIOD_IMU_FIELDS
+        imu = parsing.parse_numeric_table(path, 16, ",", names)
+        parsing.check_bounds(path, imu, range(4, 7), parsing.MAX_GYRO, names, unit="rad/s")
+        parsing.check_bounds(path, imu, range(7, 13), parsing.MAX_ACC / STANDARD_GRAVITY, names,
                              unit="g")
         t = np.arange(imu.shape[0]) / 100.0  # OxIOD's time base (the reader's): k / 100 s
-        return [Part(t, imu[:, 4:7], readers.oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]))]
+        return [Part(t, imu[:, 4:7], oxiod.oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]))]
     if fmt == "euroc":
         if os.path.isfile(os.path.join(path, "mav0", "state_groundtruth_estimate0", "data.csv")):
-            seq = readers.read_euroc_sequence(path)
+            seq = euroc.read_euroc_sequence(path)
             return [_seq_part(seq, t0=float(seq.meta["t0_ns"]) * 1e-9)]
         imu_path = os.path.join(path, "mav0", "imu0", "data.csv")
         names = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
                  "a_RS_S_z")
-        ts, imu, head = readers.parse_asl_csv(imu_path, names)
-        for cols, limit, unit in ((range(0, 3), readers.MAX_GYRO, "rad/s"),
-                                  (range(3, 6), readers.MAX_ACC, "m/s^2")):
-            readers.check_bounds(imu_path, imu, cols, limit, names, unit=unit, column_offset=1,
+        ts, imu, head = euroc.parse_asl_csv(imu_path, names)
+        for cols, limit, unit in ((range(0, 3), parsing.MAX_GYRO, "rad/s"),
+                                  (range(3, 6), parsing.MAX_ACC, "m/s^2")):
+            parsing.check_bounds(imu_path, imu, cols, limit, names, unit=unit, column_offset=1,
                                  first_line=head + 1)
-        keep = readers.monotonic_keep(ts)
+        keep = parsing.monotonic_keep(ts)
         ts, imu = ts[keep], imu[keep]
         return [Part((ts - ts[0]).astype(np.float64) * 1e-9, imu[:, :3], imu[:, 3:],
                      t0=float(ts[0]) * 1e-9)]

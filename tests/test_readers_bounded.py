@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from pidio_jax.data import plain_csv, readers
+from pidio_jax.data import euroc, kitti, parsing, plain_csv
 from pidio_jax.data.types import DataFormatError
 
 HEADER = "t,wx,wy,wz,ax,ay,az\n"
@@ -24,11 +24,11 @@ def _csv(path, t, value="0"):
 
 def test_a_file_without_line_breaks_is_refused_at_the_line_limit(tmp_path):
     path = tmp_path / "blob.csv"
-    path.write_bytes(b"1" * (readers.MAX_LINE_CHARS + 10))  # 64 KiB of one line, no newline
+    path.write_bytes(b"1" * (parsing.MAX_LINE_CHARS + 10))  # 64 KiB of one line, no newline
     for read in (plain_csv.read_plain_csv,
-                 lambda p: readers.parse_numeric_table(p, 16, ","),
-                 lambda p: readers.parse_asl_csv(p, ("timestamp", "a")),
-                 readers.read_kitti_timestamps):
+                 lambda p: parsing.parse_numeric_table(p, 16, ","),
+                 lambda p: euroc.parse_asl_csv(p, ("timestamp", "a")),
+                 kitti.read_kitti_timestamps):
         with pytest.raises(DataFormatError) as e:
             read(str(path))
         assert e.value.path == str(path) and e.value.line == 1
@@ -46,7 +46,7 @@ def test_a_file_larger_than_any_recording_is_refused_before_reading(tmp_path):
     path = tmp_path / "huge.csv"
     with open(path, "wb") as f:  # sparse: no disk used, 2 GiB of zero bytes, no newline
         f.truncate(2 << 30)
-    for read in (plain_csv.read_plain_csv, lambda p: readers.parse_numeric_table(p, 16, ",")):
+    for read in (plain_csv.read_plain_csv, lambda p: parsing.parse_numeric_table(p, 16, ",")):
         with pytest.raises(DataFormatError, match=r"huge\.csv: file is 2147483648 bytes, "
                            r"larger than any recording \(1073741824 bytes at most\)"):
             read(str(path))
@@ -101,25 +101,25 @@ def test_streamed_tables_keep_the_strict_errors(tmp_path):
     path = tmp_path / "t.txt"
     path.write_text("1 2 3\n\n4 5 6\n")  # a blank line inside the table
     with pytest.raises(DataFormatError, match=r"t\.txt, line 2: expected 3 values, found 0"):
-        readers.parse_numeric_table(str(path), 3, None)
+        parsing.parse_numeric_table(str(path), 3, None)
     path.write_text("1 2 3\n4 5 6\n\n\n")  # blank lines at the end are fine
-    np.testing.assert_array_equal(readers.parse_numeric_table(str(path), 3, None),
+    np.testing.assert_array_equal(parsing.parse_numeric_table(str(path), 3, None),
                                   [[1, 2, 3], [4, 5, 6]])
     path.write_text("1 2 3\n4 5")  # a short last line without its newline
     with pytest.raises(DataFormatError, match=r"line 2: truncated last line: 2 of 3"):
-        readers.parse_numeric_table(str(path), 3, None)
+        parsing.parse_numeric_table(str(path), 3, None)
     asl = tmp_path / "data.csv"
     asl.write_text("#timestamp,a\n# more\n10,1.5\n20,2.5\n")
-    ts, vals, head = readers.parse_asl_csv(str(asl), ("timestamp", "a"))
+    ts, vals, head = euroc.parse_asl_csv(str(asl), ("timestamp", "a"))
     assert ts.tolist() == [10, 20] and vals.tolist() == [[1.5], [2.5]] and head == 2
     asl.write_text("#timestamp,a\n1403636579758555392,1\n1403636579763555584,2\n")
-    ts, _, _ = readers.parse_asl_csv(str(asl), ("timestamp", "a"))
+    ts, _, _ = euroc.parse_asl_csv(str(asl), ("timestamp", "a"))
     assert ts.dtype == np.int64  # nanoseconds kept exactly (float64 would round them)
     assert ts.tolist() == [1403636579758555392, 1403636579763555584]
     asl.write_text("#timestamp,a\n99999999999999999999,1\n")
     with pytest.raises(DataFormatError, match=r"line 2: timestamp '99999999999999999999' does "
                        "not fit 64 bits"):
-        readers.parse_asl_csv(str(asl), ("timestamp", "a"))
+        euroc.parse_asl_csv(str(asl), ("timestamp", "a"))
 
 
 def test_a_large_table_is_read_whole(tmp_path):
@@ -127,5 +127,5 @@ def test_a_large_table_is_read_whole(tmp_path):
     path = tmp_path / "big.txt"
     data = np.arange(n * 3, dtype=np.float64).reshape(n, 3)
     np.savetxt(path, data)
-    np.testing.assert_array_equal(readers.parse_numeric_table(str(path), 3, None), data)
-    assert os.path.getsize(path) < readers.MAX_FILE_BYTES
+    np.testing.assert_array_equal(parsing.parse_numeric_table(str(path), 3, None), data)
+    assert os.path.getsize(path) < parsing.MAX_FILE_BYTES

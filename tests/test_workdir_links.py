@@ -16,7 +16,7 @@ from experiments import cli
 from pidio_jax import checkpoint as ckpt
 from pidio_jax import evaluation
 from pidio_jax import workdir as wd
-from pidio_jax.data import _cache, readers
+from pidio_jax.data import _cache, kitti
 from pidio_jax.errors import ConfigError, WorkdirError
 
 PRECIOUS = b"precious\n"
@@ -154,7 +154,7 @@ def test_an_edited_config_is_one_line_naming_file_field_and_rule(tmp_path, path,
 def test_an_unknown_kitti_sequence_names_data_splits():
     with pytest.raises(ConfigError, match=r"config field data\.splits: 'drive_00' is not a KITTI "
                        r"odometry sequence \(expected 00-10\)"):
-        readers.load_kitti_odometry_sequence("/etc", "drive_00")
+        kitti.load_kitti_odometry_sequence("/etc", "drive_00")
 
 
 # --------------------------------------------------------- a damaged best checkpoint warns

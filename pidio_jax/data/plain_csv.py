@@ -5,11 +5,11 @@ included, as every reader of :mod:`pidio_jax.data` gives it). Separators: commas
 around them are allowed). The first line may be a header (a line whose fields are not all
 numbers); blank lines and lines starting with ``#`` are skipped. There is no ground truth.
 
-The file is read one line at a time (:func:`pidio_jax.data.readers.iter_lines`: lines up to
-:data:`~pidio_jax.data.readers.MAX_LINE_CHARS` characters, files up to
-:data:`~pidio_jax.data.readers.MAX_FILE_BYTES` bytes), and the values are held in the
+The file is read one line at a time (:func:`pidio_jax.data.parsing.iter_lines`: lines up to
+:data:`~pidio_jax.data.parsing.MAX_LINE_CHARS` characters, files up to
+:data:`~pidio_jax.data.parsing.MAX_FILE_BYTES` bytes), and the values are held in the
 physical bounds of every reader: ``|w| <= MAX_GYRO`` rad/s and ``|a| <= MAX_ACC`` m/s^2 per
-axis (:data:`pidio_jax.data.readers.MAX_GYRO`, :data:`~pidio_jax.data.readers.MAX_ACC`).
+axis (:data:`pidio_jax.data.parsing.MAX_GYRO`, :data:`~pidio_jax.data.parsing.MAX_ACC`).
 
 :func:`read_plain_csv_parts` splits a recording at its time gaps, as the other readers split
 theirs: an interval between two samples longer than ``max_gap_s`` (``data.max_bridge_s`` of the
@@ -83,13 +83,13 @@ def read_plain_csv_parts(path: str | os.PathLike, max_gap_s: float
 
 def _read(path: str):
     """``(t, gyro, acc, line numbers (M,))`` of a plain CSV (see :func:`read_plain_csv`)."""
-    from pidio_jax.data import readers
+    from pidio_jax.data import parsing
 
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
-    data = readers.RowBuffer(len(COLUMNS))
-    linenos, header = readers.RowBuffer(1, np.int64), False
-    for lineno, text, _ in readers.iter_lines(path):
+    data = parsing.RowBuffer(len(COLUMNS))
+    linenos, header = parsing.RowBuffer(1, np.int64), False
+    for lineno, text, _ in parsing.iter_lines(path):
         text = text.strip()
         if not text or text.startswith("#"):
             continue
@@ -113,8 +113,8 @@ def _read(path: str):
         raise DataFormatError(path, None, f"no samples (want lines {','.join(COLUMNS)})")
     data = data.array()
     linenos = linenos.array()[:, 0]
-    for cols, limit, unit in ((range(1, 4), readers.MAX_GYRO, "rad/s"),
-                              (range(4, 7), readers.MAX_ACC, "m/s^2")):
+    for cols, limit, unit in ((range(1, 4), parsing.MAX_GYRO, "rad/s"),
+                              (range(4, 7), parsing.MAX_ACC, "m/s^2")):
         over = np.flatnonzero((np.abs(data[:, cols]) > limit).any(-1))
         if over.size:
             i = int(over[0])

@@ -1,0 +1,234 @@
+"""Strict parsing of the datasets' text tables and the physical bounds of their values.
+
+Shared by the readers of the real datasets (:mod:`pidio_jax.data.kitti`,
+:mod:`pidio_jax.data.oxiod`, :mod:`pidio_jax.data.euroc`). Every problem raises
+:class:`~pidio_jax.data.types.DataFormatError` naming the file and (where one applies) the
+1-based line: a missing file, a wrong column count, a truncated last line, a non-number,
+NaN/inf, a value outside the physical bounds (:data:`MAX_ACC`, :data:`MAX_GYRO`,
+:data:`MAX_POSITION`), a line longer than :data:`MAX_LINE_CHARS` or a file larger than
+:data:`MAX_FILE_BYTES` (files are read one line at a time, :func:`iter_lines`, so neither is
+ever held whole).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from pidio_jax.data.types import DataFormatError
+
+#: Longest line (characters, its newline excluded) a reader accepts: a text line of any of
+#: the formats holds at most a few hundred; a longer one (a binary file, a file without line
+#: breaks) is a format error, found before more of it is read.
+MAX_LINE_CHARS = 64 * 1024
+#: Largest file (bytes) a reader accepts: 1 GiB, about 17 h of a 100 Hz plain CSV written with
+#: full float64 precision; no recording of the supported formats comes near it.
+MAX_FILE_BYTES = 1 << 30
+
+
+def iter_lines(path: str):
+    """The lines of a text file, read one at a time with bounded memory.
+
+    Args:
+      path: the file (UTF-8; undecodable bytes are replaced; universal newlines).
+
+    Yields:
+      ``(lineno, text, ends_with_newline)``: the 1-based line number, the line without its
+      newline, and whether a newline ended it (only the file's last line may lack one).
+
+    Raises:
+      DataFormatError: the file is missing, larger than :data:`MAX_FILE_BYTES`, or holds a
+        line longer than :data:`MAX_LINE_CHARS` (naming the file and the line).
+    """
+    if not os.path.isfile(path):
+        raise DataFormatError(path, None, "file not found")
+    with open(path, encoding="utf-8", errors="replace") as f:
+        size = os.fstat(f.fileno()).st_size
+        if size > MAX_FILE_BYTES:
+            raise DataFormatError(path, None, f"file is {size} bytes, larger than any recording "
+                                  f"({MAX_FILE_BYTES} bytes at most)")
+        lineno = 0
+        while True:
+            text = f.readline(MAX_LINE_CHARS + 2)
+            if not text:
+                return
+            lineno += 1
+            newline = text.endswith("\n")
+            if newline:
+                text = text[:-1]
+            if len(text) > MAX_LINE_CHARS:
+                raise DataFormatError(path, lineno, f"line longer than {MAX_LINE_CHARS} "
+                                      "characters (not a text table of this format)")
+            yield lineno, text, newline
+
+
+def read_lines(path: str) -> tuple[list[str], bool]:
+    """All lines of a small file (:func:`iter_lines`) and whether the last one ended with a
+    newline."""
+    lines, ends_with_newline = [], False
+    for _, text, newline in iter_lines(path):
+        lines.append(text)
+        ends_with_newline = newline
+    return lines, ends_with_newline
+
+
+class RowBuffer:
+    """A growing (n, ncols) table of ``dtype`` (a doubling buffer: rows are held as packed
+    numbers, never as Python objects)."""
+
+    def __init__(self, ncols: int, dtype=np.float64):
+        self.buf = np.empty((256, ncols), dtype)
+        self.n = 0
+
+    def append(self, values) -> None:
+        if self.n == self.buf.shape[0]:
+            grown = np.empty((2 * self.n, self.buf.shape[1]), self.buf.dtype)
+            grown[: self.n] = self.buf
+            self.buf = grown
+        self.buf[self.n] = values
+        self.n += 1
+
+    def array(self) -> np.ndarray:
+        return self.buf[: self.n].copy()
+
+
+def parse_numeric_table(
+    path: str, ncols: int, sep: str | None, names: tuple[str, ...] | None = None
+) -> np.ndarray:
+    """Parse a headerless numeric text table strictly, one line at a time
+    (:func:`iter_lines`: bounded line length and file size).
+
+    Args:
+      path: file path.
+      ncols: required number of values per line.
+      sep: separator (None = any whitespace).
+      names: optional column names, used in the message for a NaN or infinite value.
+
+    Returns:
+      (rows, ncols) float64 array.
+
+    Raises:
+      DataFormatError: naming the file and line for a wrong column count (a short last line
+        without a final newline is reported as truncated), a non-number, NaN or inf, a line
+        over :data:`MAX_LINE_CHARS`, a file over :data:`MAX_FILE_BYTES`, or an empty file.
+    """
+    rows = RowBuffer(ncols)
+    blank = None  # first of the blank lines since the last row (fine only at the end)
+    for lineno, line, newline in iter_lines(path):
+        if not line.strip():
+            blank = lineno if blank is None else blank
+            continue
+        if blank is not None:
+            raise DataFormatError(path, blank, f"expected {ncols} values, found "
+                                  f"{0 if sep is None else 1}")
+        parts = line.strip().split(sep)
+        if sep is not None:
+            parts = [p.strip() for p in parts]
+        if len(parts) != ncols:
+            if not newline and len(parts) < ncols:
+                raise DataFormatError(
+                    path, lineno, f"truncated last line: {len(parts)} of {ncols} values"
+                )
+            raise DataFormatError(path, lineno, f"expected {ncols} values, found {len(parts)}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            bad = next(p for p in parts if not is_float(p))
+            raise DataFormatError(path, lineno, f"not a number: {bad!r}") from None
+        if not all(math.isfinite(v) for v in vals):
+            j = next(j for j, v in enumerate(vals) if not math.isfinite(v))
+            what = f"column {j + 1}" + (f" ({names[j]})" if names else "")
+            raise DataFormatError(path, lineno, f"NaN or infinite value {vals[j]!r} in {what}")
+        rows.append(vals)
+    if not rows.n:
+        raise DataFormatError(path, None, "file is empty")
+    return rows.array()
+
+
+def is_float(s: str) -> bool:
+    """Whether ``float(s)`` parses (the messages name the first value that does not)."""
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+#: Physical bounds of the values the readers accept (larger magnitudes are format errors):
+#: acceleration (m/s^2, per axis), angular rate (rad/s, per axis), position norm (m; the Earth's
+#: radius is 6.4e6 m).
+MAX_ACC = 1000.0
+MAX_GYRO = 100.0
+MAX_POSITION = 1e7
+#: Smallest norm of a quaternion the readers normalise (the datasets' quaternions are unit to
+#: the printed precision; a norm near 0 is a tracking loss, not a rotation).
+MIN_QUAT_NORM = 1e-3
+
+
+def check_bounds(
+    path: str,
+    values: np.ndarray,
+    columns,
+    limit: float,
+    names: tuple[str, ...],
+    *,
+    unit: str,
+    norm: bool = False,
+    column_offset: int = 0,
+    first_line: int = 1,
+) -> None:
+    """Raise :class:`DataFormatError` for the first row of a table outside a physical bound.
+
+    Args:
+      path: the file the table was read from.
+      values: (N, C) table; row i is line ``first_line + i`` of the file.
+      columns: indices of the checked columns of ``values``.
+      limit: bound on each value's magnitude (or, with ``norm``, on the columns' norm), in
+        ``unit``.
+      names: names of the file's columns (file column ``c + column_offset + 1`` is
+        ``names[c + column_offset]``).
+      unit: unit of the bound, for the message.
+      norm: bound the Euclidean norm of the columns together (positions) instead of each value.
+      column_offset: file columns before ``values``' first column.
+      first_line: 1-based file line of row 0.
+    """
+    cols = list(columns)
+    x = np.abs(values[:, cols])
+    if norm:
+        with np.errstate(over="ignore"):
+            x = np.linalg.norm(x, axis=-1)[:, None]
+    over = np.nonzero((x > limit).any(-1))[0]
+    if not over.size:
+        return
+    i = int(over[0])
+    if norm:
+        c0, c1 = cols[0] + column_offset, cols[-1] + column_offset
+        raise DataFormatError(
+            path, first_line + i,
+            f"position ({' '.join(names[c0:c1 + 1])}, columns {c0 + 1}-{c1 + 1}) has norm "
+            f"{float(x[i, 0]):.6g} {unit}, over the physical bound {limit:g} {unit}")
+    c = cols[int(np.argmax(x[i] > limit))]
+    name = names[c + column_offset]
+    raise DataFormatError(
+        path, first_line + i,
+        f"{name} (column {c + column_offset + 1}) = {float(values[i, c])!r} {unit} is outside "
+        f"the physical bound |{name}| <= {limit:g} {unit}")
+
+
+
+def monotonic_keep(t: np.ndarray) -> np.ndarray:
+    """(N,) bool: True for the samples whose timestamp is later than every earlier one.
+
+    This keeps a sample exactly when its timestamp is later than the latest *kept* timestamp (a
+    dropped sample is never later than it), so after a backward step every sample up to the
+    first one past the latest kept time is dropped; duplicates (equal timestamps) are dropped
+    too. ``t``: (N,) seconds (any monotone unit).
+    """
+    t = np.asarray(t)
+    if t.size == 0:
+        return np.zeros(0, bool)
+    prev_max = np.concatenate([[-np.inf], np.maximum.accumulate(t)[:-1]])
+    return t > prev_max
+
