@@ -278,7 +278,7 @@ def calibration_report(layer, config, *, train=None) -> dict:
       (the largest diagonal and off-diagonal entry of M T - I, :func:`calibration_errors`),
       ``*_bias_err`` (||b_learned - b||).
     """
-    from pidio_jax.data import synthetic
+    from pidio_jax.data import sensors
 
     learned = {k: np.asarray(getattr(layer, k)[...], np.float64) for k in CALIBRATION_PARAMS}
     eye = np.eye(3)
@@ -289,7 +289,7 @@ def calibration_report(layer, config, *, train=None) -> dict:
         "acc_bias_norm": float(np.linalg.norm(learned["acc_bias"])),
     }
     planted = None
-    device = (synthetic.resolve_intrinsics(config.data.domain, config.data.intrinsics)
+    device = (sensors.resolve_intrinsics(config.data.domain, config.data.intrinsics)
               if config.data.source.startswith("synthetic") else None)
     if device is not None:
         exact = device.calibration()
