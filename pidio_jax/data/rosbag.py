@@ -1,0 +1,411 @@
+"""Reader and writer of IMU and ground-truth streams in ROS 1 bags and ROS 2 bag folders.
+
+A ROS 1 bag is one ``NAME.bag`` file; a ROS 2 bag is a folder ``NAME/`` holding
+``metadata.yaml`` and its storage files (sqlite3 ``.db3`` or ``.mcap``). Both are read with
+`rosbags <https://gitlab.com/ternaris/rosbags>`_ (pure Python, no ROS install), messages
+deserialised with the type definitions stored in the bag.
+
+Streams:
+
+* IMU: a ``sensor_msgs/msg/Imu`` topic (``angular_velocity`` rad/s, ``linear_acceleration``
+  m/s^2 with gravity included, the ROS convention).
+* Truth: a ``geometry_msgs/msg/PoseStamped``, ``geometry_msgs/msg/PoseWithCovarianceStamped``,
+  ``nav_msgs/msg/Odometry`` or ``geometry_msgs/msg/TransformStamped`` topic, the
+  world-from-body pose of the tracked body (position m, orientation quaternion).
+
+Other topics are ignored. Times are the message header stamps (``use_receive_time=True``: the
+bag's receive times), integer nanoseconds. Every problem raises
+:class:`~pidio_jax.data.types.DataFormatError`, one line naming the bag and, where one
+applies, the topic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pathlib
+import warnings
+from collections.abc import Mapping
+
+import numpy as np
+
+from pidio_jax.data.types import DataFormatError
+
+IMU_TYPE = "sensor_msgs/msg/Imu"
+#: Truth message types, with the attribute path of their pose
+#: (``position``/``orientation`` or ``translation``/``rotation``).
+TRUTH_TYPES = {
+    "geometry_msgs/msg/PoseStamped": ("pose",),
+    "geometry_msgs/msg/PoseWithCovarianceStamped": ("pose", "pose"),
+    "nav_msgs/msg/Odometry": ("pose", "pose"),
+    "geometry_msgs/msg/TransformStamped": ("transform",),
+}
+#: Storage of :func:`write_bag`: a ROS 1 bag file, or a ROS 2 bag folder in sqlite3 or mcap.
+STORAGES = ("ros1", "sqlite3", "mcap")
+_MIN_QUAT_NORM = 1e-3
+
+
+def is_ros2_bag(path: str | os.PathLike) -> bool:
+    """True when ``path`` is a folder holding a ROS 2 ``metadata.yaml``."""
+    return os.path.isdir(path) and os.path.isfile(os.path.join(path, "metadata.yaml"))
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+def _reader_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions rosbags (and the storages under it) raise for an unreadable bag."""
+    import sqlite3
+    import struct
+
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as ReaderError1
+    from rosbags.rosbag2 import ReaderError as ReaderError2
+    from rosbags.serde import SerdeError
+
+    return (AnyReaderError, ReaderError1, ReaderError2, SerdeError, sqlite3.Error, struct.error,
+            EOFError, OSError, KeyError, IndexError, UnicodeDecodeError, AssertionError)
+
+
+@dataclasses.dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag: its message type and number of messages."""
+
+    msgtype: str
+    count: int
+
+
+@dataclasses.dataclass(frozen=True)
+class BagStreams:
+    """The IMU and truth streams read from a bag.
+
+    Attributes:
+      imu_t_ns: (N,) int64 IMU times, ns, increasing.
+      gyro: (N, 3) float64 angular rate, rad/s.
+      acc: (N, 3) float64 specific force, m/s^2.
+      truth_t_ns: (M,) int64 truth times, ns, increasing.
+      pos: (M, 3) float64 truth positions, m (world frame).
+      quat_xyzw: (M, 4) float64 truth orientations (world-from-body), unit norm up to the
+        stored precision.
+      imu_topic, truth_topic: the topics read.
+      topics: every topic of the bag.
+    """
+
+    imu_t_ns: np.ndarray
+    gyro: np.ndarray
+    acc: np.ndarray
+    truth_t_ns: np.ndarray
+    pos: np.ndarray
+    quat_xyzw: np.ndarray
+    imu_topic: str
+    truth_topic: str
+    topics: dict
+
+
+def _open(path: str):
+    from rosbags.highlevel import AnyReader
+
+    if not (path.endswith(".bag") and os.path.isfile(path)) and not is_ros2_bag(path):
+        raise DataFormatError(path, None, "not a ROS 1 bag file (NAME.bag) or a ROS 2 bag "
+                              "folder (with metadata.yaml)")
+    return AnyReader([pathlib.Path(path)])
+
+
+def list_topics(path: str | os.PathLike) -> dict[str, TopicInfo]:
+    """The topics of a bag, by name.
+
+    Raises:
+      DataFormatError: the bag cannot be opened (missing, truncated, corrupt).
+    """
+    path = str(path)
+    try:
+        with _open(path) as reader:
+            return _topics(reader)
+    except _reader_errors() as err:
+        raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
+                              f"{_one_line(err)}") from None
+
+
+def _topics(reader) -> dict[str, TopicInfo]:
+    return {name: TopicInfo(info.msgtype or "?", int(info.msgcount))
+            for name, info in sorted(reader.topics.items())}
+
+
+def _candidates(topics: Mapping[str, TopicInfo], types) -> str:
+    listed = [f"{name} ({info.msgtype}, {info.count} messages)" for name, info in topics.items()
+              if info.msgtype in types]
+    return ", ".join(listed) if listed else "none"
+
+
+def _all_topics(topics: Mapping[str, TopicInfo]) -> str:
+    return ", ".join(f"{n} ({i.msgtype}, {i.count})" for n, i in topics.items()) or "none"
+
+
+def pick_topic(path: str, topics: Mapping[str, TopicInfo], types, requested: str | None,
+               what: str, option: str) -> str:
+    """The topic to read ``what`` ("IMU" or "truth") from.
+
+    Args:
+      path: the bag, for messages.
+      topics: the bag's topics (:func:`list_topics`).
+      types: the message types that fit.
+      requested: the topic asked for, or None for the only topic of a fitting type.
+      what: "IMU" or "truth", for messages.
+      option: the option naming the topic ("imu_topic", "truth_topic"), for messages.
+
+    Raises:
+      DataFormatError: the requested topic is missing or of another type, or (``requested``
+        None) no topic or several fit; the message lists the candidates with their types and
+        message counts.
+    """
+    if requested is not None:
+        if requested not in topics:
+            raise DataFormatError(path, None, f"{option}={requested!r}: no such topic; "
+                                  f"{what} candidates: {_candidates(topics, types)}")
+        if topics[requested].msgtype not in types:
+            raise DataFormatError(
+                path, None, f"{option}={requested!r} is of type {topics[requested].msgtype}, "
+                f"not {' or '.join(types)}; {what} candidates: {_candidates(topics, types)}")
+        return requested
+    fits = [name for name, info in topics.items() if info.msgtype in types and info.count > 0]
+    if len(fits) == 1:
+        return fits[0]
+    if not fits:
+        raise DataFormatError(path, None, f"no {what} topic (type {' or '.join(types)}) with "
+                              f"messages; topics: {_all_topics(topics)}")
+    raise DataFormatError(path, None, f"{len(fits)} {what} topics, set {option} to one of: "
+                          f"{_candidates(topics, types)}")
+
+
+def _stamp_ns(msg) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def _pose_of(msg, attrs: tuple[str, ...]):
+    obj = msg
+    for a in attrs:
+        obj = getattr(obj, a)
+    if hasattr(obj, "translation"):
+        p, q = obj.translation, obj.rotation
+    else:
+        p, q = obj.position, obj.orientation
+    return (p.x, p.y, p.z), (q.x, q.y, q.z, q.w)
+
+
+def _read_streams(reader, imu_topic, truth_topic, truth_attrs, use_receive_time):
+    """The IMU and truth messages in the bag's order: (imu times [ns], imu values [gyro, acc],
+    truth times [ns], truth values [position, quaternion x y z w]), as lists."""
+    conns = [c for c in reader.connections if c.topic in (imu_topic, truth_topic)]
+    imu_t, imu_v, truth_t, truth_v = [], [], [], []
+    for conn, receive_ns, raw in reader.messages(connections=conns):
+        msg = reader.deserialize(raw, conn.msgtype)
+        t_ns = int(receive_ns) if use_receive_time else _stamp_ns(msg)
+        if conn.topic == imu_topic:
+            w, a = msg.angular_velocity, msg.linear_acceleration
+            imu_t.append(t_ns)
+            imu_v.append((w.x, w.y, w.z, a.x, a.y, a.z))
+        else:
+            p, q = _pose_of(msg, truth_attrs)
+            truth_t.append(t_ns)
+            truth_v.append((*p, *q))
+    return imu_t, imu_v, truth_t, truth_v
+
+
+def _ordered(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray):
+    """Rows sorted by time: a warning when they were only out of order, an error when two
+    share a stamp."""
+    steps = np.diff(t_ns)
+    if (steps > 0).all():
+        return t_ns, values
+    order = np.argsort(t_ns, kind="stable")
+    ts = t_ns[order]
+    same = np.flatnonzero(np.diff(ts) == 0)
+    if same.size:
+        k = int(same[0])
+        raise DataFormatError(
+            path, None, f"topic {topic}: {same.size} message(s) repeat the stamp of another "
+            f"(first {int(ts[k])} ns = {ts[k] * 1e-9:.9f} s); a stream needs distinct times")
+    back = int(np.count_nonzero(steps < 0))
+    first = int(np.flatnonzero(steps < 0)[0]) + 1
+    warnings.warn(f"{path}: topic {topic}: {back} message(s) out of time order (first: message "
+                  f"{first + 1}); sorted by stamp", stacklevel=4)
+    return ts, values[order]
+
+
+def _check_finite(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray,
+                  names: tuple[str, ...]) -> None:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        i, j = (int(x) for x in np.argwhere(bad)[0])
+        raise DataFormatError(
+            path, None, f"topic {topic}, message {i + 1} (stamp {int(t_ns[i])} ns): "
+            f"{names[j]} is {values[i, j]!r} ({int(bad.any(1).sum())} message(s) with NaN or "
+            "infinite values)")
+
+
+def read_bag(
+    path: str | os.PathLike,
+    *,
+    imu_topic: str | None = None,
+    truth_topic: str | None = None,
+    use_receive_time: bool = False,
+) -> BagStreams:
+    """Reads the IMU and truth streams of a ROS 1 bag or a ROS 2 bag folder.
+
+    Args:
+      path: ``NAME.bag`` (ROS 1) or a ROS 2 bag folder (``metadata.yaml``; sqlite3 or mcap).
+      imu_topic: the ``sensor_msgs/msg/Imu`` topic (default: the only one).
+      truth_topic: the truth topic, of a type of :data:`TRUTH_TYPES` (default: the only one).
+      use_receive_time: take the bag's receive times instead of the header stamps.
+
+    Returns:
+      :class:`BagStreams`, both streams sorted by time.
+
+    Raises:
+      DataFormatError: (one line naming the bag, and the topic where there is one) the bag is
+        missing, truncated or corrupt; no topic or several fit and none was named; a topic
+        has no messages; a message holds NaN or inf; two messages of a stream share a stamp
+        (streams only out of order are sorted, with a warning); a quaternion has zero norm.
+    """
+    path = os.fspath(path)
+    try:
+        with _open(path) as reader:
+            topics = _topics(reader)
+            imu_name = pick_topic(path, topics, (IMU_TYPE,), imu_topic, "IMU", "imu_topic")
+            truth_name = pick_topic(path, topics, tuple(TRUTH_TYPES), truth_topic, "truth",
+                                    "truth_topic")
+            attrs = TRUTH_TYPES[topics[truth_name].msgtype]
+            streams = _read_streams(reader, imu_name, truth_name, attrs, use_receive_time)
+    except _reader_errors() as err:
+        raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
+                              f"{_one_line(err)}") from None
+    for rows, topic in ((streams[0], imu_name), (streams[2], truth_name)):
+        if len(rows) < 2:
+            raise DataFormatError(path, None, f"topic {topic}: {len(rows)} message(s), need at "
+                                  "least 2")
+    imu_t, tr_t = (np.asarray(streams[k], np.int64) for k in (0, 2))
+    imu_v, tr_v = (np.asarray(streams[k], np.float64) for k in (1, 3))
+    _check_finite(path, imu_name, imu_t, imu_v, ("angular_velocity.x", "angular_velocity.y",
+                                                 "angular_velocity.z", "linear_acceleration.x",
+                                                 "linear_acceleration.y",
+                                                 "linear_acceleration.z"))
+    _check_finite(path, truth_name, tr_t, tr_v, ("position.x", "position.y", "position.z",
+                                                 "orientation.x", "orientation.y",
+                                                 "orientation.z", "orientation.w"))
+    imu_t, imu_v = _ordered(path, imu_name, imu_t, imu_v)
+    tr_t, tr_v = _ordered(path, truth_name, tr_t, tr_v)
+    qn = np.linalg.norm(tr_v[:, 3:7], axis=-1)
+    if (qn < _MIN_QUAT_NORM).any():
+        i = int(np.flatnonzero(qn < _MIN_QUAT_NORM)[0])
+        raise DataFormatError(path, None, f"topic {truth_name}, message {i + 1}: orientation "
+                              f"quaternion has norm {qn[i]:.3g} and cannot be normalised")
+    return BagStreams(imu_t_ns=imu_t, gyro=imu_v[:, 0:3], acc=imu_v[:, 3:6], truth_t_ns=tr_t,
+                      pos=tr_v[:, 0:3], quat_xyzw=tr_v[:, 3:7], imu_topic=imu_name,
+                      truth_topic=truth_name, topics=topics)
+
+
+# --------------------------------------------------------------------------------------------
+# Writer
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Stream:
+    """One topic to write with :func:`write_bag`.
+
+    Attributes:
+      topic: the topic name, e.g. ``"/imu"``.
+      msgtype: :data:`IMU_TYPE` or one of :data:`TRUTH_TYPES`.
+      t_ns: (M,) int64 header stamps, ns.
+      values: (M, 6) [gyro rad/s, acc m/s^2] for IMU, (M, 7) [position m, quaternion x y z
+        w] for truth.
+      receive_ns: (M,) int64 receive times, ns (default: the stamps).
+    """
+
+    topic: str
+    msgtype: str
+    t_ns: np.ndarray
+    values: np.ndarray
+    receive_ns: np.ndarray | None = None
+
+
+def _build(ts, msgtype: str, t_ns: int, v, frame: str):
+    types = ts.types
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    stamp = types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+    header_t = types["std_msgs/msg/Header"]
+    if "seq" in header_t.__dataclass_fields__:
+        header = header_t(seq=0, stamp=stamp, frame_id=frame)
+    else:
+        header = header_t(stamp=stamp, frame_id=frame)
+    vec = types["geometry_msgs/msg/Vector3"]
+    quat = types["geometry_msgs/msg/Quaternion"]
+    zeros9, zeros36 = np.zeros(9), np.zeros(36)
+    if msgtype == IMU_TYPE:
+        return types[IMU_TYPE](
+            header=header, orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.r_[-1.0, np.zeros(8)],  # orientation not given
+            angular_velocity=vec(x=float(v[0]), y=float(v[1]), z=float(v[2])),
+            angular_velocity_covariance=zeros9,
+            linear_acceleration=vec(x=float(v[3]), y=float(v[4]), z=float(v[5])),
+            linear_acceleration_covariance=zeros9)
+    q = quat(x=float(v[3]), y=float(v[4]), z=float(v[5]), w=float(v[6]))
+    if msgtype == "geometry_msgs/msg/TransformStamped":
+        tr = types["geometry_msgs/msg/Transform"](
+            translation=vec(x=float(v[0]), y=float(v[1]), z=float(v[2])), rotation=q)
+        return types[msgtype](header=header, child_frame_id="body", transform=tr)
+    pose = types["geometry_msgs/msg/Pose"](
+        position=types["geometry_msgs/msg/Point"](x=float(v[0]), y=float(v[1]), z=float(v[2])),
+        orientation=q)
+    if msgtype == "geometry_msgs/msg/PoseStamped":
+        return types[msgtype](header=header, pose=pose)
+    pwc = types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=zeros36)
+    if msgtype == "geometry_msgs/msg/PoseWithCovarianceStamped":
+        return types[msgtype](header=header, pose=pwc)
+    if msgtype == "nav_msgs/msg/Odometry":
+        twist = types["geometry_msgs/msg/TwistWithCovariance"](
+            twist=types["geometry_msgs/msg/Twist"](linear=vec(x=0.0, y=0.0, z=0.0),
+                                                   angular=vec(x=0.0, y=0.0, z=0.0)),
+            covariance=zeros36)
+        return types[msgtype](header=header, child_frame_id="body", pose=pwc, twist=twist)
+    raise ValueError(f"unsupported message type {msgtype!r}")
+
+
+def write_bag(path: str | os.PathLike, streams, *, storage: str = "ros1") -> None:
+    """Writes streams as a ROS 1 bag (``storage="ros1"``, a file) or a ROS 2 bag folder
+    (``"sqlite3"`` or ``"mcap"``), with rosbags' writers and the ROS 1 Noetic / ROS 2 Humble
+    message definitions; messages are written in receive-time order.
+
+    Args:
+      path: the file (ROS 1) or folder (ROS 2) to create; it must not exist.
+      streams: :class:`Stream` objects, one per topic.
+      storage: one of :data:`STORAGES`.
+    """
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    if storage not in STORAGES:
+        raise ValueError(f"storage={storage!r}; expected one of {STORAGES}")
+    path = pathlib.Path(path)
+    ros1 = storage == "ros1"
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if ros1:
+        writer = Writer1(path)
+    else:
+        plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+        writer = Writer2(path, version=9, storage_plugin=plugin)
+    queue = []
+    for k, s in enumerate(streams):
+        t_ns = np.asarray(s.t_ns, np.int64)
+        recv = t_ns if s.receive_ns is None else np.asarray(s.receive_ns, np.int64)
+        queue += [(int(r), k, i) for i, r in enumerate(recv)]
+    queue.sort()
+    serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    with writer:
+        conns = [writer.add_connection(s.topic, s.msgtype, typestore=ts) for s in streams]
+        for recv, k, i in queue:
+            s = streams[k]
+            msg = _build(ts, s.msgtype, int(s.t_ns[i]), s.values[i], s.topic.strip("/"))
+            writer.write(conns[k], recv, serialize(msg, s.msgtype))
