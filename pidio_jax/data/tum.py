@@ -1,0 +1,133 @@
+"""A recording as a plain IMU CSV ``NAME.csv`` with its truth ``NAME.tum`` beside it.
+
+``NAME.csv``: ``t,wx,wy,wz,ax,ay,az`` a line (:mod:`pidio_jax.data.plain_csv`: time s, angular
+rate rad/s, specific force m/s^2 with gravity included).
+
+``NAME.tum``: the TUM RGB-D trajectory format, ``t x y z qx qy qz qw`` a line (time s on the
+CSV's clock, the world-from-body pose: position m and orientation quaternion), separated by
+spaces (commas are accepted too); blank lines and lines starting with ``#`` are skipped.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from pidio_jax.data.plain_csv import read_plain_csv, write_plain_csv
+from pidio_jax.data.types import DataFormatError
+
+TUM_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
+_MIN_QUAT_NORM = 1e-3
+
+
+def tum_path_for(csv_path: str | os.PathLike) -> str:
+    """The truth file of an IMU CSV: ``NAME.tum`` beside ``NAME.csv``."""
+    return os.path.splitext(os.fspath(csv_path))[0] + ".tum"
+
+
+def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reads a TUM trajectory file.
+
+    Args:
+      path: the file.
+
+    Returns:
+      ``(t (M,) s, pos (M, 3) m, quat_xyzw (M, 4))`` float64, world-from-body.
+
+    Raises:
+      DataFormatError: naming the file and line: missing or empty file, a line without 8
+        numbers, NaN or inf, a timestamp that does not increase, a quaternion of zero norm.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise DataFormatError(path, None, "no such file")
+    rows, lines = [], []
+    want = " ".join(TUM_COLUMNS)
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for lineno, text in enumerate(f, 1):
+            text = text.strip()
+            if not text or text.startswith("#"):
+                continue
+            fields = text.replace(",", " ").split()
+            if len(fields) != len(TUM_COLUMNS):
+                raise DataFormatError(path, lineno, f"{len(fields)} fields, want "
+                                      f"{len(TUM_COLUMNS)} ({want})")
+            try:
+                values = [float(x) for x in fields]
+            except ValueError:
+                raise DataFormatError(path, lineno, f"not a number in {text[:80]!r} (want "
+                                      f"{want})") from None
+            if not all(np.isfinite(values)):
+                raise DataFormatError(path, lineno, f"value is not finite: {text[:80]!r}")
+            rows.append(values)
+            lines.append(lineno)
+    if not rows:
+        raise DataFormatError(path, None, f"no poses (want lines {want})")
+    data = np.asarray(rows, np.float64)
+    bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
+    if bad.size:
+        k = int(bad[0])
+        raise DataFormatError(path, lines[k + 1], f"timestamp {data[k + 1, 0]!r} s does not "
+                              f"increase (previous {data[k, 0]!r} s)")
+    qn = np.linalg.norm(data[:, 4:8], axis=-1)
+    if (qn < _MIN_QUAT_NORM).any():
+        k = int(np.flatnonzero(qn < _MIN_QUAT_NORM)[0])
+        raise DataFormatError(path, lines[k], f"quaternion has norm {qn[k]:.3g} and cannot be "
+                              "normalised")
+    return data[:, 0], data[:, 1:4], data[:, 4:8]
+
+
+def write_tum(path: str | os.PathLike, t, pos, quat_xyzw) -> None:
+    """Writes ``t (M,) s, pos (M, 3) m, quat_xyzw (M, 4)`` as a TUM file ('%.17g', so that
+    :func:`read_tum` gives the same float64 values back)."""
+    data = np.column_stack([np.asarray(t, np.float64), np.asarray(pos, np.float64),
+                            np.asarray(quat_xyzw, np.float64)])
+    np.savetxt(path, data, fmt="%.17g", delimiter=" ", header=" ".join(TUM_COLUMNS))
+
+
+def write_csv_tum(csv_path: str | os.PathLike, t, gyro, acc, truth_t, pos, quat_xyzw) -> str:
+    """Writes a recording as ``NAME.csv`` + ``NAME.tum``.
+
+    Args:
+      csv_path: ``NAME.csv``; the truth goes to ``NAME.tum`` beside it.
+      t: (N,) IMU times, s.
+      gyro, acc: (N, 3) rad/s and m/s^2.
+      truth_t: (M,) truth times, s (same clock).
+      pos: (M, 3) world-frame positions, m.
+      quat_xyzw: (M, 4) world-from-body orientations.
+
+    Returns:
+      the path of the TUM file.
+    """
+    write_plain_csv(csv_path, t, gyro, acc)
+    tum = tum_path_for(csv_path)
+    write_tum(tum, truth_t, pos, quat_xyzw)
+    return tum
+
+
+def read_csv_tum(csv_path: str | os.PathLike, tum_path: str | os.PathLike | None = None):
+    """Reads ``NAME.csv`` and its truth ``NAME.tum``.
+
+    Args:
+      csv_path: the IMU CSV.
+      tum_path: the truth (default: :func:`tum_path_for`).
+
+    Returns:
+      ``(t (N,) s, gyro (N, 3) rad/s, acc (N, 3) m/s^2, truth_t (M,) s, pos (M, 3) m,
+      quat_xyzw (M, 4))`` float64.
+
+    Raises:
+      DataFormatError: the CSV has no TUM file beside it (naming the CSV and the file looked
+        for), or either file is malformed (:func:`read_plain_csv`, :func:`read_tum`).
+    """
+    csv_path = os.fspath(csv_path)
+    tum = tum_path_for(csv_path) if tum_path is None else os.fspath(tum_path)
+    if not os.path.isfile(csv_path):
+        raise DataFormatError(csv_path, None, "no such file")
+    if not os.path.isfile(tum):
+        raise DataFormatError(csv_path, None, f"no truth file {tum} beside it (TUM format "
+                              f"'{' '.join(TUM_COLUMNS)}', same clock as the CSV)")
+    t, gyro, acc = read_plain_csv(csv_path)
+    tt, pos, quat = read_tum(tum)
+    return t, gyro, acc, tt, pos, quat
