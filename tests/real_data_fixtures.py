@@ -105,6 +105,46 @@ def write_oxiod_pair(
     return {"rot_imu": traj.rot[si], "pos": traj.pos[si] + [1.5, -2.0, 1.0], "acc": acc}
 
 
+def write_asl_tables(seq_dir: str, t_ns, gyro, acc, gt_t_ns, pos, quat_xyzw, vel=None,
+                     gyro_bias=None, acc_bias=None) -> tuple[str, str]:
+    """Write ``<seq_dir>/mav0/imu0/data.csv`` and ``state_groundtruth_estimate0/data.csv`` as
+    the EuRoC (ASL) files are: the IMU file with CRLF line ends, values as ``repr`` of float64
+    (read back bitwise).
+
+    Args:
+      t_ns: (N,) int IMU timestamps, ns; gyro, acc: (N, 3) rad/s, m/s^2.
+      gt_t_ns: (M,) int truth timestamps, ns; pos: (M, 3) m; quat_xyzw: (M, 4) (written as
+        q_RS w x y z); vel, gyro_bias, acc_bias: (M, 3) or None (zeros).
+
+    Returns:
+      the paths of the two files.
+    """
+    m = len(gt_t_ns)
+    vel, gyro_bias, acc_bias = (np.zeros((m, 3)) if x is None else np.broadcast_to(x, (m, 3))
+                                for x in (vel, gyro_bias, acc_bias))
+    imu_dir = os.path.join(seq_dir, "mav0", "imu0")
+    gt_dir = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0")
+    os.makedirs(imu_dir, exist_ok=True)
+    os.makedirs(gt_dir, exist_ok=True)
+    imu_path, gt_path = os.path.join(imu_dir, "data.csv"), os.path.join(gt_dir, "data.csv")
+    with open(imu_path, "w") as f:
+        f.write("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+                "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\r\n")
+        for k in range(len(t_ns)):
+            f.write(f"{int(t_ns[k])}," + ",".join(repr(float(x)) for x in (*gyro[k], *acc[k]))
+                    + "\r\n")
+    with open(gt_path, "w") as f:
+        f.write("#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], "
+                "q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], "
+                "b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], "
+                "b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]\n")
+        for i in range(m):
+            q = quat_xyzw[i]
+            vals = (*pos[i], q[3], *q[:3], *vel[i], *gyro_bias[i], *acc_bias[i])
+            f.write(f"{int(gt_t_ns[i])}," + ",".join(repr(float(x)) for x in vals) + "\n")
+    return imu_path, gt_path
+
+
 def write_euroc_sequence(
     seq_dir: str,
     traj,
@@ -136,30 +176,12 @@ def write_euroc_sequence(
     ba = np.asarray(acc_bias) - ramp
     gyro = traj.gyro[si] + bg
     acc = traj.acc[si] + ba
-    imu_dir = os.path.join(seq_dir, "mav0", "imu0")
-    gt_dir = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0")
-    os.makedirs(imu_dir, exist_ok=True)
-    os.makedirs(gt_dir, exist_ok=True)
-    with open(os.path.join(imu_dir, "data.csv"), "w") as f:
-        f.write("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
-                "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\r\n")
-        for k in range(n):
-            f.write(f"{t_ns[k]}," + ",".join(repr(float(x)) for x in (*gyro[k], *acc[k]))
-                    + "\r\n")
     g = np.arange(truth_extra, n - truth_extra)
     sg = si[g] + truth_shift_ms
-    q = matrix_to_quat_xyzw(traj.rot[sg])
     ramp_g = ((g + truth_shift_ms / 5.0) * 0.005 * 1e-4)[:, None]
-    with open(os.path.join(gt_dir, "data.csv"), "w") as f:
-        f.write("#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], "
-                "q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], "
-                "b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], "
-                "b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]\n")
-        for i, k in enumerate(g):
-            vals = (*traj.pos[sg[i]], q[i, 3], *q[i, :3], *traj.vel[sg[i]],
-                    *(np.asarray(gyro_bias) + ramp_g[i]), *(np.asarray(acc_bias) - ramp_g[i]))
-            f.write(f"{t_ns[k] + truth_shift_ms * 1_000_000},"
-                    + ",".join(repr(float(x)) for x in vals) + "\n")
+    write_asl_tables(seq_dir, t_ns, gyro, acc, t_ns[g] + truth_shift_ms * 1_000_000,
+                     traj.pos[sg], matrix_to_quat_xyzw(traj.rot[sg]), traj.vel[sg],
+                     np.asarray(gyro_bias) + ramp_g, np.asarray(acc_bias) - ramp_g)
     return {"t_ns": t_ns, "rot": traj.rot[si], "pos": traj.pos[si], "vel": traj.vel[si],
             "gyro_bias": bg, "acc_bias": ba}
 
