@@ -1,0 +1,490 @@
+"""A user's own recordings: ROS 1 bags, ROS 2 bag folders, CSV + TUM pairs and EuRoC folders.
+
+One recording is one of:
+
+* ``NAME.bag``: a ROS 1 bag (:mod:`pidio_jax.data.rosbag`);
+* ``NAME/`` holding ``metadata.yaml``: a ROS 2 bag (sqlite3 or mcap storage);
+* ``NAME.csv`` + ``NAME.tum``: a plain IMU CSV and its TUM truth (:mod:`pidio_jax.data.tum`);
+* ``NAME/mav0/``: the EuRoC / ASL layout (``imu0/data.csv`` and
+  ``state_groundtruth_estimate0/data.csv``, read by :func:`pidio_jax.data.readers.parse_asl_csv`).
+
+:func:`read_recording` turns one into :class:`~pidio_jax.data.types.ImuSequence` parts: the
+truth is put on the IMU's clock (``truth_time_offset_s``) and in the IMU's frame
+(``imu_from_truth``), interpolated to the IMU timestamps (slerp for the rotation, linear for the
+position), IMU samples outside the truth's span are dropped, truth dropouts up to
+``max_bridge_s`` are bridged by that interpolation and longer ones (and IMU gaps as long) split
+the recording; the rate is measured (median step, each sample's own interval kept in ``t``)
+and the units checked against gravity and the truth's rotation. :func:`list_recordings` lists
+the recordings of a folder, named by their stems.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import warnings
+
+import numpy as np
+
+from pidio_jax import lie
+from pidio_jax.constants import STANDARD_GRAVITY, UNITS
+from pidio_jax.data import readers, rosbag, tum
+from pidio_jax.data.types import DataFormatError, ImuSequence
+
+log = logging.getLogger(__name__)
+
+#: Formats of :func:`list_recordings` / :func:`recording_format`.
+FORMATS = ("ros1", "ros2", "csv_tum", "euroc")
+#: Longest truth dropout (and IMU gap) bridged by default, s.
+DEFAULT_MAX_BRIDGE_S = 0.2
+#: Least fraction of the IMU's time span the truth must cover.
+MIN_TRUTH_COVER = 0.5
+#: Accepted mean |acc| of a recording, in g (outside: gravity removed, or wrong units).
+ACC_NORM_RANGE_G = (0.5, 2.0)
+#: Accepted ratio of the gyro's rotation to the truth's (outside: deg/s, or wrong units).
+GYRO_RATIO_RANGE = (0.5, 2.0)
+#: Least rotation of the truth (rad, summed over 0.2 s windows) for the gyro check to run.
+GYRO_CHECK_MIN_ANGLE = 1.0
+_DEG = math.pi / 180.0
+
+
+def recording_format(path: str | os.PathLike) -> str | None:
+    """The format (one of :data:`FORMATS`) of the recording at ``path``, or None when it is not
+    one. A CSV counts whether or not its TUM file is there (:func:`read_recording` says)."""
+    path = os.fspath(path)
+    if os.path.isfile(path):
+        ext = os.path.splitext(path)[1].lower()
+        return {".bag": "ros1", ".csv": "csv_tum"}.get(ext)
+    if rosbag.is_ros2_bag(path):
+        return "ros2"
+    if os.path.isdir(os.path.join(path, "mav0")):
+        return "euroc"
+    if os.path.basename(os.path.normpath(path)) == "mav0" and os.path.isdir(
+            os.path.join(path, "imu0")):
+        return "euroc"
+    return None
+
+
+def list_recordings(root: str | os.PathLike) -> list[tuple[str, str, str]]:
+    """The recordings in a folder, sorted by name.
+
+    Every entry of ``root`` that is a recording (see the module docstring) is one, named by
+    its stem; ``NAME.tum`` files go with their CSV, other entries are ignored.
+
+    Args:
+      root: the folder.
+
+    Returns:
+      ``[(name, path, format)]`` with format one of :data:`FORMATS`.
+
+    Raises:
+      DataFormatError: naming the folder when it is missing or holds no recording, or two
+        recordings share a name; naming a CSV that has no TUM file beside it.
+    """
+    root = os.fspath(root)
+    if not os.path.isdir(root):
+        raise DataFormatError(root, None, "recordings folder not found")
+    found: dict[str, tuple[str, str]] = {}
+    for entry in sorted(os.listdir(root)):
+        if entry.startswith("."):
+            continue
+        path = os.path.join(root, entry)
+        fmt = recording_format(path)
+        if fmt is None:
+            continue
+        if fmt == "csv_tum" and not os.path.isfile(tum.tum_path_for(path)):
+            raise DataFormatError(path, None, f"no truth file {tum.tum_path_for(path)} beside "
+                                  "it (a recording is NAME.csv + NAME.tum)")
+        name = os.path.splitext(entry)[0] if os.path.isfile(path) else entry
+        if name in found:
+            raise DataFormatError(root, None, f"two recordings named {name!r}: "
+                                  f"{found[name][0]} and {path}")
+        found[name] = (path, fmt)
+    if not found:
+        raise DataFormatError(root, None, "no recordings (want NAME.bag, a ROS 2 bag folder "
+                              "NAME/ with metadata.yaml, NAME.csv + NAME.tum, or NAME/mav0/)")
+    return [(name, path, fmt) for name, (path, fmt) in sorted(found.items())]
+
+
+def interpolate_poses(truth_t_ns, rot, pos, t_ns) -> tuple[np.ndarray, np.ndarray]:
+    """Poses at the times ``t_ns`` from poses at ``truth_t_ns``, which must bracket them.
+
+    With ``truth_t_ns[j] <= t < truth_t_ns[j + 1]`` and ``u`` the fraction of that step:
+    ``R = R_j Exp(u Log(R_j^T R_{j+1}))`` (slerp) and ``p = p_j + u (p_{j+1} - p_j)``.
+
+    Args:
+      truth_t_ns: (M,) int64 increasing truth times, ns (M >= 2).
+      rot: (M, 3, 3) rotations; pos: (M, 3) positions.
+      t_ns: (N,) int64 times inside ``[truth_t_ns[0], truth_t_ns[-1]]``.
+
+    Returns:
+      (rot (N, 3, 3), pos (N, 3)) float64.
+    """
+    tt = np.asarray(truth_t_ns, np.int64)
+    t_ns = np.asarray(t_ns, np.int64)
+    j = np.clip(np.searchsorted(tt, t_ns, side="right") - 1, 0, tt.size - 2)
+    u = ((t_ns - tt[j]).astype(np.float64) / (tt[j + 1] - tt[j]).astype(np.float64))[:, None]
+    rel = np.einsum("nji,njk->nik", rot[j], rot[j + 1])
+    out_rot = rot[j] @ lie.so3_exp_f64(u * lie.so3_log_f64(rel))
+    out_pos = pos[j] + u * (pos[j + 1] - pos[j])
+    return out_rot, out_pos
+
+
+# --------------------------------------------------------------------------------------------
+# The formats' raw streams
+# --------------------------------------------------------------------------------------------
+def _seconds_to_ns(t: np.ndarray) -> np.ndarray:
+    return np.round(np.asarray(t, np.float64) * 1e9).astype(np.int64)
+
+
+def _read_streams(path: str, fmt: str, imu_topic, truth_topic, use_receive_time) -> dict:
+    """The IMU and truth streams of one recording: imu_t_ns (N,), gyro, acc (N, 3), truth_t_ns
+    (M,), pos (M, 3), quat_xyzw (M, 4), files, truth_where (names the truth in messages) and
+    the topics (bags only)."""
+    if fmt in ("ros1", "ros2"):
+        s = rosbag.read_bag(path, imu_topic=imu_topic, truth_topic=truth_topic,
+                            use_receive_time=use_receive_time)
+        return {"imu_t_ns": s.imu_t_ns, "gyro": s.gyro, "acc": s.acc,
+                "truth_t_ns": s.truth_t_ns, "pos": s.pos, "quat_xyzw": s.quat_xyzw,
+                "files": [path], "imu_where": f"{path}: topic {s.imu_topic}",
+                "truth_where": f"{path}: topic {s.truth_topic}",
+                "imu_topic": s.imu_topic, "truth_topic": s.truth_topic,
+                "topics": {k: (v.msgtype, v.count) for k, v in s.topics.items()}}
+    _no_topics(path, fmt, imu_topic, truth_topic, use_receive_time)
+    if fmt == "csv_tum":
+        t, gyro, acc, tt, pos, quat = tum.read_csv_tum(path)
+        tum_path = tum.tum_path_for(path)
+        return {"imu_t_ns": _seconds_to_ns(t), "gyro": gyro, "acc": acc,
+                "truth_t_ns": _seconds_to_ns(tt), "pos": pos, "quat_xyzw": quat,
+                "files": [path, tum_path], "imu_where": path, "truth_where": tum_path}
+    return _read_euroc_streams(path)
+
+
+def _no_topics(path, fmt, imu_topic, truth_topic, use_receive_time) -> None:
+    for opt, value in (("imu_topic", imu_topic), ("truth_topic", truth_topic),
+                       ("use_receive_time", use_receive_time or None)):
+        if value is not None:
+            raise DataFormatError(path, None, f"{opt}={value!r} applies to bags only; this is "
+                                  f"a {fmt} recording")
+
+
+def _read_euroc_streams(path: str) -> dict:
+    seq_dir = os.path.dirname(os.path.normpath(path)) if os.path.basename(
+        os.path.normpath(path)) == "mav0" else path
+    imu_path = os.path.join(seq_dir, "mav0", "imu0", "data.csv")
+    gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
+    ts, imu, head = readers.parse_asl_csv(imu_path, readers._EUROC_IMU_FIELDS)
+    tg, gt, ghead = readers.parse_asl_csv(gt_path, readers._EUROC_GT_FIELDS)
+    readers._check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
+    keep = readers.monotonic_keep(ts)
+    if not keep.all():
+        first = int(np.flatnonzero(~keep)[0])
+        warnings.warn(f"{imu_path}, line {first + head + 1}: {int((~keep).sum())} sample(s) "
+                      "dropped whose timestamp is not later than the latest kept one",
+                      stacklevel=4)
+    bad = np.flatnonzero(np.diff(tg) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise DataFormatError(gt_path, i + ghead + 1,
+                              f"timestamp {tg[i]} is not later than the previous {tg[i - 1]}")
+    quat = gt[:, [4, 5, 6, 3]]
+    qn = np.linalg.norm(quat, axis=-1)
+    if (qn < 1e-3).any():
+        i = int(np.flatnonzero(qn < 1e-3)[0])
+        raise DataFormatError(gt_path, i + ghead + 1, f"quaternion q_RS has norm {qn[i]:.3g} "
+                              "and cannot be normalised")
+    return {"imu_t_ns": ts[keep], "gyro": imu[keep, 0:3], "acc": imu[keep, 3:6],
+            "truth_t_ns": tg, "pos": gt[:, 0:3], "quat_xyzw": quat,
+            "files": [imu_path, gt_path], "imu_where": imu_path, "truth_where": gt_path}
+
+
+# --------------------------------------------------------------------------------------------
+# From streams to sequences
+# --------------------------------------------------------------------------------------------
+def _check_options(path, acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth):
+    for opt, v in (("acc_scale", acc_scale), ("gyro_scale", gyro_scale)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{opt}={v!r}: want a positive number")
+    if not (math.isfinite(max_bridge_s) and max_bridge_s >= 0):
+        raise ValueError(f"max_bridge_s={max_bridge_s!r}: want a number >= 0 (seconds)")
+    if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz={rate_hz!r}: want a positive number (Hz) or None")
+    if imu_from_truth is None:
+        return None
+    try:
+        q, t = imu_from_truth
+        q = np.asarray(q, np.float64).reshape(4)
+        t = np.asarray(t, np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(f"imu_from_truth={imu_from_truth!r}: want (quaternion x y z w, "
+                         "translation x y z m)") from None
+    if not (np.isfinite(q).all() and np.isfinite(t).all()) or np.linalg.norm(q) < 1e-3:
+        raise ValueError(f"imu_from_truth={imu_from_truth!r}: want a finite nonzero quaternion "
+                         "and a finite translation")
+    return lie.quat_xyzw_to_matrix_f64(q), t
+
+
+def _split_points(where, ti, tt, max_bridge_ns) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Which IMU samples fall inside a truth dropout over the bridge limit, the segment of each
+    sample (a truth dropout or an IMU gap over the limit starts a new one), and the counts."""
+    steps = np.diff(tt)
+    med = float(np.median(steps))
+    if med > max_bridge_ns:
+        raise DataFormatError(where, None, f"the truth's median step {med * 1e-9:.3g} s is "
+                              f"longer than max_bridge_s={max_bridge_ns * 1e-9:g} s; raise "
+                              "max_bridge_s")
+    long = steps > max_bridge_ns
+    dropout = steps > 1.5 * med
+    j = np.clip(np.searchsorted(tt, ti, side="right") - 1, 0, tt.size - 2)
+    in_gap = long[j] & (ti > tt[j]) & (ti < tt[j + 1])
+    gap_ends = tt[1:][long]
+    seg = np.searchsorted(gap_ends, ti, side="right")
+    imu_gap = np.zeros(ti.size, np.int64)
+    imu_gap[1:] = np.cumsum(np.diff(ti) > max_bridge_ns)
+    counts = {"truth_dropouts_bridged": int(np.count_nonzero(dropout & ~long)),
+              "truth_dropouts_split": int(np.count_nonzero(long)),
+              "imu_gaps_split": int(imu_gap[-1]),
+              "longest_bridged_s": float(steps[dropout & ~long].max() * 1e-9)
+              if (dropout & ~long).any() else 0.0}
+    return in_gap, seg * (ti.size + 1) + imu_gap, counts
+
+
+def _parts(valid: np.ndarray, seg: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) runs of valid samples of one segment, of at least 2 samples."""
+    cut = np.ones(valid.size + 1, bool)
+    cut[1:-1] = (valid[1:] != valid[:-1]) | (seg[1:] != seg[:-1])
+    bounds = np.flatnonzero(cut)
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+            if valid[a] and b - a >= 2]
+
+
+def _check_acc(where: str, acc: np.ndarray) -> float:
+    mean = float(np.linalg.norm(acc, axis=-1).mean())
+    lo, hi = ACC_NORM_RANGE_G
+    if lo * STANDARD_GRAVITY <= mean <= hi * STANDARD_GRAVITY:
+        return mean
+    if 0.7 <= mean <= 1.4:
+        cause = f"in units of g (set acc_scale={STANDARD_GRAVITY})"
+    elif mean < lo * STANDARD_GRAVITY:
+        cause = ("gravity removed (linear acceleration); the specific force with gravity "
+                 "included is needed, as sensor_msgs/Imu defines it")
+    elif 700 <= mean <= 1400:
+        cause = f"in units of mg (set acc_scale={STANDARD_GRAVITY / 1000})"
+    else:
+        cause = "wrong units (set acc_scale)"
+    raise DataFormatError(where, None, f"mean |acc| is {mean:.4g} m/s^2, outside "
+                          f"[{lo:g} g, {hi:g} g]; likely {cause}")
+
+
+def _gyro_ratio(t_ns: np.ndarray, gyro: np.ndarray, rot: np.ndarray, rate_hz: float):
+    """(gyro rotation, truth rotation) summed over 0.2 s windows, rad: the norms of the
+    integrated gyro and of the truth's relative rotation over each window."""
+    m = max(1, int(round(0.2 * rate_hz)))
+    starts = np.arange(0, t_ns.size - m, m)
+    if not starts.size:
+        return 0.0, 0.0
+    dt = np.diff(t_ns).astype(np.float64) * 1e-9
+    wdt = np.concatenate([[np.zeros(3)], np.cumsum(gyro[:-1] * dt[:, None], axis=0)])
+    g = np.linalg.norm(wdt[starts + m] - wdt[starts], axis=-1)
+    rel = np.einsum("nji,njk->nik", rot[starts], rot[starts + m])
+    a = np.linalg.norm(lie.so3_log_f64(rel), axis=-1)
+    return float(g.sum()), float(a.sum())
+
+
+def _check_gyro(where: str, gyro_angle: float, truth_angle: float) -> float | None:
+    if truth_angle < GYRO_CHECK_MIN_ANGLE:
+        return None
+    ratio = gyro_angle / truth_angle
+    lo, hi = GYRO_RATIO_RANGE
+    if lo <= ratio <= hi:
+        return ratio
+    if 1 / (3 * _DEG) <= ratio <= 3 / _DEG:
+        cause = f"in deg/s (set gyro_scale={_DEG!r})"
+    else:
+        cause = ("wrong units (set gyro_scale), or truth that does not belong to this IMU "
+                 "(topic, clock)")
+    raise DataFormatError(where, None, f"the gyro turns {ratio:.4g} times as far as the truth "
+                          f"({gyro_angle:.4g} rad against {truth_angle:.4g} rad), outside "
+                          f"[{lo:g}, {hi:g}]; likely {cause}")
+
+
+def read_recording(
+    path: str | os.PathLike,
+    *,
+    imu_topic: str | None = None,
+    truth_topic: str | None = None,
+    use_receive_time: bool = False,
+    imu_from_truth=None,
+    truth_time_offset_s: float = 0.0,
+    max_bridge_s: float = DEFAULT_MAX_BRIDGE_S,
+    acc_scale: float = 1.0,
+    gyro_scale: float = 1.0,
+    rate_hz: float | None = None,
+    name: str | None = None,
+) -> list[ImuSequence]:
+    """Reads one recording (a ROS 1 bag, a ROS 2 bag folder, ``NAME.csv`` + ``NAME.tum`` or
+    an EuRoC folder ``NAME/mav0/``) as the parts of ground-truthed IMU data it holds.
+
+    Steps, in order:
+
+    1. The IMU samples are scaled: ``gyro * gyro_scale`` (rad/s), ``acc * acc_scale`` (m/s^2).
+    2. ``truth_time_offset_s`` is added to the truth's times (puts them on the IMU's clock).
+    3. The truth must cover at least half of the IMU's time span; IMU samples outside it are
+       dropped (one log line gives how many).
+    4. Truth dropouts (steps over 1.5 times the truth's median step) up to ``max_bridge_s``
+       are bridged by the interpolation; IMU samples inside a longer one are dropped and the
+       recording is split there (and at IMU gaps over ``max_bridge_s``) into parts
+       ``<name>_part<k>``; parts under 2 samples are dropped. A warning names each kind.
+    5. The truth is interpolated to each IMU timestamp (:func:`interpolate_poses`) and moved to
+       the IMU's frame: with ``imu_from_truth = (q, t)`` the transform ``T_IT`` mapping a
+       point's coordinates in the tracked body's frame to the IMU's (``p_I = R(q) p_T + t``),
+       the IMU's pose is ``T_WI = T_WT T_IT^-1``.
+    6. The rate is measured (1 / the median IMU step of the kept samples); ``rate_hz``, when
+       given, must agree within 1 %. Each sample keeps its own time (jitter is kept in ``t``).
+    7. Units: the mean |acc| must lie in ``ACC_NORM_RANGE_G`` times g, and the gyro's
+       rotation over 0.2 s windows must be ``GYRO_RATIO_RANGE`` times the truth's (checked when
+       the truth turns at least ``GYRO_CHECK_MIN_ANGLE`` rad in all).
+
+    Args:
+      path: the recording.
+      imu_topic: bags: the ``sensor_msgs/msg/Imu`` topic (default: the only one).
+      truth_topic: bags: the truth topic (``PoseStamped``, ``PoseWithCovarianceStamped``,
+        ``Odometry`` or ``TransformStamped``; default: the only one).
+      use_receive_time: bags: the bag's receive times instead of the header stamps.
+      imu_from_truth: None (the truth tracks the IMU), or ``(quaternion (x, y, z, w),
+        translation (x, y, z) m)`` of ``T_IT`` (step 5).
+      truth_time_offset_s: added to the truth's times, s.
+      max_bridge_s: longest truth dropout bridged, s.
+      acc_scale: factor to m/s^2 (9.80665 for samples in g).
+      gyro_scale: factor to rad/s (pi / 180 for samples in deg/s).
+      rate_hz: the expected IMU rate, Hz (default: the measured one).
+      name: the recording's name (default: the stem of ``path``).
+
+    Returns:
+      list of :class:`ImuSequence` (one per part): ``t`` (N,) s from the recording's first
+      kept IMU sample (``meta["t0_ns"]`` its stamp), ``gyro``/``acc`` (N, 3), ``rot`` (N, 3, 3)
+      world-from-IMU, ``pos`` (N, 3) m, ``vel`` None (velocity comes from the positions, see
+      :func:`pidio_jax.data.windows.sequence_velocity`); ``meta`` holds ``domain`` and
+      ``source`` ("recording"), ``format``, ``rate_hz``, ``measured_rate_hz``,
+      ``truth_rate_hz``, ``units``, ``files``, ``imu_topic``/``truth_topic`` (None but for
+      bags), ``dropped_outside_truth`` (before, after), the dropout counts, ``part`` (k,
+      parts), ``mean_acc_norm`` (m/s^2), ``gyro_truth_ratio`` (None when unchecked) and
+      ``options``.
+
+    Raises:
+      DataFormatError: one line naming the file (and the topic of a bag): see
+        :func:`pidio_jax.data.rosbag.read_bag`, :func:`pidio_jax.data.tum.read_csv_tum`,
+        :func:`pidio_jax.data.readers.parse_asl_csv`; not a recording; truth covering under
+        half of the IMU's span; a truth step over ``max_bridge_s``; no part left; a rate other
+        than ``rate_hz``; a units check failing (the message gives the measured value and the
+        likely cause).
+      ValueError: an option out of range.
+    """
+    path = os.fspath(path)
+    frame = _check_options(path, acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth)
+    fmt = recording_format(path)
+    if fmt is None:
+        if os.path.isdir(path):
+            raise DataFormatError(path, None, "not a recording (a ROS 2 bag folder with "
+                                  "metadata.yaml, or NAME/mav0/); for a folder of recordings "
+                                  "use list_recordings")
+        what = "no such file or folder" if not os.path.exists(path) else "not a recording"
+        raise DataFormatError(path, None, f"{what} (want NAME.bag, a ROS 2 bag folder, "
+                              "NAME.csv + NAME.tum, or NAME/mav0/)")
+    if name is None:
+        base = os.path.basename(os.path.normpath(path))
+        if fmt == "euroc" and base == "mav0":
+            base = os.path.basename(os.path.dirname(os.path.normpath(path)))
+        name = os.path.splitext(base)[0] if os.path.isfile(path) else base
+    s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time)
+    ti = np.asarray(s["imu_t_ns"], np.int64)
+    tt = np.asarray(s["truth_t_ns"], np.int64) + int(round(truth_time_offset_s * 1e9))
+    for t, where in ((ti, s["imu_where"]), (tt, s["truth_where"])):
+        if t.size < 2 or (np.diff(t) <= 0).any():
+            raise DataFormatError(where, None, "fewer than 2 samples, or times that do not "
+                                  "increase at nanosecond resolution")
+    gyro = np.asarray(s["gyro"], np.float64) * gyro_scale
+    acc = np.asarray(s["acc"], np.float64) * acc_scale
+
+    span = float(ti[-1] - ti[0])
+    cover = float(min(ti[-1], tt[-1]) - max(ti[0], tt[0]))
+    if cover < MIN_TRUTH_COVER * span:
+        raise DataFormatError(
+            s["truth_where"], None, f"the truth covers {max(cover, 0.0) * 1e-9:.3f} s of the "
+            f"IMU's {span * 1e-9:.3f} s ({max(cover, 0.0) / span:.0%}), less than "
+            f"{MIN_TRUTH_COVER:.0%}; wrong truth topic or clock (truth_time_offset_s)?")
+    inside = (ti >= tt[0]) & (ti <= tt[-1])
+    before = int(np.count_nonzero(ti < tt[0]))
+    after = int(np.count_nonzero(ti > tt[-1]))
+    if before or after:
+        log.info("%s: %d IMU sample(s) outside the truth's time span dropped (%d before it, %d "
+                 "after)", path, before + after, before, after)
+    in_gap, seg, counts = _split_points(s["truth_where"], ti, tt, max_bridge_s * 1e9)
+    runs = _parts(inside & ~in_gap, seg)
+    if not runs:
+        raise DataFormatError(s["truth_where"], None, "no part of 2 or more IMU samples left "
+                              "inside the truth")
+    if counts["truth_dropouts_bridged"]:
+        warnings.warn(f"{s['truth_where']}: {counts['truth_dropouts_bridged']} truth "
+                      f"dropout(s) of at most {max_bridge_s:g} s bridged by interpolation "
+                      f"(longest {counts['longest_bridged_s']:.3f} s)", stacklevel=2)
+    if counts["truth_dropouts_split"] or counts["imu_gaps_split"]:
+        warnings.warn(f"{path}: {counts['truth_dropouts_split']} truth dropout(s) and "
+                      f"{counts['imu_gaps_split']} IMU gap(s) over max_bridge_s={max_bridge_s:g}"
+                      f" s; {name} split into {len(runs)} part(s)", stacklevel=2)
+
+    keep = np.concatenate([np.arange(a, b) for a, b in runs])
+    rot_t = lie.quat_xyzw_to_matrix_f64(np.asarray(s["quat_xyzw"], np.float64))
+    rot, pos = interpolate_poses(tt, rot_t, np.asarray(s["pos"], np.float64), ti[keep])
+    if frame is not None:
+        r_it, t_it = frame
+        t_ti = -r_it.T @ t_it  # the IMU's origin in the tracked body's frame
+        pos = pos + rot @ t_ti
+        rot = rot @ r_it.T
+    full_rot = np.zeros((ti.size, 3, 3))
+    full_pos = np.zeros((ti.size, 3))
+    full_rot[keep], full_pos[keep] = rot, pos
+
+    steps = np.concatenate([np.diff(ti[a:b]) for a, b in runs])
+    measured = 1e9 / float(np.median(steps))
+    if rate_hz is not None and abs(measured / rate_hz - 1.0) > 0.01:
+        raise DataFormatError(s["imu_where"], None, f"IMU rate {measured:.4g} Hz (median step "
+                              f"{np.median(steps) * 1e-9:.6g} s) is not rate_hz={rate_hz:g} Hz "
+                              "(1 % tolerance)")
+    mean_acc = _check_acc(s["imu_where"], acc[keep])
+    angles = [_gyro_ratio(ti[a:b], gyro[a:b], full_rot[a:b], measured) for a, b in runs]
+    ratio = _check_gyro(s["imu_where"], sum(g for g, _ in angles), sum(a for _, a in angles))
+
+    t0 = int(ti[runs[0][0]])
+    meta = {
+        "domain": "recording", "source": "recording", "format": fmt,
+        "rate_hz": float(rate_hz if rate_hz is not None else measured),
+        "measured_rate_hz": measured,
+        "truth_rate_hz": 1e9 / float(np.median(np.diff(tt))),
+        "files": list(s["files"]), "t0_ns": t0,
+        "imu_topic": s.get("imu_topic"), "truth_topic": s.get("truth_topic"),
+        "dropped_outside_truth": (before, after),
+        "truth_dropouts_bridged": counts["truth_dropouts_bridged"],
+        "truth_dropouts_split": counts["truth_dropouts_split"],
+        "imu_gaps_split": counts["imu_gaps_split"],
+        "mean_acc_norm": mean_acc, "gyro_truth_ratio": ratio,
+        "options": {"imu_from_truth": None if imu_from_truth is None else
+                    [np.asarray(x, np.float64).tolist() for x in imu_from_truth],
+                    "truth_time_offset_s": float(truth_time_offset_s),
+                    "max_bridge_s": float(max_bridge_s), "acc_scale": float(acc_scale),
+                    "gyro_scale": float(gyro_scale), "use_receive_time": bool(use_receive_time)},
+    }
+    if "topics" in s:
+        meta["topics"] = s["topics"]
+    return [
+        ImuSequence(
+            name=name if len(runs) == 1 else f"{name}_part{k}",
+            t=(ti[a:b] - t0).astype(np.float64) * 1e-9,
+            gyro=gyro[a:b].copy(), acc=acc[a:b].copy(),
+            rot=full_rot[a:b].copy(), pos=full_pos[a:b].copy(), vel=None,
+            meta={**meta, "units": {u: v for u, v in UNITS.items() if u != "vel"},
+                  "part": (k, len(runs))},
+        )
+        for k, (a, b) in enumerate(runs)
+    ]
