@@ -68,8 +68,8 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarra
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
     if bad.size:
         k = int(bad[0])
-        raise DataFormatError(path, lines[k + 1], f"timestamp {data[k + 1, 0]!r} s does not "
-                              f"increase (previous {data[k, 0]!r} s)")
+        raise DataFormatError(path, lines[k + 1], f"timestamp {float(data[k + 1, 0])!r} s does "
+                              f"not increase (previous {float(data[k, 0])!r} s)")
     qn = np.linalg.norm(data[:, 4:8], axis=-1)
     if (qn < _MIN_QUAT_NORM).any():
         k = int(np.flatnonzero(qn < _MIN_QUAT_NORM)[0])
