@@ -128,6 +128,45 @@ def test_each_truth_message_type(tmp_path, seqs, truth_type):
     np.testing.assert_allclose(r.pos, seq.pos, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("storage", rosbag.STORAGES)
+@pytest.mark.parametrize("truth_type", list(rosbag.TRUTH_TYPES))
+def test_bytes_decoded_at_once_equal_messages_deserialised_one_by_one(tmp_path, seqs, storage,
+                                                                     truth_type, monkeypatch):
+    seq = seqs[100]
+    path = write_seq(storage, tmp_path / "rec", seq, truth_type=truth_type)
+    fast = rosbag.read_bag(path)
+    monkeypatch.setattr(rosbag, "_decode_fixed", lambda *a: None)
+    slow = rosbag.read_bag(path)
+    for key in ("imu_t_ns", "gyro", "acc", "truth_t_ns", "pos", "quat_xyzw"):
+        np.testing.assert_array_equal(getattr(fast, key), getattr(slow, key), err_msg=key)
+    np.testing.assert_array_equal(fast.gyro, seq.gyro)
+    np.testing.assert_array_equal(fast.truth_t_ns, stamps(seq))
+
+
+@pytest.mark.parametrize("storage", rosbag.STORAGES)
+def test_messages_of_different_layouts(tmp_path, seqs, storage, monkeypatch):
+    """Frame ids of different lengths: the messages are deserialised one by one."""
+    seq = seqs[100]
+    t_ns = stamps(seq)
+    frames = tuple("imu" + "_link" * (k % 3) for k in range(len(seq)))
+    extra = [rosbag.Stream("/imu", rosbag.IMU_TYPE, t_ns, np.column_stack([seq.gyro, seq.acc]),
+                           frame_id=frames),
+             rosbag.Stream("/truth", POSE, t_ns, np.column_stack(
+                 [seq.pos, rdf.matrix_to_quat_xyzw(seq.rot)]), frame_id=frames[::-1])]
+    path = str(tmp_path / "rec") + (".bag" if storage == "ros1" else "")
+    rosbag.write_bag(path, extra, storage=storage)
+    calls = []
+    each = rosbag._decode_each
+    monkeypatch.setattr(rosbag, "_decode_each", lambda r, raws, m: calls.append(len(raws))
+                        or each(r, raws, m))
+    got = rosbag.read_bag(path)
+    assert calls == [len(seq), len(seq)]
+    np.testing.assert_array_equal(got.gyro, seq.gyro)
+    np.testing.assert_array_equal(got.acc, seq.acc)
+    np.testing.assert_array_equal(got.truth_t_ns, t_ns)
+    np.testing.assert_array_equal(got.pos, seq.pos)
+
+
 def test_other_topics_are_ignored_and_topics_are_chosen_by_name(tmp_path, seqs):
     seq = seqs[100]
     t_ns = stamps(seq)

@@ -183,34 +183,116 @@ def _stamp_ns(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def _pose_of(msg, attrs: tuple[str, ...]):
+def _values_of(msg, msgtype: str) -> tuple[float, ...]:
+    """[gyro, acc] (6) of an Imu message, [position, quaternion x y z w] (7) of a truth one."""
+    if msgtype == IMU_TYPE:
+        w, a = msg.angular_velocity, msg.linear_acceleration
+        return (w.x, w.y, w.z, a.x, a.y, a.z)
     obj = msg
-    for a in attrs:
-        obj = getattr(obj, a)
+    for attr in TRUTH_TYPES[msgtype]:
+        obj = getattr(obj, attr)
     if hasattr(obj, "translation"):
         p, q = obj.translation, obj.rotation
     else:
         p, q = obj.position, obj.orientation
-    return (p.x, p.y, p.z), (q.x, q.y, q.z, q.w)
+    return (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
 
 
-def _read_streams(reader, imu_topic, truth_topic, truth_attrs, use_receive_time):
-    """The IMU and truth messages in the bag's order: (imu times [ns], imu values [gyro, acc],
-    truth times [ns], truth values [position, quaternion x y z w]), as lists."""
-    conns = [c for c in reader.connections if c.topic in (imu_topic, truth_topic)]
-    imu_t, imu_v, truth_t, truth_v = [], [], [], []
+def _decode_each(reader, raws, msgtype: str) -> tuple[np.ndarray, np.ndarray]:
+    """(header stamps (n,) int64 ns, values (n, 6 or 7) float64), message by message with the
+    bag's type definitions."""
+    stamps, values = [], []
+    for raw in raws:
+        msg = reader.deserialize(raw, msgtype)
+        stamps.append(_stamp_ns(msg))
+        values.append(_values_of(msg, msgtype))
+    return np.asarray(stamps, np.int64), np.asarray(values, np.float64)
+
+
+#: Doubles read by :func:`_decode_fixed` after the last string: (first, count) in float64s.
+_FIXED_FIELDS = {IMU_TYPE: ((13, 3), (25, 3))}  # orientation 4 + its covariance 9 first
+_SECOND_STRING = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped")
+
+
+def _u32(a: np.ndarray, at: int) -> np.ndarray:
+    return a[:, at:at + 4].copy().view("<u4")[:, 0]
+
+
+def _decode_fixed(raws, msgtype: str, ros1: bool) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_decode_each` for messages that all have one layout (the same length and the
+    same string lengths), from the serialised bytes as one array; None when they do not (or a
+    ROS 2 message is not little-endian CDR).
+
+    ROS 1: header ``seq u32, sec u32, nsec u32, frame_id (u32 length, bytes)``, then the
+    fields packed. ROS 2 (CDR, after a 4-byte encapsulation header): ``sec i32, nanosec u32,
+    frame_id (u32 length with the NUL, bytes)``, each field aligned to its size (4 for a
+    length, 8 for a double) from the end of the encapsulation header.
+    """
+    n, size = len(raws), len(raws[0])
+    if any(len(r) != size for r in raws):
+        return None
+    a = np.frombuffer(b"".join(raws), np.uint8).reshape(n, size)
+    base = 0 if ros1 else 4
+    if not ros1 and not ((a[:, 0] == 0) & (a[:, 1] == 1)).all():
+        return None
+
+    def string_end(at: int) -> int | None:
+        if not ros1:
+            at = base + -(-(at - base) // 4) * 4
+        if at + 4 > size:
+            return None
+        length = _u32(a, at)
+        if (length != length[0]).any():
+            return None
+        return at + 4 + int(length[0])
+
+    sec_at = 4 if ros1 else base
+    sec = a[:, sec_at:sec_at + 4].copy().view("<u4" if ros1 else "<i4")[:, 0].astype(np.int64)
+    nsec = _u32(a, sec_at + 4).astype(np.int64)
+    at = string_end(sec_at + 8)
+    if at is not None and msgtype in _SECOND_STRING:
+        at = string_end(at)
+    if at is None:
+        return None
+    if not ros1:
+        at = base + -(-(at - base) // 8) * 8
+    fields = _FIXED_FIELDS.get(msgtype, ((0, 7),))
+    if at + 8 * max(first + count for first, count in fields) > size:
+        return None
+    cols = [a[:, at + 8 * first:at + 8 * (first + count)].copy().view("<f8")
+            for first, count in fields]
+    return sec * 1_000_000_000 + nsec, np.concatenate(cols, axis=1)
+
+
+def _decode(reader, raws, msgtype: str, ros1: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_decode_fixed` where it applies and agrees with :func:`_decode_each` on the
+    first, middle and last messages; else :func:`_decode_each`."""
+    fast = _decode_fixed(raws, msgtype, ros1) if raws else None
+    if fast is not None:
+        probe = sorted({0, len(raws) // 2, len(raws) - 1})
+        t, v = _decode_each(reader, [raws[i] for i in probe], msgtype)
+        if np.array_equal(t, fast[0][probe]) and np.array_equal(v, fast[1][probe],
+                                                                equal_nan=True):
+            return fast
+    return _decode_each(reader, raws, msgtype)
+
+
+def _read_streams(reader, topics, use_receive_time):
+    """{topic: (times (n,) int64 ns, values (n, 6 or 7) float64)} of the given topics (a
+    {topic: msgtype} dict), in the bag's order."""
+    conns = [c for c in reader.connections if c.topic in topics]
+    raws = {t: [] for t in topics}
+    received = {t: [] for t in topics}
     for conn, receive_ns, raw in reader.messages(connections=conns):
-        msg = reader.deserialize(raw, conn.msgtype)
-        t_ns = int(receive_ns) if use_receive_time else _stamp_ns(msg)
-        if conn.topic == imu_topic:
-            w, a = msg.angular_velocity, msg.linear_acceleration
-            imu_t.append(t_ns)
-            imu_v.append((w.x, w.y, w.z, a.x, a.y, a.z))
-        else:
-            p, q = _pose_of(msg, truth_attrs)
-            truth_t.append(t_ns)
-            truth_v.append((*p, *q))
-    return imu_t, imu_v, truth_t, truth_v
+        raws[conn.topic].append(bytes(raw))
+        received[conn.topic].append(receive_ns)
+    out = {}
+    for topic, msgtype in topics.items():
+        t, v = _decode(reader, raws[topic], msgtype, not reader.is2)
+        if use_receive_time:
+            t = np.asarray(received[topic], np.int64)
+        out[topic] = (t, v)
+    return out
 
 
 def _ordered(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray):
@@ -276,17 +358,17 @@ def read_bag(
             imu_name = pick_topic(path, topics, (IMU_TYPE,), imu_topic, "IMU", "imu_topic")
             truth_name = pick_topic(path, topics, tuple(TRUTH_TYPES), truth_topic, "truth",
                                     "truth_topic")
-            attrs = TRUTH_TYPES[topics[truth_name].msgtype]
-            streams = _read_streams(reader, imu_name, truth_name, attrs, use_receive_time)
+            streams = _read_streams(reader, {imu_name: IMU_TYPE,
+                                             truth_name: topics[truth_name].msgtype},
+                                    use_receive_time)
     except _reader_errors() as err:
         raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
                               f"{_one_line(err)}") from None
-    for rows, topic in ((streams[0], imu_name), (streams[2], truth_name)):
-        if len(rows) < 2:
-            raise DataFormatError(path, None, f"topic {topic}: {len(rows)} message(s), need at "
+    (imu_t, imu_v), (tr_t, tr_v) = streams[imu_name], streams[truth_name]
+    for t, topic in ((imu_t, imu_name), (tr_t, truth_name)):
+        if len(t) < 2:
+            raise DataFormatError(path, None, f"topic {topic}: {len(t)} message(s), need at "
                                   "least 2")
-    imu_t, tr_t = (np.asarray(streams[k], np.int64) for k in (0, 2))
-    imu_v, tr_v = (np.asarray(streams[k], np.float64) for k in (1, 3))
     _check_finite(path, imu_name, imu_t, imu_v, ("angular_velocity.x", "angular_velocity.y",
                                                  "angular_velocity.z", "linear_acceleration.x",
                                                  "linear_acceleration.y",
@@ -320,6 +402,8 @@ class Stream:
       values: (M, 6) [gyro rad/s, acc m/s^2] for IMU, (M, 7) [position m, quaternion x y z
         w] for truth.
       receive_ns: (M,) int64 receive times, ns (default: the stamps).
+      frame_id: the header's frame_id, one for all messages or a sequence of M (default: the
+        topic without its slashes).
     """
 
     topic: str
@@ -327,6 +411,13 @@ class Stream:
     t_ns: np.ndarray
     values: np.ndarray
     receive_ns: np.ndarray | None = None
+    frame_id: str | tuple[str, ...] | None = None
+
+    def frame(self, i: int) -> str:
+        """The frame_id of message i."""
+        if self.frame_id is None:
+            return self.topic.strip("/")
+        return self.frame_id if isinstance(self.frame_id, str) else self.frame_id[i]
 
 
 def _build(ts, msgtype: str, t_ns: int, v, frame: str):
@@ -407,5 +498,5 @@ def write_bag(path: str | os.PathLike, streams, *, storage: str = "ros1") -> Non
         conns = [writer.add_connection(s.topic, s.msgtype, typestore=ts) for s in streams]
         for recv, k, i in queue:
             s = streams[k]
-            msg = _build(ts, s.msgtype, int(s.t_ns[i]), s.values[i], s.topic.strip("/"))
+            msg = _build(ts, s.msgtype, int(s.t_ns[i]), s.values[i], s.frame(i))
             writer.write(conns[k], recv, serialize(msg, s.msgtype))
