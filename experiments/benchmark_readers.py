@@ -1,6 +1,8 @@
-"""Reading speed of the KITTI raw reader on a generated drive of the size of odometry sequence 00.
+"""Reading speed of the KITTI raw reader on a generated drive of the size of odometry sequence 00,
+or (``--mode=recordings``) of :func:`pidio_jax.data.recordings.read_recording` per format.
 
     python -m experiments.benchmark_readers [--samples=45700] [--repeats=5] [--workdir=/tmp/x]
+    python -m experiments.benchmark_readers --mode=recordings [--minutes=5] [--hour_bag=true]
 
 Writes a 100 Hz extract ``2011_10_03/2011_10_03_drive_0027_extract`` (``--samples`` OXTS data
 files and ``timestamps.txt``, with the timestamp defects measured on the real drive: 5 backward
@@ -11,6 +13,13 @@ max seconds). Target: a drive of 45,700 files reads in under 10 s.
 
 The writer (:func:`write_kitti_extract`) and the defect pattern (:func:`kitti_defect_times`) are
 also the fixtures of ``tests/test_data_readers_defects.py``.
+
+``--mode=recordings`` writes one recording of ``--minutes`` of 200 Hz IMU with 100 Hz
+``PoseStamped`` truth (a 60 s noisy synthetic handheld sequence repeated on one clock) as a ROS 1
+bag, ROS 2 sqlite3 and mcap bags, CSV + TUM and an EuRoC folder, reads each once to warm the OS
+cache (and XLA), times ``--repeats`` reads and prints a markdown table of IMU samples per second
+(median read); with ``--hour_bag`` it also writes one hour of the same data as a ROS 1 bag and
+an mcap bag and times one read of each.
 """
 
 from __future__ import annotations
@@ -38,6 +47,11 @@ def _define_flags() -> None:
     flags.DEFINE_integer("repeats", 5, "Timed reads (after one untimed read that warms the "
                          "cache).")
     flags.DEFINE_string("workdir", "", "Where to write the drive (default: a temporary folder).")
+    flags.DEFINE_enum("mode", "kitti", ["kitti", "recordings"], "What to time: the KITTI "
+                      "reader, or read_recording on each recording format.")
+    flags.DEFINE_float("minutes", 5.0, "recordings: minutes of 200 Hz IMU per format.")
+    flags.DEFINE_bool("hour_bag", True, "recordings: also time one read of an hour of 200 Hz "
+                      "data from a ROS 1 bag and an mcap bag.")
 
 #: Start of the generated drives' clock (the date of 2011_10_03_drive_0027).
 T0 = datetime.datetime(2011, 10, 3, 12, 55, 34)
@@ -118,10 +132,112 @@ def _time(fn, repeats: int) -> list[float]:
     return out
 
 
+def recording_arrays(seconds: float, rate_hz: int = 200, truth_every: int = 2, seed: int = 0):
+    """IMU and truth arrays of ``seconds`` of data: a 60 s noisy synthetic handheld sequence at
+    ``rate_hz`` repeated on one clock (starting at 1000 s), truth every ``truth_every`` samples.
+
+    Returns:
+      (t_ns (N,) int64, gyro (N, 3), acc (N, 3), truth_t_ns (M,), pos (M, 3), quat_xyzw (M, 4)).
+    """
+    from pidio_jax import lie
+    from pidio_jax.data import synthetic
+
+    base = synthetic.simulate_sequence("handheld", 60.0, rate_hz=rate_hz, seed=seed)
+    n = int(round(seconds * rate_hz))
+    idx = np.arange(n) % len(base)
+    t_ns = 1_000_000_000_000 + np.arange(n, dtype=np.int64) * (1_000_000_000 // rate_hz)
+    quat = lie.matrix_to_quat_xyzw_f64(base.rot)
+    sel = np.arange(0, n, truth_every)
+    return (t_ns, base.gyro[idx], base.acc[idx], t_ns[sel], base.pos[idx[sel]],
+            quat[idx[sel]])
+
+
+def write_recording(fmt: str, base: str, arrays) -> str:
+    """Writes ``arrays`` (:func:`recording_arrays`) as one recording; returns its path."""
+    from pidio_jax.data import rosbag, tum
+
+    t_ns, gyro, acc, tt, pos, quat = arrays
+    if fmt in rosbag.STORAGES:
+        path = base + ".bag" if fmt == "ros1" else base
+        rosbag.write_bag(path, [
+            rosbag.Stream("/imu", rosbag.IMU_TYPE, t_ns, np.column_stack([gyro, acc])),
+            rosbag.Stream("/truth", "geometry_msgs/msg/PoseStamped", tt,
+                          np.column_stack([pos, quat]))], storage=fmt)
+        return path
+    if fmt == "csv_tum":
+        tum.write_csv_tum(base + ".csv", t_ns * 1e-9, gyro, acc, tt * 1e-9, pos, quat)
+        return base + ".csv"
+    imu_dir, gt_dir = (os.path.join(base, "mav0", d) for d in ("imu0",
+                                                               "state_groundtruth_estimate0"))
+    os.makedirs(imu_dir)
+    os.makedirs(gt_dir)
+    imu = np.column_stack([t_ns.astype(np.float64), gyro, acc])
+    np.savetxt(os.path.join(imu_dir, "data.csv"), imu, fmt=["%d"] + ["%.17g"] * 6,
+               delimiter=",", header="timestamp,wx,wy,wz,ax,ay,az")
+    gt = np.column_stack([tt.astype(np.float64), pos, quat[:, [3, 0, 1, 2]],
+                          np.zeros((len(tt), 9))])
+    np.savetxt(os.path.join(gt_dir, "data.csv"), gt, fmt=["%d"] + ["%.17g"] * 16,
+               delimiter=",", header="timestamp,px,py,pz,qw,qx,qy,qz,vx,vy,vz,bwx,bwy,bwz,bax,"
+               "bay,baz")
+    return base
+
+
+def recordings_main(root: str) -> None:
+    """The ``--mode=recordings`` benchmark (see the module docstring)."""
+    from pidio_jax.data import recordings
+
+    arrays = recording_arrays(FLAGS.minutes * 60.0)
+    n = len(arrays[0])
+    rows = []
+    for fmt in ("ros1", "sqlite3", "mcap", "csv_tum", "euroc"):
+        t0 = time.perf_counter()
+        path = write_recording(fmt, os.path.join(root, f"rec_{fmt}"), arrays)
+        t_write = time.perf_counter() - t0
+        recordings.read_recording(path)  # warms the OS cache (and XLA)
+        s = _time(lambda p=path: recordings.read_recording(p), FLAGS.repeats)
+        rows.append((fmt, statistics.median(s), min(s), max(s), t_write))
+    cpu = cli.cpu_name()
+    print(f"read_recording on {n} IMU samples ({FLAGS.minutes:g} min at 200 Hz, PoseStamped "
+          f"truth at 100 Hz), files in the OS cache, {FLAGS.repeats} repeats; machine: {cpu}, "
+          f"{os.cpu_count()} cores visible\n")
+    print("| format | IMU samples/s (median) | median s | min s | max s | written in s |")
+    print("|---|---|---|---|---|---|")
+    for fmt, med, lo, hi, wr in rows:
+        print(f"| {fmt} | {n / med:,.0f} | {med:.2f} | {lo:.2f} | {hi:.2f} | {wr:.1f} |")
+    if FLAGS.hour_bag:
+        hour = recording_arrays(3600.0)
+        print(f"\nOne hour at 200 Hz ({len(hour[0])} IMU samples, {len(hour[3])} truth poses), "
+              "one read each, files in the OS cache:\n")
+        print("| bag | read_recording s | IMU samples/s | written in s | size MB |")
+        print("|---|---|---|---|---|")
+        for fmt in ("ros1", "mcap"):
+            t0 = time.perf_counter()
+            path = write_recording(fmt, os.path.join(root, f"hour_{fmt}"), hour)
+            t_write = time.perf_counter() - t0
+            size = (os.path.getsize(path) if os.path.isfile(path) else
+                    sum(os.path.getsize(os.path.join(path, f)) for f in os.listdir(path)))
+            with open(path if os.path.isfile(path) else os.path.join(
+                    path, next(f for f in os.listdir(path) if f.endswith(".mcap"))), "rb") as f:
+                while f.read(1 << 24):  # into the OS cache
+                    pass
+            (t,) = _time(lambda p=path: recordings.read_recording(p), 1)
+            print(f"| {fmt} | {t:.1f} | {len(hour[0]) / t:,.0f} | {t_write:.0f} | "
+                  f"{size / 1e6:.0f} |")
+
+
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     from pidio_jax.data import readers
+
+    if FLAGS.mode == "recordings":
+        root = FLAGS.workdir or tempfile.mkdtemp(prefix="pidio_bench_recordings_")
+        try:
+            recordings_main(root)
+        finally:
+            if not FLAGS.workdir:
+                shutil.rmtree(root, ignore_errors=True)
+        return
 
     root = FLAGS.workdir or tempfile.mkdtemp(prefix="pidio_bench_readers_")
     made = not FLAGS.workdir
