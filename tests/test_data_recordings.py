@@ -134,13 +134,33 @@ def test_bytes_decoded_at_once_equal_messages_deserialised_one_by_one(tmp_path, 
                                                                      truth_type, monkeypatch):
     seq = seqs[100]
     path = write_seq(storage, tmp_path / "rec", seq, truth_type=truth_type)
+    calls = []
+    each = rosbag._decode_each
+    monkeypatch.setattr(rosbag, "_decode_each", lambda r, raws, m: calls.append(len(raws))
+                        or each(r, raws, m))
     fast = rosbag.read_bag(path)
+    assert calls == [3, 3]  # the check of the first, middle and last messages only
     monkeypatch.setattr(rosbag, "_decode_fixed", lambda *a: None)
     slow = rosbag.read_bag(path)
     for key in ("imu_t_ns", "gyro", "acc", "truth_t_ns", "pos", "quat_xyzw"):
         np.testing.assert_array_equal(getattr(fast, key), getattr(slow, key), err_msg=key)
     np.testing.assert_array_equal(fast.gyro, seq.gyro)
     np.testing.assert_array_equal(fast.truth_t_ns, stamps(seq))
+
+
+def test_a_wrong_decoding_of_the_bytes_is_not_used(tmp_path, seqs, monkeypatch):
+    seq = seqs[100]
+    path = write_seq("mcap", tmp_path / "rec", seq)
+    fixed = rosbag._decode_fixed
+
+    def off_by_one(raws, msgtype, ros1):  # as a layout misread by one double would be
+        t, v = fixed(raws, msgtype, ros1)
+        return t, np.roll(v, 1, axis=1)
+
+    monkeypatch.setattr(rosbag, "_decode_fixed", off_by_one)
+    got = rosbag.read_bag(path)
+    np.testing.assert_array_equal(got.gyro, seq.gyro)
+    np.testing.assert_array_equal(got.pos, seq.pos)
 
 
 @pytest.mark.parametrize("storage", rosbag.STORAGES)
