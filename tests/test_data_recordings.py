@@ -36,6 +36,11 @@ def stamps(seq) -> np.ndarray:
     return T0_NS + np.round(seq.t * 1e9).astype(np.int64)
 
 
+def seconds(t_ns) -> np.ndarray:
+    """Times in ns as the float seconds nearest to their decimal text, as a logger prints them."""
+    return np.array([float(f"{n // 10**9}.{n % 10**9:09d}") for n in np.asarray(t_ns)])
+
+
 def write(fmt, base, t_ns, gyro, acc, tt_ns, pos, quat, *, truth_type=POSE, imu_recv=None,
           truth_recv=None, imu_topic="/imu", truth_topic="/truth", extra=()) -> str:
     """Writes one recording in ``fmt`` at ``base`` (+ the format's suffix); returns its path."""
@@ -49,8 +54,7 @@ def write(fmt, base, t_ns, gyro, acc, tt_ns, pos, quat, *, truth_type=POSE, imu_
         return path
     if fmt == "csv_tum":
         path = f"{base}.csv"
-        tum.write_csv_tum(path, np.asarray(t_ns) * 1e-9, gyro, acc, np.asarray(tt_ns) * 1e-9,
-                          pos, quat)
+        tum.write_csv_tum(path, seconds(t_ns), gyro, acc, seconds(tt_ns), pos, quat)
         return path
     assert fmt == "euroc"
     rdf.write_asl_tables(str(base), t_ns, gyro, acc, tt_ns, pos, quat)
@@ -327,14 +331,17 @@ def test_truth_covering_less_than_half_of_the_imu_span(tmp_path, seqs):
 # --------------------------------------------------------------------------------------------
 # Rates and clocks
 # --------------------------------------------------------------------------------------------
-def test_rate_measured_and_jitter_kept(tmp_path, seqs):
+@pytest.mark.parametrize("fmt", ["sqlite3", "csv_tum"])
+def test_rate_measured_and_jitter_kept(tmp_path, seqs, fmt):
     seq = seqs[200]
     t_ns = stamps(seq)
     jit = t_ns + np.random.default_rng(0).integers(-1_000_000, 1_000_000, len(seq))  # +-1 ms
     jit[0], jit[-1] = t_ns[0], t_ns[-1]
-    path = write("sqlite3", tmp_path / "rec", jit, seq.gyro, seq.acc, t_ns, seq.pos,
+    jit, t_ns = jit - T0_NS + 997, t_ns - T0_NS + 997  # a clock from 0: seconds 997e-9, ...
+    path = write(fmt, tmp_path / "rec", jit, seq.gyro, seq.acc, t_ns, seq.pos,
                  rdf.matrix_to_quat_xyzw(seq.rot))
     (r,) = read_recording(path)
+    assert r.meta["t0_ns"] == 997
     np.testing.assert_allclose(r.t, (jit - jit[0]) * 1e-9, rtol=0, atol=1e-12)
     assert r.meta["rate_hz"] == pytest.approx(1e9 / np.median(np.diff(jit)))
     assert r.meta["rate_hz"] == pytest.approx(200, rel=0.02)
