@@ -25,6 +25,7 @@ an mcap bag and times one read of each.
 from __future__ import annotations
 
 import datetime
+import logging
 import os
 import shutil
 import statistics
@@ -186,6 +187,7 @@ def recordings_main(root: str) -> None:
     """The ``--mode=recordings`` benchmark (see the module docstring)."""
     from pidio_jax.data import recordings
 
+    logging.getLogger(recordings.__name__).setLevel(logging.WARNING)  # the dropped-sample line
     arrays = recording_arrays(FLAGS.minutes * 60.0)
     n = len(arrays[0])
     rows = []

@@ -202,7 +202,7 @@ def _read_euroc_streams(path: str) -> dict:
 # --------------------------------------------------------------------------------------------
 # From streams to sequences
 # --------------------------------------------------------------------------------------------
-def _check_options(path, acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth):
+def _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth):
     for opt, v in (("acc_scale", acc_scale), ("gyro_scale", gyro_scale)):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{opt}={v!r}: want a positive number")
@@ -382,7 +382,7 @@ def read_recording(
       ValueError: an option out of range.
     """
     path = os.fspath(path)
-    frame = _check_options(path, acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth)
+    frame = _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth)
     fmt = recording_format(path)
     if fmt is None:
         if os.path.isdir(path):
