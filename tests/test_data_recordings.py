@@ -563,10 +563,12 @@ def test_acc_in_g_is_an_error_and_acc_scale_fixes_it(tmp_path, seqs):
     np.testing.assert_allclose(r.acc, seq.acc, rtol=1e-15, atol=1e-14)
 
 
-def test_gravity_removed_is_an_error(tmp_path, seqs):
+@pytest.mark.parametrize("scale", [1.0, 1.8])  # mean |acc| 0.56 and 1.0 m/s^2
+def test_gravity_removed_is_an_error(tmp_path, seqs, scale):
     seq = seqs[100]
     t_ns = stamps(seq)
     linear = seq.acc - np.einsum("nji,j->ni", seq.rot, [0.0, 0.0, G])  # R^T (0, 0, g) removed
+    linear *= scale
     path = write("mcap", tmp_path / "rec", t_ns, seq.gyro, linear, t_ns, seq.pos,
                  rdf.matrix_to_quat_xyzw(seq.rot))
     with pytest.raises(DataFormatError, match="gravity removed") as err:

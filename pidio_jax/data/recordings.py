@@ -260,16 +260,23 @@ def _parts(valid: np.ndarray, seg: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _check_acc(where: str, acc: np.ndarray) -> float:
-    mean = float(np.linalg.norm(acc, axis=-1).mean())
+    """The mean |acc| (m/s^2), or a DataFormatError when it is outside ``ACC_NORM_RANGE_G``.
+
+    The likely cause: about 1 with a spread (std / mean) under 0.3, as gravity gives at any
+    scale: units of g; under the range otherwise: gravity removed (its |acc| spreads from 0);
+    about 1000 with that spread: units of mg."""
+    norm = np.linalg.norm(acc, axis=-1)
+    mean = float(norm.mean())
+    steady = float(norm.std()) < 0.3 * mean
     lo, hi = ACC_NORM_RANGE_G
     if lo * STANDARD_GRAVITY <= mean <= hi * STANDARD_GRAVITY:
         return mean
-    if 0.7 <= mean <= 1.4:
+    if 0.7 <= mean <= 1.4 and steady:
         cause = f"in units of g (set acc_scale={STANDARD_GRAVITY})"
     elif mean < lo * STANDARD_GRAVITY:
         cause = ("gravity removed (linear acceleration); the specific force with gravity "
                  "included is needed, as sensor_msgs/Imu defines it")
-    elif 700 <= mean <= 1400:
+    elif 700 <= mean <= 1400 and steady:
         cause = f"in units of mg (set acc_scale={STANDARD_GRAVITY / 1000})"
     else:
         cause = "wrong units (set acc_scale)"
