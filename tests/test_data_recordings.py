@@ -615,3 +615,24 @@ def test_options_out_of_range(tmp_path, seqs):
     with pytest.raises(DataFormatError, match="imu_topic='/imu' applies to bags only"):
         read_recording(path, imu_topic="/imu")
     assert recordings.recording_format(path) == "csv_tum"
+
+
+def test_euroc_folder_as_the_euroc_reader_reads_it(tmp_path):
+    """The EuRoC fixture (truth 2 ms after the IMU, from 3 periods in): the same samples and
+    poses as :func:`pidio_jax.data.readers.read_euroc_sequence`, which interpolates the same
+    way; read from ``NAME/`` or from ``NAME/mav0``."""
+    from pidio_jax.data.readers import read_euroc_sequence
+
+    traj, _ = rdf.handheld_truth(3.0)
+    seq_dir = str(tmp_path / "MH_09")
+    rdf.write_euroc_sequence(seq_dir, traj, 500)
+    ref = read_euroc_sequence(seq_dir)
+    for path in (seq_dir, os.path.join(seq_dir, "mav0")):
+        (r,) = read_recording(path)
+        assert r.name == "MH_09" and r.meta["format"] == "euroc"
+        assert r.meta["dropped_outside_truth"] == ref.meta["dropped_outside_truth"]
+        assert r.meta["t0_ns"] == ref.meta["t0_ns"]
+        for key in ("t", "gyro", "acc"):
+            np.testing.assert_array_equal(getattr(r, key), getattr(ref, key), err_msg=key)
+        np.testing.assert_allclose(r.rot, ref.rot, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r.pos, ref.pos, rtol=0, atol=1e-12)
