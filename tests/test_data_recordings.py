@@ -108,20 +108,20 @@ def test_every_format_reads_back_the_generating_sequence(tmp_path, seqs, rate):
 
 def test_every_format_gives_the_same_windows(tmp_path, seqs):
     seq = seqs[200]
-    ref = make_windows([dataclasses.replace(seq, vel=None)], window=200, chunk=10, stride=50)
-    first = None
-    for fmt in FORMATS:
-        w = make_windows(read_recording(write_seq(fmt, tmp_path / fmt, seq)), window=200,
-                         chunk=10, stride=50)
-        assert len(w) == len(ref) > 0
-        for key in ("raw", "dt", "pi_forster", "pi_accurate", "label_se3", "label_log",
-                    "label_pi", "start"):
-            np.testing.assert_allclose(getattr(w, key), getattr(ref, key), rtol=1e-5,
-                                       atol=1e-6, err_msg=f"{fmt} {key}")
-            if first is not None:
-                np.testing.assert_array_equal(getattr(w, key), getattr(first, key), err_msg=fmt)
-        if first is None:
-            first = w
+    read = [dataclasses.replace(read_recording(write_seq(fmt, tmp_path / fmt, seq))[0], name=fmt)
+            for fmt in FORMATS]
+    # one call for all (the windows of a sequence do not depend on the others beside it)
+    w = make_windows([dataclasses.replace(seq, vel=None, name="generated"), *read], window=200,
+                     chunk=10, stride=50)
+    per = [np.flatnonzero(w.seq_index == k) for k in range(len(FORMATS) + 1)]
+    assert len(per[0]) > 0 and all(np.array_equal(p - p[0], per[0] - per[0][0]) for p in per)
+    for key in ("raw", "dt", "pi_forster", "pi_accurate", "label_se3", "label_log", "label_pi",
+                "start"):
+        x = getattr(w, key)
+        for k, fmt in enumerate(FORMATS, 1):
+            np.testing.assert_allclose(x[per[k]], x[per[0]], rtol=1e-5, atol=1e-6,
+                                       err_msg=f"{fmt} {key}")
+            np.testing.assert_array_equal(x[per[k]], x[per[1]], err_msg=f"{fmt} {key}")
 
 
 @pytest.mark.parametrize("truth_type", list(rosbag.TRUTH_TYPES))
