@@ -502,6 +502,36 @@ def test_corrupt_bag(tmp_path):
     one_line(err, folder)
 
 
+@pytest.mark.parametrize("storage", rosbag.STORAGES)
+def test_a_cut_message(tmp_path, seqs, storage):
+    """A message whose bytes were cut short: named with its topic and index."""
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    seq = seqs[100]
+    t_ns = stamps(seq)
+    ros1 = storage == "ros1"
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    path = str(tmp_path / "rec") + (".bag" if ros1 else "")
+    writer = Writer1(path) if ros1 else Writer2(path, version=9, storage_plugin={
+        "sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage])
+    serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    imu = np.column_stack([seq.gyro, seq.acc])
+    truth = np.column_stack([seq.pos, rdf.matrix_to_quat_xyzw(seq.rot)])
+    with writer:
+        ci = writer.add_connection("/imu", rosbag.IMU_TYPE, typestore=ts)
+        ct = writer.add_connection("/truth", POSE, typestore=ts)
+        for k, t in enumerate(t_ns):
+            raw = serialize(rosbag._build(ts, rosbag.IMU_TYPE, t, imu[k], "imu"), rosbag.IMU_TYPE)
+            writer.write(ci, int(t), raw[:60] if k == 6 else raw)
+            writer.write(ct, int(t), serialize(rosbag._build(ts, POSE, t, truth[k], "w"), POSE))
+    with pytest.raises(DataFormatError, match="cannot deserialise it") as err:
+        read_recording(path)
+    one_line(err, path, f"topic /imu, message 7 (of {len(seq)})")
+
+
 def test_csv_without_its_tum(tmp_path, seqs):
     path = write_seq("csv_tum", tmp_path / "rec", seqs[100])
     os.remove(tum.tum_path_for(path))

@@ -198,12 +198,28 @@ def _values_of(msg, msgtype: str) -> tuple[float, ...]:
     return (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
 
 
+class _MessageError(Exception):
+    """Message ``index`` (0-based, of its topic) cannot be deserialised."""
+
+    def __init__(self, index: int, reason: str):
+        super().__init__(index, reason)
+        self.index, self.reason = index, reason
+
+
 def _decode_each(reader, raws, msgtype: str) -> tuple[np.ndarray, np.ndarray]:
     """(header stamps (n,) int64 ns, values (n, 6 or 7) float64), message by message with the
-    bag's type definitions."""
+    bag's type definitions.
+
+    Raises:
+      _MessageError: naming the first message that cannot be deserialised.
+    """
     stamps, values = [], []
-    for raw in raws:
-        msg = reader.deserialize(raw, msgtype)
+    errors = _reader_errors() + (ValueError, TypeError)
+    for k, raw in enumerate(raws):
+        try:
+            msg = reader.deserialize(raw, msgtype)
+        except errors as err:
+            raise _MessageError(k, _one_line(err)) from None
         stamps.append(_stamp_ns(msg))
         values.append(_values_of(msg, msgtype))
     return np.asarray(stamps, np.int64), np.asarray(values, np.float64)
@@ -270,16 +286,23 @@ def _decode(reader, raws, msgtype: str, ros1: bool) -> tuple[np.ndarray, np.ndar
     fast = _decode_fixed(raws, msgtype, ros1) if raws else None
     if fast is not None:
         probe = sorted({0, len(raws) // 2, len(raws) - 1})
-        t, v = _decode_each(reader, [raws[i] for i in probe], msgtype)
-        if np.array_equal(t, fast[0][probe]) and np.array_equal(v, fast[1][probe],
-                                                                equal_nan=True):
+        try:
+            t, v = _decode_each(reader, [raws[i] for i in probe], msgtype)
+        except _MessageError:
+            t = v = None  # the full pass below names the message
+        if t is not None and np.array_equal(t, fast[0][probe]) and np.array_equal(
+                v, fast[1][probe], equal_nan=True):
             return fast
     return _decode_each(reader, raws, msgtype)
 
 
-def _read_streams(reader, topics, use_receive_time):
+def _read_streams(path, reader, topics, use_receive_time):
     """{topic: (times (n,) int64 ns, values (n, 6 or 7) float64)} of the given topics (a
-    {topic: msgtype} dict), in the bag's order."""
+    {topic: msgtype} dict), in the bag's order.
+
+    Raises:
+      DataFormatError: naming the bag, the topic and the message that cannot be deserialised.
+    """
     conns = [c for c in reader.connections if c.topic in topics]
     raws = {t: [] for t in topics}
     received = {t: [] for t in topics}
@@ -288,7 +311,12 @@ def _read_streams(reader, topics, use_receive_time):
         received[conn.topic].append(receive_ns)
     out = {}
     for topic, msgtype in topics.items():
-        t, v = _decode(reader, raws[topic], msgtype, not reader.is2)
+        try:
+            t, v = _decode(reader, raws[topic], msgtype, not reader.is2)
+        except _MessageError as err:
+            raise DataFormatError(path, None, f"topic {topic}, message {err.index + 1} (of "
+                                  f"{len(raws[topic])}): cannot deserialise it ({err.reason}); "
+                                  "truncated or corrupt bag?") from None
         if use_receive_time:
             t = np.asarray(received[topic], np.int64)
         out[topic] = (t, v)
@@ -358,8 +386,8 @@ def read_bag(
             imu_name = pick_topic(path, topics, (IMU_TYPE,), imu_topic, "IMU", "imu_topic")
             truth_name = pick_topic(path, topics, tuple(TRUTH_TYPES), truth_topic, "truth",
                                     "truth_topic")
-            streams = _read_streams(reader, {imu_name: IMU_TYPE,
-                                             truth_name: topics[truth_name].msgtype},
+            streams = _read_streams(path, reader, {imu_name: IMU_TYPE,
+                                                   truth_name: topics[truth_name].msgtype},
                                     use_receive_time)
     except _reader_errors() as err:
         raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
