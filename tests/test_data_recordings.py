@@ -619,6 +619,21 @@ def test_gyro_in_deg_s_is_an_error_and_gyro_scale_fixes_it(tmp_path):
     assert r.meta["gyro_truth_ratio"] == pytest.approx(1.0, abs=0.05)
 
 
+def test_gyro_in_deg_s_with_little_truth_rotation(tmp_path, seqs):
+    seq = seqs[100]  # the truth turns 0.65 rad in 0.2 s windows: too little for the ratio
+    t_ns = stamps(seq)
+    q = rdf.matrix_to_quat_xyzw(seq.rot)
+    (r,) = read_recording(write("mcap", tmp_path / "ok", t_ns, seq.gyro, seq.acc, t_ns, seq.pos,
+                                q))
+    assert r.meta["gyro_truth_ratio"] is None
+    p99 = np.percentile(np.linalg.norm(np.degrees(seq.gyro), axis=-1), 99)
+    assert p99 > 2000 * math.pi / 180
+    path = write("mcap", tmp_path / "rec", t_ns, np.degrees(seq.gyro), seq.acc, t_ns, seq.pos, q)
+    with pytest.raises(DataFormatError, match=r"over 2000 deg/s .*likely in deg/s") as err:
+        read_recording(path)
+    one_line(err, path, f"99th percentile of |gyro| is {p99:.4g} rad/s")
+
+
 def test_tum_reader_names_the_line(tmp_path):
     path = tmp_path / "x.tum"
     path.write_text("# t x y z qx qy qz qw\n0 0 0 0 0 0 0 1\n0.1 0 0 0 0 0 0\n")

@@ -46,6 +46,9 @@ ACC_NORM_RANGE_G = (0.5, 2.0)
 GYRO_RATIO_RANGE = (0.5, 2.0)
 #: Least rotation of the truth (rad, summed over 0.2 s windows) for the gyro check to run.
 GYRO_CHECK_MIN_ANGLE = 1.0
+#: Largest |gyro| (rad/s; 2000 deg/s, the full scale of MEMS gyros) the 99th percentile may
+#: reach when the truth turns too little for the ratio check.
+GYRO_FULL_SCALE = 2000.0 * math.pi / 180.0
 _DEG = math.pi / 180.0
 
 
@@ -299,8 +302,18 @@ def _gyro_ratio(t_ns: np.ndarray, gyro: np.ndarray, rot: np.ndarray, rate_hz: fl
     return float(g.sum()), float(a.sum())
 
 
-def _check_gyro(where: str, gyro_angle: float, truth_angle: float) -> float | None:
+def _check_gyro(where: str, gyro_angle: float, truth_angle: float,
+                gyro: np.ndarray) -> float | None:
+    """The ratio of the gyro's rotation to the truth's (None when the truth turns under
+    ``GYRO_CHECK_MIN_ANGLE``), or a DataFormatError when it is outside ``GYRO_RATIO_RANGE``;
+    without the ratio, a DataFormatError when the 99th percentile of |gyro| (rad/s, (N, 3)
+    ``gyro``) is over ``GYRO_FULL_SCALE``."""
     if truth_angle < GYRO_CHECK_MIN_ANGLE:
+        p99 = float(np.percentile(np.linalg.norm(gyro, axis=-1), 99))
+        if p99 > GYRO_FULL_SCALE:
+            raise DataFormatError(where, None, f"99th percentile of |gyro| is {p99:.4g} rad/s, "
+                                  f"over {GYRO_FULL_SCALE / _DEG:.0f} deg/s (the full scale of "
+                                  f"MEMS gyros); likely in deg/s (set gyro_scale={_DEG!r})")
         return None
     ratio = gyro_angle / truth_angle
     lo, hi = GYRO_RATIO_RANGE
@@ -350,8 +363,9 @@ def read_recording(
     6. The rate is measured (1 / the median IMU step of the kept samples); ``rate_hz``, when
        given, must agree within 1 %. Each sample keeps its own time (jitter is kept in ``t``).
     7. Units: the mean |acc| must lie in ``ACC_NORM_RANGE_G`` times g, and the gyro's
-       rotation over 0.2 s windows must be ``GYRO_RATIO_RANGE`` times the truth's (checked when
-       the truth turns at least ``GYRO_CHECK_MIN_ANGLE`` rad in all).
+       rotation over 0.2 s windows must be ``GYRO_RATIO_RANGE`` times the truth's (when the
+       truth turns at least ``GYRO_CHECK_MIN_ANGLE`` rad in all; else the 99th percentile of
+       |gyro| must stay under ``GYRO_FULL_SCALE``).
 
     Args:
       path: the recording.
@@ -461,7 +475,8 @@ def read_recording(
                               "(1 % tolerance)")
     mean_acc = _check_acc(s["imu_where"], acc[keep])
     angles = [_gyro_ratio(ti[a:b], gyro[a:b], full_rot[a:b], measured) for a, b in runs]
-    ratio = _check_gyro(s["imu_where"], sum(g for g, _ in angles), sum(a for _, a in angles))
+    ratio = _check_gyro(s["imu_where"], sum(g for g, _ in angles), sum(a for _, a in angles),
+                        gyro[keep])
 
     t0 = int(ti[runs[0][0]])
     meta = {
