@@ -11,16 +11,13 @@ import os
 import numpy as np
 import pytest
 import real_data_fixtures as rdf
+from recording_fixtures import FORMATS, POSE, T0_NS, stamps, write, write_seq
 from scipy.spatial.transform import Rotation, Slerp
 
 from pidio_jax.data import make_windows, recordings, rosbag, synthetic, tum
 from pidio_jax.data.recordings import list_recordings, read_recording
 from pidio_jax.data.types import DataFormatError
 
-#: Start of the written clocks, ns (1000 s: float seconds of a CSV keep whole nanoseconds).
-T0_NS = 1_000_000_000_000
-POSE = "geometry_msgs/msg/PoseStamped"
-FORMATS = ("ros1", "sqlite3", "mcap", "csv_tum", "euroc")
 G = 9.80665
 
 
@@ -29,43 +26,6 @@ def seqs():
     """Noisy synthetic handheld sequences at 100 Hz (4 s) and 200 Hz (3 s)."""
     return {100: synthetic.simulate_sequence("handheld", 4.0, rate_hz=100, seed=3),
             200: synthetic.simulate_sequence("handheld", 3.0, rate_hz=200, seed=4)}
-
-
-def stamps(seq) -> np.ndarray:
-    """(N,) int64 ns: the sequence's times on the written clock (its grid is whole ns)."""
-    return T0_NS + np.round(seq.t * 1e9).astype(np.int64)
-
-
-def seconds(t_ns) -> np.ndarray:
-    """Times in ns as the float seconds nearest to their decimal text, as a logger prints them."""
-    return np.array([float(f"{n // 10**9}.{n % 10**9:09d}") for n in np.asarray(t_ns)])
-
-
-def write(fmt, base, t_ns, gyro, acc, tt_ns, pos, quat, *, truth_type=POSE, imu_recv=None,
-          truth_recv=None, imu_topic="/imu", truth_topic="/truth", extra=()) -> str:
-    """Writes one recording in ``fmt`` at ``base`` (+ the format's suffix); returns its path."""
-    if fmt in rosbag.STORAGES:
-        path = f"{base}.bag" if fmt == "ros1" else str(base)
-        streams = [rosbag.Stream(imu_topic, rosbag.IMU_TYPE, t_ns, np.column_stack([gyro, acc]),
-                                 imu_recv),
-                   rosbag.Stream(truth_topic, truth_type, tt_ns, np.column_stack([pos, quat]),
-                                 truth_recv), *extra]
-        rosbag.write_bag(path, streams, storage=fmt)
-        return path
-    if fmt == "csv_tum":
-        path = f"{base}.csv"
-        tum.write_csv_tum(path, seconds(t_ns), gyro, acc, seconds(tt_ns), pos, quat)
-        return path
-    assert fmt == "euroc"
-    rdf.write_asl_tables(str(base), t_ns, gyro, acc, tt_ns, pos, quat)
-    return str(base)
-
-
-def write_seq(fmt, base, seq, **kw) -> str:
-    """The sequence as a recording, truth at the IMU instants."""
-    t_ns = stamps(seq)
-    return write(fmt, base, t_ns, seq.gyro, seq.acc, t_ns, seq.pos,
-                 rdf.matrix_to_quat_xyzw(seq.rot), **kw)
 
 
 def one_line(err, *names):
