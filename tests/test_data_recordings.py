@@ -151,6 +151,23 @@ def test_messages_of_different_layouts(tmp_path, seqs, storage, monkeypatch):
     np.testing.assert_array_equal(got.pos, seq.pos)
 
 
+@pytest.mark.parametrize("storage, compression", [("ros1", "bz2"), ("ros1", "lz4"),
+                                                  ("sqlite3", "zstd"), ("mcap", "zstd")])
+def test_compressed_bags(tmp_path, seqs, storage, compression):
+    seq = seqs[100]
+    t_ns = stamps(seq)
+    path = str(tmp_path / "rec") + (".bag" if storage == "ros1" else "")
+    rosbag.write_bag(path, [
+        rosbag.Stream("/imu", rosbag.IMU_TYPE, t_ns, np.column_stack([seq.gyro, seq.acc])),
+        rosbag.Stream("/truth", POSE, t_ns, np.column_stack(
+            [seq.pos, rdf.matrix_to_quat_xyzw(seq.rot)]))], storage=storage,
+        compression=compression)
+    (r,) = read_recording(path)
+    np.testing.assert_array_equal(r.gyro, seq.gyro)
+    np.testing.assert_array_equal(r.acc, seq.acc)
+    np.testing.assert_allclose(r.pos, seq.pos, rtol=0, atol=1e-9)
+
+
 def test_other_topics_are_ignored_and_topics_are_chosen_by_name(tmp_path, seqs):
     seq = seqs[100]
     t_ns = stamps(seq)

@@ -490,7 +490,8 @@ def _build(ts, msgtype: str, t_ns: int, v, frame: str):
     raise ValueError(f"unsupported message type {msgtype!r}")
 
 
-def write_bag(path: str | os.PathLike, streams, *, storage: str = "ros1") -> None:
+def write_bag(path: str | os.PathLike, streams, *, storage: str = "ros1",
+              compression: str | None = None) -> None:
     """Writes streams as a ROS 1 bag (``storage="ros1"``, a file) or a ROS 2 bag folder
     (``"sqlite3"`` or ``"mcap"``), with rosbags' writers and the ROS 1 Noetic / ROS 2 Humble
     message definitions; messages are written in receive-time order.
@@ -499,9 +500,10 @@ def write_bag(path: str | os.PathLike, streams, *, storage: str = "ros1") -> Non
       path: the file (ROS 1) or folder (ROS 2) to create; it must not exist.
       streams: :class:`Stream` objects, one per topic.
       storage: one of :data:`STORAGES`.
+      compression: None, or ``"bz2"`` / ``"lz4"`` chunks (ROS 1), ``"zstd"`` messages (ROS 2).
     """
     from rosbags.rosbag1 import Writer as Writer1
-    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
     from rosbags.rosbag2 import Writer as Writer2
     from rosbags.typesys import Stores, get_typestore
 
@@ -510,11 +512,19 @@ def write_bag(path: str | os.PathLike, streams, *, storage: str = "ros1") -> Non
     path = pathlib.Path(path)
     ros1 = storage == "ros1"
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    allowed = ("bz2", "lz4") if ros1 else ("zstd",)
+    if compression is not None and compression not in allowed:
+        raise ValueError(f"compression={compression!r} for {storage}; expected None or one of "
+                         f"{allowed}")
     if ros1:
         writer = Writer1(path)
+        if compression:
+            writer.set_compression(getattr(Writer1.CompressionFormat, compression.upper()))
     else:
         plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
         writer = Writer2(path, version=9, storage_plugin=plugin)
+        if compression:
+            writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
     queue = []
     for k, s in enumerate(streams):
         t_ns = np.asarray(s.t_ns, np.int64)
