@@ -51,6 +51,7 @@ def test_every_format_reads_back_the_generating_sequence(tmp_path, seqs, rate):
         assert r.name == f"rec_{fmt}"
         assert r.meta["format"] == {"sqlite3": "ros2", "mcap": "ros2"}.get(fmt, fmt)
         assert r.meta["t0_ns"] == T0_NS and r.meta["dropped_outside_truth"] == (0, 0)
+        assert r.meta["dropped_in_gaps"] == 0
         assert r.meta["rate_hz"] == pytest.approx(rate, rel=1e-9)
         assert r.vel is None and r.t.dtype == np.float64
         np.testing.assert_array_equal(r.gyro, seq.gyro)  # float64 in every format
@@ -273,6 +274,7 @@ def test_truth_dropouts_bridged_or_split(tmp_path, seqs):
     np.testing.assert_allclose(parts[1].t, seq.t[b], atol=1e-12)  # one clock for the parts
     assert parts[0].meta["truth_dropouts_bridged"] == 1
     assert parts[0].meta["truth_dropouts_split"] == 1 and parts[1].meta["part"] == (1, 2)
+    assert parts[0].meta["dropped_in_gaps"] == int(long.sum())
     with pytest.warns(UserWarning, match="2 truth dropout.s. of at most 0.6 s bridged"):
         (whole,) = read_recording(path, max_bridge_s=0.6)  # bridged too
     assert len(whole) == len(seq) and whole.meta["truth_dropouts_bridged"] == 2

@@ -389,7 +389,9 @@ def read_recording(
       :func:`pidio_jax.data.windows.sequence_velocity`); ``meta`` holds ``domain`` and
       ``source`` ("recording"), ``format``, ``rate_hz``, ``measured_rate_hz``,
       ``truth_rate_hz``, ``units``, ``files``, ``imu_topic``/``truth_topic`` (None but for
-      bags), ``dropped_outside_truth`` (before, after), the dropout counts, ``part`` (k,
+      bags), ``dropped_outside_truth`` (before, after), ``dropped_in_gaps`` (samples inside
+      the truth's span dropped: in truth dropouts over ``max_bridge_s``, or in parts under 2
+      samples), the dropout counts, ``part`` (k,
       parts), ``mean_acc_norm`` (m/s^2), ``gyro_truth_ratio`` (None when unchecked) and
       ``options``.
 
@@ -487,6 +489,7 @@ def read_recording(
         "files": list(s["files"]), "t0_ns": t0,
         "imu_topic": s.get("imu_topic"), "truth_topic": s.get("truth_topic"),
         "dropped_outside_truth": (before, after),
+        "dropped_in_gaps": int(np.count_nonzero(inside)) - int(keep.size),
         "truth_dropouts_bridged": counts["truth_dropouts_bridged"],
         "truth_dropouts_split": counts["truth_dropouts_split"],
         "imu_gaps_split": counts["imu_gaps_split"],
