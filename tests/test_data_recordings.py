@@ -163,6 +163,10 @@ def test_compressed_bags(tmp_path, seqs, storage, compression):
         rosbag.Stream("/truth", POSE, t_ns, np.column_stack(
             [seq.pos, rdf.matrix_to_quat_xyzw(seq.rot)]))], storage=storage,
         compression=compression)
+    if storage == "ros1":
+        assert f"compression={compression}".encode() in open(path, "rb").read()
+    else:
+        assert "compression_mode: message" in open(os.path.join(path, "metadata.yaml")).read()
     (r,) = read_recording(path)
     np.testing.assert_array_equal(r.gyro, seq.gyro)
     np.testing.assert_array_equal(r.acc, seq.acc)
