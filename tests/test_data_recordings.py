@@ -647,9 +647,9 @@ def test_options_out_of_range(tmp_path, seqs):
 
 def test_euroc_folder_as_the_euroc_reader_reads_it(tmp_path):
     """The EuRoC fixture (truth 2 ms after the IMU, from 3 periods in): the same samples and
-    poses as :func:`pidio_jax.data.readers.read_euroc_sequence`, which interpolates the same
+    poses as :func:`pidio_jax.data.euroc.read_euroc_sequence`, which interpolates the same
     way; read from ``NAME/`` or from ``NAME/mav0``."""
-    from pidio_jax.data.readers import read_euroc_sequence
+    from pidio_jax.data.euroc import read_euroc_sequence
 
     traj, _ = rdf.handheld_truth(3.0)
     seq_dir = str(tmp_path / "MH_09")

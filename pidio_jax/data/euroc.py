@@ -34,11 +34,12 @@ from pidio_jax.data.splits import EUROC_SEQUENCES, EUROC_TEST
 from pidio_jax.data.types import DataFormatError, ImuSequence
 from pidio_jax.schema import NATIVE_RATE_HZ
 
-_EUROC_IMU_FIELDS = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
-                     "a_RS_S_z")
-_EUROC_GT_FIELDS = ("timestamp", "p_RS_R_x", "p_RS_R_y", "p_RS_R_z", "q_RS_w", "q_RS_x",
-                    "q_RS_y", "q_RS_z", "v_RS_R_x", "v_RS_R_y", "v_RS_R_z", "b_w_RS_S_x",
-                    "b_w_RS_S_y", "b_w_RS_S_z", "b_a_RS_S_x", "b_a_RS_S_y", "b_a_RS_S_z")
+#: The columns of an ASL ``imu0/data.csv`` and of ``state_groundtruth_estimate0/data.csv``.
+EUROC_IMU_FIELDS = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
+                    "a_RS_S_z")
+EUROC_GT_FIELDS = ("timestamp", "p_RS_R_x", "p_RS_R_y", "p_RS_R_z", "q_RS_w", "q_RS_x",
+                   "q_RS_y", "q_RS_z", "v_RS_R_x", "v_RS_R_y", "v_RS_R_z", "b_w_RS_S_x",
+                   "b_w_RS_S_y", "b_w_RS_S_z", "b_a_RS_S_x", "b_a_RS_S_y", "b_a_RS_S_z")
 #: Largest ground-truth step (s) the EuRoC reader interpolates across (the truth is 200 Hz).
 EUROC_MAX_TRUTH_GAP = 0.05
 
@@ -104,15 +105,15 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
     return ts.array()[:, 0], vals.array(), head
 
 
-def _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
+def check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
     """Physical bounds (:func:`check_bounds`) of the EuRoC IMU rates and accelerations and the
     ground-truth positions."""
     kw = {"column_offset": 1}
-    check_bounds(imu_path, imu, range(0, 3), MAX_GYRO, _EUROC_IMU_FIELDS, unit="rad/s",
+    check_bounds(imu_path, imu, range(0, 3), MAX_GYRO, EUROC_IMU_FIELDS, unit="rad/s",
                  first_line=head + 1, **kw)
-    check_bounds(imu_path, imu, range(3, 6), MAX_ACC, _EUROC_IMU_FIELDS, unit="m/s^2",
+    check_bounds(imu_path, imu, range(3, 6), MAX_ACC, EUROC_IMU_FIELDS, unit="m/s^2",
                  first_line=head + 1, **kw)
-    check_bounds(gt_path, gt, range(0, 3), MAX_POSITION, _EUROC_GT_FIELDS, unit="m", norm=True,
+    check_bounds(gt_path, gt, range(0, 3), MAX_POSITION, EUROC_GT_FIELDS, unit="m", norm=True,
                  first_line=ghead + 1, **kw)
 
 
@@ -149,9 +150,9 @@ def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence
         raise DataFormatError(seq_dir, None, "EuRoC sequence folder not found")
     imu_path = os.path.join(seq_dir, "mav0", "imu0", "data.csv")
     gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
-    ts, imu, head = parse_asl_csv(imu_path, _EUROC_IMU_FIELDS)
-    tg, gt, ghead = parse_asl_csv(gt_path, _EUROC_GT_FIELDS)
-    _check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
+    ts, imu, head = parse_asl_csv(imu_path, EUROC_IMU_FIELDS)
+    tg, gt, ghead = parse_asl_csv(gt_path, EUROC_GT_FIELDS)
+    check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
     keep = monotonic_keep(ts)
     if not keep.all():
         first = int(np.nonzero(~keep)[0][0])

@@ -6,7 +6,7 @@ One recording is one of:
 * ``NAME/`` holding ``metadata.yaml``: a ROS 2 bag (sqlite3 or mcap storage);
 * ``NAME.csv`` + ``NAME.tum``: a plain IMU CSV and its TUM truth (:mod:`pidio_jax.data.tum`);
 * ``NAME/mav0/``: the EuRoC / ASL layout (``imu0/data.csv`` and
-  ``state_groundtruth_estimate0/data.csv``, read by :func:`pidio_jax.data.readers.parse_asl_csv`).
+  ``state_groundtruth_estimate0/data.csv``, read by :func:`pidio_jax.data.euroc.parse_asl_csv`).
 
 :func:`read_recording` turns one into :class:`~pidio_jax.data.types.ImuSequence` parts: the
 truth is put on the IMU's clock (``truth_time_offset_s``) and in the IMU's frame
@@ -29,7 +29,7 @@ import numpy as np
 
 from pidio_jax import lie
 from pidio_jax.constants import STANDARD_GRAVITY, UNITS
-from pidio_jax.data import readers, rosbag, tum
+from pidio_jax.data import euroc, parsing, rosbag, tum
 from pidio_jax.data.types import DataFormatError, ImuSequence
 
 log = logging.getLogger(__name__)
@@ -177,10 +177,10 @@ def _read_euroc_streams(path: str) -> dict:
         os.path.normpath(path)) == "mav0" else path
     imu_path = os.path.join(seq_dir, "mav0", "imu0", "data.csv")
     gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
-    ts, imu, head = readers.parse_asl_csv(imu_path, readers._EUROC_IMU_FIELDS)
-    tg, gt, ghead = readers.parse_asl_csv(gt_path, readers._EUROC_GT_FIELDS)
-    readers._check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
-    keep = readers.monotonic_keep(ts)
+    ts, imu, head = euroc.parse_asl_csv(imu_path, euroc.EUROC_IMU_FIELDS)
+    tg, gt, ghead = euroc.parse_asl_csv(gt_path, euroc.EUROC_GT_FIELDS)
+    euroc.check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
+    keep = parsing.monotonic_keep(ts)
     if not keep.all():
         first = int(np.flatnonzero(~keep)[0])
         warnings.warn(f"{imu_path}, line {first + head + 1}: {int((~keep).sum())} sample(s) "
@@ -398,7 +398,7 @@ def read_recording(
     Raises:
       DataFormatError: one line naming the file (and the topic of a bag): see
         :func:`pidio_jax.data.rosbag.read_bag`, :func:`pidio_jax.data.tum.read_csv_tum`,
-        :func:`pidio_jax.data.readers.parse_asl_csv`; not a recording; truth covering under
+        :func:`pidio_jax.data.euroc.parse_asl_csv`; not a recording; truth covering under
         half of the IMU's span; a truth step over ``max_bridge_s``; no part left; a rate other
         than ``rate_hz``; a units check failing (the message gives the measured value and the
         likely cause).
