@@ -56,7 +56,9 @@ DATA_DOMAINS = ("driving", "handheld", "aggressive", "mav")
 MODES = ("raw", "forster", "accurate")
 #: The data sources a config can name (``data.source``).
 SOURCES = ("synthetic_driving", "synthetic_handheld", "synthetic_aggressive", "kitti", "oxiod",
-           "euroc")
+           "euroc", "recordings")
+#: Sources whose IMU rate is measured from their recordings (``data.rate_hz`` 0 until then).
+MEASURED_RATE_SOURCES = ("recordings",)
 #: Duration scale of each named synthetic size (``data.size``; a positive number is a scale).
 SIZE_SCALES = {"full": 1.0, "medium": 0.25, "small": 0.05}
 #: Default IMU rate, Hz (``data.rate_hz``; the synthetic design grid is whole 100 Hz samples).
@@ -238,6 +240,20 @@ def _check_noise(v, get):
         for x in v.values())
 
 
+def _num_finite(v, get):
+    return not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def _check_imu_from_truth(v, get):
+    if not isinstance(v, (list, tuple)):
+        return False
+    if not v:
+        return True
+    vals = [float(x) for x in v if not isinstance(x, bool)]
+    return (len(vals) == 7 == len(v) and all(math.isfinite(x) for x in vals)
+            and sum(x * x for x in vals[:4]) > 1e-12)
+
+
 def _check_init_from(v, get):
     return isinstance(v, str)
 
@@ -291,8 +307,9 @@ FIELDS: tuple[Field, ...] = (
     Field("data.gap_threshold", 0.1, "a finite number > 0", _num_gt(0),
           "KITTI: a recording is split at time gaps longer than this, s."),
     Field("data.max_bridge_s", 0.2, "a finite number >= 0", _num_ge(0),
-          "OxIOD: Vicon dropouts up to this long (s) are bridged by interpolation; 0: split "
-          "at each.", since=_bridge_before),
+          "OxIOD and recordings: truth dropouts up to this long (s) are bridged by "
+          "interpolation, longer ones split the recording; 0: split at each.",
+          since=_bridge_before),
     Field("data.splits.val", (), "a list or tuple of sequence ids", _check_splits,
           "Validation sequence ids (empty: the val_fraction tails)."),
     Field("data.splits.train", PER_SOURCE, "a list or tuple of sequence ids", _check_splits,
@@ -306,6 +323,25 @@ FIELDS: tuple[Field, ...] = (
     Field("data.align_vicon", PER_SOURCE, "True or False", _is_bool,
           "OxIOD: estimate and remove the Vicon-to-IMU rotation and time offset.",
           optional=True),
+    Field("data.imu_topic", PER_SOURCE, "a string", _is_str,
+          "Recordings: the bags' sensor_msgs/msg/Imu topic ('': the only one).", optional=True),
+    Field("data.truth_topic", PER_SOURCE, "a string", _is_str,
+          "Recordings: the bags' truth topic ('': the only pose, odometry or transform one).",
+          optional=True),
+    Field("data.use_receive_time", PER_SOURCE, "True or False", _is_bool,
+          "Recordings: the bags' receive times instead of the header stamps.", optional=True),
+    Field("data.imu_from_truth", PER_SOURCE,
+          "empty, or 7 finite numbers (qx, qy, qz, qw, tx, ty, tz) with a non-zero quaternion",
+          _check_imu_from_truth,
+          "Recordings: T_IT, the tracked body's frame in the IMU's (empty: the truth tracks the "
+          "IMU).", optional=True),
+    Field("data.truth_time_offset_s", PER_SOURCE, "a finite number", _num_finite,
+          "Recordings: added to the truth's times, s.", optional=True),
+    Field("data.acc_scale", PER_SOURCE, "a finite number > 0", _num_gt(0),
+          "Recordings: accelerometer samples times this are m/s^2 (9.80665 for g).",
+          optional=True),
+    Field("data.gyro_scale", PER_SOURCE, "a finite number > 0", _num_gt(0),
+          "Recordings: gyro samples times this are rad/s (pi/180 for deg/s).", optional=True),
     # ---- model
     Field("model.hidden", 128, "an integer >= 1", lambda v, get: int(v) >= 1,
           "bi-LSTM units per direction."),
@@ -579,14 +615,21 @@ def check_rate(data_cfg: Any) -> int:
     at 20 Hz, set explicitly or from a config built without the rate references).
 
     Raises:
-      ConfigError: a synthetic source's rate is not one of
-        :data:`RATE_OPTIONS`, or a real source's is not its
-        recordings' rate (:data:`NATIVE_RATE_HZ`; real data are not resampled).
+      ConfigError: a synthetic source's rate is not one of :data:`RATE_OPTIONS`, a real
+        dataset's is not its recordings' rate (:data:`NATIVE_RATE_HZ`; real data are not
+        resampled), or the rate of a source of :data:`MEASURED_RATE_SOURCES` is not a whole
+        number of Hz (it is measured when the recordings load).
     """
     src = str(data_cfg.get("source", ""))
     native = NATIVE_RATE_HZ.get(src, IMU_RATE_HZ)
     value = data_cfg.get("rate_hz", native)
-    if src.startswith("synthetic_"):
+    if src in MEASURED_RATE_SOURCES:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(
+                f"config field data.rate_hz={value!r}: must be a whole number of Hz >= 1 (the "
+                f"recordings' measured rate, set when data source {src!r} is loaded)")
+        rate = int(value)
+    elif src.startswith("synthetic_"):
         try:
             rate = synthetic_rate(value)
         except ValueError:

@@ -129,6 +129,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         user errors, raised before anything is written to the workdir.
       DivergenceError: a non-finite loss, gradient or validation loss.
     """
+    data.resolve(config.data)  # a measured rate (recordings) before the config is checked
     schema.validate(config)
     if bool(config.model.pi_layer) and extension is None:
         raise ConfigError("model.pi_layer=True (the end-to-end PI-Net) trains its calibration "

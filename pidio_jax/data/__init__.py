@@ -7,6 +7,7 @@ from pidio_jax.data.config import (
     get_data_config,
     load_splits,
     load_windows,
+    resolve,
     subset,
     training_arrays,
 )
@@ -29,6 +30,7 @@ from pidio_jax.data.oxiod import (
     read_oxiod_sequence,
     vicon_dropouts,
 )
+from pidio_jax.data.recordings import list_recordings, read_recording
 from pidio_jax.data.sensors import AGGRESSIVE_NOISE, DRIVING_NOISE, HANDHELD_NOISE, SensorNoise
 from pidio_jax.data.sources import REGISTRY, Source
 from pidio_jax.data.splits import OXIOD_HANDHELD_TEST
@@ -53,7 +55,8 @@ __all__ = [
     "AGGRESSIVE_NOISE", "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT",
     "KITTI_ODOMETRY_TO_RAW", "OXIOD_HANDHELD_TEST", "RATE_OPTIONS", "REGISTRY", "SOURCES",
     "DataFormatError", "Source",
-    "ImuSequence", "InternalTrajectory", "check_window_counts", "load_windows", "subset",
+    "ImuSequence", "InternalTrajectory", "check_window_counts", "load_windows", "resolve", "subset",
+    "list_recordings", "read_recording",
     "training_arrays",
     "SensorNoise", "Windows", "batch_iterator", "domain_statistics", "dynamic_acceleration",
     "generate_domain", "get_data_config", "integrate_exact", "label_covariance",

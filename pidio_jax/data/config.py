@@ -95,6 +95,23 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     return c
 
 
+def resolve(data_cfg: ml_collections.ConfigDict) -> None:
+    """Fills, in place, the fields of a data block that its source measures from its files
+    (:attr:`pidio_jax.data.sources.Source.resolve`: the recordings' ``rate_hz``, and with it
+    the window, chunk and strides); nothing for the other sources.
+
+    Raises:
+      DataRootError: a measuring source's root is not set or not a folder.
+      DataFormatError, ConfigError: the source's own (recordings at different rates).
+    """
+    source = sources.get(data_cfg.source)
+    if source.resolve is None:
+        return
+    if source.root_env:
+        sources.check_root(source.name, data_cfg.root)
+    source.resolve(data_cfg)
+
+
 def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequence]]:
     """Load the train/val/test sequences described by a data config.
 
@@ -116,6 +133,7 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
         :func:`pidio_jax.data.sources.check_root`).
       ValueError: an unknown source, or a sequence id the source does not have.
     """
+    resolve(data_cfg)
     schema.check_data(data_cfg)  # once per run: training's validation ran it already
     source = sources.get(data_cfg.source)
     if source.root_env:

@@ -513,3 +513,167 @@ def read_recording(
         )
         for k, (a, b) in enumerate(runs)
     ]
+
+
+# --------------------------------------------------------------------------------------------
+# The recordings data source (pidio_jax.data.sources): every recording of data.root
+# --------------------------------------------------------------------------------------------
+#: Recordings read while a run's rate was measured (:func:`resolve`), kept until its
+#: :func:`load` takes them, so that each file is read once per run.
+_READ: dict = {}
+#: The default-split log lines already given in this process.
+_SAID: set = set()
+
+
+def data_block(c) -> None:
+    """The recordings fields of a data config ``c``: the rate measured when they load
+    (``rate_hz`` 0 until :func:`resolve`), the bag topics ("" for the only one), the truth's
+    frame and clock, the units, and empty splits (:func:`split_names`: every recording but the
+    last trains, the last tests)."""
+    c.rate_hz = 0  # measured by resolve(); window, chunk and strides follow it
+    c.imu_topic = ""
+    c.truth_topic = ""
+    c.use_receive_time = False
+    c.imu_from_truth = ()
+    c.truth_time_offset_s = 0.0
+    c.acc_scale = 1.0
+    c.gyro_scale = 1.0
+    c.splits.train = ()
+    c.splits.test = ()
+
+
+def options(data_cfg) -> dict:
+    """The keyword options of :func:`read_recording` that a data config sets."""
+    frame = tuple(float(x) for x in data_cfg.get("imu_from_truth", ()) or ())
+    return dict(imu_topic=data_cfg.get("imu_topic", "") or None,
+                truth_topic=data_cfg.get("truth_topic", "") or None,
+                use_receive_time=bool(data_cfg.get("use_receive_time", False)),
+                imu_from_truth=(frame[:4], frame[4:]) if frame else None,
+                truth_time_offset_s=float(data_cfg.get("truth_time_offset_s", 0.0)),
+                max_bridge_s=float(data_cfg.get("max_bridge_s", DEFAULT_MAX_BRIDGE_S)),
+                acc_scale=float(data_cfg.get("acc_scale", 1.0)),
+                gyro_scale=float(data_cfg.get("gyro_scale", 1.0)))
+
+
+def _key(path: str, opts: dict) -> tuple:
+    st = os.stat(path)
+    return path, st.st_mtime_ns, st.st_size, repr(sorted(opts.items()))
+
+
+def _read(path: str, name: str, opts: dict, rate_hz=None) -> list[ImuSequence]:
+    key = _key(path, opts)
+    parts = _READ.pop(key, None)
+    if parts is None:
+        parts = read_recording(path, name=name, rate_hz=rate_hz, **opts)
+    elif rate_hz is not None:  # read while measuring: check the rate the run settled on
+        read_recording_rate_check(parts, rate_hz)
+    return parts
+
+
+def read_recording_rate_check(parts: list[ImuSequence], rate_hz: float) -> None:
+    """Raises DataFormatError when a recording's measured rate is not ``rate_hz`` (1 %)."""
+    measured = float(parts[0].meta["measured_rate_hz"])
+    if abs(measured / float(rate_hz) - 1.0) > 0.01:
+        raise DataFormatError(parts[0].meta["files"][0], None, f"IMU rate {measured:.4g} Hz is "
+                              f"not data.rate_hz={rate_hz:g} Hz (1 % tolerance)")
+
+
+def split_names(names: list[str], patterns: dict) -> dict[str, list[str]]:
+    """The recording names of each split from ``data.splits`` patterns (shell-style,
+    ``fnmatch``).
+
+    Args:
+      names: the recordings' names, sorted.
+      patterns: {"train": (...), "test": (...), "val": (...)}; empty train and test: every
+        recording but the last trains and the last tests (logged).
+
+    Returns:
+      {split: [name, ...]} in the order of ``names``.
+
+    Raises:
+      ConfigError: a pattern that matches no recording, a recording in both train and test, or
+        a folder of one recording with the default splits.
+    """
+    import fnmatch
+
+    from pidio_jax.errors import ConfigError
+
+    if not patterns["train"] and not patterns["test"]:
+        if len(names) < 2:
+            raise ConfigError(f"config field data.splits: one recording ({names[0]}) cannot "
+                              "be both trained and tested on; add recordings or set "
+                              "data.splits.train and data.splits.test")
+        said = ("train", tuple(names))
+        if said not in _SAID:
+            _SAID.add(said)
+            log.info("recordings: training on %d (%s), testing on the last (%s); set "
+                     "data.splits.train / test to choose", len(names) - 1,
+                     ", ".join(names[:-1]), names[-1])
+        patterns = {**patterns, "train": tuple(names[:-1]), "test": (names[-1],)}
+    out = {}
+    for split in ("train", "test", "val"):
+        chosen = set()
+        for p in patterns[split]:
+            hit = fnmatch.filter(names, p)
+            if not hit:
+                raise ConfigError(f"config field data.splits.{split}: {p!r} matches no "
+                                  f"recording (recordings: {', '.join(names)})")
+            chosen.update(hit)
+        out[split] = [n for n in names if n in chosen]
+    both = set(out["train"]) & set(out["test"])
+    if both:
+        raise ConfigError(f"config field data.splits: {', '.join(sorted(both))} in both train "
+                          "and test")
+    return out
+
+
+def resolve(data_cfg) -> None:
+    """Sets ``data_cfg.rate_hz`` to the recordings' measured rate when it is 0 (rounded to a
+    whole Hz; window, chunk and strides follow it: 2 s / 0.1 s at that rate), after checking
+    that every recording of ``data.root`` agrees within 1 %.
+
+    Raises:
+      DataFormatError: a recording cannot be read, or the folder holds none.
+      ConfigError: the recordings' rates differ by more than 1 % (naming the odd ones).
+    """
+    from pidio_jax.errors import ConfigError
+
+    if int(data_cfg.rate_hz) != 0:
+        return
+    opts = options(data_cfg)
+    found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
+    chosen = split_names(list(found), _ids(data_cfg))
+    rates = {}
+    for name in [n for n in found if any(n in chosen[s] for s in chosen)]:
+        path = found[name]
+        parts = read_recording(path, name=name, **opts)
+        _READ[_key(path, opts)] = parts
+        rates[name] = float(parts[0].meta["measured_rate_hz"])
+    median = float(np.median(list(rates.values())))
+    odd = {n: r for n, r in rates.items() if abs(r / median - 1.0) > 0.01}
+    if odd:
+        raise ConfigError(
+            f"config field data.rate_hz: the recordings of {data_cfg.root} are not at one rate "
+            f"(median {median:.4g} Hz; " + ", ".join(f"{n} {r:.4g} Hz" for n, r in odd.items())
+            + "); put recordings of one rate in a folder, or set data.splits to a subset")
+    data_cfg.rate_hz = int(round(median))
+    log.info("recordings: IMU rate %.4g Hz measured (data.rate_hz=%d: window %s, chunk %s "
+             "samples)", median, data_cfg.rate_hz, data_cfg.window, data_cfg.chunk)
+
+
+def _ids(data_cfg) -> dict:
+    s = data_cfg.splits
+    return {k: tuple(s.get(k, ()) or ()) for k in ("train", "test", "val")}
+
+
+def load(data_cfg, ids) -> dict[str, list[ImuSequence]]:
+    """The parts of the recordings of each split (:func:`split_names` of ``ids``) under
+    ``data_cfg.root``, read with the config's options (:func:`options`) at ``data.rate_hz``."""
+    found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
+    chosen = split_names(list(found), ids)
+    opts, rate = options(data_cfg), float(data_cfg.rate_hz)
+    try:
+        return {split: [p for n in chosen[split] for p in _read(found[n], n, opts, rate)]
+                for split in ("train", "test", "val")}
+    finally:
+        _READ.clear()

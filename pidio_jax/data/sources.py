@@ -15,7 +15,7 @@ import functools
 import os
 from collections.abc import Callable, Mapping, Sequence
 
-from pidio_jax.data import euroc, kitti, oxiod, synthetic
+from pidio_jax.data import euroc, kitti, oxiod, recordings, synthetic
 from pidio_jax.data.sensors import AGGRESSIVE_NOISE, DRIVING_NOISE, HANDHELD_NOISE, SensorNoise
 from pidio_jax.data.types import ImuSequence
 from pidio_jax.errors import DataRootError
@@ -46,6 +46,8 @@ class Source:
       root_what: what the root folder holds, for the messages of :func:`check_root`.
       synthetic: the sequences are generated (``data.size``, ``data.seed``, ``data.intrinsics``,
         ``data.sampling`` apply), not read from recordings.
+      resolve: ``resolve(data_cfg)`` fills the fields the source measures from its files (the
+        recordings' rate) before a run validates its config; None: nothing to measure.
     """
 
     name: str
@@ -57,6 +59,7 @@ class Source:
     root_env: str | None = None
     root_what: str = ""
     synthetic: bool = False
+    resolve: Callable[[object], None] | None = None
 
 
 def _synthetic(domain: str, noise: SensorNoise, description: str) -> Source:
@@ -83,6 +86,12 @@ REGISTRY: dict[str, Source] = {s.name: s for s in (
            "tracker truth (ASL format)", "mav", HANDHELD_NOISE, euroc.data_block, euroc.load,
            root_env="EUROC_ROOT",
            root_what="EuRoC root (the folder holding the MH_01.../V2_03... sequence folders)"),
+    Source("recordings", "your own recordings: every ROS 1 bag, ROS 2 bag folder, CSV + TUM pair "
+           "and EuRoC-layout folder of data.root, at their measured rate", "handheld",
+           HANDHELD_NOISE, recordings.data_block, recordings.load,
+           root_env="PIDIO_RECORDINGS",
+           root_what="recordings folder (holding NAME.bag, ROS 2 bag folders, NAME.csv + "
+           "NAME.tum or NAME/mav0/)", resolve=recordings.resolve),
 )}
 
 
