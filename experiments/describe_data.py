@@ -4,6 +4,13 @@ their IMU spectra.
 Usage:
   python -m experiments.describe_data --domain=both --out=runs/dyn_acc_cdf.png \
       --psd_out=runs/imu_psd.png [--size=full]
+  python -m experiments.describe_data --config=experiments/configs/recordings.py \
+      --config.data.root=DIR
+
+With ``--config`` of the recordings source it lists each recording of ``data.root`` instead:
+format, duration, IMU and truth rates, the bag topics used, the IMU samples dropped, the truth
+dropouts bridged and the places it was split, its parts, and the split it is in
+(:func:`pidio_jax.data.recordings.describe`).
 
 ``--sampling=average`` describes the domains with averaged IMU samples (``data.sampling``); the
 gyro sampling error (:func:`pidio_jax.data.diagnostics.gyro_sampling_error`) shows what the
@@ -32,10 +39,12 @@ import time
 
 import numpy as np
 from absl import flags
+from ml_collections import config_flags
 
 from experiments import cli
 from pidio_jax import fileio
 from pidio_jax.data import sources, spectra
+from pidio_jax.errors import UserError
 
 #: The synthetic sources of the registry whose domain is calibrated to a real dataset's
 #: spectra (:data:`pidio_jax.data.spectra.REAL_RANGES`): synthetic_driving, synthetic_handheld.
@@ -49,14 +58,38 @@ flags.DEFINE_integer("seed", 0, "Generation seed.")
 flags.DEFINE_string("cache_dir", None, "Cache folder for the generated domains ('' : none).")
 flags.DEFINE_enum("sampling", "point", ["point", "average"],
                   "Synthetic IMU samples (data.sampling): point or interval averages.")
+config_flags.DEFINE_config_file("config", None, "A recordings config "
+                                "(experiments/configs/recordings.py): list its recordings.")
 FLAGS = flags.FLAGS
 STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("speed", "m/s"))
+
+
+def describe_recordings(data_cfg) -> None:
+    """Prints the table of :func:`pidio_jax.data.recordings.describe`."""
+    from pidio_jax import evaluation_io
+    from pidio_jax.data import recordings
+
+    rows = recordings.describe(data_cfg)
+    header = ["recording", "format", "duration (s)", "IMU (Hz)", "truth (Hz)", "topics",
+              "dropped", "bridged", "split at", "parts", "split"]
+    body = [[r["name"], r["format"], f"{r['duration_s']:.1f}", f"{r['imu_rate_hz']:.4g}",
+             f"{r['truth_rate_hz']:.4g}", r["topics"], str(r["dropped"]), str(r["bridged"]),
+             str(r["split_at"]), str(r["parts"]), r["split"]] for r in rows]
+    print(f"== {data_cfg.root}: {len(rows)} recordings")
+    print(evaluation_io.markdown_table(header, body))
 
 
 def main(argv):
     del argv
     from pidio_jax import data
     from pidio_jax.data import diagnostics
+
+    if FLAGS.config is not None:
+        if FLAGS.config.data.source != "recordings":
+            raise UserError(f"--config: data source {FLAGS.config.data.source!r}; the list "
+                                "of recordings is for the recordings source")
+        describe_recordings(FLAGS.config.data)
+        return
 
     domains = SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain]
     curves, psds = {}, {}

@@ -1,7 +1,7 @@
 """Runs a trained model over a whole recording and writes its trajectory.
 
     python -m experiments.predict --workdir=runs/quick --input=PATH --out=FILE \\
-        [--format=auto|euroc|oxiod|kitti|csv] [--checkpoint=best|latest|<step>]
+        [--format=auto|euroc|oxiod|kitti|csv|recording] [--checkpoint=best|latest|<step>]
 
 Inputs (``--format=auto`` tells them apart by their layout):
 
@@ -9,7 +9,10 @@ Inputs (``--format=auto`` tells them apart by their layout):
   ``mav0/state_groundtruth_estimate0/data.csv`` when present);
 - ``oxiod``: an OxIOD ``imuN.csv`` (truth from the ``viN.csv`` beside it when present);
 - ``kitti``: a KITTI raw extract drive folder (``oxts/``, truth from the OXTS poses);
-- ``csv``: a plain CSV ``t,wx,wy,wz,ax,ay,az`` (s, rad/s, m/s^2; header optional; no truth).
+- ``csv``: a plain CSV ``t,wx,wy,wz,ax,ay,az`` (s, rad/s, m/s^2; header optional; no truth);
+- ``recording``: a ROS 1 bag ``NAME.bag``, a ROS 2 bag folder (``metadata.yaml``) or a plain
+  CSV with its truth ``NAME.tum`` beside it (:func:`pidio_jax.data.read_recording`, with the
+  topics, frames, clock offset and units of a model trained on recordings).
 
 The trajectory is :meth:`pidio_jax.predictor.Predictor.trajectory`: consecutive 2 s windows,
 one pose per 0.1 s step, as ``evaluate`` chains a test sequence. ``FILE`` ending in ``.tum`` is
@@ -60,7 +63,7 @@ FLAGS = flags.FLAGS
 flags.DEFINE_string("workdir", None, "A workdir written by experiments.train.")
 flags.DEFINE_string("input", None, "The recording: a folder or a file (see --format).")
 flags.DEFINE_string("out", None, "Output trajectory: .tum (TUM) or .txt (KITTI poses).")
-flags.DEFINE_enum("format", "auto", ["auto", "euroc", "oxiod", "kitti", "csv"],
+flags.DEFINE_enum("format", "auto", ["auto", "euroc", "oxiod", "kitti", "csv", "recording"],
                   "Input format; auto tells them apart by their layout.")
 flags.DEFINE_string("checkpoint", "best", "best | latest | <step>.")
 flags.mark_flags_as_required(["workdir", "input", "out"])
@@ -84,18 +87,26 @@ class Part:
 
 def detect_format(path: str) -> str:
     """The input format of ``path`` from its layout (see the module docstring)."""
+    from pidio_jax.data import rosbag, tum
+
     if os.path.isdir(path):
         if os.path.isfile(os.path.join(path, "mav0", "imu0", "data.csv")):
             return "euroc"
         if os.path.isdir(os.path.join(path, "oxts")):
             return "kitti"
+        if rosbag.is_ros2_bag(path):
+            return "recording"
         raise UserError(f"--input={path}: a folder that is neither EuRoC/ASL (mav0/imu0/data.csv)"
-                        " nor a KITTI extract drive (oxts/); set --format")
+                        ", a KITTI extract drive (oxts/) nor a ROS 2 bag (metadata.yaml); set "
+                        "--format")
     if not os.path.isfile(path):
         raise UserError(f"--input={path}: no such file or folder")
     base = os.path.basename(path)
     if base.startswith("imu") and base.endswith(".csv") and base[3:-4].isdigit():
         return "oxiod"
+    if base.lower().endswith(".bag") or (base.lower().endswith(".csv")
+                                         and os.path.isfile(tum.tum_path_for(path))):
+        return "recording"
     return "csv"
 
 
@@ -111,12 +122,21 @@ def _seq_part(seq, *, t0=0.0, driving=False) -> Part:
                 np.asarray(seq.rot), np.asarray(seq.pos), t0=t0, driving=driving)
 
 
-def read_input(path: str, fmt: str, max_gap_s: float = 0.2) -> list[Part]:
+def read_input(path: str, fmt: str, max_gap_s: float = 0.2,
+               recording_options: dict | None = None) -> list[Part]:
     """The parts of a recording (module docstring); ``max_gap_s`` (s) is the longest sample
-    interval kept inside a part of a plain CSV (the model's ``data.max_bridge_s``)."""
+    interval kept inside a part of a plain CSV (the model's ``data.max_bridge_s``);
+    ``recording_options`` the keywords of :func:`pidio_jax.data.read_recording` for
+    ``fmt="recording"`` (default: ``max_bridge_s=max_gap_s``)."""
     kitti, oxiod, euroc, parsing, plain_csv = _readers()
     if fmt == "auto":
         fmt = detect_format(path)
+    if fmt == "recording":
+        from pidio_jax.data import recordings
+
+        opts = recording_options or {"max_bridge_s": max_gap_s}
+        return [_seq_part(s, t0=float(s.meta["t0_ns"]) * 1e-9)
+                for s in recordings.read_recording(path, **opts)]
     if fmt == "csv":
         return [Part(t, gyro, acc) for t, gyro, acc in plain_csv.read_plain_csv_parts(
             path, max_gap_s)]
@@ -253,8 +273,13 @@ def main(argv):
 
     check_output(FLAGS.out, FLAGS.input)
     predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
-    parts = read_input(FLAGS.input, FLAGS.format,
-                       float(predictor.info["config"].data.max_bridge_s))
+    data_cfg = predictor.info["config"].data
+    opts = None
+    if data_cfg.source == "recordings":  # the topics, frames and units the model learned with
+        from pidio_jax.data import recordings
+
+        opts = recordings.options(data_cfg)
+    parts = read_input(FLAGS.input, FLAGS.format, float(data_cfg.max_bridge_s), opts)
     paths = part_paths(FLAGS.out, len(parts))
     for path in paths:
         check_output(path, FLAGS.input)

@@ -677,3 +677,32 @@ def load(data_cfg, ids) -> dict[str, list[ImuSequence]]:
                 for split in ("train", "test", "val")}
     finally:
         _READ.clear()
+
+
+def describe(data_cfg) -> list[dict]:
+    """One row per recording of ``data_cfg.root`` (``experiments.describe_data``): ``name``,
+    ``format``, ``duration_s`` (of its kept parts), ``imu_rate_hz`` / ``truth_rate_hz``
+    (measured), ``topics`` (IMU, truth; bags only), ``dropped`` (IMU samples outside the
+    truth's span and in long dropouts), ``bridged`` (truth dropouts bridged), ``split_at``
+    (dropouts and IMU gaps it was split at), ``parts`` and ``split`` ("train", "val", "test"
+    or "unused", by ``data.splits``)."""
+    found = list_recordings(data_cfg.root)
+    chosen = split_names([n for n, _, _ in found], _ids(data_cfg))
+    opts = options(data_cfg)
+    rows = []
+    for name, path, fmt in found:
+        parts = read_recording(path, name=name, **opts)
+        m = parts[0].meta
+        topics = ", ".join(t for t in (m.get("imu_topic"), m.get("truth_topic")) if t) or "-"
+        where = [s for s in ("train", "val", "test") if name in chosen[s]]
+        rows.append({
+            "name": name, "format": fmt,
+            "duration_s": float(sum(p.duration for p in parts)),
+            "imu_rate_hz": float(m["measured_rate_hz"]),
+            "truth_rate_hz": float(m["truth_rate_hz"]), "topics": topics,
+            "dropped": int(sum(m["dropped_outside_truth"]) + m["dropped_in_gaps"]),
+            "bridged": int(m["truth_dropouts_bridged"]),
+            "split_at": int(m["truth_dropouts_split"] + m["imu_gaps_split"]),
+            "parts": len(parts), "split": "+".join(where) or "unused",
+        })
+    return rows
