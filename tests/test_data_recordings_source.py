@@ -1,0 +1,147 @@
+"""The recordings source (``data.source="recordings"``): a folder of recordings in mixed
+formats, its rate measured, splits by name, and the training, evaluation, prediction and
+description of a model on it from the command line."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import recording_fixtures as rf
+
+from experiments.configs import recordings as recordings_config
+from pidio_jax import schema
+from pidio_jax.data import load_splits, recordings, resolve, synthetic
+from pidio_jax.errors import ConfigError
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: One recording per format, named so that the EuRoC folder is the last (the default test).
+MIXED = (("ros1", "a_ros1"), ("sqlite3", "b_ros2"), ("mcap", "c_mcap"), ("csv_tum", "d_csv"),
+         ("euroc", "e_euroc"))
+
+
+def _folder(tmp_path, rate_hz=100, seconds=25.0, formats=MIXED, rates=None):
+    root = tmp_path / "recs"
+    root.mkdir()
+    seqs = {}
+    for i, (fmt, name) in enumerate(formats):
+        rate = (rates or {}).get(name, rate_hz)
+        seqs[name] = synthetic.simulate_sequence("handheld", seconds, rate_hz=rate, seed=10 + i)
+        rf.write_seq(fmt, str(root / name), seqs[name])
+    return str(root), seqs
+
+
+def _config(root, **data):
+    c = recordings_config.get_config("accurate")
+    c.data.root, c.data.cache_dir = root, ""
+    for k, v in data.items():
+        c.data[k] = v
+    return c
+
+
+def test_the_rate_is_measured_and_the_windows_follow_it(tmp_path):
+    root, _ = _folder(tmp_path, rate_hz=200, seconds=6.0, formats=MIXED[:2])
+    c = _config(root)
+    assert (c.data.rate_hz, c.data.window) == (0, 0)  # measured when the recordings load
+    resolve(c.data)
+    assert (c.data.rate_hz, c.data.window, c.data.chunk, c.data.stride_train,
+            c.data.stride_eval) == (200, 400, 20, 20, 400)  # 2 s and 0.1 s at 200 Hz
+    schema.validate(c)
+
+
+def test_recordings_at_different_rates_are_one_line_naming_the_odd_ones(tmp_path):
+    root, _ = _folder(tmp_path, seconds=5.0, formats=MIXED[:3], rates={"c_mcap": 200})
+    with pytest.raises(ConfigError) as e:
+        resolve(_config(root).data)
+    msg = str(e.value)
+    assert "\n" not in msg and "c_mcap 200 Hz" in msg and "a_ros1" not in msg.split("(")[1]
+
+
+def test_default_splits_and_patterns_by_name(tmp_path, caplog):
+    names = ["walk_1", "walk_2", "run_1", "zz_last"]
+    with caplog.at_level("INFO", logger="pidio_jax.data.recordings"):
+        got = recordings.split_names(sorted(names), {"train": (), "test": (), "val": ()})
+    assert got == {"train": ["run_1", "walk_1", "walk_2"], "test": ["zz_last"], "val": []}
+    assert any("testing on the last (zz_last)" in r.getMessage() for r in caplog.records)
+    got = recordings.split_names(sorted(names), {"train": ("walk_*",), "test": ("run_?",),
+                                                 "val": ("zz_*",)})
+    assert got == {"train": ["walk_1", "walk_2"], "test": ["run_1"], "val": ["zz_last"]}
+    with pytest.raises(ConfigError, match=r"data\.splits\.test: 'swim\*' matches no recording"):
+        recordings.split_names(sorted(names), {"train": ("walk_*",), "test": ("swim*",),
+                                               "val": ()})
+    with pytest.raises(ConfigError, match="walk_1 in both train and test"):
+        recordings.split_names(sorted(names), {"train": ("walk_*",), "test": ("walk_1",),
+                                               "val": ()})
+    with pytest.raises(ConfigError, match="one recording"):
+        recordings.split_names(["only"], {"train": (), "test": (), "val": ()})
+
+
+def test_the_splits_hold_the_recordings_as_written(tmp_path):
+    root, seqs = _folder(tmp_path, seconds=6.0, formats=MIXED[:3])
+    c = _config(root, val_fraction=0.4)  # a 2.4 s tail: one 2 s window
+    c.data.splits.train = ("a_*", "c_*")
+    c.data.splits.test = ("b_ros2",)
+    out = load_splits(c.data)
+    assert [s.name for s in out["test"]] == ["b_ros2"]
+    assert [s.name for s in out["train"]] == ["a_ros1", "c_mcap"]  # their heads; tails: val
+    assert [s.name for s in out["val"]] == ["a_ros1/val", "c_mcap/val"]
+    b = out["test"][0]
+    np.testing.assert_array_equal(b.gyro, seqs["b_ros2"].gyro)
+    np.testing.assert_allclose(b.pos, seqs["b_ros2"].pos, atol=1e-9)
+    assert c.data.rate_hz == 100 and recordings._READ == {}  # read once, nothing kept
+
+
+def test_the_recordings_options_reach_the_reader(tmp_path):
+    """Samples in g read with data.acc_scale; without it, the units check names the cause."""
+    root = tmp_path / "recs"
+    root.mkdir()
+    seq = synthetic.simulate_sequence("handheld", 6.0, rate_hz=100, seed=1)
+    t = rf.stamps(seq)
+    for name in ("a", "b"):
+        rf.write("ros1", str(root / name), t, seq.gyro, seq.acc / 9.80665, t, seq.pos,
+                 rf.rdf.matrix_to_quat_xyzw(seq.rot))
+    from pidio_jax.data.types import DataFormatError
+
+    with pytest.raises(DataFormatError, match="units of g"):
+        resolve(_config(str(root)).data)
+    c = _config(str(root), acc_scale=9.80665, val_fraction=0.4)
+    resolve(c.data)
+    out = load_splits(c.data)
+    np.testing.assert_allclose(out["test"][0].acc, seq.acc, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_train_evaluate_predict_and_describe_a_mixed_folder_from_the_command_line(tmp_path):
+    root, _ = _folder(tmp_path)
+    env = {**os.environ, "PIDIO_CACHE": str(tmp_path / "cache"), "JAX_PLATFORMS": "cpu"}
+    work = str(tmp_path / "w")
+
+    def run(*args):
+        p = subprocess.run([sys.executable, "-m", *args], cwd=ROOT, env=env, text=True,
+                           capture_output=True, timeout=900)
+        assert p.returncode == 0, p.stdout + p.stderr
+        return p.stdout + p.stderr
+
+    out = run("experiments.train", "--config=experiments/configs/recordings.py:accurate,quick",
+              f"--config.data.root={root}", f"--workdir={work}", "--config.model.hidden=16",
+              "--config.model.fc_features=(16,)", "--config.batch_size=16",
+              "--config.max_train_windows=64", "--config.max_val_windows=16",
+              "--config.num_epochs=1", "--evaluate")
+    assert "testing on the last (e_euroc)" in out
+    saved = json.load(open(os.path.join(work, "config.json")))
+    assert (saved["data"]["rate_hz"], saved["data"]["window"]) == (100, 200)
+    results = json.load(open(os.path.join(work, "results.json")))
+    assert list(results["sequences"]) == ["e_euroc"]
+    assert np.isfinite(results["average"]["ate"])
+    for name in ("a_ros1.bag", "b_ros2", "d_csv.csv"):
+        out = run("experiments.predict", f"--workdir={work}", f"--input={os.path.join(root, name)}",
+                  f"--out={tmp_path / name}.tum")
+        assert "ATE (m)" in out, out  # the truth beside the IMU gives the errors
+        assert os.path.isfile(f"{tmp_path / name}.tum")
+    out = run("experiments.describe_data", "--config=experiments/configs/recordings.py",
+              f"--config.data.root={root}")
+    for _, name in MIXED:
+        assert f"| {name} |" in out
+    assert "| e_euroc | euroc | 25.0 | 100 | 100 | - | 0 | 0 | 0 | 1 | test |" in out
