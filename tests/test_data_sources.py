@@ -31,12 +31,13 @@ def test_data_config_is_the_entry_s(name, monkeypatch):
     assert c.source == name and c.domain == s.domain
     assert dict(c.noise) == s.noise.as_dict()
     assert c.root == ("/data/somewhere" if s.root_env else "")
-    assert c.splits.train and c.splits.test or name == "oxiod"  # oxiod: every one found
+    # oxiod: every recording found trains; recordings: chosen by name when the folder loads
+    assert c.splits.train and c.splits.test or name in ("oxiod", "recordings")
 
 
 def test_unknown_source_names_the_known_ones():
     with pytest.raises(ValueError, match=r"unknown data config 'bogus'; expected one of "
-                       r"\('synthetic_driving',.*'euroc'\)"):
+                       r"\('synthetic_driving',.*'euroc', 'recordings'\)"):
         sources.get("bogus")
     with pytest.raises(ValueError, match="unknown data config 'bogus'"):
         get_data_config("bogus")

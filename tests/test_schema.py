@@ -79,7 +79,11 @@ def test_splits_are_tuples():
 @pytest.mark.parametrize("domain", common.DOMAINS)
 @pytest.mark.parametrize("arg", ["raw", "accurate,quick", "forster,main,e2e", "accurate,paper"])
 def test_the_shipped_configs_validate(domain, arg):
-    schema.validate(_get_config(domain, arg))
+    c = _get_config(domain, arg)
+    if domain in schema.MEASURED_RATE_SOURCES:  # as data.resolve sets it from the recordings
+        assert c.data.rate_hz == 0
+        c.data.rate_hz = 100
+    schema.validate(c)
 
 
 BAD = [

@@ -362,10 +362,10 @@ def read_recording(
        the IMU's pose is ``T_WI = T_WT T_IT^-1``.
     6. The rate is measured (1 / the median IMU step of the kept samples); ``rate_hz``, when
        given, must agree within 1 %. Each sample keeps its own time (jitter is kept in ``t``).
-    7. Units: the mean |acc| must lie in ``ACC_NORM_RANGE_G`` times g, and the gyro's
+    7. Units: the mean ``|acc|`` must lie in ``ACC_NORM_RANGE_G`` times g, and the gyro's
        rotation over 0.2 s windows must be ``GYRO_RATIO_RANGE`` times the truth's (when the
        truth turns at least ``GYRO_CHECK_MIN_ANGLE`` rad in all; else the 99th percentile of
-       |gyro| must stay under ``GYRO_FULL_SCALE``).
+       ``|gyro|`` must stay under ``GYRO_FULL_SCALE``).
 
     Args:
       path: the recording.
