@@ -51,7 +51,8 @@ LONG_MODULES = (
     "test_cli_parallel.py", "test_models.py", "test_evaluation.py", "test_init_from.py",
     "test_lie.py", "test_data_synthetic_rates.py", "test_layers.py", "test_predictor.py",
     "test_calibration_identification.py", "test_cli_pi_layer_example.py",
-    "test_data_windows.py", "test_reporting.py",
+    "test_data_windows.py", "test_reporting.py", "test_data_recordings.py",
+    "test_data_recordings_source.py", "test_predict_outputs.py", "test_predictor_workdir.py",
 )
 
 
