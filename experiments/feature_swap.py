@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
 from absl import flags
 
 from experiments import cli
@@ -52,7 +51,7 @@ def swap_metrics(workdir: str, which: str = "best") -> dict:
     out = {}
     for fed in METHODS:
         res = evaluation.evaluate_predictor(
-            lambda w, fed=fed: predict(np.asarray(w.inputs(fed))), config, workdir,
+            lambda w, fed=fed: predict(w.input_view(fed)), config, workdir,
             checkpoint=which, step=info["step"], write=False)
         out[fed] = {k: float(v) for k, v in res["average"].items() if k in METRICS}
     return out

@@ -148,8 +148,8 @@ class CalibrationExtension:
     """Trains the learned calibration of an end-to-end PI-Net (see the module docstring), an
     :class:`pidio_jax.steps.Extension`.
 
-    Per-window training arrays: ``label_pi`` (W, S, 6) with a velocity term, ``seq`` (W,)
-    int32 (the window's recording) with per-recording offsets. With offsets its own trained
+    Training arrays: per chunk ``label_pi`` (U, 6) with a velocity term, per window ``seq``
+    (W',) int32 (the window's recording) with per-recording offsets. With offsets its own trained
     state is ``{"sequence_biases": {"gyro_sequence_bias": (K, 3), "acc_sequence_bias": (K, 3)}}``.
     """
 
@@ -169,31 +169,35 @@ class CalibrationExtension:
         return bool(self.rotation_weight or self.velocity_weight)
 
     def setup(self, context):
-        w, index = context.arrays["train_windows"], context.arrays["train_index"]
-        extras, own, floor = {}, {}, float(context.config.sigma_floor)
+        w, index = context.arrays["train"], context.arrays["train_index"]
+        window_arrays, chunk_arrays, own = {}, {}, {}
+        floor = float(context.config.sigma_floor)
         self.sigma_inv = jnp.asarray(context.sigma_inv, jnp.float32)
         if self.velocity_weight:
-            extras["label_pi"] = np.ascontiguousarray(w.label_pi[index], np.float32)
-            # the targets' covariance, regularised as the loss's (a floor per block: dv, dp)
-            pi_cov = np.cov(extras["label_pi"].reshape(-1, 6).astype(np.float64), rowvar=False)
+            chunk_arrays["label_pi"] = w.label_pi
+            # the targets' covariance over the training windows' steps (each chunk weighted by
+            # the windows that hold it), regularised as the loss's (a floor per block: dv, dp)
+            _, m2, n = data.weighted_moments(w.label_pi, data.chunk_weights(w, index))
+            pi_cov = m2 / (n - 1)
             self.velocity_metric = np.linalg.inv(losses.regularized_covariance(pi_cov, floor))
         if self.sequence_biases:
-            seq = extras["seq"] = np.asarray(w.seq_index[index], np.int32)
+            seq = window_arrays["seq"] = np.asarray(w.seq_index[index], np.int32)
             k = len(w.sequence_names)
             self.sequence_weights = np.bincount(seq, minlength=k) / len(seq)
             own["sequence_biases"] = {name: jnp.zeros((k, 3), jnp.float32)
                                       for name in layers.SEQUENCE_BIAS_PARAMS}
         if self.gauss_newton:
             self.preconditioner = self._preconditioner(context, {"model": context.params, **own},
-                                                       extras.get("seq"))
-        return own, extras
+                                                       window_arrays.get("seq"))
+        return own, window_arrays, chunk_arrays
 
     def _preconditioner(self, context, params, seq) -> np.ndarray:
         t0 = time.time()
-        x_train = context.arrays["x_train"]
-        sel = data.subset(x_train.shape[0], GN_WINDOWS, int(context.config.seed) + 2)
+        w, index = context.arrays["train"], context.arrays["train_index"]
+        sel = data.subset(index.size, GN_WINDOWS, int(context.config.seed) + 2)
         h = calibration_curvature(
-            context.graphdef, params, context.other, x_train[sel],
+            context.graphdef, params, context.other,
+            w.inputs(context.config.mode, pi_layer=True, index=index[sel]),
             sigma_inv=context.sigma_inv, rotation_weight=self.rotation_weight,
             velocity_weight=self.velocity_weight, velocity_metric=self.velocity_metric,
             sequence_weights=self.sequence_weights, seq=None if seq is None else seq[sel])

@@ -60,7 +60,9 @@ METRIC_LABELS = {"t_rel": "t_rel (%)", "r_rel": "r_rel (deg/m)", "disp_err": "di
 
 
 def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.ndarray]:
-    """``predict(inputs (W, T, C)) -> relative poses (W, S, 4, 4)`` float64, jit-compiled."""
+    """``predict(inputs (W, T, C)) -> relative poses (W, S, 4, 4)`` float64, jit-compiled, in
+    batches of ``batch_size`` windows; ``inputs`` is an array or a lazy one that gathers the
+    windows a batch slices (:meth:`pidio_jax.data.Windows.input_view`)."""
     from flax import nnx
 
     graphdef, state = nnx.split(model)
@@ -119,7 +121,7 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
         splits = data.load_splits(config.data)  # the train split holds the planted device
         calibration = calib.calibration_report(model.pi, config, train=splits["train"])
     return evaluate_predictor(
-        lambda w: predict(np.asarray(w.inputs(mode, pi_layer=model.pi_layer))), config, workdir,
+        lambda w: predict(w.input_view(mode, pi_layer=model.pi_layer)), config, workdir,
         checkpoint=which, step=info["step"], write=write, calibration=calibration,
         splits=splits)
 
@@ -169,7 +171,7 @@ def evaluate_predictor(
             continue
         # make_windows keeps a sequence's windows in time order (starts every d.window samples)
         rel_pred, pred = chain_windows(predict(w))  # (W, S, 4, 4), (W * S + 1, 4, 4)
-        rel_gt, gt = chain_windows(w.label_se3)
+        rel_gt, gt = chain_windows(w.per_window("label_se3"))
         times = trajectory_times(seq, w.start, d.window, d.chunk)
         start = start_pose(seq, int(w.start[0]))
         safe = seq.name.replace("/", "_")

@@ -46,12 +46,105 @@ class TrainState(NamedTuple):
 
 
 class Batch(NamedTuple):
-    """One training batch: ``x`` (B, ...) model inputs, ``y`` (B, S, 6) se(3) labels, ``extras``
-    the extension's per-window arrays {name: (B, ...)}."""
+    """One training batch: ``x`` (B, ...) model inputs, ``y`` (B, S, 4, 4) relative-pose
+    labels, ``extras`` the extension's arrays of the batch's windows {name: (B, ...)}."""
 
     x: Any
     y: Any
     extras: dict
+
+
+class Streams(NamedTuple):
+    """The arrays of one split that batches are gathered from on the device (a pytree; a None
+    field holds nothing): every sample and chunk once, and where each window starts.
+
+    Attributes:
+      imu: (T, 6) float32 samples [gyro, acc] of the split end to end (raw inputs), or None.
+      dt: (T,) float32 s sample intervals (the end-to-end PI-Net's inputs), or None.
+      features: (U, 9) float32 per-chunk PI features of the mode (PI inputs), or None.
+      label_se3: (U, 4, 4) float32 per-chunk relative-pose labels.
+      gstart: (W,) int32 each window's first sample in ``imu`` / ``dt``.
+      chunks: (W,) int32 each window's first chunk, its chunks ``chunks + k * chunk_step``,
+        or (W, S) int32 its chunks.
+      chunk_step: () int32 rows between a window's consecutive chunks (unused with a table).
+      chunk_extras: an extension's per-chunk arrays {name: (U, ...)}, gathered (B, S, ...).
+      window_extras: an extension's per-window arrays {name: (W, ...)}, gathered (B, ...).
+    """
+
+    imu: Any
+    dt: Any
+    features: Any
+    label_se3: Any
+    gstart: Any
+    chunks: Any
+    chunk_step: Any
+    chunk_extras: dict
+    window_extras: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """The static shape of the windows of :class:`Streams` (what the gather needs to know).
+
+    Attributes:
+      inputs: "raw" (``imu`` rows, (B, window, 6)), "features" (``features`` at the window's
+        chunks, (B, S, 9)) or "raw_dt" (``imu`` and ``dt`` rows, (B, window, 7)).
+      window: samples per window.
+      steps: S, chunks per window.
+    """
+
+    inputs: str
+    window: int
+    steps: int
+
+
+def layout_for(windows, mode: str, *, pi_layer: bool = False) -> Layout:
+    """The :class:`Layout` of a :class:`pidio_jax.data.Windows`' inputs in ``mode``."""
+    inputs = "raw_dt" if pi_layer else ("raw" if mode == "raw" else "features")
+    return Layout(inputs, int(windows.window), int(windows.steps))
+
+
+def make_streams(windows, index, mode: str, *, pi_layer: bool = False,
+                 chunk_extras: dict | None = None, window_extras: dict | None = None
+                 ) -> Streams:
+    """The (host) :class:`Streams` of the windows ``index`` of a :class:`pidio_jax.data.
+    Windows` for ``mode`` (only the arrays the mode's batches read); ``window_extras`` are in
+    the order of ``index``."""
+    index = np.asarray(index)
+    raw = pi_layer or mode == "raw"
+    table = windows.chunk_table
+    chunks = (table[index] if table is not None else windows.first_chunk[index]).astype(np.int32)
+    return Streams(
+        imu=windows.imu if raw else None,
+        dt=windows.dt if pi_layer else None,
+        features=None if raw else getattr(windows, f"pi_{mode}"),
+        label_se3=windows.label_se3,
+        gstart=windows.gstart[index].astype(np.int32),
+        chunks=chunks,
+        chunk_step=np.int32(windows.chunk_step),
+        chunk_extras=dict(chunk_extras or {}),
+        window_extras=dict(window_extras or {}),
+    )
+
+
+def gather_batch(streams: Streams, layout: Layout, idx) -> Batch:
+    """The :class:`Batch` of the windows ``idx`` (B,) of ``streams`` (jax; inside the jitted
+    steps): inputs per :attr:`Layout.inputs`, labels (B, S, 4, 4) at the windows' chunks,
+    extras per chunk (B, S, ...) and per window (B, ...)."""
+    rows = jnp.take(streams.chunks, idx, axis=0)
+    if streams.chunks.ndim == 1:  # first chunks: the rest follow the step
+        rows = rows[:, None] + streams.chunk_step * jnp.arange(layout.steps, dtype=rows.dtype)
+    if layout.inputs == "features":
+        x = jnp.take(streams.features, rows, axis=0)
+    else:
+        g = jnp.take(streams.gstart, idx, axis=0)
+        samples = g[:, None] + jnp.arange(layout.window, dtype=g.dtype)
+        x = jnp.take(streams.imu, samples, axis=0)
+        if layout.inputs == "raw_dt":
+            x = jnp.concatenate([x, jnp.take(streams.dt, samples, axis=0)[..., None]], -1)
+    extras = {k: jnp.take(v, rows, axis=0) for k, v in streams.chunk_extras.items()}
+    extras.update({k: jnp.take(v, idx, axis=0) for k, v in streams.window_extras.items()})
+    return Batch(x, jnp.take(streams.label_se3, rows, axis=0), extras)
 
 
 @dataclasses.dataclass
@@ -62,7 +155,7 @@ class SetupContext:
       config: the run's config.
       graphdef, params, other: the split model (``nnx.split(model, nnx.Param, ...)``), its
         normalisation set.
-      arrays: :func:`training_arrays`.
+      arrays: :func:`pidio_jax.data.training_arrays` (the train and val windows, the subsets).
       sigma: (6, 6) float64 the loss Σ; ``sigma_inv`` its inverse.
     """
 
@@ -83,10 +176,12 @@ class Extension(Protocol):
     entries are checkpointed beside the model's parameters under their names.
     """
 
-    def setup(self, context: SetupContext) -> tuple[dict, dict]:
-        """Once per run, after the model and the data: ``(own, arrays)``, its own trained
-        state {name: pytree} and its per-window training arrays {name: (W, ...)} in the order
-        of ``context.arrays["x_train"]``, gathered into each :class:`Batch`'s ``extras``."""
+    def setup(self, context: SetupContext) -> tuple[dict, dict, dict]:
+        """Once per run, after the model and the data: ``(own, window_arrays, chunk_arrays)``,
+        its own trained state {name: pytree}, its per-window training arrays {name: (W', ...)}
+        in the order of ``context.arrays["train_index"]`` and its per-chunk arrays {name:
+        (U, ...)} over the chunks of ``context.arrays["train"]``, gathered into each
+        :class:`Batch`'s ``extras`` as (B, ...) and (B, S, ...)."""
 
     def forward(self, model, params: dict, batch: Batch, key) -> tuple[jax.Array, tuple]:
         """(ξ (B, S, 6), extra loss terms) of a training batch (dropout on, ``key``); the terms
@@ -141,24 +236,26 @@ class Steps(NamedTuple):
     """The jit-compiled steps of :func:`make_steps`."""
 
     train_step: Callable  # (state, batch) -> (state, loss, grad_norm)
-    train_step_at: Callable  # (state, Batch of all windows, epoch_idx, b) -> the same
+    train_step_at: Callable  # (state, Streams, epoch_idx, b) -> the same
     eval_step: Callable  # (state, x, y) -> geodesic loss
+    eval_step_at: Callable  # (state, Streams, idx) -> geodesic loss of the windows idx
 
 
 def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *,
-               extension: Extension | None = None) -> Steps:
+               extension: Extension | None = None, layout: Layout | None = None) -> Steps:
     """Jit-compiled training and evaluation steps (data-parallel over ``mesh``'s "data").
 
     ``train_step(state, batch)`` is one optimizer step of :class:`TrainState` ``state`` on a
     :class:`Batch`, with dropout key ``fold_in(state.rng, state.step)``; it returns ``(state,
     loss, grad_norm)``. The loss is :func:`pidio_jax.losses.geodesic_loss` of the model's
     output (the ``extension``'s :meth:`Extension.forward`) plus its extra terms.
-    ``train_step_at(state, windows, epoch_idx, b)`` is the same step on batch ``b`` of the
-    epoch's (steps, B) index array ``epoch_idx``, gathered on the device(s) from ``windows``
-    (a :class:`Batch` of every training window, resident for the run: no host transfer per
-    step). The batch is sharded over the mesh's devices, the state replicated; one device is
-    the same code path. ``eval_step(state, x, y)`` is the geodesic loss alone (dropout off),
-    comparable across models.
+    ``train_step_at(state, streams, epoch_idx, b)`` is the same step on batch ``b`` of the
+    epoch's (steps, B) index array ``epoch_idx``, gathered on the device(s) from ``streams``
+    (the training :class:`Streams`, resident for the run: no host transfer per step; windows
+    of ``layout``, :func:`gather_batch`). The batch is sharded over the mesh's devices, the
+    state replicated; one device is the same code path. ``eval_step(state, x, y)`` is the
+    geodesic loss alone (dropout off), comparable across models; ``eval_step_at(state,
+    streams, idx)`` the same on the windows ``idx`` (B,) gathered from ``streams``.
     """
     mesh = mesh if mesh is not None else make_mesh()
     sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("data"))
@@ -185,23 +282,34 @@ def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *
                              params=optax.apply_updates(state.params, updates))
         return new, loss, optax.tree.norm(grads)
 
-    def step_at(state: TrainState, windows: Batch, epoch_idx, b):
-        idx = jax.lax.dynamic_index_in_dim(epoch_idx, b, keepdims=False)
-        return step(state, jax.tree.map(lambda a: jnp.take(a, idx, axis=0), windows))
+    def gather(streams, idx):
+        if layout is None:
+            raise ValueError("make_steps(..., layout=None): the gathered steps need the "
+                             "Layout of the streams")
+        return gather_batch(streams, layout, idx)
 
-    @jax.jit
-    def eval_step(state: TrainState, x, y):
+    def step_at(state: TrainState, streams: Streams, epoch_idx, b):
+        idx = jax.lax.dynamic_index_in_dim(epoch_idx, b, keepdims=False)
+        return step(state, gather(streams, idx))
+
+    def eval_loss(state: TrainState, x, y):
         model = nnx.merge(graphdef, state.params["model"], state.model_state)
         return losses.geodesic_loss(model(x, deterministic=True), y, sigma_inv)
 
+    def eval_at(state: TrainState, streams: Streams, idx):
+        batch = gather(streams, idx)
+        return eval_loss(state, batch.x, batch.y)
+
     return Steps(jax.jit(step, out_shardings=repl), jax.jit(step_at, out_shardings=repl),
-                 eval_step)
+                 jax.jit(eval_loss), jax.jit(eval_at))
 
 
-def evaluate_loss(eval_step, state: TrainState, inputs, labels, batch_size: int) -> float:
-    """Mean geodesic loss over a whole split (last batch smaller)."""
-    total, n = 0.0, inputs.shape[0]
+def evaluate_loss(eval_step_at, state: TrainState, streams: Streams, n: int,
+                  batch_size: int) -> float:
+    """Mean geodesic loss over the ``n`` windows of ``streams`` (last batch smaller), each
+    batch gathered on the device."""
+    total = 0.0
     for s in range(0, n, batch_size):
-        x, y = inputs[s : s + batch_size], labels[s : s + batch_size]
-        total += float(eval_step(state, x, y)) * x.shape[0]
+        idx = np.arange(s, min(s + batch_size, n), dtype=np.int32)
+        total += float(eval_step_at(state, streams, idx)) * idx.size
     return total / max(n, 1)

@@ -155,8 +155,10 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         t0 = time.time()
         arrays = data.training_arrays(config)
         logging.info("data %s: %d train windows, %d val windows, inputs %s (%.1fs)",
-                     config.data.source, arrays["x_train"].shape[0], arrays["x_val"].shape[0],
-                     arrays["x_train"].shape[1:], time.time() - t0)
+                     config.data.source, arrays["train_index"].size, arrays["val_index"].size,
+                     arrays["train"].input_view(config.mode,
+                                                pi_layer=bool(config.model.pi_layer)).shape[1:],
+                     time.time() - t0)
         distributed.barrier("pidio_jax:workdir")
         return _train(config, workdir, plan, arrays, extension, init)
     except Exception as e:
@@ -209,17 +211,15 @@ class _Run:
     mesh: jax.sharding.Mesh
     schedule: optax.Schedule
     steps: steps.Steps
-    train: steps.Batch  # every training window, on the device(s)
-    val: tuple  # (x_val, y_val) on the device(s)
+    train: steps.Streams  # the training windows' streams, on the device(s)
+    val: steps.Streams  # the validation windows' streams, on the device(s)
+    n_train: int
+    n_val: int
     batch_size: int
     steps_per_epoch: int
     step: int = 0
     start_epoch: int = 0
     last_good: int | None = None
-
-    @property
-    def n_train(self) -> int:
-        return self.train.x.shape[0]
 
 
 def _setup(config, arrays: dict, ext: steps.Extension | None, init: dict | None = None) -> _Run:
@@ -229,13 +229,16 @@ def _setup(config, arrays: dict, ext: steps.Extension | None, init: dict | None 
     from (and, with ``config.init_from_normalization="source"``, its normalisation); the
     optimizer state is fresh either way.
     """
-    n_train = arrays["x_train"].shape[0]
+    mode, pi_layer = config.mode, bool(config.model.pi_layer)
+    n_train, n_val = arrays["train_index"].size, arrays["val_index"].size
     mesh = steps.make_mesh()
     batch_size = _batch_size(config, n_train, mesh.devices.size)
-    stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
+    # from the streams, each sample or chunk weighted by the training windows that hold it
+    moments = data.training_statistics(arrays["train"], arrays["train_index"], mode)
+    stats = {k: moments[k] for k in models.NORM_KEYS}
     if init is not None and config.get("init_from_normalization", "source") == "source":
         stats = {k: np.asarray(init["norm"][k], np.float32) for k in models.NORM_KEYS}
-    sigma_emp = np.asarray(data.label_covariance(arrays["label_log"]), np.float64)
+    sigma_emp = np.asarray(moments["label_covariance"], np.float64)
     floor = float(config.sigma_floor)
     sigma = losses.regularized_covariance(sigma_emp, floor)
     logging.debug("label covariance eigenvalues %s; regularised (sigma_floor=%g) %s",
@@ -251,10 +254,10 @@ def _setup(config, arrays: dict, ext: steps.Extension | None, init: dict | None 
         logging.info("initialised from %s step %d (normalisation: %s); optimizer state fresh, "
                      "step 0", init["workdir"], init["step"],
                      config.get("init_from_normalization", "source"))
-    own, extras = {}, {}
+    own, window_extras, chunk_extras = {}, {}, {}
     if ext is not None:
-        own, extras = ext.setup(steps.SetupContext(config, graphdef, params, other, arrays, sigma,
-                                             np.linalg.inv(sigma)))
+        own, window_extras, chunk_extras = ext.setup(steps.SetupContext(
+            config, graphdef, params, other, arrays, sigma, np.linalg.inv(sigma)))
     trained = {"model": params, **own}
     steps_per_epoch = n_train // batch_size
     tx, schedule = steps.make_optimizer(config.optim, steps_per_epoch * int(config.num_epochs))
@@ -263,15 +266,18 @@ def _setup(config, arrays: dict, ext: steps.Extension | None, init: dict | None 
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
     state = steps.TrainState(np.uint32(0), trained, tx.init(trained),
                              jax.random.key(int(config.seed)), other)
-    # the windows live on the device(s) for the whole run (every process holds them); steps
-    # gather their batch by index, each device only its shard of it
-    train, val = jax.device_put((steps.Batch(arrays["x_train"], arrays["y_train"], dict(extras)),
-                                 (arrays["x_val"], arrays["y_val"])), repl)
+    # the streams live on the device(s) for the whole run (every process holds them); steps
+    # gather their batch's windows by index, each device only its shard of the batch
+    train = steps.make_streams(arrays["train"], arrays["train_index"], mode, pi_layer=pi_layer,
+                               chunk_extras=chunk_extras, window_extras=window_extras)
+    val = steps.make_streams(arrays["val"], arrays["val_index"], mode, pi_layer=pi_layer)
+    train, val = jax.device_put((train, val), repl)
+    layout = steps.layout_for(arrays["train"], mode, pi_layer=pi_layer)  # val's is the same
     state = state._replace(**dict(zip(("params", "opt_state", "model_state"), jax.device_put(
         (state.params, state.opt_state, state.model_state), repl), strict=True)))
     return _Run(config, state, stats, sigma, mesh, schedule,
-                steps.make_steps(graphdef, sigma_inv, tx, mesh, extension=ext), train, val,
-                batch_size, steps_per_epoch)
+                steps.make_steps(graphdef, sigma_inv, tx, mesh, extension=ext, layout=layout),
+                train, val, n_train, n_val, batch_size, steps_per_epoch)
 
 
 def _checkpoint(run: _Run, epoch: int) -> dict:
@@ -465,8 +471,8 @@ def _evaluate_epoch(run: _Run, epoch: int, ep_losses: list, ep_t0: float,
     num_epochs = int(run.config.num_epochs)
     losses_ep = np.asarray(jax.device_get(ep_losses), np.float64)
     train_loss = float(losses_ep.mean()) if len(losses_ep) else float("nan")
-    val_loss = steps.evaluate_loss(run.steps.eval_step, run.state, *run.val,
-                             int(run.config.eval_batch_size))
+    val_loss = steps.evaluate_loss(run.steps.eval_step_at, run.state, run.val, run.n_val,
+                                   int(run.config.eval_batch_size))
     if not math.isfinite(val_loss):
         raise _divergence(run.step, epoch, num_epochs, f"validation loss {val_loss:g}",
                           run.last_good, run.config)

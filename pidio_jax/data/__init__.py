@@ -41,14 +41,18 @@ from pidio_jax.data.synthetic import (
     integrate_exact,
     simulate_sequence,
 )
-from pidio_jax.data.types import DataFormatError, ImuSequence, Windows
+from pidio_jax.data.types import DataFormatError, ImuSequence, WindowInputs, Windows
 from pidio_jax.data.windows import (
     batch_iterator,
+    chunk_weights,
     label_covariance,
     make_windows,
     preintegration_targets,
+    sample_weights,
     sequence_velocity,
     split_validation,
+    training_statistics,
+    weighted_moments,
 )
 from pidio_jax.schema import RATE_OPTIONS, SOURCES
 
@@ -64,5 +68,6 @@ __all__ = [
     "oxiod_specific_force", "read_kitti_raw_drive",
     "read_kitti_timestamps", "read_oxiod_recording", "read_oxiod_sequence", "simulate_sequence",
     "split_validation", "estimate_vicon_alignment", "vicon_dropouts", "find_euroc_sequence",
-    "load_euroc", "read_euroc_sequence",
+    "load_euroc", "read_euroc_sequence", "WindowInputs", "chunk_weights", "sample_weights",
+    "training_statistics", "weighted_moments",
 ]

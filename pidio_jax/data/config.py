@@ -281,9 +281,11 @@ def check_window_counts(config, n_train: int, n_val: int) -> None:
                     "batch holds all of them", config.batch_size, n_train)
 
 
-def load_windows(config) -> dict:
+def load_windows(config, *, sequences: bool = True) -> dict:
     """Windows of the train / val splits of a training config and the sequences of all splits:
-    {"train": Windows, "val": Windows, "sequences": :func:`load_splits`}."""
+    {"train": Windows, "val": Windows, "sequences": :func:`load_splits`}. With ``sequences``
+    False the sequences are left out, so their float64 arrays are released once the windows'
+    float32 streams exist."""
     from pidio_jax.data.windows import make_windows
 
     d = config.data
@@ -296,7 +298,9 @@ def load_windows(config) -> dict:
         out[split] = make_windows(
             splits[split], window=d.window, chunk=d.chunk, stride=stride, cache_dir=cache
         )
-    out["sequences"] = splits
+        splits[split] = None if not sequences else splits[split]
+    if sequences:
+        out["sequences"] = splits
     return out
 
 
@@ -309,28 +313,21 @@ def subset(n: int, limit: int, seed: int) -> np.ndarray:
 
 
 def training_arrays(config) -> dict:
-    """Model inputs and labels of the (subset) train and val windows, float32 numpy.
+    """The train and val windows of a training config and the subsets it trains and validates
+    on (``max_train_windows``, ``max_val_windows``); the float64 sequences are released.
 
     Returns:
-      dict with ``x_train`` (W, ...), ``y_train`` (W, S, 6), ``label_log`` (W, S, 6),
-      ``x_stats`` (the inputs the normalisation statistics come from,
-      :meth:`pidio_jax.data.Windows.training_inputs`), ``x_val``, ``y_val``, and
-      ``train_windows`` / ``train_index``: the training :class:`pidio_jax.data.Windows` and the
-      subset's indices into them (what a :class:`pidio_jax.steps.Extension` takes its
-      per-window arrays from).
+      dict with ``train`` / ``val``: :class:`pidio_jax.data.Windows` (flat streams), and
+      ``train_index`` / ``val_index``: (W',) int64 the subsets' windows, ascending (what the
+      loop trains and validates on, and what a :class:`pidio_jax.steps.Extension` takes its
+      arrays from).
     """
-    windows = load_windows(config)
-    seed, mode, pi_layer = int(config.seed), config.mode, bool(config.model.pi_layer)
+    windows = load_windows(config, sequences=False)
+    seed = int(config.seed)
     out = {}
     for split, limit, s in (("train", config.max_train_windows, seed),
                             ("val", config.max_val_windows, seed + 1)):
         w = windows[split]
-        idx = subset(w.raw.shape[0], int(limit), s)
-        x, x_stats = w.training_inputs(mode, pi_layer=pi_layer, index=idx)
-        out[f"x_{split}"] = x
-        out[f"y_{split}"] = np.ascontiguousarray(w.label_se3[idx], np.float32)
-        if split == "train":
-            out.update(label_log=np.asarray(w.label_log[idx]), x_stats=x_stats,
-                       train_windows=w, train_index=idx)
-    check_window_counts(config, out["x_train"].shape[0], out["x_val"].shape[0])
+        out[split], out[f"{split}_index"] = w, subset(len(w), int(limit), s)
+    check_window_counts(config, out["train_index"].size, out["val_index"].size)
     return out

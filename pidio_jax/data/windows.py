@@ -1,4 +1,5 @@
-"""Windowed datasets: raw inputs, PI features, relative-pose labels, covariance, batching."""
+"""Windowed datasets as flat streams: raw samples, per-chunk PI features and relative-pose labels,
+window starts; streaming statistics, covariance, batching."""
 
 from __future__ import annotations
 
@@ -14,9 +15,8 @@ from pidio_jax.data.types import ImuSequence, Windows
 
 log = logging.getLogger(__name__)
 
-_VERSION = 2  # 2: label_pi (the truth's preintegrated velocity and position change)
-_CACHED = ("pi_forster", "pi_accurate", "label_se3", "label_log", "label_pi", "seq_index",
-           "start")
+_VERSION = 3  # the cached layout: per-chunk arrays (label_pi included)
+_CACHED = ("pi_forster", "pi_accurate", "label_se3", "label_log", "label_pi", "chunk_start")
 _PI_BLOCK = 65536  # chunks per pi_features call (bounds peak memory; results are identical)
 #: The modules whose code computes the cached arrays (with what they import: lie, constants,
 #: types; see :func:`pidio_jax.data._cache.code_digest`). The readers and the synthetic
@@ -85,16 +85,18 @@ def preintegration_targets(
                            np.einsum("...ij,...j->...i", rt, dp_w)], -1)
 
 
-def _pi_features_blocks(
-    gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray, method: str
-) -> np.ndarray:
-    """pi_features over (U, chunk, 3) chunks, in blocks; returns (U, 9) float32."""
+def _pi_features_blocks(imu32: np.ndarray, dt32: np.ndarray, first: np.ndarray, chunk: int,
+                        method: str) -> np.ndarray:
+    """pi_features of the chunks starting at stream rows ``first`` (U,), gathered from the
+    streams in blocks of :data:`_PI_BLOCK` chunks; returns (U, 9) float32."""
     from pidio_jax.preintegration import pi_features  # lazy: jax is imported only when needed
 
-    out = np.empty((gyro.shape[0], 9), np.float32)
-    for a in range(0, gyro.shape[0], _PI_BLOCK):
-        b = min(a + _PI_BLOCK, gyro.shape[0])
-        f = pi_features(gyro[a:b], acc[a:b], dt[a:b], chunk=gyro.shape[1], method=method)
+    out = np.empty((first.shape[0], 9), np.float32)
+    for a in range(0, first.shape[0], _PI_BLOCK):
+        b = min(a + _PI_BLOCK, first.shape[0])
+        cidx = first[a:b, None] + np.arange(chunk)[None]
+        f = pi_features(imu32[cidx, :3], imu32[cidx, 3:], dt32[cidx], chunk=chunk,
+                        method=method)
         out[a:b] = np.asarray(f)[:, 0, :]
     return out
 
@@ -107,24 +109,29 @@ def make_windows(
     stride: int = 10,
     cache_dir: str | None = None,
 ) -> Windows:
-    """Cut windows from sequences and compute labels and PI features.
+    """Cut windows from sequences and compute labels and PI features, once per chunk.
 
     Windows of ``window`` samples start every ``stride`` samples in each sequence (see
     :func:`window_starts`); each holds S = window // chunk odometry steps. Step i of the window
-    starting at s has the label ``T*_{s+i c}^-1 T*_{s+(i+1) c}`` (float64 math, stored float32)
-    and its log ``[rho, phi]`` (same convention as :func:`pidio_jax.lie.se3_log`).
+    starting at s is the chunk of samples s + i c .. s + (i+1) c - 1, with the label
+    ``T*_{s+i c}^-1 T*_{s+(i+1) c}`` (float64 math, stored float32) and its log ``[rho, phi]``
+    (same convention as :func:`pidio_jax.lie.se3_log`).
 
-    PI features depend only on the chunk's samples (preintegration restarts at each step), so
-    they are computed once for every distinct chunk start with one vectorised
-    :func:`pidio_jax.pi_features` call per method (in blocks of 65536 chunks) and gathered into
-    the windows; this equals calling ``pi_features`` on each window's raw samples.
+    Nothing is stored per window but where it starts (:class:`Windows`): the samples go into
+    float32 streams (the sequences end to end), and features and labels are computed once for
+    every distinct chunk start. PI features depend only on the chunk's samples (preintegration
+    restarts at each step), so one vectorised :func:`pidio_jax.pi_features` call per method
+    (in blocks of 65536 chunks) over the distinct chunks equals calling it on each window's
+    raw samples. A window's chunks are ``first_chunk + k * chunk_step`` whenever every window
+    of every sequence follows the same step (always when ``stride`` is a multiple of ``chunk``,
+    step 1, or divides it, step chunk // stride); otherwise ``chunk_table`` lists them.
 
     Args:
       seqs: sequences (ImuSequence).
       window: samples per window (multiple of ``chunk``).
       chunk: samples per odometry step.
       stride: samples between window starts (10 for training, 200 for evaluation).
-      cache_dir: if given, features and labels are cached in
+      cache_dir: if given, the per-chunk features and labels are cached in
         ``<cache_dir>/windows_<hash>.npz``, named by a digest of the sequences' arrays and the
         window settings; the key stored inside also covers the package version and the code
         of :data:`CODE_MODULES` and what they import (:func:`pidio_jax.data._cache.stamped_key`),
@@ -139,32 +146,33 @@ def make_windows(
     names = tuple(s.name for s in seqs)
     offsets, seq_index, start = _window_layout(seqs, window, stride)
     gstart = offsets[seq_index] + start  # global first-sample index
-    w = start.size
-    imu32, tcat, dtcat = _concat_inputs(seqs, offsets)
-    idx = gstart[:, None] + np.arange(window)[None]
-    raw = imu32[idx] if w else np.zeros((0, window, 6), np.float32)
-    dt = dtcat.astype(np.float32)[idx] if w else np.zeros((0, window), np.float32)
+    imu32, dt32 = _streams(seqs, offsets)
+    chunk_start, first_chunk, chunk_step, chunk_table = _chunk_layout(
+        seqs, offsets, seq_index, start, steps, chunk)
+    layout = dict(imu=imu32, dt=dt32, gstart=gstart, first_chunk=first_chunk,
+                  chunk_step=chunk_step, chunk_table=chunk_table, seq_index=seq_index,
+                  start=start, sequence_names=names, window=window, chunk=chunk)
 
     path = key = None
     if cache_dir:
         name_key = _windows_key(seqs, names, window, chunk, stride)
         path = os.path.join(cache_dir, f"windows_{name_key}.npz")
         key = _cache.stamped_key(name_key, CODE_MODULES)
-        z = _cache.load_npz_checked(path, key, _CACHED, _cache_check(w, steps, seq_index, start))
+        z = _cache.load_npz_checked(path, key, _CACHED, _cache_check(chunk_start))
         if z is not None:
-            return Windows(raw=raw, dt=dt, sequence_names=names, **z)
-    out = _features_and_labels(seqs, gstart, steps, chunk, imu32, tcat, dtcat)
-    out.update(seq_index=seq_index, start=start)
+            z.pop("chunk_start")
+            return Windows(**layout, **z)
+    out = _features_and_labels(seqs, offsets, chunk_start, chunk, imu32, dt32)
     if path:
-        _cache.save_npz_atomic(path, key, out)
-    return Windows(raw=raw, dt=dt, sequence_names=names, **out)
+        _cache.save_npz_atomic(path, key, {**out, "chunk_start": chunk_start})
+    return Windows(**layout, **out)
 
 
 def _window_layout(seqs, window: int, stride: int):
     """(offsets (len(seqs) + 1,) first global sample of each sequence, seq_index (W,) int32,
     start (W,) int64 first sample of each window in its sequence)."""
     lengths = np.array([len(s) for s in seqs], np.int64)
-    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
     starts_per = [window_starts(int(n), window, stride) for n in lengths]
     seq_index = np.concatenate(
         [np.full(st.size, i, np.int32) for i, st in enumerate(starts_per)] + [np.zeros(0, np.int32)]
@@ -173,22 +181,47 @@ def _window_layout(seqs, window: int, stride: int):
     return offsets, seq_index, start
 
 
-def _concat(seqs, attr):
-    return np.concatenate([getattr(s, attr) for s in seqs]) if seqs else np.zeros((0, 3))
+def _chunk_layout(seqs, offsets, seq_index, start, steps: int, chunk: int):
+    """The distinct chunks of the windows and each window's chunks.
 
-
-def _concat_inputs(seqs, offsets):
-    """The sequences' samples end to end: imu32 (T, 6) float32 [gyro, acc], t (T,) float64 s and
-    dt (T,) float64 s (each sample's step to the next; a sequence's last repeats its previous)."""
-    gyro, acc = _concat(seqs, "gyro"), _concat(seqs, "acc")
-    tcat = np.concatenate([s.t for s in seqs]) if seqs else np.zeros(0)
-    dtcat = np.zeros_like(tcat)
+    Returns:
+      (chunk_start (U,) int64 first stream row of each distinct chunk, ascending; first_chunk
+      (W,) int32; chunk_step (int, 0 when the table is needed); chunk_table (W, S) int32 or
+      None).
+    """
+    k = chunk * np.arange(steps, dtype=np.int64)
+    starts, rows, base = [], [], 0
     for i in range(len(seqs)):
-        a, b = offsets[i], offsets[i + 1]
+        st = start[seq_index == i]
+        local = np.unique(st[:, None] + k[None]) if st.size else np.zeros(0, np.int64)
+        starts.append(offsets[i] + local)
+        rows.append(base + np.searchsorted(local, st[:, None] + k[None]))
+        base += local.size
+    chunk_start = np.concatenate(starts + [np.zeros(0, np.int64)])
+    table = (np.concatenate(rows) if rows else np.zeros((0, steps), np.int64)).astype(np.int32)
+    first = table[:, 0] if steps else np.zeros(0, np.int32)
+    step = int(table[0, 1] - table[0, 0]) if table.shape[0] and steps > 1 else 1
+    if step > 0 and np.array_equal(table, first[:, None] + step * np.arange(steps)[None]):
+        return chunk_start, np.ascontiguousarray(first), step, None
+    return chunk_start, np.ascontiguousarray(first), 0, table
+
+
+def _streams(seqs, offsets):
+    """The sequences' samples end to end: imu (T, 6) float32 [gyro, acc] and dt (T,) float32 s
+    (each sample's step to the next, computed in float64; a sequence's last repeats its
+    previous)."""
+    total = int(offsets[-1])
+    imu = np.empty((total, 6), np.float32)
+    dt = np.zeros(total, np.float32)
+    for i, s in enumerate(seqs):
+        a, b = int(offsets[i]), int(offsets[i + 1])
+        imu[a:b, :3] = s.gyro
+        imu[a:b, 3:] = s.acc
         if b - a > 1:
-            dtcat[a : b - 1] = np.diff(tcat[a:b])
-            dtcat[b - 1] = dtcat[b - 2]
-    return np.concatenate([gyro, acc], axis=-1).astype(np.float32), tcat, dtcat
+            d = np.diff(np.asarray(s.t, np.float64))
+            dt[a : b - 1] = d
+            dt[b - 1] = d[-1]
+    return imu, dt
 
 
 def _windows_key(seqs, names, window: int, chunk: int, stride: int) -> str:
@@ -209,18 +242,18 @@ def _windows_key(seqs, names, window: int, chunk: int, stride: int) -> str:
     )
 
 
-def _cache_check(w: int, steps: int, seq_index: np.ndarray, start: np.ndarray):
-    """The content check of a loaded windows cache file (shapes, layout, finite values)."""
+def _cache_check(chunk_start: np.ndarray):
+    """The content check of a loaded windows cache file (shapes, chunks, finite values)."""
+    u = chunk_start.shape[0]
 
     def check(z):
         return (
-            z["pi_forster"].shape == (w, steps, 9)
-            and z["pi_accurate"].shape == (w, steps, 9)
-            and z["label_se3"].shape == (w, steps, 4, 4)
-            and z["label_log"].shape == (w, steps, 6)
-            and z["label_pi"].shape == (w, steps, 6)
-            and np.array_equal(z["seq_index"], seq_index)
-            and np.array_equal(z["start"], start)
+            z["pi_forster"].shape == (u, 9)
+            and z["pi_accurate"].shape == (u, 9)
+            and z["label_se3"].shape == (u, 4, 4)
+            and z["label_log"].shape == (u, 6)
+            and z["label_pi"].shape == (u, 6)
+            and np.array_equal(z["chunk_start"], chunk_start)
             and all(np.isfinite(z[k]).all() for k in ("pi_forster", "pi_accurate", "label_log",
                                                     "label_pi"))
         )
@@ -228,32 +261,117 @@ def _cache_check(w: int, steps: int, seq_index: np.ndarray, start: np.ndarray):
     return check
 
 
-def _features_and_labels(seqs, gstart, steps: int, chunk: int, imu32, tcat, dtcat) -> dict:
-    """PI features (both methods) and labels of every window step, computed once per distinct
-    chunk start and gathered: arrays of shape (W, steps, ...) (see :class:`Windows`)."""
-    w = gstart.size
-    chunk_idx = gstart[:, None] + chunk * np.arange(steps)[None]  # (W, S) global chunk starts
-    uniq, inverse = np.unique(chunk_idx, return_inverse=True)
-    inverse = inverse.reshape(w, steps)
-    cidx = uniq[:, None] + np.arange(chunk)[None]
-    rot, pos = _concat(seqs, "rot"), _concat(seqs, "pos")
-    ends = uniq + chunk
-    rel, rel_log = _relative_pose_and_log(rot[uniq], pos[uniq], rot[ends], pos[ends])
-    vel = (np.concatenate([sequence_velocity(s) for s in seqs]) if seqs else np.zeros((0, 3)))
-    target = preintegration_targets(rot[uniq], pos[uniq], vel[uniq], pos[ends], vel[ends],
-                                    tcat[ends] - tcat[uniq])
-    g32, a32, d32 = imu32[cidx, :3], imu32[cidx, 3:], dtcat.astype(np.float32)[cidx]
-    if w:
-        pf = _pi_features_blocks(g32, a32, d32, "forster")
-        pa = _pi_features_blocks(g32, a32, d32, "accurate")
+def _features_and_labels(seqs, offsets, chunk_start, chunk: int, imu32, dt32) -> dict:
+    """PI features (both methods) and labels of every distinct chunk: arrays of shape (U, ...)
+    (see :class:`Windows`). The truth at the chunks' ends is gathered sequence by sequence, so
+    no float64 copy of the sequences is made."""
+    u = chunk_start.shape[0]
+    rot_a, rot_b = np.empty((u, 3, 3)), np.empty((u, 3, 3))
+    pos_a, pos_b, vel_a, vel_b = (np.empty((u, 3)) for _ in range(4))
+    dt_ab = np.empty(u)
+    seq_of = np.searchsorted(offsets, chunk_start, side="right") - 1
+    for i, s in enumerate(seqs):
+        r = np.flatnonzero(seq_of == i)
+        if not r.size:
+            continue
+        a = chunk_start[r] - offsets[i]
+        b = a + chunk
+        rot, pos, t = np.asarray(s.rot), np.asarray(s.pos), np.asarray(s.t, np.float64)
+        vel = sequence_velocity(s)
+        rot_a[r], rot_b[r], pos_a[r], pos_b[r] = rot[a], rot[b], pos[a], pos[b]
+        vel_a[r], vel_b[r], dt_ab[r] = vel[a], vel[b], t[b] - t[a]
+    rel, rel_log = _relative_pose_and_log(rot_a, pos_a, rot_b, pos_b)
+    target = preintegration_targets(rot_a, pos_a, vel_a, pos_b, vel_b, dt_ab)
+    if u:
+        pf = _pi_features_blocks(imu32, dt32, chunk_start, chunk, "forster")
+        pa = _pi_features_blocks(imu32, dt32, chunk_start, chunk, "accurate")
     else:
         pf = pa = np.zeros((0, 9), np.float32)
     return {
-        "pi_forster": pf[inverse],
-        "pi_accurate": pa[inverse],
-        "label_se3": rel.astype(np.float32)[inverse],
-        "label_log": rel_log.astype(np.float32)[inverse],
-        "label_pi": target.astype(np.float32)[inverse],
+        "pi_forster": pf,
+        "pi_accurate": pa,
+        "label_se3": np.asarray(rel).astype(np.float32),
+        "label_log": np.asarray(rel_log).astype(np.float32),
+        "label_pi": target.astype(np.float32),
+    }
+
+
+def sample_weights(w: Windows, index=None) -> np.ndarray:
+    """(T,) int64 how many of the windows ``index`` (all) hold each stream sample (a
+    difference array over the windows' first and one-past-last samples)."""
+    g = w.gstart[np.arange(len(w)) if index is None else np.asarray(index)]
+    diff = np.bincount(g, minlength=w.imu.shape[0] + 1)
+    diff -= np.bincount(g + w.window, minlength=w.imu.shape[0] + 1)
+    return np.cumsum(diff[:-1])
+
+
+def chunk_weights(w: Windows, index=None) -> np.ndarray:
+    """(U,) int64 how many of the windows ``index`` (all) hold each chunk."""
+    i = np.arange(len(w)) if index is None else np.asarray(index)
+    u = w.label_log.shape[0]
+    if w.chunk_table is not None:
+        return np.bincount(w.chunk_table[i].reshape(-1), minlength=u)
+    first = w.first_chunk[i].astype(np.int64)
+    out = np.zeros(u, np.int64)
+    for k in range(w.steps):
+        out += np.bincount(first + k * w.chunk_step, minlength=u)
+    return out
+
+
+def weighted_moments(x: np.ndarray, weights: np.ndarray, *, block: int = 1 << 20
+                     ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Mean (C,), second central moment matrix (C, C) (sum of weighted outer products of the
+    deviations, not divided) and total weight of the rows of ``x`` (N, C), each row counted
+    ``weights`` (N,) times; float64 accumulation in blocks of ``block`` rows (two passes: the
+    mean, then the deviations). Equals the moments of the rows repeated, up to float64
+    rounding."""
+    x2 = x.reshape(x.shape[0], -1)
+    n = int(weights.sum())
+    s = np.zeros(x2.shape[1])
+    for a in range(0, x2.shape[0], block):
+        s += weights[a : a + block].astype(np.float64) @ x2[a : a + block].astype(np.float64)
+    mean = s / max(n, 1)
+    m2 = np.zeros((x2.shape[1], x2.shape[1]))
+    for a in range(0, x2.shape[0], block):
+        d = x2[a : a + block].astype(np.float64) - mean
+        m2 += (d * weights[a : a + block, None]).T @ d
+    return mean, m2, n
+
+
+def training_statistics(w: Windows, index, mode: str) -> dict:
+    """The normalisation statistics and label covariance of the training windows ``index``,
+    from the streams (no window is materialised).
+
+    Each stream sample (``mode`` "raw") or chunk (PI modes, and the labels) counts as many
+    times as the selected windows hold it, so the results equal
+    :func:`pidio_jax.models.normalization_stats` and :func:`label_covariance` of the
+    materialised windows up to float64 rounding.
+
+    Args:
+      w: the training :class:`Windows`.
+      index: (W',) the selected windows.
+      mode: "raw" | "forster" | "accurate": the inputs the statistics are of (the end-to-end
+        PI-Net's are of its mode's fixed PI features).
+
+    Returns:
+      dict of float64 ``input_mean``/``input_std`` (C,), ``output_mean``/``output_std`` (6,)
+      (stds floored at 1e-6, as :func:`pidio_jax.models.normalization_stats`) and
+      ``label_covariance`` (6, 6) (unbiased, as :func:`label_covariance`).
+    """
+    cw = chunk_weights(w, index)
+    if mode == "raw":
+        xm, xm2, xn = weighted_moments(w.imu, sample_weights(w, index))
+    else:
+        xm, xm2, xn = weighted_moments(getattr(w, f"pi_{mode}"), cw)
+    ym, ym2, yn = weighted_moments(w.label_log, cw)
+    if yn < 2:
+        raise ValueError("label_covariance needs at least 2 steps")
+    return {
+        "input_mean": xm,
+        "input_std": np.maximum(np.sqrt(np.diag(xm2) / max(xn, 1)), 1e-6),
+        "output_mean": ym,
+        "output_std": np.maximum(np.sqrt(np.diag(ym2) / yn), 1e-6),
+        "label_covariance": ym2 / (yn - 1),
     }
 
 
