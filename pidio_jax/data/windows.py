@@ -18,6 +18,7 @@ log = logging.getLogger(__name__)
 _VERSION = 3  # the cached layout: per-chunk arrays (label_pi included)
 _CACHED = ("pi_forster", "pi_accurate", "label_se3", "label_log", "label_pi", "chunk_start")
 _PI_BLOCK = 65536  # chunks per pi_features call (bounds peak memory; results are identical)
+_LABEL_BLOCK = 4 * 65536  # chunks per label block (a multiple of lie.numpy64's 65536)
 #: The modules whose code computes the cached arrays (with what they import: lie, constants,
 #: types; see :func:`pidio_jax.data._cache.code_digest`). The readers and the synthetic
 #: generator shape the sequences, whose arrays the key hashes.
@@ -123,8 +124,10 @@ def make_windows(
     restarts at each step), so one vectorised :func:`pidio_jax.pi_features` call per method
     (in blocks of 65536 chunks) over the distinct chunks equals calling it on each window's
     raw samples. A window's chunks are ``first_chunk + k * chunk_step`` whenever every window
-    of every sequence follows the same step (always when ``stride`` is a multiple of ``chunk``,
-    step 1, or divides it, step chunk // stride); otherwise ``chunk_table`` lists them.
+    of every sequence follows the same step, checked here: step 1 when ``stride`` is a multiple
+    of ``chunk`` (the chunks of a sequence are then every chunk-th sample), step chunk // stride
+    when ``stride`` divides ``chunk`` and every sequence holds at least that many windows;
+    otherwise ``chunk_table`` lists each window's chunks.
 
     Args:
       seqs: sequences (ImuSequence).
@@ -181,29 +184,45 @@ def _window_layout(seqs, window: int, stride: int):
     return offsets, seq_index, start
 
 
+def _sequence_chunks(start, steps: int, chunk: int):
+    """(the sorted distinct chunk starts (U_s,) of one sequence's windows ``start`` (W_s,), the
+    rows of each window's chunks among them (W_s, S) int64)."""
+    k = chunk * np.arange(steps, dtype=np.int64)
+    if not start.size:
+        return np.zeros(0, np.int64), np.zeros((0, steps), np.int64)
+    local = np.unique(start[:, None] + k[None])
+    return local, np.searchsorted(local, start[:, None] + k[None])
+
+
 def _chunk_layout(seqs, offsets, seq_index, start, steps: int, chunk: int):
-    """The distinct chunks of the windows and each window's chunks.
+    """The distinct chunks of the windows and each window's chunks, sequence by sequence.
 
     Returns:
       (chunk_start (U,) int64 first stream row of each distinct chunk, ascending; first_chunk
       (W,) int32; chunk_step (int, 0 when the table is needed); chunk_table (W, S) int32 or
       None).
     """
-    k = chunk * np.arange(steps, dtype=np.int64)
-    starts, rows, base = [], [], 0
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(seq_index, minlength=len(seqs)))])
+    starts, firsts, steps_seen, base = [], [], set(), 0
     for i in range(len(seqs)):
-        st = start[seq_index == i]
-        local = np.unique(st[:, None] + k[None]) if st.size else np.zeros(0, np.int64)
+        local, rows = _sequence_chunks(start[bounds[i] : bounds[i + 1]], steps, chunk)
         starts.append(offsets[i] + local)
-        rows.append(base + np.searchsorted(local, st[:, None] + k[None]))
+        firsts.append((base + rows[:, 0]).astype(np.int32) if steps else rows[:, :0])
+        if rows.shape[0] and steps > 1:
+            step = int(rows[0, 1] - rows[0, 0])
+            follows = np.array_equal(rows, rows[:, :1] + step * np.arange(steps)[None])
+            steps_seen.add(step if follows else 0)
         base += local.size
     chunk_start = np.concatenate(starts + [np.zeros(0, np.int64)])
-    table = (np.concatenate(rows) if rows else np.zeros((0, steps), np.int64)).astype(np.int32)
-    first = table[:, 0] if steps else np.zeros(0, np.int32)
-    step = int(table[0, 1] - table[0, 0]) if table.shape[0] and steps > 1 else 1
-    if step > 0 and np.array_equal(table, first[:, None] + step * np.arange(steps)[None]):
-        return chunk_start, np.ascontiguousarray(first), step, None
-    return chunk_start, np.ascontiguousarray(first), 0, table
+    first = np.concatenate(firsts + [np.zeros(0, np.int32)]).astype(np.int32)
+    if len(steps_seen) <= 1 and 0 not in steps_seen:
+        return chunk_start, first, (steps_seen.pop() if steps_seen else 1), None
+    table, base = np.empty((first.size, steps), np.int32), 0  # no single step: every row
+    for i in range(len(seqs)):
+        local, rows = _sequence_chunks(start[bounds[i] : bounds[i + 1]], steps, chunk)
+        table[bounds[i] : bounds[i + 1]] = base + rows
+        base += local.size
+    return chunk_start, first, 0, table
 
 
 def _streams(seqs, offsets):
@@ -261,39 +280,67 @@ def _cache_check(chunk_start: np.ndarray):
     return check
 
 
+def _label_blocks(u: int) -> list[tuple[int, int]]:
+    """[lo, hi) blocks of :data:`_LABEL_BLOCK` chunks; a last block of at most 8192 chunks
+    joins the one before, so that :func:`pidio_jax.lie.numpy64` splits every block as it
+    splits the whole (its blocks of 65536 start at multiples of 65536 either way)."""
+    edges = list(range(0, u, _LABEL_BLOCK)) + [u]
+    if len(edges) > 2 and edges[-1] - edges[-2] <= 8192:
+        del edges[-2]
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+class _Velocity:
+    """:func:`sequence_velocity` of sequence i, the last one computed kept (the blocks visit
+    the sequences in order)."""
+
+    def __init__(self, seqs):
+        self.seqs, self.i, self.vel = seqs, -1, None
+
+    def __call__(self, i: int) -> np.ndarray:
+        if i != self.i:
+            self.i, self.vel = i, sequence_velocity(self.seqs[i])
+        return self.vel
+
+
+def _truth_at(seqs, offsets, rows: np.ndarray, velocity: _Velocity):
+    """The truth at the stream rows ``rows`` (N,), ascending: rotation (N, 3, 3), position,
+    velocity (N, 3) and time (N,), float64, gathered sequence by sequence."""
+    n = rows.shape[0]
+    rot, pos, vel, t = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+    seq_of = np.searchsorted(offsets, rows, side="right") - 1
+    cuts = np.flatnonzero(np.diff(seq_of)) + 1
+    for a, b in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [n]]), strict=True):
+        if a == b:
+            continue
+        s, local = seqs[seq_of[a]], rows[a:b] - offsets[seq_of[a]]
+        rot[a:b], pos[a:b] = np.asarray(s.rot)[local], np.asarray(s.pos)[local]
+        vel[a:b], t[a:b] = velocity(seq_of[a])[local], np.asarray(s.t, np.float64)[local]
+    return rot, pos, vel, t
+
+
 def _features_and_labels(seqs, offsets, chunk_start, chunk: int, imu32, dt32) -> dict:
     """PI features (both methods) and labels of every distinct chunk: arrays of shape (U, ...)
-    (see :class:`Windows`). The truth at the chunks' ends is gathered sequence by sequence, so
-    no float64 copy of the sequences is made."""
+    (see :class:`Windows`). The truth at the chunks' ends is gathered from the sequences in
+    blocks of chunks (:func:`_label_blocks`), so no float64 copy of the sequences is made."""
     u = chunk_start.shape[0]
-    rot_a, rot_b = np.empty((u, 3, 3)), np.empty((u, 3, 3))
-    pos_a, pos_b, vel_a, vel_b = (np.empty((u, 3)) for _ in range(4))
-    dt_ab = np.empty(u)
-    seq_of = np.searchsorted(offsets, chunk_start, side="right") - 1
-    for i, s in enumerate(seqs):
-        r = np.flatnonzero(seq_of == i)
-        if not r.size:
-            continue
-        a = chunk_start[r] - offsets[i]
-        b = a + chunk
-        rot, pos, t = np.asarray(s.rot), np.asarray(s.pos), np.asarray(s.t, np.float64)
-        vel = sequence_velocity(s)
-        rot_a[r], rot_b[r], pos_a[r], pos_b[r] = rot[a], rot[b], pos[a], pos[b]
-        vel_a[r], vel_b[r], dt_ab[r] = vel[a], vel[b], t[b] - t[a]
-    rel, rel_log = _relative_pose_and_log(rot_a, pos_a, rot_b, pos_b)
-    target = preintegration_targets(rot_a, pos_a, vel_a, pos_b, vel_b, dt_ab)
-    if u:
-        pf = _pi_features_blocks(imu32, dt32, chunk_start, chunk, "forster")
-        pa = _pi_features_blocks(imu32, dt32, chunk_start, chunk, "accurate")
-    else:
-        pf = pa = np.zeros((0, 9), np.float32)
-    return {
-        "pi_forster": pf,
-        "pi_accurate": pa,
-        "label_se3": np.asarray(rel).astype(np.float32),
-        "label_log": np.asarray(rel_log).astype(np.float32),
-        "label_pi": target.astype(np.float32),
-    }
+    out = {"label_se3": np.empty((u, 4, 4), np.float32),
+           "label_log": np.empty((u, 6), np.float32),
+           "label_pi": np.empty((u, 6), np.float32)}
+    velocity = _Velocity(seqs)
+    for lo, hi in _label_blocks(u):
+        rot_a, pos_a, vel_a, t_a = _truth_at(seqs, offsets, chunk_start[lo:hi], velocity)
+        rot_b, pos_b, vel_b, t_b = _truth_at(seqs, offsets, chunk_start[lo:hi] + chunk,
+                                             velocity)
+        rel, rel_log = _relative_pose_and_log(rot_a, pos_a, rot_b, pos_b)
+        out["label_se3"][lo:hi] = rel
+        out["label_log"][lo:hi] = rel_log
+        out["label_pi"][lo:hi] = preintegration_targets(rot_a, pos_a, vel_a, pos_b, vel_b,
+                                                        t_b - t_a)
+    for method in ("forster", "accurate"):
+        out[f"pi_{method}"] = (_pi_features_blocks(imu32, dt32, chunk_start, chunk, method)
+                               if u else np.zeros((0, 9), np.float32))
+    return out
 
 
 def sample_weights(w: Windows, index=None) -> np.ndarray:
