@@ -52,9 +52,9 @@ def planted():
                          rngs=nnx.Rngs(params=0))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
     sigma_inv = np.linalg.inv(losses.regularized_covariance(
-        np.cov(w.label_log.reshape(-1, 6).astype(np.float64), rowvar=False), 0.1))
+        np.cov(w.per_window("label_log").reshape(-1, 6).astype(np.float64), rowvar=False), 0.1))
     metric = np.linalg.inv(losses.regularized_covariance(
-        np.cov(w.label_pi.reshape(-1, 6).astype(np.float64), rowvar=False), 0.1))
+        np.cov(w.per_window("label_pi").reshape(-1, 6).astype(np.float64), rowvar=False), 0.1))
     return w, graphdef, params, other, sigma_inv, metric
 
 
@@ -72,7 +72,7 @@ def test_a_gauss_newton_step_recovers_a_planted_device(planted):
     many damped steps, ``calib_lr`` ~0.1.)"""
     w, graphdef, params, other, sigma_inv, metric = planted
     x = jnp.asarray(w.inputs("accurate", pi_layer=True))
-    y, y_pi = jnp.asarray(w.label_se3), jnp.asarray(w.label_pi)
+    y, y_pi = (jnp.asarray(w.per_window(k)) for k in ("label_se3", "label_pi"))
 
     def loss(p):
         f = nnx.merge(graphdef, p, other).pi_features(x)

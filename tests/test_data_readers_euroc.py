@@ -94,12 +94,12 @@ def test_euroc_windows_chunk20_window400_labels(euroc):
     (s,) = load_splits(c)["test"]
     assert s.name == "MH_04"
     w = make_windows([s], window=c.window, chunk=c.chunk, stride=c.stride_eval)
-    assert w.raw.shape[1:] == (400, 6) and w.label_se3.shape[1] == 20
+    assert w.window_raw().shape[1:] == (400, 6) and w.per_window("label_se3").shape[1] == 20
     i = 3  # step 3 of window 1 spans samples 400 + 60 .. 400 + 80
     a, b = int(w.start[1]) + 20 * i, int(w.start[1]) + 20 * (i + 1)
     np.testing.assert_allclose(s.t[b] - s.t[a], 0.1, atol=1e-9)
-    np.testing.assert_allclose(w.label_se3[1, i, :3, 3], s.rot[a].T @ (s.pos[b] - s.pos[a]),
-                               atol=1e-5)
+    np.testing.assert_allclose(w.per_window("label_se3")[1, i, :3, 3],
+                               s.rot[a].T @ (s.pos[b] - s.pos[a]), atol=1e-5)
 
 
 def _edit(path, line, text):

@@ -210,8 +210,8 @@ def test_20_hz_windows_and_models():
     raw IO-Net reads its LSTM out every 2 samples."""
     seqs = synthetic.generate_domain("driving", size=0.001, rate_hz=20, cache_dir="")
     w = make_windows(seqs[:2], window=40, chunk=2, stride=40)
-    assert w.raw.shape[1:] == (40, 6) and w.pi_accurate.shape[1:] == (20, 9)
-    np.testing.assert_allclose(w.dt, 0.05, rtol=1e-5)
+    assert w.window_raw().shape[1:] == (40, 6) and w.per_window("pi_accurate").shape[1:] == (20, 9)
+    np.testing.assert_allclose(w.window_dt(), 0.05, rtol=1e-5)
     cfg = {"hidden": 8, "dropout": 0.0, "fc_features": (8,), "unroll": 1, "pi_layer": False}
     for mode in ("raw", "accurate"):
         net = models.create_model(mode, cfg, window=40, chunk=2, seed=0)

@@ -27,17 +27,22 @@ def win(seqs):
 
 
 def test_shapes_and_starts(seqs, win):
-    w = len(win)
-    assert win.raw.shape == (w, 200, 6) and win.raw.dtype == np.float32
-    assert win.pi_accurate.shape == (w, 20, 9) and win.label_se3.shape == (w, 20, 4, 4)
-    assert win.label_log.shape == (w, 20, 6) and win.dt.shape == (w, 200)
+    w, u = len(win), win.label_log.shape[0]
+    t = sum(len(q) for q in seqs)
+    assert win.imu.shape == (t, 6) and win.imu.dtype == np.float32 and win.dt.shape == (t,)
+    assert win.pi_accurate.shape == (u, 9) and win.label_se3.shape == (u, 4, 4)
+    assert win.label_log.shape == (u, 6) and win.gstart.shape == (w,)
+    assert win.window_raw().shape == (w, 200, 6) and win.window_dt().shape == (w, 200)
+    assert win.per_window("label_se3").shape == (w, 20, 4, 4)
     assert win.sequence_names == ("d0", "d1")
     n = len(seqs[0])
     assert win.start[win.seq_index == 0].max() + 200 <= n - 1
     k = 7
     s, i = win.start[k], win.seq_index[k]
-    np.testing.assert_array_equal(win.raw[k, :, :3], seqs[i].gyro[s:s + 200].astype(np.float32))
-    assert win.inputs("raw") is win.raw and win.inputs("forster") is win.pi_forster
+    np.testing.assert_array_equal(win.window_raw()[k, :, :3],
+                                  seqs[i].gyro[s:s + 200].astype(np.float32))
+    np.testing.assert_array_equal(win.inputs("raw"), win.window_raw())
+    np.testing.assert_array_equal(win.inputs("forster"), win.per_window("pi_forster"))
 
 
 def _poses(seq, idx):
@@ -53,7 +58,7 @@ def test_labels_compose_to_window_relative_pose(seqs, win):
     for k in (0, 5, len(win) - 1):
         s, sq = win.start[k], seqs[win.seq_index[k]]
         t = np.eye(4)
-        for step in lie.se3_exp_f64(win.label_log[k]):
+        for step in lie.se3_exp_f64(win.per_window("label_log")[k]):
             t = t @ step
         want = np.linalg.inv(_poses(sq, s)) @ _poses(sq, s + 200)
         np.testing.assert_allclose(t[:3, :3], want[:3, :3], atol=2e-5)
@@ -79,7 +84,8 @@ def test_labels_are_body_frame_relative_poses_of_the_truth(clean):
     """label_se3[w, i] = T_s^-1 T_{s+10}, T the true world-from-body pose, s = start + 10 i."""
     seq, _, win, s = clean
     want = np.linalg.inv(_poses(seq, s)) @ _poses(seq, s + 10)
-    np.testing.assert_allclose(win.label_se3, want, rtol=0, atol=1e-6)  # float32 storage
+    got = win.per_window("label_se3")
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)  # float32 storage
     assert np.abs(want[..., :3, 3]).max() > 0.05  # the labels move (not the identity)
     w, i = np.unravel_index(np.argmax(np.abs(want[..., :3, 3]).max(-1)), s.shape)
     world_frame = _poses(seq, s[w, i]) @ np.linalg.inv(_poses(seq, s[w, i] + 10))
@@ -115,8 +121,8 @@ def test_preintegrated_raw_predicts_the_truth(clean, x64):
     """
     seq, traj, win, s = clean
     w, n = s.shape
-    raw = win.raw.reshape(w, n, 10, 6).astype(np.float64)
-    dt = win.dt.reshape(w, n, 10).astype(np.float64)
+    raw = win.window_raw().reshape(w, n, 10, 6).astype(np.float64)
+    dt = win.window_dt().reshape(w, n, 10).astype(np.float64)
     pim = pidio_jax.preintegrate(raw[..., :3], raw[..., 3:], dt, method="accurate")
     state = pidio_jax.NavState(*(jnp.asarray(getattr(seq, a)[s]) for a in ("rot", "vel", "pos")))
     rot, vel, pos = (np.asarray(x) for x in pidio_jax.predict(state, pim))
@@ -140,11 +146,12 @@ def test_label_pi_bounded_by_the_holding_error_of_clean_samples(clean):
     test_preintegrated_raw_predicts_the_truth checks through ``predict``; float32 slack."""
     seq, traj, win, s = clean
     _, b_vel, b_pos = _holding_error_bounds(traj, s)
-    err_v = np.linalg.norm(win.pi_accurate[..., 3:6] - win.label_pi[..., :3], axis=-1)
-    err_p = np.linalg.norm(win.pi_accurate[..., 6:9] - win.label_pi[..., 3:], axis=-1)
+    pi, label_pi = win.per_window("pi_accurate"), win.per_window("label_pi")
+    err_v = np.linalg.norm(pi[..., 3:6] - label_pi[..., :3], axis=-1)
+    err_p = np.linalg.norm(pi[..., 6:9] - label_pi[..., 3:], axis=-1)
     assert np.all(err_v <= b_vel + 2e-6) and np.all(err_p <= b_pos + 2e-7)
     # gravity is in the targets: a level body at rest preintegrates ~ +9.81 m/s^2 x 0.1 s up
-    assert np.abs(np.linalg.norm(win.label_pi[..., :3], axis=-1) - 0.981).min() < 0.05
+    assert np.abs(np.linalg.norm(label_pi[..., :3], axis=-1) - 0.981).min() < 0.05
 
 
 def _hand_built_sequence(with_vel: bool) -> ImuSequence:
@@ -173,33 +180,38 @@ def test_label_pi_of_a_hand_built_trajectory(with_vel):
     rt = np.swapaxes(seq.rot[s], -1, -2)
     want_v = np.einsum("...ij,j->...i", rt, a - g) * dt[..., None]
     want_p = 0.5 * np.einsum("...ij,j->...i", rt, a - g) * dt[..., None] ** 2
-    np.testing.assert_allclose(win.label_pi[..., :3], want_v, rtol=0, atol=2e-6)
-    np.testing.assert_allclose(win.label_pi[..., 3:], want_p, rtol=0, atol=2e-7)
+    np.testing.assert_allclose(win.per_window("label_pi")[..., :3], want_v, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(win.per_window("label_pi")[..., 3:], want_p, rtol=0, atol=2e-7)
     # the step's end rotation would give other targets (the body yaws 0.05 rad a step)
     assert np.abs(np.einsum("...ij,j->...i", np.swapaxes(seq.rot[s + 10], -1, -2), a - g)
                   * dt[..., None] - want_v).max() > 1e-3
 
 
 def test_label_log_matches_lie_convention(win):
-    got = np.asarray(lie.se3_log(jnp.asarray(win.label_se3[:40])))
-    np.testing.assert_allclose(got, win.label_log[:40], atol=2e-5)
-    assert np.abs(win.label_log[..., 0]).max() > 0.05  # forward motion in rho x
+    got = np.asarray(lie.se3_log(jnp.asarray(win.per_window("label_se3")[:40])))
+    np.testing.assert_allclose(got, win.per_window("label_log")[:40], atol=2e-5)
+    assert np.abs(win.per_window("label_log")[..., 0]).max() > 0.05  # forward motion in rho x
 
 
 def test_pi_features_equal_pi_features_of_raw(win):
     from pidio_jax import pi_features
 
-    for method, arr in (("accurate", win.pi_accurate), ("forster", win.pi_forster)):
-        g, a, dt = win.raw[:16, :, :3], win.raw[:16, :, 3:], win.dt[:16]
+    raw, dt = win.window_raw(np.arange(16)), win.window_dt(np.arange(16))
+    for method in ("accurate", "forster"):
+        arr = win.per_window(f"pi_{method}", np.arange(16))
+        g, a = raw[..., :3], raw[..., 3:]
         f = np.asarray(pi_features(g, a, dt, chunk=10, method=method))
-        np.testing.assert_allclose(f, arr[:16], rtol=1e-6, atol=1e-6)
-    assert not np.allclose(win.pi_accurate, win.pi_forster)
+        np.testing.assert_allclose(f, arr, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(win.per_window("pi_accurate"), win.per_window("pi_forster"))
 
 
 def test_cache_hit_and_corrupt_rebuild(seqs, win, tmp_path):
     a = make_windows(seqs, stride=30, cache_dir=str(tmp_path))
     (f,) = list(tmp_path.glob("windows_*.npz"))
     np.testing.assert_array_equal(a.pi_accurate, win.pi_accurate)
+    with np.load(f) as z:  # per-chunk arrays only, nothing per window
+        assert z["pi_accurate"].shape == (win.label_log.shape[0], 9) and "raw" not in z.files
+        assert z["chunk_start"].shape == (win.label_log.shape[0],)
     b = make_windows(seqs, stride=30, cache_dir=str(tmp_path))
     np.testing.assert_array_equal(b.label_log, a.label_log)
     f.write_bytes(b"PK\x03\x04garbage")

@@ -62,7 +62,7 @@ def _scaled(scale):
     translation error is (scale - 1) x its straight-line displacement <= its path length."""
 
     def predict(w):
-        rel = np.array(w.label_se3, np.float64)
+        rel = np.array(w.per_window("label_se3"), np.float64)
         rel[..., :3, 3] *= scale
         return rel
 

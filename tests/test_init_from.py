@@ -79,8 +79,10 @@ def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_ca
 
     target.init_from_normalization = "data"
     training.train_and_evaluate(target, str(tmp_path / "data_norm"))
-    arrays = data.training_arrays(target)
-    want = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
+    arrays = data.training_arrays(target)  # the materialised windows' statistics
+    w, idx = arrays["train"], arrays["train_index"]
+    want = models.normalization_stats(w.inputs(target.mode, index=idx),
+                                      w.per_window("label_log", idx))
     got = _norm(str(tmp_path / "data_norm"))
     for k in models.NORM_KEYS:
         np.testing.assert_allclose(got[k], want[k], rtol=1e-6, err_msg=k)

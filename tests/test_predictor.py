@@ -44,8 +44,8 @@ def test_trajectory_is_evaluates_chain_of_its_windows(predictor):
     w = data.make_windows([seq], window=WINDOW, chunk=CHUNK, stride=WINDOW)
     assert len(w) == w_count
     predict = evaluation.make_predict_fn(p.model, 256)
-    _, ref = evaluation.chain_windows(predict(np.asarray(w.inputs(p.model.mode,
-                                                                  pi_layer=p.model.pi_layer))))
+    _, ref = evaluation.chain_windows(predict(w.input_view(p.model.mode,
+                                                          pi_layer=p.model.pi_layer)))
     # evaluate runs batches of 256 windows of precomputed features: equal to float32 rounding
     np.testing.assert_allclose(poses, ref, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(times, t[np.arange(poses.shape[0]) * CHUNK])

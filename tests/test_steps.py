@@ -58,14 +58,20 @@ def test_train_step_is_one_sgd_step_on_the_geodesic_loss_of_the_named_batch():
 def test_the_gathered_step_is_the_step_on_the_indexed_windows():
     graphdef, params, other, x, y, sigma_inv = _problem(1)
     tx = optax.adam(1e-2)
-    fns = steps.make_steps(graphdef, sigma_inv, tx)
+    fns = steps.make_steps(graphdef, sigma_inv, tx, layout=steps.Layout("features", 40, S))
     epoch_idx = np.array([[5, 2, 7, 0], [1, 3, 4, 6]], np.int32)
     state = _state(params, other, tx)
-    all_windows = steps.Batch(x, y, {"w": np.arange(W, dtype=np.float32)})
+    # the windows' steps as chunks 0 .. W S - 1 (window w holds chunks w S .. w S + S - 1)
+    streams = steps.Streams(
+        imu=None, dt=None, features=x.reshape(W * S, 9), label_se3=y.reshape(W * S, 4, 4),
+        gstart=np.zeros(W, np.int32), chunks=(S * np.arange(W)).astype(np.int32),
+        chunk_step=np.int32(1), chunk_extras={"c": x[..., 0].reshape(W * S)},
+        window_extras={"w": np.arange(W, dtype=np.float32)})
     for b in range(2):
-        got = fns.train_step_at(state, all_windows, epoch_idx, np.int32(b))
+        got = fns.train_step_at(state, streams, epoch_idx, np.int32(b))
         rows = epoch_idx[b]
-        want = fns.train_step(state, steps.Batch(x[rows], y[rows], {"w": rows.astype(np.float32)}))
+        want = fns.train_step(state, steps.Batch(x[rows], y[rows], {"w": rows.astype(np.float32),
+                                                                    "c": x[rows, :, 0]}))
         np.testing.assert_array_equal(got[1], want[1])
         for a, c in zip(jax.tree.leaves(got[0]), jax.tree.leaves(want[0]), strict=True):
             np.testing.assert_array_equal(jax.random.key_data(a) if jnp.issubdtype(
@@ -74,8 +80,11 @@ def test_the_gathered_step_is_the_step_on_the_indexed_windows():
     # a batch of other windows is another step
     other_rows = np.array([0, 1, 2, 3])
     moved = fns.train_step(state, steps.Batch(x[other_rows], y[other_rows], {}))
-    assert float(moved[1]) != float(fns.train_step_at(state, all_windows, epoch_idx,
+    assert float(moved[1]) != float(fns.train_step_at(state, streams, epoch_idx,
                                                       np.int32(0))[1])
+    # the validation loss of gathered windows is the loss of those windows
+    np.testing.assert_array_equal(fns.eval_step_at(state, streams, epoch_idx[1]),
+                                  fns.eval_step(state, x[epoch_idx[1]], y[epoch_idx[1]]))
 
 
 class _Toy:
@@ -86,7 +95,7 @@ class _Toy:
 
     def setup(self, context):
         del context
-        return {"toy": {"scale": jnp.ones((), jnp.float32)}}, {"w": np.arange(W)}
+        return {"toy": {"scale": jnp.ones((), jnp.float32)}}, {"w": np.arange(W)}, {}
 
     def forward(self, model, params, batch, key):
         self.seen_extras = batch.extras["w"].shape
@@ -104,7 +113,7 @@ def test_an_extension_trains_its_own_state_with_its_loss_terms():
     graphdef, params, other, x, y, sigma_inv = _problem(2)
     lr = 0.1
     toy = _Toy()
-    own, extras = toy.setup(None)
+    own, extras, _ = toy.setup(None)
     fns = steps.make_steps(graphdef, sigma_inv, optax.sgd(lr), extension=toy)
     state = _state(params, other, optax.sgd(lr), own)
     rows = np.arange(4)

@@ -296,7 +296,7 @@ def test_early_stopping_stops_resumes_and_is_idempotent(tmp_path, cache_dir, mon
     scripted = [5.0, 4.0, 4.5, 4.2, 3.0, 2.0]
     calls = []
 
-    def fake_val_loss(eval_step, state, inputs, labels, batch_size):
+    def fake_val_loss(eval_step_at, state, streams, n, batch_size):
         calls.append(1)
         return scripted[len(calls) - 1]
 
