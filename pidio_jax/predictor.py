@@ -152,12 +152,13 @@ class Predictor:
         params, fn = self._params, self._fn
         return lambda gyro, acc, dt: fn(params, gyro, acc, dt)
 
-    def _rel(self, gyro: np.ndarray, acc: np.ndarray, dt: np.ndarray) -> np.ndarray:
-        """(W, K, 4, 4) float64 step poses of W windows, in calls of :attr:`batch` windows (the
-        last zero-padded): one compiled shape for trajectories and streams alike."""
+    def _rel(self, streams: tuple, starts: np.ndarray) -> np.ndarray:
+        """(W, K, 4, 4) float64 step poses of the windows starting at ``starts`` (W,) of
+        :meth:`_streams`, gathered and run :attr:`batch` windows a call (the last zero-padded):
+        one compiled shape for trajectories and streams alike."""
         out, b = [], self.batch
-        for s in range(0, gyro.shape[0], b):
-            g, a, d = gyro[s : s + b], acc[s : s + b], dt[s : s + b]
+        for s in range(0, starts.shape[0], b):
+            g, a, d = self._gather(streams, starts[s : s + b])
             pad = b - g.shape[0]
             if pad:
                 g, a, d = (np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
@@ -166,17 +167,26 @@ class Predictor:
             out.append(np.asarray(rel, np.float64)[: b - pad])
         return np.concatenate(out, 0) if out else np.zeros((0, self.steps, 4, 4))
 
-    def _windows(self, t, gyro, acc, first: int = 0):
-        """float32 windows starting at ``first``, ``first + N``, ... of arrays whose sample
-        ``first + W * N`` exists: gyro, acc (W, N, 3), dt (W, N) and the start indices."""
+    def _streams(self, t, gyro, acc, first: int = 0) -> tuple[tuple, np.ndarray]:
+        """((gyro (M, 3), acc (M, 3), dt (M - 1,)) float32, the starts (W,) of the windows at
+        ``first``, ``first + N``, ... of arrays whose sample ``first + W * N`` exists)."""
         n = self.window
         count = max(0, (len(t) - 1 - first) // n)
         starts = first + n * np.arange(count, dtype=np.int64)
-        dtfull = np.diff(t).astype(np.float32)
-        idx = starts[:, None] + np.arange(n)[None]
-        g32 = np.asarray(gyro, np.float32)
-        a32 = np.asarray(acc, np.float32)
-        return g32[idx], a32[idx], dtfull[idx], starts
+        streams = (np.asarray(gyro, np.float32), np.asarray(acc, np.float32),
+                   np.diff(t).astype(np.float32))
+        return streams, starts
+
+    def _gather(self, streams: tuple, starts: np.ndarray) -> tuple:
+        """float32 gyro, acc (B, N, 3) and dt (B, N) of the windows ``starts`` (B,)."""
+        idx = starts[:, None] + np.arange(self.window)[None]
+        return tuple(x[idx] for x in streams)
+
+    def _windows(self, t, gyro, acc, first: int = 0):
+        """float32 windows starting at ``first``, ``first + N``, ... of arrays whose sample
+        ``first + W * N`` exists: gyro, acc (W, N, 3), dt (W, N) and the start indices."""
+        streams, starts = self._streams(t, gyro, acc, first)
+        return (*self._gather(streams, starts), starts)
 
     def check_recording(self, t, gyro, acc, *, rate: bool = True
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -219,10 +229,10 @@ class Predictor:
           recording's clock, one pose per 0.1 s step, ``poses`` world-from-body.
         """
         t, gyro, acc = self.check_recording(t, gyro, acc)
-        g, a, d, starts = self._windows(t, gyro, acc)
+        streams, starts = self._streams(t, gyro, acc)
         if not starts.size:
             return np.zeros(0), np.zeros((0, 4, 4))
-        _, poses = evaluation.chain_windows(self._rel(g, a, d))
+        _, poses = evaluation.chain_windows(self._rel(streams, starts))
         times = evaluation.trajectory_times(types.SimpleNamespace(t=t), starts, self.window,
                                             self.chunk)
         return times, _moved(poses, initial_pose)
@@ -311,12 +321,14 @@ class Stream:
         self._t = np.concatenate([self._t, t])
         self._g = np.concatenate([self._g, gyro])
         self._a = np.concatenate([self._a, acc])
-        g, a, d, starts = self._p._windows(self._t, self._g, self._a)
+        streams, starts = self._p._streams(self._t, self._g, self._a)
         if not starts.size:
             return np.zeros(0), np.zeros((0, 4, 4))
-        for k in range(d.shape[0]):  # the rate of each completed window
-            check_rate(1.0 / float(np.median(np.asarray(d[k], np.float64))), self._p.rate_hz)
-        rel = evaluation.chain_windows(self._p._rel(g, a, d))[0].reshape(-1, 4, 4)
+        n = self._p.window
+        for k in starts:  # the rate of each completed window
+            d = np.asarray(streams[2][k : k + n], np.float64)
+            check_rate(1.0 / float(np.median(d)), self._p.rate_hz)
+        rel = evaluation.chain_windows(self._p._rel(streams, starts))[0].reshape(-1, 4, 4)
         first = self._last is None
         chain = metrics.chain_relative_poses(rel, None if first else self._last)
         times = evaluation.trajectory_times(types.SimpleNamespace(t=self._t), starts,
