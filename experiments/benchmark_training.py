@@ -293,27 +293,29 @@ def _epoch_config(mode: str, batch: int, steps: int, hidden: int, cache_dir: str
 def trainer_step(config) -> tuple:
     """(train_step, args): the trainer's jitted train step and its arguments for the first batch,
     set up as the training loop does (normalisation, loss Σ, optimizer: with
-    ``model.pi_layer`` the calibration's own Adam), data resident on the device."""
+    ``model.pi_layer`` the calibration's own Adam), the data's streams resident on the device
+    (the step gathers its batch from them)."""
     from pidio_jax import calibration, checkpoint, data, steps
 
     arrays = data.training_arrays(config)
-    stats = models.normalization_stats(arrays["x_stats"], arrays["label_log"])
-    sigma = losses.regularized_covariance(
-        np.asarray(data.label_covariance(arrays["label_log"]), np.float64),
-        float(config.sigma_floor))
+    mode, pi_layer = config.mode, bool(config.model.pi_layer)
+    w, index = arrays["train"], arrays["train_index"]
+    stats = data.training_statistics(w, index, mode)
+    sigma = losses.regularized_covariance(np.asarray(stats["label_covariance"], np.float64),
+                                          float(config.sigma_floor))
     model = checkpoint.build_model(config)
     model.set_normalization(*(stats[k] for k in models.NORM_KEYS))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
     tx, _ = calibration.make_optimizer(config.optim, 1000,
                                        calibration=bool(config.model.pi_layer))
     fns = steps.make_steps(graphdef, jnp.asarray(np.linalg.inv(sigma), jnp.float32), tx,
-                           steps.make_mesh())
-    n, b = arrays["x_train"].shape[0], int(config.batch_size)
+                           steps.make_mesh(), layout=steps.layout_for(w, mode, pi_layer=pi_layer))
+    n, b = index.size, int(config.batch_size)
     idx = jnp.asarray(np.arange(n // b * b, dtype=np.int32).reshape(-1, b))
     trained = {"model": params}
     state = steps.TrainState(np.uint32(0), trained, tx.init(trained), jax.random.key(0), other)
-    windows = steps.Batch(jnp.asarray(arrays["x_train"]), jnp.asarray(arrays["y_train"]), {})
-    return fns.train_step_at, (state, windows, idx, np.int32(0))
+    streams = jax.device_put(steps.make_streams(w, index, mode, pi_layer=pi_layer))
+    return fns.train_step_at, (state, streams, idx, np.int32(0))
 
 
 def pure_step_time(config, repeats: int, min_time: float) -> float:

@@ -65,9 +65,10 @@ def load_windows(domain: str = "handheld", *, method: str = "accurate", size: st
     keep = np.arange(len(w))
     if max_windows is not None and max_windows < len(w):
         keep = np.sort(np.random.default_rng(seed).choice(len(w), max_windows, replace=False))
-    labels, feats = w.label_log[keep], w.inputs(method)[keep]
+    # the windows' arrays, gathered from the streams (small data: materialised here)
+    labels, feats = w.per_window("label_log", keep), w.inputs(method, index=keep)
     mean, std = labels.mean((0, 1)), labels.std((0, 1)) + 1e-6
-    return {"raw": w.raw[keep], "dt": w.dt[keep],
+    return {"raw": w.window_raw(keep), "dt": w.window_dt(keep),
             "target": ((labels - mean) / std).astype(np.float32),
             "label_mean": mean, "label_std": std, "feat_mean": feats.mean((0, 1)),
             "feat_std": (feats.std((0, 1)) + 1e-6).astype(np.float32)}
