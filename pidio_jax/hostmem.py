@@ -29,7 +29,8 @@ import ctypes.util
 import os
 import sys
 
-__all__ = ["ENV_VAR", "MMAP_THRESHOLD", "TOP_PAD", "TRIM_THRESHOLD", "tune_malloc"]
+__all__ = ["ENV_VAR", "MMAP_THRESHOLD", "TOP_PAD", "TRIM_THRESHOLD", "release_free_memory",
+           "tune_malloc"]
 
 #: Environment variable that turns :func:`tune_malloc` off when set to "0", "false" or "no".
 ENV_VAR = "PIDIO_JAX_TUNE_MALLOC"
@@ -78,3 +79,22 @@ def tune_malloc(*, force: bool = False) -> bool:
         (_M_TOP_PAD, TOP_PAD)))
     _applied = ok
     return ok
+
+
+def release_free_memory() -> bool:
+    """Returns the heap's free pages to the operating system (glibc ``malloc_trim(0)``), e.g.
+    once the float64 sequences are released after loading: blocks below the mmap threshold
+    (the arrays of short recordings) otherwise stay with the process, counted in its RSS.
+
+    Returns:
+      True if memory was released; False when none was or without glibc.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes, trim.restype = (ctypes.c_size_t,), ctypes.c_int
+    return bool(trim(0))

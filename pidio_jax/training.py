@@ -53,7 +53,7 @@ from absl import logging
 from flax import nnx
 
 from pidio_jax import checkpoint as ckpt
-from pidio_jax import data, distributed, fileio, losses, models, schema, steps
+from pidio_jax import data, distributed, fileio, hostmem, losses, models, schema, steps
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
 
@@ -154,6 +154,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         init = _init_from(config, workdir)
         t0 = time.time()
         arrays = data.training_arrays(config)
+        hostmem.release_free_memory()  # the float64 sequences, released by now
         logging.info("data %s: %d train windows, %d val windows, inputs %s (%.1fs)",
                      config.data.source, arrays["train_index"].size, arrays["val_index"].size,
                      arrays["train"].input_view(config.mode,
