@@ -78,7 +78,8 @@ def test_every_format_gives_the_same_windows(tmp_path, seqs):
     assert len(per[0]) > 0 and all(np.array_equal(p - p[0], per[0] - per[0][0]) for p in per)
     for key in ("raw", "dt", "pi_forster", "pi_accurate", "label_se3", "label_log", "label_pi",
                 "start"):
-        x = getattr(w, key)
+        x = (w.window_raw() if key == "raw" else w.window_dt() if key == "dt"
+             else w.start if key == "start" else w.per_window(key))
         for k, fmt in enumerate(FORMATS, 1):
             np.testing.assert_allclose(x[per[k]], x[per[0]], rtol=1e-5, atol=1e-6,
                                        err_msg=f"{fmt} {key}")
