@@ -69,3 +69,30 @@ def test_cli_entry_points_apply_it():
                          check=True, cwd=os.path.dirname(os.path.dirname(__file__)),
                          env={**os.environ, "PYTHONPATH": os.getcwd()}).stdout
     assert "applied True" in out
+
+
+def test_release_free_memory_returns_freed_heap_blocks():
+    """Arrays below the mmap threshold (the arrays of short recordings) stay in the heap once
+    freed under the tuned allocator; release_free_memory hands their pages back."""
+    code = textwrap.dedent("""
+        import numpy as np
+        from pidio_jax import hostmem
+
+        def rss_mb():
+            with open("/proc/self/status") as f:
+                return next(int(x.split()[1]) for x in f if x.startswith("VmRSS:")) / 1024
+
+        hostmem.tune_malloc()
+        blocks = [np.ones((1 << 20) // 8) for _ in range(300)]  # 300 blocks of 1 MiB
+        top = np.ones(8)  # a live block above them: the heap's top cannot shrink
+        before = rss_mb()
+        del blocks
+        freed = rss_mb()
+        released = hostmem.release_free_memory()
+        print(before - freed, freed - rss_mb(), released, top.size)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    kept_mb, returned_mb = float(out[0]), float(out[1])
+    assert kept_mb < 50, f"the freed blocks should stay with the process; {kept_mb} MB left"
+    assert returned_mb > 250 and out[2] == "True", out
