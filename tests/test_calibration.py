@@ -80,8 +80,8 @@ def test_a_gauss_newton_step_recovers_a_planted_device(planted):
                 + 2.0 * losses.velocity_consistency(f[..., 3:], y_pi, metric))
 
     h = calibration.calibration_curvature(graphdef, {"model": params}, other, np.asarray(x),
-                                       sigma_inv=sigma_inv, rotation_weight=3.0,
-                                       velocity_weight=2.0, velocity_metric=metric)
+                                          sigma_inv=sigma_inv, rotation_weight=3.0,
+                                          velocity_weight=2.0, velocity_metric=metric)
     assert h.shape == (24, 24) and np.allclose(h, h.T)
     ev = np.linalg.eigvalsh(h)
     assert ev[0] > 0 and ev[-1] / ev[0] > 1e4
