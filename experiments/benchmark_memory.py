@@ -255,6 +255,17 @@ def compare(other: str) -> str:
                            "ratio"], body)
 
 
+def _commit(tree: str) -> str:
+    """The short commit of the git checkout ``tree`` ("?" when it is not one)."""
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "-C", tree, "rev-parse", "--short", "HEAD"], text=True,
+                              capture_output=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "?"
+
+
 def main(argv):
     del argv
     if FLAGS.child:
@@ -287,8 +298,9 @@ def main(argv):
     if FLAGS.compare_tree:
         sections.append(f"Train windows/s of the trainer's step (batch 32 and 256, small "
                         f"driving data, hidden 64; best of {FLAGS.rounds} alternating rounds) "
-                        f"against `{FLAGS.compare_tree}` (windows materialised on the device):"
-                        "\n\n" + compare(FLAGS.compare_tree))
+                        f"against the checkout at commit {_commit(FLAGS.compare_tree)} (windows "
+                        "materialised on the device), in the same run:\n\n"
+                        + compare(FLAGS.compare_tree))
     text = "\n\n".join(sections) + "\n"
     print(text)
     if FLAGS.write and rows:
