@@ -92,6 +92,9 @@ MAIN_METRIC = {"driving": "t_rel", "handheld": "disp_err"}
 #: The features' horizon of the figure (s): a PI-Net chunk of 10 samples at 100 Hz.
 FEATURE_HORIZON_S = 0.1
 
+#: Generated regions that other commands write (from the code, or from a benchmark run).
+OTHER_REGIONS = {"module_layers": "python -m experiments.modules",
+                 "memory_benchmark": "python -m experiments.benchmark_memory --write"}
 _MARKER = re.compile(r"^<!-- generated:(?P<name>[\w.-]+) -->\n(?P<body>.*?)"
                      r"^<!-- /generated:(?P=name) -->$", re.S | re.M)
 
@@ -782,7 +785,7 @@ def update(files: Sequence[str], bodies: Mapping[str, str], *, check: bool,
             text = f.read()
         present = regions_in(text)
         for name in present:
-            if name not in bodies:
+            if name not in bodies and name not in OTHER_REGIONS:
                 print(f"warning: {path}: region {name!r} is not one this command builds "
                       f"({', '.join(bodies)})", file=out)
         seen |= set(present)
