@@ -59,7 +59,6 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
     dev = sensors.DEVICE_INTRINSICS["handheld"]
     t_g, t_a = dev.matrices()
     b_dev = {k: np.asarray(dev.calibration()[k]) for k in ("gyro_bias", "acc_bias")}
-    monkeypatch.setattr(training, "GN_WINDOWS", 512)
     tied, layer, c, out = _handheld_calibration_residual(
         data_cache, tmp_path, 10.0, epochs=3, calib_lr=0.1, calib_optimizer="gauss_newton",
         calib_sequence_biases=True)

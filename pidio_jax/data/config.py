@@ -104,6 +104,8 @@ def resolve(data_cfg: ml_collections.ConfigDict) -> None:
       DataRootError: a measuring source's root is not set or not a folder.
       DataFormatError, ConfigError: the source's own (recordings at different rates).
     """
+    if data_cfg.get("source") not in sources.REGISTRY:
+        return  # the config check names an unknown source
     source = sources.get(data_cfg.source)
     if source.resolve is None:
         return
