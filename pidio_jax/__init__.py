@@ -29,22 +29,12 @@ from pidio_jax.preintegration import (
 )
 from pidio_jax.version import __version__
 
-
-def __getattr__(name):
-    # load_predictor / Predictor import the model and evaluation code, on first use only
-    if name in ("load_predictor", "Predictor"):
-        from pidio_jax import predictor
-
-        return getattr(predictor, name)
-    raise AttributeError(f"module 'pidio_jax' has no attribute {name!r}")
-
 __all__ = [
     "__version__",
     "GRAVITY",
     "METHODS",
     "BiasJacobians",
     "NavState",
-    "Predictor",
     "Preintegration",
     "bias_correct",
     "bias_jacobians",
@@ -54,7 +44,6 @@ __all__ = [
     "identity",
     "increment",
     "lie",
-    "load_predictor",
     "pi_features",
     "predict",
     "preintegrate",

@@ -1,6 +1,6 @@
 """A trained model as a predictor: window increments, whole-recording trajectories, streaming::
 
-    predictor = pidio_jax.load_predictor("runs/quick")          # best checkpoint
+    predictor = load_predictor("runs/quick")  # pidio_jax.predictor; the best checkpoint
     times, poses = predictor.trajectory(t, gyro, acc)           # (K,), (K, 4, 4)
     stream = predictor.stream()
     for t_blk, g_blk, a_blk in blocks:                          # any block sizes
