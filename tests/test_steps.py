@@ -135,3 +135,72 @@ def test_an_end_to_end_config_without_its_extension_is_one_line_naming_it(tmp_pa
     msg = str(e.value)
     assert "\n" not in msg and "extension=pidio_jax.calibration.extension_for(config)" in msg
     assert not os.path.exists(tmp_path / "w")  # refused before the workdir is made
+
+
+def test_the_optimizer_state_advances_with_each_step():
+    """Two Adam steps on one batch equal optax's Adam applied twice by hand (its moments and
+    count carried from the first step into the second)."""
+    graphdef, params, other, x, y, sigma_inv = _problem(3)
+    tx = optax.adam(1e-2)
+    fns = steps.make_steps(graphdef, sigma_inv, tx)
+    rows = np.array([2, 5, 7, 1])
+    batch = steps.Batch(x[rows], y[rows], {})
+
+    def reference_loss(p):
+        out = nnx.merge(graphdef, p["model"], other)(jnp.asarray(x[rows]), deterministic=True)
+        return losses.geodesic_loss(out, y[rows], sigma_inv)
+
+    state = _state(params, other, tx)
+    want_params, want_opt = {"model": params}, tx.init({"model": params})
+    for _ in range(2):
+        state, _, _ = fns.train_step(state, batch)
+        grads = jax.grad(reference_loss)(want_params)
+        updates, want_opt = tx.update(grads, want_opt, want_params)
+        want_params = optax.apply_updates(want_params, updates)
+    assert int(state.step) == 2
+    assert int(state.opt_state[0].count) == 2  # ScaleByAdamState of the chain's first part
+    for got, want in zip(jax.tree.leaves(state.params), jax.tree.leaves(want_params),
+                         strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+
+
+def test_the_dropout_key_of_a_step_is_the_base_key_folded_in_with_the_step():
+    """With dropout on, the loss of a step at ``step`` k is the loss under the dropout key
+    ``fold_in(rng, k)``: other steps draw other masks (other losses) from the same state."""
+    model = models.IONet("accurate", hidden=8, fc_features=(8,), dropout=0.5, window=40,
+                         chunk=10, rngs=nnx.Rngs(params=4))
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    _, _, _, x, y, sigma_inv = _problem(4)
+    tx = optax.sgd(0.0)
+    fns = steps.make_steps(graphdef, sigma_inv, tx)
+    rows = np.arange(4)
+    base = _state(params, other, tx)
+    got = {}
+    for k in (0, 1, 5):
+        _, loss, _ = fns.train_step(base._replace(step=np.uint32(k)),
+                                    steps.Batch(x[rows], y[rows], {}))
+        key = jax.random.fold_in(base.rng, k)
+        out = nnx.merge(graphdef, params, other)(jnp.asarray(x[rows]), deterministic=False,
+                                                 rngs=key)
+        np.testing.assert_allclose(loss, losses.geodesic_loss(out, y[rows], sigma_inv),
+                                   rtol=1e-6)
+        got[k] = float(loss)
+    assert len(set(got.values())) == 3, got
+
+
+def test_evaluate_loss_is_the_mean_over_windows_with_a_smaller_last_batch():
+    """7 of 8 windows in batches of 3 (3 + 3 + 1): the mean of the 7 per-window geodesic
+    losses, each computed alone, not the mean of the three batch means."""
+    graphdef, params, other, x, y, sigma_inv = _problem(5)
+    tx = optax.sgd(0.0)
+    fns = steps.make_steps(graphdef, sigma_inv, tx, layout=steps.Layout("features", 40, S))
+    state = _state(params, other, tx)
+    streams = steps.Streams(
+        imu=None, dt=None, features=x.reshape(W * S, 9), label_se3=y.reshape(W * S, 4, 4),
+        gstart=np.zeros(W, np.int32), chunks=(S * np.arange(W)).astype(np.int32),
+        chunk_step=np.int32(1), chunk_extras={}, window_extras={})
+    per_window = [float(fns.eval_step(state, x[k : k + 1], y[k : k + 1])) for k in range(7)]
+    got = steps.evaluate_loss(fns.eval_step_at, state, streams, 7, 3)
+    np.testing.assert_allclose(got, np.mean(per_window), rtol=1e-6)
+    batch_means = [np.mean(per_window[a : a + 3]) for a in (0, 3, 6)]
+    assert abs(np.mean(batch_means) - np.mean(per_window)) > 1e-3 * np.mean(per_window)
