@@ -166,3 +166,23 @@ def test_a_gathered_training_step_is_the_step_on_the_materialised_batch(seqs, wi
         assert float(loss_a) == float(loss_b) and float(g_a) == float(g_b)
     for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("stride", [10, 15])  # first chunks with a step, a chunk table
+def test_the_streams_of_an_index_hold_those_windows_in_that_order(seqs, wins, stride):
+    """Streams of a permuted subset of the windows: gathered window k is window ``index[k]``
+    cut from the sequences with numpy (inputs, labels), and its window extras are the k-th."""
+    w = wins[stride]
+    ref = _reference(seqs, stride)
+    index = np.random.default_rng(stride).permutation(len(w))[: len(w) // 2]
+    streams = steps.make_streams(w, index, "raw",
+                                 window_extras={"k": np.arange(index.size, dtype=np.int32)})
+    assert streams.gstart.shape == streams.chunks.shape[:1] == index.shape
+    got = steps.gather_batch(jax.device_put(streams), steps.layout_for(w, "raw"),
+                             jnp.arange(index.size, dtype=jnp.int32))
+    np.testing.assert_array_equal(got.x, np.stack([_ref_raw(seqs[i], s)
+                                                   for i, s in (ref[k] for k in index)]))
+    np.testing.assert_allclose(got.y, np.stack([_ref_labels(seqs[i], s)
+                                                for i, s in (ref[k] for k in index)]),
+                               rtol=0, atol=2e-6)
+    np.testing.assert_array_equal(got.extras["k"], np.arange(index.size))

@@ -265,3 +265,22 @@ def test_batch_iterator():
     assert sorted(full) == list(range(103))
     ordered = np.concatenate(list(batch_iterator(5, 2, seed=0, epoch=0, shuffle=False)))
     assert np.array_equal(ordered, [0, 1, 2, 3])
+
+
+@pytest.mark.parametrize("block", [1, 3, 4, 1 << 20])
+def test_weighted_moments_equal_those_of_the_repeated_rows_for_any_block(block):
+    """Rows (11, 2, 3) counted 0-4 times each: the mean, the sum of outer products of the
+    deviations and the total weight equal numpy's of the rows repeated, whether one block holds
+    every row or each block one row (the sums run across blocks)."""
+    from pidio_jax.data import weighted_moments
+
+    rng = np.random.default_rng(7)
+    x = (rng.normal(size=(11, 2, 3)) * [1.0, 10.0, 0.1] + 5.0).astype(np.float32)
+    weights = np.array([1, 0, 3, 2, 4, 1, 0, 2, 1, 3, 2])
+    rows = np.repeat(x.reshape(11, 6).astype(np.float64), weights, axis=0)
+    mean, m2, n = weighted_moments(x, weights, block=block)
+    assert n == weights.sum() == rows.shape[0]
+    np.testing.assert_allclose(mean, rows.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(m2, np.cov(rows, rowvar=False, bias=True) * n, rtol=1e-10,
+                               atol=1e-12)
+    np.testing.assert_allclose(np.diag(m2) / n, rows.var(0), rtol=1e-10)
