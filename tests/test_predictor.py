@@ -143,3 +143,38 @@ def test_increments_agree_across_batch_sizes():
     one = np.concatenate([p.increments(g[k : k + 1], a[k : k + 1], d[k : k + 1])
                           for k in range(5)])
     np.testing.assert_allclose(whole, one, rtol=0, atol=1e-6)
+
+
+def test_check_rate_allows_one_percent_either_way_and_names_both_rates():
+    from pidio_jax.predictor import check_rate
+
+    for rate, model in ((99.01, 100.0), (100.0, 100.0), (100.99, 100.0), (198.1, 200.0),
+                        (201.9, 200.0)):
+        check_rate(rate, model)
+    for rate, model in ((98.9, 100.0), (101.1, 100.0), (105.0, 100.0), (95.0, 100.0),
+                        (197.9, 200.0), (202.1, 200.0)):
+        with pytest.raises(RecordingError, match=rf"sampled at {rate:g} Hz but the model was "
+                                                 rf"trained at {model:g} Hz"):
+            check_rate(rate, model)
+
+
+def test_input_mismatch_compares_standard_deviations_not_variances():
+    """Standardised inputs alternating +-a in one channel (mean 0, standard deviation exactly
+    a) and +-1 in the others: a = 2.5 and 0.3 are within the factor 4 of the training spread 1
+    either way (their variances 6.25 and 0.09 are not); a = 4.5 and 0.2 are outside it."""
+    p = tiny_predictor("raw")
+    p.model.set_normalization(np.zeros(6), np.ones(6), np.zeros(6), np.ones(6))
+    m = 4 * WINDOW + 1
+    t = 0.01 * np.arange(m)
+    sign = np.where(np.arange(m) % 2 == 0, 1.0, -1.0)[:, None]
+
+    def mismatch(a):
+        x = sign * np.ones((m, 6))
+        x[:, 1] *= a  # gyro y
+        return p.input_mismatch((t, x[:, :3], x[:, 3:]))
+
+    assert mismatch(2.5) is None and mismatch(0.3) is None and mismatch(3.9) is None
+    for a in (4.5, 0.2):
+        msg = mismatch(a)
+        assert msg is not None and "gyro y (rad/s) mean +0.0 training spreads" in msg
+        assert f"spread {a:.2g} x the training spread" in msg and "acc" not in msg
