@@ -248,3 +248,54 @@ def test_a_symlinked_step_metrics_file_is_damage_not_read(tmp_path):
                        "is a symbolic link"):
         ckpt.step_metrics(str(tmp_path / "wd"), 4)
     assert ckpt.best_step(str(tmp_path / "wd")) is None
+
+
+def _contents(folder):
+    """{relative path: bytes} of every file under ``folder`` (links not followed), with its
+    folders as None."""
+    out = {}
+    for d, dirs, files in os.walk(folder):
+        for n in dirs:
+            out[os.path.relpath(os.path.join(d, n), folder)] = None
+        for n in files:
+            with open(os.path.join(d, n), "rb") as f:
+                out[os.path.relpath(os.path.join(d, n), folder)] = f.read()
+    return out
+
+
+def _fresh_run_files(folder):
+    """What a run writes before its first checkpoint, each file with its own bytes."""
+    folder.mkdir(parents=True)
+    (folder / wd.CONFIG_FILE).write_bytes(b'{"seed": 7}\n')
+    (folder / wd.METRICS_FILE).write_bytes(b"")
+    (folder / wd.TENSORBOARD_DIR).mkdir()
+    (folder / wd.TENSORBOARD_DIR / "events.out.tfevents.1").write_bytes(PRECIOUS)
+    (folder / wd.CHECKPOINT_DIR).mkdir()
+
+
+def test_a_linked_fresh_workdir_is_not_removed_and_its_target_is_untouched(tmp_path):
+    """A workdir that is a link to a folder holding only a fresh run's files: the link is kept
+    and the target's files (its config.json too) are byte-identical after."""
+    target = tmp_path / "target"
+    _fresh_run_files(target)
+    before = _contents(target)
+    link = tmp_path / "wd"
+    link.symlink_to(target, target_is_directory=True)
+    assert not wd.remove_fresh_workdir(str(link))
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert _contents(target) == before and before[wd.CONFIG_FILE] == b'{"seed": 7}\n'
+
+
+def test_links_inside_a_fresh_workdir_are_removed_as_links(tmp_path):
+    """A fresh workdir whose config.json and tensorboard/ are links out of it is removed; the
+    links' targets are byte-identical after."""
+    outside = tmp_path / "outside"
+    _fresh_run_files(outside)
+    before = _contents(outside)
+    work = tmp_path / "wd"
+    work.mkdir()
+    (work / wd.CONFIG_FILE).symlink_to(outside / wd.CONFIG_FILE)
+    (work / wd.TENSORBOARD_DIR).symlink_to(outside / wd.TENSORBOARD_DIR,
+                                           target_is_directory=True)
+    assert wd.remove_fresh_workdir(str(work)) and not os.path.lexists(work)
+    assert _contents(outside) == before
