@@ -19,6 +19,7 @@ import sys
 from absl import app, flags
 
 from pidio_jax import fileio, schema
+from pidio_jax.data import sources  # noqa: F401  (the schema reads the sources' values)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -33,6 +33,7 @@ DOC = ROOT / "docs" / "modules.md"
 #: public API). A module imports only from its own layer and the layers before it.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "constants", "fileio", "version", "distributed", "hostmem"),
+    ("registry",),
     ("schema",),
     ("lie",),
     ("preintegration",),

@@ -5,15 +5,22 @@ a :class:`Field`: its dotted path, its default, the rule its value must satisfy,
 doc, and ``since``: the value a workdir saved before the field existed is read with (the value
 that reproduces what such a run did), or :data:`ALWAYS` for fields every saved config has.
 
+These are the fields every source shares. A data source declares its own fields, its rate
+rule and the values its older configs read in its :class:`pidio_jax.registry.Source`; the
+schema asks the registry for the source a config names (:func:`source_of`) and names no source
+itself.
+
 - :func:`defaults` gives the defaults of a block (``experiments/configs/common.py`` and
   :func:`pidio_jax.data.get_data_config` build the configs from it). Fields marked
   :data:`PER_SOURCE` take their default from the data source
   (:func:`pidio_jax.data.get_data_config`).
-- :func:`validate` checks a config once per run and raises one
-  :class:`~pidio_jax.errors.ConfigError` ``config field X=V: must be ...``.
+- :func:`validate` checks a config once per run, its source's own fields included, and raises
+  one :class:`~pidio_jax.errors.ConfigError` ``config field X=V: must be ...``.
 - :func:`upgrade` reads a config dict saved by an older version (a workdir's ``config.json``)
-  as the current schema: each missing field is set to its ``since`` value.
-- :func:`markdown_table` renders the table (``docs/configuration.md``).
+  as the current schema: each missing field is set to its ``since`` value (the source's, where
+  it declares one).
+- :func:`markdown_table` renders the tables of the fields and of the registered sources
+  (``docs/configuration.md``).
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from pidio_jax import registry
 from pidio_jax.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -54,23 +62,15 @@ INIT_NORMALIZATIONS = ("source", "data")
 DATA_DOMAINS = ("driving", "handheld", "aggressive", "mav")
 #: Input modes: raw IMU windows (IO-Net) or the PI features of one method (PI-Net).
 MODES = ("raw", "forster", "accurate")
-#: The data sources a config can name (``data.source``).
-SOURCES = ("synthetic_driving", "synthetic_handheld", "synthetic_aggressive", "kitti", "oxiod",
-           "euroc", "recordings")
-#: Sources whose IMU rate is measured from their recordings (``data.rate_hz`` 0 until then).
-MEASURED_RATE_SOURCES = ("recordings",)
 #: Duration scale of each named synthetic size (``data.size``; a positive number is a scale).
 SIZE_SCALES = {"full": 1.0, "medium": 0.25, "small": 0.05}
 #: Default IMU rate, Hz (``data.rate_hz``; the synthetic design grid is whole 100 Hz samples).
 IMU_RATE_HZ = 100
 #: Rate of the synthetic truth grid, Hz.
 INTERNAL_RATE_HZ = 1000
-#: IMU rates of the synthetic sources (``data.rate_hz``), Hz: the divisors of the 1 kHz truth
+#: IMU rates of the generated sources (``data.rate_hz``), Hz: the divisors of the 1 kHz truth
 #: grid whose 0.1 s odometry step is a whole number of samples (chunk = rate / 10).
 RATE_OPTIONS = (10, 20, 50, 100, 200, 250, 500, 1000)
-#: IMU rate (Hz) of each real source's recordings; they are not resampled, so their
-#: ``data.rate_hz`` must be this (the synthetic sources take any of :data:`RATE_OPTIONS`).
-NATIVE_RATE_HZ = {"kitti": 100, "oxiod": 100, "euroc": 200}
 #: Window length and odometry step (one PI chunk, one LSTM step) in seconds: with the default
 #: data fields, window = 2 s and chunk = stride_train = 0.1 s and stride_eval = 2 s at the rate
 #: ``data.rate_hz`` (200 / 10 / 10 / 200 samples at 100 Hz).
@@ -128,17 +128,18 @@ class Field:
 
 
 # ----------------------------------------------------------------------------------- rules
+# ``check(value, get)`` functions of a Field (the public ones are for the sources' own fields)
 
 
-def _int_ge(lo):
+def int_ge(lo):
     return lambda v, get: not isinstance(v, bool) and int(v) == v and int(v) >= lo
 
 
-def _num_ge(lo):
+def num_ge(lo):
     return lambda v, get: not isinstance(v, bool) and math.isfinite(float(v)) and float(v) >= lo
 
 
-def _num_gt(lo):
+def num_gt(lo):
     return lambda v, get: not isinstance(v, bool) and math.isfinite(float(v)) and float(v) > lo
 
 
@@ -149,15 +150,15 @@ def _in_01(closed_low: bool):
     return ok
 
 
-def _one_of(options):
+def one_of(options):
     return lambda v, get: isinstance(v, str) and v in options
 
 
-def _is_bool(v, get):
+def is_bool(v, get):
     return isinstance(v, bool)
 
 
-def _is_str(v, get):
+def is_str(v, get):
     return isinstance(v, str)
 
 
@@ -174,7 +175,13 @@ def _check_mode(v, get):
 
 
 def _check_source(v, get):
-    return v in SOURCES
+    return source_of(v) is not None
+
+
+def source_of(name: Any) -> registry.Source | None:
+    """The registered source ``name`` (:func:`pidio_jax.registry.find`; a source module is
+    found by its name), or None."""
+    return registry.find(name)
 
 
 def _check_size(v, get):
@@ -204,20 +211,20 @@ def size_scale(size) -> float:
     return scale
 
 
-def synthetic_rate(rate_hz) -> int:
-    """The IMU rate ``rate_hz`` of a synthetic source as an int, checked to be one of
-    :data:`RATE_OPTIONS` (Hz).
+def grid_rate(rate_hz, options: tuple[int, ...] = RATE_OPTIONS) -> int:
+    """The IMU rate ``rate_hz`` of a generated source as an int, checked to be one of
+    ``options`` (Hz; default :data:`RATE_OPTIONS`).
 
     Raises:
       ValueError: any other value (a float with an integer value, e.g. 20.0, is accepted).
     """
     try:
-        ok = float(rate_hz) == int(rate_hz) and int(rate_hz) in RATE_OPTIONS
+        ok = float(rate_hz) == int(rate_hz) and int(rate_hz) in options
     except (TypeError, ValueError, OverflowError):
         ok = False
     if not ok or isinstance(rate_hz, (bool, str)):
         raise ValueError(
-            f"unknown IMU rate {rate_hz!r} Hz; expected one of {RATE_OPTIONS} (divisors of the "
+            f"unknown IMU rate {rate_hz!r} Hz; expected one of {options} (divisors of the "
             f"{INTERNAL_RATE_HZ} Hz truth grid with a whole number of samples per 0.1 s)"
         )
     return int(rate_hz)
@@ -240,33 +247,24 @@ def _check_noise(v, get):
         for x in v.values())
 
 
-def _num_finite(v, get):
+def num_finite(v, get):
     return not isinstance(v, bool) and math.isfinite(float(v))
-
-
-def _check_imu_from_truth(v, get):
-    if not isinstance(v, (list, tuple)):
-        return False
-    if not v:
-        return True
-    vals = [float(x) for x in v if not isinstance(x, bool)]
-    return (len(vals) == 7 == len(v) and all(math.isfinite(x) for x in vals)
-            and sum(x * x for x in vals[:4]) > 1e-12)
 
 
 def _check_init_from(v, get):
     return isinstance(v, str)
 
 
-def _bridge_before(d: dict) -> float:
-    """``data.max_bridge_s`` of a config saved before it: 0 (no bridging) for OxIOD, whose
-    windows it changes; the default elsewhere, where it has no effect."""
-    return 0.0 if d.get("data", {}).get("source") == "oxiod" else 0.2
+def _saved_source(d: dict) -> registry.Source | None:
+    data = d.get("data") if isinstance(d, dict) else None
+    return source_of(data.get("source")) if isinstance(data, dict) else None
 
 
 def _rate_before(d: dict) -> int:
-    """``data.rate_hz`` of a config saved before it: euroc's 200 Hz, 100 Hz elsewhere."""
-    return 200 if d.get("data", {}).get("source") == "euroc" else 100
+    """``data.rate_hz`` of a config saved before it: the source's fixed rate, 100 Hz for the
+    others."""
+    source = _saved_source(d)
+    return source.rate.default if source is not None and source.rate.kind == "fixed" else 100
 
 
 FIELDS: tuple[Field, ...] = (
@@ -276,24 +274,25 @@ FIELDS: tuple[Field, ...] = (
           "Seed of the parameter init, the shuffling and the dropout."),
     # ---- data (pidio_jax.data.get_data_config)
     Field("data.source", PER_SOURCE,
-          f"one of {SOURCES}", _check_source, "Data source (the config file's)."),
-    Field("data.root", PER_SOURCE, "a string", _is_str,
-          "Dataset root of a real source (default $KITTI_RAW_ROOT / $OXIOD_ROOT / $EUROC_ROOT)."),
+          "a registered source (see Sources) or the module name of one", _check_source,
+          "Data source (the config file's)."),
+    Field("data.root", PER_SOURCE, "a string", is_str,
+          "Dataset root of a source that reads files (default: its root variable, see Sources)."),
     Field("data.rate_hz", PER_SOURCE, "see pidio_jax.schema.check_rate",
-          _check_data("rate"), "IMU rate, Hz (100; euroc 200; synthetic: 10 ... 1000).",
+          _check_data("rate"), "IMU rate, Hz (the source's rate rule, see Sources).",
           since=_rate_before),
-    Field("data.window", PER_SOURCE, "an integer >= 1", _int_ge(1),
+    Field("data.window", PER_SOURCE, "an integer >= 1", int_ge(1),
           "Window length in samples (2 s at data.rate_hz unless set)."),
     Field("data.chunk", PER_SOURCE, "a divisor of data.window",
           lambda v, get: int(v) >= 1 and int(get("data.window")) % int(v) == 0,
           "Samples per PI chunk / LSTM step (0.1 s at data.rate_hz unless set)."),
-    Field("data.stride_train", PER_SOURCE, "an integer >= 1", _int_ge(1),
+    Field("data.stride_train", PER_SOURCE, "an integer >= 1", int_ge(1),
           "Stride of the training windows, samples (0.1 s unless set)."),
-    Field("data.stride_eval", PER_SOURCE, "an integer >= 1", _int_ge(1),
+    Field("data.stride_eval", PER_SOURCE, "an integer >= 1", int_ge(1),
           "Stride of the validation / evaluation windows, samples (2 s unless set)."),
     Field("data.size", "full", "one of ('full', 'medium', 'small') or a number > 0",
           _check_size, "Synthetic durations: full | medium (1/4) | small (1/20) | a scale."),
-    Field("data.seed", 0, "an integer >= 0", _int_ge(0), "Synthetic generation seed."),
+    Field("data.seed", 0, "an integer >= 0", int_ge(0), "Synthetic generation seed."),
     Field("data.intrinsics", "none", "see pidio_jax.schema.check_intrinsics",
           _check_data("intrinsics"),
           "Synthetic device errors: none | device (real sources: none).", since="none"),
@@ -302,46 +301,24 @@ FIELDS: tuple[Field, ...] = (
           "Synthetic IMU samples: point | average (real sources: point).", since="point"),
     Field("data.val_fraction", 0.1, "a number in (0, 1)", _in_01(False),
           "Tail fraction of each training sequence held out for validation."),
-    Field("data.cache_dir", PER_SOURCE, "a string", _is_str,
+    Field("data.cache_dir", PER_SOURCE, "a string", is_str,
           "Cache folder ('' disables); default $PIDIO_CACHE or ~/.cache/pidio_jax."),
-    Field("data.gap_threshold", 0.1, "a finite number > 0", _num_gt(0),
-          "KITTI: a recording is split at time gaps longer than this, s."),
-    Field("data.max_bridge_s", 0.2, "a finite number >= 0", _num_ge(0),
-          "OxIOD and recordings: truth dropouts up to this long (s) are bridged by "
+    Field("data.gap_threshold", 0.1, "a finite number > 0", num_gt(0),
+          "Sources split at IMU time gaps: a recording is split at gaps longer than this, s."),
+    Field("data.max_bridge_s", 0.2, "a finite number >= 0", num_ge(0),
+          "Sources with truth dropouts: dropouts up to this long (s) are bridged by "
           "interpolation, longer ones split the recording; 0: split at each.",
-          since=_bridge_before),
+          since=0.2),
     Field("data.splits.val", (), "a list or tuple of sequence ids", _check_splits,
           "Validation sequence ids (empty: the val_fraction tails)."),
     Field("data.splits.train", PER_SOURCE, "a list or tuple of sequence ids", _check_splits,
-          "Training sequence ids (oxiod empty: every recording that is not a test one)."),
+          "Training sequence ids (a source may take empty for all that are not test ones)."),
     Field("data.splits.test", PER_SOURCE, "a list or tuple of sequence ids", _check_splits,
           "Test sequence ids (the paper's split)."),
-    Field("data.domain", PER_SOURCE, f"one of {DATA_DOMAINS}", _one_of(DATA_DOMAINS),
+    Field("data.domain", PER_SOURCE, f"one of {DATA_DOMAINS}", one_of(DATA_DOMAINS),
           "Motion domain of the source: driving | handheld | aggressive | mav."),
     Field("data.noise", PER_SOURCE, "a mapping of finite numbers >= 0", _check_noise,
           "Synthetic sensor model (pidio_jax.data.sensors.SensorNoise fields)."),
-    Field("data.align_vicon", PER_SOURCE, "True or False", _is_bool,
-          "OxIOD: estimate and remove the Vicon-to-IMU rotation and time offset.",
-          optional=True),
-    Field("data.imu_topic", PER_SOURCE, "a string", _is_str,
-          "Recordings: the bags' sensor_msgs/msg/Imu topic ('': the only one).", optional=True),
-    Field("data.truth_topic", PER_SOURCE, "a string", _is_str,
-          "Recordings: the bags' truth topic ('': the only pose, odometry or transform one).",
-          optional=True),
-    Field("data.use_receive_time", PER_SOURCE, "True or False", _is_bool,
-          "Recordings: the bags' receive times instead of the header stamps.", optional=True),
-    Field("data.imu_from_truth", PER_SOURCE,
-          "empty, or 7 finite numbers (qx, qy, qz, qw, tx, ty, tz) with a non-zero quaternion",
-          _check_imu_from_truth,
-          "Recordings: T_IT, the tracked body's frame in the IMU's (empty: the truth tracks the "
-          "IMU).", optional=True),
-    Field("data.truth_time_offset_s", PER_SOURCE, "a finite number", _num_finite,
-          "Recordings: added to the truth's times, s.", optional=True),
-    Field("data.acc_scale", PER_SOURCE, "a finite number > 0", _num_gt(0),
-          "Recordings: accelerometer samples times this are m/s^2 (9.80665 for g).",
-          optional=True),
-    Field("data.gyro_scale", PER_SOURCE, "a finite number > 0", _num_gt(0),
-          "Recordings: gyro samples times this are rad/s (pi/180 for deg/s).", optional=True),
     # ---- model
     Field("model.hidden", 128, "an integer >= 1", lambda v, get: int(v) >= 1,
           "bi-LSTM units per direction."),
@@ -358,8 +335,8 @@ FIELDS: tuple[Field, ...] = (
           "End-to-end PI-Net: PI features and a learned IMU calibration inside the model.",
           since=False),
     # ---- optim
-    Field("optim.lr", 1e-3, "a finite number > 0", _num_gt(0), "Adam learning rate."),
-    Field("optim.schedule", "constant", f"one of {SCHEDULES}", _one_of(SCHEDULES),
+    Field("optim.lr", 1e-3, "a finite number > 0", num_gt(0), "Adam learning rate."),
+    Field("optim.schedule", "constant", f"one of {SCHEDULES}", one_of(SCHEDULES),
           "Learning-rate schedule."),
     Field("optim.warmup_steps", 0, "an integer >= 0", lambda v, get: int(v) >= 0,
           "Linear warm-up steps."),
@@ -367,23 +344,23 @@ FIELDS: tuple[Field, ...] = (
           lambda v, get: float(v) >= 0, "Global gradient-norm clipping (0: none)."),
     Field("optim.b1", 0.9, "a number in [0, 1)", _in_01(True), "Adam beta1."),
     Field("optim.b2", 0.999, "a number in [0, 1)", _in_01(True), "Adam beta2."),
-    Field("optim.decay", 0.1, "a finite number > 0", _num_gt(0),
+    Field("optim.decay", 0.1, "a finite number > 0", num_gt(0),
           "Exponential schedule: the factor over the run."),
-    Field("optim.calib_lr", CALIB_LR, "a finite number > 0", _num_gt(0),
+    Field("optim.calib_lr", CALIB_LR, "a finite number > 0", num_gt(0),
           "Learned calibration's constant Adam rate (model.pi_layer).", since=CALIB_LR),
     Field("optim.calib_weight_decay", CALIB_WEIGHT_DECAY,
-          "a finite number >= 0 (0: no decay towards the identity calibration)", _num_ge(0),
+          "a finite number >= 0 (0: no decay towards the identity calibration)", num_ge(0),
           "Learned calibration's decoupled decay towards the identity.",
           since=CALIB_WEIGHT_DECAY),
     Field("optim.calib_rotation_weight", CALIB_ROTATION_WEIGHT,
           "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
           "preintegrated rotation to the label's)",
-          lambda v, get: _num_ge(0)(v, get) and _pi_off_or(v, get),
+          lambda v, get: num_ge(0)(v, get) and _pi_off_or(v, get),
           "Weight of the rotation-consistency term (0: off).", since=CALIB_ROTATION_WEIGHT),
     Field("optim.calib_velocity_weight", CALIB_VELOCITY_WEIGHT,
           "a finite number >= 0, and 0 unless model.pi_layer=True (the term ties the layer's "
           "preintegrated velocity and position changes to the truth's)",
-          lambda v, get: _num_ge(0)(v, get) and _pi_off_or(v, get),
+          lambda v, get: num_ge(0)(v, get) and _pi_off_or(v, get),
           "Weight of the velocity-consistency term (0: off).", since=CALIB_VELOCITY_WEIGHT),
     Field("optim.calib_sequence_biases", CALIB_SEQUENCE_BIASES,
           "True or False, and False unless model.pi_layer=True and a consistency term is on "
@@ -402,7 +379,7 @@ FIELDS: tuple[Field, ...] = (
               and float(get("optim.calib_lr")) <= 1)),
           "Learned calibration's optimizer: adam | gauss_newton.", since=CALIB_OPTIMIZER),
     Field("optim.calib_gn_damping", CALIB_GN_DAMPING,
-          "a finite number > 0 (times the mean eigenvalue)", _num_gt(0),
+          "a finite number > 0 (times the mean eigenvalue)", num_gt(0),
           "Damping of the Gauss-Newton matrix, times its mean eigenvalue.",
           since=CALIB_GN_DAMPING),
     # ---- run
@@ -411,7 +388,7 @@ FIELDS: tuple[Field, ...] = (
     Field("eval_batch_size", 256, "an integer >= 1", lambda v, get: int(v) >= 1,
           "Windows per validation / evaluation batch."),
     Field("num_epochs", 100, "an integer >= 0", lambda v, get: int(v) >= 0, "Epochs."),
-    Field("early_stopping_patience", 0, "an integer >= 0 (0: no early stopping)", _int_ge(0),
+    Field("early_stopping_patience", 0, "an integer >= 0 (0: no early stopping)", int_ge(0),
           "Stop after this many epochs without a lower validation loss (0: never).", since=0),
     Field("max_train_windows", -1, "an integer (<= 0: no limit)", lambda v, get: int(v) == v,
           "A deterministic random subset of this many training windows (<= 0: all)."),
@@ -423,7 +400,7 @@ FIELDS: tuple[Field, ...] = (
           "Console / metrics.jsonl logging period, steps."),
     Field("stop_after_steps", -1, "an integer (<= 0: no limit)", lambda v, get: int(v) == v,
           "Stop after this many global steps (<= 0: never)."),
-    Field("allow_config_change", False, "True or False", _is_bool,
+    Field("allow_config_change", False, "True or False", is_bool,
           "Resume a workdir whose saved config differs (the old one kept as config.<n>.json)."),
     Field("eval_checkpoint", "best", "'best', 'latest' or a step number",
           lambda v, get: v in ("best", "latest") or str(v).isdigit(),
@@ -433,14 +410,34 @@ FIELDS: tuple[Field, ...] = (
           "Initialise the network from another workdir's checkpoint ('': from scratch).",
           since=""),
     Field("init_from_normalization", "source", f"one of {INIT_NORMALIZATIONS}",
-          _one_of(INIT_NORMALIZATIONS),
+          one_of(INIT_NORMALIZATIONS),
           "With init_from: the input/output normalisation of the source, or of this data.",
           since="source"),
 )
 
 BY_PATH = {f.path: f for f in FIELDS}
-#: {path: value for configs saved before the field} (callables get the whole saved dict).
+#: {path: value for configs saved before the field} (callables get the whole saved dict) of
+#: the fields every source shares; :func:`source_added` gives a source's.
 ADDED_FIELDS = {f.path: f.since for f in FIELDS if f.since is not ALWAYS}
+
+
+def fields_of(source: registry.Source | None) -> tuple[Field, ...]:
+    """The fields of a config of ``source``: :data:`FIELDS` with the source's own fields after
+    the shared data fields (None: :data:`FIELDS`)."""
+    own = tuple(source.fields) if source is not None else ()
+    last = max(i for i, f in enumerate(FIELDS) if f.path.startswith("data."))
+    return FIELDS[:last + 1] + own + FIELDS[last + 1:]
+
+
+def source_added(source: registry.Source | None) -> dict:
+    """{path: value for configs saved before the field} of a config of ``source``:
+    :data:`ADDED_FIELDS`, the source's values for shared fields (:attr:`Source.since
+    <pidio_jax.registry.Source.since>`) and its own fields' ``since``."""
+    out = dict(ADDED_FIELDS)
+    if source is not None:
+        out.update(source.since)
+        out.update({f.path: f.since for f in source.fields if f.since is not ALWAYS})
+    return out
 
 
 def defaults(prefix: str = "") -> dict:
@@ -479,7 +476,8 @@ def _present(config, path) -> bool:
 
 
 def validate(config) -> None:
-    """Checks every field of a training config against :data:`FIELDS`.
+    """Checks every field of a training config against :data:`FIELDS` and the fields of its
+    source (:func:`fields_of`).
 
     Args:
       config: an ``ml_collections.ConfigDict`` of ``experiments/configs/<domain>.py``.
@@ -493,7 +491,8 @@ def validate(config) -> None:
     if not isinstance(config, ml_collections.ConfigDict):
         raise ConfigError(f"expected an ml_collections.ConfigDict, got {type(config).__name__}")
     get = _getter(config)
-    for f in FIELDS:
+    source = source_of(config.data.get("source")) if _present(config, "data") else None
+    for f in fields_of(source):
         if not _present(config, f.path):
             if f.optional or f.since is not ALWAYS:
                 continue
@@ -520,7 +519,8 @@ def upgrade(config_dict: dict, added: dict | None = None) -> dict:
 
     Args:
       config_dict: a config as saved in a workdir's ``config.json`` (nested dicts).
-      added: {dotted path: value or callable(config_dict)} (default :data:`ADDED_FIELDS`).
+      added: {dotted path: value or callable(config_dict)} (default: :func:`source_added` of
+        the saved config's source).
 
     Returns:
       A copy with each missing added field set to its value for configs saved before it. The
@@ -528,7 +528,9 @@ def upgrade(config_dict: dict, added: dict | None = None) -> dict:
       not a dict) is left out.
     """
     out = dict(config_dict)
-    for path, value in (ADDED_FIELDS if added is None else added).items():
+    if added is None:
+        added = source_added(_saved_source(config_dict))
+    for path, value in added.items():
         *parents, last = path.split(".")
         node = out
         for p in parents:
@@ -570,16 +572,17 @@ def _check_data_json(text: str) -> None:
 # ------------------------------------------------------------------- the data block
 
 
-def _synthetic_option(data_cfg, field: str, options: tuple, what: str) -> str:
-    """The checked ``data.<field>`` of a synthetic-data option: one of ``options`` (the first,
+def _generated_option(data_cfg, field: str, options: tuple, what: str) -> str:
+    """The checked ``data.<field>`` of a generated-data option: one of ``options`` (the first,
     its default, when the field is absent, as in configs saved before it existed), and the
-    default for a real source, whose recordings are what they are (``what`` they simulate)."""
+    default for a source that reads files, which are what they are (``what`` they simulate)."""
     default = options[0]
     value = data_cfg.get(field, default)
     if not isinstance(value, str) or value not in options:
         raise ConfigError(f"config field data.{field}={value!r}: must be one of {options}")
     src = data_cfg.get("source", "")
-    if value != default and not str(src).startswith("synthetic_"):
+    source = source_of(src)
+    if value != default and not (source is not None and source.synthetic):
         raise ConfigError(
             f"config field data.{field}={value!r}: only the synthetic sources simulate {what}; "
             f"data source {src!r} is a real recording, use data.{field}={default!r}")
@@ -591,10 +594,10 @@ def check_intrinsics(data_cfg: Any) -> str:
 
     Raises:
       ConfigError: the value is not one of :data:`pidio_jax.data.INTRINSICS_OPTIONS`,
-        or it is "device" for a real source (device errors are simulated only).
+        or it is "device" for a source that is not synthetic (device errors are simulated
+        only).
     """
-    return _synthetic_option(data_cfg, "intrinsics", INTRINSICS_OPTIONS,
-                             "device errors")
+    return _generated_option(data_cfg, "intrinsics", INTRINSICS_OPTIONS, "device errors")
 
 
 def check_sampling(data_cfg: Any) -> str:
@@ -602,39 +605,45 @@ def check_sampling(data_cfg: Any) -> str:
 
     Raises:
       ConfigError: the value is not one of :data:`pidio_jax.data.SAMPLING_OPTIONS`,
-        or it is "average" for a real source.
+        or it is "average" for a source that is not synthetic.
     """
-    return _synthetic_option(data_cfg, "sampling", SAMPLING_OPTIONS, "the sampling")
+    return _generated_option(data_cfg, "sampling", SAMPLING_OPTIONS, "the sampling")
 
 
 def check_rate(data_cfg: Any) -> int:
-    """The checked ``data.rate_hz`` of a data config (when the field is absent, as in configs
-    saved before it existed: the source's rate before the option, 100 Hz or euroc's 200 Hz).
+    """The checked ``data.rate_hz`` of a data config, by its source's rate rule
+    (:class:`pidio_jax.registry.Rate`; when the field is absent, as in configs saved before it
+    existed: the source's rate before the option, its fixed rate or 100 Hz).
 
     Logs a warning when ``data.chunk`` is not one 0.1 s step at the rate (e.g. a chunk of 10
     at 20 Hz, set explicitly or from a config built without the rate references).
 
     Raises:
-      ConfigError: a synthetic source's rate is not one of :data:`RATE_OPTIONS`, a real
-        dataset's is not its recordings' rate (:data:`NATIVE_RATE_HZ`; real data are not
-        resampled), or the rate of a source of :data:`MEASURED_RATE_SOURCES` is not a whole
-        number of Hz (it is measured when the recordings load).
+      ConfigError: the source is unknown; a grid source's rate is not one of its grid
+        (:data:`RATE_OPTIONS`), a fixed-rate source's is not the rate of its files (they are
+        not resampled), or a measured rate is not a whole number of Hz (it is measured when the
+        source's files load).
     """
-    src = str(data_cfg.get("source", ""))
-    native = NATIVE_RATE_HZ.get(src, IMU_RATE_HZ)
+    src = data_cfg.get("source", "")
+    source = source_of(src)
+    if source is None:
+        raise ConfigError(f"config field data.source={src!r}: must be "
+                          f"{BY_PATH['data.source'].rule} (registered: {registry.names()})")
+    rule = source.rate
+    native = rule.default if rule.kind == "fixed" else IMU_RATE_HZ
     value = data_cfg.get("rate_hz", native)
-    if src in MEASURED_RATE_SOURCES:
+    if rule.kind == "measured":
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ConfigError(
                 f"config field data.rate_hz={value!r}: must be a whole number of Hz >= 1 (the "
-                f"recordings' measured rate, set when data source {src!r} is loaded)")
+                f"rate measured from the files, set when data source {src!r} is loaded)")
         rate = int(value)
-    elif src.startswith("synthetic_"):
+    elif rule.kind == "grid":
         try:
-            rate = synthetic_rate(value)
+            rate = grid_rate(value, rule.options)
         except ValueError:
             raise ConfigError(
-                f"config field data.rate_hz={value!r}: must be one of {RATE_OPTIONS} "
+                f"config field data.rate_hz={value!r}: must be one of {rule.options} "
                 f"(Hz; divisors of the {INTERNAL_RATE_HZ} Hz truth grid with a whole "
                 "number of samples per 0.1 s step)"
             ) from None
@@ -668,12 +677,33 @@ def _fmt(value) -> str:
     return f"`{value!r}`"
 
 
+def _row(cells) -> str:
+    return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
+
+
 def markdown_table() -> str:
-    """The fields table in markdown (path, default, rule, value for older workdirs, doc)."""
+    """The tables in markdown: the fields every source shares (path, default, rule, value for
+    older workdirs, doc), the registered sources (name, domain, rate rule, root variable,
+    generated or not, their values for older workdirs, their own fields) and the sources' own
+    fields."""
     rows = ["| field | default | must be | older workdirs | meaning |",
             "|---|---|---|---|---|"]
     for f in FIELDS:
-        since = _fmt(f.since) if f.since is not ALWAYS else ""
-        cells = (_fmt(f.default), f.rule, since, f.doc)
-        rows.append(f"| `{f.path}` | " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+        rows.append(_row((f"`{f.path}`", _fmt(f.default), f.rule, _fmt(f.since), f.doc)))
+    rows += ["", "Sources (`data.source`; `pidio_jax.registry.REGISTRY`):", "",
+             "| source | domain | `data.rate_hz` | root variable | synthetic | older workdirs "
+             "| own fields |", "|---|---|---|---|---|---|---|"]
+    own = []
+    for src in registry.REGISTRY.values():
+        since = ", ".join(f"`{k}={v!r}`" for k, v in src.since.items())
+        rows.append(_row((f"`{src.name}`", src.domain, src.rate.describe(),
+                          f"`{src.root_env}`" if src.root_env else "", "yes" * src.synthetic,
+                          since, ", ".join(f"`{f.path}`" for f in src.fields))))
+        own += [(src.name, f) for f in src.fields]
+    rows += ["", "The sources' own fields (in the configs of that source only):", "",
+             "| field | source | default | must be | older workdirs | meaning |",
+             "|---|---|---|---|---|---|"]
+    for name, f in own:
+        rows.append(_row((f"`{f.path}`", f"`{name}`", _fmt(f.default), f.rule, _fmt(f.since),
+                          f.doc)))
     return "\n".join(rows) + "\n"

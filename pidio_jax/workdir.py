@@ -90,9 +90,16 @@ def _strip_run_control(d: dict) -> dict:
 
 
 
+def _registered_sources() -> None:
+    """Registers the data sources a saved config may name, whose fields and values for older
+    configs the schema reads from the registry (:mod:`pidio_jax.data.sources`)."""
+    from pidio_jax.data import sources  # noqa: F401
+
+
 def _with_added_fields(d: dict) -> dict:
     """A copy of the config dict ``d`` read as the current schema (:func:`pidio_jax.schema.
     upgrade`; applied to both sides of the comparison)."""
+    _registered_sources()
     return schema.upgrade(d)
 
 
@@ -151,7 +158,7 @@ def load_valid_config(workdir: str) -> ml_collections.ConfigDict:
     """
     from pidio_jax.errors import ConfigError
 
-    config = load_config(workdir)
+    config = load_config(workdir)  # the sources are registered
     try:
         schema.validate(config)
     except ConfigError as e:

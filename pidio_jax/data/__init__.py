@@ -2,6 +2,7 @@
 RATE_OPTIONS Hz), KITTI raw, OxIOD and EuRoC readers, the registry of data sources
 (``REGISTRY``), windowed datasets with relative-pose labels and PI features (see docs/api.md)."""
 
+from pidio_jax.data import sources
 from pidio_jax.data.config import (
     check_window_counts,
     get_data_config,
@@ -32,7 +33,7 @@ from pidio_jax.data.oxiod import (
 )
 from pidio_jax.data.recordings import list_recordings, read_recording
 from pidio_jax.data.sensors import AGGRESSIVE_NOISE, DRIVING_NOISE, HANDHELD_NOISE, SensorNoise
-from pidio_jax.data.sources import REGISTRY, Source
+from pidio_jax.data.sources import REGISTRY, Rate, Source
 from pidio_jax.data.splits import OXIOD_HANDHELD_TEST
 from pidio_jax.data.synthetic import (
     InternalTrajectory,
@@ -53,12 +54,16 @@ from pidio_jax.data.windows import (
     training_statistics,
     weighted_moments,
 )
-from pidio_jax.schema import RATE_OPTIONS, SOURCES
+from pidio_jax.schema import RATE_OPTIONS
+
+#: The names of the package's sources, in registry order (``data.source``; a module that
+#: declares its own source is found by its name, :func:`pidio_jax.data.sources.find_module`).
+SOURCES = tuple(s.name for m in sources.BUILTIN for s in sources.entries(m))
 
 __all__ = [
     "AGGRESSIVE_NOISE", "DRIVING_NOISE", "HANDHELD_NOISE", "KITTI_NO_EXTRACT",
     "KITTI_ODOMETRY_TO_RAW", "OXIOD_HANDHELD_TEST", "RATE_OPTIONS", "REGISTRY", "SOURCES",
-    "DataFormatError", "Source",
+    "DataFormatError", "Rate", "Source",
     "ImuSequence", "InternalTrajectory", "check_window_counts", "load_windows", "resolve", "subset",
     "list_recordings", "read_recording",
     "training_arrays",

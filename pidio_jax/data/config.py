@@ -24,9 +24,11 @@ def _noise_cfg(noise) -> ml_collections.ConfigDict:
 
 def get_data_config(name: str) -> ml_collections.ConfigDict:
     """The data block of the source ``name`` (one of :func:`pidio_jax.data.sources.names`:
-    synthetic_driving, synthetic_handheld, synthetic_aggressive, kitti, oxiod, euroc): the
-    fields every source shares, then the source's own
-    (:attr:`pidio_jax.data.sources.Source.data_block`).
+    synthetic_driving, synthetic_handheld, synthetic_aggressive, kitti, oxiod, euroc,
+    recordings, or the name of a module that declares its source,
+    :func:`pidio_jax.data.sources.find_module`): the fields every source shares, the defaults
+    of the source's own fields (:attr:`pidio_jax.registry.Source.fields`), then its splits
+    (:attr:`pidio_jax.registry.Source.data_block`).
 
     Fields:
       source: same as ``name``.
@@ -35,10 +37,12 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
       splits: ``train``/``val``/``test`` tuples of sequence ids (val empty: use val_fraction);
         ``--config.data.splits.test="('drive_05',)"`` sets one from the command line.
       val_fraction: tail fraction of each training sequence held out for validation.
-      rate_hz: IMU rate, Hz (default 100; euroc 200). Synthetic sources: any of
-        :data:`pidio_jax.schema.RATE_OPTIONS` (10, 20, 50, 100, 200, 250, 500, 1000),
-        point samples of the 1 kHz truth (see :func:`pidio_jax.data.synthetic.simulate_sequence`);
-        real sources: their recordings' rate (:data:`NATIVE_RATE_HZ`) only.
+      rate_hz: IMU rate, Hz, the default of the source's rate rule
+        (:attr:`pidio_jax.registry.Source.rate`: 100; euroc 200; recordings 0 until measured).
+        Synthetic sources: any of :data:`pidio_jax.schema.RATE_OPTIONS` (10, 20, 50, 100, 200,
+        250, 500, 1000), point samples of the 1 kHz truth (see
+        :func:`pidio_jax.data.synthetic.simulate_sequence`); real sources: their recordings'
+        rate only.
       window (200), chunk (10), stride_train (10), stride_eval (200) at 100 Hz: by default
         they follow ``rate_hz`` (ml_collections references: window = stride_eval = 2 s =
         2 rate_hz samples, chunk = stride_train = 0.1 s = rate_hz / 10 samples), so
@@ -72,7 +76,7 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     c.source = name
     c.root = ""
     # IMU rate (Hz); the window, chunk and strides below follow it (2 s / 0.1 s) unless set.
-    c.rate_hz = 100
+    c.rate_hz = source.rate.default
     rate = c.get_ref("rate_hz")
     steps = int(round(1.0 / STEP_S))  # odometry steps per second (10)
     c.window = rate * int(round(WINDOW_S))
@@ -90,6 +94,14 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     c.splits.val = tuple(schema.BY_PATH["data.splits.val"].default)
     c.domain = source.domain
     c.noise = _noise_cfg(source.noise)  # unused by the real sources
+    for f in source.fields:  # the source's own fields, at their defaults
+        *parents, last = f.path.split(".")[1:]
+        node = c
+        for p in parents:
+            if p not in node:
+                node[p] = ml_collections.ConfigDict()
+            node = node[p]
+        node[last] = f.default
     source.data_block(c)
     c.root = sources.default_root(source)
     return c

@@ -30,9 +30,10 @@ from pidio_jax.data.parsing import (
     iter_lines,
     monotonic_keep,
 )
+from pidio_jax.data.sensors import HANDHELD_NOISE
 from pidio_jax.data.splits import EUROC_SEQUENCES, EUROC_TEST
 from pidio_jax.data.types import DataFormatError, ImuSequence
-from pidio_jax.schema import NATIVE_RATE_HZ
+from pidio_jax.registry import Rate, Source
 
 #: The columns of an ASL ``imu0/data.csv`` and of ``state_groundtruth_estimate0/data.csv``.
 EUROC_IMU_FIELDS = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
@@ -245,9 +246,9 @@ def load_euroc(root: str, ids) -> list[ImuSequence]:
 # The euroc data source (pidio_jax.data.sources)
 # --------------------------------------------------------------------------------------------
 def data_block(c) -> None:
-    """The euroc fields of a data config ``c``: 200 Hz (window 400, chunk 20, strides 20 / 400),
-    the test split :data:`pidio_jax.data.splits.EUROC_TEST`, the 7 other sequences train."""
-    c.rate_hz = NATIVE_RATE_HZ["euroc"]  # window 400, chunk 20, strides 20 / 400
+    """The euroc splits of a data config ``c``: the test split
+    :data:`pidio_jax.data.splits.EUROC_TEST`, the 7 other sequences train (the rate, 200 Hz:
+    window 400, chunk 20, strides 20 / 400, is :data:`SOURCE`'s)."""
     c.splits.train = tuple(i for i in EUROC_SEQUENCES if i not in EUROC_TEST)
     c.splits.test = tuple(EUROC_TEST)
 
@@ -257,3 +258,13 @@ def load(data_cfg, ids) -> dict[str, list[ImuSequence]]:
     (:func:`load_euroc`), as {"train": [...], "test": [...], "val": [...]}."""
     return {split: load_euroc(data_cfg.root, list(ids[split]))
             for split in ("train", "test", "val")}
+
+
+#: The euroc source (:class:`pidio_jax.registry.Source`): 200 Hz, so its configs use window
+#: 400, chunk 20 and strides 20 / 400 (2 s and 0.1 s).
+SOURCE = Source(
+    "euroc", "EuRoC MAV: a micro aerial vehicle's 200 Hz IMU with motion-capture / laser "
+    "tracker truth (ASL format)", "mav", HANDHELD_NOISE, data_block, load,
+    root_env="EUROC_ROOT",
+    root_what="EuRoC root (the folder holding the MH_01.../V2_03... sequence folders)",
+    rate=Rate.fixed(200))

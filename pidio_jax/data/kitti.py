@@ -30,8 +30,10 @@ from pidio_jax.data.parsing import (
     parse_numeric_table,
     read_lines,
 )
+from pidio_jax.data.sensors import DRIVING_NOISE
 from pidio_jax.data.splits import KITTI_ODOMETRY_IDS, KITTI_TEST
 from pidio_jax.data.types import DataFormatError, ImuSequence
+from pidio_jax.registry import Rate, Source
 
 EARTH_RADIUS = 6378137.0  # m, as the KITTI devkit
 
@@ -405,3 +407,10 @@ def load(data_cfg, ids) -> dict[str, list[ImuSequence]]:
         return out
 
     return {split: pick(ids[split]) for split in ("train", "test", "val")}
+
+
+#: The kitti source (:class:`pidio_jax.registry.Source`).
+SOURCE = Source(
+    "kitti", "KITTI raw: the 100 Hz OXTS of the unsynced extracts of odometry sequences 00-10",
+    "driving", DRIVING_NOISE, data_block, load, root_env="KITTI_RAW_ROOT",
+    root_what="KITTI raw root (the folder holding the <date> folders)", rate=Rate.fixed(100))

@@ -29,8 +29,11 @@ from pidio_jax.data.parsing import (
     check_bounds,
     parse_numeric_table,
 )
+from pidio_jax.data.sensors import HANDHELD_NOISE
 from pidio_jax.data.splits import OXIOD_HANDHELD_TEST
 from pidio_jax.data.types import DataFormatError, ImuSequence
+from pidio_jax.registry import Rate, Source
+from pidio_jax.schema import Field, is_bool
 
 _OXIOD_IMU_FIELDS = ("time", "roll", "pitch", "yaw", "wx", "wy", "wz", "gx", "gy", "gz", "ux",
                      "uy", "uz", "mx", "my", "mz")
@@ -496,12 +499,9 @@ def load_oxiod(
 def data_block(c) -> None:
     """The oxiod fields of a data config ``c``: the paper's handheld test recordings; an empty
     train split (every recording found on disk that is not a test or validation one); the
-    Vicon-to-IMU alignment on (``align_vicon``)."""
+    Vicon-to-IMU alignment (``align_vicon``) is a field of :data:`SOURCE`."""
     c.splits.test = tuple(f"{d}/imu{j}" for d, j in OXIOD_HANDHELD_TEST)
     c.splits.train = ()  # empty: every sequence found on disk that is not a test one
-    # estimate and remove the Vicon-to-IMU rotation and time offset per recording
-    # (read_oxiod_recording); False keeps the Vicon object frame as it is
-    c.align_vicon = True
 
 
 def parse_oxiod_id(s: str) -> tuple[str, int]:
@@ -528,3 +528,18 @@ def load(data_cfg, ids) -> dict[str, list[ImuSequence]]:
     return {"train": load_oxiod(data_cfg.root, train_items, data_cfg.domain, **kw),
             "test": load_oxiod(data_cfg.root, test_ids, data_cfg.domain, **kw),
             "val": load_oxiod(data_cfg.root, val_items, data_cfg.domain, **kw)}
+
+
+#: The oxiod source (:class:`pidio_jax.registry.Source`). Its own field ``align_vicon``
+#: estimates and removes the Vicon-to-IMU rotation and time offset per recording
+#: (:func:`read_oxiod_recording`); False keeps the Vicon object frame as it is. Its configs
+#: saved before truth dropouts were bridged read ``max_bridge_s`` 0 (split at every dropout),
+#: which keeps their windows.
+SOURCE = Source(
+    "oxiod", "OxIOD: phone IMU with Vicon truth (100 Hz syn files)", "handheld",
+    HANDHELD_NOISE, data_block, load, root_env="OXIOD_ROOT",
+    root_what="OxIOD root (the folder holding the <domain>/data*/syn folders)",
+    rate=Rate.fixed(100), since={"data.max_bridge_s": 0.0},
+    fields=(Field("data.align_vicon", True, "True or False", is_bool,
+                  "Estimate and remove the Vicon-to-IMU rotation and time offset.",
+                  optional=True),))

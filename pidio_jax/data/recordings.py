@@ -30,7 +30,10 @@ import numpy as np
 from pidio_jax import lie
 from pidio_jax.constants import STANDARD_GRAVITY, UNITS
 from pidio_jax.data import euroc, parsing, rosbag, tum
+from pidio_jax.data.sensors import HANDHELD_NOISE
 from pidio_jax.data.types import DataFormatError, ImuSequence
+from pidio_jax.registry import Rate, Source
+from pidio_jax.schema import Field, is_bool, is_str, num_finite, num_gt
 
 log = logging.getLogger(__name__)
 
@@ -526,18 +529,10 @@ _SAID: set = set()
 
 
 def data_block(c) -> None:
-    """The recordings fields of a data config ``c``: the rate measured when they load
-    (``rate_hz`` 0 until :func:`resolve`), the bag topics ("" for the only one), the truth's
-    frame and clock, the units, and empty splits (:func:`split_names`: every recording but the
-    last trains, the last tests)."""
-    c.rate_hz = 0  # measured by resolve(); window, chunk and strides follow it
-    c.imu_topic = ""
-    c.truth_topic = ""
-    c.use_receive_time = False
-    c.imu_from_truth = ()
-    c.truth_time_offset_s = 0.0
-    c.acc_scale = 1.0
-    c.gyro_scale = 1.0
+    """The recordings splits of a data config ``c``: empty (:func:`split_names`: every
+    recording but the last trains, the last tests). The rate is measured when they load
+    (``rate_hz`` 0 until :func:`resolve`); the bag topics, the truth's frame and clock and the
+    units are the fields of :data:`SOURCE`."""
     c.splits.train = ()
     c.splits.test = ()
 
@@ -706,3 +701,61 @@ def describe(data_cfg) -> list[dict]:
             "parts": len(parts), "split": "+".join(where) or "unused",
         })
     return rows
+
+
+def _check_imu_from_truth(v, get) -> bool:
+    if not isinstance(v, (list, tuple)):
+        return False
+    if not v:
+        return True
+    vals = [float(x) for x in v if not isinstance(x, bool)]
+    return (len(vals) == 7 == len(v) and all(math.isfinite(x) for x in vals)
+            and sum(x * x for x in vals[:4]) > 1e-12)
+
+
+def ros2_distros() -> tuple[str, ...]:
+    """The ROS 2 distributions whose message types rosbags holds (``data.ros_distro``:
+    "humble", "foxy", "galactic", "iron", "jazzy", ...)."""
+    from rosbags.typesys import Stores
+
+    return tuple(s.name[len("ROS2_"):].lower() for s in Stores if s.name.startswith("ROS2_"))
+
+
+def _check_ros_distro(v, get) -> bool:
+    return isinstance(v, str) and v in ros2_distros()
+
+
+#: The recordings source (:class:`pidio_jax.registry.Source`): every recording of
+#: ``data.root`` at the rate measured from them (:func:`resolve`), read with the options of
+#: its own fields (:func:`options`).
+SOURCE = Source(
+    "recordings", "your own recordings: every ROS 1 bag, ROS 2 bag folder, CSV + TUM pair and "
+    "EuRoC-layout folder of data.root, at their measured rate", "handheld", HANDHELD_NOISE,
+    data_block, load, root_env="PIDIO_RECORDINGS",
+    root_what="recordings folder (holding NAME.bag, ROS 2 bag folders, NAME.csv + NAME.tum or "
+    "NAME/mav0/)", resolve=resolve, rate=Rate.measured(),
+    fields=(
+        Field("data.imu_topic", "", "a string", is_str,
+              "The bags' sensor_msgs/msg/Imu topic ('': the only one).", optional=True),
+        Field("data.truth_topic", "", "a string", is_str,
+              "The bags' truth topic ('': the only pose, odometry or transform one).",
+              optional=True),
+        Field("data.use_receive_time", False, "True or False", is_bool,
+              "The bags' receive times instead of the header stamps.", optional=True),
+        Field("data.imu_from_truth", (),
+              "empty, or 7 finite numbers (qx, qy, qz, qw, tx, ty, tz) with a non-zero "
+              "quaternion", _check_imu_from_truth,
+              "T_IT, the tracked body's frame in the IMU's (empty: the truth tracks the IMU).",
+              optional=True),
+        Field("data.truth_time_offset_s", 0.0, "a finite number", num_finite,
+              "Added to the truth's times, s.", optional=True),
+        Field("data.acc_scale", 1.0, "a finite number > 0", num_gt(0),
+              "Accelerometer samples times this are m/s^2 (9.80665 for g).", optional=True),
+        Field("data.gyro_scale", 1.0, "a finite number > 0", num_gt(0),
+              "Gyro samples times this are rad/s (pi/180 for deg/s).", optional=True),
+        Field("data.ros_distro", "humble",
+              "a ROS 2 distribution of rosbags' type stores ('humble', 'foxy', 'galactic', "
+              "'iron', 'jazzy', ...)", _check_ros_distro,
+              "The message types of ROS 2 bags that store no definitions (Humble and earlier).",
+              since="humble"),
+    ))

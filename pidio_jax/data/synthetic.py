@@ -46,6 +46,7 @@ and is cached on disk.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import os
 
@@ -56,7 +57,10 @@ from pidio_jax import lie
 from pidio_jax.data import _cache
 from pidio_jax.data.motion import DESIGNS, G_WORLD
 from pidio_jax.data.sensors import (
+    AGGRESSIVE_NOISE,
     DEFAULT_NOISE,
+    DRIVING_NOISE,
+    HANDHELD_NOISE,
     INTRINSICS_VERSION,
     DeviceIntrinsics,
     SensorNoise,
@@ -65,13 +69,15 @@ from pidio_jax.data.sensors import (
 )
 from pidio_jax.data.splits import AGGRESSIVE_TEST, KITTI_TEST, OXIOD_HANDHELD_TEST
 from pidio_jax.data.types import ImuSequence
+from pidio_jax.registry import Rate, Source
 from pidio_jax.schema import (
     IMU_RATE_HZ,
     INTERNAL_RATE_HZ,
+    RATE_OPTIONS,
     SAMPLING_OPTIONS,
     size_scale,
-    synthetic_rate,
 )
+from pidio_jax.schema import grid_rate as synthetic_rate
 
 log = logging.getLogger(__name__)
 
@@ -508,3 +514,20 @@ def load(domain: str, data_cfg, ids) -> dict[str, list[ImuSequence]]:
 
     return {split: pick(ids[split]) for split in ("train", "test", "val")}
 
+
+def _source(domain: str, noise: SensorNoise, description: str) -> Source:
+    return Source(f"synthetic_{domain}", description, domain, noise, data_block,
+                  functools.partial(load, domain), synthetic=True,
+                  rate=Rate.grid(RATE_OPTIONS, IMU_RATE_HZ))
+
+
+#: The synthetic sources (:class:`pidio_jax.registry.Source`): any rate of the 1 kHz grid, no
+#: files (``data.root`` stays "").
+SOURCES = (
+    _source("driving", DRIVING_NOISE, "synthetic car drives mirroring KITTI's odometry "
+            "sequences (exact truth, any rate of RATE_OPTIONS)"),
+    _source("handheld", HANDHELD_NOISE, "a synthetic pedestrian carrying a phone, mirroring "
+            "OxIOD's handheld recordings"),
+    _source("aggressive", AGGRESSIVE_NOISE, "synthetic aggressive multirotor flights "
+            "(drone-racing-like, an ADIS16448-class IMU)"),
+)
