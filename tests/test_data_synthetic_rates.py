@@ -17,7 +17,7 @@ from experiments.configs import (
     synthetic_driving,
     synthetic_handheld,
 )
-from pidio_jax import models, schema, training, workdir
+from pidio_jax import data, models, schema, training, workdir
 from pidio_jax.data import _cache, config, diagnostics, make_windows, sensors, synthetic
 
 DUR = 12.34  # s; not a multiple of 0.1 s, so the sample counts differ in rounding
@@ -202,7 +202,7 @@ def test_aggressive_domain_rotates_several_times_faster_than_handheld():
     c = config.get_data_config("synthetic_aggressive")
     assert sorted(names) == sorted(c.splits.train + c.splits.test)
     assert all(names[n] == "test" for n in c.splits.test) and len(c.splits.test) == 4
-    assert c.domain == "aggressive" and "synthetic_aggressive" in schema.SOURCES
+    assert c.domain == "aggressive" and "synthetic_aggressive" in data.SOURCES
 
 
 def test_20_hz_windows_and_models():

@@ -33,9 +33,24 @@ def _leaves(d, prefix=""):
 @pytest.mark.parametrize("domain", common.DOMAINS)
 def test_every_config_leaf_is_declared_and_every_field_exists(domain):
     leaves = _leaves(_get_config(domain).to_dict())
-    assert set(leaves) - set(schema.BY_PATH) == set()
-    required = {f.path for f in schema.FIELDS if not f.optional}
+    fields = schema.fields_of(schema.source_of(domain))
+    assert set(leaves) - {f.path for f in fields} == set()
+    required = {f.path for f in fields if not f.optional}
     assert required - set(leaves) == set()
+
+
+#: The names of the package's sources and the prefix of the generated ones, any case.
+SOURCE_NAMES = re.compile(r"oxiod|euroc|kitti|synthetic_|recordings", re.I)
+
+
+def test_the_schema_names_no_source():
+    """Everything the schema knows of a source it reads from the registry."""
+    with open(os.path.join(REPO, "pidio_jax", "schema.py"), encoding="utf-8") as fh:
+        text = fh.read()
+    named = [f"schema.py:{i}: {line.strip()}" for i, line in enumerate(text.splitlines(), 1)
+             if SOURCE_NAMES.search(line)]
+    assert named == []
+    assert SOURCE_NAMES.search("x = s.startswith('synthetic_')  # KITTI")  # the pattern bites
 
 
 #: Every field with one default, written out by hand from the paper's protocol (Sec. IV-A) and
@@ -80,7 +95,7 @@ def test_splits_are_tuples():
 @pytest.mark.parametrize("arg", ["raw", "accurate,quick", "forster,main,e2e", "accurate,paper"])
 def test_the_shipped_configs_validate(domain, arg):
     c = _get_config(domain, arg)
-    if domain in schema.MEASURED_RATE_SOURCES:  # as data.resolve sets it from the recordings
+    if domain == "recordings":  # as data.resolve sets it from the recordings
         assert c.data.rate_hz == 0
         c.data.rate_hz = 100
     schema.validate(c)
@@ -93,7 +108,7 @@ BAD = [
     ("optim.b1", 5.0, "a number in [0, 1)"),
     ("optim.b1", 1.0, "a number in [0, 1)"),
     ("optim.b2", -0.1, "a number in [0, 1)"),
-    ("data.source", "nope", "one of ('synthetic_driving'"),
+    ("data.source", "nope", "a registered source (see Sources) or the module name of one"),
     ("data.size", "huge", "one of ('full', 'medium', 'small') or a number > 0"),
     ("data.size", -1.0, "one of ('full', 'medium', 'small') or a number > 0"),
     ("data.seed", -1, "an integer >= 0"),
@@ -145,6 +160,68 @@ def test_missing_field_is_named():
     c = _get_config()
     del c["init_from"]  # a field with a value for old configs may be absent
     schema.validate(c)
+
+
+#: A source's own fields, bad values, the rules their messages give (written out by hand).
+BAD_OWN = [
+    ("oxiod", "align_vicon", "yes", "True or False"),
+    ("recordings", "acc_scale", -1.0, "a finite number > 0"),
+    ("recordings", "imu_from_truth", (0, 0, 0, 0, 1, 2, 3), "empty, or 7 finite numbers"),
+    ("recordings", "imu_topic", 3, "a string"),
+    ("recordings", "ros_distro", "noetic", "a ROS 2 distribution of rosbags' type stores"),
+    ("recordings", "ros_distro", "Humble", "a ROS 2 distribution"),
+    ("recordings", "ros_distro", "rolling", "a ROS 2 distribution"),
+]
+
+
+@pytest.mark.parametrize("domain,field,value,rule", BAD_OWN,
+                         ids=[f"{d}.{f}={v}" for d, f, v, _ in BAD_OWN])
+def test_a_source_s_own_field_is_checked_in_its_configs(domain, field, value, rule):
+    c = _get_config(domain)
+    c.data.rate_hz = 100 if domain == "recordings" else c.data.rate_hz
+    with c.ignore_type():
+        c.data[field] = value
+    with pytest.raises(ConfigError) as e:
+        schema.validate(c)
+    msg = str(e.value)
+    assert msg.startswith(f"config field data.{field}={value!r}: must be "), msg
+    assert rule in msg, msg
+
+
+@pytest.mark.parametrize("distro", ["humble", "foxy", "galactic", "iron", "jazzy"])
+def test_the_ros_2_distributions_of_rosbags_are_accepted(distro):
+    c = _get_config("recordings")
+    c.data.rate_hz, c.data.ros_distro = 100, distro
+    schema.validate(c)
+
+
+def test_an_own_field_is_required_only_where_declared_so():
+    c = _get_config("recordings")
+    c.data.rate_hz = 100
+    del c.data["acc_scale"]  # optional: the reader's default
+    del c.data["ros_distro"]  # read as the value of configs saved before it
+    schema.validate(c)
+    assert schema.upgrade(c.to_dict())["data"]["ros_distro"] == "humble"
+
+
+def test_older_configs_read_the_values_their_source_declares(monkeypatch):
+    """A source's values for the shared fields and its own fields' ``since`` fill a config of
+    that source saved before them; other sources' configs read the shared fields' values."""
+    from pidio_jax import registry
+
+    toy = registry.Source(
+        "toy_since", "a toy", "handheld", None, lambda c: None, lambda d, ids: {},
+        rate=registry.Rate.fixed(400), since={"data.max_bridge_s": 0.05},
+        fields=(schema.Field("data.toy_gain", 2.0, "a number", schema.num_finite, "Gain.",
+                             since=1.0),))
+    monkeypatch.setitem(registry.REGISTRY, "toy_since", toy)
+    old = {"mode": "raw", "data": {"source": "toy_since"}}
+    assert schema.upgrade(old)["data"] == {
+        "source": "toy_since", "rate_hz": 400, "intrinsics": "none", "sampling": "point",
+        "max_bridge_s": 0.05, "toy_gain": 1.0}
+    other = schema.upgrade({"mode": "raw", "data": {"source": "synthetic_handheld"}})["data"]
+    assert (other["rate_hz"], other["max_bridge_s"], "toy_gain" in other) == (100, 0.2, False)
+    assert schema.upgrade({"data": {"source": "euroc"}})["data"]["rate_hz"] == 200
 
 
 def test_the_data_checks_run_once_per_block(monkeypatch):
