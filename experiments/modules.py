@@ -37,6 +37,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("lie",),
     ("preintegration",),
     ("covariance",),
+    ("filter",),
     ("layers",),
     ("models",),
     ("losses", "metrics"),
