@@ -38,6 +38,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("lie",),
     ("preintegration",),
     ("covariance",),
+    ("filter",),
     ("layers",),
     ("models",),
     ("losses", "metrics"),
