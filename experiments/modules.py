@@ -44,6 +44,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("workdir",),
     ("checkpoint",),
     ("steps",),
+    ("uncertainty",),
     ("training",),
     ("calibration",),
     ("evaluation_io",),

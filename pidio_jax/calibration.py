@@ -213,13 +213,15 @@ class CalibrationExtension:
 
     def forward(self, model, params, batch, key):
         x, y, extras = batch
+        with_sigma = model.uncertainty == "diagonal"
         if not self.consistency:
-            return model(x, deterministic=False, rngs=key), ()
+            return model(x, deterministic=False, rngs=key, log_sigma=with_sigma), ()
         feats = model.pi_features(x)
         # with the Gauss-Newton preconditioner the calibration is fit by the consistency terms
         # alone (their curvature is what it inverts); the LSTM learns on the current features
         odometry_feats = jax.lax.stop_gradient(feats) if self.gauss_newton else feats
-        xi = model.head(model.features(odometry_feats), deterministic=False, rngs=key)
+        xi = model.head(model.features(odometry_feats), deterministic=False, rngs=key,
+                        log_sigma=with_sigma)
         if self.sequence_biases:
             seq_w = jnp.asarray(self.sequence_weights, jnp.float32)
             feats = model.pi_features(_offset_samples(x, params["sequence_biases"],

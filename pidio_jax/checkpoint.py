@@ -422,6 +422,11 @@ def load_model(workdir: str, *, which: str | int = "best"):
 
 # ------------------------------------------------------------------- starting from a checkpoint
 
+#: The covariance head's parameters (``model.uncertainty="diagonal"``): a source without them
+#: initialises every other parameter, :func:`init_from`.
+HEAD = "log_sigma"
+
+
 def parse_init_from(spec: str) -> tuple[str, str]:
     """``"W"`` or ``"W:best|latest|N"`` (``config.init_from``) -> (workdir, which)."""
     path, sep, which = spec.rpartition(":")
@@ -437,7 +442,8 @@ def init_from(spec: str, config, params) -> dict:
       spec: ``config.init_from``: a workdir ``W``, optionally ``W:best``, ``W:latest`` or
         ``W:<step>`` (default best).
       config: the new run's config (its ``model`` fields name a shape mismatch's cause).
-      params: the new model's parameters (``nnx.State``); only their shapes are read.
+      params: the new model's parameters (``nnx.State``); their shapes are read, and the
+        values of a covariance head the source lacks.
 
     Returns:
       a dict: ``"params"`` (a pure dict of the source's parameters, numpy, in the new
@@ -447,7 +453,8 @@ def init_from(spec: str, config, params) -> dict:
     Raises:
       WorkdirError: the source is not a training workdir, or its checkpoint does not restore.
       ConfigError: a parameter is missing or has another shape in the source (the first one
-        is named, with the model fields that differ).
+        is named, with the model fields that differ); the covariance head (:data:`HEAD`) may
+        be missing from the source as a whole, and then keeps the values in ``params``.
     """
     from flax import nnx
 
@@ -458,9 +465,16 @@ def init_from(spec: str, config, params) -> dict:
         model, info = load_model(source, which=which)
     except WorkdirError as e:
         raise WorkdirError(f"config.init_from={spec!r}: {e}") from None
-    got = _path_shapes(nnx.to_pure_dict(nnx.state(model, nnx.Param)))
+    source_params = nnx.to_pure_dict(nnx.state(model, nnx.Param))
+    got = _path_shapes(source_params)
     want = _path_shapes(nnx.to_pure_dict(params))
+    # a source without the covariance head fine-tunes into a model with it: the head keeps
+    # the new model's initialisation
+    fresh = {p for p in want if p.split("/")[0] == HEAD and not any(
+        g.split("/")[0] == HEAD for g in got)}
     for path, shape in want.items():
+        if path in fresh:
+            continue
         if got.get(path) != shape:
             src = "missing" if path not in got else f"shape {got[path]}"
             fields = _model_diffs(info["config"].model.to_dict(), config.model.to_dict())
@@ -472,7 +486,11 @@ def init_from(spec: str, config, params) -> dict:
     if extra:
         raise ConfigError(f"config.init_from={spec!r}: parameter {extra[0]} of the source (step "
                           f"{info['step']}) is not in this model")
-    return {"params": jax.tree.map(np.asarray, nnx.to_pure_dict(nnx.state(model, nnx.Param))),
+    if fresh:
+        source_params[HEAD] = nnx.to_pure_dict(params)[HEAD]
+        logging.info("config.init_from=%s: the source has no covariance head; the head (%s) "
+                     "starts from its initialisation", spec, ", ".join(sorted(fresh)))
+    return {"params": jax.tree.map(np.asarray, source_params),
             "norm": info["norm"], "workdir": source, "step": info["step"]}
 
 

@@ -48,6 +48,7 @@ from absl import logging
 from pidio_jax import calibration as calib
 from pidio_jax import checkpoint as ckpt
 from pidio_jax import distributed, evaluation_io, fileio, lie, metrics
+from pidio_jax import uncertainty as unc
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError
 
@@ -59,10 +60,12 @@ METRIC_LABELS = {"t_rel": "t_rel (%)", "r_rel": "r_rel (deg/m)", "disp_err": "di
                  "ate": "ATE (m)", "rte_60s": "RTE 60 s (m)", "rte_100m": "RTE 100 m (m)"}
 
 
-def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.ndarray]:
+def make_predict_fn(model, batch_size: int = 256, *, log_sigma: bool = False
+                    ) -> Callable[[np.ndarray], np.ndarray]:
     """``predict(inputs (W, T, C)) -> relative poses (W, S, 4, 4)`` float64, jit-compiled, in
     batches of ``batch_size`` windows; ``inputs`` is an array or a lazy one that gathers the
-    windows a batch slices (:meth:`pidio_jax.data.Windows.input_view`)."""
+    windows a batch slices (:meth:`pidio_jax.data.Windows.input_view`). With ``log_sigma`` (a
+    model with the covariance head) ``predict`` returns the pair (poses, log σ (W, S, 6))."""
     from flax import nnx
 
     graphdef, state = nnx.split(model)
@@ -70,6 +73,9 @@ def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.n
     @jax.jit
     def fwd(state, x):
         m = nnx.merge(graphdef, state)
+        if log_sigma:
+            xi, ls = m(x, deterministic=True, log_sigma=True)
+            return lie.se3_exp(xi), ls
         return lie.se3_exp(m(x, deterministic=True))
 
     def predict(x: np.ndarray) -> np.ndarray:
@@ -81,7 +87,11 @@ def make_predict_fn(model, batch_size: int = 256) -> Callable[[np.ndarray], np.n
             pad = batch_size - xb.shape[0]
             if pad:
                 xb = np.concatenate([xb, np.zeros((pad, *xb.shape[1:]), xb.dtype)])
-            out.append(np.asarray(fwd(state, jnp.asarray(xb)), np.float64)[: batch_size - pad])
+            res = jax.tree.map(lambda a, k=batch_size - pad: np.asarray(a, np.float64)[:k],
+                               fwd(state, jnp.asarray(xb)))
+            out.append(res)
+        if log_sigma:
+            return tuple(np.concatenate([o[i] for o in out], 0) for i in range(2))
         return np.concatenate(out, 0)
 
     return predict
@@ -112,8 +122,12 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     config.data.cache_dir = fileio.environment_cache_dir()
     which = str(which or config.eval_checkpoint)
     model, info = ckpt.load_model(workdir, which=which)
-    predict = make_predict_fn(model, int(config.eval_batch_size))
+    head = model.uncertainty == "diagonal"
+    predict = make_predict_fn(model, int(config.eval_batch_size), log_sigma=head)
     mode = config.mode
+    covariance = {"source": "head"} if head else {
+        "source": "fixed", "step": info["step"],
+        "sigma": unc.fixed_sigma(workdir, model, info["step"], config, write=write)}
     calibration = splits = None
     if model.pi_layer:
         from pidio_jax import data
@@ -123,12 +137,13 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     return evaluate_predictor(
         lambda w: predict(w.input_view(mode, pi_layer=model.pi_layer)), config, workdir,
         checkpoint=which, step=info["step"], write=write, calibration=calibration,
-        splits=splits)
+        splits=splits, covariance=covariance)
 
 
 def evaluate_predictor(
     predict: Callable, config, out_dir: str, *, checkpoint: str = "", step: int = -1,
     write: bool | None = None, calibration: dict | None = None, splits: dict | None = None,
+    covariance: dict | None = None,
 ) -> dict:
     """Runs ``predict`` on the test split of ``config`` and writes the evaluation files.
 
@@ -144,6 +159,11 @@ def evaluate_predictor(
         reported as ``"calibration"`` in the results and results.json and as a section of
         results.md.
       splits: the :func:`pidio_jax.data.load_splits` of ``config.data`` if already loaded.
+      covariance: the covariance of the predicted steps, scored as ``"uncertainty"``
+        (:func:`pidio_jax.uncertainty.calibration_report`) in the results, results.json, a
+        section of results.md and ``plots/calibration.png``: ``{"source": "head"}`` (then
+        ``predict`` returns the pair (poses, log σ (W, S, 6))) or ``{"source": "fixed",
+        "step": the checkpoint, "sigma": (6, 6)}``; None: not scored.
 
     Returns:
       as :func:`evaluate`.
@@ -163,15 +183,21 @@ def evaluate_predictor(
     if write:
         fileio.ensure_dir(traj_dir)
         fileio.ensure_dir(plot_dir)
-    per_seq, files, seg_curves = {}, [], {}
+    per_seq, files, seg_curves, scored = {}, [], {}, {}
     for seq in tests:
         w = data.make_windows([seq], window=d.window, chunk=d.chunk, stride=d.window,
                               cache_dir=d.cache_dir or None)
         if len(w) == 0:
             continue
         # make_windows keeps a sequence's windows in time order (starts every d.window samples)
-        rel_pred, pred = chain_windows(predict(w))  # (W, S, 4, 4), (W * S + 1, 4, 4)
+        out = predict(w)
+        out, log_sigma = out if covariance and covariance["source"] == "head" else (out, None)
+        rel_pred, pred = chain_windows(out)  # (W, S, 4, 4), (W * S + 1, 4, 4)
         rel_gt, gt = chain_windows(w.per_window("label_se3"))
+        if covariance is not None:
+            cov = (covariance["sigma"] if log_sigma is None else
+                   _diag(np.exp(2.0 * np.asarray(log_sigma, np.float64).reshape(-1, 6))))
+            scored[seq.name] = (unc.step_residuals(rel_pred, rel_gt), cov)
         times = trajectory_times(seq, w.start, d.window, d.chunk)
         start = start_pose(seq, int(w.start[0]))
         safe = seq.name.replace("/", "_")
@@ -203,18 +229,32 @@ def evaluate_predictor(
     keys = DRIVING_METRICS if driving else HANDHELD_METRICS
     average = {k: _nanmean([r[k] for r in per_seq.values()]) for k in keys}
     meta = {"domain": d.source, "mode": mode, "step": step, "checkpoint": checkpoint}
+    report = None
+    if scored:
+        report = unc.calibration_report(scored, source=covariance["source"],
+                                        step=covariance.get("step"))
     if write:
         extra = {} if calibration is None else {"calibration": calibration}
+        text = "" if calibration is None else calib.calibration_markdown(calibration)
+        if report is not None:
+            extra["uncertainty"] = report
+            text += evaluation_io.uncertainty_markdown(report)
+            path = os.path.join(plot_dir, "calibration.png")
+            evaluation_io.plot_coverage(path, report["curve"], f"{d.source} ({mode}): Σ "
+                                        + ("of the head" if report["source"] == "head"
+                                           else "fixed"))
+            files.append(path)
         json_path, md_path = evaluation_io.write_results(
             out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
-            labels=METRIC_LABELS, extra=extra,
-            extra_markdown="" if calibration is None else calib.calibration_markdown(calibration))
+            labels=METRIC_LABELS, extra=extra, extra_markdown=text)
         meta_path = os.path.join(out_dir, META_FILE)
         fileio.write_json(meta_path, meta)
         files += [json_path, md_path, meta_path]
     out = {"sequences": per_seq, "average": average, **meta, "files": files}
     if calibration is not None:
         out["calibration"] = calibration
+    if report is not None:
+        out["uncertainty"] = report
     return out
 
 
@@ -228,10 +268,14 @@ def results_title(meta: dict) -> str:
 
 
 def results_markdown(results: dict) -> str:
-    """The results.md table of an :func:`evaluate` result (a row per sequence, the average)."""
-    return evaluation_io.format_results_markdown(
+    """The results.md table of an :func:`evaluate` result (a row per sequence, the average),
+    and its uncertainty section when it has one."""
+    text = evaluation_io.format_results_markdown(
         {"sequences": results["sequences"], "average": results["average"]},
         title=results_title(results), labels=METRIC_LABELS)
+    if results.get("uncertainty") is not None:
+        text += evaluation_io.uncertainty_markdown(results["uncertainty"])
+    return text
 
 
 # --------------------------------------------------------------------------------- metrics
@@ -295,6 +339,11 @@ def _on_se3(rel) -> np.ndarray:
     u, _, vt = np.linalg.svd(rel[..., :3, :3])
     rel[..., :3, :3] = u @ vt
     return rel
+
+
+def _diag(variances: np.ndarray) -> np.ndarray:
+    """(N, 6) variances -> (N, 6, 6) diagonal covariances."""
+    return variances[:, :, None] * np.eye(variances.shape[-1])
 
 
 def _nanmean(values) -> float:

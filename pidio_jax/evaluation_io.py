@@ -339,6 +339,25 @@ def write_results(
     return json_path, md_path
 
 
+def uncertainty_markdown(report: dict) -> str:
+    """The results.md section of a :func:`pidio_jax.uncertainty.calibration_report`: the mean
+    NEES, the coverage of each component against the Gaussian's, the NEES of each sequence."""
+    where = ("predicted per step by the covariance head" if report["source"] == "head" else
+             f"fixed, from the validation residuals of checkpoint step {report['step']}")
+    levels = report["levels"]
+    header = ["component"] + [f"within {format_stat(v)} σ (%)" for v in levels]
+    rows = [[c] + [format_stat(100 * v) for v in report["coverage"][c]]
+            for c in report["components"]]
+    rows.append(["*Gaussian*"] + [format_stat(100 * v) for v in report["expected"]])
+    seq_rows = [[k, format_stat(v["nees"]), str(v["steps"])]
+                for k, v in report["sequences"].items()]
+    return ("\n## Uncertainty\n\n"
+            f"Σ of the steps: {where}. Mean NEES of the {report['steps']} test steps: "
+            f"{format_stat(report['nees'])} ({report['nees_expected']} when calibrated).\n\n"
+            + markdown_table(header, rows) + "\n"
+            + markdown_table(["sequence", "NEES", "steps"], seq_rows))
+
+
 def new_figure(figsize):
     """A ``matplotlib.figure.Figure`` (dpi 100) on its own Agg canvas; no pyplot state."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -434,5 +453,34 @@ def plot_segment_errors(
                     transform=ax.transAxes)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    save_figure(fig, path_png)
+
+
+def plot_coverage(path_png: str | os.PathLike, curve: Mapping, title: str = "") -> None:
+    """Calibration figure: the observed share of residuals within n σ against the share a
+    Gaussian has (``erf(n / √2)``), one line per component, the diagonal for a calibrated Σ.
+
+    Args:
+      path_png: output PNG file.
+      curve: ``{"sigmas": [n...], "expected": [...], "observed": {component: [...]}}`` (the
+        ``"curve"`` of :func:`pidio_jax.uncertainty.calibration_report`).
+      title: plot title.
+    """
+    expected = np.asarray(curve["expected"], np.float64)
+    fig = new_figure((5.5, 5.5))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot([0, 1], [0, 1], "k--", lw=1.0, label="calibrated")
+    for name, observed in curve["observed"].items():
+        ax.plot(expected, np.asarray(observed, np.float64), "-", lw=1.2, label=str(name))
+    ax.set_xlabel("expected share within n σ (Gaussian)")
+    ax.set_ylabel("observed share within n σ")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right")
+    if title:
+        ax.set_title(title)
     fig.tight_layout()
     save_figure(fig, path_png)

@@ -13,8 +13,21 @@ term, not so(3) x R^3) from :mod:`pidio_jax.lie`, and :math:`\\Sigma` the empiri
 of the training labels (``pidio_jax.data.label_covariance``). Twists are ordered
 ``[rho (translation part), phi (rotation vector)]`` as everywhere in the library.
 
-As in optax, :func:`se3_geodesic_error` and :func:`mahalanobis` are element-wise (they broadcast
-over leading dimensions and never reduce); :func:`geodesic_loss` is the one reducer.
+With a predicted diagonal covariance ``Σ_i = diag(σ_i²)`` (the covariance head of
+:class:`pidio_jax.models.IONet`) the loss is instead the Gaussian negative log-likelihood of the
+error twist without its constant (:func:`gaussian_nll`),
+
+.. math::
+
+    \\ell_i = \\tfrac12 \\Phi_i^\\top \\Sigma_i^{-1} \\Phi_i + \\tfrac12 \\log\\det\\Sigma_i
+        = \\sum_{k=1}^{6}\\Big(\\frac{\\Phi_{i,k}^2}{2\\sigma_{i,k}^2} + \\log\\sigma_{i,k}\\Big),
+
+that is ``-log N(Φ_i; 0, Σ_i) - 3 log 2π``, reduced as :func:`geodesic_loss` by
+:func:`nll_loss`.
+
+As in optax, :func:`se3_geodesic_error`, :func:`mahalanobis` and :func:`gaussian_nll` are
+element-wise (they broadcast over leading dimensions and never reduce); :func:`geodesic_loss`
+and :func:`nll_loss` are the reducers.
 
 References:
   Khorrambakht et al., "Deep Inertial Odometry with Accurate IMU Preintegration", eq. (6).
@@ -29,8 +42,8 @@ import numpy as np
 
 from pidio_jax.lie import se3_exp, se3_inverse, se3_log, so3_exp, so3_log
 
-__all__ = ["se3_geodesic_error", "mahalanobis", "geodesic_loss", "rotation_consistency",
-           "velocity_consistency", "regularized_covariance"]
+__all__ = ["se3_geodesic_error", "mahalanobis", "geodesic_loss", "gaussian_nll", "nll_loss",
+           "rotation_consistency", "velocity_consistency", "regularized_covariance"]
 
 
 def se3_geodesic_error(xi: jax.typing.ArrayLike, target: jax.typing.ArrayLike) -> jax.Array:
@@ -92,6 +105,49 @@ def geodesic_loss(
     if sigma_inv.shape != (6, 6):
         raise ValueError(f"sigma_inv must have shape (6, 6), got {sigma_inv.shape}")
     per_step = mahalanobis(se3_geodesic_error(xi, target), sigma_inv)  # (B, S)
+    return jnp.mean(jnp.sum(per_step, axis=-1))
+
+
+def gaussian_nll(phi: jax.typing.ArrayLike, log_sigma: jax.typing.ArrayLike) -> jax.Array:
+    """½ Φᵀ Σ⁻¹ Φ + ½ log det Σ with Σ = diag(exp(2 log σ)), element-wise.
+
+    Args:
+      phi: (..., 6) error twists ``[rho (m), phi (rad)]``.
+      log_sigma: (..., 6) log standard deviations of the same components (log m, log rad);
+        leading dimensions broadcast against those of ``phi``.
+
+    Returns:
+      (...) the negative log-density of ``phi`` under N(0, Σ) less its constant 3 log 2π, in
+      the dtype of ``phi``.
+    """
+    phi = jnp.asarray(phi)
+    log_sigma = jnp.asarray(log_sigma, phi.dtype)
+    return jnp.sum(0.5 * jnp.square(phi * jnp.exp(-log_sigma)) + log_sigma, axis=-1)
+
+
+def nll_loss(xi: jax.typing.ArrayLike, log_sigma: jax.typing.ArrayLike,
+             target: jax.typing.ArrayLike) -> jax.Array:
+    """The likelihood loss: mean over the batch of the sum over steps of :func:`gaussian_nll`
+    of the geodesic error.
+
+    Args:
+      xi: (B, S, 6) predicted twists ``[rho, phi]``.
+      log_sigma: (B, S, 6) their predicted log standard deviations.
+      target: (B, S, 4, 4) ground-truth relative poses.
+
+    Returns:
+      Scalar loss.
+
+    Raises:
+      ValueError: if the shapes are not (B, S, 6), (B, S, 6) and (B, S, 4, 4).
+    """
+    xi, log_sigma, target = (jnp.asarray(a) for a in (xi, log_sigma, target))
+    if xi.ndim != 3 or xi.shape[-1] != 6 or log_sigma.shape != xi.shape:
+        raise ValueError(f"xi and log_sigma must have one shape (B, S, 6), got {xi.shape} and "
+                         f"{log_sigma.shape}")
+    if target.shape != xi.shape[:2] + (4, 4):
+        raise ValueError(f"target must have shape {xi.shape[:2] + (4, 4)}, got {target.shape}")
+    per_step = gaussian_nll(se3_geodesic_error(xi, target), log_sigma)  # (B, S)
     return jnp.mean(jnp.sum(per_step, axis=-1))
 
 

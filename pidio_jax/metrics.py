@@ -38,6 +38,12 @@ ATE and RTE (``ate``, ``rte_time``, ``rte_distance``) compare whole trajectories
   position drift over a fixed time (60 s) after aligning the starting pose;
 - ``rte_distance``: the same over a fixed ground-truth path length (100 m), for driving.
 
+Calibration of a predicted covariance (``nees``, ``coverage``, ``expected_coverage``): the
+normalised estimation error squared ``e^T Σ^-1 e`` of each residual ``e`` (its mean is the
+dimension, 6 for an se(3) step, when the residuals are drawn from N(0, Σ)) and, per component,
+the share of residuals within ``n`` standard deviations, ``|e_k| <= n σ_k`` (``erf(n / √2)``
+when calibrated: 68.3, 95.4 and 99.7 % for n = 1, 2, 3).
+
 References:
   Geiger, Lenz, Urtasun, "Are we ready for autonomous driving? The KITTI vision benchmark
   suite", CVPR 2012; devkit ``devkit_odometry/cpp/evaluate_odometry.cpp``.
@@ -54,6 +60,7 @@ References:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -77,6 +84,10 @@ __all__ = [
     "oxiod_displacement_error",
     "trajectory_distances",
     "last_frame_from_segment_length",
+    "nees",
+    "coverage",
+    "expected_coverage",
+    "COVERAGE_LEVELS",
 ]
 
 #: Segment lengths (m) of the KITTI odometry benchmark.
@@ -90,6 +101,8 @@ OXIOD_MIN_LENGTH = 0.1
 RTE_DELTA_S = 60.0
 #: Path length (m) of the distance-based RTE (the shortest KITTI segment).
 RTE_DELTA_M = 100.0
+#: The standard deviations at which :func:`coverage` is reported.
+COVERAGE_LEVELS = (1.0, 2.0, 3.0)
 
 
 def check_poses(poses, name: str = "poses", *, finite: bool = True) -> np.ndarray:
@@ -446,3 +459,69 @@ def rte_distance(pred_poses, gt_poses, delta_m: float = RTE_DELTA_M) -> float:
     if first.size == 0:
         return float("nan")
     return _start_aligned_drift(pred, gt, first, last[first])
+
+
+# ------------------------------------------------------------------------------ calibration
+
+
+def nees(residuals, cov) -> np.ndarray:
+    """Normalised estimation error squared ``e^T Σ^-1 e`` of each residual, float64.
+
+    Args:
+      residuals: (..., D) residuals ``e`` (for an se(3) step ``[rho (m), phi (rad)]``).
+      cov: (..., D, D) symmetric positive-definite covariances in the units of ``e``, one per
+        residual or broadcast against them (a single (D, D) for all).
+
+    Returns:
+      (...) non-negative NEES values.
+
+    Raises:
+      ValueError: a shape mismatch, or a covariance that is not positive definite.
+    """
+    e = np.asarray(residuals, np.float64)
+    c = np.asarray(cov, np.float64)
+    if e.ndim < 1 or c.shape[-2:] != (e.shape[-1], e.shape[-1]):
+        raise ValueError(f"residuals (..., D) and cov (..., D, D) expected, got {e.shape} and "
+                         f"{c.shape}")
+    lead = np.broadcast_shapes(e.shape[:-1], c.shape[:-2])
+    e = np.broadcast_to(e, lead + e.shape[-1:])
+    c = np.broadcast_to(c, lead + c.shape[-2:])
+    try:
+        chol = np.linalg.cholesky(c)
+    except np.linalg.LinAlgError:
+        raise ValueError("cov is not positive definite") from None
+    z = np.linalg.solve(chol, e[..., None])[..., 0]  # L z = e: e^T Σ^-1 e = |z|^2
+    return np.sum(z * z, axis=-1)
+
+
+def coverage(residuals, std, levels=COVERAGE_LEVELS) -> np.ndarray:
+    """Share of residuals within ``n`` standard deviations, per component and level.
+
+    Args:
+      residuals: (N, D) residuals.
+      std: (N, D) or (D,) their standard deviations (> 0), in the units of the residuals.
+      levels: the multiples ``n`` of the standard deviation.
+
+    Returns:
+      (len(levels), D) float64 fractions in [0, 1]: ``mean_i(|e_ik| <= n std_ik)``.
+
+    Raises:
+      ValueError: no residual, a shape mismatch or a standard deviation <= 0.
+    """
+    e = np.asarray(residuals, np.float64)
+    s = np.asarray(std, np.float64)
+    if e.ndim != 2 or not len(e):
+        raise ValueError(f"residuals must be (N, D) with N >= 1, got {e.shape}")
+    s = np.broadcast_to(s, e.shape) if s.shape in (e.shape[1:], e.shape) else None
+    if s is None:
+        raise ValueError(f"std must be (N, D) or (D,) for residuals {e.shape}, got "
+                         f"{np.shape(std)}")
+    if not np.all(s > 0):
+        raise ValueError("standard deviations must be > 0")
+    ratio = np.abs(e) / s
+    return np.stack([np.mean(ratio <= float(n), axis=0) for n in levels])
+
+
+def expected_coverage(levels=COVERAGE_LEVELS) -> np.ndarray:
+    """(len(levels),) share of a Gaussian within ``n`` standard deviations, ``erf(n / √2)``."""
+    return np.asarray([math.erf(float(n) / math.sqrt(2.0)) for n in levels], np.float64)

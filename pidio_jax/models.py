@@ -35,6 +35,17 @@ part of the model state, so they are saved in every checkpoint. The head predict
 standardised ξ and the model returns ``output_mean + output_std * head``, which puts the
 initial predictions on the scale of the labels (metres and radians per 0.1 s).
 
+Uncertainty (``uncertainty="diagonal"``). A second linear layer on the last hidden FC layer,
+``self.log_sigma`` (absent with ``"none"``, so that model's parameter tree, initialisation and
+outputs are unchanged), gives each se(3) step six log standard deviations, ordered as ξ
+``[rho (m), phi (rad)]``: ``log σ`` of the step's error twist in m and rad per step (per 0.1 s),
+a diagonal covariance ``Σ = diag(σ²)``. It is standardised like ξ, ``u = log(output_std) +
+head``, and clamped smoothly into [:data:`LOG_SIGMA_MIN`, :data:`LOG_SIGMA_MAX`] = [-10, 3]
+(σ from 4.5e-5 to 20 m or rad per step), ``log σ = lo + softplus(u - lo) - softplus(u - hi)``:
+within 0.05 of ``u`` for ``u`` in [-7, 0], strictly bounded, differentiable everywhere. The layer
+starts with zero weights, so an untrained (or freshly added) head predicts the labels' own
+standard deviations.
+
 Implementation. :meth:`IONet.features` runs :func:`bilstm_readout`, a fused kernel (both
 directions in one ``lax.scan``, hand-written VJP; see the comment above it) on the weights held
 by ``self.lstm``, an ``nnx.Bidirectional`` of ``nnx.RNN(nnx.OptimizedLSTMCell)`` kept as the
@@ -55,11 +66,21 @@ import numpy as np
 from flax import nnx
 
 from pidio_jax.layers import PIFeatures
-from pidio_jax.schema import MODES
+from pidio_jax.schema import MODES, UNCERTAINTIES
 
 _IN_FEATURES = {"raw": 6, "forster": 9, "accurate": 9}
 #: Channels of the end-to-end PI-Net's input (``pi_layer=True``): [gyro xyz, acc xyz, dt].
 RAW_DT_FEATURES = 7
+#: The range of the covariance head's log standard deviations (log of m or rad per step).
+LOG_SIGMA_MIN, LOG_SIGMA_MAX = -10.0, 3.0
+
+
+def clamp_log_sigma(u: jax.Array) -> jax.Array:
+    """Smooth clamp of log standard deviations into (:data:`LOG_SIGMA_MIN`,
+    :data:`LOG_SIGMA_MAX`): ``lo + softplus(u - lo) - softplus(u - hi)``, element-wise (about
+    ``u`` inside the range, strictly bounded, derivative in (0, 1))."""
+    lo, hi = LOG_SIGMA_MIN, LOG_SIGMA_MAX
+    return lo + jax.nn.softplus(u - lo) - jax.nn.softplus(u - hi)
 
 
 class Normalization(nnx.Variable):
@@ -267,12 +288,16 @@ class IONet(nnx.Module):
       pi_layer: PI modes only: compute the PI features inside the model with a learnable
         calibration (``self.pi``, a :class:`pidio_jax.layers.PIFeatures`); the input is then
         (B, window, 7) raw samples and intervals (module docstring).
+      uncertainty: "none" | "diagonal": the covariance head ``self.log_sigma`` (module
+        docstring).
       rngs: ``nnx.Rngs`` with a ``params`` stream.
 
-    Call: ``model(x, *, deterministic=True, rngs=None)`` with x (B, window, 6) in raw mode,
-    (B, window // chunk, 9) in PI mode or (B, window, 7) with ``pi_layer``; ``rngs`` (a PRNG
-    key or ``nnx.Rngs`` with a dropout stream) is needed when ``deterministic=False``. Returns
-    ξ (B, window // chunk, 6) ordered [rho (m), phi (rad)].
+    Call: ``model(x, *, deterministic=True, rngs=None, log_sigma=False)`` with x (B, window, 6)
+    in raw mode, (B, window // chunk, 9) in PI mode or (B, window, 7) with ``pi_layer``;
+    ``rngs`` (a PRNG key or ``nnx.Rngs`` with a dropout stream) is needed when
+    ``deterministic=False``. Returns ξ (B, window // chunk, 6) ordered [rho (m), phi (rad)],
+    or with ``log_sigma=True`` (``uncertainty="diagonal"`` only) the pair (ξ, log σ), log σ
+    (B, window // chunk, 6) in the same order (log m, log rad per step).
     """
 
     def __init__(
@@ -286,6 +311,7 @@ class IONet(nnx.Module):
         fc_features: tuple[int, ...] = (128,),
         unroll: int = 1,
         pi_layer: bool = False,
+        uncertainty: str = "none",
         rngs: nnx.Rngs,
     ):
         if window % chunk:
@@ -293,7 +319,10 @@ class IONet(nnx.Module):
         if pi_layer and mode == "raw":
             raise ValueError("pi_layer=True needs a PI mode ('forster' or 'accurate'); IO-Net "
                              "(mode 'raw') has no preintegration")
+        if uncertainty not in UNCERTAINTIES:
+            raise ValueError(f"uncertainty={uncertainty!r}: expected one of {UNCERTAINTIES}")
         self.mode = mode
+        self.uncertainty = uncertainty
         self.window = window
         self.chunk = chunk
         self.steps = window // chunk
@@ -328,6 +357,9 @@ class IONet(nnx.Module):
         self.out = nnx.Linear(
             width, 6, kernel_init=nnx.initializers.lecun_normal(), rngs=rngs
         )
+        # made last and only with the head: the other parameters draw the same keys either way
+        self.log_sigma = (nnx.Linear(width, 6, kernel_init=nnx.initializers.zeros_init(),
+                                     rngs=rngs) if uncertainty == "diagonal" else None)
 
     def set_normalization(self, input_mean, input_std, output_mean, output_std) -> None:
         """Store the training-set statistics (numpy or jax arrays, shapes (C,), (C,), (6,),
@@ -401,10 +433,12 @@ class IONet(nnx.Module):
         *,
         deterministic: bool = True,
         rngs: nnx.Rngs | jax.Array | None = None,
-    ) -> jax.Array:
+        log_sigma: bool = False,
+    ):
         if self.pi is not None:
             x = self.pi_features(x)
-        return self.head(self.features(x), deterministic=deterministic, rngs=rngs)
+        return self.head(self.features(x), deterministic=deterministic, rngs=rngs,
+                         log_sigma=log_sigma)
 
     def head(
         self,
@@ -412,9 +446,14 @@ class IONet(nnx.Module):
         *,
         deterministic: bool = True,
         rngs: nnx.Rngs | jax.Array | None = None,
-    ) -> jax.Array:
+        log_sigma: bool = False,
+    ):
         """Dropout, FC head and output de-standardisation: features (B, steps, 2 * hidden) ->
-        ξ (B, steps, 6) [rho (m), phi (rad)]."""
+        ξ (B, steps, 6) [rho (m), phi (rad)]; with ``log_sigma`` (``uncertainty="diagonal"``)
+        the pair (ξ, log σ), log σ (B, steps, 6) clamped (:func:`clamp_log_sigma`)."""
+        if log_sigma and self.log_sigma is None:
+            raise ValueError("log_sigma=True needs a model with the covariance head "
+                             "(uncertainty='diagonal'); this one has uncertainty='none'")
         if not deterministic and self.dropout.rate > 0.0:
             if rngs is None:
                 raise ValueError("deterministic=False needs rngs (a PRNG key or nnx.Rngs with "
@@ -424,12 +463,16 @@ class IONet(nnx.Module):
         for layer in self.fc:
             h = nnx.relu(layer(h))
         z = self.out(h)
-        return self.output_mean[...] + self.output_std[...] * z
+        xi = self.output_mean[...] + self.output_std[...] * z
+        if not log_sigma:
+            return xi
+        u = jnp.log(self.output_std[...]) + self.log_sigma(h)
+        return xi, clamp_log_sigma(u)
 
 
 def create_model(mode: str, model_cfg, *, window: int, chunk: int, seed: int) -> IONet:
     """Builds an :class:`IONet` from a config's ``model`` block (fields hidden, dropout,
-    fc_features, unroll, pi_layer; their defaults live in ``experiments/configs/common.py``)."""
+    fc_features, unroll, pi_layer, uncertainty; their defaults: :mod:`pidio_jax.schema`)."""
     return IONet(
         mode,
         window=window,
@@ -439,6 +482,7 @@ def create_model(mode: str, model_cfg, *, window: int, chunk: int, seed: int) ->
         fc_features=tuple(int(f) for f in model_cfg["fc_features"]),
         unroll=int(model_cfg["unroll"]),
         pi_layer=bool(model_cfg["pi_layer"]),
+        uncertainty=str(model_cfg.get("uncertainty", "none")),
         rngs=nnx.Rngs(params=seed),
     )
 

@@ -47,6 +47,12 @@ PER_SOURCE = _Marker("PER_SOURCE")
 FROM_ARG = _Marker("FROM_ARG")
 
 SCHEDULES = ("constant", "cosine", "exponential")
+#: The network's uncertainty output (``model.uncertainty``): none, or a diagonal covariance of
+#: each se(3) step (six log standard deviations, :class:`pidio_jax.models.IONet`).
+UNCERTAINTIES = ("none", "diagonal")
+#: Training losses (``loss``): the geodesic loss with the fixed label Σ, or the Gaussian
+#: negative log-likelihood under the predicted Σ (:mod:`pidio_jax.losses`).
+LOSSES = ("geodesic", "nll")
 CALIB_OPTIMIZERS = ("adam", "gauss_newton")
 #: Where a run started from another workdir (``init_from_normalization``) takes its
 #: input/output normalisation: the source checkpoint's, or this run's training data's.
@@ -357,6 +363,9 @@ FIELDS: tuple[Field, ...] = (
           lambda v, get: isinstance(v, bool) and (not v or get("mode") != "raw"),
           "End-to-end PI-Net: PI features and a learned IMU calibration inside the model.",
           since=False),
+    Field("model.uncertainty", "none", f"one of {UNCERTAINTIES}", _one_of(UNCERTAINTIES),
+          "Covariance head: none | diagonal (six log std devs per step, m and rad).",
+          since="none"),
     # ---- optim
     Field("optim.lr", 1e-3, "a finite number > 0", _num_gt(0), "Adam learning rate."),
     Field("optim.schedule", "constant", f"one of {SCHEDULES}", _one_of(SCHEDULES),
@@ -419,6 +428,13 @@ FIELDS: tuple[Field, ...] = (
           "The same for the validation windows."),
     Field("sigma_floor", 0.1, "a number >= 0", lambda v, get: float(v) >= 0,
           "Loss covariance floor, a fraction of each block's mean variance (0: plain)."),
+    Field("loss", "geodesic", f"one of {LOSSES}; 'nll' needs model.uncertainty='diagonal'",
+          lambda v, get: v in LOSSES and (v == "geodesic"
+                                          or get("model.uncertainty") == "diagonal"),
+          "Training loss: geodesic (fixed Σ) | nll (the predicted Σ's likelihood).",
+          since="geodesic"),
+    Field("nll_warmup_epochs", 0, "an integer >= 0", _int_ge(0),
+          "With loss nll: epochs of the geodesic loss first.", since=0),
     Field("log_every_steps", 50, "an integer >= 1", lambda v, get: int(v) >= 1,
           "Console / metrics.jsonl logging period, steps."),
     Field("stop_after_steps", -1, "an integer (<= 0: no limit)", lambda v, get: int(v) == v,

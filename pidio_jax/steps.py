@@ -10,6 +10,8 @@ terms and optimizer transformation (:mod:`pidio_jax.calibration`).
 from __future__ import annotations
 
 import dataclasses
+import math
+import time
 from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol
 
@@ -183,9 +185,11 @@ class Extension(Protocol):
         (U, ...)} over the chunks of ``context.arrays["train"]``, gathered into each
         :class:`Batch`'s ``extras`` as (B, ...) and (B, S, ...)."""
 
-    def forward(self, model, params: dict, batch: Batch, key) -> tuple[jax.Array, tuple]:
-        """(ξ (B, S, 6), extra loss terms) of a training batch (dropout on, ``key``); the terms
-        are added to the geodesic loss (the validation loss stays the geodesic loss alone)."""
+    def forward(self, model, params: dict, batch: Batch, key) -> tuple[Any, tuple]:
+        """(ξ (B, S, 6), extra loss terms) of a training batch (dropout on, ``key``); for a
+        model with the covariance head (``model.uncertainty == "diagonal"``) the first item is
+        the pair (ξ, log σ) of ``model(..., log_sigma=True)``. The terms are added to the
+        training loss (the validation loss stays the geodesic loss alone)."""
 
     def optimizer(self, tx: optax.GradientTransformation) -> optax.GradientTransformation:
         """The optimizer of ``params``, from the loop's (:func:`make_optimizer`)."""
@@ -242,13 +246,16 @@ class Steps(NamedTuple):
 
 
 def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *,
-               extension: Extension | None = None, layout: Layout | None = None) -> Steps:
+               extension: Extension | None = None, layout: Layout | None = None,
+               loss: str = "geodesic", nll_start_step: int = 0) -> Steps:
     """Jit-compiled training and evaluation steps (data-parallel over ``mesh``'s "data").
 
     ``train_step(state, batch)`` is one optimizer step of :class:`TrainState` ``state`` on a
     :class:`Batch`, with dropout key ``fold_in(state.rng, state.step)``; it returns ``(state,
     loss, grad_norm)``. The loss is :func:`pidio_jax.losses.geodesic_loss` of the model's
-    output (the ``extension``'s :meth:`Extension.forward`) plus its extra terms.
+    output (the ``extension``'s :meth:`Extension.forward`) plus its extra terms; with ``loss=
+    "nll"`` (a model with the covariance head) it is :func:`pidio_jax.losses.nll_loss` from
+    global step ``nll_start_step`` on and the geodesic loss before it.
     ``train_step_at(state, streams, epoch_idx, b)`` is the same step on batch ``b`` of the
     epoch's (steps, B) index array ``epoch_idx``, gathered on the device(s) from ``streams``
     (the training :class:`Streams`, resident for the run: no host transfer per step; windows
@@ -261,22 +268,34 @@ def make_steps(graphdef, sigma_inv, tx, mesh: jax.sharding.Mesh | None = None, *
     sharded = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("data"))
     repl = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
 
-    def train_loss(params, model_state, batch, key):
+    if loss not in schema.LOSSES:
+        raise ConfigError(f"loss={loss!r}: must be one of {schema.LOSSES}")
+    nll = loss == "nll"
+
+    def train_loss(params, model_state, batch, key, step):
         model = nnx.merge(graphdef, params["model"], model_state)
+        with_sigma = model.uncertainty == "diagonal"
         if extension is None:
-            xi, terms = model(batch.x, deterministic=False, rngs=key), ()
+            out, terms = model(batch.x, deterministic=False, rngs=key,
+                               log_sigma=with_sigma), ()
         else:
-            xi, terms = extension.forward(model, params, batch, key)
-        loss = losses.geodesic_loss(xi, batch.y, sigma_inv)
+            out, terms = extension.forward(model, params, batch, key)
+        xi, log_sigma = out if with_sigma else (out, None)
+        if nll:
+            value = jnp.where(step >= nll_start_step,
+                              losses.nll_loss(xi, log_sigma, batch.y),
+                              losses.geodesic_loss(xi, batch.y, sigma_inv))
+        else:
+            value = losses.geodesic_loss(xi, batch.y, sigma_inv)
         for term in terms:
-            loss = loss + term
-        return loss
+            value = value + term
+        return value
 
     def step(state: TrainState, batch: Batch):
         batch = jax.tree.map(lambda a: jax.lax.with_sharding_constraint(a, sharded), batch)
         key = jax.random.fold_in(state.rng, state.step)
         loss, grads = jax.value_and_grad(train_loss)(state.params, state.model_state, batch,
-                                                     key)
+                                                     key, state.step)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         new = state._replace(step=state.step + 1, opt_state=opt_state,
                              params=optax.apply_updates(state.params, updates))
@@ -313,3 +332,31 @@ def evaluate_loss(eval_step_at, state: TrainState, streams: Streams, n: int,
         idx = np.arange(s, min(s + batch_size, n), dtype=np.int32)
         total += float(eval_step_at(state, streams, idx)) * idx.size
     return total / max(n, 1)
+
+
+class Clock:
+    """Throughput bookkeeping of the logged training rates."""
+
+    def __init__(self):
+        self.run_t0 = self.win_t0 = time.time()
+        self.run_steps = self.win_steps = 0
+
+    def tick(self) -> None:
+        self.run_steps += 1
+        self.win_steps += 1
+
+    def rates(self, batch_size: int) -> tuple[float, float]:
+        """(windows/s since the last call, windows/s since the start); restarts the window."""
+        now = time.time()
+        rate = self.win_steps * batch_size / max(now - self.win_t0, 1e-9)
+        mean_rate = self.run_steps * batch_size / max(now - self.run_t0, 1e-9)
+        self.win_t0, self.win_steps = now, 0
+        return rate, mean_rate
+
+
+def format_duration(s: float) -> str:
+    """``H:MM:SS`` of ``s`` seconds ("?" when not finite)."""
+    if not math.isfinite(s):
+        return "?"
+    s = int(s)
+    return f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}"

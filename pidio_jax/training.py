@@ -54,6 +54,7 @@ from flax import nnx
 
 from pidio_jax import checkpoint as ckpt
 from pidio_jax import data, distributed, fileio, hostmem, losses, models, schema, steps
+from pidio_jax import uncertainty as unc
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
 
@@ -162,7 +163,9 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
                                                 pi_layer=bool(config.model.pi_layer)).shape[1:],
                      time.time() - t0)
         distributed.barrier("pidio_jax:workdir")
-        return _train(config, workdir, plan, arrays, extension, init)
+        out = _train(config, workdir, plan, arrays, extension, init)
+        unc.store_after_training(workdir, config, arrays)  # every model's fixed Σ
+        return out
     except Exception as e:
         if wd.is_disk_full(e):
             raise WorkdirError(wd.disk_full_message(e, workdir)) from None
@@ -277,7 +280,9 @@ def _setup(config, arrays: dict, ext: steps.Extension | None, init: dict | None 
     state = state._replace(**dict(zip(("params", "opt_state", "model_state"), jax.device_put(
         (state.params, state.opt_state, state.model_state), repl), strict=True)))
     return _Run(config, state, stats, sigma, mesh, schedule,
-                steps.make_steps(graphdef, sigma_inv, tx, mesh, extension=ext, layout=layout),
+                steps.make_steps(graphdef, sigma_inv, tx, mesh, extension=ext, layout=layout,
+                                 loss=config.loss, nll_start_step=steps_per_epoch * int(
+                                     config.nll_warmup_epochs)),
                 train, val, n_train, n_val, batch_size, steps_per_epoch)
 
 
@@ -350,7 +355,7 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict, ext: steps.E
         stopped_by = "early_stopping"
         logging.info("stopped early before (no lower validation loss for %d epochs after epoch "
                      "%d); nothing to do", since_best, best_epoch + 1)
-    clock = _Clock()
+    clock = steps.Clock()
     epoch = run.start_epoch - 1
     try:
         for ep in range(run.start_epoch, num_epochs if stopped_by is None else run.start_epoch):
@@ -394,27 +399,7 @@ def _train(config, workdir: str, plan: wd.ConfigPlan, arrays: dict, ext: steps.E
     }
 
 
-class _Clock:
-    """Throughput bookkeeping of the logged training rates."""
-
-    def __init__(self):
-        self.run_t0 = self.win_t0 = time.time()
-        self.run_steps = self.win_steps = 0
-
-    def tick(self) -> None:
-        self.run_steps += 1
-        self.win_steps += 1
-
-    def rates(self, batch_size: int) -> tuple[float, float]:
-        """(windows/s since the last call, windows/s since the start); restarts the window."""
-        now = time.time()
-        rate = self.win_steps * batch_size / max(now - self.win_t0, 1e-9)
-        mean_rate = self.run_steps * batch_size / max(now - self.run_t0, 1e-9)
-        self.win_t0, self.win_steps = now, 0
-        return rate, mean_rate
-
-
-def _train_epoch(run: _Run, epoch: int, writer, clock: _Clock) -> list | None:
+def _train_epoch(run: _Run, epoch: int, writer, clock: steps.Clock) -> list | None:
     """The training steps of ``epoch``; their losses, or None when ``stop_after_steps`` cut it.
 
     Raises:
@@ -446,7 +431,7 @@ def _train_epoch(run: _Run, epoch: int, writer, clock: _Clock) -> list | None:
             loss_f, gnorm_f = float(loss), float(gnorm)
             logging.info("epoch %d/%d step %d/%d loss %.4f |g| %.3g %.0f windows/s ETA %s",
                          epoch + 1, num_epochs, run.step, total_steps, loss_f, gnorm_f, rate,
-                         _fmt_time(left))
+                         steps.format_duration(left))
             writer.write(run.step, "train", {"loss": loss_f, "grad_norm": gnorm_f,
                                              "lr": float(run.schedule(run.step)),
                                              "windows_per_s": rate}, epoch=epoch)
@@ -494,10 +479,3 @@ def _save(run: _Run, mngr, epoch: int, val_loss: float) -> None:
                   metrics={"val_loss": val_loss}, force=True)
         mngr.wait_until_finished()
     run.last_good = run.step
-
-
-def _fmt_time(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    s = int(s)
-    return f"{s // 3600:d}:{s % 3600 // 60:02d}:{s % 60:02d}"
