@@ -46,6 +46,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("workdir",),
     ("checkpoint",),
     ("steps",),
+    ("uncertainty",),
     ("training",),
     ("calibration",),
     ("evaluation_io",),
