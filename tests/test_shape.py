@@ -24,7 +24,9 @@ Every module is parsed with :mod:`ast` (nothing is imported). The limits:
     changes an object every importer shares;
   * a ``global`` statement in a function rebinds a module name from a call.
 
-  What a load reads and what it has said belong to an object passed through the load.
+  What a load reads and what it has said belong to an object passed through the load. A
+  function's memo by decorator (``functools.cache``) is not counted: it memoises a pure
+  function of its arguments.
 
 :func:`check_shape` applies all of them to a package folder and a README; the tests below run it
 on hand-built modules with known violations, then on the project.
