@@ -24,9 +24,10 @@ Every module is parsed with :mod:`ast` (nothing is imported). The limits:
     changes an object every importer shares;
   * a ``global`` statement in a function rebinds a module name from a call.
 
-  What a load reads and what it has said belong to an object passed through the load. A
-  function's memo by decorator (``functools.cache``) is not counted: it memoises a pure
-  function of its arguments.
+  * a function memoised by ``functools.cache`` / ``functools.lru_cache`` keeps what it was
+    called with and returned for every later caller.
+
+  What a load reads and what it has said belong to an object passed through the load.
 
 :func:`check_shape` applies all of them to a package folder and a README; the tests below run it
 on hand-built modules with known violations, then on the project.
@@ -54,6 +55,7 @@ _MUTABLE_CALLS = frozenset({"list", "dict", "set", "bytearray", "defaultdict", "
 _MUTABLE_MODULES = frozenset({"collections", "weakref"})
 _DISPLAYS = (ast.List, ast.Dict, ast.Set, ast.ListComp, ast.DictComp, ast.SetComp)
 _BLOCKS = (ast.If, ast.Try, ast.With, ast.For, ast.While)
+_MEMOS = frozenset({"cache", "lru_cache"})
 
 
 def _functions(tree: ast.AST, prefix: str = ""):
@@ -187,6 +189,11 @@ def module_state(folder: pathlib.Path) -> list[str]:
                     out.append(f"{where}:{node.lineno} {ast.unparse(target)}: assigned at "
                                "module level")
         for name, fn in _functions(tree):
+            for deco in fn.decorator_list:
+                f = deco.func if isinstance(deco, ast.Call) else deco
+                if (f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")) in _MEMOS:
+                    out.append(f"{where}:{fn.lineno} {name}: memoised at module level "
+                               f"({ast.unparse(deco)})")
             for node in ast.walk(fn):
                 if isinstance(node, ast.Global):
                     out.append(f"{where}:{node.lineno} {name}: rebinds the module's "
@@ -280,6 +287,7 @@ def test_a_missing_read_recording_is_a_violation(tmp_path):
 
 _STATE = '''\
 import collections
+import functools
 import threading
 import types
 import weakref
@@ -306,6 +314,11 @@ types.x = 1
 def remember(x):
     global _LAST
     _LAST = x
+
+
+@functools.lru_cache(maxsize=8)
+def read(path):
+    return open(path).read()
 '''
 
 _FINE = '''\
@@ -334,6 +347,10 @@ def local_state():
 class Reader:
     fields = ("a",)
 
+    @staticmethod
+    def kinds():
+        return ("a",)
+
     def __init__(self):
         self.read = {}
 '''
@@ -343,14 +360,16 @@ def test_module_level_mutable_state_is_named_and_constants_pass(tmp_path):
     pkg, readme = _tree(tmp_path, state=_STATE)
     got = [v.split(" ", 1)[0].rsplit(":", 1)[1] + " " + v.split(" ", 2)[1]
            for v in check_shape(pkg, readme)]
-    assert got == ["7 _READ:", "8 _SAID:", "9 SEEN:", "10 TABLE:", "11 NAMES:", "12 _MEMO:",
-                   "13 _ORDER:", "14 _REFS:", "15 _LOCAL:", "16 COUNTS:", "18 _FALLBACK:",
-                   "21 TABLE['b']:", "22 types.x:", "26 remember:"], got
+    assert got == ["8 _READ:", "9 _SAID:", "10 SEEN:", "11 TABLE:", "12 NAMES:", "13 _MEMO:",
+                   "14 _ORDER:", "15 _REFS:", "16 _LOCAL:", "17 COUNTS:", "19 _FALLBACK:",
+                   "22 TABLE['b']:", "23 types.x:", "27 remember:", "32 read:"], got
     whole = check_shape(pkg, readme)
-    assert whole[1] == "pkg/data/state.py:8 _SAID: bound at module level to a mutable set()"
-    assert whole[4] == ("pkg/data/state.py:11 NAMES: bound at module level to a mutable list "
+    assert whole[1] == "pkg/data/state.py:9 _SAID: bound at module level to a mutable set()"
+    assert whole[4] == ("pkg/data/state.py:12 NAMES: bound at module level to a mutable list "
                         "comprehension")
-    assert whole[-1] == "pkg/data/state.py:26 remember: rebinds the module's _LAST (global)"
+    assert whole[-2:] == ["pkg/data/state.py:27 remember: rebinds the module's _LAST (global)",
+                          "pkg/data/state.py:32 read: memoised at module level "
+                          "(functools.lru_cache(maxsize=8))"]
     (pkg / "data" / "state.py").write_text(_FINE)
     assert check_shape(pkg, readme) == []
 
