@@ -22,8 +22,7 @@ Every module is parsed with :mod:`ast` (nothing is imported). The limits:
     reads) may be a list;
   * an item or attribute assigned at module level (``TABLE["k"] = ...``, ``mod.x = ...``)
     changes an object every importer shares;
-  * a ``global`` statement in a function rebinds a module name from a call.
-
+  * a ``global`` statement in a function rebinds a module name from a call;
   * a function memoised by ``functools.cache`` / ``functools.lru_cache`` keeps what it was
     called with and returned for every later caller.
 
@@ -192,7 +191,7 @@ def module_state(folder: pathlib.Path) -> list[str]:
             for deco in fn.decorator_list:
                 f = deco.func if isinstance(deco, ast.Call) else deco
                 if (f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")) in _MEMOS:
-                    out.append(f"{where}:{fn.lineno} {name}: memoised at module level "
+                    out.append(f"{where}:{fn.lineno} {name}: memoised for every caller "
                                f"({ast.unparse(deco)})")
             for node in ast.walk(fn):
                 if isinstance(node, ast.Global):
@@ -368,7 +367,7 @@ def test_module_level_mutable_state_is_named_and_constants_pass(tmp_path):
     assert whole[4] == ("pkg/data/state.py:12 NAMES: bound at module level to a mutable list "
                         "comprehension")
     assert whole[-2:] == ["pkg/data/state.py:27 remember: rebinds the module's _LAST (global)",
-                          "pkg/data/state.py:32 read: memoised at module level "
+                          "pkg/data/state.py:32 read: memoised for every caller "
                           "(functools.lru_cache(maxsize=8))"]
     (pkg / "data" / "state.py").write_text(_FINE)
     assert check_shape(pkg, readme) == []
