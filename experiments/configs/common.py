@@ -51,8 +51,8 @@ def main_job(size: str) -> dict:
 #: Early-stopping patience (epochs) of the ``paper`` variant. The paper trains 100 epochs and
 #: does not say how it picked the model; 5 epochs keeps a 3-seed table near the CPU budget.
 PAPER_PATIENCE = 5
-#: The data sources (experiments/configs/<domain>.py), named the same in every flag and file:
-#: the registry's (:data:`pidio_jax.data.sources.REGISTRY`).
+#: The package's data sources (experiments/configs/<domain>.py), named the same in every flag
+#: and file: the registry's (:data:`pidio_jax.registry.REGISTRY`) when this module loads.
 DOMAINS = sources.names()
 
 

@@ -109,16 +109,16 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
 
 def resolve(data_cfg: ml_collections.ConfigDict) -> None:
     """Fills, in place, the fields of a data block that its source measures from its files
-    (:attr:`pidio_jax.data.sources.Source.resolve`: the recordings' ``rate_hz``, and with it
+    (:attr:`pidio_jax.registry.Source.resolve`: the recordings' ``rate_hz``, and with it
     the window, chunk and strides); nothing for the other sources.
 
     Raises:
       DataRootError: a measuring source's root is not set or not a folder.
       DataFormatError, ConfigError: the source's own (recordings at different rates).
     """
-    if data_cfg.get("source") not in sources.REGISTRY:
+    source = schema.source_of(data_cfg.get("source"))  # a source module found by its name
+    if source is None:
         return  # the config check names an unknown source
-    source = sources.get(data_cfg.source)
     if source.resolve is None:
         return
     if source.root_env:
