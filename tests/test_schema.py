@@ -224,6 +224,35 @@ def test_older_configs_read_the_values_their_source_declares(monkeypatch):
     assert schema.upgrade({"data": {"source": "euroc"}})["data"]["rate_hz"] == 200
 
 
+def test_without_the_data_package_the_registry_says_so(monkeypatch):
+    """Nothing registered and no finder: one error naming the import, not a config read without
+    its source's values."""
+    from pidio_jax import registry
+
+    monkeypatch.setattr(registry, "REGISTRY", {})
+    monkeypatch.setattr(registry, "FINDERS", [])
+    with pytest.raises(RuntimeError, match="no data source is registered: import pidio_jax.data"):
+        schema.upgrade({"data": {"source": "oxiod"}})
+
+
+def test_a_process_that_imports_only_the_workdir_reads_a_source_s_older_values(tmp_path):
+    """``workdir.load_config`` registers the sources itself: an OxIOD workdir saved before
+    ``max_bridge_s`` reads the source's 0 in a process that imported nothing else."""
+    import json
+    import subprocess
+    import sys
+
+    saved = _get_config("oxiod").to_dict()
+    del saved["data"]["max_bridge_s"]
+    (tmp_path / "config.json").write_text(json.dumps(saved, default=list))
+    code = ("import sys; from pidio_jax import workdir; "
+            "print(workdir.load_config(sys.argv[1]).data.max_bridge_s)")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=REPO, text=True,
+                         capture_output=True, timeout=300, env={**os.environ, "PYTHONPATH": REPO})
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip() == "0.0"
+
+
 def test_the_data_checks_run_once_per_block(monkeypatch):
     calls = []
     real = schema.check_rate
