@@ -121,7 +121,6 @@ ERROR_STATE = (("rot", slice(0, 3)), ("vel", slice(3, 6)), ("pos", slice(6, 9)),
                ("gyro_bias", slice(9, 12)), ("acc_bias", slice(12, 15)))
 #: The augmented error state of a step: the 15 above, then the clone's rotation and position.
 AUGMENTED_STATE = ERROR_STATE + (("clone_rot", slice(15, 18)), ("clone_pos", slice(18, 21)))
-_POSE = np.array([0, 1, 2, 6, 7, 8])  # (dtheta, dp) in the 15-state
 
 
 # --------------------------------------------------------------------------------------------
@@ -510,11 +509,16 @@ def _inject(state: FilterState, dx) -> FilterState:
     )
 
 
+def _pose_cols(m):
+    """The columns (dtheta, dp) of (..., 15) rows."""
+    return jnp.concatenate([m[..., 0:3], m[..., 6:9]], axis=-1)
+
+
 def _augment(cov15):
     """``A P A^T``, A = [I_15; S]: the pose clone appended (its error equals the pose's)."""
-    cross = cov15[:, _POSE]
+    cross = _pose_cols(cov15)
     top = jnp.concatenate([cov15, cross], axis=1)
-    bottom = jnp.concatenate([cross.T, cov15[_POSE][:, _POSE]], axis=1)
+    bottom = jnp.concatenate([cross.T, _pose_cols(_pose_cols(cov15.T).T)], axis=1)
     return jnp.concatenate([top, bottom], axis=0)
 
 
@@ -724,7 +728,8 @@ def pose_error(rot_est, pos_est, rot_true, pos_true) -> jax.Array:
 def pose_covariance(cov) -> jax.Array:
     """The (..., 6, 6) block [dtheta, dp] of (..., 15, 15) error-state covariances."""
     cov = jnp.asarray(cov)
-    return cov[..., _POSE, :][..., :, _POSE]
+    rows = jnp.concatenate([cov[..., 0:3, :], cov[..., 6:9, :]], axis=-2)
+    return _pose_cols(rows)
 
 
 def nees(error, cov) -> jax.Array:
