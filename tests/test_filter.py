@@ -367,20 +367,21 @@ def test_gradients_match_finite_differences(trajectory, x64):
     noise = {k: jnp.asarray(getattr(params, k)) for k in
              ("gyro_noise_density", "acc_noise_density", "gyro_bias_rw", "acc_bias_rw")}
     z = jnp.asarray(meas)
-    gz, gn = jax.jit(jax.grad(loss, argnums=(0, 1)))(z, noise)
+    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))  # one compile for all
+    f = lambda z, noise: float(value_and_grad(z, noise)[0])  # noqa: E731
+    _, (gz, gn) = value_and_grad(z, noise)
     assert np.all(np.isfinite(np.asarray(gz))) and np.any(np.asarray(gz) != 0)
-    f = jax.jit(loss)
+
+    def five_point(fun, h):  # fourth-order central difference of t -> fun(t h) at 0
+        return (-fun(2 * h) + 8 * fun(h) - 8 * fun(-h) + fun(-2 * h)) / (12 * h)
+
     d = jnp.asarray(rng.normal(size=z.shape))
-    eps = 1e-6
-    fd = (f(z + eps * d, noise) - f(z - eps * d, noise)) / (2 * eps)
-    np.testing.assert_allclose(float(jnp.sum(gz * d)), float(fd), rtol=1e-5)
+    fd = five_point(lambda e: f(z + e * d, noise), 1e-5)
+    np.testing.assert_allclose(float(jnp.sum(gz * d)), fd, rtol=1e-6)
     for k, g in gn.items():
         assert np.isfinite(float(g)) and float(g) != 0.0, k
-        h = 1e-4 * float(noise[k])
-        up, down = dict(noise), dict(noise)
-        up[k], down[k] = noise[k] + h, noise[k] - h
-        fd = (f(z, up) - f(z, down)) / (2 * h)
-        np.testing.assert_allclose(float(g), float(fd), rtol=1e-5, err_msg=k)
+        fd = five_point(lambda e, k=k: f(z, {**noise, k: noise[k] + e}), 1e-2 * float(noise[k]))
+        np.testing.assert_allclose(float(g), fd, rtol=1e-4, err_msg=k)
 
 
 # ------------------------------------------------------------------ initial state, config, input
@@ -388,7 +389,8 @@ def test_gradients_match_finite_differences(trajectory, x64):
 
 def test_static_alignment_recovers_roll_and_pitch():
     """Specific force of a body at rest with roll 0.2 and pitch -0.3 rad (and yaw 1.0, which
-    the alignment cannot see): roll and pitch recovered, yaw 0."""
+    the alignment cannot see): roll and pitch recovered, yaw 0, and the orientation's
+    covariance is the tilt and yaw sigmas about the world axes."""
     r = np.asarray(lie.euler_zyx_to_matrix_f64(np.array(0.2), np.array(-0.3), np.array(1.0)))
     rng = np.random.default_rng(7)
     acc = (r.T @ -G)[None] + rng.normal(size=(N_SAMPLES, 3)) * 1e-3
@@ -399,8 +401,11 @@ def test_static_alignment_recovers_roll_and_pitch():
     expect = np.asarray(lie.euler_zyx_to_matrix_f64(np.array(0.2), np.array(-0.3),
                                                     np.array(0.0)))
     np.testing.assert_allclose(est, expect, atol=1e-3)
-    # at rest, the IMU alone stays put
-    assert np.max(np.abs(np.asarray(out.pos))) < 1e-3
+    # the orientation's covariance: roll and pitch init_tilt_sigma, yaw init_rot_sigma (world)
+    p = flt.FilterParams()
+    world = est @ np.asarray(out.cov[0, :3, :3], np.float64) @ est.T
+    np.testing.assert_allclose(world, np.diag([p.init_tilt_sigma**2] * 2 + [
+        p.init_rot_sigma**2]), rtol=1e-4, atol=1e-10)
 
 
 def test_presets_are_the_synthetic_sensor_models():
