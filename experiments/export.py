@@ -32,6 +32,10 @@ hashlib (not pidio_jax, flax, optax or orbax); copy it, or import it from
     xi = exported.call(gyro, acc, dt)   # float32 (B, N, 3) rad/s, (B, N, 3) m/s^2, (B, N) s
     # xi: (B, N // chunk, 6) float32 se(3) steps [rho (m), phi (rad)], one per 0.1 s
 
+A model with the covariance head (``model.uncertainty="diagonal"``) returns the pair
+``xi, log_sigma = exported.call(gyro, acc, dt)``, ``log_sigma`` (B, N // chunk, 6) float32 the
+log standard deviations of each step's error twist, ordered as ``xi`` (log m, log rad).
+
 N (the window, samples) is ``exported.in_avals[0].shape[1]``; ``dt[:, k]`` is the interval from
 sample k to the next. Chain ``Exp(xi)`` over consecutive windows for a trajectory (see
 :mod:`pidio_jax.predictor`). The file is for the platform it was exported on (``cpu`` here;
@@ -67,10 +71,11 @@ def export_predictor(predictor):
     args = (jax.ShapeDtypeStruct((b, n, 3), jnp.float32),
             jax.ShapeDtypeStruct((b, n, 3), jnp.float32),
             jax.ShapeDtypeStruct((b, n), jnp.float32))
-    f = predictor.function()
+    f = predictor.function(log_sigma=predictor.model.uncertainty == "diagonal")
     # vmapped over single windows: the preintegration code sizes its packed arrays from
     # concrete shapes, which a symbolic batch dimension does not have
-    per_window = jax.vmap(lambda g, a, d: f(g[None], a[None], d[None])[0])
+    per_window = jax.vmap(lambda g, a, d: jax.tree.map(lambda o: o[0],
+                                                       f(g[None], a[None], d[None])))
     return jax.export.export(jax.jit(per_window))(*args)
 
 
@@ -87,9 +92,12 @@ def main(argv):
     os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)
     with fileio.atomic_open(FLAGS.out, "wb") as f:
         f.write(blob)
+    out = f"(b, {predictor.steps}, 6)"
+    if predictor.model.uncertainty == "diagonal":
+        out = f"(xi {out}, log_sigma {out})"
     print(f"{FLAGS.out}: {len(blob)} bytes; call(gyro (b, {predictor.window}, 3), acc (b, "
-          f"{predictor.window}, 3), dt (b, {predictor.window})) float32 -> (b, "
-          f"{predictor.steps}, 6); platforms {', '.join(exported.platforms)}")
+          f"{predictor.window}, 3), dt (b, {predictor.window})) float32 -> {out}; platforms "
+          f"{', '.join(exported.platforms)}")
 
 
 if __name__ == "__main__":

@@ -124,9 +124,11 @@ def _model_rate(config) -> float:
     return float(schema.check_rate(config.data))
 
 
-def make_increments_fn(model):
+def make_increments_fn(model, *, log_sigma: bool = False):
     """Pure ``f(params, gyro (B, N, 3), acc (B, N, 3), dt (B, N)) -> xi (B, N // chunk, 6)``
-    float32 of ``model`` (deterministic) and its ``params`` (the model state)."""
+    float32 of ``model`` (deterministic) and its ``params`` (the model state); with
+    ``log_sigma`` (a model with the covariance head) ``f`` returns the pair (ξ, log σ), log σ
+    (B, N // chunk, 6) [log m, log rad per step]."""
     from flax import nnx
 
     graphdef, state = nnx.split(model)
@@ -145,7 +147,7 @@ def make_increments_fn(model):
             from pidio_jax.preintegration import pi_features
 
             x = pi_features(gyro, acc, dt, chunk=chunk, method=mode)
-        return m(x, deterministic=True)
+        return m(x, deterministic=True, log_sigma=log_sigma)
 
     return f, state
 
@@ -210,9 +212,14 @@ class Predictor:
                 f"{gyro.shape}, acc {acc.shape}, dt {dt.shape}")
         return np.asarray(self._xi(self._params, gyro, acc, dt))
 
-    def function(self):
-        """``f(gyro, acc, dt) -> xi`` with the model state bound (what export serialises)."""
-        params, fn = self._params, self._fn
+    def function(self, *, log_sigma: bool = False):
+        """``f(gyro, acc, dt) -> xi`` with the model state bound (what export serialises);
+        with ``log_sigma`` (a model with the covariance head, ``model.uncertainty ==
+        "diagonal"``) ``f`` returns the pair (ξ, log σ) (:func:`make_increments_fn`)."""
+        if not log_sigma:
+            params, fn = self._params, self._fn
+            return lambda gyro, acc, dt: fn(params, gyro, acc, dt)
+        fn, params = make_increments_fn(self.model, log_sigma=True)
         return lambda gyro, acc, dt: fn(params, gyro, acc, dt)
 
     def _rel(self, streams: tuple, starts: np.ndarray) -> np.ndarray:

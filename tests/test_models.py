@@ -245,3 +245,79 @@ def test_training_mode_without_rngs_is_a_clear_error():
     m = _model("accurate")
     with pytest.raises(ValueError, match="needs rngs"):
         m(jnp.zeros((2, 20, 9)), deterministic=False)
+
+
+# ------------------------------------------------------------------------- the covariance head
+
+
+def _pure(model):
+    return {"/".join(str(k.key) for k in p): np.asarray(v) for p, v in
+            jax.tree_util.tree_leaves_with_path(nnx.to_pure_dict(nnx.state(model, nnx.Param)))}
+
+
+def test_default_model_is_unchanged_by_the_head_option():
+    """uncertainty="none" has no head parameter; "diagonal" adds only ``log_sigma/*`` and
+    every other parameter, and ξ, is bit for bit that of the model without it."""
+    plain, head = _model("accurate"), _model("accurate", uncertainty="diagonal")
+    p, h = _pure(plain), _pure(head)
+    assert set(p) == set(OLD_LAYOUT) and set(h) - set(p) == {"log_sigma/kernel",
+                                                                "log_sigma/bias"}
+    for k, v in p.items():
+        np.testing.assert_array_equal(h[k], v, err_msg=k)
+    x = jax.random.normal(jax.random.key(1), SHAPES["accurate"])
+    xi, _ = head(x, log_sigma=True)
+    np.testing.assert_array_equal(np.asarray(xi), np.asarray(plain(x)))
+    np.testing.assert_array_equal(np.asarray(head(x)), np.asarray(plain(x)))
+
+
+def test_clamp_log_sigma_is_bounded_and_near_identity_inside():
+    lo, hi = models.LOG_SIGMA_MIN, models.LOG_SIGMA_MAX
+    u = np.array([-1e4, -50.0, -7.0, -3.5, 0.0, 50.0, 1e4], np.float32)
+    got = np.asarray(models.clamp_log_sigma(jnp.asarray(u)), np.float64)
+    ref = lo + np.logaddexp(0, u - lo) - np.logaddexp(0, u - hi)  # numpy softplus
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
+    assert np.all(got >= lo) and np.all(got <= hi)
+    assert got[0] == lo and got[-1] == hi
+    assert np.all(np.abs(got[2:5] - u[2:5]) < 0.05)  # about u for u in [-7, 0]
+    g = jax.vmap(jax.grad(models.clamp_log_sigma))(jnp.asarray(u))
+    assert np.all(np.isfinite(g)) and np.all((g >= 0) & (g <= 1))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode,pi_layer", [("raw", False), ("forster", False),
+                                           ("accurate", False), ("accurate", True)])
+def test_head_outputs_under_jit_and_vmap(mode, pi_layer):
+    m = _model(mode, uncertainty="diagonal", pi_layer=pi_layer, window=40, chunk=10)
+    rng = np.random.default_rng(0)
+    std = rng.uniform(0.01, 0.1, 6)
+    m.set_normalization(np.zeros(models.in_features(mode)), np.ones(models.in_features(mode)),
+                        np.zeros(6), std)
+    k = m.log_sigma.kernel
+    k[...] = jnp.asarray(rng.normal(0, 0.3, k.shape), jnp.float32)  # away from the zero init
+    shape = (3, 40, 7) if pi_layer else ((3, 40, 6) if mode == "raw" else (3, 4, 9))
+    x = jnp.asarray(rng.normal(0, 1, shape), jnp.float32)
+    if pi_layer:
+        x = x.at[..., 6].set(0.01)
+    xi, ls = m(x, log_sigma=True)
+    assert xi.shape == ls.shape == (3, 4, 6)
+    assert np.all(ls >= models.LOG_SIGMA_MIN) and np.all(ls <= models.LOG_SIGMA_MAX)
+    assert np.unique(np.round(np.asarray(ls), 4)).size > 6  # depends on the input
+    graphdef, state = nnx.split(m)
+    f = jax.jit(lambda s, x: nnx.merge(graphdef, s)(x, log_sigma=True))
+    xi_j, ls_j = f(state, x)
+    xi_v, ls_v = jax.vmap(lambda w: jax.tree.map(lambda o: o[0], f(state, w[None])))(x)
+    for a, b in ((xi_j, xi), (ls_j, ls), (xi_v, xi), (ls_v, ls)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-5)
+    # the head is standardised like ξ: zero weights give the labels' own standard deviations
+    k[...] = jnp.zeros(k.shape)
+    m.log_sigma.bias[...] = jnp.zeros(6)
+    _, ls0 = m(x, log_sigma=True)
+    np.testing.assert_allclose(np.asarray(ls0), np.broadcast_to(
+        models.clamp_log_sigma(jnp.log(jnp.asarray(std, jnp.float32))), (3, 4, 6)), atol=1e-6)
+
+
+def test_log_sigma_without_the_head_is_a_clear_error():
+    with pytest.raises(ValueError, match="uncertainty='diagonal'"):
+        _model("accurate")(jnp.zeros(SHAPES["accurate"]), log_sigma=True)
+    with pytest.raises(ValueError, match="uncertainty="):
+        _model("accurate", uncertainty="full")
