@@ -337,3 +337,64 @@ def test_trainer_weights_the_loss_by_the_inverse_label_covariance(monkeypatch, d
     # float32 Σ⁻¹ of a Σ with condition number up to ~1e3-1e7: relative to its scale
     np.testing.assert_allclose(sigma_inv, np.linalg.inv(sigma), rtol=1e-5,
                                atol=1e-6 * np.abs(np.linalg.inv(sigma)).max())
+
+
+# ------------------------------------------------------------------- the likelihood loss
+
+
+def test_gaussian_nll_is_scipy_logpdf_without_its_constant(x64):
+    """½ Φᵀ Σ⁻¹ Φ + ½ log det Σ = -log N(Φ; 0, Σ) - 3 log 2π for Σ = diag(σ²)."""
+    import scipy.stats
+
+    rng = np.random.default_rng(0)
+    phi = rng.normal(0, 0.05, (4, 5, 6))
+    log_sigma = rng.uniform(-6, 1, (4, 5, 6))
+    got = np.asarray(losses.gaussian_nll(jnp.asarray(phi), jnp.asarray(log_sigma)))
+    assert got.shape == (4, 5) and got.dtype == np.float64
+    ref = np.empty((4, 5))
+    for i in range(4):
+        for j in range(5):
+            cov = np.diag(np.exp(2 * log_sigma[i, j]))
+            ref[i, j] = (-scipy.stats.multivariate_normal(np.zeros(6), cov).logpdf(phi[i, j])
+                         - 3 * np.log(2 * np.pi))
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    # one log σ for every step broadcasts
+    np.testing.assert_allclose(
+        np.asarray(losses.gaussian_nll(jnp.asarray(phi), jnp.asarray(log_sigma[0, 0]))),
+        [[-scipy.stats.multivariate_normal(np.zeros(6), np.diag(np.exp(2 * log_sigma[0, 0])))
+          .logpdf(phi[i, j]) - 3 * np.log(2 * np.pi) for j in range(5)] for i in range(4)],
+        rtol=1e-12)
+
+
+def test_nll_loss_gradients_match_finite_differences(x64):
+    """The reduced loss (mean over windows of the sum over steps) and its gradients with
+    respect to ξ and log σ, through the SE(3) logarithm, against central differences."""
+    rng = np.random.default_rng(1)
+    xi = rng.normal(0, 0.2, (B, S, 6))
+    target = np.asarray(se3_exp(jnp.asarray(xi + rng.normal(0, 0.05, xi.shape))))
+    log_sigma = rng.uniform(-3, -1, (B, S, 6))
+    f = jax.jit(losses.nll_loss)
+    value = float(f(xi, log_sigma, target))
+    phi = np.asarray(losses.se3_geodesic_error(jnp.asarray(xi), jnp.asarray(target)))
+    np.testing.assert_allclose(value, np.sum(0.5 * (phi / np.exp(log_sigma)) ** 2
+                                             + log_sigma) / B, rtol=1e-12)
+    g_xi, g_ls = jax.jit(jax.grad(losses.nll_loss, argnums=(0, 1)))(xi, log_sigma, target)
+    h = 1e-6
+    for arg, grad in ((0, np.asarray(g_xi)), (1, np.asarray(g_ls))):
+        fd = np.zeros((B, S, 6))
+        for idx in np.ndindex(B, S, 6):
+            args = [xi.copy(), log_sigma.copy()]
+            args[arg][idx] += h
+            up = float(f(*args, target))
+            args[arg][idx] -= 2 * h
+            fd[idx] = (up - float(f(*args, target))) / (2 * h)
+        np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-8)
+
+
+def test_nll_loss_shapes_are_checked():
+    xi = np.zeros((B, S, 6), np.float32)
+    target = np.broadcast_to(np.eye(4, dtype=np.float32), (B, S, 4, 4))
+    with pytest.raises(ValueError, match="log_sigma"):
+        losses.nll_loss(xi, np.zeros((B, S, 3), np.float32), target)
+    with pytest.raises(ValueError, match="target"):
+        losses.nll_loss(xi, xi, target[:, :1])

@@ -321,3 +321,62 @@ def test_rte_time_with_uneven_timestamps_is_closed_form():
     starts = t[t <= t[-1] - 60.0 + 1e-9]
     want = np.sqrt(np.mean((c * (120.0 * starts + 3600.0)) ** 2))
     np.testing.assert_allclose(metrics.rte_time(pred, gt, t), want, rtol=1e-9)
+
+
+# ------------------------------------------------------------------------------ calibration
+
+
+def test_nees_hand_values():
+    e = np.array([[1.0, 2.0], [3.0, 0.0], [0.0, 0.0]])
+    cov = np.array([[4.0, 0.0], [0.0, 1.0]])
+    np.testing.assert_allclose(metrics.nees(e, cov), [1 / 4 + 4, 9 / 4, 0.0], rtol=1e-15)
+    # a correlated covariance: [1, 1] Σ⁻¹ [1, 1] with Σ = [[2, 1], [1, 2]], Σ⁻¹ = [[2, -1],
+    # [-1, 2]] / 3: (2 - 1 - 1 + 2) / 3
+    np.testing.assert_allclose(metrics.nees([1.0, 1.0], [[2.0, 1.0], [1.0, 2.0]]), 2 / 3)
+    # one covariance per residual
+    per = np.stack([np.eye(2), 4 * np.eye(2), np.eye(2)])
+    np.testing.assert_allclose(metrics.nees(e, per), [5.0, 9 / 4, 0.0])
+    with pytest.raises(ValueError, match="positive definite"):
+        metrics.nees(e, -np.eye(2))
+    with pytest.raises(ValueError, match="cov"):
+        metrics.nees(e, np.eye(3))
+
+
+def test_coverage_hand_values():
+    e = np.array([[0.5, -1.5], [-2.5, 0.0], [3.5, 1.0], [1.0, -3.0]])
+    got = metrics.coverage(e, [1.0, 1.0])
+    # |e| <= 1, 2, 3 per column: [0.5, 2.5, 3.5, 1.0] and [1.5, 0, 1, 3]
+    np.testing.assert_array_equal(got, [[0.5, 0.5], [0.5, 0.75], [0.75, 1.0]])
+    # per-residual standard deviations scale the residuals
+    np.testing.assert_array_equal(metrics.coverage(e, np.full_like(e, 0.5), (2.0,)),
+                                  [[0.5, 0.5]])
+    with pytest.raises(ValueError, match="> 0"):
+        metrics.coverage(e, [1.0, 0.0])
+    with pytest.raises(ValueError, match="std"):
+        metrics.coverage(e, [1.0, 1.0, 1.0])
+
+
+def test_expected_coverage_is_the_normal_cdf():
+    from scipy.stats import norm
+
+    levels = (0.5, 1.0, 2.0, 3.0)
+    np.testing.assert_allclose(metrics.expected_coverage(levels),
+                               [norm.cdf(n) - norm.cdf(-n) for n in levels], rtol=1e-14)
+
+
+def test_draws_from_a_known_gaussian_are_calibrated():
+    """Draws from N(0, Σ) with a full Σ: the mean NEES lies within 4 standard errors of 6
+    (χ²₆ has variance 12), and per axis the coverage within the binomial 4 σ band."""
+    rng = np.random.default_rng(0)
+    n = 20000
+    a = rng.normal(0, 1, (6, 6))
+    cov = a @ a.T + 0.5 * np.eye(6)
+    e = rng.multivariate_normal(np.zeros(6), cov, n)
+    mean = metrics.nees(e, cov).mean()
+    assert abs(mean - 6) < 4 * np.sqrt(12 / n)
+    cover = metrics.coverage(e, np.sqrt(np.diag(cov)))
+    p = metrics.expected_coverage()[:, None]
+    assert np.all(np.abs(cover - p) < 4 * np.sqrt(p * (1 - p) / n))
+    # an overconfident Σ (halved) is caught: NEES about 12, coverage too low
+    assert metrics.nees(e, cov / 2).mean() > 11
+    assert np.all(metrics.coverage(e, np.sqrt(np.diag(cov / 2)))[0] < 0.6)
