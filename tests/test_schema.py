@@ -55,6 +55,7 @@ EXPECTED_DEFAULTS = {
     "max_train_windows": -1, "max_val_windows": -1, "sigma_floor": 0.1, "log_every_steps": 50,
     "stop_after_steps": -1, "allow_config_change": False, "eval_checkpoint": "best",
     "init_from": "", "init_from_normalization": "source",
+    "model.uncertainty": "none", "loss": "geodesic", "nll_warmup_epochs": 0,
 }
 
 
@@ -104,6 +105,10 @@ BAD = [
     ("init_from", 3, "a string"),
     ("allow_config_change", 1, "True or False"),
     ("data.splits.test", "drive_05", "a list or tuple of sequence ids"),
+    ("model.uncertainty", "full", "one of ('none', 'diagonal')"),
+    ("loss", "nll", "'nll' needs model.uncertainty='diagonal'"),
+    ("loss", "mse", "one of ('geodesic', 'nll')"),
+    ("nll_warmup_epochs", -1, "an integer >= 0"),
 ]
 
 
@@ -176,3 +181,16 @@ def test_the_committed_results_configs_hold_every_field():
 
     assert migrate_results.stale(os.path.join(REPO, "results")) == []
 
+
+
+def test_a_config_saved_before_the_covariance_head_reads_as_the_plain_model():
+    saved = _get_config().to_dict()
+    for path in ("loss", "nll_warmup_epochs"):
+        del saved[path]
+    del saved["model"]["uncertainty"]
+    got = schema.upgrade(saved)
+    assert (got["model"]["uncertainty"], got["loss"], got["nll_warmup_epochs"]) == (
+        "none", "geodesic", 0)
+    c = _with_value("model.uncertainty", "diagonal")
+    c.loss, c.nll_warmup_epochs = "nll", 2
+    schema.validate(c)

@@ -135,3 +135,32 @@ def test_an_end_to_end_config_without_its_extension_is_one_line_naming_it(tmp_pa
     msg = str(e.value)
     assert "\n" not in msg and "extension=pidio_jax.calibration.extension_for(config)" in msg
     assert not os.path.exists(tmp_path / "w")  # refused before the workdir is made
+
+
+@pytest.mark.slow  # compiles a train step
+def test_nll_loss_follows_its_geodesic_warmup():
+    """``loss="nll"``: the geodesic loss (the head untouched) before ``nll_start_step``, then
+    ½ Φᵀ Σ⁻¹ Φ + ½ log det Σ of the predicted diagonal Σ, written out here in numpy."""
+    model = models.IONet("accurate", hidden=8, fc_features=(8,), dropout=0.0, window=40,
+                         chunk=10, uncertainty="diagonal", rngs=nnx.Rngs(params=0))
+    graphdef, params, other = nnx.split(model, nnx.Param, ...)
+    _, _, _, x, y, sigma_inv = _problem()
+    lr = 0.05
+    fns = steps.make_steps(graphdef, sigma_inv, optax.sgd(lr), loss="nll", nll_start_step=2)
+    state = _state(params, other, optax.sgd(lr))
+    batch = steps.Batch(x, y, {})
+    forward = jax.jit(lambda p: nnx.merge(graphdef, p, other)(jnp.asarray(x), log_sigma=True))
+    for step in range(4):
+        xi, log_sigma = (np.asarray(a, np.float64) for a in forward(state.params["model"]))
+        phi = np.asarray(losses.se3_geodesic_error(jnp.asarray(xi, jnp.float32), y), np.float64)
+        if step < 2:
+            want = np.mean(np.einsum("bsi,ij,bsj->bs", phi, sigma_inv, phi).sum(-1))
+        else:
+            want = np.mean(np.sum(0.5 * (phi / np.exp(log_sigma)) ** 2 + log_sigma, -1).sum(-1))
+        head = np.asarray(state.params["model"]["log_sigma"]["bias"][...])
+        state, loss, _ = fns.train_step(state, batch)
+        np.testing.assert_allclose(float(loss), want, rtol=1e-5)
+        moved = np.abs(np.asarray(state.params["model"]["log_sigma"]["bias"][...]) - head).max()
+        assert (moved > 0) == (step >= 2), step
+    with pytest.raises(ConfigError, match="loss="):
+        steps.make_steps(graphdef, sigma_inv, optax.sgd(lr), loss="mse")
