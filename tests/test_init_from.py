@@ -5,6 +5,7 @@ model whose parameter shapes differ from the source's."""
 import json
 import os
 
+import jax
 import numpy as np
 import pytest
 from helpers import handheld_config, tiny_config
@@ -127,3 +128,32 @@ def test_workdir_saved_without_the_fields_resumes(tmp_path):
     cfg.init_from = "elsewhere"
     with pytest.raises(wd.ConfigMismatchError, match=r"init_from: '' -> 'elsewhere'"):
         wd.plan_config(cfg, str(tmp_path / "old"))
+
+
+def test_a_model_without_the_head_fine_tunes_into_one_with_it(tmp_path, source):
+    """Every parameter but the covariance head comes from the source; the head starts as a
+    fresh model's; the run trains it with the likelihood loss."""
+    from flax import nnx
+
+    src, src_cfg = source
+    cfg = src_cfg.copy_and_resolve_references()
+    cfg.init_from, cfg.model.uncertainty, cfg.loss, cfg.num_epochs = src, "diagonal", "nll", 1
+    fresh = nnx.to_pure_dict(nnx.state(ckpt.build_model(cfg), nnx.Param))
+    init = ckpt.init_from(src, cfg, nnx.state(ckpt.build_model(cfg), nnx.Param))
+    src_params = nnx.to_pure_dict(nnx.state(ckpt.load_model(src)[0], nnx.Param))
+    assert set(init["params"]) == set(src_params) | {ckpt.HEAD}
+    for name in src_params:
+        for a, b in zip(jax.tree.leaves(init["params"][name]), jax.tree.leaves(src_params[name]),
+                        strict=True):
+            np.testing.assert_array_equal(a, b)
+    for a, b in zip(jax.tree.leaves(init["params"][ckpt.HEAD]), jax.tree.leaves(
+            fresh[ckpt.HEAD]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    out = training.train_and_evaluate(cfg, str(tmp_path / "ft"))
+    head = nnx.to_pure_dict(out["params"])[ckpt.HEAD]
+    assert np.abs(np.asarray(head["kernel"])).max() > 0  # trained away from its zero init
+    # the other way (a source with the head into a model without it) is refused by name
+    back = src_cfg.copy_and_resolve_references()
+    back.init_from = str(tmp_path / "ft")
+    with pytest.raises(ConfigError, match="parameter log_sigma/.* is not in this model"):
+        training.train_and_evaluate(back, str(tmp_path / "back"))
