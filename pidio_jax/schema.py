@@ -340,7 +340,7 @@ FIELDS: tuple[Field, ...] = (
           lambda v, get: isinstance(v, bool) and (not v or get("mode") != "raw"),
           "End-to-end PI-Net: PI features and a learned IMU calibration inside the model.",
           since=False),
-    Field("model.uncertainty", "none", f"one of {UNCERTAINTIES}", _one_of(UNCERTAINTIES),
+    Field("model.uncertainty", "none", f"one of {UNCERTAINTIES}", one_of(UNCERTAINTIES),
           "Covariance head: none | diagonal (six log std devs per step, m and rad).",
           since="none"),
     # ---- optim
@@ -410,7 +410,7 @@ FIELDS: tuple[Field, ...] = (
                                           or get("model.uncertainty") == "diagonal"),
           "Training loss: geodesic (fixed Σ) | nll (the predicted Σ's likelihood).",
           since="geodesic"),
-    Field("nll_warmup_epochs", 0, "an integer >= 0", _int_ge(0),
+    Field("nll_warmup_epochs", 0, "an integer >= 0", int_ge(0),
           "With loss nll: epochs of the geodesic loss first.", since=0),
     Field("log_every_steps", 50, "an integer >= 1", lambda v, get: int(v) >= 1,
           "Console / metrics.jsonl logging period, steps."),
