@@ -94,7 +94,8 @@ FEATURE_HORIZON_S = 0.1
 
 #: Generated regions that other commands write (from the code, or from a benchmark run).
 OTHER_REGIONS = {"module_layers": "python -m experiments.modules",
-                 "memory_benchmark": "python -m experiments.benchmark_memory --write"}
+                 "memory_benchmark": "python -m experiments.benchmark_memory --write",
+                 "filter_benchmark": "python -m experiments.benchmark_filter --write"}
 _MARKER = re.compile(r"^<!-- generated:(?P<name>[\w.-]+) -->\n(?P<body>.*?)"
                      r"^<!-- /generated:(?P=name) -->$", re.S | re.M)
 
