@@ -231,6 +231,7 @@ def test_propagation_jacobian_equals_jacfwd_of_exact_propagation(method, x64):
 # ------------------------------------------------------------------ consistency (Monte Carlo)
 
 
+@pytest.mark.slow
 def test_monte_carlo_nees_in_chi_square_band(trajectory, x64):
     """Synthetic data with known white IMU noise, turn-on biases, initial errors drawn from the
     initial covariance and measurements drawn with a known Sigma: over 40 runs (under vmap)
@@ -343,6 +344,7 @@ def test_constant_biases_recovered(trajectory):
 # ------------------------------------------------------------------ differentiability
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences(trajectory, x64):
     """jax.grad of a scalar of the filter's output (final position error plus the sum of the
     NIS) with respect to the measurements and to the noise parameters is finite and equals
