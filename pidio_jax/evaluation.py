@@ -17,6 +17,11 @@ windows (that is ``T*_0^-1 T*_k``). Metrics:
   shorter than a horizon has NaN there (``null`` in results.json, "n/a" in results.md) and is
   left out of that average.
 
+- every model: the calibration of the covariance of its steps (the covariance head's
+  prediction, or the fixed Σ of its validation residuals, :mod:`pidio_jax.uncertainty`), the
+  mean NEES of the test steps and the per-component share of residuals within 1, 2 and 3 σ
+  (``results.json``'s ``"uncertainty"``, :func:`pidio_jax.uncertainty.calibration_report`).
+
 Each trajectory pose k is at the time of its sample, ``seq.t[start + k * chunk]`` (s). The
 KITTI files start at the identity (the devkit's convention); the TUM files hold the same
 trajectories moved rigidly onto the true pose of the first sample, ``T*_0 T_k``, i.e. in the
@@ -30,7 +35,9 @@ numbers a line), ``trajectories/<seq>_pred.tum`` and ``<seq>_gt.tum`` (TUM forma
 timestamps, ``timestamp tx ty tz qx qy qz qw``, for ``evo_ape tum``), ``results.json``
 (``{"sequences": {name: {metric: value}}, "average": {...}}``),
 ``results.md``, ``plots/trajectory_<seq>.png`` (top-down, predicted vs ground truth) and, for
-driving domains, ``plots/segment_errors.png`` (error against segment length), all through
+driving domains, ``plots/segment_errors.png`` (error against segment length), and
+``plots/calibration.png`` (the observed against the expected coverage of the steps' Σ), all
+through
 :mod:`pidio_jax.evaluation_io`; the run metadata (domain, mode, source, checkpoint, step), which
 ``results.json`` may not hold, goes to ``evaluation_meta.json`` and the title of ``results.md``.
 """

@@ -14,7 +14,9 @@ refused before any data loads) and an existing workdir's saved config is compare
 one; the data is loaded and the batch checked against the devices; the newest checkpoint that
 restores is restored (damaged ones are skipped with a warning); only then is ``config.json``
 written (atomically), and training starts. A workdir this run created is removed again when the
-run fails before writing ``config.json``.
+run fails before writing ``config.json``. After the last epoch the fixed Σ of the validation
+residuals of the checkpoint ``config.eval_checkpoint`` names is stored in the workdir
+(:func:`pidio_jax.uncertainty.store_after_training`).
 
 Divergence. A non-finite loss or gradient stops the run with
 :class:`pidio_jax.errors.DivergenceError` (step, epoch and what was non-finite), checked at
@@ -281,8 +283,9 @@ def _setup(config, arrays: dict, ext: steps.Extension | None, init: dict | None 
         (state.params, state.opt_state, state.model_state), repl), strict=True)))
     return _Run(config, state, stats, sigma, mesh, schedule,
                 steps.make_steps(graphdef, sigma_inv, tx, mesh, extension=ext, layout=layout,
-                                 loss=config.loss, nll_start_step=steps_per_epoch * int(
-                                     config.nll_warmup_epochs)),
+                                 loss=config.get("loss", "geodesic"),
+                                 nll_start_step=steps_per_epoch * int(
+                                     config.get("nll_warmup_epochs", 0))),
                 train, val, n_train, n_val, batch_size, steps_per_epoch)
 
 

@@ -54,6 +54,37 @@ def test_evaluate_writes_all_files(tmp_path, data_cache):
         os.path.join(workdir_path, "trajectories", "drive_07_gt.txt"))
     np.testing.assert_allclose(written[:, :3, 3], mine[:, :3, 3], atol=1e-4)
     assert np.abs(written[:, :3, 3] - gt[:, :3, 3]).max() > 0.1  # not the ground truth
+    _check_fixed_sigma(workdir_path, cfg, model, results)
+
+
+def _check_fixed_sigma(workdir, cfg, model, results):
+    """A model without the head: its fixed Σ is the second moment of its validation residuals
+    (recomputed here from the model's own outputs), stored by training and scored by
+    evaluate; an older workdir without the file gets it computed on first use."""
+    from pidio_jax import data, lie
+    from pidio_jax import uncertainty as unc
+
+    arrays = data.training_arrays(cfg)
+    val, idx = arrays["val"], arrays["val_index"]
+    xi = model(val.inputs(cfg.mode, index=idx), deterministic=True)
+    label = val.per_window("label_se3", idx)
+    phi = np.asarray(lie.se3_log(lie.se3_inverse(label) @ lie.se3_exp(xi)),
+                     np.float64).reshape(-1, 6)
+    want = np.einsum("ni,nj->ij", phi, phi) / len(phi)
+    step = results["step"]
+    stored = unc.stored_sigma(workdir, step)
+    np.testing.assert_allclose(stored, want, rtol=1e-3, atol=1e-9)
+    assert abs(metrics.nees(phi, stored).mean() - 6.0) < 1e-3  # calibrated on validation
+    report = results["uncertainty"]
+    assert report["source"] == "fixed" and report["step"] == step
+    loaded = json.load(open(os.path.join(workdir, "results.json")))["uncertainty"]
+    assert loaded["nees"] == report["nees"] > 0 and set(loaded["coverage"]) == set(
+        unc.COMPONENTS)
+    assert os.path.getsize(os.path.join(workdir, "plots", "calibration.png")) > 0
+    os.remove(os.path.join(workdir, unc.FIXED_SIGMA_FILE))  # a workdir trained before it
+    again = evaluation.evaluate(workdir)
+    np.testing.assert_allclose(unc.stored_sigma(workdir, step), stored, rtol=1e-6)
+    assert again["uncertainty"]["nees"] == pytest.approx(report["nees"], rel=1e-6)
 
 
 def _scaled(scale):
@@ -124,3 +155,50 @@ def test_handheld_metrics_of_known_predictors(handheld_config, tmp_path, scale):
     err = np.array([v["disp_err"] for v in res["sequences"].values()])
     # each window's displacement is scaled by exactly `scale`: error (scale - 1) x 100 %
     np.testing.assert_allclose(err, 100 * (scale - 1), atol=1e-4)
+
+
+@pytest.mark.slow  # trains a tiny model with the head, evaluates it
+def test_a_model_with_the_head_reports_its_calibration(tmp_path, data_cache):
+    """The quick run's check in small: model.uncertainty=diagonal, loss=nll; evaluate writes
+    the NEES and coverage of the predicted Σ (recomputed here from the model's outputs) to
+    results.json, results.md and the printed table, and the calibration figure."""
+    from helpers import handheld_config
+
+    from pidio_jax import data, lie
+    from pidio_jax import uncertainty as unc
+
+    cfg = handheld_config(cache_dir=data_cache)
+    cfg.model.uncertainty, cfg.loss, cfg.nll_warmup_epochs = "diagonal", "nll", 1
+    workdir = str(tmp_path / "head")
+    training.train_and_evaluate(cfg, workdir)
+    results = evaluation.evaluate(workdir)
+    report = results["uncertainty"]
+    assert report["source"] == "head"
+    model, _ = ckpt.load_model(workdir)
+    nees, n, inside = [], 0, np.zeros((3, 6))
+    for seq in data.load_splits(cfg.data)["test"]:
+        w = data.make_windows([seq], window=cfg.data.window, chunk=cfg.data.chunk,
+                              stride=cfg.data.window, cache_dir=None)
+        if not len(w):
+            continue
+        xi, log_sigma = model(w.inputs(cfg.mode), deterministic=True, log_sigma=True)
+        label = w.per_window("label_se3")
+        phi = np.asarray(lie.se3_log(lie.se3_inverse(label) @ lie.se3_exp(xi)),
+                         np.float64).reshape(-1, 6)
+        sigma = np.exp(np.asarray(log_sigma, np.float64)).reshape(-1, 6)
+        nees.append(np.sum((phi / sigma) ** 2, axis=1))
+        inside += [(np.abs(phi) <= k * sigma).sum(0) for k in (1, 2, 3)]
+        n += len(phi)
+    assert report["steps"] == n
+    assert report["nees"] == pytest.approx(np.concatenate(nees).mean(), rel=1e-3)
+    got = np.asarray([report["coverage"][c] for c in unc.COMPONENTS]).T
+    assert np.abs(got - inside / n).max() <= 2.0 / n  # a residual or two on a level's edge
+    loaded = json.load(open(os.path.join(workdir, "results.json")))
+    assert set(loaded) >= {"sequences", "average", "uncertainty"}
+    assert loaded["uncertainty"]["expected"] == pytest.approx([0.6827, 0.9545, 0.9973],
+                                                              abs=1e-4)
+    for text in (evaluation.results_markdown(results),
+                 open(os.path.join(workdir, "results.md")).read()):
+        assert "## Uncertainty" in text and "Mean NEES" in text and "rho_x" in text
+    with open(os.path.join(workdir, "plots", "calibration.png"), "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"

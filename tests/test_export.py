@@ -56,3 +56,32 @@ def test_exported_increments_match_in_a_jax_only_process(tmp_path):
         assert got.shape == want.shape and got.dtype == np.float32
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-5, err_msg=path)
         assert np.abs(want).max() > 1e-3  # not a trivially small output
+
+
+def test_a_model_with_the_head_exports_its_log_sigma():
+    """The exported function of a model with the covariance head returns (ξ, log σ), equal
+    to the model's own outputs on the same windows."""
+    import jax
+    import jax.numpy as jnp
+    from flax import nnx
+
+    from pidio_jax import models
+    from pidio_jax.predictor import Predictor
+    from pidio_jax.preintegration import pi_features
+
+    model = models.IONet("accurate", window=WINDOW, chunk=4, hidden=8, fc_features=(8,),
+                         uncertainty="diagonal", rngs=nnx.Rngs(params=1))
+    rng = np.random.default_rng(1)
+    k = model.log_sigma.kernel
+    k[...] = jnp.asarray(rng.normal(0, 0.3, k.shape), jnp.float32)
+    p = Predictor(model=model, info={}, rate_hz=100.0)
+    exported = jax.export.deserialize(export_predictor(p).serialize())
+    gyro = rng.normal(0, 0.3, (2, WINDOW, 3)).astype(np.float32)
+    acc = (rng.normal(0, 1, (2, WINDOW, 3)) + [0, 0, 9.81]).astype(np.float32)
+    dt = np.full((2, WINDOW), 0.01, np.float32)
+    xi, log_sigma = exported.call(gyro, acc, dt)
+    want_xi, want_ls = model(pi_features(gyro, acc, dt, chunk=4, method="accurate"),
+                             log_sigma=True)
+    np.testing.assert_allclose(np.asarray(xi), np.asarray(want_xi), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(log_sigma), np.asarray(want_ls), rtol=0, atol=1e-5)
+    assert np.ptp(np.asarray(log_sigma)) > 1e-2  # the head's output, not a constant
