@@ -5,6 +5,7 @@ import os
 
 import jax
 import pytest
+from trained import trained_accurate  # noqa: F401 (a session fixture)
 
 
 @pytest.fixture

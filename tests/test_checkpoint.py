@@ -1,25 +1,18 @@
 """The checkpoint format (``pidio_jax.checkpoint``): restore targets replicated over the current
-devices, the classification of restore failures (a topology mismatch is not damage), and a
-workdir trained on 4 CPU devices that evaluates on 1 and on 2 and resumes on 1."""
+devices and the classification of restore failures (a topology mismatch is not damage). A
+workdir trained on 4 CPU devices that evaluates on 1 and on 2 and resumes on 1 is
+tests/test_cli_parallel.py's, beside the 4-device run it reuses."""
 
 import json
 import os
-import shutil
-import subprocess
-import sys
-import textwrap
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
 import pytest
-from helpers import handheld_config
 
 from pidio_jax import checkpoint as ckpt
-from pidio_jax import training
 from pidio_jax.errors import WorkdirError
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 #: The ValueError orbax raises when it restores without a target tree on other devices.
 ORBAX_TOPOLOGY_ERROR = (
@@ -109,67 +102,3 @@ def test_restore_step_with_and_without_a_target(tmp_path):
         np.testing.assert_array_equal(np.asarray(out["w"]), np.arange(6.0).reshape(3, 2))
         np.testing.assert_array_equal(np.asarray(out["n"]), np.arange(4))
         assert out["w"].sharding.is_fully_replicated
-
-
-# ------------------------------------------------------- a 4-device workdir on other counts
-
-TRAIN_ON_4 = textwrap.dedent("""
-    import shutil, sys, jax
-    from pidio_jax import evaluation, training
-    from tests.helpers import handheld_config
-    assert jax.device_count() == 4, jax.devices()
-    training.train_and_evaluate(handheld_config(sys.argv[2]), sys.argv[1])
-    evaluation.evaluate(sys.argv[1])
-    shutil.move(sys.argv[1] + "/results.json", sys.argv[1] + "/results.4.json")
-""")
-
-
-def _env(devices, jax_cache):
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax_cache}
-    env.pop("XLA_FLAGS", None)
-    if devices > 1:
-        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
-    return env
-
-
-def _sequence_metrics(path):
-    with open(path) as f:
-        res = json.load(f)
-    return {(name, k): v for name, values in res["sequences"].items() for k, v in values.items()}
-
-
-@pytest.mark.slow
-def test_four_device_workdir_evaluates_on_one_and_two_and_resumes_on_one(
-        tmp_path, data_cache, jax_cache):
-    workdir = str(tmp_path / "four")
-    proc = subprocess.run([sys.executable, "-c", TRAIN_ON_4, workdir, data_cache], cwd=ROOT,
-                          env=_env(4, jax_cache), capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    ref = _sequence_metrics(os.path.join(workdir, "results.4.json"))
-    assert ref and all(np.isfinite(v) for (_, k), v in ref.items() if k == "disp_err")
-    for devices in (1, 2):
-        proc = subprocess.run([sys.executable, "-m", "experiments.evaluate",
-                               f"--workdir={workdir}"], cwd=ROOT, env=_env(devices, jax_cache),
-                              capture_output=True, text=True, timeout=900)
-        assert proc.returncode == 0, f"{devices} device(s):\n{proc.stderr[-3000:]}"
-        got = _sequence_metrics(os.path.join(workdir, "results.json"))
-        assert got.keys() == ref.keys()
-        for key, v in ref.items():
-            if v is None:  # RTE over a horizon longer than the sequence
-                assert got[key] is None, key
-            else:
-                np.testing.assert_allclose(got[key], v, rtol=1e-6, err_msg=f"{devices}: {key}")
-        os.remove(os.path.join(workdir, "results.json"))
-    assert not os.path.exists(os.path.join(workdir, ckpt.DAMAGED_DIR))
-
-    # resumed on the one device of this process: the checkpoint of epoch 2 (step 8) restores
-    cfg = handheld_config(data_cache)
-    cfg.num_epochs = 3
-    out = training.train_and_evaluate(cfg, workdir)
-    assert [h["epoch"] for h in out["history"]] == [2] and out["step"] == 12
-    assert not os.path.exists(os.path.join(workdir, ckpt.DAMAGED_DIR))
-    assert ckpt.checkpoint_steps(workdir)[-1] == 12
-    with open(os.path.join(workdir, "metrics.jsonl")) as f:
-        devices = [json.loads(line)["num_devices"] for line in f]
-    assert devices[0] == 4 and devices[-1] == 1
-    shutil.rmtree(workdir)

@@ -2,10 +2,12 @@
 subprocess with ``--xla_force_host_platform_device_count=4``) and on 2 processes of one CPU
 device each (``experiments.train --num_processes=2``, gloo collectives over localhost,
 interrupted and resumed) gives the same loss curve to float32 rounding and the same
-evaluation metrics; the 2-process workdir evaluates on one device with the same metrics."""
+evaluation metrics; the 2-process workdir evaluates on one device with the same metrics, and the
+4-device workdir evaluates on 1 and on 2 devices with its own metrics and resumes on 1."""
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -15,6 +17,7 @@ import numpy as np
 import pytest
 from helpers import handheld_config
 
+from pidio_jax import checkpoint as ckpt
 from pidio_jax import evaluation, training
 
 pytestmark = pytest.mark.slow  # 4-device and 2-process trainings in subprocesses
@@ -66,15 +69,22 @@ def _assert_same_results(res_one, workdir):
             np.testing.assert_allclose(res["sequences"][name][k], v, rtol=1e-3)
 
 
-def test_one_and_four_devices_agree(tmp_path, data_cache, one_device):
-    cache = data_cache
-    one, res_one = one_device
-    four = str(tmp_path / "four")
+@pytest.fixture(scope="module")
+def four_devices(tmp_path_factory, data_cache):
+    """handheld_config trained and evaluated on 4 CPU devices, in a subprocess (read-only: a
+    test that writes into it copies it first)."""
+    four = str(tmp_path_factory.mktemp("four"))
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
            "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, four, cache], cwd=ROOT, env=env,
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, four, data_cache], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    return four
+
+
+def test_one_and_four_devices_agree(one_device, four_devices):
+    one, res_one = one_device
+    four = four_devices
     rec_one, loss_one = _curve(one)
     rec_four, loss_four = _curve(four)
     assert {r["num_devices"] for r in rec_one} == {1}
@@ -84,6 +94,55 @@ def test_one_and_four_devices_agree(tmp_path, data_cache, one_device):
     # the batch mean is reduced in another order over 4 shards: float32 rounding only
     np.testing.assert_allclose(loss_four, loss_one, rtol=1e-4)
     _assert_same_results(res_one, four)
+
+
+def _sequence_metrics(path):
+    with open(path) as f:
+        res = json.load(f)
+    return {(name, k): v for name, values in res["sequences"].items() for k, v in values.items()}
+
+
+def _assert_same_metrics(got, ref, label):
+    assert got.keys() == ref.keys()
+    for key, v in ref.items():
+        if v is None:  # RTE over a horizon longer than the sequence
+            assert got[key] is None, key
+        else:
+            np.testing.assert_allclose(got[key], v, rtol=1e-6, err_msg=f"{label}: {key}")
+
+
+def test_four_device_workdir_evaluates_on_one_and_two_and_resumes_on_one(
+        tmp_path, data_cache, jax_cache, four_devices):
+    """A workdir written on 4 devices restores on other device counts (its checkpoints'
+    arrays are laid out for 4): evaluated on 2 devices (a subprocess) and on the 1 device of
+    this process, its metrics equal those of the 4 devices to 1e-6, nothing is taken for
+    damage, and training resumes on 1 device from the 4-device checkpoint of epoch 2."""
+    workdir = str(tmp_path / "four")
+    shutil.copytree(four_devices, workdir)
+    ref = _sequence_metrics(os.path.join(workdir, "results.json"))
+    assert ref and all(np.isfinite(v) for (_, k), v in ref.items() if k == "disp_err")
+    os.remove(os.path.join(workdir, "results.json"))
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax_cache,
+           "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    proc = subprocess.run([sys.executable, "-m", "experiments.evaluate", f"--workdir={workdir}"],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"2 devices:\n{proc.stderr[-3000:]}"
+    _assert_same_metrics(_sequence_metrics(os.path.join(workdir, "results.json")), ref, "2")
+    os.remove(os.path.join(workdir, "results.json"))
+    evaluation.evaluate(workdir)  # on the one device of this process
+    _assert_same_metrics(_sequence_metrics(os.path.join(workdir, "results.json")), ref, "1")
+    assert not os.path.exists(os.path.join(workdir, ckpt.DAMAGED_DIR))
+
+    # resumed on the one device of this process: the checkpoint of epoch 2 (step 8) restores
+    cfg = handheld_config(data_cache)
+    cfg.num_epochs = 3
+    out = training.train_and_evaluate(cfg, workdir)
+    assert [h["epoch"] for h in out["history"]] == [2] and out["step"] == 12
+    assert not os.path.exists(os.path.join(workdir, ckpt.DAMAGED_DIR))
+    assert ckpt.checkpoint_steps(workdir)[-1] == 12
+    with open(os.path.join(workdir, "metrics.jsonl")) as f:
+        devices = [json.loads(line)["num_devices"] for line in f]
+    assert devices[0] == 4 and devices[-1] == 1
 
 
 def _free_port() -> int:

@@ -17,8 +17,6 @@ import pytest
 
 from experiments import pi_layer_example as ex
 
-pytestmark = pytest.mark.slow  # trains the example for the module and runs its script
-
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 40
 CALIB_LR = 1e-4  # the example's default; the model's Adam rate is 1e-3
@@ -34,6 +32,7 @@ def result(cache_dir):
     return ex.run(STEPS, calib_lr=CALIB_LR, cache_dir=cache_dir)
 
 
+@pytest.mark.slow  # trains the example
 def test_loss_falls(result):
     first, last = result["first_loss"], result["last_loss"]
     assert np.isfinite(first) and np.isfinite(last)
@@ -41,6 +40,7 @@ def test_loss_falls(result):
     assert last < 0.7 * first, (first, last)
 
 
+@pytest.mark.slow  # trains the example
 def test_calibration_moves_at_its_own_rate(result):
     calib, dist = result["calibration"], result["distance"]
     assert set(calib) == {"gyro_bias", "acc_bias", "gyro_matrix", "acc_matrix"}
@@ -60,6 +60,7 @@ def test_core_is_under_30_lines():
     assert end - begin - 1 < 30
 
 
+@pytest.mark.slow  # trains the example
 def test_script_runs(cache_dir):
     # unoptimised XLA code: 3 steps are all compilation, which this makes ~40% cheaper
     env = dict(os.environ, PIDIO_CACHE=cache_dir, JAX_PLATFORMS="cpu",

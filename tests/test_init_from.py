@@ -14,8 +14,6 @@ from pidio_jax import data, models, training
 from pidio_jax import workdir as wd
 from pidio_jax.errors import ConfigError, WorkdirError
 
-pytestmark = pytest.mark.slow  # trains a source model for the module, then fine-tunes it
-
 
 def _train_losses(workdir):
     with open(os.path.join(workdir, wd.METRICS_FILE)) as f:
@@ -47,6 +45,7 @@ def test_parse_init_from():
     assert ckpt.parse_init_from("C:/runs/a") == ("C:/runs/a", "best")
 
 
+@pytest.mark.slow  # trains the source model
 def test_fine_tuned_run_starts_at_the_sources_loss(tmp_path, source):
     src, src_cfg = source
     losses = _train_losses(src)
@@ -68,6 +67,7 @@ def test_fine_tuned_run_starts_at_the_sources_loss(tmp_path, source):
                                   _norm(src)["input_std"].astype(np.float32))
 
 
+@pytest.mark.slow  # trains the source model
 def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_cache):
     src, _ = source
     target = handheld_config(data_cache)  # pretrained on driving, fine-tuned on handheld
@@ -89,6 +89,7 @@ def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_ca
     assert not np.allclose(got["input_std"], _norm(src)["input_std"], rtol=1e-3)
 
 
+@pytest.mark.slow  # trains the source model
 def test_shape_mismatch_is_one_line_naming_the_parameter(tmp_path, source):
     src, src_cfg = source
     cfg = src_cfg.copy_and_resolve_references()

@@ -1,7 +1,8 @@
 """python -m experiments.predict / experiments.export as a user runs them (subprocesses), on a
-tiny model trained once for the module: plain CSVs (with and without header), an OxIOD pair
-with truth (ATE / RTE printed, the TUM file starts at the first true pose), the files against
-Predictor.trajectory, a rate mismatch (EuRoC's 200 Hz against a 100 Hz model) and bad input."""
+tiny model trained once for the session (``tests/trained.py``): plain CSVs (with and without
+header), an OxIOD pair with truth (ATE / RTE printed, the TUM file starts at the first true
+pose), the files against Predictor.trajectory, a rate mismatch (EuRoC's 200 Hz against a
+100 Hz model) and bad input."""
 
 import os
 import subprocess
@@ -12,7 +13,7 @@ import pytest
 import real_data_fixtures as F
 from helpers import tiny_train_config
 
-from pidio_jax import data, evaluation_io, training
+from pidio_jax import data, evaluation_io
 from pidio_jax.data.plain_csv import write_plain_csv
 from pidio_jax.predictor import load_exported, load_predictor
 
@@ -22,11 +23,11 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory, data_cache):
-    workdir = str(tmp_path_factory.mktemp("predict_run"))
-    config = tiny_train_config(cache_dir=data_cache)
-    training.train_and_evaluate(config, workdir)
-    seq = data.load_splits(config.data)["test"][0]
+def trained(trained_accurate, data_cache):
+    """The session's tiny trained PI-Net (read-only: predict and export write elsewhere) and
+    the first test sequence of its domain."""
+    workdir, _ = trained_accurate
+    seq = data.load_splits(tiny_train_config(cache_dir=data_cache).data)["test"][0]
     return workdir, seq
 
 

@@ -9,8 +9,6 @@ from helpers import CHUNK, KINDS, WINDOW, tiny_predictor
 from pidio_jax import data, evaluation, lie
 from pidio_jax.predictor import BATCH, RecordingError
 
-pytestmark = pytest.mark.slow  # compiles three models (about a minute on 2 busy cores)
-
 
 @pytest.fixture(scope="module", params=sorted(KINDS))
 def predictor(request):
@@ -33,6 +31,7 @@ def sequence(t, gyro, acc):
                             pos=np.zeros((m, 3)), vel=None, meta={"domain": "driving"})
 
 
+@pytest.mark.slow  # compiles a model
 def test_trajectory_is_evaluates_chain_of_its_windows(predictor):
     name, p = predictor
     t, gyro, acc = recording()
@@ -61,6 +60,7 @@ def test_trajectory_is_evaluates_chain_of_its_windows(predictor):
     np.testing.assert_allclose(poses, np.stack(ref2), atol=1e-5)
 
 
+@pytest.mark.slow  # compiles a model
 def test_stream_in_random_blocks_equals_trajectory(predictor):
     _, p = predictor
     t, gyro, acc = recording(m=1000 + 7, seed=2)
@@ -86,6 +86,7 @@ def test_stream_in_random_blocks_equals_trajectory(predictor):
     np.testing.assert_array_equal(stream.times, times)
 
 
+@pytest.mark.slow  # compiles a model
 def test_stream_one_sample_at_a_time_over_more_than_a_batch():
     p = tiny_predictor("accurate", seed=4)
     t, gyro, acc = recording(m=(BATCH + 3) * WINDOW + 2, seed=5, jitter=False)
@@ -98,6 +99,7 @@ def test_stream_one_sample_at_a_time_over_more_than_a_batch():
     np.testing.assert_array_equal(stream.poses, poses)
 
 
+@pytest.mark.slow  # compiles a model
 def test_short_recording_has_no_pose():
     p = tiny_predictor("raw")
     t, gyro, acc = recording(m=WINDOW)  # the window needs the sample after it
@@ -133,6 +135,7 @@ def test_recording_errors_are_clear():
         stream.push(t[5:8], gyro[5:8], acc[5:8])  # goes back in time across pushes
 
 
+@pytest.mark.slow  # compiles a model
 def test_increments_agree_across_batch_sizes():
     p = tiny_predictor("accurate", seed=6)
     rng = np.random.default_rng(7)

@@ -127,19 +127,21 @@ def test_commands_extraction():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("page", WORKDIR_PAGES)
-def test_workdir_pages_run_as_pasted(page, tmp_path, data_cache):
+def test_workdir_pages_run_as_pasted(page, tmp_path, data_cache, trained_accurate):
     """The page's commands, then its python blocks (none skipped), against a tiny trained
-    workdir at ``runs/quick`` and a driving recording ``my_drive.csv``."""
+    workdir at ``runs/quick`` (a copy of the session's) and a driving recording
+    ``my_drive.csv``."""
     from helpers import tiny_train_config
+    from trained import copy_workdir
 
-    from pidio_jax import data, training
+    from pidio_jax import data
     from pidio_jax.data.plain_csv import write_plain_csv
 
     path = ROOT / page
     text = path.read_text(encoding="utf-8")
     assert SKIP_MARK not in text and len(python_blocks(text)) >= 2
     config = tiny_train_config(cache_dir=data_cache)
-    training.train_and_evaluate(config, str(tmp_path / "runs" / "quick"))
+    copy_workdir(trained_accurate[0], tmp_path / "runs" / "quick")
     seq = data.load_splits(config.data)["test"][0]
     write_plain_csv(tmp_path / "my_drive.csv", seq.t, seq.gyro, seq.acc)
     cmds = commands(text)

@@ -11,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 from helpers import tiny_config
+from trained import copy_workdir
 
 from experiments.configs import kitti
 from pidio_jax import checkpoint as ckpt
@@ -24,11 +25,11 @@ def cache_dir(data_cache):
     return data_cache
 
 
-@pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory, cache_dir):
-    workdir = str(tmp_path_factory.mktemp("run_a"))
-    out = training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
-    return workdir, out
+@pytest.fixture
+def uninterrupted(trained_accurate):
+    """:func:`helpers.tiny_config` trained to its end: the session's shared workdir, read-only
+    (a test that writes works on :func:`copy_of` it)."""
+    return trained_accurate
 
 
 @pytest.fixture
@@ -36,9 +37,7 @@ def copy_of(tmp_path):
     """A fresh copy of a workdir, to damage without touching the shared one."""
 
     def make(src):
-        dst = str(tmp_path / "copy")
-        shutil.copytree(src, dst)
-        return dst
+        return copy_workdir(src, tmp_path / "copy")
 
     return make
 
@@ -326,25 +325,20 @@ def test_early_stopping_stops_resumes_and_is_idempotent(tmp_path, cache_dir, mon
     assert resumed["stopped_by"] == "early_stopping" and resumed["step"] == 16 and len(calls) == 4
 
 
-def test_workdir_saved_before_early_stopping_existed_resumes(uninterrupted):
+def test_workdir_saved_before_early_stopping_existed_resumes(uninterrupted, copy_of):
     """A config.json written before the early_stopping_patience field existed compares equal
     to patience 0 (the old behaviour): the finished run is left as it is, not refused."""
-    workdir, _ = uninterrupted
+    workdir = copy_of(uninterrupted[0])
     path = os.path.join(workdir, "config.json")
-    original = open(path).read()
-    saved = json.loads(original)
+    saved = json.loads(open(path).read())
     saved.pop("early_stopping_patience")
-    try:
-        with open(path, "w") as f:
-            json.dump(saved, f)
-        cfg = tiny_config(cache_dir=saved["data"]["cache_dir"])
-        assert wd.plan_config(cfg, workdir).diffs == []
-        cfg.early_stopping_patience = 3
-        with pytest.raises(wd.ConfigMismatchError, match="early_stopping_patience"):
-            wd.plan_config(cfg, workdir)
-    finally:
-        with open(path, "w") as f:
-            f.write(original)
+    with open(path, "w") as f:
+        json.dump(saved, f)
+    cfg = tiny_config(cache_dir=saved["data"]["cache_dir"])
+    assert wd.plan_config(cfg, workdir).diffs == []
+    cfg.early_stopping_patience = 3
+    with pytest.raises(wd.ConfigMismatchError, match="early_stopping_patience"):
+        wd.plan_config(cfg, workdir)
 
 
 def test_paper_variant_is_the_papers_protocol():
