@@ -47,9 +47,9 @@ def jax_cache(tmp_path_factory):
 #: ones to fill in.
 LONG_MODULES = (
     "test_preintegration.py", "test_cli_errors.py", "test_covariance.py", "test_cli.py",
-    "test_training.py", "test_readme.py", "test_checkpoint.py", "test_losses.py",
+    "test_cli_parallel.py", "test_training.py", "test_readme.py", "test_losses.py",
     "test_calibration_end_to_end.py", "test_calibration.py", "test_predict_cli.py",
-    "test_cli_parallel.py", "test_models.py", "test_evaluation.py", "test_init_from.py",
+    "test_checkpoint.py", "test_models.py", "test_evaluation.py", "test_init_from.py",
     "test_lie.py", "test_data_synthetic_rates.py", "test_layers.py", "test_predictor.py",
     "test_calibration_identification.py", "test_cli_pi_layer_example.py",
     "test_data_windows.py", "test_reporting.py", "test_data_recordings.py",

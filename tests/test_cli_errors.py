@@ -220,6 +220,7 @@ def test_ctrl_c_is_one_line_with_the_resume_command_and_no_empty_workdir(
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3 * TIMEOUT + 60)  # three subprocesses in a row, TIMEOUT each at most
 def test_evaluate_caches_where_the_environment_says_and_a_moved_workdir_resumes(
         tmp_path, data_cache, jax_cache):
     workdir = tmp_path / "wd"
