@@ -30,8 +30,6 @@ from helpers import TINY_FLAGS
 
 from pidio_jax import checkpoint as ckpt
 
-pytestmark = pytest.mark.slow  # every test runs the mains in subprocesses
-
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 300  # seconds per subprocess (runs take ~5-20 s on 2 idle cores)
 EPOCHS = 12  # of the reference / lock test runs: 4 steps each, so 48 steps in all
@@ -193,8 +191,16 @@ def start_reference(runs: Runs) -> Proc:
 
 
 @pytest.fixture(scope="module")
+def helps(runs):
+    """The --help runs, started together (no data, no training: the module's fast-tier test)."""
+    runs.start("help_train", "experiments.train", "--help")
+    runs.start("help_reproduce", "experiments.reproduce", "--help")
+    return runs
+
+
+@pytest.fixture(scope="module")
 def quick(runs, base):
-    """The user-error and --help runs, started together (and beside the reference run)."""
+    """The user-error runs, started together (and beside the reference run)."""
     (base / "empty_workdir").mkdir()
     start_reference(runs)
     train = "experiments.train"
@@ -203,8 +209,6 @@ def quick(runs, base):
     runs.start("no_config", train, "--config=nonexist.py", f"--workdir={base / 'no_config'}")
     runs.start("no_config_empty", train, "--config=nonexist.py",
                f"--workdir={base / 'empty_workdir'}")
-    runs.start("help_train", train, "--help")
-    runs.start("help_reproduce", "experiments.reproduce", "--help")
     runs.start("kitti", train, "--config=experiments/configs/kitti.py:accurate",
                f"--workdir={base / 'kitti'}")
     runs.start("reproduce_bogus", "experiments.reproduce", "--domain=synthetic_driving",
@@ -254,6 +258,7 @@ def start_evaluate(runs: Runs) -> Proc:
 # ----------------------------------------------------------------------------- user errors
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_unknown_field_is_one_line_with_a_suggestion(quick, base):
     res = quick.wait("unknown_field")
     assert res.rc == 2, res
@@ -262,6 +267,7 @@ def test_unknown_field_is_one_line_with_a_suggestion(quick, base):
     assert not (base / "unknown_field").exists()
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_missing_config_file_is_one_line_and_leaves_the_workdir_alone(quick, base):
     for name in ("no_config", "no_config_empty"):
         res = quick.wait(name)
@@ -272,8 +278,8 @@ def test_missing_config_file_is_one_line_and_leaves_the_workdir_alone(quick, bas
 
 
 @pytest.mark.parametrize("name", ["help_train", "help_reproduce"])
-def test_help_lists_modes_variants_and_domains(quick, name):
-    res = quick.wait(name)
+def test_help_lists_modes_variants_and_domains(helps, name):
+    res = helps.wait(name)
     assert res.rc == 0, res
     assert "Traceback" not in res.stderr, res
     text = res.stdout + res.stderr
@@ -281,6 +287,7 @@ def test_help_lists_modes_variants_and_domains(quick, name):
     assert not missing, (missing, res)
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_missing_kitti_root_names_the_variable_and_the_field(quick, base):
     res = quick.wait("kitti")
     assert res.rc == 2, res
@@ -289,6 +296,7 @@ def test_missing_kitti_root_names_the_variable_and_the_field(quick, base):
     assert not (base / "kitti").exists()
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_reproduce_unknown_field_is_one_line(quick, base):
     res = quick.wait("reproduce_bogus")
     assert res.rc == 2, res
@@ -306,6 +314,7 @@ BAD_FIELDS = (
 )
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 @pytest.mark.parametrize("name,flag", BAD_FIELDS, ids=[n for n, _ in BAD_FIELDS])
 def test_bad_field_value_is_one_line_naming_it(quick, name, flag):
     res = quick.wait(f"bad_{name}")
@@ -316,12 +325,14 @@ def test_bad_field_value_is_one_line_naming_it(quick, name, flag):
     assert value in line and ": must be " in line, res
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_reproduce_takes_split_tuples(quick):
     res = quick.wait("reproduce_splits")
     assert res.rc == 2, res
     assert "config field data.seed=-1: must be an integer >= 0" in one_error_line(res), res
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_reproduce_takes_the_chosen_domains_fields(quick):
     res = quick.wait("reproduce_oxiod")
     assert res.rc == 2, res
@@ -329,6 +340,7 @@ def test_reproduce_takes_the_chosen_domains_fields(quick):
     assert "OXIOD_ROOT" in line and "align_vicon" not in line, res
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_train_takes_a_split_tuple(reference, runs, base):
     # after the reference run, whose data (the same) it then finds in the cache
     res = runs.start("train_splits", "experiments.train", *TINY,
@@ -342,6 +354,7 @@ def test_train_takes_a_split_tuple(reference, runs, base):
 # ------------------------------------------------------------------------------ quiet logs
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_training_prints_no_backend_probing_or_orbax_info(reference):
     _, res = reference
     assert "trained" in res.stdout, res
@@ -355,6 +368,7 @@ def test_training_prints_no_backend_probing_or_orbax_info(reference):
 # -------------------------------------------------------------------- lock, kill and resume
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_second_run_is_refused_and_a_killed_run_resumes_bitwise(runs, reference, base):
     ref_dir, _ = reference
     # independent runs needing the warm caches go on meanwhile (their tests collect them)
@@ -411,6 +425,7 @@ def test_second_run_is_refused_and_a_killed_run_resumes_bitwise(runs, reference,
 # ------------------------------------------------------------------------------ divergence
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_divergence_is_one_line_and_no_checkpoint_is_non_finite(runs):
     res = start_divergence(runs).wait()
     assert res.rc == 1, res
@@ -428,6 +443,7 @@ def test_divergence_is_one_line_and_no_checkpoint_is_non_finite(runs):
 # ---------------------------------------------------------------- reproduce and evaluate
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_reproduce_accepts_config_overrides(runs):
     res = start_reproduce(runs).wait()
     out = runs.base / "reproduce"
@@ -449,6 +465,7 @@ def test_reproduce_accepts_config_overrides(runs):
     assert cfg["mode"] == "raw" and cfg["max_train_windows"] == 64, cfg
 
 
+@pytest.mark.slow  # runs the mains in subprocesses beside a training
 def test_evaluate_prints_no_read_only_warning(runs, reference):
     res = start_evaluate(runs).wait()
     assert res.rc == 2, res

@@ -156,6 +156,11 @@ def test_covariance_closed_form_large_rotations(x64):
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["forster", "accurate"])
 def test_covariance_float32_jit_vmap_grad(method):
+    """Float32 in, float32 out; under jit, under jit(vmap) and for one window alone the
+    covariance equals the eager batch's (1e-5); the float64 gradient of a log-variance loss
+    through the whole propagation is finite and its directional derivative equals central
+    differences (1e-4). The cost is XLA compiling the five programs (measured: the same with
+    4 samples a window as with 20), not the window's length."""
     rng = np.random.default_rng(47)
     gyro, acc, dt = (x.astype(np.float32) for x in _cov_window(rng, (3,), 20, 1.0))
     fn = functools.partial(pj.preintegrate_covariance, gyro_noise_density=1e-4,
