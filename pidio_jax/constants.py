@@ -5,3 +5,8 @@ STANDARD_GRAVITY = 9.80665
 
 #: Units of the fields of :class:`pidio_jax.data.ImuSequence` (``meta["units"]``).
 UNITS = {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"}
+
+#: ROS 2 distributions whose standard message definitions read a bag that stores none
+#: (rosbags' ``Stores.ROS2_<NAME>``), in release order; the data config's ``data.ros_distro``.
+ROS_DISTROS = ("dashing", "eloquent", "foxy", "galactic", "humble", "iron", "jazzy", "kilted",
+               "lyrical")

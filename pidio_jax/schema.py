@@ -26,6 +26,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from pidio_jax.constants import ROS_DISTROS
 from pidio_jax.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -330,6 +331,9 @@ FIELDS: tuple[Field, ...] = (
           optional=True),
     Field("data.use_receive_time", PER_SOURCE, "True or False", _is_bool,
           "Recordings: the bags' receive times instead of the header stamps.", optional=True),
+    Field("data.ros_distro", PER_SOURCE, f"one of {ROS_DISTROS}", _one_of(ROS_DISTROS),
+          "Recordings: the ROS 2 distribution whose message definitions read a bag that "
+          "stores none (humble, jazzy, ...).", optional=True),
     Field("data.imu_from_truth", PER_SOURCE,
           "empty, or 7 finite numbers (qx, qy, qz, qw, tx, ty, tz) with a non-zero quaternion",
           _check_imu_from_truth,

@@ -141,13 +141,14 @@ def _seconds_to_ns(t: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(t, np.float64) * 1e9).astype(np.int64)
 
 
-def _read_streams(path: str, fmt: str, imu_topic, truth_topic, use_receive_time) -> dict:
+def _read_streams(path: str, fmt: str, imu_topic, truth_topic, use_receive_time,
+                  ros_distro=rosbag.DEFAULT_ROS_DISTRO) -> dict:
     """The IMU and truth streams of one recording: imu_t_ns (N,), gyro, acc (N, 3), truth_t_ns
     (M,), pos (M, 3), quat_xyzw (M, 4), files, truth_where (names the truth in messages) and
     the topics (bags only)."""
     if fmt in ("ros1", "ros2"):
         s = rosbag.read_bag(path, imu_topic=imu_topic, truth_topic=truth_topic,
-                            use_receive_time=use_receive_time)
+                            use_receive_time=use_receive_time, ros_distro=ros_distro)
         return {"imu_t_ns": s.imu_t_ns, "gyro": s.gyro, "acc": s.acc,
                 "truth_t_ns": s.truth_t_ns, "pos": s.pos, "quat_xyzw": s.quat_xyzw,
                 "files": [path], "imu_where": f"{path}: topic {s.imu_topic}",
@@ -335,6 +336,7 @@ def read_recording(
     imu_topic: str | None = None,
     truth_topic: str | None = None,
     use_receive_time: bool = False,
+    ros_distro: str = rosbag.DEFAULT_ROS_DISTRO,
     imu_from_truth=None,
     truth_time_offset_s: float = 0.0,
     max_bridge_s: float = DEFAULT_MAX_BRIDGE_S,
@@ -373,6 +375,8 @@ def read_recording(
       truth_topic: bags: the truth topic (``PoseStamped``, ``PoseWithCovarianceStamped``,
         ``Odometry`` or ``TransformStamped``; default: the only one).
       use_receive_time: bags: the bag's receive times instead of the header stamps.
+      ros_distro: ROS 2 bags: the distribution (:data:`pidio_jax.data.rosbag.ROS_DISTROS`)
+        whose standard message definitions read the types a bag does not store.
       imu_from_truth: None (the truth tracks the IMU), or ``(quaternion (x, y, z, w),
         translation (x, y, z) m)`` of ``T_IT`` (step 5).
       truth_time_offset_s: added to the truth's times, s.
@@ -406,6 +410,7 @@ def read_recording(
     """
     path = os.fspath(path)
     frame = _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth)
+    rosbag.check_ros_distro(ros_distro)
     fmt = recording_format(path)
     if fmt is None:
         if os.path.isdir(path):
@@ -420,7 +425,7 @@ def read_recording(
         if fmt == "euroc" and base == "mav0":
             base = os.path.basename(os.path.dirname(os.path.normpath(path)))
         name = os.path.splitext(base)[0] if os.path.isfile(path) else base
-    s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time)
+    s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time, ros_distro)
     ti = np.asarray(s["imu_t_ns"], np.int64)
     tt = np.asarray(s["truth_t_ns"], np.int64) + int(round(truth_time_offset_s * 1e9))
     for t, where in ((ti, s["imu_where"]), (tt, s["truth_where"])):
@@ -498,7 +503,8 @@ def read_recording(
                     [np.asarray(x, np.float64).tolist() for x in imu_from_truth],
                     "truth_time_offset_s": float(truth_time_offset_s),
                     "max_bridge_s": float(max_bridge_s), "acc_scale": float(acc_scale),
-                    "gyro_scale": float(gyro_scale), "use_receive_time": bool(use_receive_time)},
+                    "gyro_scale": float(gyro_scale), "use_receive_time": bool(use_receive_time),
+                    "ros_distro": ros_distro},
     }
     if "topics" in s:
         meta["topics"] = s["topics"]
@@ -528,12 +534,14 @@ _SAID: set = set()
 def data_block(c) -> None:
     """The recordings fields of a data config ``c``: the rate measured when they load
     (``rate_hz`` 0 until :func:`resolve`), the bag topics ("" for the only one), the truth's
-    frame and clock, the units, and empty splits (:func:`split_names`: every recording but the
+    frame and clock, the ROS 2 distribution of bags without stored definitions, the units, and
+    empty splits (:func:`split_names`: every recording but the
     last trains, the last tests)."""
     c.rate_hz = 0  # measured by resolve(); window, chunk and strides follow it
     c.imu_topic = ""
     c.truth_topic = ""
     c.use_receive_time = False
+    c.ros_distro = rosbag.DEFAULT_ROS_DISTRO
     c.imu_from_truth = ()
     c.truth_time_offset_s = 0.0
     c.acc_scale = 1.0
@@ -548,6 +556,7 @@ def options(data_cfg) -> dict:
     return dict(imu_topic=data_cfg.get("imu_topic", "") or None,
                 truth_topic=data_cfg.get("truth_topic", "") or None,
                 use_receive_time=bool(data_cfg.get("use_receive_time", False)),
+                ros_distro=str(data_cfg.get("ros_distro", rosbag.DEFAULT_ROS_DISTRO)),
                 imu_from_truth=(frame[:4], frame[4:]) if frame else None,
                 truth_time_offset_s=float(data_cfg.get("truth_time_offset_s", 0.0)),
                 max_bridge_s=float(data_cfg.get("max_bridge_s", DEFAULT_MAX_BRIDGE_S)),

@@ -3,7 +3,11 @@
 A ROS 1 bag is one ``NAME.bag`` file; a ROS 2 bag is a folder ``NAME/`` holding
 ``metadata.yaml`` and its storage files (sqlite3 ``.db3`` or ``.mcap``). Both are read with
 `rosbags <https://gitlab.com/ternaris/rosbags>`_ (pure Python, no ROS install), messages
-deserialised with the type definitions stored in the bag.
+deserialised with the type definitions stored in the bag. A ROS 2 bag recorded before Jazzy
+stores none (``metadata.yaml`` versions 4 to 8, sqlite3 without ``message_definitions``, mcap
+channels without a schema or with an empty one): its types are taken from the standard
+definitions of a ROS 2 distribution (``ros_distro``, :data:`ROS_DISTROS`, default
+:data:`DEFAULT_ROS_DISTRO`), for each type the bag does not define.
 
 Streams:
 
@@ -29,6 +33,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from pidio_jax import constants
 from pidio_jax.data.types import DataFormatError
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -43,6 +48,29 @@ TRUTH_TYPES = {
 #: Storage of :func:`write_bag`: a ROS 1 bag file, or a ROS 2 bag folder in sqlite3 or mcap.
 STORAGES = ("ros1", "sqlite3", "mcap")
 _MIN_QUAT_NORM = 1e-3
+#: ROS 2 distributions whose standard message definitions read a bag that stores none (the
+#: ``rosbags.typesys.Stores`` ``ROS2_<NAME>`` stores). A ROS 1 bag always stores its own.
+ROS_DISTROS = constants.ROS_DISTROS
+DEFAULT_ROS_DISTRO = "humble"
+
+
+def check_ros_distro(value) -> str:
+    """``value`` when it is one of :data:`ROS_DISTROS`.
+
+    Raises:
+      ValueError: one line naming the value and the distributions.
+    """
+    if value not in ROS_DISTROS:
+        raise ValueError(f"ros_distro={value!r}: want one of {', '.join(ROS_DISTROS)} (the ROS 2 "
+                         "distribution whose message definitions read a bag that stores none)")
+    return value
+
+
+def _typestore(ros_distro: str):
+    """rosbags' typestore of the standard definitions of ROS 2 ``ros_distro``."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores[f"ROS2_{check_ros_distro(ros_distro).upper()}"])
 
 
 def is_ros2_bag(path: str | os.PathLike) -> bool:
@@ -104,16 +132,69 @@ class BagStreams:
     topics: dict
 
 
-def _open(path: str):
+def _reader2_class():
+    """rosbags' ROS 2 bag reader, reading the bags that store no definitions as rosbag2 wrote
+    them before Jazzy: an empty stored definition (an mcap schema with no text, as the early
+    mcap plugin writes for each type and later ones for unknown types) counts as none, so that
+    the distribution's is taken for it; an mcap channel without a schema (schema id 0, which
+    rosbags' mcap storage names ``__schemaless__``) has the type ``metadata.yaml`` gives its
+    topic, so that its messages are found."""
+    from rosbags.interfaces import MessageDefinition, MessageDefinitionFormat
+    from rosbags.rosbag2 import Reader
+
+    class _Reader2(Reader):
+        def open(self) -> None:
+            super().open()
+            none = MessageDefinition(MessageDefinitionFormat.NONE, "")
+            conns = self.connections  # the bag's list, which AnyReader reads
+            conns[:] = [c._replace(msgdef=none) if not c.msgdef.data.strip() else c
+                        for c in conns]
+            types = {c.topic: c.msgtype for c in conns}
+            for storage in getattr(self.storage, "storages", ()):
+                own = storage.connections
+                own[:] = [c._replace(msgtype=types.get(c.topic, c.msgtype))
+                          if c.msgtype == "__schemaless__" else c for c in own]
+
+    return _Reader2
+
+
+def _open(path: str, ros_distro: str = DEFAULT_ROS_DISTRO):
     from rosbags.highlevel import AnyReader
 
     if not (path.endswith(".bag") and os.path.isfile(path)) and not is_ros2_bag(path):
         raise DataFormatError(path, None, "not a ROS 1 bag file (NAME.bag) or a ROS 2 bag "
                               "folder (with metadata.yaml)")
-    return AnyReader([pathlib.Path(path)])
+    if not is_ros2_bag(path):
+        return AnyReader([pathlib.Path(path)])
+    reader = AnyReader([pathlib.Path(path)], default_typestore=_typestore(ros_distro))
+    reader.readers = [_reader2_class()(pathlib.Path(path))]
+    return reader
 
 
-def list_topics(path: str | os.PathLike) -> dict[str, TopicInfo]:
+def require_types(path: str, reader, topics: Mapping[str, str], ros_distro: str) -> None:
+    """Completes an open reader's types with the distribution's for each type of ``topics``
+    ({topic: msgtype}) the bag does not define (a bag defining some of its types only).
+
+    Raises:
+      DataFormatError: one line naming the topic and its type, which neither the bag nor ROS 2
+        ``ros_distro`` defines.
+    """
+    known = reader.typestore.fielddefs
+    missing = {t: m for t, m in topics.items() if m not in known}
+    if not missing or not reader.is2:
+        return
+    default = _typestore(ros_distro).fielddefs
+    for topic, msgtype in missing.items():
+        if msgtype not in default:
+            raise DataFormatError(path, None, f"topic {topic}: type {msgtype} has no definition "
+                                  f"in the bag and is not a standard ROS 2 {ros_distro} type "
+                                  "(set data.ros_distro, or record the bag with its message "
+                                  "definitions)")
+    reader.typestore.register({k: v for k, v in default.items() if k not in known})
+
+
+def list_topics(path: str | os.PathLike, *,
+                ros_distro: str = DEFAULT_ROS_DISTRO) -> dict[str, TopicInfo]:
     """The topics of a bag, by name.
 
     Raises:
@@ -121,7 +202,7 @@ def list_topics(path: str | os.PathLike) -> dict[str, TopicInfo]:
     """
     path = str(path)
     try:
-        with _open(path) as reader:
+        with _open(path, ros_distro) as reader:
             return _topics(reader)
     except _reader_errors() as err:
         raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
@@ -361,6 +442,7 @@ def read_bag(
     imu_topic: str | None = None,
     truth_topic: str | None = None,
     use_receive_time: bool = False,
+    ros_distro: str = DEFAULT_ROS_DISTRO,
 ) -> BagStreams:
     """Reads the IMU and truth streams of a ROS 1 bag or a ROS 2 bag folder.
 
@@ -369,26 +451,29 @@ def read_bag(
       imu_topic: the ``sensor_msgs/msg/Imu`` topic (default: the only one).
       truth_topic: the truth topic, of a type of :data:`TRUTH_TYPES` (default: the only one).
       use_receive_time: take the bag's receive times instead of the header stamps.
+      ros_distro: ROS 2 bags: the distribution (:data:`ROS_DISTROS`) whose standard message
+        definitions read the types the bag does not define.
 
     Returns:
       :class:`BagStreams`, both streams sorted by time.
 
     Raises:
       DataFormatError: (one line naming the bag, and the topic where there is one) the bag is
-        missing, truncated or corrupt; no topic or several fit and none was named; a topic
-        has no messages; a message holds NaN or inf; two messages of a stream share a stamp
+        missing, truncated or corrupt; no topic or several fit and none was named; a topic's
+        type is defined neither by the bag nor by ``ros_distro``; a topic has no messages; a
+        message holds NaN or inf; two messages of a stream share a stamp
         (streams only out of order are sorted, with a warning); a quaternion has zero norm.
     """
     path = os.fspath(path)
     try:
-        with _open(path) as reader:
+        with _open(path, ros_distro) as reader:
             topics = _topics(reader)
             imu_name = pick_topic(path, topics, (IMU_TYPE,), imu_topic, "IMU", "imu_topic")
             truth_name = pick_topic(path, topics, tuple(TRUTH_TYPES), truth_topic, "truth",
                                     "truth_topic")
-            streams = _read_streams(path, reader, {imu_name: IMU_TYPE,
-                                                   truth_name: topics[truth_name].msgtype},
-                                    use_receive_time)
+            wanted = {imu_name: IMU_TYPE, truth_name: topics[truth_name].msgtype}
+            require_types(path, reader, wanted, ros_distro)
+            streams = _read_streams(path, reader, wanted, use_receive_time)
     except _reader_errors() as err:
         raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
                               f"{_one_line(err)}") from None
