@@ -3,7 +3,8 @@
     python -m experiments.predict --workdir=runs/quick --input=PATH --out=FILE \\
         [--format=auto|euroc|oxiod|kitti|csv|recording] [--checkpoint=best|latest|<step>]
 
-Inputs (``--format=auto`` tells them apart by their layout):
+Inputs (``--format=auto`` tells them apart by their layout; they are read by
+:func:`pidio_jax.data.inputs.read_input`):
 
 - ``euroc``: an EuRoC/ASL folder holding ``mav0/imu0/data.csv`` (truth from
   ``mav0/state_groundtruth_estimate0/data.csv`` when present);
@@ -47,7 +48,6 @@ model and seed) is an error naming the model workdirs inside it.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import types
 
@@ -56,120 +56,19 @@ from absl import app, flags, logging
 
 from experiments import cli
 from pidio_jax import evaluation, evaluation_io
-from pidio_jax.constants import STANDARD_GRAVITY
+from pidio_jax.data.inputs import INPUT_FORMATS, Part, read_input
 from pidio_jax.errors import UserError
 
 FLAGS = flags.FLAGS
 flags.DEFINE_string("workdir", None, "A workdir written by experiments.train.")
 flags.DEFINE_string("input", None, "The recording: a folder or a file (see --format).")
 flags.DEFINE_string("out", None, "Output trajectory: .tum (TUM) or .txt (KITTI poses).")
-flags.DEFINE_enum("format", "auto", ["auto", "euroc", "oxiod", "kitti", "csv", "recording"],
+flags.DEFINE_enum("format", "auto", list(INPUT_FORMATS),
                   "Input format; auto tells them apart by their layout.")
 flags.DEFINE_string("checkpoint", "best", "best | latest | <step>.")
 flags.mark_flags_as_required(["workdir", "input", "out"])
 
 OUT_FORMATS = (".tum", ".txt")
-
-
-@dataclasses.dataclass
-class Part:
-    """One contiguous piece of a recording: t (M,) s, gyro, acc (M, 3); rot (M, 3, 3) and pos
-    (M, 3) world-from-body truth or None; ``t0`` (s) added to ``t`` for the written clock."""
-
-    t: np.ndarray
-    gyro: np.ndarray
-    acc: np.ndarray
-    rot: np.ndarray | None = None
-    pos: np.ndarray | None = None
-    t0: float = 0.0
-    driving: bool = False
-
-
-def detect_format(path: str) -> str:
-    """The input format of ``path`` from its layout (see the module docstring)."""
-    from pidio_jax.data import rosbag, tum
-
-    if os.path.isdir(path):
-        if os.path.isfile(os.path.join(path, "mav0", "imu0", "data.csv")):
-            return "euroc"
-        if os.path.isdir(os.path.join(path, "oxts")):
-            return "kitti"
-        if rosbag.is_ros2_bag(path):
-            return "recording"
-        raise UserError(f"--input={path}: a folder that is neither EuRoC/ASL (mav0/imu0/data.csv)"
-                        ", a KITTI extract drive (oxts/) nor a ROS 2 bag (metadata.yaml); set "
-                        "--format")
-    if not os.path.isfile(path):
-        raise UserError(f"--input={path}: no such file or folder")
-    base = os.path.basename(path)
-    if base.startswith("imu") and base.endswith(".csv") and base[3:-4].isdigit():
-        return "oxiod"
-    if base.lower().endswith(".bag") or (base.lower().endswith(".csv")
-                                         and os.path.isfile(tum.tum_path_for(path))):
-        return "recording"
-    return "csv"
-
-
-# The readers this command uses (one place, public functions only).
-def _readers():
-    from pidio_jax.data import euroc, kitti, oxiod, parsing, plain_csv
-
-    return kitti, oxiod, euroc, parsing, plain_csv
-
-
-def _seq_part(seq, *, t0=0.0, driving=False) -> Part:
-    return Part(np.asarray(seq.t), np.asarray(seq.gyro), np.asarray(seq.acc),
-                np.asarray(seq.rot), np.asarray(seq.pos), t0=t0, driving=driving)
-
-
-def read_input(path: str, fmt: str, max_gap_s: float = 0.2,
-               recording_options: dict | None = None) -> list[Part]:
-    """The parts of a recording (module docstring); ``max_gap_s`` (s) is the longest sample
-    interval kept inside a part of a plain CSV (the model's ``data.max_bridge_s``);
-    ``recording_options`` the keywords of :func:`pidio_jax.data.read_recording` for
-    ``fmt="recording"`` (default: ``max_bridge_s=max_gap_s``)."""
-    kitti, oxiod, euroc, parsing, plain_csv = _readers()
-    if fmt == "auto":
-        fmt = detect_format(path)
-    if fmt == "recording":
-        from pidio_jax.data import recordings
-
-        opts = recording_options or {"max_bridge_s": max_gap_s}
-        return [_seq_part(s, t0=float(s.meta["t0_ns"]) * 1e-9)
-                for s in recordings.read_recording(path, **opts)]
-    if fmt == "csv":
-        return [Part(t, gyro, acc) for t, gyro, acc in plain_csv.read_plain_csv_parts(
-            path, max_gap_s)]
-    if fmt == "kitti":
-        return [_seq_part(s, driving=True) for s in kitti.read_kitti_raw_drive(path)]
-    if fmt == "oxiod":
-        vi = os.path.join(os.path.dirname(path), "vi" + os.path.basename(path)[3:])
-        if os.path.isfile(vi):
-            return [_seq_part(s) for s in oxiod.read_oxiod_recording(path, vi)]
-        names = oxiod.OXIOD_IMU_FIELDS
-        imu = parsing.parse_numeric_table(path, 16, ",", names)
-        parsing.check_bounds(path, imu, range(4, 7), parsing.MAX_GYRO, names, unit="rad/s")
-        parsing.check_bounds(path, imu, range(7, 13), parsing.MAX_ACC / STANDARD_GRAVITY, names,
-                             unit="g")
-        t = np.arange(imu.shape[0]) / 100.0  # OxIOD's time base (the reader's): k / 100 s
-        return [Part(t, imu[:, 4:7], oxiod.oxiod_specific_force(imu[:, 7:10], imu[:, 10:13]))]
-    if fmt == "euroc":
-        if os.path.isfile(os.path.join(path, "mav0", "state_groundtruth_estimate0", "data.csv")):
-            seq = euroc.read_euroc_sequence(path)
-            return [_seq_part(seq, t0=float(seq.meta["t0_ns"]) * 1e-9)]
-        imu_path = os.path.join(path, "mav0", "imu0", "data.csv")
-        names = ("timestamp", "w_RS_S_x", "w_RS_S_y", "w_RS_S_z", "a_RS_S_x", "a_RS_S_y",
-                 "a_RS_S_z")
-        ts, imu, head = euroc.parse_asl_csv(imu_path, names)
-        for cols, limit, unit in ((range(0, 3), parsing.MAX_GYRO, "rad/s"),
-                                  (range(3, 6), parsing.MAX_ACC, "m/s^2")):
-            parsing.check_bounds(imu_path, imu, cols, limit, names, unit=unit, column_offset=1,
-                                 first_line=head + 1)
-        keep = parsing.monotonic_keep(ts)
-        ts, imu = ts[keep], imu[keep]
-        return [Part((ts - ts[0]).astype(np.float64) * 1e-9, imu[:, :3], imu[:, 3:],
-                     t0=float(ts[0]) * 1e-9)]
-    raise UserError(f"--format={fmt}: unknown")
 
 
 def part_paths(out: str, count: int) -> list[str]:

@@ -26,7 +26,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from pidio_jax import fileio, lie
-from pidio_jax.data.types import DataFormatError
+from pidio_jax.data import tum
 from pidio_jax.metrics import check_poses
 
 __all__ = [
@@ -121,11 +121,11 @@ def write_tum(path: str | os.PathLike, timestamps, poses) -> None:
 
 
 def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Reads a TUM trajectory file (see :func:`write_tum`).
-
-    Blank lines and lines starting with ``#`` are skipped; every other line must hold exactly 8
-    finite numbers, ``timestamp tx ty tz qx qy qz qw``, with a quaternion of norm within 1e-3
-    of one (it is normalised).
+    """Reads a TUM trajectory file (see :func:`write_tum`) with
+    :func:`pidio_jax.data.tum.read_tum`: every line that is not blank or a ``#`` comment holds
+    8 finite numbers, ``timestamp tx ty tz qx qy qz qw``, with a quaternion of norm within
+    :data:`pidio_jax.data.parsing.UNIT_QUAT_TOLERANCE` of one (it is normalised); a file
+    without poses gives none.
 
     Returns:
       (timestamps (N,) float64 seconds, poses (N, 4, 4) float64).
@@ -134,33 +134,12 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
       DataFormatError: naming the file and the 1-based line, for a line with the wrong count of
         numbers, a field that is not a finite number, or a quaternion that is not unit.
     """
-    rows = []
-    with open(path, encoding="ascii", errors="replace") as f:
-        for lineno, line in enumerate(f, start=1):
-            fields = line.split()
-            if not fields or fields[0].startswith("#"):
-                continue
-            if len(fields) != 8:
-                raise DataFormatError(path, lineno, f"expected 8 numbers (timestamp tx ty tz qx "
-                                      f"qy qz qw), got {len(fields)}")
-            try:
-                values = [float(x) for x in fields]
-            except ValueError:
-                bad = next(x for x in fields if not _is_float(x))
-                raise DataFormatError(path, lineno, f"{bad!r} is not a number") from None
-            if not all(math.isfinite(v) for v in values):
-                raise DataFormatError(path, lineno, f"non-finite value in {line.strip()!r}")
-            norm = math.sqrt(sum(v * v for v in values[4:]))
-            if abs(norm - 1.0) > 1e-3:
-                raise DataFormatError(path, lineno, f"quaternion (qx qy qz qw) has norm {norm:.6g}"
-                                      ", not 1")
-            rows.append(values)
-    mat = np.asarray(rows, np.float64).reshape(-1, 8)
-    poses = np.broadcast_to(np.eye(4), (len(rows), 4, 4)).copy()
-    if rows:
-        poses[:, :3, :3] = lie.quat_xyzw_to_matrix_f64(mat[:, 4:])
-        poses[:, :3, 3] = mat[:, 1:4]
-    return mat[:, 0].copy(), poses
+    t, pos, quat = tum.read_tum(path, unit_quaternion=True, increasing=False, allow_empty=True)
+    poses = np.broadcast_to(np.eye(4), (len(t), 4, 4)).copy()
+    if len(t):
+        poses[:, :3, :3] = lie.quat_xyzw_to_matrix_f64(quat)
+        poses[:, :3, 3] = pos
+    return t, poses
 
 
 def _is_float(text: str) -> bool:

@@ -56,12 +56,13 @@ import numpy as np
 
 from pidio_jax import checkpoint as ckpt
 from pidio_jax import evaluation, lie, metrics, schema
+from pidio_jax.data import parsing
 from pidio_jax.errors import UserError
 
 #: Default windows per jitted call (:attr:`Predictor.batch`).
 BATCH = 8
 #: Relative tolerance on the recording's sample interval against the model's rate.
-RATE_TOLERANCE = 0.01
+RATE_TOLERANCE = parsing.RATE_TOLERANCE
 #: :meth:`Predictor.input_mismatch`: the largest distance of a recording's channel mean from
 #: the training mean, in training spreads (standard deviations).
 INPUT_MEAN_LIMIT = 4.0

@@ -90,7 +90,12 @@ def test_the_splits_hold_the_recordings_as_written(tmp_path):
     b = out["test"][0]
     np.testing.assert_array_equal(b.gyro, seqs["b_ros2"].gyro)
     np.testing.assert_allclose(b.pos, seqs["b_ros2"].pos, atol=1e-9)
-    assert c.data.rate_hz == 100 and recordings._READ == {}  # read once, nothing kept
+    assert c.data.rate_hz == 100
+    from pidio_jax import constants
+
+    assert not [k for k, v in vars(recordings).items()  # nothing kept between loads
+                if isinstance(v, (dict, list, set)) and not k.startswith("__")
+                and v is not vars(constants).get(k)]
 
 
 def test_the_recordings_options_reach_the_reader(tmp_path):
@@ -145,3 +150,25 @@ def test_train_evaluate_predict_and_describe_a_mixed_folder_from_the_command_lin
     for _, name in MIXED:
         assert f"| {name} |" in out
     assert "| e_euroc | euroc | 25.0 | 100 | 100 | - | 0 | 0 | 0 | 1 | test |" in out
+
+
+def test_two_loads_in_one_process_share_nothing(tmp_path, monkeypatch, caplog):
+    """Each load has its own LoadLog: the recordings its resolve read reach its own load only
+    (each file read once in a load, and again by the next load), and each load logs its
+    default split."""
+    root, _ = _folder(tmp_path, seconds=4.0, formats=MIXED[:2])
+    reads = []
+    read = recordings.read_recording
+    monkeypatch.setattr(recordings, "read_recording",
+                        lambda path, **kw: reads.append(os.path.basename(path)) or read(path, **kw))
+    ids = {"train": (), "test": (), "val": ()}
+    for _ in range(2):
+        c = _config(root)
+        log = recordings.LoadLog()
+        with caplog.at_level("INFO", logger="pidio_jax.data.recordings"):
+            recordings.resolve(c.data, log)
+            out = recordings.load(c.data, ids, log)
+        assert [s.name for s in out["test"]] == ["b_ros2"] and log.read == {}
+    assert reads == ["a_ros1.bag", "b_ros2"] * 2
+    said = [r for r in caplog.records if "testing on the last (b_ros2)" in r.getMessage()]
+    assert len(said) == 2

@@ -10,6 +10,7 @@ warning. See ``docs/datasets_defects.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import math
 import os
@@ -117,6 +118,90 @@ def check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
                  first_line=ghead + 1, **kw)
 
 
+@dataclasses.dataclass(frozen=True)
+class AslTables:
+    """The IMU and truth tables of an ASL folder, as :func:`read_asl_tables` checked them.
+
+    Attributes:
+      imu_t_ns: (N,) int64 IMU timestamps, ns, as written.
+      imu: (N, 6) float64 ``w_RS_S`` (rad/s) and ``a_RS_S`` (m/s^2).
+      keep: (N,) bool, the samples later than every earlier kept one.
+      imu_path, imu_head: the IMU file and its header line count (row i is line
+        ``i + imu_head + 1``).
+      truth_t_ns: (M,) int64 increasing truth timestamps, ns (None without truth).
+      truth: (M, 16) float64 ``p_RS_R, q_RS (w x y z), v_RS_R, b_w_RS_S, b_a_RS_S`` (None).
+      truth_path, truth_head: the truth file and its header line count.
+    """
+
+    imu_t_ns: np.ndarray
+    imu: np.ndarray
+    keep: np.ndarray
+    imu_path: str
+    imu_head: int
+    truth_t_ns: np.ndarray | None
+    truth: np.ndarray | None
+    truth_path: str
+    truth_head: int
+
+
+def read_asl_tables(seq_dir: str, *, truth: bool = True,
+                    max_truth_gap_s: float | None = None) -> AslTables:
+    """Reads and checks ``<seq_dir>/mav0/imu0/data.csv`` and (``truth``)
+    ``<seq_dir>/mav0/state_groundtruth_estimate0/data.csv``: the rows (:func:`parse_asl_csv`),
+    the physical bounds, the IMU timestamps (those not later than the latest kept one are
+    dropped by :attr:`AslTables.keep`, with a warning naming the file, first line and count),
+    the truth's timestamps (increasing; steps over ``max_truth_gap_s`` s are an error unless it
+    is None) and quaternions (norm at least :data:`MIN_QUAT_NORM`).
+
+    Raises:
+      DataFormatError: naming the file and line of the first problem.
+    """
+    imu_path = os.path.join(seq_dir, "mav0", "imu0", "data.csv")
+    gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
+    ts, imu, head = parse_asl_csv(imu_path, EUROC_IMU_FIELDS)
+    tg = gt = None
+    ghead = 0
+    if truth:
+        tg, gt, ghead = parse_asl_csv(gt_path, EUROC_GT_FIELDS)
+        check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
+    else:
+        for cols, limit, unit in ((range(0, 3), MAX_GYRO, "rad/s"), (range(3, 6), MAX_ACC,
+                                                                      "m/s^2")):
+            check_bounds(imu_path, imu, cols, limit, EUROC_IMU_FIELDS, unit=unit,
+                         column_offset=1, first_line=head + 1)
+    keep = monotonic_keep(ts)
+    if not keep.all():
+        first = int(np.nonzero(~keep)[0][0])
+        warnings.warn(
+            f"{imu_path}, line {first + head + 1}: {int((~keep).sum())} sample(s) dropped whose "
+            "timestamp is not later than the latest kept one",
+            stacklevel=3,
+        )
+    if truth:
+        _check_truth(gt_path, tg, gt, ghead, max_truth_gap_s)
+    return AslTables(ts, imu, keep, imu_path, head, tg, gt, gt_path, ghead)
+
+
+def _check_truth(gt_path, tg, gt, ghead, max_gap_s) -> None:
+    dg = np.diff(tg)
+    if (dg <= 0).any():
+        i = int(np.nonzero(dg <= 0)[0][0]) + 1
+        raise DataFormatError(gt_path, i + ghead + 1,
+                              f"timestamp {tg[i]} is not later than the previous {tg[i - 1]}")
+    if max_gap_s is not None and (dg > max_gap_s * 1e9).any():
+        i = int(np.nonzero(dg > max_gap_s * 1e9)[0][0])
+        raise DataFormatError(
+            gt_path, i + ghead + 2,
+            f"ground-truth gap of {dg[i] * 1e-9:.3f} s before this line (over "
+            f"{max_gap_s} s); interpolating across it would invent poses")
+    qn = np.linalg.norm(gt[:, 3:7], axis=-1)
+    if (qn < MIN_QUAT_NORM).any():
+        i = int(np.nonzero(qn < MIN_QUAT_NORM)[0][0])
+        raise DataFormatError(gt_path, i + ghead + 1,
+                              f"quaternion q_RS (w x y z) {tuple(gt[i, 3:7].tolist())} has norm "
+                              f"{qn[i]:.3g} and cannot be normalised")
+
+
 def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence:
     """Read one EuRoC MAV sequence in the ASL format, truth interpolated to the IMU instants.
 
@@ -148,36 +233,9 @@ def read_euroc_sequence(seq_dir: str, *, name: str | None = None) -> ImuSequence
     """
     if not os.path.isdir(seq_dir):
         raise DataFormatError(seq_dir, None, "EuRoC sequence folder not found")
-    imu_path = os.path.join(seq_dir, "mav0", "imu0", "data.csv")
-    gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
-    ts, imu, head = parse_asl_csv(imu_path, EUROC_IMU_FIELDS)
-    tg, gt, ghead = parse_asl_csv(gt_path, EUROC_GT_FIELDS)
-    check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
-    keep = monotonic_keep(ts)
-    if not keep.all():
-        first = int(np.nonzero(~keep)[0][0])
-        warnings.warn(
-            f"{imu_path}, line {first + head + 1}: {int((~keep).sum())} sample(s) dropped whose "
-            "timestamp is not later than the latest kept one",
-            stacklevel=2,
-        )
-    dg = np.diff(tg)
-    if (dg <= 0).any():
-        i = int(np.nonzero(dg <= 0)[0][0]) + 1
-        raise DataFormatError(gt_path, i + ghead + 1,
-                              f"timestamp {tg[i]} is not later than the previous {tg[i - 1]}")
-    if (dg > EUROC_MAX_TRUTH_GAP * 1e9).any():
-        i = int(np.nonzero(dg > EUROC_MAX_TRUTH_GAP * 1e9)[0][0])
-        raise DataFormatError(
-            gt_path, i + ghead + 2,
-            f"ground-truth gap of {dg[i] * 1e-9:.3f} s before this line (over "
-            f"{EUROC_MAX_TRUTH_GAP} s); interpolating across it would invent poses")
-    qn = np.linalg.norm(gt[:, 3:7], axis=-1)
-    if (qn < MIN_QUAT_NORM).any():
-        i = int(np.nonzero(qn < MIN_QUAT_NORM)[0][0])
-        raise DataFormatError(gt_path, i + ghead + 1,
-                              f"quaternion q_RS (w x y z) {tuple(gt[i, 3:7].tolist())} has norm "
-                              f"{qn[i]:.3g} and cannot be normalised")
+    a = read_asl_tables(seq_dir, max_truth_gap_s=EUROC_MAX_TRUTH_GAP)
+    ts, imu, keep, head, tg, gt = a.imu_t_ns, a.imu, a.keep, a.imu_head, a.truth_t_ns, a.truth
+    imu_path, gt_path = a.imu_path, a.truth_path
     inside = keep & (ts >= tg[0]) & (ts <= tg[-1])
     idx = np.nonzero(inside)[0]
     if idx.size < 2:

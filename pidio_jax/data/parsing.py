@@ -165,6 +165,12 @@ MAX_POSITION = 1e7
 #: Smallest norm of a quaternion the readers normalise (the datasets' quaternions are unit to
 #: the printed precision; a norm near 0 is a tracking loss, not a rotation).
 MIN_QUAT_NORM = 1e-3
+#: Largest distance from 1 of the norm of a quaternion a trajectory file must hold as a unit
+#: one (the trajectories this package writes print 10 digits).
+UNIT_QUAT_TOLERANCE = 1e-3
+#: Largest relative difference between two IMU rates that are the same rate (a recording's
+#: measured rate and the configured or trained one, or the recordings of one run).
+RATE_TOLERANCE = 0.01
 
 
 def check_bounds(

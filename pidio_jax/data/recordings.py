@@ -8,18 +8,53 @@ One recording is one of:
 * ``NAME/mav0/``: the EuRoC / ASL layout (``imu0/data.csv`` and
   ``state_groundtruth_estimate0/data.csv``, read by :func:`pidio_jax.data.euroc.parse_asl_csv`).
 
-:func:`read_recording` turns one into :class:`~pidio_jax.data.types.ImuSequence` parts: the
-truth is put on the IMU's clock (``truth_time_offset_s``) and in the IMU's frame
-(``imu_from_truth``), interpolated to the IMU timestamps (slerp for the rotation, linear for the
-position), IMU samples outside the truth's span are dropped, truth dropouts up to
-``max_bridge_s`` are bridged by that interpolation and longer ones (and IMU gaps as long) split
-the recording; the rate is measured (median step, each sample's own interval kept in ``t``)
-and the units checked against gravity and the truth's rotation. :func:`list_recordings` lists
-the recordings of a folder, named by their stems.
+:func:`read_recording` turns one into :class:`~pidio_jax.data.types.ImuSequence` parts, in
+these steps:
+
+1. The IMU samples are scaled: ``gyro * gyro_scale`` (rad/s), ``acc * acc_scale`` (m/s^2).
+2. ``truth_time_offset_s`` is added to the truth's times (puts them on the IMU's clock).
+3. The truth must cover at least half of the IMU's time span (:data:`MIN_TRUTH_COVER`); IMU
+   samples outside it are dropped (one log line gives how many).
+4. Truth dropouts (steps over 1.5 times the truth's median step) up to ``max_bridge_s`` are
+   bridged by the interpolation; IMU samples inside a longer one are dropped and the recording
+   is split there (and at IMU gaps over ``max_bridge_s``) into parts ``<name>_part<k>``; parts
+   under 2 samples are dropped. A warning names each kind.
+5. The truth is interpolated to each IMU timestamp (:func:`interpolate_poses`: slerp for the
+   rotation, linear for the position) and moved to the IMU's frame: with ``imu_from_truth =
+   (q, t)`` the transform ``T_IT`` mapping a point's coordinates in the tracked body's frame to
+   the IMU's (``p_I = R(q) p_T + t``), the IMU's pose is ``T_WI = T_WT T_IT^-1``.
+6. The rate is measured (1 / the median IMU step of the kept samples); ``rate_hz``, when given,
+   must agree within 1 % (:data:`~pidio_jax.data.parsing.RATE_TOLERANCE`). Each sample keeps
+   its own time (jitter is kept in ``t``).
+7. Units: the mean ``|acc|`` must lie in :data:`ACC_NORM_RANGE_G` times g, and the gyro's
+   rotation over 0.2 s windows must be :data:`GYRO_RATIO_RANGE` times the truth's (when the
+   truth turns at least :data:`GYRO_CHECK_MIN_ANGLE` rad in all; else the 99th percentile of
+   ``|gyro|`` must stay under :data:`GYRO_FULL_SCALE`).
+
+Each part has ``t`` (N,) s from the recording's first kept IMU sample (``meta["t0_ns"]`` its
+stamp), ``gyro``/``acc`` (N, 3), ``rot`` (N, 3, 3) world-from-IMU, ``pos`` (N, 3) m, ``vel``
+None (velocity comes from the positions, see
+:func:`pidio_jax.data.windows.sequence_velocity`); ``meta`` holds ``domain`` and ``source``
+("recording"), ``format``, ``rate_hz``, ``measured_rate_hz``, ``truth_rate_hz``, ``units``,
+``files``, ``imu_topic``/``truth_topic`` (None but for bags), ``dropped_outside_truth``
+(before, after), ``dropped_in_gaps`` (samples inside the truth's span dropped: in truth
+dropouts over ``max_bridge_s``, or in parts under 2 samples), the dropout counts, ``part`` (k,
+parts), ``mean_acc_norm`` (m/s^2), ``gyro_truth_ratio`` (None when unchecked) and ``options``.
+Every problem is a :class:`~pidio_jax.data.types.DataFormatError`, one line naming the file
+(and the topic of a bag): the readers' (:func:`pidio_jax.data.rosbag.read_bag`,
+:func:`pidio_jax.data.tum.read_csv_tum`, :func:`pidio_jax.data.euroc.read_asl_tables`); not a
+recording; truth covering under half of the IMU's span; a truth step over ``max_bridge_s``; no
+part left; a rate other than ``rate_hz``; a units check failing (the message gives the measured
+value and the likely cause).
+
+:func:`list_recordings` lists the recordings of a folder, named by their stems. The recordings
+data source (:func:`resolve`, :func:`load`, :func:`describe`) reads every recording of
+``data.root``; what one load has read and logged is a :class:`LoadLog` of that load.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -29,7 +64,7 @@ import numpy as np
 
 from pidio_jax import lie
 from pidio_jax.constants import STANDARD_GRAVITY, UNITS
-from pidio_jax.data import euroc, parsing, rosbag, tum
+from pidio_jax.data import euroc, formats, parsing, rosbag, tum
 from pidio_jax.data.types import DataFormatError, ImuSequence
 
 log = logging.getLogger(__name__)
@@ -53,20 +88,13 @@ _DEG = math.pi / 180.0
 
 
 def recording_format(path: str | os.PathLike) -> str | None:
-    """The format (one of :data:`FORMATS`) of the recording at ``path``, or None when it is not
-    one. A CSV counts whether or not its TUM file is there (:func:`read_recording` says)."""
-    path = os.fspath(path)
-    if os.path.isfile(path):
-        ext = os.path.splitext(path)[1].lower()
-        return {".bag": "ros1", ".csv": "csv_tum"}.get(ext)
-    if rosbag.is_ros2_bag(path):
-        return "ros2"
-    if os.path.isdir(os.path.join(path, "mav0")):
-        return "euroc"
-    if os.path.basename(os.path.normpath(path)) == "mav0" and os.path.isdir(
-            os.path.join(path, "imu0")):
-        return "euroc"
-    return None
+    """The format (one of :data:`FORMATS`) of the recording at ``path``
+    (:func:`pidio_jax.data.formats.detect_format`), or None when it is not one. A CSV counts
+    whether or not its TUM file is there (:func:`read_recording` says)."""
+    fmt = formats.detect_format(path)
+    if fmt in ("csv", "oxiod") and os.fspath(path).lower().endswith(".csv"):
+        return "csv_tum"  # its TUM file is missing
+    return fmt if fmt in FORMATS else None
 
 
 def list_recordings(root: str | os.PathLike) -> list[tuple[str, str, str]]:
@@ -176,31 +204,12 @@ def _no_topics(path, fmt, imu_topic, truth_topic, use_receive_time) -> None:
 def _read_euroc_streams(path: str) -> dict:
     seq_dir = os.path.dirname(os.path.normpath(path)) if os.path.basename(
         os.path.normpath(path)) == "mav0" else path
-    imu_path = os.path.join(seq_dir, "mav0", "imu0", "data.csv")
-    gt_path = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
-    ts, imu, head = euroc.parse_asl_csv(imu_path, euroc.EUROC_IMU_FIELDS)
-    tg, gt, ghead = euroc.parse_asl_csv(gt_path, euroc.EUROC_GT_FIELDS)
-    euroc.check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
-    keep = parsing.monotonic_keep(ts)
-    if not keep.all():
-        first = int(np.flatnonzero(~keep)[0])
-        warnings.warn(f"{imu_path}, line {first + head + 1}: {int((~keep).sum())} sample(s) "
-                      "dropped whose timestamp is not later than the latest kept one",
-                      stacklevel=4)
-    bad = np.flatnonzero(np.diff(tg) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise DataFormatError(gt_path, i + ghead + 1,
-                              f"timestamp {tg[i]} is not later than the previous {tg[i - 1]}")
-    quat = gt[:, [4, 5, 6, 3]]
-    qn = np.linalg.norm(quat, axis=-1)
-    if (qn < 1e-3).any():
-        i = int(np.flatnonzero(qn < 1e-3)[0])
-        raise DataFormatError(gt_path, i + ghead + 1, f"quaternion q_RS has norm {qn[i]:.3g} "
-                              "and cannot be normalised")
-    return {"imu_t_ns": ts[keep], "gyro": imu[keep, 0:3], "acc": imu[keep, 3:6],
-            "truth_t_ns": tg, "pos": gt[:, 0:3], "quat_xyzw": quat,
-            "files": [imu_path, gt_path], "imu_where": imu_path, "truth_where": gt_path}
+    a = euroc.read_asl_tables(seq_dir)
+    keep = a.keep
+    return {"imu_t_ns": a.imu_t_ns[keep], "gyro": a.imu[keep, 0:3], "acc": a.imu[keep, 3:6],
+            "truth_t_ns": a.truth_t_ns, "pos": a.truth[:, 0:3],
+            "quat_xyzw": a.truth[:, [4, 5, 6, 3]], "files": [a.imu_path, a.truth_path],
+            "imu_where": a.imu_path, "truth_where": a.truth_path}
 
 
 # --------------------------------------------------------------------------------------------
@@ -223,7 +232,8 @@ def _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth)
     except (TypeError, ValueError):
         raise ValueError(f"imu_from_truth={imu_from_truth!r}: want (quaternion x y z w, "
                          "translation x y z m)") from None
-    if not (np.isfinite(q).all() and np.isfinite(t).all()) or np.linalg.norm(q) < 1e-3:
+    finite = np.isfinite(q).all() and np.isfinite(t).all()
+    if not finite or np.linalg.norm(q) < parsing.MIN_QUAT_NORM:
         raise ValueError(f"imu_from_truth={imu_from_truth!r}: want a finite nonzero quaternion "
                          "and a finite translation")
     return lie.quat_xyzw_to_matrix_f64(q), t
@@ -345,101 +355,121 @@ def read_recording(
     rate_hz: float | None = None,
     name: str | None = None,
 ) -> list[ImuSequence]:
-    """Reads one recording (a ROS 1 bag, a ROS 2 bag folder, ``NAME.csv`` + ``NAME.tum`` or
-    an EuRoC folder ``NAME/mav0/``) as the parts of ground-truthed IMU data it holds.
-
-    Steps, in order:
-
-    1. The IMU samples are scaled: ``gyro * gyro_scale`` (rad/s), ``acc * acc_scale`` (m/s^2).
-    2. ``truth_time_offset_s`` is added to the truth's times (puts them on the IMU's clock).
-    3. The truth must cover at least half of the IMU's time span; IMU samples outside it are
-       dropped (one log line gives how many).
-    4. Truth dropouts (steps over 1.5 times the truth's median step) up to ``max_bridge_s``
-       are bridged by the interpolation; IMU samples inside a longer one are dropped and the
-       recording is split there (and at IMU gaps over ``max_bridge_s``) into parts
-       ``<name>_part<k>``; parts under 2 samples are dropped. A warning names each kind.
-    5. The truth is interpolated to each IMU timestamp (:func:`interpolate_poses`) and moved to
-       the IMU's frame: with ``imu_from_truth = (q, t)`` the transform ``T_IT`` mapping a
-       point's coordinates in the tracked body's frame to the IMU's (``p_I = R(q) p_T + t``),
-       the IMU's pose is ``T_WI = T_WT T_IT^-1``.
-    6. The rate is measured (1 / the median IMU step of the kept samples); ``rate_hz``, when
-       given, must agree within 1 %. Each sample keeps its own time (jitter is kept in ``t``).
-    7. Units: the mean ``|acc|`` must lie in ``ACC_NORM_RANGE_G`` times g, and the gyro's
-       rotation over 0.2 s windows must be ``GYRO_RATIO_RANGE`` times the truth's (when the
-       truth turns at least ``GYRO_CHECK_MIN_ANGLE`` rad in all; else the 99th percentile of
-       ``|gyro|`` must stay under ``GYRO_FULL_SCALE``).
+    """Reads one recording (module docstring: the formats, the steps and the parts' fields)
+    as the parts of ground-truthed IMU data it holds.
 
     Args:
       path: the recording.
-      imu_topic: bags: the ``sensor_msgs/msg/Imu`` topic (default: the only one).
-      truth_topic: bags: the truth topic (``PoseStamped``, ``PoseWithCovarianceStamped``,
-        ``Odometry`` or ``TransformStamped``; default: the only one).
+      imu_topic, truth_topic: bags: the ``sensor_msgs/msg/Imu`` topic and the truth topic
+        (:data:`pidio_jax.data.rosbag.TRUTH_TYPES`; default: the only one of each).
       use_receive_time: bags: the bag's receive times instead of the header stamps.
       ros_distro: ROS 2 bags: the distribution (:data:`pidio_jax.data.rosbag.ROS_DISTROS`)
         whose standard message definitions read the types a bag does not store.
       imu_from_truth: None (the truth tracks the IMU), or ``(quaternion (x, y, z, w),
         translation (x, y, z) m)`` of ``T_IT`` (step 5).
-      truth_time_offset_s: added to the truth's times, s.
-      max_bridge_s: longest truth dropout bridged, s.
-      acc_scale: factor to m/s^2 (9.80665 for samples in g).
-      gyro_scale: factor to rad/s (pi / 180 for samples in deg/s).
-      rate_hz: the expected IMU rate, Hz (default: the measured one).
-      name: the recording's name (default: the stem of ``path``).
+      truth_time_offset_s, max_bridge_s: added to the truth's times; longest dropout bridged (s).
+      acc_scale, gyro_scale: factors to m/s^2 (9.80665 for g) and rad/s (pi / 180 for deg/s).
+      rate_hz, name: the expected IMU rate, Hz (default: the measured one); the recording's
+        name (default: the stem of ``path``).
 
-    Returns:
-      list of :class:`ImuSequence` (one per part): ``t`` (N,) s from the recording's first
-      kept IMU sample (``meta["t0_ns"]`` its stamp), ``gyro``/``acc`` (N, 3), ``rot`` (N, 3, 3)
-      world-from-IMU, ``pos`` (N, 3) m, ``vel`` None (velocity comes from the positions, see
-      :func:`pidio_jax.data.windows.sequence_velocity`); ``meta`` holds ``domain`` and
-      ``source`` ("recording"), ``format``, ``rate_hz``, ``measured_rate_hz``,
-      ``truth_rate_hz``, ``units``, ``files``, ``imu_topic``/``truth_topic`` (None but for
-      bags), ``dropped_outside_truth`` (before, after), ``dropped_in_gaps`` (samples inside
-      the truth's span dropped: in truth dropouts over ``max_bridge_s``, or in parts under 2
-      samples), the dropout counts, ``part`` (k,
-      parts), ``mean_acc_norm`` (m/s^2), ``gyro_truth_ratio`` (None when unchecked) and
-      ``options``.
-
-    Raises:
-      DataFormatError: one line naming the file (and the topic of a bag): see
-        :func:`pidio_jax.data.rosbag.read_bag`, :func:`pidio_jax.data.tum.read_csv_tum`,
-        :func:`pidio_jax.data.euroc.parse_asl_csv`; not a recording; truth covering under
-        half of the IMU's span; a truth step over ``max_bridge_s``; no part left; a rate other
-        than ``rate_hz``; a units check failing (the message gives the measured value and the
-        likely cause).
-      ValueError: an option out of range.
+    Returns list of :class:`ImuSequence`, one per part; raises DataFormatError (one line naming
+    the file, and the topic of a bag: see the module docstring) and ValueError (an option out
+    of range).
     """
     path = os.fspath(path)
     frame = _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth)
     rosbag.check_ros_distro(ros_distro)
-    fmt = recording_format(path)
-    if fmt is None:
-        if os.path.isdir(path):
-            raise DataFormatError(path, None, "not a recording (a ROS 2 bag folder with "
-                                  "metadata.yaml, or NAME/mav0/); for a folder of recordings "
-                                  "use list_recordings")
-        what = "no such file or folder" if not os.path.exists(path) else "not a recording"
-        raise DataFormatError(path, None, f"{what} (want NAME.bag, a ROS 2 bag folder, "
-                              "NAME.csv + NAME.tum, or NAME/mav0/)")
-    if name is None:
-        base = os.path.basename(os.path.normpath(path))
-        if fmt == "euroc" and base == "mav0":
-            base = os.path.basename(os.path.dirname(os.path.normpath(path)))
-        name = os.path.splitext(base)[0] if os.path.isfile(path) else base
+    fmt = _format_of(path)
+    name = _name_of(path, fmt) if name is None else name
     s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time, ros_distro)
+    ti, tt = _checked_times(s, truth_time_offset_s)
+    gyro = np.asarray(s["gyro"], np.float64) * gyro_scale
+    acc = np.asarray(s["acc"], np.float64) * acc_scale
+    cut = _cut(path, name, s["truth_where"], ti, tt, max_bridge_s)
+    rot, pos = _imu_poses(s, tt, ti, cut.keep, frame)
+    measured = _measured_rate(s["imu_where"], ti, cut.runs, rate_hz)
+    angles = [_gyro_ratio(ti[a:b], gyro[a:b], rot[a:b], measured) for a, b in cut.runs]
+    meta = _meta(fmt, s, tt, cut, rate_hz, measured, {
+        "mean_acc_norm": _check_acc(s["imu_where"], acc[cut.keep]),
+        "gyro_truth_ratio": _check_gyro(s["imu_where"], sum(g for g, _ in angles),
+                                        sum(a for _, a in angles), gyro[cut.keep]),
+        "options": {"imu_from_truth": None if imu_from_truth is None else
+                    [np.asarray(x, np.float64).tolist() for x in imu_from_truth],
+                    "truth_time_offset_s": float(truth_time_offset_s),
+                    "max_bridge_s": float(max_bridge_s), "acc_scale": float(acc_scale),
+                    "gyro_scale": float(gyro_scale), "use_receive_time": bool(use_receive_time),
+                    "ros_distro": ros_distro}})
+    return _sequences(name, ti, gyro, acc, rot, pos, cut.runs, meta)
+
+
+def _sequences(name, ti, gyro, acc, rot, pos, runs, meta) -> list[ImuSequence]:
+    """One :class:`ImuSequence` per part ``[a, b)`` of ``runs``."""
+    return [ImuSequence(name=name if len(runs) == 1 else f"{name}_part{k}",
+                        t=(ti[a:b] - meta["t0_ns"]).astype(np.float64) * 1e-9,
+                        gyro=gyro[a:b].copy(), acc=acc[a:b].copy(), rot=rot[a:b].copy(),
+                        pos=pos[a:b].copy(), vel=None,
+                        meta={**meta, "units": {u: v for u, v in UNITS.items() if u != "vel"},
+                              "part": (k, len(runs))})
+            for k, (a, b) in enumerate(runs)]
+
+
+def _format_of(path: str) -> str:
+    """The recording format of ``path``, or the DataFormatError that it is none."""
+    fmt = recording_format(path)
+    if fmt is not None:
+        return fmt
+    if os.path.isdir(path):
+        raise DataFormatError(path, None, "not a recording (a ROS 2 bag folder with "
+                              "metadata.yaml, or NAME/mav0/); for a folder of recordings "
+                              "use list_recordings")
+    what = "no such file or folder" if not os.path.exists(path) else "not a recording"
+    raise DataFormatError(path, None, f"{what} (want NAME.bag, a ROS 2 bag folder, "
+                          "NAME.csv + NAME.tum, or NAME/mav0/)")
+
+
+def _name_of(path: str, fmt: str) -> str:
+    """A recording's default name: the stem of its file or folder (``NAME`` of
+    ``NAME/mav0``)."""
+    base = os.path.basename(os.path.normpath(path))
+    if fmt == "euroc" and base == "mav0":
+        base = os.path.basename(os.path.dirname(os.path.normpath(path)))
+    return os.path.splitext(base)[0] if os.path.isfile(path) else base
+
+
+def _checked_times(s: dict, truth_time_offset_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The IMU's and the truth's times (ns, int64), the truth's on the IMU's clock; each of at
+    least 2 increasing times."""
     ti = np.asarray(s["imu_t_ns"], np.int64)
     tt = np.asarray(s["truth_t_ns"], np.int64) + int(round(truth_time_offset_s * 1e9))
     for t, where in ((ti, s["imu_where"]), (tt, s["truth_where"])):
         if t.size < 2 or (np.diff(t) <= 0).any():
             raise DataFormatError(where, None, "fewer than 2 samples, or times that do not "
                                   "increase at nanosecond resolution")
-    gyro = np.asarray(s["gyro"], np.float64) * gyro_scale
-    acc = np.asarray(s["acc"], np.float64) * acc_scale
+    return ti, tt
 
+
+@dataclasses.dataclass(frozen=True)
+class _Cut:
+    """The IMU samples a recording keeps: ``runs`` [start, stop) of its parts, ``keep`` their
+    indices, ``before`` / ``after`` the samples outside the truth's span, ``inside`` the count
+    inside it, ``counts`` the dropouts and gaps (:func:`_split_points`)."""
+
+    runs: list
+    keep: np.ndarray
+    before: int
+    after: int
+    inside: int
+    counts: dict
+
+
+def _cut(path, name, truth_where, ti, tt, max_bridge_s) -> _Cut:
+    """Steps 3 and 4 of the module docstring: the truth's cover, the samples outside it, the
+    dropouts bridged and the parts split (with their log line and warnings)."""
     span = float(ti[-1] - ti[0])
     cover = float(min(ti[-1], tt[-1]) - max(ti[0], tt[0]))
     if cover < MIN_TRUTH_COVER * span:
         raise DataFormatError(
-            s["truth_where"], None, f"the truth covers {max(cover, 0.0) * 1e-9:.3f} s of the "
+            truth_where, None, f"the truth covers {max(cover, 0.0) * 1e-9:.3f} s of the "
             f"IMU's {span * 1e-9:.3f} s ({max(cover, 0.0) / span:.0%}), less than "
             f"{MIN_TRUTH_COVER:.0%}; wrong truth topic or clock (truth_time_offset_s)?")
     inside = (ti >= tt[0]) & (ti <= tt[-1])
@@ -448,21 +478,26 @@ def read_recording(
     if before or after:
         log.info("%s: %d IMU sample(s) outside the truth's time span dropped (%d before it, %d "
                  "after)", path, before + after, before, after)
-    in_gap, seg, counts = _split_points(s["truth_where"], ti, tt, max_bridge_s * 1e9)
+    in_gap, seg, counts = _split_points(truth_where, ti, tt, max_bridge_s * 1e9)
     runs = _parts(inside & ~in_gap, seg)
     if not runs:
-        raise DataFormatError(s["truth_where"], None, "no part of 2 or more IMU samples left "
+        raise DataFormatError(truth_where, None, "no part of 2 or more IMU samples left "
                               "inside the truth")
     if counts["truth_dropouts_bridged"]:
-        warnings.warn(f"{s['truth_where']}: {counts['truth_dropouts_bridged']} truth "
+        warnings.warn(f"{truth_where}: {counts['truth_dropouts_bridged']} truth "
                       f"dropout(s) of at most {max_bridge_s:g} s bridged by interpolation "
-                      f"(longest {counts['longest_bridged_s']:.3f} s)", stacklevel=2)
+                      f"(longest {counts['longest_bridged_s']:.3f} s)", stacklevel=3)
     if counts["truth_dropouts_split"] or counts["imu_gaps_split"]:
         warnings.warn(f"{path}: {counts['truth_dropouts_split']} truth dropout(s) and "
                       f"{counts['imu_gaps_split']} IMU gap(s) over max_bridge_s={max_bridge_s:g}"
-                      f" s; {name} split into {len(runs)} part(s)", stacklevel=2)
-
+                      f" s; {name} split into {len(runs)} part(s)", stacklevel=3)
     keep = np.concatenate([np.arange(a, b) for a, b in runs])
+    return _Cut(runs, keep, before, after, int(np.count_nonzero(inside)), counts)
+
+
+def _imu_poses(s, tt, ti, keep, frame) -> tuple[np.ndarray, np.ndarray]:
+    """Step 5: the IMU's poses (N, 3, 3) and (N, 3) at every IMU sample (zero where not kept),
+    interpolated from the truth and moved to the IMU's frame."""
     rot_t = lie.quat_xyzw_to_matrix_f64(np.asarray(s["quat_xyzw"], np.float64))
     rot, pos = interpolate_poses(tt, rot_t, np.asarray(s["pos"], np.float64), ti[keep])
     if frame is not None:
@@ -473,62 +508,61 @@ def read_recording(
     full_rot = np.zeros((ti.size, 3, 3))
     full_pos = np.zeros((ti.size, 3))
     full_rot[keep], full_pos[keep] = rot, pos
+    return full_rot, full_pos
 
+
+def _measured_rate(imu_where: str, ti: np.ndarray, runs, rate_hz: float | None) -> float:
+    """Step 6: 1 / the median IMU step inside the parts, Hz; it must be ``rate_hz`` (within
+    :data:`~pidio_jax.data.parsing.RATE_TOLERANCE`) when that is given."""
     steps = np.concatenate([np.diff(ti[a:b]) for a, b in runs])
     measured = 1e9 / float(np.median(steps))
-    if rate_hz is not None and abs(measured / rate_hz - 1.0) > 0.01:
-        raise DataFormatError(s["imu_where"], None, f"IMU rate {measured:.4g} Hz (median step "
+    if rate_hz is not None and abs(measured / rate_hz - 1.0) > parsing.RATE_TOLERANCE:
+        raise DataFormatError(imu_where, None, f"IMU rate {measured:.4g} Hz (median step "
                               f"{np.median(steps) * 1e-9:.6g} s) is not rate_hz={rate_hz:g} Hz "
                               "(1 % tolerance)")
-    mean_acc = _check_acc(s["imu_where"], acc[keep])
-    angles = [_gyro_ratio(ti[a:b], gyro[a:b], full_rot[a:b], measured) for a, b in runs]
-    ratio = _check_gyro(s["imu_where"], sum(g for g, _ in angles), sum(a for _, a in angles),
-                        gyro[keep])
+    return measured
 
-    t0 = int(ti[runs[0][0]])
+
+def _meta(fmt, s, tt, cut: _Cut, rate_hz, measured, checks: dict) -> dict:
+    """The ``meta`` the parts of a recording share (module docstring)."""
     meta = {
         "domain": "recording", "source": "recording", "format": fmt,
         "rate_hz": float(rate_hz if rate_hz is not None else measured),
         "measured_rate_hz": measured,
         "truth_rate_hz": 1e9 / float(np.median(np.diff(tt))),
-        "files": list(s["files"]), "t0_ns": t0,
+        "files": list(s["files"]), "t0_ns": int(np.asarray(s["imu_t_ns"])[cut.runs[0][0]]),
         "imu_topic": s.get("imu_topic"), "truth_topic": s.get("truth_topic"),
-        "dropped_outside_truth": (before, after),
-        "dropped_in_gaps": int(np.count_nonzero(inside)) - int(keep.size),
-        "truth_dropouts_bridged": counts["truth_dropouts_bridged"],
-        "truth_dropouts_split": counts["truth_dropouts_split"],
-        "imu_gaps_split": counts["imu_gaps_split"],
-        "mean_acc_norm": mean_acc, "gyro_truth_ratio": ratio,
-        "options": {"imu_from_truth": None if imu_from_truth is None else
-                    [np.asarray(x, np.float64).tolist() for x in imu_from_truth],
-                    "truth_time_offset_s": float(truth_time_offset_s),
-                    "max_bridge_s": float(max_bridge_s), "acc_scale": float(acc_scale),
-                    "gyro_scale": float(gyro_scale), "use_receive_time": bool(use_receive_time),
-                    "ros_distro": ros_distro},
+        "dropped_outside_truth": (cut.before, cut.after),
+        "dropped_in_gaps": cut.inside - int(cut.keep.size),
+        "truth_dropouts_bridged": cut.counts["truth_dropouts_bridged"],
+        "truth_dropouts_split": cut.counts["truth_dropouts_split"],
+        "imu_gaps_split": cut.counts["imu_gaps_split"],
+        "mean_acc_norm": checks["mean_acc_norm"], "gyro_truth_ratio": checks["gyro_truth_ratio"],
+        "options": checks["options"],
     }
     if "topics" in s:
         meta["topics"] = s["topics"]
-    return [
-        ImuSequence(
-            name=name if len(runs) == 1 else f"{name}_part{k}",
-            t=(ti[a:b] - t0).astype(np.float64) * 1e-9,
-            gyro=gyro[a:b].copy(), acc=acc[a:b].copy(),
-            rot=full_rot[a:b].copy(), pos=full_pos[a:b].copy(), vel=None,
-            meta={**meta, "units": {u: v for u, v in UNITS.items() if u != "vel"},
-                  "part": (k, len(runs))},
-        )
-        for k, (a, b) in enumerate(runs)
-    ]
+    return meta
 
 
 # --------------------------------------------------------------------------------------------
 # The recordings data source (pidio_jax.data.sources): every recording of data.root
 # --------------------------------------------------------------------------------------------
-#: Recordings read while a run's rate was measured (:func:`resolve`), kept until its
-#: :func:`load` takes them, so that each file is read once per run.
-_READ: dict = {}
-#: The default-split log lines already given in this process.
-_SAID: set = set()
+@dataclasses.dataclass
+class LoadLog:
+    """What one load of the recordings source has read and said, passed through its
+    :func:`resolve`, :func:`load` and :func:`split_names` calls (a call without one makes its
+    own, so that nothing is shared between loads).
+
+    Attributes:
+      read: {(path, mtime, size, options): parts} of the recordings :func:`resolve` read to
+        measure the rate, taken (and removed) by the :func:`load` given the same log, so that
+        each file is read once in the load.
+      said: the default-split log lines already given in the load.
+    """
+
+    read: dict = dataclasses.field(default_factory=dict)
+    said: set = dataclasses.field(default_factory=set)
 
 
 def data_block(c) -> None:
@@ -569,9 +603,9 @@ def _key(path: str, opts: dict) -> tuple:
     return path, st.st_mtime_ns, st.st_size, repr(sorted(opts.items()))
 
 
-def _read(path: str, name: str, opts: dict, rate_hz=None) -> list[ImuSequence]:
+def _read(path: str, name: str, opts: dict, rate_hz, load_log: LoadLog) -> list[ImuSequence]:
     key = _key(path, opts)
-    parts = _READ.pop(key, None)
+    parts = load_log.read.pop(key, None)
     if parts is None:
         parts = read_recording(path, name=name, rate_hz=rate_hz, **opts)
     elif rate_hz is not None:  # read while measuring: check the rate the run settled on
@@ -582,19 +616,21 @@ def _read(path: str, name: str, opts: dict, rate_hz=None) -> list[ImuSequence]:
 def read_recording_rate_check(parts: list[ImuSequence], rate_hz: float) -> None:
     """Raises DataFormatError when a recording's measured rate is not ``rate_hz`` (1 %)."""
     measured = float(parts[0].meta["measured_rate_hz"])
-    if abs(measured / float(rate_hz) - 1.0) > 0.01:
+    if abs(measured / float(rate_hz) - 1.0) > parsing.RATE_TOLERANCE:
         raise DataFormatError(parts[0].meta["files"][0], None, f"IMU rate {measured:.4g} Hz is "
                               f"not data.rate_hz={rate_hz:g} Hz (1 % tolerance)")
 
 
-def split_names(names: list[str], patterns: dict) -> dict[str, list[str]]:
+def split_names(names: list[str], patterns: dict,
+                load_log: LoadLog | None = None) -> dict[str, list[str]]:
     """The recording names of each split from ``data.splits`` patterns (shell-style,
     ``fnmatch``).
 
     Args:
       names: the recordings' names, sorted.
       patterns: {"train": (...), "test": (...), "val": (...)}; empty train and test: every
-        recording but the last trains and the last tests (logged).
+        recording but the last trains and the last tests (logged once per ``load_log``).
+      load_log: the load's :class:`LoadLog` (default: a new one).
 
     Returns:
       {split: [name, ...]} in the order of ``names``.
@@ -613,8 +649,9 @@ def split_names(names: list[str], patterns: dict) -> dict[str, list[str]]:
                               "be both trained and tested on; add recordings or set "
                               "data.splits.train and data.splits.test")
         said = ("train", tuple(names))
-        if said not in _SAID:
-            _SAID.add(said)
+        load_log = LoadLog() if load_log is None else load_log
+        if said not in load_log.said:
+            load_log.said.add(said)
             log.info("recordings: training on %d (%s), testing on the last (%s); set "
                      "data.splits.train / test to choose", len(names) - 1,
                      ", ".join(names[:-1]), names[-1])
@@ -636,10 +673,11 @@ def split_names(names: list[str], patterns: dict) -> dict[str, list[str]]:
     return out
 
 
-def resolve(data_cfg) -> None:
+def resolve(data_cfg, load_log: LoadLog | None = None) -> None:
     """Sets ``data_cfg.rate_hz`` to the recordings' measured rate when it is 0 (rounded to a
     whole Hz; window, chunk and strides follow it: 2 s / 0.1 s at that rate), after checking
-    that every recording of ``data.root`` agrees within 1 %.
+    that every recording of ``data.root`` agrees within 1 %. The recordings read are kept in
+    ``load_log`` (default: a new one) for the :func:`load` given it.
 
     Raises:
       DataFormatError: a recording cannot be read, or the folder holds none.
@@ -649,17 +687,18 @@ def resolve(data_cfg) -> None:
 
     if int(data_cfg.rate_hz) != 0:
         return
+    load_log = LoadLog() if load_log is None else load_log
     opts = options(data_cfg)
     found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
-    chosen = split_names(list(found), _ids(data_cfg))
+    chosen = split_names(list(found), _ids(data_cfg), load_log)
     rates = {}
     for name in [n for n in found if any(n in chosen[s] for s in chosen)]:
         path = found[name]
         parts = read_recording(path, name=name, **opts)
-        _READ[_key(path, opts)] = parts
+        load_log.read[_key(path, opts)] = parts
         rates[name] = float(parts[0].meta["measured_rate_hz"])
     median = float(np.median(list(rates.values())))
-    odd = {n: r for n, r in rates.items() if abs(r / median - 1.0) > 0.01}
+    odd = {n: r for n, r in rates.items() if abs(r / median - 1.0) > parsing.RATE_TOLERANCE}
     if odd:
         raise ConfigError(
             f"config field data.rate_hz: the recordings of {data_cfg.root} are not at one rate "
@@ -675,17 +714,21 @@ def _ids(data_cfg) -> dict:
     return {k: tuple(s.get(k, ()) or ()) for k in ("train", "test", "val")}
 
 
-def load(data_cfg, ids) -> dict[str, list[ImuSequence]]:
+def load(data_cfg, ids, load_log: LoadLog | None = None) -> dict[str, list[ImuSequence]]:
     """The parts of the recordings of each split (:func:`split_names` of ``ids``) under
-    ``data_cfg.root``, read with the config's options (:func:`options`) at ``data.rate_hz``."""
+    ``data_cfg.root``, read with the config's options (:func:`options`) at ``data.rate_hz``;
+    those :func:`resolve` read into ``load_log`` are taken from it (default: a new log, every
+    recording read)."""
+    load_log = LoadLog() if load_log is None else load_log
     found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
-    chosen = split_names(list(found), ids)
+    chosen = split_names(list(found), ids, load_log)
     opts, rate = options(data_cfg), float(data_cfg.rate_hz)
     try:
-        return {split: [p for n in chosen[split] for p in _read(found[n], n, opts, rate)]
+        return {split: [p for n in chosen[split]
+                        for p in _read(found[n], n, opts, rate, load_log)]
                 for split in ("train", "test", "val")}
     finally:
-        _READ.clear()
+        load_log.read.clear()
 
 
 def describe(data_cfg) -> list[dict]:

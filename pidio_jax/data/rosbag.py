@@ -34,6 +34,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from pidio_jax import constants
+from pidio_jax.data.parsing import MIN_QUAT_NORM
 from pidio_jax.data.types import DataFormatError
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -47,7 +48,6 @@ TRUTH_TYPES = {
 }
 #: Storage of :func:`write_bag`: a ROS 1 bag file, or a ROS 2 bag folder in sqlite3 or mcap.
 STORAGES = ("ros1", "sqlite3", "mcap")
-_MIN_QUAT_NORM = 1e-3
 #: ROS 2 distributions whose standard message definitions read a bag that stores none (the
 #: ``rosbags.typesys.Stores`` ``ROS2_<NAME>`` stores). A ROS 1 bag always stores its own.
 ROS_DISTROS = constants.ROS_DISTROS
@@ -492,8 +492,8 @@ def read_bag(
     imu_t, imu_v = _ordered(path, imu_name, imu_t, imu_v)
     tr_t, tr_v = _ordered(path, truth_name, tr_t, tr_v)
     qn = np.linalg.norm(tr_v[:, 3:7], axis=-1)
-    if (qn < _MIN_QUAT_NORM).any():
-        i = int(np.flatnonzero(qn < _MIN_QUAT_NORM)[0])
+    if (qn < MIN_QUAT_NORM).any():
+        i = int(np.flatnonzero(qn < MIN_QUAT_NORM)[0])
         raise DataFormatError(path, None, f"topic {truth_name}, message {i + 1}: orientation "
                               f"quaternion has norm {qn[i]:.3g} and cannot be normalised")
     return BagStreams(imu_t_ns=imu_t, gyro=imu_v[:, 0:3], acc=imu_v[:, 3:6], truth_t_ns=tr_t,

@@ -14,11 +14,11 @@ import os
 
 import numpy as np
 
+from pidio_jax.data.parsing import MIN_QUAT_NORM, UNIT_QUAT_TOLERANCE, is_float
 from pidio_jax.data.plain_csv import read_plain_csv, write_plain_csv
 from pidio_jax.data.types import DataFormatError
 
 TUM_COLUMNS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
-_MIN_QUAT_NORM = 1e-3
 
 
 def tum_path_for(csv_path: str | os.PathLike) -> str:
@@ -26,22 +26,54 @@ def tum_path_for(csv_path: str | os.PathLike) -> str:
     return os.path.splitext(os.fspath(csv_path))[0] + ".tum"
 
 
-def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reads a TUM trajectory file.
+def read_tum(path: str | os.PathLike, *, unit_quaternion: bool = False,
+             increasing: bool = True, allow_empty: bool = False):
+    """Reads a TUM trajectory file: ``t x y z qx qy qz qw`` a line, separated by spaces or
+    commas; blank lines and lines starting with ``#`` are skipped.
 
     Args:
       path: the file.
+      unit_quaternion: each quaternion must have a norm within
+        :data:`~pidio_jax.data.parsing.UNIT_QUAT_TOLERANCE` of one (a trajectory this package
+        wrote); else a norm of at least :data:`~pidio_jax.data.parsing.MIN_QUAT_NORM` (truth).
+      increasing: the timestamps must increase.
+      allow_empty: a file without poses gives empty arrays instead of an error.
 
     Returns:
       ``(t (M,) s, pos (M, 3) m, quat_xyzw (M, 4))`` float64, world-from-body.
 
     Raises:
-      DataFormatError: naming the file and line: missing or empty file, a line without 8
-        numbers, NaN or inf, a timestamp that does not increase, a quaternion of zero norm.
+      DataFormatError: naming the file and line: missing file, no poses (unless
+        ``allow_empty``), a line without 8 numbers, NaN or inf, a timestamp that does not
+        increase, a quaternion of (near) zero norm or, with ``unit_quaternion``, not unit.
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
+    data, lines = _rows(path)
+    if not lines and not allow_empty:
+        raise DataFormatError(path, None, f"no poses (want lines {' '.join(TUM_COLUMNS)})")
+    bad = np.flatnonzero(np.diff(data[:, 0]) <= 0) if increasing else ()
+    if len(bad):
+        k = int(bad[0])
+        raise DataFormatError(path, lines[k + 1], f"timestamp {float(data[k + 1, 0])!r} s does "
+                              f"not increase (previous {float(data[k, 0])!r} s)")
+    qn = np.linalg.norm(data[:, 4:8], axis=-1)
+    if unit_quaternion:
+        off = np.flatnonzero(np.abs(qn - 1.0) > UNIT_QUAT_TOLERANCE)
+        if off.size:
+            k = int(off[0])
+            raise DataFormatError(path, lines[k], f"quaternion (qx qy qz qw) has norm "
+                                  f"{qn[k]:.6g}, not 1")
+    elif (qn < MIN_QUAT_NORM).any():
+        k = int(np.flatnonzero(qn < MIN_QUAT_NORM)[0])
+        raise DataFormatError(path, lines[k], f"quaternion has norm {qn[k]:.3g} and cannot be "
+                              "normalised")
+    return data[:, 0].copy(), data[:, 1:4].copy(), data[:, 4:8].copy()
+
+
+def _rows(path: str) -> tuple[np.ndarray, list[int]]:
+    """(M, 8) float64 rows of a TUM file and their 1-based line numbers."""
     rows, lines = [], []
     want = " ".join(TUM_COLUMNS)
     with open(path, encoding="utf-8", errors="replace") as f:
@@ -52,30 +84,19 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarra
             fields = text.replace(",", " ").split()
             if len(fields) != len(TUM_COLUMNS):
                 raise DataFormatError(path, lineno, f"{len(fields)} fields, want "
-                                      f"{len(TUM_COLUMNS)} ({want})")
+                                      f"{len(TUM_COLUMNS)} (expected 8 numbers: {want})")
             try:
                 values = [float(x) for x in fields]
             except ValueError:
-                raise DataFormatError(path, lineno, f"not a number in {text[:80]!r} (want "
+                bad = next(x for x in fields if not is_float(x))
+                raise DataFormatError(path, lineno, f"{bad!r} is not a number (want "
                                       f"{want})") from None
             if not all(np.isfinite(values)):
-                raise DataFormatError(path, lineno, f"value is not finite: {text[:80]!r}")
+                raise DataFormatError(path, lineno, f"value is not finite: {text[:80]!r} holds "
+                                      "a non-finite number")
             rows.append(values)
             lines.append(lineno)
-    if not rows:
-        raise DataFormatError(path, None, f"no poses (want lines {want})")
-    data = np.asarray(rows, np.float64)
-    bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
-    if bad.size:
-        k = int(bad[0])
-        raise DataFormatError(path, lines[k + 1], f"timestamp {float(data[k + 1, 0])!r} s does "
-                              f"not increase (previous {float(data[k, 0])!r} s)")
-    qn = np.linalg.norm(data[:, 4:8], axis=-1)
-    if (qn < _MIN_QUAT_NORM).any():
-        k = int(np.flatnonzero(qn < _MIN_QUAT_NORM)[0])
-        raise DataFormatError(path, lines[k], f"quaternion has norm {qn[k]:.3g} and cannot be "
-                              "normalised")
-    return data[:, 0], data[:, 1:4], data[:, 4:8]
+    return np.asarray(rows, np.float64).reshape(-1, len(TUM_COLUMNS)), lines
 
 
 def write_tum(path: str | os.PathLike, t, pos, quat_xyzw) -> None:
