@@ -154,21 +154,22 @@ def test_train_evaluate_predict_and_describe_a_mixed_folder_from_the_command_lin
 
 def test_two_loads_in_one_process_share_nothing(tmp_path, monkeypatch, caplog):
     """Each load has its own LoadLog: the recordings its resolve read reach its own load only
-    (each file read once in a load, and again by the next load), and each load logs its
-    default split."""
+    (each file read once in a load; a load whose windows come from the cache, resolve only,
+    leaves nothing to the next), and each load logs its default split."""
     root, _ = _folder(tmp_path, seconds=4.0, formats=MIXED[:2])
     reads = []
     read = recordings.read_recording
     monkeypatch.setattr(recordings, "read_recording",
                         lambda path, **kw: reads.append(os.path.basename(path)) or read(path, **kw))
     ids = {"train": (), "test": (), "val": ()}
-    for _ in range(2):
-        c = _config(root)
-        log = recordings.LoadLog()
-        with caplog.at_level("INFO", logger="pidio_jax.data.recordings"):
+    with caplog.at_level("INFO", logger="pidio_jax.data.recordings"):
+        recordings.resolve(_config(root).data, recordings.LoadLog())  # resolve only
+        for _ in range(2):
+            c = _config(root)
+            log = recordings.LoadLog()
             recordings.resolve(c.data, log)
             out = recordings.load(c.data, ids, log)
-        assert [s.name for s in out["test"]] == ["b_ros2"] and log.read == {}
-    assert reads == ["a_ros1.bag", "b_ros2"] * 2
+            assert [s.name for s in out["test"]] == ["b_ros2"] and log.read == {}
+    assert reads == ["a_ros1.bag", "b_ros2"] * 3
     said = [r for r in caplog.records if "testing on the last (b_ros2)" in r.getMessage()]
-    assert len(said) == 2
+    assert len(said) == 3
