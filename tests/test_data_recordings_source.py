@@ -163,13 +163,15 @@ def test_two_loads_in_one_process_share_nothing(tmp_path, monkeypatch, caplog):
                         lambda path, **kw: reads.append(os.path.basename(path)) or read(path, **kw))
     ids = {"train": (), "test": (), "val": ()}
     with caplog.at_level("INFO", logger="pidio_jax.data.recordings"):
-        recordings.resolve(_config(root).data, recordings.LoadLog())  # resolve only
+        first = _config(root)
+        recordings.resolve(first.data, recordings.LoadLog())  # resolve only
+        recordings.load(first.data, ids, recordings.LoadLog())  # another load: reads itself
         for _ in range(2):
             c = _config(root)
             log = recordings.LoadLog()
             recordings.resolve(c.data, log)
             out = recordings.load(c.data, ids, log)
             assert [s.name for s in out["test"]] == ["b_ros2"] and log.read == {}
-    assert reads == ["a_ros1.bag", "b_ros2"] * 3
+    assert reads == ["a_ros1.bag", "b_ros2"] * 4
     said = [r for r in caplog.records if "testing on the last (b_ros2)" in r.getMessage()]
-    assert len(said) == 3
+    assert len(said) == 4
