@@ -372,6 +372,25 @@ def test_no_imu_topic(tmp_path, seqs):
     one_line(err, path, f"/truth ({POSE}, {len(seq)})")
 
 
+def test_an_imu_topic_without_messages_is_not_taken(tmp_path, seqs):
+    """An empty Imu topic beside the one with messages: the one with messages is read; alone,
+    it is no IMU topic."""
+    seq = seqs[100]
+    empty = rosbag.Stream("/imu_empty", rosbag.IMU_TYPE, np.zeros(0, np.int64), np.zeros((0, 6)))
+    path = write_seq("mcap", tmp_path / "two", seq, extra=(empty,))
+    assert rosbag.list_topics(path)["/imu_empty"].count == 0
+    got = rosbag.read_bag(path)
+    assert got.imu_topic == "/imu"
+    np.testing.assert_array_equal(got.gyro, seq.gyro)
+    t_ns = stamps(seq)
+    only = str(tmp_path / "only")
+    rosbag.write_bag(only, [empty, rosbag.Stream("/truth", POSE, t_ns, np.column_stack(
+        [seq.pos, rdf.matrix_to_quat_xyzw(seq.rot)]))], storage="sqlite3")
+    with pytest.raises(DataFormatError) as e:
+        rosbag.read_bag(only)
+    one_line(e, "no IMU topic", "with messages", "/imu_empty (sensor_msgs/msg/Imu, 0)")
+
+
 def test_no_truth_topic(tmp_path, seqs):
     seq = seqs[100]
     path = str(tmp_path / "rec")

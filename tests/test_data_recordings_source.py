@@ -175,3 +175,59 @@ def test_two_loads_in_one_process_share_nothing(tmp_path, monkeypatch, caplog):
     assert reads == ["a_ros1.bag", "b_ros2"] * 4
     said = [r for r in caplog.records if "testing on the last (b_ros2)" in r.getMessage()]
     assert len(said) == 4
+
+
+# --------------------------------------------------------------------------------------------
+# The rate, the splits and the folder's entries, each rule at its edge
+# --------------------------------------------------------------------------------------------
+def _clocked_folder(tmp_path, factors, rate_hz=100, seconds=5.0):
+    """CSV + TUM recordings ``r<k>`` of one sequence whose clock runs ``factor`` times as
+    fast (rate ``rate_hz * factor``), truth at the IMU instants."""
+    import real_data_fixtures as rdf
+
+    root = tmp_path / "clocked"
+    root.mkdir(parents=True)
+    seq = synthetic.simulate_sequence("handheld", seconds, rate_hz=rate_hz, seed=3)
+    quat = rdf.matrix_to_quat_xyzw(seq.rot)
+    for k, f in enumerate(factors):
+        t_ns = rf.T0_NS + np.round(seq.t * 1e9 / f).astype(np.int64)
+        rf.write("csv_tum", root / f"r{k}", t_ns, seq.gyro, seq.acc, t_ns, seq.pos, quat)
+    return str(root)
+
+
+def test_recordings_two_percent_apart_are_not_one_rate(tmp_path):
+    """The recordings of a run agree within 1 %: 102 Hz beside two at 100 Hz is named, 100.5 Hz
+    is not."""
+    with pytest.raises(ConfigError) as e:
+        resolve(_config(_clocked_folder(tmp_path / "a", (1.0, 1.0, 1.02))).data)
+    assert "r2 102 Hz" in str(e.value) and "r0" not in str(e.value).split("(")[1]
+    c = _config(_clocked_folder(tmp_path / "b", (1.0, 1.0, 1.005)))
+    resolve(c.data)
+    assert c.data.rate_hz == 100
+
+
+def test_the_measured_rate_is_rounded_to_a_whole_hz(tmp_path):
+    """199.97 Hz (a clock 0.015 % slow) is data.rate_hz=200, not 199."""
+    c = _config(_clocked_folder(tmp_path, (199.97 / 200, 199.97 / 200), rate_hz=200, seconds=3.0))
+    resolve(c.data)
+    assert c.data.rate_hz == 200 and c.data.window == 400
+    c = _config(_clocked_folder(tmp_path / "low", (100.4 / 100, 100.4 / 100), seconds=3.0))
+    resolve(c.data)
+    assert c.data.rate_hz == 100
+
+
+def test_split_names_match_whole_names_not_prefixes():
+    names = ["V1_01", "V1_02", "V2_01"]
+    with pytest.raises(ConfigError, match=r"data\.splits\.train: 'V1_0' matches no recording"):
+        recordings.split_names(names, {"train": ("V1_0",), "test": ("V2_01",), "val": ()})
+    got = recordings.split_names(names, {"train": ("V1_0*",), "test": ("V2_01",), "val": ()})
+    assert got["train"] == ["V1_01", "V1_02"]
+
+
+def test_a_dangling_link_among_the_recordings_is_named(tmp_path):
+    root, _ = _folder(tmp_path, seconds=3.0, formats=MIXED[:2])
+    os.symlink(os.path.join(root, "gone.bag"), os.path.join(root, "c_link.bag"))
+    with pytest.warns(UserWarning, match=r"c_link\.bag: a link to .*gone\.bag, which does not "
+                      "exist; skipped"):
+        found = recordings.list_recordings(root)
+    assert [n for n, _, _ in found] == ["a_ros1", "b_ros2"]

@@ -19,6 +19,8 @@ from pidio_jax.predictor import load_exported, load_predictor
 pytestmark = pytest.mark.slow  # trains a model and runs several subprocesses
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: A user's file where a part's output would go.
+RECORDING_TEXT = "t,wx,wy,wz,ax,ay,az\n0,0,0,0,0,0,9.8\n"
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +49,10 @@ def results(trained, tmp_path_factory):
     syn = base / "oxiod"
     F.write_oxiod_pair(str(syn), 1, traj, 3000, rot_vicon_imu=np.eye(3), offset_ms=0)
     F.write_euroc_sequence(str(base / "euroc"), traj, 1500)
+    t2 = np.concatenate([0.01 * np.arange(m), 20.0 + 0.01 * np.arange(m)])  # a 13.5 s gap
+    write_plain_csv(base / "gap.csv", t2, rng.normal(0, 0.2, (2 * m, 3)),
+                    rng.normal(0, 1, (2 * m, 3)) + [0, 0, 9.8])
+    (base / "parts_part2.tum").write_text(RECORDING_TEXT)  # not a trajectory: kept
     jobs = {
         "tum": ("--input", base / "synthetic.csv", "--out", base / "synthetic.tum"),
         "kitti": ("--input", base / "synthetic.csv", "--out", base / "synthetic.txt",
@@ -56,6 +62,7 @@ def results(trained, tmp_path_factory):
         "slow": ("--input", base / "slow.csv", "--out", base / "slow.tum"),
         "euroc": ("--input", base / "euroc", "--out", base / "euroc.tum"),
         "bad": ("--input", base / "bad.csv", "--out", base / "bad.tum"),
+        "parts": ("--input", base / "gap.csv", "--out", base / "parts.tum"),
     }
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     procs = {k: subprocess.Popen([sys.executable, "-m", "experiments.predict",
@@ -128,6 +135,19 @@ def test_user_errors_are_one_line(results, name, message):
     assert [ln for ln in se.splitlines() if ln.startswith("error:")] == [
         se.strip().splitlines()[-1]]
     assert not os.path.exists(results[0] / f"{name}.tum")
+
+
+def test_a_parts_output_gets_the_check_that_out_gets(results):
+    """A recording split in two parts writes ``<stem>_part1.tum`` and ``<stem>_part2.tum``;
+    an existing ``parts_part2.tum`` that predict did not write is refused (exit 2, one line)
+    before any part is written, as ``--out`` itself would be."""
+    base, out = results
+    rc, so, se = out["parts"]
+    assert rc == 2, so + se[-3000:]
+    assert (f"error: --out={base}/parts_part2.tum exists and is not a trajectory predict "
+            "writes") in se and "Traceback" not in se
+    assert (base / "parts_part2.tum").read_text() == RECORDING_TEXT
+    assert not (base / "parts_part1.tum").exists()
 
 
 def test_export_cli_file_matches_the_predictor(trained, results):

@@ -64,6 +64,7 @@ def checked(tmp_path_factory):
     (base / "rec.txt").write_text(RECORDING)
     (base / "other.txt").write_text(RECORDING)
     (base / "old.txt").write_text(" ".join(["0"] * 12) + "\n")
+    (base / "twelve.tum").write_text(" ".join(["0"] * 12) + "\n")  # KITTI lines in a .tum
     (base / "old.tum").write_text("# timestamp tx ty tz qx qy qz qw\n0.0 " + " ".join(["0"] * 6)
                                   + " 1\n")  # with the header comment evo writes
     (base / "euroc_like.tum").write_text("#timestamp,w_RS_S_x\n1403636579758555392,-0.09\n")
@@ -86,6 +87,7 @@ def checked(tmp_path_factory):
         "recording": (str(base / "other.txt"), rec),
         "earlier_kitti": (str(base / "old.txt"), rec),
         "earlier_tum": (str(base / "old.tum"), rec),
+        "twelve_as_tum": (str(base / "twelve.tum"), rec),
         "kitti_as_tum": (str(base / "old.txt").replace(".txt", ".tum") + "x.tum", rec),
         "empty": (str(base / "empty.tum"), rec),
         "commented_recording": (str(base / "euroc_like.tum"), rec),
@@ -111,6 +113,16 @@ def test_predict_refuses_its_input_and_any_file_it_did_not_write(checked):
         "(its first line is not 8 numbers)")
     assert (base / "rec.txt").read_text() == RECORDING
     assert (base / "other.txt").read_text() == RECORDING
+
+
+def test_a_tum_file_of_twelve_numbers_is_not_taken_for_a_trajectory(checked):
+    """The first line of a ``.tum`` predict wrote holds 8 numbers; 12 (a KITTI pose line, or
+    any table of 12 columns) is another file, refused."""
+    base, out = checked
+    assert out["twelve_as_tum"].startswith(
+        f"UserError: --out={base}/twelve.tum exists and is not a trajectory predict writes "
+        "(its first line is not 8 numbers); refusing to replace it")
+    assert (base / "twelve.tum").read_text() == " ".join(["0"] * 12) + "\n"
 
 
 def test_predict_replaces_its_earlier_outputs_and_links(checked):

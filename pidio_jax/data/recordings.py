@@ -101,7 +101,8 @@ def list_recordings(root: str | os.PathLike) -> list[tuple[str, str, str]]:
     """The recordings in a folder, sorted by name.
 
     Every entry of ``root`` that is a recording (see the module docstring) is one, named by
-    its stem; ``NAME.tum`` files go with their CSV, other entries are ignored.
+    its stem; ``NAME.tum`` files go with their CSV, other entries are ignored (a link to
+    nothing with a warning naming it).
 
     Args:
       root: the folder.
@@ -123,6 +124,9 @@ def list_recordings(root: str | os.PathLike) -> list[tuple[str, str, str]]:
         path = os.path.join(root, entry)
         fmt = recording_format(path)
         if fmt is None:
+            if os.path.islink(path) and not os.path.exists(path):
+                warnings.warn(f"{path}: a link to {os.readlink(path)}, which does not exist; "
+                              "skipped", stacklevel=2)
             continue
         if fmt == "csv_tum" and not os.path.isfile(tum.tum_path_for(path)):
             raise DataFormatError(path, None, f"no truth file {tum.tum_path_for(path)} beside "
