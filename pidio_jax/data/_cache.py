@@ -15,6 +15,7 @@ that shape the arrays), so after a change to that code the file is rebuilt in pl
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import json
 import logging
@@ -66,20 +67,16 @@ def _module_path(name: str, root: str) -> str | None:
     return None
 
 
-_CODE_MEMO: dict[tuple, tuple[str, list[str]]] = {}
-
-
-def _module_code(path: str) -> tuple[str, list[str]]:
+def _module_code(path: str) -> tuple[str, tuple[str, ...]]:
     """(the code of a source file without comments and docstrings, as an AST dump; the
     ``pidio_jax`` modules it imports, at any depth of the file). Memoised per file state."""
     st = os.stat(path)
-    memo = (path, st.st_mtime_ns, st.st_size)
-    if memo not in _CODE_MEMO:
-        _CODE_MEMO[memo] = _parse_module(path)
-    return _CODE_MEMO[memo]
+    return _parse_module(path, st.st_mtime_ns, st.st_size)
 
 
-def _parse_module(path: str) -> tuple[str, list[str]]:
+@functools.cache
+def _parse_module(path: str, mtime_ns: int, size: int) -> tuple[str, tuple[str, ...]]:
+    """:func:`_module_code` of ``path`` in the state ``mtime_ns``, ``size`` (the memo's key)."""
     with open(path, "rb") as f:
         tree = ast.parse(f.read(), filename=path)
     imports = []
@@ -95,7 +92,7 @@ def _parse_module(path: str) -> tuple[str, list[str]]:
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             imports.append(node.module)
             imports += [f"{node.module}.{a.name}" for a in node.names]
-    own = [m for m in imports if m == "pidio_jax" or m.startswith("pidio_jax.")]
+    own = tuple(m for m in imports if m == "pidio_jax" or m.startswith("pidio_jax."))
     return ast.dump(tree), own
 
 
