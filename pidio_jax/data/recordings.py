@@ -219,7 +219,9 @@ def _read_euroc_streams(path: str) -> dict:
 # --------------------------------------------------------------------------------------------
 # From streams to sequences
 # --------------------------------------------------------------------------------------------
-def _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth):
+def _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth,
+                   ros_distro=rosbag.DEFAULT_ROS_DISTRO):
+    rosbag.check_ros_distro(ros_distro)
     for opt, v in (("acc_scale", acc_scale), ("gyro_scale", gyro_scale)):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{opt}={v!r}: want a positive number")
@@ -359,11 +361,10 @@ def read_recording(
     rate_hz: float | None = None,
     name: str | None = None,
 ) -> list[ImuSequence]:
-    """Reads one recording (module docstring: the formats, the steps and the parts' fields)
-    as the parts of ground-truthed IMU data it holds.
+    """Reads the recording at ``path`` (module docstring: the formats, the steps and the
+    parts' fields) as the parts of ground-truthed IMU data it holds.
 
     Args:
-      path: the recording.
       imu_topic, truth_topic: bags: the ``sensor_msgs/msg/Imu`` topic and the truth topic
         (:data:`pidio_jax.data.rosbag.TRUTH_TYPES`; default: the only one of each).
       use_receive_time: bags: the bag's receive times instead of the header stamps.
@@ -376,13 +377,16 @@ def read_recording(
       rate_hz, name: the expected IMU rate, Hz (default: the measured one); the recording's
         name (default: the stem of ``path``).
 
-    Returns list of :class:`ImuSequence`, one per part; raises DataFormatError (one line naming
-    the file, and the topic of a bag: see the module docstring) and ValueError (an option out
-    of range).
+    Returns:
+      list of :class:`ImuSequence`, one per part.
+
+    Raises:
+      DataFormatError: one line naming the file (and a bag's topic); see the module docstring.
+      ValueError: an option out of range.
     """
     path = os.fspath(path)
-    frame = _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth)
-    rosbag.check_ros_distro(ros_distro)
+    frame = _check_options(acc_scale, gyro_scale, max_bridge_s, rate_hz, imu_from_truth,
+                           ros_distro)
     fmt = _format_of(path)
     name = _name_of(path, fmt) if name is None else name
     s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time, ros_distro)
@@ -397,13 +401,20 @@ def read_recording(
         "mean_acc_norm": _check_acc(s["imu_where"], acc[cut.keep]),
         "gyro_truth_ratio": _check_gyro(s["imu_where"], sum(g for g, _ in angles),
                                         sum(a for _, a in angles), gyro[cut.keep]),
-        "options": {"imu_from_truth": None if imu_from_truth is None else
-                    [np.asarray(x, np.float64).tolist() for x in imu_from_truth],
-                    "truth_time_offset_s": float(truth_time_offset_s),
-                    "max_bridge_s": float(max_bridge_s), "acc_scale": float(acc_scale),
-                    "gyro_scale": float(gyro_scale), "use_receive_time": bool(use_receive_time),
-                    "ros_distro": ros_distro}})
+        "options": _options_meta(imu_from_truth, truth_time_offset_s, max_bridge_s, acc_scale,
+                                 gyro_scale, use_receive_time, ros_distro)})
     return _sequences(name, ti, gyro, acc, rot, pos, cut.runs, meta)
+
+
+def _options_meta(imu_from_truth, truth_time_offset_s, max_bridge_s, acc_scale, gyro_scale,
+                  use_receive_time, ros_distro) -> dict:
+    """``meta["options"]``: the options a recording was read with, as JSON values."""
+    return {"imu_from_truth": None if imu_from_truth is None else
+            [np.asarray(x, np.float64).tolist() for x in imu_from_truth],
+            "truth_time_offset_s": float(truth_time_offset_s),
+            "max_bridge_s": float(max_bridge_s), "acc_scale": float(acc_scale),
+            "gyro_scale": float(gyro_scale), "use_receive_time": bool(use_receive_time),
+            "ros_distro": ros_distro}
 
 
 def _sequences(name, ti, gyro, acc, rot, pos, runs, meta) -> list[ImuSequence]:
