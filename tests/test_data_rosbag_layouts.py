@@ -1,11 +1,12 @@
 """ROS 2 bags as the distributions before Jazzy write them, with no message definitions: a bag
-written by rosbags' Writer (metadata version 9, definitions stored) rewritten to the older
-layouts (``metadata.yaml`` versions 4 to 8 without ``type_description_hash``; sqlite3 with the
-Foxy or Humble tables, no ``message_definitions``; mcap channels with no schema or an empty
-one) reads equal to the bag it was rewritten from, through the distribution's standard
-definitions (``ros_distro``); a type that neither defines is one line naming the topic and the
-type; a Humble-layout sqlite3 bag and a Humble-layout mcap bag of a recording read equal to the
-EuRoC folder of it, and train, evaluate and predict."""
+written by rosbags' Writer (metadata version 9, definitions stored) turned into the older
+layouts (``metadata.yaml`` rewritten to versions 4 to 8 without ``type_description_hash``; the
+sqlite3 database rewritten with the Foxy or Humble tables and no ``message_definitions``; the
+mcap file written by rosbags' mcap writer with its schema records left out, channels of schema
+id 0, or emptied) reads equal to the same data written with definitions, through the
+distribution's standard definitions (``ros_distro``); a type that neither defines is one line
+naming the topic and the type; a Humble-layout sqlite3 bag and a Humble-layout mcap bag of a
+recording read equal to the EuRoC folder of it, and train, evaluate and predict."""
 
 import contextlib
 import os
