@@ -90,7 +90,12 @@ def test_the_splits_hold_the_recordings_as_written(tmp_path):
     b = out["test"][0]
     np.testing.assert_array_equal(b.gyro, seqs["b_ros2"].gyro)
     np.testing.assert_allclose(b.pos, seqs["b_ros2"].pos, atol=1e-9)
-    assert c.data.rate_hz == 100 and recordings._READ == {}  # read once, nothing kept
+    assert c.data.rate_hz == 100
+    from pidio_jax import constants
+
+    assert not [k for k, v in vars(recordings).items()  # nothing kept between loads
+                if isinstance(v, (dict, list, set)) and not k.startswith("__")
+                and v is not vars(constants).get(k)]
 
 
 def test_the_recordings_options_reach_the_reader(tmp_path):
@@ -145,3 +150,84 @@ def test_train_evaluate_predict_and_describe_a_mixed_folder_from_the_command_lin
     for _, name in MIXED:
         assert f"| {name} |" in out
     assert "| e_euroc | euroc | 25.0 | 100 | 100 | - | 0 | 0 | 0 | 1 | test |" in out
+
+
+def test_two_loads_in_one_process_share_nothing(tmp_path, monkeypatch, caplog):
+    """Each load has its own LoadLog: the recordings its resolve read reach its own load only
+    (each file read once in a load; a load whose windows come from the cache, resolve only,
+    leaves nothing to the next), and each load logs its default split."""
+    root, _ = _folder(tmp_path, seconds=4.0, formats=MIXED[:2])
+    reads = []
+    read = recordings.read_recording
+    monkeypatch.setattr(recordings, "read_recording",
+                        lambda path, **kw: reads.append(os.path.basename(path)) or read(path, **kw))
+    ids = {"train": (), "test": (), "val": ()}
+    with caplog.at_level("INFO", logger="pidio_jax.data.recordings"):
+        first = _config(root)
+        recordings.resolve(first.data, recordings.LoadLog())  # resolve only
+        recordings.load(first.data, ids, recordings.LoadLog())  # another load: reads itself
+        for _ in range(2):
+            c = _config(root)
+            log = recordings.LoadLog()
+            recordings.resolve(c.data, log)
+            out = recordings.load(c.data, ids, log)
+            assert [s.name for s in out["test"]] == ["b_ros2"] and log.read == {}
+    assert reads == ["a_ros1.bag", "b_ros2"] * 4
+    said = [r for r in caplog.records if "testing on the last (b_ros2)" in r.getMessage()]
+    assert len(said) == 4
+
+
+# --------------------------------------------------------------------------------------------
+# The rate, the splits and the folder's entries, each rule at its edge
+# --------------------------------------------------------------------------------------------
+def _clocked_folder(tmp_path, factors, rate_hz=100, seconds=5.0):
+    """CSV + TUM recordings ``r<k>`` of one sequence whose clock runs ``factor`` times as
+    fast (rate ``rate_hz * factor``), truth at the IMU instants."""
+    import real_data_fixtures as rdf
+
+    root = tmp_path / "clocked"
+    root.mkdir(parents=True)
+    seq = synthetic.simulate_sequence("handheld", seconds, rate_hz=rate_hz, seed=3)
+    quat = rdf.matrix_to_quat_xyzw(seq.rot)
+    for k, f in enumerate(factors):
+        t_ns = rf.T0_NS + np.round(seq.t * 1e9 / f).astype(np.int64)
+        rf.write("csv_tum", root / f"r{k}", t_ns, seq.gyro, seq.acc, t_ns, seq.pos, quat)
+    return str(root)
+
+
+def test_recordings_two_percent_apart_are_not_one_rate(tmp_path):
+    """The recordings of a run agree within 1 %: 102 Hz beside two at 100 Hz is named, 100.5 Hz
+    is not."""
+    with pytest.raises(ConfigError) as e:
+        resolve(_config(_clocked_folder(tmp_path / "a", (1.0, 1.0, 1.02))).data)
+    assert "r2 102 Hz" in str(e.value) and "r0" not in str(e.value).split("(")[1]
+    c = _config(_clocked_folder(tmp_path / "b", (1.0, 1.0, 1.005)))
+    resolve(c.data)
+    assert c.data.rate_hz == 100
+
+
+def test_the_measured_rate_is_rounded_to_a_whole_hz(tmp_path):
+    """199.97 Hz (a clock 0.015 % slow) is data.rate_hz=200, not 199."""
+    c = _config(_clocked_folder(tmp_path, (199.97 / 200, 199.97 / 200), rate_hz=200, seconds=3.0))
+    resolve(c.data)
+    assert c.data.rate_hz == 200 and c.data.window == 400
+    c = _config(_clocked_folder(tmp_path / "low", (100.4 / 100, 100.4 / 100), seconds=3.0))
+    resolve(c.data)
+    assert c.data.rate_hz == 100
+
+
+def test_split_names_match_whole_names_not_prefixes():
+    names = ["V1_01", "V1_02", "V2_01"]
+    with pytest.raises(ConfigError, match=r"data\.splits\.train: 'V1_0' matches no recording"):
+        recordings.split_names(names, {"train": ("V1_0",), "test": ("V2_01",), "val": ()})
+    got = recordings.split_names(names, {"train": ("V1_0*",), "test": ("V2_01",), "val": ()})
+    assert got["train"] == ["V1_01", "V1_02"]
+
+
+def test_a_dangling_link_among_the_recordings_is_named(tmp_path):
+    root, _ = _folder(tmp_path, seconds=3.0, formats=MIXED[:2])
+    os.symlink(os.path.join(root, "gone.bag"), os.path.join(root, "c_link.bag"))
+    with pytest.warns(UserWarning, match=r"c_link\.bag: a link to .*gone\.bag, which does not "
+                      "exist; skipped"):
+        found = recordings.list_recordings(root)
+    assert [n for n, _, _ in found] == ["a_ros1", "b_ros2"]
