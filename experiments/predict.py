@@ -181,7 +181,7 @@ def main(argv):
     parts = read_input(FLAGS.input, FLAGS.format, float(data_cfg.max_bridge_s), opts)
     paths = part_paths(FLAGS.out, len(parts))
     for path in paths:
-        pass
+        check_output(path, FLAGS.input)
     if len(parts) > 1:
         print(f"{FLAGS.input}: {len(parts)} parts (the reader split it where its data break)")
     warn_unlike_training(predictor, parts, FLAGS.input)
