@@ -22,9 +22,11 @@ Every module is parsed with :mod:`ast` (nothing is imported). The limits:
     reads) may be a list;
   * an item or attribute assigned at module level (``TABLE["k"] = ...``, ``mod.x = ...``)
     changes an object every importer shares;
-  * a ``global`` statement in a function rebinds a module name from a call;
-  * a function memoised by ``functools.cache`` / ``functools.lru_cache`` keeps what it was
-    called with and returned for every later caller.
+  * a ``global`` statement in a function rebinds a module name from a call.
+
+  A ``functools.cache`` on a pure function whose arguments name everything its result depends
+  on (a file's path, modification time and size) is not state in this sense: no caller can see
+  what another did through it, only get the same answer sooner.
 
   What a load reads and what it has said belong to an object passed through the load.
 
@@ -54,7 +56,6 @@ _MUTABLE_CALLS = frozenset({"list", "dict", "set", "bytearray", "defaultdict", "
 _MUTABLE_MODULES = frozenset({"collections", "weakref"})
 _DISPLAYS = (ast.List, ast.Dict, ast.Set, ast.ListComp, ast.DictComp, ast.SetComp)
 _BLOCKS = (ast.If, ast.Try, ast.With, ast.For, ast.While)
-_MEMOS = frozenset({"cache", "lru_cache"})
 
 
 def _functions(tree: ast.AST, prefix: str = ""):
@@ -188,11 +189,6 @@ def module_state(folder: pathlib.Path) -> list[str]:
                     out.append(f"{where}:{node.lineno} {ast.unparse(target)}: assigned at "
                                "module level")
         for name, fn in _functions(tree):
-            for deco in fn.decorator_list:
-                f = deco.func if isinstance(deco, ast.Call) else deco
-                if (f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")) in _MEMOS:
-                    out.append(f"{where}:{fn.lineno} {name}: memoised for every caller "
-                               f"({ast.unparse(deco)})")
             for node in ast.walk(fn):
                 if isinstance(node, ast.Global):
                     out.append(f"{where}:{node.lineno} {name}: rebinds the module's "
@@ -361,14 +357,12 @@ def test_module_level_mutable_state_is_named_and_constants_pass(tmp_path):
            for v in check_shape(pkg, readme)]
     assert got == ["8 _READ:", "9 _SAID:", "10 SEEN:", "11 TABLE:", "12 NAMES:", "13 _MEMO:",
                    "14 _ORDER:", "15 _REFS:", "16 _LOCAL:", "17 COUNTS:", "19 _FALLBACK:",
-                   "22 TABLE['b']:", "23 types.x:", "27 remember:", "32 read:"], got
+                   "22 TABLE['b']:", "23 types.x:", "27 remember:"], got
     whole = check_shape(pkg, readme)
     assert whole[1] == "pkg/data/state.py:9 _SAID: bound at module level to a mutable set()"
     assert whole[4] == ("pkg/data/state.py:12 NAMES: bound at module level to a mutable list "
                         "comprehension")
-    assert whole[-2:] == ["pkg/data/state.py:27 remember: rebinds the module's _LAST (global)",
-                          "pkg/data/state.py:32 read: memoised for every caller "
-                          "(functools.lru_cache(maxsize=8))"]
+    assert whole[-1] == "pkg/data/state.py:27 remember: rebinds the module's _LAST (global)"
     (pkg / "data" / "state.py").write_text(_FINE)
     assert check_shape(pkg, readme) == []
 

@@ -69,7 +69,8 @@ def test_upgrade_dotted_paths_fill_both_sides(tmp_path):
     out = schema.upgrade(d, added)
     # a missing enclosing dict is not made up; the input is not modified
     assert out == {"mode": "raw", "early_stopping_patience": 0, "init_from": "",
-                   "init_from_normalization": "source",
+                   "init_from_normalization": "source", "loss": "geodesic",
+                   "nll_warmup_epochs": 0,
                    "data": {"source": "s", "intrinsics": "none", "sampling": "point",
                             "rate_hz": 100, "max_bridge_s": 0.2}}
     assert d == {"mode": "raw", "data": {"source": "s"}}

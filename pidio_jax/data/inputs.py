@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import types
 
 import numpy as np
 
@@ -26,8 +27,9 @@ from pidio_jax.data.types import DataFormatError
 #: The input formats of :func:`read_input` ("auto": :func:`detect_format`).
 INPUT_FORMATS = ("auto", "euroc", "oxiod", "kitti", "csv", "recording")
 #: :func:`pidio_jax.data.formats.detect_format`'s formats as input formats.
-_AS_INPUT = {"ros1": "recording", "ros2": "recording", "csv_tum": "recording",
-             "euroc": "euroc", "kitti": "kitti", "oxiod": "oxiod", "csv": "csv"}
+_AS_INPUT = types.MappingProxyType({
+    "ros1": "recording", "ros2": "recording", "csv_tum": "recording", "euroc": "euroc",
+    "kitti": "kitti", "oxiod": "oxiod", "csv": "csv"})
 
 
 @dataclasses.dataclass

@@ -15,6 +15,7 @@ import datetime
 import math
 import os
 import re
+import types
 import warnings
 
 import numpy as np
@@ -39,7 +40,7 @@ EARTH_RADIUS = 6378137.0  # m, as the KITTI devkit
 
 # KITTI odometry sequence -> (date, drive, first frame, last frame) from the odometry devkit
 # readme. Frames are indices of the 10 Hz *synced* raw drive (inclusive range).
-KITTI_ODOMETRY_TO_RAW = {
+KITTI_ODOMETRY_TO_RAW = types.MappingProxyType({
     "00": ("2011_10_03", "0027", 0, 4540),
     "01": ("2011_10_03", "0042", 0, 1100),
     "02": ("2011_10_03", "0034", 0, 4660),
@@ -51,7 +52,7 @@ KITTI_ODOMETRY_TO_RAW = {
     "08": ("2011_09_30", "0028", 1100, 5170),
     "09": ("2011_09_30", "0033", 0, 1590),
     "10": ("2011_09_30", "0034", 0, 1200),
-}
+})
 KITTI_NO_EXTRACT = ("03",)  # 2011_09_26_drive_0067 was never released as an unsynced extract
 
 #: The 30 values of a KITTI OXTS data file, in order (KITTI raw devkit dataformat.txt).

@@ -54,6 +54,8 @@ sensor noise (:mod:`pidio_jax.data.sensors`).
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 
 from pidio_jax import lie
@@ -243,13 +245,13 @@ def design_driving(rng: np.random.Generator, t: np.ndarray):
 #:     (pitch) and stride (roll, yaw) frequencies; the roll and pitch tilt gravity into the
 #:     accelerometer, the stride ones make the gyro's peak, the step ones the accelerometer's;
 #:   jitter_still: level of the broadband hand jitter when standing (1 + ... when walking).
-_GAIT = {
+_GAIT = types.MappingProxyType({
     "p_pause": 0.12, "speed_mean": 0.84, "speed_std": 0.08,
     "f0": 1.0, "f1": 0.5, "cadence_spread": 0.03, "level_spread": 0.1,
     "a_vert": 0.9, "a_vert2": 0.35, "a_surge": 0.4, "surge_phase": 0.6, "a_sway": 0.2,
     "pitch_step": -0.04, "roll_stride": 0.085, "yaw_stride": 0.05,
     "jitter_still": 0.2,
-}
+})
 
 
 def _handheld_acc_jitter(f):
@@ -360,13 +362,13 @@ def design_handheld(rng: np.random.Generator, t: np.ndarray):
 #:   yaw_rate (lo, hi) rad/s: peak yaw rate of the turns; yaw_turn (lo, hi) rad: their size;
 #:   vib_acc / vib_gyro: per-axis rms of the rotor-induced frame vibration (m/s^2, rad/s),
 #:     a resonance at vib_f0 Hz (8-35 Hz band), level 0.5 + 0.5 manoeuvre level (throttle).
-_FLIGHT = {
+_FLIGHT = types.MappingProxyType({
     "a_man": 3.0, "f_man": (0.15, 1.6), "a_vert_ratio": 0.45,
     "a_cruise": 0.35, "f_cruise": (0.01, 0.06),
     "level": (0.35, 1.25), "level_hold": (4.0, 20.0), "level_ramp": (1.0, 4.0),
     "yaw_rate": (0.8, 3.5), "yaw_turn": (np.deg2rad(30), np.deg2rad(300)),
     "vib_acc": 0.3, "vib_gyro": 0.03, "vib_f0": 18.0,
-}
+})
 
 
 def _band(f, f_hp, f_lp):
@@ -449,6 +451,6 @@ def design_aggressive(rng: np.random.Generator, t: np.ndarray):
 
 
 #: The design of each domain: ``design(rng, t) -> (R_d (M+1, 3, 3), v_d (M+1, 3))``.
-DESIGNS = {"driving": design_driving, "handheld": design_handheld,
-            "aggressive": design_aggressive}
+DESIGNS = types.MappingProxyType({"driving": design_driving, "handheld": design_handheld,
+                                   "aggressive": design_aggressive})
 

@@ -807,7 +807,8 @@ SOURCE = Source(
         Field("data.gyro_scale", 1.0, "a finite number > 0", num_gt(0),
               "Gyro samples times this are rad/s (pi/180 for deg/s).", optional=True),
         Field("data.ros_distro", rosbag.DEFAULT_ROS_DISTRO,
-              f"one of {rosbag.ROS_DISTROS}", one_of(rosbag.ROS_DISTROS),
+              f"a ROS 2 distribution of rosbags' type stores, one of {rosbag.ROS_DISTROS}",
+              one_of(rosbag.ROS_DISTROS),
               "The message types of ROS 2 bags that store no definitions (Humble and earlier).",
               since="humble"),
     ))

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import pathlib
+import types
 import warnings
 from collections.abc import Mapping
 
@@ -40,12 +41,12 @@ from pidio_jax.data.types import DataFormatError
 IMU_TYPE = "sensor_msgs/msg/Imu"
 #: Truth message types, with the attribute path of their pose
 #: (``position``/``orientation`` or ``translation``/``rotation``).
-TRUTH_TYPES = {
+TRUTH_TYPES = types.MappingProxyType({
     "geometry_msgs/msg/PoseStamped": ("pose",),
     "geometry_msgs/msg/PoseWithCovarianceStamped": ("pose", "pose"),
     "nav_msgs/msg/Odometry": ("pose", "pose"),
     "geometry_msgs/msg/TransformStamped": ("transform",),
-}
+})
 #: Storage of :func:`write_bag`: a ROS 1 bag file, or a ROS 2 bag folder in sqlite3 or mcap.
 STORAGES = ("ros1", "sqlite3", "mcap")
 #: ROS 2 distributions whose standard message definitions read a bag that stores none (the
@@ -307,7 +308,8 @@ def _decode_each(reader, raws, msgtype: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 #: Doubles read by :func:`_decode_fixed` after the last string: (first, count) in float64s.
-_FIXED_FIELDS = {IMU_TYPE: ((13, 3), (25, 3))}  # orientation 4 + its covariance 9 first
+# orientation 4 + its covariance 9 first
+_FIXED_FIELDS = types.MappingProxyType({IMU_TYPE: ((13, 3), (25, 3))})
 _SECOND_STRING = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped")
 
 

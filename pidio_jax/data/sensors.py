@@ -12,6 +12,7 @@ exact truth), not sensor noise; the sensor model adds white noise and biases onl
 from __future__ import annotations
 
 import dataclasses
+import types
 
 import numpy as np
 
@@ -112,8 +113,8 @@ AGGRESSIVE_NOISE = SensorNoise(
     acc_bias_rw=3e-3,
 )
 
-DEFAULT_NOISE = {"driving": DRIVING_NOISE, "handheld": HANDHELD_NOISE,
-                 "aggressive": AGGRESSIVE_NOISE}
+DEFAULT_NOISE = types.MappingProxyType({"driving": DRIVING_NOISE, "handheld": HANDHELD_NOISE,
+                 "aggressive": AGGRESSIVE_NOISE})
 
 
 def _as_vector(name: str, x) -> tuple[float, float, float]:
@@ -253,8 +254,9 @@ AGGRESSIVE_INTRINSICS = DeviceIntrinsics(
     acc_bias=(4.0 * _MG, -6.0 * _MG, 3.0 * _MG),
 )
 
-DEVICE_INTRINSICS = {"driving": DRIVING_INTRINSICS, "handheld": HANDHELD_INTRINSICS,
-                     "aggressive": AGGRESSIVE_INTRINSICS}
+DEVICE_INTRINSICS = types.MappingProxyType({
+    "driving": DRIVING_INTRINSICS, "handheld": HANDHELD_INTRINSICS,
+    "aggressive": AGGRESSIVE_INTRINSICS})
 
 
 def resolve_intrinsics(domain: str, intrinsics) -> DeviceIntrinsics | None:

@@ -17,6 +17,8 @@ Conventions:
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 
 #: Bands (Hz) of the handheld band rms, as measured on OxIOD.
@@ -32,7 +34,7 @@ BROADBAND_FROM_HZ = 5.0
 # stated). Measured on real 100 Hz data with the method of this module:
 #   KITTI OXTS IMU (two drives) and OxIOD handheld (four sequences).
 # Keys are those of :func:`imu_spectral_statistics`; units m/s^2, rad/s, Hz, m/s.
-REAL_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+REAL_RANGES = types.MappingProxyType({
     "driving": {
         "acc_rms_10_inf": (0.13, 0.15),
         "gyro_rms_10_inf": (0.004, 0.004),
@@ -50,7 +52,7 @@ REAL_RANGES: dict[str, dict[str, tuple[float, float]]] = {
         "gyro_peak_hz": (0.68, 0.78),
         "speed_median": (0.78, 0.87),
     },
-}
+})
 
 #: The calibration targets: band rms within +-30 % of the real range, driving
 #: peak-to-median above 5 Hz at most 30, gait peaks within 0.15 Hz, speed median in range.

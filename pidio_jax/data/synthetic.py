@@ -49,6 +49,7 @@ import dataclasses
 import functools
 import logging
 import os
+import types
 
 import jax.numpy as jnp
 import numpy as np
@@ -197,17 +198,19 @@ def _truth_from_design(rot_d: np.ndarray, vel_d: np.ndarray, h: float) -> Intern
 # --------------------------------------------------------------------------------------------
 # Domains, sizes, generation
 # --------------------------------------------------------------------------------------------
-_KITTI_FRAMES = {"00": 4541, "01": 1101, "02": 4661, "04": 271, "05": 2761, "06": 1101,
-                 "07": 1101, "08": 4071, "09": 1591, "10": 1201}
-_OXIOD_HANDHELD = {1: 7, 2: 3, 3: 5, 4: 5, 5: 4}  # data folder -> number of sequences
+_KITTI_FRAMES = types.MappingProxyType({
+    "00": 4541, "01": 1101, "02": 4661, "04": 271, "05": 2761, "06": 1101, "07": 1101,
+    "08": 4071, "09": 1591, "10": 1201})
+# data folder -> number of sequences
+_OXIOD_HANDHELD = types.MappingProxyType({1: 7, 2: 3, 3: 5, 4: 5, 5: 4})
 #: Aggressive-flight sequences (name suffix -> full-size duration, s; the test ones are
 #: :data:`pidio_jax.data.splits.AGGRESSIVE_TEST`):
 #: 1220 s train, 400 s test at full size (the handheld domain's medium size has 1750 s train);
 #: each at least 80 s, so that at medium size (>= 20 s) the 10 % validation tail holds a 2 s
 #: window (at small size every flight lasts the 12 s minimum: use val_fraction >= 0.17).
-_FLIGHTS = {"00": 140.0, "01": 95.0, "02": 160.0, "03": 100.0, "04": 120.0, "05": 85.0,
-            "06": 150.0, "07": 110.0, "08": 130.0, "09": 80.0, "10": 90.0, "11": 115.0,
-            "12": 145.0, "13": 100.0}
+_FLIGHTS = types.MappingProxyType({
+    "00": 140.0, "01": 95.0, "02": 160.0, "03": 100.0, "04": 120.0, "05": 85.0, "06": 150.0,
+    "07": 110.0, "08": 130.0, "09": 80.0, "10": 90.0, "11": 115.0, "12": 145.0, "13": 100.0})
 MIN_SEQUENCE_S = 12.0
 
 
@@ -476,7 +479,7 @@ def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ
 # --------------------------------------------------------------------------------------------
 #: Prefix of a domain's sequence names that its split ids leave out ("handheld/data1/imu2" is
 #: the id "data1/imu2", as OxIOD's).
-_ID_PREFIX = {"handheld": "handheld/"}
+_ID_PREFIX = types.MappingProxyType({"handheld": "handheld/"})
 
 
 def data_block(c) -> None:
