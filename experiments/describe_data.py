@@ -10,7 +10,8 @@ Usage:
 With ``--config`` of the recordings source it lists each recording of ``data.root`` instead:
 format, duration, IMU and truth rates, the bag topics used, the IMU samples dropped, the truth
 dropouts bridged and the places it was split, its parts, and the split it is in
-(:func:`pidio_jax.data.recordings.describe`).
+(:func:`pidio_jax.data.recordings.describe`). ``--workdir=DIR`` lists the recordings of the config a
+workdir trained with (its ``config.json``, checked as ``experiments.evaluate`` checks it).
 
 ``--sampling=average`` describes the domains with averaged IMU samples (``data.sampling``); the
 gyro sampling error (:func:`pidio_jax.data.diagnostics.gyro_sampling_error`) shows what the
@@ -60,6 +61,8 @@ flags.DEFINE_enum("sampling", "point", ["point", "average"],
                   "Synthetic IMU samples (data.sampling): point or interval averages.")
 config_flags.DEFINE_config_file("config", None, "A recordings config "
                                 "(experiments/configs/recordings.py): list its recordings.")
+flags.DEFINE_string("workdir", None, "A workdir trained on recordings: list the recordings of "
+                    "its config.json.")
 FLAGS = flags.FLAGS
 STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("speed", "m/s"))
 
@@ -84,11 +87,22 @@ def main(argv):
     from pidio_jax import data
     from pidio_jax.data import diagnostics
 
-    if FLAGS.config is not None:
-        if FLAGS.config.data.source != "recordings":
-            raise UserError(f"--config: data source {FLAGS.config.data.source!r}; the list "
-                                "of recordings is for the recordings source")
-        describe_recordings(FLAGS.config.data)
+    config, what = FLAGS.config, "--config"
+    if FLAGS.workdir is not None:
+        from pidio_jax import workdir as wd
+
+        config = wd.load_valid_config(FLAGS.workdir)
+        what = os.path.join(FLAGS.workdir, wd.CONFIG_FILE)
+    if config is not None:
+        if config.data.source != "recordings":
+            raise UserError(f"{what}: data source {config.data.source!r}; the list "
+                            "of recordings is for the recordings source")
+        if FLAGS.workdir is None:  # the config and its overrides, as train checks them
+            from pidio_jax import schema
+
+            data.resolve(config.data)
+            schema.validate(config)
+        describe_recordings(config.data)
         return
 
     domains = SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain]

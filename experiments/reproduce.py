@@ -59,6 +59,8 @@ flags.DEFINE_list("models", list(reporting.PAPER_MODELS),
 flags.DEFINE_bool("figures_only", False,
                   "Only rebuild DIR/results.md and DIR/figures/ from the existing run dirs' "
                   "results.json and trajectories (no training, no evaluation).")
+flags.DEFINE_bool("accept_changed_data", False, "Resume and evaluate the run dirs although "
+                  "their data differs from what they trained on (data_manifest.json).")
 flags.mark_flags_as_required(["domain", "workdir"])
 
 
@@ -184,8 +186,9 @@ def main(argv):
             cfg = configs[mode, seed]
             logging.info("%s seed %d: training (up to %d epochs) in %s",
                          reporting.MODEL_NAMES[mode], seed, cfg.num_epochs, run_dir)
-            training.train_and_evaluate(cfg, run_dir, extension=calibration.extension_for(cfg))
-            res = evaluation.evaluate(run_dir)
+            training.train_and_evaluate(cfg, run_dir, extension=calibration.extension_for(cfg),
+                                        accept_changed_data=FLAGS.accept_changed_data)
+            res = evaluation.evaluate(run_dir, accept_changed_data=FLAGS.accept_changed_data)
             name = f"{mode}_seed{seed}"
             timing[name] = time.time() - t0
             train_s[name], n_epochs[name] = wd.training_time(run_dir)

@@ -10,8 +10,10 @@ with ``--config.<field>=value`` (e.g. ``--config.num_epochs=20``, ``--config.opt
 ``--evaluate`` also evaluates the result (as ``experiments.evaluate``). Several processes (hosts)
 train one model with ``--coordinator_address=HOST:PORT --num_processes=N --process_id=I``
 (see :mod:`pidio_jax.distributed`). Mistakes (an unknown field, a missing dataset root, a
-workdir holding another config) end with one ``error: ...`` line and exit status 2; a diverging
-run stops with exit status 1.
+workdir holding another config, data that differs from the workdir's ``data_manifest.json``
+without ``--accept_changed_data``) end with one ``error: ...`` line and exit status 2; a
+diverging run stops with exit status 1. Rerunning a finished run says so at once, without
+loading its data.
 """
 
 from absl import app, flags
@@ -31,6 +33,9 @@ config_flags.DEFINE_config_file("config", None, "Training config file (path[:mod
 flags.DEFINE_string("workdir", None, "Directory for checkpoints, metrics and the config.")
 flags.DEFINE_bool("evaluate", False, "Evaluate the trained model on the test split afterwards "
                   "(results.json, results.md, trajectories/, plots/), as experiments.evaluate.")
+flags.DEFINE_bool("accept_changed_data", False, "Resume (and --evaluate) although the data "
+                  "differs from what the workdir trained on (data_manifest.json); recorded "
+                  "there and in results.json.")
 flags.DEFINE_string("coordinator_address", None, "Multi-process runs: HOST:PORT of process 0 "
                     "(default $JAX_COORDINATOR_ADDRESS).")
 flags.DEFINE_integer("num_processes", None, "Multi-process runs: the number of processes "
@@ -45,13 +50,16 @@ def main(argv):
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     distributed.initialize(FLAGS.coordinator_address, FLAGS.num_processes, FLAGS.process_id)
     out = training.train_and_evaluate(FLAGS.config, FLAGS.workdir,
-                                      extension=calibration.extension_for(FLAGS.config))
+                                      extension=calibration.extension_for(FLAGS.config),
+                                      accept_changed_data=FLAGS.accept_changed_data)
     if FLAGS.evaluate:
-        results = evaluation.evaluate(FLAGS.workdir)
+        results = evaluation.evaluate(FLAGS.workdir,
+                                      accept_changed_data=FLAGS.accept_changed_data)
     if distributed.is_primary():
         print(f"trained {FLAGS.workdir}: step {out['step']}, best checkpoint {out['best_step']}")
         if FLAGS.evaluate:
             print(evaluation.results_markdown(results))
+            print(evaluation.files_written(results))
 
 
 if __name__ == "__main__":

@@ -42,10 +42,13 @@ from pidio_jax.errors import WorkdirError
 from pidio_jax.workdir import (
     CHECKPOINT_DIR,
     DAMAGED_DIR,
+    METRICS_FILE,
     _one_line,
+    early_stopping_state,
     is_disk_full,
     load_valid_config,
     quiet_stderr_on_error,
+    read_metrics,
 )
 
 # ------------------------------------------------------------------------------ the format
@@ -218,6 +221,38 @@ def best_step(workdir: str) -> int | None:
             scored.append((v, s))
     return min(scored)[1] if scored else None
 
+
+
+def finished_run(workdir: str, config) -> dict | None:
+    """What a rerun of a finished training returns, read from the files alone (no data, no
+    model): ``{"step", "epoch", "best_step", "stopped_by", "history": [], "eval_step"}``
+    (``eval_step`` the checkpoint ``config.eval_checkpoint`` names), or None when the run is
+    not finished by ``config`` (fewer epochs than ``num_epochs`` and not stopped early by its
+    ``early_stopping_patience``), or its latest checkpoint has no readable metrics or no epoch
+    record in ``metrics.jsonl`` (then the full resume decides)."""
+    done = checkpoint_steps(workdir)
+    if not done:
+        return None
+    last = done[-1]
+    try:
+        step_metrics(workdir, last)
+        records = read_metrics(os.path.join(workdir, METRICS_FILE))
+    except (ValueError, WorkdirError):
+        return None
+    epoch = next((int(r["epoch"]) for r in records if r.get("split") == "epoch"
+                  and r.get("step") == last and "epoch" in r), None)
+    if epoch is None:
+        return None
+    patience = int(config.get("early_stopping_patience", 0))
+    stopped = patience > 0 and early_stopping_state(records, last)[2] >= patience
+    if epoch + 1 < int(config.num_epochs) and not stopped:
+        return None
+    best, which = best_step(workdir), str(config.eval_checkpoint)
+    eval_step = best if which == "best" else last if which == "latest" else int(which)
+    if eval_step is None:
+        return None
+    return {"step": last, "epoch": epoch, "best_step": best, "history": [],
+            "stopped_by": "early_stopping" if stopped else None, "eval_step": eval_step}
 
 
 def restore_step(workdir: str, step: int, target=None, *, sharding=None):

@@ -25,3 +25,8 @@ class WorkdirError(UserError):
 
 class DivergenceError(RuntimeError):
     """Training produced a non-finite loss or gradient (a diverging run, not a bug in the code)."""
+
+
+class DataChangedError(UserError):
+    """The data of a workdir's run changed since it trained (a recording changed, vanished or
+    moved between splits; :mod:`pidio_jax.data.manifest`)."""

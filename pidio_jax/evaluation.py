@@ -97,7 +97,8 @@ def make_predict_fn(model, batch_size: int = 256, *, log_sigma: bool = False
     return predict
 
 
-def evaluate(workdir: str, *, which: str | None = None, write: bool | None = None) -> dict:
+def evaluate(workdir: str, *, which: str | None = None, write: bool | None = None,
+             accept_changed_data: bool = False) -> dict:
     """Evaluates the best (or ``which``) checkpoint of ``workdir`` on its test split.
 
     Args:
@@ -111,15 +112,28 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     The data are cached in the current environment's cache folder
     (:func:`pidio_jax.fileio.environment_cache_dir`), whatever ``config.json`` records.
 
+    The data are checked first against the workdir's record of what it trained on
+    (:func:`pidio_jax.data.manifest.check`): a recording that changed, vanished or moved
+    between splits raises :class:`pidio_jax.errors.DataChangedError` before anything is
+    written; with ``accept_changed_data`` the differences are logged and kept in the results
+    as ``"data_changed"`` (a list of phrases; results.json and a line of results.md).
+
     Returns:
       ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,``
       ``"mode": ..., "step": ..., "files": [...]}`` and, for an end-to-end PI-Net, the learned
       ``"calibration"`` (:func:`pidio_jax.calibration.calibration_report`); also written to
       ``workdir/results.json``.
     """
+    from pidio_jax import data
+    from pidio_jax.data import manifest
+
     config = wd.load_valid_config(workdir)
     # where data is cached is the current environment's choice, not the saved config's
     config.data.cache_dir = fileio.environment_cache_dir()
+    write = distributed.is_primary() if write is None else bool(write)
+    splits = data.load_splits(config.data)
+    changed = manifest.check(workdir, manifest.describe(splits, config.data),
+                             accept=accept_changed_data, record=write)
     which = str(which or config.eval_checkpoint)
     model, info = ckpt.load_model(workdir, which=which)
     head = model.uncertainty == "diagonal"
@@ -128,22 +142,19 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     covariance = {"source": "head"} if head else {
         "source": "fixed", "step": info["step"],
         "sigma": unc.fixed_sigma(workdir, model, info["step"], config, write=write)}
-    calibration = splits = None
-    if model.pi_layer:
-        from pidio_jax import data
-
-        splits = data.load_splits(config.data)  # the train split holds the planted device
+    calibration = None
+    if model.pi_layer:  # the train split holds the planted device
         calibration = calib.calibration_report(model.pi, config, train=splits["train"])
     return evaluate_predictor(
         lambda w: predict(w.input_view(mode, pi_layer=model.pi_layer)), config, workdir,
         checkpoint=which, step=info["step"], write=write, calibration=calibration,
-        splits=splits, covariance=covariance)
+        splits=splits, covariance=covariance, data_changed=changed)
 
 
 def evaluate_predictor(
     predict: Callable, config, out_dir: str, *, checkpoint: str = "", step: int = -1,
     write: bool | None = None, calibration: dict | None = None, splits: dict | None = None,
-    covariance: dict | None = None,
+    covariance: dict | None = None, data_changed: list[str] | None = None,
 ) -> dict:
     """Runs ``predict`` on the test split of ``config`` and writes the evaluation files.
 
@@ -164,6 +175,9 @@ def evaluate_predictor(
         section of results.md and ``plots/calibration.png``: ``{"source": "head"}`` (then
         ``predict`` returns the pair (poses, log σ (W, S, 6))) or ``{"source": "fixed",
         "step": the checkpoint, "sigma": (6, 6)}``; None: not scored.
+      data_changed: the accepted differences from the workdir's data record
+        (:func:`pidio_jax.data.manifest.check`), kept as ``"data_changed"`` in the results
+        when not empty.
 
     Returns:
       as :func:`evaluate`.
@@ -236,6 +250,10 @@ def evaluate_predictor(
     if write:
         extra = {} if calibration is None else {"calibration": calibration}
         text = "" if calibration is None else calib.calibration_markdown(calibration)
+        if data_changed:
+            extra["data_changed"] = list(data_changed)
+            text += ("\nEvaluated on data that differs from what the model trained on "
+                     "(accepted with --accept_changed_data): " + "; ".join(data_changed) + ".\n")
         if report is not None:
             extra["uncertainty"] = report
             text += evaluation_io.uncertainty_markdown(report)
@@ -255,6 +273,8 @@ def evaluate_predictor(
         out["calibration"] = calibration
     if report is not None:
         out["uncertainty"] = report
+    if data_changed:
+        out["data_changed"] = list(data_changed)
     return out
 
 
@@ -276,6 +296,19 @@ def results_markdown(results: dict) -> str:
     if results.get("uncertainty") is not None:
         text += evaluation_io.uncertainty_markdown(results["uncertainty"])
     return text
+
+
+def files_written(results: dict) -> str:
+    """The lines ``wrote <path>`` of the files an :func:`evaluate` result lists (its
+    ``files``), the trajectories grouped by folder; "" when it wrote none."""
+    files = list(results.get("files") or [])
+    traj = [f for f in files if os.path.basename(os.path.dirname(f)) == "trajectories"]
+    lines = [f"wrote {f}" for f in files if f not in traj]
+    if traj:
+        lines.insert(0, f"wrote {len(traj)} trajectory files (KITTI .txt, TUM .tum) in "
+                     f"{os.path.dirname(traj[0])}: " + ", ".join(os.path.basename(f)
+                                                                  for f in traj))
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------- metrics

@@ -508,6 +508,7 @@ def validate(config) -> None:
         raise ConfigError(f"expected an ml_collections.ConfigDict, got {type(config).__name__}")
     get = _getter(config)
     source = source_of(config.data.get("source")) if _present(config, "data") else None
+    _check_known(config, fields_of(source))
     for f in fields_of(source):
         if not _present(config, f.path):
             if f.optional or f.since is not ALWAYS:
@@ -522,6 +523,26 @@ def validate(config) -> None:
             good = False
         if not good:
             raise ConfigError(f"config field {f.path}={value!r}: must be {f.rule}")
+
+
+def _check_known(config, fields: tuple[Field, ...], prefix: str = "") -> None:
+    """Refuses a field of ``config`` that is none of ``fields`` (nor a block holding some), and
+    a string where a field's default is a number (a config.json edited by hand)."""
+    by_path = {f.path: f for f in fields}
+    for key, value in config.items():
+        path = prefix + str(key)
+        f = by_path.get(path)
+        if f is not None:
+            numeric = isinstance(f.default, (int, float)) and not isinstance(f.default, bool)
+            if numeric and isinstance(value, str):
+                raise ConfigError(f"config field {path}={value!r}: must be {f.rule}, not a "
+                                  "string")
+            continue
+        if hasattr(value, "items") and any(p.startswith(path + ".") for p in by_path):
+            _check_known(value, fields, path + ".")
+            continue
+        raise ConfigError(f"the config has no field {path!r} (a field of no version of the "
+                          "config; see docs/configuration.md)")
 
 
 def upgrade(config_dict: dict, added: dict | None = None) -> dict:

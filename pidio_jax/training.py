@@ -56,7 +56,9 @@ from pidio_jax import checkpoint as ckpt
 from pidio_jax import data, distributed, fileio, hostmem, losses, models, schema, steps
 from pidio_jax import uncertainty as unc
 from pidio_jax import workdir as wd
+from pidio_jax.data import manifest
 from pidio_jax.errors import ConfigError, DivergenceError, WorkdirError
+from pidio_jax.workdir import early_stopping_state
 
 
 def _batches(num: int, batch_size: int, seed: int, epoch: int) -> Iterator[np.ndarray]:
@@ -77,22 +79,6 @@ def _first_nonfinite(pending: list) -> tuple | None:
     return pending[i][0], pending[i][1], float(vals[i, 0]), float(vals[i, 1])
 
 
-def early_stopping_state(records: list[dict], step: int) -> tuple[float, int, int]:
-    """(best validation loss, its epoch, epochs since it) of the epoch records up to ``step``.
-
-    ``records`` are the rows of ``metrics.jsonl``; an epoch improves on the best when its
-    validation loss is strictly lower. With no epoch yet: (inf, -1, 0).
-    """
-    best, best_epoch, since = math.inf, -1, 0
-    for r in records:
-        if r.get("split") == "epoch" and r.get("step", 0) <= step and "val_loss" in r:
-            if r["val_loss"] < best:
-                best, best_epoch, since = r["val_loss"], int(r.get("epoch", -1)), 0
-            else:
-                since += 1
-    return best, best_epoch, since
-
-
 def _divergence(step, epoch, num_epochs, what, last_good, config) -> DivergenceError:
     saved = (f"the last checkpoint (step {last_good}) is intact" if last_good is not None
              else "no checkpoint was written")
@@ -107,7 +93,8 @@ def _divergence(step, epoch, num_epochs, what, last_good, config) -> DivergenceE
 
 
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
-                       extension: steps.Extension | None = None) -> dict:
+                       extension: steps.Extension | None = None,
+                       accept_changed_data: bool = False) -> dict:
     """Trains the model of ``config`` in ``workdir`` (resuming from its newest good checkpoint).
 
     Args:
@@ -117,6 +104,11 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         this run created it and fails before writing ``config.json``).
       extension: a :class:`pidio_jax.steps.Extension`, or None; the end-to-end PI-Net
         (``model.pi_layer``) needs ``pidio_jax.calibration.extension_for(config)``.
+      accept_changed_data: resume although the data differs from the workdir's record of it
+        (:mod:`pidio_jax.data.manifest`; kept in its ``accepted`` list); otherwise refused.
+
+    A finished run (:func:`pidio_jax.checkpoint.finished_run`) returns at once, its data not
+    loaded and nothing compiled (``history`` empty, no ``params``).
 
     Returns:
       dict with ``params`` (the final ``nnx.State`` of the model's parameters), ``step``,
@@ -150,12 +142,21 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
             raise
     try:
         if existed:
+            wd.check_saved_config(workdir)  # the checks evaluate, predict and export make
             plan = wd.plan_config(config, workdir, allow_fresh=not wd.has_checkpoints(workdir))
         else:
             plan = wd.ConfigPlan(workdir, wd.config_to_dict(config), None, [])
+        done = ckpt.finished_run(workdir, config) if existed and not plan.changed else None
+        if done is not None and unc.stored_sigma(workdir, done["eval_step"]) is not None:
+            logging.info("%s is finished (step %d, epoch %d/%d); nothing to do", workdir,
+                         done["step"], done["epoch"] + 1, int(config.num_epochs))
+            return done
         init = _init_from(config, workdir)
         t0 = time.time()
         arrays = data.training_arrays(config)
+        plan.after.append(manifest.for_training(workdir, arrays["manifest"], resuming=existed and
+                                                wd.has_checkpoints(workdir),
+                                                accept=accept_changed_data))
         hostmem.release_free_memory()  # the float64 sequences, released by now
         logging.info("data %s: %d train windows, %d val windows, inputs %s (%.1fs)",
                      config.data.source, arrays["train_index"].size, arrays["val_index"].size,

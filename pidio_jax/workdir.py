@@ -32,6 +32,7 @@ import errno
 import fcntl
 import gc
 import json
+import math
 import os
 import re
 import shutil
@@ -61,7 +62,7 @@ LOG_FILE = "log.txt"
 #: Files :func:`remove_fresh_workdir` may remove from a workdir that a failed command created
 #: itself and that holds no checkpoint (nothing there to resume).
 _FRESH_WORKDIR_FILES = (CONFIG_FILE, METRICS_FILE, NORM_FILE, LOCK_FILE, LOG_FILE,
-                        "evaluation_meta.json")
+                        "evaluation_meta.json", "data_manifest.json")
 _FRESH_WORKDIR_DIRS = (TENSORBOARD_DIR, CHECKPOINT_DIR)
 
 #: Config fields that may change between a run and its resumption without an error.
@@ -166,6 +167,17 @@ def load_valid_config(workdir: str) -> ml_collections.ConfigDict:
     return config
 
 
+def check_saved_config(workdir: str) -> None:
+    """Validates ``workdir``'s saved config as :func:`load_valid_config` does, when it has one
+    (what a rerun of training on it checks before comparing configs).
+
+    Raises:
+      ConfigError, WorkdirError: as :func:`load_valid_config`.
+    """
+    if load_config_dict(workdir) is not None:
+        load_valid_config(workdir)
+
+
 class ConfigPlan:
     """What saving the config will do, decided before anything is written.
 
@@ -176,6 +188,8 @@ class ConfigPlan:
 
     def __init__(self, workdir: str, new: dict, old: dict | None, diffs: list[str]):
         self.workdir, self.new, self.old, self.diffs = workdir, new, old, diffs
+        #: Callables run by :meth:`commit` after the config is written (the data record).
+        self.after: list[Callable[[], Any]] = []
 
     @property
     def changed(self) -> bool:
@@ -183,8 +197,12 @@ class ConfigPlan:
 
     def commit(self) -> None:
         path = os.path.join(self.workdir, CONFIG_FILE)
-        if self.old == self.new:
-            return
+        if self.old != self.new:
+            self._write_config(path)
+        for fn in self.after:
+            fn()
+
+    def _write_config(self, path: str) -> None:
         if self.diffs:
             n = 1
             while os.path.exists(os.path.join(self.workdir, f"config.{n}.json")):
@@ -535,6 +553,23 @@ class MetricWriter:
         if self._tb is not None:
             with contextlib.suppress(Exception):
                 self._tb.close()
+
+
+def early_stopping_state(records: list[dict], step: int) -> tuple[float, int, int]:
+    """(best validation loss, its epoch, epochs since it) of the epoch records up to ``step``.
+
+    ``records`` are the rows of ``metrics.jsonl``; an epoch improves on the best when its
+    validation loss is strictly lower. With no epoch yet: (inf, -1, 0).
+    """
+    best, best_epoch, since = math.inf, -1, 0
+    for r in records:
+        if r.get("split") == "epoch" and r.get("step", 0) <= step and "val_loss" in r:
+            if r["val_loss"] < best:
+                best, best_epoch, since = r["val_loss"], int(r.get("epoch", -1)), 0
+            else:
+                since += 1
+    return best, best_epoch, since
+
 
 
 def training_time(workdir: str) -> tuple[float, int]:

@@ -192,15 +192,17 @@ def check_window_counts(config, n_train: int, n_val: int) -> None:
 
 def load_windows(config, *, sequences: bool = True) -> dict:
     """Windows of the train / val splits of a training config and the sequences of all splits:
-    {"train": Windows, "val": Windows, "sequences": :func:`load_splits`}. With ``sequences``
-    False the sequences are left out, so their float64 arrays are released once the windows'
-    float32 streams exist."""
+    {"train": Windows, "val": Windows, "sequences": :func:`load_splits`, "manifest": what the
+    splits hold (:func:`pidio_jax.data.manifest.describe`)}. With ``sequences`` False the
+    sequences are left out, so their float64 arrays are released once the windows' float32
+    streams exist."""
+    from pidio_jax.data import manifest
     from pidio_jax.data.windows import make_windows
 
     d = config.data
     splits = load_splits(d)
     cache = d.cache_dir or None
-    out = {}
+    out = {"manifest": manifest.describe(splits, d)}
     for split, stride in (("train", d.stride_train), ("val", d.stride_eval)):
         if not splits[split]:
             raise ConfigError(f"the {split!r} split of data source {d.source!r} is empty")
@@ -226,14 +228,14 @@ def training_arrays(config) -> dict:
     on (``max_train_windows``, ``max_val_windows``); the float64 sequences are released.
 
     Returns:
-      dict with ``train`` / ``val``: :class:`pidio_jax.data.Windows` (flat streams), and
+      dict with ``train`` / ``val``: :class:`pidio_jax.data.Windows` (flat streams),
       ``train_index`` / ``val_index``: (W',) int64 the subsets' windows, ascending (what the
       loop trains and validates on, and what a :class:`pidio_jax.steps.Extension` takes its
-      arrays from).
+      arrays from), and ``manifest`` (:func:`pidio_jax.data.manifest.describe`).
     """
     windows = load_windows(config, sequences=False)
     seed = int(config.seed)
-    out = {}
+    out = {"manifest": windows["manifest"]}
     for split, limit, s in (("train", config.max_train_windows, seed),
                             ("val", config.max_val_windows, seed + 1)):
         w = windows[split]
