@@ -29,7 +29,9 @@ Files written into ``workdir`` (``<seq>`` is the sequence name with ``/`` replac
 numbers a line), ``trajectories/<seq>_pred.tum`` and ``<seq>_gt.tum`` (TUM format with the
 timestamps, ``timestamp tx ty tz qx qy qz qw``, for ``evo_ape tum``), ``results.json``
 (``{"sequences": {name: {metric: value}}, "average": {...}}``),
-``results.md``, ``plots/trajectory_<seq>.png`` (top-down, predicted vs ground truth) and, for
+``results.md`` (the table, each metric's definition under it, :data:`METRIC_DEFINITIONS`),
+``plots/trajectory_<seq>.png`` (top-down, the prediction rigidly aligned to the ground truth as
+the ATE aligns it, the ATE in its legend) and, for
 driving domains, ``plots/segment_errors.png`` (error against segment length), all through
 :mod:`pidio_jax.evaluation_io`; the run metadata (domain, mode, source, checkpoint, step), which
 ``results.json`` may not hold, goes to ``evaluation_meta.json`` and the title of ``results.md``.
@@ -56,6 +58,23 @@ from pidio_jax.errors import ConfigError
 TRAJECTORY_METRICS = ("ate", "rte_60s", "rte_100m")
 DRIVING_METRICS = ("t_rel", "r_rel", "ate", "rte_60s", "rte_100m")
 HANDHELD_METRICS = ("disp_err", "ate", "rte_60s")
+#: What each metric is, printed under every table of them (results.md, the evaluate command).
+METRIC_DEFINITIONS = {
+    "t_rel": "KITTI devkit translation error: end-position error of every segment of 100, 200, "
+             "..., 800 m of the true path (a start every 10 poses) over its length, averaged, %",
+    "r_rel": "KITTI devkit rotation error of the same segments over their length, deg/m",
+    "disp_err": "displacement error: |predicted - true displacement| over |true displacement| "
+                "of each non-overlapping window (2 s), averaged over the windows that move "
+                f"at least {metrics.OXIOD_MIN_LENGTH:g} m, %",
+    "ate": "absolute trajectory error: RMSE of the positions after the rigid alignment (SE(3) "
+           "Umeyama, no scale) of the whole prediction to the truth, m; the trajectory plots "
+           "show that alignment",
+    "rte_60s": f"relative trajectory error over {metrics.RTE_DELTA_S:g} s: RMSE over every "
+               "start of the position error after that time, the prediction's start pose set "
+               "to the truth's, m",
+    "rte_100m": f"relative trajectory error over {metrics.RTE_DELTA_M:g} m of the true path, as "
+                "the RTE over time, m",
+}
 METRIC_LABELS = {"t_rel": "t_rel (%)", "r_rel": "r_rel (deg/m)", "disp_err": "disp. err. (%)",
                  "ate": "ATE (m)", "rte_60s": "RTE 60 s (m)", "rte_100m": "RTE 100 m (m)"}
 
@@ -230,7 +249,8 @@ def evaluate_predictor(
         per_seq[seq.name] = res
         if write:
             path = os.path.join(plot_dir, f"trajectory_{safe}.png")
-            evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})")
+            evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})", align=True,
+                                          ate=res["ate"])
             files.append(path)
     if driving and seg_curves and write:
         path = os.path.join(plot_dir, "segment_errors.png")
@@ -264,7 +284,8 @@ def evaluate_predictor(
             files.append(path)
         json_path, md_path = evaluation_io.write_results(
             out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
-            labels=METRIC_LABELS, extra=extra, extra_markdown=text)
+            labels=METRIC_LABELS, extra=extra, extra_markdown=text,
+            definitions=METRIC_DEFINITIONS)
         meta_path = os.path.join(out_dir, META_FILE)
         fileio.write_json(meta_path, meta)
         files += [json_path, md_path, meta_path]
@@ -292,7 +313,7 @@ def results_markdown(results: dict) -> str:
     and its uncertainty section when it has one."""
     text = evaluation_io.format_results_markdown(
         {"sequences": results["sequences"], "average": results["average"]},
-        title=results_title(results), labels=METRIC_LABELS)
+        title=results_title(results), labels=METRIC_LABELS, definitions=METRIC_DEFINITIONS)
     if results.get("uncertainty") is not None:
         text += evaluation_io.uncertainty_markdown(results["uncertainty"])
     return text

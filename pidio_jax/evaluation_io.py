@@ -27,7 +27,7 @@ import numpy as np
 
 from pidio_jax import fileio, lie
 from pidio_jax.data.types import DataFormatError
-from pidio_jax.metrics import check_poses
+from pidio_jax.metrics import check_poses, umeyama_alignment
 
 __all__ = [
     "write_kitti_poses",
@@ -272,7 +272,8 @@ def markdown_table(header: list[str], rows: list[list[str]], *, title: str = "")
 
 
 def format_results_markdown(
-    results: Mapping, *, title: str = "", labels: Mapping[str, str] | None = None
+    results: Mapping, *, title: str = "", labels: Mapping[str, str] | None = None,
+    definitions: Mapping[str, str] | None = None,
 ) -> str:
     """The markdown table of :func:`write_results`: a row per sequence, then the average.
 
@@ -280,6 +281,8 @@ def format_results_markdown(
       results: as for :func:`write_results`.
       title: optional heading line (``# title``) above the table.
       labels: optional column headers per metric name (e.g. ``{"t_rel": "t_rel (%)"}``).
+      definitions: optional definition per metric name, listed under the table as
+        ``- <header>: <definition>`` for each column that has one.
     """
     results = _normalise_results(results)
     sequences, average = results["sequences"], results["average"]
@@ -291,6 +294,9 @@ def format_results_markdown(
     text = markdown_table(["sequence"] + [labels.get(m, m) for m in names], rows, title=title)
     if names and all(m in ERROR_METRICS for m in names):
         text += "\nEvery column is an error: lower is better.\n"
+    defined = [m for m in names if (definitions or {}).get(m)]
+    if defined:
+        text += "\n" + "".join(f"- {labels.get(m, m)}: {definitions[m]}\n" for m in defined)
     return text
 
 
@@ -302,6 +308,7 @@ def write_results(
     labels: Mapping[str, str] | None = None,
     extra: Mapping | None = None,
     extra_markdown: str = "",
+    definitions: Mapping[str, str] | None = None,
 ) -> tuple[str, str]:
     """Writes ``results.json`` and ``results.md`` into ``workdir``.
 
@@ -317,6 +324,8 @@ def write_results(
       extra: further top-level entries of results.json that are not metrics (e.g. the
         learned calibration of an end-to-end PI-Net), JSON-serialisable.
       extra_markdown: appended to results.md after the table.
+      definitions: the metrics' definitions, listed under the table
+        (:func:`format_results_markdown`).
 
     Returns:
       (path of results.json, path of results.md).
@@ -335,7 +344,8 @@ def write_results(
         json.dump({**results, **(extra or {})}, f, indent=2, allow_nan=False)
         f.write("\n")
     fileio.atomic_write_text(
-        md_path, format_results_markdown(results, title=title, labels=labels) + extra_markdown)
+        md_path, format_results_markdown(results, title=title, labels=labels,
+                                         definitions=definitions) + extra_markdown)
     return json_path, md_path
 
 
@@ -383,6 +393,8 @@ def plot_trajectory(
     title: str = "",
     *,
     axes: tuple[int, int] = (0, 1),
+    align: bool = False,
+    ate: float | None = None,
 ) -> None:
     """Top-down plot of a predicted and a ground-truth trajectory, equal axis scales.
 
@@ -393,15 +405,31 @@ def plot_trajectory(
       title: plot title.
       axes: the two translation components plotted, x-y by default (for KITTI poses in the
         camera frame, where y points down, pass (0, 2) for x-z).
+      align: draw the prediction after the rigid alignment the ATE uses
+        (:func:`pidio_jax.metrics.ate`: :func:`pidio_jax.metrics.umeyama_alignment` of its
+        positions to the truth's, rotation and translation, no scale; needs N == M), said in
+        the legend; otherwise as predicted, both starting at the first pose.
+      ate: the ATE (m) of the pair, added to the legend's label of the prediction.
     """
     pred = check_poses(pred, "pred", finite=False)
     gt = check_poses(gt, "gt", finite=False)
+    label = "predicted"
+    if align:
+        if len(pred) != len(gt):
+            raise ValueError(f"align needs poses at the same times; got {len(pred)} predicted "
+                             f"and {len(gt)} true poses")
+        rot, t = umeyama_alignment(pred[:, :3, 3], gt[:, :3, 3])
+        pred = pred.copy()
+        pred[:, :3, 3] = pred[:, :3, 3] @ rot.T + t
+        label += ", rigidly aligned as for the ATE (SE(3) Umeyama, no scale)"
+    if ate is not None:
+        label += f"; ATE {format_stat(ate)} m"
     i, j = axes
     labels = "xyz"
     fig = new_figure((6, 6))
     ax = fig.add_subplot(1, 1, 1)
     ax.plot(gt[:, i, 3], gt[:, j, 3], "k-", lw=1.5, label="ground truth")
-    ax.plot(pred[:, i, 3], pred[:, j, 3], "r-", lw=1.0, label="predicted")
+    ax.plot(pred[:, i, 3], pred[:, j, 3], "r-", lw=1.0, label=label)
     ax.plot(gt[:1, i, 3], gt[:1, j, 3], "ko", ms=5, label="start")
     ax.set_xlabel(f"{labels[i]} (m)")
     ax.set_ylabel(f"{labels[j]} (m)")

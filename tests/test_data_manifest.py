@@ -135,7 +135,8 @@ def test_resuming_on_changed_data_is_refused_before_anything_is_written(trained)
     try:
         with open(path, "w") as f:  # the last samples cut away
             f.write("".join(original.splitlines(keepends=True)[:-50]))
-        with pytest.raises(DataChangedError, match=r"train recording 'b_walk'.*Refusing to resume training"):
+        with pytest.raises(DataChangedError,
+                           match=r"train recording 'b_walk'.*Refusing to resume training"):
             training.train_and_evaluate(cfg, work)
         assert _state(work) == before
         assert open(os.path.join(work, "config.json"), "rb").read() == config_before

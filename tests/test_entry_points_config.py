@@ -17,8 +17,14 @@ from pidio_jax.data import synthetic
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: The faults planted in a valid config.json, and the words of the schema's line for each.
 FAULTS = {
-    "unknown field": (lambda d: d.update(bogus_field=1), "bogus_field"),
-    "string for a number": (lambda d: d.update(batch_size="16"), "batch_size='16'"),
+    "unknown field": lambda d: d.update(bogus_field=1),
+    "string for a number": lambda d: d.update(batch_size="16"),
+}
+#: The one line of each fault (after ``error: <config.json>: ``).
+EXPECTED = {
+    "unknown field": "the config has no field 'bogus_field' (a field of no version of the "
+                     "config; see docs/configuration.md)",
+    "string for a number": "config field batch_size='16': must be an integer >= 1, not a string",
 }
 RUN = "raw_seed0"  # the run dir experiments.reproduce trains the first model in
 
@@ -46,8 +52,9 @@ def valid(tmp_path_factory):
     base = tmp_path_factory.mktemp("entry")
     root = base / "recs"
     root.mkdir()
-    seq = synthetic.simulate_sequence("handheld", 6.0, rate_hz=100, seed=3)
-    rf.write_seq("csv_tum", str(root / "a_walk"), seq)
+    for i, name in enumerate(("a_walk", "b_walk")):
+        seq = synthetic.simulate_sequence("handheld", 6.0, rate_hz=100, seed=3 + i)
+        rf.write_seq("csv_tum", str(root / name), seq)
     c = recordings_config.get_config("raw,quick")
     c.data.root, c.data.cache_dir = str(root), ""
     data.resolve(c.data)
@@ -61,7 +68,7 @@ def valid(tmp_path_factory):
                                    "describe_data"])
 def test_every_entry_point_refuses_the_same_bad_config_json(valid, tmp_path, entry, fault):
     root, config = valid
-    plant, words = FAULTS[fault]
+    plant = FAULTS[fault]
     bad = json.loads(json.dumps(config))
     plant(bad)
     work = tmp_path / RUN
@@ -74,8 +81,6 @@ def test_every_entry_point_refuses_the_same_bad_config_json(valid, tmp_path, ent
                        env=env, text=True, capture_output=True, timeout=300)
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("error: ")]
     assert p.returncode == 2, p.stdout + p.stderr
-    assert lines == [f"error: {path}: config field {words}"
-                     + lines[0].split(words, 1)[1]], p.stderr
-    assert ": must be" in lines[0] or "no field" in lines[0] or "unknown" in lines[0], lines
+    assert lines == [f"error: {path}: {EXPECTED[fault]}"], p.stderr
     assert path.read_text() == json.dumps(bad)
     assert sorted(n for n in os.listdir(work) if n != wd.LOG_FILE) == before

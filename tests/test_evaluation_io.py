@@ -151,3 +151,60 @@ def test_plots_are_written(tmp_path):
     _assert_png(tmp_path / "seg.png")
     with pytest.raises(ValueError, match="empty"):
         evaluation_io.plot_segment_errors(tmp_path / "none.png", {})
+
+
+def _plotted(monkeypatch, *args, **kwargs):
+    """The (N, 2) points and labels of the lines :func:`evaluation_io.plot_trajectory` draws."""
+    figs = []
+    monkeypatch.setattr(evaluation_io, "save_figure", lambda fig, path: figs.append(fig))
+    evaluation_io.plot_trajectory("unused.png", *args, **kwargs)
+    lines = figs[0].axes[0].get_lines()
+    return {ln.get_label(): ln.get_xydata() for ln in lines}
+
+
+def test_trajectory_plot_draws_the_prediction_as_the_ate_aligns_it(monkeypatch):
+    rng = np.random.default_rng(4)
+    n = 50
+    pred = np.tile(np.eye(4), (n, 1, 1))
+    pred[:, :3, 3] = np.cumsum(rng.normal(size=(n, 3)), axis=0)
+    r0 = Rotation.from_rotvec([0.1, -0.2, 1.3]).as_matrix()
+    gt = pred.copy()  # the truth is the prediction moved rigidly: aligned, they coincide
+    gt[:, :3, :3] = r0 @ pred[:, :3, :3]
+    gt[:, :3, 3] = pred[:, :3, 3] @ r0.T + np.array([5.0, -2.0, 0.5])
+    raw = _plotted(monkeypatch, pred, gt)
+    np.testing.assert_allclose(raw["predicted"], pred[:, :2, 3])
+    lines = _plotted(monkeypatch, pred, gt, align=True, ate=0.0)
+    (label,) = [k for k in lines if k.startswith("predicted")]
+    assert "aligned as for the ATE" in label and "ATE 0 m" in label
+    np.testing.assert_allclose(lines[label], gt[:, :2, 3], atol=1e-9)
+    np.testing.assert_allclose(lines["ground truth"], gt[:, :2, 3])
+
+
+def test_results_markdown_defines_each_metric_under_the_table():
+    from pidio_jax import evaluation
+
+    results = {"sequences": {"a": {"disp_err": 12.0, "ate": 1.5}},
+               "average": {"disp_err": 12.0, "ate": 1.5}}
+    md = evaluation_io.format_results_markdown(results, labels=evaluation.METRIC_LABELS,
+                                               definitions=evaluation.METRIC_DEFINITIONS)
+    lines = md.splitlines()
+    assert lines[0] == "| sequence | disp. err. (%) | ATE (m) |"
+    assert "- disp. err. (%): displacement error: |predicted - true displacement| over " \
+           "|true displacement|" in md
+    assert any(ln.startswith("- ATE (m): absolute trajectory error") for ln in lines)
+    assert not any(ln.startswith("- t_rel") for ln in lines)  # only the table's columns
+    printed = evaluation.results_markdown({**results, "domain": "d", "mode": "raw"})
+    assert "- disp. err. (%): displacement error" in printed
+
+
+def test_evaluate_names_every_file_it_wrote():
+    from pidio_jax import evaluation
+
+    files = ["w/trajectories/a_pred.txt", "w/trajectories/a_pred.tum", "w/plots/trajectory_a.png",
+             "w/results.json", "w/results.md"]
+    text = evaluation.files_written({"files": files})
+    assert text.splitlines() == [
+        "wrote 2 trajectory files (KITTI .txt, TUM .tum) in w/trajectories: a_pred.txt, "
+        "a_pred.tum", "wrote w/plots/trajectory_a.png", "wrote w/results.json",
+        "wrote w/results.md"]
+    assert evaluation.files_written({"files": []}) == ""
