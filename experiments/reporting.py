@@ -228,8 +228,11 @@ def _table(runs: Mapping, keys: Sequence[str], title: str) -> str:
     n = max(len(v) for v in runs.values())
     notes.append("One seed per model." if n == 1 else
                  f"Mean ± sample std over {n} seeds (parameter init, shuffling, dropout).")
+    known = evaluation.METRIC_DEFINITIONS
+    defs = "".join(f"- {lab}: {known[k]}\n"
+                   for k, lab in zip(keys, labels, strict=True) if k in known)
     return evaluation_io.markdown_table(header, rows, title=title) + "\n" + " ".join(notes) \
-        + "\n"
+        + "\n" + ("\n" + defs if defs else "")
 
 
 def paper_table(runs: Mapping, title: str) -> str:

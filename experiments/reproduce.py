@@ -36,6 +36,7 @@ from experiments.configs import common
 from experiments.reporting import MODELS
 from pidio_jax import (
     calibration,
+    data,
     evaluation,
     evaluation_io,
     fileio,
@@ -173,8 +174,12 @@ def main(argv):
         return
     configs = {(m, seed): reporting.config_for(FLAGS.domain, m, variant, seed, overrides)
                for m in FLAGS.models for seed in range(FLAGS.seeds)}
-    for cfg in configs.values():  # every model's config, before the first one trains
+    for (mode, seed), cfg in configs.items():  # every model's config and saved config.json,
+        data.resolve(cfg.data)  # before the first one trains (a measured rate first, as train)
         schema.validate(cfg)
+        run_dir = os.path.join(FLAGS.workdir, reporting.run_dir_name(mode, seed))
+        if os.path.isdir(run_dir):
+            wd.check_saved_config(run_dir)
     os.makedirs(FLAGS.workdir, exist_ok=True)
     runs, run_dirs, timing = {}, {}, {}
     t_start = time.time()

@@ -491,3 +491,14 @@ def test_torn_kitti_trajectory_is_one_error(tmp_path):
     (traj / "drive_05_pred.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1\n")
     with pytest.raises(UserError, match=r"drive_05_pred.txt:2: expected 12 numbers, got 6"):
         reporting.load_trajectory(str(tmp_path), "drive_05", "pred")
+
+
+def test_every_table_defines_its_columns_under_it(tmp_path):
+    runs, _ = _fake_reproduce_dir(tmp_path / "one", 1)
+    paper = reporting.paper_table(runs, "paper").splitlines()
+    traj = reporting.trajectory_table(runs, "traj").splitlines()
+    assert [ln.split(":", 1)[0] for ln in paper if ln.startswith("- ")] == [
+        "- t_rel (%)", "- r_rel (deg/m)"]
+    assert [ln.split(":", 1)[0] for ln in traj if ln.startswith("- ")] == [
+        "- ATE (m)", "- RTE 60 s (m)", "- RTE 100 m (m)"]
+    assert any("rigid alignment (SE(3) Umeyama, no scale)" in ln for ln in traj)

@@ -428,3 +428,25 @@ def _with(config, **fields):
     for k, v in fields.items():
         config[k] = v
     return config
+
+
+def test_rerun_of_a_finished_run_loads_no_data_and_builds_no_model(uninterrupted, cache_dir,
+                                                                    copy_of, monkeypatch):
+    workdir = copy_of(uninterrupted[0])
+    before = sorted(os.listdir(workdir))
+
+    def forbidden(*a, **k):
+        raise AssertionError("a finished run loaded its data or built its model")
+
+    monkeypatch.setattr(data, "training_arrays", forbidden)
+    monkeypatch.setattr(ckpt, "build_model", forbidden)
+    monkeypatch.setattr(steps, "make_steps", forbidden)
+    again = training.train_and_evaluate(tiny_config(cache_dir=cache_dir), workdir)
+    assert (again["step"], again["epoch"], again["history"], again["stopped_by"]) == (
+        8, 1, [], None)
+    assert again["best_step"] == ckpt.best_step(workdir)
+    assert sorted(os.listdir(workdir)) == before
+    cfg = tiny_config(cache_dir=cache_dir)
+    cfg.num_epochs = 3  # one more epoch to go: not finished, the data loads
+    with pytest.raises(AssertionError, match="loaded its data"):
+        training.train_and_evaluate(cfg, workdir)
