@@ -268,27 +268,8 @@ def evaluate_predictor(
         report = unc.calibration_report(scored, source=covariance["source"],
                                         step=covariance.get("step"))
     if write:
-        extra = {} if calibration is None else {"calibration": calibration}
-        text = "" if calibration is None else calib.calibration_markdown(calibration)
-        if data_changed:
-            extra["data_changed"] = list(data_changed)
-            text += ("\nEvaluated on data that differs from what the model trained on "
-                     "(accepted with --accept_changed_data): " + "; ".join(data_changed) + ".\n")
-        if report is not None:
-            extra["uncertainty"] = report
-            text += evaluation_io.uncertainty_markdown(report)
-            path = os.path.join(plot_dir, "calibration.png")
-            evaluation_io.plot_coverage(path, report["curve"], f"{d.source} ({mode}): Σ "
-                                        + ("of the head" if report["source"] == "head"
-                                           else "fixed"))
-            files.append(path)
-        json_path, md_path = evaluation_io.write_results(
-            out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
-            labels=METRIC_LABELS, extra=extra, extra_markdown=text,
-            definitions=METRIC_DEFINITIONS)
-        meta_path = os.path.join(out_dir, META_FILE)
-        fileio.write_json(meta_path, meta)
-        files += [json_path, md_path, meta_path]
+        files += _write_results(out_dir, plot_dir, per_seq, average, meta, calibration, report,
+                                data_changed)
     out = {"sequences": per_seq, "average": average, **meta, "files": files}
     if calibration is not None:
         out["calibration"] = calibration
@@ -297,6 +278,33 @@ def evaluate_predictor(
     if data_changed:
         out["data_changed"] = list(data_changed)
     return out
+
+
+def _write_results(out_dir, plot_dir, per_seq, average, meta, calibration, report,
+                   data_changed) -> list[str]:
+    """results.json, results.md, evaluation_meta.json and the uncertainty's plot of
+    :func:`evaluate_predictor`; the paths written."""
+    files = []
+    extra = {} if calibration is None else {"calibration": calibration}
+    text = "" if calibration is None else calib.calibration_markdown(calibration)
+    if data_changed:
+        extra["data_changed"] = list(data_changed)
+        text += ("\nEvaluated on data that differs from what the model trained on "
+                 "(accepted with --accept_changed_data): " + "; ".join(data_changed) + ".\n")
+    if report is not None:
+        extra["uncertainty"] = report
+        text += evaluation_io.uncertainty_markdown(report)
+        path = os.path.join(plot_dir, "calibration.png")
+        evaluation_io.plot_coverage(path, report["curve"], f"{meta['domain']} ({meta['mode']}): "
+                                    "Σ " + ("of the head" if report["source"] == "head"
+                                            else "fixed"))
+        files.append(path)
+    json_path, md_path = evaluation_io.write_results(
+        out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
+        labels=METRIC_LABELS, extra=extra, extra_markdown=text, definitions=METRIC_DEFINITIONS)
+    meta_path = os.path.join(out_dir, META_FILE)
+    fileio.write_json(meta_path, meta)
+    return files + [json_path, md_path, meta_path]
 
 
 META_FILE = "evaluation_meta.json"

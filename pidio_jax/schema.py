@@ -499,8 +499,11 @@ def validate(config) -> None:
       config: an ``ml_collections.ConfigDict`` of ``experiments/configs/<domain>.py``.
 
     Raises:
-      ConfigError: ``config field X=V: must be <rule>`` for the first field that breaks its
-        rule, or ``config field 'X' is missing`` for a required field that is absent.
+      ConfigError: ``the config has no field 'X' ...`` for a field none of them declares, ``config
+        field X=V: must be <rule>, not a string`` for a string where the field's default is a
+        number (both: a hand-edited config.json), ``config field X=V: must be <rule>`` for the
+        first field that breaks its rule, or ``config field 'X' is missing`` for a required
+        field that is absent.
     """
     import ml_collections
 
@@ -508,7 +511,8 @@ def validate(config) -> None:
         raise ConfigError(f"expected an ml_collections.ConfigDict, got {type(config).__name__}")
     get = _getter(config)
     source = source_of(config.data.get("source")) if _present(config, "data") else None
-    _check_known(config, fields_of(source))
+    if source is not None:  # an unknown source is named by its own field's rule
+        _check_known(config, fields_of(source))
     for f in fields_of(source):
         if not _present(config, f.path):
             if f.optional or f.since is not ALWAYS:
