@@ -150,11 +150,11 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     # where data is cached is the current environment's choice, not the saved config's
     config.data.cache_dir = fileio.environment_cache_dir()
     write = distributed.is_primary() if write is None else bool(write)
-    splits = data.load_splits(config.data)
-    changed = manifest.check(workdir, manifest.describe(splits, config.data),
-                             accept=accept_changed_data, record=write)
     which = str(which or config.eval_checkpoint)
     model, info = ckpt.load_model(workdir, which=which)
+    splits = data.load_splits(config.data)  # checked before anything is written
+    changed = manifest.check(workdir, manifest.describe(splits, config.data),
+                             accept=accept_changed_data, record=write)
     head = model.uncertainty == "diagonal"
     predict = make_predict_fn(model, int(config.eval_batch_size), log_sigma=head)
     mode = config.mode
