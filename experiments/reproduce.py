@@ -36,6 +36,7 @@ from experiments.configs import common
 from experiments.reporting import MODELS
 from pidio_jax import (
     calibration,
+    data,
     evaluation,
     evaluation_io,
     fileio,
@@ -59,6 +60,8 @@ flags.DEFINE_list("models", list(reporting.PAPER_MODELS),
 flags.DEFINE_bool("figures_only", False,
                   "Only rebuild DIR/results.md and DIR/figures/ from the existing run dirs' "
                   "results.json and trajectories (no training, no evaluation).")
+flags.DEFINE_bool("accept_changed_data", False, "Resume and evaluate the run dirs although "
+                  "their data differs from what they trained on (data_manifest.json).")
 flags.mark_flags_as_required(["domain", "workdir"])
 
 
@@ -171,8 +174,12 @@ def main(argv):
         return
     configs = {(m, seed): reporting.config_for(FLAGS.domain, m, variant, seed, overrides)
                for m in FLAGS.models for seed in range(FLAGS.seeds)}
-    for cfg in configs.values():  # every model's config, before the first one trains
+    for (mode, seed), cfg in configs.items():  # every model's config and saved config.json,
+        data.resolve(cfg.data)  # before the first one trains (a measured rate first, as train)
         schema.validate(cfg)
+        run_dir = os.path.join(FLAGS.workdir, reporting.run_dir_name(mode, seed))
+        if os.path.isdir(run_dir):
+            wd.check_saved_config(run_dir)
     os.makedirs(FLAGS.workdir, exist_ok=True)
     runs, run_dirs, timing = {}, {}, {}
     t_start = time.time()
@@ -184,8 +191,9 @@ def main(argv):
             cfg = configs[mode, seed]
             logging.info("%s seed %d: training (up to %d epochs) in %s",
                          reporting.MODEL_NAMES[mode], seed, cfg.num_epochs, run_dir)
-            training.train_and_evaluate(cfg, run_dir, extension=calibration.extension_for(cfg))
-            res = evaluation.evaluate(run_dir)
+            training.train_and_evaluate(cfg, run_dir, extension=calibration.extension_for(cfg),
+                                        accept_changed_data=FLAGS.accept_changed_data)
+            res = evaluation.evaluate(run_dir, accept_changed_data=FLAGS.accept_changed_data)
             name = f"{mode}_seed{seed}"
             timing[name] = time.time() - t0
             train_s[name], n_epochs[name] = wd.training_time(run_dir)

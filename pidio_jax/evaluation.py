@@ -34,10 +34,11 @@ Files written into ``workdir`` (``<seq>`` is the sequence name with ``/`` replac
 numbers a line), ``trajectories/<seq>_pred.tum`` and ``<seq>_gt.tum`` (TUM format with the
 timestamps, ``timestamp tx ty tz qx qy qz qw``, for ``evo_ape tum``), ``results.json``
 (``{"sequences": {name: {metric: value}}, "average": {...}}``),
-``results.md``, ``plots/trajectory_<seq>.png`` (top-down, predicted vs ground truth) and, for
-driving domains, ``plots/segment_errors.png`` (error against segment length), and
-``plots/calibration.png`` (the observed against the expected coverage of the steps' Σ), all
-through
+``results.md`` (the table, each metric's definition under it, :data:`METRIC_DEFINITIONS`),
+``plots/trajectory_<seq>.png`` (top-down, the prediction rigidly aligned to the ground truth as
+the ATE aligns it, the ATE in its legend) and, for driving domains,
+``plots/segment_errors.png`` (error against segment length), and ``plots/calibration.png``
+(the observed against the expected coverage of the steps' Σ), all through
 :mod:`pidio_jax.evaluation_io`; the run metadata (domain, mode, source, checkpoint, step), which
 ``results.json`` may not hold, goes to ``evaluation_meta.json`` and the title of ``results.md``.
 """
@@ -63,6 +64,23 @@ from pidio_jax.errors import ConfigError
 TRAJECTORY_METRICS = ("ate", "rte_60s", "rte_100m")
 DRIVING_METRICS = ("t_rel", "r_rel", "ate", "rte_60s", "rte_100m")
 HANDHELD_METRICS = ("disp_err", "ate", "rte_60s")
+#: What each metric is, printed under every table of them (results.md, the evaluate command).
+METRIC_DEFINITIONS = {
+    "t_rel": "KITTI devkit translation error: end-position error of every segment of 100, 200, "
+             "..., 800 m of the true path (a start every 10 poses) over its length, averaged, %",
+    "r_rel": "KITTI devkit rotation error of the same segments over their length, deg/m",
+    "disp_err": "displacement error: |predicted - true displacement| over |true displacement| "
+                "of each non-overlapping window (2 s), averaged over the windows that move "
+                f"at least {metrics.OXIOD_MIN_LENGTH:g} m, %",
+    "ate": "absolute trajectory error: RMSE of the positions after the rigid alignment (SE(3) "
+           "Umeyama, no scale) of the whole prediction to the truth, m; the trajectory plots "
+           "show that alignment",
+    "rte_60s": f"relative trajectory error over {metrics.RTE_DELTA_S:g} s: RMSE over every "
+               "start of the position error after that time, the prediction's start pose set "
+               "to the truth's, m",
+    "rte_100m": f"relative trajectory error over {metrics.RTE_DELTA_M:g} m of the true path, as "
+                "the RTE over time, m",
+}
 METRIC_LABELS = {"t_rel": "t_rel (%)", "r_rel": "r_rel (deg/m)", "disp_err": "disp. err. (%)",
                  "ate": "ATE (m)", "rte_60s": "RTE 60 s (m)", "rte_100m": "RTE 100 m (m)"}
 
@@ -104,7 +122,8 @@ def make_predict_fn(model, batch_size: int = 256, *, log_sigma: bool = False
     return predict
 
 
-def evaluate(workdir: str, *, which: str | None = None, write: bool | None = None) -> dict:
+def evaluate(workdir: str, *, which: str | None = None, write: bool | None = None,
+             accept_changed_data: bool = False) -> dict:
     """Evaluates the best (or ``which``) checkpoint of ``workdir`` on its test split.
 
     Args:
@@ -118,39 +137,49 @@ def evaluate(workdir: str, *, which: str | None = None, write: bool | None = Non
     The data are cached in the current environment's cache folder
     (:func:`pidio_jax.fileio.environment_cache_dir`), whatever ``config.json`` records.
 
+    The data are checked first against the workdir's record of what it trained on
+    (:func:`pidio_jax.data.manifest.check`): a recording that changed, vanished or moved
+    between splits raises :class:`pidio_jax.errors.DataChangedError` before anything is
+    written; with ``accept_changed_data`` the differences are logged and kept in the results
+    as ``"data_changed"`` (a list of phrases; results.json and a line of results.md).
+
     Returns:
       ``{"sequences": {name: {metric: value}}, "average": {metric: value}, "domain": ...,``
       ``"mode": ..., "step": ..., "files": [...]}`` and, for an end-to-end PI-Net, the learned
       ``"calibration"`` (:func:`pidio_jax.calibration.calibration_report`); also written to
       ``workdir/results.json``.
     """
+    from pidio_jax import data
+    from pidio_jax.data import manifest
+
     config = wd.load_valid_config(workdir)
     # where data is cached is the current environment's choice, not the saved config's
     config.data.cache_dir = fileio.environment_cache_dir()
+    write = distributed.is_primary() if write is None else bool(write)
     which = str(which or config.eval_checkpoint)
     model, info = ckpt.load_model(workdir, which=which)
+    splits = data.load_splits(config.data)  # checked before anything is written
+    changed = manifest.check(workdir, manifest.describe(splits, config.data),
+                             accept=accept_changed_data, record=write)
     head = model.uncertainty == "diagonal"
     predict = make_predict_fn(model, int(config.eval_batch_size), log_sigma=head)
     mode = config.mode
     covariance = {"source": "head"} if head else {
         "source": "fixed", "step": info["step"],
         "sigma": unc.fixed_sigma(workdir, model, info["step"], config, write=write)}
-    calibration = splits = None
-    if model.pi_layer:
-        from pidio_jax import data
-
-        splits = data.load_splits(config.data)  # the train split holds the planted device
+    calibration = None
+    if model.pi_layer:  # the train split holds the planted device
         calibration = calib.calibration_report(model.pi, config, train=splits["train"])
     return evaluate_predictor(
         lambda w: predict(w.input_view(mode, pi_layer=model.pi_layer)), config, workdir,
         checkpoint=which, step=info["step"], write=write, calibration=calibration,
-        splits=splits, covariance=covariance)
+        splits=splits, covariance=covariance, data_changed=changed)
 
 
 def evaluate_predictor(
     predict: Callable, config, out_dir: str, *, checkpoint: str = "", step: int = -1,
     write: bool | None = None, calibration: dict | None = None, splits: dict | None = None,
-    covariance: dict | None = None,
+    covariance: dict | None = None, data_changed: list[str] | None = None,
 ) -> dict:
     """Runs ``predict`` on the test split of ``config`` and writes the evaluation files.
 
@@ -171,6 +200,9 @@ def evaluate_predictor(
         section of results.md and ``plots/calibration.png``: ``{"source": "head"}`` (then
         ``predict`` returns the pair (poses, log σ (W, S, 6))) or ``{"source": "fixed",
         "step": the checkpoint, "sigma": (6, 6)}``; None: not scored.
+      data_changed: the accepted differences from the workdir's data record
+        (:func:`pidio_jax.data.manifest.check`), kept as ``"data_changed"`` in the results
+        when not empty.
 
     Returns:
       as :func:`evaluate`.
@@ -223,7 +255,8 @@ def evaluate_predictor(
         per_seq[seq.name] = res
         if write:
             path = os.path.join(plot_dir, f"trajectory_{safe}.png")
-            evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})")
+            evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})", align=True,
+                                          ate=res["ate"])
             files.append(path)
     if driving and seg_curves and write:
         path = os.path.join(plot_dir, "segment_errors.png")
@@ -241,28 +274,43 @@ def evaluate_predictor(
         report = unc.calibration_report(scored, source=covariance["source"],
                                         step=covariance.get("step"))
     if write:
-        extra = {} if calibration is None else {"calibration": calibration}
-        text = "" if calibration is None else calib.calibration_markdown(calibration)
-        if report is not None:
-            extra["uncertainty"] = report
-            text += evaluation_io.uncertainty_markdown(report)
-            path = os.path.join(plot_dir, "calibration.png")
-            evaluation_io.plot_coverage(path, report["curve"], f"{d.source} ({mode}): Σ "
-                                        + ("of the head" if report["source"] == "head"
-                                           else "fixed"))
-            files.append(path)
-        json_path, md_path = evaluation_io.write_results(
-            out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
-            labels=METRIC_LABELS, extra=extra, extra_markdown=text)
-        meta_path = os.path.join(out_dir, META_FILE)
-        fileio.write_json(meta_path, meta)
-        files += [json_path, md_path, meta_path]
+        files += _write_results(out_dir, plot_dir, per_seq, average, meta, calibration, report,
+                                data_changed)
     out = {"sequences": per_seq, "average": average, **meta, "files": files}
     if calibration is not None:
         out["calibration"] = calibration
     if report is not None:
         out["uncertainty"] = report
+    if data_changed:
+        out["data_changed"] = list(data_changed)
     return out
+
+
+def _write_results(out_dir, plot_dir, per_seq, average, meta, calibration, report,
+                   data_changed) -> list[str]:
+    """results.json, results.md, evaluation_meta.json and the uncertainty's plot of
+    :func:`evaluate_predictor`; the paths written."""
+    files = []
+    extra = {} if calibration is None else {"calibration": calibration}
+    text = "" if calibration is None else calib.calibration_markdown(calibration)
+    if data_changed:
+        extra["data_changed"] = list(data_changed)
+        text += ("\nEvaluated on data that differs from what the model trained on "
+                 "(accepted with --accept_changed_data): " + "; ".join(data_changed) + ".\n")
+    if report is not None:
+        extra["uncertainty"] = report
+        text += evaluation_io.uncertainty_markdown(report)
+        path = os.path.join(plot_dir, "calibration.png")
+        evaluation_io.plot_coverage(path, report["curve"], f"{meta['domain']} ({meta['mode']}): "
+                                    "Σ " + ("of the head" if report["source"] == "head"
+                                            else "fixed"))
+        files.append(path)
+    json_path, md_path = evaluation_io.write_results(
+        out_dir, {"sequences": per_seq, "average": average}, title=results_title(meta),
+        labels=METRIC_LABELS, extra=extra, extra_markdown=text, definitions=METRIC_DEFINITIONS)
+    meta_path = os.path.join(out_dir, META_FILE)
+    fileio.write_json(meta_path, meta)
+    return files + [json_path, md_path, meta_path]
 
 
 META_FILE = "evaluation_meta.json"
@@ -279,10 +327,23 @@ def results_markdown(results: dict) -> str:
     and its uncertainty section when it has one."""
     text = evaluation_io.format_results_markdown(
         {"sequences": results["sequences"], "average": results["average"]},
-        title=results_title(results), labels=METRIC_LABELS)
+        title=results_title(results), labels=METRIC_LABELS, definitions=METRIC_DEFINITIONS)
     if results.get("uncertainty") is not None:
         text += evaluation_io.uncertainty_markdown(results["uncertainty"])
     return text
+
+
+def files_written(results: dict) -> str:
+    """The lines ``wrote <path>`` of the files an :func:`evaluate` result lists (its
+    ``files``), the trajectories grouped by folder; "" when it wrote none."""
+    files = list(results.get("files") or [])
+    traj = [f for f in files if os.path.basename(os.path.dirname(f)) == "trajectories"]
+    lines = [f"wrote {f}" for f in files if f not in traj]
+    if traj:
+        lines.insert(0, f"wrote {len(traj)} trajectory files (KITTI .txt, TUM .tum) in "
+                     f"{os.path.dirname(traj[0])}: " + ", ".join(os.path.basename(f)
+                                                                  for f in traj))
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------- metrics
