@@ -93,6 +93,10 @@ class Source:
         than the default applies), not read from recordings.
       resolve: ``resolve(data_cfg)`` fills the fields the source measures from its files (a
         measured rate) before a run validates its config; None: nothing to measure.
+      load_state: ``load_state()`` makes the object one load's ``resolve`` and ``load`` share
+        (what the load read and said, so that each file is read once), passed to both as their
+        last argument, ``resolve(data_cfg, state)`` and ``load(data_cfg, ids, state)``; None:
+        the source shares nothing between them.
       rate: the rule of ``data.rate_hz`` (default: recordings at 100 Hz).
       fields: the source's own config fields (:class:`pidio_jax.schema.Field`, paths
         ``data.<name>``): their defaults are set in its data configs, the schema validates them
@@ -110,7 +114,8 @@ class Source:
     root_env: str | None = None
     root_what: str = ""
     synthetic: bool = False
-    resolve: Callable[[Any], None] | None = None
+    resolve: Callable[..., None] | None = None
+    load_state: Callable[[], Any] | None = None
     rate: Rate = Rate("fixed", 100)
     fields: tuple = ()
     since: Mapping[str, Any] = dataclasses.field(default_factory=dict)

@@ -124,7 +124,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         user errors, raised before anything is written to the workdir.
       DivergenceError: a non-finite loss, gradient or validation loss.
     """
-    data.resolve(config.data)  # a measured rate (recordings) before the config is checked
+    load_state = data.new_load_state(config.data)  # what the resolve reads, the load takes
+    data.resolve(config.data, load_state)  # a measured rate (recordings) before the check
     schema.validate(config)
     if bool(config.model.pi_layer) and extension is None:
         raise ConfigError("model.pi_layer=True (the end-to-end PI-Net) trains its calibration "
@@ -155,7 +156,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
             return done
         init = _init_from(config, workdir)
         t0 = time.time()
-        arrays = data.training_arrays(config)
+        arrays = data.training_arrays(config, load_state)
+        load_state = None  # what the resolve read is released with the sequences
         plan.after.append(manifest.for_training(workdir, arrays["manifest"], resuming=existed and
                                                 wd.has_checkpoints(workdir),
                                                 accept=accept_changed_data))

@@ -231,3 +231,28 @@ def test_a_dangling_link_among_the_recordings_is_named(tmp_path):
                       "exist; skipped"):
         found = recordings.list_recordings(root)
     assert [n for n, _, _ in found] == ["a_ros1", "b_ros2"]
+
+
+def test_a_training_load_reads_each_recording_once(tmp_path, monkeypatch):
+    """What training does, through the data package: the load state of ``new_load_state``
+    given to ``resolve`` (the rate measured) and to ``training_arrays`` (the windows) lets the
+    load take the recordings the resolve read: each file is read once, and the windows equal
+    those of a load that read everything itself."""
+    from pidio_jax import data
+
+    root, _ = _folder(tmp_path, seconds=25.0, formats=MIXED[:3])
+    reads = []
+    read = recordings.read_recording
+    monkeypatch.setattr(recordings, "read_recording",
+                        lambda path, **kw: reads.append(os.path.basename(path)) or read(path, **kw))
+    config = _config(root)
+    config.data.cache_dir = ""
+    state = data.new_load_state(config.data)
+    assert isinstance(state, recordings.LoadLog)
+    data.resolve(config.data, state)
+    shared = data.training_arrays(config, state)
+    assert sorted(reads) == sorted(set(reads)) and len(reads) == 3, reads
+    alone = data.training_arrays(_config(root))  # its own state: reads every file again
+    assert len(reads) == 6
+    np.testing.assert_array_equal(shared["train"].input_view("accurate"),
+                                  alone["train"].input_view("accurate"))

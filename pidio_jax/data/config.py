@@ -107,10 +107,21 @@ def get_data_config(name: str) -> ml_collections.ConfigDict:
     return c
 
 
-def resolve(data_cfg: ml_collections.ConfigDict) -> None:
+def new_load_state(data_cfg: ml_collections.ConfigDict):
+    """The object one load of ``data_cfg``'s source shares between its :func:`resolve` and
+    :func:`load_splits` (:attr:`pidio_jax.registry.Source.load_state`: what it read and said),
+    or None for a source that shares nothing. Drop it once the load is done: it may hold what
+    the resolve read."""
+    source = schema.source_of(data_cfg.get("source"))
+    return None if source is None or source.load_state is None else source.load_state()
+
+
+def resolve(data_cfg: ml_collections.ConfigDict, state=None) -> None:
     """Fills, in place, the fields of a data block that its source measures from its files
     (:attr:`pidio_jax.registry.Source.resolve`: the recordings' ``rate_hz``, and with it
-    the window, chunk and strides); nothing for the other sources.
+    the window, chunk and strides); nothing for the other sources. ``state``: the load's
+    :func:`new_load_state`, so that the files read here are not read again by
+    :func:`load_splits` given the same state.
 
     Raises:
       DataRootError: a measuring source's root is not set or not a folder.
@@ -123,11 +134,15 @@ def resolve(data_cfg: ml_collections.ConfigDict) -> None:
         return
     if source.root_env:
         sources.check_root(source.name, data_cfg.root)
-    source.resolve(data_cfg)
+    if source.load_state is not None and state is not None:
+        source.resolve(data_cfg, state)
+    else:
+        source.resolve(data_cfg)
 
 
-def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequence]]:
-    """Load the train/val/test sequences described by a data config.
+def load_splits(data_cfg: ml_collections.ConfigDict, state=None) -> dict[str, list[ImuSequence]]:
+    """Load the train/val/test sequences described by a data config (``state``: the load's
+    :func:`new_load_state`, given to :func:`resolve` too; default: a new one).
 
     The source's :attr:`~pidio_jax.data.sources.Source.load` reads (or generates) the sequences
     of the ids in ``splits.train``, ``splits.test`` and ``splits.val``.
@@ -147,7 +162,8 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
         :func:`pidio_jax.data.sources.check_root`).
       ValueError: an unknown source, or a sequence id the source does not have.
     """
-    resolve(data_cfg)
+    state = new_load_state(data_cfg) if state is None else state
+    resolve(data_cfg, state)
     schema.check_data(data_cfg)  # once per run: training's validation ran it already
     source = sources.get(data_cfg.source)
     if source.root_env:
@@ -155,7 +171,8 @@ def load_splits(data_cfg: ml_collections.ConfigDict) -> dict[str, list[ImuSequen
     val_ids = tuple(data_cfg.splits.get("val", []) or [])
     ids = {"train": tuple(data_cfg.splits.train), "test": tuple(data_cfg.splits.test),
            "val": val_ids}
-    seqs = source.load(data_cfg, ids)
+    seqs = (source.load(data_cfg, ids) if source.load_state is None or state is None
+            else source.load(data_cfg, ids, state))
     train, test, val = seqs["train"], seqs["test"], seqs["val"]
     if not val_ids:  # tails that hold at least one window (201 samples at 100 Hz)
         min_tail = int(data_cfg.window) + 1
@@ -190,17 +207,17 @@ def check_window_counts(config, n_train: int, n_val: int) -> None:
                     "batch holds all of them", config.batch_size, n_train)
 
 
-def load_windows(config, *, sequences: bool = True) -> dict:
+def load_windows(config, *, sequences: bool = True, state=None) -> dict:
     """Windows of the train / val splits of a training config and the sequences of all splits:
     {"train": Windows, "val": Windows, "sequences": :func:`load_splits`, "manifest": what the
     splits hold (:func:`pidio_jax.data.manifest.describe`)}. With ``sequences`` False the
     sequences are left out, so their float64 arrays are released once the windows' float32
-    streams exist."""
+    streams exist. ``state``: as :func:`load_splits`."""
     from pidio_jax.data import manifest
     from pidio_jax.data.windows import make_windows
 
     d = config.data
-    splits = load_splits(d)
+    splits = load_splits(d, state)
     cache = d.cache_dir or None
     out = {"manifest": manifest.describe(splits, d)}
     for split, stride in (("train", d.stride_train), ("val", d.stride_eval)):
@@ -223,9 +240,10 @@ def subset(n: int, limit: int, seed: int) -> np.ndarray:
     return np.sort(rng.choice(n, size=limit, replace=False))
 
 
-def training_arrays(config) -> dict:
+def training_arrays(config, state=None) -> dict:
     """The train and val windows of a training config and the subsets it trains and validates
     on (``max_train_windows``, ``max_val_windows``); the float64 sequences are released.
+    ``state``: as :func:`load_splits`.
 
     Returns:
       dict with ``train`` / ``val``: :class:`pidio_jax.data.Windows` (flat streams),
@@ -233,7 +251,7 @@ def training_arrays(config) -> dict:
       loop trains and validates on, and what a :class:`pidio_jax.steps.Extension` takes its
       arrays from), and ``manifest`` (:func:`pidio_jax.data.manifest.describe`).
     """
-    windows = load_windows(config, sequences=False)
+    windows = load_windows(config, sequences=False, state=state)
     seed = int(config.seed)
     out = {"manifest": windows["manifest"]}
     for split, limit, s in (("train", config.max_train_windows, seed),

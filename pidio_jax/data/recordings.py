@@ -786,7 +786,7 @@ SOURCE = Source(
     "EuRoC-layout folder of data.root, at their measured rate", "handheld", HANDHELD_NOISE,
     data_block, load, root_env="PIDIO_RECORDINGS",
     root_what="recordings folder (holding NAME.bag, ROS 2 bag folders, NAME.csv + NAME.tum or "
-    "NAME/mav0/)", resolve=resolve, rate=Rate.measured(),
+    "NAME/mav0/)", resolve=resolve, load_state=LoadLog, rate=Rate.measured(),
     fields=(
         Field("data.imu_topic", "", "a string", is_str,
               "The bags' sensor_msgs/msg/Imu topic ('': the only one).", optional=True),
