@@ -62,6 +62,23 @@ UNCERTAINTIES = ("none", "diagonal")
 #: negative log-likelihood under the predicted Σ (:mod:`pidio_jax.losses`).
 LOSSES = ("geodesic", "nll")
 CALIB_OPTIMIZERS = ("adam", "gauss_newton")
+#: The parameter presets of the ``filter`` block (``filter.preset``): the names of
+#: :data:`pidio_jax.filter.PRESETS` (the schema sits below the filter in the module layers; a
+#: test keeps the two equal).
+FILTER_PRESETS = ("mems", "driving", "handheld", "aggressive")
+#: The noise and initial-state fields of the ``filter`` block, with their units: the fields of
+#: :class:`pidio_jax.filter.FilterParams` (a test keeps the two equal). The densities and
+#: random walks must be >= 0, the initial sigmas (``init_*``) > 0.
+FILTER_FIELDS = (
+    ("gyro_noise_density", "rad/s/sqrt(Hz)"), ("acc_noise_density", "m/s^2/sqrt(Hz)"),
+    ("gyro_bias_rw", "rad/s^2/sqrt(Hz)"), ("acc_bias_rw", "m/s^3/sqrt(Hz)"),
+    ("init_rot_sigma", "rad"), ("init_tilt_sigma", "rad"), ("init_vel_sigma", "m/s"),
+    ("init_pos_sigma", "m"), ("init_gyro_bias_sigma", "rad/s"),
+    ("init_acc_bias_sigma", "m/s^2"),
+)
+#: Top-level blocks that configs saved before them lack: :func:`upgrade` adds them (empty)
+#: before it sets their fields' ``since`` values.
+ADDED_BLOCKS = ("filter",)
 #: Where a run started from another workdir (``init_from_normalization``) takes its
 #: input/output normalisation: the source checkpoint's, or this run's training data's.
 INIT_NORMALIZATIONS = ("source", "data")
@@ -257,6 +274,30 @@ def num_finite(v, get):
     return not isinstance(v, bool) and math.isfinite(float(v))
 
 
+def _filter_value(positive: bool):
+    def check(v, get):
+        if v is None:
+            return True
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return False
+        return math.isfinite(v) and (v > 0 if positive else v >= 0)
+    return check
+
+
+def _filter_fields() -> tuple[Field, ...]:
+    out = [Field("filter.preset", "mems", f"one of {FILTER_PRESETS}", one_of(FILTER_PRESETS),
+                 "The error-state EKF's noise and initial-state preset (pidio_jax.filter).",
+                 since="mems")]
+    for name, unit in FILTER_FIELDS:
+        positive = name.startswith("init_")
+        out.append(Field(f"filter.{name}", None,
+                         f"None or a finite number {'> 0' if positive else '>= 0'}",
+                         _filter_value(positive),
+                         f"Filter {name.replace('_', ' ')}, {unit} (None: the preset's).",
+                         since=None))
+    return tuple(out)
+
+
 def _check_init_from(v, get):
     return isinstance(v, str)
 
@@ -429,6 +470,7 @@ FIELDS: tuple[Field, ...] = (
           one_of(INIT_NORMALIZATIONS),
           "With init_from: the input/output normalisation of the source, or of this data.",
           since="source"),
+    *_filter_fields(),
 )
 
 BY_PATH = {f.path: f for f in FIELDS}
@@ -540,12 +582,16 @@ def upgrade(config_dict: dict, added: dict | None = None) -> dict:
 
     Returns:
       A copy with each missing added field set to its value for configs saved before it. The
-      dicts along a path are copied, never modified; a path whose enclosing dict is absent (or
-      not a dict) is left out.
+      dicts along a path are copied, never modified; a block of :data:`ADDED_BLOCKS` that is
+      absent is added empty first; any other path whose enclosing dict is absent (or not a
+      dict) is left out.
     """
     out = dict(config_dict)
     if added is None:
         added = source_added(_saved_source(config_dict))
+    for block in ADDED_BLOCKS:
+        if block not in out and any(p.startswith(block + ".") for p in added):
+            out[block] = {}
     for path, value in added.items():
         *parents, last = path.split(".")
         node = out

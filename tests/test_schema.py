@@ -70,6 +70,11 @@ EXPECTED_DEFAULTS = {
     "max_train_windows": -1, "max_val_windows": -1, "sigma_floor": 0.1, "log_every_steps": 50,
     "stop_after_steps": -1, "allow_config_change": False, "eval_checkpoint": "best",
     "init_from": "", "init_from_normalization": "source",
+    "filter.preset": "mems", "filter.gyro_noise_density": None,
+    "filter.acc_noise_density": None, "filter.gyro_bias_rw": None, "filter.acc_bias_rw": None,
+    "filter.init_rot_sigma": None, "filter.init_tilt_sigma": None,
+    "filter.init_vel_sigma": None, "filter.init_pos_sigma": None,
+    "filter.init_gyro_bias_sigma": None, "filter.init_acc_bias_sigma": None,
     "model.uncertainty": "none", "loss": "geodesic", "nll_warmup_epochs": 0,
 }
 

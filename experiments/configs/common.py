@@ -77,6 +77,17 @@ def _data_config(source: str) -> ml_collections.ConfigDict:
     return data.get_data_config(source)
 
 
+def _filter_block() -> ml_collections.ConfigDict:
+    """The ``filter`` block: the schema's defaults, its None overrides typed as floats so that
+    ``--config.filter.gyro_noise_density=1e-4`` parses."""
+    from ml_collections import config_dict
+
+    block = ml_collections.ConfigDict()
+    for key, value in schema.defaults("filter").items():
+        block[key] = config_dict.placeholder(float) if value is None else value
+    return block
+
+
 def build_config(source: str, arg: str | None, *, quick_overrides=None, main_overrides=None):
     """The config of one domain and one input mode (paper defaults unless a variant says)."""
     mode, variants = parse_arg(arg)
@@ -100,6 +111,9 @@ def build_config(source: str, arg: str | None, *, quick_overrides=None, main_ove
     # weights of the rotation / velocity consistency terms, per-recording bias offsets, and
     # "adam" or "gauss_newton"; pidio_jax.calibration).
     config.optim = schema.defaults("optim")
+    # The error-state EKF of predict/evaluate --filter (pidio_jax.filter): a parameter preset
+    # and its fields overridden (None: the preset's value).
+    config.filter = _filter_block()
     # The run: batch_size 64 windows (not given in the paper), eval_batch_size 256, 100 epochs
     # ("our models converged after 100 epochs"), no early stopping, every window, the loss Σ
     # floor sigma_floor 0.1 (pidio_jax.losses.regularized_covariance: the empirical Σ of
