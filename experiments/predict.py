@@ -1,7 +1,7 @@
 """Runs a trained model over a whole recording and writes its trajectory.
 
     python -m experiments.predict --workdir=runs/quick --input=PATH --out=FILE \\
-        [--format=auto|euroc|oxiod|kitti|csv|recording] [--checkpoint=best|latest|<step>]
+        [--format=auto|euroc|oxiod|kitti|csv|recording] [--checkpoint=best|latest|<step>] [--filter]
 
 Inputs (``--format=auto`` tells them apart by their layout; they are read by
 :func:`pidio_jax.data.inputs.read_input`):
@@ -42,6 +42,16 @@ training spreads from the training mean, or its spread more than 4 times or unde
 the training spread: :meth:`pidio_jax.predictor.Predictor.input_mismatch`) is predicted with
 one warning naming the channels, e.g. a handheld recording given a driving model.
 
+With ``--filter`` (``--out`` a ``.tum``) the network's steps are fused with the IMU by the
+error-state EKF (:meth:`pidio_jax.predictor.Predictor.filter`, the model's config block
+``filter``; the steps' covariance predicted by the model's head, else its fixed Σ): the filtered
+trajectory goes to ``FILE``, starting from the first true pose when there is truth (else from a
+static alignment: roll and pitch from gravity, yaw 0, at the origin; the σ file says which),
+and beside it ``<stem>_sigma.txt``: a line per pose, the columns named in its ``#`` header
+(:data:`SIGMA_COLUMNS`: the orientation and position standard deviations, the bias estimates
+and theirs). With truth one table is printed: ATE and RTE of the filter, the chained network,
+the IMU alone (the filter without updates) and standing still, the metrics defined under it.
+
 ``--workdir`` an ``experiments.reproduce`` output folder (which holds one model workdir per
 model and seed) is an error naming the model workdirs inside it.
 """
@@ -66,6 +76,11 @@ flags.DEFINE_string("out", None, "Output trajectory: .tum (TUM) or .txt (KITTI p
 flags.DEFINE_enum("format", "auto", list(INPUT_FORMATS),
                   "Input format; auto tells them apart by their layout.")
 flags.DEFINE_string("checkpoint", "best", "best | latest | <step>.")
+flags.DEFINE_bool("filter", False,
+                  "Fuse the network's steps with the IMU (error-state EKF): write the filtered "
+                  "trajectory to --out (.tum) and its sigmas and biases beside it "
+                  "(<stem>_sigma.txt); with truth, print the filter / network / IMU alone / "
+                  "standing still table.")
 flags.mark_flags_as_required(["workdir", "input", "out"])
 
 OUT_FORMATS = (".tum", ".txt")
@@ -83,13 +98,14 @@ def part_paths(out: str, count: int) -> list[str]:
 TRAJECTORY_NUMBERS = {".tum": 8, ".txt": 12}
 
 
-def check_output(path: str, input_path: str) -> None:
+def check_output(path: str, input_path: str, numbers: int | None = None) -> None:
     """Refuses to replace anything but an earlier output (module docstring).
 
     Raises:
       UserError: ``path`` is a folder, under a file, the ``--input``, or an existing file whose
         first line that is not blank or a ``#`` comment is not ``TRAJECTORY_NUMBERS[ext]``
-        numbers (a recording, any other file).
+        numbers (``numbers`` when given: a σ file's :data:`SIGMA_COLUMNS`) (a recording, any
+        other file).
     """
     from pidio_jax import fileio
 
@@ -101,7 +117,7 @@ def check_output(path: str, input_path: str) -> None:
                         "with its trajectory: choose another --out")
     if not os.path.isfile(path):
         raise UserError(f"--out={path} exists and is not a regular file; refusing to replace it")
-    want = TRAJECTORY_NUMBERS[os.path.splitext(path)[1]]
+    want = TRAJECTORY_NUMBERS[os.path.splitext(path)[1]] if numbers is None else numbers
     with open(path, encoding="utf-8", errors="replace") as f:
         first = ""
         for _ in range(1000):  # a trajectory's header comments are a few lines at most
@@ -158,6 +174,76 @@ def predict_part(predictor, part: Part, out: str, *, check_inputs: bool = True) 
     return line
 
 
+#: The columns of a ``<stem>_sigma.txt`` file (``--filter``), with their units: each pose's
+#: time, the standard deviations of its orientation error (the filter's right-perturbation
+#: dθ, body frame) and of its position (world frame), the bias estimates and their standard
+#: deviations (square roots of the diagonal of the filter's covariance).
+SIGMA_COLUMNS = (
+    "timestamp(s)", "sigma_rot_x(rad)", "sigma_rot_y(rad)", "sigma_rot_z(rad)",
+    "sigma_pos_x(m)", "sigma_pos_y(m)", "sigma_pos_z(m)",
+    "gyro_bias_x(rad/s)", "gyro_bias_y(rad/s)", "gyro_bias_z(rad/s)",
+    "acc_bias_x(m/s^2)", "acc_bias_y(m/s^2)", "acc_bias_z(m/s^2)",
+    "sigma_gyro_bias_x(rad/s)", "sigma_gyro_bias_y(rad/s)", "sigma_gyro_bias_z(rad/s)",
+    "sigma_acc_bias_x(m/s^2)", "sigma_acc_bias_y(m/s^2)", "sigma_acc_bias_z(m/s^2)",
+)
+def sigma_path(out: str) -> str:
+    """``<stem>_sigma.txt`` beside a trajectory ``out``."""
+    return os.path.splitext(out)[0] + "_sigma.txt"
+
+
+def write_sigma(path: str, times: np.ndarray, result) -> None:
+    """Writes the σ file of a :class:`pidio_jax.predictor.FilterResult` (:data:`SIGMA_COLUMNS`,
+    a ``#`` header line naming them), atomically."""
+    from pidio_jax import fileio
+
+    std = np.sqrt(np.maximum(np.diagonal(result.cov, axis1=-2, axis2=-1), 0.0))  # (P, 15)
+    table = np.concatenate([times[:, None], std[:, 0:3], std[:, 6:9], result.gyro_bias,
+                            result.acc_bias, std[:, 9:12], std[:, 12:15]], axis=1)
+    with fileio.atomic_open(path, "w", encoding="ascii") as f:
+        f.write("# " + " ".join(SIGMA_COLUMNS) + f"\n# initial state: {result.init}; "
+                f"network step covariance: {result.sigma_source}\n")
+        for row in table:
+            f.write(f"{row[0]:.9f} " + " ".join(f"{x:.9e}" for x in row[1:]) + "\n")
+
+
+def filter_part(predictor, part: Part, out: str, *, check_inputs: bool = True
+                ) -> tuple[str, dict | None]:
+    """Filters one part (:meth:`pidio_jax.predictor.Predictor.filter`), writes ``out`` (TUM)
+    and its σ file; returns the summary line and, with truth, the rows of
+    :func:`pidio_jax.predictor.filter_comparison`."""
+    from pidio_jax.predictor import filter_comparison
+
+    truth = part.rot is not None
+    if truth:
+        res, rows = filter_comparison(predictor, part.t, part.gyro, part.acc, part.rot,
+                                      part.pos, driving=part.driving, check_inputs=check_inputs)
+    else:
+        res, rows = predictor.filter(part.t, part.gyro, part.acc, check_inputs=check_inputs), None
+    n = part.t.size
+    head = f"{n} samples, {part.t[-1] - part.t[0]:.1f} s"
+    if not res.times.size:
+        return f"{head}: shorter than one {predictor.window}-sample window, nothing written", None
+    evaluation_io.write_tum(out, res.times + part.t0, res.poses)
+    spath = sigma_path(out)
+    write_sigma(spath, res.times + part.t0, res)
+    how = "predicted by the head" if res.sigma_source == "head" else "the fixed Σ"
+    line = (f"{head}, {res.poses.shape[0]} filtered poses (initial state: {res.init}; the "
+            f"steps' covariance {how}) -> {out}, {spath}")
+    return line, rows
+
+
+def filter_table(rows: dict) -> str:
+    """The markdown table of :func:`pidio_jax.predictor.filter_comparison`'s rows, the
+    metrics' definition under it."""
+    from pidio_jax.predictor import FILTER_METRICS_NOTE
+
+    keys = list(next(iter(rows.values())))
+    labels = {**evaluation.METRIC_LABELS, "nees": "NEES"}
+    body = [[name, *(_fmt(v[k]) for k in keys)] for name, v in rows.items()]
+    return (evaluation_io.markdown_table(["trajectory", *(labels[k] for k in keys)], body)
+            + "\n" + FILTER_METRICS_NOTE + "\n")
+
+
 def _fmt(v: float) -> str:
     return "n/a" if not np.isfinite(v) else f"{v:.3f}"
 
@@ -170,6 +256,9 @@ def main(argv):
         raise UserError(f"--out={FLAGS.out}: want a .tum (TUM) or .txt (KITTI poses) file")
     from pidio_jax.predictor import load_predictor
 
+    if FLAGS.filter and ext != ".tum":
+        raise UserError(f"--filter writes a TUM trajectory: want --out ending in .tum, got "
+                        f"{FLAGS.out}")
     check_output(FLAGS.out, FLAGS.input)
     predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
     data_cfg = predictor.info["config"].data
@@ -181,12 +270,20 @@ def main(argv):
     parts = read_input(FLAGS.input, FLAGS.format, float(data_cfg.max_bridge_s), opts)
     paths = part_paths(FLAGS.out, len(parts))
     for path in paths:
-        pass
+        if FLAGS.filter:
+            check_output(path, FLAGS.input)
+            check_output(sigma_path(path), FLAGS.input, len(SIGMA_COLUMNS))
     if len(parts) > 1:
         print(f"{FLAGS.input}: {len(parts)} parts (the reader split it where its data break)")
     warn_unlike_training(predictor, parts, FLAGS.input)
     for part, path in zip(parts, paths, strict=True):
-        print(predict_part(predictor, part, path, check_inputs=False), flush=True)
+        if not FLAGS.filter:
+            print(predict_part(predictor, part, path, check_inputs=False), flush=True)
+            continue
+        line, rows = filter_part(predictor, part, path, check_inputs=False)
+        print(line, flush=True)
+        if rows is not None:
+            print(filter_table(rows), flush=True)
 
 
 def warn_unlike_training(predictor, parts: list[Part], name: str) -> str | None:

@@ -49,6 +49,7 @@ import hashlib
 import os
 import types
 import warnings
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -165,12 +166,14 @@ class Predictor:
         trajectory run this same compiled batch, so they agree bit for bit (XLA's float
         rounding may depend on the batch shape); smaller is a lower streaming latency (a
         window-completing push computes one batch), larger a higher throughput.
+      workdir: the model's workdir (where :meth:`filter` reads a model's fixed Σ), or None.
     """
 
     model: object
     info: dict
     rate_hz: float
     batch: int = BATCH
+    workdir: str | None = None
 
     def __post_init__(self):
         f, self._params = make_increments_fn(self.model)
@@ -400,9 +403,231 @@ class Predictor:
                                             self.chunk)
         return times, _moved(poses, initial_pose)
 
+    def _steps(self, streams: tuple, starts: np.ndarray, log_sigma: bool
+               ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The se(3) steps (W * K, 6) float32 of the windows ``starts`` (as :meth:`_rel` runs
+        them, :attr:`batch` windows a call) and, with ``log_sigma``, their log σ (W * K, 6)."""
+        if log_sigma and not hasattr(self, "_xi_sigma"):
+            f, _ = make_increments_fn(self.model, log_sigma=True)
+            self._xi_sigma = jax.jit(f)
+        fn = self._xi_sigma if log_sigma else self._xi
+        xis, sigmas, b = [], [], self.batch
+        for s in range(0, starts.shape[0], b):
+            g, a, d = self._gather(streams, starts[s : s + b])
+            pad = b - g.shape[0]
+            if pad:
+                g, a, d = (np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
+                           for x in (g, a, d))
+            out = fn(self._params, g, a, d)
+            xi, ls = out if log_sigma else (out, None)
+            xis.append(np.asarray(xi)[: b - pad].reshape(-1, 6))
+            if log_sigma:
+                sigmas.append(np.asarray(ls)[: b - pad].reshape(-1, 6))
+        return np.concatenate(xis), (np.concatenate(sigmas) if log_sigma else None)
+
+    @property
+    def filter_method(self) -> str:
+        """The preintegration the filter propagates with: the model's integrator (``forster``
+        or ``accurate``; ``accurate`` for IO-Net, whose inputs are the raw samples)."""
+        return self.model.mode if self.model.mode in ("forster", "accurate") else "accurate"
+
+    def step_sigma(self, log_sigma=None) -> tuple[np.ndarray, str]:
+        """The covariance of the model's steps and where it comes from: ``(diag(exp(2 log
+        σ)) (S, 6, 6), "head")`` for a model with the covariance head given its log σ (S, 6),
+        else ``(the workdir's fixed Σ (6, 6), "fixed")`` (:func:`pidio_jax.uncertainty.
+        fixed_sigma`, computed and stored on first use) float64, m² and rad²."""
+        if log_sigma is not None:
+            from pidio_jax import filter as flt
+
+            return np.asarray(flt.sigma_from_log_std(np.asarray(log_sigma, np.float64)),
+                              np.float64), "head"
+        if self.workdir is None:
+            raise UserError("the model has no covariance head and the predictor no workdir to "
+                            "read its fixed Σ from: load it with load_predictor(workdir)")
+        from pidio_jax import uncertainty
+
+        return uncertainty.fixed_sigma(self.workdir, self.model, int(self.info["step"]),
+                                       self.info["config"]), "fixed"
+
+    def filter_params(self):
+        """The :class:`pidio_jax.filter.FilterParams` of the model's config block ``filter``
+        (the ``mems`` preset for a config without one)."""
+        from pidio_jax import filter as flt
+
+        return flt.check_filter_config(self.info["config"].get("filter"))
+
+    def filter(self, t, gyro, acc, *, truth_rot=None, truth_pos=None, truth_vel=None,
+               params=None, imu_only: bool = False, check_inputs: bool = True,
+               float64: bool = True) -> FilterResult:
+        """The network's steps fused with the IMU by the error-state EKF
+        (:func:`pidio_jax.filter.run_filter`) over a whole recording.
+
+        The network runs over the windows :meth:`trajectory` uses (W whole windows, S = W * K
+        steps); the filter propagates the IMU samples ``0 .. W * N - 1`` with the model's
+        integrator (:attr:`filter_method`) and chunk and updates with each step, its
+        covariance the head's (a model with ``model.uncertainty == "diagonal"``) or the
+        workdir's fixed Σ (:meth:`step_sigma`).
+
+        Args:
+          t: (M,) s, increasing, at the model's rate; gyro: (M, 3) rad/s; acc: (M, 3) m/s^2.
+          truth_rot, truth_pos, truth_vel: (3, 3), (3,), (3,) the true world-from-body pose
+            (and velocity, m/s) at ``t[0]``: the initial state ("truth"); without them a static
+            alignment from the first samples ("static alignment": roll and pitch from gravity,
+            yaw 0, at the origin).
+          params: :class:`pidio_jax.filter.FilterParams` (default :meth:`filter_params`).
+          imu_only: no updates: the IMU alone, propagated from the same initial state.
+          check_inputs: warn when the recording is unlike the training data (as
+            :meth:`trajectory`).
+          float64: run the filter in float64 (inside ``jax.enable_x64``; the network stays
+            float32). In float32 the covariance of a long recording can lose its positive
+            definiteness when the steps' Σ is small against the state's (a tiny model's fixed
+            Σ of 1.5e-7 rad² made it non-finite after 119 updates on a 13.8 s driving test
+            recording); ``False`` runs it in float32.
+
+        Returns:
+          :class:`FilterResult` (S + 1 poses at the steps' first samples, the last at the end
+          of the last window, as :meth:`trajectory`'s; empty when there is no whole window).
+        """
+        from pidio_jax import filter as flt
+
+        t, gyro, acc = self.check_recording(t, gyro, acc)
+        streams, starts = self._streams(t, gyro, acc)
+        params = self.filter_params() if params is None else params
+        if not starts.size:
+            return FilterResult(np.zeros(0), np.zeros((0, 4, 4)), np.zeros((0, 3)),
+                                np.zeros((0, 15, 15)), np.zeros((0, 3)), np.zeros((0, 3)),
+                                np.zeros((0, 6)), np.zeros((0, 6, 6)), "", "")
+        if check_inputs:
+            reason = self.input_mismatch((t, gyro, acc))
+            if reason:
+                warnings.warn(reason, InputMismatchWarning, stacklevel=2)
+        n = int(starts[-1]) + self.window
+        head = getattr(self.model, "uncertainty", "none") == "diagonal"
+        xi, log_sigma = self._steps(streams, starts, head)
+        if imu_only:
+            meas, sigma, source = None, None, "none"
+        else:
+            meas = xi
+            sigma, source = self.step_sigma(log_sigma if head else None)
+        dt = np.diff(t)[:n]
+        f64 = lambda x: None if x is None else np.asarray(x, np.float64)  # noqa: E731
+        with jax.enable_x64(bool(float64)):
+            out = flt.run_filter(gyro[:n], acc[:n], dt, f64(meas), f64(sigma), params,
+                                 chunk=self.chunk, method=self.filter_method,
+                                 truth_rot=f64(truth_rot), truth_pos=f64(truth_pos),
+                                 truth_vel=f64(truth_vel), align_samples=min(100, n))
+            out = out._replace(**{k: np.asarray(v, np.float64) for k, v in
+                                  out._asdict().items() if k != "init"})
+        poses = np.tile(np.eye(4), (out.rot.shape[0], 1, 1))
+        poses[:, :3, :3] = np.asarray(out.rot, np.float64)
+        poses[:, :3, 3] = np.asarray(out.pos, np.float64)
+        times = t[np.arange(out.rot.shape[0]) * self.chunk]
+        step_cov = np.zeros((0, 6, 6)) if sigma is None else np.broadcast_to(
+            np.asarray(sigma, np.float64), (xi.shape[0], 6, 6))
+        return FilterResult(times, poses, np.asarray(out.vel, np.float64),
+                            np.asarray(out.cov, np.float64),
+                            np.asarray(out.gyro_bias, np.float64),
+                            np.asarray(out.acc_bias, np.float64), np.asarray(xi, np.float64),
+                            step_cov, out.init, source)
+
     def stream(self, initial_pose=None) -> Stream:
         """A :class:`Stream` that predicts while samples arrive."""
         return Stream(self, initial_pose)
+
+
+class FilterResult(NamedTuple):
+    """:meth:`Predictor.filter`'s output, float64, P = S + 1 poses at the step boundaries.
+
+    Attributes:
+      times: (P,) s on the recording's clock.
+      poses: (P, 4, 4) world-from-body.
+      vel: (P, 3) m/s, world frame.
+      cov: (P, 15, 15) error-state covariance (:data:`pidio_jax.filter.ERROR_STATE`: dθ rad,
+        dv m/s, dp m, gyro bias rad/s, acc bias m/s^2).
+      gyro_bias: (P, 3) rad/s; acc_bias: (P, 3) m/s^2.
+      steps: (S, 6) the network's se(3) steps ``[rho (m), phi (rad)]``.
+      step_cov: (S, 6, 6) the covariance the updates used (m², rad²; (0, 6, 6) for the IMU
+        alone).
+      init: how the initial state was made: "truth" or "static alignment".
+      sigma_source: "head" (the model's predicted Σ), "fixed" (the workdir's fixed Σ) or
+        "none" (the IMU alone).
+    """
+
+    times: np.ndarray
+    poses: np.ndarray
+    vel: np.ndarray
+    cov: np.ndarray
+    gyro_bias: np.ndarray
+    acc_bias: np.ndarray
+    steps: np.ndarray
+    step_cov: np.ndarray
+    init: str
+    sigma_source: str
+
+
+#: The trajectories :func:`filter_comparison` scores, in order.
+FILTER_ROWS = ("filter", "network (chained)", "IMU alone", "standing still")
+#: What :func:`filter_comparison`'s metrics are (printed under its tables).
+FILTER_METRICS_NOTE = (
+    "ATE: RMS of the position errors after the rigid (rotation and translation, no scale) "
+    "alignment of the whole trajectory to the truth; RTE 60 s: RMS over every start of the "
+    "position drift 60 s later with the start pose aligned to the truth (n/a when shorter); "
+    "RTE 100 m (driving): the same over 100 m of path; NEES: the mean over the poses after "
+    "the first of e^T P^-1 e, e the pose error [dθ, dp] and P its covariance (6 when the "
+    "filter is consistent; n/a without a covariance). Every row starts at the first true "
+    "pose; 'IMU alone' is the filter without network updates, 'standing still' the first pose "
+    "held.")
+
+
+def pose_nees(result: FilterResult, rot, pos) -> float:
+    """Mean NEES (6 when consistent) of a :class:`FilterResult`'s poses after the first
+    against the true ``rot`` (P, 3, 3), ``pos`` (P, 3) at the same times."""
+    from pidio_jax import filter as flt
+
+    if result.poses.shape[0] < 2:
+        return float("nan")
+    err = flt.pose_error(result.poses[1:, :3, :3], result.poses[1:, :3, 3], rot[1:], pos[1:])
+    return float(np.mean(np.asarray(flt.nees(err, flt.pose_covariance(result.cov[1:])))))
+
+
+def filter_comparison(predictor: Predictor, t, gyro, acc, rot, pos, *, driving: bool = False,
+                      check_inputs: bool = True) -> tuple[FilterResult, dict]:
+    """The filter against the chained network, the IMU alone and standing still on a recording
+    with truth.
+
+    Args:
+      predictor: the model.
+      t: (M,) s; gyro: (M, 3) rad/s; acc: (M, 3) m/s^2; rot: (M, 3, 3), pos: (M, 3) the
+        world-from-body truth at every sample.
+      driving: also the RTE over 100 m (:func:`pidio_jax.evaluation.trajectory_errors`).
+
+    Returns:
+      ``(result, rows)``: the filter's :class:`FilterResult` (from the first true pose) and
+      ``{row: {"ate", "rte_60s"[, "rte_100m"], "nees"}}`` (m; NEES dimensionless, NaN for the
+      network and standing still) of :data:`FILTER_ROWS`, all starting at the first true pose
+      (:data:`FILTER_METRICS_NOTE`); rows empty when there is no whole window.
+    """
+    start = evaluation.start_pose(types.SimpleNamespace(rot=rot, pos=pos), 0)
+    init = dict(truth_rot=start[:3, :3], truth_pos=start[:3, 3])
+    res = predictor.filter(t, gyro, acc, check_inputs=check_inputs, **init)
+    if not res.times.size:
+        return res, {}
+    idx = np.arange(res.poses.shape[0]) * predictor.chunk
+    gt = np.tile(np.eye(4), (idx.size, 1, 1))
+    gt[:, :3, :3] = np.asarray(rot, np.float64)[idx]
+    gt[:, :3, 3] = np.asarray(pos, np.float64)[idx]
+    _, chain = predictor.trajectory(t, gyro, acc, check_inputs=False)
+    imu = predictor.filter(t, gyro, acc, check_inputs=False, imu_only=True, **init)
+    still = np.broadcast_to(start, res.poses.shape)
+    nan = float("nan")
+    rows = {}
+    for name, poses, nees in zip(
+            FILTER_ROWS, (res.poses, start @ chain, imu.poses, still),
+            (pose_nees(res, gt[:, :3, :3], gt[:, :3, 3]), nan,
+             pose_nees(imu, gt[:, :3, :3], gt[:, :3, 3]), nan), strict=True):
+        rows[name] = {**evaluation.trajectory_errors(poses, gt, res.times, driving=driving),
+                      "nees": nees}
+    return res, rows
 
 
 def check_rate(rate_hz: float, model_rate_hz: float) -> None:
@@ -550,4 +775,5 @@ def load_predictor(workdir: str, which: str | int = "best", *, batch: int = BATC
       WorkdirError: no config, no checkpoint, or the asked one does not restore.
     """
     model, info, config = _load_model(workdir, which)
-    return Predictor(model=model, info=info, rate_hz=_model_rate(config), batch=int(batch))
+    return Predictor(model=model, info=info, rate_hz=_model_rate(config), batch=int(batch),
+                     workdir=workdir)
