@@ -1,10 +1,16 @@
 """Evaluates a trained workdir on its test split.
 
-    python -m experiments.evaluate --workdir=runs/quick [--checkpoint=best|latest|<step>]
+    python -m experiments.evaluate --workdir=runs/quick [--checkpoint=best|latest|<step>] \\
+        [--filter]
 
 Writes trajectories/ (KITTI pose format), results.json, results.md and plots/ into the workdir
 (see pidio_jax.evaluation). ``best`` and ``latest`` fall back to the newest checkpoint that
 restores when the asked one is damaged (with a warning naming it); a step number is used as is.
+
+``--filter`` also runs the error-state EKF on every test sequence
+(:func:`pidio_jax.predictor.evaluate_filter`: the filter, the chained network, the IMU alone and
+standing still, each from the first true pose; ATE, RTE and the poses' NEES), adds them to
+``results.json`` under ``"filter"`` and prints their table (the average over the sequences).
 """
 
 from absl import app, flags
@@ -15,6 +21,7 @@ from pidio_jax import evaluation
 FLAGS = flags.FLAGS
 flags.DEFINE_string("workdir", None, "A workdir written by experiments.train.")
 flags.DEFINE_string("checkpoint", None, "best | latest | <step>; default the config's choice.")
+flags.DEFINE_bool("filter", False, "Also score the error-state EKF (results.json 'filter').")
 flags.mark_flags_as_required(["workdir"])
 
 
@@ -23,6 +30,18 @@ def main(argv):
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     results = evaluation.evaluate(FLAGS.workdir, which=FLAGS.checkpoint)
     print(evaluation.results_markdown(results))
+    if FLAGS.filter:
+        from pidio_jax import evaluation_io
+        from pidio_jax.predictor import FILTER_METRICS_NOTE, evaluate_filter
+
+        rows = evaluate_filter(FLAGS.workdir, FLAGS.checkpoint)["average"]
+        keys = list(rows["filter"])
+        labels = {**evaluation.METRIC_LABELS, "nees": "NEES"}
+        body = [[name, *("n/a" if v[k] != v[k] else f"{v[k]:.3f}" for k in keys)]
+                for name, v in rows.items()]
+        print(evaluation_io.markdown_table(["trajectory (average over the test sequences)",
+                                            *(labels[k] for k in keys)], body))
+        print(FILTER_METRICS_NOTE)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,9 @@ and the physics studies' ``results/preintegration_study/*/results.json``):
 - ``feature_vs_model_figure``: the figure of the features' error against the models';
 - ``physics_study``: the physics study's median velocity / position errors, Forster against
   accurate, per rate and horizon (``results/preintegration_study/<domain>_<sampling>``);
+- ``filter_study``: the error-state EKF against the chained network, the IMU alone and
+  standing still per synthetic domain and model variant (``results/filter_study``,
+  ``python -m experiments.filter_study``; see :func:`filter_study_table`);
 - ``e2e_study_1`` ... ``e2e_study_4``: the end-to-end PI-Net and its learned calibration
   (``results/e2e_*``; see :func:`e2e_comparison`, :func:`e2e_calibration`, :func:`e2e_gyro`,
   :func:`e2e_full_calibration`).
@@ -728,6 +731,68 @@ def figure_region(root: str) -> str:
             "(`python -m experiments.tables --figures`).\n")
 
 
+#: The filter study's summaries (``python -m experiments.filter_study``), under the root.
+FILTER_STUDY = os.path.join(RESULTS, "filter_study")
+#: The filter study's variants as the table names them.
+FILTER_VARIANT_LABELS = {"fixed": "no head (fixed Σ), geodesic loss",
+                         "head_geodesic": "head, geodesic loss", "head_nll": "head, NLL loss"}
+
+
+def filter_study_summaries(root: str) -> dict[tuple[str, str], list[dict]]:
+    """{(domain, variant): the summaries of its seeds, by seed} under ``<root>/results/
+    filter_study/<domain>/<variant>_seed<k>/summary.json``."""
+    out: dict[tuple[str, str], list[dict]] = {}
+    pattern = os.path.join(root, FILTER_STUDY, "*", "*_seed*", "summary.json")
+    for path in sorted(glob.glob(pattern)):
+        s = _load_json(path)
+        out.setdefault((s["domain"], s["variant"]), []).append(s)
+    for runs in out.values():
+        runs.sort(key=lambda s: int(s["seed"]))
+    return out
+
+
+def filter_study_table(root: str) -> str:
+    """The filter study (``docs/filter.md``): per synthetic domain the IMU alone and standing
+    still (the same for every variant: one value per seed), then per variant the chained
+    network and the filter; ATE, RTE 60 s and NEES (the filter's and the IMU alone's: of the
+    poses; the network's: of its steps under the Σ the filter used), the average over the
+    test sequences, mean ± std over the seeds."""
+    from experiments import filter_study
+
+    runs = filter_study_summaries(root)
+    header = ["domain", "variant", "trajectory", "ATE (m)", "RTE 60 s (m)",
+              "NEES (poses; network: steps)", "seeds"]
+    rows = []
+
+    def cells(summaries, row, nees_key=None):
+        val = {k: [s["average"][row].get(k) for s in summaries] for k in ("ate", "rte_60s")}
+        nees = ([s.get(nees_key) for s in summaries] if nees_key else
+                [s["average"][row].get("nees") for s in summaries])
+        return [evaluation_io.format_stat(val["ate"], digits=3),
+                evaluation_io.format_stat(val["rte_60s"], digits=3),
+                evaluation_io.format_stat(nees, digits=3), str(len(summaries))]
+
+    for domain in filter_study.DOMAINS:
+        mine = [runs[(domain, v)] for v in filter_study.VARIANTS if (domain, v) in runs]
+        if not mine:
+            rows.append([domain, "all", "not run", *["n/a"] * 3, "0"])
+            continue
+        by_seed = {int(s["seed"]): s for group in mine for s in group}
+        shared = [by_seed[k] for k in sorted(by_seed)]
+        for row in ("IMU alone", "standing still"):
+            rows.append([domain, "any", row, *cells(shared, row)])
+        for variant in filter_study.VARIANTS:
+            label = FILTER_VARIANT_LABELS[variant]
+            group = runs.get((domain, variant))
+            if not group:
+                rows.append([domain, label, "not run", *["n/a"] * 3, "0"])
+                continue
+            rows.append([domain, label, "network (chained)",
+                         *cells(group, "network (chained)", "step_nees")])
+            rows.append([domain, label, "filter", *cells(group, "filter")])
+    return evaluation_io.markdown_table(header, rows)
+
+
 #: The generated regions: name -> builder(repository root) -> markdown.
 REGIONS: dict[str, Callable[[str], str]] = {
     "headline_driving": headline_driving,
@@ -741,6 +806,7 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "e2e_study_2": e2e_calibration,
     "e2e_study_3": e2e_gyro,
     "e2e_study_4": e2e_full_calibration,
+    "filter_study": filter_study_table,
 }
 
 

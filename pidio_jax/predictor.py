@@ -630,6 +630,52 @@ def filter_comparison(predictor: Predictor, t, gyro, acc, rot, pos, *, driving: 
     return res, rows
 
 
+#: The key of the filter's rows in a workdir's ``results.json`` (:func:`evaluate_filter`).
+FILTER_RESULTS_KEY = "filter"
+
+
+def evaluate_filter(workdir: str, which: str | None = None, *, write: bool = True) -> dict:
+    """:func:`filter_comparison` on every test sequence of a workdir (its config's ``filter``
+    block; the evaluated checkpoint ``which``, default the config's ``eval_checkpoint``).
+
+    Returns:
+      ``{"sequences": {name: rows}, "average": rows (the mean over the sequences, NaN
+      dropped), "init": "truth", "sigma_source": "head" | "fixed", "step"}``, rows as
+      :func:`filter_comparison`'s; with ``write`` also stored under
+      :data:`FILTER_RESULTS_KEY` in the workdir's ``results.json`` (written atomically, the
+      other keys kept).
+    """
+    from pidio_jax import data, fileio
+    from pidio_jax import workdir as wd
+
+    config = wd.load_valid_config(workdir)
+    config.data.cache_dir = fileio.environment_cache_dir()
+    predictor = load_predictor(workdir, str(which or config.eval_checkpoint))
+    driving = config.data.domain == "driving"
+    per_seq, source = {}, ""
+    for seq in data.load_splits(config.data)["test"]:
+        res, rows = filter_comparison(predictor, seq.t, seq.gyro, seq.acc, seq.rot, seq.pos,
+                                      driving=driving, check_inputs=False)
+        if rows:
+            per_seq[seq.name], source = rows, res.sigma_source
+    average = {}
+    for row in FILTER_ROWS:
+        keys = next(iter(per_seq.values()))[row] if per_seq else {}
+        average[row] = {}
+        for k in keys:
+            vals = np.array([r[row][k] for r in per_seq.values()], np.float64)
+            vals = vals[np.isfinite(vals)]
+            average[row][k] = float(vals.mean()) if vals.size else float("nan")
+    out = {"sequences": per_seq, "average": average, "init": "truth", "sigma_source": source,
+           "step": int(predictor.info["step"])}
+    path = os.path.join(workdir, "results.json")
+    if write and os.path.isfile(path):
+        results = fileio.read_json(path)
+        results[FILTER_RESULTS_KEY] = out
+        fileio.write_json(path, results)
+    return out
+
+
 def check_rate(rate_hz: float, model_rate_hz: float) -> None:
     """Raises :class:`RecordingError` naming both rates when a recording's rate is more than
     :data:`RATE_TOLERANCE` off the model's (recordings are not resampled)."""

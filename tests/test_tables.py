@@ -277,3 +277,40 @@ def test_feature_swap_stats_by_hand(tmp_path):
     swap = np.array([0.5, -1.0, 0.1, 0.4])
     assert f"{swap.mean():.2g} ± {swap.std(ddof=1):.2g}" in row
     assert "11 ± 1.4 → 11.3 ± 1.1" in row  # Forster-trained: own (10, 12) → accurate (10.5, 12.1)
+
+
+def _filter_summary(domain, variant, seed, values):
+    """A hand-made filter-study summary: ``values`` {row: (ate, rte, nees)}, step NEES 7."""
+    avg = {row: {"ate": a, "rte_60s": r, "nees": n} for row, (a, r, n) in values.items()}
+    return {"domain": domain, "variant": variant, "seed": seed, "average": avg,
+            "step_nees": 7.0 + seed}
+
+
+def test_filter_study_table_by_hand(tmp_path):
+    base = tmp_path / "results" / "filter_study" / "handheld"
+    runs = {  # (seed): filter ATE, network ATE; IMU alone and standing still per seed
+        0: {"filter": (1.0, 0.5, 6.0), "network (chained)": (3.0, 1.5, None),
+            "IMU alone": (40.0, 20.0, 2.0), "standing still": (5.0, 2.0, None)},
+        1: {"filter": (2.0, 0.7, 8.0), "network (chained)": (5.0, 2.5, None),
+            "IMU alone": (60.0, 30.0, 4.0), "standing still": (5.0, 2.0, None)},
+    }
+    for seed, values in runs.items():
+        for variant in ("fixed", "head_nll"):
+            d = base / f"{variant}_seed{seed}"
+            d.mkdir(parents=True)
+            (d / "summary.json").write_text(json.dumps(
+                _filter_summary("handheld", variant, seed, values)))
+    text = tables.filter_study_table(str(tmp_path))
+    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:3]):
+            [c.strip() for c in line.strip("|").split("|")[3:]]
+            for line in text.splitlines()[2:]}
+    std = np.std([1.0, 2.0], ddof=1)  # 0.7071
+    assert rows[("handheld", "no head (fixed Σ), geodesic loss", "filter")] == \
+        ["1.5 ± 0.71", "0.6 ± 0.14", "7 ± 1.4", "2"]
+    assert f"{std:.2g}" == "0.71"
+    assert rows[("handheld", "head, NLL loss", "network (chained)")] == \
+        ["4 ± 1.4", "2 ± 0.71", "7.5 ± 0.71", "2"]  # the network's NEES: of its steps
+    assert rows[("handheld", "any", "IMU alone")] == ["50 ± 14", "25 ± 7.1", "3 ± 1.4", "2"]
+    assert rows[("handheld", "any", "standing still")] == ["5 ± 0", "2 ± 0", "n/a", "2"]
+    assert rows[("handheld", "head, geodesic loss", "not run")] == ["n/a"] * 3 + ["0"]
+    assert rows[("driving", "all", "not run")] == ["n/a"] * 3 + ["0"]
