@@ -393,6 +393,30 @@ def plot_trajectory(
     save_figure(fig, path_png)
 
 
+def plot_trajectories(path_png: str | os.PathLike, trajectories: Mapping, gt, title: str = "",
+                      *, axes: tuple[int, int] = (0, 1)) -> None:
+    """Top-down plot of several trajectories {label: (N, 4, 4) poses (m)} and the ground truth
+    (M, 4, 4), equal axis scales (as :func:`plot_trajectory`)."""
+    gt = check_poses(gt, "gt", finite=False)
+    i, j = axes
+    fig = new_figure((6, 6))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(gt[:, i, 3], gt[:, j, 3], "k-", lw=1.5, label="ground truth")
+    for label, poses in trajectories.items():
+        poses = check_poses(poses, label, finite=False)
+        ax.plot(poses[:, i, 3], poses[:, j, 3], "-", lw=1.0, label=label)
+    ax.plot(gt[:1, i, 3], gt[:1, j, 3], "ko", ms=5, label="start")
+    ax.set_xlabel(f"{'xyz'[i]} (m)")
+    ax.set_ylabel(f"{'xyz'[j]} (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    save_figure(fig, path_png)
+
+
 def plot_segment_errors(
     path_png: str | os.PathLike, per_length: Mapping[str, Mapping], title: str = ""
 ) -> None:

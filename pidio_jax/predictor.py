@@ -607,11 +607,32 @@ def filter_comparison(predictor: Predictor, t, gyro, acc, rot, pos, *, driving: 
       network and standing still) of :data:`FILTER_ROWS`, all starting at the first true pose
       (:data:`FILTER_METRICS_NOTE`); rows empty when there is no whole window.
     """
+    res, imu, trajectories, gt = filter_trajectories(predictor, t, gyro, acc, rot, pos,
+                                                     check_inputs=check_inputs)
+    if not res.times.size:
+        return res, {}
+    nan = float("nan")
+    nees = {"filter": pose_nees(res, gt[:, :3, :3], gt[:, :3, 3]),
+            "IMU alone": pose_nees(imu, gt[:, :3, :3], gt[:, :3, 3])}
+    rows = {name: {**evaluation.trajectory_errors(poses, gt, res.times, driving=driving),
+                   "nees": nees.get(name, nan)} for name, poses in trajectories.items()}
+    return res, rows
+
+
+def filter_trajectories(predictor: Predictor, t, gyro, acc, rot, pos, *,
+                        check_inputs: bool = True):
+    """The four trajectories :func:`filter_comparison` scores, from the first true pose.
+
+    Returns:
+      ``(result, imu, {row: poses (P, 4, 4)} of FILTER_ROWS, truth (P, 4, 4))``: the filter's
+      and the IMU alone's :class:`FilterResult` (empty, with the rest None, when there is no
+      whole window).
+    """
     start = evaluation.start_pose(types.SimpleNamespace(rot=rot, pos=pos), 0)
     init = dict(truth_rot=start[:3, :3], truth_pos=start[:3, 3])
     res = predictor.filter(t, gyro, acc, check_inputs=check_inputs, **init)
     if not res.times.size:
-        return res, {}
+        return res, None, None, None
     idx = np.arange(res.poses.shape[0]) * predictor.chunk
     gt = np.tile(np.eye(4), (idx.size, 1, 1))
     gt[:, :3, :3] = np.asarray(rot, np.float64)[idx]
@@ -619,15 +640,8 @@ def filter_comparison(predictor: Predictor, t, gyro, acc, rot, pos, *, driving: 
     _, chain = predictor.trajectory(t, gyro, acc, check_inputs=False)
     imu = predictor.filter(t, gyro, acc, check_inputs=False, imu_only=True, **init)
     still = np.broadcast_to(start, res.poses.shape)
-    nan = float("nan")
-    rows = {}
-    for name, poses, nees in zip(
-            FILTER_ROWS, (res.poses, start @ chain, imu.poses, still),
-            (pose_nees(res, gt[:, :3, :3], gt[:, :3, 3]), nan,
-             pose_nees(imu, gt[:, :3, :3], gt[:, :3, 3]), nan), strict=True):
-        rows[name] = {**evaluation.trajectory_errors(poses, gt, res.times, driving=driving),
-                      "nees": nees}
-    return res, rows
+    poses = (res.poses, start @ chain, imu.poses, still)
+    return res, imu, dict(zip(FILTER_ROWS, poses, strict=True)), gt
 
 
 #: The key of the filter's rows in a workdir's ``results.json`` (:func:`evaluate_filter`).
@@ -640,8 +654,9 @@ def evaluate_filter(workdir: str, which: str | None = None, *, write: bool = Tru
 
     Returns:
       ``{"sequences": {name: rows}, "average": rows (the mean over the sequences, NaN
-      dropped), "init": "truth", "sigma_source": "head" | "fixed", "step"}``, rows as
-      :func:`filter_comparison`'s; with ``write`` also stored under
+      dropped), "init": "truth", "sigma_source": "head" | "fixed", "step", "files"}``, rows
+      as :func:`filter_comparison`'s; with ``write`` a top-down plot of the four trajectories
+      and the truth per sequence (``plots/filter_<seq>.png``), and the dict stored under
       :data:`FILTER_RESULTS_KEY` in the workdir's ``results.json`` (written atomically, the
       other keys kept).
     """
@@ -653,11 +668,25 @@ def evaluate_filter(workdir: str, which: str | None = None, *, write: bool = Tru
     predictor = load_predictor(workdir, str(which or config.eval_checkpoint))
     driving = config.data.domain == "driving"
     per_seq, source = {}, ""
+    files = []
     for seq in data.load_splits(config.data)["test"]:
-        res, rows = filter_comparison(predictor, seq.t, seq.gyro, seq.acc, seq.rot, seq.pos,
-                                      driving=driving, check_inputs=False)
-        if rows:
-            per_seq[seq.name], source = rows, res.sigma_source
+        res, imu, trajectories, gt = filter_trajectories(
+            predictor, seq.t, seq.gyro, seq.acc, seq.rot, seq.pos, check_inputs=False)
+        if not res.times.size:
+            continue
+        nan = float("nan")
+        nees = {"filter": pose_nees(res, gt[:, :3, :3], gt[:, :3, 3]),
+                "IMU alone": pose_nees(imu, gt[:, :3, :3], gt[:, :3, 3])}
+        per_seq[seq.name] = {
+            name: {**evaluation.trajectory_errors(poses, gt, res.times, driving=driving),
+                   "nees": nees.get(name, nan)} for name, poses in trajectories.items()}
+        source = res.sigma_source
+        if write:
+            from pidio_jax import evaluation_io
+
+            path = os.path.join(workdir, "plots", f"filter_{seq.name.replace('/', '_')}.png")
+            evaluation_io.plot_trajectories(path, trajectories, gt, f"{seq.name}: filter")
+            files.append(path)
     average = {}
     for row in FILTER_ROWS:
         keys = next(iter(per_seq.values()))[row] if per_seq else {}
@@ -667,7 +696,7 @@ def evaluate_filter(workdir: str, which: str | None = None, *, write: bool = Tru
             vals = vals[np.isfinite(vals)]
             average[row][k] = float(vals.mean()) if vals.size else float("nan")
     out = {"sequences": per_seq, "average": average, "init": "truth", "sigma_source": source,
-           "step": int(predictor.info["step"])}
+           "step": int(predictor.info["step"]), "files": files}
     path = os.path.join(workdir, "results.json")
     if write and os.path.isfile(path):
         results = fileio.read_json(path)
