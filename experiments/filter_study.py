@@ -137,6 +137,7 @@ def main(argv):
                     continue
                 wdir = os.path.join(FLAGS.workdir, domain, run_name(variant, seed))
                 summary = run_one(domain, variant, seed, FLAGS.protocol, wdir)
+                os.makedirs(os.path.dirname(path), exist_ok=True)
                 fileio.write_json(path, summary)
                 done += 1
                 avg = summary["average"]
