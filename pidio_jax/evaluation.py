@@ -228,36 +228,14 @@ def evaluate_predictor(
                               cache_dir=d.cache_dir or None)
         if len(w) == 0:
             continue
-        # make_windows keeps a sequence's windows in time order (starts every d.window samples)
-        out = predict(w)
-        out, log_sigma = out if covariance and covariance["source"] == "head" else (out, None)
-        rel_pred, pred = chain_windows(out)  # (W, S, 4, 4), (W * S + 1, 4, 4)
-        rel_gt, gt = chain_windows(w.per_window("label_se3"))
-        if covariance is not None:
-            cov = (covariance["sigma"] if log_sigma is None else
-                   _diag(np.exp(2.0 * np.asarray(log_sigma, np.float64).reshape(-1, 6))))
-            scored[seq.name] = (unc.step_residuals(rel_pred, rel_gt), cov)
-        times = trajectory_times(seq, w.start, d.window, d.chunk)
-        start = start_pose(seq, int(w.start[0]))
-        safe = seq.name.replace("/", "_")
-        for kind, poses in (("pred", pred), ("gt", gt)) if write else ():
-            path = os.path.join(traj_dir, f"{safe}_{kind}.txt")
-            evaluation_io.write_kitti_poses(path, poses)
-            tum = os.path.join(traj_dir, f"{safe}_{kind}.tum")
-            evaluation_io.write_tum(tum, times, start @ poses)
-            files += [path, tum]
-        if driving:
-            res, curve = _kitti(pred, gt)
-            seg_curves[seq.name] = curve
-        else:
-            res = {"disp_err": _disp_err(rel_pred, rel_gt)}
-        res.update(trajectory_errors(pred, gt, times, driving=driving))
+        res, curve, score, written = _evaluate_sequence(
+            predict, seq, w, config, traj_dir if write else None, plot_dir, covariance)
         per_seq[seq.name] = res
-        if write:
-            path = os.path.join(plot_dir, f"trajectory_{safe}.png")
-            evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})", align=True,
-                                          ate=res["ate"])
-            files.append(path)
+        files += written
+        if curve is not None:
+            seg_curves[seq.name] = curve
+        if score is not None:
+            scored[seq.name] = score
     if driving and seg_curves and write:
         path = os.path.join(plot_dir, "segment_errors.png")
         title = f"{d.source} ({mode})"
@@ -284,6 +262,46 @@ def evaluate_predictor(
     if data_changed:
         out["data_changed"] = list(data_changed)
     return out
+
+
+def _evaluate_sequence(predict, seq, w, config, traj_dir, plot_dir, covariance):
+    """One test sequence of :func:`evaluate_predictor`: its metrics, its segment-error curve
+    (driving, else None), its scored step residuals and covariances (None when
+    ``covariance`` is None) and the files written (none when ``traj_dir`` is None)."""
+    d, mode = config.data, config.mode
+    driving = d.domain == "driving"
+    # make_windows keeps a sequence's windows in time order (starts every d.window samples)
+    out = predict(w)
+    out, log_sigma = out if covariance and covariance["source"] == "head" else (out, None)
+    rel_pred, pred = chain_windows(out)  # (W, S, 4, 4), (W * S + 1, 4, 4)
+    rel_gt, gt = chain_windows(w.per_window("label_se3"))
+    score = None
+    if covariance is not None:
+        cov = (covariance["sigma"] if log_sigma is None else
+               _diag(np.exp(2.0 * np.asarray(log_sigma, np.float64).reshape(-1, 6))))
+        score = (unc.step_residuals(rel_pred, rel_gt), cov)
+    times = trajectory_times(seq, w.start, d.window, d.chunk)
+    start = start_pose(seq, int(w.start[0]))
+    safe = seq.name.replace("/", "_")
+    files = []
+    for kind, poses in (("pred", pred), ("gt", gt)) if traj_dir is not None else ():
+        path = os.path.join(traj_dir, f"{safe}_{kind}.txt")
+        evaluation_io.write_kitti_poses(path, poses)
+        tum = os.path.join(traj_dir, f"{safe}_{kind}.tum")
+        evaluation_io.write_tum(tum, times, start @ poses)
+        files += [path, tum]
+    curve = None
+    if driving:
+        res, curve = _kitti(pred, gt)
+    else:
+        res = {"disp_err": _disp_err(rel_pred, rel_gt)}
+    res.update(trajectory_errors(pred, gt, times, driving=driving))
+    if traj_dir is not None:
+        path = os.path.join(plot_dir, f"trajectory_{safe}.png")
+        evaluation_io.plot_trajectory(path, pred, gt, f"{seq.name} ({mode})", align=True,
+                                      ate=res["ate"])
+        files.append(path)
+    return res, curve, score, files
 
 
 def _write_results(out_dir, plot_dir, per_seq, average, meta, calibration, report,
