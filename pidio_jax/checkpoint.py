@@ -228,8 +228,9 @@ def finished_run(workdir: str, config) -> dict | None:
     model): ``{"step", "epoch", "best_step", "stopped_by", "history": [], "eval_step"}``
     (``eval_step`` the checkpoint ``config.eval_checkpoint`` names), or None when the run is
     not finished by ``config`` (fewer epochs than ``num_epochs`` and not stopped early by its
-    ``early_stopping_patience``), or its latest checkpoint has no readable metrics or no epoch
-    record in ``metrics.jsonl`` (then the full resume decides)."""
+    ``early_stopping_patience``), or its latest checkpoint does not restore or has no readable
+    metrics or no epoch record in ``metrics.jsonl`` (then the full resume decides: it sets a
+    damaged checkpoint aside and trains from the one before)."""
     done = checkpoint_steps(workdir)
     if not done:
         return None
@@ -250,6 +251,10 @@ def finished_run(workdir: str, config) -> dict | None:
     best, which = best_step(workdir), str(config.eval_checkpoint)
     eval_step = best if which == "best" else last if which == "latest" else int(which)
     if eval_step is None:
+        return None
+    try:  # the arrays alone, on the host: no model is built, nothing is compiled
+        restore_step(workdir, last)
+    except Exception:  # noqa: BLE001 - any failure to restore is a damaged checkpoint
         return None
     return {"step": last, "epoch": epoch, "best_step": best, "history": [],
             "stopped_by": "early_stopping" if stopped else None, "eval_step": eval_step}

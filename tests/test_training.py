@@ -382,9 +382,9 @@ def test_failure_after_the_workdir_is_made_leaves_no_new_workdir(tmp_path, monke
     fresh = tmp_path / "fresh"
     seen, training_arrays = [], data.training_arrays
 
-    def spy(config):
+    def spy(config, *args):
         seen.append(os.path.exists(fresh / wd.LOCK_FILE))  # made and locked before the data
-        return training_arrays(config)
+        return training_arrays(config, *args)
 
     monkeypatch.setattr(data, "training_arrays", spy)
     cfg = kitti.get_config("accurate")

@@ -67,7 +67,10 @@ def test_upgrade_dotted_paths_fill_both_sides(tmp_path):
     added = {**schema.ADDED_FIELDS, "data.x.y": 1, "optim.lr2": 0.5}
     d = {"mode": "raw", "data": {"source": "s"}}
     out = schema.upgrade(d, added)
-    # a missing enclosing dict is not made up; the input is not modified
+    # a missing enclosing dict is not made up (the filter block excepted: a config saved
+    # before it reads the block's defaults); the input is not modified
+    names = [n for n, _ in schema.FILTER_FIELDS]
+    assert out.pop("filter") == {"preset": "mems", **dict.fromkeys(names)}
     assert out == {"mode": "raw", "early_stopping_patience": 0, "init_from": "",
                    "init_from_normalization": "source", "loss": "geodesic",
                    "nll_warmup_epochs": 0,
