@@ -653,9 +653,10 @@ def evaluate_filter(workdir: str, which: str | None = None, *, write: bool = Tru
     block; the evaluated checkpoint ``which``, default the config's ``eval_checkpoint``).
 
     Returns:
-      ``{"sequences": {name: rows}, "average": rows (the mean over the sequences, NaN
-      dropped), "init": "truth", "sigma_source": "head" | "fixed", "step", "files"}``, rows
-      as :func:`filter_comparison`'s; with ``write`` a top-down plot of the four trajectories
+      a dict with ``sequences`` ({name: rows}), ``average`` (the rows' mean over the
+      sequences, NaN dropped), ``init`` ("truth"), ``sigma_source`` ("head" or "fixed"),
+      ``step`` and ``files``, rows as :func:`filter_comparison`'s; with ``write`` a top-down
+      plot of the four trajectories
       and the truth per sequence (``plots/filter_<seq>.png``), and the dict stored under
       :data:`FILTER_RESULTS_KEY` in the workdir's ``results.json`` (written atomically, the
       other keys kept).
