@@ -403,15 +403,22 @@ def plot_trajectory(
         label += ", rigidly aligned as for the ATE (SE(3) Umeyama, no scale)"
     if ate is not None:
         label += f"; ATE {format_stat(ate)} m"
+    _plot_top_down(path_png, gt, [(label, pred, "r-")], title, axes)
+
+
+def _plot_top_down(path_png, gt, curves, title: str, axes: tuple[int, int]) -> None:
+    """The top-down figure of :func:`plot_trajectory` and :func:`plot_trajectories`: the
+    ground truth (M, 4, 4), each curve (label, (N, 4, 4) poses, matplotlib style) and the
+    start, equal axis scales."""
     i, j = axes
-    labels = "xyz"
     fig = new_figure((6, 6))
     ax = fig.add_subplot(1, 1, 1)
     ax.plot(gt[:, i, 3], gt[:, j, 3], "k-", lw=1.5, label="ground truth")
-    ax.plot(pred[:, i, 3], pred[:, j, 3], "r-", lw=1.0, label=label)
+    for label, poses, style in curves:
+        ax.plot(poses[:, i, 3], poses[:, j, 3], style, lw=1.0, label=label)
     ax.plot(gt[:1, i, 3], gt[:1, j, 3], "ko", ms=5, label="start")
-    ax.set_xlabel(f"{labels[i]} (m)")
-    ax.set_ylabel(f"{labels[j]} (m)")
+    ax.set_xlabel(f"{'xyz'[i]} (m)")
+    ax.set_ylabel(f"{'xyz'[j]} (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best")
@@ -426,23 +433,9 @@ def plot_trajectories(path_png: str | os.PathLike, trajectories: Mapping, gt, ti
     """Top-down plot of several trajectories {label: (N, 4, 4) poses (m)} and the ground truth
     (M, 4, 4), equal axis scales (as :func:`plot_trajectory`)."""
     gt = check_poses(gt, "gt", finite=False)
-    i, j = axes
-    fig = new_figure((6, 6))
-    ax = fig.add_subplot(1, 1, 1)
-    ax.plot(gt[:, i, 3], gt[:, j, 3], "k-", lw=1.5, label="ground truth")
-    for label, poses in trajectories.items():
-        poses = check_poses(poses, label, finite=False)
-        ax.plot(poses[:, i, 3], poses[:, j, 3], "-", lw=1.0, label=label)
-    ax.plot(gt[:1, i, 3], gt[:1, j, 3], "ko", ms=5, label="start")
-    ax.set_xlabel(f"{'xyz'[i]} (m)")
-    ax.set_ylabel(f"{'xyz'[j]} (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best")
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    save_figure(fig, path_png)
+    curves = [(label, check_poses(poses, label, finite=False), "-")
+              for label, poses in trajectories.items()]
+    _plot_top_down(path_png, gt, curves, title, axes)
 
 
 def plot_segment_errors(
