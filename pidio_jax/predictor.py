@@ -226,17 +226,25 @@ class Predictor:
         fn, params = make_increments_fn(self.model, log_sigma=True)
         return lambda gyro, acc, dt: fn(params, gyro, acc, dt)
 
-    def _rel(self, streams: tuple, starts: np.ndarray) -> np.ndarray:
-        """(W, K, 4, 4) float64 step poses of the windows starting at ``starts`` (W,) of
-        :meth:`_streams`, gathered and run :attr:`batch` windows a call (the last zero-padded):
-        one compiled shape for trajectories and streams alike."""
-        out, b = [], self.batch
+    def _batches(self, streams: tuple, starts: np.ndarray):
+        """The windows starting at ``starts`` (W,) of :meth:`_streams`, gathered :attr:`batch`
+        a time, the last zero-padded to the full batch (one compiled shape): yields
+        (gyro, acc, dt, pad)."""
+        b = self.batch
         for s in range(0, starts.shape[0], b):
             g, a, d = self._gather(streams, starts[s : s + b])
             pad = b - g.shape[0]
             if pad:
                 g, a, d = (np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
                            for x in (g, a, d))
+            yield g, a, d, pad
+
+    def _rel(self, streams: tuple, starts: np.ndarray) -> np.ndarray:
+        """(W, K, 4, 4) float64 step poses of the windows starting at ``starts`` (W,) of
+        :meth:`_streams`, gathered and run :attr:`batch` windows a call (the last zero-padded):
+        one compiled shape for trajectories and streams alike."""
+        out, b = [], self.batch
+        for g, a, d, pad in self._batches(streams, starts):
             rel = self._xi_rel(self._params, g, a, d)[1]
             out.append(np.asarray(rel, np.float64)[: b - pad])
         return np.concatenate(out, 0) if out else np.zeros((0, self.steps, 4, 4))
@@ -412,12 +420,7 @@ class Predictor:
             self._xi_sigma = jax.jit(f)
         fn = self._xi_sigma if log_sigma else self._xi
         xis, sigmas, b = [], [], self.batch
-        for s in range(0, starts.shape[0], b):
-            g, a, d = self._gather(streams, starts[s : s + b])
-            pad = b - g.shape[0]
-            if pad:
-                g, a, d = (np.concatenate([x, np.zeros((pad, *x.shape[1:]), x.dtype)])
-                           for x in (g, a, d))
+        for g, a, d, pad in self._batches(streams, starts):
             out = fn(self._params, g, a, d)
             xi, ls = out if log_sigma else (out, None)
             xis.append(np.asarray(xi)[: b - pad].reshape(-1, 6))
