@@ -17,9 +17,20 @@ def x64():
 
 @pytest.fixture(scope="session")
 def data_cache(tmp_path_factory):
-    """One data cache (synthetic domains, windows) for the whole session: each small domain is
-    generated once, not once per test module."""
-    return str(tmp_path_factory.mktemp("data_cache"))
+    """One data cache (synthetic domains, windows) for the whole session, shared by the
+    ``pytest -n`` workers like :func:`jax_cache` (the cache's writes are atomic and its readers
+    take a finished entry only): each small domain is generated once, not once per module or
+    worker."""
+    path = _shared_root(tmp_path_factory) / "data_cache"
+    path.mkdir(exist_ok=True)
+    return str(path)
+
+
+def _shared_root(tmp_path_factory):
+    """The base temporary folder, or under ``pytest -n`` its parent, which every worker of the
+    session shares."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -27,17 +38,30 @@ def jax_cache(tmp_path_factory):
     """JAX's persistent compilation cache for the session: the many short trainings of the
     end-to-end tests compile the same steps (each ``make_steps`` call makes new closures), and
     the subprocess tests share it through ``JAX_COMPILATION_CACHE_DIR``, set here in the
-    environment that every subprocess inherits."""
-    path = str(tmp_path_factory.mktemp("jax_cache"))
+    environment that every subprocess inherits. Under ``pytest -n`` the workers share one cache
+    (the base temporary folder's parent is common to them), so a program is compiled once per
+    session, not once per worker; a size limit turns on the cache's file lock (``filelock``),
+    which keeps one process from reading an entry another is still writing."""
+    path = str(_shared_root(tmp_path_factory) / "jax_cache")
+    os.makedirs(path, exist_ok=True)
+    settings = {"JAX_COMPILATION_CACHE_DIR": path,
+                "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+                "JAX_COMPILATION_CACHE_MAX_SIZE": str(JAX_CACHE_BYTES)}
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-    before = os.environ.get("JAX_COMPILATION_CACHE_DIR")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    jax.config.update("jax_compilation_cache_max_size", JAX_CACHE_BYTES)
+    before = {k: os.environ.get(k) for k in settings}
+    os.environ.update(settings)
     yield path
-    if before is None:
-        os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
-    else:
-        os.environ["JAX_COMPILATION_CACHE_DIR"] = before
+    for k, v in before.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+#: The size limit of the session's compilation cache (far above what the suite writes, ~1 GB).
+JAX_CACHE_BYTES = 8 << 30
 
 
 #: The modules that take longest (seconds of training, compilation or subprocesses), longest
