@@ -42,8 +42,14 @@ sample k to the next. Chain ``Exp(xi)`` over consecutive windows for a trajector
 ``exported.platforms``).
 
 ``--out`` is written to a temporary file beside it and renamed (a full disk leaves no torn
-file and names ``--out``; a symbolic link there is replaced, not followed); a folder, or a path
-under a file, is refused (exit 2).
+file and names ``--out``; never written through a link). Export replaces only its own earlier
+output: an existing ``--out`` must start with the header ``pidio-jaxexport `` (the user named
+it, so it is replaced without a flag); anything else there (a CSV, a notes file, a symbolic
+link, a folder, a path under a file) is refused with one line naming it, exit 2, before the
+model is loaded. So are a path inside the workdir's ``data.root`` (the recordings it was
+trained on) and, inside any workdir (a folder holding ``config.json``), a path below its top
+level or at the name of one of its own files (``config.json``, ``metrics.jsonl``, ...:
+:func:`pidio_jax.fileio.check_replace`).
 """
 
 from __future__ import annotations
@@ -79,14 +85,33 @@ def export_predictor(predictor):
     return jax.export.export(jax.jit(per_window))(*args)
 
 
+def check_out(out: str, data_root: str | None = None) -> bool:
+    """Refuses an ``--out`` that export would replace without having written it (module
+    docstring); ``data_root``: the model's ``data.root`` ("" or None: none). Returns whether
+    an earlier export is there.
+
+    Raises:
+      UserError: naming ``out`` and why.
+    """
+    from pidio_jax import fileio
+    from pidio_jax.predictor import EXPORT_MAGIC
+
+    keep = [(os.path.abspath(os.path.expanduser(data_root)),
+             "the recordings folder data.root of --workdir")] if data_root else []
+    return fileio.check_replace(out, mark=EXPORT_MAGIC + b" ", writer="export",
+                                keep=keep) is not None
+
+
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     from pidio_jax import fileio
     from pidio_jax.predictor import load_predictor, pack_exported
 
-    fileio.output_file(FLAGS.out)
+    check_out(FLAGS.out)  # before the model loads
     predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
+    config = predictor.info.get("config")
+    check_out(FLAGS.out, config.data.get("root", "") if config is not None else "")
     exported = export_predictor(predictor)
     blob = pack_exported(exported.serialize())
     os.makedirs(os.path.dirname(os.path.abspath(FLAGS.out)), exist_ok=True)

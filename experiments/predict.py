@@ -2,6 +2,7 @@
 
     python -m experiments.predict --workdir=runs/quick --input=PATH --out=FILE \\
         [--format=auto|euroc|oxiod|kitti|csv|recording] [--checkpoint=best|latest|<step>] [--filter]
+        [--overwrite]
 
 Inputs (``--format=auto`` tells them apart by their layout; they are read by
 :func:`pidio_jax.data.inputs.read_input`):
@@ -20,7 +21,9 @@ one pose per 0.1 s step, as ``evaluate`` chains a test sequence. ``FILE`` ending
 written in TUM format (``timestamp tx ty tz qx qy qz qw``, timestamps on the recording's clock:
 EuRoC's in seconds since its epoch, the others' as read) and starts at the recording's first
 true pose when it has truth, otherwise at the identity; ``.txt`` is the KITTI pose format and
-starts at the identity (the devkit's convention, as ``evaluate`` writes it). With truth, the
+starts at the identity (the devkit's convention, as ``evaluate`` writes it), after predict's
+header line (which the KITTI devkit's C++ reader does not skip: ``tail -n +2 FILE`` gives the
+poses alone). With truth, the
 ATE and RTE against it are printed (:func:`pidio_jax.evaluation.trajectory_errors`).
 
 The readers split a recording where its data break (KITTI timestamp gaps, OxIOD Vicon
@@ -30,12 +33,30 @@ own trajectory, written to ``<stem>_part<k><ext>`` (k from 1) when there are sev
 recording in one piece goes to ``FILE``. A recording sampled at a rate other than the model's
 is an error naming both (exit 2): recordings are not resampled.
 
-Outputs replace only trajectories: an output path (``FILE`` or a part's) that exists must be a
-file predict could have written, empty or with a first line (after ``#`` comments) of 8
-numbers (``.tum``) or 12 (``.txt``); the ``--input`` itself, a recording or any other file is
-refused (exit 2) before anything is written. A folder, or a path under a file, is refused too.
-Each file is written to a temporary file beside it and renamed (a symbolic link there is
-replaced, not followed).
+Every file predict writes starts with its header line, ``# pidio_jax predict <kind> v1
+--out="<name>"`` (:func:`pidio_jax.evaluation_io.predict_header`: kind ``tum``, ``kitti`` or
+``sigma``, name the ``--out`` asked for; a ``#`` comment to evo, ``numpy.loadtxt`` and the
+project's readers). Before anything is written, every output path (``FILE``, each part's, each
+σ file) is checked (:func:`pidio_jax.evaluation_io.check_predict_outputs`), and one refused is
+one line naming it and why (exit 2):
+
+- an existing path is replaced only when it holds predict's header: a recording, its truth, a
+  table of numbers, a symbolic link, a folder or a path under a file are refused;
+- never written, existing or not: the ``--input`` (a folder: anything inside it), its truth
+  beside it (``NAME.tum`` of ``NAME.csv``, ``viN.csv`` of ``imuN.csv``), any ``NAME.tum``
+  beside a ``NAME.csv`` (a recording's truth), anything inside the model's ``data.root``;
+- inside a workdir (a folder holding ``config.json``): only its top level, and never at the
+  names of its own files (:data:`pidio_jax.fileio.WORKDIR_NAMES`);
+- predict's earlier output at ``FILE`` is replaced; at a part or σ file it is replaced when
+  its header records the same ``--out`` name (a rerun of the same command), else only with
+  ``--overwrite`` (a file another run wrote, which this ``--out`` would replace unasked).
+
+Each file is written to a temporary file beside it and renamed, never through a link.
+
+A recording that holds the IMU alone (a bag without a truth topic, a CSV without its TUM file,
+an EuRoC folder without its ground truth: :mod:`pidio_jax.data.inputs`) is predicted from the
+identity (``--filter``: from the static alignment) and predict says, in one line, that there
+is no truth to score against (no ATE or RTE).
 
 A recording whose inputs are unlike the model's training data (a channel's mean more than 4
 training spreads from the training mean, or its spread more than 4 times or under a quarter of
@@ -47,8 +68,8 @@ error-state EKF (:meth:`pidio_jax.predictor.Predictor.filter`, the model's confi
 ``filter``; the steps' covariance predicted by the model's head, else its fixed Σ): the filtered
 trajectory goes to ``FILE``, starting from the first true pose when there is truth (else from a
 static alignment: roll and pitch from gravity, yaw 0, at the origin; the σ file says which),
-and beside it ``<stem>_sigma.txt``: a line per pose, the columns named in its ``#`` header
-(:data:`SIGMA_COLUMNS`: the orientation and position standard deviations, the bias estimates
+and beside it ``<stem>_sigma.txt``: a line per pose, the columns named in its second ``#``
+line (:data:`SIGMA_COLUMNS`: the orientation and position standard deviations, the bias estimates
 and theirs). With truth one table is printed: ATE and RTE of the filter, the chained network,
 the IMU alone (the filter without updates) and standing still, the metrics defined under it.
 
@@ -81,6 +102,9 @@ flags.DEFINE_bool("filter", False,
                   "trajectory to --out (.tum) and its sigmas and biases beside it "
                   "(<stem>_sigma.txt); with truth, print the filter / network / IMU alone / "
                   "standing still table.")
+flags.DEFINE_bool("overwrite", False,
+                  "Also replace predict's earlier output at a part or σ file that was written "
+                  "for another --out (module docstring).")
 flags.mark_flags_as_required(["workdir", "input", "out"])
 
 OUT_FORMATS = (".tum", ".txt")
@@ -94,48 +118,13 @@ def part_paths(out: str, count: int) -> list[str]:
     return [f"{stem}_part{k}{ext}" for k in range(1, count + 1)]
 
 
-#: Numbers on the first line of a trajectory file predict writes, by extension.
-TRAJECTORY_NUMBERS = {".tum": 8, ".txt": 12}
-
-
-def check_output(path: str, input_path: str, numbers: int | None = None) -> None:
-    """Refuses to replace anything but an earlier output (module docstring).
-
-    Raises:
-      UserError: ``path`` is a folder, under a file, the ``--input``, or an existing file whose
-        first line that is not blank or a ``#`` comment is not ``TRAJECTORY_NUMBERS[ext]``
-        numbers (``numbers`` when given: a σ file's :data:`SIGMA_COLUMNS`) (a recording, any
-        other file).
-    """
-    from pidio_jax import fileio
-
-    fileio.output_file(path)
-    if os.path.islink(path) or not os.path.lexists(path):
-        return  # nothing there, or a link that the writer replaces
-    if os.path.exists(input_path) and os.path.samefile(path, input_path):
-        raise UserError(f"--out={path} is the --input; refusing to replace the recording "
-                        "with its trajectory: choose another --out")
-    if not os.path.isfile(path):
-        raise UserError(f"--out={path} exists and is not a regular file; refusing to replace it")
-    want = TRAJECTORY_NUMBERS[os.path.splitext(path)[1]] if numbers is None else numbers
-    with open(path, encoding="utf-8", errors="replace") as f:
-        first = ""
-        for _ in range(1000):  # a trajectory's header comments are a few lines at most
-            line = f.readline(4096)
-            if not line:
-                return  # empty, or comments only
-            first = line.strip()
-            if first and not first.startswith("#"):
-                break
-    fields = first.split()
-    try:
-        ok = len(fields) == want and all(np.isfinite([float(x) for x in fields]))
-    except ValueError:
-        ok = False
-    if not ok:
-        raise UserError(
-            f"--out={path} exists and is not a trajectory predict writes (its first line is not "
-            f"{want} numbers); refusing to replace it: remove it or choose another --out")
+def output_paths(out: str, count: int, sigma: bool) -> list[str]:
+    """Every file a run writes: :func:`part_paths`, each followed by its :func:`sigma_path`
+    when ``sigma`` (``--filter``)."""
+    paths = []
+    for path in part_paths(out, count):
+        paths += [path, sigma_path(path)] if sigma else [path]
+    return paths
 
 
 def true_poses(part: Part, index: np.ndarray) -> np.ndarray:
@@ -146,10 +135,11 @@ def true_poses(part: Part, index: np.ndarray) -> np.ndarray:
     return poses
 
 
-def predict_part(predictor, part: Part, out: str, *, check_inputs: bool = True) -> str:
+def predict_part(predictor, part: Part, out: str, *, check_inputs: bool = True,
+                 asked: str | None = None) -> str:
     """Predicts one part, writes ``out``; returns its summary line. ``check_inputs``: warn
     when the part is unlike the training data (:meth:`pidio_jax.predictor.Predictor.
-    input_mismatch`)."""
+    input_mismatch`); ``asked``: the ``--out`` the header records (default ``out``)."""
     ext = os.path.splitext(out)[1]
     truth = part.rot is not None
     start = evaluation.start_pose(types.SimpleNamespace(rot=part.rot, pos=part.pos), 0) \
@@ -160,10 +150,13 @@ def predict_part(predictor, part: Part, out: str, *, check_inputs: bool = True) 
     if not times.size:
         return f"{head}: shorter than one {predictor.window}-sample window, nothing written"
     poses = chain if start is None else start @ chain
+    asked = out if asked is None else asked
     if ext == ".tum":
-        evaluation_io.write_tum(out, times + part.t0, poses)
+        evaluation_io.write_tum(out, times + part.t0, poses,
+                                header=evaluation_io.predict_header("tum", asked))
     else:
-        evaluation_io.write_kitti_poses(out, chain)
+        evaluation_io.write_kitti_poses(out, chain,
+                                        header=evaluation_io.predict_header("kitti", asked))
     length = float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=-1).sum())
     line = f"{head}, {poses.shape[0]} poses, path length {length:.1f} m -> {out}"
     if truth:
@@ -191,26 +184,29 @@ def sigma_path(out: str) -> str:
     return os.path.splitext(out)[0] + "_sigma.txt"
 
 
-def write_sigma(path: str, times: np.ndarray, result) -> None:
-    """Writes the σ file of a :class:`pidio_jax.predictor.FilterResult` (:data:`SIGMA_COLUMNS`,
-    a ``#`` header line naming them), atomically."""
+def write_sigma(path: str, times: np.ndarray, result, asked: str | None = None) -> None:
+    """Writes the σ file of a :class:`pidio_jax.predictor.FilterResult`, atomically: predict's
+    header line (:func:`pidio_jax.evaluation_io.predict_header`, recording the ``--out``
+    ``asked``, default ``path``), a ``#`` line naming the columns (:data:`SIGMA_COLUMNS`), a
+    ``#`` line with the initial state and the steps' covariance, then a line per pose."""
     from pidio_jax import fileio
 
     std = np.sqrt(np.maximum(np.diagonal(result.cov, axis1=-2, axis2=-1), 0.0))  # (P, 15)
     table = np.concatenate([times[:, None], std[:, 0:3], std[:, 6:9], result.gyro_bias,
                             result.acc_bias, std[:, 9:12], std[:, 12:15]], axis=1)
     with fileio.atomic_open(path, "w", encoding="ascii") as f:
+        f.write(evaluation_io.predict_header("sigma", path if asked is None else asked) + "\n")
         f.write("# " + " ".join(SIGMA_COLUMNS) + f"\n# initial state: {result.init}; "
                 f"network step covariance: {result.sigma_source}\n")
         for row in table:
             f.write(f"{row[0]:.9f} " + " ".join(f"{x:.9e}" for x in row[1:]) + "\n")
 
 
-def filter_part(predictor, part: Part, out: str, *, check_inputs: bool = True
-                ) -> tuple[str, dict | None]:
+def filter_part(predictor, part: Part, out: str, *, check_inputs: bool = True,
+                asked: str | None = None) -> tuple[str, dict | None]:
     """Filters one part (:meth:`pidio_jax.predictor.Predictor.filter`), writes ``out`` (TUM)
-    and its σ file; returns the summary line and, with truth, the rows of
-    :func:`pidio_jax.predictor.filter_comparison`."""
+    and its σ file, their headers recording the ``--out`` ``asked`` (default ``out``); returns
+    the summary line and, with truth, the rows of :func:`pidio_jax.predictor.filter_comparison`."""
     from pidio_jax.predictor import filter_comparison
 
     truth = part.rot is not None
@@ -223,9 +219,11 @@ def filter_part(predictor, part: Part, out: str, *, check_inputs: bool = True
     head = f"{n} samples, {part.t[-1] - part.t[0]:.1f} s"
     if not res.times.size:
         return f"{head}: shorter than one {predictor.window}-sample window, nothing written", None
-    evaluation_io.write_tum(out, res.times + part.t0, res.poses)
+    asked = out if asked is None else asked
+    evaluation_io.write_tum(out, res.times + part.t0, res.poses,
+                            header=evaluation_io.predict_header("tum", asked))
     spath = sigma_path(out)
-    write_sigma(spath, res.times + part.t0, res)
+    write_sigma(spath, res.times + part.t0, res, asked)
     how = "predicted by the head" if res.sigma_source == "head" else "the fixed Σ"
     line = (f"{head}, {res.poses.shape[0]} filtered poses (initial state: {res.init}; the "
             f"steps' covariance {how}) -> {out}, {spath}")
@@ -259,7 +257,8 @@ def main(argv):
     if FLAGS.filter and ext != ".tum":
         raise UserError(f"--filter writes a TUM trajectory: want --out ending in .tum, got "
                         f"{FLAGS.out}")
-    check_output(FLAGS.out, FLAGS.input)
+    evaluation_io.check_predict_outputs(FLAGS.out, [FLAGS.out], input_path=FLAGS.input,
+                                        overwrite=FLAGS.overwrite)  # before the model loads
     predictor = load_predictor(FLAGS.workdir, FLAGS.checkpoint)
     data_cfg = predictor.info["config"].data
     opts = None
@@ -269,21 +268,24 @@ def main(argv):
         opts = recordings.options(data_cfg)
     parts = read_input(FLAGS.input, FLAGS.format, float(data_cfg.max_bridge_s), opts)
     paths = part_paths(FLAGS.out, len(parts))
-    for path in paths:
-        check_output(path, FLAGS.input)
-        if FLAGS.filter:
-            check_output(sigma_path(path), FLAGS.input, len(SIGMA_COLUMNS))
+    evaluation_io.check_predict_outputs(
+        FLAGS.out, output_paths(FLAGS.out, len(parts), FLAGS.filter), input_path=FLAGS.input,
+        data_root=data_cfg.get("root", ""), overwrite=FLAGS.overwrite)
     if len(parts) > 1:
         print(f"{FLAGS.input}: {len(parts)} parts (the reader split it where its data break)")
     warn_unlike_training(predictor, parts, FLAGS.input)
     for part, path in zip(parts, paths, strict=True):
         if not FLAGS.filter:
-            print(predict_part(predictor, part, path, check_inputs=False), flush=True)
+            print(predict_part(predictor, part, path, check_inputs=False, asked=FLAGS.out),
+                  flush=True)
             continue
-        line, rows = filter_part(predictor, part, path, check_inputs=False)
+        line, rows = filter_part(predictor, part, path, check_inputs=False, asked=FLAGS.out)
         print(line, flush=True)
         if rows is not None:
             print(filter_table(rows), flush=True)
+    if all(part.rot is None for part in parts):
+        print(f"{FLAGS.input}: no truth to score against (the recording holds the IMU alone): "
+              "no ATE or RTE", flush=True)
 
 
 def warn_unlike_training(predictor, parts: list[Part], name: str) -> str | None:

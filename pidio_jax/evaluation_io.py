@@ -10,6 +10,12 @@
 - Plots are drawn with matplotlib's Agg canvas on ``matplotlib.figure.Figure`` objects, never
   through ``pyplot``: nothing needs a display, and the global backend of a caller (a notebook, an
   interactive session) is left alone, which a ``matplotlib.use("Agg")`` call would change.
+- ``experiments.predict``'s files start with a header line, ``# pidio_jax predict <kind> v1
+  --out="<name>"`` (:func:`predict_header`; kind ``tum``, ``kitti`` or ``sigma``, name the
+  ``--out`` asked for), which the readers here, evo and ``numpy.loadtxt`` skip as a comment; it
+  is how predict tells its own earlier output from any other file
+  (:func:`check_predict_outputs`). ``evaluate``'s files have no header (the KITTI devkit
+  reads them as they are).
 - Every file is written atomically (:mod:`pidio_jax.fileio`: a temporary file in the same
   folder renamed over the target), so a crash or a full disk leaves no torn file and a
   symbolic link at the target is replaced, never written through.
@@ -27,6 +33,7 @@ import numpy as np
 
 from pidio_jax import fileio, lie
 from pidio_jax.data import tum
+from pidio_jax.errors import UserError
 from pidio_jax.metrics import check_poses, umeyama_alignment
 
 __all__ = [
@@ -34,6 +41,9 @@ __all__ = [
     "read_kitti_poses",
     "write_tum",
     "read_tum",
+    "predict_header",
+    "check_predict_outputs",
+    "predict_keep",
     "write_results",
     "format_results_markdown",
     "markdown_table",
@@ -45,19 +55,31 @@ __all__ = [
 ]
 
 
-def write_kitti_poses(path: str | os.PathLike, poses) -> None:
+def _header_line(header: str | None) -> str:
+    if header is None:
+        return ""
+    if not header.startswith("#") or "\n" in header or not header.isascii():
+        raise ValueError(f"header must be one ASCII line starting with '#', got {header!r}")
+    return header + "\n"
+
+
+def write_kitti_poses(path: str | os.PathLike, poses, *, header: str | None = None) -> None:
     """Writes (N, 4, 4) poses as a KITTI pose file: 12 '%.9e' numbers per line.
 
     Args:
       path: output file; missing parent directories are created.
       poses: (N, 4, 4) rigid transforms (translation in m); only the top 3x4 block is written.
+      header: a first line starting with ``#`` (:func:`predict_header`), or None for none (the
+        devkit's format exactly).
 
     Raises:
-      ValueError: if ``poses`` is not (N, 4, 4).
+      ValueError: if ``poses`` is not (N, 4, 4), or ``header`` is not one ``#`` line.
     """
     poses = check_poses(poses, finite=False)
+    head = _header_line(header)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with fileio.atomic_open(path, "w", encoding="ascii") as f:
+        f.write(head)
         for pose in poses:
             f.write(" ".join(f"{x:.9e}" for x in pose[:3].reshape(12)) + "\n")
 
@@ -65,7 +87,8 @@ def write_kitti_poses(path: str | os.PathLike, poses) -> None:
 def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
     """Reads a KITTI pose file into (N, 4, 4) float64 poses (bottom row [0, 0, 0, 1]).
 
-    Blank lines are skipped. Every other line must hold exactly 12 finite numbers.
+    Blank lines and lines starting with ``#`` (a header) are skipped. Every other line must
+    hold exactly 12 finite numbers.
 
     Raises:
       ValueError: naming the file and the 1-based line number, for a line with the wrong count
@@ -75,7 +98,7 @@ def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
     with open(path, encoding="ascii", errors="replace") as f:
         for lineno, line in enumerate(f, start=1):
             fields = line.split()
-            if not fields:
+            if not fields or fields[0].startswith("#"):
                 continue
             if len(fields) != 12:
                 raise ValueError(f"{path}:{lineno}: expected 12 numbers, got {len(fields)}")
@@ -94,7 +117,8 @@ def read_kitti_poses(path: str | os.PathLike) -> np.ndarray:
     return poses
 
 
-def write_tum(path: str | os.PathLike, timestamps, poses) -> None:
+def write_tum(path: str | os.PathLike, timestamps, poses, *, header: str | None = None
+              ) -> None:
     """Writes a TUM trajectory file: ``timestamp tx ty tz qx qy qz qw`` a line.
 
     The format of the TUM RGB-D benchmark and evo (``evo_ape tum gt.tum pred.tum``): timestamp in
@@ -105,17 +129,21 @@ def write_tum(path: str | os.PathLike, timestamps, poses) -> None:
       path: output file; missing parent directories are created.
       timestamps: (N,) seconds, one per pose.
       poses: (N, 4, 4) rigid transforms (world-from-body, translation in m).
+      header: a first line starting with ``#`` (:func:`predict_header`), or None for none.
 
     Raises:
-      ValueError: if ``poses`` is not (N, 4, 4) or ``timestamps`` is not (N,).
+      ValueError: if ``poses`` is not (N, 4, 4), ``timestamps`` is not (N,), or ``header`` is
+        not one ``#`` line.
     """
     poses = check_poses(poses, finite=False)
+    head = _header_line(header)
     t = np.asarray(timestamps, np.float64)
     if t.shape != poses.shape[:1]:
         raise ValueError(f"timestamps must have shape ({poses.shape[0]},), got {t.shape}")
     quat = lie.matrix_to_quat_xyzw_f64(poses[:, :3, :3]) if len(poses) else np.zeros((0, 4))
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with fileio.atomic_open(path, "w", encoding="ascii") as f:
+        f.write(head)
         for ti, pose, q in zip(t, poses, quat, strict=True):
             f.write(f"{ti:.9f} " + " ".join(f"{x:.9e}" for x in (*pose[:3, 3], *q)) + "\n")
 
@@ -140,6 +168,113 @@ def read_tum(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         poses[:, :3, :3] = lie.quat_xyzw_to_matrix_f64(quat)
         poses[:, :3, 3] = pos
     return t, poses
+
+
+# ------------------------------------------------------------------ predict's own files
+
+#: The start of the first line of every file ``experiments.predict`` writes.
+PREDICT_MARK = "# pidio_jax predict "
+#: The version of that header line's format.
+PREDICT_VERSION = "v1"
+#: The kinds of file predict writes: TUM and KITTI trajectories, the filter's σ file.
+PREDICT_KINDS = ("tum", "kitti", "sigma")
+
+
+def predict_header(kind: str, out: str | os.PathLike) -> str:
+    """The first line of a file ``experiments.predict`` writes for ``--out=out``:
+    ``# pidio_jax predict <kind> v1 --out="<basename of out>"`` (the name as a JSON string).
+
+    Raises:
+      ValueError: ``kind`` is not one of :data:`PREDICT_KINDS`.
+    """
+    if kind not in PREDICT_KINDS:
+        raise ValueError(f"kind {kind!r}: want one of {PREDICT_KINDS}")
+    name = json.dumps(os.path.basename(os.fspath(out)))  # ASCII, one line, any file name
+    return f"{PREDICT_MARK}{kind} {PREDICT_VERSION} --out={name}"
+
+
+def _header_out(line: bytes) -> str | None:
+    """The ``--out`` name a predict header line records, or None when it records none."""
+    _, sep, rest = line.decode("ascii", "replace").partition(" --out=")
+    try:
+        name = json.loads(rest) if sep else None
+    except ValueError:
+        return None
+    return name if isinstance(name, str) else None
+
+
+def predict_keep(input_path: str, data_root: str | None = None) -> list[tuple[str, str]]:
+    """What predict never writes, as :func:`pidio_jax.fileio.check_replace`'s ``keep``: the
+    recording (:func:`pidio_jax.data.inputs.recording_files`) and the model's recordings
+    folder ``data_root`` (``data.root``; relative to the working folder, ``~`` expanded)."""
+    from pidio_jax.data.inputs import recording_files
+
+    keep = recording_files(input_path)
+    if data_root:
+        keep.append((os.path.abspath(os.path.expanduser(data_root)),
+                     "the recordings folder data.root of --workdir"))
+    return keep
+
+
+def check_predict_outputs(out: str, paths: list[str], *, input_path: str,
+                          data_root: str | None = None, overwrite: bool = False,
+                          flag: str = "--out") -> None:
+    """Refuses, before anything is written, every file of a predict run that would replace
+    what predict did not write, or its output for another ``--out`` without ``overwrite``.
+
+    Each of ``paths`` (``out`` itself, or its part files ``<stem>_part<k><ext>``, and the σ
+    files ``<stem>_sigma.txt``) must pass :func:`pidio_jax.fileio.check_replace` with predict's
+    header (:data:`PREDICT_MARK`), keeping :func:`predict_keep`; a ``NAME.tum`` beside a
+    ``NAME.csv`` (a recording's truth, existing or not) is refused too. An earlier predict
+    output at ``out`` is replaced; one at another of ``paths`` is replaced when its header
+    records the same ``--out`` name (an earlier run of the same command), else only with
+    ``overwrite``.
+
+    Args:
+      out: the ``--out`` asked for.
+      paths: every file the run writes.
+      input_path: the ``--input`` recording.
+      data_root: the model's ``data.root`` ("" or None: none).
+      overwrite: replace predict's output made for another ``--out`` (``--overwrite``).
+      flag: named in the messages.
+
+    Raises:
+      UserError: one line naming the first path refused and why.
+    """
+    keep = predict_keep(input_path, data_root)
+    for path in paths:
+        csv = _csv_of(path)
+        if csv is not None:
+            raise UserError(f"{flag}={path} is the truth file of the recording {csv}; refusing "
+                            f"to write it: choose another {flag}")
+        first = fileio.check_replace(path, mark=PREDICT_MARK.encode(), writer="predict",
+                                     keep=keep, flag=flag)
+        if first is None or path == out or overwrite:
+            continue
+        recorded = _header_out(first)
+        if recorded != os.path.basename(out):
+            made = f"--out={recorded}" if recorded is not None else "another --out"
+            raise UserError(f"{path} holds predict's output for {made}, and {flag}={out} "
+                            "would replace it (a part or σ file of it); pass --overwrite to "
+                            f"replace it, or choose another {flag}")
+
+
+def _csv_of(path: str) -> str | None:
+    """The IMU CSV (``NAME.csv``, any case of ``.csv``) whose truth ``path`` is, if it is a
+    ``NAME.tum`` with such a file beside it."""
+    stem, ext = os.path.splitext(path)
+    if ext != ".tum":
+        return None
+    folder, name = os.path.split(stem)
+    try:
+        entries = os.listdir(folder or ".")
+    except OSError:
+        return None
+    for entry in sorted(entries):
+        base, e = os.path.splitext(entry)
+        if base == name and e.lower() == ".csv" and tum.tum_path_for(entry) == name + ".tum":
+            return os.path.join(folder, entry)
+    return None
 
 
 def _is_float(text: str) -> bool:

@@ -20,6 +20,12 @@ Every file the project writes into a workdir goes through these helpers:
   the flag.
 - :func:`write_json` / :func:`read_json` write a strict-JSON file atomically and read one back
   with a one-line error naming the file and line.
+- :func:`check_replace` checks a command's output file (``predict``, ``export``) against the
+  rule that a command replaces only what it wrote: a path inside a folder it must keep (a
+  recordings folder, the recording it reads), under a workdir's folders or at a workdir's own
+  names, or an existing file whose first line is not the command's header (a recording's
+  truth, a user's table, a symbolic link, a workdir's ``config.json``) is refused with a
+  :class:`pidio_jax.errors.UserError` naming the path and why, before anything is written.
 
 An ``OSError`` raised while writing (a full disk, a read-only file system, a denied permission)
 names the target path in its ``filename``, not the temporary file's.
@@ -51,6 +57,8 @@ __all__ = [
     "open_read",
     "output_file",
     "named_error",
+    "check_replace",
+    "workdir_of",
     "default_mode",
     "environment_cache_dir",
 ]
@@ -275,6 +283,117 @@ def output_file(path: str | os.PathLike, flag: str = "--out") -> str:
         raise UserError(f"{flag}={path}: {up} is not a folder, so nothing can be written under "
                         "it")
     return path
+
+
+#: A folder holding this file is a workdir (:mod:`pidio_jax.workdir`).
+WORKDIR_CONFIG = "config.json"
+#: The names of the files a workdir's runs write at its top level: an output of another
+#: command is never given one of them there (nor ``config.<n>.json``, a kept config).
+WORKDIR_NAMES = (WORKDIR_CONFIG, "metrics.jsonl", "normalization.json", "log.txt", ".lock",
+                 "results.json", "results.md", "evaluation_meta.json", "data_manifest.json")
+#: Bytes of an existing file read to find its header line.
+HEADER_BYTES = 4096
+
+
+def _landing(path: str) -> str:
+    """Where a write of ``path`` lands: its folder resolved (links followed), its own name
+    kept (:func:`atomic_open` replaces a link there, never follows it)."""
+    path = os.path.abspath(path)
+    return os.path.join(os.path.realpath(os.path.dirname(path)), os.path.basename(path))
+
+
+def _inside(path: str, folder: str) -> bool:
+    return path != folder and os.path.commonpath([path, folder]) == folder
+
+
+def workdir_of(path: str | os.PathLike) -> str | None:
+    """The workdir a file ``path`` would be written in: the nearest folder above it (links
+    resolved) that holds :data:`WORKDIR_CONFIG`, or None."""
+    up = os.path.dirname(_landing(os.fspath(path)))
+    while True:
+        if os.path.isfile(os.path.join(up, WORKDIR_CONFIG)):
+            return up
+        parent = os.path.dirname(up)
+        if parent == up:
+            return None
+        up = parent
+
+
+def _first_line(path: str) -> bytes:
+    with open_read(path) as f:
+        return f.read(HEADER_BYTES).split(b"\n", 1)[0]
+
+
+def check_replace(path: str | os.PathLike, *, mark: bytes, writer: str,
+                  keep: tuple[tuple[str, str], ...] | list = (), flag: str = "--out"
+                  ) -> bytes | None:
+    """Checks that writing the output file ``path`` replaces nothing ``writer`` did not write.
+
+    Refused, in this order: what :func:`output_file` refuses; a path that is a file of
+    ``keep`` or inside a folder of ``keep`` (links resolved; an existing file that is the same
+    file, a hard link, too); inside a workdir (:func:`workdir_of`), a path in one of its
+    folders (``checkpoints/``, ``trajectories/``, ...) or at one of its own names
+    (:data:`WORKDIR_NAMES`, ``config.<n>.json``); an existing path that is a symbolic link,
+    not a regular file, or a file whose first line does not start with ``mark`` (the
+    writer's header line). Nothing is created or changed.
+
+    Args:
+      path: the file to be written.
+      mark: the start of the first line of every file ``writer`` writes.
+      writer: the command, for messages ("predict").
+      keep: ``(path, what)`` pairs: files and folders never written, ``what`` naming each for
+        the message ("the --input", "the recordings folder data.root of --workdir").
+      flag: how the user gave ``path`` (named in the messages).
+
+    Returns:
+      the first line of the writer's earlier output at ``path``, or None when nothing is there.
+
+    Raises:
+      UserError: naming ``path`` and why it is refused.
+    """
+    path = output_file(path, flag)
+    at = _landing(path)
+    there = os.path.lexists(path)
+    for kept, what in keep:
+        if not kept:
+            continue
+        real = os.path.realpath(kept)
+        same = at == real or (there and os.path.exists(real) and not os.path.islink(path)
+                              and os.path.samefile(path, real))
+        if same or _inside(at, real):
+            where = "" if same else "inside "
+            raise UserError(f"{flag}={path} is {where}{what} ({kept}); refusing to write there: "
+                            f"choose another {flag}")
+    work = workdir_of(path)
+    if work is not None:
+        rel = os.path.relpath(at, work)
+        name = os.path.basename(at)
+        if os.sep in rel:
+            raise UserError(f"{flag}={path} is inside the folder {rel.split(os.sep)[0]}/ of the "
+                            f"workdir {work}; refusing to write there: choose another {flag}")
+        kept_config = name.startswith("config.") and name.endswith(".json")
+        if name in WORKDIR_NAMES or kept_config:
+            raise UserError(f"{flag}={path} is the workdir {work}'s own {name}; refusing to "
+                            f"write it: choose another {flag}")
+    if not there:
+        return None
+    if os.path.islink(path):
+        raise UserError(f"{flag}={path} is a symbolic link (to {os.readlink(path)!r}), not a "
+                        f"file {writer} wrote; refusing to replace it: remove it or choose "
+                        f"another {flag}")
+    if not stat.S_ISREG(os.lstat(path).st_mode):
+        raise UserError(f"{flag}={path} exists and is not a regular file; refusing to replace "
+                        "it")
+    try:
+        first = _first_line(path)
+    except (OSError, WorkdirError) as e:
+        raise UserError(f"{flag}={path} exists and cannot be read ({e}); refusing to replace "
+                        "it") from None
+    if not first.startswith(mark):
+        raise UserError(f"{flag}={path} exists and is not a file {writer} wrote (its first "
+                        f"line does not start with {mark.decode()!r}); refusing to replace it: "
+                        f"remove it or choose another {flag}")
+    return first
 
 
 def environment_cache_dir() -> str:

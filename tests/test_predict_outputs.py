@@ -1,7 +1,7 @@
-"""predict and export never destroy what they did not write: predict replaces only an earlier
-trajectory (never its --input or a recording), a folder or a path under a file is one line
-``error: ...`` (exit 2) for both, export writes atomically (a full disk names --out and leaves
-no temporary file) and its file carries a digest that the loader checks.
+"""predict and export never destroy what they did not write: predict replaces only its own earlier
+output, recognised by its header line (never its --input or a recording), a folder or a path
+under a file is one line ``error: ...`` (exit 2) for both, export writes atomically (a full disk
+names --out and leaves no temporary file) and its file carries a digest that the loader checks.
 
 The mains define their absl flags when imported (predict's and export's clash), so what needs
 them runs in a subprocess of its own; the checks run before any model is loaded, so no
@@ -38,7 +38,7 @@ CHECKS = """
     base, cases, out = sys.argv[1], json.loads(sys.argv[2]), {}
     for name, (path, inp) in cases.items():
         try:
-            predict.check_output(path, inp)
+            predict.evaluation_io.check_predict_outputs(path, [path], input_path=inp)
             out[name] = "ok"
         except Exception as e:
             out[name] = f"{type(e).__name__}: {e}"
@@ -69,6 +69,10 @@ def checked(tmp_path_factory):
                                   + " 1\n")  # with the header comment evo writes
     (base / "euroc_like.tum").write_text("#timestamp,w_RS_S_x\n1403636579758555392,-0.09\n")
     (base / "empty.tum").write_text("")
+    (base / "own.tum").write_text('# pidio_jax predict tum v1 --out="own.tum"\n0.0 '
+                                  + " ".join(["0"] * 6) + " 1\n")
+    (base / "own.txt").write_text('# pidio_jax predict kitti v1 --out="x.txt"\n'
+                                  + " ".join(["0"] * 12) + "\n")
     (base / "d.tum").mkdir()
     os.symlink(base / "rec.txt", base / "link.txt")
     row = ["0"] * 16
@@ -90,6 +94,8 @@ def checked(tmp_path_factory):
         "twelve_as_tum": (str(base / "twelve.tum"), rec),
         "kitti_as_tum": (str(base / "old.txt").replace(".txt", ".tum") + "x.tum", rec),
         "empty": (str(base / "empty.tum"), rec),
+        "own_tum": (str(base / "own.tum"), rec),
+        "own_kitti": (str(base / "own.txt"), rec),
         "commented_recording": (str(base / "euroc_like.tum"), rec),
         "folder": (str(base / "d.tum"), rec),
         "under_file": (rec + "/x.tum", rec),
@@ -103,34 +109,36 @@ def checked(tmp_path_factory):
 
 def test_predict_refuses_its_input_and_any_file_it_did_not_write(checked):
     base, out = checked
-    assert out["input"] == (f"UserError: --out={base}/rec.txt is the --input; refusing to "
-                            "replace the recording with its trajectory: choose another --out")
-    assert out["recording"].startswith(
-        f"UserError: --out={base}/other.txt exists and is not a trajectory predict writes "
-        "(its first line is not 12 numbers); refusing to replace it")
+    assert out["input"] == (f"UserError: --out={base}/rec.txt is the --input ({base}/rec.txt); "
+                            "refusing to write there: choose another --out")
+    not_ours = ("exists and is not a file predict wrote (its first line does not start with "
+                "'# pidio_jax predict '); refusing to replace it")
+    assert out["recording"].startswith(f"UserError: --out={base}/other.txt {not_ours}")
     assert out["commented_recording"].startswith(
-        f"UserError: --out={base}/euroc_like.tum exists and is not a trajectory predict writes "
-        "(its first line is not 8 numbers)")
+        f"UserError: --out={base}/euroc_like.tum {not_ours}")
     assert (base / "rec.txt").read_text() == RECORDING
     assert (base / "other.txt").read_text() == RECORDING
 
 
-def test_a_tum_file_of_twelve_numbers_is_not_taken_for_a_trajectory(checked):
-    """The first line of a ``.tum`` predict wrote holds 8 numbers; 12 (a KITTI pose line, or
-    any table of 12 columns) is another file, refused."""
+def test_a_file_of_trajectory_numbers_without_the_header_is_not_taken_for_predicts(checked):
+    """A file is predict's own by its header line, not by a count of numbers: 12 numbers in a
+    ``.tum`` or ``.txt``, 8 in a ``.tum`` (evo's header comment above), an empty file, and a
+    symbolic link are all refused."""
     base, out = checked
-    assert out["twelve_as_tum"].startswith(
-        f"UserError: --out={base}/twelve.tum exists and is not a trajectory predict writes "
-        "(its first line is not 8 numbers); refusing to replace it")
+    for name, file in (("twelve_as_tum", "twelve.tum"), ("earlier_kitti", "old.txt"),
+                       ("earlier_tum", "old.tum"), ("empty", "empty.tum")):
+        assert out[name].startswith(f"UserError: --out={base}/{file} exists and is not a file "
+                                    "predict wrote"), name
     assert (base / "twelve.tum").read_text() == " ".join(["0"] * 12) + "\n"
+    assert out["link"].startswith(f"UserError: --out={base}/link.txt is a symbolic link")
+    assert (base / "link.txt").is_symlink()
 
 
-def test_predict_replaces_its_earlier_outputs_and_links(checked):
+def test_predict_replaces_its_own_earlier_outputs(checked):
     base, out = checked
-    for name in ("earlier_kitti", "earlier_tum", "empty", "link", "new_folder"):
-        assert out[name] == "ok", name
+    for name in ("own_tum", "own_kitti", "new_folder", "kitti_as_tum"):
+        assert out[name] == "ok", (name, out[name])
     assert not (base / "new").exists()  # created by the writer, not by the check
-    assert out["kitti_as_tum"] == "ok"  # a name that does not exist
 
 
 def test_predict_out_a_folder_or_under_a_file_is_one_line(checked):
@@ -179,8 +187,8 @@ def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE)
              for k, v in jobs.items()}
     got = {k: (p.wait(300), p.stderr.read().strip()) for k, p in procs.items()}
-    assert got["predict_input"] == (2, f"error: --out={rec} is the --input; refusing to replace "
-                                       "the recording with its trajectory: choose another --out")
+    assert got["predict_input"] == (2, f"error: --out={rec} is the --input ({rec}); refusing to "
+                                       "write there: choose another --out")
     assert got["export_folder"] == (2, f"error: --out={tmp_path}/d.jaxexport: is a folder; give "
                                        "a file name")
     assert got["export_under_file"] == (2, f"error: --out={rec}/m.jaxexport: {rec} is not a "

@@ -10,6 +10,21 @@ Formats (the names of ``predict --format``):
 - ``csv``: a plain CSV ``t,wx,wy,wz,ax,ay,az`` (s, rad/s, m/s^2; header optional; no truth);
 - ``recording``: a ROS 1 bag ``NAME.bag``, a ROS 2 bag folder (``metadata.yaml``) or a plain
   CSV with its truth ``NAME.tum`` beside it (:func:`pidio_jax.data.recordings.read_recording`).
+
+A recording may hold the IMU alone, as a deployed robot records it: a bag with no topic of a
+truth type (:data:`pidio_jax.data.rosbag.TRUTH_TYPES`), a ``NAME.csv`` without its
+``NAME.tum``, an EuRoC folder without ``state_groundtruth_estimate0/``, an OxIOD ``imuN.csv``
+without its ``viN.csv``. Its parts have no truth (``rot`` and ``pos`` None). The IMU is read
+with the options of the model's recordings (topic, receive times, ROS distribution, the units'
+``acc_scale`` and ``gyro_scale``), checked as the recording readers check it (finite, stamps
+distinct, |w| <= :data:`~pidio_jax.data.parsing.MAX_GYRO` rad/s, |a| <=
+:data:`~pidio_jax.data.parsing.MAX_ACC` m/s^2) and split where a sample interval is longer than
+``max_bridge_s`` and twice the median interval (one warning). With a model trained on
+recordings (``recording_options`` given), a ``.csv`` that ``auto`` takes for a plain CSV is
+read as a recording: in the recordings' units.
+
+:func:`recording_files` lists the files and folders of a recording that ``predict`` never
+writes (its ``--input``, its truth file beside it, everything inside a recording folder).
 """
 
 from __future__ import annotations
@@ -17,11 +32,12 @@ from __future__ import annotations
 import dataclasses
 import os
 import types
+import warnings
 
 import numpy as np
 
 from pidio_jax.constants import STANDARD_GRAVITY
-from pidio_jax.data import euroc, formats, kitti, oxiod, parsing, plain_csv, recordings
+from pidio_jax.data import euroc, formats, kitti, oxiod, parsing, plain_csv, recordings, rosbag, tum
 from pidio_jax.data.types import DataFormatError
 
 #: The input formats of :func:`read_input` ("auto": :func:`detect_format`).
@@ -86,8 +102,15 @@ def read_input(path: str, fmt: str = "auto", max_gap_s: float = 0.2,
     """
     if fmt == "auto":
         fmt = detect_format(path)
+        if fmt == "csv" and recording_options is not None and path.lower().endswith(".csv"):
+            fmt = "recording"  # a recording's CSV without its truth, in the recordings' units
     if fmt == "recording":
         opts = recording_options or {"max_bridge_s": max_gap_s}
+        alone = _imu_alone(path, opts)
+        if alone == "euroc":
+            return _read_euroc(path)
+        if alone is not None:
+            return _read_imu_alone(path, alone, opts)
         return [_seq_part(s, t0=float(s.meta["t0_ns"]) * 1e-9)
                 for s in recordings.read_recording(path, **opts)]
     if fmt == "csv":
@@ -100,6 +123,99 @@ def read_input(path: str, fmt: str = "auto", max_gap_s: float = 0.2,
     if fmt == "euroc":
         return _read_euroc(path)
     raise ValueError(f"format {fmt!r}: want one of {INPUT_FORMATS}")
+
+
+def recording_files(path: str) -> list[tuple[str, str]]:
+    """The files and folders of the recording at ``path`` that ``predict`` never writes, as
+    :func:`pidio_jax.fileio.check_replace`'s ``keep`` pairs: ``path`` itself (a folder:
+    everything inside it), and beside a file its truth (``NAME.tum`` of ``NAME.csv``,
+    ``viN.csv`` of ``imuN.csv``), whether or not it exists."""
+    path = os.fspath(path)
+    keep = [(path, "the --input")]
+    if os.path.isdir(path):
+        return keep
+    folder, base = os.path.split(path)
+    if base.lower().endswith(".csv"):
+        keep.append((tum.tum_path_for(path), "the truth file of the --input"))
+    if base.startswith("imu") and base.endswith(".csv") and base[3:-4].isdigit():
+        keep.append((os.path.join(folder, "vi" + base[3:]), "the truth file of the --input"))
+    return keep
+
+
+def _imu_alone(path: str, opts: dict) -> str | None:
+    """"csv", "bag" or "euroc" when the recording at ``path`` holds the IMU alone (module
+    docstring), else None (a recording with truth, or one :func:`read_recording` refuses)."""
+    fmt = formats.detect_format(path)
+    if fmt == "csv" and path.lower().endswith(".csv"):
+        return "csv"
+    if fmt == "euroc":
+        seq_dir = os.path.dirname(os.path.normpath(path)) if os.path.basename(
+            os.path.normpath(path)) == "mav0" else path
+        truth = os.path.join(seq_dir, "mav0", "state_groundtruth_estimate0", "data.csv")
+        return None if os.path.isfile(truth) else "euroc"
+    if fmt in ("ros1", "ros2"):
+        topics = rosbag.list_topics(path, ros_distro=opts.get("ros_distro",
+                                                             rosbag.DEFAULT_ROS_DISTRO))
+        truth = [n for n, i in topics.items() if i.msgtype in rosbag.TRUTH_TYPES and i.count]
+        return None if truth else "bag"
+    return None
+
+
+def _read_imu_alone(path: str, kind: str, opts: dict) -> list[Part]:
+    """The parts of a recording that holds the IMU alone (``kind`` "csv" or "bag"), in the
+    units of ``opts`` (``acc_scale``, ``gyro_scale``)."""
+    max_gap_s = float(opts.get("max_bridge_s", recordings.DEFAULT_MAX_BRIDGE_S))
+    gs, acs = float(opts.get("gyro_scale", 1.0)), float(opts.get("acc_scale", 1.0))
+    if kind == "csv":
+        return [Part(t - t[0], gyro * gs, acc * acs, t0=float(t[0]))
+                for t, gyro, acc in plain_csv.read_plain_csv_parts(path, max_gap_s)]
+    t_ns, gyro, acc, where = _read_bag_imu(path, opts)
+    gyro, acc = gyro * gs, acc * acs
+    for values, limit, unit, field in ((gyro, parsing.MAX_GYRO, "rad/s", "angular_velocity"),
+                                       (acc, parsing.MAX_ACC, "m/s^2", "linear_acceleration")):
+        over = np.argwhere(np.abs(values) > limit)
+        if over.size:
+            i, j = (int(x) for x in over[0])
+            raise DataFormatError(path, None, f"{where}, message {i + 1}: {field}.{'xyz'[j]} = "
+                                  f"{float(values[i, j])!r} {unit} is outside the physical "
+                                  f"bound {limit:g} {unit}")
+    dt = np.diff(t_ns)
+    limit_ns = max(max_gap_s * 1e9, 2.0 * float(np.median(dt)))
+    gaps = np.flatnonzero(dt > limit_ns)
+    if gaps.size:
+        k = int(gaps[0])
+        warnings.warn(f"{path}: {where}, message {k + 2}: {gaps.size} time gap(s) over "
+                      f"{limit_ns * 1e-9:g} s (the first {dt[k] * 1e-9:.6g} s); the recording "
+                      f"is split there into {gaps.size + 1} parts", stacklevel=3)
+    cuts = [0, *(int(g) + 1 for g in gaps), t_ns.size]
+    t0 = int(t_ns[0])
+    return [Part((t_ns[a:b] - t0).astype(np.float64) * 1e-9, gyro[a:b], acc[a:b], t0=t0 * 1e-9)
+            for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+
+
+def _read_bag_imu(path: str, opts: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """The IMU stream of a bag without truth: times (N,) int64 ns increasing, gyro, acc (N, 3)
+    float64 as stored, and "topic NAME" (the checks and messages of
+    :func:`pidio_jax.data.rosbag.read_bag`)."""
+    distro = opts.get("ros_distro", rosbag.DEFAULT_ROS_DISTRO)
+    try:
+        with rosbag._open(path, distro) as reader:
+            topics = rosbag._topics(reader)
+            name = rosbag.pick_topic(path, topics, (rosbag.IMU_TYPE,), opts.get("imu_topic"),
+                                     "IMU", "imu_topic")
+            rosbag.require_types(path, reader, {name: rosbag.IMU_TYPE}, distro)
+            streams = rosbag._read_streams(path, reader, {name: rosbag.IMU_TYPE},
+                                           bool(opts.get("use_receive_time", False)))
+    except rosbag._reader_errors() as err:
+        raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
+                              f"{rosbag._one_line(err)}") from None
+    t, v = streams[name]
+    if len(t) < 2:
+        raise DataFormatError(path, None, f"topic {name}: {len(t)} message(s), need at least 2")
+    rosbag._check_finite(path, name, t, v, tuple(
+        f"{f}.{a}" for f in ("angular_velocity", "linear_acceleration") for a in "xyz"))
+    t, v = rosbag._ordered(path, name, t, v)
+    return t, v[:, 0:3], v[:, 3:6], f"topic {name}"
 
 
 def _read_oxiod(path: str) -> list[Part]:
