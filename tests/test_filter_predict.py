@@ -122,7 +122,8 @@ def test_predict_filter_writes_both_files_and_the_table(predicted, kind):
     traj = np.loadtxt(base / f"{kind}.tum", comments="#", ndmin=2)
     assert traj.shape == (poses, 8)
     sig_path = base / f"{kind}_sigma.txt"
-    header = sig_path.read_text().splitlines()[0]
+    mark, header = sig_path.read_text().splitlines()[:2]
+    assert mark == f'# pidio_jax predict sigma v1 --out="{kind}.tum"'
     assert header.startswith("# timestamp(s) sigma_rot_x(rad)") and len(header.split()) == 20
     sig = np.loadtxt(sig_path, comments="#", ndmin=2)
     assert sig.shape == (poses, SIGMA_COLUMNS)

@@ -1,8 +1,9 @@
 """python -m experiments.predict / experiments.export as a user runs them (subprocesses), on a
 tiny model trained once for the session (``tests/trained.py``): plain CSVs (with and without
 header), an OxIOD pair with truth (ATE / RTE printed, the TUM file starts at the first true
-pose), the files against Predictor.trajectory, a rate mismatch (EuRoC's 200 Hz against a
-100 Hz model) and bad input."""
+pose), a ROS 1 bag holding the IMU alone (no truth: the trajectory and one line saying so),
+the files against Predictor.trajectory, a rate mismatch (EuRoC's 200 Hz against a 100 Hz
+model) and bad input."""
 
 import os
 import subprocess
@@ -14,6 +15,7 @@ import real_data_fixtures as F
 from helpers import tiny_train_config
 
 from pidio_jax import data, evaluation_io
+from pidio_jax.data import rosbag
 from pidio_jax.data.plain_csv import write_plain_csv
 from pidio_jax.predictor import load_exported, load_predictor
 
@@ -54,6 +56,9 @@ def results(trained, tmp_path_factory):
     write_plain_csv(base / "gap.csv", t2, rng.normal(0, 0.2, (2 * m, 3)),
                     rng.normal(0, 1, (2 * m, 3)) + [0, 0, 9.8])
     (base / "parts_part2.tum").write_text(RECORDING_TEXT)  # not a trajectory: kept
+    imu_ns = 2_000_000_000_000 + np.round(seq.t * 1e9).astype(np.int64)
+    rosbag.write_bag(base / "imu_only.bag", [rosbag.Stream(
+        "/imu", rosbag.IMU_TYPE, imu_ns, np.column_stack([seq.gyro, seq.acc]))])
     jobs = {
         "tum": ("--input", base / "synthetic.csv", "--out", base / "synthetic.tum"),
         "kitti": ("--input", base / "synthetic.csv", "--out", base / "synthetic.txt",
@@ -64,6 +69,7 @@ def results(trained, tmp_path_factory):
         "euroc": ("--input", base / "euroc", "--out", base / "euroc.tum"),
         "bad": ("--input", base / "bad.csv", "--out", base / "bad.tum"),
         "parts": ("--input", base / "gap.csv", "--out", base / "parts.tum"),
+        "imu_only": ("--input", base / "imu_only.bag", "--out", base / "imu_only.tum"),
     }
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     procs = {k: subprocess.Popen([sys.executable, "-m", "experiments.predict",
@@ -106,10 +112,28 @@ def test_csv_to_tum_and_kitti_equal_the_predictor(trained, results):
 
 def test_headerless_csv_keeps_its_clock(results):
     base, out = results
-    _ok(out["random"])
+    assert _ok(out["random"]).strip().splitlines()[-1] == (
+        f"{base}/random.csv: no truth to score against (the recording holds the IMU alone): "
+        "no ATE or RTE")
     t_file, _ = evaluation_io.read_tum(base / "random.tum")
     # 650 samples: 3 whole 200-sample windows, a pose each 0.1 s from t[0] = 100 s
     np.testing.assert_allclose(t_file, 100.0 + 0.1 * np.arange(61), atol=1e-9)
+
+
+def test_a_bag_holding_the_imu_alone_is_predicted_and_says_there_is_no_truth(trained,
+                                                                           results):
+    """A deployed robot's bag (the IMU topic only): the trajectory from the identity on the
+    bag's clock, equal to the predictor's, and one line that there is no truth (no ATE)."""
+    workdir, seq = trained
+    base, out = results
+    lines = _ok(out["imu_only"]).strip().splitlines()
+    assert lines[-1] == (f"{base}/imu_only.bag: no truth to score against (the recording holds "
+                         "the IMU alone): no ATE or RTE")
+    assert "ATE" not in lines[-2] and lines[-2].endswith(f"-> {base}/imu_only.tum")
+    times, poses = load_predictor(workdir).trajectory(seq.t, seq.gyro, seq.acc)
+    t_file, p_file = evaluation_io.read_tum(base / "imu_only.tum")
+    np.testing.assert_allclose(t_file, 2000.0 + times, atol=1e-6)
+    np.testing.assert_allclose(p_file, poses, atol=1e-5)
 
 
 def test_oxiod_with_truth_starts_at_the_true_pose_and_prints_errors(results):
@@ -140,13 +164,14 @@ def test_user_errors_are_one_line(results, name, message):
 
 def test_a_parts_output_gets_the_check_that_out_gets(results):
     """A recording split in two parts writes ``<stem>_part1.tum`` and ``<stem>_part2.tum``;
-    an existing ``parts_part2.tum`` that predict did not write is refused (exit 2, one line)
+    an existing ``parts_part2.tum`` that predict did not write (no header line) is refused
+    (exit 2, one line)
     before any part is written, as ``--out`` itself would be."""
     base, out = results
     rc, so, se = out["parts"]
     assert rc == 2, so + se[-3000:]
-    assert (f"error: --out={base}/parts_part2.tum exists and is not a trajectory predict "
-            "writes") in se and "Traceback" not in se
+    assert (f"error: --out={base}/parts_part2.tum exists and is not a file predict wrote"
+            ) in se and "Traceback" not in se
     assert (base / "parts_part2.tum").read_text() == RECORDING_TEXT
     assert not (base / "parts_part1.tum").exists()
 
