@@ -42,9 +42,11 @@ one line naming it and why (exit 2):
 
 - an existing path is replaced only when it holds predict's header: a recording, its truth, a
   table of numbers, a symbolic link, a folder or a path under a file are refused;
-- never written, existing or not: the ``--input`` (a folder: anything inside it), its truth
-  beside it (``NAME.tum`` of ``NAME.csv``, ``viN.csv`` of ``imuN.csv``), any ``NAME.tum``
-  beside a ``NAME.csv`` (a recording's truth), anything inside the model's ``data.root``;
+- never written, existing or not: the ``--input`` (a folder: anything inside it), any
+  ``NAME.tum`` beside a ``NAME.csv`` (a recording's truth: the ``--input``'s, or another's),
+  anything inside the model's ``data.root`` (a bag's truth is inside the bag, an EuRoC or
+  KITTI truth inside the recording's folder, an OxIOD ``viN.csv`` never a ``.tum`` or
+  ``.txt``);
 - inside a workdir (a folder holding ``config.json``): only its top level, and never at the
   names of its own files (:data:`pidio_jax.fileio.WORKDIR_NAMES`);
 - predict's earlier output at ``FILE`` is replaced; at a part or σ file it is replaced when

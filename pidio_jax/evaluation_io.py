@@ -205,11 +205,10 @@ def _header_out(line: bytes) -> str | None:
 
 def predict_keep(input_path: str, data_root: str | None = None) -> list[tuple[str, str]]:
     """What predict never writes, as :func:`pidio_jax.fileio.check_replace`'s ``keep``: the
-    recording (:func:`pidio_jax.data.inputs.recording_files`) and the model's recordings
-    folder ``data_root`` (``data.root``; relative to the working folder, ``~`` expanded)."""
-    from pidio_jax.data.inputs import recording_files
-
-    keep = recording_files(input_path)
+    recording ``input_path`` (a folder: anything inside it) and the model's recordings folder
+    ``data_root`` (``data.root``; relative to the working folder, ``~`` expanded). (A truth
+    file beside a CSV is refused by its name: :func:`check_predict_outputs`.)"""
+    keep = [(os.fspath(input_path), "the --input")]
     if data_root:
         keep.append((os.path.abspath(os.path.expanduser(data_root)),
                      "the recordings folder data.root of --workdir"))

@@ -22,9 +22,6 @@ distinct, |w| <= :data:`~pidio_jax.data.parsing.MAX_GYRO` rad/s, |a| <=
 ``max_bridge_s`` and twice the median interval (one warning). With a model trained on
 recordings (``recording_options`` given), a ``.csv`` that ``auto`` takes for a plain CSV is
 read as a recording: in the recordings' units.
-
-:func:`recording_files` lists the files and folders of a recording that ``predict`` never
-writes (its ``--input``, its truth file beside it, everything inside a recording folder).
 """
 
 from __future__ import annotations
@@ -37,7 +34,7 @@ import warnings
 import numpy as np
 
 from pidio_jax.constants import STANDARD_GRAVITY
-from pidio_jax.data import euroc, formats, kitti, oxiod, parsing, plain_csv, recordings, rosbag, tum
+from pidio_jax.data import euroc, formats, kitti, oxiod, parsing, plain_csv, recordings, rosbag
 from pidio_jax.data.types import DataFormatError
 
 #: The input formats of :func:`read_input` ("auto": :func:`detect_format`).
@@ -123,23 +120,6 @@ def read_input(path: str, fmt: str = "auto", max_gap_s: float = 0.2,
     if fmt == "euroc":
         return _read_euroc(path)
     raise ValueError(f"format {fmt!r}: want one of {INPUT_FORMATS}")
-
-
-def recording_files(path: str) -> list[tuple[str, str]]:
-    """The files and folders of the recording at ``path`` that ``predict`` never writes, as
-    :func:`pidio_jax.fileio.check_replace`'s ``keep`` pairs: ``path`` itself (a folder:
-    everything inside it), and beside a file its truth (``NAME.tum`` of ``NAME.csv``,
-    ``viN.csv`` of ``imuN.csv``), whether or not it exists."""
-    path = os.fspath(path)
-    keep = [(path, "the --input")]
-    if os.path.isdir(path):
-        return keep
-    folder, base = os.path.split(path)
-    if base.lower().endswith(".csv"):
-        keep.append((tum.tum_path_for(path), "the truth file of the --input"))
-    if base.startswith("imu") and base.endswith(".csv") and base[3:-4].isdigit():
-        keep.append((os.path.join(folder, "vi" + base[3:]), "the truth file of the --input"))
-    return keep
 
 
 def _imu_alone(path: str, opts: dict) -> str | None:
