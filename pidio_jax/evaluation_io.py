@@ -244,8 +244,10 @@ def check_predict_outputs(out: str, paths: list[str], *, input_path: str,
     for path in paths:
         csv = _csv_of(path)
         if csv is not None:
-            raise UserError(f"{flag}={path} is the truth file of the recording {csv}; refusing "
-                            f"to write it: choose another {flag}")
+            raise UserError(f"{flag}={path} is the truth file of the recording {csv} (a "
+                            "NAME.tum beside a NAME.csv is read as its truth); refusing to "
+                            f"write it: choose another {flag}, e.g. "
+                            f"{os.path.splitext(path)[0]}_pred.tum")
         first = fileio.check_replace(path, mark=PREDICT_MARK.encode(), writer="predict",
                                      keep=keep, flag=flag)
         if first is None or path == out or overwrite:

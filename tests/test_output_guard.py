@@ -54,8 +54,9 @@ def test_predict_refuses_the_recordings_own_tum_truth(recording):
     truth = recording / "rec.tum"
     before = _bytes(truth)
     msg = _refused(truth, input_path=str(recording / "rec.csv"))
-    assert msg == (f"--out={truth} is the truth file of the recording {recording}/rec.csv; "
-                   "refusing to write it: choose another --out")
+    assert msg == (f"--out={truth} is the truth file of the recording {recording}/rec.csv (a "
+                   "NAME.tum beside a NAME.csv is read as its truth); refusing to write it: "
+                   f"choose another --out, e.g. {recording}/rec_pred.tum")
     assert _bytes(truth) == before
 
 
@@ -71,11 +72,13 @@ def test_predict_refuses_the_inputs_truth_even_when_it_holds_predicts_header(rec
 
 
 def test_predict_refuses_another_recordings_truth_existing_or_not(recording):
+    """Another recording's truth is refused, and so is a new ``NAME.tum`` beside a
+    ``NAME.csv``: the next read of that CSV would take the prediction for its truth."""
     truth = recording / "other" / "b.tum"
     before = _bytes(truth)
-    assert _refused(truth, input_path=str(recording / "rec.csv")) == (
-        f"--out={truth} is the truth file of the recording {recording}/other/b.csv; refusing "
-        "to write it: choose another --out")
+    assert _refused(truth, input_path=str(recording / "rec.csv")).startswith(
+        f"--out={truth} is the truth file of the recording {recording}/other/b.csv (a NAME.tum "
+        "beside a NAME.csv is read as its truth)")
     assert _bytes(truth) == before
     (recording / "other" / "c.csv").write_text(CSV)  # a recording whose truth is not there yet
     new = recording / "other" / "c.tum"

@@ -60,14 +60,14 @@ def results(trained, tmp_path_factory):
     rosbag.write_bag(base / "imu_only.bag", [rosbag.Stream(
         "/imu", rosbag.IMU_TYPE, imu_ns, np.column_stack([seq.gyro, seq.acc]))])
     jobs = {
-        "tum": ("--input", base / "synthetic.csv", "--out", base / "synthetic.tum"),
-        "kitti": ("--input", base / "synthetic.csv", "--out", base / "synthetic.txt",
+        "tum": ("--input", base / "synthetic.csv", "--out", base / "synthetic_pred.tum"),
+        "kitti": ("--input", base / "synthetic.csv", "--out", base / "synthetic_pred.txt",
                   "--format=csv", "--checkpoint=latest"),
-        "random": ("--input", base / "random.csv", "--out", base / "random.tum"),
+        "random": ("--input", base / "random.csv", "--out", base / "random_pred.tum"),
         "oxiod": ("--input", syn / "imu1.csv", "--out", base / "oxiod.tum"),
-        "slow": ("--input", base / "slow.csv", "--out", base / "slow.tum"),
+        "slow": ("--input", base / "slow.csv", "--out", base / "slow_pred.tum"),
         "euroc": ("--input", base / "euroc", "--out", base / "euroc.tum"),
-        "bad": ("--input", base / "bad.csv", "--out", base / "bad.tum"),
+        "bad": ("--input", base / "bad.csv", "--out", base / "bad_pred.tum"),
         "parts": ("--input", base / "gap.csv", "--out", base / "parts.tum"),
         "imu_only": ("--input", base / "imu_only.bag", "--out", base / "imu_only.tum"),
     }
@@ -101,12 +101,12 @@ def test_csv_to_tum_and_kitti_equal_the_predictor(trained, results):
     assert line.startswith(f"{len(seq)} samples, {seq.duration:.1f} s, {poses.shape[0]} poses")
     length = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=-1).sum()
     assert f"path length {length:.1f} m" in line
-    t_file, p_file = evaluation_io.read_tum(base / "synthetic.tum")
+    t_file, p_file = evaluation_io.read_tum(base / "synthetic_pred.tum")
     np.testing.assert_allclose(t_file, times, atol=1e-9)
     np.testing.assert_allclose(p_file, poses, atol=1e-6)
     _ok(out["kitti"])
     latest = load_predictor(workdir, "latest").trajectory(seq.t, seq.gyro, seq.acc)[1]
-    np.testing.assert_allclose(evaluation_io.read_kitti_poses(base / "synthetic.txt"), latest,
+    np.testing.assert_allclose(evaluation_io.read_kitti_poses(base / "synthetic_pred.txt"), latest,
                                rtol=1e-8, atol=1e-8)
 
 
@@ -115,7 +115,7 @@ def test_headerless_csv_keeps_its_clock(results):
     assert _ok(out["random"]).strip().splitlines()[-1] == (
         f"{base}/random.csv: no truth to score against (the recording holds the IMU alone): "
         "no ATE or RTE")
-    t_file, _ = evaluation_io.read_tum(base / "random.tum")
+    t_file, _ = evaluation_io.read_tum(base / "random_pred.tum")
     # 650 samples: 3 whole 200-sample windows, a pose each 0.1 s from t[0] = 100 s
     np.testing.assert_allclose(t_file, 100.0 + 0.1 * np.arange(61), atol=1e-9)
 
@@ -159,7 +159,8 @@ def test_user_errors_are_one_line(results, name, message):
     assert message in se and "Traceback" not in se
     assert [ln for ln in se.splitlines() if ln.startswith("error:")] == [
         se.strip().splitlines()[-1]]
-    assert not os.path.exists(results[0] / f"{name}.tum")
+    out_name = "euroc.tum" if name == "euroc" else f"{name}_pred.tum"
+    assert not os.path.exists(results[0] / out_name)
 
 
 def test_a_parts_output_gets_the_check_that_out_gets(results):

@@ -248,20 +248,20 @@ def test_predict_writes_the_trajectory_and_warns_once_for_a_handheld_recording(
     t, gyro, acc = handheld_like(6, seconds=6.0)
     write_plain_csv(tmp_path / "phone.csv", t, gyro, acc)
     res = _run("experiments.predict", f"--workdir={path}", f"--input={tmp_path / 'phone.csv'}",
-               f"--out={tmp_path / 'phone.tum'}")
+               f"--out={tmp_path / 'phone_pred.tum'}")
     assert res.returncode == 0, res.stderr[-3000:]
     warns = [ln for ln in res.stderr.splitlines() if ln.startswith("warning:")]
     assert len(warns) == 1 and warns[0].startswith(
         f"warning: {tmp_path / 'phone.csv'}: the recording is unlike the data the model was "
         "trained on: ")
-    rows = np.loadtxt(tmp_path / "phone.tum")
+    rows = np.loadtxt(tmp_path / "phone_pred.tum")
     w = (t.size - 1) // 40
     assert rows.shape == (w * 4 + 1, 8)
     np.testing.assert_allclose(rows[:, 0], t[np.arange(w * 4 + 1) * 10], atol=1e-6)
     np.testing.assert_allclose(rows[0, 1:], [0, 0, 0, 0, 0, 0, 1], atol=1e-9)  # no truth
     _, poses = predictor.trajectory(t, gyro, acc, check_inputs=False)
     np.testing.assert_allclose(rows[:, 1:4], poses[:, :3, 3], atol=1e-5)
-    assert "-> " + str(tmp_path / "phone.tum") in res.stdout
+    assert "-> " + str(tmp_path / "phone_pred.tum") in res.stdout
 
 
 def test_predict_on_a_reproduce_folder_names_the_model_workdirs(tmp_path, workdir):
