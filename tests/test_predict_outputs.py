@@ -229,7 +229,7 @@ def test_predict_splits_at_gaps_over_the_models_max_bridge_s(tmp_path):
     assert "rec.csv: 2 parts" in out
     assert (tmp_path / "o_0.2_part1.tum").is_file() and (tmp_path / "o_0.2_part2.tum").is_file()
     times = [float(ln.split()[0]) for ln in (tmp_path / "o_0.2_part2.tum").read_text().split("\n")
-             if ln.strip()]
+             if ln.strip() and not ln.startswith("#")]  # after predict's header line
     assert times[0] == 8.0  # the second part starts after the gap: no pose chained across it
     rc, out, err = got[6.0]  # the model bridges 6 s: one part, no warning
     assert rc == 0, err[-3000:]

@@ -270,12 +270,12 @@ def test_predict_on_a_reproduce_folder_names_the_model_workdirs(tmp_path, workdi
     t, gyro, acc = driving_like(7, seconds=1.0)
     write_plain_csv(tmp_path / "drive.csv", t, gyro, acc)
     res = _run("experiments.predict", f"--workdir={tmp_path / 'repro'}",
-               f"--input={tmp_path / 'drive.csv'}", f"--out={tmp_path / 'drive.tum'}")
+               f"--input={tmp_path / 'drive.csv'}", f"--out={tmp_path / 'drive_pred.tum'}")
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [
         f"error: {tmp_path / 'repro'} is not a model workdir but holds 2 of them: "
         f"forster_seed0, raw_seed0; give one of them, e.g. {tmp_path / 'repro' / 'forster_seed0'}"]
-    assert not (tmp_path / "drive.tum").exists()
+    assert not (tmp_path / "drive_pred.tum").exists()
 
 
 def test_export_writes_a_file_that_gives_the_predictors_increments(tmp_path, workdir,
