@@ -276,6 +276,9 @@ def main(argv):
     if len(parts) > 1:
         print(f"{FLAGS.input}: {len(parts)} parts (the reader split it where its data break)")
     warn_unlike_training(predictor, parts, FLAGS.input)
+    if all(part.rot is None for part in parts):
+        print(f"{FLAGS.input}: no truth to score against (the recording holds the IMU alone): "
+              "no ATE or RTE", flush=True)
     for part, path in zip(parts, paths, strict=True):
         if not FLAGS.filter:
             print(predict_part(predictor, part, path, check_inputs=False, asked=FLAGS.out),
@@ -285,9 +288,6 @@ def main(argv):
         print(line, flush=True)
         if rows is not None:
             print(filter_table(rows), flush=True)
-    if all(part.rot is None for part in parts):
-        print(f"{FLAGS.input}: no truth to score against (the recording holds the IMU alone): "
-              "no ATE or RTE", flush=True)
 
 
 def warn_unlike_training(predictor, parts: list[Part], name: str) -> str | None:

@@ -112,7 +112,7 @@ def test_csv_to_tum_and_kitti_equal_the_predictor(trained, results):
 
 def test_headerless_csv_keeps_its_clock(results):
     base, out = results
-    assert _ok(out["random"]).strip().splitlines()[-1] == (
+    assert _ok(out["random"]).strip().splitlines()[-2] == (
         f"{base}/random.csv: no truth to score against (the recording holds the IMU alone): "
         "no ATE or RTE")
     t_file, _ = evaluation_io.read_tum(base / "random_pred.tum")
@@ -127,9 +127,9 @@ def test_a_bag_holding_the_imu_alone_is_predicted_and_says_there_is_no_truth(tra
     workdir, seq = trained
     base, out = results
     lines = _ok(out["imu_only"]).strip().splitlines()
-    assert lines[-1] == (f"{base}/imu_only.bag: no truth to score against (the recording holds "
+    assert lines[-2] == (f"{base}/imu_only.bag: no truth to score against (the recording holds "
                          "the IMU alone): no ATE or RTE")
-    assert "ATE" not in lines[-2] and lines[-2].endswith(f"-> {base}/imu_only.tum")
+    assert "ATE" not in lines[-1] and lines[-1].endswith(f"-> {base}/imu_only.tum")
     times, poses = load_predictor(workdir).trajectory(seq.t, seq.gyro, seq.acc)
     t_file, p_file = evaluation_io.read_tum(base / "imu_only.tum")
     np.testing.assert_allclose(t_file, 2000.0 + times, atol=1e-6)
