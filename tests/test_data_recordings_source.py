@@ -59,20 +59,21 @@ def test_recordings_at_different_rates_are_one_line_naming_the_odd_ones(tmp_path
     assert "\n" not in msg and "c_mcap 200 Hz" in msg and "a_ros1" not in msg.split("(")[1]
 
 
-def test_default_splits_and_patterns_by_name(tmp_path, caplog):
+def test_default_splits_and_names(tmp_path, caplog):
     names = ["walk_1", "walk_2", "run_1", "zz_last"]
     with caplog.at_level("INFO", logger="pidio_jax.data.recordings"):
         got = recordings.split_names(sorted(names), {"train": (), "test": (), "val": ()})
     assert got == {"train": ["run_1", "walk_1", "walk_2"], "test": ["zz_last"], "val": []}
     assert any("testing on the last (zz_last)" in r.getMessage() for r in caplog.records)
-    got = recordings.split_names(sorted(names), {"train": ("walk_*",), "test": ("run_?",),
-                                                 "val": ("zz_*",)})
+    got = recordings.split_names(sorted(names), {"train": ("walk_1", "walk_2"),
+                                                 "test": ("run_1",), "val": ("zz_last",)})
     assert got == {"train": ["walk_1", "walk_2"], "test": ["run_1"], "val": ["zz_last"]}
-    with pytest.raises(ConfigError, match=r"data\.splits\.test: 'swim\*' matches no recording"):
-        recordings.split_names(sorted(names), {"train": ("walk_*",), "test": ("swim*",),
+    with pytest.raises(ConfigError, match=r"data\.splits\.test: 'swim' is not the name of a "
+                       "recording"):
+        recordings.split_names(sorted(names), {"train": ("walk_1",), "test": ("swim",),
                                                "val": ()})
     with pytest.raises(ConfigError, match="walk_1 in both train and test"):
-        recordings.split_names(sorted(names), {"train": ("walk_*",), "test": ("walk_1",),
+        recordings.split_names(sorted(names), {"train": ("walk_1",), "test": ("walk_1",),
                                                "val": ()})
     with pytest.raises(ConfigError, match="one recording"):
         recordings.split_names(["only"], {"train": (), "test": (), "val": ()})
@@ -81,7 +82,7 @@ def test_default_splits_and_patterns_by_name(tmp_path, caplog):
 def test_the_splits_hold_the_recordings_as_written(tmp_path):
     root, seqs = _folder(tmp_path, seconds=6.0, formats=MIXED[:3])
     c = _config(root, val_fraction=0.4)  # a 2.4 s tail: one 2 s window
-    c.data.splits.train = ("a_*", "c_*")
+    c.data.splits.train = ("a_ros1", "c_mcap")
     c.data.splits.test = ("b_ros2",)
     out = load_splits(c.data)
     assert [s.name for s in out["test"]] == ["b_ros2"]
@@ -102,11 +103,12 @@ def test_the_recordings_options_reach_the_reader(tmp_path):
     """Samples in g read with data.acc_scale; without it, the units check names the cause."""
     root = tmp_path / "recs"
     root.mkdir()
+    first = synthetic.simulate_sequence("handheld", 6.0, rate_hz=100, seed=2)
     seq = synthetic.simulate_sequence("handheld", 6.0, rate_hz=100, seed=1)
-    t = rf.stamps(seq)
-    for name in ("a", "b"):
-        rf.write("ros1", str(root / name), t, seq.gyro, seq.acc / 9.80665, t, seq.pos,
-                 rf.rdf.matrix_to_quat_xyzw(seq.rot))
+    for name, s in (("a", first), ("b", seq)):  # two recordings (the same one is refused)
+        t = rf.stamps(s)
+        rf.write("ros1", str(root / name), t, s.gyro, s.acc / 9.80665, t, s.pos,
+                 rf.rdf.matrix_to_quat_xyzw(s.rot))
     from pidio_jax.data.types import DataFormatError
 
     with pytest.raises(DataFormatError, match="units of g"):
@@ -218,9 +220,12 @@ def test_the_measured_rate_is_rounded_to_a_whole_hz(tmp_path):
 
 def test_split_names_match_whole_names_not_prefixes():
     names = ["V1_01", "V1_02", "V2_01"]
-    with pytest.raises(ConfigError, match=r"data\.splits\.train: 'V1_0' matches no recording"):
-        recordings.split_names(names, {"train": ("V1_0",), "test": ("V2_01",), "val": ()})
-    got = recordings.split_names(names, {"train": ("V1_0*",), "test": ("V2_01",), "val": ()})
+    for entry in ("V1_0", "V1_0*"):
+        with pytest.raises(ConfigError, match=r"data\.splits\.train: 'V1_0\*?' is not the name "
+                           "of a recording"):
+            recordings.split_names(names, {"train": (entry,), "test": ("V2_01",), "val": ()})
+    got = recordings.split_names(names, {"train": ("V1_01", "V1_02"), "test": ("V2_01",),
+                                         "val": ()})
     assert got["train"] == ["V1_01", "V1_02"]
 
 

@@ -285,22 +285,25 @@ def test_a_non_standard_type_without_definition_is_one_line(tmp_path, seq):
 # --------------------------------------------------------------------------------------------
 # A recording as Humble writes it
 # --------------------------------------------------------------------------------------------
-def _recording(tmp_path):
+def _recording(tmp_path, seeds=(21, 21, 21)):
     """A handheld recording (EuRoC fixture clocks: truth 2 ms after the IMU) as an EuRoC folder,
-    a Humble sqlite3 bag and a Humble mcap bag."""
+    a Humble sqlite3 bag and a Humble mcap bag (``seeds``: of the sequence each one holds, in
+    that order; distinct seeds make three recordings)."""
     import real_data_fixtures as rdf
 
-    seq = synthetic.simulate_sequence("handheld", 25.0, rate_hz=100, seed=21)
-    t_ns = rf.stamps(seq)
-    tt_ns = t_ns[3:] + 2_000_000
-    quat = rdf.matrix_to_quat_xyzw(seq.rot)
-    args = (t_ns, seq.gyro, seq.acc, tt_ns, seq.pos[3:], quat[3:])
+    def args(seed):
+        seq = synthetic.simulate_sequence("handheld", 25.0, rate_hz=100, seed=seed)
+        t_ns = rf.stamps(seq)
+        quat = rdf.matrix_to_quat_xyzw(seq.rot)
+        return (t_ns, seq.gyro, seq.acc, t_ns[3:] + 2_000_000, seq.pos[3:], quat[3:])
+
     root = tmp_path / "recs"
     root.mkdir()
-    paths = {"euroc": rf.write("euroc", root / "c_euroc", *args)}
-    for fmt, name in (("sqlite3", "a_humble_db3"), ("mcap", "b_humble_mcap")):
+    paths = {"euroc": rf.write("euroc", root / "c_euroc", *args(seeds[0]))}
+    for fmt, name, seed in (("sqlite3", "a_humble_db3", seeds[1]),
+                            ("mcap", "b_humble_mcap", seeds[2])):
         with _mcap_schemas("none") if fmt == "mcap" else contextlib.nullcontext():
-            paths[fmt] = rf.write(fmt, root / name, *args)
+            paths[fmt] = rf.write(fmt, root / name, *args(seed))
         if fmt == "sqlite3":
             _old_sqlite(paths[fmt], "humble")
         _old_metadata(paths[fmt], 5)
@@ -322,13 +325,13 @@ def test_humble_bags_read_equal_to_the_euroc_folder_of_the_recording(tmp_path):
 
 @pytest.mark.slow
 def test_train_evaluate_predict_on_humble_bags(tmp_path, monkeypatch):
-    """A folder of two Humble-layout bags and the EuRoC folder of the same recording trains on
+    """A folder of two Humble-layout bags and an EuRoC folder (three recordings) trains on
     the bags, evaluates on the EuRoC folder, and predicts a Humble bag."""
     import json
     import subprocess
     import sys
 
-    root, paths = _recording(tmp_path)
+    root, paths = _recording(tmp_path, seeds=(21, 22, 23))
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = {**os.environ, "PIDIO_CACHE": str(tmp_path / "cache"), "JAX_PLATFORMS": "cpu"}
     work = str(tmp_path / "w")

@@ -5,7 +5,8 @@ folder in ``data.root`` (or ``$PIDIO_RECORDINGS``) is one recording, named by it
 The IMU rate is measured from the recordings (they must agree within 1 %); the window (2 s)
 and the odometry step (0.1 s) follow it. By default every recording but the last (by name)
 trains, with the last 10 % of each held out for validation, and the last one tests;
-``--config.data.splits.train="('walk_*',)"`` and ``.test`` choose by name (shell patterns).
+``--config.data.splits.train="('walk_1', 'walk_2')"`` and ``.test`` choose by name (names
+match exactly: no patterns).
 
     python -m experiments.train --config=experiments/configs/recordings.py:accurate \\
         --config.data.root=/data/my_bags --workdir=runs/mine

@@ -45,10 +45,11 @@ SPLITS = ("train", "val", "test")
 ACCEPT_FLAG = "--accept_changed_data"
 
 
-def digest(seq) -> str:
-    """Hex SHA-256 of ``seq``'s :data:`DIGEST_ARRAYS`, each little-endian float64, C order."""
+def digest(seq, arrays: tuple[str, ...] = DIGEST_ARRAYS) -> str:
+    """Hex SHA-256 of ``seq``'s ``arrays`` (default :data:`DIGEST_ARRAYS`), in that order, each
+    little-endian float64, C order."""
     h = hashlib.sha256()
-    for name in DIGEST_ARRAYS:
+    for name in arrays:
         h.update(np.ascontiguousarray(getattr(seq, name), dtype="<f8").tobytes())
     return h.hexdigest()
 

@@ -64,7 +64,7 @@ import numpy as np
 
 from pidio_jax import lie
 from pidio_jax.constants import STANDARD_GRAVITY, UNITS
-from pidio_jax.data import euroc, formats, parsing, rosbag, tum
+from pidio_jax.data import euroc, formats, manifest, parsing, rosbag, tum
 from pidio_jax.data.sensors import HANDHELD_NOISE
 from pidio_jax.data.types import DataFormatError, ImuSequence
 from pidio_jax.registry import Rate, Source
@@ -88,6 +88,9 @@ GYRO_CHECK_MIN_ANGLE = 1.0
 #: reach when the truth turns too little for the ratio check.
 GYRO_FULL_SCALE = 2000.0 * math.pi / 180.0
 _DEG = math.pi / 180.0
+#: The arrays of a part whose content digest tells two recordings' IMU samples apart
+#: (:func:`check_unique`).
+IMU_DIGEST_ARRAYS = ("t", "gyro", "acc")
 
 
 def recording_format(path: str | os.PathLike) -> str | None:
@@ -629,14 +632,16 @@ def read_recording_rate_check(parts: list[ImuSequence], rate_hz: float) -> None:
                               f"not data.rate_hz={rate_hz:g} Hz (1 % tolerance)")
 
 
-def split_names(names: list[str], patterns: dict,
+def split_names(names: list[str], splits: dict,
                 load_log: LoadLog | None = None) -> dict[str, list[str]]:
-    """The recording names of each split from ``data.splits`` patterns (shell-style,
-    ``fnmatch``).
+    """The recording names of each split from the ``data.splits`` names.
+
+    A split entry is a recording's name, matched literally (no pattern, no prefix: ``a[1]``
+    is the recording ``a[1]``, never ``a1``).
 
     Args:
       names: the recordings' names, sorted.
-      patterns: {"train": (...), "test": (...), "val": (...)}; empty train and test: every
+      splits: {"train": (...), "test": (...), "val": (...)}; empty train and test: every
         recording but the last trains and the last tests (logged once per ``load_log``).
       load_log: the load's :class:`LoadLog` (default: a new one).
 
@@ -644,14 +649,12 @@ def split_names(names: list[str], patterns: dict,
       {split: [name, ...]} in the order of ``names``.
 
     Raises:
-      ConfigError: a pattern that matches no recording, a recording in both train and test, or
-        a folder of one recording with the default splits.
+      ConfigError: an entry that names no recording, a recording in two splits, or a folder
+        of one recording with the default splits.
     """
-    import fnmatch
-
     from pidio_jax.errors import ConfigError
 
-    if not patterns["train"] and not patterns["test"]:
+    if not splits["train"] and not splits["test"]:
         if len(names) < 2:
             raise ConfigError(f"config field data.splits: one recording ({names[0]}) cannot "
                               "be both trained and tested on; add recordings or set "
@@ -663,22 +666,50 @@ def split_names(names: list[str], patterns: dict,
             log.info("recordings: training on %d (%s), testing on the last (%s); set "
                      "data.splits.train / test to choose", len(names) - 1,
                      ", ".join(names[:-1]), names[-1])
-        patterns = {**patterns, "train": tuple(names[:-1]), "test": (names[-1],)}
+        splits = {**splits, "train": tuple(names[:-1]), "test": (names[-1],)}
+    known = set(names)
     out = {}
     for split in ("train", "test", "val"):
-        chosen = set()
-        for p in patterns[split]:
-            hit = fnmatch.filter(names, p)
-            if not hit:
-                raise ConfigError(f"config field data.splits.{split}: {p!r} matches no "
-                                  f"recording (recordings: {', '.join(names)})")
-            chosen.update(hit)
-        out[split] = [n for n in names if n in chosen]
-    both = set(out["train"]) & set(out["test"])
-    if both:
-        raise ConfigError(f"config field data.splits: {', '.join(sorted(both))} in both train "
-                          "and test")
+        for entry in splits[split]:
+            if entry not in known:
+                raise ConfigError(f"config field data.splits.{split}: {entry!r} is not the "
+                                  f"name of a recording (names match exactly; recordings: "
+                                  f"{', '.join(names)})")
+        out[split] = [n for n in names if n in set(splits[split])]
+    for a, b in (("train", "test"), ("train", "val"), ("val", "test")):
+        both = set(out[a]) & set(out[b])
+        if both:
+            raise ConfigError(f"config field data.splits: {', '.join(sorted(both))} in both "
+                              f"{a} and {b}")
     return out
+
+
+def check_unique(named_parts: dict[str, list[ImuSequence]], root: str) -> None:
+    """Refuses two recordings that hold the same IMU samples (a copy under another name or
+    format: a bag and its mcap copy), whatever their splits.
+
+    The samples of a part are compared by their content digest
+    (:func:`pidio_jax.data.manifest.digest` of :data:`IMU_DIGEST_ARRAYS`).
+
+    Args:
+      named_parts: {recording name: its parts (:func:`read_recording`)}.
+      root: the recordings folder, for the message.
+
+    Raises:
+      DataFormatError: one line naming both recordings (and their files).
+    """
+    seen: dict[str, str] = {}
+    for name, parts in named_parts.items():
+        for part in parts:
+            key = manifest.digest(part, IMU_DIGEST_ARRAYS)
+            other = seen.setdefault(key, name)
+            if other != name:
+                files = {n: named_parts[n][0].meta.get("files", ["?"])[0] for n in (other, name)}
+                raise DataFormatError(
+                    root, None, f"recordings {other!r} ({files[other]}) and {name!r} "
+                    f"({files[name]}) hold the same IMU samples (sha256 {key[:12]}); one "
+                    "recording under two names would train and test on itself: remove the "
+                    "copy")
 
 
 def resolve(data_cfg, load_log: LoadLog | None = None) -> None:
@@ -726,17 +757,20 @@ def load(data_cfg, ids, load_log: LoadLog | None = None) -> dict[str, list[ImuSe
     """The parts of the recordings of each split (:func:`split_names` of ``ids``) under
     ``data_cfg.root``, read with the config's options (:func:`options`) at ``data.rate_hz``;
     those :func:`resolve` read into ``load_log`` are taken from it (default: a new log, every
-    recording read)."""
+    recording read). Two recordings of the splits holding the same IMU samples are refused
+    (:func:`check_unique`)."""
     load_log = LoadLog() if load_log is None else load_log
     found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
     chosen = split_names(list(found), ids, load_log)
     opts, rate = options(data_cfg), float(data_cfg.rate_hz)
     try:
-        return {split: [p for n in chosen[split]
-                        for p in _read(found[n], n, opts, rate, load_log)]
-                for split in ("train", "test", "val")}
+        read = {n: _read(found[n], n, opts, rate, load_log) for n in found
+                if any(n in chosen[s] for s in chosen)}
     finally:
         load_log.read.clear()
+    check_unique(read, str(data_cfg.root))
+    return {split: [p for n in chosen[split] for p in read[n]]
+            for split in ("train", "test", "val")}
 
 
 def describe(data_cfg) -> list[dict]:
