@@ -74,10 +74,11 @@ def describe_recordings(data_cfg) -> None:
 
     rows = recordings.describe(data_cfg)
     header = ["recording", "format", "duration (s)", "IMU (Hz)", "truth (Hz)", "topics",
-              "dropped", "bridged", "split at", "parts", "split"]
+              "dropped", "out of order", "bridged", "split at", "parts", "split"]
     body = [[r["name"], r["format"], f"{r['duration_s']:.1f}", f"{r['imu_rate_hz']:.4g}",
-             f"{r['truth_rate_hz']:.4g}", r["topics"], str(r["dropped"]), str(r["bridged"]),
-             str(r["split_at"]), str(r["parts"]), r["split"]] for r in rows]
+             f"{r['truth_rate_hz']:.4g}", r["topics"], str(r["dropped"]),
+             str(r["out_of_order"]), str(r["bridged"]), str(r["split_at"]), str(r["parts"]),
+             r["split"]] for r in rows]
     print(f"== {data_cfg.root}: {len(rows)} recordings")
     print(evaluation_io.markdown_table(header, body))
 

@@ -97,3 +97,52 @@ def test_one_recording_under_two_names_is_refused(tmp_path, seq, other):
         _one_line(e, "'drive'", "'drive_copy'", "same IMU samples", "drive.bag")
     out = _load(root, train=("drive",), test=("walk",))  # no copy chosen
     assert [s.name for s in out["train"]] == ["drive"]
+
+
+# --------------------------------------------------------------------------------------------
+# Time is never silently repaired
+# --------------------------------------------------------------------------------------------
+def _jumped(seq, at=150, back_s=3.0):
+    """The sequence's stamps with the IMU clock jumping back ``back_s`` at sample ``at``."""
+    t_ns = rf.stamps(seq)
+    jumped = t_ns.copy()
+    jumped[at:] -= int(back_s * 1e9)
+    return t_ns, jumped
+
+
+@pytest.mark.filterwarnings("ignore:.*dropped whose timestamp")
+@pytest.mark.parametrize("fmt", ["ros1", "mcap", "euroc"])
+def test_a_clock_jump_back_is_one_line_naming_both_times(tmp_path, seq, fmt):
+    t_ns, jumped = _jumped(seq)
+    kw = {} if fmt == "euroc" else {"imu_recv": t_ns}  # a bag's messages in arrival order
+    path = rf.write(fmt, tmp_path / "rec", jumped, seq.gyro, seq.acc, t_ns, seq.pos,
+                    rf.rdf.matrix_to_quat_xyzw(seq.rot), **kw)
+    with pytest.raises(DataFormatError) as e:
+        recordings.read_recording(path)
+    where = "line 152" if fmt == "euroc" else "topic /imu, message 151"  # 1 header line
+    msg = _one_line(e, where, f"{jumped[150] * 1e-9:.9f} s", f"{t_ns[149] * 1e-9:.9f} s",
+                    "jumps back")
+    assert ("line 151" if fmt == "euroc" else "message 150") in msg
+
+
+def test_a_local_reordering_is_sorted_and_counted_in_describe_data(tmp_path, seq, other,
+                                                                 capsys):
+    from experiments import describe_data
+
+    root = tmp_path / "recs"
+    root.mkdir()
+    t_ns = rf.stamps(seq)
+    recv = t_ns.copy()
+    recv[10:60:2], recv[11:60:2] = t_ns[11:60:2], t_ns[10:60:2]  # 25 pairs arrive swapped
+    rf.write_seq("ros1", str(root / "a"), seq, imu_recv=recv)
+    rf.write_seq("csv_tum", str(root / "b"), other)
+    c = _config(root)
+    with pytest.warns(UserWarning, match="25 message.s. out of time order"):
+        rows = {r["name"]: r for r in recordings.describe(c.data)}
+    assert (rows["a"]["out_of_order"], rows["b"]["out_of_order"]) == (25, 0)
+    with pytest.warns(UserWarning):
+        describe_data.describe_recordings(c.data)
+    table = capsys.readouterr().out
+    head = [h.strip() for h in table.splitlines()[1].strip("|").split("|")]
+    row = [x.strip() for x in table.splitlines()[3].strip("|").split("|")]
+    assert row[0] == "a" and row[head.index("out of order")] == "25"

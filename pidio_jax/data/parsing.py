@@ -223,6 +223,55 @@ def check_bounds(
         f"the physical bound |{name}| <= {limit:g} {unit}")
 
 
+#: Largest step back of a recording's clock, in its median sample intervals, taken as a local
+#: reordering of the samples (a bag's messages written slightly out of order: sorted and
+#: counted); a larger one is the clock jumping back and an error (:func:`check_clock`), never
+#: a sort, which would leave the rest of the recording off its truth.
+MAX_REORDER_STEPS = 5
+
+
+def check_clock(path: str, t_ns: np.ndarray, *, stream: str = "", item: str = "message",
+                first: int = 1) -> int:
+    """The number of samples out of time order of a stream, refusing a clock jump back.
+
+    Args:
+      path: the file, for the message.
+      t_ns: (N,) int64 times, ns, in the stream's order.
+      stream: names the stream in the file (a bag's ``topic /imu``), for the message.
+      item: what a sample is called in the message (``message``, ``line``).
+      first: the number of sample 0 in the message (1-based message or file line).
+
+    Returns:
+      the count of samples earlier than an earlier sample (0 when the times never go back).
+
+    Raises:
+      DataFormatError: one line naming the sample, its time and the earlier time, when a time
+        is more than :data:`MAX_REORDER_STEPS` median sample intervals (of the forward steps)
+        before an earlier one.
+    """
+    t = np.asarray(t_ns, np.int64)
+    if t.size < 2:
+        return 0
+    steps = np.diff(t)
+    if (steps >= 0).all():
+        return 0
+    forward = steps[steps > 0]
+    med = float(np.median(forward)) if forward.size else 0.0
+    latest = np.maximum.accumulate(t)[:-1]
+    back = latest - t[1:]
+    jump = np.flatnonzero(back > MAX_REORDER_STEPS * med)
+    if jump.size:
+        k = int(jump[0]) + 1
+        j = int(np.flatnonzero(t[:k] == latest[k - 1])[0])
+        head = f"{stream}, " if stream else ""
+        raise DataFormatError(
+            path, None, f"{head}{item} {k + first}: time {t[k] * 1e-9:.9f} s is "
+            f"{back[k - 1] * 1e-9:.6g} s before the time {t[j] * 1e-9:.9f} s of {item} "
+            f"{j + first}: the clock jumps back by more than {MAX_REORDER_STEPS} sample "
+            f"intervals ({med * 1e-9:.6g} s each); not sorted (fix the clock, or cut the "
+            "recording there)")
+    return int(np.count_nonzero(back > 0))
+
 
 def monotonic_keep(t: np.ndarray) -> np.ndarray:
     """(N,) bool: True for the samples whose timestamp is later than every earlier one.

@@ -38,7 +38,8 @@ None (velocity comes from the positions, see
 ("recording"), ``format``, ``rate_hz``, ``measured_rate_hz``, ``truth_rate_hz``, ``units``,
 ``files``, ``imu_topic``/``truth_topic`` (None but for bags), ``dropped_outside_truth``
 (before, after), ``dropped_in_gaps`` (samples inside the truth's span dropped: in truth
-dropouts over ``max_bridge_s``, or in parts under 2 samples), the dropout counts, ``part`` (k,
+dropouts over ``max_bridge_s``, or in parts under 2 samples), the dropout counts,
+``imu_out_of_order`` (IMU samples locally out of time order, sorted or dropped), ``part`` (k,
 parts), ``mean_acc_norm`` (m/s^2), ``gyro_truth_ratio`` (None when unchecked) and ``options``.
 Every problem is a :class:`~pidio_jax.data.types.DataFormatError`, one line naming the file
 (and the topic of a bag): the readers' (:func:`pidio_jax.data.rosbag.read_bag`,
@@ -192,7 +193,8 @@ def _read_streams(path: str, fmt: str, imu_topic, truth_topic, use_receive_time,
                 "files": [path], "imu_where": f"{path}: topic {s.imu_topic}",
                 "truth_where": f"{path}: topic {s.truth_topic}",
                 "imu_topic": s.imu_topic, "truth_topic": s.truth_topic,
-                "topics": {k: (v.msgtype, v.count) for k, v in s.topics.items()}}
+                "topics": {k: (v.msgtype, v.count) for k, v in s.topics.items()},
+                "imu_out_of_order": s.imu_reordered}
     _no_topics(path, fmt, imu_topic, truth_topic, use_receive_time)
     if fmt == "csv_tum":
         t, gyro, acc, tt, pos, quat = tum.read_csv_tum(path)
@@ -216,10 +218,12 @@ def _read_euroc_streams(path: str) -> dict:
         os.path.normpath(path)) == "mav0" else path
     a = euroc.read_asl_tables(seq_dir)
     keep = a.keep
+    parsing.check_clock(a.imu_path, a.imu_t_ns, item="line", first=a.imu_head + 1)
     return {"imu_t_ns": a.imu_t_ns[keep], "gyro": a.imu[keep, 0:3], "acc": a.imu[keep, 3:6],
             "truth_t_ns": a.truth_t_ns, "pos": a.truth[:, 0:3],
             "quat_xyzw": a.truth[:, [4, 5, 6, 3]], "files": [a.imu_path, a.truth_path],
-            "imu_where": a.imu_path, "truth_where": a.truth_path}
+            "imu_where": a.imu_path, "truth_where": a.truth_path,
+            "imu_out_of_order": int(np.count_nonzero(~keep))}
 
 
 # --------------------------------------------------------------------------------------------
@@ -558,6 +562,7 @@ def _meta(fmt, s, tt, cut: _Cut, rate_hz, measured, checks: dict) -> dict:
         "truth_dropouts_bridged": cut.counts["truth_dropouts_bridged"],
         "truth_dropouts_split": cut.counts["truth_dropouts_split"],
         "imu_gaps_split": cut.counts["imu_gaps_split"],
+        "imu_out_of_order": int(s.get("imu_out_of_order", 0)),
         "mean_acc_norm": checks["mean_acc_norm"], "gyro_truth_ratio": checks["gyro_truth_ratio"],
         "options": checks["options"],
     }
@@ -778,8 +783,10 @@ def describe(data_cfg) -> list[dict]:
     ``format``, ``duration_s`` (of its kept parts), ``imu_rate_hz`` / ``truth_rate_hz``
     (measured), ``topics`` (IMU, truth; bags only), ``dropped`` (IMU samples outside the
     truth's span and in long dropouts), ``bridged`` (truth dropouts bridged), ``split_at``
-    (dropouts and IMU gaps it was split at), ``parts`` and ``split`` ("train", "val", "test"
-    or "unused", by ``data.splits``)."""
+    (dropouts and IMU gaps it was split at), ``parts``, ``split`` ("train", "val", "test"
+    or "unused", by ``data.splits``) and ``out_of_order`` (IMU samples locally out of time
+    order: sorted in a bag, dropped in an EuRoC folder; a clock jump back is an error,
+    :func:`~pidio_jax.data.parsing.check_clock`)."""
     found = list_recordings(data_cfg.root)
     chosen = split_names([n for n, _, _ in found], _ids(data_cfg))
     opts = options(data_cfg)
@@ -798,6 +805,7 @@ def describe(data_cfg) -> list[dict]:
             "bridged": int(m["truth_dropouts_bridged"]),
             "split_at": int(m["truth_dropouts_split"] + m["imu_gaps_split"]),
             "parts": len(parts), "split": "+".join(where) or "unused",
+            "out_of_order": int(m["imu_out_of_order"]),
         })
     return rows
 

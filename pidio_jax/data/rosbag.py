@@ -35,7 +35,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from pidio_jax import constants
-from pidio_jax.data.parsing import MIN_QUAT_NORM
+from pidio_jax.data.parsing import MIN_QUAT_NORM, check_clock
 from pidio_jax.data.types import DataFormatError
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -120,6 +120,8 @@ class BagStreams:
         stored precision.
       imu_topic, truth_topic: the topics read.
       topics: every topic of the bag.
+      imu_reordered, truth_reordered: the messages of each stream that were out of time order
+        (locally; sorted, see :func:`~pidio_jax.data.parsing.check_clock`).
     """
 
     imu_t_ns: np.ndarray
@@ -131,6 +133,8 @@ class BagStreams:
     imu_topic: str
     truth_topic: str
     topics: dict
+    imu_reordered: int = 0
+    truth_reordered: int = 0
 
 
 def _reader2_class():
@@ -407,11 +411,13 @@ def _read_streams(path, reader, topics, use_receive_time):
 
 
 def _ordered(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray):
-    """Rows sorted by time: a warning when they were only out of order, an error when two
-    share a stamp."""
+    """(times, values, count reordered): rows sorted by time, with a warning, when they were
+    only locally out of order; an error when the clock jumps back
+    (:func:`~pidio_jax.data.parsing.check_clock`) or two rows share a stamp."""
     steps = np.diff(t_ns)
     if (steps > 0).all():
-        return t_ns, values
+        return t_ns, values, 0
+    reordered = check_clock(path, t_ns, stream=f"topic {topic}")
     order = np.argsort(t_ns, kind="stable")
     ts = t_ns[order]
     same = np.flatnonzero(np.diff(ts) == 0)
@@ -424,7 +430,7 @@ def _ordered(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray):
     first = int(np.flatnonzero(steps < 0)[0]) + 1
     warnings.warn(f"{path}: topic {topic}: {back} message(s) out of time order (first: message "
                   f"{first + 1}); sorted by stamp", stacklevel=4)
-    return ts, values[order]
+    return ts, values[order], reordered
 
 
 def _check_finite(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray,
@@ -463,8 +469,9 @@ def read_bag(
       DataFormatError: (one line naming the bag, and the topic where there is one) the bag is
         missing, truncated or corrupt; no topic or several fit and none was named; a topic's
         type is defined neither by the bag nor by ``ros_distro``; a topic has no messages; a
-        message holds NaN or inf; two messages of a stream share a stamp
-        (streams only out of order are sorted, with a warning); a quaternion has zero norm.
+        message holds NaN or inf; two messages of a stream share a stamp; a stream's clock
+        jumps back (:func:`~pidio_jax.data.parsing.check_clock`; streams only locally out of
+        order are sorted, with a warning); a quaternion has zero norm.
     """
     path = os.fspath(path)
     try:
@@ -491,8 +498,8 @@ def read_bag(
     _check_finite(path, truth_name, tr_t, tr_v, ("position.x", "position.y", "position.z",
                                                  "orientation.x", "orientation.y",
                                                  "orientation.z", "orientation.w"))
-    imu_t, imu_v = _ordered(path, imu_name, imu_t, imu_v)
-    tr_t, tr_v = _ordered(path, truth_name, tr_t, tr_v)
+    imu_t, imu_v, imu_reordered = _ordered(path, imu_name, imu_t, imu_v)
+    tr_t, tr_v, truth_reordered = _ordered(path, truth_name, tr_t, tr_v)
     qn = np.linalg.norm(tr_v[:, 3:7], axis=-1)
     if (qn < MIN_QUAT_NORM).any():
         i = int(np.flatnonzero(qn < MIN_QUAT_NORM)[0])
@@ -500,7 +507,8 @@ def read_bag(
                               f"quaternion has norm {qn[i]:.3g} and cannot be normalised")
     return BagStreams(imu_t_ns=imu_t, gyro=imu_v[:, 0:3], acc=imu_v[:, 3:6], truth_t_ns=tr_t,
                       pos=tr_v[:, 0:3], quat_xyzw=tr_v[:, 3:7], imu_topic=imu_name,
-                      truth_topic=truth_name, topics=topics)
+                      truth_topic=truth_name, topics=topics, imu_reordered=imu_reordered,
+                      truth_reordered=truth_reordered)
 
 
 # --------------------------------------------------------------------------------------------
