@@ -72,7 +72,8 @@ def describe_recordings(data_cfg) -> None:
     from pidio_jax import evaluation_io
     from pidio_jax.data import recordings
 
-    rows = recordings.describe(data_cfg)
+    load_log = recordings.LoadLog()
+    rows = recordings.describe(data_cfg, load_log)
     header = ["recording", "format", "duration (s)", "IMU (Hz)", "truth (Hz)", "topics",
               "dropped", "out of order", "bridged", "split at", "parts", "split"]
     body = [[r["name"], r["format"], f"{r['duration_s']:.1f}", f"{r['imu_rate_hz']:.4g}",
@@ -81,6 +82,8 @@ def describe_recordings(data_cfg) -> None:
              r["split"]] for r in rows]
     print(f"== {data_cfg.root}: {len(rows)} recordings")
     print(evaluation_io.markdown_table(header, body))
+    for path, reason in load_log.skipped.items():
+        print(f"skipped: {path}: {reason}")
 
 
 def main(argv):

@@ -3,6 +3,8 @@ one recording under two names refused, the IMU clock never silently repaired, ev
 the recordings folder loaded or named as skipped, and one set of physical bounds in every
 reader (pidio_jax.data.recordings, rosbag, tum, plain_csv, parsing)."""
 
+import os
+import shutil
 
 import numpy as np
 import pytest
@@ -146,3 +148,97 @@ def test_a_local_reordering_is_sorted_and_counted_in_describe_data(tmp_path, seq
     head = [h.strip() for h in table.splitlines()[1].strip("|").split("|")]
     row = [x.strip() for x in table.splitlines()[3].strip("|").split("|")]
     assert row[0] == "a" and row[head.index("out of order")] == "25"
+
+
+# --------------------------------------------------------------------------------------------
+# Nothing is skipped without a word
+# --------------------------------------------------------------------------------------------
+def _two(root, seq, other):
+    root.mkdir()
+    rf.write_seq("csv_tum", str(root / "a"), seq)
+    rf.write_seq("csv_tum", str(root / "b"), other)
+
+
+def test_every_entry_is_loaded_or_named_once_as_skipped(tmp_path, seq, other, capsys):
+    from experiments import describe_data
+
+    root = tmp_path / "recs"
+    _two(root, seq, other)
+    (root / "notes.txt").write_text("walk 1: left the building\n")
+    (root / "empty").mkdir()
+    (root / ".hidden").write_text("x")
+    (root / "lone.tum").write_text("1 0 0 0 0 0 0 1\n")
+    os.symlink(str(root / "gone.bag"), str(root / "link.bag"))
+    os.mkfifo(str(root / "pipe"))
+    want = {"notes.txt": "not a recording format", "empty": "not a recording",
+            ".hidden": "hidden", "lone.tum": "TUM truth file without",
+            "link.bag": "which does not exist", "pipe": "FIFO"}
+    log = recordings.LoadLog()
+    with pytest.warns(UserWarning) as caught:
+        found = recordings.list_recordings(root, log)
+        recordings.list_recordings(root, log)  # the same load: said once
+    assert [n for n, _, _ in found] == ["a", "b"]
+    said = [str(w.message) for w in caught]
+    assert len(said) == len(want), said
+    for entry, reason in want.items():
+        path = str(root / entry)
+        assert reason in log.skipped[path], (entry, log.skipped[path])
+        assert [m for m in said if m.startswith(f"{path}: ")] == [
+            f"{path}: {log.skipped[path]}; skipped"]
+    with pytest.warns(UserWarning):
+        describe_data.describe_recordings(_config(root).data)
+    out = capsys.readouterr().out
+    for entry in want:
+        assert f"skipped: {root / entry}: " in out
+
+
+def test_a_bare_mcap_is_read_and_a_bare_db3_or_a_folder_without_metadata_is_named(
+        tmp_path, seq, other):
+    root = tmp_path / "recs"
+    _two(root, seq, other)
+    bag = rf.write_seq("mcap", str(tmp_path / "bag"), seq)
+    shutil.copy(os.path.join(bag, "bag.mcap"), root / "c_bare.mcap")
+    found = {n: f for n, _, f in recordings.list_recordings(root)}
+    assert found == {"a": "csv_tum", "b": "csv_tum", "c_bare": "ros2"}
+    (part,) = recordings.read_recording(root / "c_bare.mcap")
+    np.testing.assert_array_equal(part.gyro, seq.gyro)
+    os.remove(root / "c_bare.mcap")
+    db3 = rf.write_seq("sqlite3", str(tmp_path / "db"), other)
+    shutil.copy(os.path.join(db3, "db.db3"), root / "c_bare.db3")
+    with pytest.raises(DataFormatError) as e:
+        recordings.list_recordings(root)
+    _one_line(e, "c_bare.db3", "metadata.yaml is missing")
+    os.remove(root / "c_bare.db3")
+    os.makedirs(root / "c_folder")
+    shutil.copy(os.path.join(db3, "db.db3"), root / "c_folder" / "db.db3")
+    with pytest.raises(DataFormatError) as e:
+        recordings.list_recordings(root)
+    _one_line(e, "c_folder", "db.db3", "metadata.yaml is missing")
+
+
+@pytest.mark.timeout(60, method="thread")
+@pytest.mark.parametrize("where", ["ros2_storage", "csv", "tum", "bag"])
+def test_a_fifo_in_place_of_a_recording_file_is_refused_before_any_open(tmp_path, seq, other,
+                                                                          where):
+    """A FIFO that nothing writes blocks any open of it: the loaders refuse it from its
+    ``os.stat``. Should one wait on it, the thread timeout ends the run (sqlite retries an
+    interrupted open, so a signal could not)."""
+    root = tmp_path / "recs"
+    _two(root, seq, other)
+    if where == "ros2_storage":
+        bag = rf.write_seq("sqlite3", str(root / "c"), seq)
+        fifo = os.path.join(bag, "c.db3")
+    elif where == "bag":
+        fifo = str(root / "c.bag")
+    else:
+        fifo = str(root / f"a.{where}")
+    if os.path.exists(fifo):
+        os.remove(fifo)
+    os.mkfifo(fifo)
+    splits = {"train": ("a", "c") if where == "ros2_storage" else ("a",), "test": ("b",)}
+    c = _config(root, **splits)
+    for call in (lambda: recordings.describe(c.data), lambda: recordings.resolve(c.data),
+                 lambda: _load(root, **splits)):
+        with pytest.raises(DataFormatError) as e:
+            call()
+        _one_line(e, fifo, "FIFO", "refused before opening")

@@ -2,7 +2,7 @@
 command: training's recordings folder, ``describe_data``, ``evaluate`` and ``predict``).
 
 * ``ros1``: a file ``NAME.bag``;
-* ``ros2``: a folder holding ``metadata.yaml``;
+* ``ros2``: a folder holding ``metadata.yaml``, or a bare ``NAME.mcap`` file;
 * ``euroc``: a folder holding ``mav0/`` (the EuRoC / ASL layout), or that ``mav0`` folder itself
   (holding ``imu0/``);
 * ``kitti``: a folder holding ``oxts/`` (a KITTI raw extract drive);
@@ -42,6 +42,8 @@ def detect_format(path: str | os.PathLike) -> str | None:
     ext = os.path.splitext(base)[1].lower()
     if ext == ".bag":
         return "ros1"
+    if ext == ".mcap":
+        return "ros2"
     if ext == ".csv" and os.path.isfile(tum_path_for(path)):
         return "csv_tum"
     if base.startswith("imu") and base.endswith(".csv") and base[3:-4].isdigit():

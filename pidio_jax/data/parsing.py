@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 
 import numpy as np
 
@@ -28,6 +29,36 @@ MAX_LINE_CHARS = 64 * 1024
 MAX_FILE_BYTES = 1 << 30
 
 
+def special_kind(path: str | os.PathLike) -> str | None:
+    """What the file at ``path`` is when it is a special file ("a FIFO (named pipe)", "a
+    socket", "a device"), from ``os.stat`` (links followed) without opening it; None for a
+    regular file, a folder or nothing there."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
+        return None
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "a special file"
+
+
+def require_regular(path: str | os.PathLike) -> None:
+    """Refuses a special file (:func:`special_kind`) before anything opens it: reading a FIFO
+    or a device can wait forever.
+
+    Raises:
+      DataFormatError: naming the file and what it is.
+    """
+    kind = special_kind(path)
+    if kind is not None:
+        raise DataFormatError(path, None, f"{kind}, not a regular file: refused before opening "
+                              "it (reading it could wait forever)")
+
+
 def iter_lines(path: str):
     """The lines of a text file, read one at a time with bounded memory.
 
@@ -39,9 +70,11 @@ def iter_lines(path: str):
       newline, and whether a newline ended it (only the file's last line may lack one).
 
     Raises:
-      DataFormatError: the file is missing, larger than :data:`MAX_FILE_BYTES`, or holds a
-        line longer than :data:`MAX_LINE_CHARS` (naming the file and the line).
+      DataFormatError: the file is missing, a special file (:func:`require_regular`), larger
+        than :data:`MAX_FILE_BYTES`, or holds a line longer than :data:`MAX_LINE_CHARS` (naming
+        the file and the line).
     """
+    require_regular(path)
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "file not found")
     with open(path, encoding="utf-8", errors="replace") as f:

@@ -85,6 +85,7 @@ def _read(path: str):
     """``(t, gyro, acc, line numbers (M,))`` of a plain CSV (see :func:`read_plain_csv`)."""
     from pidio_jax.data import parsing
 
+    parsing.require_regular(path)
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
     data = parsing.RowBuffer(len(COLUMNS))

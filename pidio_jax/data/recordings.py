@@ -3,7 +3,8 @@
 One recording is one of:
 
 * ``NAME.bag``: a ROS 1 bag (:mod:`pidio_jax.data.rosbag`);
-* ``NAME/`` holding ``metadata.yaml``: a ROS 2 bag (sqlite3 or mcap storage);
+* ``NAME/`` holding ``metadata.yaml``: a ROS 2 bag (sqlite3 or mcap storage); ``NAME.mcap``:
+  a bare ROS 2 mcap file;
 * ``NAME.csv`` + ``NAME.tum``: a plain IMU CSV and its TUM truth (:mod:`pidio_jax.data.tum`);
 * ``NAME/mav0/``: the EuRoC / ASL layout (``imu0/data.csv`` and
   ``state_groundtruth_estimate0/data.csv``, read by :func:`pidio_jax.data.euroc.parse_asl_csv`).
@@ -104,40 +105,48 @@ def recording_format(path: str | os.PathLike) -> str | None:
     return fmt if fmt in FORMATS else None
 
 
-def list_recordings(root: str | os.PathLike) -> list[tuple[str, str, str]]:
+def list_recordings(root: str | os.PathLike,
+                    load_log: LoadLog | None = None) -> list[tuple[str, str, str]]:
     """The recordings in a folder, sorted by name.
 
     Every entry of ``root`` that is a recording (see the module docstring) is one, named by
-    its stem; ``NAME.tum`` files go with their CSV, other entries are ignored (a link to
-    nothing with a warning naming it).
+    its stem; ``NAME.tum`` files go with their CSV. Every other entry is named once (per
+    ``load_log``) in a warning ``<path>: <reason>; skipped`` and kept in ``load_log.skipped``
+    (:func:`skip_reason`: hidden, a link to nothing, a special file, a folder that is not a
+    recording, a file of no recording format, a TUM file without its CSV).
 
     Args:
       root: the folder.
+      load_log: the load's :class:`LoadLog` (default: a new one).
 
     Returns:
       ``[(name, path, format)]`` with format one of :data:`FORMATS`.
 
     Raises:
       DataFormatError: naming the folder when it is missing or holds no recording, or two
-        recordings share a name; naming a CSV that has no TUM file beside it.
+        recordings share a name; naming a CSV that has no TUM file beside it, an entry that is
+        meant as a recording and cannot be one (:func:`skip_reason`).
     """
     root = os.fspath(root)
+    load_log = LoadLog() if load_log is None else load_log
     if not os.path.isdir(root):
         raise DataFormatError(root, None, "recordings folder not found")
     found: dict[str, tuple[str, str]] = {}
     for entry in sorted(os.listdir(root)):
-        if entry.startswith("."):
-            continue
         path = os.path.join(root, entry)
-        fmt = recording_format(path)
+        fmt = None if entry.startswith(".") else recording_format(path)
         if fmt is None:
-            if os.path.islink(path) and not os.path.exists(path):
-                warnings.warn(f"{path}: a link to {os.readlink(path)}, which does not exist; "
-                              "skipped", stacklevel=2)
+            reason = skip_reason(path)
+            if reason is not None and ("skipped", path) not in load_log.said:
+                load_log.said.add(("skipped", path))
+                load_log.skipped[path] = reason
+                warnings.warn(f"{path}: {reason}; skipped", stacklevel=2)
             continue
-        if fmt == "csv_tum" and not os.path.isfile(tum.tum_path_for(path)):
-            raise DataFormatError(path, None, f"no truth file {tum.tum_path_for(path)} beside "
-                                  "it (a recording is NAME.csv + NAME.tum)")
+        if fmt == "csv_tum":
+            parsing.require_regular(tum.tum_path_for(path))
+            if not os.path.isfile(tum.tum_path_for(path)):
+                raise DataFormatError(path, None, f"no truth file {tum.tum_path_for(path)} "
+                                      "beside it (a recording is NAME.csv + NAME.tum)")
         name = os.path.splitext(entry)[0] if os.path.isfile(path) else entry
         if name in found:
             raise DataFormatError(root, None, f"two recordings named {name!r}: "
@@ -145,8 +154,50 @@ def list_recordings(root: str | os.PathLike) -> list[tuple[str, str, str]]:
         found[name] = (path, fmt)
     if not found:
         raise DataFormatError(root, None, "no recordings (want NAME.bag, a ROS 2 bag folder "
-                              "NAME/ with metadata.yaml, NAME.csv + NAME.tum, or NAME/mav0/)")
+                              "NAME/ with metadata.yaml, NAME.mcap, NAME.csv + NAME.tum, or "
+                              "NAME/mav0/)")
     return [(name, path, fmt) for name, (path, fmt) in sorted(found.items())]
+
+
+#: Extensions of the files that are (part of) a recording: a special file of one is refused.
+_RECORDING_EXTENSIONS = (".bag", ".mcap", ".db3", ".csv", ".tum")
+
+
+def skip_reason(path: str) -> str | None:
+    """Why an entry of a recordings folder that is not a recording is skipped (None: it is
+    part of one, a ``NAME.tum`` beside its ``NAME.csv``).
+
+    Raises:
+      DataFormatError: the entry is meant as a recording and cannot be read as one: a special
+        file (a FIFO, socket or device: refused before any open) with a recording's extension,
+        a bare ROS 2 ``.db3`` or a folder of ROS 2 storage files without ``metadata.yaml``.
+    """
+    base = os.path.basename(path)
+    ext = os.path.splitext(base)[1].lower()
+    if base.startswith("."):
+        return "hidden (its name starts with '.')"
+    if os.path.islink(path) and not os.path.exists(path):
+        return f"a link to {os.readlink(path)}, which does not exist"
+    kind = parsing.special_kind(path)
+    if kind is not None:
+        if ext in _RECORDING_EXTENSIONS:
+            parsing.require_regular(path)
+        return f"{kind}, not a regular file (never opened)"
+    no_metadata = ("metadata.yaml is missing: a ROS 2 bag is its folder with metadata.yaml "
+                   "(`ros2 bag reindex` writes it); a bare .mcap file reads as it is")
+    if os.path.isdir(path):
+        storage = sorted(e for e in os.listdir(path) if e.lower().endswith((".db3", ".mcap")))
+        if storage:
+            raise DataFormatError(path, None, f"a folder of ROS 2 storage files "
+                                  f"({', '.join(storage[:3])}) but {no_metadata}")
+        return "a folder that is not a recording (no metadata.yaml, no mav0/)"
+    if ext == ".db3":
+        raise DataFormatError(path, None, f"a bare ROS 2 sqlite3 file; {no_metadata}")
+    if ext == ".tum":
+        csv = os.path.splitext(path)[0] + ".csv"
+        return None if os.path.isfile(csv) else f"a TUM truth file without {csv} beside it"
+    return ("not a recording format (want NAME.bag, a ROS 2 bag folder, NAME.mcap, NAME.csv "
+            "+ NAME.tum, or NAME/mav0/)")
 
 
 def interpolate_poses(truth_t_ns, rot, pos, t_ns) -> tuple[np.ndarray, np.ndarray]:
@@ -584,11 +635,14 @@ class LoadLog:
       read: {(path, mtime, size, options): parts} of the recordings :func:`resolve` read to
         measure the rate, taken (and removed) by the :func:`load` given the same log, so that
         each file is read once in the load.
-      said: the default-split log lines already given in the load.
+      said: the default-split log lines and skipped entries already given in the load.
+      skipped: {path: reason} of the entries of ``data.root`` that are not recordings
+        (:func:`list_recordings`).
     """
 
     read: dict = dataclasses.field(default_factory=dict)
     said: set = dataclasses.field(default_factory=set)
+    skipped: dict = dataclasses.field(default_factory=dict)
 
 
 def data_block(c) -> None:
@@ -733,7 +787,7 @@ def resolve(data_cfg, load_log: LoadLog | None = None) -> None:
         return
     load_log = LoadLog() if load_log is None else load_log
     opts = options(data_cfg)
-    found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
+    found = {name: path for name, path, _ in list_recordings(data_cfg.root, load_log)}
     chosen = split_names(list(found), _ids(data_cfg), load_log)
     rates = {}
     for name in [n for n in found if any(n in chosen[s] for s in chosen)]:
@@ -765,7 +819,7 @@ def load(data_cfg, ids, load_log: LoadLog | None = None) -> dict[str, list[ImuSe
     recording read). Two recordings of the splits holding the same IMU samples are refused
     (:func:`check_unique`)."""
     load_log = LoadLog() if load_log is None else load_log
-    found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
+    found = {name: path for name, path, _ in list_recordings(data_cfg.root, load_log)}
     chosen = split_names(list(found), ids, load_log)
     opts, rate = options(data_cfg), float(data_cfg.rate_hz)
     try:
@@ -778,7 +832,7 @@ def load(data_cfg, ids, load_log: LoadLog | None = None) -> dict[str, list[ImuSe
             for split in ("train", "test", "val")}
 
 
-def describe(data_cfg) -> list[dict]:
+def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
     """One row per recording of ``data_cfg.root`` (``experiments.describe_data``): ``name``,
     ``format``, ``duration_s`` (of its kept parts), ``imu_rate_hz`` / ``truth_rate_hz``
     (measured), ``topics`` (IMU, truth; bags only), ``dropped`` (IMU samples outside the
@@ -786,9 +840,11 @@ def describe(data_cfg) -> list[dict]:
     (dropouts and IMU gaps it was split at), ``parts``, ``split`` ("train", "val", "test"
     or "unused", by ``data.splits``) and ``out_of_order`` (IMU samples locally out of time
     order: sorted in a bag, dropped in an EuRoC folder; a clock jump back is an error,
-    :func:`~pidio_jax.data.parsing.check_clock`)."""
-    found = list_recordings(data_cfg.root)
-    chosen = split_names([n for n, _, _ in found], _ids(data_cfg))
+    :func:`~pidio_jax.data.parsing.check_clock`). The entries skipped are kept in
+    ``load_log.skipped`` (:func:`list_recordings`)."""
+    load_log = LoadLog() if load_log is None else load_log
+    found = list_recordings(data_cfg.root, load_log)
+    chosen = split_names([n for n, _, _ in found], _ids(data_cfg), load_log)
     opts = options(data_cfg)
     rows = []
     for name, path, fmt in found:

@@ -1,7 +1,10 @@
 """Reader and writer of IMU and ground-truth streams in ROS 1 bags and ROS 2 bag folders.
 
 A ROS 1 bag is one ``NAME.bag`` file; a ROS 2 bag is a folder ``NAME/`` holding
-``metadata.yaml`` and its storage files (sqlite3 ``.db3`` or ``.mcap``). Both are read with
+``metadata.yaml`` and its storage files (sqlite3 ``.db3`` or ``.mcap``), or a bare ``NAME.mcap``
+file (an mcap file holds its own topics and counts; a bare ``.db3`` does not in every
+distribution, and needs its folder). A special file (a FIFO in place of a storage file) is
+refused before anything is opened. Both are read with
 `rosbags <https://gitlab.com/ternaris/rosbags>`_ (pure Python, no ROS install), messages
 deserialised with the type definitions stored in the bag. A ROS 2 bag recorded before Jazzy
 stores none (``metadata.yaml`` versions 4 to 8, sqlite3 without ``message_definitions``, mcap
@@ -35,7 +38,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from pidio_jax import constants
-from pidio_jax.data.parsing import MIN_QUAT_NORM, check_clock
+from pidio_jax.data.parsing import MIN_QUAT_NORM, check_clock, require_regular
 from pidio_jax.data.types import DataFormatError
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -163,13 +166,30 @@ def _reader2_class():
     return _Reader2
 
 
+def is_bare_mcap(path: str | os.PathLike) -> bool:
+    """True when ``path`` is a file ``NAME.mcap``: a ROS 2 bag's mcap storage without its
+    folder (the file holds its own topics, counts and, from Iron on, definitions)."""
+    return os.fspath(path).lower().endswith(".mcap") and os.path.isfile(path)
+
+
+def _require_regular_files(path: str) -> None:
+    """Refuses a bag that is, or a ROS 2 bag folder that holds, a special file (a FIFO in
+    place of a storage file), before rosbags opens anything."""
+    require_regular(path)
+    if os.path.isdir(path):
+        for entry in sorted(os.listdir(path)):
+            require_regular(os.path.join(path, entry))
+
+
 def _open(path: str, ros_distro: str = DEFAULT_ROS_DISTRO):
     from rosbags.highlevel import AnyReader
 
-    if not (path.endswith(".bag") and os.path.isfile(path)) and not is_ros2_bag(path):
-        raise DataFormatError(path, None, "not a ROS 1 bag file (NAME.bag) or a ROS 2 bag "
-                              "folder (with metadata.yaml)")
-    if not is_ros2_bag(path):
+    _require_regular_files(path)
+    ros1 = path.endswith(".bag") and os.path.isfile(path)
+    if not ros1 and not is_ros2_bag(path) and not is_bare_mcap(path):
+        raise DataFormatError(path, None, "not a ROS 1 bag file (NAME.bag), a ROS 2 bag "
+                              "folder (with metadata.yaml) or a ROS 2 mcap file (NAME.mcap)")
+    if ros1:
         return AnyReader([pathlib.Path(path)])
     reader = AnyReader([pathlib.Path(path)], default_typestore=_typestore(ros_distro))
     reader.readers = [_reader2_class()(pathlib.Path(path))]
@@ -455,7 +475,8 @@ def read_bag(
     """Reads the IMU and truth streams of a ROS 1 bag or a ROS 2 bag folder.
 
     Args:
-      path: ``NAME.bag`` (ROS 1) or a ROS 2 bag folder (``metadata.yaml``; sqlite3 or mcap).
+      path: ``NAME.bag`` (ROS 1), a ROS 2 bag folder (``metadata.yaml``; sqlite3 or mcap) or
+        a bare ROS 2 ``NAME.mcap``.
       imu_topic: the ``sensor_msgs/msg/Imu`` topic (default: the only one).
       truth_topic: the truth topic, of a type of :data:`TRUTH_TYPES` (default: the only one).
       use_receive_time: take the bag's receive times instead of the header stamps.

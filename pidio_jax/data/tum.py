@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from pidio_jax.data.parsing import MIN_QUAT_NORM, UNIT_QUAT_TOLERANCE, is_float
+from pidio_jax.data.parsing import MIN_QUAT_NORM, UNIT_QUAT_TOLERANCE, is_float, require_regular
 from pidio_jax.data.plain_csv import read_plain_csv, write_plain_csv
 from pidio_jax.data.types import DataFormatError
 
@@ -48,6 +48,7 @@ def read_tum(path: str | os.PathLike, *, unit_quaternion: bool = False,
         increase, a quaternion of (near) zero norm or, with ``unit_quaternion``, not unit.
     """
     path = os.fspath(path)
+    require_regular(path)
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
     data, lines = _rows(path)
@@ -144,6 +145,8 @@ def read_csv_tum(csv_path: str | os.PathLike, tum_path: str | os.PathLike | None
     """
     csv_path = os.fspath(csv_path)
     tum = tum_path_for(csv_path) if tum_path is None else os.fspath(tum_path)
+    require_regular(csv_path)
+    require_regular(tum)
     if not os.path.isfile(csv_path):
         raise DataFormatError(csv_path, None, "no such file")
     if not os.path.isfile(tum):
