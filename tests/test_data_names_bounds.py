@@ -242,3 +242,63 @@ def test_a_fifo_in_place_of_a_recording_file_is_refused_before_any_open(tmp_path
         with pytest.raises(DataFormatError) as e:
             call()
         _one_line(e, fifo, "FIFO", "refused before opening")
+
+
+# --------------------------------------------------------------------------------------------
+# One set of physical bounds in every reader
+# --------------------------------------------------------------------------------------------
+def _write(fmt, base, seq, t_ns=None, acc=None, pos=None, gyro=None):
+    t_ns = rf.stamps(seq) if t_ns is None else t_ns
+    return rf.write(fmt, base, t_ns, seq.gyro if gyro is None else gyro,
+                    seq.acc if acc is None else acc, rf.stamps(seq),
+                    seq.pos if pos is None else pos, rf.rdf.matrix_to_quat_xyzw(seq.rot))
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "mcap"])
+def test_a_bag_value_outside_the_physical_bounds_is_one_line(tmp_path, seq, fmt):
+    acc = seq.acc.copy()
+    acc[100, 0] = 5e4  # m/s^2: no IMU reports it
+    with pytest.raises(DataFormatError) as e:
+        recordings.read_recording(_write(fmt, tmp_path / "acc", seq, acc=acc))
+    _one_line(e, "topic /imu, message 101", "linear_acceleration.x = 50000.0 m/s^2",
+              "physical bound", "<= 1000 m/s^2")
+    pos = seq.pos.copy()
+    pos[50] = (1e12, 0.0, 0.0)
+    with pytest.raises(DataFormatError) as e:
+        recordings.read_recording(_write(fmt, tmp_path / "pos", seq, pos=pos))
+    _one_line(e, "topic /truth, message 51", "position", "norm 1e+12 m", "1e+07 m")
+
+
+def test_the_bounds_of_a_bag_hold_the_samples_in_the_units_given(tmp_path):
+    """A bag in deg/s turning up to 290 deg/s: inside the bound once ``gyro_scale`` makes it
+    rad/s; without it, one line with the likely cause."""
+    fast = synthetic.simulate_sequence("aggressive", 3.0, rate_hz=100, seed=2)
+    path = _write("ros1", tmp_path / "deg", fast, gyro=np.degrees(fast.gyro))
+    assert np.abs(np.degrees(fast.gyro)).max() > 100.0
+    (part,) = recordings.read_recording(path, gyro_scale=np.pi / 180)
+    np.testing.assert_allclose(part.gyro, fast.gyro, rtol=1e-12)
+    with pytest.raises(DataFormatError) as e:
+        recordings.read_recording(path)
+    _one_line(e, "topic /imu, message", "rad/s is outside the physical bound", "in deg/s?")
+
+
+def test_tum_and_csv_values_outside_the_bounds_are_one_line_naming_the_line(tmp_path, seq):
+    from pidio_jax.data import tum
+
+    pos = seq.pos.copy()
+    pos[20, 1] = 1e300
+    path = _write("csv_tum", tmp_path / "pos", seq, pos=pos)
+    with pytest.raises(DataFormatError) as e:  # was a LinAlgError traceback
+        recordings.read_recording(path)
+    _one_line(e, "pos.tum, line 22", "y = 1e+300", "1e+07 m")  # 1 header line
+    t_ns = rf.stamps(seq)
+    stray = t_ns.copy()
+    stray[-1] += int(2e6 * 1e9)  # a stamp 23 days after the others
+    path = _write("csv_tum", tmp_path / "stray", seq, t_ns=stray)
+    with pytest.raises(DataFormatError) as e:
+        recordings.read_recording(path)
+    _one_line(e, "stray.csv, line 301", "t - t[0] = ", "<= 1e+06 s")
+    (tmp_path / "huge.tum").write_text("1e300 0 0 0 0 0 0 1\n1e300 0 0 0 0 0 0 1\n")
+    with pytest.raises(DataFormatError) as e:
+        tum.read_tum(tmp_path / "huge.tum")
+    _one_line(e, "huge.tum, line 1", "t = 1e+300")

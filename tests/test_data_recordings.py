@@ -610,7 +610,8 @@ def test_gravity_removed_is_an_error(tmp_path, seqs, scale):
 
 
 def test_gyro_in_deg_s_is_an_error_and_gyro_scale_fixes_it(tmp_path):
-    seq = synthetic.simulate_sequence("aggressive", 3.0, rate_hz=100, seed=1)
+    # seed 5: under 100 deg/s, so that the units check, not the physical bound, names it
+    seq = synthetic.simulate_sequence("aggressive", 3.0, rate_hz=100, seed=5)
     t_ns = stamps(seq)
     path = write("ros1", tmp_path / "rec", t_ns, np.degrees(seq.gyro), seq.acc, t_ns, seq.pos,
                  rdf.matrix_to_quat_xyzw(seq.rot))

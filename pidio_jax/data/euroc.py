@@ -27,6 +27,7 @@ from pidio_jax.data.parsing import (
     MIN_QUAT_NORM,
     RowBuffer,
     check_bounds,
+    check_times,
     is_float,
     iter_lines,
     monotonic_keep,
@@ -170,6 +171,11 @@ def read_asl_tables(seq_dir: str, *, truth: bool = True,
                                                                       "m/s^2")):
             check_bounds(imu_path, imu, cols, limit, EUROC_IMU_FIELDS, unit=unit,
                          column_offset=1, first_line=head + 1)
+    check_times(imu_path, ts * 1e-9, numbers=np.arange(ts.size) + head + 1,
+                name="timestamp")
+    if truth:
+        check_times(gt_path, tg * 1e-9, numbers=np.arange(tg.size) + ghead + 1,
+                    name="timestamp")
     keep = monotonic_keep(ts)
     if not keep.all():
         first = int(np.nonzero(~keep)[0][0])

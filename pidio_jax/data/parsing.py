@@ -189,12 +189,22 @@ def is_float(s: str) -> bool:
         return False
 
 
-#: Physical bounds of the values the readers accept (larger magnitudes are format errors):
-#: acceleration (m/s^2, per axis), angular rate (rad/s, per axis), position norm (m; the Earth's
-#: radius is 6.4e6 m).
+#: Physical bounds of the values every reader accepts (ROS 1 and ROS 2 bags, CSV + TUM,
+#: EuRoC, KITTI, OxIOD, the plain CSV; a value outside is a format error naming the file, the
+#: line or message, the field and the value): specific force (m/s^2, per axis: about 100 g,
+#: over the full scale of MEMS accelerometers, +-16 g to +-32 g, and of tactical-grade IMUs,
+#: +-40 g, with margin), angular rate (rad/s, per axis: about 5700 deg/s, over the largest MEMS
+#: full scale, +-4000 deg/s = 70 rad/s, with margin), position norm (m; the Earth's radius is
+#: 6.4e6 m).
 MAX_ACC = 1000.0
 MAX_GYRO = 100.0
 MAX_POSITION = 1e7
+#: Largest magnitude of a timestamp, s: past the year 2096 on the Unix clock (int64
+#: nanoseconds hold 9.2e9 s).
+MAX_TIME_S = 4.0e9
+#: Longest time span of one recording's IMU or truth stream, s (11.6 days; a file of
+#: :data:`MAX_FILE_BYTES` holds about 17 h of a 100 Hz CSV): a later time is a stray stamp.
+MAX_SPAN_S = 1.0e6
 #: Smallest norm of a quaternion the readers normalise (the datasets' quaternions are unit to
 #: the printed precision; a norm near 0 is a tracking loss, not a rotation).
 MIN_QUAT_NORM = 1e-3
@@ -304,6 +314,53 @@ def check_clock(path: str, t_ns: np.ndarray, *, stream: str = "", item: str = "m
             f"intervals ({med * 1e-9:.6g} s each); not sorted (fix the clock, or cut the "
             "recording there)")
     return int(np.count_nonzero(back > 0))
+
+
+def check_rows(path: str, values: np.ndarray, limit: float, names: tuple[str, ...], *,
+               unit: str, numbers=None, item: str = "line", norm: bool = False,
+               stream: str = "", hint: str = "") -> None:
+    """Raise :class:`DataFormatError` for the first row of ``values`` outside a physical bound
+    (a stream's fields read row by row: a bag's messages, a TUM file's lines).
+
+    Args:
+      path: the file, for the message.
+      values: (N, C) the checked fields, named ``names`` (C).
+      limit: bound on each value's magnitude (or, with ``norm``, on each row's norm), in
+        ``unit``.
+      numbers: (N,) the 1-based line or message number of each row (default 1 .. N).
+      item: what a row is called (``line``: the number is the error's file line; ``message``);
+        stream: names the stream in the file (a bag's ``topic /imu``); hint: added to the
+        message (the likely cause).
+    """
+    v = np.asarray(values, np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = np.linalg.norm(v, axis=-1)[:, None] if norm else np.abs(v)
+    over = np.flatnonzero(~(x <= limit).all(-1))
+    if not over.size:
+        return
+    i = int(over[0])
+    n = i + 1 if numbers is None else int(np.asarray(numbers)[i])
+    head = (f"{stream}, " if stream else "") + ("" if item == "line" else f"{item} {n}: ")
+    if norm:
+        msg = (f"{head}position ({', '.join(names)}) has norm {float(x[i, 0]):.6g} "
+               f"{unit}, over the physical bound {limit:g} {unit}")
+    else:
+        c = int(np.argmax(~(x[i] <= limit)))
+        msg = (f"{head}{names[c]} = {float(v[i, c])!r} {unit} is outside the physical bound "
+               f"|{names[c]}| <= {limit:g} {unit}")
+    raise DataFormatError(path, n if item == "line" else None, msg + hint)
+
+
+def check_times(path: str, t_s: np.ndarray, *, numbers=None, item: str = "line",
+                stream: str = "", name: str = "t") -> None:
+    """Raise :class:`DataFormatError` for the first timestamp (s) over :data:`MAX_TIME_S` in
+    magnitude, or more than :data:`MAX_SPAN_S` after the stream's first (a stray stamp)."""
+    t = np.asarray(t_s, np.float64)
+    check_rows(path, t[:, None], MAX_TIME_S, (name,), unit="s", numbers=numbers, item=item,
+               stream=stream)
+    if t.size:
+        check_rows(path, (t - t[0])[:, None], MAX_SPAN_S, (f"{name} - {name}[0]",), unit="s",
+                   numbers=numbers, item=item, stream=stream)
 
 
 def monotonic_keep(t: np.ndarray) -> np.ndarray:

@@ -9,7 +9,9 @@ The file is read one line at a time (:func:`pidio_jax.data.parsing.iter_lines`: 
 :data:`~pidio_jax.data.parsing.MAX_LINE_CHARS` characters, files up to
 :data:`~pidio_jax.data.parsing.MAX_FILE_BYTES` bytes), and the values are held in the
 physical bounds of every reader: ``|w| <= MAX_GYRO`` rad/s and ``|a| <= MAX_ACC`` m/s^2 per
-axis (:data:`pidio_jax.data.parsing.MAX_GYRO`, :data:`~pidio_jax.data.parsing.MAX_ACC`).
+axis (:data:`pidio_jax.data.parsing.MAX_GYRO`, :data:`~pidio_jax.data.parsing.MAX_ACC`), times
+within :data:`~pidio_jax.data.parsing.MAX_TIME_S` and a span of
+:data:`~pidio_jax.data.parsing.MAX_SPAN_S` (:func:`~pidio_jax.data.parsing.check_times`).
 
 :func:`read_plain_csv_parts` splits a recording at its time gaps, as the other readers split
 theirs: an interval between two samples longer than ``max_gap_s`` (``data.max_bridge_s`` of the
@@ -124,6 +126,7 @@ def _read(path: str):
                 path, int(linenos[i]),
                 f"{COLUMNS[c]} (column {c + 1}) = {float(data[i, c])!r} {unit} is outside the "
                 f"physical bound |{COLUMNS[c]}| <= {limit:g} {unit}")
+    parsing.check_times(path, data[:, 0], numbers=linenos)
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
     if bad.size:
         k = int(bad[0])

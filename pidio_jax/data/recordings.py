@@ -232,13 +232,14 @@ def _seconds_to_ns(t: np.ndarray) -> np.ndarray:
 
 
 def _read_streams(path: str, fmt: str, imu_topic, truth_topic, use_receive_time,
-                  ros_distro=rosbag.DEFAULT_ROS_DISTRO) -> dict:
+                  ros_distro=rosbag.DEFAULT_ROS_DISTRO, scales=(1.0, 1.0)) -> dict:
     """The IMU and truth streams of one recording: imu_t_ns (N,), gyro, acc (N, 3), truth_t_ns
     (M,), pos (M, 3), quat_xyzw (M, 4), files, truth_where (names the truth in messages) and
-    the topics (bags only)."""
+    the topics (bags only); a bag's samples times ``scales`` (gyro, acc) are bounded."""
     if fmt in ("ros1", "ros2"):
         s = rosbag.read_bag(path, imu_topic=imu_topic, truth_topic=truth_topic,
-                            use_receive_time=use_receive_time, ros_distro=ros_distro)
+                            use_receive_time=use_receive_time, ros_distro=ros_distro,
+                            gyro_scale=scales[0], acc_scale=scales[1])
         return {"imu_t_ns": s.imu_t_ns, "gyro": s.gyro, "acc": s.acc,
                 "truth_t_ns": s.truth_t_ns, "pos": s.pos, "quat_xyzw": s.quat_xyzw,
                 "files": [path], "imu_where": f"{path}: topic {s.imu_topic}",
@@ -450,7 +451,8 @@ def read_recording(
                            ros_distro)
     fmt = _format_of(path)
     name = _name_of(path, fmt) if name is None else name
-    s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time, ros_distro)
+    s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time, ros_distro,
+                      (gyro_scale, acc_scale))
     ti, tt = _checked_times(s, truth_time_offset_s)
     gyro = np.asarray(s["gyro"], np.float64) * gyro_scale
     acc = np.asarray(s["acc"], np.float64) * acc_scale

@@ -38,7 +38,16 @@ from collections.abc import Mapping
 import numpy as np
 
 from pidio_jax import constants
-from pidio_jax.data.parsing import MIN_QUAT_NORM, check_clock, require_regular
+from pidio_jax.data.parsing import (
+    MAX_ACC,
+    MAX_GYRO,
+    MAX_POSITION,
+    MIN_QUAT_NORM,
+    check_clock,
+    check_rows,
+    check_times,
+    require_regular,
+)
 from pidio_jax.data.types import DataFormatError
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -464,6 +473,37 @@ def _check_finite(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray,
             "infinite values)")
 
 
+_IMU_FIELDS = ("angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
+               "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z")
+_TRUTH_FIELDS = ("position.x", "position.y", "position.z", "orientation.x", "orientation.y",
+                 "orientation.z", "orientation.w")
+
+
+def _check_values(path, imu_name, imu_t, imu_v, truth_name, tr_t, tr_v,
+                  scales=(1.0, 1.0)) -> None:
+    """Finite values and the physical bounds of every reader
+    (:data:`~pidio_jax.data.parsing.MAX_GYRO`, ``MAX_ACC`` of the samples times ``scales``
+    (gyro, acc), ``MAX_POSITION``, the stamps' ``MAX_TIME_S`` and ``MAX_SPAN_S``), each message
+    named by its 1-based index in the bag."""
+    _check_finite(path, imu_name, imu_t, imu_v, _IMU_FIELDS)
+    _check_finite(path, truth_name, tr_t, tr_v, _TRUTH_FIELDS)
+    imu, truth = {"item": "message", "stream": f"topic {imu_name}"}, {
+        "item": "message", "stream": f"topic {truth_name}"}
+    check_times(path, imu_t * 1e-9, name="stamp", **imu)
+    for cols, scale, limit, unit, opt, hint in (
+            (slice(0, 3), scales[0], MAX_GYRO, "rad/s", "gyro_scale", " (in deg/s? set "
+             f"data.gyro_scale={np.pi / 180!r})"),
+            (slice(3, 6), scales[1], MAX_ACC, "m/s^2", "acc_scale", " (in mg? set "
+             f"data.acc_scale={constants.STANDARD_GRAVITY / 1000!r})")):
+        names = _IMU_FIELDS[cols] if scale == 1.0 else tuple(
+            f"{n} * {opt}" for n in _IMU_FIELDS[cols])
+        check_rows(path, imu_v[:, cols] * scale, limit, names, unit=unit,
+                   hint=hint if scale == 1.0 else "", **imu)
+    check_times(path, tr_t * 1e-9, name="stamp", **truth)
+    check_rows(path, tr_v[:, 0:3], MAX_POSITION, _TRUTH_FIELDS[0:3], unit="m", norm=True,
+               **truth)
+
+
 def read_bag(
     path: str | os.PathLike,
     *,
@@ -471,6 +511,8 @@ def read_bag(
     truth_topic: str | None = None,
     use_receive_time: bool = False,
     ros_distro: str = DEFAULT_ROS_DISTRO,
+    gyro_scale: float = 1.0,
+    acc_scale: float = 1.0,
 ) -> BagStreams:
     """Reads the IMU and truth streams of a ROS 1 bag or a ROS 2 bag folder.
 
@@ -482,6 +524,8 @@ def read_bag(
       use_receive_time: take the bag's receive times instead of the header stamps.
       ros_distro: ROS 2 bags: the distribution (:data:`ROS_DISTROS`) whose standard message
         definitions read the types the bag does not define.
+      gyro_scale, acc_scale: the factors of the samples to rad/s and m/s^2, for the physical
+        bounds only (the streams are returned as stored).
 
     Returns:
       :class:`BagStreams`, both streams sorted by time.
@@ -490,7 +534,8 @@ def read_bag(
       DataFormatError: (one line naming the bag, and the topic where there is one) the bag is
         missing, truncated or corrupt; no topic or several fit and none was named; a topic's
         type is defined neither by the bag nor by ``ros_distro``; a topic has no messages; a
-        message holds NaN or inf; two messages of a stream share a stamp; a stream's clock
+        message holds NaN or inf or a value outside the physical bounds (:func:`_check_values`,
+        naming the message and the field); two messages of a stream share a stamp; a stream's clock
         jumps back (:func:`~pidio_jax.data.parsing.check_clock`; streams only locally out of
         order are sorted, with a warning); a quaternion has zero norm.
     """
@@ -512,13 +557,8 @@ def read_bag(
         if len(t) < 2:
             raise DataFormatError(path, None, f"topic {topic}: {len(t)} message(s), need at "
                                   "least 2")
-    _check_finite(path, imu_name, imu_t, imu_v, ("angular_velocity.x", "angular_velocity.y",
-                                                 "angular_velocity.z", "linear_acceleration.x",
-                                                 "linear_acceleration.y",
-                                                 "linear_acceleration.z"))
-    _check_finite(path, truth_name, tr_t, tr_v, ("position.x", "position.y", "position.z",
-                                                 "orientation.x", "orientation.y",
-                                                 "orientation.z", "orientation.w"))
+    _check_values(path, imu_name, imu_t, imu_v, truth_name, tr_t, tr_v,
+                  (gyro_scale, acc_scale))
     imu_t, imu_v, imu_reordered = _ordered(path, imu_name, imu_t, imu_v)
     tr_t, tr_v, truth_reordered = _ordered(path, truth_name, tr_t, tr_v)
     qn = np.linalg.norm(tr_v[:, 3:7], axis=-1)

@@ -14,7 +14,15 @@ import os
 
 import numpy as np
 
-from pidio_jax.data.parsing import MIN_QUAT_NORM, UNIT_QUAT_TOLERANCE, is_float, require_regular
+from pidio_jax.data.parsing import (
+    MAX_POSITION,
+    MAX_SPAN_S,
+    MAX_TIME_S,
+    MIN_QUAT_NORM,
+    UNIT_QUAT_TOLERANCE,
+    is_float,
+    require_regular,
+)
 from pidio_jax.data.plain_csv import read_plain_csv, write_plain_csv
 from pidio_jax.data.types import DataFormatError
 
@@ -44,7 +52,8 @@ def read_tum(path: str | os.PathLike, *, unit_quaternion: bool = False,
 
     Raises:
       DataFormatError: naming the file and line: missing file, no poses (unless
-        ``allow_empty``), a line without 8 numbers, NaN or inf, a timestamp that does not
+        ``allow_empty``), a line without 8 numbers, NaN or inf, a time or position outside the
+        physical bounds of every reader (:func:`_outside`), a timestamp that does not
         increase, a quaternion of (near) zero norm or, with ``unit_quaternion``, not unit.
     """
     path = os.fspath(path)
@@ -54,6 +63,11 @@ def read_tum(path: str | os.PathLike, *, unit_quaternion: bool = False,
     data, lines = _rows(path)
     if not lines and not allow_empty:
         raise DataFormatError(path, None, f"no poses (want lines {' '.join(TUM_COLUMNS)})")
+    for k, j in _outside(data):
+        raise DataFormatError(path, lines[k], f"{TUM_COLUMNS[j]} = {float(data[k, j])!r} is "
+                              "outside the physical bounds (|t| <= "
+                              f"{MAX_TIME_S:g} s, t - t[0] <= {MAX_SPAN_S:g} s, |(x, y, z)| <= "
+                              f"{MAX_POSITION:g} m)")
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0) if increasing else ()
     if len(bad):
         k = int(bad[0])
@@ -71,6 +85,23 @@ def read_tum(path: str | os.PathLike, *, unit_quaternion: bool = False,
         raise DataFormatError(path, lines[k], f"quaternion has norm {qn[k]:.3g} and cannot be "
                               "normalised")
     return data[:, 0].copy(), data[:, 1:4].copy(), data[:, 4:8].copy()
+
+
+def _outside(data: np.ndarray) -> list[tuple[int, int]]:
+    """[(row, column)] of the first value of (M, 8) TUM rows outside the physical bounds of
+    every reader (:data:`~pidio_jax.data.parsing.MAX_TIME_S`, ``MAX_SPAN_S``,
+    ``MAX_POSITION``; the column of a position is its largest coordinate), or []."""
+    if not data.shape[0]:
+        return []
+    t = data[:, 0]
+    with np.errstate(over="ignore"):
+        pos = np.linalg.norm(data[:, 1:4], axis=-1)
+    bad = (np.abs(t) > MAX_TIME_S) | (np.abs(t - t[0]) > MAX_SPAN_S) | (pos > MAX_POSITION)
+    if not bad.any():
+        return []
+    k = int(np.flatnonzero(bad)[0])
+    j = 0 if not pos[k] > MAX_POSITION else 1 + int(np.argmax(np.abs(data[k, 1:4])))
+    return [(k, j)]
 
 
 def _rows(path: str) -> tuple[np.ndarray, list[int]]:
