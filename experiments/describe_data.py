@@ -75,9 +75,9 @@ def describe_recordings(data_cfg) -> None:
     load_log = recordings.LoadLog()
     rows = recordings.describe(data_cfg, load_log)
     header = ["recording", "format", "duration (s)", "IMU (Hz)", "truth (Hz)", "topics",
-              "dropped", "out of order", "bridged", "split at", "parts", "split"]
+              "units", "dropped", "out of order", "bridged", "split at", "parts", "split"]
     body = [[r["name"], r["format"], f"{r['duration_s']:.1f}", f"{r['imu_rate_hz']:.4g}",
-             f"{r['truth_rate_hz']:.4g}", r["topics"], str(r["dropped"]),
+             f"{r['truth_rate_hz']:.4g}", r["topics"], r["units"], str(r["dropped"]),
              str(r["out_of_order"]), str(r["bridged"]), str(r["split_at"]), str(r["parts"]),
              r["split"]] for r in rows]
     print(f"== {data_cfg.root}: {len(rows)} recordings")

@@ -302,3 +302,37 @@ def test_tum_and_csv_values_outside_the_bounds_are_one_line_naming_the_line(tmp_
     with pytest.raises(DataFormatError) as e:
         tum.read_tum(tmp_path / "huge.tum")
     _one_line(e, "huge.tum, line 1", "t = 1e+300")
+
+
+# --------------------------------------------------------------------------------------------
+# Units per recording
+# --------------------------------------------------------------------------------------------
+def test_a_folder_mixing_units_reads_each_recording_in_its_declared_units(tmp_path, seq, other,
+                                                                        capsys):
+    import json
+    import warnings
+
+    from experiments import describe_data
+
+    root = tmp_path / "recs"
+    root.mkdir()
+    rf.write_seq("csv_tum", str(root / "a_si"), seq)
+    t = rf.stamps(other)
+    rf.write("ros1", str(root / "b_deg_g"), t, np.degrees(other.gyro), other.acc / 9.80665, t,
+             other.pos, rf.rdf.matrix_to_quat_xyzw(other.rot))
+    (root / "b_deg_g.units.json").write_text(json.dumps({"gyro": "deg/s", "acc": "g"}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the sidecar is part of its recording, not skipped
+        out = _load(root, train=("a_si",), test=("b_deg_g",))
+        rows = {r["name"]: r for r in recordings.describe(_config(root).data)}
+    (b,) = out["test"]
+    np.testing.assert_allclose(b.acc, other.acc, rtol=1e-12)
+    np.testing.assert_allclose(b.gyro, other.gyro, rtol=1e-12)
+    np.testing.assert_array_equal(out["train"][0].acc, seq.acc)
+    assert (rows["a_si"]["units"], rows["b_deg_g"]["units"]) == ("rad/s, m/s^2", "deg/s, g")
+    describe_data.describe_recordings(_config(root).data)
+    assert "| deg/s, g |" in capsys.readouterr().out
+    (root / "b_deg_g.units.json").write_text(json.dumps({"gyro": "rpm"}))
+    with pytest.raises(DataFormatError) as e:
+        _load(root, train=("a_si",), test=("b_deg_g",))
+    _one_line(e, "b_deg_g.units.json", "unknown unit 'rpm'")

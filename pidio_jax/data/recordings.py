@@ -60,6 +60,7 @@ import dataclasses
 import logging
 import math
 import os
+import types
 import warnings
 
 import numpy as np
@@ -193,6 +194,11 @@ def skip_reason(path: str) -> str | None:
         return "a folder that is not a recording (no metadata.yaml, no mav0/)"
     if ext == ".db3":
         raise DataFormatError(path, None, f"a bare ROS 2 sqlite3 file; {no_metadata}")
+    if base.endswith(UNITS_SUFFIX):
+        stem = path[: -len(UNITS_SUFFIX)]
+        mine = [stem + e for e in ("", ".bag", ".mcap", ".csv")]
+        return None if any(recording_format(p) for p in mine) else (
+            "a units file without its recording")
     if ext == ".tum":
         csv = os.path.splitext(path)[0] + ".csv"
         return None if os.path.isfile(csv) else f"a TUM truth file without {csv} beside it"
@@ -675,7 +681,78 @@ def _key(path: str, opts: dict) -> tuple:
     return path, st.st_mtime_ns, st.st_size, repr(sorted(opts.items()))
 
 
+#: The sidecar file of a recording that declares its units: ``NAME.units.json`` beside
+#: ``NAME.bag``, ``NAME.mcap``, ``NAME.csv`` or the folder ``NAME/``.
+UNITS_SUFFIX = ".units.json"
+#: The units a sidecar may declare, with their factors to rad/s and m/s^2.
+GYRO_UNITS = types.MappingProxyType({"rad/s": 1.0, "deg/s": _DEG})
+ACC_UNITS = types.MappingProxyType({"m/s^2": 1.0, "g": STANDARD_GRAVITY,
+                                    "mg": STANDARD_GRAVITY / 1000.0})
+
+
+def units_path_for(path: str | os.PathLike) -> str:
+    """The units sidecar of the recording at ``path`` (:data:`UNITS_SUFFIX`)."""
+    path = os.path.normpath(os.fspath(path))
+    return (os.path.splitext(path)[0] if os.path.isfile(path) else path) + UNITS_SUFFIX
+
+
+def read_units(path: str | os.PathLike) -> dict | None:
+    """The units the sidecar of the recording at ``path`` declares, as
+    ``{"gyro_scale": .., "acc_scale": .., "gyro": unit, "acc": unit}``; None without one.
+
+    A sidecar is a JSON object ``{"gyro": "deg/s", "acc": "g"}`` (either key may be left
+    out: rad/s, m/s^2), units of :data:`GYRO_UNITS` and :data:`ACC_UNITS`.
+
+    Raises:
+      DataFormatError: naming the sidecar: not JSON, not such an object, or an unknown unit.
+    """
+    import json
+
+    side = units_path_for(path)
+    if not os.path.lexists(side):
+        return None
+    parsing.require_regular(side)
+    want = (f"want a JSON object like {{\"gyro\": \"deg/s\", \"acc\": \"g\"}} (gyro: "
+            f"{', '.join(GYRO_UNITS)}; acc: {', '.join(ACC_UNITS)})")
+    try:
+        with open(side, encoding="utf-8") as f:
+            d = json.load(f)
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise DataFormatError(side, None, f"cannot read it ({err}); {want}") from None
+    if not isinstance(d, dict) or set(d) - {"gyro", "acc"}:
+        raise DataFormatError(side, None, want)
+    gyro, acc = d.get("gyro", "rad/s"), d.get("acc", "m/s^2")
+    if gyro not in GYRO_UNITS or acc not in ACC_UNITS:
+        bad = gyro if gyro not in GYRO_UNITS else acc
+        raise DataFormatError(side, None, f"unknown unit {bad!r}; {want}")
+    return {"gyro_scale": GYRO_UNITS[gyro], "acc_scale": ACC_UNITS[acc], "gyro": gyro,
+            "acc": acc}
+
+
+def _options_for(path: str, opts: dict) -> dict:
+    """The options of the recording at ``path``: ``opts`` with the scales of its units sidecar
+    (:func:`read_units`) when it has one (the sidecar wins over ``data.acc_scale`` /
+    ``data.gyro_scale``)."""
+    units = read_units(path)
+    if units is None:
+        return opts
+    return {**opts, "gyro_scale": units["gyro_scale"], "acc_scale": units["acc_scale"]}
+
+
+def units_of(meta: dict) -> str:
+    """The units a recording was read in (its parts' ``meta["options"]`` scales), e.g.
+    ``"deg/s, g"``; a scale of no named unit is printed as a factor."""
+    o = meta["options"]
+    names = []
+    for scale, table, base in ((o["gyro_scale"], GYRO_UNITS, "rad/s"),
+                               (o["acc_scale"], ACC_UNITS, "m/s^2")):
+        named = [u for u, f in table.items() if math.isclose(f, scale, rel_tol=1e-12)]
+        names.append(named[0] if named else f"{scale:g} {base}")
+    return ", ".join(names)
+
+
 def _read(path: str, name: str, opts: dict, rate_hz, load_log: LoadLog) -> list[ImuSequence]:
+    opts = _options_for(path, opts)
     key = _key(path, opts)
     parts = load_log.read.pop(key, None)
     if parts is None:
@@ -794,8 +871,9 @@ def resolve(data_cfg, load_log: LoadLog | None = None) -> None:
     rates = {}
     for name in [n for n in found if any(n in chosen[s] for s in chosen)]:
         path = found[name]
-        parts = read_recording(path, name=name, **opts)
-        load_log.read[_key(path, opts)] = parts
+        own = _options_for(path, opts)
+        parts = read_recording(path, name=name, **own)
+        load_log.read[_key(path, own)] = parts
         rates[name] = float(parts[0].meta["measured_rate_hz"])
     median = float(np.median(list(rates.values())))
     odd = {n: r for n, r in rates.items() if abs(r / median - 1.0) > parsing.RATE_TOLERANCE}
@@ -842,7 +920,8 @@ def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
     (dropouts and IMU gaps it was split at), ``parts``, ``split`` ("train", "val", "test"
     or "unused", by ``data.splits``) and ``out_of_order`` (IMU samples locally out of time
     order: sorted in a bag, dropped in an EuRoC folder; a clock jump back is an error,
-    :func:`~pidio_jax.data.parsing.check_clock`). The entries skipped are kept in
+    :func:`~pidio_jax.data.parsing.check_clock`) and ``units`` (:func:`units_of`: those of
+    its sidecar, :func:`read_units`, or of the config). The entries skipped are kept in
     ``load_log.skipped`` (:func:`list_recordings`)."""
     load_log = LoadLog() if load_log is None else load_log
     found = list_recordings(data_cfg.root, load_log)
@@ -850,7 +929,7 @@ def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
     opts = options(data_cfg)
     rows = []
     for name, path, fmt in found:
-        parts = read_recording(path, name=name, **opts)
+        parts = read_recording(path, name=name, **_options_for(path, opts))
         m = parts[0].meta
         topics = ", ".join(t for t in (m.get("imu_topic"), m.get("truth_topic")) if t) or "-"
         where = [s for s in ("train", "val", "test") if name in chosen[s]]
@@ -863,7 +942,7 @@ def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
             "bridged": int(m["truth_dropouts_bridged"]),
             "split_at": int(m["truth_dropouts_split"] + m["imu_gaps_split"]),
             "parts": len(parts), "split": "+".join(where) or "unused",
-            "out_of_order": int(m["imu_out_of_order"]),
+            "out_of_order": int(m["imu_out_of_order"]), "units": units_of(m),
         })
     return rows
 
