@@ -336,3 +336,48 @@ def test_a_folder_mixing_units_reads_each_recording_in_its_declared_units(tmp_pa
     with pytest.raises(DataFormatError) as e:
         _load(root, train=("a_si",), test=("b_deg_g",))
     _one_line(e, "b_deg_g.units.json", "unknown unit 'rpm'")
+
+
+# --------------------------------------------------------------------------------------------
+# Bounded memory for every text format
+# --------------------------------------------------------------------------------------------
+def test_a_tum_file_has_the_size_and_line_limits_of_every_text_reader(tmp_path):
+    from pidio_jax.data import euroc, parsing, tum
+
+    huge = tmp_path / "huge.tum"
+    with open(huge, "wb") as f:  # sparse: no disk used, 2 GiB of zero bytes, no newline
+        f.truncate(2 << 30)
+    for read in (tum.read_tum, lambda p: euroc.parse_asl_csv(p, ("timestamp", "a"))):
+        with pytest.raises(DataFormatError) as e:
+            read(str(huge))
+        _one_line(e, "huge.tum: file is 2147483648 bytes, larger than any recording")
+    long = tmp_path / "long.tum"
+    long.write_text("1 0 0 0 0 0 0 1\n" + "2 " * parsing.MAX_LINE_CHARS + "\n")
+    with pytest.raises(DataFormatError) as e:
+        tum.read_tum(long)
+    _one_line(e, "long.tum, line 2", "line longer than 65536 characters")
+
+
+def test_the_text_readers_allocate_their_rows_once(tmp_path, seq, monkeypatch):
+    """The TUM, plain CSV and EuRoC readers size their row buffers from the file's line count
+    (no doubling: the rows' arrays are the memory held) and give the rows written back."""
+    from pidio_jax.data import euroc, parsing, plain_csv, tum
+
+    grown = []
+    append = parsing.RowBuffer.append
+
+    def spy(self, values):
+        if self.n == self.buf.shape[0]:
+            grown.append(self.buf.shape)
+        append(self, values)
+
+    monkeypatch.setattr(parsing.RowBuffer, "append", spy)
+    csv = rf.write_seq("csv_tum", str(tmp_path / "rec"), seq)
+    folder = rf.write_seq("euroc", str(tmp_path / "asl"), seq)
+    t, pos, quat = tum.read_tum(tum.tum_path_for(csv))
+    np.testing.assert_array_equal(pos, seq.pos)
+    tc, gyro, _ = plain_csv.read_plain_csv(csv)
+    np.testing.assert_array_equal(gyro, seq.gyro)
+    a = euroc.read_asl_tables(folder)
+    np.testing.assert_array_equal(a.imu[:, 0:3], seq.gyro)
+    assert len(t) == len(tc) == len(a.imu_t_ns) == len(seq) > 256 and not grown

@@ -28,6 +28,7 @@ from pidio_jax.data.parsing import (
     RowBuffer,
     check_bounds,
     check_times,
+    count_lines,
     is_float,
     iter_lines,
     monotonic_keep,
@@ -67,7 +68,8 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
         :data:`MAX_FILE_BYTES`; or an empty file.
     """
     ncols = len(names)
-    ts, vals = RowBuffer(1, np.int64), RowBuffer(ncols - 1)
+    cap = count_lines(path)  # sized once: bounded memory
+    ts, vals = RowBuffer(1, np.int64, capacity=cap), RowBuffer(ncols - 1, capacity=cap)
     head = 0
     blank = None  # first of the blank lines since the last data row (fine only at the end)
     for ln, line, newline in iter_lines(path):
@@ -105,7 +107,7 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
         vals.append(v)
     if not vals.n:
         raise DataFormatError(path, None, "no data rows")
-    return ts.array()[:, 0], vals.array(), head
+    return ts.array(copy=False)[:, 0], vals.array(copy=False), head
 
 
 def check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:

@@ -78,10 +78,7 @@ def iter_lines(path: str):
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "file not found")
     with open(path, encoding="utf-8", errors="replace") as f:
-        size = os.fstat(f.fileno()).st_size
-        if size > MAX_FILE_BYTES:
-            raise DataFormatError(path, None, f"file is {size} bytes, larger than any recording "
-                                  f"({MAX_FILE_BYTES} bytes at most)")
+        _check_size(path, os.fstat(f.fileno()).st_size)
         lineno = 0
         while True:
             text = f.readline(MAX_LINE_CHARS + 2)
@@ -107,12 +104,40 @@ def read_lines(path: str) -> tuple[list[str], bool]:
     return lines, ends_with_newline
 
 
+def _check_size(path: str, size: int) -> None:
+    if size > MAX_FILE_BYTES:
+        raise DataFormatError(path, None, f"file is {size} bytes, larger than any recording "
+                              f"({MAX_FILE_BYTES} bytes at most)")
+
+
+def count_lines(path: str) -> int:
+    """The number of lines of a file (newlines, plus a last line without one), counted in
+    1 MiB binary blocks (bounded memory): an upper bound on its rows, to size a
+    :class:`RowBuffer` once.
+
+    Raises:
+      DataFormatError: the file is a special file (:func:`require_regular`) or larger than
+        :data:`MAX_FILE_BYTES` (before reading it).
+    """
+    require_regular(path)
+    if not os.path.isfile(path):
+        return 0  # the reader names the missing file
+    n, last = 0, b"\n"
+    with open(path, "rb") as f:
+        _check_size(path, os.fstat(f.fileno()).st_size)
+        while block := f.read(1 << 20):
+            n += block.count(b"\n")
+            last = block[-1:]
+    return n + (last != b"\n")
+
+
 class RowBuffer:
     """A growing (n, ncols) table of ``dtype`` (a doubling buffer: rows are held as packed
-    numbers, never as Python objects)."""
+    numbers, never as Python objects). With ``capacity`` (the rows there can be at most,
+    :func:`count_lines`) it is allocated once."""
 
-    def __init__(self, ncols: int, dtype=np.float64):
-        self.buf = np.empty((256, ncols), dtype)
+    def __init__(self, ncols: int, dtype=np.float64, capacity: int = 256):
+        self.buf = np.empty((max(int(capacity), 1), ncols), dtype)
         self.n = 0
 
     def append(self, values) -> None:
@@ -123,8 +148,9 @@ class RowBuffer:
         self.buf[self.n] = values
         self.n += 1
 
-    def array(self) -> np.ndarray:
-        return self.buf[: self.n].copy()
+    def array(self, copy: bool = True) -> np.ndarray:
+        """The rows (a view of the buffer without ``copy``)."""
+        return self.buf[: self.n].copy() if copy else self.buf[: self.n]
 
 
 def parse_numeric_table(

@@ -90,8 +90,9 @@ def _read(path: str):
     parsing.require_regular(path)
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
-    data = parsing.RowBuffer(len(COLUMNS))
-    linenos, header = parsing.RowBuffer(1, np.int64), False
+    cap = parsing.count_lines(path)  # sized once: bounded memory
+    data = parsing.RowBuffer(len(COLUMNS), capacity=cap)
+    linenos, header = parsing.RowBuffer(1, np.int64, capacity=cap), False
     for lineno, text, _ in parsing.iter_lines(path):
         text = text.strip()
         if not text or text.startswith("#"):
@@ -114,11 +115,11 @@ def _read(path: str):
         linenos.append(lineno)
     if not data.n:
         raise DataFormatError(path, None, f"no samples (want lines {','.join(COLUMNS)})")
-    data = data.array()
-    linenos = linenos.array()[:, 0]
+    data = data.array(copy=False)
+    linenos = linenos.array(copy=False)[:, 0]
     for cols, limit, unit in ((range(1, 4), parsing.MAX_GYRO, "rad/s"),
                               (range(4, 7), parsing.MAX_ACC, "m/s^2")):
-        over = np.flatnonzero((np.abs(data[:, cols]) > limit).any(-1))
+        over = np.flatnonzero((np.abs(data[:, cols.start:cols.stop]) > limit).any(-1))
         if over.size:
             i = int(over[0])
             c = next(c for c in cols if abs(data[i, c]) > limit)

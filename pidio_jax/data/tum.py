@@ -10,6 +10,7 @@ spaces (commas are accepted too); blank lines and lines starting with ``#`` are 
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -20,7 +21,10 @@ from pidio_jax.data.parsing import (
     MAX_TIME_S,
     MIN_QUAT_NORM,
     UNIT_QUAT_TOLERANCE,
+    RowBuffer,
+    count_lines,
     is_float,
+    iter_lines,
     require_regular,
 )
 from pidio_jax.data.plain_csv import read_plain_csv, write_plain_csv
@@ -48,7 +52,8 @@ def read_tum(path: str | os.PathLike, *, unit_quaternion: bool = False,
       allow_empty: a file without poses gives empty arrays instead of an error.
 
     Returns:
-      ``(t (M,) s, pos (M, 3) m, quat_xyzw (M, 4))`` float64, world-from-body.
+      ``(t (M,) s, pos (M, 3) m, quat_xyzw (M, 4))`` float64, world-from-body (views of one
+      (M, 8) table).
 
     Raises:
       DataFormatError: naming the file and line: missing file, no poses (unless
@@ -61,30 +66,30 @@ def read_tum(path: str | os.PathLike, *, unit_quaternion: bool = False,
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
     data, lines = _rows(path)
-    if not lines and not allow_empty:
+    if not lines.size and not allow_empty:
         raise DataFormatError(path, None, f"no poses (want lines {' '.join(TUM_COLUMNS)})")
     for k, j in _outside(data):
-        raise DataFormatError(path, lines[k], f"{TUM_COLUMNS[j]} = {float(data[k, j])!r} is "
-                              "outside the physical bounds (|t| <= "
+        raise DataFormatError(path, int(lines[k]), f"{TUM_COLUMNS[j]} = {float(data[k, j])!r} "
+                              "is outside the physical bounds (|t| <= "
                               f"{MAX_TIME_S:g} s, t - t[0] <= {MAX_SPAN_S:g} s, |(x, y, z)| <= "
                               f"{MAX_POSITION:g} m)")
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0) if increasing else ()
     if len(bad):
         k = int(bad[0])
-        raise DataFormatError(path, lines[k + 1], f"timestamp {float(data[k + 1, 0])!r} s does "
-                              f"not increase (previous {float(data[k, 0])!r} s)")
+        raise DataFormatError(path, int(lines[k + 1]), f"timestamp {float(data[k + 1, 0])!r} s "
+                              f"does not increase (previous {float(data[k, 0])!r} s)")
     qn = np.linalg.norm(data[:, 4:8], axis=-1)
     if unit_quaternion:
         off = np.flatnonzero(np.abs(qn - 1.0) > UNIT_QUAT_TOLERANCE)
         if off.size:
             k = int(off[0])
-            raise DataFormatError(path, lines[k], f"quaternion (qx qy qz qw) has norm "
+            raise DataFormatError(path, int(lines[k]), f"quaternion (qx qy qz qw) has norm "
                                   f"{qn[k]:.6g}, not 1")
     elif (qn < MIN_QUAT_NORM).any():
         k = int(np.flatnonzero(qn < MIN_QUAT_NORM)[0])
-        raise DataFormatError(path, lines[k], f"quaternion has norm {qn[k]:.3g} and cannot be "
-                              "normalised")
-    return data[:, 0].copy(), data[:, 1:4].copy(), data[:, 4:8].copy()
+        raise DataFormatError(path, int(lines[k]), f"quaternion has norm {qn[k]:.3g} and cannot "
+                              "be normalised")
+    return data[:, 0], data[:, 1:4], data[:, 4:8]  # views of the rows: no second copy
 
 
 def _outside(data: np.ndarray) -> list[tuple[int, int]]:
@@ -104,31 +109,35 @@ def _outside(data: np.ndarray) -> list[tuple[int, int]]:
     return [(k, j)]
 
 
-def _rows(path: str) -> tuple[np.ndarray, list[int]]:
-    """(M, 8) float64 rows of a TUM file and their 1-based line numbers."""
-    rows, lines = [], []
+def _rows(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 8) float64 rows of a TUM file and (M,) their 1-based line numbers, read one line at
+    a time into buffers sized once from the file's line count
+    (:func:`~pidio_jax.data.parsing.iter_lines`: the file-size and line-length limits of every
+    text reader; bounded memory: the rows' arrays and nothing per line)."""
+    cap = count_lines(path)
+    rows = RowBuffer(len(TUM_COLUMNS), capacity=cap)
+    lines = RowBuffer(1, np.int64, capacity=cap)
     want = " ".join(TUM_COLUMNS)
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for lineno, text in enumerate(f, 1):
-            text = text.strip()
-            if not text or text.startswith("#"):
-                continue
-            fields = text.replace(",", " ").split()
-            if len(fields) != len(TUM_COLUMNS):
-                raise DataFormatError(path, lineno, f"{len(fields)} fields, want "
-                                      f"{len(TUM_COLUMNS)} (expected 8 numbers: {want})")
-            try:
-                values = [float(x) for x in fields]
-            except ValueError:
-                bad = next(x for x in fields if not is_float(x))
-                raise DataFormatError(path, lineno, f"{bad!r} is not a number (want "
-                                      f"{want})") from None
-            if not all(np.isfinite(values)):
-                raise DataFormatError(path, lineno, f"value is not finite: {text[:80]!r} holds "
-                                      "a non-finite number")
-            rows.append(values)
-            lines.append(lineno)
-    return np.asarray(rows, np.float64).reshape(-1, len(TUM_COLUMNS)), lines
+    for lineno, text, _ in iter_lines(path):
+        text = text.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = text.replace(",", " ").split()
+        if len(fields) != len(TUM_COLUMNS):
+            raise DataFormatError(path, lineno, f"{len(fields)} fields, want "
+                                  f"{len(TUM_COLUMNS)} (expected 8 numbers: {want})")
+        try:
+            values = [float(x) for x in fields]
+        except ValueError:
+            bad = next(x for x in fields if not is_float(x))
+            raise DataFormatError(path, lineno, f"{bad!r} is not a number (want "
+                                  f"{want})") from None
+        if not all(math.isfinite(v) for v in values):
+            raise DataFormatError(path, lineno, f"value is not finite: {text[:80]!r} holds "
+                                  "a non-finite number")
+        rows.append(values)
+        lines.append(lineno)
+    return rows.array(copy=False), lines.array(copy=False)[:, 0]
 
 
 def write_tum(path: str | os.PathLike, t, pos, quat_xyzw) -> None:
