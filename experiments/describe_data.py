@@ -72,14 +72,18 @@ def describe_recordings(data_cfg) -> None:
     from pidio_jax import evaluation_io
     from pidio_jax.data import recordings
 
-    rows = recordings.describe(data_cfg)
+    load_log = recordings.LoadLog()
+    rows = recordings.describe(data_cfg, load_log)
     header = ["recording", "format", "duration (s)", "IMU (Hz)", "truth (Hz)", "topics",
-              "dropped", "bridged", "split at", "parts", "split"]
+              "units", "dropped", "out of order", "bridged", "split at", "parts", "split"]
     body = [[r["name"], r["format"], f"{r['duration_s']:.1f}", f"{r['imu_rate_hz']:.4g}",
-             f"{r['truth_rate_hz']:.4g}", r["topics"], str(r["dropped"]), str(r["bridged"]),
-             str(r["split_at"]), str(r["parts"]), r["split"]] for r in rows]
+             f"{r['truth_rate_hz']:.4g}", r["topics"], r["units"], str(r["dropped"]),
+             str(r["out_of_order"]), str(r["bridged"]), str(r["split_at"]), str(r["parts"]),
+             r["split"]] for r in rows]
     print(f"== {data_cfg.root}: {len(rows)} recordings")
     print(evaluation_io.markdown_table(header, body))
+    for path, reason in load_log.skipped.items():
+        print(f"skipped: {path}: {reason}")
 
 
 def main(argv):

@@ -27,6 +27,8 @@ from pidio_jax.data.parsing import (
     MIN_QUAT_NORM,
     RowBuffer,
     check_bounds,
+    check_times,
+    count_lines,
     is_float,
     iter_lines,
     monotonic_keep,
@@ -66,7 +68,8 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
         :data:`MAX_FILE_BYTES`; or an empty file.
     """
     ncols = len(names)
-    ts, vals = RowBuffer(1, np.int64), RowBuffer(ncols - 1)
+    cap = count_lines(path)  # sized once: bounded memory
+    ts, vals = RowBuffer(1, np.int64, capacity=cap), RowBuffer(ncols - 1, capacity=cap)
     head = 0
     blank = None  # first of the blank lines since the last data row (fine only at the end)
     for ln, line, newline in iter_lines(path):
@@ -104,7 +107,7 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
         vals.append(v)
     if not vals.n:
         raise DataFormatError(path, None, "no data rows")
-    return ts.array()[:, 0], vals.array(), head
+    return ts.array(copy=False)[:, 0], vals.array(copy=False), head
 
 
 def check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
@@ -170,6 +173,11 @@ def read_asl_tables(seq_dir: str, *, truth: bool = True,
                                                                       "m/s^2")):
             check_bounds(imu_path, imu, cols, limit, EUROC_IMU_FIELDS, unit=unit,
                          column_offset=1, first_line=head + 1)
+    check_times(imu_path, ts * 1e-9, numbers=np.arange(ts.size) + head + 1,
+                name="timestamp")
+    if truth:
+        check_times(gt_path, tg * 1e-9, numbers=np.arange(tg.size) + ghead + 1,
+                    name="timestamp")
     keep = monotonic_keep(ts)
     if not keep.all():
         first = int(np.nonzero(~keep)[0][0])

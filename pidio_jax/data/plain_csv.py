@@ -9,7 +9,9 @@ The file is read one line at a time (:func:`pidio_jax.data.parsing.iter_lines`: 
 :data:`~pidio_jax.data.parsing.MAX_LINE_CHARS` characters, files up to
 :data:`~pidio_jax.data.parsing.MAX_FILE_BYTES` bytes), and the values are held in the
 physical bounds of every reader: ``|w| <= MAX_GYRO`` rad/s and ``|a| <= MAX_ACC`` m/s^2 per
-axis (:data:`pidio_jax.data.parsing.MAX_GYRO`, :data:`~pidio_jax.data.parsing.MAX_ACC`).
+axis (:data:`pidio_jax.data.parsing.MAX_GYRO`, :data:`~pidio_jax.data.parsing.MAX_ACC`), times
+within :data:`~pidio_jax.data.parsing.MAX_TIME_S` and a span of
+:data:`~pidio_jax.data.parsing.MAX_SPAN_S` (:func:`~pidio_jax.data.parsing.check_times`).
 
 :func:`read_plain_csv_parts` splits a recording at its time gaps, as the other readers split
 theirs: an interval between two samples longer than ``max_gap_s`` (``data.max_bridge_s`` of the
@@ -85,10 +87,12 @@ def _read(path: str):
     """``(t, gyro, acc, line numbers (M,))`` of a plain CSV (see :func:`read_plain_csv`)."""
     from pidio_jax.data import parsing
 
+    parsing.require_regular(path)
     if not os.path.isfile(path):
         raise DataFormatError(path, None, "no such file")
-    data = parsing.RowBuffer(len(COLUMNS))
-    linenos, header = parsing.RowBuffer(1, np.int64), False
+    cap = parsing.count_lines(path)  # sized once: bounded memory
+    data = parsing.RowBuffer(len(COLUMNS), capacity=cap)
+    linenos, header = parsing.RowBuffer(1, np.int64, capacity=cap), False
     for lineno, text, _ in parsing.iter_lines(path):
         text = text.strip()
         if not text or text.startswith("#"):
@@ -111,11 +115,11 @@ def _read(path: str):
         linenos.append(lineno)
     if not data.n:
         raise DataFormatError(path, None, f"no samples (want lines {','.join(COLUMNS)})")
-    data = data.array()
-    linenos = linenos.array()[:, 0]
+    data = data.array(copy=False)
+    linenos = linenos.array(copy=False)[:, 0]
     for cols, limit, unit in ((range(1, 4), parsing.MAX_GYRO, "rad/s"),
                               (range(4, 7), parsing.MAX_ACC, "m/s^2")):
-        over = np.flatnonzero((np.abs(data[:, cols]) > limit).any(-1))
+        over = np.flatnonzero((np.abs(data[:, cols.start:cols.stop]) > limit).any(-1))
         if over.size:
             i = int(over[0])
             c = next(c for c in cols if abs(data[i, c]) > limit)
@@ -123,6 +127,7 @@ def _read(path: str):
                 path, int(linenos[i]),
                 f"{COLUMNS[c]} (column {c + 1}) = {float(data[i, c])!r} {unit} is outside the "
                 f"physical bound |{COLUMNS[c]}| <= {limit:g} {unit}")
+    parsing.check_times(path, data[:, 0], numbers=linenos)
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
     if bad.size:
         k = int(bad[0])

@@ -3,7 +3,8 @@
 One recording is one of:
 
 * ``NAME.bag``: a ROS 1 bag (:mod:`pidio_jax.data.rosbag`);
-* ``NAME/`` holding ``metadata.yaml``: a ROS 2 bag (sqlite3 or mcap storage);
+* ``NAME/`` holding ``metadata.yaml``: a ROS 2 bag (sqlite3 or mcap storage); ``NAME.mcap``:
+  a bare ROS 2 mcap file;
 * ``NAME.csv`` + ``NAME.tum``: a plain IMU CSV and its TUM truth (:mod:`pidio_jax.data.tum`);
 * ``NAME/mav0/``: the EuRoC / ASL layout (``imu0/data.csv`` and
   ``state_groundtruth_estimate0/data.csv``, read by :func:`pidio_jax.data.euroc.parse_asl_csv`).
@@ -38,7 +39,8 @@ None (velocity comes from the positions, see
 ("recording"), ``format``, ``rate_hz``, ``measured_rate_hz``, ``truth_rate_hz``, ``units``,
 ``files``, ``imu_topic``/``truth_topic`` (None but for bags), ``dropped_outside_truth``
 (before, after), ``dropped_in_gaps`` (samples inside the truth's span dropped: in truth
-dropouts over ``max_bridge_s``, or in parts under 2 samples), the dropout counts, ``part`` (k,
+dropouts over ``max_bridge_s``, or in parts under 2 samples), the dropout counts,
+``imu_out_of_order`` (IMU samples locally out of time order, sorted or dropped), ``part`` (k,
 parts), ``mean_acc_norm`` (m/s^2), ``gyro_truth_ratio`` (None when unchecked) and ``options``.
 Every problem is a :class:`~pidio_jax.data.types.DataFormatError`, one line naming the file
 (and the topic of a bag): the readers' (:func:`pidio_jax.data.rosbag.read_bag`,
@@ -58,13 +60,14 @@ import dataclasses
 import logging
 import math
 import os
+import types
 import warnings
 
 import numpy as np
 
 from pidio_jax import lie
 from pidio_jax.constants import STANDARD_GRAVITY, UNITS
-from pidio_jax.data import euroc, formats, parsing, rosbag, tum
+from pidio_jax.data import euroc, formats, manifest, parsing, rosbag, tum
 from pidio_jax.data.sensors import HANDHELD_NOISE
 from pidio_jax.data.types import DataFormatError, ImuSequence
 from pidio_jax.registry import Rate, Source
@@ -88,6 +91,9 @@ GYRO_CHECK_MIN_ANGLE = 1.0
 #: reach when the truth turns too little for the ratio check.
 GYRO_FULL_SCALE = 2000.0 * math.pi / 180.0
 _DEG = math.pi / 180.0
+#: The arrays of a part whose content digest tells two recordings' IMU samples apart
+#: (:func:`check_unique`).
+IMU_DIGEST_ARRAYS = ("t", "gyro", "acc")
 
 
 def recording_format(path: str | os.PathLike) -> str | None:
@@ -100,40 +106,48 @@ def recording_format(path: str | os.PathLike) -> str | None:
     return fmt if fmt in FORMATS else None
 
 
-def list_recordings(root: str | os.PathLike) -> list[tuple[str, str, str]]:
+def list_recordings(root: str | os.PathLike,
+                    load_log: LoadLog | None = None) -> list[tuple[str, str, str]]:
     """The recordings in a folder, sorted by name.
 
     Every entry of ``root`` that is a recording (see the module docstring) is one, named by
-    its stem; ``NAME.tum`` files go with their CSV, other entries are ignored (a link to
-    nothing with a warning naming it).
+    its stem; ``NAME.tum`` files go with their CSV. Every other entry is named once (per
+    ``load_log``) in a warning ``<path>: <reason>; skipped`` and kept in ``load_log.skipped``
+    (:func:`skip_reason`: hidden, a link to nothing, a special file, a folder that is not a
+    recording, a file of no recording format, a TUM file without its CSV).
 
     Args:
       root: the folder.
+      load_log: the load's :class:`LoadLog` (default: a new one).
 
     Returns:
       ``[(name, path, format)]`` with format one of :data:`FORMATS`.
 
     Raises:
       DataFormatError: naming the folder when it is missing or holds no recording, or two
-        recordings share a name; naming a CSV that has no TUM file beside it.
+        recordings share a name; naming a CSV that has no TUM file beside it, an entry that is
+        meant as a recording and cannot be one (:func:`skip_reason`).
     """
     root = os.fspath(root)
+    load_log = LoadLog() if load_log is None else load_log
     if not os.path.isdir(root):
         raise DataFormatError(root, None, "recordings folder not found")
     found: dict[str, tuple[str, str]] = {}
     for entry in sorted(os.listdir(root)):
-        if entry.startswith("."):
-            continue
         path = os.path.join(root, entry)
-        fmt = recording_format(path)
+        fmt = None if entry.startswith(".") else recording_format(path)
         if fmt is None:
-            if os.path.islink(path) and not os.path.exists(path):
-                warnings.warn(f"{path}: a link to {os.readlink(path)}, which does not exist; "
-                              "skipped", stacklevel=2)
+            reason = skip_reason(path)
+            if reason is not None and ("skipped", path) not in load_log.said:
+                load_log.said.add(("skipped", path))
+                load_log.skipped[path] = reason
+                warnings.warn(f"{path}: {reason}; skipped", stacklevel=2)
             continue
-        if fmt == "csv_tum" and not os.path.isfile(tum.tum_path_for(path)):
-            raise DataFormatError(path, None, f"no truth file {tum.tum_path_for(path)} beside "
-                                  "it (a recording is NAME.csv + NAME.tum)")
+        if fmt == "csv_tum":
+            parsing.require_regular(tum.tum_path_for(path))
+            if not os.path.isfile(tum.tum_path_for(path)):
+                raise DataFormatError(path, None, f"no truth file {tum.tum_path_for(path)} "
+                                      "beside it (a recording is NAME.csv + NAME.tum)")
         name = os.path.splitext(entry)[0] if os.path.isfile(path) else entry
         if name in found:
             raise DataFormatError(root, None, f"two recordings named {name!r}: "
@@ -141,8 +155,55 @@ def list_recordings(root: str | os.PathLike) -> list[tuple[str, str, str]]:
         found[name] = (path, fmt)
     if not found:
         raise DataFormatError(root, None, "no recordings (want NAME.bag, a ROS 2 bag folder "
-                              "NAME/ with metadata.yaml, NAME.csv + NAME.tum, or NAME/mav0/)")
+                              "NAME/ with metadata.yaml, NAME.mcap, NAME.csv + NAME.tum, or "
+                              "NAME/mav0/)")
     return [(name, path, fmt) for name, (path, fmt) in sorted(found.items())]
+
+
+#: Extensions of the files that are (part of) a recording: a special file of one is refused.
+_RECORDING_EXTENSIONS = (".bag", ".mcap", ".db3", ".csv", ".tum")
+
+
+def skip_reason(path: str) -> str | None:
+    """Why an entry of a recordings folder that is not a recording is skipped (None: it is
+    part of one, a ``NAME.tum`` beside its ``NAME.csv``).
+
+    Raises:
+      DataFormatError: the entry is meant as a recording and cannot be read as one: a special
+        file (a FIFO, socket or device: refused before any open) with a recording's extension,
+        a bare ROS 2 ``.db3`` or a folder of ROS 2 storage files without ``metadata.yaml``.
+    """
+    base = os.path.basename(path)
+    ext = os.path.splitext(base)[1].lower()
+    if base.startswith("."):
+        return "hidden (its name starts with '.')"
+    if os.path.islink(path) and not os.path.exists(path):
+        return f"a link to {os.readlink(path)}, which does not exist"
+    kind = parsing.special_kind(path)
+    if kind is not None:
+        if ext in _RECORDING_EXTENSIONS:
+            parsing.require_regular(path)
+        return f"{kind}, not a regular file (never opened)"
+    no_metadata = ("metadata.yaml is missing: a ROS 2 bag is its folder with metadata.yaml "
+                   "(`ros2 bag reindex` writes it); a bare .mcap file reads as it is")
+    if os.path.isdir(path):
+        storage = sorted(e for e in os.listdir(path) if e.lower().endswith((".db3", ".mcap")))
+        if storage:
+            raise DataFormatError(path, None, f"a folder of ROS 2 storage files "
+                                  f"({', '.join(storage[:3])}) but {no_metadata}")
+        return "a folder that is not a recording (no metadata.yaml, no mav0/)"
+    if ext == ".db3":
+        raise DataFormatError(path, None, f"a bare ROS 2 sqlite3 file; {no_metadata}")
+    if base.endswith(UNITS_SUFFIX):
+        stem = path[: -len(UNITS_SUFFIX)]
+        mine = [stem + e for e in ("", ".bag", ".mcap", ".csv")]
+        return None if any(recording_format(p) for p in mine) else (
+            "a units file without its recording")
+    if ext == ".tum":
+        csv = os.path.splitext(path)[0] + ".csv"
+        return None if os.path.isfile(csv) else f"a TUM truth file without {csv} beside it"
+    return ("not a recording format (want NAME.bag, a ROS 2 bag folder, NAME.mcap, NAME.csv "
+            "+ NAME.tum, or NAME/mav0/)")
 
 
 def interpolate_poses(truth_t_ns, rot, pos, t_ns) -> tuple[np.ndarray, np.ndarray]:
@@ -177,19 +238,21 @@ def _seconds_to_ns(t: np.ndarray) -> np.ndarray:
 
 
 def _read_streams(path: str, fmt: str, imu_topic, truth_topic, use_receive_time,
-                  ros_distro=rosbag.DEFAULT_ROS_DISTRO) -> dict:
+                  ros_distro=rosbag.DEFAULT_ROS_DISTRO, scales=(1.0, 1.0)) -> dict:
     """The IMU and truth streams of one recording: imu_t_ns (N,), gyro, acc (N, 3), truth_t_ns
     (M,), pos (M, 3), quat_xyzw (M, 4), files, truth_where (names the truth in messages) and
-    the topics (bags only)."""
+    the topics (bags only); a bag's samples times ``scales`` (gyro, acc) are bounded."""
     if fmt in ("ros1", "ros2"):
         s = rosbag.read_bag(path, imu_topic=imu_topic, truth_topic=truth_topic,
-                            use_receive_time=use_receive_time, ros_distro=ros_distro)
+                            use_receive_time=use_receive_time, ros_distro=ros_distro,
+                            gyro_scale=scales[0], acc_scale=scales[1])
         return {"imu_t_ns": s.imu_t_ns, "gyro": s.gyro, "acc": s.acc,
                 "truth_t_ns": s.truth_t_ns, "pos": s.pos, "quat_xyzw": s.quat_xyzw,
                 "files": [path], "imu_where": f"{path}: topic {s.imu_topic}",
                 "truth_where": f"{path}: topic {s.truth_topic}",
                 "imu_topic": s.imu_topic, "truth_topic": s.truth_topic,
-                "topics": {k: (v.msgtype, v.count) for k, v in s.topics.items()}}
+                "topics": {k: (v.msgtype, v.count) for k, v in s.topics.items()},
+                "imu_out_of_order": s.imu_reordered}
     _no_topics(path, fmt, imu_topic, truth_topic, use_receive_time)
     if fmt == "csv_tum":
         t, gyro, acc, tt, pos, quat = tum.read_csv_tum(path)
@@ -213,10 +276,12 @@ def _read_euroc_streams(path: str) -> dict:
         os.path.normpath(path)) == "mav0" else path
     a = euroc.read_asl_tables(seq_dir)
     keep = a.keep
+    parsing.check_clock(a.imu_path, a.imu_t_ns, item="line", first=a.imu_head + 1)
     return {"imu_t_ns": a.imu_t_ns[keep], "gyro": a.imu[keep, 0:3], "acc": a.imu[keep, 3:6],
             "truth_t_ns": a.truth_t_ns, "pos": a.truth[:, 0:3],
             "quat_xyzw": a.truth[:, [4, 5, 6, 3]], "files": [a.imu_path, a.truth_path],
-            "imu_where": a.imu_path, "truth_where": a.truth_path}
+            "imu_where": a.imu_path, "truth_where": a.truth_path,
+            "imu_out_of_order": int(np.count_nonzero(~keep))}
 
 
 # --------------------------------------------------------------------------------------------
@@ -392,7 +457,8 @@ def read_recording(
                            ros_distro)
     fmt = _format_of(path)
     name = _name_of(path, fmt) if name is None else name
-    s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time, ros_distro)
+    s = _read_streams(path, fmt, imu_topic, truth_topic, use_receive_time, ros_distro,
+                      (gyro_scale, acc_scale))
     ti, tt = _checked_times(s, truth_time_offset_s)
     gyro = np.asarray(s["gyro"], np.float64) * gyro_scale
     acc = np.asarray(s["acc"], np.float64) * acc_scale
@@ -555,6 +621,7 @@ def _meta(fmt, s, tt, cut: _Cut, rate_hz, measured, checks: dict) -> dict:
         "truth_dropouts_bridged": cut.counts["truth_dropouts_bridged"],
         "truth_dropouts_split": cut.counts["truth_dropouts_split"],
         "imu_gaps_split": cut.counts["imu_gaps_split"],
+        "imu_out_of_order": int(s.get("imu_out_of_order", 0)),
         "mean_acc_norm": checks["mean_acc_norm"], "gyro_truth_ratio": checks["gyro_truth_ratio"],
         "options": checks["options"],
     }
@@ -576,11 +643,14 @@ class LoadLog:
       read: {(path, mtime, size, options): parts} of the recordings :func:`resolve` read to
         measure the rate, taken (and removed) by the :func:`load` given the same log, so that
         each file is read once in the load.
-      said: the default-split log lines already given in the load.
+      said: the default-split log lines and skipped entries already given in the load.
+      skipped: {path: reason} of the entries of ``data.root`` that are not recordings
+        (:func:`list_recordings`).
     """
 
     read: dict = dataclasses.field(default_factory=dict)
     said: set = dataclasses.field(default_factory=set)
+    skipped: dict = dataclasses.field(default_factory=dict)
 
 
 def data_block(c) -> None:
@@ -611,7 +681,78 @@ def _key(path: str, opts: dict) -> tuple:
     return path, st.st_mtime_ns, st.st_size, repr(sorted(opts.items()))
 
 
+#: The sidecar file of a recording that declares its units: ``NAME.units.json`` beside
+#: ``NAME.bag``, ``NAME.mcap``, ``NAME.csv`` or the folder ``NAME/``.
+UNITS_SUFFIX = ".units.json"
+#: The units a sidecar may declare, with their factors to rad/s and m/s^2.
+GYRO_UNITS = types.MappingProxyType({"rad/s": 1.0, "deg/s": _DEG})
+ACC_UNITS = types.MappingProxyType({"m/s^2": 1.0, "g": STANDARD_GRAVITY,
+                                    "mg": STANDARD_GRAVITY / 1000.0})
+
+
+def units_path_for(path: str | os.PathLike) -> str:
+    """The units sidecar of the recording at ``path`` (:data:`UNITS_SUFFIX`)."""
+    path = os.path.normpath(os.fspath(path))
+    return (os.path.splitext(path)[0] if os.path.isfile(path) else path) + UNITS_SUFFIX
+
+
+def read_units(path: str | os.PathLike) -> dict | None:
+    """The units the sidecar of the recording at ``path`` declares, as
+    ``{"gyro_scale": .., "acc_scale": .., "gyro": unit, "acc": unit}``; None without one.
+
+    A sidecar is a JSON object ``{"gyro": "deg/s", "acc": "g"}`` (either key may be left
+    out: rad/s, m/s^2), units of :data:`GYRO_UNITS` and :data:`ACC_UNITS`.
+
+    Raises:
+      DataFormatError: naming the sidecar: not JSON, not such an object, or an unknown unit.
+    """
+    import json
+
+    side = units_path_for(path)
+    if not os.path.lexists(side):
+        return None
+    parsing.require_regular(side)
+    want = (f"want a JSON object like {{\"gyro\": \"deg/s\", \"acc\": \"g\"}} (gyro: "
+            f"{', '.join(GYRO_UNITS)}; acc: {', '.join(ACC_UNITS)})")
+    try:
+        with open(side, encoding="utf-8") as f:
+            d = json.load(f)
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise DataFormatError(side, None, f"cannot read it ({err}); {want}") from None
+    if not isinstance(d, dict) or set(d) - {"gyro", "acc"}:
+        raise DataFormatError(side, None, want)
+    gyro, acc = d.get("gyro", "rad/s"), d.get("acc", "m/s^2")
+    if gyro not in GYRO_UNITS or acc not in ACC_UNITS:
+        bad = gyro if gyro not in GYRO_UNITS else acc
+        raise DataFormatError(side, None, f"unknown unit {bad!r}; {want}")
+    return {"gyro_scale": GYRO_UNITS[gyro], "acc_scale": ACC_UNITS[acc], "gyro": gyro,
+            "acc": acc}
+
+
+def _options_for(path: str, opts: dict) -> dict:
+    """The options of the recording at ``path``: ``opts`` with the scales of its units sidecar
+    (:func:`read_units`) when it has one (the sidecar wins over ``data.acc_scale`` /
+    ``data.gyro_scale``)."""
+    units = read_units(path)
+    if units is None:
+        return opts
+    return {**opts, "gyro_scale": units["gyro_scale"], "acc_scale": units["acc_scale"]}
+
+
+def units_of(meta: dict) -> str:
+    """The units a recording was read in (its parts' ``meta["options"]`` scales), e.g.
+    ``"deg/s, g"``; a scale of no named unit is printed as a factor."""
+    o = meta["options"]
+    names = []
+    for scale, table, base in ((o["gyro_scale"], GYRO_UNITS, "rad/s"),
+                               (o["acc_scale"], ACC_UNITS, "m/s^2")):
+        named = [u for u, f in table.items() if math.isclose(f, scale, rel_tol=1e-12)]
+        names.append(named[0] if named else f"{scale:g} {base}")
+    return ", ".join(names)
+
+
 def _read(path: str, name: str, opts: dict, rate_hz, load_log: LoadLog) -> list[ImuSequence]:
+    opts = _options_for(path, opts)
     key = _key(path, opts)
     parts = load_log.read.pop(key, None)
     if parts is None:
@@ -629,14 +770,16 @@ def read_recording_rate_check(parts: list[ImuSequence], rate_hz: float) -> None:
                               f"not data.rate_hz={rate_hz:g} Hz (1 % tolerance)")
 
 
-def split_names(names: list[str], patterns: dict,
+def split_names(names: list[str], splits: dict,
                 load_log: LoadLog | None = None) -> dict[str, list[str]]:
-    """The recording names of each split from ``data.splits`` patterns (shell-style,
-    ``fnmatch``).
+    """The recording names of each split from the ``data.splits`` names.
+
+    A split entry is a recording's name, matched literally (no pattern, no prefix: ``a[1]``
+    is the recording ``a[1]``, never ``a1``).
 
     Args:
       names: the recordings' names, sorted.
-      patterns: {"train": (...), "test": (...), "val": (...)}; empty train and test: every
+      splits: {"train": (...), "test": (...), "val": (...)}; empty train and test: every
         recording but the last trains and the last tests (logged once per ``load_log``).
       load_log: the load's :class:`LoadLog` (default: a new one).
 
@@ -644,14 +787,12 @@ def split_names(names: list[str], patterns: dict,
       {split: [name, ...]} in the order of ``names``.
 
     Raises:
-      ConfigError: a pattern that matches no recording, a recording in both train and test, or
-        a folder of one recording with the default splits.
+      ConfigError: an entry that names no recording, a recording in two splits, or a folder
+        of one recording with the default splits.
     """
-    import fnmatch
-
     from pidio_jax.errors import ConfigError
 
-    if not patterns["train"] and not patterns["test"]:
+    if not splits["train"] and not splits["test"]:
         if len(names) < 2:
             raise ConfigError(f"config field data.splits: one recording ({names[0]}) cannot "
                               "be both trained and tested on; add recordings or set "
@@ -663,22 +804,50 @@ def split_names(names: list[str], patterns: dict,
             log.info("recordings: training on %d (%s), testing on the last (%s); set "
                      "data.splits.train / test to choose", len(names) - 1,
                      ", ".join(names[:-1]), names[-1])
-        patterns = {**patterns, "train": tuple(names[:-1]), "test": (names[-1],)}
+        splits = {**splits, "train": tuple(names[:-1]), "test": (names[-1],)}
+    known = set(names)
     out = {}
     for split in ("train", "test", "val"):
-        chosen = set()
-        for p in patterns[split]:
-            hit = fnmatch.filter(names, p)
-            if not hit:
-                raise ConfigError(f"config field data.splits.{split}: {p!r} matches no "
-                                  f"recording (recordings: {', '.join(names)})")
-            chosen.update(hit)
-        out[split] = [n for n in names if n in chosen]
-    both = set(out["train"]) & set(out["test"])
-    if both:
-        raise ConfigError(f"config field data.splits: {', '.join(sorted(both))} in both train "
-                          "and test")
+        for entry in splits[split]:
+            if entry not in known:
+                raise ConfigError(f"config field data.splits.{split}: {entry!r} is not the "
+                                  f"name of a recording (names match exactly; recordings: "
+                                  f"{', '.join(names)})")
+        out[split] = [n for n in names if n in set(splits[split])]
+    for a, b in (("train", "test"), ("train", "val"), ("val", "test")):
+        both = set(out[a]) & set(out[b])
+        if both:
+            raise ConfigError(f"config field data.splits: {', '.join(sorted(both))} in both "
+                              f"{a} and {b}")
     return out
+
+
+def check_unique(named_parts: dict[str, list[ImuSequence]], root: str) -> None:
+    """Refuses two recordings that hold the same IMU samples (a copy under another name or
+    format: a bag and its mcap copy), whatever their splits.
+
+    The samples of a part are compared by their content digest
+    (:func:`pidio_jax.data.manifest.digest` of :data:`IMU_DIGEST_ARRAYS`).
+
+    Args:
+      named_parts: {recording name: its parts (:func:`read_recording`)}.
+      root: the recordings folder, for the message.
+
+    Raises:
+      DataFormatError: one line naming both recordings (and their files).
+    """
+    seen: dict[str, str] = {}
+    for name, parts in named_parts.items():
+        for part in parts:
+            key = manifest.digest(part, IMU_DIGEST_ARRAYS)
+            other = seen.setdefault(key, name)
+            if other != name:
+                files = {n: named_parts[n][0].meta.get("files", ["?"])[0] for n in (other, name)}
+                raise DataFormatError(
+                    root, None, f"recordings {other!r} ({files[other]}) and {name!r} "
+                    f"({files[name]}) hold the same IMU samples (sha256 {key[:12]}); one "
+                    "recording under two names would train and test on itself: remove the "
+                    "copy")
 
 
 def resolve(data_cfg, load_log: LoadLog | None = None) -> None:
@@ -697,13 +866,14 @@ def resolve(data_cfg, load_log: LoadLog | None = None) -> None:
         return
     load_log = LoadLog() if load_log is None else load_log
     opts = options(data_cfg)
-    found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
+    found = {name: path for name, path, _ in list_recordings(data_cfg.root, load_log)}
     chosen = split_names(list(found), _ids(data_cfg), load_log)
     rates = {}
     for name in [n for n in found if any(n in chosen[s] for s in chosen)]:
         path = found[name]
-        parts = read_recording(path, name=name, **opts)
-        load_log.read[_key(path, opts)] = parts
+        own = _options_for(path, opts)
+        parts = read_recording(path, name=name, **own)
+        load_log.read[_key(path, own)] = parts
         rates[name] = float(parts[0].meta["measured_rate_hz"])
     median = float(np.median(list(rates.values())))
     odd = {n: r for n, r in rates.items() if abs(r / median - 1.0) > parsing.RATE_TOLERANCE}
@@ -726,32 +896,40 @@ def load(data_cfg, ids, load_log: LoadLog | None = None) -> dict[str, list[ImuSe
     """The parts of the recordings of each split (:func:`split_names` of ``ids``) under
     ``data_cfg.root``, read with the config's options (:func:`options`) at ``data.rate_hz``;
     those :func:`resolve` read into ``load_log`` are taken from it (default: a new log, every
-    recording read)."""
+    recording read). Two recordings of the splits holding the same IMU samples are refused
+    (:func:`check_unique`)."""
     load_log = LoadLog() if load_log is None else load_log
-    found = {name: path for name, path, _ in list_recordings(data_cfg.root)}
+    found = {name: path for name, path, _ in list_recordings(data_cfg.root, load_log)}
     chosen = split_names(list(found), ids, load_log)
     opts, rate = options(data_cfg), float(data_cfg.rate_hz)
     try:
-        return {split: [p for n in chosen[split]
-                        for p in _read(found[n], n, opts, rate, load_log)]
-                for split in ("train", "test", "val")}
+        read = {n: _read(found[n], n, opts, rate, load_log) for n in found
+                if any(n in chosen[s] for s in chosen)}
     finally:
         load_log.read.clear()
+    check_unique(read, str(data_cfg.root))
+    return {split: [p for n in chosen[split] for p in read[n]]
+            for split in ("train", "test", "val")}
 
 
-def describe(data_cfg) -> list[dict]:
+def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
     """One row per recording of ``data_cfg.root`` (``experiments.describe_data``): ``name``,
     ``format``, ``duration_s`` (of its kept parts), ``imu_rate_hz`` / ``truth_rate_hz``
     (measured), ``topics`` (IMU, truth; bags only), ``dropped`` (IMU samples outside the
     truth's span and in long dropouts), ``bridged`` (truth dropouts bridged), ``split_at``
-    (dropouts and IMU gaps it was split at), ``parts`` and ``split`` ("train", "val", "test"
-    or "unused", by ``data.splits``)."""
-    found = list_recordings(data_cfg.root)
-    chosen = split_names([n for n, _, _ in found], _ids(data_cfg))
+    (dropouts and IMU gaps it was split at), ``parts``, ``split`` ("train", "val", "test"
+    or "unused", by ``data.splits``) and ``out_of_order`` (IMU samples locally out of time
+    order: sorted in a bag, dropped in an EuRoC folder; a clock jump back is an error,
+    :func:`~pidio_jax.data.parsing.check_clock`) and ``units`` (:func:`units_of`: those of
+    its sidecar, :func:`read_units`, or of the config). The entries skipped are kept in
+    ``load_log.skipped`` (:func:`list_recordings`)."""
+    load_log = LoadLog() if load_log is None else load_log
+    found = list_recordings(data_cfg.root, load_log)
+    chosen = split_names([n for n, _, _ in found], _ids(data_cfg), load_log)
     opts = options(data_cfg)
     rows = []
     for name, path, fmt in found:
-        parts = read_recording(path, name=name, **opts)
+        parts = read_recording(path, name=name, **_options_for(path, opts))
         m = parts[0].meta
         topics = ", ".join(t for t in (m.get("imu_topic"), m.get("truth_topic")) if t) or "-"
         where = [s for s in ("train", "val", "test") if name in chosen[s]]
@@ -764,6 +942,7 @@ def describe(data_cfg) -> list[dict]:
             "bridged": int(m["truth_dropouts_bridged"]),
             "split_at": int(m["truth_dropouts_split"] + m["imu_gaps_split"]),
             "parts": len(parts), "split": "+".join(where) or "unused",
+            "out_of_order": int(m["imu_out_of_order"]), "units": units_of(m),
         })
     return rows
 

@@ -1,7 +1,10 @@
 """Reader and writer of IMU and ground-truth streams in ROS 1 bags and ROS 2 bag folders.
 
 A ROS 1 bag is one ``NAME.bag`` file; a ROS 2 bag is a folder ``NAME/`` holding
-``metadata.yaml`` and its storage files (sqlite3 ``.db3`` or ``.mcap``). Both are read with
+``metadata.yaml`` and its storage files (sqlite3 ``.db3`` or ``.mcap``), or a bare ``NAME.mcap``
+file (an mcap file holds its own topics and counts; a bare ``.db3`` does not in every
+distribution, and needs its folder). A special file (a FIFO in place of a storage file) is
+refused before anything is opened. Both are read with
 `rosbags <https://gitlab.com/ternaris/rosbags>`_ (pure Python, no ROS install), messages
 deserialised with the type definitions stored in the bag. A ROS 2 bag recorded before Jazzy
 stores none (``metadata.yaml`` versions 4 to 8, sqlite3 without ``message_definitions``, mcap
@@ -35,7 +38,16 @@ from collections.abc import Mapping
 import numpy as np
 
 from pidio_jax import constants
-from pidio_jax.data.parsing import MIN_QUAT_NORM
+from pidio_jax.data.parsing import (
+    MAX_ACC,
+    MAX_GYRO,
+    MAX_POSITION,
+    MIN_QUAT_NORM,
+    check_clock,
+    check_rows,
+    check_times,
+    require_regular,
+)
 from pidio_jax.data.types import DataFormatError
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -120,6 +132,8 @@ class BagStreams:
         stored precision.
       imu_topic, truth_topic: the topics read.
       topics: every topic of the bag.
+      imu_reordered, truth_reordered: the messages of each stream that were out of time order
+        (locally; sorted, see :func:`~pidio_jax.data.parsing.check_clock`).
     """
 
     imu_t_ns: np.ndarray
@@ -131,6 +145,8 @@ class BagStreams:
     imu_topic: str
     truth_topic: str
     topics: dict
+    imu_reordered: int = 0
+    truth_reordered: int = 0
 
 
 def _reader2_class():
@@ -159,13 +175,30 @@ def _reader2_class():
     return _Reader2
 
 
+def is_bare_mcap(path: str | os.PathLike) -> bool:
+    """True when ``path`` is a file ``NAME.mcap``: a ROS 2 bag's mcap storage without its
+    folder (the file holds its own topics, counts and, from Iron on, definitions)."""
+    return os.fspath(path).lower().endswith(".mcap") and os.path.isfile(path)
+
+
+def _require_regular_files(path: str) -> None:
+    """Refuses a bag that is, or a ROS 2 bag folder that holds, a special file (a FIFO in
+    place of a storage file), before rosbags opens anything."""
+    require_regular(path)
+    if os.path.isdir(path):
+        for entry in sorted(os.listdir(path)):
+            require_regular(os.path.join(path, entry))
+
+
 def _open(path: str, ros_distro: str = DEFAULT_ROS_DISTRO):
     from rosbags.highlevel import AnyReader
 
-    if not (path.endswith(".bag") and os.path.isfile(path)) and not is_ros2_bag(path):
-        raise DataFormatError(path, None, "not a ROS 1 bag file (NAME.bag) or a ROS 2 bag "
-                              "folder (with metadata.yaml)")
-    if not is_ros2_bag(path):
+    _require_regular_files(path)
+    ros1 = path.endswith(".bag") and os.path.isfile(path)
+    if not ros1 and not is_ros2_bag(path) and not is_bare_mcap(path):
+        raise DataFormatError(path, None, "not a ROS 1 bag file (NAME.bag), a ROS 2 bag "
+                              "folder (with metadata.yaml) or a ROS 2 mcap file (NAME.mcap)")
+    if ros1:
         return AnyReader([pathlib.Path(path)])
     reader = AnyReader([pathlib.Path(path)], default_typestore=_typestore(ros_distro))
     reader.readers = [_reader2_class()(pathlib.Path(path))]
@@ -407,11 +440,13 @@ def _read_streams(path, reader, topics, use_receive_time):
 
 
 def _ordered(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray):
-    """Rows sorted by time: a warning when they were only out of order, an error when two
-    share a stamp."""
+    """(times, values, count reordered): rows sorted by time, with a warning, when they were
+    only locally out of order; an error when the clock jumps back
+    (:func:`~pidio_jax.data.parsing.check_clock`) or two rows share a stamp."""
     steps = np.diff(t_ns)
     if (steps > 0).all():
-        return t_ns, values
+        return t_ns, values, 0
+    reordered = check_clock(path, t_ns, stream=f"topic {topic}")
     order = np.argsort(t_ns, kind="stable")
     ts = t_ns[order]
     same = np.flatnonzero(np.diff(ts) == 0)
@@ -424,7 +459,7 @@ def _ordered(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray):
     first = int(np.flatnonzero(steps < 0)[0]) + 1
     warnings.warn(f"{path}: topic {topic}: {back} message(s) out of time order (first: message "
                   f"{first + 1}); sorted by stamp", stacklevel=4)
-    return ts, values[order]
+    return ts, values[order], reordered
 
 
 def _check_finite(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray,
@@ -438,6 +473,37 @@ def _check_finite(path: str, topic: str, t_ns: np.ndarray, values: np.ndarray,
             "infinite values)")
 
 
+_IMU_FIELDS = ("angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
+               "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z")
+_TRUTH_FIELDS = ("position.x", "position.y", "position.z", "orientation.x", "orientation.y",
+                 "orientation.z", "orientation.w")
+
+
+def _check_values(path, imu_name, imu_t, imu_v, truth_name, tr_t, tr_v,
+                  scales=(1.0, 1.0)) -> None:
+    """Finite values and the physical bounds of every reader
+    (:data:`~pidio_jax.data.parsing.MAX_GYRO`, ``MAX_ACC`` of the samples times ``scales``
+    (gyro, acc), ``MAX_POSITION``, the stamps' ``MAX_TIME_S`` and ``MAX_SPAN_S``), each message
+    named by its 1-based index in the bag."""
+    _check_finite(path, imu_name, imu_t, imu_v, _IMU_FIELDS)
+    _check_finite(path, truth_name, tr_t, tr_v, _TRUTH_FIELDS)
+    imu, truth = {"item": "message", "stream": f"topic {imu_name}"}, {
+        "item": "message", "stream": f"topic {truth_name}"}
+    check_times(path, imu_t * 1e-9, name="stamp", **imu)
+    for cols, scale, limit, unit, opt, hint in (
+            (slice(0, 3), scales[0], MAX_GYRO, "rad/s", "gyro_scale", " (in deg/s? set "
+             f"data.gyro_scale={np.pi / 180!r})"),
+            (slice(3, 6), scales[1], MAX_ACC, "m/s^2", "acc_scale", " (in mg? set "
+             f"data.acc_scale={constants.STANDARD_GRAVITY / 1000!r})")):
+        names = _IMU_FIELDS[cols] if scale == 1.0 else tuple(
+            f"{n} * {opt}" for n in _IMU_FIELDS[cols])
+        check_rows(path, imu_v[:, cols] * scale, limit, names, unit=unit,
+                   hint=hint if scale == 1.0 else "", **imu)
+    check_times(path, tr_t * 1e-9, name="stamp", **truth)
+    check_rows(path, tr_v[:, 0:3], MAX_POSITION, _TRUTH_FIELDS[0:3], unit="m", norm=True,
+               **truth)
+
+
 def read_bag(
     path: str | os.PathLike,
     *,
@@ -445,16 +511,21 @@ def read_bag(
     truth_topic: str | None = None,
     use_receive_time: bool = False,
     ros_distro: str = DEFAULT_ROS_DISTRO,
+    gyro_scale: float = 1.0,
+    acc_scale: float = 1.0,
 ) -> BagStreams:
     """Reads the IMU and truth streams of a ROS 1 bag or a ROS 2 bag folder.
 
     Args:
-      path: ``NAME.bag`` (ROS 1) or a ROS 2 bag folder (``metadata.yaml``; sqlite3 or mcap).
+      path: ``NAME.bag`` (ROS 1), a ROS 2 bag folder (``metadata.yaml``; sqlite3 or mcap) or
+        a bare ROS 2 ``NAME.mcap``.
       imu_topic: the ``sensor_msgs/msg/Imu`` topic (default: the only one).
       truth_topic: the truth topic, of a type of :data:`TRUTH_TYPES` (default: the only one).
       use_receive_time: take the bag's receive times instead of the header stamps.
       ros_distro: ROS 2 bags: the distribution (:data:`ROS_DISTROS`) whose standard message
         definitions read the types the bag does not define.
+      gyro_scale, acc_scale: the factors of the samples to rad/s and m/s^2, for the physical
+        bounds only (the streams are returned as stored).
 
     Returns:
       :class:`BagStreams`, both streams sorted by time.
@@ -463,8 +534,10 @@ def read_bag(
       DataFormatError: (one line naming the bag, and the topic where there is one) the bag is
         missing, truncated or corrupt; no topic or several fit and none was named; a topic's
         type is defined neither by the bag nor by ``ros_distro``; a topic has no messages; a
-        message holds NaN or inf; two messages of a stream share a stamp
-        (streams only out of order are sorted, with a warning); a quaternion has zero norm.
+        message holds NaN or inf or a value outside the physical bounds (:func:`_check_values`,
+        naming the message and the field); two messages of a stream share a stamp; a stream's clock
+        jumps back (:func:`~pidio_jax.data.parsing.check_clock`; streams only locally out of
+        order are sorted, with a warning); a quaternion has zero norm.
     """
     path = os.fspath(path)
     try:
@@ -484,15 +557,10 @@ def read_bag(
         if len(t) < 2:
             raise DataFormatError(path, None, f"topic {topic}: {len(t)} message(s), need at "
                                   "least 2")
-    _check_finite(path, imu_name, imu_t, imu_v, ("angular_velocity.x", "angular_velocity.y",
-                                                 "angular_velocity.z", "linear_acceleration.x",
-                                                 "linear_acceleration.y",
-                                                 "linear_acceleration.z"))
-    _check_finite(path, truth_name, tr_t, tr_v, ("position.x", "position.y", "position.z",
-                                                 "orientation.x", "orientation.y",
-                                                 "orientation.z", "orientation.w"))
-    imu_t, imu_v = _ordered(path, imu_name, imu_t, imu_v)
-    tr_t, tr_v = _ordered(path, truth_name, tr_t, tr_v)
+    _check_values(path, imu_name, imu_t, imu_v, truth_name, tr_t, tr_v,
+                  (gyro_scale, acc_scale))
+    imu_t, imu_v, imu_reordered = _ordered(path, imu_name, imu_t, imu_v)
+    tr_t, tr_v, truth_reordered = _ordered(path, truth_name, tr_t, tr_v)
     qn = np.linalg.norm(tr_v[:, 3:7], axis=-1)
     if (qn < MIN_QUAT_NORM).any():
         i = int(np.flatnonzero(qn < MIN_QUAT_NORM)[0])
@@ -500,7 +568,8 @@ def read_bag(
                               f"quaternion has norm {qn[i]:.3g} and cannot be normalised")
     return BagStreams(imu_t_ns=imu_t, gyro=imu_v[:, 0:3], acc=imu_v[:, 3:6], truth_t_ns=tr_t,
                       pos=tr_v[:, 0:3], quat_xyzw=tr_v[:, 3:7], imu_topic=imu_name,
-                      truth_topic=truth_name, topics=topics)
+                      truth_topic=truth_name, topics=topics, imu_reordered=imu_reordered,
+                      truth_reordered=truth_reordered)
 
 
 # --------------------------------------------------------------------------------------------
