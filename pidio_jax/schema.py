@@ -76,9 +76,10 @@ FILTER_FIELDS = (
     ("init_pos_sigma", "m"), ("init_gyro_bias_sigma", "rad/s"),
     ("init_acc_bias_sigma", "m/s^2"),
 )
-#: Top-level blocks that configs saved before them lack: :func:`upgrade` adds them (empty)
-#: before it sets their fields' ``since`` values.
-ADDED_BLOCKS = ("filter",)
+#: Blocks that configs saved before them lack (dotted paths for nested ones): :func:`upgrade`
+#: adds them (empty), where their enclosing block is present, before it sets their fields'
+#: ``since`` values.
+ADDED_BLOCKS = ("filter", "data.randomize")
 #: Where a run started from another workdir (``init_from_normalization``) takes its
 #: input/output normalisation: the source checkpoint's, or this run's training data's.
 INIT_NORMALIZATIONS = ("source", "data")
@@ -615,8 +616,18 @@ def upgrade(config_dict: dict, added: dict | None = None) -> dict:
     if added is None:
         added = source_added(_saved_source(config_dict))
     for block in ADDED_BLOCKS:
-        if block not in out and any(p.startswith(block + ".") for p in added):
-            out[block] = {}
+        if not any(p.startswith(block + ".") for p in added):
+            continue
+        *parents, last = block.split(".")
+        node = out
+        for p in parents:
+            if not isinstance(node.get(p), dict):
+                node = None
+                break
+            node[p] = dict(node[p])
+            node = node[p]
+        if node is not None and last not in node:
+            node[last] = {}
     for path, value in added.items():
         *parents, last = path.split(".")
         node = out

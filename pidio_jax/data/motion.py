@@ -160,8 +160,13 @@ def _driving_gyro_vib(f):
 # --------------------------------------------------------------------------------------------
 # Domain designs: return (R_d (M+1, 3, 3), v_d (M+1, 3)) on the 1 kHz grid
 # --------------------------------------------------------------------------------------------
-def design_driving(rng: np.random.Generator, t: np.ndarray):
+def design_driving(rng: np.random.Generator, t: np.ndarray, *, speed_scale: float = 1.0,
+                   vibration_scale: float = 1.0):
     """A car drive (module docstring) on the grid ``t`` (M+1,) s.
+
+    ``speed_scale`` multiplies the speed profile (the accelerations and yaw rates follow it),
+    ``vibration_scale`` the road and engine vibration; neither consumes random numbers, and at
+    1 the drive is the domain's own.
 
     Returns:
       (R_d (M+1, 3, 3) world-from-body, v_d (M+1, 3) world velocity, m/s).
@@ -181,6 +186,8 @@ def design_driving(rng: np.random.Generator, t: np.ndarray):
 
     sp = _events(total, rng.uniform(1.0, 4.0), _Picker(0.0, speed_pick))
     speed = np.maximum(_ramp_profile(t, *sp), 0.0)
+    if speed_scale != 1.0:
+        speed = speed * speed_scale
     a_long = np.gradient(speed, h)
 
     def kappa_pick(k):
@@ -216,6 +223,8 @@ def design_driving(rng: np.random.Generator, t: np.ndarray):
     #   through the suspension gives body-acceleration rms roughly proportional to sqrt(v)).
     # The speed thus sets the vibration level only, not a frequency (no wheel-rotation line).
     env = 0.25 + np.sqrt(np.maximum(speed, 0.0) / 12.0)
+    if vibration_scale != 1.0:
+        env = env * vibration_scale
     vel_vib = env[:, None] * _broadband(rng, t.size, h, _driving_acc_vib, 3)
     ang_vib = env[:, None] * _broadband(rng, t.size, h, _driving_gyro_vib, 3)
     roll_vib, pitch_vib, yaw_vib = ang_vib.T
@@ -264,9 +273,14 @@ def _handheld_gyro_jitter(f):
     return 2.3e-3 * _vibration_shape(f, 8.0, 4.0, 0.0, 4.0, 11.0)
 
 
-def design_handheld(rng: np.random.Generator, t: np.ndarray):
+def design_handheld(rng: np.random.Generator, t: np.ndarray, *, speed_scale: float = 1.0,
+                    vibration_scale: float = 1.0):
     """A walk with a phone in the hand (module docstring, :data:`_GAIT`) on the grid ``t``
     (M+1,) s.
+
+    ``speed_scale`` multiplies the walking speed (the step frequency and the gait level follow
+    it), ``vibration_scale`` the hand jitter and heel-strike shocks; neither consumes random
+    numbers, and at 1 the walk is the domain's own.
 
     Returns:
       (R_d (M+1, 3, 3) world-from-body, v_d (M+1, 3) world velocity, m/s).
@@ -286,6 +300,8 @@ def design_handheld(rng: np.random.Generator, t: np.ndarray):
     speed = np.maximum(
         _ramp_profile(t, *_events(total, rng.uniform(1.0, 4.0), _Picker(0.0, speed_pick))), 0.0
     )
+    if speed_scale != 1.0:
+        speed = speed * speed_scale
 
     def heading_pick(psi):
         d = rng.choice([-1.0, 1.0]) * rng.uniform(np.deg2rad(20), np.deg2rad(180))
@@ -317,6 +333,8 @@ def design_handheld(rng: np.random.Generator, t: np.ndarray):
     # standing and 0.2 + gait when walking; true motion, so it is in the exact truth
     # (velocity (M, 3) m/s, angles (M, 3) rad).
     jitter = (gp["jitter_still"] + gait)[:, None]
+    if vibration_scale != 1.0:
+        jitter = jitter * vibration_scale
     vel_jit = jitter * _broadband(rng, t.size, h, _handheld_acc_jitter, 3)
     ang_jit = jitter * _broadband(rng, t.size, h, _handheld_gyro_jitter, 3)
 
@@ -396,7 +414,8 @@ def _frame_vibration(rms):
     return lambda x: rms**2 / norm * shape(x)
 
 
-def design_aggressive(rng: np.random.Generator, t: np.ndarray):
+def design_aggressive(rng: np.random.Generator, t: np.ndarray, *, speed_scale: float = 1.0,
+                      vibration_scale: float = 1.0):
     """A multirotor flown aggressively (drone-racing-like indoor flight).
 
     The world velocity is a cruise component plus band-limited manoeuvres (0.15-1.6 Hz,
@@ -406,6 +425,10 @@ def design_aggressive(rng: np.random.Generator, t: np.ndarray):
     domains' vibration). Tilts up to ~60 deg, body rates of several rad/s, dynamic
     accelerations of a few m/s^2; rotor drag is neglected (the specific force is along the
     thrust, up to the vibration).
+
+    ``speed_scale`` multiplies the cruise and manoeuvre velocities (and so the accelerations
+    and tilts), ``vibration_scale`` the rotor vibration; neither consumes random numbers, and
+    at 1 the flight is the domain's own.
 
     Returns:
       (R_d (M+1, 3, 3) world-from-body, v_d (M+1, 3) world velocity, m/s) on the grid ``t``
@@ -426,6 +449,8 @@ def design_aggressive(rng: np.random.Generator, t: np.ndarray):
     vel_man = _broadband(rng, t.size, h, _band_psd(fp["a_man"], *fp["f_man"]), 3) * axes
     vel_cruise = _broadband(rng, t.size, h, _band_psd(fp["a_cruise"], *fp["f_cruise"]), 3)
     vel = level[:, None] * vel_man + vel_cruise * np.array([1.0, 1.0, 0.2])
+    if speed_scale != 1.0:
+        vel = vel * speed_scale
     acc = np.gradient(vel, h, axis=0)
 
     def yaw_pick(psi):
@@ -444,13 +469,16 @@ def design_aggressive(rng: np.random.Generator, t: np.ndarray):
     rot = np.stack([x_b, y_b, z_b], axis=-1)  # columns: body axes in the world frame
 
     vib = (0.5 + 0.5 * level)[:, None]
+    if vibration_scale != 1.0:
+        vib = vib * vibration_scale
     vel_vib = vib * _broadband(rng, t.size, h, _frame_vibration(fp["vib_acc"]), 3)
     ang_vib = vib * _broadband(rng, t.size, h, _frame_vibration(fp["vib_gyro"]), 3)
     rot = rot @ lie.euler_zyx_to_matrix_f64(ang_vib[:, 0], ang_vib[:, 1], ang_vib[:, 2])
     return rot, vel + vel_vib
 
 
-#: The design of each domain: ``design(rng, t) -> (R_d (M+1, 3, 3), v_d (M+1, 3))``.
+#: The design of each domain: ``design(rng, t, *, speed_scale=1.0, vibration_scale=1.0) ->
+#: (R_d (M+1, 3, 3), v_d (M+1, 3))``.
 DESIGNS = types.MappingProxyType({"driving": design_driving, "handheld": design_handheld,
                                    "aggressive": design_aggressive})
 

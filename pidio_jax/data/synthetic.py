@@ -76,6 +76,7 @@ from pidio_jax.schema import (
     INTERNAL_RATE_HZ,
     RATE_OPTIONS,
     SAMPLING_OPTIONS,
+    Field,
     size_scale,
 )
 from pidio_jax.schema import grid_rate as synthetic_rate
@@ -184,15 +185,348 @@ class InternalTrajectory:
     pos: np.ndarray
 
 
-def _truth_from_design(rot_d: np.ndarray, vel_d: np.ndarray, h: float) -> InternalTrajectory:
-    """Piecewise-constant inputs reproducing a design (R_d, v_d) on the grid, and exact truth."""
-    dv_world = vel_d[1:] - vel_d[:-1] - G_WORLD * h
+def _truth_from_design(rot_d: np.ndarray, vel_d: np.ndarray, h: float,
+                       g_world: np.ndarray = G_WORLD) -> InternalTrajectory:
+    """Piecewise-constant inputs reproducing a design (R_d, v_d) on the grid, and exact truth,
+    under the world gravity ``g_world`` (3,) m/s^2 (default :data:`G_WORLD`)."""
+    dv_world = vel_d[1:] - vel_d[:-1] - g_world * h
     phi, acc, dp_body = _substep_inputs(rot_d[:-1], rot_d[1:], dv_world, h)
     gyro = phi / h
-    dp = vel_d[:-1] * h + 0.5 * G_WORLD * h * h + (rot_d[:-1] @ dp_body[..., None])[..., 0]
+    dp = vel_d[:-1] * h + 0.5 * g_world * h * h + (rot_d[:-1] @ dp_body[..., None])[..., 0]
     pos = np.concatenate([np.zeros((1, 3)), np.cumsum(dp, axis=0)], axis=0)
     return InternalTrajectory(h, gyro, acc, rot_d, vel_d, pos)
 
+
+# --------------------------------------------------------------------------------------------
+# Randomized domains (data.randomize)
+# --------------------------------------------------------------------------------------------
+#: Version of the randomized generation (the draws and how they are applied), part of the
+#: cache key of randomized data only; bump when :class:`Randomize`, :func:`draw_recording` or
+#: :func:`_randomized_samples` change.
+RANDOMIZE_VERSION = 1
+#: The motion models a randomized domain mixes (:data:`pidio_jax.data.motion.DESIGNS`).
+MOTIONS = tuple(DESIGNS)
+#: The ranges drawn log-uniformly (positive, spanning decades); the other ranges are uniform.
+_LOG_RANGES = ("vibration_scale", "gyro_noise_density", "acc_noise_density", "gyro_bias_sigma",
+               "acc_bias_sigma", "gyro_bias_rw", "acc_bias_rw")
+_NOISE_RANGES = ("gyro_noise_density", "acc_noise_density", "gyro_bias_sigma",
+                 "acc_bias_sigma", "gyro_bias_rw", "acc_bias_rw")
+
+
+@dataclasses.dataclass(frozen=True)
+class Randomize:
+    """What a randomized synthetic domain draws per recording (``data.randomize``; each
+    ``(lo, hi)`` a range, drawn uniformly, or log-uniformly for the scales and the sensor
+    parameters, which span decades).
+
+    Attributes:
+      enabled: draw per recording (False: the domain's own fixed sensor, mounting and motion).
+      motions: the motion models mixed, each recording one of them with equal probability
+        (:data:`MOTIONS`: driving, handheld, aggressive); () the source's own domain only.
+      speed_scale: (lo, hi) factor on the motion's speeds (uniform).
+      vibration_scale: (lo, hi) factor on its vibration or hand jitter (log-uniform).
+      gyro_noise_density: (lo, hi) rad/s/sqrt(Hz) white noise (log-uniform; (0, 0): none).
+        The defaults of the sensor ranges span tactical-grade (fibre-optic / high-end MEMS,
+        ARW ~0.01 deg/sqrt(h), ~3 ug/sqrt(Hz)-class accelerometers) to consumer MEMS (phone
+        IMUs, ~0.015 deg/s/sqrt(Hz), ~300 ug/sqrt(Hz)).
+      acc_noise_density: (lo, hi) m/s^2/sqrt(Hz).
+      gyro_bias_sigma: (lo, hi) rad/s, std of the turn-on bias.
+      acc_bias_sigma: (lo, hi) m/s^2.
+      gyro_bias_rw: (lo, hi) rad/s^2/sqrt(Hz), bias random walk (the bias instability).
+      acc_bias_rw: (lo, hi) m/s^3/sqrt(Hz).
+      scale_error: per-axis scale-factor errors uniform in +-scale_error (fraction).
+      misalignment_deg: per-pair axis misalignments uniform in +-misalignment_deg, deg.
+      mount_deg: (lo, hi) deg, the angle of the body-to-IMU rotation, with the angle density
+        of a uniform rotation restricted to the range about a uniform axis ((0, 180): any
+        rotation, uniform on SO(3); (0, 0): the IMU axes are the body's).
+      lever_arm_m: (lo, hi) m, the length of the IMU's offset from the body origin, in a
+        uniform direction (body frame).
+      gravity: (lo, hi) m/s^2, the magnitude of gravity (uniform; Earth's surface spans
+        9.78-9.83).
+      time_offset_s: the IMU clock's offset from the truth's, uniform in +-time_offset_s, s.
+      jitter_s: the std of each sample's timing jitter, drawn per recording uniform in
+        [0, jitter_s], s.
+    """
+
+    enabled: bool = False
+    motions: tuple = ()
+    speed_scale: tuple = (0.7, 1.3)
+    vibration_scale: tuple = (0.5, 2.0)
+    gyro_noise_density: tuple = (3e-6, 3e-4)
+    acc_noise_density: tuple = (3e-5, 4e-3)
+    gyro_bias_sigma: tuple = (1e-5, 1e-2)
+    acc_bias_sigma: tuple = (1e-3, 1e-1)
+    gyro_bias_rw: tuple = (1e-7, 5e-5)
+    acc_bias_rw: tuple = (1e-6, 3e-3)
+    scale_error: float = 0.01
+    misalignment_deg: float = 1.0
+    mount_deg: tuple = (0.0, 180.0)
+    lever_arm_m: tuple = (0.0, 0.3)
+    gravity: tuple = (9.78, 9.835)
+    time_offset_s: float = 0.005
+    jitter_s: float = 0.0005
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(f.default, tuple) and f.name != "motions":
+                object.__setattr__(self, f.name, tuple(float(x) for x in v))
+            elif f.name == "motions":
+                object.__setattr__(self, f.name, tuple(str(x) for x in v))
+            elif f.name != "enabled":
+                object.__setattr__(self, f.name, float(v))
+            problem = _randomize_problem(f.name, getattr(self, f.name))
+            if problem:
+                raise ValueError(f"Randomize.{f.name}={v!r}: must be {problem}")
+
+    @classmethod
+    def from_config(cls, block) -> Randomize | None:
+        """The Randomize of a ``data.randomize`` block (a ConfigDict or dict; absent fields
+        keep their defaults), or None when it is absent or not enabled."""
+        if block is None:
+            return None
+        d = dict(block)
+        if not d.get("enabled", False):
+            return None
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"data.randomize: unknown fields {unknown}; expected {sorted(names)}")
+        return cls(**d)
+
+    def as_dict(self) -> dict:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+                for f in dataclasses.fields(self)}
+
+
+#: The rule of each Randomize field, as the schema states it.
+RANDOMIZE_RULES = types.MappingProxyType({
+    "enabled": "True or False (True needs data.intrinsics='none': the draws hold the device "
+               "errors)",
+    "motions": f"a tuple of motion models of {MOTIONS}, no repeats (empty: the source's own)",
+    "speed_scale": "a range (lo, hi) with 0 < lo <= hi",
+    "vibration_scale": "a range (lo, hi) with 0 < lo <= hi",
+    **{k: "a range (lo, hi) with 0 < lo <= hi, or (0, 0)" for k in _NOISE_RANGES},
+    "scale_error": "a finite number in [0, 0.5)",
+    "misalignment_deg": "a finite number in [0, 10]",
+    "mount_deg": "a range (lo, hi) with 0 <= lo <= hi <= 180",
+    "lever_arm_m": "a range (lo, hi) with 0 <= lo <= hi <= 10",
+    "gravity": "a range (lo, hi) with 9 <= lo <= hi <= 10.5",
+    "time_offset_s": "a finite number in [0, 0.1]",
+    "jitter_s": "a finite number in [0, 0.01]",
+})
+
+
+def _range_ok(v, lo_min, hi_max, positive=False, zero_ok=False) -> bool:
+    if isinstance(v, (str, bytes)) or len(v) != 2 or any(isinstance(x, bool) for x in v):
+        return False
+    lo, hi = (float(x) for x in v)
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+        return False
+    if zero_ok and lo == hi == 0.0:
+        return True
+    return (lo > 0 if positive else lo >= lo_min) and hi <= hi_max
+
+
+def _randomize_problem(name: str, v) -> str:
+    """'' when ``v`` is a valid value of the Randomize field ``name``, else its rule."""
+    try:
+        if name == "enabled":
+            ok = isinstance(v, bool)
+        elif name == "motions":
+            ok = (not isinstance(v, str) and all(isinstance(m, str) and m in MOTIONS for m in v)
+                  and len(set(v)) == len(v))
+        elif name in ("speed_scale", "vibration_scale"):
+            ok = _range_ok(v, 0.0, np.inf, positive=True)
+        elif name in _NOISE_RANGES:
+            ok = _range_ok(v, 0.0, np.inf, positive=True, zero_ok=True)
+        elif name == "mount_deg":
+            ok = _range_ok(v, 0.0, 180.0)
+        elif name == "lever_arm_m":
+            ok = _range_ok(v, 0.0, 10.0)
+        elif name == "gravity":
+            ok = _range_ok(v, 9.0, 10.5)
+        else:
+            hi = {"scale_error": 0.5, "misalignment_deg": 10.0, "time_offset_s": 0.1,
+                  "jitter_s": 0.01}[name]
+            x = float(v)
+            ok = (not isinstance(v, bool) and np.isfinite(x) and 0.0 <= x
+                  and (x < hi if name == "scale_error" else x <= hi))
+    except (TypeError, ValueError):
+        ok = False
+    return "" if ok else RANDOMIZE_RULES[name]
+
+
+def _check_randomize_field(name: str):
+    """The schema check of the field ``data.randomize.<name>``."""
+    def check(v, get):
+        if _randomize_problem(name, v):
+            return False
+        if name == "enabled" and v:
+            return get("data.intrinsics") == "none"
+        return True
+    return check
+
+
+_RANDOMIZE_DOCS = types.MappingProxyType({
+    "enabled": "Draw each generated recording's sensor, mounting, gravity, timing and motion "
+               "from the ranges of data.randomize (a seed's draws are fixed; False: the "
+               "domain's own fixed model, docs/datasets.md).",
+    "motions": "Randomized: the motion models mixed, one per recording (empty: the source's "
+               "domain).",
+    "speed_scale": "Randomized: factor on the motion's speeds (uniform).",
+    "vibration_scale": "Randomized: factor on the motion's vibration / hand jitter "
+                       "(log-uniform).",
+    "gyro_noise_density": "Randomized: gyro white noise, rad/s/sqrt(Hz) (log-uniform).",
+    "acc_noise_density": "Randomized: accelerometer white noise, m/s^2/sqrt(Hz) "
+                         "(log-uniform).",
+    "gyro_bias_sigma": "Randomized: std of the gyro turn-on bias, rad/s (log-uniform).",
+    "acc_bias_sigma": "Randomized: std of the accelerometer turn-on bias, m/s^2 "
+                      "(log-uniform).",
+    "gyro_bias_rw": "Randomized: gyro bias random walk, rad/s^2/sqrt(Hz) (log-uniform).",
+    "acc_bias_rw": "Randomized: accelerometer bias random walk, m/s^3/sqrt(Hz) "
+                   "(log-uniform).",
+    "scale_error": "Randomized: scale-factor errors uniform in +- this (fraction), per axis.",
+    "misalignment_deg": "Randomized: axis misalignments uniform in +- this, deg.",
+    "mount_deg": "Randomized: angle range of the body-to-IMU rotation, deg ((0, 180): any).",
+    "lever_arm_m": "Randomized: length range of the IMU's lever arm from the body origin, m.",
+    "gravity": "Randomized: gravity magnitude range, m/s^2.",
+    "time_offset_s": "Randomized: IMU-to-truth clock offset uniform in +- this, s.",
+    "jitter_s": "Randomized: the largest std of the per-sample timing jitter, s.",
+})
+
+
+def randomize_fields() -> tuple[Field, ...]:
+    """The ``data.randomize.*`` fields of the synthetic sources (defaults: :class:`Randomize`'s;
+    older configs read them at their defaults, randomization off)."""
+    out = []
+    for f in dataclasses.fields(Randomize):
+        out.append(Field(f"data.randomize.{f.name}", f.default, RANDOMIZE_RULES[f.name],
+                         _check_randomize_field(f.name), _RANDOMIZE_DOCS[f.name],
+                         since=f.default))
+    return tuple(out)
+
+
+def _log_uniform(rng, lo, hi) -> float:
+    u = rng.uniform(0.0, 1.0)
+    if hi == 0.0:
+        return 0.0
+    return float(np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo))))
+
+
+def _haar_angle(u: float, lo: float, hi: float) -> float:
+    """The rotation angle (rad) at quantile ``u`` of the angle density of a uniform rotation,
+    (1 - cos a) / pi, restricted to [lo, hi] rad (its CDF (a - sin a) / pi, inverted by
+    bisection)."""
+    def cdf(a):
+        return (a - np.sin(a)) / np.pi
+
+    target = cdf(lo) + u * (cdf(hi) - cdf(lo))
+    a, b = lo, hi
+    for _ in range(60):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if cdf(mid) < target else (a, mid)
+    return 0.5 * (a + b)
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues' formula: the (3, 3) rotation by ``angle`` rad about the unit ``axis``."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def draw_recording(rand: Randomize, seed: int, domain: str, index: int) -> dict:
+    """The draws of one recording of a randomized domain: a JSON-serialisable dict.
+
+    They come from their own random stream of ``(seed, domain, index)`` (neither the motion's
+    nor the noise's), consumed in a fixed order, so one seed gives one set of draws.
+
+    Returns:
+      {"motion": a name of :data:`MOTIONS`, "speed_scale", "vibration_scale", "noise": the
+      :class:`SensorNoise` fields, "intrinsics": the :class:`DeviceIntrinsics` fields (scale
+      factors and misalignments, zero bias: the turn-on bias is the noise's),
+      "mount_rotation": (3, 3) body-from-IMU rotation as nested lists, "mount_angle_deg",
+      "lever_arm_m": (3,) the IMU's position in the body frame, m, "gravity": m/s^2,
+      "time_offset_s", "jitter_std_s"}.
+    """
+    rng = _seq_seed(seed, domain, index, 2)
+    motions = rand.motions or (domain,)
+    motion = motions[int(rng.integers(len(motions)))]
+    speed = float(rng.uniform(*rand.speed_scale))
+    vib = _log_uniform(rng, *rand.vibration_scale)
+    noise = {k: _log_uniform(rng, *getattr(rand, k)) for k in _NOISE_RANGES}
+    mis = np.deg2rad(rand.misalignment_deg)
+
+    def matrix():
+        m = np.zeros((3, 3))
+        m[~np.eye(3, dtype=bool)] = rng.uniform(-mis, mis, 6)
+        return m.tolist()
+
+    intr = {"gyro_scale": rng.uniform(-rand.scale_error, rand.scale_error, 3).tolist(),
+            "gyro_misalignment": matrix(),
+            "acc_scale": rng.uniform(-rand.scale_error, rand.scale_error, 3).tolist(),
+            "acc_misalignment": matrix()}
+    axis = rng.normal(0.0, 1.0, 3)
+    axis /= np.linalg.norm(axis)
+    angle = _haar_angle(rng.uniform(0.0, 1.0), *np.deg2rad(rand.mount_deg))
+    direction = rng.normal(0.0, 1.0, 3)
+    direction /= np.linalg.norm(direction)
+    lever = direction * rng.uniform(*rand.lever_arm_m)
+    gravity = float(rng.uniform(*rand.gravity))
+    offset = float(rng.uniform(-rand.time_offset_s, rand.time_offset_s))
+    jitter = float(rng.uniform(0.0, rand.jitter_s))
+    return {
+        "motion": motion, "speed_scale": speed, "vibration_scale": vib, "noise": noise,
+        "intrinsics": {**intr, "gyro_bias": [0.0] * 3, "acc_bias": [0.0] * 3},
+        "mount_rotation": _rotation(axis, angle).tolist(),
+        "mount_angle_deg": float(np.rad2deg(angle)), "lever_arm_m": lever.tolist(),
+        "gravity": gravity, "time_offset_s": offset, "jitter_std_s": jitter,
+    }
+
+
+def _interp_rows(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Rows of ``x`` (M, 3) linearly interpolated at the fractional row positions ``idx`` (n,),
+    clipped to [0, M - 1]."""
+    idx = np.clip(idx, 0.0, x.shape[0] - 1.0)
+    j = np.minimum(np.floor(idx).astype(np.int64), x.shape[0] - 2)
+    w = (idx - j)[:, None]
+    return x[j] * (1.0 - w) + x[j + 1] * w
+
+
+def _randomized_samples(traj: InternalTrajectory, draws: dict, n: int, sub: int,
+                        sampling: str, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """The noise-free IMU samples (n, 3) gyro and accelerometer of a randomized recording.
+
+    At 1 kHz, the body inputs are moved to the IMU: ``w_S = R_BS^T w`` and ``f_S = R_BS^T
+    (f + w x (w x r) + a x r)`` with ``R_BS`` the body-from-IMU rotation, ``r`` the lever arm
+    (body frame) and ``a`` the body's angular acceleration (central differences of the 1 kHz
+    rates; the first and last two sub-steps take the nearest interior value, as the designs'
+    edge rates come from one-sided differences). Sample k is taken at ``t_k + offset +
+    jitter_k`` (``jitter_k ~ N(0, std^2)`` from ``rng``; the stamp stays ``t_k``, the truth is
+    at ``t_k``): "point" interpolates the 1 kHz
+    inputs linearly between sub-steps (input j at ``j ms``, so a zero offset gives the plain
+    point sample), "average" is the exact mean of the piecewise-constant inputs over the
+    shifted interval.
+    """
+    rot_bs = np.asarray(draws["mount_rotation"], np.float64)
+    lever = np.asarray(draws["lever_arm_m"], np.float64)
+    w, f = traj.gyro, traj.acc
+    if np.any(lever != 0.0):
+        alpha = np.gradient(w, traj.dt, axis=0)
+        if alpha.shape[0] > 4:  # the designs' first and last sub-steps are one-sided
+            alpha[:2], alpha[-2:] = alpha[2], alpha[-3]
+        f = f + np.cross(w, np.cross(w, lever)) + np.cross(alpha, lever)
+    w, f = w @ rot_bs, f @ rot_bs  # rows: R_BS^T x
+    shift = (draws["time_offset_s"] + draws["jitter_std_s"] * rng.normal(0.0, 1.0, n)) / traj.dt
+    idx = np.arange(n) * sub + shift
+    if sampling == "point":
+        return _interp_rows(w, idx), _interp_rows(f, idx)
+    out = []
+    for x in (w, f):  # the integral of piecewise-constant inputs is piecewise linear
+        c = np.concatenate([np.zeros((1, 3)), np.cumsum(x, axis=0)])
+        a = np.clip(idx, 0.0, x.shape[0] - float(sub))
+        out.append((_interp_rows(c, a + sub) - _interp_rows(c, a)) / sub)
+    return out[0], out[1]
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,6 +601,7 @@ def simulate_sequence(
     intrinsics: DeviceIntrinsics | str | None = None,
     rate_hz: int = IMU_RATE_HZ,
     sampling: str = "point",
+    draws: dict | None = None,
     return_internal: bool = False,
 ):
     """Simulate one sequence of a synthetic domain.
@@ -297,6 +632,11 @@ def simulate_sequence(
         rotation error per 0.1 s between the integrated noise-free gyro and the truth; averaged
         samples 0.002 mrad (:func:`pidio_jax.data.diagnostics.gyro_sampling_error`). The noise
         draws are the same for both.
+      draws: the draws of a randomized recording (:func:`draw_recording`; None: the
+        domain's own model). They set the motion model and its scales, the sensor noise and
+        device errors (``noise`` and ``intrinsics`` must then be None), the gravity, and the
+        mounting and timing of the samples (:func:`_randomized_samples`); the motion and the
+        noise use the streams of ``(seed, index)`` as without draws. The truth is the body's.
       return_internal: also return the 1 kHz :class:`InternalTrajectory`.
 
     Returns:
@@ -306,6 +646,12 @@ def simulate_sequence(
       :meth:`~pidio_jax.data.sensors.DeviceIntrinsics.as_dict`), and optionally the internal
       trajectory.
     """
+    if draws is not None:
+        if noise is not None or resolve_intrinsics(domain, intrinsics) is not None:
+            raise ValueError("a randomized recording draws its own noise and device errors: "
+                             "pass noise=None and intrinsics=None with draws")
+        noise = SensorNoise(**draws["noise"])
+        intrinsics = DeviceIntrinsics(**draws["intrinsics"])
     if noise is None:
         noise = DEFAULT_NOISE[domain]
     intrinsics = resolve_intrinsics(domain, intrinsics)
@@ -314,14 +660,22 @@ def simulate_sequence(
     n, m, sub = sample_counts(duration_s, rate_hz)
     h = 1.0 / INTERNAL_RATE_HZ
     t_grid = np.arange(m + 1) * h
-    rot_d, vel_d = DESIGNS[domain](_seq_seed(seed, domain, index, 0), t_grid)
-    traj = _truth_from_design(rot_d, vel_d, h)
     k = np.arange(n) * sub
-    if sampling == "point":
-        gyro_clean, acc_clean = traj.gyro[k], traj.acc[k]
-    else:  # equal sub-steps: the time average is the plain mean of the n * sub inputs
-        gyro_clean, acc_clean = (x[: n * sub].reshape(n, sub, 3).mean(axis=1)
-                                 for x in (traj.gyro, traj.acc))
+    if draws is None:
+        rot_d, vel_d = DESIGNS[domain](_seq_seed(seed, domain, index, 0), t_grid)
+        traj = _truth_from_design(rot_d, vel_d, h)
+        if sampling == "point":
+            gyro_clean, acc_clean = traj.gyro[k], traj.acc[k]
+        else:  # equal sub-steps: the time average is the plain mean of the n * sub inputs
+            gyro_clean, acc_clean = (x[: n * sub].reshape(n, sub, 3).mean(axis=1)
+                                     for x in (traj.gyro, traj.acc))
+    else:
+        rot_d, vel_d = DESIGNS[draws["motion"]](
+            _seq_seed(seed, domain, index, 0), t_grid, speed_scale=draws["speed_scale"],
+            vibration_scale=draws["vibration_scale"])
+        traj = _truth_from_design(rot_d, vel_d, h, np.array([0.0, 0.0, -draws["gravity"]]))
+        gyro_clean, acc_clean = _randomized_samples(
+            traj, draws, n, sub, sampling, _seq_seed(seed, domain, index, 3))
     gyro, acc, biases = apply_sensor_noise(
         gyro_clean, acc_clean, 1.0 / rate_hz, noise, _seq_seed(seed, domain, index, 1),
         intrinsics=intrinsics,
@@ -353,6 +707,8 @@ def simulate_sequence(
         seq.meta["intrinsics"] = intrinsics.as_dict()
     if sampling != "point":  # absent for "point" (its meta carries no sampling key)
         seq.meta["sampling"] = sampling
+    if draws is not None:  # absent for the domain's own model
+        seq.meta["randomize"] = draws
     return (seq, traj) if return_internal else seq
 
 
@@ -369,6 +725,7 @@ def generate_domain(
     intrinsics: DeviceIntrinsics | dict | str | None = "none",
     rate_hz: int = IMU_RATE_HZ,
     sampling: str = "point",
+    randomize: Randomize | dict | None = None,
     cache_dir: str | None = None,
 ) -> list[ImuSequence]:
     """All sequences of a synthetic domain (each with ``meta['split']`` = 'train' | 'test').
@@ -386,6 +743,13 @@ def generate_domain(
       rate_hz: IMU rate, one of :data:`RATE_OPTIONS` (default 100; see
         :func:`simulate_sequence`).
       sampling: "point" (default) or "average" (see :func:`simulate_sequence`).
+      randomize: a :class:`Randomize` (or the dict of a ``data.randomize`` block) that is
+        enabled: each recording draws its sensor, mounting, gravity, timing and motion
+        (:func:`draw_recording`, in ``meta['randomize']``), and ``noise`` is not used (the
+        draws hold each recording's); ``intrinsics`` must be "none". None or not enabled
+        (default): the domain's own model. The draws are part of the cache key and are
+        written beside the cache file as ``<name>.draws.json`` (a list, one per recording in
+        layout order: its name, split and draws).
       cache_dir: if given, the result is cached in ``<cache_dir>/synthetic_<domain>_<hash>.npz``
         named by a hash of (domain, durations, seed, noise, generator version) and, with device
         errors only, of the intrinsics and their model version, and, at rates other than
@@ -408,6 +772,16 @@ def generate_domain(
     layout = [
         (name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)
     ]
+    if isinstance(randomize, dict) or hasattr(randomize, "to_dict"):
+        randomize = Randomize.from_config(randomize)
+    elif randomize is not None and not randomize.enabled:
+        randomize = None
+    draws = None
+    if randomize is not None:
+        if intrinsics is not None:
+            raise ValueError("a randomized domain draws its device errors: intrinsics must be "
+                             f"'none', got {intrinsics!r}")
+        draws = [draw_recording(randomize, seed, domain, i) for i in range(len(layout))]
     key_fields = {
         "v": _VERSION,
         "domain": domain,
@@ -415,6 +789,9 @@ def generate_domain(
         "seed": int(seed),
         "noise": noise.as_dict(),
     }
+    if randomize is not None:  # off keeps the key (and cache file) it had before
+        key_fields["randomize"] = {"v": RANDOMIZE_VERSION, **randomize.as_dict(),
+                                   "draws": draws}
     if intrinsics is not None:  # "none" keeps the key (and cache file) it had before
         key_fields["intrinsics"] = {"v": INTRINSICS_VERSION, **intrinsics.as_dict()}
     if rate_hz != IMU_RATE_HZ:  # 100 Hz keeps the key (and cache file) it had before
@@ -435,11 +812,14 @@ def generate_domain(
 
         z = _cache.load_npz_checked(path, key, _SEQ_ARRAYS + _META_ARRAYS + ("lengths",), check)
         if z is not None:
-            return _unpack(domain, layout, z, noise, seed, intrinsics, rate_hz, sampling)
+            if draws is not None:
+                _write_draws(path, layout, draws)
+            return _unpack(domain, layout, z, noise, seed, intrinsics, rate_hz, sampling, draws)
     seqs = [
         simulate_sequence(
-            domain, d, seed=seed, index=i, name=name, noise=noise, intrinsics=intrinsics,
-            rate_hz=rate_hz, sampling=sampling,
+            domain, d, seed=seed, index=i, name=name,
+            noise=noise if draws is None else None, intrinsics=intrinsics,
+            rate_hz=rate_hz, sampling=sampling, draws=None if draws is None else draws[i],
         )
         for i, (name, d, _) in enumerate(layout)
     ]
@@ -450,11 +830,34 @@ def generate_domain(
         arrays.update({a: np.concatenate([s.meta[a] for s in seqs]) for a in _META_ARRAYS})
         arrays["lengths"] = np.array([len(s) for s in seqs])
         _cache.save_npz_atomic(path, key, arrays)
+        if draws is not None:
+            _write_draws(path, layout, draws)
     return seqs
 
 
+def draws_path(cache_path: str) -> str:
+    """The draws file beside a randomized domain's cache file (``<name>.draws.json``)."""
+    return os.path.splitext(cache_path)[0] + ".draws.json"
+
+
+def _write_draws(cache_path: str, layout, draws) -> None:
+    """Writes the draws of each recording beside the cache file (:func:`draws_path`) when it
+    is absent or holds other draws."""
+    from pidio_jax import fileio
+
+    rows = [{"name": name, "split": split, **d}
+            for (name, _, split), d in zip(layout, draws, strict=True)]
+    path = draws_path(cache_path)
+    try:
+        if fileio.read_json(path) == rows:
+            return
+    except Exception:  # absent or unreadable: written below
+        pass
+    fileio.write_json(path, rows)
+
+
 def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ,
-            sampling="point"):
+            sampling="point", draws=None):
     bounds = np.concatenate([[0], np.cumsum(z["lengths"])])
     seqs = []
     for i, (name, _, split) in enumerate(layout):
@@ -470,6 +873,10 @@ def _unpack(domain, layout, z, noise, seed, intrinsics=None, rate_hz=IMU_RATE_HZ
             meta["intrinsics"] = intrinsics.as_dict()
         if sampling != "point":
             meta["sampling"] = sampling
+        if draws is not None:
+            meta["noise"] = SensorNoise(**draws[i]["noise"]).as_dict()
+            meta["intrinsics"] = DeviceIntrinsics(**draws[i]["intrinsics"]).as_dict()
+            meta["randomize"] = draws[i]
         seqs.append(ImuSequence(name, *(z[a][sl] for a in _SEQ_ARRAYS), meta=meta))
     return seqs
 
@@ -495,7 +902,8 @@ def data_block(c) -> None:
 def load(domain: str, data_cfg, ids) -> dict[str, list[ImuSequence]]:
     """The sequences ``ids[split]`` of each split of the synthetic ``domain``, generated (or read
     from the cache ``data_cfg.cache_dir``) by :func:`generate_domain` with the config's size,
-    seed, noise, intrinsics, rate and sampling, as {"train": [...], "test": [...], "val": [...]}.
+    seed, noise, intrinsics, rate, sampling and randomization (``data.randomize``, absent in a
+    config saved before it: off), as {"train": [...], "test": [...], "val": [...]}.
 
     Raises:
       ValueError: an id that is not a sequence of the domain.
@@ -504,7 +912,8 @@ def load(domain: str, data_cfg, ids) -> dict[str, list[ImuSequence]]:
         domain, size=data_cfg.size, seed=data_cfg.seed, noise=dict(data_cfg.noise),
         intrinsics=data_cfg.get("intrinsics", "none"),
         rate_hz=int(data_cfg.get("rate_hz", IMU_RATE_HZ)),
-        sampling=data_cfg.get("sampling", "point"), cache_dir=data_cfg.get("cache_dir") or None,
+        sampling=data_cfg.get("sampling", "point"), randomize=data_cfg.get("randomize"),
+        cache_dir=data_cfg.get("cache_dir") or None,
     )
     prefix = _ID_PREFIX.get(domain, "")
     by_name = {s.name: s for s in seqs}
@@ -521,7 +930,7 @@ def load(domain: str, data_cfg, ids) -> dict[str, list[ImuSequence]]:
 def _source(domain: str, noise: SensorNoise, description: str) -> Source:
     return Source(f"synthetic_{domain}", description, domain, noise, data_block,
                   functools.partial(load, domain), synthetic=True,
-                  rate=Rate.grid(RATE_OPTIONS, IMU_RATE_HZ))
+                  rate=Rate.grid(RATE_OPTIONS, IMU_RATE_HZ), fields=randomize_fields())
 
 
 #: The synthetic sources (:class:`pidio_jax.registry.Source`): any rate of the 1 kHz grid, no
