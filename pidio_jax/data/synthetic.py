@@ -716,6 +716,77 @@ _SEQ_ARRAYS = ("t", "gyro", "acc", "rot", "pos", "vel")
 _META_ARRAYS = ("gyro_clean", "acc_clean", "gyro_bias", "acc_bias")
 
 
+@dataclasses.dataclass(frozen=True)
+class DomainPlan:
+    """What :func:`generate_domain` generates, before generating it (:func:`domain_plan`).
+
+    Attributes:
+      noise: the domain's :class:`SensorNoise` (unused with ``draws``: each recording's own).
+      intrinsics: the :class:`DeviceIntrinsics` of every recording, or None.
+      rate_hz: the IMU rate, Hz.
+      layout: (name, duration_s, split) of each recording, at the size.
+      randomize: the enabled :class:`Randomize`, or None.
+      draws: each recording's :func:`draw_recording` (layout order), or None.
+      name_key: the hash in the cache file's name (``synthetic_<domain>_<name_key>.npz``) of
+        everything the data depend on: the domain, layout, seed and noise, and the intrinsics,
+        rate, sampling and randomization (its fields and the draws) where they are not the
+        defaults (so that the default data keep the name they had before these options).
+    """
+
+    noise: SensorNoise
+    intrinsics: DeviceIntrinsics | None
+    rate_hz: int
+    layout: list
+    randomize: Randomize | None
+    draws: list | None
+    name_key: str
+
+
+def domain_plan(domain: str, *, size="full", seed: int = 0, noise=None, intrinsics="none",
+                rate_hz: int = IMU_RATE_HZ, sampling: str = "point",
+                randomize=None) -> DomainPlan:
+    """The :class:`DomainPlan` of :func:`generate_domain`'s arguments (cheap: the draws, no
+    motion)."""
+    if noise is None:
+        noise = DEFAULT_NOISE[domain]
+    elif isinstance(noise, dict):
+        noise = SensorNoise(**noise)
+    intrinsics = resolve_intrinsics(domain, intrinsics)
+    rate_hz = synthetic_rate(rate_hz)
+    scale = size_scale(size)
+    layout = [
+        (name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)
+    ]
+    if isinstance(randomize, dict) or hasattr(randomize, "to_dict"):
+        randomize = Randomize.from_config(randomize)
+    elif randomize is not None and not randomize.enabled:
+        randomize = None
+    draws = None
+    if randomize is not None:
+        if intrinsics is not None:
+            raise ValueError("a randomized domain draws its device errors: intrinsics must be "
+                             f"'none', got {intrinsics!r}")
+        draws = [draw_recording(randomize, seed, domain, i) for i in range(len(layout))]
+    key_fields = {
+        "v": _VERSION,
+        "domain": domain,
+        "layout": layout,
+        "seed": int(seed),
+        "noise": noise.as_dict(),
+    }
+    if randomize is not None:  # off keeps the key (and cache file) it had before
+        key_fields["randomize"] = {"v": RANDOMIZE_VERSION, **randomize.as_dict(),
+                                   "draws": draws}
+    if intrinsics is not None:  # "none" keeps the key (and cache file) it had before
+        key_fields["intrinsics"] = {"v": INTRINSICS_VERSION, **intrinsics.as_dict()}
+    if rate_hz != IMU_RATE_HZ:  # 100 Hz keeps the key (and cache file) it had before
+        key_fields["rate_hz"] = rate_hz
+    if check_sampling(sampling) != "point":  # "point" keeps the key it had before
+        key_fields["sampling"] = sampling
+    return DomainPlan(noise, intrinsics, rate_hz, layout, randomize, draws,
+                      _cache.config_hash(key_fields))
+
+
 def generate_domain(
     domain: str,
     *,
@@ -753,52 +824,20 @@ def generate_domain(
       cache_dir: if given, the result is cached in ``<cache_dir>/synthetic_<domain>_<hash>.npz``
         named by a hash of (domain, durations, seed, noise, generator version) and, with device
         errors only, of the intrinsics and their model version, and, at rates other than
-        100 Hz only, of the rate, and, with averaged samples only, of the sampling (so the
-        names of "none" point-sampled data at 100 Hz are those from before these options
-        existed); the key stored inside also covers the package version and the code of
+        100 Hz only, of the rate, with averaged samples only, of the sampling, and with
+        randomization only, of its fields and draws (:func:`domain_plan`; so the names of
+        "none" point-sampled data at 100 Hz are those from before these options existed);
+        the key stored inside also covers the package version and the code of
         :data:`CODE_MODULES` (:func:`pidio_jax.data._cache.stamped_key`), so a file written by
         other code, or an invalid or partial file, is rebuilt.
 
     Returns:
       List of ImuSequence in layout order (see :func:`domain_layout`).
     """
-    if noise is None:
-        noise = DEFAULT_NOISE[domain]
-    elif isinstance(noise, dict):
-        noise = SensorNoise(**noise)
-    intrinsics = resolve_intrinsics(domain, intrinsics)
-    rate_hz = synthetic_rate(rate_hz)
-    scale = size_scale(size)
-    layout = [
-        (name, max(d * scale, MIN_SEQUENCE_S), split) for name, d, split in domain_layout(domain)
-    ]
-    if isinstance(randomize, dict) or hasattr(randomize, "to_dict"):
-        randomize = Randomize.from_config(randomize)
-    elif randomize is not None and not randomize.enabled:
-        randomize = None
-    draws = None
-    if randomize is not None:
-        if intrinsics is not None:
-            raise ValueError("a randomized domain draws its device errors: intrinsics must be "
-                             f"'none', got {intrinsics!r}")
-        draws = [draw_recording(randomize, seed, domain, i) for i in range(len(layout))]
-    key_fields = {
-        "v": _VERSION,
-        "domain": domain,
-        "layout": layout,
-        "seed": int(seed),
-        "noise": noise.as_dict(),
-    }
-    if randomize is not None:  # off keeps the key (and cache file) it had before
-        key_fields["randomize"] = {"v": RANDOMIZE_VERSION, **randomize.as_dict(),
-                                   "draws": draws}
-    if intrinsics is not None:  # "none" keeps the key (and cache file) it had before
-        key_fields["intrinsics"] = {"v": INTRINSICS_VERSION, **intrinsics.as_dict()}
-    if rate_hz != IMU_RATE_HZ:  # 100 Hz keeps the key (and cache file) it had before
-        key_fields["rate_hz"] = rate_hz
-    if check_sampling(sampling) != "point":  # "point" keeps the key it had before
-        key_fields["sampling"] = sampling
-    name_key = _cache.config_hash(key_fields)
+    plan = domain_plan(domain, size=size, seed=seed, noise=noise, intrinsics=intrinsics,
+                       rate_hz=rate_hz, sampling=sampling, randomize=randomize)
+    noise, intrinsics, rate_hz = plan.noise, plan.intrinsics, plan.rate_hz
+    layout, draws, name_key = plan.layout, plan.draws, plan.name_key
     key = _cache.stamped_key(name_key, CODE_MODULES)
     path = None
     if cache_dir:
