@@ -7,6 +7,13 @@ Usage:
   python -m experiments.describe_data --config=experiments/configs/recordings.py \
       --config.data.root=DIR
 
+With ``--config`` of a synthetic source whose ``data.randomize.enabled`` is True (e.g.
+``experiments/configs/synthetic_general.py``) it prints each recording's draws (motion model
+and scales, sensor noise, mounting angle and lever arm, gravity, clock offset and jitter;
+:func:`pidio_jax.data.synthetic.draw_recording`) and writes them all to ``--draws_out`` (JSON,
+the same list as the ``.draws.json`` beside the cache file), then the statistics below of the
+config's data; ``--draws_only`` stops after the draws (nothing is generated).
+
 With ``--config`` of the recordings source it lists each recording of ``data.root`` instead:
 format, duration, IMU and truth rates, the bag topics used, the IMU samples dropped, the truth
 dropouts bridged and the places it was split, its parts, and the split it is in
@@ -43,7 +50,7 @@ from absl import flags
 from ml_collections import config_flags
 
 from experiments import cli
-from pidio_jax import fileio
+from pidio_jax import fileio, registry
 from pidio_jax.data import sources, spectra
 from pidio_jax.errors import UserError
 
@@ -63,6 +70,10 @@ config_flags.DEFINE_config_file("config", None, "A recordings config "
                                 "(experiments/configs/recordings.py): list its recordings.")
 flags.DEFINE_string("workdir", None, "A workdir trained on recordings: list the recordings of "
                     "its config.json.")
+flags.DEFINE_string("draws_out", "", "With a randomized synthetic --config: JSON path of each "
+                    "recording's draws (empty: not written).")
+flags.DEFINE_bool("draws_only", False, "With a randomized synthetic --config: print the draws "
+                  "and generate nothing.")
 FLAGS = flags.FLAGS
 STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("speed", "m/s"))
 
@@ -82,10 +93,59 @@ def describe_recordings(data_cfg) -> None:
     print(evaluation_io.markdown_table(header, body))
 
 
+def _g(x: float) -> str:
+    return f"{x:.3g}"
+
+
+def draws_rows(plan) -> list[dict]:
+    """One row per recording of a randomized :class:`pidio_jax.data.synthetic.DomainPlan`: its
+    name, split and draws (what ``--draws_out`` writes)."""
+    return [{"name": name, "split": split, **d}
+            for (name, _, split), d in zip(plan.layout, plan.draws, strict=True)]
+
+
+def draws_table(plan) -> str:
+    """The markdown table of a randomized plan's draws, one row per recording."""
+    from pidio_jax import evaluation_io
+
+    header = ["recording", "split", "motion", "speed x", "vibration x", "gyro ARW",
+              "acc VRW", "gyro bias", "acc bias", "gyro bias rw", "acc bias rw", "mount (deg)",
+              "lever (m)", "gravity", "offset (ms)", "jitter (ms)"]
+    body = []
+    for r in draws_rows(plan):
+        n = r["noise"]
+        body.append([r["name"], r["split"], r["motion"], _g(r["speed_scale"]),
+                     _g(r["vibration_scale"]), _g(n["gyro_noise_density"]),
+                     _g(n["acc_noise_density"]), _g(n["gyro_bias_sigma"]),
+                     _g(n["acc_bias_sigma"]), _g(n["gyro_bias_rw"]), _g(n["acc_bias_rw"]),
+                     f"{r['mount_angle_deg']:.1f}", f"{np.linalg.norm(r['lever_arm_m']):.3f}",
+                     f"{r['gravity']:.4f}", f"{1e3 * r['time_offset_s']:.2f}",
+                     f"{1e3 * r['jitter_std_s']:.3f}"])
+    return evaluation_io.markdown_table(header, body)
+
+
+def describe_draws(data_cfg) -> None:
+    """Prints the draws of a randomized synthetic data block (units: ARW rad/s/sqrt(Hz), VRW
+    m/s^2/sqrt(Hz), turn-on bias std rad/s and m/s^2, bias random walks rad/s^2/sqrt(Hz) and
+    m/s^3/sqrt(Hz), gravity m/s^2) and writes them to ``--draws_out``."""
+    from pidio_jax.data import synthetic
+
+    plan = synthetic.domain_plan(
+        sources.get(data_cfg.source).domain, size=data_cfg.size, seed=data_cfg.seed,
+        noise=dict(data_cfg.noise), intrinsics=data_cfg.intrinsics,
+        rate_hz=int(data_cfg.rate_hz), sampling=data_cfg.sampling,
+        randomize=data_cfg.randomize)
+    print(f"== {data_cfg.source} randomized (data.seed {data_cfg.seed}, size {data_cfg.size}, "
+          f"{plan.rate_hz} Hz): the draws of its {len(plan.layout)} recordings")
+    print(draws_table(plan))
+    if FLAGS.draws_out:
+        fileio.write_json(FLAGS.draws_out, draws_rows(plan))
+        print(f"wrote {FLAGS.draws_out}")
+
+
 def main(argv):
     del argv
     from pidio_jax import data
-    from pidio_jax.data import diagnostics
 
     config, what = FLAGS.config, "--config"
     if FLAGS.workdir is not None:
@@ -93,6 +153,19 @@ def main(argv):
 
         config = wd.load_valid_config(FLAGS.workdir)
         what = os.path.join(FLAGS.workdir, wd.CONFIG_FILE)
+    source = registry.find(config.data.source) if config is not None else None
+    if config is not None and source is not None and source.synthetic:
+        from pidio_jax import schema
+
+        schema.validate(config)
+        if config.data.get("randomize") is not None and config.data.randomize.enabled:
+            describe_draws(config.data)
+            if FLAGS.draws_only:
+                return
+        elif FLAGS.draws_only or FLAGS.draws_out:
+            raise UserError(f"{what}: data.randomize.enabled is False; no draws to show")
+        _describe_domains([config.data.source], config.data)
+        return
     if config is not None:
         if config.data.source != "recordings":
             raise UserError(f"{what}: data source {config.data.source!r}; the list "
@@ -105,15 +178,33 @@ def main(argv):
         describe_recordings(config.data)
         return
 
-    domains = SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain]
+    _describe_domains(SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain])
+
+
+def _describe_domains(domains, data_cfg=None) -> None:
+    """Prints the statistics of the synthetic ``domains`` (source names) generated with the
+    flags' size, seed and sampling, or, with ``data_cfg`` (a synthetic config's data block),
+    with its size, seed, noise, rate, sampling and randomization; plots them as the flags
+    say."""
+    from pidio_jax import data
+    from pidio_jax.data import diagnostics
+
     curves, psds = {}, {}
     for dom in domains:
         t0 = time.perf_counter()
         cache = FLAGS.cache_dir
         if cache is None:
-            cache = data.get_data_config(dom).cache_dir
-        seqs = data.generate_domain(sources.get(dom).domain, size=FLAGS.size, seed=FLAGS.seed,
-                                    sampling=FLAGS.sampling, cache_dir=cache or None)
+            cache = (data_cfg or data.get_data_config(dom)).cache_dir
+        if data_cfg is None:
+            seqs = data.generate_domain(sources.get(dom).domain, size=FLAGS.size,
+                                        seed=FLAGS.seed, sampling=FLAGS.sampling,
+                                        cache_dir=cache or None)
+        else:
+            seqs = data.generate_domain(
+                sources.get(dom).domain, size=data_cfg.size, seed=data_cfg.seed,
+                noise=dict(data_cfg.noise), intrinsics=data_cfg.intrinsics,
+                rate_hz=int(data_cfg.rate_hz), sampling=data_cfg.sampling,
+                randomize=data_cfg.get("randomize"), cache_dir=cache or None)
         gen = time.perf_counter() - t0
         st = data.domain_statistics(seqs)
         splits = {s: sum(q.duration for q in seqs if q.meta.get("split") == s)

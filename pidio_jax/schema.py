@@ -797,11 +797,16 @@ def markdown_table() -> str:
         rows.append(_row((f"`{src.name}`", src.domain, src.rate.describe(),
                           f"`{src.root_env}`" if src.root_env else "", "yes" * src.synthetic,
                           since, ", ".join(f"`{f.path}`" for f in src.fields))))
-        own += [(src.name, f) for f in src.fields]
+        for f in src.fields:  # a field several sources share is one row naming them all
+            shared = [names for g, names in own if g is f]
+            if shared:
+                shared[0].append(src.name)
+            else:
+                own.append((f, [src.name]))
     rows += ["", "The sources' own fields (in the configs of that source only):", "",
              "| field | source | default | must be | older workdirs | meaning |",
              "|---|---|---|---|---|---|"]
-    for name, f in own:
-        rows.append(_row((f"`{f.path}`", f"`{name}`", _fmt(f.default), f.rule, _fmt(f.since),
-                          f.doc)))
+    for f, names in own:
+        rows.append(_row((f"`{f.path}`", ", ".join(f"`{n}`" for n in names), _fmt(f.default),
+                          f.rule, _fmt(f.since), f.doc)))
     return "\n".join(rows) + "\n"

@@ -969,7 +969,11 @@ def load(domain: str, data_cfg, ids) -> dict[str, list[ImuSequence]]:
 def _source(domain: str, noise: SensorNoise, description: str) -> Source:
     return Source(f"synthetic_{domain}", description, domain, noise, data_block,
                   functools.partial(load, domain), synthetic=True,
-                  rate=Rate.grid(RATE_OPTIONS, IMU_RATE_HZ), fields=randomize_fields())
+                  rate=Rate.grid(RATE_OPTIONS, IMU_RATE_HZ), fields=RANDOMIZE_FIELDS)
+
+
+#: The ``data.randomize.*`` fields the synthetic sources share (:func:`randomize_fields`).
+RANDOMIZE_FIELDS = randomize_fields()
 
 
 #: The synthetic sources (:class:`pidio_jax.registry.Source`): any rate of the 1 kHz grid, no
