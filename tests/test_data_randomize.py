@@ -44,9 +44,9 @@ def short(monkeypatch):
 
 def test_same_seed_same_data_bitwise_and_another_seed_differs():
     r = synthetic.Randomize(enabled=True, motions=MIX)
-    seqs = [synthetic.simulate_sequence("handheld", 3.0, seed=s, index=1,
-                                        draws=synthetic.draw_recording(r, s, "handheld", 1))
-            for s in (7, 7, 8)]
+    seqs = [synthetic.simulate_sequence(
+        "handheld", 3.0, seed=s, index=1,
+        draws=synthetic.draw_recording(r, s, "handheld", 1, "driving")) for s in (7, 7, 8)]
     assert _bitwise_equal(seqs[0], seqs[1])
     assert seqs[0].meta["randomize"] == seqs[1].meta["randomize"]
     assert seqs[0].meta["randomize"] != seqs[2].meta["randomize"]
@@ -65,7 +65,8 @@ def test_domain_draws_per_recording_cached_and_written_beside(short, tmp_path):
         assert b.meta["noise"] == a.meta["randomize"]["noise"] == a.meta["noise"]
         assert b.meta["intrinsics"] == a.meta["intrinsics"]
     draws = [s.meta["randomize"] for s in first]
-    assert len({d["motion"] for d in draws}) == 3  # 10 recordings of a 3-way mixture
+    counts = sorted(sum(d["motion"] == m for d in draws) for m in MIX)
+    assert counts == [3, 3, 4]  # 10 recordings of a 3-way mixture, balanced
     assert len({d["gravity"] for d in draws}) == len(draws)  # one draw per recording
     [npz] = [n for n in os.listdir(tmp_path) if n.endswith(".npz")]
     with open(synthetic.draws_path(str(tmp_path / npz)), encoding="utf-8") as f:
@@ -177,7 +178,8 @@ def test_drawn_sensor_is_what_is_applied():
 
 def test_draws_stay_in_their_ranges_and_any_mounting_is_uniform():
     r = synthetic.Randomize(enabled=True, motions=MIX)
-    draws = [synthetic.draw_recording(r, 0, "handheld", i) for i in range(1500)]
+    motions = synthetic.mixture(r, 0, "handheld", ["train"] * 1000 + ["test"] * 500)
+    draws = [synthetic.draw_recording(r, 0, "handheld", i, m) for i, m in enumerate(motions)]
     for k in ("gyro_noise_density", "acc_bias_rw"):
         lo, hi = getattr(r, k)
         x = np.log([d["noise"][k] for d in draws])
@@ -196,13 +198,15 @@ def test_draws_stay_in_their_ranges_and_any_mounting_is_uniform():
     # a uniform rotation: E[R] = 0, E[angle] = pi / 2 + 2 / pi
     assert np.abs(mats.mean(axis=0)).max() < 0.06
     assert angle.mean() == pytest.approx(np.pi / 2 + 2 / np.pi, abs=0.04)
-    assert {d["motion"] for d in draws} == set(MIX)
+    for part, n in ((motions[:1000], 333), (motions[1000:], 166)):  # balanced in each split
+        assert all(n <= part.count(m) <= n + 1 for m in MIX)
+    assert motions[:30] != [MIX[i % 3] for i in range(30)]  # shuffled
+    assert synthetic.mixture(r, 1, "handheld", ["train"] * 30) != motions[:30]
     small = synthetic.Randomize(enabled=True, mount_deg=(0.0, 30.0))
     a = [synthetic.draw_recording(small, 0, "handheld", i)["mount_angle_deg"]
          for i in range(200)]
     assert max(a) <= 30.0 + 1e-9 and max(a) > 25.0
-    assert {synthetic.draw_recording(small, 0, "handheld", i)["motion"]
-            for i in range(20)} == {"handheld"}  # no motions: the source's own
+    assert set(synthetic.mixture(small, 0, "handheld", ["train"] * 20)) == {"handheld"}
 
 
 def test_schema_fields_validate_and_older_configs_read_off():

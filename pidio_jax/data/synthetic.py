@@ -221,8 +221,9 @@ class Randomize:
 
     Attributes:
       enabled: draw per recording (False: the domain's own fixed sensor, mounting and motion).
-      motions: the motion models mixed, each recording one of them with equal probability
-        (:data:`MOTIONS`: driving, handheld, aggressive); () the source's own domain only.
+      motions: the motion models mixed (:data:`MOTIONS`: driving, handheld, aggressive), as
+        many recordings of each in each split as its count allows, in a seeded order
+        (:func:`mixture`); () the source's own domain only.
       speed_scale: (lo, hi) factor on the motion's speeds (uniform).
       vibration_scale: (lo, hi) factor on its vibration or hand jitter (log-uniform).
       gyro_noise_density: (lo, hi) rad/s/sqrt(Hz) white noise (log-uniform; (0, 0): none).
@@ -372,8 +373,8 @@ _RANDOMIZE_DOCS = types.MappingProxyType({
     "enabled": "Draw each generated recording's sensor, mounting, gravity, timing and motion "
                "from the ranges of data.randomize (a seed's draws are fixed; False: the "
                "domain's own fixed model, docs/datasets.md).",
-    "motions": "Randomized: the motion models mixed, one per recording (empty: the source's "
-               "domain).",
+    "motions": "Randomized: the motion models mixed, one per recording, balanced in each "
+               "split, in a seeded order (empty: the source's domain).",
     "speed_scale": "Randomized: factor on the motion's speeds (uniform).",
     "vibration_scale": "Randomized: factor on the motion's vibration / hand jitter "
                        "(log-uniform).",
@@ -435,8 +436,27 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
 
 
-def draw_recording(rand: Randomize, seed: int, domain: str, index: int) -> dict:
-    """The draws of one recording of a randomized domain: a JSON-serialisable dict.
+def mixture(rand: Randomize, seed: int, domain: str, splits) -> list[str]:
+    """The motion model of each recording of a randomized domain whose recordings are in the
+    splits ``splits`` (one name per recording, layout order): in each split the models of
+    ``rand.motions`` (the domain's own when empty) in turn, as balanced as the split's count
+    allows (counts differ by at most one), in an order shuffled by the random stream of
+    ``(seed, domain, len(splits))`` for the mixture."""
+    motions = rand.motions or (domain,)
+    rng = _seq_seed(seed, domain, len(splits), 4)
+    out = [""] * len(splits)
+    for split in dict.fromkeys(splits):  # first-seen order
+        where = [i for i, s in enumerate(splits) if s == split]
+        for k, j in enumerate(rng.permutation(len(where))):
+            out[where[j]] = motions[k % len(motions)]
+    return out
+
+
+def draw_recording(rand: Randomize, seed: int, domain: str, index: int,
+                   motion: str | None = None) -> dict:
+    """The draws of recording ``index`` of a randomized domain, with the motion model
+    ``motion`` (its :func:`mixture`'s; None: the first of ``rand.motions``, or the domain's own
+    when empty): a JSON-serialisable dict.
 
     They come from their own random stream of ``(seed, domain, index)`` (neither the motion's
     nor the noise's), consumed in a fixed order, so one seed gives one set of draws.
@@ -449,9 +469,11 @@ def draw_recording(rand: Randomize, seed: int, domain: str, index: int) -> dict:
       "lever_arm_m": (3,) the IMU's position in the body frame, m, "gravity": m/s^2,
       "time_offset_s", "jitter_std_s"}.
     """
+    if motion is None:
+        motion = (rand.motions or (domain,))[0]
+    if motion not in MOTIONS:
+        raise ValueError(f"unknown motion model {motion!r}; expected one of {MOTIONS}")
     rng = _seq_seed(seed, domain, index, 2)
-    motions = rand.motions or (domain,)
-    motion = motions[int(rng.integers(len(motions)))]
     speed = float(rng.uniform(*rand.speed_scale))
     vib = _log_uniform(rng, *rand.vibration_scale)
     noise = {k: _log_uniform(rng, *getattr(rand, k)) for k in _NOISE_RANGES}
@@ -766,7 +788,8 @@ def domain_plan(domain: str, *, size="full", seed: int = 0, noise=None, intrinsi
         if intrinsics is not None:
             raise ValueError("a randomized domain draws its device errors: intrinsics must be "
                              f"'none', got {intrinsics!r}")
-        draws = [draw_recording(randomize, seed, domain, i) for i in range(len(layout))]
+        motions = mixture(randomize, seed, domain, [split for *_, split in layout])
+        draws = [draw_recording(randomize, seed, domain, i, m) for i, m in enumerate(motions)]
     key_fields = {
         "v": _VERSION,
         "domain": domain,
