@@ -238,3 +238,34 @@ def test_schema_fields_validate_and_older_configs_read_off():
     from experiments.configs import kitti
 
     assert "randomize" not in kitti.get_config("accurate").data
+
+
+@pytest.mark.slow
+def test_describe_data_prints_and_writes_the_draws(tmp_path):
+    """``describe_data --config=<randomized> --draws_only``: one table row per recording and
+    the JSON of its draws. Slow: a subprocess (the CLI's imports, ~6 s)."""
+    import subprocess
+    import sys
+
+    from experiments.configs import synthetic_heldout
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = tmp_path / "draws.json"
+    p = subprocess.run(
+        [sys.executable, "-m", "experiments.describe_data",
+         "--config=experiments/configs/synthetic_heldout.py", "--config.data.size=small",
+         "--draws_only", f"--draws_out={out}"],
+        cwd=root, capture_output=True, text=True, timeout=300,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert p.returncode == 0, p.stderr[-2000:]
+    d = synthetic_heldout.get_config("accurate").data
+    plan = synthetic.domain_plan("handheld", size="small", seed=d.seed, rate_hz=d.rate_hz,
+                                 randomize=d.randomize)
+    rows = json.loads(out.read_text())
+    assert [r["name"] for r in rows] == [n for n, _, _ in plan.layout]
+    assert [{k: v for k, v in r.items() if k not in ("name", "split")} for r in rows] == plan.draws
+    for (name, _, split), draw in zip(plan.layout, plan.draws, strict=True):
+        line = [x for x in p.stdout.splitlines() if x.startswith(f"| {name} |")]
+        assert len(line) == 1 and f"| {split} | {draw['motion']} |" in line[0]
+        assert f"| {draw['gravity']:.4f} |" in line[0]
+    assert "200 Hz" in p.stdout
