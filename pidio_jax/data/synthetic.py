@@ -906,6 +906,7 @@ def _write_draws(cache_path: str, layout, draws) -> None:
     """Writes the draws of each recording beside the cache file (:func:`draws_path`) when it
     is absent or holds other draws."""
     from pidio_jax import fileio
+    from pidio_jax.errors import UserError
 
     rows = [{"name": name, "split": split, **d}
             for (name, _, split), d in zip(layout, draws, strict=True)]
@@ -913,7 +914,7 @@ def _write_draws(cache_path: str, layout, draws) -> None:
     try:
         if fileio.read_json(path) == rows:
             return
-    except Exception:  # absent or unreadable: written below
+    except (OSError, UserError, ValueError):  # absent or unreadable: written below
         pass
     fileio.write_json(path, rows)
 
