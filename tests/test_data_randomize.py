@@ -269,3 +269,19 @@ def test_describe_data_prints_and_writes_the_draws(tmp_path):
         assert len(line) == 1 and f"| {split} | {draw['motion']} |" in line[0]
         assert f"| {draw['gravity']:.4f} |" in line[0]
     assert "200 Hz" in p.stdout
+
+
+def test_a_workdir_saved_before_the_block_resumes(tmp_path):
+    """A config.json without ``data.randomize`` is the same config as today's default (the
+    block reads off, its ranges as the lists a saved config holds): no difference to refuse."""
+    from experiments.configs import synthetic_driving
+    from pidio_jax import workdir as wd
+
+    c = synthetic_driving.get_config("accurate")
+    saved = wd.config_to_dict(c)
+    del saved["data"]["randomize"]
+    (tmp_path / wd.CONFIG_FILE).write_text(json.dumps(saved))
+    assert wd.plan_config(c, str(tmp_path)).diffs == []
+    c.data.randomize.enabled = True  # a randomized run is another config
+    with pytest.raises(wd.ConfigMismatchError, match="data.randomize.enabled: False -> True"):
+        wd.plan_config(c, str(tmp_path))

@@ -399,12 +399,14 @@ _RANDOMIZE_DOCS = types.MappingProxyType({
 
 def randomize_fields() -> tuple[Field, ...]:
     """The ``data.randomize.*`` fields of the synthetic sources (defaults: :class:`Randomize`'s;
-    older configs read them at their defaults, randomization off)."""
+    older configs read them at their defaults, randomization off, the tuples as the lists a
+    saved config holds)."""
     out = []
     for f in dataclasses.fields(Randomize):
+        since = list(f.default) if isinstance(f.default, tuple) else f.default
         out.append(Field(f"data.randomize.{f.name}", f.default, RANDOMIZE_RULES[f.name],
                          _check_randomize_field(f.name), _RANDOMIZE_DOCS[f.name],
-                         since=f.default))
+                         since=since))
     return tuple(out)
 
 
