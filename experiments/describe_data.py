@@ -49,7 +49,7 @@ import numpy as np
 from absl import flags
 from ml_collections import config_flags
 
-from experiments import cli
+from experiments import cli, data_tables
 from pidio_jax import fileio, registry
 from pidio_jax.data import sources, spectra
 from pidio_jax.errors import UserError
@@ -78,56 +78,6 @@ FLAGS = flags.FLAGS
 STATS = (("dyn_acc", "m/s^2"), ("gyro_norm", "rad/s"), ("yaw_rate", "rad/s"), ("speed", "m/s"))
 
 
-def describe_recordings(data_cfg) -> None:
-    """Prints the table of :func:`pidio_jax.data.recordings.describe`."""
-    from pidio_jax import evaluation_io
-    from pidio_jax.data import recordings
-
-    load_log = recordings.LoadLog()
-    rows = recordings.describe(data_cfg, load_log)
-    header = ["recording", "format", "duration (s)", "IMU (Hz)", "truth (Hz)", "topics",
-              "units", "dropped", "out of order", "bridged", "split at", "parts", "split"]
-    body = [[r["name"], r["format"], f"{r['duration_s']:.1f}", f"{r['imu_rate_hz']:.4g}",
-             f"{r['truth_rate_hz']:.4g}", r["topics"], r["units"], str(r["dropped"]),
-             str(r["out_of_order"]), str(r["bridged"]), str(r["split_at"]), str(r["parts"]),
-             r["split"]] for r in rows]
-    print(f"== {data_cfg.root}: {len(rows)} recordings")
-    print(evaluation_io.markdown_table(header, body))
-    for path, reason in load_log.skipped.items():
-        print(f"skipped: {path}: {reason}")
-
-
-def _g(x: float) -> str:
-    return f"{x:.3g}"
-
-
-def draws_rows(plan) -> list[dict]:
-    """One row per recording of a randomized :class:`pidio_jax.data.synthetic.DomainPlan`: its
-    name, split and draws (what ``--draws_out`` writes)."""
-    return [{"name": name, "split": split, **d}
-            for (name, _, split), d in zip(plan.layout, plan.draws, strict=True)]
-
-
-def draws_table(plan) -> str:
-    """The markdown table of a randomized plan's draws, one row per recording."""
-    from pidio_jax import evaluation_io
-
-    header = ["recording", "split", "motion", "speed x", "vibration x", "gyro ARW",
-              "acc VRW", "gyro bias", "acc bias", "gyro bias rw", "acc bias rw", "mount (deg)",
-              "lever (m)", "gravity", "offset (ms)", "jitter (ms)"]
-    body = []
-    for r in draws_rows(plan):
-        n = r["noise"]
-        body.append([r["name"], r["split"], r["motion"], _g(r["speed_scale"]),
-                     _g(r["vibration_scale"]), _g(n["gyro_noise_density"]),
-                     _g(n["acc_noise_density"]), _g(n["gyro_bias_sigma"]),
-                     _g(n["acc_bias_sigma"]), _g(n["gyro_bias_rw"]), _g(n["acc_bias_rw"]),
-                     f"{r['mount_angle_deg']:.1f}", f"{np.linalg.norm(r['lever_arm_m']):.3f}",
-                     f"{r['gravity']:.4f}", f"{1e3 * r['time_offset_s']:.2f}",
-                     f"{1e3 * r['jitter_std_s']:.3f}"])
-    return evaluation_io.markdown_table(header, body)
-
-
 def describe_draws(data_cfg) -> None:
     """Prints the draws of a randomized synthetic data block (units: ARW rad/s/sqrt(Hz), VRW
     m/s^2/sqrt(Hz), turn-on bias std rad/s and m/s^2, bias random walks rad/s^2/sqrt(Hz) and
@@ -141,9 +91,9 @@ def describe_draws(data_cfg) -> None:
         randomize=data_cfg.randomize)
     print(f"== {data_cfg.source} randomized (data.seed {data_cfg.seed}, size {data_cfg.size}, "
           f"{plan.rate_hz} Hz): the draws of its {len(plan.layout)} recordings")
-    print(draws_table(plan))
+    print(data_tables.draws_table(plan))
     if FLAGS.draws_out:
-        fileio.write_json(FLAGS.draws_out, draws_rows(plan))
+        fileio.write_json(FLAGS.draws_out, data_tables.draws_rows(plan))
         print(f"wrote {FLAGS.draws_out}")
 
 
@@ -179,7 +129,7 @@ def main(argv):
 
             data.resolve(config.data)
             schema.validate(config)
-        describe_recordings(config.data)
+        data_tables.describe_recordings(config.data)
         return
 
     _describe_domains(SYNTHETIC if FLAGS.domain == "both" else [FLAGS.domain])

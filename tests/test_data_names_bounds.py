@@ -129,7 +129,7 @@ def test_a_clock_jump_back_is_one_line_naming_both_times(tmp_path, seq, fmt):
 
 def test_a_local_reordering_is_sorted_and_counted_in_describe_data(tmp_path, seq, other,
                                                                  capsys):
-    from experiments import describe_data
+    from experiments import data_tables
 
     root = tmp_path / "recs"
     root.mkdir()
@@ -143,7 +143,7 @@ def test_a_local_reordering_is_sorted_and_counted_in_describe_data(tmp_path, seq
         rows = {r["name"]: r for r in recordings.describe(c.data)}
     assert (rows["a"]["out_of_order"], rows["b"]["out_of_order"]) == (25, 0)
     with pytest.warns(UserWarning):
-        describe_data.describe_recordings(c.data)
+        data_tables.describe_recordings(c.data)
     table = capsys.readouterr().out
     head = [h.strip() for h in table.splitlines()[1].strip("|").split("|")]
     row = [x.strip() for x in table.splitlines()[3].strip("|").split("|")]
@@ -160,7 +160,7 @@ def _two(root, seq, other):
 
 
 def test_every_entry_is_loaded_or_named_once_as_skipped(tmp_path, seq, other, capsys):
-    from experiments import describe_data
+    from experiments import data_tables
 
     root = tmp_path / "recs"
     _two(root, seq, other)
@@ -186,7 +186,7 @@ def test_every_entry_is_loaded_or_named_once_as_skipped(tmp_path, seq, other, ca
         assert [m for m in said if m.startswith(f"{path}: ")] == [
             f"{path}: {log.skipped[path]}; skipped"]
     with pytest.warns(UserWarning):
-        describe_data.describe_recordings(_config(root).data)
+        data_tables.describe_recordings(_config(root).data)
     out = capsys.readouterr().out
     for entry in want:
         assert f"skipped: {root / entry}: " in out
@@ -312,7 +312,7 @@ def test_a_folder_mixing_units_reads_each_recording_in_its_declared_units(tmp_pa
     import json
     import warnings
 
-    from experiments import describe_data
+    from experiments import data_tables
 
     root = tmp_path / "recs"
     root.mkdir()
@@ -330,7 +330,7 @@ def test_a_folder_mixing_units_reads_each_recording_in_its_declared_units(tmp_pa
     np.testing.assert_allclose(b.gyro, other.gyro, rtol=1e-12)
     np.testing.assert_array_equal(out["train"][0].acc, seq.acc)
     assert (rows["a_si"]["units"], rows["b_deg_g"]["units"]) == ("rad/s, m/s^2", "deg/s, g")
-    describe_data.describe_recordings(_config(root).data)
+    data_tables.describe_recordings(_config(root).data)
     assert "| deg/s, g |" in capsys.readouterr().out
     (root / "b_deg_g.units.json").write_text(json.dumps({"gyro": "rpm"}))
     with pytest.raises(DataFormatError) as e:

@@ -151,14 +151,6 @@ def _read_imu_alone(path: str, kind: str, opts: dict) -> list[Part]:
                 for t, gyro, acc in plain_csv.read_plain_csv_parts(path, max_gap_s)]
     t_ns, gyro, acc, where = _read_bag_imu(path, opts)
     gyro, acc = gyro * gs, acc * acs
-    for values, limit, unit, field in ((gyro, parsing.MAX_GYRO, "rad/s", "angular_velocity"),
-                                       (acc, parsing.MAX_ACC, "m/s^2", "linear_acceleration")):
-        over = np.argwhere(np.abs(values) > limit)
-        if over.size:
-            i, j = (int(x) for x in over[0])
-            raise DataFormatError(path, None, f"{where}, message {i + 1}: {field}.{'xyz'[j]} = "
-                                  f"{float(values[i, j])!r} {unit} is outside the physical "
-                                  f"bound {limit:g} {unit}")
     dt = np.diff(t_ns)
     limit_ns = max(max_gap_s * 1e9, 2.0 * float(np.median(dt)))
     gaps = np.flatnonzero(dt > limit_ns)
@@ -174,28 +166,13 @@ def _read_imu_alone(path: str, kind: str, opts: dict) -> list[Part]:
 
 
 def _read_bag_imu(path: str, opts: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-    """The IMU stream of a bag without truth: times (N,) int64 ns increasing, gyro, acc (N, 3)
-    float64 as stored, and "topic NAME" (the checks and messages of
-    :func:`pidio_jax.data.rosbag.read_bag`)."""
-    distro = opts.get("ros_distro", rosbag.DEFAULT_ROS_DISTRO)
-    try:
-        with rosbag._open(path, distro) as reader:
-            topics = rosbag._topics(reader)
-            name = rosbag.pick_topic(path, topics, (rosbag.IMU_TYPE,), opts.get("imu_topic"),
-                                     "IMU", "imu_topic")
-            rosbag.require_types(path, reader, {name: rosbag.IMU_TYPE}, distro)
-            streams = rosbag._read_streams(path, reader, {name: rosbag.IMU_TYPE},
-                                           bool(opts.get("use_receive_time", False)))
-    except rosbag._reader_errors() as err:
-        raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
-                              f"{rosbag._one_line(err)}") from None
-    t, v = streams[name]
-    if len(t) < 2:
-        raise DataFormatError(path, None, f"topic {name}: {len(t)} message(s), need at least 2")
-    rosbag._check_finite(path, name, t, v, tuple(
-        f"{f}.{a}" for f in ("angular_velocity", "linear_acceleration") for a in "xyz"))
-    t, v = rosbag._ordered(path, name, t, v)
-    return t, v[:, 0:3], v[:, 3:6], f"topic {name}"
+    """The IMU stream of a bag without truth (:func:`pidio_jax.data.rosbag.read_bag_imu` with
+    the model's options)."""
+    return rosbag.read_bag_imu(
+        path, imu_topic=opts.get("imu_topic"),
+        use_receive_time=bool(opts.get("use_receive_time", False)),
+        ros_distro=opts.get("ros_distro", rosbag.DEFAULT_ROS_DISTRO),
+        gyro_scale=float(opts.get("gyro_scale", 1.0)), acc_scale=float(opts.get("acc_scale", 1.0)))
 
 
 def _read_oxiod(path: str) -> list[Part]:

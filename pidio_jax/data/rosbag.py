@@ -485,10 +485,18 @@ def _check_values(path, imu_name, imu_t, imu_v, truth_name, tr_t, tr_v,
     (:data:`~pidio_jax.data.parsing.MAX_GYRO`, ``MAX_ACC`` of the samples times ``scales``
     (gyro, acc), ``MAX_POSITION``, the stamps' ``MAX_TIME_S`` and ``MAX_SPAN_S``), each message
     named by its 1-based index in the bag."""
-    _check_finite(path, imu_name, imu_t, imu_v, _IMU_FIELDS)
+    _check_imu_values(path, imu_name, imu_t, imu_v, scales)
     _check_finite(path, truth_name, tr_t, tr_v, _TRUTH_FIELDS)
-    imu, truth = {"item": "message", "stream": f"topic {imu_name}"}, {
-        "item": "message", "stream": f"topic {truth_name}"}
+    truth = {"item": "message", "stream": f"topic {truth_name}"}
+    check_times(path, tr_t * 1e-9, name="stamp", **truth)
+    check_rows(path, tr_v[:, 0:3], MAX_POSITION, _TRUTH_FIELDS[0:3], unit="m", norm=True,
+               **truth)
+
+
+def _check_imu_values(path, imu_name, imu_t, imu_v, scales=(1.0, 1.0)) -> None:
+    """The IMU stream's part of :func:`_check_values`."""
+    _check_finite(path, imu_name, imu_t, imu_v, _IMU_FIELDS)
+    imu = {"item": "message", "stream": f"topic {imu_name}"}
     check_times(path, imu_t * 1e-9, name="stamp", **imu)
     for cols, scale, limit, unit, opt, hint in (
             (slice(0, 3), scales[0], MAX_GYRO, "rad/s", "gyro_scale", " (in deg/s? set "
@@ -499,9 +507,32 @@ def _check_values(path, imu_name, imu_t, imu_v, truth_name, tr_t, tr_v,
             f"{n} * {opt}" for n in _IMU_FIELDS[cols])
         check_rows(path, imu_v[:, cols] * scale, limit, names, unit=unit,
                    hint=hint if scale == 1.0 else "", **imu)
-    check_times(path, tr_t * 1e-9, name="stamp", **truth)
-    check_rows(path, tr_v[:, 0:3], MAX_POSITION, _TRUTH_FIELDS[0:3], unit="m", norm=True,
-               **truth)
+
+
+def read_bag_imu(path: str, *, imu_topic: str | None = None, use_receive_time: bool = False,
+                 ros_distro: str = DEFAULT_ROS_DISTRO, gyro_scale: float = 1.0,
+                 acc_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """The IMU stream of a bag read without its truth (a deployed robot's bag may hold none),
+    with the checks :func:`read_bag` makes of it (finite values, the physical bounds of the
+    samples times the scales, the clock never jumping back).
+
+    Returns:
+      times (N,) int64 ns increasing, gyro and acc (N, 3) float64 as stored (unscaled), and
+      "topic NAME".
+    """
+    try:
+        with _open(path, ros_distro) as reader:
+            name = pick_topic(path, _topics(reader), (IMU_TYPE,), imu_topic, "IMU", "imu_topic")
+            require_types(path, reader, {name: IMU_TYPE}, ros_distro)
+            t, v = _read_streams(path, reader, {name: IMU_TYPE}, bool(use_receive_time))[name]
+    except _reader_errors() as err:
+        raise DataFormatError(path, None, f"cannot read the bag (truncated or corrupt?): "
+                              f"{_one_line(err)}") from None
+    if len(t) < 2:
+        raise DataFormatError(path, None, f"topic {name}: {len(t)} message(s), need at least 2")
+    _check_imu_values(path, name, t, v, (gyro_scale, acc_scale))
+    t, v, _ = _ordered(path, name, t, v)
+    return t, v[:, 0:3], v[:, 3:6], f"topic {name}"
 
 
 def read_bag(

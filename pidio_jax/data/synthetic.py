@@ -614,6 +614,45 @@ def _seq_seed(seed: int, domain: str, index: int, stream: int) -> np.random.Gene
     return np.random.default_rng(np.random.SeedSequence([int(seed), dom, index, stream]))
 
 
+def _clean_samples(domain: str, seed: int, index: int, t_grid: np.ndarray, n: int, sub: int,
+                   sampling: str, draws: dict | None):
+    """The 1 kHz truth of sequence ``index`` and its noise-free samples (n, 3) at every
+    ``sub``-th step of ``t_grid`` (:func:`simulate_sequence`'s ``sampling`` and ``draws``)."""
+    h = 1.0 / INTERNAL_RATE_HZ
+    if draws is not None:
+        rot_d, vel_d = DESIGNS[draws["motion"]](
+            _seq_seed(seed, domain, index, 0), t_grid, speed_scale=draws["speed_scale"],
+            vibration_scale=draws["vibration_scale"])
+        traj = _truth_from_design(rot_d, vel_d, h, np.array([0.0, 0.0, -draws["gravity"]]))
+        return traj, *_randomized_samples(traj, draws, n, sub, sampling,
+                                          _seq_seed(seed, domain, index, 3))
+    rot_d, vel_d = DESIGNS[domain](_seq_seed(seed, domain, index, 0), t_grid)
+    traj = _truth_from_design(rot_d, vel_d, h)
+    if sampling == "point":
+        k = np.arange(n) * sub
+        return traj, traj.gyro[k], traj.acc[k]
+    # equal sub-steps: the time average is the plain mean of the n * sub inputs
+    return traj, *(x[: n * sub].reshape(n, sub, 3).mean(axis=1) for x in (traj.gyro, traj.acc))
+
+
+def _sequence_meta(domain, rate_hz, seed, index, noise, gyro_clean, acc_clean, biases) -> dict:
+    """The ``meta`` of a simulated sequence (:func:`simulate_sequence`)."""
+    return {
+        "domain": domain,
+        "source": "synthetic",
+        "rate_hz": float(rate_hz),
+        "internal_rate_hz": float(INTERNAL_RATE_HZ),
+        "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"},
+        "files": [],
+        "seed": int(seed),
+        "index": int(index),
+        "noise": noise.as_dict(),
+        "gyro_clean": gyro_clean,
+        "acc_clean": acc_clean,
+        **biases,
+    }
+
+
 def simulate_sequence(
     domain: str,
     duration_s: float,
@@ -685,21 +724,8 @@ def simulate_sequence(
     h = 1.0 / INTERNAL_RATE_HZ
     t_grid = np.arange(m + 1) * h
     k = np.arange(n) * sub
-    if draws is None:
-        rot_d, vel_d = DESIGNS[domain](_seq_seed(seed, domain, index, 0), t_grid)
-        traj = _truth_from_design(rot_d, vel_d, h)
-        if sampling == "point":
-            gyro_clean, acc_clean = traj.gyro[k], traj.acc[k]
-        else:  # equal sub-steps: the time average is the plain mean of the n * sub inputs
-            gyro_clean, acc_clean = (x[: n * sub].reshape(n, sub, 3).mean(axis=1)
-                                     for x in (traj.gyro, traj.acc))
-    else:
-        rot_d, vel_d = DESIGNS[draws["motion"]](
-            _seq_seed(seed, domain, index, 0), t_grid, speed_scale=draws["speed_scale"],
-            vibration_scale=draws["vibration_scale"])
-        traj = _truth_from_design(rot_d, vel_d, h, np.array([0.0, 0.0, -draws["gravity"]]))
-        gyro_clean, acc_clean = _randomized_samples(
-            traj, draws, n, sub, sampling, _seq_seed(seed, domain, index, 3))
+    traj, gyro_clean, acc_clean = _clean_samples(domain, seed, index, t_grid, n, sub,
+                                                 sampling, draws)
     gyro, acc, biases = apply_sensor_noise(
         gyro_clean, acc_clean, 1.0 / rate_hz, noise, _seq_seed(seed, domain, index, 1),
         intrinsics=intrinsics,
@@ -712,20 +738,7 @@ def simulate_sequence(
         rot=traj.rot[k],
         pos=traj.pos[k],
         vel=traj.vel[k],
-        meta={
-            "domain": domain,
-            "source": "synthetic",
-            "rate_hz": float(rate_hz),
-            "internal_rate_hz": float(INTERNAL_RATE_HZ),
-            "units": {"t": "s", "gyro": "rad/s", "acc": "m/s^2", "pos": "m", "vel": "m/s"},
-            "files": [],
-            "seed": int(seed),
-            "index": int(index),
-            "noise": noise.as_dict(),
-            "gyro_clean": gyro_clean,
-            "acc_clean": acc_clean,
-            **biases,
-        },
+        meta=_sequence_meta(domain, rate_hz, seed, index, noise, gyro_clean, acc_clean, biases),
     )
     if intrinsics is not None:  # absent for "none": its meta carries no intrinsics
         seq.meta["intrinsics"] = intrinsics.as_dict()
