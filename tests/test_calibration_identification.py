@@ -13,8 +13,6 @@ from pidio_jax import (
     training,
 )
 
-pytestmark = pytest.mark.slow  # trains 192 steps on the handheld domain
-
 
 def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: int,
                                    **solver) -> dict:
@@ -39,6 +37,7 @@ def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: 
     return calibration.calibration_report(layer, c)["planted"], layer, c, out
 
 
+@pytest.mark.slow  # trains 192 steps on the handheld domain
 def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_cache, tmp_path,
                                                                           monkeypatch):
     """Inside IO-Net the odometry loss alone lets the calibration drift (the LSTM absorbs an
@@ -85,3 +84,33 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
     learned = np.asarray(out["sequence_biases"]["acc_sequence_bias"], np.float64)
     d_true, d_learned = true - true.mean(0), learned - learned.mean(0)
     assert np.linalg.norm(d_learned - d_true) < 0.2 * np.linalg.norm(d_true)
+
+
+def test_the_planted_residual_is_zero_at_the_exact_calibration_and_the_devices_error_at_none():
+    """The yardstick of the identification test: the planted-device residual of
+    :func:`pidio_jax.calibration.calibration_report` is zero for a layer holding the device's
+    exact inverse (M = T^-1, b) and, for the untrained layer (M = I, b = 0), the device's own
+    error ||T - I||_F and ||b||, computed here from the device's matrices."""
+    from experiments.configs import synthetic_handheld
+    from pidio_jax.data import sensors
+
+    c = synthetic_handheld.get_config("accurate,e2e")
+    c.data.intrinsics = "device"
+    dev = sensors.DEVICE_INTRINSICS["handheld"]
+    (t_g, t_a), (b_g, b_a) = dev.matrices(), dev.biases()
+    layer = layers.PIFeatures(calibrate=True)
+    none = calibration.calibration_report(layer, c)["planted"]["residual"]
+    np.testing.assert_allclose(none["gyro_matrix_fro"], np.linalg.norm(t_g - np.eye(3)),
+                               rtol=1e-6)
+    np.testing.assert_allclose(none["acc_matrix_fro"], np.linalg.norm(t_a - np.eye(3)),
+                               rtol=1e-6)
+    np.testing.assert_allclose([none["gyro_bias_err"], none["acc_bias_err"]],
+                               [np.linalg.norm(b_g), np.linalg.norm(b_a)], rtol=1e-6)
+    assert none["gyro_matrix_fro"] > 1e-3 and none["acc_bias_err"] > 1e-3  # a real device
+    exact = {"gyro_matrix": np.linalg.inv(t_g), "gyro_bias": b_g,
+             "acc_matrix": np.linalg.inv(t_a), "acc_bias": b_a}
+    for name in layers.CALIBRATION_PARAMS:
+        getattr(layer, name)[...] = np.asarray(exact[name], np.float32)
+    res = calibration.calibration_report(layer, c)["planted"]["residual"]
+    for key in ("gyro_matrix_fro", "acc_matrix_fro", "gyro_bias_err", "acc_bias_err"):
+        assert res[key] < 1e-5, (key, res[key])

@@ -20,7 +20,8 @@ from helpers import handheld_config
 from pidio_jax import checkpoint as ckpt
 from pidio_jax import evaluation, training
 
-pytestmark = pytest.mark.slow  # 4-device and 2-process trainings in subprocesses
+#: The 4-device and 2-process trainings (in subprocesses) are slow.
+slow = pytest.mark.slow
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -82,6 +83,7 @@ def four_devices(tmp_path_factory, data_cache):
     return four
 
 
+@slow
 def test_one_and_four_devices_agree(one_device, four_devices):
     one, res_one = one_device
     four = four_devices
@@ -111,6 +113,7 @@ def _assert_same_metrics(got, ref, label):
             np.testing.assert_allclose(got[key], v, rtol=1e-6, err_msg=f"{label}: {key}")
 
 
+@slow
 def test_four_device_workdir_evaluates_on_one_and_two_and_resumes_on_one(
         tmp_path, data_cache, jax_cache, four_devices):
     """A workdir written on 4 devices restores on other device counts (its checkpoints'
@@ -169,6 +172,7 @@ def _launch(workdir, cache, jax_cache, extra=()):
     return [(p.returncode, *o) for p, o in zip(procs, outs, strict=True)]
 
 
+@slow
 def test_two_processes_agree_with_one_and_resume(tmp_path, data_cache, jax_cache, one_device):
     one, res_one = one_device
     two = str(tmp_path / "two")
@@ -195,3 +199,20 @@ def test_two_processes_agree_with_one_and_resume(tmp_path, data_cache, jax_cache
     evaluation.evaluate(two)
     _assert_same_results(res_one, two)
     assert not os.path.exists(os.path.join(two, "damaged_checkpoints"))
+
+
+def test_the_command_line_flags_make_the_in_process_reference_config(tmp_path):
+    """The premise of the 2-process test: :data:`CLI_FLAGS` given to ``experiments.train``
+    build the config of :func:`helpers.handheld_config` (the in-process reference), field for
+    field, apart from the data cache folder (parsed by the command's own flags in a process
+    that imports it and trains nothing)."""
+    script = ("import sys\nfrom absl import flags\nimport experiments.train\n"
+              "flags.FLAGS(sys.argv)\nprint(flags.FLAGS.config.to_json())")
+    res = subprocess.run([sys.executable, "-c", script, *CLI_FLAGS, f"--workdir={tmp_path}"],
+                         cwd=ROOT,
+                         env=dict(os.environ, JAX_PLATFORMS="cpu"), capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    got, want = json.loads(res.stdout), json.loads(handheld_config(str(tmp_path)).to_json())
+    got["data"].pop("cache_dir"), want["data"].pop("cache_dir")
+    assert got == want

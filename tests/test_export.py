@@ -12,8 +12,6 @@ from helpers import KINDS, WINDOW, tiny_predictor
 
 from experiments.export import export_predictor
 
-pytestmark = pytest.mark.slow  # three exports and a subprocess that compiles them
-
 CALLER = textwrap.dedent("""
     import sys
     import jax
@@ -30,6 +28,7 @@ CALLER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # three exports and a subprocess that compiles them
 def test_exported_increments_match_in_a_jax_only_process(tmp_path):
     rng = np.random.default_rng(0)
     paths, expected = [], {}

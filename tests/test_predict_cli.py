@@ -19,11 +19,13 @@ from pidio_jax.data import rosbag
 from pidio_jax.data.plain_csv import write_plain_csv
 from pidio_jax.predictor import load_exported, load_predictor
 
-pytestmark = pytest.mark.slow  # trains a model and runs several subprocesses
-
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: A user's file where a part's output would go.
 RECORDING_TEXT = "t,wx,wy,wz,ax,ay,az\n0,0,0,0,0,0,9.8\n"
+
+
+#: The tests that read :func:`results` (a trained model and a dozen subprocesses) are slow.
+slow = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +95,7 @@ def _ok(res):
     return so
 
 
+@slow
 def test_csv_to_tum_and_kitti_equal_the_predictor(trained, results):
     workdir, seq = trained
     base, out = results
@@ -110,6 +113,7 @@ def test_csv_to_tum_and_kitti_equal_the_predictor(trained, results):
                                rtol=1e-8, atol=1e-8)
 
 
+@slow
 def test_headerless_csv_keeps_its_clock(results):
     base, out = results
     assert _ok(out["random"]).strip().splitlines()[-2] == (
@@ -120,6 +124,7 @@ def test_headerless_csv_keeps_its_clock(results):
     np.testing.assert_allclose(t_file, 100.0 + 0.1 * np.arange(61), atol=1e-9)
 
 
+@slow
 def test_a_bag_holding_the_imu_alone_is_predicted_and_says_there_is_no_truth(trained,
                                                                            results):
     """A deployed robot's bag (the IMU topic only): the trajectory from the identity on the
@@ -136,6 +141,7 @@ def test_a_bag_holding_the_imu_alone_is_predicted_and_says_there_is_no_truth(tra
     np.testing.assert_allclose(p_file, poses, atol=1e-5)
 
 
+@slow
 def test_oxiod_with_truth_starts_at_the_true_pose_and_prints_errors(results):
     base, out = results
     line = _ok(out["oxiod"]).strip().splitlines()[-1]
@@ -147,6 +153,7 @@ def test_oxiod_with_truth_starts_at_the_true_pose_and_prints_errors(results):
     np.testing.assert_allclose(p_file[0, :3, 3], part.pos[0], atol=1e-9)
 
 
+@slow
 @pytest.mark.parametrize("name, message", [
     ("slow", "sampled at 50 Hz but the model was trained at 100 Hz"),
     ("euroc", "sampled at 200 Hz but the model was trained at 100 Hz"),
@@ -163,6 +170,7 @@ def test_user_errors_are_one_line(results, name, message):
     assert not os.path.exists(results[0] / out_name)
 
 
+@slow
 def test_a_parts_output_gets_the_check_that_out_gets(results):
     """A recording split in two parts writes ``<stem>_part1.tum`` and ``<stem>_part2.tum``;
     an existing ``parts_part2.tum`` that predict did not write (no header line) is refused
@@ -177,6 +185,7 @@ def test_a_parts_output_gets_the_check_that_out_gets(results):
     assert not (base / "parts_part1.tum").exists()
 
 
+@slow
 def test_export_cli_file_matches_the_predictor(trained, results):
     workdir, seq = trained
     base, out = results
@@ -186,3 +195,19 @@ def test_export_cli_file_matches_the_predictor(trained, results):
     g, a, d, _ = p._windows(seq.t, seq.gyro, seq.acc)
     np.testing.assert_allclose(np.asarray(exported.call(g[:2], a[:2], d[:2])),
                                p.increments(g[:2], a[:2], d[:2]), atol=1e-5)
+
+
+def test_a_missing_workdir_is_one_line_before_anything_is_read_or_written(tmp_path):
+    """The CLI contract on the cheapest path (one subprocess, no model): a --workdir that does
+    not exist is one ``error:`` line naming it, exit 2, and --out is not created."""
+    write_plain_csv(tmp_path / "rec.csv", 0.01 * np.arange(50), np.zeros((50, 3)),
+                    np.zeros((50, 3)))
+    missing, out = tmp_path / "no_such_workdir", tmp_path / "rec_pred.tum"
+    p = subprocess.run([sys.executable, "-m", "experiments.predict", f"--workdir={missing}",
+                        f"--input={tmp_path / 'rec.csv'}", f"--out={out}"], cwd=REPO,
+                       env=dict(os.environ, JAX_PLATFORMS="cpu"), capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 2, p.stderr[-3000:]
+    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and str(missing) in errors[0] and "Traceback" not in p.stderr
+    assert not out.exists()
