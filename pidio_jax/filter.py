@@ -109,6 +109,7 @@ __all__ = [
     "propagation_jacobians",
     "filter_step",
     "filter_scan",
+    "filter_continue",
     "run_filter",
     "pose_error",
     "pose_covariance",
@@ -598,6 +599,29 @@ def filter_scan(init: FilterState, gyro, acc, dt, measurements, meas_cov, valid,
     inputs = _step_inputs(gyro, acc, dt, measurements, meas_cov, valid, init.gyro_bias,
                           init.acc_bias, params, chunk, method)
     return jax.lax.scan(lambda st, x: filter_step(st, x, params, gravity), init, inputs)
+
+
+def filter_continue(state: FilterState, gyro, acc, dt, measurements, meas_cov, valid,
+                    params: FilterParams, lin_gyro_bias, lin_acc_bias, *, chunk: int = 10,
+                    method: str = "accurate", gravity=GRAVITY
+                    ) -> tuple[FilterState, StepOutput]:
+    """The filter from ``state`` over the next S = N // chunk steps of a recording whose
+    chunks are preintegrated at the fixed linearisation biases ``lin_gyro_bias`` (3,) rad/s and
+    ``lin_acc_bias`` (3,) m/s^2 (those of the recording's initial state): pure, for ``jit``.
+
+    :func:`filter_scan` from the initial state is this with the initial state's biases; over
+    consecutive pieces of a recording, carrying the returned state, it gives the states of one
+    :func:`filter_scan` over the whole recording (the streaming filter of
+    :meth:`pidio_jax.predictor.Predictor.stream` runs it window by window). Arguments as
+    :func:`filter_scan`'s. No input checks.
+    """
+    inputs = _step_inputs(gyro, acc, dt, measurements, meas_cov, valid, lin_gyro_bias,
+                          lin_acc_bias, params, chunk, method)
+    return jax.lax.scan(lambda st, x: filter_step(st, x, params, gravity), state, inputs)
+
+
+#: :func:`filter_continue`, jitted (``chunk`` and ``method`` static).
+filter_continue_jit = jax.jit(filter_continue, static_argnames=("chunk", "method"))
 
 
 def _filter_trajectory(init, gyro, acc, dt, measurements, meas_cov, valid, params, chunk,

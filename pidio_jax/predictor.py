@@ -518,7 +518,7 @@ class Predictor:
             out = flt.run_filter(gyro[:n], acc[:n], dt, f64(meas), f64(sigma), params,
                                  chunk=self.chunk, method=self.filter_method,
                                  truth_rot=f64(truth_rot), truth_pos=f64(truth_pos),
-                                 truth_vel=f64(truth_vel), align_samples=min(100, n))
+                                 truth_vel=f64(truth_vel), align_samples=min(ALIGN_SAMPLES, n))
             out = out._replace(**{k: np.asarray(v, np.float64) for k, v in
                                   out._asdict().items() if k != "init"})
         poses = np.tile(np.eye(4), (out.rot.shape[0], 1, 1))
@@ -533,8 +533,18 @@ class Predictor:
                             np.asarray(out.acc_bias, np.float64), np.asarray(xi, np.float64),
                             step_cov, out.init, source)
 
-    def stream(self, initial_pose=None) -> Stream:
-        """A :class:`Stream` that predicts while samples arrive."""
+    def stream(self, initial_pose=None, *, filter: bool = False, initial_velocity=None,
+               params=None, float64: bool = True) -> Stream:
+        """A :class:`Stream` that predicts while samples arrive, or with ``filter`` a
+        :class:`FilterStream` that filters them as :meth:`filter` does (``initial_pose`` then
+        the true pose at the first sample, else a static alignment; ``initial_velocity`` (3,)
+        m/s, ``params`` and ``float64`` as :meth:`filter`'s)."""
+        if filter:
+            return FilterStream(self, initial_pose, initial_velocity=initial_velocity,
+                                params=params, float64=float64)
+        if initial_velocity is not None or params is not None:
+            raise UserError("initial_velocity and params are the filter's: "
+                            "stream(..., filter=True)")
         return Stream(self, initial_pose)
 
 
@@ -763,14 +773,9 @@ class Stream:
     def poses(self) -> np.ndarray:
         return np.concatenate(self._poses) if self._poses else np.zeros((0, 4, 4))
 
-    def push(self, t, gyro, acc) -> tuple[np.ndarray, np.ndarray]:
-        """Adds samples ``t (m,) s, gyro (m, 3) rad/s, acc (m, 3) m/s^2`` (m >= 0).
-
-        Returns:
-          ``(times, poses)`` completed by this push (empty when no window completed); the first
-          window's also holds the initial pose at the recording's first time. All pushes'
-          outputs together are :attr:`times`, :attr:`poses`.
-        """
+    def _append(self, t, gyro, acc) -> tuple[tuple, np.ndarray]:
+        """Checks and keeps a push's samples; returns :meth:`Predictor._streams` of the kept
+        samples (the completed windows' starts, their rates checked)."""
         t = np.atleast_1d(np.asarray(t, np.float64))
         gyro = np.asarray(gyro, np.float64).reshape(-1, 3)
         acc = np.asarray(acc, np.float64).reshape(-1, 3)
@@ -789,12 +794,23 @@ class Stream:
         self._g = np.concatenate([self._g, gyro])
         self._a = np.concatenate([self._a, acc])
         streams, starts = self._p._streams(self._t, self._g, self._a)
-        if not starts.size:
-            return np.zeros(0), np.zeros((0, 4, 4))
         n = self._p.window
         for k in starts:  # the rate of each completed window
             d = np.asarray(streams[2][k : k + n], np.float64)
             check_rate(1.0 / float(np.median(d)), self._p.rate_hz)
+        return streams, starts
+
+    def push(self, t, gyro, acc) -> tuple[np.ndarray, np.ndarray]:
+        """Adds samples ``t (m,) s, gyro (m, 3) rad/s, acc (m, 3) m/s^2`` (m >= 0).
+
+        Returns:
+          ``(times, poses)`` completed by this push (empty when no window completed); the first
+          window's also holds the initial pose at the recording's first time. All pushes'
+          outputs together are :attr:`times`, :attr:`poses`.
+        """
+        streams, starts = self._append(t, gyro, acc)
+        if not starts.size:
+            return np.zeros(0), np.zeros((0, 4, 4))
         rel = evaluation.chain_windows(self._p._rel(streams, starts))[0].reshape(-1, 4, 4)
         first = self._last is None
         chain = metrics.chain_relative_poses(rel, None if first else self._last)
@@ -809,6 +825,149 @@ class Stream:
         cut = int(starts[-1]) + self._p.window  # the next window starts at this end sample
         self._t, self._g, self._a = self._t[cut:], self._g[cut:], self._a[cut:]
         return out
+
+
+#: Samples a static alignment averages (:meth:`Predictor.filter`, :class:`FilterStream`).
+ALIGN_SAMPLES = 100
+
+
+class FilterStream(Stream):
+    """Streaming filter: :meth:`push` blocks of samples of any size, get the error-state EKF's
+    poses, covariances and biases as windows complete (``Predictor.stream(filter=True)``).
+
+    Samples are checked as :class:`Stream` checks them. Each completed window runs the network
+    (one :attr:`Predictor.batch`, as :class:`Stream`) and then the filter over its K steps
+    (:func:`pidio_jax.filter.filter_continue`, one compiled shape): propagation over each
+    step's chunk with the model's integrator, preintegrated at the initial state's biases, and
+    the update with the step, its Σ the head's or the workdir's fixed Σ
+    (:meth:`Predictor.step_sigma`). The state is carried from window to window, so the
+    outputs equal :meth:`Predictor.filter` on all the samples pushed so far (the same
+    network steps bit for bit, the filter the same equations in other scan lengths: the test
+    suite checks poses, covariances and biases in float64 to 1e-9 relative).
+
+    It needs the IMU samples only. The initial state is ``initial_pose`` (the truth at the
+    first sample, ``init == "truth"``) or, without one, a static alignment from the first
+    :data:`ALIGN_SAMPLES` samples (``"static alignment"``: the filter's outputs wait until
+    they have arrived; :meth:`Predictor.filter` aligns on fewer only when the whole recording's
+    windows hold fewer).
+
+    Attributes:
+      result: everything completed so far, a :class:`FilterResult` as ``Predictor.filter``
+        returns it; ``times``, ``poses`` its times and poses.
+    """
+
+    def __init__(self, predictor: Predictor, initial_pose=None, *, initial_velocity=None,
+                 params=None, float64: bool = True):
+        super().__init__(predictor, None)
+        from pidio_jax import filter as flt
+
+        self._flt = flt
+        self._truth = None
+        if initial_pose is not None:
+            start = np.asarray(initial_pose, np.float64)
+            if start.shape != (4, 4):
+                raise RecordingError(f"initial_pose must be (4, 4), got {start.shape}")
+            self._truth = (start[:3, :3], start[:3, 3])
+        if initial_velocity is not None:
+            initial_velocity = np.asarray(initial_velocity, np.float64)
+            if initial_velocity.shape != (3,):
+                raise RecordingError(
+                    f"initial_velocity must be (3,), got {initial_velocity.shape}")
+        self._vel0 = initial_velocity
+        self._params = predictor.filter_params() if params is None else params
+        self._float64 = bool(float64)
+        self._head = getattr(predictor.model, "uncertainty", "none") == "diagonal"
+        self._fixed = None if self._head else predictor.step_sigma()
+        self._align = np.zeros((0, 3))  # the first ALIGN_SAMPLES acc samples
+        self._state = None  # the filter's state at the next window's start
+        self._lin = None  # the linearisation biases (the initial state's)
+        self._init = self._source = ""
+        self._parts: list[FilterResult] = []
+
+    @property
+    def result(self) -> FilterResult:
+        parts = self._parts or [_empty_filter_result()]
+        cat = {k: np.concatenate([getattr(r, k) for r in parts])
+               for k in FilterResult._fields if k not in ("init", "sigma_source")}
+        return FilterResult(**cat, init=parts[-1].init, sigma_source=parts[-1].sigma_source)
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.result.times
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self.result.poses
+
+    def push(self, t, gyro, acc) -> FilterResult:
+        """Adds samples ``t (m,) s, gyro (m, 3) rad/s, acc (m, 3) m/s^2`` (m >= 0).
+
+        Returns:
+          the :class:`FilterResult` of the steps completed by this push (P poses after its S
+          updates, ``P == S``, empty when none completed; the first one also holds the initial
+          state at the recording's first time, ``P == S + 1``; ``init`` and ``sigma_source``
+          are set from the first update on). All pushes' outputs together are
+          :attr:`result`.
+        """
+        flt = self._flt
+        before = self._t.size
+        streams, starts = self._append(t, gyro, acc)
+        if self._align.shape[0] < ALIGN_SAMPLES:
+            new = self._a[before:]
+            self._align = np.concatenate([self._align, new[: ALIGN_SAMPLES
+                                                           - self._align.shape[0]]])
+        if not starts.size or (self._state is None and self._truth is None
+                               and self._align.shape[0] < ALIGN_SAMPLES):
+            return _empty_filter_result(self._init, self._source)
+        p, n, k = self._p, self._p.window, self._p.steps
+        xi, log_sigma = p._steps(streams, starts, self._head)
+        if self._head:
+            sigma, source = p.step_sigma(log_sigma)
+        else:
+            sigma, source = self._fixed
+            sigma = np.broadcast_to(sigma, (xi.shape[0], 6, 6))
+        first = self._state is None
+        with jax.enable_x64(self._float64):
+            dtype = jnp.float64 if self._float64 else jnp.float32
+            if first:
+                truth = self._truth or (None, None)
+                self._state, self._init = flt.initial_state(
+                    self._params, rot=truth[0], pos=truth[1], vel=self._vel0, acc=self._align,
+                    align_samples=ALIGN_SAMPLES, dtype=dtype)
+                self._lin = (self._state.gyro_bias, self._state.acc_bias)
+            params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), self._params)
+            gravity = jnp.asarray(flt.GRAVITY, dtype)
+            states = [jax.tree_util.tree_map(lambda x: x[None], self._state)] if first else []
+            for w, s in enumerate(starts):
+                sl = slice(int(s), int(s) + n)
+                args = (jnp.asarray(x[sl], dtype) for x in (self._g, self._a,
+                                                            np.diff(self._t)))
+                self._state, out = flt.filter_continue_jit(
+                    self._state, *args, jnp.asarray(xi[w * k : (w + 1) * k], dtype),
+                    jnp.asarray(sigma[w * k : (w + 1) * k], dtype), jnp.ones(k, bool), params,
+                    *self._lin, chunk=p.chunk, method=p.filter_method, gravity=gravity)
+                states.append(out.state)
+            st = jax.tree_util.tree_map(lambda *x: np.asarray(np.concatenate(x), np.float64),
+                                        *states)
+        idx = (starts[:, None] + p.chunk * np.arange(1, k + 1)[None]).reshape(-1)
+        if first:
+            idx = np.concatenate([[0], idx])
+        poses = np.tile(np.eye(4), (st.rot.shape[0], 1, 1))
+        poses[:, :3, :3], poses[:, :3, 3] = st.rot, st.pos
+        out = FilterResult(self._t[idx], poses, st.vel, st.cov, st.gyro_bias, st.acc_bias,
+                           np.asarray(xi, np.float64), np.array(sigma, np.float64),
+                           self._init, source)
+        self._source = source
+        self._parts.append(out)
+        cut = int(starts[-1]) + n  # the next window starts at this end sample
+        self._t, self._g, self._a = self._t[cut:], self._g[cut:], self._a[cut:]
+        return out
+
+
+def _empty_filter_result(init: str = "", sigma_source: str = "") -> FilterResult:
+    return FilterResult(np.zeros(0), np.zeros((0, 4, 4)), np.zeros((0, 3)),
+                        np.zeros((0, 15, 15)), np.zeros((0, 3)), np.zeros((0, 3)),
+                        np.zeros((0, 6)), np.zeros((0, 6, 6)), init, sigma_source)
 
 
 #: The first word of an exported file's header line (``experiments.export``) and its version.
