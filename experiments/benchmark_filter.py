@@ -9,21 +9,18 @@ a fixed Sigma, filtered with the ``mems`` preset and the chosen preintegration m
 first call (tracing, XLA compilation and one run) is timed apart; the steady state is the
 median of ``--repeats`` further calls on ready inputs (``block_until_ready`` included), with
 the process's CPU time beside it (on a shared machine the wall time includes waiting for a
-core). Peak RSS is the process's maximum resident set (``getrusage``) after the runs.
+core). Peak RSS is the process's maximum resident set (``VmHWM``,
+:func:`experiments.benchmarking.peak_rss_bytes`) after the runs, in 1e9 bytes.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import platform
-import resource
-import subprocess
-import sys
 import time
 
 import numpy as np
 from absl import app, flags
+
+from experiments import benchmarking
 
 FLAGS = flags.FLAGS
 flags.DEFINE_list("hours", ["0.25", "0.5", "1"], "Recording lengths, hours.")
@@ -34,7 +31,6 @@ flags.DEFINE_enum("method", "accurate", ["accurate", "forster"], "Preintegration
 flags.DEFINE_bool("write", False, "Rewrite the region filter_benchmark of docs/benchmarks.md.")
 flags.DEFINE_float("child", 0.0, "internal: run one size (hours) in this process.")
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REGION = "filter_benchmark"
 
 
@@ -79,64 +75,41 @@ def child(hours: float) -> dict:
     steady = float(np.median(walls))
     return {"hours": hours, "samples": n, "updates": n // FLAGS.chunk, "first_s": first,
             "compile_s": first - steady, "steady_s": steady, "cpu_s": float(np.median(cpus)),
-            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
+            "peak_rss_gb": benchmarking.peak_rss_bytes() / 1e9}
 
 
 def table(rows) -> str:
-    lines = ["| hours | samples | updates | compile s (first call - steady) | steady s (median) "
-             "| CPU s | peak RSS GB |", "|---:|---:|---:|---:|---:|---:|---:|"]
-    for r in rows:
-        lines.append(f"| {r['hours']:g} | {r['samples']:,} | {r['updates']:,} | "
-                     f"{r['compile_s']:.1f} | {r['steady_s']:.2f} | {r['cpu_s']:.2f} | "
-                     f"{r['peak_rss_gb']:.2f} |")
-    return "\n".join(lines) + "\n"
+    from pidio_jax.evaluation_io import markdown_table
 
-
-def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith(
-                "model name"))
-    except (OSError, StopIteration):
-        pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return (f"{cpu}, {os.cpu_count()} cores (shared with other jobs: load average "
-            f"{load:.1f} at the start)")
+    head = ["hours", "samples", "updates", "compile s (first call - steady)",
+            "steady s (median)", "CPU s", "peak RSS GB"]
+    return markdown_table(head, [[f"{r['hours']:g}", f"{r['samples']:,}", f"{r['updates']:,}",
+                                  f"{r['compile_s']:.1f}", f"{r['steady_s']:.2f}",
+                                  f"{r['cpu_s']:.2f}", f"{r['peak_rss_gb']:.2f}"]
+                                 for r in rows])
 
 
 def main(argv) -> None:
     del argv
     if FLAGS.child:
-        print("ROW " + json.dumps(child(FLAGS.child)), flush=True)
+        benchmarking.print_row(child(FLAGS.child))
         return
-    machine = _machine()
+    machine = benchmarking.machine()
     rows = []
     for h in FLAGS.hours:
-        cmd = [sys.executable, "-m", "experiments.benchmark_filter", f"--child={h}",
-               f"--rate={FLAGS.rate}", f"--chunk={FLAGS.chunk}", f"--repeats={FLAGS.repeats}",
-               f"--method={FLAGS.method}"]
-        res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)
-        line = next((ln for ln in res.stdout.splitlines() if ln.startswith("ROW ")), None)
-        if line is None:
-            raise SystemExit(f"size {h} h failed:\n{res.stderr[-3000:]}")
-        rows.append(json.loads(line[4:]))
+        row, why = benchmarking.run_child([
+            "-m", "experiments.benchmark_filter", f"--child={h}", f"--rate={FLAGS.rate}",
+            f"--chunk={FLAGS.chunk}", f"--repeats={FLAGS.repeats}", f"--method={FLAGS.method}"])
+        if row is None:
+            raise SystemExit(f"size {h} h failed ({why})")
+        rows.append(row)
         print(table(rows[-1:]), flush=True)
     text = (f"`python -m experiments.benchmark_filter` ({FLAGS.method} preintegration, "
             f"{FLAGS.rate} Hz, one update per {FLAGS.chunk} samples, float32, one fresh process "
             f"per size, median of {FLAGS.repeats}; {machine}):\n\n" + table(rows))
     print(text)
     if FLAGS.write:
-        from experiments import tables
-
-        path = os.path.join(ROOT, "docs", "benchmarks.md")
-        with open(path, encoding="utf-8") as f:
-            doc = f.read()
-        if REGION not in tables.regions_in(doc):
-            raise SystemExit(f"{path} has no region <!-- generated:{REGION} -->")
-        with open(path, "w", encoding="utf-8") as f:
-            f.write(tables.fill(doc, {REGION: text}))
-        print(f"updated {path}")
+        benchmarking.write_region(REGION, text)
 
 
 if __name__ == "__main__":

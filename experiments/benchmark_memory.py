@@ -30,15 +30,15 @@ PI mode in this tree and in another checkout, alternating trees, the best of ``-
 
 from __future__ import annotations
 
-import json
 import os
-import resource
 import subprocess
 import sys
 import time
 
 import numpy as np
 from absl import app, flags
+
+from experiments import benchmarking
 
 FLAGS = flags.FLAGS
 flags.DEFINE_list("hours", ["1", "4", "16", "64"], "Data sizes, hours of 100 Hz samples.")
@@ -52,22 +52,10 @@ flags.DEFINE_integer("rounds", 2, "Alternating timing rounds per tree (--compare
 flags.DEFINE_string("child", "", "internal: run one size from this base recording (npz).")
 flags.DEFINE_float("child_hours", 1.0, "internal: hours of the child.")
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = benchmarking.ROOT
 REGION = "memory_benchmark"
 EXTRAPOLATED_HOURS = 100
 WINDOW, CHUNK, STRIDE, RATE = 200, 10, 10, 100
-
-
-def _status_kb(field: str) -> int:
-    """A ``/proc/self/status`` field in kB (VmRSS, VmHWM); the getrusage peak without one."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith(field + ":"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 def _tiles(base_npz: str, hours: float):
@@ -143,7 +131,7 @@ def child(base_npz: str, hours: float) -> dict:
     hostmem.tune_malloc()
     jax.numpy.zeros(1).block_until_ready()  # jax initialised before the baseline RSS
     hostmem.release_free_memory()
-    rss0 = _status_kb("VmRSS")
+    rss0 = benchmarking.status_kb("VmRSS")
     seqs = _tiles(base_npz, hours)
     samples = sum(len(s) for s in seqs)
     t0 = time.perf_counter()
@@ -152,8 +140,8 @@ def child(base_npz: str, hours: float) -> dict:
     del seqs
     gc.collect()
     hostmem.release_free_memory()  # as the trainer does after loading
-    rss_loaded = _status_kb("VmRSS")
-    peak_load = _status_kb("VmHWM")
+    rss_loaded = benchmarking.status_kb("VmRSS")
+    peak_load = benchmarking.status_kb("VmHWM")
     host_bytes = sum(int(getattr(w, k).nbytes) for k in (
         "imu", "dt", "pi_forster", "pi_accurate", "label_se3", "label_log", "label_pi",
         "gstart", "first_chunk", "seq_index", "start")) + (
@@ -164,7 +152,7 @@ def child(base_npz: str, hours: float) -> dict:
     for mode in ("raw", "accurate"):
         row[f"wps_{mode}"], row[f"device_{mode}"] = _train_rate(w, mode)
     row["device_e2e"] = _e2e_device_bytes(w)
-    row["peak_run"] = 1024 * _status_kb("VmHWM")
+    row["peak_run"] = 1024 * benchmarking.status_kb("VmHWM")
     return row
 
 
@@ -269,7 +257,7 @@ def _commit(tree: str) -> str:
 def main(argv):
     del argv
     if FLAGS.child:
-        print("ROW", json.dumps(child(FLAGS.child, FLAGS.child_hours)), flush=True)
+        benchmarking.print_row(child(FLAGS.child, FLAGS.child_hours))
         return
     import tempfile
 
@@ -279,15 +267,13 @@ def main(argv):
         _base_recording(base)
         rows = []
         for h in (float(x) for x in FLAGS.hours):
-            cmd = [sys.executable, "-m", "experiments.benchmark_memory", f"--child={base}",
-                   f"--child_hours={h}", f"--batch={FLAGS.batch}", f"--steps={FLAGS.steps}",
-                   f"--hidden={FLAGS.hidden}"]
-            out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-            line = next((x for x in out.stdout.splitlines() if x.startswith("ROW ")), None)
-            if out.returncode or line is None:
-                print(f"{h:g} h failed (exit {out.returncode}):\n{out.stderr[-2000:]}")
+            row, why = benchmarking.run_child([
+                "-m", "experiments.benchmark_memory", f"--child={base}", f"--child_hours={h}",
+                f"--batch={FLAGS.batch}", f"--steps={FLAGS.steps}", f"--hidden={FLAGS.hidden}"])
+            if row is None:
+                print(f"{h:g} h failed ({why})")
                 break
-            rows.append(json.loads(line[4:]))
+            rows.append(row)
             print(table(rows[-1:]), flush=True)
     if rows:
         sections.append(
@@ -304,16 +290,7 @@ def main(argv):
     text = "\n\n".join(sections) + "\n"
     print(text)
     if FLAGS.write and rows:
-        from experiments import tables
-
-        path = os.path.join(ROOT, "docs", "benchmarks.md")
-        with open(path, encoding="utf-8") as f:
-            doc = f.read()
-        if REGION not in tables.regions_in(doc):
-            raise SystemExit(f"{path} has no region <!-- generated:{REGION} -->")
-        with open(path, "w", encoding="utf-8") as f:
-            f.write(tables.fill(doc, {REGION: text}))
-        print(f"updated {path}")
+        benchmarking.write_region(REGION, text)
 
 
 if __name__ == "__main__":
