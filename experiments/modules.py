@@ -36,6 +36,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("registry",),
     ("schema",),
     ("lie",),
+    ("resample",),
     ("preintegration",),
     ("covariance",),
     ("filter",),

@@ -27,8 +27,9 @@ The readers split a recording where its data break (KITTI timestamp gaps, OxIOD 
 dropouts, plain-CSV time gaps longer than the model's ``data.max_bridge_s`` and twice the
 median sample interval, with one warning; an EuRoC truth gap is an error): each part gets its
 own trajectory, written to ``<stem>_part<k><ext>`` (k from 1) when there are several parts; a
-recording in one piece goes to ``FILE``. A recording sampled at a rate other than the model's
-is an error naming both (exit 2): recordings are not resampled.
+recording in one piece goes to ``FILE``. A recording sampled at a rate more than 1 % off the
+model's is resampled to the model's rate (:meth:`pidio_jax.predictor.Predictor.to_model_rate`,
+one line says so); with ``--noresample`` it is an error naming both rates (exit 2).
 
 Outputs replace only trajectories: an output path (``FILE`` or a part's) that exists must be a
 file predict could have written, empty or with a first line (after ``#`` comments) of 8
@@ -81,6 +82,10 @@ flags.DEFINE_bool("filter", False,
                   "trajectory to --out (.tum) and its sigmas and biases beside it "
                   "(<stem>_sigma.txt); with truth, print the filter / network / IMU alone / "
                   "standing still table.")
+flags.DEFINE_bool("resample", True,
+                  "Resample a recording at another rate than the model's to the model's rate "
+                  "(pidio_jax.resample; one line says so); --noresample: such a recording is "
+                  "an error.")
 flags.mark_flags_as_required(["workdir", "input", "out"])
 
 OUT_FORMATS = (".tum", ".txt")
@@ -268,6 +273,7 @@ def main(argv):
 
         opts = recordings.options(data_cfg)
     parts = read_input(FLAGS.input, FLAGS.format, float(data_cfg.max_bridge_s), opts)
+    parts = predictor.to_model_rate(parts, resample=FLAGS.resample, name=FLAGS.input)
     paths = part_paths(FLAGS.out, len(parts))
     for path in paths:
         check_output(path, FLAGS.input)

@@ -298,6 +298,62 @@ class Predictor:
             check_rate(1.0 / float(np.median(d)), self.rate_hz)
         return t, gyro, acc
 
+    def to_model_rate(self, recordings, *, resample: bool = True, name: str = "the recording"
+                      ) -> list:
+        """The recordings at the model's rate: each one whose median sample interval is more
+        than 1 % off the model's rate resampled (:func:`pidio_jax.resample.resample_sequence`:
+        the IMU averaged over each new interval, the truth interpolated), the others as they
+        are; one log line says which were resampled, from and to which rate.
+
+        Args:
+          recordings: objects with ``t`` (M,) s, ``gyro``, ``acc`` (M, 3) and optionally the
+            truth ``rot`` (M, 3, 3), ``pos`` (M, 3), ``vel`` (M, 3) or None at every sample
+            (dataclasses: :class:`pidio_jax.data.inputs.Part`,
+            :class:`pidio_jax.data.ImuSequence`), checked as :meth:`check_recording` checks
+            them (the rate aside).
+          resample: False: a rate off the model's is the :func:`check_rate` error instead.
+          name: the recordings' name in the log line.
+
+        Returns:
+          the list of recordings, the resampled ones as copies (``dataclasses.replace``).
+
+        Raises:
+          RecordingError: as :meth:`check_recording` (the rate with ``resample=False``), or a
+            recording that cannot be resampled (:class:`pidio_jax.resample.ResampleError`).
+        """
+        from absl import logging
+
+        from pidio_jax import resample as rs
+
+        out, rates = [], []
+        for rec in recordings:
+            self.check_recording(rec.t, rec.gyro, rec.acc, rate=not resample)
+            rate = rs.median_rate(rec.t) if np.size(rec.t) > 1 else self.rate_hz
+            if not rs.needs_resampling(rate, self.rate_hz):
+                out.append(rec)
+                continue
+            try:
+                t, gyro, acc = rs.resample_imu(rec.t, rec.gyro, rec.acc, self.rate_hz)
+            except rs.ResampleError as e:
+                raise RecordingError(f"{name}: {e}") from None
+            new = dict(t=t, gyro=gyro, acc=acc)
+            if getattr(rec, "rot", None) is not None:
+                rot, pos, vel = rs.interpolate_truth(rec.t, rec.rot, rec.pos, t,
+                                                     getattr(rec, "vel", None))
+                new.update(rot=rot, pos=pos)
+                if hasattr(rec, "vel"):
+                    new["vel"] = vel
+            out.append(dataclasses.replace(rec, **new))
+            rates.append(rate)
+        if rates:
+            lo, hi = min(rates), max(rates)
+            was = f"{lo:.4g} Hz" if hi - lo <= rs.RATE_TOLERANCE * hi else \
+                f"{lo:.4g} to {hi:.4g} Hz"
+            logging.info("%s: resampled %d of %d part(s) from %s to the model's %.4g Hz (the "
+                         "mean over each new interval, pidio_jax.resample)", name, len(rates),
+                         len(out), was, self.rate_hz)
+        return out
+
     def input_statistics(self, t, gyro, acc) -> tuple[int, np.ndarray, np.ndarray]:
         """Per-channel statistics of the model inputs of a recording's windows, standardised by
         the model's input normalisation (module docstring, "Inputs unlike the training data").
@@ -721,11 +777,12 @@ def evaluate_filter(workdir: str, which: str | None = None, *, write: bool = Tru
 
 def check_rate(rate_hz: float, model_rate_hz: float) -> None:
     """Raises :class:`RecordingError` naming both rates when a recording's rate is more than
-    :data:`RATE_TOLERANCE` off the model's (recordings are not resampled)."""
+    :data:`RATE_TOLERANCE` off the model's (:meth:`Predictor.to_model_rate` resamples it)."""
     if abs(rate_hz - model_rate_hz) > RATE_TOLERANCE * model_rate_hz:
         raise RecordingError(
             f"the recording is sampled at {rate_hz:.4g} Hz but the model was trained at "
-            f"{model_rate_hz:.4g} Hz (recordings are not resampled)")
+            f"{model_rate_hz:.4g} Hz (resample it to the model's rate: "
+            "Predictor.to_model_rate, pidio_jax.resample)")
 
 
 def _moved(poses: np.ndarray, initial_pose) -> np.ndarray:
