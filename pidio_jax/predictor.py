@@ -5,6 +5,8 @@
     stream = predictor.stream()
     for t_blk, g_blk, a_blk in blocks:                          # any block sizes
         new_times, new_poses = stream.push(t_blk, g_blk, a_blk)
+    filtered = predictor.stream(filter=True)                    # the EKF as samples arrive
+    result = filtered.push(t_blk, g_blk, a_blk)                 # a FilterResult
 
 A recording of M samples at the model's rate (t s (M,), gyro rad/s (M, 3), acc m/s^2 (M, 3))
 is cut as :func:`pidio_jax.evaluation.evaluate` cuts a test sequence: consecutive,
@@ -35,7 +37,8 @@ the small synthetic domains (IO-Net and PI-Net inputs of 40-sample windows), the
 recordings against the driving training data stay within 1.5 spreads (mean) and 0.38-1.09
 times (spread) in every channel; each handheld test recording has a channel 5.8-31 spreads off
 and one spreading 29-53 times as much. The rate is not part of this check: a rate off the
-model's is an error (:func:`check_rate`).
+model's is an error (:func:`check_rate`) until the recording is resampled to the model's rate
+(:meth:`Predictor.to_model_rate`, :mod:`pidio_jax.resample`; ``experiments.predict`` does it).
 :meth:`Predictor.trajectory` warns (:class:`InputMismatchWarning`) when a recording fails it.
 
 Imports of the workdir code are in :func:`_load_model` and :func:`model_workdirs_inside`
@@ -807,6 +810,9 @@ class Stream:
     measured with ``python -m experiments.benchmark_predict`` for paper-sized models on a
     2-core AMD EPYC VM: 10-21 ms with the default batch (docs/using_a_model.md, measured on a
     shared box); the first push that completes a window also compiles (seconds).
+
+    ``Predictor.stream(filter=True)`` is a :class:`FilterStream`: the error-state EKF over the
+    same windows as they complete, its outputs those of :meth:`Predictor.filter`.
 
     Attributes:
       times, poses: everything completed so far, as ``trajectory`` returns it.

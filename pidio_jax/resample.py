@@ -23,13 +23,14 @@ delta velocity) at the new rate, and
 - it upsamples too (each new sample the held input value, or the mean of two across an
   input sample): no information is added, the integrals are kept.
 
-Tolerance (``tests/test_resample.py``): on a smooth 3-D motion (rates up to 1.5 rad/s,
-specific force up to 3 m/s^2 besides gravity) simulated at 1 kHz, the rotation and velocity
-integrated over every 1 s window of the 200 Hz samples resampled to 100 Hz stay within 2e-4
-rad and 2e-3 m/s of the 1 kHz truth's, at most the error of the 200 Hz samples themselves plus
-5e-6 rad and 5e-5 m/s, and below the error of 100 Hz samples taken from the truth directly;
-50 Hz samples resampled to 100 Hz keep the 50 Hz samples' integrals within 5e-6 rad and 5e-5
-m/s.
+Tolerance (``tests/test_resample.py``, against a 1 kHz truth of a smooth 3-D motion with
+rates up to 1.5 rad/s and gravity in the specific force): over every 1 s window, the rotation
+and velocity integrated from 200 Hz samples resampled to 100 Hz are within 5e-5 rad and 5e-4
+m/s of those of the 200 Hz samples (measured 2.0e-5 rad, 1.7e-4 m/s: the coning and
+sculling terms), so within that of the truth as the 200 Hz samples are, and closer to it than
+100 Hz samples taken from the truth directly; an integrating 200 Hz IMU resampled to 100 Hz
+gives the integrating 100 Hz IMU's samples to 1e-10; 50 Hz samples resampled to 100 Hz keep
+their integrals to 1e-10.
 
 The truth of a recording (rotation, position, velocity at each sample) is interpolated to the
 new times: slerp for the rotation, linear for the position and velocity
