@@ -17,15 +17,33 @@ evaluates on the data as it is and says so (a warning line, ``data_changed`` in 
 (:func:`pidio_jax.predictor.evaluate_filter`: the filter, the chained network, the IMU alone and
 standing still, each from the first true pose; ATE, RTE and the poses' NEES), adds them to
 ``results.json`` under ``"filter"`` and prints their table (the average over the sequences).
+
+``--workdir=pretrained:NAME`` evaluates a model shipped in the package
+(:mod:`pidio_jax.pretrained`) and needs ``--out``: the package's files are never written, and an
+``--out`` inside a shipped model's folder is refused. ``--out=DIR`` writes the evaluation files
+of any workdir into ``DIR`` instead of the workdir (the workdir's data record is checked, not
+written). ``--data=FOLDER`` evaluates on every recording of a folder of your own recordings
+(the formats of ``experiments/configs/recordings.py``, sampled at the model's rate) instead of
+the model's test split, with the model's metrics (its ``data.domain``):
+
+    python -m experiments.evaluate --workdir=pretrained:handheld --data=/data/my_walks \
+        --out=/tmp/pidio/handheld_on_my_walks
 """
+
+import os
 
 from absl import app, flags
 
 from experiments import cli
-from pidio_jax import evaluation
+from pidio_jax import evaluation, pretrained
+from pidio_jax.errors import ConfigError
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("workdir", None, "A workdir written by experiments.train.")
+flags.DEFINE_string("workdir", None, "A workdir written by experiments.train, or "
+                    "pretrained:NAME (a model shipped in the package; needs --out).")
+flags.DEFINE_string("out", None, "Write the evaluation files here instead of the workdir.")
+flags.DEFINE_string("data", None, "Evaluate on every recording of this folder instead of the "
+                    "model's test split.")
 flags.DEFINE_string("checkpoint", None, "best | latest | <step>; default the config's choice.")
 flags.DEFINE_bool("accept_changed_data", False, "Evaluate although the data differs from what "
                   "the workdir trained on (data_manifest.json); recorded in results.json.")
@@ -33,18 +51,109 @@ flags.DEFINE_bool("filter", False, "Also score the error-state EKF (results.json
 flags.mark_flags_as_required(["workdir"])
 
 
+def output_dir(spec: str, workdir: str, out: str | None) -> str:
+    """Where the evaluation of ``spec`` (resolved to ``workdir``) writes: ``out``, else the
+    workdir itself; a shipped model (``pretrained:NAME``) needs an ``out`` outside the
+    package's models.
+
+    Raises:
+      ConfigError: a shipped model without ``out``, or an ``out`` inside a shipped model.
+    """
+    if out and pretrained.inside_package(out):
+        raise ConfigError(f"--out={out} is inside a model shipped in the package; the "
+                          "package's files are never written: give a folder of your own")
+    if not out:
+        if pretrained.is_pretrained(spec) or pretrained.inside_package(workdir):
+            raise ConfigError(f"--workdir={spec} is a model shipped in the package, whose "
+                              "files are never written: give --out=DIR for the evaluation "
+                              "files")
+        return workdir
+    return os.path.abspath(out) if os.path.abspath(out) != os.path.abspath(workdir) \
+        else workdir
+
+
+def recordings_data(config, folder: str):
+    """The data block of every recording in ``folder`` as the test split, at the rate, window
+    and chunk of the model of ``config`` and with its metrics (``data.domain``).
+
+    Raises:
+      ConfigError: the recordings are sampled at another rate than the model's.
+      DataRootError, DataFormatError: the folder or a recording cannot be read.
+    """
+    from pidio_jax import data
+
+    d = data.get_data_config("recordings")
+    d.root = folder
+    d.splits.test = ("*",)
+    d.domain = "driving" if config.data.domain == "driving" else "handheld"
+    d.cache_dir = config.data.cache_dir
+    state = data.new_load_state(d)
+    data.resolve(d, state)
+    if int(d.rate_hz) != int(config.data.rate_hz):
+        raise ConfigError(f"--data={folder}: the recordings are sampled at {d.rate_hz} Hz, "
+                          f"the model at {config.data.rate_hz} Hz")
+    d.window, d.chunk = int(config.data.window), int(config.data.chunk)
+    d.stride_eval = int(config.data.stride_eval)
+    return d, state
+
+
+def evaluate_into(workdir: str, out: str, *, which: str | None = None,
+                  recordings: str | None = None, accept_changed_data: bool = False) -> dict:
+    """Evaluates the checkpoint ``which`` of ``workdir`` and writes the evaluation files into
+    ``out`` (never into ``workdir``): on its own test split (its data record checked, not
+    written), or with ``recordings`` on every recording of that folder
+    (:func:`recordings_data`). Returns :func:`pidio_jax.evaluation.evaluate`'s dict."""
+    from pidio_jax import checkpoint as ckpt
+    from pidio_jax import data, fileio, uncertainty
+    from pidio_jax import workdir as wd
+    from pidio_jax.data import manifest
+
+    config = wd.load_valid_config(workdir)
+    config.data.cache_dir = fileio.environment_cache_dir()
+    which = str(which or config.eval_checkpoint)
+    model, info = ckpt.load_model(workdir, which=which)
+    changed = None
+    if recordings:
+        d, state = recordings_data(config, recordings)
+        config.data = d
+        splits = data.load_splits(d, state)
+    else:
+        splits = data.load_splits(config.data)
+        if not pretrained.inside_package(workdir):
+            changed = manifest.check(workdir, manifest.describe(splits, config.data),
+                                     accept=accept_changed_data, record=False)
+    head = model.uncertainty == "diagonal"
+    predict = evaluation.make_predict_fn(model, int(config.eval_batch_size), log_sigma=head)
+    covariance = {"source": "head"} if head else {
+        "source": "fixed", "step": info["step"],
+        "sigma": uncertainty.fixed_sigma(workdir, model, info["step"], config, write=False)}
+    fileio.ensure_dir(out)
+    return evaluation.evaluate_predictor(
+        lambda w: predict(w.input_view(config.mode, pi_layer=model.pi_layer)), config, out,
+        checkpoint=which, step=info["step"], write=True, splits=splits, covariance=covariance,
+        data_changed=changed)
+
+
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
-    results = evaluation.evaluate(FLAGS.workdir, which=FLAGS.checkpoint,
-                                  accept_changed_data=FLAGS.accept_changed_data)
+    if FLAGS.filter and FLAGS.data:
+        raise ConfigError("--filter scores the model's own test split; give it without --data")
+    workdir = pretrained.resolve(FLAGS.workdir)
+    out = output_dir(FLAGS.workdir, workdir, FLAGS.out)
+    if out == workdir and not FLAGS.data:
+        results = evaluation.evaluate(workdir, which=FLAGS.checkpoint,
+                                      accept_changed_data=FLAGS.accept_changed_data)
+    else:
+        results = evaluate_into(workdir, out, which=FLAGS.checkpoint, recordings=FLAGS.data,
+                                accept_changed_data=FLAGS.accept_changed_data)
     print(evaluation.results_markdown(results))
     print(evaluation.files_written(results))
     if FLAGS.filter:
         from pidio_jax import evaluation_io
         from pidio_jax.predictor import FILTER_METRICS_NOTE, evaluate_filter
 
-        rows = evaluate_filter(FLAGS.workdir, FLAGS.checkpoint)["average"]
+        rows = evaluate_filter(workdir, FLAGS.checkpoint, write=out == workdir)["average"]
         keys = list(rows["filter"])
         labels = {**evaluation.METRIC_LABELS, "nees": "NEES"}
         body = [[name, *("n/a" if v[k] != v[k] else f"{v[k]:.3f}" for k in keys)]

@@ -32,7 +32,7 @@ DOC = ROOT / "docs" / "modules.md"
 #: data package with every module in it; ``pidio_jax`` the package's own ``__init__``, the
 #: public API). A module imports only from its own layer and the layers before it.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "constants", "fileio", "version", "distributed", "hostmem"),
+    ("errors", "constants", "fileio", "version", "distributed", "hostmem", "pretrained"),
     ("registry",),
     ("schema",),
     ("lie",),

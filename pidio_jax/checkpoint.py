@@ -37,7 +37,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from absl import logging
 
-from pidio_jax import fileio
+from pidio_jax import fileio, pretrained
 from pidio_jax.errors import WorkdirError
 from pidio_jax.workdir import (
     CHECKPOINT_DIR,
@@ -480,7 +480,8 @@ def init_from(spec: str, config, params) -> dict:
 
     Args:
       spec: ``config.init_from``: a workdir ``W``, optionally ``W:best``, ``W:latest`` or
-        ``W:<step>`` (default best).
+        ``W:<step>`` (default best); ``W`` may be ``pretrained:NAME``, a model shipped in the
+        package (:func:`pidio_jax.pretrained.resolve`).
       config: the new run's config (its ``model`` fields name a shape mismatch's cause).
       params: the new model's parameters (``nnx.State``); their shapes are read, and the
         values of a covariance head the source lacks.
@@ -502,6 +503,7 @@ def init_from(spec: str, config, params) -> dict:
 
     source, which = parse_init_from(spec)
     try:
+        source = pretrained.resolve(source)
         model, info = load_model(source, which=which)
     except WorkdirError as e:
         raise WorkdirError(f"config.init_from={spec!r}: {e}") from None

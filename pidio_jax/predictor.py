@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pidio_jax import checkpoint as ckpt
-from pidio_jax import evaluation, lie, metrics, schema
+from pidio_jax import evaluation, lie, metrics, pretrained, schema
 from pidio_jax.data import parsing
 from pidio_jax.errors import UserError
 
@@ -846,13 +846,16 @@ def load_predictor(workdir: str, which: str | int = "best", *, batch: int = BATC
     """The :class:`Predictor` of a workdir's checkpoint.
 
     Args:
-      workdir: a workdir written by ``python -m experiments.train``.
+      workdir: a workdir written by ``python -m experiments.train``, or ``pretrained:NAME``
+        (a model shipped in the package, :mod:`pidio_jax.pretrained`).
       which: "best", "latest" or a step number (as :func:`pidio_jax.checkpoint.load_model`).
       batch: :attr:`Predictor.batch`.
 
     Raises:
-      WorkdirError: no config, no checkpoint, or the asked one does not restore.
+      WorkdirError: no config, no checkpoint, or the asked one does not restore; an unknown
+        shipped model or one whose files differ from the package's manifest.
     """
+    workdir = pretrained.resolve(workdir)
     model, info, config = _load_model(workdir, which)
     return Predictor(model=model, info=info, rate_hz=_model_rate(config), batch=int(batch),
                      workdir=workdir)
