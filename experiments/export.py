@@ -55,7 +55,7 @@ from absl import app, flags
 from experiments import cli
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("workdir", None, "A workdir written by experiments.train.")
+flags.DEFINE_string("workdir", None, "A workdir written by experiments.train, or pretrained:NAME.")
 flags.DEFINE_string("out", None, "Output file (the serialised jax.export.Exported).")
 flags.DEFINE_string("checkpoint", "best", "best | latest | <step>.")
 flags.mark_flags_as_required(["workdir", "out"])

@@ -70,7 +70,7 @@ from pidio_jax.data.inputs import INPUT_FORMATS, Part, read_input
 from pidio_jax.errors import UserError
 
 FLAGS = flags.FLAGS
-flags.DEFINE_string("workdir", None, "A workdir written by experiments.train.")
+flags.DEFINE_string("workdir", None, "A workdir written by experiments.train, or pretrained:NAME.")
 flags.DEFINE_string("input", None, "The recording: a folder or a file (see --format).")
 flags.DEFINE_string("out", None, "Output trajectory: .tum (TUM) or .txt (KITTI poses).")
 flags.DEFINE_enum("format", "auto", list(INPUT_FORMATS),

@@ -1,8 +1,9 @@
 """The shipped pretrained models: list them, train one from scratch, ship a trained workdir.
 
     python -m experiments.pretrained                      # the shipped models, one line each
-    python -m experiments.pretrained --train=handheld --workdir=/tmp/pidio/pre_handheld
-    python -m experiments.pretrained --ship=handheld --workdir=/tmp/pidio/pre_handheld
+    python -m experiments.pretrained --train=handheld --workdir=/tmp/pidio/pretrained_handheld
+    python -m experiments.pretrained --ship=handheld --workdir=/tmp/pidio/pretrained_handheld
+    python -m experiments.pretrained --table              # their numbers, markdown
 
 ``--train=NAME`` trains the model ``NAME`` of :data:`MODELS` into ``--workdir`` with the
 recipe it was shipped with (a synthetic domain's config and its overrides), resumable and
@@ -42,6 +43,8 @@ flags.DEFINE_string("train", None, "Train this shipped model from scratch into -
 flags.DEFINE_string("ship", None, "Copy a trained --workdir into the package as this model "
                     "and record it in the manifest.")
 flags.DEFINE_string("workdir", None, "The training workdir of --train / --ship.")
+flags.DEFINE_bool("table", False, "Print the shipped models' numbers on every synthetic test "
+                  "domain (from the manifest) as a markdown table.")
 
 #: The recipe shared by the shipped models (on top of the domain's ``main`` variant: hidden 64,
 #: a cosine rate): PI-Net accurate features, the covariance head trained with the likelihood
@@ -74,6 +77,15 @@ MODELS = {
         "description": "a multirotor flown hard (aggressive flight, 100 Hz)",
         "data": "synthetic aggressive-flight domain, full size (1220 s of training flights), "
                 "no real data",
+    },
+    "general": {
+        "config": "experiments/configs/synthetic_general.py:accurate,main",
+        "overrides": {**COMMON, "num_epochs": 8, "nll_warmup_epochs": 3},
+        "description": "any of the three motions, sensors and mountings (a randomized mixture, "
+                       "100 Hz)",
+        "data": "synthetic randomized mixture (data.randomize: per recording a drawn motion of "
+                "driving, handheld or flight, sensor, mounting, gravity and timing), full size "
+                "(7000 s of training recordings), no real data",
     },
 }
 #: The synthetic test domains every model is scored on: name -> config file of the domain
@@ -271,6 +283,27 @@ def ship(name: str, workdir: str, package: str | None = None) -> dict:
     return entry
 
 
+#: The columns of :func:`numbers_table`: (test domain, metric).
+TABLE_COLUMNS = (("handheld", "disp_err"), ("handheld", "ate"), ("driving", "t_rel"),
+                 ("driving", "ate"), ("flight", "disp_err"), ("flight", "ate"))
+
+
+def numbers_table(models: dict) -> str:
+    """The manifest's models (``{name: entry}``) on every synthetic test domain, markdown: per
+    domain its headline metric and the ATE, and the mean NEES of the predicted covariance."""
+    from pidio_jax import evaluation, evaluation_io
+
+    head = ["model", *(f"{d}: {evaluation.METRIC_LABELS[m]}" for d, m in TABLE_COLUMNS),
+            *(f"{d}: NEES" for d in TEST_DOMAINS)]
+    rows = []
+    for name, entry in models.items():
+        test = entry["test"]
+        rows.append([name, *(f"{test[d]['average'][m]:.2f}" for d, m in TABLE_COLUMNS),
+                     *("n/a" if test[d]["nees"] is None else f"{test[d]['nees']:.1f}"
+                       for d in TEST_DOMAINS)])
+    return evaluation_io.markdown_table(head, rows)
+
+
 def command(name: str) -> str:
     """The command line that trains ``name`` (docs/pretrained.md)."""
     return (f"python -m experiments.pretrained --train={name} "
@@ -282,6 +315,9 @@ def main(argv):
         raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
     if FLAGS.train and FLAGS.ship:
         raise ConfigError("give --train or --ship, not both")
+    if FLAGS.table:
+        print(numbers_table(pretrained.manifest()["models"]))
+        return
     if not (FLAGS.train or FLAGS.ship):
         print(pretrained.listing())
         return
