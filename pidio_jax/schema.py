@@ -76,9 +76,10 @@ FILTER_FIELDS = (
     ("init_pos_sigma", "m"), ("init_gyro_bias_sigma", "rad/s"),
     ("init_acc_bias_sigma", "m/s^2"),
 )
-#: Top-level blocks that configs saved before them lack: :func:`upgrade` adds them (empty)
-#: before it sets their fields' ``since`` values.
-ADDED_BLOCKS = ("filter",)
+#: Blocks that configs saved before them lack (dotted paths for nested ones): :func:`upgrade`
+#: adds them (empty), where their enclosing block is present, before it sets their fields'
+#: ``since`` values.
+ADDED_BLOCKS = ("filter", "data.randomize")
 #: Where a run started from another workdir (``init_from_normalization``) takes its
 #: input/output normalisation: the source checkpoint's, or this run's training data's.
 INIT_NORMALIZATIONS = ("source", "data")
@@ -615,8 +616,18 @@ def upgrade(config_dict: dict, added: dict | None = None) -> dict:
     if added is None:
         added = source_added(_saved_source(config_dict))
     for block in ADDED_BLOCKS:
-        if block not in out and any(p.startswith(block + ".") for p in added):
-            out[block] = {}
+        if not any(p.startswith(block + ".") for p in added):
+            continue
+        *parents, last = block.split(".")
+        node = out
+        for p in parents:
+            if not isinstance(node.get(p), dict):
+                node = None
+                break
+            node[p] = dict(node[p])
+            node = node[p]
+        if node is not None and last not in node:
+            node[last] = {}
     for path, value in added.items():
         *parents, last = path.split(".")
         node = out
@@ -786,11 +797,16 @@ def markdown_table() -> str:
         rows.append(_row((f"`{src.name}`", src.domain, src.rate.describe(),
                           f"`{src.root_env}`" if src.root_env else "", "yes" * src.synthetic,
                           since, ", ".join(f"`{f.path}`" for f in src.fields))))
-        own += [(src.name, f) for f in src.fields]
+        for f in src.fields:  # a field several sources share is one row naming them all
+            shared = [names for g, names in own if g is f]
+            if shared:
+                shared[0].append(src.name)
+            else:
+                own.append((f, [src.name]))
     rows += ["", "The sources' own fields (in the configs of that source only):", "",
              "| field | source | default | must be | older workdirs | meaning |",
              "|---|---|---|---|---|---|"]
-    for name, f in own:
-        rows.append(_row((f"`{f.path}`", f"`{name}`", _fmt(f.default), f.rule, _fmt(f.since),
-                          f.doc)))
+    for f, names in own:
+        rows.append(_row((f"`{f.path}`", ", ".join(f"`{n}`" for n in names), _fmt(f.default),
+                          f.rule, _fmt(f.since), f.doc)))
     return "\n".join(rows) + "\n"
