@@ -136,7 +136,7 @@ def domain_numbers(workdir: str) -> dict:
     from pidio_jax import workdir as wd
 
     config = wd.load_valid_config(workdir)
-    model, info = ckpt.load_model(workdir, which=str(config.eval_checkpoint))
+    model, info = ckpt.load_model(workdir, which=SHIPPED_CHECKPOINT)
     predict = evaluation.make_predict_fn(model, int(config.eval_batch_size), log_sigma=True)
     out = {}
     for domain, path in TEST_DOMAINS.items():
@@ -166,19 +166,24 @@ def _mean_nees(report: dict) -> float | None:
     return None
 
 
+#: The checkpoint a shipped model keeps: the last one, at the end of the likelihood epochs (the
+#: lowest validation loss, a geodesic one, may fall in the warm-up epochs, whose covariance
+#: head is still untrained). The shipped folder holds that one checkpoint only, so its
+#: ``best`` and ``latest`` are the same.
+SHIPPED_CHECKPOINT = "latest"
+
+
 def stage(workdir: str, dest: str) -> str:
     """Copies the files a shipped model keeps (:data:`pidio_jax.pretrained.WORKDIR_FILES` and
-    the evaluated checkpoint's folder, metrics included) of ``workdir`` into the new folder
-    ``dest``; returns ``dest``."""
+    the folder of its :data:`SHIPPED_CHECKPOINT`, metrics included) of ``workdir`` into the new
+    folder ``dest``; returns ``dest``."""
     from pidio_jax import checkpoint as ckpt
-    from pidio_jax import workdir as wd
 
-    config = wd.load_valid_config(workdir)
-    which = str(config.eval_checkpoint)
-    step = ckpt.best_step(workdir) if which == "best" else (
-        ckpt.checkpoint_steps(workdir)[-1] if which == "latest" else int(which))
-    if step is None:
+    steps = ckpt.checkpoint_steps(workdir)
+    if not steps:
         raise WorkdirError(f"{workdir} holds no checkpoint to ship: train it first")
+    _, info = ckpt.load_model(workdir, which=SHIPPED_CHECKPOINT)  # the newest that restores
+    step = info["step"]
     os.makedirs(dest)
     for name in pretrained.WORKDIR_FILES:
         shutil.copy2(os.path.join(workdir, name), os.path.join(dest, name))
@@ -217,7 +222,7 @@ def train(name: str, workdir: str) -> dict:
     out = training.train_and_evaluate(config, workdir)
     seconds, epochs = wd.training_time(workdir)
     digest, size = digest_of(workdir)
-    if before and before.get("digest") == digest and "test" in before:
+    if before and before.get("digest") == digest and "shipped_step" in before:
         return before
     record = {
         "name": name, "description": MODELS[name]["description"],
@@ -225,17 +230,25 @@ def train(name: str, workdir: str) -> dict:
         "training_data": MODELS[name]["data"], "trained_at": start_info,
         "command": command(name), "training_time_s": round(seconds, 1), "epochs": epochs,
         "step": out["step"], "best_step": out["best_step"], "digest": digest,
+        "shipped_step": _shipped_step(workdir),
         "size_bytes": size, "test": domain_numbers(workdir),
     }
     fileio.write_json(record_path, record)
     return record
 
 
+def _shipped_step(workdir: str) -> int:
+    from pidio_jax import checkpoint as ckpt
+
+    return int(ckpt.load_model(workdir, which=SHIPPED_CHECKPOINT)[1]["step"])
+
+
 def describe(record: dict) -> str:
     """The lines ``--train`` prints: the digest, size, time and the numbers per domain."""
     lines = [f"{record['name']}: digest {record['digest']}, {record['size_bytes'] / 1e6:.2f} MB, "
-             f"trained {record['training_time_s']:.0f} s ({record['epochs']} epochs, best "
-             f"step {record['best_step']})"]
+             f"trained {record['training_time_s']:.0f} s ({record['epochs']} epochs, shipped "
+             f"step {record['shipped_step']}, lowest validation loss at step "
+             f"{record['best_step']})"]
     for domain, r in record["test"].items():
         nums = ", ".join(f"{k} {v:.3f}" for k, v in r["average"].items())
         nees = "" if r["nees"] is None else f", NEES {r['nees']:.2f}"
@@ -275,7 +288,8 @@ def ship(name: str, workdir: str, package: str | None = None) -> dict:
             manifest = json.load(f)
     entry = {k: record[k] for k in ("description", "config", "recipe", "training_data",
                                     "trained_at", "command", "training_time_s", "epochs",
-                                    "best_step", "digest", "size_bytes", "test")}
+                                    "shipped_step", "best_step", "digest", "size_bytes",
+                                    "test")}
     entry["files"] = pretrained.files_of(dest)
     manifest["models"][name] = entry
     manifest["models"] = dict(sorted(manifest["models"].items()))

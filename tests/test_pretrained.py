@@ -16,7 +16,6 @@ import zipfile
 
 import numpy as np
 import pytest
-import real_data_fixtures as rdf
 import recording_fixtures as rf
 
 from pidio_jax import pretrained
@@ -51,7 +50,7 @@ def walk_digest(folder):
     return "sha256:" + h.hexdigest(), size, sorted(paths)
 
 
-def fixture_recording(tmp_path, domain, seconds=40.0, seed=11, index=5):
+def fixture_recording(tmp_path, domain, seconds=30.0, seed=11, index=5):
     """A CSV + TUM recording of a synthetic ``domain`` sequence with the domain's sensor noise
     (a seed and index of no training sequence), read back: the ImuSequence."""
     seq = synthetic.simulate_sequence(domain, seconds, seed=seed, index=index)
@@ -95,6 +94,7 @@ def test_manifest_digest_size_and_files_match_the_package(name):
     assert config["nll_warmup_epochs"] > 0
 
 
+@pytest.mark.slow  # per model: a checkpoint restore and the network's compilation (~5 s)
 @pytest.mark.parametrize("name", NAMES)
 def test_every_shipped_model_follows_a_recording_of_its_domain(name, tmp_path):
     seq = fixture_recording(tmp_path, DOMAIN[name])
@@ -159,6 +159,7 @@ def test_the_commands_refuse_an_unknown_name_and_list_the_models(tmp_path):
         assert MANIFEST[name]["description"] in row
 
 
+@pytest.mark.slow  # evaluates a model on two recordings, with its plots (~10 s)
 def test_evaluate_writes_into_its_own_folder_never_the_package(tmp_path):
     from experiments import evaluate
 
@@ -173,7 +174,7 @@ def test_evaluate_writes_into_its_own_folder_never_the_package(tmp_path):
     recs = tmp_path / "recs"
     recs.mkdir()
     for i in range(2):
-        seq = synthetic.simulate_sequence(DOMAIN[name], 25.0, seed=7, index=i, name=f"walk{i}")
+        seq = synthetic.simulate_sequence(DOMAIN[name], 12.0, seed=7, index=i, name=f"walk{i}")
         rf.write_seq("csv_tum", str(recs / f"walk{i}"), seq)
     before = walk_digest(folder)
     out = tmp_path / "eval"
@@ -198,16 +199,17 @@ def test_one_fine_tuning_step_from_a_shipped_model(tmp_path):
     recs = tmp_path / "recs"
     recs.mkdir()
     for i in range(2):
-        seq, _ = rdf.handheld_truth(30.0, seed=3 + i)
+        seq = synthetic.simulate_sequence("handheld", 20.0, seed=3, index=i, name=f"walk{i}")
         rf.write_seq("csv_tum", str(recs / f"walk{i}"), seq)
     config = recordings.get_config("accurate")
     config.data.root = str(recs)
     config.data.cache_dir = str(tmp_path / "cache")
+    config.data.val_fraction = 0.2  # a 4 s validation tail of the training walk
     for key in ("hidden", "fc_features", "uncertainty", "dropout"):
         config.model[key] = tuple(source["model"][key]) if key == "fc_features" \
             else source["model"][key]
-    config.update(init_from=f"pretrained:{name}", stop_after_steps=1, batch_size=8,
-                  max_train_windows=16, max_val_windows=8, num_epochs=1, loss="nll")
+    config.update(init_from=f"pretrained:{name}", batch_size=8, max_train_windows=8,
+                  max_val_windows=8, num_epochs=1, loss="nll")  # one epoch of one step
     workdir = str(tmp_path / "finetuned")
     training.train_and_evaluate(config, workdir)
     start, start_info = ckpt.load_model(pretrained.resolve(f"pretrained:{name}"))
@@ -224,31 +226,47 @@ def test_one_fine_tuning_step_from_a_shipped_model(tmp_path):
         np.testing.assert_array_equal(info["norm"][k], start_info["norm"][k])
 
 
-@pytest.mark.slow  # builds the wheel and the sdist (~20 s)
+def _wheel_command(src, dist) -> list[str]:
+    """``pip wheel`` of ``src``: in this environment when its setuptools builds wheels
+    (``bdist_wheel``: setuptools >= 70.1 or the ``wheel`` package), else in pip's isolated
+    build environment (which fetches the pyproject's build requirements)."""
+    import importlib.util
+
+    import setuptools
+
+    local = (importlib.util.find_spec("wheel") is not None
+             or tuple(int(x) for x in setuptools.__version__.split(".")[:2]) >= (70, 1))
+    return [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(dist),
+            *(["--no-build-isolation"] if local else []), str(src)]
+
+
+@pytest.mark.slow  # builds the wheel and the sdist (~30 s)
 def test_the_wheel_and_the_sdist_carry_every_model(tmp_path):
     from setuptools import build_meta
 
-    src = tmp_path / "src"  # a clean copy: no build/ or egg-info left in the worktree
+    src, dist = tmp_path / "src", tmp_path / "dist"  # a clean copy of the tree
     shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(
         ".git", "__pycache__", "*.egg-info", "build", ".pytest_cache", "results", "docs"))
+    run = subprocess.run(_wheel_command(src, dist), capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
     cwd = os.getcwd()
     try:
         os.chdir(src)
-        wheel = build_meta.build_wheel(str(tmp_path / "dist"))
-        sdist = build_meta.build_sdist(str(tmp_path / "dist"))
+        sdist = build_meta.build_sdist(str(dist))
     finally:
         os.chdir(cwd)
-    with zipfile.ZipFile(tmp_path / "dist" / wheel) as z:
+    (wheel,) = [n for n in os.listdir(dist) if n.endswith(".whl")]
+    with zipfile.ZipFile(dist / wheel) as z:
         in_wheel = {n: z.read(n) for n in z.namelist()}
-    with tarfile.open(tmp_path / "dist" / sdist) as t:
-        in_sdist = {m.name.split("/", 1)[1] for m in t.getmembers() if m.isfile()}
-    assert "pidio_jax/pretrained/manifest.json" in in_wheel
-    assert "pidio_jax/pretrained/manifest.json" in in_sdist
+    with tarfile.open(dist / sdist) as t:
+        in_sdist = {m.name.split("/", 1)[1]: t.extractfile(m).read()
+                    for m in t.getmembers() if m.isfile()}
+    manifest = "pidio_jax/pretrained/manifest.json"
+    assert json.loads(in_wheel[manifest]) == json.loads(in_sdist[manifest]) == {"models": MANIFEST}
     for name in NAMES:
-        h = hashlib.sha256()
-        for rel in MANIFEST[name]["files"]:
-            path = f"pidio_jax/pretrained/{name}/{rel}"
-            assert path in in_sdist, path
-            data = in_wheel[path]
-            h.update(f"{rel}\0{len(data)}\0".encode() + data)
-        assert "sha256:" + h.hexdigest() == MANIFEST[name]["digest"]
+        for files in (in_wheel, in_sdist):
+            h = hashlib.sha256()
+            for rel in MANIFEST[name]["files"]:
+                data = files[f"pidio_jax/pretrained/{name}/{rel}"]
+                h.update(f"{rel}\0{len(data)}\0".encode() + data)
+            assert "sha256:" + h.hexdigest() == MANIFEST[name]["digest"]
