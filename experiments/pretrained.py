@@ -49,8 +49,9 @@ flags.DEFINE_bool("table", False, "Print the shipped models' numbers on every sy
 #: The recipe shared by the shipped models (on top of the domain's ``main`` variant: hidden 64,
 #: a cosine rate): PI-Net accurate features, the covariance head trained with the likelihood
 #: after geodesic warm-up epochs, every training window of the full-size domain, batches of 64.
-#: The epochs give each model about 450 000 training windows (about 10 minutes on 2 loaded
-#: CPU cores).
+#: The epochs give the handheld and driving models about 450 000 training windows (about 10
+#: minutes on 2 loaded CPU cores); the flight domain (1220 s of training flights) overfits
+#: beyond a few epochs and trains 12.
 COMMON = {
     "model.uncertainty": "diagonal", "loss": "nll", "max_train_windows": -1,
     "data.size": "full", "batch_size": 64,
@@ -73,7 +74,7 @@ MODELS = {
     },
     "flight": {
         "config": "experiments/configs/synthetic_aggressive.py:accurate,main",
-        "overrides": {**COMMON, "num_epochs": 40, "nll_warmup_epochs": 10},
+        "overrides": {**COMMON, "num_epochs": 12, "nll_warmup_epochs": 3},
         "description": "a multirotor flown hard (aggressive flight, 100 Hz)",
         "data": "synthetic aggressive-flight domain, full size (1220 s of training flights), "
                 "no real data",
@@ -274,13 +275,15 @@ def ship(name: str, workdir: str, package: str | None = None) -> dict:
     if record["name"] != name:
         raise WorkdirError(f"{workdir} holds the model {record['name']!r}, not {name!r}")
     dest = os.path.join(package, name)
-    if os.path.isdir(dest):
-        shutil.rmtree(dest)
-    stage(workdir, dest)
-    digest, size = pretrained.content_digest(dest)
+    staged = stage(workdir, f"{dest}.staged")
+    digest, size = pretrained.content_digest(staged)
     if digest != record["digest"]:
+        shutil.rmtree(staged)
         raise WorkdirError(f"{workdir}: its files changed after --train (digest {digest}, "
                            f"recorded {record['digest']}); rerun --train={name}")
+    if os.path.isdir(dest):
+        shutil.rmtree(dest)
+    os.replace(staged, dest)
     path = os.path.join(package, pretrained.MANIFEST_FILE)
     manifest = {"models": {}}
     if os.path.isfile(path):
