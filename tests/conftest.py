@@ -64,20 +64,25 @@ def jax_cache(tmp_path_factory):
 JAX_CACHE_BYTES = 8 << 30
 
 
-#: The modules that take longest (seconds of training, compilation or subprocesses), longest
-#: first. Under ``pytest -n 2 --dist loadscope`` a worker takes whole modules in collection
-#: order as it frees up; collected alphabetically, a long module can start last and run alone
-#: at the end. Running the long ones first (longest-processing-time-first) leaves the short
-#: ones to fill in.
+#: The modules that take longest (CPU seconds of training, compilation or subprocesses,
+#: measured per test), longest first. Under ``pytest -n 2 --dist loadscope`` (with
+#: ``--no-loadscope-reorder``, set in pyproject.toml) a worker takes whole modules in this order
+#: as it frees up; collected alphabetically, a long module can start last and run alone at the
+#: end. Running the long ones first (longest-processing-time-first) leaves the short ones to
+#: fill in.
 LONG_MODULES = (
-    "test_preintegration.py", "test_cli_errors.py", "test_covariance.py", "test_cli.py",
-    "test_cli_parallel.py", "test_training.py", "test_readme.py", "test_losses.py",
-    "test_calibration_end_to_end.py", "test_calibration.py", "test_predict_cli.py",
-    "test_checkpoint.py", "test_models.py", "test_evaluation.py", "test_init_from.py",
-    "test_lie.py", "test_data_synthetic_rates.py", "test_layers.py", "test_predictor.py",
-    "test_calibration_identification.py", "test_cli_pi_layer_example.py",
-    "test_data_windows.py", "test_reporting.py", "test_data_recordings.py",
-    "test_data_recordings_source.py", "test_predict_outputs.py", "test_predictor_workdir.py",
+    "test_preintegration.py", "test_covariance.py", "test_filter.py", "test_cli_parallel.py",
+    "test_readme.py", "test_calibration.py", "test_init_from.py", "test_cli.py",
+    "test_training.py", "test_calibration_end_to_end.py", "test_filter_stream.py",
+    "test_pretrained.py", "test_data_rosbag_layouts.py", "test_data_recordings_source.py",
+    "test_cli_errors.py", "test_checkpoint.py", "test_evaluation.py", "test_models.py",
+    "test_predict_cli.py", "test_data_streams.py", "test_entry_points_config.py",
+    "test_data_synthetic_rates.py", "test_predict_outputs.py",
+    "test_calibration_identification.py", "test_lie.py", "test_losses.py", "test_steps.py",
+    "test_filter_predict.py", "test_layers.py", "test_data_windows.py", "test_predictor.py",
+    "test_predictor_workdir.py", "test_cli_pi_layer_example.py", "test_export.py",
+    "test_add_source.py", "test_data_synthetic.py", "test_data_recordings.py",
+    "test_reporting.py", "test_data_randomize.py", "test_data_manifest.py", "test_resample.py",
 )
 
 

@@ -67,8 +67,9 @@ def results(trained, tmp_path_factory):
                   "--format=csv", "--checkpoint=latest"),
         "random": ("--input", base / "random.csv", "--out", base / "random_pred.tum"),
         "oxiod": ("--input", syn / "imu1.csv", "--out", base / "oxiod.tum"),
-        "slow": ("--input", base / "slow.csv", "--out", base / "slow_pred.tum"),
-        "euroc": ("--input", base / "euroc", "--out", base / "euroc.tum"),
+        "slow": ("--input", base / "slow.csv", "--out", base / "slow_pred.tum", "--noresample"),
+        "euroc": ("--input", base / "euroc", "--out", base / "euroc.tum", "--noresample"),
+        "euroc_resampled": ("--input", base / "euroc", "--out", base / "euroc_100hz.tum"),
         "bad": ("--input", base / "bad.csv", "--out", base / "bad_pred.tum"),
         "parts": ("--input", base / "gap.csv", "--out", base / "parts.tum"),
         "imu_only": ("--input", base / "imu_only.bag", "--out", base / "imu_only.tum"),
@@ -168,6 +169,20 @@ def test_user_errors_are_one_line(results, name, message):
         se.strip().splitlines()[-1]]
     out_name = "euroc.tum" if name == "euroc" else f"{name}_pred.tum"
     assert not os.path.exists(results[0] / out_name)
+
+
+@slow
+def test_a_200_hz_recording_is_resampled_to_the_models_100_hz_and_said_once(results):
+    """Without ``--noresample`` the 200 Hz EuRoC folder is predicted at the model's 100 Hz (one
+    line says so) and its trajectory has a pose per 100 Hz step of the recording."""
+    base, out = results
+    rc, so, se = out["euroc_resampled"]
+    assert rc == 0, se[-3000:]
+    said = [ln for ln in (so + se).splitlines() if "resampled" in ln]
+    assert len(said) == 1 and "200 Hz" in said[0] and "100 Hz" in said[0], said
+    t, _ = evaluation_io.read_tum(str(base / "euroc_100hz.tum"))
+    # a pose per model step: 10 samples at 100 Hz (at the recording's 200 Hz it would be 0.05 s)
+    np.testing.assert_allclose(np.median(np.diff(t)), 10 / 100.0, rtol=1e-6)
 
 
 @slow
