@@ -39,18 +39,31 @@ def forster_numpy(gyro, acc, dt):
     return r, v, p, t
 
 
+#: Each distinct program is compiled once per module: the tests call these module-level jitted
+#: functions with shared shapes and static arguments (a fresh ``jax.jit`` or an eager call of a
+#: scan re-traces and re-compiles on every call).
+_jit_pre = jax.jit(pj.preintegrate, static_argnames=("method", "cumulative", "algorithm"))
+_jit_pi = jax.jit(pj.pi_features, static_argnames=("method", "chunk", "algorithm"))
+_jit_vmap_pi = jax.jit(lambda g, a, h, method: jax.vmap(
+    functools.partial(pj.pi_features, method=method))(g, a, h), static_argnames="method")
+_jit_cov = jax.jit(pj.preintegrate_covariance, static_argnames="method")
+
+
 def _rel(a, b):
     return np.max(np.abs(np.asarray(a, np.float64) - b)) / max(np.max(np.abs(b)), 1e-300)
 
 
-@pytest.mark.parametrize("rate", [1e-8, 1e-4, 1e-2, 1.0, 10.0])
-@pytest.mark.parametrize("use_jit", [False, True])
+@pytest.mark.parametrize("rate,use_jit", [(r, True) for r in (1e-8, 1e-4, 1e-2, 1.0, 10.0)]
+                         + [(1e-8, False), (10.0, False)])
 def test_accurate_is_exact_float64(rate, use_jit, x64):
+    """The accurate preintegration equals the product of 5x5 matrix exponentials to 1e-10 over
+    rates from 1e-8 to 10 rad/s (one compiled program for all five); eagerly at the two ends
+    of the range, which is the same computation without jit (the eager path differs only in
+    being traced op by op)."""
     rng = np.random.default_rng(int(rate * 1e8) % 1000)
     gyro, acc, dt = random_window(rng, 200, rate)
     r, v, p, t = exact_reference(gyro, acc, dt)
-    fn = functools.partial(pj.preintegrate, method="accurate")
-    out = (jax.jit(fn) if use_jit else fn)(gyro, acc, dt)
+    out = (_jit_pre if use_jit else pj.preintegrate)(gyro, acc, dt, method="accurate")
     assert out.delta_vel.dtype == jnp.float64
     for got, ref in [(out.delta_rot, r), (out.delta_vel, v), (out.delta_pos, p)]:
         assert _rel(got, ref) < 1e-10
@@ -62,8 +75,7 @@ def test_accurate_is_exact_float32(rate):
     rng = np.random.default_rng(7)
     gyro, acc, dt = random_window(rng, 200, rate)
     r, v, p, _ = exact_reference(gyro, acc, dt)
-    out = jax.jit(pj.preintegrate)(gyro.astype(np.float32), acc.astype(np.float32),
-                                   dt.astype(np.float32))
+    out = _jit_pre(gyro.astype(np.float32), acc.astype(np.float32), dt.astype(np.float32))
     assert out.delta_vel.dtype == jnp.float32
     # Inputs are rounded to float32 first (relative 6e-8); 200 compositions accumulate ~1e-6.
     for got, ref in [(out.delta_rot, r), (out.delta_vel, v), (out.delta_pos, p)]:
@@ -81,7 +93,7 @@ def test_forster_error_is_first_order_in_theta(x64):
     for rate in rates:
         gyro = base_dir / np.linalg.norm(base_dir, axis=-1, keepdims=True) * rate
         r, v, p, _ = exact_reference(gyro, acc, dt)
-        fst = pj.preintegrate(gyro, acc, dt, method="forster")
+        fst = _jit_pre(gyro, acc, dt, method="forster")  # one program for the four rates
         np.testing.assert_allclose(fst.delta_rot, r, atol=1e-12)  # same rotation part
         errors.append(np.linalg.norm(np.asarray(fst.delta_vel) - v) / np.linalg.norm(v))
         # the plain numpy loop of Forster's equations agrees with ours to rounding
@@ -95,36 +107,44 @@ def test_forster_error_is_first_order_in_theta(x64):
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_scan_associative_and_numpy_loop_agree(method, x64):
+    """The sequential scan, the associative scan and the numpy loop (exact expm products, or
+    Forster's equations) agree, in total and cumulatively: every prefix of the two cumulative
+    outputs agree, and the prefix at a sample inside the second block equals the numpy loop on
+    that prefix. 23 samples (two full 10-sample blocks and a padded ragged one) exercise the
+    padding and the scan over blocks as any longer ragged length does, and share the compiled
+    programs of test_short_and_ragged_lengths."""
     rng = np.random.default_rng(11)
-    gyro, acc, dt = random_window(rng, 123, 2.0)
+    n = 23
+    gyro, acc, dt = random_window(rng, n, 2.0)
+    loop = exact_reference if method == "accurate" else forster_numpy
     seq = _jit_pre(gyro, acc, dt, method=method, algorithm="scan")
     par = _jit_pre(gyro, acc, dt, method=method, algorithm="associative")
-    ref = exact_reference(gyro, acc, dt) if method == "accurate" else forster_numpy(gyro, acc, dt)
+    ref = loop(gyro, acc, dt)
     for a, b, c in zip(seq, par, ref, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(a, c, rtol=1e-10, atol=1e-12)
     cum_s = _jit_pre(gyro, acc, dt, method=method, cumulative=True)
     cum_p = _jit_pre(gyro, acc, dt, method=method, cumulative=True, algorithm="associative")
-    assert cum_s.delta_rot.shape == (123, 3, 3) and cum_s.delta_t.shape == (123,)
-    k = 57
-    part = pj.preintegrate(gyro[: k + 1], acc[: k + 1], dt[: k + 1], method=method)
-    for a, b, c in zip(cum_s, cum_p, part, strict=True):
-        np.testing.assert_allclose(a[k], c, rtol=1e-12, atol=1e-13)
-        np.testing.assert_allclose(b[k], c, rtol=1e-12, atol=1e-13)
+    assert cum_s.delta_rot.shape == (n, 3, 3) and cum_s.delta_t.shape == (n,)
+    k = 13
+    part = loop(gyro[: k + 1], acc[: k + 1], dt[: k + 1])
+    for a, b, c, total in zip(cum_s, cum_p, part, seq, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-13)  # every prefix
+        np.testing.assert_allclose(a[k], c, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(a[-1], total, rtol=1e-12, atol=1e-13)
 
 
 def test_two_halves_compose_to_whole(x64):
+    """compose(first half, second half) equals the whole window. The halves are 100 samples
+    each (one compiled program for both) but hold different data (rates, forces and dt), so
+    an exchanged or commuted composition, or a wrong delta_t, still fails."""
     rng = np.random.default_rng(5)
     gyro, acc, dt = random_window(rng, 200, 3.0)
-    whole = pj.preintegrate(gyro, acc, dt)
-    first = pj.preintegrate(gyro[:73], acc[:73], dt[:73])
-    second = pj.preintegrate(gyro[73:], acc[73:], dt[73:])
+    whole = _jit_pre(gyro, acc, dt)
+    first = _jit_pre(gyro[:100], acc[:100], dt[:100])
+    second = _jit_pre(gyro[100:], acc[100:], dt[100:])
     for a, b in zip(pj.compose(first, second), whole, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
-
-
-_jit_pre = jax.jit(pj.preintegrate, static_argnames=("method", "cumulative", "algorithm"))
-_jit_pi = jax.jit(pj.pi_features, static_argnames=("method", "chunk", "algorithm"))
 
 
 @pytest.mark.slow
@@ -150,7 +170,7 @@ def test_batching_equals_python_loop(shape, seed, method):
         np.testing.assert_allclose(np.asarray(feats).reshape(-1, 4, 9)[i], vfeats[i],
                                    rtol=1e-5, atol=1e-6)
     # vmap over the batch is the same as broadcasting
-    vm = jax.vmap(functools.partial(pj.pi_features, method=method))(flat_g, flat_a, flat_d)
+    vm = _jit_vmap_pi(flat_g, flat_a, flat_d, method=method)
     np.testing.assert_allclose(vm, vfeats, rtol=1e-5, atol=1e-6)
     par = _jit_pi(gyro, acc, dt, chunk=10, method=method, algorithm="associative")
     np.testing.assert_allclose(par, feats, rtol=1e-5, atol=1e-6)
@@ -179,39 +199,53 @@ def _vee(m):
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
 
 
+def _grad_loss(w, a, h, weights, pos_weights, method):
+    """A weighted sum of the PI features (chunk 10) and of the whole window's delta_pos."""
+    return (jnp.sum(pj.pi_features(w, a, h, method=method) * weights)
+            + jnp.sum(pj.preintegrate(w, a, h, method=method).delta_pos * pos_weights))
+
+
+_jit_grad_loss = jax.jit(jax.grad(_grad_loss, argnums=(0, 1, 2)), static_argnames="method")
+_jit_loss = jax.jit(_grad_loss, static_argnames="method")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_gradients_finite_at_zero_rotation(dtype, request):
+    """The gradient of PI features and of a whole-window preintegration with respect to gyro,
+    acc and dt is finite at exactly zero rotation (the small-angle branches' thresholds are
+    dtype-dependent, hence both dtypes); the float64 program is the one
+    test_gradient_matches_finite_differences checks against finite differences."""
     if dtype == np.float64:
         request.getfixturevalue("x64")
-    gyro = jnp.zeros((20, 3), dtype)
-    acc = jnp.ones((20, 3), dtype)
-    dt = jnp.full((20,), 0.01, dtype)
+    gyro = jnp.zeros((30, 3), dtype)
+    acc = jnp.ones((30, 3), dtype)
+    dt = jnp.full((30,), 0.01, dtype)
+    weights, pos_weights = jnp.ones((3, 9), dtype), jnp.ones(3, dtype)
     for method in ("accurate", "forster"):
-        def loss(w, method=method):
-            return (jnp.sum(pj.pi_features(w, acc, dt, method=method))
-                    + jnp.sum(pj.preintegrate(w, acc, dt, method=method).delta_pos))
-
-        g = jax.jit(jax.grad(loss))(gyro)
-        assert np.all(np.isfinite(np.asarray(g))), method
+        grads = _jit_grad_loss(gyro, acc, dt, weights, pos_weights, method=method)
+        for g in grads:
+            assert np.all(np.isfinite(np.asarray(g))), method
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_gradient_matches_finite_differences(x64, method):
-    """Reverse mode through the (rematerialised) chunk scan against central differences, for
-    every input: gyro, acc and per-sample dt."""
+    """Reverse mode through the (rematerialised) chunk scan of the PI features and through the
+    whole-window preintegration against central differences, for every input: gyro, acc and
+    per-sample dt."""
     rng = np.random.default_rng(9)
     gyro, acc, dt = random_window(rng, 30, 1.0)
     dt = np.full(gyro.shape[:-1], dt) * (1.0 + 0.1 * rng.random(gyro.shape[:-1]))
-    weights = rng.normal(size=(3, 9))
+    weights = jnp.asarray(rng.normal(size=(3, 9)))
+    pos_weights = jnp.asarray(rng.normal(size=3))
 
     def f(w, a, h):
-        return jnp.sum(pj.pi_features(w, a, h, method=method) * weights)
+        return _jit_loss(w, a, h, weights, pos_weights, method=method)
 
     inputs = [jnp.asarray(v) for v in (gyro, acc, dt)]
-    grads = [np.asarray(g) for g in jax.jit(jax.grad(f, argnums=(0, 1, 2)))(*inputs)]
-    f = jax.jit(f)
+    grads = [np.asarray(g) for g in _jit_grad_loss(*inputs, weights, pos_weights,
+                                                   method=method)]
     eps = 1e-6
     for arg, idxs in ((0, [(0, 0), (7, 2), (29, 1), (15, 0)]), (1, [(0, 2), (11, 0), (29, 1)]),
                       (2, [(0,), (13,), (29,)])):
@@ -266,8 +300,8 @@ def test_covariance_matches_monte_carlo(method, x64):
     n = 20
     gyro, acc, dt = random_window(rng, n, 2.0)
     qg, qa = 1e-4, 4e-3  # (rad/s)^2/Hz, (m/s^2)^2/Hz
-    nominal, cov = pj.preintegrate_covariance(gyro, acc, dt, gyro_noise_density=qg,
-                                              acc_noise_density=qa, method=method)
+    nominal, cov = _jit_cov(gyro, acc, dt, gyro_noise_density=qg, acc_noise_density=qa,
+                            method=method)
     runs = 4000
     noise_g = rng.normal(size=(runs, n, 3)) * np.sqrt(qg / dt)[None, :, None]
     noise_a = rng.normal(size=(runs, n, 3)) * np.sqrt(qa / dt)[None, :, None]
@@ -282,8 +316,8 @@ def test_covariance_matches_monte_carlo(method, x64):
     w = np.linalg.inv(np.linalg.cholesky(np.asarray(cov)))
     np.testing.assert_allclose(w @ mc @ w.T, np.eye(9), atol=0.08)
     # and it is not trivially so: dropping the acc noise term breaks it
-    _, cov_g = pj.preintegrate_covariance(gyro, acc, dt, gyro_noise_density=qg,
-                                          acc_noise_density=1e-12, method=method)
+    _, cov_g = _jit_cov(gyro, acc, dt, gyro_noise_density=qg, acc_noise_density=1e-12,
+                        method=method)
     assert np.abs(np.diag(cov_g)[3:] / np.diag(mc)[3:] - 1).max() > 0.5
 
 
@@ -297,8 +331,8 @@ def test_bias_correction_matches_reintegration(method, x64):
     errors = []
     for scale in (1.0, 0.5):
         dbg, dba = scale * np.array([2e-3, -1e-3, 3e-3]), scale * np.array([2e-2, -3e-2, 1e-2])
-        truth = pj.preintegrate(gyro, acc, dt, method=method, gyro_bias=bg0 + dbg,
-                                acc_bias=ba0 + dba)
+        truth = _jit_pre(gyro, acc, dt, method=method, gyro_bias=bg0 + dbg,
+                         acc_bias=ba0 + dba)  # one program for both scales
         corr = pj.bias_correct(pim, jac, dbg, dba)
         e_corr = max(_rel(corr.delta_vel, np.asarray(truth.delta_vel)),
                      _rel(corr.delta_pos, np.asarray(truth.delta_pos)),
