@@ -331,8 +331,8 @@ def test_bias_correction_matches_reintegration(method, x64):
     errors = []
     for scale in (1.0, 0.5):
         dbg, dba = scale * np.array([2e-3, -1e-3, 3e-3]), scale * np.array([2e-2, -3e-2, 1e-2])
-        truth = _jit_pre(gyro, acc, dt, method=method, gyro_bias=bg0 + dbg,
-                         acc_bias=ba0 + dba)  # one program for both scales
+        truth = pj.preintegrate(gyro, acc, dt, method=method, gyro_bias=bg0 + dbg,
+                                acc_bias=ba0 + dba)
         corr = pj.bias_correct(pim, jac, dbg, dba)
         e_corr = max(_rel(corr.delta_vel, np.asarray(truth.delta_vel)),
                      _rel(corr.delta_pos, np.asarray(truth.delta_pos)),
