@@ -5,12 +5,12 @@ status and message) and bugs; simulated ``OSError``s stand in for a read-only or
 or cache (the tests run as root, which ignores file permissions), and a ``JaxRuntimeError``
 with XLA's ``RESOURCE_EXHAUSTED`` text for out of device memory.
 :func:`pidio_jax.workdir.remove_fresh_workdir` keeps anything that holds a checkpoint, a user's
-file or a held lock.
+file or a held lock. On a copy of the shared trained workdir, under a set ``$PIDIO_CACHE``:
+evaluating caches data where ``$PIDIO_CACHE`` says, never where an edited ``config.json`` says,
+and a workdir resumed under another ``$PIDIO_CACHE`` (a moved workdir) is not a config mismatch.
 
-In subprocesses (``python -m experiments.X``, a tiny config): Ctrl-C during a training exits 130
-with the resume command and leaves no empty workdir; ``evaluate`` caches data where
-``$PIDIO_CACHE`` says, never where an edited ``config.json`` says, and a workdir resumed under
-another ``$PIDIO_CACHE`` (a moved workdir) is not a config mismatch.
+In a subprocess (``python -m experiments.train``, a tiny config): Ctrl-C during a training exits
+130 with the resume command and leaves no empty workdir.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import json
+import logging
 import os
 import re
 import signal
@@ -28,9 +29,12 @@ from pathlib import Path
 
 import jax
 import pytest
-from helpers import TINY_FLAGS
+from helpers import TINY_FLAGS, tiny_config
+from trained import copy_workdir
 
 from experiments import cli
+from experiments.configs import synthetic_driving
+from pidio_jax import evaluation, training
 from pidio_jax.workdir import remove_fresh_workdir
 
 REPO = Path(__file__).resolve().parents[1]
@@ -136,6 +140,45 @@ def test_a_workdir_whose_lock_is_held_is_kept(tmp_path):
     assert (wd / "config.json").exists()
 
 
+@pytest.mark.slow
+def test_evaluate_caches_where_the_environment_says_and_a_moved_workdir_resumes(
+        tmp_path, data_cache, trained_accurate, monkeypatch, caplog):
+    """What ``experiments.evaluate`` and ``experiments.train`` call, in-process under a set
+    ``$PIDIO_CACHE`` (read from ``os.environ`` at each call): evaluating a workdir whose
+    ``config.json`` names another cache writes nothing there and caches where the environment
+    says; a config made under another ``$PIDIO_CACHE`` (the workdir moved to another machine)
+    resumes the run (4 more steps) with no config mismatch and no "config changed", fills the
+    new cache and records it in ``config.json``."""
+    workdir = Path(copy_workdir(trained_accurate[0], tmp_path / "wd"))
+    config_path = workdir / "config.json"
+    config = json.loads(config_path.read_text())
+    assert config["data"]["cache_dir"] == data_cache
+    evil = tmp_path / "deep" / "evil"
+    config["data"]["cache_dir"] = str(evil)
+    config_path.write_text(json.dumps(config))
+    (workdir / "results.json").unlink(missing_ok=True)
+
+    monkeypatch.setenv("PIDIO_CACHE", data_cache)
+    evaluation.evaluate(str(workdir))
+    assert not (tmp_path / "deep").exists()
+    assert (workdir / "results.json").is_file()
+
+    # the same workdir on "another machine": another cache; resuming is not a config change
+    moved = tmp_path / "other_cache"
+    monkeypatch.setenv("PIDIO_CACHE", str(moved))
+    env_default = synthetic_driving.get_config("accurate,quick").data.cache_dir
+    assert env_default == str(moved)  # a config's default cache is the environment's
+    config = tiny_config(cache_dir=env_default)
+    config.num_epochs += 1
+    with caplog.at_level(logging.INFO):
+        out = training.train_and_evaluate(config, str(workdir))
+    assert out["step"] == 12  # resumed from step 8, not started afresh
+    assert caplog.records and "config changed" not in caplog.text
+    assert not list(workdir.glob("config.*.json"))
+    assert not (tmp_path / "deep").exists() and any(moved.iterdir())
+    assert json.loads(config_path.read_text())["data"]["cache_dir"] == str(moved)
+
+
 # ---------------------------------------------------------------------------- subprocesses
 
 
@@ -144,14 +187,6 @@ def _env(cache: Path, jax_cache: str) -> dict:
     env.update(PIDIO_CACHE=str(cache), JAX_COMPILATION_CACHE_DIR=jax_cache,
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
     return env
-
-
-def _run(argv, env, tmp_path, name):
-    with open(tmp_path / f"{name}.err", "w") as err:
-        proc = subprocess.run([sys.executable, "-m", *argv], cwd=REPO, env=env, stderr=err,
-                              stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
-                              timeout=TIMEOUT, check=False)
-    return proc.returncode, (tmp_path / f"{name}.err").read_text(errors="replace")
 
 
 def _last_error_line(stderr: str) -> str:
@@ -217,34 +252,3 @@ def test_ctrl_c_is_one_line_with_the_resume_command_and_no_empty_workdir(
     # interrupted before its first checkpoint: nothing to resume, no workdir left behind
     assert not workdir.exists() or (ckpts.is_dir() and any(n.isdigit()
                                                            for n in os.listdir(ckpts)))
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(3 * TIMEOUT + 60)  # three subprocesses in a row, TIMEOUT each at most
-def test_evaluate_caches_where_the_environment_says_and_a_moved_workdir_resumes(
-        tmp_path, data_cache, jax_cache):
-    workdir = tmp_path / "wd"
-    env = _env(Path(data_cache), jax_cache)
-    rc, err = _run(("experiments.train", *TINY, "--config.num_epochs=1", f"--workdir={workdir}"),
-                   env, tmp_path, "train")
-    assert rc == 0, err[-3000:]
-    config_path = workdir / "config.json"
-    config = json.loads(config_path.read_text())
-    assert config["data"]["cache_dir"] == data_cache
-    evil = tmp_path / "deep" / "evil"
-    config["data"]["cache_dir"] = str(evil)
-    config_path.write_text(json.dumps(config))
-
-    rc, err = _run(("experiments.evaluate", f"--workdir={workdir}"), env, tmp_path, "evaluate")
-    assert rc == 0, err[-3000:]
-    assert not (tmp_path / "deep").exists()
-    assert (workdir / "results.json").is_file()
-
-    # the same workdir on "another machine": another cache; resuming is not a config change
-    moved = tmp_path / "other_cache"
-    rc, err = _run(("experiments.train", *TINY, "--config.num_epochs=2", f"--workdir={workdir}"),
-                   _env(moved, jax_cache), tmp_path, "resume")
-    assert rc == 0, err[-3000:]
-    assert not re.search(r"holds a different config|config changed", err), err[-3000:]
-    assert not (tmp_path / "deep").exists() and any(moved.iterdir())
-    assert json.loads(config_path.read_text())["data"]["cache_dir"] == str(moved)
