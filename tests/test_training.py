@@ -141,13 +141,24 @@ def test_rerun_finished_is_noop_and_changed_config_refused(uninterrupted, cache_
     assert ckpt.checkpoint_steps(workdir) == [4, 8]
 
 
-@pytest.mark.slow
-def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir, copy_of):
-    workdir = copy_of(uninterrupted[0])
-    best_before = ckpt.best_step(workdir)
+def _diverging_config(cache_dir):
+    """:func:`helpers.tiny_config` run for 6 epochs at a learning rate of 1e6 (diverges at its
+    first steps); one config for both divergence tests, so that they share one compiled train
+    step (the schedule's constants are part of the program)."""
     cfg = tiny_config(cache_dir=cache_dir)
     cfg.num_epochs = 6
-    cfg.optim.lr = 1e3
+    cfg.optim.lr = 1e6
+    return cfg
+
+
+@pytest.mark.slow
+def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir, copy_of):
+    """Resumed past its finished run (steps 4 and 8) at a diverging learning rate, training
+    stops with a DivergenceError naming the step and epoch, writes no checkpoint and leaves
+    the best step and every checkpoint finite."""
+    workdir = copy_of(uninterrupted[0])
+    best_before = ckpt.best_step(workdir)
+    cfg = _diverging_config(cache_dir)
     cfg.allow_config_change = True
     with pytest.raises(DivergenceError, match=r"step \d+ \(epoch \d/6\).*(loss|validation)"):
         training.train_and_evaluate(cfg, workdir)
@@ -160,8 +171,9 @@ def test_divergence_stops_without_writing_a_checkpoint(uninterrupted, cache_dir,
 
 @pytest.mark.slow
 def test_divergent_fresh_run_exits_with_no_checkpoint(tmp_path, cache_dir):
-    cfg = tiny_config(cache_dir=cache_dir)
-    cfg.optim.lr = 1e6
+    """A fresh run that diverges in its first epoch raises a DivergenceError and writes no
+    checkpoint."""
+    cfg = _diverging_config(cache_dir)
     with pytest.raises(DivergenceError, match="step"):
         training.train_and_evaluate(cfg, str(tmp_path / "w"))
     assert ckpt.checkpoint_steps(str(tmp_path / "w")) == []
