@@ -9,7 +9,6 @@ naming the topic and the type; a Humble-layout sqlite3 bag and a Humble-layout m
 recording read equal to the EuRoC folder of it, and train, evaluate and predict."""
 
 import contextlib
-import logging
 import os
 import pathlib
 import sqlite3
@@ -325,42 +324,36 @@ def test_humble_bags_read_equal_to_the_euroc_folder_of_the_recording(tmp_path):
 
 
 @pytest.mark.slow
-def test_train_evaluate_predict_on_humble_bags(tmp_path, monkeypatch, caplog):
+def test_train_evaluate_predict_on_humble_bags(tmp_path, monkeypatch):
     """A folder of two Humble-layout bags and an EuRoC folder (three recordings) trains on
-    the bags and evaluates on the EuRoC folder (what ``experiments.train --evaluate`` calls,
-    in-process; the tiny model's sizes, so its programs come from the compilation cache), and
-    ``python -m experiments.predict`` (a subprocess: the command as a user runs it, with the
-    workdir's ``ros_distro``) predicts a Humble mcap bag."""
+    the bags, evaluates on the EuRoC folder, and predicts a Humble bag."""
     import json
     import subprocess
     import sys
 
-    from experiments.configs import common
-    from experiments.configs import recordings as recordings_config
-    from pidio_jax import evaluation, training
-
     root, paths = _recording(tmp_path, seeds=(21, 22, 23))
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    monkeypatch.setenv("PIDIO_CACHE", str(tmp_path / "cache"))
+    env = {**os.environ, "PIDIO_CACHE": str(tmp_path / "cache"), "JAX_PLATFORMS": "cpu"}
     work = str(tmp_path / "w")
-    config = recordings_config.get_config("accurate,quick")
-    common.override(config, {
-        "data.root": root, "model.hidden": 16, "model.fc_features": (16,), "batch_size": 16,
-        "max_train_windows": 16, "max_val_windows": 8, "num_epochs": 1,
-        "data.ros_distro": "humble"})
-    with caplog.at_level(logging.INFO, logger="pidio_jax.data.recordings"):
-        training.train_and_evaluate(config, work)
-    assert "testing on the last (c_euroc)" in caplog.text
-    evaluation.evaluate(work)
+
+    def run(*args):
+        p = subprocess.run([sys.executable, "-m", *args], cwd=here, env=env, text=True,
+                           capture_output=True, timeout=900)
+        assert p.returncode == 0, p.stdout + p.stderr
+        return p.stdout + p.stderr
+
+    out = run("experiments.train", "--config=experiments/configs/recordings.py:accurate,quick",
+              f"--config.data.root={root}", f"--workdir={work}", "--config.model.hidden=8",
+              "--config.model.fc_features=(8,)", "--config.batch_size=8",
+              "--config.max_train_windows=16", "--config.max_val_windows=8",
+              "--config.num_epochs=1", "--config.data.ros_distro=humble", "--evaluate")
+    assert "testing on the last (c_euroc)" in out
     results = json.load(open(os.path.join(work, "results.json")))
     assert list(results["sequences"]) == ["c_euroc"] and np.isfinite(results["average"]["ate"])
     assert json.load(open(os.path.join(work, "config.json")))["data"]["ros_distro"] == "humble"
-    p = subprocess.run([sys.executable, "-m", "experiments.predict", f"--workdir={work}",
-                        f"--input={paths['mcap']}", f"--out={tmp_path / 'mcap.tum'}"],
-                       cwd=here, env={**os.environ, "JAX_PLATFORMS": "cpu"}, text=True,
-                       capture_output=True, timeout=900)
-    assert p.returncode == 0, p.stdout + p.stderr
-    assert "ATE (m)" in p.stdout + p.stderr and os.path.isfile(tmp_path / "mcap.tum")
+    out = run("experiments.predict", f"--workdir={work}", f"--input={paths['mcap']}",
+              f"--out={tmp_path / 'mcap.tum'}")
+    assert "ATE (m)" in out and os.path.isfile(tmp_path / "mcap.tum")
 
 
 def test_data_ros_distro_is_validated_and_reaches_the_reader(tmp_path, seq, monkeypatch):
