@@ -619,27 +619,27 @@ def upgrade(config_dict: dict, added: dict | None = None) -> dict:
         if not any(p.startswith(block + ".") for p in added):
             continue
         *parents, last = block.split(".")
-        node = out
-        for p in parents:
-            if not isinstance(node.get(p), dict):
-                node = None
-                break
-            node[p] = dict(node[p])
-            node = node[p]
+        node = _copied_parent(out, parents)
         if node is not None and last not in node:
             node[last] = {}
     for path, value in added.items():
         *parents, last = path.split(".")
-        node = out
-        for p in parents:
-            if not isinstance(node.get(p), dict):
-                node = None
-                break
-            node[p] = dict(node[p])
-            node = node[p]
+        node = _copied_parent(out, parents)
         if node is not None and last not in node:
             node[last] = value(config_dict) if callable(value) else value
     return out
+
+
+def _copied_parent(out: dict, parents: list[str]) -> dict | None:
+    """The dict at ``parents`` inside ``out``, each dict along the path replaced by a copy
+    (so the caller's config is never modified); None where one is absent or not a dict."""
+    node = out
+    for p in parents:
+        if not isinstance(node.get(p), dict):
+            return None
+        node[p] = dict(node[p])
+        node = node[p]
+    return node
 
 
 def check_data(data_cfg) -> None:

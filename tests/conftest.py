@@ -38,30 +38,19 @@ def jax_cache(tmp_path_factory):
     """JAX's persistent compilation cache for the session: the many short trainings of the
     end-to-end tests compile the same steps (each ``make_steps`` call makes new closures), and
     the subprocess tests share it through ``JAX_COMPILATION_CACHE_DIR``, set here in the
-    environment that every subprocess inherits. Under ``pytest -n`` the workers share one cache
-    (the base temporary folder's parent is common to them), so a program is compiled once per
-    session, not once per worker; a size limit turns on the cache's file lock (``filelock``),
-    which keeps one process from reading an entry another is still writing."""
-    path = str(_shared_root(tmp_path_factory) / "jax_cache")
-    os.makedirs(path, exist_ok=True)
-    settings = {"JAX_COMPILATION_CACHE_DIR": path,
-                "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-                "JAX_COMPILATION_CACHE_MAX_SIZE": str(JAX_CACHE_BYTES)}
+    environment that every subprocess inherits. One cache per ``pytest -n`` worker: JAX writes
+    an entry in place unless its size limit turns on a file lock, and with that lock the two
+    workers spent much of a run waiting for each other (measured: a run twice as long)."""
+    path = str(tmp_path_factory.mktemp("jax_cache"))
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-    jax.config.update("jax_compilation_cache_max_size", JAX_CACHE_BYTES)
-    before = {k: os.environ.get(k) for k in settings}
-    os.environ.update(settings)
+    before = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
     yield path
-    for k, v in before.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
-
-
-#: The size limit of the session's compilation cache (far above what the suite writes, ~1 GB).
-JAX_CACHE_BYTES = 8 << 30
+    if before is None:
+        os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+    else:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = before
 
 
 #: The modules that take longest (CPU seconds of training, compilation or subprocesses,
