@@ -81,13 +81,14 @@ def recordings_data(config, folder: str):
       DataRootError, DataFormatError: the folder or a recording cannot be read.
     """
     from pidio_jax import data
+    from pidio_jax.data import recordings
 
     d = data.get_data_config("recordings")
     d.root = folder
-    d.splits.test = ("*",)
     d.domain = "driving" if config.data.domain == "driving" else "handheld"
     d.cache_dir = config.data.cache_dir
-    state = data.new_load_state(d)
+    state = data.new_load_state(d)  # the recordings' LoadLog: what is skipped is said once
+    d.splits.test = tuple(name for name, *_ in recordings.list_recordings(folder, state))
     data.resolve(d, state)
     if int(d.rate_hz) != int(config.data.rate_hz):
         raise ConfigError(f"--data={folder}: the recordings are sampled at {d.rate_hz} Hz, "
