@@ -165,7 +165,7 @@ def test_the_commands_refuse_an_unknown_name_and_list_the_models(tmp_path):
 
 @pytest.mark.slow  # evaluates a model on two recordings, with its plots (~10 s)
 def test_evaluate_writes_into_its_own_folder_never_the_package(tmp_path):
-    from experiments import evaluate
+    from experiments import evaluating as evaluate
 
     name = NAMES[0]
     folder = pretrained.resolve(f"pretrained:{name}")
