@@ -151,7 +151,8 @@ def test_train_evaluate_predict_and_describe_a_mixed_folder_from_the_command_lin
               f"--config.data.root={root}")
     for _, name in MIXED:
         assert f"| {name} |" in out
-    assert "| e_euroc | euroc | 25.0 | 100 | 100 | - | rad/s, m/s^2 | 0 | 0 | 0 | 0 | 1 | test |" in out
+    assert ("| e_euroc | euroc | 25.0 | 100 | 100 | - | rad/s, m/s^2 | 0 | 0 | 0 | 0 | 1 | test |"
+            in out)
 
 
 def test_two_loads_in_one_process_share_nothing(tmp_path, monkeypatch, caplog):
