@@ -282,8 +282,11 @@ def _setup(config, arrays: dict, ext: steps.Extension | None, init: dict | None 
     val = steps.make_streams(arrays["val"], arrays["val_index"], mode, pi_layer=pi_layer)
     train, val = jax.device_put((train, val), repl)
     layout = steps.layout_for(arrays["train"], mode, pi_layer=pi_layer)  # val's is the same
-    state = state._replace(**dict(zip(("params", "opt_state", "model_state"), jax.device_put(
-        (state.params, state.opt_state, state.model_state), repl), strict=True)))
+    # the step counter too: left on the host, the first step would compile once for it and
+    # once more for the replicated counter that step returns
+    state = state._replace(**dict(zip(("step", "params", "opt_state", "model_state"),
+                                      jax.device_put((state.step, state.params, state.opt_state,
+                                                      state.model_state), repl), strict=True)))
     return _Run(config, state, stats, sigma, mesh, schedule,
                 steps.make_steps(graphdef, sigma_inv, tx, mesh, extension=ext, layout=layout,
                                  loss=config.get("loss", "geodesic"),
@@ -330,7 +333,7 @@ def _restore(run: _Run, workdir: str, plan: wd.ConfigPlan) -> tuple[float, int, 
         run.step = int(restored["meta"]["step"])
         run.start_epoch = int(restored["meta"]["epoch"]) + 1
         run.state = run.state._replace(
-            step=np.uint32(run.step), params=params, opt_state=opt_state,
+            step=jax.device_put(np.uint32(run.step), repl), params=params, opt_state=opt_state,
             rng=jax.random.wrap_key_data(jnp.asarray(restored["meta"]["rng"])))
         logging.info("resumed from checkpoint step %d (epoch %d done)", restored_step,
                      run.start_epoch)
