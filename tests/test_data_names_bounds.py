@@ -269,17 +269,28 @@ def test_a_bag_value_outside_the_physical_bounds_is_one_line(tmp_path, seq, fmt)
     _one_line(e, "topic /truth, message 51", "position", "norm 1e+12 m", "1e+07 m")
 
 
-def test_the_bounds_of_a_bag_hold_the_samples_in_the_units_given(tmp_path):
-    """A bag in deg/s turning up to 290 deg/s: inside the bound once ``gyro_scale`` makes it
-    rad/s; without it, one line with the likely cause."""
+@pytest.mark.parametrize("fmt", ["ros1", "csv_tum", "euroc"])
+def test_the_bounds_hold_the_samples_in_the_units_given(tmp_path, fmt):
+    """A recording (bag, CSV + TUM, EuRoC folder) in deg/s turning up to 290 deg/s: inside the
+    bound once ``gyro_scale`` makes it rad/s (the bound applies to the scaled samples, as
+    predict's reader of the CSV alone applies it too); without it, one line naming where."""
+    from pidio_jax.data import inputs
+
     fast = synthetic.simulate_sequence("aggressive", 3.0, rate_hz=100, seed=2)
-    path = _write("ros1", tmp_path / "deg", fast, gyro=np.degrees(fast.gyro))
+    path = _write(fmt, tmp_path / "deg", fast, gyro=np.degrees(fast.gyro))
     assert np.abs(np.degrees(fast.gyro)).max() > 100.0
     (part,) = recordings.read_recording(path, gyro_scale=np.pi / 180)
     np.testing.assert_allclose(part.gyro, fast.gyro, rtol=1e-12)
     with pytest.raises(DataFormatError) as e:
         recordings.read_recording(path)
-    _one_line(e, "topic /imu, message", "rad/s is outside the physical bound", "in deg/s?")
+    where = {"ros1": "topic /imu, message", "csv_tum": "deg.csv, line",
+             "euroc": "data.csv, line"}[fmt]
+    msg = _one_line(e, where, "rad/s is outside the physical bound")
+    assert fmt != "ros1" or "in deg/s?" in msg
+    if fmt == "csv_tum":  # the CSV without its truth, as predict reads it
+        os.remove(tmp_path / "deg.tum")
+        (alone,) = inputs.read_input(path, "auto", 0.2, {"gyro_scale": np.pi / 180})
+        np.testing.assert_allclose(alone.gyro, fast.gyro, rtol=1e-12)
 
 
 def test_tum_and_csv_values_outside_the_bounds_are_one_line_naming_the_line(tmp_path, seq):
@@ -336,6 +347,27 @@ def test_a_folder_mixing_units_reads_each_recording_in_its_declared_units(tmp_pa
     with pytest.raises(DataFormatError) as e:
         _load(root, train=("a_si",), test=("b_deg_g",))
     _one_line(e, "b_deg_g.units.json", "unknown unit 'rpm'")
+
+
+def test_predict_reads_a_recording_in_the_units_its_sidecar_declares(tmp_path, other):
+    """The input reader of predict (:func:`pidio_jax.data.inputs.read_input`, with the options
+    of a model trained on recordings in rad/s and m/s^2) applies the recording's own
+    ``NAME.units.json``: a recording written in deg/s and g, with its truth and as the IMU
+    alone, reads as the same samples in rad/s and m/s^2."""
+    import json
+
+    from pidio_jax.data import inputs
+
+    opts = recordings.options(_config(tmp_path).data)
+    t = rf.stamps(other)
+    path = rf.write("csv_tum", str(tmp_path / "deg_g"), t, np.degrees(other.gyro),
+                    other.acc / 9.80665, t, other.pos, rf.rdf.matrix_to_quat_xyzw(other.rot))
+    (tmp_path / "deg_g.units.json").write_text(json.dumps({"gyro": "deg/s", "acc": "g"}))
+    for label in ("with its truth", "the IMU alone"):
+        (part,) = inputs.read_input(path, "auto", 0.2, opts)
+        np.testing.assert_allclose(part.gyro, other.gyro, rtol=1e-12, err_msg=label)
+        np.testing.assert_allclose(part.acc, other.acc, rtol=1e-12, err_msg=label)
+        (tmp_path / "deg_g.tum").unlink(missing_ok=True)  # then: the IMU alone
 
 
 # --------------------------------------------------------------------------------------------

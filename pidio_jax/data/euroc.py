@@ -110,14 +110,14 @@ def parse_asl_csv(path: str, names: tuple[str, ...]) -> tuple[np.ndarray, np.nda
     return ts.array(copy=False)[:, 0], vals.array(copy=False), head
 
 
-def check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead) -> None:
-    """Physical bounds (:func:`check_bounds`) of the EuRoC IMU rates and accelerations and the
-    ground-truth positions."""
+def check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead, scales=(1.0, 1.0)) -> None:
+    """Physical bounds (:func:`check_bounds`) of the EuRoC IMU rates and accelerations (times
+    their unit factors ``scales``, gyro and acc) and the ground-truth positions."""
     kw = {"column_offset": 1}
     check_bounds(imu_path, imu, range(0, 3), MAX_GYRO, EUROC_IMU_FIELDS, unit="rad/s",
-                 first_line=head + 1, **kw)
+                 first_line=head + 1, scale=scales[0], **kw)
     check_bounds(imu_path, imu, range(3, 6), MAX_ACC, EUROC_IMU_FIELDS, unit="m/s^2",
-                 first_line=head + 1, **kw)
+                 first_line=head + 1, scale=scales[1], **kw)
     check_bounds(gt_path, gt, range(0, 3), MAX_POSITION, EUROC_GT_FIELDS, unit="m", norm=True,
                  first_line=ghead + 1, **kw)
 
@@ -148,14 +148,15 @@ class AslTables:
     truth_head: int
 
 
-def read_asl_tables(seq_dir: str, *, truth: bool = True,
-                    max_truth_gap_s: float | None = None) -> AslTables:
+def read_asl_tables(seq_dir: str, *, truth: bool = True, max_truth_gap_s: float | None = None,
+                    scales=(1.0, 1.0)) -> AslTables:
     """Reads and checks ``<seq_dir>/mav0/imu0/data.csv`` and (``truth``)
     ``<seq_dir>/mav0/state_groundtruth_estimate0/data.csv``: the rows (:func:`parse_asl_csv`),
     the physical bounds, the IMU timestamps (those not later than the latest kept one are
     dropped by :attr:`AslTables.keep`, with a warning naming the file, first line and count),
     the truth's timestamps (increasing; steps over ``max_truth_gap_s`` s are an error unless it
-    is None) and quaternions (norm at least :data:`MIN_QUAT_NORM`).
+    is None) and quaternions (norm at least :data:`MIN_QUAT_NORM`). ``scales`` (gyro, acc):
+    the IMU table's unit factors, for its bounds.
 
     Raises:
       DataFormatError: naming the file and line of the first problem.
@@ -167,12 +168,12 @@ def read_asl_tables(seq_dir: str, *, truth: bool = True,
     ghead = 0
     if truth:
         tg, gt, ghead = parse_asl_csv(gt_path, EUROC_GT_FIELDS)
-        check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead)
+        check_euroc_bounds(imu_path, imu, head, gt_path, gt, ghead, scales)
     else:
-        for cols, limit, unit in ((range(0, 3), MAX_GYRO, "rad/s"), (range(3, 6), MAX_ACC,
-                                                                      "m/s^2")):
+        for cols, limit, unit, scale in ((range(0, 3), MAX_GYRO, "rad/s", scales[0]),
+                                         (range(3, 6), MAX_ACC, "m/s^2", scales[1])):
             check_bounds(imu_path, imu, cols, limit, EUROC_IMU_FIELDS, unit=unit,
-                         column_offset=1, first_line=head + 1)
+                         column_offset=1, first_line=head + 1, scale=scale)
     check_times(imu_path, ts * 1e-9, numbers=np.arange(ts.size) + head + 1,
                 name="timestamp")
     if truth:

@@ -16,12 +16,13 @@ truth type (:data:`pidio_jax.data.rosbag.TRUTH_TYPES`), a ``NAME.csv`` without i
 ``NAME.tum``, an EuRoC folder without ``state_groundtruth_estimate0/``, an OxIOD ``imuN.csv``
 without its ``viN.csv``. Its parts have no truth (``rot`` and ``pos`` None). The IMU is read
 with the options of the model's recordings (topic, receive times, ROS distribution, the units'
-``acc_scale`` and ``gyro_scale``), checked as the recording readers check it (finite, stamps
-distinct, |w| <= :data:`~pidio_jax.data.parsing.MAX_GYRO` rad/s, |a| <=
-:data:`~pidio_jax.data.parsing.MAX_ACC` m/s^2) and split where a sample interval is longer than
-``max_bridge_s`` and twice the median interval (one warning). With a model trained on
-recordings (``recording_options`` given), a ``.csv`` that ``auto`` takes for a plain CSV is
-read as a recording: in the recordings' units.
+``acc_scale`` and ``gyro_scale``, or those of the recording's own units sidecar
+``NAME.units.json``, :func:`pidio_jax.data.recordings.read_units`), checked as the recording
+readers check it (finite, stamps distinct, |w| <= :data:`~pidio_jax.data.parsing.MAX_GYRO`
+rad/s, |a| <= :data:`~pidio_jax.data.parsing.MAX_ACC` m/s^2) and split where a sample interval
+is longer than ``max_bridge_s`` and twice the median interval (one warning). With a model
+trained on recordings (``recording_options`` given), a ``.csv`` that ``auto`` takes for a plain
+CSV is read as a recording: in the recordings' units.
 """
 
 from __future__ import annotations
@@ -101,8 +102,8 @@ def read_input(path: str, fmt: str = "auto", max_gap_s: float = 0.2,
         fmt = detect_format(path)
         if fmt == "csv" and recording_options is not None and path.lower().endswith(".csv"):
             fmt = "recording"  # a recording's CSV without its truth, in the recordings' units
-    if fmt == "recording":
-        opts = recording_options or {"max_bridge_s": max_gap_s}
+    if fmt == "recording":  # the recording's units sidecar wins, as in a training folder
+        opts = recordings.options_for(path, recording_options or {"max_bridge_s": max_gap_s})
         alone = _imu_alone(path, opts)
         if alone == "euroc":
             return _read_euroc(path)
@@ -148,7 +149,8 @@ def _read_imu_alone(path: str, kind: str, opts: dict) -> list[Part]:
     gs, acs = float(opts.get("gyro_scale", 1.0)), float(opts.get("acc_scale", 1.0))
     if kind == "csv":
         return [Part(t - t[0], gyro * gs, acc * acs, t0=float(t[0]))
-                for t, gyro, acc in plain_csv.read_plain_csv_parts(path, max_gap_s)]
+                for t, gyro, acc in plain_csv.read_plain_csv_parts(path, max_gap_s, gyro_scale=gs,
+                                                                   acc_scale=acs)]
     t_ns, gyro, acc, where = _read_bag_imu(path, opts)
     gyro, acc = gyro * gs, acc * acs
     dt = np.diff(t_ns)

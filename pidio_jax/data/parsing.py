@@ -253,6 +253,7 @@ def check_bounds(
     norm: bool = False,
     column_offset: int = 0,
     first_line: int = 1,
+    scale: float = 1.0,
 ) -> None:
     """Raise :class:`DataFormatError` for the first row of a table outside a physical bound.
 
@@ -268,9 +269,11 @@ def check_bounds(
       norm: bound the Euclidean norm of the columns together (positions) instead of each value.
       column_offset: file columns before ``values``' first column.
       first_line: 1-based file line of row 0.
+      scale: the factor from the file's unit to ``unit`` (``data.gyro_scale``, ...): the
+        bound applies to the value times ``scale``.
     """
     cols = list(columns)
-    x = np.abs(values[:, cols])
+    x = np.abs(values[:, cols]) * scale
     if norm:
         with np.errstate(over="ignore"):
             x = np.linalg.norm(x, axis=-1)[:, None]
@@ -288,8 +291,16 @@ def check_bounds(
     name = names[c + column_offset]
     raise DataFormatError(
         path, first_line + i,
-        f"{name} (column {c + column_offset + 1}) = {float(values[i, c])!r} {unit} is outside "
-        f"the physical bound |{name}| <= {limit:g} {unit}")
+        f"{name} (column {c + column_offset + 1}) = {scaled_value(values[i, c], scale, unit)} "
+        f"is outside the physical bound |{name}| <= {limit:g} {unit}")
+
+
+def scaled_value(value: float, scale: float, unit: str) -> str:
+    """A file's value as a bound's message gives it: ``"3.2 rad/s"``, or with a unit factor
+    ``"200.0 (x 0.0174533 = 3.49066 rad/s)"``."""
+    if scale == 1.0:
+        return f"{float(value)!r} {unit}"
+    return f"{float(value)!r} (x {scale:g} = {float(value) * scale:.6g} {unit})"
 
 
 #: Largest step back of a recording's clock, in its median sample intervals, taken as a local

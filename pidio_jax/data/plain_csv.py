@@ -31,26 +31,31 @@ from pidio_jax.data.types import DataFormatError
 COLUMNS = ("t", "wx", "wy", "wz", "ax", "ay", "az")
 
 
-def read_plain_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def read_plain_csv(path: str | os.PathLike, *, gyro_scale: float = 1.0,
+                   acc_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Reads a plain IMU CSV as one recording (its gaps are kept; see
     :func:`read_plain_csv_parts`).
 
     Args:
       path: the file.
+      gyro_scale, acc_scale: the factors from the file's units to rad/s and m/s^2; the
+        physical bounds apply to the values times these (the values are returned as read).
 
     Returns:
-      ``(t (M,) s, gyro (M, 3) rad/s, acc (M, 3) m/s^2)`` float64.
+      ``(t (M,) s, gyro (M, 3), acc (M, 3))`` float64, in the file's units (rad/s and m/s^2
+      at the default scales).
 
     Raises:
       DataFormatError: the file is missing, empty or too large, a line is too long or does not
         have 7 numbers, a value is not finite or is outside its physical bound (naming the
         column), or a timestamp does not increase (naming the file and the line).
     """
-    t, gyro, acc, _ = _read(str(path))
+    t, gyro, acc, _ = _read(str(path), (gyro_scale, acc_scale))
     return t, gyro, acc
 
 
-def read_plain_csv_parts(path: str | os.PathLike, max_gap_s: float
+def read_plain_csv_parts(path: str | os.PathLike, max_gap_s: float, *,
+                         gyro_scale: float = 1.0, acc_scale: float = 1.0
                          ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Reads a plain IMU CSV split at its time gaps (module docstring).
 
@@ -58,15 +63,17 @@ def read_plain_csv_parts(path: str | os.PathLike, max_gap_s: float
       path: the file.
       max_gap_s: the longest interval (s) between two samples kept inside one part (the model's
         ``data.max_bridge_s``); intervals up to twice the median one are never gaps.
+      gyro_scale, acc_scale: as :func:`read_plain_csv`.
 
     Returns:
-      ``[(t (M_k,) s, gyro (M_k, 3) rad/s, acc (M_k, 3) m/s^2), ...]`` float64, in time order.
+      ``[(t (M_k,) s, gyro (M_k, 3), acc (M_k, 3)), ...]`` float64, in time order, in the
+      file's units.
 
     Raises:
       DataFormatError: as :func:`read_plain_csv`.
     """
     path = str(path)
-    t, gyro, acc, linenos = _read(path)
+    t, gyro, acc, linenos = _read(path, (gyro_scale, acc_scale))
     if t.size < 2:
         return [(t, gyro, acc)]
     dt = np.diff(t)
@@ -83,8 +90,9 @@ def read_plain_csv_parts(path: str | os.PathLike, max_gap_s: float
     return [(t[a:b], gyro[a:b], acc[a:b]) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
 
 
-def _read(path: str):
-    """``(t, gyro, acc, line numbers (M,))`` of a plain CSV (see :func:`read_plain_csv`)."""
+def _read(path: str, scales=(1.0, 1.0)):
+    """``(t, gyro, acc, line numbers (M,))`` of a plain CSV (see :func:`read_plain_csv`); the
+    bounds apply to gyro and acc times ``scales``."""
     from pidio_jax.data import parsing
 
     parsing.require_regular(path)
@@ -117,16 +125,16 @@ def _read(path: str):
         raise DataFormatError(path, None, f"no samples (want lines {','.join(COLUMNS)})")
     data = data.array(copy=False)
     linenos = linenos.array(copy=False)[:, 0]
-    for cols, limit, unit in ((range(1, 4), parsing.MAX_GYRO, "rad/s"),
-                              (range(4, 7), parsing.MAX_ACC, "m/s^2")):
-        over = np.flatnonzero((np.abs(data[:, cols.start:cols.stop]) > limit).any(-1))
+    for cols, limit, unit, scale in ((range(1, 4), parsing.MAX_GYRO, "rad/s", scales[0]),
+                                     (range(4, 7), parsing.MAX_ACC, "m/s^2", scales[1])):
+        over = np.flatnonzero((np.abs(data[:, cols.start:cols.stop]) * scale > limit).any(-1))
         if over.size:
             i = int(over[0])
-            c = next(c for c in cols if abs(data[i, c]) > limit)
+            c = next(c for c in cols if abs(data[i, c]) * scale > limit)
             raise DataFormatError(
                 path, int(linenos[i]),
-                f"{COLUMNS[c]} (column {c + 1}) = {float(data[i, c])!r} {unit} is outside the "
-                f"physical bound |{COLUMNS[c]}| <= {limit:g} {unit}")
+                f"{COLUMNS[c]} (column {c + 1}) = {parsing.scaled_value(data[i, c], scale, unit)}"
+                f" is outside the physical bound |{COLUMNS[c]}| <= {limit:g} {unit}")
     parsing.check_times(path, data[:, 0], numbers=linenos)
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
     if bad.size:

@@ -241,7 +241,7 @@ def _read_streams(path: str, fmt: str, imu_topic, truth_topic, use_receive_time,
                   ros_distro=rosbag.DEFAULT_ROS_DISTRO, scales=(1.0, 1.0)) -> dict:
     """The IMU and truth streams of one recording: imu_t_ns (N,), gyro, acc (N, 3), truth_t_ns
     (M,), pos (M, 3), quat_xyzw (M, 4), files, truth_where (names the truth in messages) and
-    the topics (bags only); a bag's samples times ``scales`` (gyro, acc) are bounded."""
+    the topics (bags only); the samples times ``scales`` (gyro, acc) are bounded."""
     if fmt in ("ros1", "ros2"):
         s = rosbag.read_bag(path, imu_topic=imu_topic, truth_topic=truth_topic,
                             use_receive_time=use_receive_time, ros_distro=ros_distro,
@@ -255,12 +255,13 @@ def _read_streams(path: str, fmt: str, imu_topic, truth_topic, use_receive_time,
                 "imu_out_of_order": s.imu_reordered}
     _no_topics(path, fmt, imu_topic, truth_topic, use_receive_time)
     if fmt == "csv_tum":
-        t, gyro, acc, tt, pos, quat = tum.read_csv_tum(path)
+        t, gyro, acc, tt, pos, quat = tum.read_csv_tum(path, gyro_scale=scales[0],
+                                                       acc_scale=scales[1])
         tum_path = tum.tum_path_for(path)
         return {"imu_t_ns": _seconds_to_ns(t), "gyro": gyro, "acc": acc,
                 "truth_t_ns": _seconds_to_ns(tt), "pos": pos, "quat_xyzw": quat,
                 "files": [path, tum_path], "imu_where": path, "truth_where": tum_path}
-    return _read_euroc_streams(path)
+    return _read_euroc_streams(path, scales)
 
 
 def _no_topics(path, fmt, imu_topic, truth_topic, use_receive_time) -> None:
@@ -271,10 +272,10 @@ def _no_topics(path, fmt, imu_topic, truth_topic, use_receive_time) -> None:
                                   f"a {fmt} recording")
 
 
-def _read_euroc_streams(path: str) -> dict:
+def _read_euroc_streams(path: str, scales=(1.0, 1.0)) -> dict:
     seq_dir = os.path.dirname(os.path.normpath(path)) if os.path.basename(
         os.path.normpath(path)) == "mav0" else path
-    a = euroc.read_asl_tables(seq_dir)
+    a = euroc.read_asl_tables(seq_dir, scales=scales)
     keep = a.keep
     parsing.check_clock(a.imu_path, a.imu_t_ns, item="line", first=a.imu_head + 1)
     return {"imu_t_ns": a.imu_t_ns[keep], "gyro": a.imu[keep, 0:3], "acc": a.imu[keep, 3:6],
@@ -729,7 +730,7 @@ def read_units(path: str | os.PathLike) -> dict | None:
             "acc": acc}
 
 
-def _options_for(path: str, opts: dict) -> dict:
+def options_for(path: str, opts: dict) -> dict:
     """The options of the recording at ``path``: ``opts`` with the scales of its units sidecar
     (:func:`read_units`) when it has one (the sidecar wins over ``data.acc_scale`` /
     ``data.gyro_scale``)."""
@@ -752,7 +753,7 @@ def units_of(meta: dict) -> str:
 
 
 def _read(path: str, name: str, opts: dict, rate_hz, load_log: LoadLog) -> list[ImuSequence]:
-    opts = _options_for(path, opts)
+    opts = options_for(path, opts)
     key = _key(path, opts)
     parts = load_log.read.pop(key, None)
     if parts is None:
@@ -871,7 +872,7 @@ def resolve(data_cfg, load_log: LoadLog | None = None) -> None:
     rates = {}
     for name in [n for n in found if any(n in chosen[s] for s in chosen)]:
         path = found[name]
-        own = _options_for(path, opts)
+        own = options_for(path, opts)
         parts = read_recording(path, name=name, **own)
         load_log.read[_key(path, own)] = parts
         rates[name] = float(parts[0].meta["measured_rate_hz"])
@@ -929,7 +930,7 @@ def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
     opts = options(data_cfg)
     rows = []
     for name, path, fmt in found:
-        parts = read_recording(path, name=name, **_options_for(path, opts))
+        parts = read_recording(path, name=name, **options_for(path, opts))
         m = parts[0].meta
         topics = ", ".join(t for t in (m.get("imu_topic"), m.get("truth_topic")) if t) or "-"
         where = [s for s in ("train", "val", "test") if name in chosen[s]]

@@ -168,12 +168,14 @@ def write_csv_tum(csv_path: str | os.PathLike, t, gyro, acc, truth_t, pos, quat_
     return tum
 
 
-def read_csv_tum(csv_path: str | os.PathLike, tum_path: str | os.PathLike | None = None):
+def read_csv_tum(csv_path: str | os.PathLike, tum_path: str | os.PathLike | None = None, *,
+                 gyro_scale: float = 1.0, acc_scale: float = 1.0):
     """Reads ``NAME.csv`` and its truth ``NAME.tum``.
 
     Args:
       csv_path: the IMU CSV.
       tum_path: the truth (default: :func:`tum_path_for`).
+      gyro_scale, acc_scale: the CSV's unit factors, for its bounds (:func:`read_plain_csv`).
 
     Returns:
       ``(t (N,) s, gyro (N, 3) rad/s, acc (N, 3) m/s^2, truth_t (M,) s, pos (M, 3) m,
@@ -192,6 +194,6 @@ def read_csv_tum(csv_path: str | os.PathLike, tum_path: str | os.PathLike | None
     if not os.path.isfile(tum):
         raise DataFormatError(csv_path, None, f"no truth file {tum} beside it (TUM format "
                               f"'{' '.join(TUM_COLUMNS)}', same clock as the CSV)")
-    t, gyro, acc = read_plain_csv(csv_path)
+    t, gyro, acc = read_plain_csv(csv_path, gyro_scale=gyro_scale, acc_scale=acc_scale)
     tt, pos, quat = read_tum(tum)
     return t, gyro, acc, tt, pos, quat
