@@ -5,7 +5,7 @@ import os
 
 import jax
 import pytest
-from trained import trained_accurate  # noqa: F401 (a session fixture)
+from trained import trained_accurate, trained_recordings  # noqa: F401 (session fixtures)
 
 
 @pytest.fixture
@@ -60,22 +60,31 @@ def jax_cache(tmp_path_factory):
 #: end. Running the long ones first (longest-processing-time-first) leaves the short ones to
 #: fill in.
 LONG_MODULES = (
-    "test_preintegration.py", "test_covariance.py", "test_filter.py", "test_cli_parallel.py",
-    "test_readme.py", "test_calibration.py", "test_init_from.py", "test_cli.py",
-    "test_training.py", "test_calibration_end_to_end.py", "test_filter_stream.py",
-    "test_pretrained.py", "test_data_rosbag_layouts.py", "test_data_recordings_source.py",
-    "test_cli_errors.py", "test_checkpoint.py", "test_evaluation.py", "test_models.py",
-    "test_predict_cli.py", "test_data_streams.py", "test_entry_points_config.py",
-    "test_data_synthetic_rates.py", "test_predict_outputs.py",
-    "test_calibration_identification.py", "test_lie.py", "test_losses.py", "test_steps.py",
-    "test_filter_predict.py", "test_layers.py", "test_data_windows.py", "test_predictor.py",
-    "test_predictor_workdir.py", "test_cli_pi_layer_example.py", "test_export.py",
-    "test_add_source.py", "test_data_synthetic.py", "test_data_recordings.py",
-    "test_reporting.py", "test_data_randomize.py", "test_data_manifest.py", "test_resample.py",
+    "test_cli_parallel.py", "test_preintegration.py", "test_readme.py", "test_filter.py",
+    "test_covariance.py", "test_steps.py", "test_calibration.py", "test_cli.py",
+    "test_evaluation.py", "test_filter_predict.py", "test_predict_cli.py",
+    "test_calibration_identification.py", "test_calibration_end_to_end.py",
+    "test_data_rosbag_layouts.py", "test_training.py", "test_cli_errors.py", "test_models.py",
+    "test_init_from.py", "test_pretrained.py", "test_losses.py", "test_lie.py",
+    "test_filter_stream.py", "test_data_streams.py", "test_data_synthetic_rates.py",
+    "test_predictor.py", "test_predict_outputs.py", "test_data_windows.py",
+    "test_predictor_workdir.py", "test_layers.py", "test_entry_points_config.py",
+    "test_data_recordings_source.py", "test_data_manifest.py", "test_cli_pi_layer_example.py",
+    "test_export.py", "test_add_source.py", "test_data_synthetic.py", "test_data_recordings.py",
+    "test_reporting.py", "test_data_randomize.py", "test_resample.py",
 )
 
 
+#: The session fixtures that train a model (``tests/trained.py``): a test that reads one is in
+#: the slow tier, so the fast tier (``-m "not slow"``) trains nothing.
+TRAINED_FIXTURES = ("trained_accurate", "trained_recordings")
+
+
 def pytest_collection_modifyitems(session, config, items):
-    """Runs :data:`LONG_MODULES` first, in that order; the order inside a module is kept."""
+    """Marks the tests that use a :data:`TRAINED_FIXTURES` workdir ``slow``; runs
+    :data:`LONG_MODULES` first, in that order (the order inside a module is kept)."""
+    for item in items:
+        if set(TRAINED_FIXTURES) & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
     rank = {name: i for i, name in enumerate(LONG_MODULES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(LONG_MODULES)))

@@ -1,6 +1,8 @@
 """Helpers shared by test modules (``from helpers import ...``; never import one test module
 from another)."""
 
+import contextlib
+
 import jax.numpy as jnp
 import numpy as np
 from flax import nnx
@@ -175,3 +177,226 @@ def write_workdir(workdir, config, val_losses, norm=None):
         out[step] = jax.tree.map(np.asarray, nnx.to_pure_dict(params))
     mngr.close()
     return out
+
+
+# command-line helpers
+
+#: The libraries the experiments' mains import (none of them defines a flag but
+#: ``experiments.cli``'s own), imported once by :func:`run_mains` before it forks.
+MAIN_IMPORTS = (
+    "experiments.cli", "experiments.configs.common", "experiments.evaluating",
+    "experiments.reporting", "experiments.data_tables", "ml_collections.config_flags",
+    "pidio_jax.training", "pidio_jax.evaluation", "pidio_jax.evaluation_io",
+    "pidio_jax.predictor", "pidio_jax.calibration", "pidio_jax.distributed",
+    "pidio_jax.pretrained", "pidio_jax.data.inputs",
+)
+
+_FORKING_RUNNER = r"""
+import json, os, runpy, signal, sys, time
+spec = json.loads(sys.argv[1])
+for m in spec["imports"]:
+    __import__(m)
+import jax._src.xla_bridge as xb
+assert not xb._backends, "a backend started before the fork"
+sys.stdout.flush()
+sys.stderr.flush()
+pids = {}
+for name, argv in spec["cases"].items():
+    pid = os.fork()
+    if pid == 0:  # the command: `python -m argv[0] argv[1:]`, from here on
+        for fd, ext in ((1, ".out"), (2, ".err")):
+            f = os.open(os.path.join(spec["folder"], name + ext),
+                        os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            os.dup2(f, fd)
+            os.close(f)
+        sys.argv = ["-m", *argv[1:]]
+        runpy.run_module(argv[0], run_name="__main__", alter_sys=True)
+        sys.exit(0)
+    pids[pid] = name
+codes, deadline = {}, time.monotonic() + spec["timeout"]
+while pids:
+    pid, status = os.waitpid(-1, os.WNOHANG)
+    if pid:
+        codes[pids.pop(pid)] = os.waitstatus_to_exitcode(status)
+    elif time.monotonic() > deadline:
+        for pid, name in pids.items():
+            os.kill(pid, signal.SIGKILL)  # our own children, by their pids
+            codes[name] = "timed out"
+        break
+    else:
+        time.sleep(0.01)
+print(json.dumps(codes))
+"""
+
+
+def run_mains(cases: dict, folder, *, env=None, timeout: float = 300,
+              imports=MAIN_IMPORTS) -> dict:
+    """Runs each command of ``cases`` ({name: (module, *args)}) as ``python -m module args``
+    does, each in a process of its own (its own exit status, stdout and stderr), all at once;
+    returns {name: (exit status, stdout, stderr)}.
+
+    The processes are forked from one interpreter that imported ``imports`` (the libraries,
+    not the mains) once, so each command pays for its own main's module, flags and work but
+    not for importing JAX again; the main runs as ``__main__`` (:func:`runpy.run_module`), as
+    under ``python -m``. Outputs go to ``<folder>/<name>.out`` / ``.err``; cwd is the repo.
+    """
+    import json
+    import os
+    import subprocess
+    import sys
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    folder = str(folder)
+    os.makedirs(folder, exist_ok=True)
+    spec = {"cases": {k: [str(a) for a in v] for k, v in cases.items()}, "folder": folder,
+            "timeout": timeout, "imports": list(imports)}
+    p = subprocess.run([sys.executable, "-c", _FORKING_RUNNER, json.dumps(spec)], cwd=repo,
+                       env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                       timeout=timeout + 60)
+    assert p.returncode == 0, p.stderr[-3000:]
+    codes = json.loads(p.stdout.strip().splitlines()[-1])
+    out = {}
+    for name in cases:
+        assert isinstance(codes[name], int), (name, codes[name])
+        with open(os.path.join(folder, name + ".out"), errors="replace") as f_out, \
+                open(os.path.join(folder, name + ".err"), errors="replace") as f_err:
+            out[name] = (codes[name], f_out.read(), f_err.read())
+    return out
+
+
+# ROS 2 bags as the distributions before Jazzy write them (no message definitions): a bag
+# written by rosbags' Writer turned into the older layouts
+
+#: The metadata keys each version added after version 4 (rosbags' reader documents them).
+_ADDED_IN = {5: ("files",), 6: ("custom_data",), 8: ("ros_distro",)}
+
+
+def old_metadata(bag: str, version: int) -> None:
+    """``metadata.yaml`` of version ``version`` (4 ... 8): the keys added later removed, the QoS
+    profiles as a YAML string (before version 9) and no ``type_description_hash``."""
+    import os
+
+    import yaml
+
+    path = os.path.join(bag, "metadata.yaml")
+    with open(path) as f:
+        doc = yaml.safe_load(f)
+    info = doc["rosbag2_bagfile_information"]
+    info["version"] = version
+    for since, keys in _ADDED_IN.items():
+        if version < since:
+            for k in keys:
+                info.pop(k, None)
+    for topic in info["topics_with_message_count"]:
+        meta = topic["topic_metadata"]
+        meta.pop("type_description_hash", None)
+        meta["offered_qos_profiles"] = ""
+    with open(path, "w") as f:
+        yaml.safe_dump(doc, f)
+
+
+def old_sqlite(bag: str, tables: str) -> None:
+    """The ``.db3`` rewritten with the tables of ``"foxy"`` (``topics`` with QoS profiles and
+    ``messages``, no ``schema`` table) or ``"humble"`` (also ``schema`` version 3 and
+    ``metadata``): no ``type_description_hash`` column, no ``message_definitions``."""
+    import os
+    import sqlite3
+
+    (name,) = [f for f in os.listdir(bag) if f.endswith(".db3")]
+    path = os.path.join(bag, name)
+    src = sqlite3.connect(path)
+    topics = src.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
+    messages = src.execute("SELECT id, topic_id, timestamp, data FROM messages").fetchall()
+    src.close()
+    os.remove(path)
+    db = sqlite3.connect(path)
+    db.execute("CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT "
+               "NULL, serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL)")
+    db.execute("CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT NULL, "
+               "timestamp INTEGER NOT NULL, data BLOB NOT NULL)")
+    if tables == "humble":
+        db.execute("CREATE TABLE schema(schema_version INTEGER PRIMARY KEY, ros_distro TEXT NOT "
+                   "NULL)")
+        db.execute("INSERT INTO schema VALUES (3, 'humble')")
+        db.execute("CREATE TABLE metadata(id INTEGER PRIMARY KEY, metadata_version INTEGER NOT "
+                   "NULL, metadata TEXT NOT NULL)")
+    db.executemany("INSERT INTO topics VALUES (?, ?, ?, ?, '')", topics)
+    db.executemany("INSERT INTO messages VALUES (?, ?, ?, ?)", messages)
+    db.commit()
+    db.close()
+    assert not sqlite_tables(path) & {"message_definitions"}
+
+
+def sqlite_tables(path: str) -> set:
+    """The names of the tables of the sqlite3 database at ``path``."""
+    import sqlite3
+
+    db = sqlite3.connect(path)
+    try:
+        return {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    finally:
+        db.close()
+
+
+@contextlib.contextmanager
+def mcap_schemas(kind: str):
+    """rosbags' mcap writer writing channels with no schema (``"none"``: schema id 0, no schema
+    records) or with schemas of empty data (``"empty"``), as the early mcap plugin did."""
+    from unittest import mock
+
+    from rosbags.rosbag2 import storage_mcap as m
+
+    def schema_empty(bio, schema):
+        m_write_schema(bio, schema._replace(data=""))
+
+    def channel_schemaless(bio, channel, schemas):
+        rec = m.BytesIO()
+        m.write_uint16(rec, channel.id)
+        m.write_uint16(rec, 0)
+        m.write_string(rec, channel.topic)
+        m.write_string(rec, channel.message_encoding)
+        m.write_uint32(rec, len(channel.metadata))
+        rec.write(channel.metadata)
+        m.write_record(bio, 0x04, rec)
+
+    m_write_schema = m.write_schema
+    if kind == "empty":
+        with mock.patch.object(m, "write_schema", schema_empty):
+            yield
+    else:
+        assert kind == "none"
+        with (mock.patch.object(m, "write_schema", lambda bio, schema: None),
+              mock.patch.object(m, "write_channel", channel_schemaless)):
+            yield
+
+
+def mcap_schema_records(bag: str) -> list[str]:
+    """The data of every schema record of the bag's mcap file, as rosbags' mcap storage reads
+    them (in the summary, or scanning the chunks where the summary has none)."""
+    import os
+    import pathlib
+
+    from rosbags.rosbag2.storage_mcap import McapReader
+
+    (name,) = [f for f in os.listdir(bag) if f.endswith(".mcap")]
+    reader = McapReader(pathlib.Path(bag, name))
+    reader.open()
+    try:
+        return [s.data for s in reader.schemas.values()]
+    finally:
+        reader.close()
+
+
+def write_old(fmt: str, base, seq, *, version: int = 5, tables: str = "humble",
+              schemas: str = "none", **kw) -> str:
+    """The sequence as a ROS 2 bag (``fmt`` "sqlite3" or "mcap") of the older layout."""
+    import recording_fixtures as rf
+
+    if fmt == "mcap":
+        with mcap_schemas(schemas):
+            path = rf.write_seq(fmt, base, seq, **kw)
+    else:
+        path = rf.write_seq(fmt, base, seq, **kw)
+        old_sqlite(path, tables)
+    old_metadata(path, version)
+    return path

@@ -88,10 +88,12 @@ def test_a_gauss_newton_step_recovers_a_planted_device(planted):
     dev = sensors.DEVICE_INTRINSICS["handheld"]
     want = dev.calibration()
 
+    grads = jax.grad(loss)(params)  # one gradient, two preconditioners
+
     def step(preconditioner):
         tx = layers.calibration_optimizer(optax.set_to_zero(), lr=1.0,
                                           preconditioner=preconditioner)
-        u, _ = tx.update(jax.grad(loss)(params), tx.init(params), params)
+        u, _ = tx.update(grads, tx.init(params), params)
         p = optax.apply_updates(params, u)
         return {k: np.asarray(p["pi"][k][...], np.float64) for k in layers.CALIBRATION_PARAMS}
 
@@ -115,7 +117,10 @@ def test_precondition_checks_its_size():
 
 @pytest.fixture(scope="module")
 def solver_config(data_cache):
+    """:func:`helpers.tiny_config` end to end with every calibration solver option, on 32
+    training windows: 2 epochs of 2 steps, checkpoints at steps 2 and 4."""
     c = tiny_config(cache_dir=data_cache)
+    c.max_train_windows = 32
     c.model.pi_layer = True
     c.optim.update(calib_rotation_weight=10.0, calib_velocity_weight=10.0,
                    calib_sequence_biases=True, calib_optimizer="gauss_newton", calib_lr=0.1)
@@ -127,15 +132,17 @@ def test_run_with_offsets_and_gauss_newton_resumes_bitwise(solver_config, tmp_pa
     """A run with the velocity term, per-recording offsets and the Gauss-Newton step trains
     its offsets (saved in the checkpoint beside the model), and stopping and resuming it gives
     the uninterrupted run's parameters and offsets bit for bit (the preconditioner is rebuilt
-    from the initial calibration, the same every time)."""
+    from the initial calibration, the same every time): stopped after step 3, the rerun
+    restores the checkpoint of epoch 1 (step 2) and trains steps 3 and 4 again."""
     ref = training.train_and_evaluate(solver_config, str(tmp_path / "a"),
                                       extension=calibration.extension_for(solver_config))
     offsets = {k: np.asarray(v) for k, v in ref["sequence_biases"].items()}
     assert set(offsets) == set(layers.SEQUENCE_BIAS_PARAMS)
     assert all(np.abs(v).max() > 0 for v in offsets.values())
     workdir = str(tmp_path / "b")
-    second = stopped_and_resumed(solver_config, workdir)
-    assert second["step"] == ref["step"]
+    second = stopped_and_resumed(solver_config, workdir, stop_after=3)
+    assert second["step"] == ref["step"] == 4
+    assert [h["epoch"] for h in second["history"]] == [1]  # resumed after epoch 1
     for a, b in zip(jax.tree.leaves(ref["params"]), jax.tree.leaves(second["params"]),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -31,6 +31,7 @@ def _windows(batch=4, seed=0, still=False):
     return np.concatenate([gyro, acc, dt[..., None]], -1), (gyro, acc, dt)
 
 
+@pytest.mark.slow  # eager preintegration and LSTM calls of both methods (~5 s)
 @pytest.mark.parametrize("mode", ["forster", "accurate"])
 def test_untrained_end_to_end_model_is_the_fixed_feature_pi_net(mode):
     x, (gyro, acc, dt) = _windows()
@@ -45,6 +46,7 @@ def test_untrained_end_to_end_model_is_the_fixed_feature_pi_net(mode):
         e2e(feats)
 
 
+@pytest.mark.slow  # loads the tiny run's windows and preintegrates them eagerly (~3 s)
 def test_untrained_layer_on_the_trainers_inputs_is_the_trainers_features(data_cache):
     """What the end-to-end PI-Net's layer computes from its training inputs (raw + dt windows)
     is exactly the fixed-feature PI-Net's training inputs (the cached windows' features)."""
@@ -75,6 +77,7 @@ def test_pi_layer_needs_a_pi_mode():
     assert "e2e" in common.VARIANTS
 
 
+@pytest.mark.slow  # compiles jit(grad) through both preintegration methods (~8 s)
 def test_gradients_reach_the_calibration_at_exactly_zero_rotation():
     """jit(grad) through the layer of both methods, on windows with zero gyro: finite, and
     non-zero for the biases and the accelerometer matrix (the gyro matrix multiplies
@@ -95,6 +98,7 @@ def test_gradients_reach_the_calibration_at_exactly_zero_rotation():
             assert (np.abs(v).max() > 0) == (name != "gyro_matrix"), (mode, name)
 
 
+@pytest.mark.slow  # builds a model and runs the optimizer's update eagerly (~3 s)
 def test_calibration_has_its_own_learning_rate_and_decay_to_identity():
     """One step of the trainer's optimizer against Adam's first step written out: each entry
     moves by -lr * sign(g) (bias-corrected m / sqrt(v) = g / |g|), plus the decoupled decay

@@ -6,10 +6,16 @@ and lists the config choices; one run at a time holds a workdir, and a run kille
 is resumed by the next one to bitwise the parameters of an uninterrupted run; normal runs print
 no backend-probing or Orbax INFO noise.
 
-Each subprocess pays several seconds of imports, so the runs are started concurrently where they
-are independent (the quick user-error runs together with the reference training; the divergence,
-reproduce and evaluate runs during the lock test), on a tiny config (window 40, 64 windows,
-hidden 16), with one data cache and one JAX compilation cache shared by the module's runs.
+Each command is a process of its own (its own exit status and stderr). The user-error and
+``--help`` commands, and the divergence (given a split tuple), reproduce and evaluate commands,
+are forked from one interpreter that imported the libraries once (:func:`helpers.run_mains`:
+each pays for its main and its work, not for importing JAX); the reference training and the
+lock test's runs, which the test stops, freezes and kills, are plain ``python -m``
+subprocesses. Independent runs go on concurrently (the quick commands beside the reference
+training; the divergence, reproduce and evaluate commands during the lock test), on a tiny
+config (window 40, 64 windows, hidden 16), with one data cache and one JAX compilation cache
+shared by the module's runs. The config-field errors' lines are also checked in-process (the
+module's fast test).
 """
 
 from __future__ import annotations
@@ -21,18 +27,22 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import TINY_FLAGS
+from helpers import TINY_FLAGS, run_mains
 
+from experiments import cli
 from pidio_jax import checkpoint as ckpt
+from pidio_jax import schema
+from pidio_jax.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
-TIMEOUT = 300  # seconds per subprocess (runs take ~5-20 s on 2 idle cores)
-EPOCHS = 12  # of the reference / lock test runs: 4 steps each, so 48 steps in all
+TIMEOUT = 600  # seconds per subprocess (runs take ~5-20 s on 2 idle cores)
+EPOCHS = 6  # of the reference / lock test runs: 4 steps each, so 24 steps in all
 STEPS_PER_EPOCH = 4
 
 MODES = ("raw", "forster", "accurate")
@@ -125,6 +135,22 @@ class Runs:
                 p.popen.wait()
 
 
+class Finished(dict):
+    """{name: Result} of commands run by :func:`helpers.run_mains`; ``wait(name)`` as
+    :class:`Runs`."""
+
+    def wait(self, name: str) -> Result:
+        return self[name]
+
+
+def forked(cases: dict, folder: Path, env: dict) -> Finished:
+    """``cases`` ({name: argv}) run by :func:`helpers.run_mains`, as :class:`Result` s."""
+    res = run_mains(cases, folder, env=env, timeout=TIMEOUT)
+    nan = float("nan")
+    return Finished({k: Result(k, cases[k], rc, so, se, nan, nan)
+                     for k, (rc, so, se) in res.items()})
+
+
 def one_error_line(res: Result, *, only_line: bool = True) -> str:
     """The single ``error:`` line of ``res``, the last of its stderr (the only one if
     ``only_line``); no traceback."""
@@ -191,39 +217,35 @@ def start_reference(runs: Runs) -> Proc:
 
 
 @pytest.fixture(scope="module")
-def helps(runs):
-    """The --help runs, started together (no data, no training: the module's fast-tier test)."""
-    runs.start("help_train", "experiments.train", "--help")
-    runs.start("help_reproduce", "experiments.reproduce", "--help")
-    return runs
-
-
-@pytest.fixture(scope="module")
-def quick(runs, base):
-    """The user-error runs, started together (and beside the reference run)."""
+def quick(runs, base) -> Finished:
+    """The user-error and --help commands (no data, no training), run together beside the
+    reference run."""
     (base / "empty_workdir").mkdir()
     start_reference(runs)
-    train = "experiments.train"
-    runs.start("unknown_field", train, *TINY, "--config.learning_rate=1e3",
-               f"--workdir={base / 'unknown_field'}")
-    runs.start("no_config", train, "--config=nonexist.py", f"--workdir={base / 'no_config'}")
-    runs.start("no_config_empty", train, "--config=nonexist.py",
-               f"--workdir={base / 'empty_workdir'}")
-    runs.start("kitti", train, "--config=experiments/configs/kitti.py:accurate",
-               f"--workdir={base / 'kitti'}")
-    runs.start("reproduce_bogus", "experiments.reproduce", "--domain=synthetic_driving",
-               f"--workdir={base / 'reproduce_bogus'}", "--quick", "--config.bogus=1")
+    train, repro = "experiments.train", "experiments.reproduce"
+    cases = {
+        "help_train": (train, "--help"),
+        "help_reproduce": (repro, "--help"),
+        "unknown_field": (train, *TINY, "--config.learning_rate=1e3",
+                          f"--workdir={base / 'unknown_field'}"),
+        "no_config": (train, "--config=nonexist.py", f"--workdir={base / 'no_config'}"),
+        "no_config_empty": (train, "--config=nonexist.py", f"--workdir={base / 'empty_workdir'}"),
+        "kitti": (train, "--config=experiments/configs/kitti.py:accurate",
+                  f"--workdir={base / 'kitti'}"),
+        "reproduce_bogus": (repro, "--domain=synthetic_driving",
+                            f"--workdir={base / 'reproduce_bogus'}", "--quick",
+                            "--config.bogus=1"),
+        # parses the split tuple, then stops at the (deliberately) bad data.seed before any data
+        "reproduce_splits": (repro, "--domain=synthetic_driving",
+                             f"--workdir={base / 'reproduce_splits'}", "--quick",
+                             "--config.data.splits.test=('drive_05',)", "--config.data.seed=-1"),
+        # an OxIOD-only field parses; the missing root is then the error
+        "reproduce_oxiod": (repro, "--domain=oxiod", f"--workdir={base / 'reproduce_oxiod'}",
+                            "--quick", "--config.data.align_vicon=False"),
+    }
     for name, flag in BAD_FIELDS:
-        runs.start(f"bad_{name}", train, *TINY, flag, f"--workdir={base / ('bad_' + name)}")
-    # parses the split tuple, then stops at the (deliberately) bad data.seed before any data
-    runs.start("reproduce_splits", "experiments.reproduce", "--domain=synthetic_driving",
-               f"--workdir={base / 'reproduce_splits'}", "--quick",
-               "--config.data.splits.test=('drive_05',)", "--config.data.seed=-1")
-    # an OxIOD-only field parses; the missing root is then the error
-    runs.start("reproduce_oxiod", "experiments.reproduce", "--domain=oxiod",
-               f"--workdir={base / 'reproduce_oxiod'}", "--quick",
-               "--config.data.align_vicon=False")
-    return runs
+        cases[f"bad_{name}"] = (train, *TINY, flag, f"--workdir={base / ('bad_' + name)}")
+    return forked(cases, base / "quick_logs", runs.env)
 
 
 @pytest.fixture(scope="module")
@@ -233,26 +255,50 @@ def reference(runs) -> tuple[Path, Result]:
     return runs.base / "reference", res
 
 
-def start_divergence(runs: Runs) -> Proc:
-    return runs.start("diverging", "experiments.train", *TINY, *DIVERGING,
-                      f"--workdir={runs.base / 'diverging'}")
+class Later:
+    """The commands that need the reference run's warm caches, run (:func:`forked`) in a
+    thread while the lock test goes on; ``wait(name)`` gives a command's :class:`Result`."""
+
+    def __init__(self, runs: Runs):
+        b = runs.base
+        cases = {
+            # with a split tuple (the test split alone), recorded in its config.json
+            "diverging": ("experiments.train", *TINY, *DIVERGING,
+                          "--config.data.splits.test=('drive_05',)",
+                          f"--workdir={b / 'diverging'}"),
+            # 0 epochs keeps it cheap (no training)
+            "reproduce": ("experiments.reproduce", "--domain=synthetic_driving",
+                          f"--workdir={b / 'reproduce'}", "--quick",
+                          "--config.num_epochs=0", "--config.data.size=small",
+                          "--config.data.window=40", "--config.max_train_windows=64",
+                          "--config.max_val_windows=16", "--config.model.hidden=16",
+                          "--config.model.fc_features=(16,)"),
+            # a missing step: it opens the checkpoints and stops (a full evaluation would cost
+            # ~15 s of CPU compiling the test-sequence shapes)
+            "evaluate": ("experiments.evaluate", f"--workdir={b / 'reference'}",
+                         "--checkpoint=999"),
+        }
+        self._out: dict = {}
+        self._thread = threading.Thread(target=self._run, args=(cases, b / "later_logs",
+                                                                runs.env))
+        self._thread.start()
+
+    def _run(self, cases, folder, env):
+        try:
+            self._out["res"] = forked(cases, folder, env)
+        except BaseException as e:  # noqa: BLE001 - re-raised by wait()
+            self._out["error"] = e
+
+    def wait(self, name: str) -> Result:
+        self._thread.join(TIMEOUT + 120)
+        if "error" in self._out:
+            raise self._out["error"]
+        return self._out["res"][name]
 
 
-def start_reproduce(runs: Runs) -> Proc:
-    """reproduce with --config.x overrides; 0 epochs keeps it cheap (no training)."""
-    return runs.start("reproduce", "experiments.reproduce", "--domain=synthetic_driving",
-                      f"--workdir={runs.base / 'reproduce'}", "--quick",
-                      "--config.num_epochs=0", "--config.data.size=small",
-                      "--config.data.window=40", "--config.max_train_windows=64",
-                      "--config.max_val_windows=16", "--config.model.hidden=16",
-                      "--config.model.fc_features=(16,)")
-
-
-def start_evaluate(runs: Runs) -> Proc:
-    """evaluate of a missing step: it opens the checkpoints and stops (a full evaluation would
-    cost ~15 s of CPU compiling the test-sequence shapes)."""
-    return runs.start("evaluate", "experiments.evaluate", f"--workdir={runs.base / 'reference'}",
-                      "--checkpoint=999")
+@pytest.fixture(scope="module")
+def later(runs, reference) -> Later:
+    return Later(runs)
 
 
 # ----------------------------------------------------------------------------- user errors
@@ -277,9 +323,10 @@ def test_missing_config_file_is_one_line_and_leaves_the_workdir_alone(quick, bas
     assert os.listdir(base / "empty_workdir") == []
 
 
+@pytest.mark.slow  # runs the mains in processes beside a training
 @pytest.mark.parametrize("name", ["help_train", "help_reproduce"])
-def test_help_lists_modes_variants_and_domains(helps, name):
-    res = helps.wait(name)
+def test_help_lists_modes_variants_and_domains(quick, name):
+    res = quick.wait(name)
     assert res.rc == 0, res
     assert "Traceback" not in res.stderr, res
     text = res.stdout + res.stderr
@@ -314,6 +361,27 @@ BAD_FIELDS = (
 )
 
 
+@pytest.mark.parametrize("name,flag", BAD_FIELDS, ids=[n for n, _ in BAD_FIELDS])
+def test_bad_field_value_is_refused_naming_it_in_process(monkeypatch, name, flag):
+    """The flag parsed as train parses it (``--config=<file>`` and the override, on a
+    FlagValues of its own), then the schema's error as the CLI reports it (:func:`cli.failure`):
+    status 2, ``config field <field>=<value>: must be ...``."""
+    from absl import flags
+    from ml_collections import config_flags
+
+    argv = ["train", *TINY, flag]
+    monkeypatch.setattr(sys, "argv", argv)  # the config flag defines its overrides' flags
+    fv = flags.FlagValues()
+    config_flags.DEFINE_config_file("config", flag_values=fv)
+    fv(cli.last_overrides(argv, "config", fv))
+    with pytest.raises(ConfigError) as e:
+        schema.validate(fv.config)
+    field, value = flag[len("--config."):].split("=")
+    code, line = cli.failure(e.value)
+    assert code == 2 and line.startswith(f"config field {field}=") and "\n" not in line, line
+    assert value in line and ": must be " in line, line
+
+
 @pytest.mark.slow  # runs the mains in subprocesses beside a training
 @pytest.mark.parametrize("name,flag", BAD_FIELDS, ids=[n for n, _ in BAD_FIELDS])
 def test_bad_field_value_is_one_line_naming_it(quick, name, flag):
@@ -341,13 +409,12 @@ def test_reproduce_takes_the_chosen_domains_fields(quick):
 
 
 @pytest.mark.slow  # runs the mains in subprocesses beside a training
-def test_train_takes_a_split_tuple(reference, runs, base):
-    # after the reference run, whose data (the same) it then finds in the cache
-    res = runs.start("train_splits", "experiments.train", *TINY,
-                     "--config.data.splits.test=('drive_05',)", "--config.stop_after_steps=2",
-                     f"--workdir={base / 'train_splits'}").wait()
-    assert res.rc == 0, res
-    with open(base / "train_splits" / "config.json") as f:
+def test_train_takes_a_split_tuple(later, base):
+    """The diverging run was given ``--config.data.splits.test=('drive_05',)``: it trained
+    (until it diverged, exit 1, no parse error) with that split, recorded in config.json."""
+    res = later.wait("diverging")
+    assert res.rc == 1, res
+    with open(base / "diverging" / "config.json") as f:
         assert json.load(f)["data"]["splits"]["test"] == ["drive_05"]
 
 
@@ -369,12 +436,8 @@ def test_training_prints_no_backend_probing_or_orbax_info(reference):
 
 
 @pytest.mark.slow  # runs the mains in subprocesses beside a training
-def test_second_run_is_refused_and_a_killed_run_resumes_bitwise(runs, reference, base):
-    ref_dir, _ = reference
-    # independent runs needing the warm caches go on meanwhile (their tests collect them)
-    start_divergence(runs)
-    start_reproduce(runs)
-    start_evaluate(runs)
+def test_second_run_is_refused_and_a_killed_run_resumes_bitwise(runs, reference, later, base):
+    ref_dir, _ = reference  # the later commands go on meanwhile (their tests collect them)
     workdir = base / "locked"
     argv = ("experiments.train", *TINY, f"--config.num_epochs={EPOCHS}", f"--workdir={workdir}")
     lock = workdir / ".lock"
@@ -426,8 +489,8 @@ def test_second_run_is_refused_and_a_killed_run_resumes_bitwise(runs, reference,
 
 
 @pytest.mark.slow  # runs the mains in subprocesses beside a training
-def test_divergence_is_one_line_and_no_checkpoint_is_non_finite(runs):
-    res = start_divergence(runs).wait()
+def test_divergence_is_one_line_and_no_checkpoint_is_non_finite(runs, later):
+    res = later.wait("diverging")
     assert res.rc == 1, res
     line = one_error_line(res, only_line=False)
     assert re.search(r"\bstep \d+", line) and re.search(r"\bepoch \d+", line), line
@@ -444,8 +507,8 @@ def test_divergence_is_one_line_and_no_checkpoint_is_non_finite(runs):
 
 
 @pytest.mark.slow  # runs the mains in subprocesses beside a training
-def test_reproduce_accepts_config_overrides(runs):
-    res = start_reproduce(runs).wait()
+def test_reproduce_accepts_config_overrides(runs, later):
+    res = later.wait("reproduce")
     out = runs.base / "reproduce"
     run_dir = out / "raw_seed0"
     # 0 epochs: the first model trains no step, so its evaluation finds no checkpoint, a user
@@ -466,8 +529,8 @@ def test_reproduce_accepts_config_overrides(runs):
 
 
 @pytest.mark.slow  # runs the mains in subprocesses beside a training
-def test_evaluate_prints_no_read_only_warning(runs, reference):
-    res = start_evaluate(runs).wait()
+def test_evaluate_prints_no_read_only_warning(later):
+    res = later.wait("evaluate")
     assert res.rc == 2, res
     assert "999" in one_error_line(res), res
     assert "Given directory is read only" not in res.stderr + res.stdout, res

@@ -6,6 +6,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: absl's prefix: level letter, date, time, thread id, file:line]
 ABSL_PREFIX = re.compile(r"^[IWEF]\d{4} \d\d:\d\d:\d\d\.\d+ +\d+ \S+:\d+\] ", re.M)
@@ -48,6 +50,7 @@ def test_console_drops_the_absl_prefix_and_the_log_file_keeps_it(tmp_path):
         assert re.search(ABSL_PREFIX.pattern + re.escape(msg), log, re.M), msg
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_verbose_shows_the_diagnostics(tmp_path):
     console, _ = _run(tmp_path, "--verbose")
     assert "diagnostic detail" in console.splitlines()
@@ -76,6 +79,7 @@ def test_a_planted_symlink_log_is_not_written_through(tmp_path):
     assert "not writing the log file" in proc.stderr
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_warnings_print_their_message_without_the_source_line(tmp_path):
     """A Python warning (how the readers report a repair) is one ``warning: <message>`` line on
     the console, without Python's ``file:line: UserWarning:`` prefix and the source line of

@@ -94,7 +94,7 @@ def _cov_rel(cov, ref):
     return np.abs((np.asarray(cov) - ref) / np.outer(s, s)).max()
 
 
-@pytest.mark.parametrize("method", ["forster", "accurate"])
+@pytest.mark.parametrize("method", ["forster", pytest.param("accurate", marks=pytest.mark.slow)])
 def test_covariance_matches_float64_reference(method, x64):
     rng = np.random.default_rng(31)
     gyro, acc, dt = random_window(rng, 20, 2.0)
@@ -120,46 +120,51 @@ def _cov_window(rng, batch, n, rate):
     return gyro, acc, dt
 
 
+#: Per-sample rotation rates (rad/s) of the rows of the closed-form test's batch: exactly zero
+#: (the series branches at theta = 0, zero gyro bias), small, moderate, and large (angles up to
+#: ~6 rad a sample, beyond the series threshold of 2 rad).
+_RATES = (0.0, 1e-2, 3.0, 300.0)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["forster", "accurate"])
-@pytest.mark.parametrize("rate", [0.0, 1e-2, 3.0])
-def test_covariance_closed_form_equals_autodiff(method, rate, x64):
+def test_covariance_closed_form_equals_autodiff(method, x64):
+    """The closed-form covariance equals the autodiff linearisation (tests/reference) to 1e-12
+    in units of sqrt(ref_ii ref_jj), for one (4, 3) batch of 25-sample windows: each row of 3
+    windows has one rate of :data:`_RATES`, per-window acc biases (3, 3) broadcast over the
+    rows and a gyro bias on the rows with a rotation. The rows below the series threshold also
+    match entry-wise (1e-12) with the preintegration itself; the covariance is exactly
+    symmetric. One batch is one compiled program per method for the library and one for the
+    reference (a window's rate does not change the program)."""
     rng = np.random.default_rng(41)
-    gyro, acc, dt = _cov_window(rng, (2, 3), 25, rate)
+    gyro, acc, dt = _cov_window(rng, (len(_RATES), 3), 25, 1.0)
+    gyro *= np.array(_RATES)[:, None, None, None]
     kw = dict(gyro_noise_density=np.array([1e-4, 2e-4, 3e-4]), acc_noise_density=2e-3,
-              method=method, gyro_bias=np.array([0.01, -0.02, 0.03]) * (rate > 0),
-              acc_bias=rng.normal(size=(3, 3)) * 0.1)  # per-window acc biases, broadcast
+              method=method, acc_bias=rng.normal(size=(3, 3)) * 0.1,
+              gyro_bias=np.array([0.01, -0.02, 0.03]) * (np.array(_RATES) > 0)[:, None, None])
     pim, cov = pj.preintegrate_covariance(gyro, acc, dt, **kw)
     pim_ref, cov_ref = preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
-    assert cov.shape == (2, 3, 9, 9) and cov.dtype == jnp.float64
+    assert cov.shape == (len(_RATES), 3, 9, 9) and cov.dtype == jnp.float64
+    assert np.all(np.linalg.norm(gyro[0], axis=-1) == 0.0)  # exactly zero rotation
+    assert np.max(np.linalg.norm(gyro[-1] * dt[-1][..., None], axis=-1)) > 4.0  # > 2 rad
     s = np.sqrt(np.diagonal(cov_ref, axis1=-2, axis2=-1))
     assert np.abs((cov - cov_ref) / (s[..., :, None] * s[..., None, :])).max() < 1e-12
-    np.testing.assert_allclose(cov, cov_ref, rtol=1e-12, atol=1e-12 * np.abs(cov_ref).max())
     np.testing.assert_array_equal(cov, np.swapaxes(cov, -1, -2))
+    small = slice(0, len(_RATES) - 1)
+    np.testing.assert_allclose(cov[small], cov_ref[small], rtol=1e-12,
+                               atol=1e-12 * np.abs(cov_ref[small]).max())
     for x, y in zip(pim, pim_ref, strict=True):
-        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-13)
-
-
-@pytest.mark.slow
-def test_covariance_closed_form_large_rotations(x64):
-    """Per-sample angles up to ~6 rad (beyond the series threshold of 2 rad)."""
-    rng = np.random.default_rng(43)
-    gyro, acc, dt = _cov_window(rng, (4,), 15, 300.0)
-    for method in ("forster", "accurate"):
-        kw = dict(gyro_noise_density=1e-4, acc_noise_density=1e-3, method=method)
-        _, cov = pj.preintegrate_covariance(gyro, acc, dt, **kw)
-        _, cov_ref = preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
-        s = np.sqrt(np.diagonal(cov_ref, axis1=-2, axis2=-1))
-        assert np.abs((cov - cov_ref) / (s[..., :, None] * s[..., None, :])).max() < 1e-12
+        np.testing.assert_allclose(x[small], y[small], rtol=1e-12, atol=1e-13)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["forster", "accurate"])
 def test_covariance_float32_jit_vmap_grad(method):
-    """Float32 in, float32 out; under jit, under jit(vmap) and for one window alone the
-    covariance equals the eager batch's (1e-5); the float64 gradient of a log-variance loss
+    """Float32 in, float32 out; under jit(vmap) over single windows the covariance equals the
+    eager batch's (1e-5): jit, vmap and the one-window path (the batched function mapped over
+    windows of batch shape ()) in one program; the float64 gradient of a log-variance loss
     through the whole propagation is finite and its directional derivative equals central
-    differences (1e-4). The cost is XLA compiling the five programs (measured: the same with
+    differences (1e-4). The cost is XLA compiling the three programs (measured: the same with
     4 samples a window as with 20), not the window's length."""
     rng = np.random.default_rng(47)
     gyro, acc, dt = (x.astype(np.float32) for x in _cov_window(rng, (3,), 20, 1.0))
@@ -167,12 +172,10 @@ def test_covariance_float32_jit_vmap_grad(method):
                            acc_noise_density=1e-3, method=method)
     pim, cov = fn(gyro, acc, dt)
     assert cov.dtype == jnp.float32 and pim.delta_rot.dtype == jnp.float32
-    _, cov_jit = jax.jit(fn)(gyro, acc, dt)
-    _, cov_vmap = jax.jit(jax.vmap(fn))(gyro, acc, dt)
-    _, cov_one = jax.jit(fn)(gyro[1], acc[1], dt[1])
-    np.testing.assert_allclose(cov_jit, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
+    pim_vmap, cov_vmap = jax.jit(jax.vmap(fn))(gyro, acc, dt)
+    assert cov_vmap.shape == (3, 9, 9) and cov_vmap.dtype == jnp.float32
     np.testing.assert_allclose(cov_vmap, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
-    np.testing.assert_allclose(cov_one, cov[1], rtol=1e-5, atol=1e-6 * np.abs(cov).max())
+    np.testing.assert_allclose(pim_vmap.delta_pos, pim.delta_pos, rtol=1e-5, atol=1e-6)
     with jax.enable_x64(True):  # float64 gradient: directional derivative vs central differences
         def loss(g):
             _, c = pj.preintegrate_covariance(g, acc.astype(np.float64), dt.astype(np.float64),

@@ -84,6 +84,7 @@ def _changed_code(module_file):
     return code
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_windows_cache_is_not_reused_after_a_change_to_windows_py(tmp_path, monkeypatch):
     seqs = _sequences()
     calls = []

@@ -33,6 +33,7 @@ def test_a_val_fraction_that_leaves_no_window_is_named_where_the_split_is_made(t
         config.load_splits(c)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_validation_tails_scale_with_the_rate():
     """A tail is made when it holds one 2 s window (2 rate + 1 samples), at every rate: 2.4 s
     tails of 12 s flights at 20 Hz (48 samples, fewer than the 201 of 100 Hz); a fraction that

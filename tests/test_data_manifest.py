@@ -1,5 +1,7 @@
 """Every run remembers its data: the workdir's ``data_manifest.json`` (what each split held),
-checked by evaluating and resuming before anything is written."""
+checked by evaluating and resuming before anything is written. The workdir is the session
+fixture ``trained_recordings`` (tests/trained.py: a folder of every recording layout), copied
+with its folder by the tests that change the data or write."""
 
 import hashlib
 import json
@@ -9,40 +11,24 @@ import struct
 
 import numpy as np
 import pytest
-import recording_fixtures as rf
 
-from experiments.configs import recordings as recordings_config
 from pidio_jax import evaluation, training
-from pidio_jax.data import ImuSequence, manifest, synthetic
+from pidio_jax.data import ImuSequence, manifest
 from pidio_jax.errors import DataChangedError
 
-NAMES = ("a_walk", "b_walk", "c_walk")  # c_walk, the last by name, is the default test
 
-
-def _tiny(root):
-    c = recordings_config.get_config("raw,quick")
-    c.data.root, c.data.cache_dir = root, ""
-    c.model.hidden, c.model.fc_features = 8, (8,)
-    c.batch_size, c.max_train_windows, c.max_val_windows = 8, 16, 8
-    c.num_epochs, c.log_every_steps = 1, 1
-    return c
-
-
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    """A tiny workdir trained and evaluated on a folder of three CSV + TUM recordings."""
-    base = tmp_path_factory.mktemp("manifest")
-    root = base / "recs"
-    root.mkdir()
-    samples = {}
-    for i, name in enumerate(NAMES):
-        seq = synthetic.simulate_sequence("handheld", 22.0, rate_hz=100, seed=20 + i)
-        rf.write_seq("csv_tum", str(root / name), seq)
-        samples[name] = len(seq)
-    work = str(base / "w")
-    training.train_and_evaluate(_tiny(str(root)), work)
-    evaluation.evaluate(work)
-    return str(root), work, samples
+def _copy(fx, tmp_path):
+    """A writable copy of the recordings folder and the workdir of the session fixture
+    ``trained_recordings``, the copy's ``config.json`` pointing at the copied folder (as a
+    user's moved data folder): (root, workdir)."""
+    root = shutil.copytree(fx["root"], tmp_path / "recs")
+    work = shutil.copytree(fx["workdir"], tmp_path / "w")
+    path = os.path.join(work, "config.json")
+    saved = json.load(open(path))
+    saved["data"]["root"] = str(root)
+    with open(path, "w") as f:
+        json.dump(saved, f)
+    return str(root), str(work)
 
 
 def _state(work):
@@ -67,23 +53,27 @@ def test_the_digest_is_sha256_of_the_float64_arrays_in_order():
     assert manifest.digest(seq) == hashlib.sha256(raw).hexdigest()
 
 
-@pytest.mark.slow
-def test_the_manifest_names_each_recording_of_each_split(trained):
-    root, work, samples = trained
-    saved = json.load(open(os.path.join(work, manifest.MANIFEST_FILE)))
+@pytest.mark.slow  # the trained_recordings session fixture trains
+def test_the_manifest_names_each_recording_of_each_split(trained_recordings):
+    fx = trained_recordings
+    saved = json.load(open(os.path.join(fx["workdir"], manifest.MANIFEST_FILE)))
     test = saved["splits"]["test"]
     assert [(e["name"], e["format"], e["path"], e["samples"]) for e in test] == [
-        ("c_walk", "csv_tum", "c_walk.csv", samples["c_walk"])]
-    assert sorted(e["name"] for e in saved["splits"]["train"]) == ["a_walk", "b_walk"]
+        ("g_euroc", "euroc", "g_euroc/mav0/imu0/data.csv", len(fx["seqs"]["g_euroc"]))]
+    train = {e["name"]: e for e in saved["splits"]["train"]}
+    assert sorted(train) == ["a_ros1", "b_ros2", "c_mcap", "d_csv", "e_humble_db3",
+                             "f_humble_mcap"]
+    assert (train["d_csv"]["format"], train["d_csv"]["path"]) == ("csv_tum", "d_csv.csv")
     assert all(len(e["sha256"]) == 64 for s in saved["splits"].values() for e in s)
 
 
-@pytest.mark.slow
-def test_evaluate_refuses_changed_or_missing_data_and_leaves_the_results(trained, caplog):
-    root, work, _ = trained
+@pytest.mark.slow  # the trained_recordings session fixture trains
+def test_evaluate_refuses_changed_or_missing_data_and_leaves_the_results(trained_recordings,
+                                                                          tmp_path):
+    root, work = _copy(trained_recordings, tmp_path)
     before = _state(work)
     assert "results.json" in before and any(k.startswith("checkpoints") for k in before)
-    path = os.path.join(root, "a_walk.csv")
+    path = os.path.join(root, "d_csv.csv")
     original = open(path).read()
     lines = original.splitlines(keepends=True)
     fields = lines[10].split(",")
@@ -94,49 +84,51 @@ def test_evaluate_refuses_changed_or_missing_data_and_leaves_the_results(trained
         with pytest.raises(DataChangedError) as e:
             evaluation.evaluate(work)
         msg = str(e.value)
-        assert "\n" not in msg and "'a_walk'" in msg and "changed" in msg
-        assert "b_walk" not in msg and "--accept_changed_data" in msg
+        assert "\n" not in msg and "'d_csv'" in msg and "changed" in msg
+        assert "e_humble_db3" not in msg and "--accept_changed_data" in msg
         assert _state(work) == before
     finally:
         with open(path, "w") as f:
             f.write(original)
 
-    moved = os.path.join(os.path.dirname(root), "c_walk.csv")
-    shutil.move(os.path.join(root, "c_walk.csv"), moved)
-    shutil.move(os.path.join(root, "c_walk.tum"), moved[:-4] + ".tum")
-    try:  # the default split would now test on b_walk, a training recording
-        with pytest.raises(DataChangedError, match=r"test recording 'c_walk' \(c_walk.csv\) is "
-                           r"missing; test recording 'b_walk' \(b_walk.csv\) was not in it"):
+    moved = os.path.join(os.path.dirname(root), "g_euroc")
+    shutil.move(os.path.join(root, "g_euroc"), moved)
+    try:  # the default split would now test on f_humble_mcap, a training recording
+        with pytest.raises(DataChangedError, match=r"test recording 'g_euroc' \(g_euroc/mav0/imu0/"
+                           r"data.csv\) is missing; test recording 'f_humble_mcap' "
+                           r"\(f_humble_mcap\) was not in it"):
             evaluation.evaluate(work)
         assert _state(work) == before
         res = evaluation.evaluate(work, accept_changed_data=True)
-        assert list(res["sequences"]) == ["b_walk"]
+        assert list(res["sequences"]) == ["f_humble_mcap"]
         saved = json.load(open(os.path.join(work, "results.json")))
-        assert any("'c_walk'" in d and "missing" in d for d in saved["data_changed"])
+        assert any("'g_euroc'" in d and "missing" in d for d in saved["data_changed"])
         assert "accepted with --accept_changed_data" in open(
             os.path.join(work, "results.md")).read()
     finally:
-        shutil.move(moved, os.path.join(root, "c_walk.csv"))
-        shutil.move(moved[:-4] + ".tum", os.path.join(root, "c_walk.tum"))
+        shutil.move(moved, os.path.join(root, "g_euroc"))
     res = evaluation.evaluate(work)  # the data restored: evaluated as before
-    assert list(res["sequences"]) == ["c_walk"] and "data_changed" not in res
+    assert list(res["sequences"]) == ["g_euroc"] and "data_changed" not in res
     assert "data_changed" not in json.load(open(os.path.join(work, "results.json")))
 
 
-@pytest.mark.slow
-def test_resuming_on_changed_data_is_refused_before_anything_is_written(trained):
-    root, work, _ = trained
+@pytest.mark.slow  # the trained_recordings session fixture trains
+def test_resuming_on_changed_data_is_refused_before_anything_is_written(trained_recordings,
+                                                                         tmp_path):
+    from trained import recordings_train_config
+
+    root, work = _copy(trained_recordings, tmp_path)
     before = _state(work)
     config_before = open(os.path.join(work, "config.json"), "rb").read()
-    path = os.path.join(root, "b_walk.csv")
+    path = os.path.join(root, "d_csv.csv")
     original = open(path).read()
-    cfg = _tiny(root)
+    cfg = recordings_train_config(root)
     cfg.num_epochs = 2  # one more epoch: a resume
     try:
         with open(path, "w") as f:  # the last samples cut away
             f.write("".join(original.splitlines(keepends=True)[:-50]))
         with pytest.raises(DataChangedError,
-                           match=r"train recording 'b_walk'.*Refusing to resume training"):
+                           match=r"train recording 'd_csv'.*Refusing to resume training"):
             training.train_and_evaluate(cfg, work)
         assert _state(work) == before
         assert open(os.path.join(work, "config.json"), "rb").read() == config_before
@@ -145,9 +137,9 @@ def test_resuming_on_changed_data_is_refused_before_anything_is_written(trained)
             f.write(original)
 
 
-@pytest.mark.slow
-def test_a_workdir_without_a_manifest_records_one_on_first_use(trained, tmp_path):
-    root, work, _ = trained
+@pytest.mark.slow  # the trained_recordings session fixture trains
+def test_a_workdir_without_a_manifest_records_one_on_first_use(trained_recordings, tmp_path):
+    work = trained_recordings["workdir"]
     copy = str(tmp_path / "old")
     shutil.copytree(work, copy)
     os.remove(os.path.join(copy, manifest.MANIFEST_FILE))

@@ -60,6 +60,7 @@ def test_euroc_reads_truth_interpolated_to_imu_time(euroc):
     assert s.meta["gyro_bias"].shape == (len(s), 3) and s.meta["domain"] == "mav"
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_euroc_one_second_prediction_by_preintegration(euroc):
     """From the true state, preintegrating 1 s (200 samples) with the true biases predicts the
     state 1 s ahead to a few centimetres (median), as on real EuRoC data."""
@@ -84,6 +85,7 @@ def test_euroc_one_second_prediction_by_preintegration(euroc):
     assert np.median(err0) > 0.05
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_euroc_windows_chunk20_window400_labels(euroc):
     """The euroc data block (window 400, chunk 20) cuts windows whose labels span 0.1 s."""
     root, seq_dir, _ = euroc

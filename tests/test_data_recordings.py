@@ -67,6 +67,7 @@ def test_every_format_reads_back_the_generating_sequence(tmp_path, seqs, rate):
     assert got["csv_tum"].meta["imu_topic"] is None
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_every_format_gives_the_same_windows(tmp_path, seqs):
     seq = seqs[200]
     read = [dataclasses.replace(read_recording(write_seq(fmt, tmp_path / fmt, seq))[0], name=fmt)

@@ -1,11 +1,9 @@
 """The recordings source (``data.source="recordings"``): a folder of recordings in mixed
 formats, its rate measured, splits by name, and the training, evaluation, prediction and
-description of a model on it from the command line."""
+description of a model on it (the session fixture ``trained_recordings``)."""
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -16,7 +14,6 @@ from pidio_jax import schema
 from pidio_jax.data import load_splits, recordings, resolve, synthetic
 from pidio_jax.errors import ConfigError
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: One recording per format, named so that the EuRoC folder is the last (the default test).
 MIXED = (("ros1", "a_ros1"), ("sqlite3", "b_ros2"), ("mcap", "c_mcap"), ("csv_tum", "d_csv"),
          ("euroc", "e_euroc"))
@@ -41,6 +38,7 @@ def _config(root, **data):
     return c
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_the_rate_is_measured_and_the_windows_follow_it(tmp_path):
     root, _ = _folder(tmp_path, rate_hz=200, seconds=6.0, formats=MIXED[:2])
     c = _config(root)
@@ -119,39 +117,55 @@ def test_the_recordings_options_reach_the_reader(tmp_path):
     np.testing.assert_allclose(out["test"][0].acc, seq.acc, rtol=1e-12)
 
 
-@pytest.mark.slow
-def test_train_evaluate_predict_and_describe_a_mixed_folder_from_the_command_line(tmp_path):
-    root, _ = _folder(tmp_path)
-    env = {**os.environ, "PIDIO_CACHE": str(tmp_path / "cache"), "JAX_PLATFORMS": "cpu"}
-    work = str(tmp_path / "w")
+@pytest.mark.slow  # the trained_recordings session fixture trains; the predictor compiles
+def test_train_evaluate_predict_and_describe_a_folder_of_every_layout(trained_recordings,
+                                                                      capsys):
+    """The model of the session fixture ``trained_recordings`` (tests/trained.py: the
+    recordings config trained on a folder of every layout and evaluated, as ``experiments.train
+    --evaluate`` does): its saved config holds the measured rate and the windows it gives, it
+    was evaluated on the last recording by name (the EuRoC folder) with finite errors; a ROS 1
+    bag, a ROS 2 sqlite3 bag and a CSV + TUM recording read as ``experiments.predict`` reads
+    them (:func:`pidio_jax.data.inputs.read_input` with the model's recordings options) hold
+    the written samples and truth and give finite errors against it; ``describe_data``'s table
+    lists every recording. (``experiments.predict`` itself runs on a Humble bag of the same
+    workdir in test_data_rosbag_layouts.py.)"""
+    from trained import RECORDING_LAYOUTS
 
-    def run(*args):
-        p = subprocess.run([sys.executable, "-m", *args], cwd=ROOT, env=env, text=True,
-                           capture_output=True, timeout=900)
-        assert p.returncode == 0, p.stdout + p.stderr
-        return p.stdout + p.stderr
+    from experiments import data_tables
+    from pidio_jax import evaluation, workdir
+    from pidio_jax.data import inputs
+    from pidio_jax.predictor import load_predictor
 
-    out = run("experiments.train", "--config=experiments/configs/recordings.py:accurate,quick",
-              f"--config.data.root={root}", f"--workdir={work}", "--config.model.hidden=16",
-              "--config.model.fc_features=(16,)", "--config.batch_size=16",
-              "--config.max_train_windows=64", "--config.max_val_windows=16",
-              "--config.num_epochs=1", "--evaluate")
-    assert "testing on the last (e_euroc)" in out
+    fx = trained_recordings
+    work, root = fx["workdir"], fx["root"]
     saved = json.load(open(os.path.join(work, "config.json")))
     assert (saved["data"]["rate_hz"], saved["data"]["window"]) == (100, 200)
     results = json.load(open(os.path.join(work, "results.json")))
-    assert list(results["sequences"]) == ["e_euroc"]
+    assert list(results["sequences"]) == ["g_euroc"] == list(fx["results"]["sequences"])
     assert np.isfinite(results["average"]["ate"])
-    for name in ("a_ros1.bag", "b_ros2", "d_csv.csv"):
-        out = run("experiments.predict", f"--workdir={work}", f"--input={os.path.join(root, name)}",
-                  f"--out={tmp_path / name}.tum")
-        assert "ATE (m)" in out, out  # the truth beside the IMU gives the errors
-        assert os.path.isfile(f"{tmp_path / name}.tum")
-    out = run("experiments.describe_data", "--config=experiments/configs/recordings.py",
-              f"--config.data.root={root}")
-    for _, name in MIXED:
+    predictor = load_predictor(work)
+    data_cfg = workdir.load_config(work).data
+    for name in ("a_ros1", "b_ros2", "d_csv"):
+        (part,) = inputs.read_input(fx["paths"][name], "auto", float(data_cfg.max_bridge_s),
+                                    recordings.options(data_cfg))
+        seq = fx["seqs"][name]
+        np.testing.assert_array_equal(part.gyro, seq.gyro, err_msg=name)
+        np.testing.assert_allclose(part.pos, seq.pos, atol=1e-9, err_msg=name)
+        times, chain = predictor.trajectory(part.t, part.gyro, part.acc, check_inputs=False)
+        assert chain.shape == ((seq.t.size - 1) // 200 * 20 + 1, 4, 4), name
+        k = np.arange(chain.shape[0]) * predictor.chunk
+        gt = np.tile(np.eye(4), (k.size, 1, 1))
+        gt[:, :3, :3], gt[:, :3, 3] = part.rot[k], part.pos[k]
+        err = evaluation.trajectory_errors(gt[0] @ chain, gt, times, driving=False)
+        assert np.isfinite(err["ate"]) and err["ate"] > 0, name
+    c = _config(root)
+    resolve(c.data)
+    schema.validate(c)
+    data_tables.describe_recordings(c.data)
+    out = capsys.readouterr().out
+    for _, name in RECORDING_LAYOUTS:
         assert f"| {name} |" in out
-    assert ("| e_euroc | euroc | 25.0 | 100 | 100 | - | rad/s, m/s^2 | 0 | 0 | 0 | 0 | 1 | test |"
+    assert ("| g_euroc | euroc | 25.0 | 100 | 100 | - | rad/s, m/s^2 | 0 | 0 | 0 | 0 | 1 | test |"
             in out)
 
 
@@ -239,6 +253,7 @@ def test_a_dangling_link_among_the_recordings_is_named(tmp_path):
     assert [n for n, _, _ in found] == ["a_ros1", "b_ros2"]
 
 
+@pytest.mark.slow  # the windows and PI features of three 25 s recordings, twice
 def test_a_training_load_reads_each_recording_once(tmp_path, monkeypatch):
     """What training does, through the data package: the load state of ``new_load_state``
     given to ``resolve`` (the rate measured) and to ``training_arrays`` (the windows) lets the

@@ -78,6 +78,7 @@ def _picks(ref, rng, k=6):
     return rng.permutation(picks)
 
 
+@pytest.mark.slow  # compiles the gather of three layouts
 @pytest.mark.parametrize("stride", [10, 15, 5])  # step 1, a chunk table, step 2
 def test_gathered_batches_equal_windows_sliced_from_the_sequences(seqs, wins, stride):
     w = wins[stride]
@@ -138,7 +139,7 @@ def test_statistics_from_the_streams_equal_those_of_the_materialised_windows(seq
                                atol=1e-12 * np.abs(label_covariance(labels)).max())
 
 
-@pytest.mark.slow  # compiles two raw-LSTM train steps
+@pytest.mark.slow  # compiles two raw-LSTM train steps, once each
 def test_a_gathered_training_step_is_the_step_on_the_materialised_batch(seqs, wins):
     """Losses, gradient norms and parameters of steps gathered from the streams are bitwise those
     of the same steps on batches cut from the sequences with numpy."""
@@ -148,13 +149,18 @@ def test_a_gathered_training_step_is_the_step_on_the_materialised_batch(seqs, wi
                          chunk=CHUNK, rngs=nnx.Rngs(params=0))
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
     tx = optax.adam(1e-2)
-    fns = steps.make_steps(graphdef, np.eye(6, dtype=np.float32), tx,
+    mesh = steps.make_mesh()
+    fns = steps.make_steps(graphdef, np.eye(6, dtype=np.float32), tx, mesh,
                            layout=steps.layout_for(w, "raw"))
     streams = jax.device_put(steps.make_streams(w, np.arange(len(w)), "raw"))
     epoch_idx = np.stack([_picks(ref, np.random.default_rng(b), 2)[:8] for b in range(3)]
                          ).astype(np.int32)
-    a = b = steps.TrainState(np.uint32(0), {"model": params}, tx.init({"model": params}),
-                             jax.random.key(0), other)
+    # replicated on the steps' mesh, as training places it and as the steps return it (on the
+    # host, the first step of each would compile once more for the state it returns)
+    a = b = jax.device_put(steps.TrainState(np.uint32(0), {"model": params},
+                                            tx.init({"model": params}), jax.random.key(0),
+                                            other),
+                           jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec()))
     for k in range(epoch_idx.shape[0]):
         a, loss_a, g_a = fns.train_step_at(a, streams, epoch_idx, np.int32(k))
         # inputs sliced from the sequences; labels as make_windows stores them (checked

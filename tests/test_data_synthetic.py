@@ -35,6 +35,7 @@ def medium():
     return {d: S.generate_domain(d, size="medium", seed=0) for d in ("driving", "handheld")}
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_driving_statistics_in_band(medium):
     st = diagnostics.domain_statistics(medium["driving"])
     assert 2.25 < st["dyn_acc"]["p90"] < 2.75  # paper's Fig. 2: ~2.5 m/s^2 (KITTI)
@@ -47,6 +48,7 @@ def test_driving_statistics_in_band(medium):
         assert np.abs(a_long).max() < 4.0
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_handheld_statistics_in_band(medium):
     st = diagnostics.domain_statistics(medium["handheld"])
     assert 1.125 < st["dyn_acc"]["p90"] < 1.375  # paper's Fig. 2: ~1.25 m/s^2 (OxIOD)
@@ -88,6 +90,7 @@ def _within_30_percent(stats, ranges):
             if not 0.7 * lo <= st[k] <= 1.3 * hi}
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_driving_spectrum_matches_kitti(test_split_stats):
     from pidio_jax.data import spectra
 
@@ -101,6 +104,7 @@ def test_driving_spectrum_matches_kitti(test_split_stats):
     assert spectra.REAL_RANGES["driving"]["acc_rms_10_inf"] == REAL_KITTI["acc_rms_10_inf"]
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_handheld_spectrum_matches_oxiod(test_split_stats):
     from pidio_jax.data import spectra
 
@@ -163,6 +167,7 @@ def _integrate_100hz(gyro, acc, dt, r0, v0, p0, accurate):
     return r, v, p
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_noise_free_100hz_accurate_closer_than_forster():
     seq, traj = S.simulate_sequence("driving", 30.0, seed=2, return_internal=True)
     gc, ac = seq.meta["gyro_clean"], seq.meta["acc_clean"]

@@ -72,6 +72,7 @@ def test_noise_scales_with_sqrt_rate():
             assert np.std(steps) / (rw / np.sqrt(rate)) == pytest.approx(1.0, abs=0.12)
 
 
+@pytest.mark.slow  # generates a domain twice per parameter
 @pytest.mark.parametrize("domain", ["driving", "handheld"])
 def test_rate_100_is_the_default_data(domain):
     """rate_hz=100 (explicit) is the default path, and both are the 100 Hz sampling and sensor
@@ -138,6 +139,7 @@ def test_cache_names_unchanged_at_100_hz_other_rates_differ(monkeypatch):
     assert len(set(names.values())) == len(schema.RATE_OPTIONS)
 
 
+@pytest.mark.slow  # generates the small aggressive domain twice
 def test_20_hz_through_the_cache(tmp_path):
     ref = synthetic.generate_domain("aggressive", size=0.001, rate_hz=20, cache_dir="")
     for _ in range(2):  # write, then read back
@@ -182,6 +184,7 @@ def _rotation_stats(domain):
     return seqs, np.median(theta), np.percentile(theta, 90)
 
 
+@pytest.mark.slow  # generates two small domains
 def test_aggressive_domain_rotates_several_times_faster_than_handheld():
     """Designed (full size): median / p90 rotation per 100 Hz sample 1.13 / 2.21 deg against
     the handheld domain's 0.26 / 0.47 (4.3x / 4.7x); pinned loosely at >= 3x on the small
@@ -205,6 +208,7 @@ def test_aggressive_domain_rotates_several_times_faster_than_handheld():
     assert c.domain == "aggressive" and "synthetic_aggressive" in data.SOURCES
 
 
+@pytest.mark.slow  # the PI features of 20 Hz windows compile
 def test_20_hz_windows_and_models():
     """At 20 Hz: 40-sample windows of 20 steps of 2 samples; PI features (B, 20, 9), and the
     raw IO-Net reads its LSTM out every 2 samples."""

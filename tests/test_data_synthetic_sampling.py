@@ -44,6 +44,7 @@ def test_noise_draws_do_not_depend_on_the_sampling(handheld):
     np.testing.assert_array_equal(a.meta["gyro_bias"], p.meta["gyro_bias"])
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_averaged_gyro_integrates_to_the_truth(handheld):
     """The hand jitter's point-sampling error (diagnostics.gyro_sampling_error: the noise-free
     gyro integrated over each 0.1 s chunk against the truth): ~1.7 mrad per chunk; averaged

@@ -26,6 +26,7 @@ def win(seqs):
     return make_windows(seqs, window=200, chunk=10, stride=30)
 
 
+@pytest.mark.slow  # the windows of two 14 s sequences (their PI features compile)
 def test_shapes_and_starts(seqs, win):
     w, u = len(win), win.label_log.shape[0]
     t = sum(len(q) for q in seqs)
@@ -54,6 +55,7 @@ def _poses(seq, idx):
     return t
 
 
+@pytest.mark.slow  # reads the module's windows (their PI features compile)
 def test_labels_compose_to_window_relative_pose(seqs, win):
     for k in (0, 5, len(win) - 1):
         s, sq = win.start[k], seqs[win.seq_index[k]]
@@ -80,6 +82,7 @@ def clean(request):
     return seq, traj, win, steps
 
 
+@pytest.mark.slow  # the windows of a 14 s sequence per domain
 def test_labels_are_body_frame_relative_poses_of_the_truth(clean):
     """label_se3[w, i] = T_s^-1 T_{s+10}, T the true world-from-body pose, s = start + 10 i."""
     seq, _, win, s = clean
@@ -111,6 +114,7 @@ def _holding_error_bounds(traj, s):
     return theta[..., -1], vel[..., -1], pos[..., -1]
 
 
+@pytest.mark.slow  # compiles the float64 preintegration
 def test_preintegrated_raw_predicts_the_truth(clean, x64):
     """predict(truth at s, preintegrate(raw[s : s + 10])) is the truth at s + 10.
 
@@ -139,6 +143,7 @@ def test_preintegrated_raw_predicts_the_truth(clean, x64):
     assert np.abs(seq.pos[e] - seq.pos[s]).max() > 0.05  # steps that move
 
 
+@pytest.mark.slow  # the windows of a 14 s sequence per domain
 def test_label_pi_bounded_by_the_holding_error_of_clean_samples(clean):
     """On noise-free samples the accurate PI features' dv, dp equal the truth's preintegration
     targets (label_pi) up to the holding error of :func:`_holding_error_bounds`: with
@@ -167,6 +172,7 @@ def _hand_built_sequence(with_vel: bool) -> ImuSequence:
     return ImuSequence("hand", t, z, z, rot, pos, vel if with_vel else None, {})
 
 
+@pytest.mark.slow  # the PI features of its windows compile
 @pytest.mark.parametrize("with_vel", [True, False])
 def test_label_pi_of_a_hand_built_trajectory(with_vel):
     """dv* = R_i^T (a - g) dt and dp* = R_i^T (a - g) dt^2 / 2 for a trajectory of constant
@@ -187,12 +193,14 @@ def test_label_pi_of_a_hand_built_trajectory(with_vel):
                   * dt[..., None] - want_v).max() > 1e-3
 
 
+@pytest.mark.slow  # reads the module's windows (their PI features compile)
 def test_label_log_matches_lie_convention(win):
     got = np.asarray(lie.se3_log(jnp.asarray(win.per_window("label_se3")[:40])))
     np.testing.assert_allclose(got, win.per_window("label_log")[:40], atol=2e-5)
     assert np.abs(win.per_window("label_log")[..., 0]).max() > 0.05  # forward motion in rho x
 
 
+@pytest.mark.slow  # compiles pi_features of both methods
 def test_pi_features_equal_pi_features_of_raw(win):
     from pidio_jax import pi_features
 
@@ -205,6 +213,7 @@ def test_pi_features_equal_pi_features_of_raw(win):
     assert not np.allclose(win.per_window("pi_accurate"), win.per_window("pi_forster"))
 
 
+@pytest.mark.slow  # builds the windows four times
 def test_cache_hit_and_corrupt_rebuild(seqs, win, tmp_path):
     a = make_windows(seqs, stride=30, cache_dir=str(tmp_path))
     (f,) = list(tmp_path.glob("windows_*.npz"))

@@ -1,18 +1,20 @@
 """One config check for every entry point: the same bad ``config.json`` in a workdir is the same
-one line (exit status 2) from train, evaluate, predict, export, reproduce and describe_data."""
+one line (exit status 2) from train, evaluate, predict, export, reproduce and describe_data
+(each command its own process, :func:`helpers.run_mains`), and the same line from
+:func:`pidio_jax.workdir.load_valid_config`, which those commands read the workdir with."""
 
 import json
 import os
-import subprocess
-import sys
 
 import pytest
 import recording_fixtures as rf
+from helpers import run_mains
 
 from experiments.configs import recordings as recordings_config
 from pidio_jax import data, schema
 from pidio_jax import workdir as wd
 from pidio_jax.data import synthetic
+from pidio_jax.errors import ConfigError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: The faults planted in a valid config.json, and the words of the schema's line for each.
@@ -62,25 +64,64 @@ def valid(tmp_path_factory):
     return str(root), wd.config_to_dict(c)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("fault", sorted(FAULTS))
-@pytest.mark.parametrize("entry", ["train", "evaluate", "predict", "export", "reproduce",
-                                   "describe_data"])
-def test_every_entry_point_refuses_the_same_bad_config_json(valid, tmp_path, entry, fault):
-    root, config = valid
-    plant = FAULTS[fault]
+ENTRIES = ("train", "evaluate", "predict", "export", "reproduce", "describe_data")
+
+
+def _plant(base, config, fault) -> str:
+    """``config`` with ``fault`` written as ``<base>/<RUN>/config.json``; returns its path."""
     bad = json.loads(json.dumps(config))
-    plant(bad)
-    work = tmp_path / RUN
-    work.mkdir()
-    path = work / wd.CONFIG_FILE
-    path.write_text(json.dumps(bad))
-    before = sorted(os.listdir(work))
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PIDIO_CACHE": str(tmp_path / "cache")}
-    p = subprocess.run([sys.executable, "-m", *_commands(str(tmp_path), root)[entry]], cwd=ROOT,
-                       env=env, text=True, capture_output=True, timeout=300)
-    lines = [ln for ln in p.stderr.splitlines() if ln.startswith("error: ")]
-    assert p.returncode == 2, p.stdout + p.stderr
-    assert lines == [f"error: {path}: {EXPECTED[fault]}"], p.stderr
-    assert path.read_text() == json.dumps(bad)
+    FAULTS[fault](bad)
+    work = os.path.join(base, RUN)
+    os.makedirs(work)
+    path = os.path.join(work, wd.CONFIG_FILE)
+    with open(path, "w") as f:
+        f.write(json.dumps(bad))
+    return path
+
+
+@pytest.mark.parametrize("fault", sorted(FAULTS))
+def test_the_workdir_reader_refuses_the_bad_config_json(valid, tmp_path, fault):
+    """The reader every entry point validates a workdir with, in-process: the same line."""
+    _, config = valid
+    path = _plant(str(tmp_path), config, fault)
+    with pytest.raises(ConfigError) as e:
+        wd.load_valid_config(os.path.dirname(path))
+    assert str(e.value) == f"{path}: {EXPECTED[fault]}"
+
+
+@pytest.fixture(scope="module")
+def commands(valid, tmp_path_factory):
+    """Every (entry, fault) command, each in its own workdir and process, run together:
+    {(entry, fault): (exit status, stderr, config.json path, its text, the workdir's files)}."""
+    root, config = valid
+    cases, planted = {}, {}
+    for fault in sorted(FAULTS):
+        for entry in ENTRIES:
+            base = str(tmp_path_factory.mktemp(f"{entry}_{fault.replace(' ', '_')}"))
+            path = _plant(base, config, fault)
+            name = f"{entry}-{fault.replace(' ', '_')}"
+            cases[name] = _commands(base, root)[entry]
+            planted[name] = (entry, fault, base, path, open(path).read(),
+                             sorted(os.listdir(os.path.dirname(path))))
+    env = {**os.environ, "JAX_PLATFORMS": "cpu",
+           "PIDIO_CACHE": str(tmp_path_factory.mktemp("cache"))}
+    res = run_mains(cases, tmp_path_factory.mktemp("logs"), env=env)
+    out = {}
+    for name, (entry, fault, _base, path, text, before) in planted.items():
+        rc, stdout, stderr = res[name]
+        out[entry, fault] = (rc, stdout + stderr, stderr, path, text, before)
+    return out
+
+
+@pytest.mark.slow  # twelve commands (one interpreter's imports, forked)
+@pytest.mark.parametrize("fault", sorted(FAULTS))
+@pytest.mark.parametrize("entry", ENTRIES)
+def test_every_entry_point_refuses_the_same_bad_config_json(commands, entry, fault):
+    rc, both, stderr, path, text, before = commands[entry, fault]
+    lines = [ln for ln in stderr.splitlines() if ln.startswith("error: ")]
+    assert rc == 2, both
+    assert lines == [f"error: {path}: {EXPECTED[fault]}"], stderr
+    with open(path) as f:
+        assert f.read() == text
+    work = os.path.dirname(path)
     assert sorted(n for n in os.listdir(work) if n != wd.LOG_FILE) == before

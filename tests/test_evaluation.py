@@ -7,17 +7,19 @@ import os
 import numpy as np
 import pytest
 from helpers import tiny_config
+from trained import copy_workdir
 
 from experiments.configs import synthetic_driving, synthetic_handheld
 from pidio_jax import checkpoint as ckpt
 from pidio_jax import evaluation, evaluation_io, metrics, training
 
 
-def test_evaluate_writes_all_files(tmp_path, data_cache):
-    workdir = str(tmp_path / "run")
-    cfg = tiny_config("forster", cache_dir=data_cache)
-    cfg.num_epochs = 1
-    training.train_and_evaluate(cfg, workdir)
+def test_evaluate_writes_all_files(tmp_path, data_cache, trained_accurate):
+    """On a copy of the shared tiny PI-Net workdir: every file evaluate names exists, the
+    written prediction of drive_07 is the best checkpoint's own (recomputed here from the
+    model's steps), and the fixed Σ is stored."""
+    workdir = copy_workdir(trained_accurate[0], tmp_path / "run")
+    cfg = tiny_config("accurate", cache_dir=data_cache)
     results = evaluation.evaluate(workdir)
     names = ["drive_05", "drive_07", "drive_10"]
     assert sorted(results["sequences"]) == names
@@ -46,7 +48,7 @@ def test_evaluate_writes_all_files(tmp_path, data_cache):
     model, _ = ckpt.load_model(workdir_path)
     seq = next(s for s in data.load_splits(cfg.data)["test"] if s.name == "drive_07")
     w = data.make_windows([seq], window=200, chunk=10, stride=200, cache_dir=None)
-    rel = np.asarray(lie.se3_exp(model(w.inputs("forster"), deterministic=True)), np.float64)
+    rel = np.asarray(lie.se3_exp(model(w.inputs("accurate"), deterministic=True)), np.float64)
     mine = metrics.chain_relative_poses(rel.reshape(-1, 4, 4))
     written = evaluation_io.read_kitti_poses(
         os.path.join(workdir_path, "trajectories", "drive_07_pred.txt"))

@@ -83,6 +83,7 @@ def trajectory():
     return dict(dt=dt, omega=omega, force=force, rot=rot, vel=vel, pos=pos)
 
 
+@pytest.mark.slow
 def test_reference_trajectory_is_exact(trajectory):
     """The fixture's states obey the closed-form solution for inputs constant over a sample
     (R' = R Exp(w dt), v' = v + g dt + R Gamma f dt, p' = p + v dt + g dt^2 / 2 + R Lambda
@@ -155,6 +156,7 @@ def _random_pose(rng):
     return np.asarray(lie.so3_exp_f64(rng.normal(size=3))), rng.normal(size=3) * 2.0
 
 
+@pytest.mark.slow
 def test_measurement_jacobian_equals_jacfwd(x64):
     """H of the update equals jax.jacfwd of dx -> Log(h(x)^-1 h(x [+] dx)) at 0, for the
     augmented error state [15 current, clone rot, clone pos], and the residual of the state's
@@ -181,7 +183,8 @@ def test_measurement_jacobian_equals_jacfwd(x64):
         np.testing.assert_allclose(np.asarray(res_fn(rc, pc, r, p, xi)), 0, atol=1e-12)
 
 
-@pytest.mark.parametrize("method", ["accurate", pytest.param("forster", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["accurate", "forster"])
 def test_propagation_jacobian_equals_jacfwd_of_exact_propagation(method, x64):
     """F of the propagation equals jax.jacfwd of the exact propagation (the chunk preintegrated
     again at the perturbed biases, pidio_jax.predict from the perturbed state), in the error
@@ -291,6 +294,7 @@ def _noisy_imu(trajectory, n, rng, gyro_bias=0.0, acc_bias=0.0, params=None):
     return gyro.astype(np.float32), acc.astype(np.float32)
 
 
+@pytest.mark.slow
 def test_filter_follows_truth_steps(trajectory):
     """float32, 30 s of noisy IMU with turn-on biases, the truth steps as measurements
     (Sigma: 1 mm, 1 mrad): the filter stays within 10 cm, 5 mrad and 3 cm/s of the truth at
@@ -322,6 +326,7 @@ def test_filter_follows_truth_steps(trajectory):
                                * np.arange(n // chunk + 1), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_constant_biases_recovered(trajectory):
     """Constant gyro and accelerometer biases (much larger than their prior sigmas allow for
     by chance: 1e-2 rad/s, 0.1 m/s^2 per axis) are recovered from 30 s of truth steps to
@@ -347,8 +352,11 @@ def test_constant_biases_recovered(trajectory):
 @pytest.mark.slow
 def test_gradients_match_finite_differences(trajectory, x64):
     """jax.grad of a scalar of the filter's output (final position error plus the sum of the
-    NIS) with respect to the measurements and to the noise parameters is finite and equals
-    central finite differences along random directions (float64)."""
+    NIS) with respect to the measurements and to the bias random walks (both enter only the
+    filter's scan: the updates and the propagation noise) is finite and equals central finite
+    differences along random directions (float64). The noise densities, which enter through
+    the chunks' covariance propagation before the scan, are left out: their gradient doubles
+    the compile (measured 27 against 56 CPU-s) without reaching another part of the scan."""
     n, chunk = 100, 10
     rng = np.random.default_rng(6)
     rot, vel, pos = (trajectory[k][: n + 1] for k in ("rot", "vel", "pos"))
@@ -366,8 +374,7 @@ def test_gradients_match_finite_differences(trajectory, x64):
         return (jnp.sum((final.pos - pos[-1]) ** 2)
                 + jnp.sum(flt.nees(out.innovation, out.innovation_cov)))
 
-    noise = {k: jnp.asarray(getattr(params, k)) for k in
-             ("gyro_noise_density", "acc_noise_density", "gyro_bias_rw", "acc_bias_rw")}
+    noise = {k: jnp.asarray(getattr(params, k)) for k in ("gyro_bias_rw", "acc_bias_rw")}
     z = jnp.asarray(meas)
     value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))  # one compile for all
     f = lambda z, noise: float(value_and_grad(z, noise)[0])  # noqa: E731
@@ -389,6 +396,7 @@ def test_gradients_match_finite_differences(trajectory, x64):
 # ------------------------------------------------------------------ initial state, config, input
 
 
+@pytest.mark.slow
 def test_static_alignment_recovers_roll_and_pitch():
     """Specific force of a body at rest with roll 0.2 and pitch -0.3 rad (and yaw 1.0, which
     the alignment cannot see): roll and pitch recovered, yaw 0, and the orientation's

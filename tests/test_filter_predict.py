@@ -1,6 +1,8 @@
 """The filter where a user meets it: the ``filter`` config block, ``Predictor.filter`` and
 ``python -m experiments.predict --filter`` on a CSV + TUM recording and on a ROS 1 bag, on the
-session's tiny trained PI-Net (``tests/trained.py``) and a tiny model with the covariance head.
+session's tiny trained PI-Net (``tests/trained.py``; each command a process of its own,
+:func:`helpers.run_mains`) and a tiny untrained model with the covariance head, written without
+training (:func:`helpers.write_workdir`, a fixed Σ stored by hand).
 
 The references are computed here, independently of the code under test: the IMU-alone row from
 :func:`pidio_jax.filter.run_filter` without measurements and :func:`pidio_jax.metrics.ate`, the
@@ -8,22 +10,19 @@ The references are computed here, independently of the code under test: the IMU-
 
 import dataclasses
 import os
-import subprocess
-import sys
 
 import jax
 import numpy as np
 import pytest
-from helpers import tiny_config, tiny_train_config
+from helpers import run_mains, tiny_config, tiny_train_config, write_workdir
 from recording_fixtures import write_seq
 
-from pidio_jax import data, metrics, schema, training
+from pidio_jax import data, fileio, metrics, schema, uncertainty
 from pidio_jax import filter as flt
 from pidio_jax.data.inputs import read_input
 from pidio_jax.errors import ConfigError
 from pidio_jax.predictor import FILTER_ROWS, filter_comparison, load_predictor
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SIGMA_COLUMNS = 19  # time, 3 + 3 pose sigmas, 3 + 3 biases, 3 + 3 bias sigmas
 
 
@@ -64,21 +63,21 @@ def test_the_filter_block_is_validated_and_old_configs_get_its_defaults():
 @pytest.fixture(scope="module")
 def predicted(trained_accurate, data_cache, tmp_path_factory):
     """predict --filter on the first test sequence as a CSV + TUM recording and as a ROS 1 bag
-    (two subprocesses started together): (workdir, seq, base, {kind: (rc, stdout, stderr)})."""
+    (two commands started together): (workdir, seq, base, {kind: (rc, stdout, stderr)})."""
     workdir, _ = trained_accurate
     seq = data.load_splits(tiny_train_config(cache_dir=data_cache).data)["test"][0]
     base = tmp_path_factory.mktemp("filter_predict")
     inputs = {"csv": write_seq("csv_tum", base / "rec", seq),
               "bag": write_seq("ros1", base / "rec_ros1", seq)}
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    procs = {k: subprocess.Popen(
-        [sys.executable, "-m", "experiments.predict", f"--workdir={workdir}", f"--input={v}",
-         f"--out={base / (k + '.tum')}", "--filter"], cwd=REPO, env=env,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k, v in inputs.items()}
-    out = {}
-    for k, p in procs.items():
-        so, se = p.communicate(timeout=900)
-        out[k] = (p.returncode, so, se)
+    # the filter's programs compiled here first (the tests compare with them): the commands
+    # find them in the session's persistent compilation cache instead of each compiling them
+    (part,) = read_input(inputs["csv"], "auto", 0.2, None)
+    filter_comparison(load_predictor(workdir), part.t, part.gyro, part.acc, part.rot, part.pos,
+                      driving=part.driving)
+    cases = {k: ("experiments.predict", f"--workdir={workdir}", f"--input={v}",
+                 f"--out={base / (k + '.tum')}", "--filter") for k, v in inputs.items()}
+    out = run_mains(cases, base / "logs", env=dict(os.environ, JAX_PLATFORMS="cpu"),
+                    timeout=900)
     return workdir, seq, base, inputs, out
 
 
@@ -159,12 +158,15 @@ def test_predict_filter_writes_both_files_and_the_table(predicted, kind):
 
 @pytest.fixture(scope="module")
 def head_workdir(tmp_path_factory, data_cache):
-    """A tiny PI-Net with the covariance head (one epoch)."""
+    """A tiny untrained PI-Net with the covariance head, written without training (one
+    checkpoint, step 4), with a fixed Σ of 1e-4 I stored for that step (what training
+    stores), so the test can tell the head's Σ from it."""
     c = tiny_config(cache_dir=data_cache)
     c.model.uncertainty = "diagonal"
-    c.num_epochs = 1
-    workdir = str(tmp_path_factory.mktemp("head"))
-    training.train_and_evaluate(c, workdir)
+    workdir = str(tmp_path_factory.mktemp("head") / "wd")
+    write_workdir(workdir, c, [(4, 1.0)])
+    fileio.write_json(os.path.join(workdir, uncertainty.FIXED_SIGMA_FILE),
+                      {"steps": {"4": {"sigma": (1e-4 * np.eye(6)).tolist()}}})
     return workdir, data.load_splits(c.data)["test"][0]
 
 

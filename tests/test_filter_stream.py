@@ -6,7 +6,7 @@ its fixed Σ is written into the workdir on first use)."""
 
 import numpy as np
 import pytest
-from helpers import tiny_train_config
+from helpers import tiny_predictor, tiny_train_config
 from trained import copy_workdir
 
 from pidio_jax import data
@@ -99,8 +99,10 @@ def test_static_alignment_waits_for_its_samples(model_and_seq, monkeypatch):
     _assert_equal_results(stream.result, ref)
 
 
-def test_stream_arguments_are_checked(model_and_seq):
-    p, seq = model_and_seq
+def test_stream_arguments_are_checked():
+    """On an untrained predictor (:func:`helpers.tiny_predictor`): the arguments are checked
+    before anything runs."""
+    p = tiny_predictor("accurate")
     with pytest.raises(RecordingError, match=r"initial_pose must be \(4, 4\)"):
         p.stream(np.eye(3), filter=True)
     with pytest.raises(RecordingError, match=r"initial_velocity must be \(3,\)"):

@@ -42,6 +42,7 @@ def _run(mode: str, **env) -> tuple[str, float]:
     return out[0], float(out[1])
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_tuned_allocator_reuses_freed_blocks():
     applied, untuned = _run("default")
     assert applied == "False"
@@ -51,12 +52,14 @@ def test_tuned_allocator_reuses_freed_blocks():
     assert tuned < 20, f"tuned allocator still faults {tuned} pages per round"
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_environment_variable_turns_it_off():
     applied, faults = _run("tune", PIDIO_JAX_TUNE_MALLOC="0")
     assert applied == "False"
     assert faults > 500
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_cli_entry_points_apply_it():
     code = textwrap.dedent("""
         from absl import flags

@@ -29,14 +29,10 @@ def _norm(workdir):
 
 
 @pytest.fixture(scope="module")
-def source(tmp_path_factory, data_cache):
-    """A tiny driving run trained for 24 steps at a high rate (its loss falls well below the
-    first steps'), logged every step."""
-    workdir = str(tmp_path_factory.mktemp("source"))
-    cfg = tiny_config(cache_dir=data_cache)
-    cfg.num_epochs, cfg.log_every_steps, cfg.optim.lr = 6, 1, 1e-2
-    training.train_and_evaluate(cfg, workdir)
-    return workdir, cfg
+def source(trained_accurate, data_cache):
+    """The session's tiny trained driving run (:func:`trained.trained_accurate`: 2 epochs of 4
+    steps; read-only, every run below writes into a workdir of its own) and its config."""
+    return trained_accurate[0], tiny_config(cache_dir=data_cache)
 
 
 def test_parse_init_from():
@@ -46,29 +42,40 @@ def test_parse_init_from():
     assert ckpt.parse_init_from("C:/runs/a") == ("C:/runs/a", "best")
 
 
-@pytest.mark.slow  # trains the source model
-def test_fine_tuned_run_starts_at_the_sources_loss(tmp_path, source):
+@pytest.mark.slow  # two one-step runs (the source's programs, compiled once)
+def test_fine_tuned_run_starts_from_the_sources_weights(tmp_path, source):
+    """A run with ``init_from`` starts at step 0 (the source's step count is not continued)
+    from the source's best parameters with a fresh optimizer: after its one step every weight
+    is within one Adam step (the learning rate) of the source's, and its first loss, on the
+    same first batch and dropout draw as a fresh run's, is the trained source's, below the
+    fresh model's (a fresh start would give the fresh run's loss bit for bit). The source's
+    normalisation is kept (the float32 values its model used)."""
+    from flax import nnx
+
     src, src_cfg = source
-    losses = _train_losses(src)
-    scratch_first, src_last = losses[0][1], np.mean([v for _, v in losses[-4:]])
-    assert src_last < 0.7 * scratch_first, losses  # the source learned something
     cfg = src_cfg.copy_and_resolve_references()
-    cfg.init_from, cfg.stop_after_steps = src, 1
+    cfg.log_every_steps, cfg.stop_after_steps = 1, 1
+    training.train_and_evaluate(cfg, str(tmp_path / "scratch"))
+    (_, scratch_first), = _train_losses(str(tmp_path / "scratch"))
+    cfg.init_from = src
     out = training.train_and_evaluate(cfg, str(tmp_path / "ft"))
-    assert out["step"] == 1  # step 0 -> 1: the source's step count is not continued
+    assert out["step"] == 1
     (step, first), = _train_losses(str(tmp_path / "ft"))
     assert step == 1
-    # the loss of step 1 is that of the source's parameters on the first batch
-    assert abs(first - src_last) < 0.5 * abs(first - scratch_first), (first, src_last,
-                                                                       scratch_first)
+    assert first < scratch_first, (first, scratch_first)  # a fresh start: equal, bitwise
+    start = nnx.to_pure_dict(nnx.state(ckpt.load_model(src, which="best")[0], nnx.Param))
+    tuned = nnx.to_pure_dict(out["params"])
+    delta = np.array([np.max(np.abs(np.asarray(x) - np.asarray(y))) for x, y in zip(
+        jax.tree.leaves(start), jax.tree.leaves(tuned), strict=True)])
+    lr = float(cfg.optim.lr)
+    assert delta.max() <= 1.01 * lr and delta.max() > 0.1 * lr, delta
     saved = wd.load_config(str(tmp_path / "ft"))
     assert saved.init_from == src and saved.init_from_normalization == "source"
-    # the checkpoint's normalisation: the float32 values the source's model used
     np.testing.assert_array_equal(_norm(str(tmp_path / "ft"))["input_std"],
                                   _norm(src)["input_std"].astype(np.float32))
 
 
-@pytest.mark.slow  # trains the source model
+@pytest.mark.slow  # two one-step runs on the handheld domain
 def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_cache):
     src, _ = source
     target = handheld_config(data_cache)  # pretrained on driving, fine-tuned on handheld
@@ -90,7 +97,7 @@ def test_normalisation_from_the_source_or_the_new_data(tmp_path, source, data_ca
     assert not np.allclose(got["input_std"], _norm(src)["input_std"], rtol=1e-3)
 
 
-@pytest.mark.slow  # trains the source model
+@pytest.mark.slow  # needs the trained source
 def test_shape_mismatch_is_one_line_naming_the_parameter(tmp_path, source):
     src, src_cfg = source
     cfg = src_cfg.copy_and_resolve_references()
@@ -131,6 +138,7 @@ def test_workdir_saved_without_the_fields_resumes(tmp_path):
         wd.plan_config(cfg, str(tmp_path / "old"))
 
 
+@pytest.mark.slow  # trains a model with the covariance head for one epoch
 def test_a_model_without_the_head_fine_tunes_into_one_with_it(tmp_path, source):
     """Every parameter but the covariance head comes from the source; the head starts as a
     fresh model's; the run trains it with the likelihood loss."""

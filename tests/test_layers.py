@@ -32,6 +32,7 @@ def test_uncalibrated_and_initial_layer_equal_pi_features():
         PIFeatures(method="rk4")
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_gradients_reach_every_calibration_parameter():
     gyro, acc, dt = _motion(1)
     layer = PIFeatures(calibrate=True)
@@ -46,6 +47,7 @@ def test_gradients_reach_every_calibration_parameter():
         assert np.all(np.isfinite(g)) and np.abs(g).max() > 1e-3, name
 
 
+@pytest.mark.slow  # 600 Adam steps of the layer
 def test_fit_recovers_a_planted_gyro_bias():
     gyro, acc, dt = _motion(3, batch=32)
     target = pj.pi_features(gyro, acc, dt)  # features of the true motion
@@ -71,6 +73,7 @@ def test_fit_recovers_a_planted_gyro_bias():
     np.testing.assert_allclose(layer.gyro_matrix[...], np.eye(3), atol=2e-2)
 
 
+@pytest.mark.slow  # 3000 Adam steps of the layer
 def test_fit_recovers_a_planted_device():
     """Fitting the layer's features to those of the true motion recovers the phone's planted
     intrinsics (scale, misalignment, bias of both sensors): measured M T - I and b - b_planted

@@ -102,6 +102,7 @@ def _expm_se3(xi):
     return sla.expm(m)
 
 
+@pytest.mark.slow
 def test_exp_and_log_against_scipy(x64):
     rng = np.random.default_rng(0)
     phi = rng.normal(size=(64, 3))
@@ -119,6 +120,7 @@ def test_exp_and_log_against_scipy(x64):
     np.testing.assert_allclose(inv @ t_ref, np.broadcast_to(np.eye(4), inv.shape), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_log_near_pi(x64):
     rng = np.random.default_rng(1)
     axis = rng.normal(size=(32, 3))
@@ -128,6 +130,7 @@ def test_log_near_pi(x64):
         np.testing.assert_allclose(lie.so3_log(lie.so3_exp(phi)), phi, atol=1e-6)
 
 
+@pytest.mark.slow
 @settings(max_examples=20, deadline=None)
 @given(
     shape=st.sampled_from([(), (1,), (3, 1, 2, 1)]),

@@ -127,6 +127,7 @@ def test_error_matches_scipy_logm(x64, seed, scale):
         np.testing.assert_allclose(phi[idx], _reference_error(xi[idx], target[idx]), atol=1e-10)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_error_float32_close_to_reference():
     rng = np.random.default_rng(2)
     target = _random_targets(rng, (B, S))
@@ -259,6 +260,7 @@ def test_regularized_covariance_floors_each_block():
         assert np.linalg.cond(sigma[blk, blk]) > 300
 
 
+@pytest.mark.slow
 def test_rotation_consistency_is_the_rotation_block_mahalanobis_of_the_residual(x64):
     """Hand-built: label rotations R* = Exp(phi) Exp(delta) with known delta, so the residual
     Log(Exp(phi)^T R*) is delta; the value is sum_s delta^T S delta averaged over windows with
@@ -366,6 +368,7 @@ def test_gaussian_nll_is_scipy_logpdf_without_its_constant(x64):
         rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_nll_loss_gradients_match_finite_differences(x64):
     """The reduced loss (mean over windows of the sum over steps) and its gradients with
     respect to ξ and log σ, through the SE(3) logarithm, against central differences."""

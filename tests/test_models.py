@@ -31,7 +31,7 @@ def test_output_shapes(mode):
     np.testing.assert_array_equal(m(x), y)  # and off in eval mode
 
 
-@pytest.mark.parametrize("mode", ["raw", "accurate"])
+@pytest.mark.parametrize("mode", [pytest.param("raw", marks=pytest.mark.slow), "accurate"])
 def test_wrong_input_shape_raises(mode):
     m = _model(mode)
     bad = (2, 20, 9) if mode == "raw" else (2, 200, 6)
@@ -39,6 +39,7 @@ def test_wrong_input_shape_raises(mode):
         m(jnp.zeros(bad))
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 @pytest.mark.parametrize("mode", models.MODES)
 def test_learned_initial_states_are_params_with_gradients(mode):
     m = _model(mode)
@@ -79,6 +80,7 @@ def test_normalization_applied():
     np.testing.assert_allclose(m(x + 5.0), y0, atol=1e-5)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_raw_readout_uses_chunk_boundaries():
     """Step i reads the forward state after sample 10i+9 and the backward one after 10i.
 
@@ -166,7 +168,7 @@ def _np_features(m, x):
     return np.concatenate([fwd, bwd], -1)
 
 
-@pytest.mark.parametrize("mode", ["raw", "accurate"])
+@pytest.mark.parametrize("mode", [pytest.param("raw", marks=pytest.mark.slow), "accurate"])
 def test_fused_lstm_matches_float64_numpy_loop(mode):
     m = _model(mode, hidden=16)
     m.set_normalization(np.full(m.input_mean.shape, 0.3), np.full(m.input_std.shape, 1.7),
@@ -180,6 +182,7 @@ def test_fused_lstm_matches_float64_numpy_loop(mode):
     np.testing.assert_allclose(m(x), m.head(features_nnx(m, x)), atol=2e-6, rtol=0)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 @pytest.mark.parametrize("mode", ["raw", "accurate"])
 def test_fused_lstm_gradients_match_autodiff_of_flax_cells(mode):
     """The hand-written VJP against jax autodiff of the nnx.OptimizedLSTMCell scans."""

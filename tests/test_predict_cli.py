@@ -3,28 +3,29 @@ tiny model trained once for the session (``tests/trained.py``): plain CSVs (with
 header), an OxIOD pair with truth (ATE / RTE printed, the TUM file starts at the first true
 pose), a ROS 1 bag holding the IMU alone (no truth: the trajectory and one line saying so),
 the files against Predictor.trajectory, a rate mismatch (EuRoC's 200 Hz against a 100 Hz
-model) and bad input."""
+model) and bad input. Each command is a process of its own, forked from one interpreter that
+imported the libraries once (:func:`helpers.run_mains`); a missing workdir's error is also
+checked in-process (the module's fast test)."""
 
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import real_data_fixtures as F
-from helpers import tiny_train_config
+from helpers import run_mains, tiny_train_config
 
+from experiments import cli
 from pidio_jax import data, evaluation_io
 from pidio_jax.data import rosbag
 from pidio_jax.data.plain_csv import write_plain_csv
+from pidio_jax.errors import WorkdirError
 from pidio_jax.predictor import load_exported, load_predictor
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: A user's file where a part's output would go.
 RECORDING_TEXT = "t,wx,wy,wz,ax,ay,az\n0,0,0,0,0,0,9.8\n"
 
 
-#: The tests that read :func:`results` (a trained model and a dozen subprocesses) are slow.
+#: The tests that read :func:`results` (a trained model and a dozen commands) are slow.
 slow = pytest.mark.slow
 
 
@@ -39,7 +40,7 @@ def trained(trained_accurate, data_cache):
 
 @pytest.fixture(scope="module")
 def results(trained, tmp_path_factory):
-    """Every predict/export subprocess of the module, started together."""
+    """Every predict/export command of the module, started together."""
     workdir, seq = trained
     base = tmp_path_factory.mktemp("predict_out")
     write_plain_csv(base / "synthetic.csv", seq.t, seq.gyro, seq.acc)
@@ -74,19 +75,18 @@ def results(trained, tmp_path_factory):
         "parts": ("--input", base / "gap.csv", "--out", base / "parts.tum"),
         "imu_only": ("--input", base / "imu_only.bag", "--out", base / "imu_only.tum"),
     }
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    procs = {k: subprocess.Popen([sys.executable, "-m", "experiments.predict",
-                                  f"--workdir={workdir}", *[str(a) for a in v]], cwd=REPO,
-                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                 text=True) for k, v in jobs.items()}
-    procs["export"] = subprocess.Popen(
-        [sys.executable, "-m", "experiments.export", f"--workdir={workdir}",
-         f"--out={base / 'model.jaxexport'}"], cwd=REPO, env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True)
-    out = {}
-    for k, p in procs.items():
-        so, se = p.communicate(timeout=900)
-        out[k] = (p.returncode, so, se)
+    write_plain_csv(base / "rec.csv", 0.01 * np.arange(50), np.zeros((50, 3)),
+                    np.zeros((50, 3)))
+    cases = {k: ("experiments.predict", f"--workdir={workdir}", *v) for k, v in jobs.items()}
+    cases["export"] = ("experiments.export", f"--workdir={workdir}",
+                       f"--out={base / 'model.jaxexport'}")
+    cases["missing"] = ("experiments.predict", f"--workdir={base / 'no_such_workdir'}",
+                        f"--input={base / 'rec.csv'}", f"--out={base / 'rec_pred.tum'}")
+    # the predictor's program compiled here first (the tests compare with it): the commands
+    # find it in the session's persistent compilation cache instead of each compiling it
+    load_predictor(workdir).trajectory(seq.t, seq.gyro, seq.acc)
+    out = run_mains(cases, base / "logs", env=dict(os.environ, JAX_PLATFORMS="cpu"),
+                    timeout=900)
     return base, out
 
 
@@ -212,17 +212,25 @@ def test_export_cli_file_matches_the_predictor(trained, results):
                                p.increments(g[:2], a[:2], d[:2]), atol=1e-5)
 
 
-def test_a_missing_workdir_is_one_line_before_anything_is_read_or_written(tmp_path):
-    """The CLI contract on the cheapest path (one subprocess, no model): a --workdir that does
-    not exist is one ``error:`` line naming it, exit 2, and --out is not created."""
-    write_plain_csv(tmp_path / "rec.csv", 0.01 * np.arange(50), np.zeros((50, 3)),
-                    np.zeros((50, 3)))
-    missing, out = tmp_path / "no_such_workdir", tmp_path / "rec_pred.tum"
-    p = subprocess.run([sys.executable, "-m", "experiments.predict", f"--workdir={missing}",
-                        f"--input={tmp_path / 'rec.csv'}", f"--out={out}"], cwd=REPO,
-                       env=dict(os.environ, JAX_PLATFORMS="cpu"), capture_output=True,
-                       text=True, timeout=300)
-    assert p.returncode == 2, p.stderr[-3000:]
-    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
-    assert len(errors) == 1 and str(missing) in errors[0] and "Traceback" not in p.stderr
-    assert not out.exists()
+@slow
+def test_a_missing_workdir_is_one_line_before_anything_is_read_or_written(results):
+    """The CLI contract on the cheapest path (no model): a --workdir that does not exist is
+    one ``error:`` line naming it, exit 2, and --out is not created."""
+    base, out = results
+    rc, _, se = out["missing"]
+    assert rc == 2, se[-3000:]
+    errors = [ln for ln in se.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and str(base / "no_such_workdir") in errors[0], se[-3000:]
+    assert "Traceback" not in se
+    assert not (base / "rec_pred.tum").exists()
+
+
+def test_a_missing_workdir_is_a_user_error_naming_it(tmp_path):
+    """In-process: what predict loads a workdir with refuses a missing one as a user error
+    that the CLI prints as one line naming it, exit 2."""
+    missing = tmp_path / "no_such_workdir"
+    with pytest.raises(WorkdirError) as e:
+        load_predictor(str(missing))
+    code, line = cli.failure(e.value)
+    assert code == 2 and str(missing) in line and "\n" not in line, line
+    assert not missing.exists()

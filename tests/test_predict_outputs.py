@@ -3,22 +3,28 @@ output, recognised by its header line (never its --input or a recording), a fold
 under a file is one line ``error: ...`` (exit 2) for both, export writes atomically (a full disk
 names --out and leaves no temporary file) and its file carries a digest that the loader checks.
 
-The mains define their absl flags when imported (predict's and export's clash), so what needs
-them runs in a subprocess of its own; the checks run before any model is loaded, so no
-workdir is trained."""
+The checks predict makes (:func:`pidio_jax.evaluation_io.check_predict_outputs`,
+:func:`pidio_jax.data.inputs.read_input`) run in-process; the commands, each in a process of
+its own (:func:`helpers.run_mains`), on workdirs that are missing or written without training.
+The mains define their absl flags when imported (predict's and export's clash), so the export
+of a tiny untrained model runs in a subprocess of its own."""
 
-import json
 import os
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import run_mains, tiny_model_config, write_workdir
 
 from experiments import cli
+from pidio_jax import evaluation_io
+from pidio_jax.data.inputs import read_input
+from pidio_jax.data.plain_csv import write_plain_csv
 from pidio_jax.predictor import load_exported, pack_exported
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -30,32 +36,6 @@ def _run(script, *args, timeout=300):
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=REPO)
     return subprocess.run([sys.executable, "-c", textwrap.dedent(script), *map(str, args)],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
-
-
-CHECKS = """
-    import json, sys, warnings
-    from experiments import predict
-    base, cases, out = sys.argv[1], json.loads(sys.argv[2]), {}
-    for name, (path, inp) in cases.items():
-        try:
-            predict.evaluation_io.check_predict_outputs(path, [path], input_path=inp)
-            out[name] = "ok"
-        except Exception as e:
-            out[name] = f"{type(e).__name__}: {e}"
-    for name, (path, fmt) in {"oxiod": (base + "/imu1.csv", "oxiod"),
-                              "euroc": (base + "/euroc", "euroc")}.items():
-        try:
-            predict.read_input(path, fmt)
-            out[name] = "ok"
-        except Exception as e:
-            out[name] = f"{type(e).__name__}: {e}"
-    with warnings.catch_warnings(record=True) as w:
-        warnings.simplefilter("always")
-        parts = predict.read_input(base + "/gap.csv", "csv", 0.2)
-    out["gap"] = [[int(p.t.size), float(p.t[0])] for p in parts], len(w)
-    out["part_paths"] = predict.part_paths(base + "/o.tum", 2)
-    print(json.dumps(out))
-"""
 
 
 @pytest.fixture(scope="module")
@@ -102,9 +82,25 @@ def checked(tmp_path_factory):
         "link": (str(base / "link.txt"), rec),
         "new_folder": (str(base / "new" / "sub" / "o.tum"), rec),
     }
-    res = _run(CHECKS, base, json.dumps(cases))
-    assert res.returncode == 0, res.stderr[-3000:]
-    return base, json.loads(res.stdout.strip().splitlines()[-1])
+    out = {}
+    for name, (path, inp) in cases.items():
+        try:
+            evaluation_io.check_predict_outputs(path, [path], input_path=inp)
+            out[name] = "ok"
+        except Exception as e:  # noqa: BLE001 - the test compares the type and message
+            out[name] = f"{type(e).__name__}: {e}"
+    for name, (path, fmt) in {"oxiod": (f"{base}/imu1.csv", "oxiod"),
+                              "euroc": (f"{base}/euroc", "euroc")}.items():
+        try:
+            read_input(path, fmt)
+            out[name] = "ok"
+        except Exception as e:  # noqa: BLE001 - the test compares the type and message
+            out[name] = f"{type(e).__name__}: {e}"
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        parts = read_input(f"{base}/gap.csv", "csv", 0.2)
+    out["gap"] = [[int(p.t.size), float(p.t[0])] for p in parts], len(w)
+    return base, out
 
 
 def test_predict_refuses_its_input_and_any_file_it_did_not_write(checked):
@@ -160,18 +156,34 @@ def test_predict_splits_a_plain_csv_at_a_gap_with_one_warning(checked):
     base, out = checked
     parts, warnings = out["gap"]
     assert parts == [[300, 0.0], [200, 8.0]] and warnings == 1
-    assert out["part_paths"] == [f"{base}/o_part1.tum", f"{base}/o_part2.tum"]
 
 
 # ------------------------------------------------------------------------- the commands
 
 
-@pytest.mark.slow  # five subprocesses that import jax
-def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
+#: A 6-s bridge: a 5.01 s gap is bridged, a 13.01 s one splits the recording.
+BRIDGE_S = 6.0
+
+
+@pytest.fixture(scope="module")
+def commands(tmp_path_factory):
+    """The commands, each in a process of its own, run together: five that stop at a bad
+    --out or --workdir (nothing loaded), and predict on a workdir written without training
+    whose model bridges :data:`BRIDGE_S` (a recording of three 3-s pieces, 5.01 s and 13.01 s
+    apart). Returns (folder, {name: (exit status, stdout, stderr)})."""
+    tmp_path = tmp_path_factory.mktemp("commands")
     rec = tmp_path / "rec.txt"
     rec.write_text(RECORDING)
     (tmp_path / "d.jaxexport").mkdir()
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    gaps = tmp_path_factory.mktemp("gaps")
+    config = tiny_model_config("raw")
+    config.data.max_bridge_s = BRIDGE_S
+    write_workdir(str(gaps / "model"), config, [(4, 1.0)])
+    t = np.concatenate([0.01 * np.arange(300), 8.0 + 0.01 * np.arange(300),
+                        24.0 + 0.01 * np.arange(300)])
+    rng = np.random.default_rng(0)
+    write_plain_csv(gaps / "rec.csv", t, rng.normal(0, 0.1, (900, 3)),
+                    rng.normal(0, 0.1, (900, 3)) + [0, 0, 9.81])
     jobs = {
         "predict_input": ["experiments.predict", f"--workdir={tmp_path}/none", f"--input={rec}",
                           f"--out={rec}"],
@@ -182,11 +194,19 @@ def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
         "evaluate_file": ["experiments.evaluate", f"--workdir={rec}"],
         "predict_empty": ["experiments.predict", "--workdir=", f"--input={rec}",
                           f"--out={tmp_path}/o.tum"],
+        "gaps": ["experiments.predict", f"--workdir={gaps / 'model'}",
+                 f"--input={gaps / 'rec.csv'}", f"--out={gaps / 'o.tum'}"],
     }
-    procs = {k: subprocess.Popen([sys.executable, "-m", *v], cwd=REPO, env=env, text=True,
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-             for k, v in jobs.items()}
-    got = {k: (p.wait(300), p.stderr.read().strip()) for k, p in procs.items()}
+    res = run_mains(jobs, tmp_path_factory.mktemp("logs"),
+                    env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    return tmp_path, gaps, res
+
+
+@pytest.mark.slow  # five commands (one interpreter's imports, forked)
+def test_the_commands_end_with_one_line_and_leave_the_files(commands):
+    tmp_path, _, res = commands
+    rec = tmp_path / "rec.txt"
+    got = {k: (rc, err.strip()) for k, (rc, _, err) in res.items() if k != "gaps"}
     assert got["predict_input"] == (2, f"error: --out={rec} is the --input ({rec}); refusing to "
                                        "write there: choose another --out")
     assert got["export_folder"] == (2, f"error: --out={tmp_path}/d.jaxexport: is a folder; give "
@@ -200,41 +220,25 @@ def test_the_commands_end_with_one_line_and_leave_the_files(tmp_path):
     assert os.listdir(tmp_path / "d.jaxexport") == []
 
 
-@pytest.mark.slow  # two predict subprocesses on a workdir written without training
-def test_predict_splits_at_gaps_over_the_models_max_bridge_s(tmp_path):
-    from helpers import tiny_model_config, write_workdir
-
-    from pidio_jax.data.plain_csv import write_plain_csv
-
-    workdirs = {}
-    for bridge in (0.2, 6.0):
-        config = tiny_model_config("raw")
-        config.data.max_bridge_s = bridge
-        workdirs[bridge] = str(tmp_path / f"model_{bridge}")
-        write_workdir(workdirs[bridge], config, [(4, 1.0)])
-    t = np.concatenate([0.01 * np.arange(300), 8.0 + 0.01 * np.arange(300)])  # a 5.01 s gap
-    rng = np.random.default_rng(0)
-    write_plain_csv(tmp_path / "rec.csv", t, rng.normal(0, 0.1, (600, 3)),
-                    rng.normal(0, 0.1, (600, 3)) + [0, 0, 9.81])
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    procs = {b: subprocess.Popen(
-        [sys.executable, "-m", "experiments.predict", f"--workdir={w}",
-         f"--input={tmp_path / 'rec.csv'}", f"--out={tmp_path / f'o_{b}.tum'}"], cwd=REPO,
-        env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        for b, w in workdirs.items()}
-    got = {b: (p.wait(300), p.stdout.read(), p.stderr.read()) for b, p in procs.items()}
-    rc, out, err = got[0.2]
+@pytest.mark.slow  # a predict command on a workdir written without training
+def test_predict_splits_at_gaps_over_the_models_max_bridge_s(commands):
+    """The model's ``data.max_bridge_s`` (6 s, not the default 0.2 s) decides: the 5.01 s gap
+    is bridged, the 13.01 s one splits the recording in two parts (one warning), written to
+    ``o_part1.tum`` and ``o_part2.tum``, the second starting after the gap."""
+    _, gaps, res = commands
+    rc, out, err = res["gaps"]
     assert rc == 0, err[-3000:]
-    assert err.count("time gap(s) over 0.2 s") == 1
+    assert err.count(f"time gap(s) over {BRIDGE_S:g} s") == 1, err
     assert "rec.csv: 2 parts" in out
-    assert (tmp_path / "o_0.2_part1.tum").is_file() and (tmp_path / "o_0.2_part2.tum").is_file()
-    times = [float(ln.split()[0]) for ln in (tmp_path / "o_0.2_part2.tum").read_text().split("\n")
-             if ln.strip() and not ln.startswith("#")]  # after predict's header line
-    assert times[0] == 8.0  # the second part starts after the gap: no pose chained across it
-    rc, out, err = got[6.0]  # the model bridges 6 s: one part, no warning
-    assert rc == 0, err[-3000:]
-    assert "time gap" not in err and (tmp_path / "o_6.0.tum").is_file()
-    assert not (tmp_path / "o_6.0_part1.tum").exists()
+    assert sorted(p.name for p in gaps.glob("o*.tum")) == ["o_part1.tum", "o_part2.tum"]
+
+    def times(name):  # after predict's header line
+        return [float(ln.split()[0]) for ln in (gaps / name).read_text().split("\n")
+                if ln.strip() and not ln.startswith("#")]
+
+    first, second = times("o_part1.tum"), times("o_part2.tum")
+    assert first[0] == 0.0 and 8.0 <= first[-1] < 11.0  # across the bridged gap
+    assert second[0] == 24.0  # no pose chained across the split
 
 
 EXPORT = """

@@ -121,12 +121,14 @@ def test_best_and_latest_load_their_own_steps(workdir):
     assert load_predictor(path, "latest").info["step"] == LATEST
 
 
+@pytest.mark.slow  # restores a checkpoint
 def test_loading_prints_no_orbax_metadata_warning(workdir, caplog):
     caplog.set_level("DEBUG")
     load_predictor(workdir[0], "latest")
     assert not [r for r in caplog.records if "Metadata file" in r.getMessage()]
 
 
+@pytest.mark.slow  # writes two workdirs
 def test_a_reproduce_folder_names_its_model_workdirs(tmp_path, workdir):
     for name in ("raw_seed0", "accurate_seed0"):  # as experiments.reproduce lays them out
         write_workdir(str(tmp_path / name), workdir[1], STEPS[:1])
@@ -141,6 +143,7 @@ def test_a_reproduce_folder_names_its_model_workdirs(tmp_path, workdir):
 # -------------------------------------------------------------------------- the start pose
 
 
+@pytest.mark.slow  # compiles the model
 def test_a_start_pose_multiplies_the_identity_start_trajectory_on_the_left(predictor):
     t, gyro, acc = driving_like(1, seconds=3.0, t0=7.0)
     start = np.eye(4)
@@ -180,6 +183,7 @@ def _expected_failures(t, gyro, acc, norm, window=40):
     return order, z, r
 
 
+@pytest.mark.slow  # compiles the model
 def test_a_driving_model_warns_once_for_a_handheld_recording(predictor, workdir):
     norm = workdir[3]
     assert (INPUT_MEAN_LIMIT, INPUT_SPREAD_LIMIT) == (4.0, 4.0)
@@ -215,6 +219,7 @@ def test_a_driving_model_warns_once_for_a_handheld_recording(predictor, workdir)
                                     (t[600:], gyro[600:], acc[600:])) is not None
 
 
+@pytest.mark.slow  # compiles pi_features
 def test_a_pi_net_compares_its_pi_features():
     """A PI-Net's normalisation is of PI features: a driving-like recording against the PI
     features of another one passes, a handheld-like one fails."""
@@ -242,6 +247,7 @@ def _run(*args):
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow  # runs experiments.predict
 def test_predict_writes_the_trajectory_and_warns_once_for_a_handheld_recording(
         tmp_path, workdir, predictor):
     path = workdir[0]
@@ -264,6 +270,7 @@ def test_predict_writes_the_trajectory_and_warns_once_for_a_handheld_recording(
     assert "-> " + str(tmp_path / "phone_pred.tum") in res.stdout
 
 
+@pytest.mark.slow  # runs experiments.predict
 def test_predict_on_a_reproduce_folder_names_the_model_workdirs(tmp_path, workdir):
     for name in ("forster_seed0", "raw_seed0"):
         write_workdir(str(tmp_path / "repro" / name), workdir[1], STEPS[:1])
@@ -278,6 +285,7 @@ def test_predict_on_a_reproduce_folder_names_the_model_workdirs(tmp_path, workdi
     assert not (tmp_path / "drive_pred.tum").exists()
 
 
+@pytest.mark.slow  # runs experiments.export
 def test_export_writes_a_file_that_gives_the_predictors_increments(tmp_path, workdir,
                                                                   predictor):
     out = tmp_path / "model.jaxexport"

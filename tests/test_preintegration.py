@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from helpers import hat, random_window
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 import pidio_jax as pj
 from pidio_jax import lie
@@ -54,7 +52,7 @@ def _rel(a, b):
 
 
 @pytest.mark.parametrize("rate,use_jit", [(r, True) for r in (1e-8, 1e-4, 1e-2, 1.0, 10.0)]
-                         + [(1e-8, False), (10.0, False)])
+                         + [pytest.param(r, False, marks=pytest.mark.slow) for r in (1e-8, 10.0)])
 def test_accurate_is_exact_float64(rate, use_jit, x64):
     """The accurate preintegration equals the product of 5x5 matrix exponentials to 1e-10 over
     rates from 1e-8 to 10 rad/s (one compiled program for all five); eagerly at the two ends
@@ -82,6 +80,7 @@ def test_accurate_is_exact_float32(rate):
         assert _rel(got, ref) < 1e-5
 
 
+@pytest.mark.slow
 def test_forster_error_is_first_order_in_theta(x64):
     """Forster's error against the exact solution shrinks in proportion to theta = |w| dt."""
     rng = np.random.default_rng(3)
@@ -134,6 +133,7 @@ def test_scan_associative_and_numpy_loop_agree(method, x64):
         np.testing.assert_allclose(a[-1], total, rtol=1e-12, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_two_halves_compose_to_whole(x64):
     """compose(first half, second half) equals the whole window. The halves are 100 samples
     each (one compiled program for both) but hold different data (rates, forces and dt), so
@@ -148,11 +148,13 @@ def test_two_halves_compose_to_whole(x64):
 
 
 @pytest.mark.slow
-@settings(max_examples=5, deadline=None)
-@given(shape=st.sampled_from([(), (1,), (3, 1, 2)]), seed=st.integers(0, 1000),
-       method=st.sampled_from(["accurate", "forster"]))
-def test_batching_equals_python_loop(shape, seed, method):
-    rng = np.random.default_rng(seed)
+@pytest.mark.parametrize("shape,method", [((3, 1, 2), "accurate"), ((1,), "forster")])
+def test_batching_equals_python_loop(shape, method):
+    """Batched preintegrate and pi_features (a multi-axis batch with a size-1 axis, and a
+    single-window batch) equal the one-window calls window by window, the flattened batch,
+    vmap and the associative algorithm (1e-5, float32). Each case compiles its own programs
+    (every batch shape is one), so two cases cover both methods and both kinds of batch."""
+    rng = np.random.default_rng(len(shape))
     gyro = rng.normal(size=shape + (40, 3)).astype(np.float32)
     acc = (rng.normal(size=shape + (40, 3)) * 3).astype(np.float32)
     dt = rng.uniform(0.008, 0.012, size=shape + (40,)).astype(np.float32)
@@ -176,6 +178,7 @@ def test_batching_equals_python_loop(shape, seed, method):
     np.testing.assert_allclose(par, feats, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_pi_features_definition(x64):
     """Each feature row is [Log dR, dv, dp] of the chunk's own preintegration."""
     rng = np.random.default_rng(2)
@@ -259,6 +262,7 @@ def test_gradient_matches_finite_differences(x64, method):
                                        err_msg=f"{method} input {arg} at {idx}")
 
 
+@pytest.mark.slow
 def test_gradient_keeps_only_the_scan_carry():
     """Reverse mode through pi_features stores the 16-array carry per sample, not every
     intermediate of the increment (the chunk scan's body is rematerialised): ~100 bytes of
@@ -270,6 +274,7 @@ def test_gradient_keeps_only_the_scan_carry():
     assert temp / (b * 200) < 160, f"{temp / (b * 200):.0f} bytes of temporaries per sample"
 
 
+@pytest.mark.slow
 def test_predict_matches_world_frame_integration(x64):
     """predict(state_i, pim) equals integrating the world-frame trajectory sample by sample."""
     rng = np.random.default_rng(4)
@@ -372,6 +377,7 @@ def test_bad_input_raises_clear_error(kwargs, match):
             pj.preintegrate(args["gyro"], args["acc"], args["dt"], method=method)
 
 
+@pytest.mark.slow
 def test_checked_variant_raises_under_jit():
     pi = pj.checked(pj.pi_features, chunk=10, method="accurate")
     good = pi(np.zeros((20, 3), np.float32), np.ones((20, 3), np.float32), np.float32(0.01))

@@ -52,6 +52,7 @@ def _constant_track(w, f, seconds=2.5, rate=1000.0):
     return ps.Track("constant", rate, t, np.tile(w, (m, 1)), np.tile(f, (m, 1)), rot, vel, pos)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_constant_inputs_accurate_exact_forster_not():
     w, f = np.array([0.3, -0.5, 1.2]), np.array([0.5, 1.0, 9.0])
     track = _constant_track(w, f)
@@ -193,6 +194,7 @@ def test_euroc_tracks_subtract_the_true_biases(tmp_path):
         assert med[m]["rot"] < 0.05 and med[m]["vel"] < 0.02, med
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_command_line(tmp_path, jax_cache):
     out = tmp_path / "study"
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=jax_cache,

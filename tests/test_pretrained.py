@@ -138,6 +138,7 @@ def test_an_unknown_name_lists_the_shipped_models():
                                    "model 'nope'") and "\n" not in str(e.value)
 
 
+@pytest.mark.slow  # two subprocesses (~5 s of imports)
 def test_the_commands_refuse_an_unknown_name_and_list_the_models(tmp_path):
     """Two subprocesses started together (the CLI's one error line and exit status 2, and the
     listing of ``python -m experiments.pretrained``)."""

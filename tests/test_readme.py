@@ -87,8 +87,13 @@ def _env() -> dict:
 
 def run_page(path: pathlib.Path, cwd: pathlib.Path = ROOT) -> subprocess.CompletedProcess:
     """Runs the python blocks of one markdown file in a fresh process started in ``cwd``;
-    returns its result."""
+    returns its result. On a page other than README.md a block that is, character for
+    character, one of README.md's is left out: README.md's own run runs it (a page that
+    repeats the README's snippet must hold it as its own block, its other lines apart)."""
     blocks = python_blocks(path.read_text(encoding="utf-8"))
+    if path != ROOT / "README.md":
+        readme = {code for _, code in python_blocks((ROOT / "README.md").read_text("utf-8"))}
+        blocks = [(line, code) for line, code in blocks if code not in readme]
     page = path.relative_to(ROOT).as_posix()
     script = f"BLOCKS = {blocks!r}\nPAGE = {page!r}\n" + _RUNNER
     return subprocess.run([sys.executable, "-c", script], cwd=cwd, env=_env(),
@@ -100,6 +105,17 @@ def test_python_blocks_extraction():
     text = ("# t\n\n```python\nx = 1\n```\n\n<!-- skip-test -->\n\n```python\nundefined\n```\n"
             "```bash\nls\n```\n```python\ny = x + 1\n```\n")
     assert python_blocks(text) == [(3, "x = 1\n"), (15, "y = x + 1\n")]
+
+
+def test_a_page_repeating_a_readme_block_runs_only_its_own(tmp_path, monkeypatch):
+    """A docs page's block equal to one of README.md's is run by README.md's test only; the
+    page's other blocks still run (here: the one that fails)."""
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    (tmp_path / "README.md").write_text("```python\nraise SystemExit(3)\n```\n")
+    page = tmp_path / "page.md"
+    page.write_text("```python\nraise SystemExit(3)\n```\n\n```python\nraise SystemExit(4)\n"
+                    "```\n")
+    assert run_page(page, cwd=tmp_path).returncode == 4
 
 
 def test_readme_has_runnable_blocks():

@@ -384,6 +384,7 @@ def _reproduce(*args) -> subprocess.Popen:
                             env={**os.environ, "JAX_PLATFORMS": "cpu"})
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_reproduce_figures_only(tmp_path):
     good, bad = tmp_path / "good", tmp_path / "bad"
     _fake_reproduce_dir(good, 2)

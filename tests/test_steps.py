@@ -28,11 +28,16 @@ def _problem(seed=0):
     return graphdef, params, other, x, y, np.eye(6, dtype=np.float32)
 
 
-def _state(params, other, tx, own=None):
+def _state(params, other, tx, own=None, step=0):
+    """The state as the training loop holds it: every leaf replicated on the mesh, so the
+    state a step returns has the same layout as the one it took (one compile per step)."""
     trained = {"model": params, **(own or {})}
-    return steps.TrainState(np.uint32(0), trained, tx.init(trained), jax.random.key(0), other)
+    repl = jax.sharding.NamedSharding(steps.make_mesh(), jax.sharding.PartitionSpec())
+    return jax.device_put(steps.TrainState(np.uint32(step), trained, tx.init(trained),
+                                           jax.random.key(0), other), repl)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_train_step_is_one_sgd_step_on_the_geodesic_loss_of_the_named_batch():
     graphdef, params, other, x, y, sigma_inv = _problem()
     lr = 0.05
@@ -45,7 +50,7 @@ def test_train_step_is_one_sgd_step_on_the_geodesic_loss_of_the_named_batch():
         out = nnx.merge(graphdef, p, other)(jnp.asarray(x[rows]), deterministic=True)
         return losses.geodesic_loss(out, y[rows], sigma_inv)
 
-    want_loss, grads = jax.value_and_grad(reference)(params)
+    want_loss, grads = jax.jit(jax.value_and_grad(reference))(params)
     np.testing.assert_allclose(loss, want_loss, rtol=1e-6)
     flat_g = jnp.concatenate([g.ravel() for g in jax.tree.leaves(grads)])
     np.testing.assert_allclose(gnorm, jnp.linalg.norm(flat_g), rtol=1e-5)
@@ -55,6 +60,7 @@ def test_train_step_is_one_sgd_step_on_the_geodesic_loss_of_the_named_batch():
     assert int(new.step) == 1 and int(state.step) == 0
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_the_gathered_step_is_the_step_on_the_indexed_windows():
     graphdef, params, other, x, y, sigma_inv = _problem(1)
     tx = optax.adam(1e-2)
@@ -109,6 +115,7 @@ class _Toy:
         return {"toy_scale": float(params["toy"]["scale"])}
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_an_extension_trains_its_own_state_with_its_loss_terms():
     graphdef, params, other, x, y, sigma_inv = _problem(2)
     lr = 0.1
@@ -137,6 +144,7 @@ def test_an_end_to_end_config_without_its_extension_is_one_line_naming_it(tmp_pa
     assert not os.path.exists(tmp_path / "w")  # refused before the workdir is made
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_the_optimizer_state_advances_with_each_step():
     """Two Adam steps on one batch equal optax's Adam applied twice by hand (its moments and
     count carried from the first step into the second)."""
@@ -150,13 +158,16 @@ def test_the_optimizer_state_advances_with_each_step():
         out = nnx.merge(graphdef, p["model"], other)(jnp.asarray(x[rows]), deterministic=True)
         return losses.geodesic_loss(out, y[rows], sigma_inv)
 
+    @jax.jit
+    def by_hand(p, opt_state):  # optax's Adam, written out here around the reference loss
+        updates, opt_state = tx.update(jax.grad(reference_loss)(p), opt_state, p)
+        return optax.apply_updates(p, updates), opt_state
+
     state = _state(params, other, tx)
     want_params, want_opt = {"model": params}, tx.init({"model": params})
     for _ in range(2):
         state, _, _ = fns.train_step(state, batch)
-        grads = jax.grad(reference_loss)(want_params)
-        updates, want_opt = tx.update(grads, want_opt, want_params)
-        want_params = optax.apply_updates(want_params, updates)
+        want_params, want_opt = by_hand(want_params, want_opt)
     assert int(state.step) == 2
     assert int(state.opt_state[0].count) == 2  # ScaleByAdamState of the chain's first part
     for got, want in zip(jax.tree.leaves(state.params), jax.tree.leaves(want_params),
@@ -164,6 +175,7 @@ def test_the_optimizer_state_advances_with_each_step():
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_the_dropout_key_of_a_step_is_the_base_key_folded_in_with_the_step():
     """With dropout on, the loss of a step at ``step`` k is the loss under the dropout key
     ``fold_in(rng, k)``: other steps draw other masks (other losses) from the same state."""
@@ -176,18 +188,17 @@ def test_the_dropout_key_of_a_step_is_the_base_key_folded_in_with_the_step():
     rows = np.arange(4)
     base = _state(params, other, tx)
     got = {}
+    reference = jax.jit(lambda key: losses.geodesic_loss(nnx.merge(graphdef, params, other)(
+        jnp.asarray(x[rows]), deterministic=False, rngs=key), y[rows], sigma_inv))
     for k in (0, 1, 5):
-        _, loss, _ = fns.train_step(base._replace(step=np.uint32(k)),
+        _, loss, _ = fns.train_step(_state(params, other, tx, step=k),
                                     steps.Batch(x[rows], y[rows], {}))
-        key = jax.random.fold_in(base.rng, k)
-        out = nnx.merge(graphdef, params, other)(jnp.asarray(x[rows]), deterministic=False,
-                                                 rngs=key)
-        np.testing.assert_allclose(loss, losses.geodesic_loss(out, y[rows], sigma_inv),
-                                   rtol=1e-6)
+        np.testing.assert_allclose(loss, reference(jax.random.fold_in(base.rng, k)), rtol=1e-6)
         got[k] = float(loss)
     assert len(set(got.values())) == 3, got
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_evaluate_loss_is_the_mean_over_windows_with_a_smaller_last_batch():
     """7 of 8 windows in batches of 3 (3 + 3 + 1): the mean of the 7 per-window geodesic
     losses, each computed alone, not the mean of the three batch means."""

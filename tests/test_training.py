@@ -300,6 +300,7 @@ def test_early_stopping_state_counts_epochs_since_the_best():
     assert training.early_stopping_state(recs, 24) == (3.0, 4, 1)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_early_stopping_stops_resumes_and_is_idempotent(tmp_path, cache_dir, monkeypatch):
     """Scripted validation losses (no improvement after epoch 2, patience 2): the run stops after
     epoch 4, an interrupted run stops at the same step, and a rerun of a stopped run is a no-op
@@ -412,6 +413,7 @@ class _FourDevices:
     devices = np.empty(4, object)
 
 
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_batch_not_divisible_over_the_devices_is_refused_before_writing(tmp_path, cache_dir,
                                                                         monkeypatch):
     with pytest.raises(ConfigError, match="batch_size=3 is not a multiple of the 2 devices"):
