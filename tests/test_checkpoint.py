@@ -1,7 +1,7 @@
 """The checkpoint format (``pidio_jax.checkpoint``): restore targets replicated over the current
 devices and the classification of restore failures (a topology mismatch is not damage). A
-workdir trained on 4 CPU devices that evaluates on 1 and on 2 and resumes on 1 is
-tests/test_cli_parallel.py's, beside the 4-device run it reuses."""
+workdir trained on 4 CPU devices (2 processes of 2) that evaluates and resumes on 1 is
+tests/test_cli_parallel.py's, beside the multi-process run it reuses."""
 
 import json
 import os

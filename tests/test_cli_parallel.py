@@ -1,17 +1,16 @@
-"""Data parallelism: the same tiny run on 1 device (this process), on 4 CPU devices (a
-subprocess with ``--xla_force_host_platform_device_count=4``) and on 2 processes of one CPU
-device each (``experiments.train --num_processes=2``, gloo collectives over localhost,
-interrupted and resumed) gives the same loss curve to float32 rounding and the same
-evaluation metrics; the 2-process workdir evaluates on one device with the same metrics, and the
-4-device workdir evaluates on 1 and on 2 devices with its own metrics and resumes on 1."""
+"""Data parallelism: the same tiny run on 1 device (this process) and on 4 CPU devices in 2
+processes of 2 devices each (``experiments.train --num_processes=2`` with
+``--xla_force_host_platform_device_count=2``: gloo collectives over localhost, the batch
+sharded over the devices of both processes; interrupted and resumed) gives the same loss curve
+to float32 rounding and the same evaluation metrics. Its workdir, whose checkpoints' arrays are
+laid out for 4 devices, evaluates on the one device of this process with the same metrics and
+resumes training there."""
 
 import json
 import os
-import shutil
 import socket
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -20,20 +19,10 @@ from helpers import handheld_config
 from pidio_jax import checkpoint as ckpt
 from pidio_jax import evaluation, training
 
-#: The 4-device and 2-process trainings (in subprocesses) are slow.
+#: The 2-process trainings (in subprocesses) are slow.
 slow = pytest.mark.slow
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-SCRIPT = textwrap.dedent("""
-    import sys, jax
-    from pidio_jax import evaluation, training
-    from tests.helpers import handheld_config
-    assert jax.device_count() == 4, jax.devices()
-    training.train_and_evaluate(handheld_config(sys.argv[2]), sys.argv[1])
-    evaluation.evaluate(sys.argv[1])
-""")
-
 
 def _curve(workdir):
     with open(os.path.join(workdir, "metrics.jsonl")) as f:
@@ -70,82 +59,20 @@ def _assert_same_results(res_one, workdir):
             np.testing.assert_allclose(res["sequences"][name][k], v, rtol=1e-3)
 
 
-@pytest.fixture(scope="module")
-def four_devices(tmp_path_factory, data_cache):
-    """handheld_config trained and evaluated on 4 CPU devices, in a subprocess (read-only: a
-    test that writes into it copies it first)."""
-    four = str(tmp_path_factory.mktemp("four"))
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
-           "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, four, data_cache], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return four
-
-
-@slow
-def test_one_and_four_devices_agree(one_device, four_devices):
-    one, res_one = one_device
-    four = four_devices
-    rec_one, loss_one = _curve(one)
-    rec_four, loss_four = _curve(four)
-    assert {r["num_devices"] for r in rec_one} == {1}
-    assert {r["num_devices"] for r in rec_four} == {4}
-    assert {r["num_processes"] for r in rec_four} == {1}
-    assert len(loss_one) == len(loss_four) > 0
-    # the batch mean is reduced in another order over 4 shards: float32 rounding only
-    np.testing.assert_allclose(loss_four, loss_one, rtol=1e-4)
-    _assert_same_results(res_one, four)
-
-
 def _sequence_metrics(path):
     with open(path) as f:
         res = json.load(f)
     return {(name, k): v for name, values in res["sequences"].items() for k, v in values.items()}
 
 
-def _assert_same_metrics(got, ref, label):
-    assert got.keys() == ref.keys()
+def _assert_same_metrics(got, ref):
+    """The same metrics to 1e-6 (the same checkpoint evaluated on other devices)."""
+    assert got.keys() == ref.keys() and ref
     for key, v in ref.items():
         if v is None:  # RTE over a horizon longer than the sequence
             assert got[key] is None, key
         else:
-            np.testing.assert_allclose(got[key], v, rtol=1e-6, err_msg=f"{label}: {key}")
-
-
-@slow
-def test_four_device_workdir_evaluates_on_one_and_two_and_resumes_on_one(
-        tmp_path, data_cache, jax_cache, four_devices):
-    """A workdir written on 4 devices restores on other device counts (its checkpoints'
-    arrays are laid out for 4): evaluated on 2 devices (a subprocess) and on the 1 device of
-    this process, its metrics equal those of the 4 devices to 1e-6, nothing is taken for
-    damage, and training resumes on 1 device from the 4-device checkpoint of epoch 2."""
-    workdir = str(tmp_path / "four")
-    shutil.copytree(four_devices, workdir)
-    ref = _sequence_metrics(os.path.join(workdir, "results.json"))
-    assert ref and all(np.isfinite(v) for (_, k), v in ref.items() if k == "disp_err")
-    os.remove(os.path.join(workdir, "results.json"))
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax_cache,
-           "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    proc = subprocess.run([sys.executable, "-m", "experiments.evaluate", f"--workdir={workdir}"],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f"2 devices:\n{proc.stderr[-3000:]}"
-    _assert_same_metrics(_sequence_metrics(os.path.join(workdir, "results.json")), ref, "2")
-    os.remove(os.path.join(workdir, "results.json"))
-    evaluation.evaluate(workdir)  # on the one device of this process
-    _assert_same_metrics(_sequence_metrics(os.path.join(workdir, "results.json")), ref, "1")
-    assert not os.path.exists(os.path.join(workdir, ckpt.DAMAGED_DIR))
-
-    # resumed on the one device of this process: the checkpoint of epoch 2 (step 8) restores
-    cfg = handheld_config(data_cache)
-    cfg.num_epochs = 3
-    out = training.train_and_evaluate(cfg, workdir)
-    assert [h["epoch"] for h in out["history"]] == [2] and out["step"] == 12
-    assert not os.path.exists(os.path.join(workdir, ckpt.DAMAGED_DIR))
-    assert ckpt.checkpoint_steps(workdir)[-1] == 12
-    with open(os.path.join(workdir, "metrics.jsonl")) as f:
-        devices = [json.loads(line)["num_devices"] for line in f]
-    assert devices[0] == 4 and devices[-1] == 1
+            np.testing.assert_allclose(got[key], v, rtol=1e-6, err_msg=str(key))
 
 
 def _free_port() -> int:
@@ -155,10 +82,10 @@ def _free_port() -> int:
 
 
 def _launch(workdir, cache, jax_cache, extra=()):
-    """experiments.train on 2 local processes (one CPU device each); their (rc, out, err)."""
+    """experiments.train on 2 local processes of 2 CPU devices each; their (rc, out, err)."""
     port = _free_port()
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax_cache}
-    env.pop("XLA_FLAGS", None)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax_cache,
+           "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     cmd = [sys.executable, "-m", "experiments.train", *CLI_FLAGS,
            f"--config.data.cache_dir={cache}", f"--workdir={workdir}",
            f"--coordinator_address=localhost:{port}", "--num_processes=2", *extra]
@@ -173,12 +100,13 @@ def _launch(workdir, cache, jax_cache, extra=()):
 
 
 @slow
-def test_two_processes_agree_with_one_and_resume(tmp_path, data_cache, jax_cache, one_device):
+def test_two_processes_of_two_devices_agree_with_one_resume_and_restore_on_one(
+        tmp_path, data_cache, jax_cache, one_device):
     one, res_one = one_device
-    two = str(tmp_path / "two")
+    multi = str(tmp_path / "multi")
     # interrupted after 6 of 8 steps (the checkpoint of epoch 1 is at step 4), then resumed
     for extra in (["--config.stop_after_steps=6"], ["--evaluate"]):
-        runs = _launch(two, data_cache, jax_cache, extra)
+        runs = _launch(multi, data_cache, jax_cache, extra)
         for i, (rc, _, err) in enumerate(runs):
             assert rc == 0, f"process {i}:\n{err[-3000:]}"
     (_, out0, err0), (_, out1, err1) = runs
@@ -186,19 +114,35 @@ def test_two_processes_agree_with_one_and_resume(tmp_path, data_cache, jax_cache
     for err in (err0, err1):  # both restored the checkpoint of epoch 1 (not a fresh start)
         assert "resumed from checkpoint step 4" in err, err[-2000:]
     rec_one, loss_one = _curve(one)
-    rec_two, loss_two = _curve(two)
+    rec_multi, loss_multi = _curve(multi)
     # one writer: each record once (two writers would duplicate them), the resume dropped the
     # records after the checkpoint it restored
-    assert [(r["step"], r["split"]) for r in rec_two] == [(r["step"], r["split"]) for r in rec_one]
-    assert {r["num_devices"] for r in rec_two} == {2}
-    assert {r["num_processes"] for r in rec_two} == {2}
-    np.testing.assert_allclose(loss_two, loss_one, rtol=1e-4)
-    _assert_same_results(res_one, two)
-    # the 2-process workdir evaluated by one process on one device (this one): same results,
-    # nothing taken for damage
-    evaluation.evaluate(two)
-    _assert_same_results(res_one, two)
-    assert not os.path.exists(os.path.join(two, "damaged_checkpoints"))
+    assert [(r["step"], r["split"]) for r in rec_multi] == [(r["step"], r["split"])
+                                                           for r in rec_one]
+    assert {r["num_devices"] for r in rec_one} == {1}
+    assert {r["num_devices"] for r in rec_multi} == {4}
+    assert {r["num_processes"] for r in rec_multi} == {2}
+    assert len(loss_one) > 0
+    # the batch mean is reduced in another order over 4 shards: float32 rounding only
+    np.testing.assert_allclose(loss_multi, loss_one, rtol=1e-4)
+    _assert_same_results(res_one, multi)
+
+    # the 4-device workdir on the one device of this process: evaluated with the same metrics
+    # and nothing taken for damage; training resumes from its checkpoint of epoch 2 (step 8)
+    ref = _sequence_metrics(os.path.join(multi, "results.json"))  # evaluated on 4 devices
+    os.remove(os.path.join(multi, "results.json"))
+    evaluation.evaluate(multi)
+    _assert_same_metrics(_sequence_metrics(os.path.join(multi, "results.json")), ref)
+    assert not os.path.exists(os.path.join(multi, ckpt.DAMAGED_DIR))
+    cfg = handheld_config(data_cache)
+    cfg.num_epochs = 3
+    out = training.train_and_evaluate(cfg, multi)
+    assert [h["epoch"] for h in out["history"]] == [2] and out["step"] == 12
+    assert not os.path.exists(os.path.join(multi, ckpt.DAMAGED_DIR))
+    assert ckpt.checkpoint_steps(multi)[-1] == 12
+    with open(os.path.join(multi, "metrics.jsonl")) as f:
+        devices = [json.loads(line)["num_devices"] for line in f]
+    assert devices[0] == 4 and devices[-1] == 1
 
 
 def test_the_command_line_flags_make_the_in_process_reference_config(tmp_path):

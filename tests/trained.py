@@ -1,15 +1,47 @@
-"""Session-scoped workdirs of small trained models, each trained once per test worker and
-reused by every test that only reads a trained workdir (predict, export, evaluate, the
-documentation's pages); a test that writes into one copies it first (:func:`copy_workdir`).
+"""Session-scoped workdirs of small trained models, each trained once per test session (the
+``pytest -n`` workers share it: :func:`once_per_session`) and reused by every test that only
+reads a trained workdir (predict, export, evaluate, the documentation's pages); a test that
+writes into one copies it first (:func:`copy_workdir`).
 
 The fixtures are registered in ``tests/conftest.py`` (``from trained import ...``)."""
 
+import fcntl
+import os
+import pickle
 import shutil
 
 import pytest
 from helpers import tiny_config
 
 from pidio_jax import training
+
+
+def once_per_session(tmp_path_factory, name: str, make):
+    """``make(folder)``'s value, made once for the whole session: in the base temporary folder
+    (under ``pytest -n``, its parent, which all workers share) the first worker to get here
+    makes it in ``<name>/`` holding a file lock, the others wait for the lock and unpickle the
+    value it left. ``make`` must be deterministic (every worker would make the same) and its
+    value picklable; the folder is read-only to the tests.
+
+    Returns:
+      ``make``'s value.
+    """
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    folder, done = root / name, root / f"{name}.pickle"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if done.exists():
+            with open(done, "rb") as f:
+                return pickle.load(f)
+        shutil.rmtree(folder, ignore_errors=True)  # a worker that failed half-way
+        folder.mkdir()
+        value = make(folder)
+        with open(f"{done}.tmp", "wb") as f:
+            pickle.dump(value, f)
+        os.replace(f"{done}.tmp", done)
+        return value
 
 
 def copy_workdir(src, dst) -> str:
@@ -23,9 +55,11 @@ def copy_workdir(src, dst) -> str:
 def trained_accurate(tmp_path_factory, data_cache):
     """The PI-Net of :func:`helpers.tiny_config` (accurate features) trained to its end (2
     epochs of 4 steps, checkpoints at steps 4 and 8): (workdir, the run's output). Read-only."""
-    workdir = str(tmp_path_factory.mktemp("trained_accurate"))
-    out = training.train_and_evaluate(tiny_config(cache_dir=data_cache), workdir)
-    return workdir, out
+    def make(folder):
+        workdir = str(folder)
+        return workdir, training.train_and_evaluate(tiny_config(cache_dir=data_cache), workdir)
+
+    return once_per_session(tmp_path_factory, "trained_accurate", make)
 
 
 #: The recordings of :func:`trained_recordings`' folder, (layout, name): one per layout the
@@ -64,18 +98,20 @@ def trained_recordings(tmp_path_factory):
     from pidio_jax import evaluation
     from pidio_jax.data import synthetic
 
-    base = tmp_path_factory.mktemp("trained_recordings")
-    root = base / "recs"
-    root.mkdir()
-    seqs, paths = {}, {}
-    for i, (layout, name) in enumerate(RECORDING_LAYOUTS):
-        seqs[name] = synthetic.simulate_sequence("handheld", 25.0, rate_hz=100, seed=10 + i)
-        if layout.startswith("humble_"):
-            paths[name] = write_old(layout[len("humble_"):], str(root / name), seqs[name])
-        else:
-            paths[name] = rf.write_seq(layout, str(root / name), seqs[name])
-    workdir = str(base / "w")
-    training.train_and_evaluate(recordings_train_config(str(root)), workdir)
-    results = evaluation.evaluate(workdir)
-    return {"root": str(root), "workdir": workdir, "seqs": seqs, "paths": paths,
-            "results": results}
+    def make(base):
+        root = base / "recs"
+        root.mkdir()
+        seqs, paths = {}, {}
+        for i, (layout, name) in enumerate(RECORDING_LAYOUTS):
+            seqs[name] = synthetic.simulate_sequence("handheld", 25.0, rate_hz=100, seed=10 + i)
+            if layout.startswith("humble_"):
+                paths[name] = write_old(layout[len("humble_"):], str(root / name), seqs[name])
+            else:
+                paths[name] = rf.write_seq(layout, str(root / name), seqs[name])
+        workdir = str(base / "w")
+        training.train_and_evaluate(recordings_train_config(str(root)), workdir)
+        results = evaluation.evaluate(workdir)
+        return {"root": str(root), "workdir": workdir, "seqs": seqs, "paths": paths,
+                "results": results}
+
+    return once_per_session(tmp_path_factory, "trained_recordings", make)
