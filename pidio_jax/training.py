@@ -125,7 +125,9 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
       DivergenceError: a non-finite loss, gradient or validation loss.
     """
     load_state = data.new_load_state(config.data)  # what the resolve reads, the load takes
-    data.resolve(config.data, load_state)  # a measured rate (recordings) before the check
+    measure_later = data.take_saved_rate(config.data, wd.saved_data_block(workdir))
+    if not measure_later:  # a measured rate (recordings) before the check
+        data.resolve(config.data, load_state)
     schema.validate(config)
     if bool(config.model.pi_layer) and extension is None:
         raise ConfigError("model.pi_layer=True (the end-to-end PI-Net) trains its calibration "
@@ -154,6 +156,11 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
             logging.info("%s is finished (step %d, epoch %d/%d); nothing to do", workdir,
                          done["step"], done["epoch"] + 1, int(config.num_epochs))
             return done
+        if measure_later:  # not finished: the files' own rate, as a fresh run measures it
+            config.data.rate_hz = 0
+            data.resolve(config.data, load_state)
+            schema.validate(config)
+            plan = wd.plan_config(config, workdir, allow_fresh=not wd.has_checkpoints(workdir))
         init = _init_from(config, workdir)
         t0 = time.time()
         arrays = data.training_arrays(config, load_state)

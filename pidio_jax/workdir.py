@@ -48,7 +48,7 @@ import ml_collections
 from absl import logging
 
 from pidio_jax import fileio, schema
-from pidio_jax.errors import WorkdirError
+from pidio_jax.errors import ConfigError, WorkdirError
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.jsonl"
@@ -165,6 +165,16 @@ def load_valid_config(workdir: str) -> ml_collections.ConfigDict:
     except ConfigError as e:
         raise ConfigError(f"{os.path.join(workdir, CONFIG_FILE)}: {e}") from None
     return config
+
+
+def saved_data_block(workdir: str) -> dict | None:
+    """The ``data`` block of ``workdir``'s saved config, or None when there is no workdir, no
+    config or a damaged one (the full checks of a run name what is wrong). Reads one file."""
+    try:
+        saved = load_config_dict(workdir) if os.path.isdir(workdir) else None
+    except (ConfigError, WorkdirError, OSError, ValueError):
+        return None
+    return saved["data"] if saved and isinstance(saved["data"], dict) else None
 
 
 def check_saved_config(workdir: str) -> None:

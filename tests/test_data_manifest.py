@@ -146,3 +146,59 @@ def test_a_workdir_without_a_manifest_records_one_on_first_use(trained_recording
     evaluation.evaluate(copy)
     assert (json.load(open(os.path.join(copy, manifest.MANIFEST_FILE)))
             == json.load(open(os.path.join(work, manifest.MANIFEST_FILE))))
+
+
+@pytest.mark.slow  # the trained_recordings session fixture trains
+def test_rerunning_a_finished_recordings_run_reads_no_recording(trained_recordings, tmp_path,
+                                                                 monkeypatch):
+    """A rerun of the finished recordings run (``data.rate_hz=0``: measured) is recognised from
+    the workdir alone, its saved rate taken for the check: no recording is opened. With one
+    more epoch asked for, the files are measured as a fresh run measures them (rate 100 Hz)
+    before training goes on: one of them replaced by a 200 Hz recording, the folder is refused
+    as not at one rate, before anything is written."""
+    from trained import recordings_train_config
+
+    from pidio_jax.data import recordings
+
+    root, work = _copy(trained_recordings, tmp_path)
+    config = recordings_train_config(root)
+    assert int(config.data.rate_hz) == 0
+    read = []
+    real = recordings.read_recording
+    monkeypatch.setattr(recordings, "read_recording",
+                        lambda *a, **k: read.append(a[0]) or real(*a, **k))
+    before = _state(work)
+    out = training.train_and_evaluate(config, work)
+    assert read == [] and out["step"] == 2 and _state(work) == before
+
+    config = recordings_train_config(root)
+    config.num_epochs = 2
+
+    class Stop(Exception):
+        pass
+
+    def stop(config, *args):  # the training that would follow: the rate it was given
+        raise Stop(int(config.data.rate_hz))
+
+    monkeypatch.setattr(training, "_train", stop)
+    with pytest.raises(Stop) as e:
+        training.train_and_evaluate(config, work)
+    assert read and e.value.args == (100,)
+
+    # the csv recording replaced by one at 200 Hz: measured, the folder is not at one rate
+    import recording_fixtures as rf
+
+    from pidio_jax.data import synthetic
+    from pidio_jax.errors import ConfigError
+
+    for f in os.listdir(root):
+        if f.startswith("d_csv"):
+            os.remove(os.path.join(root, f))
+    rf.write_seq("csv_tum", os.path.join(root, "d_csv"),
+                 synthetic.simulate_sequence("handheld", 25.0, rate_hz=200, seed=13))
+    config = recordings_train_config(root)
+    config.num_epochs = 2
+    before = _state(work)
+    with pytest.raises(ConfigError, match=r"not at one rate.*d_csv 200 Hz"):
+        training.train_and_evaluate(config, work)
+    assert _state(work) == before

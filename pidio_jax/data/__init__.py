@@ -11,6 +11,7 @@ from pidio_jax.data.config import (
     new_load_state,
     resolve,
     subset,
+    take_saved_rate,
     training_arrays,
 )
 from pidio_jax.data.diagnostics import domain_statistics, dynamic_acceleration
@@ -66,7 +67,7 @@ __all__ = [
     "KITTI_ODOMETRY_TO_RAW", "OXIOD_HANDHELD_TEST", "RATE_OPTIONS", "REGISTRY", "SOURCES",
     "DataFormatError", "Rate", "Source",
     "ImuSequence", "InternalTrajectory", "check_window_counts", "load_windows", "new_load_state",
-    "resolve", "subset",
+    "resolve", "subset", "take_saved_rate",
     "list_recordings", "read_recording",
     "training_arrays",
     "SensorNoise", "Windows", "batch_iterator", "domain_statistics", "dynamic_acceleration",

@@ -116,6 +116,23 @@ def new_load_state(data_cfg: ml_collections.ConfigDict):
     return None if source is None or source.load_state is None else source.load_state()
 
 
+def take_saved_rate(data_cfg: ml_collections.ConfigDict, saved: dict | None) -> bool:
+    """For a source whose rate is measured from its files (``data.rate_hz=0``), sets
+    ``data_cfg.rate_hz`` to the rate of ``saved`` (the data block a workdir's run saved, of the
+    same source), so that a rerun of a finished run is recognised without reading a file; True
+    when it did (the caller sets ``rate_hz`` back to 0 and calls :func:`resolve` when the run
+    is not finished). False, changing nothing, for any other source, a set rate, or no usable
+    saved rate."""
+    source = schema.source_of(data_cfg.get("source"))
+    if source is None or source.rate.kind != "measured" or int(data_cfg.rate_hz) != 0:
+        return False
+    rate = (saved or {}).get("rate_hz")
+    if (saved or {}).get("source") != data_cfg.source or type(rate) is not int or rate <= 0:
+        return False
+    data_cfg.rate_hz = rate
+    return True
+
+
 def resolve(data_cfg: ml_collections.ConfigDict, state=None) -> None:
     """Fills, in place, the fields of a data block that its source measures from its files
     (:attr:`pidio_jax.registry.Source.resolve`: the recordings' ``rate_hz``, and with it
