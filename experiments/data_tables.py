@@ -22,6 +22,10 @@ def describe_recordings(data_cfg) -> None:
              r["split"]] for r in rows]
     print(f"== {data_cfg.root}: {len(rows)} recordings")
     print(evaluation_io.markdown_table(header, body))
+    for r in rows:
+        if r["same_samples"] and r["name"] < r["same_samples"][0]:
+            print(f"same IMU samples: {r['name']} and {', '.join(r['same_samples'])} (one "
+                  "recording under several names; training refuses them: remove the copies)")
     for path, reason in load_log.skipped.items():
         print(f"skipped: {path}: {reason}")
 

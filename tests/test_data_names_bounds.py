@@ -101,6 +101,28 @@ def test_one_recording_under_two_names_is_refused(tmp_path, seq, other):
     assert [s.name for s in out["train"]] == ["drive"]
 
 
+def test_describe_data_names_the_recordings_that_hold_the_same_samples(tmp_path, seq, other,
+                                                                      capsys):
+    """The ROS 1 bag, its mcap copy and a CSV + TUM copy beside another recording: each copy's
+    row names the others, the table is followed by one line naming all three; the other
+    recording names none."""
+    from experiments import data_tables
+
+    root = tmp_path / "recs"
+    root.mkdir()
+    rf.write_seq("ros1", str(root / "drive"), seq)
+    rf.write_seq("mcap", str(root / "drive_copy"), seq)
+    rf.write_seq("csv_tum", str(root / "drive_csv"), seq)
+    rf.write_seq("csv_tum", str(root / "walk"), other)
+    rows = {r["name"]: r["same_samples"] for r in recordings.describe(_config(root).data)}
+    assert rows == {"drive": ["drive_copy", "drive_csv"], "drive_copy": ["drive", "drive_csv"],
+                    "drive_csv": ["drive", "drive_copy"], "walk": []}
+    data_tables.describe_recordings(_config(root).data)
+    said = [ln for ln in capsys.readouterr().out.splitlines() if "same IMU samples" in ln]
+    assert len(said) == 1 and said[0].startswith("same IMU samples: drive and drive_copy, "
+                                                 "drive_csv ("), said
+
+
 # --------------------------------------------------------------------------------------------
 # Time is never silently repaired
 # --------------------------------------------------------------------------------------------

@@ -921,16 +921,19 @@ def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
     (dropouts and IMU gaps it was split at), ``parts``, ``split`` ("train", "val", "test"
     or "unused", by ``data.splits``) and ``out_of_order`` (IMU samples locally out of time
     order: sorted in a bag, dropped in an EuRoC folder; a clock jump back is an error,
-    :func:`~pidio_jax.data.parsing.check_clock`) and ``units`` (:func:`units_of`: those of
-    its sidecar, :func:`read_units`, or of the config). The entries skipped are kept in
-    ``load_log.skipped`` (:func:`list_recordings`)."""
+    :func:`~pidio_jax.data.parsing.check_clock`), ``units`` (:func:`units_of`: those of
+    its sidecar, :func:`read_units`, or of the config) and ``same_samples`` (the other
+    recordings holding the same IMU samples, which training refuses: :func:`check_unique`).
+    The entries skipped are kept in ``load_log.skipped`` (:func:`list_recordings`)."""
     load_log = LoadLog() if load_log is None else load_log
     found = list_recordings(data_cfg.root, load_log)
     chosen = split_names([n for n, _, _ in found], _ids(data_cfg), load_log)
     opts = options(data_cfg)
-    rows = []
+    rows, holders = [], {}
     for name, path, fmt in found:
         parts = read_recording(path, name=name, **options_for(path, opts))
+        for part in parts:
+            holders.setdefault(manifest.digest(part, IMU_DIGEST_ARRAYS), set()).add(name)
         m = parts[0].meta
         topics = ", ".join(t for t in (m.get("imu_topic"), m.get("truth_topic")) if t) or "-"
         where = [s for s in ("train", "val", "test") if name in chosen[s]]
@@ -945,6 +948,9 @@ def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
             "parts": len(parts), "split": "+".join(where) or "unused",
             "out_of_order": int(m["imu_out_of_order"]), "units": units_of(m),
         })
+    for row in rows:
+        row["same_samples"] = sorted(set().union(*(h for h in holders.values()
+                                                    if row["name"] in h)) - {row["name"]})
     return rows
 
 
