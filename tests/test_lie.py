@@ -38,31 +38,59 @@ def test_coefficients_match_mpmath_to_few_ulps(dtype, request):
         assert ulps.max() < 4.0, (name, ulps.max(), theta[ulps.argmax()])
 
 
-@pytest.mark.slow
+def _weighted(m):
+    return jnp.sum(m * jnp.arange(9.0, dtype=m.dtype).reshape(3, 3))
+
+
+#: The functions whose gradients at zero rotation are checked, each a scalar of phi.
+_AT_ZERO = {
+    "exp": lambda p: _weighted(lie.so3_exp(p)),
+    "gamma": lambda p: _weighted(lie.so3_left_jacobian(p)),
+    "lambda": lambda p: _weighted(lie.so3_lambda(p)),
+    "log_exp": lambda p: jnp.sum(lie.so3_log(lie.so3_exp(p))),
+    "jl_inv": lambda p: _weighted(lie.so3_left_jacobian_inv(p)),
+}
+
+
+@jax.jit
+def _limits_at_zero(zero, zero6):
+    """The limits and the gradients of test_limits_at_zero_and_finite_gradients, one program
+    per dtype."""
+    values = (lie.so3_left_jacobian(zero), lie.so3_lambda(zero), lie.so3_exp(zero))
+    grads = {name: jax.grad(f)(zero) for name, f in _AT_ZERO.items()}
+    grads["se3"] = jax.grad(lambda x: jnp.sum(lie.se3_log(lie.se3_exp(x)) ** 2))(zero6)
+    return values, grads
+
+
+@pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_limits_at_zero_and_finite_gradients(dtype, request):
+    """At zero rotation Gamma = I, Lambda = I / 2 and Exp = I exactly, the gradients of exp,
+    Gamma, Lambda, Log(Exp), J_l^-1 and SE(3) Log(Exp) are finite, and d Exp/d phi is the
+    generator; in both dtypes (their series thresholds differ), all in one jitted program per
+    dtype."""
     if dtype == np.float64:
         request.getfixturevalue("x64")
-    zero = jnp.zeros(3, dtype)
-    np.testing.assert_array_equal(lie.so3_left_jacobian(zero), np.eye(3))  # Gamma -> I
-    np.testing.assert_array_equal(lie.so3_lambda(zero), 0.5 * np.eye(3))  # Lambda -> I / 2
-    np.testing.assert_array_equal(lie.so3_exp(zero), np.eye(3))
-    fns = {
-        "exp": lambda p: jnp.sum(lie.so3_exp(p) * jnp.arange(9.0).reshape(3, 3)),
-        "gamma": lambda p: jnp.sum(lie.so3_left_jacobian(p) * jnp.arange(9.0).reshape(3, 3)),
-        "lambda": lambda p: jnp.sum(lie.so3_lambda(p) * jnp.arange(9.0).reshape(3, 3)),
-        "log_exp": lambda p: jnp.sum(lie.so3_log(lie.so3_exp(p))),
-        "jl_inv": lambda p: jnp.sum(lie.so3_left_jacobian_inv(p) * jnp.arange(9.0).reshape(3, 3)),
-    }
-    for name, f in fns.items():
-        g = jax.jit(jax.grad(f))(zero)
+    (gamma, lam, exp), grads = _limits_at_zero(jnp.zeros(3, dtype), jnp.zeros(6, dtype))
+    assert gamma.dtype == dtype and grads["se3"].dtype == dtype
+    np.testing.assert_array_equal(gamma, np.eye(3))  # Gamma -> I
+    np.testing.assert_array_equal(lam, 0.5 * np.eye(3))  # Lambda -> I / 2
+    np.testing.assert_array_equal(exp, np.eye(3))
+    for name, g in grads.items():
         assert np.all(np.isfinite(np.asarray(g))), name
     # d Exp(phi)/d phi at 0 is the generator: d/dphi_k sum(W * hat(phi)) with W = arange.
     w = np.arange(9.0).reshape(3, 3)
-    expected = [np.sum(w * np.asarray(lie.hat(np.eye(3)[k]))) for k in range(3)]
-    np.testing.assert_allclose(jax.grad(fns["exp"])(zero), expected, rtol=1e-6)
-    g = jax.grad(lambda x: jnp.sum(lie.se3_log(lie.se3_exp(x)) ** 2))(jnp.zeros(6, dtype))
-    assert np.all(np.isfinite(np.asarray(g)))
+    expected = [np.sum(w * _hat(np.eye(3)[k])) for k in range(3)]
+    np.testing.assert_allclose(grads["exp"], expected, rtol=1e-6)
+
+
+def _hat(v):
+    """numpy's skew-symmetric matrices of (..., 3) vectors, the reference for lie.hat."""
+    v = np.asarray(v, np.float64)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
 
 
 def _mp_derivatives(theta):
@@ -88,8 +116,9 @@ def test_values_and_gradients_continuous_across_threshold(dtype, rtol, request):
     def coeff(theta, i):
         return lie.rotation_coefficients(jnp.stack([theta, 0 * theta, 0 * theta]))[i]
 
-    for i in range(4):
-        grad = jax.jit(jax.vmap(jax.grad(lambda t, i=i: coeff(t, i))))(jnp.asarray(thetas))
+    grads = jax.jit(lambda th: [jax.vmap(jax.grad(lambda t, i=i: coeff(t, i)))(th)
+                                for i in range(4)])(jnp.asarray(thetas))  # one program
+    for i, grad in enumerate(grads):
         ref = np.array([_mp_derivatives(float(t))[i] for t in thetas])
         # The closed-form derivatives cancel mildly near the threshold (a factor < 20).
         np.testing.assert_allclose(np.asarray(grad, np.float64), ref, rtol=rtol, atol=0)
@@ -97,37 +126,55 @@ def test_values_and_gradients_continuous_across_threshold(dtype, rtol, request):
 
 def _expm_se3(xi):
     m = np.zeros((4, 4))
-    m[:3, :3] = np.asarray(lie.hat(xi[3:]))
+    m[:3, :3] = _hat(xi[3:])
     m[:3, 3] = xi[:3]
     return sla.expm(m)
 
 
-@pytest.mark.slow
+@jax.jit
+def _exp_log(phi, r, xi, t):
+    """so3/se3 exp and log, and se3_inverse, in one program (float64 under x64)."""
+    return lie.so3_exp(phi), lie.so3_log(r), lie.se3_exp(xi), lie.se3_log(t), lie.se3_inverse(t)
+
+
 def test_exp_and_log_against_scipy(x64):
+    """so3_exp, so3_log, se3_exp, se3_log and se3_inverse (jitted, float64) against
+    scipy.linalg.expm / logm of numpy's generators, angles from 1e-8 to 3.1 rad."""
     rng = np.random.default_rng(0)
     phi = rng.normal(size=(64, 3))
     phi *= rng.uniform(1e-8, 3.1, size=(64, 1)) / np.linalg.norm(phi, axis=-1, keepdims=True)
-    ref = np.stack([sla.expm(np.asarray(lie.hat(p))) for p in phi])
-    np.testing.assert_allclose(lie.so3_exp(phi), ref, atol=1e-14)
-    np.testing.assert_allclose(lie.so3_log(ref), phi, rtol=1e-9, atol=1e-12)
+    ref = np.stack([sla.expm(_hat(p)) for p in phi])
     xi = np.concatenate([rng.normal(size=(64, 3)) * 5, phi], -1)
     t_ref = np.stack([_expm_se3(x) for x in xi])
-    np.testing.assert_allclose(lie.se3_exp(xi), t_ref, atol=1e-12)
-    np.testing.assert_allclose(lie.se3_log(t_ref), xi, rtol=1e-8, atol=1e-10)
+    exp, log, t_exp, xi_log, inv = _exp_log(phi, ref, xi, t_ref)
+    assert exp.dtype == jnp.float64
+    np.testing.assert_allclose(exp, ref, atol=1e-14)
+    np.testing.assert_allclose(log, phi, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(t_exp, t_ref, atol=1e-12)
+    np.testing.assert_allclose(xi_log, xi, rtol=1e-8, atol=1e-10)
     log_ref = np.stack([np.real(sla.logm(t)) for t in t_ref[:8]])
-    np.testing.assert_allclose(lie.se3_log(t_ref[:8])[:, :3], log_ref[:, :3, 3], atol=1e-8)
-    inv = np.asarray(lie.se3_inverse(t_ref))
+    np.testing.assert_allclose(xi_log[:8, :3], log_ref[:, :3, 3], atol=1e-8)
+    inv = np.asarray(inv)
     np.testing.assert_allclose(inv @ t_ref, np.broadcast_to(np.eye(4), inv.shape), atol=1e-12)
 
 
-@pytest.mark.slow
+_log_exp = jax.jit(lambda phi: lie.so3_log(lie.so3_exp(phi)))
+
+
 def test_log_near_pi(x64):
+    """Log(Exp(phi)) = phi for 32 axes at pi - 1e-3, pi - 1e-6 and pi - 1e-9 (one program)."""
     rng = np.random.default_rng(1)
     axis = rng.normal(size=(32, 3))
     axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
     for angle in [np.pi - 1e-3, np.pi - 1e-6, np.pi - 1e-9]:
         phi = axis * angle
-        np.testing.assert_allclose(lie.so3_log(lie.so3_exp(phi)), phi, atol=1e-6)
+        np.testing.assert_allclose(_log_exp(phi), phi, atol=1e-6)
+
+
+@jax.jit
+def _round_trip(phi, xi):
+    r = lie.so3_exp(phi)
+    return r, lie.so3_log(r), lie.se3_log(lie.se3_exp(xi))
 
 
 @pytest.mark.slow
@@ -138,18 +185,20 @@ def test_log_near_pi(x64):
     seed=st.integers(0, 2**16),
 )
 def test_batch_shapes_and_round_trip(shape, scale, seed):
+    """so3_exp keeps batch shapes and float32 and is orthonormal, and so3 and se3 Log(Exp) are
+    the identity, for three batch shapes (one jitted program each) and four scales."""
     rng = np.random.default_rng(seed)
     direction = rng.normal(size=shape + (3,))
     direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
     phi = (direction * scale * rng.uniform(0.5, 1.0, size=shape + (1,))).astype(np.float32)
-    r = lie.so3_exp(phi)
+    xi = np.concatenate([rng.normal(size=shape + (3,)).astype(np.float32), phi], -1)
+    r, log, xi_log = _round_trip(phi, xi)
     assert r.shape == shape + (3, 3) and r.dtype == jnp.float32
     flat = np.asarray(r).reshape(-1, 3, 3)
     np.testing.assert_allclose(flat @ np.swapaxes(flat, -1, -2),
                                np.broadcast_to(np.eye(3), flat.shape), atol=2e-6)
-    np.testing.assert_allclose(lie.so3_log(r), phi, atol=5e-6 * max(1.0, scale))
-    xi = np.concatenate([rng.normal(size=shape + (3,)).astype(np.float32), phi], -1)
-    np.testing.assert_allclose(lie.se3_log(lie.se3_exp(xi)), xi, atol=2e-5)
+    np.testing.assert_allclose(log, phi, atol=5e-6 * max(1.0, scale))
+    np.testing.assert_allclose(xi_log, xi, atol=2e-5)
 
 
 def _random_poses(rng, n, pos_scale=1.0):
