@@ -74,7 +74,7 @@ def test_a_gauss_newton_step_recovers_a_planted_device(planted):
     x = jnp.asarray(w.inputs("accurate", pi_layer=True))
     y, y_pi = (jnp.asarray(w.per_window(k)) for k in ("label_se3", "label_pi"))
 
-    def loss(p):
+    def loss(p, x, y, y_pi):  # the windows as arguments: as constants XLA would fold them
         f = nnx.merge(graphdef, p, other).pi_features(x)
         return (3.0 * losses.rotation_consistency(f[..., :3], y, sigma_inv)
                 + 2.0 * losses.velocity_consistency(f[..., 3:], y_pi, metric))
@@ -88,13 +88,17 @@ def test_a_gauss_newton_step_recovers_a_planted_device(planted):
     dev = sensors.DEVICE_INTRINSICS["handheld"]
     want = dev.calibration()
 
-    grads = jax.grad(loss)(params)  # one gradient, two preconditioners
+    grads = jax.jit(jax.grad(loss))(params, x, y, y_pi)  # one gradient, two preconditioners
 
-    def step(preconditioner):
+    @jax.jit  # one program for both preconditioners (an argument, not a constant)
+    def update(preconditioner):
         tx = layers.calibration_optimizer(optax.set_to_zero(), lr=1.0,
                                           preconditioner=preconditioner)
         u, _ = tx.update(grads, tx.init(params), params)
-        p = optax.apply_updates(params, u)
+        return optax.apply_updates(params, u)
+
+    def step(preconditioner):
+        p = update(jnp.asarray(preconditioner, jnp.float32))
         return {k: np.asarray(p["pi"][k][...], np.float64) for k in layers.CALIBRATION_PARAMS}
 
     got = step(np.linalg.inv(h))
