@@ -1,6 +1,7 @@
 """One training step (pidio_jax.steps): ``train_step(state, batch)`` on a named batch, the
 gathered step of the loop, and an extension's state, loss terms and results."""
 
+import functools
 import os
 
 import jax
@@ -15,6 +16,7 @@ from pidio_jax import lie, losses, models, steps, training
 from pidio_jax.errors import ConfigError
 
 W, S = 8, 4
+_se3_exp = jax.jit(lie.se3_exp)  # the labels of every problem: one program
 
 
 def _problem(seed=0):
@@ -24,8 +26,35 @@ def _problem(seed=0):
     graphdef, params, other = nnx.split(model, nnx.Param, ...)
     rng = np.random.default_rng(seed)
     x = rng.normal(size=(W, S, 9)).astype(np.float32)
-    y = np.asarray(lie.se3_exp(jnp.asarray(rng.normal(scale=0.1, size=(W, S, 6)), jnp.float32)))
+    y = np.asarray(_se3_exp(jnp.asarray(rng.normal(scale=0.1, size=(W, S, 6)), jnp.float32)))
     return graphdef, params, other, x, y, np.eye(6, dtype=np.float32)
+
+
+#: The optimizer of the shared steps below.
+_ADAM = optax.adam(1e-2)
+
+
+@functools.cache
+def _adam_steps():
+    """One :func:`steps.make_steps` (Adam 1e-2, the features layout of the problems' streams)
+    for the tests whose property holds for any optimizer: each step compiles once for the
+    module (every problem has the same model structure and shapes, other parameters)."""
+    graphdef, _, _, _, _, sigma_inv = _problem()
+    return steps.make_steps(graphdef, sigma_inv, _ADAM, layout=steps.Layout("features", 40, S))
+
+
+@functools.cache
+def _reference():
+    """jit(value_and_grad) of the geodesic loss of a problem's model on windows (x, y), written
+    out here (the model's output, the loss of the paper): one program for the tests that
+    check a step against it."""
+    graphdef, _, _, _, _, sigma_inv = _problem()
+
+    def loss(params, other, x, y):
+        out = nnx.merge(graphdef, params, other)(x, deterministic=True)
+        return losses.geodesic_loss(out, y, sigma_inv)
+
+    return jax.jit(jax.value_and_grad(loss))
 
 
 def _state(params, other, tx, own=None, step=0):
@@ -46,11 +75,7 @@ def test_train_step_is_one_sgd_step_on_the_geodesic_loss_of_the_named_batch():
     state = _state(params, other, optax.sgd(lr))
     new, loss, gnorm = fns.train_step(state, steps.Batch(x[rows], y[rows], {}))
 
-    def reference(p):  # written out here: the model's output, the loss of the paper
-        out = nnx.merge(graphdef, p, other)(jnp.asarray(x[rows]), deterministic=True)
-        return losses.geodesic_loss(out, y[rows], sigma_inv)
-
-    want_loss, grads = jax.jit(jax.value_and_grad(reference))(params)
+    want_loss, grads = _reference()(params, other, x[rows], y[rows])
     np.testing.assert_allclose(loss, want_loss, rtol=1e-6)
     flat_g = jnp.concatenate([g.ravel() for g in jax.tree.leaves(grads)])
     np.testing.assert_allclose(gnorm, jnp.linalg.norm(flat_g), rtol=1e-5)
@@ -62,9 +87,8 @@ def test_train_step_is_one_sgd_step_on_the_geodesic_loss_of_the_named_batch():
 
 @pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_the_gathered_step_is_the_step_on_the_indexed_windows():
-    graphdef, params, other, x, y, sigma_inv = _problem(1)
-    tx = optax.adam(1e-2)
-    fns = steps.make_steps(graphdef, sigma_inv, tx, layout=steps.Layout("features", 40, S))
+    _, params, other, x, y, _ = _problem(1)
+    tx, fns = _ADAM, _adam_steps()
     epoch_idx = np.array([[5, 2, 7, 0], [1, 3, 4, 6]], np.int32)
     state = _state(params, other, tx)
     # the windows' steps as chunks 0 .. W S - 1 (window w holds chunks w S .. w S + S - 1)
@@ -126,9 +150,10 @@ def test_an_extension_trains_its_own_state_with_its_loss_terms():
     rows = np.arange(4)
     new, loss, _ = fns.train_step(state, steps.Batch(x[rows], y[rows],
                                                      {"w": extras["w"][rows]}))
-    plain = steps.make_steps(graphdef, sigma_inv, optax.sgd(lr))
-    _, geodesic, _ = plain.train_step(_state(params, other, optax.sgd(lr)),
-                                      steps.Batch(x[rows], y[rows], {}))
+    # the geodesic loss of the batch: the plain step's loss (before its update, whatever the
+    # optimizer: the shared Adam steps)
+    _, geodesic, _ = _adam_steps().train_step(_state(params, other, _ADAM),
+                                              steps.Batch(x[rows], y[rows], {}))
     np.testing.assert_allclose(loss, geodesic + 4.0, rtol=1e-6)  # (1 - 3)^2 on top
     # d/ds (s - 3)^2 = -4 at s = 1: one sgd step moves it to 1 + 4 lr
     np.testing.assert_allclose(new.params["toy"]["scale"], 1.0 + 4 * lr, rtol=1e-6)
@@ -149,19 +174,18 @@ def test_the_optimizer_state_advances_with_each_step():
     """Two Adam steps on one batch equal optax's Adam applied twice by hand (its moments and
     count carried from the first step into the second)."""
     graphdef, params, other, x, y, sigma_inv = _problem(3)
-    tx = optax.adam(1e-2)
-    fns = steps.make_steps(graphdef, sigma_inv, tx)
+    tx, fns = _ADAM, _adam_steps()  # the shared steps
     rows = np.array([2, 5, 7, 1])
     batch = steps.Batch(x[rows], y[rows], {})
 
-    def reference_loss(p):
-        out = nnx.merge(graphdef, p["model"], other)(jnp.asarray(x[rows]), deterministic=True)
-        return losses.geodesic_loss(out, y[rows], sigma_inv)
-
     @jax.jit
-    def by_hand(p, opt_state):  # optax's Adam, written out here around the reference loss
-        updates, opt_state = tx.update(jax.grad(reference_loss)(p), opt_state, p)
+    def adam(p, opt_state, grads):  # optax's Adam, applied by hand to the reference gradient
+        updates, opt_state = tx.update(grads, opt_state, p)
         return optax.apply_updates(p, updates), opt_state
+
+    def by_hand(p, opt_state):
+        _, grads = _reference()(p["model"], other, x[rows], y[rows])
+        return adam(p, opt_state, {"model": grads})
 
     state = _state(params, other, tx)
     want_params, want_opt = {"model": params}, tx.init({"model": params})
@@ -200,21 +224,25 @@ def test_the_dropout_key_of_a_step_is_the_base_key_folded_in_with_the_step():
 
 @pytest.mark.slow  # over 2 CPU-s (the fast tier's budget)
 def test_evaluate_loss_is_the_mean_over_windows_with_a_smaller_last_batch():
-    """7 of 8 windows in batches of 3 (3 + 3 + 1): the mean of the 7 per-window geodesic
-    losses, each computed alone, not the mean of the three batch means."""
-    graphdef, params, other, x, y, sigma_inv = _problem(5)
-    tx = optax.sgd(0.0)
-    fns = steps.make_steps(graphdef, sigma_inv, tx, layout=steps.Layout("features", 40, S))
-    state = _state(params, other, tx)
+    """7 of 8 windows in batches of 4 (4 + 3): the mean of the 7 per-window geodesic
+    losses, each computed alone, not the mean of the two batch means (the shared steps: the
+    gathered evaluation of 4 windows is test_the_gathered_step_is_the_step_on_the_indexed_
+    windows' program)."""
+    _, params, other, x, y, _ = _problem(5)
+    fns = _adam_steps()
+    state = _state(params, other, _ADAM)
     streams = steps.Streams(
         imu=None, dt=None, features=x.reshape(W * S, 9), label_se3=y.reshape(W * S, 4, 4),
         gstart=np.zeros(W, np.int32), chunks=(S * np.arange(W)).astype(np.int32),
         chunk_step=np.int32(1), chunk_extras={}, window_extras={})
     per_window = [float(fns.eval_step(state, x[k : k + 1], y[k : k + 1])) for k in range(7)]
-    got = steps.evaluate_loss(fns.eval_step_at, state, streams, 7, 3)
+    got = steps.evaluate_loss(fns.eval_step_at, state, streams, 7, 4)
     np.testing.assert_allclose(got, np.mean(per_window), rtol=1e-6)
-    batch_means = [np.mean(per_window[a : a + 3]) for a in (0, 3, 6)]
+    batch_means = [np.mean(per_window[a : a + 4]) for a in (0, 4)]
     assert abs(np.mean(batch_means) - np.mean(per_window)) > 1e-3 * np.mean(per_window)
+
+_geodesic_error = jax.jit(losses.se3_geodesic_error)
+
 
 @pytest.mark.slow  # compiles a train step
 def test_nll_loss_follows_its_geodesic_warmup():
@@ -231,7 +259,7 @@ def test_nll_loss_follows_its_geodesic_warmup():
     forward = jax.jit(lambda p: nnx.merge(graphdef, p, other)(jnp.asarray(x), log_sigma=True))
     for step in range(4):
         xi, log_sigma = (np.asarray(a, np.float64) for a in forward(state.params["model"]))
-        phi = np.asarray(losses.se3_geodesic_error(jnp.asarray(xi, jnp.float32), y), np.float64)
+        phi = np.asarray(_geodesic_error(jnp.asarray(xi, jnp.float32), y), np.float64)
         if step < 2:
             want = np.mean(np.einsum("bsi,ij,bsj->bs", phi, sigma_inv, phi).sum(-1))
         else:
