@@ -45,6 +45,11 @@ _jit_pi = jax.jit(pj.pi_features, static_argnames=("method", "chunk", "algorithm
 _jit_vmap_pi = jax.jit(lambda g, a, h, method: jax.vmap(
     functools.partial(pj.pi_features, method=method))(g, a, h), static_argnames="method")
 _jit_cov = jax.jit(pj.preintegrate_covariance, static_argnames="method")
+_jit_bias_jac = jax.jit(pj.bias_jacobians, static_argnames="method")
+_jit_bias_correct = jax.jit(pj.bias_correct)
+_jit_predict = jax.jit(lambda state, g, a, h: pj.predict(state, pj.preintegrate(g, a, h)))
+#: Log(R_a^T R_b), the rotation error of the covariance and bias tests.
+_jit_rot_err = jax.jit(lambda a, b: lie.so3_log(jnp.swapaxes(a, -1, -2) @ b))
 
 
 def _rel(a, b):
@@ -184,7 +189,7 @@ def test_pi_features_definition(x64):
     rng = np.random.default_rng(2)
     gyro, acc, dt = random_window(rng, 60, 1.5)
     for method in ("accurate", "forster"):
-        feats = np.asarray(pj.pi_features(gyro, acc, dt, chunk=10, method=method))
+        feats = np.asarray(_jit_pi(gyro, acc, dt, chunk=10, method=method))
         assert feats.shape == (6, 9)
         for c in range(6):
             sl = slice(10 * c, 10 * c + 10)
@@ -194,8 +199,9 @@ def test_pi_features_definition(x64):
             np.testing.assert_allclose(feats[c, 3:6], ref[1], rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose(feats[c, 6:], ref[2], rtol=1e-10, atol=1e-12)
     # a scalar dt is the same as a constant array
-    np.testing.assert_allclose(pj.pi_features(gyro, acc, 0.01),
-                               pj.pi_features(gyro, acc, np.full(60, 0.01)), rtol=1e-13)
+    np.testing.assert_allclose(_jit_pi(gyro, acc, 0.01, chunk=10, method="accurate"),
+                               _jit_pi(gyro, acc, np.full(60, 0.01), chunk=10,
+                                       method="accurate"), rtol=1e-13)
 
 
 def _vee(m):
@@ -292,7 +298,7 @@ def test_predict_matches_world_frame_integration(x64):
         p = p + v * h + 0.5 * g * h * h + r @ e[:3, 4]
         v = v + g * h + r @ e[:3, 3]
         r = r @ e[:3, :3]
-    out = pj.predict(state, pj.preintegrate(gyro, acc, dt))
+    out = _jit_predict(state, gyro, acc, dt)
     np.testing.assert_allclose(out.rot, r, atol=1e-12)
     np.testing.assert_allclose(out.vel, v, rtol=1e-11)
     np.testing.assert_allclose(out.pos, p, rtol=1e-11)
@@ -312,7 +318,7 @@ def test_covariance_matches_monte_carlo(method, x64):
     noise_a = rng.normal(size=(runs, n, 3)) * np.sqrt(qa / dt)[None, :, None]
     noisy = jax.jit(jax.vmap(functools.partial(pj.preintegrate, method=method)))(
         gyro + noise_g, acc + noise_a, np.broadcast_to(dt, (runs, n)))
-    err_rot = lie.so3_log(jnp.swapaxes(nominal.delta_rot, -1, -2) @ noisy.delta_rot)
+    err_rot = _jit_rot_err(nominal.delta_rot, noisy.delta_rot)
     errs = np.concatenate([err_rot, noisy.delta_vel - nominal.delta_vel,
                            noisy.delta_pos - nominal.delta_pos], -1)
     mc = np.cov(errs.T)
@@ -332,17 +338,16 @@ def test_bias_correction_matches_reintegration(method, x64):
     rng = np.random.default_rng(8)
     gyro, acc, dt = random_window(rng, 100, 1.0)
     bg0, ba0 = np.array([0.01, -0.02, 0.005]), np.array([0.1, 0.05, -0.2])
-    pim, jac = pj.bias_jacobians(gyro, acc, dt, method=method, gyro_bias=bg0, acc_bias=ba0)
+    pim, jac = _jit_bias_jac(gyro, acc, dt, method=method, gyro_bias=bg0, acc_bias=ba0)
     errors = []
     for scale in (1.0, 0.5):
         dbg, dba = scale * np.array([2e-3, -1e-3, 3e-3]), scale * np.array([2e-2, -3e-2, 1e-2])
-        truth = pj.preintegrate(gyro, acc, dt, method=method, gyro_bias=bg0 + dbg,
-                                acc_bias=ba0 + dba)
-        corr = pj.bias_correct(pim, jac, dbg, dba)
+        truth = _jit_pre(gyro, acc, dt, method=method, gyro_bias=bg0 + dbg,
+                         acc_bias=ba0 + dba)
+        corr = _jit_bias_correct(pim, jac, dbg, dba)
         e_corr = max(_rel(corr.delta_vel, np.asarray(truth.delta_vel)),
                      _rel(corr.delta_pos, np.asarray(truth.delta_pos)),
-                     np.abs(np.asarray(lie.so3_log(jnp.swapaxes(corr.delta_rot, -1, -2)
-                                                   @ truth.delta_rot))).max())
+                     np.abs(np.asarray(_jit_rot_err(corr.delta_rot, truth.delta_rot))).max())
         e_raw = _rel(pim.delta_vel, np.asarray(truth.delta_vel))
         assert e_corr < 0.05 * e_raw
         errors.append(e_corr)
@@ -439,8 +444,9 @@ def test_half_precision_inputs_are_integrated_in_float32(dtype):
     g, a, h, b = (jnp.asarray(x, dtype) for x in (gyro, acc, dt, bias))
     up = [x.astype(jnp.float32) for x in (g, a, h, b)]
     eps = float(jnp.finfo(dtype).eps)  # one ulp at 1: the output rounding is half of it
-    out = _jit_pre(g, a, h, gyro_bias=b)  # under jit
-    ref = pj.preintegrate(up[0], up[1], up[2], gyro_bias=up[3])
+    w = jnp.asarray(rng.normal(size=(20, 9)), jnp.float32)
+    out, feats, grad = _jit_half(g, a, h, b, w)  # under jit
+    ref, feats32, grad32 = _jit_half(*up, w)  # the float32 program is shared by both dtypes
     for got, want in zip(out, ref, strict=True):
         assert got.dtype == dtype and want.dtype == jnp.float32
         np.testing.assert_allclose(np.asarray(got, np.float32), want, rtol=eps, atol=1e-3 * eps)
@@ -448,19 +454,23 @@ def test_half_precision_inputs_are_integrated_in_float32(dtype):
     rounding = _rot_error_deg(ref.delta_rot, ref.delta_rot.astype(dtype))
     assert err <= 1.01 * rounding + 1e-5
     assert err < (0.02 if dtype == jnp.float16 else 0.05)  # in half precision: 0.1, 0.5 deg
-    feats = _jit_pi(g, a, h, method="accurate", algorithm="scan")
-    assert feats.dtype == dtype
-    np.testing.assert_allclose(np.asarray(feats, np.float32), pj.pi_features(*up[:3]), rtol=eps,
+    assert feats.dtype == dtype and feats32.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(feats, np.float32), feats32, rtol=eps,
                                atol=1e-3 * eps)
-
     # gradients: flow through the casts, in the input dtype, equal to the rounded float32 ones
-    w = jnp.asarray(rng.normal(size=(20, 9)), jnp.float32)
-
-    def loss(gy, acc_, dt_):
-        return jnp.sum(pj.pi_features(gy, acc_, dt_).astype(jnp.float32) * w)
-
-    grad = jax.jit(jax.grad(loss))(g, a, h)
-    grad32 = jax.grad(loss)(*up[:3])
-    assert grad.dtype == dtype
+    assert grad.dtype == dtype and grad32.dtype == jnp.float32
     np.testing.assert_allclose(np.asarray(grad, np.float32), grad32, rtol=eps,
                                atol=eps * float(np.abs(grad32).max()))
+
+
+def _half_loss(gy, acc_, dt_, w):
+    return jnp.sum(pj.pi_features(gy, acc_, dt_).astype(jnp.float32) * w)
+
+
+@jax.jit
+def _jit_half(g, a, h, b, w):
+    """The half-precision test's preintegration (gyro bias b), PI features and gradient of a
+    weighted sum of them by gyro: one program per dtype."""
+    return (pj.preintegrate(g, a, h, gyro_bias=b),
+            pj.pi_features(g, a, h, method="accurate", algorithm="scan"),
+            jax.grad(_half_loss)(g, a, h, w))
