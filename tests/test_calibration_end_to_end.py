@@ -98,7 +98,7 @@ def test_gradients_reach_the_calibration_at_exactly_zero_rotation():
             assert (np.abs(v).max() > 0) == (name != "gyro_matrix"), (mode, name)
 
 
-@pytest.mark.slow  # builds a model and runs the optimizer's update eagerly (~3 s)
+@pytest.mark.slow  # builds a model and compiles the optimizer's update
 def test_calibration_has_its_own_learning_rate_and_decay_to_identity():
     """One step of the trainer's optimizer against Adam's first step written out: each entry
     moves by -lr * sign(g) (bias-corrected m / sqrt(v) = g / |g|), plus the decoupled decay
@@ -116,8 +116,13 @@ def test_calibration_has_its_own_learning_rate_and_decay_to_identity():
         getattr(model.pi, name)[...] = jnp.asarray(v, jnp.float32)
     params = nnx.state(model, nnx.Param)
     grads = jax.tree.map(lambda p: jnp.asarray(rng.normal(size=p.shape), p.dtype), params)
-    updates, _ = tx.update(grads, tx.init(params), params)
-    new = optax.apply_updates(params, updates)
+
+    @jax.jit  # one program for the whole update (eagerly, one per op)
+    def one_step(grads, params):
+        updates, _ = tx.update(grads, tx.init(params), params)
+        return optax.apply_updates(params, updates)
+
+    new = one_step(grads, params)
     for name, p0 in off.items():
         g = np.asarray(grads["pi"][name][...], np.float64)
         identity = np.eye(3) if p0.ndim == 2 else np.zeros(3)
