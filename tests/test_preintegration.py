@@ -412,7 +412,7 @@ def test_short_and_ragged_lengths(n, x64):
         cum = _jit_pre(gyro, acc, dt, algorithm=algorithm, cumulative=True)
         assert cum.delta_pos.shape == (n, 3)
         np.testing.assert_allclose(cum.delta_pos[-1], ref[2], rtol=1e-11, atol=1e-13)
-    one = pj.increment(jnp.asarray(gyro[0]), jnp.asarray(acc[0]), dt[0])
+    one = jax.jit(pj.increment)(gyro[0], acc[0], dt[0])
     first = _jit_pre(gyro[:1], acc[:1], dt[:1])
     for a, b in zip(one, first, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
