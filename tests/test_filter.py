@@ -3,6 +3,8 @@ on a linear-Gaussian model, jax.jacfwd of the measurement and of the exact propa
 Monte-Carlo NEES on synthetic data with known noise, a trajectory integrated exactly with scipy's
 matrix exponential, and central finite differences."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -169,18 +171,19 @@ def test_measurement_jacobian_equals_jacfwd(x64):
                                 r @ lie.so3_exp(dx[0:3]), p + dx[6:9])
         return lie.se3_log(lie.se3_inverse(rel0) @ rel)
 
-    ref_fn = jax.jit(jax.jacfwd(meas))
-    got_fn = jax.jit(flt.measurement_jacobian)
-    res_fn = jax.jit(flt.measurement_residual)
+    @jax.jit
+    def check(rc, pc, r, p):  # one program: the reference, H, and the own step's residual
+        xi = lie.se3_log(lie.relative_pose(rc, pc, r, p))
+        return (jax.jacfwd(meas)(jnp.zeros(21), rc, pc, r, p),
+                flt.measurement_jacobian(rc, pc, r, p),
+                flt.measurement_residual(rc, pc, r, p, xi))
+
     for _ in range(3):
         rc, pc = _random_pose(rng)
         r, p = _random_pose(rng)
-        rc, pc, r, p = map(jnp.asarray, (rc, pc, r, p))
-        ref = ref_fn(jnp.zeros(21), rc, pc, r, p)
-        got = got_fn(rc, pc, r, p)
+        ref, got, res = check(rc, pc, r, p)
         np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=0, atol=1e-10)
-        xi = lie.se3_log(lie.relative_pose(rc, pc, r, p))
-        np.testing.assert_allclose(np.asarray(res_fn(rc, pc, r, p, xi)), 0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(res), 0, atol=1e-12)
 
 
 @pytest.mark.slow
@@ -233,16 +236,52 @@ def test_propagation_jacobian_equals_jacfwd_of_exact_propagation(method, x64):
 
 # ------------------------------------------------------------------ consistency (Monte Carlo)
 
+#: Runs, samples and chunk of the float64 filter program shared by the Monte-Carlo NEES test
+#: and the gradient test (one compiled program for both, batch and shapes fixed).
+RUNS, N_F64, CHUNK_F64 = 40, 300, 10
+
+
+def _filter_loss(init, gyro, acc, z, sigma, params, rw, pos_true):
+    """A scalar of one filter run (float64): the final position error plus the sum of the NIS,
+    with the bias random walks ``rw`` = (gyro, acc) in place of ``params``'; the final state
+    and the step outputs as its aux."""
+    p = dataclasses.replace(params, gyro_bias_rw=rw[0], acc_bias_rw=rw[1])
+    final, out = flt.filter_scan(init, gyro, acc, 0.01, z, sigma, True, p, chunk=CHUNK_F64)
+    loss = (jnp.sum((final.pos - pos_true) ** 2)
+            + jnp.sum(flt.nees(out.innovation, out.innovation_cov)))
+    return loss, (final, out)
+
+
+#: jit(vmap(value_and_grad)) of :func:`_filter_loss` over RUNS runs, the gradient with respect
+#: to the measurements and the bias random walks: the Monte-Carlo test reads the runs' filter
+#: outputs, the gradient test the values and gradients (one compile for both tests).
+_filter_runs = jax.jit(jax.vmap(jax.value_and_grad(_filter_loss, argnums=(3, 6), has_aux=True)))
+
+
+def _run_batch(init, gyro, acc, z, sigma, params, rw, pos_true):
+    """:data:`_filter_runs` with every array broadcast to RUNS runs unless its leading axis is
+    already RUNS (no unbatched input here has a leading axis of that size)."""
+    def lanes(x):
+        x = jnp.asarray(x, jnp.float64)
+        return x if x.shape[:1] == (RUNS,) and x.ndim > 0 else jnp.broadcast_to(
+            x, (RUNS,) + x.shape)
+
+    params = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float64), params)
+    args = (init, gyro, acc, z, sigma, params, rw, pos_true)
+    return _filter_runs(*jax.tree_util.tree_map(lanes, args))
+
 
 @pytest.mark.slow
 def test_monte_carlo_nees_in_chi_square_band(trajectory, x64):
     """Synthetic data with known white IMU noise, turn-on biases, initial errors drawn from the
     initial covariance and measurements drawn with a known Sigma: over 40 runs (under vmap)
     the mean NEES of the 15-state at the end of the 3 s lies in the two-sided 95 % chi-square
-    band, and so does the mean NIS of the updates."""
-    runs, chunk, steps = 40, 10, 30
+    band, and so does the mean NIS of the updates. (The filter runs in the program of the
+    gradient test, :data:`_filter_runs`: its gradients are not used here.)"""
+    runs, chunk, steps = RUNS, CHUNK_F64, N_F64 // CHUNK_F64
     n = chunk * steps
     dt = trajectory["dt"]
+    assert dt == 0.01  # the dt of _filter_loss
     rot, vel, pos = (trajectory[k][: n + 1] for k in ("rot", "vel", "pos"))
     params = flt.filter_params("handheld", gyro_bias_rw=0.0, acc_bias_rw=0.0,
                                gyro_noise_density=1e-3, acc_noise_density=1e-2,
@@ -266,13 +305,12 @@ def test_monte_carlo_nees_in_chi_square_band(trajectory, x64):
         vel=jnp.asarray(vel[0] - e0[:, 3:6]), pos=jnp.asarray(pos[0] - e0[:, 6:9]),
         gyro_bias=jnp.zeros((runs, 3)), acc_bias=jnp.zeros((runs, 3)),
         cov=jnp.broadcast_to(jnp.asarray(p0), (runs, 15, 15)))
-    p = jax.tree_util.tree_map(jnp.asarray, params)
-    run = jax.jit(jax.vmap(lambda i, g, a, z: flt.filter_scan(
-        i, g, a, dt, z, jnp.asarray(sigma), True, p, chunk=chunk)))
-    final, out = run(init, jnp.asarray(gyro), jnp.asarray(acc), jnp.asarray(meas))
+    (_, (final, out)), _ = _run_batch(init, gyro, acc, meas, sigma, params,
+                                      np.zeros(2), pos[-1])
+    final = jax.tree_util.tree_map(np.asarray, final)
     err = np.concatenate([np.asarray(flt.pose_error(final.rot, final.pos, rot[-1], pos[-1]))[
-        :, :3], vel[-1] - np.asarray(final.vel), pos[-1] - np.asarray(final.pos),
-        b_g - np.asarray(final.gyro_bias), b_a - np.asarray(final.acc_bias)], axis=1)
+        :, :3], vel[-1] - final.vel, pos[-1] - final.pos,
+        b_g - final.gyro_bias, b_a - final.acc_bias], axis=1)
     mean_nees = float(np.mean(flt.nees(jnp.asarray(err), final.cov)))
     lo, hi = scipy.stats.chi2.ppf([0.025, 0.975], 15 * runs) / runs
     assert lo < mean_nees < hi, (lo, mean_nees, hi)
@@ -356,41 +394,39 @@ def test_gradients_match_finite_differences(trajectory, x64):
     filter's scan: the updates and the propagation noise) is finite and equals central finite
     differences along random directions (float64). The noise densities, which enter through
     the chunks' covariance propagation before the scan, are left out: their gradient doubles
-    the compile (measured 27 against 56 CPU-s) without reaching another part of the scan."""
-    n, chunk = 100, 10
+    the compile (measured 27 against 56 CPU-s) without reaching another part of the scan.
+    The gradient and the finite differences' points are the runs of one call of the
+    Monte-Carlo test's jit(vmap(value_and_grad)) program (:data:`_filter_runs`, 3 s): run 0
+    the point itself, runs 1-12 the stencils, so jit, vmap and grad compose as well."""
+    n, chunk = N_F64, CHUNK_F64
     rng = np.random.default_rng(6)
     rot, vel, pos = (trajectory[k][: n + 1] for k in ("rot", "vel", "pos"))
     params = flt.filter_params("handheld")
     gyro, acc = (np.asarray(x, np.float64) for x in _noisy_imu(trajectory, n, rng, 1e-3, 0.02))
     meas = _truth_steps(rot, pos, chunk) + rng.normal(size=(n // chunk, 6)) * 1e-3
-    sigma = jnp.asarray(np.diag([1e-2] * 3 + [5e-3] * 3) ** 2)
+    sigma = np.diag([1e-2] * 3 + [5e-3] * 3) ** 2
     init, _ = flt.initial_state(params, rot=rot[0], pos=pos[0], vel=vel[0], dtype=jnp.float64)
+    rw = np.array([params.gyro_bias_rw, params.acc_bias_rw])
+    d = rng.normal(size=meas.shape)
+    h_z, h_rw = 1e-5, 1e-2 * rw
+    stencil = np.array([2.0, 1.0, -1.0, -2.0])  # t -> fun(t h): fourth-order central difference
+    z_runs = np.broadcast_to(meas, (RUNS,) + meas.shape).copy()
+    rw_runs = np.broadcast_to(rw, (RUNS, 2)).copy()
+    z_runs[1:5] += (stencil * h_z)[:, None, None] * d
+    for k in range(2):
+        rw_runs[5 + 4 * k : 9 + 4 * k, k] += stencil * h_rw[k]
+    (loss, _), (gz, grw) = _run_batch(init, gyro, acc, z_runs, sigma, params, rw_runs, pos[-1])
+    loss, gz, grw = np.asarray(loss), np.asarray(gz[0]), np.asarray(grw[0])
+    assert np.all(np.isfinite(gz)) and np.any(gz != 0)
 
-    def loss(z, noise):
-        p = flt.FilterParams(**{**{k: jnp.asarray(v, jnp.float64) for k, v in
-                                   params.__dict__.items()}, **noise})
-        final, out = flt.filter_scan(init, jnp.asarray(gyro), jnp.asarray(acc),
-                                     trajectory["dt"], z, sigma, True, p, chunk=chunk)
-        return (jnp.sum((final.pos - pos[-1]) ** 2)
-                + jnp.sum(flt.nees(out.innovation, out.innovation_cov)))
+    def five_point(values, h):
+        return (-values[0] + 8 * values[1] - 8 * values[2] + values[3]) / (12 * h)
 
-    noise = {k: jnp.asarray(getattr(params, k)) for k in ("gyro_bias_rw", "acc_bias_rw")}
-    z = jnp.asarray(meas)
-    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))  # one compile for all
-    f = lambda z, noise: float(value_and_grad(z, noise)[0])  # noqa: E731
-    _, (gz, gn) = value_and_grad(z, noise)
-    assert np.all(np.isfinite(np.asarray(gz))) and np.any(np.asarray(gz) != 0)
-
-    def five_point(fun, h):  # fourth-order central difference of t -> fun(t h) at 0
-        return (-fun(2 * h) + 8 * fun(h) - 8 * fun(-h) + fun(-2 * h)) / (12 * h)
-
-    d = jnp.asarray(rng.normal(size=z.shape))
-    fd = five_point(lambda e: f(z + e * d, noise), 1e-5)
-    np.testing.assert_allclose(float(jnp.sum(gz * d)), fd, rtol=1e-6)
-    for k, g in gn.items():
-        assert np.isfinite(float(g)) and float(g) != 0.0, k
-        fd = five_point(lambda e, k=k: f(z, {**noise, k: noise[k] + e}), 1e-2 * float(noise[k]))
-        np.testing.assert_allclose(float(g), fd, rtol=1e-4, err_msg=k)
+    np.testing.assert_allclose(np.sum(gz * d), five_point(loss[1:5], h_z), rtol=1e-6)
+    for k, name in enumerate(("gyro_bias_rw", "acc_bias_rw")):
+        assert np.isfinite(grw[k]) and grw[k] != 0.0, name
+        fd = five_point(loss[5 + 4 * k : 9 + 4 * k], h_rw[k])
+        np.testing.assert_allclose(grw[k], fd, rtol=1e-4, err_msg=name)
 
 
 # ------------------------------------------------------------------ initial state, config, input
