@@ -160,34 +160,43 @@ def test_covariance_closed_form_equals_autodiff(method, x64):
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["forster", "accurate"])
 def test_covariance_float32_jit_vmap_grad(method):
-    """Float32 in, float32 out; under jit(vmap) over single windows the covariance equals the
-    eager batch's (1e-5): jit, vmap and the one-window path (the batched function mapped over
-    windows of batch shape ()) in one program; the float64 gradient of a log-variance loss
-    through the whole propagation is finite and its directional derivative equals central
-    differences (1e-4). The cost is XLA compiling the three programs (measured: the same with
-    4 samples a window as with 20), not the window's length."""
+    """Float32 in, float32 out (the batched path's dtypes by jax.eval_shape, which traces
+    without compiling, and the mapped path's from its run); under jit(vmap) over single
+    windows the float32 covariance equals the float64 batch's (1e-5): jit, vmap and the
+    one-window path (the batched function mapped over windows of batch shape ()) in one
+    program, against the batched path, in float32 against float64 (so the float32 path is
+    also accurate to 1e-5); the float64 gradient of a log-variance loss through the whole
+    propagation is finite and its directional derivative equals central differences (1e-4).
+    The float64 batch is the gradient program's own forward pass (its aux output), so the test
+    compiles two programs: an eager float32 batch as the reference would be a third. The cost
+    is XLA compiling them (measured: the same with 4 samples a window as with 20), not the
+    window's length."""
     rng = np.random.default_rng(47)
     gyro, acc, dt = (x.astype(np.float32) for x in _cov_window(rng, (3,), 20, 1.0))
     fn = functools.partial(pj.preintegrate_covariance, gyro_noise_density=1e-4,
                            acc_noise_density=1e-3, method=method)
-    pim, cov = fn(gyro, acc, dt)
-    assert cov.dtype == jnp.float32 and pim.delta_rot.dtype == jnp.float32
+    pim_shape, cov_shape = jax.eval_shape(fn, gyro, acc, dt)
+    assert cov_shape.dtype == jnp.float32 and pim_shape.delta_rot.dtype == jnp.float32
+    assert cov_shape.shape == (3, 9, 9)
     pim_vmap, cov_vmap = jax.jit(jax.vmap(fn))(gyro, acc, dt)
     assert cov_vmap.shape == (3, 9, 9) and cov_vmap.dtype == jnp.float32
-    np.testing.assert_allclose(cov_vmap, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
-    np.testing.assert_allclose(pim_vmap.delta_pos, pim.delta_pos, rtol=1e-5, atol=1e-6)
+    assert pim_vmap.delta_rot.dtype == jnp.float32
     with jax.enable_x64(True):  # float64 gradient: directional derivative vs central differences
         def loss(g):
-            _, c = pj.preintegrate_covariance(g, acc.astype(np.float64), dt.astype(np.float64),
-                                              gyro_noise_density=1e-4, acc_noise_density=1e-3,
-                                              method=method)
-            return jnp.sum(jnp.log(jnp.diagonal(c, axis1=-2, axis2=-1)))
+            pim, c = pj.preintegrate_covariance(g, acc.astype(np.float64),
+                                                dt.astype(np.float64), gyro_noise_density=1e-4,
+                                                acc_noise_density=1e-3, method=method)
+            return jnp.sum(jnp.log(jnp.diagonal(c, axis1=-2, axis2=-1))), (pim.delta_pos, c)
 
         g64 = gyro.astype(np.float64)
-        loss_and_grad = jax.jit(jax.value_and_grad(loss))
-        grad = loss_and_grad(g64)[1]
+        loss_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+        (_, (pos, cov)), grad = loss_and_grad(g64)
+        assert cov.dtype == jnp.float64
+        np.testing.assert_allclose(cov_vmap, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
+        np.testing.assert_allclose(pim_vmap.delta_pos, pos, rtol=1e-5, atol=1e-6)
         assert np.all(np.isfinite(grad))
         d = rng.normal(size=g64.shape)
         eps = 1e-6
-        fd = (loss_and_grad(g64 + eps * d)[0] - loss_and_grad(g64 - eps * d)[0]) / (2 * eps)
+        fd = (loss_and_grad(g64 + eps * d)[0][0] - loss_and_grad(g64 - eps * d)[0][0]) / (
+            2 * eps)
         np.testing.assert_allclose(np.sum(grad * d), fd, rtol=1e-4)
