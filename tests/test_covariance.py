@@ -14,6 +14,12 @@ from helpers import hat, random_window
 import pidio_jax as pj
 from tests.reference import preintegrate_covariance_autodiff
 
+#: Compiler options of this module's own jitted test programs: LLVM's optimisation off, which
+#: halves their XLA compile time and changes only how fast they run, not what they compute
+#: (IEEE arithmetic either way, the same tolerances hold). The library's own calls here run
+#: as users run them.
+TEST_JIT = dict(compiler_options={"xla_backend_optimization_level": 0})
+
 # --------------------------------------------------------------------------------------------
 # Covariance against an independent float64 reference
 
@@ -178,7 +184,7 @@ def test_covariance_float32_jit_vmap_grad(method):
     pim_shape, cov_shape = jax.eval_shape(fn, gyro, acc, dt)
     assert cov_shape.dtype == jnp.float32 and pim_shape.delta_rot.dtype == jnp.float32
     assert cov_shape.shape == (3, 9, 9)
-    pim_vmap, cov_vmap = jax.jit(jax.vmap(fn))(gyro, acc, dt)
+    pim_vmap, cov_vmap = jax.jit(jax.vmap(fn), **TEST_JIT)(gyro, acc, dt)
     assert cov_vmap.shape == (3, 9, 9) and cov_vmap.dtype == jnp.float32
     assert pim_vmap.delta_rot.dtype == jnp.float32
     with jax.enable_x64(True):  # float64 gradient: directional derivative vs central differences
@@ -189,7 +195,7 @@ def test_covariance_float32_jit_vmap_grad(method):
             return jnp.sum(jnp.log(jnp.diagonal(c, axis1=-2, axis2=-1))), (pim.delta_pos, c)
 
         g64 = gyro.astype(np.float64)
-        loss_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+        loss_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True), **TEST_JIT)
         (_, (pos, cov)), grad = loss_and_grad(g64)
         assert cov.dtype == jnp.float64
         np.testing.assert_allclose(cov_vmap, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())

@@ -4,6 +4,7 @@ Monte-Carlo NEES on synthetic data with known noise, a trajectory integrated exa
 matrix exponential, and central finite differences."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +18,11 @@ from pidio_jax import filter as flt
 from pidio_jax import lie
 from pidio_jax.errors import ConfigError
 
+#: Compiler options of this module's own jitted test programs: LLVM's optimisation off, which
+#: halves their XLA compile time (measured 45 against 20 CPU-s for :data:`_filter_runs`) and
+#: changes only how fast they run, not what they compute (IEEE arithmetic either way, the same
+#: tolerances hold). The library's jitted functions (``run_filter``) compile as users get them.
+TEST_JIT = dict(compiler_options={"xla_backend_optimization_level": 0})
 G = np.array(pj.GRAVITY)
 #: Samples of the float32 runs (one shape, so run_filter compiles once for all of them).
 N_SAMPLES = 3000
@@ -171,7 +177,7 @@ def test_measurement_jacobian_equals_jacfwd(x64):
                                 r @ lie.so3_exp(dx[0:3]), p + dx[6:9])
         return lie.se3_log(lie.se3_inverse(rel0) @ rel)
 
-    @jax.jit
+    @functools.partial(jax.jit, **TEST_JIT)
     def check(rc, pc, r, p):  # one program: the reference, H, and the own step's residual
         xi = lie.se3_log(lie.relative_pose(rc, pc, r, p))
         return (jax.jacfwd(meas)(jnp.zeros(21), rc, pc, r, p),
@@ -225,7 +231,7 @@ def test_propagation_jacobian_equals_jacfwd_of_exact_propagation(method, x64):
         f, q = flt.propagation_jacobians(state, pim, jac, cov, flt.FilterParams())
         return ref, f, q, cov
 
-    ref, f, q, cov = jax.jit(compute)(gyro, acc, state)
+    ref, f, q, cov = jax.jit(compute, **TEST_JIT)(gyro, acc, state)
     np.testing.assert_allclose(np.asarray(f), np.asarray(ref), rtol=0, atol=1e-10)
     # the noise: the preintegration's covariance rotated into the world frame for v and p
     np.testing.assert_allclose(np.asarray(q[3:6, 3:6]), r0 @ np.asarray(cov[3:6, 3:6]) @ r0.T,
@@ -255,7 +261,8 @@ def _filter_loss(init, gyro, acc, z, sigma, params, rw, pos_true):
 #: jit(vmap(value_and_grad)) of :func:`_filter_loss` over RUNS runs, the gradient with respect
 #: to the measurements and the bias random walks: the Monte-Carlo test reads the runs' filter
 #: outputs, the gradient test the values and gradients (one compile for both tests).
-_filter_runs = jax.jit(jax.vmap(jax.value_and_grad(_filter_loss, argnums=(3, 6), has_aux=True)))
+_filter_runs = jax.jit(jax.vmap(jax.value_and_grad(_filter_loss, argnums=(3, 6), has_aux=True)),
+                       **TEST_JIT)
 
 
 def _run_batch(init, gyro, acc, z, sigma, params, rw, pos_true):
