@@ -141,15 +141,19 @@ def test_covariance_closed_form_equals_autodiff(method, x64):
     rows and a gyro bias on the rows with a rotation. The rows below the series threshold also
     match entry-wise (1e-12) with the preintegration itself; the covariance is exactly
     symmetric. One batch is one compiled program per method for the library and one for the
-    reference (a window's rate does not change the program)."""
+    reference (a window's rate does not change the program), both jitted here (with
+    :data:`TEST_JIT`; the library's eager path is the float64 reference test's)."""
     rng = np.random.default_rng(41)
     gyro, acc, dt = _cov_window(rng, (len(_RATES), 3), 25, 1.0)
     gyro *= np.array(_RATES)[:, None, None, None]
     kw = dict(gyro_noise_density=np.array([1e-4, 2e-4, 3e-4]), acc_noise_density=2e-3,
               method=method, acc_bias=rng.normal(size=(3, 3)) * 0.1,
               gyro_bias=np.array([0.01, -0.02, 0.03]) * (np.array(_RATES) > 0)[:, None, None])
-    pim, cov = pj.preintegrate_covariance(gyro, acc, dt, **kw)
-    pim_ref, cov_ref = preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
+    method_kw = dict(method=kw.pop("method"))
+    pim, cov = jax.jit(functools.partial(pj.preintegrate_covariance, **method_kw),
+                       **TEST_JIT)(gyro, acc, dt, **kw)
+    pim_ref, cov_ref = jax.jit(functools.partial(preintegrate_covariance_autodiff, **method_kw),
+                               **TEST_JIT)(gyro, acc, dt, **kw)
     assert cov.shape == (len(_RATES), 3, 9, 9) and cov.dtype == jnp.float64
     assert np.all(np.linalg.norm(gyro[0], axis=-1) == 0.0)  # exactly zero rotation
     assert np.max(np.linalg.norm(gyro[-1] * dt[-1][..., None], axis=-1)) > 4.0  # > 2 rad
