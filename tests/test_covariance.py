@@ -14,11 +14,13 @@ from helpers import hat, random_window
 import pidio_jax as pj
 from tests.reference import preintegrate_covariance_autodiff
 
-#: Compiler options of this module's own jitted test programs: LLVM's optimisation off, which
-#: halves their XLA compile time and changes only how fast they run, not what they compute
-#: (IEEE arithmetic either way, the same tolerances hold). The library's own calls here run
-#: as users run them.
-TEST_JIT = dict(compiler_options={"xla_backend_optimization_level": 0})
+#: Compiler options of this module's own jitted test programs: XLA's fusion and LLVM's
+#: optimisation off, which cuts their compile time to a third or less (measured 27 against 8
+#: CPU-s for the accurate gradient program) and changes only how fast they run, not what they
+#: compute (the same operations, one kernel each; the same tolerances hold). The library's
+#: eager calls here run as users run them.
+TEST_JIT = dict(compiler_options={"xla_backend_optimization_level": 0,
+                                   "xla_disable_hlo_passes": "fusion,cpu-instruction-fusion"})
 
 # --------------------------------------------------------------------------------------------
 # Covariance against an independent float64 reference
