@@ -341,14 +341,6 @@ def _noisy_imu(trajectory, n, rng, gyro_bias=0.0, acc_bias=0.0, params=None):
     return gyro.astype(np.float32), acc.astype(np.float32)
 
 
-def _pose_error_np(rot_est, pos_est, rot_true, pos_true):
-    """(..., 6) [dtheta, dp] of :func:`pidio_jax.filter.pose_error`'s convention in float64
-    numpy (``R_true = R_est Exp(dtheta)``, ``dp = p_true - p_est``): no eager jnp programs."""
-    rot_est = np.asarray(rot_est, np.float64)
-    dtheta = lie.so3_log_f64(np.swapaxes(rot_est, -1, -2) @ rot_true)
-    return np.concatenate([dtheta, pos_true - np.asarray(pos_est, np.float64)], axis=-1)
-
-
 @pytest.mark.slow
 def test_filter_follows_truth_steps(trajectory):
     """float32, 30 s of noisy IMU with turn-on biases, the truth steps as measurements
@@ -368,16 +360,15 @@ def test_filter_follows_truth_steps(trajectory):
                          truth_rot=rot[0], truth_pos=pos[0], truth_vel=vel[0])
     assert out.init == "truth"
     assert out.pos.dtype == jnp.float32 and out.pos.shape == (n // chunk + 1, 3)
-    err = _pose_error_np(out.rot, out.pos, rot[::chunk], pos[::chunk])
+    err = np.asarray(flt.pose_error(out.rot, out.pos, rot[::chunk], pos[::chunk]))
     assert np.max(np.linalg.norm(err[:, 3:], axis=1)) < 0.1
     assert np.max(np.linalg.norm(err[:, :3], axis=1)) < 5e-3
     assert np.max(np.linalg.norm(np.asarray(out.vel) - vel[::chunk], axis=1)) < 0.03
-    pose_rows = [0, 1, 2, 6, 7, 8]  # [dtheta, dp] of the 15-state
-    sd = np.sqrt(np.diagonal(np.asarray(out.cov, np.float64), axis1=1, axis2=2)[:, pose_rows])
+    sd = np.sqrt(np.diagonal(np.asarray(flt.pose_covariance(out.cov)), axis1=1, axis2=2))
     assert np.max(np.abs(err[1:]) / sd[1:]) < 4.0
     imu = flt.run_filter(gyro, acc, trajectory["dt"], None, None, params, chunk=chunk,
                          truth_rot=rot[0], truth_pos=pos[0], truth_vel=vel[0])
-    assert np.linalg.norm(np.asarray(imu.pos)[-1] - pos[-1]) > 1.0
+    assert np.linalg.norm(np.asarray(imu.pos[-1]) - pos[-1]) > 1.0
     np.testing.assert_allclose(np.asarray(out.time), trajectory["dt"] * chunk
                                * np.arange(n // chunk + 1), rtol=1e-5)
 
