@@ -14,6 +14,14 @@ from helpers import hat, random_window
 import pidio_jax as pj
 from tests.reference import preintegrate_covariance_autodiff
 
+#: Compiler options of this module's own jitted test programs: XLA's fusion and LLVM's
+#: optimisation off, which cuts their compile time to a third or less (measured 27 against 8
+#: CPU-s for the accurate gradient program) and changes only how fast they run, not what they
+#: compute (the same operations, one kernel each; the same tolerances hold). The library's
+#: eager calls here run as users run them.
+TEST_JIT = dict(compiler_options={"xla_backend_optimization_level": 0,
+                                   "xla_disable_hlo_passes": "fusion,cpu-instruction-fusion"})
+
 # --------------------------------------------------------------------------------------------
 # Covariance against an independent float64 reference
 
@@ -135,15 +143,19 @@ def test_covariance_closed_form_equals_autodiff(method, x64):
     rows and a gyro bias on the rows with a rotation. The rows below the series threshold also
     match entry-wise (1e-12) with the preintegration itself; the covariance is exactly
     symmetric. One batch is one compiled program per method for the library and one for the
-    reference (a window's rate does not change the program)."""
+    reference (a window's rate does not change the program), both jitted here (with
+    :data:`TEST_JIT`; the library's eager path is the float64 reference test's)."""
     rng = np.random.default_rng(41)
     gyro, acc, dt = _cov_window(rng, (len(_RATES), 3), 25, 1.0)
     gyro *= np.array(_RATES)[:, None, None, None]
     kw = dict(gyro_noise_density=np.array([1e-4, 2e-4, 3e-4]), acc_noise_density=2e-3,
               method=method, acc_bias=rng.normal(size=(3, 3)) * 0.1,
               gyro_bias=np.array([0.01, -0.02, 0.03]) * (np.array(_RATES) > 0)[:, None, None])
-    pim, cov = pj.preintegrate_covariance(gyro, acc, dt, **kw)
-    pim_ref, cov_ref = preintegrate_covariance_autodiff(gyro, acc, dt, **kw)
+    method_kw = dict(method=kw.pop("method"))
+    pim, cov = jax.jit(functools.partial(pj.preintegrate_covariance, **method_kw),
+                       **TEST_JIT)(gyro, acc, dt, **kw)
+    pim_ref, cov_ref = jax.jit(functools.partial(preintegrate_covariance_autodiff, **method_kw),
+                               **TEST_JIT)(gyro, acc, dt, **kw)
     assert cov.shape == (len(_RATES), 3, 9, 9) and cov.dtype == jnp.float64
     assert np.all(np.linalg.norm(gyro[0], axis=-1) == 0.0)  # exactly zero rotation
     assert np.max(np.linalg.norm(gyro[-1] * dt[-1][..., None], axis=-1)) > 4.0  # > 2 rad
@@ -160,34 +172,43 @@ def test_covariance_closed_form_equals_autodiff(method, x64):
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["forster", "accurate"])
 def test_covariance_float32_jit_vmap_grad(method):
-    """Float32 in, float32 out; under jit(vmap) over single windows the covariance equals the
-    eager batch's (1e-5): jit, vmap and the one-window path (the batched function mapped over
-    windows of batch shape ()) in one program; the float64 gradient of a log-variance loss
-    through the whole propagation is finite and its directional derivative equals central
-    differences (1e-4). The cost is XLA compiling the three programs (measured: the same with
-    4 samples a window as with 20), not the window's length."""
+    """Float32 in, float32 out (the batched path's dtypes by jax.eval_shape, which traces
+    without compiling, and the mapped path's from its run); under jit(vmap) over single
+    windows the float32 covariance equals the float64 batch's (1e-5): jit, vmap and the
+    one-window path (the batched function mapped over windows of batch shape ()) in one
+    program, against the batched path, in float32 against float64 (so the float32 path is
+    also accurate to 1e-5); the float64 gradient of a log-variance loss through the whole
+    propagation is finite and its directional derivative equals central differences (1e-4).
+    The float64 batch is the gradient program's own forward pass (its aux output), so the test
+    compiles two programs: an eager float32 batch as the reference would be a third. The cost
+    is XLA compiling them (measured: the same with 4 samples a window as with 20), not the
+    window's length."""
     rng = np.random.default_rng(47)
     gyro, acc, dt = (x.astype(np.float32) for x in _cov_window(rng, (3,), 20, 1.0))
     fn = functools.partial(pj.preintegrate_covariance, gyro_noise_density=1e-4,
                            acc_noise_density=1e-3, method=method)
-    pim, cov = fn(gyro, acc, dt)
-    assert cov.dtype == jnp.float32 and pim.delta_rot.dtype == jnp.float32
-    pim_vmap, cov_vmap = jax.jit(jax.vmap(fn))(gyro, acc, dt)
+    pim_shape, cov_shape = jax.eval_shape(fn, gyro, acc, dt)
+    assert cov_shape.dtype == jnp.float32 and pim_shape.delta_rot.dtype == jnp.float32
+    assert cov_shape.shape == (3, 9, 9)
+    pim_vmap, cov_vmap = jax.jit(jax.vmap(fn), **TEST_JIT)(gyro, acc, dt)
     assert cov_vmap.shape == (3, 9, 9) and cov_vmap.dtype == jnp.float32
-    np.testing.assert_allclose(cov_vmap, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
-    np.testing.assert_allclose(pim_vmap.delta_pos, pim.delta_pos, rtol=1e-5, atol=1e-6)
+    assert pim_vmap.delta_rot.dtype == jnp.float32
     with jax.enable_x64(True):  # float64 gradient: directional derivative vs central differences
         def loss(g):
-            _, c = pj.preintegrate_covariance(g, acc.astype(np.float64), dt.astype(np.float64),
-                                              gyro_noise_density=1e-4, acc_noise_density=1e-3,
-                                              method=method)
-            return jnp.sum(jnp.log(jnp.diagonal(c, axis1=-2, axis2=-1)))
+            pim, c = pj.preintegrate_covariance(g, acc.astype(np.float64),
+                                                dt.astype(np.float64), gyro_noise_density=1e-4,
+                                                acc_noise_density=1e-3, method=method)
+            return jnp.sum(jnp.log(jnp.diagonal(c, axis1=-2, axis2=-1))), (pim.delta_pos, c)
 
         g64 = gyro.astype(np.float64)
-        loss_and_grad = jax.jit(jax.value_and_grad(loss))
-        grad = loss_and_grad(g64)[1]
+        loss_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True), **TEST_JIT)
+        (_, (pos, cov)), grad = loss_and_grad(g64)
+        assert cov.dtype == jnp.float64
+        np.testing.assert_allclose(cov_vmap, cov, rtol=1e-5, atol=1e-6 * np.abs(cov).max())
+        np.testing.assert_allclose(pim_vmap.delta_pos, pos, rtol=1e-5, atol=1e-6)
         assert np.all(np.isfinite(grad))
         d = rng.normal(size=g64.shape)
         eps = 1e-6
-        fd = (loss_and_grad(g64 + eps * d)[0] - loss_and_grad(g64 - eps * d)[0]) / (2 * eps)
+        fd = (loss_and_grad(g64 + eps * d)[0][0] - loss_and_grad(g64 - eps * d)[0][0]) / (
+            2 * eps)
         np.testing.assert_allclose(np.sum(grad * d), fd, rtol=1e-4)
