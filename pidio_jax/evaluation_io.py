@@ -352,7 +352,8 @@ def format_stat(values, *, digits: int = 4, std_digits: int = 2, zeros: bool = F
 
     Returns:
       "n/a" when no finite value is left; an integer alone as is; one value as
-      ``f"{x:.{digits}g}"``; several as ``"mean ± std"``.
+      ``f"{x:.{digits}g}"``; several as ``"mean ± std"`` (``± 0`` when the std is below
+      1e-9 of the mean: equal values up to float rounding).
     """
     if values is None or isinstance(values, numbers.Number):
         if isinstance(values, numbers.Integral) and not isinstance(values, bool):
@@ -365,7 +366,10 @@ def format_stat(values, *, digits: int = 4, std_digits: int = 2, zeros: bool = F
     mean = _strip_point(f"{v.mean():{alt}.{digits}g}")
     if len(v) == 1:
         return mean
-    return f"{mean} ± {_strip_point(f'{v.std(ddof=1):{alt}.{std_digits}g}')}"
+    std = v.std(ddof=1)
+    if std <= 1e-9 * abs(v.mean()):
+        std = 0.0
+    return f"{mean} ± {_strip_point(f'{std:{alt}.{std_digits}g}')}"
 
 
 def _strip_point(text: str) -> str:

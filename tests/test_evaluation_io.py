@@ -208,3 +208,15 @@ def test_evaluate_names_every_file_it_wrote():
         "a_pred.tum", "wrote w/plots/trajectory_a.png", "wrote w/results.json",
         "wrote w/results.md"]
     assert evaluation.files_written({"files": []}) == ""
+
+
+def test_format_stat_values_mean_and_sample_std():
+    """One value, an integer, none, mean ± sample std (ddof 1, by hand: values 1, 2, 4 have
+    mean 7/3 and std sqrt(7/3)), and equal values up to float rounding as ``± 0``."""
+    assert evaluation_io.format_stat(None) == "n/a"
+    assert evaluation_io.format_stat([None, float("nan")]) == "n/a"
+    assert evaluation_io.format_stat(7) == "7"
+    assert evaluation_io.format_stat(1.23456, digits=3) == "1.23"
+    assert evaluation_io.format_stat([1.0, 2.0, 4.0], digits=3) == "2.33 ± 1.5"
+    assert evaluation_io.format_stat([897.0, 897.0 + 1e-13, 897.0]) == "897 ± 0"
+    assert evaluation_io.format_stat([897.0, 897.001, 897.0]) == "897 ± 0.00058"
