@@ -337,6 +337,26 @@ def test_tum_and_csv_values_outside_the_bounds_are_one_line_naming_the_line(tmp_
     _one_line(e, "huge.tum, line 1", "t = 1e+300")
 
 
+def test_a_plain_csv_value_outside_the_bounds_names_its_line_past_comments_and_blanks(
+        tmp_path):
+    """A plain IMU CSV with a header, a comment and a blank line before its rows: the gyro
+    value of the third row (line 6 of the file) over the bound is named with that line, in
+    rad/s and, read in deg/s (``gyro_scale``), with the factor."""
+    from pidio_jax.data import plain_csv
+
+    rows = ["0.00,0,0,0,0,0,9.8", "0.01,0,0,0,0,0,9.8", "0.02,0,300,0,0,0,9.8"]
+    path = tmp_path / "imu.csv"
+    path.write_text("t,wx,wy,wz,ax,ay,az\n# phone, left pocket\n\n" + "\n".join(rows) + "\n")
+    with pytest.raises(DataFormatError) as e:
+        plain_csv.read_plain_csv(path)
+    _one_line(e, "imu.csv, line 6", "wy (column 3) = 300.0 rad/s", "<= 100 rad/s")
+    plain_csv.read_plain_csv(path, gyro_scale=np.pi / 180)  # 300 deg/s is within the bound
+    path.write_text(path.read_text().replace(",300,", ",9000,"))
+    with pytest.raises(DataFormatError) as e:
+        plain_csv.read_plain_csv(path, gyro_scale=np.pi / 180)
+    _one_line(e, "imu.csv, line 6", "wy (column 3) = 9000.0 (x 0.0174533 = 157.08 rad/s)")
+
+
 # --------------------------------------------------------------------------------------------
 # Units per recording
 # --------------------------------------------------------------------------------------------

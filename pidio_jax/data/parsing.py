@@ -254,6 +254,7 @@ def check_bounds(
     column_offset: int = 0,
     first_line: int = 1,
     scale: float = 1.0,
+    line_numbers: np.ndarray | None = None,
 ) -> None:
     """Raise :class:`DataFormatError` for the first row of a table outside a physical bound.
 
@@ -271,6 +272,8 @@ def check_bounds(
       first_line: 1-based file line of row 0.
       scale: the factor from the file's unit to ``unit`` (``data.gyro_scale``, ...): the
         bound applies to the value times ``scale``.
+      line_numbers: (N,) the file line of each row, where rows are not consecutive lines
+        (comments or blank lines between them); replaces ``first_line``.
     """
     cols = list(columns)
     x = np.abs(values[:, cols]) * scale
@@ -281,16 +284,17 @@ def check_bounds(
     if not over.size:
         return
     i = int(over[0])
+    line = int(line_numbers[i]) if line_numbers is not None else first_line + i
     if norm:
         c0, c1 = cols[0] + column_offset, cols[-1] + column_offset
         raise DataFormatError(
-            path, first_line + i,
+            path, line,
             f"position ({' '.join(names[c0:c1 + 1])}, columns {c0 + 1}-{c1 + 1}) has norm "
             f"{float(x[i, 0]):.6g} {unit}, over the physical bound {limit:g} {unit}")
     c = cols[int(np.argmax(x[i] > limit))]
     name = names[c + column_offset]
     raise DataFormatError(
-        path, first_line + i,
+        path, line,
         f"{name} (column {c + column_offset + 1}) = {scaled_value(values[i, c], scale, unit)} "
         f"is outside the physical bound |{name}| <= {limit:g} {unit}")
 

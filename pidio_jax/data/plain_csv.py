@@ -127,14 +127,8 @@ def _read(path: str, scales=(1.0, 1.0)):
     linenos = linenos.array(copy=False)[:, 0]
     for cols, limit, unit, scale in ((range(1, 4), parsing.MAX_GYRO, "rad/s", scales[0]),
                                      (range(4, 7), parsing.MAX_ACC, "m/s^2", scales[1])):
-        over = np.flatnonzero((np.abs(data[:, cols.start:cols.stop]) * scale > limit).any(-1))
-        if over.size:
-            i = int(over[0])
-            c = next(c for c in cols if abs(data[i, c]) * scale > limit)
-            raise DataFormatError(
-                path, int(linenos[i]),
-                f"{COLUMNS[c]} (column {c + 1}) = {parsing.scaled_value(data[i, c], scale, unit)}"
-                f" is outside the physical bound |{COLUMNS[c]}| <= {limit:g} {unit}")
+        parsing.check_bounds(path, data, cols, limit, COLUMNS, unit=unit, scale=scale,
+                             line_numbers=linenos)
     parsing.check_times(path, data[:, 0], numbers=linenos)
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
     if bad.size:
