@@ -44,13 +44,20 @@ def jax_cache(tmp_path_factory):
     path = str(tmp_path_factory.mktemp("jax_cache"))
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-    before = os.environ.get("JAX_COMPILATION_CACHE_DIR")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    # every program, however quick to compile, in this process and in the subprocesses: a
+    # command's run compiles some 150 small programs (~5 s of a ~12 s run) that the same
+    # command run again in another test loads instead (JAX's default caches only programs
+    # that took over a second)
+    settings = {"JAX_COMPILATION_CACHE_DIR": path,
+                "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    before = {k: os.environ.get(k) for k in settings}
+    os.environ.update(settings)
     yield path
-    if before is None:
-        os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
-    else:
-        os.environ["JAX_COMPILATION_CACHE_DIR"] = before
+    for k, v in before.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
 
 
 #: The modules that take longest (CPU seconds of training, compilation or subprocesses,
