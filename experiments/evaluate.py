@@ -23,8 +23,9 @@ standing still, each from the first true pose; ATE, RTE and the poses' NEES), ad
 ``--out`` inside a shipped model's folder is refused. ``--out=DIR`` writes the evaluation files
 of any workdir into ``DIR`` instead of the workdir (the workdir's data record is checked, not
 written). ``--data=FOLDER`` evaluates on every recording of a folder of your own recordings
-(the formats of ``experiments/configs/recordings.py``, sampled at the model's rate) instead of
-the model's test split, with the model's metrics (its ``data.domain``):
+(the formats of ``experiments/configs/recordings.py``; recordings at another rate than the
+model's are resampled to it, one line says so, and with ``--noresample`` refused naming both
+rates) instead of the model's test split, with the model's metrics (its ``data.domain``):
 
     python -m experiments.evaluate --workdir=pretrained:handheld --data=/data/my_walks \
         --out=/tmp/pidio/handheld_on_my_walks
@@ -47,6 +48,8 @@ flags.DEFINE_string("data", None, "Evaluate on every recording of this folder in
 flags.DEFINE_string("checkpoint", None, "best | latest | <step>; default the config's choice.")
 flags.DEFINE_bool("accept_changed_data", False, "Evaluate although the data differs from what "
                   "the workdir trained on (data_manifest.json); recorded in results.json.")
+flags.DEFINE_bool("resample", True, "--data: resample recordings at another rate than the "
+                  "model's to its rate (pidio_jax.resample); --noresample: refuse them.")
 flags.DEFINE_bool("filter", False, "Also score the error-state EKF (results.json 'filter').")
 flags.mark_flags_as_required(["workdir"])
 
@@ -63,6 +66,7 @@ def main(argv):
                                       accept_changed_data=FLAGS.accept_changed_data)
     else:
         results = evaluate_into(workdir, out, which=FLAGS.checkpoint, recordings=FLAGS.data,
+                                resample=FLAGS.resample,
                                 accept_changed_data=FLAGS.accept_changed_data)
     print(evaluation.results_markdown(results))
     print(evaluation.files_written(results))

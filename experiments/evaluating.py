@@ -32,12 +32,15 @@ def output_dir(spec: str, workdir: str, out: str | None) -> str:
         else workdir
 
 
-def recordings_data(config, folder: str):
+def recordings_data(config, folder: str, *, resample: bool = True):
     """The data block of every recording in ``folder`` as the test split, at the rate, window
-    and chunk of the model of ``config`` and with its metrics (``data.domain``).
+    and chunk of the model of ``config`` and with its metrics (``data.domain``): recordings
+    more than 1 % off the model's rate are resampled to it when they load
+    (``data.resample_hz``, one log line says so), or with ``resample=False`` refused.
 
     Raises:
-      ConfigError: the recordings are sampled at another rate than the model's.
+      ConfigError: with ``resample=False``, the recordings are sampled at another rate than
+        the model's.
       DataRootError, DataFormatError: the folder or a recording cannot be read.
     """
     from pidio_jax import data
@@ -47,19 +50,22 @@ def recordings_data(config, folder: str):
     d.root = folder
     d.domain = "driving" if config.data.domain == "driving" else "handheld"
     d.cache_dir = config.data.cache_dir
+    d.resample_hz = int(config.data.rate_hz) if resample else -1
     state = data.new_load_state(d)  # the recordings' LoadLog: what is skipped is said once
     d.splits.test = tuple(name for name, *_ in recordings.list_recordings(folder, state))
     data.resolve(d, state)
     if int(d.rate_hz) != int(config.data.rate_hz):
         raise ConfigError(f"--data={folder}: the recordings are sampled at {d.rate_hz} Hz, "
-                          f"the model at {config.data.rate_hz} Hz")
+                          f"the model at {config.data.rate_hz} Hz (--noresample: not "
+                          "resampled)")
     d.window, d.chunk = int(config.data.window), int(config.data.chunk)
     d.stride_eval = int(config.data.stride_eval)
     return d, state
 
 
 def evaluate_into(workdir: str, out: str, *, which: str | None = None,
-                  recordings: str | None = None, accept_changed_data: bool = False) -> dict:
+                  recordings: str | None = None, accept_changed_data: bool = False,
+                  resample: bool = True) -> dict:
     """Evaluates the checkpoint ``which`` of ``workdir`` and writes the evaluation files into
     ``out`` (never into ``workdir``): on its own test split (its data record checked, not
     written), or with ``recordings`` on every recording of that folder
@@ -73,9 +79,17 @@ def evaluate_into(workdir: str, out: str, *, which: str | None = None,
     config.data.cache_dir = fileio.environment_cache_dir()
     which = str(which or config.eval_checkpoint)
     model, info = ckpt.load_model(workdir, which=which)
+    head = model.uncertainty == "diagonal"
+
+    def covariance():  # a model without the head: the fixed Σ of its own validation data
+        return {"source": "head"} if head else {
+            "source": "fixed", "step": info["step"],
+            "sigma": uncertainty.fixed_sigma(workdir, model, info["step"], config, write=False)}
+
     changed = None
     if recordings:
-        d, state = recordings_data(config, recordings)
+        cov = covariance()  # before the data block is the folder's
+        d, state = recordings_data(config, recordings, resample=resample)
         config.data = d
         splits = data.load_splits(d, state)
     else:
@@ -83,13 +97,10 @@ def evaluate_into(workdir: str, out: str, *, which: str | None = None,
         if not pretrained.inside_package(workdir):
             changed = manifest.check(workdir, manifest.describe(splits, config.data),
                                      accept=accept_changed_data, record=False)
-    head = model.uncertainty == "diagonal"
+        cov = covariance()
     predict = evaluation.make_predict_fn(model, int(config.eval_batch_size), log_sigma=head)
-    covariance = {"source": "head"} if head else {
-        "source": "fixed", "step": info["step"],
-        "sigma": uncertainty.fixed_sigma(workdir, model, info["step"], config, write=False)}
     fileio.ensure_dir(out)
     return evaluation.evaluate_predictor(
         lambda w: predict(w.input_view(config.mode, pi_layer=model.pi_layer)), config, out,
-        checkpoint=which, step=info["step"], write=True, splits=splits, covariance=covariance,
+        checkpoint=which, step=info["step"], write=True, splits=splits, covariance=cov,
         data_changed=changed)

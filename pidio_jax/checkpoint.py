@@ -49,6 +49,7 @@ from pidio_jax.workdir import (
     load_valid_config,
     quiet_stderr_on_error,
     read_metrics,
+    saved_data_block,
 )
 
 # ------------------------------------------------------------------------------ the format
@@ -475,6 +476,34 @@ def parse_init_from(spec: str) -> tuple[str, str]:
     return spec, "best"
 
 
+def take_init_from_rate(config, workdir: str) -> None:
+    """Fine-tuning at the source model's rate: for ``config.init_from`` and a data block whose
+    ``data.resample_hz`` is 0 (the recordings source), sets it to the rate the source model
+    was trained at (its saved ``data.rate_hz``), so that recordings at another rate are
+    resampled to it when they load (one log line says so); a ``workdir`` that already holds
+    a run keeps the value it saved. Nothing otherwise (no ``init_from``, a data block without
+    the field, or a value set by the user: -1 never resamples).
+
+    Raises:
+      WorkdirError: the source is not a workdir with a valid config.
+    """
+    spec = config.get("init_from", "")
+    if not spec or "resample_hz" not in config.data or int(config.data.resample_hz) != 0:
+        return
+    saved = saved_data_block(workdir) or {}
+    if int(saved.get("resample_hz", 0) or 0) > 0:
+        config.data.resample_hz = int(saved["resample_hz"])
+        return
+    source = pretrained.resolve(parse_init_from(spec)[0])
+    try:
+        rate = int(load_valid_config(source).data.rate_hz)
+    except WorkdirError as e:
+        raise WorkdirError(f"config.init_from={spec!r}: {e}") from None
+    config.data.resample_hz = rate
+    logging.info("config.init_from=%s: a model at %d Hz; recordings at another rate are "
+                 "resampled to it (data.resample_hz=%d; -1: never)", spec, rate, rate)
+
+
 def init_from(spec: str, config, params) -> dict:
     """The parameters and normalisation of another workdir's checkpoint, for a new run.
 
@@ -507,6 +536,11 @@ def init_from(spec: str, config, params) -> dict:
         model, info = load_model(source, which=which)
     except WorkdirError as e:
         raise WorkdirError(f"config.init_from={spec!r}: {e}") from None
+    src_rate, rate = int(info["config"].data.rate_hz), int(config.data.rate_hz)
+    if src_rate != rate:  # a PI-Net's steps are 0.1 s at any rate; an IO-Net's samples are not
+        logging.warning("config.init_from=%s: the source model was trained at %d Hz, this run's "
+                        "data are at %d Hz and not resampled to it%s", spec, src_rate, rate,
+                        " (data.resample_hz=-1)" if "resample_hz" in config.data else "")
     source_params = nnx.to_pure_dict(nnx.state(model, nnx.Param))
     got = _path_shapes(source_params)
     want = _path_shapes(nnx.to_pure_dict(params))

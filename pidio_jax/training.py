@@ -124,6 +124,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str, *,
         user errors, raised before anything is written to the workdir.
       DivergenceError: a non-finite loss, gradient or validation loss.
     """
+    ckpt.take_init_from_rate(config, workdir)  # fine-tuning: recordings at the source's rate
     load_state = data.new_load_state(config.data)  # what the resolve reads, the load takes
     measure_later = data.take_saved_rate(config.data, wd.saved_data_block(workdir))
     if not measure_later:  # a measured rate (recordings) before the check

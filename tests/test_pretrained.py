@@ -178,13 +178,15 @@ def test_evaluate_writes_into_its_own_folder_never_the_package(tmp_path):
         evaluate.output_dir(folder, folder, None)
     recs = tmp_path / "recs"
     recs.mkdir()
-    for i in range(2):
-        seq = synthetic.simulate_sequence("handheld", 12.0, seed=7, index=i, name=f"walk{i}")
+    for i, rate in enumerate((100, 200)):  # the 200 Hz walk resampled to the model's 100 Hz
+        seq = synthetic.simulate_sequence("handheld", 12.0, rate_hz=rate, seed=7, index=i,
+                                          name=f"walk{i}")
         rf.write_seq("csv_tum", str(recs / f"walk{i}"), seq)
     before = walk_digest(folder)
     out = tmp_path / "eval"
     results = evaluate.evaluate_into(folder, str(out), recordings=str(recs))
     assert sorted(results["sequences"]) == ["walk0", "walk1"]
+    assert all(np.isfinite(v["ate"]) for v in results["sequences"].values())
     assert (out / "results.json").is_file() and results["files"]
     assert all(str(out) in f for f in results["files"])
     assert walk_digest(folder) == before
@@ -203,8 +205,9 @@ def test_one_fine_tuning_step_from_a_shipped_model(tmp_path):
     source = json.load(open(os.path.join(PACKAGE, name, "config.json")))  # noqa: SIM115
     recs = tmp_path / "recs"
     recs.mkdir()
-    for i in range(2):
-        seq = synthetic.simulate_sequence("handheld", 20.0, seed=3, index=i, name=f"walk{i}")
+    for i in range(2):  # at 200 Hz: resampled to the source model's 100 Hz
+        seq = synthetic.simulate_sequence("handheld", 20.0, rate_hz=200, seed=3, index=i,
+                                          name=f"walk{i}")
         rf.write_seq("csv_tum", str(recs / f"walk{i}"), seq)
     config = recordings.get_config("accurate")
     config.data.root = str(recs)
@@ -220,6 +223,7 @@ def test_one_fine_tuning_step_from_a_shipped_model(tmp_path):
     start, start_info = ckpt.load_model(pretrained.resolve(f"pretrained:{name}"))
     tuned, info = ckpt.load_model(workdir, which="latest")
     assert info["step"] == 1
+    assert info["config"].data.rate_hz == 100 and info["config"].data.resample_hz == 100
     a = nnx.to_pure_dict(nnx.state(start, nnx.Param))
     b = nnx.to_pure_dict(nnx.state(tuned, nnx.Param))
     delta = np.array([np.max(np.abs(np.asarray(x) - np.asarray(y)))

@@ -66,6 +66,7 @@ import warnings
 import numpy as np
 
 from pidio_jax import lie
+from pidio_jax import resample as rs
 from pidio_jax.constants import STANDARD_GRAVITY, UNITS
 from pidio_jax.data import euroc, formats, manifest, parsing, rosbag, tum
 from pidio_jax.data.sensors import HANDHELD_NOISE
@@ -647,11 +648,14 @@ class LoadLog:
       said: the default-split log lines and skipped entries already given in the load.
       skipped: {path: reason} of the entries of ``data.root`` that are not recordings
         (:func:`list_recordings`).
+      resampled: {part name: measured rate, Hz} of the parts resampled to
+        ``data.resample_hz`` (:func:`resampled`).
     """
 
     read: dict = dataclasses.field(default_factory=dict)
     said: set = dataclasses.field(default_factory=set)
     skipped: dict = dataclasses.field(default_factory=dict)
+    resampled: dict = dataclasses.field(default_factory=dict)
 
 
 def data_block(c) -> None:
@@ -752,15 +756,55 @@ def units_of(meta: dict) -> str:
     return ", ".join(names)
 
 
-def _read(path: str, name: str, opts: dict, rate_hz, load_log: LoadLog) -> list[ImuSequence]:
+def _read(path: str, name: str, opts: dict, rate_hz, load_log: LoadLog,
+          resample_hz: int = 0) -> list[ImuSequence]:
     opts = options_for(path, opts)
     key = _key(path, opts)
     parts = load_log.read.pop(key, None)
     if parts is None:
-        parts = read_recording(path, name=name, rate_hz=rate_hz, **opts)
-    elif rate_hz is not None:  # read while measuring: check the rate the run settled on
+        parts = read_recording(path, name=name, rate_hz=None if resample_hz > 0 else rate_hz,
+                               **opts)
+    elif rate_hz is not None and resample_hz <= 0:  # read while measuring: the run's rate
         read_recording_rate_check(parts, rate_hz)
-    return parts
+    return resampled(parts, resample_hz, load_log) if resample_hz > 0 else parts
+
+
+def resample_rate(data_cfg) -> int:
+    """``data.resample_hz`` of a recordings data block: > 0, the rate its recordings are
+    resampled to (those more than 1 % off it); 0 or -1, none resampled (absent: -1)."""
+    return int(data_cfg.get("resample_hz", -1))
+
+
+def resampled(parts: list[ImuSequence], rate_hz: int, load_log: LoadLog) -> list[ImuSequence]:
+    """The parts of one recording at ``rate_hz``: those whose measured rate is more than
+    :data:`~pidio_jax.data.parsing.RATE_TOLERANCE` off it resampled by
+    :func:`pidio_jax.resample.resample_sequence` (the IMU averaged over each new interval,
+    the truth interpolated), the others as they are; each resampled one is counted in
+    ``load_log.resampled`` ({name: measured rate}) for the load's log line."""
+    out = []
+    for p in parts:
+        measured = float(p.meta["measured_rate_hz"])
+        if not rs.needs_resampling(measured, rate_hz):
+            out.append(p)
+            continue
+        try:
+            out.append(rs.resample_sequence(p, rate_hz))
+        except rs.ResampleError as e:
+            raise DataFormatError(p.meta["files"][0], None, f"cannot be resampled to "
+                                  f"data.resample_hz={rate_hz}: {e}") from None
+        load_log.resampled[p.name] = measured
+    return out
+
+
+def _say_resampled(load_log: LoadLog, rate_hz: int, n: int) -> None:
+    if load_log.resampled and ("resampled", rate_hz) not in load_log.said:
+        load_log.said.add(("resampled", rate_hz))
+        rates = sorted(load_log.resampled.values())
+        was = (f"{rates[0]:.4g} Hz" if rates[-1] - rates[0] <= rs.RATE_TOLERANCE * rates[-1]
+               else f"{rates[0]:.4g} to {rates[-1]:.4g} Hz")
+        log.info("recordings: %d of %d part(s) resampled from %s to data.resample_hz=%d Hz "
+                 "(the mean over each new interval, pidio_jax.resample)",
+                 len(load_log.resampled), n, was, rate_hz)
 
 
 def read_recording_rate_check(parts: list[ImuSequence], rate_hz: float) -> None:
@@ -863,6 +907,14 @@ def resolve(data_cfg, load_log: LoadLog | None = None) -> None:
     """
     from pidio_jax.errors import ConfigError
 
+    target = resample_rate(data_cfg)
+    if target > 0:  # resampled on load: the run's rate, whatever the files' rates are
+        if int(data_cfg.rate_hz) not in (0, target):
+            raise ConfigError(f"config field data.rate_hz={data_cfg.rate_hz}: the recordings "
+                              f"are resampled to data.resample_hz={target}; leave data.rate_hz "
+                              "0 (or set it to the same rate)")
+        data_cfg.rate_hz = target
+        return
     if int(data_cfg.rate_hz) != 0:
         return
     load_log = LoadLog() if load_log is None else load_log
@@ -902,12 +954,13 @@ def load(data_cfg, ids, load_log: LoadLog | None = None) -> dict[str, list[ImuSe
     load_log = LoadLog() if load_log is None else load_log
     found = {name: path for name, path, _ in list_recordings(data_cfg.root, load_log)}
     chosen = split_names(list(found), ids, load_log)
-    opts, rate = options(data_cfg), float(data_cfg.rate_hz)
+    opts, rate, target = options(data_cfg), float(data_cfg.rate_hz), resample_rate(data_cfg)
     try:
-        read = {n: _read(found[n], n, opts, rate, load_log) for n in found
+        read = {n: _read(found[n], n, opts, rate, load_log, target) for n in found
                 if any(n in chosen[s] for s in chosen)}
     finally:
         load_log.read.clear()
+    _say_resampled(load_log, target, sum(map(len, read.values())))
     check_unique(read, str(data_cfg.root))
     return {split: [p for n in chosen[split] for p in read[n]]
             for split in ("train", "test", "val")}
@@ -954,6 +1007,11 @@ def describe(data_cfg, load_log: LoadLog | None = None) -> list[dict]:
     return rows
 
 
+def _check_resample_hz(v, get) -> bool:
+    return (not isinstance(v, bool) and isinstance(v, (int, float)) and int(v) == v
+            and (int(v) in (-1, 0) or 10 <= int(v) <= 10000))
+
+
 def _check_imu_from_truth(v, get) -> bool:
     if not isinstance(v, (list, tuple)):
         return False
@@ -997,4 +1055,9 @@ SOURCE = Source(
               one_of(rosbag.ROS_DISTROS),
               "The message types of ROS 2 bags that store no definitions (Humble and earlier).",
               since="humble"),
+        Field("data.resample_hz", 0, "an integer: -1, 0, or a rate from 10 to 10000 Hz",
+              _check_resample_hz,
+              "Recordings more than 1 % off this rate are resampled to it, Hz "
+              "(pidio_jax.resample); 0: none, but with init_from the source model's rate; "
+              "-1: none.", since=-1),
     ))
