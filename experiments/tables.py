@@ -793,6 +793,39 @@ def filter_study_table(root: str) -> str:
     return evaluation_io.markdown_table(header, rows)
 
 
+def filter_study_recordings_table(root: str) -> str:
+    """The filter study on the recordings folder (``docs/filter.md``, the domain
+    ``recordings`` of ``experiments.filter_study``): the rows and columns of
+    :func:`filter_study_table` without the domain column."""
+    from experiments import filter_study
+
+    runs = filter_study_summaries(root)
+    header = ["variant", "trajectory", "ATE (m)", "RTE 60 s (m)",
+              "NEES (poses; network: steps)", "seeds"]
+
+    def cells(summaries, row, nees_key=None):
+        vals = [[s["average"][row].get(k) for s in summaries] for k in ("ate", "rte_60s")]
+        vals.append([s.get(nees_key) for s in summaries] if nees_key else
+                    [s["average"][row].get("nees") for s in summaries])
+        return [*(evaluation_io.format_stat(v, digits=3) for v in vals), str(len(summaries))]
+
+    domain = filter_study.RECORDINGS
+    mine = [runs[(domain, v)] for v in filter_study.VARIANTS if (domain, v) in runs]
+    if not mine:
+        return evaluation_io.markdown_table(header, [["all", "not run", *["n/a"] * 3, "0"]])
+    by_seed = {int(s["seed"]): s for group in mine for s in group}
+    shared = [by_seed[k] for k in sorted(by_seed)]
+    rows = [["any", row, *cells(shared, row)] for row in ("IMU alone", "standing still")]
+    for variant in filter_study.VARIANTS:
+        label, group = FILTER_VARIANT_LABELS[variant], runs.get((domain, variant))
+        if not group:
+            rows.append([label, "not run", *["n/a"] * 3, "0"])
+            continue
+        rows.append([label, "network (chained)", *cells(group, "network (chained)", "step_nees")])
+        rows.append([label, "filter", *cells(group, "filter")])
+    return evaluation_io.markdown_table(header, rows)
+
+
 #: The generated regions: name -> builder(repository root) -> markdown.
 REGIONS: dict[str, Callable[[str], str]] = {
     "headline_driving": headline_driving,
@@ -807,6 +840,7 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "e2e_study_3": e2e_gyro,
     "e2e_study_4": e2e_full_calibration,
     "filter_study": filter_study_table,
+    "filter_study_recordings": filter_study_recordings_table,
 }
 
 
