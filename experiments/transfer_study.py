@@ -1,0 +1,486 @@
+"""The transfer and data-efficiency study of the shipped pretrained models.
+
+    python -m experiments.transfer_study [--sizes=1,5,20] [--seeds=3] \\
+        [--kinds=zeroshot,finetune,scratch] [--protocol=full|tiny] \\
+        [--workdir=runs/transfer_study] [--results=results/transfer_study]
+    python -m experiments.tables --figures  # docs/pretrained.md's tables and the figure
+
+**The held-out domain.** The randomized synthetic source of the ``general`` model
+(``experiments/configs/synthetic_general.py``, ``data.randomize``) with what no shipped model
+saw: the data seed :data:`HELD_OUT_SEED` (every shipped model trained on data seed 0), the
+IMU at :data:`HELD_OUT_RATE_HZ` Hz (the models are 100 Hz), handheld motion only, and the
+sensors and mountings of :data:`HELD_OUT_RANDOMIZE`: noise densities, turn-on biases and bias
+random walks drawn from the consumer end of the pretraining ranges
+(:class:`pidio_jax.data.synthetic.Randomize`'s defaults) up to about three times beyond it,
+twice the scale-factor and misalignment errors, a lever arm of 0.3 to 0.5 m (pretraining: up
+to 0.3 m), any mounting rotation, twice the clock offset and jitter. The domain is the
+synthetic handheld layout at :data:`HELD_OUT_SIZE` size (17 training recordings, 1750 s; 7
+test recordings, 450 s), generated once through the source's own ``load`` (cached in
+``data.cache_dir``, ``$PIDIO_CACHE``).
+
+**Recording folders at the models' rate.** Every held-out sequence is resampled to 100 Hz by
+:func:`pidio_jax.resample.resample_sequence` (the library's tested method: each new sample the
+mean of the held input over its interval) and written as ``NAME.csv`` + ``NAME.tum``
+(:func:`pidio_jax.data.tum.write_csv_tum`) under ``<workdir>/data``: ``test/`` (the held-out
+test split) and, per data size m minutes and seed k, ``train_<m>min_seed<k>/`` holding exactly
+``m * 60 * 100`` samples of training recordings (:func:`take_minutes`: whole recordings in
+layout order, starting at recording ``k * n // seeds`` of the n and wrapping round, the last
+one cut to fit), so that seeds differ in their data as well as in their initialisation. Of
+each recording the last 10 % validates (``data.val_fraction``, the recordings source's
+default), the rest trains. A folder is written once: ``<folder>.json`` beside it (written
+last: its recordings and their samples) marks it done, and a rerun reuses it.
+
+**Runs.** Per data size m and seed k, on the folder ``train_<m>min_seed<k>``:
+
+- ``finetune``: the fine-tuning recipe of docs/pretrained.md (:data:`FINETUNE`: the
+  ``recordings.py:accurate`` config, ``init_from=pretrained:general``, hidden 64, fc (64,),
+  the covariance head, the NLL loss after 2 geodesic epochs, a constant 3e-4, 10 epochs);
+- ``scratch``: the same config, data and epochs without ``init_from``, at the from-scratch
+  rate 1e-3 (:data:`SCRATCH`);
+
+both with ``seed=k`` and ``eval_checkpoint=latest`` (the end of the likelihood epochs, as the
+shipped models keep: the validation loss is a geodesic one, so the lowest can fall in the
+warm-up epochs, whose covariance head is untrained; and 1 minute of data validates on 6 s,
+two windows). No early stopping (the recipe's optional ``early_stopping_patience`` is left
+off in both arms). ``zeroshot``: each shipped model (``pretrained:NAME``) as it is.
+
+Each run is scored on the held-out ``test/`` folder without and with the filter:
+:func:`experiments.evaluating.evaluate_into` (``experiments.evaluate --data``: the
+displacement error, ATE and RTE 60 s, averaged over the test recordings) and
+:func:`pidio_jax.predictor.filter_comparison` on every test recording (the filter, the chained
+network, the IMU alone and standing still, from the first true pose; ATE, RTE 60 s, NEES),
+averaged over the recordings as :func:`pidio_jax.predictor.evaluate_filter` averages (NaN
+dropped). The filter's parameters are the model's config block ``filter`` (the ``mems``
+preset in every model and run here).
+
+A run's workdir is ``<workdir>/<kind>/<name>`` (training resumes there; ``name``
+``<m>min_seed<k>``, or the model's for ``zeroshot``), its summary
+``<results>/<kind>/<name>/summary.json``, written atomically when the run is done
+(:func:`pidio_jax.fileio.write_json`): a rerun skips every run whose summary exists
+(idempotent; delete a summary to redo it).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+
+import numpy as np
+from absl import app, flags
+
+from experiments import cli
+from pidio_jax import fileio
+
+FLAGS = flags.FLAGS
+#: The data seed of the held-out domain (every shipped model trained on data seed 0).
+HELD_OUT_SEED = 11
+#: The IMU rate the held-out domain is generated at (Hz); the models are 100 Hz.
+HELD_OUT_RATE_HZ = 200
+#: The rate of the shipped models, and of the recording folders (Hz).
+MODEL_RATE_HZ = 100
+#: The synthetic size of the held-out domain (17 training recordings, 1750 s; 7 test, 450 s).
+HELD_OUT_SIZE = "medium"
+#: The held-out domain's ``data.randomize`` block (the other fields keep the defaults of
+#: :class:`pidio_jax.data.synthetic.Randomize`: speed scale 0.7-1.3, vibration scale 0.5-2,
+#: gravity 9.78-9.835 m/s^2). Pretraining's ranges (the defaults) in the comments.
+HELD_OUT_RANDOMIZE = {
+    "enabled": True,
+    "motions": ("handheld",),             # pretraining: driving, handheld, aggressive
+    "gyro_noise_density": (3e-4, 1e-3),   # rad/s/sqrt(Hz); pretraining 3e-6 .. 3e-4
+    "acc_noise_density": (4e-3, 1.2e-2),  # m/s^2/sqrt(Hz); 3e-5 .. 4e-3
+    "gyro_bias_sigma": (1e-2, 3e-2),      # rad/s, turn-on bias; 1e-5 .. 1e-2
+    "acc_bias_sigma": (0.1, 0.3),         # m/s^2; 1e-3 .. 0.1
+    "gyro_bias_rw": (5e-5, 1.5e-4),       # rad/s^2/sqrt(Hz), bias instability; 1e-7 .. 5e-5
+    "acc_bias_rw": (3e-3, 9e-3),          # m/s^3/sqrt(Hz); 1e-6 .. 3e-3
+    "scale_error": 0.02,                  # +-2 % per axis; +-1 %
+    "misalignment_deg": 2.0,              # +-2 deg per axis pair; +-1 deg
+    "mount_deg": (0.0, 180.0),            # any rotation (as pretraining)
+    "lever_arm_m": (0.3, 0.5),            # m; 0 .. 0.3
+    "time_offset_s": 0.01,                # +-10 ms; +-5 ms
+    "jitter_s": 0.001,                    # std up to 1 ms; 0.5 ms
+}
+#: The data sizes (minutes of training recordings) and the shipped models.
+SIZES = (1, 5, 20)
+MODELS = ("handheld", "driving", "flight", "general")
+KINDS = ("zeroshot", "finetune", "scratch")
+#: The model fine-tuned.
+SOURCE_MODEL = "general"
+#: The recipe of docs/pretrained.md ("Fine-tuning on your own recordings"), on
+#: ``experiments/configs/recordings.py:accurate``; ``eval_checkpoint`` latest (module docstring).
+FINETUNE = {
+    "init_from": f"pretrained:{SOURCE_MODEL}", "model.hidden": 64, "model.fc_features": (64,),
+    "model.uncertainty": "diagonal", "loss": "nll", "nll_warmup_epochs": 2, "optim.lr": 3e-4,
+    "optim.schedule": "constant", "num_epochs": 10, "eval_checkpoint": "latest",
+}
+#: From scratch: the same without ``init_from``, at the default from-scratch rate.
+SCRATCH = {**{k: v for k, v in FINETUNE.items() if k != "init_from"}, "optim.lr": 1e-3}
+ARMS = {"finetune": FINETUNE, "scratch": SCRATCH}
+#: The training protocols: overrides on top of an arm's (the same for both arms). ``tiny``:
+#: 2 epochs of 64 windows, for smoke runs only.
+PROTOCOLS = {
+    "full": {},
+    "tiny": {"num_epochs": 2, "nll_warmup_epochs": 1, "max_train_windows": 64,
+             "max_val_windows": 16, "log_every_steps": 2},
+}
+SUMMARY_FILE = "summary.json"
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _define_flags() -> None:
+    """The command's flags (defined when it runs, so that importing this module, as
+    ``experiments.tables`` does, defines none)."""
+    flags.DEFINE_list("sizes", [str(m) for m in SIZES], "Minutes of held-out training data.")
+    flags.DEFINE_integer("seeds", 3, "Seeds 0 .. seeds - 1.")
+    flags.DEFINE_list("kinds", list(KINDS), f"Run kinds, of {KINDS}.")
+    flags.DEFINE_list("models", list(MODELS), "The shipped models of the zeroshot runs.")
+    flags.DEFINE_enum("protocol", "full", list(PROTOCOLS), "Training protocol (module doc).")
+    flags.DEFINE_string("workdir", os.path.join("runs", "transfer_study"),
+                        "The recording folders (<workdir>/data) and the runs' workdirs "
+                        "(<workdir>/<kind>/<name>).")
+    flags.DEFINE_string("results", os.path.join("results", "transfer_study"),
+                        "Where the summaries go (<results>/<kind>/<name>/summary.json).")
+
+
+# ------------------------------------------------------------------------- the data
+
+
+def held_out_data_config():
+    """The data block of the held-out domain (module docstring), cached in
+    ``$PIDIO_CACHE``."""
+    from experiments.configs import common, synthetic_general
+
+    config = synthetic_general.get_config("accurate")
+    common.override(config, {"data.seed": HELD_OUT_SEED, "data.rate_hz": HELD_OUT_RATE_HZ,
+                             "data.size": HELD_OUT_SIZE, "data.cache_dir":
+                             fileio.environment_cache_dir()})
+    common.override(config, {f"data.randomize.{k}": v for k, v in HELD_OUT_RANDOMIZE.items()})
+    return config.data
+
+
+def held_out_sequences() -> dict:
+    """{"train": [...], "test": [...]}: the held-out domain's whole sequences (no validation
+    tail split off) at :data:`HELD_OUT_RATE_HZ`, through the synthetic source's ``load``."""
+    from pidio_jax import schema
+    from pidio_jax.data import sources
+
+    d = held_out_data_config()
+    schema.check_data(d)
+    ids = {"train": tuple(d.splits.train), "test": tuple(d.splits.test), "val": ()}
+    seqs = sources.get(d.source).load(d, ids)
+    return {"train": seqs["train"], "test": seqs["test"]}
+
+
+def take_minutes(lengths, minutes: float, rate_hz: float, start: int = 0) -> list[tuple[int, int]]:
+    """Which samples of the recordings of ``lengths`` (samples each) make exactly ``minutes``
+    of data at ``rate_hz`` (``round(minutes * 60 * rate_hz)`` samples): whole recordings from
+    index ``start`` on, wrapping round, the last one cut to fit.
+
+    Returns:
+      [(recording index, samples taken from its start), ...] in the order taken.
+
+    Raises:
+      ValueError: the recordings hold fewer samples than asked.
+    """
+    want = int(round(float(minutes) * 60.0 * float(rate_hz)))
+    lengths = [int(n) for n in lengths]
+    if want > sum(lengths):
+        raise ValueError(f"{minutes} min at {rate_hz:g} Hz is {want} samples; the recordings "
+                         f"hold {sum(lengths)}")
+    out, left = [], want
+    for j in range(len(lengths)):
+        if left <= 0:
+            break
+        i = (int(start) + j) % len(lengths)
+        n = min(lengths[i], left)
+        out.append((i, n))
+        left -= n
+    return out
+
+
+def seed_start(seed: int, n_recordings: int, seeds: int) -> int:
+    """The recording seed ``seed`` of ``seeds`` starts its minutes at."""
+    return (int(seed) * int(n_recordings)) // max(int(seeds), 1)
+
+
+def recording_name(seq_name: str) -> str:
+    """A file stem for a sequence name ("handheld/data1/imu2" -> "data1_imu2")."""
+    name = seq_name.split("/", 1)[1] if seq_name.startswith("handheld/") else seq_name
+    return name.replace("/", "_")
+
+
+def mark_path(folder: str) -> str:
+    """The mark of a recording folder: ``<folder>.json`` beside it (inside, the recordings
+    source would name it as a file of no recording format)."""
+    return os.path.normpath(folder) + ".json"
+
+
+def folder_done(folder: str) -> dict | None:
+    """The mark (:func:`mark_path`) of a written recording folder, or None when it is not
+    written."""
+    path = mark_path(folder)
+    return fileio.read_json(path) if os.path.isfile(path) else None
+
+
+def write_folder(folder: str, pieces: list[tuple[str, object]], about: dict) -> dict:
+    """Writes each ``(name, ImuSequence)`` of ``pieces`` as ``NAME.csv`` + ``NAME.tum`` into
+    ``folder``, then its mark ``<folder>.json`` (:func:`mark_path`: ``about`` and each
+    recording's samples and seconds); a folder already marked written is reused as it is.
+    Returns its mark."""
+    from pidio_jax import lie
+    from pidio_jax.data import tum
+
+    done = folder_done(folder)
+    if done is not None:
+        return done
+    fileio.ensure_dir(folder)
+    rows = []
+    for name, seq in pieces:
+        quat = np.asarray(lie.matrix_to_quat_xyzw(np.asarray(seq.rot, np.float64)), np.float64)
+        tum.write_csv_tum(os.path.join(folder, f"{name}.csv"), seq.t, seq.gyro, seq.acc,
+                          seq.t, seq.pos, quat)
+        rows.append({"name": name, "samples": int(seq.t.size),
+                     "seconds": float(seq.t.size) / float(MODEL_RATE_HZ)})
+    mark = {**about, "recordings": rows,
+            "samples": int(sum(r["samples"] for r in rows)),
+            "minutes": float(sum(r["samples"] for r in rows)) / (60.0 * MODEL_RATE_HZ)}
+    fileio.write_json(mark_path(folder), mark)
+    return mark
+
+
+def cut(seq, samples: int):
+    """The first ``samples`` samples of an :class:`pidio_jax.data.ImuSequence`."""
+    import dataclasses
+
+    fields = {f.name: getattr(seq, f.name) for f in dataclasses.fields(seq)}
+    out = {}
+    for k, v in fields.items():
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == seq.t.shape[0]:
+            out[k] = v[:samples]
+    return dataclasses.replace(seq, **out)
+
+
+def train_folder_name(minutes: int, seed: int) -> str:
+    return f"train_{minutes}min_seed{seed}"
+
+
+def prepare_data(root: str, sizes, seeds: int) -> dict:
+    """The recording folders of the study under ``root`` (module docstring), each written
+    once: {"test": folder, (minutes, seed): folder}."""
+    from pidio_jax import resample
+
+    test = os.path.join(root, "test")
+    wanted = {(m, k): os.path.join(root, train_folder_name(m, k))
+              for m in sizes for k in range(seeds)}
+    out = {"test": test, **wanted}
+    if folder_done(test) is not None and all(folder_done(f) is not None
+                                             for f in wanted.values()):
+        return out
+    t0 = time.time()
+    seqs = held_out_sequences()
+    about = {"held_out": {"seed": HELD_OUT_SEED, "rate_hz": HELD_OUT_RATE_HZ,
+                          "size": HELD_OUT_SIZE, "randomize": HELD_OUT_RANDOMIZE},
+             "resampled_to_hz": MODEL_RATE_HZ}
+    at_rate = {split: [resample.resample_sequence(s, MODEL_RATE_HZ) for s in seqs[split]]
+               for split in ("train", "test")}
+    print(f"held-out domain: {len(at_rate['train'])} training and {len(at_rate['test'])} "
+          f"test recordings at {HELD_OUT_RATE_HZ} Hz, resampled to {MODEL_RATE_HZ} Hz "
+          f"({time.time() - t0:.0f} s)", flush=True)
+    write_folder(test, [(recording_name(s.name), s) for s in at_rate["test"]],
+                 {**about, "split": "test"})
+    train = at_rate["train"]
+    lengths = [s.t.size for s in train]
+    for (m, k), folder in wanted.items():
+        taken = take_minutes(lengths, m, MODEL_RATE_HZ, seed_start(k, len(train), seeds))
+        pieces = [(f"{j:02d}_{recording_name(train[i].name)}", cut(train[i], n))
+                  for j, (i, n) in enumerate(taken)]
+        write_folder(folder, pieces, {**about, "split": "train", "minutes_asked": m,
+                                      "seed": k, "start_recording": seed_start(
+                                          k, len(train), seeds)})
+    return out
+
+
+# ------------------------------------------------------------------------- runs
+
+
+def run_name(kind: str, minutes: int | None = None, seed: int | None = None,
+             model: str | None = None) -> str:
+    return model if kind == "zeroshot" else f"{minutes}min_seed{seed}"
+
+
+def summary_path(results: str, kind: str, name: str) -> str:
+    return os.path.join(results, kind, name, SUMMARY_FILE)
+
+
+def overrides(kind: str, folder: str, names, seed: int, protocol: str) -> dict:
+    """The config overrides of a training run on ``recordings.py:accurate``."""
+    return {**ARMS[kind], **PROTOCOLS[protocol], "seed": int(seed), "data.root": folder,
+            "data.splits.train": tuple(names)}
+
+
+def make_config(kind: str, folder: str, names, seed: int, protocol: str):
+    from experiments.configs import common, recordings
+
+    return common.override(recordings.get_config("accurate"),
+                           overrides(kind, folder, names, seed, protocol))
+
+
+def _git(*args: str) -> str:
+    try:
+        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+
+
+def provenance() -> dict:
+    """The commit the code is at and whether the tracked files are unchanged."""
+    return {"commit": _git("rev-parse", "HEAD") or "unknown",
+            "tree_clean": _git("status", "--porcelain", "--untracked-files=no") == ""}
+
+
+def score(workdir: str, which: str, test_folder: str, out: str) -> dict:
+    """A model (a workdir or ``pretrained:NAME``) on every recording of ``test_folder``:
+    ``{"metrics": the averages of experiments.evaluate --data, "sequences": per recording,
+    "filter": {"average": {row: {ate, rte_60s, nees}}, "sequences": ...}, "step"}``."""
+    from experiments import evaluating
+    from pidio_jax import data, pretrained
+    from pidio_jax import workdir as wd
+    from pidio_jax.predictor import FILTER_ROWS, filter_comparison, load_predictor
+
+    path = pretrained.resolve(workdir)
+    res = evaluating.evaluate_into(path, out, which=which, recordings=test_folder)
+    config = wd.load_valid_config(path)
+    config.data.cache_dir = fileio.environment_cache_dir()
+    d, state = evaluating.recordings_data(config, test_folder)
+    predictor = load_predictor(path, which)
+    per_seq = {}
+    for seq in data.load_splits(d, state)["test"]:
+        _, rows = filter_comparison(predictor, seq.t, seq.gyro, seq.acc, seq.rot, seq.pos,
+                                    driving=d.domain == "driving", check_inputs=False)
+        if rows:
+            per_seq[seq.name] = rows
+    average = {}
+    for row in FILTER_ROWS:
+        keys = next(iter(per_seq.values()))[row] if per_seq else {}
+        average[row] = {}
+        for key in keys:
+            vals = np.array([r[row][key] for r in per_seq.values()], np.float64)
+            vals = vals[np.isfinite(vals)]
+            average[row][key] = float(vals.mean()) if vals.size else float("nan")
+    unc = res.get("uncertainty") or {}
+    return {"metrics": dict(res["average"]), "sequences": res["sequences"],
+            "step_nees": (unc.get("average") or unc).get("nees") if isinstance(unc, dict)
+            else None, "step": int(res["step"]),
+            "filter": {"average": average, "sequences": per_seq,
+                       "sigma_source": "head", "init": "truth"}}
+
+
+def run_training(kind: str, minutes: int, seed: int, folders: dict, protocol: str,
+                 workdir: str) -> dict:
+    """Trains (or resumes) and scores one fine-tuned or from-scratch run; its summary."""
+    from pidio_jax import data, schema, training
+    from pidio_jax import workdir as wd
+
+    folder = folders[(minutes, seed)]
+    mark = folder_done(folder)
+    names = [r["name"] for r in mark["recordings"]]
+    config = make_config(kind, folder, names, seed, protocol)
+    data.resolve(config.data)  # the recordings' rate (measured), then the whole config checked
+    schema.validate(config)
+    t0 = time.time()
+    out = training.train_and_evaluate(config, workdir)
+    trained_s = time.time() - t0
+    seconds, epochs = wd.training_time(workdir)
+    scored = score(workdir, "latest", folders["test"], workdir + "_heldout")
+    return {
+        "kind": kind, "minutes": minutes, "seed": seed, "protocol": protocol,
+        "overrides": overrides(kind, folder, names, seed, protocol), "workdir": workdir,
+        "data": {"folder": folder, "minutes": mark["minutes"], "samples": mark["samples"],
+                 "recordings": mark["recordings"], "start_recording": mark["start_recording"]},
+        "test_folder": folders["test"], "epochs": epochs, "best_step": out.get("best_step"),
+        "training_time_s": round(seconds, 1), "train_call_s": round(trained_s, 1),
+        **scored, "elapsed_s": round(time.time() - t0, 1), "code": provenance(),
+    }
+
+
+def run_zeroshot(model: str, folders: dict, workdir: str) -> dict:
+    """Scores the shipped model ``model`` on the held-out test folder; its summary."""
+    t0 = time.time()
+    scored = score(f"pretrained:{model}", "latest", folders["test"], workdir)
+    return {"kind": "zeroshot", "model": model, "test_folder": folders["test"], **scored,
+            "elapsed_s": round(time.time() - t0, 1), "code": provenance()}
+
+
+def describe(s: dict) -> str:
+    """One line of a run's numbers."""
+    m, f = s["metrics"], s["filter"]["average"]
+    return (f"disp. err. {m['disp_err']:.2f} %, ATE {m['ate']:.2f} m, RTE 60 s "
+            f"{m['rte_60s']:.2f} m; filter ATE {f['filter']['ate']:.2f} m, RTE 60 s "
+            f"{f['filter']['rte_60s']:.2f} m; IMU alone ATE {f['IMU alone']['ate']:.2f} m "
+            f"({s['elapsed_s']:.0f} s)")
+
+
+def plan(kinds, sizes, seeds: int, models) -> list[tuple[str, str, dict]]:
+    """The runs, in order: (kind, name, arguments)."""
+    out = []
+    if "zeroshot" in kinds:
+        out += [("zeroshot", run_name("zeroshot", model=m), {"model": m}) for m in models]
+    for m in sizes:
+        for k in range(seeds):
+            for kind in ("finetune", "scratch"):
+                if kind in kinds:
+                    out.append((kind, run_name(kind, m, k), {"minutes": m, "seed": k}))
+    return out
+
+
+def pending(runs, results: str) -> tuple[list, list]:
+    """(runs without a summary, runs with one) of :func:`plan`'s list."""
+    todo, done = [], []
+    for run in runs:
+        (done if os.path.isfile(summary_path(results, run[0], run[1])) else todo).append(run)
+    return todo, done
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Too many command-line arguments: {argv[1:]}")
+    from pidio_jax.errors import UserError
+
+    for name, given, known in (("kinds", FLAGS.kinds, KINDS), ("models", FLAGS.models, MODELS)):
+        bad = sorted(set(given) - set(known))
+        if bad:
+            raise UserError(f"--{name}: unknown {bad}; expected some of {known}")
+    try:
+        sizes = [int(m) for m in FLAGS.sizes]
+    except ValueError:
+        raise UserError(f"--sizes={','.join(FLAGS.sizes)}: want whole minutes") from None
+    if FLAGS.seeds < 1 or any(m < 1 for m in sizes):
+        raise UserError("--seeds and --sizes: want at least 1")
+    runs = plan(FLAGS.kinds, sizes, FLAGS.seeds, FLAGS.models)
+    todo, done = pending(runs, FLAGS.results)
+    for kind, name, _ in done:
+        print(f"{kind} {name}: done ({summary_path(FLAGS.results, kind, name)}), skipped")
+    if not todo:
+        print(f"0 runs done, {len(done)} skipped (summaries under {FLAGS.results})")
+        return
+    folders = prepare_data(os.path.join(FLAGS.workdir, "data"), sizes, FLAGS.seeds)
+    t_start = time.time()
+    for i, (kind, name, args) in enumerate(todo):
+        wdir = os.path.join(FLAGS.workdir, kind, name)
+        if kind == "zeroshot":
+            summary = run_zeroshot(args["model"], folders, wdir)
+        else:
+            summary = run_training(kind, args["minutes"], args["seed"], folders,
+                                   FLAGS.protocol, wdir)
+        path = summary_path(FLAGS.results, kind, name)
+        fileio.ensure_dir(os.path.dirname(path))
+        fileio.write_json(path, summary)
+        print(f"[{i + 1}/{len(todo)}, {time.time() - t_start:.0f} s] {kind} {name}: "
+              f"{describe(summary)} -> {path}", flush=True)
+    print(f"{len(todo)} runs done, {len(done)} skipped (summaries under {FLAGS.results})")
+
+
+if __name__ == "__main__":
+    _define_flags()
+    cli.run(main, config_flag=None)
