@@ -44,9 +44,10 @@ warm-up epochs, whose covariance head is untrained; and 1 minute of data validat
 two windows). No early stopping (the recipe's optional ``early_stopping_patience`` is left
 off in both arms). ``zeroshot``: each shipped model (``pretrained:NAME``) as it is.
 
-Each run is scored on the held-out ``test/`` folder without and with the filter:
-:func:`experiments.evaluating.evaluate_into` (``experiments.evaluate --data``: the
-displacement error, ATE and RTE 60 s, averaged over the test recordings) and
+Each run is scored on the held-out ``test/`` folder without and with the filter
+(:func:`score`): what ``experiments.evaluate --data`` does (the displacement error, ATE and
+RTE 60 s of the handheld domain, averaged over the test recordings, for every model: the
+``driving`` model's own metrics would be KITTI's) and
 :func:`pidio_jax.predictor.filter_comparison` on every test recording (the filter, the chained
 network, the IMU alone and standing still, from the first true pose; ATE, RTE 60 s, NEES),
 averaged over the recordings as :func:`pidio_jax.predictor.evaluate_filter` averages (NaN
@@ -62,6 +63,7 @@ A run's workdir is ``<workdir>/<kind>/<name>`` (training resumes there; ``name``
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import time
@@ -333,31 +335,55 @@ def _git(*args: str) -> str:
         return ""
 
 
+@functools.lru_cache(maxsize=1)
 def provenance() -> dict:
-    """The commit the code is at and whether the tracked files are unchanged."""
+    """The commit the code is at and whether the tracked files are unchanged, when first
+    asked (:func:`main` asks before its first run: the code the process runs, whatever is
+    committed while it runs)."""
     return {"commit": _git("rev-parse", "HEAD") or "unknown",
             "tree_clean": _git("status", "--porcelain", "--untracked-files=no") == ""}
 
 
 def score(workdir: str, which: str, test_folder: str, out: str) -> dict:
-    """A model (a workdir or ``pretrained:NAME``) on every recording of ``test_folder``:
-    ``{"metrics": the averages of experiments.evaluate --data, "sequences": per recording,
-    "filter": {"average": {row: {ate, rte_60s, nees}}, "sequences": ...}, "step"}``."""
+    """A model (a workdir or ``pretrained:NAME``) on every recording of ``test_folder``, with
+    the metrics of the held-out domain (handheld: displacement error, ATE, RTE 60 s) whatever
+    the model's own ``data.domain`` (the ``driving`` model's is driving):
+    ``{"metrics": the averages over the recordings, "sequences": per recording, "step_nees":
+    the mean NEES of the predicted steps, "filter": {"average": {row: {ate, rte_60s, nees}},
+    "sequences": ...}, "step"}``.
+
+    What ``experiments.evaluate --data=test_folder --out=out`` does
+    (:func:`experiments.evaluating.evaluate_into`: the test split the folder's recordings at
+    the model's rate, window and chunk, :func:`pidio_jax.evaluation.evaluate_predictor` with
+    the head's covariance), then :func:`pidio_jax.predictor.filter_comparison` on each
+    recording, averaged over them as :func:`pidio_jax.predictor.evaluate_filter` averages."""
     from experiments import evaluating
-    from pidio_jax import data, pretrained
+    from pidio_jax import checkpoint as ckpt
+    from pidio_jax import data, evaluation, pretrained
     from pidio_jax import workdir as wd
     from pidio_jax.predictor import FILTER_ROWS, filter_comparison, load_predictor
 
     path = pretrained.resolve(workdir)
-    res = evaluating.evaluate_into(path, out, which=which, recordings=test_folder)
     config = wd.load_valid_config(path)
     config.data.cache_dir = fileio.environment_cache_dir()
+    config.data.domain = "handheld"  # the held-out domain's metrics for every model
     d, state = evaluating.recordings_data(config, test_folder)
+    config.data = d
+    splits = data.load_splits(d, state)
+    model, info = ckpt.load_model(path, which=which)
+    if model.uncertainty != "diagonal":
+        raise ValueError(f"{workdir}: the study's models have the covariance head")
+    predict = evaluation.make_predict_fn(model, int(config.eval_batch_size), log_sigma=True)
+    fileio.ensure_dir(out)
+    res = evaluation.evaluate_predictor(
+        lambda w: predict(w.input_view(config.mode, pi_layer=model.pi_layer)), config, out,
+        checkpoint=which, step=info["step"], write=True, splits=splits,
+        covariance={"source": "head"})
     predictor = load_predictor(path, which)
     per_seq = {}
-    for seq in data.load_splits(d, state)["test"]:
+    for seq in splits["test"]:
         _, rows = filter_comparison(predictor, seq.t, seq.gyro, seq.acc, seq.rot, seq.pos,
-                                    driving=d.domain == "driving", check_inputs=False)
+                                    driving=False, check_inputs=False)
         if rows:
             per_seq[seq.name] = rows
     average = {}
@@ -369,11 +395,11 @@ def score(workdir: str, which: str, test_folder: str, out: str) -> dict:
             vals = vals[np.isfinite(vals)]
             average[row][key] = float(vals.mean()) if vals.size else float("nan")
     unc = res.get("uncertainty") or {}
+    nees = (unc.get("average") or unc).get("nees")
     return {"metrics": dict(res["average"]), "sequences": res["sequences"],
-            "step_nees": (unc.get("average") or unc).get("nees") if isinstance(unc, dict)
-            else None, "step": int(res["step"]),
-            "filter": {"average": average, "sequences": per_seq,
-                       "sigma_source": "head", "init": "truth"}}
+            "step_nees": nees, "step": int(res["step"]),
+            "filter": {"average": average, "sequences": per_seq, "sigma_source": "head",
+                       "init": "truth"}}
 
 
 def run_training(kind: str, minutes: int, seed: int, folders: dict, protocol: str,
@@ -458,6 +484,8 @@ def main(argv):
     if FLAGS.seeds < 1 or any(m < 1 for m in sizes):
         raise UserError("--seeds and --sizes: want at least 1")
     runs = plan(FLAGS.kinds, sizes, FLAGS.seeds, FLAGS.models)
+    code = provenance()  # the commit of the code this process runs
+    print(f"code at {code['commit']} (tracked files unchanged: {code['tree_clean']})")
     todo, done = pending(runs, FLAGS.results)
     for kind, name, _ in done:
         print(f"{kind} {name}: done ({summary_path(FLAGS.results, kind, name)}), skipped")
