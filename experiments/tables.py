@@ -3,6 +3,7 @@
     python -m experiments.tables            # rewrite the generated regions
     python -m experiments.tables --check    # exit 1 with a diff where a region is stale
     python -m experiments.tables --figures  # also write docs/figures/paired_feature_vs_model.png
+                                            # and docs/figures/transfer_study.png
 
 A generated region is the text between the marker lines ``<!-- generated:NAME -->`` and
 ``<!-- /generated:NAME -->``; everything outside the markers is left as it is. The regions are
@@ -23,6 +24,10 @@ and the physics studies' ``results/preintegration_study/*/results.json``):
 - ``filter_study``: the error-state EKF against the chained network, the IMU alone and
   standing still per synthetic domain and model variant (``results/filter_study``,
   ``python -m experiments.filter_study``; see :func:`filter_study_table`);
+- ``transfer_zeroshot``, ``transfer_finetune``, ``transfer_figure``: the transfer study of the
+  shipped models on a held-out randomized domain, zero-shot and fine-tuned against from scratch
+  per minutes of data (``results/transfer_study``, ``python -m experiments.transfer_study``;
+  see :func:`transfer_finetune_table`);
 - ``e2e_study_1`` ... ``e2e_study_4``: the end-to-end PI-Net and its learned calibration
   (``results/e2e_*``; see :func:`e2e_comparison`, :func:`e2e_calibration`, :func:`e2e_gyro`,
   :func:`e2e_full_calibration`).
@@ -793,6 +798,155 @@ def filter_study_table(root: str) -> str:
     return evaluation_io.markdown_table(header, rows)
 
 
+#: The transfer study's summaries (``python -m experiments.transfer_study``), under the root.
+TRANSFER_STUDY = os.path.join(RESULTS, "transfer_study")
+#: The transfer study's figure (docs/pretrained.md).
+TRANSFER_FIGURE = "transfer_study.png"
+#: The training arms of the transfer study as the tables name them.
+TRANSFER_ARMS = {"finetune": "fine-tuned from general", "scratch": "from scratch"}
+#: The columns of the transfer study's tables: (label, where in a summary, metric), lower is
+#: better for each; ``metrics`` are experiments.evaluate --data's averages, ``filter`` the
+#: filter row of the filter comparison.
+TRANSFER_COLUMNS = (("disp. err. (%)", "metrics", "disp_err"), ("ATE (m)", "metrics", "ate"),
+                    ("RTE 60 s (m)", "metrics", "rte_60s"),
+                    ("filter: ATE (m)", "filter", "ate"),
+                    ("filter: RTE 60 s (m)", "filter", "rte_60s"))
+
+
+def transfer_value(summary: Mapping, where: str, metric: str) -> float | None:
+    """One number of a transfer-study summary: ``metrics`` (without the filter) or the
+    filter comparison's row ``where`` ("filter", "IMU alone", ...)."""
+    if where == "metrics":
+        return summary["metrics"].get(metric)
+    return summary["filter"]["average"].get(where, {}).get(metric)
+
+
+def transfer_study_summaries(root: str) -> dict:
+    """{"zeroshot": {model: summary}, "finetune" / "scratch": {(minutes, seed): summary}}
+    from ``<root>/results/transfer_study/<kind>/<name>/summary.json``."""
+    out: dict = {"zeroshot": {}, "finetune": {}, "scratch": {}}
+    pattern = os.path.join(root, TRANSFER_STUDY, "*", "*", "summary.json")
+    for path in sorted(glob.glob(pattern)):
+        s = _load_json(path)
+        if s["kind"] == "zeroshot":
+            out["zeroshot"][s["model"]] = s
+        elif s["kind"] in TRANSFER_ARMS:
+            out[s["kind"]][(int(s["minutes"]), int(s["seed"]))] = s
+    return out
+
+
+def transfer_zeroshot_table(root: str) -> str:
+    """Each shipped model zero-shot on the held-out domain's test recordings, without and with
+    the filter (the average over the recordings), then the IMU alone and standing still (the
+    same for every model)."""
+    from experiments import transfer_study
+
+    runs = transfer_study_summaries(root)["zeroshot"]
+    header = ["model", *(c[0] for c in TRANSFER_COLUMNS)]
+    rows = []
+    for model in transfer_study.MODELS:
+        s = runs.get(model)
+        rows.append([f"`{model}`", *("not run" if s is None else evaluation_io.format_stat(
+            transfer_value(s, where, k), digits=3) for _, where, k in TRANSFER_COLUMNS)])
+    if runs:
+        any_run = runs[sorted(runs)[0]]
+        for row in ("IMU alone", "standing still"):
+            cells = ["n/a"] * 3 + [evaluation_io.format_stat(transfer_value(any_run, row, k),
+                                                             digits=3)
+                                   for k in ("ate", "rte_60s")]
+            rows.append([f"({row})", *cells])
+    return evaluation_io.markdown_table(header, rows)
+
+
+def transfer_wins(finetune: Mapping, scratch: Mapping, minutes: int, where: str,
+                  metric: str) -> tuple[int, int]:
+    """(seeds where the fine-tuned run's value is lower than the scratch run's, seeds with
+    both) at ``minutes``."""
+    wins = both = 0
+    for (m, k), s in finetune.items():
+        if m != minutes or (m, k) not in scratch:
+            continue
+        a, b = transfer_value(s, where, metric), transfer_value(scratch[(m, k)], where, metric)
+        if a is None or b is None or not (np.isfinite(a) and np.isfinite(b)):
+            continue
+        both += 1
+        wins += int(a < b)
+    return wins, both
+
+
+def transfer_finetune_table(root: str) -> str:
+    """Fine-tuned (from ``general``) against from scratch per minutes of held-out training
+    data: mean ± std over the seeds of each metric without and with the filter, then per
+    metric the seeds on which the fine-tuned run is better (lower) out of the seeds run."""
+    runs = transfer_study_summaries(root)
+    header = ["minutes", "training", *(c[0] for c in TRANSFER_COLUMNS), "seeds"]
+    rows = []
+    sizes = sorted({m for kind in TRANSFER_ARMS for m, _ in runs[kind]})
+    for m in sizes:
+        for kind, label in TRANSFER_ARMS.items():
+            mine = [s for (mm, _), s in sorted(runs[kind].items()) if mm == m]
+            rows.append([str(m), label, *(evaluation_io.format_stat(
+                [transfer_value(s, where, k) for s in mine], digits=3)
+                for _, where, k in TRANSFER_COLUMNS), str(len(mine))])
+        wins = [transfer_wins(runs["finetune"], runs["scratch"], m, where, k)
+                for _, where, k in TRANSFER_COLUMNS]
+        rows.append([str(m), "fine-tuned better", *(f"{w}/{n}" for w, n in wins),
+                     str(max(n for _, n in wins))])
+    if not sizes:
+        rows.append(["-", "not run", *["n/a"] * len(TRANSFER_COLUMNS), "0"])
+    return evaluation_io.markdown_table(header, rows)
+
+
+def write_transfer_figure(root: str, path: str | None = None) -> str:
+    """``docs/figures/transfer_study.png``: the displacement error (left) and the filter's
+    ATE (right) against the minutes of held-out training data, fine-tuned and from scratch:
+    each seed a point, the mean over seeds a line; the zero-shot ``general`` model a dashed
+    line. Returns the path."""
+    path = path or os.path.join(root, FIGURE_DIR, TRANSFER_FIGURE)
+    runs = transfer_study_summaries(root)
+    fig = evaluation_io.new_figure((10, 4.2))
+    panels = (("metrics", "disp_err", "displacement error (%), no filter"),
+              ("filter", "ate", "ATE with the filter (m)"))
+    colors = {"finetune": "tab:blue", "scratch": "tab:orange"}
+    for i, (where, metric, label) in enumerate(panels):
+        ax = fig.add_subplot(1, 2, i + 1)
+        for kind, name in TRANSFER_ARMS.items():
+            pts = sorted((m, k, transfer_value(s, where, metric))
+                         for (m, k), s in runs[kind].items())
+            if not pts:
+                continue
+            sizes = sorted({m for m, _, _ in pts})
+            ax.scatter([m for m, _, _ in pts], [v for _, _, v in pts], s=22,
+                       color=colors[kind], alpha=0.7, label=f"{name}: seeds")
+            ax.plot(sizes, [float(np.mean([v for mm, _, v in pts if mm == m])) for m in sizes],
+                    "-", color=colors[kind], lw=1.5, label=f"{name}: mean")
+        zero = runs["zeroshot"].get("general")
+        if zero is not None:
+            ax.axhline(transfer_value(zero, where, metric), ls="--", color="tab:gray", lw=1,
+                       label="general, zero-shot")
+        ax.set_xscale("log")
+        ax.set_xticks([1, 5, 20])
+        ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_xlabel("minutes of held-out training recordings")
+        ax.set_ylabel(label + " (lower is better)")
+        ax.set_title(f"held-out domain, test recordings: {label}", fontsize=9)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    evaluation_io.save_figure(fig, path)
+    return path
+
+
+def transfer_figure_region(root: str) -> str:
+    runs = transfer_study_summaries(root)
+    n = len(runs["finetune"]) + len(runs["scratch"])
+    return (f"![error against minutes of held-out data, fine-tuned and from scratch]"
+            f"(figures/{TRANSFER_FIGURE})\n\n"
+            f"From the {n} training runs' summaries (`python -m experiments.tables "
+            "--figures`).\n")
+
+
 #: The generated regions: name -> builder(repository root) -> markdown.
 REGIONS: dict[str, Callable[[str], str]] = {
     "headline_driving": headline_driving,
@@ -807,6 +961,9 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "e2e_study_3": e2e_gyro,
     "e2e_study_4": e2e_full_calibration,
     "filter_study": filter_study_table,
+    "transfer_zeroshot": transfer_zeroshot_table,
+    "transfer_finetune": transfer_finetune_table,
+    "transfer_figure": transfer_figure_region,
 }
 
 
@@ -887,13 +1044,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 description=__doc__.split("\n")[0])
     p.add_argument("--check", action="store_true",
                    help="compare instead of writing; exit 1 with a diff when a region differs")
-    p.add_argument("--figures", action="store_true", help=f"also write {FIGURE_DIR}/{FIGURE}")
+    p.add_argument("--figures", action="store_true",
+                   help=f"also write {FIGURE_DIR}/{FIGURE} and {FIGURE_DIR}/{TRANSFER_FIGURE}")
     p.add_argument("--root", default=ROOT, help="repository root (default: this checkout)")
     args = p.parse_args(argv)
     try:
         bodies = build(args.root)
         if args.figures and not args.check:
             print(f"wrote {write_figure(args.root)}")
+            print(f"wrote {write_transfer_figure(args.root)}")
         return update(markdown_files(args.root), bodies, check=args.check)
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -1,0 +1,145 @@
+"""The transfer study's data cutting, its idempotent skips and its tables (no training)."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from experiments import tables, transfer_study
+
+
+def test_take_minutes_is_exact_by_hand():
+    lengths = [3000, 2500, 4000]  # samples at 100 Hz: 30 s, 25 s, 40 s
+    # 1 min = 6000 samples: 3000 + 2500 whole, then 500 of the third
+    assert transfer_study.take_minutes(lengths, 1, 100) == [(0, 3000), (1, 2500), (2, 500)]
+    # starting at the third recording: 4000 whole, then 2000 of the first (wrapping round)
+    assert transfer_study.take_minutes(lengths, 1, 100, start=2) == [(2, 4000), (0, 2000)]
+    # 0.5 min fits in the first recording, cut
+    assert transfer_study.take_minutes(lengths, 0.5, 100, start=0) == [(0, 3000)]
+    assert transfer_study.take_minutes(lengths, 0.25, 100, start=1) == [(1, 1500)]
+    with pytest.raises(ValueError, match="hold 9500"):
+        transfer_study.take_minutes(lengths, 2, 100)
+
+
+def test_seed_starts_differ():
+    assert [transfer_study.seed_start(k, 17, 3) for k in range(3)] == [0, 5, 11]
+
+
+def _sequence(seconds=3.0, rate=100):
+    from pidio_jax.data import synthetic
+
+    return synthetic.simulate_sequence("handheld", seconds, rate_hz=rate, seed=0)
+
+
+def test_cut_folder_holds_exactly_the_samples(tmp_path):
+    from pidio_jax.data import tum
+
+    seq = _sequence()
+    piece = transfer_study.cut(seq, 120)
+    assert piece.t.shape == (120,) and piece.gyro.shape == (120, 3)
+    assert piece.rot.shape == (120, 3, 3)
+    folder = str(tmp_path / "train_1min_seed0")
+    mark = transfer_study.write_folder(folder, [("00_a", piece)], {"seed": 0})
+    assert mark["samples"] == 120 and mark["recordings"] == [
+        {"name": "00_a", "samples": 120, "seconds": 1.2}]
+    assert os.path.isfile(transfer_study.mark_path(folder))
+    assert sorted(os.listdir(folder)) == ["00_a.csv", "00_a.tum"]  # the mark is beside it
+    t, gyro, acc, truth_t, pos, quat = tum.read_csv_tum(os.path.join(folder, "00_a.csv"))
+    assert t.size == 120 and truth_t.size == 120
+    np.testing.assert_allclose(gyro, piece.gyro, rtol=0, atol=1e-12)
+
+
+def test_written_folder_is_reused(tmp_path):
+    seq = _sequence()
+    folder = str(tmp_path / "f")
+    first = transfer_study.write_folder(folder, [("a", transfer_study.cut(seq, 100))], {})
+    again = transfer_study.write_folder(folder, [("b", transfer_study.cut(seq, 50))], {})
+    assert again == first and sorted(os.listdir(folder)) == ["a.csv", "a.tum"]
+
+
+def test_prepare_data_reuses_written_folders(tmp_path, monkeypatch):
+    root = str(tmp_path / "data")
+    for name in ["test", *(transfer_study.train_folder_name(m, k) for m in (1, 5)
+                           for k in range(2))]:
+        os.makedirs(os.path.join(root, name))
+        with open(transfer_study.mark_path(os.path.join(root, name)), "w") as f:
+            json.dump({"recordings": []}, f)
+
+    def generate():
+        raise AssertionError("generated again")
+
+    monkeypatch.setattr(transfer_study, "held_out_sequences", generate)
+    folders = transfer_study.prepare_data(root, (1, 5), 2)
+    assert folders[(5, 1)] == os.path.join(root, "train_5min_seed1")
+    with pytest.raises(AssertionError, match="generated again"):  # a size not written yet
+        transfer_study.prepare_data(root, (1, 20), 2)
+
+
+def test_finished_runs_are_skipped(tmp_path):
+    runs = transfer_study.plan(["zeroshot", "finetune", "scratch"], [1], 2, ["general"])
+    assert [(k, n) for k, n, _ in runs] == [
+        ("zeroshot", "general"), ("finetune", "1min_seed0"), ("scratch", "1min_seed0"),
+        ("finetune", "1min_seed1"), ("scratch", "1min_seed1")]
+    results = str(tmp_path / "results")
+    path = transfer_study.summary_path(results, "finetune", "1min_seed1")
+    os.makedirs(os.path.dirname(path))
+    with open(path, "w") as f:
+        f.write("{}")
+    todo, done = transfer_study.pending(runs, results)
+    assert [n for _, n, _ in done] == ["1min_seed1"]
+    assert ("finetune", "1min_seed1") not in [(k, n) for k, n, _ in todo] and len(todo) == 4
+
+
+def test_arms_differ_only_in_init_and_rate():
+    diff = {k for k in set(transfer_study.FINETUNE) | set(transfer_study.SCRATCH)
+            if transfer_study.FINETUNE.get(k) != transfer_study.SCRATCH.get(k)}
+    assert diff == {"init_from", "optim.lr"}
+    assert transfer_study.SCRATCH["optim.lr"] == 1e-3
+
+
+def _summary(kind, minutes, seed, disp, ate, filter_ate, model=None):
+    s = {"kind": kind, "metrics": {"disp_err": disp, "ate": ate, "rte_60s": 2 * ate},
+         "filter": {"average": {"filter": {"ate": filter_ate, "rte_60s": 3 * filter_ate},
+                                "IMU alone": {"ate": 900.0, "rte_60s": 800.0},
+                                "standing still": {"ate": 7.0, "rte_60s": 9.0}}}}
+    if kind == "zeroshot":
+        return {**s, "model": model}
+    return {**s, "minutes": minutes, "seed": seed}
+
+
+def _write(root, kind, name, summary):
+    d = root / "results" / "transfer_study" / kind / name
+    d.mkdir(parents=True)
+    (d / "summary.json").write_text(json.dumps(summary))
+
+
+def _rows(text, keys=2):
+    return {tuple(c.strip() for c in line.strip("|").split("|")[:keys]):
+            [c.strip() for c in line.strip("|").split("|")[keys:]]
+            for line in text.splitlines()[2:]}
+
+
+def test_finetune_table_by_hand(tmp_path):
+    # seed 0: fine-tuned better without the filter, worse with it; seed 1: better in both
+    _write(tmp_path, "finetune", "1min_seed0", _summary("finetune", 1, 0, 40.0, 4.0, 30.0))
+    _write(tmp_path, "finetune", "1min_seed1", _summary("finetune", 1, 1, 60.0, 6.0, 10.0))
+    _write(tmp_path, "scratch", "1min_seed0", _summary("scratch", 1, 0, 80.0, 5.0, 20.0))
+    _write(tmp_path, "scratch", "1min_seed1", _summary("scratch", 1, 1, 100.0, 7.0, 20.0))
+    rows = _rows(tables.transfer_finetune_table(str(tmp_path)))
+    # mean ± sample std of (40, 60): 50 ± 14 (14.14); ATE (4, 6): 5 ± 1.4
+    assert rows[("1", "fine-tuned from general")] == [
+        "50 ± 14", "5 ± 1.4", "10 ± 2.8", "20 ± 14", "60 ± 42", "2"]
+    assert rows[("1", "from scratch")] == ["90 ± 14", "6 ± 1.4", "12 ± 2.8", "20 ± 0",
+                                           "60 ± 0", "2"]
+    assert rows[("1", "fine-tuned better")] == ["2/2", "2/2", "2/2", "1/2", "1/2", "2"]
+
+
+def test_zeroshot_table_by_hand(tmp_path):
+    _write(tmp_path, "zeroshot", "general", _summary("zeroshot", None, None, 150.0, 8.5, 300.0,
+                                                     model="general"))
+    rows = _rows(tables.transfer_zeroshot_table(str(tmp_path)), keys=1)
+    assert rows[("`general`",)] == ["150", "8.5", "17", "300", "900"]
+    assert rows[("`handheld`",)] == ["not run"] * 5
+    assert rows[("(IMU alone)",)] == ["n/a", "n/a", "n/a", "900", "800"]
+    assert rows[("(standing still)",)] == ["n/a", "n/a", "n/a", "7", "9"]
