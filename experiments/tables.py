@@ -803,7 +803,11 @@ TRANSFER_STUDY = os.path.join(RESULTS, "transfer_study")
 #: The transfer study's figure (docs/pretrained.md).
 TRANSFER_FIGURE = "transfer_study.png"
 #: The training arms of the transfer study as the tables name them.
-TRANSFER_ARMS = {"finetune": "fine-tuned from general", "scratch": "from scratch"}
+TRANSFER_ARMS = {"finetune": "fine-tuned from general", "scratch": "from scratch",
+                 "finetune_handheld": "fine-tuned from handheld"}
+#: The fine-tuned arms, each compared seed by seed with ``scratch``: kind -> the row's label.
+TRANSFER_WINS = {"finetune": "fine-tuned from general better",
+                 "finetune_handheld": "fine-tuned from handheld better"}
 #: The columns of the transfer study's tables: (label, where in a summary, metric), lower is
 #: better for each; ``metrics`` are experiments.evaluate --data's averages, ``filter`` the
 #: filter row of the filter comparison.
@@ -822,9 +826,10 @@ def transfer_value(summary: Mapping, where: str, metric: str) -> float | None:
 
 
 def transfer_study_summaries(root: str) -> dict:
-    """{"zeroshot": {model: summary}, "finetune" / "scratch": {(minutes, seed): summary}}
+    """{"zeroshot": {model: summary}, each arm of :data:`TRANSFER_ARMS`: {(minutes, seed):
+    summary}}
     from ``<root>/results/transfer_study/<kind>/<name>/summary.json``."""
-    out: dict = {"zeroshot": {}, "finetune": {}, "scratch": {}}
+    out: dict = {"zeroshot": {}, **{kind: {} for kind in TRANSFER_ARMS}}
     pattern = os.path.join(root, TRANSFER_STUDY, "*", "*", "summary.json")
     for path in sorted(glob.glob(pattern)):
         s = _load_json(path)
@@ -875,23 +880,29 @@ def transfer_wins(finetune: Mapping, scratch: Mapping, minutes: int, where: str,
 
 
 def transfer_finetune_table(root: str) -> str:
-    """Fine-tuned (from ``general``) against from scratch per minutes of held-out training
-    data: mean ± std over the seeds of each metric without and with the filter, then per
-    metric the seeds on which the fine-tuned run is better (lower) out of the seeds run."""
+    """Fine-tuned (from ``general``, and from ``handheld``) against from scratch per minutes
+    of held-out training data: mean ± std over the seeds of each metric without and with the
+    filter, then per fine-tuned arm and metric the seeds on which it is better (lower) than
+    the scratch run of the same seed, out of the seeds with both (an arm not run at all is
+    left out)."""
     runs = transfer_study_summaries(root)
     header = ["minutes", "training", *(c[0] for c in TRANSFER_COLUMNS), "seeds"]
     rows = []
     sizes = sorted({m for kind in TRANSFER_ARMS for m, _ in runs[kind]})
+    arms = [kind for kind in TRANSFER_ARMS if runs[kind]]  # those run at all
     for m in sizes:
-        for kind, label in TRANSFER_ARMS.items():
+        for kind in arms:
             mine = [s for (mm, _), s in sorted(runs[kind].items()) if mm == m]
-            rows.append([str(m), label, *(evaluation_io.format_stat(
+            rows.append([str(m), TRANSFER_ARMS[kind], *(evaluation_io.format_stat(
                 [transfer_value(s, where, k) for s in mine], digits=3)
                 for _, where, k in TRANSFER_COLUMNS), str(len(mine))])
-        wins = [transfer_wins(runs["finetune"], runs["scratch"], m, where, k)
-                for _, where, k in TRANSFER_COLUMNS]
-        rows.append([str(m), "fine-tuned better", *(f"{w}/{n}" for w, n in wins),
-                     str(max(n for _, n in wins))])
+        for kind, label in TRANSFER_WINS.items():
+            if kind not in arms:
+                continue
+            wins = [transfer_wins(runs[kind], runs["scratch"], m, where, k)
+                    for _, where, k in TRANSFER_COLUMNS]
+            rows.append([str(m), label, *(f"{w}/{n}" for w, n in wins),
+                         str(max(n for _, n in wins))])
     if not sizes:
         rows.append(["-", "not run", *["n/a"] * len(TRANSFER_COLUMNS), "0"])
     return evaluation_io.markdown_table(header, rows)
@@ -899,7 +910,8 @@ def transfer_finetune_table(root: str) -> str:
 
 def write_transfer_figure(root: str, path: str | None = None) -> str:
     """``docs/figures/transfer_study.png``: the displacement error (left) and the filter's
-    ATE (right) against the minutes of held-out training data, fine-tuned and from scratch:
+    ATE (right) against the minutes of held-out training data, per arm (fine-tuned from
+    general, from scratch, fine-tuned from handheld):
     each seed a point, the mean over seeds a line; the zero-shot ``general`` model a dashed
     line. Returns the path."""
     path = path or os.path.join(root, FIGURE_DIR, TRANSFER_FIGURE)
@@ -907,7 +919,8 @@ def write_transfer_figure(root: str, path: str | None = None) -> str:
     fig = evaluation_io.new_figure((10, 4.2))
     panels = (("metrics", "disp_err", "displacement error (%), no filter"),
               ("filter", "ate", "ATE with the filter (m)"))
-    colors = {"finetune": "tab:blue", "scratch": "tab:orange"}
+    colors = {"finetune": "tab:blue", "scratch": "tab:orange", "finetune_handheld": "tab:green"}
+    shift = {"finetune": 0.92, "scratch": 1.0, "finetune_handheld": 1.08}  # side by side
     for i, (where, metric, label) in enumerate(panels):
         ax = fig.add_subplot(1, 2, i + 1)
         for kind, name in TRANSFER_ARMS.items():
@@ -916,7 +929,7 @@ def write_transfer_figure(root: str, path: str | None = None) -> str:
             if not pts:
                 continue
             sizes = sorted({m for m, _, _ in pts})
-            ax.scatter([m for m, _, _ in pts], [v for _, _, v in pts], s=22,
+            ax.scatter([m * shift[kind] for m, _, _ in pts], [v for _, _, v in pts], s=22,
                        color=colors[kind], alpha=0.7, label=f"{name}: seeds")
             ax.plot(sizes, [float(np.mean([v for mm, _, v in pts if mm == m])) for m in sizes],
                     "-", color=colors[kind], lw=1.5, label=f"{name}: mean")
@@ -925,6 +938,7 @@ def write_transfer_figure(root: str, path: str | None = None) -> str:
             ax.axhline(transfer_value(zero, where, metric), ls="--", color="tab:gray", lw=1,
                        label="general, zero-shot")
         ax.set_xscale("log")
+        ax.set_xlim(0.8, 25)
         ax.set_xticks([1, 5, 20])
         ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
@@ -940,7 +954,7 @@ def write_transfer_figure(root: str, path: str | None = None) -> str:
 
 def transfer_figure_region(root: str) -> str:
     runs = transfer_study_summaries(root)
-    n = len(runs["finetune"]) + len(runs["scratch"])
+    n = sum(len(runs[kind]) for kind in TRANSFER_ARMS)
     return (f"![error against minutes of held-out data, fine-tuned and from scratch]"
             f"(figures/{TRANSFER_FIGURE})\n\n"
             f"From the {n} training runs' summaries (`python -m experiments.tables "

@@ -1,7 +1,7 @@
 """The transfer and data-efficiency study of the shipped pretrained models.
 
     python -m experiments.transfer_study [--sizes=1,5,20] [--seeds=3] \\
-        [--kinds=zeroshot,finetune,scratch] [--protocol=full|tiny] \\
+        [--kinds=zeroshot,finetune,scratch,finetune_handheld] [--protocol=full|tiny] \\
         [--workdir=runs/transfer_study] [--results=results/transfer_study]
     python -m experiments.tables --figures  # docs/pretrained.md's tables and the figure
 
@@ -38,7 +38,11 @@ last: its recordings and their samples) marks it done, and a rerun reuses it.
 - ``scratch``: the same config, data and epochs without ``init_from``, at the from-scratch
   rate 1e-3 (:data:`SCRATCH`);
 
-both with ``seed=k`` and ``eval_checkpoint=latest`` (the end of the likelihood epochs, as the
+- ``finetune_handheld`` (added after the first two): the fine-tuning recipe from
+  ``pretrained:handheld``, the model docs/pretrained.md recommends for a phone
+  (:data:`FINETUNE_HANDHELD`);
+
+all with ``seed=k`` and ``eval_checkpoint=latest`` (the end of the likelihood epochs, as the
 shipped models keep: the validation loss is a geodesic one, so the lowest can fall in the
 warm-up epochs, whose covariance head is untrained; and 1 minute of data validates on 6 s,
 two windows). No early stopping (the recipe's optional ``early_stopping_patience`` is left
@@ -105,7 +109,7 @@ HELD_OUT_RANDOMIZE = {
 #: The data sizes (minutes of training recordings) and the shipped models.
 SIZES = (1, 5, 20)
 MODELS = ("handheld", "driving", "flight", "general")
-KINDS = ("zeroshot", "finetune", "scratch")
+KINDS = ("zeroshot", "finetune", "scratch", "finetune_handheld")
 #: The model fine-tuned.
 SOURCE_MODEL = "general"
 #: The recipe of docs/pretrained.md ("Fine-tuning on your own recordings"), on
@@ -117,7 +121,11 @@ FINETUNE = {
 }
 #: From scratch: the same without ``init_from``, at the default from-scratch rate.
 SCRATCH = {**{k: v for k, v in FINETUNE.items() if k != "init_from"}, "optim.lr": 1e-3}
-ARMS = {"finetune": FINETUNE, "scratch": SCRATCH}
+#: An arm added after the first two: the same recipe from ``handheld``, the model
+#: docs/pretrained.md recommends for a phone ("Which model"), the held-out domain's motion.
+FINETUNE_HANDHELD = {**FINETUNE, "init_from": "pretrained:handheld"}
+#: The training arms: kind -> overrides.
+ARMS = {"finetune": FINETUNE, "scratch": SCRATCH, "finetune_handheld": FINETUNE_HANDHELD}
 #: The training protocols: overrides on top of an arm's (the same for both arms). ``tiny``:
 #: 2 epochs of 64 windows, for smoke runs only.
 PROTOCOLS = {
@@ -454,7 +462,7 @@ def plan(kinds, sizes, seeds: int, models) -> list[tuple[str, str, dict]]:
         out += [("zeroshot", run_name("zeroshot", model=m), {"model": m}) for m in models]
     for m in sizes:
         for k in range(seeds):
-            for kind in ("finetune", "scratch"):
+            for kind in ARMS:
                 if kind in kinds:
                     out.append((kind, run_name(kind, m, k), {"minutes": m, "seed": k}))
     return out

@@ -96,6 +96,8 @@ def test_arms_differ_only_in_init_and_rate():
             if transfer_study.FINETUNE.get(k) != transfer_study.SCRATCH.get(k)}
     assert diff == {"init_from", "optim.lr"}
     assert transfer_study.SCRATCH["optim.lr"] == 1e-3
+    handheld = transfer_study.FINETUNE_HANDHELD
+    assert {k for k in handheld if handheld[k] != transfer_study.FINETUNE[k]} == {"init_from"}
 
 
 def _summary(kind, minutes, seed, disp, ate, filter_ate, model=None):
@@ -132,7 +134,9 @@ def test_finetune_table_by_hand(tmp_path):
         "50 ± 14", "5 ± 1.4", "10 ± 2.8", "20 ± 14", "60 ± 42", "2"]
     assert rows[("1", "from scratch")] == ["90 ± 14", "6 ± 1.4", "12 ± 2.8", "20 ± 0",
                                            "60 ± 0", "2"]
-    assert rows[("1", "fine-tuned better")] == ["2/2", "2/2", "2/2", "1/2", "1/2", "2"]
+    assert rows[("1", "fine-tuned from general better")] == ["2/2", "2/2", "2/2", "1/2", "1/2",
+                                                             "2"]
+    assert ("1", "fine-tuned from handheld") not in rows  # an arm not run is left out
 
 
 def test_zeroshot_table_by_hand(tmp_path):
@@ -143,3 +147,16 @@ def test_zeroshot_table_by_hand(tmp_path):
     assert rows[("`handheld`",)] == ["not run"] * 5
     assert rows[("(IMU alone)",)] == ["n/a", "n/a", "n/a", "900", "800"]
     assert rows[("(standing still)",)] == ["n/a", "n/a", "n/a", "7", "9"]
+
+
+def test_the_handheld_arm_is_compared_with_scratch_seed_by_seed(tmp_path):
+    _write(tmp_path, "scratch", "1min_seed0", _summary("scratch", 1, 0, 80.0, 5.0, 20.0))
+    _write(tmp_path, "scratch", "1min_seed1", _summary("scratch", 1, 1, 100.0, 7.0, 20.0))
+    _write(tmp_path, "finetune_handheld", "1min_seed0",
+           {**_summary("finetune", 1, 0, 70.0, 6.0, 10.0), "kind": "finetune_handheld"})
+    rows = _rows(tables.transfer_finetune_table(str(tmp_path)))
+    assert rows[("1", "fine-tuned from handheld")] == ["70", "6", "12", "10", "30", "1"]
+    # seed 0 only: better in disp. err. and with the filter, worse in ATE and RTE
+    assert rows[("1", "fine-tuned from handheld better")] == ["1/1", "0/1", "0/1", "1/1", "1/1",
+                                                              "1"]
+    assert ("1", "fine-tuned from general better") not in rows
