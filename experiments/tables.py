@@ -804,10 +804,12 @@ TRANSFER_STUDY = os.path.join(RESULTS, "transfer_study")
 TRANSFER_FIGURE = "transfer_study.png"
 #: The training arms of the transfer study as the tables name them.
 TRANSFER_ARMS = {"finetune": "fine-tuned from general", "scratch": "from scratch",
-                 "finetune_handheld": "fine-tuned from handheld"}
+                 "finetune_handheld": "fine-tuned from handheld",
+                 "finetune_as_scratch": "from general's weights, scratch recipe"}
 #: The fine-tuned arms, each compared seed by seed with ``scratch``: kind -> the row's label.
 TRANSFER_WINS = {"finetune": "fine-tuned from general better",
-                 "finetune_handheld": "fine-tuned from handheld better"}
+                 "finetune_handheld": "fine-tuned from handheld better",
+                 "finetune_as_scratch": "from general's weights, scratch recipe, better"}
 #: The columns of the transfer study's tables: (label, where in a summary, metric), lower is
 #: better for each; ``metrics`` are experiments.evaluate --data's averages, ``filter`` the
 #: filter row of the filter comparison.
@@ -919,8 +921,10 @@ def write_transfer_figure(root: str, path: str | None = None) -> str:
     fig = evaluation_io.new_figure((10, 4.2))
     panels = (("metrics", "disp_err", "displacement error (%), no filter"),
               ("filter", "ate", "ATE with the filter (m)"))
-    colors = {"finetune": "tab:blue", "scratch": "tab:orange", "finetune_handheld": "tab:green"}
-    shift = {"finetune": 0.92, "scratch": 1.0, "finetune_handheld": 1.08}  # side by side
+    colors = {"finetune": "tab:blue", "scratch": "tab:orange", "finetune_handheld": "tab:green",
+              "finetune_as_scratch": "tab:purple"}
+    shift = {"finetune": 0.9, "scratch": 1.0, "finetune_handheld": 1.1,
+             "finetune_as_scratch": 0.95}  # side by side
     for i, (where, metric, label) in enumerate(panels):
         ax = fig.add_subplot(1, 2, i + 1)
         for kind, name in TRANSFER_ARMS.items():

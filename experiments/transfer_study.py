@@ -1,7 +1,8 @@
 """The transfer and data-efficiency study of the shipped pretrained models.
 
     python -m experiments.transfer_study [--sizes=1,5,20] [--seeds=3] \\
-        [--kinds=zeroshot,finetune,scratch,finetune_handheld] [--protocol=full|tiny] \\
+        [--kinds=zeroshot,finetune,scratch,finetune_handheld,finetune_as_scratch] \\
+        [--protocol=full|tiny] \\
         [--workdir=runs/transfer_study] [--results=results/transfer_study]
     python -m experiments.tables --figures  # docs/pretrained.md's tables and the figure
 
@@ -41,6 +42,9 @@ last: its recordings and their samples) marks it done, and a rerun reuses it.
 - ``finetune_handheld`` (added after the first two): the fine-tuning recipe from
   ``pretrained:handheld``, the model docs/pretrained.md recommends for a phone
   (:data:`FINETUNE_HANDHELD`);
+- ``finetune_as_scratch`` (added after the first three): the ``scratch`` recipe (1e-3, the
+  normalisation of the run's own data) from ``pretrained:general``'s weights, so that it
+  differs from ``scratch`` in the initial weights alone (:data:`FINETUNE_AS_SCRATCH`);
 
 all with ``seed=k`` and ``eval_checkpoint=latest`` (the end of the likelihood epochs, as the
 shipped models keep: the validation loss is a geodesic one, so the lowest can fall in the
@@ -109,7 +113,7 @@ HELD_OUT_RANDOMIZE = {
 #: The data sizes (minutes of training recordings) and the shipped models.
 SIZES = (1, 5, 20)
 MODELS = ("handheld", "driving", "flight", "general")
-KINDS = ("zeroshot", "finetune", "scratch", "finetune_handheld")
+KINDS = ("zeroshot", "finetune", "scratch", "finetune_handheld", "finetune_as_scratch")
 #: The model fine-tuned.
 SOURCE_MODEL = "general"
 #: The recipe of docs/pretrained.md ("Fine-tuning on your own recordings"), on
@@ -124,8 +128,14 @@ SCRATCH = {**{k: v for k, v in FINETUNE.items() if k != "init_from"}, "optim.lr"
 #: An arm added after the first two: the same recipe from ``handheld``, the model
 #: docs/pretrained.md recommends for a phone ("Which model"), the held-out domain's motion.
 FINETUNE_HANDHELD = {**FINETUNE, "init_from": "pretrained:handheld"}
+#: An arm added after the first three: the scratch arm's recipe (1e-3, the normalisation of the
+#: run's own data: ``init_from_normalization=data``) started from ``general``'s weights, so that
+#: it differs from ``scratch`` in the initial weights alone.
+FINETUNE_AS_SCRATCH = {**SCRATCH, "init_from": f"pretrained:{SOURCE_MODEL}",
+                       "init_from_normalization": "data"}
 #: The training arms: kind -> overrides.
-ARMS = {"finetune": FINETUNE, "scratch": SCRATCH, "finetune_handheld": FINETUNE_HANDHELD}
+ARMS = {"finetune": FINETUNE, "scratch": SCRATCH, "finetune_handheld": FINETUNE_HANDHELD,
+        "finetune_as_scratch": FINETUNE_AS_SCRATCH}
 #: The training protocols: overrides on top of an arm's (the same for both arms). ``tiny``:
 #: 2 epochs of 64 windows, for smoke runs only.
 PROTOCOLS = {
