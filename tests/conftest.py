@@ -76,7 +76,7 @@ LONG_MODULES = (
     "test_losses.py", "test_data_windows.py", "test_predict_outputs.py",
     "test_predictor_workdir.py", "test_lie.py", "test_filter_stream.py",
     "test_cli_pi_layer_example.py", "test_export.py", "test_entry_points_config.py",
-    "test_data_synthetic.py", "test_reporting.py", "test_data_manifest.py",
+    "test_data_resample.py", "test_data_synthetic.py", "test_reporting.py", "test_data_manifest.py",
     "test_data_recordings_source.py", "test_preintegration_study.py", "test_data_recordings.py",
     "test_hostmem.py", "test_cli_errors.py", "test_data_synthetic_sampling.py",
     "test_cli_logging.py", "test_data_synthetic_intrinsics.py", "test_data_readers_euroc.py",
