@@ -29,7 +29,6 @@ import importlib
 import json
 import os
 import shutil
-import subprocess
 
 from absl import app, flags
 
@@ -114,18 +113,11 @@ def recipe_config(name: str):
     return common.override(config, dict(MODELS[name]["overrides"]))
 
 
-def _git(*args: str) -> str:
-    try:
-        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ""
-
-
 def provenance() -> dict:
     """The commit the training code is at and whether the working tree was clean."""
-    return {"commit": _git("rev-parse", "HEAD") or "unknown",
-            "tree_clean": _git("status", "--porcelain", "--untracked-files=no") == ""}
+    from experiments import provenance as prov
+
+    return prov.provenance()
 
 
 def domain_numbers(workdir: str) -> dict:

@@ -73,7 +73,6 @@ from __future__ import annotations
 
 import functools
 import os
-import subprocess
 import time
 
 import numpy as np
@@ -144,7 +143,6 @@ PROTOCOLS = {
              "max_val_windows": 16, "log_every_steps": 2},
 }
 SUMMARY_FILE = "summary.json"
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _define_flags() -> None:
@@ -345,21 +343,14 @@ def make_config(kind: str, folder: str, names, seed: int, protocol: str):
                            overrides(kind, folder, names, seed, protocol))
 
 
-def _git(*args: str) -> str:
-    try:
-        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ""
-
-
 @functools.lru_cache(maxsize=1)
 def provenance() -> dict:
     """The commit the code is at and whether the tracked files are unchanged, when first
     asked (:func:`main` asks before its first run: the code the process runs, whatever is
     committed while it runs)."""
-    return {"commit": _git("rev-parse", "HEAD") or "unknown",
-            "tree_clean": _git("status", "--porcelain", "--untracked-files=no") == ""}
+    from experiments import provenance as prov
+
+    return prov.provenance()
 
 
 def score(workdir: str, which: str, test_folder: str, out: str) -> dict:
