@@ -32,6 +32,7 @@ import importlib.util
 import logging as std_logging
 import os
 import shlex
+import signal
 import sys
 import warnings
 
@@ -526,6 +527,8 @@ def run(main, *, config_flag: str | None = "config") -> None:
         try:
             main(argv)
         except BaseException as e:  # noqa: BLE001 - sorted into user errors and bugs below
+            if isinstance(e, KeyboardInterrupt):  # another Ctrl-C would cut the cleanup and
+                signal.signal(signal.SIGINT, signal.SIG_IGN)  # the interpreter's exit short
             outcome = failure(e, config_flag)
             if outcome is None:
                 raise
