@@ -61,7 +61,7 @@ def jax_cache(tmp_path_factory):
 
 
 #: The modules that take longest (CPU seconds of training, compilation or subprocesses,
-#: measured per test), longest first. Under ``pytest -n 2 --dist loadscope`` (with
+#: measured per test), longest first. Under ``pytest -n 3 --dist loadscope`` (with
 #: ``--no-loadscope-reorder``, set in pyproject.toml) a worker takes whole modules in this order
 #: as it frees up; collected alphabetically, a long module can start last and run alone at the
 #: end. Running the long ones first (longest-processing-time-first) leaves the short ones to

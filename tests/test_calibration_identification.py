@@ -2,7 +2,7 @@
 (``optim.calib_rotation_weight``, ``optim.calib_velocity_weight``) with per-recording bias
 offsets and the Gauss-Newton step identify the gyro and the accelerometer (the odometry loss
 alone does not: the README's study rows). Its own module, so that the training runs beside
-test_calibration_end_to_end.py's under ``pytest -n 2 --dist loadscope``."""
+test_calibration_end_to_end.py's under ``pytest -n 3 --dist loadscope``."""
 
 import numpy as np
 import pytest
