@@ -266,18 +266,6 @@ def write_folder(folder: str, pieces: list[tuple[str, object]], about: dict) -> 
     return mark
 
 
-def cut(seq, samples: int):
-    """The first ``samples`` samples of an :class:`pidio_jax.data.ImuSequence`."""
-    import dataclasses
-
-    fields = {f.name: getattr(seq, f.name) for f in dataclasses.fields(seq)}
-    out = {}
-    for k, v in fields.items():
-        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == seq.t.shape[0]:
-            out[k] = v[:samples]
-    return dataclasses.replace(seq, **out)
-
-
 def train_folder_name(minutes: int, seed: int) -> str:
     return f"train_{minutes}min_seed{seed}"
 
@@ -310,7 +298,7 @@ def prepare_data(root: str, sizes, seeds: int) -> dict:
     lengths = [s.t.size for s in train]
     for (m, k), folder in wanted.items():
         taken = take_minutes(lengths, m, MODEL_RATE_HZ, seed_start(k, len(train), seeds))
-        pieces = [(f"{j:02d}_{recording_name(train[i].name)}", cut(train[i], n))
+        pieces = [(f"{j:02d}_{recording_name(train[i].name)}", train[i].slice(0, n))
                   for j, (i, n) in enumerate(taken)]
         write_folder(folder, pieces, {**about, "split": "train", "minutes_asked": m,
                                       "seed": k, "start_recording": seed_start(
@@ -365,12 +353,13 @@ def score(workdir: str, which: str, test_folder: str, out: str) -> dict:
     (:func:`experiments.evaluating.evaluate_into`: the test split the folder's recordings at
     the model's rate, window and chunk, :func:`pidio_jax.evaluation.evaluate_predictor` with
     the head's covariance), then :func:`pidio_jax.predictor.filter_comparison` on each
-    recording, averaged over them as :func:`pidio_jax.predictor.evaluate_filter` averages."""
+    recording, averaged over them (:func:`pidio_jax.predictor.average_rows`, as
+    :func:`pidio_jax.predictor.evaluate_filter` averages)."""
     from experiments import evaluating
     from pidio_jax import checkpoint as ckpt
     from pidio_jax import data, evaluation, pretrained
     from pidio_jax import workdir as wd
-    from pidio_jax.predictor import FILTER_ROWS, filter_comparison, load_predictor
+    from pidio_jax.predictor import average_rows, filter_comparison, load_predictor
 
     path = pretrained.resolve(workdir)
     config = wd.load_valid_config(path)
@@ -395,14 +384,7 @@ def score(workdir: str, which: str, test_folder: str, out: str) -> dict:
                                     driving=False, check_inputs=False)
         if rows:
             per_seq[seq.name] = rows
-    average = {}
-    for row in FILTER_ROWS:
-        keys = next(iter(per_seq.values()))[row] if per_seq else {}
-        average[row] = {}
-        for key in keys:
-            vals = np.array([r[row][key] for r in per_seq.values()], np.float64)
-            vals = vals[np.isfinite(vals)]
-            average[row][key] = float(vals.mean()) if vals.size else float("nan")
+    average = average_rows(per_seq)
     unc = res.get("uncertainty") or {}
     nees = (unc.get("average") or unc).get("nees")
     return {"metrics": dict(res["average"]), "sequences": res["sequences"],

@@ -349,12 +349,9 @@ class Predictor:
             out.append(dataclasses.replace(rec, **new))
             rates.append(rate)
         if rates:
-            lo, hi = min(rates), max(rates)
-            was = f"{lo:.4g} Hz" if hi - lo <= rs.RATE_TOLERANCE * hi else \
-                f"{lo:.4g} to {hi:.4g} Hz"
             logging.info("%s: resampled %d of %d part(s) from %s to the model's %.4g Hz (the "
                          "mean over each new interval, pidio_jax.resample)", name, len(rates),
-                         len(out), was, self.rate_hz)
+                         len(out), rs.rates_text(rates), self.rate_hz)
         return out
 
     def input_statistics(self, t, gyro, acc) -> tuple[int, np.ndarray, np.ndarray]:
@@ -760,6 +757,21 @@ def evaluate_filter(workdir: str, which: str | None = None, *, write: bool = Tru
             path = os.path.join(workdir, "plots", f"filter_{seq.name.replace('/', '_')}.png")
             evaluation_io.plot_trajectories(path, trajectories, gt, f"{seq.name}: filter")
             files.append(path)
+    out = {"sequences": per_seq, "average": average_rows(per_seq), "init": "truth",
+           "sigma_source": source,
+           "step": int(predictor.info["step"]), "files": files}
+    path = os.path.join(workdir, "results.json")
+    if write and os.path.isfile(path):
+        results = fileio.read_json(path)
+        results[FILTER_RESULTS_KEY] = out
+        fileio.write_json(path, results)
+    return out
+
+
+def average_rows(per_seq: dict) -> dict:
+    """The mean over the sequences of :func:`filter_comparison`'s rows ``{sequence: {row:
+    {metric: value}}}``: ``{row: {metric: mean}}`` for each of :data:`FILTER_ROWS`, the
+    non-finite values dropped (NaN where a metric has none)."""
     average = {}
     for row in FILTER_ROWS:
         keys = next(iter(per_seq.values()))[row] if per_seq else {}
@@ -768,14 +780,7 @@ def evaluate_filter(workdir: str, which: str | None = None, *, write: bool = Tru
             vals = np.array([r[row][k] for r in per_seq.values()], np.float64)
             vals = vals[np.isfinite(vals)]
             average[row][k] = float(vals.mean()) if vals.size else float("nan")
-    out = {"sequences": per_seq, "average": average, "init": "truth", "sigma_source": source,
-           "step": int(predictor.info["step"]), "files": files}
-    path = os.path.join(workdir, "results.json")
-    if write and os.path.isfile(path):
-        results = fileio.read_json(path)
-        results[FILTER_RESULTS_KEY] = out
-        fileio.write_json(path, results)
-    return out
+    return average
 
 
 def check_rate(rate_hz: float, model_rate_hz: float) -> None:

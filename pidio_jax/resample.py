@@ -47,7 +47,7 @@ from pidio_jax import lie
 from pidio_jax.errors import UserError
 
 __all__ = ["ResampleError", "resampled_times", "resample_imu", "resample_sequence",
-           "interpolate_truth", "needs_resampling", "median_rate"]
+           "interpolate_truth", "needs_resampling", "median_rate", "rates_text"]
 
 #: Relative difference of two rates within which a recording is used as it is (the readers'
 #: rate tolerance, :data:`pidio_jax.data.parsing.RATE_TOLERANCE`).
@@ -64,6 +64,13 @@ def median_rate(t) -> float:
     if d.size == 0:
         raise ResampleError("a rate needs at least 2 samples")
     return 1.0 / float(np.median(d))
+
+
+def rates_text(rates) -> str:
+    """The measured rates of resampled recordings as a log line says them: one rate ("200
+    Hz") when they agree within :data:`RATE_TOLERANCE`, else their range ("199 to 250 Hz")."""
+    lo, hi = min(rates), max(rates)
+    return f"{lo:.4g} Hz" if hi - lo <= RATE_TOLERANCE * hi else f"{lo:.4g} to {hi:.4g} Hz"
 
 
 def needs_resampling(rate_hz: float, model_rate_hz: float) -> bool:

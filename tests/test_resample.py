@@ -226,3 +226,9 @@ def test_the_predictor_resamples_a_200_hz_recording_to_its_100_hz(trained_accura
     with pytest.raises(RecordingError, match="sampled at 200 Hz but the model was trained at "
                                              "100 Hz"):
         p.to_model_rate([up], resample=False)
+
+
+def test_rates_text_names_one_rate_or_the_range():
+    """The log lines' rates: one rate when the recordings agree within 1 %, else the range."""
+    assert rs.rates_text([200.0, 200.5, 199.9]) == "199.9 Hz"
+    assert rs.rates_text([199.0, 250.0]) == "199 to 250 Hz"

@@ -36,7 +36,7 @@ def test_cut_folder_holds_exactly_the_samples(tmp_path):
     from pidio_jax.data import tum
 
     seq = _sequence()
-    piece = transfer_study.cut(seq, 120)
+    piece = seq.slice(0, 120)
     assert piece.t.shape == (120,) and piece.gyro.shape == (120, 3)
     assert piece.rot.shape == (120, 3, 3)
     folder = str(tmp_path / "train_1min_seed0")
@@ -53,8 +53,8 @@ def test_cut_folder_holds_exactly_the_samples(tmp_path):
 def test_written_folder_is_reused(tmp_path):
     seq = _sequence()
     folder = str(tmp_path / "f")
-    first = transfer_study.write_folder(folder, [("a", transfer_study.cut(seq, 100))], {})
-    again = transfer_study.write_folder(folder, [("b", transfer_study.cut(seq, 50))], {})
+    first = transfer_study.write_folder(folder, [("a", seq.slice(0, 100))], {})
+    again = transfer_study.write_folder(folder, [("b", seq.slice(0, 50))], {})
     assert again == first and sorted(os.listdir(folder)) == ["a.csv", "a.tum"]
 
 

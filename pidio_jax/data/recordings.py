@@ -799,12 +799,9 @@ def resampled(parts: list[ImuSequence], rate_hz: int, load_log: LoadLog) -> list
 def _say_resampled(load_log: LoadLog, rate_hz: int, n: int) -> None:
     if load_log.resampled and ("resampled", rate_hz) not in load_log.said:
         load_log.said.add(("resampled", rate_hz))
-        rates = sorted(load_log.resampled.values())
-        was = (f"{rates[0]:.4g} Hz" if rates[-1] - rates[0] <= rs.RATE_TOLERANCE * rates[-1]
-               else f"{rates[0]:.4g} to {rates[-1]:.4g} Hz")
         log.info("recordings: %d of %d part(s) resampled from %s to data.resample_hz=%d Hz "
                  "(the mean over each new interval, pidio_jax.resample)",
-                 len(load_log.resampled), n, was, rate_hz)
+                 len(load_log.resampled), n, rs.rates_text(load_log.resampled.values()), rate_hz)
 
 
 def read_recording_rate_check(parts: list[ImuSequence], rate_hz: float) -> None:
