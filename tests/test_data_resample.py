@@ -140,6 +140,7 @@ def test_fine_tuning_takes_the_source_model_s_rate(mixed_root, model_100hz, tmp_
     c.data.rate_hz = 200
     c.model.hidden, c.model.fc_features = 8, (8,)  # the source's shape (its window aside)
     params = nnx.state(ckpt.build_model(c), nnx.Param)
+    caplog.clear()  # the lines above may have logged (at INFO, when the level lets them)
     with caplog.at_level(logging.WARNING):
         assert ckpt.init_from(model_100hz, c, params)["step"] == 4
     said = [r.getMessage() for r in caplog.records if "init_from" in r.getMessage()]
