@@ -203,14 +203,28 @@ def log_to_workdir(workdir: str) -> WorkdirLog:
     return handler
 
 
-def fail(message: str, code: int = 2) -> None:
-    """Prints ``error: message`` as one line to stderr and exits with ``code``."""
+def fail(message: str, code: int = 2, *, at_once: bool = False) -> None:
+    """Prints ``error: message`` as one line to stderr and exits with ``code``.
+
+    Args:
+      message: the report (made one line).
+      code: the exit status.
+      at_once: end the process without the interpreter's teardown (after the log files and
+        the standard streams are flushed). For Ctrl-C: XLA's threads may still be running the
+        work the interrupt cut short, and tearing the interpreter down under them can crash
+        the process (SIGSEGV) after the report.
+    """
     text = " ".join(str(message).split())
     print(f"error: {text}", file=sys.stderr, flush=True)
     # Background threads of a failed library call (tensorstore) may still print as the
     # interpreter exits; the line above is the report.
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 2)
+    if at_once:
+        std_logging.shutdown()
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+        os._exit(code)
     sys.exit(code)
 
 
@@ -535,7 +549,7 @@ def run(main, *, config_flag: str | None = "config") -> None:
             if fresh:
                 with contextlib.suppress(OSError):
                     wd.remove_fresh_workdir(workdir)
-            fail(outcome[1], outcome[0])
+            fail(outcome[1], outcome[0], at_once=isinstance(e, KeyboardInterrupt))
 
     app.run(wrapped, flags_parser=make_parser(config_flag))
 
