@@ -3,7 +3,16 @@ test runs with JAX's float32 default, as users do."""
 
 import os
 
-import jax
+#: XLA's backend (LLVM) optimisation off in the suite's processes and the subprocesses they
+#: start, unless ``XLA_FLAGS`` is set already: the suite compiles over a thousand small
+#: programs and runs each a few times, and the optimisation passes were a fifth to a third of
+#: a module's CPU time (measured: test_preintegration + test_filter 116 -> 96 CPU-s, the
+#: evaluation, steps and calibration modules 123 -> 81). Programs compiled so round a few
+#: float64 results differently in the last bit (fused multiply-adds), so the suite keeps its
+#: data cache to itself (:func:`data_cache`, ``$PIDIO_CACHE``).
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+
+import jax  # noqa: E402
 import pytest
 from trained import trained_accurate, trained_recordings  # noqa: F401 (session fixtures)
 
@@ -24,6 +33,20 @@ def data_cache(tmp_path_factory):
     path = _shared_root(tmp_path_factory) / "data_cache"
     path.mkdir(exist_ok=True)
     return str(path)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def environment_data_cache(data_cache):
+    """``$PIDIO_CACHE`` is the session's :func:`data_cache` (a test may set its own): the
+    commands that cache where the environment says (evaluate, predict) never read or fill the
+    user's ``~/.cache/pidio_jax``."""
+    before = os.environ.get("PIDIO_CACHE")
+    os.environ["PIDIO_CACHE"] = data_cache
+    yield data_cache
+    if before is None:
+        os.environ.pop("PIDIO_CACHE", None)
+    else:
+        os.environ["PIDIO_CACHE"] = before
 
 
 def _shared_root(tmp_path_factory):

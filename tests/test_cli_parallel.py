@@ -85,7 +85,8 @@ def _launch(workdir, cache, jax_cache, extra=()):
     """experiments.train on 2 local processes of 2 CPU devices each; their (rc, out, err)."""
     port = _free_port()
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax_cache,
-           "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+           "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} "
+                        "--xla_force_host_platform_device_count=2"}
     cmd = [sys.executable, "-m", "experiments.train", *CLI_FLAGS,
            f"--config.data.cache_dir={cache}", f"--workdir={workdir}",
            f"--coordinator_address=localhost:{port}", "--num_processes=2", *extra]
