@@ -90,20 +90,21 @@ def jax_cache(tmp_path_factory):
 #: end. Running the long ones first (longest-processing-time-first) leaves the short ones to
 #: fill in.
 LONG_MODULES = (
-    "test_cli_parallel.py", "test_readme.py", "test_preintegration.py", "test_evaluation.py",
-    "test_cli.py", "test_filter_predict.py", "test_filter.py", "test_steps.py",
-    "test_calibration.py", "test_calibration_identification.py", "test_calibration_end_to_end.py",
-    "test_training.py", "test_pretrained.py", "test_data_rosbag_layouts.py", "test_models.py",
-    "test_covariance.py", "test_predict_cli.py", "test_data_streams.py", "test_layers.py",
-    "test_add_source.py", "test_predictor.py", "test_data_synthetic_rates.py", "test_init_from.py",
-    "test_losses.py", "test_data_windows.py", "test_predict_outputs.py",
-    "test_predictor_workdir.py", "test_lie.py", "test_filter_stream.py",
-    "test_cli_pi_layer_example.py", "test_export.py", "test_entry_points_config.py",
-    "test_data_resample.py", "test_data_synthetic.py", "test_reporting.py", "test_data_manifest.py",
-    "test_data_recordings_source.py", "test_preintegration_study.py", "test_data_recordings.py",
-    "test_hostmem.py", "test_cli_errors.py", "test_data_synthetic_sampling.py",
-    "test_cli_logging.py", "test_data_synthetic_intrinsics.py", "test_data_readers_euroc.py",
-    "test_data_randomize.py", "test_imports.py", "test_data_cache.py",
+    "test_cli_parallel.py", "test_calibration_identification.py", "test_readme.py",
+    "test_preintegration.py", "test_cli.py", "test_filter.py", "test_filter_predict.py",
+    "test_evaluation.py", "test_covariance.py", "test_pretrained.py",
+    "test_data_synthetic_rates.py", "test_calibration.py", "test_predict_cli.py",
+    "test_data_rosbag_layouts.py", "test_layers.py", "test_models.py", "test_steps.py",
+    "test_calibration_end_to_end.py", "test_data_synthetic.py", "test_training.py",
+    "test_add_source.py", "test_losses.py", "test_data_streams.py", "test_data_manifest.py",
+    "test_predictor.py", "test_entry_points_config.py", "test_predictor_workdir.py",
+    "test_data_synthetic_intrinsics.py", "test_data_windows.py", "test_predict_outputs.py",
+    "test_init_from.py", "test_cli_pi_layer_example.py", "test_lie.py", "test_cli_errors.py",
+    "test_filter_stream.py", "test_export.py", "test_reporting.py",
+    "test_data_recordings_source.py", "test_data_recordings.py", "test_preintegration_study.py",
+    "test_hostmem.py", "test_data_config.py", "test_data_resample.py",
+    "test_data_synthetic_sampling.py", "test_cli_logging.py", "test_data_cache.py",
+    "test_imports.py",
 )
 
 
