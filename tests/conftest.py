@@ -5,11 +5,10 @@ import os
 
 #: XLA's backend (LLVM) optimisation off in the suite's processes and the subprocesses they
 #: start, unless ``XLA_FLAGS`` is set already: the suite compiles over a thousand small
-#: programs and runs each a few times, and the optimisation passes were a fifth to a third of
-#: a module's CPU time (measured: test_preintegration + test_filter 116 -> 96 CPU-s, the
-#: evaluation, steps and calibration modules 123 -> 81). Programs compiled so round a few
-#: float64 results differently in the last bit (fused multiply-adds), so the suite keeps its
-#: data cache to itself (:func:`data_cache`, ``$PIDIO_CACHE``).
+#: programs and runs each a few times (measured, back to back: test_preintegration +
+#: test_filter 116 -> 96 CPU-s; the whole suite 1067 -> 914). Programs compiled so round some
+#: float64 results of the synthetic generator differently in the last bit, so the suite keeps
+#: its data cache to itself (:func:`environment_data_cache`).
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
 import jax  # noqa: E402
@@ -40,13 +39,9 @@ def environment_data_cache(data_cache):
     """``$PIDIO_CACHE`` is the session's :func:`data_cache` (a test may set its own): the
     commands that cache where the environment says (evaluate, predict) never read or fill the
     user's ``~/.cache/pidio_jax``."""
-    before = os.environ.get("PIDIO_CACHE")
-    os.environ["PIDIO_CACHE"] = data_cache
-    yield data_cache
-    if before is None:
-        os.environ.pop("PIDIO_CACHE", None)
-    else:
-        os.environ["PIDIO_CACHE"] = before
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PIDIO_CACHE", data_cache)
+        yield data_cache
 
 
 def _shared_root(tmp_path_factory):
@@ -71,16 +66,10 @@ def jax_cache(tmp_path_factory):
     # command's run compiles some 150 small programs (~5 s of a ~12 s run) that the same
     # command run again in another test loads instead (JAX's default caches only programs
     # that took over a second)
-    settings = {"JAX_COMPILATION_CACHE_DIR": path,
-                "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-    before = {k: os.environ.get(k) for k in settings}
-    os.environ.update(settings)
-    yield path
-    for k, v in before.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("JAX_COMPILATION_CACHE_DIR", path)
+        mp.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+        yield path
 
 
 #: The modules that take longest (CPU seconds of training, compilation or subprocesses,
