@@ -38,8 +38,8 @@ def _handheld_calibration_residual(data_cache, tmp_path, weight: float, epochs: 
 
 
 @pytest.mark.slow  # trains 192 steps on the handheld domain
-def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_cache, tmp_path,
-                                                                          monkeypatch):
+@pytest.mark.optimized  # the 192 steps' run time, not their compilation, is most of the test
+def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(tmp_path):
     """Inside IO-Net the odometry loss alone lets the calibration drift (the LSTM absorbs an
     input bias or scale; README: the residual ends above the device's own error). With both
     consistency terms, per-recording bias offsets and the Gauss-Newton step (``calib_lr`` 0.1,
@@ -58,9 +58,11 @@ def test_consistency_terms_identify_the_gyro_and_accelerometer_calibration(data_
     dev = sensors.DEVICE_INTRINSICS["handheld"]
     t_g, t_a = dev.matrices()
     b_dev = {k: np.asarray(dev.calibration()[k]) for k in ("gyro_bias", "acc_bias")}
+    # a data cache of its own: the domain generated with XLA's optimisation on (the suite's
+    # shared cache holds data generated with it off, which differs in last bits)
     tied, layer, c, out = _handheld_calibration_residual(
-        data_cache, tmp_path, 10.0, epochs=3, calib_lr=0.1, calib_optimizer="gauss_newton",
-        calib_sequence_biases=True)
+        str(tmp_path / "data"), tmp_path, 10.0, epochs=3, calib_lr=0.1,
+        calib_optimizer="gauss_newton", calib_sequence_biases=True)
     for name, t, scale, mis in (("gyro", t_g, 2e-4, 0.02), ("acc", t_a, 1e-3, 0.05)):
         assert tied["residual"][f"{name}_matrix_fro"] < 0.06 * np.linalg.norm(t - np.eye(3))
         e = calibration.calibration_errors(getattr(layer, f"{name}_matrix")[...], t)

@@ -62,9 +62,9 @@ def test_core_is_under_30_lines():
 
 @pytest.mark.slow  # trains the example
 def test_script_runs(cache_dir):
-    # unoptimised XLA code: 3 steps are all compilation, which this makes ~40% cheaper
-    env = dict(os.environ, PIDIO_CACHE=cache_dir, JAX_PLATFORMS="cpu",
-               XLA_FLAGS="--xla_backend_optimization_level=0")
+    # XLA's optimisation stays off as the suite sets it (tests/conftest.py): 3 steps are all
+    # compilation
+    env = dict(os.environ, PIDIO_CACHE=cache_dir, JAX_PLATFORMS="cpu")
     proc = subprocess.run(
         [sys.executable, "-m", "experiments.pi_layer_example", "--steps=3"],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)

@@ -74,6 +74,7 @@ def test_fit_recovers_a_planted_gyro_bias():
 
 
 @pytest.mark.slow  # 3000 Adam steps of the layer
+@pytest.mark.optimized  # the 3000 steps' run time, not their compilation, is most of the test
 def test_fit_recovers_a_planted_device():
     """Fitting the layer's features to those of the true motion recovers the phone's planted
     intrinsics (scale, misalignment, bias of both sensors): measured M T - I and b - b_planted
