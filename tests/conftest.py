@@ -84,7 +84,9 @@ def jax_cache(tmp_path_factory):
     wait for each other: a run twice as long), so the workers write each entry whole into a
     temporary file and rename it (:func:`_write_cache_entries_whole`): no worker reads a half
     written entry of another. The subprocesses write as JAX does; what they compile that the
-    workers did not is rarely compiled by two processes at once."""
+    workers did not is rarely compiled by two processes at once. Measured back to back with
+    the ``optimized`` tests (:func:`xla_optimization`), against a cache per worker: the suite
+    1153 -> 978 CPU-s, 590 -> 495 s on 2 cores."""
     path = _shared_root(tmp_path_factory) / "jax_cache"
     path.mkdir(exist_ok=True)
     path = str(path)
