@@ -14,7 +14,11 @@ os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402
 import pytest
-from trained import trained_accurate, trained_recordings  # noqa: F401 (session fixtures)
+from trained import (  # noqa: F401 (trained_*: session fixtures)
+    shared_folder,
+    trained_accurate,
+    trained_recordings,
+)
 
 
 @pytest.fixture
@@ -51,9 +55,7 @@ def data_cache(tmp_path_factory):
     ``pytest -n`` workers like :func:`jax_cache` (the cache's writes are atomic and its readers
     take a finished entry only): each small domain is generated once, not once per module or
     worker."""
-    path = _shared_root(tmp_path_factory) / "data_cache"
-    path.mkdir(exist_ok=True)
-    return str(path)
+    return shared_folder(tmp_path_factory, "data_cache")
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -64,13 +66,6 @@ def environment_data_cache(data_cache):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("PIDIO_CACHE", data_cache)
         yield data_cache
-
-
-def _shared_root(tmp_path_factory):
-    """The base temporary folder, or under ``pytest -n`` its parent, which every worker of the
-    session shares."""
-    root = tmp_path_factory.getbasetemp()
-    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -86,10 +81,9 @@ def jax_cache(tmp_path_factory):
     written entry of another. The subprocesses write as JAX does; what they compile that the
     workers did not is rarely compiled by two processes at once. Measured back to back with
     the ``optimized`` tests (:func:`xla_optimization`), against a cache per worker: the suite
-    1153 -> 978 CPU-s, 590 -> 495 s on 2 cores."""
-    path = _shared_root(tmp_path_factory) / "jax_cache"
-    path.mkdir(exist_ok=True)
-    path = str(path)
+    1153 -> 978 CPU-s, 590 -> 495 s on 2 cores (in that run one test failed on the data
+    mismatch that :func:`xla_optimization` now prevents)."""
+    path = shared_folder(tmp_path_factory, "jax_cache")
     _write_cache_entries_whole()
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)

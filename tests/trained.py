@@ -16,6 +16,20 @@ from helpers import tiny_config
 from pidio_jax import training
 
 
+def shared_root(tmp_path_factory):
+    """The base temporary folder, or under ``pytest -n`` its parent, which every worker of the
+    session shares."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
+def shared_folder(tmp_path_factory, name: str) -> str:
+    """The folder ``name`` in :func:`shared_root`, made if missing."""
+    path = shared_root(tmp_path_factory) / name
+    path.mkdir(exist_ok=True)
+    return str(path)
+
+
 def once_per_session(tmp_path_factory, name: str, make):
     """``make(folder)``'s value, made once for the whole session: in the base temporary folder
     (under ``pytest -n``, its parent, which all workers share) the first worker to get here
@@ -26,9 +40,7 @@ def once_per_session(tmp_path_factory, name: str, make):
     Returns:
       ``make``'s value.
     """
-    root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        root = root.parent
+    root = shared_root(tmp_path_factory)
     folder, done = root / name, root / f"{name}.pickle"
     with open(root / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
