@@ -27,7 +27,9 @@ and the physics studies' ``results/preintegration_study/*/results.json``):
 - ``transfer_zeroshot``, ``transfer_finetune``, ``transfer_figure``: the transfer study of the
   shipped models on a held-out randomized domain, zero-shot and fine-tuned against from scratch
   per minutes of data (``results/transfer_study``, ``python -m experiments.transfer_study``;
-  see :func:`transfer_finetune_table`);
+  see :func:`transfer_finetune_table`); ``transfer_dev``: the same on its development domain,
+  where the fine-tuning recipe is chosen (``results/transfer_study_dev``, ``--domain=dev``;
+  :func:`transfer_dev_region`);
 - ``e2e_study_1`` ... ``e2e_study_4``: the end-to-end PI-Net and its learned calibration
   (``results/e2e_*``; see :func:`e2e_comparison`, :func:`e2e_calibration`, :func:`e2e_gyro`,
   :func:`e2e_full_calibration`).
@@ -833,16 +835,20 @@ def filter_study_recordings_table(root: str) -> str:
 
 #: The transfer study's summaries (``python -m experiments.transfer_study``), under the root.
 TRANSFER_STUDY = os.path.join(RESULTS, "transfer_study")
+#: Its development domain's (``--domain=dev``), where the fine-tuning recipe is chosen.
+TRANSFER_STUDY_DEV = os.path.join(RESULTS, "transfer_study_dev")
 #: The transfer study's figure (docs/pretrained.md).
 TRANSFER_FIGURE = "transfer_study.png"
 #: The training arms of the transfer study as the tables name them.
 TRANSFER_ARMS = {"finetune": "fine-tuned from general", "scratch": "from scratch",
                  "finetune_handheld": "fine-tuned from handheld",
-                 "finetune_as_scratch": "from general's weights, scratch recipe"}
+                 "finetune_as_scratch": "from general's weights, scratch recipe",
+                 "finetune_handheld_data": "from handheld's weights, scratch recipe"}
 #: The fine-tuned arms, each compared seed by seed with ``scratch``: kind -> the row's label.
 TRANSFER_WINS = {"finetune": "fine-tuned from general better",
                  "finetune_handheld": "fine-tuned from handheld better",
-                 "finetune_as_scratch": "from general's weights, scratch recipe, better"}
+                 "finetune_as_scratch": "from general's weights, scratch recipe, better",
+                 "finetune_handheld_data": "from handheld's weights, scratch recipe, better"}
 #: The columns of the transfer study's tables: (label, where in a summary, metric), lower is
 #: better for each; ``metrics`` are experiments.evaluate --data's averages, ``filter`` the
 #: filter row of the filter comparison.
@@ -860,12 +866,13 @@ def transfer_value(summary: Mapping, where: str, metric: str) -> float | None:
     return summary["filter"]["average"].get(where, {}).get(metric)
 
 
-def transfer_study_summaries(root: str) -> dict:
+def transfer_study_summaries(root: str, study: str = TRANSFER_STUDY) -> dict:
     """{"zeroshot": {model: summary}, each arm of :data:`TRANSFER_ARMS`: {(minutes, seed):
     summary}}
-    from ``<root>/results/transfer_study/<kind>/<name>/summary.json``."""
+    from ``<root>/<study>/<kind>/<name>/summary.json`` (``study``: :data:`TRANSFER_STUDY`,
+    or :data:`TRANSFER_STUDY_DEV`)."""
     out: dict = {"zeroshot": {}, **{kind: {} for kind in TRANSFER_ARMS}}
-    pattern = os.path.join(root, TRANSFER_STUDY, "*", "*", "summary.json")
+    pattern = os.path.join(root, study, "*", "*", "summary.json")
     for path in sorted(glob.glob(pattern)):
         s = _load_json(path)
         if s["kind"] == "zeroshot":
@@ -914,13 +921,13 @@ def transfer_wins(finetune: Mapping, scratch: Mapping, minutes: int, where: str,
     return wins, both
 
 
-def transfer_finetune_table(root: str) -> str:
-    """Fine-tuned (from ``general``, and from ``handheld``) against from scratch per minutes
+def transfer_finetune_table(root: str, study: str = TRANSFER_STUDY) -> str:
+    """Each pretrained start (:data:`TRANSFER_ARMS`) against from scratch per minutes
     of held-out training data: mean ± std over the seeds of each metric without and with the
     filter, then per fine-tuned arm and metric the seeds on which it is better (lower) than
     the scratch run of the same seed, out of the seeds with both (an arm not run at all is
-    left out)."""
-    runs = transfer_study_summaries(root)
+    left out). ``study``: the test domain's summaries, or the development domain's."""
+    runs = transfer_study_summaries(root, study)
     header = ["minutes", "training", *(c[0] for c in TRANSFER_COLUMNS), "seeds"]
     rows = []
     sizes = sorted({m for kind in TRANSFER_ARMS for m, _ in runs[kind]})
@@ -943,6 +950,23 @@ def transfer_finetune_table(root: str) -> str:
     return evaluation_io.markdown_table(header, rows)
 
 
+def transfer_dev_region(root: str) -> str:
+    """The development domain's table (:func:`transfer_finetune_table` of
+    :data:`TRANSFER_STUDY_DEV`) and the arm its rule chooses
+    (:func:`experiments.transfer_study.choose`)."""
+    from experiments import transfer_study
+
+    runs = transfer_study_summaries(root, TRANSFER_STUDY_DEV)
+    chosen, score = transfer_study.choose({k: v for k, v in runs.items() if v})
+    lines = [transfer_finetune_table(root, TRANSFER_STUDY_DEV), ""]
+    for kind, (wins, n, mean) in score.items():
+        lines.append(f"- {TRANSFER_ARMS[kind]}: better than scratch on {wins} of {n} "
+                     f"(size, seed) pairs, mean displacement error {mean:.1f} %")
+    lines.append(f"\nChosen by the rule: **{TRANSFER_ARMS[chosen]}**." if chosen else
+                 "\nNo pretrained arm run on the development domain.")
+    return "\n".join(lines) + "\n"
+
+
 def write_transfer_figure(root: str, path: str | None = None) -> str:
     """``docs/figures/transfer_study.png``: the displacement error (left) and the filter's
     ATE (right) against the minutes of held-out training data, per arm (fine-tuned from
@@ -955,9 +979,9 @@ def write_transfer_figure(root: str, path: str | None = None) -> str:
     panels = (("metrics", "disp_err", "displacement error (%), no filter"),
               ("filter", "ate", "ATE with the filter (m)"))
     colors = {"finetune": "tab:blue", "scratch": "tab:orange", "finetune_handheld": "tab:green",
-              "finetune_as_scratch": "tab:purple"}
+              "finetune_as_scratch": "tab:purple", "finetune_handheld_data": "tab:red"}
     shift = {"finetune": 0.9, "scratch": 1.0, "finetune_handheld": 1.1,
-             "finetune_as_scratch": 0.95}  # side by side
+             "finetune_as_scratch": 0.95, "finetune_handheld_data": 1.05}  # side by side
     for i, (where, metric, label) in enumerate(panels):
         ax = fig.add_subplot(1, 2, i + 1)
         for kind, name in TRANSFER_ARMS.items():
@@ -1015,6 +1039,7 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "filter_study_recordings": filter_study_recordings_table,
     "transfer_zeroshot": transfer_zeroshot_table,
     "transfer_finetune": transfer_finetune_table,
+    "transfer_dev": transfer_dev_region,
     "transfer_figure": transfer_figure_region,
 }
 

@@ -1,7 +1,8 @@
 """The transfer and data-efficiency study of the shipped pretrained models.
 
-    python -m experiments.transfer_study [--sizes=1,5,20] [--seeds=3] \\
-        [--kinds=zeroshot,finetune,scratch,finetune_handheld,finetune_as_scratch] \\
+    python -m experiments.transfer_study [--domain=test|dev] [--sizes=1,5,20] [--seeds=3] \\
+        [--kinds=zeroshot,finetune,scratch,finetune_handheld,finetune_as_scratch,
+                 finetune_handheld_data] \\
         [--protocol=full|tiny] \\
         [--workdir=runs/transfer_study] [--results=results/transfer_study]
     python -m experiments.tables --figures  # docs/pretrained.md's tables and the figure
@@ -18,6 +19,11 @@ to 0.3 m), any mounting rotation, twice the clock offset and jitter. The domain 
 synthetic handheld layout at :data:`HELD_OUT_SIZE` size (17 training recordings, 1750 s; 7
 test recordings, 450 s), generated once through the source's own ``load`` (cached in
 ``data.cache_dir``, ``$PIDIO_CACHE``).
+
+**The development domain.** The same block with the data seed :data:`DEV_SEED` instead
+(``--domain=dev``; its own recordings, none shared with the test domain): the fine-tuning
+recipe is chosen there (:func:`choose`), and the test domain scores the chosen recipe.
+Its runs go to ``runs/transfer_study_dev`` and ``results/transfer_study_dev`` by default.
 
 **Recording folders at the models' rate.** Every held-out sequence is resampled to 100 Hz by
 :func:`pidio_jax.resample.resample_sequence` (the library's tested method: each new sample the
@@ -45,6 +51,8 @@ last: its recordings and their samples) marks it done, and a rerun reuses it.
 - ``finetune_as_scratch`` (added after the first three): the ``scratch`` recipe (1e-3, the
   normalisation of the run's own data) from ``pretrained:general``'s weights, so that it
   differs from ``scratch`` in the initial weights alone (:data:`FINETUNE_AS_SCRATCH`);
+- ``finetune_handheld_data`` (chosen on the development domain): the ``scratch`` recipe
+  from ``pretrained:handheld``'s weights (:data:`FINETUNE_HANDHELD_DATA`);
 
 all with ``seed=k`` and ``eval_checkpoint=latest`` (the end of the likelihood epochs, as the
 shipped models keep: the validation loss is a geodesic one, so the lowest can fall in the
@@ -84,6 +92,16 @@ from pidio_jax import fileio
 FLAGS = flags.FLAGS
 #: The data seed of the held-out domain (every shipped model trained on data seed 0).
 HELD_OUT_SEED = 11
+#: The data seed of the development domain (``--domain=dev``): the held-out block's
+#: distribution, other recordings; the fine-tuning recipe is chosen on it.
+DEV_SEED = 12
+#: domain -> (data seed, default workdir, default results).
+DOMAINS = {
+    "test": (HELD_OUT_SEED, os.path.join("runs", "transfer_study"),
+             os.path.join("results", "transfer_study")),
+    "dev": (DEV_SEED, os.path.join("runs", "transfer_study_dev"),
+            os.path.join("results", "transfer_study_dev")),
+}
 #: The IMU rate the held-out domain is generated at (Hz); the models are 100 Hz.
 HELD_OUT_RATE_HZ = 200
 #: The rate of the shipped models, and of the recording folders (Hz).
@@ -112,7 +130,8 @@ HELD_OUT_RANDOMIZE = {
 #: The data sizes (minutes of training recordings) and the shipped models.
 SIZES = (1, 5, 20)
 MODELS = ("handheld", "driving", "flight", "general")
-KINDS = ("zeroshot", "finetune", "scratch", "finetune_handheld", "finetune_as_scratch")
+KINDS = ("zeroshot", "finetune", "scratch", "finetune_handheld", "finetune_as_scratch",
+         "finetune_handheld_data")
 #: The model fine-tuned.
 SOURCE_MODEL = "general"
 #: The recipe of docs/pretrained.md ("Fine-tuning on your own recordings"), on
@@ -132,9 +151,13 @@ FINETUNE_HANDHELD = {**FINETUNE, "init_from": "pretrained:handheld"}
 #: it differs from ``scratch`` in the initial weights alone.
 FINETUNE_AS_SCRATCH = {**SCRATCH, "init_from": f"pretrained:{SOURCE_MODEL}",
                        "init_from_normalization": "data"}
+#: The same from ``handheld``'s weights: the held-out motion's model, re-centred on the data.
+FINETUNE_HANDHELD_DATA = {**FINETUNE_AS_SCRATCH, "init_from": "pretrained:handheld"}
 #: The training arms: kind -> overrides.
 ARMS = {"finetune": FINETUNE, "scratch": SCRATCH, "finetune_handheld": FINETUNE_HANDHELD,
-        "finetune_as_scratch": FINETUNE_AS_SCRATCH}
+        "finetune_as_scratch": FINETUNE_AS_SCRATCH,
+        "finetune_handheld_data": FINETUNE_HANDHELD_DATA}
+
 #: The training protocols: overrides on top of an arm's (the same for both arms). ``tiny``:
 #: 2 epochs of 64 windows, for smoke runs only.
 PROTOCOLS = {
@@ -148,41 +171,47 @@ SUMMARY_FILE = "summary.json"
 def _define_flags() -> None:
     """The command's flags (defined when it runs, so that importing this module, as
     ``experiments.tables`` does, defines none)."""
+    flags.DEFINE_enum("domain", "test", list(DOMAINS), "The held-out test domain, or the "
+                      "development domain the fine-tuning recipe is chosen on.")
     flags.DEFINE_list("sizes", [str(m) for m in SIZES], "Minutes of held-out training data.")
     flags.DEFINE_integer("seeds", 3, "Seeds 0 .. seeds - 1.")
     flags.DEFINE_list("kinds", list(KINDS), f"Run kinds, of {KINDS}.")
     flags.DEFINE_list("models", list(MODELS), "The shipped models of the zeroshot runs.")
     flags.DEFINE_enum("protocol", "full", list(PROTOCOLS), "Training protocol (module doc).")
-    flags.DEFINE_string("workdir", os.path.join("runs", "transfer_study"),
+    flags.DEFINE_string("workdir", None,
                         "The recording folders (<workdir>/data) and the runs' workdirs "
-                        "(<workdir>/<kind>/<name>).")
-    flags.DEFINE_string("results", os.path.join("results", "transfer_study"),
-                        "Where the summaries go (<results>/<kind>/<name>/summary.json).")
+                        "(<workdir>/<kind>/<name>); default runs/transfer_study, "
+                        "runs/transfer_study_dev for --domain=dev.")
+    flags.DEFINE_string("results", None,
+                        "Where the summaries go (<results>/<kind>/<name>/summary.json); "
+                        "default results/transfer_study, results/transfer_study_dev for "
+                        "--domain=dev.")
 
 
 # ------------------------------------------------------------------------- the data
 
 
-def held_out_data_config():
-    """The data block of the held-out domain (module docstring), cached in
-    ``$PIDIO_CACHE``."""
+def held_out_data_config(seed: int = HELD_OUT_SEED):
+    """The data block of the held-out domain (module docstring) with data seed ``seed``
+    (:data:`DEV_SEED`: the development domain), cached in ``$PIDIO_CACHE``."""
     from experiments.configs import common, synthetic_general
 
     config = synthetic_general.get_config("accurate")
-    common.override(config, {"data.seed": HELD_OUT_SEED, "data.rate_hz": HELD_OUT_RATE_HZ,
+    common.override(config, {"data.seed": int(seed), "data.rate_hz": HELD_OUT_RATE_HZ,
                              "data.size": HELD_OUT_SIZE, "data.cache_dir":
                              fileio.environment_cache_dir()})
     common.override(config, {f"data.randomize.{k}": v for k, v in HELD_OUT_RANDOMIZE.items()})
     return config.data
 
 
-def held_out_sequences() -> dict:
+def held_out_sequences(seed: int = HELD_OUT_SEED) -> dict:
     """{"train": [...], "test": [...]}: the held-out domain's whole sequences (no validation
-    tail split off) at :data:`HELD_OUT_RATE_HZ`, through the synthetic source's ``load``."""
+    tail split off) at :data:`HELD_OUT_RATE_HZ`, through the synthetic source's ``load``, with
+    data seed ``seed``."""
     from pidio_jax import schema
     from pidio_jax.data import sources
 
-    d = held_out_data_config()
+    d = held_out_data_config(seed)
     schema.check_data(d)
     ids = {"train": tuple(d.splits.train), "test": tuple(d.splits.test), "val": ()}
     seqs = sources.get(d.source).load(d, ids)
@@ -270,21 +299,34 @@ def train_folder_name(minutes: int, seed: int) -> str:
     return f"train_{minutes}min_seed{seed}"
 
 
-def prepare_data(root: str, sizes, seeds: int) -> dict:
-    """The recording folders of the study under ``root`` (module docstring), each written
-    once: {"test": folder, (minutes, seed): folder}."""
+def prepare_data(root: str, sizes, seeds: int, data_seed: int = HELD_OUT_SEED) -> dict:
+    """The recording folders of the study under ``root`` (module docstring) from the domain
+    of data seed ``data_seed``, each written once: {"test": folder, (minutes, seed): folder}.
+
+    Raises:
+      UserError: ``root`` holds folders written from another data seed.
+    """
     from pidio_jax import resample
 
     test = os.path.join(root, "test")
     wanted = {(m, k): os.path.join(root, train_folder_name(m, k))
               for m in sizes for k in range(seeds)}
     out = {"test": test, **wanted}
+    from pidio_jax.errors import UserError
+
+    for folder in (test, *wanted.values()):
+        mark = folder_done(folder)
+        seed = (mark or {}).get("held_out", {}).get("seed")
+        if seed is not None and int(seed) != int(data_seed):
+            raise UserError(f"{folder}: written from the domain of data seed {seed}, "
+                            f"not {data_seed}; use another "
+                            "--workdir for this domain")
     if folder_done(test) is not None and all(folder_done(f) is not None
                                              for f in wanted.values()):
         return out
     t0 = time.time()
-    seqs = held_out_sequences()
-    about = {"held_out": {"seed": HELD_OUT_SEED, "rate_hz": HELD_OUT_RATE_HZ,
+    seqs = held_out_sequences(data_seed)
+    about = {"held_out": {"seed": int(data_seed), "rate_hz": HELD_OUT_RATE_HZ,
                           "size": HELD_OUT_SIZE, "randomize": HELD_OUT_RANDOMIZE},
              "resampled_to_hz": MODEL_RATE_HZ}
     at_rate = {split: [resample.resample_sequence(s, MODEL_RATE_HZ) for s in seqs[split]]
@@ -429,6 +471,34 @@ def run_zeroshot(model: str, folders: dict, workdir: str) -> dict:
             "elapsed_s": round(time.time() - t0, 1), "code": provenance()}
 
 
+def choose(runs: dict) -> tuple[str | None, dict]:
+    """The rule that chooses the fine-tuning recipe on the development domain's runs: of
+    the pretrained arms, the one better than ``scratch`` (a lower displacement error at the
+    same size and seed) on the most (size, seed) pairs, ties broken by the lower mean
+    displacement error over those pairs.
+
+    Args:
+      runs: ``{kind: {(minutes, seed): summary}}`` (``scratch`` and any pretrained arms).
+
+    Returns:
+      (the chosen kind, or None without a pretrained arm compared with ``scratch``;
+      ``{kind: (wins, pairs compared, mean displacement error over them)}``).
+    """
+    scratch = runs.get("scratch", {})
+    score = {}
+    for kind, mine in runs.items():
+        if kind in ("scratch", "zeroshot") or kind not in ARMS:
+            continue
+        pairs = [(s["metrics"]["disp_err"], scratch[key]["metrics"]["disp_err"])
+                 for key, s in mine.items() if key in scratch]
+        if pairs:
+            score[kind] = (sum(int(a < b) for a, b in pairs), len(pairs),
+                           float(np.mean([a for a, _ in pairs])))
+    if not score:
+        return None, score
+    return min(score, key=lambda k: (-score[k][0], score[k][2])), score
+
+
 def describe(s: dict) -> str:
     """One line of a run's numbers."""
     m, f = s["metrics"], s["filter"]["average"]
@@ -475,29 +545,33 @@ def main(argv):
     if FLAGS.seeds < 1 or any(m < 1 for m in sizes):
         raise UserError("--seeds and --sizes: want at least 1")
     runs = plan(FLAGS.kinds, sizes, FLAGS.seeds, FLAGS.models)
+    data_seed, workdir, results = DOMAINS[FLAGS.domain]
+    workdir, results = FLAGS.workdir or workdir, FLAGS.results or results
     code = provenance()  # the commit of the code this process runs
-    print(f"code at {code['commit']} (tracked files unchanged: {code['tree_clean']})")
-    todo, done = pending(runs, FLAGS.results)
+    print(f"code at {code['commit']} (tracked files unchanged: {code['tree_clean']}); the "
+          f"{FLAGS.domain} domain (data seed {data_seed})")
+    todo, done = pending(runs, results)
     for kind, name, _ in done:
-        print(f"{kind} {name}: done ({summary_path(FLAGS.results, kind, name)}), skipped")
+        print(f"{kind} {name}: done ({summary_path(results, kind, name)}), skipped")
     if not todo:
-        print(f"0 runs done, {len(done)} skipped (summaries under {FLAGS.results})")
+        print(f"0 runs done, {len(done)} skipped (summaries under {results})")
         return
-    folders = prepare_data(os.path.join(FLAGS.workdir, "data"), sizes, FLAGS.seeds)
+    folders = prepare_data(os.path.join(workdir, "data"), sizes, FLAGS.seeds, data_seed)
     t_start = time.time()
     for i, (kind, name, args) in enumerate(todo):
-        wdir = os.path.join(FLAGS.workdir, kind, name)
+        wdir = os.path.join(workdir, kind, name)
         if kind == "zeroshot":
             summary = run_zeroshot(args["model"], folders, wdir)
         else:
             summary = run_training(kind, args["minutes"], args["seed"], folders,
                                    FLAGS.protocol, wdir)
-        path = summary_path(FLAGS.results, kind, name)
+        summary = {**summary, "domain": FLAGS.domain, "data_seed": data_seed}
+        path = summary_path(results, kind, name)
         fileio.ensure_dir(os.path.dirname(path))
         fileio.write_json(path, summary)
         print(f"[{i + 1}/{len(todo)}, {time.time() - t_start:.0f} s] {kind} {name}: "
               f"{describe(summary)} -> {path}", flush=True)
-    print(f"{len(todo)} runs done, {len(done)} skipped (summaries under {FLAGS.results})")
+    print(f"{len(todo)} runs done, {len(done)} skipped (summaries under {results})")
 
 
 if __name__ == "__main__":

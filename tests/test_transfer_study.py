@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from experiments import tables, transfer_study
+from pidio_jax.errors import UserError
 
 
 def test_take_minutes_is_exact_by_hand():
@@ -66,7 +67,7 @@ def test_prepare_data_reuses_written_folders(tmp_path, monkeypatch):
         with open(transfer_study.mark_path(os.path.join(root, name)), "w") as f:
             json.dump({"recordings": []}, f)
 
-    def generate():
+    def generate(seed):
         raise AssertionError("generated again")
 
     monkeypatch.setattr(transfer_study, "held_out_sequences", generate)
@@ -74,6 +75,72 @@ def test_prepare_data_reuses_written_folders(tmp_path, monkeypatch):
     assert folders[(5, 1)] == os.path.join(root, "train_5min_seed1")
     with pytest.raises(AssertionError, match="generated again"):  # a size not written yet
         transfer_study.prepare_data(root, (1, 20), 2)
+
+
+def test_folders_of_another_domain_are_refused(tmp_path, monkeypatch):
+    # a workdir whose folders the test domain wrote is not reused for the development domain
+    root = str(tmp_path / "data")
+    os.makedirs(os.path.join(root, "test"))
+    with open(transfer_study.mark_path(os.path.join(root, "test")), "w") as f:
+        json.dump({"recordings": [], "held_out": {"seed": transfer_study.HELD_OUT_SEED}}, f)
+
+    def generate(seed):
+        raise AssertionError(f"generated seed {seed}")
+
+    monkeypatch.setattr(transfer_study, "held_out_sequences", generate)
+    with pytest.raises(UserError, match=f"data seed {transfer_study.HELD_OUT_SEED}, not "
+                                        f"{transfer_study.DEV_SEED}"):
+        transfer_study.prepare_data(root, (1,), 1, transfer_study.DEV_SEED)
+    with pytest.raises(AssertionError, match=f"generated seed {transfer_study.HELD_OUT_SEED}"):
+        transfer_study.prepare_data(root, (1,), 1)  # its own domain: the rest is generated
+
+
+def test_the_development_domain_is_other_recordings_of_the_same_distribution():
+    test = transfer_study.held_out_data_config()
+    dev = transfer_study.held_out_data_config(transfer_study.DEV_SEED)
+    assert (test.seed, dev.seed) == (transfer_study.HELD_OUT_SEED, transfer_study.DEV_SEED)
+    assert test.seed != dev.seed
+    test.seed = dev.seed
+    assert test.to_dict() == dev.to_dict()
+
+
+def test_choose_by_hand():
+    def run(disp):
+        return {"metrics": {"disp_err": disp}}
+
+    scratch = {(1, 0): run(80.0), (1, 1): run(90.0), (20, 0): run(60.0)}
+    runs = {"scratch": scratch,
+            # better on 2 of 3 pairs, mean 70
+            "finetune": {(1, 0): run(70.0), (1, 1): run(80.0), (20, 0): run(60.0)},
+            # better on 2 of 3, mean 65: wins the tie
+            "finetune_as_scratch": {(1, 0): run(79.0), (1, 1): run(95.0), (20, 0): run(21.0)},
+            # better on 1 of 1 (a pair without scratch is not counted)
+            "finetune_handheld": {(1, 0): run(10.0), (5, 0): run(1.0)},
+            "zeroshot": {"general": run(1.0)}}
+    chosen, score = transfer_study.choose(runs)
+    assert chosen == "finetune_as_scratch"
+    assert score == {"finetune": (2, 3, 70.0), "finetune_as_scratch": (2, 3, 65.0),
+                     "finetune_handheld": (1, 1, 10.0)}
+    assert transfer_study.choose({"scratch": scratch}) == (None, {})
+
+
+def test_the_development_table_reads_its_own_summaries_and_names_the_choice(tmp_path):
+    _write(tmp_path, "scratch", "1min_seed0", _summary("scratch", 1, 0, 80.0, 5.0, 20.0))
+    _write(tmp_path, "finetune", "1min_seed0", _summary("finetune", 1, 0, 90.0, 5.0, 20.0))
+    dev = tmp_path / "results" / "transfer_study_dev"
+    for kind, disp in (("scratch", 80.0), ("finetune_handheld_data", 70.0),
+                       ("finetune", 85.0)):
+        d = dev / kind / "1min_seed0"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps(
+            {**_summary("finetune", 1, 0, disp, 5.0, 20.0), "kind": kind}))
+    text = tables.transfer_dev_region(str(tmp_path))
+    rows = _rows(text.split("\n\n")[0])
+    assert rows[("1", "from handheld's weights, scratch recipe")][0] == "70"
+    assert rows[("1", "fine-tuned from general")][0] == "85"  # not the test domain's 90
+    assert rows[("1", "from handheld's weights, scratch recipe, better")][0] == "1/1"
+    assert "Chosen by the rule: **from handheld's weights, scratch recipe**." in text
+    assert "fine-tuned from general: better than scratch on 0 of 1" in text
 
 
 def test_finished_runs_are_skipped(tmp_path):
@@ -98,6 +165,12 @@ def test_arms_differ_only_in_init_and_rate():
     assert transfer_study.SCRATCH["optim.lr"] == 1e-3
     handheld = transfer_study.FINETUNE_HANDHELD
     assert {k for k in handheld if handheld[k] != transfer_study.FINETUNE[k]} == {"init_from"}
+    for arm, source in ((transfer_study.FINETUNE_AS_SCRATCH, "pretrained:general"),
+                        (transfer_study.FINETUNE_HANDHELD_DATA, "pretrained:handheld")):
+        diff = {k for k in set(arm) | set(transfer_study.SCRATCH)
+                if arm.get(k) != transfer_study.SCRATCH.get(k)}
+        assert diff == {"init_from", "init_from_normalization"}
+        assert (arm["init_from"], arm["init_from_normalization"]) == (source, "data")
 
 
 def _summary(kind, minutes, seed, disp, ate, filter_ate, model=None):
