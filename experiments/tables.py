@@ -958,7 +958,7 @@ def transfer_dev_region(root: str) -> str:
 
     runs = transfer_study_summaries(root, TRANSFER_STUDY_DEV)
     chosen, score = transfer_study.choose({k: v for k, v in runs.items() if v})
-    lines = [transfer_finetune_table(root, TRANSFER_STUDY_DEV), ""]
+    lines = [transfer_finetune_table(root, TRANSFER_STUDY_DEV).rstrip("\n"), ""]
     for kind, (wins, n, mean) in score.items():
         lines.append(f"- {TRANSFER_ARMS[kind]}: better than scratch on {wins} of {n} "
                      f"(size, seed) pairs, mean displacement error {mean:.1f} %")

@@ -60,7 +60,7 @@ warm-up epochs, whose covariance head is untrained; and 1 minute of data validat
 two windows). No early stopping (the recipe's optional ``early_stopping_patience`` is left
 off in both arms). ``zeroshot``: each shipped model (``pretrained:NAME``) as it is.
 
-Each run is scored on the held-out ``test/`` folder without and with the filter
+Each run is scored on its domain's ``test/`` folder without and with the filter
 (:func:`score`): what ``experiments.evaluate --data`` does (the displacement error, ATE and
 RTE 60 s of the handheld domain, averaged over the test recordings, for every model: the
 ``driving`` model's own metrics would be KITTI's) and
