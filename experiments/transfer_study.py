@@ -39,20 +39,21 @@ last: its recordings and their samples) marks it done, and a rerun reuses it.
 
 **Runs.** Per data size m and seed k, on the folder ``train_<m>min_seed<k>``:
 
-- ``finetune``: the fine-tuning recipe of docs/pretrained.md (:data:`FINETUNE`: the
+- ``finetune``: the first fine-tuning recipe, the shipped normalisation (:data:`FINETUNE`: the
   ``recordings.py:accurate`` config, ``init_from=pretrained:general``, hidden 64, fc (64,),
   the covariance head, the NLL loss after 2 geodesic epochs, a constant 3e-4, 10 epochs);
 - ``scratch``: the same config, data and epochs without ``init_from``, at the from-scratch
   rate 1e-3 (:data:`SCRATCH`);
 
-- ``finetune_handheld`` (added after the first two): the fine-tuning recipe from
+- ``finetune_handheld`` (added after the first two): the first recipe from
   ``pretrained:handheld``, the model docs/pretrained.md recommends for a phone
   (:data:`FINETUNE_HANDHELD`);
 - ``finetune_as_scratch`` (added after the first three): the ``scratch`` recipe (1e-3, the
   normalisation of the run's own data) from ``pretrained:general``'s weights, so that it
   differs from ``scratch`` in the initial weights alone (:data:`FINETUNE_AS_SCRATCH`);
-- ``finetune_handheld_data`` (chosen on the development domain): the ``scratch`` recipe
-  from ``pretrained:handheld``'s weights (:data:`FINETUNE_HANDHELD_DATA`);
+- ``finetune_handheld_data`` (added with the development domain, and chosen there: the
+  recipe docs/pretrained.md gives): the ``scratch`` recipe from ``pretrained:handheld``'s
+  weights (:data:`FINETUNE_HANDHELD_DATA`);
 
 all with ``seed=k`` and ``eval_checkpoint=latest`` (the end of the likelihood epochs, as the
 shipped models keep: the validation loss is a geodesic one, so the lowest can fall in the
@@ -134,7 +135,7 @@ KINDS = ("zeroshot", "finetune", "scratch", "finetune_handheld", "finetune_as_sc
          "finetune_handheld_data")
 #: The model fine-tuned.
 SOURCE_MODEL = "general"
-#: The recipe of docs/pretrained.md ("Fine-tuning on your own recordings"), on
+#: The first fine-tuning recipe (the shipped normalisation, a third of the rate), on
 #: ``experiments/configs/recordings.py:accurate``; ``eval_checkpoint`` latest (module docstring).
 FINETUNE = {
     "init_from": f"pretrained:{SOURCE_MODEL}", "model.hidden": 64, "model.fc_features": (64,),
