@@ -81,6 +81,7 @@ A run's workdir is ``<workdir>/<kind>/<name>`` (training resumes there; ``name``
 from __future__ import annotations
 
 import functools
+import json
 import os
 import time
 
@@ -96,13 +97,6 @@ HELD_OUT_SEED = 11
 #: The data seed of the development domain (``--domain=dev``): the held-out block's
 #: distribution, other recordings; the fine-tuning recipe is chosen on it.
 DEV_SEED = 12
-#: domain -> (data seed, default workdir, default results).
-DOMAINS = {
-    "test": (HELD_OUT_SEED, os.path.join("runs", "transfer_study"),
-             os.path.join("results", "transfer_study")),
-    "dev": (DEV_SEED, os.path.join("runs", "transfer_study_dev"),
-            os.path.join("results", "transfer_study_dev")),
-}
 #: The IMU rate the held-out domain is generated at (Hz); the models are 100 Hz.
 HELD_OUT_RATE_HZ = 200
 #: The rate of the shipped models, and of the recording folders (Hz).
@@ -127,6 +121,28 @@ HELD_OUT_RANDOMIZE = {
     "lever_arm_m": (0.3, 0.5),            # m; 0 .. 0.3
     "time_offset_s": 0.01,                # +-10 ms; +-5 ms
     "jitter_s": 0.001,                    # std up to 1 ms; 0.5 ms
+}
+#: The within-distribution held-out domain's block: handheld motion drawn from the pretraining
+#: ranges themselves (every other field the default), so other sensors and mountings of the
+#: kind ``general`` saw, at another rate and from other data seeds.
+WITHIN_RANDOMIZE = {"enabled": True, "motions": ("handheld",)}
+#: The data seeds of the within-distribution domain, test and development.
+WITHIN_SEED, WITHIN_DEV_SEED = 13, 14
+#: ``--domain`` -> its data seed, its ``data.randomize`` block and the default workdir and
+#: results folder of its runs.
+DOMAINS = {
+    "test": {"seed": HELD_OUT_SEED, "randomize": HELD_OUT_RANDOMIZE,
+             "workdir": os.path.join("runs", "transfer_study"),
+             "results": os.path.join("results", "transfer_study")},
+    "dev": {"seed": DEV_SEED, "randomize": HELD_OUT_RANDOMIZE,
+            "workdir": os.path.join("runs", "transfer_study_dev"),
+            "results": os.path.join("results", "transfer_study_dev")},
+    "within": {"seed": WITHIN_SEED, "randomize": WITHIN_RANDOMIZE,
+               "workdir": os.path.join("runs", "transfer_study_within"),
+               "results": os.path.join("results", "transfer_study_within")},
+    "within_dev": {"seed": WITHIN_DEV_SEED, "randomize": WITHIN_RANDOMIZE,
+                   "workdir": os.path.join("runs", "transfer_study_within_dev"),
+                   "results": os.path.join("results", "transfer_study_within_dev")},
 }
 #: The data sizes (minutes of training recordings) and the shipped models.
 SIZES = (1, 5, 20)
@@ -172,8 +188,9 @@ SUMMARY_FILE = "summary.json"
 def _define_flags() -> None:
     """The command's flags (defined when it runs, so that importing this module, as
     ``experiments.tables`` does, defines none)."""
-    flags.DEFINE_enum("domain", "test", list(DOMAINS), "The held-out test domain, or the "
-                      "development domain the fine-tuning recipe is chosen on.")
+    flags.DEFINE_enum("domain", "test", list(DOMAINS), "The held-out test domain, its "
+                      "development domain the fine-tuning recipe is chosen on, or the "
+                      "within-distribution pair (module docstring).")
     flags.DEFINE_list("sizes", [str(m) for m in SIZES], "Minutes of held-out training data.")
     flags.DEFINE_integer("seeds", 3, "Seeds 0 .. seeds - 1.")
     flags.DEFINE_list("kinds", list(KINDS), f"Run kinds, of {KINDS}.")
@@ -192,27 +209,29 @@ def _define_flags() -> None:
 # ------------------------------------------------------------------------- the data
 
 
-def held_out_data_config(seed: int = HELD_OUT_SEED):
+def held_out_data_config(seed: int = HELD_OUT_SEED, randomize: dict | None = None):
     """The data block of the held-out domain (module docstring) with data seed ``seed``
-    (:data:`DEV_SEED`: the development domain), cached in ``$PIDIO_CACHE``."""
+    (:data:`DEV_SEED`: the development domain) and the ``data.randomize`` block
+    ``randomize`` (default :data:`HELD_OUT_RANDOMIZE`), cached in ``$PIDIO_CACHE``."""
     from experiments.configs import common, synthetic_general
 
     config = synthetic_general.get_config("accurate")
     common.override(config, {"data.seed": int(seed), "data.rate_hz": HELD_OUT_RATE_HZ,
                              "data.size": HELD_OUT_SIZE, "data.cache_dir":
                              fileio.environment_cache_dir()})
-    common.override(config, {f"data.randomize.{k}": v for k, v in HELD_OUT_RANDOMIZE.items()})
+    block = HELD_OUT_RANDOMIZE if randomize is None else randomize
+    common.override(config, {f"data.randomize.{k}": v for k, v in block.items()})
     return config.data
 
 
-def held_out_sequences(seed: int = HELD_OUT_SEED) -> dict:
+def held_out_sequences(seed: int = HELD_OUT_SEED, randomize: dict | None = None) -> dict:
     """{"train": [...], "test": [...]}: the held-out domain's whole sequences (no validation
     tail split off) at :data:`HELD_OUT_RATE_HZ`, through the synthetic source's ``load``, with
-    data seed ``seed``."""
+    data seed ``seed`` and the block ``randomize`` (:func:`held_out_data_config`)."""
     from pidio_jax import schema
     from pidio_jax.data import sources
 
-    d = held_out_data_config(seed)
+    d = held_out_data_config(seed, randomize)
     schema.check_data(d)
     ids = {"train": tuple(d.splits.train), "test": tuple(d.splits.test), "val": ()}
     seqs = sources.get(d.source).load(d, ids)
@@ -300,12 +319,15 @@ def train_folder_name(minutes: int, seed: int) -> str:
     return f"train_{minutes}min_seed{seed}"
 
 
-def prepare_data(root: str, sizes, seeds: int, data_seed: int = HELD_OUT_SEED) -> dict:
+def prepare_data(root: str, sizes, seeds: int, data_seed: int = HELD_OUT_SEED,
+                 randomize: dict | None = None) -> dict:
     """The recording folders of the study under ``root`` (module docstring) from the domain
-    of data seed ``data_seed``, each written once: {"test": folder, (minutes, seed): folder}.
+    of data seed ``data_seed`` and block ``randomize`` (default :data:`HELD_OUT_RANDOMIZE`),
+    each written once: {"test": folder, (minutes, seed): folder}.
 
     Raises:
-      UserError: ``root`` holds folders written from another data seed.
+      UserError: ``root`` holds folders written from another domain (another data seed or
+        ``data.randomize`` block).
     """
     from pidio_jax import resample
 
@@ -315,21 +337,25 @@ def prepare_data(root: str, sizes, seeds: int, data_seed: int = HELD_OUT_SEED) -
     out = {"test": test, **wanted}
     from pidio_jax.errors import UserError
 
+    block = HELD_OUT_RANDOMIZE if randomize is None else randomize
+    about = {"held_out": {"seed": int(data_seed), "rate_hz": HELD_OUT_RATE_HZ,
+                          "size": HELD_OUT_SIZE, "randomize": block},
+             "resampled_to_hz": MODEL_RATE_HZ}
+    want = json.loads(json.dumps(about["held_out"]))  # as a mark holds it (tuples as lists)
     for folder in (test, *wanted.values()):
-        mark = folder_done(folder)
-        seed = (mark or {}).get("held_out", {}).get("seed")
-        if seed is not None and int(seed) != int(data_seed):
-            raise UserError(f"{folder}: written from the domain of data seed {seed}, "
-                            f"not {data_seed}; use another "
-                            "--workdir for this domain")
+        have = (folder_done(folder) or {}).get("held_out")
+        if have is None or have == want:
+            continue
+        if int(have.get("seed", -1)) != int(data_seed):
+            why = f"the domain of data seed {have.get('seed')}, not {data_seed}"
+        else:
+            why = "another data.randomize block"
+        raise UserError(f"{folder}: written from {why}; use another --workdir for this domain")
     if folder_done(test) is not None and all(folder_done(f) is not None
                                              for f in wanted.values()):
         return out
     t0 = time.time()
-    seqs = held_out_sequences(data_seed)
-    about = {"held_out": {"seed": int(data_seed), "rate_hz": HELD_OUT_RATE_HZ,
-                          "size": HELD_OUT_SIZE, "randomize": HELD_OUT_RANDOMIZE},
-             "resampled_to_hz": MODEL_RATE_HZ}
+    seqs = held_out_sequences(data_seed, block)
     at_rate = {split: [resample.resample_sequence(s, MODEL_RATE_HZ) for s in seqs[split]]
                for split in ("train", "test")}
     print(f"held-out domain: {len(at_rate['train'])} training and {len(at_rate['test'])} "
@@ -546,8 +572,9 @@ def main(argv):
     if FLAGS.seeds < 1 or any(m < 1 for m in sizes):
         raise UserError("--seeds and --sizes: want at least 1")
     runs = plan(FLAGS.kinds, sizes, FLAGS.seeds, FLAGS.models)
-    data_seed, workdir, results = DOMAINS[FLAGS.domain]
-    workdir, results = FLAGS.workdir or workdir, FLAGS.results or results
+    domain = DOMAINS[FLAGS.domain]
+    data_seed = domain["seed"]
+    workdir, results = FLAGS.workdir or domain["workdir"], FLAGS.results or domain["results"]
     code = provenance()  # the commit of the code this process runs
     print(f"code at {code['commit']} (tracked files unchanged: {code['tree_clean']}); the "
           f"{FLAGS.domain} domain (data seed {data_seed})")
@@ -557,7 +584,8 @@ def main(argv):
     if not todo:
         print(f"0 runs done, {len(done)} skipped (summaries under {results})")
         return
-    folders = prepare_data(os.path.join(workdir, "data"), sizes, FLAGS.seeds, data_seed)
+    folders = prepare_data(os.path.join(workdir, "data"), sizes, FLAGS.seeds, data_seed,
+                           domain["randomize"])
     t_start = time.time()
     for i, (kind, name, args) in enumerate(todo):
         wdir = os.path.join(workdir, kind, name)

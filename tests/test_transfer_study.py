@@ -67,7 +67,7 @@ def test_prepare_data_reuses_written_folders(tmp_path, monkeypatch):
         with open(transfer_study.mark_path(os.path.join(root, name)), "w") as f:
             json.dump({"recordings": []}, f)
 
-    def generate(seed):
+    def generate(seed, randomize):
         raise AssertionError("generated again")
 
     monkeypatch.setattr(transfer_study, "held_out_sequences", generate)
@@ -81,16 +81,22 @@ def test_folders_of_another_domain_are_refused(tmp_path, monkeypatch):
     # a workdir whose folders the test domain wrote is not reused for the development domain
     root = str(tmp_path / "data")
     os.makedirs(os.path.join(root, "test"))
+    held_out = {"seed": transfer_study.HELD_OUT_SEED, "rate_hz": transfer_study.HELD_OUT_RATE_HZ,
+                "size": transfer_study.HELD_OUT_SIZE,
+                "randomize": transfer_study.HELD_OUT_RANDOMIZE}
     with open(transfer_study.mark_path(os.path.join(root, "test")), "w") as f:
-        json.dump({"recordings": [], "held_out": {"seed": transfer_study.HELD_OUT_SEED}}, f)
+        json.dump({"recordings": [], "held_out": held_out}, f)
 
-    def generate(seed):
-        raise AssertionError(f"generated seed {seed}")
+    def generate(seed, randomize):
+        raise AssertionError(f"generated seed {seed} motions {list(randomize['motions'])}")
 
     monkeypatch.setattr(transfer_study, "held_out_sequences", generate)
     with pytest.raises(UserError, match=f"data seed {transfer_study.HELD_OUT_SEED}, not "
                                         f"{transfer_study.DEV_SEED}"):
         transfer_study.prepare_data(root, (1,), 1, transfer_study.DEV_SEED)
+    within = transfer_study.DOMAINS["within"]["randomize"]
+    with pytest.raises(UserError, match="another data.randomize block"):
+        transfer_study.prepare_data(root, (1,), 1, transfer_study.HELD_OUT_SEED, within)
     with pytest.raises(AssertionError, match=f"generated seed {transfer_study.HELD_OUT_SEED}"):
         transfer_study.prepare_data(root, (1,), 1)  # its own domain: the rest is generated
 
@@ -102,6 +108,24 @@ def test_the_development_domain_is_other_recordings_of_the_same_distribution():
     assert test.seed != dev.seed
     test.seed = dev.seed
     assert test.to_dict() == dev.to_dict()
+    # the pairs: each development domain shares its test domain's block, not its seed
+    for a, b in (("test", "dev"), ("within", "within_dev")):
+        da, db = transfer_study.DOMAINS[a], transfer_study.DOMAINS[b]
+        assert da["randomize"] is db["randomize"] and da["seed"] != db["seed"]
+    seeds = [d["seed"] for d in transfer_study.DOMAINS.values()]
+    assert len(set(seeds)) == len(seeds) and 0 not in seeds  # 0: the shipped models' data
+
+
+def test_the_within_domain_draws_from_the_pretraining_ranges():
+    from experiments.configs import synthetic_general
+
+    within = transfer_study.held_out_data_config(
+        transfer_study.WITHIN_SEED, transfer_study.WITHIN_RANDOMIZE)
+    general = synthetic_general.get_config("accurate").data
+    assert tuple(within.randomize.motions) == ("handheld",)
+    keep = dict(within.randomize.to_dict(), motions=None)
+    assert keep == dict(general.randomize.to_dict(), motions=None)
+    assert (within.rate_hz, within.seed) == (200, 13) and general.rate_hz == 100
 
 
 def test_choose_by_hand():
