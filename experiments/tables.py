@@ -29,7 +29,9 @@ and the physics studies' ``results/preintegration_study/*/results.json``):
   per minutes of data (``results/transfer_study``, ``python -m experiments.transfer_study``;
   see :func:`transfer_finetune_table`); ``transfer_dev``: the same on its development domain,
   where the fine-tuning recipe is chosen (``results/transfer_study_dev``, ``--domain=dev``;
-  :func:`transfer_dev_region`);
+  :func:`transfer_dev_region`); ``transfer_within_dev``, ``transfer_within_zeroshot`` and
+  ``transfer_within``: the within-distribution pair's (``results/transfer_study_within_dev``,
+  ``results/transfer_study_within``);
 - ``e2e_study_1`` ... ``e2e_study_4``: the end-to-end PI-Net and its learned calibration
   (``results/e2e_*``; see :func:`e2e_comparison`, :func:`e2e_calibration`, :func:`e2e_gyro`,
   :func:`e2e_full_calibration`).
@@ -45,6 +47,7 @@ one bold rule).
 from __future__ import annotations
 
 import difflib
+import functools
 import glob
 import json
 import os
@@ -837,6 +840,9 @@ def filter_study_recordings_table(root: str) -> str:
 TRANSFER_STUDY = os.path.join(RESULTS, "transfer_study")
 #: Its development domain's (``--domain=dev``), where the fine-tuning recipe is chosen.
 TRANSFER_STUDY_DEV = os.path.join(RESULTS, "transfer_study_dev")
+#: The within-distribution pair's (``--domain=within`` and ``--domain=within_dev``).
+TRANSFER_STUDY_WITHIN = os.path.join(RESULTS, "transfer_study_within")
+TRANSFER_STUDY_WITHIN_DEV = os.path.join(RESULTS, "transfer_study_within_dev")
 #: The transfer study's figure (docs/pretrained.md).
 TRANSFER_FIGURE = "transfer_study.png"
 #: The training arms of the transfer study as the tables name them.
@@ -882,13 +888,13 @@ def transfer_study_summaries(root: str, study: str = TRANSFER_STUDY) -> dict:
     return out
 
 
-def transfer_zeroshot_table(root: str) -> str:
+def transfer_zeroshot_table(root: str, study: str = TRANSFER_STUDY) -> str:
     """Each shipped model zero-shot on the held-out domain's test recordings, without and with
     the filter (the average over the recordings), then the IMU alone and standing still (the
-    same for every model)."""
+    same for every model). ``study``: which domain's summaries."""
     from experiments import transfer_study
 
-    runs = transfer_study_summaries(root)["zeroshot"]
+    runs = transfer_study_summaries(root, study)["zeroshot"]
     header = ["model", *(c[0] for c in TRANSFER_COLUMNS)]
     rows = []
     for model in transfer_study.MODELS:
@@ -950,15 +956,15 @@ def transfer_finetune_table(root: str, study: str = TRANSFER_STUDY) -> str:
     return evaluation_io.markdown_table(header, rows)
 
 
-def transfer_dev_region(root: str) -> str:
-    """The development domain's table (:func:`transfer_finetune_table` of
-    :data:`TRANSFER_STUDY_DEV`) and the arm its rule chooses
-    (:func:`experiments.transfer_study.choose`)."""
+def transfer_dev_region(root: str, study: str = TRANSFER_STUDY_DEV) -> str:
+    """A development domain's table (:func:`transfer_finetune_table` of ``study``,
+    :data:`TRANSFER_STUDY_DEV` or :data:`TRANSFER_STUDY_WITHIN_DEV`) and the arm its rule
+    chooses (:func:`experiments.transfer_study.choose`)."""
     from experiments import transfer_study
 
-    runs = transfer_study_summaries(root, TRANSFER_STUDY_DEV)
+    runs = transfer_study_summaries(root, study)
     chosen, score = transfer_study.choose({k: v for k, v in runs.items() if v})
-    lines = [transfer_finetune_table(root, TRANSFER_STUDY_DEV).rstrip("\n"), ""]
+    lines = [transfer_finetune_table(root, study).rstrip("\n"), ""]
     for kind, (wins, n, mean) in score.items():
         lines.append(f"- {TRANSFER_ARMS[kind]}: better than scratch on {wins} of {n} "
                      f"(size, seed) pairs, mean displacement error {mean:.1f} %")
@@ -1040,6 +1046,11 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "transfer_zeroshot": transfer_zeroshot_table,
     "transfer_finetune": transfer_finetune_table,
     "transfer_dev": transfer_dev_region,
+    "transfer_within_dev": functools.partial(transfer_dev_region,
+                                             study=TRANSFER_STUDY_WITHIN_DEV),
+    "transfer_within_zeroshot": functools.partial(transfer_zeroshot_table,
+                                                  study=TRANSFER_STUDY_WITHIN),
+    "transfer_within": functools.partial(transfer_finetune_table, study=TRANSFER_STUDY_WITHIN),
     "transfer_figure": transfer_figure_region,
 }
 

@@ -257,3 +257,22 @@ def test_the_handheld_arm_is_compared_with_scratch_seed_by_seed(tmp_path):
     assert rows[("1", "fine-tuned from handheld better")] == ["1/1", "0/1", "0/1", "1/1", "1/1",
                                                               "1"]
     assert ("1", "fine-tuned from general better") not in rows
+
+
+def test_the_within_tables_read_the_within_summaries(tmp_path):
+    _write(tmp_path, "scratch", "1min_seed0", _summary("scratch", 1, 0, 80.0, 5.0, 20.0))
+    _write(tmp_path, "zeroshot", "general", _summary("zeroshot", None, None, 150.0, 8.5, 300.0,
+                                                     model="general"))
+    within = tmp_path / "results" / "transfer_study_within"
+    for kind, name, s in (("scratch", "1min_seed0", _summary("scratch", 1, 0, 40.0, 5.0, 20.0)),
+                          ("zeroshot", "general", _summary("zeroshot", None, None, 55.0, 4.0,
+                                                           30.0, model="general"))):
+        d = within / kind / name
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps(s))
+    rows = _rows(tables.REGIONS["transfer_within"](str(tmp_path)))
+    assert rows[("1", "from scratch")][0] == "40"  # not the test domain's 80
+    rows = _rows(tables.REGIONS["transfer_within_zeroshot"](str(tmp_path)), keys=1)
+    assert rows[("`general`",)][:2] == ["55", "4"]
+    text = tables.REGIONS["transfer_within_dev"](str(tmp_path))
+    assert "not run" in text and "No pretrained arm run" in text
