@@ -25,6 +25,15 @@ test recordings, 450 s), generated once through the source's own ``load`` (cache
 recipe is chosen there (:func:`choose`), and the test domain scores the chosen recipe.
 Its runs go to ``runs/transfer_study_dev`` and ``results/transfer_study_dev`` by default.
 
+**The within-distribution pair.** ``--domain=within`` (data seed :data:`WITHIN_SEED`) and its
+development domain ``--domain=within_dev`` (:data:`WITHIN_DEV_SEED`): handheld motion with
+sensors, mountings, gravity and timing drawn from the pretraining ranges themselves
+(:data:`WITHIN_RANDOMIZE`: every other field of :class:`pidio_jax.data.synthetic.Randomize`
+its default, as ``general`` trained), at 200 Hz: other sensors and mountings of the kind
+``general`` saw, where the first pair's are beyond them. The recipe is chosen on the
+development domain by the same rule; the test domain then scores the zero-shot models, scratch
+and the chosen arm.
+
 **Recording folders at the models' rate.** Every held-out sequence is resampled to 100 Hz by
 :func:`pidio_jax.resample.resample_sequence` (the library's tested method: each new sample the
 mean of the held input over its interval) and written as ``NAME.csv`` + ``NAME.tum``
