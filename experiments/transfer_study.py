@@ -137,21 +137,21 @@ HELD_OUT_RANDOMIZE = {
 WITHIN_RANDOMIZE = {"enabled": True, "motions": ("handheld",)}
 #: The data seeds of the within-distribution domain, test and development.
 WITHIN_SEED, WITHIN_DEV_SEED = 13, 14
+
+
+def _domain(seed: int, randomize: dict, suffix: str) -> dict:
+    return {"seed": seed, "randomize": randomize,
+            "workdir": os.path.join("runs", f"transfer_study{suffix}"),
+            "results": os.path.join("results", f"transfer_study{suffix}")}
+
+
 #: ``--domain`` -> its data seed, its ``data.randomize`` block and the default workdir and
 #: results folder of its runs.
 DOMAINS = {
-    "test": {"seed": HELD_OUT_SEED, "randomize": HELD_OUT_RANDOMIZE,
-             "workdir": os.path.join("runs", "transfer_study"),
-             "results": os.path.join("results", "transfer_study")},
-    "dev": {"seed": DEV_SEED, "randomize": HELD_OUT_RANDOMIZE,
-            "workdir": os.path.join("runs", "transfer_study_dev"),
-            "results": os.path.join("results", "transfer_study_dev")},
-    "within": {"seed": WITHIN_SEED, "randomize": WITHIN_RANDOMIZE,
-               "workdir": os.path.join("runs", "transfer_study_within"),
-               "results": os.path.join("results", "transfer_study_within")},
-    "within_dev": {"seed": WITHIN_DEV_SEED, "randomize": WITHIN_RANDOMIZE,
-                   "workdir": os.path.join("runs", "transfer_study_within_dev"),
-                   "results": os.path.join("results", "transfer_study_within_dev")},
+    "test": _domain(HELD_OUT_SEED, HELD_OUT_RANDOMIZE, ""),
+    "dev": _domain(DEV_SEED, HELD_OUT_RANDOMIZE, "_dev"),
+    "within": _domain(WITHIN_SEED, WITHIN_RANDOMIZE, "_within"),
+    "within_dev": _domain(WITHIN_DEV_SEED, WITHIN_RANDOMIZE, "_within_dev"),
 }
 #: The data sizes (minutes of training recordings) and the shipped models.
 SIZES = (1, 5, 20)
