@@ -1,6 +1,7 @@
 """The transfer and data-efficiency study of the shipped pretrained models.
 
-    python -m experiments.transfer_study [--domain=test|dev] [--sizes=1,5,20] [--seeds=3] \\
+    python -m experiments.transfer_study [--domain=test|dev|within|within_dev] \\
+        [--sizes=1,5,20] [--seeds=3] \\
         [--kinds=zeroshot,finetune,scratch,finetune_handheld,finetune_as_scratch,
                  finetune_handheld_data] \\
         [--protocol=full|tiny] \\
@@ -183,7 +184,6 @@ FINETUNE_HANDHELD_DATA = {**FINETUNE_AS_SCRATCH, "init_from": "pretrained:handhe
 ARMS = {"finetune": FINETUNE, "scratch": SCRATCH, "finetune_handheld": FINETUNE_HANDHELD,
         "finetune_as_scratch": FINETUNE_AS_SCRATCH,
         "finetune_handheld_data": FINETUNE_HANDHELD_DATA}
-
 #: The training protocols: overrides on top of an arm's (the same for both arms). ``tiny``:
 #: 2 epochs of 64 windows, for smoke runs only.
 PROTOCOLS = {
@@ -207,12 +207,12 @@ def _define_flags() -> None:
     flags.DEFINE_enum("protocol", "full", list(PROTOCOLS), "Training protocol (module doc).")
     flags.DEFINE_string("workdir", None,
                         "The recording folders (<workdir>/data) and the runs' workdirs "
-                        "(<workdir>/<kind>/<name>); default runs/transfer_study, "
-                        "runs/transfer_study_dev for --domain=dev.")
+                        "(<workdir>/<kind>/<name>); default the domain's "
+                        "(runs/transfer_study, runs/transfer_study_dev, ...: DOMAINS).")
     flags.DEFINE_string("results", None,
                         "Where the summaries go (<results>/<kind>/<name>/summary.json); "
-                        "default results/transfer_study, results/transfer_study_dev for "
-                        "--domain=dev.")
+                        "default the domain's (results/transfer_study, "
+                        "results/transfer_study_dev, ...: DOMAINS).")
 
 
 # ------------------------------------------------------------------------- the data
@@ -339,12 +339,12 @@ def prepare_data(root: str, sizes, seeds: int, data_seed: int = HELD_OUT_SEED,
         ``data.randomize`` block).
     """
     from pidio_jax import resample
+    from pidio_jax.errors import UserError
 
     test = os.path.join(root, "test")
     wanted = {(m, k): os.path.join(root, train_folder_name(m, k))
               for m in sizes for k in range(seeds)}
     out = {"test": test, **wanted}
-    from pidio_jax.errors import UserError
 
     block = HELD_OUT_RANDOMIZE if randomize is None else randomize
     about = {"held_out": {"seed": int(data_seed), "rate_hz": HELD_OUT_RATE_HZ,
