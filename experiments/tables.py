@@ -836,13 +836,6 @@ def filter_study_recordings_table(root: str) -> str:
     return evaluation_io.markdown_table(header, rows)
 
 
-#: The transfer study's summaries (``python -m experiments.transfer_study``), under the root.
-TRANSFER_STUDY = os.path.join(RESULTS, "transfer_study")
-#: Its development domain's (``--domain=dev``), where the fine-tuning recipe is chosen.
-TRANSFER_STUDY_DEV = os.path.join(RESULTS, "transfer_study_dev")
-#: The within-distribution pair's (``--domain=within`` and ``--domain=within_dev``).
-TRANSFER_STUDY_WITHIN = os.path.join(RESULTS, "transfer_study_within")
-TRANSFER_STUDY_WITHIN_DEV = os.path.join(RESULTS, "transfer_study_within_dev")
 #: The transfer study's figure (docs/pretrained.md).
 TRANSFER_FIGURE = "transfer_study.png"
 #: The training arms of the transfer study as the tables name them.
@@ -872,13 +865,17 @@ def transfer_value(summary: Mapping, where: str, metric: str) -> float | None:
     return summary["filter"]["average"].get(where, {}).get(metric)
 
 
-def transfer_study_summaries(root: str, study: str = TRANSFER_STUDY) -> dict:
+def transfer_study_summaries(root: str, domain: str = "test") -> dict:
     """{"zeroshot": {model: summary}, each arm of :data:`TRANSFER_ARMS`: {(minutes, seed):
     summary}}
-    from ``<root>/<study>/<kind>/<name>/summary.json`` (``study``: :data:`TRANSFER_STUDY`,
-    or :data:`TRANSFER_STUDY_DEV`)."""
+    from ``<root>/<results>/<kind>/<name>/summary.json``, ``results`` the default results
+    folder of the transfer study's ``domain`` (``experiments.transfer_study.DOMAINS``:
+    ``results/transfer_study`` for the test domain, ``results/transfer_study_dev``, ...)."""
+    from experiments import transfer_study
+
     out: dict = {"zeroshot": {}, **{kind: {} for kind in TRANSFER_ARMS}}
-    pattern = os.path.join(root, study, "*", "*", "summary.json")
+    pattern = os.path.join(root, transfer_study.DOMAINS[domain]["results"], "*", "*",
+                           "summary.json")
     for path in sorted(glob.glob(pattern)):
         s = _load_json(path)
         if s["kind"] == "zeroshot":
@@ -888,13 +885,13 @@ def transfer_study_summaries(root: str, study: str = TRANSFER_STUDY) -> dict:
     return out
 
 
-def transfer_zeroshot_table(root: str, study: str = TRANSFER_STUDY) -> str:
+def transfer_zeroshot_table(root: str, domain: str = "test") -> str:
     """Each shipped model zero-shot on the held-out domain's test recordings, without and with
     the filter (the average over the recordings), then the IMU alone and standing still (the
-    same for every model). ``study``: which domain's summaries."""
+    same for every model). ``domain``: the transfer study's domain."""
     from experiments import transfer_study
 
-    runs = transfer_study_summaries(root, study)["zeroshot"]
+    runs = transfer_study_summaries(root, domain)["zeroshot"]
     header = ["model", *(c[0] for c in TRANSFER_COLUMNS)]
     rows = []
     for model in transfer_study.MODELS:
@@ -927,13 +924,14 @@ def transfer_wins(finetune: Mapping, scratch: Mapping, minutes: int, where: str,
     return wins, both
 
 
-def transfer_finetune_table(root: str, study: str = TRANSFER_STUDY) -> str:
+def transfer_finetune_table(root: str, domain: str = "test") -> str:
     """Each pretrained start (:data:`TRANSFER_ARMS`) against from scratch per minutes
     of held-out training data: mean ± std over the seeds of each metric without and with the
     filter, then per fine-tuned arm and metric the seeds on which it is better (lower) than
     the scratch run of the same seed, out of the seeds with both (an arm not run at all is
-    left out). ``study``: the test domain's summaries, or the development domain's."""
-    runs = transfer_study_summaries(root, study)
+    left out). ``domain``: the transfer study's domain (its test domain, a development
+    domain, ...)."""
+    runs = transfer_study_summaries(root, domain)
     header = ["minutes", "training", *(c[0] for c in TRANSFER_COLUMNS), "seeds"]
     rows = []
     sizes = sorted({m for kind in TRANSFER_ARMS for m, _ in runs[kind]})
@@ -956,15 +954,15 @@ def transfer_finetune_table(root: str, study: str = TRANSFER_STUDY) -> str:
     return evaluation_io.markdown_table(header, rows)
 
 
-def transfer_dev_region(root: str, study: str = TRANSFER_STUDY_DEV) -> str:
-    """A development domain's table (:func:`transfer_finetune_table` of ``study``,
-    :data:`TRANSFER_STUDY_DEV` or :data:`TRANSFER_STUDY_WITHIN_DEV`) and the arm its rule
-    chooses (:func:`experiments.transfer_study.choose`)."""
+def transfer_dev_region(root: str, domain: str = "dev") -> str:
+    """A development domain's table (:func:`transfer_finetune_table` of ``domain``, ``dev``
+    or ``within_dev``) and the arm its rule chooses
+    (:func:`experiments.transfer_study.choose`)."""
     from experiments import transfer_study
 
-    runs = transfer_study_summaries(root, study)
+    runs = transfer_study_summaries(root, domain)
     chosen, score = transfer_study.choose({k: v for k, v in runs.items() if v})
-    lines = [transfer_finetune_table(root, study).rstrip("\n"), ""]
+    lines = [transfer_finetune_table(root, domain).rstrip("\n"), ""]
     for kind, (wins, n, mean) in score.items():
         lines.append(f"- {TRANSFER_ARMS[kind]}: better than scratch on {wins} of {n} "
                      f"(size, seed) pairs, mean displacement error {mean:.1f} %")
@@ -1046,11 +1044,9 @@ REGIONS: dict[str, Callable[[str], str]] = {
     "transfer_zeroshot": transfer_zeroshot_table,
     "transfer_finetune": transfer_finetune_table,
     "transfer_dev": transfer_dev_region,
-    "transfer_within_dev": functools.partial(transfer_dev_region,
-                                             study=TRANSFER_STUDY_WITHIN_DEV),
-    "transfer_within_zeroshot": functools.partial(transfer_zeroshot_table,
-                                                  study=TRANSFER_STUDY_WITHIN),
-    "transfer_within": functools.partial(transfer_finetune_table, study=TRANSFER_STUDY_WITHIN),
+    "transfer_within_dev": functools.partial(transfer_dev_region, domain="within_dev"),
+    "transfer_within_zeroshot": functools.partial(transfer_zeroshot_table, domain="within"),
+    "transfer_within": functools.partial(transfer_finetune_table, domain="within"),
     "transfer_figure": transfer_figure_region,
 }
 
